@@ -1,0 +1,153 @@
+"""World kinematics, sensing and contacts against closed forms and brute force."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from protocol.scenario import CircleObstacle, PolygonObstacle, obstacle_distance
+from world import kinematics, sensing
+from world.contacts import contact_matrix, count_contact_onsets
+
+rng = np.random.default_rng(3)
+
+
+def test_integration_is_exact_on_arcs() -> None:
+    """Constant (v, omega) for time T: the closed-form circle, however many steps it takes."""
+    pose0 = np.array([[1.0, -2.0, 0.3]])
+    v, w, total = 0.7, 0.9, 5.0
+    for steps in (1, 7, 200):
+        pose = pose0.copy()
+        for _ in range(steps):
+            pose = kinematics.integrate(pose, np.array([v]), np.array([w]), total / steps)
+        th = 0.3 + w * total
+        expected = [1.0 + v / w * (math.sin(th) - math.sin(0.3)),
+                    -2.0 - v / w * (math.cos(th) - math.cos(0.3)), th]
+        assert_allclose(pose[0], expected, atol=1e-12)
+
+
+def test_integration_straight_line_and_spin() -> None:
+    pose = np.array([[0.0, 0.0, math.pi / 4], [1.0, 1.0, 0.0]])
+    out = kinematics.integrate(pose, np.array([2.0, 0.0]), np.array([0.0, 3.0]), 0.5)
+    assert_allclose(out[0], [math.sqrt(0.5), math.sqrt(0.5), math.pi / 4], atol=1e-15)
+    assert_allclose(out[1], [1.0, 1.0, 1.5], atol=1e-15)
+
+
+def test_saturation() -> None:
+    v, w = kinematics.saturate(np.array([-3.0, 0.1]), np.array([5.0, -0.2]), 0.5, 1.0)
+    assert_allclose(v, [-0.5, 0.1]) and assert_allclose(w, [1.0, -0.2])
+    v, w = kinematics.saturate(np.array([9.0]), np.array([9.0]), None, None)
+    assert v[0] == 9.0 and w[0] == 9.0
+
+
+def _field(obstacles):
+    class S:  # the slice of a Scenario that ObstacleField reads
+        pass
+    s = S()
+    s.obstacles = tuple(obstacles)
+    return sensing.ObstacleField.from_scenario(s)  # type: ignore[arg-type]
+
+
+SQUARE = PolygonObstacle(((2.0, 2.0), (4.0, 2.0), (4.0, 3.0), (2.0, 3.0)), 0.3)
+HEXAGON = PolygonObstacle(tuple((-3 + math.cos(a), 1 + 0.7 * math.sin(a))
+                                for a in np.linspace(0, 2 * math.pi, 7)[:-1]), 0.2)
+COLUMN = CircleObstacle((0.0, -2.0), 0.6, 0.0)
+DRUM = CircleObstacle((1.0, 4.0), 0.3, 0.5)
+
+
+def _brute_nearest(o, p, samples=20000):
+    if isinstance(o, CircleObstacle):
+        a = np.linspace(0, 2 * np.pi, samples)
+        pts = np.stack([o.center[0] + o.radius * np.cos(a), o.center[1] + o.radius * np.sin(a)], 1)
+    else:
+        v = np.array(o.vertices)
+        t = np.linspace(0, 1, samples // len(v))[:, None]
+        pts = np.concatenate([v[i] + t * (v[(i + 1) % len(v)] - v[i]) for i in range(len(v))])
+    return pts[np.argmin(np.linalg.norm(pts - p, axis=1))]
+
+
+@pytest.mark.parametrize("obstacle", [SQUARE, HEXAGON, COLUMN, DRUM], ids=str)
+def test_ideal_nearest_point_matches_brute_force(obstacle) -> None:
+    field = _field([obstacle])
+    alpha = rng.uniform(-5, 5, size=(30, 2))
+    theta = rng.uniform(-np.pi, np.pi, 30)
+    for i in range(30):
+        one = alpha[i:i + 1]
+        r = sensing.nearest_obstacle(field, one, np.cos(theta[i:i + 1]), np.sin(theta[i:i + 1]), 0.4)
+        c, s = math.cos(theta[i]), math.sin(theta[i])
+        world = np.array([c * r.offset_robot[0, 0] - s * r.offset_robot[0, 1],
+                          s * r.offset_robot[0, 0] + c * r.offset_robot[0, 1]])
+        assert_allclose(one[0] + world, _brute_nearest(obstacle, one[0]), atol=2e-3)
+        expected = obstacle_distance(obstacle, tuple(one[0]))
+        assert r.clearance[0] == pytest.approx(expected - obstacle.sigma, abs=1e-9)
+        assert r.inside[0] == (expected < 0)
+
+
+def test_ideal_sensing_picks_smallest_clearance_and_sees_robots() -> None:
+    field = _field([COLUMN])
+    # robot 0 is 1.0 from the column (clearance 0.4) and 0.5 from robot 1 (clearance 0.1)
+    alpha = np.array([[0.0, -1.0], [0.5, -1.0]])
+    r = sensing.nearest_obstacle(field, alpha, np.ones(2), np.zeros(2), 0.4)
+    assert_allclose(r.offset_robot[0], [0.5, 0.0], atol=1e-15)
+    assert_allclose(r.clearance, [0.1, 0.1])
+    alone = sensing.nearest_obstacle(_field([]), alpha[:1], np.ones(1), np.zeros(1), 0.4)
+    assert not alone.valid[0]
+
+
+@pytest.mark.parametrize("beams", [90, 360, 720])
+def test_range_finder_agrees_with_ideal_within_beam_resolution(beams: int) -> None:
+    obstacles = [SQUARE, HEXAGON, DRUM]
+    field = _field(obstacles)
+    resolution = 2 * math.pi / beams
+    checked = 0
+    for _ in range(200):
+        p = rng.uniform(-5, 5, size=(1, 2))
+        distances = [obstacle_distance(o, tuple(p[0])) for o in obstacles]
+        if min(distances) <= 0.05 or min(distances) > 2.5:
+            continue
+        theta = rng.uniform(-np.pi, np.pi, 1)
+        c, s = np.cos(theta), np.sin(theta)
+        ideal = sensing.nearest_obstacle(field, p, c, s, 0.4)
+        scan = sensing.range_scan(field, p, theta, p, 0.1, 0.4, beams, 3.0, 0.0,
+                                  np.random.default_rng(0))
+        rho = np.linalg.norm(ideal.offset_robot[0])
+        # a beam is never nearer than the nearest point, and the nearest hit is within one beam
+        # spacing of arc (rho * 2 pi / beams) of it
+        assert scan.valid[0]
+        hit = np.linalg.norm(scan.offset_robot[0])
+        assert rho - 1e-9 <= hit <= rho * (1 + resolution)
+        assert np.linalg.norm(scan.offset_robot[0] - ideal.offset_robot[0]) <= 2 * rho * resolution
+        checked += 1
+    assert checked > 50
+
+
+def test_range_finder_noise_is_seeded_and_range_is_limited() -> None:
+    field = _field([DRUM])
+    p = np.array([[1.0, 2.0]])
+    a = sensing.range_scan(field, p, np.zeros(1), p, 0.1, 0.4, 360, 3.0, 0.01, np.random.default_rng(5))
+    b = sensing.range_scan(field, p, np.zeros(1), p, 0.1, 0.4, 360, 3.0, 0.01, np.random.default_rng(5))
+    assert np.array_equal(a.offset_robot, b.offset_robot)
+    far = sensing.range_scan(field, p, np.zeros(1), p, 0.1, 0.4, 360, 1.0, 0.0, np.random.default_rng(5))
+    assert not far.valid[0]
+
+
+def test_range_finder_sees_other_robots_bodies() -> None:
+    alpha = np.array([[0.0, 0.0], [1.0, 0.0]])
+    body = np.array([[-0.1, 0.0], [0.9, 0.0]])
+    scan = sensing.range_scan(_field([]), alpha, np.zeros(2), body, 0.1, 0.3, 360, 3.0, 0.0,
+                              np.random.default_rng(0))
+    assert_allclose(scan.offset_robot[0], [0.8, 0.0], atol=1e-12)   # 0.9 - 0.1 to the surface
+    assert_allclose(scan.offset_robot[1], [-1.0, 0.0], atol=1e-12)
+
+
+def test_contacts_count_onsets() -> None:
+    field = _field([COLUMN, SQUARE])
+    body = np.zeros((4, 2, 2))
+    body[:, 0] = [[0, 0], [0, -1.95], [0, -1.95], [0, 0]]          # on the column at k = 1, 2
+    body[:, 1] = [[5, 5], [5, 5], [3, 1.95], [0.15, 0]]            # square at k=2, robot 0 at k=3
+    contacts = contact_matrix(field, body, 0.105)
+    assert contacts[1, 0, 2] and contacts[2, 1, 3] and contacts[3, 0, 1] and contacts[3, 1, 0]
+    assert count_contact_onsets(contacts) == 3
