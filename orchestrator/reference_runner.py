@@ -9,20 +9,38 @@ t_k = k dt follows the lockstep protocol of the fleet:
    law and maps alpha_dot to (v, omega);
 3. world: saturates the commands and integrates every unicycle exactly over dt.
 
-Arrays recorded at step k describe the state before integration; a run of T steps records T rows.
+The per-robot functions (`agent.control_law`, `world.sensing.nearest_obstacle`,
+`world.kinematics`) are compiled here with numba from the very source the robot and world
+processes run as Python, so both evaluate the same IEEE operations in the same order. Arrays
+recorded at step k describe the state before integration; a run of T steps records T rows.
 """
 
 from __future__ import annotations
 
+import hashlib
+import math
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
+import numba
 import numpy as np
 
 from agent import control_law as law
 from agent.reference import evaluate as reference_at
 from protocol.scenario import Scenario
 from world import kinematics, sensing
+
+# Compiled once and cached on disk. numba keys a cached function on its own source file and
+# bytecode only, so the kernels below, which call these leaves, also close over a fingerprint of
+# the leaves' source: editing the law invalidates the cached kernels instead of running stale code.
+_control_point = numba.njit(cache=True)(law.control_point)
+_reading_to_world = numba.njit(cache=True)(law.reading_to_world)
+_robot_command = numba.njit(cache=True)(law.robot_command)
+_nearest_obstacle = numba.njit(cache=True)(sensing.nearest_obstacle)
+_to_robot_frame = numba.njit(cache=True)(sensing.to_robot_frame)
+_saturate = numba.njit(cache=True)(kinematics.saturate)
+_integrate = numba.njit(cache=True)(kinematics.integrate)
 
 
 @dataclass(frozen=True)
@@ -50,6 +68,8 @@ class Trajectory:
     """[T] exchange rounds used (1 with delayed neighbour velocities)"""
     wall_s: float
     """Wall-clock time spent stepping [s]"""
+    compile_s: float = 0.0
+    """Wall-clock time spent compiling (or loading) the numba kernels before stepping [s]"""
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The arrays of `trajectory.npz`."""
@@ -61,13 +81,14 @@ class Trajectory:
 
 @dataclass(frozen=True)
 class NeighbourTable:
-    """Neighbour slots per robot, padded to the largest degree with weight 0 pointing at itself
-    (so padding contributes exact zeros). Slot order is the scenario's robot order."""
+    """Neighbour slots per robot in the scenario's robot order (what each agent subscribes to)."""
 
     index: np.ndarray
-    """[N,S] int"""
+    """[N,S] int (unused slots repeat the robot's own index)"""
     weight: np.ndarray
-    """[N,S]"""
+    """[N,S] a_ij (0 in unused slots)"""
+    count: np.ndarray
+    """[N] int neighbours per robot"""
 
     @classmethod
     def from_scenario(cls, s: Scenario) -> "NeighbourTable":
@@ -80,17 +101,141 @@ class NeighbourTable:
             for slot, (other, w) in enumerate(nb):
                 index[i, slot] = ids.index(other)
                 weight[i, slot] = w
-        return cls(index, weight)
+        return cls(index, weight, np.array([len(nb) for nb in lists], dtype=np.int64))
+
+
+def _leaf_fingerprint() -> int:
+    digest = hashlib.sha256()
+    for module in (law, sensing, kinematics):
+        digest.update(Path(module.__file__).read_bytes())
+    return int.from_bytes(digest.digest()[:7], "little") | 1    # never 0
+
+
+def _build_kernels(fingerprint: int):
+    @numba.njit(cache=True)
+    def agents_step(alpha, alpha_v, cos_t, sin_t, obstacle, inside, sigma, valid, nbr_velocity,
+                     tau_prev, nbr_index, nbr_weight, nbr_count, is_leader, m, m_dot, gains,
+                     literal, release_paper, alpha_dot, cmd, tau, h):
+        """Every agent's law for one round; neighbour velocities come from `nbr_velocity`."""
+        if fingerprint == 0:   # never true: puts the fingerprint into the cache key
+            return
+        n = alpha.shape[0]
+        width = nbr_index.shape[1]
+        nbr_vx = np.empty(width)
+        nbr_vy = np.empty(width)
+        nbr_dx = np.empty(width)
+        nbr_dy = np.empty(width)
+        nbr_w = np.empty(width)
+        gamma, lam, k, d, rate = gains[0], gains[1], gains[2], gains[3], gains[4]
+        for i in range(n):
+            for j in range(nbr_count[i]):
+                other = nbr_index[i, j]
+                nbr_vx[j] = alpha_v[other, 0]
+                nbr_vy[j] = alpha_v[other, 1]
+                nbr_dx[j] = nbr_velocity[other, 0]
+                nbr_dy[j] = nbr_velocity[other, 1]
+                nbr_w[j] = nbr_weight[i, j]
+            out = _robot_command(alpha[i, 0], alpha[i, 1], alpha_v[i, 0], alpha_v[i, 1],
+                                 cos_t[i], sin_t[i], nbr_vx, nbr_vy, nbr_dx, nbr_dy, nbr_w,
+                                 nbr_count[i], is_leader[i], m[0], m[1], m_dot[0], m_dot[1],
+                                 obstacle[i, 0], obstacle[i, 1], inside[i], sigma[i], valid[i],
+                                 tau_prev[i], gamma, lam, k, d, rate, literal, release_paper)
+            alpha_dot[i, 0] = out[0]
+            alpha_dot[i, 1] = out[1]
+            cmd[i, 0] = out[2]
+            cmd[i, 1] = out[3]
+            tau[i] = out[4]
+            h[i] = out[5]
+
+
+    @numba.njit(cache=True)
+    def fleet_step(pose, alpha_dot_prev, tau_prev, m, m_dot, z, nbr_index, nbr_weight, nbr_count,
+                    is_leader, use_sensed, sensed_offset, sensed_inside, sensed_sigma, sensed_valid,
+                    robot_sigma, cx, cy, cr, cs, vx, vy, ps, pc, psig, gains, literal,
+                    release_paper, exact, exact_tolerance, exact_max_rounds, limits, dt,
+                    out_alpha, out_alpha_v, out_alpha_dot, out_cmd, out_h, out_clearance,
+                    new_pose, new_tau):
+        """One lockstep step of the whole fleet; returns the exchange rounds used."""
+        if fingerprint == 0:   # never true: puts the fingerprint into the cache key
+            return -1
+        n = pose.shape[0]
+        d = gains[3]
+        cos_t = np.empty(n)
+        sin_t = np.empty(n)
+        for i in range(n):
+            ax, ay, c, s = _control_point(pose[i, 0], pose[i, 1], pose[i, 2], d)
+            out_alpha[i, 0] = ax
+            out_alpha[i, 1] = ay
+            out_alpha_v[i, 0] = ax - z[i, 0]
+            out_alpha_v[i, 1] = ay - z[i, 1]
+            cos_t[i] = c
+            sin_t[i] = s
+        # world: sensing in the robot frame; agents: back to the world frame with their heading
+        obstacle = np.empty((n, 2))
+        inside = np.empty(n, dtype=np.bool_)
+        sigma = np.empty(n)
+        valid = np.empty(n, dtype=np.bool_)
+        for i in range(n):
+            ox, oy, ins, sig, ok, clearance = _nearest_obstacle(
+                i, out_alpha[:, 0], out_alpha[:, 1], n, robot_sigma, cx, cy, cr, cs, vx, vy, ps,
+                pc, psig)
+            out_clearance[i] = clearance
+            if use_sensed:
+                rx, ry = sensed_offset[i, 0], sensed_offset[i, 1]
+                ins, sig, ok = sensed_inside[i], sensed_sigma[i], sensed_valid[i]
+            else:
+                rx, ry = _to_robot_frame(ox, oy, cos_t[i], sin_t[i])
+            wx, wy = _reading_to_world(rx, ry, cos_t[i], sin_t[i])
+            obstacle[i, 0] = wx
+            obstacle[i, 1] = wy
+            inside[i] = ins
+            sigma[i] = sig
+            valid[i] = ok
+        _AGENTS_STEP(out_alpha, out_alpha_v, cos_t, sin_t, obstacle, inside, sigma, valid,
+                     alpha_dot_prev, tau_prev, nbr_index, nbr_weight, nbr_count, is_leader, m,
+                     m_dot, gains, literal, release_paper, out_alpha_dot, out_cmd, new_tau, out_h)
+        rounds = 1
+        if exact:
+            previous = np.empty((n, 2))
+            while rounds < exact_max_rounds:
+                previous[:, :] = out_alpha_dot
+                _AGENTS_STEP(out_alpha, out_alpha_v, cos_t, sin_t, obstacle, inside, sigma, valid,
+                             previous, tau_prev, nbr_index, nbr_weight, nbr_count, is_leader, m,
+                             m_dot, gains, literal, release_paper, out_alpha_dot, out_cmd, new_tau,
+                             out_h)
+                rounds += 1
+                change = 0.0
+                for i in range(n):
+                    if not is_leader[i]:
+                        change = max(change, abs(out_alpha_dot[i, 0] - previous[i, 0]),
+                                     abs(out_alpha_dot[i, 1] - previous[i, 1]))
+                if change <= exact_tolerance:
+                    break
+        for i in range(n):
+            v, w = _saturate(out_cmd[i, 0], out_cmd[i, 1], limits[0], limits[1])
+            x, y, th = _integrate(pose[i, 0], pose[i, 1], pose[i, 2], v, w, dt)
+            new_pose[i, 0] = x
+            new_pose[i, 1] = y
+            new_pose[i, 2] = th
+        return rounds
+
+    return agents_step, fleet_step
+
+
+# fleet_step calls agents_step through this module global: a compiled function held in a closure
+# cell would change the cache key in every process.
+_AGENTS_STEP, _fleet_step = _build_kernels(_leaf_fingerprint())
 
 
 def simulate(s: Scenario) -> Trajectory:
     n, steps = len(s.robots), s.steps
-    params = law.LawParams.from_scenario(s)
+    p = law.LawParams.from_scenario(s)
     table = NeighbourTable.from_scenario(s)
     field = sensing.ObstacleField.from_scenario(s)
     is_leader = np.array([r == s.leader for r in s.robot_ids])
     z = np.array([r.z for r in s.robots], dtype=float)
-    follower = ~is_leader
+    gains = np.array([p.gamma, p.lam, p.k, p.d, p.ramp_rate])
+    limits = np.array([s.limits.v_max or math.inf, s.limits.omega_max or math.inf])
     exact = s.controller.neighbour_velocity == "exact"
     range_finder = s.sensing.mode == "range_finder"
     rng = np.random.default_rng(s.sensing.seed)
@@ -104,62 +249,52 @@ def simulate(s: Scenario) -> Trajectory:
     out_h = np.empty((steps, n))
     out_clearance = np.empty((steps, n))
     out_reference = np.empty((steps, 2))
+    out_reference_dot = np.empty((steps, 2))
     out_rounds = np.ones(steps, dtype=np.int64)
+    for k in range(steps):
+        out_reference[k], out_reference_dot[k] = reference_at(s.reference, k * dt)
+
+    no_sensed = (np.zeros((n, 2)), np.zeros(n, bool), np.zeros(n), np.zeros(n, bool))
+    field_arrays = field.arrays()
+
+    def step(k: int, pose: np.ndarray, alpha_dot_prev: np.ndarray, tau: np.ndarray,
+             rows: tuple[np.ndarray, ...]) -> tuple[np.ndarray, np.ndarray, int]:
+        if range_finder:
+            alpha = np.array([_control_point(x, y, th, d)[:2] for x, y, th in pose])
+            scan = sensing.range_scan(field, alpha, pose[:, 2], pose[:, :2], s.robot_radius,
+                                      s.robot_security_distance, s.sensing.beams,
+                                      s.sensing.max_range, s.sensing.noise_std, rng)
+            sensed = (scan.offset_robot, scan.inside, scan.sigma, scan.valid)
+        else:
+            sensed = no_sensed
+        new_pose = np.empty_like(pose)
+        new_tau = np.empty_like(tau)
+        rounds = _fleet_step(
+            pose, alpha_dot_prev, tau, out_reference[k], out_reference_dot[k], z, table.index,
+            table.weight, table.count, is_leader, range_finder, *sensed,
+            s.robot_security_distance, *field_arrays, gains, p.literal_transition,
+            p.release_paper, exact, s.controller.exact_tolerance,
+            s.controller.exact_max_rounds, limits, dt, *rows, new_pose, new_tau)
+        return new_pose, new_tau, rounds
 
     pose = np.array([r.pose for r in s.robots], dtype=float)
     alpha_dot_prev = np.zeros((n, 2))
     tau = np.zeros(n)
+    # Compile (or load) the kernels on a throw-away step so the timing below is stepping only.
+    started = time.perf_counter()
+    scratch = (np.empty((n, 2)), np.empty((n, 2)), np.empty((n, 2)), np.empty((n, 2)),
+               np.empty(n), np.empty(n))
+    if not range_finder:
+        step(0, pose, alpha_dot_prev, tau, scratch)
+    compile_s = time.perf_counter() - started
     started = time.perf_counter()
     for k in range(steps):
-        m_t, m_dot_t = reference_at(s.reference, k * dt)
-        m, m_dot = np.array(m_t), np.array(m_dot_t)
-        alpha, c, sn = law.control_point(pose, d)
-        truth = sensing.nearest_obstacle(field, alpha, c, sn, s.robot_security_distance)
-        if range_finder:
-            sensed = sensing.range_scan(field, alpha, pose[:, 2], pose[:, :2], s.robot_radius,
-                                        s.robot_security_distance, s.sensing.beams,
-                                        s.sensing.max_range, s.sensing.noise_std, rng)
-        else:
-            sensed = truth
-        reading = law.ObstacleReading(law.reading_to_world(sensed.offset_robot, c, sn),
-                                      sensed.inside, sensed.sigma, sensed.valid)
-        alpha_v = alpha - z
-        nbr_alpha_v = alpha_v[table.index]
-        alpha_dot_r, r_dot = law.formation_velocity(
-            alpha, alpha_v, nbr_alpha_v, alpha_dot_prev[table.index], table.weight, is_leader,
-            m, m_dot, params)
-        result = law.combine_with_avoidance(alpha_dot_r, r_dot, reading, tau, params)
-        if exact:
-            rounds = 1
-            while rounds < s.controller.exact_max_rounds:
-                alpha_dot_r, r_dot = law.formation_velocity(
-                    alpha, alpha_v, nbr_alpha_v, result.alpha_dot[table.index], table.weight,
-                    is_leader, m, m_dot, params)
-                new = law.combine_with_avoidance(alpha_dot_r, r_dot, reading, tau, params)
-                change = np.max(np.abs(new.alpha_dot[follower] - result.alpha_dot[follower]),
-                                initial=0.0)
-                result = new
-                rounds += 1
-                if change <= s.controller.exact_tolerance:
-                    break
-            out_rounds[k] = rounds
-        v, omega = law.to_unicycle(result.alpha_dot, c, sn, d)
-
         out_pose[k] = pose
-        out_alpha[k] = alpha
-        out_alpha_v[k] = alpha_v
-        out_alpha_dot[k] = result.alpha_dot
-        out_cmd[k, :, 0] = v
-        out_cmd[k, :, 1] = omega
-        out_h[k] = result.h
-        out_clearance[k] = truth.clearance
-        out_reference[k] = m
-
-        tau = result.tau
-        alpha_dot_prev = result.alpha_dot
-        v, omega = kinematics.saturate(v, omega, s.limits.v_max, s.limits.omega_max)
-        pose = kinematics.integrate(pose, v, omega, dt)
+        rows = (out_alpha[k], out_alpha_v[k], out_alpha_dot[k], out_cmd[k], out_h[k],
+                out_clearance[k])
+        pose, tau, out_rounds[k] = step(k, pose, alpha_dot_prev, tau, rows)
+        alpha_dot_prev = out_alpha_dot[k]
     wall = time.perf_counter() - started
     return Trajectory(np.arange(steps) * dt, s.robot_ids, out_pose, out_alpha, out_alpha_v,
                       out_alpha_dot, out_cmd, out_h, out_clearance, out_reference, out_rounds,
-                      wall)
+                      wall, compile_s)

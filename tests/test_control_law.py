@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
@@ -13,17 +15,25 @@ P = law.LawParams(gamma=1.0, lam=0.8, k=0.1, d=0.1, dt=0.025, transition_time=0.
 rng = np.random.default_rng(7)
 
 
-def _reading(offset, sigma=0.6, inside=False, valid=True):
-    offset = np.atleast_2d(np.asarray(offset, float))
-    b = offset.shape[0]
-    return law.ObstacleReading(offset, np.full(b, inside), np.full(b, sigma), np.full(b, valid))
+def command(adr_target=None, *, offset=(10.0, 10.0), sigma=0.6, inside=False, valid=True,
+            tau=0.0, literal=False, release_paper=False, leader=True, theta=0.3,
+            nbr=None, m=(0.0, 0.0), m_dot=(0.0, 0.0), alpha=(0.0, 0.0), z=(0.0, 0.0)):
+    """robot_command with keyword defaults. For a leader with no neighbours, alpha = m and
+    m_dot = adr_target make the formation velocity alpha_dot_r exactly adr_target."""
+    if adr_target is not None:
+        m, m_dot, alpha = alpha, adr_target, alpha
+    nbr = nbr or ([], [], [], [], [])
+    c, s = math.cos(theta), math.sin(theta)
+    return law.robot_command(alpha[0], alpha[1], alpha[0] - z[0], alpha[1] - z[1], c, s,
+                             *nbr, len(nbr[0]), leader, m[0], m[1], m_dot[0], m_dot[1],
+                             offset[0], offset[1], inside, sigma, valid, tau, P.gamma, P.lam,
+                             P.k, P.d, P.ramp_rate, literal, release_paper)
 
 
 def test_projector_identities() -> None:
     for _ in range(100):
         vec = rng.normal(size=2)
-        rho = np.linalg.norm(vec)
-        j_o = (vec / rho)[None, :]                     # (22), 1x2
+        j_o = (vec / np.linalg.norm(vec))[None, :]     # (22), 1x2
         j_o_pinv = j_o.T @ np.linalg.inv(j_o @ j_o.T)  # below (24)
         n_o = np.eye(2) - j_o_pinv @ j_o               # (14)
         assert_allclose(j_o @ j_o_pinv, [[1.0]], atol=1e-15)
@@ -33,141 +43,143 @@ def test_projector_identities() -> None:
 
 
 def test_transition_endpoints_and_duration() -> None:
-    tau = np.zeros(1)
-    assert transition.blend(tau)[0] == 0.0
-    steps = round(P.transition_time / P.dt)
-    for _ in range(steps):
-        tau = transition.advance(tau, np.array([True]), P.dt, P.transition_time)
-    assert transition.blend(tau)[0] == pytest.approx(1.0, abs=1e-15)
-    # staying wanted keeps h at 1; the value never leaves [0, 1]
-    tau = transition.advance(tau, np.array([True]), P.dt, P.transition_time)
-    assert transition.blend(tau)[0] == 1.0
+    assert transition.blend(0.0) == 0.0
+    tau = 0.0
+    for _ in range(round(P.transition_time / P.dt)):
+        tau = transition.advance(tau, True, P.ramp_rate)
+    assert transition.blend(tau) == pytest.approx(1.0, abs=1e-15)
+    assert transition.blend(transition.advance(tau, True, P.ramp_rate)) == 1.0
 
 
 def test_transition_is_continuous_when_reversed_mid_ramp() -> None:
-    tau = np.zeros(1)
-    values = [0.0]
-    wanted_pattern = [True] * 13 + [False] * 5 + [True] * 40 + [False] * 50
-    for wanted in wanted_pattern:
-        tau = transition.advance(tau, np.array([wanted]), P.dt, P.transition_time)
-        values.append(float(transition.blend(tau)[0]))
-    steps = np.abs(np.diff(values))
+    tau, values = 0.0, [0.0]
+    for wanted in [True] * 13 + [False] * 5 + [True] * 40 + [False] * 50:
+        tau = transition.advance(tau, wanted, P.ramp_rate)
+        values.append(transition.blend(tau))
     # the largest change of h in one step is at mid-ramp: sin(pi tau) * pi/2 * dt/t_d
-    assert steps.max() <= np.pi / 2 * P.dt / P.transition_time + 1e-12
+    assert np.abs(np.diff(values)).max() <= np.pi / 2 * P.ramp_rate + 1e-12
     assert values[-1] == 0.0 and max(values) == 1.0
 
 
-def _formation_inputs(b: int):
-    alpha = rng.normal(size=(b, 2))
-    z = rng.normal(size=(b, 2))
-    alpha_v = alpha - z
-    s = 3
-    nbr_v = rng.normal(size=(b, s, 2))
-    nbr_dot = rng.normal(size=(b, s, 2))
-    w = rng.uniform(0.5, 2.0, size=(b, s))
-    return alpha, alpha_v, nbr_v, nbr_dot, w
+def test_robot_command_uses_the_transition_module() -> None:
+    offset = (0.0, -0.5)                          # inside sigma, obstacle below: n = (0, 1)
+    tau = 0.0
+    for wanted_velocity in [(0.0, -0.2)] * 10 + [(0.0, 0.2)] * 4 + [(0.0, -0.2)] * 30:
+        out = command(wanted_velocity, offset=offset, tau=tau)
+        wanted = wanted_velocity[1] < 0
+        assert out[6] == wanted
+        tau_expected = transition.advance(tau, wanted, P.ramp_rate)
+        assert out[4] == tau_expected and out[5] == transition.blend(tau_expected)
+        tau = out[4]
 
 
 def test_formation_velocity_matches_32_and_33() -> None:
-    alpha, alpha_v, nbr_v, nbr_dot, w = _formation_inputs(2)
-    is_leader = np.array([True, False])
+    nbr_v = rng.normal(size=(3, 2))
+    nbr_dot = rng.normal(size=(3, 2))
+    w = rng.uniform(0.5, 2.0, size=3)
+    nbr = (list(nbr_v[:, 0]), list(nbr_v[:, 1]), list(nbr_dot[:, 0]), list(nbr_dot[:, 1]),
+           list(w))
+    alpha, z = np.array([0.4, -0.3]), np.array([0.2, 0.7])
     m, m_dot = np.array([0.3, -0.2]), np.array([0.1, 0.05])
-    adr, r_dot = law.formation_velocity(alpha, alpha_v, nbr_v, nbr_dot, w, is_leader, m, m_dot, P)
-    lead = -P.gamma * (alpha[0] - m) + m_dot - P.k * sum(
-        w[0, j] * (alpha_v[0] - nbr_v[0, j]) for j in range(3))
-    follow = sum(w[1, j] * (nbr_dot[1, j] - P.k * (alpha_v[1] - nbr_v[1, j]))
-                 for j in range(3)) / w[1].sum()
-    assert_allclose(adr[0], lead, rtol=1e-14, atol=1e-15)
-    assert_allclose(adr[1], follow, rtol=1e-14, atol=1e-15)
-    assert_allclose(r_dot[0], m_dot)
-    assert_allclose(r_dot[1], (w[1, :, None] * nbr_dot[1]).sum(0) / w[1].sum(), rtol=1e-14)
+    lead = command(nbr=nbr, m=tuple(m), m_dot=tuple(m_dot), alpha=tuple(alpha), z=tuple(z))
+    follow = command(nbr=nbr, leader=False, alpha=tuple(alpha), z=tuple(z))
+    alpha_v = alpha - z
+    expected_lead = -P.gamma * (alpha - m) + m_dot - P.k * sum(
+        w[j] * (alpha_v - nbr_v[j]) for j in range(3))
+    expected_follow = sum(w[j] * (nbr_dot[j] - P.k * (alpha_v - nbr_v[j]))
+                          for j in range(3)) / w.sum()
+    assert_allclose(lead[:2], expected_lead, rtol=1e-14, atol=1e-15)
+    assert_allclose(follow[:2], expected_follow, rtol=1e-14, atol=1e-15)
 
 
-def test_h_zero_reproduces_formation_law() -> None:
-    """Obstacle sensed but far (not wanted, tau = 0) and also the blend evaluated at h = 0."""
-    b = 50
-    adr = rng.normal(size=(b, 2))
-    r_dot = rng.normal(size=(b, 2))
-    far = _reading(rng.normal(size=(b, 2)) * 10 + 20, sigma=0.6)
-    result = law.combine_with_avoidance(adr, r_dot, far, np.zeros(b), P)
-    assert np.all(result.h == 0.0)
-    assert np.array_equal(result.alpha_dot, adr)
-    # Inside sigma but moving away: wanted is False, h stays 0 -> exactly (32)/(33).
-    offset = rng.normal(size=(b, 2))
-    offset *= (0.3 / np.linalg.norm(offset, axis=1))[:, None]
-    away = -offset / 0.3 * 0.5                       # velocity pointing away from the obstacle
-    result = law.combine_with_avoidance(away, r_dot, _reading(offset), np.zeros(b), P)
-    assert not result.wanted.any() and np.array_equal(result.alpha_dot, away)
-    # The corrected blend itself at h = 0 equals alpha_dot_r to machine precision.
-    n = -offset / np.linalg.norm(offset, axis=1, keepdims=True)
-    n_dot_r = (n * adr).sum(1, keepdims=True)
-    blended = n * n_dot_r + (adr - n * n_dot_r)
-    assert_allclose(blended, adr, rtol=0, atol=4 * np.finfo(float).eps * np.abs(adr).max())
+def test_h_zero_reproduces_formation_law_exactly() -> None:
+    for _ in range(50):
+        adr = tuple(rng.normal(size=2))
+        far = tuple(rng.normal(size=2) * 10 + 20)
+        out = command(adr, offset=far)
+        assert out[5] == 0.0 and out[:2] == adr
+        # inside sigma but the formation moves away: not wanted, h stays 0, exactly (32)
+        offset = rng.normal(size=2)
+        offset *= 0.3 / np.linalg.norm(offset)
+        away = tuple(-offset / 0.3 * 0.5)
+        out = command(away, offset=tuple(offset))
+        assert not out[6] and out[:2] == away
+
+
+def test_corrected_blend_at_h_zero_is_the_formation_law() -> None:
+    """The corrected (42) itself, evaluated at h = 0, is alpha_dot_r to machine precision."""
+    for _ in range(50):
+        adr = rng.normal(size=2)
+        n = rng.normal(size=2)
+        n /= np.linalg.norm(n)
+        e_prime = 0.0 * -P.lam + 1.0 * (n @ adr)
+        blended = n * e_prime + (adr - n * (n @ adr))
+        assert_allclose(blended, adr, rtol=0, atol=4 * np.finfo(float).eps * np.abs(adr).max())
 
 
 def test_h_one_gives_exponential_avoidance_error() -> None:
-    """At h = 1, n^T alpha_dot = e_o_dot = -lambda e_o whatever the formation asks (23)."""
-    b = 40
-    offset = rng.normal(size=(b, 2))
-    rho = rng.uniform(0.2, 0.59, size=b)
-    offset *= (rho / np.linalg.norm(offset, axis=1))[:, None]
-    n = -offset / rho[:, None]
-    adr = -n * rng.uniform(0.1, 1.0, size=(b, 1)) + rng.normal(size=(b, 2)) * 0.1
-    result = law.combine_with_avoidance(adr, np.zeros((b, 2)), _reading(offset), np.ones(b), P)
-    assert np.all(result.h == 1.0)
-    e_o = rho - 0.6
-    assert_allclose((n * result.alpha_dot).sum(1), -P.lam * e_o, rtol=1e-12, atol=1e-15)
-    # the lower-priority formation velocity survives in the null space of the obstacle task
-    tangent = np.stack([-n[:, 1], n[:, 0]], axis=1)
-    assert_allclose((tangent * result.alpha_dot).sum(1), (tangent * adr).sum(1), atol=1e-14)
+    """At h = 1, n^T alpha_dot = e_o_dot = -lambda e_o whatever the formation asks (23), and
+    the formation velocity survives in the null space of the obstacle task."""
+    for _ in range(40):
+        offset = rng.normal(size=2)
+        rho = rng.uniform(0.2, 0.59)
+        offset *= rho / np.linalg.norm(offset)
+        n = -offset / rho
+        adr = -n * rng.uniform(0.1, 1.0) + rng.normal(size=2) * 0.1
+        out = command(tuple(adr), offset=tuple(offset), tau=1.0)
+        assert out[5] == 1.0
+        alpha_dot = np.array(out[:2])
+        assert n @ alpha_dot == pytest.approx(-P.lam * (rho - 0.6), rel=1e-12, abs=1e-15)
+        tangent = np.array([-n[1], n[0]])
+        assert tangent @ alpha_dot == pytest.approx(tangent @ adr, abs=1e-14)
+
+
+def test_inside_an_obstacle_pushes_out() -> None:
+    out = command((0.0, 0.0), offset=(0.0, 0.2), inside=True, tau=1.0)   # way out is +y
+    assert out[1] > 0 and out[0] == pytest.approx(0.0, abs=1e-15)
 
 
 def test_literal_variant_jumps_by_n_dot_r_dot() -> None:
-    offset = np.array([[0.0, -0.5]])                  # obstacle below, n = (0, 1)
-    adr = np.array([[0.2, -0.3]])                     # inward: wanted
-    r_dot = np.array([[0.1, -0.25]])
-    p_lit = law.LawParams(**{**P.__dict__, "literal_transition": True})
-    lit = law.combine_with_avoidance(adr, r_dot, _reading(offset), np.zeros(1), p_lit)
-    cont = law.combine_with_avoidance(adr, r_dot, _reading(offset), np.zeros(1), P)
-    # one step into the ramp h is tiny: the corrected law barely moves, the literal one jumps by
-    # about n (n^T r_dot) (PAPER-NOTES 2)
-    assert np.abs(cont.alpha_dot - adr).max() < 0.01
-    assert_allclose(lit.alpha_dot - adr, [[0.0, 0.25]], atol=0.01)
+    """One step into the ramp h is tiny: the corrected law barely moves, the literal one jumps
+    by about n (n^T r_dot) (PAPER-NOTES 2). A follower with one neighbour has r_dot = its
+    neighbour's velocity."""
+    nbr = ([0.0], [0.0], [0.1], [-0.25], [1.0])
+    kwargs = dict(offset=(0.0, -0.5), nbr=nbr, leader=False, alpha=(0.0, 0.0), z=(0.0, 0.0))
+    adr = command(offset=(9.0, 9.0), nbr=nbr, leader=False)[:2]
+    cont = command(**kwargs)
+    lit = command(literal=True, **kwargs)
+    assert abs(cont[0] - adr[0]) + abs(cont[1] - adr[1]) < 0.01
+    assert_allclose(np.subtract(lit[:2], adr), [0.0, 0.25], atol=0.01)
 
 
 def test_release_rule() -> None:
-    offset = np.array([[0.0, -0.5]])                  # inside sigma = 0.6
-    outward = np.array([[0.0, 0.3]])
-    p_paper = law.LawParams(**{**P.__dict__, "release_paper": True})
-    assert not law.combine_with_avoidance(outward, outward, _reading(offset), np.zeros(1), P).wanted[0]
-    assert law.combine_with_avoidance(outward, outward, _reading(offset), np.zeros(1), p_paper).wanted[0]
+    outward = (0.0, 0.3)                              # obstacle below, formation moves up
+    assert not command(outward, offset=(0.0, -0.5))[6]
+    assert command(outward, offset=(0.0, -0.5), release_paper=True)[6]
 
 
 def test_unicycle_mapping_inverts_the_decoupling_matrix() -> None:
     for theta in rng.uniform(-np.pi, np.pi, 20):
-        alpha_dot = rng.normal(size=(1, 2))
-        v, w = law.to_unicycle(alpha_dot, np.cos([theta]), np.sin([theta]), P.d)
-        assert_allclose(law.decoupling_matrix(theta, P.d) @ [v[0], w[0]], alpha_dot[0], atol=1e-14)
+        adr = tuple(rng.normal(size=2))
+        out = command(adr, theta=theta)
+        assert_allclose(np.array(law.decoupling_matrix(theta, P.d)) @ [out[2], out[3]], adr,
+                        atol=1e-14)
 
 
-def test_batch_of_one_is_bit_identical_to_the_batch() -> None:
-    """What makes a robot process agree with the vectorised reference run exactly."""
-    b = 12
-    alpha, alpha_v, nbr_v, nbr_dot, w = _formation_inputs(b)
-    w[:, 2] = np.where(np.arange(b) % 2 == 0, 0.0, w[:, 2])      # padded slots
-    nbr_v[:, 2] = np.where((np.arange(b) % 2 == 0)[:, None], alpha_v, nbr_v[:, 2])
-    is_leader = np.arange(b) == 3
-    m, m_dot = np.array([1.0, 2.0]), np.array([0.1, -0.2])
-    offsets = rng.normal(size=(b, 2)) * 0.5
-    reading = _reading(offsets)
-    tau = rng.uniform(0, 1, b)
-    adr, r_dot = law.formation_velocity(alpha, alpha_v, nbr_v, nbr_dot, w, is_leader, m, m_dot, P)
-    full = law.combine_with_avoidance(adr, r_dot, reading, tau, P)
-    for i in range(b):
-        slots = 2 if i % 2 == 0 else 3                            # the agent's own slot count
-        a1, r1 = law.formation_velocity(alpha[i:i + 1], alpha_v[i:i + 1], nbr_v[i:i + 1, :slots],
-                                        nbr_dot[i:i + 1, :slots], w[i:i + 1, :slots],
-                                        is_leader[i:i + 1], m, m_dot, P)
-        one = law.combine_with_avoidance(a1, r1, _reading(offsets[i:i + 1]), tau[i:i + 1], P)
-        assert np.array_equal(one.alpha_dot[0], full.alpha_dot[i])
-        assert one.h[0] == full.h[i] and one.tau[0] == full.tau[i]
+def test_compiled_law_is_bit_identical_to_python() -> None:
+    """What makes a robot process (Python) agree exactly with the reference run (numba)."""
+    from orchestrator import reference_runner as rr
+    for _ in range(300):
+        count = int(rng.integers(0, 4))
+        nbr = [list(rng.normal(size=count)) for _ in range(4)] + [list(rng.uniform(0.5, 2, count))]
+        theta = float(rng.uniform(-4, 4))
+        c, s = math.cos(theta), math.sin(theta)
+        args = (*rng.normal(size=4), c, s, *[np.array(a) for a in nbr], count,
+                bool(rng.integers(0, 2)) or count == 0, *rng.normal(size=4),
+                *rng.normal(size=2) * 0.5, bool(rng.integers(0, 2)), 0.6, bool(rng.integers(0, 5)),
+                float(rng.uniform(0, 1)), 1.0, 0.8, 0.1, 0.1, 0.03125, bool(rng.integers(0, 2)),
+                bool(rng.integers(0, 2)))
+        py_args = [list(a) if isinstance(a, np.ndarray) else a for a in args]
+        py_args = [float(a) if isinstance(a, np.floating) else a for a in py_args]
+        assert law.robot_command(*py_args) == rr._robot_command(*args)
+        assert law.control_point(1.0, 2.0, theta, 0.1) == rr._control_point(1.0, 2.0, theta, 0.1)

@@ -17,30 +17,30 @@ rng = np.random.default_rng(3)
 
 def test_integration_is_exact_on_arcs() -> None:
     """Constant (v, omega) for time T: the closed-form circle, however many steps it takes."""
-    pose0 = np.array([[1.0, -2.0, 0.3]])
     v, w, total = 0.7, 0.9, 5.0
     for steps in (1, 7, 200):
-        pose = pose0.copy()
+        pose = (1.0, -2.0, 0.3)
         for _ in range(steps):
-            pose = kinematics.integrate(pose, np.array([v]), np.array([w]), total / steps)
+            pose = kinematics.integrate(*pose, v, w, total / steps)
         th = 0.3 + w * total
         expected = [1.0 + v / w * (math.sin(th) - math.sin(0.3)),
                     -2.0 - v / w * (math.cos(th) - math.cos(0.3)), th]
-        assert_allclose(pose[0], expected, atol=1e-12)
+        assert_allclose(pose, expected, atol=1e-12)
 
 
 def test_integration_straight_line_and_spin() -> None:
-    pose = np.array([[0.0, 0.0, math.pi / 4], [1.0, 1.0, 0.0]])
-    out = kinematics.integrate(pose, np.array([2.0, 0.0]), np.array([0.0, 3.0]), 0.5)
-    assert_allclose(out[0], [math.sqrt(0.5), math.sqrt(0.5), math.pi / 4], atol=1e-15)
-    assert_allclose(out[1], [1.0, 1.0, 1.5], atol=1e-15)
+    assert_allclose(kinematics.integrate(0.0, 0.0, math.pi / 4, 2.0, 0.0, 0.5),
+                    [math.sqrt(0.5), math.sqrt(0.5), math.pi / 4], atol=1e-15)
+    assert kinematics.integrate(1.0, 1.0, 0.0, 0.0, 3.0, 0.5) == (1.0, 1.0, 1.5)
+    # tiny turn rates take the arc formula without loss against the straight line
+    assert_allclose(kinematics.integrate(0.0, 0.0, 0.0, 1.0, 1e-12, 1.0), [1.0, 5e-13, 1e-12],
+                    rtol=1e-12, atol=1e-24)
 
 
 def test_saturation() -> None:
-    v, w = kinematics.saturate(np.array([-3.0, 0.1]), np.array([5.0, -0.2]), 0.5, 1.0)
-    assert_allclose(v, [-0.5, 0.1]) and assert_allclose(w, [1.0, -0.2])
-    v, w = kinematics.saturate(np.array([9.0]), np.array([9.0]), None, None)
-    assert v[0] == 9.0 and w[0] == 9.0
+    assert kinematics.saturate(-3.0, 5.0, 0.5, 1.0) == (-0.5, 1.0)
+    assert kinematics.saturate(0.1, -0.2, 0.5, 1.0) == (0.1, -0.2)
+    assert kinematics.saturate(9.0, -9.0, math.inf, math.inf) == (9.0, -9.0)
 
 
 def _field(obstacles):
@@ -49,6 +49,11 @@ def _field(obstacles):
     s = S()
     s.obstacles = tuple(obstacles)
     return sensing.ObstacleField.from_scenario(s)  # type: ignore[arg-type]
+
+
+def _ideal(field, alpha, i=0):
+    alpha = np.asarray(alpha, float)
+    return sensing.nearest_obstacle(i, alpha[:, 0], alpha[:, 1], len(alpha), 0.4, *field.arrays())
 
 
 SQUARE = PolygonObstacle(((2.0, 2.0), (4.0, 2.0), (4.0, 3.0), (2.0, 3.0)), 0.3)
@@ -72,29 +77,23 @@ def _brute_nearest(o, p, samples=20000):
 @pytest.mark.parametrize("obstacle", [SQUARE, HEXAGON, COLUMN, DRUM], ids=str)
 def test_ideal_nearest_point_matches_brute_force(obstacle) -> None:
     field = _field([obstacle])
-    alpha = rng.uniform(-5, 5, size=(30, 2))
-    theta = rng.uniform(-np.pi, np.pi, 30)
-    for i in range(30):
-        one = alpha[i:i + 1]
-        r = sensing.nearest_obstacle(field, one, np.cos(theta[i:i + 1]), np.sin(theta[i:i + 1]), 0.4)
-        c, s = math.cos(theta[i]), math.sin(theta[i])
-        world = np.array([c * r.offset_robot[0, 0] - s * r.offset_robot[0, 1],
-                          s * r.offset_robot[0, 0] + c * r.offset_robot[0, 1]])
-        assert_allclose(one[0] + world, _brute_nearest(obstacle, one[0]), atol=2e-3)
-        expected = obstacle_distance(obstacle, tuple(one[0]))
-        assert r.clearance[0] == pytest.approx(expected - obstacle.sigma, abs=1e-9)
-        assert r.inside[0] == (expected < 0)
+    for p in rng.uniform(-5, 5, size=(30, 2)):
+        ox, oy, inside, sigma, valid, clearance = _ideal(field, [p])
+        assert valid and sigma == obstacle.sigma
+        assert_allclose(p + [ox, oy], _brute_nearest(obstacle, p), atol=2e-3)
+        expected = obstacle_distance(obstacle, tuple(p))
+        assert clearance == pytest.approx(expected - obstacle.sigma, abs=1e-9)
+        assert inside == (expected < 0)
 
 
 def test_ideal_sensing_picks_smallest_clearance_and_sees_robots() -> None:
     field = _field([COLUMN])
     # robot 0 is 1.0 from the column (clearance 0.4) and 0.5 from robot 1 (clearance 0.1)
-    alpha = np.array([[0.0, -1.0], [0.5, -1.0]])
-    r = sensing.nearest_obstacle(field, alpha, np.ones(2), np.zeros(2), 0.4)
-    assert_allclose(r.offset_robot[0], [0.5, 0.0], atol=1e-15)
-    assert_allclose(r.clearance, [0.1, 0.1])
-    alone = sensing.nearest_obstacle(_field([]), alpha[:1], np.ones(1), np.zeros(1), 0.4)
-    assert not alone.valid[0]
+    alpha = [[0.0, -1.0], [0.5, -1.0]]
+    assert _ideal(field, alpha, 0) == (0.5, 0.0, False, 0.4, True, pytest.approx(0.1))
+    assert _ideal(field, alpha, 1)[:2] == (-0.5, 0.0)
+    assert not _ideal(_field([]), alpha[:1])[4]
+    assert sensing.to_robot_frame(1.0, 0.0, 0.0, 1.0) == (0.0, -1.0)   # heading +y
 
 
 @pytest.mark.parametrize("beams", [90, 360, 720])
@@ -109,17 +108,17 @@ def test_range_finder_agrees_with_ideal_within_beam_resolution(beams: int) -> No
         if min(distances) <= 0.05 or min(distances) > 2.5:
             continue
         theta = rng.uniform(-np.pi, np.pi, 1)
-        c, s = np.cos(theta), np.sin(theta)
-        ideal = sensing.nearest_obstacle(field, p, c, s, 0.4)
+        ox, oy = _ideal(field, p)[:2]
+        ideal = np.array(sensing.to_robot_frame(ox, oy, math.cos(theta[0]), math.sin(theta[0])))
         scan = sensing.range_scan(field, p, theta, p, 0.1, 0.4, beams, 3.0, 0.0,
                                   np.random.default_rng(0))
-        rho = np.linalg.norm(ideal.offset_robot[0])
+        rho = np.linalg.norm(ideal)
         # a beam is never nearer than the nearest point, and the nearest hit is within one beam
         # spacing of arc (rho * 2 pi / beams) of it
         assert scan.valid[0]
         hit = np.linalg.norm(scan.offset_robot[0])
         assert rho - 1e-9 <= hit <= rho * (1 + resolution)
-        assert np.linalg.norm(scan.offset_robot[0] - ideal.offset_robot[0]) <= 2 * rho * resolution
+        assert np.linalg.norm(scan.offset_robot[0] - ideal) <= 2 * rho * resolution
         checked += 1
     assert checked > 50
 

@@ -3,32 +3,35 @@
 With constant inputs the robot moves on a circular arc; the chord form
     x' = x + v dt sinc(omega dt / 2) cos(theta + omega dt / 2)
     y' = y + v dt sinc(omega dt / 2) sin(theta + omega dt / 2)
-    theta' = theta + omega dt
-is exact and has no singularity at omega = 0 (np.sinc(x) = sin(pi x) / (pi x)).
+    theta' = theta + omega dt,     sinc(a) = sin(a) / a
+is exact and has no singularity at omega = 0. Scalar functions using only `math`, so the world
+process can run them as Python and the reference run compiled (see agent.control_law).
 """
 
 from __future__ import annotations
 
-import numpy as np
+import math
 
 
-def saturate(v: np.ndarray, omega: np.ndarray, v_max: float | None, omega_max: float | None
-             ) -> tuple[np.ndarray, np.ndarray]:
-    """Clip commands to actuator limits [m/s], [rad/s]; None means unlimited."""
-    if v_max is not None:
-        v = np.clip(v, -v_max, v_max)
-    if omega_max is not None:
-        omega = np.clip(omega, -omega_max, omega_max)
+def saturate(v: float, omega: float, v_max: float, omega_max: float) -> tuple[float, float]:
+    """Clip commands to actuator limits [m/s], [rad/s]; pass math.inf for no limit."""
+    if v > v_max:
+        v = v_max
+    elif v < -v_max:
+        v = -v_max
+    if omega > omega_max:
+        omega = omega_max
+    elif omega < -omega_max:
+        omega = -omega_max
     return v, omega
 
 
-def integrate(pose: np.ndarray, v: np.ndarray, omega: np.ndarray, dt: float) -> np.ndarray:
-    """pose [N,3] (x [m], y [m], theta [rad]) after dt [s] with constant v [N], omega [N]."""
+def integrate(x: float, y: float, theta: float, v: float, omega: float, dt: float
+              ) -> tuple[float, float, float]:
+    """Pose (x [m], y [m], theta [rad]) after dt [s] with constant v [m/s], omega [rad/s]."""
     half_turn = 0.5 * omega * dt
-    chord = v * dt * np.sinc(half_turn / np.pi)
-    heading = pose[:, 2] + half_turn
-    out = np.empty_like(pose)
-    out[:, 0] = pose[:, 0] + chord * np.cos(heading)
-    out[:, 1] = pose[:, 1] + chord * np.sin(heading)
-    out[:, 2] = pose[:, 2] + omega * dt
-    return out
+    chord = v * dt
+    if half_turn != 0.0:
+        chord = chord * math.sin(half_turn) / half_turn
+    heading = theta + half_turn
+    return x + chord * math.cos(heading), y + chord * math.sin(heading), theta + omega * dt

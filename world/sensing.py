@@ -14,12 +14,16 @@ happens at a robot's control point alpha (the paper's rho is measured from alpha
   the security distance of what it hit, as if the sensor segmented obstacles from robots).
 
 Readings are returned in the robot frame (x forward, y left), as a sensor on the robot gives them.
-All functions are pure and vectorised over robots; randomness comes from the caller's Generator.
+Ideal sensing is scalar code per robot (plain Python in the world process, compiled in the
+reference run); the range finder is vectorised with numpy over robots and beams, with randomness
+from the caller's Generator. All functions are pure.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from typing import Sequence
 
 import numpy as np
 
@@ -28,28 +32,55 @@ from protocol.scenario import CircleObstacle, PolygonObstacle, Scenario
 
 @dataclass(frozen=True)
 class ObstacleField:
-    """The static obstacles as arrays."""
+    """The static obstacles as flat arrays (so compiled code can read them)."""
 
-    circle_center: np.ndarray
-    """[C,2] m"""
+    circle_x: np.ndarray
+    """[C] centres [m]"""
+    circle_y: np.ndarray
     circle_radius: np.ndarray
-    """[C] m"""
+    """[C] physical radii [m]"""
     circle_sigma: np.ndarray
-    """[C] m"""
-    polygons: tuple[np.ndarray, ...]
-    """Each [V,2], counter-clockwise."""
+    """[C] security distances [m]"""
+    vertex_x: np.ndarray
+    """[V] all polygon vertices, polygon after polygon, each counter-clockwise [m]"""
+    vertex_y: np.ndarray
+    polygon_start: np.ndarray
+    """[P] index of each polygon's first vertex (int)"""
+    polygon_count: np.ndarray
+    """[P] number of vertices (int)"""
     polygon_sigma: np.ndarray
-    """[P] m"""
+    """[P] security distances [m]"""
 
     @classmethod
     def from_scenario(cls, s: Scenario) -> "ObstacleField":
         circles = [o for o in s.obstacles if isinstance(o, CircleObstacle)]
         polygons = [o for o in s.obstacles if isinstance(o, PolygonObstacle)]
-        return cls(np.array([c.center for c in circles], dtype=float).reshape(-1, 2),
+        counts = [len(p.vertices) for p in polygons]
+        starts = np.cumsum([0] + counts[:-1]) if polygons else np.zeros(0)
+        vertices = [v for p in polygons for v in p.vertices]
+        return cls(np.array([c.center[0] for c in circles], dtype=float),
+                   np.array([c.center[1] for c in circles], dtype=float),
                    np.array([c.radius for c in circles], dtype=float),
                    np.array([c.sigma for c in circles], dtype=float),
-                   tuple(np.array(p.vertices, dtype=float) for p in polygons),
+                   np.array([v[0] for v in vertices], dtype=float),
+                   np.array([v[1] for v in vertices], dtype=float),
+                   np.asarray(starts, dtype=np.int64), np.array(counts, dtype=np.int64),
                    np.array([p.sigma for p in polygons], dtype=float))
+
+    @property
+    def circle_center(self) -> np.ndarray:
+        return np.stack([self.circle_x, self.circle_y], axis=-1).reshape(-1, 2)
+
+    @property
+    def polygons(self) -> tuple[np.ndarray, ...]:
+        return tuple(np.stack([self.vertex_x[a:a + n], self.vertex_y[a:a + n]], axis=-1)
+                     for a, n in zip(self.polygon_start, self.polygon_count))
+
+    def arrays(self) -> tuple[np.ndarray, ...]:
+        """The arguments `nearest_obstacle` takes after the robot positions, in order."""
+        return (self.circle_x, self.circle_y, self.circle_radius, self.circle_sigma,
+                self.vertex_x, self.vertex_y, self.polygon_start, self.polygon_count,
+                self.polygon_sigma)
 
 
 @dataclass(frozen=True)
@@ -64,6 +95,84 @@ class Readings:
     """[N] bool: something was sensed."""
     clearance: np.ndarray
     """[N] sensed distance minus sigma [m] (inf when nothing was sensed)."""
+
+
+def nearest_obstacle(i: int, alpha_x: Sequence[float], alpha_y: Sequence[float],
+                     robot_count: int, robot_sigma: float,
+                     circle_x: Sequence[float], circle_y: Sequence[float],
+                     circle_radius: Sequence[float], circle_sigma: Sequence[float],
+                     vertex_x: Sequence[float], vertex_y: Sequence[float],
+                     polygon_start: Sequence[int], polygon_count: Sequence[int],
+                     polygon_sigma: Sequence[float]
+                     ) -> tuple[float, float, bool, float, bool, float]:
+    """Ideal sensing for robot i: the candidate with the smallest clearance rho - sigma.
+
+    Candidates in order: circles, the other robots' control points, polygons (the first wins a
+    tie). Returns (offset_x, offset_y [m, world frame, from alpha_i to the point], inside,
+    sigma [m], valid, clearance [m]). Scalar code using only `math` (compilable, see
+    agent.control_law)."""
+    px = alpha_x[i]
+    py = alpha_y[i]
+    best = math.inf
+    best_x = 0.0
+    best_y = 0.0
+    best_inside = False
+    best_sigma = 0.0
+    for c in range(len(circle_x)):
+        vx = px - circle_x[c]                       # centre -> robot
+        vy = py - circle_y[c]
+        dist = math.sqrt(vx * vx + vy * vy)
+        surface = dist - circle_radius[c]
+        clearance = surface - circle_sigma[c]
+        if clearance < best:
+            scale = surface / (dist if dist > 1e-12 else 1e-12)
+            best, best_x, best_y = clearance, -vx * scale, -vy * scale
+            best_inside, best_sigma = surface < 0.0, circle_sigma[c]
+    for j in range(robot_count):
+        if j == i:
+            continue
+        vx = px - alpha_x[j]
+        vy = py - alpha_y[j]
+        clearance = math.sqrt(vx * vx + vy * vy) - robot_sigma
+        if clearance < best:
+            best, best_x, best_y, best_inside, best_sigma = clearance, -vx, -vy, False, robot_sigma
+    for p in range(len(polygon_start)):
+        start = polygon_start[p]
+        count = polygon_count[p]
+        nearest = math.inf
+        qx = 0.0
+        qy = 0.0
+        inside = True
+        for e in range(count):
+            ax = vertex_x[start + e]
+            ay = vertex_y[start + e]
+            nxt = start + (e + 1) % count
+            ex = vertex_x[nxt] - ax
+            ey = vertex_y[nxt] - ay
+            rx = px - ax
+            ry = py - ay
+            t = (rx * ex + ry * ey) / (ex * ex + ey * ey)
+            if t < 0.0:
+                t = 0.0
+            elif t > 1.0:
+                t = 1.0
+            dx = ax + t * ex - px
+            dy = ay + t * ey - py
+            dist = math.sqrt(dx * dx + dy * dy)
+            if dist < nearest:
+                nearest, qx, qy = dist, dx, dy
+            if ex * ry - ey * rx < 0.0:
+                inside = False
+        signed = -nearest if inside else nearest
+        clearance = signed - polygon_sigma[p]
+        if clearance < best:
+            best, best_x, best_y, best_inside, best_sigma = clearance, qx, qy, inside, polygon_sigma[p]
+    return best_x, best_y, best_inside, best_sigma, best < math.inf, best
+
+
+def to_robot_frame(offset_x: float, offset_y: float, c: float, s: float) -> tuple[float, float]:
+    """World-frame offset -> robot frame (x forward, y left), for a heading with cos c, sin s."""
+    return c * offset_x + s * offset_y, -s * offset_x + c * offset_y
 
 
 def polygon_nearest(points: np.ndarray, vertices: np.ndarray
@@ -86,53 +195,6 @@ def polygon_nearest(points: np.ndarray, vertices: np.ndarray
                         np.take_along_axis(qy, best, -1)[..., 0]], axis=-1)
     inside = np.all(e[:, 0] * rel[..., 1] - e[:, 1] * rel[..., 0] >= 0.0, axis=-1)
     return nearest, np.take_along_axis(dist, best, -1)[..., 0], inside
-
-
-def _to_robot_frame(offset: np.ndarray, c: np.ndarray, s: np.ndarray) -> np.ndarray:
-    out = np.empty_like(offset)
-    out[:, 0] = c * offset[:, 0] + s * offset[:, 1]
-    out[:, 1] = -s * offset[:, 0] + c * offset[:, 1]
-    return out
-
-
-def nearest_obstacle(field: ObstacleField, alpha: np.ndarray, c: np.ndarray, s: np.ndarray,
-                     robot_sigma: float) -> Readings:
-    """Ideal sensing for every robot. alpha [N,2]; c, s = cos, sin of the headings [N]."""
-    n = alpha.shape[0]
-    offsets = []      # each [N,K,2]: control point -> candidate point
-    signed = []       # each [N,K]: signed distance (negative inside)
-    sigmas = []       # each [K]
-    if field.circle_center.shape[0]:
-        vec = alpha[:, None, :] - field.circle_center[None]            # centre -> robot
-        dist = np.sqrt(vec[..., 0] * vec[..., 0] + vec[..., 1] * vec[..., 1])
-        surface = dist - field.circle_radius
-        scale = surface / np.maximum(dist, 1e-12)
-        offsets.append(-vec * scale[..., None])
-        signed.append(surface)
-        sigmas.append(field.circle_sigma)
-    if n > 1:
-        vec = alpha[:, None, :] - alpha[None]
-        dist = np.sqrt(vec[..., 0] * vec[..., 0] + vec[..., 1] * vec[..., 1])
-        dist[np.arange(n), np.arange(n)] = np.inf
-        offsets.append(-vec)
-        signed.append(dist)
-        sigmas.append(np.full(n, robot_sigma))
-    for vertices, sigma in zip(field.polygons, field.polygon_sigma):
-        nearest, dist, inside = polygon_nearest(alpha, vertices)
-        offsets.append((nearest - alpha)[:, None, :])
-        signed.append(np.where(inside, -dist, dist)[:, None])
-        sigmas.append(np.array([sigma]))
-    if not signed:
-        return Readings(np.zeros((n, 2)), np.zeros(n, bool), np.zeros(n), np.zeros(n, bool),
-                        np.full(n, np.inf))
-    all_signed = np.concatenate(signed, axis=1)
-    all_sigma = np.concatenate(sigmas)
-    clearance = all_signed - all_sigma
-    best = np.argmin(clearance, axis=1)
-    rows = np.arange(n)
-    offset = np.concatenate(offsets, axis=1)[rows, best]
-    return Readings(_to_robot_frame(offset, c, s), all_signed[rows, best] < 0.0,
-                    all_sigma[best], np.isfinite(clearance[rows, best]), clearance[rows, best])
 
 
 def _ray_circle(origin: np.ndarray, direction: np.ndarray, centre: np.ndarray,
