@@ -1,0 +1,95 @@
+"""`fleet sim` end to end: the run folder's files, shapes and metric keys; package layering."""
+
+from __future__ import annotations
+
+import ast
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import yaml
+
+from conftest import CONFIGS, ROOT
+from orchestrator.config_file import load_scenario
+from orchestrator.metrics import compute_metrics
+from protocol.scenario import parse_scenario
+
+
+def test_fleet_sim_writes_the_run_folder(tmp_path) -> None:
+    out = tmp_path / "run"
+    result = subprocess.run([sys.executable, "-m", "orchestrator.cli", "sim",
+                             str(CONFIGS / "paper-3-line.yaml"), "--out", str(out),
+                             "--set", "duration=5"], cwd=ROOT, capture_output=True, text=True,
+                            timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert "final virtual centre" in result.stdout
+    with np.load(out / "trajectory.npz") as data:
+        t, n = 200, 3
+        shapes = {"t": (t,), "robots": (n,), "pose": (t, n, 3), "alpha": (t, n, 2),
+                  "alpha_v": (t, n, 2), "cmd": (t, n, 2), "h": (t, n), "clearance": (t, n),
+                  "reference": (t, 2), "alpha_dot": (t, n, 2)}
+        for key, shape in shapes.items():
+            assert data[key].shape == shape, key
+        assert list(data["robots"]) == ["r1", "r2", "r3"]
+        assert np.all(np.isfinite(data["pose"]))
+    metrics = json.loads((out / "metrics.json").read_text())
+    for key in ["final_virtual_centre", "final_formation_spread", "leader_tracking_error_final",
+                "min_clearance", "collisions", "max_dv", "max_dw", "velocity_jumps",
+                "avoidance_activated", "steps", "wall_s", "max_omega_dt"]:
+        assert key in metrics
+    assert metrics["steps"] == 200
+    saved = parse_scenario(yaml.safe_load((out / "scenario.yaml").read_text()))
+    assert saved.duration == 5.0
+
+
+def test_metrics_against_a_hand_built_trajectory() -> None:
+    s = load_scenario(CONFIGS / "paper-3-line.yaml", ["metrics.startup_window=0.05"])
+    t = np.arange(4) * s.dt
+    pose = np.zeros((4, 3, 3))
+    pose[:, 1, 0] = [5, 5, 0.1, 5]                  # robot 2 bumps into the leader at k = 2
+    pose[:, 2, 0] = -5
+    alpha = pose[..., :2].copy()
+    alpha_v = np.zeros((4, 3, 2))
+    alpha_v[-1] = [[0, 0], [0.3, 0.4], [-0.3, -0.4]]
+    cmd = np.zeros((4, 3, 2))
+    cmd[:, 0, 0] = [0.0, 0.0, 0.2, 0.21]            # dv 0.2 at k = 2 (t_1 = 0.025 < 0.05: skipped)
+    cmd[:, 1, 1] = [0.0, 0.0, 0.0, -0.7]            # |domega| 0.7 at k = 3: counted
+    arrays = {"t": t, "pose": pose, "alpha": alpha, "alpha_v": alpha_v, "cmd": cmd,
+              "h": np.array([[0, 0, 0], [0, 0.1, 0], [0, 0, 0], [0, 0, 0]], float),
+              "clearance": np.full((4, 3), 0.5), "reference": np.zeros((4, 2)),
+              "exact_rounds": np.ones(4, int)}
+    m = compute_metrics(s, arrays, 1.0)
+    assert m["final_virtual_centre"] == [0.0, 0.0]
+    assert m["final_formation_spread"] == pytest.approx(0.5)
+    assert m["collisions"] == 1
+    assert m["max_dv"] == pytest.approx(0.01) and m["max_dw"] == pytest.approx(0.7)
+    assert m["velocity_jumps"] == 1
+    assert m["avoidance_activated"] == ["r2"]
+    assert m["max_omega_dt"] == pytest.approx(0.7 * s.dt)
+
+
+def _imports(package: str) -> set[str]:
+    found = set()
+    for path in (ROOT / package).glob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module:
+                found.add(node.module.split(".")[0])
+            elif isinstance(node, ast.Import):
+                found.update(a.name.split(".")[0] for a in node.names)
+    return found
+
+
+@pytest.mark.parametrize("package, forbidden", [("agent", {"world", "orchestrator", "numba"}),
+                                                ("world", {"agent", "orchestrator"}),
+                                                ("protocol", {"agent", "world", "orchestrator"})])
+def test_dependencies_point_one_way(package: str, forbidden: set[str]) -> None:
+    assert not (_imports(package) & forbidden)
+
+
+@pytest.mark.parametrize("command", [[], ["check"], ["sim"]])
+def test_help_on_every_subcommand(command) -> None:
+    result = subprocess.run([sys.executable, "-m", "orchestrator.cli", *command, "--help"],
+                            cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0 and "usage: fleet" in result.stdout
