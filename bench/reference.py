@@ -17,7 +17,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from orchestrator.config_file import load_scenario  # noqa: E402
+from protocol.scenario_file import load_scenario  # noqa: E402
 from orchestrator.reference_runner import simulate  # noqa: E402
 from protocol.scenario import Scenario, parse_scenario  # noqa: E402
 

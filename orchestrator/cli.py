@@ -2,6 +2,8 @@
 
     fleet check CONFIG [--set key=value ...]      validate a scenario
     fleet sim CONFIG [--out DIR] [--set ...]      in-process reference run
+    fleet run CONFIG [--realtime] [--out DIR]     the fleet of processes over Zenoh
+    fleet agent ... / fleet world ...             one process of a fleet (started by `run`)
 
 Scenario errors are printed as one line naming the file and key path, with exit code 2.
 """
@@ -12,7 +14,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from orchestrator.config_file import load_scenario
+from protocol.scenario_file import load_scenario
 from protocol.scenario import ScenarioError
 
 EXIT_CONFIG_ERROR = 2
@@ -43,6 +45,33 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--out", type=Path, default=None,
                      help="run folder (default: runs/<scenario name>)")
     sim.add_argument("--quiet", action="store_true", help="do not print the summary table")
+
+    run = sub.add_parser("run", help="run a scenario as a fleet of processes over Zenoh",
+                         description="Spawn a world process and one process per robot, connected "
+                         "over Zenoh on loopback; run the scenario in lockstep (deterministic, "
+                         "equal to `fleet sim`) or in real time; collect trajectory.npz, "
+                         "metrics.json, stats.json and logs/ in the run folder.")
+    _add_scenario_args(run)
+    run.add_argument("--out", type=Path, default=None,
+                     help="run folder (default: runs/<scenario name>)")
+    run.add_argument("--realtime", action="store_true",
+                     help="every process runs at wall-clock period dt, latest value wins")
+    run.add_argument("--zenoh-config", type=Path, default=None, metavar="FILE",
+                     help="Zenoh JSON5 config every process starts from (endpoints are set "
+                          "on top of it)")
+    run.add_argument("--start-timeout", type=float, default=None, metavar="S",
+                     help="fail if the fleet is not connected after S seconds "
+                          "(default 30 + 0.2 per robot)")
+    run.add_argument("--quiet", action="store_true", help="no progress bar or summary")
+
+    from agent.__main__ import build_parser as agent_parser
+    from world.__main__ import build_parser as world_parser
+    sub.add_parser("agent", help="one robot process (normally started by `fleet run`)",
+                   parents=[agent_parser()], add_help=False,
+                   description=agent_parser().description)
+    sub.add_parser("world", help="the world process (normally started by `fleet run`)",
+                   parents=[world_parser()], add_help=False,
+                   description=world_parser().description)
     return parser
 
 
@@ -72,16 +101,68 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_run(args: argparse.Namespace) -> int:
+    from orchestrator.fleet_run import FleetError, run_fleet
+    from orchestrator.metrics import summary_table
+    from protocol.shell import interrupt_on_signals
+
+    s = load_scenario(args.config, args.overrides)
+    interrupt_on_signals()
+    out = args.out or Path("runs") / s.name
+    mode = "realtime" if args.realtime else "lockstep"
+    if not args.quiet:
+        print(f"fleet run: {s.name}: {len(s.robots)} robot processes + world, {mode}, "
+              f"{s.steps} steps  ->  {out}", flush=True)
+    try:
+        result = run_fleet(s, out, realtime=args.realtime, zenoh_config=args.zenoh_config,
+                           start_timeout=args.start_timeout, show_progress=not args.quiet)
+    except FleetError as err:
+        print(f"fleet run: error: {err}", file=sys.stderr)
+        print(f"fleet run: logs are in {out / 'logs'}", file=sys.stderr)
+        return 1
+    m = result.metrics
+    if not args.quiet:
+        print(f"  started {len(s.robots) + 1} processes in {result.startup_s:.2f} s, "
+              f"ran in {result.run_s:.2f} s")
+        print(summary_table(m))
+        if args.realtime:
+            print(f"  missed periods: {m['missed_period_fraction'] * 100:.2f} %  "
+                  f"(world {m['missed_periods_world']}, agents {m['missed_periods_agents']}); "
+                  f"message age p50/p99 {m['message_age_ms_p50_max']:.2f}/"
+                  f"{m['message_age_ms_p99_max']:.2f} ms")
+        rejected = sum(row["rejected"] for row in result.stats["links"])
+        print(f"  messages: {sum(row['received'] for row in result.stats['links'])} received, "
+              f"{rejected} rejected (stats.json)")
+    for warning in m["warnings"]:
+        print(f"warning: {warning}", file=sys.stderr)
+    return 0
+
+
+def _cmd_agent(args: argparse.Namespace) -> int:
+    from agent.__main__ import main as agent_main
+    return agent_main(sys.argv[2:])
+
+
+def _cmd_world(args: argparse.Namespace) -> int:
+    from world.__main__ import main as world_main
+    return world_main(sys.argv[2:])
+
+
 def main(argv: list[str] | None = None) -> int:
+    if argv is None and len(sys.argv) > 1 and sys.argv[1] in ("agent", "world"):
+        from agent.__main__ import main as agent_main
+        from world.__main__ import main as world_main
+        return (agent_main if sys.argv[1] == "agent" else world_main)(sys.argv[2:])
     args = build_parser().parse_args(argv)
-    handlers = {"check": _cmd_check, "sim": _cmd_sim}
+    handlers = {"check": _cmd_check, "sim": _cmd_sim, "run": _cmd_run,
+                "agent": _cmd_agent, "world": _cmd_world}
     try:
         return handlers[args.command](args)
     except ScenarioError as err:
         print(f"fleet {args.command}: error: {err}", file=sys.stderr)
         return EXIT_CONFIG_ERROR
     except KeyboardInterrupt:
-        print(f"fleet {args.command}: interrupted", file=sys.stderr)
+        print(f"fleet {args.command}: interrupted; every process was stopped", file=sys.stderr)
         return 130
 
 

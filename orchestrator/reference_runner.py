@@ -29,6 +29,7 @@ import numpy as np
 from agent import control_law as law
 from agent.reference import evaluate as reference_at
 from protocol.scenario import Scenario
+from world import compiled as world
 from world import kinematics, sensing
 
 # Compiled once and cached on disk. numba keys a cached function on its own source file and
@@ -37,10 +38,6 @@ from world import kinematics, sensing
 _control_point = numba.njit(cache=True)(law.control_point)
 _reading_to_world = numba.njit(cache=True)(law.reading_to_world)
 _robot_command = numba.njit(cache=True)(law.robot_command)
-_nearest_obstacle = numba.njit(cache=True)(sensing.nearest_obstacle)
-_to_robot_frame = numba.njit(cache=True)(sensing.to_robot_frame)
-_saturate = numba.njit(cache=True)(kinematics.saturate)
-_integrate = numba.njit(cache=True)(kinematics.integrate)
 
 
 @dataclass(frozen=True)
@@ -106,7 +103,7 @@ class NeighbourTable:
 
 def _leaf_fingerprint() -> int:
     digest = hashlib.sha256()
-    for module in (law, sensing, kinematics):
+    for module in (law, sensing, kinematics, world):
         digest.update(Path(module.__file__).read_bytes())
     return int.from_bytes(digest.digest()[:7], "little") | 1    # never 0
 
@@ -160,38 +157,35 @@ def _build_kernels(fingerprint: int):
             return -1
         n = pose.shape[0]
         d = gains[3]
+        # world: control points and sensing, robot frame
+        sensed = np.empty((n, 2))
+        inside = np.empty(n, dtype=np.bool_)
+        sigma = np.empty(n)
+        valid = np.empty(n, dtype=np.bool_)
+        world.sense_all(pose, d, robot_sigma, cx, cy, cr, cs, vx, vy, ps, pc, psig, out_alpha,
+                        sensed, inside, sigma, valid, out_clearance)
+        if use_sensed:
+            sensed[:, :] = sensed_offset
+            inside[:] = sensed_inside
+            sigma[:] = sensed_sigma
+            valid[:] = sensed_valid
+        # agents: own control point from the pose, reading back to the world frame
+        alpha = np.empty((n, 2))
         cos_t = np.empty(n)
         sin_t = np.empty(n)
+        obstacle = np.empty((n, 2))
         for i in range(n):
             ax, ay, c, s = _control_point(pose[i, 0], pose[i, 1], pose[i, 2], d)
-            out_alpha[i, 0] = ax
-            out_alpha[i, 1] = ay
+            alpha[i, 0] = ax
+            alpha[i, 1] = ay
             out_alpha_v[i, 0] = ax - z[i, 0]
             out_alpha_v[i, 1] = ay - z[i, 1]
             cos_t[i] = c
             sin_t[i] = s
-        # world: sensing in the robot frame; agents: back to the world frame with their heading
-        obstacle = np.empty((n, 2))
-        inside = np.empty(n, dtype=np.bool_)
-        sigma = np.empty(n)
-        valid = np.empty(n, dtype=np.bool_)
-        for i in range(n):
-            ox, oy, ins, sig, ok, clearance = _nearest_obstacle(
-                i, out_alpha[:, 0], out_alpha[:, 1], n, robot_sigma, cx, cy, cr, cs, vx, vy, ps,
-                pc, psig)
-            out_clearance[i] = clearance
-            if use_sensed:
-                rx, ry = sensed_offset[i, 0], sensed_offset[i, 1]
-                ins, sig, ok = sensed_inside[i], sensed_sigma[i], sensed_valid[i]
-            else:
-                rx, ry = _to_robot_frame(ox, oy, cos_t[i], sin_t[i])
-            wx, wy = _reading_to_world(rx, ry, cos_t[i], sin_t[i])
+            wx, wy = _reading_to_world(sensed[i, 0], sensed[i, 1], c, s)
             obstacle[i, 0] = wx
             obstacle[i, 1] = wy
-            inside[i] = ins
-            sigma[i] = sig
-            valid[i] = ok
-        _AGENTS_STEP(out_alpha, out_alpha_v, cos_t, sin_t, obstacle, inside, sigma, valid,
+        _AGENTS_STEP(alpha, out_alpha_v, cos_t, sin_t, obstacle, inside, sigma, valid,
                      alpha_dot_prev, tau_prev, nbr_index, nbr_weight, nbr_count, is_leader, m,
                      m_dot, gains, literal, release_paper, out_alpha_dot, out_cmd, new_tau, out_h)
         rounds = 1
@@ -199,7 +193,7 @@ def _build_kernels(fingerprint: int):
             previous = np.empty((n, 2))
             while rounds < exact_max_rounds:
                 previous[:, :] = out_alpha_dot
-                _AGENTS_STEP(out_alpha, out_alpha_v, cos_t, sin_t, obstacle, inside, sigma, valid,
+                _AGENTS_STEP(alpha, out_alpha_v, cos_t, sin_t, obstacle, inside, sigma, valid,
                              previous, tau_prev, nbr_index, nbr_weight, nbr_count, is_leader, m,
                              m_dot, gains, literal, release_paper, out_alpha_dot, out_cmd, new_tau,
                              out_h)
@@ -212,8 +206,8 @@ def _build_kernels(fingerprint: int):
                 if change <= exact_tolerance:
                     break
         for i in range(n):
-            v, w = _saturate(out_cmd[i, 0], out_cmd[i, 1], limits[0], limits[1])
-            x, y, th = _integrate(pose[i, 0], pose[i, 1], pose[i, 2], v, w, dt)
+            v, w = world.saturate(out_cmd[i, 0], out_cmd[i, 1], limits[0], limits[1])
+            x, y, th = world.integrate(pose[i, 0], pose[i, 1], pose[i, 2], v, w, dt)
             new_pose[i, 0] = x
             new_pose[i, 1] = y
             new_pose[i, 2] = th
@@ -260,7 +254,7 @@ def simulate(s: Scenario) -> Trajectory:
     def step(k: int, pose: np.ndarray, alpha_dot_prev: np.ndarray, tau: np.ndarray,
              rows: tuple[np.ndarray, ...]) -> tuple[np.ndarray, np.ndarray, int]:
         if range_finder:
-            alpha = np.array([_control_point(x, y, th, d)[:2] for x, y, th in pose])
+            alpha = np.array([world.control_point(x, y, th, d) for x, y, th in pose])
             scan = sensing.range_scan(field, alpha, pose[:, 2], pose[:, :2], s.robot_radius,
                                       s.robot_security_distance, s.sensing.beams,
                                       s.sensing.max_range, s.sensing.noise_std, rng)

@@ -12,14 +12,21 @@ import yaml
 from protocol.scenario import Scenario, scenario_to_dict
 
 
+def write_scenario(out_dir: str | Path, scenario: Scenario) -> Path:
+    """The resolved scenario (file plus overrides) as `scenario.yaml`; returns its path."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "scenario.yaml"
+    path.write_text(yaml.safe_dump(scenario_to_dict(scenario), sort_keys=False))
+    return path
+
+
 def write_run(out_dir: str | Path, scenario: Scenario, arrays: dict[str, np.ndarray],
               metrics: dict[str, Any]) -> Path:
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    write_scenario(out, scenario)
     np.savez_compressed(out / "trajectory.npz", **arrays)
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
-    (out / "scenario.yaml").write_text(yaml.safe_dump(scenario_to_dict(scenario),
-                                                      sort_keys=False))
     return out
 
 

@@ -12,7 +12,7 @@ import pytest
 import yaml
 
 from conftest import CONFIGS, ROOT
-from orchestrator.config_file import load_scenario
+from protocol.scenario_file import load_scenario
 from orchestrator.metrics import compute_metrics
 from protocol.scenario import parse_scenario
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from conftest import CONFIGS, raw_config
-from orchestrator.config_file import apply_override, load_scenario
+from protocol.scenario_file import apply_override, load_scenario
 from orchestrator.metrics import compute_metrics
 from orchestrator.reference_runner import simulate
 from protocol.scenario import parse_scenario

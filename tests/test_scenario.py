@@ -10,7 +10,7 @@ import sys
 import pytest
 
 from conftest import CONFIGS, PAPER_CASES, ROOT, raw_config
-from orchestrator.config_file import apply_override, load_scenario
+from protocol.scenario_file import apply_override, load_scenario
 from protocol.scenario import (CircleObstacle, PolygonObstacle, ScenarioError, parse_scenario,
                                scenario_to_dict)
 

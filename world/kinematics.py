@@ -35,3 +35,9 @@ def integrate(x: float, y: float, theta: float, v: float, omega: float, dt: floa
         chord = chord * math.sin(half_turn) / half_turn
     heading = theta + half_turn
     return x + chord * math.cos(heading), y + chord * math.sin(heading), theta + omega * dt
+
+
+def control_point(x: float, y: float, theta: float, d: float) -> tuple[float, float]:
+    """Eq. (2): the point d ahead of the wheel axis, where the world senses from. The same
+    formula as agent.control_law.control_point (the world does not import the agent)."""
+    return x + d * math.cos(theta), y + d * math.sin(theta)

@@ -1,0 +1,51 @@
+"""`python -m agent` (or `fleet agent`): one robot process, normally started by `fleet run`."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from protocol.transport import add_transport_args
+
+
+def build_parser(prog: str = "fleet agent") -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog=prog, description="One robot's controller: subscribes "
+                                     "to its sensing and its neighbours' states over Zenoh and "
+                                     "publishes its state and command.")
+    parser.add_argument("--scenario", type=Path, required=True, help="scenario YAML file")
+    parser.add_argument("--id", required=True, help="this robot's id in the scenario")
+    parser.add_argument("--run", required=True, help="run id (the key-expression namespace)")
+    parser.add_argument("--realtime", action="store_true", help="run at wall-clock period dt")
+    parser.add_argument("--start-timeout", type=float, default=60.0, metavar="S",
+                        help="give up if the run has not started after S seconds (default 60)")
+    add_transport_args(parser)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from protocol.scenario import ScenarioError
+    from protocol.scenario_file import load_scenario
+    from protocol.shell import EXIT_CONFIG_ERROR, EXIT_INTERRUPTED, interrupt_on_signals
+
+    interrupt_on_signals()
+    try:
+        s = load_scenario(args.scenario)
+        if args.id not in s.robot_ids:
+            raise ScenarioError("", f"robot {args.id!r} is not in the scenario", str(args.scenario))
+    except ScenarioError as err:
+        print(f"agent: error: {err}", file=sys.stderr)
+        return EXIT_CONFIG_ERROR
+    from agent.process import main_agent
+    from protocol.transport import Transport, config_from_args
+    try:
+        with Transport(config_from_args(args)) as transport:
+            return main_agent(s, args.id, args.run, transport, args.realtime, args.start_timeout)
+    except KeyboardInterrupt:
+        print(f"{args.id}: interrupted", file=sys.stderr, flush=True)
+        return EXIT_INTERRUPTED
+
+
+if __name__ == "__main__":
+    sys.exit(main())

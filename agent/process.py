@@ -1,0 +1,283 @@
+"""The robot process: one per robot, knowing only what it senses and what its neighbours say.
+
+Per step k (lockstep):
+1. `sense(k)` from the world: its pose and nearest obstacle (robot frame);
+2. it publishes `state(k, round 1)`: alpha_v at step k and the alpha_dot it computed at step k-1
+   (PAPER-NOTES 5, `delayed`);
+3. once every neighbour's `state(k, 1)` is in, it runs the law and publishes `cmd(k, 1)`.
+With exact neighbour velocities the world may ask for more rounds: on `round(k, r)` it
+publishes `state(k, r)` with its round r-1 velocity and computes `cmd(k, r)` again.
+
+Realtime: a timer at period dt, phase-locked to the start time: at a quarter period it
+publishes its state from the latest sensing, at three quarters it computes with the latest
+neighbour states (latest value wins), counting stale inputs and message ages.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from agent import control_law as law
+from agent.reference import evaluate as reference_at
+from protocol import keys
+from protocol.messages import Command, Control, Round, Sense, State, Stats
+from protocol.scenario import Scenario
+from protocol.transport import LivelinessChange, Sample, Transport
+
+
+class Stop(Exception):
+    """The run is over for this robot (stop, or the world or orchestrator went away)."""
+
+
+@dataclass
+class Result:
+    alpha_dot: tuple[float, float]
+    tau: float
+    h: float
+
+
+class Agent:
+    def __init__(self, s: Scenario, robot_id: str, run: str, transport: Transport,
+                 realtime: bool) -> None:
+        self.s = s
+        self.id = robot_id
+        self.run = run
+        self.t = transport
+        self.realtime = realtime
+        self.p = law.LawParams.from_scenario(s)
+        spec = s.robots[s.index_of(robot_id)]
+        self.z = spec.z
+        self.is_leader = robot_id == s.leader
+        self.neighbours = s.neighbours(robot_id)
+        self.nbr_ids = [nid for nid, _ in self.neighbours]
+        self.nbr_weight = [w for _, w in self.neighbours]
+        self.exact = s.controller.neighbour_velocity == "exact"
+        block = not realtime
+        self.state_pub = transport.publisher(keys.state(run, robot_id), block)
+        self.cmd_pub = transport.publisher(keys.command(run, robot_id), block)
+        self.stats_pub = transport.publisher(keys.stats(run, robot_id), block)
+        # exact keys only: own sensing, each neighbour's state, the world's rounds, control
+        transport.subscribe(keys.sense(run, robot_id), "sense")
+        for nid in self.nbr_ids:
+            transport.subscribe(keys.state(run, nid), "state")
+        transport.subscribe(keys.world_round(run), "round")
+        transport.subscribe(keys.control(run), "control")
+        self.needed = {keys.WORLD, keys.ORCHESTRATOR, *self.nbr_ids}
+        for who in self.needed:
+            transport.watch_liveliness(keys.alive(run, who))
+        transport.declare_token(keys.alive(run, robot_id))
+        self.alive: set[str] = set()
+        self.started = False
+        self.start_wall: float | None = None
+        # state of the control loop
+        self.previous = Result((0.0, 0.0), 0.0, 0.0)   # committed result of the last step
+        self.current: Result | None = None               # latest round of the current step
+        self.sense_msg: Sense | None = None
+        self.step = -1
+        self.round = 0
+        self.computed: tuple[int, int] = (-1, 0)          # (step, round) last computed
+        self.states: dict[tuple[int, int], dict[str, State]] = {}
+        self.latest_state: dict[str, State] = {}
+        self.alpha: tuple[float, float, float, float] = (0.0, 0.0, 1.0, 0.0)
+        self.steps_done = 0
+        self.stale_inputs = 0
+        self.late_ticks = 0
+        self.ages: list[float] = []
+
+    # --- messages -----------------------------------------------------------------------------
+
+    def handle(self, item: Sample | LivelinessChange | None) -> None:
+        if item is None:
+            return
+        if isinstance(item, LivelinessChange):
+            who = keys.last_chunk(item.key)
+            if item.alive:
+                self.alive.add(who)
+                return
+            self.alive.discard(who)
+            if who in (keys.WORLD, keys.ORCHESTRATOR):
+                raise Stop(f"{who} went away")
+            return
+        if item.tag == "sense":
+            msg = self.t.decode(item, Sense, keys.WORLD)
+            if isinstance(msg, Sense):
+                self.ages.append(item.received - msg.sent)
+                self.on_sense(msg)
+        elif item.tag == "state":
+            sender = keys.robot_of(item.key)
+            msg = self.t.decode(item, State, sender)
+            if isinstance(msg, State):
+                self.ages.append(item.received - msg.sent)
+                self.on_state(msg)
+        elif item.tag == "round":
+            msg = self.t.decode(item, Round, keys.WORLD)
+            if isinstance(msg, Round) and not self.realtime:
+                self.on_round(msg)
+        elif item.tag == "control":
+            msg = self.t.decode(item, Control, keys.ORCHESTRATOR)
+            if isinstance(msg, Control):
+                if msg.command == "start":
+                    self.started = True
+                    self.start_wall = msg.sent
+                elif msg.command == "stop":
+                    raise Stop("stop requested")
+
+    def on_sense(self, msg: Sense) -> None:
+        if msg.step <= self.step:
+            self.t.rejected[keys.sense(self.run, self.id)]["stale"] += 1
+            return
+        if self.current is not None:            # commit the last round of the previous step
+            self.previous = self.current
+        self.current = None
+        self.sense_msg = msg
+        self.step = msg.step
+        x, y, theta = msg.pose
+        self.alpha = law.control_point(x, y, theta, self.p.d)
+        if not self.realtime:
+            self.round = 1
+            self.publish_state(self.previous.alpha_dot, self.previous.h)
+            self.try_compute()
+
+    def on_state(self, msg: State) -> None:
+        if self.realtime:
+            held = self.latest_state.get(msg.sender)
+            if held is None or (msg.step, msg.round) >= (held.step, held.round):
+                self.latest_state[msg.sender] = msg
+            return
+        if (msg.step, msg.round) < (self.step, self.round):
+            self.t.rejected[keys.state(self.run, msg.sender)]["stale"] += 1
+            return
+        self.states.setdefault((msg.step, msg.round), {})[msg.sender] = msg
+        self.try_compute()
+
+    def on_round(self, msg: Round) -> None:
+        if msg.step != self.step or msg.round != self.round + 1 or self.current is None:
+            self.t.rejected[keys.world_round(self.run)]["stale"] += 1
+            return
+        self.round = msg.round
+        self.publish_state(self.current.alpha_dot, self.current.h)
+        self.try_compute()
+
+    def publish_state(self, alpha_dot: tuple[float, float], h: float) -> None:
+        ax, ay, _, _ = self.alpha
+        self.state_pub.put(State(self.id, self.state_pub.next_seq(), time.time(), self.step,
+                                 self.round, (ax - self.z[0], ay - self.z[1]), alpha_dot, h))
+
+    # --- the law --------------------------------------------------------------------------------
+
+    def try_compute(self) -> None:
+        """Lockstep: compute (step, round) once every neighbour's state for it is in."""
+        if self.sense_msg is None or self.computed == (self.step, self.round):
+            return
+        got = self.states.get((self.step, self.round), {})
+        if len(got) < len(self.nbr_ids):
+            return
+        self.compute([got[nid] for nid in self.nbr_ids])
+        self.computed = (self.step, self.round)
+        for key in [k for k in self.states if k <= (self.step, self.round)]:
+            del self.states[key]
+
+    def compute(self, nbr_states: list[State]) -> None:
+        sense = self.sense_msg
+        assert sense is not None
+        ax, ay, c, s = self.alpha
+        m, m_dot = reference_at(self.s.reference, sense.step * self.s.dt)
+        ox, oy = law.reading_to_world(sense.obstacle[0], sense.obstacle[1], c, s)
+        p = self.p
+        out = law.robot_command(
+            ax, ay, ax - self.z[0], ay - self.z[1], c, s,
+            [st.alpha_v[0] for st in nbr_states], [st.alpha_v[1] for st in nbr_states],
+            [st.alpha_dot[0] for st in nbr_states], [st.alpha_dot[1] for st in nbr_states],
+            self.nbr_weight, len(nbr_states), self.is_leader, m[0], m[1], m_dot[0], m_dot[1],
+            ox, oy, sense.inside, sense.sigma, sense.valid, self.previous.tau,
+            p.gamma, p.lam, p.k, p.d, p.ramp_rate, p.literal_transition, p.release_paper)
+        alpha_dot_x, alpha_dot_y, v, omega, tau, h, _wanted = out
+        if self.current is None:
+            self.steps_done += 1
+        self.current = Result((alpha_dot_x, alpha_dot_y), tau, h)
+        self.cmd_pub.put(Command(self.id, self.cmd_pub.next_seq(), time.time(), sense.step,
+                                 self.round, v, omega, (alpha_dot_x, alpha_dot_y), tau, h, m))
+
+    # --- loops ----------------------------------------------------------------------------------
+
+    def wait_until_started(self, timeout: float) -> None:
+        deadline = time.monotonic() + timeout
+        ready_declared = False
+        while not self.started:
+            if time.monotonic() > deadline:
+                missing = sorted(self.needed - self.alive)
+                raise Stop(f"not started after {timeout:.0f} s (not connected: "
+                           f"{', '.join(missing) or 'none'})")
+            if not ready_declared and self.needed <= self.alive:
+                self.t.declare_token(keys.ready(self.run, self.id))
+                ready_declared = True
+            self.handle(self.t.poll(0.05))
+
+    def run_lockstep(self) -> None:
+        while True:
+            self.handle(self.t.poll(1.0))
+
+    def run_realtime(self) -> None:
+        """Publish the state at k dt + dt/4, compute at k dt + 3 dt/4 (latest values)."""
+        dt = self.s.dt
+        t0 = time.monotonic() - (time.time() - (self.start_wall or time.time()))
+        k = 0
+        while True:
+            for phase, action in ((0.25, self.realtime_publish), (0.75, self.realtime_compute)):
+                deadline = t0 + (k + phase) * dt
+                while (remaining := deadline - time.monotonic()) > 0:
+                    self.handle(self.t.poll(remaining))
+                while not self.t.inbox.empty():
+                    self.handle(self.t.poll(0))
+                if time.monotonic() - deadline > 0.25 * dt:
+                    self.late_ticks += 1
+                action(k)
+            k += 1
+
+    def realtime_publish(self, k: int) -> None:
+        if self.sense_msg is None:
+            return
+        if self.current is not None:
+            self.previous = self.current
+            self.current = None
+        self.round = 1
+        self.publish_state(self.previous.alpha_dot, self.previous.h)
+
+    def realtime_compute(self, k: int) -> None:
+        if self.sense_msg is None or any(n not in self.latest_state for n in self.nbr_ids):
+            self.stale_inputs += 1
+            return
+        nbr_states = [self.latest_state[n] for n in self.nbr_ids]
+        if self.sense_msg.step < k or any(st.step < self.sense_msg.step for st in nbr_states):
+            self.stale_inputs += 1
+        self.compute(nbr_states)
+
+    def stats(self) -> dict[str, Any]:
+        ages = np.array(self.ages) if self.ages else np.zeros(1)
+        return {"process": self.id, "steps": self.steps_done, "realtime": self.realtime,
+                "stale_inputs": self.stale_inputs, "late_ticks": self.late_ticks,
+                "message_age_ms": {"p50": float(np.percentile(ages, 50) * 1e3),
+                                   "p99": float(np.percentile(ages, 99) * 1e3)},
+                **self.t.counters()}
+
+    def publish_stats(self) -> None:
+        self.stats_pub.put(Stats(self.id, self.stats_pub.next_seq(), time.time(),
+                                 json.dumps(self.stats())))
+
+
+def main_agent(s: Scenario, robot_id: str, run: str, transport: Transport, realtime: bool,
+               start_timeout: float) -> int:
+    agent = Agent(s, robot_id, run, transport, realtime)
+    try:
+        agent.wait_until_started(start_timeout)
+        agent.run_realtime() if realtime else agent.run_lockstep()
+    except Stop as why:
+        reason = str(why)
+    agent.publish_stats()
+    print(f"{robot_id}: stopped after {agent.steps_done} steps ({reason})", flush=True)
+    return 0 if reason == "stop requested" else 1

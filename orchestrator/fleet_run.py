@@ -1,0 +1,298 @@
+"""`fleet run`: the scenario as a fleet of processes over Zenoh.
+
+The orchestrator writes the resolved scenario into the run folder, picks an endpoint for every
+process, spawns the world and one agent per robot, waits until all of them are connected to
+everyone they talk to (their `ready` liveliness tokens), starts the run, shows progress, stops
+it and collects `trajectory.npz` (written by the world, in the `fleet sim` format),
+`metrics.json`, per-process logs (`logs/`) and message statistics (`stats.json`).
+
+Links: peers do not route for each other with gossip off, so every pair that exchanges messages
+connects directly: the world and every agent to the orchestrator, every agent to the world, and
+each edge of the communication graph once.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import secrets
+import socket
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from orchestrator.hosts import Host, LocalHost, ProcessHandle, describe_exit, stop_all
+from orchestrator.metrics import compute_metrics
+from orchestrator.results import write_scenario
+from protocol import keys
+from protocol.messages import Control, Progress, Stats
+from protocol.scenario import Scenario
+from protocol.transport import LivelinessChange, Sample, Transport, session_config
+
+
+class FleetError(Exception):
+    """The fleet run failed; the message says which process and why."""
+
+
+@dataclass
+class FleetResult:
+    out: Path
+    metrics: dict[str, Any]
+    stats: dict[str, Any]
+    startup_s: float
+    run_s: float
+
+
+def free_ports(count: int) -> list[int]:
+    """Distinct free TCP ports on 127.0.0.1 (held open together so none repeats)."""
+    socks = []
+    try:
+        for _ in range(count):
+            sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+            sock.bind(("127.0.0.1", 0))
+            socks.append(sock)
+        return [sock.getsockname()[1] for sock in socks]
+    finally:
+        for sock in socks:
+            sock.close()
+
+
+def run_id_for(name: str) -> str:
+    slug = re.sub(r"[^a-z0-9_-]+", "-", name.lower()).strip("-")[:40] or "run"
+    return f"{slug}-{secrets.token_hex(3)}"
+
+
+class ProgressLine:
+    """A progress bar on a terminal, a line per quarter otherwise."""
+
+    def __init__(self, steps: int, enabled: bool) -> None:
+        self.steps = max(steps, 1)
+        self.enabled = enabled
+        self.tty = sys.stderr.isatty()
+        self.last_quarter = -1
+
+    def show(self, step: int) -> None:
+        if not self.enabled:
+            return
+        if self.tty:
+            done = int(30 * step / self.steps)
+            sys.stderr.write(f"\r  [{'#' * done}{'.' * (30 - done)}] {step}/{self.steps} steps")
+            sys.stderr.flush()
+        elif step * 4 // self.steps > self.last_quarter:
+            self.last_quarter = step * 4 // self.steps
+            print(f"  {step}/{self.steps} steps", file=sys.stderr, flush=True)
+
+    def end(self) -> None:
+        if self.enabled and self.tty:
+            sys.stderr.write("\n")
+
+
+class FleetRun:
+    """One run of the fleet; `execute` returns only when every process it started is gone."""
+
+    def __init__(self, s: Scenario, out: Path, *, realtime: bool, host: Host,
+                 zenoh_config: Path | None, start_timeout: float | None,
+                 show_progress: bool) -> None:
+        self.s = s
+        self.out = Path(out)
+        self.realtime = realtime
+        self.host = host
+        self.zenoh_config = zenoh_config
+        self.start_timeout = start_timeout or 30.0 + 0.2 * len(s.robots)
+        self.show_progress = show_progress
+        self.run = run_id_for(s.name)
+        self.ids = list(s.robot_ids)
+        self.processes: dict[str, ProcessHandle] = {}
+        self.stats_samples: list[Sample] = []
+
+    # --- launching ------------------------------------------------------------------------------
+
+    def _argv(self, endpoint: dict[str, str], scenario_path: Path) -> dict[str, list[str]]:
+        common = ["--run", self.run, "--scenario", str(scenario_path),
+                  "--start-timeout", str(self.start_timeout + 5.0)]
+        if self.realtime:
+            common.append("--realtime")
+        if self.zenoh_config is not None:
+            common += ["--zenoh-config", str(self.zenoh_config)]
+        argv = {keys.WORLD: [sys.executable, "-m", "world", *common, "--out", str(self.out),
+                             "--listen", endpoint[keys.WORLD],
+                             "--connect", endpoint[keys.ORCHESTRATOR]]}
+        for i, rid in enumerate(self.ids):
+            args = [sys.executable, "-m", "agent", *common, "--id", rid,
+                    "--listen", endpoint[rid], "--connect", endpoint[keys.ORCHESTRATOR],
+                    "--connect", endpoint[keys.WORLD]]
+            for nid, _ in self.s.neighbours(rid):
+                if self.ids.index(nid) < i:       # one connection per graph edge
+                    args += ["--connect", endpoint[nid]]
+            argv[rid] = args
+        return argv
+
+    def execute(self) -> FleetResult:
+        self.out.mkdir(parents=True, exist_ok=True)
+        for stale in ("trajectory.npz", "metrics.json", "stats.json"):
+            (self.out / stale).unlink(missing_ok=True)
+        scenario_path = write_scenario(self.out, self.s)   # what every process reads
+        names = [keys.ORCHESTRATOR, keys.WORLD, *self.ids]
+        endpoint = {n: f"tcp/127.0.0.1:{p}" for n, p in zip(names, free_ports(len(names)))}
+        launched = time.monotonic()
+        config = session_config([endpoint[keys.ORCHESTRATOR]], [], user_config=self.zenoh_config)
+        with Transport(config) as transport:
+            control = transport.publisher(keys.control(self.run))
+            transport.subscribe(keys.progress(self.run), "progress")
+            transport.subscribe(keys.all_stats(self.run), "stats")
+            transport.watch_liveliness(keys.all_ready(self.run))
+            transport.declare_token(keys.alive(self.run, keys.ORCHESTRATOR))
+            try:
+                for name, argv in self._argv(endpoint, scenario_path).items():
+                    self.processes[name] = self.host.spawn(name, argv,
+                                                           self.out / "logs" / f"{name}.log")
+                self._wait_ready(transport)
+                startup_s = time.monotonic() - launched
+                control.put(Control(keys.ORCHESTRATOR, control.next_seq(), time.time(), "start"))
+                run_started = time.monotonic()
+                final = self._watch(transport)
+                run_s = time.monotonic() - run_started
+                control.put(Control(keys.ORCHESTRATOR, control.next_seq(), time.time(), "stop"))
+                stats = self._collect_stats(transport)
+                if final.status != "done":
+                    raise FleetError(f"the world stopped the run: {final.detail}")
+            finally:
+                try:
+                    control.put(Control(keys.ORCHESTRATOR, control.next_seq(), time.time(),
+                                        "stop"))
+                except Exception:  # the session may be unusable on an interrupt; stop_all acts
+                    pass
+                stop_all(list(self.processes.values()), grace_s=1.0)
+        stats["orchestrator"] = {"startup_s": startup_s, "run_s": run_s,
+                                 "exit_codes": {n: p.poll() for n, p in self.processes.items()}}
+        return self._finish(stats, startup_s, run_s)
+
+    def _finish(self, stats: dict[str, Any], startup_s: float, run_s: float) -> FleetResult:
+        with np.load(self.out / "trajectory.npz") as data:
+            arrays = {k: data[k] for k in data.files}
+        world_wall = stats["processes"].get(keys.WORLD, {}).get("wall_s", run_s)
+        metrics = compute_metrics(self.s, arrays, world_wall)
+        metrics["engine"] = "fleet-realtime" if self.realtime else "fleet-lockstep"
+        metrics["startup_s"] = startup_s
+        if self.realtime:
+            metrics.update(realtime_summary(stats, self.s))
+        (self.out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+        (self.out / "stats.json").write_text(json.dumps(stats, indent=2) + "\n")
+        return FleetResult(self.out, metrics, stats, startup_s, run_s)
+
+    # --- watching -------------------------------------------------------------------------------
+
+    def _dead_process(self) -> str | None:
+        for name, p in self.processes.items():
+            code = p.poll()
+            if code is not None:
+                what = "the world" if name == keys.WORLD else f"robot {name}"
+                return f"{what} (pid {p.pid}) {describe_exit(code)}; see logs/{name}.log"
+        return None
+
+    def _wait_ready(self, transport: Transport) -> None:
+        needed = {keys.WORLD, *self.ids}
+        ready: set[str] = set()
+        deadline = time.monotonic() + self.start_timeout
+        while not needed <= ready:
+            if (dead := self._dead_process()) is not None:
+                raise FleetError(f"before the start: {dead}")
+            if time.monotonic() > deadline:
+                raise FleetError(f"the fleet was not ready after {self.start_timeout:.0f} s; "
+                                 f"not connected: {', '.join(sorted(needed - ready))}")
+            item = transport.poll(0.05)
+            if isinstance(item, LivelinessChange):
+                (ready.add if item.alive else ready.discard)(keys.last_chunk(item.key))
+
+    def _watch(self, transport: Transport) -> Progress:
+        """Until the world reports done or error; a dead process ends the run with an error
+        that names it (and the world's account of what it saw, if it sent one)."""
+        progress = ProgressLine(self.s.steps, self.show_progress)
+        try:
+            while True:
+                item = transport.poll(0.1)
+                if isinstance(item, Sample) and item.tag == "progress":
+                    msg = transport.decode(item, Progress, keys.WORLD)
+                    if isinstance(msg, Progress):
+                        progress.show(msg.step)
+                        if msg.status != "running":
+                            return msg
+                elif isinstance(item, Sample) and item.tag == "stats":
+                    self.stats_samples.append(item)
+                elif item is None and (dead := self._dead_process()) is not None:
+                    world_said = self._world_error(transport)
+                    raise FleetError(dead + (f" (the world: {world_said})" if world_said else ""))
+        finally:
+            progress.end()
+
+    def _world_error(self, transport: Transport, wait_s: float = 0.5) -> str | None:
+        deadline = time.monotonic() + wait_s
+        while time.monotonic() < deadline:
+            item = transport.poll(0.05)
+            if isinstance(item, Sample) and item.tag == "progress":
+                msg = transport.decode(item, Progress, keys.WORLD)
+                if isinstance(msg, Progress) and msg.status == "error":
+                    return msg.detail
+        return None
+
+    def _collect_stats(self, transport: Transport, timeout: float = 2.0) -> dict[str, Any]:
+        needed = {keys.WORLD, *self.ids}
+        processes: dict[str, Any] = {}
+        deadline = time.monotonic() + timeout
+        while not needed <= set(processes) and time.monotonic() < deadline:
+            item = self.stats_samples.pop() if self.stats_samples else transport.poll(0.05)
+            if isinstance(item, Sample) and item.tag == "stats":
+                sender = keys.last_chunk(item.key)
+                msg = transport.decode(item, Stats, sender)
+                if isinstance(msg, Stats):
+                    processes[sender] = json.loads(msg.body)
+        return {"run": self.run, "processes": processes,
+                "missing": sorted(needed - set(processes)), "links": link_table(processes)}
+
+
+def run_fleet(s: Scenario, out: Path, *, realtime: bool = False, host: Host | None = None,
+              zenoh_config: Path | None = None, start_timeout: float | None = None,
+              show_progress: bool = True) -> FleetResult:
+    """Run the scenario as processes. Raises FleetError with a clear message on failure; in
+    every case (also KeyboardInterrupt) no process it started is left behind."""
+    return FleetRun(s, out, realtime=realtime, host=host or LocalHost(),
+                    zenoh_config=zenoh_config, start_timeout=start_timeout,
+                    show_progress=show_progress).execute()
+
+
+def link_table(processes: dict[str, Any]) -> list[dict[str, Any]]:
+    """One row per (publishing key, receiving process): sent by the publisher, received and
+    rejected by that receiver."""
+    sent: dict[str, int] = {}
+    for body in processes.values():
+        sent.update(body.get("sent", {}))
+    rows = []
+    for receiver, body in sorted(processes.items()):
+        for key, count in sorted(body.get("received", {}).items()):
+            rows.append({"key": key, "to": receiver, "sent": sent.get(key), "received": count,
+                         "rejected": sum(body.get("rejected", {}).get(key, {}).values())})
+    return rows
+
+
+def realtime_summary(stats: dict[str, Any], s: Scenario) -> dict[str, Any]:
+    """Missed periods: per robot and period, the world applied a command that was not from the
+    previous period, the agent had stale inputs, or a loop woke more than a quarter period late."""
+    procs = stats["processes"]
+    world = procs.get(keys.WORLD, {})
+    slots = s.steps * len(s.robots)
+    world_missed = world.get("missed_commands", 0) + world.get("late_ticks", 0) * len(s.robots)
+    agent_missed = sum(p.get("stale_inputs", 0) + p.get("late_ticks", 0)
+                       for name, p in procs.items() if name != keys.WORLD)
+    ages = [p["message_age_ms"] for p in procs.values() if "message_age_ms" in p]
+    return {
+        "missed_periods_world": world_missed,
+        "missed_periods_agents": agent_missed,
+        "missed_period_fraction": (world_missed + agent_missed) / (2 * slots) if slots else 0.0,
+        "message_age_ms_p50_max": max((a["p50"] for a in ages), default=None),
+        "message_age_ms_p99_max": max((a["p99"] for a in ages), default=None),
+        "command_age_ms": world.get("command_age_ms"),
+    }

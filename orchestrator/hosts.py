@@ -1,0 +1,106 @@
+"""Where robot processes run. A host can spawn a process, signal it and reap it.
+
+`LocalHost` runs them on this machine, each in its own session and process group (so a signal
+reaches the process and anything it started, and a Ctrl-C in the terminal reaches only the
+orchestrator, which then tears the fleet down in order). A host daemon on other machines can
+implement the same small interface later.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Protocol
+
+
+class ProcessHandle(Protocol):
+    name: str
+    pid: int
+
+    def poll(self) -> int | None: ...
+    def send_signal(self, sig: int) -> None: ...
+    def wait(self, timeout: float) -> int | None: ...
+
+
+class Host(Protocol):
+    name: str
+
+    def spawn(self, name: str, argv: list[str], log_path: Path) -> ProcessHandle: ...
+
+
+@dataclass
+class LocalProcess:
+    name: str
+    popen: subprocess.Popen
+    log: object = field(repr=False)
+
+    @property
+    def pid(self) -> int:
+        return self.popen.pid
+
+    def poll(self) -> int | None:
+        code = self.popen.poll()
+        if code is not None:
+            self._close_log()
+        return code
+
+    def send_signal(self, sig: int) -> None:
+        if self.popen.poll() is None:
+            try:
+                os.killpg(self.popen.pid, sig)
+            except ProcessLookupError:
+                pass
+
+    def wait(self, timeout: float) -> int | None:
+        try:
+            code = self.popen.wait(timeout=max(timeout, 0.0))
+        except subprocess.TimeoutExpired:
+            return None
+        self._close_log()
+        return code
+
+    def _close_log(self) -> None:
+        if not self.log.closed:  # type: ignore[attr-defined]
+            self.log.close()  # type: ignore[attr-defined]
+
+
+class LocalHost:
+    name = "local"
+
+    def spawn(self, name: str, argv: list[str], log_path: Path) -> LocalProcess:
+        log_path.parent.mkdir(parents=True, exist_ok=True)
+        log = open(log_path, "wb")
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        popen = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=log,
+                                 stderr=subprocess.STDOUT, start_new_session=True, env=env)
+        return LocalProcess(name, popen, log)
+
+
+def describe_exit(code: int) -> str:
+    if code < 0:
+        try:
+            return f"killed by {signal.Signals(-code).name}"
+        except ValueError:
+            return f"killed by signal {-code}"
+    return f"exited with code {code}"
+
+
+def stop_all(processes: list[ProcessHandle], grace_s: float = 1.0) -> None:
+    """Wait up to grace_s for processes to exit by themselves, then SIGTERM, then SIGKILL."""
+    deadline = time.monotonic() + grace_s
+    for p in processes:
+        p.wait(deadline - time.monotonic())
+    alive = [p for p in processes if p.poll() is None]
+    for p in alive:
+        p.send_signal(signal.SIGTERM)
+    deadline = time.monotonic() + 0.5
+    for p in alive:
+        p.wait(deadline - time.monotonic())
+    for p in alive:
+        if p.poll() is None:
+            p.send_signal(signal.SIGKILL)
+            p.wait(1.0)

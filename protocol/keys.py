@@ -1,0 +1,96 @@
+"""Zenoh key expressions of a run. Everything lives under `fleet/<run>/`.
+
+| key | publisher -> subscriber | message |
+|---|---|---|
+| `fleet/<run>/robot/<id>/sense` | world -> robot <id> | `Sense` (its pose, nearest obstacle) |
+| `fleet/<run>/robot/<id>/state` | robot <id> -> its neighbours | `State` (alpha_v, alpha_dot, h) |
+| `fleet/<run>/robot/<id>/cmd` | robot <id> -> world | `Command` (v, omega, ...) |
+| `fleet/<run>/world/round` | world -> robots | `Round` (exact mode: another exchange round) |
+| `fleet/<run>/world/progress` | world -> orchestrator | `Progress` |
+| `fleet/<run>/control` | orchestrator -> all | `Control` (start, stop) |
+| `fleet/<run>/stats/<id>` | every process -> orchestrator | `Stats` (at the end) |
+| `fleet/<run>/alive/<id>` | liveliness token of each process (`world`, `orchestrator`, robots) |
+| `fleet/<run>/ready/<id>` | liveliness token: the process is connected to everyone it needs |
+
+A robot subscribes only to exact keys: its own `sense`, each neighbour's `state`, `world/round`,
+`control`, and the `alive` tokens of the world, the orchestrator and its neighbours.
+"""
+
+from __future__ import annotations
+
+import re
+
+RUN_ID_PATTERN = re.compile(r"[a-z0-9_-]{1,64}")
+WORLD = "world"
+ORCHESTRATOR = "orchestrator"
+
+
+def _root(run: str) -> str:
+    if not RUN_ID_PATTERN.fullmatch(run):
+        raise ValueError(f"run id {run!r} must match [a-z0-9_-]{{1,64}}")
+    return f"fleet/{run}"
+
+
+def sense(run: str, robot: str) -> str:
+    return f"{_root(run)}/robot/{robot}/sense"
+
+
+def state(run: str, robot: str) -> str:
+    return f"{_root(run)}/robot/{robot}/state"
+
+
+def command(run: str, robot: str) -> str:
+    return f"{_root(run)}/robot/{robot}/cmd"
+
+
+def all_commands(run: str) -> str:
+    """The world's one wildcard subscription (one channel keeps the samples in order)."""
+    return f"{_root(run)}/robot/*/cmd"
+
+
+def world_round(run: str) -> str:
+    return f"{_root(run)}/world/round"
+
+
+def progress(run: str) -> str:
+    return f"{_root(run)}/world/progress"
+
+
+def control(run: str) -> str:
+    return f"{_root(run)}/control"
+
+
+def stats(run: str, process: str) -> str:
+    return f"{_root(run)}/stats/{process}"
+
+
+def all_stats(run: str) -> str:
+    return f"{_root(run)}/stats/*"
+
+
+def alive(run: str, process: str) -> str:
+    return f"{_root(run)}/alive/{process}"
+
+
+def all_alive(run: str) -> str:
+    return f"{_root(run)}/alive/*"
+
+
+def ready(run: str, process: str) -> str:
+    return f"{_root(run)}/ready/{process}"
+
+
+def all_ready(run: str) -> str:
+    return f"{_root(run)}/ready/*"
+
+
+def robot_of(key: str) -> str | None:
+    """The robot id in a `.../robot/<id>/...` key, else None."""
+    parts = key.split("/")
+    if len(parts) >= 5 and parts[2] == "robot":
+        return parts[3]
+    return None
+
+
+def last_chunk(key: str) -> str:
+    return key.rsplit("/", 1)[-1]

@@ -1,0 +1,211 @@
+"""Wire messages: frozen dataclasses, one msgpack codec, strict decoding.
+
+Every message is a msgpack map carrying `version` (wire schema version), `type`, `sender`, `seq` (the
+sender's sequence number on that key) and `sent` (sender wall clock [s], for message ages), plus
+its own fields. `decode` checks everything (version, type, the exact set of keys, each value's
+type, vector sizes, finite floats, the sender matching the key) and returns a `Rejected` with the
+reason instead of raising, so a malformed or forged sample is counted, never crashes a loop.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from typing import Any, ClassVar, Union
+
+import msgpack
+
+WIRE_VERSION = 1
+
+
+@dataclass(frozen=True)
+class Sense:
+    """world -> robot: what the robot's odometry and obstacle sensor report at `step`."""
+
+    TYPE: ClassVar[str] = "sense"
+    sender: str
+    seq: int
+    sent: float
+    step: int
+    t: float
+    """Sim time t_k [s]"""
+    pose: tuple[float, float, float]
+    """Wheel-axis x, y [m], heading [rad], world frame"""
+    obstacle: tuple[float, float]
+    """Control point -> nearest obstacle point, robot frame [m]"""
+    inside: bool
+    sigma: float
+    """Security distance of the sensed obstacle [m]"""
+    valid: bool
+
+
+@dataclass(frozen=True)
+class State:
+    """robot -> neighbours: its virtual agent and velocity for (step, round)."""
+
+    TYPE: ClassVar[str] = "state"
+    sender: str
+    seq: int
+    sent: float
+    step: int
+    round: int
+    alpha_v: tuple[float, float]
+    """Virtual agent alpha - z at step k [m]"""
+    alpha_dot: tuple[float, float]
+    """Control-point velocity: step k-1's (delayed) or round r-1's (exact) [m/s]"""
+    h: float
+
+
+@dataclass(frozen=True)
+class Command:
+    """robot -> world: the command computed for (step, round)."""
+
+    TYPE: ClassVar[str] = "cmd"
+    sender: str
+    seq: int
+    sent: float
+    step: int
+    round: int
+    v: float
+    """[m/s]"""
+    omega: float
+    """[rad/s]"""
+    alpha_dot: tuple[float, float]
+    """[m/s]"""
+    tau: float
+    h: float
+    reference: tuple[float, float]
+    """m(t_k) as the robot evaluated it [m] (meaningful from the leader)"""
+
+
+@dataclass(frozen=True)
+class Round:
+    """world -> robots (exact neighbour velocities): run exchange round `round` of `step`."""
+
+    TYPE: ClassVar[str] = "round"
+    sender: str
+    seq: int
+    sent: float
+    step: int
+    round: int
+
+
+@dataclass(frozen=True)
+class Control:
+    """orchestrator -> all: `start` or `stop`."""
+
+    TYPE: ClassVar[str] = "control"
+    sender: str
+    seq: int
+    sent: float
+    command: str
+
+
+@dataclass(frozen=True)
+class Progress:
+    """world -> orchestrator: how far the run is; `status` running | done | error."""
+
+    TYPE: ClassVar[str] = "progress"
+    sender: str
+    seq: int
+    sent: float
+    step: int
+    steps: int
+    status: str
+    detail: str
+
+
+@dataclass(frozen=True)
+class Stats:
+    """any process -> orchestrator, at the end: counters as a JSON text."""
+
+    TYPE: ClassVar[str] = "stats"
+    sender: str
+    seq: int
+    sent: float
+    body: str
+
+
+Message = Union[Sense, State, Command, Round, Control, Progress, Stats]
+MESSAGE_TYPES: dict[str, type] = {cls.TYPE: cls for cls in
+                                  (Sense, State, Command, Round, Control, Progress, Stats)}
+_MAX_TEXT = 1 << 20
+
+
+@dataclass(frozen=True)
+class Rejected:
+    """A sample that failed decoding, and why (`reason` is a short category for counters)."""
+
+    reason: str
+    detail: str
+
+
+def encode(msg: Message) -> bytes:
+    body: dict[str, Any] = {"version": WIRE_VERSION, "type": msg.TYPE}
+    for f in fields(msg):
+        value = getattr(msg, f.name)
+        body[f.name] = list(value) if isinstance(value, tuple) else value
+    return msgpack.packb(body, use_bin_type=True)
+
+
+def _check(name: str, annotation: str, value: Any) -> Any:
+    if annotation == "float":
+        if isinstance(value, bool) or not isinstance(value, (float, int)):
+            raise _Bad("type", f"{name}: expected a float, got {type(value).__name__}")
+        value = float(value)
+        if not math.isfinite(value):
+            raise _Bad("non_finite", f"{name}: {value}")
+        return value
+    if annotation == "int":
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise _Bad("type", f"{name}: expected an int, got {type(value).__name__}")
+        return value
+    if annotation == "bool":
+        if not isinstance(value, bool):
+            raise _Bad("type", f"{name}: expected a bool, got {type(value).__name__}")
+        return value
+    if annotation == "str":
+        if not isinstance(value, str) or len(value) > _MAX_TEXT:
+            raise _Bad("type", f"{name}: expected a string")
+        return value
+    if annotation.startswith("tuple[float"):
+        size = annotation.count("float")
+        if not isinstance(value, (list, tuple)) or len(value) != size:
+            raise _Bad("shape", f"{name}: expected {size} floats")
+        return tuple(_check(f"{name}[{i}]", "float", x) for i, x in enumerate(value))
+    raise AssertionError(f"unsupported field annotation {annotation}")
+
+
+class _Bad(Exception):
+    def __init__(self, reason: str, detail: str) -> None:
+        super().__init__(detail)
+        self.reason = reason
+        self.detail = detail
+
+
+def decode(payload: bytes, expected: type, sender: str | None = None) -> Message | Rejected:
+    """Decode one sample strictly. `sender`, when given, is the id the key says it is from."""
+    try:
+        try:
+            body = msgpack.unpackb(payload, raw=False, strict_map_key=True)
+        except (ValueError, TypeError, msgpack.UnpackException) as err:
+            # msgpack raises ExtraData, FormatError, StackError (ValueError subclasses) or
+            # TypeError (unhashable map keys) on garbage
+            raise _Bad("malformed", f"not msgpack: {type(err).__name__}: {err}") from None
+        if not isinstance(body, dict):
+            raise _Bad("malformed", "not a map")
+        if body.get("version") != WIRE_VERSION:
+            raise _Bad("version", f"wire version {body.get('version')!r}, expected {WIRE_VERSION}")
+        if body.get("type") != expected.TYPE:
+            raise _Bad("type", f"message type {body.get('type')!r}, expected {expected.TYPE!r}")
+        names = {f.name for f in fields(expected)}
+        keys = set(body) - {"version", "type"}
+        if keys != names:
+            missing, extra = sorted(names - keys), sorted(map(str, keys - names))
+            raise _Bad("shape", f"fields: missing {missing}, unexpected {extra}")
+        values = {f.name: _check(f.name, str(f.type), body[f.name]) for f in fields(expected)}
+        if sender is not None and values["sender"] != sender:
+            raise _Bad("sender", f"sender {values['sender']!r} does not match the key ({sender!r})")
+        return expected(**values)
+    except _Bad as bad:
+        return Rejected(bad.reason, bad.detail)

@@ -1,0 +1,177 @@
+"""The one module that touches Zenoh: session config, publishers, subscribers, liveliness.
+
+Zenoh callbacks here never block and never call back into Zenoh: they copy the sample into one
+`queue.SimpleQueue` (the inbox) that the process loop drains, so a slow loop can never stall a
+link (ZENOH-FACTS 2), and samples from several subscribers are handled in one thread, in arrival
+order. The session is always closed on the way out (a declared callback subscriber otherwise
+keeps the process alive, ZENOH-FACTS 5). Counters of sent, received and rejected samples per key
+feed the run's message statistics.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import queue
+import time
+from collections import Counter, defaultdict
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from protocol.messages import Message, Rejected, decode, encode
+
+DEFAULT_LEASE_MS = 2000
+
+
+def session_config(listen: list[str], connect: list[str], *, user_config: str | Path | None = None,
+                   lease_ms: int = DEFAULT_LEASE_MS, multicast: bool = False) -> zenoh.Config:
+    """Peer mode, explicit endpoints, multicast scouting and gossip off, fast connect retries.
+
+    With `user_config` (a JSON5/JSON/YAML file) that file is the base and only the endpoints are
+    set on top of it. Peers do not route for each other, so the fleet connects every pair that
+    exchanges messages directly."""
+    if user_config is not None:
+        config = zenoh.Config.from_file(str(user_config))
+        config.insert_json5("listen/endpoints", json.dumps(listen))
+        config.insert_json5("connect/endpoints", json.dumps(connect))
+        return config
+    return zenoh.Config.from_json5(json.dumps({
+        "mode": "peer",
+        "listen": {"endpoints": listen},
+        "connect": {"endpoints": connect,
+                    "retry": {"period_init_ms": 50, "period_max_ms": 250,
+                              "period_increase_factor": 1.5}},
+        "scouting": {"multicast": {"enabled": multicast}, "gossip": {"enabled": False}},
+        "transport": {"link": {"tx": {"lease": lease_ms}}},
+    }))
+
+
+@dataclass(frozen=True)
+class Sample:
+    """One received sample as the loop sees it."""
+
+    tag: str
+    key: str
+    payload: bytes
+    received: float
+    """Receiver wall clock [s]"""
+
+
+@dataclass(frozen=True)
+class LivelinessChange:
+    key: str
+    alive: bool
+
+
+class Publisher:
+    """Express, reliable, real-time priority. `block=True` (lockstep, where a lost message would
+    stall the run) waits for room in a full queue; `block=False` (realtime) drops instead."""
+
+    def __init__(self, transport: "Transport", key: str, block: bool) -> None:
+        self._transport = transport
+        congestion = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
+        self._pub = transport.session.declare_publisher(
+            key, express=True, congestion_control=congestion,
+            priority=zenoh.Priority.REAL_TIME, reliability=zenoh.Reliability.RELIABLE)
+        self.key = key
+        self.seq = 0
+
+    def next_seq(self) -> int:
+        self.seq += 1
+        return self.seq
+
+    def put(self, msg: Message) -> None:
+        self._pub.put(encode(msg))
+        self._transport.sent[self.key] += 1
+
+
+class Transport:
+    """A Zenoh session with an inbox; use as a context manager."""
+
+    def __init__(self, config: zenoh.Config) -> None:
+        self.session = zenoh.open(config)
+        self.inbox: queue.SimpleQueue[Sample | LivelinessChange] = queue.SimpleQueue()
+        self.sent: Counter[str] = Counter()
+        self.received: Counter[str] = Counter()
+        self.rejected: defaultdict[str, Counter[str]] = defaultdict(Counter)
+        self._entities: list[Any] = []
+
+    def __enter__(self) -> "Transport":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        for entity in reversed(self._entities):
+            try:
+                entity.undeclare()
+            except Exception:  # already gone with a closing session; nothing left to release
+                pass
+        self._entities.clear()
+        if not self.session.is_closed():
+            self.session.close()
+
+    def publisher(self, key: str, block: bool = True) -> Publisher:
+        pub = Publisher(self, key, block)
+        self._entities.append(pub._pub)
+        return pub
+
+    def subscribe(self, key: str, tag: str) -> None:
+        inbox = self.inbox
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            inbox.put(Sample(tag, str(sample.key_expr), sample.payload.to_bytes(), time.time()))
+
+        self._entities.append(self.session.declare_subscriber(key, on_sample))
+
+    def declare_token(self, key: str) -> None:
+        self._entities.append(self.session.liveliness().declare_token(key))
+
+    def watch_liveliness(self, key: str) -> None:
+        inbox = self.inbox
+
+        def on_change(sample: zenoh.Sample) -> None:
+            inbox.put(LivelinessChange(str(sample.key_expr),
+                                       sample.kind == zenoh.SampleKind.PUT))
+
+        self._entities.append(
+            self.session.liveliness().declare_subscriber(key, on_change, history=True))
+
+    def poll(self, timeout: float) -> Sample | LivelinessChange | None:
+        try:
+            return self.inbox.get(timeout=timeout) if timeout > 0 else self.inbox.get_nowait()
+        except queue.Empty:
+            return None
+
+    def decode(self, sample: Sample, expected: type, sender: str | None) -> Message | None:
+        """Decode and count; a rejected sample is counted by reason and dropped."""
+        self.received[sample.key] += 1
+        msg = decode(sample.payload, expected, sender)
+        if isinstance(msg, Rejected):
+            self.rejected[sample.key][msg.reason] += 1
+            return None
+        return msg
+
+    def counters(self) -> dict[str, Any]:
+        return {"sent": dict(self.sent), "received": dict(self.received),
+                "rejected": {k: dict(v) for k, v in self.rejected.items()}}
+
+
+def add_transport_args(parser: argparse.ArgumentParser) -> None:
+    """The Zenoh flags every fleet process takes."""
+    group = parser.add_argument_group("zenoh")
+    group.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                       help="endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable)")
+    group.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                       help="endpoint to connect to (repeatable)")
+    group.add_argument("--zenoh-config", type=Path, default=None, metavar="FILE",
+                       help="a Zenoh JSON5/JSON/YAML config to start from (endpoints from "
+                            "--listen/--connect are set on top of it)")
+
+
+def config_from_args(args: argparse.Namespace) -> zenoh.Config:
+    return session_config(args.listen, args.connect, user_config=args.zenoh_config)

@@ -1,0 +1,90 @@
+"""Wire messages and key expressions."""
+
+from __future__ import annotations
+
+import math
+
+import msgpack
+import pytest
+
+from protocol import keys
+from protocol.messages import (Command, Control, Progress, Rejected, Round, Sense, State, Stats,
+                               decode, encode)
+
+SAMPLES = [
+    Sense("world", 1, 1.5, 7, 0.175, (1.0, -2.0, 0.3), (0.25, -0.5), False, 0.6, True),
+    State("r2", 3, 1.5, 7, 2, (0.1, 0.2), (-0.3, 0.4), 0.5),
+    Command("r1", 9, 1.5, 7, 1, 0.2, -1.1, (0.3, 0.1), 0.25, 0.146, (4.0, 0.0)),
+    Round("world", 2, 1.5, 7, 3),
+    Control("orchestrator", 1, 1.5, "start"),
+    Progress("world", 4, 1.5, 100, 8000, "running", ""),
+    Stats("r3", 1, 1.5, '{"sent": {}}'),
+]
+
+
+@pytest.mark.parametrize("msg", SAMPLES, ids=lambda m: m.TYPE)
+def test_round_trip(msg) -> None:
+    assert decode(encode(msg), type(msg), msg.sender) == msg
+
+
+def _raw(msg) -> dict:
+    return msgpack.unpackb(encode(msg), raw=False)
+
+
+def _reason(body, expected=State, sender="r2") -> str:
+    out = decode(msgpack.packb(body) if isinstance(body, dict) else body, expected, sender)
+    assert isinstance(out, Rejected), out
+    return out.reason
+
+
+STATE = SAMPLES[1]
+
+
+@pytest.mark.parametrize("mutate, reason", [
+    (lambda b: b.update(version=2), "version"),
+    (lambda b: b.update(type="cmd"), "type"),
+    (lambda b: b.pop("h"), "shape"),
+    (lambda b: b.update(extra=1), "shape"),
+    (lambda b: b.update(alpha_v=[0.1]), "shape"),
+    (lambda b: b.update(alpha_v=[0.1, 0.2, 0.3]), "shape"),
+    (lambda b: b.update(alpha_dot="fast"), "shape"),
+    (lambda b: b.update(step=1.5), "type"),
+    (lambda b: b.update(step=True), "type"),
+    (lambda b: b.update(h="0.5"), "type"),
+    (lambda b: b.update(h=math.nan), "non_finite"),
+    (lambda b: b.update(alpha_v=[math.inf, 0.0]), "non_finite"),
+    (lambda b: b.update(sender="r9"), "sender"),
+])
+def test_malformed_state_is_rejected(mutate, reason) -> None:
+    body = _raw(STATE)
+    mutate(body)
+    assert _reason(body) == reason
+
+
+@pytest.mark.parametrize("payload", [b"", b"\xc1", b"\x93\x01\x02\x03", b"garbage" * 10,
+                                     msgpack.packb([1, 2, 3]), msgpack.packb({(1, 2): 3},
+                                                                             use_bin_type=True)])
+def test_garbage_is_rejected_not_raised(payload) -> None:
+    assert _reason(payload) == "malformed"
+
+
+def test_every_bit_flip_of_a_message_is_rejected_or_decodes_to_valid_fields() -> None:
+    """Corruption never raises; what still decodes has passed every check."""
+    raw = encode(STATE)
+    for byte in range(len(raw)):
+        for bit in range(8):
+            flipped = bytearray(raw)
+            flipped[byte] ^= 1 << bit
+            out = decode(bytes(flipped), State, "r2")
+            assert isinstance(out, (State, Rejected))
+            if isinstance(out, State):
+                assert all(math.isfinite(x) for x in (*out.alpha_v, *out.alpha_dot, out.h))
+
+
+def test_keys() -> None:
+    assert keys.state("run-1", "r2") == "fleet/run-1/robot/r2/state"
+    assert keys.robot_of(keys.command("run-1", "r10")) == "r10"
+    assert keys.robot_of(keys.control("run-1")) is None
+    assert keys.last_chunk(keys.alive("run-1", "world")) == "world"
+    with pytest.raises(ValueError):
+        keys.sense("Run/1", "r1")

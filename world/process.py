@@ -1,0 +1,345 @@
+"""The world process: ground truth, sensing, integration, recording.
+
+It owns the robots' true poses. Each step it publishes every robot's sensing (its pose, as
+odometry or motion capture would give it, and its nearest obstacle, other robots included),
+collects their commands, saturates and integrates them, and records the trajectory. It writes
+`trajectory.npz` in the `fleet sim` format when the run ends.
+
+Clocks:
+* lockstep: step k+1 starts only when every robot's command for step k has arrived (with exact
+  neighbour velocities, the world also runs the exchange rounds: it asks for another round
+  until no follower's velocity changed by more than the tolerance);
+* realtime: a tick every dt of wall time; the latest command of each robot is applied, and late
+  or missing commands are counted.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from protocol import keys
+from protocol.messages import Command, Control, Progress, Round, Sense, Stats
+from protocol.scenario import Scenario
+from protocol.transport import LivelinessChange, Sample, Transport
+from world import compiled, sensing
+
+STALL_TIMEOUT_S = 10.0
+"""A lockstep step that waits this long for commands ends the run with an error naming who."""
+
+
+class RunAborted(Exception):
+    """The run cannot go on (a robot died, a stop was requested, a stall)."""
+
+
+@dataclass
+class Recorder:
+    """The trajectory arrays of `fleet sim`, filled row by row."""
+
+    steps: int
+    n: int
+    pose: np.ndarray = field(init=False)
+    alpha: np.ndarray = field(init=False)
+    alpha_v: np.ndarray = field(init=False)
+    alpha_dot: np.ndarray = field(init=False)
+    cmd: np.ndarray = field(init=False)
+    h: np.ndarray = field(init=False)
+    clearance: np.ndarray = field(init=False)
+    reference: np.ndarray = field(init=False)
+    exact_rounds: np.ndarray = field(init=False)
+    rows: int = 0
+
+    def __post_init__(self) -> None:
+        t, n = self.steps, self.n
+        self.pose = np.zeros((t, n, 3))
+        self.alpha = np.zeros((t, n, 2))
+        self.alpha_v = np.zeros((t, n, 2))
+        self.alpha_dot = np.zeros((t, n, 2))
+        self.cmd = np.zeros((t, n, 2))
+        self.h = np.zeros((t, n))
+        self.clearance = np.zeros((t, n))
+        self.reference = np.zeros((t, 2))
+        self.exact_rounds = np.ones(t, dtype=np.int64)
+
+    def arrays(self, s: Scenario) -> dict[str, np.ndarray]:
+        r = self.rows
+        return {"t": np.arange(r) * s.dt, "robots": np.array(s.robot_ids), "pose": self.pose[:r],
+                "alpha": self.alpha[:r], "alpha_v": self.alpha_v[:r],
+                "alpha_dot": self.alpha_dot[:r], "cmd": self.cmd[:r], "h": self.h[:r],
+                "clearance": self.clearance[:r], "reference": self.reference[:r],
+                "exact_rounds": self.exact_rounds[:r]}
+
+
+class World:
+    def __init__(self, s: Scenario, run: str, transport: Transport, realtime: bool) -> None:
+        self.s = s
+        self.run = run
+        self.t = transport
+        self.realtime = realtime
+        self.ids = s.robot_ids
+        self.n = len(self.ids)
+        self.index = {rid: i for i, rid in enumerate(self.ids)}
+        self.leader = self.index[s.leader]
+        self.follower = np.array([rid != s.leader for rid in self.ids])
+        self.z = np.array([r.z for r in s.robots], dtype=float)
+        self.field = sensing.ObstacleField.from_scenario(s)
+        self.field_arrays = self.field.arrays()
+        self.rng = np.random.default_rng(s.sensing.seed)
+        self.limits = (s.limits.v_max or math.inf, s.limits.omega_max or math.inf)
+        self.pose = np.array([r.pose for r in s.robots], dtype=float)
+        self.rec = Recorder(s.steps, self.n)
+        self.alive: set[str] = set()
+        self.ready: set[str] = set()
+        self.started = False
+        self.start_wall = time.time()
+        self.stop_requested = False
+        self.missed_commands = 0
+        self.late_ticks = 0
+        self.command_ages: list[float] = []
+        self.wall_s = 0.0
+        block = not realtime
+        self.sense_pub = {rid: transport.publisher(keys.sense(run, rid), block) for rid in self.ids}
+        self.round_pub = transport.publisher(keys.world_round(run), block)
+        self.progress_pub = transport.publisher(keys.progress(run), block)
+        self.stats_pub = transport.publisher(keys.stats(run, keys.WORLD), block)
+        transport.subscribe(keys.all_commands(run), "cmd")
+        transport.subscribe(keys.control(run), "control")
+        transport.watch_liveliness(keys.all_alive(run))
+        transport.declare_token(keys.alive(run, keys.WORLD))
+        self._last_progress = 0.0
+
+    # --- messages -----------------------------------------------------------------------------
+
+    def handle(self, item: Sample | LivelinessChange | None) -> Command | None:
+        """Bookkeeping for one inbox item; returns a decoded command, if it was one."""
+        if item is None:
+            return None
+        if isinstance(item, LivelinessChange):
+            who = keys.last_chunk(item.key)
+            if item.alive:
+                self.alive.add(who)
+            else:
+                self.alive.discard(who)
+                if self.started and (who in self.index or who == keys.ORCHESTRATOR):
+                    raise RunAborted(f"{who} disappeared (its liveliness token was dropped)")
+            return None
+        if item.tag == "control":
+            msg = self.t.decode(item, Control, keys.ORCHESTRATOR)
+            if isinstance(msg, Control):
+                if msg.command == "start":
+                    self.started = True
+                    self.start_wall = msg.sent
+                elif msg.command == "stop":
+                    self.stop_requested = True
+                    if self.started:
+                        raise RunAborted("stop requested")
+            return None
+        robot = keys.robot_of(item.key)
+        if robot not in self.index:
+            self.t.received[item.key] += 1
+            self.t.rejected[item.key]["unknown_robot"] += 1
+            return None
+        msg = self.t.decode(item, Command, robot)
+        if isinstance(msg, Command):
+            self.command_ages.append(item.received - msg.sent)
+            return msg
+        return None
+
+    def wait_until_started(self, timeout: float) -> None:
+        deadline = time.monotonic() + timeout
+        ready_declared = False
+        while not self.started:
+            if self.stop_requested:
+                raise RunAborted("stop requested before the start")
+            if time.monotonic() > deadline:
+                missing = sorted(set(self.ids) - self.alive)
+                raise RunAborted(f"not started after {timeout:.0f} s (not connected: "
+                                 f"{', '.join(missing) or 'none'})")
+            if not ready_declared and set(self.ids) <= self.alive:
+                self.t.declare_token(keys.ready(self.run, keys.WORLD))
+                ready_declared = True
+            self.handle(self.t.poll(0.05))
+
+    def publish_progress(self, step: int, status: str = "running", detail: str = "",
+                         force: bool = False) -> None:
+        now = time.monotonic()
+        if force or now - self._last_progress > 0.25:
+            self._last_progress = now
+            self.progress_pub.put(Progress(keys.WORLD, self.progress_pub.next_seq(), time.time(),
+                                           step, self.s.steps, status, detail))
+
+    # --- one step -----------------------------------------------------------------------------
+
+    def sense(self, k: int) -> None:
+        """Control points, ground-truth clearance and every robot's sensing at step k."""
+        n = self.n
+        alpha = self.rec.alpha[k]
+        offset = np.empty((n, 2))
+        inside = np.empty(n, dtype=bool)
+        sigma = np.empty(n)
+        valid = np.empty(n, dtype=bool)
+        compiled.sense_all(self.pose, self.s.control_point_distance,
+                           self.s.robot_security_distance, *self.field_arrays, alpha, offset,
+                           inside, sigma, valid, self.rec.clearance[k])
+        if self.s.sensing.mode == "range_finder":
+            se = self.s.sensing
+            scan = sensing.range_scan(self.field, alpha.copy(), self.pose[:, 2], self.pose[:, :2],
+                                      self.s.robot_radius, self.s.robot_security_distance,
+                                      se.beams, se.max_range, se.noise_std, self.rng)
+            offset, inside, sigma, valid = scan.offset_robot, scan.inside, scan.sigma, scan.valid
+        self.rec.pose[k] = self.pose
+        self.rec.alpha_v[k] = alpha - self.z
+        now = time.time()
+        for i, rid in enumerate(self.ids):
+            pub = self.sense_pub[rid]
+            pub.put(Sense(keys.WORLD, pub.next_seq(), now, k, k * self.s.dt,
+                          (float(self.pose[i, 0]), float(self.pose[i, 1]), float(self.pose[i, 2])),
+                          (float(offset[i, 0]), float(offset[i, 1])), bool(inside[i]),
+                          float(sigma[i]), bool(valid[i])))
+
+    def record_command(self, k: int, i: int, c: Command) -> None:
+        self.rec.cmd[k, i] = (c.v, c.omega)
+        self.rec.alpha_dot[k, i] = c.alpha_dot
+        self.rec.h[k, i] = c.h
+        if i == self.leader:
+            self.rec.reference[k] = c.reference
+
+    def integrate(self, k: int) -> None:
+        for i in range(self.n):
+            v, w = compiled.saturate(self.rec.cmd[k, i, 0], self.rec.cmd[k, i, 1], *self.limits)
+            self.pose[i] = compiled.integrate(self.pose[i, 0], self.pose[i, 1], self.pose[i, 2],
+                                              v, w, self.s.dt)
+
+    def collect(self, k: int, round_: int) -> None:
+        """Lockstep: wait for every robot's command for (k, round_)."""
+        pending = set(range(self.n))
+        last_progress = time.monotonic()
+        while pending:
+            item = self.t.poll(0.5)
+            msg = self.handle(item)
+            if msg is not None:
+                i = self.index[msg.sender]
+                if msg.step == k and msg.round == round_ and i in pending:
+                    self.record_command(k, i, msg)
+                    pending.discard(i)
+                    last_progress = time.monotonic()
+                else:
+                    self.t.rejected[keys.command(self.run, msg.sender)]["stale"] += 1
+            elif time.monotonic() - last_progress > STALL_TIMEOUT_S:
+                missing = ", ".join(self.ids[i] for i in sorted(pending))
+                raise RunAborted(f"step {k} round {round_}: no command from {missing} "
+                                 f"for {STALL_TIMEOUT_S:.0f} s")
+
+    def step_lockstep(self, k: int) -> None:
+        self.sense(k)
+        self.collect(k, 1)
+        c = self.s.controller
+        if c.neighbour_velocity == "exact":
+            rounds = 1
+            while rounds < c.exact_max_rounds:
+                previous = self.rec.alpha_dot[k].copy()
+                rounds += 1
+                self.round_pub.put(Round(keys.WORLD, self.round_pub.next_seq(), time.time(), k,
+                                         rounds))
+                self.collect(k, rounds)
+                change = np.max(np.abs(self.rec.alpha_dot[k][self.follower]
+                                       - previous[self.follower]), initial=0.0)
+                if change <= c.exact_tolerance:
+                    break
+            self.rec.exact_rounds[k] = rounds
+        self.integrate(k)
+        self.rec.rows = k + 1
+
+    def run_lockstep(self) -> None:
+        started = time.perf_counter()
+        for k in range(self.s.steps):
+            self.step_lockstep(k)
+            self.publish_progress(k + 1)
+        self.wall_s = time.perf_counter() - started
+
+    def run_realtime(self) -> None:
+        """A tick every dt: apply the latest commands, integrate, sense, publish."""
+        dt = self.s.dt
+        latest: list[Command | None] = [None] * self.n
+        started = time.perf_counter()
+        t0 = time.monotonic() - (time.time() - self.start_wall)   # ticks at start + k dt
+        for k in range(self.s.steps):
+            deadline = t0 + k * dt
+            while True:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    break
+                msg = self.handle(self.t.poll(remaining))
+                if msg is not None:
+                    _keep_latest(latest, self.index[msg.sender], msg)
+            while True:     # drain what is already there without waiting
+                msg = self.handle(self.t.poll(0))
+                if msg is None and self.t.inbox.empty():
+                    break
+                if msg is not None:
+                    _keep_latest(latest, self.index[msg.sender], msg)
+            if time.monotonic() - deadline > 0.25 * dt:
+                self.late_ticks += 1
+            if k > 0:
+                for i, c in enumerate(latest):
+                    if c is None or c.step != k - 1:
+                        self.missed_commands += 1
+                    if c is not None:
+                        self.record_command(k - 1, i, c)
+                self.integrate(k - 1)
+                self.rec.rows = k
+            self.sense(k)
+            self.publish_progress(k)
+        time.sleep(dt)
+        while (msg := self.handle(self.t.poll(0))) is not None or not self.t.inbox.empty():
+            if msg is not None:
+                _keep_latest(latest, self.index[msg.sender], msg)
+        k = self.s.steps - 1
+        for i, c in enumerate(latest):
+            if c is None or c.step != k:
+                self.missed_commands += 1
+            if c is not None:
+                self.record_command(k, i, c)
+        self.rec.rows = self.s.steps
+        self.wall_s = time.perf_counter() - started
+
+    def stats(self) -> dict[str, Any]:
+        ages = np.array(self.command_ages) if self.command_ages else np.zeros(1)
+        return {"process": keys.WORLD, "steps": self.rec.rows, "wall_s": self.wall_s,
+                "realtime": self.realtime, "missed_commands": self.missed_commands,
+                "late_ticks": self.late_ticks,
+                "command_age_ms": {"p50": float(np.percentile(ages, 50) * 1e3),
+                                   "p99": float(np.percentile(ages, 99) * 1e3)},
+                **self.t.counters()}
+
+
+def _keep_latest(latest: list[Command | None], i: int, msg: Command) -> None:
+    if latest[i] is None or msg.step >= latest[i].step:  # type: ignore[union-attr]
+        latest[i] = msg
+
+
+def main_world(s: Scenario, run: str, transport: Transport, out: Path, realtime: bool,
+               start_timeout: float) -> int:
+    world = World(s, run, transport, realtime)
+    status, detail, code = "done", "", 0
+    try:
+        world.wait_until_started(start_timeout)
+        world.run_realtime() if realtime else world.run_lockstep()
+    except RunAborted as err:
+        status, detail, code = "error", str(err), 1
+    out.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(out / "trajectory.npz", **world.rec.arrays(s))
+    body = world.stats()
+    (out / "stats").mkdir(exist_ok=True)
+    (out / "stats" / "world.json").write_text(json.dumps(body, indent=2) + "\n")
+    world.publish_progress(world.rec.rows, status, detail, force=True)
+    world.stats_pub.put(Stats(keys.WORLD, world.stats_pub.next_seq(), time.time(),
+                              json.dumps(body)))
+    print(f"world: {status} after {world.rec.rows} steps {detail}".rstrip(), flush=True)
+    return code
