@@ -88,6 +88,8 @@ class Agent:
         self.stale_inputs = 0
         self.late_ticks = 0
         self.ages: list[float] = []
+        self.sensed_at = 0.0
+        self.timing: dict[str, float] = {"sense_to_command_s": 0.0, "law_s": 0.0}
 
     # --- messages -----------------------------------------------------------------------------
 
@@ -135,6 +137,7 @@ class Agent:
             self.previous = self.current
         self.current = None
         self.sense_msg = msg
+        self.sensed_at = time.perf_counter()
         self.step = msg.step
         x, y, theta = msg.pose
         self.alpha = law.control_point(x, y, theta, self.p.d)
@@ -185,6 +188,7 @@ class Agent:
     def compute(self, nbr_states: list[State]) -> None:
         sense = self.sense_msg
         assert sense is not None
+        started = time.perf_counter()
         ax, ay, c, s = self.alpha
         m, m_dot = reference_at(self.s.reference, sense.step * self.s.dt)
         ox, oy = law.reading_to_world(sense.obstacle[0], sense.obstacle[1], c, s)
@@ -202,6 +206,9 @@ class Agent:
         self.current = Result((alpha_dot_x, alpha_dot_y), tau, h)
         self.cmd_pub.put(Command(self.id, self.cmd_pub.next_seq(), time.time(), sense.step,
                                  self.round, v, omega, (alpha_dot_x, alpha_dot_y), tau, h, m))
+        done = time.perf_counter()
+        self.timing["law_s"] += done - started
+        self.timing["sense_to_command_s"] += done - self.sensed_at
 
     # --- loops ----------------------------------------------------------------------------------
 
@@ -261,6 +268,7 @@ class Agent:
         ages = np.array(self.ages) if self.ages else np.zeros(1)
         return {"process": self.id, "steps": self.steps_done, "realtime": self.realtime,
                 "stale_inputs": self.stale_inputs, "late_ticks": self.late_ticks,
+                "timing": self.timing,
                 "message_age_ms": {"p50": float(np.percentile(ages, 50) * 1e3),
                                    "p99": float(np.percentile(ages, 99) * 1e3)},
                 **self.t.counters()}

@@ -4,7 +4,8 @@ The orchestrator writes the resolved scenario into the run folder, picks an endp
 process, spawns the world and one agent per robot, waits until all of them are connected to
 everyone they talk to (their `ready` liveliness tokens), starts the run, shows progress, stops
 it and collects `trajectory.npz` (written by the world, in the `fleet sim` format),
-`metrics.json`, per-process logs (`logs/`) and message statistics (`stats.json`).
+`metrics.json`, per-process logs (`logs/`), message statistics (`stats.json`) and the pids of
+the processes it started (`pids.json`).
 
 Links: peers do not route for each other with gossip off, so every pair that exchanges messages
 connects directly: the world and every agent to the orchestrator, every agent to the world, and
@@ -14,6 +15,7 @@ each edge of the communication graph once.
 from __future__ import annotations
 
 import json
+import os
 import re
 import secrets
 import socket
@@ -150,6 +152,9 @@ class FleetRun:
                 for name, argv in self._argv(endpoint, scenario_path).items():
                     self.processes[name] = self.host.spawn(name, argv,
                                                            self.out / "logs" / f"{name}.log")
+                (self.out / "pids.json").write_text(json.dumps(
+                    {"orchestrator": os.getpid(),
+                     **{n: p.pid for n, p in self.processes.items()}}, indent=2) + "\n")
                 self._wait_ready(transport)
                 startup_s = time.monotonic() - launched
                 control.put(Control(keys.ORCHESTRATOR, control.next_seq(), time.time(), "start"))
@@ -159,7 +164,8 @@ class FleetRun:
                 control.put(Control(keys.ORCHESTRATOR, control.next_seq(), time.time(), "stop"))
                 stats = self._collect_stats(transport)
                 if final.status != "done":
-                    raise FleetError(f"the world stopped the run: {final.detail}")
+                    raise FleetError(f"the world stopped the run: {final.detail}"
+                                     + self._dead_processes_note())
             finally:
                 try:
                     control.put(Control(keys.ORCHESTRATOR, control.next_seq(), time.time(),
@@ -193,6 +199,17 @@ class FleetRun:
                 what = "the world" if name == keys.WORLD else f"robot {name}"
                 return f"{what} (pid {p.pid}) {describe_exit(code)}; see logs/{name}.log"
         return None
+
+    def _dead_processes_note(self, wait_s: float = 0.5) -> str:
+        """Which processes have exited, giving a just-killed one a moment to be reaped."""
+        deadline = time.monotonic() + wait_s
+        while True:
+            dead = [f"{'the world' if n == keys.WORLD else 'robot ' + n} (pid {p.pid}) "
+                    f"{describe_exit(code)}" for n, p in self.processes.items()
+                    if (code := p.poll()) is not None]
+            if dead or time.monotonic() > deadline:
+                return f"; {'; '.join(dead)}" if dead else ""
+            time.sleep(0.02)
 
     def _wait_ready(self, transport: Transport) -> None:
         needed = {keys.WORLD, *self.ids}

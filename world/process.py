@@ -102,6 +102,7 @@ class World:
         self.missed_commands = 0
         self.late_ticks = 0
         self.command_ages: list[float] = []
+        self.timing: dict[str, float] = {"sense_s": 0.0, "wait_commands_s": 0.0}
         self.wall_s = 0.0
         block = not realtime
         self.sense_pub = {rid: transport.publisher(keys.sense(run, rid), block) for rid in self.ids}
@@ -111,8 +112,19 @@ class World:
         transport.subscribe(keys.all_commands(run), "cmd")
         transport.subscribe(keys.control(run), "control")
         transport.watch_liveliness(keys.all_alive(run))
+        self._warm_up()
         transport.declare_token(keys.alive(run, keys.WORLD))
         self._last_progress = 0.0
+
+    def _warm_up(self) -> None:
+        """Load the compiled kernels now, not on the first tick of a realtime run."""
+        n = self.n
+        compiled.sense_all(self.pose, self.s.control_point_distance,
+                           self.s.robot_security_distance, *self.field_arrays, np.empty((n, 2)),
+                           np.empty((n, 2)), np.empty(n, dtype=bool), np.empty(n),
+                           np.empty(n, dtype=bool), np.empty(n))
+        compiled.saturate(0.0, 0.0, *self.limits)
+        compiled.integrate(0.0, 0.0, 0.0, 0.0, 0.0, self.s.dt)
 
     # --- messages -----------------------------------------------------------------------------
 
@@ -237,8 +249,12 @@ class World:
                                  f"for {STALL_TIMEOUT_S:.0f} s")
 
     def step_lockstep(self, k: int) -> None:
+        t0 = time.perf_counter()
         self.sense(k)
+        t1 = time.perf_counter()
         self.collect(k, 1)
+        self.timing["sense_s"] += t1 - t0
+        self.timing["wait_commands_s"] += time.perf_counter() - t1
         c = self.s.controller
         if c.neighbour_velocity == "exact":
             rounds = 1
@@ -313,7 +329,7 @@ class World:
         ages = np.array(self.command_ages) if self.command_ages else np.zeros(1)
         return {"process": keys.WORLD, "steps": self.rec.rows, "wall_s": self.wall_s,
                 "realtime": self.realtime, "missed_commands": self.missed_commands,
-                "late_ticks": self.late_ticks,
+                "late_ticks": self.late_ticks, "timing": self.timing,
                 "command_age_ms": {"p50": float(np.percentile(ages, 50) * 1e3),
                                    "p99": float(np.percentile(ages, 99) * 1e3)},
                 **self.t.counters()}
@@ -330,6 +346,8 @@ def main_world(s: Scenario, run: str, transport: Transport, out: Path, realtime:
     status, detail, code = "done", "", 0
     try:
         world.wait_until_started(start_timeout)
+        print(f"world: started ({'realtime' if realtime else 'lockstep'}, {s.steps} steps)",
+              flush=True)
         world.run_realtime() if realtime else world.run_lockstep()
     except RunAborted as err:
         status, detail, code = "error", str(err), 1

@@ -1,0 +1,164 @@
+"""The fleet of processes: equality with the reference run, teardown, failures.
+
+Every test runs its fleet on loopback with free ports picked by the orchestrator, multicast
+scouting off, and checks by pid that nothing it started is left."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import CONFIGS, ROOT
+from orchestrator.fleet_run import FleetError, run_fleet
+from orchestrator.reference_runner import simulate
+from protocol.scenario_file import load_scenario
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:   # a zombie is not a live process; reap it if it is our child
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split()[2] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def _wait_for(condition, timeout: float, what: str, poll: float = 0.05) -> None:
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+        time.sleep(poll)
+
+
+def _pids(out: Path) -> dict[str, int]:
+    return json.loads((out / "pids.json").read_text())
+
+
+def _assert_equal_to_sim(scenario, out: Path) -> None:
+    reference = simulate(scenario).arrays()
+    with np.load(out / "trajectory.npz") as fleet:
+        assert sorted(fleet.files) == sorted(reference)
+        for key, expected in reference.items():
+            got = fleet[key]
+            assert got.shape == expected.shape, key
+            if key == "robots":
+                assert list(got) == list(expected)
+            else:
+                np.testing.assert_allclose(got, expected, rtol=0, atol=1e-9, err_msg=key)
+
+
+@pytest.mark.parametrize("name, overrides", [
+    ("paper-3-line", []),
+    ("paper-4-agents", ["duration=15"]),
+    ("paper-4-agents", ["duration=3", "controller.neighbour_velocity=exact"]),
+], ids=["3-line", "4-agents-15s", "4-agents-exact"])
+def test_lockstep_fleet_equals_the_reference_run(tmp_path, name, overrides) -> None:
+    s = load_scenario(CONFIGS / f"{name}.yaml", overrides)
+    result = run_fleet(s, tmp_path / "run", show_progress=False)
+    _assert_equal_to_sim(s, tmp_path / "run")
+    assert result.metrics["engine"] == "fleet-lockstep"
+    assert result.stats["missing"] == []
+    assert all(row["rejected"] == 0 for row in result.stats["links"])
+    # every state a robot published reached each of its neighbours
+    for row in result.stats["links"]:
+        if row["key"].endswith("/state"):
+            assert row["received"] == row["sent"], row
+    for pid in _pids(tmp_path / "run").values():
+        if pid != os.getpid():
+            assert not _alive(pid)
+
+
+def _start_fleet(tmp_path: Path, *extra: str) -> tuple[subprocess.Popen, Path]:
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", "run",
+                             str(CONFIGS / "paper-4-agents.yaml"), "--out", str(out),
+                             "--quiet", *extra], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        _wait_for(lambda: (out / "logs" / "world.log").exists()
+                  and "world: started" in (out / "logs" / "world.log").read_text(), 60,
+                  "the fleet to start")
+    except AssertionError:
+        os.killpg(proc.pid, signal.SIGKILL)
+        raise
+    return proc, out
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_interrupt_stops_every_process_within_2_s(tmp_path, sig) -> None:
+    proc, out = _start_fleet(tmp_path)
+    pids = _pids(out)
+    assert len(pids) == 6                       # orchestrator, world, 4 robots
+    sent = time.monotonic()
+    proc.send_signal(sig)
+    try:
+        proc.wait(timeout=5)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL) if proc.poll() is None else None
+    _wait_for(lambda: not any(_alive(p) for p in pids.values()), 3, "every process to exit")
+    assert time.monotonic() - sent < 2.0 + 0.5   # 0.5 s of polling slack in this test
+    assert proc.returncode == 130
+    assert "interrupted; every process was stopped" in proc.stderr.read()
+
+
+def test_a_killed_robot_is_reported_and_the_run_ends(tmp_path) -> None:
+    proc, out = _start_fleet(tmp_path)
+    pids = _pids(out)
+    os.kill(pids["r2"], signal.SIGKILL)
+    try:
+        proc.wait(timeout=20)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL) if proc.poll() is None else None
+    stderr = proc.stderr.read()
+    assert proc.returncode == 1
+    assert "robot r2" in stderr and "SIGKILL" in stderr, stderr
+    _wait_for(lambda: not any(_alive(p) for p in pids.values()), 3, "every process to exit")
+
+
+def test_run_config_error_is_the_same_clear_message(tmp_path) -> None:
+    args = [str(CONFIGS / "paper-4-agents.yaml"), "--set", "graph.edges=[[r1, r2], [r3, r4]]"]
+    outs = [subprocess.run([sys.executable, "-m", "orchestrator.cli", cmd, *args, "--out",
+                            str(tmp_path / cmd)], cwd=ROOT, capture_output=True, text=True,
+                           timeout=60) for cmd in ("sim", "run")]
+    for result in outs:
+        assert result.returncode == 2 and "Traceback" not in result.stderr
+    messages = [r.stderr.split("error: ", 1)[1] for r in outs]
+    assert messages[0] == messages[1]
+    assert "graph.edges: the communication graph is disconnected" in messages[0]
+    assert not (tmp_path / "run" / "pids.json").exists()
+
+
+def test_fleet_error_names_a_robot_that_cannot_start(tmp_path) -> None:
+    """A robot process that dies before the start (here: its id is not in the scenario file it
+    is given) ends the run with an error naming it, and nothing is left running."""
+    s = load_scenario(CONFIGS / "paper-3-line.yaml", ["duration=1"])
+
+    class BrokenHost:
+        name = "broken"
+
+        def __init__(self) -> None:
+            from orchestrator.hosts import LocalHost
+            self.local = LocalHost()
+
+        def spawn(self, name, argv, log_path):
+            if name == "r3":
+                argv = [a if a != "r3" else "r9" for a in argv]
+            return self.local.spawn(name, argv, log_path)
+
+    with pytest.raises(FleetError, match=r"robot r3 \(pid \d+\) exited with code 2"):
+        run_fleet(s, tmp_path / "run", host=BrokenHost(), show_progress=False)
+    for pid in _pids(tmp_path / "run").values():
+        if pid != os.getpid():
+            assert not _alive(pid)
