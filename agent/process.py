@@ -8,9 +8,11 @@ Per step k (lockstep):
 With exact neighbour velocities the world may ask for more rounds: on `round(k, r)` it
 publishes `state(k, r)` with its round r-1 velocity and computes `cmd(k, r)` again.
 
-Realtime: a timer at period dt, phase-locked to the start time: at a quarter period it
-publishes its state from the latest sensing, at three quarters it computes with the latest
-neighbour states (latest value wins), counting stale inputs and message ages.
+Realtime: the world ticks every dt of wall time. A robot publishes its state as soon as its
+sensing for a period arrives and computes as soon as every neighbour's state for that period is
+in; if some are still missing at three quarters of the period it computes with the latest ones
+it has (latest value wins) and counts the period as having stale inputs. Message ages are
+counted too.
 """
 
 from __future__ import annotations
@@ -20,13 +22,12 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
-
 from agent import control_law as law
 from agent.reference import evaluate as reference_at
 from protocol import keys
 from protocol.messages import Command, Control, Round, Sense, State, Stats
 from protocol.scenario import Scenario
+from protocol.shell import percentile, process_usage
 from protocol.transport import LivelinessChange, Sample, Transport
 
 
@@ -141,7 +142,9 @@ class Agent:
         self.step = msg.step
         x, y, theta = msg.pose
         self.alpha = law.control_point(x, y, theta, self.p.d)
-        if not self.realtime:
+        if self.realtime:
+            self.realtime_on_sense()
+        else:
             self.round = 1
             self.publish_state(self.previous.alpha_dot, self.previous.h)
             self.try_compute()
@@ -151,6 +154,7 @@ class Agent:
             held = self.latest_state.get(msg.sender)
             if held is None or (msg.step, msg.round) >= (held.step, held.round):
                 self.latest_state[msg.sender] = msg
+            self.realtime_try_compute()
             return
         if (msg.step, msg.round) < (self.step, self.round):
             self.t.rejected[keys.state(self.run, msg.sender)]["stale"] += 1
@@ -230,47 +234,48 @@ class Agent:
             self.handle(self.t.poll(1.0))
 
     def run_realtime(self) -> None:
-        """Publish the state at k dt + dt/4, compute at k dt + 3 dt/4 (latest values)."""
+        """React to sensing as it arrives (the world ticks every dt); fall back to the latest
+        neighbour states at 3/4 of the period if some are not in by then."""
         dt = self.s.dt
         t0 = time.monotonic() - (time.time() - (self.start_wall or time.time()))
         k = 0
         while True:
-            for phase, action in ((0.25, self.realtime_publish), (0.75, self.realtime_compute)):
-                deadline = t0 + (k + phase) * dt
-                while (remaining := deadline - time.monotonic()) > 0:
-                    self.handle(self.t.poll(remaining))
-                while not self.t.inbox.empty():
-                    self.handle(self.t.poll(0))
-                if time.monotonic() - deadline > 0.25 * dt:
-                    self.late_ticks += 1
-                action(k)
-            k += 1
+            deadline = t0 + (k + 0.75) * dt
+            while (remaining := deadline - time.monotonic()) > 0:
+                self.handle(self.t.poll(remaining))
+            if time.monotonic() - deadline > 0.25 * dt:
+                self.late_ticks += 1
+            if self.sense_msg is not None and self.computed[0] < self.sense_msg.step:
+                if all(n in self.latest_state for n in self.nbr_ids):
+                    self.stale_inputs += 1
+                    self.compute([self.latest_state[n] for n in self.nbr_ids])
+                    self.computed = (self.sense_msg.step, 1)
+            k = max(k + 1, int((time.monotonic() - t0) / dt))
 
-    def realtime_publish(self, k: int) -> None:
-        if self.sense_msg is None:
-            return
-        if self.current is not None:
-            self.previous = self.current
-            self.current = None
+    def realtime_on_sense(self) -> None:
+        """New sensing: publish the state for this period at once, then compute if every
+        neighbour's state for this period is already in."""
         self.round = 1
         self.publish_state(self.previous.alpha_dot, self.previous.h)
+        self.realtime_try_compute()
 
-    def realtime_compute(self, k: int) -> None:
-        if self.sense_msg is None or any(n not in self.latest_state for n in self.nbr_ids):
-            self.stale_inputs += 1
+    def realtime_try_compute(self) -> None:
+        sense = self.sense_msg
+        if sense is None or self.computed[0] >= sense.step:
             return
-        nbr_states = [self.latest_state[n] for n in self.nbr_ids]
-        if self.sense_msg.step < k or any(st.step < self.sense_msg.step for st in nbr_states):
-            self.stale_inputs += 1
-        self.compute(nbr_states)
+        held = [self.latest_state.get(n) for n in self.nbr_ids]
+        if all(st is not None and st.step >= sense.step for st in held):
+            self.compute(held)  # type: ignore[arg-type]
+            self.computed = (sense.step, 1)
 
     def stats(self) -> dict[str, Any]:
-        ages = np.array(self.ages) if self.ages else np.zeros(1)
-        return {"process": self.id, "steps": self.steps_done, "realtime": self.realtime,
+        ages = sorted(self.ages) or [0.0]
+        return {**process_usage(), "process": self.id, "steps": self.steps_done,
+                "realtime": self.realtime,
                 "stale_inputs": self.stale_inputs, "late_ticks": self.late_ticks,
                 "timing": self.timing,
-                "message_age_ms": {"p50": float(np.percentile(ages, 50) * 1e3),
-                                   "p99": float(np.percentile(ages, 99) * 1e3)},
+                "message_age_ms": {"p50": percentile(ages, 50) * 1e3,
+                                   "p99": percentile(ages, 99) * 1e3},
                 **self.t.counters()}
 
     def publish_stats(self) -> None:

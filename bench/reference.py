@@ -22,25 +22,27 @@ from orchestrator.reference_runner import simulate  # noqa: E402
 from protocol.scenario import Scenario, parse_scenario  # noqa: E402
 
 
-def grid_scenario(side: int = 10, spacing: float = 1.0, duration: float = 180.0) -> Scenario:
-    """side x side robots in a grid formation, 4-neighbour grid graph, leader in the middle,
+def grid_scenario(side: int = 10, spacing: float = 1.0, duration: float = 180.0,
+                  rows: int | None = None) -> Scenario:
+    """rows x side robots in a grid formation, 4-neighbour grid graph, leader in the middle,
     tracking a circle of 20 m radius; no static obstacles (robots still avoid each other)."""
     robots, edges = [], []
-    centre = (side - 1) / 2
-    for row in range(side):
+    rows = rows or side
+    centre, centre_row = (side - 1) / 2, (rows - 1) / 2
+    for row in range(rows):
         for col in range(side):
-            z = [(col - centre) * spacing, (row - centre) * spacing]
+            z = [(col - centre) * spacing, (row - centre_row) * spacing]
             rid = f"g{row}-{col}"
             robots.append({"id": rid, "pose": [20.0 + z[0] + 0.05 * math.sin(row + 3 * col),
                                                z[1], math.pi / 2], "z": z})
             if col + 1 < side:
                 edges.append([rid, f"g{row}-{col + 1}"])
-            if row + 1 < side:
+            if row + 1 < rows:
                 edges.append([rid, f"g{row + 1}-{col}"])
-    leader = f"g{side // 2}-{side // 2}"
+    leader = f"g{rows // 2}-{side // 2}"
     leader_z = next(r["z"] for r in robots if r["id"] == leader)
     return parse_scenario({
-        "name": f"grid-{side * side}", "robots": robots, "leader": leader,
+        "name": f"grid-{rows * side}", "robots": robots, "leader": leader,
         "graph": {"edges": edges}, "gains": {"gamma": 1.0, "lambda": 0.85, "k": 0.35},
         "control_point_distance": 0.1, "dt": 0.025, "duration": duration,
         "transition_time": 0.8,

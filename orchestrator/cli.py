@@ -126,10 +126,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
               f"ran in {result.run_s:.2f} s")
         print(summary_table(m))
         if args.realtime:
-            print(f"  missed periods: {m['missed_period_fraction'] * 100:.2f} %  "
-                  f"(world {m['missed_periods_world']}, agents {m['missed_periods_agents']}); "
-                  f"message age p50/p99 {m['message_age_ms_p50_max']:.2f}/"
-                  f"{m['message_age_ms_p99_max']:.2f} ms")
+            print(f"  missed periods: {m['missed_periods']} of {s.steps * len(s.robots)} robot-"
+                  f"periods ({m['missed_period_fraction'] * 100:.2f} %); stale inputs "
+                  f"{m['stale_input_periods']}; late ticks world {m['late_ticks_world']}, robots "
+                  f"{m['late_ticks_agents']}; message age p50/p99 "
+                  f"{m['message_age_ms_p50_max']:.2f}/{m['message_age_ms_p99_max']:.2f} ms")
         rejected = sum(row["rejected"] for row in result.stats["links"])
         print(f"  messages: {sum(row['received'] for row in result.stats['links'])} received, "
               f"{rejected} rejected (stats.json)")

@@ -296,19 +296,21 @@ def link_table(processes: dict[str, Any]) -> list[dict[str, Any]]:
 
 
 def realtime_summary(stats: dict[str, Any], s: Scenario) -> dict[str, Any]:
-    """Missed periods: per robot and period, the world applied a command that was not from the
-    previous period, the agent had stale inputs, or a loop woke more than a quarter period late."""
+    """Realtime health. A robot-period is missed when the command the world applied over it was
+    not computed from that period's sensing (it was late or lost). Stale-input periods are those
+    where a robot computed with a neighbour state older than its sensing; late ticks are loop
+    wake-ups more than a quarter period late."""
     procs = stats["processes"]
     world = procs.get(keys.WORLD, {})
     slots = s.steps * len(s.robots)
-    world_missed = world.get("missed_commands", 0) + world.get("late_ticks", 0) * len(s.robots)
-    agent_missed = sum(p.get("stale_inputs", 0) + p.get("late_ticks", 0)
-                       for name, p in procs.items() if name != keys.WORLD)
-    ages = [p["message_age_ms"] for p in procs.values() if "message_age_ms" in p]
+    agents = [p for name, p in procs.items() if name != keys.WORLD]
+    ages = [p["message_age_ms"] for p in agents if "message_age_ms" in p]
     return {
-        "missed_periods_world": world_missed,
-        "missed_periods_agents": agent_missed,
-        "missed_period_fraction": (world_missed + agent_missed) / (2 * slots) if slots else 0.0,
+        "missed_periods": world.get("missed_commands", 0),
+        "missed_period_fraction": world.get("missed_commands", 0) / slots if slots else 0.0,
+        "stale_input_periods": sum(p.get("stale_inputs", 0) for p in agents),
+        "late_ticks_world": world.get("late_ticks", 0),
+        "late_ticks_agents": sum(p.get("late_ticks", 0) for p in agents),
         "message_age_ms_p50_max": max((a["p50"] for a in ages), default=None),
         "message_age_ms_p99_max": max((a["p99"] for a in ages), default=None),
         "command_age_ms": world.get("command_age_ms"),

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import resource
 import signal
+from typing import Any
 
 EXIT_OK = 0
 EXIT_FAILED = 1
@@ -18,3 +20,29 @@ def interrupt_on_signals() -> None:
         raise KeyboardInterrupt(signal.Signals(signum).name)
     signal.signal(signal.SIGTERM, interrupt)
     signal.signal(signal.SIGINT, interrupt)
+
+
+def process_usage() -> dict[str, Any]:
+    """This process's CPU time [s] and peak resident memory [MB], for run statistics.
+
+    The peak is VmHWM of the running program: getrusage's ru_maxrss also counts the parent's
+    memory from before exec, which would charge every robot with the orchestrator's size."""
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    peak_mb = usage.ru_maxrss / 1024
+    try:
+        with open("/proc/self/status") as status:
+            for line in status:
+                if line.startswith("VmHWM:"):
+                    peak_mb = int(line.split()[1]) / 1024
+    except OSError:  # not Linux: fall back to getrusage
+        pass
+    return {"cpu_s": usage.ru_utime + usage.ru_stime, "max_rss_mb": peak_mb}
+
+
+def percentile(sorted_values: list[float], q: float) -> float:
+    """The q-th percentile of an ascending, non-empty list (linear interpolation, like numpy's
+    default), without importing numpy into processes that do not otherwise need it."""
+    position = (len(sorted_values) - 1) * q / 100.0
+    low = int(position)
+    high = min(low + 1, len(sorted_values) - 1)
+    return sorted_values[low] + (sorted_values[high] - sorted_values[low]) * (position - low)

@@ -162,3 +162,18 @@ def test_fleet_error_names_a_robot_that_cannot_start(tmp_path) -> None:
     for pid in _pids(tmp_path / "run").values():
         if pid != os.getpid():
             assert not _alive(pid)
+
+
+def test_realtime_run_tracks_the_reference_and_reports_its_health(tmp_path) -> None:
+    """Realtime is not deterministic, but with commands mostly on time it stays close to the
+    lockstep result; the run reports missed periods and message ages."""
+    s = load_scenario(CONFIGS / "paper-3-line.yaml", ["duration=3"])
+    result = run_fleet(s, tmp_path / "run", realtime=True, show_progress=False)
+    m = result.metrics
+    assert m["engine"] == "fleet-realtime" and m["steps"] == s.steps
+    assert 0.0 <= m["missed_period_fraction"] <= 1.0
+    assert m["message_age_ms_p50_max"] is not None and m["message_age_ms_p50_max"] > 0
+    reference = simulate(s).arrays()
+    with np.load(tmp_path / "run" / "trajectory.npz") as fleet:
+        gap = np.abs(fleet["pose"][..., :2] - reference["pose"][..., :2]).max()
+    assert gap < 0.05

@@ -88,3 +88,13 @@ def test_keys() -> None:
     assert keys.last_chunk(keys.alive("run-1", "world")) == "world"
     with pytest.raises(ValueError):
         keys.sense("Run/1", "r1")
+
+
+def test_percentile_matches_numpy() -> None:
+    import numpy as np
+
+    from protocol.shell import percentile
+    values = sorted(np.random.default_rng(1).exponential(size=101).tolist())
+    for q in (0, 50, 90, 99, 100):
+        assert percentile(values, q) == pytest.approx(float(np.percentile(values, q)))
+    assert percentile([3.0], 99) == 3.0

@@ -150,3 +150,20 @@ def test_contacts_count_onsets() -> None:
     contacts = contact_matrix(field, body, 0.105)
     assert contacts[1, 0, 2] and contacts[2, 1, 3] and contacts[3, 0, 1] and contacts[3, 1, 0]
     assert count_contact_onsets(contacts) == 3
+
+
+def test_compiled_world_functions_are_bit_identical_to_python() -> None:
+    from world import compiled
+    field = _field([SQUARE, HEXAGON, COLUMN, DRUM])
+    for _ in range(200):
+        alpha = rng.uniform(-5, 5, size=(4, 2))
+        i = int(rng.integers(0, 4))
+        args = (i, alpha[:, 0], alpha[:, 1], 4, 0.4, *field.arrays())
+        py = sensing.nearest_obstacle(i, list(alpha[:, 0]), list(alpha[:, 1]), 4, 0.4,
+                                      *[a.tolist() for a in field.arrays()])
+        assert py == compiled.nearest_obstacle(*args)
+        x, y, th, v, w = (float(a) for a in rng.normal(size=5))
+        assert kinematics.integrate(x, y, th, v, w, 0.025) == compiled.integrate(x, y, th, v, w, 0.025)
+        assert kinematics.control_point(x, y, th, 0.1) == compiled.control_point(x, y, th, 0.1)
+        assert sensing.to_robot_frame(x, y, math.cos(th), math.sin(th)) == \
+            compiled.to_robot_frame(x, y, math.cos(th), math.sin(th))

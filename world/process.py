@@ -27,6 +27,7 @@ import numpy as np
 from protocol import keys
 from protocol.messages import Command, Control, Progress, Round, Sense, Stats
 from protocol.scenario import Scenario
+from protocol.shell import process_usage
 from protocol.transport import LivelinessChange, Sample, Transport
 from world import compiled, sensing
 
@@ -327,7 +328,8 @@ class World:
 
     def stats(self) -> dict[str, Any]:
         ages = np.array(self.command_ages) if self.command_ages else np.zeros(1)
-        return {"process": keys.WORLD, "steps": self.rec.rows, "wall_s": self.wall_s,
+        return {**process_usage(), "process": keys.WORLD, "steps": self.rec.rows,
+                "wall_s": self.wall_s,
                 "realtime": self.realtime, "missed_commands": self.missed_commands,
                 "late_ticks": self.late_ticks, "timing": self.timing,
                 "command_age_ms": {"p50": float(np.percentile(ages, 50) * 1e3),

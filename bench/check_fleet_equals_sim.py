@@ -1,0 +1,68 @@
+"""Check that a lockstep `fleet run` reproduces `fleet sim` for every paper case.
+
+    python bench/check_fleet_equals_sim.py [--tolerance 1e-9] [CONFIG ...]
+
+For each case it runs the fleet of processes and the in-process reference, compares every array
+of trajectory.npz, and prints the largest difference per array. Where a case differs by more
+than the tolerance it names the first step and array where the two runs part.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from orchestrator.fleet_run import run_fleet  # noqa: E402
+from orchestrator.reference_runner import simulate  # noqa: E402
+from protocol.scenario_file import load_scenario  # noqa: E402
+
+PAPER_CASES = ["paper-4-agents", "paper-10-agents", "paper-5-polygons", "paper-3-line",
+               "paper-3-circle"]
+
+
+def compare(config: Path, tolerance: float) -> bool:
+    s = load_scenario(config)
+    reference = simulate(s).arrays()
+    started = time.monotonic()
+    with tempfile.TemporaryDirectory() as tmp:
+        run_fleet(s, Path(tmp) / "run", show_progress=False)
+        with np.load(Path(tmp) / "run" / "trajectory.npz") as data:
+            fleet = {k: data[k] for k in data.files}
+    elapsed = time.monotonic() - started
+    worst, first_part = 0.0, None
+    for key, expected in reference.items():
+        if key == "robots":
+            assert list(fleet[key]) == list(expected)
+            continue
+        diff = np.abs(fleet[key].astype(float) - expected.astype(float))
+        worst = max(worst, float(diff.max(initial=0.0)))
+        bad = np.nonzero(diff.reshape(diff.shape[0], -1).max(axis=1) > tolerance)[0]
+        if bad.size and (first_part is None or bad[0] < first_part[0]):
+            first_part = (int(bad[0]), key)
+    ok = first_part is None
+    verdict = "equal" if ok else f"PART at step {first_part[0]} in {first_part[1]}"
+    print(f"{s.name:<18}{s.steps:>6} steps  fleet {elapsed:6.1f} s  max |diff| {worst:.3g}  "
+          f"{verdict}", flush=True)
+    return ok
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("configs", nargs="*", type=Path)
+    parser.add_argument("--tolerance", type=float, default=1e-9)
+    args = parser.parse_args()
+    configs = args.configs or [ROOT / "configs" / f"{c}.yaml" for c in PAPER_CASES]
+    results = [compare(c, args.tolerance) for c in configs]
+    return 0 if all(results) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

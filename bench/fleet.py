@@ -1,0 +1,110 @@
+"""The fleet of processes: lockstep throughput, start-up, per-process CPU and memory, and
+realtime missed periods and message ages.
+
+    python bench/fleet.py [--lockstep 4,10,25,100] [--realtime 10,25,50,100] [--seconds 10]
+
+Lockstep cases: the paper's 4-agent (200 s) and 10-agent (180 s) scenarios, and grid formations
+of 25 and 100 robots (shortened; the figures are per step). Each is also run in-process for the
+ratio to `fleet sim`. Realtime cases run at dt = 25 ms (40 Hz). For reference it also prints how
+often a bare Python loop sleeping to 25 ms deadlines wakes more than a quarter period late on
+this machine, which bounds what any realtime process here can do.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))
+
+from reference import grid_scenario  # noqa: E402
+
+from orchestrator.fleet_run import run_fleet  # noqa: E402
+from orchestrator.reference_runner import simulate  # noqa: E402
+from protocol.scenario import Scenario  # noqa: E402
+from protocol.scenario_file import load_scenario  # noqa: E402
+
+
+def scenario_for(n: int, seconds: float | None) -> Scenario:
+    overrides = [f"duration={seconds}"] if seconds else []
+    if n == 4:
+        return load_scenario(ROOT / "configs/paper-4-agents.yaml", overrides)
+    if n == 10:
+        return load_scenario(ROOT / "configs/paper-10-agents.yaml", overrides)
+    side = {25: (5, 5), 50: (10, 5), 100: (10, 10)}.get(n)
+    if side is None:
+        raise SystemExit(f"no bench scenario with {n} robots (use 4, 10, 25, 50 or 100)")
+    return grid_scenario(side[0], rows=side[1], duration=seconds or 20.0)
+
+
+def sleeper_baseline(periods: int = 400, dt: float = 0.025) -> float:
+    t0, late = time.monotonic(), 0
+    for k in range(periods):
+        deadline = t0 + k * dt
+        while (remaining := deadline - time.monotonic()) > 0:
+            time.sleep(remaining)
+        late += time.monotonic() - deadline > dt / 4
+    return late / periods
+
+
+def per_process(stats: dict) -> tuple[float, float, float]:
+    agents = [p for name, p in stats["processes"].items() if name != "world"]
+    rss = max(p["max_rss_mb"] for p in agents)
+    cpu = sum(p["cpu_s"] for p in agents) / len(agents)
+    return rss, cpu, stats["processes"]["world"]["max_rss_mb"]
+
+
+def lockstep(ns: list[int], short_s: float) -> None:
+    print("lockstep (one process per robot + world):")
+    print(f"{'robots':>7}{'steps':>7}{'wall s':>9}{'steps/s':>9}{'x real':>8}{'sim x':>9}"
+          f"{'ratio':>8}{'start s':>9}{'agent RSS':>11}{'agent CPU s':>13}{'world RSS':>11}")
+    for n in ns:
+        s = scenario_for(n, None if n in (4, 10) else short_s)
+        ref = simulate(s)
+        with tempfile.TemporaryDirectory() as tmp:
+            result = run_fleet(s, Path(tmp) / "run", show_progress=False)
+        wall = result.metrics["wall_s"]
+        rss, cpu, world_rss = per_process(result.stats)
+        sim_rtf = s.steps * s.dt / ref.wall_s
+        rtf = s.steps * s.dt / wall
+        print(f"{n:>7}{s.steps:>7}{wall:>9.2f}{s.steps / wall:>9.0f}{rtf:>8.1f}{sim_rtf:>9.0f}"
+              f"{sim_rtf / rtf:>8.0f}{result.startup_s:>9.2f}{rss:>9.0f}MB{cpu:>13.2f}"
+              f"{world_rss:>9.0f}MB", flush=True)
+
+
+def realtime(ns: list[int], seconds: float) -> None:
+    print(f"realtime at 40 Hz for {seconds:g} s (bare sleeper on this machine: "
+          f"{sleeper_baseline() * 100:.1f} % of periods woke > 6 ms late):")
+    print(f"{'robots':>7}{'missed %':>10}{'stale':>8}{'late w':>8}{'late r':>8}"
+          f"{'age p50 ms':>12}{'age p99 ms':>12}{'start s':>9}")
+    for n in ns:
+        s = scenario_for(n, seconds)
+        with tempfile.TemporaryDirectory() as tmp:
+            result = run_fleet(s, Path(tmp) / "run", realtime=True, show_progress=False)
+        m = result.metrics
+        print(f"{n:>7}{m['missed_period_fraction'] * 100:>10.2f}{m['stale_input_periods']:>8}"
+              f"{m['late_ticks_world']:>8}{m['late_ticks_agents']:>8}"
+              f"{m['message_age_ms_p50_max']:>12.2f}"
+              f"{m['message_age_ms_p99_max']:>12.2f}{result.startup_s:>9.2f}", flush=True)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--lockstep", default="4,10,25,100")
+    parser.add_argument("--realtime", default="10,25,50,100")
+    parser.add_argument("--seconds", type=float, default=10.0,
+                        help="simulated seconds of the grid and realtime cases")
+    args = parser.parse_args()
+    if args.lockstep:
+        lockstep([int(x) for x in args.lockstep.split(",")], args.seconds)
+    if args.realtime:
+        realtime([int(x) for x in args.realtime.split(",")], args.seconds)
+
+
+if __name__ == "__main__":
+    main()
