@@ -101,6 +101,9 @@ class World:
         self.start_wall = time.time()
         self.stop_requested = False
         self.missed_commands = 0
+        self.missed_at: list[tuple[int, str]] = []
+        self.response_s: list[float] = []
+        self.sensed_at: float | None = None
         self.late_ticks = 0
         self.command_ages: list[float] = []
         self.timing: dict[str, float] = {"sense_s": 0.0, "wait_commands_s": 0.0}
@@ -280,50 +283,68 @@ class World:
             self.publish_progress(k + 1)
         self.wall_s = time.perf_counter() - started
 
+    def _receive_until(self, until: float, latest: list[Command | None],
+                       wanted_step: int | None = None) -> float:
+        """Keep the latest command of each robot until `until` (monotonic), or until every
+        robot's command for `wanted_step` is in; then take what is already queued. Returns how
+        long past `until` this process woke up (0 if on time)."""
+        while (remaining := until - time.monotonic()) > 0:
+            if wanted_step is not None and all(c is not None and c.step >= wanted_step
+                                               for c in latest):
+                break
+            msg = self.handle(self.t.poll(remaining))
+            if msg is not None:
+                _keep_latest(latest, self.index[msg.sender], msg)
+                self._note_answer(msg)
+        overslept = max(0.0, time.monotonic() - until)
+        while not self.t.inbox.empty():
+            msg = self.handle(self.t.poll(0))
+            if msg is not None:
+                _keep_latest(latest, self.index[msg.sender], msg)
+                self._note_answer(msg)
+        return overslept
+
+    def _note_answer(self, msg: Command) -> None:
+        """Realtime: how long after the sensing of its step each command arrived."""
+        if msg.step == self.rec.rows and self.sensed_at is not None:
+            self.response_s.append(time.monotonic() - self.sensed_at)
+
+    def _apply_latest(self, k: int, latest: list[Command | None]) -> None:
+        """Record and integrate step k with each robot's latest command; a command that is not
+        from step k is a missed period of that robot."""
+        for i, c in enumerate(latest):
+            if c is None or c.step != k:
+                self.missed_commands += 1
+                if len(self.missed_at) < 1000:
+                    self.missed_at.append((k, self.ids[i]))
+            if c is not None:
+                self.record_command(k, i, c)
+        self.integrate(k)
+        self.rec.rows = k + 1
+
     def run_realtime(self) -> None:
-        """A tick every dt: apply the latest commands, integrate, sense, publish."""
+        """Tick k at start + k dt: apply the latest commands to step k-1, integrate, then sense
+        and publish step k. A robot has 3/4 of a period of running time after its sensing went
+        out to answer: when the world finds it woke late (the machine paused every process, or
+        this one), it counts a late tick and gives the robots their window from then on, so a
+        pause is not counted as robots missing their deadline."""
         dt = self.s.dt
         latest: list[Command | None] = [None] * self.n
         started = time.perf_counter()
         t0 = time.monotonic() - (time.time() - self.start_wall)   # ticks at start + k dt
-        for k in range(self.s.steps):
-            deadline = t0 + k * dt
-            while True:
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    break
-                msg = self.handle(self.t.poll(remaining))
-                if msg is not None:
-                    _keep_latest(latest, self.index[msg.sender], msg)
-            while True:     # drain what is already there without waiting
-                msg = self.handle(self.t.poll(0))
-                if msg is None and self.t.inbox.empty():
-                    break
-                if msg is not None:
-                    _keep_latest(latest, self.index[msg.sender], msg)
-            if time.monotonic() - deadline > 0.25 * dt:
+        sensed_at = t0
+        for k in range(self.s.steps + 1):
+            tick = t0 + k * dt
+            if self._receive_until(tick, latest) > 0.25 * dt:
                 self.late_ticks += 1
+                sensed_at = time.monotonic()
             if k > 0:
-                for i, c in enumerate(latest):
-                    if c is None or c.step != k - 1:
-                        self.missed_commands += 1
-                    if c is not None:
-                        self.record_command(k - 1, i, c)
-                self.integrate(k - 1)
-                self.rec.rows = k
-            self.sense(k)
-            self.publish_progress(k)
-        time.sleep(dt)
-        while (msg := self.handle(self.t.poll(0))) is not None or not self.t.inbox.empty():
-            if msg is not None:
-                _keep_latest(latest, self.index[msg.sender], msg)
-        k = self.s.steps - 1
-        for i, c in enumerate(latest):
-            if c is None or c.step != k:
-                self.missed_commands += 1
-            if c is not None:
-                self.record_command(k, i, c)
-        self.rec.rows = self.s.steps
+                self._receive_until(sensed_at + 0.75 * dt, latest, wanted_step=k - 1)
+                self._apply_latest(k - 1, latest)
+            if k < self.s.steps:
+                self.sense(k)
+                sensed_at = self.sensed_at = time.monotonic()
+                self.publish_progress(k)
         self.wall_s = time.perf_counter() - started
 
     def stats(self) -> dict[str, Any]:
@@ -331,10 +352,19 @@ class World:
         return {**process_usage(), "process": keys.WORLD, "steps": self.rec.rows,
                 "wall_s": self.wall_s,
                 "realtime": self.realtime, "missed_commands": self.missed_commands,
+                "missed_at": self.missed_at,
+                "response_ms": _percentiles_ms(self.response_s),
                 "late_ticks": self.late_ticks, "timing": self.timing,
                 "command_age_ms": {"p50": float(np.percentile(ages, 50) * 1e3),
                                    "p99": float(np.percentile(ages, 99) * 1e3)},
                 **self.t.counters()}
+
+
+def _percentiles_ms(values: list[float]) -> dict[str, float]:
+    if not values:
+        return {}
+    arr = np.array(values) * 1e3
+    return {f"p{q}": float(np.percentile(arr, q)) for q in (50, 90, 99, 100)}
 
 
 def _keep_latest(latest: list[Command | None], i: int, msg: Command) -> None:
