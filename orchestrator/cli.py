@@ -107,6 +107,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from protocol.shell import interrupt_on_signals
 
     s = load_scenario(args.config, args.overrides)
+    if args.zenoh_config is not None:
+        from protocol.transport import check_user_config
+        problem = check_user_config(args.zenoh_config)
+        if problem:
+            print(f"fleet run: error: --zenoh-config {args.zenoh_config}: {problem}",
+                  file=sys.stderr)
+            return EXIT_CONFIG_ERROR
     interrupt_on_signals()
     out = args.out or Path("runs") / s.name
     mode = "realtime" if args.realtime else "lockstep"

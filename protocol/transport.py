@@ -49,6 +49,17 @@ def session_config(listen: list[str], connect: list[str], *, user_config: str | 
     }))
 
 
+def check_user_config(path: str | Path) -> str | None:
+    """None if Zenoh accepts the file as a config base, else Zenoh's reason in one line."""
+    if not Path(path).is_file():
+        return "no such file"
+    try:
+        session_config(["tcp/127.0.0.1:0"], [], user_config=path)
+    except Exception as err:  # zenoh raises ZError (not exported as a type) or TypeError
+        return " ".join(str(err).split())
+    return None
+
+
 @dataclass(frozen=True)
 class Sample:
     """One received sample as the loop sees it."""

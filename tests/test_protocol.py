@@ -98,3 +98,26 @@ def test_percentile_matches_numpy() -> None:
     for q in (0, 50, 90, 99, 100):
         assert percentile(values, q) == pytest.approx(float(np.percentile(values, q)))
     assert percentile([3.0], 99) == 3.0
+
+
+def test_user_zenoh_config_is_the_base_and_endpoints_go_on_top(tmp_path) -> None:
+    from protocol.transport import check_user_config, session_config
+    good = tmp_path / "z.json5"
+    good.write_text("{ mode: 'peer', scouting: { multicast: { enabled: false } }, }")
+    config = session_config(["tcp/127.0.0.1:7000"], ["tcp/127.0.0.1:7001"], user_config=good)
+    assert "tcp/127.0.0.1:7000" in config.get_json("listen/endpoints")
+    assert "tcp/127.0.0.1:7001" in config.get_json("connect/endpoints")
+    assert config.get_json("scouting/multicast/enabled") == "false"
+    assert check_user_config(good) is None
+    bad = tmp_path / "bad.json5"
+    bad.write_text("{ modee: 'peer' }")
+    assert "modee" in check_user_config(bad)
+    assert check_user_config(tmp_path / "missing.json5") == "no such file"
+
+
+def test_default_config_is_peer_with_multicast_off() -> None:
+    from protocol.transport import session_config
+    config = session_config(["tcp/127.0.0.1:7000"], [])
+    assert config.get_json("mode") == '"peer"'
+    assert config.get_json("scouting/multicast/enabled") == "false"
+    assert config.get_json("scouting/gossip/enabled") == "false"
