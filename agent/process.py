@@ -31,6 +31,10 @@ from protocol.shell import percentile, process_usage
 from protocol.transport import LivelinessChange, Sample, Transport
 
 
+LINK_SMOOTHING = 0.1
+"""Weight of the newest sample in the per-neighbour moving averages (about 10 samples)."""
+
+
 class Stop(Exception):
     """The run is over for this robot (stop, or the world or orchestrator went away)."""
 
@@ -90,6 +94,9 @@ class Agent:
         self.late_ticks = 0
         self.ages: list[float] = []
         self.sensed_at = 0.0
+        self.link_age_ms = [0.0] * len(self.nbr_ids)     # moving averages per neighbour
+        self.link_stale = [0.0] * len(self.nbr_ids)
+        self.slot = {nid: i for i, nid in enumerate(self.nbr_ids)}
         self.timing: dict[str, float] = {"sense_to_command_s": 0.0, "law_s": 0.0}
 
     # --- messages -----------------------------------------------------------------------------
@@ -115,7 +122,10 @@ class Agent:
             sender = keys.robot_of(item.key)
             msg = self.t.decode(item, State, sender)
             if isinstance(msg, State):
-                self.ages.append(item.received - msg.sent)
+                age = item.received - msg.sent
+                self.ages.append(age)
+                slot = self.slot[msg.sender]
+                self.link_age_ms[slot] += LINK_SMOOTHING * (age * 1e3 - self.link_age_ms[slot])
                 self.on_state(msg)
         elif item.tag == "round":
             msg = self.t.decode(item, Round, keys.WORLD)
@@ -208,8 +218,12 @@ class Agent:
         if self.current is None:
             self.steps_done += 1
         self.current = Result((alpha_dot_x, alpha_dot_y), tau, h)
+        for slot, st in enumerate(nbr_states):
+            stale = 1.0 if st.step < sense.step else 0.0
+            self.link_stale[slot] += LINK_SMOOTHING * (stale - self.link_stale[slot])
         self.cmd_pub.put(Command(self.id, self.cmd_pub.next_seq(), time.time(), sense.step,
-                                 self.round, v, omega, (alpha_dot_x, alpha_dot_y), tau, h, m))
+                                 self.round, v, omega, (alpha_dot_x, alpha_dot_y), tau, h, m,
+                                 list(self.link_age_ms), list(self.link_stale)))
         done = time.perf_counter()
         self.timing["law_s"] += done - started
         self.timing["sense_to_command_s"] += done - self.sensed_at

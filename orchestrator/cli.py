@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 from pathlib import Path
 
 from protocol.scenario_file import load_scenario
@@ -45,6 +46,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--out", type=Path, default=None,
                      help="run folder (default: runs/<scenario name>)")
     sim.add_argument("--quiet", action="store_true", help="do not print the summary table")
+    _add_output_args(sim)
 
     run = sub.add_parser("run", help="run a scenario as a fleet of processes over Zenoh",
                          description="Spawn a world process and one process per robot, connected "
@@ -63,6 +65,36 @@ def build_parser() -> argparse.ArgumentParser:
                      help="fail if the fleet is not connected after S seconds "
                           "(default 30 + 0.2 per robot)")
     run.add_argument("--quiet", action="store_true", help="no progress bar or summary")
+    _add_output_args(run)
+    live = run.add_argument_group("live dashboard")
+    live.add_argument("--dashboard", action="store_true",
+                      help="open the native Rerun viewer (where there is a display; a run "
+                           "without one goes on and says so)")
+    live.add_argument("--web", action="store_true",
+                      help="serve the Rerun web viewer on localhost during the run and after "
+                           "it, until Ctrl-C")
+    live.add_argument("--web-port", type=int, default=9090, help="web viewer port (9090)")
+    live.add_argument("--grpc-port", type=int, default=9876, help="Rerun gRPC port (9876)")
+    live.add_argument("--bind", default="127.0.0.1",
+                      help="address the dashboard's servers bind (127.0.0.1)")
+
+    report = sub.add_parser("report", help="write paper-style figures of a finished run",
+                            description="Draw trajectories (real and virtual agents, obstacles), "
+                            "the leader's tracking error, consensus errors, v, omega and h per "
+                            "robot as PNGs into DIR/figures/.")
+    report.add_argument("run_dir", type=Path, metavar="DIR", help="a run folder")
+
+    replay = sub.add_parser("replay", help="log a finished run into the Rerun viewer or a file",
+                            description="Log a finished run (trajectory.npz) with the "
+                            "dashboard's layout: into an .rrd file (--save), a web viewer on "
+                            "localhost (--web, until Ctrl-C), or the native viewer where there "
+                            "is a display (default).")
+    replay.add_argument("run_dir", type=Path, metavar="DIR", help="a run folder")
+    replay.add_argument("--save", type=Path, default=None, metavar="FILE.rrd")
+    replay.add_argument("--web", action="store_true", help="serve the web viewer on 127.0.0.1")
+    replay.add_argument("--web-port", type=int, default=9090)
+    replay.add_argument("--grpc-port", type=int, default=9876)
+    replay.add_argument("--bind", default="127.0.0.1", help="address the servers bind")
 
     from agent.__main__ import build_parser as agent_parser
     from world.__main__ import build_parser as world_parser
@@ -73,6 +105,26 @@ def build_parser() -> argparse.ArgumentParser:
                    parents=[world_parser()], add_help=False,
                    description=world_parser().description)
     return parser
+
+
+def _add_output_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--save", type=Path, default=None, metavar="FILE.rrd",
+                   help="where to write the run's Rerun recording (default: recording.rrd in "
+                        "the run folder)")
+    p.add_argument("--no-recording", action="store_true",
+                   help="do not write a Rerun recording of the run")
+    p.add_argument("--no-figures", action="store_true",
+                   help="do not write the paper-style PNGs into figures/")
+
+
+def _write_outputs(out: Path, s, arrays, recording_id: str, args: argparse.Namespace) -> None:
+    from orchestrator.results import write_outputs
+    written = write_outputs(out, s, arrays, recording_id, figures=not args.no_figures,
+                            recording=not args.no_recording, recording_path=args.save)
+    if written and not args.quiet:
+        names = sorted({str(p) if p.parent != out and p.parent.parent != out else
+                        (p.name if p.parent == out else p.parent.name + "/") for p in written})
+        print(f"  wrote {', '.join(names)}")
 
 
 def _cmd_check(args: argparse.Namespace) -> int:
@@ -96,6 +148,7 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     if not args.quiet:
         print(f"fleet sim: {s.name}  ->  {out}")
         print(summary_table(metrics))
+    _write_outputs(out, s, arrays, f"sim-{s.name}", args)
     for warning in metrics["warnings"]:
         print(f"warning: {warning}", file=sys.stderr)
     return 0
@@ -120,9 +173,23 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if not args.quiet:
         print(f"fleet run: {s.name}: {len(s.robots)} robot processes + world, {mode}, "
               f"{s.steps} steps  ->  {out}", flush=True)
+    from orchestrator.fleet_run import DashboardOptions
+    dashboard = None
+    if args.dashboard or args.web:
+        dashboard = DashboardOptions(web=args.web, native=args.dashboard,
+                                     web_port=args.web_port, grpc_port=args.grpc_port,
+                                     bind=args.bind)
+        if args.dashboard and not args.web:
+            from orchestrator.viewer import has_display
+            if not has_display():
+                print("fleet run: no display for the native viewer; the run goes on "
+                      "(use --web to watch in a browser)", file=sys.stderr)
+        if args.web:
+            print(f"  dashboard: {dashboard.url}", flush=True)
     try:
         result = run_fleet(s, out, realtime=args.realtime, zenoh_config=args.zenoh_config,
-                           start_timeout=args.start_timeout, show_progress=not args.quiet)
+                           start_timeout=args.start_timeout, show_progress=not args.quiet,
+                           dashboard=dashboard)
     except FleetError as err:
         print(f"fleet run: error: {err}", file=sys.stderr)
         print(f"fleet run: logs are in {out / 'logs'}", file=sys.stderr)
@@ -141,9 +208,39 @@ def _cmd_run(args: argparse.Namespace) -> int:
         rejected = sum(row["rejected"] for row in result.stats["links"])
         print(f"  messages: {sum(row['received'] for row in result.stats['links'])} received, "
               f"{rejected} rejected (stats.json)")
+    from orchestrator.results import read_trajectory
+    try:
+        _write_outputs(out, s, read_trajectory(out), result.stats["run"], args)
+        if result.dashboard is not None:
+            print(f"  dashboard still serving at {dashboard.url}  (Ctrl-C to stop)", flush=True)
+            while result.dashboard.poll() is None:
+                time.sleep(0.2)
+    finally:
+        if result.dashboard is not None:
+            from orchestrator.hosts import stop_all
+            stop_all([result.dashboard], grace_s=0.0)
     for warning in m["warnings"]:
         print(f"warning: {warning}", file=sys.stderr)
     return 0
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    from orchestrator.figures import write_figures
+    from orchestrator.results import read_run
+    s, arrays = read_run(args.run_dir)
+    for path in write_figures(s, arrays, args.run_dir / "figures"):
+        print(path)
+    return 0
+
+
+def _cmd_replay(args: argparse.Namespace) -> int:
+    from orchestrator.results import read_run
+    from orchestrator.viewer import replay
+    from protocol.shell import interrupt_on_signals
+    s, arrays = read_run(args.run_dir)
+    interrupt_on_signals()
+    return replay(s, arrays, args.run_dir.name, save=args.save, web=args.web,
+                  web_port=args.web_port, grpc_port=args.grpc_port, bind=args.bind)
 
 
 def _cmd_agent(args: argparse.Namespace) -> int:
@@ -162,8 +259,8 @@ def main(argv: list[str] | None = None) -> int:
         from world.__main__ import main as world_main
         return (agent_main if sys.argv[1] == "agent" else world_main)(sys.argv[2:])
     args = build_parser().parse_args(argv)
-    handlers = {"check": _cmd_check, "sim": _cmd_sim, "run": _cmd_run,
-                "agent": _cmd_agent, "world": _cmd_world}
+    handlers = {"check": _cmd_check, "sim": _cmd_sim, "run": _cmd_run, "report": _cmd_report,
+                "replay": _cmd_replay, "agent": _cmd_agent, "world": _cmd_world}
     try:
         return handlers[args.command](args)
     except ScenarioError as err:

@@ -40,6 +40,24 @@ class FleetError(Exception):
     """The fleet run failed; the message says which process and why."""
 
 
+@dataclass(frozen=True)
+class DashboardOptions:
+    """A live Rerun dashboard process for the run."""
+
+    web: bool = False
+    """Serve the web viewer (and keep serving after the run until stopped)."""
+    native: bool = False
+    """Spawn the native viewer where there is a display."""
+    web_port: int = 9090
+    grpc_port: int = 9876
+    bind: str = "127.0.0.1"
+
+    @property
+    def url(self) -> str:
+        from orchestrator.viewer import grpc_url, viewer_url
+        return viewer_url(self.web_port, grpc_url(self.grpc_port, self.bind), self.bind)
+
+
 @dataclass
 class FleetResult:
     out: Path
@@ -47,6 +65,8 @@ class FleetResult:
     stats: dict[str, Any]
     startup_s: float
     run_s: float
+    dashboard: ProcessHandle | None = None
+    """Still serving the web viewer when the run used `DashboardOptions(web=True)`."""
 
 
 def free_ports(count: int) -> list[int]:
@@ -98,7 +118,7 @@ class FleetRun:
 
     def __init__(self, s: Scenario, out: Path, *, realtime: bool, host: Host,
                  zenoh_config: Path | None, start_timeout: float | None,
-                 show_progress: bool) -> None:
+                 show_progress: bool, dashboard: DashboardOptions | None = None) -> None:
         self.s = s
         self.out = Path(out)
         self.realtime = realtime
@@ -108,6 +128,7 @@ class FleetRun:
         self.show_progress = show_progress
         self.run = run_id_for(s.name)
         self.ids = list(s.robot_ids)
+        self.dashboard = dashboard
         self.processes: dict[str, ProcessHandle] = {}
         self.stats_samples: list[Sample] = []
 
@@ -123,6 +144,17 @@ class FleetRun:
         argv = {keys.WORLD: [sys.executable, "-m", "world", *common, "--out", str(self.out),
                              "--listen", endpoint[keys.WORLD],
                              "--connect", endpoint[keys.ORCHESTRATOR]]}
+        if self.dashboard is not None:
+            d = self.dashboard
+            argv[keys.WORLD].append("--frames")
+            argv[keys.DASHBOARD] = [
+                sys.executable, "-m", "orchestrator.dashboard", "--run", self.run,
+                "--scenario", str(scenario_path), "--web-port", str(d.web_port),
+                "--grpc-port", str(d.grpc_port), "--bind", d.bind,
+                "--log-dir", str(self.out / "logs"),
+                "--listen", endpoint[keys.DASHBOARD], "--connect", endpoint[keys.ORCHESTRATOR],
+                "--connect", endpoint[keys.WORLD]] + (["--web"] if d.web else []) + \
+                (["--native"] if d.native else [])
         for i, rid in enumerate(self.ids):
             args = [sys.executable, "-m", "agent", *common, "--id", rid,
                     "--listen", endpoint[rid], "--connect", endpoint[keys.ORCHESTRATOR],
@@ -138,7 +170,7 @@ class FleetRun:
         for stale in ("trajectory.npz", "metrics.json", "stats.json"):
             (self.out / stale).unlink(missing_ok=True)
         scenario_path = write_scenario(self.out, self.s)   # what every process reads
-        names = [keys.ORCHESTRATOR, keys.WORLD, *self.ids]
+        names = [keys.ORCHESTRATOR, keys.WORLD, keys.DASHBOARD, *self.ids]
         endpoint = {n: f"tcp/127.0.0.1:{p}" for n, p in zip(names, free_ports(len(names)))}
         launched = time.monotonic()
         config = session_config([endpoint[keys.ORCHESTRATOR]], [], user_config=self.zenoh_config)
@@ -166,16 +198,29 @@ class FleetRun:
                 if final.status != "done":
                     raise FleetError(f"the world stopped the run: {final.detail}"
                                      + self._dead_processes_note())
+            except BaseException:
+                stop_all(list(self.processes.values()), grace_s=1.0)
+                raise
             finally:
                 try:
                     control.put(Control(keys.ORCHESTRATOR, control.next_seq(), time.time(),
                                         "stop"))
                 except Exception:  # the session may be unusable on an interrupt; stop_all acts
                     pass
-                stop_all(list(self.processes.values()), grace_s=1.0)
+                lingering = self.processes.get(keys.DASHBOARD) if (
+                    self.dashboard is not None and self.dashboard.web) else None
+                stop_all([p for p in self.processes.values() if p is not lingering],
+                         grace_s=1.0)
         stats["orchestrator"] = {"startup_s": startup_s, "run_s": run_s,
                                  "exit_codes": {n: p.poll() for n, p in self.processes.items()}}
-        return self._finish(stats, startup_s, run_s)
+        try:
+            result = self._finish(stats, startup_s, run_s)
+        except BaseException:
+            if lingering is not None:
+                stop_all([lingering], grace_s=0.0)
+            raise
+        result.dashboard = lingering
+        return result
 
     def _finish(self, stats: dict[str, Any], startup_s: float, run_s: float) -> FleetResult:
         with np.load(self.out / "trajectory.npz") as data:
@@ -196,7 +241,8 @@ class FleetRun:
         for name, p in self.processes.items():
             code = p.poll()
             if code is not None:
-                what = "the world" if name == keys.WORLD else f"robot {name}"
+                what = {keys.WORLD: "the world", keys.DASHBOARD: "the dashboard"}.get(
+                    name, f"robot {name}")
                 return f"{what} (pid {p.pid}) {describe_exit(code)}; see logs/{name}.log"
         return None
 
@@ -212,7 +258,7 @@ class FleetRun:
             time.sleep(0.02)
 
     def _wait_ready(self, transport: Transport) -> None:
-        needed = {keys.WORLD, *self.ids}
+        needed = {keys.WORLD, *self.ids} | ({keys.DASHBOARD} if self.dashboard else set())
         ready: set[str] = set()
         deadline = time.monotonic() + self.start_timeout
         while not needed <= ready:
@@ -273,12 +319,14 @@ class FleetRun:
 
 def run_fleet(s: Scenario, out: Path, *, realtime: bool = False, host: Host | None = None,
               zenoh_config: Path | None = None, start_timeout: float | None = None,
-              show_progress: bool = True) -> FleetResult:
+              show_progress: bool = True,
+              dashboard: DashboardOptions | None = None) -> FleetResult:
     """Run the scenario as processes. Raises FleetError with a clear message on failure; in
-    every case (also KeyboardInterrupt) no process it started is left behind."""
+    every case (also KeyboardInterrupt) no process it started is left behind, except a web
+    dashboard that the caller asked for, returned in the result for the caller to stop."""
     return FleetRun(s, out, realtime=realtime, host=host or LocalHost(),
                     zenoh_config=zenoh_config, start_timeout=start_timeout,
-                    show_progress=show_progress).execute()
+                    show_progress=show_progress, dashboard=dashboard).execute()
 
 
 def link_table(processes: dict[str, Any]) -> list[dict[str, Any]]:

@@ -33,3 +33,32 @@ def write_run(out_dir: str | Path, scenario: Scenario, arrays: dict[str, np.ndar
 def read_trajectory(run_dir: str | Path) -> dict[str, np.ndarray]:
     with np.load(Path(run_dir) / "trajectory.npz") as data:
         return {k: data[k] for k in data.files}
+
+
+def read_run(run_dir: str | Path) -> tuple[Scenario, dict[str, np.ndarray]]:
+    """The scenario and trajectory of a finished run folder; ScenarioError if it is not one."""
+    from protocol.scenario import ScenarioError
+    from protocol.scenario_file import load_scenario
+    run = Path(run_dir)
+    if not (run / "trajectory.npz").is_file():
+        raise ScenarioError("", "not a run folder (no trajectory.npz)", str(run))
+    return load_scenario(run / "scenario.yaml"), read_trajectory(run)
+
+
+def write_outputs(run_dir: str | Path, scenario: Scenario, arrays: dict[str, np.ndarray],
+                  recording_id: str, *, figures: bool, recording: bool,
+                  recording_path: Path | None = None) -> list[Path]:
+    """The Rerun recording (`recording.rrd` unless a path is given) and the paper-style figures
+    (`figures/`) of a run."""
+    out = Path(run_dir)
+    written: list[Path] = []
+    if recording:
+        from orchestrator.recording import write_recording
+        path = recording_path or out / "recording.rrd"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_recording(str(path), scenario, arrays, recording_id)
+        written.append(path)
+    if figures:
+        from orchestrator.figures import write_figures
+        written += write_figures(scenario, arrays, out / "figures")
+    return written

@@ -7,6 +7,7 @@
 | `fleet/<run>/robot/<id>/cmd` | robot <id> -> world | `Command` (v, omega, ...) |
 | `fleet/<run>/world/round` | world -> robots | `Round` (exact mode: another exchange round) |
 | `fleet/<run>/world/progress` | world -> orchestrator | `Progress` |
+| `fleet/<run>/world/frame` | world -> dashboard | `Frame` (the whole fleet, one step) |
 | `fleet/<run>/control` | orchestrator -> all | `Control` (start, stop) |
 | `fleet/<run>/stats/<id>` | every process -> orchestrator | `Stats` (at the end) |
 | `fleet/<run>/alive/<id>` | liveliness token of each process (`world`, `orchestrator`, robots) |
@@ -22,6 +23,7 @@ import re
 
 RUN_ID_PATTERN = re.compile(r"[a-z0-9_-]{1,64}")
 WORLD = "world"
+DASHBOARD = "dashboard"
 ORCHESTRATOR = "orchestrator"
 
 
@@ -50,6 +52,10 @@ def all_commands(run: str) -> str:
 
 def world_round(run: str) -> str:
     return f"{_root(run)}/world/round"
+
+
+def frame(run: str) -> str:
+    return f"{_root(run)}/world/frame"
 
 
 def progress(run: str) -> str:

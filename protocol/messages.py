@@ -76,6 +76,36 @@ class Command:
     h: float
     reference: tuple[float, float]
     """m(t_k) as the robot evaluated it [m] (meaningful from the leader)"""
+    link_age_ms: list[float]
+    """Per neighbour (scenario order): recent age of its state messages [ms] (moving average)"""
+    link_stale: list[float]
+    """Per neighbour: recent fraction of steps computed without its current state"""
+
+
+@dataclass(frozen=True)
+class Frame:
+    """world -> dashboard: one step of the whole fleet (flattened arrays, robot order)."""
+
+    TYPE: ClassVar[str] = "frame"
+    sender: str
+    seq: int
+    sent: float
+    step: int
+    t: float
+    pose: list[float]
+    """[N*3] x, y [m], theta [rad]"""
+    alpha_v: list[float]
+    """[N*2] [m]"""
+    cmd: list[float]
+    """[N*2] v [m/s], omega [rad/s]"""
+    h: list[float]
+    clearance: list[float]
+    """[N] [m]"""
+    reference: tuple[float, float]
+    edge_age_ms: list[float]
+    """[E] per graph edge (scenario order): the worse direction's state age [ms]"""
+    edge_stale: list[float]
+    """[E] per graph edge: the worse direction's stale fraction"""
 
 
 @dataclass(frozen=True)
@@ -126,10 +156,11 @@ class Stats:
     body: str
 
 
-Message = Union[Sense, State, Command, Round, Control, Progress, Stats]
+Message = Union[Sense, State, Command, Frame, Round, Control, Progress, Stats]
 MESSAGE_TYPES: dict[str, type] = {cls.TYPE: cls for cls in
-                                  (Sense, State, Command, Round, Control, Progress, Stats)}
+                                  (Sense, State, Command, Frame, Round, Control, Progress, Stats)}
 _MAX_TEXT = 1 << 20
+_MAX_LIST = 1 << 16
 
 
 @dataclass(frozen=True)
@@ -144,7 +175,7 @@ def encode(msg: Message) -> bytes:
     body: dict[str, Any] = {"version": WIRE_VERSION, "type": msg.TYPE}
     for f in fields(msg):
         value = getattr(msg, f.name)
-        body[f.name] = list(value) if isinstance(value, tuple) else value
+        body[f.name] = list(value) if isinstance(value, (tuple, list)) else value
     return msgpack.packb(body, use_bin_type=True)
 
 
@@ -168,6 +199,10 @@ def _check(name: str, annotation: str, value: Any) -> Any:
         if not isinstance(value, str) or len(value) > _MAX_TEXT:
             raise _Bad("type", f"{name}: expected a string")
         return value
+    if annotation == "list[float]":
+        if not isinstance(value, (list, tuple)) or len(value) > _MAX_LIST:
+            raise _Bad("shape", f"{name}: expected a list of at most {_MAX_LIST} floats")
+        return [_check(f"{name}[{i}]", "float", x) for i, x in enumerate(value)]
     if annotation.startswith("tuple[float"):
         size = annotation.count("float")
         if not isinstance(value, (list, tuple)) or len(value) != size:

@@ -8,13 +8,16 @@ import msgpack
 import pytest
 
 from protocol import keys
-from protocol.messages import (Command, Control, Progress, Rejected, Round, Sense, State, Stats,
-                               decode, encode)
+from protocol.messages import (Command, Control, Frame, Progress, Rejected, Round, Sense, State,
+                               Stats, decode, encode)
 
 SAMPLES = [
     Sense("world", 1, 1.5, 7, 0.175, (1.0, -2.0, 0.3), (0.25, -0.5), False, 0.6, True),
     State("r2", 3, 1.5, 7, 2, (0.1, 0.2), (-0.3, 0.4), 0.5),
-    Command("r1", 9, 1.5, 7, 1, 0.2, -1.1, (0.3, 0.1), 0.25, 0.146, (4.0, 0.0)),
+    Command("r1", 9, 1.5, 7, 1, 0.2, -1.1, (0.3, 0.1), 0.25, 0.146, (4.0, 0.0), [0.2, 0.3],
+            [0.0, 0.1]),
+    Frame("world", 5, 1.5, 7, 0.175, [0.0, 1.0, 0.3], [0.1, 0.2], [0.3, -0.1], [0.5], [0.2],
+          (1.0, 2.0), [], []),
     Round("world", 2, 1.5, 7, 3),
     Control("orchestrator", 1, 1.5, "start"),
     Progress("world", 4, 1.5, 100, 8000, "running", ""),

@@ -16,6 +16,8 @@ def build_parser(prog: str = "fleet world") -> argparse.ArgumentParser:
     parser.add_argument("--run", required=True, help="run id (the key-expression namespace)")
     parser.add_argument("--out", type=Path, required=True, help="run folder for trajectory.npz")
     parser.add_argument("--realtime", action="store_true", help="run at wall-clock period dt")
+    parser.add_argument("--frames", action="store_true",
+                        help="publish a whole-fleet frame per step for a dashboard")
     parser.add_argument("--start-timeout", type=float, default=60.0, metavar="S",
                         help="give up if the run has not started after S seconds (default 60)")
     add_transport_args(parser)
@@ -39,7 +41,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         with Transport(config_from_args(args)) as transport:
             return main_world(s, args.run, transport, args.out, args.realtime,
-                              args.start_timeout)
+                              args.start_timeout, args.frames)
     except KeyboardInterrupt:
         print("world: interrupted", file=sys.stderr, flush=True)
         return EXIT_INTERRUPTED

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from protocol import keys
-from protocol.messages import Command, Control, Progress, Round, Sense, Stats
+from protocol.messages import Command, Control, Frame, Progress, Round, Sense, Stats
 from protocol.scenario import Scenario
 from protocol.shell import process_usage
 from protocol.transport import LivelinessChange, Sample, Transport
@@ -78,7 +78,8 @@ class Recorder:
 
 
 class World:
-    def __init__(self, s: Scenario, run: str, transport: Transport, realtime: bool) -> None:
+    def __init__(self, s: Scenario, run: str, transport: Transport, realtime: bool,
+                 frames: bool = False) -> None:
         self.s = s
         self.run = run
         self.t = transport
@@ -111,6 +112,13 @@ class World:
         block = not realtime
         self.sense_pub = {rid: transport.publisher(keys.sense(run, rid), block) for rid in self.ids}
         self.round_pub = transport.publisher(keys.world_round(run), block)
+        # frames for a dashboard; it must never hold the run back, so they are dropped if the
+        # link is congested
+        self.frame_pub = transport.publisher(keys.frame(run), block=False) if frames else None
+        self.latest_links: list[Command | None] = [None] * self.n
+        self.edge_slots = [(self.index[e.a], self.index[e.b],
+                            [nid for nid, _ in s.neighbours(e.a)].index(e.b),
+                            [nid for nid, _ in s.neighbours(e.b)].index(e.a)) for e in s.edges]
         self.progress_pub = transport.publisher(keys.progress(run), block)
         self.stats_pub = transport.publisher(keys.stats(run, keys.WORLD), block)
         transport.subscribe(keys.all_commands(run), "cmd")
@@ -219,7 +227,26 @@ class World:
                           (float(offset[i, 0]), float(offset[i, 1])), bool(inside[i]),
                           float(sigma[i]), bool(valid[i])))
 
+    def publish_frame(self, k: int) -> None:
+        if self.frame_pub is None:
+            return
+        ages, stale = [], []
+        for a, b, slot_ab, slot_ba in self.edge_slots:
+            ca, cb = self.latest_links[a], self.latest_links[b]
+            ages.append(max(ca.link_age_ms[slot_ab] if ca and len(ca.link_age_ms) > slot_ab else 0.0,
+                            cb.link_age_ms[slot_ba] if cb and len(cb.link_age_ms) > slot_ba else 0.0))
+            stale.append(max(ca.link_stale[slot_ab] if ca and len(ca.link_stale) > slot_ab else 0.0,
+                             cb.link_stale[slot_ba] if cb and len(cb.link_stale) > slot_ba else 0.0))
+        r = self.rec
+        self.frame_pub.put(Frame(keys.WORLD, self.frame_pub.next_seq(), time.time(), k,
+                                 k * self.s.dt, r.pose[k].ravel().tolist(),
+                                 r.alpha_v[k].ravel().tolist(), r.cmd[k].ravel().tolist(),
+                                 r.h[k].tolist(), r.clearance[k].tolist(),
+                                 (float(r.reference[k, 0]), float(r.reference[k, 1])),
+                                 ages, stale))
+
     def record_command(self, k: int, i: int, c: Command) -> None:
+        self.latest_links[i] = c
         self.rec.cmd[k, i] = (c.v, c.omega)
         self.rec.alpha_dot[k, i] = c.alpha_dot
         self.rec.h[k, i] = c.h
@@ -275,6 +302,7 @@ class World:
             self.rec.exact_rounds[k] = rounds
         self.integrate(k)
         self.rec.rows = k + 1
+        self.publish_frame(k)
 
     def run_lockstep(self) -> None:
         started = time.perf_counter()
@@ -321,6 +349,7 @@ class World:
                 self.record_command(k, i, c)
         self.integrate(k)
         self.rec.rows = k + 1
+        self.publish_frame(k)
 
     def run_realtime(self) -> None:
         """Tick k at start + k dt: apply the latest commands to step k-1, integrate, then sense
@@ -373,8 +402,8 @@ def _keep_latest(latest: list[Command | None], i: int, msg: Command) -> None:
 
 
 def main_world(s: Scenario, run: str, transport: Transport, out: Path, realtime: bool,
-               start_timeout: float) -> int:
-    world = World(s, run, transport, realtime)
+               start_timeout: float, frames: bool = False) -> int:
+    world = World(s, run, transport, realtime, frames)
     status, detail, code = "done", "", 0
     try:
         world.wait_until_started(start_timeout)

@@ -1,0 +1,300 @@
+"""Rerun layout of a run: entities, colours, blueprint, and the two ways to fill it.
+
+* `log_run` writes a finished run (`trajectory.npz` arrays) in bulk with `send_columns`
+  (replays and the recording every run leaves behind);
+* `FrameLogger` logs one frame at a time for the live dashboard.
+
+Both write the same entities, so a live view and a replay look the same:
+
+    /world/map                  Transform3D scale y by -1 (Rerun's 2D views are y-down)
+    /world/map/obstacles        obstacle outlines (static)        .../security  security circles
+    /world/map/reference_path   the whole m(t) path (static)      .../reference  m(t) now
+    /world/map/robots           bodies (one batch, labelled)      .../heading    arrows
+    /world/map/control_points   alpha                             .../virtual    alpha_v
+    /world/map/formation        the desired formation at the current virtual centre
+    /world/map/graph            communication edges, coloured by measured health
+    /world/map/paths            each robot's recent trail     .../paths_full  whole paths
+    /plots/<quantity>/<robot>   tracking_x/y (leader), consensus_x/y, v, omega, h, clearance
+Timelines: `step` (sequence) and `sim_time` (duration).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from protocol.scenario import CircleObstacle, PolygonObstacle, Scenario
+
+OBSTACLE_RGB = (230, 57, 70)
+SECURITY_RGB = (250, 140, 60)
+SECURITY_ACTIVE_RGB = (255, 230, 0)
+REFERENCE_RGB = (255, 215, 0)
+FORMATION_RGB = (150, 150, 150)
+EDGE_HEALTHY_RGB = (80, 200, 120)
+EDGE_SLOW_RGB = (240, 200, 60)
+EDGE_BAD_RGB = (220, 50, 50)
+ROBOT_PALETTE = [(31, 119, 180), (44, 160, 44), (148, 103, 189), (23, 190, 207),
+                 (140, 86, 75), (227, 119, 194), (188, 189, 34), (127, 127, 127),
+                 (255, 127, 14), (0, 90, 140)]
+QUANTITIES = ("consensus_x", "consensus_y", "v", "omega", "h", "clearance")
+
+
+def robot_colours(n: int) -> np.ndarray:
+    return np.array([ROBOT_PALETTE[i % len(ROBOT_PALETTE)] for i in range(n)], dtype=np.uint8)
+
+
+def blueprint(s: Scenario) -> rrb.Blueprint:
+    plots = [rrb.TimeSeriesView(origin="/plots/tracking", name="leader tracking error [m]")]
+    names = {"consensus_x": "consensus error x [m]", "consensus_y": "consensus error y [m]",
+             "v": "v [m/s]", "omega": "omega [rad/s]", "h": "h", "clearance": "clearance [m]"}
+    plots += [rrb.TimeSeriesView(origin=f"/plots/{q}", name=names[q]) for q in QUANTITIES]
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial2DView(origin="/world", name="Formation", background=[20, 20, 30]),
+            rrb.Grid(*plots, grid_columns=2),
+            column_shares=[3, 2]),
+        rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(state="collapsed"))
+
+
+def _circle(centre: tuple[float, float], radius: float, points: int = 64) -> np.ndarray:
+    a = np.linspace(0.0, 2.0 * math.pi, points)
+    return np.stack([centre[0] + radius * np.cos(a), centre[1] + radius * np.sin(a)], axis=-1)
+
+
+def _security_outline(o: Any) -> np.ndarray:
+    """The sigma boundary: a circle around a circle, a rounded offset around a polygon."""
+    if isinstance(o, CircleObstacle):
+        return _circle(o.center, o.radius + o.sigma)
+    v = np.array(o.vertices)
+    pts = []
+    for i in range(len(v)):
+        a, b = v[i - 1], v[i]
+        edge = b - a
+        normal = np.array([edge[1], -edge[0]]) / np.linalg.norm(edge)   # outward for CCW
+        pts += [a + o.sigma * normal, b + o.sigma * normal]
+    pts.append(pts[0])
+    return np.array(pts)
+
+
+def log_static(rec: rr.RecordingStream, s: Scenario, reference_path: np.ndarray) -> None:
+    rec.log("world/map", rr.Transform3D(scale=[1.0, -1.0, 1.0]), static=True)
+    colours = robot_colours(len(s.robots))
+    for q in QUANTITIES:       # each robot's series in its own colour, in every plot
+        for i, rid in enumerate(s.robot_ids):
+            rec.log(f"plots/{q}/{rid}", rr.SeriesLines(colors=colours[i], names=rid),
+                    static=True)
+    outlines, fills = [], []
+    for o in s.obstacles:
+        if isinstance(o, CircleObstacle):
+            outlines.append(_circle(o.center, max(o.radius, 0.03)))
+            fills.append(o.center)
+        elif isinstance(o, PolygonObstacle):
+            v = np.array(o.vertices)
+            outlines.append(np.vstack([v, v[:1]]))
+            fills.append(tuple(v.mean(axis=0)))
+    if outlines:
+        rec.log("world/map/obstacles", rr.LineStrips2D(outlines, colors=OBSTACLE_RGB,
+                                                       radii=0.04), static=True)
+        radii = [max(o.radius, 0.06) if isinstance(o, CircleObstacle) else 0.06
+                 for o in s.obstacles]
+        rec.log("world/map/obstacles/centres", rr.Points2D(fills, colors=OBSTACLE_RGB,
+                                                           radii=radii), static=True)
+    rec.log("world/map/reference_path", rr.LineStrips2D([reference_path],
+                                                        colors=REFERENCE_RGB, radii=0.01),
+            static=True)
+
+
+@dataclass(frozen=True)
+class Frame:
+    """What one instant of a run shows (world frame, SI units)."""
+
+    step: int
+    t: float
+    pose: np.ndarray       # [N,3]
+    alpha_v: np.ndarray    # [N,2]
+    cmd: np.ndarray        # [N,2]
+    h: np.ndarray          # [N]
+    clearance: np.ndarray  # [N]
+    reference: np.ndarray  # [2]
+    edge_age_ms: np.ndarray | None = None   # [E]
+    edge_loss: np.ndarray | None = None     # [E]
+
+
+class Derived:
+    """Quantities the views need, computed from a frame (pure numpy)."""
+
+    def __init__(self, s: Scenario) -> None:
+        self.s = s
+        self.ids = s.robot_ids
+        self.n = len(self.ids)
+        self.leader = s.index_of(s.leader)
+        self.z = np.array([r.z for r in s.robots], dtype=float)
+        self.edges = np.array([(s.index_of(e.a), s.index_of(e.b)) for e in s.edges],
+                              dtype=int).reshape(-1, 2)
+        self.weights = np.array([e.weight for e in s.edges], dtype=float)
+        self.colours = robot_colours(self.n)
+
+    def alpha(self, pose: np.ndarray) -> np.ndarray:
+        d = self.s.control_point_distance
+        return pose[..., :2] + d * np.stack([np.cos(pose[..., 2]), np.sin(pose[..., 2])], -1)
+
+    def consensus_error(self, alpha_v: np.ndarray) -> np.ndarray:
+        """e_v_i = sum_j a_ij (alpha_v_j - alpha_v_i) (eq. 28), for [...,N,2]."""
+        out = np.zeros_like(alpha_v)
+        for (i, j), w in zip(self.edges, self.weights):
+            diff = alpha_v[..., j, :] - alpha_v[..., i, :]
+            out[..., i, :] += w * diff
+            out[..., j, :] -= w * diff
+        return out
+
+    def security_active(self, alpha: np.ndarray) -> np.ndarray:
+        """[...,K] whether some robot's control point is inside obstacle k's sigma."""
+        from protocol.scenario import obstacle_distance
+        flat = alpha.reshape(-1, self.n, 2)
+        out = np.zeros((flat.shape[0], len(self.s.obstacles)), dtype=bool)
+        for k, o in enumerate(self.s.obstacles):
+            if isinstance(o, CircleObstacle):
+                dist = np.linalg.norm(flat - o.center, axis=-1) - o.radius
+            else:
+                dist = np.array([[obstacle_distance(o, tuple(p)) for p in row] for row in flat])
+            out[:, k] = (dist < o.sigma).any(axis=-1)
+        return out.reshape(alpha.shape[:-2] + (len(self.s.obstacles),))
+
+
+def edge_colours(age_ms: np.ndarray | None, loss: np.ndarray | None, dt: float,
+                 count: int) -> np.ndarray:
+    """Green when states arrive within a quarter period and none are lost, yellow when slower
+    than that or losing under 5 %, red beyond."""
+    colours = np.tile(np.array(EDGE_HEALTHY_RGB, dtype=np.uint8), (count, 1))
+    if age_ms is None or loss is None:
+        return colours
+    slow = (age_ms > dt * 250.0) | (loss > 0.0)
+    bad = (age_ms > dt * 1000.0) | (loss > 0.05)
+    colours[slow] = EDGE_SLOW_RGB
+    colours[bad] = EDGE_BAD_RGB
+    return colours
+
+
+class FrameLogger:
+    """Live logging, one frame at a time, batched (one entity per layer)."""
+
+    def __init__(self, rec: rr.RecordingStream, s: Scenario, trail: int = 200,
+                 plot_every: int = 1) -> None:
+        self.rec = rec
+        self.s = s
+        self.derived = Derived(s)
+        self.trail = trail
+        self.plot_every = plot_every
+        self.history: list[np.ndarray] = []
+        self.frames = 0
+        self.static_logged = False
+
+    def log(self, f: Frame) -> None:
+        rec, dv = self.rec, self.derived
+        rec.set_time("step", sequence=f.step)
+        rec.set_time("sim_time", duration=f.t)
+        alpha = dv.alpha(f.pose)
+        self.history.append(f.pose[:, :2].copy())
+        del self.history[:-self.trail]
+        _log_geometry(rec, dv, f.pose, alpha, f.alpha_v, f.reference,
+                      np.stack(self.history, axis=1),
+                      edge_colours(f.edge_age_ms, f.edge_loss, self.s.dt, len(dv.edges)),
+                      dv.security_active(alpha))
+        if self.frames % self.plot_every == 0:
+            tracking = alpha[dv.leader] - f.reference
+            rec.log("plots/tracking/x", rr.Scalars(float(tracking[0])))
+            rec.log("plots/tracking/y", rr.Scalars(float(tracking[1])))
+            consensus = dv.consensus_error(f.alpha_v)
+            values = {"consensus_x": consensus[:, 0], "consensus_y": consensus[:, 1],
+                      "v": f.cmd[:, 0], "omega": f.cmd[:, 1], "h": f.h,
+                      "clearance": f.clearance}
+            for q, series in values.items():
+                for i, rid in enumerate(dv.ids):
+                    rec.log(f"plots/{q}/{rid}", rr.Scalars(float(series[i])))
+        self.frames += 1
+
+
+def _log_geometry(rec: rr.RecordingStream, dv: Derived, pose: np.ndarray, alpha: np.ndarray,
+                  alpha_v: np.ndarray, reference: np.ndarray, paths: np.ndarray,
+                  edge_rgb: np.ndarray, security_active: np.ndarray) -> None:
+    s = dv.s
+    heading = np.stack([np.cos(pose[:, 2]), np.sin(pose[:, 2])], -1) * (2.0 * s.robot_radius)
+    rec.log("world/map/robots", rr.Points2D(pose[:, :2], radii=s.robot_radius,
+                                            colors=dv.colours, labels=list(dv.ids),
+                                            show_labels=True))
+    rec.log("world/map/robots/heading", rr.Arrows2D(origins=pose[:, :2], vectors=heading,
+                                                    colors=dv.colours, radii=0.015))
+    rec.log("world/map/control_points", rr.Points2D(alpha, radii=0.025, colors=dv.colours))
+    rec.log("world/map/virtual", rr.Points2D(alpha_v, radii=0.04, colors=dv.colours // 2 + 120))
+    rec.log("world/map/formation", rr.Points2D(alpha_v.mean(axis=0) + dv.z, radii=0.03,
+                                               colors=FORMATION_RGB))
+    rec.log("world/map/reference", rr.Points2D([reference], radii=0.06, colors=REFERENCE_RGB))
+    rec.log("world/map/paths", rr.LineStrips2D(paths, colors=dv.colours, radii=0.012))
+    if len(dv.edges):
+        segments = np.stack([alpha[dv.edges[:, 0]], alpha[dv.edges[:, 1]]], axis=1)
+        rec.log("world/map/graph", rr.LineStrips2D(segments, colors=edge_rgb, radii=0.01))
+    if s.obstacles:
+        colours = np.where(security_active[:, None], SECURITY_ACTIVE_RGB, SECURITY_RGB)
+        rec.log("world/map/obstacles/security",
+                rr.LineStrips2D([_security_outline(o) for o in s.obstacles],
+                                colors=colours.astype(np.uint8), radii=0.015))
+
+
+def log_run(rec: rr.RecordingStream, s: Scenario, arrays: dict[str, np.ndarray],
+            links: dict[tuple[int, int], tuple[float, float]] | None = None,
+            max_scenes: int = 1000, trail_s: float = 5.0) -> None:
+    """A finished run, in bulk. Time series go at every step; the scene at most `max_scenes`
+    times (the file stays small and scrubbing smooth), with a trail of the last `trail_s`
+    seconds over the whole paths (static)."""
+    dv = Derived(s)
+    t, pose, alpha_v = arrays["t"], arrays["pose"], arrays["alpha_v"]
+    cmd, h, clearance, reference = (arrays["cmd"], arrays["h"], arrays["clearance"],
+                                    arrays["reference"])
+    steps = np.arange(len(t))
+    log_static(rec, s, reference)
+    alpha = dv.alpha(pose)
+    times = [rr.TimeColumn("step", sequence=steps), rr.TimeColumn("sim_time", duration=t)]
+    tracking = alpha[:, dv.leader] - reference
+    rec.send_columns("plots/tracking/x", indexes=times,
+                     columns=rr.Scalars.columns(scalars=tracking[:, 0]))
+    rec.send_columns("plots/tracking/y", indexes=times,
+                     columns=rr.Scalars.columns(scalars=tracking[:, 1]))
+    consensus = dv.consensus_error(alpha_v)
+    values = {"consensus_x": consensus[..., 0], "consensus_y": consensus[..., 1],
+              "v": cmd[..., 0], "omega": cmd[..., 1], "h": h, "clearance": clearance}
+    for q, series in values.items():
+        for i, rid in enumerate(dv.ids):
+            rec.send_columns(f"plots/{q}/{rid}", indexes=times,
+                             columns=rr.Scalars.columns(scalars=series[:, i]))
+    edge_age = edge_loss = None
+    if links is not None and len(dv.edges):
+        edge_age = np.array([links.get((int(a), int(b)), (0.0, 0.0))[0] for a, b in dv.edges])
+        edge_loss = np.array([links.get((int(a), int(b)), (0.0, 0.0))[1] for a, b in dv.edges])
+    edge_rgb = edge_colours(edge_age, edge_loss, s.dt, len(dv.edges))
+    every = max(1, len(t) // max_scenes)
+    trail = max(2, int(trail_s / s.dt))
+    rec.log("world/map/paths_full", rr.LineStrips2D(pose[:, :, :2].transpose(1, 0, 2),
+                                                   colors=dv.colours // 3 + 40, radii=0.006),
+            static=True)
+    active = dv.security_active(alpha[::every])
+    for row, k in enumerate(range(0, len(t), every)):
+        rec.set_time("step", sequence=int(k))
+        rec.set_time("sim_time", duration=float(t[k]))
+        recent = pose[max(0, k - trail): k + 1: every, :, :2].transpose(1, 0, 2)
+        _log_geometry(rec, dv, pose[k], alpha[k], alpha_v[k], reference[k], recent, edge_rgb,
+                      active[row])
+
+
+def write_recording(path: str, s: Scenario, arrays: dict[str, np.ndarray], recording_id: str,
+                    links: dict[tuple[int, int], tuple[float, float]] | None = None) -> None:
+    """A finished run as an .rrd file, with the blueprint."""
+    rec = rr.RecordingStream("formation-lab", recording_id=recording_id)
+    rec.set_sinks(rr.FileSink(path), default_blueprint=blueprint(s))
+    log_run(rec, s, arrays, links)
+    rec.disconnect()

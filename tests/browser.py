@@ -1,0 +1,62 @@
+"""Headless Chromium (Debian's) driven by Playwright, for checking what the Rerun web viewer
+draws. The viewer renders everything on a canvas, so checks use its console messages and the
+pixels of the colours the dashboard uses."""
+
+from __future__ import annotations
+
+import io
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+CHROMIUM = "/usr/bin/chromium"
+ARGS = ["--no-sandbox", "--use-gl=angle", "--use-angle=swiftshader",
+        "--enable-unsafe-swiftshader", "--disable-gpu-sandbox", "--no-first-run",
+        "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+
+
+def colour_pixels(png: bytes, rgb: tuple[int, int, int], tolerance: int = 30) -> int:
+    from PIL import Image
+    image = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
+    return int((np.abs(image - np.array(rgb)).max(axis=-1) <= tolerance).sum())
+
+
+@dataclass
+class ViewerCheck:
+    console: list[str] = field(default_factory=list)
+    pixels: dict[str, int] = field(default_factory=dict)
+    screenshot: bytes = b""
+    seconds: float = 0.0
+
+
+def check_viewer(url: str, colours: dict[str, tuple[int, int, int]], min_pixels: int,
+                 timeout: float = 120.0, screenshot_path: str | None = None) -> ViewerCheck:
+    """Open the viewer and wait until every named colour covers at least `min_pixels`."""
+    from playwright.sync_api import sync_playwright
+    result = ViewerCheck()
+    started = time.monotonic()
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=ARGS)
+        try:
+            page = browser.new_page(viewport={"width": 1400, "height": 900})
+            page.on("console", lambda msg: result.console.append(msg.text))
+            page.goto(url, wait_until="load", timeout=60_000)
+            while time.monotonic() - started < timeout:
+                if any("Rerun has crashed" in line for line in result.console):
+                    break
+                page.wait_for_timeout(2000)
+                if not any("App started" in line for line in result.console):
+                    continue
+                result.screenshot = page.screenshot()
+                result.pixels = {name: colour_pixels(result.screenshot, rgb)
+                                 for name, rgb in colours.items()}
+                if all(v >= min_pixels for v in result.pixels.values()):
+                    break
+        finally:
+            browser.close()
+    if screenshot_path and result.screenshot:
+        with open(screenshot_path, "wb") as f:
+            f.write(result.screenshot)
+    result.seconds = time.monotonic() - started
+    return result

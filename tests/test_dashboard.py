@@ -1,0 +1,124 @@
+"""Recordings, figures and the live web dashboard in a real (headless) browser."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from browser import check_viewer
+from conftest import CONFIGS, ROOT
+from orchestrator.fleet_run import free_ports
+from orchestrator.recording import OBSTACLE_RGB, QUANTITIES, ROBOT_PALETTE, write_recording
+from orchestrator.reference_runner import simulate
+from protocol.scenario_file import load_scenario
+
+
+def test_recording_reads_back_with_rerun(tmp_path) -> None:
+    from rerun.chunk import RrdReader
+    s = load_scenario(CONFIGS / "paper-3-line.yaml", ["duration=4"])
+    path = tmp_path / "run.rrd"
+    write_recording(str(path), s, simulate(s).arrays(), "test-recording")
+    reader = RrdReader(str(path))
+    (entry,) = reader.recordings()
+    assert entry.recording_id == "test-recording"
+    schema = reader.store().schema()
+    paths = set(schema.entity_paths())
+    expected = {"/world/map/robots", "/world/map/robots/heading", "/world/map/control_points",
+                "/world/map/virtual", "/world/map/formation", "/world/map/reference",
+                "/world/map/reference_path", "/world/map/graph", "/world/map/paths",
+                "/world/map/obstacles", "/world/map/obstacles/security",
+                "/plots/tracking/x", "/plots/tracking/y"}
+    expected |= {f"/plots/{q}/{rid}" for q in QUANTITIES for rid in s.robot_ids}
+    assert expected <= paths, sorted(expected - paths)
+    assert {"step", "sim_time"} <= {c.name for c in schema.index_columns()}
+    assert len(reader.blueprints()) == 1
+    rows = {c.entity_path: c.num_rows for c in reader.stream()
+            if c.entity_path == "/plots/v/r1" and not c.is_static}
+    assert sum(rows.values()) == s.steps
+
+
+def test_report_writes_the_figures(tmp_path) -> None:
+    out = tmp_path / "run"
+    result = subprocess.run([sys.executable, "-m", "orchestrator.cli", "sim",
+                             str(CONFIGS / "paper-3-circle.yaml"), "--set", "duration=10",
+                             "--out", str(out), "--no-figures", "--quiet"],
+                            cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert (out / "recording.rrd").stat().st_size > 10_000
+    assert not (out / "figures").exists()
+    report = subprocess.run([sys.executable, "-m", "orchestrator.cli", "report", str(out)],
+                            cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert report.returncode == 0, report.stderr
+    for name in ("trajectories", "tracking_error", "consensus", "velocities", "transition"):
+        assert (out / "figures" / f"{name}.png").stat().st_size > 10_000
+
+
+def _listening(port: int) -> list[str]:
+    """Local addresses (hex, as in /proc/net/tcp*) listening on a port."""
+    found = []
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        with open(table) as f:
+            for line in f.readlines()[1:]:
+                local, state = line.split()[1], line.split()[3]
+                if state == "0A" and int(local.split(":")[1], 16) == port:
+                    found.append(local.split(":")[0])
+    return found
+
+
+def test_web_dashboard_renders_in_headless_chromium(tmp_path) -> None:
+    web_port, grpc_port = free_ports(2)
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", "run",
+                             str(CONFIGS / "paper-3-line.yaml"), "--set", "duration=4",
+                             "--realtime", "--web", "--web-port", str(web_port),
+                             "--grpc-port", str(grpc_port), "--out", str(out)],
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True, start_new_session=True)
+    lines: list[str] = []
+    try:
+        deadline = time.monotonic() + 120
+        while not any("dashboard still serving" in line for line in lines):
+            assert time.monotonic() < deadline, "the run did not finish: " + "".join(lines)
+            line = proc.stdout.readline()
+            assert line or proc.poll() is None, "fleet run exited: " + "".join(lines)
+            lines.append(line)
+        url = next(line.split("at ", 1)[1].split()[0] for line in lines
+                   if "dashboard still serving" in line)
+        assert url.startswith(f"http://127.0.0.1:{web_port}/")
+        for port in (web_port, grpc_port):       # both servers bind loopback only
+            assert _listening(port) and set(_listening(port)) == {"0100007F"}, port
+        shot = tmp_path / "viewer.png"
+        result = check_viewer(url, {"robot": ROBOT_PALETTE[0], "obstacle": OBSTACLE_RGB},
+                              min_pixels=100, timeout=150, screenshot_path=str(shot))
+        assert any("App started" in line for line in result.console), result.console[:20]
+        assert not any("Rerun has crashed" in line for line in result.console)
+        assert result.pixels["robot"] >= 100 and result.pixels["obstacle"] >= 100, result.pixels
+    finally:
+        pids = []
+        if (out / "pids.json").exists():
+            import json
+            pids = list(json.loads((out / "pids.json").read_text()).values())
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode in (0, 130)
+    deadline = time.monotonic() + 5
+    while _listening(web_port) or _listening(grpc_port):
+        assert time.monotonic() < deadline, "the dashboard's servers are still listening"
+        time.sleep(0.05)
+    for pid in pids:
+        assert not os.path.exists(f"/proc/{pid}") or \
+            open(f"/proc/{pid}/stat").read().split()[2] == "Z"
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _chromium_installed() -> None:
+    assert os.path.exists("/usr/bin/chromium"), \
+        "Debian's chromium is needed for the browser test (.ci/run installs it)"
