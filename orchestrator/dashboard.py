@@ -43,6 +43,7 @@ def run_dashboard(s: Scenario, run: str, transport: Transport, *, web: bool, nat
                   web_port: int, grpc_port: int, bind: str, log_dir: Path | None) -> int:
     rec = rr.RecordingStream("formation-lab", recording_id=run)
     viewer = None
+    frames = shown = 0
     try:
         if web:
             rec.set_sinks(rr.GrpcServerSink(bind_ip=bind, port=grpc_port),
@@ -65,7 +66,6 @@ def run_dashboard(s: Scenario, run: str, transport: Transport, *, web: bool, nat
         ready = False
         logger = FrameLogger(rec, s, plot_every=1 if len(s.robots) <= 25 else 4)
         log_static(rec, s, reference_path(s))
-        frames = shown = 0
         running = True
         while running:
             item = transport.poll(0.5)
@@ -96,12 +96,11 @@ def run_dashboard(s: Scenario, run: str, transport: Transport, *, web: bool, nat
             if isinstance(msg, Frame):
                 logger.log(to_view_frame(msg, len(s.robots)))
                 shown += 1
-        print(f"dashboard: drew {shown} of {frames} frames", flush=True)
         return 0
     except KeyboardInterrupt:
-        print(f"dashboard: stopped", flush=True)
         return 0
     finally:
+        print(f"dashboard: drew {shown} of {frames} frames", flush=True)
         stop_group(viewer)
         rec.disconnect()
 
