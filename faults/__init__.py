@@ -1,8 +1,17 @@
-"""Communication and process fault models (not implemented yet).
+"""Communication and sensing fault models, one module per fault, registered by name.
 
-One module per fault, registered by name, seeded and pure: a decision function of
-(seed, directed link, message sequence or step). Planned models: latency with jitter, Bernoulli
-and Gilbert-Elliott loss, duplication, reordering, partitions, stale neighbour velocity,
-corruption and sensor faults, plus a no-op fault. Both the Zenoh transport shim and the
-in-process reference engine will apply the same decisions.
+Each model is seeded and pure: `decide(link, seq, step) -> Delivery` depends only on its
+parameters (units in their names) and on (seed, directed link, message sequence number, step).
+Faults apply at the receiving end of a link (`state` robot -> robot, `sense` world -> robot,
+`cmd` robot -> world). Models: `noop`, `latency`, `loss` (Bernoulli), `bursty_loss`
+(Gilbert-Elliott), `duplication`, `reordering`, `partition`, `stale_velocity`, `corruption`,
+`sensor` (noise and dropout). `faults.receiver.SequenceTracker` is the receiver's
+deduplication and reorder detection.
+
+Not yet here (issue 4): the transport shim that applies these decisions in the fleet and the
+in-process engine, process faults (kill, stop, restart), experiments and the checker.
 """
+
+from faults import (corruption, duplication, latency, loss, noop, partition,  # noqa: F401
+                    reordering, sensor, stale_velocity)
+from faults.base import DELIVER, REGISTRY, Delivery, Link, make  # noqa: F401

@@ -50,8 +50,8 @@ def run_dashboard(s: Scenario, run: str, transport: Transport, *, web: bool, nat
                           default_blueprint=blueprint(s))
             viewer = start_web_viewer(grpc_url(grpc_port, bind), web_port, bind,
                                       log_dir / "web-viewer.log" if log_dir else None)
-            print(f"dashboard: web viewer at {viewer_url(web_port, grpc_url(grpc_port, bind), bind)}",
-                  flush=True)
+            url = viewer_url(web_port, grpc_url(grpc_port, bind), bind)
+            print(f"dashboard: web viewer at {url}", flush=True)
         elif native and has_display():
             rr.spawn(recording=rec, default_blueprint=blueprint(s))
         else:

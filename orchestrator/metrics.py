@@ -19,7 +19,8 @@ OMEGA_DT_WARNING = 0.5
 def compute_metrics(s: Scenario, arrays: dict[str, np.ndarray], wall_s: float) -> dict[str, Any]:
     """Metrics of one run from the `trajectory.npz` arrays."""
     t, alpha, alpha_v = arrays["t"], arrays["alpha"], arrays["alpha_v"]
-    cmd, h, clearance, reference = arrays["cmd"], arrays["h"], arrays["clearance"], arrays["reference"]
+    cmd, h = arrays["cmd"], arrays["h"]
+    clearance, reference = arrays["clearance"], arrays["reference"]
     leader = s.index_of(s.leader)
     centre = alpha_v[-1].mean(axis=0)
     spread = np.sqrt(((alpha_v[-1] - centre) ** 2).sum(-1)).max()

@@ -84,8 +84,8 @@ def replay(s: Scenario, arrays: dict[str, np.ndarray], name: str, *, save: Path 
                           default_blueprint=blueprint(s))
             viewer = start_web_viewer(grpc_url(grpc_port, bind), web_port, bind)
             log_run(rec, s, arrays)
-            print(f"fleet replay: web viewer at {viewer_url(web_port, grpc_url(grpc_port, bind), bind)}"
-                  f"  (Ctrl-C to stop)", flush=True)
+            url = viewer_url(web_port, grpc_url(grpc_port, bind), bind)
+            print(f"fleet replay: web viewer at {url}  (Ctrl-C to stop)", flush=True)
             while viewer.poll() is None:
                 time.sleep(0.2)
             print("fleet replay: the web viewer exited", file=sys.stderr)

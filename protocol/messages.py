@@ -1,7 +1,7 @@
 """Wire messages: frozen dataclasses, one msgpack codec, strict decoding.
 
-Every message is a msgpack map carrying `version` (wire schema version), `type`, `sender`, `seq` (the
-sender's sequence number on that key) and `sent` (sender wall clock [s], for message ages), plus
+Every message is a msgpack map carrying `version` (wire schema version), `type`, `sender`, `seq`
+(the sender's sequence number on that key) and `sent` (sender wall clock [s], for ages), plus
 its own fields. `decode` checks everything (version, type, the exact set of keys, each value's
 type, vector sizes, finite floats, the sender matching the key) and returns a `Rejected` with the
 reason instead of raising, so a malformed or forged sample is counted, never crashes a loop.

@@ -468,7 +468,7 @@ def _parse_scenario(data: Any) -> Scenario:
     edges = tuple(_parse_edge(e, f"graph.edges[{i}]") for i, e in enumerate(edges_raw))
     pairs: dict[frozenset[str], int] = {}
     for i, e in enumerate(edges):
-        for key, end in (("a", e.a), ("b", e.b)):
+        for end in (e.a, e.b):
             if end not in seen:
                 raise ScenarioError(f"graph.edges[{i}]", f"edge to unknown robot {end!r}")
         if e.a == e.b:

@@ -23,7 +23,8 @@ def apply_override(data: dict[str, Any], assignment: str, source: str) -> None:
     try:
         value = yaml.safe_load(text)
     except yaml.YAMLError as err:
-        raise ScenarioError(path, f"--set value {text!r} is not valid YAML ({err})", source)
+        raise ScenarioError(path, f"--set value {text!r} is not valid YAML ({err})",
+                            source) from None
     node: Any = data
     for depth, key in enumerate(keys):
         last = depth == len(keys) - 1

@@ -126,10 +126,12 @@ def test_range_finder_agrees_with_ideal_within_beam_resolution(beams: int) -> No
 def test_range_finder_noise_is_seeded_and_range_is_limited() -> None:
     field = _field([DRUM])
     p = np.array([[1.0, 2.0]])
-    a = sensing.range_scan(field, p, np.zeros(1), p, 0.1, 0.4, 360, 3.0, 0.01, np.random.default_rng(5))
-    b = sensing.range_scan(field, p, np.zeros(1), p, 0.1, 0.4, 360, 3.0, 0.01, np.random.default_rng(5))
+    def scan(max_range: float, noise: float):
+        return sensing.range_scan(field, p, np.zeros(1), p, 0.1, 0.4, 360, max_range, noise,
+                                  np.random.default_rng(5))
+    a, b = scan(3.0, 0.01), scan(3.0, 0.01)
     assert np.array_equal(a.offset_robot, b.offset_robot)
-    far = sensing.range_scan(field, p, np.zeros(1), p, 0.1, 0.4, 360, 1.0, 0.0, np.random.default_rng(5))
+    far = scan(1.0, 0.0)
     assert not far.valid[0]
 
 
@@ -163,7 +165,8 @@ def test_compiled_world_functions_are_bit_identical_to_python() -> None:
                                       *[a.tolist() for a in field.arrays()])
         assert py == compiled.nearest_obstacle(*args)
         x, y, th, v, w = (float(a) for a in rng.normal(size=5))
-        assert kinematics.integrate(x, y, th, v, w, 0.025) == compiled.integrate(x, y, th, v, w, 0.025)
+        assert kinematics.integrate(x, y, th, v, w, 0.025) == \
+            compiled.integrate(x, y, th, v, w, 0.025)
         assert kinematics.control_point(x, y, th, 0.1) == compiled.control_point(x, y, th, 0.1)
         assert sensing.to_robot_frame(x, y, math.cos(th), math.sin(th)) == \
             compiled.to_robot_frame(x, y, math.cos(th), math.sin(th))

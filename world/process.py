@@ -231,12 +231,10 @@ class World:
         if self.frame_pub is None:
             return
         ages, stale = [], []
-        for a, b, slot_ab, slot_ba in self.edge_slots:
+        for a, b, slot_ab, slot_ba in self.edge_slots:   # the worse of both directions
             ca, cb = self.latest_links[a], self.latest_links[b]
-            ages.append(max(ca.link_age_ms[slot_ab] if ca and len(ca.link_age_ms) > slot_ab else 0.0,
-                            cb.link_age_ms[slot_ba] if cb and len(cb.link_age_ms) > slot_ba else 0.0))
-            stale.append(max(ca.link_stale[slot_ab] if ca and len(ca.link_stale) > slot_ab else 0.0,
-                             cb.link_stale[slot_ba] if cb and len(cb.link_stale) > slot_ba else 0.0))
+            ages.append(max(_link(ca, "link_age_ms", slot_ab), _link(cb, "link_age_ms", slot_ba)))
+            stale.append(max(_link(ca, "link_stale", slot_ab), _link(cb, "link_stale", slot_ba)))
         r = self.rec
         self.frame_pub.put(Frame(keys.WORLD, self.frame_pub.next_seq(), time.time(), k,
                                  k * self.s.dt, r.pose[k].ravel().tolist(),
@@ -387,6 +385,12 @@ class World:
                 "command_age_ms": {"p50": float(np.percentile(ages, 50) * 1e3),
                                    "p99": float(np.percentile(ages, 99) * 1e3)},
                 **self.t.counters()}
+
+
+def _link(c: Command | None, name: str, slot: int) -> float:
+    """A robot's report on its link to a neighbour slot (0 before its first command)."""
+    values = getattr(c, name) if c is not None else []
+    return values[slot] if slot < len(values) else 0.0
 
 
 def _percentiles_ms(values: list[float]) -> dict[str, float]:

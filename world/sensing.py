@@ -166,7 +166,8 @@ def nearest_obstacle(i: int, alpha_x: Sequence[float], alpha_y: Sequence[float],
         signed = -nearest if inside else nearest
         clearance = signed - polygon_sigma[p]
         if clearance < best:
-            best, best_x, best_y, best_inside, best_sigma = clearance, qx, qy, inside, polygon_sigma[p]
+            best, best_x, best_y = clearance, qx, qy
+            best_inside, best_sigma = inside, polygon_sigma[p]
     return best_x, best_y, best_inside, best_sigma, best < math.inf, best
 
 

@@ -1,0 +1,42 @@
+"""Corruption: bit flips in the encoded payload, which the decoder must reject (or, if the
+flip happens to leave a valid message, accept only what passes every check)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import ClassVar
+
+from faults.base import DELIVER, Delivery, Link, check_probability, register, uniform
+
+
+@register
+@dataclass(frozen=True)
+class Corruption:
+    name: ClassVar[str] = "corruption"
+    probability: float = 0.0
+    bits: int = 1
+    """Bits flipped in a corrupted message."""
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        check_probability("probability", self.probability)
+        if self.bits < 1:
+            raise ValueError(f"bits must be >= 1, got {self.bits}")
+
+    def decide(self, link: Link, seq: int, step: int) -> Delivery:
+        if uniform(self.seed, link, seq, "corrupt") >= self.probability:
+            return DELIVER
+        positions = tuple(int(uniform(self.seed, link, seq, f"bit{b}") * (1 << 30))
+                          for b in range(self.bits))
+        return Delivery(flip_bits=positions)
+
+
+def apply_flips(payload: bytes, positions: tuple[int, ...]) -> bytes:
+    """Flip the given bit positions (modulo the payload's length in bits)."""
+    if not payload or not positions:
+        return payload
+    data = bytearray(payload)
+    for position in positions:
+        bit = position % (8 * len(data))
+        data[bit // 8] ^= 1 << (bit % 8)
+    return bytes(data)

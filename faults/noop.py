@@ -1,0 +1,18 @@
+"""The no-op fault: every message is delivered untouched (a baseline and a test of the shim)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import ClassVar
+
+from faults.base import DELIVER, Delivery, Link, register
+
+
+@register
+@dataclass(frozen=True)
+class NoFault:
+    name: ClassVar[str] = "noop"
+    seed: int = 0
+
+    def decide(self, link: Link, seq: int, step: int) -> Delivery:
+        return DELIVER

@@ -1,0 +1,32 @@
+"""Sensor faults on `sense` links: extra range noise and dropout of readings."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import ClassVar
+
+from faults.base import DELIVER, Delivery, Link, check_non_negative, check_probability
+from faults.base import normal, register, uniform
+
+
+@register
+@dataclass(frozen=True)
+class SensorFault:
+    name: ClassVar[str] = "sensor"
+    noise_std_m: float = 0.0
+    """Extra Gaussian noise on each coordinate of the sensed obstacle offset [m]."""
+    dropout_probability: float = 0.0
+    """A reading is lost (nothing sensed) with this probability."""
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        check_non_negative("noise_std_m", self.noise_std_m)
+        check_probability("dropout_probability", self.dropout_probability)
+
+    def decide(self, link: Link, seq: int, step: int) -> Delivery:
+        if link.kind != "sense":
+            return DELIVER
+        dropout = uniform(self.seed, link, seq, "dropout") < self.dropout_probability
+        noise = (self.noise_std_m * normal(self.seed, link, seq, "nx"),
+                 self.noise_std_m * normal(self.seed, link, seq, "ny"))
+        return Delivery(sensor_noise=noise, sensor_dropout=dropout)
