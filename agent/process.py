@@ -24,6 +24,8 @@ from typing import Any
 
 from agent import control_law as law
 from agent.reference import evaluate as reference_at
+from faults.base import Link
+from faults.schedule import DeliveryTracker, FaultSchedule, VelocityHistory
 from protocol import keys
 from protocol.messages import Command, Control, Round, Sense, State, Stats
 from protocol.scenario import Scenario
@@ -97,6 +99,13 @@ class Agent:
         self.link_age_ms = [0.0] * len(self.nbr_ids)     # moving averages per neighbour
         self.link_stale = [0.0] * len(self.nbr_ids)
         self.slot = {nid: i for i, nid in enumerate(self.nbr_ids)}
+        # network faults (lockstep): which of each neighbour's states this robot holds
+        self.faults = FaultSchedule.from_scenario(s)
+        self.deliveries = DeliveryTracker(self.faults)
+        self.velocities = VelocityHistory()
+        self.links = {nid: Link("state", nid, robot_id) for nid in self.nbr_ids}
+        self.received: dict[str, dict[int, State]] = {nid: {} for nid in self.nbr_ids}
+        self.fault_counts = {"dropped": 0, "delayed": 0, "stale_velocity": 0}
         self.timing: dict[str, float] = {"sense_to_command_s": 0.0, "law_s": 0.0}
 
     # --- messages -----------------------------------------------------------------------------
@@ -166,6 +175,15 @@ class Agent:
                 self.latest_state[msg.sender] = msg
             self.realtime_try_compute()
             return
+        if self.faults:
+            if msg.step not in self.received[msg.sender]:        # a copy is applied once
+                self.received[msg.sender][msg.step] = msg
+                decision = self.faults.decide(self.links[msg.sender], msg.step)
+                self.fault_counts["dropped"] += decision.drop
+                self.fault_counts["delayed"] += decision.delay_steps > 0 and not decision.drop
+                self.fault_counts["stale_velocity"] += decision.velocity_age_steps > 0
+            self.try_compute()
+            return
         if (msg.step, msg.round) < (self.step, self.round):
             self.t.rejected[keys.state(self.run, msg.sender)]["stale"] += 1
             return
@@ -191,6 +209,9 @@ class Agent:
         """Lockstep: compute (step, round) once every neighbour's state for it is in."""
         if self.sense_msg is None or self.computed == (self.step, self.round):
             return
+        if self.faults:
+            self.try_compute_faulty()
+            return
         got = self.states.get((self.step, self.round), {})
         if len(got) < len(self.nbr_ids):
             return
@@ -199,7 +220,41 @@ class Agent:
         for key in [k for k in self.states if k <= (self.step, self.round)]:
             del self.states[key]
 
-    def compute(self, nbr_states: list[State]) -> None:
+    def try_compute_faulty(self) -> None:
+        """Under network faults each neighbour contributes the newest state its link has
+        delivered by this step (`faults.schedule`), with the velocity the stale-velocity fault
+        says; a neighbour with nothing delivered yet is left out. Wait until the held states
+        have physically arrived."""
+        k = self.step
+        used: list[tuple[int, State, State]] = []
+        for slot, nid in enumerate(self.nbr_ids):
+            link = self.links[nid]
+            held = self.deliveries.newest(link, k)
+            if held is None:
+                continue
+            state = self.received[nid].get(held)
+            if state is None:
+                return                      # sent, not here yet
+            age = self.faults.decide(link, held).velocity_age_steps
+            source = self.received[nid].get(self.velocities.source(link, held, age))
+            used.append((slot, state, source if source is not None else state))
+        self.compute([st for _, st, _ in used], [src.alpha_dot for _, _, src in used],
+                     [self.nbr_weight[slot] for slot, _, _ in used])
+        self.computed = (self.step, self.round)
+        self._prune(k)
+
+    def _prune(self, k: int) -> None:
+        """Keep what a later step may still hold: the delay horizon and the velocities the
+        stale-velocity fault may ask for (it picks among states already held)."""
+        keep_from = k - self.faults.horizon - 1
+        for nid, by_step in self.received.items():
+            held = self.velocities.used.get(self.links[nid], [])
+            needed = set(held)
+            for step in [m for m in by_step if m < keep_from and m not in needed]:
+                del by_step[step]
+
+    def compute(self, nbr_states: list[State], velocities: list[tuple[float, float]] | None = None,
+                weights: list[float] | None = None) -> None:
         sense = self.sense_msg
         assert sense is not None
         started = time.perf_counter()
@@ -207,18 +262,21 @@ class Agent:
         m, m_dot = reference_at(self.s.reference, sense.step * self.s.dt)
         ox, oy = law.reading_to_world(sense.obstacle[0], sense.obstacle[1], c, s)
         p = self.p
+        velocities = velocities or [st.alpha_dot for st in nbr_states]
         out = law.robot_command(
             ax, ay, ax - self.z[0], ay - self.z[1], c, s,
             [st.alpha_v[0] for st in nbr_states], [st.alpha_v[1] for st in nbr_states],
-            [st.alpha_dot[0] for st in nbr_states], [st.alpha_dot[1] for st in nbr_states],
-            self.nbr_weight, len(nbr_states), self.is_leader, m[0], m[1], m_dot[0], m_dot[1],
+            [vel[0] for vel in velocities], [vel[1] for vel in velocities],
+            weights or self.nbr_weight, len(nbr_states), self.is_leader, m[0], m[1], m_dot[0],
+            m_dot[1],
             ox, oy, sense.inside, sense.sigma, sense.valid, self.previous.tau,
             p.gamma, p.lam, p.k, p.d, p.ramp_rate, p.literal_transition, p.release_paper)
         alpha_dot_x, alpha_dot_y, v, omega, tau, h, _wanted = out
         if self.current is None:
             self.steps_done += 1
         self.current = Result((alpha_dot_x, alpha_dot_y), tau, h)
-        for slot, st in enumerate(nbr_states):
+        for st in nbr_states:
+            slot = self.slot[st.sender]
             stale = 1.0 if st.step < sense.step else 0.0
             self.link_stale[slot] += LINK_SMOOTHING * (stale - self.link_stale[slot])
         self.cmd_pub.put(Command(self.id, self.cmd_pub.next_seq(), time.time(), sense.step,
@@ -287,7 +345,7 @@ class Agent:
         return {**process_usage(), "process": self.id, "steps": self.steps_done,
                 "realtime": self.realtime,
                 "stale_inputs": self.stale_inputs, "late_ticks": self.late_ticks,
-                "timing": self.timing,
+                "timing": self.timing, "faults_on_received": self.fault_counts,
                 "message_age_ms": {"p50": percentile(ages, 50) * 1e3,
                                    "p99": percentile(ages, 99) * 1e3},
                 **self.t.counters()}

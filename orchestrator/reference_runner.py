@@ -28,6 +28,8 @@ import numpy as np
 
 from agent import control_law as law
 from agent.reference import evaluate as reference_at
+from faults.base import Link
+from faults.schedule import DeliveryTracker, FaultSchedule, VelocityHistory
 from protocol.scenario import Scenario
 from world import compiled as world
 from world import kinematics, sensing
@@ -111,9 +113,12 @@ def _leaf_fingerprint() -> int:
 def _build_kernels(fingerprint: int):
     @numba.njit(cache=True)
     def agents_step(alpha, alpha_v, cos_t, sin_t, obstacle, inside, sigma, valid, nbr_velocity,
-                     tau_prev, nbr_index, nbr_weight, nbr_count, is_leader, m, m_dot, gains,
-                     literal, release_paper, alpha_dot, cmd, tau, h):
-        """Every agent's law for one round; neighbour velocities come from `nbr_velocity`."""
+                    tau_prev, nbr_index, nbr_weight, nbr_count, is_leader, m, m_dot, gains,
+                    literal, release_paper, alpha_dot, cmd, tau, h, faulty, src_state,
+                    src_velocity, hist_alpha_v, hist_alpha_dot):
+        """Every agent's law for one round. Neighbours' states are this step's positions and
+        `nbr_velocity`; under network faults, the held messages named by `src_state` (step
+        per neighbour slot, -1: none) and `src_velocity` (step of the velocity, -1: zero)."""
         if fingerprint == 0:   # never true: puts the fingerprint into the cache key
             return
         n = alpha.shape[0]
@@ -127,11 +132,28 @@ def _build_kernels(fingerprint: int):
         for i in range(n):
             for j in range(nbr_count[i]):
                 other = nbr_index[i, j]
-                nbr_vx[j] = alpha_v[other, 0]
-                nbr_vy[j] = alpha_v[other, 1]
-                nbr_dx[j] = nbr_velocity[other, 0]
-                nbr_dy[j] = nbr_velocity[other, 1]
-                nbr_w[j] = nbr_weight[i, j]
+                if not faulty:
+                    nbr_vx[j] = alpha_v[other, 0]
+                    nbr_vy[j] = alpha_v[other, 1]
+                    nbr_dx[j] = nbr_velocity[other, 0]
+                    nbr_dy[j] = nbr_velocity[other, 1]
+                    nbr_w[j] = nbr_weight[i, j]
+                elif src_state[i, j] < 0:       # nothing delivered from it yet: left out
+                    nbr_vx[j] = 0.0
+                    nbr_vy[j] = 0.0
+                    nbr_dx[j] = 0.0
+                    nbr_dy[j] = 0.0
+                    nbr_w[j] = 0.0
+                else:
+                    nbr_vx[j] = hist_alpha_v[src_state[i, j], other, 0]
+                    nbr_vy[j] = hist_alpha_v[src_state[i, j], other, 1]
+                    if src_velocity[i, j] >= 0:
+                        nbr_dx[j] = hist_alpha_dot[src_velocity[i, j], other, 0]
+                        nbr_dy[j] = hist_alpha_dot[src_velocity[i, j], other, 1]
+                    else:
+                        nbr_dx[j] = 0.0
+                        nbr_dy[j] = 0.0
+                    nbr_w[j] = nbr_weight[i, j]
             out = _robot_command(alpha[i, 0], alpha[i, 1], alpha_v[i, 0], alpha_v[i, 1],
                                  cos_t[i], sin_t[i], nbr_vx, nbr_vy, nbr_dx, nbr_dy, nbr_w,
                                  nbr_count[i], is_leader[i], m[0], m[1], m_dot[0], m_dot[1],
@@ -151,7 +173,8 @@ def _build_kernels(fingerprint: int):
                     robot_sigma, cx, cy, cr, cs, vx, vy, ps, pc, psig, gains, literal,
                     release_paper, exact, exact_tolerance, exact_max_rounds, limits, dt,
                     out_alpha, out_alpha_v, out_alpha_dot, out_cmd, out_h, out_clearance,
-                    new_pose, new_tau):
+                    new_pose, new_tau, faulty, src_state, src_velocity, src_cmd, hist_alpha_v,
+                    hist_alpha_dot, hist_cmd):
         """One lockstep step of the whole fleet; returns the exchange rounds used."""
         if fingerprint == 0:   # never true: puts the fingerprint into the cache key
             return -1
@@ -187,7 +210,8 @@ def _build_kernels(fingerprint: int):
             obstacle[i, 1] = wy
         _AGENTS_STEP(alpha, out_alpha_v, cos_t, sin_t, obstacle, inside, sigma, valid,
                      alpha_dot_prev, tau_prev, nbr_index, nbr_weight, nbr_count, is_leader, m,
-                     m_dot, gains, literal, release_paper, out_alpha_dot, out_cmd, new_tau, out_h)
+                     m_dot, gains, literal, release_paper, out_alpha_dot, out_cmd, new_tau, out_h,
+                     faulty, src_state, src_velocity, hist_alpha_v, hist_alpha_dot)
         rounds = 1
         if exact:
             previous = np.empty((n, 2))
@@ -196,7 +220,8 @@ def _build_kernels(fingerprint: int):
                 _AGENTS_STEP(alpha, out_alpha_v, cos_t, sin_t, obstacle, inside, sigma, valid,
                              previous, tau_prev, nbr_index, nbr_weight, nbr_count, is_leader, m,
                              m_dot, gains, literal, release_paper, out_alpha_dot, out_cmd, new_tau,
-                             out_h)
+                             out_h, faulty, src_state, src_velocity, hist_alpha_v,
+                             hist_alpha_dot)
                 rounds += 1
                 change = 0.0
                 for i in range(n):
@@ -206,7 +231,13 @@ def _build_kernels(fingerprint: int):
                 if change <= exact_tolerance:
                     break
         for i in range(n):
-            v, w = world.saturate(out_cmd[i, 0], out_cmd[i, 1], limits[0], limits[1])
+            v, w = out_cmd[i, 0], out_cmd[i, 1]
+            if faulty:                  # the command the world holds: the newest delivered
+                if src_cmd[i] >= 0:
+                    v, w = hist_cmd[src_cmd[i], i, 0], hist_cmd[src_cmd[i], i, 1]
+                else:
+                    v, w = 0.0, 0.0
+            v, w = world.saturate(v, w, limits[0], limits[1])
             x, y, th = world.integrate(pose[i, 0], pose[i, 1], pose[i, 2], v, w, dt)
             new_pose[i, 0] = x
             new_pose[i, 1] = y
@@ -219,6 +250,43 @@ def _build_kernels(fingerprint: int):
 # fleet_step calls agents_step through this module global: a compiled function held in a closure
 # cell would change the cache key in every process.
 _AGENTS_STEP, _fleet_step = _build_kernels(_leaf_fingerprint())
+
+
+class FaultSources:
+    """Per step, which message each receiver holds under the scenario's network faults: the
+    step of each neighbour's state (-1: none yet), of the velocity to use (-1: zero), and of
+    each robot's command the world applies (-1: none yet). The robot and world processes make
+    the same calls (`faults.schedule`)."""
+
+    def __init__(self, s: Scenario, table: NeighbourTable) -> None:
+        self.schedule = FaultSchedule.from_scenario(s)
+        self.active = bool(self.schedule)
+        self.ids = s.robot_ids
+        self.table = table
+        self.deliveries = DeliveryTracker(self.schedule)
+        self.velocities = VelocityHistory()
+        shape = table.index.shape
+        self.none = (np.zeros(shape, dtype=np.int64), np.zeros(shape, dtype=np.int64),
+                     np.zeros(len(self.ids), dtype=np.int64))
+
+    def at(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if not self.active:
+            return self.none
+        src_state = np.full(self.table.index.shape, -1, dtype=np.int64)
+        src_velocity = np.full(self.table.index.shape, -1, dtype=np.int64)
+        for i, rid in enumerate(self.ids):
+            for slot in range(self.table.count[i]):
+                other = self.ids[self.table.index[i, slot]]
+                link = Link("state", other, rid)
+                held = self.deliveries.newest(link, k)
+                if held is None:
+                    continue
+                age = self.schedule.decide(link, held).velocity_age_steps
+                src_state[i, slot] = held
+                src_velocity[i, slot] = self.velocities.source(link, held, age) - 1
+        src_cmd = np.array([-1 if (m := self.deliveries.newest(Link("cmd", rid, "world"), k))
+                            is None else m for rid in self.ids], dtype=np.int64)
+        return src_state, src_velocity, src_cmd
 
 
 def simulate(s: Scenario) -> Trajectory:
@@ -250,6 +318,7 @@ def simulate(s: Scenario) -> Trajectory:
 
     no_sensed = (np.zeros((n, 2)), np.zeros(n, bool), np.zeros(n), np.zeros(n, bool))
     field_arrays = field.arrays()
+    sources = FaultSources(s, table)
 
     def step(k: int, pose: np.ndarray, alpha_dot_prev: np.ndarray, tau: np.ndarray,
              rows: tuple[np.ndarray, ...]) -> tuple[np.ndarray, np.ndarray, int]:
@@ -263,12 +332,15 @@ def simulate(s: Scenario) -> Trajectory:
             sensed = no_sensed
         new_pose = np.empty_like(pose)
         new_tau = np.empty_like(tau)
+        src_state, src_velocity, src_cmd = sources.at(k)
         rounds = _fleet_step(
             pose, alpha_dot_prev, tau, out_reference[k], out_reference_dot[k], z, table.index,
             table.weight, table.count, is_leader, range_finder, *sensed,
             s.robot_security_distance, *field_arrays, gains, p.literal_transition,
             p.release_paper, exact, s.controller.exact_tolerance,
-            s.controller.exact_max_rounds, limits, dt, *rows, new_pose, new_tau)
+            s.controller.exact_max_rounds, limits, dt, *rows, new_pose, new_tau,
+            sources.active, src_state, src_velocity, src_cmd, out_alpha_v, out_alpha_dot,
+            out_cmd)
         return new_pose, new_tau, rounds
 
     pose = np.array([r.pose for r in s.robots], dtype=float)
@@ -278,7 +350,7 @@ def simulate(s: Scenario) -> Trajectory:
     started = time.perf_counter()
     scratch = (np.empty((n, 2)), np.empty((n, 2)), np.empty((n, 2)), np.empty((n, 2)),
                np.empty(n), np.empty(n))
-    if not range_finder:
+    if not range_finder and not sources.active:
         step(0, pose, alpha_dot_prev, tau, scratch)
     compile_s = time.perf_counter() - started
     started = time.perf_counter()

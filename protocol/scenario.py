@@ -182,6 +182,26 @@ class MetricsSpec:
 
 
 @dataclass(frozen=True)
+class FaultSpec:
+    """One fault model on a set of directed links, active over [start, stop) of sim time."""
+
+    model: str
+    """A registered fault model (see `faults`)."""
+    params: tuple[tuple[str, Any], ...] = ()
+    """Model parameters, sorted by name (units in their names)."""
+    kinds: tuple[str, ...] = ("state", "cmd")
+    """Link kinds it applies to."""
+    senders: tuple[str, ...] = ()
+    """Only links from these processes (empty: any)."""
+    receivers: tuple[str, ...] = ()
+    """Only links to these processes (empty: any)."""
+    start: float = 0.0
+    """[s]"""
+    stop: float = math.inf
+    """[s]"""
+
+
+@dataclass(frozen=True)
 class Scenario:
     name: str
     robots: tuple[RobotSpec, ...]
@@ -200,6 +220,9 @@ class Scenario:
     sensing: SensingSpec = field(default_factory=SensingSpec)
     limits: LimitsSpec = field(default_factory=LimitsSpec)
     metrics: MetricsSpec = field(default_factory=MetricsSpec)
+    faults: tuple[FaultSpec, ...] = ()
+    seed: int = 0
+    """Seed of every fault decision."""
     schema: int = SCHEMA_VERSION
 
     @property
@@ -535,6 +558,13 @@ def _parse_scenario(data: Any) -> Scenario:
                         lim.number("omega_max", None, positive=True))
     lim.finish()
 
+    faults = tuple(_parse_fault(f, f"faults[{i}]", set(seen))
+                   for i, f in enumerate(_list(root.raw("faults", []), "faults")))
+    seed = root.integer("seed", 0, minimum=0)
+    if faults and controller.neighbour_velocity == "exact":
+        raise ScenarioError("faults", "network faults need controller.neighbour_velocity: "
+                            "delayed (exchange rounds under faults are not modelled)")
+
     mt = root.node("metrics")
     metrics = MetricsSpec(mt.number("startup_window", 5.0, non_negative=True),
                           mt.number("dv_jump_threshold", 0.05, positive=True),
@@ -544,9 +574,57 @@ def _parse_scenario(data: Any) -> Scenario:
 
     scenario = Scenario(name, robots, leader, edges, gains, d, dt, duration, t_d, reference,
                         obstacles, robot_sigma, robot_radius, controller, sensing, limits, metrics,
-                        schema)
+                        faults, seed, schema)
     _check_starts_clear(scenario)
     return scenario
+
+
+_FAULT_KEYS = {"model", "kinds", "senders", "receivers", "start", "stop"}
+RUN_LINK_KINDS = ("state", "cmd")
+"""Links on which runs apply faults today (sensing faults are modelled and tested in
+`faults`, not yet applied)."""
+RUN_FAULTS = ("noop", "latency", "loss", "bursty_loss", "duplication", "reordering",
+              "partition", "stale_velocity")
+NOT_YET_IN_RUNS = ("corruption", "sensor")
+
+
+def _parse_fault(value: Any, path: str, robot_ids: set[str]) -> FaultSpec:
+    from faults.base import LINK_KINDS, make  # faults is pure; imported late to keep it optional
+    n = _Node(value, path)
+    model = n.string("model")
+    if model in NOT_YET_IN_RUNS:
+        raise ScenarioError(n.sub("model"), f"fault {model!r} is not applied in runs yet "
+                            f"(supported: {', '.join(RUN_FAULTS)})")
+    kinds = tuple(_list(n.raw("kinds", list(RUN_LINK_KINDS)), n.sub("kinds")))
+    for i, kind in enumerate(kinds):
+        if kind not in LINK_KINDS:
+            raise ScenarioError(f"{n.sub('kinds')}[{i}]", f"link kind {kind!r} is not one of "
+                                f"{', '.join(LINK_KINDS)}")
+        if kind not in RUN_LINK_KINDS:
+            raise ScenarioError(f"{n.sub('kinds')}[{i}]", f"faults on {kind!r} links are not "
+                                f"applied in runs yet (supported: {', '.join(RUN_LINK_KINDS)})")
+    ends = {}
+    for key in ("senders", "receivers"):
+        names = tuple(_list(n.raw(key, []), n.sub(key)))
+        for i, name in enumerate(names):
+            if name not in robot_ids and name != "world":
+                raise ScenarioError(f"{n.sub(key)}[{i}]", f"{name!r} is neither a robot nor "
+                                    "the world")
+        ends[key] = names
+    start = n.number("start", 0.0, non_negative=True)
+    stop = n.number("stop", None)
+    stop = math.inf if stop is None else stop
+    if stop <= start:
+        raise ScenarioError(n.sub("stop"), f"must be after start ({start:g}), got {stop:g}")
+    params = {k: v for k, v in n.value.items() if k not in _FAULT_KEYS}
+    n.used.update(params)
+    n.finish()
+    try:
+        make(model, **params)
+    except ValueError as err:
+        raise ScenarioError(path, str(err)) from None
+    return FaultSpec(model, tuple(sorted(params.items())), kinds, ends["senders"],
+                     ends["receivers"], start, stop)
 
 
 def _components(ids: list[str], edges: tuple[Edge, ...]) -> list[list[str]]:
@@ -649,4 +727,10 @@ def scenario_to_dict(s: Scenario) -> dict[str, Any]:
         "metrics": {"startup_window": mt.startup_window,
                     "dv_jump_threshold": mt.dv_jump_threshold,
                     "dw_jump_threshold": mt.dw_jump_threshold},
+        "faults": [{"model": f.model, **{k: list(v) if isinstance(v, tuple) else v
+                                         for k, v in f.params},
+                    "kinds": list(f.kinds), "senders": list(f.senders),
+                    "receivers": list(f.receivers), "start": f.start,
+                    "stop": None if math.isinf(f.stop) else f.stop} for f in s.faults],
+        "seed": s.seed,
     }

@@ -177,3 +177,34 @@ def test_realtime_run_tracks_the_reference_and_reports_its_health(tmp_path) -> N
     with np.load(tmp_path / "run" / "trajectory.npz") as fleet:
         gap = np.abs(fleet["pose"][..., :2] - reference["pose"][..., :2]).max()
     assert gap < 0.05
+
+
+FAULTS = ("faults=[{model: loss, probability: 0.25, kinds: [state]}, "
+          "{model: bursty_loss, p: 0.05, r: 0.3, kinds: [cmd], senders: [r2]}, "
+          "{model: latency, latency_ms: 60, jitter_ms: 30, kinds: [state], start: 1.0}, "
+          "{model: stale_velocity, steps: 4, receivers: [r3]}]")
+
+
+def test_lockstep_fleet_with_network_faults_equals_the_reference_run(tmp_path) -> None:
+    s = load_scenario(CONFIGS / "paper-3-line.yaml", ["duration=6", FAULTS])
+    result = run_fleet(s, tmp_path / "run", show_progress=False)
+    _assert_equal_to_sim(s, tmp_path / "run")
+    counts = [p["faults_on_received"] for name, p in result.stats["processes"].items()
+              if name != "world"]
+    assert sum(c["dropped"] for c in counts) > 0 and sum(c["delayed"] for c in counts) > 0
+    assert sum(c["stale_velocity"] for c in counts) > 0
+    assert result.stats["processes"]["world"]["commands_held_by_faults"] > 0
+    # ...and the faults changed the run
+    clean = simulate(load_scenario(CONFIGS / "paper-3-line.yaml", ["duration=6"])).arrays()
+    with np.load(tmp_path / "run" / "trajectory.npz") as fleet:
+        assert np.abs(fleet["pose"] - clean["pose"]).max() > 1e-3
+
+
+def test_faulty_runs_replay_bit_for_bit_and_depend_on_the_seed() -> None:
+    first = simulate(load_scenario(CONFIGS / "paper-4-agents.yaml", ["duration=8", FAULTS]))
+    again = simulate(load_scenario(CONFIGS / "paper-4-agents.yaml", ["duration=8", FAULTS]))
+    other = simulate(load_scenario(CONFIGS / "paper-4-agents.yaml",
+                                   ["duration=8", FAULTS, "seed=1"]))
+    for key, value in first.arrays().items():
+        assert np.array_equal(value, again.arrays()[key]), key
+    assert not np.array_equal(first.pose, other.pose)

@@ -153,3 +153,30 @@ def test_cli_check_ok() -> None:
 def test_circle_obstacle_default_radius_is_a_point(raw4: dict) -> None:
     (column,) = parse_scenario(raw4).obstacles
     assert isinstance(column, CircleObstacle) and column.radius == 0.0
+
+
+@pytest.mark.parametrize("fault, key_path, words", [
+    ("{model: lag}", "faults[0]", "unknown fault 'lag'"),
+    ("{model: loss, probability: 2}", "faults[0]", "probability must be in [0, 1]"),
+    ("{model: loss, p: 0.1}", "faults[0]", "unknown parameter 'p'"),
+    ("{model: loss, kinds: [radio]}", "faults[0].kinds[0]", "not one of"),
+    ("{model: loss, kinds: [sense]}", "faults[0].kinds[0]", "not applied in runs yet"),
+    ("{model: sensor}", "faults[0].model", "not applied in runs yet"),
+    ("{model: loss, senders: [r9]}", "faults[0].senders[0]", "neither a robot nor the world"),
+    ("{model: loss, start: 5, stop: 2}", "faults[0].stop", "must be after start"),
+])
+def test_bad_faults_are_named(raw4: dict, fault: str, key_path: str, words: str) -> None:
+    apply_override(raw4, f"faults=[{fault}]", "t")
+    with pytest.raises(ScenarioError) as info:
+        parse_scenario(raw4, "f.yaml")
+    assert info.value.key_path == key_path and words in str(info.value)
+
+
+def test_faults_need_delayed_velocities_and_round_trip(raw4: dict) -> None:
+    apply_override(raw4, "faults=[{model: latency, latency_ms: 50, kinds: [cmd], stop: 9}]", "t")
+    s = parse_scenario(raw4)
+    assert parse_scenario(scenario_to_dict(s)) == s
+    assert s.faults[0].params == (("latency_ms", 50),) and s.faults[0].stop == 9.0
+    apply_override(raw4, "controller.neighbour_velocity=exact", "t")
+    with pytest.raises(ScenarioError, match="faults: network faults need"):
+        parse_scenario(raw4)

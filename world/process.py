@@ -29,6 +29,8 @@ from protocol.messages import Command, Control, Frame, Progress, Round, Sense, S
 from protocol.scenario import Scenario
 from protocol.shell import process_usage
 from protocol.transport import LivelinessChange, Sample, Transport
+from faults.base import Link
+from faults.schedule import DeliveryTracker, FaultSchedule
 from world import compiled, sensing
 
 STALL_TIMEOUT_S = 10.0
@@ -96,6 +98,12 @@ class World:
         self.limits = (s.limits.v_max or math.inf, s.limits.omega_max or math.inf)
         self.pose = np.array([r.pose for r in s.robots], dtype=float)
         self.rec = Recorder(s.steps, self.n)
+        # network faults on command links (lockstep): the world applies the newest command
+        # each link has delivered, holding it until a newer one arrives
+        self.faults = FaultSchedule.from_scenario(s)
+        self.deliveries = DeliveryTracker(self.faults)
+        self.cmd_links = [Link("cmd", rid, keys.WORLD) for rid in self.ids]
+        self.commands_not_fresh = 0
         self.alive: set[str] = set()
         self.ready: set[str] = set()
         self.started = False
@@ -251,9 +259,19 @@ class World:
         if i == self.leader:
             self.rec.reference[k] = c.reference
 
+    def applied_command(self, k: int, i: int) -> tuple[float, float]:
+        if not self.faults:
+            return self.rec.cmd[k, i, 0], self.rec.cmd[k, i, 1]
+        held = self.deliveries.newest(self.cmd_links[i], k)
+        if held != k:
+            self.commands_not_fresh += 1
+        if held is None:
+            return 0.0, 0.0
+        return self.rec.cmd[held, i, 0], self.rec.cmd[held, i, 1]
+
     def integrate(self, k: int) -> None:
         for i in range(self.n):
-            v, w = compiled.saturate(self.rec.cmd[k, i, 0], self.rec.cmd[k, i, 1], *self.limits)
+            v, w = compiled.saturate(*self.applied_command(k, i), *self.limits)
             self.pose[i] = compiled.integrate(self.pose[i, 0], self.pose[i, 1], self.pose[i, 2],
                                               v, w, self.s.dt)
 
@@ -382,6 +400,7 @@ class World:
                 "missed_at": self.missed_at,
                 "response_ms": _percentiles_ms(self.response_s),
                 "late_ticks": self.late_ticks, "timing": self.timing,
+                "commands_held_by_faults": self.commands_not_fresh,
                 "command_age_ms": {"p50": float(np.percentile(ages, 50) * 1e3),
                                    "p99": float(np.percentile(ages, 99) * 1e3)},
                 **self.t.counters()}

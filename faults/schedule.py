@@ -1,0 +1,100 @@
+"""A scenario's faults over time, and what a receiver holds at each lockstep step.
+
+`FaultSchedule.decide(link, step)` combines every fault whose window contains the step's time
+and whose link filter matches. In lockstep the message of step m on a link is delivered at step
+m + delay_steps(m) unless dropped; `DeliveryTracker.newest(link, k)` is the newest message step
+delivered by step k (the receiver uses that one: latest value wins). Both the robot processes and
+the in-process engine call these with the same arguments in the same order, so they agree.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from dataclasses import dataclass, field
+
+from faults.base import DELIVER, Delivery, Fault, Link, make
+from protocol.scenario import FaultSpec, Scenario
+
+SEED_STRIDE = 7919
+"""Fault i of a scenario is seeded with seed + i * SEED_STRIDE (independent streams)."""
+
+
+@dataclass
+class FaultSchedule:
+    dt: float
+    entries: list[tuple[FaultSpec, Fault]]
+    horizon: int
+    """No message is delayed by more than this many steps."""
+    _cache: dict[tuple[Link, int], Delivery] = field(default_factory=dict, repr=False)
+
+    @classmethod
+    def from_scenario(cls, s: Scenario) -> "FaultSchedule":
+        entries, horizon = [], 0
+        for i, spec in enumerate(s.faults):
+            params = dict(spec.params)
+            params.setdefault("seed", s.seed + i * SEED_STRIDE)
+            if spec.model == "latency":
+                params.setdefault("dt_s", s.dt)
+                horizon = max(horizon, math.ceil((params.get("latency_ms", 0.0)
+                                                  + params.get("jitter_ms", 0.0))
+                                                 / 1000.0 / s.dt) + 1)
+            if spec.model == "reordering":
+                horizon = max(horizon, int(params.get("hold_steps", 2)))
+            entries.append((spec, make(spec.model, **params)))
+        return cls(s.dt, entries, horizon)
+
+    def __bool__(self) -> bool:
+        return bool(self.entries)
+
+    def decide(self, link: Link, step: int) -> Delivery:
+        key = (link, step)
+        if key in self._cache:
+            return self._cache[key]
+        t = step * self.dt
+        out = DELIVER
+        for spec, fault in self.entries:
+            if not spec.start <= t < spec.stop or link.kind not in spec.kinds:
+                continue
+            if spec.senders and link.sender not in spec.senders:
+                continue
+            if spec.receivers and link.receiver not in spec.receivers:
+                continue
+            out = out.combine(fault.decide(link, step, step))
+        self._cache[key] = out
+        return out
+
+
+@dataclass
+class DeliveryTracker:
+    """The newest message step each link has delivered; call `newest` for k = 0, 1, 2, ..."""
+
+    schedule: FaultSchedule
+    last: dict[Link, int | None] = field(default_factory=dict)
+
+    def newest(self, link: Link, k: int) -> int | None:
+        best = self.last.get(link)
+        for m in range(max(0, k - self.schedule.horizon), k + 1):
+            d = self.schedule.decide(link, m)
+            if not d.drop and m + d.delay_steps <= k and (best is None or m > best):
+                best = m
+        self.last[link] = best
+        return best
+
+
+@dataclass
+class VelocityHistory:
+    """Stale neighbour velocity: the receiver remembers the states it used (by step) and, when
+    told to use a velocity `age` steps older, takes the newest used state at least that old."""
+
+    used: dict[Link, list[int]] = field(default_factory=dict)
+
+    def source(self, link: Link, step: int, age: int) -> int:
+        """The step of the state whose velocity to use (its alpha_dot is from step - 1)."""
+        steps = self.used.setdefault(link, [])
+        if not steps or steps[-1] != step:
+            steps.append(step)
+        if age <= 0:
+            return step
+        at = bisect.bisect_right(steps, step - age) - 1
+        return steps[at] if at >= 0 else steps[0]
