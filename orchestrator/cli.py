@@ -78,6 +78,21 @@ def build_parser() -> argparse.ArgumentParser:
     live.add_argument("--bind", default="127.0.0.1",
                       help="address the dashboard's servers bind (127.0.0.1)")
 
+    experiment = sub.add_parser(
+        "experiment", help="run a scripted experiment (fault timeline, sweep, repetitions)",
+        description="Run every combination of an experiment's sweep, for every repetition "
+        "(seed), in-process (engine sim, in parallel) or as lockstep fleets (engine fleet); "
+        "write runs/<label>/ (trajectory, metrics, history.jsonl, check.json), results.csv and "
+        "plots/<metric>.png. See configs/experiments/.")
+    experiment.add_argument("file", type=Path, metavar="FILE", help="experiment YAML")
+    experiment.add_argument("--out", type=Path, default=None,
+                            help="output folder (default: runs/experiments/<name>)")
+    experiment.add_argument("--workers", type=int, default=None,
+                            help="parallel runs (sim engine; default and maximum: the cores)")
+    experiment.add_argument("--engine", choices=("sim", "fleet"), default=None,
+                            help="override the experiment's engine")
+    experiment.add_argument("--quiet", action="store_true")
+
     report = sub.add_parser("report", help="write paper-style figures of a finished run",
                             description="Draw trajectories (real and virtual agents, obstacles), "
                             "the leader's tracking error, consensus errors, v, omega and h per "
@@ -228,6 +243,26 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_experiment(args: argparse.Namespace) -> int:
+    from orchestrator.experiment import expand, load_experiment, run_experiment
+    from protocol.shell import interrupt_on_signals
+    exp = load_experiment(args.file)
+    out = args.out or Path("runs") / "experiments" / exp.name
+    runs = len(expand(exp))
+    if not args.quiet:
+        print(f"fleet experiment: {exp.name}: {runs} runs ({args.engine or exp.engine} engine)"
+              f"  ->  {out}", flush=True)
+    interrupt_on_signals()
+    started = time.monotonic()
+    rows = run_experiment(exp, out, workers=args.workers, engine=args.engine,
+                          progress=not args.quiet)
+    failed = sum(any(k.startswith("check.") and v is False for k, v in r.items()) for r in rows)
+    if not args.quiet:
+        print(f"  {len(rows)} runs in {time.monotonic() - started:.1f} s; {failed} with a failed "
+              f"property; results.csv, plots/ in {out}")
+    return 0
+
+
 def _cmd_report(args: argparse.Namespace) -> int:
     from orchestrator.figures import write_figures
     from orchestrator.results import read_run
@@ -264,6 +299,7 @@ def main(argv: list[str] | None = None) -> int:
         return (agent_main if sys.argv[1] == "agent" else world_main)(sys.argv[2:])
     args = build_parser().parse_args(argv)
     handlers = {"check": _cmd_check, "sim": _cmd_sim, "run": _cmd_run, "report": _cmd_report,
+                "experiment": _cmd_experiment,
                 "replay": _cmd_replay, "agent": _cmd_agent, "world": _cmd_world}
     try:
         return handlers[args.command](args)

@@ -33,6 +33,8 @@ from faults.base import Link
 from faults.schedule import DeliveryTracker, FaultSchedule
 from world import compiled, sensing
 
+STOP_WAIT_S = 5.0
+"""After the run, how long the world waits for the orchestrator's stop before leaving."""
 STALL_TIMEOUT_S = 10.0
 """A lockstep step that waits this long for commands ends the run with an error naming who."""
 
@@ -182,6 +184,16 @@ class World:
             self.command_ages.append(item.received - msg.sent)
             return msg
         return None
+
+    def wait_for_stop(self, timeout: float) -> None:
+        """Stay until the orchestrator says stop (or goes away), so the robots hear the stop
+        before they see the world leave, and end cleanly."""
+        deadline = time.monotonic() + timeout
+        while not self.stop_requested and time.monotonic() < deadline:
+            try:
+                self.handle(self.t.poll(0.05))
+            except RunAborted:
+                return
 
     def wait_until_started(self, timeout: float) -> None:
         deadline = time.monotonic() + timeout
@@ -444,4 +456,5 @@ def main_world(s: Scenario, run: str, transport: Transport, out: Path, realtime:
     world.stats_pub.put(Stats(keys.WORLD, world.stats_pub.next_seq(), time.time(),
                               json.dumps(body)))
     print(f"world: {status} after {world.rec.rows} steps {detail}".rstrip(), flush=True)
+    world.wait_for_stop(STOP_WAIT_S)
     return code

@@ -1,0 +1,10 @@
+# Latency of neighbour states, 0-500 ms (whole steps of 25 ms in lockstep), all run long.
+name: latency-sweep
+base: ../paper-4-agents.yaml
+set: {duration: 100}
+faults:
+  - {model: latency, latency_ms: "${latency_ms}", jitter_ms: 10, kinds: [state]}
+sweep: {latency_ms: [0, 50, 100, 200, 300, 500]}
+repetitions: 3
+magnitude: latency_ms
+metrics: [final_formation_spread, leader_tracking_error_final, min_clearance, max_dv]

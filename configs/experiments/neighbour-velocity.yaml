@@ -1,0 +1,7 @@
+# The paper's one-step-delayed neighbour velocity against exact velocities (PAPER-NOTES 5).
+name: neighbour-velocity
+base: ../paper-10-agents.yaml
+set: {controller.neighbour_velocity: "${velocity}"}
+sweep: {velocity: [delayed, exact]}
+magnitude: velocity
+metrics: [final_formation_spread, leader_tracking_error_final, max_dv, max_dw]

@@ -1,0 +1,7 @@
+# The transition of eq. (42) as printed against the corrected one (PAPER-NOTES 2).
+name: transition
+base: ../paper-4-agents.yaml
+set: {controller.transition: "${transition}"}
+sweep: {transition: [continuous, literal]}
+magnitude: transition
+metrics: [max_dv, max_dw, velocity_jumps, min_clearance]

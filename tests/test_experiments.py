@@ -1,0 +1,122 @@
+"""Experiments end to end (a small sweep, both engines) and the pure checker."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from conftest import CONFIGS, ROOT
+from orchestrator.checker import CheckOptions, check
+from orchestrator.experiment import expand, load_experiment, run_experiment
+from orchestrator.reference_runner import simulate
+from protocol.scenario import ScenarioError
+from protocol.scenario_file import load_scenario
+
+SMALL = """
+name: small
+base: {base}
+set: {{duration: 6}}
+faults:
+  - {{model: loss, probability: "${{loss}}", kinds: [state], start: 1, stop: 3}}
+sweep: {{loss: [0.0, 0.5]}}
+repetitions: 2
+magnitude: loss
+metrics: [final_formation_spread, max_dv]
+"""
+
+
+def _write(tmp_path, text: str):
+    path = tmp_path / "exp.yaml"
+    path.write_text(text.format(base=CONFIGS / "paper-3-line.yaml"))
+    return path
+
+
+def test_small_sweep_end_to_end_in_process(tmp_path) -> None:
+    exp = load_experiment(_write(tmp_path, SMALL))
+    assert [s.label for s in expand(exp)] == ["loss=0.0_seed=0", "loss=0.0_seed=1",
+                                             "loss=0.5_seed=0", "loss=0.5_seed=1"]
+    result = subprocess.run([sys.executable, "-m", "orchestrator.cli", "experiment",
+                             str(tmp_path / "exp.yaml"), "--out", str(tmp_path / "out"),
+                             "--workers", "2"], cwd=ROOT, capture_output=True, text=True,
+                            timeout=300)
+    assert result.returncode == 0, result.stderr
+    rows = list(csv.DictReader(open(tmp_path / "out" / "results.csv")))
+    assert len(rows) == 4 and {r["loss"] for r in rows} == {"0.0", "0.5"}
+    assert all(r["check.no_collision"] == "True" for r in rows)
+    assert (tmp_path / "out" / "plots" / "max_dv.png").stat().st_size > 5000
+    history = [json.loads(line) for line in
+               open(tmp_path / "out" / "runs" / "loss=0.5_seed=1" / "history.jsonl")]
+    assert history[0]["event"] == "fault" and history[0]["params"] == {"probability": 0.5}
+    # the same seed replays bit for bit; a different seed differs
+    with np.load(tmp_path / "out" / "runs" / "loss=0.5_seed=1" / "trajectory.npz") as a:
+        spec = [s for s in expand(exp) if s.label == "loss=0.5_seed=1"][0]
+        from protocol.scenario import parse_scenario
+        again = simulate(parse_scenario(spec.scenario)).arrays()
+        assert np.array_equal(a["pose"], again["pose"])
+        with np.load(tmp_path / "out" / "runs" / "loss=0.5_seed=0" / "trajectory.npz") as b:
+            assert not np.array_equal(a["pose"], b["pose"])
+
+
+def test_small_sweep_with_the_fleet_engine_matches_the_sim_engine(tmp_path) -> None:
+    exp = load_experiment(_write(tmp_path, SMALL.replace("repetitions: 2", "repetitions: 1")
+                                 .replace("[0.0, 0.5]", "[0.5]")))
+    run_experiment(exp, tmp_path / "fleet", engine="fleet", progress=False)
+    run_experiment(exp, tmp_path / "sim", engine="sim", progress=False)
+    label = "loss=0.5_seed=0"
+    with np.load(tmp_path / "fleet" / "runs" / label / "trajectory.npz") as f, \
+            np.load(tmp_path / "sim" / "runs" / label / "trajectory.npz") as s:
+        for key in s.files:
+            if key != "robots":
+                np.testing.assert_allclose(f[key], s[key], rtol=0, atol=1e-9, err_msg=key)
+    checks = json.loads((tmp_path / "fleet" / "runs" / label / "check.json").read_text())
+    names = {c["name"]: c["passed"] for c in checks}
+    assert names["runtime_lost_nothing"] is True and names["every_process_ended"] is True
+
+
+def test_experiment_errors_name_the_key(tmp_path) -> None:
+    with pytest.raises(ScenarioError, match="magnitude: 'latency' is not a sweep parameter"):
+        load_experiment(_write(tmp_path, SMALL.replace("magnitude: loss", "magnitude: latency")))
+    with pytest.raises(ScenarioError, match=r"faults\[0\]: probability must be in \[0, 1\]"):
+        load_experiment(_write(tmp_path, SMALL.replace("[0.0, 0.5]", "[0.0, 1.5]")))
+    with pytest.raises(ScenarioError, match="unknown key"):
+        load_experiment(_write(tmp_path, SMALL + "colour: red\n"))
+
+
+def _arrays(s, spread_after: float, heal_index: int):
+    """A synthetic run: virtual agents apart by `spread_after` until `heal_index`, then
+    together; no contact, smooth commands."""
+    steps, n = s.steps, len(s.robots)
+    t = np.arange(steps) * s.dt
+    alpha_v = np.zeros((steps, n, 2))
+    alpha_v[:heal_index, 0, 0] = spread_after
+    pose = np.zeros((steps, n, 3))
+    pose[:, :, 0] = np.arange(n) * 3.0
+    return {"t": t, "pose": pose, "alpha": pose[..., :2], "alpha_v": alpha_v,
+            "cmd": np.zeros((steps, n, 2)), "h": np.zeros((steps, n)),
+            "clearance": np.ones((steps, n)), "reference": np.zeros((steps, 2)),
+            "exact_rounds": np.ones(steps, int)}
+
+
+def test_checker_properties_against_a_synthetic_history() -> None:
+    s = load_scenario(CONFIGS / "paper-3-line.yaml", ["duration=40", "obstacles=[]"])
+    history = {"faults": [{"start": 5.0, "stop": 10.0}],
+               "links": [{"key": "fleet/x/robot/r1/state", "to": "r2", "sent": 10,
+                          "received": 9, "rejected": 0}],
+               "exit_codes": {"world": 0, "r1": 0, "r2": -9, "r3": 0}}
+    by_name = {p.name: p for p in check(s, history, _arrays(s, 1.0, int(25 / s.dt)),
+                                        CheckOptions(reconverge_within=20.0))}
+    assert by_name["no_collision"].passed and by_name["clearance"].passed
+    assert by_name["reconverges"].passed is True
+    assert by_name["reconverges"].figure == pytest.approx(15.0, abs=s.dt)
+    assert by_name["runtime_lost_nothing"].passed is False
+    assert by_name["every_process_ended"].passed is False
+    late = {p.name: p for p in check(s, {"faults": [{"start": 5.0, "stop": 10.0}]},
+                                     _arrays(s, 1.0, int(35 / s.dt)))}
+    assert late["reconverges"].passed is False
+    none = {p.name: p for p in check(s, {}, _arrays(s, 0.0, 0))}
+    assert none["reconverges"].passed is None
