@@ -79,6 +79,7 @@ class Agent:
             transport.watch_liveliness(keys.alive(run, who))
         transport.declare_token(keys.alive(run, robot_id))
         self.alive: set[str] = set()
+        self.live: set[str] = set(s.robot_ids)   # the robots in this step (from the world)
         self.started = False
         self.start_wall: float | None = None
         # state of the control loop
@@ -157,6 +158,7 @@ class Agent:
             self.previous = self.current
         self.current = None
         self.sense_msg = msg
+        self.live = set(msg.live)
         self.sensed_at = time.perf_counter()
         self.step = msg.step
         x, y, theta = msg.pose
@@ -213,9 +215,11 @@ class Agent:
             self.try_compute_faulty()
             return
         got = self.states.get((self.step, self.round), {})
-        if len(got) < len(self.nbr_ids):
+        active = [slot for slot, nid in enumerate(self.nbr_ids) if nid in self.live]
+        if any(self.nbr_ids[slot] not in got for slot in active):
             return
-        self.compute([got[nid] for nid in self.nbr_ids])
+        self.compute([got[self.nbr_ids[slot]] for slot in active], None,
+                     [self.nbr_weight[slot] for slot in active])
         self.computed = (self.step, self.round)
         for key in [k for k in self.states if k <= (self.step, self.round)]:
             del self.states[key]
@@ -230,7 +234,7 @@ class Agent:
         for slot, nid in enumerate(self.nbr_ids):
             link = self.links[nid]
             held = self.deliveries.newest(link, k)
-            if held is None:
+            if held is None or nid not in self.live:
                 continue
             state = self.received[nid].get(held)
             if state is None:
@@ -318,9 +322,11 @@ class Agent:
             if time.monotonic() - deadline > 0.25 * dt:
                 self.late_ticks += 1
             if self.sense_msg is not None and self.computed[0] < self.sense_msg.step:
-                if all(n in self.latest_state for n in self.nbr_ids):
+                active = [n for n in self.nbr_ids if n in self.live]
+                if all(n in self.latest_state for n in active):
                     self.stale_inputs += 1
-                    self.compute([self.latest_state[n] for n in self.nbr_ids])
+                    self.compute([self.latest_state[n] for n in active], None,
+                                 [self.nbr_weight[self.slot[n]] for n in active])
                     self.computed = (self.sense_msg.step, 1)
             k = max(k + 1, int((time.monotonic() - t0) / dt))
 
@@ -335,9 +341,10 @@ class Agent:
         sense = self.sense_msg
         if sense is None or self.computed[0] >= sense.step:
             return
-        held = [self.latest_state.get(n) for n in self.nbr_ids]
+        active = [n for n in self.nbr_ids if n in self.live]
+        held = [self.latest_state.get(n) for n in active]
         if all(st is not None and st.step >= sense.step for st in held):
-            self.compute(held)  # type: ignore[arg-type]
+            self.compute(held, None, [self.nbr_weight[self.slot[n]] for n in active])  # type: ignore[arg-type]
             self.computed = (sense.step, 1)
 
     def stats(self) -> dict[str, Any]:

@@ -5,6 +5,8 @@
     set: {duration: 60}                   # scenario overrides (key paths, like --set)
     faults:                               # the fault timeline; ${name} takes a sweep value
       - {model: loss, probability: "${loss}", kinds: [state], start: 10, stop: 40}
+    process_events:                       # the nemesis (needs on_robot_loss.action: continue)
+      - {action: kill, robot: r3, at: 30}
     sweep: {loss: [0.0, 0.2, 0.4]}        # cartesian product of every list
     repetitions: 3                        # seeds 0, 1, 2 of every combination
     magnitude: loss                       # the x axis of the plots
@@ -51,6 +53,7 @@ class Experiment:
     base: Path
     overrides: tuple[tuple[str, Any], ...]
     faults: tuple[dict, ...]
+    process_events: tuple[dict, ...]
     sweep: tuple[tuple[str, tuple[Any, ...]], ...]
     repetitions: int
     magnitude: str | None
@@ -77,8 +80,8 @@ def load_experiment(path: str | Path) -> Experiment:
         raise ScenarioError("", f"not valid YAML: {err}", source) from None
     if not isinstance(data, dict):
         raise ScenarioError("", "the top level must be a mapping", source)
-    known = {"name", "base", "set", "faults", "sweep", "repetitions", "magnitude", "metrics",
-             "engine", "check"}
+    known = {"name", "base", "set", "faults", "process_events", "sweep", "repetitions",
+             "magnitude", "metrics", "engine", "check"}
     for key in data:
         if key not in known:
             raise ScenarioError(str(key), f"unknown key (known: {', '.join(sorted(known))})",
@@ -110,8 +113,11 @@ def load_experiment(path: str | Path) -> Experiment:
     faults = data.get("faults") or []
     if not isinstance(faults, list):
         raise ScenarioError("faults", "expected a list of faults", source)
+    events = data.get("process_events") or []
+    if not isinstance(events, list):
+        raise ScenarioError("process_events", "expected a list of process events", source)
     exp = Experiment(str(data.get("name", Path(path).stem)), base,
-                     tuple(overrides.items()), tuple(faults),
+                     tuple(overrides.items()), tuple(faults), tuple(events),
                      tuple((k, tuple(v)) for k, v in sweep.items()), repetitions, magnitude,
                      tuple(data.get("metrics") or DEFAULT_METRICS), engine, options)
     for spec in expand(exp):        # every combination must be a valid scenario
@@ -153,6 +159,8 @@ def expand(exp: Experiment) -> list[RunSpec]:
                 apply_override(raw, f"{key}={json.dumps(_substitute(value, values))}",
                                str(exp.base))
             raw["faults"] = list(raw.get("faults") or []) + _substitute(list(exp.faults), values)
+            raw["process_events"] = list(raw.get("process_events") or []) + \
+                _substitute(list(exp.process_events), values)
             raw["seed"] = seed
             raw["name"] = f"{exp.name}"
             specs.append(RunSpec(_label(values, seed), values, seed, raw))
@@ -165,7 +173,9 @@ def _run_spec(args: tuple[RunSpec, str, str, CheckOptions, tuple[str, ...]]) -> 
     s = parse_scenario(spec.scenario, spec.label)
     out = Path(out_dir) / "runs" / spec.label
     started = time.perf_counter()
-    history: dict[str, Any] = {"faults": [
+    history: dict[str, Any] = {"process_events": [
+        {"action": e.action, "robot": e.robot, "start": e.at, "stop": None}
+        for e in s.process_events], "faults": [
         {"model": f.model, "params": dict(f.params), "kinds": list(f.kinds),
          "senders": list(f.senders), "receivers": list(f.receivers), "start": f.start,
          "stop": None if f.stop == float("inf") else f.stop} for f in s.faults]}
@@ -176,6 +186,9 @@ def _run_spec(args: tuple[RunSpec, str, str, CheckOptions, tuple[str, ...]]) -> 
             arrays = {k: data[k] for k in data.files}
         history["links"] = result.stats["links"]
         history["exit_codes"] = result.stats["orchestrator"]["exit_codes"]
+        history["killed"] = result.stats["orchestrator"]["killed"]
+        history["nemesis"] = result.stats["orchestrator"]["nemesis"]
+        history["world_events"] = result.stats["processes"].get("world", {}).get("events", [])
         metrics = result.metrics
     else:
         from orchestrator.reference_runner import simulate
@@ -188,6 +201,10 @@ def _run_spec(args: tuple[RunSpec, str, str, CheckOptions, tuple[str, ...]]) -> 
     with open(out / "history.jsonl", "w") as f:
         for fault in history["faults"]:
             f.write(json.dumps({"event": "fault", **fault}) + "\n")
+        for done in history.get("nemesis", []):
+            f.write(json.dumps({"event": "nemesis", **done}) + "\n")
+        for seen in history.get("world_events", []):
+            f.write(json.dumps({"event": "world", **seen}) + "\n")
         if "links" in history:
             f.write(json.dumps({"event": "messages", "links": history["links"]}) + "\n")
             f.write(json.dumps({"event": "processes", "exit_codes": history["exit_codes"]})

@@ -18,6 +18,7 @@ import json
 import os
 import re
 import secrets
+import signal
 import socket
 import sys
 import time
@@ -131,6 +132,8 @@ class FleetRun:
         self.dashboard = dashboard
         self.processes: dict[str, ProcessHandle] = {}
         self.stats_samples: list[Sample] = []
+        self.nemesis_log: list[dict[str, Any]] = []   # what the nemesis actually did
+        self.gone: set[str] = set()                   # robots the run goes on without
 
     # --- launching ------------------------------------------------------------------------------
 
@@ -212,7 +215,8 @@ class FleetRun:
                 stop_all([p for p in self.processes.values() if p is not lingering],
                          grace_s=1.0)
         stats["orchestrator"] = {"startup_s": startup_s, "run_s": run_s,
-                                 "exit_codes": {n: p.poll() for n, p in self.processes.items()}}
+                                 "exit_codes": {n: p.poll() for n, p in self.processes.items()},
+                                 "nemesis": self.nemesis_log, "killed": sorted(self.gone)}
         try:
             result = self._finish(stats, startup_s, run_s)
         except BaseException:
@@ -239,7 +243,15 @@ class FleetRun:
 
     def _dead_process(self) -> str | None:
         for name, p in self.processes.items():
+            if name in self.gone:
+                continue
             code = p.poll()
+            if code is not None and name in self.s.robot_ids and \
+                    self.s.on_robot_loss.action == "continue":
+                self.gone.add(name)
+                self.nemesis_log.append({"event": "process_exit", "robot": name,
+                                         "exit": describe_exit(code), "wall": time.time()})
+                continue
             if code is not None:
                 what = {keys.WORLD: "the world", keys.DASHBOARD: "the dashboard"}.get(
                     name, f"robot {name}")
@@ -282,7 +294,9 @@ class FleetRun:
                     msg = transport.decode(item, Progress, keys.WORLD)
                     if isinstance(msg, Progress):
                         progress.show(msg.step)
-                        if msg.status != "running":
+                        if msg.status == "nemesis":
+                            self._nemesis(msg)
+                        elif msg.status != "running":
                             return msg
                 elif isinstance(item, Sample) and item.tag == "stats":
                     self.stats_samples.append(item)
@@ -291,6 +305,22 @@ class FleetRun:
                     raise FleetError(dead + (f" (the world: {world_said})" if world_said else ""))
         finally:
             progress.end()
+
+    def _nemesis(self, msg: Progress) -> None:
+        """Carry out the process fault the world stopped for, and record what was done."""
+        order = json.loads(msg.detail)
+        robot, action = order["robot"], order["action"]
+        handle = self.processes.get(robot)
+        entry = {"event": action, "robot": robot, "step": msg.step, "wall": time.time()}
+        if handle is None or handle.poll() is not None:
+            entry["result"] = "already gone"
+        elif action == "kill":
+            handle.send_signal(signal.SIGKILL)
+            handle.wait(2.0)
+            entry["result"] = describe_exit(handle.poll()) if handle.poll() is not None \
+                else "still running"
+        self.gone.add(robot)
+        self.nemesis_log.append(entry)
 
     def _world_error(self, transport: Transport, wait_s: float = 0.5) -> str | None:
         deadline = time.monotonic() + wait_s
@@ -303,7 +333,7 @@ class FleetRun:
         return None
 
     def _collect_stats(self, transport: Transport, timeout: float = 2.0) -> dict[str, Any]:
-        needed = {keys.WORLD, *self.ids}
+        needed = {keys.WORLD, *self.ids} - self.gone
         processes: dict[str, Any] = {}
         deadline = time.monotonic() + timeout
         while not needed <= set(processes) and time.monotonic() < deadline:

@@ -115,7 +115,7 @@ def _build_kernels(fingerprint: int):
     def agents_step(alpha, alpha_v, cos_t, sin_t, obstacle, inside, sigma, valid, nbr_velocity,
                     tau_prev, nbr_index, nbr_weight, nbr_count, is_leader, m, m_dot, gains,
                     literal, release_paper, alpha_dot, cmd, tau, h, faulty, src_state,
-                    src_velocity, hist_alpha_v, hist_alpha_dot):
+                    src_velocity, hist_alpha_v, hist_alpha_dot, live):
         """Every agent's law for one round. Neighbours' states are this step's positions and
         `nbr_velocity`; under network faults, the held messages named by `src_state` (step
         per neighbour slot, -1: none) and `src_velocity` (step of the velocity, -1: zero)."""
@@ -130,6 +130,14 @@ def _build_kernels(fingerprint: int):
         nbr_w = np.empty(width)
         gamma, lam, k, d, rate = gains[0], gains[1], gains[2], gains[3], gains[4]
         for i in range(n):
+            if not live[i]:                      # a lost robot computes nothing
+                alpha_dot[i, 0] = 0.0
+                alpha_dot[i, 1] = 0.0
+                cmd[i, 0] = 0.0
+                cmd[i, 1] = 0.0
+                tau[i] = tau_prev[i]
+                h[i] = 0.0
+                continue
             for j in range(nbr_count[i]):
                 other = nbr_index[i, j]
                 if not faulty:
@@ -174,7 +182,7 @@ def _build_kernels(fingerprint: int):
                     release_paper, exact, exact_tolerance, exact_max_rounds, limits, dt,
                     out_alpha, out_alpha_v, out_alpha_dot, out_cmd, out_h, out_clearance,
                     new_pose, new_tau, faulty, src_state, src_velocity, src_cmd, hist_alpha_v,
-                    hist_alpha_dot, hist_cmd):
+                    hist_alpha_dot, hist_cmd, live, hold_cmd):
         """One lockstep step of the whole fleet; returns the exchange rounds used."""
         if fingerprint == 0:   # never true: puts the fingerprint into the cache key
             return -1
@@ -211,7 +219,7 @@ def _build_kernels(fingerprint: int):
         _AGENTS_STEP(alpha, out_alpha_v, cos_t, sin_t, obstacle, inside, sigma, valid,
                      alpha_dot_prev, tau_prev, nbr_index, nbr_weight, nbr_count, is_leader, m,
                      m_dot, gains, literal, release_paper, out_alpha_dot, out_cmd, new_tau, out_h,
-                     faulty, src_state, src_velocity, hist_alpha_v, hist_alpha_dot)
+                     faulty, src_state, src_velocity, hist_alpha_v, hist_alpha_dot, live)
         rounds = 1
         if exact:
             previous = np.empty((n, 2))
@@ -221,7 +229,7 @@ def _build_kernels(fingerprint: int):
                              previous, tau_prev, nbr_index, nbr_weight, nbr_count, is_leader, m,
                              m_dot, gains, literal, release_paper, out_alpha_dot, out_cmd, new_tau,
                              out_h, faulty, src_state, src_velocity, hist_alpha_v,
-                             hist_alpha_dot)
+                             hist_alpha_dot, live)
                 rounds += 1
                 change = 0.0
                 for i in range(n):
@@ -232,7 +240,9 @@ def _build_kernels(fingerprint: int):
                     break
         for i in range(n):
             v, w = out_cmd[i, 0], out_cmd[i, 1]
-            if faulty:                  # the command the world holds: the newest delivered
+            if not live[i]:             # the loss policy: hold the last command, or stop
+                v, w = hold_cmd[i, 0], hold_cmd[i, 1]
+            elif faulty:                # the command the world holds: the newest delivered
                 if src_cmd[i] >= 0:
                     v, w = hist_cmd[src_cmd[i], i, 0], hist_cmd[src_cmd[i], i, 1]
                 else:
@@ -260,7 +270,12 @@ class FaultSources:
 
     def __init__(self, s: Scenario, table: NeighbourTable) -> None:
         self.schedule = FaultSchedule.from_scenario(s)
-        self.active = bool(self.schedule)
+        self.active = bool(self.schedule) or bool(s.process_events)
+        self.s = s
+        self.lost_at = {s.index_of(e.robot): round(e.at / s.dt) for e in s.process_events}
+        self.live = np.ones(len(s.robots), dtype=bool)
+        self.hold = np.zeros((len(s.robots), 2))
+        self.last_applied = np.zeros((len(s.robots), 2))
         self.ids = s.robot_ids
         self.table = table
         self.deliveries = DeliveryTracker(self.schedule)
@@ -268,6 +283,26 @@ class FaultSources:
         shape = table.index.shape
         self.none = (np.zeros(shape, dtype=np.int64), np.zeros(shape, dtype=np.int64),
                      np.zeros(len(self.ids), dtype=np.int64))
+
+    def membership(self, k: int, hist_cmd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Who takes part in step k, and the command the world applies to each lost body
+        (the loss policy), as the world process does."""
+        policy = self.s.on_robot_loss
+        for i, since in self.lost_at.items():
+            if k == since:
+                self.live[i] = False
+            if not self.live[i]:
+                holding = (policy.command == "hold" and since > 0
+                           and (k - since + 1) * self.s.dt <= policy.hold_s)
+                self.hold[i] = self.last_applied[i] if holding else 0.0
+        return self.live, self.hold
+
+    def applied(self, k: int, src_cmd: np.ndarray, hist_cmd: np.ndarray) -> None:
+        """Remember what the world applied to each live robot at step k (for `hold`)."""
+        for i in self.lost_at:
+            if self.live[i]:
+                self.last_applied[i] = (hist_cmd[src_cmd[i], i] if src_cmd[i] >= 0 else 0.0) \
+                    if self.schedule else hist_cmd[k, i]
 
     def at(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         if not self.active:
@@ -279,7 +314,7 @@ class FaultSources:
                 other = self.ids[self.table.index[i, slot]]
                 link = Link("state", other, rid)
                 held = self.deliveries.newest(link, k)
-                if held is None:
+                if held is None or not self.live[self.table.index[i, slot]]:
                     continue
                 age = self.schedule.decide(link, held).velocity_age_steps
                 src_state[i, slot] = held
@@ -332,6 +367,7 @@ def simulate(s: Scenario) -> Trajectory:
             sensed = no_sensed
         new_pose = np.empty_like(pose)
         new_tau = np.empty_like(tau)
+        live, hold = sources.membership(k, out_cmd)
         src_state, src_velocity, src_cmd = sources.at(k)
         rounds = _fleet_step(
             pose, alpha_dot_prev, tau, out_reference[k], out_reference_dot[k], z, table.index,
@@ -340,7 +376,8 @@ def simulate(s: Scenario) -> Trajectory:
             p.release_paper, exact, s.controller.exact_tolerance,
             s.controller.exact_max_rounds, limits, dt, *rows, new_pose, new_tau,
             sources.active, src_state, src_velocity, src_cmd, out_alpha_v, out_alpha_dot,
-            out_cmd)
+            out_cmd, live, hold)
+        sources.applied(k, src_cmd, out_cmd)
         return new_pose, new_tau, rounds
 
     pose = np.array([r.pose for r in s.robots], dtype=float)

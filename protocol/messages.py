@@ -37,6 +37,8 @@ class Sense:
     sigma: float
     """Security distance of the sensed obstacle [m]"""
     valid: bool
+    live: list[str]
+    """The robots taking part in this step (a lost robot's neighbours leave it out)"""
 
 
 @dataclass(frozen=True)
@@ -199,6 +201,11 @@ def _check(name: str, annotation: str, value: Any) -> Any:
         if not isinstance(value, str) or len(value) > _MAX_TEXT:
             raise _Bad("type", f"{name}: expected a string")
         return value
+    if annotation == "list[str]":
+        if not isinstance(value, (list, tuple)) or len(value) > _MAX_LIST or not all(
+                isinstance(x, str) and len(x) <= 64 for x in value):
+            raise _Bad("shape", f"{name}: expected a list of short strings")
+        return list(value)
     if annotation == "list[float]":
         if not isinstance(value, (list, tuple)) or len(value) > _MAX_LIST:
             raise _Bad("shape", f"{name}: expected a list of at most {_MAX_LIST} floats")

@@ -202,6 +202,29 @@ class FaultSpec:
 
 
 @dataclass(frozen=True)
+class ProcessEvent:
+    """A process fault the orchestrator's nemesis carries out during a run."""
+
+    action: str
+    """`kill` (SIGKILL the robot's process)."""
+    robot: str
+    at: float
+    """Sim time [s]; in lockstep the world stops at that step until it is done."""
+
+
+@dataclass(frozen=True)
+class RobotLossSpec:
+    """What happens when a robot process is lost."""
+
+    action: str = "abort"
+    """`abort` the run with an error, or `continue` without it."""
+    command: str = "stop"
+    """What the world applies to a lost robot's body: `stop`, or `hold` its last command..."""
+    hold_s: float = 1.0
+    """...for at most this long [s], then stop."""
+
+
+@dataclass(frozen=True)
 class Scenario:
     name: str
     robots: tuple[RobotSpec, ...]
@@ -221,6 +244,8 @@ class Scenario:
     limits: LimitsSpec = field(default_factory=LimitsSpec)
     metrics: MetricsSpec = field(default_factory=MetricsSpec)
     faults: tuple[FaultSpec, ...] = ()
+    process_events: tuple[ProcessEvent, ...] = ()
+    on_robot_loss: RobotLossSpec = field(default_factory=RobotLossSpec)
     seed: int = 0
     """Seed of every fault decision."""
     schema: int = SCHEMA_VERSION
@@ -565,6 +590,31 @@ def _parse_scenario(data: Any) -> Scenario:
         raise ScenarioError("faults", "network faults need controller.neighbour_velocity: "
                             "delayed (exchange rounds under faults are not modelled)")
 
+    events = []
+    for i, raw_event in enumerate(_list(root.raw("process_events", []), "process_events")):
+        e = _Node(raw_event, f"process_events[{i}]")
+        action = e.string("action", choices=("kill",))
+        robot = e.raw("robot")
+        if robot not in seen:
+            raise ScenarioError(e.sub("robot"), f"{robot!r} is not one of the robots")
+        at = e.number("at", non_negative=True)
+        if at >= duration:
+            raise ScenarioError(e.sub("at"), f"must be before the end of the run "
+                                f"({duration:g} s), got {at:g}")
+        e.finish()
+        events.append(ProcessEvent(action, robot, at))
+    loss = root.node("on_robot_loss")
+    on_loss = RobotLossSpec(loss.string("action", "abort", ("abort", "continue")),
+                            loss.string("command", "stop", ("stop", "hold")),
+                            loss.number("hold_s", 1.0, non_negative=True))
+    loss.finish()
+    if events and on_loss.action != "continue":
+        raise ScenarioError("process_events", "killing a robot needs on_robot_loss.action: "
+                            "continue (with abort the run would end there)")
+    if events and controller.neighbour_velocity == "exact":
+        raise ScenarioError("process_events", "process events need "
+                            "controller.neighbour_velocity: delayed")
+
     mt = root.node("metrics")
     metrics = MetricsSpec(mt.number("startup_window", 5.0, non_negative=True),
                           mt.number("dv_jump_threshold", 0.05, positive=True),
@@ -574,7 +624,7 @@ def _parse_scenario(data: Any) -> Scenario:
 
     scenario = Scenario(name, robots, leader, edges, gains, d, dt, duration, t_d, reference,
                         obstacles, robot_sigma, robot_radius, controller, sensing, limits, metrics,
-                        faults, seed, schema)
+                        faults, tuple(events), on_loss, seed, schema)
     _check_starts_clear(scenario)
     return scenario
 
@@ -732,5 +782,9 @@ def scenario_to_dict(s: Scenario) -> dict[str, Any]:
                     "kinds": list(f.kinds), "senders": list(f.senders),
                     "receivers": list(f.receivers), "start": f.start,
                     "stop": None if math.isinf(f.stop) else f.stop} for f in s.faults],
+        "process_events": [{"action": e.action, "robot": e.robot, "at": e.at}
+                           for e in s.process_events],
+        "on_robot_loss": {"action": s.on_robot_loss.action, "command": s.on_robot_loss.command,
+                          "hold_s": s.on_robot_loss.hold_s},
         "seed": s.seed,
     }

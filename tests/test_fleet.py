@@ -208,3 +208,44 @@ def test_faulty_runs_replay_bit_for_bit_and_depend_on_the_seed() -> None:
     for key, value in first.arrays().items():
         assert np.array_equal(value, again.arrays()[key]), key
     assert not np.array_equal(first.pose, other.pose)
+
+
+KILL = ["process_events=[{action: kill, robot: r2, at: 4}]", "on_robot_loss.action=continue"]
+
+
+@pytest.mark.parametrize("policy", [["on_robot_loss.command=stop"],
+                                    ["on_robot_loss.command=hold", "on_robot_loss.hold_s=0.5"]],
+                         ids=["stop", "hold"])
+def test_a_killed_follower_is_survived_and_the_run_equals_the_reference(tmp_path,
+                                                                        policy) -> None:
+    """The nemesis kills r2 exactly at the step the world stops for; the world keeps its body
+    (stopped, or after holding its last command) and the others go on without it; a path graph
+    r1-r2-r3-r4 then falls apart, and the run says so."""
+    s = load_scenario(CONFIGS / "paper-4-agents.yaml",
+                      ["duration=8", "graph.edges=[[r1, r2], [r2, r3], [r3, r4]]",
+                       *KILL, *policy])
+    result = run_fleet(s, tmp_path / "run", show_progress=False)
+    _assert_equal_to_sim(s, tmp_path / "run")
+    orchestrator = result.stats["orchestrator"]
+    (done,) = orchestrator["nemesis"]
+    assert done["robot"] == "r2" and done["step"] == 160 and "SIGKILL" in done["result"]
+    assert orchestrator["exit_codes"]["r2"] == -signal.SIGKILL
+    assert all(orchestrator["exit_codes"][r] == 0 for r in ("world", "r1", "r3", "r4"))
+    events = result.stats["processes"]["world"]["events"]
+    assert {"step": 160, "t": 4.0, "event": "robot_lost", "robot": "r2"} in events
+    assert {"step": 160, "event": "graph_disconnected",
+            "components": [["r1"], ["r3", "r4"]]} in events
+    with np.load(tmp_path / "run" / "trajectory.npz") as run:
+        assert np.all(run["cmd"][160:, 1] == 0.0)           # r2 computes nothing any more
+        moving = np.abs(np.diff(run["pose"][160:, 1, :2], axis=0)).max(axis=(1))
+        hold_steps = 20 if "hold" in policy[0] else 0
+        assert np.all(moving[hold_steps:] == 0.0)           # its body stops (after the hold)
+        if hold_steps:
+            assert moving[:hold_steps].max() > 0.0
+    assert result.stats["processes"]["r3"]["steps"] == s.steps
+
+
+def test_killing_a_robot_needs_the_continue_policy() -> None:
+    from protocol.scenario import ScenarioError
+    with pytest.raises(ScenarioError, match="process_events: killing a robot needs"):
+        load_scenario(CONFIGS / "paper-4-agents.yaml", KILL[:1])

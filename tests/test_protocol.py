@@ -12,7 +12,8 @@ from protocol.messages import (Command, Control, Frame, Progress, Rejected, Roun
                                Stats, decode, encode)
 
 SAMPLES = [
-    Sense("world", 1, 1.5, 7, 0.175, (1.0, -2.0, 0.3), (0.25, -0.5), False, 0.6, True),
+    Sense("world", 1, 1.5, 7, 0.175, (1.0, -2.0, 0.3), (0.25, -0.5), False, 0.6, True,
+          ["r1", "r2"]),
     State("r2", 3, 1.5, 7, 2, (0.1, 0.2), (-0.3, 0.4), 0.5),
     Command("r1", 9, 1.5, 7, 1, 0.2, -1.1, (0.3, 0.1), 0.25, 0.146, (4.0, 0.0), [0.2, 0.3],
             [0.0, 0.1]),

@@ -102,6 +102,10 @@ class World:
         self.rec = Recorder(s.steps, self.n)
         # network faults on command links (lockstep): the world applies the newest command
         # each link has delivered, holding it until a newer one arrives
+        self.lost: dict[int, int] = {}          # robot index -> step it was lost
+        self.last_before_loss: dict[int, tuple[float, float]] = {}
+        self.events: list[dict[str, Any]] = []
+        self.current_step = 0
         self.faults = FaultSchedule.from_scenario(s)
         self.deliveries = DeliveryTracker(self.faults)
         self.cmd_links = [Link("cmd", rid, keys.WORLD) for rid in self.ids]
@@ -109,6 +113,7 @@ class World:
         self.alive: set[str] = set()
         self.ready: set[str] = set()
         self.started = False
+        self.finished = False
         self.start_wall = time.time()
         self.stop_requested = False
         self.missed_commands = 0
@@ -160,8 +165,13 @@ class World:
                 self.alive.add(who)
             else:
                 self.alive.discard(who)
-                if self.started and (who in self.index or who == keys.ORCHESTRATOR):
-                    raise RunAborted(f"{who} disappeared (its liveliness token was dropped)")
+                if self.started and who == keys.ORCHESTRATOR:
+                    raise RunAborted("the orchestrator disappeared")
+                if self.started and not self.finished and who in self.index and \
+                        self.index[who] not in self.lost:
+                    if self.s.on_robot_loss.action == "abort":
+                        raise RunAborted(f"{who} disappeared (its liveliness token was dropped)")
+                    self.lose(self.index[who])
             return None
         if item.tag == "control":
             msg = self.t.decode(item, Control, keys.ORCHESTRATOR)
@@ -185,9 +195,45 @@ class World:
             return msg
         return None
 
+    def lose(self, i: int) -> None:
+        """Go on without robot i: its body stays (an obstacle for the others), the world applies
+        the loss policy to it, and its neighbours leave it out (it is not in `live`)."""
+        self.lost[i] = self.current_step
+        self.last_before_loss[i] = (self.delivered_command(self.current_step - 1, i)
+                                    if self.current_step > 0 else (0.0, 0.0))
+        event = {"step": self.current_step, "t": self.current_step * self.s.dt,
+                 "event": "robot_lost", "robot": self.ids[i]}
+        self.events.append(event)
+        print(f"world: {self.ids[i]} lost at step {self.current_step}", flush=True)
+        components = live_components(self.s, {self.ids[j] for j in self.lost})
+        if len(components) > 1:
+            self.events.append({"step": self.current_step, "event": "graph_disconnected",
+                                "components": components})
+            print(f"world: the communication graph is disconnected: "
+                  f"{'; '.join('{' + ', '.join(c) + '}' for c in components)}", flush=True)
+
+    def nemesis(self, k: int) -> None:
+        """Lockstep process faults due at step k: ask the orchestrator to carry them out and
+        wait until the robot is gone, so the fault lands exactly at this step."""
+        for event in self.s.process_events:
+            if round(event.at / self.s.dt) != k or self.index[event.robot] in self.lost:
+                continue
+            i = self.index[event.robot]
+            self.progress_pub.put(Progress(keys.WORLD, self.progress_pub.next_seq(),
+                                           time.time(), k, self.s.steps, "nemesis",
+                                           json.dumps({"action": event.action,
+                                                       "robot": event.robot})))
+            deadline = time.monotonic() + STALL_TIMEOUT_S
+            while i not in self.lost:
+                if time.monotonic() > deadline:
+                    raise RunAborted(f"step {k}: {event.action} {event.robot} was asked for "
+                                     f"but the robot is still there")
+                self.handle(self.t.poll(0.05))
+
     def wait_for_stop(self, timeout: float) -> None:
         """Stay until the orchestrator says stop (or goes away), so the robots hear the stop
         before they see the world leave, and end cleanly."""
+        self.finished = True
         deadline = time.monotonic() + timeout
         while not self.stop_requested and time.monotonic() < deadline:
             try:
@@ -240,12 +286,15 @@ class World:
         self.rec.pose[k] = self.pose
         self.rec.alpha_v[k] = alpha - self.z
         now = time.time()
+        live = [rid for i, rid in enumerate(self.ids) if i not in self.lost]
         for i, rid in enumerate(self.ids):
+            if i in self.lost:
+                continue
             pub = self.sense_pub[rid]
             pub.put(Sense(keys.WORLD, pub.next_seq(), now, k, k * self.s.dt,
                           (float(self.pose[i, 0]), float(self.pose[i, 1]), float(self.pose[i, 2])),
                           (float(offset[i, 0]), float(offset[i, 1])), bool(inside[i]),
-                          float(sigma[i]), bool(valid[i])))
+                          float(sigma[i]), bool(valid[i]), live))
 
     def publish_frame(self, k: int) -> None:
         if self.frame_pub is None:
@@ -272,6 +321,12 @@ class World:
             self.rec.reference[k] = c.reference
 
     def applied_command(self, k: int, i: int) -> tuple[float, float]:
+        if i in self.lost:
+            return self.lost_command(k, i)
+        return self.delivered_command(k, i)
+
+    def delivered_command(self, k: int, i: int) -> tuple[float, float]:
+        """The newest command of robot i the link has delivered by step k."""
         if not self.faults:
             return self.rec.cmd[k, i, 0], self.rec.cmd[k, i, 1]
         held = self.deliveries.newest(self.cmd_links[i], k)
@@ -281,6 +336,14 @@ class World:
             return 0.0, 0.0
         return self.rec.cmd[held, i, 0], self.rec.cmd[held, i, 1]
 
+    def lost_command(self, k: int, i: int) -> tuple[float, float]:
+        """The loss policy: stop, or hold the last command for at most hold_s, then stop."""
+        policy = self.s.on_robot_loss
+        since = self.lost[i]
+        if policy.command == "hold" and since > 0 and (k - since + 1) * self.s.dt <= policy.hold_s:
+            return self.last_before_loss[i]
+        return 0.0, 0.0
+
     def integrate(self, k: int) -> None:
         for i in range(self.n):
             v, w = compiled.saturate(*self.applied_command(k, i), *self.limits)
@@ -288,10 +351,10 @@ class World:
                                               v, w, self.s.dt)
 
     def collect(self, k: int, round_: int) -> None:
-        """Lockstep: wait for every robot's command for (k, round_)."""
-        pending = set(range(self.n))
+        """Lockstep: wait for every live robot's command for (k, round_)."""
+        pending = set(range(self.n)) - set(self.lost)
         last_progress = time.monotonic()
-        while pending:
+        while pending - set(self.lost):
             item = self.t.poll(0.5)
             msg = self.handle(item)
             if msg is not None:
@@ -308,6 +371,8 @@ class World:
                                  f"for {STALL_TIMEOUT_S:.0f} s")
 
     def step_lockstep(self, k: int) -> None:
+        self.current_step = k
+        self.nemesis(k)
         t0 = time.perf_counter()
         self.sense(k)
         t1 = time.perf_counter()
@@ -412,10 +477,33 @@ class World:
                 "missed_at": self.missed_at,
                 "response_ms": _percentiles_ms(self.response_s),
                 "late_ticks": self.late_ticks, "timing": self.timing,
-                "commands_held_by_faults": self.commands_not_fresh,
+                "commands_held_by_faults": self.commands_not_fresh, "events": self.events,
                 "command_age_ms": {"p50": float(np.percentile(ages, 50) * 1e3),
                                    "p99": float(np.percentile(ages, 99) * 1e3)},
                 **self.t.counters()}
+
+
+def live_components(s: Scenario, lost: set[str]) -> list[list[str]]:
+    """Connected components of the communication graph without the lost robots."""
+    ids = [r for r in s.robot_ids if r not in lost]
+    adjacency: dict[str, set[str]] = {r: set() for r in ids}
+    for e in s.edges:
+        if e.a in adjacency and e.b in adjacency:
+            adjacency[e.a].add(e.b)
+            adjacency[e.b].add(e.a)
+    seen: set[str] = set()
+    components = []
+    for start in ids:
+        if start in seen:
+            continue
+        stack, comp = [start], []
+        seen.add(start)
+        while stack:
+            node = stack.pop()
+            comp.append(node)
+            stack += [m for m in adjacency[node] if m not in seen and not seen.add(m)]
+        components.append(sorted(comp, key=ids.index))
+    return components
 
 
 def _link(c: Command | None, name: str, slot: int) -> float:
