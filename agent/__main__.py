@@ -17,6 +17,8 @@ def build_parser(prog: str = "fleet agent") -> argparse.ArgumentParser:
     parser.add_argument("--id", required=True, help="this robot's id in the scenario")
     parser.add_argument("--run", required=True, help="run id (the key-expression namespace)")
     parser.add_argument("--realtime", action="store_true", help="run at wall-clock period dt")
+    parser.add_argument("--join", action="store_true",
+                        help="join a running fleet (a restart): do not wait for the start")
     parser.add_argument("--start-timeout", type=float, default=60.0, metavar="S",
                         help="give up if the run has not started after S seconds (default 60)")
     add_transport_args(parser)
@@ -41,7 +43,8 @@ def main(argv: list[str] | None = None) -> int:
     from protocol.transport import Transport, config_from_args
     try:
         with Transport(config_from_args(args)) as transport:
-            return main_agent(s, args.id, args.run, transport, args.realtime, args.start_timeout)
+            return main_agent(s, args.id, args.run, transport, args.realtime, args.start_timeout,
+                              args.join)
     except KeyboardInterrupt:
         print(f"{args.id}: interrupted", file=sys.stderr, flush=True)
         return EXIT_INTERRUPTED

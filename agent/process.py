@@ -292,10 +292,12 @@ class Agent:
 
     # --- loops ----------------------------------------------------------------------------------
 
-    def wait_until_started(self, timeout: float) -> None:
+    def wait_until_started(self, timeout: float, join: bool = False) -> None:
+        """Until the orchestrator's start; a robot joining a running fleet (a restart) only
+        waits until it is connected, then takes the next sensing the world sends it."""
         deadline = time.monotonic() + timeout
         ready_declared = False
-        while not self.started:
+        while not self.started and not (join and ready_declared):
             if time.monotonic() > deadline:
                 missing = sorted(self.needed - self.alive)
                 raise Stop(f"not started after {timeout:.0f} s (not connected: "
@@ -363,10 +365,10 @@ class Agent:
 
 
 def main_agent(s: Scenario, robot_id: str, run: str, transport: Transport, realtime: bool,
-               start_timeout: float) -> int:
+               start_timeout: float, join: bool = False) -> int:
     agent = Agent(s, robot_id, run, transport, realtime)
     try:
-        agent.wait_until_started(start_timeout)
+        agent.wait_until_started(start_timeout, join)
         agent.run_realtime() if realtime else agent.run_lockstep()
     except Stop as why:
         reason = str(why)

@@ -134,6 +134,9 @@ class FleetRun:
         self.stats_samples: list[Sample] = []
         self.nemesis_log: list[dict[str, Any]] = []   # what the nemesis actually did
         self.gone: set[str] = set()                   # robots the run goes on without
+        self.killed: list[str] = []
+        self.retired: list[ProcessHandle] = []        # killed processes (reaped at the end)
+        self.argv: dict[str, list[str]] = {}
 
     # --- launching ------------------------------------------------------------------------------
 
@@ -184,7 +187,8 @@ class FleetRun:
             transport.watch_liveliness(keys.all_ready(self.run))
             transport.declare_token(keys.alive(self.run, keys.ORCHESTRATOR))
             try:
-                for name, argv in self._argv(endpoint, scenario_path).items():
+                self.argv = self._argv(endpoint, scenario_path)
+                for name, argv in self.argv.items():
                     self.processes[name] = self.host.spawn(name, argv,
                                                            self.out / "logs" / f"{name}.log")
                 (self.out / "pids.json").write_text(json.dumps(
@@ -212,11 +216,11 @@ class FleetRun:
                     pass
                 lingering = self.processes.get(keys.DASHBOARD) if (
                     self.dashboard is not None and self.dashboard.web) else None
-                stop_all([p for p in self.processes.values() if p is not lingering],
-                         grace_s=1.0)
+                stop_all([p for p in self.processes.values() if p is not lingering]
+                         + self.retired, grace_s=1.0)
         stats["orchestrator"] = {"startup_s": startup_s, "run_s": run_s,
                                  "exit_codes": {n: p.poll() for n, p in self.processes.items()},
-                                 "nemesis": self.nemesis_log, "killed": sorted(self.gone)}
+                                 "nemesis": self.nemesis_log, "killed": sorted(set(self.killed))}
         try:
             result = self._finish(stats, startup_s, run_s)
         except BaseException:
@@ -312,14 +316,25 @@ class FleetRun:
         robot, action = order["robot"], order["action"]
         handle = self.processes.get(robot)
         entry = {"event": action, "robot": robot, "step": msg.step, "wall": time.time()}
-        if handle is None or handle.poll() is not None:
+        if action == "restart":
+            argv = self.argv[robot] + ["--join"]
+            self.processes[robot] = self.host.spawn(
+                robot, argv, self.out / "logs" / f"{robot}.restart.log")
+            self.gone.discard(robot)
+            entry["result"] = f"restarted as pid {self.processes[robot].pid}"
+            pids = json.loads((self.out / "pids.json").read_text())
+            pids[f"{robot}.restart"] = self.processes[robot].pid
+            (self.out / "pids.json").write_text(json.dumps(pids, indent=2) + "\n")
+        elif handle is None or handle.poll() is not None:
             entry["result"] = "already gone"
         elif action == "kill":
             handle.send_signal(signal.SIGKILL)
             handle.wait(2.0)
             entry["result"] = describe_exit(handle.poll()) if handle.poll() is not None \
                 else "still running"
-        self.gone.add(robot)
+            self.gone.add(robot)
+            self.killed.append(robot)
+            self.retired.append(handle)
         self.nemesis_log.append(entry)
 
     def _world_error(self, transport: Transport, wait_s: float = 0.5) -> str | None:

@@ -272,7 +272,11 @@ class FaultSources:
         self.schedule = FaultSchedule.from_scenario(s)
         self.active = bool(self.schedule) or bool(s.process_events)
         self.s = s
-        self.lost_at = {s.index_of(e.robot): round(e.at / s.dt) for e in s.process_events}
+        self.lost_at = {s.index_of(e.robot): round(e.at / s.dt) for e in s.process_events
+                        if e.action == "kill"}
+        self.back_at = {(s.index_of(e.robot), round(e.at / s.dt)) for e in s.process_events
+                        if e.action == "restart"}
+        self.rejoining: list[int] = []
         self.live = np.ones(len(s.robots), dtype=bool)
         self.hold = np.zeros((len(s.robots), 2))
         self.last_applied = np.zeros((len(s.robots), 2))
@@ -288,6 +292,9 @@ class FaultSources:
         """Who takes part in step k, and the command the world applies to each lost body
         (the loss policy), as the world process does."""
         policy = self.s.on_robot_loss
+        self.rejoining = [i for i, at in self.back_at if at == k]
+        for i in self.rejoining:            # a restarted robot starts afresh
+            self.live[i] = True
         for i, since in self.lost_at.items():
             if k == since:
                 self.live[i] = False
@@ -368,6 +375,8 @@ def simulate(s: Scenario) -> Trajectory:
         new_pose = np.empty_like(pose)
         new_tau = np.empty_like(tau)
         live, hold = sources.membership(k, out_cmd)
+        for i in sources.rejoining:
+            tau[i] = 0.0
         src_state, src_velocity, src_cmd = sources.at(k)
         rounds = _fleet_step(
             pose, alpha_dot_prev, tau, out_reference[k], out_reference_dot[k], z, table.index,

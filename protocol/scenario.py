@@ -206,7 +206,7 @@ class ProcessEvent:
     """A process fault the orchestrator's nemesis carries out during a run."""
 
     action: str
-    """`kill` (SIGKILL the robot's process)."""
+    """`kill` (SIGKILL the robot's process) or `restart` (start it again; it rejoins)."""
     robot: str
     at: float
     """Sim time [s]; in lockstep the world stops at that step until it is done."""
@@ -593,7 +593,7 @@ def _parse_scenario(data: Any) -> Scenario:
     events = []
     for i, raw_event in enumerate(_list(root.raw("process_events", []), "process_events")):
         e = _Node(raw_event, f"process_events[{i}]")
-        action = e.string("action", choices=("kill",))
+        action = e.string("action", choices=("kill", "restart"))
         robot = e.raw("robot")
         if robot not in seen:
             raise ScenarioError(e.sub("robot"), f"{robot!r} is not one of the robots")
@@ -602,6 +602,12 @@ def _parse_scenario(data: Any) -> Scenario:
             raise ScenarioError(e.sub("at"), f"must be before the end of the run "
                                 f"({duration:g} s), got {at:g}")
         e.finish()
+        down = [ev for ev in events if ev.robot == robot]
+        if action == "restart" and (not down or down[-1].action != "kill" or down[-1].at >= at):
+            raise ScenarioError(e.sub("action"), f"a restart of {robot!r} must follow a kill "
+                                "of it at an earlier time")
+        if action == "kill" and down:
+            raise ScenarioError(e.sub("action"), f"{robot!r} can be killed once per run")
         events.append(ProcessEvent(action, robot, at))
     loss = root.node("on_robot_loss")
     on_loss = RobotLossSpec(loss.string("action", "abort", ("abort", "continue")),
@@ -611,6 +617,9 @@ def _parse_scenario(data: Any) -> Scenario:
     if events and on_loss.action != "continue":
         raise ScenarioError("process_events", "killing a robot needs on_robot_loss.action: "
                             "continue (with abort the run would end there)")
+    if any(e.action == "restart" for e in events) and faults:
+        raise ScenarioError("process_events", "restarts with network faults are not supported "
+                            "yet (a restarted robot would not know what its links delivered)")
     if events and controller.neighbour_velocity == "exact":
         raise ScenarioError("process_events", "process events need "
                             "controller.neighbour_velocity: delayed")

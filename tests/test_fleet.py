@@ -249,3 +249,25 @@ def test_killing_a_robot_needs_the_continue_policy() -> None:
     from protocol.scenario import ScenarioError
     with pytest.raises(ScenarioError, match="process_events: killing a robot needs"):
         load_scenario(CONFIGS / "paper-4-agents.yaml", KILL[:1])
+
+
+def test_a_killed_robot_restarts_and_rejoins(tmp_path) -> None:
+    s = load_scenario(CONFIGS / "paper-4-agents.yaml",
+                      ["duration=7", "on_robot_loss.action=continue",
+                       "process_events=[{action: kill, robot: r2, at: 2}, "
+                       "{action: restart, robot: r2, at: 4}]"])
+    result = run_fleet(s, tmp_path / "run", show_progress=False)
+    _assert_equal_to_sim(s, tmp_path / "run")
+    events = result.stats["processes"]["world"]["events"]
+    assert [e["event"] for e in events if e.get("robot") == "r2"] == ["robot_lost",
+                                                                     "robot_rejoined"]
+    assert [(e["step"], e["robot"]) for e in events] == [(80, "r2"), (160, "r2")]
+    nemesis = result.stats["orchestrator"]["nemesis"]
+    assert [n["event"] for n in nemesis] == ["kill", "restart"]
+    assert result.stats["orchestrator"]["exit_codes"]["r2"] == 0       # the restarted one
+    assert result.stats["processes"]["r2"]["steps"] == s.steps - 160
+    with np.load(tmp_path / "run" / "trajectory.npz") as run:
+        assert np.all(run["cmd"][80:160, 1] == 0.0) and np.any(run["cmd"][160:, 1] != 0.0)
+    for pid in _pids(tmp_path / "run").values():
+        if pid != os.getpid():
+            assert not _alive(pid)

@@ -139,6 +139,7 @@ class World:
         transport.subscribe(keys.all_commands(run), "cmd")
         transport.subscribe(keys.control(run), "control")
         transport.watch_liveliness(keys.all_alive(run))
+        transport.watch_liveliness(keys.all_ready(run))
         self._warm_up()
         transport.declare_token(keys.alive(run, keys.WORLD))
         self._last_progress = 0.0
@@ -161,6 +162,9 @@ class World:
             return None
         if isinstance(item, LivelinessChange):
             who = keys.last_chunk(item.key)
+            if "/ready/" in item.key:
+                (self.ready.add if item.alive else self.ready.discard)(who)
+                return None
             if item.alive:
                 self.alive.add(who)
             else:
@@ -216,19 +220,29 @@ class World:
         """Lockstep process faults due at step k: ask the orchestrator to carry them out and
         wait until the robot is gone, so the fault lands exactly at this step."""
         for event in self.s.process_events:
-            if round(event.at / self.s.dt) != k or self.index[event.robot] in self.lost:
-                continue
             i = self.index[event.robot]
+            if round(event.at / self.s.dt) != k or (event.action == "kill") == (i in self.lost):
+                continue
             self.progress_pub.put(Progress(keys.WORLD, self.progress_pub.next_seq(),
                                            time.time(), k, self.s.steps, "nemesis",
                                            json.dumps({"action": event.action,
                                                        "robot": event.robot})))
             deadline = time.monotonic() + STALL_TIMEOUT_S
-            while i not in self.lost:
+            while not self._nemesis_done(event.action, i):
                 if time.monotonic() > deadline:
                     raise RunAborted(f"step {k}: {event.action} {event.robot} was asked for "
-                                     f"but the robot is still there")
+                                     f"but did not happen in {STALL_TIMEOUT_S:.0f} s")
                 self.handle(self.t.poll(0.05))
+            if event.action == "restart":
+                del self.lost[i]
+                self.events.append({"step": k, "t": k * self.s.dt, "event": "robot_rejoined",
+                                    "robot": event.robot})
+                print(f"world: {event.robot} rejoined at step {k}", flush=True)
+
+    def _nemesis_done(self, action: str, i: int) -> bool:
+        if action == "kill":
+            return i in self.lost
+        return self.ids[i] in self.ready and self.ids[i] in self.alive
 
     def wait_for_stop(self, timeout: float) -> None:
         """Stay until the orchestrator says stop (or goes away), so the robots hear the stop
