@@ -19,12 +19,13 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 from agent import control_law as law
 from agent.reference import evaluate as reference_at
 from faults.base import Link
+from faults.realtime import DelayLine
 from faults.schedule import DeliveryTracker, FaultSchedule, VelocityHistory
 from protocol import keys
 from protocol.messages import Command, Control, Round, Sense, State, Stats
@@ -107,6 +108,8 @@ class Agent:
         self.links = {nid: Link("state", nid, robot_id) for nid in self.nbr_ids}
         self.received: dict[str, dict[int, State]] = {nid: {} for nid in self.nbr_ids}
         self.fault_counts = {"dropped": 0, "delayed": 0, "stale_velocity": 0}
+        self.delay_line = DelayLine(self.faults) if self.faults and realtime else None
+        self.history: dict[str, dict[int, State]] = {nid: {} for nid in self.nbr_ids}
         self.timing: dict[str, float] = {"sense_to_command_s": 0.0, "law_s": 0.0}
 
     # --- messages -----------------------------------------------------------------------------
@@ -171,6 +174,30 @@ class Agent:
             self.try_compute()
 
     def on_state(self, msg: State) -> None:
+        if self.delay_line is not None:           # realtime faults: through the shim first
+            self.delay_line.offer(msg, self.links[msg.sender], time.monotonic())
+            self.release_due()
+            return
+        self.on_state_delivered(msg)
+
+    def release_due(self) -> None:
+        """Realtime faults: apply the states whose (faulty) delivery time has come. A stale
+        velocity fault swaps in the velocity of an older state from the same neighbour."""
+        if self.delay_line is None:
+            return
+        for msg, link in self.delay_line.due(time.monotonic()):
+            self.history[msg.sender][msg.step] = msg
+            age = self.faults.decide(link, msg.step).velocity_age_steps
+            if age > 0:
+                older = [m for m in self.history[msg.sender] if m <= msg.step - age]
+                if older:
+                    msg = replace(msg, alpha_dot=self.history[msg.sender][max(older)].alpha_dot)
+            self.on_state_delivered(msg)
+        for by_step in self.history.values():
+            for step in [m for m in by_step if m < self.step - 64]:
+                del by_step[step]
+
+    def on_state_delivered(self, msg: State) -> None:
         if self.realtime:
             held = self.latest_state.get(msg.sender)
             if held is None or (msg.step, msg.round) >= (held.step, held.round):
@@ -320,7 +347,11 @@ class Agent:
         while True:
             deadline = t0 + (k + 0.75) * dt
             while (remaining := deadline - time.monotonic()) > 0:
-                self.handle(self.t.poll(remaining))
+                due = self.delay_line.next_due() if self.delay_line else None
+                wait = remaining if due is None else max(0.0, min(remaining,
+                                                                  due - time.monotonic()))
+                self.handle(self.t.poll(wait))
+                self.release_due()
             if time.monotonic() - deadline > 0.25 * dt:
                 self.late_ticks += 1
             if self.sense_msg is not None and self.computed[0] < self.sense_msg.step:
@@ -354,7 +385,9 @@ class Agent:
         return {**process_usage(), "process": self.id, "steps": self.steps_done,
                 "realtime": self.realtime,
                 "stale_inputs": self.stale_inputs, "late_ticks": self.late_ticks,
-                "timing": self.timing, "faults_on_received": self.fault_counts,
+                "timing": self.timing,
+                "faults_on_received": self.delay_line.stats() if self.delay_line
+                else self.fault_counts,
                 "message_age_ms": {"p50": percentile(ages, 50) * 1e3,
                                    "p99": percentile(ages, 99) * 1e3},
                 **self.t.counters()}

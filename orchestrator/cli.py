@@ -175,9 +175,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from protocol.shell import interrupt_on_signals
 
     s = load_scenario(args.config, args.overrides)
-    if s.faults and args.realtime:
-        print(f"fleet run: error: {args.config}: faults: network faults are applied in "
-              "lockstep runs only so far (drop --realtime)", file=sys.stderr)
+    if s.process_events and args.realtime:
+        print(f"fleet run: error: {args.config}: process_events: process faults are carried "
+              "out in lockstep runs only so far (drop --realtime)", file=sys.stderr)
         return EXIT_CONFIG_ERROR
     if args.zenoh_config is not None:
         from protocol.transport import check_user_config

@@ -271,3 +271,23 @@ def test_a_killed_robot_restarts_and_rejoins(tmp_path) -> None:
     for pid in _pids(tmp_path / "run").values():
         if pid != os.getpid():
             assert not _alive(pid)
+
+
+def test_realtime_runs_apply_the_same_fault_models(tmp_path) -> None:
+    s = load_scenario(CONFIGS / "paper-3-line.yaml", [
+        "duration=4", "faults=[{model: latency, latency_ms: 40, kinds: [state]}, "
+        "{model: loss, probability: 0.3, kinds: [cmd]}, "
+        "{model: duplication, probability: 0.5, kinds: [state]}]"])
+    result = run_fleet(s, tmp_path / "run", realtime=True, show_progress=False)
+    procs = result.stats["processes"]
+    world = procs["world"]["faults_on_received"]
+    commands = sum(procs["world"]["received"].values())
+    assert 0.2 < world["dropped"] / commands < 0.4
+    for rid in s.robot_ids:
+        f = procs[rid]["faults_on_received"]
+        states = sum(v for k, v in procs[rid]["received"].items() if k.endswith("/state"))
+        assert f["delayed"] == states                       # every state got the latency
+        assert 0.35 < f["duplicated"] / states < 0.65
+        assert f["duplicated"] - 2 <= f["duplicates_dropped"] <= f["duplicated"]
+    # 40 ms of latency on a 25 ms period: the robots compute with stale neighbour states
+    assert result.metrics["stale_input_periods"] > s.steps

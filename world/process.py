@@ -30,6 +30,7 @@ from protocol.scenario import Scenario
 from protocol.shell import process_usage
 from protocol.transport import LivelinessChange, Sample, Transport
 from faults.base import Link
+from faults.realtime import DelayLine
 from faults.schedule import DeliveryTracker, FaultSchedule
 from world import compiled, sensing
 
@@ -109,6 +110,7 @@ class World:
         self.faults = FaultSchedule.from_scenario(s)
         self.deliveries = DeliveryTracker(self.faults)
         self.cmd_links = [Link("cmd", rid, keys.WORLD) for rid in self.ids]
+        self.delay_line = DelayLine(self.faults) if self.faults and realtime else None
         self.commands_not_fresh = 0
         self.alive: set[str] = set()
         self.ready: set[str] = set()
@@ -427,17 +429,27 @@ class World:
             if wanted_step is not None and all(c is not None and c.step >= wanted_step
                                                for c in latest):
                 break
-            msg = self.handle(self.t.poll(remaining))
-            if msg is not None:
-                _keep_latest(latest, self.index[msg.sender], msg)
-                self._note_answer(msg)
+            due = self.delay_line.next_due() if self.delay_line else None
+            wait = remaining if due is None else max(0.0, min(remaining, due - time.monotonic()))
+            self._take(self.handle(self.t.poll(wait)), latest)
         overslept = max(0.0, time.monotonic() - until)
         while not self.t.inbox.empty():
-            msg = self.handle(self.t.poll(0))
-            if msg is not None:
-                _keep_latest(latest, self.index[msg.sender], msg)
-                self._note_answer(msg)
+            self._take(self.handle(self.t.poll(0)), latest)
+        self._take(None, latest)
         return overslept
+
+    def _take(self, msg: Command | None, latest: list[Command | None]) -> None:
+        """A received command, through the fault shim when there is one."""
+        if self.delay_line is None:
+            arrived = [msg] if msg is not None else []
+        else:
+            if msg is not None:
+                self.delay_line.offer(msg, self.cmd_links[self.index[msg.sender]],
+                                      time.monotonic())
+            arrived = [m for m, _ in self.delay_line.due(time.monotonic())]
+        for c in arrived:
+            _keep_latest(latest, self.index[c.sender], c)
+            self._note_answer(c)
 
     def _note_answer(self, msg: Command) -> None:
         """Realtime: how long after the sensing of its step each command arrived."""
@@ -492,6 +504,7 @@ class World:
                 "response_ms": _percentiles_ms(self.response_s),
                 "late_ticks": self.late_ticks, "timing": self.timing,
                 "commands_held_by_faults": self.commands_not_fresh, "events": self.events,
+                "faults_on_received": self.delay_line.stats() if self.delay_line else {},
                 "command_age_ms": {"p50": float(np.percentile(ages, 50) * 1e3),
                                    "p99": float(np.percentile(ages, 99) * 1e3)},
                 **self.t.counters()}
