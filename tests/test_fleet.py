@@ -288,6 +288,9 @@ def test_realtime_runs_apply_the_same_fault_models(tmp_path) -> None:
         states = sum(v for k, v in procs[rid]["received"].items() if k.endswith("/state"))
         assert f["delayed"] == states                       # every state got the latency
         assert 0.35 < f["duplicated"] / states < 0.65
-        assert f["duplicated"] - 2 <= f["duplicates_dropped"] <= f["duplicated"]
+        # every copy that came due was applied once; what is missing is still in the delay
+        # line at the stop: 40 ms of latency holds at most 2 steps per neighbour link
+        in_flight = 2 * len(s.neighbours(rid)) + 1
+        assert f["duplicated"] - in_flight <= f["duplicates_dropped"] <= f["duplicated"]
     # 40 ms of latency on a 25 ms period: the robots compute with stale neighbour states
     assert result.metrics["stale_input_periods"] > s.steps
