@@ -86,6 +86,20 @@ def check(s: Scenario, history: dict[str, Any], arrays: dict[str, np.ndarray],
                         round(worst, 5), f"largest per-step |dv| outside fault windows "
                         f"<= {options.jump_threshold_dv} m/s"))
 
+    planned = history.get("process_events", [])
+    if planned and "world_events" in history:
+        seen = [(e["event"], e["robot"]) for e in history["world_events"]
+                if e["event"] in ("robot_lost", "robot_rejoined")]
+        wanted = [("robot_lost" if e["action"] == "kill" else "robot_rejoined", e["robot"])
+                  for e in planned]
+        out.append(Property("process_faults_as_planned", seen == wanted, len(seen),
+                            f"the world saw {seen} for the planned {wanted}"))
+    disconnected = [e for e in history.get("world_events", [])
+                    if e["event"] == "graph_disconnected"]
+    if disconnected:
+        out.append(Property("graph_stayed_connected", False, len(disconnected),
+                            f"disconnected: {disconnected[0]['components']} at step "
+                            f"{disconnected[0]['step']}"))
     links = history.get("links")
     if links is not None:
         lost = [row for row in links if row["sent"] is not None and row["key"].endswith(

@@ -224,6 +224,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
                   f"{m['stale_input_periods']}; late ticks world {m['late_ticks_world']}, robots "
                   f"{m['late_ticks_agents']}; message age p50/p99 "
                   f"{m['message_age_ms_p50_max']:.2f}/{m['message_age_ms_p99_max']:.2f} ms")
+        for event in result.stats["processes"].get("world", {}).get("events", []):
+            what = event["event"].replace("_", " ")
+            target = event.get("robot") or "; ".join(
+                "{" + ", ".join(c) + "}" for c in event.get("components", []))
+            print(f"  step {event['step']}: {what}: {target}")
         rejected = sum(row["rejected"] for row in result.stats["links"])
         print(f"  messages: {sum(row['received'] for row in result.stats['links'])} received, "
               f"{rejected} rejected (stats.json)")

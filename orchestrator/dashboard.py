@@ -30,7 +30,8 @@ def to_view_frame(msg: Frame, n: int) -> ViewFrame:
     return ViewFrame(msg.step, msg.t, np.array(msg.pose).reshape(n, 3),
                      np.array(msg.alpha_v).reshape(n, 2), np.array(msg.cmd).reshape(n, 2),
                      np.array(msg.h), np.array(msg.clearance), np.array(msg.reference),
-                     np.array(msg.edge_age_ms), np.array(msg.edge_stale))
+                     np.array(msg.edge_age_ms), np.array(msg.edge_stale),
+                     np.array(msg.command_rate_hz))
 
 
 def reference_path(s: Scenario, points: int = 2000) -> np.ndarray:

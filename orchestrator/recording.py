@@ -42,6 +42,8 @@ ROBOT_PALETTE = [(31, 119, 180), (44, 160, 44), (148, 103, 189), (23, 190, 207),
                  (140, 86, 75), (227, 119, 194), (188, 189, 34), (127, 127, 127),
                  (255, 127, 14), (0, 90, 140)]
 QUANTITIES = ("consensus_x", "consensus_y", "v", "omega", "h", "clearance")
+LIVE_QUANTITIES = ("command_rate",)
+"""Only in live dashboards (a finished run's trajectory has no message timing)."""
 
 
 def robot_colours(n: int) -> np.ndarray:
@@ -53,6 +55,8 @@ def blueprint(s: Scenario) -> rrb.Blueprint:
     names = {"consensus_x": "consensus error x [m]", "consensus_y": "consensus error y [m]",
              "v": "v [m/s]", "omega": "omega [rad/s]", "h": "h", "clearance": "clearance [m]"}
     plots += [rrb.TimeSeriesView(origin=f"/plots/{q}", name=names[q]) for q in QUANTITIES]
+    plots.append(rrb.TimeSeriesView(origin="/plots/command_rate",
+                                    name="commands received [1/s] (live)"))
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Spatial2DView(origin="/world", name="Formation", background=[20, 20, 30]),
@@ -85,7 +89,7 @@ def _security_outline(o: Any) -> np.ndarray:
 def log_static(rec: rr.RecordingStream, s: Scenario, reference_path: np.ndarray) -> None:
     rec.log("world/map", rr.Transform3D(scale=[1.0, -1.0, 1.0]), static=True)
     colours = robot_colours(len(s.robots))
-    for q in QUANTITIES:       # each robot's series in its own colour, in every plot
+    for q in QUANTITIES + LIVE_QUANTITIES:   # each robot's series in its own colour
         for i, rid in enumerate(s.robot_ids):
             rec.log(f"plots/{q}/{rid}", rr.SeriesLines(colors=colours[i], names=rid),
                     static=True)
@@ -124,6 +128,7 @@ class Frame:
     reference: np.ndarray  # [2]
     edge_age_ms: np.ndarray | None = None   # [E]
     edge_loss: np.ndarray | None = None     # [E]
+    command_rate_hz: np.ndarray | None = None  # [N]
 
 
 class Derived:
@@ -214,6 +219,8 @@ class FrameLogger:
             values = {"consensus_x": consensus[:, 0], "consensus_y": consensus[:, 1],
                       "v": f.cmd[:, 0], "omega": f.cmd[:, 1], "h": f.h,
                       "clearance": f.clearance}
+            if f.command_rate_hz is not None and len(f.command_rate_hz) == dv.n:
+                values["command_rate"] = f.command_rate_hz
             for q, series in values.items():
                 for i, rid in enumerate(dv.ids):
                     rec.log(f"plots/{q}/{rid}", rr.Scalars(float(series[i])))

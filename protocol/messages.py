@@ -108,6 +108,8 @@ class Frame:
     """[E] per graph edge (scenario order): the worse direction's state age [ms]"""
     edge_stale: list[float]
     """[E] per graph edge: the worse direction's stale fraction"""
+    command_rate_hz: list[float]
+    """[N] commands received from each robot over the last second of wall time [1/s]"""
 
 
 @dataclass(frozen=True)

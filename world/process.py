@@ -18,6 +18,7 @@ from __future__ import annotations
 import json
 import math
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -133,6 +134,7 @@ class World:
         # link is congested
         self.frame_pub = transport.publisher(keys.frame(run), block=False) if frames else None
         self.latest_links: list[Command | None] = [None] * self.n
+        self.command_times: list[deque[float]] = [deque() for _ in range(self.n)]
         self.edge_slots = [(self.index[e.a], self.index[e.b],
                             [nid for nid, _ in s.neighbours(e.a)].index(e.b),
                             [nid for nid, _ in s.neighbours(e.b)].index(e.a)) for e in s.edges]
@@ -198,6 +200,8 @@ class World:
         msg = self.t.decode(item, Command, robot)
         if isinstance(msg, Command):
             self.command_ages.append(item.received - msg.sent)
+            if self.frame_pub is not None:
+                self.command_times[self.index[robot]].append(time.monotonic())
             return msg
         return None
 
@@ -321,12 +325,18 @@ class World:
             ages.append(max(_link(ca, "link_age_ms", slot_ab), _link(cb, "link_age_ms", slot_ba)))
             stale.append(max(_link(ca, "link_stale", slot_ab), _link(cb, "link_stale", slot_ba)))
         r = self.rec
+        now = time.monotonic()
+        rates = []
+        for arrivals in self.command_times:
+            while arrivals and arrivals[0] < now - 1.0:
+                arrivals.popleft()
+            rates.append(float(len(arrivals)))
         self.frame_pub.put(Frame(keys.WORLD, self.frame_pub.next_seq(), time.time(), k,
                                  k * self.s.dt, r.pose[k].ravel().tolist(),
                                  r.alpha_v[k].ravel().tolist(), r.cmd[k].ravel().tolist(),
                                  r.h[k].tolist(), r.clearance[k].tolist(),
                                  (float(r.reference[k, 0]), float(r.reference[k, 1])),
-                                 ages, stale))
+                                 ages, stale, rates))
 
     def record_command(self, k: int, i: int, c: Command) -> None:
         self.latest_links[i] = c

@@ -1,0 +1,56 @@
+"""Check that the shipped experiments' runs are the same in both engines.
+
+    python bench/check_experiments.py [--all] [EXPERIMENT.yaml ...]
+
+For each experiment it runs the last combination (the largest fault; every one with --all) as a
+lockstep fleet of processes and in-process, and compares every array of trajectory.npz
+(tolerance 1e-9).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from orchestrator.experiment import expand, load_experiment  # noqa: E402
+from orchestrator.fleet_run import run_fleet  # noqa: E402
+from orchestrator.reference_runner import simulate  # noqa: E402
+from protocol.scenario import parse_scenario  # noqa: E402
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("files", nargs="*", type=Path)
+    parser.add_argument("--all", action="store_true", help="every combination, not the last")
+    args = parser.parse_args()
+    files = args.files or sorted((ROOT / "configs" / "experiments").glob("*.yaml"))
+    ok = True
+    for path in files:
+        exp = load_experiment(path)
+        for spec in expand(exp) if args.all else expand(exp)[-1:]:
+            s = parse_scenario(spec.scenario)
+            if s.controller.neighbour_velocity == "exact" and s.faults:
+                continue
+            reference = simulate(s).arrays()
+            with tempfile.TemporaryDirectory() as tmp:
+                run_fleet(s, Path(tmp) / "run", show_progress=False)
+                with np.load(Path(tmp) / "run" / "trajectory.npz") as data:
+                    worst = max(float(np.abs(data[k].astype(float)
+                                             - reference[k].astype(float)).max(initial=0.0))
+                                for k in reference if k != "robots")
+            same = worst <= 1e-9
+            ok &= same
+            print(f"{exp.name:<22}{spec.label:<34}{s.steps:>6} steps  max |diff| {worst:.3g}  "
+                  f"{'equal' if same else 'DIFFERENT'}", flush=True)
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
