@@ -407,4 +407,7 @@ def main_agent(s: Scenario, robot_id: str, run: str, transport: Transport, realt
         reason = str(why)
     agent.publish_stats()
     print(f"{robot_id}: stopped after {agent.steps_done} steps ({reason})", flush=True)
-    return 0 if reason == "stop requested" else 1
+    # The stop and the world's leaving come over different links, in either order: having
+    # computed the last step, either is a normal end.
+    finished = agent.computed[0] >= s.steps - 1
+    return 0 if reason == "stop requested" or finished else 1
