@@ -27,27 +27,16 @@ def build_parser(prog: str = "fleet agent") -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    from agent.process import main_agent
     from protocol.scenario import ScenarioError
-    from protocol.scenario_file import load_scenario
-    from protocol.shell import EXIT_CONFIG_ERROR, EXIT_INTERRUPTED, interrupt_on_signals
+    from protocol.shell import run_process
 
-    interrupt_on_signals()
-    try:
-        s = load_scenario(args.scenario)
+    def validate(s) -> None:
         if args.id not in s.robot_ids:
             raise ScenarioError("", f"robot {args.id!r} is not in the scenario", str(args.scenario))
-    except ScenarioError as err:
-        print(f"agent: error: {err}", file=sys.stderr)
-        return EXIT_CONFIG_ERROR
-    from agent.process import main_agent
-    from protocol.transport import Transport, config_from_args
-    try:
-        with Transport(config_from_args(args)) as transport:
-            return main_agent(s, args.id, args.run, transport, args.realtime, args.start_timeout,
-                              args.join)
-    except KeyboardInterrupt:
-        print(f"{args.id}: interrupted", file=sys.stderr, flush=True)
-        return EXIT_INTERRUPTED
+
+    return run_process(args.id, args, lambda s, transport: main_agent(
+        s, args.id, args.run, transport, args.realtime, args.start_timeout, args.join), validate)
 
 
 if __name__ == "__main__":

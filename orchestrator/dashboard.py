@@ -123,23 +123,10 @@ def build_parser(prog: str = "python -m orchestrator.dashboard") -> argparse.Arg
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    from protocol.scenario import ScenarioError
-    from protocol.scenario_file import load_scenario
-    from protocol.shell import EXIT_CONFIG_ERROR, interrupt_on_signals
-    from protocol.transport import config_from_args
-    interrupt_on_signals()
-    try:
-        s = load_scenario(args.scenario)
-    except ScenarioError as err:
-        print(f"dashboard: error: {err}", file=sys.stderr)
-        return EXIT_CONFIG_ERROR
-    try:
-        with Transport(config_from_args(args)) as transport:
-            return run_dashboard(s, args.run, transport, web=args.web, native=args.native,
-                                 web_port=args.web_port, grpc_port=args.grpc_port,
-                                 bind=args.bind, log_dir=args.log_dir)
-    except KeyboardInterrupt:
-        return 0
+    from protocol.shell import run_process
+    return run_process("dashboard", args, lambda s, transport: run_dashboard(
+        s, args.run, transport, web=args.web, native=args.native, web_port=args.web_port,
+        grpc_port=args.grpc_port, bind=args.bind, log_dir=args.log_dir))
 
 
 if __name__ == "__main__":

@@ -526,7 +526,7 @@ def _parse_scenario(data: Any) -> Scenario:
             raise ScenarioError(f"graph.edges[{i}]", f"duplicate edge {e.a}-{e.b} "
                                 f"(also graph.edges[{pairs[pair]}])")
         pairs[pair] = i
-    components = _components([r.id for r in robots], edges)
+    components = graph_components([r.id for r in robots], edges)
     if len(components) > 1:
         listed = "; ".join("{" + ", ".join(c) + "}" for c in components)
         raise ScenarioError("graph.edges", f"the communication graph is disconnected; "
@@ -686,11 +686,14 @@ def _parse_fault(value: Any, path: str, robot_ids: set[str]) -> FaultSpec:
                      ends["receivers"], start, stop)
 
 
-def _components(ids: list[str], edges: tuple[Edge, ...]) -> list[list[str]]:
+def graph_components(ids: list[str], edges: tuple[Edge, ...]) -> list[list[str]]:
+    """Connected components of the graph on `ids` (edges to other ids are ignored), each in
+    the order of `ids`."""
     adjacency: dict[str, set[str]] = {i: set() for i in ids}
     for e in edges:
-        adjacency[e.a].add(e.b)
-        adjacency[e.b].add(e.a)
+        if e.a in adjacency and e.b in adjacency:
+            adjacency[e.a].add(e.b)
+            adjacency[e.b].add(e.a)
     seen: set[str] = set()
     components = []
     for start in ids:

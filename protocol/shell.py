@@ -46,3 +46,30 @@ def percentile(sorted_values: list[float], q: float) -> float:
     low = int(position)
     high = min(low + 1, len(sorted_values) - 1)
     return sorted_values[low] + (sorted_values[high] - sorted_values[low]) * (position - low)
+
+
+def run_process(name: str, args: Any, body: Any, validate: Any = None) -> int:
+    """The shell every fleet process shares: signals, the scenario (a bad one is one line and
+    exit code 2), a Zenoh session from the command-line flags that is always closed, and exit
+    code 130 on SIGINT/SIGTERM. `body(scenario, transport) -> exit code`; `validate(scenario)`
+    may raise ScenarioError for checks of the process's own arguments."""
+    import sys
+
+    from protocol.scenario import ScenarioError
+    from protocol.scenario_file import load_scenario
+    from protocol.transport import Transport, config_from_args
+
+    interrupt_on_signals()
+    try:
+        s = load_scenario(args.scenario)
+        if validate is not None:
+            validate(s)
+    except ScenarioError as err:
+        print(f"{name}: error: {err}", file=sys.stderr)
+        return EXIT_CONFIG_ERROR
+    try:
+        with Transport(config_from_args(args)) as transport:
+            return body(s, transport)
+    except KeyboardInterrupt:
+        print(f"{name}: interrupted", file=sys.stderr, flush=True)
+        return EXIT_INTERRUPTED

@@ -26,25 +26,10 @@ def build_parser(prog: str = "fleet world") -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    from protocol.scenario import ScenarioError
-    from protocol.scenario_file import load_scenario
-    from protocol.shell import EXIT_CONFIG_ERROR, EXIT_INTERRUPTED, interrupt_on_signals
-
-    interrupt_on_signals()
-    try:
-        s = load_scenario(args.scenario)
-    except ScenarioError as err:
-        print(f"world: error: {err}", file=sys.stderr)
-        return EXIT_CONFIG_ERROR
-    from protocol.transport import Transport, config_from_args
+    from protocol.shell import run_process
     from world.process import main_world
-    try:
-        with Transport(config_from_args(args)) as transport:
-            return main_world(s, args.run, transport, args.out, args.realtime,
-                              args.start_timeout, args.frames)
-    except KeyboardInterrupt:
-        print("world: interrupted", file=sys.stderr, flush=True)
-        return EXIT_INTERRUPTED
+    return run_process("world", args, lambda s, transport: main_world(
+        s, args.run, transport, args.out, args.realtime, args.start_timeout, args.frames))
 
 
 if __name__ == "__main__":

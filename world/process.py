@@ -27,7 +27,7 @@ import numpy as np
 
 from protocol import keys
 from protocol.messages import Command, Control, Frame, Progress, Round, Sense, Stats
-from protocol.scenario import Scenario
+from protocol.scenario import Scenario, graph_components
 from protocol.shell import process_usage
 from protocol.transport import LivelinessChange, Sample, Transport
 from faults.base import Link
@@ -522,25 +522,7 @@ class World:
 
 def live_components(s: Scenario, lost: set[str]) -> list[list[str]]:
     """Connected components of the communication graph without the lost robots."""
-    ids = [r for r in s.robot_ids if r not in lost]
-    adjacency: dict[str, set[str]] = {r: set() for r in ids}
-    for e in s.edges:
-        if e.a in adjacency and e.b in adjacency:
-            adjacency[e.a].add(e.b)
-            adjacency[e.b].add(e.a)
-    seen: set[str] = set()
-    components = []
-    for start in ids:
-        if start in seen:
-            continue
-        stack, comp = [start], []
-        seen.add(start)
-        while stack:
-            node = stack.pop()
-            comp.append(node)
-            stack += [m for m in adjacency[node] if m not in seen and not seen.add(m)]
-        components.append(sorted(comp, key=ids.index))
-    return components
+    return graph_components([r for r in s.robot_ids if r not in lost], s.edges)
 
 
 def _link(c: Command | None, name: str, slot: int) -> float:
