@@ -4,24 +4,18 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
-from protocol.transport import add_transport_args
+from protocol.shell import add_process_args
 
 
 def build_parser(prog: str = "fleet agent") -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog=prog, description="One robot's controller: subscribes "
                                      "to its sensing and its neighbours' states over Zenoh and "
                                      "publishes its state and command.")
-    parser.add_argument("--scenario", type=Path, required=True, help="scenario YAML file")
     parser.add_argument("--id", required=True, help="this robot's id in the scenario")
-    parser.add_argument("--run", required=True, help="run id (the key-expression namespace)")
-    parser.add_argument("--realtime", action="store_true", help="run at wall-clock period dt")
     parser.add_argument("--join", action="store_true",
                         help="join a running fleet (a restart): do not wait for the start")
-    parser.add_argument("--start-timeout", type=float, default=60.0, metavar="S",
-                        help="give up if the run has not started after S seconds (default 60)")
-    add_transport_args(parser)
+    add_process_args(parser)
     return parser
 
 

@@ -287,25 +287,18 @@ def _cmd_replay(args: argparse.Namespace) -> int:
                   web_port=args.web_port, grpc_port=args.grpc_port, bind=args.bind)
 
 
-def _cmd_agent(args: argparse.Namespace) -> int:
-    from agent.__main__ import main as agent_main
-    return agent_main(sys.argv[2:])
-
-
-def _cmd_world(args: argparse.Namespace) -> int:
-    from world.__main__ import main as world_main
-    return world_main(sys.argv[2:])
-
-
 def main(argv: list[str] | None = None) -> int:
-    if argv is None and len(sys.argv) > 1 and sys.argv[1] in ("agent", "world"):
+    argv = sys.argv[1:] if argv is None else argv
+    if argv and argv[0] in ("agent", "world"):
+        # a single process of a fleet: its own parser and shell (the subparsers above only
+        # document it in `fleet --help`)
         from agent.__main__ import main as agent_main
         from world.__main__ import main as world_main
-        return (agent_main if sys.argv[1] == "agent" else world_main)(sys.argv[2:])
+        return (agent_main if argv[0] == "agent" else world_main)(argv[1:])
     args = build_parser().parse_args(argv)
     handlers = {"check": _cmd_check, "sim": _cmd_sim, "run": _cmd_run, "report": _cmd_report,
                 "experiment": _cmd_experiment,
-                "replay": _cmd_replay, "agent": _cmd_agent, "world": _cmd_world}
+                "replay": _cmd_replay}
     try:
         return handlers[args.command](args)
     except ScenarioError as err:

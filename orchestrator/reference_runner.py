@@ -307,9 +307,10 @@ class FaultSources:
     def applied(self, k: int, src_cmd: np.ndarray, hist_cmd: np.ndarray) -> None:
         """Remember what the world applied to each live robot at step k (for `hold`)."""
         for i in self.lost_at:
-            if self.live[i]:
-                self.last_applied[i] = (hist_cmd[src_cmd[i], i] if src_cmd[i] >= 0 else 0.0) \
-                    if self.schedule else hist_cmd[k, i]
+            if not self.live[i]:
+                continue
+            source = src_cmd[i] if self.schedule else k     # the held command under faults
+            self.last_applied[i] = hist_cmd[source, i] if source >= 0 else 0.0
 
     def at(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         if not self.active:

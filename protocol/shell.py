@@ -48,6 +48,19 @@ def percentile(sorted_values: list[float], q: float) -> float:
     return sorted_values[low] + (sorted_values[high] - sorted_values[low]) * (position - low)
 
 
+def add_process_args(parser: Any) -> None:
+    """The flags every fleet process takes: scenario, run id, clock, start timeout, Zenoh."""
+    from pathlib import Path
+
+    from protocol.transport import add_transport_args
+    parser.add_argument("--scenario", type=Path, required=True, help="scenario YAML file")
+    parser.add_argument("--run", required=True, help="run id (the key-expression namespace)")
+    parser.add_argument("--realtime", action="store_true", help="run at wall-clock period dt")
+    parser.add_argument("--start-timeout", type=float, default=60.0, metavar="S",
+                        help="give up if the run has not started after S seconds (default 60)")
+    add_transport_args(parser)
+
+
 def run_process(name: str, args: Any, body: Any, validate: Any = None) -> int:
     """The shell every fleet process shares: signals, the scenario (a bad one is one line and
     exit code 2), a Zenoh session from the command-line flags that is always closed, and exit

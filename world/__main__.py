@@ -6,21 +6,16 @@ import argparse
 import sys
 from pathlib import Path
 
-from protocol.transport import add_transport_args
+from protocol.shell import add_process_args
 
 
 def build_parser(prog: str = "fleet world") -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog=prog, description="Ground truth: integrates the "
                                      "unicycles, simulates sensing, records the trajectory.")
-    parser.add_argument("--scenario", type=Path, required=True, help="scenario YAML file")
-    parser.add_argument("--run", required=True, help="run id (the key-expression namespace)")
     parser.add_argument("--out", type=Path, required=True, help="run folder for trajectory.npz")
-    parser.add_argument("--realtime", action="store_true", help="run at wall-clock period dt")
     parser.add_argument("--frames", action="store_true",
                         help="publish a whole-fleet frame per step for a dashboard")
-    parser.add_argument("--start-timeout", type=float, default=60.0, metavar="S",
-                        help="give up if the run has not started after S seconds (default 60)")
-    add_transport_args(parser)
+    add_process_args(parser)
     return parser
 
 
