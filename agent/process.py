@@ -27,6 +27,7 @@ from agent.reference import evaluate as reference_at
 from faults.base import Link
 from faults.realtime import DelayLine
 from faults.schedule import DeliveryTracker, FaultSchedule, VelocityHistory
+from faults.sensor import faulty_reading
 from protocol import keys
 from protocol.messages import Command, Control, Round, Sense, State, Stats
 from protocol.scenario import Scenario
@@ -86,7 +87,13 @@ class Agent:
         # state of the control loop
         self.previous = Result((0.0, 0.0), 0.0, 0.0)   # committed result of the last step
         self.current: Result | None = None               # latest round of the current step
-        self.sense_msg: Sense | None = None
+        self.sense_msg: Sense | None = None             # the newest sensing (step clock, live)
+        # what the robot measures: the sensing its link has delivered (stale or missing under
+        # faults), through the sensor fault; before any, the configured start pose, no reading
+        self.initial = Sense(keys.WORLD, 0, 0.0, -1, 0.0, spec.pose, (0.0, 0.0), False, 0.0,
+                             False, [])
+        self.measurement = self.initial
+        self.first_step: int | None = None
         self.step = -1
         self.round = 0
         self.computed: tuple[int, int] = (-1, 0)          # (step, round) last computed
@@ -107,7 +114,10 @@ class Agent:
         self.velocities = VelocityHistory()
         self.links = {nid: Link("state", nid, robot_id) for nid in self.nbr_ids}
         self.received: dict[str, dict[int, State]] = {nid: {} for nid in self.nbr_ids}
-        self.fault_counts = {"dropped": 0, "delayed": 0, "stale_velocity": 0}
+        self.sense_link = Link("sense", keys.WORLD, robot_id)
+        self.senses: dict[int, Sense] = {}
+        self.fault_counts = {"dropped": 0, "delayed": 0, "stale_velocity": 0, "corrupted": 0,
+                             "sense_stale": 0, "sensor_noise": 0, "sensor_dropout": 0}
         self.delay_line = DelayLine(self.faults) if self.faults and realtime else None
         self.history: dict[str, dict[int, State]] = {nid: {} for nid in self.nbr_ids}
         self.timing: dict[str, float] = {"sense_to_command_s": 0.0, "law_s": 0.0}
@@ -130,11 +140,20 @@ class Agent:
             msg = self.t.decode(item, Sense, keys.WORLD)
             if isinstance(msg, Sense):
                 self.ages.append(item.received - msg.sent)
-                self.on_sense(msg)
+                lost = self.faults and self.t.corrupted(item, self.faults, self.sense_link,
+                                                        msg.step, Sense, keys.WORLD)
+                self.fault_counts["corrupted"] += bool(lost)
+                if lost and self.realtime:
+                    return
+                self.on_sense(msg, content_lost=bool(lost))
         elif item.tag == "state":
             sender = keys.robot_of(item.key)
             msg = self.t.decode(item, State, sender)
             if isinstance(msg, State):
+                if self.faults and self.t.corrupted(item, self.faults, self.links[msg.sender],
+                                                    msg.step, State, sender):
+                    self.fault_counts["corrupted"] += 1
+                    return
                 age = item.received - msg.sent
                 self.ages.append(age)
                 slot = self.slot[msg.sender]
@@ -153,7 +172,42 @@ class Agent:
                 elif msg.command == "stop":
                     raise Stop("stop requested")
 
-    def on_sense(self, msg: Sense) -> None:
+    def on_sense(self, msg: Sense, content_lost: bool = False) -> None:
+        """A sensing arrived. Realtime: through the fault shim. Lockstep: it is also the step
+        clock and carries the membership, so it always starts step k; faults decide which
+        sensing's content (pose, reading) the robot measures with (`measure`)."""
+        if self.delay_line is not None and self.realtime:
+            self.delay_line.offer(msg, self.sense_link, time.monotonic())
+            self.release_due()
+            return
+        self.on_sense_delivered(msg, content_lost)
+
+    def measure(self, msg: Sense, content_lost: bool) -> Sense:
+        """Lockstep under faults: the newest sensing the link has delivered by this step, as
+        the sensor fault leaves it."""
+        k = msg.step
+        if self.first_step is None:
+            self.first_step = k
+        if not content_lost:
+            self.senses[k] = msg
+        held = self.deliveries.newest(self.sense_link, k, self.first_step)
+        self.fault_counts["sense_stale"] += held != k
+        for step in [m for m in self.senses if m < k - self.faults.horizon - 1 and m != held]:
+            del self.senses[step]
+        if held is None:
+            return self.initial
+        return self.with_sensor_fault(self.senses[held])
+
+    def with_sensor_fault(self, msg: Sense) -> Sense:
+        d = self.faults.decide(self.sense_link, msg.step)
+        if d.sensor_noise == (0.0, 0.0) and not d.sensor_dropout:
+            return msg
+        self.fault_counts["sensor_dropout"] += d.sensor_dropout
+        self.fault_counts["sensor_noise"] += not d.sensor_dropout
+        obstacle, inside, valid = faulty_reading(d, msg.obstacle, msg.inside, msg.valid)
+        return replace(msg, obstacle=obstacle, inside=inside, valid=valid)
+
+    def on_sense_delivered(self, msg: Sense, content_lost: bool = False) -> None:
         if msg.step <= self.step:
             self.t.rejected[keys.sense(self.run, self.id)]["stale"] += 1
             return
@@ -161,10 +215,16 @@ class Agent:
             self.previous = self.current
         self.current = None
         self.sense_msg = msg
+        if not self.faults:
+            self.measurement = msg
+        elif self.realtime:
+            self.measurement = self.with_sensor_fault(msg)
+        else:
+            self.measurement = self.measure(msg, content_lost)
         self.live = set(msg.live)
         self.sensed_at = time.perf_counter()
         self.step = msg.step
-        x, y, theta = msg.pose
+        x, y, theta = self.measurement.pose
         self.alpha = law.control_point(x, y, theta, self.p.d)
         if self.realtime:
             self.realtime_on_sense()
@@ -186,6 +246,9 @@ class Agent:
         if self.delay_line is None:
             return
         for msg, link in self.delay_line.due(time.monotonic()):
+            if isinstance(msg, Sense):
+                self.on_sense_delivered(msg)
+                continue
             self.history[msg.sender][msg.step] = msg
             age = self.faults.decide(link, msg.step).velocity_age_steps
             if age > 0:
@@ -260,7 +323,7 @@ class Agent:
         used: list[tuple[int, State, State]] = []
         for slot, nid in enumerate(self.nbr_ids):
             link = self.links[nid]
-            held = self.deliveries.newest(link, k)
+            held = self.deliveries.newest(link, k, self.first_step or 0)
             if held is None or nid not in self.live:
                 continue
             state = self.received[nid].get(held)
@@ -288,10 +351,11 @@ class Agent:
                 weights: list[float] | None = None) -> None:
         sense = self.sense_msg
         assert sense is not None
+        reading = self.measurement
         started = time.perf_counter()
         ax, ay, c, s = self.alpha
         m, m_dot = reference_at(self.s.reference, sense.step * self.s.dt)
-        ox, oy = law.reading_to_world(sense.obstacle[0], sense.obstacle[1], c, s)
+        ox, oy = law.reading_to_world(reading.obstacle[0], reading.obstacle[1], c, s)
         p = self.p
         velocities = velocities or [st.alpha_dot for st in nbr_states]
         out = law.robot_command(
@@ -300,7 +364,7 @@ class Agent:
             [vel[0] for vel in velocities], [vel[1] for vel in velocities],
             weights or self.nbr_weight, len(nbr_states), self.is_leader, m[0], m[1], m_dot[0],
             m_dot[1],
-            ox, oy, sense.inside, sense.sigma, sense.valid, self.previous.tau,
+            ox, oy, reading.inside, reading.sigma, reading.valid, self.previous.tau,
             p.gamma, p.lam, p.k, p.d, p.ramp_rate, p.literal_transition, p.release_paper)
         alpha_dot_x, alpha_dot_y, v, omega, tau, h, _wanted = out
         if self.current is None:
@@ -386,8 +450,8 @@ class Agent:
                 "realtime": self.realtime,
                 "stale_inputs": self.stale_inputs, "late_ticks": self.late_ticks,
                 "timing": self.timing,
-                "faults_on_received": self.delay_line.stats() if self.delay_line
-                else self.fault_counts,
+                "faults_on_received": {**self.fault_counts, **self.delay_line.stats()}
+                if self.delay_line else self.fault_counts,
                 "message_age_ms": {"p50": percentile(ages, 50) * 1e3,
                                    "p99": percentile(ages, 99) * 1e3},
                 **self.t.counters()}

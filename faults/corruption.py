@@ -1,5 +1,6 @@
-"""Corruption: bit flips in the encoded payload, which the decoder must reject (or, if the
-flip happens to leave a valid message, accept only what passes every check)."""
+"""Corruption: bit flips in the encoded payload, which the decoder must reject (its CRC-32
+catches every flip of up to 3 bits; `protocol.messages`). The receiver counts the message as
+rejected, so in lockstep a corrupted message is lost like a dropped one."""
 
 from __future__ import annotations
 
@@ -32,11 +33,11 @@ class Corruption:
 
 
 def apply_flips(payload: bytes, positions: tuple[int, ...]) -> bytes:
-    """Flip the given bit positions (modulo the payload's length in bits)."""
+    """Flip the given bit positions (modulo the payload's length in bits), each distinct bit
+    once: positions that coincide must not cancel into an intact message."""
     if not payload or not positions:
         return payload
     data = bytearray(payload)
-    for position in positions:
-        bit = position % (8 * len(data))
+    for bit in {position % (8 * len(data)) for position in positions}:
         data[bit // 8] ^= 1 << (bit % 8)
     return bytes(data)

@@ -2,8 +2,9 @@
 
 `FaultSchedule.decide(link, step)` combines every fault whose window contains the step's time
 and whose link filter matches. In lockstep the message of step m on a link is delivered at step
-m + delay_steps(m) unless dropped; `DeliveryTracker.newest(link, k)` is the newest message step
-delivered by step k (the receiver uses that one: latest value wins). Both the robot processes and
+m + delay_steps(m) unless dropped or corrupted (the decoder rejects it); `DeliveryTracker.newest(
+link, k)` is the newest message step delivered by step k (the receiver uses that one: latest
+value wins). Both the robot processes and
 the in-process engine call these with the same arguments in the same order, so they agree.
 """
 
@@ -11,9 +12,11 @@ from __future__ import annotations
 
 import bisect
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from faults.base import DELIVER, Delivery, Fault, Link, make
+from faults.corruption import apply_flips
 from protocol.scenario import FaultSpec, Scenario
 
 SEED_STRIDE = 7919
@@ -64,6 +67,22 @@ class FaultSchedule:
         self._cache[key] = out
         return out
 
+    def corrupted(self, link: Link, step: int, payload: bytes,
+                  check: Callable[[bytes], str | None]) -> str | None:
+        """The receiving shim's corruption: if the fault flips bits of this message, flip them
+        in `payload` and return what `check` (the decoder) says of it: the reason it was
+        rejected, or "undetected" if it decoded (CRC-32 makes that impossible for up to 3 bits).
+        None: not corrupted."""
+        flips = self.decide(link, step).flip_bits
+        if not flips:
+            return None
+        return check(apply_flips(payload, flips)) or "undetected"
+
+
+def lost_in_transit(d: Delivery) -> bool:
+    """Dropped, or corrupted (rejected by the decoder): the receiver never gets its content."""
+    return d.drop or bool(d.flip_bits)
+
 
 @dataclass
 class DeliveryTracker:
@@ -72,11 +91,14 @@ class DeliveryTracker:
     schedule: FaultSchedule
     last: dict[Link, int | None] = field(default_factory=dict)
 
-    def newest(self, link: Link, k: int) -> int | None:
+    def newest(self, link: Link, k: int, floor: int = 0) -> int | None:
+        """`floor`: the receiver holds nothing older (a restarted process starts empty)."""
         best = self.last.get(link)
-        for m in range(max(0, k - self.schedule.horizon), k + 1):
+        if best is not None and best < floor:
+            best = None
+        for m in range(max(floor, k - self.schedule.horizon), k + 1):
             d = self.schedule.decide(link, m)
-            if not d.drop and m + d.delay_steps <= k and (best is None or m > best):
+            if not lost_in_transit(d) and m + d.delay_steps <= k and (best is None or m > best):
                 best = m
         self.last[link] = best
         return best

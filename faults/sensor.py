@@ -30,3 +30,12 @@ class SensorFault:
         noise = (self.noise_std_m * normal(self.seed, link, seq, "nx"),
                  self.noise_std_m * normal(self.seed, link, seq, "ny"))
         return Delivery(sensor_noise=noise, sensor_dropout=dropout)
+
+
+def faulty_reading(d: Delivery, obstacle: tuple[float, float], inside: bool,
+                   valid: bool) -> tuple[tuple[float, float], bool, bool]:
+    """What the robot reads from a range reading that suffered `d`: the offset plus the extra
+    noise, or nothing at all (not valid, not inside) on a dropout."""
+    if d.sensor_dropout:
+        return obstacle, False, False
+    return (obstacle[0] + d.sensor_noise[0], obstacle[1] + d.sensor_noise[1]), inside, valid

@@ -22,6 +22,7 @@ import signal
 import socket
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -137,6 +138,7 @@ class FleetRun:
         self.killed: list[str] = []
         self.retired: list[ProcessHandle] = []        # killed processes (reaped at the end)
         self.argv: dict[str, list[str]] = {}
+        self.after_start: Callable[[Transport, str], None] | None = None
 
     # --- launching ------------------------------------------------------------------------------
 
@@ -198,6 +200,8 @@ class FleetRun:
                 startup_s = time.monotonic() - launched
                 control.put(Control(keys.ORCHESTRATOR, control.next_seq(), time.time(), "start"))
                 run_started = time.monotonic()
+                if self.after_start is not None:
+                    self.after_start(transport, self.run)
                 final = self._watch(transport)
                 run_s = time.monotonic() - run_started
                 control.put(Control(keys.ORCHESTRATOR, control.next_seq(), time.time(), "stop"))
@@ -365,13 +369,19 @@ class FleetRun:
 def run_fleet(s: Scenario, out: Path, *, realtime: bool = False, host: Host | None = None,
               zenoh_config: Path | None = None, start_timeout: float | None = None,
               show_progress: bool = True,
-              dashboard: DashboardOptions | None = None) -> FleetResult:
+              dashboard: DashboardOptions | None = None,
+              after_start: Callable[[Transport, str], None] | None = None) -> FleetResult:
     """Run the scenario as processes. Raises FleetError with a clear message on failure; in
     every case (also KeyboardInterrupt) no process it started is left behind, except a web
-    dashboard that the caller asked for, returned in the result for the caller to stop."""
-    return FleetRun(s, out, realtime=realtime, host=host or LocalHost(),
-                    zenoh_config=zenoh_config, start_timeout=start_timeout,
-                    show_progress=show_progress, dashboard=dashboard).execute()
+    dashboard that the caller asked for, returned in the result for the caller to stop.
+    `after_start(transport, run_id)` is called right after the start with the orchestrator's
+    session (every process is connected to it): a hook for scripted interventions, such as
+    injecting forged traffic."""
+    run = FleetRun(s, out, realtime=realtime, host=host or LocalHost(),
+                   zenoh_config=zenoh_config, start_timeout=start_timeout,
+                   show_progress=show_progress, dashboard=dashboard)
+    run.after_start = after_start
+    return run.execute()
 
 
 def link_table(processes: dict[str, Any]) -> list[dict[str, Any]]:

@@ -30,6 +30,7 @@ from agent import control_law as law
 from agent.reference import evaluate as reference_at
 from faults.base import Link
 from faults.schedule import DeliveryTracker, FaultSchedule, VelocityHistory
+from faults.sensor import faulty_reading
 from protocol.scenario import Scenario
 from world import compiled as world
 from world import kinematics, sensing
@@ -115,10 +116,12 @@ def _build_kernels(fingerprint: int):
     def agents_step(alpha, alpha_v, cos_t, sin_t, obstacle, inside, sigma, valid, nbr_velocity,
                     tau_prev, nbr_index, nbr_weight, nbr_count, is_leader, m, m_dot, gains,
                     literal, release_paper, alpha_dot, cmd, tau, h, faulty, src_state,
-                    src_velocity, hist_alpha_v, hist_alpha_dot, live):
+                    src_velocity, hist_alpha_v, hist_velocity, live):
         """Every agent's law for one round. Neighbours' states are this step's positions and
         `nbr_velocity`; under network faults, the held messages named by `src_state` (step
-        per neighbour slot, -1: none) and `src_velocity` (step of the velocity, -1: zero)."""
+        per neighbour slot, -1: none) and `src_velocity` (the step of the state whose carried
+        velocity to use, -1: zero). `hist_alpha_v[m]` is what each robot published at step m,
+        `hist_velocity[m]` the velocity its state of step m carried."""
         if fingerprint == 0:   # never true: puts the fingerprint into the cache key
             return
         n = alpha.shape[0]
@@ -156,8 +159,8 @@ def _build_kernels(fingerprint: int):
                     nbr_vx[j] = hist_alpha_v[src_state[i, j], other, 0]
                     nbr_vy[j] = hist_alpha_v[src_state[i, j], other, 1]
                     if src_velocity[i, j] >= 0:
-                        nbr_dx[j] = hist_alpha_dot[src_velocity[i, j], other, 0]
-                        nbr_dy[j] = hist_alpha_dot[src_velocity[i, j], other, 1]
+                        nbr_dx[j] = hist_velocity[src_velocity[i, j], other, 0]
+                        nbr_dy[j] = hist_velocity[src_velocity[i, j], other, 1]
                     else:
                         nbr_dx[j] = 0.0
                         nbr_dy[j] = 0.0
@@ -182,8 +185,11 @@ def _build_kernels(fingerprint: int):
                     release_paper, exact, exact_tolerance, exact_max_rounds, limits, dt,
                     out_alpha, out_alpha_v, out_alpha_dot, out_cmd, out_h, out_clearance,
                     new_pose, new_tau, faulty, src_state, src_velocity, src_cmd, hist_alpha_v,
-                    hist_alpha_dot, hist_cmd, live, hold_cmd):
-        """One lockstep step of the whole fleet; returns the exchange rounds used."""
+                    hist_velocity, hist_cmd, live, hold_cmd, belief_pose, out_belief_alpha_v):
+        """One lockstep step of the whole fleet; returns the exchange rounds used. The agents
+        work from `belief_pose` (the pose each measures: the true one unless faults on its
+        sensing link hold an older one) and publish `out_belief_alpha_v`; `out_alpha_v` records
+        the truth."""
         if fingerprint == 0:   # never true: puts the fingerprint into the cache key
             return -1
         n = pose.shape[0]
@@ -206,30 +212,34 @@ def _build_kernels(fingerprint: int):
         sin_t = np.empty(n)
         obstacle = np.empty((n, 2))
         for i in range(n):
-            ax, ay, c, s = _control_point(pose[i, 0], pose[i, 1], pose[i, 2], d)
+            tx, ty, _, _ = _control_point(pose[i, 0], pose[i, 1], pose[i, 2], d)
+            out_alpha_v[i, 0] = tx - z[i, 0]
+            out_alpha_v[i, 1] = ty - z[i, 1]
+            ax, ay, c, s = _control_point(belief_pose[i, 0], belief_pose[i, 1],
+                                          belief_pose[i, 2], d)
             alpha[i, 0] = ax
             alpha[i, 1] = ay
-            out_alpha_v[i, 0] = ax - z[i, 0]
-            out_alpha_v[i, 1] = ay - z[i, 1]
+            out_belief_alpha_v[i, 0] = ax - z[i, 0]
+            out_belief_alpha_v[i, 1] = ay - z[i, 1]
             cos_t[i] = c
             sin_t[i] = s
             wx, wy = _reading_to_world(sensed[i, 0], sensed[i, 1], c, s)
             obstacle[i, 0] = wx
             obstacle[i, 1] = wy
-        _AGENTS_STEP(alpha, out_alpha_v, cos_t, sin_t, obstacle, inside, sigma, valid,
+        _AGENTS_STEP(alpha, out_belief_alpha_v, cos_t, sin_t, obstacle, inside, sigma, valid,
                      alpha_dot_prev, tau_prev, nbr_index, nbr_weight, nbr_count, is_leader, m,
                      m_dot, gains, literal, release_paper, out_alpha_dot, out_cmd, new_tau, out_h,
-                     faulty, src_state, src_velocity, hist_alpha_v, hist_alpha_dot, live)
+                     faulty, src_state, src_velocity, hist_alpha_v, hist_velocity, live)
         rounds = 1
         if exact:
             previous = np.empty((n, 2))
             while rounds < exact_max_rounds:
                 previous[:, :] = out_alpha_dot
-                _AGENTS_STEP(alpha, out_alpha_v, cos_t, sin_t, obstacle, inside, sigma, valid,
-                             previous, tau_prev, nbr_index, nbr_weight, nbr_count, is_leader, m,
-                             m_dot, gains, literal, release_paper, out_alpha_dot, out_cmd, new_tau,
-                             out_h, faulty, src_state, src_velocity, hist_alpha_v,
-                             hist_alpha_dot, live)
+                _AGENTS_STEP(alpha, out_belief_alpha_v, cos_t, sin_t, obstacle, inside, sigma,
+                             valid, previous, tau_prev, nbr_index, nbr_weight, nbr_count,
+                             is_leader, m, m_dot, gains, literal, release_paper, out_alpha_dot,
+                             out_cmd, new_tau, out_h, faulty, src_state, src_velocity,
+                             hist_alpha_v, hist_velocity, live)
                 rounds += 1
                 change = 0.0
                 for i in range(n):
@@ -264,13 +274,15 @@ _AGENTS_STEP, _fleet_step = _build_kernels(_leaf_fingerprint())
 
 class FaultSources:
     """Per step, which message each receiver holds under the scenario's network faults: the
-    step of each neighbour's state (-1: none yet), of the velocity to use (-1: zero), and of
-    each robot's command the world applies (-1: none yet). The robot and world processes make
-    the same calls (`faults.schedule`)."""
+    step of each neighbour's state (-1: none yet), of the state whose velocity to use (-1:
+    zero), of each robot's command the world applies (-1: none yet), and of the sensing each
+    robot measures with (-1: none yet: its configured start pose, no reading). The robot and
+    world processes make the same calls (`faults.schedule`)."""
 
     def __init__(self, s: Scenario, table: NeighbourTable) -> None:
         self.schedule = FaultSchedule.from_scenario(s)
         self.active = bool(self.schedule) or bool(s.process_events)
+        self.sensing = any("sense" in spec.kinds for spec, _ in self.schedule.entries)
         self.s = s
         self.lost_at = {s.index_of(e.robot): round(e.at / s.dt) for e in s.process_events
                         if e.action == "kill"}
@@ -284,6 +296,8 @@ class FaultSources:
         self.table = table
         self.deliveries = DeliveryTracker(self.schedule)
         self.velocities = VelocityHistory()
+        self.first_step = np.zeros(len(self.ids), dtype=np.int64)   # of each robot's process
+        self.sense_links = [Link("sense", "world", rid) for rid in self.ids]
         shape = table.index.shape
         self.none = (np.zeros(shape, dtype=np.int64), np.zeros(shape, dtype=np.int64),
                      np.zeros(len(self.ids), dtype=np.int64))
@@ -295,6 +309,9 @@ class FaultSources:
         self.rejoining = [i for i, at in self.back_at if at == k]
         for i in self.rejoining:            # a restarted robot starts afresh
             self.live[i] = True
+            self.first_step[i] = k
+            for link in [link for link in self.velocities.used if link.receiver == self.ids[i]]:
+                del self.velocities.used[link]
         for i, since in self.lost_at.items():
             if k == since:
                 self.live[i] = False
@@ -321,15 +338,38 @@ class FaultSources:
             for slot in range(self.table.count[i]):
                 other = self.ids[self.table.index[i, slot]]
                 link = Link("state", other, rid)
-                held = self.deliveries.newest(link, k)
+                held = self.deliveries.newest(link, k, int(self.first_step[i]))
                 if held is None or not self.live[self.table.index[i, slot]]:
                     continue
                 age = self.schedule.decide(link, held).velocity_age_steps
                 src_state[i, slot] = held
-                src_velocity[i, slot] = self.velocities.source(link, held, age) - 1
+                src_velocity[i, slot] = self.velocities.source(link, held, age)
         src_cmd = np.array([-1 if (m := self.deliveries.newest(Link("cmd", rid, "world"), k))
                             is None else m for rid in self.ids], dtype=np.int64)
         return src_state, src_velocity, src_cmd
+
+    def sensed(self, k: int, initial_pose: np.ndarray, hist_pose: np.ndarray,
+               hist_sensed: tuple[np.ndarray, ...]) -> tuple[np.ndarray, ...]:
+        """What each robot measures at step k (as `agent.process.Agent.measure`): the pose
+        and reading of the newest sensing its link delivered, through the sensor fault."""
+        n = len(self.ids)
+        pose = initial_pose.copy()
+        offset, inside = np.zeros((n, 2)), np.zeros(n, dtype=bool)
+        sigma, valid = np.zeros(n), np.zeros(n, dtype=bool)
+        for i in range(n):
+            if not self.live[i]:
+                continue
+            held = self.deliveries.newest(self.sense_links[i], k, int(self.first_step[i]))
+            if held is None:
+                continue
+            pose[i] = hist_pose[held, i]
+            reading = faulty_reading(self.schedule.decide(self.sense_links[i], held),
+                                     (hist_sensed[0][held, i, 0], hist_sensed[0][held, i, 1]),
+                                     bool(hist_sensed[1][held, i]),
+                                     bool(hist_sensed[3][held, i]))
+            offset[i], inside[i], valid[i] = reading
+            sigma[i] = hist_sensed[2][held, i]
+        return pose, offset, inside, sigma, valid
 
 
 def simulate(s: Scenario) -> Trajectory:
@@ -362,9 +402,18 @@ def simulate(s: Scenario) -> Trajectory:
     no_sensed = (np.zeros((n, 2)), np.zeros(n, bool), np.zeros(n), np.zeros(n, bool))
     field_arrays = field.arrays()
     sources = FaultSources(s, table)
+    initial_pose = np.array([r.pose for r in s.robots], dtype=float)
+    # what each robot published (alpha_v from the pose it measured) and the velocity its state
+    # of each step carried: what neighbours read under faults
+    hist_belief_alpha_v = np.empty((steps, n, 2))
+    hist_velocity = np.zeros((steps, n, 2))
+    # each step's sensing, for robots whose sensing link holds an older one
+    hist_sensed = ((np.zeros((steps, n, 2)), np.zeros((steps, n), bool), np.zeros((steps, n)),
+                    np.zeros((steps, n), bool)) if sources.sensing else None)
 
     def step(k: int, pose: np.ndarray, alpha_dot_prev: np.ndarray, tau: np.ndarray,
-             rows: tuple[np.ndarray, ...]) -> tuple[np.ndarray, np.ndarray, int]:
+             rows: tuple[np.ndarray, ...], belief_row: np.ndarray
+             ) -> tuple[np.ndarray, np.ndarray, int]:
         if range_finder:
             alpha = np.array([world.control_point(x, y, th, d) for x, y, th in pose])
             scan = sensing.range_scan(field, alpha, pose[:, 2], pose[:, :2], s.robot_radius,
@@ -378,15 +427,28 @@ def simulate(s: Scenario) -> Trajectory:
         live, hold = sources.membership(k, out_cmd)
         for i in sources.rejoining:
             tau[i] = 0.0
+        belief_pose = pose
+        use_sensed = range_finder
+        if hist_sensed is not None:
+            if not range_finder:
+                sensed = (np.empty((n, 2)), np.empty(n, bool), np.empty(n), np.empty(n, bool))
+                world.sense_all(pose, d, s.robot_security_distance, *field_arrays,
+                                np.empty((n, 2)), *sensed, np.empty(n))
+            for history, now in zip(hist_sensed, sensed):
+                history[k] = now
+            belief_pose, *reading = sources.sensed(k, initial_pose, out_pose, hist_sensed)
+            sensed = tuple(reading)
+            use_sensed = True
         src_state, src_velocity, src_cmd = sources.at(k)
+        hist_velocity[k] = alpha_dot_prev
         rounds = _fleet_step(
             pose, alpha_dot_prev, tau, out_reference[k], out_reference_dot[k], z, table.index,
-            table.weight, table.count, is_leader, range_finder, *sensed,
+            table.weight, table.count, is_leader, use_sensed, *sensed,
             s.robot_security_distance, *field_arrays, gains, p.literal_transition,
             p.release_paper, exact, s.controller.exact_tolerance,
             s.controller.exact_max_rounds, limits, dt, *rows, new_pose, new_tau,
-            sources.active, src_state, src_velocity, src_cmd, out_alpha_v, out_alpha_dot,
-            out_cmd, live, hold)
+            sources.active, src_state, src_velocity, src_cmd, hist_belief_alpha_v,
+            hist_velocity, out_cmd, live, hold, belief_pose, belief_row)
         sources.applied(k, src_cmd, out_cmd)
         return new_pose, new_tau, rounds
 
@@ -398,14 +460,15 @@ def simulate(s: Scenario) -> Trajectory:
     scratch = (np.empty((n, 2)), np.empty((n, 2)), np.empty((n, 2)), np.empty((n, 2)),
                np.empty(n), np.empty(n))
     if not range_finder and not sources.active:
-        step(0, pose, alpha_dot_prev, tau, scratch)
+        step(0, pose, alpha_dot_prev, tau, scratch, np.empty((n, 2)))
     compile_s = time.perf_counter() - started
     started = time.perf_counter()
     for k in range(steps):
         out_pose[k] = pose
         rows = (out_alpha[k], out_alpha_v[k], out_alpha_dot[k], out_cmd[k], out_h[k],
                 out_clearance[k])
-        pose, tau, out_rounds[k] = step(k, pose, alpha_dot_prev, tau, rows)
+        pose, tau, out_rounds[k] = step(k, pose, alpha_dot_prev, tau, rows,
+                                        hist_belief_alpha_v[k])
         alpha_dot_prev = out_alpha_dot[k]
     wall = time.perf_counter() - started
     return Trajectory(np.arange(steps) * dt, s.robot_ids, out_pose, out_alpha, out_alpha_v,

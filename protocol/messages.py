@@ -2,20 +2,28 @@
 
 Every message is a msgpack map carrying `version` (wire schema version), `type`, `sender`, `seq`
 (the sender's sequence number on that key) and `sent` (sender wall clock [s], for ages), plus
-its own fields. `decode` checks everything (version, type, the exact set of keys, each value's
-type, vector sizes, finite floats, the sender matching the key) and returns a `Rejected` with the
-reason instead of raising, so a malformed or forged sample is counted, never crashes a loop.
+its own fields, followed by a CRC-32 of the map (4 bytes, big-endian). `decode` checks
+everything (checksum, version, type, the exact set of keys, each value's type, vector sizes,
+finite floats, the sender matching the key) and returns a `Rejected` with the reason instead of
+raising, so a malformed or forged sample is counted, never crashes a loop.
+
+Why a checksum: a bit flip inside a float still decodes to a valid, wrong number, which no field
+check can see. CRC-32 detects every error of up to 3 bits in messages this size (Hamming
+distance 4 below 11 KB) and any other with probability 1 - 2^-32. It is integrity, not
+authentication: a forger can compute it, and the field checks still apply.
 """
 
 from __future__ import annotations
 
 import math
+import zlib
 from dataclasses import dataclass, fields
 from typing import Any, ClassVar, Union
 
 import msgpack
 
-WIRE_VERSION = 1
+WIRE_VERSION = 2
+"""2: CRC-32 trailer (1 had none)."""
 
 
 @dataclass(frozen=True)
@@ -180,7 +188,12 @@ def encode(msg: Message) -> bytes:
     for f in fields(msg):
         value = getattr(msg, f.name)
         body[f.name] = list(value) if isinstance(value, (tuple, list)) else value
-    return msgpack.packb(body, use_bin_type=True)
+    return seal(msgpack.packb(body, use_bin_type=True))
+
+
+def seal(body: bytes) -> bytes:
+    """Append the CRC-32 trailer to an encoded map."""
+    return body + zlib.crc32(body).to_bytes(4, "big")
 
 
 def _check(name: str, annotation: str, value: Any) -> Any:
@@ -230,6 +243,11 @@ class _Bad(Exception):
 def decode(payload: bytes, expected: type, sender: str | None = None) -> Message | Rejected:
     """Decode one sample strictly. `sender`, when given, is the id the key says it is from."""
     try:
+        if len(payload) < 5:
+            raise _Bad("malformed", f"{len(payload)} bytes: too short for a message")
+        payload, trailer = payload[:-4], payload[-4:]
+        if zlib.crc32(payload).to_bytes(4, "big") != trailer:
+            raise _Bad("checksum", "CRC-32 mismatch (corrupted in transit)")
         try:
             body = msgpack.unpackb(payload, raw=False, strict_map_key=True)
         except (ValueError, TypeError, msgpack.UnpackException) as err:

@@ -639,29 +639,21 @@ def _parse_scenario(data: Any) -> Scenario:
 
 
 _FAULT_KEYS = {"model", "kinds", "senders", "receivers", "start", "stop"}
-RUN_LINK_KINDS = ("state", "cmd")
-"""Links on which runs apply faults today (sensing faults are modelled and tested in
-`faults`, not yet applied)."""
-RUN_FAULTS = ("noop", "latency", "loss", "bursty_loss", "duplication", "reordering",
-              "partition", "stale_velocity")
-NOT_YET_IN_RUNS = ("corruption", "sensor")
-
-
 def _parse_fault(value: Any, path: str, robot_ids: set[str]) -> FaultSpec:
     from faults.base import LINK_KINDS, make  # faults is pure; imported late to keep it optional
     n = _Node(value, path)
     model = n.string("model")
-    if model in NOT_YET_IN_RUNS:
-        raise ScenarioError(n.sub("model"), f"fault {model!r} is not applied in runs yet "
-                            f"(supported: {', '.join(RUN_FAULTS)})")
-    kinds = tuple(_list(n.raw("kinds", list(RUN_LINK_KINDS)), n.sub("kinds")))
+    # Network faults default to the links between processes that stand for radio links; the
+    # sensing link stands for a robot's own sensors, so faults on it are asked for by name.
+    default_kinds = ["sense"] if model == "sensor" else ["state", "cmd"]
+    kinds = tuple(_list(n.raw("kinds", default_kinds), n.sub("kinds")))
     for i, kind in enumerate(kinds):
         if kind not in LINK_KINDS:
             raise ScenarioError(f"{n.sub('kinds')}[{i}]", f"link kind {kind!r} is not one of "
                                 f"{', '.join(LINK_KINDS)}")
-        if kind not in RUN_LINK_KINDS:
-            raise ScenarioError(f"{n.sub('kinds')}[{i}]", f"faults on {kind!r} links are not "
-                                f"applied in runs yet (supported: {', '.join(RUN_LINK_KINDS)})")
+        if model == "sensor" and kind != "sense":
+            raise ScenarioError(f"{n.sub('kinds')}[{i}]", "the sensor fault acts on range "
+                                "readings: only on 'sense' links")
     ends = {}
     for key in ("senders", "receivers"):
         names = tuple(_list(n.raw(key, []), n.sub(key)))

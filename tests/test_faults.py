@@ -132,9 +132,10 @@ def test_corrupted_payloads_are_rejected_never_raised() -> None:
         raw = encode(msg)
         flips = fault.decide(LINK, s, s).flip_bits
         out = decode(apply_flips(raw, flips), State, "r1")
-        assert isinstance(out, (State, Rejected))
-        rejected += isinstance(out, Rejected) or out != msg
-    assert rejected == 2000          # three flipped bits never leave the same message
+        assert isinstance(out, Rejected) and out.reason == "checksum"
+        rejected += 1
+    assert rejected == 2000
+    assert apply_flips(b"\x00\x00", (3, 3 + 16)) == b"\x08\x00"    # coinciding: flipped once
     assert apply_flips(b"\x00", (3,)) == b"\x08" and apply_flips(b"", (1,)) == b""
 
 

@@ -6,6 +6,7 @@ scouting off, and checks by pid that nothing it started is left."""
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -200,6 +201,75 @@ def test_lockstep_fleet_with_network_faults_equals_the_reference_run(tmp_path) -
         assert np.abs(fleet["pose"] - clean["pose"]).max() > 1e-3
 
 
+SENSING_FAULTS = ("faults=[{model: loss, probability: 0.3, kinds: [sense]}, "
+                  "{model: latency, latency_ms: 50, kinds: [sense], start: 2.0}, "
+                  "{model: sensor, noise_std_m: 0.05, dropout_probability: 0.2}, "
+                  "{model: corruption, probability: 0.1, kinds: [state, sense, cmd]}]")
+
+
+def test_lockstep_fleet_with_sensing_faults_and_corruption_equals_the_reference_run(
+        tmp_path) -> None:
+    """Robots measure with stale sensing (lost, late), noisy and dropped-out readings; bit
+    flips on every link are caught by the decoder, counted, and lost like drops."""
+    s = load_scenario(CONFIGS / "paper-3-line.yaml", ["duration=6", SENSING_FAULTS])
+    result = run_fleet(s, tmp_path / "run", show_progress=False)
+    _assert_equal_to_sim(s, tmp_path / "run")
+    procs = result.stats["processes"]
+    for rid in s.robot_ids:
+        f = procs[rid]["faults_on_received"]
+        assert f["sense_stale"] > 0.3 * s.steps            # loss 0.3, then 2 steps late
+        assert 0.1 * s.steps < f["sensor_dropout"] < 0.3 * s.steps
+        checksum = sum(r.get("checksum", 0) for r in procs[rid]["rejected"].values())
+        assert checksum == f["corrupted"] > 0               # every flip rejected, and counted
+    world = procs["world"]
+    assert sum(r.get("checksum", 0) for r in world["rejected"].values()) == \
+        world["commands_corrupted"] > 0
+    assert all(code == 0 for code in result.stats["orchestrator"]["exit_codes"].values())
+    clean = simulate(load_scenario(CONFIGS / "paper-3-line.yaml", ["duration=6"])).arrays()
+    with np.load(tmp_path / "run" / "trajectory.npz") as fleet:
+        assert np.abs(fleet["pose"] - clean["pose"]).max() > 1e-3
+
+
+def test_forged_and_garbage_payloads_are_rejected_and_counted_in_a_run(tmp_path) -> None:
+    """An intruder on the orchestrator's session (every process is connected to it) sends
+    garbage and forged messages onto a robot's sensing, a robot's state and a command key."""
+    import msgpack
+
+    from protocol import keys
+    from protocol.messages import State, encode, seal
+    s = load_scenario(CONFIGS / "paper-3-line.yaml", ["duration=6"])
+    forged_state = msgpack.unpackb(encode(State("r1", 1, 0.0, 3, 1, (0.0, 0.0), (0.0, 0.0),
+                                                0.0))[:-4])
+    payloads = {
+        "malformed": [b"", b"\xc1\xc1", seal(b"\xc1garbage")],
+        "checksum": [b"garbage" * 5, encode(State("r1", 1, 0.0, 3, 1, (0.0,) * 2, (0.0,) * 2,
+                                                  0.0))[:-1] + b"\x00"],
+        "version": [seal(msgpack.packb({**forged_state, "version": 1}))],
+        "non_finite": [seal(msgpack.packb({**forged_state, "h": math.inf}))],
+    }
+    sent = {reason: len(p) for reason, p in payloads.items()}
+
+    def intrude(transport, run: str) -> None:
+        for key in (keys.sense(run, "r2"), keys.state(run, "r1"), keys.command(run, "r3")):
+            for batch in payloads.values():
+                for payload in batch:
+                    transport.session.put(key, payload)
+
+    result = run_fleet(s, tmp_path / "run", show_progress=False, after_start=intrude)
+    _assert_equal_to_sim(s, tmp_path / "run")
+    procs, run = result.stats["processes"], result.stats["run"]
+    r2_sense = procs["r2"]["rejected"][keys.sense(run, "r2")]
+    r1_state_at_r2 = procs["r2"]["rejected"][keys.state(run, "r1")]
+    r3_cmd = procs["world"]["rejected"][keys.command(run, "r3")]
+    for counted in (r2_sense, r1_state_at_r2, r3_cmd):
+        # the forged map is a State: on the sensing and command keys it is also the wrong type
+        assert sum(counted.values()) == sum(sent.values()), counted
+        assert counted["malformed"] == sent["malformed"]
+        assert counted["checksum"] == sent["checksum"]
+    assert r1_state_at_r2["version"] == 1 and r1_state_at_r2["non_finite"] == 1
+    assert all(code == 0 for code in result.stats["orchestrator"]["exit_codes"].values())
+
+
 def test_faulty_runs_replay_bit_for_bit_and_depend_on_the_seed() -> None:
     first = simulate(load_scenario(CONFIGS / "paper-4-agents.yaml", ["duration=8", FAULTS]))
     again = simulate(load_scenario(CONFIGS / "paper-4-agents.yaml", ["duration=8", FAULTS]))
@@ -277,7 +347,8 @@ def test_realtime_runs_apply_the_same_fault_models(tmp_path) -> None:
     s = load_scenario(CONFIGS / "paper-3-line.yaml", [
         "duration=4", "faults=[{model: latency, latency_ms: 40, kinds: [state]}, "
         "{model: loss, probability: 0.3, kinds: [cmd]}, "
-        "{model: duplication, probability: 0.5, kinds: [state]}]"])
+        "{model: duplication, probability: 0.5, kinds: [state]}, "
+        "{model: loss, probability: 0.2, kinds: [sense]}, {model: sensor, noise_std_m: 0.01}]"])
     result = run_fleet(s, tmp_path / "run", realtime=True, show_progress=False)
     procs = result.stats["processes"]
     world = procs["world"]["faults_on_received"]
@@ -287,6 +358,9 @@ def test_realtime_runs_apply_the_same_fault_models(tmp_path) -> None:
         f = procs[rid]["faults_on_received"]
         states = sum(v for k, v in procs[rid]["received"].items() if k.endswith("/state"))
         assert f["delayed"] == states                       # every state got the latency
+        senses = sum(v for k, v in procs[rid]["received"].items() if k.endswith("/sense"))
+        assert 0.1 < f["dropped"] / senses < 0.3            # only sensing is lost
+        assert f["sensor_noise"] > 0.5 * senses
         assert 0.35 < f["duplicated"] / states < 0.65
         # every copy that came due was applied once; what is missing is still in the delay
         # line at the stop: 40 ms of latency holds at most 2 steps per neighbour link

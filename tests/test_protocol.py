@@ -7,9 +7,10 @@ import math
 import msgpack
 import pytest
 
+from faults.corruption import apply_flips
 from protocol import keys
 from protocol.messages import (Command, Control, Frame, Progress, Rejected, Round, Sense, State,
-                               Stats, decode, encode)
+                               Stats, decode, encode, seal)
 
 SAMPLES = [
     Sense("world", 1, 1.5, 7, 0.175, (1.0, -2.0, 0.3), (0.25, -0.5), False, 0.6, True,
@@ -32,11 +33,11 @@ def test_round_trip(msg) -> None:
 
 
 def _raw(msg) -> dict:
-    return msgpack.unpackb(encode(msg), raw=False)
+    return msgpack.unpackb(encode(msg)[:-4], raw=False)
 
 
 def _reason(body, expected=State, sender="r2") -> str:
-    out = decode(msgpack.packb(body) if isinstance(body, dict) else body, expected, sender)
+    out = decode(seal(msgpack.packb(body)) if isinstance(body, dict) else body, expected, sender)
     assert isinstance(out, Rejected), out
     return out.reason
 
@@ -45,7 +46,7 @@ STATE = SAMPLES[1]
 
 
 @pytest.mark.parametrize("mutate, reason", [
-    (lambda b: b.update(version=2), "version"),
+    (lambda b: b.update(version=1), "version"),
     (lambda b: b.update(type="cmd"), "type"),
     (lambda b: b.pop("h"), "shape"),
     (lambda b: b.update(extra=1), "shape"),
@@ -69,20 +70,34 @@ def test_malformed_state_is_rejected(mutate, reason) -> None:
                                      msgpack.packb([1, 2, 3]), msgpack.packb({(1, 2): 3},
                                                                              use_bin_type=True)])
 def test_garbage_is_rejected_not_raised(payload) -> None:
-    assert _reason(payload) == "malformed"
+    assert _reason(payload) in ("malformed", "checksum")
+    assert _reason(seal(payload)) == "malformed"
 
 
-def test_every_bit_flip_of_a_message_is_rejected_or_decodes_to_valid_fields() -> None:
-    """Corruption never raises; what still decodes has passed every check."""
-    raw = encode(STATE)
-    for byte in range(len(raw)):
-        for bit in range(8):
-            flipped = bytearray(raw)
-            flipped[byte] ^= 1 << bit
-            out = decode(bytes(flipped), State, "r2")
-            assert isinstance(out, (State, Rejected))
-            if isinstance(out, State):
-                assert all(math.isfinite(x) for x in (*out.alpha_v, *out.alpha_dot, out.h))
+@pytest.mark.parametrize("msg", SAMPLES[:3], ids=lambda m: m.TYPE)
+def test_every_single_bit_flip_is_rejected(msg) -> None:
+    """A flip inside a float would decode to a valid wrong number: the checksum catches it."""
+    raw = encode(msg)
+    for bit in range(8 * len(raw)):
+        out = decode(apply_flips(raw, (bit,)), type(msg), msg.sender)
+        assert isinstance(out, Rejected) and out.reason == "checksum", bit
+
+
+def test_random_two_and_three_bit_flips_are_rejected() -> None:
+    import numpy as np
+    rng = np.random.default_rng(7)
+    raw = encode(SAMPLES[2])
+    for _ in range(3000):
+        bits = tuple(int(b) for b in rng.choice(8 * len(raw), size=int(rng.integers(2, 4)),
+                                                replace=False))
+        out = decode(apply_flips(raw, bits), Command, "r1")
+        assert isinstance(out, Rejected) and out.reason == "checksum", bits
+
+
+def test_a_forged_message_with_a_valid_checksum_still_meets_every_field_check() -> None:
+    body = _raw(STATE)
+    body["alpha_v"] = [math.inf, 0.0]
+    assert _reason(body) == "non_finite"
 
 
 def test_keys() -> None:

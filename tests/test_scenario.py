@@ -160,8 +160,8 @@ def test_circle_obstacle_default_radius_is_a_point(raw4: dict) -> None:
     ("{model: loss, probability: 2}", "faults[0]", "probability must be in [0, 1]"),
     ("{model: loss, p: 0.1}", "faults[0]", "unknown parameter 'p'"),
     ("{model: loss, kinds: [radio]}", "faults[0].kinds[0]", "not one of"),
-    ("{model: loss, kinds: [sense]}", "faults[0].kinds[0]", "not applied in runs yet"),
-    ("{model: sensor}", "faults[0].model", "not applied in runs yet"),
+    ("{model: sensor, kinds: [state]}", "faults[0].kinds[0]", "only on 'sense' links"),
+    ("{model: sensor, noise_std_m: -1}", "faults[0]", "noise_std_m must be >= 0"),
     ("{model: loss, senders: [r9]}", "faults[0].senders[0]", "neither a robot nor the world"),
     ("{model: loss, start: 5, stop: 2}", "faults[0].stop", "must be after start"),
 ])

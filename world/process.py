@@ -113,6 +113,7 @@ class World:
         self.cmd_links = [Link("cmd", rid, keys.WORLD) for rid in self.ids]
         self.delay_line = DelayLine(self.faults) if self.faults and realtime else None
         self.commands_not_fresh = 0
+        self.corrupted_commands = 0
         self.alive: set[str] = set()
         self.ready: set[str] = set()
         self.started = False
@@ -199,6 +200,14 @@ class World:
             return None
         msg = self.t.decode(item, Command, robot)
         if isinstance(msg, Command):
+            # Corruption: the content is lost (the tracker never delivers it, like a drop).
+            # In lockstep the arrival still counts for the step's barrier, and the recording
+            # (an observer, like the in-process engine's) still shows what the robot commanded.
+            if self.faults and self.t.corrupted(item, self.faults, self.cmd_links[
+                    self.index[robot]], msg.step, Command, robot):
+                self.corrupted_commands += 1
+                if self.realtime:
+                    return None
             self.command_ages.append(item.received - msg.sent)
             if self.frame_pub is not None:
                 self.command_times[self.index[robot]].append(time.monotonic())
@@ -513,7 +522,8 @@ class World:
                 "missed_at": self.missed_at,
                 "response_ms": _percentiles_ms(self.response_s),
                 "late_ticks": self.late_ticks, "timing": self.timing,
-                "commands_held_by_faults": self.commands_not_fresh, "events": self.events,
+                "commands_held_by_faults": self.commands_not_fresh,
+                "commands_corrupted": self.corrupted_commands, "events": self.events,
                 "faults_on_received": self.delay_line.stats() if self.delay_line else {},
                 "command_age_ms": {"p50": float(np.percentile(ages, 50) * 1e3),
                                    "p99": float(np.percentile(ages, 99) * 1e3)},
