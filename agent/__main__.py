@@ -24,13 +24,15 @@ def main(argv: list[str] | None = None) -> int:
     from agent.process import main_agent
     from protocol.scenario import ScenarioError
     from protocol.shell import run_process
+    from protocol.transport import Transport, config_from_args
 
     def validate(s) -> None:
         if args.id not in s.robot_ids:
             raise ScenarioError("", f"robot {args.id!r} is not in the scenario", str(args.scenario))
 
     return run_process(args.id, args, lambda s, transport: main_agent(
-        s, args.id, args.run, transport, args.realtime, args.start_timeout, args.join), validate)
+        s, args.id, args.run, transport, args.realtime, args.start_timeout, args.join,
+        reopen=lambda: Transport(config_from_args(args))), validate)
 
 
 if __name__ == "__main__":

@@ -18,7 +18,9 @@ counted too.
 from __future__ import annotations
 
 import json
+import signal
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -39,8 +41,17 @@ LINK_SMOOTHING = 0.1
 """Weight of the newest sample in the per-neighbour moving averages (about 10 samples)."""
 
 
+JOIN_NEIGHBOUR_GRACE_S = 3.0
+"""A joining robot waits this long for its neighbours' tokens (some may be gone) once the world
+and the orchestrator are there."""
+
+
 class Stop(Exception):
     """The run is over for this robot (stop, or the world or orchestrator went away)."""
+
+
+class Thawed(Exception):
+    """The process was continued after a SIGSTOP (the nemesis' freeze)."""
 
 
 @dataclass
@@ -66,21 +77,11 @@ class Agent:
         self.nbr_ids = [nid for nid, _ in self.neighbours]
         self.nbr_weight = [w for _, w in self.neighbours]
         self.exact = s.controller.neighbour_velocity == "exact"
-        block = not realtime
-        self.state_pub = transport.publisher(keys.state(run, robot_id), block)
-        self.cmd_pub = transport.publisher(keys.command(run, robot_id), block)
-        self.stats_pub = transport.publisher(keys.stats(run, robot_id), block)
-        # exact keys only: own sensing, each neighbour's state, the world's rounds, control
-        transport.subscribe(keys.sense(run, robot_id), "sense")
-        for nid in self.nbr_ids:
-            transport.subscribe(keys.state(run, nid), "state")
-        transport.subscribe(keys.world_round(run), "round")
-        transport.subscribe(keys.control(run), "control")
         self.needed = {keys.WORLD, keys.ORCHESTRATOR, *self.nbr_ids}
-        for who in self.needed:
-            transport.watch_liveliness(keys.alive(run, who))
-        transport.declare_token(keys.alive(run, robot_id))
+        self.declare()
         self.alive: set[str] = set()
+        self.thawed = False        # set by the SIGCONT handler (`main_agent`)
+        self.retired_counters: list[dict[str, Any]] = []   # of sessions closed for a rejoin
         self.live: set[str] = set(s.robot_ids)   # the robots in this step (from the world)
         self.started = False
         self.start_wall: float | None = None
@@ -122,9 +123,57 @@ class Agent:
         self.history: dict[str, dict[int, State]] = {nid: {} for nid in self.nbr_ids}
         self.timing: dict[str, float] = {"sense_to_command_s": 0.0, "law_s": 0.0}
 
+    def declare(self) -> None:
+        """Publishers, subscriptions (exact keys only: own sensing, each neighbour's state, the
+        world's rounds, control), liveliness watches and this robot's token, on `self.t`.
+        Sequence numbers carry on across a rebuilt session."""
+        t, run, rid, block = self.t, self.run, self.id, not self.realtime
+        old = {name: getattr(self, name, None) for name in ("state_pub", "cmd_pub", "stats_pub")}
+        self.state_pub = t.publisher(keys.state(run, rid), block)
+        self.cmd_pub = t.publisher(keys.command(run, rid), block)
+        self.stats_pub = t.publisher(keys.stats(run, rid), block)
+        for name, pub in old.items():
+            if pub is not None:
+                getattr(self, name).seq = pub.seq
+        t.subscribe(keys.sense(run, rid), "sense")
+        for nid in self.nbr_ids:
+            t.subscribe(keys.state(run, nid), "state")
+        t.subscribe(keys.world_round(run), "round")
+        t.subscribe(keys.control(run), "control")
+        for who in self.needed:
+            t.watch_liveliness(keys.alive(run, who))
+        t.declare_token(keys.alive(run, rid))
+
+    def rejoin_after_thaw(self, reopen: Callable[[], Transport], timeout: float) -> None:
+        """After SIGSTOP/SIGCONT: the fleet dropped this robot when its lease ran out (the
+        world waits for that before it goes on), so close the stale session and rejoin on a
+        fresh one, the way a restarted robot joins: every declaration is made anew before the
+        ready token tells the world to let it back in. The controller's memory (last velocity,
+        transition state) is kept: that stale memory is what a freeze is about. Messages from
+        before are dropped with the old session."""
+        print(f"{self.id}: thawed at step {self.step}; rejoining on a new session", flush=True)
+        previous_counters = self.t.counters()
+        self.t.close()
+        self.t = reopen()
+        self.retired_counters.append(previous_counters)
+        self.declare()
+        self.alive = set()
+        self.thawed = False
+        self.states.clear()
+        self.latest_state.clear()
+        for held in (*self.received.values(), *self.history.values()):
+            held.clear()
+        self.senses.clear()
+        self.deliveries = DeliveryTracker(self.faults)
+        self.velocities = VelocityHistory()
+        self.first_step = None
+        self.wait_until_started(timeout, join=True)
+
     # --- messages -----------------------------------------------------------------------------
 
     def handle(self, item: Sample | LivelinessChange | None) -> None:
+        if self.thawed:             # before anything the stale session says (its peers are gone)
+            raise Thawed()
         if item is None:
             return
         if isinstance(item, LivelinessChange):
@@ -222,6 +271,10 @@ class Agent:
         else:
             self.measurement = self.measure(msg, content_lost)
         self.live = set(msg.live)
+        if self.faults and not self.realtime:     # a lost neighbour sent nothing this step
+            for nid in self.nbr_ids:
+                if nid not in self.live:
+                    self.deliveries.mark_unsent(self.links[nid], msg.step)
         self.sensed_at = time.perf_counter()
         self.step = msg.step
         x, y, theta = self.measurement.pose
@@ -338,12 +391,14 @@ class Agent:
         self._prune(k)
 
     def _prune(self, k: int) -> None:
-        """Keep what a later step may still hold: the delay horizon and the velocities the
-        stale-velocity fault may ask for (it picks among states already held)."""
+        """Keep what a later step may still hold: the delay horizon, the newest delivered, and
+        the velocities the stale-velocity fault may ask for (it picks among states already
+        held)."""
         keep_from = k - self.faults.horizon - 1
         for nid, by_step in self.received.items():
-            held = self.velocities.used.get(self.links[nid], [])
-            needed = set(held)
+            link = self.links[nid]
+            # the one the link holds now (a neighbour that was away may come back to it)
+            needed = set(self.velocities.used.get(link, [])) | {self.deliveries.last.get(link)}
             for step in [m for m in by_step if m < keep_from and m not in needed]:
                 del by_step[step]
 
@@ -388,19 +443,33 @@ class Agent:
         waits until it is connected, then takes the next sensing the world sends it."""
         deadline = time.monotonic() + timeout
         ready_declared = False
-        while not self.started and not (join and ready_declared):
-            if time.monotonic() > deadline:
+        core = {keys.WORLD, keys.ORCHESTRATOR}
+        core_since: float | None = None
+        while not (self.started and not join) and not (join and ready_declared):
+            now = time.monotonic()
+            if now > deadline:
                 missing = sorted(self.needed - self.alive)
                 raise Stop(f"not started after {timeout:.0f} s (not connected: "
                            f"{', '.join(missing) or 'none'})")
-            if not ready_declared and self.needed <= self.alive:
+            if core_since is None and core <= self.alive:
+                core_since = now
+            # a joining robot's neighbours may be gone: wait for them only a grace period
+            neighbours_done = self.needed <= self.alive or (
+                join and core_since is not None and now - core_since > JOIN_NEIGHBOUR_GRACE_S)
+            if not ready_declared and core <= self.alive and neighbours_done:
                 self.t.declare_token(keys.ready(self.run, self.id))
                 ready_declared = True
             self.handle(self.t.poll(0.05))
 
-    def run_lockstep(self) -> None:
+    def run_lockstep(self, reopen: Callable[[], Transport] | None = None,
+                     join_timeout: float = 60.0) -> None:
         while True:
-            self.handle(self.t.poll(1.0))
+            try:
+                self.handle(self.t.poll(1.0))
+            except Thawed:
+                if reopen is None:
+                    raise Stop("continued after a freeze, with no way to rejoin") from None
+                self.rejoin_after_thaw(reopen, join_timeout)
 
     def run_realtime(self) -> None:
         """React to sensing as it arrives (the world ticks every dt); fall back to the latest
@@ -419,13 +488,20 @@ class Agent:
             if time.monotonic() - deadline > 0.25 * dt:
                 self.late_ticks += 1
             if self.sense_msg is not None and self.computed[0] < self.sense_msg.step:
-                active = [n for n in self.nbr_ids if n in self.live]
+                active = self.realtime_neighbours()
                 if all(n in self.latest_state for n in active):
                     self.stale_inputs += 1
                     self.compute([self.latest_state[n] for n in active], None,
                                  [self.nbr_weight[self.slot[n]] for n in active])
                     self.computed = (self.sense_msg.step, 1)
             k = max(k + 1, int((time.monotonic() - t0) / dt))
+
+    def realtime_neighbours(self) -> list[str]:
+        """Realtime: the neighbours to wait for are those the world counts in (`live`) whose
+        liveliness token this robot itself still sees: a neighbour whose lease ran out is left
+        out at once, without waiting for the world's word. (Lockstep takes the membership
+        from the world alone, so that every process agrees on the step it changes.)"""
+        return [n for n in self.nbr_ids if n in self.live and n in self.alive]
 
     def realtime_on_sense(self) -> None:
         """New sensing: publish the state for this period at once, then compute if every
@@ -438,7 +514,7 @@ class Agent:
         sense = self.sense_msg
         if sense is None or self.computed[0] >= sense.step:
             return
-        active = [n for n in self.nbr_ids if n in self.live]
+        active = self.realtime_neighbours()
         held = [self.latest_state.get(n) for n in active]
         if all(st is not None and st.step >= sense.step for st in held):
             self.compute(held, None, [self.nbr_weight[self.slot[n]] for n in active])  # type: ignore[arg-type]
@@ -454,22 +530,49 @@ class Agent:
                 if self.delay_line else self.fault_counts,
                 "message_age_ms": {"p50": percentile(ages, 50) * 1e3,
                                    "p99": percentile(ages, 99) * 1e3},
-                **self.t.counters()}
+                **merged_counters([*self.retired_counters, self.t.counters()])}
 
     def publish_stats(self) -> None:
         self.stats_pub.put(Stats(self.id, self.stats_pub.next_seq(), time.time(),
                                  json.dumps(self.stats())))
 
 
+def merged_counters(parts: list[dict[str, Any]]) -> dict[str, Any]:
+    """Message counters of several sessions (`Transport.counters`) added up."""
+    out: dict[str, Any] = {"sent": {}, "received": {}, "rejected": {}}
+    for part in parts:
+        for what in ("sent", "received"):
+            for key, n in part[what].items():
+                out[what][key] = out[what].get(key, 0) + n
+        for key, reasons in part["rejected"].items():
+            into = out["rejected"].setdefault(key, {})
+            for reason, n in reasons.items():
+                into[reason] = into.get(reason, 0) + n
+    return out
+
+
 def main_agent(s: Scenario, robot_id: str, run: str, transport: Transport, realtime: bool,
-               start_timeout: float, join: bool = False) -> int:
+               start_timeout: float, join: bool = False,
+               reopen: Callable[[], Transport] | None = None) -> int:
+    """`reopen()` opens a fresh session like `transport` (for the rejoin after a freeze)."""
     agent = Agent(s, robot_id, run, transport, realtime)
+
+    def on_continue(_signum: int, _frame: object) -> None:
+        agent.thawed = True        # acted on in the loop, before the next inbox item
+    if not realtime:
+        signal.signal(signal.SIGCONT, on_continue)
     try:
-        agent.wait_until_started(start_timeout, join)
-        agent.run_realtime() if realtime else agent.run_lockstep()
-    except Stop as why:
-        reason = str(why)
-    agent.publish_stats()
+        try:
+            agent.wait_until_started(start_timeout, join)
+            agent.run_realtime() if realtime else agent.run_lockstep(reopen, start_timeout)
+        except Stop as why:
+            reason = str(why)
+        except Thawed:
+            reason = "continued after a freeze before the start"
+        agent.publish_stats()
+    finally:
+        if agent.t is not transport:       # the session opened for a rejoin is this one's
+            agent.t.close()
     print(f"{robot_id}: stopped after {agent.steps_done} steps ({reason})", flush=True)
     # The stop and the world's leaving come over different links, in either order: having
     # computed the last step, either is a normal end.

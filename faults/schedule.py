@@ -90,6 +90,12 @@ class DeliveryTracker:
 
     schedule: FaultSchedule
     last: dict[Link, int | None] = field(default_factory=dict)
+    unsent: set[tuple[Link, int]] = field(default_factory=set)
+
+    def mark_unsent(self, link: Link, step: int) -> None:
+        """The sender was not part of the run at this step (lost: killed or frozen), so there
+        is no message of that step to deliver, whatever the faults would have done to it."""
+        self.unsent.add((link, step))
 
     def newest(self, link: Link, k: int, floor: int = 0) -> int | None:
         """`floor`: the receiver holds nothing older (a restarted process starts empty)."""
@@ -98,7 +104,8 @@ class DeliveryTracker:
             best = None
         for m in range(max(floor, k - self.schedule.horizon), k + 1):
             d = self.schedule.decide(link, m)
-            if not lost_in_transit(d) and m + d.delay_steps <= k and (best is None or m > best):
+            if (not lost_in_transit(d) and m + d.delay_steps <= k and (best is None or m > best)
+                    and (link, m) not in self.unsent):
                 best = m
         self.last[link] = best
         return best

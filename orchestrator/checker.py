@@ -90,7 +90,8 @@ def check(s: Scenario, history: dict[str, Any], arrays: dict[str, np.ndarray],
     if planned and "world_events" in history:
         seen = [(e["event"], e["robot"]) for e in history["world_events"]
                 if e["event"] in ("robot_lost", "robot_rejoined")]
-        wanted = [("robot_lost" if e["action"] == "kill" else "robot_rejoined", e["robot"])
+        wanted = [("robot_lost" if e["action"] in ("kill", "freeze") else "robot_rejoined",
+                   e["robot"])
                   for e in planned]
         out.append(Property("process_faults_as_planned", seen == wanted, len(seen),
                             f"the world saw {seen} for the planned {wanted}"))

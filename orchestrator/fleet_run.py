@@ -29,7 +29,8 @@ from typing import Any
 
 import numpy as np
 
-from orchestrator.hosts import Host, LocalHost, ProcessHandle, describe_exit, stop_all
+from orchestrator.hosts import (Host, LocalHost, ProcessHandle, describe_exit, process_state,
+                               stop_all)
 from orchestrator.metrics import compute_metrics
 from orchestrator.results import write_scenario
 from protocol import keys
@@ -136,6 +137,7 @@ class FleetRun:
         self.nemesis_log: list[dict[str, Any]] = []   # what the nemesis actually did
         self.gone: set[str] = set()                   # robots the run goes on without
         self.killed: list[str] = []
+        self.frozen: set[str] = set()                 # stopped by the nemesis, not yet thawed
         self.retired: list[ProcessHandle] = []        # killed processes (reaped at the end)
         self.argv: dict[str, list[str]] = {}
         self.after_start: Callable[[Transport, str], None] | None = None
@@ -210,9 +212,11 @@ class FleetRun:
                     raise FleetError(f"the world stopped the run: {final.detail}"
                                      + self._dead_processes_note())
             except BaseException:
+                self._heal()
                 stop_all(list(self.processes.values()), grace_s=1.0)
                 raise
             finally:
+                self._heal()
                 try:
                     control.put(Control(keys.ORCHESTRATOR, control.next_seq(), time.time(),
                                         "stop"))
@@ -331,6 +335,16 @@ class FleetRun:
             (self.out / "pids.json").write_text(json.dumps(pids, indent=2) + "\n")
         elif handle is None or handle.poll() is not None:
             entry["result"] = "already gone"
+        elif action in ("freeze", "thaw"):
+            freeze = action == "freeze"
+            handle.send_signal(signal.SIGSTOP if freeze else signal.SIGCONT)
+            (self.frozen.add if freeze else self.frozen.discard)(robot)
+            deadline = time.monotonic() + 2.0
+            while (state := process_state(handle.pid)) is not None and (
+                    (state == "T") != freeze) and time.monotonic() < deadline:
+                time.sleep(0.01)
+            entry["result"] = f"{'SIGSTOP' if freeze else 'SIGCONT'} sent; process state " \
+                              f"{state or 'unknown'}"
         elif action == "kill":
             handle.send_signal(signal.SIGKILL)
             handle.wait(2.0)
@@ -340,6 +354,15 @@ class FleetRun:
             self.killed.append(robot)
             self.retired.append(handle)
         self.nemesis_log.append(entry)
+
+    def _heal(self) -> None:
+        """The nemesis undoes what it still holds: a frozen process is continued (it could not
+        even act on a SIGTERM), and the log says so."""
+        for robot in sorted(self.frozen):
+            self.processes[robot].send_signal(signal.SIGCONT)
+            self.nemesis_log.append({"event": "heal", "robot": robot, "wall": time.time(),
+                                     "result": "SIGCONT sent at the end of the run"})
+        self.frozen.clear()
 
     def _world_error(self, transport: Transport, wait_s: float = 0.5) -> str | None:
         deadline = time.monotonic() + wait_s

@@ -104,3 +104,13 @@ def stop_all(processes: list[ProcessHandle], grace_s: float = 1.0) -> None:
         if p.poll() is None:
             p.send_signal(signal.SIGKILL)
             p.wait(1.0)
+
+
+def process_state(pid: int) -> str | None:
+    """The kernel's one-letter state of a local process (R, S, T: stopped, Z, ...), or None
+    when there is none (or no /proc)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return None

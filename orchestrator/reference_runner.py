@@ -284,10 +284,14 @@ class FaultSources:
         self.active = bool(self.schedule) or bool(s.process_events)
         self.sensing = any("sense" in spec.kinds for spec, _ in self.schedule.entries)
         self.s = s
-        self.lost_at = {s.index_of(e.robot): round(e.at / s.dt) for e in s.process_events
-                        if e.action == "kill"}
-        self.back_at = {(s.index_of(e.robot), round(e.at / s.dt)) for e in s.process_events
-                        if e.action == "restart"}
+        self.events_at: dict[int, list[tuple[int, str]]] = {}
+        for e in s.process_events:
+            self.events_at.setdefault(round(e.at / s.dt), []).append((s.index_of(e.robot),
+                                                                      e.action))
+        self.faulted = sorted({s.index_of(e.robot) for e in s.process_events})
+        self.since = np.zeros(len(s.robots), dtype=np.int64)        # step it was lost
+        self.frozen_velocity = np.zeros((len(s.robots), 2))
+        self.thawing: list[int] = []
         self.rejoining: list[int] = []
         self.live = np.ones(len(s.robots), dtype=bool)
         self.hold = np.zeros((len(s.robots), 2))
@@ -302,28 +306,42 @@ class FaultSources:
         self.none = (np.zeros(shape, dtype=np.int64), np.zeros(shape, dtype=np.int64),
                      np.zeros(len(self.ids), dtype=np.int64))
 
-    def membership(self, k: int, hist_cmd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def membership(self, k: int, hist_alpha_dot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Who takes part in step k, and the command the world applies to each lost body
-        (the loss policy), as the world process does."""
+        (the loss policy), as the world process does. A killed or frozen robot is lost; a
+        restarted one rejoins afresh, a thawed one with the memory it had (its session is
+        rebuilt, so both hold no message from before)."""
         policy = self.s.on_robot_loss
-        self.rejoining = [i for i, at in self.back_at if at == k]
-        for i in self.rejoining:            # a restarted robot starts afresh
+        self.rejoining, self.thawing = [], []
+        for i, action in self.events_at.get(k, []):
+            if action in ("kill", "freeze"):
+                self.live[i] = False
+                self.since[i] = k
+                if k > 0:          # what it will say in its first state after a thaw
+                    self.frozen_velocity[i] = hist_alpha_dot[k - 1, i]
+                continue
             self.live[i] = True
+            (self.rejoining if action == "restart" else self.thawing).append(i)
             self.first_step[i] = k
             for link in [link for link in self.velocities.used if link.receiver == self.ids[i]]:
                 del self.velocities.used[link]
-        for i, since in self.lost_at.items():
-            if k == since:
-                self.live[i] = False
-            if not self.live[i]:
-                holding = (policy.command == "hold" and since > 0
-                           and (k - since + 1) * self.s.dt <= policy.hold_s)
-                self.hold[i] = self.last_applied[i] if holding else 0.0
+        for i in self.faulted:
+            if self.live[i]:
+                continue
+            since = int(self.since[i])
+            holding = (policy.command == "hold" and since > 0
+                       and (k - since + 1) * self.s.dt <= policy.hold_s)
+            self.hold[i] = self.last_applied[i] if holding else 0.0
+            # a lost robot sends nothing: no receiver may hold a message of it from this step
+            for slot in range(self.table.count[i]):
+                receiver = self.ids[self.table.index[i, slot]]
+                self.deliveries.mark_unsent(Link("state", self.ids[i], receiver), k)
+            self.deliveries.mark_unsent(Link("cmd", self.ids[i], "world"), k)
         return self.live, self.hold
 
     def applied(self, k: int, src_cmd: np.ndarray, hist_cmd: np.ndarray) -> None:
         """Remember what the world applied to each live robot at step k (for `hold`)."""
-        for i in self.lost_at:
+        for i in self.faulted:
             if not self.live[i]:
                 continue
             source = src_cmd[i] if self.schedule else k     # the held command under faults
@@ -424,9 +442,13 @@ def simulate(s: Scenario) -> Trajectory:
             sensed = no_sensed
         new_pose = np.empty_like(pose)
         new_tau = np.empty_like(tau)
-        live, hold = sources.membership(k, out_cmd)
-        for i in sources.rejoining:
+        live, hold = sources.membership(k, out_alpha_dot)
+        for i in sources.rejoining:          # a restarted robot starts afresh
             tau[i] = 0.0
+        if sources.thawing:                  # a thawed one says what it last computed
+            alpha_dot_prev = alpha_dot_prev.copy()
+            for i in sources.thawing:
+                alpha_dot_prev[i] = sources.frozen_velocity[i]
         belief_pose = pose
         use_sensed = range_finder
         if hist_sensed is not None:

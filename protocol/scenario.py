@@ -201,12 +201,19 @@ class FaultSpec:
     """[s]"""
 
 
+PROCESS_ACTIONS = ("kill", "restart", "freeze", "thaw")
+_PROCESS_AFTER = {"kill": "killed", "restart": "running", "freeze": "frozen", "thaw": "running"}
+_PROCESS_NEXT = {"running": ("kill", "freeze"), "killed": ("restart",), "frozen": ("thaw",)}
+
+
 @dataclass(frozen=True)
 class ProcessEvent:
     """A process fault the orchestrator's nemesis carries out during a run."""
 
     action: str
-    """`kill` (SIGKILL the robot's process) or `restart` (start it again; it rejoins)."""
+    """`kill` (SIGKILL the robot's process), `restart` (start it again: it rejoins with a fresh
+    memory), `freeze` (SIGSTOP: the fleet notices when its lease runs out) or `thaw` (SIGCONT:
+    it rebuilds its session and rejoins with the memory it had when frozen)."""
     robot: str
     at: float
     """Sim time [s]; in lockstep the world stops at that step until it is done."""
@@ -593,7 +600,7 @@ def _parse_scenario(data: Any) -> Scenario:
     events = []
     for i, raw_event in enumerate(_list(root.raw("process_events", []), "process_events")):
         e = _Node(raw_event, f"process_events[{i}]")
-        action = e.string("action", choices=("kill", "restart"))
+        action = e.string("action", choices=PROCESS_ACTIONS)
         robot = e.raw("robot")
         if robot not in seen:
             raise ScenarioError(e.sub("robot"), f"{robot!r} is not one of the robots")
@@ -602,13 +609,21 @@ def _parse_scenario(data: Any) -> Scenario:
             raise ScenarioError(e.sub("at"), f"must be before the end of the run "
                                 f"({duration:g} s), got {at:g}")
         e.finish()
-        down = [ev for ev in events if ev.robot == robot]
-        if action == "restart" and (not down or down[-1].action != "kill" or down[-1].at >= at):
-            raise ScenarioError(e.sub("action"), f"a restart of {robot!r} must follow a kill "
-                                "of it at an earlier time")
-        if action == "kill" and down:
-            raise ScenarioError(e.sub("action"), f"{robot!r} can be killed once per run")
+        before = [ev for ev in events if ev.robot == robot]
+        if before and before[-1].at >= at:
+            raise ScenarioError(e.sub("at"), f"events of {robot!r} must be in time order, "
+                                f"got {at:g} after {before[-1].at:g}")
+        state = _PROCESS_AFTER[before[-1].action] if before else "running"
+        if action not in _PROCESS_NEXT[state]:
+            raise ScenarioError(e.sub("action"), f"{robot!r} is {state} at {at:g} s; its next "
+                                f"event can only be {' or '.join(_PROCESS_NEXT[state])} "
+                                f"(a restart follows a kill, a thaw a freeze)")
         events.append(ProcessEvent(action, robot, at))
+    for robot in {ev.robot for ev in events}:
+        last = [ev for ev in events if ev.robot == robot][-1]
+        if last.action == "freeze":
+            raise ScenarioError("process_events", f"{robot!r} is frozen at {last.at:g} s and "
+                                "never thawed (add a thaw before the end)")
     loss = root.node("on_robot_loss")
     on_loss = RobotLossSpec(loss.string("action", "abort", ("abort", "continue")),
                             loss.string("command", "stop", ("stop", "hold")),
@@ -617,9 +632,6 @@ def _parse_scenario(data: Any) -> Scenario:
     if events and on_loss.action != "continue":
         raise ScenarioError("process_events", "killing a robot needs on_robot_loss.action: "
                             "continue (with abort the run would end there)")
-    if any(e.action == "restart" for e in events) and faults:
-        raise ScenarioError("process_events", "restarts with network faults are not supported "
-                            "yet (a restarted robot would not know what its links delivered)")
     if events and controller.neighbour_velocity == "exact":
         raise ScenarioError("process_events", "process events need "
                             "controller.neighbour_velocity: delayed")

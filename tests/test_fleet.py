@@ -343,6 +343,55 @@ def test_a_killed_robot_restarts_and_rejoins(tmp_path) -> None:
             assert not _alive(pid)
 
 
+FREEZE = ["duration=7", "on_robot_loss.action=continue", "on_robot_loss.command=hold",
+          "process_events=[{action: freeze, robot: r2, at: 2}, {action: thaw, robot: r2, at: 4}]"]
+
+
+def test_a_frozen_robot_is_noticed_by_its_lease_and_rejoins_when_thawed(tmp_path) -> None:
+    """SIGSTOP at step 80: the world goes on once the lease has run out (the robot's body
+    holds its command, then stops); SIGCONT at step 160: the robot rebuilds its session and
+    rejoins with the memory it had, under network faults, equal to the reference run."""
+    faulty = "faults=[{model: loss, probability: 0.2, kinds: [state, sense, cmd]}, " \
+             "{model: latency, latency_ms: 60, jitter_ms: 30, kinds: [state, sense]}]"
+    s = load_scenario(CONFIGS / "paper-4-agents.yaml", [*FREEZE, faulty])
+    result = run_fleet(s, tmp_path / "run", show_progress=False)
+    _assert_equal_to_sim(s, tmp_path / "run")
+    orchestrator = result.stats["orchestrator"]
+    freeze, thaw = orchestrator["nemesis"]
+    assert (freeze["event"], freeze["step"], thaw["event"], thaw["step"]) == \
+        ("freeze", 80, "thaw", 160)
+    assert "process state T" in freeze["result"] and "SIGCONT" in thaw["result"]
+    assert thaw["wall"] - freeze["wall"] > 1.5          # the lease had to run out
+    assert all(code == 0 for code in orchestrator["exit_codes"].values())   # r2 too
+    events = result.stats["processes"]["world"]["events"]
+    assert [(e["event"], e["step"]) for e in events] == [("robot_lost", 80),
+                                                          ("robot_rejoined", 160)]
+    assert result.stats["processes"]["r2"]["steps"] == s.steps - 80   # the same process
+    # a thaw is not a restart: the robot comes back with its old memory
+    restart = [*FREEZE[:3], "process_events=[{action: kill, robot: r2, at: 2}, "
+               "{action: restart, robot: r2, at: 4}]", faulty]
+    fresh = simulate(load_scenario(CONFIGS / "paper-4-agents.yaml", restart))
+    with np.load(tmp_path / "run" / "trajectory.npz") as run:
+        assert np.abs(run["pose"] - fresh.pose).max() > 1e-3
+
+
+def test_an_interrupt_during_a_freeze_leaves_no_process(tmp_path) -> None:
+    """The nemesis heals what it holds: a stopped robot is continued so it can be stopped."""
+    proc, out = _start_fleet(tmp_path, "--set", "on_robot_loss.action=continue", "--set",
+                             "process_events=[{action: freeze, robot: r2, at: 2}, "
+                             "{action: thaw, robot: r2, at: 150}]")
+    pids = _pids(out)
+    from orchestrator.hosts import process_state
+    try:
+        _wait_for(lambda: process_state(pids["r2"]) == "T", 30, "r2 to be frozen")
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=10)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL) if proc.poll() is None else None
+    assert proc.returncode == 130
+    _wait_for(lambda: not any(_alive(p) for p in pids.values()), 5, "every process to exit")
+
+
 def test_realtime_runs_apply_the_same_fault_models(tmp_path) -> None:
     s = load_scenario(CONFIGS / "paper-3-line.yaml", [
         "duration=4", "faults=[{model: latency, latency_ms: 40, kinds: [state]}, "

@@ -180,3 +180,35 @@ def test_faults_need_delayed_velocities_and_round_trip(raw4: dict) -> None:
     apply_override(raw4, "controller.neighbour_velocity=exact", "t")
     with pytest.raises(ScenarioError, match="faults: network faults need"):
         parse_scenario(raw4)
+
+
+@pytest.mark.parametrize("events, key_path, words", [
+    ("[{action: restart, robot: r2, at: 3}]", "process_events[0].action",
+     "'r2' is running at 3 s; its next event can only be kill or freeze"),
+    ("[{action: freeze, robot: r2, at: 3}, {action: restart, robot: r2, at: 5}]",
+     "process_events[1].action", "can only be thaw"),
+    ("[{action: kill, robot: r2, at: 3}, {action: restart, robot: r2, at: 2}]",
+     "process_events[1].at", "must be in time order"),
+    ("[{action: freeze, robot: r2, at: 3}]", "process_events", "never thawed"),
+    ("[{action: pause, robot: r2, at: 3}]", "process_events[0].action", "one of"),
+])
+def test_bad_process_events_are_named(raw4: dict, events: str, key_path: str,
+                                      words: str) -> None:
+    apply_override(raw4, f"process_events={events}", "t")
+    apply_override(raw4, "on_robot_loss.action=continue", "t")
+    with pytest.raises(ScenarioError) as info:
+        parse_scenario(raw4, "f.yaml")
+    assert info.value.key_path == key_path and words in str(info.value), str(info.value)
+
+
+def test_process_events_may_repeat_and_go_with_faults(raw4: dict) -> None:
+    apply_override(raw4, "process_events=[{action: freeze, robot: r2, at: 1}, "
+                   "{action: thaw, robot: r2, at: 2}, {action: kill, robot: r2, at: 3}, "
+                   "{action: restart, robot: r2, at: 4}, {action: freeze, robot: r2, at: 5}, "
+                   "{action: thaw, robot: r2, at: 6}]", "t")
+    apply_override(raw4, "on_robot_loss.action=continue", "t")
+    apply_override(raw4, "faults=[{model: loss, probability: 0.1}]", "t")
+    s = parse_scenario(raw4)
+    assert [e.action for e in s.process_events] == ["freeze", "thaw", "kill", "restart",
+                                                     "freeze", "thaw"]
+    assert parse_scenario(scenario_to_dict(s)) == s

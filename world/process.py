@@ -236,7 +236,8 @@ class World:
         wait until the robot is gone, so the fault lands exactly at this step."""
         for event in self.s.process_events:
             i = self.index[event.robot]
-            if round(event.at / self.s.dt) != k or (event.action == "kill") == (i in self.lost):
+            leaving = event.action in ("kill", "freeze")
+            if round(event.at / self.s.dt) != k or leaving == (i in self.lost):
                 continue
             self.progress_pub.put(Progress(keys.WORLD, self.progress_pub.next_seq(),
                                            time.time(), k, self.s.steps, "nemesis",
@@ -248,14 +249,20 @@ class World:
                     raise RunAborted(f"step {k}: {event.action} {event.robot} was asked for "
                                      f"but did not happen in {STALL_TIMEOUT_S:.0f} s")
                 self.handle(self.t.poll(0.05))
-            if event.action == "restart":
+            if not leaving:
                 del self.lost[i]
                 self.events.append({"step": k, "t": k * self.s.dt, "event": "robot_rejoined",
                                     "robot": event.robot})
                 print(f"world: {event.robot} rejoined at step {k}", flush=True)
+        if self.faults:            # a lost robot sends nothing: no command of it to deliver
+            for i in self.lost:
+                self.deliveries.mark_unsent(self.cmd_links[i], k)
 
     def _nemesis_done(self, action: str, i: int) -> bool:
-        if action == "kill":
+        """A killed robot is gone when its token is; a frozen one when its lease has run out
+        (the fleet's way of noticing); a restarted or thawed one is back with its ready token
+        on a new session."""
+        if action in ("kill", "freeze"):
             return i in self.lost
         return self.ids[i] in self.ready and self.ids[i] in self.alive
 
