@@ -44,10 +44,17 @@ def formation_spread(alpha_v: np.ndarray) -> np.ndarray:
 
 
 def fault_windows(history: dict[str, Any], s: Scenario) -> list[tuple[float, float]]:
+    """When faults act: each network fault's window, and each robot's time away, from a kill
+    or freeze to the restart or thaw that heals it (to the end of the run if none does)."""
     windows = [(f["start"], f["stop"] if f["stop"] is not None else s.duration)
                for f in history.get("faults", [])]
-    windows += [(e["start"], e.get("stop") or s.duration)
-                for e in history.get("process_events", [])]
+    away: dict[str, float] = {}
+    for e in history.get("process_events", []):
+        if e["action"] in ("kill", "freeze"):
+            away[e["robot"]] = e["start"]
+        elif e["robot"] in away:
+            windows.append((away.pop(e["robot"]), e["start"]))
+    windows += [(start, s.duration) for start in away.values()]
     return windows
 
 

@@ -116,6 +116,11 @@ class ProgressLine:
             sys.stderr.write("\n")
 
 
+EXIT_GRACE_S = 5.0
+"""After the stop, how long the processes get to exit by themselves (they normally take well
+under a second; a loaded machine can take longer) before SIGTERM. An interrupt waits 1 s."""
+
+
 class FleetRun:
     """One run of the fleet; `execute` returns only when every process it started is gone."""
 
@@ -225,7 +230,7 @@ class FleetRun:
                 lingering = self.processes.get(keys.DASHBOARD) if (
                     self.dashboard is not None and self.dashboard.web) else None
                 stop_all([p for p in self.processes.values() if p is not lingering]
-                         + self.retired, grace_s=1.0)
+                         + self.retired, grace_s=EXIT_GRACE_S)
         stats["orchestrator"] = {"startup_s": startup_s, "run_s": run_s,
                                  "exit_codes": {n: p.poll() for n, p in self.processes.items()},
                                  "nemesis": self.nemesis_log, "killed": sorted(set(self.killed))}

@@ -120,3 +120,19 @@ def test_checker_properties_against_a_synthetic_history() -> None:
     assert late["reconverges"].passed is False
     none = {p.name: p for p in check(s, {}, _arrays(s, 0.0, 0))}
     assert none["reconverges"].passed is None
+
+
+def test_a_robot_away_is_a_fault_window_until_it_is_back() -> None:
+    from orchestrator.checker import fault_windows
+    s = load_scenario(CONFIGS / "paper-3-line.yaml", ["duration=40"])
+    history = {"process_events": [{"action": "freeze", "robot": "r2", "start": 5.0},
+                                  {"action": "thaw", "robot": "r2", "start": 9.0},
+                                  {"action": "kill", "robot": "r3", "start": 12.0}],
+               "faults": [{"start": 1.0, "stop": None}]}
+    assert sorted(fault_windows(history, s)) == [(1.0, 40.0), (5.0, 9.0), (12.0, 40.0)]
+    history["process_events"].append({"action": "restart", "robot": "r3", "start": 20.0})
+    history["faults"] = []
+    assert sorted(fault_windows(history, s)) == [(5.0, 9.0), (12.0, 20.0)]
+    by_name = {p.name: p for p in check(s, history, _arrays(s, 1.0, int(25 / s.dt)))}
+    assert by_name["reconverges"].passed is True            # 5 s after the restart at 20 s
+    assert by_name["reconverges"].figure == pytest.approx(5.0, abs=s.dt)
