@@ -110,11 +110,15 @@ def check(s: Scenario, history: dict[str, Any], arrays: dict[str, np.ndarray],
                             f"{disconnected[0]['step']}"))
     links = history.get("links")
     if links is not None:
+        # a robot that was away (killed, frozen) misses what was sent meanwhile, by design
+        away = {e["robot"] for e in history.get("process_events", [])}
         lost = [row for row in links if row["sent"] is not None and row["key"].endswith(
-            "/state") and row["received"] < row["sent"]]
-        out.append(Property("runtime_lost_nothing", not lost, len(lost),
-                            "every state message sent reached each subscriber (the fault layer "
-                            "drops logically, after receipt)"))
+            "/state") and row["to"] not in away and row["received"] < row["sent"]]
+        detail = ("every state message sent reached each subscriber (the fault layer drops "
+                  "logically, after receipt)")
+        if away:
+            detail += f"; not counted: receivers that were away ({', '.join(sorted(away))})"
+        out.append(Property("runtime_lost_nothing", not lost, len(lost), detail))
     codes = history.get("exit_codes")
     if codes is not None:
         bad = {name: code for name, code in codes.items() if code not in (0, None)}
