@@ -270,6 +270,8 @@ class Agent:
             self.measurement = self.with_sensor_fault(msg)
         else:
             self.measurement = self.measure(msg, content_lost)
+        if self.start_wall is None:        # joined a running fleet: the world's tick grid
+            self.start_wall = msg.sent - msg.step * self.s.dt
         self.live = set(msg.live)
         if self.faults and not self.realtime:     # a lost neighbour sent nothing this step
             for nid in self.nbr_ids:
@@ -471,30 +473,45 @@ class Agent:
                     raise Stop("continued after a freeze, with no way to rejoin") from None
                 self.rejoin_after_thaw(reopen, join_timeout)
 
-    def run_realtime(self) -> None:
+    def run_realtime(self, reopen: Callable[[], Transport] | None = None,
+                     join_timeout: float = 60.0) -> None:
         """React to sensing as it arrives (the world ticks every dt); fall back to the latest
-        neighbour states at 3/4 of the period if some are not in by then."""
+        neighbour states at 3/4 of the period if some are not in by then. A robot that joined
+        a running fleet takes the world's tick grid from its first sensing; after a freeze it
+        rejoins on a new session and goes on at the current period."""
         dt = self.s.dt
-        t0 = time.monotonic() - (time.time() - (self.start_wall or time.time()))
-        k = 0
+        while self.start_wall is None:      # joined a running fleet: until its first sensing
+            self.handle(self.t.poll(0.05))
+        t0 = time.monotonic() - (time.time() - self.start_wall)
+        k = max(0, int((time.monotonic() - t0) / dt))
         while True:
-            deadline = t0 + (k + 0.75) * dt
-            while (remaining := deadline - time.monotonic()) > 0:
-                due = self.delay_line.next_due() if self.delay_line else None
-                wait = remaining if due is None else max(0.0, min(remaining,
-                                                                  due - time.monotonic()))
-                self.handle(self.t.poll(wait))
-                self.release_due()
-            if time.monotonic() - deadline > 0.25 * dt:
-                self.late_ticks += 1
-            if self.sense_msg is not None and self.computed[0] < self.sense_msg.step:
-                active = self.realtime_neighbours()
-                if all(n in self.latest_state for n in active):
-                    self.stale_inputs += 1
-                    self.compute([self.latest_state[n] for n in active], None,
-                                 [self.nbr_weight[self.slot[n]] for n in active])
-                    self.computed = (self.sense_msg.step, 1)
-            k = max(k + 1, int((time.monotonic() - t0) / dt))
+            try:
+                k = self.realtime_period(k, t0, dt)
+            except Thawed:
+                if reopen is None:
+                    raise Stop("continued after a freeze, with no way to rejoin") from None
+                self.rejoin_after_thaw(reopen, join_timeout)
+                k = max(k + 1, int((time.monotonic() - t0) / dt))
+
+    def realtime_period(self, k: int, t0: float, dt: float) -> int:
+        """Period k: take messages until 3/4 of it, then compute with the latest states if
+        this period's sensing is not answered yet. Returns the next period to run."""
+        deadline = t0 + (k + 0.75) * dt
+        while (remaining := deadline - time.monotonic()) > 0:
+            due = self.delay_line.next_due() if self.delay_line else None
+            wait = remaining if due is None else max(0.0, min(remaining, due - time.monotonic()))
+            self.handle(self.t.poll(wait))
+            self.release_due()
+        if time.monotonic() - deadline > 0.25 * dt:
+            self.late_ticks += 1
+        if self.sense_msg is not None and self.computed[0] < self.sense_msg.step:
+            active = self.realtime_neighbours()
+            if all(n in self.latest_state for n in active):
+                self.stale_inputs += 1
+                self.compute([self.latest_state[n] for n in active], None,
+                             [self.nbr_weight[self.slot[n]] for n in active])
+                self.computed = (self.sense_msg.step, 1)
+        return max(k + 1, int((time.monotonic() - t0) / dt))
 
     def realtime_neighbours(self) -> list[str]:
         """Realtime: the neighbours to wait for are those the world counts in (`live`) whose
@@ -559,12 +576,11 @@ def main_agent(s: Scenario, robot_id: str, run: str, transport: Transport, realt
 
     def on_continue(_signum: int, _frame: object) -> None:
         agent.thawed = True        # acted on in the loop, before the next inbox item
-    if not realtime:
-        signal.signal(signal.SIGCONT, on_continue)
+    signal.signal(signal.SIGCONT, on_continue)
     try:
         try:
             agent.wait_until_started(start_timeout, join)
-            agent.run_realtime() if realtime else agent.run_lockstep(reopen, start_timeout)
+            (agent.run_realtime if realtime else agent.run_lockstep)(reopen, start_timeout)
         except Stop as why:
             reason = str(why)
         except Thawed:

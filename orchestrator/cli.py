@@ -175,10 +175,6 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from protocol.shell import interrupt_on_signals
 
     s = load_scenario(args.config, args.overrides)
-    if s.process_events and args.realtime:
-        print(f"fleet run: error: {args.config}: process_events: process faults are carried "
-              "out in lockstep runs only so far (drop --realtime)", file=sys.stderr)
-        return EXIT_CONFIG_ERROR
     if args.zenoh_config is not None:
         from protocol.transport import check_user_config
         problem = check_user_config(args.zenoh_config)

@@ -392,6 +392,37 @@ def test_an_interrupt_during_a_freeze_leaves_no_process(tmp_path) -> None:
     _wait_for(lambda: not any(_alive(p) for p in pids.values()), 5, "every process to exit")
 
 
+def test_realtime_process_faults_are_noticed_and_healed(tmp_path) -> None:
+    """Realtime: the clock does not wait. A killed robot is lost at once, a frozen one when its
+    lease runs out (2 s); the restarted and the thawed robot come back with their ready token
+    and compute again."""
+    s = load_scenario(CONFIGS / "paper-4-agents.yaml", [
+        "duration=9", "on_robot_loss.action=continue",
+        "process_events=[{action: kill, robot: r2, at: 1.5}, {action: restart, robot: r2, "
+        "at: 3}, {action: freeze, robot: r3, at: 3}, {action: thaw, robot: r3, at: 5.5}]"])
+    result = run_fleet(s, tmp_path / "run", realtime=True, show_progress=False)
+    events = {(e["event"], e["robot"]): e["t"] for e in
+              result.stats["processes"]["world"]["events"] if "robot" in e}
+    assert 1.5 <= events[("robot_lost", "r2")] < 2.0
+    assert 3.0 + 1.5 <= events[("robot_lost", "r3")] < 3.0 + 3.0       # the 2 s lease
+    assert 3.0 < events[("robot_rejoined", "r2")] < 8.0
+    assert 5.5 <= events[("robot_rejoined", "r3")] < 7.5
+    orchestrator = result.stats["orchestrator"]
+    assert [n["event"] for n in orchestrator["nemesis"]] == ["kill", "restart", "freeze",
+                                                             "thaw"]
+    assert all(code == 0 for code in orchestrator["exit_codes"].values())
+    back = round(events[("robot_rejoined", "r3")] / s.dt)
+    with np.load(tmp_path / "run" / "trajectory.npz") as run:
+        # both compute again after they are back, and a lost body stops (command policy stop)
+        lost_r3 = round(events[("robot_lost", "r3")] / s.dt)
+        away = run["pose"][lost_r3 + 1:back - 1, 2]
+        assert np.all(away == away[0])
+        frozen_unnoticed = run["pose"][round(3.0 / s.dt) + 2:lost_r3 - 2, 2, :2]
+        assert np.abs(np.diff(frozen_unnoticed, axis=0)).max() > 0   # held its last command
+        assert np.any(run["cmd"][back + 5:, 2] != 0.0) and np.any(run["cmd"][-40:, 1] != 0.0)
+    assert result.stats["processes"]["r3"]["steps"] > 120 + 40
+
+
 def test_realtime_runs_apply_the_same_fault_models(tmp_path) -> None:
     s = load_scenario(CONFIGS / "paper-3-line.yaml", [
         "duration=4", "faults=[{model: latency, latency_ms: 40, kinds: [state]}, "

@@ -169,6 +169,9 @@ class World:
             who = keys.last_chunk(item.key)
             if "/ready/" in item.key:
                 (self.ready.add if item.alive else self.ready.discard)(who)
+                if (item.alive and self.realtime and self.started and not self.finished
+                        and who in self.index and self.index[who] in self.lost):
+                    self.rejoin(self.index[who])     # realtime: back from the next tick on
                 return None
             if item.alive:
                 self.alive.add(who)
@@ -250,13 +253,28 @@ class World:
                                      f"but did not happen in {STALL_TIMEOUT_S:.0f} s")
                 self.handle(self.t.poll(0.05))
             if not leaving:
-                del self.lost[i]
-                self.events.append({"step": k, "t": k * self.s.dt, "event": "robot_rejoined",
-                                    "robot": event.robot})
-                print(f"world: {event.robot} rejoined at step {k}", flush=True)
+                self.rejoin(i)
         if self.faults:            # a lost robot sends nothing: no command of it to deliver
             for i in self.lost:
                 self.deliveries.mark_unsent(self.cmd_links[i], k)
+
+    def rejoin(self, i: int) -> None:
+        del self.lost[i]
+        k = self.current_step
+        self.events.append({"step": k, "t": k * self.s.dt, "event": "robot_rejoined",
+                            "robot": self.ids[i]})
+        print(f"world: {self.ids[i]} rejoined at step {k}", flush=True)
+
+    def nemesis_realtime(self, k: int) -> None:
+        """Realtime process faults due at tick k: ask the orchestrator and go on (the clock
+        does not wait). The world notices a loss through liveliness (at once for a kill, when
+        the lease runs out for a freeze) and lets a robot back when its ready token comes."""
+        for event in self.s.process_events:
+            if round(event.at / self.s.dt) == k:
+                self.progress_pub.put(Progress(keys.WORLD, self.progress_pub.next_seq(),
+                                               time.time(), k, self.s.steps, "nemesis",
+                                               json.dumps({"action": event.action,
+                                                           "robot": event.robot})))
 
     def _nemesis_done(self, action: str, i: int) -> bool:
         """A killed robot is gone when its token is; a frozen one when its lease has run out
@@ -486,6 +504,8 @@ class World:
         """Record and integrate step k with each robot's latest command; a command that is not
         from step k is a missed period of that robot."""
         for i, c in enumerate(latest):
+            if i in self.lost:              # the loss policy drives its body; nothing missed
+                continue
             if c is None or c.step != k:
                 self.missed_commands += 1
                 if len(self.missed_at) < 1000:
@@ -516,6 +536,8 @@ class World:
                 self._receive_until(sensed_at + 0.75 * dt, latest, wanted_step=k - 1)
                 self._apply_latest(k - 1, latest)
             if k < self.s.steps:
+                self.current_step = k
+                self.nemesis_realtime(k)
                 self.sense(k)
                 sensed_at = self.sensed_at = time.monotonic()
                 self.publish_progress(k)
