@@ -6,13 +6,20 @@
     faults:                               # the fault timeline; ${name} takes a sweep value
       - {model: loss, probability: "${loss}", kinds: [state], start: 10, stop: 40}
     process_events:                       # the nemesis (needs on_robot_loss.action: continue)
-      - {action: kill, robot: r3, at: 30}
+      - {action: kill, robot: "@random_follower", at: 30}
+      - {action: restart, robot: "@random_follower", at: 50}   # the same one
     sweep: {loss: [0.0, 0.2, 0.4]}        # cartesian product of every list
     repetitions: 3                        # seeds 0, 1, 2 of every combination
     magnitude: loss                       # the x axis of the plots
     metrics: [final_formation_spread, min_clearance]
     engine: sim                           # sim (in-process, parallel) or fleet (lockstep)
     check: {reconverge_within: 20}        # checker options
+
+Targets: wherever a robot id goes (a process event's `robot`, a fault's `senders` and
+`receivers`), a selector may stand instead: `@leader`, `@random_follower`, `@random_robot`,
+optionally tagged (`@random_follower:b`) to draw another one. A selector is a pure function of
+(experiment name, seed, selector): within a run the same selector is the same robot, and the
+seed changes the draw.
 
 `fleet experiment FILE --out DIR` writes, per run, `runs/<label>/` (trajectory.npz, metrics.json,
 history.jsonl, check.json), then `results.csv` (one row per run: the swept values, the seed, the
@@ -24,6 +31,7 @@ from __future__ import annotations
 
 import copy
 import csv
+import hashlib
 import itertools
 import json
 import os
@@ -120,7 +128,11 @@ def load_experiment(path: str | Path) -> Experiment:
                      tuple(overrides.items()), tuple(faults), tuple(events),
                      tuple((k, tuple(v)) for k, v in sweep.items()), repetitions, magnitude,
                      tuple(data.get("metrics") or DEFAULT_METRICS), engine, options)
-    for spec in expand(exp):        # every combination must be a valid scenario
+    try:
+        specs = expand(exp)
+    except ScenarioError as err:
+        raise ScenarioError(err.key_path, err.reason, source) from None
+    for spec in specs:              # every combination must be a valid scenario
         try:
             parse_scenario(spec.scenario, f"{source} [{spec.label}]")
         except ScenarioError as err:
@@ -140,6 +152,49 @@ def _substitute(value: Any, values: dict[str, Any]) -> Any:
     if isinstance(value, dict):
         return {k: _substitute(v, values) for k, v in value.items()}
     return value
+
+
+SELECTORS = ("leader", "random_follower", "random_robot")
+
+
+def select_robot(selector: str, robots: list[str], leader: str, experiment: str,
+                 seed: int) -> str:
+    """The robot a selector (`@random_follower[:tag]`, ...) names in a run: a pure function of
+    its arguments (BLAKE2b), so the same selector is the same robot within a run."""
+    kind = selector[1:].split(":", 1)[0]
+    if kind not in SELECTORS:
+        raise ValueError(f"unknown selector {selector!r} (known: "
+                         f"{', '.join('@' + k for k in SELECTORS)}, optionally tagged "
+                         "'@random_follower:b')")
+    if kind == "leader":
+        return leader
+    pool = [r for r in robots if r != leader] if kind == "random_follower" else list(robots)
+    if not pool:
+        raise ValueError(f"{selector!r}: there is no such robot")
+    digest = hashlib.blake2b(f"{experiment}|{seed}|{selector}".encode(), digest_size=8)
+    return pool[int.from_bytes(digest.digest(), "little") % len(pool)]
+
+
+def _resolve_selectors(raw: dict[str, Any], experiment: str, seed: int, source: str) -> None:
+    robots = [r["id"] for r in raw.get("robots", []) if isinstance(r, dict) and "id" in r]
+    leader = raw.get("leader", robots[0] if robots else "")
+
+    def resolve(value: Any, path: str) -> Any:
+        if not (isinstance(value, str) and value.startswith("@")):
+            return value
+        try:
+            return select_robot(value, robots, leader, experiment, seed)
+        except ValueError as err:
+            raise ScenarioError(path, str(err), source) from None
+
+    for i, event in enumerate(raw.get("process_events") or []):
+        if isinstance(event, dict) and "robot" in event:
+            event["robot"] = resolve(event["robot"], f"process_events[{i}].robot")
+    for i, fault in enumerate(raw.get("faults") or []):
+        for key in ("senders", "receivers"):
+            if isinstance(fault, dict) and isinstance(fault.get(key), list):
+                fault[key] = [resolve(v, f"faults[{i}].{key}[{j}]")
+                              for j, v in enumerate(fault[key])]
 
 
 def _label(values: dict[str, Any], seed: int) -> str:
@@ -163,6 +218,7 @@ def expand(exp: Experiment) -> list[RunSpec]:
                 _substitute(list(exp.process_events), values)
             raw["seed"] = seed
             raw["name"] = f"{exp.name}"
+            _resolve_selectors(raw, exp.name, seed, str(exp.base))
             specs.append(RunSpec(_label(values, seed), values, seed, raw))
     return specs
 

@@ -136,3 +136,36 @@ def test_a_robot_away_is_a_fault_window_until_it_is_back() -> None:
     by_name = {p.name: p for p in check(s, history, _arrays(s, 1.0, int(25 / s.dt)))}
     assert by_name["reconverges"].passed is True            # 5 s after the restart at 20 s
     assert by_name["reconverges"].figure == pytest.approx(5.0, abs=s.dt)
+
+
+SELECTED = """
+name: pick
+base: {base}
+set: {{duration: 6, on_robot_loss.action: continue}}
+process_events:
+  - {{action: kill, robot: "@random_follower", at: 2}}
+  - {{action: restart, robot: "@random_follower", at: 4}}
+faults:
+  - {{model: loss, probability: 0.5, senders: ["@leader"], receivers: ["@random_robot:x"]}}
+repetitions: 12
+"""
+
+
+def test_selectors_pick_a_robot_per_seed_purely(tmp_path) -> None:
+    from protocol.scenario import parse_scenario
+    path = tmp_path / "pick.yaml"
+    path.write_text(SELECTED.format(base=CONFIGS / "paper-4-agents.yaml"))
+    first = [parse_scenario(spec.scenario) for spec in expand(load_experiment(path))]
+    again = [parse_scenario(spec.scenario) for spec in expand(load_experiment(path))]
+    assert first == again                                      # pure: the same draw
+    picked = [s.process_events[0].robot for s in first]
+    assert all(s.process_events[1].robot == p for s, p in zip(first, picked))  # one robot
+    assert set(picked) <= {"r2", "r3", "r4"} and len(set(picked)) >= 2      # seed changes it
+    assert all(s.faults[0].senders == ("r1",) for s in first)
+    assert {s.faults[0].receivers[0] for s in first} <= {"r1", "r2", "r3", "r4"}
+    path.write_text(SELECTED.format(base=CONFIGS / "paper-4-agents.yaml")
+                    .replace("@random_robot:x", "@someone"))
+    with pytest.raises(ScenarioError) as info:
+        load_experiment(path)
+    assert info.value.key_path == "faults[0].receivers[0]" and "unknown selector" in str(
+        info.value) and str(path) in str(info.value)
