@@ -119,6 +119,10 @@ def check(s: Scenario, history: dict[str, Any], arrays: dict[str, np.ndarray],
         if away:
             detail += f"; not counted: receivers that were away ({', '.join(sorted(away))})"
         out.append(Property("runtime_lost_nothing", not lost, len(lost), detail))
+        undetected = sum(row.get("rejected_by", {}).get("undetected", 0) for row in links)
+        out.append(Property("corruption_always_detected", undetected == 0, undetected,
+                            "corrupted messages the decoder accepted (CRC-32 catches every "
+                            "flip of up to 3 bits)"))
     codes = history.get("exit_codes")
     if codes is not None:
         bad = {name: code for name, code in codes.items() if code not in (0, None)}

@@ -414,15 +414,16 @@ def run_fleet(s: Scenario, out: Path, *, realtime: bool = False, host: Host | No
 
 def link_table(processes: dict[str, Any]) -> list[dict[str, Any]]:
     """One row per (publishing key, receiving process): sent by the publisher, received and
-    rejected by that receiver."""
+    rejected by that receiver (in all and by the decoder's reason)."""
     sent: dict[str, int] = {}
     for body in processes.values():
         sent.update(body.get("sent", {}))
     rows = []
     for receiver, body in sorted(processes.items()):
         for key, count in sorted(body.get("received", {}).items()):
+            reasons = body.get("rejected", {}).get(key, {})
             rows.append({"key": key, "to": receiver, "sent": sent.get(key), "received": count,
-                         "rejected": sum(body.get("rejected", {}).get(key, {}).values())})
+                         "rejected": sum(reasons.values()), "rejected_by": dict(reasons)})
     return rows
 
 

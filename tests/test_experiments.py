@@ -169,3 +169,15 @@ def test_selectors_pick_a_robot_per_seed_purely(tmp_path) -> None:
         load_experiment(path)
     assert info.value.key_path == "faults[0].receivers[0]" and "unknown selector" in str(
         info.value) and str(path) in str(info.value)
+
+
+def test_checker_flags_corruption_the_decoder_accepted() -> None:
+    s = load_scenario(CONFIGS / "paper-3-line.yaml", ["duration=10", "obstacles=[]"])
+    row = {"key": "fleet/x/robot/r1/state", "to": "r2", "sent": 10, "received": 10,
+           "rejected": 3, "rejected_by": {"checksum": 3}}
+    ok = {p.name: p for p in check(s, {"links": [row]}, _arrays(s, 0.0, 0))}
+    assert ok["corruption_always_detected"].passed is True
+    row = {**row, "rejected_by": {"checksum": 2, "undetected": 1}}
+    bad = {p.name: p for p in check(s, {"links": [row]}, _arrays(s, 0.0, 0))}
+    assert bad["corruption_always_detected"].passed is False
+    assert bad["corruption_always_detected"].figure == 1
