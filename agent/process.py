@@ -41,9 +41,11 @@ LINK_SMOOTHING = 0.1
 """Weight of the newest sample in the per-neighbour moving averages (about 10 samples)."""
 
 
-JOIN_NEIGHBOUR_GRACE_S = 3.0
+JOIN_NEIGHBOUR_GRACE_S = {"lockstep": 3.0, "realtime": 1.0}
 """A joining robot waits this long for its neighbours' tokens (some may be gone) once the world
-and the orchestrator are there."""
+and the orchestrator are there. Lockstep needs its neighbours connected before it is let back
+(a state lost in transit would stall the step); realtime goes on with what arrives, and the
+clock does not wait."""
 
 
 class Stop(Exception):
@@ -151,9 +153,12 @@ class Agent:
         ready token tells the world to let it back in. The controller's memory (last velocity,
         transition state) is kept: that stale memory is what a freeze is about. Messages from
         before are dropped with the old session."""
-        print(f"{self.id}: thawed at step {self.step}; rejoining on a new session", flush=True)
+        print(f"{self.id}: thawed after step {self.step}; rejoining on a new session",
+              flush=True)
+        began = time.monotonic()
         previous_counters = self.t.counters()
         self.t.close()
+        closed = time.monotonic()
         self.t = reopen()
         self.retired_counters.append(previous_counters)
         self.declare()
@@ -168,6 +173,11 @@ class Agent:
         self.velocities = VelocityHistory()
         self.first_step = None
         self.wait_until_started(timeout, join=True)
+        missing = sorted(set(self.nbr_ids) - self.alive)
+        print(f"{self.id}: ready again after {time.monotonic() - began:.2f} s (old session "
+              f"closed in {closed - began:.2f} s" + (f"; neighbours not seen: "
+                                                   f"{', '.join(missing)})" if missing else ")"),
+              flush=True)
 
     # --- messages -----------------------------------------------------------------------------
 
@@ -457,7 +467,8 @@ class Agent:
                 core_since = now
             # a joining robot's neighbours may be gone: wait for them only a grace period
             neighbours_done = self.needed <= self.alive or (
-                join and core_since is not None and now - core_since > JOIN_NEIGHBOUR_GRACE_S)
+                join and core_since is not None and now - core_since > JOIN_NEIGHBOUR_GRACE_S[
+                    "realtime" if self.realtime else "lockstep"])
             if not ready_declared and core <= self.alive and neighbours_done:
                 self.t.declare_token(keys.ready(self.run, self.id))
                 ready_declared = True

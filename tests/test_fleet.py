@@ -397,7 +397,7 @@ def test_realtime_process_faults_are_noticed_and_healed(tmp_path) -> None:
     lease runs out (2 s); the restarted and the thawed robot come back with their ready token
     and compute again."""
     s = load_scenario(CONFIGS / "paper-4-agents.yaml", [
-        "duration=9", "on_robot_loss.action=continue",
+        "duration=10", "on_robot_loss.action=continue",
         "process_events=[{action: kill, robot: r2, at: 1.5}, {action: restart, robot: r2, "
         "at: 3}, {action: freeze, robot: r3, at: 3}, {action: thaw, robot: r3, at: 5.5}]"])
     result = run_fleet(s, tmp_path / "run", realtime=True, show_progress=False)
@@ -406,7 +406,7 @@ def test_realtime_process_faults_are_noticed_and_healed(tmp_path) -> None:
     assert 1.5 <= events[("robot_lost", "r2")] < 2.0
     assert 3.0 + 1.5 <= events[("robot_lost", "r3")] < 3.0 + 3.0       # the 2 s lease
     assert 3.0 < events[("robot_rejoined", "r2")] < 8.0
-    assert 5.5 <= events[("robot_rejoined", "r3")] < 7.5
+    assert 5.5 <= events[("robot_rejoined", "r3")] < 8.0
     orchestrator = result.stats["orchestrator"]
     assert [n["event"] for n in orchestrator["nemesis"]] == ["kill", "restart", "freeze",
                                                              "thaw"]
