@@ -225,9 +225,17 @@ def _cmd_run(args: argparse.Namespace) -> int:
             target = event.get("robot") or "; ".join(
                 "{" + ", ".join(c) + "}" for c in event.get("components", []))
             print(f"  step {event['step']}: {what}: {target}")
+        for done in result.stats["orchestrator"].get("nemesis", []):
+            at = f"step {done['step']}" if "step" in done else "end"
+            print(f"  nemesis, {at}: {done['event']} {done['robot']}: {done['result']}")
         rejected = sum(row["rejected"] for row in result.stats["links"])
+        reasons: dict[str, int] = {}
+        for row in result.stats["links"]:
+            for reason, n in row.get("rejected_by", {}).items():
+                reasons[reason] = reasons.get(reason, 0) + n
+        by_reason = ", ".join(f"{r} {n}" for r, n in sorted(reasons.items()))
         print(f"  messages: {sum(row['received'] for row in result.stats['links'])} received, "
-              f"{rejected} rejected (stats.json)")
+              f"{rejected} rejected{f' ({by_reason})' if by_reason else ''} (stats.json)")
     from orchestrator.results import read_trajectory
     try:
         _write_outputs(out, s, read_trajectory(out), result.stats["run"], args)
