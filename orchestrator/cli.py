@@ -81,7 +81,8 @@ def build_parser() -> argparse.ArgumentParser:
     experiment = sub.add_parser(
         "experiment", help="run a scripted experiment (fault timeline, sweep, repetitions)",
         description="Run every combination of an experiment's sweep, for every repetition "
-        "(seed), in-process (engine sim, in parallel) or as lockstep fleets (engine fleet); "
+        "(seed), as lockstep fleets (engine fleet, the default) or in-process (engine sim, in "
+        "parallel, the same runs faster); "
         "write runs/<label>/ (trajectory, metrics, history.jsonl, check.json), results.csv and "
         "plots/<metric>.png. See configs/experiments/.")
     experiment.add_argument("file", type=Path, metavar="FILE", help="experiment YAML")

@@ -12,7 +12,8 @@
     repetitions: 3                        # seeds 0, 1, 2 of every combination
     magnitude: loss                       # the x axis of the plots
     metrics: [final_formation_spread, min_clearance]
-    engine: sim                           # sim (in-process, parallel) or fleet (lockstep)
+    engine: fleet                         # fleet (lockstep processes, the default) or sim
+                                          # (in-process, in parallel: the same runs, faster)
     check: {reconverge_within: 20}        # checker options
 
 Targets: wherever a robot id goes (a process event's `robot`, a fault's `senders` and
@@ -108,7 +109,7 @@ def load_experiment(path: str | Path) -> Experiment:
     magnitude = data.get("magnitude")
     if magnitude is not None and magnitude not in sweep:
         raise ScenarioError("magnitude", f"{magnitude!r} is not a sweep parameter", source)
-    engine = data.get("engine", "sim")
+    engine = data.get("engine", "fleet")
     if engine not in ("sim", "fleet"):
         raise ScenarioError("engine", f"must be sim or fleet, got {engine!r}", source)
     try:

@@ -36,7 +36,7 @@ def _write(tmp_path, text: str):
     return path
 
 
-def test_small_sweep_end_to_end_in_process(tmp_path) -> None:
+def test_small_sweep_end_to_end_as_lockstep_fleets(tmp_path) -> None:
     exp = load_experiment(_write(tmp_path, SMALL))
     assert [s.label for s in expand(exp)] == ["loss=0.0_seed=0", "loss=0.0_seed=1",
                                              "loss=0.5_seed=0", "loss=0.5_seed=1"]

@@ -2,6 +2,7 @@
 # p chosen for a stationary loss p / (p + r) of 0, 10, 20, 40 and 60 %.
 name: bursty-loss-sweep
 base: ../paper-4-agents.yaml
+engine: sim        # in-process: equal to the lockstep fleet, many times faster
 set: {duration: 100}
 faults:
   - {model: bursty_loss, p: "${p}", r: 0.25, kinds: [state], start: 20, stop: 70}

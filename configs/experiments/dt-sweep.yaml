@@ -2,6 +2,7 @@
 # limits: where the control-point law breaks down (PAPER-NOTES 7: it needs |omega| dt << 1).
 name: dt-sweep
 base: ../paper-4-agents.yaml
+engine: sim        # in-process: equal to the lockstep fleet, many times faster
 set: {duration: 60, dt: "${dt}", reference.center: [5.0, 0.0], obstacles: []}
 sweep: {dt: [0.005, 0.01, 0.025, 0.05, 0.1]}
 magnitude: dt

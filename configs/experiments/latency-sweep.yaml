@@ -1,6 +1,7 @@
 # Latency of neighbour states, 0-500 ms (whole steps of 25 ms in lockstep), all run long.
 name: latency-sweep
 base: ../paper-4-agents.yaml
+engine: sim        # in-process: equal to the lockstep fleet, many times faster
 set: {duration: 100}
 faults:
   - {model: latency, latency_ms: "${latency_ms}", jitter_ms: 10, kinds: [state]}

@@ -2,6 +2,7 @@
 # paper's 4-agent case. Lost states are replaced by the newest one the link delivered.
 name: loss-sweep
 base: ../paper-4-agents.yaml
+engine: sim        # in-process: equal to the lockstep fleet, many times faster
 set: {duration: 100}
 faults:
   - {model: loss, probability: "${loss}", kinds: [state], start: 20, stop: 70}

@@ -1,6 +1,7 @@
 # The paper's one-step-delayed neighbour velocity against exact velocities (PAPER-NOTES 5).
 name: neighbour-velocity
 base: ../paper-10-agents.yaml
+engine: sim        # in-process: equal to the lockstep fleet, many times faster
 set: {controller.neighbour_velocity: "${velocity}"}
 sweep: {velocity: [delayed, exact]}
 magnitude: velocity

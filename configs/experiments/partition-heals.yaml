@@ -2,6 +2,7 @@
 # commands across the cut are lost; the checker asks for re-convergence within 40 s.
 name: partition-heals
 base: ../paper-4-agents.yaml
+engine: sim        # in-process: equal to the lockstep fleet, many times faster
 set: {duration: 120}
 faults:
   - {model: partition, groups: [[r1, r2], [r3, r4]], kinds: [state], start: 30, stop: "${heal}"}

@@ -3,6 +3,7 @@
 # distance sigma = 0.25 m the noise eats. Odometry (the pose) stays exact.
 name: sensor-noise
 base: ../paper-10-agents.yaml
+engine: sim        # in-process: equal to the lockstep fleet, many times faster
 faults:
   - {model: sensor, noise_std_m: "${noise_std_m}"}
 sweep: {noise_std_m: [0.0, 0.02, 0.05, 0.1, 0.2]}

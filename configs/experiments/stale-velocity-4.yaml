@@ -2,6 +2,7 @@
 # formation's lag grows with k.
 name: stale-velocity-4
 base: ../paper-4-agents.yaml
+engine: sim        # in-process: equal to the lockstep fleet, many times faster
 faults:
   - {model: stale_velocity, steps: "${k}", kinds: [state]}
 sweep: {k: [0, 1, 2, 4, 8, 16, 32]}

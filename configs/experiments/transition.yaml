@@ -1,6 +1,7 @@
 # The transition of eq. (42) as printed against the corrected one (PAPER-NOTES 2).
 name: transition
 base: ../paper-4-agents.yaml
+engine: sim        # in-process: equal to the lockstep fleet, many times faster
 set: {controller.transition: "${transition}"}
 sweep: {transition: [continuous, literal]}
 magnitude: transition
