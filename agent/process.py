@@ -27,9 +27,8 @@ from typing import Any
 from agent import control_law as law
 from agent.reference import evaluate as reference_at
 from faults.base import Link
-from faults.realtime import DelayLine
-from faults.schedule import DeliveryTracker, FaultSchedule, VelocityHistory
-from faults.sensor import faulty_reading
+from faults.schedule import FaultSchedule, VelocityHistory
+from faults.shim import ReceiveShim
 from protocol import keys
 from protocol.messages import Command, Control, Round, Sense, State, Stats
 from protocol.scenario import Scenario
@@ -112,16 +111,15 @@ class Agent:
         self.link_stale = [0.0] * len(self.nbr_ids)
         self.slot = {nid: i for i, nid in enumerate(self.nbr_ids)}
         # network faults (lockstep): which of each neighbour's states this robot holds
-        self.faults = FaultSchedule.from_scenario(s)
-        self.deliveries = DeliveryTracker(self.faults)
+        self.faults = ReceiveShim(FaultSchedule.from_scenario(s), realtime)
         self.velocities = VelocityHistory()
         self.links = {nid: Link("state", nid, robot_id) for nid in self.nbr_ids}
         self.received: dict[str, dict[int, State]] = {nid: {} for nid in self.nbr_ids}
         self.sense_link = Link("sense", keys.WORLD, robot_id)
         self.senses: dict[int, Sense] = {}
-        self.fault_counts = {"dropped": 0, "delayed": 0, "stale_velocity": 0, "corrupted": 0,
-                             "sense_stale": 0, "sensor_noise": 0, "sensor_dropout": 0}
-        self.delay_line = DelayLine(self.faults) if self.faults and realtime else None
+        for what in ("dropped", "delayed", "stale_velocity", "corrupted", "sense_stale",
+                     "sensor_noise", "sensor_dropout"):
+            self.faults.count(what, 0)                    # reported even when zero
         self.history: dict[str, dict[int, State]] = {nid: {} for nid in self.nbr_ids}
         self.timing: dict[str, float] = {"sense_to_command_s": 0.0, "law_s": 0.0}
 
@@ -169,7 +167,7 @@ class Agent:
         for held in (*self.received.values(), *self.history.values()):
             held.clear()
         self.senses.clear()
-        self.deliveries = DeliveryTracker(self.faults)
+        self.faults.restart()
         self.velocities = VelocityHistory()
         self.first_step = None
         self.wait_until_started(timeout, join=True)
@@ -199,9 +197,8 @@ class Agent:
             msg = self.t.decode(item, Sense, keys.WORLD)
             if isinstance(msg, Sense):
                 self.ages.append(item.received - msg.sent)
-                lost = self.faults and self.t.corrupted(item, self.faults, self.sense_link,
-                                                        msg.step, Sense, keys.WORLD)
-                self.fault_counts["corrupted"] += bool(lost)
+                lost = self.faults and self.faults.corrupted(self.t, item, self.sense_link,
+                                                             msg.step, Sense, keys.WORLD)
                 if lost and self.realtime:
                     return
                 self.on_sense(msg, content_lost=bool(lost))
@@ -209,9 +206,8 @@ class Agent:
             sender = keys.robot_of(item.key)
             msg = self.t.decode(item, State, sender)
             if isinstance(msg, State):
-                if self.faults and self.t.corrupted(item, self.faults, self.links[msg.sender],
-                                                    msg.step, State, sender):
-                    self.fault_counts["corrupted"] += 1
+                if self.faults and self.faults.corrupted(self.t, item, self.links[msg.sender],
+                                                         msg.step, State, sender):
                     return
                 age = item.received - msg.sent
                 self.ages.append(age)
@@ -235,8 +231,8 @@ class Agent:
         """A sensing arrived. Realtime: through the fault shim. Lockstep: it is also the step
         clock and carries the membership, so it always starts step k; faults decide which
         sensing's content (pose, reading) the robot measures with (`measure`)."""
-        if self.delay_line is not None and self.realtime:
-            self.delay_line.offer(msg, self.sense_link, time.monotonic())
+        if self.faults and self.realtime:
+            self.faults.offer(msg, self.sense_link)
             self.release_due()
             return
         self.on_sense_delivered(msg, content_lost)
@@ -249,22 +245,13 @@ class Agent:
             self.first_step = k
         if not content_lost:
             self.senses[k] = msg
-        held = self.deliveries.newest(self.sense_link, k, self.first_step)
-        self.fault_counts["sense_stale"] += held != k
+        held = self.faults.held(self.sense_link, k, self.first_step)
+        self.faults.count("sense_stale", held != k)
         for step in [m for m in self.senses if m < k - self.faults.horizon - 1 and m != held]:
             del self.senses[step]
         if held is None:
             return self.initial
-        return self.with_sensor_fault(self.senses[held])
-
-    def with_sensor_fault(self, msg: Sense) -> Sense:
-        d = self.faults.decide(self.sense_link, msg.step)
-        if d.sensor_noise == (0.0, 0.0) and not d.sensor_dropout:
-            return msg
-        self.fault_counts["sensor_dropout"] += d.sensor_dropout
-        self.fault_counts["sensor_noise"] += not d.sensor_dropout
-        obstacle, inside, valid = faulty_reading(d, msg.obstacle, msg.inside, msg.valid)
-        return replace(msg, obstacle=obstacle, inside=inside, valid=valid)
+        return self.faults.with_sensor_fault(self.sense_link, self.senses[held])
 
     def on_sense_delivered(self, msg: Sense, content_lost: bool = False) -> None:
         if msg.step <= self.step:
@@ -277,7 +264,7 @@ class Agent:
         if not self.faults:
             self.measurement = msg
         elif self.realtime:
-            self.measurement = self.with_sensor_fault(msg)
+            self.measurement = self.faults.with_sensor_fault(self.sense_link, msg)
         else:
             self.measurement = self.measure(msg, content_lost)
         if self.start_wall is None:        # joined a running fleet: the world's tick grid
@@ -286,7 +273,7 @@ class Agent:
         if self.faults and not self.realtime:     # a lost neighbour sent nothing this step
             for nid in self.nbr_ids:
                 if nid not in self.live:
-                    self.deliveries.mark_unsent(self.links[nid], msg.step)
+                    self.faults.mark_unsent(self.links[nid], msg.step)
         self.sensed_at = time.perf_counter()
         self.step = msg.step
         x, y, theta = self.measurement.pose
@@ -299,8 +286,8 @@ class Agent:
             self.try_compute()
 
     def on_state(self, msg: State) -> None:
-        if self.delay_line is not None:           # realtime faults: through the shim first
-            self.delay_line.offer(msg, self.links[msg.sender], time.monotonic())
+        if self.faults and self.realtime:         # realtime faults: through the shim first
+            self.faults.offer(msg, self.links[msg.sender])
             self.release_due()
             return
         self.on_state_delivered(msg)
@@ -308,9 +295,9 @@ class Agent:
     def release_due(self) -> None:
         """Realtime faults: apply the states whose (faulty) delivery time has come. A stale
         velocity fault swaps in the velocity of an older state from the same neighbour."""
-        if self.delay_line is None:
+        if not (self.faults and self.realtime):
             return
-        for msg, link in self.delay_line.due(time.monotonic()):
+        for msg, link in self.faults.due():
             if isinstance(msg, Sense):
                 self.on_sense_delivered(msg)
                 continue
@@ -336,9 +323,9 @@ class Agent:
             if msg.step not in self.received[msg.sender]:        # a copy is applied once
                 self.received[msg.sender][msg.step] = msg
                 decision = self.faults.decide(self.links[msg.sender], msg.step)
-                self.fault_counts["dropped"] += decision.drop
-                self.fault_counts["delayed"] += decision.delay_steps > 0 and not decision.drop
-                self.fault_counts["stale_velocity"] += decision.velocity_age_steps > 0
+                self.faults.count("dropped", decision.drop)
+                self.faults.count("delayed", decision.delay_steps > 0 and not decision.drop)
+                self.faults.count("stale_velocity", decision.velocity_age_steps > 0)
             self.try_compute()
             return
         if (msg.step, msg.round) < (self.step, self.round):
@@ -388,7 +375,7 @@ class Agent:
         used: list[tuple[int, State, State]] = []
         for slot, nid in enumerate(self.nbr_ids):
             link = self.links[nid]
-            held = self.deliveries.newest(link, k, self.first_step or 0)
+            held = self.faults.held(link, k, self.first_step or 0)
             if held is None or nid not in self.live:
                 continue
             state = self.received[nid].get(held)
@@ -410,7 +397,7 @@ class Agent:
         for nid, by_step in self.received.items():
             link = self.links[nid]
             # the one the link holds now (a neighbour that was away may come back to it)
-            needed = set(self.velocities.used.get(link, [])) | {self.deliveries.last.get(link)}
+            needed = set(self.velocities.used.get(link, [])) | {self.faults.holding(link)}
             for step in [m for m in by_step if m < keep_from and m not in needed]:
                 del by_step[step]
 
@@ -509,7 +496,7 @@ class Agent:
         this period's sensing is not answered yet. Returns the next period to run."""
         deadline = t0 + (k + 0.75) * dt
         while (remaining := deadline - time.monotonic()) > 0:
-            due = self.delay_line.next_due() if self.delay_line else None
+            due = self.faults.next_due()
             wait = remaining if due is None else max(0.0, min(remaining, due - time.monotonic()))
             self.handle(self.t.poll(wait))
             self.release_due()
@@ -554,8 +541,7 @@ class Agent:
                 "realtime": self.realtime,
                 "stale_inputs": self.stale_inputs, "late_ticks": self.late_ticks,
                 "timing": self.timing,
-                "faults_on_received": {**self.fault_counts, **self.delay_line.stats()}
-                if self.delay_line else self.fault_counts,
+                "faults_on_received": self.faults.stats(),
                 "message_age_ms": {"p50": percentile(ages, 50) * 1e3,
                                    "p99": percentile(ages, 99) * 1e3},
                 **merged_counters([*self.retired_counters, self.t.counters()])}

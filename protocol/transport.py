@@ -167,21 +167,6 @@ class Transport:
             return None
         return msg
 
-    def corrupted(self, sample: Sample, schedule: Any, link: Any, step: int, expected: type,
-                  sender: str | None) -> bool:
-        """The fault shim's corruption of a sample already decoded intact: flip the bits the
-        schedule says (`faults.schedule.FaultSchedule.corrupted`), let the decoder judge the
-        flipped bytes, and count its verdict as a rejection. True: the content is lost."""
-        def verdict(raw: bytes) -> str | None:
-            out = decode(raw, expected, sender)
-            return out.reason if isinstance(out, Rejected) else None
-
-        reason = schedule.corrupted(link, step, sample.payload, verdict)
-        if reason is None:
-            return False
-        self.rejected[sample.key][reason] += 1
-        return True
-
     def counters(self) -> dict[str, Any]:
         return {"sent": dict(self.sent), "received": dict(self.received),
                 "rejected": {k: dict(v) for k, v in self.rejected.items()}}

@@ -156,3 +156,43 @@ def test_combined_faults_add_up() -> None:
         Delivery(drop=True, delay_s=0.02, copies=2, flip_bits=(5,), velocity_age_steps=4))
     assert d.drop and d.delay_s == pytest.approx(0.03) and d.delay_steps == 1
     assert d.copies == 2 and d.flip_bits == (3, 5) and d.velocity_age_steps == 4
+
+
+def _shim(faults_yaml: str):
+    from pathlib import Path
+
+    from faults.schedule import FaultSchedule
+    from faults.shim import ReceiveShim
+    from protocol.scenario_file import load_scenario
+    s = load_scenario(Path(__file__).parents[1] / "configs" / "paper-3-line.yaml",
+                      [f"faults={faults_yaml}"])
+    return ReceiveShim(FaultSchedule.from_scenario(s), realtime=False)
+
+
+def test_the_receive_shim_corrupts_then_lets_the_decoder_judge_and_counts() -> None:
+    from collections import Counter, defaultdict
+    from types import SimpleNamespace
+    shim = _shim("[{model: corruption, probability: 0.5, bits: 2}]")
+    transport = SimpleNamespace(rejected=defaultdict(Counter))
+    lost = 0
+    for step in range(400):
+        msg = State("r1", step, 1.0, step, 1, (0.5, -0.25), (0.1, 0.2), 0.0)
+        sample = SimpleNamespace(key="k", payload=encode(msg))
+        if shim.corrupted(transport, sample, LINK, step, State, "r1"):
+            lost += 1
+            assert shim.held(LINK, step) != step           # lost like a drop
+        else:
+            assert shim.held(LINK, step) == step
+    assert 150 < lost < 250
+    assert transport.rejected["k"] == {"checksum": lost} and shim.counts["corrupted"] == lost
+
+
+def test_the_receive_shim_skips_steps_a_lost_sender_never_sent() -> None:
+    shim = _shim("[{model: latency, latency_ms: 50}]")          # 2 steps of 25 ms
+    assert shim.held(LINK, 5) == 3
+    for step in range(6, 12):                                   # the sender is away
+        shim.mark_unsent(LINK, step)
+        shim.held(LINK, step)
+    assert shim.held(LINK, 12) == 5 and shim.held(LINK, 14) == 12
+    shim.restart()                                              # a new session
+    assert shim.held(LINK, 14, floor=14) is None

@@ -31,8 +31,8 @@ from protocol.scenario import Scenario, graph_components
 from protocol.shell import process_usage
 from protocol.transport import LivelinessChange, Sample, Transport
 from faults.base import Link
-from faults.realtime import DelayLine
-from faults.schedule import DeliveryTracker, FaultSchedule
+from faults.schedule import FaultSchedule
+from faults.shim import ReceiveShim
 from world import compiled, sensing
 
 STOP_WAIT_S = 5.0
@@ -108,12 +108,10 @@ class World:
         self.last_before_loss: dict[int, tuple[float, float]] = {}
         self.events: list[dict[str, Any]] = []
         self.current_step = 0
-        self.faults = FaultSchedule.from_scenario(s)
-        self.deliveries = DeliveryTracker(self.faults)
+        self.faults = ReceiveShim(FaultSchedule.from_scenario(s), realtime)
         self.cmd_links = [Link("cmd", rid, keys.WORLD) for rid in self.ids]
-        self.delay_line = DelayLine(self.faults) if self.faults and realtime else None
-        self.commands_not_fresh = 0
-        self.corrupted_commands = 0
+        self.faults.count("commands_not_fresh", 0)
+        self.faults.count("corrupted", 0)
         self.alive: set[str] = set()
         self.ready: set[str] = set()
         self.started = False
@@ -206,9 +204,8 @@ class World:
             # Corruption: the content is lost (the tracker never delivers it, like a drop).
             # In lockstep the arrival still counts for the step's barrier, and the recording
             # (an observer, like the in-process engine's) still shows what the robot commanded.
-            if self.faults and self.t.corrupted(item, self.faults, self.cmd_links[
+            if self.faults and self.faults.corrupted(self.t, item, self.cmd_links[
                     self.index[robot]], msg.step, Command, robot):
-                self.corrupted_commands += 1
                 if self.realtime:
                     return None
             self.command_ages.append(item.received - msg.sent)
@@ -256,7 +253,7 @@ class World:
                 self.rejoin(i)
         if self.faults:            # a lost robot sends nothing: no command of it to deliver
             for i in self.lost:
-                self.deliveries.mark_unsent(self.cmd_links[i], k)
+                self.faults.mark_unsent(self.cmd_links[i], k)
 
     def rejoin(self, i: int) -> None:
         del self.lost[i]
@@ -389,9 +386,8 @@ class World:
         """The newest command of robot i the link has delivered by step k."""
         if not self.faults:
             return self.rec.cmd[k, i, 0], self.rec.cmd[k, i, 1]
-        held = self.deliveries.newest(self.cmd_links[i], k)
-        if held != k:
-            self.commands_not_fresh += 1
+        held = self.faults.held(self.cmd_links[i], k)
+        self.faults.count("commands_not_fresh", held != k)
         if held is None:
             return 0.0, 0.0
         return self.rec.cmd[held, i, 0], self.rec.cmd[held, i, 1]
@@ -473,7 +469,7 @@ class World:
             if wanted_step is not None and all(c is not None and c.step >= wanted_step
                                                for c in latest):
                 break
-            due = self.delay_line.next_due() if self.delay_line else None
+            due = self.faults.next_due()
             wait = remaining if due is None else max(0.0, min(remaining, due - time.monotonic()))
             self._take(self.handle(self.t.poll(wait)), latest)
         overslept = max(0.0, time.monotonic() - until)
@@ -484,13 +480,12 @@ class World:
 
     def _take(self, msg: Command | None, latest: list[Command | None]) -> None:
         """A received command, through the fault shim when there is one."""
-        if self.delay_line is None:
+        if not self.faults:
             arrived = [msg] if msg is not None else []
         else:
             if msg is not None:
-                self.delay_line.offer(msg, self.cmd_links[self.index[msg.sender]],
-                                      time.monotonic())
-            arrived = [m for m, _ in self.delay_line.due(time.monotonic())]
+                self.faults.offer(msg, self.cmd_links[self.index[msg.sender]])
+            arrived = [m for m, _ in self.faults.due()]
         for c in arrived:
             _keep_latest(latest, self.index[c.sender], c)
             self._note_answer(c)
@@ -551,9 +546,9 @@ class World:
                 "missed_at": self.missed_at,
                 "response_ms": _percentiles_ms(self.response_s),
                 "late_ticks": self.late_ticks, "timing": self.timing,
-                "commands_held_by_faults": self.commands_not_fresh,
-                "commands_corrupted": self.corrupted_commands, "events": self.events,
-                "faults_on_received": self.delay_line.stats() if self.delay_line else {},
+                "commands_held_by_faults": self.faults.counts["commands_not_fresh"],
+                "commands_corrupted": self.faults.counts["corrupted"], "events": self.events,
+                "faults_on_received": self.faults.stats(),
                 "command_age_ms": {"p50": float(np.percentile(ages, 50) * 1e3),
                                    "p99": float(np.percentile(ages, 99) * 1e3)},
                 **self.t.counters()}
