@@ -246,8 +246,11 @@ class World:
             deadline = time.monotonic() + STALL_TIMEOUT_S
             while not self._nemesis_done(event.action, i):
                 if time.monotonic() > deadline:
+                    hint = (" (a frozen robot is noticed when its Zenoh lease runs out: is "
+                            "the lease of --zenoh-config longer than that?)"
+                            if event.action == "freeze" else "")
                     raise RunAborted(f"step {k}: {event.action} {event.robot} was asked for "
-                                     f"but did not happen in {STALL_TIMEOUT_S:.0f} s")
+                                     f"but did not happen in {STALL_TIMEOUT_S:.0f} s{hint}")
                 self.handle(self.t.poll(0.05))
             if not leaving:
                 self.rejoin(i)
