@@ -26,12 +26,14 @@ from protocol.scenario import Scenario
 from protocol.transport import LivelinessChange, Sample, Transport, add_transport_args
 
 
-def to_view_frame(msg: Frame, n: int) -> ViewFrame:
+def to_view_frame(msg: Frame, ids: tuple[str, ...]) -> ViewFrame:
+    n = len(ids)
     return ViewFrame(msg.step, msg.t, np.array(msg.pose).reshape(n, 3),
                      np.array(msg.alpha_v).reshape(n, 2), np.array(msg.cmd).reshape(n, 2),
                      np.array(msg.h), np.array(msg.clearance), np.array(msg.reference),
                      np.array(msg.edge_age_ms), np.array(msg.edge_stale),
-                     np.array(msg.command_rate_hz))
+                     np.array(msg.command_rate_hz),
+                     np.array([rid not in msg.lost for rid in ids]))
 
 
 def reference_path(s: Scenario, points: int = 2000) -> np.ndarray:
@@ -95,7 +97,7 @@ def run_dashboard(s: Scenario, run: str, transport: Transport, *, web: bool, nat
             msg = transport.decode(newest, Frame, keys.WORLD)
             frames += 1
             if isinstance(msg, Frame):
-                logger.log(to_view_frame(msg, len(s.robots)))
+                logger.log(to_view_frame(msg, s.robot_ids))
                 shown += 1
         return 0
     except KeyboardInterrupt:

@@ -38,6 +38,8 @@ FORMATION_RGB = (150, 150, 150)
 EDGE_HEALTHY_RGB = (80, 200, 120)
 EDGE_SLOW_RGB = (240, 200, 60)
 EDGE_BAD_RGB = (220, 50, 50)
+LOST_RGB = (90, 90, 90)
+"""A robot the run goes on without (killed or frozen): its body is drawn grey."""
 ROBOT_PALETTE = [(31, 119, 180), (44, 160, 44), (148, 103, 189), (23, 190, 207),
                  (140, 86, 75), (227, 119, 194), (188, 189, 34), (127, 127, 127),
                  (255, 127, 14), (0, 90, 140)]
@@ -57,6 +59,7 @@ def blueprint(s: Scenario) -> rrb.Blueprint:
     plots += [rrb.TimeSeriesView(origin=f"/plots/{q}", name=names[q]) for q in QUANTITIES]
     plots.append(rrb.TimeSeriesView(origin="/plots/command_rate",
                                     name="commands received [1/s] (live)"))
+    plots.append(rrb.TextLogView(origin="/events", name="events (faults, robots lost)"))
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Spatial2DView(origin="/world", name="Formation", background=[20, 20, 30]),
@@ -129,6 +132,7 @@ class Frame:
     edge_age_ms: np.ndarray | None = None   # [E]
     edge_loss: np.ndarray | None = None     # [E]
     command_rate_hz: np.ndarray | None = None  # [N]
+    live: np.ndarray | None = None             # [N] bool: taking part (not lost)
 
 
 class Derived:
@@ -199,6 +203,21 @@ class FrameLogger:
         self.history: list[np.ndarray] = []
         self.frames = 0
         self.static_logged = False
+        self.was_live: np.ndarray | None = None
+        self.fault_marks = fault_marks(s)
+
+    def log_events(self, f: Frame) -> None:
+        """Text events: robots lost and back (from the frame), faults starting and stopping
+        (from the scenario's timeline), when the run passes them."""
+        live = f.live if f.live is not None and len(f.live) == self.derived.n else None
+        if live is not None:
+            before = self.was_live if self.was_live is not None else np.ones_like(live)
+            for i in np.nonzero(before != live)[0]:
+                _log_robot_event(self.rec, self.derived.ids[i], bool(live[i]))
+            self.was_live = live.copy()
+        while self.fault_marks and self.fault_marks[0][0] <= f.t + 1e-9:
+            _, text = self.fault_marks.pop(0)
+            self.rec.log("events", rr.TextLog(text, level=rr.TextLogLevel.INFO))
 
     def log(self, f: Frame) -> None:
         rec, dv = self.rec, self.derived
@@ -207,10 +226,11 @@ class FrameLogger:
         alpha = dv.alpha(f.pose)
         self.history.append(f.pose[:, :2].copy())
         del self.history[:-self.trail]
+        self.log_events(f)
         _log_geometry(rec, dv, f.pose, alpha, f.alpha_v, f.reference,
                       np.stack(self.history, axis=1),
                       edge_colours(f.edge_age_ms, f.edge_loss, self.s.dt, len(dv.edges)),
-                      dv.security_active(alpha))
+                      dv.security_active(alpha), live_colours(dv.colours, f.live))
         if self.frames % self.plot_every == 0:
             tracking = alpha[dv.leader] - f.reference
             rec.log("plots/tracking/x", rr.Scalars(float(tracking[0])))
@@ -227,30 +247,60 @@ class FrameLogger:
         self.frames += 1
 
 
+def live_colours(colours: np.ndarray, live: np.ndarray | None) -> np.ndarray:
+    """Robot colours with the lost robots grey."""
+    if live is None or len(live) != len(colours) or live.all():
+        return colours
+    out = colours.copy()
+    out[~live] = LOST_RGB
+    return out
+
+
+def fault_marks(s: Scenario) -> list[tuple[float, str]]:
+    """(time, text) of every fault window's start and stop and every process event."""
+    marks = []
+    for f in s.faults:
+        params = ", ".join(f"{k}={v}" for k, v in f.params)
+        what = f"{f.model}({params}) on {'/'.join(f.kinds)}"
+        marks.append((f.start, f"fault starts: {what}"))
+        if f.stop < s.duration:
+            marks.append((f.stop, f"fault stops: {what}"))
+    marks += [(e.at, f"nemesis: {e.action} {e.robot}") for e in s.process_events]
+    return sorted(marks, key=lambda m: m[0])
+
+
+def _log_robot_event(rec: rr.RecordingStream, rid: str, live: bool) -> None:
+    rec.log("events", rr.TextLog(f"{rid} back in the run" if live else
+                                 f"{rid} lost: the run goes on without it",
+                                 level=rr.TextLogLevel.INFO if live else rr.TextLogLevel.WARN))
+
+
 def _log_geometry(rec: rr.RecordingStream, dv: Derived, pose: np.ndarray, alpha: np.ndarray,
                   alpha_v: np.ndarray, reference: np.ndarray, paths: np.ndarray,
-                  edge_rgb: np.ndarray, security_active: np.ndarray) -> None:
+                  edge_rgb: np.ndarray, security_active: np.ndarray,
+                  colours: np.ndarray | None = None) -> None:
     s = dv.s
+    colours = dv.colours if colours is None else colours
     heading = np.stack([np.cos(pose[:, 2]), np.sin(pose[:, 2])], -1) * (2.0 * s.robot_radius)
     rec.log("world/map/robots", rr.Points2D(pose[:, :2], radii=s.robot_radius,
-                                            colors=dv.colours, labels=list(dv.ids),
+                                            colors=colours, labels=list(dv.ids),
                                             show_labels=True))
     rec.log("world/map/robots/heading", rr.Arrows2D(origins=pose[:, :2], vectors=heading,
-                                                    colors=dv.colours, radii=0.015))
-    rec.log("world/map/control_points", rr.Points2D(alpha, radii=0.025, colors=dv.colours))
-    rec.log("world/map/virtual", rr.Points2D(alpha_v, radii=0.04, colors=dv.colours // 2 + 120))
+                                                    colors=colours, radii=0.015))
+    rec.log("world/map/control_points", rr.Points2D(alpha, radii=0.025, colors=colours))
+    rec.log("world/map/virtual", rr.Points2D(alpha_v, radii=0.04, colors=colours // 2 + 120))
     rec.log("world/map/formation", rr.Points2D(alpha_v.mean(axis=0) + dv.z, radii=0.03,
                                                colors=FORMATION_RGB))
     rec.log("world/map/reference", rr.Points2D([reference], radii=0.06, colors=REFERENCE_RGB))
-    rec.log("world/map/paths", rr.LineStrips2D(paths, colors=dv.colours, radii=0.012))
+    rec.log("world/map/paths", rr.LineStrips2D(paths, colors=colours, radii=0.012))
     if len(dv.edges):
         segments = np.stack([alpha[dv.edges[:, 0]], alpha[dv.edges[:, 1]]], axis=1)
         rec.log("world/map/graph", rr.LineStrips2D(segments, colors=edge_rgb, radii=0.01))
     if s.obstacles:
-        colours = np.where(security_active[:, None], SECURITY_ACTIVE_RGB, SECURITY_RGB)
+        security = np.where(security_active[:, None], SECURITY_ACTIVE_RGB, SECURITY_RGB)
         rec.log("world/map/obstacles/security",
                 rr.LineStrips2D([_security_outline(o) for o in s.obstacles],
-                                colors=colours.astype(np.uint8), radii=0.015))
+                                colors=security.astype(np.uint8), radii=0.015))
 
 
 def log_run(rec: rr.RecordingStream, s: Scenario, arrays: dict[str, np.ndarray],
@@ -290,12 +340,33 @@ def log_run(rec: rr.RecordingStream, s: Scenario, arrays: dict[str, np.ndarray],
                                                    colors=dv.colours // 3 + 40, radii=0.006),
             static=True)
     active = dv.security_active(alpha[::every])
+    live = arrays.get("live")
+    _log_run_events(rec, s, t, live)
     for row, k in enumerate(range(0, len(t), every)):
         rec.set_time("step", sequence=int(k))
         rec.set_time("sim_time", duration=float(t[k]))
         recent = pose[max(0, k - trail): k + 1: every, :, :2].transpose(1, 0, 2)
         _log_geometry(rec, dv, pose[k], alpha[k], alpha_v[k], reference[k], recent, edge_rgb,
-                      active[row])
+                      active[row], live_colours(dv.colours, None if live is None else live[k]))
+
+
+def _log_run_events(rec: rr.RecordingStream, s: Scenario, t: np.ndarray,
+                    live: np.ndarray | None) -> None:
+    """The text events of a finished run at their steps: the fault timeline and the robots
+    lost and back (from the trajectory's `live`)."""
+    for at, text in fault_marks(s):
+        k = min(int(round(at / s.dt)), len(t) - 1)
+        rec.set_time("step", sequence=k)
+        rec.set_time("sim_time", duration=float(t[k]))
+        rec.log("events", rr.TextLog(text, level=rr.TextLogLevel.INFO))
+    if live is None or live.all():
+        return
+    changes = np.argwhere(np.diff(live.astype(np.int8), axis=0) != 0)
+    for step, i in changes:
+        k = int(step) + 1
+        rec.set_time("step", sequence=k)
+        rec.set_time("sim_time", duration=float(t[k]))
+        _log_robot_event(rec, s.robot_ids[i], bool(live[k, i]))
 
 
 def write_recording(path: str, s: Scenario, arrays: dict[str, np.ndarray], recording_id: str,

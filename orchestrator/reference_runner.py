@@ -66,6 +66,8 @@ class Trajectory:
     """[T,2] m(t_k) [m]"""
     exact_rounds: np.ndarray
     """[T] exchange rounds used (1 with delayed neighbour velocities)"""
+    live: np.ndarray
+    """[T,N] bool: the robot took part in the step (False while lost: killed or frozen)"""
     wall_s: float
     """Wall-clock time spent stepping [s]"""
     compile_s: float = 0.0
@@ -76,7 +78,8 @@ class Trajectory:
         return {"t": self.t, "robots": np.array(self.robots), "pose": self.pose,
                 "alpha": self.alpha, "alpha_v": self.alpha_v, "alpha_dot": self.alpha_dot,
                 "cmd": self.cmd, "h": self.h, "clearance": self.clearance,
-                "reference": self.reference, "exact_rounds": self.exact_rounds}
+                "reference": self.reference, "exact_rounds": self.exact_rounds,
+                "live": self.live}
 
 
 @dataclass(frozen=True)
@@ -414,6 +417,7 @@ def simulate(s: Scenario) -> Trajectory:
     out_reference = np.empty((steps, 2))
     out_reference_dot = np.empty((steps, 2))
     out_rounds = np.ones(steps, dtype=np.int64)
+    out_live = np.ones((steps, n), dtype=bool)
     for k in range(steps):
         out_reference[k], out_reference_dot[k] = reference_at(s.reference, k * dt)
 
@@ -443,6 +447,7 @@ def simulate(s: Scenario) -> Trajectory:
         new_pose = np.empty_like(pose)
         new_tau = np.empty_like(tau)
         live, hold = sources.membership(k, out_alpha_dot)
+        out_live[k] = live
         for i in sources.rejoining:          # a restarted robot starts afresh
             tau[i] = 0.0
         if sources.thawing:                  # a thawed one says what it last computed
@@ -495,4 +500,4 @@ def simulate(s: Scenario) -> Trajectory:
     wall = time.perf_counter() - started
     return Trajectory(np.arange(steps) * dt, s.robot_ids, out_pose, out_alpha, out_alpha_v,
                       out_alpha_dot, out_cmd, out_h, out_clearance, out_reference, out_rounds,
-                      wall, compile_s)
+                      out_live, wall, compile_s)

@@ -32,7 +32,10 @@ def write_run(out_dir: str | Path, scenario: Scenario, arrays: dict[str, np.ndar
 
 def read_trajectory(run_dir: str | Path) -> dict[str, np.ndarray]:
     with np.load(Path(run_dir) / "trajectory.npz") as data:
-        return {k: data[k] for k in data.files}
+        arrays = {k: data[k] for k in data.files}
+    if "live" not in arrays:        # run folders from before `live` was recorded
+        arrays["live"] = np.ones(arrays["pose"].shape[:2], dtype=bool)
+    return arrays
 
 
 def read_run(run_dir: str | Path) -> tuple[Scenario, dict[str, np.ndarray]]:

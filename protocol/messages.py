@@ -117,6 +117,9 @@ class Frame:
     edge_stale: list[float]
     """[E] per graph edge: the worse direction's stale fraction"""
     command_rate_hz: list[float]
+    """[N] commands received per second over the last second"""
+    lost: list[str]
+    """The robots the run goes on without (killed or frozen) at this step"""
     """[N] commands received from each robot over the last second of wall time [1/s]"""
 
 

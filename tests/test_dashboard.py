@@ -122,3 +122,31 @@ def test_web_dashboard_renders_in_headless_chromium(tmp_path) -> None:
 def _chromium_installed() -> None:
     assert os.path.exists("/usr/bin/chromium"), \
         "Debian's chromium is needed for the browser test (.ci/run installs it)"
+
+
+def test_recording_shows_faults_and_lost_robots_as_events(tmp_path) -> None:
+    """The fault timeline and the robots lost and back are text events at their steps."""
+    from rerun.chunk import RrdReader
+    s = load_scenario(CONFIGS / "paper-3-line.yaml", [
+        "duration=4", "on_robot_loss.action=continue",
+        "process_events=[{action: kill, robot: r2, at: 1}, {action: restart, robot: r2, at: 2.5}]",
+        "faults=[{model: loss, probability: 0.2, kinds: [state], start: 0.5, stop: 3}]"])
+    arrays = simulate(s).arrays()
+    assert not arrays["live"][40:100, 1].any() and arrays["live"][100:, 1].all()
+    path = tmp_path / "run.rrd"
+    write_recording(str(path), s, arrays, "events")
+    events = []
+    for chunk in RrdReader(str(path)).stream():
+        if chunk.entity_path != "/events":
+            continue
+        batch = chunk.to_record_batch()
+        steps = batch.column("step").to_pylist()
+        texts = next(batch.column(name).to_pylist() for name in batch.schema.names
+                     if name.endswith(":text"))
+        events += [(step, text[0] if isinstance(text, list) else text)
+                   for step, text in zip(steps, texts)]
+    assert sorted(events) == [
+        (20, "fault starts: loss(probability=0.2) on state"),
+        (40, "nemesis: kill r2"), (40, "r2 lost: the run goes on without it"),
+        (100, "nemesis: restart r2"), (100, "r2 back in the run"),
+        (120, "fault stops: loss(probability=0.2) on state")]

@@ -60,6 +60,7 @@ class Recorder:
     clearance: np.ndarray = field(init=False)
     reference: np.ndarray = field(init=False)
     exact_rounds: np.ndarray = field(init=False)
+    live: np.ndarray = field(init=False)
     rows: int = 0
 
     def __post_init__(self) -> None:
@@ -73,6 +74,7 @@ class Recorder:
         self.clearance = np.zeros((t, n))
         self.reference = np.zeros((t, 2))
         self.exact_rounds = np.ones(t, dtype=np.int64)
+        self.live = np.ones((t, n), dtype=bool)
 
     def arrays(self, s: Scenario) -> dict[str, np.ndarray]:
         r = self.rows
@@ -80,7 +82,7 @@ class Recorder:
                 "alpha": self.alpha[:r], "alpha_v": self.alpha_v[:r],
                 "alpha_dot": self.alpha_dot[:r], "cmd": self.cmd[:r], "h": self.h[:r],
                 "clearance": self.clearance[:r], "reference": self.reference[:r],
-                "exact_rounds": self.exact_rounds[:r]}
+                "exact_rounds": self.exact_rounds[:r], "live": self.live[:r]}
 
 
 class World:
@@ -341,6 +343,8 @@ class World:
         self.rec.alpha_v[k] = alpha - self.z
         now = time.time()
         live = [rid for i, rid in enumerate(self.ids) if i not in self.lost]
+        for i in self.lost:
+            self.rec.live[k, i] = False
         for i, rid in enumerate(self.ids):
             if i in self.lost:
                 continue
@@ -370,7 +374,7 @@ class World:
                                  r.alpha_v[k].ravel().tolist(), r.cmd[k].ravel().tolist(),
                                  r.h[k].tolist(), r.clearance[k].tolist(),
                                  (float(r.reference[k, 0]), float(r.reference[k, 1])),
-                                 ages, stale, rates))
+                                 ages, stale, rates, [self.ids[i] for i in sorted(self.lost)]))
 
     def record_command(self, k: int, i: int, c: Command) -> None:
         self.latest_links[i] = c
