@@ -258,10 +258,12 @@ def _run_spec(args: tuple[RunSpec, str, str, CheckOptions, tuple[str, ...]]) -> 
     with open(out / "history.jsonl", "w") as f:
         for fault in history["faults"]:
             f.write(json.dumps({"event": "fault", **fault}) + "\n")
-        for done in history.get("nemesis", []):
-            f.write(json.dumps({"event": "nemesis", **done}) + "\n")
-        for seen in history.get("world_events", []):
-            f.write(json.dumps({"event": "world", **seen}) + "\n")
+        for done in history.get("nemesis", []):     # what the nemesis did: its `action`
+            rest = {k: v for k, v in done.items() if k != "event"}
+            f.write(json.dumps({"event": "nemesis", "action": done["event"], **rest}) + "\n")
+        for seen in history.get("world_events", []):  # what the world saw: its `what`
+            rest = {k: v for k, v in seen.items() if k != "event"}
+            f.write(json.dumps({"event": "world", "what": seen["event"], **rest}) + "\n")
         if "links" in history:
             f.write(json.dumps({"event": "messages", "links": history["links"]}) + "\n")
             f.write(json.dumps({"event": "processes", "exit_codes": history["exit_codes"]})

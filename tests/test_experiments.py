@@ -181,3 +181,39 @@ def test_checker_flags_corruption_the_decoder_accepted() -> None:
     bad = {p.name: p for p in check(s, {"links": [row]}, _arrays(s, 0.0, 0))}
     assert bad["corruption_always_detected"].passed is False
     assert bad["corruption_always_detected"].figure == 1
+
+
+CRASH = """
+name: crash
+base: {base}
+set: {{duration: 7, on_robot_loss.action: continue,
+      graph.edges: [[r1, r2], [r2, r3], [r3, r4]]}}
+process_events:
+  - {{action: kill, robot: r2, at: 2}}
+  - {{action: restart, robot: r2, at: 4}}
+check: {{reconverge_within: 3}}
+"""
+
+
+def test_the_checker_reports_a_killed_and_restarted_follower(tmp_path) -> None:
+    """Lockstep fleet: the nemesis kills r2 (the path graph falls apart) and restarts it;
+    the history and the checker say all of it."""
+    path = tmp_path / "crash.yaml"
+    path.write_text(CRASH.format(base=CONFIGS / "paper-4-agents.yaml"))
+    (row,) = run_experiment(load_experiment(path), tmp_path / "out", progress=False)
+    run = tmp_path / "out" / "runs" / "seed=0"
+    checks = {c["name"]: c for c in json.loads((run / "check.json").read_text())}
+    assert checks["process_faults_as_planned"]["passed"] is True
+    assert checks["graph_stayed_connected"]["passed"] is False
+    assert "[['r1'], ['r3', 'r4']]" in checks["graph_stayed_connected"]["detail"]
+    assert checks["every_process_ended"]["passed"] is True      # the killed one is expected
+    assert checks["runtime_lost_nothing"]["passed"] is True
+    assert checks["reconverges"]["passed"] is not None           # judged after the restart
+    history = [json.loads(line) for line in open(run / "history.jsonl")]
+    nemesis = [(h["action"], h["robot"], h["step"]) for h in history if h["event"] == "nemesis"]
+    assert nemesis == [("kill", "r2", 80), ("restart", "r2", 160)]
+    assert "SIGKILL" in [h for h in history if h["event"] == "nemesis"][0]["result"]
+    seen = [(h["what"], h.get("robot"), h["step"]) for h in history if h["event"] == "world"]
+    assert seen == [("robot_lost", "r2", 80), ("graph_disconnected", None, 80),
+                    ("robot_rejoined", "r2", 160)]
+    assert row["check.process_faults_as_planned"] is True
