@@ -52,9 +52,17 @@ def grid_scenario(side: int = 10, spacing: float = 1.0, duration: float = 180.0,
 
 
 def run(repeats: int = 3) -> list[dict]:
+    network = ("faults=[{model: loss, probability: 0.2}, "
+               "{model: latency, latency_ms: 50, jitter_ms: 25, kinds: [state]}]")
+    sensing = ("faults=[{model: loss, probability: 0.3, kinds: [sense]}, "
+               "{model: sensor, noise_std_m: 0.02}]")
     cases = [("paper-4-agents", load_scenario(ROOT / "configs/paper-4-agents.yaml")),
              ("paper-10-agents", load_scenario(ROOT / "configs/paper-10-agents.yaml")),
-             ("grid-100", grid_scenario())]
+             ("grid-100", grid_scenario()),
+             # with faults, which message each receiver holds is worked out in Python per step
+             ("4 + network", load_scenario(ROOT / "configs/paper-4-agents.yaml", [network])),
+             ("10 + network", load_scenario(ROOT / "configs/paper-10-agents.yaml", [network])),
+             ("10 + sensing", load_scenario(ROOT / "configs/paper-10-agents.yaml", [sensing]))]
     rows = []
     for name, scenario in cases:
         runs = [simulate(scenario) for _ in range(repeats)]
