@@ -13,6 +13,10 @@ sensing for a period arrives and computes as soon as every neighbour's state for
 in; if some are still missing at three quarters of the period it computes with the latest ones
 it has (latest value wins) and counts the period as having stale inputs. Message ages are
 counted too.
+
+Faults: everything received goes through the receiving shim (`faults.shim`): under faults a
+robot measures with the sensing its link delivered and uses the neighbour states theirs did.
+After a SIGSTOP/SIGCONT (the nemesis' freeze) it rejoins on a new session with its memory.
 """
 
 from __future__ import annotations

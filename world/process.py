@@ -11,6 +11,11 @@ Clocks:
   until no follower's velocity changed by more than the tolerance);
 * realtime: a tick every dt of wall time; the latest command of each robot is applied, and late
   or missing commands are counted.
+
+Process faults: the world asks the orchestrator's nemesis for each planned event (in lockstep it
+waits at that step until it has happened), keeps a lost robot's body under the loss policy,
+leaves it out of everyone's `live` list, reports a disconnected graph and lets a restarted or
+thawed robot back on its ready token.
 """
 
 from __future__ import annotations
