@@ -86,7 +86,6 @@ class Agent:
         self.declare()
         self.alive: set[str] = set()
         self.thawed = False        # set by the SIGCONT handler (`main_agent`)
-        self.retired_counters: list[dict[str, Any]] = []   # of sessions closed for a rejoin
         self.live: set[str] = set(s.robot_ids)   # the robots in this step (from the world)
         self.started = False
         self.start_wall: float | None = None
@@ -158,11 +157,10 @@ class Agent:
         print(f"{self.id}: thawed after step {self.step}; rejoining on a new session",
               flush=True)
         began = time.monotonic()
-        previous_counters = self.t.counters()
-        self.t.close()
-        closed = time.monotonic()
+        old = self.t
+        old.close()
         self.t = reopen()
-        self.retired_counters.append(previous_counters)
+        self.t.carry_counters_from(old)
         self.declare()
         self.alive = set()
         self.thawed = False
@@ -175,11 +173,15 @@ class Agent:
         self.velocities = VelocityHistory()
         self.first_step = None
         self.wait_until_started(timeout, join=True)
-        missing = sorted(set(self.nbr_ids) - self.alive)
-        print(f"{self.id}: ready again after {time.monotonic() - began:.2f} s (old session "
-              f"closed in {closed - began:.2f} s" + (f"; neighbours not seen: "
-                                                   f"{', '.join(missing)})" if missing else ")"),
-              flush=True)
+        unseen = ", ".join(sorted(set(self.nbr_ids) - self.alive)) or "none"
+        print(f"{self.id}: ready again after {time.monotonic() - began:.2f} s "
+              f"(neighbours not seen: {unseen})", flush=True)
+
+    def rejoin_or_stop(self, reopen: Callable[[], Transport] | None, timeout: float) -> None:
+        """What either loop does when it finds it was thawed."""
+        if reopen is None:
+            raise Stop("continued after a freeze, with no way to rejoin")
+        self.rejoin_after_thaw(reopen, timeout)
 
     # --- messages -----------------------------------------------------------------------------
 
@@ -448,7 +450,7 @@ class Agent:
         ready_declared = False
         core = {keys.WORLD, keys.ORCHESTRATOR}
         core_since: float | None = None
-        while not (self.started and not join) and not (join and ready_declared):
+        while not (ready_declared if join else self.started):
             now = time.monotonic()
             if now > deadline:
                 missing = sorted(self.needed - self.alive)
@@ -471,9 +473,7 @@ class Agent:
             try:
                 self.handle(self.t.poll(1.0))
             except Thawed:
-                if reopen is None:
-                    raise Stop("continued after a freeze, with no way to rejoin") from None
-                self.rejoin_after_thaw(reopen, join_timeout)
+                self.rejoin_or_stop(reopen, join_timeout)
 
     def run_realtime(self, reopen: Callable[[], Transport] | None = None,
                      join_timeout: float = 60.0) -> None:
@@ -490,9 +490,7 @@ class Agent:
             try:
                 k = self.realtime_period(k, t0, dt)
             except Thawed:
-                if reopen is None:
-                    raise Stop("continued after a freeze, with no way to rejoin") from None
-                self.rejoin_after_thaw(reopen, join_timeout)
+                self.rejoin_or_stop(reopen, join_timeout)
                 k = max(k + 1, int((time.monotonic() - t0) / dt))
 
     def realtime_period(self, k: int, t0: float, dt: float) -> int:
@@ -548,25 +546,11 @@ class Agent:
                 "faults_on_received": self.faults.stats(),
                 "message_age_ms": {"p50": percentile(ages, 50) * 1e3,
                                    "p99": percentile(ages, 99) * 1e3},
-                **merged_counters([*self.retired_counters, self.t.counters()])}
+                **self.t.counters()}
 
     def publish_stats(self) -> None:
         self.stats_pub.put(Stats(self.id, self.stats_pub.next_seq(), time.time(),
                                  json.dumps(self.stats())))
-
-
-def merged_counters(parts: list[dict[str, Any]]) -> dict[str, Any]:
-    """Message counters of several sessions (`Transport.counters`) added up."""
-    out: dict[str, Any] = {"sent": {}, "received": {}, "rejected": {}}
-    for part in parts:
-        for what in ("sent", "received"):
-            for key, n in part[what].items():
-                out[what][key] = out[what].get(key, 0) + n
-        for key, reasons in part["rejected"].items():
-            into = out["rejected"].setdefault(key, {})
-            for reason, n in reasons.items():
-                into[reason] = into.get(reason, 0) + n
-    return out
 
 
 def main_agent(s: Scenario, robot_id: str, run: str, transport: Transport, realtime: bool,

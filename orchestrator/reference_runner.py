@@ -215,9 +215,9 @@ def _build_kernels(fingerprint: int):
         sin_t = np.empty(n)
         obstacle = np.empty((n, 2))
         for i in range(n):
-            tx, ty, _, _ = _control_point(pose[i, 0], pose[i, 1], pose[i, 2], d)
-            out_alpha_v[i, 0] = tx - z[i, 0]
-            out_alpha_v[i, 1] = ty - z[i, 1]
+            # recorded: the truth, from the world's control point (as the world records it)
+            out_alpha_v[i, 0] = out_alpha[i, 0] - z[i, 0]
+            out_alpha_v[i, 1] = out_alpha[i, 1] - z[i, 1]
             ax, ay, c, s = _control_point(belief_pose[i, 0], belief_pose[i, 1],
                                           belief_pose[i, 2], d)
             alpha[i, 0] = ax

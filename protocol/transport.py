@@ -167,6 +167,10 @@ class Transport:
             return None
         return msg
 
+    def carry_counters_from(self, old: "Transport") -> None:
+        """Go on counting where a closed session of the same process left off."""
+        self.sent, self.received, self.rejected = old.sent, old.received, old.rejected
+
     def counters(self) -> dict[str, Any]:
         return {"sent": dict(self.sent), "received": dict(self.received),
                 "rejected": {k: dict(v) for k, v in self.rejected.items()}}

@@ -32,7 +32,7 @@ import numpy as np
 
 from protocol import keys
 from protocol.messages import Command, Control, Frame, Progress, Round, Sense, Stats
-from protocol.scenario import Scenario, graph_components
+from protocol.scenario import ProcessEvent, Scenario, graph_components
 from protocol.shell import process_usage
 from protocol.transport import LivelinessChange, Sample, Transport
 from faults.base import Link
@@ -246,10 +246,7 @@ class World:
             leaving = event.action in ("kill", "freeze")
             if round(event.at / self.s.dt) != k or leaving == (i in self.lost):
                 continue
-            self.progress_pub.put(Progress(keys.WORLD, self.progress_pub.next_seq(),
-                                           time.time(), k, self.s.steps, "nemesis",
-                                           json.dumps({"action": event.action,
-                                                       "robot": event.robot})))
+            self._ask_nemesis(k, event)
             deadline = time.monotonic() + STALL_TIMEOUT_S
             while not self._nemesis_done(event.action, i):
                 if time.monotonic() > deadline:
@@ -278,10 +275,12 @@ class World:
         the lease runs out for a freeze) and lets a robot back when its ready token comes."""
         for event in self.s.process_events:
             if round(event.at / self.s.dt) == k:
-                self.progress_pub.put(Progress(keys.WORLD, self.progress_pub.next_seq(),
-                                               time.time(), k, self.s.steps, "nemesis",
-                                               json.dumps({"action": event.action,
-                                                           "robot": event.robot})))
+                self._ask_nemesis(k, event)
+
+    def _ask_nemesis(self, k: int, event: ProcessEvent) -> None:
+        self.progress_pub.put(Progress(keys.WORLD, self.progress_pub.next_seq(), time.time(), k,
+                                       self.s.steps, "nemesis", json.dumps(
+                                           {"action": event.action, "robot": event.robot})))
 
     def _nemesis_done(self, action: str, i: int) -> bool:
         """A killed robot is gone when its token is; a frozen one when its lease has run out
