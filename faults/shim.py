@@ -23,6 +23,7 @@ from faults.base import Delivery, Link
 from faults.realtime import DelayLine
 from faults.schedule import DeliveryTracker, FaultSchedule
 from faults.sensor import faulty_reading
+from protocol.messages import Rejected, decode
 
 
 class ReceiveShim:
@@ -54,8 +55,6 @@ class ReceiveShim:
         """Corrupt a sample already decoded intact if the schedule says so, let the decoder
         judge the flipped bytes and count its verdict as a rejection of that key. True: the
         content is lost (in lockstep the arrival still counts as the step's message)."""
-        from protocol.messages import Rejected, decode
-
         def verdict(raw: bytes) -> str | None:
             out = decode(raw, expected, sender)
             return out.reason if isinstance(out, Rejected) else None

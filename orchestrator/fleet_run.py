@@ -126,7 +126,8 @@ class FleetRun:
 
     def __init__(self, s: Scenario, out: Path, *, realtime: bool, host: Host,
                  zenoh_config: Path | None, start_timeout: float | None,
-                 show_progress: bool, dashboard: DashboardOptions | None = None) -> None:
+                 show_progress: bool, dashboard: DashboardOptions | None = None,
+                 after_start: Callable[[Transport, str], None] | None = None) -> None:
         self.s = s
         self.out = Path(out)
         self.realtime = realtime
@@ -145,7 +146,7 @@ class FleetRun:
         self.frozen: set[str] = set()                 # stopped by the nemesis, not yet thawed
         self.retired: list[ProcessHandle] = []        # killed processes (reaped at the end)
         self.argv: dict[str, list[str]] = {}
-        self.after_start: Callable[[Transport, str], None] | None = None
+        self.after_start = after_start
 
     # --- launching ------------------------------------------------------------------------------
 
@@ -405,11 +406,10 @@ def run_fleet(s: Scenario, out: Path, *, realtime: bool = False, host: Host | No
     `after_start(transport, run_id)` is called right after the start with the orchestrator's
     session (every process is connected to it): a hook for scripted interventions, such as
     injecting forged traffic."""
-    run = FleetRun(s, out, realtime=realtime, host=host or LocalHost(),
-                   zenoh_config=zenoh_config, start_timeout=start_timeout,
-                   show_progress=show_progress, dashboard=dashboard)
-    run.after_start = after_start
-    return run.execute()
+    return FleetRun(s, out, realtime=realtime, host=host or LocalHost(),
+                    zenoh_config=zenoh_config, start_timeout=start_timeout,
+                    show_progress=show_progress, dashboard=dashboard,
+                    after_start=after_start).execute()
 
 
 def link_table(processes: dict[str, Any]) -> list[dict[str, Any]]:
