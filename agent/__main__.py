@@ -32,7 +32,7 @@ def main(argv: list[str] | None = None) -> int:
 
     return run_process(args.id, args, lambda s, transport: main_agent(
         s, args.id, args.run, transport, args.realtime, args.start_timeout, args.join,
-        reopen=lambda: Transport(config_from_args(args))), validate)
+        reopen=lambda: Transport(config_from_args(args), transport.key)), validate)
 
 
 if __name__ == "__main__":

@@ -23,7 +23,6 @@ from faults.base import Delivery, Link
 from faults.realtime import DelayLine
 from faults.schedule import DeliveryTracker, FaultSchedule
 from faults.sensor import faulty_reading
-from protocol.messages import Rejected, decode
 
 
 class ReceiveShim:
@@ -55,14 +54,11 @@ class ReceiveShim:
         """Corrupt a sample already decoded intact if the schedule says so, let the decoder
         judge the flipped bytes and count its verdict as a rejection of that key. True: the
         content is lost (in lockstep the arrival still counts as the step's message)."""
-        def verdict(raw: bytes) -> str | None:
-            out = decode(raw, expected, sender)
-            return out.reason if isinstance(out, Rejected) else None
-
-        reason = self.schedule.corrupted(link, step, sample.payload, verdict)
+        reason = self.schedule.corrupted(link, step, sample.payload,
+                                         lambda raw: transport.verdict(raw, expected, sender))
         if reason is None:
             return False
-        transport.rejected[sample.key][reason] += 1
+        transport.reject(sample.key, reason)
         self.counts["corrupted"] += 1
         return True
 

@@ -119,6 +119,8 @@ def build_parser(prog: str = "python -m orchestrator.dashboard") -> argparse.Arg
     parser.add_argument("--bind", default="127.0.0.1")
     parser.add_argument("--log-dir", type=Path, default=None)
     parser.add_argument("--start-timeout", type=float, default=60.0)
+    parser.add_argument("--key-file", type=Path, default=None, metavar="FILE",
+                        help="the run key (default: the first line of standard input)")
     add_transport_args(parser)
     return parser
 

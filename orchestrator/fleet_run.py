@@ -34,7 +34,7 @@ from orchestrator.hosts import (Host, LocalHost, ProcessHandle, describe_exit, p
 from orchestrator.metrics import compute_metrics
 from orchestrator.results import write_scenario
 from protocol import keys
-from protocol.messages import Control, Progress, Stats
+from protocol.messages import Control, Progress, Stats, new_run_key
 from protocol.scenario import Scenario
 from protocol.transport import LivelinessChange, Sample, Transport, session_config
 
@@ -147,6 +147,8 @@ class FleetRun:
         self.retired: list[ProcessHandle] = []        # killed processes (reaped at the end)
         self.argv: dict[str, list[str]] = {}
         self.after_start = after_start
+        self.key = new_run_key()
+        """The run's key: made here, handed to each child through its standard input."""
 
     # --- launching ------------------------------------------------------------------------------
 
@@ -190,7 +192,7 @@ class FleetRun:
         endpoint = {n: f"tcp/127.0.0.1:{p}" for n, p in zip(names, free_ports(len(names)))}
         launched = time.monotonic()
         config = session_config([endpoint[keys.ORCHESTRATOR]], [], user_config=self.zenoh_config)
-        with Transport(config) as transport:
+        with Transport(config, self.key) as transport:
             control = transport.publisher(keys.control(self.run))
             transport.subscribe(keys.progress(self.run), "progress")
             transport.subscribe(keys.all_stats(self.run), "stats")
@@ -199,8 +201,8 @@ class FleetRun:
             try:
                 self.argv = self._argv(endpoint, scenario_path)
                 for name, argv in self.argv.items():
-                    self.processes[name] = self.host.spawn(name, argv,
-                                                           self.out / "logs" / f"{name}.log")
+                    self.processes[name] = self.host.spawn(
+                        name, argv, self.out / "logs" / f"{name}.log", self.key)
                 (self.out / "pids.json").write_text(json.dumps(
                     {"orchestrator": os.getpid(),
                      **{n: p.pid for n, p in self.processes.items()}}, indent=2) + "\n")
@@ -333,7 +335,7 @@ class FleetRun:
         if action == "restart":
             argv = self.argv[robot] + ["--join"]
             self.processes[robot] = self.host.spawn(
-                robot, argv, self.out / "logs" / f"{robot}.restart.log")
+                robot, argv, self.out / "logs" / f"{robot}.restart.log", self.key)
             self.gone.discard(robot)
             entry["result"] = f"restarted as pid {self.processes[robot].pid}"
             pids = json.loads((self.out / "pids.json").read_text())

@@ -29,7 +29,9 @@ class ProcessHandle(Protocol):
 class Host(Protocol):
     name: str
 
-    def spawn(self, name: str, argv: list[str], log_path: Path) -> ProcessHandle: ...
+    def spawn(self, name: str, argv: list[str], log_path: Path, key: bytes) -> ProcessHandle:
+        """Start a fleet process and hand it the run key on its standard input."""
+        ...
 
 
 @dataclass
@@ -71,12 +73,20 @@ class LocalProcess:
 class LocalHost:
     name = "local"
 
-    def spawn(self, name: str, argv: list[str], log_path: Path) -> LocalProcess:
+    def spawn(self, name: str, argv: list[str], log_path: Path, key: bytes) -> LocalProcess:
         log_path.parent.mkdir(parents=True, exist_ok=True)
         log = open(log_path, "wb")
         env = dict(os.environ, PYTHONUNBUFFERED="1")
-        popen = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=log,
+        popen = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=log,
                                  stderr=subprocess.STDOUT, start_new_session=True, env=env)
+        # the key goes through a pipe only this child holds: never on a command line, in the
+        # environment or in a file (65 bytes fit in any pipe buffer, so this cannot block)
+        assert popen.stdin is not None
+        try:
+            popen.stdin.write(key.hex().encode() + b"\n")
+            popen.stdin.close()
+        except BrokenPipeError:    # it died at once; its exit code and log will say why
+            pass
         return LocalProcess(name, popen, log)
 
 

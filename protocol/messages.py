@@ -1,20 +1,32 @@
-"""Wire messages: frozen dataclasses, one msgpack codec, strict decoding.
+"""Wire messages: frozen dataclasses, one msgpack codec, strict decoding, authenticated.
 
 Every message is a msgpack map carrying `version` (wire schema version), `type`, `sender`, `seq`
 (the sender's sequence number on that key) and `sent` (sender wall clock [s], for ages), plus
-its own fields, followed by a CRC-32 of the map (4 bytes, big-endian). `decode` checks
-everything (checksum, version, type, the exact set of keys, each value's type, vector sizes,
-finite floats, the sender matching the key) and returns a `Rejected` with the reason instead of
-raising, so a malformed or forged sample is counted, never crashes a loop.
+its own fields, followed by a 16-byte authentication tag and a CRC-32:
 
-Why a checksum: a bit flip inside a float still decodes to a valid, wrong number, which no field
-check can see. CRC-32 detects every error of up to 3 bits in messages this size (Hamming
-distance 4 below 11 KB) and any other with probability 1 - 2^-32. It is integrity, not
-authentication: a forger can compute it, and the field checks still apply.
+    body | tag = BLAKE2b-128(body, key=run key) | crc = CRC-32(body | tag), big-endian
+
+`decode` checks everything (checksum, tag, version, type, the exact set of keys, each value's
+type, vector sizes, finite floats, the sender matching the key) and returns a `Rejected` with
+the reason instead of raising, so a malformed or forged sample is counted, never crashes a loop.
+
+Why both. The tag is authentication: only a process that holds the run's key (a random 32-byte
+secret the orchestrator makes for each run and hands to its children through a pipe, never on a
+command line or in a file) can make a message the run accepts; anything else, e.g. a
+correctly encoded message from another process on the machine, is rejected as `auth`. The
+CRC-32 is integrity in transit: a bit flip inside a float still decodes to a valid, wrong
+number, which no field check can see; CRC-32 detects every error of up to 3 bits in messages
+this size (Hamming distance 4 below 11 KB) and any other with probability 1 - 2^-32, and it
+tells a corrupted message (`checksum`) from a forged one (`auth`). Costs per message on a
+2-core machine: CRC-32 ~0.1 us, keyed BLAKE2b ~0.7 us, against ~60 us that Zenoh itself takes.
+The key authenticates the run, not a process: every process of the run holds it (per-process
+identity needs TLS certificates and the routers' access rules on top).
 """
 
 from __future__ import annotations
 
+import hashlib
+import hmac
 import math
 import zlib
 from dataclasses import dataclass, fields
@@ -22,8 +34,12 @@ from typing import Any, ClassVar, Union
 
 import msgpack
 
-WIRE_VERSION = 2
-"""2: CRC-32 trailer (1 had none)."""
+WIRE_VERSION = 3
+"""3: authentication tag before the CRC-32 (2: CRC-32 only; 1: no trailer)."""
+KEY_BYTES = 32
+"""Length of a run key [bytes]."""
+TAG_BYTES = 16
+CRC_BYTES = 4
 
 
 @dataclass(frozen=True)
@@ -186,17 +202,34 @@ class Rejected:
     detail: str
 
 
-def encode(msg: Message) -> bytes:
+def new_run_key() -> bytes:
+    """A fresh random key for one run."""
+    import secrets
+    return secrets.token_bytes(KEY_BYTES)
+
+
+def check_key(key: bytes) -> bytes:
+    if not isinstance(key, bytes) or len(key) != KEY_BYTES:
+        raise ValueError(f"a run key is {KEY_BYTES} bytes")
+    return key
+
+
+def encode(msg: Message, key: bytes) -> bytes:
     body: dict[str, Any] = {"version": WIRE_VERSION, "type": msg.TYPE}
     for f in fields(msg):
         value = getattr(msg, f.name)
         body[f.name] = list(value) if isinstance(value, (tuple, list)) else value
-    return seal(msgpack.packb(body, use_bin_type=True))
+    return seal(msgpack.packb(body, use_bin_type=True), key)
 
 
-def seal(body: bytes) -> bytes:
-    """Append the CRC-32 trailer to an encoded map."""
-    return body + zlib.crc32(body).to_bytes(4, "big")
+def tag(body: bytes, key: bytes) -> bytes:
+    return hashlib.blake2b(body, key=key, digest_size=TAG_BYTES).digest()
+
+
+def seal(body: bytes, key: bytes) -> bytes:
+    """Append the authentication tag and the CRC-32 trailer to an encoded map."""
+    signed = body + tag(body, key)
+    return signed + zlib.crc32(signed).to_bytes(CRC_BYTES, "big")
 
 
 def _check(name: str, annotation: str, value: Any) -> Any:
@@ -243,14 +276,18 @@ class _Bad(Exception):
         self.detail = detail
 
 
-def decode(payload: bytes, expected: type, sender: str | None = None) -> Message | Rejected:
-    """Decode one sample strictly. `sender`, when given, is the id the key says it is from."""
+def decode(payload: bytes, expected: type, sender: str | None, key: bytes) -> Message | Rejected:
+    """Decode one sample strictly. `sender`, when given, is the id the key says it is from;
+    `key` is the run key the tag must have been made with."""
     try:
-        if len(payload) < 5:
+        if len(payload) < TAG_BYTES + CRC_BYTES + 1:
             raise _Bad("malformed", f"{len(payload)} bytes: too short for a message")
-        payload, trailer = payload[:-4], payload[-4:]
-        if zlib.crc32(payload).to_bytes(4, "big") != trailer:
+        signed, trailer = payload[:-CRC_BYTES], payload[-CRC_BYTES:]
+        if zlib.crc32(signed).to_bytes(CRC_BYTES, "big") != trailer:
             raise _Bad("checksum", "CRC-32 mismatch (corrupted in transit)")
+        payload, received_tag = signed[:-TAG_BYTES], signed[-TAG_BYTES:]
+        if not hmac.compare_digest(tag(payload, key), received_tag):
+            raise _Bad("auth", "authentication tag mismatch (not made with this run's key)")
         try:
             body = msgpack.unpackb(payload, raw=False, strict_map_key=True)
         except (ValueError, TypeError, msgpack.UnpackException) as err:

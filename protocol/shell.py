@@ -1,9 +1,14 @@
-"""What every fleet process shell shares: signals and exit codes."""
+"""What every fleet process shell shares: signals, exit codes, the run key, the parent watch."""
 
 from __future__ import annotations
 
+import os
 import resource
 import signal
+import stat
+import sys
+import threading
+import time
 from typing import Any
 
 EXIT_OK = 0
@@ -58,7 +63,59 @@ def add_process_args(parser: Any) -> None:
     parser.add_argument("--realtime", action="store_true", help="run at wall-clock period dt")
     parser.add_argument("--start-timeout", type=float, default=60.0, metavar="S",
                         help="give up if the run has not started after S seconds (default 60)")
+    parser.add_argument("--key-file", type=Path, default=None, metavar="FILE",
+                        help="read the run's key (64 hex digits) from FILE, which only its "
+                             "owner may read (mode 0600); default: the first line of standard "
+                             "input, which is how `fleet run` hands it over")
     add_transport_args(parser)
+
+
+class RunKeyError(ValueError):
+    """The run key could not be read; the message says why."""
+
+
+def read_run_key(key_file: Any = None) -> bytes:
+    """The run key: 64 hex digits on the first line of `key_file` (owner-only permissions) or,
+    without one, of standard input. Never on a command line (others can read /proc/*/cmdline)."""
+    from protocol.messages import KEY_BYTES
+    if key_file is not None:
+        try:
+            mode = os.stat(key_file).st_mode
+            if mode & (stat.S_IRWXG | stat.S_IRWXO):
+                raise RunKeyError(f"--key-file {key_file}: others may read it (mode "
+                                f"{stat.S_IMODE(mode):04o}); chmod 600 it")
+            with open(key_file, "rb") as f:
+                line = f.readline(256)
+        except OSError as err:
+            raise RunKeyError(f"--key-file {key_file}: {err.strerror}") from None
+        source = f"--key-file {key_file}"
+    else:
+        line = sys.stdin.buffer.readline(256) if sys.stdin is not None else b""
+        source = "standard input"
+    try:
+        key = bytes.fromhex(line.decode("ascii").strip())
+    except (UnicodeDecodeError, ValueError):
+        key = b""
+    if len(key) != KEY_BYTES:
+        raise RunKeyError(f"no run key on {source} (expected {2 * KEY_BYTES} hex digits on the "
+                        "first line; `fleet run` hands it over)")
+    return key
+
+
+PARENT_POLL_S = 0.25
+
+
+def leave_when_orphaned(parent_pid: int) -> None:
+    """Interrupt this process (as SIGTERM would) once its parent, the orchestrator or the host
+    that started it, is gone: a fleet process never outlives whoever launched it, even when
+    that one was SIGKILLed before the process could see it over Zenoh."""
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(PARENT_POLL_S)
+        print("the process that started this one is gone; leaving", file=sys.stderr,
+              flush=True)
+        os.kill(os.getpid(), signal.SIGTERM)
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 
 def run_process(name: str, args: Any, body: Any, validate: Any = None) -> int:
@@ -66,13 +123,19 @@ def run_process(name: str, args: Any, body: Any, validate: Any = None) -> int:
     exit code 2), a Zenoh session from the command-line flags that is always closed, and exit
     code 130 on SIGINT/SIGTERM. `body(scenario, transport) -> exit code`; `validate(scenario)`
     may raise ScenarioError for checks of the process's own arguments."""
-    import sys
-
     from protocol.scenario import ScenarioError
     from protocol.scenario_file import load_scenario
     from protocol.transport import Transport, config_from_args
 
     interrupt_on_signals()
+    parent = os.getppid()
+    try:
+        key = read_run_key(args.key_file)
+    except RunKeyError as err:
+        print(f"{name}: error: {err}", file=sys.stderr)
+        return EXIT_CONFIG_ERROR
+    if parent != 1:
+        leave_when_orphaned(parent)
     try:
         s = load_scenario(args.scenario)
         if validate is not None:
@@ -81,7 +144,7 @@ def run_process(name: str, args: Any, body: Any, validate: Any = None) -> int:
         print(f"{name}: error: {err}", file=sys.stderr)
         return EXIT_CONFIG_ERROR
     try:
-        with Transport(config_from_args(args)) as transport:
+        with Transport(config_from_args(args), key) as transport:
             return body(s, transport)
     except KeyboardInterrupt:
         print(f"{name}: interrupted", file=sys.stderr, flush=True)

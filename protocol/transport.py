@@ -21,7 +21,7 @@ from typing import Any
 
 import zenoh
 
-from protocol.messages import Message, Rejected, decode, encode
+from protocol.messages import Message, Rejected, check_key, decode, encode
 
 DEFAULT_LEASE_MS = 2000
 
@@ -95,14 +95,16 @@ class Publisher:
         return self.seq
 
     def put(self, msg: Message) -> None:
-        self._pub.put(encode(msg))
+        self._pub.put(encode(msg, self._transport.key))
         self._transport.sent[self.key] += 1
 
 
 class Transport:
-    """A Zenoh session with an inbox; use as a context manager."""
+    """A Zenoh session with an inbox and the run's key (every message it sends is tagged with
+    it, every message it decodes must be); use as a context manager."""
 
-    def __init__(self, config: zenoh.Config) -> None:
+    def __init__(self, config: zenoh.Config, key: bytes) -> None:
+        self.key = check_key(key)
         self.session = zenoh.open(config)
         self.inbox: queue.SimpleQueue[Sample | LivelinessChange] = queue.SimpleQueue()
         self.sent: Counter[str] = Counter()
@@ -161,11 +163,20 @@ class Transport:
     def decode(self, sample: Sample, expected: type, sender: str | None) -> Message | None:
         """Decode and count; a rejected sample is counted by reason and dropped."""
         self.received[sample.key] += 1
-        msg = decode(sample.payload, expected, sender)
+        msg = decode(sample.payload, expected, sender, self.key)
         if isinstance(msg, Rejected):
             self.rejected[sample.key][msg.reason] += 1
             return None
         return msg
+
+    def reject(self, key: str, reason: str) -> None:
+        """Count a decoded sample that the receiver refuses (out of range, stale, ...)."""
+        self.rejected[key][reason] += 1
+
+    def verdict(self, payload: bytes, expected: type, sender: str | None) -> str | None:
+        """The decoder's reason to reject these bytes, None if it accepts them (uncounted)."""
+        out = decode(payload, expected, sender, self.key)
+        return out.reason if isinstance(out, Rejected) else None
 
     def carry_counters_from(self, old: "Transport") -> None:
         """Go on counting where a closed session of the same process left off."""

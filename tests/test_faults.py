@@ -14,6 +14,7 @@ from faults.receiver import SequenceTracker
 from protocol.messages import Rejected, State, decode, encode
 
 LINK = Link("state", "r1", "r2")
+KEY = bytes(range(32))
 N = 20000
 
 
@@ -129,9 +130,9 @@ def test_corrupted_payloads_are_rejected_never_raised() -> None:
     rejected = 0
     for s in range(2000):
         msg = State("r1", s, 1.0, s, 1, (0.5, -0.25), (0.1, 0.2), 0.0)
-        raw = encode(msg)
+        raw = encode(msg, KEY)
         flips = fault.decide(LINK, s, s).flip_bits
-        out = decode(apply_flips(raw, flips), State, "r1")
+        out = decode(apply_flips(raw, flips), State, "r1", KEY)
         assert isinstance(out, Rejected) and out.reason == "checksum"
         rejected += 1
     assert rejected == 2000
@@ -173,11 +174,15 @@ def test_the_receive_shim_corrupts_then_lets_the_decoder_judge_and_counts() -> N
     from collections import Counter, defaultdict
     from types import SimpleNamespace
     shim = _shim("[{model: corruption, probability: 0.5, bits: 2}]")
-    transport = SimpleNamespace(rejected=defaultdict(Counter))
+    from protocol.transport import Transport
+    transport = SimpleNamespace(rejected=defaultdict(Counter), key=KEY)
+    transport.reject = lambda key, reason: Transport.reject(transport, key, reason)
+    transport.verdict = lambda raw, expected, sender: Transport.verdict(transport, raw, expected,
+                                                                        sender)
     lost = 0
     for step in range(400):
         msg = State("r1", step, 1.0, step, 1, (0.5, -0.25), (0.1, 0.2), 0.0)
-        sample = SimpleNamespace(key="k", payload=encode(msg))
+        sample = SimpleNamespace(key="k", payload=encode(msg, KEY))
         if shim.corrupted(transport, sample, LINK, step, State, "r1"):
             lost += 1
             assert shim.held(LINK, step) != step           # lost like a drop

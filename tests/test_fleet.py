@@ -153,10 +153,10 @@ def test_fleet_error_names_a_robot_that_cannot_start(tmp_path) -> None:
             from orchestrator.hosts import LocalHost
             self.local = LocalHost()
 
-        def spawn(self, name, argv, log_path):
+        def spawn(self, name, argv, log_path, key):
             if name == "r3":
                 argv = [a if a != "r3" else "r9" for a in argv]
-            return self.local.spawn(name, argv, log_path)
+            return self.local.spawn(name, argv, log_path, key)
 
     with pytest.raises(FleetError, match=r"robot r3 \(pid \d+\) exited with code 2"):
         run_fleet(s, tmp_path / "run", host=BrokenHost(), show_progress=False)
@@ -238,20 +238,25 @@ def test_forged_and_garbage_payloads_are_rejected_and_counted_in_a_run(tmp_path)
     from protocol import keys
     from protocol.messages import State, encode, seal
     s = load_scenario(CONFIGS / "paper-3-line.yaml", ["duration=6"])
-    forged_state = msgpack.unpackb(encode(State("r1", 1, 0.0, 3, 1, (0.0, 0.0), (0.0, 0.0),
-                                                0.0))[:-4])
-    payloads = {
-        "malformed": [b"", b"\xc1\xc1", seal(b"\xc1garbage")],
-        "checksum": [b"garbage" * 5, encode(State("r1", 1, 0.0, 3, 1, (0.0,) * 2, (0.0,) * 2,
-                                                  0.0))[:-1] + b"\x00"],
-        "version": [seal(msgpack.packb({**forged_state, "version": 1}))],
-        "non_finite": [seal(msgpack.packb({**forged_state, "h": math.inf}))],
-    }
-    sent = {reason: len(p) for reason, p in payloads.items()}
+    sent = {"malformed": 3, "checksum": 2, "version": 1, "non_finite": 1}
+
+    def payloads(key: bytes) -> dict[str, list[bytes]]:
+        """Made with the run's key (the orchestrator's session has it): only the decoder's
+        field checks stand between these and the loops."""
+        state = State("r1", 1, 0.0, 3, 1, (0.0,) * 2, (0.0,) * 2, 0.0)
+        forged_state = msgpack.unpackb(encode(state, key)[:-20])
+        return {
+            "malformed": [b"", b"\xc1\xc1", seal(b"\xc1garbage", key)],
+            "checksum": [b"garbage" * 5, encode(state, key)[:-1] + b"\x00"],
+            "version": [seal(msgpack.packb({**forged_state, "version": 1}), key)],
+            "non_finite": [seal(msgpack.packb({**forged_state, "h": math.inf}), key)],
+        }
 
     def intrude(transport, run: str) -> None:
+        made = payloads(transport.key)
+        assert {reason: len(batch) for reason, batch in made.items()} == sent
         for key in (keys.sense(run, "r2"), keys.state(run, "r1"), keys.command(run, "r3")):
-            for batch in payloads.values():
+            for batch in made.values():
                 for payload in batch:
                     transport.session.put(key, payload)
 

@@ -10,7 +10,9 @@ import pytest
 from faults.corruption import apply_flips
 from protocol import keys
 from protocol.messages import (Command, Control, Frame, Progress, Rejected, Round, Sense, State,
-                               Stats, decode, encode, seal)
+                               Stats, decode, encode, new_run_key, seal)
+
+KEY = bytes(range(32))
 
 SAMPLES = [
     Sense("world", 1, 1.5, 7, 0.175, (1.0, -2.0, 0.3), (0.25, -0.5), False, 0.6, True,
@@ -29,15 +31,16 @@ SAMPLES = [
 
 @pytest.mark.parametrize("msg", SAMPLES, ids=lambda m: m.TYPE)
 def test_round_trip(msg) -> None:
-    assert decode(encode(msg), type(msg), msg.sender) == msg
+    assert decode(encode(msg, KEY), type(msg), msg.sender, KEY) == msg
 
 
 def _raw(msg) -> dict:
-    return msgpack.unpackb(encode(msg)[:-4], raw=False)
+    return msgpack.unpackb(encode(msg, KEY)[:-20], raw=False)
 
 
 def _reason(body, expected=State, sender="r2") -> str:
-    out = decode(seal(msgpack.packb(body)) if isinstance(body, dict) else body, expected, sender)
+    out = decode(seal(msgpack.packb(body), KEY) if isinstance(body, dict) else body, expected,
+                 sender, KEY)
     assert isinstance(out, Rejected), out
     return out.reason
 
@@ -71,27 +74,45 @@ def test_malformed_state_is_rejected(mutate, reason) -> None:
                                                                              use_bin_type=True)])
 def test_garbage_is_rejected_not_raised(payload) -> None:
     assert _reason(payload) in ("malformed", "checksum")
-    assert _reason(seal(payload)) == "malformed"
+    assert _reason(seal(payload, KEY)) == "malformed"
 
 
 @pytest.mark.parametrize("msg", SAMPLES[:3], ids=lambda m: m.TYPE)
 def test_every_single_bit_flip_is_rejected(msg) -> None:
     """A flip inside a float would decode to a valid wrong number: the checksum catches it."""
-    raw = encode(msg)
+    raw = encode(msg, KEY)
     for bit in range(8 * len(raw)):
-        out = decode(apply_flips(raw, (bit,)), type(msg), msg.sender)
+        out = decode(apply_flips(raw, (bit,)), type(msg), msg.sender, KEY)
         assert isinstance(out, Rejected) and out.reason == "checksum", bit
 
 
 def test_random_two_and_three_bit_flips_are_rejected() -> None:
     import numpy as np
     rng = np.random.default_rng(7)
-    raw = encode(SAMPLES[2])
+    raw = encode(SAMPLES[2], KEY)
     for _ in range(3000):
         bits = tuple(int(b) for b in rng.choice(8 * len(raw), size=int(rng.integers(2, 4)),
                                                 replace=False))
-        out = decode(apply_flips(raw, bits), Command, "r1")
+        out = decode(apply_flips(raw, bits), Command, "r1", KEY)
         assert isinstance(out, Rejected) and out.reason == "checksum", bits
+
+
+@pytest.mark.parametrize("msg", SAMPLES, ids=lambda m: m.TYPE)
+def test_a_message_made_without_the_run_key_is_rejected_as_auth(msg) -> None:
+    """Correctly encoded with the project's own encoder and a valid CRC-32, but another key
+    (another run, or an intruder who has none): rejected, whatever it says."""
+    for other in (new_run_key(), bytes(32), KEY[:-1] + b"\x00"):
+        out = decode(encode(msg, other), type(msg), msg.sender, KEY)
+        assert isinstance(out, Rejected) and out.reason == "auth", other
+    body = _raw(msg)
+    forged = msgpack.packb(body)
+    import hashlib
+    import zlib
+    for guess in (b"\x00" * 16, hashlib.blake2b(forged, digest_size=16).digest()):
+        signed = forged + guess      # an unkeyed hash or zeros in place of the tag
+        out = decode(signed + zlib.crc32(signed).to_bytes(4, "big"), type(msg), msg.sender,
+                     KEY)
+        assert isinstance(out, Rejected) and out.reason == "auth"
 
 
 def test_a_forged_message_with_a_valid_checksum_still_meets_every_field_check() -> None:
