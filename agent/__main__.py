@@ -15,6 +15,9 @@ def build_parser(prog: str = "fleet agent") -> argparse.ArgumentParser:
     parser.add_argument("--id", required=True, help="this robot's id in the scenario")
     parser.add_argument("--join", action="store_true",
                         help="join a running fleet (a restart): do not wait for the start")
+    parser.add_argument("--rejoin-connect", action="append", default=[], metavar="ENDPOINT",
+                        help="endpoint to connect to as well when (re)joining a running fleet "
+                             "(repeatable)")
     add_process_args(parser)
     return parser
 
@@ -24,15 +27,20 @@ def main(argv: list[str] | None = None) -> int:
     from agent.process import main_agent
     from protocol.scenario import ScenarioError
     from protocol.shell import run_process
-    from protocol.transport import Transport, config_from_args
+    from protocol.transport import Transport, session_config
 
     def validate(s) -> None:
         if args.id not in s.robot_ids:
             raise ScenarioError("", f"robot {args.id!r} is not in the scenario", str(args.scenario))
 
+    def rejoin_config():
+        return session_config(args.listen, args.connect + args.rejoin_connect,
+                              user_config=args.zenoh_config)
+
     return run_process(args.id, args, lambda s, transport: main_agent(
         s, args.id, args.run, transport, args.realtime, args.start_timeout, args.join,
-        reopen=lambda: Transport(config_from_args(args), transport.key)), validate)
+        reopen=lambda: Transport(rejoin_config(), transport.key)), validate,
+        config=rejoin_config() if args.join else None)
 
 
 if __name__ == "__main__":

@@ -34,9 +34,10 @@ from faults.base import Link
 from faults.schedule import FaultSchedule, VelocityHistory
 from faults.shim import ReceiveShim
 from protocol import keys
+from protocol.admission import Admission, realtime_latest_step
 from protocol.messages import Command, Control, Round, Sense, State, Stats
 from protocol.scenario import Scenario
-from protocol.shell import percentile, process_usage
+from protocol.shell import ORCHESTRATOR_GRACE_S, percentile, process_usage
 from protocol.transport import LivelinessChange, Sample, Transport
 
 
@@ -89,6 +90,8 @@ class Agent:
         self.live: set[str] = set(s.robot_ids)   # the robots in this step (from the world)
         self.started = False
         self.start_wall: float | None = None
+        self.admission = Admission(s.steps, s.controller.exact_max_rounds if self.exact else 1)
+        self.synced = False         # lockstep: a sensing was taken since this process (re)joined
         # state of the control loop
         self.previous = Result((0.0, 0.0), 0.0, 0.0)   # committed result of the last step
         self.current: Result | None = None               # latest round of the current step
@@ -172,6 +175,7 @@ class Agent:
         self.faults.restart()
         self.velocities = VelocityHistory()
         self.first_step = None
+        self.synced = False
         self.wait_until_started(timeout, join=True)
         unseen = ", ".join(sorted(set(self.nbr_ids) - self.alive)) or "none"
         print(f"{self.id}: ready again after {time.monotonic() - began:.2f} s "
@@ -201,7 +205,7 @@ class Agent:
             return
         if item.tag == "sense":
             msg = self.t.decode(item, Sense, keys.WORLD)
-            if isinstance(msg, Sense):
+            if isinstance(msg, Sense) and self.admitted(item.key, msg.step, 1):
                 self.ages.append(item.received - msg.sent)
                 lost = self.faults and self.faults.corrupted(self.t, item, self.sense_link,
                                                              msg.step, Sense, keys.WORLD)
@@ -211,7 +215,7 @@ class Agent:
         elif item.tag == "state":
             sender = keys.robot_of(item.key)
             msg = self.t.decode(item, State, sender)
-            if isinstance(msg, State):
+            if isinstance(msg, State) and self.admitted(item.key, msg.step, msg.round):
                 if self.faults and self.faults.corrupted(self.t, item, self.links[msg.sender],
                                                          msg.step, State, sender):
                     return
@@ -222,16 +226,38 @@ class Agent:
                 self.on_state(msg)
         elif item.tag == "round":
             msg = self.t.decode(item, Round, keys.WORLD)
-            if isinstance(msg, Round) and not self.realtime:
+            if isinstance(msg, Round) and not self.realtime and \
+                    self.admitted(item.key, msg.step, msg.round, ahead=0):
                 self.on_round(msg)
         elif item.tag == "control":
             msg = self.t.decode(item, Control, keys.ORCHESTRATOR)
             if isinstance(msg, Control):
+                if keys.ORCHESTRATOR not in self.alive:     # its one sender is not there
+                    self.t.reject(item.key, "sender_absent")
+                    return
+                if msg.command not in ("start", "stop") or (
+                        msg.command == "start" and self.started):
+                    self.t.reject(item.key, "unexpected")
+                    return
                 if msg.command == "start":
                     self.started = True
                     self.start_wall = msg.sent
                 elif msg.command == "stop":
                     raise Stop("stop requested")
+
+    def admitted(self, key: str, step: int, round_: int, ahead: int = 1) -> bool:
+        """Whether a message for (step, round) is one an honest sender can have sent now
+        (`protocol.admission`); if not, it is counted by reason and dropped. Lockstep: at most
+        `ahead` steps past this robot's own step once it has one (a neighbour may have taken
+        the next sensing first); realtime: the wall clock's period plus slack."""
+        if self.realtime:
+            latest = realtime_latest_step(time.time(), self.start_wall, self.s.dt)
+        else:
+            latest = self.step + ahead if self.synced else None
+        reason = self.admission.admit(key, step, round_, latest)
+        if reason is not None:
+            self.t.reject(key, reason)
+        return reason is None
 
     def on_sense(self, msg: Sense, content_lost: bool = False) -> None:
         """A sensing arrived. Realtime: through the fault shim. Lockstep: it is also the step
@@ -261,7 +287,7 @@ class Agent:
 
     def on_sense_delivered(self, msg: Sense, content_lost: bool = False) -> None:
         if msg.step <= self.step:
-            self.t.rejected[keys.sense(self.run, self.id)]["stale"] += 1
+            self.t.reject(keys.sense(self.run, self.id), "stale")
             return
         if self.current is not None:            # commit the last round of the previous step
             self.previous = self.current
@@ -282,6 +308,7 @@ class Agent:
                     self.faults.mark_unsent(self.links[nid], msg.step)
         self.sensed_at = time.perf_counter()
         self.step = msg.step
+        self.synced = True
         x, y, theta = self.measurement.pose
         self.alpha = law.control_point(x, y, theta, self.p.d)
         if self.realtime:
@@ -335,14 +362,14 @@ class Agent:
             self.try_compute()
             return
         if (msg.step, msg.round) < (self.step, self.round):
-            self.t.rejected[keys.state(self.run, msg.sender)]["stale"] += 1
+            self.t.reject(keys.state(self.run, msg.sender), "stale")
             return
         self.states.setdefault((msg.step, msg.round), {})[msg.sender] = msg
         self.try_compute()
 
     def on_round(self, msg: Round) -> None:
         if msg.step != self.step or msg.round != self.round + 1 or self.current is None:
-            self.t.rejected[keys.world_round(self.run)]["stale"] += 1
+            self.t.reject(keys.world_round(self.run), "stale")
             return
         self.round = msg.round
         self.publish_state(self.current.alpha_dot, self.current.h)
@@ -446,12 +473,16 @@ class Agent:
     def wait_until_started(self, timeout: float, join: bool = False) -> None:
         """Until the orchestrator's start; a robot joining a running fleet (a restart) only
         waits until it is connected, then takes the next sensing the world sends it."""
-        deadline = time.monotonic() + timeout
+        began = time.monotonic()
+        deadline = began + timeout
         ready_declared = False
         core = {keys.WORLD, keys.ORCHESTRATOR}
         core_since: float | None = None
         while not (ready_declared if join else self.started):
             now = time.monotonic()
+            if keys.ORCHESTRATOR not in self.alive and now - began > ORCHESTRATOR_GRACE_S:
+                raise Stop(f"the orchestrator is not there (not seen in "
+                           f"{ORCHESTRATOR_GRACE_S:.0f} s)")
             if now > deadline:
                 missing = sorted(self.needed - self.alive)
                 raise Stop(f"not started after {timeout:.0f} s (not connected: "

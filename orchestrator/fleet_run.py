@@ -146,6 +146,9 @@ class FleetRun:
         self.frozen: set[str] = set()                 # stopped by the nemesis, not yet thawed
         self.retired: list[ProcessHandle] = []        # killed processes (reaped at the end)
         self.argv: dict[str, list[str]] = {}
+        self.alive: set[str] = set()                  # processes whose `alive` token is up
+        self.nemesis_done: set[int] = set()           # indices of process_events carried out
+        self.refused: list[dict[str, Any]] = []       # nemesis requests it did not carry out
         self.after_start = after_start
         self.key = new_run_key()
         """The run's key: made here, handed to each child through its standard input."""
@@ -178,8 +181,11 @@ class FleetRun:
                     "--listen", endpoint[rid], "--connect", endpoint[keys.ORCHESTRATOR],
                     "--connect", endpoint[keys.WORLD]]
             for nid, _ in self.s.neighbours(rid):
-                if self.ids.index(nid) < i:       # one connection per graph edge
-                    args += ["--connect", endpoint[nid]]
+                # one connection per graph edge; a robot that rejoins (restart, thaw) dials the
+                # other neighbours too rather than wait for them to dial it again (their retry
+                # may hang on the connection a frozen process accepted but never answered)
+                flag = "--connect" if self.ids.index(nid) < i else "--rejoin-connect"
+                args += [flag, endpoint[nid]]
             argv[rid] = args
         return argv
 
@@ -197,6 +203,7 @@ class FleetRun:
             transport.subscribe(keys.progress(self.run), "progress")
             transport.subscribe(keys.all_stats(self.run), "stats")
             transport.watch_liveliness(keys.all_ready(self.run))
+            transport.watch_liveliness(keys.all_alive(self.run))
             transport.declare_token(keys.alive(self.run, keys.ORCHESTRATOR))
             try:
                 self.argv = self._argv(endpoint, scenario_path)
@@ -236,7 +243,8 @@ class FleetRun:
                          + self.retired, grace_s=EXIT_GRACE_S)
         stats["orchestrator"] = {"startup_s": startup_s, "run_s": run_s,
                                  "exit_codes": {n: p.poll() for n, p in self.processes.items()},
-                                 "nemesis": self.nemesis_log, "killed": sorted(set(self.killed))}
+                                 "nemesis": self.nemesis_log, "nemesis_refused": self.refused,
+                                 "killed": sorted(set(self.killed))}
         try:
             result = self._finish(stats, startup_s, run_s)
         except BaseException:
@@ -300,8 +308,12 @@ class FleetRun:
                 raise FleetError(f"the fleet was not ready after {self.start_timeout:.0f} s; "
                                  f"not connected: {', '.join(sorted(needed - ready))}")
             item = transport.poll(0.05)
-            if isinstance(item, LivelinessChange):
+            if isinstance(item, LivelinessChange) and "/ready/" in item.key:
                 (ready.add if item.alive else ready.discard)(keys.last_chunk(item.key))
+            elif isinstance(item, LivelinessChange):
+                self._note_alive(item)
+            elif isinstance(item, Sample) and item.tag == "progress":
+                self._progress(transport, item)      # nothing is due yet: counted, dropped
 
     def _watch(self, transport: Transport) -> Progress:
         """Until the world reports done or error; a dead process ends the run with an error
@@ -311,25 +323,74 @@ class FleetRun:
             while True:
                 item = transport.poll(0.1)
                 if isinstance(item, Sample) and item.tag == "progress":
-                    msg = transport.decode(item, Progress, keys.WORLD)
-                    if isinstance(msg, Progress):
+                    msg = self._progress(transport, item)
+                    if msg is not None:
                         progress.show(msg.step)
                         if msg.status == "nemesis":
-                            self._nemesis(msg)
+                            self._nemesis(transport, item.key, msg)
                         elif msg.status != "running":
                             return msg
                 elif isinstance(item, Sample) and item.tag == "stats":
                     self.stats_samples.append(item)
+                elif isinstance(item, LivelinessChange):
+                    self._note_alive(item)
                 elif item is None and (dead := self._dead_process()) is not None:
                     world_said = self._world_error(transport)
                     raise FleetError(dead + (f" (the world: {world_said})" if world_said else ""))
         finally:
             progress.end()
 
-    def _nemesis(self, msg: Progress) -> None:
-        """Carry out the process fault the world stopped for, and record what was done."""
-        order = json.loads(msg.detail)
-        robot, action = order["robot"], order["action"]
+    def _note_alive(self, item: LivelinessChange) -> None:
+        if "/alive/" in item.key:
+            (self.alive.add if item.alive else self.alive.discard)(keys.last_chunk(item.key))
+
+    def _progress(self, transport: Transport, item: Sample) -> Progress | None:
+        """A progress report, if it can be the world's: decoded and tagged with the run key,
+        from the world while its token is up, with a known status and a step of this run."""
+        msg = transport.decode(item, Progress, keys.WORLD)
+        if msg is None:
+            return None
+        if keys.WORLD not in self.alive:
+            reason: str | None = "sender_absent"
+        elif msg.status not in ("running", "nemesis", "done", "error"):
+            reason = "unexpected"
+        elif not 0 <= msg.step <= self.s.steps or msg.steps != self.s.steps:
+            reason = "out_of_range"
+        else:
+            reason = None
+        if reason is not None:
+            transport.reject(item.key, reason)
+            return None
+        return msg
+
+    def _scheduled_event(self, detail: str, step: int) -> tuple[int, str] | str:
+        """The index and action of the scheduled process event a nemesis request names, or why
+        the request is refused: the nemesis carries out only what the scenario schedules, for
+        the robot and step it names, each once."""
+        try:
+            order = json.loads(detail)
+        except ValueError:
+            return "malformed"
+        if not isinstance(order, dict) or set(order) != {"action", "robot"}:
+            return "malformed"
+        for index, event in enumerate(self.s.process_events):
+            if (event.action, event.robot) == (order["action"], order["robot"]) and \
+                    round(event.at / self.s.dt) == step and index not in self.nemesis_done:
+                return index, event.action
+        return "unscheduled"
+
+    def _nemesis(self, transport: Transport, key: str, msg: Progress) -> None:
+        """Carry out the process fault the world stopped for, and record what was done; a
+        request for anything the scenario does not schedule is counted and refused."""
+        found = self._scheduled_event(msg.detail, msg.step)
+        if isinstance(found, str):
+            transport.reject(key, found)
+            self.refused.append({"step": msg.step, "reason": found, "detail": msg.detail[:200],
+                                 "wall": time.time()})
+            return
+        index, action = found
+        self.nemesis_done.add(index)
+        robot = self.s.process_events[index].robot
         handle = self.processes.get(robot)
         entry = {"event": action, "robot": robot, "step": msg.step, "wall": time.time()}
         if action == "restart":
@@ -390,11 +451,24 @@ class FleetRun:
             item = self.stats_samples.pop() if self.stats_samples else transport.poll(0.05)
             if isinstance(item, Sample) and item.tag == "stats":
                 sender = keys.last_chunk(item.key)
+                if sender not in needed | {keys.DASHBOARD}:
+                    transport.received[item.key] += 1
+                    transport.reject(item.key, "unknown_sender")
+                    continue
                 msg = transport.decode(item, Stats, sender)
                 if isinstance(msg, Stats):
-                    processes[sender] = json.loads(msg.body)
-        return {"run": self.run, "processes": processes,
-                "missing": sorted(needed - set(processes)), "links": link_table(processes)}
+                    try:
+                        body = json.loads(msg.body)
+                    except ValueError:
+                        body = None
+                    if isinstance(body, dict):
+                        processes[sender] = body
+                    else:
+                        transport.reject(item.key, "malformed")
+        own = transport.counters()        # what the orchestrator itself took and refused
+        return {"run": self.run, "processes": processes, "orchestrator_messages": own,
+                "missing": sorted(needed - set(processes)),
+                "links": link_table({**processes, keys.ORCHESTRATOR: own})}
 
 
 def run_fleet(s: Scenario, out: Path, *, realtime: bool = False, host: Host | None = None,

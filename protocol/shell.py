@@ -103,6 +103,10 @@ def read_run_key(key_file: Any = None) -> bytes:
 
 
 PARENT_POLL_S = 0.25
+ORCHESTRATOR_GRACE_S = 10.0
+"""A fleet process that has not seen the orchestrator's liveliness token this long after its
+session opened leaves (the orchestrator died before it could connect); once seen, it leaves as
+soon as the token goes."""
 
 
 def leave_when_orphaned(parent_pid: int) -> None:
@@ -118,11 +122,13 @@ def leave_when_orphaned(parent_pid: int) -> None:
     threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 
-def run_process(name: str, args: Any, body: Any, validate: Any = None) -> int:
+def run_process(name: str, args: Any, body: Any, validate: Any = None,
+                config: Any = None) -> int:
     """The shell every fleet process shares: signals, the scenario (a bad one is one line and
     exit code 2), a Zenoh session from the command-line flags that is always closed, and exit
     code 130 on SIGINT/SIGTERM. `body(scenario, transport) -> exit code`; `validate(scenario)`
-    may raise ScenarioError for checks of the process's own arguments."""
+    may raise ScenarioError for checks of the process's own arguments; `config` replaces the
+    Zenoh config made from the flags."""
     from protocol.scenario import ScenarioError
     from protocol.scenario_file import load_scenario
     from protocol.transport import Transport, config_from_args
@@ -144,7 +150,7 @@ def run_process(name: str, args: Any, body: Any, validate: Any = None) -> int:
         print(f"{name}: error: {err}", file=sys.stderr)
         return EXIT_CONFIG_ERROR
     try:
-        with Transport(config_from_args(args), key) as transport:
+        with Transport(config or config_from_args(args), key) as transport:
             return body(s, transport)
     except KeyboardInterrupt:
         print(f"{name}: interrupted", file=sys.stderr, flush=True)

@@ -31,9 +31,10 @@ from typing import Any
 import numpy as np
 
 from protocol import keys
+from protocol.admission import Admission
 from protocol.messages import Command, Control, Frame, Progress, Round, Sense, Stats
 from protocol.scenario import ProcessEvent, Scenario, graph_components
-from protocol.shell import process_usage
+from protocol.shell import ORCHESTRATOR_GRACE_S, process_usage
 from protocol.transport import LivelinessChange, Sample, Transport
 from faults.base import Link
 from faults.schedule import FaultSchedule
@@ -121,6 +122,8 @@ class World:
         self.faults.count("corrupted", 0)
         self.alive: set[str] = set()
         self.ready: set[str] = set()
+        self.admission = Admission(s.steps, s.controller.exact_max_rounds
+                                   if s.controller.neighbour_velocity == "exact" else 1)
         self.started = False
         self.finished = False
         self.start_wall = time.time()
@@ -182,7 +185,7 @@ class World:
                 self.alive.add(who)
             else:
                 self.alive.discard(who)
-                if self.started and who == keys.ORCHESTRATOR:
+                if who == keys.ORCHESTRATOR:
                     raise RunAborted("the orchestrator disappeared")
                 if self.started and not self.finished and who in self.index and \
                         self.index[who] not in self.lost:
@@ -193,6 +196,13 @@ class World:
         if item.tag == "control":
             msg = self.t.decode(item, Control, keys.ORCHESTRATOR)
             if isinstance(msg, Control):
+                if keys.ORCHESTRATOR not in self.alive:     # its one sender is not there
+                    self.t.reject(item.key, "sender_absent")
+                    return None
+                if msg.command not in ("start", "stop") or (
+                        msg.command == "start" and self.started):
+                    self.t.reject(item.key, "unexpected")
+                    return None
                 if msg.command == "start":
                     self.started = True
                     self.start_wall = msg.sent
@@ -204,10 +214,16 @@ class World:
         robot = keys.robot_of(item.key)
         if robot not in self.index:
             self.t.received[item.key] += 1
-            self.t.rejected[item.key]["unknown_robot"] += 1
+            self.t.reject(item.key, "unknown_robot")
             return None
         msg = self.t.decode(item, Command, robot)
         if isinstance(msg, Command):
+            # nothing honest is ahead of the step whose sensing went out, and a robot sends
+            # each (step, round) once, in order: one forged command cannot pin a robot
+            reason = self.admission.admit(item.key, msg.step, msg.round, self.current_step)
+            if reason is not None:
+                self.t.reject(item.key, reason)
+                return None
             # Corruption: the content is lost (the tracker never delivers it, like a drop).
             # In lockstep the arrival still counts for the step's barrier, and the recording
             # (an observer, like the in-process engine's) still shows what the robot commanded.
@@ -302,7 +318,8 @@ class World:
                 return
 
     def wait_until_started(self, timeout: float) -> None:
-        deadline = time.monotonic() + timeout
+        began = time.monotonic()
+        deadline = began + timeout
         ready_declared = False
         while not self.started:
             if self.stop_requested:
@@ -311,7 +328,11 @@ class World:
                 missing = sorted(set(self.ids) - self.alive)
                 raise RunAborted(f"not started after {timeout:.0f} s (not connected: "
                                  f"{', '.join(missing) or 'none'})")
-            if not ready_declared and set(self.ids) <= self.alive:
+            if keys.ORCHESTRATOR not in self.alive and \
+                    time.monotonic() - began > ORCHESTRATOR_GRACE_S:
+                raise RunAborted(f"the orchestrator is not there (not seen in "
+                                 f"{ORCHESTRATOR_GRACE_S:.0f} s)")
+            if not ready_declared and {keys.ORCHESTRATOR, *self.ids} <= self.alive:
                 self.t.declare_token(keys.ready(self.run, keys.WORLD))
                 ready_declared = True
             self.handle(self.t.poll(0.05))
@@ -431,7 +452,7 @@ class World:
                     pending.discard(i)
                     last_progress = time.monotonic()
                 else:
-                    self.t.rejected[keys.command(self.run, msg.sender)]["stale"] += 1
+                    self.t.reject(keys.command(self.run, msg.sender), "stale")
             elif time.monotonic() - last_progress > STALL_TIMEOUT_S:
                 missing = ", ".join(self.ids[i] for i in sorted(pending))
                 raise RunAborted(f"step {k} round {round_}: no command from {missing} "
