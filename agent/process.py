@@ -69,7 +69,7 @@ class Result:
 
 class Agent:
     def __init__(self, s: Scenario, robot_id: str, run: str, transport: Transport,
-                 realtime: bool) -> None:
+                 realtime: bool, join: bool = False) -> None:
         self.s = s
         self.id = robot_id
         self.run = run
@@ -91,7 +91,10 @@ class Agent:
         self.started = False
         self.start_wall: float | None = None
         self.admission = Admission(s.steps, s.controller.exact_max_rounds if self.exact else 1)
-        self.synced = False         # lockstep: a sensing was taken since this process (re)joined
+        # lockstep: whether this robot knows the step the run is at: from the start it is at
+        # step -1 (the first sensing is step 0); a process that joins a running fleet learns
+        # it from its first sensing (until then any step of the run is taken)
+        self.synced = not join
         # state of the control loop
         self.previous = Result((0.0, 0.0), 0.0, 0.0)   # committed result of the last step
         self.current: Result | None = None               # latest round of the current step
@@ -588,7 +591,7 @@ def main_agent(s: Scenario, robot_id: str, run: str, transport: Transport, realt
                start_timeout: float, join: bool = False,
                reopen: Callable[[], Transport] | None = None) -> int:
     """`reopen()` opens a fresh session like `transport` (for the rejoin after a freeze)."""
-    agent = Agent(s, robot_id, run, transport, realtime)
+    agent = Agent(s, robot_id, run, transport, realtime, join)
 
     def on_continue(_signum: int, _frame: object) -> None:
         agent.thawed = True        # acted on in the loop, before the next inbox item

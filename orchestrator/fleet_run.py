@@ -127,7 +127,8 @@ class FleetRun:
     def __init__(self, s: Scenario, out: Path, *, realtime: bool, host: Host,
                  zenoh_config: Path | None, start_timeout: float | None,
                  show_progress: bool, dashboard: DashboardOptions | None = None,
-                 after_start: Callable[[Transport, str], None] | None = None) -> None:
+                 after_start: Callable[[Transport, str], None] | None = None,
+                 before_start: Callable[[Transport, str], None] | None = None) -> None:
         self.s = s
         self.out = Path(out)
         self.realtime = realtime
@@ -150,6 +151,7 @@ class FleetRun:
         self.nemesis_done: set[int] = set()           # indices of process_events carried out
         self.refused: list[dict[str, Any]] = []       # nemesis requests it did not carry out
         self.after_start = after_start
+        self.before_start = before_start
         self.key = new_run_key()
         """The run's key: made here, handed to each child through its standard input."""
 
@@ -215,6 +217,8 @@ class FleetRun:
                      **{n: p.pid for n, p in self.processes.items()}}, indent=2) + "\n")
                 self._wait_ready(transport)
                 startup_s = time.monotonic() - launched
+                if self.before_start is not None:
+                    self.before_start(transport, self.run)
                 control.put(Control(keys.ORCHESTRATOR, control.next_seq(), time.time(), "start"))
                 run_started = time.monotonic()
                 if self.after_start is not None:
@@ -475,17 +479,19 @@ def run_fleet(s: Scenario, out: Path, *, realtime: bool = False, host: Host | No
               zenoh_config: Path | None = None, start_timeout: float | None = None,
               show_progress: bool = True,
               dashboard: DashboardOptions | None = None,
-              after_start: Callable[[Transport, str], None] | None = None) -> FleetResult:
+              after_start: Callable[[Transport, str], None] | None = None,
+              before_start: Callable[[Transport, str], None] | None = None) -> FleetResult:
     """Run the scenario as processes. Raises FleetError with a clear message on failure; in
     every case (also KeyboardInterrupt) no process it started is left behind, except a web
     dashboard that the caller asked for, returned in the result for the caller to stop.
     `after_start(transport, run_id)` is called right after the start with the orchestrator's
     session (every process is connected to it): a hook for scripted interventions, such as
-    injecting forged traffic."""
+    injecting forged traffic; `before_start` likewise once every process is ready, before the
+    start."""
     return FleetRun(s, out, realtime=realtime, host=host or LocalHost(),
                     zenoh_config=zenoh_config, start_timeout=start_timeout,
                     show_progress=show_progress, dashboard=dashboard,
-                    after_start=after_start).execute()
+                    after_start=after_start, before_start=before_start).execute()
 
 
 def link_table(processes: dict[str, Any]) -> list[dict[str, Any]]:

@@ -1,0 +1,93 @@
+"""An intruder for tests: a separate process on the same machine that connects to a running
+fleet's loopback endpoints and publishes correctly encoded messages, made with the project's
+own encoder but without the run's key (it has no way to get it).
+
+    python tests/intruder.py --run RUN --robots r1,r2,r3 --steps N --connect tcp/127.0.0.1:P ...
+
+It waits until it sees every process's liveliness token (so it is connected to each), sends
+one round of forgeries, prints `first round sent` on stdout, and goes on sending a round every
+20 ms until SIGTERM; then it prints the number of samples it put per key as JSON and exits."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import zenoh  # noqa: E402
+
+from protocol import keys  # noqa: E402
+from protocol.messages import (Command, Control, Progress, Sense, State, encode,  # noqa: E402
+                               new_run_key)
+from protocol.transport import session_config  # noqa: E402
+
+
+def forgeries(run: str, robots: list[str], steps: int, key: bytes) -> list[tuple[str, bytes]]:
+    """What the reviewer's attacker sent: a command and a state with a huge step, a sensing, a
+    nemesis order, one with a non-JSON detail, and a stop; plus plausible in-range ones."""
+    victim, other = robots[-1], robots[0]
+    now = time.time()
+    out = []
+    for step in (10 ** 9, 1, steps - 1):
+        out.append((keys.command(run, victim), encode(Command(
+            victim, 1, now, step, 1, 0.0, 3.0, (0.0, 0.0), 0.0, 0.0, (0.0, 0.0), [], []), key)))
+        out.append((keys.state(run, other), encode(State(
+            other, 1, now, step, 1, (50.0, 50.0), (5.0, 5.0), 0.0), key)))
+    out.append((keys.sense(run, robots[1]), encode(Sense(
+        keys.WORLD, 1, now, 2, 0.05, (9.0, 9.0, 0.0), (0.1, 0.0), True, 0.5, True, robots),
+        key)))
+    out.append((keys.progress(run), encode(Progress(
+        keys.WORLD, 1, now, 3, steps, "nemesis", json.dumps({"action": "kill",
+                                                             "robot": robots[1]})), key)))
+    out.append((keys.progress(run), encode(Progress(
+        keys.WORLD, 2, now, 3, steps, "nemesis", "{not json"), key)))
+    out.append((keys.control(run), encode(Control(keys.ORCHESTRATOR, 9, now, "stop"), key)))
+    return out
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--run", required=True)
+    parser.add_argument("--robots", required=True)
+    parser.add_argument("--steps", type=int, required=True)
+    parser.add_argument("--connect", action="append", default=[])
+    parser.add_argument("--timeout", type=float, default=20.0)
+    args = parser.parse_args()
+    robots = args.robots.split(",")
+    stopping = []
+    signal.signal(signal.SIGTERM, lambda *_: stopping.append(True))
+    sent: Counter[str] = Counter()
+    expected = {keys.WORLD, keys.ORCHESTRATOR, *robots}
+    with zenoh.open(session_config([], args.connect)) as session:
+        deadline = time.monotonic() + args.timeout
+        while True:
+            seen = {keys.last_chunk(str(r.ok.key_expr)) for r in
+                    session.liveliness().get(keys.all_alive(args.run), timeout=1.0) if r.ok}
+            if expected <= seen:
+                break
+            if time.monotonic() > deadline:
+                print(f"not connected to {sorted(expected - seen)}", file=sys.stderr)
+                return 1
+            time.sleep(0.05)
+        made = forgeries(args.run, robots, args.steps, new_run_key())
+        first = True
+        while not stopping:
+            for key, payload in made:
+                session.put(key, payload)
+                sent[key] += 1
+            if first:
+                print("first round sent", flush=True)
+                first = False
+            time.sleep(0.02)
+    print(json.dumps(sent), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,192 @@
+"""Nothing hijacked: forged traffic against a live fleet is rejected, counted, never obeyed.
+
+Two attackers. An outsider: a separate process on the machine that finds the fleet's listening
+loopback ports, connects to every process and sends correctly encoded messages made with the
+project's own encoder but not with the run's key. An insider: messages made with the run's key
+(the orchestrator's own session holds it), so only the receivers' bounds and the nemesis' rules
+stand between them and the loops. In both cases the run must equal `fleet sim` bit for bit."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from conftest import CONFIGS, ROOT
+from orchestrator.fleet_run import run_fleet
+from orchestrator.reference_runner import simulate
+from protocol import keys
+from protocol.messages import Command, Progress, Sense, State, encode
+from protocol.scenario_file import load_scenario
+
+
+def _assert_equal_to_sim(scenario, out: Path) -> None:
+    reference = simulate(scenario).arrays()
+    with np.load(out / "trajectory.npz") as fleet:
+        for key, expected in reference.items():
+            if key == "robots":
+                assert list(fleet[key]) == list(expected)
+            else:
+                np.testing.assert_array_equal(fleet[key], expected, err_msg=key)
+
+
+def listening_endpoints(pids: list[int]) -> list[str]:
+    """The TCP ports these processes listen on, as an attacker on the machine finds them:
+    socket inodes in /proc/<pid>/fd matched against the LISTEN rows of /proc/net/tcp."""
+    inodes = set()
+    for pid in pids:
+        fd_dir = Path(f"/proc/{pid}/fd")
+        for fd in fd_dir.iterdir():
+            try:
+                target = os.readlink(fd)
+            except OSError:
+                continue
+            if target.startswith("socket:["):
+                inodes.add(target[8:-1])
+    ports = set()
+    with open("/proc/net/tcp") as table:
+        for line in table.readlines()[1:]:
+            cols = line.split()
+            if cols[3] == "0A" and cols[9] in inodes:
+                ports.add(int(cols[1].split(":")[1], 16))
+    return [f"tcp/127.0.0.1:{port}" for port in sorted(ports)]
+
+
+def _auth_rejected(process_stats: dict, key: str) -> int:
+    return process_stats.get("rejected", {}).get(key, {}).get("auth", 0)
+
+
+def test_an_outsider_without_the_run_key_is_rejected_everywhere_and_changes_nothing(
+        tmp_path) -> None:
+    """The reviewer's attack on the old main: a command for r4 with step 10^9 (the world kept
+    it and r4 spun in place), a state with a huge step (drove a robot off), a nemesis order to
+    kill r2 (obeyed), one with a non-JSON detail (crashed the orchestrator), a stop (obeyed).
+    Now every one is rejected as `auth` by the process it reached, and the run is unchanged."""
+    s = load_scenario(CONFIGS / "paper-4-agents.yaml", ["duration=20"])
+    out = tmp_path / "run"
+    intruder: list[subprocess.Popen] = []
+
+    def attack(transport, run: str) -> None:
+        pids = [pid for name, pid in json.loads((out / "pids.json").read_text()).items()]
+        endpoints = listening_endpoints(pids)
+        assert len(endpoints) >= len(s.robots) + 2          # every process listens
+        argv = [sys.executable, str(ROOT / "tests" / "intruder.py"), "--run", run,
+                "--robots", ",".join(s.robot_ids), "--steps", str(s.steps)]
+        for endpoint in endpoints:
+            argv += ["--connect", endpoint]
+        proc = subprocess.Popen(argv, stdout=subprocess.PIPE, text=True,
+                                start_new_session=True)
+        intruder.append(proc)
+        assert proc.stdout.readline().strip() == "first round sent"   # connected, sending
+
+    try:
+        result = run_fleet(s, out, show_progress=False, before_start=attack)
+    finally:
+        for proc in intruder:
+            proc.terminate()
+    (proc,) = intruder
+    stdout, _ = proc.communicate(timeout=10)
+    sent = json.loads(stdout.strip().splitlines()[-1])
+    _assert_equal_to_sim(s, out)
+    run = result.stats["run"]
+    procs = result.stats["processes"]
+    orchestrator = result.stats["orchestrator"]
+    assert orchestrator["nemesis"] == [] and orchestrator["nemesis_refused"] == []
+    assert all(code == 0 for code in orchestrator["exit_codes"].values())
+    victim, other, sensed = s.robot_ids[-1], s.robot_ids[0], s.robot_ids[1]
+    reached = {
+        keys.command(run, victim): [procs["world"]],
+        keys.state(run, other): [procs[n] for n, _ in s.neighbours(other)],
+        keys.sense(run, sensed): [procs[sensed]],
+        keys.control(run): [procs[p] for p in (keys.WORLD, *s.robot_ids)],
+        keys.progress(run): [result.stats["orchestrator_messages"]],
+    }
+    for key, receivers in reached.items():
+        assert sent[key] > 0
+        for counters in receivers:
+            rejected = _auth_rejected(counters, key)
+            # everything that reached it was refused; it was reached at least by the first
+            # round, which went out before the start
+            assert 0 < rejected <= sent[key], (key, counters.get("rejected", {}).get(key))
+            assert set(counters["rejected"][key]) == {"auth"}, counters["rejected"][key]
+
+
+def test_an_insider_with_the_key_meets_the_bounds_and_the_nemesis_rules(tmp_path) -> None:
+    """Made with the run's key and sent from the orchestrator's own session (connected to
+    every process): what no honest sender can send now is rejected by reason and counted
+    exactly; a nemesis order the scenario does not schedule is refused, never carried out."""
+    s = load_scenario(CONFIGS / "paper-4-agents.yaml", ["duration=20"])
+    victim, other = s.robot_ids[-1], s.robot_ids[0]
+    steps = s.steps
+
+    def forge(transport, run: str) -> None:
+        key, now = transport.key, time.time()
+
+        def put(k: str, msg) -> None:
+            transport.session.put(k, encode(msg, key))
+
+        for step, rnd in ((10 ** 9, 1), (-1, 1), (5, 2)):          # outside the run
+            put(keys.command(run, victim), Command(victim, 1, now, step, rnd, 0.0, 3.0,
+                                                   (0.0, 0.0), 0.0, 0.0, (0.0, 0.0), [], []))
+            put(keys.state(run, other), State(other, 1, now, step, rnd, (50.0, 50.0),
+                                              (5.0, 5.0), 0.0))
+        put(keys.command(run, victim), Command(victim, 1, now, steps - 1, 1, 0.0, 3.0,
+                                               (0.0, 0.0), 0.0, 0.0, (0.0, 0.0), [], []))
+        put(keys.state(run, other), State(other, 1, now, steps - 1, 1, (50.0, 50.0),
+                                          (5.0, 5.0), 0.0))
+        put(keys.sense(run, victim), Sense(keys.WORLD, 1, now, steps - 1, 0.0, (9.0, 9.0, 0.0),
+                                           (0.1, 0.0), True, 0.5, True, list(s.robot_ids)))
+        put(keys.progress(run), Progress(keys.WORLD, 1, now, 3, steps, "nemesis",
+                                         json.dumps({"action": "kill", "robot": "r2"})))
+        put(keys.progress(run), Progress(keys.WORLD, 2, now, 3, steps, "nemesis", "{not json"))
+        put(keys.progress(run), Progress(keys.WORLD, 3, now, 3, steps, "finished", ""))
+        put(keys.progress(run), Progress(keys.WORLD, 4, now, 10 ** 6, steps, "running", ""))
+
+    result = run_fleet(s, tmp_path / "run", show_progress=False, after_start=forge)
+    _assert_equal_to_sim(s, tmp_path / "run")
+    run, procs = result.stats["run"], result.stats["processes"]
+    orchestrator = result.stats["orchestrator"]
+    assert all(code == 0 for code in orchestrator["exit_codes"].values())
+    assert orchestrator["nemesis"] == [] and orchestrator["killed"] == []
+    assert sorted(r["reason"] for r in orchestrator["nemesis_refused"]) == ["malformed",
+                                                                              "unscheduled"]
+    world_cmd = procs["world"]["rejected"][keys.command(run, victim)]
+    assert world_cmd == {"out_of_range": 3, "ahead": 1}, world_cmd
+    for neighbour, _ in s.neighbours(other):
+        at = procs[neighbour]["rejected"][keys.state(run, other)]
+        assert at == {"out_of_range": 3, "ahead": 1}, (neighbour, at)
+    assert procs[victim]["rejected"][keys.sense(run, victim)] == {"ahead": 1}
+    progress = result.stats["orchestrator_messages"]["rejected"][keys.progress(run)]
+    assert progress == {"unscheduled": 1, "malformed": 1, "unexpected": 1,
+                        "out_of_range": 1}, progress
+    assert math.isclose(result.metrics["steps"], steps)
+
+
+def test_realtime_receivers_bound_steps_by_the_clock(tmp_path) -> None:
+    """Realtime keeps the latest value: there a forged far-ahead step used to pin a robot's
+    command for the rest of the run. Now it is refused as ahead of the clock, and the robots
+    keep being driven by their own commands."""
+    s = load_scenario(CONFIGS / "paper-3-line.yaml", ["duration=3"])
+    victim = s.robot_ids[-1]
+
+    def forge(transport, run: str) -> None:
+        now = time.time()
+        for step in (s.steps - 1, s.steps // 2):
+            transport.session.put(keys.command(run, victim), encode(Command(
+                victim, 1, now, step, 1, 0.0, 3.0, (0.0, 0.0), 0.0, 0.0, (0.0, 0.0), [], []),
+                transport.key))
+
+    result = run_fleet(s, tmp_path / "run", realtime=True, show_progress=False,
+                       after_start=forge)
+    run = result.stats["run"]
+    assert result.stats["processes"]["world"]["rejected"][keys.command(run, victim)].get(
+        "ahead") == 2
+    with np.load(tmp_path / "run" / "trajectory.npz") as fleet:
+        omega = fleet["cmd"][:, list(s.robot_ids).index(victim), 1]
+    assert not np.any(omega == 3.0)         # the forged turn rate was never applied
