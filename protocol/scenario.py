@@ -16,10 +16,27 @@ from __future__ import annotations
 import math
 import re
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any, Mapping, Union
 
 SCHEMA_VERSION = 1
 ROBOT_ID_PATTERN = re.compile(r"[a-z0-9_-]{1,32}")
+NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
+"""A scenario's name is the run folder's name (`runs/<name>`): one path component, never `..`,
+`.`, a hidden name or an absolute path."""
+
+# Hard limits, checked before anything of that size is built; far above any real run, they
+# turn a typo (an extra zero or six) into an error instead of a run that eats the machine.
+MAX_ROBOTS = 100_000
+MAX_EDGES = 1_000_000
+MAX_STEPS = 10_000_000
+"""duration / dt"""
+MAX_OBSTACLES = 1_000
+MAX_POLYGON_VERTICES = 1_000
+MAX_BEAMS = 10_000
+MAX_EXACT_ROUNDS = 10_000
+MAX_FAULTS = 1_000
+MAX_PROCESS_EVENTS = 10_000
 
 
 class ScenarioError(ValueError):
@@ -257,7 +274,10 @@ class Scenario:
     """Seed of every fault decision."""
     schema: int = SCHEMA_VERSION
 
-    @property
+    # The cached maps below live in the instance's __dict__, outside the dataclass fields, so
+    # equality, hashing and repr see only the fields.
+
+    @cached_property
     def robot_ids(self) -> tuple[str, ...]:
         return tuple(r.id for r in self.robots)
 
@@ -265,18 +285,34 @@ class Scenario:
     def steps(self) -> int:
         return int(round(self.duration / self.dt))
 
+    @cached_property
+    def _index(self) -> dict[str, int]:
+        index: dict[str, int] = {}
+        for i, rid in enumerate(self.robot_ids):
+            index.setdefault(rid, i)
+        return index
+
+    @cached_property
+    def _neighbours(self) -> dict[str, tuple[tuple[str, float], ...]]:
+        weights: dict[str, dict[str, float]] = {}
+        for e in self.edges:
+            weights.setdefault(e.a, {})[e.b] = e.weight
+            weights.setdefault(e.b, {})[e.a] = e.weight
+        index = self._index
+        return {rid: tuple(sorted(((r, w) for r, w in nbrs.items() if r in index),
+                                  key=lambda item: index[item[0]]))
+                for rid, nbrs in weights.items()}
+
     def index_of(self, robot_id: str) -> int:
-        return self.robot_ids.index(robot_id)
+        """Position of a robot in `robots` (ValueError if it is not one)."""
+        try:
+            return self._index[robot_id]
+        except KeyError:
+            raise ValueError(f"{robot_id!r} is not a robot of scenario {self.name!r}") from None
 
     def neighbours(self, robot_id: str) -> tuple[tuple[str, float], ...]:
         """(neighbour id, weight) in a fixed order: the order of `robots`."""
-        weights: dict[str, float] = {}
-        for e in self.edges:
-            if e.a == robot_id:
-                weights[e.b] = e.weight
-            elif e.b == robot_id:
-                weights[e.a] = e.weight
-        return tuple((r, weights[r]) for r in self.robot_ids if r in weights)
+        return self._neighbours.get(robot_id, ())
 
 
 # ---------------------------------------------------------------------------------------------
@@ -314,13 +350,17 @@ class _Node:
             return value  # an optional number left unset
         return _number(value, self.sub(key), positive=positive, non_negative=non_negative)
 
-    def integer(self, key: str, default: Any = ..., *, minimum: int | None = None) -> int:
+    def integer(self, key: str, default: Any = ..., *, minimum: int | None = None,
+                maximum: int | None = None) -> int:
         value = self.raw(key, default)
         path = self.sub(key)
         if isinstance(value, bool) or not isinstance(value, int):
             raise ScenarioError(path, f"expected an integer, got {_type_name(value)}")
         if minimum is not None and value < minimum:
             raise ScenarioError(path, f"must be >= {minimum}, got {value}")
+        if maximum is not None and value > maximum:
+            raise ScenarioError(path, f"must be <= {maximum} (the limit of this program), "
+                                f"got {value}")
         return value
 
     def string(self, key: str, default: Any = ..., choices: tuple[str, ...] | None = None) -> str:
@@ -375,6 +415,17 @@ def _list(value: Any, path: str) -> list[Any]:
     if not isinstance(value, (list, tuple)):
         raise ScenarioError(path, f"expected a list, got {_type_name(value)}")
     return list(value)
+
+
+def _check_count(count: int, limit: int, path: str, what: str) -> None:
+    if count > limit:
+        raise ScenarioError(path, f"{count} {what}; at most {limit} (the limit of this program)")
+
+
+def _some(items: list[str], sep: str = ", ", shown: int = 10) -> str:
+    """The first `shown` items joined, and how many more (messages stay one readable line)."""
+    more = f"{sep}... ({len(items) - shown} more)" if len(items) > shown else ""
+    return sep.join(items[:shown]) + more
 
 
 def _parse_robot(value: Any, path: str) -> RobotSpec:
@@ -446,6 +497,7 @@ def _parse_obstacle(value: Any, path: str) -> ObstacleSpec:
                                   n.number("radius", 0.0, non_negative=True))
     else:
         raw = _list(n.raw("vertices"), n.sub("vertices"))
+        _check_count(len(raw), MAX_POLYGON_VERTICES, n.sub("vertices"), "vertices")
         vertices = [_vec(v, f"{n.sub('vertices')}[{i}]", 2) for i, v in enumerate(raw)]
         if len(vertices) < 3:
             raise ScenarioError(n.sub("vertices"), f"a polygon needs at least 3 vertices, "
@@ -500,10 +552,15 @@ def _parse_scenario(data: Any) -> Scenario:
         raise ScenarioError("schema", f"unsupported schema version {schema} "
                             f"(this program reads {SCHEMA_VERSION})")
     name = root.string("name", "scenario")
+    if not NAME_PATTERN.fullmatch(name):
+        raise ScenarioError("name", f"{name!r} must be 1 to 64 letters, digits, '.', '_' or "
+                            "'-', starting with a letter or digit (it names the run folder "
+                            "runs/<name>)")
 
     robots_raw = _list(root.raw("robots"), "robots")
     if not robots_raw:
         raise ScenarioError("robots", "at least one robot is needed")
+    _check_count(len(robots_raw), MAX_ROBOTS, "robots", "robots")
     robots = tuple(_parse_robot(r, f"robots[{i}]") for i, r in enumerate(robots_raw))
     seen: dict[str, int] = {}
     for i, r in enumerate(robots):
@@ -515,11 +572,12 @@ def _parse_scenario(data: Any) -> Scenario:
     leader = root.raw("leader")
     if not isinstance(leader, str) or leader not in seen:
         raise ScenarioError("leader", f"leader {leader!r} is not one of the robots "
-                            f"({', '.join(seen)})")
+                            f"({_some(list(seen))})")
 
     graph = root.node("graph", default_empty=False)
     edges_raw = _list(graph.raw("edges", []), "graph.edges")
     graph.finish()
+    _check_count(len(edges_raw), MAX_EDGES, "graph.edges", "edges")
     edges = tuple(_parse_edge(e, f"graph.edges[{i}]") for i, e in enumerate(edges_raw))
     pairs: dict[frozenset[str], int] = {}
     for i, e in enumerate(edges):
@@ -535,9 +593,9 @@ def _parse_scenario(data: Any) -> Scenario:
         pairs[pair] = i
     components = graph_components([r.id for r in robots], edges)
     if len(components) > 1:
-        listed = "; ".join("{" + ", ".join(c) + "}" for c in components)
+        listed = _some(["{" + _some(c) + "}" for c in components], sep="; ")
         raise ScenarioError("graph.edges", f"the communication graph is disconnected; "
-                            f"components: {listed}")
+                            f"{len(components)} components: {listed}")
 
     g = root.node("gains", default_empty=False)
     gains = Gains(g.number("gamma", positive=True), g.number("lambda", positive=True),
@@ -550,10 +608,15 @@ def _parse_scenario(data: Any) -> Scenario:
     if duration < dt:
         raise ScenarioError("duration", f"must be at least one step (dt = {dt:g}), "
                             f"got {duration:g}")
+    if duration / dt > MAX_STEPS + 0.5:
+        raise ScenarioError("duration", f"{duration:g} s in steps of dt = {dt:g} s is "
+                            f"{duration / dt:.3g} steps; at most {MAX_STEPS:.0e} steps "
+                            "(a shorter duration or a larger dt)")
     t_d = root.number("transition_time", positive=True)
     reference = _parse_reference(root.raw("reference"), "reference")
-    obstacles = tuple(_parse_obstacle(o, f"obstacles[{i}]")
-                      for i, o in enumerate(_list(root.raw("obstacles", []), "obstacles")))
+    obstacles_raw = _list(root.raw("obstacles", []), "obstacles")
+    _check_count(len(obstacles_raw), MAX_OBSTACLES, "obstacles", "obstacles")
+    obstacles = tuple(_parse_obstacle(o, f"obstacles[{i}]") for i, o in enumerate(obstacles_raw))
     robot_sigma = root.number("robot_security_distance", 0.4, positive=True)
     robot_radius = root.number("robot_radius", 0.105, positive=True)
 
@@ -563,14 +626,14 @@ def _parse_scenario(data: Any) -> Scenario:
         c.string("release", "inward", ("inward", "paper")),
         c.string("neighbour_velocity", "delayed", ("delayed", "exact")),
         c.number("exact_tolerance", 1e-9, positive=True),
-        c.integer("exact_max_rounds", 100, minimum=1),
+        c.integer("exact_max_rounds", 100, minimum=1, maximum=MAX_EXACT_ROUNDS),
     )
     c.finish()
 
     s = root.node("sensing")
     sensing = SensingSpec(
         s.string("mode", "ideal", ("ideal", "range_finder")),
-        s.integer("beams", 360, minimum=4),
+        s.integer("beams", 360, minimum=4, maximum=MAX_BEAMS),
         s.number("max_range", 4.0, positive=True),
         s.number("noise_std", 0.0, non_negative=True),
         s.integer("seed", 0, minimum=0),
@@ -590,15 +653,20 @@ def _parse_scenario(data: Any) -> Scenario:
                         lim.number("omega_max", None, positive=True))
     lim.finish()
 
-    faults = tuple(_parse_fault(f, f"faults[{i}]", set(seen))
-                   for i, f in enumerate(_list(root.raw("faults", []), "faults")))
+    faults_raw = _list(root.raw("faults", []), "faults")
+    _check_count(len(faults_raw), MAX_FAULTS, "faults", "faults")
+    robot_set = set(seen)
+    faults = tuple(_parse_fault(f, f"faults[{i}]", robot_set) for i, f in enumerate(faults_raw))
     seed = root.integer("seed", 0, minimum=0)
     if faults and controller.neighbour_velocity == "exact":
         raise ScenarioError("faults", "network faults need controller.neighbour_velocity: "
                             "delayed (exchange rounds under faults are not modelled)")
 
     events = []
-    for i, raw_event in enumerate(_list(root.raw("process_events", []), "process_events")):
+    last_event: dict[str, ProcessEvent] = {}
+    events_raw = _list(root.raw("process_events", []), "process_events")
+    _check_count(len(events_raw), MAX_PROCESS_EVENTS, "process_events", "process events")
+    for i, raw_event in enumerate(events_raw):
         e = _Node(raw_event, f"process_events[{i}]")
         action = e.string("action", choices=PROCESS_ACTIONS)
         robot = e.raw("robot")
@@ -609,18 +677,20 @@ def _parse_scenario(data: Any) -> Scenario:
             raise ScenarioError(e.sub("at"), f"must be before the end of the run "
                                 f"({duration:g} s), got {at:g}")
         e.finish()
-        before = [ev for ev in events if ev.robot == robot]
-        if before and before[-1].at >= at:
+        before = last_event.get(robot)
+        if before is not None and before.at >= at:
             raise ScenarioError(e.sub("at"), f"events of {robot!r} must be in time order, "
-                                f"got {at:g} after {before[-1].at:g}")
-        state = _PROCESS_AFTER[before[-1].action] if before else "running"
+                                f"got {at:g} after {before.at:g}")
+        state = _PROCESS_AFTER[before.action] if before is not None else "running"
         if action not in _PROCESS_NEXT[state]:
             raise ScenarioError(e.sub("action"), f"{robot!r} is {state} at {at:g} s; its next "
                                 f"event can only be {' or '.join(_PROCESS_NEXT[state])} "
                                 f"(a restart follows a kill, a thaw a freeze)")
-        events.append(ProcessEvent(action, robot, at))
-    for robot in {ev.robot for ev in events}:
-        last = [ev for ev in events if ev.robot == robot][-1]
+        event = ProcessEvent(action, robot, at)
+        events.append(event)
+        last_event[robot] = event
+    for robot in sorted(last_event, key=seen.__getitem__):
+        last = last_event[robot]
         if last.action == "freeze":
             raise ScenarioError("process_events", f"{robot!r} is frozen at {last.at:g} s and "
                                 "never thawed (add a thaw before the end)")
@@ -646,7 +716,8 @@ def _parse_scenario(data: Any) -> Scenario:
     scenario = Scenario(name, robots, leader, edges, gains, d, dt, duration, t_d, reference,
                         obstacles, robot_sigma, robot_radius, controller, sensing, limits, metrics,
                         faults, tuple(events), on_loss, seed, schema)
-    _check_starts_clear(scenario)
+    from protocol.scenario_checks import check_starts  # it builds on this module
+    check_starts(scenario)
     return scenario
 
 
@@ -698,6 +769,7 @@ def graph_components(ids: list[str], edges: tuple[Edge, ...]) -> list[list[str]]
         if e.a in adjacency and e.b in adjacency:
             adjacency[e.a].add(e.b)
             adjacency[e.b].add(e.a)
+    position = {rid: i for i, rid in reversed(list(enumerate(ids)))}
     seen: set[str] = set()
     components = []
     for start in ids:
@@ -712,22 +784,8 @@ def graph_components(ids: list[str], edges: tuple[Edge, ...]) -> list[list[str]]
                 if nxt not in seen:
                     seen.add(nxt)
                     stack.append(nxt)
-        components.append(sorted(comp, key=ids.index))
+        components.append(sorted(comp, key=position.__getitem__))
     return components
-
-
-def _check_starts_clear(s: Scenario) -> None:
-    """A robot whose control point starts inside an obstacle's security distance is an error."""
-    d = s.control_point_distance
-    for i, r in enumerate(s.robots):
-        x, y, th = r.pose
-        p = (x + d * math.cos(th), y + d * math.sin(th))
-        for j, o in enumerate(s.obstacles):
-            distance = obstacle_distance(o, p)
-            if distance <= o.sigma:
-                raise ScenarioError(f"robots[{i}].pose", f"robot {r.id!r} starts inside the "
-                                    f"security distance of obstacles[{j}] (distance "
-                                    f"{distance:.3f} m <= sigma {o.sigma:g} m)")
 
 
 def obstacle_distance(o: ObstacleSpec, p: Vec2) -> float:
