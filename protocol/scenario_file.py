@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import codecs
 from pathlib import Path
 from typing import Any
 
@@ -57,20 +58,66 @@ def _list_index(items: list[Any], key: str) -> int | None:
     return None
 
 
+MAX_FILE_BYTES = 64 * 1024 * 1024
+"""A scenario file larger than this is refused before it is read (a ring of 10^5 robots is
+about 7 MB of YAML)."""
+
+_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+"""libyaml's safe loader where PyYAML has it (about ten times faster on large fleets)."""
+
+
+def decode_text(raw: bytes, source: str) -> str:
+    """UTF-8 text of a file's bytes (a UTF-8 byte-order mark is dropped); anything else is a
+    `ScenarioError` saying where the first bad byte is."""
+    skipped = len(codecs.BOM_UTF8) if raw.startswith(codecs.BOM_UTF8) else 0
+    try:
+        return raw[skipped:].decode("utf-8")
+    except UnicodeDecodeError as err:
+        offset = skipped + err.start
+        line = raw.count(b"\n", 0, offset) + 1
+        hint = ""
+        if raw.startswith((codecs.BOM_UTF16_LE, codecs.BOM_UTF16_BE)):
+            hint = " (it starts with a UTF-16 byte-order mark; save it as UTF-8)"
+        elif b"\0" in raw[:4096]:
+            hint = " (it looks like a binary file)"
+        raise ScenarioError("", f"not UTF-8 text: byte 0x{raw[offset]:02x} at offset {offset} "
+                            f"(line {line}){hint}", source) from None
+
+
+def parse_yaml(text: str, source: str) -> Any:
+    """The YAML document in `text`; PyYAML's refusals become a one-line `ScenarioError`."""
+    try:
+        return yaml.load(text, Loader=_LOADER)
+    except yaml.MarkedYAMLError as err:
+        mark = err.problem_mark or err.context_mark
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        problem = err.problem or err.context or "malformed"
+        raise ScenarioError("", f"not valid YAML{where}: {problem}", source) from None
+    except yaml.reader.ReaderError as err:
+        code = err.character if isinstance(err.character, int) else ord(err.character)
+        line = text.count("\n", 0, err.position) + 1
+        column = err.position - text.rfind("\n", 0, err.position)
+        raise ScenarioError("", f"not valid YAML at line {line}, column {column}: character "
+                            f"#x{code:04x} is not allowed ({err.reason})", source) from None
+    except yaml.YAMLError as err:
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise ScenarioError("", f"not valid YAML: {first}", source) from None
+    except RecursionError:
+        raise ScenarioError("", "not valid YAML: nested too deeply", source) from None
+
+
 def load_scenario(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> Scenario:
     """Read, override and validate a scenario file; every failure is a `ScenarioError`."""
     source = str(path)
     try:
-        text = Path(path).read_text()
+        with open(path, "rb") as f:
+            raw = f.read(MAX_FILE_BYTES + 1)
     except OSError as err:
         raise ScenarioError("", f"cannot read the file ({err.strerror})", source) from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as err:
-        mark = getattr(err, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        raise ScenarioError("", f"not valid YAML{where}: {getattr(err, 'problem', err)}",
-                            source) from None
+    if len(raw) > MAX_FILE_BYTES:
+        raise ScenarioError("", f"the file is larger than {MAX_FILE_BYTES // (1024 * 1024)} MiB "
+                            "(the limit of this program)", source)
+    data = parse_yaml(decode_text(raw, source), source)
     if data is None:
         data = {}
     if not isinstance(data, dict):
