@@ -124,6 +124,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _add_output_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--max-memory", type=float, default=None, metavar="GB",
+                   help="memory the run may use, instead of what the machine has available "
+                        "(a run estimated to need more is refused before it starts)")
     p.add_argument("--save", type=Path, default=None, metavar="FILE.rrd",
                    help="where to write the run's Rerun recording (default: recording.rrd in "
                         "the run folder)")
@@ -143,11 +146,21 @@ def _write_outputs(out: Path, s, arrays, recording_id: str, args: argparse.Names
         print(f"  wrote {', '.join(names)}")
 
 
+def _print_warnings(s) -> None:
+    from protocol.scenario_checks import scenario_warnings
+    for warning in scenario_warnings(s):
+        print(f"warning: {warning}", file=sys.stderr)
+
+
 def _cmd_check(args: argparse.Namespace) -> int:
+    from protocol.scenario_checks import format_bytes, run_memory
     s = load_scenario(args.config, args.overrides)
+    memory = run_memory(s)
     print(f"{args.config}: ok: {s.name}: {len(s.robots)} robots, leader {s.leader}, "
           f"{len(s.edges)} edges, {len(s.obstacles)} obstacles, {s.steps} steps of "
-          f"{s.dt * 1000:g} ms, sensing {s.sensing.mode}")
+          f"{s.dt * 1000:g} ms, sensing {s.sensing.mode}, trajectory "
+          f"~{format_bytes(memory.trajectory)} (a run needs ~{format_bytes(memory.peak)})")
+    _print_warnings(s)
     return 0
 
 
@@ -156,7 +169,10 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     from orchestrator.reference_runner import simulate
     from orchestrator.results import write_run
 
+    from protocol.scenario_checks import check_run_memory
     s = load_scenario(args.config, args.overrides)
+    check_run_memory(s, args.max_memory, str(args.config))
+    _print_warnings(s)
     trajectory = simulate(s)
     arrays = trajectory.arrays()
     metrics = compute_metrics(s, arrays, trajectory.wall_s)
@@ -173,9 +189,12 @@ def _cmd_sim(args: argparse.Namespace) -> int:
 def _cmd_run(args: argparse.Namespace) -> int:
     from orchestrator.fleet_run import FleetError, run_fleet
     from orchestrator.metrics import summary_table
+    from protocol.scenario_checks import check_run_memory
     from protocol.shell import interrupt_on_signals
 
     s = load_scenario(args.config, args.overrides)
+    check_run_memory(s, args.max_memory, str(args.config))
+    _print_warnings(s)
     if args.zenoh_config is not None:
         from protocol.transport import check_user_config
         problem = check_user_config(args.zenoh_config)
