@@ -1,0 +1,522 @@
+"""Hostile or careless scenario input: encodings, run names, sizes, memory, starts that overlap,
+obstacles that overlap, and the fast paths that keep checking a large fleet linear."""
+
+from __future__ import annotations
+
+import codecs
+import copy
+import math
+import os
+import random
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from conftest import CONFIGS, PAPER_CASES, ROOT, raw_config
+from orchestrator.experiment import expand, load_experiment
+from protocol.scenario import (MAX_ROBOTS, MAX_STEPS, CircleObstacle, Edge, PolygonObstacle,
+                               ScenarioError, graph_components, obstacle_distance,
+                               parse_scenario, scenario_to_dict)
+from protocol.scenario_checks import (RunMemory, available_memory, first_close_pair,
+                                      first_start_in_obstacle, memory_problem, run_memory,
+                                      scenario_warnings, surface_distance)
+from protocol.scenario_file import load_scenario
+
+EXPERIMENTS = sorted((CONFIGS / "experiments").glob("*.yaml"))
+
+
+def _fleet(*args: str, cwd: Path = ROOT) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "orchestrator.cli", *args], cwd=cwd,
+                          capture_output=True, text=True, timeout=120,
+                          env={**os.environ, "PYTHONPATH": str(ROOT)})
+
+
+def _error(raw: dict) -> ScenarioError:
+    with pytest.raises(ScenarioError) as info:
+        parse_scenario(raw)
+    return info.value
+
+
+# ---------------------------------------------------------------------------------------------
+# Encodings
+
+
+def test_binary_file_is_not_utf8(tmp_path: Path) -> None:
+    path = tmp_path / "blob.yaml"
+    path.write_bytes(b"\x7fELF\x02\x01\x01\x00\x00\x00\xff\xfe\x00")
+    with pytest.raises(ScenarioError, match=r"blob.yaml: not UTF-8 text: byte 0xff at offset "
+                       r"10 \(line 1\) \(it looks like a binary file\)"):
+        load_scenario(path)
+
+
+def test_latin1_file_names_the_byte_and_its_offset(tmp_path: Path) -> None:
+    path = tmp_path / "latin1.yaml"
+    text = (CONFIGS / "paper-4-agents.yaml").read_text().replace("name: paper-4-agents",
+                                                                 "name: caf\u00e9")
+    path.write_bytes(text.encode("latin-1"))
+    offset = text.index("\u00e9")
+    line = text.count("\n", 0, offset) + 1
+    with pytest.raises(ScenarioError, match=rf"not UTF-8 text: byte 0xe9 at offset {offset} "
+                       rf"\(line {line}\)$"):
+        load_scenario(path)
+
+
+def test_utf16_file_is_named_as_such(tmp_path: Path) -> None:
+    path = tmp_path / "utf16.yaml"
+    path.write_bytes((CONFIGS / "paper-4-agents.yaml").read_text().encode("utf-16"))
+    assert path.read_bytes().startswith((codecs.BOM_UTF16_LE, codecs.BOM_UTF16_BE))
+    with pytest.raises(ScenarioError, match=r"not UTF-8 text: byte 0x(ff|fe) at offset 0 .*"
+                       r"UTF-16 byte-order mark; save it as UTF-8"):
+        load_scenario(path)
+
+
+def test_utf8_with_a_byte_order_mark_reads_like_without(tmp_path: Path) -> None:
+    path = tmp_path / "bom.yaml"
+    path.write_bytes(codecs.BOM_UTF8 + (CONFIGS / "paper-4-agents.yaml").read_bytes())
+    assert load_scenario(path) == load_scenario(CONFIGS / "paper-4-agents.yaml")
+
+
+def test_utf8_after_a_byte_order_mark_counts_offsets_in_the_file(tmp_path: Path) -> None:
+    path = tmp_path / "bom.yaml"
+    path.write_bytes(codecs.BOM_UTF8 + b"name: x\n\xc3")
+    with pytest.raises(ScenarioError, match=r"byte 0xc3 at offset 11 \(line 2\)"):
+        load_scenario(path)
+
+
+def test_yaml_refusing_a_control_character_is_one_line(tmp_path: Path) -> None:
+    path = tmp_path / "nul.yaml"
+    path.write_bytes(b"schema: 1\nname: a\x00b\n")
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(path)
+    assert str(info.value).startswith(f"{path}: not valid YAML at line 2, column 8: character "
+                                      "#x0000 is not allowed")
+    assert "\n" not in str(info.value)
+
+
+def test_yaml_nested_too_deeply_is_a_scenario_error(tmp_path: Path) -> None:
+    path = tmp_path / "deep.yaml"
+    path.write_text("robots: " + "[" * 100_000 + "]" * 100_000 + "\n")
+    with pytest.raises(ScenarioError, match="not valid YAML"):
+        load_scenario(path)
+
+
+@pytest.mark.parametrize("content", [b"\xff\xfe\x00\x01", "name: \u00e9".encode("latin-1"),
+                                     "name: x".encode("utf-16")])
+def test_cli_bad_encoding_exits_2_without_a_traceback(tmp_path: Path, content: bytes) -> None:
+    path = tmp_path / "bad.yaml"
+    path.write_bytes(content)
+    result = _fleet("check", str(path))
+    assert result.returncode == 2, result.stderr
+    assert "Traceback" not in result.stderr
+    assert f"fleet check: error: {path}: not UTF-8 text: byte 0x" in result.stderr
+
+
+# ---------------------------------------------------------------------------------------------
+# Names
+
+
+@pytest.mark.parametrize("name", ["../../x", "..", ".", "a/b", "/tmp/x", "/", ".hidden", "",
+                                  "a\\b", "run name", "x" * 65, "caf\u00e9", "-rf"])
+def test_a_name_that_is_not_one_plain_path_component_is_refused(raw4: dict, name: str) -> None:
+    raw4["name"] = name
+    err = _error(raw4)
+    assert err.key_path == "name"
+    assert "runs/<name>" in err.reason
+
+
+@pytest.mark.parametrize("name", ["a", "paper-4-agents", "loss_sweep", "Sweep.v2", "x" * 64,
+                                  "0"])
+def test_plain_names_are_accepted(raw4: dict, name: str) -> None:
+    raw4["name"] = name
+    assert parse_scenario(raw4).name == name
+
+
+@pytest.mark.parametrize("path", EXPERIMENTS, ids=lambda p: p.stem)
+def test_every_shipped_experiment_still_loads(path: Path) -> None:
+    exp = load_experiment(path)              # parses every run of it
+    assert all(parse_scenario(spec.scenario).name == exp.name for spec in expand(exp))
+
+
+def test_cli_sim_refuses_a_name_outside_runs(tmp_path: Path) -> None:
+    result = _fleet("sim", str(CONFIGS / "paper-3-line.yaml"), "--set", "name=../../escaped",
+                    cwd=tmp_path)
+    assert result.returncode == 2
+    assert "paper-3-line.yaml: name: '../../escaped' must be" in result.stderr
+    assert not (tmp_path.parent.parent / "escaped").exists()
+    assert not (tmp_path / "runs").exists()
+
+
+# ---------------------------------------------------------------------------------------------
+# Sizes
+
+
+def test_a_huge_duration_is_refused_before_anything_is_built(raw4: dict) -> None:
+    raw4["duration"] = 1_000_000_000_000
+    err = _error(raw4)
+    assert err.key_path == "duration"
+    assert "4e+13 steps; at most 1e+07 steps" in err.reason
+
+
+def test_the_step_limit_is_inclusive(raw4: dict) -> None:
+    raw4["dt"], raw4["duration"] = 0.5, 0.5 * MAX_STEPS
+    assert parse_scenario(raw4).steps == MAX_STEPS
+    raw4["duration"] = 0.5 * (MAX_STEPS + 1)
+    assert _error(raw4).key_path == "duration"
+
+
+def test_too_many_robots_are_refused_by_count(raw4: dict) -> None:
+    raw4["robots"] = raw4["robots"][:1] * (MAX_ROBOTS + 1)      # not even parsed one by one
+    err = _error(raw4)
+    assert (err.key_path, err.reason) == ("robots", f"{MAX_ROBOTS + 1} robots; at most "
+                                          f"{MAX_ROBOTS} (the limit of this program)")
+
+
+@pytest.mark.parametrize("key, value, path, words", [
+    ("sensing", {"mode": "ideal", "beams": 10**9}, "sensing.beams", "must be <= 10000"),
+    ("controller", {"exact_max_rounds": 10**7}, "controller.exact_max_rounds",
+     "must be <= 10000"),
+    ("obstacles", [{"kind": "circle", "center": [50, 50], "sigma": 0.1}] * 1001, "obstacles",
+     "1001 obstacles; at most 1000"),
+    ("obstacles", [{"kind": "polygon", "sigma": 0.1,
+                    "vertices": [[50 + math.cos(a), 50 + math.sin(a)]
+                                 for a in (2 * math.pi * k / 1001 for k in range(1001))]}],
+     "obstacles[0].vertices", "1001 vertices; at most 1000"),
+    ("faults", [{"model": "loss", "probability": 0.1}] * 1001, "faults",
+     "1001 faults; at most 1000"),
+    ("process_events", [{"action": "kill", "robot": "r2", "at": 1.0}] * 10_001,
+     "process_events", "10001 process events; at most 10000"),
+])
+def test_counts_have_hard_limits(raw4: dict, key: str, value, path: str, words: str) -> None:
+    raw4[key] = value
+    err = _error(raw4)
+    assert err.key_path == path
+    assert words in err.reason
+
+
+def test_cli_sim_of_a_huge_duration_exits_2(tmp_path: Path) -> None:
+    result = _fleet("sim", str(CONFIGS / "paper-3-line.yaml"), "--set", "duration=1000000000000",
+                    "--out", str(tmp_path / "run"))
+    assert result.returncode == 2
+    assert "Traceback" not in result.stderr
+    assert "paper-3-line.yaml: duration: 1e+12 s in steps of dt = 0.025 s" in result.stderr
+    assert not (tmp_path / "run").exists()
+
+
+# ---------------------------------------------------------------------------------------------
+# Memory
+
+
+def test_trajectory_estimate_is_the_size_of_the_recorded_arrays() -> None:
+    import numpy as np
+
+    from orchestrator.reference_runner import simulate
+
+    raw = raw_config("paper-3-line")
+    raw["duration"] = 0.5
+    s = parse_scenario(raw)
+    arrays = simulate(s).arrays()
+    stored = sum(a.nbytes for k, a in arrays.items() if k != "robots")
+    assert run_memory(s).trajectory == stored
+    assert isinstance(arrays["pose"], np.ndarray)
+
+
+def test_memory_estimate_grows_with_robots_squared_times_steps() -> None:
+    s = load_scenario(CONFIGS / "paper-4-agents.yaml")     # 4 robots, 8000 steps, 1 column
+    m = run_memory(s)
+    assert m.trajectory == 8000 * 4 * 105 + 8000 * 32
+    assert m.peak == 2 * m.trajectory + 8000 * 4 * (40 * (4 + 1) + 4 * (4 + 1))
+    longer = run_memory(parse_scenario({**scenario_to_dict(s), "duration": 400.0}))
+    assert longer.peak == 2 * m.peak
+
+
+def test_memory_problem_says_the_estimate_the_budget_and_the_ways_out() -> None:
+    s = load_scenario(CONFIGS / "paper-4-agents.yaml")
+    m = RunMemory(trajectory=12_000_000, peak=3_400_000_000)
+    assert memory_problem(s, m, 3_400_000_000) is None
+    assert memory_problem(s, m, None) is None           # unknown: not refused
+    message = memory_problem(s, m, 2_000_000_000)
+    assert message is not None
+    for words in ("about 3.4 GB", "trajectory 12 MB", "4 robots x 8000 steps",
+                  "2 GB is available on this machine", "shorter duration", "larger dt",
+                  "fewer robots", "--max-memory GB"):
+        assert words in message
+    given = memory_problem(s, m, 1_000_000_000, budget_given=True)
+    assert given is not None and "1 GB is --max-memory" in given
+
+
+def test_available_memory_reads_meminfo_and_the_cgroup_limit(tmp_path: Path) -> None:
+    meminfo = tmp_path / "meminfo"
+    meminfo.write_text("MemTotal:       24000000 kB\nMemAvailable:    2000000 kB\n")
+    cgroup = tmp_path / "cgroup"
+    cgroup.mkdir()
+    assert available_memory(meminfo, cgroup) == 2_000_000 * 1024
+    (cgroup / "memory.max").write_text("max\n")
+    (cgroup / "memory.current").write_text("1\n")
+    assert available_memory(meminfo, cgroup) == 2_000_000 * 1024
+    (cgroup / "memory.max").write_text("1500000000\n")
+    (cgroup / "memory.current").write_text("500000000\n")
+    assert available_memory(meminfo, cgroup) == 1_000_000_000
+
+
+def test_cli_refuses_a_run_that_does_not_fit_and_check_reports_the_estimate(
+        tmp_path: Path) -> None:
+    config = str(CONFIGS / "paper-3-line.yaml")
+    check = _fleet("check", config)
+    assert check.returncode == 0
+    assert "trajectory ~625 kB (a run needs ~2.2 MB)" in check.stdout
+    for command in ("sim", "run"):
+        result = _fleet(command, config, "--max-memory", "0.001", "--out",
+                        str(tmp_path / command))
+        assert result.returncode == 2, result.stderr
+        assert (f"paper-3-line.yaml: a run needs about 2.2 MB of memory (trajectory 625 kB"
+                in result.stderr)
+        assert "but 1 MB is --max-memory" in result.stderr
+        assert not (tmp_path / command).exists()
+
+
+# ---------------------------------------------------------------------------------------------
+# Starts
+
+
+def test_robot_bodies_that_overlap_at_the_start_are_refused(raw4: dict) -> None:
+    raw4["robots"][1]["pose"] = [0.07, 0.0, 0.0]              # r1 is at the origin
+    err = _error(raw4)
+    assert err.key_path == "robots[1].pose"
+    assert err.reason == ("robot 'r2' starts with its body overlapping robot 'r1''s "
+                          "(robots[0].pose): wheel-axis centres 0.070 m apart < 2 robot_radius "
+                          "= 0.21 m")
+
+
+def test_control_points_closer_than_the_security_distance_are_refused(raw4: dict) -> None:
+    # bodies 0.3 m apart (> 0.21), control points 0.3 - 2 d = 0.1 m apart (< 0.6)
+    raw4["robots"][3]["pose"] = [0.3, 0.0, math.pi]
+    err = _error(raw4)
+    assert err.key_path == "robots[3].pose"
+    assert "robot 'r4' starts with its control point 0.100 m from robot 'r1''s " \
+           "(robots[0].pose), closer than robot_security_distance 0.6 m" == err.reason
+
+
+def test_starts_just_outside_both_distances_are_accepted(raw4: dict) -> None:
+    raw4["robot_security_distance"] = 0.25
+    raw4["robots"][3]["pose"] = [0.0, 0.2101, 0.0]            # bodies 0.2101 m apart
+    with pytest.raises(ScenarioError, match="control point 0.210 m"):
+        parse_scenario(raw4)
+    raw4["robots"][3]["pose"] = [0.0, 0.2501, 0.0]
+    assert parse_scenario(raw4).robots[3].pose == (0.0, 0.2501, 0.0)
+
+
+def test_the_first_pair_in_robot_order_is_named(raw4: dict) -> None:
+    raw4["robots"][2]["pose"] = [-2.0, 1.85, -0.6]            # near r2
+    raw4["robots"][3]["pose"] = [0.05, 0.0, 0.0]              # near r1
+    err = _error(raw4)
+    assert err.key_path == "robots[2].pose" and "robot 'r2''s (robots[1].pose)" in err.reason
+
+
+def test_starting_inside_an_obstacle_still_comes_first(raw4: dict) -> None:
+    raw4["robots"][1]["pose"] = [0.05, 0.0, 0.0]
+    raw4["robots"][2]["pose"] = [0.0, -2.0, 0.0]              # on the column
+    err = _error(raw4)
+    assert err.key_path == "robots[2].pose" and "obstacles[0]" in err.reason
+
+
+# ---------------------------------------------------------------------------------------------
+# Obstacles that overlap
+
+
+def _square(x: float, y: float, half: float) -> dict:
+    return {"kind": "polygon", "sigma": 0.2, "vertices": [[x - half, y - half], [x + half,
+            y - half], [x + half, y + half], [x - half, y + half]]}
+
+
+@pytest.mark.parametrize("obstacles, expected", [
+    # two columns 0.5 m apart with sigma 0.3 each
+    ([{"kind": "circle", "center": [10, 10], "sigma": 0.3},
+      {"kind": "circle", "center": [10.5, 10], "sigma": 0.3}], ["obstacles[0] and obstacles[1]:"
+                                                              " their surfaces are 0.500 m apart"]),
+    # a disc of radius 1 against a square 0.3 m from its surface
+    ([{"kind": "circle", "center": [10, 10], "sigma": 0.2, "radius": 1.0}, _square(12.3, 10, 1.0)],
+     ["obstacles[0] and obstacles[1]: their surfaces are 0.300 m apart"]),
+    # a plus sign: two crossing rectangles, neither has a vertex inside the other
+    ([{"kind": "polygon", "sigma": 0.2, "vertices": [[8, 9.9], [12, 9.9], [12, 10.1], [8, 10.1]]},
+      {"kind": "polygon", "sigma": 0.2, "vertices": [[9.9, 8], [10.1, 8], [10.1, 12], [9.9, 12]]}],
+     ["obstacles[0] and obstacles[1]: their surfaces overlap"]),
+    # the pairs are listed in order, the far one is not
+    ([_square(10, 10, 0.5), _square(30, 30, 0.5), _square(11.2, 10, 0.5)],
+     ["obstacles[0] and obstacles[2]: their surfaces are 0.200 m apart"]),
+    # 0.45 m apart with sigma 0.2 + 0.2: clear
+    ([_square(10, 10, 0.5), _square(11.45, 10, 0.5)], []),
+])
+def test_overlapping_security_regions_warn(raw4: dict, obstacles: list, expected: list) -> None:
+    raw4["obstacles"] = obstacles
+    warnings = scenario_warnings(parse_scenario(raw4))
+    assert [w.split(", less")[0] for w in warnings] == expected
+    assert all("through the union" in w for w in warnings)
+
+
+def test_surface_distance_agrees_with_sampled_boundaries() -> None:
+    rng = random.Random(3)
+    for _ in range(200):
+        a = _random_obstacle(rng)
+        b = _random_obstacle(rng)
+        sampled = min(max(obstacle_distance(b, p), 0.0) for p in _boundary(a))
+        got = surface_distance(a, b)
+        if got > 0:
+            assert got == pytest.approx(sampled, abs=2e-3)
+        else:
+            assert sampled < 2e-2
+
+
+def _random_obstacle(rng: random.Random) -> CircleObstacle | PolygonObstacle:
+    cx, cy = rng.uniform(-3, 3), rng.uniform(-3, 3)
+    if rng.random() < 0.4:
+        return CircleObstacle((cx, cy), 0.1, rng.uniform(0.0, 1.0))
+    k = rng.randint(3, 6)
+    angles = sorted(rng.uniform(0, 2 * math.pi) for _ in range(k))
+    r = rng.uniform(0.3, 1.5)
+    return PolygonObstacle(tuple((cx + r * math.cos(t), cy + r * math.sin(t)) for t in angles), 0.1)
+
+
+def _boundary(o: CircleObstacle | PolygonObstacle) -> list[tuple[float, float]]:
+    if isinstance(o, CircleObstacle):
+        return [(o.center[0] + o.radius * math.cos(t), o.center[1] + o.radius * math.sin(t))
+                for t in (2 * math.pi * k / 2000 for k in range(2000))]
+    v = o.vertices
+    return [(v[i][0] + f * (v[(i + 1) % len(v)][0] - v[i][0]),
+             v[i][1] + f * (v[(i + 1) % len(v)][1] - v[i][1]))
+            for i in range(len(v)) for f in (k / 400 for k in range(400))]
+
+
+@pytest.mark.parametrize("name", PAPER_CASES)
+def test_no_shipped_config_warns(name: str) -> None:
+    assert scenario_warnings(load_scenario(CONFIGS / f"{name}.yaml")) == []
+
+
+def test_no_shipped_experiment_warns() -> None:
+    for path in EXPERIMENTS:
+        for spec in expand(load_experiment(path)):
+            assert scenario_warnings(parse_scenario(spec.scenario)) == [], spec.label
+
+
+def test_cli_check_prints_the_warning_and_succeeds() -> None:
+    result = _fleet("check", str(CONFIGS / "paper-4-agents.yaml"), "--set",
+                    "obstacles=[{kind: circle, center: [0, -2], sigma: 0.6}, "
+                    "{kind: circle, center: [0.5, -2], sigma: 0.6}]")
+    assert result.returncode == 0, result.stderr
+    assert "ok: paper-4-agents" in result.stdout
+    assert result.stderr.startswith("warning: obstacles[0] and obstacles[1]: their surfaces "
+                                    "are 0.500 m apart")
+
+
+# ---------------------------------------------------------------------------------------------
+# Fast paths against brute force
+
+
+def _components_reference(ids: list[str], edges: tuple[Edge, ...]) -> list[list[str]]:
+    label = {i: i for i in ids}
+    changed = True
+    while changed:
+        changed = False
+        for e in edges:
+            if e.a in label and e.b in label and label[e.a] != label[e.b]:
+                low = min(label[e.a], label[e.b], key=ids.index)
+                for node in ids:
+                    if label[node] in (label[e.a], label[e.b]) and label[node] != low:
+                        label[node] = low
+                        changed = True
+    groups: dict[str, list[str]] = {}
+    for node in ids:
+        groups.setdefault(label[node], []).append(node)
+    return sorted(groups.values(), key=lambda g: ids.index(g[0]))
+
+
+def test_graph_components_equal_a_simple_reference_on_random_graphs() -> None:
+    rng = random.Random(7)
+    for trial in range(300):
+        n = rng.randint(1, 25)
+        ids = [f"r{k}" for k in rng.sample(range(100), n)]
+        edges = tuple(Edge(rng.choice(ids + ["ghost"]), rng.choice(ids))
+                      for _ in range(rng.randint(0, 2 * n)))
+        assert graph_components(ids, edges) == _components_reference(ids, edges), trial
+
+
+def _random_fleet(rng: random.Random, n: int) -> dict:
+    raw = copy.deepcopy(raw_config("paper-4-agents"))
+    ids = [f"r{k}" for k in rng.sample(range(10 * n), n)]
+    raw["robots"] = [{"id": rid, "pose": [3.0 * k, 50.0, 0.0], "z": [0.0, 0.0]}
+                     for k, rid in enumerate(ids)]
+    raw["leader"] = ids[0]
+    pairs = {frozenset((ids[k], ids[rng.randrange(k)])) for k in range(1, n)}   # a tree
+    for _ in range(rng.randint(0, 2 * n)):
+        a, b = rng.sample(ids, 2)
+        pairs.add(frozenset((a, b)))
+    raw["graph"] = {"edges": [[*sorted(p), rng.choice([1.0, 0.5, 2.0])] for p in pairs]}
+    return raw
+
+
+def test_index_of_and_neighbours_agree_with_a_scan() -> None:
+    rng = random.Random(11)
+    for _ in range(40):
+        s = parse_scenario(_random_fleet(rng, rng.randint(2, 30)))
+        ids = [r.id for r in s.robots]
+        for k, rid in enumerate(ids):
+            assert s.index_of(rid) == k
+            weights = {}
+            for e in s.edges:
+                if rid in (e.a, e.b):
+                    weights[e.b if e.a == rid else e.a] = e.weight
+            assert s.neighbours(rid) == tuple((r, weights[r]) for r in ids if r in weights)
+        with pytest.raises(ValueError, match="'nobody' is not a robot"):
+            s.index_of("nobody")
+        assert s.neighbours("nobody") == ()
+
+
+def test_cached_maps_stay_out_of_equality_and_repr() -> None:
+    s = load_scenario(CONFIGS / "paper-10-agents.yaml")
+    fresh = parse_scenario(scenario_to_dict(s))
+    before = repr(s)
+    s.neighbours("r2"), s.index_of("r3")
+    assert s == fresh and hash(s) == hash(fresh) and repr(s) == before
+
+
+def _first_close_pair_reference(points: list, limit: float) -> tuple[int, int, float] | None:
+    for i in range(len(points)):
+        for j in range(i):
+            d = math.hypot(points[i][0] - points[j][0], points[i][1] - points[j][1])
+            if d < limit:
+                return j, i, d
+    return None
+
+
+def test_first_close_pair_equals_all_pairs() -> None:
+    rng = random.Random(5)
+    for trial in range(400):
+        n = rng.randint(0, 60)
+        spread = rng.choice([1.0, 5.0, 30.0])
+        points = [(rng.uniform(-spread, spread), rng.uniform(-spread, spread)) for _ in range(n)]
+        limit = rng.choice([0.1, 0.4, 1.0, 3.0])
+        assert first_close_pair(points, limit) == _first_close_pair_reference(points, limit), \
+            trial
+
+
+def test_first_start_in_obstacle_equals_all_pairs() -> None:
+    rng = random.Random(9)
+    for trial in range(200):
+        obstacles = tuple(_random_obstacle(rng) for _ in range(rng.randint(0, 5)))
+        points = [(rng.uniform(-5, 5), rng.uniform(-5, 5)) for _ in range(rng.randint(0, 40))]
+        expected = next(((i, j, obstacle_distance(o, p)) for i, p in enumerate(points)
+                         for j, o in enumerate(obstacles) if obstacle_distance(o, p) <= o.sigma),
+                        None)
+        assert first_start_in_obstacle(points, obstacles) == expected, trial
+
+
+def test_a_disconnected_large_fleet_is_named_briefly(raw4: dict) -> None:
+    raw4["robots"] = [{"id": f"r{k}", "pose": [3.0 * k, 50.0, 0.0], "z": [0.0, 0.0]}
+                      for k in range(1, 201)]
+    raw4["graph"] = {"edges": []}
+    err = _error(raw4)
+    assert err.key_path == "graph.edges"
+    assert "200 components: {r1}; {r2}" in err.reason and "(190 more)" in err.reason
+    assert len(err.reason) < 300
+
