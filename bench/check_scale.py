@@ -50,22 +50,23 @@ def ring_scenario(n: int, spacing_m: float = 1.0) -> dict[str, Any]:
 
 
 def run(robots: tuple[int, ...] = (1000, 10000, 100000)) -> list[tuple[int, float, float]]:
-    """(robots, parse seconds, check seconds) for each size."""
+    """(robots, parse seconds, check seconds) for each size; CPU seconds are printed as well,
+    since a shared machine stretches wall time."""
     rows = []
     for n in robots:
         data = ring_scenario(n)
-        started = time.perf_counter()
+        started, cpu = time.perf_counter(), time.process_time()
         parse_scenario(data)
-        parse_s = time.perf_counter() - started
+        parse_s, parse_cpu = time.perf_counter() - started, time.process_time() - cpu
         with tempfile.TemporaryDirectory() as tmp:
             path = Path(tmp) / "ring.yaml"
             path.write_text(yaml.safe_dump(data, default_flow_style=None))
-            started = time.perf_counter()
+            started, cpu = time.perf_counter(), time.process_time()
             load_scenario(path)
-            check_s = time.perf_counter() - started
+            check_s, check_cpu = time.perf_counter() - started, time.process_time() - cpu
         rows.append((n, parse_s, check_s))
-        print(f"{n:>8} robots  parse {parse_s:8.3f} s  check (YAML file) {check_s:8.3f} s",
-              flush=True)
+        print(f"{n:>8} robots  parse {parse_s:8.3f} s (CPU {parse_cpu:7.3f} s)  check (YAML file) "
+              f"{check_s:8.3f} s (CPU {check_cpu:7.3f} s)", flush=True)
     return rows
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import codecs
+import gc
 from pathlib import Path
 from typing import Any
 
@@ -59,8 +60,8 @@ def _list_index(items: list[Any], key: str) -> int | None:
 
 
 MAX_FILE_BYTES = 64 * 1024 * 1024
-"""A scenario file larger than this is refused before it is read (a ring of 10^5 robots is
-about 7 MB of YAML)."""
+"""A scenario file larger than this is refused before it is read (a ring of 10^5 robots with
+full-precision poses is about 15 MB of YAML)."""
 
 _LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 """libyaml's safe loader where PyYAML has it (about ten times faster on large fleets)."""
@@ -86,6 +87,10 @@ def decode_text(raw: bytes, source: str) -> str:
 
 def parse_yaml(text: str, source: str) -> Any:
     """The YAML document in `text`; PyYAML's refusals become a one-line `ScenarioError`."""
+    collecting = gc.isenabled()
+    # A large fleet is a million small lists and dicts that all live on; the cyclic collector
+    # would walk them again and again while they are built (a third of the load time).
+    gc.disable()
     try:
         return yaml.load(text, Loader=_LOADER)
     except yaml.MarkedYAMLError as err:
@@ -104,6 +109,9 @@ def parse_yaml(text: str, source: str) -> Any:
         raise ScenarioError("", f"not valid YAML: {first}", source) from None
     except RecursionError:
         raise ScenarioError("", "not valid YAML: nested too deeply", source) from None
+    finally:
+        if collecting:
+            gc.enable()
 
 
 def load_scenario(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> Scenario:
