@@ -1,33 +1,114 @@
-"""Writing a run folder: `trajectory.npz`, `metrics.json`, `scenario.yaml`."""
+"""Run folders: `trajectory.npz`, `metrics.json`, `stats.json`, `status.json`, `scenario.yaml`,
+the recording and the figures, written so that results are never lost or corrupt.
+
+* Every file is written whole or not at all (`atomic_write`, protocol/atomic_files.py, which
+  the world process uses too): to a temporary name beside it, flushed to disk, then renamed
+  over the final name. A reader, a crash or a full disk never leaves a half file under a final
+  name.
+* A run replaces the results in its folder only when it is complete (`RunFolder`): a run into a
+  folder that holds a previous run works in a staging folder beside it (`<out>.partial`) that is
+  moved into place when the run completes. An interrupted or failed run keeps the previous run
+  and leaves its partial results in the staging folder; into a new or empty folder, a run works
+  in the folder itself. A folder that is neither empty nor a run folder is refused, so nothing
+  of the user's is ever moved or deleted.
+* `status.json` says how the run ended: `{"status": "completed" | "interrupted" | "failed",
+  "steps_done": k, "steps": N, "reason": "..."}`.
+"""
 
 from __future__ import annotations
 
+import errno
 import json
+import os
+import shutil
+import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import yaml
 
+from protocol.atomic_files import (TEMPORARY_MARK, atomic_write, sync, write_json,
+                                   write_text)
 from protocol.scenario import Scenario, scenario_to_dict
 
+RUN_FILES = frozenset({"trajectory.npz", "metrics.json", "stats.json", "status.json",
+                       "scenario.yaml", "recording.rrd", "figures", "logs", "stats", "pids.json",
+                       "check.json", "history.jsonl"})
+"""What a run folder may hold (files and folders written by `fleet sim`, `fleet run` and
+`fleet experiment`); hidden names are temporary files of a write in progress."""
+
+STAGING_SUFFIX = TEMPORARY_MARK
+
+RRD_FOOTER = b"RRF2FOOT"
+"""The last record of a finished .rrd file. Rerun's file sink reports write errors only in its
+own log, never to the caller, so a recording without it was cut short."""
+
+
+class OutputError(Exception):
+    """An output location that cannot be used, or a result file that could not be written:
+    the path and the reason (the system's words for it). `before_run`: found before anything
+    ran (a usage error)."""
+
+    def __init__(self, path: str | Path, reason: str, *, before_run: bool = False) -> None:
+        super().__init__(f"{path}: {reason}")
+        self.path = Path(path)
+        self.reason = reason
+        self.before_run = before_run
+
+
+def output_error(err: OSError, path: str | Path, *, before_run: bool = False) -> OutputError:
+    """An OSError as an OutputError naming the file it is about."""
+    return OutputError(err.filename or path, err.strerror or str(err), before_run=before_run)
+
+
+# --- one file --------------------------------------------------------------------------------
+
+def write_npz(path: str | Path, arrays: dict[str, np.ndarray]) -> Path:
+    return atomic_write(path, lambda tmp: np.savez_compressed(tmp, **arrays))
+
+
+# --- a run folder's files --------------------------------------------------------------------
 
 def write_scenario(out_dir: str | Path, scenario: Scenario) -> Path:
     """The resolved scenario (file plus overrides) as `scenario.yaml`; returns its path."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    path = out / "scenario.yaml"
-    path.write_text(yaml.safe_dump(scenario_to_dict(scenario), sort_keys=False))
-    return path
+    return write_text(out / "scenario.yaml",
+                      yaml.safe_dump(scenario_to_dict(scenario), sort_keys=False))
 
 
 def write_run(out_dir: str | Path, scenario: Scenario, arrays: dict[str, np.ndarray],
               metrics: dict[str, Any]) -> Path:
     out = Path(out_dir)
     write_scenario(out, scenario)
-    np.savez_compressed(out / "trajectory.npz", **arrays)
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    write_npz(out / "trajectory.npz", arrays)
+    write_json(out / "metrics.json", metrics)
     return out
+
+
+def write_status(out_dir: str | Path, status: str, steps_done: int, steps: int,
+                 reason: str = "", **extra: Any) -> Path:
+    """`status.json`: how the run ended ("completed", "interrupted" or "failed")."""
+    return write_json(Path(out_dir) / "status.json", {
+        "status": status, "steps_done": int(steps_done), "steps": int(steps), "reason": reason,
+        **extra})
+
+
+def read_status(run_dir: str | Path) -> dict[str, Any] | None:
+    """The run's `status.json`, or None for a folder without one (older or unfinished)."""
+    try:
+        return json.loads((Path(run_dir) / "status.json").read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def estimated_trajectory_bytes(s: Scenario) -> int:
+    """An upper bound of `trajectory.npz` (uncompressed): per step t, reference, exact_rounds
+    and per robot pose, alpha, alpha_v, alpha_dot, cmd, h, clearance and live."""
+    n = len(s.robots)
+    return s.steps * (8 + 16 + 8 + n * (8 * (3 + 2 + 2 + 2 + 2 + 1 + 1) + 1))
 
 
 def read_trajectory(run_dir: str | Path) -> dict[str, np.ndarray]:
@@ -39,29 +120,172 @@ def read_trajectory(run_dir: str | Path) -> dict[str, np.ndarray]:
 
 
 def read_run(run_dir: str | Path) -> tuple[Scenario, dict[str, np.ndarray]]:
-    """The scenario and trajectory of a finished run folder; ScenarioError if it is not one."""
+    """The scenario and trajectory of a run folder (finished, interrupted or failed);
+    ScenarioError if it is not one or it recorded no step."""
     from protocol.scenario import ScenarioError
     from protocol.scenario_file import load_scenario
     run = Path(run_dir)
     if not (run / "trajectory.npz").is_file():
         raise ScenarioError("", "not a run folder (no trajectory.npz)", str(run))
-    return load_scenario(run / "scenario.yaml"), read_trajectory(run)
+    arrays = read_trajectory(run)
+    if arrays["t"].shape[0] == 0:
+        status = read_status(run) or {}
+        raise ScenarioError("", f"the run recorded no step ({status.get('status', 'unknown')}"
+                            f"{': ' + status['reason'] if status.get('reason') else ''})",
+                            str(run))
+    return load_scenario(run / "scenario.yaml"), arrays
+
+
+def write_recording_file(path: str | Path, scenario: Scenario, arrays: dict[str, np.ndarray],
+                         recording_id: str) -> Path:
+    """The run as an .rrd file, whole or not at all."""
+    from orchestrator.recording import write_recording
+
+    def write(tmp: Path) -> None:
+        write_recording(str(tmp), scenario, arrays, recording_id)
+        with open(tmp, "rb") as f:
+            f.seek(max(0, tmp.stat().st_size - 64))
+            if RRD_FOOTER not in f.read():
+                full = shutil.disk_usage(tmp.parent).free < 1 << 20
+                code = errno.ENOSPC if full else errno.EIO
+                raise OSError(code, os.strerror(code) + ("" if full else
+                              " (the recording was cut short)"), str(tmp))
+    return atomic_write(path, write)
+
+
+def write_figures_files(scenario: Scenario, arrays: dict[str, np.ndarray],
+                        figures_dir: str | Path) -> list[Path]:
+    """The paper-style figures, each whole or not at all: drawn into a temporary folder beside
+    `figures_dir`, then each moved into it."""
+    from orchestrator.figures import write_figures
+    target = Path(figures_dir)
+    target.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}{STAGING_SUFFIX}-", dir=target.parent))
+    try:
+        drawn = write_figures(scenario, arrays, tmp)
+        written = []
+        for path in drawn:
+            sync(path)
+            written.append(target / path.name)
+            os.replace(path, written[-1])
+        return written
+    except OSError as err:
+        if err.filename and Path(err.filename).parent == tmp:
+            raise type(err)(err.errno, err.strerror, str(target / Path(err.filename).name)) \
+                from err
+        raise
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
 
 
 def write_outputs(run_dir: str | Path, scenario: Scenario, arrays: dict[str, np.ndarray],
                   recording_id: str, *, figures: bool, recording: bool,
                   recording_path: Path | None = None) -> list[Path]:
     """The Rerun recording (`recording.rrd` unless a path is given) and the paper-style figures
-    (`figures/`) of a run."""
+    (`figures/`) of a run, each file whole or not at all."""
     out = Path(run_dir)
     written: list[Path] = []
     if recording:
-        from orchestrator.recording import write_recording
         path = recording_path or out / "recording.rrd"
         path.parent.mkdir(parents=True, exist_ok=True)
-        write_recording(str(path), scenario, arrays, recording_id)
-        written.append(path)
+        written.append(write_recording_file(path, scenario, arrays, recording_id))
     if figures:
-        from orchestrator.figures import write_figures
-        written += write_figures(scenario, arrays, out / "figures")
+        written += write_figures_files(scenario, arrays, out / "figures")
     return written
+
+
+# --- where a run writes ----------------------------------------------------------------------
+
+def is_run_folder(path: Path) -> bool:
+    """A folder holding only what runs write, with a scenario or a status among it."""
+    names = {p.name for p in path.iterdir() if not p.name.startswith(".")}
+    return bool(names & {"scenario.yaml", "status.json"}) and names <= RUN_FILES
+
+
+def _visible_entries(path: Path) -> list[str]:
+    return sorted(p.name for p in path.iterdir() if not p.name.startswith("."))
+
+
+@dataclass
+class RunFolder:
+    """Where a run writes (`work`) and how its results reach `out` (`commit`)."""
+
+    out: Path
+    work: Path
+
+    @property
+    def staged(self) -> bool:
+        """The run works beside `out`, which holds a previous run until this one completes."""
+        return self.work != self.out
+
+    @classmethod
+    def open(cls, out: str | Path, needs_bytes: int = 0) -> RunFolder:
+        """Check `out` and create the folder the run writes into; OutputError (before_run) if
+        it cannot be used: not a folder, not empty and not a run folder, not writable, or less
+        free space than `needs_bytes`."""
+        out = Path(out)
+        try:
+            work = out
+            if out.exists() or out.is_symlink():
+                if not out.is_dir():
+                    raise OutputError(out, "exists and is not a folder", before_run=True)
+                if os.path.ismount(out):
+                    raise OutputError(out, "is a mount point (a run folder is replaced by "
+                                      "renaming; give a folder inside it)", before_run=True)
+                entries = _visible_entries(out)
+                if entries and not is_run_folder(out):
+                    shown = ", ".join(entries[:5]) + (", ..." if len(entries) > 5 else "")
+                    raise OutputError(out, f"is not empty and not a run folder (it holds "
+                                      f"{shown}); give a new or empty folder", before_run=True)
+                if entries:
+                    work = out.with_name(out.name + STAGING_SUFFIX)
+                    cls._clear_staging(work)
+            work.mkdir(parents=True, exist_ok=True)
+            with tempfile.NamedTemporaryFile(dir=work, prefix=".probe-"):
+                pass
+            free = shutil.disk_usage(work).free
+        except OSError as err:
+            raise output_error(err, out, before_run=True) from err
+        if free < needs_bytes:
+            raise OutputError(work, f"{os.strerror(errno.ENOSPC)} ({free // 1024} KB free; "
+                              f"the trajectory needs up to {needs_bytes // 1024 + 1} KB)",
+                              before_run=True)
+        return cls(out, work)
+
+    @staticmethod
+    def _clear_staging(staging: Path) -> None:
+        """The staging folder of an earlier unfinished run is replaced; anything else of that
+        name is left alone (and the run refused)."""
+        if not (staging.exists() or staging.is_symlink()):
+            return
+        if staging.is_dir() and not staging.is_symlink() and (
+                not _visible_entries(staging) or is_run_folder(staging)):
+            shutil.rmtree(staging)
+            return
+        raise OutputError(staging, "is in the way of the staging folder of this run and is not "
+                          "a run folder; move it", before_run=True)
+
+    def commit(self, complete: bool) -> Path:
+        """Put the results in place and return where they are: a complete run replaces the
+        previous one in `out`; an unfinished one stays in the staging folder when `out` holds a
+        previous run."""
+        if not self.staged or not complete:
+            return self.work
+        aside = self.out.with_name(f".{self.out.name}.replaced-{os.getpid()}")
+        try:
+            os.replace(self.out, aside)
+            try:
+                os.replace(self.work, self.out)
+            except OSError:
+                os.replace(aside, self.out)
+                raise
+        except OSError as err:
+            raise output_error(err, self.out) from err
+        shutil.rmtree(aside, ignore_errors=True)
+        return self.out
+
+    def describe(self, where: Path) -> str:
+        """Where the results are, and what became of the previous run."""
+        if where == self.out:
+            return str(where)
+        return f"{where} (the previous run in {self.out} is kept)"

@@ -1,0 +1,57 @@
+"""Files written whole or not at all: to a temporary name beside the file, flushed to disk,
+then renamed over the final name, so a reader, a crash, an interrupt or a full disk never leaves
+a half file under a final name. Used for every result file of a run."""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+TEMPORARY_MARK = ".partial"
+
+
+def temporary_name(path: Path) -> Path:
+    """Hidden, unique to this process, and with the same suffix (numpy adds `.npz` to a name
+    without it; matplotlib picks the format from it)."""
+    return path.with_name(f".{path.stem}{TEMPORARY_MARK}-{os.getpid()}{path.suffix}")
+
+
+def sync(path: str | Path) -> None:
+    """Flush a written file to disk (a full disk may report only here)."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def atomic_write(path: str | Path, writer: Callable[[Path], object]) -> Path:
+    """`writer(temporary_path)` writes the file; it is then flushed and renamed to `path`. On any
+    error (or an interrupt) the temporary file is removed and `path` is left as it was; an
+    OSError names `path`, not the temporary name."""
+    path = Path(path)
+    tmp = temporary_name(path)
+    try:
+        writer(tmp)
+        sync(tmp)
+        os.replace(tmp, path)
+    except BaseException as err:
+        try:
+            tmp.unlink(missing_ok=True)
+        except OSError:
+            pass
+        if isinstance(err, OSError) and err.errno is not None:
+            raise type(err)(err.errno, err.strerror, str(path)) from err
+        raise
+    return path
+
+
+def write_text(path: str | Path, text: str) -> Path:
+    return atomic_write(path, lambda tmp: tmp.write_text(text))
+
+
+def write_json(path: str | Path, body: Any) -> Path:
+    return write_text(path, json.dumps(body, indent=2) + "\n")
