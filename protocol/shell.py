@@ -1,7 +1,9 @@
-"""What every fleet process shell shares: signals, exit codes, the run key, the parent watch."""
+"""What every fleet process shell shares: signals, exit codes, the run key, the parent watch,
+and a log that cannot kill the process."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import resource
 import signal
@@ -9,7 +11,8 @@ import stat
 import sys
 import threading
 import time
-from typing import Any
+from collections.abc import Iterator
+from typing import Any, TextIO
 
 EXIT_OK = 0
 EXIT_FAILED = 1
@@ -25,6 +28,62 @@ def interrupt_on_signals() -> None:
         raise KeyboardInterrupt(signal.Signals(signum).name)
     signal.signal(signal.SIGTERM, interrupt)
     signal.signal(signal.SIGINT, interrupt)
+
+
+@contextlib.contextmanager
+def deferred_interrupts() -> Iterator[None]:
+    """SIGTERM and SIGINT inside the block are held until it ends (then KeyboardInterrupt), so a
+    result being saved is not cut short by the stop that follows it."""
+    held: list[int] = []
+
+    def hold(signum: int, _frame: object) -> None:
+        held.append(signum)
+    previous = {sig: signal.signal(sig, hold) for sig in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    if held:
+        raise KeyboardInterrupt(signal.Signals(held[0]).name)
+
+
+class SafeStream:
+    """A text stream whose write errors are counted, not raised: a process whose log is on a
+    full (or vanished) disk goes on, and whoever really cannot write its result reports it."""
+
+    def __init__(self, stream: TextIO) -> None:
+        self.stream = stream
+        self.failed_writes = 0
+
+    def write(self, text: str) -> int:
+        try:
+            return self.stream.write(text)
+        except (OSError, ValueError):     # ENOSPC, EIO, EPIPE; ValueError: closed
+            self.failed_writes += 1
+            return len(text)
+
+    def flush(self) -> None:
+        try:
+            self.stream.flush()
+        except (OSError, ValueError):
+            self.failed_writes += 1
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.stream, name)
+
+
+def protect_output() -> None:
+    """Wrap sys.stdout and sys.stderr in SafeStream (once)."""
+    for name in ("stdout", "stderr"):
+        stream = getattr(sys, name)
+        if stream is not None and not isinstance(stream, SafeStream):
+            setattr(sys, name, SafeStream(stream))
+
+
+def failed_log_writes() -> int:
+    """Writes to stdout and stderr that failed since protect_output."""
+    return sum(s.failed_writes for s in (sys.stdout, sys.stderr) if isinstance(s, SafeStream))
 
 
 def process_usage() -> dict[str, Any]:
@@ -128,11 +187,13 @@ def run_process(name: str, args: Any, body: Any, validate: Any = None,
     exit code 2), a Zenoh session from the command-line flags that is always closed, and exit
     code 130 on SIGINT/SIGTERM. `body(scenario, transport) -> exit code`; `validate(scenario)`
     may raise ScenarioError for checks of the process's own arguments; `config` replaces the
-    Zenoh config made from the flags."""
+    Zenoh config made from the flags. A log that cannot be written (a full disk) does not stop
+    the process (SafeStream)."""
     from protocol.scenario import ScenarioError
     from protocol.scenario_file import load_scenario
     from protocol.transport import Transport, config_from_args
 
+    protect_output()
     interrupt_on_signals()
     parent = os.getppid()
     try:

@@ -34,7 +34,9 @@ from protocol import keys
 from protocol.admission import Admission
 from protocol.messages import Command, Control, Frame, Progress, Round, Sense, Stats
 from protocol.scenario import ProcessEvent, Scenario, graph_components
-from protocol.shell import ORCHESTRATOR_GRACE_S, process_usage
+from protocol.atomic_files import atomic_write, write_json
+from protocol.shell import (ORCHESTRATOR_GRACE_S, deferred_interrupts, failed_log_writes,
+                            process_usage)
 from protocol.transport import LivelinessChange, Sample, Transport
 from faults.base import Link
 from faults.schedule import FaultSchedule
@@ -611,8 +613,12 @@ def _keep_latest(latest: list[Command | None], i: int, msg: Command) -> None:
 
 def main_world(s: Scenario, run: str, transport: Transport, out: Path, realtime: bool,
                start_timeout: float, frames: bool = False) -> int:
+    """Run the world; whatever ends the run (its end, an error, a stop, SIGTERM/SIGINT, a bug)
+    the trajectory of the steps done is saved. A trajectory that cannot be written is the
+    world's error, reported to the orchestrator by path and reason."""
     world = World(s, run, transport, realtime, frames)
     status, detail, code = "done", "", 0
+    raised: BaseException | None = None
     try:
         world.wait_until_started(start_timeout)
         print(f"world: started ({'realtime' if realtime else 'lockstep'}, {s.steps} steps)",
@@ -620,14 +626,40 @@ def main_world(s: Scenario, run: str, transport: Transport, out: Path, realtime:
         world.run_realtime() if realtime else world.run_lockstep()
     except RunAborted as err:
         status, detail, code = "error", str(err), 1
-    out.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(out / "trajectory.npz", **world.rec.arrays(s))
-    body = world.stats()
-    (out / "stats").mkdir(exist_ok=True)
-    (out / "stats" / "world.json").write_text(json.dumps(body, indent=2) + "\n")
+    except KeyboardInterrupt as err:
+        status, detail, code, raised = "error", f"interrupted ({err or 'signal'})", 130, err
+    except Exception as err:        # a bug: save what was done, then let it be reported
+        status, detail, code, raised = "error", f"{type(err).__name__}: {err}", 1, err
+    try:
+        with deferred_interrupts():
+            problem = save_trajectory(out, world.rec.arrays(s))
+    except KeyboardInterrupt as err:    # it held the signal until the trajectory was saved
+        raised = raised or err
+        problem, code = None, 130
+    if problem is not None:
+        status, detail, code = "error", problem, 1
+    body = {**world.stats(), "log_write_errors": failed_log_writes()}
+    try:
+        (out / "stats").mkdir(exist_ok=True)
+        write_json(out / "stats" / "world.json", body)
+    except OSError:
+        pass                        # the orchestrator gets them on the wire too
     world.publish_progress(world.rec.rows, status, detail, force=True)
     world.stats_pub.put(Stats(keys.WORLD, world.stats_pub.next_seq(), time.time(),
                               json.dumps(body)))
     print(f"world: {status} after {world.rec.rows} steps {detail}".rstrip(), flush=True)
+    if raised is not None:
+        raise raised
     world.wait_for_stop(STOP_WAIT_S)
     return code
+
+
+def save_trajectory(out: Path, arrays: dict[str, np.ndarray]) -> str | None:
+    """`trajectory.npz`, whole or not at all; None, or what kept it from being written."""
+    path = out / "trajectory.npz"
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        atomic_write(path, lambda tmp: np.savez_compressed(tmp, **arrays))
+    except OSError as err:
+        return f"could not write {path}: {err.strerror or err}"
+    return None
