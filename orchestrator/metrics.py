@@ -17,14 +17,20 @@ OMEGA_DT_WARNING = 0.5
 
 
 def compute_metrics(s: Scenario, arrays: dict[str, np.ndarray], wall_s: float) -> dict[str, Any]:
-    """Metrics of one run from the `trajectory.npz` arrays."""
+    """Metrics of one run from the `trajectory.npz` arrays; also of an unfinished run's few or
+    no rows (what is undefined without a row, such as the final centre, is None)."""
     t, alpha, alpha_v = arrays["t"], arrays["alpha"], arrays["alpha_v"]
     cmd, h = arrays["cmd"], arrays["h"]
     clearance, reference = arrays["clearance"], arrays["reference"]
     leader = s.index_of(s.leader)
-    centre = alpha_v[-1].mean(axis=0)
-    spread = np.sqrt(((alpha_v[-1] - centre) ** 2).sum(-1)).max()
+    rows = int(t.shape[0])
     tracking = np.sqrt(((alpha[:, leader] - reference) ** 2).sum(-1))
+    centre: list[float] | None = None
+    spread: float | None = None
+    if rows:
+        last = alpha_v[-1].mean(axis=0)
+        centre = [float(last[0]), float(last[1])]
+        spread = float(np.sqrt(((alpha_v[-1] - last) ** 2).sum(-1)).max())
 
     after = t[:-1] >= s.metrics.startup_window        # step k -> k+1 with t_k past start-up
     dcmd = np.abs(np.diff(cmd, axis=0))[after]         # [T',N,2]
@@ -35,28 +41,29 @@ def compute_metrics(s: Scenario, arrays: dict[str, np.ndarray], wall_s: float) -
 
     field = ObstacleField.from_scenario(s)
     contacts = contact_matrix(field, arrays["pose"][..., :2], s.robot_radius)
-    activated = [rid for i, rid in enumerate(s.robot_ids) if float(h[:, i].max()) > 0.0]
-    max_omega_dt = float(np.abs(cmd[..., 1]).max() * s.dt)
+    activated = [rid for i, rid in enumerate(s.robot_ids)
+                 if float(h[:, i].max(initial=0.0)) > 0.0]
+    max_omega_dt = float(np.abs(cmd[..., 1]).max(initial=0.0) * s.dt)
     metrics: dict[str, Any] = {
         "scenario": s.name,
         "robots": list(s.robot_ids),
-        "steps": int(t.shape[0]),
-        "sim_time_s": float(t.shape[0] * s.dt),
+        "steps": rows,
+        "sim_time_s": float(rows * s.dt),
         "wall_s": float(wall_s),
-        "real_time_factor": float(t.shape[0] * s.dt / wall_s) if wall_s > 0 else None,
-        "final_virtual_centre": [float(centre[0]), float(centre[1])],
-        "final_formation_spread": float(spread),
-        "leader_tracking_error_final": float(tracking[-1]),
+        "real_time_factor": float(rows * s.dt / wall_s) if wall_s > 0 and rows else None,
+        "final_virtual_centre": centre,
+        "final_formation_spread": spread,
+        "leader_tracking_error_final": float(tracking[-1]) if rows else None,
         "leader_tracking_error_max_after_startup": float(
             tracking[t >= s.metrics.startup_window].max(initial=0.0)),
-        "min_clearance": float(clearance.min()),
+        "min_clearance": float(clearance.min()) if clearance.size else None,
         "collisions": count_contact_onsets(contacts),
         "max_dv": max_dv,
         "max_dw": max_dw,
         "velocity_jumps": jumps,
         "avoidance_activated": activated,
         "max_omega_dt": max_omega_dt,
-        "exact_rounds_max": int(arrays["exact_rounds"].max()),
+        "exact_rounds_max": int(arrays["exact_rounds"].max(initial=0)),
         "warnings": [],
     }
     if max_omega_dt > OMEGA_DT_WARNING:
@@ -68,6 +75,8 @@ def compute_metrics(s: Scenario, arrays: dict[str, np.ndarray], wall_s: float) -
 
 
 def summary_table(m: dict[str, Any]) -> str:
+    if m["steps"] == 0:
+        return f"  scenario  {m['scenario']}\n  no step was run"
     rows = [
         ("scenario", m["scenario"]),
         ("steps / sim time", f"{m['steps']} / {m['sim_time_s']:.1f} s"),
