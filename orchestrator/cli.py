@@ -5,7 +5,10 @@
     fleet run CONFIG [--realtime] [--out DIR]     the fleet of processes over Zenoh
     fleet agent ... / fleet world ...             one process of a fleet (started by `run`)
 
-Scenario errors are printed as one line naming the file and key path, with exit code 2.
+Scenario errors are printed as one line naming the file and key path, with exit code 2. So are
+output folders that cannot be used (naming the path and the reason); an output that cannot be
+written at run time is one line with exit code 1, followed by what was saved where. An
+interrupted run exits with 130 and says what was saved where.
 """
 
 from __future__ import annotations
@@ -154,25 +157,71 @@ def _cmd_check(args: argparse.Namespace) -> int:
 def _cmd_sim(args: argparse.Namespace) -> int:
     from orchestrator.metrics import compute_metrics, summary_table
     from orchestrator.reference_runner import simulate
-    from orchestrator.results import write_run
+    from orchestrator.results import (RunFolder, estimated_trajectory_bytes, output_error,
+                                      write_run, write_status)
 
     s = load_scenario(args.config, args.overrides)
+    out = args.out or Path("runs") / s.name
+    folder = RunFolder.open(out, estimated_trajectory_bytes(s))    # before the run: usage
     trajectory = simulate(s)
     arrays = trajectory.arrays()
     metrics = compute_metrics(s, arrays, trajectory.wall_s)
-    out = write_run(args.out or Path("runs") / s.name, s, arrays, metrics)
-    if not args.quiet:
-        print(f"fleet sim: {s.name}  ->  {out}")
-        print(summary_table(metrics))
-    _write_outputs(out, s, arrays, f"sim-{s.name}", args)
+    try:
+        write_run(folder.work, s, arrays, metrics)
+        if not args.quiet:
+            print(f"fleet sim: {s.name}  ->  {out}")
+            print(summary_table(metrics))
+        _write_outputs(folder.work, s, arrays, f"sim-{s.name}", args)
+        write_status(folder.work, "completed", s.steps, s.steps, engine="sim")
+    except OSError as err:
+        problem = output_error(err, folder.work)
+        try:
+            write_status(folder.work, "failed", s.steps, s.steps, str(problem), engine="sim")
+        except OSError:
+            pass
+        print(f"fleet sim: error: {problem}", file=sys.stderr)
+        print(f"fleet sim: what was written is in "
+              f"{folder.describe(folder.commit(complete=False))}", file=sys.stderr)
+        return 1
+    folder.commit(complete=True)
     for warning in metrics["warnings"]:
         print(f"warning: {warning}", file=sys.stderr)
     return 0
 
 
-def _cmd_run(args: argparse.Namespace) -> int:
-    from orchestrator.fleet_run import FleetError, run_fleet
+def _print_run_summary(s, result, realtime: bool) -> None:
     from orchestrator.metrics import summary_table
+    m = result.metrics
+    print(f"  started {len(s.robots) + 1} processes in {result.startup_s:.2f} s, "
+          f"ran in {result.run_s:.2f} s")
+    print(summary_table(m))
+    if realtime:
+        print(f"  missed periods: {m['missed_periods']} of {s.steps * len(s.robots)} robot-"
+              f"periods ({m['missed_period_fraction'] * 100:.2f} %); stale inputs "
+              f"{m['stale_input_periods']}; late ticks world {m['late_ticks_world']}, robots "
+              f"{m['late_ticks_agents']}; message age p50/p99 "
+              f"{m['message_age_ms_p50_max']:.2f}/{m['message_age_ms_p99_max']:.2f} ms")
+    for event in result.stats["processes"].get("world", {}).get("events", []):
+        what = event["event"].replace("_", " ")
+        target = event.get("robot") or "; ".join(
+            "{" + ", ".join(c) + "}" for c in event.get("components", []))
+        print(f"  step {event['step']}: {what}: {target}")
+    for done in result.stats["orchestrator"].get("nemesis", []):
+        at = f"step {done['step']}" if "step" in done else "end"
+        print(f"  nemesis, {at}: {done['event']} {done['robot']}: {done['result']}")
+    rejected = sum(row["rejected"] for row in result.stats["links"])
+    reasons: dict[str, int] = {}
+    for row in result.stats["links"]:
+        for reason, n in row.get("rejected_by", {}).items():
+            reasons[reason] = reasons.get(reason, 0) + n
+    by_reason = ", ".join(f"{r} {n}" for r, n in sorted(reasons.items()))
+    print(f"  messages: {sum(row['received'] for row in result.stats['links'])} received, "
+          f"{rejected} rejected{f' ({by_reason})' if by_reason else ''} (stats.json)")
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from orchestrator.fleet_run import FleetError, FleetInterrupted, run_fleet
+    from orchestrator.results import read_trajectory
     from protocol.shell import interrupt_on_signals
 
     s = load_scenario(args.config, args.overrides)
@@ -202,44 +251,27 @@ def _cmd_run(args: argparse.Namespace) -> int:
                       "(use --web to watch in a browser)", file=sys.stderr)
         if args.web:
             print(f"  dashboard: {dashboard.url}", flush=True)
+
+    def outputs(folder: Path, result) -> None:
+        """The summary, then the recording and figures, into the run's folder before it is
+        put in place."""
+        if not args.quiet:
+            _print_run_summary(s, result, args.realtime)
+        _write_outputs(folder, s, read_trajectory(folder), result.stats["run"], args)
+
     try:
         result = run_fleet(s, out, realtime=args.realtime, zenoh_config=args.zenoh_config,
                            start_timeout=args.start_timeout, show_progress=not args.quiet,
-                           dashboard=dashboard)
+                           dashboard=dashboard, extra_outputs=outputs)
     except FleetError as err:
         print(f"fleet run: error: {err}", file=sys.stderr)
-        print(f"fleet run: logs are in {out / 'logs'}", file=sys.stderr)
+        print(f"fleet run: {err.saved}", file=sys.stderr)
         return 1
-    m = result.metrics
-    if not args.quiet:
-        print(f"  started {len(s.robots) + 1} processes in {result.startup_s:.2f} s, "
-              f"ran in {result.run_s:.2f} s")
-        print(summary_table(m))
-        if args.realtime:
-            print(f"  missed periods: {m['missed_periods']} of {s.steps * len(s.robots)} robot-"
-                  f"periods ({m['missed_period_fraction'] * 100:.2f} %); stale inputs "
-                  f"{m['stale_input_periods']}; late ticks world {m['late_ticks_world']}, robots "
-                  f"{m['late_ticks_agents']}; message age p50/p99 "
-                  f"{m['message_age_ms_p50_max']:.2f}/{m['message_age_ms_p99_max']:.2f} ms")
-        for event in result.stats["processes"].get("world", {}).get("events", []):
-            what = event["event"].replace("_", " ")
-            target = event.get("robot") or "; ".join(
-                "{" + ", ".join(c) + "}" for c in event.get("components", []))
-            print(f"  step {event['step']}: {what}: {target}")
-        for done in result.stats["orchestrator"].get("nemesis", []):
-            at = f"step {done['step']}" if "step" in done else "end"
-            print(f"  nemesis, {at}: {done['event']} {done['robot']}: {done['result']}")
-        rejected = sum(row["rejected"] for row in result.stats["links"])
-        reasons: dict[str, int] = {}
-        for row in result.stats["links"]:
-            for reason, n in row.get("rejected_by", {}).items():
-                reasons[reason] = reasons.get(reason, 0) + n
-        by_reason = ", ".join(f"{r} {n}" for r, n in sorted(reasons.items()))
-        print(f"  messages: {sum(row['received'] for row in result.stats['links'])} received, "
-              f"{rejected} rejected{f' ({by_reason})' if by_reason else ''} (stats.json)")
-    from orchestrator.results import read_trajectory
+    except FleetInterrupted as err:
+        print(f"fleet run: interrupted; every process was stopped; {err.saved}",
+              file=sys.stderr)
+        return 130
     try:
-        _write_outputs(out, s, read_trajectory(out), result.stats["run"], args)
         if result.dashboard is not None:
             print(f"  dashboard still serving at {dashboard.url}  (Ctrl-C to stop)", flush=True)
             while result.dashboard.poll() is None:
@@ -248,7 +280,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         if result.dashboard is not None:
             from orchestrator.hosts import stop_all
             stop_all([result.dashboard], grace_s=0.0)
-    for warning in m["warnings"]:
+    for warning in result.metrics["warnings"]:
         print(f"warning: {warning}", file=sys.stderr)
     return 0
 
@@ -274,21 +306,25 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    from orchestrator.figures import write_figures
-    from orchestrator.results import read_run
+    from orchestrator.results import read_run, write_figures_files
     s, arrays = read_run(args.run_dir)
-    for path in write_figures(s, arrays, args.run_dir / "figures"):
+    for path in write_figures_files(s, arrays, args.run_dir / "figures"):
         print(path)
     return 0
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
-    from orchestrator.results import read_run
+    from orchestrator.results import read_run, write_recording_file
     from orchestrator.viewer import replay
     from protocol.shell import interrupt_on_signals
     s, arrays = read_run(args.run_dir)
     interrupt_on_signals()
-    return replay(s, arrays, args.run_dir.name, save=args.save, web=args.web,
+    if args.save is not None:
+        write_recording_file(args.save, s, arrays, f"replay-{args.run_dir.name}")
+        print(f"fleet replay: wrote {args.save}")
+        if not args.web:
+            return 0
+    return replay(s, arrays, args.run_dir.name, save=None, web=args.web,
                   web_port=args.web_port, grpc_port=args.grpc_port, bind=args.bind)
 
 
@@ -301,6 +337,7 @@ def main(argv: list[str] | None = None) -> int:
         from world.__main__ import main as world_main
         return (agent_main if argv[0] == "agent" else world_main)(argv[1:])
     args = build_parser().parse_args(argv)
+    from orchestrator.results import OutputError
     handlers = {"check": _cmd_check, "sim": _cmd_sim, "run": _cmd_run, "report": _cmd_report,
                 "experiment": _cmd_experiment,
                 "replay": _cmd_replay}
@@ -309,6 +346,14 @@ def main(argv: list[str] | None = None) -> int:
     except ScenarioError as err:
         print(f"fleet {args.command}: error: {err}", file=sys.stderr)
         return EXIT_CONFIG_ERROR
+    except OutputError as err:
+        print(f"fleet {args.command}: error: {err}", file=sys.stderr)
+        return EXIT_CONFIG_ERROR if err.before_run else 1
+    except OSError as err:
+        if not err.filename:
+            raise
+        print(f"fleet {args.command}: error: {err.filename}: {err.strerror}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print(f"fleet {args.command}: interrupted; every process was stopped", file=sys.stderr)
         return 130

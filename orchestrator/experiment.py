@@ -226,7 +226,8 @@ def expand(exp: Experiment) -> list[RunSpec]:
 
 def _run_spec(args: tuple[RunSpec, str, str, CheckOptions, tuple[str, ...]]) -> dict[str, Any]:
     spec, out_dir, engine, options, metric_names = args
-    from orchestrator.results import write_run
+    from orchestrator.results import (RunFolder, estimated_trajectory_bytes, read_trajectory,
+                                      write_json, write_run, write_status, write_text)
     s = parse_scenario(spec.scenario, spec.label)
     out = Path(out_dir) / "runs" / spec.label
     started = time.perf_counter()
@@ -236,43 +237,60 @@ def _run_spec(args: tuple[RunSpec, str, str, CheckOptions, tuple[str, ...]]) -> 
         {"model": f.model, "params": dict(f.params), "kinds": list(f.kinds),
          "senders": list(f.senders), "receivers": list(f.receivers), "start": f.start,
          "stop": None if f.stop == float("inf") else f.stop} for f in s.faults]}
+    done: dict[str, Any] = {}
+
+    def write_checks(folder: Path, arrays: dict[str, np.ndarray],
+                     metrics: dict[str, Any]) -> None:
+        """check.json and history.jsonl, into the run's folder before it is put in place."""
+        properties = check(s, history, arrays, options)
+        write_json(folder / "check.json", as_dicts(properties))
+        write_text(folder / "history.jsonl", _history_jsonl(history, properties))
+        done.update(properties=properties, metrics=metrics)
+
     if engine == "fleet":
-        from orchestrator.fleet_run import run_fleet
-        result = run_fleet(s, out, show_progress=False)
-        with np.load(out / "trajectory.npz") as data:
-            arrays = {k: data[k] for k in data.files}
-        history["links"] = result.stats["links"]
-        history["exit_codes"] = result.stats["orchestrator"]["exit_codes"]
-        history["killed"] = result.stats["orchestrator"]["killed"]
-        history["nemesis"] = result.stats["orchestrator"]["nemesis"]
-        history["world_events"] = result.stats["processes"].get("world", {}).get("events", [])
-        metrics = result.metrics
+        from orchestrator.fleet_run import FleetResult, run_fleet
+
+        def outputs(folder: Path, result: FleetResult) -> None:
+            history["links"] = result.stats["links"]
+            history["exit_codes"] = result.stats["orchestrator"]["exit_codes"]
+            history["killed"] = result.stats["orchestrator"]["killed"]
+            history["nemesis"] = result.stats["orchestrator"]["nemesis"]
+            history["world_events"] = result.stats["processes"].get("world", {}).get(
+                "events", [])
+            write_checks(folder, read_trajectory(folder), result.metrics)
+        run_fleet(s, out, show_progress=False, extra_outputs=outputs)
     else:
         from orchestrator.reference_runner import simulate
+        folder = RunFolder.open(out, estimated_trajectory_bytes(s))
         trajectory = simulate(s)
         arrays = trajectory.arrays()
         metrics = compute_metrics(s, arrays, trajectory.wall_s)
-        write_run(out, s, arrays, metrics)
-    properties = check(s, history, arrays, options)
-    (out / "check.json").write_text(json.dumps(as_dicts(properties), indent=2) + "\n")
-    with open(out / "history.jsonl", "w") as f:
-        for fault in history["faults"]:
-            f.write(json.dumps({"event": "fault", **fault}) + "\n")
-        for done in history.get("nemesis", []):     # what the nemesis did: its `action`
-            rest = {k: v for k, v in done.items() if k != "event"}
-            f.write(json.dumps({"event": "nemesis", "action": done["event"], **rest}) + "\n")
-        for seen in history.get("world_events", []):  # what the world saw: its `what`
-            rest = {k: v for k, v in seen.items() if k != "event"}
-            f.write(json.dumps({"event": "world", "what": seen["event"], **rest}) + "\n")
-        if "links" in history:
-            f.write(json.dumps({"event": "messages", "links": history["links"]}) + "\n")
-            f.write(json.dumps({"event": "processes", "exit_codes": history["exit_codes"]})
-                    + "\n")
-        f.write(json.dumps({"event": "check", "properties": as_dicts(properties)}) + "\n")
+        write_run(folder.work, s, arrays, metrics)
+        write_checks(folder.work, arrays, metrics)
+        write_status(folder.work, "completed", s.steps, s.steps, engine="sim")
+        folder.commit(complete=True)
+    properties, metrics = done["properties"], done["metrics"]
     return {"label": spec.label, **spec.values, "seed": spec.seed,
             **{name: metrics.get(name) for name in dict.fromkeys(metric_names + DEFAULT_METRICS)},
             **{f"check.{p.name}": p.passed for p in properties},
             "run_s": round(time.perf_counter() - started, 3)}
+
+
+def _history_jsonl(history: dict[str, Any], properties: list[Any]) -> str:
+    """One JSON object a line: the faults, what the nemesis did (its `action`), what the world
+    saw (its `what`), the messages and exit codes, the checked properties."""
+    lines = [{"event": "fault", **fault} for fault in history["faults"]]
+    for done in history.get("nemesis", []):
+        lines.append({"event": "nemesis", "action": done["event"],
+                      **{k: v for k, v in done.items() if k != "event"}})
+    for seen in history.get("world_events", []):
+        lines.append({"event": "world", "what": seen["event"],
+                      **{k: v for k, v in seen.items() if k != "event"}})
+    if "links" in history:
+        lines.append({"event": "messages", "links": history["links"]})
+        lines.append({"event": "processes", "exit_codes": history["exit_codes"]})
+    lines.append({"event": "check", "properties": as_dicts(properties)})
+    return "".join(json.dumps(line) + "\n" for line in lines)
 
 
 def run_experiment(exp: Experiment, out: Path, *, workers: int | None = None,

@@ -4,8 +4,14 @@ The orchestrator writes the resolved scenario into the run folder, picks an endp
 process, spawns the world and one agent per robot, waits until all of them are connected to
 everyone they talk to (their `ready` liveliness tokens), starts the run, shows progress, stops
 it and collects `trajectory.npz` (written by the world, in the `fleet sim` format),
-`metrics.json`, per-process logs (`logs/`), message statistics (`stats.json`) and the pids of
-the processes it started (`pids.json`).
+`metrics.json`, per-process logs (`logs/`), message statistics (`stats.json`), the pids of
+the processes it started (`pids.json`) and how the run ended (`status.json`).
+
+Results are never lost or corrupt (orchestrator/results.py): every file is written whole or not
+at all; a run into a folder that holds a previous run works beside it and replaces it only when
+complete. An interrupted (SIGINT, SIGTERM) or failed run still stops every process, saves the
+trajectory of the steps done (the world writes it on any end), the statistics the processes
+sent, metrics of those steps and its status, and says where.
 
 Links: peers do not route for each other with gossip off, so every pair that exchanges messages
 connects directly: the world and every agent to the orchestrator, every agent to the world, and
@@ -32,7 +38,9 @@ import numpy as np
 from orchestrator.hosts import (Host, LocalHost, ProcessHandle, describe_exit, process_state,
                                stop_all)
 from orchestrator.metrics import compute_metrics
-from orchestrator.results import write_scenario
+from orchestrator.results import (OutputError, RunFolder, estimated_trajectory_bytes,
+                                  output_error, read_trajectory, write_json, write_scenario,
+                                  write_status)
 from protocol import keys
 from protocol.messages import Control, Progress, Stats, new_run_key
 from protocol.scenario import Scenario
@@ -41,6 +49,18 @@ from protocol.transport import LivelinessChange, Sample, Transport, session_conf
 
 class FleetError(Exception):
     """The fleet run failed; the message says which process and why."""
+
+    saved: str = ""
+    """What of the run was saved, and where (set once the results are written)."""
+
+
+class FleetInterrupted(KeyboardInterrupt):
+    """The run was interrupted (SIGINT, SIGTERM); every process was stopped and `saved` says
+    what of the run was saved, and where."""
+
+    def __init__(self, signal_name: str, saved: str) -> None:
+        super().__init__(signal_name)
+        self.saved = saved
 
 
 @dataclass(frozen=True)
@@ -118,7 +138,11 @@ class ProgressLine:
 
 EXIT_GRACE_S = 5.0
 """After the stop, how long the processes get to exit by themselves (they normally take well
-under a second; a loaded machine can take longer) before SIGTERM. An interrupt waits 1 s."""
+under a second; a loaded machine can take longer) before SIGTERM."""
+SALVAGE_GRACE_S = 1.5
+"""After an interrupt or a failure, how long the processes get to act on the stop (the world
+saves its trajectory, everyone sends statistics) and exit before SIGTERM (on which the world
+still saves its trajectory) and, 0.5 s later, SIGKILL."""
 
 
 class FleetRun:
@@ -127,9 +151,13 @@ class FleetRun:
     def __init__(self, s: Scenario, out: Path, *, realtime: bool, host: Host,
                  zenoh_config: Path | None, start_timeout: float | None,
                  show_progress: bool, dashboard: DashboardOptions | None = None,
-                 after_start: Callable[[Transport, str], None] | None = None) -> None:
+                 after_start: Callable[[Transport, str], None] | None = None,
+                 extra_outputs: Callable[[Path, FleetResult], None] | None = None) -> None:
         self.s = s
-        self.out = Path(out)
+        self.out = Path(out)       # the folder asked for; once open, the one the run writes in
+        self.folder: RunFolder | None = None
+        self.extra_outputs = extra_outputs
+        self.pids: dict[str, int] = {}
         self.realtime = realtime
         self.host = host
         self.zenoh_config = zenoh_config
@@ -190,13 +218,22 @@ class FleetRun:
         return argv
 
     def execute(self) -> FleetResult:
-        self.out.mkdir(parents=True, exist_ok=True)
-        for stale in ("trajectory.npz", "metrics.json", "stats.json"):
-            (self.out / stale).unlink(missing_ok=True)
-        scenario_path = write_scenario(self.out, self.s)   # what every process reads
+        """Run, stop every process, write the results and put them in place. Raises OutputError
+        (before_run) for an output folder that cannot be used, FleetError when the run failed
+        and FleetInterrupted on SIGINT/SIGTERM, each after saving what it could."""
+        self.folder = RunFolder.open(self.out, estimated_trajectory_bytes(self.s))
+        self.out = self.folder.work
+        try:
+            scenario_path = write_scenario(self.out, self.s)   # what every process reads
+        except OSError as err:
+            raise output_error(err, self.out, before_run=True) from err
         names = [keys.ORCHESTRATOR, keys.WORLD, keys.DASHBOARD, *self.ids]
         endpoint = {n: f"tcp/127.0.0.1:{p}" for n, p in zip(names, free_ports(len(names)))}
         launched = time.monotonic()
+        startup_s = run_s = 0.0
+        run_started: float | None = None
+        stats: dict[str, Any] | None = None
+        failure: BaseException | None = None
         config = session_config([endpoint[keys.ORCHESTRATOR]], [], user_config=self.zenoh_config)
         with Transport(config, self.key) as transport:
             control = transport.publisher(keys.control(self.run))
@@ -207,12 +244,11 @@ class FleetRun:
             transport.declare_token(keys.alive(self.run, keys.ORCHESTRATOR))
             try:
                 self.argv = self._argv(endpoint, scenario_path)
+                self._record_pid("orchestrator", os.getpid())
                 for name, argv in self.argv.items():
                     self.processes[name] = self.host.spawn(
                         name, argv, self.out / "logs" / f"{name}.log", self.key)
-                (self.out / "pids.json").write_text(json.dumps(
-                    {"orchestrator": os.getpid(),
-                     **{n: p.pid for n, p in self.processes.items()}}, indent=2) + "\n")
+                    self._record_pid(name, self.processes[name].pid)
                 self._wait_ready(transport)
                 startup_s = time.monotonic() - launched
                 control.put(Control(keys.ORCHESTRATOR, control.next_seq(), time.time(), "start"))
@@ -226,27 +262,15 @@ class FleetRun:
                 if final.status != "done":
                     raise FleetError(f"the world stopped the run: {final.detail}"
                                      + self._dead_processes_note())
-            except BaseException:
-                self._heal()
-                stop_all(list(self.processes.values()), grace_s=1.0)
-                raise
-            finally:
-                self._heal()
-                try:
-                    control.put(Control(keys.ORCHESTRATOR, control.next_seq(), time.time(),
-                                        "stop"))
-                except Exception:  # the session may be unusable on an interrupt; stop_all acts
-                    pass
-                lingering = self.processes.get(keys.DASHBOARD) if (
-                    self.dashboard is not None and self.dashboard.web) else None
-                stop_all([p for p in self.processes.values() if p is not lingering]
-                         + self.retired, grace_s=EXIT_GRACE_S)
-        stats["orchestrator"] = {"startup_s": startup_s, "run_s": run_s,
-                                 "exit_codes": {n: p.poll() for n, p in self.processes.items()},
-                                 "nemesis": self.nemesis_log, "nemesis_refused": self.refused,
-                                 "killed": sorted(set(self.killed))}
+            except BaseException as err:       # an interrupt too: stop, save, then say so
+                failure = err
+                if run_started is not None and not run_s:
+                    run_s = time.monotonic() - run_started
+            lingering = self.processes.get(keys.DASHBOARD) if (
+                failure is None and self.dashboard is not None and self.dashboard.web) else None
+            stats, failure = self._stop(transport, control, failure, lingering, stats)
         try:
-            result = self._finish(stats, startup_s, run_s)
+            result = self._finish(stats, startup_s, run_s, failure)
         except BaseException:
             if lingering is not None:
                 stop_all([lingering], grace_s=0.0)
@@ -254,18 +278,122 @@ class FleetRun:
         result.dashboard = lingering
         return result
 
-    def _finish(self, stats: dict[str, Any], startup_s: float, run_s: float) -> FleetResult:
-        with np.load(self.out / "trajectory.npz") as data:
-            arrays = {k: data[k] for k in data.files}
-        world_wall = stats["processes"].get(keys.WORLD, {}).get("wall_s", run_s)
-        metrics = compute_metrics(self.s, arrays, world_wall)
-        metrics["engine"] = "fleet-realtime" if self.realtime else "fleet-lockstep"
-        metrics["startup_s"] = startup_s
-        if self.realtime:
-            metrics.update(realtime_summary(stats, self.s))
-        (self.out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
-        (self.out / "stats.json").write_text(json.dumps(stats, indent=2) + "\n")
-        return FleetResult(self.out, metrics, stats, startup_s, run_s)
+    def _record_pid(self, name: str, pid: int) -> None:
+        """`pids.json`: every process the run started (a restarted robot as `<id>.restart`)."""
+        self.pids[name] = pid
+        write_json(self.out / "pids.json", self.pids)
+
+    def _stop(self, transport: Transport, control: Any, failure: BaseException | None,
+              lingering: ProcessHandle | None, stats: dict[str, Any] | None
+              ) -> tuple[dict[str, Any], BaseException | None]:
+        """Stop every process it started; return the statistics they sent and what ended the
+        run. After a failure or an interrupt the processes get the stop and SALVAGE_GRACE_S to
+        act on it, then SIGTERM and SIGKILL. An interrupt here kills every process at once; if
+        it is the second, it is raised."""
+        try:
+            self._heal()
+            try:
+                control.put(Control(keys.ORCHESTRATOR, control.next_seq(), time.time(), "stop"))
+            except Exception:  # the session may be unusable on an interrupt; stop_all acts
+                pass
+            others = [p for p in self.processes.values() if p is not lingering] + self.retired
+            if stats is not None:          # the run got to its stop: a normal exit
+                stop_all(others, grace_s=EXIT_GRACE_S)
+                return stats, failure
+            stop_all(others, grace_s=SALVAGE_GRACE_S)
+            return self._collect_stats(transport, timeout=0.2), failure
+        except KeyboardInterrupt as err:
+            self._kill_all()
+            if isinstance(failure, KeyboardInterrupt):
+                raise
+            return stats or {"run": self.run, "processes": {}, "missing": [], "links": []}, err
+
+    def _kill_all(self) -> None:
+        """SIGKILL to every process it started, whatever further signals arrive meanwhile."""
+        everyone = list(self.processes.values()) + self.retired
+        while True:
+            try:
+                for p in everyone:
+                    p.send_signal(signal.SIGCONT)      # a frozen process cannot even die
+                    p.send_signal(signal.SIGKILL)
+                for p in everyone:
+                    p.wait(1.0)
+                return
+            except KeyboardInterrupt:
+                continue
+
+    def _finish(self, stats: dict[str, Any], startup_s: float, run_s: float,
+                failure: BaseException | None = None) -> FleetResult:
+        """Write stats.json, metrics.json (of the steps done) and status.json, let the caller
+        add its outputs to a completed run, put the results in place; raise what ended an
+        unfinished run, saying what was saved where."""
+        assert self.folder is not None
+        stats["orchestrator"] = {"startup_s": startup_s, "run_s": run_s,
+                                 "exit_codes": {n: p.poll() for n, p in self.processes.items()},
+                                 "nemesis": self.nemesis_log, "nemesis_refused": self.refused,
+                                 "killed": sorted(set(self.killed))}
+        status = "completed" if failure is None else (
+            "interrupted" if isinstance(failure, KeyboardInterrupt) else "failed")
+        reason = "" if failure is None else _describe(failure)
+        problems: list[OutputError] = []
+        arrays: dict[str, np.ndarray] | None = None
+        try:
+            arrays = read_trajectory(self.out)
+        except FileNotFoundError:
+            reason += ("; " if reason else "") + "the world saved no trajectory"
+        except Exception as err:    # never with an atomic write; say so if it happens
+            reason += ("; " if reason else "") + f"trajectory.npz unreadable: {err}"
+        steps_done = 0 if arrays is None else int(arrays["t"].shape[0])
+        metrics: dict[str, Any] = {}
+        if arrays is not None:
+            world_wall = stats["processes"].get(keys.WORLD, {}).get("wall_s") or run_s
+            metrics = compute_metrics(self.s, arrays, world_wall)
+            metrics["engine"] = "fleet-realtime" if self.realtime else "fleet-lockstep"
+            metrics["startup_s"] = startup_s
+            if self.realtime:
+                metrics.update(realtime_summary(stats, self.s))
+        for name, body in (("stats.json", stats), ("metrics.json", metrics)):
+            if name == "metrics.json" and arrays is None:
+                continue
+            try:
+                write_json(self.out / name, body)
+            except OSError as err:
+                problems.append(output_error(err, self.out / name))
+        result = FleetResult(self.out, metrics, stats, startup_s, run_s)
+        if status == "completed" and steps_done != self.s.steps:
+            status, reason = "failed", f"the trajectory has {steps_done} of {self.s.steps} steps"
+        if status == "completed" and not problems and self.extra_outputs is not None:
+            try:
+                self.extra_outputs(self.out, result)
+            except OSError as err:
+                problems.append(output_error(err, self.out))
+            except KeyboardInterrupt as err:    # the run is whole; what was being added is not
+                failure, status = err, "interrupted"
+                reason = f"{_describe(err)} while writing the run's outputs"
+        if problems and status == "completed":
+            status, reason = "failed", str(problems[0])
+        try:
+            write_status(self.out, status, steps_done, self.s.steps, reason,
+                         engine=metrics.get("engine"), run=self.run)
+        except OSError as err:
+            problems.append(output_error(err, self.out / "status.json"))
+        where = self.folder.commit(complete=status == "completed")
+        result.out = where
+        if status == "completed":
+            return result
+        saved = (f"saved {steps_done} of {self.s.steps} steps ({status}) in "
+                 f"{self.folder.describe(where)}")
+        if problems:
+            saved += "; not saved: " + ", ".join(p.path.name for p in problems)
+        if isinstance(failure, KeyboardInterrupt):
+            raise FleetInterrupted(str(failure), saved) from failure
+        error = FleetError(reason if failure is None or isinstance(failure, (FleetError, OSError))
+                           else f"the orchestrator failed: {reason}")
+        error.saved = saved
+        if failure is None or isinstance(failure, (FleetError, OSError)):
+            raise error from failure
+        failure.add_note(f"fleet run: {saved}")
+        raise failure
 
     # --- watching -------------------------------------------------------------------------------
 
@@ -399,9 +527,7 @@ class FleetRun:
                 robot, argv, self.out / "logs" / f"{robot}.restart.log", self.key)
             self.gone.discard(robot)
             entry["result"] = f"restarted as pid {self.processes[robot].pid}"
-            pids = json.loads((self.out / "pids.json").read_text())
-            pids[f"{robot}.restart"] = self.processes[robot].pid
-            (self.out / "pids.json").write_text(json.dumps(pids, indent=2) + "\n")
+            self._record_pid(f"{robot}.restart", self.processes[robot].pid)
         elif handle is None or handle.poll() is not None:
             entry["result"] = "already gone"
         elif action in ("freeze", "thaw"):
@@ -475,17 +601,31 @@ def run_fleet(s: Scenario, out: Path, *, realtime: bool = False, host: Host | No
               zenoh_config: Path | None = None, start_timeout: float | None = None,
               show_progress: bool = True,
               dashboard: DashboardOptions | None = None,
-              after_start: Callable[[Transport, str], None] | None = None) -> FleetResult:
-    """Run the scenario as processes. Raises FleetError with a clear message on failure; in
-    every case (also KeyboardInterrupt) no process it started is left behind, except a web
-    dashboard that the caller asked for, returned in the result for the caller to stop.
-    `after_start(transport, run_id)` is called right after the start with the orchestrator's
-    session (every process is connected to it): a hook for scripted interventions, such as
-    injecting forged traffic."""
+              after_start: Callable[[Transport, str], None] | None = None,
+              extra_outputs: Callable[[Path, FleetResult], None] | None = None) -> FleetResult:
+    """Run the scenario as processes. Raises OutputError (before anything runs) for an `out`
+    that cannot be used, FleetError with a clear message on failure and FleetInterrupted on
+    SIGINT/SIGTERM, after saving what it could (their `saved` says what, where); in every case
+    no process it started is left behind, except a web dashboard that the caller asked for,
+    returned in the result for the caller to stop. `after_start(transport, run_id)` is called
+    right after the start with the orchestrator's session (every process is connected to it): a
+    hook for scripted interventions, such as injecting forged traffic.
+    `extra_outputs(folder, result)` writes more of a completed run into its folder before the
+    results are put in place (an OSError fails the run)."""
     return FleetRun(s, out, realtime=realtime, host=host or LocalHost(),
                     zenoh_config=zenoh_config, start_timeout=start_timeout,
                     show_progress=show_progress, dashboard=dashboard,
-                    after_start=after_start).execute()
+                    after_start=after_start, extra_outputs=extra_outputs).execute()
+
+
+def _describe(failure: BaseException) -> str:
+    if isinstance(failure, KeyboardInterrupt):
+        return f"interrupted by {failure}" if str(failure) else "interrupted"
+    if isinstance(failure, OSError) and failure.filename:
+        return f"{failure.filename}: {failure.strerror}"
+    if isinstance(failure, FleetError):
+        return str(failure)
+    return f"{type(failure).__name__}: {failure}"
 
 
 def link_table(processes: dict[str, Any]) -> list[dict[str, Any]]:
