@@ -92,6 +92,17 @@ class FleetResult:
     """Still serving the web viewer when the run used `DashboardOptions(web=True)`."""
 
 
+@dataclass
+class _Run:
+    """How far a run got: its timings, the statistics collected at its stop and what ended it
+    otherwise."""
+
+    startup_s: float = 0.0
+    run_s: float = 0.0
+    stats: dict[str, Any] | None = None
+    failure: BaseException | None = None
+
+
 def free_ports(count: int) -> list[int]:
     """Distinct free TCP ports on 127.0.0.1 (held open together so none repeats)."""
     socks = []
@@ -230,10 +241,6 @@ class FleetRun:
         names = [keys.ORCHESTRATOR, keys.WORLD, keys.DASHBOARD, *self.ids]
         endpoint = {n: f"tcp/127.0.0.1:{p}" for n, p in zip(names, free_ports(len(names)))}
         launched = time.monotonic()
-        startup_s = run_s = 0.0
-        run_started: float | None = None
-        stats: dict[str, Any] | None = None
-        failure: BaseException | None = None
         config = session_config([endpoint[keys.ORCHESTRATOR]], [], user_config=self.zenoh_config)
         with Transport(config, self.key) as transport:
             control = transport.publisher(keys.control(self.run))
@@ -243,40 +250,55 @@ class FleetRun:
             transport.watch_liveliness(keys.all_alive(self.run))
             transport.declare_token(keys.alive(self.run, keys.ORCHESTRATOR))
             try:
-                self.argv = self._argv(endpoint, scenario_path)
-                self._record_pid("orchestrator", os.getpid())
-                for name, argv in self.argv.items():
-                    self.processes[name] = self.host.spawn(
-                        name, argv, self.out / "logs" / f"{name}.log", self.key)
-                    self._record_pid(name, self.processes[name].pid)
-                self._wait_ready(transport)
-                startup_s = time.monotonic() - launched
-                control.put(Control(keys.ORCHESTRATOR, control.next_seq(), time.time(), "start"))
-                run_started = time.monotonic()
-                if self.after_start is not None:
-                    self.after_start(transport, self.run)
-                final = self._watch(transport)
-                run_s = time.monotonic() - run_started
-                control.put(Control(keys.ORCHESTRATOR, control.next_seq(), time.time(), "stop"))
-                stats = self._collect_stats(transport)
-                if final.status != "done":
-                    raise FleetError(f"the world stopped the run: {final.detail}"
-                                     + self._dead_processes_note())
-            except BaseException as err:       # an interrupt too: stop, save, then say so
-                failure = err
-                if run_started is not None and not run_s:
-                    run_s = time.monotonic() - run_started
-            lingering = self.processes.get(keys.DASHBOARD) if (
-                failure is None and self.dashboard is not None and self.dashboard.web) else None
-            stats, failure = self._stop(transport, control, failure, lingering, stats)
+                run = self._run(transport, control, endpoint, scenario_path, launched)
+                lingering = self.processes.get(keys.DASHBOARD) if (
+                    run.failure is None and self.dashboard is not None and self.dashboard.web) \
+                    else None
+                stats, failure = self._stop(transport, control, run.failure, lingering,
+                                            run.stats)
+            except KeyboardInterrupt:     # a second one, before the stop got going
+                self._kill_all()
+                raise
         try:
-            result = self._finish(stats, startup_s, run_s, failure)
+            result = self._finish(stats, run.startup_s, run.run_s, failure)
         except BaseException:
             if lingering is not None:
                 stop_all([lingering], grace_s=0.0)
             raise
         result.dashboard = lingering
         return result
+
+    def _run(self, transport: Transport, control: Any, endpoint: dict[str, str],
+             scenario_path: Path, launched: float) -> _Run:
+        """Spawn, wait until ready, start, watch until the world is done, stop and collect the
+        statistics; what went wrong (an interrupt too) is returned, not raised."""
+        run = _Run()
+        run_started: float | None = None
+        try:
+            self.argv = self._argv(endpoint, scenario_path)
+            self._record_pid("orchestrator", os.getpid())
+            for name, argv in self.argv.items():
+                self.processes[name] = self.host.spawn(
+                    name, argv, self.out / "logs" / f"{name}.log", self.key)
+                self._record_pid(name, self.processes[name].pid)
+            self._wait_ready(transport)
+            run.startup_s = time.monotonic() - launched
+            control.put(Control(keys.ORCHESTRATOR, control.next_seq(), time.time(), "start"))
+            run_started = time.monotonic()
+            if self.after_start is not None:
+                self.after_start(transport, self.run)
+            final = self._watch(transport)
+            run.run_s = time.monotonic() - run_started
+            control.put(Control(keys.ORCHESTRATOR, control.next_seq(), time.time(), "stop"))
+            run.stats = self._collect_stats(transport)
+            if final.status != "done":
+                raise FleetError(f"the world stopped the run: {final.detail}"
+                                 + self._dead_processes_note())
+        except BaseException as err:       # an interrupt too: stop, save, then say so
+            run.failure = err
+            if run_started is not None and not run.run_s:
+                run.run_s = time.monotonic() - run_started
+        return run
 
     def _record_pid(self, name: str, pid: int) -> None:
         """`pids.json`: every process the run started (a restarted robot as `<id>.restart`)."""

@@ -21,7 +21,9 @@ import errno
 import json
 import os
 import shutil
+import sys
 import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -37,7 +39,7 @@ RUN_FILES = frozenset({"trajectory.npz", "metrics.json", "stats.json", "status.j
                        "scenario.yaml", "recording.rrd", "figures", "logs", "stats", "pids.json",
                        "check.json", "history.jsonl"})
 """What a run folder may hold (files and folders written by `fleet sim`, `fleet run` and
-`fleet experiment`); hidden names are temporary files of a write in progress."""
+`fleet experiment`), besides the temporary names of writes in progress."""
 
 STAGING_SUFFIX = TEMPORARY_MARK
 
@@ -138,19 +140,51 @@ def read_run(run_dir: str | Path) -> tuple[Scenario, dict[str, np.ndarray]]:
 
 def write_recording_file(path: str | Path, scenario: Scenario, arrays: dict[str, np.ndarray],
                          recording_id: str) -> Path:
-    """The run as an .rrd file, whole or not at all."""
+    """The run as an .rrd file, whole or not at all. Rerun's file sink does not raise on a
+    failed write (its native code logs it); a file without the footer is a failed write, and
+    that native log (which names the temporary file) gives way to the OSError naming `path`."""
     from orchestrator.recording import write_recording
 
     def write(tmp: Path) -> None:
-        write_recording(str(tmp), scenario, arrays, recording_id)
+        native_log = _native_stderr_of(lambda: write_recording(str(tmp), scenario, arrays,
+                                                               recording_id))
         with open(tmp, "rb") as f:
             f.seek(max(0, tmp.stat().st_size - 64))
-            if RRD_FOOTER not in f.read():
-                full = shutil.disk_usage(tmp.parent).free < 1 << 20
-                code = errno.ENOSPC if full else errno.EIO
-                raise OSError(code, os.strerror(code) + ("" if full else
-                              " (the recording was cut short)"), str(tmp))
+            finished = RRD_FOOTER in f.read()
+        if not finished:
+            full = shutil.disk_usage(tmp.parent).free < 1 << 20
+            code = errno.ENOSPC if full else errno.EIO
+            raise OSError(code, os.strerror(code) + ("" if full else
+                          " (the recording was cut short)"), str(tmp))
+        if native_log:
+            sys.stderr.write(native_log.decode(errors="replace"))
     return atomic_write(path, write)
+
+
+def _native_stderr_of(call: Callable[[], object]) -> bytes:
+    """What native code wrote to file descriptor 2 during `call()` (held in memory; on systems
+    without memfd it goes to stderr as usual and b"" is returned)."""
+    try:
+        held = os.memfd_create("native-stderr")
+    except (AttributeError, OSError):
+        call()
+        return b""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    try:
+        os.dup2(held, 2)
+        try:
+            call()
+        finally:
+            os.dup2(saved, 2)
+        os.lseek(held, 0, os.SEEK_SET)
+        chunks = []
+        while chunk := os.read(held, 1 << 16):
+            chunks.append(chunk)
+        return b"".join(chunks)
+    finally:
+        os.close(saved)
+        os.close(held)
 
 
 def write_figures_files(scenario: Scenario, arrays: dict[str, np.ndarray],
@@ -159,20 +193,21 @@ def write_figures_files(scenario: Scenario, arrays: dict[str, np.ndarray],
     `figures_dir`, then each moved into it."""
     from orchestrator.figures import write_figures
     target = Path(figures_dir)
-    target.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}{STAGING_SUFFIX}-", dir=target.parent))
     try:
         drawn = write_figures(scenario, arrays, tmp)
-        written = []
         for path in drawn:
             sync(path)
+        target.mkdir(exist_ok=True)
+        written = []
+        for path in drawn:
             written.append(target / path.name)
             os.replace(path, written[-1])
         return written
     except OSError as err:
-        if err.filename and Path(err.filename).parent == tmp:
-            raise type(err)(err.errno, err.strerror, str(target / Path(err.filename).name)) \
-                from err
+        if not err.filename or Path(err.filename).parent == tmp:
+            name = target / Path(err.filename).name if err.filename else target
+            raise type(err)(err.errno, err.strerror, str(name)) from err
         raise
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -196,14 +231,27 @@ def write_outputs(run_dir: str | Path, scenario: Scenario, arrays: dict[str, np.
 
 # --- where a run writes ----------------------------------------------------------------------
 
+def _ours(name: str) -> bool:
+    """A temporary name of a write in progress (atomic_write, figures, the probe)."""
+    return name.startswith(".") and (f"{STAGING_SUFFIX}-" in name or name.startswith(".probe-"))
+
+
+def _entries(path: Path) -> list[str]:
+    """What a folder holds, apart from temporary names of writes in progress."""
+    return sorted(p.name for p in path.iterdir() if not _ours(p.name))
+
+
 def is_run_folder(path: Path) -> bool:
     """A folder holding only what runs write, with a scenario or a status among it."""
-    names = {p.name for p in path.iterdir() if not p.name.startswith(".")}
+    names = set(_entries(path))
     return bool(names & {"scenario.yaml", "status.json"}) and names <= RUN_FILES
 
 
-def _visible_entries(path: Path) -> list[str]:
-    return sorted(p.name for p in path.iterdir() if not p.name.startswith("."))
+def _bytes_in(folder: Path) -> int:
+    """Disk space the files under `folder` take (0 if there is none)."""
+    if not folder.is_dir():
+        return 0
+    return sum(p.lstat().st_blocks * 512 for p in folder.rglob("*") if p.is_file())
 
 
 @dataclass
@@ -222,45 +270,59 @@ class RunFolder:
     def open(cls, out: str | Path, needs_bytes: int = 0) -> RunFolder:
         """Check `out` and create the folder the run writes into; OutputError (before_run) if
         it cannot be used: not a folder, not empty and not a run folder, not writable, or less
-        free space than `needs_bytes`."""
+        free space than `needs_bytes`. Nothing is changed before every check has passed."""
         out = Path(out)
+        work = out
+        if out.exists() or out.is_symlink():
+            if not out.is_dir():
+                raise OutputError(out, f"{os.strerror(errno.ENOTDIR)} (it is a file)",
+                                  before_run=True)
+            if os.path.ismount(out):
+                raise OutputError(out, "is a mount point (a run folder is replaced by renaming; "
+                                  "give a folder inside it)", before_run=True)
+            try:
+                entries = _entries(out)
+            except OSError as err:
+                raise output_error(err, out, before_run=True) from err
+            if entries and not is_run_folder(out):
+                shown = ", ".join(entries[:5]) + (", ..." if len(entries) > 5 else "")
+                raise OutputError(out, f"is not empty and not a run folder (it holds {shown}); "
+                                  "give a new or empty folder", before_run=True)
+            if entries:
+                work = out.with_name(out.name + STAGING_SUFFIX)
+                cls._check_staging(work)
+        existing = next(p for p in (work, *work.parents) if p.exists())
+        if not existing.is_dir():          # a file on the way
+            raise OutputError(work, os.strerror(errno.ENOTDIR), before_run=True)
+        free = shutil.disk_usage(existing).free + _bytes_in(work)   # the staging is replaced
+        if free < needs_bytes:
+            raise OutputError(out, f"{os.strerror(errno.ENOSPC)} ({free // 1024} KB free; "
+                              f"the trajectory needs up to {needs_bytes // 1024 + 1} KB)",
+                              before_run=True)
+        created = [p for p in (work, *work.parents) if not p.exists()]
         try:
-            work = out
-            if out.exists() or out.is_symlink():
-                if not out.is_dir():
-                    raise OutputError(out, "exists and is not a folder", before_run=True)
-                if os.path.ismount(out):
-                    raise OutputError(out, "is a mount point (a run folder is replaced by "
-                                      "renaming; give a folder inside it)", before_run=True)
-                entries = _visible_entries(out)
-                if entries and not is_run_folder(out):
-                    shown = ", ".join(entries[:5]) + (", ..." if len(entries) > 5 else "")
-                    raise OutputError(out, f"is not empty and not a run folder (it holds "
-                                      f"{shown}); give a new or empty folder", before_run=True)
-                if entries:
-                    work = out.with_name(out.name + STAGING_SUFFIX)
-                    cls._clear_staging(work)
+            if work != out and work.exists():
+                shutil.rmtree(work)       # an earlier unfinished run's staging folder
             work.mkdir(parents=True, exist_ok=True)
             with tempfile.NamedTemporaryFile(dir=work, prefix=".probe-"):
                 pass
-            free = shutil.disk_usage(work).free
         except OSError as err:
+            for made in created:           # innermost first; only what this call made
+                try:
+                    made.rmdir()
+                except OSError:
+                    break
             raise output_error(err, out, before_run=True) from err
-        if free < needs_bytes:
-            raise OutputError(work, f"{os.strerror(errno.ENOSPC)} ({free // 1024} KB free; "
-                              f"the trajectory needs up to {needs_bytes // 1024 + 1} KB)",
-                              before_run=True)
         return cls(out, work)
 
     @staticmethod
-    def _clear_staging(staging: Path) -> None:
-        """The staging folder of an earlier unfinished run is replaced; anything else of that
-        name is left alone (and the run refused)."""
+    def _check_staging(staging: Path) -> None:
+        """The staging folder of an earlier unfinished run may be replaced; anything else of
+        that name is left alone (and the run refused)."""
         if not (staging.exists() or staging.is_symlink()):
             return
         if staging.is_dir() and not staging.is_symlink() and (
-                not _visible_entries(staging) or is_run_folder(staging)):
-            shutil.rmtree(staging)
+                not _entries(staging) or is_run_folder(staging)):
             return
         raise OutputError(staging, "is in the way of the staging folder of this run and is not "
                           "a run folder; move it", before_run=True)

@@ -1,0 +1,399 @@
+"""Results are never lost or corrupt, and the environment's errors are clear.
+
+Whole-or-nothing files and run folders on their own; then `fleet run` interrupted (SIGINT,
+SIGTERM, twice), failed, re-using a folder that holds a run, on an output location that cannot
+be used (read-only, a file, under a file, not a run folder) and on a full disk. Every fleet is
+started in its own session on loopback, waited for on conditions with timeouts, and checked by
+pid to leave nothing behind."""
+
+from __future__ import annotations
+
+import errno
+import hashlib
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+import zipfile
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import CONFIGS, ROOT
+from orchestrator.metrics import compute_metrics, summary_table
+from orchestrator.reference_runner import simulate
+from orchestrator.results import (RRD_FOOTER, OutputError, RunFolder, atomic_write,
+                                  write_status)
+from protocol.scenario_file import load_scenario
+
+LINE = str(CONFIGS / "paper-3-line.yaml")
+"""45 s of 25 ms steps: 1800 lockstep steps, a few seconds of fleet."""
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:   # a zombie is not a live process
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def _wait_for(condition, timeout: float, what: str, poll: float = 0.02) -> None:
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+        time.sleep(poll)
+
+
+def _fleet(*args: str, timeout: float = 180) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "orchestrator.cli", *args], cwd=ROOT,
+                          capture_output=True, text=True, timeout=timeout)
+
+
+@contextmanager
+def _started_run(tmp_path: Path, out: Path, *extra: str) -> Iterator[tuple[subprocess.Popen,
+                                                                            Path]]:
+    """`fleet run` of the 3-robot line into `out`, its stderr in a file; yields once the
+    orchestrator reports steps done. The fleet is killed at the end if it is still there."""
+    err_path = tmp_path / f"stderr-{time.monotonic_ns()}.txt"
+    with open(err_path, "w") as err:
+        proc = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", "run", LINE, "--out",
+                                 str(out), "--no-recording", "--no-figures", *extra], cwd=ROOT,
+                                stdout=subprocess.DEVNULL, stderr=err, text=True,
+                                start_new_session=True)
+    try:
+        _wait_for(lambda: re.search(r"^\s+[1-9]\d*/1800 steps", err_path.read_text(), re.M)
+                  or proc.poll() is not None, 90, "the run to report steps")
+        assert proc.poll() is None, err_path.read_text()
+        yield proc, err_path
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(10)
+
+
+def _pids_gone(folder: Path) -> None:
+    pids = json.loads((folder / "pids.json").read_text())
+    assert set(pids) >= {"orchestrator", "world", "r1", "r2", "r3"}
+    _wait_for(lambda: not any(_alive(p) for p in pids.values()), 5, "every process to exit")
+
+
+def _digest(folder: Path) -> dict[str, str]:
+    return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def _assert_nothing_corrupt(root: Path) -> None:
+    """Every result file under a final name is whole: .npz loads, .json parses, no empty .png,
+    .rrd has its footer."""
+    for path in root.rglob("*"):
+        if path.is_dir():
+            continue
+        if path.suffix == ".npz":
+            with np.load(path) as data:
+                assert all(data[k] is not None for k in data.files), path
+        elif path.suffix == ".json":
+            json.loads(path.read_text())
+        elif path.suffix == ".png":
+            assert path.stat().st_size > 0, path
+        elif path.suffix == ".rrd":
+            assert path.read_bytes()[-64:].find(RRD_FOOTER) >= 0, path
+
+
+def _interrupted_at(folder: Path) -> int:
+    """The folder of an interrupted run: its status, trajectory, metrics and stats agree."""
+    status = json.loads((folder / "status.json").read_text())
+    assert status["status"] == "interrupted" and status["steps"] == 1800, status
+    k = status["steps_done"]
+    assert 0 < k < 1800, status
+    with np.load(folder / "trajectory.npz") as run:
+        assert run["pose"].shape == (k, 3, 3) and run["t"].shape == (k,)
+        assert np.all(np.isfinite(run["pose"]))
+    assert json.loads((folder / "metrics.json").read_text())["steps"] == k
+    stats = json.loads((folder / "stats.json").read_text())
+    assert "world" in stats["processes"] and stats["processes"]["world"]["steps"] == k
+    return k
+
+
+# --- files and folders -----------------------------------------------------------------------
+
+def test_atomic_write_leaves_the_previous_file_when_the_writer_fails(tmp_path) -> None:
+    path = tmp_path / "metrics.json"
+    path.write_text("old")
+
+    def half_then_fail(tmp: Path) -> None:
+        tmp.write_text("half")
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(tmp))
+
+    with pytest.raises(OSError) as caught:
+        atomic_write(path, half_then_fail)
+    assert caught.value.filename == str(path) and caught.value.errno == errno.ENOSPC
+    assert path.read_text() == "old"
+    assert [p.name for p in tmp_path.iterdir()] == ["metrics.json"]
+    atomic_write(path, lambda tmp: tmp.write_text("new"))
+    assert path.read_text() == "new" and len(list(tmp_path.iterdir())) == 1
+
+
+def test_a_run_folder_is_replaced_only_when_the_new_run_is_complete(tmp_path) -> None:
+    out = tmp_path / "run"
+    first = RunFolder.open(out)
+    assert first.work == out                          # nothing to protect: work in place
+    write_status(out, "completed", 3, 3)
+    second = RunFolder.open(out)
+    assert second.work == tmp_path / "run.partial"
+    write_status(second.work, "interrupted", 1, 3)
+    assert second.commit(complete=False) == second.work
+    assert json.loads((out / "status.json").read_text())["status"] == "completed"
+    third = RunFolder.open(out)                       # the earlier partial run is replaced
+    assert not (third.work / "status.json").exists()
+    write_status(third.work, "completed", 3, 3, "again")
+    assert third.commit(complete=True) == out
+    assert json.loads((out / "status.json").read_text())["reason"] == "again"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]
+
+
+def test_a_folder_that_is_not_a_run_folder_is_refused_and_left_alone(tmp_path) -> None:
+    (tmp_path / "hidden").mkdir()
+    (tmp_path / "hidden" / ".git").mkdir()      # hidden entries are the user's too
+    with pytest.raises(OutputError, match="not a run folder"):
+        RunFolder.open(tmp_path / "hidden")
+    assert (tmp_path / "hidden" / ".git").is_dir()
+    (tmp_path / "notes.txt").write_text("mine")
+    with pytest.raises(OutputError, match="not empty and not a run folder.*notes.txt") as caught:
+        RunFolder.open(tmp_path)
+    assert caught.value.before_run
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["hidden", "notes.txt"]
+    result = _fleet("sim", LINE, "--set", "duration=1", "--out", str(tmp_path), "--quiet")
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    assert result.stderr.strip() == f"fleet sim: error: {tmp_path}: is not empty and not a run " \
+                                    f"folder (it holds hidden, notes.txt); give a new or empty folder"
+
+
+def test_metrics_of_a_run_with_few_or_no_steps() -> None:
+    s = load_scenario(LINE, ["duration=1"])
+    arrays = simulate(s).arrays()
+    for rows in (0, 1, 2):
+        cut = {k: (v if k == "robots" else v[:rows]) for k, v in arrays.items()}
+        m = compute_metrics(s, cut, 0.5)
+        assert m["steps"] == rows and m["collisions"] == 0
+        assert (m["final_virtual_centre"] is None) == (rows == 0)
+        assert (m["min_clearance"] is None) == (rows == 0)
+        if rows < 2:
+            assert m["max_dv"] == 0.0 and m["velocity_jumps"] == 0
+        assert summary_table(m)
+    whole = compute_metrics(s, arrays, 0.5)
+    two = compute_metrics(s, {k: (v if k == "robots" else v[:2]) for k, v in arrays.items()},
+                          0.5)
+    np.testing.assert_allclose(two["min_clearance"], arrays["clearance"][:2].min())
+    assert whole["steps"] == s.steps
+
+
+def test_a_process_survives_a_log_on_a_full_disk() -> None:
+    """/dev/full fails every write with ENOSPC: the shell's streams count the failures and the
+    process goes on to its normal exit."""
+    code = ("from protocol.shell import failed_log_writes, protect_output\n"
+            "protect_output()\n"
+            "for _ in range(3):\n"
+            "    print('a line the log cannot take', flush=True)\n"
+            "import sys\n"
+            "print('and stderr', file=sys.stderr, flush=True)\n"
+            "assert failed_log_writes() >= 4\n"
+            "open('/dev/null', 'w').write(str(failed_log_writes()))\n")
+    with open("/dev/full", "w") as full:
+        result = subprocess.run([sys.executable, "-c", code], cwd=ROOT, stdout=full,
+                                stderr=full, timeout=60, env={**os.environ,
+                                                              "PYTHONPATH": str(ROOT)})
+    assert result.returncode == 0
+    with open("/dev/full", "w") as full:       # without it, the same process fails
+        bare = subprocess.run([sys.executable, "-c", "print('x', flush=True)"], stdout=full,
+                              stderr=full, timeout=60)
+    assert bare.returncode != 0
+
+
+# --- interrupted and failed runs -------------------------------------------------------------
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_an_interrupted_run_saves_the_steps_it_ran(tmp_path, sig) -> None:
+    out = tmp_path / "run"
+    with _started_run(tmp_path, out) as (proc, err_path):
+        proc.send_signal(sig)
+        assert proc.wait(timeout=10) == 130
+    stderr = err_path.read_text()
+    k = _interrupted_at(out)
+    assert f"interrupted; every process was stopped; saved {k} of 1800 steps (interrupted) " \
+           f"in {out}\n" in stderr
+    assert "Traceback" not in stderr
+    assert json.loads((out / "status.json").read_text())["reason"] == \
+        f"interrupted by {sig.name}"
+    _pids_gone(out)
+    _assert_nothing_corrupt(out)
+
+
+def test_an_interrupted_rerun_keeps_the_previous_run_and_its_folder_can_be_reported(
+        tmp_path) -> None:
+    out = tmp_path / "run"
+    previous = _fleet("sim", LINE, "--set", "duration=1", "--out", str(out), "--quiet")
+    assert previous.returncode == 0, previous.stderr
+    before = _digest(out)
+    with _started_run(tmp_path, out) as (proc, err_path):
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=10) == 130
+    partial = tmp_path / "run.partial"
+    k = _interrupted_at(partial)
+    assert f"saved {k} of 1800 steps (interrupted) in {partial} (the previous run in {out} " \
+           f"is kept)" in err_path.read_text()
+    assert _digest(out) == before                          # the previous run, untouched
+    assert json.loads((out / "status.json").read_text())["status"] == "completed"
+    _pids_gone(partial)
+
+    report = _fleet("report", str(partial))
+    assert report.returncode == 0, report.stderr
+    pngs = sorted((partial / "figures").glob("*.png"))
+    assert len(pngs) == 5 and all(p.stat().st_size > 0 for p in pngs)
+    assert sorted(report.stdout.split()) == [str(p) for p in pngs]
+    saved = tmp_path / "partial.rrd"
+    replay = _fleet("replay", str(partial), "--save", str(saved))
+    assert replay.returncode == 0, replay.stderr
+    assert RRD_FOOTER in saved.read_bytes()[-64:]
+    _assert_nothing_corrupt(tmp_path)
+
+
+def test_a_second_interrupt_gets_out_at_once_and_leaves_no_process(tmp_path) -> None:
+    out = tmp_path / "run"
+    with _started_run(tmp_path, out) as (proc, err_path):
+        proc.send_signal(signal.SIGINT)
+        time.sleep(0.05)      # the second Ctrl-C, while the first one's stop is under way
+        sent = time.monotonic()
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=10) == 130
+        took = time.monotonic() - sent
+    assert took < 1.5 + 0.5, took           # SIGKILL and reaping, with 0.5 s slack
+    assert "Traceback" not in err_path.read_text()
+    _pids_gone(out)
+    _assert_nothing_corrupt(out)
+
+
+def test_a_failed_run_writes_its_status_stats_and_metrics(tmp_path) -> None:
+    """A robot killed from outside under the default policy (abort) ends the run; the error
+    names it, and the run's folder says what happened up to then."""
+    out = tmp_path / "run"
+    with _started_run(tmp_path, out) as (proc, err_path):
+        os.kill(json.loads((out / "pids.json").read_text())["r2"], signal.SIGKILL)
+        assert proc.wait(timeout=30) == 1
+    stderr = err_path.read_text()
+    assert "robot r2" in stderr and "SIGKILL" in stderr, stderr
+    status = json.loads((out / "status.json").read_text())
+    assert status["status"] == "failed" and "r2" in status["reason"], status
+    k = status["steps_done"]
+    assert 0 < k < 1800
+    assert f"saved {k} of 1800 steps (failed) in {out}" in stderr
+    with np.load(out / "trajectory.npz") as run:
+        assert run["t"].shape == (k,)
+    assert json.loads((out / "metrics.json").read_text())["steps"] == k
+    stats = json.loads((out / "stats.json").read_text())
+    assert stats["orchestrator"]["exit_codes"]["r2"] == -signal.SIGKILL
+    assert "world" in stats["processes"]
+    _pids_gone(out)
+    _assert_nothing_corrupt(out)
+
+
+# --- the output location ---------------------------------------------------------------------
+
+@contextmanager
+def _tmpfs(where: Path, *options: str) -> Iterator[Path]:
+    where.mkdir()
+    try:
+        mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", ",".join(options), "tmpfs",
+                                  str(where)], capture_output=True, text=True, timeout=30)
+    except FileNotFoundError:
+        pytest.skip("no mount command here: a tmpfs is needed for this test")
+    if mounted.returncode != 0:
+        pytest.skip(f"mounting a tmpfs is not permitted here ({mounted.stderr.strip()}): "
+                    "it is needed for this test")
+    try:
+        yield where
+    finally:
+        subprocess.run(["umount", str(where)], check=True, timeout=30)
+
+
+@pytest.mark.parametrize("command", ["run", "sim"])
+@pytest.mark.parametrize("where", ["read-only", "a file", "under a file"])
+def test_an_output_location_that_cannot_be_used_is_one_line_with_exit_code_2(
+        tmp_path, command, where) -> None:
+    with _tmpfs(tmp_path / "ro", "size=200k", "ro") if where == "read-only" else \
+            _nothing():
+        out, reason = {
+            "read-only": (tmp_path / "ro" / "run", os.strerror(errno.EROFS)),
+            "a file": (tmp_path / "file", os.strerror(errno.ENOTDIR)),
+            "under a file": (tmp_path / "file" / "run", os.strerror(errno.ENOTDIR)),
+        }[where]
+        (tmp_path / "file").write_text("not a folder")
+        result = _fleet(command, LINE, "--set", "duration=1", "--out", str(out), "--quiet")
+    assert result.returncode == 2, result.stderr
+    assert result.stderr.count("\n") == 1 and "Traceback" not in result.stderr
+    assert result.stderr.startswith(f"fleet {command}: error: {out}: {reason}"), result.stderr
+    assert (tmp_path / "file").read_text() == "not a folder"
+
+
+@contextmanager
+def _nothing() -> Iterator[None]:
+    yield None
+
+
+def test_a_full_disk_is_one_line_naming_the_file_and_nothing_is_corrupt(tmp_path) -> None:
+    """A 200 KB disk: the previous run (a short `fleet sim`) fits, the new run's trajectory
+    fits, its recording does not. The error names the file; everything under a final name is
+    whole; the previous run is intact. A run whose trajectory alone cannot fit is refused
+    before it starts."""
+    with _tmpfs(tmp_path / "disk", "size=200k") as disk:
+        out = disk / "run"
+        previous = _fleet("sim", LINE, "--set", "duration=1", "--out", str(out), "--quiet",
+                          "--no-recording", "--no-figures")
+        assert previous.returncode == 0, previous.stderr
+        before = _digest(out)
+        result = _fleet("run", LINE, "--set", "duration=3", "--out", str(out), "--quiet")
+        assert result.returncode == 1, result.stderr
+        assert "Traceback" not in result.stderr
+        lines = result.stderr.splitlines()
+        partial = disk / "run.partial"
+        assert lines[0] == f"fleet run: error: {partial / 'recording.rrd'}: " \
+                           f"{os.strerror(errno.ENOSPC)}", result.stderr
+        assert lines[1] == f"fleet run: saved 120 of 120 steps (failed) in {partial} (the " \
+                           f"previous run in {out} is kept); not saved: recording.rrd"
+        assert len(lines) == 2, result.stderr
+        status = json.loads((partial / "status.json").read_text())
+        assert status["status"] == "failed" and "No space left on device" in status["reason"]
+        assert _digest(out) == before
+        _assert_nothing_corrupt(disk)
+        assert not [p for p in disk.rglob(".*")], "temporary files left behind"
+        _pids_gone(partial)
+
+        too_long = _fleet("run", LINE, "--out", str(out), "--quiet")
+        assert too_long.returncode == 2 and too_long.stderr.count("\n") == 1
+        assert too_long.stderr.startswith(f"fleet run: error: {out}: "
+                                          f"{os.strerror(errno.ENOSPC)} ("), too_long.stderr
+        assert _digest(out) == before
+
+
+def test_the_world_saves_a_whole_trajectory_or_says_why_not(tmp_path) -> None:
+    from world.process import save_trajectory
+    arrays = {"t": np.arange(5.0), "pose": np.zeros((5, 3, 3))}
+    assert save_trajectory(tmp_path, arrays) is None
+    with zipfile.ZipFile(tmp_path / "trajectory.npz") as z:
+        assert z.testzip() is None
+    assert [p.name for p in tmp_path.iterdir()] == ["trajectory.npz"]
+    (tmp_path / "file").write_text("")
+    problem = save_trajectory(tmp_path / "file", arrays)
+    assert problem is not None
+    assert problem.startswith(f"could not write {tmp_path / 'file' / 'trajectory.npz'}: ")
