@@ -271,6 +271,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print(f"fleet run: interrupted; every process was stopped; {err.saved}",
               file=sys.stderr)
         return 130
+    except KeyboardInterrupt:
+        print("fleet run: interrupted again; every process was killed at once; the run's "
+              "results were not completed (no status.json)", file=sys.stderr)
+        return 130
     try:
         if result.dashboard is not None:
             print(f"  dashboard still serving at {dashboard.url}  (Ctrl-C to stop)", flush=True)

@@ -279,7 +279,9 @@ def test_a_second_interrupt_gets_out_at_once_and_leaves_no_process(tmp_path) -> 
         assert proc.wait(timeout=10) == 130
         took = time.monotonic() - sent
     assert took < 1.5 + 0.5, took           # SIGKILL and reaping, with 0.5 s slack
-    assert "Traceback" not in err_path.read_text()
+    stderr = err_path.read_text()
+    assert "interrupted again; every process was killed at once" in stderr, stderr
+    assert "Traceback" not in stderr
     _pids_gone(out)
     _assert_nothing_corrupt(out)
 
