@@ -24,6 +24,8 @@ def build_parser(prog: str = "fleet agent") -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    from protocol.shell import leave_when_orphaned
+    leave_when_orphaned()
     from agent.process import main_agent
     from protocol.scenario import ScenarioError
     from protocol.shell import run_process

@@ -127,6 +127,8 @@ def build_parser(prog: str = "python -m orchestrator.dashboard") -> argparse.Arg
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    from protocol.shell import leave_when_orphaned
+    leave_when_orphaned()
     from protocol.shell import run_process
     return run_process("dashboard", args, lambda s, transport: run_dashboard(
         s, args.run, transport, web=args.web, native=args.native, web_port=args.web_port,

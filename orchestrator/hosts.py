@@ -76,7 +76,9 @@ class LocalHost:
     def spawn(self, name: str, argv: list[str], log_path: Path, key: bytes) -> LocalProcess:
         log_path.parent.mkdir(parents=True, exist_ok=True)
         log = open(log_path, "wb")
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        # the child leaves when its parent is gone (protocol.shell.leave_when_orphaned); it is
+        # told who that is, in case the parent dies before the child has looked
+        env = dict(os.environ, PYTHONUNBUFFERED="1", FLEET_PARENT_PID=str(os.getpid()))
         popen = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=log,
                                  stderr=subprocess.STDOUT, start_new_session=True, env=env)
         # the key goes through a pipe only this child holds: never on a command line, in the

@@ -168,12 +168,19 @@ session opened leaves (the orchestrator died before it could connect); once seen
 soon as the token goes."""
 
 
-def leave_when_orphaned(parent_pid: int) -> None:
+def leave_when_orphaned() -> None:
     """Interrupt this process (as SIGTERM would) once its parent, the orchestrator or the host
     that started it, is gone: a fleet process never outlives whoever launched it, even when
-    that one was SIGKILLed before the process could see it over Zenoh."""
+    that one was SIGKILLed before the process could see it over Zenoh. Call it first thing,
+    before the heavy imports: until the shell installs its handlers a SIGTERM simply ends the
+    process, which is right while it holds nothing. The parent says who it is in
+    FLEET_PARENT_PID (it may die before the child looks); without it, the parent at the call."""
+    parent = int(os.environ.get("FLEET_PARENT_PID", "0") or 0) or os.getppid()
+    if parent == 1:             # started by init (a service manager): nobody to outlive
+        return
+
     def watch() -> None:
-        while os.getppid() == parent_pid:
+        while os.getppid() == parent:
             time.sleep(PARENT_POLL_S)
         print("the process that started this one is gone; leaving", file=sys.stderr,
               flush=True)
@@ -195,14 +202,11 @@ def run_process(name: str, args: Any, body: Any, validate: Any = None,
 
     protect_output()
     interrupt_on_signals()
-    parent = os.getppid()
     try:
         key = read_run_key(args.key_file)
     except RunKeyError as err:
         print(f"{name}: error: {err}", file=sys.stderr)
         return EXIT_CONFIG_ERROR
-    if parent != 1:
-        leave_when_orphaned(parent)
     try:
         s = load_scenario(args.scenario)
         if validate is not None:

@@ -453,3 +453,42 @@ def test_realtime_runs_apply_the_same_fault_models(tmp_path) -> None:
         assert f["duplicated"] - in_flight <= f["duplicates_dropped"] <= f["duplicated"]
     # 40 ms of latency on a 25 ms period: the robots compute with stale neighbour states
     assert result.metrics["stale_input_periods"] > s.steps
+
+
+@pytest.mark.parametrize("when", ["before the start", "mid-run"])
+def test_no_process_outlives_a_sigkilled_orchestrator(tmp_path, when) -> None:
+    """The orchestrator gets no chance to tear anything down. Before the start (the reviewer
+    saw the world and robots run on for 36-43 s) and mid-run, every process it started leaves
+    within 2 s of its death, and the world still saves what it had."""
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", "run",
+                             str(CONFIGS / "paper-4-agents.yaml"), "--out", str(out),
+                             "--quiet"], cwd=ROOT, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        def spawned() -> bool:
+            try:
+                return len(_pids(out)) == 6          # orchestrator, world, 4 robots
+            except (OSError, ValueError):
+                return False
+        _wait_for(spawned, 60, "every process to be spawned")
+        if when == "mid-run":
+            log = out / "logs" / "world.log"
+            _wait_for(lambda: "world: started" in log.read_text(), 60, "the start")
+        else:
+            assert "world: started" not in (out / "logs" / "world.log").read_text()
+        pids = {name: pid for name, pid in _pids(out).items() if name != "orchestrator"}
+        killed = time.monotonic()
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=5)
+        _wait_for(lambda: not any(_alive(p) for p in pids.values()), 5, "every process to go")
+        assert time.monotonic() - killed < 2.0 + 0.5        # 0.5 s of polling slack
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+        for pid in _pids(out).values():
+            if _alive(pid):
+                os.kill(pid, signal.SIGKILL)
+    if when == "mid-run":
+        with np.load(out / "trajectory.npz") as saved:      # the world saved its steps
+            assert 0 < saved["pose"].shape[0] < 8000

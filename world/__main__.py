@@ -21,6 +21,8 @@ def build_parser(prog: str = "fleet world") -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    from protocol.shell import leave_when_orphaned
+    leave_when_orphaned()
     from protocol.shell import run_process
     from world.process import main_world
     return run_process("world", args, lambda s, transport: main_world(
