@@ -41,7 +41,8 @@ def main(argv: list[str] | None = None) -> int:
 
     return run_process(args.id, args, lambda s, transport: main_agent(
         s, args.id, args.run, transport, args.realtime, args.start_timeout, args.join,
-        reopen=lambda: Transport(rejoin_config(), transport.key)), validate,
+        reopen=lambda: Transport(rejoin_config(), transport.key,
+                                 transport.clock_offset_s)), validate,
         config=rejoin_config() if args.join else None)
 
 

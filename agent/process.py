@@ -254,7 +254,7 @@ class Agent:
         `ahead` steps past this robot's own step once it has one (a neighbour may have taken
         the next sensing first); realtime: the wall clock's period plus slack."""
         if self.realtime:
-            latest = realtime_latest_step(time.time(), self.start_wall, self.s.dt)
+            latest = realtime_latest_step(self.t.now(), self.start_wall, self.s.dt)
         else:
             latest = self.step + ahead if self.synced else None
         reason = self.admission.admit(key, step, round_, latest)
@@ -380,7 +380,7 @@ class Agent:
 
     def publish_state(self, alpha_dot: tuple[float, float], h: float) -> None:
         ax, ay, _, _ = self.alpha
-        self.state_pub.put(State(self.id, self.state_pub.next_seq(), time.time(), self.step,
+        self.state_pub.put(State(self.id, self.state_pub.next_seq(), self.t.now(), self.step,
                                  self.round, (ax - self.z[0], ay - self.z[1]), alpha_dot, h))
 
     # --- the law --------------------------------------------------------------------------------
@@ -464,7 +464,7 @@ class Agent:
             slot = self.slot[st.sender]
             stale = 1.0 if st.step < sense.step else 0.0
             self.link_stale[slot] += LINK_SMOOTHING * (stale - self.link_stale[slot])
-        self.cmd_pub.put(Command(self.id, self.cmd_pub.next_seq(), time.time(), sense.step,
+        self.cmd_pub.put(Command(self.id, self.cmd_pub.next_seq(), self.t.now(), sense.step,
                                  self.round, v, omega, (alpha_dot_x, alpha_dot_y), tau, h, m,
                                  list(self.link_age_ms), list(self.link_stale)))
         done = time.perf_counter()
@@ -518,7 +518,7 @@ class Agent:
         dt = self.s.dt
         while self.start_wall is None:      # joined a running fleet: until its first sensing
             self.handle(self.t.poll(0.05))
-        t0 = time.monotonic() - (time.time() - self.start_wall)
+        t0 = time.monotonic() - (self.t.now() - self.start_wall)
         k = max(0, int((time.monotonic() - t0) / dt))
         while True:
             try:
@@ -583,7 +583,7 @@ class Agent:
                 **self.t.counters()}
 
     def publish_stats(self) -> None:
-        self.stats_pub.put(Stats(self.id, self.stats_pub.next_seq(), time.time(),
+        self.stats_pub.put(Stats(self.id, self.stats_pub.next_seq(), self.t.now(),
                                  json.dumps(self.stats())))
 
 

@@ -20,7 +20,8 @@ sys.path.insert(0, str(ROOT / "bench"))
 
 from fleet import scenario_for  # noqa: E402
 
-from orchestrator.fleet_run import DashboardOptions, free_ports, run_fleet  # noqa: E402
+from orchestrator.fleet_run import DashboardOptions, run_fleet  # noqa: E402
+from orchestrator.hosts import free_ports  # noqa: E402
 from orchestrator.hosts import stop_all  # noqa: E402
 
 

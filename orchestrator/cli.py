@@ -64,6 +64,16 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--zenoh-config", type=Path, default=None, metavar="FILE",
                      help="Zenoh JSON5 config every process starts from (endpoints are set "
                           "on top of it)")
+    multi = run.add_argument_group("several machines")
+    multi.add_argument("--hosts", default=None, metavar="A,B,...",
+                       help="run on these `fleet host` daemons: robots round robin in robot "
+                            "order, the world and the dashboard on the first (a scenario's "
+                            "`placement:` says otherwise)")
+    multi.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                       help="a host daemon's endpoint, e.g. tcp/10.0.0.2:7447 (repeatable)")
+    multi.add_argument("--listen", default=None, metavar="ENDPOINT",
+                       help="this machine's endpoint the hosts' processes connect to, e.g. "
+                            "tcp/10.0.0.1:7500")
     run.add_argument("--start-timeout", type=float, default=None, metavar="S",
                      help="fail if the fleet is not connected after S seconds "
                           "(default 30 + 0.2 per robot)")
@@ -115,6 +125,16 @@ def build_parser() -> argparse.ArgumentParser:
     replay.add_argument("--grpc-port", type=int, default=9876)
     replay.add_argument("--bind", default="127.0.0.1", help="address the servers bind")
 
+    from orchestrator.host_daemon import build_parser as host_parser
+    sub.add_parser("host", help="a daemon that runs fleet processes on this machine for "
+                   "`fleet run --hosts`", parents=[host_parser()], add_help=False,
+                   description=host_parser().description)
+    hosts = sub.add_parser("hosts", help="list the live `fleet host` daemons",
+                           description="List the `fleet host` daemons reachable through the "
+                           "given endpoints: name, address, pid and the runs they hold.")
+    hosts.add_argument("--connect", action="append", required=True, metavar="ENDPOINT",
+                       help="a host daemon's endpoint (repeatable)")
+    hosts.add_argument("--timeout", type=float, default=2.0, metavar="S")
     from agent.__main__ import build_parser as agent_parser
     from world.__main__ import build_parser as world_parser
     sub.add_parser("agent", help="one robot process (normally started by `fleet run`)",
@@ -251,6 +271,23 @@ def _cmd_run(args: argparse.Namespace) -> int:
             print(f"fleet run: error: --zenoh-config {args.zenoh_config}: {problem}",
                   file=sys.stderr)
             return EXIT_CONFIG_ERROR
+    hosts = None
+    if args.hosts:
+        from orchestrator.remote_host import RemoteHost
+        names = [h.strip() for h in args.hosts.split(",") if h.strip()]
+        try:
+            hosts = {n: RemoteHost(n) for n in names}
+        except ValueError as err:
+            print(f"fleet run: error: --hosts: {err}", file=sys.stderr)
+            return EXIT_CONFIG_ERROR
+        if args.listen is None or not args.connect:
+            print("fleet run: error: --hosts needs --listen (this machine's endpoint) and "
+                  "--connect (each host's endpoint)", file=sys.stderr)
+            return EXIT_CONFIG_ERROR
+    elif s.placement:
+        print("fleet run: error: the scenario has a placement: run it with --hosts",
+              file=sys.stderr)
+        return EXIT_CONFIG_ERROR
     interrupt_on_signals()
     out = args.out or Path("runs") / s.name
     mode = "realtime" if args.realtime else "lockstep"
@@ -281,7 +318,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     try:
         result = run_fleet(s, out, realtime=args.realtime, zenoh_config=args.zenoh_config,
                            start_timeout=args.start_timeout, show_progress=not args.quiet,
-                           dashboard=dashboard, extra_outputs=outputs)
+                           dashboard=dashboard, extra_outputs=outputs, hosts=hosts,
+                           listen=args.listen, connect=args.connect)
     except FleetError as err:
         print(f"fleet run: error: {err}", file=sys.stderr)
         print(f"fleet run: {err.saved}", file=sys.stderr)
@@ -328,6 +366,35 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_hosts(args: argparse.Namespace) -> int:
+    from orchestrator.remote_host import HostError, RemoteHost
+    from protocol import keys
+    from protocol.transport import Transport, session_config
+    with Transport(session_config([], args.connect), None) as transport:
+        deadline = time.monotonic() + args.timeout
+        names: set[str] = set()
+        while time.monotonic() < deadline:
+            replies = transport.session.liveliness().get(keys.all_hosts(), timeout=0.5)
+            names |= {keys.last_chunk(str(r.ok.key_expr)) for r in replies if r.ok}
+            time.sleep(0.1)
+        if not names:
+            print(f"no host answered through {', '.join(args.connect)}", file=sys.stderr)
+            return 1
+        for name in sorted(names):
+            host = RemoteHost(name)
+            host.attach(transport)
+            try:
+                hello = host.hello()
+            except HostError as err:
+                print(f"{name}: {err}")
+                continue
+            runs = "; ".join(f"{run}: {', '.join(p) or 'nothing running'}"
+                             for run, p in hello["runs"].items()) or "no run"
+            print(f"{name}  address {hello['address']}  ports {hello['ports'][0]}-"
+                  f"{hello['ports'][1]}  pid {hello['pid']}  {runs}")
+    return 0
+
+
 def _cmd_report(args: argparse.Namespace) -> int:
     from orchestrator.results import read_run, write_figures_files
     s, arrays = read_run(args.run_dir)
@@ -353,6 +420,9 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    if argv and argv[0] == "host":
+        from orchestrator.host_daemon import main as host_main
+        return host_main(argv[1:])
     if argv and argv[0] in ("agent", "world"):
         # a single process of a fleet: its own parser and shell (the subparsers above only
         # document it in `fleet --help`)
@@ -362,7 +432,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from orchestrator.results import OutputError
     handlers = {"check": _cmd_check, "sim": _cmd_sim, "run": _cmd_run, "report": _cmd_report,
-                "experiment": _cmd_experiment,
+                "experiment": _cmd_experiment, "hosts": _cmd_hosts,
                 "replay": _cmd_replay}
     try:
         return handlers[args.command](args)

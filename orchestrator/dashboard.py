@@ -110,7 +110,10 @@ def run_dashboard(s: Scenario, run: str, transport: Transport, *, web: bool, nat
 
 def build_parser(prog: str = "python -m orchestrator.dashboard") -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog=prog, description="Live Rerun dashboard of a run.")
-    parser.add_argument("--scenario", type=Path, required=True)
+    source = parser.add_mutually_exclusive_group(required=True)
+    source.add_argument("--scenario", type=Path)
+    source.add_argument("--params-from-run", action="store_true",
+                        help="ask the run's orchestrator for the scenario over Zenoh")
     parser.add_argument("--run", required=True)
     parser.add_argument("--web", action="store_true", help="serve the web viewer")
     parser.add_argument("--native", action="store_true", help="spawn the native viewer")

@@ -29,22 +29,44 @@ import socket
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from orchestrator.hosts import (Host, LocalHost, ProcessHandle, describe_exit, process_state,
-                               stop_all)
+from orchestrator.hosts import Host, LocalHost, ProcessHandle, describe_exit, stop_all
+from orchestrator.process_spec import ProcessSpec
+from orchestrator.remote_host import HostError
 from orchestrator.metrics import compute_metrics
+from protocol.atomic_files import write_bytes
 from orchestrator.results import (OutputError, RunFolder, estimated_trajectory_bytes,
                                   output_error, read_trajectory, write_json, write_scenario,
                                   write_status)
 from protocol import keys
 from protocol.messages import Control, Progress, Stats, new_run_key
+from protocol.params import answer_params
 from protocol.scenario import Scenario
 from protocol.transport import LivelinessChange, Sample, Transport, session_config
+
+
+HOST_WAIT_S = 5.0
+"""How long a host named in the placement may take to answer before the run is refused."""
+
+
+def place(s: Scenario, hosts: list[str], explicit: dict[str, str],
+          ids: list[str]) -> dict[str, str]:
+    """Process -> host: what the scenario's `placement` says, else robots round robin over the
+    hosts (in robot order) and the world and the dashboard on the first."""
+    unknown = sorted(set(explicit.values()) - set(hosts))
+    if unknown:
+        raise FleetError(f"placement names host(s) {', '.join(unknown)}, not among --hosts "
+                         f"{','.join(hosts)}")
+    placement = {keys.WORLD: hosts[0], keys.DASHBOARD: hosts[0]}
+    for i, rid in enumerate(ids):
+        placement[rid] = hosts[i % len(hosts)]
+    placement.update(explicit)
+    return placement
 
 
 class FleetError(Exception):
@@ -103,20 +125,6 @@ class _Run:
     failure: BaseException | None = None
 
 
-def free_ports(count: int) -> list[int]:
-    """Distinct free TCP ports on 127.0.0.1 (held open together so none repeats)."""
-    socks = []
-    try:
-        for _ in range(count):
-            sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-            sock.bind(("127.0.0.1", 0))
-            socks.append(sock)
-        return [sock.getsockname()[1] for sock in socks]
-    finally:
-        for sock in socks:
-            sock.close()
-
-
 def run_id_for(name: str) -> str:
     slug = re.sub(r"[^a-z0-9_-]+", "-", name.lower()).strip("-")[:40] or "run"
     return f"{slug}-{secrets.token_hex(3)}"
@@ -164,7 +172,9 @@ class FleetRun:
                  show_progress: bool, dashboard: DashboardOptions | None = None,
                  after_start: Callable[[Transport, str], None] | None = None,
                  before_start: Callable[[Transport, str], None] | None = None,
-                 extra_outputs: Callable[[Path, FleetResult], None] | None = None) -> None:
+                 extra_outputs: Callable[[Path, FleetResult], None] | None = None,
+                 hosts: dict[str, Host] | None = None, listen: str | None = None,
+                 connect: tuple[str, ...] | list[str] = ()) -> None:
         self.s = s
         self.out = Path(out)       # the folder asked for; once open, the one the run writes in
         self.folder: RunFolder | None = None
@@ -185,7 +195,18 @@ class FleetRun:
         self.killed: list[str] = []
         self.frozen: set[str] = set()                 # stopped by the nemesis, not yet thawed
         self.retired: list[ProcessHandle] = []        # killed processes (reaped at the end)
-        self.argv: dict[str, list[str]] = {}
+        self.specs: dict[str, ProcessSpec] = {}
+        self.hosts: dict[str, Host] = {host.name: host}
+        self.placement: dict[str, str] = {n: host.name for n in (keys.WORLD, keys.DASHBOARD,
+                                                                  *self.ids)}
+        self.clock_offsets: dict[str, float] = {}     # host -> its clock minus ours [s]
+        self.host_info: dict[str, dict[str, Any]] = {}
+        self.hosts_lost: list[dict[str, Any]] = []
+        self.listen = listen
+        self.connect = tuple(connect)
+        if hosts:
+            self.hosts = dict(hosts)
+            self.placement = place(s, list(hosts), dict(s.placement), self.ids)
         self.alive: set[str] = set()                  # processes whose `alive` token is up
         self.nemesis_done: set[int] = set()           # indices of process_events carried out
         self.refused: list[dict[str, Any]] = []       # nemesis requests it did not carry out
@@ -196,39 +217,109 @@ class FleetRun:
 
     # --- launching ------------------------------------------------------------------------------
 
-    def _argv(self, endpoint: dict[str, str], scenario_path: Path) -> dict[str, list[str]]:
-        common = ["--run", self.run, "--scenario", str(scenario_path),
-                  "--start-timeout", str(self.start_timeout + 5.0)]
-        if self.realtime:
-            common.append("--realtime")
-        if self.zenoh_config is not None:
-            common += ["--zenoh-config", str(self.zenoh_config)]
-        argv = {keys.WORLD: [sys.executable, "-m", "world", *common, "--out", str(self.out),
-                             "--listen", endpoint[keys.WORLD],
-                             "--connect", endpoint[keys.ORCHESTRATOR]]}
+    def _specs(self, endpoint: dict[str, str], scenario_path: Path) -> dict[str, ProcessSpec]:
+        """What to start for every process, placed on its host. A process on this machine
+        reads the scenario file; one on a remote host asks the orchestrator for its part over
+        Zenoh, and a remote world keeps its results in the host's own folder."""
+        def spec(name: str, role: str, connect: list[str], **extra: Any) -> ProcessSpec:
+            local = self._is_local(name)
+            return ProcessSpec(
+                self.run, name, role, tuple(connect), listen=endpoint[name],
+                realtime=self.realtime, start_timeout=self.start_timeout + 5.0,
+                clock_offset_s=self.clock_offsets.get(self.placement[name], 0.0),
+                scenario=str(scenario_path) if local else None,
+                zenoh_config=str(self.zenoh_config) if local and self.zenoh_config else None,
+                **extra)
+
+        orchestrator = endpoint[keys.ORCHESTRATOR]
+        specs = {keys.WORLD: spec(keys.WORLD, "world", [orchestrator],
+                                  out=str(self.out) if self._is_local(keys.WORLD) else None,
+                                  frames=self.dashboard is not None)}
         if self.dashboard is not None:
             d = self.dashboard
-            argv[keys.WORLD].append("--frames")
-            argv[keys.DASHBOARD] = [
-                sys.executable, "-m", "orchestrator.dashboard", "--run", self.run,
-                "--scenario", str(scenario_path), "--web-port", str(d.web_port),
-                "--grpc-port", str(d.grpc_port), "--bind", d.bind,
-                "--log-dir", str(self.out / "logs"),
-                "--listen", endpoint[keys.DASHBOARD], "--connect", endpoint[keys.ORCHESTRATOR],
-                "--connect", endpoint[keys.WORLD]] + (["--web"] if d.web else []) + \
-                (["--native"] if d.native else [])
+            specs[keys.DASHBOARD] = spec(
+                keys.DASHBOARD, "dashboard", [orchestrator, endpoint[keys.WORLD]], web=d.web,
+                native=d.native, web_port=d.web_port, grpc_port=d.grpc_port, bind=d.bind,
+                out=str(self.out / "logs") if self._is_local(keys.DASHBOARD) else None)
         for i, rid in enumerate(self.ids):
-            args = [sys.executable, "-m", "agent", *common, "--id", rid,
-                    "--listen", endpoint[rid], "--connect", endpoint[keys.ORCHESTRATOR],
-                    "--connect", endpoint[keys.WORLD]]
+            connect = [orchestrator, endpoint[keys.WORLD]]
+            rejoin = []
             for nid, _ in self.s.neighbours(rid):
                 # one connection per graph edge; a robot that rejoins (restart, thaw) dials the
                 # other neighbours too rather than wait for them to dial it again (their retry
                 # may hang on the connection a frozen process accepted but never answered)
-                flag = "--connect" if self.ids.index(nid) < i else "--rejoin-connect"
-                args += [flag, endpoint[nid]]
-            argv[rid] = args
-        return argv
+                (connect if self.s.index_of(nid) < i else rejoin).append(endpoint[nid])
+            specs[rid] = spec(rid, "agent", connect, rejoin_connect=tuple(rejoin))
+        return specs
+
+    @property
+    def remote_hosts(self) -> dict[str, Any]:
+        return {n: h for n, h in self.hosts.items() if getattr(h, "remote", False)}
+
+    def _prepare_hosts(self, transport: Transport) -> None:
+        """Every host in the placement must be up (checked before anything starts); measure
+        each one's clock against ours."""
+        for name, host in self.remote_hosts.items():
+            host.attach(transport)
+            deadline = time.monotonic() + HOST_WAIT_S
+            while True:
+                try:
+                    hello = host.hello(timeout=1.0)
+                    break
+                except HostError as err:
+                    if time.monotonic() > deadline:
+                        placed = sorted(n for n, h in self.placement.items() if h == name)
+                        raise FleetError(f"host {name} is not up (placed on it: "
+                                         f"{', '.join(placed)}): {err}; start `fleet host "
+                                         f"--name {name} ...` there and pass its endpoint with "
+                                         f"--connect") from None
+            offset = host.clock_offset()
+            self.clock_offsets[name] = offset.offset_s
+            self.host_info[name] = {"address": hello.get("address"), "pid": hello.get("pid"),
+                                    "clock_offset_s": offset.offset_s,
+                                    "clock_offset_uncertainty_s": offset.rtt_s / 2,
+                                    "rtt_s": offset.rtt_s, "samples": offset.samples}
+
+    def _collect_from_hosts(self) -> dict[str, Any]:
+        """What processes on remote hosts left there: the world's results and every log, into
+        the run folder on this machine, as a single-host run leaves them."""
+        for name, host in self.remote_hosts.items():
+            placed = [n for n, h in self.placement.items() if h == name and n in self.specs]
+            info = self.host_info.setdefault(name, {})
+            info["processes"] = placed
+            if host.lost:
+                info["lost"] = True
+                continue
+            try:
+                for process in placed:
+                    for what, path in (("log", f"logs/{process}.log"),
+                                       ("restart_log", f"logs/{process}.restart.log")):
+                        data = host.fetch(self.run, process, what)
+                        if data is not None:
+                            write_bytes(self.out / path, data)
+                    if process == keys.WORLD:
+                        for what, path in (("trajectory", "trajectory.npz"),
+                                           ("world_stats", "stats/world.json")):
+                            data = host.fetch(self.run, process, what)
+                            if data is not None:
+                                write_bytes(self.out / path, data)
+            except HostError as err:
+                info["fetch_error"] = str(err)
+        return self.host_info
+
+    def _teardown_hosts(self) -> None:
+        for host in self.remote_hosts.values():
+            if not host.lost:
+                try:
+                    host.teardown(self.run)
+                except HostError:
+                    pass
+
+    def _is_local(self, name: str) -> bool:
+        return not getattr(self.hosts[self.placement[name]], "remote", False)
+
+    def _host_of(self, name: str) -> Host:
+        return self.hosts[self.placement[name]]
 
     def execute(self) -> FleetResult:
         """Run, stop every process, write the results and put them in place. Raises OutputError
@@ -240,16 +331,30 @@ class FleetRun:
             scenario_path = write_scenario(self.out, self.s)   # what every process reads
         except OSError as err:
             raise output_error(err, self.out, before_run=True) from err
-        names = [keys.ORCHESTRATOR, keys.WORLD, keys.DASHBOARD, *self.ids]
-        endpoint = {n: f"tcp/127.0.0.1:{p}" for n, p in zip(names, free_ports(len(names)))}
         launched = time.monotonic()
-        config = session_config([endpoint[keys.ORCHESTRATOR]], [], user_config=self.zenoh_config)
+        if self.remote_hosts:
+            if self.listen is None:
+                raise FleetError("a run on other hosts needs --listen: an endpoint of this "
+                                 "machine that the hosts can reach, e.g. tcp/10.0.0.1:7500")
+            own = self.listen
+        else:
+            own = LocalHost().reserve(self.run, [keys.ORCHESTRATOR])[keys.ORCHESTRATOR]
+        config = session_config([own], list(self.connect), user_config=self.zenoh_config)
         with Transport(config, self.key) as transport:
+            transport.watch_liveliness(keys.all_hosts())
+            self._prepare_hosts(transport)
+            endpoint = {keys.ORCHESTRATOR: own}
+            for host_name, host in self.hosts.items():
+                placed = [n for n in (keys.WORLD, keys.DASHBOARD, *self.ids)
+                          if self.placement[n] == host_name]
+                if placed:
+                    endpoint.update(host.reserve(self.run, placed))
             control = transport.publisher(keys.control(self.run))
             transport.subscribe(keys.progress(self.run), "progress")
             transport.subscribe(keys.all_stats(self.run), "stats")
             transport.watch_liveliness(keys.all_ready(self.run))
             transport.watch_liveliness(keys.all_alive(self.run))
+            transport.serve(keys.all_params(self.run), answer_params(self.s, self.run, self.key))
             transport.declare_token(keys.alive(self.run, keys.ORCHESTRATOR))
             try:
                 run = self._run(transport, control, endpoint, scenario_path, launched)
@@ -258,9 +363,12 @@ class FleetRun:
                     else None
                 stats, failure = self._stop(transport, control, run.failure, lingering,
                                             run.stats)
+                stats["hosts"] = self._collect_from_hosts()
             except KeyboardInterrupt:     # a second one, before the stop got going
                 self._kill_all()
                 raise
+            finally:
+                self._teardown_hosts()
         try:
             result = self._finish(stats, run.startup_s, run.run_s, failure)
         except BaseException:
@@ -277,11 +385,11 @@ class FleetRun:
         run = _Run()
         run_started: float | None = None
         try:
-            self.argv = self._argv(endpoint, scenario_path)
+            self.specs = self._specs(endpoint, scenario_path)
             self._record_pid("orchestrator", os.getpid())
-            for name, argv in self.argv.items():
-                self.processes[name] = self.host.spawn(
-                    name, argv, self.out / "logs" / f"{name}.log", self.key)
+            for name, spec in self.specs.items():
+                self.processes[name] = self._host_of(name).spawn(
+                    spec, self.out / "logs" / f"{name}.log", self.key)
                 self._record_pid(name, self.processes[name].pid)
             self._wait_ready(transport)
             run.startup_s = time.monotonic() - launched
@@ -357,6 +465,7 @@ class FleetRun:
         stats["orchestrator"] = {"startup_s": startup_s, "run_s": run_s,
                                  "exit_codes": {n: p.poll() for n, p in self.processes.items()},
                                  "nemesis": self.nemesis_log, "nemesis_refused": self.refused,
+                                 "hosts_lost": self.hosts_lost,
                                  "killed": sorted(set(self.killed))}
         status = "completed" if failure is None else (
             "interrupted" if isinstance(failure, KeyboardInterrupt) else "failed")
@@ -437,6 +546,12 @@ class FleetRun:
             if code is not None:
                 what = {keys.WORLD: "the world", keys.DASHBOARD: "the dashboard"}.get(
                     name, f"robot {name}")
+                host = getattr(p, "host", None)
+                if host is not None and host.lost:
+                    went = next((h["processes"] for h in self.hosts_lost
+                                 if h["host"] == host.name), [])
+                    return (f"host {host.name} was lost (its daemon's liveliness token went) "
+                            f"and {what} with it; on that host: {', '.join(went)}")
                 return f"{what} (pid {p.pid}) {describe_exit(code)}; see logs/{name}.log"
         return None
 
@@ -495,8 +610,22 @@ class FleetRun:
             progress.end()
 
     def _note_alive(self, item: LivelinessChange) -> None:
-        if "/alive/" in item.key:
+        if item.key.startswith("fleet/hosts/"):
+            self._note_host(keys.last_chunk(item.key), item.alive)
+        elif "/alive/" in item.key:
             (self.alive.add if item.alive else self.alive.discard)(keys.last_chunk(item.key))
+
+    def _note_host(self, name: str, alive: bool) -> None:
+        """A host's daemon token went: the host and everything on it are gone (its processes
+        then read as killed, and the run follows on_robot_loss)."""
+        host = self.remote_hosts.get(name)
+        if host is None or alive or host.lost:
+            return
+        host.lost = True
+        went = sorted(n for n, h in self.placement.items() if h == name and n in self.processes)
+        self.hosts_lost.append({"host": name, "processes": went, "wall": time.time()})
+        print(f"fleet run: host {name} was lost; with it: {', '.join(went) or 'nothing'}",
+              file=sys.stderr, flush=True)
 
     def _progress(self, transport: Transport, item: Sample) -> Progress | None:
         """A progress report, if it can be the world's: decoded and tagged with the run key,
@@ -548,9 +677,9 @@ class FleetRun:
         handle = self.processes.get(robot)
         entry = {"event": action, "robot": robot, "step": msg.step, "wall": time.time()}
         if action == "restart":
-            argv = self.argv[robot] + ["--join"]
-            self.processes[robot] = self.host.spawn(
-                robot, argv, self.out / "logs" / f"{robot}.restart.log", self.key)
+            self.processes[robot] = self._host_of(robot).spawn(
+                replace(self.specs[robot], join=True),
+                self.out / "logs" / f"{robot}.restart.log", self.key)
             self.gone.discard(robot)
             entry["result"] = f"restarted as pid {self.processes[robot].pid}"
             self._record_pid(f"{robot}.restart", self.processes[robot].pid)
@@ -561,7 +690,7 @@ class FleetRun:
             handle.send_signal(signal.SIGSTOP if freeze else signal.SIGCONT)
             (self.frozen.add if freeze else self.frozen.discard)(robot)
             deadline = time.monotonic() + 2.0
-            while (state := process_state(handle.pid)) is not None and (
+            while (state := handle.state()) is not None and (
                     (state == "T") != freeze) and time.monotonic() < deadline:
                 time.sleep(0.01)
             entry["result"] = f"{'SIGSTOP' if freeze else 'SIGCONT'} sent; process state " \
@@ -629,6 +758,8 @@ def run_fleet(s: Scenario, out: Path, *, realtime: bool = False, host: Host | No
               dashboard: DashboardOptions | None = None,
               after_start: Callable[[Transport, str], None] | None = None,
               before_start: Callable[[Transport, str], None] | None = None,
+              hosts: dict[str, Host] | None = None, listen: str | None = None,
+              connect: tuple[str, ...] | list[str] = (),
               extra_outputs: Callable[[Path, FleetResult], None] | None = None) -> FleetResult:
     """Run the scenario as processes. Raises OutputError (before anything runs) for an `out`
     that cannot be used, FleetError with a clear message on failure and FleetInterrupted on
@@ -643,7 +774,8 @@ def run_fleet(s: Scenario, out: Path, *, realtime: bool = False, host: Host | No
                     zenoh_config=zenoh_config, start_timeout=start_timeout,
                     show_progress=show_progress, dashboard=dashboard,
                     after_start=after_start, before_start=before_start,
-                    extra_outputs=extra_outputs).execute()
+                    extra_outputs=extra_outputs, hosts=hosts, listen=listen,
+                    connect=connect).execute()
 
 
 def _describe(failure: BaseException) -> str:

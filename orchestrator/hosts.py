@@ -10,11 +10,14 @@ from __future__ import annotations
 
 import os
 import signal
+import socket
 import subprocess
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
+
+from orchestrator.process_spec import ProcessSpec, command_line
 
 
 class ProcessHandle(Protocol):
@@ -24,13 +27,21 @@ class ProcessHandle(Protocol):
     def poll(self) -> int | None: ...
     def send_signal(self, sig: int) -> None: ...
     def wait(self, timeout: float) -> int | None: ...
+    def state(self) -> str | None:
+        """The kernel's one-letter state of the process (T: stopped), None if gone."""
+        ...
 
 
 class Host(Protocol):
     name: str
 
-    def spawn(self, name: str, argv: list[str], log_path: Path, key: bytes) -> ProcessHandle:
-        """Start a fleet process and hand it the run key on its standard input."""
+    def reserve(self, run: str, names: list[str]) -> dict[str, str]:
+        """An endpoint of this host for each process name (where it will listen)."""
+        ...
+
+    def spawn(self, spec: ProcessSpec, log_path: Path, key: bytes) -> ProcessHandle:
+        """Start the fleet process a spec describes (listening on its reserved endpoint) and
+        hand it the run key on its standard input."""
         ...
 
 
@@ -65,31 +76,60 @@ class LocalProcess:
         self._close_log()
         return code
 
+    def state(self) -> str | None:
+        return process_state(self.popen.pid) if self.popen.poll() is None else None
+
     def _close_log(self) -> None:
         if not self.log.closed:  # type: ignore[attr-defined]
             self.log.close()  # type: ignore[attr-defined]
 
 
 class LocalHost:
-    name = "local"
+    """This machine, on loopback."""
 
-    def spawn(self, name: str, argv: list[str], log_path: Path, key: bytes) -> LocalProcess:
-        log_path.parent.mkdir(parents=True, exist_ok=True)
-        log = open(log_path, "wb")
-        # the child leaves when its parent is gone (protocol.shell.leave_when_orphaned); it is
-        # told who that is, in case the parent dies before the child has looked
-        env = dict(os.environ, PYTHONUNBUFFERED="1", FLEET_PARENT_PID=str(os.getpid()))
-        popen = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=log,
-                                 stderr=subprocess.STDOUT, start_new_session=True, env=env)
-        # the key goes through a pipe only this child holds: never on a command line, in the
-        # environment or in a file (65 bytes fit in any pipe buffer, so this cannot block)
-        assert popen.stdin is not None
-        try:
-            popen.stdin.write(key.hex().encode() + b"\n")
-            popen.stdin.close()
-        except BrokenPipeError:    # it died at once; its exit code and log will say why
-            pass
-        return LocalProcess(name, popen, log)
+    name = "local"
+    address = "127.0.0.1"
+
+    def reserve(self, run: str, names: list[str]) -> dict[str, str]:
+        return {n: f"tcp/{self.address}:{p}" for n, p in zip(names, free_ports(len(names)))}
+
+    def spawn(self, spec: ProcessSpec, log_path: Path, key: bytes) -> LocalProcess:
+        return spawn_process(spec.name, command_line(spec), log_path, key)
+
+
+def free_ports(count: int, address: str = "127.0.0.1") -> list[int]:
+    """Distinct free TCP ports on `address` (held open together so none repeats)."""
+    socks = []
+    try:
+        for _ in range(count):
+            sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+            sock.bind((address, 0))
+            socks.append(sock)
+        return [sock.getsockname()[1] for sock in socks]
+    finally:
+        for sock in socks:
+            sock.close()
+
+
+def spawn_process(name: str, argv: list[str], log_path: Path, key: bytes) -> LocalProcess:
+    """Start one fleet process on this machine in its own session, output to its log, the run
+    key on its standard input."""
+    log_path.parent.mkdir(parents=True, exist_ok=True)
+    log = open(log_path, "wb")
+    # the child leaves when its parent is gone (protocol.shell.leave_when_orphaned); it is
+    # told who that is, in case the parent dies before the child has looked
+    env = dict(os.environ, PYTHONUNBUFFERED="1", FLEET_PARENT_PID=str(os.getpid()))
+    popen = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=log,
+                             stderr=subprocess.STDOUT, start_new_session=True, env=env)
+    # the key goes through a pipe only this child holds: never on a command line, in the
+    # environment or in a file (65 bytes fit in any pipe buffer, so this cannot block)
+    assert popen.stdin is not None
+    try:
+        popen.stdin.write(key.hex().encode() + b"\n")
+        popen.stdin.close()
+    except BrokenPipeError:    # it died at once; its exit code and log will say why
+        pass
+    return LocalProcess(name, popen, log)
 
 
 def describe_exit(code: int) -> str:

@@ -55,3 +55,9 @@ def write_text(path: str | Path, text: str) -> Path:
 
 def write_json(path: str | Path, body: Any) -> Path:
     return write_text(path, json.dumps(body, indent=2) + "\n")
+
+
+def write_bytes(path: str | Path, data: bytes) -> Path:
+    """Write `data` atomically, creating the folder if needed."""
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    return atomic_write(path, lambda tmp: tmp.write_bytes(data))

@@ -12,6 +12,9 @@
 | `fleet/<run>/stats/<id>` | every process -> orchestrator | `Stats` (at the end) |
 | `fleet/<run>/alive/<id>` | liveliness token of each process (`world`, `orchestrator`, robots) |
 | `fleet/<run>/ready/<id>` | liveliness token: the process is connected to everyone it needs |
+| `fleet/<run>/params/<id>` | orchestrator's queryable -> a process a host started | `Params` (its scenario) |
+| `fleet/hosts/<name>` | liveliness token of a `fleet host` daemon |
+| `fleet/hosts/<name>/rpc` | orchestrator -> host daemon (queries) | spawn, signal, state, fetch, ... |
 
 A robot subscribes only to exact keys: its own `sense`, each neighbour's `state`, `world/round`,
 `control`, and the `alive` tokens of the world, the orchestrator and its neighbours.
@@ -88,6 +91,34 @@ def ready(run: str, process: str) -> str:
 
 def all_ready(run: str) -> str:
     return f"{_root(run)}/ready/*"
+
+
+def params(run: str, process: str) -> str:
+    """The orchestrator's queryable: a process's part of the resolved scenario."""
+    return f"{_root(run)}/params/{process}"
+
+
+def all_params(run: str) -> str:
+    return f"{_root(run)}/params/*"
+
+
+HOST_NAME_PATTERN = re.compile(r"[a-z0-9_-]{1,64}")
+
+
+def host(name: str) -> str:
+    """Liveliness token of a `fleet host` daemon."""
+    if not HOST_NAME_PATTERN.fullmatch(name):
+        raise ValueError(f"host name {name!r} must match [a-z0-9_-]{{1,64}}")
+    return f"fleet/hosts/{name}"
+
+
+def all_hosts() -> str:
+    return "fleet/hosts/*"
+
+
+def host_rpc(name: str) -> str:
+    """A host daemon's queryable for requests (spawn, signal, state, fetch, ...)."""
+    return f"{host(name)}/rpc"
 
 
 def robot_of(key: str) -> str | None:

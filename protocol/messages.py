@@ -187,10 +187,23 @@ class Stats:
     body: str
 
 
-Message = Union[Sense, State, Command, Frame, Round, Control, Progress, Stats]
+@dataclass(frozen=True)
+class Params:
+    """orchestrator -> a process a host started: its part of the resolved scenario (JSON)."""
+
+    TYPE: ClassVar[str] = "params"
+    sender: str
+    seq: int
+    sent: float
+    process: str
+    body: str
+
+
+Message = Union[Sense, State, Command, Frame, Round, Control, Progress, Stats, Params]
 MESSAGE_TYPES: dict[str, type] = {cls.TYPE: cls for cls in
-                                  (Sense, State, Command, Frame, Round, Control, Progress, Stats)}
-_MAX_TEXT = 1 << 20
+                                  (Sense, State, Command, Frame, Round, Control, Progress, Stats,
+                                   Params)}
+_MAX_TEXT = 64 << 20
 _MAX_LIST = 1 << 16
 
 

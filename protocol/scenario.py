@@ -273,6 +273,9 @@ class Scenario:
     seed: int = 0
     """Seed of every fault decision."""
     schema: int = SCHEMA_VERSION
+    placement: tuple[tuple[str, str], ...] = ()
+    """Process (`world`, `dashboard` or a robot id) -> the `fleet host` it runs on, for runs
+    across machines; processes not named are placed by `fleet run --hosts`."""
 
     # The cached maps below live in the instance's __dict__, outside the dataclass fields, so
     # equality, hashing and repr see only the fields.
@@ -694,6 +697,19 @@ def _parse_scenario(data: Any) -> Scenario:
         if last.action == "freeze":
             raise ScenarioError("process_events", f"{robot!r} is frozen at {last.at:g} s and "
                                 "never thawed (add a thaw before the end)")
+    place = root.node("placement")
+    placement = []
+    for process in sorted(map(str, place.value)):
+        if process not in seen and process not in ("world", "dashboard"):
+            raise ScenarioError(f"placement.{process}", "not a process of this run (world, "
+                                "dashboard or a robot id)")
+        host = place.raw(process)
+        if not isinstance(host, str) or not re.fullmatch(r"[a-z0-9_-]{1,64}", host):
+            raise ScenarioError(f"placement.{process}", f"a host name ([a-z0-9_-]{{1,64}}), "
+                                f"got {host!r}")
+        placement.append((process, host))
+    place.finish()
+    placement = tuple(placement)
     loss = root.node("on_robot_loss")
     on_loss = RobotLossSpec(loss.string("action", "abort", ("abort", "continue")),
                             loss.string("command", "stop", ("stop", "hold")),
@@ -715,7 +731,7 @@ def _parse_scenario(data: Any) -> Scenario:
 
     scenario = Scenario(name, robots, leader, edges, gains, d, dt, duration, t_d, reference,
                         obstacles, robot_sigma, robot_radius, controller, sensing, limits, metrics,
-                        faults, tuple(events), on_loss, seed, schema)
+                        faults, tuple(events), on_loss, seed, schema, placement)
     from protocol.scenario_checks import check_starts  # it builds on this module
     check_starts(scenario)
     return scenario
@@ -861,4 +877,5 @@ def scenario_to_dict(s: Scenario) -> dict[str, Any]:
         "on_robot_loss": {"action": s.on_robot_loss.action, "command": s.on_robot_loss.command,
                           "hold_s": s.on_robot_loss.hold_s},
         "seed": s.seed,
+        **({"placement": dict(s.placement)} if s.placement else {}),
     }

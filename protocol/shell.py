@@ -117,7 +117,14 @@ def add_process_args(parser: Any) -> None:
     from pathlib import Path
 
     from protocol.transport import add_transport_args
-    parser.add_argument("--scenario", type=Path, required=True, help="scenario YAML file")
+    source = parser.add_mutually_exclusive_group(required=True)
+    source.add_argument("--scenario", type=Path, help="scenario YAML file")
+    source.add_argument("--params-from-run", action="store_true",
+                        help="ask the run's orchestrator for this process's part of the "
+                             "scenario over Zenoh (a process a `fleet host` starts)")
+    parser.add_argument("--clock-offset", type=float, default=0.0, metavar="S",
+                        help="this machine's clock minus the orchestrator's [s]; message times "
+                             "are given on the orchestrator's clock")
     parser.add_argument("--run", required=True, help="run id (the key-expression namespace)")
     parser.add_argument("--realtime", action="store_true", help="run at wall-clock period dt")
     parser.add_argument("--start-timeout", type=float, default=60.0, metavar="S",
@@ -207,15 +214,26 @@ def run_process(name: str, args: Any, body: Any, validate: Any = None,
     except RunKeyError as err:
         print(f"{name}: error: {err}", file=sys.stderr)
         return EXIT_CONFIG_ERROR
+    if args.scenario is not None:      # a file on this machine: checked before connecting
+        try:
+            s = load_scenario(args.scenario)
+            if validate is not None:
+                validate(s)
+        except ScenarioError as err:
+            print(f"{name}: error: {err}", file=sys.stderr)
+            return EXIT_CONFIG_ERROR
     try:
-        s = load_scenario(args.scenario)
-        if validate is not None:
-            validate(s)
-    except ScenarioError as err:
-        print(f"{name}: error: {err}", file=sys.stderr)
-        return EXIT_CONFIG_ERROR
-    try:
-        with Transport(config or config_from_args(args), key) as transport:
+        with Transport(config or config_from_args(args), key,
+                       clock_offset_s=getattr(args, "clock_offset", 0.0)) as transport:
+            if args.scenario is None:
+                from protocol.params import ParamsError, fetch_params
+                try:
+                    s = fetch_params(transport, args.run, name, args.start_timeout)
+                    if validate is not None:
+                        validate(s)
+                except (ParamsError, ScenarioError) as err:
+                    print(f"{name}: error: {err}", file=sys.stderr)
+                    return EXIT_CONFIG_ERROR
             return body(s, transport)
     except KeyboardInterrupt:
         print(f"{name}: interrupted", file=sys.stderr, flush=True)

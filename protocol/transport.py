@@ -68,7 +68,7 @@ class Sample:
     key: str
     payload: bytes
     received: float
-    """Receiver wall clock [s]"""
+    """Receiver wall clock, on the orchestrator's time base [s]"""
 
 
 @dataclass(frozen=True)
@@ -103,8 +103,13 @@ class Transport:
     """A Zenoh session with an inbox and the run's key (every message it sends is tagged with
     it, every message it decodes must be); use as a context manager."""
 
-    def __init__(self, config: zenoh.Config, key: bytes) -> None:
-        self.key = check_key(key)
+    def __init__(self, config: zenoh.Config, key: bytes | None,
+                 clock_offset_s: float = 0.0) -> None:
+        """`key` None: a session outside any run (a host daemon, `fleet hosts`), which can
+        neither send nor take run messages."""
+        self.key = check_key(key) if key is not None else None
+        self.clock_offset_s = clock_offset_s
+        """This machine's clock minus the orchestrator's [s]: `now()` is the run's time."""
         self.session = zenoh.open(config)
         self.inbox: queue.SimpleQueue[Sample | LivelinessChange] = queue.SimpleQueue()
         self.sent: Counter[str] = Counter()
@@ -134,12 +139,29 @@ class Transport:
         return pub
 
     def subscribe(self, key: str, tag: str) -> None:
-        inbox = self.inbox
+        inbox, offset = self.inbox, self.clock_offset_s
 
         def on_sample(sample: zenoh.Sample) -> None:
-            inbox.put(Sample(tag, str(sample.key_expr), sample.payload.to_bytes(), time.time()))
+            inbox.put(Sample(tag, str(sample.key_expr), sample.payload.to_bytes(),
+                             time.time() - offset))
 
         self._entities.append(self.session.declare_subscriber(key, on_sample))
+
+    def serve(self, key: str, answer: Any) -> None:
+        """A queryable: `answer(key, payload) -> bytes | None` runs in Zenoh's thread (it must
+        be quick and must not call back into Zenoh); None sends no reply."""
+        def on_query(query: zenoh.Query) -> None:
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            reply = answer(str(query.key_expr), payload)
+            if reply is not None:
+                query.reply(query.key_expr, reply)
+
+        self._entities.append(self.session.declare_queryable(key, on_query))
+
+    def query(self, key: str, payload: bytes = b"", timeout: float = 2.0) -> list[bytes]:
+        """The replies to one query (those that came within `timeout` [s])."""
+        replies = self.session.get(key, payload=payload, timeout=timeout)
+        return [r.ok.payload.to_bytes() for r in replies if r.ok is not None]
 
     def declare_token(self, key: str) -> None:
         self._entities.append(self.session.liveliness().declare_token(key))
@@ -154,6 +176,10 @@ class Transport:
         self._entities.append(
             self.session.liveliness().declare_subscriber(key, on_change, history=True))
 
+    def now(self) -> float:
+        """Wall time on the orchestrator's clock [s] (message `sent` times, the start)."""
+        return time.time() - self.clock_offset_s
+
     def poll(self, timeout: float) -> Sample | LivelinessChange | None:
         try:
             return self.inbox.get(timeout=timeout) if timeout > 0 else self.inbox.get_nowait()
@@ -163,6 +189,7 @@ class Transport:
     def decode(self, sample: Sample, expected: type, sender: str | None) -> Message | None:
         """Decode and count; a rejected sample is counted by reason and dropped."""
         self.received[sample.key] += 1
+        assert self.key is not None, "a session outside a run takes no run messages"
         msg = decode(sample.payload, expected, sender, self.key)
         if isinstance(msg, Rejected):
             self.rejected[sample.key][msg.reason] += 1

@@ -12,7 +12,7 @@ import pytest
 
 from browser import check_viewer
 from conftest import CONFIGS, ROOT
-from orchestrator.fleet_run import free_ports
+from orchestrator.hosts import free_ports
 from orchestrator.recording import OBSTACLE_RGB, QUANTITIES, ROBOT_PALETTE, write_recording
 from orchestrator.reference_runner import simulate
 from protocol.scenario_file import load_scenario

@@ -153,10 +153,16 @@ def test_fleet_error_names_a_robot_that_cannot_start(tmp_path) -> None:
             from orchestrator.hosts import LocalHost
             self.local = LocalHost()
 
-        def spawn(self, name, argv, log_path, key):
-            if name == "r3":
+        def reserve(self, run, names):
+            return self.local.reserve(run, names)
+
+        def spawn(self, spec, log_path, key):
+            from orchestrator.hosts import spawn_process
+            from orchestrator.process_spec import command_line
+            argv = command_line(spec)
+            if spec.name == "r3":
                 argv = [a if a != "r3" else "r9" for a in argv]
-            return self.local.spawn(name, argv, log_path, key)
+            return spawn_process(spec.name, argv, log_path, key)
 
     with pytest.raises(FleetError, match=r"robot r3 \(pid \d+\) exited with code 2"):
         run_fleet(s, tmp_path / "run", host=BrokenHost(), show_progress=False)

@@ -128,7 +128,7 @@ class World:
                                    if s.controller.neighbour_velocity == "exact" else 1)
         self.started = False
         self.finished = False
-        self.start_wall = time.time()
+        self.start_wall = transport.now()
         self.stop_requested = False
         self.missed_commands = 0
         self.missed_at: list[tuple[int, str]] = []
@@ -296,7 +296,7 @@ class World:
                 self._ask_nemesis(k, event)
 
     def _ask_nemesis(self, k: int, event: ProcessEvent) -> None:
-        self.progress_pub.put(Progress(keys.WORLD, self.progress_pub.next_seq(), time.time(), k,
+        self.progress_pub.put(Progress(keys.WORLD, self.progress_pub.next_seq(), self.t.now(), k,
                                        self.s.steps, "nemesis", json.dumps(
                                            {"action": event.action, "robot": event.robot})))
 
@@ -344,7 +344,7 @@ class World:
         now = time.monotonic()
         if force or now - self._last_progress > 0.25:
             self._last_progress = now
-            self.progress_pub.put(Progress(keys.WORLD, self.progress_pub.next_seq(), time.time(),
+            self.progress_pub.put(Progress(keys.WORLD, self.progress_pub.next_seq(), self.t.now(),
                                            step, self.s.steps, status, detail))
 
     # --- one step -----------------------------------------------------------------------------
@@ -368,7 +368,7 @@ class World:
             offset, inside, sigma, valid = scan.offset_robot, scan.inside, scan.sigma, scan.valid
         self.rec.pose[k] = self.pose
         self.rec.alpha_v[k] = alpha - self.z
-        now = time.time()
+        now = self.t.now()
         live = [rid for i, rid in enumerate(self.ids) if i not in self.lost]
         for i in self.lost:
             self.rec.live[k, i] = False
@@ -396,7 +396,7 @@ class World:
             while arrivals and arrivals[0] < now - 1.0:
                 arrivals.popleft()
             rates.append(float(len(arrivals)))
-        self.frame_pub.put(Frame(keys.WORLD, self.frame_pub.next_seq(), time.time(), k,
+        self.frame_pub.put(Frame(keys.WORLD, self.frame_pub.next_seq(), self.t.now(), k,
                                  k * self.s.dt, r.pose[k].ravel().tolist(),
                                  r.alpha_v[k].ravel().tolist(), r.cmd[k].ravel().tolist(),
                                  r.h[k].tolist(), r.clearance[k].tolist(),
@@ -475,7 +475,7 @@ class World:
             while rounds < c.exact_max_rounds:
                 previous = self.rec.alpha_dot[k].copy()
                 rounds += 1
-                self.round_pub.put(Round(keys.WORLD, self.round_pub.next_seq(), time.time(), k,
+                self.round_pub.put(Round(keys.WORLD, self.round_pub.next_seq(), self.t.now(), k,
                                          rounds))
                 self.collect(k, rounds)
                 change = np.max(np.abs(self.rec.alpha_dot[k][self.follower]
@@ -554,7 +554,7 @@ class World:
         dt = self.s.dt
         latest: list[Command | None] = [None] * self.n
         started = time.perf_counter()
-        t0 = time.monotonic() - (time.time() - self.start_wall)   # ticks at start + k dt
+        t0 = time.monotonic() - (self.t.now() - self.start_wall)   # ticks at start + k dt
         sensed_at = t0
         for k in range(self.s.steps + 1):
             tick = t0 + k * dt
@@ -645,7 +645,7 @@ def main_world(s: Scenario, run: str, transport: Transport, out: Path, realtime:
     except OSError:
         pass                        # the orchestrator gets them on the wire too
     world.publish_progress(world.rec.rows, status, detail, force=True)
-    world.stats_pub.put(Stats(keys.WORLD, world.stats_pub.next_seq(), time.time(),
+    world.stats_pub.put(Stats(keys.WORLD, world.stats_pub.next_seq(), world.t.now(),
                               json.dumps(body)))
     print(f"world: {status} after {world.rec.rows} steps {detail}".rstrip(), flush=True)
     if raised is not None:

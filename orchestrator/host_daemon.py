@@ -1,0 +1,323 @@
+"""`fleet host`: a daemon per machine that starts and signals fleet processes for orchestrators.
+
+It announces itself with a liveliness token (`fleet/hosts/<name>`) and answers requests on
+`fleet/hosts/<name>/rpc` (Zenoh queries; msgpack maps with a version and an `op`):
+
+| op | request | reply |
+|---|---|---|
+| `hello` | | name, address, port range, pid, runs and what they run |
+| `time` | | t1, t2: this host's wall clock when the query arrived and when answered |
+| `reserve` | run, names | an endpoint of this host (address, a free port of its range) per name |
+| `spawn` | run, spec (a `ProcessSpec`), key | pid |
+| `signal` | run, name, signal (kill, stop, cont, term) | state |
+| `state` | run, name | state (R, S, T, Z or None), exit code, pid |
+| `fetch` | run, name, what (log, restart_log, trajectory, world_stats) | data |
+| `teardown` | run | every process of the run stopped; its folder removed |
+
+A host builds every command line itself from the typed spec (`orchestrator.process_spec`): it
+never runs a shell, a command line or a path it was sent. The processes it starts get the run
+key on their standard input, listen on the endpoint it reserved for them, ask the orchestrator
+for their parameters over Zenoh and keep their files (logs, the world's results) in the host's
+own folder, from which the orchestrator fetches them. Everything of a run is torn down when
+that run's orchestrator disappears (its liveliness token goes) and everything on SIGTERM or
+SIGINT; the processes themselves also leave when the host goes (they watch their parent).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import signal
+import socket
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import msgpack
+
+from orchestrator.hosts import LocalProcess, describe_exit, spawn_process, stop_all
+from orchestrator.process_spec import ProcessSpec, SpecError, command_line
+from protocol import keys
+from protocol.keys import HOST_NAME_PATTERN, RUN_ID_PATTERN
+from protocol.messages import KEY_BYTES
+
+RPC_VERSION = 1
+SIGNALS = {"kill": signal.SIGKILL, "stop": signal.SIGSTOP, "cont": signal.SIGCONT,
+           "term": signal.SIGTERM}
+FETCHABLE = {"log": "logs/{name}.log", "restart_log": "logs/{name}.restart.log",
+             "trajectory": "world/trajectory.npz", "world_stats": "world/stats/world.json"}
+"""What the orchestrator may fetch, as paths inside the run's folder (never a path it sends)."""
+MAX_FETCH_BYTES = 1 << 30
+
+
+class RequestError(Exception):
+    """A request this host refuses; the message says why."""
+
+
+@dataclass
+class RunOnHost:
+    folder: Path
+    endpoints: dict[str, str] = field(default_factory=dict)
+    processes: dict[str, list[LocalProcess]] = field(default_factory=dict)
+    """Every process started per name, the newest last (a restarted robot has two)."""
+
+
+def parse_ports(text: str) -> range:
+    try:
+        low, _, high = text.partition("-")
+        ports = range(int(low), int(high or low) + 1)
+    except ValueError:
+        raise ValueError(f"--ports {text!r}: expected LOW-HIGH, e.g. 17000-17999") from None
+    if not ports or ports.start < 1024 or ports.stop > 65536:
+        raise ValueError(f"--ports {text!r}: a non-empty range within 1024-65535")
+    return ports
+
+
+class HostDaemon:
+    def __init__(self, name: str, address: str, ports: range, workdir: Path) -> None:
+        self.name = name
+        self.address = address
+        self.ports = ports
+        self.workdir = workdir
+        self.runs: dict[str, RunOnHost] = {}
+        self.lock = threading.Lock()
+        self.torn_down: list[str] = []
+
+    # --- requests (Zenoh's thread) ------------------------------------------------------------
+
+    def answer(self, _key: str, payload: bytes) -> bytes:
+        try:
+            request = msgpack.unpackb(payload, raw=False)
+            if not isinstance(request, dict) or request.get("version") != RPC_VERSION:
+                raise RequestError(f"expected a request of version {RPC_VERSION}")
+            op = request.get("op")
+            handler = getattr(self, f"op_{op}", None) if isinstance(op, str) else None
+            if handler is None:
+                raise RequestError(f"unknown op {op!r}")
+            with self.lock:
+                reply = {"ok": True, **handler(request)}
+        except (RequestError, SpecError) as err:
+            reply = {"ok": False, "error": str(err)}
+        except (ValueError, TypeError, msgpack.UnpackException) as err:
+            reply = {"ok": False, "error": f"malformed request: {err}"}
+        except OSError as err:
+            reply = {"ok": False, "error": f"{err.filename or ''}: {err.strerror}"}
+        return msgpack.packb(reply, use_bin_type=True)
+
+    def _run(self, request: dict[str, Any], create: bool = False) -> tuple[str, RunOnHost]:
+        run = request.get("run")
+        if not isinstance(run, str) or not RUN_ID_PATTERN.fullmatch(run):
+            raise RequestError("run: not a run id")
+        if run not in self.runs:
+            if not create:
+                raise RequestError(f"run {run}: nothing of it on this host")
+            folder = self.workdir / run
+            (folder / "logs").mkdir(parents=True, exist_ok=True)
+            (folder / "world").mkdir(exist_ok=True)
+            self.runs[run] = RunOnHost(folder)
+        return run, self.runs[run]
+
+    def _process(self, request: dict[str, Any]) -> tuple[RunOnHost, str, LocalProcess]:
+        _, on_host = self._run(request)
+        name = request.get("name")
+        if not isinstance(name, str) or name not in on_host.processes:
+            raise RequestError(f"name: no process {name!r} of this run here")
+        return on_host, name, on_host.processes[name][-1]
+
+    def op_hello(self, _request: dict[str, Any]) -> dict[str, Any]:
+        return {"name": self.name, "address": self.address, "pid": os.getpid(),
+                "ports": [self.ports.start, self.ports.stop - 1],
+                "runs": {run: sorted(n for n, ps in r.processes.items()
+                                     if ps[-1].poll() is None) for run, r in self.runs.items()}}
+
+    def op_time(self, request: dict[str, Any]) -> dict[str, Any]:
+        t1 = time.time()
+        return {"t1": t1, "t2": time.time()}
+
+    def op_reserve(self, request: dict[str, Any]) -> dict[str, Any]:
+        run, on_host = self._run(request, create=True)
+        names = request.get("names")
+        if not isinstance(names, list) or len(names) > 10_000 or not all(
+                isinstance(n, str) and keys.HOST_NAME_PATTERN.fullmatch(n) for n in names):
+            raise RequestError("names: a list of process names")
+        taken = {int(e.rsplit(":", 1)[1]) for r in self.runs.values() for e in r.endpoints.values()}
+        for name in names:
+            if name in on_host.endpoints:
+                continue
+            port = next((p for p in self.ports if p not in taken and self._free(p)), None)
+            if port is None:
+                raise RequestError(f"no free port left in {self.ports.start}-"
+                                   f"{self.ports.stop - 1}")
+            taken.add(port)
+            on_host.endpoints[name] = f"tcp/{self.address}:{port}"
+        return {"endpoints": {n: on_host.endpoints[n] for n in names}}
+
+    def _free(self, port: int) -> bool:
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+            try:
+                sock.bind((self.address, port))
+            except OSError:
+                return False
+        return True
+
+    def op_spawn(self, request: dict[str, Any]) -> dict[str, Any]:
+        run, on_host = self._run(request)
+        key = request.get("key")
+        if not isinstance(key, bytes) or len(key) != KEY_BYTES:
+            raise RequestError("key: the run key")
+        spec = ProcessSpec.from_wire(request.get("spec"))
+        if spec.run != run:
+            raise RequestError("spec.run: not this run")
+        if spec.name not in on_host.endpoints:
+            raise RequestError(f"{spec.name}: no endpoint reserved for it")
+        earlier = on_host.processes.get(spec.name, [])
+        if earlier and earlier[-1].poll() is None:
+            raise RequestError(f"{spec.name}: already running (pid {earlier[-1].pid})")
+        spec = ProcessSpec(**{**spec.__dict__, "listen": on_host.endpoints[spec.name],
+                              "out": str(on_host.folder / ("world" if spec.role == "world"
+                                                           else "logs"))})
+        log = on_host.folder / "logs" / (f"{spec.name}.restart.log" if spec.join
+                                         else f"{spec.name}.log")
+        process = spawn_process(spec.name, command_line(spec), log, key)
+        on_host.processes.setdefault(spec.name, []).append(process)
+        print(f"host {self.name}: run {run}: started {spec.name} (pid {process.pid})",
+              flush=True)
+        return {"pid": process.pid, "endpoint": spec.listen}
+
+    def op_signal(self, request: dict[str, Any]) -> dict[str, Any]:
+        _, name, process = self._process(request)
+        sig = SIGNALS.get(request.get("signal"))  # type: ignore[arg-type]
+        if sig is None:
+            raise RequestError(f"signal: one of {', '.join(SIGNALS)}")
+        process.send_signal(sig)
+        if sig == signal.SIGKILL:
+            process.wait(2.0)
+        return {"state": process.state(), "exit": process.poll()}
+
+    def op_state(self, request: dict[str, Any]) -> dict[str, Any]:
+        _, _, process = self._process(request)
+        return {"state": process.state(), "exit": process.poll(), "pid": process.pid}
+
+    def op_fetch(self, request: dict[str, Any]) -> dict[str, Any]:
+        _, on_host = self._run(request)
+        what, name = request.get("what"), request.get("name")
+        if what not in FETCHABLE:
+            raise RequestError(f"what: one of {', '.join(FETCHABLE)}")
+        if not isinstance(name, str) or not keys.HOST_NAME_PATTERN.fullmatch(name):
+            raise RequestError("name: a process name")
+        path = on_host.folder / FETCHABLE[what].format(name=name)
+        if not path.is_file():
+            return {"data": None}
+        if path.stat().st_size > MAX_FETCH_BYTES:
+            raise RequestError(f"{what} of {name}: larger than {MAX_FETCH_BYTES} bytes")
+        return {"data": path.read_bytes()}
+
+    def op_teardown(self, request: dict[str, Any]) -> dict[str, Any]:
+        run, _ = self._run(request)
+        self.teardown(run)
+        return {}
+
+    # --- the daemon's own loop ----------------------------------------------------------------
+
+    def teardown(self, run: str, why: str = "asked") -> None:
+        on_host = self.runs.pop(run, None)
+        if on_host is None:
+            return
+        processes = [p for ps in on_host.processes.values() for p in ps]
+        for p in processes:
+            if p.state() == "T":             # a frozen process cannot act on a SIGTERM
+                p.send_signal(signal.SIGCONT)
+        stop_all(processes, grace_s=1.0)
+        shutil.rmtree(on_host.folder, ignore_errors=True)
+        codes = ", ".join(f"{p.name} {describe_exit(p.poll())}" for p in processes
+                          if p.poll() is not None) or "none"
+        print(f"host {self.name}: run {run} torn down ({why}); {codes}", flush=True)
+        self.torn_down.append(run)
+
+    def reap(self) -> None:
+        with self.lock:
+            for on_host in self.runs.values():
+                for ps in on_host.processes.values():
+                    ps[-1].poll()
+
+    def orchestrator_gone(self, run: str) -> None:
+        with self.lock:
+            if run in self.runs:
+                self.teardown(run, "its orchestrator disappeared")
+
+    def teardown_all(self) -> None:
+        with self.lock:
+            for run in list(self.runs):
+                self.teardown(run, "the host is stopping")
+
+
+def serve(daemon: HostDaemon, listen: list[str], connect: list[str]) -> int:
+    from protocol.shell import interrupt_on_signals
+    from protocol.transport import LivelinessChange, Transport, session_config
+
+    interrupt_on_signals()
+    try:
+        with Transport(session_config(listen, connect), None) as transport:
+            transport.serve(keys.host_rpc(daemon.name), daemon.answer)
+            transport.watch_liveliness("fleet/*/alive/" + keys.ORCHESTRATOR)
+            transport.declare_token(keys.host(daemon.name))
+            print(f"host {daemon.name}: serving on {', '.join(listen)} (processes listen on "
+                  f"{daemon.address}, ports {daemon.ports.start}-{daemon.ports.stop - 1})",
+                  flush=True)
+            try:
+                while True:
+                    item = transport.poll(0.2)
+                    if isinstance(item, LivelinessChange) and not item.alive:
+                        daemon.orchestrator_gone(item.key.split("/")[1])
+                    daemon.reap()
+            finally:
+                daemon.teardown_all()
+    except KeyboardInterrupt:
+        print(f"host {daemon.name}: stopped", flush=True)
+        return 0
+
+
+def build_parser(prog: str = "fleet host") -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog=prog, description="A daemon that starts, signals and reports fleet processes on "
+        "this machine for `fleet run --hosts`. Requests come over Zenoh; nothing it runs is "
+        "taken from them but typed fields.")
+    parser.add_argument("--name", required=True, help="this host's name ([a-z0-9_-], unique)")
+    parser.add_argument("--listen", action="append", required=True, metavar="ENDPOINT",
+                        help="where orchestrators reach this daemon, e.g. tcp/10.0.0.2:7447")
+    parser.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                        help="an endpoint to connect to as well (repeatable)")
+    parser.add_argument("--address", default=None,
+                        help="the address fleet processes listen on (default: the address of "
+                             "the first --listen)")
+    parser.add_argument("--ports", default="17000-17999", metavar="LOW-HIGH",
+                        help="the ports fleet processes may listen on (default 17000-17999)")
+    parser.add_argument("--workdir", type=Path, default=None,
+                        help="where runs keep their files on this host (default: a fresh "
+                             "temporary folder)")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if not HOST_NAME_PATTERN.fullmatch(args.name):
+        print(f"fleet host: error: --name {args.name!r}: use [a-z0-9_-]{{1,64}}", file=sys.stderr)
+        return 2
+    try:
+        ports = parse_ports(args.ports)
+    except ValueError as err:
+        print(f"fleet host: error: {err}", file=sys.stderr)
+        return 2
+    address = args.address or args.listen[0].split("/", 1)[-1].rsplit(":", 1)[0]
+    workdir = args.workdir or Path(tempfile.mkdtemp(prefix=f"fleet-host-{args.name}-"))
+    workdir.mkdir(parents=True, exist_ok=True)
+    return serve(HostDaemon(args.name, address, ports, workdir), args.listen, args.connect)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
