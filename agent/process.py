@@ -86,6 +86,7 @@ class Agent:
         self.needed = {keys.WORLD, keys.ORCHESTRATOR, *self.nbr_ids}
         self.declare()
         self.alive: set[str] = set()
+        self.departed: set[str] = set()   # neighbours whose token this robot saw go
         self.thawed = False        # set by the SIGCONT handler (`main_agent`)
         self.live: set[str] = set(s.robot_ids)   # the robots in this step (from the world)
         self.started = False
@@ -169,6 +170,7 @@ class Agent:
         self.t.carry_counters_from(old)
         self.declare()
         self.alive = set()
+        self.departed = set()
         self.thawed = False
         self.states.clear()
         self.latest_state.clear()
@@ -201,10 +203,14 @@ class Agent:
             who = keys.last_chunk(item.key)
             if item.alive:
                 self.alive.add(who)
+                self.departed.discard(who)
                 return
             self.alive.discard(who)
             if who in (keys.WORLD, keys.ORCHESTRATOR):
                 raise Stop(f"{who} went away")
+            if who in self.slot and not self.realtime:
+                self.departed.add(who)
+                self.try_compute()
             return
         if item.tag == "sense":
             msg = self.t.decode(item, Sense, keys.WORLD)
@@ -393,7 +399,7 @@ class Agent:
             self.try_compute_faulty()
             return
         got = self.states.get((self.step, self.round), {})
-        active = [slot for slot, nid in enumerate(self.nbr_ids) if nid in self.live]
+        active = [slot for slot, nid in enumerate(self.nbr_ids) if self.counted(nid)]
         if any(self.nbr_ids[slot] not in got for slot in active):
             return
         self.compute([got[self.nbr_ids[slot]] for slot in active], None,
@@ -412,7 +418,7 @@ class Agent:
         for slot, nid in enumerate(self.nbr_ids):
             link = self.links[nid]
             held = self.faults.held(link, k, self.first_step or 0)
-            if held is None or nid not in self.live:
+            if held is None or not self.counted(nid):
                 continue
             state = self.received[nid].get(held)
             if state is None:
@@ -546,6 +552,13 @@ class Agent:
                              [self.nbr_weight[self.slot[n]] for n in active])
                 self.computed = (self.sense_msg.step, 1)
         return max(k + 1, int((time.monotonic() - t0) / dt))
+
+    def counted(self, nid: str) -> bool:
+        """Lockstep: a neighbour this step waits for: one the world counts in (`live`) that
+        has not left since (a neighbour lost in the middle of a step, its host gone with it,
+        would otherwise stall the step; a planned loss lands between steps, where the
+        world's `live` already leaves it out)."""
+        return nid in self.live and nid not in self.departed
 
     def realtime_neighbours(self) -> list[str]:
         """Realtime: the neighbours to wait for are those the world counts in (`live`) whose

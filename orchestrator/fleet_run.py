@@ -405,7 +405,7 @@ class FleetRun:
             run.stats = self._collect_stats(transport)
             if final.status != "done":
                 raise FleetError(f"the world stopped the run: {final.detail}"
-                                 + self._dead_processes_note())
+                                 + self._dead_processes_note() + self._hosts_note(transport))
         except BaseException as err:       # an interrupt too: stop, save, then say so
             run.failure = err
             if run_started is not None and not run.run_s:
@@ -554,6 +554,20 @@ class FleetRun:
                             f"and {what} with it; on that host: {', '.join(went)}")
                 return f"{what} (pid {p.pid}) {describe_exit(code)}; see logs/{name}.log"
         return None
+
+    def _hosts_note(self, transport: Transport, wait_s: float = 0.5) -> str:
+        """Hosts lost (their daemons' tokens went), giving the news a moment to arrive."""
+        if not self.remote_hosts:
+            return ""
+        deadline = time.monotonic() + wait_s
+        while time.monotonic() < deadline:
+            item = transport.poll(0.05)
+            if isinstance(item, LivelinessChange):
+                self._note_alive(item)
+            elif isinstance(item, Sample) and item.tag == "stats":
+                self.stats_samples.append(item)
+        return "".join(f"; host {h['host']} was lost with {', '.join(h['processes'])}"
+                       for h in self.hosts_lost)
 
     def _dead_processes_note(self, wait_s: float = 0.5) -> str:
         """Which processes have exited, giving a just-killed one a moment to be reaped."""

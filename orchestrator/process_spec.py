@@ -139,7 +139,8 @@ def command_line(spec: ProcessSpec, python: str = sys.executable) -> list[str]:
         if spec.realtime:
             argv.append("--realtime")
         if spec.clock_offset_s:
-            argv += ["--clock-offset", repr(float(spec.clock_offset_s))]
+            # `=`: a negative offset must not read as an option
+            argv.append(f"--clock-offset={float(spec.clock_offset_s)!r}")
     if spec.role == "world":
         if spec.out is None:
             raise SpecError("out: the world needs a results folder")

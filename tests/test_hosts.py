@@ -1,0 +1,285 @@
+"""A fleet across machines: `fleet host` daemons, placement, parameters and results over Zenoh.
+
+On loopback (any machine): two daemons on 127.0.0.1, no shared files between the processes
+they start and the orchestrator's run folder but what crosses Zenoh. In network namespaces
+(root): three hosts with addresses of a private range that exist only inside the namespaces
+the test creates and removes (`tests/netns.py`); the orchestrator runs in the first one."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from conftest import CONFIGS, ROOT
+from netns import NetnsHosts, why_not_available
+from orchestrator.fleet_run import FleetError, place, run_fleet
+from orchestrator.reference_runner import simulate
+from orchestrator.remote_host import RemoteHost
+from protocol.scenario_file import load_scenario
+
+NETNS = why_not_available()
+needs_netns = pytest.mark.skipif(NETNS is not None, reason=NETNS or "")
+
+
+def _assert_equal(out: Path, reference: dict) -> None:
+    with np.load(out / "trajectory.npz") as fleet:
+        assert sorted(fleet.files) == sorted(reference)
+        for key, expected in reference.items():
+            assert np.array_equal(fleet[key], expected), key
+
+
+def six_robots(tmp_path: Path, file: str = "six.yaml", **extra) -> Path:
+    """The 10-agent case cut to r1..r6 (a connected tree), 10 s."""
+    raw = yaml.safe_load((CONFIGS / "paper-10-agents.yaml").read_text())
+    keep = {f"r{i}" for i in range(1, 7)}
+    raw["name"] = "six-robots"
+    raw["robots"] = [r for r in raw["robots"] if r["id"] in keep]
+    raw["graph"]["edges"] = [e for e in raw["graph"]["edges"] if set(e[:2]) <= keep]
+    raw["duration"] = 10.0
+    raw.update(extra)
+    path = tmp_path / file
+    path.write_text(yaml.safe_dump(raw))
+    return path
+
+
+def test_placement_is_round_robin_unless_the_scenario_says() -> None:
+    s = load_scenario(CONFIGS / "paper-4-agents.yaml")
+    assert place(s, ["a", "b", "c"], {}, list(s.robot_ids)) == {
+        "world": "a", "dashboard": "a", "r1": "a", "r2": "b", "r3": "c", "r4": "a"}
+    assert place(s, ["a", "b"], {"world": "b", "r1": "b"}, list(s.robot_ids))["r1"] == "b"
+    with pytest.raises(FleetError, match="placement names host.*zz"):
+        place(s, ["a"], {"r2": "zz"}, list(s.robot_ids))
+
+
+class LoopbackHosts:
+    """Two `fleet host` daemons on 127.0.0.1, each with its own folder and port range."""
+
+    def __init__(self, tmp_path: Path, names=("h1", "h2")) -> None:
+        from orchestrator.hosts import free_ports
+        self.names = list(names)
+        ports = free_ports(len(self.names) + 1)
+        self.endpoints = {n: f"tcp/127.0.0.1:{p}" for n, p in zip(self.names, ports)}
+        self.orchestrator = f"tcp/127.0.0.1:{ports[-1]}"
+        self.procs = {}
+        for i, name in enumerate(self.names):
+            log = open(tmp_path / f"{name}.log", "wb")
+            self.procs[name] = subprocess.Popen(
+                [sys.executable, "-m", "orchestrator.cli", "host", "--name", name, "--listen",
+                 self.endpoints[name], "--ports", f"{18000 + 200 * i}-{18199 + 200 * i}",
+                 "--workdir", str(tmp_path / f"{name}-files")], cwd=ROOT, stdout=log,
+                stderr=subprocess.STDOUT, start_new_session=True)
+
+    def hosts(self) -> dict[str, RemoteHost]:
+        return {n: RemoteHost(n) for n in self.names}
+
+    def close(self) -> dict[str, int | None]:
+        for proc in self.procs.values():
+            proc.send_signal(signal.SIGTERM)
+        codes = {}
+        for name, proc in self.procs.items():
+            try:
+                codes[name] = proc.wait(10)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                codes[name] = None
+        return codes
+
+
+def test_a_run_over_two_loopback_hosts_equals_the_reference_and_leaves_nothing(tmp_path) -> None:
+    s = load_scenario(CONFIGS / "paper-3-line.yaml", ["duration=4"])
+    hosts = LoopbackHosts(tmp_path)
+    try:
+        result = run_fleet(s, tmp_path / "run", show_progress=False, hosts=hosts.hosts(),
+                           listen=hosts.orchestrator, connect=list(hosts.endpoints.values()))
+    finally:
+        codes = hosts.close()
+    _assert_equal(tmp_path / "run", simulate(s).arrays())
+    assert codes == {"h1": 0, "h2": 0}
+    info = result.stats["hosts"]
+    assert info["h1"]["processes"] == ["world", "r1", "r3"] and info["h2"]["processes"] == ["r2"]
+    for name in ("h1", "h2"):
+        assert abs(info[name]["clock_offset_s"]) < 0.005        # one machine: no offset
+        assert info[name]["clock_offset_uncertainty_s"] < 0.05
+    for robot in s.robot_ids:     # every log came back over Zenoh
+        assert f"{robot}: stopped after" in (tmp_path / "run" / "logs" / f"{robot}.log").read_text()
+    # the hosts kept nothing of the run
+    assert not any(any((tmp_path / f"{n}-files").glob("*/*")) for n in ("h1", "h2"))
+    for pid in json.loads((tmp_path / "run" / "pids.json").read_text()).values():
+        assert pid == os.getpid() or not Path(f"/proc/{pid}").exists()
+
+
+def test_a_host_that_is_not_up_is_a_clear_error_before_anything_starts(tmp_path) -> None:
+    s = load_scenario(CONFIGS / "paper-3-line.yaml", ["duration=2"])
+    hosts = LoopbackHosts(tmp_path, names=("h1",))
+    try:
+        with pytest.raises(FleetError, match=r"host h9 is not up \(placed on it: r2\)"):
+            run_fleet(s, tmp_path / "run", show_progress=False,
+                      hosts={"h1": RemoteHost("h1"), "h9": RemoteHost("h9")},
+                      listen=hosts.orchestrator, connect=list(hosts.endpoints.values()))
+    finally:
+        hosts.close()
+    assert not (tmp_path / "run" / "pids.json").exists()       # nothing was started
+
+
+def test_a_host_refuses_what_is_not_a_typed_request(tmp_path) -> None:
+    """A spec naming a path, a shell command or an unknown role is refused by the host."""
+    from orchestrator.process_spec import ProcessSpec, SpecError
+    good = ProcessSpec("run-1", "r1", "agent", ("tcp/127.0.0.1:7000",)).to_wire()
+    for bad in ({**good, "role": "sh"}, {**good, "connect": ["; rm -rf /"]},
+                {**good, "scenario": "/etc/passwd"}, {**good, "name": "../x"},
+                {**good, "start_timeout": float("nan")}, {**good, "version": 0}):
+        with pytest.raises(SpecError):
+            ProcessSpec.from_wire(bad)
+    assert ProcessSpec.from_wire(good).scenario is None      # never a path from the wire
+
+
+# --- network namespaces -------------------------------------------------------------------------
+
+
+def _fleet_run_in(net: NetnsHosts, config: Path, out: Path, *extra: str,
+                  timeout: float = 240) -> subprocess.CompletedProcess:
+    proc = net.run_in(net.names[0], [
+        sys.executable, "-m", "orchestrator.cli", "run", str(config), "--out", str(out),
+        "--quiet", "--no-recording", "--no-figures", "--hosts", ",".join(net.names),
+        "--listen", net.orchestrator_endpoint, *net.connect_args(), *extra],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        stdout, stderr = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        raise
+    return subprocess.CompletedProcess(proc.args, proc.returncode, stdout, stderr)
+
+
+@needs_netns
+def test_six_robots_over_three_netns_hosts_equal_one_host_and_the_reference(tmp_path) -> None:
+    faulty = six_robots(tmp_path, "faulty.yaml", **{
+        "faults": [{"model": "loss", "probability": 0.2}],
+        "process_events": [{"action": "kill", "robot": "r3", "at": 3.0},
+                            {"action": "restart", "robot": "r3", "at": 5.0}],
+        "on_robot_loss": {"action": "continue"}})
+    clean = six_robots(tmp_path)
+    with NetnsHosts(3, tmp_path) as net:
+        for config, name in ((clean, "clean"), (faulty, "faulty")):
+            done = _fleet_run_in(net, config, tmp_path / name)
+            assert done.returncode == 0, done.stderr
+            s = load_scenario(config)
+            reference = simulate(s).arrays()
+            _assert_equal(tmp_path / name, reference)
+            stats = json.loads((tmp_path / name / "stats.json").read_text())
+            placed = {h: stats["hosts"][h]["processes"] for h in net.names}
+            assert placed == {"h1": ["world", "r1", "r4"], "h2": ["r2", "r5"],
+                              "h3": ["r3", "r6"]}
+            for h in net.names:
+                assert abs(stats["hosts"][h]["clock_offset_s"]) < 0.005
+            for h in net.names:
+                assert net.run_processes_in(h) == [], h       # the run left nothing
+        nemesis = stats["orchestrator"]["nemesis"]
+        assert [(e["event"], e["robot"], e["step"]) for e in nemesis] == [
+            ("kill", "r3", 120), ("restart", "r3", 200)]
+        assert "r3: stopped after" in (tmp_path / "faulty" / "logs" / "r3.restart.log").read_text()
+        single = tmp_path / "single"
+        run_fleet(load_scenario(clean), single, show_progress=False)
+        _assert_equal(single, simulate(load_scenario(clean)).arrays())
+    assert net.left_behind == {}
+
+
+@needs_netns
+def test_a_realtime_run_over_three_netns_hosts_reports_its_health(tmp_path) -> None:
+    config = six_robots(tmp_path, duration=4.0)
+    with NetnsHosts(3, tmp_path) as net:
+        done = _fleet_run_in(net, config, tmp_path / "rt", "--realtime")
+        assert done.returncode == 0, done.stderr
+        metrics = json.loads((tmp_path / "rt" / "metrics.json").read_text())
+        assert metrics["engine"] == "fleet-realtime" and metrics["steps"] == 160
+        assert 0.0 <= metrics["missed_period_fraction"] < 0.5
+        assert metrics["message_age_ms_p99_max"] is not None
+        assert 0 < metrics["message_age_ms_p50_max"] < 1000
+    assert net.left_behind == {}
+
+
+def _wait_until_started(net: NetnsHosts, proc: subprocess.Popen, timeout: float = 120) -> None:
+    """Until the world (on the first host, in that host's own folder) has started the run and
+    stepped a while."""
+    deadline = time.monotonic() + timeout
+    while True:
+        logs = list((net.workdir / f"{net.names[0]}-files").glob("*/logs/world.log"))
+        if logs and "world: started" in logs[0].read_text():
+            break
+        if proc.poll() is not None:
+            raise AssertionError(f"the run ended before it started: {proc.stderr.read()}")
+        assert time.monotonic() < deadline, "the run did not start"
+        time.sleep(0.05)
+    time.sleep(0.5)
+
+
+@needs_netns
+@pytest.mark.parametrize("policy", ["abort", "continue"])
+def test_a_host_killed_mid_run_is_named_with_its_robots(tmp_path, policy) -> None:
+    config = six_robots(tmp_path, duration=60.0, on_robot_loss={"action": policy})
+    with NetnsHosts(3, tmp_path) as net:
+        proc = net.run_in(net.names[0], [
+            sys.executable, "-m", "orchestrator.cli", "run", str(config), "--out",
+            str(tmp_path / "run"), "--quiet", "--no-recording", "--no-figures", "--hosts",
+            ",".join(net.names), "--listen", net.orchestrator_endpoint, *net.connect_args()],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            _wait_until_started(net, proc)
+            net.kill_host("h3")
+            stdout, stderr = proc.communicate(timeout=120)
+        finally:
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGKILL)
+        assert "host h3 was lost; with it: r3, r6" in stderr
+        if policy == "abort":
+            assert proc.returncode == 1
+            assert "host h3" in stderr and ("r3" in stderr or "r6" in stderr)
+        else:
+            assert proc.returncode == 0, stderr
+            stats = json.loads((tmp_path / "run" / "stats.json").read_text())
+            assert [h["host"] for h in stats["orchestrator"]["hosts_lost"]] == ["h3"]
+            with np.load(tmp_path / "run" / "trajectory.npz") as saved:
+                live = saved["live"]
+                assert saved["pose"].shape[0] == 2400
+            ids = load_scenario(config).robot_ids
+            assert not live[-1, ids.index("r3")] and not live[-1, ids.index("r6")]
+            assert live[-1, ids.index("r2")]
+        for h in ("h1", "h2"):
+            assert net.run_processes_in(h) == [], h
+    assert set(net.left_behind) <= {"h3"}
+
+
+@needs_netns
+def test_an_interrupted_run_over_netns_hosts_leaves_no_process(tmp_path) -> None:
+    config = six_robots(tmp_path, duration=60.0)
+    with NetnsHosts(3, tmp_path) as net:
+        proc = net.run_in(net.names[0], [
+            sys.executable, "-m", "orchestrator.cli", "run", str(config), "--out",
+            str(tmp_path / "run"), "--quiet", "--no-recording", "--no-figures", "--hosts",
+            ",".join(net.names), "--listen", net.orchestrator_endpoint, *net.connect_args()],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            _wait_until_started(net, proc)
+            assert all(net.run_processes_in(h) for h in net.names)
+            proc.send_signal(signal.SIGINT)
+            proc.communicate(timeout=60)
+        finally:
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGKILL)
+        assert proc.returncode == 130
+        deadline = time.monotonic() + 10
+        while any(net.run_processes_in(h) for h in net.names):
+            assert time.monotonic() < deadline, {h: net.run_processes_in(h) for h in net.names}
+            time.sleep(0.1)
+        status = json.loads((tmp_path / "run" / "status.json").read_text())
+        assert status["status"] == "interrupted" and status["steps_done"] > 0
+    assert net.left_behind == {}
