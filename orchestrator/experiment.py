@@ -23,22 +23,29 @@ optionally tagged (`@random_follower:b`) to draw another one. A selector is a pu
 seed changes the draw.
 
 `fleet experiment FILE --out DIR` writes, per run, `runs/<label>/` (trajectory.npz, metrics.json,
-history.jsonl, check.json), then `results.csv` (one row per run: the swept values, the seed, the
-metrics and every checked property) and `plots/<metric>.png` (each metric against the
-magnitude, mean and spread over seeds).
+history.jsonl, check.json, status.json), `results.csv` (one row per run, in the order of the
+sweep: the swept values, the seed, the metrics and every checked property), rewritten whole as
+each run finishes, so an interrupted sweep keeps every finished run; then `plots/<metric>.png`
+(each metric against the magnitude, mean and spread over seeds). With `resume`, a run whose
+folder holds a completed run of the same scenario on the same engine is not run again: its row
+is read back from the folder, so the table is the one an uninterrupted sweep writes (but for
+`run_s`, the wall time of the runs that were made). `only` runs those whose label matches a glob
+pattern; the table and plots then hold those runs.
 """
 
 from __future__ import annotations
 
 import copy
 import csv
+import fnmatch
 import hashlib
+import io
 import itertools
 import json
 import os
-import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
@@ -50,6 +57,7 @@ import yaml
 from orchestrator.checker import CheckOptions, as_dicts, check
 from orchestrator.metrics import compute_metrics
 from protocol.scenario import ScenarioError, parse_scenario, scenario_to_dict
+from protocol.atomic_files import write_text
 from protocol.scenario_file import apply_override, load_scenario
 
 DEFAULT_METRICS = ("final_formation_spread", "leader_tracking_error_final", "min_clearance",
@@ -79,7 +87,34 @@ class RunSpec:
     scenario: dict[str, Any]
 
 
-def load_experiment(path: str | Path) -> Experiment:
+def _cli_overrides(assignments: Sequence[str], source: str) -> tuple[tuple[str, Any], ...]:
+    """`--set key.path=value` assignments as (key path, value) pairs, the value read as YAML
+    (as `fleet sim --set` reads it)."""
+    pairs = []
+    for assignment in assignments:
+        if "=" not in assignment:
+            raise ScenarioError("", f"--set {assignment!r}: expected key.path=value", source)
+        path, _, text = assignment.partition("=")
+        if not path.strip() or any(not k for k in path.strip().split(".")):
+            raise ScenarioError("", f"--set {assignment!r}: empty key in the path", source)
+        try:
+            value = yaml.safe_load(text)
+            json.dumps(value)
+        except yaml.YAMLError as err:
+            raise ScenarioError(path, f"--set value {text!r} is not valid YAML ({err})",
+                                source) from None
+        except (TypeError, ValueError):
+            raise ScenarioError(path, f"--set value {text!r}: not a number, string, list or "
+                                "mapping", source) from None
+        pairs.append((path.strip(), value))
+    return tuple(pairs)
+
+
+def load_experiment(path: str | Path, overrides: Sequence[str] = ()) -> Experiment:
+    """Read and validate an experiment file; every expanded run must be a valid scenario (the
+    first that is not is a ScenarioError naming `FILE: run LABEL`). `overrides` are
+    `key.path=value` assignments applied to the base scenario of every run, after the file's
+    own `set`."""
     source = str(path)
     try:
         data = yaml.safe_load(Path(path).read_text())
@@ -116,8 +151,8 @@ def load_experiment(path: str | Path) -> Experiment:
         options = CheckOptions(**(data.get("check") or {}))
     except TypeError as err:
         raise ScenarioError("check", str(err), source) from None
-    overrides = data.get("set") or {}
-    if not isinstance(overrides, dict):
+    own_set = data.get("set") or {}
+    if not isinstance(own_set, dict):
         raise ScenarioError("set", "expected a mapping of key.path -> value", source)
     faults = data.get("faults") or []
     if not isinstance(faults, list):
@@ -126,7 +161,8 @@ def load_experiment(path: str | Path) -> Experiment:
     if not isinstance(events, list):
         raise ScenarioError("process_events", "expected a list of process events", source)
     exp = Experiment(str(data.get("name", Path(path).stem)), base,
-                     tuple(overrides.items()), tuple(faults), tuple(events),
+                     tuple(own_set.items()) + _cli_overrides(overrides, source),
+                     tuple(faults), tuple(events),
                      tuple((k, tuple(v)) for k, v in sweep.items()), repetitions, magnitude,
                      tuple(data.get("metrics") or DEFAULT_METRICS), engine, options)
     try:
@@ -135,7 +171,7 @@ def load_experiment(path: str | Path) -> Experiment:
         raise ScenarioError(err.key_path, err.reason, source) from None
     for spec in specs:              # every combination must be a valid scenario
         try:
-            parse_scenario(spec.scenario, f"{source} [{spec.label}]")
+            parse_scenario(spec.scenario, f"{source}: run {spec.label}")
         except ScenarioError as err:
             raise ScenarioError(err.key_path, err.reason, err.source) from None
     return exp
@@ -224,8 +260,55 @@ def expand(exp: Experiment) -> list[RunSpec]:
     return specs
 
 
-def _run_spec(args: tuple[RunSpec, str, str, CheckOptions, tuple[str, ...]]) -> dict[str, Any]:
-    spec, out_dir, engine, options, metric_names = args
+def select_runs(specs: list[RunSpec], patterns: Sequence[str], source: str) -> list[RunSpec]:
+    """The runs whose label matches one of the glob patterns (every run for none); a
+    ScenarioError for a selection of none."""
+    if not patterns:
+        return list(specs)
+    chosen = [s for s in specs if any(fnmatch.fnmatchcase(s.label, p) for p in patterns)]
+    if not chosen:
+        shown = ", ".join(s.label for s in specs[:6]) + (", ..." if len(specs) > 6 else "")
+        raise ScenarioError("", f"--only {' '.join(repr(p) for p in patterns)}: no run's label "
+                            f"matches (the runs: {shown})", source)
+    return chosen
+
+
+def _row(spec: RunSpec, metrics: dict[str, Any], checks: list[dict[str, Any]],
+         metric_names: tuple[str, ...], run_s: float | None) -> dict[str, Any]:
+    """A run's row of results.csv from what its folder holds (metrics.json, check.json), so a
+    row read back from a finished run is the row the run made."""
+    return {"label": spec.label, **spec.values, "seed": spec.seed,
+            **{name: metrics.get(name) for name in dict.fromkeys(metric_names + DEFAULT_METRICS)},
+            **{f"check.{c['name']}": c["passed"] for c in checks},
+            "run_s": run_s}
+
+
+def _engine_of(status: dict[str, Any]) -> str:
+    engine = str(status.get("engine") or "")
+    return "fleet" if engine.startswith("fleet") else engine
+
+
+def completed_row(spec: RunSpec, run_dir: Path, engine: str, metric_names: tuple[str, ...],
+                  run_s: float | None = None) -> dict[str, Any] | None:
+    """The row of the run in `run_dir` if it is a completed run of this spec's scenario on this
+    engine, else None (it has to be run)."""
+    from orchestrator.results import read_status
+    status = read_status(run_dir)
+    if not status or status.get("status") != "completed" or _engine_of(status) != engine:
+        return None
+    try:
+        if load_scenario(run_dir / "scenario.yaml") != parse_scenario(spec.scenario):
+            return None
+        metrics = json.loads((run_dir / "metrics.json").read_text())
+        checks = json.loads((run_dir / "check.json").read_text())
+    except (OSError, ValueError):         # ScenarioError is a ValueError
+        return None
+    return _row(spec, metrics, checks, metric_names, run_s)
+
+
+def _run_spec(args: tuple[RunSpec, str, str, CheckOptions, tuple[str, ...], bool]
+              ) -> dict[str, Any]:
+    spec, out_dir, engine, options, metric_names, show_steps = args
     from orchestrator.results import (RunFolder, estimated_trajectory_bytes, read_trajectory,
                                       write_json, write_run, write_status, write_text)
     s = parse_scenario(spec.scenario, spec.label)
@@ -258,7 +341,7 @@ def _run_spec(args: tuple[RunSpec, str, str, CheckOptions, tuple[str, ...]]) -> 
             history["world_events"] = result.stats["processes"].get("world", {}).get(
                 "events", [])
             write_checks(folder, read_trajectory(folder), result.metrics)
-        run_fleet(s, out, show_progress=False, extra_outputs=outputs)
+        run_fleet(s, out, show_progress=show_steps, extra_outputs=outputs)
     else:
         from orchestrator.reference_runner import simulate
         folder = RunFolder.open(out, estimated_trajectory_bytes(s))
@@ -269,11 +352,10 @@ def _run_spec(args: tuple[RunSpec, str, str, CheckOptions, tuple[str, ...]]) -> 
         write_checks(folder.work, arrays, metrics)
         write_status(folder.work, "completed", s.steps, s.steps, engine="sim")
         folder.commit(complete=True)
-    properties, metrics = done["properties"], done["metrics"]
-    return {"label": spec.label, **spec.values, "seed": spec.seed,
-            **{name: metrics.get(name) for name in dict.fromkeys(metric_names + DEFAULT_METRICS)},
-            **{f"check.{p.name}": p.passed for p in properties},
-            "run_s": round(time.perf_counter() - started, 3)}
+    # as metrics.json and check.json hold them, like a row read back by `completed_row`
+    metrics = json.loads(json.dumps(done["metrics"]))
+    checks = json.loads(json.dumps(as_dicts(done["properties"])))
+    return _row(spec, metrics, checks, metric_names, round(time.perf_counter() - started, 3))
 
 
 def _history_jsonl(history: dict[str, Any], properties: list[Any]) -> str:
@@ -293,43 +375,99 @@ def _history_jsonl(history: dict[str, Any], properties: list[Any]) -> str:
     return "".join(json.dumps(line) + "\n" for line in lines)
 
 
+class ExperimentInterrupted(KeyboardInterrupt):
+    """The sweep was interrupted; results.csv holds the `done` runs of `total`."""
+
+    def __init__(self, reason: str, done: int, total: int) -> None:
+        super().__init__(reason)
+        self.done = done
+        self.total = total
+
+
 def run_experiment(exp: Experiment, out: Path, *, workers: int | None = None,
-                   engine: str | None = None, progress: bool = True) -> list[dict[str, Any]]:
+                   engine: str | None = None, progress: bool = True, only: Sequence[str] = (),
+                   resume: bool = False) -> list[dict[str, Any]]:
+    """Make the experiment's runs (those matching `only`; with `resume`, not those already
+    completed in `out`), rewriting results.csv as each finishes, then the plots; the rows, in
+    the sweep's order. Progress (runs done, rate, ETA; a fleet run's steps) goes to stderr. An
+    interrupt is an ExperimentInterrupted, after the table of the finished runs is written."""
     engine = engine or exp.engine
-    specs = expand(exp)
+    specs = select_runs(expand(exp), only, exp.name)
     out.mkdir(parents=True, exist_ok=True)
+    table = out / "results.csv"
+    done: dict[int, dict[str, Any]] = {}
+    if resume:
+        wall = _previous_run_s(table)
+        for i, spec in enumerate(specs):
+            row = completed_row(spec, out / "runs" / spec.label, engine, exp.metrics,
+                                wall.get(spec.label))
+            if row is not None:
+                done[i] = row
+    if done:
+        write_table([done[i] for i in sorted(done)], table)
+    else:
+        table.unlink(missing_ok=True)        # a previous sweep's; its runs are being replaced
+    todo = [i for i in range(len(specs)) if i not in done]
     if engine == "fleet":
         workers = 1          # a fleet already uses every core
-    workers = max(1, min(workers or os.cpu_count() or 1, os.cpu_count() or 1, len(specs)))
-    jobs = [(spec, str(out), engine, exp.check, exp.metrics) for spec in specs]
-    rows: list[dict[str, Any]] = []
-    if workers == 1:
-        results = map(_run_spec, jobs)
-    else:
-        pool = ProcessPoolExecutor(workers, mp_context=get_context("spawn"))
-        results = pool.map(_run_spec, jobs)
+    workers = max(1, min(workers or os.cpu_count() or 1, os.cpu_count() or 1, len(todo) or 1))
+    jobs = {i: (specs[i], str(out), engine, exp.check, exp.metrics,
+                progress and engine == "fleet") for i in todo}
+    from orchestrator.fleet_run import ProgressLine
+    bar = ProgressLine(len(specs), progress, unit="run", done=len(done))
+    if progress and done:
+        bar.note(f"  {len(done)} of {len(specs)} runs already completed in {out / 'runs'}")
+
+    def finished(i: int, row: dict[str, Any]) -> None:
+        done[i] = row
+        write_table([done[k] for k in sorted(done)], table)
+        failed = [k[6:] for k, v in row.items() if k.startswith("check.") and v is False]
+        if failed or bar.tty:        # off a terminal, ok runs are in the progress lines
+            bar.note(f"  [{len(done)}/{len(specs)}] {row['label']}: "
+                     f"{'ok' if not failed else 'failed ' + ', '.join(failed)}")
+        bar.show(len(done))
+
+    pool = None
     try:
-        for done, row in enumerate(results, start=1):
-            rows.append(row)
-            if progress:
-                failed = [k[6:] for k, v in row.items() if k.startswith("check.") and v is False]
-                print(f"  [{done}/{len(specs)}] {row['label']}: "
-                      f"{'ok' if not failed else 'failed ' + ', '.join(failed)}",
-                      file=sys.stderr, flush=True)
+        if workers == 1:
+            for i in todo:
+                if engine == "fleet":
+                    bar.note(f"  [{len(done) + 1}/{len(specs)}] {specs[i].label}: running")
+                finished(i, _run_spec(jobs[i]))
+        else:
+            pool = ProcessPoolExecutor(workers, mp_context=get_context("spawn"))
+            futures = {pool.submit(_run_spec, job): i for i, job in jobs.items()}
+            for future in as_completed(futures):
+                finished(futures[future], future.result())
+    except KeyboardInterrupt as err:
+        raise ExperimentInterrupted(str(err), len(done), len(specs)) from err
     finally:
-        if workers > 1:
+        bar.end()
+        if pool is not None:
             pool.shutdown(cancel_futures=True)
-    write_table(rows, out / "results.csv")
+    rows = [done[i] for i in sorted(done)]
     plot_results(exp, rows, out / "plots")
     return rows
 
 
+def _previous_run_s(table: Path) -> dict[str, float | None]:
+    """`run_s` of every run in an existing results.csv, by label."""
+    try:
+        with open(table, newline="") as f:
+            return {row["label"]: float(row["run_s"]) if row.get("run_s") else None
+                    for row in csv.DictReader(f) if row.get("label")}
+    except (OSError, ValueError, KeyError, csv.Error):
+        return {}
+
+
 def write_table(rows: list[dict[str, Any]], path: Path) -> None:
+    """results.csv, written whole or not at all (a reader never sees half a table)."""
     columns = list(dict.fromkeys(k for row in rows for k in row))
-    with open(path, "w", newline="") as f:
-        writer = csv.DictWriter(f, columns)
-        writer.writeheader()
-        writer.writerows(rows)
+    text = io.StringIO()
+    writer = csv.DictWriter(text, columns)
+    writer.writeheader()
+    writer.writerows(rows)
+    write_text(path, text.getvalue())
 
 
 def plot_results(exp: Experiment, rows: list[dict[str, Any]], out: Path) -> list[Path]:

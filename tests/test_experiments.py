@@ -4,8 +4,12 @@ from __future__ import annotations
 
 import csv
 import json
+import os
+import re
+import signal
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -217,3 +221,152 @@ def test_the_checker_reports_a_killed_and_restarted_follower(tmp_path) -> None:
     assert seen == [("robot_lost", "r2", 80), ("graph_disconnected", None, 80),
                     ("robot_rejoined", "r2", 160)]
     assert row["check.process_faults_as_planned"] is True
+
+
+def _fleet(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "orchestrator.cli", *args], cwd=ROOT,
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def _table(path) -> list[dict[str, str]]:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _wait_for(condition, timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+        time.sleep(0.05)
+
+
+def test_an_interrupted_sweep_keeps_its_finished_runs_and_resume_completes_it(tmp_path) -> None:
+    """results.csv grows as runs finish; SIGINT (as a terminal's Ctrl-C, to the whole process
+    group) leaves the finished runs in it; --resume skips them and ends with the table of an
+    uninterrupted sweep (the same rows in the same order; `run_s` is wall time)."""
+    path = _write(tmp_path, SMALL.replace("set: {{duration: 6}}",
+                                          "set: {{duration: 300}}\nengine: sim"))
+    out = tmp_path / "out"
+    err_path = tmp_path / "stderr.txt"
+    with open(err_path, "w") as err:
+        proc = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", "experiment",
+                                 str(path), "--out", str(out), "--workers", "1"], cwd=ROOT,
+                                stdout=subprocess.DEVNULL, stderr=err, text=True,
+                                start_new_session=True)
+    try:
+        _wait_for(lambda: (out / "results.csv").exists() and _table(out / "results.csv")
+                  or proc.poll() is not None, 180, "the first finished run")
+        assert proc.poll() is None, err_path.read_text()
+        os.killpg(proc.pid, signal.SIGINT)
+        assert proc.wait(60) == 130, err_path.read_text()
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(10)
+    assert "run again with --resume" in err_path.read_text()
+    kept = _table(out / "results.csv")
+    labels = [s.label for s in expand(load_experiment(path))]
+    assert 1 <= len(kept) < 4 and [r["label"] for r in kept] == labels[:len(kept)]
+    from orchestrator.results import read_status
+    assert all(read_status(out / "runs" / r["label"])["status"] == "completed" for r in kept)
+    made = {r["label"]: (out / "runs" / r["label"] / "trajectory.npz").stat().st_mtime_ns
+            for r in kept}
+
+    resumed = run_experiment(load_experiment(path), out, workers=1, progress=False,
+                             resume=True)
+    assert [r["label"] for r in resumed] == labels
+    assert all((out / "runs" / label / "trajectory.npz").stat().st_mtime_ns == mtime
+               for label, mtime in made.items())                 # not run again
+    run_experiment(load_experiment(path), tmp_path / "whole", workers=1, progress=False)
+    whole = _table(tmp_path / "whole" / "results.csv")
+    final = _table(out / "results.csv")
+    assert list(final[0]) == list(whole[0])
+    assert [{k: v for k, v in r.items() if k != "run_s"} for r in final] == \
+        [{k: v for k, v in r.items() if k != "run_s"} for r in whole]
+    assert [r["run_s"] for r in final[:len(kept)]] == [r["run_s"] for r in kept]
+
+
+def test_resume_runs_again_what_changed_or_did_not_complete(tmp_path) -> None:
+    path = _write(tmp_path, SMALL.replace("set: {{duration: 6}}",
+                                          "set: {{duration: 2}}\nengine: sim"))
+    out = tmp_path / "out"
+    exp = load_experiment(path)
+    run_experiment(exp, out, workers=1, progress=False)
+    from orchestrator.experiment import completed_row
+    from orchestrator.results import write_status
+    specs = expand(exp)
+    assert all(completed_row(s, out / "runs" / s.label, "sim", exp.metrics) for s in specs)
+    write_status(out / "runs" / specs[1].label, "interrupted", 10, 80, engine="sim")
+    assert completed_row(specs[1], out / "runs" / specs[1].label, "sim", exp.metrics) is None
+    assert completed_row(specs[0], out / "runs" / specs[0].label, "fleet", exp.metrics) is None
+    longer = load_experiment(path, ["duration=3"])           # another scenario: run again
+    assert all(completed_row(s, out / "runs" / s.label, "sim", longer.metrics) is None
+               for s in expand(longer))
+    rows = run_experiment(exp, out, workers=1, progress=False, resume=True)
+    assert len(rows) == 4 and rows[1]["run_s"] is not None
+    from orchestrator.results import read_status
+    assert read_status(out / "runs" / specs[1].label)["status"] == "completed"
+
+
+def test_experiment_set_only_and_dry_run(tmp_path, capsys) -> None:
+    from orchestrator.cli import main
+    path = _write(tmp_path, SMALL.replace("metrics:", "engine: sim\nmetrics:"))
+    out = tmp_path / "out"
+    assert main(["experiment", str(path), "--out", str(out), "--dry-run"]) == 0
+    shown = capsys.readouterr().out.splitlines()
+    assert "4 runs (sim engine)" in shown[0] and "dry run" in shown[0]
+    assert [line.strip() for line in shown[1:]] == ["loss=0.0_seed=0", "loss=0.0_seed=1",
+                                                    "loss=0.5_seed=0", "loss=0.5_seed=1"]
+    assert not out.exists()                                   # nothing was run
+    assert main(["experiment", str(path), "--dry-run", "--only", "loss=0.5*"]) == 0
+    assert [line.strip() for line in capsys.readouterr().out.splitlines()[1:]] == \
+        ["loss=0.5_seed=0", "loss=0.5_seed=1"]
+    assert main(["experiment", str(path), "--dry-run", "--only", "loss=0.9*"]) == 2
+    err = capsys.readouterr().err
+    assert f"{path}: --only 'loss=0.9*': no run's label matches" in err
+    assert main(["experiment", str(path), "--dry-run", "--set", "duration=-1"]) == 2
+    assert "run loss=0.0_seed=0: duration: must be > 0" in capsys.readouterr().err
+    assert main(["experiment", str(path), "--dry-run", "--set", "duration"]) == 2
+    assert "expected key.path=value" in capsys.readouterr().err
+
+    result = _fleet("experiment", str(path), "--out", str(out), "--workers", "1",
+                    "--only", "loss=0.5*", "--set", "duration=2",
+                    "--set", "controller.transition=literal")
+    assert result.returncode == 0, result.stderr
+    rows = _table(out / "results.csv")
+    assert [r["label"] for r in rows] == ["loss=0.5_seed=0", "loss=0.5_seed=1"]
+    assert sorted(p.name for p in (out / "runs").iterdir()) == [r["label"] for r in rows]
+    from orchestrator.results import read_status
+    s = load_scenario(out / "runs" / "loss=0.5_seed=1" / "scenario.yaml")
+    assert s.duration == 2 and s.controller.transition == "literal"
+    assert dict(s.faults[0].params) == {"probability": 0.5}     # the experiment's own part
+    assert read_status(out / "runs" / "loss=0.5_seed=1")["steps"] == 80
+    # off a terminal: a plain line per failed run and a few progress lines with the rate
+    assert "\r" not in result.stderr
+    assert re.search(r"^  2/2 runs \[\d\d:\d\d<00:00, .+(run/s|s/run)\]$", result.stderr,
+                     re.M), result.stderr
+
+
+def test_the_fleet_engine_shows_the_sweep_and_each_runs_steps(tmp_path) -> None:
+    path = _write(tmp_path, SMALL.replace("repetitions: 2", "repetitions: 1"))
+    result = _fleet("experiment", str(path), "--out", str(tmp_path / "out"), "--engine",
+                    "fleet", "--only", "loss=0.5*", "--set", "duration=2")
+    assert result.returncode == 0, result.stderr
+    lines = result.stderr.splitlines()
+    assert lines[0] == "  [1/1] loss=0.5_seed=0: running"
+    assert re.fullmatch(r"  80/80 steps \[\d\d:\d\d<00:00, .+step/s\]", lines[-2]), lines
+    assert re.fullmatch(r"  1/1 runs \[\d\d:\d\d<00:00, .+\]", lines[-1]), lines
+    assert len(lines) <= 5
+
+
+def test_experiment_help_names_every_option(capsys) -> None:
+    from orchestrator.cli import build_parser
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["experiment", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    for option in ("--set KEY=VALUE", "--only PATTERN", "--resume", "--dry-run", "--engine",
+                   "--workers", "--out"):
+        assert option in text, option
+    assert "ETA" in text and "interrupted sweep keeps what finished" in text
+
