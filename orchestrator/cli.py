@@ -1,6 +1,6 @@
 """The `fleet` command line.
 
-    fleet check CONFIG [--set key=value ...]      validate a scenario
+    fleet check CONFIG [--set key=value ...]      validate a scenario or an experiment
     fleet sim CONFIG [--out DIR] [--set ...]      in-process reference run
     fleet run CONFIG [--realtime] [--out DIR]     the fleet of processes over Zenoh
     fleet agent ... / fleet world ...             one process of a fleet (started by `run`)
@@ -24,8 +24,9 @@ from protocol.scenario import ScenarioError
 EXIT_CONFIG_ERROR = 2
 
 
-def _add_scenario_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("config", help="scenario YAML file (see configs/)")
+def _add_scenario_args(p: argparse.ArgumentParser,
+                       what: str = "scenario YAML file (see configs/)") -> None:
+    p.add_argument("config", help=what)
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a scenario key, e.g. --set controller.transition=literal or "
                         "--set robots.r2.pose=[0,1,0] (repeatable)")
@@ -37,9 +38,14 @@ def build_parser() -> argparse.ArgumentParser:
         "robots.")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    check = sub.add_parser("check", help="validate a scenario file without running it",
-                           description="Validate a scenario file and print a one-line summary.")
-    _add_scenario_args(check)
+    check = sub.add_parser("check", help="validate a scenario or experiment file without "
+                           "running it",
+                           description="Validate a scenario file, or an experiment file (every "
+                           "run it expands to), and print a one-line summary; the first error "
+                           "is one line naming the file (and the run) and the key path, with "
+                           "exit code 2.")
+    _add_scenario_args(check, "scenario or experiment YAML file (see configs/, "
+                       "configs/experiments/)")
 
     sim = sub.add_parser("sim", help="run a scenario in-process (the reference engine)",
                          description="Step the whole fleet in one process with the same pure "
@@ -195,7 +201,10 @@ def _print_warnings(s) -> None:
 
 
 def _cmd_check(args: argparse.Namespace) -> int:
+    from orchestrator.experiment import is_experiment_file
     from protocol.scenario_checks import format_bytes, run_memory
+    if is_experiment_file(args.config):
+        return _check_experiment(args)
     s = load_scenario(args.config, args.overrides)
     memory = run_memory(s)
     print(f"{args.config}: ok: {s.name}: {len(s.robots)} robots, leader {s.leader}, "
@@ -203,6 +212,27 @@ def _cmd_check(args: argparse.Namespace) -> int:
           f"{s.dt * 1000:g} ms, sensing {s.sensing.mode}, trajectory "
           f"~{format_bytes(memory.trajectory)} (a run needs ~{format_bytes(memory.peak)})")
     _print_warnings(s)
+    return 0
+
+
+def _check_experiment(args: argparse.Namespace) -> int:
+    """Every run of the experiment is validated as it is loaded; the summary, then each distinct
+    warning once, with the first run it is about."""
+    from orchestrator.experiment import expand, load_experiment
+    from protocol.scenario import parse_scenario
+    from protocol.scenario_checks import scenario_warnings
+    exp = load_experiment(args.config, args.overrides)
+    specs = expand(exp)
+    steps = sorted({parse_scenario(spec.scenario).steps for spec in specs})
+    shown = f"{steps[0]}" if len(steps) == 1 else f"{steps[0]}-{steps[-1]}"
+    print(f"{args.config}: ok: experiment {exp.name}: {len(specs)} runs ({exp.engine} engine), "
+          f"{shown} steps each")
+    seen: set[str] = set()
+    for spec in specs:
+        for warning in scenario_warnings(parse_scenario(spec.scenario)):
+            if warning not in seen:
+                seen.add(warning)
+                print(f"warning: run {spec.label}: {warning}", file=sys.stderr)
     return 0
 
 

@@ -87,6 +87,30 @@ class RunSpec:
     scenario: dict[str, Any]
 
 
+def is_experiment(data: Any) -> bool:
+    """Whether a YAML document is an experiment rather than a scenario: an experiment starts
+    from a `base` scenario and has no robots of its own."""
+    return isinstance(data, dict) and "base" in data and "robots" not in data
+
+
+EXPERIMENT_FILE_MAX_BYTES = 1024 * 1024
+"""A file larger than this is taken for a scenario without reading it as an experiment
+(experiment files are a few lines; a large fleet's scenario can be megabytes)."""
+
+
+def is_experiment_file(path: str | Path) -> bool:
+    """Whether the file holds an experiment (see `is_experiment`); False for anything that
+    cannot be read as one, which the scenario loader then reports."""
+    from protocol.scenario_file import decode_text, parse_yaml
+    try:
+        if Path(path).stat().st_size > EXPERIMENT_FILE_MAX_BYTES:
+            return False
+        return is_experiment(parse_yaml(decode_text(Path(path).read_bytes(), str(path)),
+                                        str(path)))
+    except (OSError, ScenarioError):
+        return False
+
+
 def _cli_overrides(assignments: Sequence[str], source: str) -> tuple[tuple[str, Any], ...]:
     """`--set key.path=value` assignments as (key path, value) pairs, the value read as YAML
     (as `fleet sim --set` reads it)."""

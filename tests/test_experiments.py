@@ -370,3 +370,24 @@ def test_experiment_help_names_every_option(capsys) -> None:
         assert option in text, option
     assert "ETA" in text and "interrupted sweep keeps what finished" in text
 
+
+def test_check_validates_every_run_of_an_experiment(tmp_path, capsys) -> None:
+    from orchestrator.cli import main
+    for path in sorted((CONFIGS / "experiments").glob("*.yaml")):
+        assert main(["check", str(path)]) == 0, capsys.readouterr().err
+        exp = load_experiment(path)
+        assert capsys.readouterr().out.strip().startswith(
+            f"{path}: ok: experiment {exp.name}: {len(expand(exp))} runs ({exp.engine} engine)")
+    path = _write(tmp_path, SMALL)
+    assert main(["check", str(path), "--set", "duration=2"]) == 0
+    assert "4 runs (fleet engine), 80 steps each" in capsys.readouterr().out
+    bad = _write(tmp_path, SMALL.replace("[0.0, 0.5]", "[0.0, 1.5]"))
+    assert main(["check", str(bad)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == (f"fleet check: error: {bad}: run loss=1.5_seed=0: faults[0]: probability "
+                   "must be in [0, 1], got 1.5")
+    assert main(["check", str(path), "--set", "controller.colour=red"]) == 2
+    assert f"{path}: run loss=0.0_seed=0: controller.colour: unknown key" in \
+        capsys.readouterr().err
+    assert main(["check", str(CONFIGS / "paper-3-line.yaml")]) == 0     # a scenario still is
+    assert "ok: paper-3-line: 3 robots" in capsys.readouterr().out
