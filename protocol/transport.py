@@ -55,8 +55,18 @@ def check_user_config(path: str | Path) -> str | None:
         return "no such file"
     try:
         session_config(["tcp/127.0.0.1:0"], [], user_config=path)
+        given = zenoh.Config.from_file(str(path))
     except Exception as err:  # zenoh raises ZError (not exported as a type) or TypeError
         return " ".join(str(err).split())
+    default = zenoh.Config()
+    for key in ("listen/endpoints", "connect/endpoints"):
+        value = given.get_json(key)
+        if value != default.get_json(key) and json.loads(value) not in ([], {}):
+            # the run sets every process's endpoints itself; never change a user's file
+            # silently
+            return (f"it sets {key} ({value}); the run chooses every process's endpoints "
+                    "itself: remove them from the file (use --listen/--connect of "
+                    "`fleet run --hosts` for this machine's)")
     return None
 
 

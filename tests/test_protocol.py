@@ -153,6 +153,12 @@ def test_user_zenoh_config_is_the_base_and_endpoints_go_on_top(tmp_path) -> None
     bad.write_text("{ modee: 'peer' }")
     assert "modee" in check_user_config(bad)
     assert check_user_config(tmp_path / "missing.json5") == "no such file"
+    for key in ("listen", "connect"):       # the run would have to override them: refused
+        with_endpoints = tmp_path / f"{key}.json5"
+        with_endpoints.write_text(f"{{ mode: 'peer', {key}: {{ endpoints: ['tcp/127.0.0.1:7999'] "
+                                  "} }")
+        problem = check_user_config(with_endpoints)
+        assert problem is not None and f"{key}/endpoints" in problem and "remove" in problem
 
 
 def test_default_config_is_peer_with_multicast_off() -> None:
