@@ -55,6 +55,21 @@ FETCHABLE = {"log": "logs/{name}.log", "restart_log": "logs/{name}.restart.log",
 MAX_FETCH_BYTES = 1 << 30
 
 
+def usage_of(pid: int) -> dict[str, float]:
+    """CPU time [s] and peak resident memory [MB] of a live process on this host (empty when
+    /proc cannot tell)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        ticks = os.sysconf("SC_CLK_TCK")
+        usage = {"cpu_s": (int(fields[11]) + int(fields[12])) / ticks}
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                usage["max_rss_mb"] = int(line.split()[1]) / 1024
+        return usage
+    except (OSError, IndexError, ValueError):
+        return {}
+
+
 class RequestError(Exception):
     """A request this host refuses; the message says why."""
 
@@ -201,7 +216,8 @@ class HostDaemon:
 
     def op_state(self, request: dict[str, Any]) -> dict[str, Any]:
         _, _, process = self._process(request)
-        return {"state": process.state(), "exit": process.poll(), "pid": process.pid}
+        return {"state": process.state(), "exit": process.poll(), "pid": process.pid,
+                **usage_of(process.pid)}
 
     def op_fetch(self, request: dict[str, Any]) -> dict[str, Any]:
         _, on_host = self._run(request)

@@ -117,6 +117,50 @@ def test_a_run_over_two_loopback_hosts_equals_the_reference_and_leaves_nothing(t
         assert pid == os.getpid() or not Path(f"/proc/{pid}").exists()
 
 
+def test_hosts_tear_a_run_down_when_its_orchestrator_is_sigkilled(tmp_path) -> None:
+    """No orphans: the orchestrator dies without a word mid-run; each host notices its token
+    go and stops everything it started for that run; the hosts stay up, and say so."""
+    config = six_robots(tmp_path, duration=120.0)
+    hosts = LoopbackHosts(tmp_path)
+    try:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "orchestrator.cli", "run", str(config), "--out",
+             str(tmp_path / "run"), "--quiet", "--no-recording", "--no-figures", "--hosts",
+             ",".join(hosts.names), "--listen", hosts.orchestrator,
+             *[a for e in hosts.endpoints.values() for a in ("--connect", e)]],
+            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+            start_new_session=True)
+        started = list((tmp_path / "h1-files").glob("*/logs/world.log"))
+        deadline = time.monotonic() + 60
+        while not (started and "world: started" in started[0].read_text()):
+            assert time.monotonic() < deadline and proc.poll() is None, "no start"
+            time.sleep(0.05)
+            started = list((tmp_path / "h1-files").glob("*/logs/world.log"))
+        run_pids = [int(line.rsplit("pid ", 1)[1].rstrip(")\n")) for name in hosts.names
+                    for line in (tmp_path / f"{name}.log").read_text().splitlines()
+                    if "started" in line and "(pid" in line]
+        assert len(run_pids) == 7                           # the world and 6 robots
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(5)
+        deadline = time.monotonic() + 10
+        while any(Path(f"/proc/{pid}").exists() and "Z" not in Path(
+                f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1][:3] for pid in run_pids):
+            assert time.monotonic() < deadline, "a process of the run outlived it"
+            time.sleep(0.05)
+        for name in hosts.names:
+            assert hosts.procs[name].poll() is None           # the daemons stay up
+        deadline = time.monotonic() + 10
+        while not all("torn down (its orchestrator disappeared)" in
+                      (tmp_path / f"{n}.log").read_text() for n in hosts.names):
+            assert time.monotonic() < deadline, "a host did not tear the run down"
+            time.sleep(0.05)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+        codes = hosts.close()
+    assert codes == {"h1": 0, "h2": 0}
+
+
 def test_a_host_that_is_not_up_is_a_clear_error_before_anything_starts(tmp_path) -> None:
     s = load_scenario(CONFIGS / "paper-3-line.yaml", ["duration=2"])
     hosts = LoopbackHosts(tmp_path, names=("h1",))
