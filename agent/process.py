@@ -205,6 +205,8 @@ class Agent:
                 self.alive.add(who)
                 self.departed.discard(who)
                 return
+            if who in self.slot and not self.realtime and self.t.token_alive(item.key):
+                return          # the token of an old session of a neighbour that is back
             self.alive.discard(who)
             if who in (keys.WORLD, keys.ORCHESTRATOR):
                 raise Stop(f"{who} went away")
@@ -310,7 +312,10 @@ class Agent:
             self.measurement = self.measure(msg, content_lost)
         if self.start_wall is None:        # joined a running fleet: the world's tick grid
             self.start_wall = msg.sent - msg.step * self.s.dt
-        self.live = set(msg.live)
+        before, self.live = self.live, set(msg.live)
+        # a departure this robot saw counts only until the world's word on it: the world
+        # leaves the neighbour out (it noticed too) or lets it back in (a rejoin)
+        self.departed = {n for n in self.departed if n in self.live and n in before}
         if self.faults and not self.realtime:     # a lost neighbour sent nothing this step
             for nid in self.nbr_ids:
                 if nid not in self.live:

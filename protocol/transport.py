@@ -173,6 +173,13 @@ class Transport:
         replies = self.session.get(key, payload=payload, timeout=timeout)
         return [r.ok.payload.to_bytes() for r in replies if r.ok is not None]
 
+    def token_alive(self, key: str, timeout: float = 0.5) -> bool:
+        """Whether a liveliness token on `key` is up now. A process that rebuilt its session
+        (a thawed robot) declares its token anew, and the old session's token may be reported
+        gone after the new one came: ask before believing a disappearance."""
+        replies = self.session.liveliness().get(key, timeout=timeout)
+        return any(r.ok is not None for r in replies)
+
     def declare_token(self, key: str) -> None:
         self._entities.append(self.session.liveliness().declare_token(key))
 
