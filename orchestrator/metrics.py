@@ -1,13 +1,20 @@
 """Run metrics computed from a recorded trajectory (pure; the same for `fleet sim` and runs of
-the fleet)."""
+the fleet).
+
+Velocity metrics (`max_dv`, `max_dw`, `velocity_jumps`, `max_omega_dt`) describe what the robots
+did: the applied commands `cmd_applied` (after the command links' faults, the loss policy and the
+actuator limits), not what the controllers asked for (`cmd`). `saturation` says how often the
+limits bit.
+"""
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
 
-from protocol.scenario import Scenario
+from protocol.scenario import MetricsSpec, Scenario
 from world.contacts import contact_matrix, count_contact_onsets
 from world.sensing import ObstacleField
 
@@ -15,13 +22,69 @@ OMEGA_DT_WARNING = 0.5
 """|omega| dt above this [rad per step] means the control-point law is outrunning the sampling
 (PAPER-NOTES 7)."""
 
+PAPER_DT = 0.025
+"""The paper's sampling period [s], at which the old per-step jump thresholds were set."""
+ACCEL_JUMP_DEFAULT = 0.05 / PAPER_DT
+"""|dv|/dt above this is a velocity jump [m/s^2]: 2.0, i.e. 0.05 m/s in one 25 ms step."""
+ALPHA_JUMP_DEFAULT = 0.5 / PAPER_DT
+"""|domega|/dt above this is a velocity jump [rad/s^2]: 20, i.e. 0.5 rad/s in one 25 ms step."""
+
+
+def jump_thresholds(spec: MetricsSpec) -> tuple[float, float]:
+    """(linear [m/s^2], angular [rad/s^2]) acceleration above which a step is a velocity jump.
+
+    Thresholds are accelerations so a dt sweep counts the same motion the same way (a per-step
+    threshold counts more jumps at small dt). Until the scenario schema has
+    `metrics.accel_jump_threshold` / `metrics.alpha_jump_threshold`, the values are read from
+    `metrics.dv_jump_threshold` / `metrics.dw_jump_threshold` as m/s^2 and rad/s^2; their old
+    per-step defaults (0.05 m/s, 0.5 rad/s) become the equivalent accelerations at the paper's
+    25 ms step (2.0 m/s^2, 20 rad/s^2)."""
+    accel = getattr(spec, "accel_jump_threshold", None)
+    alpha = getattr(spec, "alpha_jump_threshold", None)
+    if accel is None:
+        accel = ACCEL_JUMP_DEFAULT if spec.dv_jump_threshold == 0.05 else spec.dv_jump_threshold
+    if alpha is None:
+        alpha = ALPHA_JUMP_DEFAULT if spec.dw_jump_threshold == 0.5 else spec.dw_jump_threshold
+    return float(accel), float(alpha)
+
+
+def applied_commands(s: Scenario, arrays: dict[str, np.ndarray]) -> tuple[np.ndarray, bool]:
+    """[T,N,2] what the world integrated, and whether the run recorded it. Run folders from
+    before `cmd_applied` was recorded get the commands clipped to the limits (exact without
+    command faults or lost robots)."""
+    if "cmd_applied" in arrays:
+        return arrays["cmd_applied"], True
+    limits = np.array([s.limits.v_max or math.inf, s.limits.omega_max or math.inf])
+    return np.clip(arrays["cmd"], -limits, limits), False
+
+
+def saturation(s: Scenario, applied: np.ndarray) -> dict[str, dict[str, float]]:
+    """Per limit set (`v`, `omega`) and robot, the fraction of steps whose applied command sits
+    at the limit (the world clipped it, or the robot asked for exactly that)."""
+    out: dict[str, dict[str, float]] = {}
+    for column, (name, limit) in enumerate((("v", s.limits.v_max),
+                                            ("omega", s.limits.omega_max))):
+        if limit is None or applied.shape[0] == 0:
+            continue
+        at_limit = np.abs(applied[..., column]) >= limit
+        out[name] = {rid: float(at_limit[:, i].mean()) for i, rid in enumerate(s.robot_ids)}
+    return out
+
 
 def compute_metrics(s: Scenario, arrays: dict[str, np.ndarray], wall_s: float) -> dict[str, Any]:
-    """Metrics of one run from the `trajectory.npz` arrays; also of an unfinished run's few or
-    no rows (what is undefined without a row, such as the final centre, is None)."""
+    """Metrics of one run from the `trajectory.npz` arrays.
+
+    `max_dv` [m/s], `max_dw` [rad/s]: the largest change of the applied command from one step
+    to the next after `metrics.startup_window`; `velocity_jumps`: steps (per robot) whose
+    change, divided by dt, exceeds the acceleration thresholds of `jump_thresholds`;
+    `max_omega_dt` [rad]: the largest turn in one step, from the applied omega.
+
+    Also of an unfinished run's few or no rows (what is undefined without a row, such as the
+    final centre, is None)."""
     t, alpha, alpha_v = arrays["t"], arrays["alpha"], arrays["alpha_v"]
-    cmd, h = arrays["cmd"], arrays["h"]
+    h = arrays["h"]
     clearance, reference = arrays["clearance"], arrays["reference"]
+    applied, recorded = applied_commands(s, arrays)
     leader = s.index_of(s.leader)
     rows = int(t.shape[0])
     tracking = np.sqrt(((alpha[:, leader] - reference) ** 2).sum(-1))
@@ -33,17 +96,17 @@ def compute_metrics(s: Scenario, arrays: dict[str, np.ndarray], wall_s: float) -
         spread = float(np.sqrt(((alpha_v[-1] - last) ** 2).sum(-1)).max())
 
     after = t[:-1] >= s.metrics.startup_window        # step k -> k+1 with t_k past start-up
-    dcmd = np.abs(np.diff(cmd, axis=0))[after]         # [T',N,2]
+    dcmd = np.abs(np.diff(applied, axis=0))[after]     # [T',N,2]
     max_dv = float(dcmd[..., 0].max(initial=0.0))
     max_dw = float(dcmd[..., 1].max(initial=0.0))
-    jumps = int(((dcmd[..., 0] > s.metrics.dv_jump_threshold)
-                 | (dcmd[..., 1] > s.metrics.dw_jump_threshold)).sum())
+    accel, angular = jump_thresholds(s.metrics)
+    jumps = int(((dcmd[..., 0] > accel * s.dt) | (dcmd[..., 1] > angular * s.dt)).sum())
 
     field = ObstacleField.from_scenario(s)
     contacts = contact_matrix(field, arrays["pose"][..., :2], s.robot_radius)
     activated = [rid for i, rid in enumerate(s.robot_ids)
                  if float(h[:, i].max(initial=0.0)) > 0.0]
-    max_omega_dt = float(np.abs(cmd[..., 1]).max(initial=0.0) * s.dt)
+    max_omega_dt = float(np.abs(applied[..., 1]).max(initial=0.0) * s.dt)
     metrics: dict[str, Any] = {
         "scenario": s.name,
         "robots": list(s.robot_ids),
@@ -61,16 +124,26 @@ def compute_metrics(s: Scenario, arrays: dict[str, np.ndarray], wall_s: float) -
         "max_dv": max_dv,
         "max_dw": max_dw,
         "velocity_jumps": jumps,
+        "jump_thresholds": {"accel_m_s2": accel, "alpha_rad_s2": angular},
         "avoidance_activated": activated,
         "max_omega_dt": max_omega_dt,
         "exact_rounds_max": int(arrays["exact_rounds"].max(initial=0)),
         "warnings": [],
     }
-    if max_omega_dt > OMEGA_DT_WARNING:
+    if s.limits.v_max is not None or s.limits.omega_max is not None:
+        metrics["saturation"] = saturation(s, applied)
+    if not recorded:
         metrics["warnings"].append(
-            f"largest |omega| dt is {max_omega_dt:.2f} rad per step (> {OMEGA_DT_WARNING}): the "
-            "sampling period is too long for the commanded turn rates; consider a smaller dt or "
-            "limits.omega_max (PAPER-NOTES 7)")
+            "the run folder has no cmd_applied (recorded before it existed): velocity metrics "
+            "use the commands clipped to the limits, which ignores command faults and lost "
+            "robots")
+    if max_omega_dt > OMEGA_DT_WARNING:
+        hint = ("a smaller dt" if s.limits.omega_max is not None
+                else "a smaller dt or limits.omega_max")
+        metrics["warnings"].append(
+            f"largest applied |omega| dt is {max_omega_dt:.2f} rad per step "
+            f"(> {OMEGA_DT_WARNING}): the sampling period is too long for these turn rates; "
+            f"consider {hint} (PAPER-NOTES 7)")
     return metrics
 
 
@@ -87,11 +160,20 @@ def summary_table(m: dict[str, Any]) -> str:
         ("leader tracking error (final)", f"{m['leader_tracking_error_final']:.4f} m"),
         ("min clearance", f"{m['min_clearance']:.4f} m"),
         ("collisions", str(m["collisions"])),
-        ("max |dv| / |domega| per step", f"{m['max_dv']:.4f} m/s / {m['max_dw']:.4f} rad/s"),
-        ("velocity jumps", str(m["velocity_jumps"])),
+        ("max |dv| / |domega| per step", f"{m['max_dv']:.4f} m/s / {m['max_dw']:.4f} rad/s"
+         " (applied)"),
+        ("velocity jumps", str(m["velocity_jumps"]) + (
+            " (|dv|/dt > {accel_m_s2:g} m/s^2 or |domega|/dt > {alpha_rad_s2:g} rad/s^2)"
+            .format(**m["jump_thresholds"]) if "jump_thresholds" in m else "")),
         ("avoidance activated", ", ".join(m["avoidance_activated"]) or "none"),
         ("max |omega| dt", f"{m['max_omega_dt']:.3f} rad"),
     ]
+    for name, unit in (("v", "v_max"), ("omega", "omega_max")):
+        fractions = m.get("saturation", {}).get(name)
+        if fractions:
+            worst = max(fractions, key=fractions.get)
+            rows.append((f"at {unit} (worst robot)", f"{100 * fractions[worst]:.1f} % of steps "
+                         f"({worst})"))
     width = max(len(k) for k, _ in rows)
     lines = [f"  {k.ljust(width)}  {v}" for k, v in rows]
     lines += [f"  warning: {w}" for w in m["warnings"]]

@@ -7,7 +7,8 @@ t_k = k dt follows the lockstep protocol of the fleet:
 2. agents: each computes alpha_v = alpha - z, reads its neighbours' alpha_v (step k) and
    alpha_dot (step k-1 when `delayed`; exchange rounds until settled when `exact`), runs the
    law and maps alpha_dot to (v, omega);
-3. world: saturates the commands and integrates every unicycle exactly over dt.
+3. world: takes each robot's delivered command (the loss policy's for a lost one), saturates
+   it, records it as applied and integrates every unicycle exactly over dt.
 
 The per-robot functions (`agent.control_law`, `world.sensing.nearest_obstacle`,
 `world.kinematics`) are compiled here with numba from the very source the robot and world
@@ -57,7 +58,11 @@ class Trajectory:
     alpha_dot: np.ndarray
     """[T,N,2] commanded control-point velocities [m/s]"""
     cmd: np.ndarray
-    """[T,N,2] commanded (v [m/s], omega [rad/s]) before actuator limits"""
+    """[T,N,2] commanded (v [m/s], omega [rad/s]): what each controller asked for at step k,
+    before delivery and actuator limits"""
+    cmd_applied: np.ndarray
+    """[T,N,2] applied (v [m/s], omega [rad/s]): what the world integrated over step k, after
+    the command links' faults, the loss policy and the actuator limits"""
     h: np.ndarray
     """[T,N] transition value used for the command"""
     clearance: np.ndarray
@@ -77,7 +82,7 @@ class Trajectory:
         """The arrays of `trajectory.npz`."""
         return {"t": self.t, "robots": np.array(self.robots), "pose": self.pose,
                 "alpha": self.alpha, "alpha_v": self.alpha_v, "alpha_dot": self.alpha_dot,
-                "cmd": self.cmd, "h": self.h, "clearance": self.clearance,
+                "cmd": self.cmd, "cmd_applied": self.cmd_applied, "h": self.h, "clearance": self.clearance,
                 "reference": self.reference, "exact_rounds": self.exact_rounds,
                 "live": self.live}
 
@@ -187,12 +192,12 @@ def _build_kernels(fingerprint: int):
                     robot_sigma, cx, cy, cr, cs, vx, vy, ps, pc, psig, gains, literal,
                     release_paper, exact, exact_tolerance, exact_max_rounds, limits, dt,
                     out_alpha, out_alpha_v, out_alpha_dot, out_cmd, out_h, out_clearance,
-                    new_pose, new_tau, faulty, src_state, src_velocity, src_cmd, hist_alpha_v,
+                    out_cmd_applied, new_pose, new_tau, faulty, src_state, src_velocity, src_cmd, hist_alpha_v,
                     hist_velocity, hist_cmd, live, hold_cmd, belief_pose, out_belief_alpha_v):
         """One lockstep step of the whole fleet; returns the exchange rounds used. The agents
         work from `belief_pose` (the pose each measures: the true one unless faults on its
         sensing link hold an older one) and publish `out_belief_alpha_v`; `out_alpha_v` records
-        the truth."""
+        the truth; `out_cmd_applied` what the world integrated (delivered, saturated)."""
         if fingerprint == 0:   # never true: puts the fingerprint into the cache key
             return -1
         n = pose.shape[0]
@@ -261,6 +266,8 @@ def _build_kernels(fingerprint: int):
                 else:
                     v, w = 0.0, 0.0
             v, w = world.saturate(v, w, limits[0], limits[1])
+            out_cmd_applied[i, 0] = v
+            out_cmd_applied[i, 1] = w
             x, y, th = world.integrate(pose[i, 0], pose[i, 1], pose[i, 2], v, w, dt)
             new_pose[i, 0] = x
             new_pose[i, 1] = y
@@ -412,6 +419,7 @@ def simulate(s: Scenario) -> Trajectory:
     out_alpha_v = np.empty((steps, n, 2))
     out_alpha_dot = np.empty((steps, n, 2))
     out_cmd = np.empty((steps, n, 2))
+    out_cmd_applied = np.empty((steps, n, 2))
     out_h = np.empty((steps, n))
     out_clearance = np.empty((steps, n))
     out_reference = np.empty((steps, 2))
@@ -485,7 +493,7 @@ def simulate(s: Scenario) -> Trajectory:
     # Compile (or load) the kernels on a throw-away step so the timing below is stepping only.
     started = time.perf_counter()
     scratch = (np.empty((n, 2)), np.empty((n, 2)), np.empty((n, 2)), np.empty((n, 2)),
-               np.empty(n), np.empty(n))
+               np.empty(n), np.empty(n), np.empty((n, 2)))
     if not range_finder and not sources.active:
         step(0, pose, alpha_dot_prev, tau, scratch, np.empty((n, 2)))
     compile_s = time.perf_counter() - started
@@ -493,11 +501,11 @@ def simulate(s: Scenario) -> Trajectory:
     for k in range(steps):
         out_pose[k] = pose
         rows = (out_alpha[k], out_alpha_v[k], out_alpha_dot[k], out_cmd[k], out_h[k],
-                out_clearance[k])
+                out_clearance[k], out_cmd_applied[k])
         pose, tau, out_rounds[k] = step(k, pose, alpha_dot_prev, tau, rows,
                                         hist_belief_alpha_v[k])
         alpha_dot_prev = out_alpha_dot[k]
     wall = time.perf_counter() - started
     return Trajectory(np.arange(steps) * dt, s.robot_ids, out_pose, out_alpha, out_alpha_v,
-                      out_alpha_dot, out_cmd, out_h, out_clearance, out_reference, out_rounds,
+                      out_alpha_dot, out_cmd, out_cmd_applied, out_h, out_clearance, out_reference, out_rounds,
                       out_live, wall, compile_s)

@@ -64,7 +64,8 @@ def _assert_equal_to_sim(scenario, out: Path) -> None:
     ("paper-3-line", []),
     ("paper-4-agents", ["duration=15"]),
     ("paper-4-agents", ["duration=3", "controller.neighbour_velocity=exact"]),
-], ids=["3-line", "4-agents-15s", "4-agents-exact"])
+    ("paper-4-agents", ["duration=4", "dt=0.05", "limits.v_max=0.2", "limits.omega_max=0.5"]),
+], ids=["3-line", "4-agents-15s", "4-agents-exact", "4-agents-limits"])
 def test_lockstep_fleet_equals_the_reference_run(tmp_path, name, overrides) -> None:
     s = load_scenario(CONFIGS / f"{name}.yaml", overrides)
     result = run_fleet(s, tmp_path / "run", show_progress=False)
@@ -323,6 +324,9 @@ def test_a_killed_follower_is_survived_and_the_run_equals_the_reference(tmp_path
         assert np.all(moving[hold_steps:] == 0.0)           # its body stops (after the hold)
         if hold_steps:
             assert moving[:hold_steps].max() > 0.0
+        applied = run["cmd_applied"][:, 1]                   # what the world integrated
+        assert np.all(applied[160:160 + hold_steps] == applied[159])
+        assert np.all(applied[160 + hold_steps:] == 0.0)
     assert result.stats["processes"]["r3"]["steps"] == s.steps
 
 

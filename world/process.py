@@ -55,7 +55,8 @@ class RunAborted(Exception):
 
 @dataclass
 class Recorder:
-    """The trajectory arrays of `fleet sim`, filled row by row."""
+    """The trajectory arrays of `fleet sim`, filled row by row: `cmd` is what each robot
+    commanded, `cmd_applied` what the world integrated (delivered, loss policy, saturated)."""
 
     steps: int
     n: int
@@ -64,6 +65,7 @@ class Recorder:
     alpha_v: np.ndarray = field(init=False)
     alpha_dot: np.ndarray = field(init=False)
     cmd: np.ndarray = field(init=False)
+    cmd_applied: np.ndarray = field(init=False)
     h: np.ndarray = field(init=False)
     clearance: np.ndarray = field(init=False)
     reference: np.ndarray = field(init=False)
@@ -78,6 +80,7 @@ class Recorder:
         self.alpha_v = np.zeros((t, n, 2))
         self.alpha_dot = np.zeros((t, n, 2))
         self.cmd = np.zeros((t, n, 2))
+        self.cmd_applied = np.zeros((t, n, 2))
         self.h = np.zeros((t, n))
         self.clearance = np.zeros((t, n))
         self.reference = np.zeros((t, 2))
@@ -88,7 +91,8 @@ class Recorder:
         r = self.rows
         return {"t": np.arange(r) * s.dt, "robots": np.array(s.robot_ids), "pose": self.pose[:r],
                 "alpha": self.alpha[:r], "alpha_v": self.alpha_v[:r],
-                "alpha_dot": self.alpha_dot[:r], "cmd": self.cmd[:r], "h": self.h[:r],
+                "alpha_dot": self.alpha_dot[:r], "cmd": self.cmd[:r],
+                "cmd_applied": self.cmd_applied[:r], "h": self.h[:r],
                 "clearance": self.clearance[:r], "reference": self.reference[:r],
                 "exact_rounds": self.exact_rounds[:r], "live": self.live[:r]}
 
@@ -435,8 +439,11 @@ class World:
         return 0.0, 0.0
 
     def integrate(self, k: int) -> None:
+        """Apply and record each robot's command of step k (delivered or the loss policy's,
+        saturated) and move its body over dt."""
         for i in range(self.n):
             v, w = compiled.saturate(*self.applied_command(k, i), *self.limits)
+            self.rec.cmd_applied[k, i] = (v, w)
             self.pose[i] = compiled.integrate(self.pose[i, 0], self.pose[i, 1], self.pose[i, 2],
                                               v, w, self.s.dt)
 
