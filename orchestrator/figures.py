@@ -1,106 +1,263 @@
 """Paper-style figures of a run (PNG, matplotlib, no display needed).
 
-`write_figures` draws, from `trajectory.npz` and the scenario:
+Each figure is built by a function returning a matplotlib `Figure` (no pyplot state, so tests
+can inspect the axes), from `trajectory.npz` and the scenario:
   trajectories.png   real and virtual agents' paths with the obstacles (Figs. 4, 10, 14, 17, 20)
   tracking_error.png the leader's tracking error x and y (Figs. 6a, 12a, 18a, 21a)
   consensus.png      consensus errors of the virtual agents in x and y (Figs. 6b-c, 12b-c)
-  velocities.png     v and omega per robot (Figs. 7, 13, 18b-c)
+  velocities.png     v and omega per robot, as applied (Figs. 7, 13, 18b-c)
   transition.png     h per robot (Figs. 5, 11)
+Time plots shade the scenario's fault windows and the time a robot was away (killed, frozen).
+`write_figures` builds and saves them one at a time.
 """
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+from matplotlib.patches import Circle, Patch, Polygon
 
-matplotlib.use("Agg")   # files only; never needs a display
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+from orchestrator.recording import Derived, robot_colours
+from protocol.scenario import CircleObstacle, PolygonObstacle, Scenario
 
-from orchestrator.recording import Derived, robot_colours  # noqa: E402
-from protocol.scenario import CircleObstacle, PolygonObstacle, Scenario  # noqa: E402
+DPI = 110
+OBSTACLE_COLOUR = "#e63946"
+REFERENCE_COLOUR = "#777777"
+FAULT_COLOUR = "#f4a261"
+AWAY_COLOUR = "#8d99ae"
+PNG_OPTIONS = {"compress_level": 1}
+"""zlib level 1: a few % larger files than the default 6, several times faster to write."""
+
+Arrays = dict[str, np.ndarray]
 
 
-def _colours(n: int) -> list[tuple[float, float, float]]:
-    return [tuple(c / 255.0) for c in robot_colours(n)]
+@dataclass(frozen=True)
+class Span:
+    """A stretch of sim time to shade on time plots."""
+
+    start: float
+    """[s]"""
+    stop: float
+    """[s]"""
+    label: str
+    colour: str
 
 
-def _obstacles(ax: plt.Axes, s: Scenario) -> None:
+def fault_spans(s: Scenario) -> list[Span]:
+    """Each network fault's window and each robot's time away, from a kill or freeze to the
+    restart or thaw that ends it (to the end of the run if none does)."""
+    spans = []
+    for f in s.faults:
+        params = ", ".join(f"{k}={v}" for k, v in f.params if k != "seed")
+        spans.append(Span(f.start, min(f.stop, s.duration),
+                          f"fault: {f.model}({params}) on {'/'.join(f.kinds)}", FAULT_COLOUR))
+    away: dict[str, tuple[float, str]] = {}
+    for e in sorted(s.process_events, key=lambda e: e.at):
+        if e.action in ("kill", "freeze"):
+            away[e.robot] = (e.at, "killed" if e.action == "kill" else "frozen")
+        elif e.robot in away:
+            start, how = away.pop(e.robot)
+            spans.append(Span(start, e.at, f"{e.robot} {how}", AWAY_COLOUR))
+    spans += [Span(start, s.duration, f"{robot} {how}", AWAY_COLOUR)
+              for robot, (start, how) in away.items()]
+    return spans
+
+
+def _colours(n: int) -> list[tuple[float, ...]]:
+    return [tuple(float(c) / 255.0 for c in rgb) for rgb in robot_colours(n)]
+
+
+def _new_figure(width: float, height: float) -> Figure:
+    fig = Figure(figsize=(width, height), dpi=DPI)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _shade(ax: Axes, spans: list[Span]) -> None:
+    for span in spans:
+        ax.axvspan(span.start, span.stop, color=span.colour, alpha=0.18, lw=0, label=span.label)
+
+
+def _span_handles(spans: list[Span]) -> tuple[list, list[str]]:
+    """One legend entry per distinct span label."""
+    labels = list(dict.fromkeys(span.label for span in spans))
+    colour = {span.label: span.colour for span in spans}
+    return [Patch(color=colour[k], alpha=0.35) for k in labels], labels
+
+
+def _obstacles(ax: Axes, s: Scenario) -> None:
     for o in s.obstacles:
         if isinstance(o, CircleObstacle):
-            ax.add_patch(plt.Circle(o.center, max(o.radius, 0.04), color="#e63946"))
-            ax.add_patch(plt.Circle(o.center, o.radius + o.sigma, fill=False, ls="--",
-                                    color="#e63946"))
+            ax.add_patch(Circle(o.center, max(o.radius, 0.04), color=OBSTACLE_COLOUR))
+            ax.add_patch(Circle(o.center, o.radius + o.sigma, fill=False, ls="--",
+                                color=OBSTACLE_COLOUR))
         elif isinstance(o, PolygonObstacle):
-            ax.add_patch(plt.Polygon(np.array(o.vertices), color="#e63946", alpha=0.8))
+            ax.add_patch(Polygon(np.array(o.vertices), color=OBSTACLE_COLOUR, alpha=0.8))
 
 
-def write_figures(s: Scenario, arrays: dict[str, np.ndarray], out_dir: str | Path) -> list[Path]:
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+def trajectories_figure(s: Scenario, arrays: Arrays) -> Figure:
+    """Both panels share one legend on the right: robots, reference, start and end markers,
+    obstacles and their security distance."""
     dv = Derived(s)
-    t, pose, alpha_v = arrays["t"], arrays["pose"], arrays["alpha_v"]
+    pose, alpha_v, reference = arrays["pose"], arrays["alpha_v"], arrays["reference"]
     alpha = dv.alpha(pose)
     colours = _colours(dv.n)
-    written = []
-
-    fig, axes = plt.subplots(1, 2, figsize=(12, 5.5))
-    for ax, data, title in ((axes[0], alpha, "real agents (control points)"),
-                            (axes[1], alpha_v, "virtual agents")):
+    fig = _new_figure(13.0, 5.6)
+    axes = fig.subplots(1, 2)
+    for ax, data, title in ((axes[0], alpha, "real agents (control points alpha)"),
+                            (axes[1], alpha_v, "virtual agents alpha_v")):
         _obstacles(ax, s)
-        ax.plot(arrays["reference"][:, 0], arrays["reference"][:, 1], "-.", color="#999999",
-                lw=1, label="reference m(t)")
+        ax.plot(reference[:, 0], reference[:, 1], "-.", color=REFERENCE_COLOUR, lw=1,
+                label="reference m(t)", zorder=3)
         for i, rid in enumerate(dv.ids):
             ax.plot(data[:, i, 0], data[:, i, 1], color=colours[i], lw=1.2, label=rid)
-            ax.plot(*data[0, i], "x", color=colours[i])
-            ax.plot(*data[-1, i], "o", color=colours[i], mfc="none")
-        ax.set_aspect("equal")
-        ax.set_title(title)
+        ax.plot(data[0, :, 0], data[0, :, 1], "kx", ms=6, ls="none", label="start (t = 0)")
+        ax.plot(data[-1, :, 0], data[-1, :, 1], "ko", ms=6, mfc="none", ls="none",
+                label=f"end (t = {arrays['t'][-1]:g} s)" if len(arrays["t"]) else "end")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_title(title, fontsize=10)
         ax.set_xlabel("x [m]")
         ax.set_ylabel("y [m]")
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
-    fig.suptitle(s.name)
-    written.append(_save(fig, out / "trajectories.png"))
+    handles, labels = axes[0].get_legend_handles_labels()
+    if any(isinstance(o, CircleObstacle) for o in s.obstacles):
+        handles += [Patch(color=OBSTACLE_COLOUR),
+                    Line2D([], [], ls="--", color=OBSTACLE_COLOUR)]
+        labels += ["obstacle", "security distance sigma"]
+    elif s.obstacles:
+        handles.append(Patch(color=OBSTACLE_COLOUR, alpha=0.8))
+        labels.append("obstacle")
+    fig.legend(handles, labels, loc="center right", fontsize=8,
+               ncol=max(1, math.ceil(len(labels) / 24)))
+    fig.suptitle(f"{s.name}: paths (both panels: same colours and markers)", fontsize=11)
+    fig.subplots_adjust(left=0.05, right=0.86, bottom=0.1, top=0.88, wspace=0.18)
+    return fig
 
-    tracking = alpha[:, dv.leader] - arrays["reference"]
-    fig, ax = plt.subplots(figsize=(8, 3.5))
+
+def tracking_figure(s: Scenario, arrays: Arrays) -> Figure:
+    dv = Derived(s)
+    t = arrays["t"]
+    tracking = dv.alpha(arrays["pose"])[:, dv.leader] - arrays["reference"]
+    spans = fault_spans(s)
+    fig = _new_figure(10.0, 3.6)
+    ax = fig.subplots()
+    _shade(ax, spans)
     ax.plot(t, tracking[:, 0], label="x")
     ax.plot(t, tracking[:, 1], label="y")
-    ax.set_title(f"leader {s.leader}: tracking error alpha - m(t)")
+    ax.set_title(f"{s.name}: leader {s.leader}'s tracking error alpha - m(t)", fontsize=10)
     ax.set_xlabel("t [s]")
-    ax.set_ylabel("[m]")
-    ax.legend()
+    ax.set_ylabel("tracking error [m]")
     ax.grid(alpha=0.3)
-    written.append(_save(fig, out / "tracking_error.png"))
-
-    consensus = dv.consensus_error(alpha_v)
-    written.append(_per_robot(out / "consensus.png", t, [consensus[..., 0], consensus[..., 1]],
-                              ["consensus error x [m]", "consensus error y [m]"], dv, colours))
-    written.append(_per_robot(out / "velocities.png", t,
-                              [arrays["cmd"][..., 0], arrays["cmd"][..., 1]],
-                              ["v [m/s]", "omega [rad/s]"], dv, colours))
-    written.append(_per_robot(out / "transition.png", t, [arrays["h"]], ["h"], dv, colours))
-    return written
+    handles, labels = ax.get_legend_handles_labels()
+    extra, extra_labels = _span_handles(spans)
+    lines = [(h, lab) for h, lab in zip(handles, labels) if lab in ("x", "y")]
+    fig.legend([h for h, _ in lines] + extra, [lab for _, lab in lines] + extra_labels,
+               loc="center left", bbox_to_anchor=(0.79, 0.5), fontsize=8)
+    fig.subplots_adjust(left=0.09, right=0.78, bottom=0.15, top=0.88)
+    return fig
 
 
-def _per_robot(path: Path, t: np.ndarray, series: list[np.ndarray], labels: list[str],
-               dv: Derived, colours: list) -> Path:
-    fig, axes = plt.subplots(len(series), 1, figsize=(8, 2.8 * len(series)), sharex=True,
-                             squeeze=False)
-    for ax, data, label in zip(axes[:, 0], series, labels):
+def _per_robot(s: Scenario, t: np.ndarray, panels: list[tuple[np.ndarray, str]], title: str,
+               decorate: Callable[[int, Axes], list[tuple[object, str]]] | None = None
+               ) -> Figure:
+    """One panel per series, a line per robot; one legend on the right for every panel: the
+    robots, the fault windows, and what `decorate(panel, ax)` drew."""
+    dv = Derived(s)
+    colours = _colours(dv.n)
+    spans = fault_spans(s)
+    fig = _new_figure(10.0, 0.6 + 2.6 * len(panels))
+    axes = fig.subplots(len(panels), 1, sharex=True, squeeze=False)[:, 0]
+    extra: dict[str, object] = {}
+    for panel, (ax, (data, label)) in enumerate(zip(axes, panels)):
+        _shade(ax, spans)
         for i, rid in enumerate(dv.ids):
             ax.plot(t, data[:, i], color=colours[i], lw=1, label=rid)
+        for handle, name in (decorate(panel, ax) if decorate else []):
+            extra.setdefault(name, handle)
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
-    axes[0, 0].legend(fontsize=7, ncol=min(dv.n, 5))
-    axes[-1, 0].set_xlabel("t [s]")
-    return _save(fig, path)
+    axes[-1].set_xlabel("t [s]")
+    fig.suptitle(f"{s.name}: {title}", fontsize=10)
+    handles, labels = axes[0].get_legend_handles_labels()
+    robots = [(h, lab) for h, lab in zip(handles, labels) if lab in dv.ids]
+    span_handles, span_labels = _span_handles(spans)
+    fig.legend([h for h, _ in robots] + span_handles + list(extra.values()),
+               [lab for _, lab in robots] + span_labels + list(extra),
+               loc="center left", bbox_to_anchor=(0.79, 0.5), fontsize=8,
+               ncol=max(1, math.ceil((len(robots) + len(spans) + len(extra)) / 22)))
+    height = fig.get_figheight()
+    fig.subplots_adjust(left=0.1, right=0.78, bottom=0.5 / height + 0.02,
+                        top=1.0 - 0.45 / height, hspace=0.12)
+    return fig
 
 
-def _save(fig: plt.Figure, path: Path) -> Path:
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+def consensus_figure(s: Scenario, arrays: Arrays) -> Figure:
+    consensus = Derived(s).consensus_error(arrays["alpha_v"])
+    return _per_robot(s, arrays["t"], [(consensus[..., 0], "consensus error x [m]"),
+                                       (consensus[..., 1], "consensus error y [m]")],
+                      "consensus errors of the virtual agents, sum_j a_ij (alpha_v_j - "
+                      "alpha_v_i)")
+
+
+def velocities_figure(s: Scenario, arrays: Arrays) -> Figure:
+    """The applied commands (what the robots did); where the world changed a command (limits,
+    faults on commands, a lost robot) the commanded one is drawn dotted, and the limits are
+    dashed lines. Run folders from before `cmd_applied` show the commands."""
+    cmd = arrays["cmd"]
+    applied = arrays.get("cmd_applied", cmd)
+    differs = bool(np.any(applied != cmd))
+    limits = (s.limits.v_max, s.limits.omega_max)
+    colours = _colours(len(s.robots))
+
+    def decorate(panel: int, ax: Axes) -> list[tuple[object, str]]:
+        drawn: list[tuple[object, str]] = []
+        if differs:
+            for i in range(cmd.shape[1]):
+                if np.any(applied[:, i, panel] != cmd[:, i, panel]):
+                    ax.plot(arrays["t"], cmd[:, i, panel], ":", color=colours[i], lw=0.8)
+            drawn.append((Line2D([], [], ls=":", color="k", lw=0.8),
+                          "commanded"))
+        if limits[panel] is not None:
+            for sign in (1.0, -1.0):
+                ax.axhline(sign * limits[panel], ls="--", color="k", lw=0.8)
+            drawn.append((Line2D([], [], ls="--", color="k", lw=0.8),
+                          "actuator limit"))
+        return drawn
+
+    title = "velocities applied" if "cmd_applied" in arrays else "velocities commanded"
+    return _per_robot(s, arrays["t"], [(applied[..., 0], "v [m/s]"),
+                                       (applied[..., 1], "omega [rad/s]")], title, decorate)
+
+
+def transition_figure(s: Scenario, arrays: Arrays) -> Figure:
+    return _per_robot(s, arrays["t"], [(arrays["h"], "h [-]")],
+                      "transition h (0: formation only, 1: obstacle avoidance)")
+
+
+FIGURES: dict[str, Callable[[Scenario, Arrays], Figure]] = {
+    "trajectories": trajectories_figure,
+    "tracking_error": tracking_figure,
+    "consensus": consensus_figure,
+    "velocities": velocities_figure,
+    "transition": transition_figure,
+}
+
+
+def write_figures(s: Scenario, arrays: Arrays, out_dir: str | Path) -> list[Path]:
+    """Every figure of `FIGURES` as `<name>.png` in out_dir; returns the paths."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    for name, build in FIGURES.items():
+        path = out / f"{name}.png"
+        build(s, arrays).savefig(path, dpi=DPI, pil_kwargs=PNG_OPTIONS)
+        written.append(path)
+    return written

@@ -1,7 +1,7 @@
 """Rerun layout of a run: entities, colours, blueprint, and the two ways to fill it.
 
-* `log_run` writes a finished run (`trajectory.npz` arrays) in bulk with `send_columns`
-  (replays and the recording every run leaves behind);
+* `log_run` writes a finished run (`trajectory.npz` arrays) in bulk, each entity's whole run
+  in one `send_columns` call (replays and the recording every run leaves behind);
 * `FrameLogger` logs one frame at a time for the live dashboard.
 
 Both write the same entities, so a live view and a replay look the same:
@@ -306,17 +306,17 @@ def _log_geometry(rec: rr.RecordingStream, dv: Derived, pose: np.ndarray, alpha:
 def log_run(rec: rr.RecordingStream, s: Scenario, arrays: dict[str, np.ndarray],
             links: dict[tuple[int, int], tuple[float, float]] | None = None,
             max_scenes: int = 1000, trail_s: float = 5.0) -> None:
-    """A finished run, in bulk. Time series go at every step; the scene at most `max_scenes`
-    times (the file stays small and scrubbing smooth), with a trail of the last `trail_s`
-    seconds over the whole paths (static)."""
+    """A finished run, in bulk: every entity's whole run in one `send_columns` call. Time series
+    go at every step; the scene at most `max_scenes` times (the file stays small and scrubbing
+    smooth), with a trail of the last `trail_s` seconds over the whole paths (static)."""
     dv = Derived(s)
     t, pose, alpha_v = arrays["t"], arrays["pose"], arrays["alpha_v"]
     cmd, h, clearance, reference = (arrays["cmd"], arrays["h"], arrays["clearance"],
                                     arrays["reference"])
-    steps = np.arange(len(t))
     log_static(rec, s, reference)
     alpha = dv.alpha(pose)
-    times = [rr.TimeColumn("step", sequence=steps), rr.TimeColumn("sim_time", duration=t)]
+    times = [rr.TimeColumn("step", sequence=np.arange(len(t))),
+             rr.TimeColumn("sim_time", duration=t)]
     tracking = alpha[:, dv.leader] - reference
     rec.send_columns("plots/tracking/x", indexes=times,
                      columns=rr.Scalars.columns(scalars=tracking[:, 0]))
@@ -333,21 +333,96 @@ def log_run(rec: rr.RecordingStream, s: Scenario, arrays: dict[str, np.ndarray],
     if links is not None and len(dv.edges):
         edge_age = np.array([links.get((int(a), int(b)), (0.0, 0.0))[0] for a, b in dv.edges])
         edge_loss = np.array([links.get((int(a), int(b)), (0.0, 0.0))[1] for a, b in dv.edges])
-    edge_rgb = edge_colours(edge_age, edge_loss, s.dt, len(dv.edges))
-    every = max(1, len(t) // max_scenes)
-    trail = max(2, int(trail_s / s.dt))
     rec.log("world/map/paths_full", rr.LineStrips2D(pose[:, :, :2].transpose(1, 0, 2),
                                                    colors=dv.colours // 3 + 40, radii=0.006),
             static=True)
-    active = dv.security_active(alpha[::every])
     live = arrays.get("live")
     _log_run_events(rec, s, t, live)
-    for row, k in enumerate(range(0, len(t), every)):
-        rec.set_time("step", sequence=int(k))
-        rec.set_time("sim_time", duration=float(t[k]))
-        recent = pose[max(0, k - trail): k + 1: every, :, :2].transpose(1, 0, 2)
-        _log_geometry(rec, dv, pose[k], alpha[k], alpha_v[k], reference[k], recent, edge_rgb,
-                      active[row], live_colours(dv.colours, None if live is None else live[k]))
+    if len(t):
+        every = max(1, len(t) // max_scenes)
+        _send_scenes(rec, dv, np.arange(0, len(t), every), every, max(2, int(trail_s / s.dt)),
+                     t, pose, alpha, alpha_v, reference, live,
+                     edge_colours(edge_age, edge_loss, s.dt, len(dv.edges)))
+
+
+def _send_scenes(rec: rr.RecordingStream, dv: Derived, ks: np.ndarray, every: int, trail: int,
+                 t: np.ndarray, pose: np.ndarray, alpha: np.ndarray, alpha_v: np.ndarray,
+                 reference: np.ndarray, live: np.ndarray | None, edge_rgb: np.ndarray) -> None:
+    """The scene layers of `_log_geometry` at steps `ks` ([S]), one `send_columns` per entity:
+    per-instance components are partitioned by robot (edge, obstacle), constants are one value
+    per row (Rerun broadcasts a single value over the row's instances)."""
+    s, n = dv.s, dv.n
+    rows = len(ks)
+    times = [rr.TimeColumn("step", sequence=ks), rr.TimeColumn("sim_time", duration=t[ks])]
+    by_robot = np.full(rows, n)
+
+    def one(value: float) -> np.ndarray:
+        return np.full(rows, value, dtype=np.float32)
+
+    colours = np.broadcast_to(dv.colours, (rows, n, 3)).copy()
+    if live is not None and live.shape[1:] == (n,):
+        colours[~live[ks]] = LOST_RGB
+    colours = colours.reshape(-1, 3)
+    xy = pose[ks, :, :2].reshape(-1, 2)
+    heading = (np.stack([np.cos(pose[ks, :, 2]), np.sin(pose[ks, :, 2])], -1)
+               * (2.0 * s.robot_radius)).reshape(-1, 2)
+    rec.send_columns("world/map/robots", indexes=times, columns=[
+        *rr.Points2D.columns(positions=xy, colors=colours,
+                             labels=np.tile(np.array(dv.ids), rows)).partition(by_robot),
+        *rr.Points2D.columns(radii=one(s.robot_radius), show_labels=np.ones(rows, bool))])
+    rec.send_columns("world/map/robots/heading", indexes=times, columns=[
+        *rr.Arrows2D.columns(origins=xy, vectors=heading, colors=colours).partition(by_robot),
+        *rr.Arrows2D.columns(radii=one(0.015))])
+    rec.send_columns("world/map/control_points", indexes=times, columns=[
+        *rr.Points2D.columns(positions=alpha[ks].reshape(-1, 2),
+                             colors=colours).partition(by_robot),
+        *rr.Points2D.columns(radii=one(0.025))])
+    virtual_rgb = np.tile(dv.colours // 2 + 120, (rows, 1))
+    rec.send_columns("world/map/virtual", indexes=times, columns=[
+        *rr.Points2D.columns(positions=alpha_v[ks].reshape(-1, 2),
+                             colors=virtual_rgb).partition(by_robot),
+        *rr.Points2D.columns(radii=one(0.04))])
+    formation = alpha_v[ks].mean(axis=1, keepdims=True) + dv.z
+    rec.send_columns("world/map/formation", indexes=times, columns=[
+        *rr.Points2D.columns(positions=formation.reshape(-1, 2)).partition(by_robot),
+        *rr.Points2D.columns(radii=one(0.03), colors=np.tile(FORMATION_RGB, (rows, 1)))])
+    rec.send_columns("world/map/reference", indexes=times, columns=rr.Points2D.columns(
+        positions=reference[ks], radii=one(0.06), colors=np.tile(REFERENCE_RGB, (rows, 1))))
+    # trails: the scene samples of the last `trail` steps, ending at the scene's own step (held
+    # at the first pose before the run is that long, so every strip has the same length)
+    back = np.clip(ks[:, None] - every * np.arange(trail // every, -1, -1), 0, None)   # [S,L]
+    strips = pose[back][..., :2].transpose(0, 2, 1, 3).reshape(rows * n, -1, 2)
+    rec.send_columns("world/map/paths", indexes=times, columns=[
+        *rr.LineStrips2D.columns(strips=strips, colors=colours).partition(by_robot),
+        *rr.LineStrips2D.columns(radii=one(0.012))])
+    if len(dv.edges):
+        e = len(dv.edges)
+        segments = np.stack([alpha[ks][:, dv.edges[:, 0]], alpha[ks][:, dv.edges[:, 1]]],
+                            axis=2).reshape(-1, 2, 2)
+        rec.send_columns("world/map/graph", indexes=times, columns=[
+            *rr.LineStrips2D.columns(strips=segments,
+                                     colors=np.tile(edge_rgb, (rows, 1))).partition(
+                                         np.full(rows, e)),
+            *rr.LineStrips2D.columns(radii=one(0.01))])
+    if s.obstacles:
+        # the security circles change colour only when a robot enters or leaves one: a row
+        # where that happens (and the first) is enough, the viewer shows the latest row
+        active = dv.security_active(alpha[ks])                          # [S,K]
+        changed = np.ones(rows, dtype=bool)
+        changed[1:] = (active[1:] != active[:-1]).any(axis=1)
+        picked = np.nonzero(changed)[0]
+        k_obs = len(s.obstacles)
+        outlines = [_security_outline(o) for o in s.obstacles]
+        security = np.where(active[picked][..., None], SECURITY_ACTIVE_RGB,
+                            SECURITY_RGB).astype(np.uint8).reshape(-1, 3)
+        rec.send_columns("world/map/obstacles/security",
+                         indexes=[rr.TimeColumn("step", sequence=ks[picked]),
+                                  rr.TimeColumn("sim_time", duration=t[ks[picked]])],
+                         columns=[*rr.LineStrips2D.columns(
+                             strips=outlines * len(picked), colors=security).partition(
+                                 np.full(len(picked), k_obs)),
+                             *rr.LineStrips2D.columns(
+                                 radii=np.full(len(picked), 0.015, dtype=np.float32))])
 
 
 def _log_run_events(rec: rr.RecordingStream, s: Scenario, t: np.ndarray,
