@@ -24,7 +24,6 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-import numba
 import numpy as np
 
 from agent import control_law as law
@@ -39,9 +38,9 @@ from world import kinematics, sensing
 # Compiled once and cached on disk. numba keys a cached function on its own source file and
 # bytecode only, so the kernels below, which call these leaves, also close over a fingerprint of
 # the leaves' source: editing the law invalidates the cached kernels instead of running stale code.
-_control_point = numba.njit(cache=True)(law.control_point)
-_reading_to_world = numba.njit(cache=True)(law.reading_to_world)
-_robot_command = numba.njit(cache=True)(law.robot_command)
+_control_point = world.jit(law.control_point)
+_reading_to_world = world.jit(law.reading_to_world)
+_robot_command = world.jit(law.robot_command)
 
 
 @dataclass(frozen=True)
@@ -112,15 +111,19 @@ class NeighbourTable:
         return cls(index, weight, np.array([len(nb) for nb in lists], dtype=np.int64))
 
 
+_KERNEL_SOURCES = tuple(Path(module.__file__) for module in (law, sensing, kinematics, world))
+"""The source files the kernels are compiled from (this module's own aside)."""
+
+
 def _leaf_fingerprint() -> int:
     digest = hashlib.sha256()
-    for module in (law, sensing, kinematics, world):
-        digest.update(Path(module.__file__).read_bytes())
+    for source in _KERNEL_SOURCES:
+        digest.update(source.read_bytes())
     return int.from_bytes(digest.digest()[:7], "little") | 1    # never 0
 
 
 def _build_kernels(fingerprint: int):
-    @numba.njit(cache=True)
+    @world.jit
     def agents_step(alpha, alpha_v, cos_t, sin_t, obstacle, inside, sigma, valid, nbr_velocity,
                     tau_prev, nbr_index, nbr_weight, nbr_count, is_leader, m, m_dot, gains,
                     literal, release_paper, alpha_dot, cmd, tau, h, faulty, src_state,
@@ -186,7 +189,7 @@ def _build_kernels(fingerprint: int):
             h[i] = out[5]
 
 
-    @numba.njit(cache=True)
+    @world.jit
     def fleet_step(pose, alpha_dot_prev, tau_prev, m, m_dot, z, nbr_index, nbr_weight, nbr_count,
                     is_leader, use_sensed, sensed_offset, sensed_inside, sensed_sigma, sensed_valid,
                     robot_sigma, cx, cy, cr, cs, vx, vy, ps, pc, psig, gains, literal,
@@ -490,22 +493,24 @@ def simulate(s: Scenario) -> Trajectory:
     pose = np.array([r.pose for r in s.robots], dtype=float)
     alpha_dot_prev = np.zeros((n, 2))
     tau = np.zeros(n)
-    # Compile (or load) the kernels on a throw-away step so the timing below is stepping only.
-    started = time.perf_counter()
-    scratch = (np.empty((n, 2)), np.empty((n, 2)), np.empty((n, 2)), np.empty((n, 2)),
-               np.empty(n), np.empty(n), np.empty((n, 2)))
-    if not range_finder and not sources.active:
-        step(0, pose, alpha_dot_prev, tau, scratch, np.empty((n, 2)))
-    compile_s = time.perf_counter() - started
-    started = time.perf_counter()
-    for k in range(steps):
-        out_pose[k] = pose
-        rows = (out_alpha[k], out_alpha_v[k], out_alpha_dot[k], out_cmd[k], out_h[k],
-                out_clearance[k], out_cmd_applied[k])
-        pose, tau, out_rounds[k] = step(k, pose, alpha_dot_prev, tau, rows,
-                                        hist_belief_alpha_v[k])
-        alpha_dot_prev = out_alpha_dot[k]
-    wall = time.perf_counter() - started
+    with world.compiling_notice((*_KERNEL_SOURCES, Path(__file__))):
+        # Compile (or load) the kernels on a throw-away step so the timing below is stepping
+        # only (runs with faults or a range finder cannot: a step changes their state).
+        started = time.perf_counter()
+        scratch = (np.empty((n, 2)), np.empty((n, 2)), np.empty((n, 2)), np.empty((n, 2)),
+                   np.empty(n), np.empty(n), np.empty((n, 2)))
+        if not range_finder and not sources.active:
+            step(0, pose, alpha_dot_prev, tau, scratch, np.empty((n, 2)))
+        compile_s = time.perf_counter() - started
+        started = time.perf_counter()
+        for k in range(steps):
+            out_pose[k] = pose
+            rows = (out_alpha[k], out_alpha_v[k], out_alpha_dot[k], out_cmd[k], out_h[k],
+                    out_clearance[k], out_cmd_applied[k])
+            pose, tau, out_rounds[k] = step(k, pose, alpha_dot_prev, tau, rows,
+                                            hist_belief_alpha_v[k])
+            alpha_dot_prev = out_alpha_dot[k]
+        wall = time.perf_counter() - started
     return Trajectory(np.arange(steps) * dt, s.robot_ids, out_pose, out_alpha, out_alpha_v,
                       out_alpha_dot, out_cmd, out_cmd_applied, out_h, out_clearance, out_reference, out_rounds,
                       out_live, wall, compile_s)

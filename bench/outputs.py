@@ -1,0 +1,117 @@
+"""How long `fleet sim` takes with and without its outputs (recording, figures), warm.
+
+    python bench/outputs.py [--config CONFIG] [--repeat 3] [--root DIR]
+
+Runs the whole command as a user would (a fresh interpreter each time, numba's cache already
+filled by a first run that is not counted) with outputs, with `--no-recording`, with
+`--no-figures` and with neither, and prints the best wall time of each; then the phases inside
+one process (imports, simulation, metrics, run folder, recording, figures). `--root` runs
+another checkout the same way (e.g. main, for a before/after comparison).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+VARIANTS = {"with outputs": [], "--no-figures": ["--no-figures"],
+            "--no-recording": ["--no-recording"],
+            "neither": ["--no-recording", "--no-figures"]}
+
+PHASES = """
+import time, sys
+T = time.perf_counter
+t0 = T()
+from protocol.scenario_file import load_scenario
+from orchestrator.reference_runner import simulate
+from orchestrator.metrics import compute_metrics
+from orchestrator.results import write_run
+t1 = T()
+s = load_scenario(sys.argv[1])
+tr = simulate(s)
+t2 = T()
+arrays = tr.arrays()
+m = compute_metrics(s, arrays, tr.wall_s)
+t3 = T()
+write_run(sys.argv[2], s, arrays, m)
+t4 = T()
+from orchestrator.recording import write_recording
+write_recording(sys.argv[2] + "/recording.rrd", s, arrays, "bench")
+t5 = T()
+from orchestrator.figures import write_figures
+write_figures(s, arrays, sys.argv[2] + "/figures")
+t6 = T()
+for name, a, b in (("imports", t0, t1), ("simulate (load kernels + step)", t1, t2),
+                   ("metrics", t2, t3), ("trajectory.npz, metrics.json", t3, t4),
+                   ("recording (import rerun + write)", t4, t5),
+                   ("figures (import matplotlib + draw)", t5, t6)):
+    print(f"  {name:<36}{b - a:6.3f} s")
+"""
+
+
+def _env(root: Path) -> dict[str, str]:
+    return {**os.environ, "PYTHONPATH": str(root)}
+
+
+def _children_cpu_s() -> float:
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
+def time_command(root: Path, config: Path, extra: list[str], repeat: int
+                 ) -> tuple[float, float]:
+    """Best wall time and best CPU time (user + system) [s] of `fleet sim CONFIG EXTRA` over
+    `repeat` runs. On a shared machine the CPU time is the steadier figure."""
+    best, best_cpu = float("inf"), float("inf")
+    with tempfile.TemporaryDirectory() as tmp:
+        for _ in range(repeat):
+            cpu = _children_cpu_s()
+            started = time.perf_counter()
+            subprocess.run([sys.executable, "-m", "orchestrator.cli", "sim", str(config),
+                            "--out", str(Path(tmp) / "run"), "--quiet", *extra], cwd=root,
+                           env=_env(root), check=True, stdout=subprocess.DEVNULL)
+            best = min(best, time.perf_counter() - started)
+            best_cpu = min(best_cpu, _children_cpu_s() - cpu)
+    return best, best_cpu
+
+
+def run(config: Path = ROOT / "configs" / "paper-10-agents.yaml", repeat: int = 3,
+        root: Path = ROOT) -> dict[str, tuple[float, float]]:
+    """Best (wall, CPU) times [s] per variant; prints them and the phases of one run."""
+    config = config.resolve()
+    time_command(root, config, VARIANTS["neither"], 1)      # fill numba's cache if needed
+    print(f"fleet sim {config.name} ({root}), best of {repeat}, warm; load average "
+          f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores:")
+    times = {}
+    for name, extra in VARIANTS.items():
+        times[name] = time_command(root, config, extra, repeat)
+        print(f"  {name:<16}{times[name][0]:6.2f} s wall {times[name][1]:6.2f} s CPU",
+              flush=True)
+    print("phases, in one process:")
+    with tempfile.TemporaryDirectory() as tmp:
+        subprocess.run([sys.executable, "-c", PHASES, str(config), tmp], cwd=root,
+                       env=_env(root), check=True)
+    return times
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--config", type=Path, default=ROOT / "configs" / "paper-10-agents.yaml")
+    parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--root", type=Path, default=ROOT,
+                        help="the checkout to run (default: this one)")
+    args = parser.parse_args()
+    run(args.config, args.repeat, args.root.resolve())
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
