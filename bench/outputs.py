@@ -28,32 +28,32 @@ VARIANTS = {"with outputs": [], "--no-figures": ["--no-figures"],
 
 PHASES = """
 import time, sys
-T = time.perf_counter
-t0 = T()
+marks = [(time.perf_counter(), time.process_time())]
+def mark():
+    marks.append((time.perf_counter(), time.process_time()))
 from protocol.scenario_file import load_scenario
 from orchestrator.reference_runner import simulate
 from orchestrator.metrics import compute_metrics
 from orchestrator.results import write_run
-t1 = T()
+mark()
 s = load_scenario(sys.argv[1])
 tr = simulate(s)
-t2 = T()
+mark()
 arrays = tr.arrays()
 m = compute_metrics(s, arrays, tr.wall_s)
-t3 = T()
+mark()
 write_run(sys.argv[2], s, arrays, m)
-t4 = T()
+mark()
 from orchestrator.recording import write_recording
 write_recording(sys.argv[2] + "/recording.rrd", s, arrays, "bench")
-t5 = T()
+mark()
 from orchestrator.figures import write_figures
 write_figures(s, arrays, sys.argv[2] + "/figures")
-t6 = T()
-for name, a, b in (("imports", t0, t1), ("simulate (load kernels + step)", t1, t2),
-                   ("metrics", t2, t3), ("trajectory.npz, metrics.json", t3, t4),
-                   ("recording (import rerun + write)", t4, t5),
-                   ("figures (import matplotlib + draw)", t5, t6)):
-    print(f"  {name:<36}{b - a:6.3f} s")
+mark()
+names = ("imports", "simulate (load kernels + step)", "metrics", "trajectory.npz, metrics.json",
+         "recording (import rerun + write)", "figures (import matplotlib + draw)")
+for name, (a, b) in zip(names, zip(marks, marks[1:])):
+    print(f"  {name:<36}{b[0] - a[0]:6.3f} s wall {b[1] - a[1]:6.3f} s CPU")
 """
 
 

@@ -9,7 +9,9 @@
       - {action: kill, robot: "@random_follower", at: 30}
       - {action: restart, robot: "@random_follower", at: 50}   # the same one
     sweep: {loss: [0.0, 0.2, 0.4]}        # cartesian product of every list
-    repetitions: 3                        # seeds 0, 1, 2 of every combination
+    repetitions: 3                        # seeds 0, 1, 2 of every combination (also the
+                                          # range finder's noise, sensing.seed, unless `set`
+                                          # gives it: then every repetition shares it)
     magnitude: loss                       # the x axis of the plots
     metrics: [final_formation_spread, min_clearance]
     engine: fleet                         # fleet (lockstep processes, the default) or sim
@@ -263,6 +265,13 @@ def _label(values: dict[str, Any], seed: int) -> str:
     return "_".join(parts + [f"seed={seed}"]).replace("/", "-").replace(" ", "")
 
 
+def sets_sensing_seed(exp: Experiment) -> bool:
+    """Whether the experiment's `set` fixes the range finder's noise seed (`sensing.seed`);
+    otherwise each repetition draws its own noise from its seed."""
+    return any(key == "sensing.seed" or (key == "sensing" and isinstance(value, dict)
+                                         and "seed" in value) for key, value in exp.overrides)
+
+
 def expand(exp: Experiment) -> list[RunSpec]:
     base = scenario_to_dict(load_scenario(exp.base))
     names = [k for k, _ in exp.sweep]
@@ -278,6 +287,8 @@ def expand(exp: Experiment) -> list[RunSpec]:
             raw["process_events"] = list(raw.get("process_events") or []) + \
                 _substitute(list(exp.process_events), values)
             raw["seed"] = seed
+            if not sets_sensing_seed(exp):
+                raw.setdefault("sensing", {})["seed"] = seed
             raw["name"] = f"{exp.name}"
             _resolve_selectors(raw, exp.name, seed, str(exp.base))
             specs.append(RunSpec(_label(values, seed), values, seed, raw))
@@ -302,6 +313,7 @@ def _row(spec: RunSpec, metrics: dict[str, Any], checks: list[dict[str, Any]],
     """A run's row of results.csv from what its folder holds (metrics.json, check.json), so a
     row read back from a finished run is the row the run made."""
     return {"label": spec.label, **spec.values, "seed": spec.seed,
+            "sensing.seed": (spec.scenario.get("sensing") or {}).get("seed"),
             **{name: metrics.get(name) for name in dict.fromkeys(metric_names + DEFAULT_METRICS)},
             **{f"check.{c['name']}": c["passed"] for c in checks},
             "run_s": run_s}
@@ -441,6 +453,10 @@ def run_experiment(exp: Experiment, out: Path, *, workers: int | None = None,
     bar = ProgressLine(len(specs), progress, unit="run", done=len(done))
     if progress and done:
         bar.note(f"  {len(done)} of {len(specs)} runs already completed in {out / 'runs'}")
+    if progress and exp.repetitions > 1 and sets_sensing_seed(exp):
+        bar.note(f"  note: the experiment sets sensing.seed, so all {exp.repetitions} "
+                 "repetitions share the range finder's noise (only faults and selectors change "
+                 "with the seed)")
 
     def finished(i: int, row: dict[str, Any]) -> None:
         done[i] = row

@@ -142,6 +142,19 @@ def test_a_robot_away_is_a_fault_window_until_it_is_back() -> None:
     assert by_name["reconverges"].figure == pytest.approx(5.0, abs=s.dt)
 
 
+def test_each_repetition_draws_its_own_sensor_noise_unless_the_experiment_fixes_it(
+        tmp_path) -> None:
+    from protocol.scenario import parse_scenario
+    noisy = SMALL.replace("set: {{duration: 6}}", "set: {{duration: 6, obstacles: [], "
+                          "sensing.mode: range_finder, sensing.noise_std: 0.01}}")
+    specs = expand(load_experiment(_write(tmp_path, noisy)))
+    assert [parse_scenario(s.scenario).sensing.seed for s in specs] == [0, 1, 0, 1]
+    fixed = noisy.replace("sensing.noise_std: 0.01", "sensing.noise_std: 0.01, sensing.seed: 7")
+    specs = expand(load_experiment(_write(tmp_path, fixed)))
+    assert [parse_scenario(s.scenario).sensing.seed for s in specs] == [7, 7, 7, 7]
+    assert [parse_scenario(s.scenario).seed for s in specs] == [0, 1, 0, 1]
+
+
 SELECTED = """
 name: pick
 base: {base}
