@@ -28,10 +28,10 @@ seed changes the draw.
 history.jsonl, check.json, status.json), `results.csv` (one row per run, in the order of the
 sweep: the swept values, the seed, the metrics and every checked property), rewritten whole as
 each run finishes, so an interrupted sweep keeps every finished run; then `plots/<metric>.png`
-(each metric against the magnitude, mean and spread over seeds). With `resume`, a run whose
-folder holds a completed run of the same scenario on the same engine is not run again: its row
-is read back from the folder, so the table is the one an uninterrupted sweep writes (but for
-`run_s`, the wall time of the runs that were made). `only` runs those whose label matches a glob
+(each metric against the magnitude, with units: the mean and the min-max over seeds). With
+`resume`, a run whose folder holds a completed run of the same scenario on the same engine is
+not run again: its row is read back from the folder, so the table is the one an uninterrupted
+sweep writes (but for `run_s`, the wall time of the runs that were made). `only` runs those whose label matches a glob
 pattern; the table and plots then hold those runs.
 """
 
@@ -510,44 +510,121 @@ def write_table(rows: list[dict[str, Any]], path: Path) -> None:
     write_text(path, text.getvalue())
 
 
+METRIC_LABELS: dict[str, tuple[str, str]] = {
+    "final_formation_spread": ("final formation spread", "m"),
+    "leader_tracking_error_final": ("final leader tracking error", "m"),
+    "leader_tracking_error_max_after_startup": ("largest leader tracking error", "m"),
+    "min_clearance": ("minimum clearance (distance - sigma)", "m"),
+    "collisions": ("collisions", "per run"),
+    "max_dv": ("largest per-step |dv| (applied)", "m/s"),
+    "max_dw": ("largest per-step |domega| (applied)", "rad/s"),
+    "velocity_jumps": ("velocity jumps", "per run"),
+    "max_omega_dt": ("largest |omega| dt (turn in one step)", "rad"),
+    "exact_rounds_max": ("most exchange rounds in a step", "rounds"),
+}
+"""A readable name and the unit of each metric in `metrics.json`."""
+SIGNED_METRICS = {"min_clearance"}
+"""Metrics that can be negative; the others are plotted from 0."""
+MAGNITUDE_LABELS: dict[str, tuple[str, str, float]] = {
+    "loss": ("loss probability", "%", 100.0),
+    "probability": ("loss probability", "%", 100.0),
+    "p": ("bursty loss: good -> bad probability p", "%", 100.0),
+    "dt": ("sampling period dt", "ms", 1000.0),
+    "k": ("stale velocity: age k", "steps", 1.0),
+}
+"""(name, unit, factor from the swept value to the unit) of known sweep parameters; others take
+their unit from their name's suffix (`latency_ms`, `noise_std_m`, `thaw_at` / `heal`: s)."""
+SMALL_SCALE = {"m": ("mm", 1000.0), "m/s": ("mm/s", 1000.0)}
+"""A metric whose values all stay below 0.1 of its unit is plotted in the smaller one."""
+
+
+def magnitude_label(name: str) -> tuple[str, float]:
+    """The x-axis label of a sweep parameter and the factor to apply to its values."""
+    if name in MAGNITUDE_LABELS:
+        label, unit, factor = MAGNITUDE_LABELS[name]
+        return f"{label} [{unit}]", factor
+    for suffix, unit in (("_ms", "ms"), ("_m", "m"), ("_s", "s")):
+        if name.endswith(suffix):
+            return f"{name[:-len(suffix)].replace('_', ' ')} [{unit}]", 1.0
+    if name.endswith("_at") or name in ("heal", "thaw", "at"):
+        return f"{name.replace('_', ' ')} [s]", 1.0
+    return name.replace("_", " "), 1.0
+
+
+def metric_label(name: str, values: list[float]) -> tuple[str, str, float]:
+    """The y-axis label of a metric with its unit (mm rather than m for small values), the unit
+    and the factor to apply to its values."""
+    label, unit = METRIC_LABELS.get(name, (name.replace("_", " "), "as in metrics.json"))
+    factor = 1.0
+    if unit in SMALL_SCALE and values and max(abs(v) for v in values) < 0.1:
+        unit, factor = SMALL_SCALE[unit]
+    return f"{label} [{unit}]", unit, factor
+
+
+def sweep_figure(exp: Experiment, rows: list[dict[str, Any]], metric: str):
+    """One metric against the magnitude: the mean over seeds with min-max bars, one line per
+    combination of the other sweep parameters. Metrics that cannot be negative start at 0;
+    `min_clearance` shows the checker's limit. Returns the matplotlib Figure."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    assert exp.magnitude is not None
+    fig = Figure(figsize=(7.0, 4.2), dpi=110)
+    FigureCanvasAgg(fig)
+    ax = fig.subplots()
+    others = [k for k, _ in exp.sweep if k != exp.magnitude]
+    groups: dict[tuple, list[dict]] = {}
+    for row in rows:
+        groups.setdefault(tuple(row[k] for k in others), []).append(row)
+    order = list(dict((v, None) for _, vs in exp.sweep if _ == exp.magnitude for v in vs))
+    numeric = all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in order)
+    xlabel, x_factor = magnitude_label(exp.magnitude)
+    found = [float(r[metric]) for r in rows if r.get(metric) is not None]
+    ylabel, y_unit, y_factor = metric_label(metric, found)
+    seeds = exp.repetitions
+    spread = f"mean and min-max over {seeds} seeds" if seeds > 1 else "one run per value"
+    for key, group in groups.items():
+        xs = [x for x in order if any(r[exp.magnitude] == x for r in group)]
+        values = [[float(r[metric]) * y_factor for r in group
+                   if r[exp.magnitude] == x and r.get(metric) is not None] for x in xs]
+        kept = [(x, v) for x, v in zip(xs, values) if v]
+        mean = [float(np.mean(v)) for _, v in kept]
+        low = [max(0.0, m - min(v)) for m, (_, v) in zip(mean, kept)]   # >= 0 despite rounding
+        high = [max(0.0, max(v) - m) for m, (_, v) in zip(mean, kept)]
+        name = ", ".join(f"{k}={v}" for k, v in zip(others, key))
+        positions = ([float(x) * x_factor for x, _ in kept] if numeric
+                     else [order.index(x) for x, _ in kept])
+        ax.errorbar(positions, mean, yerr=[low, high] if seeds > 1 else None, marker="o",
+                    capsize=3, label=f"{name + ': ' if name else ''}{spread}")
+    if not numeric:
+        ax.set_xticks(range(len(order)), [str(x) for x in order])
+    scaled = [v * y_factor for v in found] or [0.0]
+    if metric == "min_clearance":
+        limit = -exp.check.clearance_tolerance * y_factor
+        ax.axhline(0.0, color="#999999", lw=0.8, ls=":",
+                   label="security distance reached (0)")
+        ax.axhline(limit, color="#d62828", lw=1.0, ls="--",
+                   label=f"checker limit: clearance >= {limit:g} {y_unit}")
+        low, high = min(scaled + [limit]), max(scaled + [0.0])
+        ax.set_ylim(low - 0.08 * (high - low), high + 0.08 * (high - low))
+    elif metric not in SIGNED_METRICS:
+        ax.set_ylim(0.0, max(scaled) * 1.1 if max(scaled) > 0 else 1.0)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(f"{exp.name}: {METRIC_LABELS.get(metric, (metric,))[0]}", fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.subplots_adjust(left=0.13, right=0.97, bottom=0.13, top=0.91)
+    return fig
+
+
 def plot_results(exp: Experiment, rows: list[dict[str, Any]], out: Path) -> list[Path]:
-    """Each metric against the magnitude: mean over seeds, with the min-max spread; one line
-    per combination of the other sweep parameters."""
+    """`plots/<metric>.png` for each metric against the magnitude (see `sweep_figure`)."""
     if exp.magnitude is None:
         return []
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     out.mkdir(parents=True, exist_ok=True)
-    others = [k for k, _ in exp.sweep if k != exp.magnitude]
     written = []
     for metric in exp.metrics:
-        fig, ax = plt.subplots(figsize=(6.5, 4))
-        groups: dict[tuple, list[dict]] = {}
-        for row in rows:
-            groups.setdefault(tuple(row[k] for k in others), []).append(row)
-        order = list(dict((v, None) for _, vs in exp.sweep if _ == exp.magnitude for v in vs))
-        numeric = all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in order)
-        for key, group in groups.items():
-            xs = [x for x in order if any(r[exp.magnitude] == x for r in group)]
-            values = [[float(r[metric]) for r in group if r[exp.magnitude] == x] for x in xs]
-            mean = [float(np.mean(v)) for v in values]
-            low = [m - min(v) for m, v in zip(mean, values)]
-            high = [max(v) - m for m, v in zip(mean, values)]
-            name = ", ".join(f"{k}={v}" for k, v in zip(others, key)) or exp.name
-            positions = [float(x) for x in xs] if numeric else [order.index(x) for x in xs]
-            ax.errorbar(positions, mean, yerr=[low, high], marker="o", capsize=3, label=name)
-        if not numeric:
-            ax.set_xticks(range(len(order)), [str(x) for x in order])
-        ax.set_xlabel(exp.magnitude)
-        ax.set_ylabel(metric)
-        ax.set_title(f"{exp.name}: {metric} ({exp.repetitions} seeds)")
-        ax.grid(alpha=0.3)
-        if others:
-            ax.legend(fontsize=8)
-        fig.tight_layout()
         path = out / f"{metric}.png"
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
+        sweep_figure(exp, rows, metric).savefig(path, dpi=110, pil_kwargs={"compress_level": 1})
         written.append(path)
     return written

@@ -404,3 +404,27 @@ def test_check_validates_every_run_of_an_experiment(tmp_path, capsys) -> None:
         capsys.readouterr().err
     assert main(["check", str(CONFIGS / "paper-3-line.yaml")]) == 0     # a scenario still is
     assert "ok: paper-3-line: 3 robots" in capsys.readouterr().out
+
+
+def test_sweep_plots_have_units_start_at_zero_and_say_what_the_bars_are(tmp_path) -> None:
+    from orchestrator.experiment import sweep_figure
+    exp = load_experiment(_write(tmp_path, SMALL.replace(
+        "metrics: [final_formation_spread, max_dv]",
+        "metrics: [final_formation_spread, min_clearance]")))
+    rows = [{"loss": loss, "seed": seed, "final_formation_spread": 0.0079 + 0.0001 * seed,
+             "min_clearance": -0.03 - 0.001 * seed} for loss in (0.0, 0.5) for seed in (0, 1)]
+    fig = sweep_figure(exp, rows, "final_formation_spread")
+    ax = fig.axes[0]
+    assert ax.get_xlabel() == "loss probability [%]"
+    assert ax.get_ylabel() == "final formation spread [mm]"
+    assert ax.get_ylim()[0] == 0.0                     # 0.1 mm of spread does not look large
+    (line,) = [line for line in ax.get_lines() if line.get_marker() == "o"]   # the means
+    assert list(line.get_xdata()) == [0.0, 50.0]
+    np.testing.assert_allclose(np.asarray(line.get_ydata(), dtype=float), [7.95, 7.95])
+    assert "min-max over 2 seeds" in " ".join(t.get_text() for t in ax.get_legend().get_texts())
+    clearance = sweep_figure(exp, rows, "min_clearance").axes[0]
+    assert clearance.get_ylabel() == "minimum clearance (distance - sigma) [mm]"
+    limits = [line.get_ydata()[0] for line in clearance.get_lines()
+              if "checker limit" in line.get_label()]
+    assert limits == [-50.0]
+    assert clearance.get_ylim()[0] < -50.0
