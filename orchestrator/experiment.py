@@ -531,6 +531,8 @@ MAGNITUDE_LABELS: dict[str, tuple[str, str, float]] = {
     "p": ("bursty loss: good -> bad probability p", "%", 100.0),
     "dt": ("sampling period dt", "ms", 1000.0),
     "k": ("stale velocity: age k", "steps", 1.0),
+    "noise_std_m": ("noise on the range readings, std", "m", 1.0),
+    "latency_ms": ("latency", "ms", 1.0),
 }
 """(name, unit, factor from the swept value to the unit) of known sweep parameters; others take
 their unit from their name's suffix (`latency_ms`, `noise_std_m`, `thaw_at` / `heal`: s)."""
