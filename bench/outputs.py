@@ -6,7 +6,8 @@ Runs the whole command as a user would (a fresh interpreter each time, numba's c
 filled by a first run that is not counted) with outputs, with `--no-recording`, with
 `--no-figures` and with neither, and prints the best wall time of each; then the phases inside
 one process (imports, simulation, metrics, run folder, recording, figures). `--root` runs
-another checkout the same way (e.g. main, for a before/after comparison).
+another checkout the same way (e.g. main, for a before/after comparison); `--concurrent` times
+a sketch that draws the figures in a forked child while the recording is written.
 """
 
 from __future__ import annotations
@@ -57,6 +58,34 @@ for name, (a, b) in zip(names, zip(marks, marks[1:])):
 """
 
 
+CONCURRENT = """
+import os, sys, time
+started = time.perf_counter()
+from protocol.scenario_file import load_scenario
+from orchestrator.reference_runner import simulate
+from orchestrator.metrics import compute_metrics
+from orchestrator.results import write_run
+s = load_scenario(sys.argv[1])
+tr = simulate(s)
+arrays = tr.arrays()
+child = os.fork()          # before rerun or matplotlib start any thread
+if child == 0:
+    from orchestrator.figures import write_figures
+    write_figures(s, arrays, sys.argv[2] + "/figures")
+    os._exit(0)
+m = compute_metrics(s, arrays, tr.wall_s)
+write_run(sys.argv[2], s, arrays, m)
+from orchestrator.recording import write_recording
+write_recording(sys.argv[2] + "/recording.rrd", s, arrays, "bench")
+_, status = os.waitpid(child, 0)
+assert status == 0
+print(f"  whole run, figures in a forked child  {time.perf_counter() - started:6.3f} s wall"
+      " (after interpreter start)")
+"""
+"""What `fleet sim` could take if it drew the figures in a child forked after the simulation,
+while it writes the run folder and the recording (needs orchestrator/results.py and cli.py)."""
+
+
 def _env(root: Path) -> dict[str, str]:
     return {**os.environ, "PYTHONPATH": str(root)}
 
@@ -84,7 +113,7 @@ def time_command(root: Path, config: Path, extra: list[str], repeat: int
 
 
 def run(config: Path = ROOT / "configs" / "paper-10-agents.yaml", repeat: int = 3,
-        root: Path = ROOT) -> dict[str, tuple[float, float]]:
+        root: Path = ROOT, concurrent: bool = False) -> dict[str, tuple[float, float]]:
     """Best (wall, CPU) times [s] per variant; prints them and the phases of one run."""
     config = config.resolve()
     time_command(root, config, VARIANTS["neither"], 1)      # fill numba's cache if needed
@@ -99,6 +128,12 @@ def run(config: Path = ROOT / "configs" / "paper-10-agents.yaml", repeat: int = 
     with tempfile.TemporaryDirectory() as tmp:
         subprocess.run([sys.executable, "-c", PHASES, str(config), tmp], cwd=root,
                        env=_env(root), check=True)
+    if concurrent:
+        print("outputs written concurrently (a sketch, not what fleet sim does):")
+        for _ in range(repeat):
+            with tempfile.TemporaryDirectory() as tmp:
+                subprocess.run([sys.executable, "-c", CONCURRENT, str(config), tmp], cwd=root,
+                               env=_env(root), check=True)
     return times
 
 
@@ -108,8 +143,11 @@ def main() -> int:
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--root", type=Path, default=ROOT,
                         help="the checkout to run (default: this one)")
+    parser.add_argument("--concurrent", action="store_true",
+                        help="also time a sketch that draws the figures in a forked child while "
+                             "the recording is written")
     args = parser.parse_args()
-    run(args.config, args.repeat, args.root.resolve())
+    run(args.config, args.repeat, args.root.resolve(), args.concurrent)
     return 0
 
 

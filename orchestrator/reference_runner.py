@@ -81,8 +81,9 @@ class Trajectory:
         """The arrays of `trajectory.npz`."""
         return {"t": self.t, "robots": np.array(self.robots), "pose": self.pose,
                 "alpha": self.alpha, "alpha_v": self.alpha_v, "alpha_dot": self.alpha_dot,
-                "cmd": self.cmd, "cmd_applied": self.cmd_applied, "h": self.h, "clearance": self.clearance,
-                "reference": self.reference, "exact_rounds": self.exact_rounds,
+                "cmd": self.cmd, "cmd_applied": self.cmd_applied, "h": self.h,
+                "clearance": self.clearance, "reference": self.reference,
+                "exact_rounds": self.exact_rounds,
                 "live": self.live}
 
 
@@ -195,8 +196,9 @@ def _build_kernels(fingerprint: int):
                     robot_sigma, cx, cy, cr, cs, vx, vy, ps, pc, psig, gains, literal,
                     release_paper, exact, exact_tolerance, exact_max_rounds, limits, dt,
                     out_alpha, out_alpha_v, out_alpha_dot, out_cmd, out_h, out_clearance,
-                    out_cmd_applied, new_pose, new_tau, faulty, src_state, src_velocity, src_cmd, hist_alpha_v,
-                    hist_velocity, hist_cmd, live, hold_cmd, belief_pose, out_belief_alpha_v):
+                    out_cmd_applied, new_pose, new_tau, faulty, src_state, src_velocity, src_cmd,
+                    hist_alpha_v, hist_velocity, hist_cmd, live, hold_cmd, belief_pose,
+                    out_belief_alpha_v):
         """One lockstep step of the whole fleet; returns the exchange rounds used. The agents
         work from `belief_pose` (the pose each measures: the true one unless faults on its
         sensing link hold an older one) and publish `out_belief_alpha_v`; `out_alpha_v` records
@@ -512,5 +514,5 @@ def simulate(s: Scenario) -> Trajectory:
             alpha_dot_prev = out_alpha_dot[k]
         wall = time.perf_counter() - started
     return Trajectory(np.arange(steps) * dt, s.robot_ids, out_pose, out_alpha, out_alpha_v,
-                      out_alpha_dot, out_cmd, out_cmd_applied, out_h, out_clearance, out_reference, out_rounds,
-                      out_live, wall, compile_s)
+                      out_alpha_dot, out_cmd, out_cmd_applied, out_h, out_clearance,
+                      out_reference, out_rounds, out_live, wall, compile_s)

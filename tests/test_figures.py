@@ -16,7 +16,8 @@ from protocol.scenario_file import load_scenario
 
 UNIT = re.compile(r"\[[^\]]+\]")
 FAULTY = ["duration=6", "on_robot_loss.action=continue", "limits.omega_max=0.3",
-          "process_events=[{action: kill, robot: r2, at: 1}, {action: restart, robot: r2, at: 2.5}]",
+          "process_events=[{action: kill, robot: r2, at: 1}, "
+          "{action: restart, robot: r2, at: 2.5}]",
           "faults=[{model: loss, probability: 0.2, kinds: [state], start: 0.5, stop: 3}]"]
 
 
