@@ -119,9 +119,10 @@ def trajectories_figure(s: Scenario, arrays: Arrays) -> Figure:
                 label="reference m(t)", zorder=3)
         for i, rid in enumerate(dv.ids):
             ax.plot(data[:, i, 0], data[:, i, 1], color=colours[i], lw=1.2, label=rid)
-        ax.plot(data[0, :, 0], data[0, :, 1], "kx", ms=6, ls="none", label="start (t = 0)")
-        ax.plot(data[-1, :, 0], data[-1, :, 1], "ko", ms=6, mfc="none", ls="none",
-                label=f"end (t = {arrays['t'][-1]:g} s)" if len(arrays["t"]) else "end")
+        if len(data):                    # an interrupted run may have no row
+            ax.plot(data[0, :, 0], data[0, :, 1], "kx", ms=6, ls="none", label="start (t = 0)")
+            ax.plot(data[-1, :, 0], data[-1, :, 1], "ko", ms=6, mfc="none", ls="none",
+                    label=f"end (t = {arrays['t'][-1]:g} s)")
         ax.set_aspect("equal", adjustable="datalim")
         ax.set_title(title, fontsize=10)
         ax.set_xlabel("x [m]")
