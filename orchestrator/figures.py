@@ -25,7 +25,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Patch, Polygon
 
-from orchestrator.recording import Derived, robot_colours
+from orchestrator.recording import Derived, robot_colours, security_outline
 from protocol.scenario import CircleObstacle, PolygonObstacle, Scenario
 
 DPI = 110
@@ -101,6 +101,8 @@ def _obstacles(ax: Axes, s: Scenario) -> None:
                                 color=OBSTACLE_COLOUR))
         elif isinstance(o, PolygonObstacle):
             ax.add_patch(Polygon(np.array(o.vertices), color=OBSTACLE_COLOUR, alpha=0.8))
+            ax.add_patch(Polygon(security_outline(o), fill=False, ls="--",
+                                 color=OBSTACLE_COLOUR))
 
 
 def trajectories_figure(s: Scenario, arrays: Arrays) -> Figure:
@@ -129,13 +131,10 @@ def trajectories_figure(s: Scenario, arrays: Arrays) -> Figure:
         ax.set_ylabel("y [m]")
         ax.grid(alpha=0.3)
     handles, labels = axes[0].get_legend_handles_labels()
-    if any(isinstance(o, CircleObstacle) for o in s.obstacles):
+    if s.obstacles:
         handles += [Patch(color=OBSTACLE_COLOUR),
                     Line2D([], [], ls="--", color=OBSTACLE_COLOUR)]
         labels += ["obstacle", "security distance sigma"]
-    elif s.obstacles:
-        handles.append(Patch(color=OBSTACLE_COLOUR, alpha=0.8))
-        labels.append("obstacle")
     fig.legend(handles, labels, loc="center right", fontsize=8,
                ncol=max(1, math.ceil(len(labels) / 24)))
     fig.suptitle(f"{s.name}: paths (both panels: same colours and markers)", fontsize=11)

@@ -74,7 +74,7 @@ def _circle(centre: tuple[float, float], radius: float, points: int = 64) -> np.
     return np.stack([centre[0] + radius * np.cos(a), centre[1] + radius * np.sin(a)], axis=-1)
 
 
-def _security_outline(o: Any) -> np.ndarray:
+def security_outline(o: Any) -> np.ndarray:
     """The sigma boundary: a circle around a circle, a rounded offset around a polygon."""
     if isinstance(o, CircleObstacle):
         return _circle(o.center, o.radius + o.sigma)
@@ -299,7 +299,7 @@ def _log_geometry(rec: rr.RecordingStream, dv: Derived, pose: np.ndarray, alpha:
     if s.obstacles:
         security = np.where(security_active[:, None], SECURITY_ACTIVE_RGB, SECURITY_RGB)
         rec.log("world/map/obstacles/security",
-                rr.LineStrips2D([_security_outline(o) for o in s.obstacles],
+                rr.LineStrips2D([security_outline(o) for o in s.obstacles],
                                 colors=security.astype(np.uint8), radii=0.015))
 
 
@@ -412,7 +412,7 @@ def _send_scenes(rec: rr.RecordingStream, dv: Derived, ks: np.ndarray, every: in
         changed[1:] = (active[1:] != active[:-1]).any(axis=1)
         picked = np.nonzero(changed)[0]
         k_obs = len(s.obstacles)
-        outlines = [_security_outline(o) for o in s.obstacles]
+        outlines = [security_outline(o) for o in s.obstacles]
         security = np.where(active[picked][..., None], SECURITY_ACTIVE_RGB,
                             SECURITY_RGB).astype(np.uint8).reshape(-1, 3)
         rec.send_columns("world/map/obstacles/security",
