@@ -20,14 +20,14 @@ Timelines: `step` (sequence) and `sim_time` (duration).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from orchestrator.scene import (ROBOT_PALETTE, Derived, circle,  # noqa: F401 (ROBOT_PALETTE)
+                                robot_colours, security_outline)
 from protocol.scenario import CircleObstacle, PolygonObstacle, Scenario
 
 OBSTACLE_RGB = (230, 57, 70)
@@ -40,16 +40,9 @@ EDGE_SLOW_RGB = (240, 200, 60)
 EDGE_BAD_RGB = (220, 50, 50)
 LOST_RGB = (90, 90, 90)
 """A robot the run goes on without (killed or frozen): its body is drawn grey."""
-ROBOT_PALETTE = [(31, 119, 180), (44, 160, 44), (148, 103, 189), (23, 190, 207),
-                 (140, 86, 75), (227, 119, 194), (188, 189, 34), (127, 127, 127),
-                 (255, 127, 14), (0, 90, 140)]
 QUANTITIES = ("consensus_x", "consensus_y", "v", "omega", "h", "clearance")
 LIVE_QUANTITIES = ("command_rate",)
 """Only in live dashboards (a finished run's trajectory has no message timing)."""
-
-
-def robot_colours(n: int) -> np.ndarray:
-    return np.array([ROBOT_PALETTE[i % len(ROBOT_PALETTE)] for i in range(n)], dtype=np.uint8)
 
 
 def blueprint(s: Scenario) -> rrb.Blueprint:
@@ -69,26 +62,6 @@ def blueprint(s: Scenario) -> rrb.Blueprint:
         rrb.TimePanel(state="collapsed"))
 
 
-def _circle(centre: tuple[float, float], radius: float, points: int = 64) -> np.ndarray:
-    a = np.linspace(0.0, 2.0 * math.pi, points)
-    return np.stack([centre[0] + radius * np.cos(a), centre[1] + radius * np.sin(a)], axis=-1)
-
-
-def security_outline(o: Any) -> np.ndarray:
-    """The sigma boundary: a circle around a circle, a rounded offset around a polygon."""
-    if isinstance(o, CircleObstacle):
-        return _circle(o.center, o.radius + o.sigma)
-    v = np.array(o.vertices)
-    pts = []
-    for i in range(len(v)):
-        a, b = v[i - 1], v[i]
-        edge = b - a
-        normal = np.array([edge[1], -edge[0]]) / np.linalg.norm(edge)   # outward for CCW
-        pts += [a + o.sigma * normal, b + o.sigma * normal]
-    pts.append(pts[0])
-    return np.array(pts)
-
-
 def log_static(rec: rr.RecordingStream, s: Scenario, reference_path: np.ndarray) -> None:
     rec.log("world/map", rr.Transform3D(scale=[1.0, -1.0, 1.0]), static=True)
     colours = robot_colours(len(s.robots))
@@ -99,7 +72,7 @@ def log_static(rec: rr.RecordingStream, s: Scenario, reference_path: np.ndarray)
     outlines, fills = [], []
     for o in s.obstacles:
         if isinstance(o, CircleObstacle):
-            outlines.append(_circle(o.center, max(o.radius, 0.03)))
+            outlines.append(circle(o.center, max(o.radius, 0.03)))
             fills.append(o.center)
         elif isinstance(o, PolygonObstacle):
             v = np.array(o.vertices)
@@ -133,47 +106,6 @@ class Frame:
     edge_loss: np.ndarray | None = None     # [E]
     command_rate_hz: np.ndarray | None = None  # [N]
     live: np.ndarray | None = None             # [N] bool: taking part (not lost)
-
-
-class Derived:
-    """Quantities the views need, computed from a frame (pure numpy)."""
-
-    def __init__(self, s: Scenario) -> None:
-        self.s = s
-        self.ids = s.robot_ids
-        self.n = len(self.ids)
-        self.leader = s.index_of(s.leader)
-        self.z = np.array([r.z for r in s.robots], dtype=float)
-        self.edges = np.array([(s.index_of(e.a), s.index_of(e.b)) for e in s.edges],
-                              dtype=int).reshape(-1, 2)
-        self.weights = np.array([e.weight for e in s.edges], dtype=float)
-        self.colours = robot_colours(self.n)
-
-    def alpha(self, pose: np.ndarray) -> np.ndarray:
-        d = self.s.control_point_distance
-        return pose[..., :2] + d * np.stack([np.cos(pose[..., 2]), np.sin(pose[..., 2])], -1)
-
-    def consensus_error(self, alpha_v: np.ndarray) -> np.ndarray:
-        """e_v_i = sum_j a_ij (alpha_v_j - alpha_v_i) (eq. 28), for [...,N,2]."""
-        out = np.zeros_like(alpha_v)
-        for (i, j), w in zip(self.edges, self.weights):
-            diff = alpha_v[..., j, :] - alpha_v[..., i, :]
-            out[..., i, :] += w * diff
-            out[..., j, :] -= w * diff
-        return out
-
-    def security_active(self, alpha: np.ndarray) -> np.ndarray:
-        """[...,K] whether some robot's control point is inside obstacle k's sigma."""
-        from protocol.scenario import obstacle_distance
-        flat = alpha.reshape(-1, self.n, 2)
-        out = np.zeros((flat.shape[0], len(self.s.obstacles)), dtype=bool)
-        for k, o in enumerate(self.s.obstacles):
-            if isinstance(o, CircleObstacle):
-                dist = np.linalg.norm(flat - o.center, axis=-1) - o.radius
-            else:
-                dist = np.array([[obstacle_distance(o, tuple(p)) for p in row] for row in flat])
-            out[:, k] = (dist < o.sigma).any(axis=-1)
-        return out.reshape(alpha.shape[:-2] + (len(self.s.obstacles),))
 
 
 def edge_colours(age_ms: np.ndarray | None, loss: np.ndarray | None, dt: float,
