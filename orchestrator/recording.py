@@ -1,7 +1,7 @@
 """Rerun layout of a run: entities, colours, blueprint, and the two ways to fill it.
 
-* `log_run` writes a finished run (`trajectory.npz` arrays) in bulk with `send_columns`
-  (replays and the recording every run leaves behind);
+* `log_run` writes a finished run (`trajectory.npz` arrays) in bulk, each entity's whole run
+  in one `send_columns` call (replays and the recording every run leaves behind);
 * `FrameLogger` logs one frame at a time for the live dashboard.
 
 Both write the same entities, so a live view and a replay look the same:
@@ -20,14 +20,14 @@ Timelines: `step` (sequence) and `sim_time` (duration).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from orchestrator.scene import (ROBOT_PALETTE, Derived, circle,  # noqa: F401 (ROBOT_PALETTE)
+                                robot_colours, security_outline)
 from protocol.scenario import CircleObstacle, PolygonObstacle, Scenario
 
 OBSTACLE_RGB = (230, 57, 70)
@@ -40,16 +40,9 @@ EDGE_SLOW_RGB = (240, 200, 60)
 EDGE_BAD_RGB = (220, 50, 50)
 LOST_RGB = (90, 90, 90)
 """A robot the run goes on without (killed or frozen): its body is drawn grey."""
-ROBOT_PALETTE = [(31, 119, 180), (44, 160, 44), (148, 103, 189), (23, 190, 207),
-                 (140, 86, 75), (227, 119, 194), (188, 189, 34), (127, 127, 127),
-                 (255, 127, 14), (0, 90, 140)]
 QUANTITIES = ("consensus_x", "consensus_y", "v", "omega", "h", "clearance")
 LIVE_QUANTITIES = ("command_rate",)
 """Only in live dashboards (a finished run's trajectory has no message timing)."""
-
-
-def robot_colours(n: int) -> np.ndarray:
-    return np.array([ROBOT_PALETTE[i % len(ROBOT_PALETTE)] for i in range(n)], dtype=np.uint8)
 
 
 def blueprint(s: Scenario) -> rrb.Blueprint:
@@ -69,26 +62,6 @@ def blueprint(s: Scenario) -> rrb.Blueprint:
         rrb.TimePanel(state="collapsed"))
 
 
-def _circle(centre: tuple[float, float], radius: float, points: int = 64) -> np.ndarray:
-    a = np.linspace(0.0, 2.0 * math.pi, points)
-    return np.stack([centre[0] + radius * np.cos(a), centre[1] + radius * np.sin(a)], axis=-1)
-
-
-def _security_outline(o: Any) -> np.ndarray:
-    """The sigma boundary: a circle around a circle, a rounded offset around a polygon."""
-    if isinstance(o, CircleObstacle):
-        return _circle(o.center, o.radius + o.sigma)
-    v = np.array(o.vertices)
-    pts = []
-    for i in range(len(v)):
-        a, b = v[i - 1], v[i]
-        edge = b - a
-        normal = np.array([edge[1], -edge[0]]) / np.linalg.norm(edge)   # outward for CCW
-        pts += [a + o.sigma * normal, b + o.sigma * normal]
-    pts.append(pts[0])
-    return np.array(pts)
-
-
 def log_static(rec: rr.RecordingStream, s: Scenario, reference_path: np.ndarray) -> None:
     rec.log("world/map", rr.Transform3D(scale=[1.0, -1.0, 1.0]), static=True)
     colours = robot_colours(len(s.robots))
@@ -99,7 +72,7 @@ def log_static(rec: rr.RecordingStream, s: Scenario, reference_path: np.ndarray)
     outlines, fills = [], []
     for o in s.obstacles:
         if isinstance(o, CircleObstacle):
-            outlines.append(_circle(o.center, max(o.radius, 0.03)))
+            outlines.append(circle(o.center, max(o.radius, 0.03)))
             fills.append(o.center)
         elif isinstance(o, PolygonObstacle):
             v = np.array(o.vertices)
@@ -133,47 +106,6 @@ class Frame:
     edge_loss: np.ndarray | None = None     # [E]
     command_rate_hz: np.ndarray | None = None  # [N]
     live: np.ndarray | None = None             # [N] bool: taking part (not lost)
-
-
-class Derived:
-    """Quantities the views need, computed from a frame (pure numpy)."""
-
-    def __init__(self, s: Scenario) -> None:
-        self.s = s
-        self.ids = s.robot_ids
-        self.n = len(self.ids)
-        self.leader = s.index_of(s.leader)
-        self.z = np.array([r.z for r in s.robots], dtype=float)
-        self.edges = np.array([(s.index_of(e.a), s.index_of(e.b)) for e in s.edges],
-                              dtype=int).reshape(-1, 2)
-        self.weights = np.array([e.weight for e in s.edges], dtype=float)
-        self.colours = robot_colours(self.n)
-
-    def alpha(self, pose: np.ndarray) -> np.ndarray:
-        d = self.s.control_point_distance
-        return pose[..., :2] + d * np.stack([np.cos(pose[..., 2]), np.sin(pose[..., 2])], -1)
-
-    def consensus_error(self, alpha_v: np.ndarray) -> np.ndarray:
-        """e_v_i = sum_j a_ij (alpha_v_j - alpha_v_i) (eq. 28), for [...,N,2]."""
-        out = np.zeros_like(alpha_v)
-        for (i, j), w in zip(self.edges, self.weights):
-            diff = alpha_v[..., j, :] - alpha_v[..., i, :]
-            out[..., i, :] += w * diff
-            out[..., j, :] -= w * diff
-        return out
-
-    def security_active(self, alpha: np.ndarray) -> np.ndarray:
-        """[...,K] whether some robot's control point is inside obstacle k's sigma."""
-        from protocol.scenario import obstacle_distance
-        flat = alpha.reshape(-1, self.n, 2)
-        out = np.zeros((flat.shape[0], len(self.s.obstacles)), dtype=bool)
-        for k, o in enumerate(self.s.obstacles):
-            if isinstance(o, CircleObstacle):
-                dist = np.linalg.norm(flat - o.center, axis=-1) - o.radius
-            else:
-                dist = np.array([[obstacle_distance(o, tuple(p)) for p in row] for row in flat])
-            out[:, k] = (dist < o.sigma).any(axis=-1)
-        return out.reshape(alpha.shape[:-2] + (len(self.s.obstacles),))
 
 
 def edge_colours(age_ms: np.ndarray | None, loss: np.ndarray | None, dt: float,
@@ -299,24 +231,24 @@ def _log_geometry(rec: rr.RecordingStream, dv: Derived, pose: np.ndarray, alpha:
     if s.obstacles:
         security = np.where(security_active[:, None], SECURITY_ACTIVE_RGB, SECURITY_RGB)
         rec.log("world/map/obstacles/security",
-                rr.LineStrips2D([_security_outline(o) for o in s.obstacles],
+                rr.LineStrips2D([security_outline(o) for o in s.obstacles],
                                 colors=security.astype(np.uint8), radii=0.015))
 
 
 def log_run(rec: rr.RecordingStream, s: Scenario, arrays: dict[str, np.ndarray],
             links: dict[tuple[int, int], tuple[float, float]] | None = None,
             max_scenes: int = 1000, trail_s: float = 5.0) -> None:
-    """A finished run, in bulk. Time series go at every step; the scene at most `max_scenes`
-    times (the file stays small and scrubbing smooth), with a trail of the last `trail_s`
-    seconds over the whole paths (static)."""
+    """A finished run, in bulk: every entity's whole run in one `send_columns` call. Time series
+    go at every step; the scene at most `max_scenes` times (the file stays small and scrubbing
+    smooth), with a trail of the last `trail_s` seconds over the whole paths (static)."""
     dv = Derived(s)
     t, pose, alpha_v = arrays["t"], arrays["pose"], arrays["alpha_v"]
     cmd, h, clearance, reference = (arrays["cmd"], arrays["h"], arrays["clearance"],
                                     arrays["reference"])
-    steps = np.arange(len(t))
     log_static(rec, s, reference)
     alpha = dv.alpha(pose)
-    times = [rr.TimeColumn("step", sequence=steps), rr.TimeColumn("sim_time", duration=t)]
+    times = [rr.TimeColumn("step", sequence=np.arange(len(t))),
+             rr.TimeColumn("sim_time", duration=t)]
     tracking = alpha[:, dv.leader] - reference
     rec.send_columns("plots/tracking/x", indexes=times,
                      columns=rr.Scalars.columns(scalars=tracking[:, 0]))
@@ -333,21 +265,96 @@ def log_run(rec: rr.RecordingStream, s: Scenario, arrays: dict[str, np.ndarray],
     if links is not None and len(dv.edges):
         edge_age = np.array([links.get((int(a), int(b)), (0.0, 0.0))[0] for a, b in dv.edges])
         edge_loss = np.array([links.get((int(a), int(b)), (0.0, 0.0))[1] for a, b in dv.edges])
-    edge_rgb = edge_colours(edge_age, edge_loss, s.dt, len(dv.edges))
-    every = max(1, len(t) // max_scenes)
-    trail = max(2, int(trail_s / s.dt))
     rec.log("world/map/paths_full", rr.LineStrips2D(pose[:, :, :2].transpose(1, 0, 2),
                                                    colors=dv.colours // 3 + 40, radii=0.006),
             static=True)
-    active = dv.security_active(alpha[::every])
     live = arrays.get("live")
     _log_run_events(rec, s, t, live)
-    for row, k in enumerate(range(0, len(t), every)):
-        rec.set_time("step", sequence=int(k))
-        rec.set_time("sim_time", duration=float(t[k]))
-        recent = pose[max(0, k - trail): k + 1: every, :, :2].transpose(1, 0, 2)
-        _log_geometry(rec, dv, pose[k], alpha[k], alpha_v[k], reference[k], recent, edge_rgb,
-                      active[row], live_colours(dv.colours, None if live is None else live[k]))
+    if len(t):
+        every = max(1, len(t) // max_scenes)
+        _send_scenes(rec, dv, np.arange(0, len(t), every), every, max(2, int(trail_s / s.dt)),
+                     t, pose, alpha, alpha_v, reference, live,
+                     edge_colours(edge_age, edge_loss, s.dt, len(dv.edges)))
+
+
+def _send_scenes(rec: rr.RecordingStream, dv: Derived, ks: np.ndarray, every: int, trail: int,
+                 t: np.ndarray, pose: np.ndarray, alpha: np.ndarray, alpha_v: np.ndarray,
+                 reference: np.ndarray, live: np.ndarray | None, edge_rgb: np.ndarray) -> None:
+    """The scene layers of `_log_geometry` at steps `ks` ([S]), one `send_columns` per entity:
+    per-instance components are partitioned by robot (edge, obstacle), constants are one value
+    per row (Rerun broadcasts a single value over the row's instances)."""
+    s, n = dv.s, dv.n
+    rows = len(ks)
+    times = [rr.TimeColumn("step", sequence=ks), rr.TimeColumn("sim_time", duration=t[ks])]
+    by_robot = np.full(rows, n)
+
+    def one(value: float) -> np.ndarray:
+        return np.full(rows, value, dtype=np.float32)
+
+    colours = np.broadcast_to(dv.colours, (rows, n, 3)).copy()
+    if live is not None and live.shape[1:] == (n,):
+        colours[~live[ks]] = LOST_RGB
+    colours = colours.reshape(-1, 3)
+    xy = pose[ks, :, :2].reshape(-1, 2)
+    heading = (np.stack([np.cos(pose[ks, :, 2]), np.sin(pose[ks, :, 2])], -1)
+               * (2.0 * s.robot_radius)).reshape(-1, 2)
+    rec.send_columns("world/map/robots", indexes=times, columns=[
+        *rr.Points2D.columns(positions=xy, colors=colours,
+                             labels=np.tile(np.array(dv.ids), rows)).partition(by_robot),
+        *rr.Points2D.columns(radii=one(s.robot_radius), show_labels=np.ones(rows, bool))])
+    rec.send_columns("world/map/robots/heading", indexes=times, columns=[
+        *rr.Arrows2D.columns(origins=xy, vectors=heading, colors=colours).partition(by_robot),
+        *rr.Arrows2D.columns(radii=one(0.015))])
+    rec.send_columns("world/map/control_points", indexes=times, columns=[
+        *rr.Points2D.columns(positions=alpha[ks].reshape(-1, 2),
+                             colors=colours).partition(by_robot),
+        *rr.Points2D.columns(radii=one(0.025))])
+    virtual_rgb = np.tile(dv.colours // 2 + 120, (rows, 1))
+    rec.send_columns("world/map/virtual", indexes=times, columns=[
+        *rr.Points2D.columns(positions=alpha_v[ks].reshape(-1, 2),
+                             colors=virtual_rgb).partition(by_robot),
+        *rr.Points2D.columns(radii=one(0.04))])
+    formation = alpha_v[ks].mean(axis=1, keepdims=True) + dv.z
+    rec.send_columns("world/map/formation", indexes=times, columns=[
+        *rr.Points2D.columns(positions=formation.reshape(-1, 2)).partition(by_robot),
+        *rr.Points2D.columns(radii=one(0.03), colors=np.tile(FORMATION_RGB, (rows, 1)))])
+    rec.send_columns("world/map/reference", indexes=times, columns=rr.Points2D.columns(
+        positions=reference[ks], radii=one(0.06), colors=np.tile(REFERENCE_RGB, (rows, 1))))
+    # trails: the scene samples of the last `trail` steps, ending at the scene's own step (held
+    # at the first pose before the run is that long, so every strip has the same length)
+    back = np.clip(ks[:, None] - every * np.arange(trail // every, -1, -1), 0, None)   # [S,L]
+    strips = pose[back][..., :2].transpose(0, 2, 1, 3).reshape(rows * n, -1, 2)
+    rec.send_columns("world/map/paths", indexes=times, columns=[
+        *rr.LineStrips2D.columns(strips=strips, colors=colours).partition(by_robot),
+        *rr.LineStrips2D.columns(radii=one(0.012))])
+    if len(dv.edges):
+        e = len(dv.edges)
+        segments = np.stack([alpha[ks][:, dv.edges[:, 0]], alpha[ks][:, dv.edges[:, 1]]],
+                            axis=2).reshape(-1, 2, 2)
+        rec.send_columns("world/map/graph", indexes=times, columns=[
+            *rr.LineStrips2D.columns(strips=segments,
+                                     colors=np.tile(edge_rgb, (rows, 1))).partition(
+                                         np.full(rows, e)),
+            *rr.LineStrips2D.columns(radii=one(0.01))])
+    if s.obstacles:
+        # the security circles change colour only when a robot enters or leaves one: a row
+        # where that happens (and the first) is enough, the viewer shows the latest row
+        active = dv.security_active(alpha[ks])                          # [S,K]
+        changed = np.ones(rows, dtype=bool)
+        changed[1:] = (active[1:] != active[:-1]).any(axis=1)
+        picked = np.nonzero(changed)[0]
+        k_obs = len(s.obstacles)
+        outlines = [security_outline(o) for o in s.obstacles]
+        security = np.where(active[picked][..., None], SECURITY_ACTIVE_RGB,
+                            SECURITY_RGB).astype(np.uint8).reshape(-1, 3)
+        rec.send_columns("world/map/obstacles/security",
+                         indexes=[rr.TimeColumn("step", sequence=ks[picked]),
+                                  rr.TimeColumn("sim_time", duration=t[ks[picked]])],
+                         columns=[*rr.LineStrips2D.columns(
+                             strips=outlines * len(picked), colors=security).partition(
+                                 np.full(len(picked), k_obs)),
+                             *rr.LineStrips2D.columns(
+                                 radii=np.full(len(picked), 0.015, dtype=np.float32))])
 
 
 def _log_run_events(rec: rr.RecordingStream, s: Scenario, t: np.ndarray,

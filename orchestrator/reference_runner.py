@@ -7,7 +7,8 @@ t_k = k dt follows the lockstep protocol of the fleet:
 2. agents: each computes alpha_v = alpha - z, reads its neighbours' alpha_v (step k) and
    alpha_dot (step k-1 when `delayed`; exchange rounds until settled when `exact`), runs the
    law and maps alpha_dot to (v, omega);
-3. world: saturates the commands and integrates every unicycle exactly over dt.
+3. world: takes each robot's delivered command (the loss policy's for a lost one), saturates
+   it, records it as applied and integrates every unicycle exactly over dt.
 
 The per-robot functions (`agent.control_law`, `world.sensing.nearest_obstacle`,
 `world.kinematics`) are compiled here with numba from the very source the robot and world
@@ -23,7 +24,6 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-import numba
 import numpy as np
 
 from agent import control_law as law
@@ -38,9 +38,9 @@ from world import kinematics, sensing
 # Compiled once and cached on disk. numba keys a cached function on its own source file and
 # bytecode only, so the kernels below, which call these leaves, also close over a fingerprint of
 # the leaves' source: editing the law invalidates the cached kernels instead of running stale code.
-_control_point = numba.njit(cache=True)(law.control_point)
-_reading_to_world = numba.njit(cache=True)(law.reading_to_world)
-_robot_command = numba.njit(cache=True)(law.robot_command)
+_control_point = world.jit(law.control_point)
+_reading_to_world = world.jit(law.reading_to_world)
+_robot_command = world.jit(law.robot_command)
 
 
 @dataclass(frozen=True)
@@ -57,7 +57,11 @@ class Trajectory:
     alpha_dot: np.ndarray
     """[T,N,2] commanded control-point velocities [m/s]"""
     cmd: np.ndarray
-    """[T,N,2] commanded (v [m/s], omega [rad/s]) before actuator limits"""
+    """[T,N,2] commanded (v [m/s], omega [rad/s]): what each controller asked for at step k,
+    before delivery and actuator limits"""
+    cmd_applied: np.ndarray
+    """[T,N,2] applied (v [m/s], omega [rad/s]): what the world integrated over step k, after
+    the command links' faults, the loss policy and the actuator limits"""
     h: np.ndarray
     """[T,N] transition value used for the command"""
     clearance: np.ndarray
@@ -77,8 +81,9 @@ class Trajectory:
         """The arrays of `trajectory.npz`."""
         return {"t": self.t, "robots": np.array(self.robots), "pose": self.pose,
                 "alpha": self.alpha, "alpha_v": self.alpha_v, "alpha_dot": self.alpha_dot,
-                "cmd": self.cmd, "h": self.h, "clearance": self.clearance,
-                "reference": self.reference, "exact_rounds": self.exact_rounds,
+                "cmd": self.cmd, "cmd_applied": self.cmd_applied, "h": self.h,
+                "clearance": self.clearance, "reference": self.reference,
+                "exact_rounds": self.exact_rounds,
                 "live": self.live}
 
 
@@ -107,15 +112,19 @@ class NeighbourTable:
         return cls(index, weight, np.array([len(nb) for nb in lists], dtype=np.int64))
 
 
+_KERNEL_SOURCES = tuple(Path(module.__file__) for module in (law, sensing, kinematics, world))
+"""The source files the kernels are compiled from (this module's own aside)."""
+
+
 def _leaf_fingerprint() -> int:
     digest = hashlib.sha256()
-    for module in (law, sensing, kinematics, world):
-        digest.update(Path(module.__file__).read_bytes())
+    for source in _KERNEL_SOURCES:
+        digest.update(source.read_bytes())
     return int.from_bytes(digest.digest()[:7], "little") | 1    # never 0
 
 
 def _build_kernels(fingerprint: int):
-    @numba.njit(cache=True)
+    @world.jit
     def agents_step(alpha, alpha_v, cos_t, sin_t, obstacle, inside, sigma, valid, nbr_velocity,
                     tau_prev, nbr_index, nbr_weight, nbr_count, is_leader, m, m_dot, gains,
                     literal, release_paper, alpha_dot, cmd, tau, h, faulty, src_state,
@@ -181,18 +190,19 @@ def _build_kernels(fingerprint: int):
             h[i] = out[5]
 
 
-    @numba.njit(cache=True)
+    @world.jit
     def fleet_step(pose, alpha_dot_prev, tau_prev, m, m_dot, z, nbr_index, nbr_weight, nbr_count,
                     is_leader, use_sensed, sensed_offset, sensed_inside, sensed_sigma, sensed_valid,
                     robot_sigma, cx, cy, cr, cs, vx, vy, ps, pc, psig, gains, literal,
                     release_paper, exact, exact_tolerance, exact_max_rounds, limits, dt,
                     out_alpha, out_alpha_v, out_alpha_dot, out_cmd, out_h, out_clearance,
-                    new_pose, new_tau, faulty, src_state, src_velocity, src_cmd, hist_alpha_v,
-                    hist_velocity, hist_cmd, live, hold_cmd, belief_pose, out_belief_alpha_v):
+                    out_cmd_applied, new_pose, new_tau, faulty, src_state, src_velocity, src_cmd,
+                    hist_alpha_v, hist_velocity, hist_cmd, live, hold_cmd, belief_pose,
+                    out_belief_alpha_v):
         """One lockstep step of the whole fleet; returns the exchange rounds used. The agents
         work from `belief_pose` (the pose each measures: the true one unless faults on its
         sensing link hold an older one) and publish `out_belief_alpha_v`; `out_alpha_v` records
-        the truth."""
+        the truth; `out_cmd_applied` what the world integrated (delivered, saturated)."""
         if fingerprint == 0:   # never true: puts the fingerprint into the cache key
             return -1
         n = pose.shape[0]
@@ -261,6 +271,8 @@ def _build_kernels(fingerprint: int):
                 else:
                     v, w = 0.0, 0.0
             v, w = world.saturate(v, w, limits[0], limits[1])
+            out_cmd_applied[i, 0] = v
+            out_cmd_applied[i, 1] = w
             x, y, th = world.integrate(pose[i, 0], pose[i, 1], pose[i, 2], v, w, dt)
             new_pose[i, 0] = x
             new_pose[i, 1] = y
@@ -412,6 +424,7 @@ def simulate(s: Scenario) -> Trajectory:
     out_alpha_v = np.empty((steps, n, 2))
     out_alpha_dot = np.empty((steps, n, 2))
     out_cmd = np.empty((steps, n, 2))
+    out_cmd_applied = np.empty((steps, n, 2))
     out_h = np.empty((steps, n))
     out_clearance = np.empty((steps, n))
     out_reference = np.empty((steps, 2))
@@ -482,22 +495,24 @@ def simulate(s: Scenario) -> Trajectory:
     pose = np.array([r.pose for r in s.robots], dtype=float)
     alpha_dot_prev = np.zeros((n, 2))
     tau = np.zeros(n)
-    # Compile (or load) the kernels on a throw-away step so the timing below is stepping only.
-    started = time.perf_counter()
-    scratch = (np.empty((n, 2)), np.empty((n, 2)), np.empty((n, 2)), np.empty((n, 2)),
-               np.empty(n), np.empty(n))
-    if not range_finder and not sources.active:
-        step(0, pose, alpha_dot_prev, tau, scratch, np.empty((n, 2)))
-    compile_s = time.perf_counter() - started
-    started = time.perf_counter()
-    for k in range(steps):
-        out_pose[k] = pose
-        rows = (out_alpha[k], out_alpha_v[k], out_alpha_dot[k], out_cmd[k], out_h[k],
-                out_clearance[k])
-        pose, tau, out_rounds[k] = step(k, pose, alpha_dot_prev, tau, rows,
-                                        hist_belief_alpha_v[k])
-        alpha_dot_prev = out_alpha_dot[k]
-    wall = time.perf_counter() - started
+    with world.compiling_notice((*_KERNEL_SOURCES, Path(__file__))):
+        # Compile (or load) the kernels on a throw-away step so the timing below is stepping
+        # only (runs with faults or a range finder cannot: a step changes their state).
+        started = time.perf_counter()
+        scratch = (np.empty((n, 2)), np.empty((n, 2)), np.empty((n, 2)), np.empty((n, 2)),
+                   np.empty(n), np.empty(n), np.empty((n, 2)))
+        if not range_finder and not sources.active:
+            step(0, pose, alpha_dot_prev, tau, scratch, np.empty((n, 2)))
+        compile_s = time.perf_counter() - started
+        started = time.perf_counter()
+        for k in range(steps):
+            out_pose[k] = pose
+            rows = (out_alpha[k], out_alpha_v[k], out_alpha_dot[k], out_cmd[k], out_h[k],
+                    out_clearance[k], out_cmd_applied[k])
+            pose, tau, out_rounds[k] = step(k, pose, alpha_dot_prev, tau, rows,
+                                            hist_belief_alpha_v[k])
+            alpha_dot_prev = out_alpha_dot[k]
+        wall = time.perf_counter() - started
     return Trajectory(np.arange(steps) * dt, s.robot_ids, out_pose, out_alpha, out_alpha_v,
-                      out_alpha_dot, out_cmd, out_h, out_clearance, out_reference, out_rounds,
-                      out_live, wall, compile_s)
+                      out_alpha_dot, out_cmd, out_cmd_applied, out_h, out_clearance,
+                      out_reference, out_rounds, out_live, wall, compile_s)
