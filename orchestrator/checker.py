@@ -24,8 +24,9 @@ class CheckOptions:
     """The formation must be back within this long after the last fault heals [s]."""
     spread_threshold: float = 0.05
     """'In formation': virtual agents within this of their mean [m]."""
-    jump_threshold_dv: float = 0.05
-    """Largest per-step |dv| allowed outside fault windows [m/s]."""
+    jump_accel: float | None = None
+    """Largest |dv| / dt of an applied command allowed outside fault windows [m/s^2] (None: the
+    scenario's `metrics.accel_jump_threshold`)."""
 
 
 @dataclass(frozen=True)
@@ -87,11 +88,14 @@ def check(s: Scenario, history: dict[str, Any], arrays: dict[str, np.ndarray],
     for start, stop in windows:
         in_window |= (t >= start) & (t < stop)
     quiet = (~in_window[:-1]) & (~in_window[1:]) & (t[:-1] >= s.metrics.startup_window)
-    dv = np.abs(np.diff(arrays["cmd"][..., 0], axis=0))[quiet]
-    worst = float(dv.max(initial=0.0))
-    out.append(Property("no_velocity_jump_outside_faults", worst <= options.jump_threshold_dv,
-                        round(worst, 5), f"largest per-step |dv| outside fault windows "
-                        f"<= {options.jump_threshold_dv} m/s"))
+    applied = arrays.get("cmd_applied", arrays["cmd"])     # what the robots did
+    accel = np.abs(np.diff(applied[..., 0], axis=0))[quiet] / s.dt
+    worst = float(accel.max(initial=0.0))
+    limit = options.jump_accel if options.jump_accel is not None else \
+        s.metrics.accel_jump_threshold
+    out.append(Property("no_velocity_jump_outside_faults", worst <= limit, round(worst, 4),
+                        f"largest |dv| / dt of the applied commands outside fault windows "
+                        f"<= {limit:g} m/s^2"))
 
     planned = history.get("process_events", [])
     if planned and "world_events" in history:

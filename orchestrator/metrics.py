@@ -31,21 +31,11 @@ ALPHA_JUMP_DEFAULT = 0.5 / PAPER_DT
 
 
 def jump_thresholds(spec: MetricsSpec) -> tuple[float, float]:
-    """(linear [m/s^2], angular [rad/s^2]) acceleration above which a step is a velocity jump.
-
-    Thresholds are accelerations so a dt sweep counts the same motion the same way (a per-step
-    threshold counts more jumps at small dt). Until the scenario schema has
-    `metrics.accel_jump_threshold` / `metrics.alpha_jump_threshold`, the values are read from
-    `metrics.dv_jump_threshold` / `metrics.dw_jump_threshold` as m/s^2 and rad/s^2; their old
-    per-step defaults (0.05 m/s, 0.5 rad/s) become the equivalent accelerations at the paper's
-    25 ms step (2.0 m/s^2, 20 rad/s^2)."""
-    accel = getattr(spec, "accel_jump_threshold", None)
-    alpha = getattr(spec, "alpha_jump_threshold", None)
-    if accel is None:
-        accel = ACCEL_JUMP_DEFAULT if spec.dv_jump_threshold == 0.05 else spec.dv_jump_threshold
-    if alpha is None:
-        alpha = ALPHA_JUMP_DEFAULT if spec.dw_jump_threshold == 0.5 else spec.dw_jump_threshold
-    return float(accel), float(alpha)
+    """(linear [m/s^2], angular [rad/s^2]) acceleration above which a step is a velocity jump
+    (`metrics.accel_jump_threshold`, `metrics.alpha_jump_threshold`). Accelerations, so a dt
+    sweep counts the same motion the same way (a per-step threshold counts more jumps at small
+    dt); the defaults are the old per-step ones at the paper's 25 ms step."""
+    return float(spec.accel_jump_threshold), float(spec.alpha_jump_threshold)
 
 
 def applied_commands(s: Scenario, arrays: dict[str, np.ndarray]) -> tuple[np.ndarray, bool]:

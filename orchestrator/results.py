@@ -108,9 +108,9 @@ def read_status(run_dir: str | Path) -> dict[str, Any] | None:
 
 def estimated_trajectory_bytes(s: Scenario) -> int:
     """An upper bound of `trajectory.npz` (uncompressed): per step t, reference, exact_rounds
-    and per robot pose, alpha, alpha_v, alpha_dot, cmd, h, clearance and live."""
+    and per robot pose, alpha, alpha_v, alpha_dot, cmd, cmd_applied, h, clearance and live."""
     n = len(s.robots)
-    return s.steps * (8 + 16 + 8 + n * (8 * (3 + 2 + 2 + 2 + 2 + 1 + 1) + 1))
+    return s.steps * (8 + 16 + 8 + n * (8 * (3 + 2 + 2 + 2 + 2 + 2 + 1 + 1) + 1))
 
 
 def read_trajectory(run_dir: str | Path) -> dict[str, np.ndarray]:

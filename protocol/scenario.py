@@ -192,10 +192,12 @@ class LimitsSpec:
 class MetricsSpec:
     startup_window: float = 5.0
     """Velocity-continuity metrics ignore the first seconds of a run [s]."""
-    dv_jump_threshold: float = 0.05
-    """A per-step |dv| above this counts as a velocity jump [m/s]."""
-    dw_jump_threshold: float = 0.5
-    """A per-step |domega| above this counts as a velocity jump [rad/s]."""
+    accel_jump_threshold: float = 2.0
+    """A step whose |dv| / dt exceeds this is a velocity jump [m/s^2] (2.0: 0.05 m/s in one
+    25 ms step); an acceleration, so a dt sweep counts the same motion the same way."""
+    alpha_jump_threshold: float = 20.0
+    """A step whose |domega| / dt exceeds this is a velocity jump [rad/s^2] (20: 0.5 rad/s in
+    one 25 ms step)."""
 
 
 @dataclass(frozen=True)
@@ -724,8 +726,8 @@ def _parse_scenario(data: Any) -> Scenario:
 
     mt = root.node("metrics")
     metrics = MetricsSpec(mt.number("startup_window", 5.0, non_negative=True),
-                          mt.number("dv_jump_threshold", 0.05, positive=True),
-                          mt.number("dw_jump_threshold", 0.5, positive=True))
+                          mt.number("accel_jump_threshold", 2.0, positive=True),
+                          mt.number("alpha_jump_threshold", 20.0, positive=True))
     mt.finish()
     root.finish()
 
@@ -865,8 +867,8 @@ def scenario_to_dict(s: Scenario) -> dict[str, Any]:
                     "noise_std": se.noise_std, "seed": se.seed},
         "limits": {"v_max": lim.v_max, "omega_max": lim.omega_max},
         "metrics": {"startup_window": mt.startup_window,
-                    "dv_jump_threshold": mt.dv_jump_threshold,
-                    "dw_jump_threshold": mt.dw_jump_threshold},
+                    "accel_jump_threshold": mt.accel_jump_threshold,
+                    "alpha_jump_threshold": mt.alpha_jump_threshold},
         "faults": [{"model": f.model, **{k: list(v) if isinstance(v, tuple) else v
                                          for k, v in f.params},
                     "kinds": list(f.kinds), "senders": list(f.senders),

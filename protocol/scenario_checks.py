@@ -199,7 +199,7 @@ def run_memory(s: Scenario) -> RunMemory:
     n, steps = len(s.robots), s.steps
     circles = sum(isinstance(o, CircleObstacle) for o in s.obstacles)
     polygons = [len(o.vertices) for o in s.obstacles if isinstance(o, PolygonObstacle)]
-    trajectory = steps * n * (13 * 8 + 1) + steps * 4 * 8
+    trajectory = steps * n * (15 * 8 + 1) + steps * 4 * 8   # 15 floats: cmd_applied too
     # contact_matrix: float temporaries [T,N,N,2] and [T,N,N] (about 40 bytes per pair),
     # [T,N,C] for circles, [T,N,V] for polygon edges, then bool copies of [T,N,N+C+P]
     metrics = steps * n * (40 * (n + circles) + 80 * sum(polygons)

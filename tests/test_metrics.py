@@ -62,7 +62,8 @@ def test_the_default_jump_thresholds_are_the_old_per_step_ones_at_the_paper_dt()
     assert ACCEL_JUMP_DEFAULT * 0.025 == pytest.approx(0.05)
     assert ALPHA_JUMP_DEFAULT * 0.025 == pytest.approx(0.5)
     custom = load_scenario(CONFIGS / "paper-4-agents.yaml",
-                           ["metrics.dv_jump_threshold=1.5", "metrics.dw_jump_threshold=12"])
+                           ["metrics.accel_jump_threshold=1.5",
+                            "metrics.alpha_jump_threshold=12"])
     assert jump_thresholds(custom.metrics) == (1.5, 12.0)
 
 
