@@ -75,6 +75,29 @@ def _colours(n: int) -> list[tuple[float, ...]]:
     return [tuple(float(c) / 255.0 for c in rgb) for rgb in robot_colours(n)]
 
 
+ENVELOPE_BUCKETS = 1200
+"""A time series longer than twice this is drawn as its min-max envelope over this many
+buckets: the same picture (every peak and jump is kept) with far fewer points to draw."""
+
+
+def envelope(t: np.ndarray, y: np.ndarray, buckets: int = ENVELOPE_BUCKETS
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """(t, y) reduced to the minimum and the maximum of each of `buckets` equal slices, in time
+    order, plus the last point; short series are returned as they are."""
+    n = len(t)
+    if n <= 2 * buckets:
+        return t, y
+    size = n // buckets
+    cut = size * buckets
+    ts, ys = t[:cut].reshape(buckets, size), y[:cut].reshape(buckets, size)
+    rows = np.arange(buckets)
+    low, high = np.argmin(ys, axis=1), np.argmax(ys, axis=1)
+    first, second = np.minimum(low, high), np.maximum(low, high)
+    out_t = np.stack([ts[rows, first], ts[rows, second]], axis=1).ravel()
+    out_y = np.stack([ys[rows, first], ys[rows, second]], axis=1).ravel()
+    return np.append(out_t, t[cut:]), np.append(out_y, y[cut:])
+
+
 def _new_figure(width: float, height: float) -> Figure:
     fig = Figure(figsize=(width, height), dpi=DPI)
     FigureCanvasAgg(fig)
@@ -150,8 +173,8 @@ def tracking_figure(s: Scenario, arrays: Arrays) -> Figure:
     fig = _new_figure(10.0, 3.6)
     ax = fig.subplots()
     _shade(ax, spans)
-    ax.plot(t, tracking[:, 0], label="x")
-    ax.plot(t, tracking[:, 1], label="y")
+    ax.plot(*envelope(t, tracking[:, 0]), label="x")
+    ax.plot(*envelope(t, tracking[:, 1]), label="y")
     ax.set_title(f"{s.name}: leader {s.leader}'s tracking error alpha - m(t)", fontsize=10)
     ax.set_xlabel("t [s]")
     ax.set_ylabel("tracking error [m]")
@@ -179,7 +202,7 @@ def _per_robot(s: Scenario, t: np.ndarray, panels: list[tuple[np.ndarray, str]],
     for panel, (ax, (data, label)) in enumerate(zip(axes, panels)):
         _shade(ax, spans)
         for i, rid in enumerate(dv.ids):
-            ax.plot(t, data[:, i], color=colours[i], lw=1, label=rid)
+            ax.plot(*envelope(t, data[:, i]), color=colours[i], lw=1, label=rid)
         for handle, name in (decorate(panel, ax) if decorate else []):
             extra.setdefault(name, handle)
         ax.set_ylabel(label)
@@ -222,7 +245,8 @@ def velocities_figure(s: Scenario, arrays: Arrays) -> Figure:
         if differs:
             for i in range(cmd.shape[1]):
                 if np.any(applied[:, i, panel] != cmd[:, i, panel]):
-                    ax.plot(arrays["t"], cmd[:, i, panel], ":", color=colours[i], lw=0.8)
+                    ax.plot(*envelope(arrays["t"], cmd[:, i, panel]), ":", color=colours[i],
+                            lw=0.8)
             drawn.append((Line2D([], [], ls=":", color="k", lw=0.8),
                           "commanded"))
         if limits[panel] is not None:
@@ -249,6 +273,17 @@ FIGURES: dict[str, Callable[[Scenario, Arrays], Figure]] = {
     "velocities": velocities_figure,
     "transition": transition_figure,
 }
+
+
+def render_figures(s: Scenario, arrays: Arrays) -> dict[str, bytes]:
+    """Every figure of `FIGURES` as PNG bytes, by name (nothing is written)."""
+    import io
+    rendered = {}
+    for name, build in FIGURES.items():
+        buffer = io.BytesIO()
+        build(s, arrays).savefig(buffer, format="png", dpi=DPI, pil_kwargs=PNG_OPTIONS)
+        rendered[name] = buffer.getvalue()
+    return rendered
 
 
 def write_figures(s: Scenario, arrays: Arrays, out_dir: str | Path) -> list[Path]:

@@ -68,7 +68,8 @@ def output_error(err: OSError, path: str | Path, *, before_run: bool = False) ->
 # --- one file --------------------------------------------------------------------------------
 
 def write_npz(path: str | Path, arrays: dict[str, np.ndarray]) -> Path:
-    return atomic_write(path, lambda tmp: np.savez_compressed(tmp, **arrays))
+    from protocol.atomic_files import write_npz as write
+    return write(path, arrays)
 
 
 # --- a run folder's files --------------------------------------------------------------------
@@ -188,14 +189,21 @@ def _native_stderr_of(call: Callable[[], object]) -> bytes:
 
 
 def write_figures_files(scenario: Scenario, arrays: dict[str, np.ndarray],
-                        figures_dir: str | Path) -> list[Path]:
-    """The paper-style figures, each whole or not at all: drawn into a temporary folder beside
-    `figures_dir`, then each moved into it."""
-    from orchestrator.figures import write_figures
+                        figures_dir: str | Path,
+                        rendered: dict[str, bytes] | None = None) -> list[Path]:
+    """The paper-style figures, each whole or not at all: drawn (or, `rendered`, already drawn
+    as PNG bytes) into a temporary folder beside `figures_dir`, then each moved into it."""
     target = Path(figures_dir)
     tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}{STAGING_SUFFIX}-", dir=target.parent))
     try:
-        drawn = write_figures(scenario, arrays, tmp)
+        if rendered is None:
+            from orchestrator.figures import write_figures
+            drawn = write_figures(scenario, arrays, tmp)
+        else:
+            drawn = []
+            for name, png in rendered.items():
+                drawn.append(tmp / f"{name}.png")
+                drawn[-1].write_bytes(png)
         for path in drawn:
             sync(path)
         target.mkdir(exist_ok=True)
@@ -220,13 +228,71 @@ def write_outputs(run_dir: str | Path, scenario: Scenario, arrays: dict[str, np.
     (`figures/`) of a run, each file whole or not at all."""
     out = Path(run_dir)
     written: list[Path] = []
-    if recording:
-        path = recording_path or out / "recording.rrd"
-        path.parent.mkdir(parents=True, exist_ok=True)
-        written.append(write_recording_file(path, scenario, arrays, recording_id))
+    # the figures are drawn by a forked child while this process writes the recording (each
+    # takes about half a second; on two cores they overlap); the files are still written here,
+    # one after the other, in the same order as without it
+    drawing = _draw_figures_aside(scenario, arrays) if figures and recording else None
+    try:
+        if recording:
+            path = recording_path or out / "recording.rrd"
+            path.parent.mkdir(parents=True, exist_ok=True)
+            written.append(write_recording_file(path, scenario, arrays, recording_id))
+    finally:
+        rendered = drawing.result() if drawing is not None else None
     if figures:
-        written += write_figures_files(scenario, arrays, out / "figures")
+        written += write_figures_files(scenario, arrays, out / "figures", rendered)
     return written
+
+
+class _FiguresAside:
+    """PNG bytes of the figures, drawn by a forked child and sent through a pipe."""
+
+    def __init__(self, pid: int, reader: int) -> None:
+        self.pid = pid
+        self.reader = reader
+
+    def result(self) -> dict[str, bytes] | None:
+        """The figures, or None when the child failed (they are then drawn here, so any error
+        is raised where it happens)."""
+        import pickle
+        with os.fdopen(self.reader, "rb") as pipe:
+            report = pipe.read()
+        _, status = os.waitpid(self.pid, 0)
+        if os.waitstatus_to_exitcode(status) != 0:
+            return None
+        try:
+            rendered = pickle.loads(report)
+        except Exception:  # a truncated report: draw them here instead
+            return None
+        return rendered if isinstance(rendered, dict) else None
+
+
+def _draw_figures_aside(scenario: Scenario, arrays: dict[str, np.ndarray]
+                        ) -> _FiguresAside | None:
+    """Fork a child that draws the figures, where that is safe: a POSIX system, and no other
+    thread in this process (a fork copies only the calling thread; a Zenoh session's threads
+    could hold locks the child would wait on forever). None: draw them in this process."""
+    import threading
+    if not hasattr(os, "fork") or threading.active_count() != 1:
+        return None
+    reader, writer = os.pipe()
+    pid = os.fork()
+    if pid == 0:                       # the child: draw, send, leave without any cleanup
+        code = 1
+        try:
+            import pickle
+
+            from orchestrator.figures import render_figures
+            os.close(reader)
+            payload = pickle.dumps(render_figures(scenario, arrays))
+            view = memoryview(payload)
+            while view:
+                view = view[os.write(writer, view):]
+            code = 0
+        finally:
+            os._exit(code)
+    os.close(writer)
+    return _FiguresAside(pid, reader)
 
 
 # --- where a run writes ----------------------------------------------------------------------

@@ -61,3 +61,23 @@ def write_bytes(path: str | Path, data: bytes) -> Path:
     """Write `data` atomically, creating the folder if needed."""
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     return atomic_write(path, lambda tmp: tmp.write_bytes(data))
+
+
+NPZ_COMPRESSLEVEL = 1
+"""zlib level of `.npz` files: 1 writes a run's trajectory about 1.5x faster than numpy's
+default (6) for a file about 1 % larger."""
+
+
+def write_npz(path: str | Path, arrays: dict[str, Any]) -> Path:
+    """Arrays as a compressed `.npz` (what `numpy.load` reads), written atomically."""
+    import zipfile
+
+    import numpy as np
+
+    def write(tmp: Path) -> None:
+        with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED,
+                             compresslevel=NPZ_COMPRESSLEVEL) as archive:
+            for name, value in arrays.items():
+                with archive.open(f"{name}.npy", "w", force_zip64=True) as member:
+                    np.lib.format.write_array(member, np.asanyarray(value), allow_pickle=False)
+    return atomic_write(path, write)

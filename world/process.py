@@ -34,7 +34,7 @@ from protocol import keys
 from protocol.admission import Admission
 from protocol.messages import Command, Control, Frame, Progress, Round, Sense, Stats
 from protocol.scenario import ProcessEvent, Scenario, graph_components
-from protocol.atomic_files import atomic_write, write_json
+from protocol.atomic_files import write_json, write_npz
 from protocol.shell import (ORCHESTRATOR_GRACE_S, deferred_interrupts, failed_log_writes,
                             process_usage)
 from protocol.transport import LivelinessChange, Sample, Transport
@@ -666,7 +666,7 @@ def save_trajectory(out: Path, arrays: dict[str, np.ndarray]) -> str | None:
     path = out / "trajectory.npz"
     try:
         out.mkdir(parents=True, exist_ok=True)
-        atomic_write(path, lambda tmp: np.savez_compressed(tmp, **arrays))
+        write_npz(path, arrays)
     except OSError as err:
         return f"could not write {path}: {err.strerror or err}"
     return None
