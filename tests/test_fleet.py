@@ -471,10 +471,12 @@ def test_no_process_outlives_a_sigkilled_orchestrator(tmp_path, when) -> None:
     saw the world and robots run on for 36-43 s) and mid-run, every process it started leaves
     within 2 s of its death, and the world still saves what it had."""
     out = tmp_path / "run"
-    proc = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", "run",
-                             str(CONFIGS / "paper-4-agents.yaml"), "--out", str(out),
-                             "--quiet"], cwd=ROOT, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL, start_new_session=True)
+    progress = tmp_path / "progress.txt"       # its progress lines: steps the world has run
+    with open(progress, "wb") as err:
+        proc = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", "run",
+                                 str(CONFIGS / "paper-4-agents.yaml"), "--out", str(out),
+                                 "--no-recording", "--no-figures"], cwd=ROOT,
+                                stdout=subprocess.DEVNULL, stderr=err, start_new_session=True)
     try:
         def spawned() -> bool:
             try:
@@ -483,8 +485,7 @@ def test_no_process_outlives_a_sigkilled_orchestrator(tmp_path, when) -> None:
                 return False
         _wait_for(spawned, 60, "every process to be spawned")
         if when == "mid-run":
-            log = out / "logs" / "world.log"
-            _wait_for(lambda: "world: started" in log.read_text(), 60, "the start")
+            _wait_for(lambda: "/8000 steps" in progress.read_text(), 60, "the first steps")
         else:
             assert "world: started" not in (out / "logs" / "world.log").read_text()
         pids = {name: pid for name, pid in _pids(out).items() if name != "orchestrator"}
