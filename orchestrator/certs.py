@@ -1,0 +1,151 @@
+"""`fleet certs`: a certificate authority and one key and certificate per fleet process.
+
+Every process of a secure run proves who it is with its own certificate in mutual TLS: the
+routers read the certificate's common name (CN) and apply that identity's access rules. The
+identities are the robot ids, `world`, `dashboard`, `orchestrator` and `host-<name>` for the
+router of each host (`host-local` on one machine). Keys are EC P-256; every file is written
+owner-only (0600) and an existing set is never overwritten without `force`.
+
+A host certificate is a router's: it serves TLS to the host's clients and connects to the
+other routers, so it carries the host's addresses as subject alternative names (the clients
+check the name against the address they dial), always with 127.0.0.1 and localhost.
+"""
+
+from __future__ import annotations
+
+import datetime
+import ipaddress
+import os
+from collections.abc import Iterable
+from pathlib import Path
+
+from protocol import keys
+from protocol.tls_files import CA_NAME as CA
+
+LOCAL_HOST = "local"
+VALID_DAYS = 365
+
+
+class CertsError(ValueError):
+    """Certificates that cannot be made or used; the message names the file or the id."""
+
+
+def host_identity(name: str) -> str:
+    """The CN of a host's router."""
+    return f"host-{name}"
+
+
+def identities(robot_ids: Iterable[str], hosts: Iterable[str]) -> list[str]:
+    """Every CN of a fleet: robots, the world, the dashboard, the orchestrator, each router.
+    Two that would be the same (a robot called `world` or `host-a`) are refused: an identity
+    must name one process."""
+    fixed = [keys.WORLD, keys.DASHBOARD, keys.ORCHESTRATOR]
+    routers = [host_identity(h) for h in hosts]
+    out = [*robot_ids, *fixed, *routers]
+    seen: set[str] = set()
+    for name in out:
+        if name in seen:
+            raise CertsError(f"identity {name!r} would name two processes (a robot id may be "
+                             f"none of {', '.join(fixed)}, nor host-<name>)")
+        seen.add(name)
+    return out
+
+
+def _san_for(addresses: Iterable[str]) -> list:
+    from cryptography import x509
+    names: list = [x509.DNSName("localhost"), x509.IPAddress(ipaddress.ip_address("127.0.0.1"))]
+    for address in addresses:
+        try:
+            ip = ipaddress.ip_address(address)
+        except ValueError:
+            entry: object = x509.DNSName(address)
+        else:
+            entry = x509.IPAddress(ip)
+        if entry not in names:
+            names.append(entry)
+    return names
+
+
+def parse_addresses(values: Iterable[str], hosts: list[str]) -> dict[str, list[str]]:
+    """`--address` values: `IP` (every host's router) or `HOST=IP` (that host's only)."""
+    out: dict[str, list[str]] = {h: [] for h in hosts}
+    for value in values:
+        host, sep, address = value.rpartition("=")
+        targets = [host] if sep else hosts
+        if sep and host not in out:
+            raise CertsError(f"--address {value}: {host!r} is not among the hosts "
+                             f"{', '.join(hosts)}")
+        if not address:
+            raise CertsError(f"--address {value!r}: no address")
+        for target in targets:
+            out[target].append(address)
+    return out
+
+
+def _write_private(path: Path, data: bytes) -> None:
+    """Created owner-only from the first byte (never readable by others, even briefly)."""
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    try:
+        os.fchmod(fd, 0o600)
+        os.write(fd, data)
+    finally:
+        os.close(fd)
+
+
+def make_certs(folder: Path, robot_ids: Iterable[str], hosts: list[str],
+               addresses: dict[str, list[str]] | None = None, force: bool = False,
+               valid_days: int = VALID_DAYS) -> list[Path]:
+    """A CA and one key + certificate per identity, in `folder`; the files written."""
+    from cryptography import x509
+    from cryptography.hazmat.primitives import hashes, serialization
+    from cryptography.hazmat.primitives.asymmetric import ec
+    from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
+
+    names = identities(robot_ids, hosts)
+    addresses = addresses or {}
+    folder.mkdir(parents=True, exist_ok=True)
+    planned = [folder / f"{CA}.pem", folder / f"{CA}.key"] + [
+        folder / f"{n}.{ext}" for n in names for ext in ("pem", "key")]
+    existing = [p for p in planned if p.exists()]
+    if existing and not force:
+        raise CertsError(f"{existing[0]} exists ({len(existing)} of the files do); pass "
+                         f"--force to replace them")
+    now = datetime.datetime.now(datetime.timezone.utc)
+    start, end = now - datetime.timedelta(minutes=5), now + datetime.timedelta(days=valid_days)
+
+    def pem_key(key: ec.EllipticCurvePrivateKey) -> bytes:
+        return key.private_bytes(serialization.Encoding.PEM,
+                                 serialization.PrivateFormat.PKCS8,
+                                 serialization.NoEncryption())
+
+    ca_key = ec.generate_private_key(ec.SECP256R1())
+    ca_name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, CA)])
+    ca_cert = (x509.CertificateBuilder().subject_name(ca_name).issuer_name(ca_name)
+               .public_key(ca_key.public_key()).serial_number(x509.random_serial_number())
+               .not_valid_before(start).not_valid_after(end)
+               .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
+               .add_extension(x509.KeyUsage(False, False, False, False, False, True, True,
+                                            False, False), critical=True)
+               .sign(ca_key, hashes.SHA256()))
+    written = [folder / f"{CA}.pem", folder / f"{CA}.key"]
+    _write_private(written[1], pem_key(ca_key))
+    _write_private(written[0], ca_cert.public_bytes(serialization.Encoding.PEM))
+    router_of = {host_identity(h): h for h in hosts}
+    for name in names:
+        key = ec.generate_private_key(ec.SECP256R1())
+        san = _san_for(addresses.get(router_of[name], []) if name in router_of else [])
+        cert = (x509.CertificateBuilder()
+                .subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, name)]))
+                .issuer_name(ca_name).public_key(key.public_key())
+                .serial_number(x509.random_serial_number())
+                .not_valid_before(start).not_valid_after(end)
+                .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
+                .add_extension(x509.SubjectAlternativeName(san), critical=False)
+                .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH,
+                                                      ExtendedKeyUsageOID.CLIENT_AUTH]),
+                               critical=False)
+                .sign(ca_key, hashes.SHA256()))
+        _write_private(folder / f"{name}.key", pem_key(key))
+        _write_private(folder / f"{name}.pem", cert.public_bytes(serialization.Encoding.PEM))
+        written += [folder / f"{name}.pem", folder / f"{name}.key"]
+    return written
