@@ -29,20 +29,27 @@ def main(argv: list[str] | None = None) -> int:
     from agent.process import main_agent
     from protocol.scenario import ScenarioError
     from protocol.shell import run_process
-    from protocol.transport import Transport, session_config
+    from protocol.tls_files import TlsFilesError
+    from protocol.transport import Transport, session_config, tls_from_args
 
     def validate(s) -> None:
         if args.id not in s.robot_ids:
             raise ScenarioError("", f"robot {args.id!r} is not in the scenario", str(args.scenario))
 
+    try:
+        tls = tls_from_args(args)
+    except TlsFilesError as err:
+        print(f"{args.id}: error: {err}", file=sys.stderr)
+        return 2
+
     def rejoin_config():
         return session_config(args.listen, args.connect + args.rejoin_connect,
-                              user_config=args.zenoh_config)
+                              user_config=args.zenoh_config, tls=tls)
 
     return run_process(args.id, args, lambda s, transport: main_agent(
         s, args.id, args.run, transport, args.realtime, args.start_timeout, args.join,
-        reopen=lambda: Transport(rejoin_config(), transport.key,
-                                 transport.clock_offset_s)), validate,
+        reopen=lambda: Transport(rejoin_config(), transport.key, transport.clock_offset_s,
+                                 exact_keys=tls is not None)), validate,
         config=rejoin_config() if args.join else None)
 
 

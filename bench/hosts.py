@@ -46,7 +46,7 @@ def six_robots(seconds: float) -> dict:
 def over_hosts(net: NetnsHosts, config: Path, out: Path) -> dict:
     done = net.run_in(net.names[0], [
         sys.executable, "-m", "orchestrator.cli", "run", str(config), "--out", str(out),
-        "--quiet", "--no-recording", "--no-figures", "--hosts", ",".join(net.names),
+        "--quiet", "--no-recording", "--no-figures", "--insecure", "--hosts", ",".join(net.names),
         "--listen", net.orchestrator_endpoint, *net.connect_args()],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     _, stderr = done.communicate(timeout=1800)

@@ -80,6 +80,16 @@ def build_parser() -> argparse.ArgumentParser:
     multi.add_argument("--listen", default=None, metavar="ENDPOINT",
                        help="this machine's endpoint the hosts' processes connect to, e.g. "
                             "tcp/10.0.0.1:7500")
+    secure = run.add_argument_group("secure run (mutual TLS, access rules; see `fleet certs`)")
+    secure.add_argument("--secure", action="store_true",
+                        help="every process a client of a router over mutual TLS with its own "
+                             "certificate, listening nowhere; the router enforces access rules "
+                             "made from the scenario (the default with --hosts)")
+    secure.add_argument("--certs", type=Path, default=None, metavar="DIR",
+                        help="the certificate folder made by `fleet certs` (needed by --secure)")
+    secure.add_argument("--insecure", action="store_true",
+                        help="with --hosts: the plain topology (every process listens on its "
+                             "host's address; anyone who reaches it can read every message)")
     run.add_argument("--start-timeout", type=float, default=None, metavar="S",
                      help="fail if the fleet is not connected after S seconds "
                           "(default 30 + 0.2 per robot)")
@@ -154,6 +164,24 @@ def build_parser() -> argparse.ArgumentParser:
     sub.add_parser("host", help="a daemon that runs fleet processes on this machine for "
                    "`fleet run --hosts`", parents=[host_parser()], add_help=False,
                    description=host_parser().description)
+    certs = sub.add_parser("certs", help="make a CA and a key + certificate per fleet process",
+                           description="A certificate authority and one EC P-256 key and "
+                           "certificate per robot, the world, the dashboard, the orchestrator "
+                           "and each host's router (CN: the robot id, world, dashboard, "
+                           "orchestrator, host-<name>), every file owner-only (0600).")
+    certs.add_argument("dir", type=Path, metavar="DIR", help="where to write them")
+    certs.add_argument("--scenario", type=Path, required=True, metavar="CONFIG",
+                       help="the scenario whose robots get certificates")
+    certs.add_argument("--set", dest="overrides", action="append", default=[],
+                       metavar="KEY=VALUE", help="override a scenario key (repeatable)")
+    certs.add_argument("--hosts", default=None, metavar="A,B,...",
+                       help="the hosts whose routers get certificates (default: this machine, "
+                            "`local`)")
+    certs.add_argument("--address", action="append", default=[], metavar="[HOST=]IP",
+                       help="an address a router is reached at, in its certificate besides "
+                            "127.0.0.1 and localhost: IP for every host, HOST=IP for one "
+                            "(repeatable)")
+    certs.add_argument("--force", action="store_true", help="replace existing files")
     hosts = sub.add_parser("hosts", help="list the live `fleet host` daemons",
                            description="List the `fleet host` daemons reachable through the "
                            "given endpoints: name, address, pid and the runs they hold.")
@@ -337,6 +365,23 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print("fleet run: error: the scenario has a placement: run it with --hosts",
               file=sys.stderr)
         return EXIT_CONFIG_ERROR
+    if args.secure and args.insecure:
+        print("fleet run: error: --secure and --insecure exclude each other", file=sys.stderr)
+        return EXIT_CONFIG_ERROR
+    secure = args.secure or (hosts is not None and not args.insecure)
+    if hosts is not None and not secure:
+        print("fleet run: warning: --insecure: the processes listen on their hosts' addresses "
+              "without TLS; anyone who reaches them reads every message", file=sys.stderr)
+    if secure and args.certs is None:
+        print("fleet run: error: " + ("a run on several hosts is secure by default: " if
+              hosts and not args.secure else "--secure ") + "needs --certs DIR (made by "
+              "`fleet certs`); pass --insecure to run the plain topology across hosts",
+              file=sys.stderr)
+        return EXIT_CONFIG_ERROR
+    if secure and args.zenoh_config is not None:
+        print("fleet run: error: --zenoh-config does not go with a secure run (its processes' "
+              "configs are made from the certificates)", file=sys.stderr)
+        return EXIT_CONFIG_ERROR
     interrupt_on_signals()
     out = args.out or Path("runs") / s.name
     mode = "realtime" if args.realtime else "lockstep"
@@ -368,7 +413,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         result = run_fleet(s, out, realtime=args.realtime, zenoh_config=args.zenoh_config,
                            start_timeout=args.start_timeout, show_progress=not args.quiet,
                            dashboard=dashboard, extra_outputs=outputs, hosts=hosts,
-                           listen=args.listen, connect=args.connect)
+                           listen=args.listen, connect=args.connect,
+                           certs=args.certs if secure else None)
     except FleetError as err:
         print(f"fleet run: error: {err}", file=sys.stderr)
         print(f"fleet run: {err.saved}", file=sys.stderr)
@@ -428,6 +474,28 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
     if not args.quiet:
         print(f"  {len(rows)} runs in {time.monotonic() - started:.1f} s; {failed} with a failed "
               f"property; results.csv, plots/ in {out}")
+    return 0
+
+
+def _cmd_certs(args: argparse.Namespace) -> int:
+    from orchestrator.certs import LOCAL_HOST, CertsError, make_certs, parse_addresses
+    from protocol.keys import HOST_NAME_PATTERN
+    s = load_scenario(args.scenario, args.overrides)
+    hosts = [h.strip() for h in (args.hosts or LOCAL_HOST).split(",") if h.strip()]
+    bad = [h for h in hosts if not HOST_NAME_PATTERN.fullmatch(h)]
+    if bad or len(set(hosts)) != len(hosts):
+        print(f"fleet certs: error: --hosts {args.hosts}: distinct names of [a-z0-9_-]",
+              file=sys.stderr)
+        return EXIT_CONFIG_ERROR
+    try:
+        written = make_certs(args.dir, s.robot_ids, hosts, parse_addresses(args.address, hosts),
+                             force=args.force)
+    except CertsError as err:
+        print(f"fleet certs: error: {err}", file=sys.stderr)
+        return EXIT_CONFIG_ERROR
+    print(f"fleet certs: {len(written) // 2} identities in {args.dir} (CA fleet-ca; "
+          f"{len(s.robots)} robots, world, dashboard, orchestrator, "
+          f"{', '.join('host-' + h for h in hosts)}); keep fleet-ca.key off the hosts")
     return 0
 
 
@@ -497,7 +565,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from orchestrator.results import OutputError
     handlers = {"check": _cmd_check, "sim": _cmd_sim, "run": _cmd_run, "report": _cmd_report,
-                "experiment": _cmd_experiment, "hosts": _cmd_hosts,
+                "experiment": _cmd_experiment, "hosts": _cmd_hosts, "certs": _cmd_certs,
                 "replay": _cmd_replay}
     try:
         return handlers[args.command](args)

@@ -16,6 +16,12 @@ sent, metrics of those steps and its status, and says where.
 Links: peers do not route for each other with gossip off, so every pair that exchanges messages
 connects directly: the world and every agent to the orchestrator, every agent to the world, and
 each edge of the communication graph once.
+
+Secure runs (`certs`): every process, the orchestrator too, is instead a client of a router over
+mutual TLS with its own certificate, and listens nowhere; the router applies access rules made
+from the scenario (`protocol.access_rules`, written to `access_rules.json5`), and what they
+denied goes into `stats.json` (`routers`). On this machine the orchestrator starts that router
+and stops it last (`orchestrator.secure_run`).
 """
 
 from __future__ import annotations
@@ -47,7 +53,12 @@ from protocol import keys
 from protocol.messages import Control, Progress, Stats, new_run_key
 from protocol.params import answer_params
 from protocol.scenario import Scenario
-from protocol.transport import LivelinessChange, Sample, Transport, session_config
+from protocol.tls_files import Tls
+from protocol.transport import (LivelinessChange, Sample, Transport, secure_client_config,
+                                session_config)
+from orchestrator.certs import LOCAL_HOST, host_identity
+from orchestrator.secure_run import (LocalRouter, SecureRunError, check_identities,
+                                     local_identities, write_access_rules)
 
 
 HOST_WAIT_S = 5.0
@@ -237,8 +248,11 @@ class FleetRun:
                  before_start: Callable[[Transport, str], None] | None = None,
                  extra_outputs: Callable[[Path, FleetResult], None] | None = None,
                  hosts: dict[str, Host] | None = None, listen: str | None = None,
-                 connect: tuple[str, ...] | list[str] = ()) -> None:
+                 connect: tuple[str, ...] | list[str] = (), certs: Path | None = None) -> None:
         self.s = s
+        self.certs = Path(certs) if certs is not None else None
+        """A secure run: the certificate folder (`fleet certs`)."""
+        self.router_endpoint: dict[str, str] = {}     # host -> its router's endpoint
         self.out = Path(out)       # the folder asked for; once open, the one the run writes in
         self.folder: RunFolder | None = None
         self.extra_outputs = extra_outputs
@@ -286,32 +300,40 @@ class FleetRun:
         Zenoh, and a remote world keeps its results in the host's own folder."""
         def spec(name: str, role: str, connect: list[str], **extra: Any) -> ProcessSpec:
             local = self._is_local(name)
+            if self.certs is not None:        # a client of its host's router, nothing else
+                connect = [self.router_endpoint[self.placement[name]]]
+                extra.pop("rejoin_connect", None)
+                if local:
+                    tls = Tls.of(self.certs, name)
+                    extra.update(tls_ca=str(tls.ca), tls_cert=str(tls.cert),
+                                 tls_key=str(tls.key))
+                extra["secure"] = True
             return ProcessSpec(
-                self.run, name, role, tuple(connect), listen=endpoint[name],
+                self.run, name, role, tuple(connect), listen=endpoint.get(name, ""),
                 realtime=self.realtime, start_timeout=self.start_timeout + 5.0,
                 clock_offset_s=self.clock_offsets.get(self.placement[name], 0.0),
                 scenario=str(scenario_path) if local else None,
                 zenoh_config=str(self.zenoh_config) if local and self.zenoh_config else None,
                 **extra)
 
-        orchestrator = endpoint[keys.ORCHESTRATOR]
+        orchestrator = endpoint.get(keys.ORCHESTRATOR, "")
         specs = {keys.WORLD: spec(keys.WORLD, "world", [orchestrator],
                                   out=str(self.out) if self._is_local(keys.WORLD) else None,
                                   frames=self.dashboard is not None)}
         if self.dashboard is not None:
             d = self.dashboard
             specs[keys.DASHBOARD] = spec(
-                keys.DASHBOARD, "dashboard", [orchestrator, endpoint[keys.WORLD]], web=d.web,
+                keys.DASHBOARD, "dashboard", [orchestrator, endpoint.get(keys.WORLD, "")], web=d.web,
                 native=d.native, web_port=d.web_port, grpc_port=d.grpc_port, bind=d.bind,
                 out=str(self.out / "logs") if self._is_local(keys.DASHBOARD) else None)
         for i, rid in enumerate(self.ids):
-            connect = [orchestrator, endpoint[keys.WORLD]]
+            connect = [orchestrator, endpoint.get(keys.WORLD, "")]
             rejoin = []
             for nid, _ in self.s.neighbours(rid):
                 # one connection per graph edge; a robot that rejoins (restart, thaw) dials the
                 # other neighbours too rather than wait for them to dial it again (their retry
                 # may hang on the connection a frozen process accepted but never answered)
-                (connect if self.s.index_of(nid) < i else rejoin).append(endpoint[nid])
+                (connect if self.s.index_of(nid) < i else rejoin).append(endpoint.get(nid, ""))
             specs[rid] = spec(rid, "agent", connect, rejoin_connect=tuple(rejoin))
         return specs
 
@@ -388,6 +410,14 @@ class FleetRun:
         """Run, stop every process, write the results and put them in place. Raises OutputError
         (before_run) for an output folder that cannot be used, FleetError when the run failed
         and FleetInterrupted on SIGINT/SIGTERM, each after saving what it could."""
+        if self.certs is not None:      # before anything starts, even the run folder
+            if self.remote_hosts:
+                raise FleetError("a secure run on other hosts is not supported yet")
+            try:
+                self.tls = check_identities(self.certs, local_identities(
+                    self.s, self.dashboard is not None))
+            except SecureRunError as err:
+                raise FleetError(str(err)) from None
         self.folder = RunFolder.open(self.out, estimated_trajectory_bytes(self.s))
         self.out = self.folder.work
         try:
@@ -395,6 +425,8 @@ class FleetRun:
         except OSError as err:
             raise output_error(err, self.out, before_run=True) from err
         launched = time.monotonic()
+        if self.certs is not None:
+            return self._execute_secure(scenario_path, launched)
         if self.remote_hosts:
             if self.listen is None:
                 raise FleetError("a run on other hosts needs --listen: an endpoint of this "
@@ -402,22 +434,64 @@ class FleetRun:
             own = self.listen
         else:
             own = LocalHost().reserve(self.run, [keys.ORCHESTRATOR])[keys.ORCHESTRATOR]
+        self._own_endpoint = own
         config = session_config([own], list(self.connect), user_config=self.zenoh_config)
-        with Transport(config, self.key) as transport:
-            transport.watch_liveliness(keys.all_hosts())
+        return self._execute_with(Transport(config, self.key), scenario_path, launched)
+
+    def _execute_secure(self, scenario_path: Path, launched: float) -> FleetResult:
+        """Certificates first (a missing or unreadable one names the file before anything
+        starts), the rules into the run folder, the router, then the run as its clients."""
+        tls = self.tls
+        rules = write_access_rules(self.out, self.s, self.run, [LOCAL_HOST])
+        port = LocalHost().reserve(self.run, ["router"])["router"].rsplit(":", 1)[1]
+        try:
+            router = LocalRouter.start(self.out, rules, tls[host_identity(LOCAL_HOST)],
+                                       int(port))
+        except SecureRunError as err:
+            raise FleetError(str(err)) from None
+        self._record_pid("router", router.pid)
+        self.router_endpoint = {name: router.endpoint for name in self.hosts}
+        self.router = router
+        try:
+            config = secure_client_config([router.endpoint], tls[keys.ORCHESTRATOR])
+            return self._execute_with(Transport(config, self.key, exact_keys=True),
+                                      scenario_path, launched)
+        finally:
+            router.stop()          # already stopped after a normal end; never left behind
+
+    def _execute_with(self, transport: Transport, scenario_path: Path,
+                      launched: float) -> FleetResult:
+        lingering: ProcessHandle | None = None
+        with transport:
+            if transport.exact_keys:
+                for name in self.remote_hosts:
+                    transport.watch_liveliness(keys.host(name))
+            else:
+                transport.watch_liveliness(keys.all_hosts())
             self._prepare_hosts(transport)
-            endpoint = {keys.ORCHESTRATOR: own}
-            for host_name, host in self.hosts.items():
-                placed = [n for n in (keys.WORLD, keys.DASHBOARD, *self.ids)
-                          if self.placement[n] == host_name]
-                if placed:
-                    endpoint.update(host.reserve(self.run, placed))
+            endpoint = {}
+            if self.certs is None:
+                endpoint[keys.ORCHESTRATOR] = self._own_endpoint
+                for host_name, host in self.hosts.items():
+                    placed = [n for n in (keys.WORLD, keys.DASHBOARD, *self.ids)
+                              if self.placement[n] == host_name]
+                    if placed:
+                        endpoint.update(host.reserve(self.run, placed))
             control = transport.publisher(keys.control(self.run))
             transport.subscribe(keys.progress(self.run), "progress")
-            transport.subscribe(keys.all_stats(self.run), "stats")
-            transport.watch_liveliness(keys.all_ready(self.run))
-            transport.watch_liveliness(keys.all_alive(self.run))
-            transport.serve(keys.all_params(self.run), answer_params(self.s, self.run, self.key))
+            everyone = [keys.WORLD, *self.ids, keys.DASHBOARD]
+            answer = answer_params(self.s, self.run, self.key)
+            if transport.exact_keys:       # the routers allow exact keys only
+                for name in everyone:
+                    transport.subscribe(keys.stats(self.run, name), "stats")
+                    transport.watch_liveliness(keys.ready(self.run, name))
+                    transport.watch_liveliness(keys.alive(self.run, name))
+                    transport.serve(keys.params(self.run, name), answer)
+            else:
+                transport.subscribe(keys.all_stats(self.run), "stats")
+                transport.watch_liveliness(keys.all_ready(self.run))
+                transport.watch_liveliness(keys.all_alive(self.run))
+                transport.serve(keys.all_params(self.run), answer)
             transport.declare_token(keys.alive(self.run, keys.ORCHESTRATOR))
             try:
                 run = self._run(transport, control, endpoint, scenario_path, launched)
@@ -432,6 +506,9 @@ class FleetRun:
                 raise
             finally:
                 self._teardown_hosts()
+        router = getattr(self, "router", None)
+        if router is not None:         # last: every process has stopped
+            stats["routers"] = {LOCAL_HOST: router.stop() or {"error": "no count"}}
         try:
             result = self._finish(stats, run.startup_s, run.run_s, failure)
         except BaseException:
@@ -837,7 +914,8 @@ def run_fleet(s: Scenario, out: Path, *, realtime: bool = False, host: Host | No
               before_start: Callable[[Transport, str], None] | None = None,
               hosts: dict[str, Host] | None = None, listen: str | None = None,
               connect: tuple[str, ...] | list[str] = (),
-              extra_outputs: Callable[[Path, FleetResult], None] | None = None) -> FleetResult:
+              extra_outputs: Callable[[Path, FleetResult], None] | None = None,
+              certs: Path | None = None) -> FleetResult:
     """Run the scenario as processes. Raises OutputError (before anything runs) for an `out`
     that cannot be used, FleetError with a clear message on failure and FleetInterrupted on
     SIGINT/SIGTERM, after saving what it could (their `saved` says what, where); in every case
@@ -846,13 +924,14 @@ def run_fleet(s: Scenario, out: Path, *, realtime: bool = False, host: Host | No
     right after the start with the orchestrator's session (every process is connected to it): a
     hook for scripted interventions, such as injecting forged traffic; `before_start` likewise
     once every process is ready, before the start. `extra_outputs(folder, result)` writes more of a completed run into its folder before the
-    results are put in place (an OSError fails the run)."""
+    results are put in place (an OSError fails the run). `certs`: a secure run with the
+    certificates of that folder (`fleet certs`)."""
     return FleetRun(s, out, realtime=realtime, host=host or LocalHost(),
                     zenoh_config=zenoh_config, start_timeout=start_timeout,
                     show_progress=show_progress, dashboard=dashboard,
                     after_start=after_start, before_start=before_start,
                     extra_outputs=extra_outputs, hosts=hosts, listen=listen,
-                    connect=connect).execute()
+                    connect=connect, certs=certs).execute()
 
 
 def _describe(failure: BaseException) -> str:

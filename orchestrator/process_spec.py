@@ -4,8 +4,13 @@ built, for this machine (`LocalHost`) and for a `fleet host` daemon on another o
 A host never runs a command line or a path it was sent: it receives a `ProcessSpec` (checked
 field by field), fills in what is its own (the endpoint it listens on, its scratch folder) and
 builds the argv of this package's process itself. Fields that name local files (`scenario`,
-`out`, `zenoh_config`) exist only on the orchestrator's machine and are never sent; a process
-started by a remote host gets its scenario from the orchestrator over Zenoh instead.
+`out`, `zenoh_config`, the TLS files) exist only on the orchestrator's machine and are never
+sent; a process started by a remote host gets its scenario from the orchestrator over Zenoh
+instead, and in a secure run its certificate and key from the host's own certificate folder
+(private keys never travel).
+
+In a secure run (`secure`) a process listens nowhere: `connect` is its router's endpoint and
+the TLS files are its identity's.
 """
 
 from __future__ import annotations
@@ -22,9 +27,10 @@ SPEC_VERSION = 1
 ROLES = {"world": "world", "agent": "agent", "dashboard": "orchestrator.dashboard"}
 """Role -> the module `python -m` runs."""
 NAME_PATTERN = re.compile(r"[a-z0-9_-]{1,32}")
-ENDPOINT_PATTERN = re.compile(r"tcp/(\d{1,3}(\.\d{1,3}){3}|localhost|[a-zA-Z0-9.-]{1,253}):\d{1,5}")
+ENDPOINT_PATTERN = re.compile(
+    r"(tcp|tls)/(\d{1,3}(\.\d{1,3}){3}|localhost|[a-zA-Z0-9.-]{1,253}):\d{1,5}")
 _MAX_ENDPOINTS = 4096
-LOCAL_ONLY = ("scenario", "out", "zenoh_config")
+LOCAL_ONLY = ("scenario", "out", "zenoh_config", "tls_ca", "tls_cert", "tls_key")
 
 
 class SpecError(ValueError):
@@ -58,6 +64,12 @@ class ProcessSpec:
     out: str | None = None
     """The world's results folder (a remote host uses its own scratch folder)."""
     zenoh_config: str | None = None
+    secure: bool = False
+    """A client of its router over mutual TLS (with `tls_*`), listening nowhere."""
+    tls_ca: str | None = None
+    tls_cert: str | None = None
+    tls_key: str | None = None
+    """The TLS files of this process's identity on the machine that starts it."""
 
     def to_wire(self) -> dict[str, Any]:
         body = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self).items()
@@ -103,7 +115,11 @@ class ProcessSpec:
         need(self.listen == "" or (isinstance(self.listen, str)
                                    and bool(ENDPOINT_PATTERN.fullmatch(self.listen))),
              "listen", "a tcp/HOST:PORT endpoint")
-        for field in ("realtime", "join", "frames", "web", "native"):
+        if self.secure:
+            need(self.listen == "", "listen", "none in a secure run (a client of its router)")
+            need(all(e.startswith("tls/") for e in (*self.connect, *self.rejoin_connect)),
+                 "connect", "tls/ endpoints only in a secure run")
+        for field in ("realtime", "join", "frames", "web", "native", "secure"):
             need(isinstance(getattr(self, field), bool), field, "a bool")
         for field in ("start_timeout", "clock_offset_s"):
             value = getattr(self, field)
@@ -124,8 +140,10 @@ class ProcessSpec:
 def command_line(spec: ProcessSpec, python: str = sys.executable) -> list[str]:
     """The argv of the process a spec describes (no shell is ever involved)."""
     spec.check()
-    if not spec.listen:
+    if not spec.listen and not spec.secure:
         raise SpecError("listen: no endpoint was given to the process")
+    if spec.secure and not (spec.tls_ca and spec.tls_cert and spec.tls_key):
+        raise SpecError("tls: a secure process needs its CA, certificate and key files")
     argv = [python, "-m", ROLES[spec.role], "--run", spec.run,
             "--start-timeout", repr(float(spec.start_timeout))]
     argv += ["--scenario", spec.scenario] if spec.scenario else ["--params-from-run"]
@@ -155,7 +173,11 @@ def command_line(spec: ProcessSpec, python: str = sys.executable) -> list[str]:
             argv += ["--log-dir", spec.out]
     if spec.zenoh_config is not None:
         argv += ["--zenoh-config", spec.zenoh_config]
-    argv += ["--listen", spec.listen]
+    if spec.secure:
+        argv += ["--tls-ca", str(spec.tls_ca), "--tls-cert", str(spec.tls_cert),
+                 "--tls-key", str(spec.tls_key)]
+    else:
+        argv += ["--listen", spec.listen]
     for endpoint in spec.connect:
         argv += ["--connect", endpoint]
     return argv

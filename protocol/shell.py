@@ -222,9 +222,17 @@ def run_process(name: str, args: Any, body: Any, validate: Any = None,
         except ScenarioError as err:
             print(f"{name}: error: {err}", file=sys.stderr)
             return EXIT_CONFIG_ERROR
+    from protocol.tls_files import TlsFilesError
+    from protocol.transport import tls_from_args
     try:
-        with Transport(config or config_from_args(args), key,
-                       clock_offset_s=getattr(args, "clock_offset", 0.0)) as transport:
+        tls = tls_from_args(args)     # before anything connects; names the file that is wrong
+        config = config or config_from_args(args)
+    except (TlsFilesError, ValueError) as err:
+        print(f"{name}: error: {err}", file=sys.stderr)
+        return EXIT_CONFIG_ERROR
+    try:
+        with Transport(config, key, clock_offset_s=getattr(args, "clock_offset", 0.0),
+                       exact_keys=tls is not None) as transport:
             if args.scenario is None:
                 from protocol.params import ParamsError, fetch_params
                 try:

@@ -22,17 +22,67 @@ from typing import Any
 import zenoh
 
 from protocol.messages import Message, Rejected, check_key, decode, encode
+from protocol.tls_files import Tls, TlsFilesError
 
 DEFAULT_LEASE_MS = 2000
 
 
+def _tls_link(tls: Tls, listening: bool) -> dict[str, Any]:
+    """Mutual TLS as the only protocol: a process with this link opens no tcp listener of any
+    kind, and both ends must show a certificate of the fleet's CA (a connector only sends its
+    certificate with `enable_mtls` set on its side too)."""
+    side = "listen" if listening else "connect"
+    return {"protocols": ["tls"], "tls": {
+        "root_ca_certificate": str(tls.ca), "enable_mtls": True,
+        f"{side}_certificate": str(tls.cert), f"{side}_private_key": str(tls.key),
+        **({"connect_certificate": str(tls.cert), "connect_private_key": str(tls.key)}
+           if listening else {})}}
+
+
+def secure_client_config(connect: list[str], tls: Tls,
+                         lease_ms: int = DEFAULT_LEASE_MS) -> zenoh.Config:
+    """A client of its host's router: TLS only, nothing listening, no scouting. Every message
+    it sends or gets goes through that router, which checks it against this identity."""
+    return zenoh.Config.from_json5(json.dumps({
+        "mode": "client",
+        "listen": {"endpoints": []},
+        "connect": {"endpoints": connect,
+                    "retry": {"period_init_ms": 50, "period_max_ms": 250,
+                              "period_increase_factor": 1.5}},
+        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+        "transport": {"link": {"tx": {"lease": lease_ms}, **_tls_link(tls, False)}},
+    }))
+
+
+def router_config(listen: list[str], connect: list[str], tls: Tls,
+                  access_control: dict[str, Any], lease_ms: int = DEFAULT_LEASE_MS) -> dict:
+    """A router with an mTLS-only listener and the access rules; it dials the other routers
+    with the same certificate (the plain data, to be written for audit and opened)."""
+    return {
+        "mode": "router",
+        "listen": {"endpoints": listen},
+        "connect": {"endpoints": connect,
+                    "retry": {"period_init_ms": 100, "period_max_ms": 1000,
+                              "period_increase_factor": 1.5}},
+        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+        "transport": {"link": {"tx": {"lease": lease_ms}, **_tls_link(tls, True)}},
+        "access_control": access_control,
+    }
+
+
 def session_config(listen: list[str], connect: list[str], *, user_config: str | Path | None = None,
-                   lease_ms: int = DEFAULT_LEASE_MS, multicast: bool = False) -> zenoh.Config:
+                   lease_ms: int = DEFAULT_LEASE_MS, multicast: bool = False,
+                   tls: Tls | None = None) -> zenoh.Config:
     """Peer mode, explicit endpoints, multicast scouting and gossip off, fast connect retries.
 
     With `user_config` (a JSON5/JSON/YAML file) that file is the base and only the endpoints are
     set on top of it. Peers do not route for each other, so the fleet connects every pair that
-    exchanges messages directly."""
+    exchanges messages directly. With `tls` (a secure run): a client of the router at
+    `connect`, which must not listen."""
+    if tls is not None:
+        if listen or user_config is not None:
+            raise ValueError("a secure client listens nowhere and takes no --zenoh-config")
+        return secure_client_config(connect, tls, lease_ms)
     if user_config is not None:
         config = zenoh.Config.from_file(str(user_config))
         config.insert_json5("listen/endpoints", json.dumps(listen))
@@ -114,10 +164,13 @@ class Transport:
     it, every message it decodes must be); use as a context manager."""
 
     def __init__(self, config: zenoh.Config, key: bytes | None,
-                 clock_offset_s: float = 0.0) -> None:
+                 clock_offset_s: float = 0.0, exact_keys: bool = False) -> None:
         """`key` None: a session outside any run (a host daemon, `fleet hosts`), which can
-        neither send nor take run messages."""
+        neither send nor take run messages. `exact_keys`: the routers allow only exact-key
+        declarations (a secure run), so a process subscribes to each key it needs instead of
+        one wildcard."""
         self.key = check_key(key) if key is not None else None
+        self.exact_keys = exact_keys
         self.clock_offset_s = clock_offset_s
         """This machine's clock minus the orchestrator's [s]: `now()` is the run's time."""
         self.session = zenoh.open(config)
@@ -241,7 +294,28 @@ def add_transport_args(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--zenoh-config", type=Path, default=None, metavar="FILE",
                        help="a Zenoh JSON5/JSON/YAML config to start from (endpoints from "
                             "--listen/--connect are set on top of it)")
+    secure = parser.add_argument_group("secure run (mutual TLS to a router, no --listen)")
+    secure.add_argument("--tls-ca", type=Path, default=None, metavar="FILE",
+                        help="the fleet CA's certificate (PEM)")
+    secure.add_argument("--tls-cert", type=Path, default=None, metavar="FILE",
+                        help="this process's certificate (PEM; its CN is its identity)")
+    secure.add_argument("--tls-key", type=Path, default=None, metavar="FILE",
+                        help="this process's private key (PEM, mode 0600)")
+
+
+def tls_from_args(args: argparse.Namespace) -> Tls | None:
+    """The TLS files the flags name (all three or none), checked before anything connects:
+    a missing or unreadable file, or a key others may read, is a TlsFilesError naming it."""
+    given = [getattr(args, f"tls_{n}", None) for n in ("ca", "cert", "key")]
+    if not any(given):
+        return None
+    if not all(given):
+        raise TlsFilesError("--tls-ca, --tls-cert and --tls-key go together")
+    tls = Tls(*given)
+    tls.check()
+    return tls
 
 
 def config_from_args(args: argparse.Namespace) -> zenoh.Config:
-    return session_config(args.listen, args.connect, user_config=args.zenoh_config)
+    return session_config(args.listen, args.connect, user_config=args.zenoh_config,
+                          tls=tls_from_args(args))

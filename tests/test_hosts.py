@@ -125,7 +125,7 @@ def test_hosts_tear_a_run_down_when_its_orchestrator_is_sigkilled(tmp_path) -> N
     try:
         proc = subprocess.Popen(
             [sys.executable, "-m", "orchestrator.cli", "run", str(config), "--out",
-             str(tmp_path / "run"), "--quiet", "--no-recording", "--no-figures", "--hosts",
+             str(tmp_path / "run"), "--quiet", "--no-recording", "--no-figures", "--insecure", "--hosts",
              ",".join(hosts.names), "--listen", hosts.orchestrator,
              *[a for e in hosts.endpoints.values() for a in ("--connect", e)]],
             cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
@@ -193,7 +193,7 @@ def _fleet_run_in(net: NetnsHosts, config: Path, out: Path, *extra: str,
                   timeout: float = 240) -> subprocess.CompletedProcess:
     proc = net.run_in(net.names[0], [
         sys.executable, "-m", "orchestrator.cli", "run", str(config), "--out", str(out),
-        "--quiet", "--no-recording", "--no-figures", "--hosts", ",".join(net.names),
+        "--quiet", "--no-recording", "--no-figures", "--insecure", "--hosts", ",".join(net.names),
         "--listen", net.orchestrator_endpoint, *net.connect_args(), *extra],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -273,7 +273,7 @@ def test_a_host_killed_mid_run_is_named_with_its_robots(tmp_path, policy) -> Non
     with NetnsHosts(3, tmp_path) as net:
         proc = net.run_in(net.names[0], [
             sys.executable, "-m", "orchestrator.cli", "run", str(config), "--out",
-            str(tmp_path / "run"), "--quiet", "--no-recording", "--no-figures", "--hosts",
+            str(tmp_path / "run"), "--quiet", "--no-recording", "--no-figures", "--insecure", "--hosts",
             ",".join(net.names), "--listen", net.orchestrator_endpoint, *net.connect_args()],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         try:
@@ -308,7 +308,7 @@ def test_an_interrupted_run_over_netns_hosts_leaves_no_process(tmp_path) -> None
     with NetnsHosts(3, tmp_path) as net:
         proc = net.run_in(net.names[0], [
             sys.executable, "-m", "orchestrator.cli", "run", str(config), "--out",
-            str(tmp_path / "run"), "--quiet", "--no-recording", "--no-figures", "--hosts",
+            str(tmp_path / "run"), "--quiet", "--no-recording", "--no-figures", "--insecure", "--hosts",
             ",".join(net.names), "--listen", net.orchestrator_endpoint, *net.connect_args()],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         try:

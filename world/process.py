@@ -155,10 +155,22 @@ class World:
                             [nid for nid, _ in s.neighbours(e.b)].index(e.a)) for e in s.edges]
         self.progress_pub = transport.publisher(keys.progress(run), block)
         self.stats_pub = transport.publisher(keys.stats(run, keys.WORLD), block)
-        transport.subscribe(keys.all_commands(run), "cmd")
+        if transport.exact_keys:
+            # the routers of a secure run allow only exact keys: one subscription per robot
+            # (each delivers into the one inbox, so samples are still taken in arrival order)
+            for rid in self.ids:
+                transport.subscribe(keys.command(run, rid), "cmd")
+        else:
+            transport.subscribe(keys.all_commands(run), "cmd")
         transport.subscribe(keys.control(run), "control")
-        transport.watch_liveliness(keys.all_alive(run))
-        transport.watch_liveliness(keys.all_ready(run))
+        if transport.exact_keys:
+            for who in (keys.ORCHESTRATOR, keys.DASHBOARD, *self.ids):
+                transport.watch_liveliness(keys.alive(run, who))
+            for rid in self.ids:
+                transport.watch_liveliness(keys.ready(run, rid))
+        else:
+            transport.watch_liveliness(keys.all_alive(run))
+            transport.watch_liveliness(keys.all_ready(run))
         self._warm_up()
         transport.declare_token(keys.alive(run, keys.WORLD))
         self._last_progress = 0.0

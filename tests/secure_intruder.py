@@ -1,0 +1,121 @@
+"""Intruders against a secure run, for tests: one separate process, several Zenoh sessions.
+
+    python tests/secure_intruder.py --router tls/127.0.0.1:P --certs DIR --rogue DIR
+        --run RUN --robots r1,r2,... --steps N --port P   (the run key on standard input)
+
+Outsiders try to connect to the router: a TLS client that trusts the fleet's CA but shows no
+certificate, one with a certificate of another CA (CN `r1`), and a plain TCP client. Each one
+that gets a session (none should) subscribes to `fleet/**` and sends a stop.
+
+An insider holds r1's certificate and the run key (a compromised robot): one session (the
+forger) sends r2's state and command and a stop on `control`, all made with the run key (a
+step out of the run, so a receiver that got one would count it as rejected) and declares r2's
+liveliness token; another (the spy) subscribes to `fleet/**`, to r2's sensing and to the world's
+frames. It prints `first round sent` once the forgeries have gone out, goes on every 20 ms
+until SIGTERM, then prints one JSON line: the outsiders' outcome, what the spy received, what
+was put per key."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import zenoh  # noqa: E402
+
+from protocol import keys  # noqa: E402
+from protocol.messages import Command, Control, State, encode  # noqa: E402
+from protocol.tls_files import Tls  # noqa: E402
+from protocol.transport import secure_client_config  # noqa: E402
+
+
+def outsider_config(endpoint: str, tls: dict | None) -> zenoh.Config:
+    link: dict = {"protocols": [endpoint.split("/", 1)[0]]}
+    if tls is not None:
+        link["tls"] = tls
+    return zenoh.Config.from_json5(json.dumps({
+        "mode": "client", "listen": {"endpoints": []},
+        "connect": {"endpoints": [endpoint], "timeout_ms": 2000},
+        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+        "transport": {"link": link}}))
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--router", required=True)
+    parser.add_argument("--port", type=int, required=True)
+    parser.add_argument("--certs", type=Path, required=True)
+    parser.add_argument("--rogue", type=Path, required=True)
+    parser.add_argument("--run", required=True)
+    parser.add_argument("--robots", required=True)
+    parser.add_argument("--steps", type=int, required=True)
+    args = parser.parse_args()
+    run_key = bytes.fromhex(sys.stdin.readline().strip())
+    stopping = []
+    signal.signal(signal.SIGTERM, lambda *_: stopping.append(1))
+    ca = str(args.certs / "fleet-ca.pem")
+    outsiders = {
+        "no_certificate": outsider_config(args.router, {"root_ca_certificate": ca}),
+        "other_ca": outsider_config(args.router, {
+            "root_ca_certificate": ca, "enable_mtls": True,
+            "connect_certificate": str(args.rogue / "r1.pem"),
+            "connect_private_key": str(args.rogue / "r1.key")}),
+        "plain_tcp": outsider_config(f"tcp/127.0.0.1:{args.port}", None),
+    }
+    outcome: dict[str, str] = {}
+    received: Counter[str] = Counter()
+    sessions = []
+    for name, config in outsiders.items():
+        try:
+            session = zenoh.open(config)
+        except Exception as err:        # refused: what the fleet wants
+            outcome[name] = f"refused: {' '.join(str(err).split())[:200]}"
+            continue
+        outcome[name] = "connected"
+        session.declare_subscriber("fleet/**", lambda s, n=name: received.update([n]))
+        session.put(keys.control(args.run), b"stop")
+        sessions.append(session)
+
+    r1 = Tls.of(args.certs, "r1")
+    forger = zenoh.open(secure_client_config([args.router], r1))
+    spy = zenoh.open(secure_client_config([args.router], r1))
+    for key in ("fleet/**", keys.sense(args.run, "r2"), keys.frame(args.run)):
+        spy.declare_subscriber(key, lambda s, k=key: received.update([f"spy {k}"]))
+    forger.liveliness().declare_token(keys.alive(args.run, "r2"))
+    sent: Counter[str] = Counter()
+    now = time.time()
+    forgeries = [
+        (keys.state(args.run, "r2"), encode(State("r2", 1, now, 10 ** 9, 1, (50.0, 50.0),
+                                                  (5.0, 5.0), 0.0), run_key)),
+        (keys.command(args.run, "r2"), encode(Command(
+            "r2", 1, now, 10 ** 9, 1, 0.0, 3.0, (0.0, 0.0), 0.0, 0.0, (0.0, 0.0), [], []),
+            run_key)),
+        (keys.control(args.run), encode(Control(keys.ORCHESTRATOR, 99, now, "stop"), run_key)),
+    ]
+    time.sleep(0.3)                     # the declarations are in place
+
+    def send_round() -> None:
+        for key, payload in forgeries:
+            forger.put(key, payload)
+            sent[key] += 1
+    send_round()
+    print("first round sent", flush=True)
+    while not stopping:
+        time.sleep(0.02)
+        send_round()
+    time.sleep(0.2)
+    for session in (forger, spy, *sessions):
+        session.close()
+    print(json.dumps({"outsiders": outcome, "received": dict(received), "sent": dict(sent)}),
+          flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
