@@ -378,6 +378,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
               "`fleet certs`); pass --insecure to run the plain topology across hosts",
               file=sys.stderr)
         return EXIT_CONFIG_ERROR
+    if secure and hosts is not None:
+        print("fleet run: error: secure runs across hosts are not implemented yet: run on one "
+              "machine with --secure, or across hosts with --insecure (plain topology)",
+              file=sys.stderr)
+        return EXIT_CONFIG_ERROR
     if secure and args.zenoh_config is not None:
         print("fleet run: error: --zenoh-config does not go with a secure run (its processes' "
               "configs are made from the certificates)", file=sys.stderr)

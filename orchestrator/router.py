@@ -158,7 +158,8 @@ def serve(config: dict[str, Any], denials: Path | None) -> int:
         pass
     finally:
         log.close()
-        summary = log.summary()
+        from protocol.shell import process_usage
+        summary = {**log.summary(), "cpu_s": process_usage()["cpu_s"]}
         if denials is not None:
             write_bytes(denials, json.dumps(summary, indent=1).encode())
         print(f"router: stopped; the rules denied {summary['denied']} messages", flush=True)
