@@ -8,9 +8,10 @@ reproduce the reference run exactly. Neighbour sums run over neighbours in the s
 order.
 
 Notation (paper): alpha is the control point at distance d ahead of the wheel axis (eq. 2),
-alpha_v = alpha - z the virtual agent (PAPER-NOTES 1), alpha_dot_r the formation-tracking
-velocity of (32)/(33), n = J_o^T the unit vector from the nearest obstacle point to the robot
-(eq. 22), N_o = I - n n^T its null-space projector (eq. 14), h the transition of PAPER-NOTES 4.
+alpha_v = alpha - z the virtual agent (not eq. (26)'s alpha + z: docs/decisions.md D1),
+alpha_dot_r the formation-tracking velocity of (32)/(33), n = J_o^T the unit vector from the
+nearest obstacle point to the robot (eq. 22), N_o = I - n n^T its null-space projector (eq. 14),
+h the transition of `agent.transition` (D4). Dn are the decisions of docs/decisions.md.
 """
 
 from __future__ import annotations
@@ -37,7 +38,8 @@ class LawParams:
     transition_time: float
     """Duration t_d of a full h ramp [s]."""
     literal_transition: bool = False
-    """True: eq. (42) as printed (omits r_dot; velocity jumps). False: PAPER-NOTES 2."""
+    """True: eq. (42) as printed (omits r_dot; velocity jumps). False: corrected so that h = 0
+    gives (32)/(33) (D2)."""
     release_paper: bool = False
     """True: task wanted whenever rho <= sigma. False: also needs an inward formation velocity."""
 
@@ -90,7 +92,7 @@ def robot_command(alpha_x: float, alpha_y: float, alpha_v_x: float, alpha_v_y: f
         alpha_dot_r = -gamma (alpha - m) + m_dot - k sum a_ij (alpha_v_i - alpha_v_j)     (32)
         alpha_dot_r = (1/sum a_ij) sum a_ij [alpha_dot_j - k (alpha_v_i - alpha_v_j)]      (33)
         e_o = rho - sigma,  e_o_dot = -lambda e_o                                   (20), (23)
-        e'_o_dot = h e_o_dot + (1 - h) n^T alpha_dot_r           (corrected, PAPER-NOTES 2)
+        e'_o_dot = h e_o_dot + (1 - h) n^T alpha_dot_r                   (corrected, D2)
         e'_o_dot = h e_o_dot + (1 - h) n^T (alpha_dot_r - r_dot)      (literal, (39)/(40))
         alpha_dot = n e'_o_dot + N_o alpha_dot_r,   u = M^-1(theta) alpha_dot     (42), (4)
     While the phase is 0 the command is exactly alpha_dot_r. Followers divide by the weighted
@@ -136,9 +138,9 @@ def robot_command(alpha_x: float, alpha_y: float, alpha_v_x: float, alpha_v_y: f
         n_y = -sign * obstacle_y / distance
         e_o_dot = -lam * (rho - sigma)              # (20), (23)
         n_dot_r = n_x * adr_x + n_y * adr_y
-        wanted = rho <= sigma and (release_paper or n_dot_r < 0.0)   # PAPER-NOTES 3
+        wanted = rho <= sigma and (release_paper or n_dot_r < 0.0)   # D3
 
-    tau = tau_prev + ramp_rate if wanted else tau_prev - ramp_rate  # PAPER-NOTES 4
+    tau = tau_prev + ramp_rate if wanted else tau_prev - ramp_rate  # D4
     if tau < 0.0:
         tau = 0.0
     elif tau > 1.0:

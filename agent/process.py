@@ -3,7 +3,7 @@
 Per step k (lockstep):
 1. `sense(k)` from the world: its pose and nearest obstacle (robot frame);
 2. it publishes `state(k, round 1)`: alpha_v at step k and the alpha_dot it computed at step k-1
-   (PAPER-NOTES 5, `delayed`);
+   (`delayed`, as the paper does: docs/decisions.md D5);
 3. once every neighbour's `state(k, 1)` is in, it runs the law and publishes `cmd(k, 1)`.
 With exact neighbour velocities the world may ask for more rounds: on `round(k, r)` it
 publishes `state(k, r)` with its round r-1 velocity and computes `cmd(k, r)` again.

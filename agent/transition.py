@@ -1,4 +1,4 @@
-"""The smooth task transition h(t) (paper Sec. 4, PAPER-NOTES 4).
+"""The smooth task transition h(t) (paper Sec. 4; docs/decisions.md D4).
 
 The transition is driven by a phase tau in [0, 1] that rises at 1/t_d while the avoidance task
 is wanted and falls at 1/t_d while it is not; h = (1 - cos(pi tau))/2. Because a reversal

@@ -6,7 +6,7 @@
 #    near their places in the formation, roughly facing along the line.
 #  - Offsets: Sec. 4.4 prints z_2 = 0.7 [cos(pi/4), cos(pi/4)], z_3 = 0.7 [cos(3pi/4),
 #    sin(3pi/4)] "with respect to the leader", with alpha_v = alpha + z (eq. 26). This project
-#    uses alpha_v = alpha - z (PAPER-NOTES 1), so the same physical triangle is written with
+#    uses alpha_v = alpha - z (docs/decisions.md D1), so the same physical triangle is written with
 #    negated offsets: the followers sit behind the leader, as in the experiment's snapshots.
 #  - Robot-to-robot security distance 0.3 m (not given; below the 0.7 m leader spacing).
 #  - The run lasts 45 s (the reference is at rest from 30 s) so the final point is reached.

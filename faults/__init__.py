@@ -1,15 +1,17 @@
-"""Communication and sensing fault models, one module per fault, registered by name.
+"""Communication and sensing fault models, one module per fault, registered by name, and the
+receiving end that applies them.
 
 Each model is seeded and pure: `decide(link, seq, step) -> Delivery` depends only on its
 parameters (units in their names) and on (seed, directed link, message sequence number, step).
 Faults apply at the receiving end of a link (`state` robot -> robot, `sense` world -> robot,
 `cmd` robot -> world). Models: `noop`, `latency`, `loss` (Bernoulli), `bursty_loss`
 (Gilbert-Elliott), `duplication`, `reordering`, `partition`, `stale_velocity`, `corruption`,
-`sensor` (noise and dropout). `faults.receiver.SequenceTracker` is the receiver's
-deduplication and reorder detection.
-
-Not yet here (issue 4): the transport shim that applies these decisions in the fleet and the
-in-process engine, process faults (kill, stop, restart), experiments and the checker.
+`sensor` (noise and dropout). `faults.schedule` says what a receiver holds at each lockstep step,
+`faults.realtime` is the delay line of realtime runs, `faults.shim` is the receiving end every
+robot and the world put their incoming messages through (the in-process engine makes the same
+decisions), and `faults.receiver.SequenceTracker` is the receiver's deduplication and reorder
+detection. Process faults (kill, restart, freeze, thaw) are carried out by the orchestrator's
+nemesis (`orchestrator.fleet_run`); experiments and the checker live in `orchestrator`.
 """
 
 from faults import (corruption, duplication, latency, loss, noop, partition,  # noqa: F401

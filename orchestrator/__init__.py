@@ -1,2 +1,3 @@
-"""Running things: the `fleet` command line, scenario files, the in-process reference run and
-run metrics. The process launcher for the Zenoh fleet will live here too."""
+"""Running things: the `fleet` command line, the in-process reference run (`fleet sim`), the
+fleet launcher over Zenoh (`fleet run`, on one machine or on `fleet host` daemons), metrics and
+the checker, experiments, run folders, the live dashboard, recordings and figures."""

@@ -20,7 +20,7 @@ from world.sensing import ObstacleField
 
 OMEGA_DT_WARNING = 0.5
 """|omega| dt above this [rad per step] means the control-point law is outrunning the sampling
-(PAPER-NOTES 7)."""
+(it needs |omega| dt << 1: docs/decisions.md D8)."""
 
 PAPER_DT = 0.025
 """The paper's sampling period [s], at which the old per-step jump thresholds were set."""
@@ -133,7 +133,7 @@ def compute_metrics(s: Scenario, arrays: dict[str, np.ndarray], wall_s: float) -
         metrics["warnings"].append(
             f"largest applied |omega| dt is {max_omega_dt:.2f} rad per step "
             f"(> {OMEGA_DT_WARNING}): the sampling period is too long for these turn rates; "
-            f"consider {hint} (PAPER-NOTES 7)")
+            f"consider {hint} (docs/decisions.md D8)")
     return metrics
 
 

@@ -8,7 +8,7 @@ plain mapping (from YAML, or from the wire) into a `Scenario` and rejects bad in
 
 Units: metres, radians, seconds everywhere. Angles are in the world frame, counter-clockwise
 from +x. Formation offsets `z` give where a robot's control point sits relative to the formation
-centre (PAPER-NOTES 1: alpha_v = alpha - z).
+centre: alpha_v = alpha - z, not eq. (26)'s alpha + z (docs/decisions.md D1).
 """
 
 from __future__ import annotations
@@ -159,9 +159,11 @@ ObstacleSpec = Union[CircleObstacle, PolygonObstacle]
 @dataclass(frozen=True)
 class ControllerSpec:
     transition: str = "continuous"
-    """`continuous` (PAPER-NOTES 2) or `literal` (eq. 42 as printed)."""
+    """`continuous` (eq. 42 corrected so that h = 0 gives (32)/(33), docs/decisions.md D2) or
+    `literal` (eq. 42 as printed)."""
     release: str = "inward"
-    """`inward` (PAPER-NOTES 3) or `paper` (release only when rho > sigma)."""
+    """`inward` (wanted while rho <= sigma and the formation velocity points inward,
+    docs/decisions.md D3) or `paper` (release only when rho > sigma)."""
     neighbour_velocity: str = "delayed"
     """`delayed` (one sample old, as in the paper) or `exact` (exchange rounds within a step)."""
     exact_tolerance: float = 1e-9

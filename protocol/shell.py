@@ -23,7 +23,7 @@ EXIT_INTERRUPTED = 130
 def interrupt_on_signals() -> None:
     """SIGTERM and SIGINT raise KeyboardInterrupt in the main thread, so `with`/`finally`
     blocks close the Zenoh session (a process with a declared callback subscriber and an open
-    session never exits, ZENOH-FACTS 5)."""
+    session never exits: the subscriber's thread is not a daemon, and `atexit` does not help)."""
     def interrupt(signum: int, _frame: object) -> None:
         raise KeyboardInterrupt(signal.Signals(signum).name)
     signal.signal(signal.SIGTERM, interrupt)

@@ -2,10 +2,11 @@
 
 Zenoh callbacks here never block and never call back into Zenoh: they copy the sample into one
 `queue.SimpleQueue` (the inbox) that the process loop drains, so a slow loop can never stall a
-link (ZENOH-FACTS 2), and samples from several subscribers are handled in one thread, in arrival
+link (a subscriber's full FIFO, or a callback that blocks, stops all reception from that peer
+until it is drained), and samples from several subscribers are handled in one thread, in arrival
 order. The session is always closed on the way out (a declared callback subscriber otherwise
-keeps the process alive, ZENOH-FACTS 5). Counters of sent, received and rejected samples per key
-feed the run's message statistics.
+keeps the process alive: its thread is not a daemon, and `atexit` does not help). Counters of
+sent, received and rejected samples per key feed the run's message statistics.
 """
 
 from __future__ import annotations

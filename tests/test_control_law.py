@@ -39,7 +39,7 @@ def test_projector_identities() -> None:
         assert_allclose(j_o @ j_o_pinv, [[1.0]], atol=1e-15)
         assert_allclose(n_o @ j_o.T, 0.0, atol=1e-15)
         assert_allclose(n_o @ n_o, n_o, atol=1e-15)
-        assert_allclose(np.linalg.pinv(n_o), n_o, atol=1e-12)   # PAPER-NOTES 2 on (52)
+        assert_allclose(np.linalg.pinv(n_o), n_o, atol=1e-12)   # not I, as (52) says (D2)
 
 
 def test_transition_endpoints_and_duration() -> None:
@@ -141,7 +141,7 @@ def test_inside_an_obstacle_pushes_out() -> None:
 
 def test_literal_variant_jumps_by_n_dot_r_dot() -> None:
     """One step into the ramp h is tiny: the corrected law barely moves, the literal one jumps
-    by about n (n^T r_dot) (PAPER-NOTES 2). A follower with one neighbour has r_dot = its
+    by about n (n^T r_dot) (D2, docs/decisions.md). A follower with one neighbour has r_dot = its
     neighbour's velocity."""
     nbr = ([0.0], [0.0], [0.1], [-0.25], [1.0])
     kwargs = dict(offset=(0.0, -0.5), nbr=nbr, leader=False, alpha=(0.0, 0.0), z=(0.0, 0.0))

@@ -1,5 +1,5 @@
 # Sampling period 5-100 ms with the formation starting 5 m from its reference and no actuator
-# limits: where the control-point law breaks down (PAPER-NOTES 7: it needs |omega| dt << 1).
+# limits: where the control-point law breaks down (it needs |omega| dt << 1: docs/decisions.md D8).
 name: dt-sweep
 base: ../paper-4-agents.yaml
 engine: sim        # in-process: equal to the lockstep fleet, many times faster

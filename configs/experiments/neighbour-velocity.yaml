@@ -1,4 +1,4 @@
-# The paper's one-step-delayed neighbour velocity against exact velocities (PAPER-NOTES 5).
+# The paper's one-step-delayed neighbour velocity against exact velocities (docs/decisions.md D5).
 name: neighbour-velocity
 base: ../paper-10-agents.yaml
 engine: sim        # in-process: equal to the lockstep fleet, many times faster

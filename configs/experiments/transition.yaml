@@ -1,4 +1,4 @@
-# The transition of eq. (42) as printed against the corrected one (PAPER-NOTES 2).
+# The transition of eq. (42) as printed against the corrected one (docs/decisions.md D2).
 name: transition
 base: ../paper-4-agents.yaml
 engine: sim        # in-process: equal to the lockstep fleet, many times faster
