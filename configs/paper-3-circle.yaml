@@ -3,9 +3,9 @@
 # Assumptions:
 #  - Initial poses are not given; the robots start near their formation places around m(0).
 #  - Offsets negated as in paper-3-line.yaml (the paper's alpha_v = alpha + z in Sec. 4.4;
-#    this project uses alpha_v = alpha - z). With the followers behind/below the leader, r3
-#    comes within sigma of the obstacle near t = 53 s, which is when the paper reports the
-#    evasion.
+#    this project uses alpha_v = alpha - z: docs/decisions.md D1). With the followers
+#    behind/below the leader, r3 comes within sigma of the obstacle at t = 50.1 s, near when
+#    the paper reports the evasion (around 53 s).
 #  - Robot-to-robot security distance 0.3 m (not given).
 schema: 1
 name: paper-3-circle
