@@ -75,7 +75,7 @@ def test_release_rule_frees_the_ten_agent_leader() -> None:
     (t = 51.4 to 71.9 s: the task regulates rho to sigma, so it never lets go by itself) until
     the formation drags it off onto the other robots; the run never recovers: 6 robot-robot
     contacts near t = 108 s, max |dv| 4.09 m/s, |omega| dt up to 0.99 rad (warned), the leader
-    ends at (4.14, -1.19), 1.36 m from its reference. The inward rule (the default) lets the
+    ends at (4.14, -1.19), 1.36 m from its reference, spread 2.2 m. The inward rule (the default) lets the
     leader pass in 5 s and the formation ends at its target."""
     s, inward, inward_m = run("paper-10-agents")
     _, paper, _ = run("paper-10-agents", "controller.release=paper")
@@ -101,6 +101,7 @@ def test_release_rule_frees_the_ten_agent_leader() -> None:
     assert m["max_omega_dt"] == pytest.approx(0.99, abs=0.005) and m["warnings"]
     np.testing.assert_allclose(held["leader_final_pose"][:2], [4.14, -1.19], atol=0.005)
     assert m["leader_tracking_error_final"] == pytest.approx(1.36, abs=0.005)
+    assert m["final_formation_spread"] == pytest.approx(2.2, abs=0.05)
 
 
 def test_four_agent_transition_is_continuous_and_literal_jumps() -> None:
@@ -121,6 +122,8 @@ def test_four_agent_r3_never_avoids() -> None:
     result = case("4-agents")
     assert result["metrics"]["avoidance_activated"] == ["r1", "r2", "r4"]
     assert "r3" not in result["first_avoid_s"]
+    s, traj, _ = run("paper-4-agents")
+    assert traj.clearance[:, s.index_of("r3")].min() == pytest.approx(0.15, abs=0.005)
 
 
 def test_neighbour_velocities_delayed_leave_a_lag_exact_remove_it() -> None:
@@ -139,6 +142,11 @@ def test_polygons_as_printed_are_too_fast_to_avoid() -> None:
     between t = 3.4 and 3.9 s."""
     result = case("5-polygons")
     assert result["reference_top_speed"]["m_s"] == pytest.approx(2.9, abs=0.05)
+    assert result["reference_top_speed"]["t"] == pytest.approx(9.0, abs=0.05)
+    s, traj, _ = run("paper-5-polygons")
+    on_line = traj.t[:-1] < 7.0
+    line_speed = np.linalg.norm(np.diff(traj.reference, axis=0), axis=1)[on_line] / s.dt
+    assert line_speed.max() == pytest.approx(2.6, abs=0.05)
     assert result["metrics"]["collisions"] == 5
     assert sorted(c["robot"] for c in result["contacts"]) == ["r1", "r2", "r3", "r4", "r5"]
     assert {c["with"] for c in result["contacts"]} == {"polygon 1"}
@@ -164,19 +172,19 @@ def test_polygons_slowed_ten_times_still_touch_the_pentagon() -> None:
     assert m["final_formation_spread"] < 1e-3
 
 
-@pytest.mark.parametrize("label, final_point, avoids_at", [("3-line", (1.1, 2.0), 16.1),
-                                                           ("3-circle", (1.1, 0.0), 50.1)])
-def test_three_robot_cases_end_at_the_final_reference_point(label, final_point,
-                                                            avoids_at) -> None:
+@pytest.mark.parametrize("label, final_point, avoids_at, within",
+                         [("3-line", (1.1, 2.0), 16.1, 0.02), ("3-circle", (1.1, 0.0), 50.1, 0.01)])
+def test_three_robot_cases_end_at_the_final_reference_point(label, final_point, avoids_at,
+                                                            within) -> None:
     """Secs. 4.4.1 and 4.4.2 (README table): only r3 avoids, from t = 16.1 s on the line (the
     paper: around 18 s) and t = 50.1 s on the circle (the paper: around 53 s); the leader and
-    the virtual centre end within 3 cm of the final point."""
+    the virtual centre end within 2 cm (line) and 1 cm (circle) of the final point."""
     name = bench.CASES[label][0]
     s, traj, m = run(name)
     assert s.robots[0].z == (0.0, 0.0)
     leader = s.index_of(s.leader)
-    assert np.linalg.norm(traj.alpha[-1, leader] - final_point) < 0.03
-    assert np.linalg.norm(np.array(m["final_virtual_centre"]) - final_point) < 0.03
+    assert np.linalg.norm(traj.alpha[-1, leader] - final_point) < within
+    assert np.linalg.norm(np.array(m["final_virtual_centre"]) - final_point) < within
     assert m["avoidance_activated"] == ["r3"]        # as reported in Secs. 4.4.1 and 4.4.2
     assert m["collisions"] == 0
     assert case(label)["first_avoid_s"]["r3"] == pytest.approx(avoids_at, abs=0.05)
