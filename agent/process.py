@@ -167,6 +167,7 @@ class Agent:
         old = self.t
         old.close()
         self.t = reopen()
+        self.t.close_deadline_s = old.close_deadline_s
         self.t.carry_counters_from(old)
         self.declare()
         self.alive = set()

@@ -169,6 +169,8 @@ def read_run_key(key_file: Any = None) -> bytes:
 
 
 PARENT_POLL_S = 0.25
+CLOSE_DEADLINE_S = 1.5
+"""How long a fleet process's Zenoh session may take to close (`Transport.close`)."""
 ORCHESTRATOR_GRACE_S = 10.0
 """A fleet process that has not seen the orchestrator's liveliness token this long after its
 session opened leaves (the orchestrator died before it could connect); once seen, it leaves as
@@ -233,6 +235,7 @@ def run_process(name: str, args: Any, body: Any, validate: Any = None,
     try:
         with Transport(config, key, clock_offset_s=getattr(args, "clock_offset", 0.0),
                        exact_keys=tls is not None) as transport:
+            transport.close_deadline_s = CLOSE_DEADLINE_S
             if args.scenario is None:
                 from protocol.params import ParamsError, fetch_params
                 try:

@@ -14,6 +14,8 @@ from __future__ import annotations
 import argparse
 import json
 import queue
+import signal
+import threading
 import time
 from collections import Counter, defaultdict
 from dataclasses import dataclass
@@ -172,6 +174,8 @@ class Transport:
         one wildcard."""
         self.key = check_key(key) if key is not None else None
         self.exact_keys = exact_keys
+        self.close_deadline_s: float | None = None
+        """Set by a fleet process's shell: how long `close` may take (see there)."""
         self.clock_offset_s = clock_offset_s
         """This machine's clock minus the orchestrator's [s]: `now()` is the run's time."""
         self.session = zenoh.open(config)
@@ -188,14 +192,28 @@ class Transport:
         self.close()
 
     def close(self) -> None:
-        for entity in reversed(self._entities):
-            try:
-                entity.undeclare()
-            except Exception:  # already gone with a closing session; nothing left to release
-                pass
-        self._entities.clear()
-        if not self.session.is_closed():
-            self.session.close()
+        """Undeclare everything and close the session. With `close_deadline_s`, a close that
+        has not finished by then ends the process (SIGALRM, default action): closing a
+        session whose peer was SIGKILLed mid-conversation was seen to hang for seconds while
+        holding the interpreter, and a fleet process must leave within 2 s of its
+        orchestrator (it has saved its results before it closes)."""
+        timed = self.close_deadline_s is not None and \
+            threading.current_thread() is threading.main_thread()
+        if timed:
+            signal.signal(signal.SIGALRM, signal.SIG_DFL)
+            signal.setitimer(signal.ITIMER_REAL, self.close_deadline_s)
+        try:
+            for entity in reversed(self._entities):
+                try:
+                    entity.undeclare()
+                except Exception:  # already gone with a closing session: nothing to release
+                    pass
+            self._entities.clear()
+            if not self.session.is_closed():
+                self.session.close()
+        finally:
+            if timed:
+                signal.setitimer(signal.ITIMER_REAL, 0)
 
     def publisher(self, key: str, block: bool = True) -> Publisher:
         pub = Publisher(self, key, block)

@@ -35,11 +35,13 @@ def _alive(pid: int) -> bool:
         return False
 
 
-def _wait_for(condition, timeout: float, what: str, poll: float = 0.05) -> None:
+def _wait_for(condition, timeout: float, what: str, poll: float = 0.05,
+              what_else=None) -> None:
     deadline = time.monotonic() + timeout
     while not condition():
         if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+            also = f" (still: {what_else()})" if what_else is not None else ""
+            raise AssertionError(f"timed out after {timeout} s waiting for {what}{also}")
         time.sleep(poll)
 
 
@@ -492,7 +494,9 @@ def test_no_process_outlives_a_sigkilled_orchestrator(tmp_path, when) -> None:
         killed = time.monotonic()
         os.killpg(proc.pid, signal.SIGKILL)
         proc.wait(timeout=5)
-        _wait_for(lambda: not any(_alive(p) for p in pids.values()), 5, "every process to go")
+        _wait_for(lambda: not any(_alive(p) for p in pids.values()), 5,
+                  "every process to go", what_else=lambda: sorted(
+                      name for name, p in pids.items() if _alive(p)))
         assert time.monotonic() - killed < 2.0 + 0.5        # 0.5 s of polling slack
     finally:
         if proc.poll() is None:

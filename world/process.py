@@ -329,7 +329,8 @@ class World:
         before they see the world leave, and end cleanly."""
         self.finished = True
         deadline = time.monotonic() + timeout
-        while not self.stop_requested and time.monotonic() < deadline:
+        while not self.stop_requested and time.monotonic() < deadline and \
+                keys.ORCHESTRATOR in self.alive:       # nobody left to send the stop
             try:
                 self.handle(self.t.poll(0.05))
             except RunAborted:
