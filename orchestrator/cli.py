@@ -387,6 +387,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print("fleet run: error: --zenoh-config does not go with a secure run (its processes' "
               "configs are made from the certificates)", file=sys.stderr)
         return EXIT_CONFIG_ERROR
+    from world.process import world_kernels_cached
+    if not world_kernels_cached() and not args.quiet:
+        print("fleet run: the world compiles its kernels on this first run (~30 s, once)",
+              file=sys.stderr, flush=True)
     interrupt_on_signals()
     out = args.out or Path("runs") / s.name
     mode = "realtime" if args.realtime else "lockstep"

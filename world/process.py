@@ -41,12 +41,21 @@ from protocol.transport import LivelinessChange, Sample, Transport
 from faults.base import Link
 from faults.schedule import FaultSchedule
 from faults.shim import ReceiveShim
-from world import compiled, sensing
+from world import compiled, kinematics, sensing
 
 STOP_WAIT_S = 5.0
 """After the run, how long the world waits for the orchestrator's stop before leaving."""
 STALL_TIMEOUT_S = 10.0
 """A lockstep step that waits this long for commands ends the run with an error naming who."""
+
+
+WORLD_KERNEL_SOURCES = tuple(Path(m.__file__) for m in (compiled, sensing, kinematics))
+"""The sources of the world's compiled kernels (a change recompiles them)."""
+
+
+def world_kernels_cached() -> bool:
+    """Whether the world's kernels are compiled already (else its first run takes ~30 s)."""
+    return compiled.compiling_notice(WORLD_KERNEL_SOURCES).mark.exists()
 
 
 class RunAborted(Exception):
@@ -176,7 +185,12 @@ class World:
         self._last_progress = 0.0
 
     def _warm_up(self) -> None:
-        """Load the compiled kernels now, not on the first tick of a realtime run."""
+        """Load the compiled kernels now, not on the first tick of a realtime run (compile
+        them on the first run of an install: `fleet run` says so beforehand)."""
+        with compiled.compiling_notice(WORLD_KERNEL_SOURCES):
+            self._call_kernels()
+
+    def _call_kernels(self) -> None:
         n = self.n
         compiled.sense_all(self.pose, self.s.control_point_distance,
                            self.s.robot_security_distance, *self.field_arrays, np.empty((n, 2)),
