@@ -212,9 +212,11 @@ def _add_output_args(p: argparse.ArgumentParser) -> None:
                    help="do not write the paper-style PNGs into figures/")
 
 
-def _write_outputs(out: Path, s, arrays, recording_id: str, args: argparse.Namespace) -> None:
+def _write_outputs(out: Path, s, arrays, recording_id: str, args: argparse.Namespace,
+                   drawing=None) -> None:
     from orchestrator.results import write_outputs
-    written = write_outputs(out, s, arrays, recording_id, figures=not args.no_figures,
+    written = write_outputs(out, s, arrays, recording_id, drawing=drawing,
+                            figures=not args.no_figures,
                             recording=not args.no_recording, recording_path=args.save)
     if written and not args.quiet:
         names = sorted({str(p) if p.parent != out and p.parent.parent != out else
@@ -278,15 +280,23 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     folder = RunFolder.open(out, estimated_trajectory_bytes(s))    # before the run: usage
     trajectory = simulate(s)
     arrays = trajectory.arrays()
+    # the figures are drawn aside from here on, while the metrics, the run folder and the
+    # recording are written (two cores: about half the wall time of the outputs)
+    from orchestrator.results import draw_figures_aside
+    drawing = draw_figures_aside(s, arrays) if not (args.no_figures or args.no_recording) \
+        else None
     metrics = compute_metrics(s, arrays, trajectory.wall_s)
     try:
         write_run(folder.work, s, arrays, metrics)
         if not args.quiet:
             print(f"fleet sim: {s.name}  ->  {out}")
             print(summary_table(metrics))
-        _write_outputs(folder.work, s, arrays, f"sim-{s.name}", args)
+        _write_outputs(folder.work, s, arrays, f"sim-{s.name}", args, drawing)
+        drawing = None
         write_status(folder.work, "completed", s.steps, s.steps, engine="sim")
     except OSError as err:
+        if drawing is not None:
+            drawing.discard()
         problem = output_error(err, folder.work)
         try:
             write_status(folder.work, "failed", s.steps, s.steps, str(problem), engine="sim")

@@ -223,15 +223,18 @@ def write_figures_files(scenario: Scenario, arrays: dict[str, np.ndarray],
 
 def write_outputs(run_dir: str | Path, scenario: Scenario, arrays: dict[str, np.ndarray],
                   recording_id: str, *, figures: bool, recording: bool,
-                  recording_path: Path | None = None) -> list[Path]:
+                  recording_path: Path | None = None,
+                  drawing: "_FiguresAside | None" = None) -> list[Path]:
     """The Rerun recording (`recording.rrd` unless a path is given) and the paper-style figures
-    (`figures/`) of a run, each file whole or not at all."""
+    (`figures/`) of a run, each file whole or not at all. `drawing`: figures already being
+    drawn aside (`draw_figures_aside`, started as soon as the trajectory exists)."""
     out = Path(run_dir)
     written: list[Path] = []
     # the figures are drawn by a forked child while this process writes the recording (each
     # takes about half a second; on two cores they overlap); the files are still written here,
     # one after the other, in the same order as without it
-    drawing = _draw_figures_aside(scenario, arrays) if figures and recording else None
+    if drawing is None and figures and recording:
+        drawing = draw_figures_aside(scenario, arrays)
     try:
         if recording:
             path = recording_path or out / "recording.rrd"
@@ -251,6 +254,11 @@ class _FiguresAside:
         self.pid = pid
         self.reader = reader
 
+    def discard(self) -> None:
+        """Not needed after all (the run failed first): the child's writes fail, it leaves."""
+        os.close(self.reader)
+        os.waitpid(self.pid, 0)
+
     def result(self) -> dict[str, bytes] | None:
         """The figures, or None when the child failed (they are then drawn here, so any error
         is raised where it happens)."""
@@ -267,7 +275,7 @@ class _FiguresAside:
         return rendered if isinstance(rendered, dict) else None
 
 
-def _draw_figures_aside(scenario: Scenario, arrays: dict[str, np.ndarray]
+def draw_figures_aside(scenario: Scenario, arrays: dict[str, np.ndarray]
                         ) -> _FiguresAside | None:
     """Fork a child that draws the figures, where that is safe: a POSIX system, and no other
     thread in this process (a fork copies only the calling thread; a Zenoh session's threads
