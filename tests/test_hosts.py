@@ -117,6 +117,28 @@ def test_a_run_over_two_loopback_hosts_equals_the_reference_and_leaves_nothing(t
         assert pid == os.getpid() or not Path(f"/proc/{pid}").exists()
 
 
+def test_the_nemesis_freezes_and_thaws_a_robot_on_a_remote_host(tmp_path) -> None:
+    """SIGSTOP and SIGCONT through the host's `signal` request, the `T` check through its
+    `state`: the same run as on one machine, equal to `fleet sim`."""
+    s = load_scenario(CONFIGS / "paper-4-agents.yaml", [
+        "duration=7", "on_robot_loss.action=continue", "on_robot_loss.command=hold",
+        "process_events=[{action: freeze, robot: r2, at: 2}, {action: thaw, robot: r2, at: 4}]"])
+    hosts = LoopbackHosts(tmp_path)
+    try:
+        result = run_fleet(s, tmp_path / "run", show_progress=False, hosts=hosts.hosts(),
+                           listen=hosts.orchestrator, connect=list(hosts.endpoints.values()))
+    finally:
+        codes = hosts.close()
+    assert codes == {"h1": 0, "h2": 0}
+    _assert_equal(tmp_path / "run", simulate(s).arrays())
+    assert result.stats["hosts"]["h2"]["processes"] == ["r2", "r4"]
+    freeze, thaw = result.stats["orchestrator"]["nemesis"]
+    assert (freeze["event"], freeze["step"], thaw["event"], thaw["step"]) == (
+        "freeze", 80, "thaw", 160)
+    assert "process state T" in freeze["result"] and "SIGCONT" in thaw["result"]
+    assert all(code == 0 for code in result.stats["orchestrator"]["exit_codes"].values())
+
+
 def test_hosts_tear_a_run_down_when_its_orchestrator_is_sigkilled(tmp_path) -> None:
     """No orphans: the orchestrator dies without a word mid-run; each host notices its token
     go and stops everything it started for that run; the hosts stay up, and say so."""
