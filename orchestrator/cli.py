@@ -307,8 +307,9 @@ def _cmd_sim(args: argparse.Namespace) -> int:
               f"{folder.describe(folder.commit(complete=False))}", file=sys.stderr)
         return 1
     folder.commit(complete=True)
-    for warning in metrics["warnings"]:
-        print(f"warning: {warning}", file=sys.stderr)
+    if args.quiet:                  # otherwise the summary table has said them
+        for warning in metrics["warnings"]:
+            print(f"warning: {warning}", file=sys.stderr)
     return 0
 
 
@@ -455,8 +456,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
         if result.dashboard is not None:
             from orchestrator.hosts import stop_all
             stop_all([result.dashboard], grace_s=0.0)
-    for warning in result.metrics["warnings"]:
-        print(f"warning: {warning}", file=sys.stderr)
+    if args.quiet:                  # otherwise the summary table has said them
+        for warning in result.metrics["warnings"]:
+            print(f"warning: {warning}", file=sys.stderr)
     return 0
 
 
