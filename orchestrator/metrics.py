@@ -15,7 +15,6 @@ from typing import Any
 import numpy as np
 
 from protocol.scenario import MetricsSpec, Scenario
-from world.contacts import contact_matrix, count_contact_onsets
 from world.sensing import ObstacleField
 
 OMEGA_DT_WARNING = 0.5
@@ -61,6 +60,19 @@ def saturation(s: Scenario, applied: np.ndarray) -> dict[str, dict[str, float]]:
     return out
 
 
+def count_collisions(s: Scenario, pose: np.ndarray, continues: bool = False) -> int:
+    """Contact events (a pair of bodies, or a body and an obstacle, going from apart to
+    touching) along poses [T,N,3]: step by step on a grid, O(T N) time and O(N) memory. With
+    `continues`, row 0 is only the step before (see `world.compiled.count_contact_onsets`)."""
+    from world import compiled      # numba: imported when a trajectory is measured
+
+    field = ObstacleField.from_scenario(s)
+    return int(compiled.count_contact_onsets(
+        np.ascontiguousarray(pose, dtype=float), float(s.robot_radius), field.circle_x,
+        field.circle_y, field.circle_radius, field.vertex_x, field.vertex_y,
+        field.polygon_start, field.polygon_count, continues))
+
+
 def compute_metrics(s: Scenario, arrays: dict[str, np.ndarray], wall_s: float) -> dict[str, Any]:
     """Metrics of one run from the `trajectory.npz` arrays.
 
@@ -92,8 +104,7 @@ def compute_metrics(s: Scenario, arrays: dict[str, np.ndarray], wall_s: float) -
     accel, angular = jump_thresholds(s.metrics)
     jumps = int(((dcmd[..., 0] > accel * s.dt) | (dcmd[..., 1] > angular * s.dt)).sum())
 
-    field = ObstacleField.from_scenario(s)
-    contacts = contact_matrix(field, arrays["pose"][..., :2], s.robot_radius)
+    collisions = count_collisions(s, arrays["pose"])
     activated = [rid for i, rid in enumerate(s.robot_ids)
                  if float(h[:, i].max(initial=0.0)) > 0.0]
     max_omega_dt = float(np.abs(applied[..., 1]).max(initial=0.0) * s.dt)
@@ -110,7 +121,7 @@ def compute_metrics(s: Scenario, arrays: dict[str, np.ndarray], wall_s: float) -
         "leader_tracking_error_max_after_startup": float(
             tracking[t >= s.metrics.startup_window].max(initial=0.0)),
         "min_clearance": float(clearance.min()) if clearance.size else None,
-        "collisions": count_contact_onsets(contacts),
+        "collisions": collisions,
         "max_dv": max_dv,
         "max_dw": max_dw,
         "velocity_jumps": jumps,

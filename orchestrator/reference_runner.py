@@ -33,7 +33,7 @@ from faults.schedule import DeliveryTracker, FaultSchedule, VelocityHistory
 from faults.sensor import faulty_reading
 from protocol.scenario import Scenario
 from world import compiled as world
-from world import kinematics, sensing
+from world import contacts, kinematics, neighbours, sensing
 
 # Compiled once and cached on disk. numba keys a cached function on its own source file and
 # bytecode only, so the kernels below, which call these leaves, also close over a fingerprint of
@@ -112,7 +112,8 @@ class NeighbourTable:
         return cls(index, weight, np.array([len(nb) for nb in lists], dtype=np.int64))
 
 
-_KERNEL_SOURCES = tuple(Path(module.__file__) for module in (law, sensing, kinematics, world))
+_KERNEL_SOURCES = tuple(Path(module.__file__) for module in (law, sensing, kinematics, world,
+                                                             neighbours, contacts))
 """The source files the kernels are compiled from (this module's own aside)."""
 
 
@@ -198,7 +199,7 @@ def _build_kernels(fingerprint: int):
                     out_alpha, out_alpha_v, out_alpha_dot, out_cmd, out_h, out_clearance,
                     out_cmd_applied, new_pose, new_tau, faulty, src_state, src_velocity, src_cmd,
                     hist_alpha_v, hist_velocity, hist_cmd, live, hold_cmd, belief_pose,
-                    out_belief_alpha_v):
+                    out_belief_alpha_v, brute_force):
         """One lockstep step of the whole fleet; returns the exchange rounds used. The agents
         work from `belief_pose` (the pose each measures: the true one unless faults on its
         sensing link hold an older one) and publish `out_belief_alpha_v`; `out_alpha_v` records
@@ -212,8 +213,13 @@ def _build_kernels(fingerprint: int):
         inside = np.empty(n, dtype=np.bool_)
         sigma = np.empty(n)
         valid = np.empty(n, dtype=np.bool_)
-        world.sense_all(pose, d, robot_sigma, cx, cy, cr, cs, vx, vy, ps, pc, psig, out_alpha,
-                        sensed, inside, sigma, valid, out_clearance)
+        if brute_force:
+            world.sense_all_brute_force(pose, d, robot_sigma, cx, cy, cr, cs, vx, vy, ps, pc,
+                                        psig, out_alpha, sensed, inside, sigma, valid,
+                                        out_clearance)
+        else:
+            world.sense_all(pose, d, robot_sigma, cx, cy, cr, cs, vx, vy, ps, pc, psig,
+                            out_alpha, sensed, inside, sigma, valid, out_clearance)
         if use_sensed:
             sensed[:, :] = sensed_offset
             inside[:] = sensed_inside
@@ -405,7 +411,10 @@ class FaultSources:
         return pose, offset, inside, sigma, valid
 
 
-def simulate(s: Scenario) -> Trajectory:
+def simulate(s: Scenario, brute_force_sensing: bool = False) -> Trajectory:
+    """Run the scenario in process. `brute_force_sensing` has every robot look at every other
+    one for its nearest obstacle, as before the grid search (the same results, O(N^2) a step:
+    the reference the grid is tested against)."""
     n, steps = len(s.robots), s.steps
     p = law.LawParams.from_scenario(s)
     table = NeighbourTable.from_scenario(s)
@@ -488,7 +497,7 @@ def simulate(s: Scenario) -> Trajectory:
             p.release_paper, exact, s.controller.exact_tolerance,
             s.controller.exact_max_rounds, limits, dt, *rows, new_pose, new_tau,
             sources.active, src_state, src_velocity, src_cmd, hist_belief_alpha_v,
-            hist_velocity, out_cmd, live, hold, belief_pose, belief_row)
+            hist_velocity, out_cmd, live, hold, belief_pose, belief_row, brute_force_sensing)
         sources.applied(k, src_cmd, out_cmd)
         return new_pose, new_tau, rounds
 

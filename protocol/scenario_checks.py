@@ -190,9 +190,9 @@ class RunMemory:
     reference (2) and exact_rounds."""
     peak: int
     """The largest amount held at once: the trajectory twice (the engine's arrays and a copy:
-    its histories, or the one read back from the world), and the larger of the metrics' contact
-    matrices (every robot against every robot and obstacle, every step) and the range finder's
-    beams (every robot, beam and object, one step)."""
+    its histories, or the one read back from the world), and the larger of the metrics'
+    temporaries (a few arrays per robot and step: contacts are counted step by step, in O(N))
+    and the range finder's beams (every robot, beam and object, one step)."""
 
 
 def run_memory(s: Scenario) -> RunMemory:
@@ -200,10 +200,9 @@ def run_memory(s: Scenario) -> RunMemory:
     circles = sum(isinstance(o, CircleObstacle) for o in s.obstacles)
     polygons = [len(o.vertices) for o in s.obstacles if isinstance(o, PolygonObstacle)]
     trajectory = steps * n * (15 * 8 + 1) + steps * 4 * 8   # 15 floats: cmd_applied too
-    # contact_matrix: float temporaries [T,N,N,2] and [T,N,N] (about 40 bytes per pair),
-    # [T,N,C] for circles, [T,N,V] for polygon edges, then bool copies of [T,N,N+C+P]
-    metrics = steps * n * (40 * (n + circles) + 80 * sum(polygons)
-                           + 4 * (n + circles + len(polygons)))
+    # compute_metrics: the command changes |diff(cmd_applied)| and their selection after
+    # start-up (float [T,N,2] each), the jump masks (bool [T,N]); contacts take O(N) a step
+    metrics = steps * n * (3 * 16 + 3)
     scan = 0
     if s.sensing.mode == "range_finder":
         scan = 48 * n * s.sensing.beams * (n + circles + sum(polygons))
@@ -226,7 +225,7 @@ def memory_problem(s: Scenario, memory: RunMemory, budget: int | None,
     where = "--max-memory" if budget_given else "available on this machine"
     return (f"a run needs about {format_bytes(memory.peak)} of memory (trajectory "
             f"{format_bytes(memory.trajectory)}: {len(s.robots)} robots x {s.steps} steps, and "
-            f"the collision metrics grow with robots^2 x steps) but {format_bytes(budget)} is "
+            f"the metrics grow with robots x steps) but {format_bytes(budget)} is "
             f"{where}; use a shorter duration, a larger dt or fewer robots, or pass "
             "--max-memory GB to allow more")
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import codecs
 import copy
+import dataclasses
 import math
 import os
 import random
@@ -222,11 +223,14 @@ def test_trajectory_estimate_is_the_size_of_the_recorded_arrays() -> None:
     assert isinstance(arrays["pose"], np.ndarray)
 
 
-def test_memory_estimate_grows_with_robots_squared_times_steps() -> None:
+def test_memory_estimate_grows_with_robots_times_steps() -> None:
     s = load_scenario(CONFIGS / "paper-4-agents.yaml")     # 4 robots, 8000 steps, 1 column
     m = run_memory(s)
     assert m.trajectory == 8000 * 4 * 121 + 8000 * 32
-    assert m.peak == 2 * m.trajectory + 8000 * 4 * (40 * (4 + 1) + 4 * (4 + 1))
+    assert m.peak == 2 * m.trajectory + 8000 * 4 * (3 * 16 + 3)
+    more = run_memory(dataclasses.replace(s, robots=s.robots * 3))   # sizes only are read
+    # 3 times the robots: 3 times the metrics' memory, not 9
+    assert more.peak - 2 * more.trajectory == 3 * (m.peak - 2 * m.trajectory)
     longer = run_memory(parse_scenario({**scenario_to_dict(s), "duration": 400.0}))
     assert longer.peak == 2 * m.peak
 
@@ -265,12 +269,12 @@ def test_cli_refuses_a_run_that_does_not_fit_and_check_reports_the_estimate(
     config = str(CONFIGS / "paper-3-line.yaml")
     check = _fleet("check", config)
     assert check.returncode == 0
-    assert "trajectory ~711 kB (a run needs ~2.37 MB)" in check.stdout
+    assert "trajectory ~711 kB (a run needs ~1.7 MB)" in check.stdout
     for command in ("sim", "run"):
         result = _fleet(command, config, "--max-memory", "0.001", "--out",
                         str(tmp_path / command))
         assert result.returncode == 2, result.stderr
-        assert (f"paper-3-line.yaml: a run needs about 2.37 MB of memory (trajectory 711 kB"
+        assert (f"paper-3-line.yaml: a run needs about 1.7 MB of memory (trajectory 711 kB"
                 in result.stderr)
         assert "but 1 MB is --max-memory" in result.stderr
         assert not (tmp_path / command).exists()

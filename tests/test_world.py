@@ -10,7 +10,6 @@ from numpy.testing import assert_allclose
 
 from protocol.scenario import CircleObstacle, PolygonObstacle, obstacle_distance
 from world import kinematics, sensing
-from world.contacts import contact_matrix, count_contact_onsets
 
 rng = np.random.default_rng(3)
 
@@ -145,13 +144,20 @@ def test_range_finder_sees_other_robots_bodies() -> None:
 
 
 def test_contacts_count_onsets() -> None:
-    field = _field([COLUMN, SQUARE])
     body = np.zeros((4, 2, 2))
     body[:, 0] = [[0, 0], [0, -1.95], [0, -1.95], [0, 0]]          # on the column at k = 1, 2
     body[:, 1] = [[5, 5], [5, 5], [3, 1.95], [0.15, 0]]            # square at k=2, robot 0 at k=3
-    contacts = contact_matrix(field, body, 0.105)
-    assert contacts[1, 0, 2] and contacts[2, 1, 3] and contacts[3, 0, 1] and contacts[3, 1, 0]
-    assert count_contact_onsets(contacts) == 3
+    from orchestrator.metrics import count_collisions
+
+    class S:  # the slice of a Scenario that count_collisions reads
+        obstacles = (COLUMN, SQUARE)
+        robot_radius = 0.105
+    pose = np.concatenate([body, np.zeros((4, 2, 1))], axis=-1)
+    assert count_collisions(S(), pose) == 3               # type: ignore[arg-type]
+    assert count_collisions(S(), pose[1:2]) == 1          # type: ignore[arg-type]  column
+    assert count_collisions(S(), pose[2:3]) == 2          # type: ignore[arg-type]  + square
+    assert count_collisions(S(), pose[:2]) == 1           # type: ignore[arg-type]
+    assert count_collisions(S(), pose[2:], continues=True) == 1   # type: ignore[arg-type]
 
 
 def test_compiled_world_functions_are_bit_identical_to_python() -> None:

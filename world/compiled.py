@@ -35,7 +35,9 @@ import numba  # noqa: E402
 if not numba.config.CACHE_DIR:       # numba was imported before this module
     numba.config.CACHE_DIR = os.environ["NUMBA_CACHE_DIR"]
 
-from world import kinematics, sensing  # noqa: E402
+import numpy as np  # noqa: E402
+
+from world import contacts, kinematics, neighbours, sensing  # noqa: E402
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -50,6 +52,12 @@ saturate = jit(kinematics.saturate)
 integrate = jit(kinematics.integrate)
 nearest_obstacle = jit(sensing.nearest_obstacle)
 to_robot_frame = jit(sensing.to_robot_frame)
+grid_shape = jit(neighbours.grid_shape)
+build_grid = jit(neighbours.build_grid)
+nearest_robot = jit(neighbours.nearest_robot)
+touching_pairs = jit(neighbours.touching_pairs)
+touches_circle = jit(contacts.touches_circle)
+touches_polygon = jit(contacts.touches_polygon)
 
 COMPILING_MESSAGE = "compiling the simulation kernels (first run only, ~30 s)..."
 
@@ -86,23 +94,151 @@ class compiling_notice:
                 pass
 
 
-@jit
-def sense_all(pose, d, robot_sigma, cx, cy, cr, cs, vx, vy, ps, pc, psig, alpha, offset_robot,
-              inside, sigma, valid, clearance):
-    """Control points and ideal sensing (robot frame) of every robot, into the given arrays."""
-    n = pose.shape[0]
-    for i in range(n):
-        ax, ay = control_point(pose[i, 0], pose[i, 1], pose[i, 2], d)
-        alpha[i, 0] = ax
-        alpha[i, 1] = ay
-    for i in range(n):
-        ox, oy, ins, sig, ok, clear = nearest_obstacle(i, alpha[:, 0], alpha[:, 1], n,
-                                                       robot_sigma, cx, cy, cr, cs, vx, vy, ps,
-                                                       pc, psig)
-        rx, ry = to_robot_frame(ox, oy, math.cos(pose[i, 2]), math.sin(pose[i, 2]))
-        offset_robot[i, 0] = rx
-        offset_robot[i, 1] = ry
-        inside[i] = ins
-        sigma[i] = sig
-        valid[i] = ok
-        clearance[i] = clear
+_RING_SLACK = neighbours.RING_SLACK
+
+_LEAF_SOURCES = tuple(Path(module.__file__)
+                      for module in (kinematics, sensing, neighbours, contacts))
+"""The sources of the leaves the kernels below call. numba keys a cached function on its own
+file only, so the kernels close over a fingerprint of these: editing a leaf recompiles them."""
+
+
+def _fingerprint() -> int:
+    digest = hashlib.sha256()
+    for source in _LEAF_SOURCES:
+        digest.update(source.read_bytes())
+    return int.from_bytes(digest.digest()[:7], "little") | 1    # never 0
+
+
+def _build_kernels(fingerprint: int):
+    @jit
+    def sense_all(pose, d, robot_sigma, cx, cy, cr, cs, vx, vy, ps, pc, psig, alpha,
+                  offset_robot, inside, sigma, valid, clearance):
+        """Control points and ideal sensing (robot frame) of every robot, into the given
+        arrays: exactly `sensing.nearest_obstacle` for each robot (`sense_all_brute_force`),
+        with the other robots searched on a grid (O(N) a step instead of O(N^2))."""
+        if fingerprint == 0:     # never true: puts the fingerprint into the cache key
+            return
+        n = pose.shape[0]
+        finite = True
+        for i in range(n):
+            ax, ay = control_point(pose[i, 0], pose[i, 1], pose[i, 2], d)
+            alpha[i, 0] = ax
+            alpha[i, 1] = ay
+            finite = finite and math.isfinite(ax) and math.isfinite(ay)
+        if not finite:           # a diverged run: the plain loop, which any value goes through
+            _BRUTE_FORCE(pose, alpha, robot_sigma, cx, cy, cr, cs, vx, vy, ps, pc, psig,
+                         offset_robot, inside, sigma, valid, clearance)
+            return
+        x = alpha[:, 0].copy()
+        y = alpha[:, 1].copy()
+        x0, y0, cell, nx, ny = grid_shape(x, y, n, robot_sigma)
+        start, order, cell_x, cell_y = build_grid(x, y, n, x0, y0, cell, nx, ny)
+        no_c = cx[:0]
+        no_v = vx[:0]
+        no_p = ps[:0]
+        no_s = psig[:0]
+        for i in range(n):
+            # the candidates in nearest_obstacle's order (circles, robots, polygons), each
+            # kind's best kept only if strictly better than the ones before it
+            bx, by, bins, bsig, _, best = nearest_obstacle(i, x, y, 0, robot_sigma, cx, cy, cr,
+                                                           cs, no_v, no_v, no_p, no_p, no_s)
+            px, py, pins, psg, _, pbest = nearest_obstacle(i, x, y, 0, robot_sigma, no_c, no_c,
+                                                           no_c, no_c, vx, vy, ps, pc, psig)
+            j, rbest = nearest_robot(i, x, y, n, robot_sigma, min(best, pbest), x0, y0, cell,
+                                     nx, ny, start, order, cell_x, cell_y)
+            if j >= 0 and rbest < best:
+                # -(a - b), not b - a: the same zero's sign as nearest_obstacle
+                best, bx, by, bins, bsig = (rbest, -(x[i] - x[j]), -(y[i] - y[j]), False,
+                                            robot_sigma)
+            if pbest < best:
+                best, bx, by, bins, bsig = pbest, px, py, pins, psg
+            rx, ry = to_robot_frame(bx, by, math.cos(pose[i, 2]), math.sin(pose[i, 2]))
+            offset_robot[i, 0] = rx
+            offset_robot[i, 1] = ry
+            inside[i] = bins
+            sigma[i] = bsig
+            valid[i] = best < math.inf
+            clearance[i] = best
+
+    @jit
+    def brute_force(pose, alpha, robot_sigma, cx, cy, cr, cs, vx, vy, ps, pc, psig,
+                    offset_robot, inside, sigma, valid, clearance):
+        if fingerprint == 0:
+            return
+        n = pose.shape[0]
+        for i in range(n):
+            ox, oy, ins, sig, ok, clear = nearest_obstacle(i, alpha[:, 0], alpha[:, 1], n,
+                                                           robot_sigma, cx, cy, cr, cs, vx, vy,
+                                                           ps, pc, psig)
+            rx, ry = to_robot_frame(ox, oy, math.cos(pose[i, 2]), math.sin(pose[i, 2]))
+            offset_robot[i, 0] = rx
+            offset_robot[i, 1] = ry
+            inside[i] = ins
+            sigma[i] = sig
+            valid[i] = ok
+            clearance[i] = clear
+
+    @jit
+    def sense_all_brute_force(pose, d, robot_sigma, cx, cy, cr, cs, vx, vy, ps, pc, psig,
+                              alpha, offset_robot, inside, sigma, valid, clearance):
+        """`sense_all` looking at every pair (the reference the grid search is tested on)."""
+        n = pose.shape[0]
+        for i in range(n):
+            ax, ay = control_point(pose[i, 0], pose[i, 1], pose[i, 2], d)
+            alpha[i, 0] = ax
+            alpha[i, 1] = ay
+        _BRUTE_FORCE(pose, alpha, robot_sigma, cx, cy, cr, cs, vx, vy, ps, pc, psig,
+                     offset_robot, inside, sigma, valid, clearance)
+
+    @jit
+    def count_contact_onsets(pose, robot_radius, cx, cy, cr, vx, vy, ps, pc, continues):
+        """pose [T,N,>=2] (body centres in columns 0, 1) -> the number of contact events: a
+        pair (robot-robot once per pair, or robot-obstacle) going from apart at step k-1 to
+        touching at step k; every contact at step 0 is one, unless `continues` (then row 0 is
+        only the step before: the count of a trajectory cut into pieces that overlap by one
+        row is the sum of the pieces' counts)."""
+        if fingerprint == 0:
+            return -1
+        steps = pose.shape[0]
+        n = pose.shape[1]
+        circles = cx.shape[0]
+        polygons = ps.shape[0]
+        reach = 2.0 * robot_radius
+        before = np.empty(0, dtype=np.int64)
+        touching = np.zeros((n, circles + polygons), dtype=np.bool_)
+        events = 0
+        for k in range(steps):
+            x = pose[k, :, 0].copy()
+            y = pose[k, :, 1].copy()
+            x0, y0, cell, nx, ny = grid_shape(x, y, n, reach * (1.0 + _RING_SLACK))
+            start, order, cell_x, cell_y = build_grid(x, y, n, x0, y0, cell, nx, ny)
+            now = touching_pairs(x, y, n, reach, nx, ny, start, order, cell_x, cell_y)
+            counted = k > 0 or not continues
+            if counted:
+                old = 0
+                for code in now:           # both sorted: the pairs not touching before
+                    while old < before.shape[0] and before[old] < code:
+                        old += 1
+                    if old == before.shape[0] or before[old] != code:
+                        events += 1
+            before = now
+            for i in range(n):
+                for c in range(circles):
+                    hit = touches_circle(x[i], y[i], robot_radius, cx[c], cy[c], cr[c])
+                    if hit and counted and not touching[i, c]:
+                        events += 1
+                    touching[i, c] = hit
+                for p in range(polygons):
+                    hit = touches_polygon(x[i], y[i], robot_radius, vx, vy, ps[p], pc[p])
+                    if hit and counted and not touching[i, circles + p]:
+                        events += 1
+                    touching[i, circles + p] = hit
+        return events
+
+    return sense_all, sense_all_brute_force, brute_force, count_contact_onsets
+
+
+# the kernels call each other through these module globals: a compiled function held in a
+# closure cell would change the cache key in every process
+sense_all, sense_all_brute_force, _BRUTE_FORCE, count_contact_onsets = _build_kernels(
+    _fingerprint())

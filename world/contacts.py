@@ -1,40 +1,48 @@
 """Physical contacts between robot bodies and obstacles (for collision counting).
 
 A robot's body is a disc of `robot_radius` around its wheel-axis centre. Circles have their
-physical radius (0 for a point column), polygons are their own shape. Vectorised over any
-leading axes, so a whole trajectory [T,N,2] is checked at once.
+physical radius (0 for a point column), polygons are their own shape. Scalar code, compiled in
+`world.compiled`, where `count_contact_onsets` walks a trajectory step by step: robot pairs are
+found on a grid (`world.neighbours`), so a step costs O(N) and nothing of size N x N is held.
 """
 
 from __future__ import annotations
 
-import numpy as np
-
-from world.sensing import ObstacleField, polygon_nearest
-
-
-def contact_matrix(field: ObstacleField, body: np.ndarray, robot_radius: float) -> np.ndarray:
-    """body [...,N,2] -> bool [...,N,N+C+P]: robot i touches robot j (j < N, symmetric, never
-    itself), circle c (N + c) or polygon p (N + C + p)."""
-    n = body.shape[-2]
-    vec = body[..., :, None, :] - body[..., None, :, :]
-    robot_robot = np.sqrt((vec * vec).sum(-1)) < 2.0 * robot_radius
-    robot_robot &= ~np.eye(n, dtype=bool)
-    parts = [robot_robot]
-    if field.circle_center.shape[0]:
-        vec = body[..., :, None, :] - field.circle_center
-        parts.append(np.sqrt((vec * vec).sum(-1)) < robot_radius + field.circle_radius)
-    for vertices in field.polygons:
-        _, dist, inside = polygon_nearest(body, vertices)
-        parts.append((inside | (dist < robot_radius))[..., None])
-    return np.concatenate(parts, axis=-1)
+import math
+from typing import Sequence
 
 
-def count_contact_onsets(contacts: np.ndarray) -> int:
-    """contacts [T,N,K] -> number of contact events (a pair going from apart to touching;
-    a robot-robot contact counts once per pair, not once per robot)."""
-    n = contacts.shape[1]
-    onset = contacts.copy()
-    onset[1:] &= ~contacts[:-1]
-    robot_pairs = np.triu(np.ones((n, n), dtype=bool), 1)
-    robot_events = int((onset[:, :, :n] & robot_pairs).sum())
-    return robot_events + int(onset[:, :, n:].sum())
+def touches_circle(px: float, py: float, robot_radius: float, circle_x: float,
+                   circle_y: float, circle_radius: float) -> bool:
+    """The body centred at (px, py) [m] overlaps the circle."""
+    vx = px - circle_x
+    vy = py - circle_y
+    return math.sqrt(vx * vx + vy * vy) < robot_radius + circle_radius
+
+
+def touches_polygon(px: float, py: float, robot_radius: float, vertex_x: Sequence[float],
+                    vertex_y: Sequence[float], start: int, count: int) -> bool:
+    """The body centred at (px, py) [m] overlaps the convex CCW polygon of vertices
+    start..start+count-1: its centre is inside (on the boundary counts) or its nearest
+    boundary point is closer than robot_radius."""
+    nearest = math.inf
+    inside = True
+    for e in range(count):
+        ax = vertex_x[start + e]
+        ay = vertex_y[start + e]
+        nxt = start + (e + 1) % count
+        ex = vertex_x[nxt] - ax
+        ey = vertex_y[nxt] - ay
+        rx = px - ax
+        ry = py - ay
+        t = (rx * ex + ry * ey) / (ex * ex + ey * ey)
+        if t < 0.0:
+            t = 0.0
+        elif t > 1.0:
+            t = 1.0
+        dx = ax + t * ex - px
+        dy = ay + t * ey - py
+        nearest = min(nearest, math.sqrt(dx * dx + dy * dy))
+        if ex * ry - ey * rx < 0.0:
+            inside = False
+    return inside or nearest < robot_radius

@@ -1,0 +1,158 @@
+"""The grid search of the world's sensing and contact counting against brute force: the same
+results bit for bit, ties and points on cell edges included."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from conftest import CONFIGS, PAPER_CASES
+from orchestrator.metrics import count_collisions
+from orchestrator.reference_runner import simulate
+from protocol.scenario import CircleObstacle, PolygonObstacle
+from protocol.scenario_file import load_scenario
+from world import compiled, neighbours, sensing
+from world.sensing import ObstacleField, polygon_nearest
+
+OBSTACLES = (CircleObstacle((0.0, 0.0), 0.5, 0.3), CircleObstacle((3.0, 1.0), 0.0, 0.4),
+             PolygonObstacle(((2.0, 2.0), (4.0, 2.0), (4.0, 3.0), (2.0, 3.0)), 0.3))
+
+
+def _field(obstacles) -> ObstacleField:
+    class S:  # the slice of a Scenario that ObstacleField reads
+        pass
+    s = S()
+    s.obstacles = tuple(obstacles)
+    return ObstacleField.from_scenario(s)  # type: ignore[arg-type]
+
+
+def _sense(kernel, pose: np.ndarray, sigma: float, field: ObstacleField) -> list[np.ndarray]:
+    n = len(pose)
+    out = [np.empty((n, 2)), np.empty((n, 2)), np.empty(n, bool), np.empty(n),
+           np.empty(n, bool), np.empty(n)]
+    kernel(pose, 0.1, sigma, *field.arrays(), *out)
+    return out
+
+
+def _fleets(rng: np.random.Generator):
+    """Random fleets: spread out, on a lattice of the security distance (points on cell edges,
+    equal distances, duplicates), clustered, one far away, and single robots."""
+    for trial in range(240):
+        n = int(rng.integers(1, 80))
+        heading = rng.uniform(-3, 3, n)
+        kind = trial % 4
+        if kind == 0:
+            xy = rng.uniform(-10, 10, (n, 2))
+        elif kind == 1:
+            xy = rng.integers(-5, 5, (n, 2)) * 0.4
+            heading = np.zeros(n)
+        elif kind == 2:
+            xy = rng.normal(0, 0.3, (n, 2))
+        else:
+            xy = rng.uniform(-1, 1, (n, 2))
+            xy[0] = [500.0, -300.0]
+        yield np.c_[xy, heading]
+
+
+@pytest.mark.parametrize("obstacles", [(), OBSTACLES])
+def test_grid_sensing_equals_brute_force_bit_for_bit(obstacles) -> None:
+    rng = np.random.default_rng(11)
+    field = _field(obstacles)
+    for pose in _fleets(rng):
+        for sigma in (0.4, 0.0, 2.5):
+            grid = _sense(compiled.sense_all, pose, sigma, field)
+            brute = _sense(compiled.sense_all_brute_force, pose, sigma, field)
+            for a, b in zip(grid, brute):
+                assert a.tobytes() == b.tobytes()
+
+
+def test_grid_sensing_of_a_diverged_fleet_is_the_brute_force_one() -> None:
+    pose = np.array([[0.0, 0.0, 0.0], [math.nan, 1.0, 0.0], [1.0, math.inf, 0.0],
+                     [0.5, 0.0, 0.0]])
+    grid = _sense(compiled.sense_all, pose, 0.4, _field(OBSTACLES))
+    brute = _sense(compiled.sense_all_brute_force, pose, 0.4, _field(OBSTACLES))
+    for a, b in zip(grid, brute):
+        assert a.tobytes() == b.tobytes()
+
+
+def test_the_nearest_robot_as_python_is_the_compiled_one() -> None:
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        n = int(rng.integers(2, 30))
+        x, y = rng.integers(-4, 4, n) * 0.4, rng.uniform(-2, 2, n)
+        shape = neighbours.grid_shape(x, y, n, 0.4)
+        grid = neighbours.build_grid(x, y, n, *shape)
+        for i in range(n):
+            args = (i, x, y, n, 0.4, 1.0, *shape, *grid)
+            assert neighbours.nearest_robot(*args) == compiled.nearest_robot(*args)
+
+
+@pytest.mark.parametrize("name", PAPER_CASES)
+def test_paper_case_trajectories_are_the_brute_force_ones(name: str) -> None:
+    s = load_scenario(CONFIGS / f"{name}.yaml")
+    grid, brute = simulate(s).arrays(), simulate(s, brute_force_sensing=True).arrays()
+    for key, array in brute.items():
+        assert grid[key].tobytes() == array.tobytes(), key
+
+
+# The collision count before it went step by step: every pair at every step at once.
+
+def _contact_matrix(field: ObstacleField, body: np.ndarray, robot_radius: float) -> np.ndarray:
+    """body [...,N,2] -> bool [...,N,N+C+P]: robot i touches robot j (j < N, symmetric, never
+    itself), circle c (N + c) or polygon p (N + C + p)."""
+    n = body.shape[-2]
+    vec = body[..., :, None, :] - body[..., None, :, :]
+    robot_robot = np.sqrt((vec * vec).sum(-1)) < 2.0 * robot_radius
+    robot_robot &= ~np.eye(n, dtype=bool)
+    parts = [robot_robot]
+    if field.circle_center.shape[0]:
+        vec = body[..., :, None, :] - field.circle_center
+        parts.append(np.sqrt((vec * vec).sum(-1)) < robot_radius + field.circle_radius)
+    for vertices in field.polygons:
+        _, dist, inside = polygon_nearest(body, vertices)
+        parts.append((inside | (dist < robot_radius))[..., None])
+    return np.concatenate(parts, axis=-1)
+
+
+def _count_contact_onsets(contacts: np.ndarray) -> int:
+    n = contacts.shape[1]
+    onset = contacts.copy()
+    onset[1:] &= ~contacts[:-1]
+    robot_pairs = np.triu(np.ones((n, n), dtype=bool), 1)
+    return int((onset[:, :, :n] & robot_pairs).sum()) + int(onset[:, :, n:].sum())
+
+
+class _Slice:
+    def __init__(self, obstacles, robot_radius: float) -> None:
+        self.obstacles = tuple(obstacles)
+        self.robot_radius = robot_radius
+
+
+def test_collisions_step_by_step_are_the_old_count() -> None:
+    rng = np.random.default_rng(2)
+    field = _field(OBSTACLES)
+    for trial in range(40):
+        n, steps = int(rng.integers(1, 25)), int(rng.integers(1, 30))
+        start = rng.uniform(-3, 5, (n, 2))
+        if trial % 2:
+            start = rng.integers(-6, 6, (n, 2)) * 0.21      # exactly 2 r apart: not touching
+        walk = np.cumsum(rng.normal(0, 0.15, (steps, n, 2)), axis=0) + start
+        pose = np.concatenate([walk, np.zeros((steps, n, 1))], axis=-1)
+        s = _Slice(OBSTACLES, 0.105)
+        expected = _count_contact_onsets(_contact_matrix(field, walk, 0.105))
+        assert count_collisions(s, pose) == expected     # type: ignore[arg-type]
+        if steps > 2:   # in two pieces overlapping by a row: the same
+            cut = steps // 2
+            assert (count_collisions(s, pose[:cut + 1])      # type: ignore[arg-type]
+                    + count_collisions(s, pose[cut:], continues=True)) == expected  # type: ignore[arg-type]
+
+
+def test_paper_case_collisions_are_the_old_count() -> None:
+    s = load_scenario(CONFIGS / "paper-5-polygons.yaml")
+    pose = simulate(s).pose
+    field = sensing.ObstacleField.from_scenario(s)
+    expected = _count_contact_onsets(_contact_matrix(field, pose[..., :2], s.robot_radius))
+    assert expected > 0
+    assert count_collisions(s, pose) == expected
