@@ -139,6 +139,12 @@ def build_parser() -> argparse.ArgumentParser:
                             help="parallel runs (sim engine; default and maximum: the cores)")
     experiment.add_argument("--engine", choices=("sim", "fleet"), default=None,
                             help="override the experiment's engine")
+    experiment.add_argument("--executor", default="local", metavar="local|dask://HOST:PORT",
+                            help="where the runs are made: a pool of --workers processes here "
+                                 "(local, the default), or a Dask cluster's workers, given "
+                                 "its scheduler (needs the cluster extra: pip install "
+                                 "'formation-lab[cluster]'); see README, Sweeps on several "
+                                 "machines")
     experiment.add_argument("--quiet", action="store_true",
                             help="no progress lines or summary")
 
@@ -517,6 +523,25 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _executor_client(executor: str):
+    """None for `local`; for dask://HOST:PORT a connected distributed.Client."""
+    if executor == "local":
+        return None
+    if not executor.startswith("dask://") or not executor[len("dask://"):]:
+        raise ScenarioError("--executor", f"{executor!r} is neither local nor dask://HOST:PORT")
+    try:
+        from distributed import Client
+    except ImportError:
+        raise ScenarioError("--executor", "a Dask cluster needs the distributed package: pip "
+                            "install 'formation-lab[cluster]'") from None
+    address = "tcp://" + executor[len("dask://"):]
+    try:
+        return Client(address, timeout=30)
+    except (OSError, TimeoutError) as err:
+        raise ScenarioError("--executor", f"no Dask scheduler answers at {address}: "
+                            f"{err}") from None
+
+
 def _cmd_experiment(args: argparse.Namespace) -> int:
     from orchestrator.experiment import (ExperimentInterrupted, completed_row, expand,
                                          load_experiment, run_experiment, select_runs)
@@ -536,16 +561,21 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
     if not args.quiet:
         print(f"fleet experiment: {exp.name}: {len(specs)} runs ({engine} engine)  ->  {out}",
               flush=True)
+    client = _executor_client(args.executor)
     interrupt_on_signals()
     started = time.monotonic()
     try:
         rows = run_experiment(exp, out, workers=args.workers, engine=args.engine,
-                              progress=not args.quiet, only=args.only, resume=args.resume)
+                              progress=not args.quiet, only=args.only, resume=args.resume,
+                              executor=client.get_executor() if client else None)
     except ExperimentInterrupted as err:
         print(f"fleet experiment: interrupted after {err.done} of {err.total} runs; "
               f"{out / 'results.csv'} holds them; run again with --resume to go on",
               file=sys.stderr)
         return 130
+    finally:
+        if client is not None:
+            client.close()
     failed = sum(any(k.startswith("check.") and v is False for k, v in r.items()) for r in rows)
     if not args.quiet:
         print(f"  {len(rows)} runs in {time.monotonic() - started:.1f} s; {failed} with a failed "

@@ -47,7 +47,9 @@ import json
 import os
 import time
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
+import shutil
+import tempfile
+from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
@@ -394,6 +396,33 @@ def _run_spec(args: tuple[RunSpec, str, str, CheckOptions, tuple[str, ...], bool
     return _row(spec, metrics, checks, metric_names, round(time.perf_counter() - started, 3))
 
 
+def _run_spec_shipped(args: tuple[RunSpec, str, str, CheckOptions, tuple[str, ...], bool]
+                      ) -> tuple[dict[str, Any], dict[str, bytes]]:
+    """`_run_spec` into a temporary folder of the machine it runs on; the row and the run
+    folder's files (path relative to it -> bytes), for a worker that may not share the
+    client's file system."""
+    spec = args[0]
+    with tempfile.TemporaryDirectory(prefix="fleet-run-") as scratch:
+        row = _run_spec((spec, scratch, *args[2:]))
+        folder = Path(scratch) / "runs" / spec.label
+        files = {str(path.relative_to(folder)): path.read_bytes()
+                 for path in sorted(folder.rglob("*")) if path.is_file()}
+    return row, files
+
+
+def _unpack_run(folder: Path, files: dict[str, bytes]) -> None:
+    """A shipped run's files as the run folder `folder` (replacing a previous one whole)."""
+    incoming = folder.with_name(f".{folder.name}.incoming")
+    shutil.rmtree(incoming, ignore_errors=True)
+    for name, content in files.items():
+        path = incoming / name
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_bytes(content)
+    if folder.exists():
+        shutil.rmtree(folder)
+    incoming.rename(folder)
+
+
 def _history_jsonl(history: dict[str, Any], properties: list[Any]) -> str:
     """One JSON object a line: the faults, what the nemesis did (its `action`), what the world
     saw (its `what`), the messages and exit codes, the checked properties."""
@@ -422,11 +451,18 @@ class ExperimentInterrupted(KeyboardInterrupt):
 
 def run_experiment(exp: Experiment, out: Path, *, workers: int | None = None,
                    engine: str | None = None, progress: bool = True, only: Sequence[str] = (),
-                   resume: bool = False) -> list[dict[str, Any]]:
+                   resume: bool = False, executor: Executor | None = None
+                   ) -> list[dict[str, Any]]:
     """Make the experiment's runs (those matching `only`; with `resume`, not those already
     completed in `out`), rewriting results.csv as each finishes, then the plots; the rows, in
     the sweep's order. Progress (runs done, rate, ETA; a fleet run's steps) goes to stderr. An
-    interrupt is an ExperimentInterrupted, after the table of the finished runs is written."""
+    interrupt is an ExperimentInterrupted, after the table of the finished runs is written.
+
+    With an `executor` (any concurrent.futures.Executor, e.g. a Dask cluster's
+    `Client.get_executor()`), every run is submitted to it instead of a local pool; each runs
+    in a temporary folder where it runs and its files come back with its row, so the workers
+    need the project installed but no file system shared with this machine. The caller owns
+    the executor (it is not shut down here)."""
     engine = engine or exp.engine
     specs = select_runs(expand(exp), only, exp.name)
     out.mkdir(parents=True, exist_ok=True)
@@ -469,7 +505,18 @@ def run_experiment(exp: Experiment, out: Path, *, workers: int | None = None,
 
     pool = None
     try:
-        if workers == 1:
+        if executor is not None:
+            jobs = {i: (*job[:5], False) for i, job in jobs.items()}
+            shipped = {executor.submit(_run_spec_shipped, job): i for i, job in jobs.items()}
+            try:
+                for future in as_completed(shipped):
+                    row, files = future.result()
+                    _unpack_run(out / "runs" / specs[shipped[future]].label, files)
+                    finished(shipped[future], row)
+            finally:
+                for future in shipped:
+                    future.cancel()
+        elif workers == 1:
             for i in todo:
                 if engine == "fleet":
                     bar.note(f"  [{len(done) + 1}/{len(specs)}] {specs[i].label}: running")
