@@ -161,9 +161,11 @@ def build_parser() -> argparse.ArgumentParser:
     generate.add_argument("--robots", type=int, required=True, metavar="N")
     generate.add_argument("--spacing", type=float, default=1.0, metavar="M",
                           help="distance between neighbouring robots [m] (1.0)")
-    generate.add_argument("--degree", type=int, default=None, metavar="K",
-                          help="link each robot to its K nearest (default: 2 for a ring or a "
-                               "shape, 4 for a grid, 3 for random-geometric)")
+    generate.add_argument("--degree", type=int, default=4, metavar="K",
+                          help="link each robot to its K nearest (4; a ring graph, K = 2, "
+                               "makes long chains in which this law's formation does not "
+                               "hold: 100 robots, 60 s, spread 18-41 m and hundreds of "
+                               "collisions, against 1.5 m and none with K = 4)")
     generate.add_argument("--outline", default=None, metavar="X,Y;X,Y;...",
                           help="shape: the polygon's vertices (default: a five-pointed star)")
     generate.add_argument("--reference", choices=REFERENCES, default="circle",
@@ -314,8 +316,7 @@ def _cmd_generate(args: argparse.Namespace) -> int:
                             (v.split(",") for v in args.outline.split(";")))
         except ValueError:
             raise ScenarioError("--outline", f"{args.outline!r} is not X,Y;X,Y;...") from None
-    degree = args.degree or {"grid": 4, "random-geometric": 3}.get(args.shape, 2)
-    spec = GeneratorSpec(args.shape, args.robots, args.spacing, degree, outline,
+    spec = GeneratorSpec(args.shape, args.robots, args.spacing, args.degree, outline,
                          args.reference, args.reference_radius, args.period, args.obstacles,
                          args.obstacle_sigma, args.duration, args.dt, args.seed,
                          name=args.name)

@@ -65,6 +65,10 @@ def output_error(err: OSError, path: str | Path, *, before_run: bool = False) ->
     return OutputError(err.filename or path, err.strerror or str(err), before_run=before_run)
 
 
+_DUMPER = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
+"""libyaml's emitter where PyYAML has it (10x faster for a large fleet's scenario.yaml)."""
+
+
 # --- one file --------------------------------------------------------------------------------
 
 def write_npz(path: str | Path, arrays: dict[str, np.ndarray]) -> Path:
@@ -79,7 +83,7 @@ def write_scenario(out_dir: str | Path, scenario: Scenario) -> Path:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     return write_text(out / "scenario.yaml",
-                      yaml.safe_dump(scenario_to_dict(scenario), sort_keys=False))
+                      yaml.dump(scenario_to_dict(scenario), Dumper=_DUMPER, sort_keys=False))
 
 
 def write_run(out_dir: str | Path, scenario: Scenario, arrays: dict[str, np.ndarray],

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import zipfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -63,20 +64,19 @@ def write_bytes(path: str | Path, data: bytes) -> Path:
     return atomic_write(path, lambda tmp: tmp.write_bytes(data))
 
 
-NPZ_COMPRESSLEVEL = 1
-"""zlib level of `.npz` files: 1 writes a run's trajectory about 1.5x faster than numpy's
-default (6) for a file about 1 % larger."""
+NPZ_COMPRESSION = zipfile.ZIP_STORED
+"""`.npz` members are stored, not deflated: on a large fleet's float trajectory zlib gains
+less than 2x even at level 1 and took longer than the run (1000 robots for 60 s: 5.9 s at
+level 1 against 1.3 s stored and 1.5 s of stepping); `fleet sim --record-every K` is the way to
+a smaller file."""
 
 
 def write_npz(path: str | Path, arrays: dict[str, Any]) -> Path:
-    """Arrays as a compressed `.npz` (what `numpy.load` reads), written atomically."""
-    import zipfile
-
+    """Arrays as an uncompressed `.npz` (what `numpy.load` reads), written atomically."""
     import numpy as np
 
     def write(tmp: Path) -> None:
-        with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED,
-                             compresslevel=NPZ_COMPRESSLEVEL) as archive:
+        with zipfile.ZipFile(tmp, "w", compression=NPZ_COMPRESSION) as archive:
             for name, value in arrays.items():
                 with archive.open(f"{name}.npy", "w", force_zip64=True) as member:
                     np.lib.format.write_array(member, np.asanyarray(value), allow_pickle=False)

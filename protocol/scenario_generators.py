@@ -36,10 +36,11 @@ class GeneratorSpec:
     spacing: float = 1.0
     """Distance between neighbouring robots of the formation (the smallest, for
     random-geometric and shape)"""
-    degree: int = 2
+    degree: int = 4
     """Each robot is linked to its `degree` nearest robots of the formation (so every robot has
     at least that many neighbours); components left apart are then joined by their closest
-    pair, so the graph is always connected"""
+    pair, so the graph is always connected. With 2 a ring is a ring graph, whose long chains
+    this law does not hold together (see `fleet generate --help`)"""
     outline: tuple[tuple[float, float], ...] = STAR
     """`shape`: the polygon whose outline the robots stand on (scaled to fit them at
     `spacing`)"""
