@@ -55,6 +55,10 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--out", type=Path, default=None,
                      help="run folder (default: runs/<scenario name>)")
     sim.add_argument("--quiet", action="store_true", help="do not print the summary table")
+    sim.add_argument("--record-every", type=int, default=1, metavar="K",
+                     help="keep every K-th step in trajectory.npz (1: all); the metrics are "
+                          "still of every step. Without faults the engine then holds K steps "
+                          "at a time, so a long run of many robots fits in memory")
     _add_output_args(sim)
 
     run = sub.add_parser("run", help="run a scenario as a fleet of processes over Zenoh",
@@ -336,18 +340,22 @@ def _cmd_sim(args: argparse.Namespace) -> int:
 
     from protocol.scenario_checks import check_run_memory
     s = load_scenario(args.config, args.overrides)
-    check_run_memory(s, args.max_memory, str(args.config))
+    if args.record_every < 1:
+        raise ScenarioError("--record-every", f"must be at least 1, got {args.record_every}")
+    check_run_memory(s, args.max_memory, str(args.config), args.record_every)
     _print_warnings(s)
     out = args.out or Path("runs") / s.name
-    folder = RunFolder.open(out, estimated_trajectory_bytes(s))    # before the run: usage
-    trajectory = simulate(s)
+    folder = RunFolder.open(out, estimated_trajectory_bytes(s) // args.record_every)
+    trajectory = simulate(s, record_every=args.record_every)
     arrays = trajectory.arrays()
     # the figures are drawn aside from here on, while the metrics, the run folder and the
     # recording are written (two cores: about half the wall time of the outputs)
     from orchestrator.results import draw_figures_aside
     drawing = draw_figures_aside(s, arrays) if not (args.no_figures or args.no_recording) \
         else None
-    metrics = compute_metrics(s, arrays, trajectory.wall_s)
+    metrics = compute_metrics(s, arrays, trajectory.wall_s, trajectory.running)
+    if args.record_every > 1:
+        metrics["recorded_every_steps"] = args.record_every
     try:
         write_run(folder.work, s, arrays, metrics)
         if not args.quiet:

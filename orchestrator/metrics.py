@@ -73,8 +73,95 @@ def count_collisions(s: Scenario, pose: np.ndarray, continues: bool = False) -> 
         field.polygon_start, field.polygon_count, continues))
 
 
-def compute_metrics(s: Scenario, arrays: dict[str, np.ndarray], wall_s: float) -> dict[str, Any]:
-    """Metrics of one run from the `trajectory.npz` arrays.
+class RunningMetrics:
+    """The aggregates behind `compute_metrics`, fed a run's rows in order, in pieces of any
+    size (one step, K steps, or the whole trajectory at once: the same values). For a run that
+    records only every K-th step (`fleet sim --record-every K`), the metrics are still those of
+    every step.
+
+    A piece is a dict of [T,...] arrays: t, pose, alpha, alpha_v, h, clearance, reference,
+    exact_rounds and the applied commands `applied`."""
+
+    def __init__(self, s: Scenario) -> None:
+        self.s = s
+        self.leader = s.index_of(s.leader)
+        n = len(s.robots)
+        self.rows = 0
+        self.last_alpha_v: np.ndarray | None = None
+        self.last_tracking: float | None = None
+        self.tracking_max = 0.0
+        self.previous: tuple[float, np.ndarray, np.ndarray] | None = None   # t, applied, pose
+        self.max_dv = 0.0
+        self.max_dw = 0.0
+        self.jumps = 0
+        self.collisions = 0
+        self.h_max = np.zeros(n)
+        self.max_omega = 0.0
+        self.rounds_max = 0
+        self.min_clearance: float | None = None
+        self.at_limit = {name: np.zeros(n, dtype=np.int64) for name in ("v", "omega")}
+
+    def add(self, piece: dict[str, np.ndarray]) -> None:
+        s = self.s
+        t, applied, pose = piece["t"], piece["applied"], piece["pose"]
+        rows = int(t.shape[0])
+        if rows == 0:
+            return
+        tracking = np.sqrt(((piece["alpha"][:, self.leader] - piece["reference"]) ** 2).sum(-1))
+        self.last_tracking = float(tracking[-1])
+        self.tracking_max = max(self.tracking_max, float(
+            tracking[t >= s.metrics.startup_window].max(initial=0.0)))
+        self.last_alpha_v = piece["alpha_v"][-1].copy()
+        if self.previous is not None:      # the step before this piece, for its changes
+            t = np.concatenate([[self.previous[0]], t])
+            applied = np.concatenate([self.previous[1][None], applied])
+            pose = np.concatenate([self.previous[2][None], pose])
+        after = t[:-1] >= s.metrics.startup_window     # step k -> k+1 with t_k past start-up
+        dcmd = np.abs(np.diff(applied, axis=0))[after]  # [T',N,2]
+        self.max_dv = max(self.max_dv, float(dcmd[..., 0].max(initial=0.0)))
+        self.max_dw = max(self.max_dw, float(dcmd[..., 1].max(initial=0.0)))
+        accel, angular = jump_thresholds(s.metrics)
+        self.jumps += int(((dcmd[..., 0] > accel * s.dt) | (dcmd[..., 1] > angular * s.dt)).sum())
+        self.collisions += count_collisions(s, pose, continues=self.previous is not None)
+        self.previous = (float(t[-1]), applied[-1].copy(), pose[-1].copy())
+        self.h_max = np.maximum(self.h_max, piece["h"].max(axis=0, initial=0.0))
+        own = applied[1:] if applied.shape[0] > rows else applied     # this piece's rows
+        self.max_omega = max(self.max_omega, float(np.abs(own[..., 1]).max(initial=0.0)))
+        self.rounds_max = max(self.rounds_max, int(piece["exact_rounds"].max(initial=0)))
+        clearance = piece["clearance"]
+        if clearance.size:
+            low = float(clearance.min())
+            self.min_clearance = low if self.min_clearance is None else min(self.min_clearance,
+                                                                            low)
+        for column, (name, limit) in enumerate((("v", s.limits.v_max),
+                                                ("omega", s.limits.omega_max))):
+            if limit is not None:
+                self.at_limit[name] += (np.abs(own[..., column]) >= limit).sum(axis=0)
+        self.rows += rows
+
+    def saturation(self) -> dict[str, dict[str, float]]:
+        """As `saturation` of the whole run."""
+        out: dict[str, dict[str, float]] = {}
+        for name, limit in (("v", self.s.limits.v_max), ("omega", self.s.limits.omega_max)):
+            if limit is None or self.rows == 0:
+                continue
+            out[name] = {rid: float(self.at_limit[name][i] / self.rows)
+                         for i, rid in enumerate(self.s.robot_ids)}
+        return out
+
+
+def running_metrics(s: Scenario, arrays: dict[str, np.ndarray]) -> RunningMetrics:
+    """The aggregates of a whole `trajectory.npz`."""
+    applied, _ = applied_commands(s, arrays)
+    running = RunningMetrics(s)
+    running.add({**arrays, "applied": applied})
+    return running
+
+
+def compute_metrics(s: Scenario, arrays: dict[str, np.ndarray], wall_s: float,
+                    running: RunningMetrics | None = None) -> dict[str, Any]:
+    """Metrics of one run from the `trajectory.npz` arrays, or from `running` (every step's
+    aggregates, when the arrays hold only some steps).
 
     `max_dv` [m/s], `max_dw` [rad/s]: the largest change of the applied command from one step
     to the next after `metrics.startup_window`; `velocity_jumps`: steps (per robot) whose
@@ -83,31 +170,18 @@ def compute_metrics(s: Scenario, arrays: dict[str, np.ndarray], wall_s: float) -
 
     Also of an unfinished run's few or no rows (what is undefined without a row, such as the
     final centre, is None)."""
-    t, alpha, alpha_v = arrays["t"], arrays["alpha"], arrays["alpha_v"]
-    h = arrays["h"]
-    clearance, reference = arrays["clearance"], arrays["reference"]
-    applied, recorded = applied_commands(s, arrays)
-    leader = s.index_of(s.leader)
-    rows = int(t.shape[0])
-    tracking = np.sqrt(((alpha[:, leader] - reference) ** 2).sum(-1))
+    recorded = running is not None or applied_commands(s, arrays)[1]
+    m = running if running is not None else running_metrics(s, arrays)
+    rows = m.rows
     centre: list[float] | None = None
     spread: float | None = None
-    if rows:
-        last = alpha_v[-1].mean(axis=0)
+    if m.last_alpha_v is not None:
+        last = m.last_alpha_v.mean(axis=0)
         centre = [float(last[0]), float(last[1])]
-        spread = float(np.sqrt(((alpha_v[-1] - last) ** 2).sum(-1)).max())
-
-    after = t[:-1] >= s.metrics.startup_window        # step k -> k+1 with t_k past start-up
-    dcmd = np.abs(np.diff(applied, axis=0))[after]     # [T',N,2]
-    max_dv = float(dcmd[..., 0].max(initial=0.0))
-    max_dw = float(dcmd[..., 1].max(initial=0.0))
+        spread = float(np.sqrt(((m.last_alpha_v - last) ** 2).sum(-1)).max())
     accel, angular = jump_thresholds(s.metrics)
-    jumps = int(((dcmd[..., 0] > accel * s.dt) | (dcmd[..., 1] > angular * s.dt)).sum())
-
-    collisions = count_collisions(s, arrays["pose"])
-    activated = [rid for i, rid in enumerate(s.robot_ids)
-                 if float(h[:, i].max(initial=0.0)) > 0.0]
-    max_omega_dt = float(np.abs(applied[..., 1]).max(initial=0.0) * s.dt)
+    activated = [rid for i, rid in enumerate(s.robot_ids) if float(m.h_max[i]) > 0.0]
+    max_omega_dt = float(m.max_omega * s.dt)
     metrics: dict[str, Any] = {
         "scenario": s.name,
         "robots": list(s.robot_ids),
@@ -117,22 +191,21 @@ def compute_metrics(s: Scenario, arrays: dict[str, np.ndarray], wall_s: float) -
         "real_time_factor": float(rows * s.dt / wall_s) if wall_s > 0 and rows else None,
         "final_virtual_centre": centre,
         "final_formation_spread": spread,
-        "leader_tracking_error_final": float(tracking[-1]) if rows else None,
-        "leader_tracking_error_max_after_startup": float(
-            tracking[t >= s.metrics.startup_window].max(initial=0.0)),
-        "min_clearance": float(clearance.min()) if clearance.size else None,
-        "collisions": collisions,
-        "max_dv": max_dv,
-        "max_dw": max_dw,
-        "velocity_jumps": jumps,
+        "leader_tracking_error_final": m.last_tracking,
+        "leader_tracking_error_max_after_startup": m.tracking_max,
+        "min_clearance": m.min_clearance,
+        "collisions": m.collisions,
+        "max_dv": m.max_dv,
+        "max_dw": m.max_dw,
+        "velocity_jumps": m.jumps,
         "jump_thresholds": {"accel_m_s2": accel, "alpha_rad_s2": angular},
         "avoidance_activated": activated,
         "max_omega_dt": max_omega_dt,
-        "exact_rounds_max": int(arrays["exact_rounds"].max(initial=0)),
+        "exact_rounds_max": m.rounds_max,
         "warnings": [],
     }
     if s.limits.v_max is not None or s.limits.omega_max is not None:
-        metrics["saturation"] = saturation(s, applied)
+        metrics["saturation"] = m.saturation()
     if not recorded:
         metrics["warnings"].append(
             "the run folder has no cmd_applied (recorded before it existed): velocity metrics "

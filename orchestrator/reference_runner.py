@@ -31,6 +31,7 @@ from agent.reference import evaluate as reference_at
 from faults.base import Link
 from faults.schedule import DeliveryTracker, FaultSchedule, VelocityHistory
 from faults.sensor import faulty_reading
+from orchestrator.metrics import RunningMetrics
 from protocol.scenario import Scenario
 from world import compiled as world
 from world import contacts, kinematics, neighbours, sensing
@@ -76,6 +77,10 @@ class Trajectory:
     """Wall-clock time spent stepping [s]"""
     compile_s: float = 0.0
     """Wall-clock time spent compiling (or loading) the numba kernels before stepping [s]"""
+    record_every: int = 1
+    """The arrays hold steps 0, K, 2K, ... (`simulate(record_every=K)`)"""
+    running: RunningMetrics | None = None
+    """Every step's metric aggregates, when the arrays hold only some steps"""
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The arrays of `trajectory.npz`."""
@@ -107,7 +112,7 @@ class NeighbourTable:
         weight = np.zeros((len(ids), width))
         for i, nb in enumerate(lists):
             for slot, (other, w) in enumerate(nb):
-                index[i, slot] = ids.index(other)
+                index[i, slot] = s.index_of(other)
                 weight[i, slot] = w
         return cls(index, weight, np.array([len(nb) for nb in lists], dtype=np.int64))
 
@@ -411,11 +416,18 @@ class FaultSources:
         return pose, offset, inside, sigma, valid
 
 
-def simulate(s: Scenario, brute_force_sensing: bool = False) -> Trajectory:
+def simulate(s: Scenario, brute_force_sensing: bool = False, record_every: int = 1
+             ) -> Trajectory:
     """Run the scenario in process. `brute_force_sensing` has every robot look at every other
     one for its nearest obstacle, as before the grid search (the same results, O(N^2) a step:
-    the reference the grid is tested against)."""
+    the reference the grid is tested against).
+
+    `record_every` K > 1 keeps steps 0, K, 2K, ... in the arrays (the same values as a full
+    run's rows) and every step's metrics in `Trajectory.running`; without faults the engine
+    then holds only K steps at a time (with faults it needs every step's history: it keeps all
+    and thins them at the end)."""
     n, steps = len(s.robots), s.steps
+    every = max(1, int(record_every))
     p = law.LawParams.from_scenario(s)
     table = NeighbourTable.from_scenario(s)
     field = sensing.ObstacleField.from_scenario(s)
@@ -428,36 +440,46 @@ def simulate(s: Scenario, brute_force_sensing: bool = False) -> Trajectory:
     rng = np.random.default_rng(s.sensing.seed)
     d, dt = s.control_point_distance, s.dt
 
-    out_pose = np.empty((steps, n, 3))
-    out_alpha = np.empty((steps, n, 2))
-    out_alpha_v = np.empty((steps, n, 2))
-    out_alpha_dot = np.empty((steps, n, 2))
-    out_cmd = np.empty((steps, n, 2))
-    out_cmd_applied = np.empty((steps, n, 2))
-    out_h = np.empty((steps, n))
-    out_clearance = np.empty((steps, n))
+    sources = FaultSources(s, table)
+    # without faults nothing reads an older step than the last: K rows, reused
+    buffered = every > 1 and not sources.active
+    size = min(every, steps) if buffered else steps
+    out_pose = np.empty((size, n, 3))
+    out_alpha = np.empty((size, n, 2))
+    out_alpha_v = np.empty((size, n, 2))
+    out_alpha_dot = np.empty((size, n, 2))
+    out_cmd = np.empty((size, n, 2))
+    out_cmd_applied = np.empty((size, n, 2))
+    out_h = np.empty((size, n))
+    out_clearance = np.empty((size, n))
     out_reference = np.empty((steps, 2))
     out_reference_dot = np.empty((steps, 2))
-    out_rounds = np.ones(steps, dtype=np.int64)
-    out_live = np.ones((steps, n), dtype=bool)
+    out_rounds = np.ones(size, dtype=np.int64)
+    out_live = np.ones((size, n), dtype=bool)
     for k in range(steps):
         out_reference[k], out_reference_dot[k] = reference_at(s.reference, k * dt)
+    buffers = (out_pose, out_alpha, out_alpha_v, out_alpha_dot, out_cmd, out_cmd_applied,
+               out_h, out_clearance, out_rounds, out_live)
+    kept = np.arange(0, steps, every)
+    recorded = tuple(np.empty((len(kept), *b.shape[1:]), dtype=b.dtype) for b in buffers) \
+        if buffered else buffers
+    running = RunningMetrics(s) if every > 1 else None
 
     no_sensed = (np.zeros((n, 2)), np.zeros(n, bool), np.zeros(n), np.zeros(n, bool))
     field_arrays = field.arrays()
-    sources = FaultSources(s, table)
     initial_pose = np.array([r.pose for r in s.robots], dtype=float)
     # what each robot published (alpha_v from the pose it measured) and the velocity its state
     # of each step carried: what neighbours read under faults
-    hist_belief_alpha_v = np.empty((steps, n, 2))
-    hist_velocity = np.zeros((steps, n, 2))
+    hist_belief_alpha_v = np.empty((size, n, 2))
+    hist_velocity = np.zeros((size, n, 2))
     # each step's sensing, for robots whose sensing link holds an older one
     hist_sensed = ((np.zeros((steps, n, 2)), np.zeros((steps, n), bool), np.zeros((steps, n)),
                     np.zeros((steps, n), bool)) if sources.sensing else None)
 
-    def step(k: int, pose: np.ndarray, alpha_dot_prev: np.ndarray, tau: np.ndarray,
-             rows: tuple[np.ndarray, ...], belief_row: np.ndarray
+    def step(k: int, slot: int, pose: np.ndarray, alpha_dot_prev: np.ndarray,
+             tau: np.ndarray, rows: tuple[np.ndarray, ...], belief_row: np.ndarray
              ) -> tuple[np.ndarray, np.ndarray, int]:
+        """Step k, its rows in slot `slot` of the buffers (k unless buffered)."""
         if range_finder:
             alpha = np.array([world.control_point(x, y, th, d) for x, y, th in pose])
             scan = sensing.range_scan(field, alpha, pose[:, 2], pose[:, :2], s.robot_radius,
@@ -469,7 +491,7 @@ def simulate(s: Scenario, brute_force_sensing: bool = False) -> Trajectory:
         new_pose = np.empty_like(pose)
         new_tau = np.empty_like(tau)
         live, hold = sources.membership(k, out_alpha_dot)
-        out_live[k] = live
+        out_live[slot] = live
         for i in sources.rejoining:          # a restarted robot starts afresh
             tau[i] = 0.0
         if sources.thawing:                  # a thawed one says what it last computed
@@ -484,12 +506,12 @@ def simulate(s: Scenario, brute_force_sensing: bool = False) -> Trajectory:
                 world.sense_all(pose, d, s.robot_security_distance, *field_arrays,
                                 np.empty((n, 2)), *sensed, np.empty(n))
             for history, now in zip(hist_sensed, sensed):
-                history[k] = now
+                history[slot] = now
             belief_pose, *reading = sources.sensed(k, initial_pose, out_pose, hist_sensed)
             sensed = tuple(reading)
             use_sensed = True
         src_state, src_velocity, src_cmd = sources.at(k)
-        hist_velocity[k] = alpha_dot_prev
+        hist_velocity[slot] = alpha_dot_prev
         rounds = _fleet_step(
             pose, alpha_dot_prev, tau, out_reference[k], out_reference_dot[k], z, table.index,
             table.weight, table.count, is_leader, use_sensed, *sensed,
@@ -511,17 +533,40 @@ def simulate(s: Scenario, brute_force_sensing: bool = False) -> Trajectory:
         scratch = (np.empty((n, 2)), np.empty((n, 2)), np.empty((n, 2)), np.empty((n, 2)),
                    np.empty(n), np.empty(n), np.empty((n, 2)))
         if not range_finder and not sources.active:
-            step(0, pose, alpha_dot_prev, tau, scratch, np.empty((n, 2)))
+            step(0, 0, pose, alpha_dot_prev, tau, scratch, np.empty((n, 2)))
         compile_s = time.perf_counter() - started
         started = time.perf_counter()
         for k in range(steps):
-            out_pose[k] = pose
-            rows = (out_alpha[k], out_alpha_v[k], out_alpha_dot[k], out_cmd[k], out_h[k],
-                    out_clearance[k], out_cmd_applied[k])
-            pose, tau, out_rounds[k] = step(k, pose, alpha_dot_prev, tau, rows,
-                                            hist_belief_alpha_v[k])
-            alpha_dot_prev = out_alpha_dot[k]
+            slot = k % size if buffered else k
+            out_pose[slot] = pose
+            rows = (out_alpha[slot], out_alpha_v[slot], out_alpha_dot[slot], out_cmd[slot],
+                    out_h[slot], out_clearance[slot], out_cmd_applied[slot])
+            pose, tau, out_rounds[slot] = step(k, slot, pose, alpha_dot_prev, tau, rows,
+                                               hist_belief_alpha_v[slot])
+            alpha_dot_prev = out_alpha_dot[slot]
+            if buffered and (slot == size - 1 or k == steps - 1):
+                first = k - slot          # a multiple of K: the step kept from these
+                _add_rows(running, dt, first, k + 1, buffers, out_reference)
+                for kept_rows, rows_now in zip(recorded, buffers):
+                    kept_rows[first // every] = rows_now[0]
         wall = time.perf_counter() - started
-    return Trajectory(np.arange(steps) * dt, s.robot_ids, out_pose, out_alpha, out_alpha_v,
-                      out_alpha_dot, out_cmd, out_cmd_applied, out_h, out_clearance,
-                      out_reference, out_rounds, out_live, wall, compile_s)
+    if running is not None and not buffered:
+        _add_rows(running, dt, 0, steps, buffers, out_reference)
+        recorded = tuple(b[kept] for b in buffers)
+    pose_k, alpha_k, alpha_v_k, alpha_dot_k, cmd_k, applied_k, h_k, clear_k, rounds_k, live_k = \
+        recorded
+    return Trajectory(kept * dt, s.robot_ids, pose_k, alpha_k, alpha_v_k, alpha_dot_k, cmd_k,
+                      applied_k, h_k, clear_k, out_reference[kept], rounds_k, live_k, wall,
+                      compile_s, every, running)
+
+
+def _add_rows(running: RunningMetrics | None, dt: float, first: int, end: int,
+              buffers: tuple[np.ndarray, ...], reference: np.ndarray) -> None:
+    """Steps first..end-1, the first end-first rows of `buffers`, into the running metrics."""
+    assert running is not None
+    rows = end - first
+    pose, alpha, alpha_v, _, _, applied, h, clearance, rounds, _ = (b[:rows] for b in buffers)
+    running.add({"t": np.arange(first, end) * dt, "pose": pose, "alpha": alpha,
+                 "alpha_v": alpha_v, "h": h, "clearance": clearance,
+                 "reference": reference[first:end], "exact_rounds": rounds,
+                 "applied": applied})

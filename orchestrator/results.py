@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import errno
 import json
+import math
 import os
 import shutil
 import sys
@@ -82,8 +83,44 @@ def write_scenario(out_dir: str | Path, scenario: Scenario) -> Path:
     """The resolved scenario (file plus overrides) as `scenario.yaml`; returns its path."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    return write_text(out / "scenario.yaml",
-                      yaml.dump(scenario_to_dict(scenario), Dumper=_DUMPER, sort_keys=False))
+    return write_text(out / "scenario.yaml", scenario_text(scenario))
+
+
+def _flow_number(value: float) -> str:
+    """A float YAML 1.1 reads back as that float (PyYAML needs a point in 1e-06)."""
+    if not math.isfinite(value):
+        return ".nan" if math.isnan(value) else (".inf" if value > 0 else "-.inf")
+    text = json.dumps(value)
+    if "e" in text and "." not in text:
+        text = text.replace("e", ".0e")
+    return text
+
+
+def _flow(value: Any) -> str:
+    """JSON-style flow YAML of a robot or an edge: strings quoted, floats exact."""
+    if isinstance(value, float):
+        return _flow_number(value)
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_flow(v) for v in value) + "]"
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{json.dumps(k)}: {_flow(v)}" for k, v in value.items()) + "}"
+    return json.dumps(value)
+
+
+def scenario_text(scenario: Scenario) -> str:
+    """`scenario.yaml`: the robots and the edges one a line (a large fleet's file is written
+    in a fraction of a second and stays readable), the rest as PyYAML writes it."""
+    data = scenario_to_dict(scenario)
+    parts = []
+    for key, value in data.items():
+        if key == "robots":
+            parts.append("robots:\n" + "".join(f"  - {_flow(r)}\n" for r in value))
+        elif key == "graph" and value["edges"] and list(value) == ["edges"]:
+            parts.append("graph:\n  edges:\n"
+                         + "".join(f"    - {_flow(e)}\n" for e in value["edges"]))
+        else:
+            parts.append(yaml.dump({key: value}, Dumper=_DUMPER, sort_keys=False))
+    return "".join(parts)
 
 
 def write_run(out_dir: str | Path, scenario: Scenario, arrays: dict[str, np.ndarray],

@@ -195,8 +195,18 @@ class RunMemory:
     and the range finder's beams (every robot, beam and object, one step)."""
 
 
-def run_memory(s: Scenario) -> RunMemory:
+def run_memory(s: Scenario, record_every: int = 1) -> RunMemory:
+    """With `record_every` K (`fleet sim --record-every`) and no faults, the trajectory holds
+    every K-th step and the engine K steps at a time (with faults it holds every step)."""
     n, steps = len(s.robots), s.steps
+    if record_every > 1 and not s.faults and not s.process_events:
+        kept = -(-steps // record_every)
+        buffer = min(record_every, steps)
+        trajectory = kept * n * (15 * 8 + 1) + kept * 4 * 8
+        # the recorded rows, a copy when they are written, the engine's K rows and the metrics'
+        # temporaries over them
+        return RunMemory(trajectory, 2 * trajectory + buffer * n * (15 * 8 + 1 + 3 * 16 + 3)
+                         + steps * 4 * 8)
     circles = sum(isinstance(o, CircleObstacle) for o in s.obstacles)
     polygons = [len(o.vertices) for o in s.obstacles if isinstance(o, PolygonObstacle)]
     trajectory = steps * n * (15 * 8 + 1) + steps * 4 * 8   # 15 floats: cmd_applied too
@@ -256,10 +266,11 @@ def available_memory(meminfo: Path = Path("/proc/meminfo"),
     return max(min(found), 0) if found else None
 
 
-def check_run_memory(s: Scenario, max_memory_gb: float | None, source: str) -> RunMemory:
+def check_run_memory(s: Scenario, max_memory_gb: float | None, source: str,
+                     record_every: int = 1) -> RunMemory:
     """Refuse (ScenarioError) a run that would not fit: in `max_memory_gb` if given, else in
     the available memory; returns the estimate."""
-    memory = run_memory(s)
+    memory = run_memory(s, record_every)
     budget = int(max_memory_gb * 1e9) if max_memory_gb is not None else available_memory()
     problem = memory_problem(s, memory, budget, budget_given=max_memory_gb is not None)
     if problem:

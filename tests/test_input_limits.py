@@ -231,6 +231,9 @@ def test_memory_estimate_grows_with_robots_times_steps() -> None:
     more = run_memory(dataclasses.replace(s, robots=s.robots * 3))   # sizes only are read
     # 3 times the robots: 3 times the metrics' memory, not 9
     assert more.peak - 2 * more.trajectory == 3 * (m.peak - 2 * m.trajectory)
+    thin = run_memory(s, record_every=10)       # fleet sim --record-every 10, no faults
+    assert thin.trajectory == 800 * 4 * 121 + 800 * 32
+    assert thin.peak < m.peak / 9
     longer = run_memory(parse_scenario({**scenario_to_dict(s), "duration": 400.0}))
     assert longer.peak == 2 * m.peak
 

@@ -89,3 +89,19 @@ def test_fleet_generate_writes_a_file_fleet_check_accepts(tmp_path: Path) -> Non
     assert check.returncode == 0, check.stderr
     assert "ok: shape-40: 40 robots" in check.stdout and "2 obstacles" in check.stdout
     assert check.stderr == ""
+
+
+def test_scenario_yaml_of_a_run_folder_reads_back_the_same_scenario(tmp_path: Path) -> None:
+    from conftest import CONFIGS, PAPER_CASES
+    from orchestrator.results import write_scenario
+    from protocol.scenario_file import load_scenario
+    generated = generate(GeneratorSpec("random-geometric", 50, obstacles=2, seed=3))
+    generated["robots"][1]["id"] = "on"          # YAML 1.1 would read it as true unquoted
+    generated["graph"]["edges"] = [[("on" if x == "r2" else x) for x in e]
+                                   for e in generated["graph"]["edges"]]
+    generated["robots"][2]["pose"][0] = 1e-7     # repr 1e-07: a string to YAML 1.1
+    cases = [load_scenario(CONFIGS / f"{name}.yaml") for name in PAPER_CASES]
+    cases.append(parse_scenario(generated))
+    for s in cases:
+        write_scenario(tmp_path, s)
+        assert load_scenario(tmp_path / "scenario.yaml") == s

@@ -47,7 +47,7 @@ def grid_shape(x: np.ndarray, y: np.ndarray, n: int, reach: float
         return 0.0, 0.0, 1.0, 1, 1
     width = x1 - x0
     height = y1 - y0
-    cell = max(reach, 0.5 * math.sqrt(width * height / max(n, 1)),
+    cell = max(reach, 1.0 * math.sqrt(width * height / max(n, 1)),
                max(width, height) / MAX_CELLS_PER_SIDE, 1e-9)
     return x0, y0, cell, int(width / cell) + 1, int(height / cell) + 1
 
