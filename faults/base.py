@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from typing import Any, ClassVar, Protocol
 
 LINK_KINDS = ("state", "sense", "cmd")
@@ -24,10 +24,21 @@ class Link:
     """`state` (robot -> robot), `sense` (world -> robot) or `cmd` (robot -> world)."""
     sender: str
     receiver: str
+    _hash: int = field(init=False, repr=False, compare=False)
+    """hash((kind, sender, receiver)), once: links key the fault schedule's cache, several
+    lookups per link and step (a generated __hash__ is Python code run on every lookup)."""
 
     def __post_init__(self) -> None:
         if self.kind not in LINK_KINDS:
             raise ValueError(f"link kind {self.kind!r} is not one of {', '.join(LINK_KINDS)}")
+        object.__setattr__(self, "_hash", hash((self.kind, self.sender, self.receiver)))
+
+    def __hash__(self) -> int:
+        return self._hash
+
+    def __reduce__(self) -> tuple[type, tuple[str, str, str]]:
+        # string hashes differ between processes: rebuilt, not copied
+        return Link, (self.kind, self.sender, self.receiver)
 
 
 @dataclass(frozen=True)

@@ -328,6 +328,9 @@ class FaultSources:
         self.velocities = VelocityHistory()
         self.first_step = np.zeros(len(self.ids), dtype=np.int64)   # of each robot's process
         self.sense_links = [Link("sense", "world", rid) for rid in self.ids]
+        self.cmd_links = [Link("cmd", rid, "world") for rid in self.ids]
+        self.state_links = [[Link("state", self.ids[table.index[i, slot]], rid)
+                             for slot in range(table.count[i])] for i, rid in enumerate(self.ids)]
         shape = table.index.shape
         self.none = (np.zeros(shape, dtype=np.int64), np.zeros(shape, dtype=np.int64),
                      np.zeros(len(self.ids), dtype=np.int64))
@@ -378,18 +381,17 @@ class FaultSources:
             return self.none
         src_state = np.full(self.table.index.shape, -1, dtype=np.int64)
         src_velocity = np.full(self.table.index.shape, -1, dtype=np.int64)
-        for i, rid in enumerate(self.ids):
+        for i in range(len(self.ids)):
             for slot in range(self.table.count[i]):
-                other = self.ids[self.table.index[i, slot]]
-                link = Link("state", other, rid)
+                link = self.state_links[i][slot]
                 held = self.deliveries.newest(link, k, int(self.first_step[i]))
                 if held is None or not self.live[self.table.index[i, slot]]:
                     continue
                 age = self.schedule.decide(link, held).velocity_age_steps
                 src_state[i, slot] = held
                 src_velocity[i, slot] = self.velocities.source(link, held, age)
-        src_cmd = np.array([-1 if (m := self.deliveries.newest(Link("cmd", rid, "world"), k))
-                            is None else m for rid in self.ids], dtype=np.int64)
+        src_cmd = np.array([-1 if (m := self.deliveries.newest(link, k)) is None else m
+                            for link in self.cmd_links], dtype=np.int64)
         return src_state, src_velocity, src_cmd
 
     def sensed(self, k: int, initial_pose: np.ndarray, hist_pose: np.ndarray,
