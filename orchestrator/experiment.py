@@ -396,11 +396,14 @@ def _run_spec(args: tuple[RunSpec, str, str, CheckOptions, tuple[str, ...], bool
     return _row(spec, metrics, checks, metric_names, round(time.perf_counter() - started, 3))
 
 
-def _run_spec_shipped(args: tuple[RunSpec, str, str, CheckOptions, tuple[str, ...], bool]
-                      ) -> tuple[dict[str, Any], dict[str, bytes]]:
-    """`_run_spec` into a temporary folder of the machine it runs on; the row and the run
-    folder's files (path relative to it -> bytes), for a worker that may not share the
-    client's file system."""
+def _run_spec_anywhere(args: tuple[RunSpec, str, str, CheckOptions, tuple[str, ...], bool],
+                       marker: str) -> tuple[dict[str, Any], dict[str, bytes] | None]:
+    """`_run_spec` on a worker of an executor: straight into the output folder if the worker
+    sees it (the client's `marker` file is there: a shared file system), returning (row,
+    None); else into a temporary folder of its machine, returning the row and the run folder's
+    files (path relative to it -> bytes) for the client to write."""
+    if Path(marker).exists():
+        return _run_spec(args), None
     spec = args[0]
     with tempfile.TemporaryDirectory(prefix="fleet-run-") as scratch:
         row = _run_spec((spec, scratch, *args[2:]))
@@ -459,10 +462,11 @@ def run_experiment(exp: Experiment, out: Path, *, workers: int | None = None,
     interrupt is an ExperimentInterrupted, after the table of the finished runs is written.
 
     With an `executor` (any concurrent.futures.Executor, e.g. a Dask cluster's
-    `Client.get_executor()`), every run is submitted to it instead of a local pool; each runs
-    in a temporary folder where it runs and its files come back with its row, so the workers
-    need the project installed but no file system shared with this machine. The caller owns
-    the executor (it is not shut down here)."""
+    `Client.get_executor()`), every run is submitted to it instead of a local pool. A worker
+    that sees `out` (a marker file this call puts there) writes the run there; one that does
+    not runs it in a temporary folder of its machine and sends its files back with its row, so
+    the workers need the project installed but no file system shared with this machine. The
+    caller owns the executor (it is not shut down here)."""
     engine = engine or exp.engine
     specs = select_runs(expand(exp), only, exp.name)
     out.mkdir(parents=True, exist_ok=True)
@@ -507,15 +511,20 @@ def run_experiment(exp: Experiment, out: Path, *, workers: int | None = None,
     try:
         if executor is not None:
             jobs = {i: (*job[:5], False) for i, job in jobs.items()}
-            shipped = {executor.submit(_run_spec_shipped, job): i for i, job in jobs.items()}
+            marker = out / f".executor-{os.getpid()}-{time.time_ns()}"
+            marker.touch()
+            shipped = {executor.submit(_run_spec_anywhere, job, str(marker.resolve())): i
+                       for i, job in jobs.items()}
             try:
                 for future in as_completed(shipped):
                     row, files = future.result()
-                    _unpack_run(out / "runs" / specs[shipped[future]].label, files)
+                    if files is not None:
+                        _unpack_run(out / "runs" / specs[shipped[future]].label, files)
                     finished(shipped[future], row)
             finally:
                 for future in shipped:
                     future.cancel()
+                marker.unlink(missing_ok=True)
         elif workers == 1:
             for i in todo:
                 if engine == "fleet":

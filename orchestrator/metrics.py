@@ -47,19 +47,6 @@ def applied_commands(s: Scenario, arrays: dict[str, np.ndarray]) -> tuple[np.nda
     return np.clip(arrays["cmd"], -limits, limits), False
 
 
-def saturation(s: Scenario, applied: np.ndarray) -> dict[str, dict[str, float]]:
-    """Per limit set (`v`, `omega`) and robot, the fraction of steps whose applied command sits
-    at the limit (the world clipped it, or the robot asked for exactly that)."""
-    out: dict[str, dict[str, float]] = {}
-    for column, (name, limit) in enumerate((("v", s.limits.v_max),
-                                            ("omega", s.limits.omega_max))):
-        if limit is None or applied.shape[0] == 0:
-            continue
-        at_limit = np.abs(applied[..., column]) >= limit
-        out[name] = {rid: float(at_limit[:, i].mean()) for i, rid in enumerate(s.robot_ids)}
-    return out
-
-
 def count_collisions(s: Scenario, pose: np.ndarray, continues: bool = False) -> int:
     """Contact events (a pair of bodies, or a body and an obstacle, going from apart to
     touching) along poses [T,N,3]: step by step on a grid, O(T N) time and O(N) memory. With
@@ -140,7 +127,8 @@ class RunningMetrics:
         self.rows += rows
 
     def saturation(self) -> dict[str, dict[str, float]]:
-        """As `saturation` of the whole run."""
+        """Per limit set (`v`, `omega`) and robot, the fraction of steps whose applied command
+        sits at the limit (the world clipped it, or the robot asked for exactly that)."""
         out: dict[str, dict[str, float]] = {}
         for name, limit in (("v", self.s.limits.v_max), ("omega", self.s.limits.omega_max)):
             if limit is None or self.rows == 0:

@@ -82,3 +82,20 @@ def test_an_executor_that_is_not_dask_is_refused(tmp_path) -> None:
                             env={**os.environ, "PYTHONPATH": str(ROOT)})
     assert result.returncode == 2
     assert "--executor: 'spark://x:1' is neither local nor dask://HOST:PORT" in result.stderr
+
+
+def test_a_worker_without_the_output_folder_sends_the_run_back_whole(tmp_path) -> None:
+    from orchestrator.experiment import _run_spec_anywhere, _unpack_run, expand
+    path = tmp_path / "exp.yaml"
+    path.write_text(SWEEP)
+    exp = load_experiment(path)
+    spec = expand(exp)[3]
+    local = run_experiment(exp, tmp_path / "local", workers=1, progress=False,
+                           only=[spec.label])
+    job = (spec, str(tmp_path / "elsewhere"), "sim", exp.check, exp.metrics, False)
+    row, files = _run_spec_anywhere(job, str(tmp_path / "not-seen-by-the-worker"))
+    assert files is not None and not (tmp_path / "elsewhere").exists()
+    _unpack_run(tmp_path / "shipped" / spec.label, files)
+    assert _untimed(row) == _untimed(local[0])
+    assert _files(tmp_path / "shipped" / spec.label) == _files(
+        tmp_path / "local" / "runs" / spec.label)

@@ -4,6 +4,7 @@ results bit for bit, ties and points on cell edges included."""
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -140,13 +141,13 @@ def test_collisions_step_by_step_are_the_old_count() -> None:
             start = rng.integers(-6, 6, (n, 2)) * 0.21      # exactly 2 r apart: not touching
         walk = np.cumsum(rng.normal(0, 0.15, (steps, n, 2)), axis=0) + start
         pose = np.concatenate([walk, np.zeros((steps, n, 1))], axis=-1)
-        s = _Slice(OBSTACLES, 0.105)
+        s: Any = _Slice(OBSTACLES, 0.105)
         expected = _count_contact_onsets(_contact_matrix(field, walk, 0.105))
-        assert count_collisions(s, pose) == expected     # type: ignore[arg-type]
+        assert count_collisions(s, pose) == expected
         if steps > 2:   # in two pieces overlapping by a row: the same
             cut = steps // 2
-            assert (count_collisions(s, pose[:cut + 1])      # type: ignore[arg-type]
-                    + count_collisions(s, pose[cut:], continues=True)) == expected  # type: ignore[arg-type]
+            assert (count_collisions(s, pose[:cut + 1])
+                    + count_collisions(s, pose[cut:], continues=True)) == expected
 
 
 def test_paper_case_collisions_are_the_old_count() -> None:

@@ -1,0 +1,141 @@
+"""How `fleet sim` grows with the fleet: the whole command, timed from outside.
+
+    python bench/scale.py [--robots 10 100 1000 3000 10000] [--duration 60] [--shape grid]
+                          [--record-every 10] [--plot docs/figures/scale.png]
+
+For each size it generates a formation (`fleet generate SHAPE --robots N --obstacles 3`,
+degree 4, a 5 m circle reference), runs `fleet sim FILE --quiet --no-figures --no-recording
+--record-every K` as a child process and prints the wall time of the whole command (start-up,
+loading and checking the scenario, stepping, every step's metrics, writing the run folder),
+steps per second, the real-time factor of the whole command and of the stepping alone (from
+metrics.json), and the child's peak memory (its maximum resident set size). The figures and
+the Rerun recording are left out (optional outputs of `fleet sim`). With `--plot`, it draws the
+real-time factor against the fleet size, with ARGoS's 10,000 wheeled robots at 1.4x real time
+beside it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from protocol.scenario_generators import GeneratorSpec, generate, scenario_yaml  # noqa: E402
+
+ARGOS_ROBOTS = 10_000
+ARGOS_REAL_TIME_FACTOR = 1.4
+"""ARGoS (multi-threaded C++, rigid-body physics engines): about 10,000 wheeled robots at 1.4x
+real time (Pinciroli et al., Swarm Intelligence 2012)."""
+
+
+@dataclass(frozen=True)
+class Row:
+    robots: int
+    steps: int
+    sim_s: float
+    wall_s: float
+    stepping_s: float
+    peak_rss_mb: float
+    collisions: int
+
+    @property
+    def real_time_factor(self) -> float:
+        return self.sim_s / self.wall_s
+
+    @property
+    def stepping_factor(self) -> float:
+        return self.sim_s / self.stepping_s
+
+
+def measure(robots: int, duration: float, shape: str, record_every: int, folder: Path) -> Row:
+    spec = GeneratorSpec(shape, robots, obstacles=3, duration=duration, seed=1)
+    config = folder / f"{shape}-{robots}.yaml"
+    config.write_text(scenario_yaml(generate(spec)))
+    out = folder / f"run-{robots}"
+    command = [sys.executable, "-m", "orchestrator.cli", "sim", str(config), "--out", str(out),
+               "--quiet", "--no-figures", "--no-recording", "--record-every",
+               str(record_every)]
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    started = time.perf_counter()
+    child = subprocess.Popen(command, env=env, cwd=folder, stdout=subprocess.DEVNULL,
+                             stderr=subprocess.PIPE)
+    _, status, usage = os.wait4(child.pid, 0)
+    wall = time.perf_counter() - started
+    child.returncode = os.waitstatus_to_exitcode(status)
+    stderr = child.stderr.read().decode() if child.stderr else ""
+    if child.returncode != 0:
+        raise SystemExit(f"fleet sim of {robots} robots failed: {stderr}")
+    metrics = json.loads((out / "metrics.json").read_text())
+    return Row(robots, metrics["steps"], metrics["sim_time_s"], wall, metrics["wall_s"],
+               usage.ru_maxrss / 1024, metrics["collisions"])
+
+
+def plot(rows: list[Row], path: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    n = [r.robots for r in rows]
+    ax.loglog(n, [r.real_time_factor for r in rows], "o-", label="fleet sim, whole command")
+    ax.loglog(n, [r.stepping_factor for r in rows], "s--", alpha=0.6,
+              label="fleet sim, stepping only")
+    ax.loglog([ARGOS_ROBOTS], [ARGOS_REAL_TIME_FACTOR], "*", markersize=14,
+              label="ARGoS, ~10,000 wheeled robots (C++, threads, physics)")
+    ax.axhline(1.0, color="grey", lw=0.8)
+    ax.text(n[0], 1.08, "real time", color="grey", fontsize=8)
+    ax.set_xlabel("robots")
+    ax.set_ylabel("real-time factor (simulated s / wall s)")
+    ax.set_title("fleet sim: unicycle kinematics + ideal range sensing, 2 cores", fontsize=10)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110, pil_kwargs={"compress_level": 1})
+
+
+def run(robots: tuple[int, ...] = (10, 100, 1000, 3000, 10_000), duration: float = 60.0,
+        shape: str = "grid", record_every: int = 10, plot_path: Path | None = None
+        ) -> list[Row]:
+    rows = []
+    print(f"fleet sim of a generated {shape} formation (degree 4, 3 columns, 5 m circle), "
+          f"{duration:g} s at dt 25 ms, --record-every {record_every}; whole command timed")
+    print(f"{'robots':>7} {'steps':>6} {'wall s':>8} {'steps/s':>8} {'x real time':>12} "
+          f"{'stepping x':>11} {'peak MB':>8} {'collisions':>10}")
+    with tempfile.TemporaryDirectory(prefix="bench-scale-") as tmp:
+        for n in robots:
+            row = measure(n, duration, shape, record_every, Path(tmp))
+            rows.append(row)
+            print(f"{row.robots:>7} {row.steps:>6} {row.wall_s:>8.2f} "
+                  f"{row.steps / row.wall_s:>8.0f} {row.real_time_factor:>12.1f} "
+                  f"{row.stepping_factor:>11.1f} {row.peak_rss_mb:>8.0f} {row.collisions:>10}",
+                  flush=True)
+    if plot_path is not None:
+        plot(rows, plot_path)
+        print(f"wrote {plot_path}")
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--robots", type=int, nargs="+", default=[10, 100, 1000, 3000, 10_000])
+    parser.add_argument("--duration", type=float, default=60.0)
+    parser.add_argument("--shape", choices=("grid", "ring", "random-geometric", "shape"),
+                        default="grid")
+    parser.add_argument("--record-every", type=int, default=10)
+    parser.add_argument("--plot", type=Path, default=None)
+    args = parser.parse_args()
+    run(tuple(args.robots), args.duration, args.shape, args.record_every, args.plot)
+
+
+if __name__ == "__main__":
+    main()
