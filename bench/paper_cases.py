@@ -28,7 +28,7 @@ from orchestrator.metrics import compute_metrics  # noqa: E402
 from orchestrator.reference_runner import simulate  # noqa: E402
 from protocol.scenario import Scenario  # noqa: E402
 from protocol.scenario_file import load_scenario  # noqa: E402
-from world.contacts import contact_matrix  # noqa: E402
+from orchestrator.metrics import contact_events  # noqa: E402
 from world.sensing import ObstacleField, polygon_nearest  # noqa: E402
 
 SLOW_POLYGONS = ("reference.line_duration=70", "reference.sine_duration=40", "duration=130")
@@ -52,7 +52,7 @@ NEAR_M = 0.02
 
 
 def obstacle_names(s: Scenario) -> list[str]:
-    """Static obstacles in the order of `contact_matrix` (circles, then polygons), each named by
+    """Static obstacles in the order of `contact_events` (circles, then polygons), each named by
     its kind and its place in the config's list (1-based) or its centre."""
     field = ObstacleField.from_scenario(s)
     circles = [f"column ({x:g}, {y:g})" for x, y in zip(field.circle_x, field.circle_y)]
@@ -91,16 +91,9 @@ def longest_stretch(mask: np.ndarray, t: np.ndarray) -> tuple[float, float | Non
 
 def contacts(s: Scenario, pose: np.ndarray, t: np.ndarray) -> list[dict[str, Any]]:
     """Every contact onset (the events `collisions` counts): robot, what it touched, when."""
-    field = ObstacleField.from_scenario(s)
-    touching = contact_matrix(field, pose[..., :2], s.robot_radius)
-    onsets = np.zeros_like(touching)
-    onsets[0] = touching[0]
-    onsets[1:] = touching[1:] & ~touching[:-1]
     n, names = len(s.robots), obstacle_names(s)
     events = []
-    for k, i, j in zip(*np.nonzero(onsets)):
-        if j < n and j < i:
-            continue                    # a robot-robot contact counts once per pair
+    for k, i, j in contact_events(s, pose):
         other = s.robot_ids[j] if j < n else names[j - n]
         events.append({"robot": s.robot_ids[i], "with": other, "t": float(t[k])})
     return events

@@ -47,17 +47,25 @@ def applied_commands(s: Scenario, arrays: dict[str, np.ndarray]) -> tuple[np.nda
     return np.clip(arrays["cmd"], -limits, limits), False
 
 
-def count_collisions(s: Scenario, pose: np.ndarray, continues: bool = False) -> int:
-    """Contact events (a pair of bodies, or a body and an obstacle, going from apart to
-    touching) along poses [T,N,3]: step by step on a grid, O(T N) time and O(N) memory. With
-    `continues`, row 0 is only the step before (see `world.compiled.count_contact_onsets`)."""
+def contact_events(s: Scenario, pose: np.ndarray, continues: bool = False) -> np.ndarray:
+    """Contact events [E,3] (step, robot i, what it touched: robot j > i, or N + circle c, or
+    N + C + polygon p: circles, then polygons) along poses [T,N,3], sorted: a pair of bodies,
+    or a body and an obstacle, going from apart to touching. Step by step on a grid, O(T N)
+    time and O(N) memory. With `continues`, row 0 is only the step before (see
+    `world.compiled.contact_onsets`)."""
     from world import compiled      # numba: imported when a trajectory is measured
 
     field = ObstacleField.from_scenario(s)
-    return int(compiled.count_contact_onsets(
+    events = compiled.contact_onsets(
         np.ascontiguousarray(pose, dtype=float), float(s.robot_radius), field.circle_x,
         field.circle_y, field.circle_radius, field.vertex_x, field.vertex_y,
-        field.polygon_start, field.polygon_count, continues))
+        field.polygon_start, field.polygon_count, continues)
+    return events[np.lexsort((events[:, 2], events[:, 1], events[:, 0]))]
+
+
+def count_collisions(s: Scenario, pose: np.ndarray, continues: bool = False) -> int:
+    """The number of `contact_events`."""
+    return int(contact_events(s, pose, continues).shape[0])
 
 
 class RunningMetrics:

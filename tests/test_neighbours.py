@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from conftest import CONFIGS, PAPER_CASES
-from orchestrator.metrics import count_collisions
+from orchestrator.metrics import contact_events, count_collisions
 from orchestrator.reference_runner import simulate
 from protocol.scenario import CircleObstacle, PolygonObstacle
 from protocol.scenario_file import load_scenario
@@ -142,8 +142,13 @@ def test_collisions_step_by_step_are_the_old_count() -> None:
         walk = np.cumsum(rng.normal(0, 0.15, (steps, n, 2)), axis=0) + start
         pose = np.concatenate([walk, np.zeros((steps, n, 1))], axis=-1)
         s: Any = _Slice(OBSTACLES, 0.105)
-        expected = _count_contact_onsets(_contact_matrix(field, walk, 0.105))
+        matrix = _contact_matrix(field, walk, 0.105)
+        expected = _count_contact_onsets(matrix)
         assert count_collisions(s, pose) == expected
+        onsets = matrix.copy()
+        onsets[1:] &= ~matrix[:-1]
+        events = [(k, i, j) for k, i, j in zip(*np.nonzero(onsets)) if j >= n or j > i]
+        assert [tuple(e) for e in contact_events(s, pose)] == events
         if steps > 2:   # in two pieces overlapping by a row: the same
             cut = steps // 2
             assert (count_collisions(s, pose[:cut + 1])

@@ -96,6 +96,16 @@ class compiling_notice:
 
 _RING_SLACK = neighbours.RING_SLACK
 
+
+@jit
+def _grown(rows, used):
+    """rows [M,3], twice as long if all M are used."""
+    if used < rows.shape[0]:
+        return rows
+    more = np.empty((2 * rows.shape[0], 3), dtype=np.int64)
+    more[:used] = rows[:used]
+    return more
+
 _LEAF_SOURCES = tuple(Path(module.__file__)
                       for module in (kinematics, sensing, neighbours, contacts))
 """The sources of the leaves the kernels below call. numba keys a cached function on its own
@@ -191,14 +201,15 @@ def _build_kernels(fingerprint: int):
                      offset_robot, inside, sigma, valid, clearance)
 
     @jit
-    def count_contact_onsets(pose, robot_radius, cx, cy, cr, vx, vy, ps, pc, continues):
-        """pose [T,N,>=2] (body centres in columns 0, 1) -> the number of contact events: a
-        pair (robot-robot once per pair, or robot-obstacle) going from apart at step k-1 to
-        touching at step k; every contact at step 0 is one, unless `continues` (then row 0 is
-        only the step before: the count of a trajectory cut into pieces that overlap by one
-        row is the sum of the pieces' counts)."""
+    def contact_onsets(pose, robot_radius, cx, cy, cr, vx, vy, ps, pc, continues):
+        """pose [T,N,>=2] (body centres in columns 0, 1) -> the contact events [E,3] (step k,
+        robot i, what it touched: robot j > i, or N + circle c, or N + C + polygon p), each a
+        pair going from apart at step k-1 to touching at step k (a robot-robot contact once
+        per pair); every contact at step 0 is one, unless `continues` (then row 0 is only the
+        step before: the events of a trajectory cut into pieces that overlap by one row are
+        the pieces' events). In step order, within a step robot pairs first."""
         if fingerprint == 0:
-            return -1
+            return np.empty((0, 3), dtype=np.int64)
         steps = pose.shape[0]
         n = pose.shape[1]
         circles = cx.shape[0]
@@ -206,7 +217,8 @@ def _build_kernels(fingerprint: int):
         reach = 2.0 * robot_radius
         before = np.empty(0, dtype=np.int64)
         touching = np.zeros((n, circles + polygons), dtype=np.bool_)
-        events = 0
+        events = np.empty((16, 3), dtype=np.int64)
+        count = 0
         for k in range(steps):
             x = pose[k, :, 0].copy()
             y = pose[k, :, 1].copy()
@@ -220,25 +232,36 @@ def _build_kernels(fingerprint: int):
                     while old < before.shape[0] and before[old] < code:
                         old += 1
                     if old == before.shape[0] or before[old] != code:
-                        events += 1
+                        events = _grown(events, count)
+                        events[count, 0] = k
+                        events[count, 1] = code // n
+                        events[count, 2] = code % n
+                        count += 1
             before = now
             for i in range(n):
                 for c in range(circles):
                     hit = touches_circle(x[i], y[i], robot_radius, cx[c], cy[c], cr[c])
                     if hit and counted and not touching[i, c]:
-                        events += 1
+                        events = _grown(events, count)
+                        events[count, 0] = k
+                        events[count, 1] = i
+                        events[count, 2] = n + c
+                        count += 1
                     touching[i, c] = hit
                 for p in range(polygons):
                     hit = touches_polygon(x[i], y[i], robot_radius, vx, vy, ps[p], pc[p])
                     if hit and counted and not touching[i, circles + p]:
-                        events += 1
+                        events = _grown(events, count)
+                        events[count, 0] = k
+                        events[count, 1] = i
+                        events[count, 2] = n + circles + p
+                        count += 1
                     touching[i, circles + p] = hit
-        return events
+        return events[:count]
 
-    return sense_all, sense_all_brute_force, brute_force, count_contact_onsets
+    return sense_all, sense_all_brute_force, brute_force, contact_onsets
 
 
 # the kernels call each other through these module globals: a compiled function held in a
 # closure cell would change the cache key in every process
-sense_all, sense_all_brute_force, _BRUTE_FORCE, count_contact_onsets = _build_kernels(
-    _fingerprint())
+sense_all, sense_all_brute_force, _BRUTE_FORCE, contact_onsets = _build_kernels(_fingerprint())
