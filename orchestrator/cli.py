@@ -346,13 +346,19 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     _print_warnings(s)
     out = args.out or Path("runs") / s.name
     folder = RunFolder.open(out, estimated_trajectory_bytes(s) // args.record_every)
-    trajectory = simulate(s, record_every=args.record_every)
+    # a child loads the plotting code while this process simulates, then draws the figures
+    # while this one writes the metrics, the run folder and the recording (two cores)
+    from orchestrator.results import FigureDrawer
+    drawing = FigureDrawer.start() if not (args.no_figures or args.no_recording) else None
+    try:
+        trajectory = simulate(s, record_every=args.record_every)
+    except BaseException:
+        if drawing is not None:
+            drawing.discard()
+        raise
     arrays = trajectory.arrays()
-    # the figures are drawn aside from here on, while the metrics, the run folder and the
-    # recording are written (two cores: about half the wall time of the outputs)
-    from orchestrator.results import draw_figures_aside
-    drawing = draw_figures_aside(s, arrays) if not (args.no_figures or args.no_recording) \
-        else None
+    if drawing is not None:
+        drawing.draw(s, arrays)
     metrics = compute_metrics(s, arrays, trajectory.wall_s, trajectory.running)
     if args.record_every > 1:
         metrics["recorded_every_steps"] = args.record_every

@@ -316,6 +316,84 @@ class _FiguresAside:
         return rendered if isinstance(rendered, dict) else None
 
 
+class FigureDrawer:
+    """A forked child that loads the plotting code at once and draws the figures as soon as it
+    is given the run (`draw`), so importing matplotlib and drawing overlap the simulation, the
+    run folder and the recording in this process. `result()` gives the PNG bytes (None: the
+    child failed; the figures are then drawn here, so an error is raised where it happens)."""
+
+    def __init__(self, pid: int, to_child: int, from_child: int) -> None:
+        self.pid = pid
+        self.to_child = to_child
+        self.from_child = from_child
+        self.given = False
+
+    @classmethod
+    def start(cls) -> "FigureDrawer | None":
+        """None where a fork is not safe (see `draw_figures_aside`)."""
+        import threading
+        if not hasattr(os, "fork") or threading.active_count() != 1:
+            return None
+        down_read, down_write = os.pipe()
+        up_read, up_write = os.pipe()
+        pid = os.fork()
+        if pid == 0:               # the child: load, wait for the run, draw, send, leave
+            code = 1
+            try:
+                import pickle
+
+                os.close(down_write)
+                os.close(up_read)
+                from orchestrator.figures import render_figures
+                with os.fdopen(down_read, "rb") as pipe:
+                    given = pipe.read()         # EOF without data: the parent gave up
+                scenario, arrays = pickle.loads(given)
+                payload = pickle.dumps(render_figures(scenario, arrays))
+                view = memoryview(payload)
+                while view:
+                    view = view[os.write(up_write, view):]
+                code = 0
+            finally:
+                os._exit(code)
+        os.close(down_read)
+        os.close(up_write)
+        return cls(pid, down_write, up_read)
+
+    def draw(self, scenario: Scenario, arrays: dict[str, np.ndarray]) -> None:
+        import pickle
+        try:
+            with os.fdopen(self.to_child, "wb") as pipe:
+                pipe.write(pickle.dumps((scenario, arrays)))
+        except OSError:            # the child is gone; `result` says None
+            pass
+        self.given = True
+
+    def result(self) -> dict[str, bytes] | None:
+        import pickle
+        if not self.given:
+            self.discard()
+            return None
+        with os.fdopen(self.from_child, "rb") as pipe:
+            report = pipe.read()
+        _, status = os.waitpid(self.pid, 0)
+        if os.waitstatus_to_exitcode(status) != 0:
+            return None
+        try:
+            rendered = pickle.loads(report)
+        except Exception:  # a truncated report: draw them here instead
+            return None
+        return rendered if isinstance(rendered, dict) else None
+
+    def discard(self) -> None:
+        """Not needed after all: the child reads an end of file, or fails to write, and leaves."""
+        for fd in (self.to_child, self.from_child):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+        os.waitpid(self.pid, 0)
+
+
 def draw_figures_aside(scenario: Scenario, arrays: dict[str, np.ndarray]
                         ) -> _FiguresAside | None:
     """Fork a child that draws the figures, where that is safe: a POSIX system, and no other
