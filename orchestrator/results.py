@@ -265,17 +265,13 @@ def write_figures_files(scenario: Scenario, arrays: dict[str, np.ndarray],
 def write_outputs(run_dir: str | Path, scenario: Scenario, arrays: dict[str, np.ndarray],
                   recording_id: str, *, figures: bool, recording: bool,
                   recording_path: Path | None = None,
-                  drawing: "_FiguresAside | None" = None) -> list[Path]:
+                  drawing: "FigureDrawer | None" = None) -> list[Path]:
     """The Rerun recording (`recording.rrd` unless a path is given) and the paper-style figures
-    (`figures/`) of a run, each file whole or not at all. `drawing`: figures already being
-    drawn aside (`draw_figures_aside`, started as soon as the trajectory exists)."""
+    (`figures/`) of a run, each file whole or not at all. `drawing`: a `FigureDrawer` already
+    given the run; its figures are written here after the recording, in the same order as
+    when they are drawn in this process."""
     out = Path(run_dir)
     written: list[Path] = []
-    # the figures are drawn by a forked child while this process writes the recording (each
-    # takes about half a second; on two cores they overlap); the files are still written here,
-    # one after the other, in the same order as without it
-    if drawing is None and figures and recording:
-        drawing = draw_figures_aside(scenario, arrays)
     try:
         if recording:
             path = recording_path or out / "recording.rrd"
@@ -286,34 +282,6 @@ def write_outputs(run_dir: str | Path, scenario: Scenario, arrays: dict[str, np.
     if figures:
         written += write_figures_files(scenario, arrays, out / "figures", rendered)
     return written
-
-
-class _FiguresAside:
-    """PNG bytes of the figures, drawn by a forked child and sent through a pipe."""
-
-    def __init__(self, pid: int, reader: int) -> None:
-        self.pid = pid
-        self.reader = reader
-
-    def discard(self) -> None:
-        """Not needed after all (the run failed first): the child's writes fail, it leaves."""
-        os.close(self.reader)
-        os.waitpid(self.pid, 0)
-
-    def result(self) -> dict[str, bytes] | None:
-        """The figures, or None when the child failed (they are then drawn here, so any error
-        is raised where it happens)."""
-        import pickle
-        with os.fdopen(self.reader, "rb") as pipe:
-            report = pipe.read()
-        _, status = os.waitpid(self.pid, 0)
-        if os.waitstatus_to_exitcode(status) != 0:
-            return None
-        try:
-            rendered = pickle.loads(report)
-        except Exception:  # a truncated report: draw them here instead
-            return None
-        return rendered if isinstance(rendered, dict) else None
 
 
 class FigureDrawer:
@@ -330,7 +298,9 @@ class FigureDrawer:
 
     @classmethod
     def start(cls) -> "FigureDrawer | None":
-        """None where a fork is not safe (see `draw_figures_aside`)."""
+        """None where a fork is not safe: without fork, or with another thread in this
+        process (a fork copies only the calling thread; a Zenoh session's threads could hold
+        locks the child would wait on forever)."""
         import threading
         if not hasattr(os, "fork") or threading.active_count() != 1:
             return None
@@ -392,34 +362,6 @@ class FigureDrawer:
             except OSError:
                 pass
         os.waitpid(self.pid, 0)
-
-
-def draw_figures_aside(scenario: Scenario, arrays: dict[str, np.ndarray]
-                        ) -> _FiguresAside | None:
-    """Fork a child that draws the figures, where that is safe: a POSIX system, and no other
-    thread in this process (a fork copies only the calling thread; a Zenoh session's threads
-    could hold locks the child would wait on forever). None: draw them in this process."""
-    import threading
-    if not hasattr(os, "fork") or threading.active_count() != 1:
-        return None
-    reader, writer = os.pipe()
-    pid = os.fork()
-    if pid == 0:                       # the child: draw, send, leave without any cleanup
-        code = 1
-        try:
-            import pickle
-
-            from orchestrator.figures import render_figures
-            os.close(reader)
-            payload = pickle.dumps(render_figures(scenario, arrays))
-            view = memoryview(payload)
-            while view:
-                view = view[os.write(writer, view):]
-            code = 0
-        finally:
-            os._exit(code)
-    os.close(writer)
-    return _FiguresAside(pid, reader)
 
 
 # --- where a run writes ----------------------------------------------------------------------

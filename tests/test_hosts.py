@@ -211,13 +211,20 @@ def test_a_host_refuses_what_is_not_a_typed_request(tmp_path) -> None:
 # --- network namespaces -------------------------------------------------------------------------
 
 
+def _start_fleet_run_in(net: NetnsHosts, config: Path, out: Path,
+                        *extra: str) -> subprocess.Popen:
+    """`fleet run --hosts` of every namespace host, started in the first one (plain topology:
+    --insecure), its output piped."""
+    return net.run_in(net.names[0], [
+        sys.executable, "-m", "orchestrator.cli", "run", str(config), "--out", str(out),
+        "--quiet", "--no-recording", "--no-figures", "--insecure", "--hosts",
+        ",".join(net.names), "--listen", net.orchestrator_endpoint, *net.connect_args(),
+        *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
 def _fleet_run_in(net: NetnsHosts, config: Path, out: Path, *extra: str,
                   timeout: float = 240) -> subprocess.CompletedProcess:
-    proc = net.run_in(net.names[0], [
-        sys.executable, "-m", "orchestrator.cli", "run", str(config), "--out", str(out),
-        "--quiet", "--no-recording", "--no-figures", "--insecure", "--hosts", ",".join(net.names),
-        "--listen", net.orchestrator_endpoint, *net.connect_args(), *extra],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = _start_fleet_run_in(net, config, out, *extra)
     try:
         stdout, stderr = proc.communicate(timeout=timeout)
     except subprocess.TimeoutExpired:
@@ -293,11 +300,7 @@ def _wait_until_started(net: NetnsHosts, proc: subprocess.Popen, timeout: float 
 def test_a_host_killed_mid_run_is_named_with_its_robots(tmp_path, policy) -> None:
     config = six_robots(tmp_path, duration=60.0, on_robot_loss={"action": policy})
     with NetnsHosts(3, tmp_path) as net:
-        proc = net.run_in(net.names[0], [
-            sys.executable, "-m", "orchestrator.cli", "run", str(config), "--out",
-            str(tmp_path / "run"), "--quiet", "--no-recording", "--no-figures", "--insecure", "--hosts",
-            ",".join(net.names), "--listen", net.orchestrator_endpoint, *net.connect_args()],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        proc = _start_fleet_run_in(net, config, tmp_path / "run")
         try:
             _wait_until_started(net, proc)
             net.kill_host("h3")
@@ -328,11 +331,7 @@ def test_a_host_killed_mid_run_is_named_with_its_robots(tmp_path, policy) -> Non
 def test_an_interrupted_run_over_netns_hosts_leaves_no_process(tmp_path) -> None:
     config = six_robots(tmp_path, duration=60.0)
     with NetnsHosts(3, tmp_path) as net:
-        proc = net.run_in(net.names[0], [
-            sys.executable, "-m", "orchestrator.cli", "run", str(config), "--out",
-            str(tmp_path / "run"), "--quiet", "--no-recording", "--no-figures", "--insecure", "--hosts",
-            ",".join(net.names), "--listen", net.orchestrator_endpoint, *net.connect_args()],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        proc = _start_fleet_run_in(net, config, tmp_path / "run")
         try:
             _wait_until_started(net, proc)
             assert all(net.run_processes_in(h) for h in net.names)
