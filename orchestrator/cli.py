@@ -80,10 +80,11 @@ def build_parser() -> argparse.ArgumentParser:
                             "order, the world and the dashboard on the first (a scenario's "
                             "`placement:` says otherwise)")
     multi.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
-                       help="a host daemon's endpoint, e.g. tcp/10.0.0.2:7447 (repeatable)")
+                       help="a host daemon's endpoint, e.g. tls/10.0.0.2:7447 (tcp/ with "
+                            "--insecure; repeatable)")
     multi.add_argument("--listen", default=None, metavar="ENDPOINT",
-                       help="this machine's endpoint the hosts' processes connect to, e.g. "
-                            "tcp/10.0.0.1:7500")
+                       help="with --insecure: this machine's endpoint the hosts' processes "
+                            "connect to, e.g. tcp/10.0.0.1:7500")
     secure = run.add_argument_group("secure run (mutual TLS, access rules; see `fleet certs`)")
     secure.add_argument("--secure", action="store_true",
                         help="every process a client of a router over mutual TLS with its own "
@@ -232,6 +233,9 @@ def build_parser() -> argparse.ArgumentParser:
     hosts.add_argument("--connect", action="append", required=True, metavar="ENDPOINT",
                        help="a host daemon's endpoint (repeatable)")
     hosts.add_argument("--timeout", type=float, default=2.0, metavar="S")
+    hosts.add_argument("--certs", type=Path, default=None, metavar="DIR",
+                       help="reach secure daemons (tls/ endpoints) with the orchestrator's "
+                            "certificate from this folder")
     from agent.__main__ import build_parser as agent_parser
     from world.__main__ import build_parser as world_parser
     sub.add_parser("agent", help="one robot process (normally started by `fleet run`)",
@@ -444,9 +448,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
         except ValueError as err:
             print(f"fleet run: error: --hosts: {err}", file=sys.stderr)
             return EXIT_CONFIG_ERROR
-        if args.listen is None or not args.connect:
-            print("fleet run: error: --hosts needs --listen (this machine's endpoint) and "
-                  "--connect (each host's endpoint)", file=sys.stderr)
+        if not args.connect:
+            print("fleet run: error: --hosts needs --connect (each host daemon's endpoint)",
+                  file=sys.stderr)
             return EXIT_CONFIG_ERROR
     elif s.placement:
         print("fleet run: error: the scenario has a placement: run it with --hosts",
@@ -465,10 +469,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
               "`fleet certs`); pass --insecure to run the plain topology across hosts",
               file=sys.stderr)
         return EXIT_CONFIG_ERROR
-    if secure and hosts is not None:
-        print("fleet run: error: secure runs across hosts are not implemented yet: run on one "
-              "machine with --secure, or across hosts with --insecure (plain topology)",
-              file=sys.stderr)
+    if hosts is not None and not secure and args.listen is None:
+        print("fleet run: error: --hosts --insecure needs --listen (this machine's endpoint "
+              "the hosts' processes connect to)", file=sys.stderr)
+        return EXIT_CONFIG_ERROR
+    if hosts is not None and secure and args.listen is not None:
+        print("fleet run: error: a secure run listens nowhere on this machine: drop --listen "
+              "(the hosts' routers carry the run)", file=sys.stderr)
         return EXIT_CONFIG_ERROR
     if secure and args.zenoh_config is not None:
         print("fleet run: error: --zenoh-config does not go with a secure run (its processes' "
@@ -513,7 +520,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
                            certs=args.certs if secure else None)
     except FleetError as err:
         print(f"fleet run: error: {err}", file=sys.stderr)
-        print(f"fleet run: {err.saved}", file=sys.stderr)
+        if err.saved:
+            print(f"fleet run: {err.saved}", file=sys.stderr)
         return 1
     except FleetInterrupted as err:
         print(f"fleet run: interrupted; every process was stopped; {err.saved}",
@@ -623,14 +631,29 @@ def _cmd_certs(args: argparse.Namespace) -> int:
 def _cmd_hosts(args: argparse.Namespace) -> int:
     from orchestrator.remote_host import HostError, RemoteHost
     from protocol import keys
-    from protocol.transport import Transport, session_config
-    with Transport(session_config([], args.connect), None) as transport:
+    from protocol.tls_files import Tls, TlsFilesError
+    from protocol.transport import Transport, secure_peer_config, session_config
+    if args.certs is not None:       # secure daemons answer an orchestrator's certificate only
+        tls = Tls.of(args.certs, keys.ORCHESTRATOR)
+        try:
+            tls.check()
+        except TlsFilesError as err:
+            print(f"fleet hosts: error: {err}", file=sys.stderr)
+            return 2
+        config = secure_peer_config(args.connect, tls)
+    else:
+        config = session_config([], args.connect)
+    with Transport(config, None, exact_keys=args.certs is not None) as transport:
+        # a liveliness subscriber (with history) hears every router it is connected to; a
+        # liveliness query goes to one of them only
+        from protocol.transport import LivelinessChange
+        transport.watch_liveliness(keys.all_hosts())
         deadline = time.monotonic() + args.timeout
         names: set[str] = set()
         while time.monotonic() < deadline:
-            replies = transport.session.liveliness().get(keys.all_hosts(), timeout=0.5)
-            names |= {keys.last_chunk(str(r.ok.key_expr)) for r in replies if r.ok}
-            time.sleep(0.1)
+            item = transport.poll(max(0.0, deadline - time.monotonic()))
+            if isinstance(item, LivelinessChange):
+                (names.add if item.alive else names.discard)(keys.last_chunk(item.key))
         if not names:
             print(f"no host answered through {', '.join(args.connect)}", file=sys.stderr)
             return 1
@@ -645,7 +668,8 @@ def _cmd_hosts(args: argparse.Namespace) -> int:
             runs = "; ".join(f"{run}: {', '.join(p) or 'nothing running'}"
                              for run, p in hello["runs"].items()) or "no run"
             print(f"{name}  address {hello['address']}  ports {hello['ports'][0]}-"
-                  f"{hello['ports'][1]}  pid {hello['pid']}  {runs}")
+                  f"{hello['ports'][1]}  pid {hello['pid']}  "
+                  f"{'secure' if hello.get('secure') else 'plain'}  {runs}")
     return 0
 
 

@@ -42,6 +42,7 @@ import numpy as np
 
 from orchestrator.hosts import Host, LocalHost, ProcessHandle, describe_exit, stop_all
 from orchestrator.process_spec import ProcessSpec
+from orchestrator.host_daemon import ROUTER
 from orchestrator.remote_host import HostError
 from orchestrator.metrics import compute_metrics
 from protocol.atomic_files import write_bytes
@@ -54,10 +55,10 @@ from protocol.params import answer_params
 from protocol.scenario import Scenario
 from protocol.tls_files import Tls
 from protocol.transport import (LivelinessChange, Sample, Transport, secure_client_config,
-                                session_config)
+                                secure_peer_config, session_config)
 from orchestrator.certs import LOCAL_HOST, host_identity
-from orchestrator.secure_run import (LocalRouter, SecureRunError, check_identities,
-                                     local_identities, write_access_rules)
+from orchestrator.secure_run import (ROUTER_START_S, LocalRouter, SecureRunError,
+                                     check_identities, local_identities, write_access_rules)
 
 
 HOST_WAIT_S = 5.0
@@ -360,6 +361,7 @@ class FleetRun:
             offset = host.clock_offset()
             self.clock_offsets[name] = offset.offset_s
             self.host_info[name] = {"address": hello.get("address"), "pid": hello.get("pid"),
+                                    "secure": bool(hello.get("secure")),
                                     "clock_offset_s": offset.offset_s,
                                     "clock_offset_uncertainty_s": offset.rtt_s / 2,
                                     "rtt_s": offset.rtt_s, "samples": offset.samples}
@@ -410,13 +412,19 @@ class FleetRun:
         (before_run) for an output folder that cannot be used, FleetError when the run failed
         and FleetInterrupted on SIGINT/SIGTERM, each after saving what it could."""
         if self.certs is not None:      # before anything starts, even the run folder
-            if self.remote_hosts:
-                raise FleetError("a secure run on other hosts is not supported yet")
-            try:
-                self.tls = check_identities(self.certs, local_identities(
-                    self.s, self.dashboard is not None))
+            try:            # on other hosts, each host checks the files of what it starts
+                self.tls = check_identities(self.certs, [keys.ORCHESTRATOR] if
+                                            self.remote_hosts else local_identities(
+                                                self.s, self.dashboard is not None))
             except SecureRunError as err:
                 raise FleetError(str(err)) from None
+            if self.remote_hosts and self.listen is not None:
+                raise FleetError("a secure run listens nowhere on this machine: drop --listen "
+                                 "(the hosts' routers carry the run)")
+            plain = [e for e in self.connect if not e.startswith("tls/")]
+            if self.remote_hosts and (plain or not self.connect):
+                raise FleetError(f"a secure run on other hosts reaches their daemons over tls/ "
+                                 f"endpoints: --connect {plain[0] if plain else '(none given)'}")
         self.folder = RunFolder.open(self.out, estimated_trajectory_bytes(self.s))
         self.out = self.folder.work
         try:
@@ -440,12 +448,14 @@ class FleetRun:
     def _execute_secure(self, scenario_path: Path, launched: float) -> FleetResult:
         """Certificates first (a missing or unreadable one names the file before anything
         starts), the rules into the run folder, the router, then the run as its clients."""
+        if self.remote_hosts:
+            return self._execute_secure_on_hosts(scenario_path, launched)
         tls = self.tls
         rules = write_access_rules(self.out, self.s, self.run, [LOCAL_HOST])
         port = LocalHost().reserve(self.run, ["router"])["router"].rsplit(":", 1)[1]
         try:
             router = LocalRouter.start(self.out, rules, tls[host_identity(LOCAL_HOST)],
-                                       int(port))
+                                       f"tls/127.0.0.1:{port}")
         except SecureRunError as err:
             raise FleetError(str(err)) from None
         self._record_pid("router", router.pid)
@@ -458,6 +468,51 @@ class FleetRun:
         finally:
             router.stop()          # already stopped after a normal end; never left behind
 
+    def _execute_secure_on_hosts(self, scenario_path: Path, launched: float) -> FleetResult:
+        """Across hosts: the orchestrator reaches the daemons' own routers over mutual TLS (a
+        peer that listens nowhere); each host starts a router of this run with the rules,
+        dialling the routers of the hosts before it; the run's processes are clients of their
+        host's router and the orchestrator of the first host's."""
+        tls = self.tls[keys.ORCHESTRATOR]
+        names = list(self.remote_hosts)
+        rules = write_access_rules(self.out, self.s, self.run, names)
+        with Transport(secure_peer_config(list(self.connect), tls), None,
+                       exact_keys=True) as daemons:
+            # the daemons tear this run down when this token goes (the orchestrator died)
+            daemons.declare_token(keys.alive(self.run, keys.ORCHESTRATOR))
+            self._prepare_hosts(daemons)
+            plain = [n for n, info in self.host_info.items() if not info.get("secure")]
+            if plain:
+                raise FleetError(f"host {plain[0]} is not secure: start its daemon with "
+                                 f"--certs DIR (or run with --insecure)")
+            try:
+                for name in names:
+                    host = self.hosts[name]
+                    endpoint = host.reserve(self.run, [ROUTER])[ROUTER]
+                    host.call("router", timeout=ROUTER_START_S + 5.0, run=self.run,
+                              rules=rules, connect=list(self.router_endpoint.values()))
+                    self.router_endpoint[name] = endpoint
+                config = secure_client_config([self.router_endpoint[names[0]]], tls)
+                return self._execute_with(Transport(config, self.key, exact_keys=True),
+                                          scenario_path, launched)
+            except HostError as err:
+                raise FleetError(str(err)) from None
+            finally:
+                self._teardown_hosts()   # routers too; already done after a normal end
+
+    def _stop_host_routers(self) -> dict[str, Any]:
+        """What each host's router of this run denied, as it stops (after every process)."""
+        denied: dict[str, Any] = {}
+        for name, host in self.remote_hosts.items():
+            if name not in self.router_endpoint or host.lost:
+                continue
+            try:
+                denied[name] = host.call("router_stop", timeout=10.0,
+                                         run=self.run)["denials"] or {"error": "no count"}
+            except HostError as err:
+                denied[name] = {"error": str(err)}
+        return denied
+
     def _execute_with(self, transport: Transport, scenario_path: Path,
                       launched: float) -> FleetResult:
         lingering: ProcessHandle | None = None
@@ -467,7 +522,8 @@ class FleetRun:
                     transport.watch_liveliness(keys.host(name))
             else:
                 transport.watch_liveliness(keys.all_hosts())
-            self._prepare_hosts(transport)
+            if not self.host_info:       # a secure run met its hosts on another session
+                self._prepare_hosts(transport)
             endpoint = {}
             if self.certs is None:
                 endpoint[keys.ORCHESTRATOR] = self._own_endpoint
@@ -500,6 +556,8 @@ class FleetRun:
                 stats, failure = self._stop(transport, control, run.failure, lingering,
                                             run.stats)
                 stats["hosts"] = self._collect_from_hosts()
+                if self.certs is not None and self.remote_hosts:
+                    stats["routers"] = self._stop_host_routers()
             except KeyboardInterrupt:     # a second one, before the stop got going
                 self._kill_all()
                 raise

@@ -12,7 +12,18 @@ It announces itself with a liveliness token (`fleet/hosts/<name>`) and answers r
 | `signal` | run, name, signal (kill, stop, cont, term) | state |
 | `state` | run, name | state (R, S, T, Z or None), exit code, pid |
 | `fetch` | run, name, what (log, restart_log, trajectory, world_stats) | data |
+| `router` | run, rules, connect (secure hosts only) | this host's router for the run is up |
+| `router_stop` | run (secure hosts only) | that router stopped; what its rules denied |
 | `teardown` | run | every process of the run stopped; its folder removed |
+
+A secure host (`fleet host --certs DIR`): the daemon's own session is a router with an mTLS-only
+listener and fixed rules (only an `orchestrator` certificate may make requests here, see
+`protocol.access_rules.daemon_access_control`). For each run it starts a router of that run
+(`router`: the rules the orchestrator made from the scenario, this host's certificate, a port
+of its range, dialling the other hosts' run routers): the run's processes on this host are its
+clients over mutual TLS, listen nowhere, and get their certificate and key from this host's
+own folder (keys never travel). The rules of a run name its exact keys, and Zenoh takes a
+router's rules when it opens, so a long-lived daemon cannot hold them itself.
 
 A host builds every command line itself from the typed spec (`orchestrator.process_spec`): it
 never runs a shell, a command line or a path it was sent. The processes it starts get the run
@@ -41,10 +52,11 @@ from typing import Any
 import msgpack
 
 from orchestrator.hosts import LocalProcess, describe_exit, spawn_process, stop_all
-from orchestrator.process_spec import ProcessSpec, SpecError, command_line
+from orchestrator.process_spec import ENDPOINT_PATTERN, ProcessSpec, SpecError, command_line
 from protocol import keys
 from protocol.keys import HOST_NAME_PATTERN, RUN_ID_PATTERN
 from protocol.messages import KEY_BYTES
+from protocol.tls_files import Tls, TlsFilesError
 
 RPC_VERSION = 1
 SIGNALS = {"kill": signal.SIGKILL, "stop": signal.SIGSTOP, "cont": signal.SIGCONT,
@@ -80,6 +92,8 @@ class RunOnHost:
     endpoints: dict[str, str] = field(default_factory=dict)
     processes: dict[str, list[LocalProcess]] = field(default_factory=dict)
     """Every process started per name, the newest last (a restarted robot has two)."""
+    router: Any = None
+    """A secure run's router on this host (`orchestrator.secure_run.LocalRouter`)."""
 
 
 def parse_ports(text: str) -> range:
@@ -93,8 +107,16 @@ def parse_ports(text: str) -> range:
     return ports
 
 
+ROUTER = "router"
+"""The name a secure run's router has among a run's endpoints on a host."""
+
+
 class HostDaemon:
-    def __init__(self, name: str, address: str, ports: range, workdir: Path) -> None:
+    def __init__(self, name: str, address: str, ports: range, workdir: Path,
+                 certs: Path | None = None) -> None:
+        self.certs = certs
+        """A secure host: the certificate folder (its own identity, those of the processes
+        it may start, the fleet CA)."""
         self.name = name
         self.address = address
         self.ports = ports
@@ -146,6 +168,7 @@ class HostDaemon:
 
     def op_hello(self, _request: dict[str, Any]) -> dict[str, Any]:
         return {"name": self.name, "address": self.address, "pid": os.getpid(),
+                "secure": self.certs is not None,
                 "ports": [self.ports.start, self.ports.stop - 1],
                 "runs": {run: sorted(n for n, ps in r.processes.items()
                                      if ps[-1].poll() is None) for run, r in self.runs.items()}}
@@ -169,7 +192,8 @@ class HostDaemon:
                 raise RequestError(f"no free port left in {self.ports.start}-"
                                    f"{self.ports.stop - 1}")
             taken.add(port)
-            on_host.endpoints[name] = f"tcp/{self.address}:{port}"
+            scheme = "tls" if self.certs is not None else "tcp"
+            on_host.endpoints[name] = f"{scheme}/{self.address}:{port}"
         return {"endpoints": {n: on_host.endpoints[n] for n in names}}
 
     def _free(self, port: int) -> bool:
@@ -188,14 +212,30 @@ class HostDaemon:
         spec = ProcessSpec.from_wire(request.get("spec"))
         if spec.run != run:
             raise RequestError("spec.run: not this run")
-        if spec.name not in on_host.endpoints:
-            raise RequestError(f"{spec.name}: no endpoint reserved for it")
         earlier = on_host.processes.get(spec.name, [])
         if earlier and earlier[-1].poll() is None:
             raise RequestError(f"{spec.name}: already running (pid {earlier[-1].pid})")
-        spec = ProcessSpec(**{**spec.__dict__, "listen": on_host.endpoints[spec.name],
-                              "out": str(on_host.folder / ("world" if spec.role == "world"
-                                                           else "logs"))})
+        own = {"out": str(on_host.folder / ("world" if spec.role == "world" else "logs"))}
+        if self.certs is not None:
+            # a client of this host's run router, with its identity's files from this host
+            router = on_host.router.endpoint if on_host.router is not None else None
+            if not spec.secure or router is None or spec.connect != (router,):
+                raise RequestError(f"{spec.name}: a secure host starts only clients of its "
+                                   f"run's router ({router or 'not started'})")
+            tls = Tls.of(self.certs, spec.name)
+            try:
+                tls.check()
+            except TlsFilesError as err:
+                raise RequestError(f"certificate of {spec.name} on host {self.name}: "
+                                   f"{err}") from None
+            own.update(tls_ca=str(tls.ca), tls_cert=str(tls.cert), tls_key=str(tls.key))
+        else:
+            if spec.secure:
+                raise RequestError("this host is not secure (start it with --certs)")
+            if spec.name not in on_host.endpoints:
+                raise RequestError(f"{spec.name}: no endpoint reserved for it")
+            own["listen"] = on_host.endpoints[spec.name]
+        spec = ProcessSpec(**{**spec.__dict__, **own})
         log = on_host.folder / "logs" / (f"{spec.name}.restart.log" if spec.join
                                          else f"{spec.name}.log")
         process = spawn_process(spec.name, command_line(spec), log, key)
@@ -233,6 +273,43 @@ class HostDaemon:
             raise RequestError(f"{what} of {name}: larger than {MAX_FETCH_BYTES} bytes")
         return {"data": path.read_bytes()}
 
+    def op_router(self, request: dict[str, Any]) -> dict[str, Any]:
+        """Start this host's router of a secure run (once): the orchestrator's rules, this
+        host's certificate, the endpoint reserved for it, the other hosts' routers to dial."""
+        from orchestrator.secure_run import LocalRouter, SecureRunError
+        from orchestrator.certs import host_identity
+        if self.certs is None:
+            raise RequestError("this host is not secure (start it with --certs)")
+        run, on_host = self._run(request)
+        if on_host.router is not None:
+            raise RequestError(f"run {run}: its router is already up")
+        endpoint = on_host.endpoints.get(ROUTER)
+        if endpoint is None:
+            raise RequestError(f"run {run}: no endpoint reserved for its router")
+        rules, connect = request.get("rules"), request.get("connect")
+        if not isinstance(rules, dict) or rules.get("enabled") is not True or \
+                rules.get("default_permission") != "deny":
+            raise RequestError("rules: access rules that are enabled and deny by default")
+        if not isinstance(connect, list) or len(connect) > 1000 or not all(
+                isinstance(e, str) and ENDPOINT_PATTERN.fullmatch(e) and e.startswith("tls/")
+                for e in connect):
+            raise RequestError("connect: a list of tls/HOST:PORT endpoints")
+        try:
+            on_host.router = LocalRouter.start(
+                on_host.folder, rules, Tls.of(self.certs, host_identity(self.name)), endpoint,
+                connect, name=self.name, token=keys.host(self.name))
+        except SecureRunError as err:
+            raise RequestError(f"run {run}: {err}") from None
+        print(f"host {self.name}: run {run}: router on {endpoint} (pid "
+              f"{on_host.router.pid})", flush=True)
+        return {"endpoint": endpoint, "pid": on_host.router.pid}
+
+    def op_router_stop(self, request: dict[str, Any]) -> dict[str, Any]:
+        run, on_host = self._run(request)
+        if on_host.router is None:
+            raise RequestError(f"run {run}: no router of it here")
+        return {"denials": on_host.router.stop()}
+
     def op_teardown(self, request: dict[str, Any]) -> dict[str, Any]:
         run, _ = self._run(request)
         self.teardown(run)
@@ -249,6 +326,8 @@ class HostDaemon:
             if p.state() == "T":             # a frozen process cannot act on a SIGTERM
                 p.send_signal(signal.SIGCONT)
         stop_all(processes, grace_s=1.0)
+        if on_host.router is not None:     # last: the processes were its clients
+            on_host.router.stop()
         shutil.rmtree(on_host.folder, ignore_errors=True)
         codes = ", ".join(f"{p.name} {describe_exit(p.poll())}" for p in processes
                           if p.poll() is not None) or "none"
@@ -272,19 +351,39 @@ class HostDaemon:
                 self.teardown(run, "the host is stopping")
 
 
+def daemon_config(daemon: HostDaemon, listen: list[str], connect: list[str]) -> Any:
+    """A plain host: a peer. A secure host: a router, mTLS only, with the control-plane rules;
+    the routers it trusts are the hosts its certificate folder has certificates for."""
+    import json
+
+    import zenoh
+
+    from orchestrator.certs import host_identity
+    from protocol.access_rules import daemon_access_control
+    from protocol.transport import router_config, session_config
+    if daemon.certs is None:
+        return session_config(listen, connect)
+    hosts = sorted(p.name[:-len(".pem")] for p in daemon.certs.glob("host-*.pem"))
+    return zenoh.Config.from_json5(json.dumps(router_config(
+        listen, connect, Tls.of(daemon.certs, host_identity(daemon.name)),
+        daemon_access_control(hosts))))
+
+
 def serve(daemon: HostDaemon, listen: list[str], connect: list[str]) -> int:
     from protocol.shell import interrupt_on_signals
-    from protocol.transport import LivelinessChange, Transport, session_config
+    from protocol.transport import LivelinessChange, Transport
 
     interrupt_on_signals()
     try:
-        with Transport(session_config(listen, connect), None) as transport:
+        with Transport(daemon_config(daemon, listen, connect), None,
+                       exact_keys=daemon.certs is not None) as transport:
             transport.serve(keys.host_rpc(daemon.name), daemon.answer)
             transport.watch_liveliness("fleet/*/alive/" + keys.ORCHESTRATOR)
             transport.declare_token(keys.host(daemon.name))
-            print(f"host {daemon.name}: serving on {', '.join(listen)} (processes listen on "
-                  f"{daemon.address}, ports {daemon.ports.start}-{daemon.ports.stop - 1})",
-                  flush=True)
+            where = (f"run routers on {daemon.address}, mutual TLS" if daemon.certs else
+                     f"processes listen on {daemon.address}")
+            print(f"host {daemon.name}: serving on {', '.join(listen)} ({where}, ports "
+                  f"{daemon.ports.start}-{daemon.ports.stop - 1})", flush=True)
             try:
                 while True:
                     item = transport.poll(0.2)
@@ -313,6 +412,10 @@ def build_parser(prog: str = "fleet host") -> argparse.ArgumentParser:
                              "the first --listen)")
     parser.add_argument("--ports", default="17000-17999", metavar="LOW-HIGH",
                         help="the ports fleet processes may listen on (default 17000-17999)")
+    parser.add_argument("--certs", type=Path, default=None, metavar="DIR",
+                        help="a secure host: the certificate folder made by `fleet certs` "
+                             "(this host's, the CA's and its processes' files; not the CA "
+                             "key); every --listen and --connect is then tls/")
     parser.add_argument("--workdir", type=Path, default=None,
                         help="where runs keep their files on this host (default: a fresh "
                              "temporary folder)")
@@ -329,10 +432,24 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as err:
         print(f"fleet host: error: {err}", file=sys.stderr)
         return 2
+    if args.certs is not None:
+        plain = [e for e in args.listen + args.connect if not e.startswith("tls/")]
+        if plain:
+            print(f"fleet host: error: {plain[0]}: a secure host listens and connects over "
+                  f"tls/ only", file=sys.stderr)
+            return 2
+        from orchestrator.certs import host_identity
+        try:
+            Tls.of(args.certs, host_identity(args.name)).check()
+        except TlsFilesError as err:
+            print(f"fleet host: error: certificate of host {args.name}: {err}",
+                  file=sys.stderr)
+            return 2
     address = args.address or args.listen[0].split("/", 1)[-1].rsplit(":", 1)[0]
     workdir = args.workdir or Path(tempfile.mkdtemp(prefix=f"fleet-host-{args.name}-"))
     workdir.mkdir(parents=True, exist_ok=True)
-    return serve(HostDaemon(args.name, address, ports, workdir), args.listen, args.connect)
+    return serve(HostDaemon(args.name, address, ports, workdir, args.certs), args.listen,
+                 args.connect)
 
 
 if __name__ == "__main__":

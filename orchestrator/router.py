@@ -3,7 +3,8 @@
 `python -m orchestrator.router --config FILE --denials FILE` opens a router from a JSON config
 (written by the orchestrator: an mTLS-only listener, the run's access rules) and serves until
 SIGTERM/SIGINT or until the process that started it is gone. On one machine `fleet run
---secure` starts one and tears it down.
+--secure` starts one and tears it down; across hosts each `fleet host` daemon starts one per
+run (with `--token fleet/hosts/<name>`) and stops it when the run is over.
 
 What the rules denied: Zenoh (1.10) logs each access-control decision at TRACE on its
 access-control target, allowed ones too, and when it first meets a key on a link it logs the
@@ -139,7 +140,7 @@ class CountedLog:
         self.thread.join(timeout)
 
 
-def serve(config: dict[str, Any], denials: Path | None) -> int:
+def serve(config: dict[str, Any], denials: Path | None, token: str | None = None) -> int:
     from protocol.atomic_files import write_bytes
     from protocol.shell import interrupt_on_signals
     import zenoh
@@ -150,6 +151,9 @@ def serve(config: dict[str, Any], denials: Path | None) -> int:
     zenoh.init_log_from_env_or("error")
     try:
         with zenoh.open(zenoh.Config.from_json5(json.dumps(config))) as session:
+            # a host's run router stands for its host in the run: the orchestrator sees the
+            # host go when this token goes (the daemon's own token is on another network)
+            _alive = session.liveliness().declare_token(token) if token else None
             print(f"router: serving on {', '.join(config['listen']['endpoints'])} "
                   f"(zid {session.zid()})", flush=True)
             while True:
@@ -173,6 +177,9 @@ def main(argv: list[str] | None = None) -> int:
                         help="the router's Zenoh config (JSON)")
     parser.add_argument("--denials", type=Path, default=None,
                         help="where to write what the rules denied (JSON), at the stop")
+    parser.add_argument("--token", default=None, metavar="KEY",
+                        help="a liveliness token to declare while serving (a host's run "
+                             "router declares its host's)")
     args = parser.parse_args(argv)
     from protocol.shell import leave_when_orphaned
     leave_when_orphaned()
@@ -181,7 +188,7 @@ def main(argv: list[str] | None = None) -> int:
     except (OSError, ValueError) as err:
         print(f"router: error: {args.config}: {err}", file=sys.stderr)
         return 2
-    return serve(config, args.denials)
+    return serve(config, args.denials, args.token)
 
 
 if __name__ == "__main__":

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -53,6 +54,13 @@ def write_access_rules(out: Path, s: Scenario, run: str, hosts: list[str]) -> di
     return rules
 
 
+def _state(pid: int) -> str | None:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return None
+
+
 def _accepting(address: str, port: int) -> bool:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
         sock.settimeout(0.2)
@@ -69,23 +77,30 @@ class LocalRouter:
     log: Any
 
     @classmethod
-    def start(cls, out: Path, rules: dict[str, Any], tls: Tls, port: int) -> "LocalRouter":
-        endpoint = f"tls/127.0.0.1:{port}"
-        config = router_config([endpoint], [], tls, rules)
+    def start(cls, out: Path, rules: dict[str, Any], tls: Tls, endpoint: str,
+              connect: list[str] = (), name: str = LOCAL_HOST,
+              token: str | None = None) -> "LocalRouter":
+        """A router listening on `endpoint` (tls/ADDRESS:PORT) with the run's rules, dialling
+        the routers at `connect`; its config in `out/router.json`, its log in
+        `out/logs/router.log`, what it denied in `out/stats/router-<name>.json` at its stop.
+        Returns once it accepts connections."""
+        address, port = endpoint.split("/", 1)[1].rsplit(":", 1)
+        config = router_config([endpoint], list(connect), tls, rules)
         config_path = out / "router.json"
         write_text(config_path, json.dumps(config, indent=1))
-        denials = out / "stats" / "router-local.json"
+        denials = out / "stats" / f"router-{name}.json"
         denials.parent.mkdir(parents=True, exist_ok=True)
         (out / "logs").mkdir(parents=True, exist_ok=True)
         log = open(out / "logs" / "router.log", "wb")
         env = dict(os.environ, PYTHONUNBUFFERED="1", FLEET_PARENT_PID=str(os.getpid()))
         popen = subprocess.Popen(
             [sys.executable, "-m", "orchestrator.router", "--config", str(config_path),
-             "--denials", str(denials)], stdin=subprocess.DEVNULL, stdout=log,
-            stderr=subprocess.STDOUT, start_new_session=True, env=env)
+             "--denials", str(denials)] + (["--token", token] if token else []),
+            stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
+            start_new_session=True, env=env)
         router = cls(popen, endpoint, denials, log)
         deadline = time.monotonic() + ROUTER_START_S
-        while not _accepting("127.0.0.1", port):
+        while not _accepting(address, int(port)):
             if popen.poll() is not None or time.monotonic() > deadline:
                 router.stop()
                 raise SecureRunError(f"the router did not start (see logs/router.log; exit "
@@ -100,13 +115,16 @@ class LocalRouter:
     def stop(self, timeout: float = 5.0) -> dict[str, Any] | None:
         """SIGTERM, then SIGKILL; what its rules denied (None if it could not say)."""
         if self.popen.poll() is None:
+            if _state(self.popen.pid) == "T":      # a stopped router cannot act on SIGTERM
+                os.kill(self.popen.pid, signal.SIGCONT)
             self.popen.terminate()
             try:
                 self.popen.wait(timeout)
             except subprocess.TimeoutExpired:
                 self.popen.kill()
                 self.popen.wait(2.0)
-        self.log.close()
+        if not self.log.closed:
+            self.log.close()
         try:
             return json.loads(self.denials_path.read_text())
         except (OSError, ValueError):

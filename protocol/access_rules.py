@@ -127,3 +127,41 @@ def access_control(s: Scenario, run: str, hosts: list[str],
                          "subjects": ["routers"]})
     return {"enabled": True, "default_permission": "deny", "rules": rules,
             "subjects": subjects, "policies": policies}
+
+
+def daemon_access_control(router_identities: list[str]) -> dict[str, Any]:
+    """The `access_control` section of a `fleet host` daemon's own router (its control plane,
+    the same for every run): an orchestrator may ask any host's requests and watch the hosts'
+    tokens, and declare the token by which the daemons know it is there (`fleet/<run>/alive/
+    orchestrator`); daemons that dial each other route everything of the fleet. A robot, the
+    world or anyone else the CA certified may do nothing here: their run has its own routers."""
+    everything = ["put", "delete", "declare_subscriber", "query", "declare_queryable",
+                  "reply", "liveliness_token", "declare_liveliness_subscriber",
+                  "liveliness_query"]
+    rpc, tokens = keys.all_hosts() + "/rpc", keys.all_hosts()
+    orchestrator_alive = "fleet/*/alive/" + keys.ORCHESTRATOR
+    rules = [
+        {"id": "orchestrator-ask", "messages": ["query"], "flows": ["ingress"], "key_exprs": [rpc]},
+        {"id": "orchestrator-ask-recv", "messages": ["reply", "declare_queryable"],
+         "flows": ["egress"], "key_exprs": [rpc]},
+        {"id": "orchestrator-watch", "messages": ["declare_liveliness_subscriber",
+                                                  "liveliness_query"],
+         "flows": ["ingress"], "key_exprs": [tokens]},
+        {"id": "orchestrator-watch-recv", "messages": ["liveliness_token"], "flows": ["egress"],
+         "key_exprs": [tokens]},
+        {"id": "orchestrator-token", "messages": ["liveliness_token"], "flows": ["ingress"],
+         "key_exprs": [orchestrator_alive]},
+    ]
+    policies = [{"id": "orchestrator-policy", "rules": [r["id"] for r in rules],
+                 "subjects": [keys.ORCHESTRATOR]}]
+    subjects = [{"id": keys.ORCHESTRATOR, "cert_common_names": [keys.ORCHESTRATOR]}]
+    if router_identities:
+        rules += [{"id": f"daemons-{flow}", "messages": everything, "flows": [flow],
+                   "key_exprs": ["fleet/**"]} for flow in ("ingress", "egress")]
+        subjects.append({"id": "daemons", "cert_common_names": sorted(router_identities)})
+        policies.append({"id": "daemons-policy", "rules": ["daemons-ingress", "daemons-egress"],
+                         "subjects": ["daemons"]})
+    for r in rules:
+        r["permission"] = "allow"
+    return {"enabled": True, "default_permission": "deny", "rules": rules,
+            "subjects": subjects, "policies": policies}

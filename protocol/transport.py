@@ -57,6 +57,22 @@ def secure_client_config(connect: list[str], tls: Tls,
     }))
 
 
+def secure_peer_config(connect: list[str], tls: Tls,
+                       lease_ms: int = DEFAULT_LEASE_MS) -> zenoh.Config:
+    """A peer of several routers at once (an orchestrator and the `fleet host` daemons' own
+    routers): TLS only, and an explicitly empty listener list, so it listens nowhere (a peer
+    left without one would open a listener on every interface)."""
+    return zenoh.Config.from_json5(json.dumps({
+        "mode": "peer",
+        "listen": {"endpoints": []},
+        "connect": {"endpoints": connect,
+                    "retry": {"period_init_ms": 50, "period_max_ms": 250,
+                              "period_increase_factor": 1.5}},
+        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+        "transport": {"link": {"tx": {"lease": lease_ms}, **_tls_link(tls, False)}},
+    }))
+
+
 def router_config(listen: list[str], connect: list[str], tls: Tls,
                   access_control: dict[str, Any], lease_ms: int = DEFAULT_LEASE_MS) -> dict:
     """A router with an mTLS-only listener and the access rules; it dials the other routers

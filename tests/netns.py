@@ -49,6 +49,8 @@ class NetnsHosts:
     workdir: Path
     tag: str = field(default_factory=lambda: f"fl{os.getpid() % 100000}")
     subnet: int = field(default_factory=lambda: 1 + os.getpid() % 250)
+    certs: Path | None = None
+    """Secure hosts: their daemons' certificate folder (`fleet certs`); tls/ endpoints."""
     daemons: dict[str, subprocess.Popen] = field(default_factory=dict)
     left_behind: dict[str, list[int]] = field(default_factory=dict)
 
@@ -63,7 +65,7 @@ class NetnsHosts:
         return f"10.213.{self.subnet}.{self.names.index(host) + 1}"
 
     def endpoint(self, host: str) -> str:
-        return f"tcp/{self.address(host)}:{DAEMON_PORT}"
+        return f"{'tls' if self.certs else 'tcp'}/{self.address(host)}:{DAEMON_PORT}"
 
     @property
     def orchestrator_endpoint(self) -> str:
@@ -109,7 +111,8 @@ class NetnsHosts:
         self.daemons[host] = self.run_in(
             host, [sys.executable, "-m", "orchestrator.cli", "host", "--name", host,
                    "--listen", self.endpoint(host), "--ports", "17000-17099",
-                   "--workdir", str(self.workdir / f"{host}-files")],
+                   "--workdir", str(self.workdir / f"{host}-files"),
+                   *(["--certs", str(self.certs)] if self.certs else [])],
             stdout=log, stderr=subprocess.STDOUT)
 
     def wait_for_daemons(self, timeout: float = 30.0) -> None:
@@ -117,7 +120,8 @@ class NetnsHosts:
         while True:
             listed = subprocess.run(
                 ["ip", "netns", "exec", self.namespace(self.names[0]), sys.executable, "-m",
-                 "orchestrator.cli", "hosts", "--timeout", "1", *self.connect_args()],
+                 "orchestrator.cli", "hosts", "--timeout", "1", *self.connect_args(),
+                 *(["--certs", str(self.certs)] if self.certs else [])],
                 cwd=ROOT, capture_output=True, text=True)
             up = {line.split()[0] for line in listed.stdout.splitlines() if line.strip()}
             if set(self.names) <= up:
