@@ -1,7 +1,8 @@
 """Intruders against a secure run, for tests: one separate process, several Zenoh sessions.
 
-    python tests/secure_intruder.py --router tls/127.0.0.1:P --certs DIR --rogue DIR
+    python tests/secure_intruder.py --router tls/ADDRESS:P --certs DIR --rogue DIR
         --run RUN --robots r1,r2,... --steps N --port P   (the run key on standard input)
+        [--rounds K] [--daemon tls/ADDRESS:P --host NAME]
 
 Outsiders try to connect to the router: a TLS client that trusts the fleet's CA but shows no
 certificate, one with a certificate of another CA (CN `r1`), and a plain TCP client. Each one
@@ -12,13 +13,19 @@ forger) sends r2's state and command and a stop on `control`, all made with the 
 step out of the run, so a receiver that got one would count it as rejected) and declares r2's
 liveliness token; another (the spy) subscribes to `fleet/**`, to r2's sensing and to the world's
 frames. It prints `first round sent` once the forgeries have gone out, goes on every 20 ms
-until SIGTERM, then prints one JSON line: the outsiders' outcome, what the spy received, what
-was put per key."""
+until SIGTERM (or for K rounds), then prints one JSON line: the outsiders' outcome, what the
+spy received, what was put per key. Without a run key on standard input (an empty line) the
+forgeries are made with a key of its own: a receiver that got one would count it rejected.
+
+With `--daemon`, r1's certificate also asks a secure `fleet host` daemon's own router to tear
+the run down and to say hello (only an orchestrator's certificate may): the replies it got
+are reported (`daemon_replies`, none expected)."""
 
 from __future__ import annotations
 
 import argparse
 import json
+import secrets
 import signal
 import sys
 import time
@@ -55,8 +62,11 @@ def main() -> int:
     parser.add_argument("--run", required=True)
     parser.add_argument("--robots", required=True)
     parser.add_argument("--steps", type=int, required=True)
+    parser.add_argument("--rounds", type=int, default=None)
+    parser.add_argument("--daemon", default=None)
+    parser.add_argument("--host", default=None)
     args = parser.parse_args()
-    run_key = bytes.fromhex(sys.stdin.readline().strip())
+    run_key = bytes.fromhex(sys.stdin.readline().strip()) or secrets.token_bytes(32)
     stopping = []
     signal.signal(signal.SIGTERM, lambda *_: stopping.append(1))
     ca = str(args.certs / "fleet-ca.pem")
@@ -66,7 +76,7 @@ def main() -> int:
             "root_ca_certificate": ca, "enable_mtls": True,
             "connect_certificate": str(args.rogue / "r1.pem"),
             "connect_private_key": str(args.rogue / "r1.key")}),
-        "plain_tcp": outsider_config(f"tcp/127.0.0.1:{args.port}", None),
+        "plain_tcp": outsider_config("tcp/" + args.router.split("/", 1)[1], None),
     }
     outcome: dict[str, str] = {}
     received: Counter[str] = Counter()
@@ -104,16 +114,27 @@ def main() -> int:
         for key, payload in forgeries:
             forger.put(key, payload)
             sent[key] += 1
+    daemon_replies: list[str] = []
+    if args.daemon:
+        import msgpack
+        asker = zenoh.open(secure_client_config([args.daemon], r1))
+        sessions.append(asker)
+        for op in ("teardown", "hello"):
+            request = msgpack.packb({"version": 1, "op": op, "run": args.run})
+            for reply in asker.get(keys.host_rpc(args.host), payload=request, timeout=2.0):
+                daemon_replies.append(op)
     send_round()
     print("first round sent", flush=True)
-    while not stopping:
+    rounds = 1
+    while not stopping and (args.rounds is None or rounds < args.rounds):
         time.sleep(0.02)
         send_round()
+        rounds += 1
     time.sleep(0.2)
     for session in (forger, spy, *sessions):
         session.close()
-    print(json.dumps({"outsiders": outcome, "received": dict(received), "sent": dict(sent)}),
-          flush=True)
+    print(json.dumps({"outsiders": outcome, "received": dict(received), "sent": dict(sent),
+                      "daemon_replies": daemon_replies}), flush=True)
     return 0
 
 

@@ -213,13 +213,15 @@ def test_a_host_refuses_what_is_not_a_typed_request(tmp_path) -> None:
 
 def _start_fleet_run_in(net: NetnsHosts, config: Path, out: Path,
                         *extra: str) -> subprocess.Popen:
-    """`fleet run --hosts` of every namespace host, started in the first one (plain topology:
-    --insecure), its output piped."""
+    """`fleet run --hosts` of every namespace host, started in the first one, its output
+    piped: secure when the hosts are (their certificates), else the plain topology."""
+    topology = ["--secure", "--certs", str(net.certs)] if net.certs else [
+        "--insecure", "--listen", net.orchestrator_endpoint]
     return net.run_in(net.names[0], [
         sys.executable, "-m", "orchestrator.cli", "run", str(config), "--out", str(out),
-        "--quiet", "--no-recording", "--no-figures", "--insecure", "--hosts",
-        ",".join(net.names), "--listen", net.orchestrator_endpoint, *net.connect_args(),
-        *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        "--quiet", "--no-recording", "--no-figures", *topology, "--hosts",
+        ",".join(net.names), *net.connect_args(), *extra],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
 def _fleet_run_in(net: NetnsHosts, config: Path, out: Path, *extra: str,

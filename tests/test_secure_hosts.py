@@ -1,0 +1,139 @@
+"""A secure run across three hosts (network namespaces with private addresses that exist only
+inside them): each host's daemon is a router that only an orchestrator's certificate may ask
+anything, each host runs a router of the run with the rules made from the scenario, the run's
+processes are its clients, and intruders on one host's network get nothing in or out.
+
+Every check of what an intruder achieved is made on what the receivers got (their counters,
+the intruder's own subscriptions, the routers' denials, the trajectory), never on what the
+sender's calls returned (a denied put returns OK)."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from conftest import ROOT
+from netns import NetnsHosts, why_not_available
+from orchestrator.certs import make_certs
+from orchestrator.reference_runner import simulate
+from protocol import keys
+from protocol.scenario_file import load_scenario
+from test_hosts import _assert_equal, _start_fleet_run_in, six_robots
+
+NETNS = why_not_available()
+needs_netns = pytest.mark.skipif(NETNS is not None, reason=NETNS or "")
+ROUTER_LINE = re.compile(r"host (\w+): run (\S+): router on (tls/\S+) \(pid (\d+)\)")
+
+
+def _wait_for(what: str, condition, timeout: float = 120.0, proc=None):
+    deadline = time.monotonic() + timeout
+    while True:
+        value = condition()
+        if value:
+            return value
+        if proc is not None and proc.poll() is not None:
+            raise AssertionError(f"fleet run ended ({proc.returncode}) before {what}: "
+                                 f"{proc.stderr.read()}")
+        if time.monotonic() > deadline:
+            raise AssertionError(f"not {what} after {timeout} s")
+        time.sleep(0.05)
+
+
+def _routers(net: NetnsHosts) -> dict[str, tuple[str, str, int]]:
+    """host -> (run, router endpoint, router pid), from the daemons' logs."""
+    found = {}
+    for host in net.names:
+        for match in ROUTER_LINE.finditer((net.workdir / f"{host}.daemon.log").read_text()):
+            found[match[1]] = (match[2], match[3], int(match[4]))
+    return found
+
+
+def _listeners(net: NetnsHosts, host: str) -> set[int]:
+    """The pids that hold a listening TCP socket in a host's namespace."""
+    done = subprocess.run(["ip", "netns", "exec", net.namespace(host), "ss", "-Hltnp"],
+                          capture_output=True, text=True, check=True)
+    return {int(pid) for pid in re.findall(r"pid=(\d+)", done.stdout)}
+
+
+@needs_netns
+def test_a_secure_run_over_three_hosts_equals_the_reference_while_intruders_try(
+        tmp_path) -> None:
+    config = six_robots(tmp_path, duration=40.0, **{
+        "process_events": [{"action": "kill", "robot": "r3", "at": 3.0},
+                           {"action": "restart", "robot": "r3", "at": 6.0}],
+        "on_robot_loss": {"action": "continue"}})
+    s = load_scenario(config)
+    net = NetnsHosts(3, tmp_path, certs=tmp_path / "certs")
+    make_certs(net.certs, s.robot_ids, net.names, {h: [net.address(h)] for h in net.names})
+    rogue = tmp_path / "rogue"
+    make_certs(rogue, s.robot_ids, net.names)       # the same names, another CA
+    out = tmp_path / "run"
+    with net:
+        proc = _start_fleet_run_in(net, config, out)
+        intruder = None
+        try:
+            routers = _wait_for("every host's router up",
+                                lambda: len(_routers(net)) == 3 and _routers(net), proc=proc)
+            run, endpoint, _ = routers["h2"]
+            intruder = net.run_in("h2", [
+                sys.executable, str(ROOT / "tests" / "secure_intruder.py"), "--router",
+                endpoint, "--port", endpoint.rsplit(":", 1)[1], "--certs", str(net.certs),
+                "--rogue", str(rogue), "--run", run, "--robots", ",".join(s.robot_ids),
+                "--steps", str(s.steps), "--rounds", "50", "--daemon", net.endpoint("h2"),
+                "--host", "h2"], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+            intruder.stdin.write("\n")          # no run key: it never left the fleet
+            intruder.stdin.close()
+            intruder.stdin = None
+            assert intruder.stdout.readline().strip() == "first round sent"
+            # while the run goes on: nothing of it listens but the daemons and the routers
+            assert proc.poll() is None
+            for host in net.names:
+                allowed = {net.daemons[host].pid, routers[host][2]}
+                assert _listeners(net, host) <= allowed, (host, _listeners(net, host))
+            report = json.loads(intruder.communicate(timeout=60)[0].strip().splitlines()[-1])
+            stdout, stderr = proc.communicate(timeout=240)
+        finally:
+            for p in (proc, intruder):
+                if p is not None and p.poll() is None:
+                    os.killpg(p.pid, signal.SIGKILL)
+                    p.wait(5)
+        assert proc.returncode == 0, stderr
+        for host in net.names:
+            assert net.run_processes_in(host) == [], host
+    assert net.left_behind == {}
+
+    _assert_equal(out, simulate(s).arrays())
+    stats = json.loads((out / "stats.json").read_text())
+    assert [(e["event"], e["robot"]) for e in stats["orchestrator"]["nemesis"]] == [
+        ("kill", "r3"), ("restart", "r3")]
+    assert set(report["outsiders"]) == {"no_certificate", "other_ca", "plain_tcp"}
+    assert all(v.startswith("refused") for v in report["outsiders"].values()), report
+    assert report["received"] == {}             # neither an outsider nor r1's spy got a sample
+    assert report["daemon_replies"] == []       # r1 may ask a host daemon nothing
+    forged = [keys.state(run, "r2"), keys.command(run, "r2"), keys.control(run)]
+    assert all(report["sent"][key] == 50 for key in forged), report["sent"]
+    sent_by = {row["key"]: row["sent"] for row in stats["links"]}
+    for row in stats["links"]:           # the receivers got only what the true sender sent
+        if row["key"] in forged:
+            assert 0 < row["received"] <= sent_by[row["key"]], row
+            assert row["rejected"] == 0, row
+    denied = stats["routers"]["h2"]
+    for key in forged:                  # h2's router stopped every forgery it was handed
+        assert denied["by_key"][key] == 50, denied
+    assert denied["by_key"]["fleet/**"] >= 1
+    assert set(denied["by_identity"]) == {"r1 put ingress", "r1 declare_subscriber ingress",
+                                          "r1 liveliness_token ingress"}, denied
+    assert {stats["routers"][h]["denied"] for h in ("h1", "h3")} == {0}
+    rules = json.loads((out / "access_rules.json5").read_text())
+    assert rules["default_permission"] == "deny"
+    for log in (out / "logs").iterdir():
+        text = log.read_text(errors="replace")
+        assert "PRIVATE KEY" not in text and "BEGIN CERTIFICATE" not in text, log
