@@ -1,7 +1,12 @@
-"""A fleet across hosts: lockstep steps per second on one host vs three, start-up through host
-daemons, and the clock offsets the orchestrator measures.
+"""A fleet across hosts: lockstep steps per second on one host vs three, plain and secure,
+start-up through host daemons, and the clock offsets the orchestrator measures.
 
     sudo python bench/hosts.py [--seconds 20] [--ready 6,25]
+
+Secure: the hosts' daemons run with `--certs` (routers; a router per host for the run, every
+process its client over mutual TLS, the access rules); on one host, `--secure` (one router).
+The routers' CPU time per message is their CPU time (as they report at their stop) over the
+samples every process received.
 
 Three hosts are network namespaces on a bridge with private addresses that exist only inside
 them (the tests' `tests/netns.py`), one `fleet host` daemon each; the orchestrator runs in the
@@ -29,6 +34,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 from netns import NetnsHosts, why_not_available  # noqa: E402
 from reference import grid_scenario  # noqa: E402
 
+from orchestrator.certs import LOCAL_HOST, make_certs  # noqa: E402
 from orchestrator.fleet_run import run_fleet  # noqa: E402
 from protocol.scenario import scenario_to_dict  # noqa: E402
 from protocol.scenario_file import load_scenario  # noqa: E402
@@ -44,18 +50,28 @@ def six_robots(seconds: float) -> dict:
 
 
 def over_hosts(net: NetnsHosts, config: Path, out: Path) -> dict:
+    topology = ["--secure", "--certs", str(net.certs)] if net.certs else [
+        "--insecure", "--listen", net.orchestrator_endpoint]
     done = net.run_in(net.names[0], [
         sys.executable, "-m", "orchestrator.cli", "run", str(config), "--out", str(out),
-        "--quiet", "--no-recording", "--no-figures", "--insecure", "--hosts", ",".join(net.names),
-        "--listen", net.orchestrator_endpoint, *net.connect_args()],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        "--quiet", "--no-recording", "--no-figures", *topology, "--hosts", ",".join(net.names),
+        *net.connect_args()], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     _, stderr = done.communicate(timeout=1800)
     if done.returncode != 0:
         raise SystemExit(f"run over hosts failed: {stderr}")
     metrics = json.loads((out / "metrics.json").read_text())
     stats = json.loads((out / "stats.json").read_text())
-    return {"metrics": metrics, "hosts": stats["hosts"],
-            "run_s": stats["orchestrator"]["run_s"]}
+    return {"metrics": metrics, "hosts": stats["hosts"], "run_s": stats["orchestrator"]["run_s"],
+            "router_us_per_message": router_cost(stats)}
+
+
+def router_cost(stats: dict) -> float | None:
+    """The routers' CPU time per delivered message [us] (None: a plain run)."""
+    routers = stats.get("routers")
+    if not routers:
+        return None
+    delivered = sum(row["received"] for row in stats["links"])
+    return sum(r.get("cpu_s", 0.0) for r in routers.values()) / delivered * 1e6
 
 
 def main() -> None:
@@ -72,29 +88,46 @@ def main() -> None:
     six = work / "six.yaml"
     six.write_text(yaml.safe_dump(six_robots(args.seconds)))
     s = load_scenario(six)
-    local = run_fleet(s, work / "one-host", show_progress=False)
-    one = s.steps / local.run_s
+    sizes = [int(x) for x in args.ready.split(",") if x]
+    grids = {}
+    for n in sizes:
+        if n != 6:
+            side = {25: (5, 5), 50: (10, 5), 100: (10, 10)}[n]
+            grids[n] = work / f"grid-{n}.yaml"
+            grids[n].write_text(yaml.safe_dump(scenario_to_dict(
+                grid_scenario(side[0], rows=side[1], duration=2.0))))
+    certs = work / "certs"
+    names = NetnsHosts(3, work).names
+    ids = sorted({*s.robot_ids, *(i for g in grids.values() for i in load_scenario(g).robot_ids)})
+    make_certs(certs, ids, [LOCAL_HOST, *names], {h: [NetnsHosts(3, work).address(h)]
+                                                   for h in names})
     print(f"6 robots, {s.steps} lockstep steps")
-    print(f"  one host (loopback):    {one:7.1f} steps/s ({one * s.dt:5.1f}x real time), "
-          f"ready in {local.startup_s:.2f} s")
-    with NetnsHosts(3, work) as net:
-        three = over_hosts(net, six, work / "three-hosts")
-        rate = s.steps / three["run_s"]
-        print(f"  three netns hosts:      {rate:7.1f} steps/s ({rate * s.dt:5.1f}x real time), "
-              f"ready in {three['metrics']['startup_s']:.2f} s  (ratio {rate / one:.2f})")
-        for name, info in three["hosts"].items():
-            print(f"  clock offset {name}: {info['clock_offset_s'] * 1e6:+8.1f} us "
-                  f"(+- {info['clock_offset_uncertainty_s'] * 1e6:.0f} us; true offset 0)")
-        for n in (int(x) for x in args.ready.split(",") if x):
-            if n == 6:
-                ready = three["metrics"]["startup_s"]
-            else:
-                side = {25: (5, 5), 50: (10, 5), 100: (10, 10)}[n]
-                grid = grid_scenario(side[0], rows=side[1], duration=2.0)
-                config = work / f"grid-{n}.yaml"
-                config.write_text(yaml.safe_dump(scenario_to_dict(grid)))
-                ready = over_hosts(net, config, work / f"grid-{n}")["metrics"]["startup_s"]
-            print(f"  {n:3d} robots over 3 hosts: ready {ready:.2f} s after `fleet run --hosts`")
+    one: dict[str, float] = {}
+    for mode in ("plain", "secure"):
+        local = run_fleet(s, work / f"one-host-{mode}", show_progress=False,
+                          certs=certs if mode == "secure" else None)
+        one[mode] = s.steps / local.run_s
+        cost = router_cost(local.stats)
+        print(f"  one host, {mode:6s} {one[mode]:7.1f} steps/s ({one[mode] * s.dt:5.1f}x real "
+              f"time), ready in {local.startup_s:.2f} s"
+              + (f"; router CPU {cost:.1f} us per message" if cost else ""))
+    for mode in ("plain", "secure"):
+        with NetnsHosts(3, work, certs=certs if mode == "secure" else None) as net:
+            three = over_hosts(net, six, work / f"three-hosts-{mode}")
+            rate = s.steps / three["run_s"]
+            cost = three["router_us_per_message"]
+            print(f"  three netns hosts, {mode:6s} {rate:7.1f} steps/s ({rate * s.dt:5.1f}x "
+                  f"real time), ready in {three['metrics']['startup_s']:.2f} s  (ratio to one "
+                  f"host {rate / one[mode]:.2f})"
+                  + (f"; routers' CPU {cost:.1f} us per message" if cost else ""))
+            for name, info in three["hosts"].items():
+                print(f"    clock offset {name}: {info['clock_offset_s'] * 1e6:+8.1f} us "
+                      f"(+- {info['clock_offset_uncertainty_s'] * 1e6:.0f} us; true offset 0)")
+            for n in sizes:
+                ready = three["metrics"]["startup_s"] if n == 6 else over_hosts(
+                    net, grids[n], work / f"grid-{n}-{mode}")["metrics"]["startup_s"]
+                print(f"    {n:3d} robots over 3 hosts, {mode}: ready {ready:.2f} s after "
+                      f"`fleet run --hosts`")
     print(f"(run folders in {work})")
 
 

@@ -137,3 +137,62 @@ def test_a_secure_run_over_three_hosts_equals_the_reference_while_intruders_try(
     for log in (out / "logs").iterdir():
         text = log.read_text(errors="replace")
         assert "PRIVATE KEY" not in text and "BEGIN CERTIFICATE" not in text, log
+
+
+# --- without namespaces: what a secure host refuses, and the command lines ---------------------
+
+
+def _ask(daemon, **request) -> dict:
+    import msgpack
+    from orchestrator.host_daemon import RPC_VERSION
+    reply = daemon.answer("k", msgpack.packb({"version": RPC_VERSION, **request}))
+    return msgpack.unpackb(reply, raw=False)
+
+
+def test_a_secure_host_starts_only_clients_of_its_run_router_with_its_own_files(
+        tmp_path) -> None:
+    from orchestrator.host_daemon import HostDaemon
+    from orchestrator.process_spec import ProcessSpec
+    certs = tmp_path / "certs"
+    make_certs(certs, ["r1"], ["h1"])
+    daemon = HostDaemon("h1", "127.0.0.1", range(17100, 17110), tmp_path / "work", certs)
+    assert _ask(daemon, op="hello")["secure"] is True
+    reserved = _ask(daemon, op="reserve", run="x", names=["router"])["endpoints"]["router"]
+    assert reserved.startswith("tls/127.0.0.1:")
+    for rules, why in (({"enabled": True, "default_permission": "allow"}, "deny by default"),
+                       ({"enabled": False, "default_permission": "deny"}, "enabled"),
+                       ("everything", "deny by default")):
+        reply = _ask(daemon, op="router", run="x", rules=rules, connect=[])
+        assert not reply["ok"] and why in reply["error"], reply
+    reply = _ask(daemon, op="router", run="x", rules={"enabled": True,
+                                                      "default_permission": "deny"},
+                 connect=["tcp/10.0.0.9:7447"])
+    assert not reply["ok"] and "tls/" in reply["error"]
+    plain = ProcessSpec("x", "r1", "agent", ("tcp/127.0.0.1:9",), listen="tcp/127.0.0.1:8")
+    reply = _ask(daemon, op="spawn", run="x", spec=plain.to_wire(), key=bytes(32))
+    assert not reply["ok"] and "clients of its run's router (not started)" in reply["error"]
+    assert daemon.runs["x"].processes == {}
+
+
+def test_secure_runs_across_hosts_refuse_what_would_open_them(tmp_path) -> None:
+    certs = tmp_path / "certs"
+    make_certs(certs, ["r1", "r2", "r3", "r4"], ["h1"])
+    run = [sys.executable, "-m", "orchestrator.cli", "run", "configs/paper-4-agents.yaml",
+           "--out", str(tmp_path / "out"), "--hosts", "h1"]
+    for extra, message in (
+            (["--certs", str(certs), "--connect", "tls/127.0.0.1:9", "--listen",
+              "tcp/127.0.0.1:9"], "listens nowhere on this machine: drop --listen"),
+            (["--connect", "tls/127.0.0.1:9"], "secure by default: needs --certs DIR"),
+            (["--certs", str(certs), "--connect", "tcp/127.0.0.1:9"],
+             "over tls/ endpoints: --connect tcp/127.0.0.1:9")):
+        done = subprocess.run(run + extra, cwd=ROOT, capture_output=True, text=True, timeout=60)
+        assert done.returncode != 0 and message in done.stderr, (extra, done.stderr)
+    host = [sys.executable, "-m", "orchestrator.cli", "host", "--name", "h1"]
+    done = subprocess.run(host + ["--listen", "tcp/127.0.0.1:9", "--certs", str(certs)],
+                          cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2 and "tls/ only" in done.stderr, done.stderr
+    done = subprocess.run(host[:-1] + ["h9", "--listen", "tls/127.0.0.1:9", "--certs",
+                                       str(certs)], cwd=ROOT, capture_output=True, text=True,
+                          timeout=60)
+    assert done.returncode == 2 and "host-h9.pem: no such file" in done.stderr, done.stderr
+    assert "BEGIN" not in done.stderr
