@@ -1,13 +1,20 @@
 """A pure checker over one recorded run: named properties, each with pass/fail and its figure.
 
-`check(scenario, history, arrays)` looks only at what the run recorded: the trajectory arrays,
-and the history (fault windows applied, per-process message statistics and exit codes when the
-run was a fleet). Nothing here runs anything.
+`check(scenario, history, arrays)` looks only at what the run recorded: the trajectory arrays
+and its history, the entries of `history.jsonl` (orchestrator/history.py): the network faults,
+what the nemesis did, what the world saw, and for a fleet the messages per link and the exit
+codes. Nothing here runs anything.
+
+Each property is a small function of the recorded run (`Recorded`) that returns its verdict, or
+None where it does not apply to the run at all; `PROPERTIES` lists them in the order the report
+(`check.json`) gives them, and `check` composes them. A new property is one more function there.
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -38,103 +45,189 @@ class Property:
     detail: str
 
 
+History = list[dict[str, Any]]
+
+
+@dataclass
+class Recorded:
+    """One recorded run as the properties read it."""
+
+    s: Scenario
+    history: History
+    arrays: dict[str, np.ndarray]
+    options: CheckOptions = field(default_factory=CheckOptions)
+
+    def entries(self, event: str) -> History:
+        return [e for e in self.history if e.get("event") == event]
+
+    @cached_property
+    def metrics(self) -> dict[str, Any]:
+        return compute_metrics(self.s, self.arrays, 1.0)
+
+    @cached_property
+    def windows(self) -> list[tuple[float, float]]:
+        return fault_windows(self.history, self.s)
+
+    @property
+    def nemesis_done(self) -> History:
+        """The nemesis' operations that happened, in order."""
+        return [e for e in self.entries("nemesis") if e.get("type") == "ok"]
+
+    @property
+    def fleet(self) -> bool:
+        """A fleet run's history ends with what its processes reported (the world's events,
+        the messages, the exit codes): the `processes` entry says that account is there."""
+        return bool(self.entries("processes"))
+
+    def last(self, event: str) -> dict[str, Any] | None:
+        found = self.entries(event)
+        return found[-1] if found else None
+
+
 def formation_spread(alpha_v: np.ndarray) -> np.ndarray:
     """[T] largest distance of a virtual agent from the virtual centre."""
     centre = alpha_v.mean(axis=1, keepdims=True)
     return np.sqrt(((alpha_v - centre) ** 2).sum(-1)).max(axis=1)
 
 
-def fault_windows(history: dict[str, Any], s: Scenario) -> list[tuple[float, float]]:
+def fault_windows(history: History, s: Scenario) -> list[tuple[float, float]]:
     """When faults act: each network fault's window, and each robot's time away, from a kill
-    or freeze to the restart or thaw that heals it (to the end of the run if none does)."""
+    or freeze the nemesis carried out to the restart or thaw that heals it (to the end of the
+    run if none does), at the times the scenario scheduled them."""
     windows = [(f["start"], f["stop"] if f["stop"] is not None else s.duration)
-               for f in history.get("faults", [])]
+               for f in history if f.get("event") == "fault"]
     away: dict[str, float] = {}
-    for e in history.get("process_events", []):
+    for e in history:
+        if e.get("event") != "nemesis" or e.get("type") != "ok":
+            continue
         if e["action"] in ("kill", "freeze"):
-            away[e["robot"]] = e["start"]
-        elif e["robot"] in away:
-            windows.append((away.pop(e["robot"]), e["start"]))
+            away[e["robot"]] = e["at"]
+        elif e["action"] in ("restart", "thaw") and e["robot"] in away:
+            windows.append((away.pop(e["robot"]), e["at"]))
     windows += [(start, s.duration) for start in away.values()]
     return windows
 
 
-def check(s: Scenario, history: dict[str, Any], arrays: dict[str, np.ndarray],
-          options: CheckOptions = CheckOptions()) -> list[Property]:
-    m = compute_metrics(s, arrays, 1.0)
-    t = arrays["t"]
-    out = [Property("no_collision", m["collisions"] == 0, m["collisions"],
-                    "contact events between robot bodies and obstacles"),
-           Property("clearance", m["min_clearance"] >= -options.clearance_tolerance,
-                    round(m["min_clearance"], 4),
-                    f"smallest clearance >= -{options.clearance_tolerance} m")]
+# --- the properties --------------------------------------------------------------------------
 
-    windows = fault_windows(history, s)
-    heal = max((stop for _, stop in windows), default=None)
-    if heal is not None and heal < s.duration:
-        spread = formation_spread(arrays["alpha_v"])
-        after = np.nonzero((t >= heal) & (spread < options.spread_threshold))[0]
-        settled = float(t[after[0]] - heal) if after.size else None
-        ok = settled is not None and settled <= options.reconverge_within
-        out.append(Property("reconverges", ok, None if settled is None else round(settled, 3),
-                            f"spread < {options.spread_threshold} m within "
-                            f"{options.reconverge_within} s after the last fault healed "
-                            f"(t = {heal:g} s); figure: seconds taken"))
-    else:
-        out.append(Property("reconverges", None, None, "not applicable: no fault, or a fault "
-                            "that lasts to the end of the run"))
+def no_collision(run: Recorded) -> Property:
+    return Property("no_collision", run.metrics["collisions"] == 0, run.metrics["collisions"],
+                    "contact events between robot bodies and obstacles")
 
+
+def clearance(run: Recorded) -> Property:
+    tolerance = run.options.clearance_tolerance
+    smallest = run.metrics["min_clearance"]
+    return Property("clearance", smallest >= -tolerance, round(smallest, 4),
+                    f"smallest clearance >= -{tolerance} m")
+
+
+def reconverges(run: Recorded) -> Property:
+    s, t, o = run.s, run.arrays["t"], run.options
+    heal = max((stop for _, stop in run.windows), default=None)
+    if heal is None or heal >= s.duration:
+        return Property("reconverges", None, None, "not applicable: no fault, or a fault "
+                        "that lasts to the end of the run")
+    spread = formation_spread(run.arrays["alpha_v"])
+    after = np.nonzero((t >= heal) & (spread < o.spread_threshold))[0]
+    settled = float(t[after[0]] - heal) if after.size else None
+    ok = settled is not None and settled <= o.reconverge_within
+    return Property("reconverges", ok, None if settled is None else round(settled, 3),
+                    f"spread < {o.spread_threshold} m within {o.reconverge_within} s after the "
+                    f"last fault healed (t = {heal:g} s); figure: seconds taken")
+
+
+def no_velocity_jump_outside_faults(run: Recorded) -> Property:
+    s, t = run.s, run.arrays["t"]
     in_window = np.zeros(len(t), dtype=bool)
-    for start, stop in windows:
+    for start, stop in run.windows:
         in_window |= (t >= start) & (t < stop)
     quiet = (~in_window[:-1]) & (~in_window[1:]) & (t[:-1] >= s.metrics.startup_window)
-    applied = arrays.get("cmd_applied", arrays["cmd"])     # what the robots did
+    applied = run.arrays.get("cmd_applied", run.arrays["cmd"])     # what the robots did
     accel = np.abs(np.diff(applied[..., 0], axis=0))[quiet] / s.dt
     worst = float(accel.max(initial=0.0))
-    limit = options.jump_accel if options.jump_accel is not None else \
+    limit = run.options.jump_accel if run.options.jump_accel is not None else \
         s.metrics.accel_jump_threshold
-    out.append(Property("no_velocity_jump_outside_faults", worst <= limit, round(worst, 4),
-                        f"largest |dv| / dt of the applied commands outside fault windows "
-                        f"<= {limit:g} m/s^2"))
+    return Property("no_velocity_jump_outside_faults", worst <= limit, round(worst, 4),
+                    f"largest |dv| / dt of the applied commands outside fault windows "
+                    f"<= {limit:g} m/s^2")
 
-    planned = history.get("process_events", [])
-    if planned and "world_events" in history:
-        seen = [(e["event"], e["robot"]) for e in history["world_events"]
-                if e["event"] in ("robot_lost", "robot_rejoined")]
-        wanted = [("robot_lost" if e["action"] in ("kill", "freeze") else "robot_rejoined",
-                   e["robot"])
-                  for e in planned]
-        out.append(Property("process_faults_as_planned", seen == wanted, len(seen),
-                            f"the world saw {seen} for the planned {wanted}"))
-    disconnected = [e for e in history.get("world_events", [])
-                    if e["event"] == "graph_disconnected"]
-    if disconnected:
-        out.append(Property("graph_stayed_connected", False, len(disconnected),
-                            f"disconnected: {disconnected[0]['components']} at step "
-                            f"{disconnected[0]['step']}"))
-    links = history.get("links")
-    if links is not None:
-        # a robot that was away (killed, frozen) misses what was sent meanwhile, by design
-        away = {e["robot"] for e in history.get("process_events", [])}
-        lost = [row for row in links if row["sent"] is not None and row["key"].endswith(
-            "/state") and row["to"] not in away and row["received"] < row["sent"]]
-        detail = ("every state message sent reached each subscriber (the fault layer drops "
-                  "logically, after receipt)")
-        if away:
-            detail += f"; not counted: receivers that were away ({', '.join(sorted(away))})"
-        out.append(Property("runtime_lost_nothing", not lost, len(lost), detail))
-        undetected = sum(row.get("rejected_by", {}).get("undetected", 0) for row in links)
-        out.append(Property("corruption_always_detected", undetected == 0, undetected,
-                            "corrupted messages the decoder accepted (CRC-32 catches every "
-                            "flip of up to 3 bits)"))
-    codes = history.get("exit_codes")
-    if codes is not None:
-        bad = {name: code for name, code in codes.items() if code not in (0, None)}
-        expected = set(history.get("killed", []))
-        unexpected = {n: c for n, c in bad.items() if n not in expected}
-        out.append(Property("every_process_ended", not unexpected and None not in codes.values(),
-                            len(unexpected), f"exit codes {codes}"))
-    return out
+
+def process_faults_as_planned(run: Recorded) -> Property | None:
+    """The robots the world lost and let back are those the scenario's process events name,
+    in order (only where the world's account is in the history: a fleet run)."""
+    planned = run.s.process_events
+    if not planned or not run.fleet:
+        return None
+    seen = [(e["what"], e["robot"]) for e in run.entries("world")
+            if e["what"] in ("robot_lost", "robot_rejoined")]
+    wanted = [("robot_lost" if e.action in ("kill", "freeze") else "robot_rejoined", e.robot)
+              for e in planned]
+    return Property("process_faults_as_planned", seen == wanted, len(seen),
+                    f"the world saw {seen} for the planned {wanted}")
+
+
+def graph_stayed_connected(run: Recorded) -> Property | None:
+    """Reported only when the world saw the graph come apart (then it failed)."""
+    disconnected = [e for e in run.entries("world") if e["what"] == "graph_disconnected"]
+    if not disconnected:
+        return None
+    return Property("graph_stayed_connected", False, len(disconnected),
+                    f"disconnected: {disconnected[0]['components']} at step "
+                    f"{disconnected[0]['step']}")
+
+
+def runtime_lost_nothing(run: Recorded) -> Property | None:
+    messages = run.last("messages")
+    if messages is None:
+        return None
+    # a robot that was away (killed, frozen) misses what was sent meanwhile, by design
+    away = {e["robot"] for e in run.entries("nemesis")}
+    lost = [row for row in messages["links"] if row["sent"] is not None and row["key"].endswith(
+        "/state") and row["to"] not in away and row["received"] < row["sent"]]
+    detail = ("every state message sent reached each subscriber (the fault layer drops "
+              "logically, after receipt)")
+    if away:
+        detail += f"; not counted: receivers that were away ({', '.join(sorted(away))})"
+    return Property("runtime_lost_nothing", not lost, len(lost), detail)
+
+
+def corruption_always_detected(run: Recorded) -> Property | None:
+    messages = run.last("messages")
+    if messages is None:
+        return None
+    undetected = sum(row.get("rejected_by", {}).get("undetected", 0)
+                     for row in messages["links"])
+    return Property("corruption_always_detected", undetected == 0, undetected,
+                    "corrupted messages the decoder accepted (CRC-32 catches every flip of up "
+                    "to 3 bits)")
+
+
+def every_process_ended(run: Recorded) -> Property | None:
+    """Every process exited with 0, but those the nemesis killed."""
+    processes = run.last("processes")
+    if processes is None:
+        return None
+    codes = processes["exit_codes"]
+    bad = {name: code for name, code in codes.items() if code not in (0, None)}
+    killed = {e["robot"] for e in run.entries("nemesis")
+              if e["action"] == "kill" and e.get("signal") == "SIGKILL" and e["type"] != "invoke"}
+    unexpected = {n: c for n, c in bad.items() if n not in killed}
+    return Property("every_process_ended", not unexpected and None not in codes.values(),
+                    len(unexpected), f"exit codes {codes}")
+
+
+PROPERTIES: tuple[Callable[[Recorded], Property | None], ...] = (
+    no_collision, clearance, reconverges, no_velocity_jump_outside_faults,
+    process_faults_as_planned, graph_stayed_connected, runtime_lost_nothing,
+    corruption_always_detected, every_process_ended)
+"""The checker's properties, in the order of its report."""
+
+
+def check(s: Scenario, history: History, arrays: dict[str, np.ndarray],
+          options: CheckOptions = CheckOptions()) -> list[Property]:
+    run = Recorded(s, history, arrays, options)
+    return [p for prop in PROPERTIES if (p := prop(run)) is not None]
 
 
 def as_dicts(props: list[Property]) -> list[dict[str, Any]]:

@@ -59,7 +59,9 @@ import numpy as np
 import yaml
 
 from orchestrator.checker import CheckOptions, as_dicts, check
+from orchestrator.history import HISTORY_FILE, HistoryLog, fault_lines, read_history
 from orchestrator.metrics import compute_metrics
+from orchestrator.nemesis import as_lines, in_process_ops
 from protocol.scenario import ScenarioError, parse_scenario, scenario_to_dict
 from protocol.atomic_files import write_text
 from protocol.scenario_file import apply_override, load_scenario
@@ -352,33 +354,28 @@ def _run_spec(args: tuple[RunSpec, str, str, CheckOptions, tuple[str, ...], bool
     s = parse_scenario(spec.scenario, spec.label)
     out = Path(out_dir) / "runs" / spec.label
     started = time.perf_counter()
-    history: dict[str, Any] = {"process_events": [
-        {"action": e.action, "robot": e.robot, "start": e.at, "stop": None}
-        for e in s.process_events], "faults": [
-        {"model": f.model, "params": dict(f.params), "kinds": list(f.kinds),
-         "senders": list(f.senders), "receivers": list(f.receivers), "start": f.start,
-         "stop": None if f.stop == float("inf") else f.stop} for f in s.faults]}
     done: dict[str, Any] = {}
 
-    def write_checks(folder: Path, arrays: dict[str, np.ndarray],
-                     metrics: dict[str, Any]) -> None:
-        """check.json and history.jsonl, into the run's folder before it is put in place."""
+    def write_checks(folder: Path, history: list[dict[str, Any]],
+                     arrays: dict[str, np.ndarray], metrics: dict[str, Any]) -> None:
+        """check.json, and the check appended to history.jsonl, into the run's folder before
+        it is put in place."""
         properties = check(s, history, arrays, options)
         write_json(folder / "check.json", as_dicts(properties))
-        write_text(folder / "history.jsonl", _history_jsonl(history, properties))
+        log = HistoryLog(folder / HISTORY_FILE)
+        log.append({"event": "check", "properties": as_dicts(properties)})
+        log.close()
+        if log.error is not None:
+            raise log.error
         done.update(properties=properties, metrics=metrics)
 
     if engine == "fleet":
         from orchestrator.fleet_run import FleetResult, run_fleet
 
         def outputs(folder: Path, result: FleetResult) -> None:
-            history["links"] = result.stats["links"]
-            history["exit_codes"] = result.stats["orchestrator"]["exit_codes"]
-            history["killed"] = result.stats["orchestrator"]["killed"]
-            history["nemesis"] = result.stats["orchestrator"]["nemesis"]
-            history["world_events"] = result.stats["processes"].get("world", {}).get(
-                "events", [])
-            write_checks(folder, read_trajectory(folder), result.metrics)
+            # the fleet wrote its history as the run went: the checker reads it from there
+            write_checks(folder, read_history(folder / HISTORY_FILE), read_trajectory(folder),
+                         result.metrics)
         run_fleet(s, out, show_progress=show_steps, extra_outputs=outputs)
     else:
         from orchestrator.reference_runner import simulate
@@ -387,7 +384,10 @@ def _run_spec(args: tuple[RunSpec, str, str, CheckOptions, tuple[str, ...], bool
         arrays = trajectory.arrays()
         metrics = compute_metrics(s, arrays, trajectory.wall_s)
         write_run(folder.work, s, arrays, metrics)
-        write_checks(folder.work, arrays, metrics)
+        # the in-process engine is its own nemesis: every scheduled event, at its step
+        history = fault_lines(s) + as_lines(in_process_ops(s))
+        write_text(folder.work / HISTORY_FILE, "".join(json.dumps(e) + "\n" for e in history))
+        write_checks(folder.work, history, arrays, metrics)
         write_status(folder.work, "completed", s.steps, s.steps, engine="sim")
         folder.commit(complete=True)
     # as metrics.json and check.json hold them, like a row read back by `completed_row`
@@ -424,23 +424,6 @@ def _unpack_run(folder: Path, files: dict[str, bytes]) -> None:
     if folder.exists():
         shutil.rmtree(folder)
     incoming.rename(folder)
-
-
-def _history_jsonl(history: dict[str, Any], properties: list[Any]) -> str:
-    """One JSON object a line: the faults, what the nemesis did (its `action`), what the world
-    saw (its `what`), the messages and exit codes, the checked properties."""
-    lines = [{"event": "fault", **fault} for fault in history["faults"]]
-    for done in history.get("nemesis", []):
-        lines.append({"event": "nemesis", "action": done["event"],
-                      **{k: v for k, v in done.items() if k != "event"}})
-    for seen in history.get("world_events", []):
-        lines.append({"event": "world", "what": seen["event"],
-                      **{k: v for k, v in seen.items() if k != "event"}})
-    if "links" in history:
-        lines.append({"event": "messages", "links": history["links"]})
-        lines.append({"event": "processes", "exit_codes": history["exit_codes"]})
-    lines.append({"event": "check", "properties": as_dicts(properties)})
-    return "".join(json.dumps(line) + "\n" for line in lines)
 
 
 class ExperimentInterrupted(KeyboardInterrupt):

@@ -34,7 +34,7 @@ import signal
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -43,13 +43,15 @@ import numpy as np
 from orchestrator.hosts import Host, LocalHost, ProcessHandle, describe_exit, stop_all
 from orchestrator.process_spec import ProcessSpec
 from orchestrator.remote_host import HostError
+from orchestrator.history import HISTORY_FILE, HistoryLog, end_lines, fault_lines
 from orchestrator.metrics import compute_metrics
+from orchestrator.nemesis import Fleet, Nemesis
 from protocol.atomic_files import write_bytes
 from orchestrator.results import (OutputError, RunFolder, estimated_trajectory_bytes,
                                   output_error, read_trajectory, write_json, write_scenario,
                                   write_status)
 from protocol import keys
-from protocol.messages import Control, Progress, Stats, new_run_key
+from protocol.messages import Control, NemesisOp, Progress, Stats, new_run_key
 from protocol.params import answer_params
 from protocol.scenario import Scenario
 from protocol.tls_files import Tls
@@ -266,11 +268,7 @@ class FleetRun:
         self.dashboard = dashboard
         self.processes: dict[str, ProcessHandle] = {}
         self.stats_samples: list[Sample] = []
-        self.nemesis_log: list[dict[str, Any]] = []   # what the nemesis actually did
         self.gone: set[str] = set()                   # robots the run goes on without
-        self.killed: list[str] = []
-        self.frozen: set[str] = set()                 # stopped by the nemesis, not yet thawed
-        self.retired: list[ProcessHandle] = []        # killed processes (reaped at the end)
         self.specs: dict[str, ProcessSpec] = {}
         self.hosts: dict[str, Host] = {host.name: host}
         self.placement: dict[str, str] = {n: host.name for n in (keys.WORLD, keys.DASHBOARD,
@@ -284,12 +282,15 @@ class FleetRun:
             self.hosts = dict(hosts)
             self.placement = place(s, list(hosts), dict(s.placement), self.ids)
         self.alive: set[str] = set()                  # processes whose `alive` token is up
-        self.nemesis_done: set[int] = set()           # indices of process_events carried out
-        self.refused: list[dict[str, Any]] = []       # nemesis requests it did not carry out
+        self.history = HistoryLog(self.out / HISTORY_FILE)   # opened in the run folder
+        self.started = False                          # the start was sent
         self.after_start = after_start
         self.before_start = before_start
         self.key = new_run_key()
         """The run's key: made here, handed to each child through its standard input."""
+        self.nemesis = Nemesis(s, Fleet(self.processes, self.gone, self._host_of, self.specs,
+                                        self.out / "logs", self.key, self._record_pid),
+                               self.history.append)
 
     # --- launching ------------------------------------------------------------------------------
 
@@ -419,6 +420,10 @@ class FleetRun:
                 raise FleetError(str(err)) from None
         self.folder = RunFolder.open(self.out, estimated_trajectory_bytes(self.s))
         self.out = self.folder.work
+        # the history is written live, into the folder the run works in (the staging folder
+        # when a previous run is there): what the nemesis does is on disk as it happens
+        self.history.path = self.out / HISTORY_FILE
+        self.nemesis.fleet.logs = self.out / "logs"
         try:
             scenario_path = write_scenario(self.out, self.s)   # what every process reads
         except OSError as err:
@@ -461,6 +466,7 @@ class FleetRun:
     def _execute_with(self, transport: Transport, scenario_path: Path,
                       launched: float) -> FleetResult:
         lingering: ProcessHandle | None = None
+        self.history.extend(fault_lines(self.s))     # the plan first; then what happens
         with transport:
             if transport.exact_keys:
                 for name in self.remote_hosts:
@@ -478,6 +484,7 @@ class FleetRun:
                         endpoint.update(host.reserve(self.run, placed))
             control = transport.publisher(keys.control(self.run))
             transport.subscribe(keys.progress(self.run), "progress")
+            transport.subscribe(keys.nemesis(self.run), "nemesis")
             everyone = [keys.WORLD, *self.ids, keys.DASHBOARD]
             answer = answer_params(self.s, self.run, self.key)
             if transport.exact_keys:       # the routers allow exact keys only
@@ -524,7 +531,7 @@ class FleetRun:
         run = _Run()
         run_started: float | None = None
         try:
-            self.specs = self._specs(endpoint, scenario_path)
+            self.specs.update(self._specs(endpoint, scenario_path))
             self._record_pid("orchestrator", os.getpid())
             for name, spec in self.specs.items():
                 self.processes[name] = self._host_of(name).spawn(
@@ -535,6 +542,7 @@ class FleetRun:
             if self.before_start is not None:
                 self.before_start(transport, self.run)
             control.put(Control(keys.ORCHESTRATOR, control.next_seq(), time.time(), "start"))
+            self.started = True
             run_started = time.monotonic()
             if self.after_start is not None:
                 self.after_start(transport, self.run)
@@ -564,12 +572,13 @@ class FleetRun:
         act on it, then SIGTERM and SIGKILL. An interrupt here kills every process at once; if
         it is the second, it is raised."""
         try:
-            self._heal()
+            self.nemesis.heal()
             try:
                 control.put(Control(keys.ORCHESTRATOR, control.next_seq(), time.time(), "stop"))
             except Exception:  # the session may be unusable on an interrupt; stop_all acts
                 pass
-            others = [p for p in self.processes.values() if p is not lingering] + self.retired
+            others = [p for p in self.processes.values() if p is not lingering] + \
+                self.nemesis.retired
             if stats is not None:          # the run got to its stop: a normal exit
                 stop_all(others, grace_s=EXIT_GRACE_S)
                 return stats, failure
@@ -583,7 +592,7 @@ class FleetRun:
 
     def _kill_all(self) -> None:
         """SIGKILL to every process it started, whatever further signals arrive meanwhile."""
-        everyone = list(self.processes.values()) + self.retired
+        everyone = list(self.processes.values()) + self.nemesis.retired
         while True:
             try:
                 for p in everyone:
@@ -603,9 +612,10 @@ class FleetRun:
         assert self.folder is not None
         stats["orchestrator"] = {"startup_s": startup_s, "run_s": run_s,
                                  "exit_codes": {n: p.poll() for n, p in self.processes.items()},
-                                 "nemesis": self.nemesis_log, "nemesis_refused": self.refused,
+                                 "nemesis": self.nemesis.log,
+                                 "nemesis_refused": self.nemesis.refused,
                                  "hosts_lost": self.hosts_lost,
-                                 "killed": sorted(set(self.killed))}
+                                 "killed": sorted(set(self.nemesis.killed))}
         status = "completed" if failure is None else (
             "interrupted" if isinstance(failure, KeyboardInterrupt) else "failed")
         reason = "" if failure is None else _describe(failure)
@@ -633,6 +643,11 @@ class FleetRun:
                 write_json(self.out / name, body)
             except OSError as err:
                 problems.append(output_error(err, self.out / name))
+        # what the processes reported, after what happened live; then the file is complete
+        self.history.extend(end_lines(stats))
+        self.history.close()
+        if self.history.error is not None:
+            problems.append(output_error(self.history.error, self.history.path))
         result = FleetResult(self.out, metrics, stats, startup_s, run_s)
         if status == "completed" and steps_done != self.s.steps:
             status, reason = "failed", f"the trajectory has {steps_done} of {self.s.steps} steps"
@@ -679,8 +694,7 @@ class FleetRun:
             if code is not None and name in self.s.robot_ids and \
                     self.s.on_robot_loss.action == "continue":
                 self.gone.add(name)
-                self.nemesis_log.append({"event": "process_exit", "robot": name,
-                                         "exit": describe_exit(code), "wall": time.time()})
+                self.nemesis.exited(name, code)
                 continue
             if code is not None:
                 what = {keys.WORLD: "the world", keys.DASHBOARD: "the dashboard"}.get(
@@ -736,6 +750,8 @@ class FleetRun:
                 self._note_alive(item)
             elif isinstance(item, Sample) and item.tag == "progress":
                 self._progress(transport, item)      # nothing is due yet: counted, dropped
+            elif isinstance(item, Sample) and item.tag == "nemesis":
+                self._nemesis(transport, item)       # nothing is due yet: refused
 
     def _watch(self, transport: Transport) -> Progress:
         """Until the world reports done or error; a dead process ends the run with an error
@@ -748,10 +764,10 @@ class FleetRun:
                     msg = self._progress(transport, item)
                     if msg is not None:
                         progress.show(msg.step)
-                        if msg.status == "nemesis":
-                            self._nemesis(transport, item.key, msg)
-                        elif msg.status != "running":
+                        if msg.status != "running":
                             return msg
+                elif isinstance(item, Sample) and item.tag == "nemesis":
+                    self._nemesis(transport, item)
                 elif isinstance(item, Sample) and item.tag == "stats":
                     self.stats_samples.append(item)
                 elif isinstance(item, LivelinessChange):
@@ -788,7 +804,7 @@ class FleetRun:
             return None
         if keys.WORLD not in self.alive:
             reason: str | None = "sender_absent"
-        elif msg.status not in ("running", "nemesis", "done", "error"):
+        elif msg.status not in ("running", "done", "error"):
             reason = "unexpected"
         elif not 0 <= msg.step <= self.s.steps or msg.steps != self.s.steps:
             reason = "out_of_range"
@@ -799,73 +815,23 @@ class FleetRun:
             return None
         return msg
 
-    def _scheduled_event(self, detail: str, step: int) -> tuple[int, str] | str:
-        """The index and action of the scheduled process event a nemesis request names, or why
-        the request is refused: the nemesis carries out only what the scenario schedules, for
-        the robot and step it names, each once."""
-        try:
-            order = json.loads(detail)
-        except ValueError:
-            return "malformed"
-        if not isinstance(order, dict) or set(order) != {"action", "robot"}:
-            return "malformed"
-        for index, event in enumerate(self.s.process_events):
-            if (event.action, event.robot) == (order["action"], order["robot"]) and \
-                    round(event.at / self.s.dt) == step and index not in self.nemesis_done:
-                return index, event.action
-        return "unscheduled"
-
-    def _nemesis(self, transport: Transport, key: str, msg: Progress) -> None:
-        """Carry out the process fault the world stopped for, and record what was done; a
-        request for anything the scenario does not schedule is counted and refused."""
-        found = self._scheduled_event(msg.detail, msg.step)
-        if isinstance(found, str):
-            transport.reject(key, found)
-            self.refused.append({"step": msg.step, "reason": found, "detail": msg.detail[:200],
-                                 "wall": time.time()})
+    def _nemesis(self, transport: Transport, item: Sample) -> None:
+        """A request to the nemesis, if it can be the world's (decoded and tagged with the run
+        key, from the world while its token is up): carried out by the nemesis, which obeys
+        only the scenario's schedule, or refused (counted by reason, and listed)."""
+        request = transport.decode(item, NemesisOp, keys.WORLD)
+        if request is None:
             return
-        index, action = found
-        self.nemesis_done.add(index)
-        robot = self.s.process_events[index].robot
-        handle = self.processes.get(robot)
-        entry = {"event": action, "robot": robot, "step": msg.step, "wall": time.time()}
-        if action == "restart":
-            self.processes[robot] = self._host_of(robot).spawn(
-                replace(self.specs[robot], join=True),
-                self.out / "logs" / f"{robot}.restart.log", self.key)
-            self.gone.discard(robot)
-            entry["result"] = f"restarted as pid {self.processes[robot].pid}"
-            self._record_pid(f"{robot}.restart", self.processes[robot].pid)
-        elif handle is None or handle.poll() is not None:
-            entry["result"] = "already gone"
-        elif action in ("freeze", "thaw"):
-            freeze = action == "freeze"
-            handle.send_signal(signal.SIGSTOP if freeze else signal.SIGCONT)
-            (self.frozen.add if freeze else self.frozen.discard)(robot)
-            deadline = time.monotonic() + 2.0
-            while (state := handle.state()) is not None and (
-                    (state == "T") != freeze) and time.monotonic() < deadline:
-                time.sleep(0.01)
-            entry["result"] = f"{'SIGSTOP' if freeze else 'SIGCONT'} sent; process state " \
-                              f"{state or 'unknown'}"
-        elif action == "kill":
-            handle.send_signal(signal.SIGKILL)
-            handle.wait(2.0)
-            entry["result"] = describe_exit(handle.poll()) if handle.poll() is not None \
-                else "still running"
-            self.gone.add(robot)
-            self.killed.append(robot)
-            self.retired.append(handle)
-        self.nemesis_log.append(entry)
-
-    def _heal(self) -> None:
-        """The nemesis undoes what it still holds: a frozen process is continued (it could not
-        even act on a SIGTERM), and the log says so."""
-        for robot in sorted(self.frozen):
-            self.processes[robot].send_signal(signal.SIGCONT)
-            self.nemesis_log.append({"event": "heal", "robot": robot, "wall": time.time(),
-                                     "result": "SIGCONT sent at the end of the run"})
-        self.frozen.clear()
+        if keys.WORLD not in self.alive:
+            transport.reject(item.key, "sender_absent")
+            return
+        if not self.started:
+            self.nemesis.refuse(request, "before_start")
+            transport.reject(item.key, "before_start")
+            return
+        done = self.nemesis.request(request)
+        if isinstance(done, str):
+            transport.reject(item.key, done)
 
     def _world_error(self, transport: Transport, wait_s: float = 0.5) -> str | None:
         deadline = time.monotonic() + wait_s

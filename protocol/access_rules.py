@@ -60,7 +60,7 @@ def grants(s: Scenario, run: str, hosts: list[str]) -> dict[str, Grants]:
             ask=[keys.params(run, rid)])
     out[keys.WORLD] = Grants(
         put=[*(keys.sense(run, r) for r in ids), keys.world_round(run), keys.progress(run),
-             keys.stats(run, keys.WORLD), keys.frame(run)],
+             keys.nemesis(run), keys.stats(run, keys.WORLD), keys.frame(run)],
         subscribe=[*(keys.command(run, r) for r in ids), keys.control(run)],
         tokens=[keys.alive(run, keys.WORLD), keys.ready(run, keys.WORLD)],
         watch=[*(keys.alive(run, p) for p in (keys.ORCHESTRATOR, *processes) if p != keys.WORLD),
@@ -74,7 +74,8 @@ def grants(s: Scenario, run: str, hosts: list[str]) -> dict[str, Grants]:
         ask=[keys.params(run, keys.DASHBOARD)])
     out[keys.ORCHESTRATOR] = Grants(
         put=[keys.control(run)],
-        subscribe=[keys.progress(run), *(keys.stats(run, p) for p in processes)],
+        subscribe=[keys.progress(run), keys.nemesis(run),
+                   *(keys.stats(run, p) for p in processes)],
         tokens=[keys.alive(run, keys.ORCHESTRATOR)],
         watch=[*(keys.alive(run, p) for p in processes), *(keys.ready(run, p) for p in processes),
                *(keys.host(h) for h in hosts)],

@@ -7,6 +7,7 @@
 | `fleet/<run>/robot/<id>/cmd` | robot <id> -> world | `Command` (v, omega, ...) |
 | `fleet/<run>/world/round` | world -> robots | `Round` (exact mode: another exchange round) |
 | `fleet/<run>/world/progress` | world -> orchestrator | `Progress` |
+| `fleet/<run>/world/nemesis` | world -> orchestrator | `NemesisOp` (carry out a scheduled process event) |
 | `fleet/<run>/world/frame` | world -> dashboard | `Frame` (the whole fleet, one step) |
 | `fleet/<run>/control` | orchestrator -> all | `Control` (start, stop) |
 | `fleet/<run>/stats/<id>` | every process -> orchestrator | `Stats` (at the end) |
@@ -63,6 +64,12 @@ def frame(run: str) -> str:
 
 def progress(run: str) -> str:
     return f"{_root(run)}/world/progress"
+
+
+def nemesis(run: str) -> str:
+    """The world's requests to the orchestrator's nemesis (one key: one publisher, one
+    subscriber, so the access rules can give it to exactly those two)."""
+    return f"{_root(run)}/world/nemesis"
 
 
 def control(run: str) -> str:

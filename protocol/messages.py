@@ -164,7 +164,8 @@ class Control:
 
 @dataclass(frozen=True)
 class Progress:
-    """world -> orchestrator: how far the run is; `status` running | done | error."""
+    """world -> orchestrator: how far the run is; `status` running | done | error (process
+    faults are asked for with `NemesisOp`, on a key of their own)."""
 
     TYPE: ClassVar[str] = "progress"
     sender: str
@@ -174,6 +175,23 @@ class Progress:
     steps: int
     status: str
     detail: str
+
+
+@dataclass(frozen=True)
+class NemesisOp:
+    """world -> orchestrator: carry out the scenario's process event number `event` (its index
+    in `process_events`): `action` on `robot`, due at `step`. The orchestrator's nemesis obeys
+    only a request that names a scheduled event exactly (index, action, robot and step), once."""
+
+    TYPE: ClassVar[str] = "nemesis"
+    sender: str
+    seq: int
+    sent: float
+    step: int
+    event: int
+    action: str
+    """kill | restart | freeze | thaw"""
+    robot: str
 
 
 @dataclass(frozen=True)
@@ -199,10 +217,10 @@ class Params:
     body: str
 
 
-Message = Union[Sense, State, Command, Frame, Round, Control, Progress, Stats, Params]
+Message = Union[Sense, State, Command, Frame, Round, Control, Progress, NemesisOp, Stats, Params]
 MESSAGE_TYPES: dict[str, type] = {cls.TYPE: cls for cls in
-                                  (Sense, State, Command, Frame, Round, Control, Progress, Stats,
-                                   Params)}
+                                  (Sense, State, Command, Frame, Round, Control, Progress,
+                                   NemesisOp, Stats, Params)}
 _MAX_TEXT = 64 << 20
 _MAX_LIST = 1 << 16
 

@@ -32,7 +32,8 @@ import numpy as np
 
 from protocol import keys
 from protocol.admission import Admission
-from protocol.messages import Command, Control, Frame, Progress, Round, Sense, Stats
+from protocol.messages import (Command, Control, Frame, NemesisOp, Progress, Round, Sense,
+                               Stats)
 from protocol.scenario import ProcessEvent, Scenario, graph_components
 from protocol.atomic_files import write_json, write_npz
 from protocol.shell import (ORCHESTRATOR_GRACE_S, deferred_interrupts, failed_log_writes,
@@ -326,9 +327,14 @@ class World:
                 self._ask_nemesis(k, event)
 
     def _ask_nemesis(self, k: int, event: ProcessEvent) -> None:
-        self.progress_pub.put(Progress(keys.WORLD, self.progress_pub.next_seq(), self.t.now(), k,
-                                       self.s.steps, "nemesis", json.dumps(
-                                           {"action": event.action, "robot": event.robot})))
+        """A typed request on the nemesis key, naming the event by its index in the scenario
+        (the orchestrator carries out only a scheduled event, once). The publisher is declared
+        at the first request: a run without process events never declares it."""
+        if getattr(self, "nemesis_pub", None) is None:
+            self.nemesis_pub = self.t.publisher(keys.nemesis(self.run), not self.realtime)
+        index = next(i for i, e in enumerate(self.s.process_events) if e is event)
+        self.nemesis_pub.put(NemesisOp(keys.WORLD, self.nemesis_pub.next_seq(), self.t.now(), k,
+                                       index, event.action, event.robot))
 
     def _nemesis_done(self, action: str, i: int) -> bool:
         """A killed robot is gone when its token is; a frozen one when its lease has run out

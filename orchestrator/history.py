@@ -1,0 +1,112 @@
+"""`history.jsonl`: what happened in a run, one JSON object a line, written as it happens.
+
+A fleet run opens the file in its run folder (the staging folder while the run is under way,
+orchestrator/results.py) before anything starts and appends to it as things happen:
+
+* `{"event": "fault", ...}`: each network fault of the scenario (model, parameters, filters,
+  window), first, as the fault layer will apply them;
+* `{"event": "nemesis", "type": "invoke" | "ok" | "fail", "action": ..., ...}`: each operation
+  of the nemesis (orchestrator/nemesis.py) when it starts and when it completes, with what was
+  done (signal, pid, process state, result);
+* `{"event": "nemesis_refused", ...}`: a request the nemesis did not carry out, and why;
+* `{"event": "process_exit", ...}`: a robot process that ended by itself during the run;
+* at the end, from what the processes reported: `{"event": "world", "what": ...}` for each
+  event the world saw (`robot_lost`, `graph_disconnected`, `robot_rejoined`), then
+  `{"event": "messages", "links": [...]}` and `{"event": "processes", "exit_codes": {...}}`;
+* an experiment adds `{"event": "check", "properties": [...]}` (orchestrator/checker.py reads
+  the lines above).
+
+Why appended, not written whole like the other result files: the history is a log of events
+in wall-clock order, and a run that crashes or is killed must keep what it did up to then.
+Each line goes to the file in one `write` on a descriptor opened with O_APPEND, so a line is
+either in the file whole or, after a crash in the middle of that very write, cut short at the
+end; `read_history` leaves such a last line out.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+from protocol.scenario import Scenario
+
+HISTORY_FILE = "history.jsonl"
+
+Entry = dict[str, Any]
+
+
+class HistoryLog:
+    """Appends entries to a history file, each line in one write, as soon as it is given. A
+    failed write (a full disk) is kept in `error` and stops the log; the run goes on and says
+    at its end that the history was not saved whole."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self.error: OSError | None = None
+        self._fd: int | None = None
+
+    def append(self, entry: Entry) -> None:
+        if self.error is not None:
+            return
+        data = (json.dumps(entry) + "\n").encode()
+        try:
+            if self._fd is None:
+                self.path.parent.mkdir(parents=True, exist_ok=True)
+                self._fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+            written = os.write(self._fd, data)
+            while written < len(data):      # only on a nearly full disk; the rest follows
+                written += os.write(self._fd, data[written:])
+        except OSError as err:
+            if err.filename is None:
+                err.filename = str(self.path)
+            self.error = err
+
+    def extend(self, entries: list[Entry]) -> None:
+        for entry in entries:
+            self.append(entry)
+
+    def close(self) -> None:
+        """Flush to disk and close (the run folder is then moved into place)."""
+        if self._fd is None:
+            return
+        try:
+            os.fsync(self._fd)
+        except OSError as err:
+            self.error = self.error or err
+        finally:
+            os.close(self._fd)
+            self._fd = None
+
+
+def parse_history(text: str) -> list[Entry]:
+    """The entries of a history file's text; a last line without its newline (a write cut
+    short by a crash) is left out."""
+    lines = text.split("\n")
+    return [json.loads(line) for line in lines[:-1] if line]
+
+
+def read_history(path: str | Path) -> list[Entry]:
+    return parse_history(Path(path).read_text())
+
+
+def fault_lines(s: Scenario) -> list[Entry]:
+    """The scenario's network faults as history entries (`stop` None: to the end)."""
+    return [{"event": "fault", "model": f.model, "params": dict(f.params),
+             "kinds": list(f.kinds), "senders": list(f.senders),
+             "receivers": list(f.receivers), "start": f.start,
+             "stop": None if f.stop == float("inf") else f.stop} for f in s.faults]
+
+
+def end_lines(stats: dict[str, Any]) -> list[Entry]:
+    """What a fleet run's processes reported at its end, as history entries: the world's
+    events (each with `what`), the message counts per link and the exit codes."""
+    world = stats.get("processes", {}).get("world", {})
+    lines: list[Entry] = [{"event": "world", "what": seen["event"],
+                           **{k: v for k, v in seen.items() if k != "event"}}
+                          for seen in world.get("events", [])]
+    lines.append({"event": "messages", "links": stats.get("links", [])})
+    lines.append({"event": "processes",
+                  "exit_codes": stats.get("orchestrator", {}).get("exit_codes", {})})
+    return lines
