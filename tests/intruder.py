@@ -23,14 +23,15 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import zenoh  # noqa: E402
 
 from protocol import keys  # noqa: E402
-from protocol.messages import (Command, Control, Progress, Sense, State, encode,  # noqa: E402
-                               new_run_key)
+from protocol.messages import (Command, Control, NemesisOp, Progress, Sense,  # noqa: E402
+                               State, encode, new_run_key)
 from protocol.transport import session_config  # noqa: E402
 
 
 def forgeries(run: str, robots: list[str], steps: int, key: bytes) -> list[tuple[str, bytes]]:
     """What the reviewer's attacker sent: a command and a state with a huge step, a sensing, a
-    nemesis order, one with a non-JSON detail, and a stop; plus plausible in-range ones."""
+    nemesis order (the old way, as a progress report, and a typed one), one with a non-JSON
+    detail, and a stop; plus plausible in-range ones."""
     victim, other = robots[-1], robots[0]
     now = time.time()
     out = []
@@ -47,6 +48,8 @@ def forgeries(run: str, robots: list[str], steps: int, key: bytes) -> list[tuple
                                                              "robot": robots[1]})), key)))
     out.append((keys.progress(run), encode(Progress(
         keys.WORLD, 2, now, 3, steps, "nemesis", "{not json"), key)))
+    out.append((keys.nemesis(run), encode(NemesisOp(keys.WORLD, 1, now, 3, 0, "kill",
+                                                    robots[1]), key)))
     out.append((keys.control(run), encode(Control(keys.ORCHESTRATOR, 9, now, "stop"), key)))
     return out
 

@@ -9,8 +9,9 @@ that gets a session (none should) subscribes to `fleet/**` and sends a stop.
 
 An insider holds r1's certificate and the run key (a compromised robot): one session (the
 forger) sends r2's state and command and a stop on `control`, all made with the run key (a
-step out of the run, so a receiver that got one would count it as rejected) and declares r2's
-liveliness token; another (the spy) subscribes to `fleet/**`, to r2's sensing and to the world's
+step out of the run, so a receiver that got one would count it as rejected), a request to the
+nemesis as if from the world (to kill r2; the orchestrator would list it as refused), and
+declares r2's liveliness token; another (the spy) subscribes to `fleet/**`, to r2's sensing and to the world's
 frames. It prints `first round sent` once the forgeries have gone out, goes on every 20 ms
 until SIGTERM, then prints one JSON line: the outsiders' outcome, what the spy received, what
 was put per key."""
@@ -30,7 +31,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import zenoh  # noqa: E402
 
 from protocol import keys  # noqa: E402
-from protocol.messages import Command, Control, State, encode  # noqa: E402
+from protocol.messages import Command, Control, NemesisOp, State, encode  # noqa: E402
 from protocol.tls_files import Tls  # noqa: E402
 from protocol.transport import secure_client_config  # noqa: E402
 
@@ -97,6 +98,8 @@ def main() -> int:
             "r2", 1, now, 10 ** 9, 1, 0.0, 3.0, (0.0, 0.0), 0.0, 0.0, (0.0, 0.0), [], []),
             run_key)),
         (keys.control(args.run), encode(Control(keys.ORCHESTRATOR, 99, now, "stop"), run_key)),
+        (keys.nemesis(args.run), encode(NemesisOp(keys.WORLD, 1, now, 3, 0, "kill", "r2"),
+                                        run_key)),
     ]
     time.sleep(0.3)                     # the declarations are in place
 

@@ -106,12 +106,23 @@ def _arrays(s, spread_after: float, heal_index: int):
             "exact_rounds": np.ones(steps, int)}
 
 
+def _fault(start: float, stop: float | None) -> dict:
+    return {"event": "fault", "model": "loss", "start": start, "stop": stop}
+
+
+def _op(type_: str, action: str, robot: str, at: float, **done) -> dict:
+    """A nemesis entry of history.jsonl (orchestrator/nemesis.py Op.line)."""
+    return {"event": "nemesis", "type": type_, "action": action, "robot": robot,
+            "step": round(at / 0.025), "index": 0, "at": at, "wall": 0.0, "pid": 1,
+            "signal": None, "state": None, "result": "", **done}
+
+
 def test_checker_properties_against_a_synthetic_history() -> None:
     s = load_scenario(CONFIGS / "paper-3-line.yaml", ["duration=40", "obstacles=[]"])
-    history = {"faults": [{"start": 5.0, "stop": 10.0}],
-               "links": [{"key": "fleet/x/robot/r1/state", "to": "r2", "sent": 10,
-                          "received": 9, "rejected": 0}],
-               "exit_codes": {"world": 0, "r1": 0, "r2": -9, "r3": 0}}
+    history = [_fault(5.0, 10.0),
+               {"event": "messages", "links": [{"key": "fleet/x/robot/r1/state", "to": "r2",
+                                                "sent": 10, "received": 9, "rejected": 0}]},
+               {"event": "processes", "exit_codes": {"world": 0, "r1": 0, "r2": -9, "r3": 0}}]
     by_name = {p.name: p for p in check(s, history, _arrays(s, 1.0, int(25 / s.dt)),
                                         CheckOptions(reconverge_within=20.0))}
     assert by_name["no_collision"].passed and by_name["clearance"].passed
@@ -119,23 +130,55 @@ def test_checker_properties_against_a_synthetic_history() -> None:
     assert by_name["reconverges"].figure == pytest.approx(15.0, abs=s.dt)
     assert by_name["runtime_lost_nothing"].passed is False
     assert by_name["every_process_ended"].passed is False
-    late = {p.name: p for p in check(s, {"faults": [{"start": 5.0, "stop": 10.0}]},
-                                     _arrays(s, 1.0, int(35 / s.dt)))}
+    # r2's SIGKILL exit is expected once the nemesis killed it (a kill it only invoked is not)
+    invoked = history + [_op("invoke", "kill", "r2", 20.0)]
+    by_name = {p.name: p for p in check(s, invoked, _arrays(s, 1.0, int(25 / s.dt)))}
+    assert by_name["every_process_ended"].passed is False
+    killed = invoked + [_op("ok", "kill", "r2", 20.0, signal="SIGKILL")]
+    by_name = {p.name: p for p in check(s, killed, _arrays(s, 1.0, int(25 / s.dt)))}
+    assert by_name["every_process_ended"].passed is True
+    assert by_name["runtime_lost_nothing"].passed is True      # r2 was away: not counted
+    late = {p.name: p for p in check(s, [_fault(5.0, 10.0)], _arrays(s, 1.0, int(35 / s.dt)))}
     assert late["reconverges"].passed is False
-    none = {p.name: p for p in check(s, {}, _arrays(s, 0.0, 0))}
+    none = {p.name: p for p in check(s, [], _arrays(s, 0.0, 0))}
     assert none["reconverges"].passed is None
+    assert [p.name for p in check(s, [], _arrays(s, 0.0, 0))] == [
+        "no_collision", "clearance", "reconverges", "no_velocity_jump_outside_faults"]
+
+
+def test_each_checker_property_reads_the_history_it_names() -> None:
+    """The properties one by one against hand-written histories: the world's account, only in
+    a fleet's history (its `processes` entry), decides process_faults_as_planned."""
+    from orchestrator.checker import (Recorded, graph_stayed_connected,
+                                      process_faults_as_planned)
+    s = load_scenario(CONFIGS / "paper-3-line.yaml", [
+        "duration=10", "on_robot_loss.action=continue",
+        "process_events=[{action: kill, robot: r2, at: 2}, {action: restart, robot: r2, at: 4}]"])
+    arrays = _arrays(s, 0.0, 0)
+    world = [{"event": "world", "what": "robot_lost", "robot": "r2", "step": 80},
+             {"event": "world", "what": "graph_disconnected", "step": 80,
+              "components": [["r1"], ["r3"]]},
+             {"event": "world", "what": "robot_rejoined", "robot": "r2", "step": 160}]
+    ended = [{"event": "processes", "exit_codes": {}}]
+    assert process_faults_as_planned(Recorded(s, world, arrays)) is None     # not a fleet
+    planned = process_faults_as_planned(Recorded(s, world + ended, arrays))
+    assert planned is not None and planned.passed is True and planned.figure == 2
+    missed = process_faults_as_planned(Recorded(s, world[:2] + ended, arrays))
+    assert missed is not None and missed.passed is False
+    apart = graph_stayed_connected(Recorded(s, world, arrays))
+    assert apart is not None and apart.passed is False and "[['r1'], ['r3']]" in apart.detail
+    assert graph_stayed_connected(Recorded(s, world[:1], arrays)) is None
 
 
 def test_a_robot_away_is_a_fault_window_until_it_is_back() -> None:
     from orchestrator.checker import fault_windows
     s = load_scenario(CONFIGS / "paper-3-line.yaml", ["duration=40"])
-    history = {"process_events": [{"action": "freeze", "robot": "r2", "start": 5.0},
-                                  {"action": "thaw", "robot": "r2", "start": 9.0},
-                                  {"action": "kill", "robot": "r3", "start": 12.0}],
-               "faults": [{"start": 1.0, "stop": None}]}
+    ops = [_op("invoke", "freeze", "r2", 5.0), _op("ok", "freeze", "r2", 5.0),
+           _op("ok", "thaw", "r2", 9.0), _op("ok", "kill", "r3", 12.0),
+           _op("fail", "kill", "r1", 13.0, result="already gone")]   # did not happen
+    history = [_fault(1.0, None), *ops]
     assert sorted(fault_windows(history, s)) == [(1.0, 40.0), (5.0, 9.0), (12.0, 40.0)]
-    history["process_events"].append({"action": "restart", "robot": "r3", "start": 20.0})
-    history["faults"] = []
+    history = [*ops, _op("ok", "restart", "r3", 20.0)]
     assert sorted(fault_windows(history, s)) == [(5.0, 9.0), (12.0, 20.0)]
     by_name = {p.name: p for p in check(s, history, _arrays(s, 1.0, int(25 / s.dt)))}
     assert by_name["reconverges"].passed is True            # 5 s after the restart at 20 s
@@ -192,10 +235,12 @@ def test_checker_flags_corruption_the_decoder_accepted() -> None:
     s = load_scenario(CONFIGS / "paper-3-line.yaml", ["duration=10", "obstacles=[]"])
     row = {"key": "fleet/x/robot/r1/state", "to": "r2", "sent": 10, "received": 10,
            "rejected": 3, "rejected_by": {"checksum": 3}}
-    ok = {p.name: p for p in check(s, {"links": [row]}, _arrays(s, 0.0, 0))}
+    ok = {p.name: p for p in check(s, [{"event": "messages", "links": [row]}],
+                                   _arrays(s, 0.0, 0))}
     assert ok["corruption_always_detected"].passed is True
     row = {**row, "rejected_by": {"checksum": 2, "undetected": 1}}
-    bad = {p.name: p for p in check(s, {"links": [row]}, _arrays(s, 0.0, 0))}
+    bad = {p.name: p for p in check(s, [{"event": "messages", "links": [row]}],
+                                    _arrays(s, 0.0, 0))}
     assert bad["corruption_always_detected"].passed is False
     assert bad["corruption_always_detected"].figure == 1
 
@@ -227,9 +272,15 @@ def test_the_checker_reports_a_killed_and_restarted_follower(tmp_path) -> None:
     assert checks["runtime_lost_nothing"]["passed"] is True
     assert checks["reconverges"]["passed"] is not None           # judged after the restart
     history = [json.loads(line) for line in open(run / "history.jsonl")]
-    nemesis = [(h["action"], h["robot"], h["step"]) for h in history if h["event"] == "nemesis"]
-    assert nemesis == [("kill", "r2", 80), ("restart", "r2", 160)]
-    assert "SIGKILL" in [h for h in history if h["event"] == "nemesis"][0]["result"]
+    nemesis = [(h["type"], h["action"], h["robot"], h["step"], h["index"]) for h in history
+               if h["event"] == "nemesis"]
+    assert nemesis == [("invoke", "kill", "r2", 80, 0), ("ok", "kill", "r2", 80, 0),
+                       ("invoke", "restart", "r2", 160, 1), ("ok", "restart", "r2", 160, 1)]
+    killed, restarted = [h for h in history if h["event"] == "nemesis" and h["type"] == "ok"]
+    assert "SIGKILL" in killed["result"] and killed["signal"] == "SIGKILL"
+    pids = json.loads((run / "pids.json").read_text())
+    assert killed["pid"] == pids["r2"] and restarted["pid"] == pids["r2.restart"]
+    assert [h["event"] for h in history][-4:] == ["world", "messages", "processes", "check"]
     seen = [(h["what"], h.get("robot"), h["step"]) for h in history if h["event"] == "world"]
     assert seen == [("robot_lost", "r2", 80), ("graph_disconnected", None, 80),
                     ("robot_rejoined", "r2", 160)]

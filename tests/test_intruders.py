@@ -22,7 +22,7 @@ from conftest import CONFIGS, ROOT
 from orchestrator.fleet_run import run_fleet
 from orchestrator.reference_runner import simulate
 from protocol import keys
-from protocol.messages import Command, Progress, Sense, State, encode
+from protocol.messages import Command, NemesisOp, Progress, Sense, State, encode
 from protocol.scenario_file import load_scenario
 
 
@@ -106,6 +106,7 @@ def test_an_outsider_without_the_run_key_is_rejected_everywhere_and_changes_noth
         keys.sense(run, sensed): [procs[sensed]],
         keys.control(run): [procs[p] for p in (keys.WORLD, *s.robot_ids)],
         keys.progress(run): [result.stats["orchestrator_messages"]],
+        keys.nemesis(run): [result.stats["orchestrator_messages"]],
     }
     for key, receivers in reached.items():
         assert sent[key] > 0
@@ -120,8 +121,13 @@ def test_an_outsider_without_the_run_key_is_rejected_everywhere_and_changes_noth
 def test_an_insider_with_the_key_meets_the_bounds_and_the_nemesis_rules(tmp_path) -> None:
     """Made with the run's key and sent from the orchestrator's own session (connected to
     every process): what no honest sender can send now is rejected by reason and counted
-    exactly; a nemesis order the scenario does not schedule is refused, never carried out."""
-    s = load_scenario(CONFIGS / "paper-4-agents.yaml", ["duration=20"])
+    exactly; a nemesis order the scenario does not schedule is refused, never carried out:
+    one for an event it has not, one for its scheduled kill at another step, one that is not
+    an action, one from a robot (its sender is not the world's), and the old way of asking (a
+    progress report with status `nemesis`). The scheduled kill is carried out, once."""
+    s = load_scenario(CONFIGS / "paper-4-agents.yaml", [
+        "duration=20", "on_robot_loss.action=continue",
+        "process_events=[{action: kill, robot: r3, at: 19}]"])
     victim, other = s.robot_ids[-1], s.robot_ids[0]
     steps = s.steps
 
@@ -142,9 +148,12 @@ def test_an_insider_with_the_key_meets_the_bounds_and_the_nemesis_rules(tmp_path
                                           (5.0, 5.0), 0.0))
         put(keys.sense(run, victim), Sense(keys.WORLD, 1, now, steps - 1, 0.0, (9.0, 9.0, 0.0),
                                            (0.1, 0.0), True, 0.5, True, list(s.robot_ids)))
+        put(keys.nemesis(run), NemesisOp(keys.WORLD, 1, now, 3, 1, "kill", "r2"))
+        put(keys.nemesis(run), NemesisOp(keys.WORLD, 2, now, 3, 0, "kill", "r3"))
+        put(keys.nemesis(run), NemesisOp(keys.WORLD, 3, now, 3, 0, "explode", "r3"))
+        put(keys.nemesis(run), NemesisOp("r2", 1, now, 760, 0, "kill", "r3"))
         put(keys.progress(run), Progress(keys.WORLD, 1, now, 3, steps, "nemesis",
                                          json.dumps({"action": "kill", "robot": "r2"})))
-        put(keys.progress(run), Progress(keys.WORLD, 2, now, 3, steps, "nemesis", "{not json"))
         put(keys.progress(run), Progress(keys.WORLD, 3, now, 3, steps, "finished", ""))
         put(keys.progress(run), Progress(keys.WORLD, 4, now, 10 ** 6, steps, "running", ""))
 
@@ -152,10 +161,22 @@ def test_an_insider_with_the_key_meets_the_bounds_and_the_nemesis_rules(tmp_path
     _assert_equal_to_sim(s, tmp_path / "run")
     run, procs = result.stats["run"], result.stats["processes"]
     orchestrator = result.stats["orchestrator"]
-    assert all(code == 0 for code in orchestrator["exit_codes"].values())
-    assert orchestrator["nemesis"] == [] and orchestrator["killed"] == []
-    assert sorted(r["reason"] for r in orchestrator["nemesis_refused"]) == ["malformed",
-                                                                              "unscheduled"]
+    assert all(code == 0 for name, code in orchestrator["exit_codes"].items() if name != "r3")
+    # only the scheduled kill, once, at its step (760), by the world's request
+    assert [(n["event"], n["robot"], n["step"]) for n in orchestrator["nemesis"]] == [
+        ("kill", "r3", 760)]
+    assert orchestrator["killed"] == ["r3"]
+    assert sorted(r["reason"] for r in orchestrator["nemesis_refused"]) == [
+        "malformed", "unscheduled", "unscheduled"]
+    assert procs["world"]["events"][0] == {"step": 760, "t": 19.0, "event": "robot_lost",
+                                           "robot": "r3"}
+    nemesis = result.stats["orchestrator_messages"]["rejected"][keys.nemesis(run)]
+    assert nemesis == {"unscheduled": 2, "malformed": 1, "sender": 1}, nemesis
+    history = [json.loads(line) for line in open(tmp_path / "run" / "history.jsonl")]
+    assert [h["reason"] for h in history if h["event"] == "nemesis_refused"] == [
+        "unscheduled", "unscheduled", "malformed"]
+    assert [(h["type"], h["robot"], h["step"]) for h in history if h["event"] == "nemesis"] \
+        == [("invoke", "r3", 760), ("ok", "r3", 760)]
     world_cmd = procs["world"]["rejected"][keys.command(run, victim)]
     assert world_cmd == {"out_of_range": 3, "ahead": 1}, world_cmd
     for neighbour, _ in s.neighbours(other):
@@ -163,8 +184,7 @@ def test_an_insider_with_the_key_meets_the_bounds_and_the_nemesis_rules(tmp_path
         assert at == {"out_of_range": 3, "ahead": 1}, (neighbour, at)
     assert procs[victim]["rejected"][keys.sense(run, victim)] == {"ahead": 1}
     progress = result.stats["orchestrator_messages"]["rejected"][keys.progress(run)]
-    assert progress == {"unscheduled": 1, "malformed": 1, "unexpected": 1,
-                        "out_of_range": 1}, progress
+    assert progress == {"unexpected": 2, "out_of_range": 1}, progress
     assert math.isclose(result.metrics["steps"], steps)
 
 

@@ -106,7 +106,10 @@ def test_access_rules_give_each_identity_exact_keys_of_its_own() -> None:
         "world", "orchestrator", "r2", "r4"))
     assert [who for who, x in g.items() if keys.control(run) in x.put] == ["orchestrator"]
     assert sorted(k.rsplit("/", 1)[-1] for k in g["world"].put) == sorted(
-        ["sense"] * 4 + ["round", "progress", "world", "frame"])
+        ["sense"] * 4 + ["round", "progress", "nemesis", "world", "frame"])
+    # the nemesis obeys the world only: it alone may put a request, the orchestrator hear it
+    assert [who for who, x in g.items() if keys.nemesis(run) in x.put] == ["world"]
+    assert [who for who, x in g.items() if keys.nemesis(run) in x.subscribe] == ["orchestrator"]
     assert g["dashboard"].subscribe == [keys.frame(run), keys.control(run)]
     acl = access_control(s, run, ["local"], ["host-local"])
     assert acl["default_permission"] == "deny"
@@ -228,7 +231,7 @@ def test_a_secure_run_equals_fleet_sim_and_no_intruder_gets_a_sample_in_or_out(
     assert all(code == 0 for code in result.stats["orchestrator"]["exit_codes"].values())
     sent_by = {row["key"]: row["sent"] for row in result.stats["links"]}
     forged = [keys.state(run, "r2"), keys.command(run, "r2"), keys.control(run)]
-    for key in forged:
+    for key in forged + [keys.nemesis(run)]:
         assert report["sent"][key] > 0
     # a forged state or command that arrived would be rejected (its step is out of the run)
     # and a forged stop obeyed (the run would have ended early): the receivers got only what
@@ -241,8 +244,11 @@ def test_a_secure_run_equals_fleet_sim_and_no_intruder_gets_a_sample_in_or_out(
         row["to"] for row in result.stats["links"] if row["key"] in forged[:2]}
     denied = result.stats["routers"]["local"]
     by_key, by_who = denied["by_key"], denied["by_identity"]
-    for key in forged:
+    for key in forged + [keys.nemesis(run)]:
         assert by_key[key] == report["sent"][key], (key, by_key)
+    # r1's nemesis request never reached the orchestrator: nothing received, nothing refused
+    assert keys.nemesis(run) not in result.stats["orchestrator_messages"]["received"]
+    assert result.stats["orchestrator"]["nemesis_refused"] == []
     assert by_key["fleet/**"] >= 1 and by_key[keys.sense(run, "r2")] >= 1
     assert by_key[keys.frame(run)] >= 1 and by_key[keys.alive(run, "r2")] >= 1
     assert set(by_who) == {"r1 put ingress", "r1 declare_subscriber ingress",
