@@ -262,3 +262,21 @@ def test_a_secure_run_equals_fleet_sim_and_no_intruder_gets_a_sample_in_or_out(
     assert procs["world"]["received"][keys.command(run, "r1")] == sent_by[
         keys.command(run, "r1")]
     assert os.path.exists(out / "stats" / "router-local.json")
+
+
+def test_the_world_asks_the_nemesis_through_the_access_rules(tmp_path, certs) -> None:
+    """In a secure run the world's requests to the nemesis pass the router (its own key, which
+    only the orchestrator hears): r2 is killed and restarted at its steps, as `fleet sim`
+    does it, and nothing is denied on that key."""
+    s = load_scenario(CONFIGS / "paper-4-agents.yaml", [
+        "duration=5", "on_robot_loss.action=continue",
+        "process_events=[{action: kill, robot: r2, at: 1}, {action: restart, robot: r2, at: 3}]"])
+    result = run_fleet(s, tmp_path / "run", show_progress=False, certs=certs)
+    _assert_equal_to_sim(s, tmp_path / "run")
+    orchestrator = result.stats["orchestrator"]
+    assert [(n["event"], n["step"]) for n in orchestrator["nemesis"]] == [
+        ("kill", 40), ("restart", 120)]
+    assert orchestrator["nemesis_refused"] == []
+    run = result.stats["run"]
+    assert result.stats["orchestrator_messages"]["received"][keys.nemesis(run)] == 2
+    assert keys.nemesis(run) not in result.stats["routers"]["local"]["by_key"]
