@@ -11,7 +11,7 @@ Faults apply at the receiving end of a link (`state` robot -> robot, `sense` wor
 robot and the world put their incoming messages through (the in-process engine makes the same
 decisions), and `faults.receiver.SequenceTracker` is the receiver's deduplication and reorder
 detection. Process faults (kill, restart, freeze, thaw) are carried out by the orchestrator's
-nemesis (`orchestrator.fleet_run`); experiments and the checker live in `orchestrator`.
+nemesis (`orchestrator.nemesis`); experiments and the checker live in `orchestrator`.
 """
 
 from faults import (corruption, duplication, latency, loss, noop, partition,  # noqa: F401

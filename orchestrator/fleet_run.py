@@ -5,7 +5,10 @@ process, spawns the world and one agent per robot, waits until all of them are c
 everyone they talk to (their `ready` liveliness tokens), starts the run, shows progress, stops
 it and collects `trajectory.npz` (written by the world, in the `fleet sim` format),
 `metrics.json`, per-process logs (`logs/`), message statistics (`stats.json`), the pids of
-the processes it started (`pids.json`) and how the run ended (`status.json`).
+the processes it started (`pids.json`), how the run ended (`status.json`) and its history
+(`history.jsonl`, orchestrator/history.py: appended as things happen, the nemesis' operations
+among them; the world asks the nemesis with `NemesisOp`, orchestrator/nemesis.py carries them
+out).
 
 Results are never lost or corrupt (orchestrator/results.py): every file is written whole or not
 at all; a run into a folder that holds a previous run works beside it and replaces it only when

@@ -4,7 +4,8 @@ the recording and the figures, written so that results are never lost or corrupt
 * Every file is written whole or not at all (`atomic_write`, protocol/atomic_files.py, which
   the world process uses too): to a temporary name beside it, flushed to disk, then renamed
   over the final name. A reader, a crash or a full disk never leaves a half file under a final
-  name.
+  name. The one exception is `history.jsonl`, a log appended to line by line while the run goes
+  (orchestrator/history.py): whole but for, after a crash, its last line.
 * A run replaces the results in its folder only when it is complete (`RunFolder`): a run into a
   folder that holds a previous run works in a staging folder beside it (`<out>.partial`) that is
   moved into place when the run completes. An interrupted or failed run keeps the previous run
