@@ -408,7 +408,9 @@ def _print_run_summary(s, result, realtime: bool) -> None:
         print(f"  step {event['step']}: {what}: {target}")
     for done in result.stats["orchestrator"].get("nemesis", []):
         at = f"step {done['step']}" if "step" in done else "end"
-        print(f"  nemesis, {at}: {done['event']} {done['robot']}: {done['result']}")
+        # a robot that ended by itself is in this log too, with its exit instead of a result
+        print(f"  nemesis, {at}: {done['event']} {done['robot']}: "
+              f"{done.get('result', done.get('exit', ''))}")
     rejected = sum(row["rejected"] for row in result.stats["links"])
     reasons: dict[str, int] = {}
     for row in result.stats["links"]:

@@ -393,20 +393,32 @@ def test_a_frozen_robot_is_noticed_by_its_lease_and_rejoins_when_thawed(tmp_path
 
 
 def test_an_interrupt_during_a_freeze_leaves_no_process(tmp_path) -> None:
-    """The nemesis heals what it holds: a stopped robot is continued so it can be stopped."""
+    """The nemesis heals what it holds: a stopped robot is continued so it can be stopped.
+    Its history is written as it goes: the freeze is on disk while r2 is frozen, and the
+    interrupted run's history ends with the heal."""
     proc, out = _start_fleet(tmp_path, "--set", "on_robot_loss.action=continue", "--set",
                              "process_events=[{action: freeze, robot: r2, at: 2}, "
                              "{action: thaw, robot: r2, at: 150}]")
     pids = _pids(out)
+    from orchestrator.history import read_history
     from orchestrator.hosts import process_state
+
+    def ops() -> list[tuple[str, str]]:
+        return [(e["type"], e["action"]) for e in read_history(out / "history.jsonl")
+                if e["event"] == "nemesis"]
     try:
         _wait_for(lambda: process_state(pids["r2"]) == "T", 30, "r2 to be frozen")
+        _wait_for(lambda: ops() == [("invoke", "freeze"), ("ok", "freeze")], 5,
+                  "the freeze in the history")
         proc.send_signal(signal.SIGINT)
         proc.wait(timeout=10)
     finally:
         os.killpg(proc.pid, signal.SIGKILL) if proc.poll() is None else None
     assert proc.returncode == 130
     _wait_for(lambda: not any(_alive(p) for p in pids.values()), 5, "every process to exit")
+    assert ops() == [("invoke", "freeze"), ("ok", "freeze"), ("invoke", "heal"), ("ok", "heal")]
+    frozen = [e for e in read_history(out / "history.jsonl") if e["event"] == "nemesis"][1]
+    assert (frozen["pid"], frozen["signal"], frozen["state"]) == (pids["r2"], "SIGSTOP", "T")
 
 
 def test_realtime_process_faults_are_noticed_and_healed(tmp_path) -> None:
