@@ -235,10 +235,13 @@ class Nemesis:
             return reason
         self.done.add(request.event)
         event = self.s.process_events[request.event]
+        target = self.fleet.target(event.robot)
+        acting_on = target.process.pid if target.process is not None and \
+            event.action != "restart" else None          # a restart's pid is the new one's
         invoked = Op("invoke", event.action, event.robot, request.step, request.event,
-                     event.at, time.time())
+                     event.at, time.time(), pid=acting_on)
         self.record(invoked.line())
-        op = HANDLERS[event.action](invoked, self.fleet.target(event.robot))
+        op = HANDLERS[event.action](invoked, target)
         self._keep(op)
         return op
 

@@ -188,7 +188,8 @@ def test_the_nemesis_records_each_operation_as_invoked_and_completed(tmp_path) -
         ("nemesis", "invoke", "freeze"), ("nemesis", "ok", "freeze"),
         ("nemesis", "invoke", "heal"), ("nemesis", "ok", "heal"),
         ("process_exit", None, None)]
-    assert history[1]["signal"] == "SIGKILL" and history[1]["pid"] == 2
+    assert history[1]["signal"] == "SIGKILL" and history[0]["pid"] == history[1]["pid"] == 2
+    assert history[3]["pid"] is None and history[4]["pid"] == 1001      # the new process
     assert history[2]["reason"] == "repeated" and n.refused[0]["reason"] == "repeated"
     # stats.json's orchestrator.nemesis keeps its format
     assert [(e["event"], e.get("step")) for e in n.log] == [
