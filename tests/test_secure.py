@@ -106,7 +106,10 @@ def test_access_rules_give_each_identity_exact_keys_of_its_own() -> None:
         "world", "orchestrator", "r2", "r4"))
     assert [who for who, x in g.items() if keys.control(run) in x.put] == ["orchestrator"]
     assert sorted(k.rsplit("/", 1)[-1] for k in g["world"].put) == sorted(
-        ["sense"] * 4 + ["round", "progress", "world", "frame"])
+        ["sense"] * 4 + ["round", "progress", "nemesis", "world", "frame"])
+    # the nemesis obeys the world only: it alone may put a request, the orchestrator hear it
+    assert [who for who, x in g.items() if keys.nemesis(run) in x.put] == ["world"]
+    assert [who for who, x in g.items() if keys.nemesis(run) in x.subscribe] == ["orchestrator"]
     assert g["dashboard"].subscribe == [keys.frame(run), keys.control(run)]
     acl = access_control(s, run, ["local"], ["host-local"])
     assert acl["default_permission"] == "deny"
@@ -228,7 +231,7 @@ def test_a_secure_run_equals_fleet_sim_and_no_intruder_gets_a_sample_in_or_out(
     assert all(code == 0 for code in result.stats["orchestrator"]["exit_codes"].values())
     sent_by = {row["key"]: row["sent"] for row in result.stats["links"]}
     forged = [keys.state(run, "r2"), keys.command(run, "r2"), keys.control(run)]
-    for key in forged:
+    for key in forged + [keys.nemesis(run)]:
         assert report["sent"][key] > 0
     # a forged state or command that arrived would be rejected (its step is out of the run)
     # and a forged stop obeyed (the run would have ended early): the receivers got only what
@@ -241,8 +244,11 @@ def test_a_secure_run_equals_fleet_sim_and_no_intruder_gets_a_sample_in_or_out(
         row["to"] for row in result.stats["links"] if row["key"] in forged[:2]}
     denied = result.stats["routers"]["local"]
     by_key, by_who = denied["by_key"], denied["by_identity"]
-    for key in forged:
+    for key in forged + [keys.nemesis(run)]:
         assert by_key[key] == report["sent"][key], (key, by_key)
+    # r1's nemesis request never reached the orchestrator: nothing received, nothing refused
+    assert keys.nemesis(run) not in result.stats["orchestrator_messages"]["received"]
+    assert result.stats["orchestrator"]["nemesis_refused"] == []
     assert by_key["fleet/**"] >= 1 and by_key[keys.sense(run, "r2")] >= 1
     assert by_key[keys.frame(run)] >= 1 and by_key[keys.alive(run, "r2")] >= 1
     assert set(by_who) == {"r1 put ingress", "r1 declare_subscriber ingress",
@@ -256,3 +262,21 @@ def test_a_secure_run_equals_fleet_sim_and_no_intruder_gets_a_sample_in_or_out(
     assert procs["world"]["received"][keys.command(run, "r1")] == sent_by[
         keys.command(run, "r1")]
     assert os.path.exists(out / "stats" / "router-local.json")
+
+
+def test_the_world_asks_the_nemesis_through_the_access_rules(tmp_path, certs) -> None:
+    """In a secure run the world's requests to the nemesis pass the router (its own key, which
+    only the orchestrator hears): r2 is killed and restarted at its steps, as `fleet sim`
+    does it, and nothing is denied on that key."""
+    s = load_scenario(CONFIGS / "paper-4-agents.yaml", [
+        "duration=5", "on_robot_loss.action=continue",
+        "process_events=[{action: kill, robot: r2, at: 1}, {action: restart, robot: r2, at: 3}]"])
+    result = run_fleet(s, tmp_path / "run", show_progress=False, certs=certs)
+    _assert_equal_to_sim(s, tmp_path / "run")
+    orchestrator = result.stats["orchestrator"]
+    assert [(n["event"], n["step"]) for n in orchestrator["nemesis"]] == [
+        ("kill", 40), ("restart", 120)]
+    assert orchestrator["nemesis_refused"] == []
+    run = result.stats["run"]
+    assert result.stats["orchestrator_messages"]["received"][keys.nemesis(run)] == 2
+    assert keys.nemesis(run) not in result.stats["routers"]["local"]["by_key"]
