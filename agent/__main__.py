@@ -27,10 +27,10 @@ def main(argv: list[str] | None = None) -> int:
     from protocol.shell import leave_when_orphaned
     leave_when_orphaned()
     from agent.process import main_agent
-    from protocol.scenario import ScenarioError
+    from protocol.scenario.errors import ScenarioError
     from protocol.shell import run_process
-    from protocol.tls_files import TlsFilesError
-    from protocol.transport import Transport, session_config, tls_from_args
+    from protocol.session.tls_files import TlsFilesError
+    from protocol.session.transport import Transport, session_config, tls_from_args
 
     def validate(s) -> None:
         if args.id not in s.robot_ids:

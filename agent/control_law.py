@@ -20,7 +20,7 @@ import math
 from dataclasses import dataclass
 from typing import Sequence
 
-from protocol.scenario import Scenario
+from protocol.scenario.spec import Scenario
 
 
 @dataclass(frozen=True)

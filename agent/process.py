@@ -33,12 +33,12 @@ from agent.reference import evaluate as reference_at
 from faults.base import Link
 from faults.schedule import FaultSchedule, VelocityHistory
 from faults.shim import ReceiveShim
-from protocol import keys
-from protocol.admission import Admission, realtime_latest_step
-from protocol.messages import Command, Control, Round, Sense, State, Stats
-from protocol.scenario import Scenario
+from protocol.wire import keys
+from protocol.wire.admission import Admission, realtime_latest_step
+from protocol.wire.messages import Command, Control, Round, Sense, State, Stats
+from protocol.scenario.spec import Scenario
 from protocol.shell import ORCHESTRATOR_GRACE_S, percentile, process_usage
-from protocol.transport import LivelinessChange, Sample, Transport
+from protocol.session.transport import LivelinessChange, Sample, Transport
 
 
 LINK_SMOOTHING = 0.1

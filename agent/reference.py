@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import math
 
-from protocol.scenario import (Circle, ConstantPoint, CosineLine, LineThenSinusoid,
-                               Quadrifolium, ReferenceSpec)
+from protocol.scenario.spec import (Circle, ConstantPoint, CosineLine, LineThenSinusoid,
+                                    Quadrifolium, ReferenceSpec)
 
 Point = tuple[float, float]
 

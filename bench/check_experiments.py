@@ -24,7 +24,8 @@ sys.path.insert(0, str(ROOT))
 from orchestrator.experiment import expand, load_experiment  # noqa: E402
 from orchestrator.fleet_run import run_fleet  # noqa: E402
 from orchestrator.reference_runner import simulate  # noqa: E402
-from protocol.scenario import ScenarioError, parse_scenario  # noqa: E402
+from protocol.scenario.errors import ScenarioError  # noqa: E402
+from protocol.scenario.parse import parse_scenario  # noqa: E402
 
 
 def main() -> int:

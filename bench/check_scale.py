@@ -23,8 +23,8 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.append(str(ROOT))
 
-from protocol.scenario import parse_scenario  # noqa: E402
-from protocol.scenario_file import load_scenario  # noqa: E402
+from protocol.scenario.parse import parse_scenario  # noqa: E402
+from protocol.scenario.loading import load_scenario  # noqa: E402
 
 
 def ring_scenario(n: int, spacing_m: float = 1.0) -> dict[str, Any]:

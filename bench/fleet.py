@@ -26,8 +26,8 @@ from reference import grid_scenario  # noqa: E402
 
 from orchestrator.fleet_run import run_fleet  # noqa: E402
 from orchestrator.reference_runner import simulate  # noqa: E402
-from protocol.scenario import Scenario  # noqa: E402
-from protocol.scenario_file import load_scenario  # noqa: E402
+from protocol.scenario.spec import Scenario  # noqa: E402
+from protocol.scenario.loading import load_scenario  # noqa: E402
 
 
 def scenario_for(n: int, seconds: float | None) -> Scenario:

@@ -30,8 +30,8 @@ from netns import NetnsHosts, why_not_available  # noqa: E402
 from reference import grid_scenario  # noqa: E402
 
 from orchestrator.fleet_run import run_fleet  # noqa: E402
-from protocol.scenario import scenario_to_dict  # noqa: E402
-from protocol.scenario_file import load_scenario  # noqa: E402
+from protocol.scenario.serialise import scenario_to_dict  # noqa: E402
+from protocol.scenario.loading import load_scenario  # noqa: E402
 
 
 def six_robots(seconds: float) -> dict:

@@ -32,7 +32,7 @@ import time, sys
 marks = [(time.perf_counter(), time.process_time())]
 def mark():
     marks.append((time.perf_counter(), time.process_time()))
-from protocol.scenario_file import load_scenario
+from protocol.scenario.loading import load_scenario
 from orchestrator.reference_runner import simulate
 from orchestrator.metrics import compute_metrics
 from orchestrator.results import write_run
@@ -61,7 +61,7 @@ for name, (a, b) in zip(names, zip(marks, marks[1:])):
 CONCURRENT = """
 import os, sys, time
 started = time.perf_counter()
-from protocol.scenario_file import load_scenario
+from protocol.scenario.loading import load_scenario
 from orchestrator.reference_runner import simulate
 from orchestrator.metrics import compute_metrics
 from orchestrator.results import write_run

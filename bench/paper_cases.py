@@ -26,8 +26,8 @@ if str(ROOT) not in sys.path:
 
 from orchestrator.metrics import compute_metrics  # noqa: E402
 from orchestrator.reference_runner import simulate  # noqa: E402
-from protocol.scenario import Scenario  # noqa: E402
-from protocol.scenario_file import load_scenario  # noqa: E402
+from protocol.scenario.spec import Scenario  # noqa: E402
+from protocol.scenario.loading import load_scenario  # noqa: E402
 from orchestrator.metrics import contact_events  # noqa: E402
 from world.sensing import ObstacleField, polygon_nearest  # noqa: E402
 

@@ -17,9 +17,10 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from protocol.scenario_file import load_scenario  # noqa: E402
+from protocol.scenario.loading import load_scenario  # noqa: E402
 from orchestrator.reference_runner import simulate  # noqa: E402
-from protocol.scenario import Scenario, parse_scenario  # noqa: E402
+from protocol.scenario.parse import parse_scenario  # noqa: E402
+from protocol.scenario.spec import Scenario  # noqa: E402
 
 
 def grid_scenario(side: int = 10, spacing: float = 1.0, duration: float = 180.0,

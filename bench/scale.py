@@ -29,7 +29,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from protocol.scenario_generators import GeneratorSpec, generate, scenario_yaml  # noqa: E402
+from protocol.scenario.generators import GeneratorSpec, generate, scenario_yaml  # noqa: E402
 
 ARGOS_ROBOTS = 10_000
 ARGOS_REAL_TIME_FACTOR = 1.4

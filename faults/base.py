@@ -95,16 +95,30 @@ class Fault(Protocol):
 
     def decide(self, link: Link, seq: int, step: int) -> Delivery: ...
 
+    def horizon_steps(self, dt: float) -> int:
+        """The most whole steps this fault can hold a message back in lockstep at step `dt`
+        [s] (0: it delivers on time or not at all). A receiver looks back this far for
+        messages still on their way, so it must not be too small."""
+        ...
+
 
 REGISTRY: dict[str, type] = {}
 
 
 def register(cls: type) -> type:
-    """Class decorator: make a fault model available by its `name`."""
+    """Class decorator: make a fault model available by its `name`. A model declares its own
+    horizon (`horizon_steps`), so the schedule needs no formula per model."""
     if cls.name in REGISTRY:
         raise ValueError(f"fault {cls.name!r} registered twice")
+    if not callable(getattr(cls, "horizon_steps", None)):
+        raise TypeError(f"fault {cls.name!r} declares no horizon_steps(dt)")
     REGISTRY[cls.name] = cls
     return cls
+
+
+def parameter_names(name: str) -> set[str]:
+    """The parameters a registered fault model takes."""
+    return {f.name for f in fields(REGISTRY[name])}
 
 
 def make(name: str, **params: Any) -> Fault:
@@ -112,7 +126,7 @@ def make(name: str, **params: Any) -> Fault:
     if name not in REGISTRY:
         raise ValueError(f"unknown fault {name!r}; known: {', '.join(sorted(REGISTRY))}")
     cls = REGISTRY[name]
-    known = {f.name for f in fields(cls)}
+    known = parameter_names(name)
     unknown = sorted(set(params) - known)
     if unknown:
         raise ValueError(f"fault {name!r}: unknown parameter {unknown[0]!r} "

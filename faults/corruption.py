@@ -1,5 +1,5 @@
 """Corruption: bit flips in the encoded payload, which the decoder must reject (its CRC-32
-catches every flip of up to 3 bits; `protocol.messages`). The receiver counts the message as
+catches every flip of up to 3 bits; `protocol.wire.messages`). The receiver counts the message as
 rejected, so in lockstep a corrupted message is lost like a dropped one."""
 
 from __future__ import annotations
@@ -30,6 +30,9 @@ class Corruption:
         positions = tuple(int(uniform(self.seed, link, seq, f"bit{b}") * (1 << 30))
                           for b in range(self.bits))
         return Delivery(flip_bits=positions)
+
+    def horizon_steps(self, dt: float) -> int:
+        return 0  # a corrupted message is lost, never late
 
 
 def apply_flips(payload: bytes, positions: tuple[int, ...]) -> bytes:

@@ -22,3 +22,6 @@ class Duplication:
 
     def decide(self, link: Link, seq: int, step: int) -> Delivery:
         return TWICE if uniform(self.seed, link, seq, "dup") < self.probability else DELIVER
+
+    def horizon_steps(self, dt: float) -> int:
+        return 0  # the copies arrive with the message

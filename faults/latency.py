@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -29,3 +30,7 @@ class Latency:
         jitter = (2.0 * uniform(self.seed, link, seq, "latency") - 1.0) * self.jitter_ms
         delay_s = max(0.0, self.latency_ms + jitter) / 1000.0
         return Delivery(delay_s=delay_s, delay_steps=round(delay_s / self.dt_s))
+
+    def horizon_steps(self, dt: float) -> int:
+        # the longest delay, latency + jitter, in whole steps, and one more for the rounding
+        return math.ceil((self.latency_ms + self.jitter_ms) / 1000.0 / dt) + 1

@@ -24,6 +24,9 @@ class BernoulliLoss:
     def decide(self, link: Link, seq: int, step: int) -> Delivery:
         return DROP if uniform(self.seed, link, seq, "loss") < self.probability else DELIVER
 
+    def horizon_steps(self, dt: float) -> int:
+        return 0  # drops, never delays
+
 
 @register
 @dataclass(frozen=True)
@@ -57,3 +60,6 @@ class GilbertElliottLoss:
     def decide(self, link: Link, seq: int, step: int) -> Delivery:
         loss = self.loss_bad if self.bad(link, seq) else self.loss_good
         return DROP if uniform(self.seed, link, seq, "ge-loss") < loss else DELIVER
+
+    def horizon_steps(self, dt: float) -> int:
+        return 0  # drops, never delays

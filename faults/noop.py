@@ -16,3 +16,6 @@ class NoFault:
 
     def decide(self, link: Link, seq: int, step: int) -> Delivery:
         return DELIVER
+
+    def horizon_steps(self, dt: float) -> int:
+        return 0  # delivers everything on time

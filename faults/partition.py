@@ -33,3 +33,9 @@ class Partition:
         group_of: dict[str, int] = self._group_of  # type: ignore[attr-defined]
         a, b = group_of.get(link.sender), group_of.get(link.receiver)
         return DROP if a is not None and b is not None and a != b else DELIVER
+
+    def horizon_steps(self, dt: float) -> int:
+        return 0  # drops, never delays
+
+    def horizon_steps(self, dt: float) -> int:
+        return 0  # drops, never delays

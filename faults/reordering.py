@@ -30,3 +30,6 @@ class Reordering:
         if uniform(self.seed, link, seq, "reorder") < self.probability:
             return Delivery(delay_s=self.hold_ms / 1000.0, delay_steps=self.hold_steps)
         return DELIVER
+
+    def horizon_steps(self, dt: float) -> int:
+        return int(self.hold_steps)  # a held message is the latest to arrive

@@ -11,13 +11,12 @@ the in-process engine call these with the same arguments in the same order, so t
 from __future__ import annotations
 
 import bisect
-import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from faults.base import DELIVER, Delivery, Fault, Link, make
+from faults.base import DELIVER, Delivery, Fault, Link, make, parameter_names
 from faults.corruption import apply_flips
-from protocol.scenario import FaultSpec, Scenario
+from faults.spec import FaultPlan, FaultSpec
 
 SEED_STRIDE = 7919
 """Fault i of a scenario is seeded with seed + i * SEED_STRIDE (independent streams)."""
@@ -32,19 +31,16 @@ class FaultSchedule:
     _cache: dict[tuple[Link, int], Delivery] = field(default_factory=dict, repr=False)
 
     @classmethod
-    def from_scenario(cls, s: Scenario) -> "FaultSchedule":
+    def from_scenario(cls, s: FaultPlan) -> "FaultSchedule":
         entries, horizon = [], 0
         for i, spec in enumerate(s.faults):
             params = dict(spec.params)
             params.setdefault("seed", s.seed + i * SEED_STRIDE)
-            if spec.model == "latency":
+            if "dt_s" in parameter_names(spec.model):  # it counts its delays in whole steps
                 params.setdefault("dt_s", s.dt)
-                horizon = max(horizon, math.ceil((params.get("latency_ms", 0.0)
-                                                  + params.get("jitter_ms", 0.0))
-                                                 / 1000.0 / s.dt) + 1)
-            if spec.model == "reordering":
-                horizon = max(horizon, int(params.get("hold_steps", 2)))
-            entries.append((spec, make(spec.model, **params)))
+            fault = make(spec.model, **params)
+            horizon = max(horizon, fault.horizon_steps(s.dt))
+            entries.append((spec, fault))
         return cls(s.dt, entries, horizon)
 
     def __bool__(self) -> bool:

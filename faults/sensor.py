@@ -31,6 +31,9 @@ class SensorFault:
                  self.noise_std_m * normal(self.seed, link, seq, "ny"))
         return Delivery(sensor_noise=noise, sensor_dropout=dropout)
 
+    def horizon_steps(self, dt: float) -> int:
+        return 0  # changes the reading, not when it arrives
+
 
 def faulty_reading(d: Delivery, obstacle: tuple[float, float], inside: bool,
                    valid: bool) -> tuple[tuple[float, float], bool, bool]:

@@ -25,3 +25,6 @@ class StaleVelocity:
 
     def decide(self, link: Link, seq: int, step: int) -> Delivery:
         return Delivery(velocity_age_steps=self.steps) if link.kind == "state" else DELIVER
+
+    def horizon_steps(self, dt: float) -> int:
+        return 0  # the message is on time; only the velocity it carries is old

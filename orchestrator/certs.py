@@ -19,8 +19,8 @@ import os
 from collections.abc import Iterable
 from pathlib import Path
 
-from protocol import keys
-from protocol.tls_files import CA_NAME as CA
+from protocol.wire import keys
+from protocol.session.tls_files import CA_NAME as CA
 
 LOCAL_HOST = "local"
 VALID_DAYS = 365

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from orchestrator.metrics import compute_metrics
-from protocol.scenario import Scenario
+from protocol.scenario.spec import Scenario
 
 
 @dataclass(frozen=True)

@@ -18,8 +18,8 @@ import sys
 import time
 from pathlib import Path
 
-from protocol.scenario_file import load_scenario
-from protocol.scenario import ScenarioError
+from protocol.scenario.loading import load_scenario
+from protocol.scenario.errors import ScenarioError
 
 EXIT_CONFIG_ERROR = 2
 
@@ -152,7 +152,7 @@ def build_parser() -> argparse.ArgumentParser:
     experiment.add_argument("--quiet", action="store_true",
                             help="no progress lines or summary")
 
-    from protocol.scenario_generators import REFERENCES, SHAPES
+    from protocol.scenario.generators import REFERENCES, SHAPES
     generate = sub.add_parser(
         "generate", help="write a generated scenario (grid, ring, random points, a shape's "
         "outline) to stdout",
@@ -269,14 +269,14 @@ def _write_outputs(out: Path, s, arrays, recording_id: str, args: argparse.Names
 
 
 def _print_warnings(s) -> None:
-    from protocol.scenario_checks import scenario_warnings
+    from protocol.scenario.checks import scenario_warnings
     for warning in scenario_warnings(s):
         print(f"warning: {warning}", file=sys.stderr)
 
 
 def _cmd_check(args: argparse.Namespace) -> int:
     from orchestrator.experiment import is_experiment_file
-    from protocol.scenario_checks import format_bytes, run_memory
+    from protocol.scenario.checks import format_bytes, run_memory
     if is_experiment_file(args.config):
         return _check_experiment(args)
     s = load_scenario(args.config, args.overrides)
@@ -293,8 +293,8 @@ def _check_experiment(args: argparse.Namespace) -> int:
     """Every run of the experiment is validated as it is loaded; the summary, then each distinct
     warning once, with the first run it is about."""
     from orchestrator.experiment import expand, load_experiment
-    from protocol.scenario import parse_scenario
-    from protocol.scenario_checks import scenario_warnings
+    from protocol.scenario.parse import parse_scenario
+    from protocol.scenario.checks import scenario_warnings
     exp = load_experiment(args.config, args.overrides)
     specs = expand(exp)
     steps = sorted({parse_scenario(spec.scenario).steps for spec in specs})
@@ -311,8 +311,8 @@ def _check_experiment(args: argparse.Namespace) -> int:
 
 
 def _cmd_generate(args: argparse.Namespace) -> int:
-    from protocol.scenario import parse_scenario
-    from protocol.scenario_generators import STAR, GeneratorSpec, generate, scenario_yaml
+    from protocol.scenario.parse import parse_scenario
+    from protocol.scenario.generators import STAR, GeneratorSpec, generate, scenario_yaml
     outline = STAR
     if args.outline:
         try:
@@ -338,7 +338,7 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     from orchestrator.results import (RunFolder, estimated_trajectory_bytes, output_error,
                                       write_run, write_status)
 
-    from protocol.scenario_checks import check_run_memory
+    from protocol.scenario.checks import check_run_memory
     s = load_scenario(args.config, args.overrides)
     if args.record_every < 1:
         raise ScenarioError("--record-every", f"must be at least 1, got {args.record_every}")
@@ -422,14 +422,14 @@ def _print_run_summary(s, result, realtime: bool) -> None:
 def _cmd_run(args: argparse.Namespace) -> int:
     from orchestrator.fleet_run import FleetError, FleetInterrupted, run_fleet
     from orchestrator.results import read_trajectory
-    from protocol.scenario_checks import check_run_memory
+    from protocol.scenario.checks import check_run_memory
     from protocol.shell import interrupt_on_signals
 
     s = load_scenario(args.config, args.overrides)
     check_run_memory(s, args.max_memory, str(args.config))
     _print_warnings(s)
     if args.zenoh_config is not None:
-        from protocol.transport import check_user_config
+        from protocol.session.transport import check_user_config
         problem = check_user_config(args.zenoh_config)
         if problem:
             print(f"fleet run: error: --zenoh-config {args.zenoh_config}: {problem}",
@@ -600,7 +600,7 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
 
 def _cmd_certs(args: argparse.Namespace) -> int:
     from orchestrator.certs import LOCAL_HOST, CertsError, make_certs, parse_addresses
-    from protocol.keys import HOST_NAME_PATTERN
+    from protocol.wire.keys import HOST_NAME_PATTERN
     s = load_scenario(args.scenario, args.overrides)
     hosts = [h.strip() for h in (args.hosts or LOCAL_HOST).split(",") if h.strip()]
     bad = [h for h in hosts if not HOST_NAME_PATTERN.fullmatch(h)]
@@ -622,8 +622,8 @@ def _cmd_certs(args: argparse.Namespace) -> int:
 
 def _cmd_hosts(args: argparse.Namespace) -> int:
     from orchestrator.remote_host import HostError, RemoteHost
-    from protocol import keys
-    from protocol.transport import Transport, session_config
+    from protocol.wire import keys
+    from protocol.session.transport import Transport, session_config
     with Transport(session_config([], args.connect), None) as transport:
         deadline = time.monotonic() + args.timeout
         names: set[str] = set()

@@ -20,10 +20,10 @@ import rerun as rr
 from orchestrator.recording import Frame as ViewFrame
 from orchestrator.recording import FrameLogger, blueprint, log_static
 from orchestrator.viewer import grpc_url, has_display, start_web_viewer, stop_group, viewer_url
-from protocol import keys
-from protocol.messages import Control, Frame
-from protocol.scenario import Scenario
-from protocol.transport import LivelinessChange, Sample, Transport, add_transport_args
+from protocol.wire import keys
+from protocol.wire.messages import Control, Frame
+from protocol.scenario.spec import Scenario
+from protocol.session.transport import LivelinessChange, Sample, Transport, add_transport_args
 
 
 def to_view_frame(msg: Frame, ids: tuple[str, ...]) -> ViewFrame:

@@ -60,9 +60,11 @@ import yaml
 
 from orchestrator.checker import CheckOptions, as_dicts, check
 from orchestrator.metrics import compute_metrics
-from protocol.scenario import ScenarioError, parse_scenario, scenario_to_dict
+from protocol.scenario.errors import ScenarioError
+from protocol.scenario.parse import parse_scenario
+from protocol.scenario.serialise import scenario_to_dict
 from protocol.atomic_files import write_text
-from protocol.scenario_file import apply_override, load_scenario
+from protocol.scenario.loading import apply_override, load_scenario
 
 DEFAULT_METRICS = ("final_formation_spread", "leader_tracking_error_final", "min_clearance",
                    "collisions", "max_dv", "velocity_jumps")
@@ -105,7 +107,7 @@ EXPERIMENT_FILE_MAX_BYTES = 1024 * 1024
 def is_experiment_file(path: str | Path) -> bool:
     """Whether the file holds an experiment (see `is_experiment`); False for anything that
     cannot be read as one, which the scenario loader then reports."""
-    from protocol.scenario_file import decode_text, parse_yaml
+    from protocol.scenario.loading import decode_text, parse_yaml
     try:
         if Path(path).stat().st_size > EXPERIMENT_FILE_MAX_BYTES:
             return False

@@ -26,7 +26,7 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Patch, Polygon
 
 from orchestrator.scene import Derived, robot_colours, security_outline
-from protocol.scenario import CircleObstacle, PolygonObstacle, Scenario
+from protocol.scenario.spec import CircleObstacle, PolygonObstacle, Scenario
 
 DPI = 110
 OBSTACLE_COLOUR = "#e63946"

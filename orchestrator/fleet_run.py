@@ -48,13 +48,13 @@ from protocol.atomic_files import write_bytes
 from orchestrator.results import (OutputError, RunFolder, estimated_trajectory_bytes,
                                   output_error, read_trajectory, write_json, write_scenario,
                                   write_status)
-from protocol import keys
-from protocol.messages import Control, Progress, Stats, new_run_key
-from protocol.params import answer_params
-from protocol.scenario import Scenario
-from protocol.tls_files import Tls
-from protocol.transport import (LivelinessChange, Sample, Transport, secure_client_config,
-                                session_config)
+from protocol.wire import keys
+from protocol.wire.messages import Control, Progress, Stats, new_run_key
+from protocol.session.params import answer_params
+from protocol.scenario.spec import Scenario
+from protocol.session.tls_files import Tls
+from protocol.session.transport import (LivelinessChange, Sample, Transport, secure_client_config,
+                                        session_config)
 from orchestrator.certs import LOCAL_HOST, host_identity
 from orchestrator.secure_run import (LocalRouter, SecureRunError, check_identities,
                                      local_identities, write_access_rules)

@@ -42,9 +42,9 @@ import msgpack
 
 from orchestrator.hosts import LocalProcess, describe_exit, spawn_process, stop_all
 from orchestrator.process_spec import ProcessSpec, SpecError, command_line
-from protocol import keys
-from protocol.keys import HOST_NAME_PATTERN, RUN_ID_PATTERN
-from protocol.messages import KEY_BYTES
+from protocol.wire import keys
+from protocol.wire.keys import HOST_NAME_PATTERN, RUN_ID_PATTERN
+from protocol.wire.messages import KEY_BYTES
 
 RPC_VERSION = 1
 SIGNALS = {"kill": signal.SIGKILL, "stop": signal.SIGSTOP, "cont": signal.SIGCONT,
@@ -274,7 +274,7 @@ class HostDaemon:
 
 def serve(daemon: HostDaemon, listen: list[str], connect: list[str]) -> int:
     from protocol.shell import interrupt_on_signals
-    from protocol.transport import LivelinessChange, Transport, session_config
+    from protocol.session.transport import LivelinessChange, Transport, session_config
 
     interrupt_on_signals()
     try:

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from protocol.scenario import MetricsSpec, Scenario
+from protocol.scenario.spec import MetricsSpec, Scenario
 from world.sensing import ObstacleField
 
 OMEGA_DT_WARNING = 0.5

@@ -21,7 +21,7 @@ import sys
 from dataclasses import asdict, dataclass, fields, replace
 from typing import Any
 
-from protocol.keys import RUN_ID_PATTERN
+from protocol.wire.keys import RUN_ID_PATTERN
 
 SPEC_VERSION = 1
 ROLES = {"world": "world", "agent": "agent", "dashboard": "orchestrator.dashboard"}

@@ -28,7 +28,7 @@ import rerun.blueprint as rrb
 
 from orchestrator.scene import (ROBOT_PALETTE, Derived, circle,  # noqa: F401 (ROBOT_PALETTE)
                                 robot_colours, security_outline)
-from protocol.scenario import CircleObstacle, PolygonObstacle, Scenario
+from protocol.scenario.spec import CircleObstacle, PolygonObstacle, Scenario
 
 OBSTACLE_RGB = (230, 57, 70)
 SECURITY_RGB = (250, 140, 60)

@@ -32,7 +32,7 @@ from faults.base import Link
 from faults.schedule import DeliveryTracker, FaultSchedule, VelocityHistory
 from faults.sensor import faulty_reading
 from orchestrator.metrics import RunningMetrics
-from protocol.scenario import Scenario
+from protocol.scenario.spec import Scenario
 from world import compiled as world
 from world import contacts, kinematics, neighbours, sensing
 

@@ -17,7 +17,7 @@ import msgpack
 
 from orchestrator.host_daemon import RPC_VERSION
 from orchestrator.process_spec import ProcessSpec
-from protocol import keys
+from protocol.wire import keys
 
 SIGNAL_NAMES = {signal.SIGKILL: "kill", signal.SIGSTOP: "stop", signal.SIGCONT: "cont",
                 signal.SIGTERM: "term"}

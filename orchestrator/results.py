@@ -34,7 +34,8 @@ import yaml
 
 from protocol.atomic_files import (TEMPORARY_MARK, atomic_write, sync, write_json,
                                    write_text)
-from protocol.scenario import Scenario, scenario_to_dict
+from protocol.scenario.serialise import scenario_to_dict
+from protocol.scenario.spec import Scenario
 
 RUN_FILES = frozenset({"trajectory.npz", "metrics.json", "stats.json", "status.json",
                        "scenario.yaml", "recording.rrd", "figures", "logs", "stats", "pids.json",
@@ -166,8 +167,8 @@ def read_trajectory(run_dir: str | Path) -> dict[str, np.ndarray]:
 def read_run(run_dir: str | Path) -> tuple[Scenario, dict[str, np.ndarray]]:
     """The scenario and trajectory of a run folder (finished, interrupted or failed);
     ScenarioError if it is not one or it recorded no step."""
-    from protocol.scenario import ScenarioError
-    from protocol.scenario_file import load_scenario
+    from protocol.scenario.errors import ScenarioError
+    from protocol.scenario.loading import load_scenario
     run = Path(run_dir)
     if not (run / "trajectory.npz").is_file():
         raise ScenarioError("", "not a run folder (no trajectory.npz)", str(run))

@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from protocol.scenario import CircleObstacle, Scenario
+from protocol.scenario.spec import CircleObstacle, Scenario
 
 ROBOT_PALETTE = [(31, 119, 180), (44, 160, 44), (148, 103, 189), (23, 190, 207),
                  (140, 86, 75), (227, 119, 194), (188, 189, 34), (127, 127, 127),
@@ -69,7 +69,7 @@ class Derived:
 
     def security_active(self, alpha: np.ndarray) -> np.ndarray:
         """[...,K] whether some robot's control point is inside obstacle k's sigma."""
-        from protocol.scenario import obstacle_distance
+        from protocol.scenario.geometry import obstacle_distance
         flat = alpha.reshape(-1, self.n, 2)
         out = np.zeros((flat.shape[0], len(self.s.obstacles)), dtype=bool)
         for k, o in enumerate(self.s.obstacles):

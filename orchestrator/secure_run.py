@@ -19,11 +19,11 @@ from pathlib import Path
 from typing import Any
 
 from orchestrator.certs import LOCAL_HOST, host_identity
-from protocol.access_rules import access_control
+from protocol.session.access_rules import access_control
 from protocol.atomic_files import write_text
-from protocol.scenario import Scenario
-from protocol.tls_files import Tls, TlsFilesError
-from protocol.transport import router_config
+from protocol.scenario.spec import Scenario
+from protocol.session.tls_files import Tls, TlsFilesError
+from protocol.session.transport import router_config
 
 ROUTER_START_S = 15.0
 ACCESS_RULES_FILE = "access_rules.json5"
@@ -114,6 +114,6 @@ class LocalRouter:
 
 
 def local_identities(s: Scenario, dashboard: bool) -> list[str]:
-    from protocol import keys
+    from protocol.wire import keys
     return [keys.ORCHESTRATOR, keys.WORLD, *s.robot_ids, host_identity(LOCAL_HOST)] + (
         [keys.DASHBOARD] if dashboard else [])

@@ -19,7 +19,7 @@ import numpy as np
 import rerun as rr
 
 from orchestrator.recording import blueprint, log_run, write_recording
-from protocol.scenario import Scenario
+from protocol.scenario.spec import Scenario
 
 
 def has_display() -> bool:

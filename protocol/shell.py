@@ -116,7 +116,7 @@ def add_process_args(parser: Any) -> None:
     """The flags every fleet process takes: scenario, run id, clock, start timeout, Zenoh."""
     from pathlib import Path
 
-    from protocol.transport import add_transport_args
+    from protocol.session.transport import add_transport_args
     source = parser.add_mutually_exclusive_group(required=True)
     source.add_argument("--scenario", type=Path, help="scenario YAML file")
     source.add_argument("--params-from-run", action="store_true",
@@ -143,7 +143,7 @@ class RunKeyError(ValueError):
 def read_run_key(key_file: Any = None) -> bytes:
     """The run key: 64 hex digits on the first line of `key_file` (owner-only permissions) or,
     without one, of standard input. Never on a command line (others can read /proc/*/cmdline)."""
-    from protocol.messages import KEY_BYTES
+    from protocol.wire.messages import KEY_BYTES
     if key_file is not None:
         try:
             mode = os.stat(key_file).st_mode
@@ -205,9 +205,9 @@ def run_process(name: str, args: Any, body: Any, validate: Any = None,
     may raise ScenarioError for checks of the process's own arguments; `config` replaces the
     Zenoh config made from the flags. A log that cannot be written (a full disk) does not stop
     the process (SafeStream)."""
-    from protocol.scenario import ScenarioError
-    from protocol.scenario_file import load_scenario
-    from protocol.transport import Transport, config_from_args
+    from protocol.scenario.errors import ScenarioError
+    from protocol.scenario.loading import load_scenario
+    from protocol.session.transport import Transport, config_from_args
 
     protect_output()
     interrupt_on_signals()
@@ -224,8 +224,8 @@ def run_process(name: str, args: Any, body: Any, validate: Any = None,
         except ScenarioError as err:
             print(f"{name}: error: {err}", file=sys.stderr)
             return EXIT_CONFIG_ERROR
-    from protocol.tls_files import TlsFilesError
-    from protocol.transport import tls_from_args
+    from protocol.session.tls_files import TlsFilesError
+    from protocol.session.transport import tls_from_args
     try:
         tls = tls_from_args(args)     # before anything connects; names the file that is wrong
         config = config or config_from_args(args)
@@ -237,7 +237,7 @@ def run_process(name: str, args: Any, body: Any, validate: Any = None,
                        exact_keys=tls is not None) as transport:
             transport.close_deadline_s = CLOSE_DEADLINE_S
             if args.scenario is None:
-                from protocol.params import ParamsError, fetch_params
+                from protocol.session.params import ParamsError, fetch_params
                 try:
                     s = fetch_params(transport, args.run, name, args.start_timeout)
                     if validate is not None:

@@ -22,10 +22,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import zenoh  # noqa: E402
 
-from protocol import keys  # noqa: E402
-from protocol.messages import (Command, Control, Progress, Sense, State, encode,  # noqa: E402
-                               new_run_key)
-from protocol.transport import session_config  # noqa: E402
+from protocol.wire import keys  # noqa: E402
+from protocol.wire.messages import Command, Control, Progress, Sense, State, encode, new_run_key
+from protocol.session.transport import session_config  # noqa: E402
 
 
 def forgeries(run: str, robots: list[str], steps: int, key: bytes) -> list[tuple[str, bytes]]:

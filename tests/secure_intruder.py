@@ -29,10 +29,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import zenoh  # noqa: E402
 
-from protocol import keys  # noqa: E402
-from protocol.messages import Command, Control, State, encode  # noqa: E402
-from protocol.tls_files import Tls  # noqa: E402
-from protocol.transport import secure_client_config  # noqa: E402
+from protocol.wire import keys  # noqa: E402
+from protocol.wire.messages import Command, Control, State, encode  # noqa: E402
+from protocol.session.tls_files import Tls  # noqa: E402
+from protocol.session.transport import secure_client_config  # noqa: E402
 
 
 def outsider_config(endpoint: str, tls: dict | None) -> zenoh.Config:

@@ -12,9 +12,9 @@ import pytest
 import yaml
 
 from conftest import CONFIGS, ROOT
-from protocol.scenario_file import load_scenario
+from protocol.scenario.loading import load_scenario
 from orchestrator.metrics import compute_metrics
-from protocol.scenario import parse_scenario
+from protocol.scenario.parse import parse_scenario
 
 
 def test_fleet_sim_writes_the_run_folder(tmp_path) -> None:

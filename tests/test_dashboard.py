@@ -15,7 +15,7 @@ from conftest import CONFIGS, ROOT
 from orchestrator.hosts import free_ports
 from orchestrator.recording import OBSTACLE_RGB, QUANTITIES, ROBOT_PALETTE, write_recording
 from orchestrator.reference_runner import simulate
-from protocol.scenario_file import load_scenario
+from protocol.scenario.loading import load_scenario
 
 
 def test_recording_reads_back_with_rerun(tmp_path) -> None:

@@ -18,8 +18,8 @@ from conftest import CONFIGS, ROOT
 from orchestrator.checker import CheckOptions, check
 from orchestrator.experiment import expand, load_experiment, run_experiment
 from orchestrator.reference_runner import simulate
-from protocol.scenario import ScenarioError
-from protocol.scenario_file import load_scenario
+from protocol.scenario.errors import ScenarioError
+from protocol.scenario.loading import load_scenario
 
 SMALL = """
 name: small
@@ -59,7 +59,7 @@ def test_small_sweep_end_to_end_as_lockstep_fleets(tmp_path) -> None:
     # the same seed replays bit for bit; a different seed differs
     with np.load(tmp_path / "out" / "runs" / "loss=0.5_seed=1" / "trajectory.npz") as a:
         spec = [s for s in expand(exp) if s.label == "loss=0.5_seed=1"][0]
-        from protocol.scenario import parse_scenario
+        from protocol.scenario.parse import parse_scenario
         again = simulate(parse_scenario(spec.scenario)).arrays()
         assert np.array_equal(a["pose"], again["pose"])
         with np.load(tmp_path / "out" / "runs" / "loss=0.5_seed=0" / "trajectory.npz") as b:
@@ -144,7 +144,7 @@ def test_a_robot_away_is_a_fault_window_until_it_is_back() -> None:
 
 def test_each_repetition_draws_its_own_sensor_noise_unless_the_experiment_fixes_it(
         tmp_path) -> None:
-    from protocol.scenario import parse_scenario
+    from protocol.scenario.parse import parse_scenario
     noisy = SMALL.replace("set: {{duration: 6}}", "set: {{duration: 6, obstacles: [], "
                           "sensing.mode: range_finder, sensing.noise_std: 0.01}}")
     specs = expand(load_experiment(_write(tmp_path, noisy)))
@@ -169,7 +169,7 @@ repetitions: 12
 
 
 def test_selectors_pick_a_robot_per_seed_purely(tmp_path) -> None:
-    from protocol.scenario import parse_scenario
+    from protocol.scenario.parse import parse_scenario
     path = tmp_path / "pick.yaml"
     path.write_text(SELECTED.format(base=CONFIGS / "paper-4-agents.yaml"))
     first = [parse_scenario(spec.scenario) for spec in expand(load_experiment(path))]

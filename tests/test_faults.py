@@ -11,7 +11,7 @@ import faults
 from faults.base import Delivery, Link, make, uniform
 from faults.corruption import apply_flips
 from faults.receiver import SequenceTracker
-from protocol.messages import Rejected, State, decode, encode
+from protocol.wire.messages import Rejected, State, decode, encode
 
 LINK = Link("state", "r1", "r2")
 KEY = bytes(range(32))
@@ -164,7 +164,7 @@ def _shim(faults_yaml: str):
 
     from faults.schedule import FaultSchedule
     from faults.shim import ReceiveShim
-    from protocol.scenario_file import load_scenario
+    from protocol.scenario.loading import load_scenario
     s = load_scenario(Path(__file__).parents[1] / "configs" / "paper-3-line.yaml",
                       [f"faults={faults_yaml}"])
     return ReceiveShim(FaultSchedule.from_scenario(s), realtime=False)
@@ -174,7 +174,7 @@ def test_the_receive_shim_corrupts_then_lets_the_decoder_judge_and_counts() -> N
     from collections import Counter, defaultdict
     from types import SimpleNamespace
     shim = _shim("[{model: corruption, probability: 0.5, bits: 2}]")
-    from protocol.transport import Transport
+    from protocol.session.transport import Transport
     transport = SimpleNamespace(rejected=defaultdict(Counter), key=KEY)
     transport.reject = lambda key, reason: Transport.reject(transport, key, reason)
     transport.verdict = lambda raw, expected, sender: Transport.verdict(transport, raw, expected,

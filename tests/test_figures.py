@@ -12,7 +12,7 @@ from matplotlib.figure import Figure
 from conftest import CONFIGS
 from orchestrator.figures import FIGURES, fault_spans, write_figures
 from orchestrator.reference_runner import simulate
-from protocol.scenario_file import load_scenario
+from protocol.scenario.loading import load_scenario
 
 UNIT = re.compile(r"\[[^\]]+\]")
 FAULTY = ["duration=6", "on_robot_loss.action=continue", "limits.omega_max=0.3",

@@ -20,7 +20,7 @@ import pytest
 from conftest import CONFIGS, ROOT
 from orchestrator.fleet_run import FleetError, run_fleet
 from orchestrator.reference_runner import simulate
-from protocol.scenario_file import load_scenario
+from protocol.scenario.loading import load_scenario
 
 
 def _alive(pid: int) -> bool:
@@ -244,8 +244,8 @@ def test_forged_and_garbage_payloads_are_rejected_and_counted_in_a_run(tmp_path)
     garbage and forged messages onto a robot's sensing, a robot's state and a command key."""
     import msgpack
 
-    from protocol import keys
-    from protocol.messages import State, encode, seal
+    from protocol.wire import keys
+    from protocol.wire.messages import State, encode, seal
     s = load_scenario(CONFIGS / "paper-3-line.yaml", ["duration=6"])
     sent = {"malformed": 3, "checksum": 2, "version": 1, "non_finite": 1}
 
@@ -333,7 +333,7 @@ def test_a_killed_follower_is_survived_and_the_run_equals_the_reference(tmp_path
 
 
 def test_killing_a_robot_needs_the_continue_policy() -> None:
-    from protocol.scenario import ScenarioError
+    from protocol.scenario.errors import ScenarioError
     with pytest.raises(ScenarioError, match="process_events: killing a robot needs"):
         load_scenario(CONFIGS / "paper-4-agents.yaml", KILL[:1])
 

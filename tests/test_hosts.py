@@ -24,7 +24,7 @@ from netns import NetnsHosts, why_not_available
 from orchestrator.fleet_run import FleetError, place, run_fleet
 from orchestrator.reference_runner import simulate
 from orchestrator.remote_host import RemoteHost
-from protocol.scenario_file import load_scenario
+from protocol.scenario.loading import load_scenario
 
 NETNS = why_not_available()
 needs_netns = pytest.mark.skipif(NETNS is not None, reason=NETNS or "")

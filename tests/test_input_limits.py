@@ -17,13 +17,17 @@ import pytest
 
 from conftest import CONFIGS, PAPER_CASES, ROOT, raw_config
 from orchestrator.experiment import expand, load_experiment
-from protocol.scenario import (MAX_ROBOTS, MAX_STEPS, CircleObstacle, Edge, PolygonObstacle,
-                               ScenarioError, graph_components, obstacle_distance,
-                               parse_scenario, scenario_to_dict)
-from protocol.scenario_checks import (RunMemory, available_memory, first_close_pair,
+from protocol.scenario.connectivity import graph_components
+from protocol.scenario.errors import ScenarioError
+from protocol.scenario.geometry import obstacle_distance
+from protocol.scenario.limits import MAX_ROBOTS, MAX_STEPS
+from protocol.scenario.parse import parse_scenario
+from protocol.scenario.serialise import scenario_to_dict
+from protocol.scenario.spec import CircleObstacle, Edge, PolygonObstacle
+from protocol.scenario.checks import (RunMemory, available_memory, first_close_pair,
                                       first_start_in_obstacle, memory_problem, run_memory,
                                       scenario_warnings, surface_distance)
-from protocol.scenario_file import load_scenario
+from protocol.scenario.loading import load_scenario
 
 EXPERIMENTS = sorted((CONFIGS / "experiments").glob("*.yaml"))
 

@@ -21,9 +21,9 @@ import numpy as np
 from conftest import CONFIGS, ROOT
 from orchestrator.fleet_run import run_fleet
 from orchestrator.reference_runner import simulate
-from protocol import keys
-from protocol.messages import Command, Progress, Sense, State, encode
-from protocol.scenario_file import load_scenario
+from protocol.wire import keys
+from protocol.wire.messages import Command, Progress, Sense, State, encode
+from protocol.scenario.loading import load_scenario
 
 
 def _assert_equal_to_sim(scenario, out: Path) -> None:

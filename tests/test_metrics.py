@@ -10,7 +10,7 @@ from conftest import CONFIGS
 from orchestrator.metrics import (ACCEL_JUMP_DEFAULT, ALPHA_JUMP_DEFAULT, compute_metrics,
                                   jump_thresholds)
 from orchestrator.reference_runner import simulate
-from protocol.scenario_file import load_scenario
+from protocol.scenario.loading import load_scenario
 
 
 def _still(s, steps: int) -> dict[str, np.ndarray]:

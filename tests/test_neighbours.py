@@ -12,8 +12,8 @@ import pytest
 from conftest import CONFIGS, PAPER_CASES
 from orchestrator.metrics import contact_events, count_collisions
 from orchestrator.reference_runner import simulate
-from protocol.scenario import CircleObstacle, PolygonObstacle
-from protocol.scenario_file import load_scenario
+from protocol.scenario.spec import CircleObstacle, PolygonObstacle
+from protocol.scenario.loading import load_scenario
 from world import compiled, neighbours, sensing
 from world.sensing import ObstacleField, polygon_nearest
 

@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 
 from conftest import CONFIGS, ROOT, raw_config
-from protocol.scenario_file import apply_override, load_scenario
+from protocol.scenario.loading import apply_override, load_scenario
 from orchestrator.metrics import compute_metrics
 from orchestrator.reference_runner import simulate
-from protocol.scenario import parse_scenario
+from protocol.scenario.parse import parse_scenario
 
 
 def _load_bench():

@@ -8,9 +8,9 @@ import msgpack
 import pytest
 
 from faults.corruption import apply_flips
-from protocol import keys
-from protocol.messages import (Command, Control, Frame, Progress, Rejected, Round, Sense, State,
-                               Stats, decode, encode, new_run_key, seal)
+from protocol.wire import keys
+from protocol.wire.messages import (Command, Control, Frame, Progress, Rejected, Round, Sense,
+                                    State, Stats, decode, encode, new_run_key, seal)
 
 KEY = bytes(range(32))
 
@@ -141,7 +141,7 @@ def test_percentile_matches_numpy() -> None:
 
 
 def test_user_zenoh_config_is_the_base_and_endpoints_go_on_top(tmp_path) -> None:
-    from protocol.transport import check_user_config, session_config
+    from protocol.session.transport import check_user_config, session_config
     good = tmp_path / "z.json5"
     good.write_text("{ mode: 'peer', scouting: { multicast: { enabled: false } }, }")
     config = session_config(["tcp/127.0.0.1:7000"], ["tcp/127.0.0.1:7001"], user_config=good)
@@ -162,7 +162,7 @@ def test_user_zenoh_config_is_the_base_and_endpoints_go_on_top(tmp_path) -> None
 
 
 def test_default_config_is_peer_with_multicast_off() -> None:
-    from protocol.transport import session_config
+    from protocol.session.transport import session_config
     config = session_config(["tcp/127.0.0.1:7000"], [])
     assert config.get_json("mode") == '"peer"'
     assert config.get_json("scouting/multicast/enabled") == "false"

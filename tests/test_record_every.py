@@ -14,7 +14,7 @@ import pytest
 from conftest import CONFIGS, ROOT
 from orchestrator.metrics import RunningMetrics, applied_commands, compute_metrics
 from orchestrator.reference_runner import simulate
-from protocol.scenario_file import load_scenario
+from protocol.scenario.loading import load_scenario
 
 LOSS = ["faults=[{model: loss, probability: 0.3, kinds: [state, cmd], start: 1, stop: 4}]",
         "duration=8"]

@@ -30,7 +30,7 @@ from orchestrator.metrics import compute_metrics, summary_table
 from orchestrator.reference_runner import simulate
 from orchestrator.results import (RRD_FOOTER, OutputError, RunFolder, atomic_write,
                                   write_status)
-from protocol.scenario_file import load_scenario
+from protocol.scenario.loading import load_scenario
 
 LINE = str(CONFIGS / "paper-3-line.yaml")
 """45 s of 25 ms steps: 1800 lockstep steps, a few seconds of fleet."""

@@ -10,9 +10,11 @@ import sys
 import pytest
 
 from conftest import CONFIGS, PAPER_CASES, ROOT, raw_config
-from protocol.scenario_file import apply_override, load_scenario
-from protocol.scenario import (CircleObstacle, PolygonObstacle, ScenarioError, parse_scenario,
-                               scenario_to_dict)
+from protocol.scenario.loading import apply_override, load_scenario
+from protocol.scenario.errors import ScenarioError
+from protocol.scenario.parse import parse_scenario
+from protocol.scenario.serialise import scenario_to_dict
+from protocol.scenario.spec import CircleObstacle, PolygonObstacle
 
 
 @pytest.mark.parametrize("name", PAPER_CASES)

@@ -14,9 +14,10 @@ import pytest
 import yaml
 
 from conftest import ROOT
-from protocol.scenario import ScenarioError, parse_scenario
-from protocol.scenario_checks import control_points, scenario_warnings
-from protocol.scenario_generators import (SHAPES, GeneratorSpec, generate, nearest_graph,
+from protocol.scenario.errors import ScenarioError
+from protocol.scenario.parse import parse_scenario
+from protocol.scenario.checks import control_points, scenario_warnings
+from protocol.scenario.generators import (SHAPES, GeneratorSpec, generate, nearest_graph,
                                           scenario_yaml)
 
 
@@ -94,7 +95,7 @@ def test_fleet_generate_writes_a_file_fleet_check_accepts(tmp_path: Path) -> Non
 def test_scenario_yaml_of_a_run_folder_reads_back_the_same_scenario(tmp_path: Path) -> None:
     from conftest import CONFIGS, PAPER_CASES
     from orchestrator.results import write_scenario
-    from protocol.scenario_file import load_scenario
+    from protocol.scenario.loading import load_scenario
     generated = generate(GeneratorSpec("random-geometric", 50, obstacles=2, seed=3))
     generated["robots"][1]["id"] = "on"          # YAML 1.1 would read it as true unquoted
     generated["graph"]["edges"] = [[("on" if x == "r2" else x) for x in e]

@@ -23,9 +23,9 @@ from orchestrator.certs import CertsError, make_certs
 from orchestrator.fleet_run import FleetError, run_fleet
 from orchestrator.reference_runner import simulate
 from orchestrator.router import DenialCounter
-from protocol import keys
-from protocol.access_rules import access_control, grants
-from protocol.scenario_file import load_scenario
+from protocol.wire import keys
+from protocol.session.access_rules import access_control, grants
+from protocol.scenario.loading import load_scenario
 from test_intruders import listening_endpoints
 
 

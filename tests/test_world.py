@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from protocol.scenario import CircleObstacle, PolygonObstacle, obstacle_distance
+from protocol.scenario.geometry import obstacle_distance
+from protocol.scenario.spec import CircleObstacle, PolygonObstacle
 from world import kinematics, sensing
 
 rng = np.random.default_rng(3)

@@ -30,14 +30,15 @@ from typing import Any
 
 import numpy as np
 
-from protocol import keys
-from protocol.admission import Admission
-from protocol.messages import Command, Control, Frame, Progress, Round, Sense, Stats
-from protocol.scenario import ProcessEvent, Scenario, graph_components
+from protocol.wire import keys
+from protocol.wire.admission import Admission
+from protocol.wire.messages import Command, Control, Frame, Progress, Round, Sense, Stats
+from protocol.scenario.connectivity import graph_components
+from protocol.scenario.spec import ProcessEvent, Scenario
 from protocol.atomic_files import write_json, write_npz
 from protocol.shell import (ORCHESTRATOR_GRACE_S, deferred_interrupts, failed_log_writes,
                             process_usage)
-from protocol.transport import LivelinessChange, Sample, Transport
+from protocol.session.transport import LivelinessChange, Sample, Transport
 from faults.base import Link
 from faults.schedule import FaultSchedule
 from faults.shim import ReceiveShim

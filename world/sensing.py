@@ -27,7 +27,7 @@ from typing import Sequence
 
 import numpy as np
 
-from protocol.scenario import CircleObstacle, PolygonObstacle, Scenario
+from protocol.scenario.spec import CircleObstacle, PolygonObstacle, Scenario
 
 
 @dataclass(frozen=True)

@@ -24,8 +24,8 @@ from typing import Any
 
 import zenoh
 
-from protocol.messages import Message, Rejected, check_key, decode, encode
-from protocol.tls_files import Tls, TlsFilesError
+from protocol.wire.messages import Message, Rejected, check_key, decode, encode
+from protocol.session.tls_files import Tls, TlsFilesError
 
 DEFAULT_LEASE_MS = 2000
 

@@ -9,7 +9,9 @@ from typing import Any
 
 import yaml
 
-from protocol.scenario import Scenario, ScenarioError, parse_scenario
+from protocol.scenario.errors import ScenarioError
+from protocol.scenario.parse import parse_scenario
+from protocol.scenario.spec import Scenario
 
 
 def apply_override(data: dict[str, Any], assignment: str, source: str) -> None:

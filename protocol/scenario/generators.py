@@ -16,7 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from protocol.scenario import SCHEMA_VERSION, ScenarioError
+from protocol.scenario.errors import ScenarioError
+from protocol.scenario.spec import SCHEMA_VERSION
 
 SHAPES = ("grid", "ring", "random-geometric", "shape")
 REFERENCES = ("circle", "line", "still")

@@ -14,9 +14,11 @@ import json
 import time
 from typing import Any
 
-from protocol import keys
-from protocol.messages import Params, Rejected, decode, encode
-from protocol.scenario import Scenario, parse_scenario, scenario_to_dict
+from protocol.wire import keys
+from protocol.wire.messages import Params, Rejected, decode, encode
+from protocol.scenario.parse import parse_scenario
+from protocol.scenario.serialise import scenario_to_dict
+from protocol.scenario.spec import Scenario
 
 
 class ParamsError(Exception):

@@ -14,8 +14,9 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from protocol.scenario import (CircleObstacle, ObstacleSpec, PolygonObstacle, Scenario,
-                               ScenarioError, Vec2, obstacle_distance)
+from protocol.scenario.errors import ScenarioError
+from protocol.scenario.geometry import obstacle_distance
+from protocol.scenario.spec import CircleObstacle, ObstacleSpec, PolygonObstacle, Scenario, Vec2
 
 
 def control_points(s: Scenario) -> list[Vec2]:

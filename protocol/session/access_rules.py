@@ -21,8 +21,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-from protocol import keys
-from protocol.scenario import Scenario
+from protocol.wire import keys
+from protocol.scenario.spec import Scenario
 
 
 @dataclass
