@@ -70,22 +70,53 @@ def test_metrics_against_a_hand_built_trajectory() -> None:
     assert m["max_omega_dt"] == pytest.approx(0.7 * s.dt)
 
 
+PROJECT = ("faults", "protocol", "agent", "world", "orchestrator", "bench")
+"""The project's top-level code folders."""
+
+
 def _imports(package: str) -> set[str]:
+    """Every module the package's files import, at any depth and anywhere in a file (an import
+    inside a function counts: a late import does not make an arrow go away)."""
     found = set()
-    for path in (ROOT / package).glob("*.py"):
+    for path in (ROOT / package.replace(".", "/")).rglob("*.py"):
         for node in ast.walk(ast.parse(path.read_text())):
-            if isinstance(node, ast.ImportFrom) and node.module:
-                found.add(node.module.split(".")[0])
+            if isinstance(node, ast.ImportFrom) and node.module and not node.level:
+                found.add(node.module)
+                found.update(f"{node.module}.{a.name}" for a in node.names)
             elif isinstance(node, ast.Import):
-                found.update(a.name.split(".")[0] for a in node.names)
+                found.update(a.name for a in node.names)
     return found
 
 
-@pytest.mark.parametrize("package, forbidden", [("agent", {"world", "orchestrator", "numba"}),
-                                                ("world", {"agent", "orchestrator"}),
-                                                ("protocol", {"agent", "world", "orchestrator"})])
+def _reaches(imports: set[str], targets: set[str]) -> set[str]:
+    return {m for m in imports for t in targets if m == t or m.startswith(t + ".")}
+
+
+# The floors, lowest first: the fault models (faults/) import nothing of the project; the
+# scenario schema builds on them (it checks a fault's parameters with its model) and the wire
+# format on nothing; the Zenoh session and the process shell on those; the robot (agent/) and
+# the world (world/) never on each other; the orchestrator on everything; bench/ on anything.
+LAYERS = [
+    ("faults", {"protocol", "agent", "world", "orchestrator", "bench"}),
+    ("protocol", {"agent", "world", "orchestrator", "bench"}),
+    ("protocol.scenario", {"protocol.wire", "protocol.session", "protocol.shell"}),
+    ("protocol.wire", {"protocol.scenario", "protocol.session", "protocol.shell", "faults"}),
+    ("protocol.session", {"protocol.shell"}),
+    ("agent", {"world", "orchestrator", "bench", "numba"}),
+    ("world", {"agent", "orchestrator", "bench"}),
+    ("orchestrator", {"bench"}),
+]
+
+
+@pytest.mark.parametrize("package, forbidden", LAYERS)
 def test_dependencies_point_one_way(package: str, forbidden: set[str]) -> None:
-    assert not (_imports(package) & forbidden)
+    assert not _reaches(_imports(package), forbidden)
+
+
+def test_the_layering_covers_every_package() -> None:
+    packages = {path.parent.name for path in ROOT.glob("*/__init__.py")}
+    assert packages == set(PROJECT) - {"bench"}      # bench/ holds scripts, not a package
+    assert packages <= {package for package, _ in LAYERS}
 
 
 @pytest.mark.parametrize("command", [[], ["check"], ["sim"]])
