@@ -1,5 +1,11 @@
 """What every fleet process shell shares: signals, exit codes, the run key, the parent watch,
-and a log that cannot kill the process."""
+a log that cannot kill the process, and its run statistics (CPU time, peak memory from /proc,
+percentiles).
+
+The shell sits on top of protocol/ (it loads the scenario and opens the Zenoh session), but it
+imports those inside the functions that need them: a process calls `leave_when_orphaned` first
+thing, before Zenoh, YAML and msgpack are loaded, so importing this module must stay cheap. The
+arrows still point down (the layering test counts these imports too)."""
 
 from __future__ import annotations
 
