@@ -36,8 +36,8 @@ from reference import grid_scenario  # noqa: E402
 
 from orchestrator.certs import LOCAL_HOST, make_certs  # noqa: E402
 from orchestrator.fleet_run import run_fleet  # noqa: E402
-from protocol.scenario import scenario_to_dict  # noqa: E402
-from protocol.scenario_file import load_scenario  # noqa: E402
+from protocol.scenario.serialise import scenario_to_dict  # noqa: E402
+from protocol.scenario.loading import load_scenario  # noqa: E402
 
 
 def six_robots(seconds: float) -> dict:

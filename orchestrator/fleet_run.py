@@ -22,7 +22,7 @@ each edge of the communication graph once.
 
 Secure runs (`certs`): every process, the orchestrator too, is instead a client of a router over
 mutual TLS with its own certificate, and listens nowhere; the router applies access rules made
-from the scenario (`protocol.access_rules`, written to `access_rules.json5`), and what they
+from the scenario (`protocol.session.access_rules`, written to `access_rules.json5`), and what they
 denied goes into `stats.json` (`routers`). On this machine the orchestrator starts that router
 and stops it last (`orchestrator.secure_run`).
 """
@@ -54,13 +54,14 @@ from protocol.atomic_files import write_bytes
 from orchestrator.results import (OutputError, RunFolder, estimated_trajectory_bytes,
                                   output_error, read_trajectory, write_json, write_scenario,
                                   write_status)
-from protocol import keys
-from protocol.messages import Control, NemesisOp, Progress, Stats, new_run_key
-from protocol.params import answer_params
-from protocol.scenario import Scenario
-from protocol.tls_files import Tls
-from protocol.transport import (LivelinessChange, Sample, Transport, secure_client_config,
-                                secure_peer_config, session_config)
+from protocol.wire import keys
+from protocol.wire.messages import Control, NemesisOp, Progress, Stats, new_run_key
+from protocol.session.params import answer_params
+from protocol.scenario.spec import Scenario
+from protocol.session.tls_files import Tls
+from protocol.session.transport import (LivelinessChange, Sample, Transport,
+                                        secure_client_config, secure_peer_config,
+                                        session_config)
 from orchestrator.certs import LOCAL_HOST, host_identity
 from orchestrator.secure_run import (ROUTER_START_S, LocalRouter, SecureRunError,
                                      check_identities, local_identities, write_access_rules)

@@ -30,7 +30,7 @@ import os
 from pathlib import Path
 from typing import Any
 
-from protocol.scenario import Scenario
+from protocol.scenario.spec import Scenario
 
 HISTORY_FILE = "history.jsonl"
 

@@ -18,7 +18,7 @@ It announces itself with a liveliness token (`fleet/hosts/<name>`) and answers r
 
 A secure host (`fleet host --certs DIR`): the daemon's own session is a router with an mTLS-only
 listener and fixed rules (only an `orchestrator` certificate may make requests here, see
-`protocol.access_rules.daemon_access_control`). For each run it starts a router of that run
+`protocol.session.access_rules.daemon_access_control`). For each run it starts a router of that run
 (`router`: the rules the orchestrator made from the scenario, this host's certificate, a port
 of its range, dialling the other hosts' run routers): the run's processes on this host are its
 clients over mutual TLS, listen nowhere, and get their certificate and key from this host's
@@ -53,10 +53,10 @@ import msgpack
 
 from orchestrator.hosts import LocalProcess, describe_exit, spawn_process, stop_all
 from orchestrator.process_spec import ENDPOINT_PATTERN, ProcessSpec, SpecError, command_line
-from protocol import keys
-from protocol.keys import HOST_NAME_PATTERN, RUN_ID_PATTERN
-from protocol.messages import KEY_BYTES
-from protocol.tls_files import Tls, TlsFilesError
+from protocol.wire import keys
+from protocol.wire.keys import HOST_NAME_PATTERN, RUN_ID_PATTERN
+from protocol.wire.messages import KEY_BYTES
+from protocol.session.tls_files import Tls, TlsFilesError
 
 RPC_VERSION = 1
 SIGNALS = {"kill": signal.SIGKILL, "stop": signal.SIGSTOP, "cont": signal.SIGCONT,
@@ -359,8 +359,8 @@ def daemon_config(daemon: HostDaemon, listen: list[str], connect: list[str]) -> 
     import zenoh
 
     from orchestrator.certs import host_identity
-    from protocol.access_rules import daemon_access_control
-    from protocol.transport import router_config, session_config
+    from protocol.session.access_rules import daemon_access_control
+    from protocol.session.transport import router_config, session_config
     if daemon.certs is None:
         return session_config(listen, connect)
     hosts = sorted(p.name[:-len(".pem")] for p in daemon.certs.glob("host-*.pem"))
@@ -371,7 +371,7 @@ def daemon_config(daemon: HostDaemon, listen: list[str], connect: list[str]) -> 
 
 def serve(daemon: HostDaemon, listen: list[str], connect: list[str]) -> int:
     from protocol.shell import interrupt_on_signals
-    from protocol.transport import LivelinessChange, Transport
+    from protocol.session.transport import LivelinessChange, Transport
 
     interrupt_on_signals()
     try:

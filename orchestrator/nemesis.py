@@ -28,8 +28,8 @@ from typing import Any
 from orchestrator.hosts import Host, ProcessHandle, describe_exit
 from orchestrator.process_spec import ProcessSpec
 from orchestrator.remote_host import HostError
-from protocol.messages import NemesisOp
-from protocol.scenario import Scenario
+from protocol.wire.messages import NemesisOp
+from protocol.scenario.spec import Scenario
 
 ACTIONS = ("kill", "restart", "freeze", "thaw")
 KILL_WAIT_S = 2.0

@@ -16,9 +16,9 @@ from orchestrator.history import HistoryLog, end_lines, parse_history, read_hist
 from orchestrator.nemesis import Fleet, Nemesis, Op, Target, in_process_ops, refusal
 from orchestrator.process_spec import ProcessSpec
 from orchestrator.remote_host import HostError
-from protocol import keys
-from protocol.messages import NemesisOp, Rejected, decode, encode, new_run_key
-from protocol.scenario_file import load_scenario
+from protocol.wire import keys
+from protocol.wire.messages import NemesisOp, Rejected, decode, encode, new_run_key
+from protocol.scenario.loading import load_scenario
 
 EVENTS = ["on_robot_loss.action=continue", "process_events=[{action: kill, robot: r2, at: 1}, "
           "{action: restart, robot: r2, at: 2}, {action: freeze, robot: r3, at: 2}, "
@@ -252,7 +252,7 @@ def test_a_nemesis_op_round_trips_and_is_decoded_strictly() -> None:
     other_key = decode(encode(op, new_run_key()), NemesisOp, keys.WORLD, key)
     assert isinstance(other_key, Rejected) and other_key.reason == "auth"
     import msgpack
-    from protocol.messages import WIRE_VERSION, seal
+    from protocol.wire.messages import WIRE_VERSION, seal
     body = {"version": WIRE_VERSION, "type": "nemesis", "sender": "world", "seq": 1,
             "sent": 0.0, "step": 40, "event": "0", "action": "kill", "robot": "r2"}
     wrong = decode(seal(msgpack.packb(body), key), NemesisOp, keys.WORLD, key)

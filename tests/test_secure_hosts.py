@@ -24,8 +24,8 @@ from conftest import ROOT
 from netns import NetnsHosts, why_not_available
 from orchestrator.certs import make_certs
 from orchestrator.reference_runner import simulate
-from protocol import keys
-from protocol.scenario_file import load_scenario
+from protocol.wire import keys
+from protocol.scenario.loading import load_scenario
 from test_hosts import _assert_equal, _start_fleet_run_in, six_robots
 
 NETNS = why_not_available()
