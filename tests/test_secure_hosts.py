@@ -139,6 +139,35 @@ def test_a_secure_run_over_three_hosts_equals_the_reference_while_intruders_try(
         assert "PRIVATE KEY" not in text and "BEGIN CERTIFICATE" not in text, log
 
 
+@needs_netns
+def test_a_realtime_secure_run_over_three_hosts_reports_its_health(tmp_path) -> None:
+    config = six_robots(tmp_path, duration=4.0)
+    s = load_scenario(config)
+    net = NetnsHosts(3, tmp_path, certs=tmp_path / "certs")
+    make_certs(net.certs, s.robot_ids, net.names, {h: [net.address(h)] for h in net.names})
+    with net:
+        proc = _start_fleet_run_in(net, config, tmp_path / "rt", "--realtime")
+        try:
+            _, stderr = proc.communicate(timeout=240)
+        finally:
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait(5)
+        assert proc.returncode == 0, stderr
+        for host in net.names:
+            assert net.run_processes_in(host) == [], host
+    assert net.left_behind == {}
+    metrics = json.loads((tmp_path / "rt" / "metrics.json").read_text())
+    assert metrics["engine"] == "fleet-realtime" and metrics["steps"] == 160
+    assert 0.0 <= metrics["missed_period_fraction"] < 0.5
+    assert 0 < metrics["message_age_ms_p50_max"] < 1000
+    stats = json.loads((tmp_path / "rt" / "stats.json").read_text())
+    assert set(stats["routers"]) == set(net.names)
+    assert all(r["denied"] == 0 for r in stats["routers"].values()), stats["routers"]
+    computed = {name: p for name, p in stats["processes"].items() if name.startswith("r")}
+    assert sorted(computed) == sorted(s.robot_ids)
+
+
 # --- without namespaces: what a secure host refuses, and the command lines ---------------------
 
 
