@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from typing import Sequence
 
 from protocol.scenario import Scenario
+from rules.control_point import control_point  # noqa: F401  (eq. 2, the robot's own)
 
 
 @dataclass(frozen=True)
@@ -53,14 +54,6 @@ class LawParams:
     def ramp_rate(self) -> float:
         """Change of the transition phase per step."""
         return self.dt / self.transition_time
-
-
-def control_point(x: float, y: float, theta: float, d: float
-                  ) -> tuple[float, float, float, float]:
-    """Eq. (2): (alpha_x, alpha_y, cos(theta), sin(theta)) from the wheel-axis pose."""
-    c = math.cos(theta)
-    s = math.sin(theta)
-    return x + d * c, y + d * s, c, s
 
 
 def reading_to_world(offset_x: float, offset_y: float, c: float, s: float) -> tuple[float, float]:

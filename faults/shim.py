@@ -2,8 +2,11 @@
 
 Every fleet process (each robot and the world) puts what it receives through a `ReceiveShim`:
 
+- `receive` is the stage between the inbox and the step: it returns a `Verdict` on each
+  decoded message (whether it arrives now, whether its content was lost, the reason the decoder
+  rejected its corrupted bytes, for the process to count with its transport);
 - corruption: the bits a fault flips are flipped in the received bytes and the decoder judges
-  them (`corrupted`); a rejected message is counted and its content lost;
+  them (`corruption`); a rejected message's content is lost;
 - lockstep: which message step each link holds at step k (`held`, latest value wins), with the
   steps a lost sender never sent left out (`mark_unsent`);
 - realtime: a delay line that drops, delays, duplicates and reorders (`offer`, `due`);
@@ -16,13 +19,35 @@ from __future__ import annotations
 
 import time
 from collections import Counter
-from dataclasses import replace
+from collections.abc import Callable
+from dataclasses import dataclass, replace
 from typing import Any
 
 from faults.base import Delivery, Link
 from faults.realtime import DelayLine
 from faults.schedule import DeliveryTracker, FaultSchedule
 from faults.sensor import faulty_reading
+
+
+Judge = Callable[[bytes], "str | None"]
+"""The decoder's reason to reject raw bytes, None if it accepts them."""
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """What the receiving stage did with one decoded message."""
+
+    arrived: bool
+    """It is this process's to apply now. Lockstep: always (a corrupted message still arrives:
+    the step's barrier counts it, and the delivery tracker knows its content never came).
+    Realtime: unless corrupted or held by the delay line (then it comes out of `due()`)."""
+    content_lost: bool = False
+    """Corrupted: the decoder rejected the flipped bytes; nothing of it may be used."""
+    rejected: str | None = None
+    """The decoder's reason, for the process to count as a rejection of the sample's key."""
+
+
+ARRIVED = Verdict(arrived=True)
 
 
 class ReceiveShim:
@@ -49,18 +74,27 @@ class ReceiveShim:
 
     # --- every clock ------------------------------------------------------------------------
 
-    def corrupted(self, transport: Any, sample: Any, link: Link, step: int, expected: type,
-                  sender: str | None) -> bool:
-        """Corrupt a sample already decoded intact if the schedule says so, let the decoder
-        judge the flipped bytes and count its verdict as a rejection of that key. True: the
-        content is lost (in lockstep the arrival still counts as the step's message)."""
-        reason = self.schedule.corrupted(link, step, sample.payload,
-                                         lambda raw: transport.verdict(raw, expected, sender))
-        if reason is None:
-            return False
-        transport.reject(sample.key, reason)
-        self.counts["corrupted"] += 1
-        return True
+    def receive(self, msg: Any, payload: bytes, link: Link, judge: Judge) -> Verdict:
+        """The stage between the inbox and the step, for a message decoded intact and admitted:
+        corruption first, then (realtime) the delay line."""
+        if not self.schedule:
+            return ARRIVED
+        reason = self.corruption(link, msg.step, payload, judge)
+        if reason is not None:
+            return Verdict(arrived=not self.realtime, content_lost=True, rejected=reason)
+        if self.realtime:
+            self.offer(msg, link)
+            return Verdict(arrived=False)
+        return ARRIVED
+
+    def corruption(self, link: Link, step: int, payload: bytes, judge: Judge) -> str | None:
+        """If the schedule corrupts this message: flip its bits and return the decoder's verdict
+        on them (the reason it rejects them, or "undetected"), counted as corrupted; else
+        None."""
+        reason = self.schedule.corrupted(link, step, payload, judge)
+        if reason is not None:
+            self.counts["corrupted"] += 1
+        return reason
 
     def with_sensor_fault(self, link: Link, msg: Any) -> Any:
         """A sensing message as the sensor fault leaves its range reading."""

@@ -23,6 +23,7 @@ import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -33,6 +34,10 @@ from faults.schedule import DeliveryTracker, FaultSchedule, VelocityHistory
 from faults.sensor import faulty_reading
 from orchestrator.metrics import RunningMetrics
 from protocol.scenario import Scenario
+from rules import control_point as rules_control_point
+from rules.inputs import held_state
+from rules.membership import LossPolicy, Membership, events_by_step, is_leaving, keeps_memory
+from rules.trajectory import trajectory_arrays
 from world import compiled as world
 from world import contacts, kinematics, neighbours, sensing
 
@@ -83,13 +88,11 @@ class Trajectory:
     """Every step's metric aggregates, when the arrays hold only some steps"""
 
     def arrays(self) -> dict[str, np.ndarray]:
-        """The arrays of `trajectory.npz`."""
-        return {"t": self.t, "robots": np.array(self.robots), "pose": self.pose,
-                "alpha": self.alpha, "alpha_v": self.alpha_v, "alpha_dot": self.alpha_dot,
-                "cmd": self.cmd, "cmd_applied": self.cmd_applied, "h": self.h,
-                "clearance": self.clearance, "reference": self.reference,
-                "exact_rounds": self.exact_rounds,
-                "live": self.live}
+        """The arrays of `trajectory.npz` (`rules.trajectory`)."""
+        rows = {key: getattr(self, key) for key in ("pose", "alpha", "alpha_v", "alpha_dot",
+                                                     "cmd", "cmd_applied", "h", "clearance",
+                                                     "reference", "exact_rounds", "live")}
+        return trajectory_arrays(self.t, self.robots, rows)
 
 
 @dataclass(frozen=True)
@@ -118,7 +121,8 @@ class NeighbourTable:
 
 
 _KERNEL_SOURCES = tuple(Path(module.__file__) for module in (law, sensing, kinematics, world,
-                                                             neighbours, contacts))
+                                                             neighbours, contacts,
+                                                             rules_control_point))
 """The source files the kernels are compiled from (this module's own aside)."""
 
 
@@ -129,19 +133,122 @@ def _leaf_fingerprint() -> int:
     return int.from_bytes(digest.digest()[:7], "little") | 1    # never 0
 
 
+class Team(NamedTuple):
+    """The fleet, fixed for a run (robots in the scenario's order)."""
+
+    z: np.ndarray
+    """[N,2] formation offsets"""
+    nbr_index: np.ndarray
+    nbr_weight: np.ndarray
+    nbr_count: np.ndarray
+    """`NeighbourTable`"""
+    is_leader: np.ndarray
+    """[N] bool"""
+
+
+class Settings(NamedTuple):
+    """The law's and the world's constants, fixed for a run."""
+
+    gains: np.ndarray
+    """gamma, lambda, k, d, ramp rate"""
+    literal: bool
+    release_paper: bool
+    exact: bool
+    exact_tolerance: float
+    exact_max_rounds: int
+    limits: np.ndarray
+    """v_max, omega_max (inf: none)"""
+    dt: float
+    robot_sigma: float
+    brute_force: bool
+    faulty: bool
+    """Network or process faults: neighbours' states and commands come from the held steps."""
+
+
+class StepInputs(NamedTuple):
+    """What step k starts from."""
+
+    pose: np.ndarray
+    """[N,3] true poses"""
+    alpha_dot_prev: np.ndarray
+    """[N,2] what each robot computed at step k-1 (the velocity its state carries)"""
+    tau_prev: np.ndarray
+    m: np.ndarray
+    m_dot: np.ndarray
+    use_sensed: bool
+    """Take the sensing below instead of the world's ideal one (range finder, faults)"""
+    sensed_offset: np.ndarray
+    sensed_inside: np.ndarray
+    sensed_sigma: np.ndarray
+    sensed_valid: np.ndarray
+    belief_pose: np.ndarray
+    """[N,3] the pose each robot measures (the true one unless its sensing link holds an
+    older one)"""
+    live: np.ndarray
+    """[N] bool: takes part in the step (`rules.membership`)"""
+    hold_cmd: np.ndarray
+    """[N,2] the loss policy's command for each lost body"""
+    src_state: np.ndarray
+    src_velocity: np.ndarray
+    src_cmd: np.ndarray
+    """Under faults, the held steps (`FaultSources.at`)"""
+
+
+class History(NamedTuple):
+    """Earlier steps, for the held messages under faults: what each robot published at step m
+    (alpha_v), the velocity its state of step m carried, what it commanded."""
+
+    alpha_v: np.ndarray
+    velocity: np.ndarray
+    cmd: np.ndarray
+
+
+class StepOutputs(NamedTuple):
+    """What step k writes (rows of the recording, and the next step's pose and phase)."""
+
+    alpha: np.ndarray
+    alpha_v: np.ndarray
+    """the truth, from the world's control points"""
+    alpha_dot: np.ndarray
+    cmd: np.ndarray
+    h: np.ndarray
+    clearance: np.ndarray
+    cmd_applied: np.ndarray
+    """what the world integrated (delivered, loss policy, saturated)"""
+    new_pose: np.ndarray
+    new_tau: np.ndarray
+    belief_alpha_v: np.ndarray
+    """what each robot published (from the pose it measured)"""
+
+
+class Measured(NamedTuple):
+    """Every robot's own view of step k: its control point, heading and reading (world frame)."""
+
+    alpha: np.ndarray
+    alpha_v: np.ndarray
+    cos_t: np.ndarray
+    sin_t: np.ndarray
+    obstacle: np.ndarray
+    inside: np.ndarray
+    sigma: np.ndarray
+    valid: np.ndarray
+
+
 def _build_kernels(fingerprint: int):
     @world.jit
-    def agents_step(alpha, alpha_v, cos_t, sin_t, obstacle, inside, sigma, valid, nbr_velocity,
-                    tau_prev, nbr_index, nbr_weight, nbr_count, is_leader, m, m_dot, gains,
-                    literal, release_paper, alpha_dot, cmd, tau, h, faulty, src_state,
-                    src_velocity, hist_alpha_v, hist_velocity, live):
+    def agents_step(team, settings, seen, step, history, nbr_velocity, out):
         """Every agent's law for one round. Neighbours' states are this step's positions and
-        `nbr_velocity`; under network faults, the held messages named by `src_state` (step
-        per neighbour slot, -1: none) and `src_velocity` (the step of the state whose carried
-        velocity to use, -1: zero). `hist_alpha_v[m]` is what each robot published at step m,
-        `hist_velocity[m]` the velocity its state of step m carried."""
+        `nbr_velocity`; under faults, the held messages named by `step.src_state` (step per
+        neighbour slot, -1: none) and `step.src_velocity` (the step of the state whose carried
+        velocity to use, -1: zero) in `history`. Writes alpha_dot, cmd, new_tau and h."""
         if fingerprint == 0:   # never true: puts the fingerprint into the cache key
             return
+        alpha, alpha_v = seen.alpha, seen.alpha_v
+        nbr_index, nbr_weight, nbr_count = team.nbr_index, team.nbr_weight, team.nbr_count
+        src_state, src_velocity = step.src_state, step.src_velocity
+        tau_prev, m, m_dot = step.tau_prev, step.m, step.m_dot
+        alpha_dot, cmd, tau, h = out.alpha_dot, out.cmd, out.new_tau, out.h
+        faulty = settings.faulty
         n = alpha.shape[0]
         width = nbr_index.shape[1]
         nbr_vx = np.empty(width)
@@ -149,9 +256,10 @@ def _build_kernels(fingerprint: int):
         nbr_dx = np.empty(width)
         nbr_dy = np.empty(width)
         nbr_w = np.empty(width)
+        gains = settings.gains
         gamma, lam, k, d, rate = gains[0], gains[1], gains[2], gains[3], gains[4]
         for i in range(n):
-            if not live[i]:                      # a lost robot computes nothing
+            if not step.live[i]:                 # a lost robot computes nothing
                 alpha_dot[i, 0] = 0.0
                 alpha_dot[i, 1] = 0.0
                 cmd[i, 0] = 0.0
@@ -174,120 +282,108 @@ def _build_kernels(fingerprint: int):
                     nbr_dy[j] = 0.0
                     nbr_w[j] = 0.0
                 else:
-                    nbr_vx[j] = hist_alpha_v[src_state[i, j], other, 0]
-                    nbr_vy[j] = hist_alpha_v[src_state[i, j], other, 1]
+                    nbr_vx[j] = history.alpha_v[src_state[i, j], other, 0]
+                    nbr_vy[j] = history.alpha_v[src_state[i, j], other, 1]
                     if src_velocity[i, j] >= 0:
-                        nbr_dx[j] = hist_velocity[src_velocity[i, j], other, 0]
-                        nbr_dy[j] = hist_velocity[src_velocity[i, j], other, 1]
+                        nbr_dx[j] = history.velocity[src_velocity[i, j], other, 0]
+                        nbr_dy[j] = history.velocity[src_velocity[i, j], other, 1]
                     else:
                         nbr_dx[j] = 0.0
                         nbr_dy[j] = 0.0
                     nbr_w[j] = nbr_weight[i, j]
-            out = _robot_command(alpha[i, 0], alpha[i, 1], alpha_v[i, 0], alpha_v[i, 1],
-                                 cos_t[i], sin_t[i], nbr_vx, nbr_vy, nbr_dx, nbr_dy, nbr_w,
-                                 nbr_count[i], is_leader[i], m[0], m[1], m_dot[0], m_dot[1],
-                                 obstacle[i, 0], obstacle[i, 1], inside[i], sigma[i], valid[i],
-                                 tau_prev[i], gamma, lam, k, d, rate, literal, release_paper)
-            alpha_dot[i, 0] = out[0]
-            alpha_dot[i, 1] = out[1]
-            cmd[i, 0] = out[2]
-            cmd[i, 1] = out[3]
-            tau[i] = out[4]
-            h[i] = out[5]
-
+            out_i = _robot_command(alpha[i, 0], alpha[i, 1], alpha_v[i, 0], alpha_v[i, 1],
+                                   seen.cos_t[i], seen.sin_t[i], nbr_vx, nbr_vy, nbr_dx, nbr_dy,
+                                   nbr_w, nbr_count[i], team.is_leader[i], m[0], m[1], m_dot[0],
+                                   m_dot[1], seen.obstacle[i, 0], seen.obstacle[i, 1],
+                                   seen.inside[i], seen.sigma[i], seen.valid[i], tau_prev[i],
+                                   gamma, lam, k, d, rate, settings.literal,
+                                   settings.release_paper)
+            alpha_dot[i, 0] = out_i[0]
+            alpha_dot[i, 1] = out_i[1]
+            cmd[i, 0] = out_i[2]
+            cmd[i, 1] = out_i[3]
+            tau[i] = out_i[4]
+            h[i] = out_i[5]
 
     @world.jit
-    def fleet_step(pose, alpha_dot_prev, tau_prev, m, m_dot, z, nbr_index, nbr_weight, nbr_count,
-                    is_leader, use_sensed, sensed_offset, sensed_inside, sensed_sigma, sensed_valid,
-                    robot_sigma, cx, cy, cr, cs, vx, vy, ps, pc, psig, gains, literal,
-                    release_paper, exact, exact_tolerance, exact_max_rounds, limits, dt,
-                    out_alpha, out_alpha_v, out_alpha_dot, out_cmd, out_h, out_clearance,
-                    out_cmd_applied, new_pose, new_tau, faulty, src_state, src_velocity, src_cmd,
-                    hist_alpha_v, hist_velocity, hist_cmd, live, hold_cmd, belief_pose,
-                    out_belief_alpha_v, brute_force):
-        """One lockstep step of the whole fleet; returns the exchange rounds used. The agents
-        work from `belief_pose` (the pose each measures: the true one unless faults on its
-        sensing link hold an older one) and publish `out_belief_alpha_v`; `out_alpha_v` records
-        the truth; `out_cmd_applied` what the world integrated (delivered, saturated)."""
+    def fleet_step(team, field, settings, step, history, out):
+        """One lockstep step of the whole fleet; returns the exchange rounds used. `field` is
+        `ObstacleField.arrays()`. The agents work from `step.belief_pose` and publish
+        `out.belief_alpha_v`; `out.alpha_v` records the truth."""
         if fingerprint == 0:   # never true: puts the fingerprint into the cache key
             return -1
+        pose, z = step.pose, team.z
+        cx, cy, cr, cs, vx, vy, ps, pc, psig = field
         n = pose.shape[0]
-        d = gains[3]
+        d = settings.gains[3]
         # world: control points and sensing, robot frame
         sensed = np.empty((n, 2))
         inside = np.empty(n, dtype=np.bool_)
         sigma = np.empty(n)
         valid = np.empty(n, dtype=np.bool_)
-        if brute_force:
-            world.sense_all_brute_force(pose, d, robot_sigma, cx, cy, cr, cs, vx, vy, ps, pc,
-                                        psig, out_alpha, sensed, inside, sigma, valid,
-                                        out_clearance)
+        if settings.brute_force:
+            world.sense_all_brute_force(pose, d, settings.robot_sigma, cx, cy, cr, cs, vx, vy,
+                                        ps, pc, psig, out.alpha, sensed, inside, sigma, valid,
+                                        out.clearance)
         else:
-            world.sense_all(pose, d, robot_sigma, cx, cy, cr, cs, vx, vy, ps, pc, psig,
-                            out_alpha, sensed, inside, sigma, valid, out_clearance)
-        if use_sensed:
-            sensed[:, :] = sensed_offset
-            inside[:] = sensed_inside
-            sigma[:] = sensed_sigma
-            valid[:] = sensed_valid
+            world.sense_all(pose, d, settings.robot_sigma, cx, cy, cr, cs, vx, vy, ps, pc, psig,
+                            out.alpha, sensed, inside, sigma, valid, out.clearance)
+        if step.use_sensed:
+            sensed[:, :] = step.sensed_offset
+            inside[:] = step.sensed_inside
+            sigma[:] = step.sensed_sigma
+            valid[:] = step.sensed_valid
         # agents: own control point from the pose, reading back to the world frame
-        alpha = np.empty((n, 2))
-        cos_t = np.empty(n)
-        sin_t = np.empty(n)
-        obstacle = np.empty((n, 2))
+        seen = Measured(np.empty((n, 2)), out.belief_alpha_v, np.empty(n), np.empty(n),
+                        np.empty((n, 2)), inside, sigma, valid)
+        belief_pose = step.belief_pose
         for i in range(n):
             # recorded: the truth, from the world's control point (as the world records it)
-            out_alpha_v[i, 0] = out_alpha[i, 0] - z[i, 0]
-            out_alpha_v[i, 1] = out_alpha[i, 1] - z[i, 1]
+            out.alpha_v[i, 0] = out.alpha[i, 0] - z[i, 0]
+            out.alpha_v[i, 1] = out.alpha[i, 1] - z[i, 1]
             ax, ay, c, s = _control_point(belief_pose[i, 0], belief_pose[i, 1],
                                           belief_pose[i, 2], d)
-            alpha[i, 0] = ax
-            alpha[i, 1] = ay
-            out_belief_alpha_v[i, 0] = ax - z[i, 0]
-            out_belief_alpha_v[i, 1] = ay - z[i, 1]
-            cos_t[i] = c
-            sin_t[i] = s
+            seen.alpha[i, 0] = ax
+            seen.alpha[i, 1] = ay
+            seen.alpha_v[i, 0] = ax - z[i, 0]
+            seen.alpha_v[i, 1] = ay - z[i, 1]
+            seen.cos_t[i] = c
+            seen.sin_t[i] = s
             wx, wy = _reading_to_world(sensed[i, 0], sensed[i, 1], c, s)
-            obstacle[i, 0] = wx
-            obstacle[i, 1] = wy
-        _AGENTS_STEP(alpha, out_belief_alpha_v, cos_t, sin_t, obstacle, inside, sigma, valid,
-                     alpha_dot_prev, tau_prev, nbr_index, nbr_weight, nbr_count, is_leader, m,
-                     m_dot, gains, literal, release_paper, out_alpha_dot, out_cmd, new_tau, out_h,
-                     faulty, src_state, src_velocity, hist_alpha_v, hist_velocity, live)
+            seen.obstacle[i, 0] = wx
+            seen.obstacle[i, 1] = wy
+        _AGENTS_STEP(team, settings, seen, step, history, step.alpha_dot_prev, out)
         rounds = 1
-        if exact:
+        if settings.exact:
             previous = np.empty((n, 2))
-            while rounds < exact_max_rounds:
-                previous[:, :] = out_alpha_dot
-                _AGENTS_STEP(alpha, out_belief_alpha_v, cos_t, sin_t, obstacle, inside, sigma,
-                             valid, previous, tau_prev, nbr_index, nbr_weight, nbr_count,
-                             is_leader, m, m_dot, gains, literal, release_paper, out_alpha_dot,
-                             out_cmd, new_tau, out_h, faulty, src_state, src_velocity,
-                             hist_alpha_v, hist_velocity, live)
+            while rounds < settings.exact_max_rounds:
+                previous[:, :] = out.alpha_dot
+                _AGENTS_STEP(team, settings, seen, step, history, previous, out)
                 rounds += 1
                 change = 0.0
                 for i in range(n):
-                    if not is_leader[i]:
-                        change = max(change, abs(out_alpha_dot[i, 0] - previous[i, 0]),
-                                     abs(out_alpha_dot[i, 1] - previous[i, 1]))
-                if change <= exact_tolerance:
+                    if not team.is_leader[i]:
+                        change = max(change, abs(out.alpha_dot[i, 0] - previous[i, 0]),
+                                     abs(out.alpha_dot[i, 1] - previous[i, 1]))
+                if change <= settings.exact_tolerance:
                     break
+        limits = settings.limits
         for i in range(n):
-            v, w = out_cmd[i, 0], out_cmd[i, 1]
-            if not live[i]:             # the loss policy: hold the last command, or stop
-                v, w = hold_cmd[i, 0], hold_cmd[i, 1]
-            elif faulty:                # the command the world holds: the newest delivered
-                if src_cmd[i] >= 0:
-                    v, w = hist_cmd[src_cmd[i], i, 0], hist_cmd[src_cmd[i], i, 1]
+            v, w = out.cmd[i, 0], out.cmd[i, 1]
+            if not step.live[i]:        # the loss policy: hold the last command, or stop
+                v, w = step.hold_cmd[i, 0], step.hold_cmd[i, 1]
+            elif settings.faulty:       # the command the world holds: the newest delivered
+                if step.src_cmd[i] >= 0:
+                    v, w = history.cmd[step.src_cmd[i], i, 0], history.cmd[step.src_cmd[i], i, 1]
                 else:
                     v, w = 0.0, 0.0
             v, w = world.saturate(v, w, limits[0], limits[1])
-            out_cmd_applied[i, 0] = v
-            out_cmd_applied[i, 1] = w
-            x, y, th = world.integrate(pose[i, 0], pose[i, 1], pose[i, 2], v, w, dt)
-            new_pose[i, 0] = x
-            new_pose[i, 1] = y
-            new_pose[i, 2] = th
+            out.cmd_applied[i, 0] = v
+            out.cmd_applied[i, 1] = w
+            x, y, th = world.integrate(pose[i, 0], pose[i, 1], pose[i, 2], v, w, settings.dt)
+            out.new_pose[i, 0] = x
+            out.new_pose[i, 1] = y
+            out.new_pose[i, 2] = th
         return rounds
 
     return agents_step, fleet_step
@@ -302,20 +398,18 @@ class FaultSources:
     """Per step, which message each receiver holds under the scenario's network faults: the
     step of each neighbour's state (-1: none yet), of the state whose velocity to use (-1:
     zero), of each robot's command the world applies (-1: none yet), and of the sensing each
-    robot measures with (-1: none yet: its configured start pose, no reading). The robot and
-    world processes make the same calls (`faults.schedule`)."""
+    robot measures with (-1: none yet: its configured start pose, no reading); and who takes
+    part in the step. The robot and world processes make the same calls (`rules.inputs`,
+    `rules.membership`)."""
 
     def __init__(self, s: Scenario, table: NeighbourTable) -> None:
         self.schedule = FaultSchedule.from_scenario(s)
         self.active = bool(self.schedule) or bool(s.process_events)
         self.sensing = any("sense" in spec.kinds for spec, _ in self.schedule.entries)
         self.s = s
-        self.events_at: dict[int, list[tuple[int, str]]] = {}
-        for e in s.process_events:
-            self.events_at.setdefault(round(e.at / s.dt), []).append((s.index_of(e.robot),
-                                                                      e.action))
+        self.events_at = events_by_step(s)
         self.faulted = sorted({s.index_of(e.robot) for e in s.process_events})
-        self.since = np.zeros(len(s.robots), dtype=np.int64)        # step it was lost
+        self.members = Membership(LossPolicy.from_scenario(s))
         self.frozen_velocity = np.zeros((len(s.robots), 2))
         self.thawing: list[int] = []
         self.rejoining: list[int] = []
@@ -340,27 +434,26 @@ class FaultSources:
         (the loss policy), as the world process does. A killed or frozen robot is lost; a
         restarted one rejoins afresh, a thawed one with the memory it had (its session is
         rebuilt, so both hold no message from before)."""
-        policy = self.s.on_robot_loss
         self.rejoining, self.thawing = [], []
         for i, action in self.events_at.get(k, []):
-            if action in ("kill", "freeze"):
+            if is_leaving(action) == self.members.is_lost(i):
+                continue                   # changes nothing (the world skips it too)
+            if is_leaving(action):
+                self.members.lose(i, k, (self.last_applied[i, 0], self.last_applied[i, 1]))
                 self.live[i] = False
-                self.since[i] = k
                 if k > 0:          # what it will say in its first state after a thaw
                     self.frozen_velocity[i] = hist_alpha_dot[k - 1, i]
                 continue
+            self.members.rejoin(i)
             self.live[i] = True
-            (self.rejoining if action == "restart" else self.thawing).append(i)
+            (self.thawing if keeps_memory(action) else self.rejoining).append(i)
             self.first_step[i] = k
             for link in [link for link in self.velocities.used if link.receiver == self.ids[i]]:
                 del self.velocities.used[link]
         for i in self.faulted:
             if self.live[i]:
                 continue
-            since = int(self.since[i])
-            holding = (policy.command == "hold" and since > 0
-                       and (k - since + 1) * self.s.dt <= policy.hold_s)
-            self.hold[i] = self.last_applied[i] if holding else 0.0
+            self.hold[i] = self.members.lost_command(i, k)
             # a lost robot sends nothing: no receiver may hold a message of it from this step
             for slot in range(self.table.count[i]):
                 receiver = self.ids[self.table.index[i, slot]]
@@ -383,13 +476,11 @@ class FaultSources:
         src_velocity = np.full(self.table.index.shape, -1, dtype=np.int64)
         for i in range(len(self.ids)):
             for slot in range(self.table.count[i]):
-                link = self.state_links[i][slot]
-                held = self.deliveries.newest(link, k, int(self.first_step[i]))
-                if held is None or not self.live[self.table.index[i, slot]]:
-                    continue
-                age = self.schedule.decide(link, held).velocity_age_steps
-                src_state[i, slot] = held
-                src_velocity[i, slot] = self.velocities.source(link, held, age)
+                held = held_state(self.deliveries, self.schedule, self.velocities,
+                                  self.state_links[i][slot], k, int(self.first_step[i]),
+                                  bool(self.live[self.table.index[i, slot]]))
+                if held is not None:
+                    src_state[i, slot], src_velocity[i, slot] = held
         src_cmd = np.array([-1 if (m := self.deliveries.newest(link, k)) is None else m
                             for link in self.cmd_links], dtype=np.int64)
         return src_state, src_velocity, src_cmd
@@ -443,6 +534,10 @@ def simulate(s: Scenario, brute_force_sensing: bool = False, record_every: int =
     d, dt = s.control_point_distance, s.dt
 
     sources = FaultSources(s, table)
+    team = Team(z, table.index, table.weight, table.count, is_leader)
+    settings = Settings(gains, p.literal_transition, p.release_paper, exact,
+                        s.controller.exact_tolerance, s.controller.exact_max_rounds, limits, dt,
+                        s.robot_security_distance, brute_force_sensing, sources.active)
     # without faults nothing reads an older step than the last: K rows, reused
     buffered = every > 1 and not sources.active
     size = min(every, steps) if buffered else steps
@@ -475,6 +570,7 @@ def simulate(s: Scenario, brute_force_sensing: bool = False, record_every: int =
     hist_belief_alpha_v = np.empty((size, n, 2))
     hist_velocity = np.zeros((size, n, 2))
     # each step's sensing, for robots whose sensing link holds an older one
+    history = History(hist_belief_alpha_v, hist_velocity, out_cmd)
     hist_sensed = ((np.zeros((steps, n, 2)), np.zeros((steps, n), bool), np.zeros((steps, n)),
                     np.zeros((steps, n), bool)) if sources.sensing else None)
 
@@ -483,7 +579,7 @@ def simulate(s: Scenario, brute_force_sensing: bool = False, record_every: int =
              ) -> tuple[np.ndarray, np.ndarray, int]:
         """Step k, its rows in slot `slot` of the buffers (k unless buffered)."""
         if range_finder:
-            alpha = np.array([world.control_point(x, y, th, d) for x, y, th in pose])
+            alpha = np.array([world.control_point(x, y, th, d)[:2] for x, y, th in pose])
             scan = sensing.range_scan(field, alpha, pose[:, 2], pose[:, :2], s.robot_radius,
                                       s.robot_security_distance, s.sensing.beams,
                                       s.sensing.max_range, s.sensing.noise_std, rng)
@@ -507,21 +603,18 @@ def simulate(s: Scenario, brute_force_sensing: bool = False, record_every: int =
                 sensed = (np.empty((n, 2)), np.empty(n, bool), np.empty(n), np.empty(n, bool))
                 world.sense_all(pose, d, s.robot_security_distance, *field_arrays,
                                 np.empty((n, 2)), *sensed, np.empty(n))
-            for history, now in zip(hist_sensed, sensed):
-                history[slot] = now
+            for earlier, now in zip(hist_sensed, sensed):
+                earlier[slot] = now
             belief_pose, *reading = sources.sensed(k, initial_pose, out_pose, hist_sensed)
             sensed = tuple(reading)
             use_sensed = True
         src_state, src_velocity, src_cmd = sources.at(k)
         hist_velocity[slot] = alpha_dot_prev
-        rounds = _fleet_step(
-            pose, alpha_dot_prev, tau, out_reference[k], out_reference_dot[k], z, table.index,
-            table.weight, table.count, is_leader, use_sensed, *sensed,
-            s.robot_security_distance, *field_arrays, gains, p.literal_transition,
-            p.release_paper, exact, s.controller.exact_tolerance,
-            s.controller.exact_max_rounds, limits, dt, *rows, new_pose, new_tau,
-            sources.active, src_state, src_velocity, src_cmd, hist_belief_alpha_v,
-            hist_velocity, out_cmd, live, hold, belief_pose, belief_row, brute_force_sensing)
+        inputs = StepInputs(pose, alpha_dot_prev, tau, out_reference[k], out_reference_dot[k],
+                            use_sensed, *sensed, belief_pose, live, hold, src_state,
+                            src_velocity, src_cmd)
+        rounds = _fleet_step(team, field_arrays, settings, inputs, history,
+                             StepOutputs(*rows, new_pose, new_tau, belief_row))
         sources.applied(k, src_cmd, out_cmd)
         return new_pose, new_tau, rounds
 

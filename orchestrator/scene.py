@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from protocol.scenario import CircleObstacle, Scenario
+from rules.control_point import control_points
 
 ROBOT_PALETTE = [(31, 119, 180), (44, 160, 44), (148, 103, 189), (23, 190, 207),
                  (140, 86, 75), (227, 119, 194), (188, 189, 34), (127, 127, 127),
@@ -55,8 +56,7 @@ class Derived:
         self.colours = robot_colours(self.n)
 
     def alpha(self, pose: np.ndarray) -> np.ndarray:
-        d = self.s.control_point_distance
-        return pose[..., :2] + d * np.stack([np.cos(pose[..., 2]), np.sin(pose[..., 2])], -1)
+        return control_points(pose, self.s.control_point_distance)
 
     def consensus_error(self, alpha_v: np.ndarray) -> np.ndarray:
         """e_v_i = sum_j a_ij (alpha_v_j - alpha_v_i) (eq. 28), for [...,N,2]."""

@@ -16,13 +16,13 @@ from pathlib import Path
 
 from protocol.scenario import (CircleObstacle, ObstacleSpec, PolygonObstacle, Scenario,
                                ScenarioError, Vec2, obstacle_distance)
+from rules.control_point import control_point
 
 
 def control_points(s: Scenario) -> list[Vec2]:
     """Each robot's initial control point: its wheel-axis centre moved d along its heading."""
     d = s.control_point_distance
-    return [(r.pose[0] + d * math.cos(r.pose[2]), r.pose[1] + d * math.sin(r.pose[2]))
-            for r in s.robots]
+    return [control_point(*r.pose, d)[:2] for r in s.robots]
 
 
 def _cell(value: float, size: float) -> int:

@@ -277,13 +277,18 @@ class Transport:
 
     def decode(self, sample: Sample, expected: type, sender: str | None) -> Message | None:
         """Decode and count; a rejected sample is counted by reason and dropped."""
-        self.received[sample.key] += 1
+        self.count_received(sample.key)
         assert self.key is not None, "a session outside a run takes no run messages"
         msg = decode(sample.payload, expected, sender, self.key)
         if isinstance(msg, Rejected):
-            self.rejected[sample.key][msg.reason] += 1
+            self.reject(sample.key, msg.reason)
             return None
         return msg
+
+    def count_received(self, key: str) -> None:
+        """Count a sample taken from the inbox (`decode` does; so does a receiver that refuses
+        one before decoding it)."""
+        self.received[key] += 1
 
     def reject(self, key: str, reason: str) -> None:
         """Count a decoded sample that the receiver refuses (out of range, stale, ...)."""

@@ -183,7 +183,10 @@ def test_the_receive_shim_corrupts_then_lets_the_decoder_judge_and_counts() -> N
     for step in range(400):
         msg = State("r1", step, 1.0, step, 1, (0.5, -0.25), (0.1, 0.2), 0.0)
         sample = SimpleNamespace(key="k", payload=encode(msg, KEY))
-        if shim.corrupted(transport, sample, LINK, step, State, "r1"):
+        reason = shim.corruption(LINK, step, sample.payload,
+                                 lambda raw: transport.verdict(raw, State, "r1"))
+        if reason is not None:               # the stage's verdict, counted by the transport
+            transport.reject(sample.key, reason)
             lost += 1
             assert shim.held(LINK, step) != step           # lost like a drop
         else:

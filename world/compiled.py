@@ -37,6 +37,7 @@ if not numba.config.CACHE_DIR:       # numba was imported before this module
 
 import numpy as np  # noqa: E402
 
+from rules import control_point as rules_control_point  # noqa: E402
 from world import contacts, kinematics, neighbours, sensing  # noqa: E402
 
 F = TypeVar("F", bound=Callable[..., Any])
@@ -47,7 +48,7 @@ def jit(function: F) -> F:
     return numba.njit(cache=True)(function)  # type: ignore[no-any-return]
 
 
-control_point = jit(kinematics.control_point)
+control_point = jit(rules_control_point.control_point)
 saturate = jit(kinematics.saturate)
 integrate = jit(kinematics.integrate)
 nearest_obstacle = jit(sensing.nearest_obstacle)
@@ -107,7 +108,8 @@ def _grown(rows, used):
     return more
 
 _LEAF_SOURCES = tuple(Path(module.__file__)
-                      for module in (kinematics, sensing, neighbours, contacts))
+                      for module in (kinematics, sensing, neighbours, contacts,
+                                     rules_control_point))
 """The sources of the leaves the kernels below call. numba keys a cached function on its own
 file only, so the kernels close over a fingerprint of these: editing a leaf recompiles them."""
 
@@ -131,7 +133,7 @@ def _build_kernels(fingerprint: int):
         n = pose.shape[0]
         finite = True
         for i in range(n):
-            ax, ay = control_point(pose[i, 0], pose[i, 1], pose[i, 2], d)
+            ax, ay, _, _ = control_point(pose[i, 0], pose[i, 1], pose[i, 2], d)
             alpha[i, 0] = ax
             alpha[i, 1] = ay
             finite = finite and math.isfinite(ax) and math.isfinite(ay)
@@ -194,7 +196,7 @@ def _build_kernels(fingerprint: int):
         """`sense_all` looking at every pair (the reference the grid search is tested on)."""
         n = pose.shape[0]
         for i in range(n):
-            ax, ay = control_point(pose[i, 0], pose[i, 1], pose[i, 2], d)
+            ax, ay, _, _ = control_point(pose[i, 0], pose[i, 1], pose[i, 2], d)
             alpha[i, 0] = ax
             alpha[i, 1] = ay
         _BRUTE_FORCE(pose, alpha, robot_sigma, cx, cy, cr, cs, vx, vy, ps, pc, psig,

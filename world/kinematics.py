@@ -5,12 +5,15 @@ With constant inputs the robot moves on a circular arc; the chord form
     y' = y + v dt sinc(omega dt / 2) sin(theta + omega dt / 2)
     theta' = theta + omega dt,     sinc(a) = sin(a) / a
 is exact and has no singularity at omega = 0. Scalar functions using only `math`, so the world
-process can run them as Python and the reference run compiled (see agent.control_law).
+process can run them as Python and the reference run compiled (see agent.control_law). The
+control point (eq. 2) is `rules.control_point`, shared with the robots.
 """
 
 from __future__ import annotations
 
 import math
+
+from rules.control_point import control_point  # noqa: F401  (the world's, kept here by name)
 
 
 def saturate(v: float, omega: float, v_max: float, omega_max: float) -> tuple[float, float]:
@@ -36,8 +39,3 @@ def integrate(x: float, y: float, theta: float, v: float, omega: float, dt: floa
     heading = theta + half_turn
     return x + chord * math.cos(heading), y + chord * math.sin(heading), theta + omega * dt
 
-
-def control_point(x: float, y: float, theta: float, d: float) -> tuple[float, float]:
-    """Eq. (2): the point d ahead of the wheel axis, where the world senses from. The same
-    formula as agent.control_law.control_point (the world does not import the agent)."""
-    return x + d * math.cos(theta), y + d * math.sin(theta)

@@ -12,10 +12,14 @@ Clocks:
 * realtime: a tick every dt of wall time; the latest command of each robot is applied, and late
   or missing commands are counted.
 
+One loop for both clocks (`World.loop`): process faults -> sensing out -> collect the commands
+(the clock, `world.clock`) -> integrate -> frame. Commands pass through the receiving stage
+(`faults.shim`), which returns a verdict on each.
+
 Process faults: the world asks the orchestrator's nemesis for each planned event (in lockstep it
-waits at that step until it has happened), keeps a lost robot's body under the loss policy,
-leaves it out of everyone's `live` list, reports a disconnected graph and lets a restarted or
-thawed robot back on its ready token.
+waits at that step until it has happened), keeps a lost robot's body under the loss policy
+(`rules.membership`), leaves it out of everyone's `live` list, reports a disconnected graph and
+lets a restarted or thawed robot back on its ready token.
 """
 
 from __future__ import annotations
@@ -31,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from protocol import keys
+from rules import control_point as rules_control_point
 from protocol.admission import Admission
 from protocol.messages import Command, Control, Frame, Progress, Round, Sense, Stats
 from protocol.scenario import ProcessEvent, Scenario, graph_components
@@ -41,7 +46,13 @@ from protocol.transport import LivelinessChange, Sample, Transport
 from faults.base import Link
 from faults.schedule import FaultSchedule
 from faults.shim import ReceiveShim
+from rules.membership import STOP, LossPolicy, Membership, is_leaving
+from rules.steps import step_of
+from rules.trajectory import trajectory_arrays
 from world import compiled, kinematics, sensing
+from world.clock import LockstepClock, RealtimeClock
+
+Clock = LockstepClock | RealtimeClock
 
 STOP_WAIT_S = 5.0
 """After the run, how long the world waits for the orchestrator's stop before leaving."""
@@ -49,7 +60,8 @@ STALL_TIMEOUT_S = 10.0
 """A lockstep step that waits this long for commands ends the run with an error naming who."""
 
 
-WORLD_KERNEL_SOURCES = tuple(Path(m.__file__) for m in (compiled, sensing, kinematics))
+WORLD_KERNEL_SOURCES = tuple(Path(m.__file__) for m in (compiled, sensing, kinematics,
+                                                        rules_control_point))
 """The sources of the world's compiled kernels (a change recompiles them)."""
 
 
@@ -97,22 +109,21 @@ class Recorder:
         self.live = np.ones((t, n), dtype=bool)
 
     def arrays(self, s: Scenario) -> dict[str, np.ndarray]:
+        """The rows recorded so far, in the schema of `rules.trajectory`."""
         r = self.rows
-        return {"t": np.arange(r) * s.dt, "robots": np.array(s.robot_ids), "pose": self.pose[:r],
-                "alpha": self.alpha[:r], "alpha_v": self.alpha_v[:r],
-                "alpha_dot": self.alpha_dot[:r], "cmd": self.cmd[:r],
-                "cmd_applied": self.cmd_applied[:r], "h": self.h[:r],
-                "clearance": self.clearance[:r], "reference": self.reference[:r],
-                "exact_rounds": self.exact_rounds[:r], "live": self.live[:r]}
+        rows = {key: getattr(self, key)[:r] for key in ("pose", "alpha", "alpha_v", "alpha_dot",
+                                                         "cmd", "cmd_applied", "h", "clearance",
+                                                         "reference", "exact_rounds", "live")}
+        return trajectory_arrays(np.arange(r) * s.dt, s.robot_ids, rows)
 
 
 class World:
-    def __init__(self, s: Scenario, run: str, transport: Transport, realtime: bool,
+    def __init__(self, s: Scenario, run: str, transport: Transport, clock: Clock,
                  frames: bool = False) -> None:
         self.s = s
         self.run = run
         self.t = transport
-        self.realtime = realtime
+        self.clock = clock
         self.ids = s.robot_ids
         self.n = len(self.ids)
         self.index = {rid: i for i, rid in enumerate(self.ids)}
@@ -125,16 +136,15 @@ class World:
         self.limits = (s.limits.v_max or math.inf, s.limits.omega_max or math.inf)
         self.pose = np.array([r.pose for r in s.robots], dtype=float)
         self.rec = Recorder(s.steps, self.n)
-        # network faults on command links (lockstep): the world applies the newest command
-        # each link has delivered, holding it until a newer one arrives
-        self.lost: dict[int, int] = {}          # robot index -> step it was lost
-        self.last_before_loss: dict[int, tuple[float, float]] = {}
+        self.members = Membership(LossPolicy.from_scenario(s))
         self.events: list[dict[str, Any]] = []
         self.current_step = 0
-        self.faults = ReceiveShim(FaultSchedule.from_scenario(s), realtime)
+        # the receiving stage: under network faults (lockstep) the world applies the newest
+        # command each link has delivered, holding it until a newer one arrives
+        self.stage = ReceiveShim(FaultSchedule.from_scenario(s), clock.realtime)
         self.cmd_links = [Link("cmd", rid, keys.WORLD) for rid in self.ids]
-        self.faults.count("commands_not_fresh", 0)
-        self.faults.count("corrupted", 0)
+        self.stage.count("commands_not_fresh", 0)
+        self.stage.count("corrupted", 0)
         self.alive: set[str] = set()
         self.ready: set[str] = set()
         self.admission = Admission(s.steps, s.controller.exact_max_rounds
@@ -151,7 +161,7 @@ class World:
         self.command_ages: list[float] = []
         self.timing: dict[str, float] = {"sense_s": 0.0, "wait_commands_s": 0.0}
         self.wall_s = 0.0
-        block = not realtime
+        block = clock.blocking
         self.sense_pub = {rid: transport.publisher(keys.sense(run, rid), block) for rid in self.ids}
         self.round_pub = transport.publisher(keys.world_round(run), block)
         # frames for a dashboard; it must never hold the run back, so they are dropped if the
@@ -201,85 +211,97 @@ class World:
 
     # --- messages -----------------------------------------------------------------------------
 
-    def handle(self, item: Sample | LivelinessChange | None) -> Command | None:
-        """Bookkeeping for one inbox item; returns a decoded command, if it was one."""
-        if item is None:
-            return None
+    def handle(self, item: Sample | LivelinessChange | None) -> list[Command]:
+        """Bookkeeping for one inbox item; returns the commands that arrived (this one, if it
+        was one the receiving stage lets through now, and those its delay line releases)."""
+        arrived: list[Command] = []
         if isinstance(item, LivelinessChange):
-            who = keys.last_chunk(item.key)
-            if "/ready/" in item.key:
-                (self.ready.add if item.alive else self.ready.discard)(who)
-                if (item.alive and self.realtime and self.started and not self.finished
-                        and who in self.index and self.index[who] in self.lost):
-                    self.rejoin(self.index[who])     # realtime: back from the next tick on
-                return None
-            if item.alive:
-                self.alive.add(who)
-            else:
-                self.alive.discard(who)
-                if who == keys.ORCHESTRATOR:
-                    raise RunAborted("the orchestrator disappeared")
-                if self.started and not self.finished and who in self.index and \
-                        self.index[who] not in self.lost:
-                    if self.s.on_robot_loss.action == "abort":
-                        raise RunAborted(f"{who} disappeared (its liveliness token was dropped)")
-                    self.lose(self.index[who])
-            return None
-        if item.tag == "control":
-            msg = self.t.decode(item, Control, keys.ORCHESTRATOR)
-            if isinstance(msg, Control):
-                if keys.ORCHESTRATOR not in self.alive:     # its one sender is not there
-                    self.t.reject(item.key, "sender_absent")
-                    return None
-                if msg.command not in ("start", "stop") or (
-                        msg.command == "start" and self.started):
-                    self.t.reject(item.key, "unexpected")
-                    return None
-                if msg.command == "start":
-                    self.started = True
-                    self.start_wall = msg.sent
-                elif msg.command == "stop":
-                    self.stop_requested = True
-                    if self.started:
-                        raise RunAborted("stop requested")
-            return None
+            self.on_liveliness(item)
+        elif item is not None and item.tag == "control":
+            self.receive_control(item)
+        elif item is not None:
+            command = self.receive_command(item)
+            if command is not None:
+                arrived.append(command)
+        arrived.extend(msg for msg, _ in self.stage.due())
+        return arrived
+
+    def on_liveliness(self, item: LivelinessChange) -> None:
+        who = keys.last_chunk(item.key)
+        running = self.started and not self.finished and who in self.index
+        if "/ready/" in item.key:
+            (self.ready.add if item.alive else self.ready.discard)(who)
+            if item.alive and self.clock.rejoins_on_ready and running and \
+                    self.members.is_lost(self.index[who]):
+                self.rejoin(self.index[who])     # realtime: back from the next tick on
+            return
+        if item.alive:
+            self.alive.add(who)
+            return
+        self.alive.discard(who)
+        if who == keys.ORCHESTRATOR:
+            raise RunAborted("the orchestrator disappeared")
+        if running and not self.members.is_lost(self.index[who]):
+            if self.s.on_robot_loss.action == "abort":
+                raise RunAborted(f"{who} disappeared (its liveliness token was dropped)")
+            self.lose(self.index[who])
+
+    def receive_control(self, item: Sample) -> None:
+        msg = self.t.decode(item, Control, keys.ORCHESTRATOR)
+        if not isinstance(msg, Control):
+            return
+        if keys.ORCHESTRATOR not in self.alive:     # its one sender is not there
+            self.t.reject(item.key, "sender_absent")
+        elif msg.command not in ("start", "stop") or (msg.command == "start" and self.started):
+            self.t.reject(item.key, "unexpected")
+        elif msg.command == "start":
+            self.started = True
+            self.start_wall = msg.sent
+        else:
+            self.stop_requested = True
+            if self.started:
+                raise RunAborted("stop requested")
+
+    def receive_command(self, item: Sample) -> Command | None:
+        """A command decoded, admitted and through the receiving stage, if it arrived now."""
         robot = keys.robot_of(item.key)
         if robot not in self.index:
-            self.t.received[item.key] += 1
+            self.t.count_received(item.key)
             self.t.reject(item.key, "unknown_robot")
             return None
         msg = self.t.decode(item, Command, robot)
-        if isinstance(msg, Command):
-            # nothing honest is ahead of the step whose sensing went out, and a robot sends
-            # each (step, round) once, in order: one forged command cannot pin a robot
-            reason = self.admission.admit(item.key, msg.step, msg.round, self.current_step)
-            if reason is not None:
-                self.t.reject(item.key, reason)
-                return None
-            # Corruption: the content is lost (the tracker never delivers it, like a drop).
-            # In lockstep the arrival still counts for the step's barrier, and the recording
-            # (an observer, like the in-process engine's) still shows what the robot commanded.
-            if self.faults and self.faults.corrupted(self.t, item, self.cmd_links[
-                    self.index[robot]], msg.step, Command, robot):
-                if self.realtime:
-                    return None
-            self.command_ages.append(item.received - msg.sent)
-            if self.frame_pub is not None:
-                self.command_times[self.index[robot]].append(time.monotonic())
-            return msg
-        return None
+        if not isinstance(msg, Command):
+            return None
+        # nothing honest is ahead of the step whose sensing went out, and a robot sends
+        # each (step, round) once, in order: one forged command cannot pin a robot
+        reason = self.admission.admit(item.key, msg.step, msg.round, self.current_step)
+        if reason is not None:
+            self.t.reject(item.key, reason)
+            return None
+        # Corruption: the content is lost (the tracker never delivers it, like a drop). In
+        # lockstep the arrival still counts for the step's barrier, and the recording (an
+        # observer, like the in-process engine's) still shows what the robot commanded.
+        verdict = self.stage.receive(msg, item.payload, self.cmd_links[self.index[robot]],
+                                     lambda raw: self.t.verdict(raw, Command, robot))
+        if verdict.rejected is not None:
+            self.t.reject(item.key, verdict.rejected)
+        if verdict.content_lost and not verdict.arrived:
+            return None
+        self.command_ages.append(item.received - msg.sent)
+        if self.frame_pub is not None:
+            self.command_times[self.index[robot]].append(time.monotonic())
+        return msg if verdict.arrived else None
 
     def lose(self, i: int) -> None:
         """Go on without robot i: its body stays (an obstacle for the others), the world applies
         the loss policy to it, and its neighbours leave it out (it is not in `live`)."""
-        self.lost[i] = self.current_step
-        self.last_before_loss[i] = (self.delivered_command(self.current_step - 1, i)
-                                    if self.current_step > 0 else (0.0, 0.0))
+        k = self.current_step
+        self.members.lose(i, k, self.delivered_command(k - 1, i) if k > 0 else STOP)
         event = {"step": self.current_step, "t": self.current_step * self.s.dt,
                  "event": "robot_lost", "robot": self.ids[i]}
         self.events.append(event)
         print(f"world: {self.ids[i]} lost at step {self.current_step}", flush=True)
-        components = live_components(self.s, {self.ids[j] for j in self.lost})
+        components = live_components(self.s, {self.ids[j] for j in self.members.since})
         if len(components) > 1:
             self.events.append({"step": self.current_step, "event": "graph_disconnected",
                                 "components": components})
@@ -291,8 +313,8 @@ class World:
         wait until the robot is gone, so the fault lands exactly at this step."""
         for event in self.s.process_events:
             i = self.index[event.robot]
-            leaving = event.action in ("kill", "freeze")
-            if round(event.at / self.s.dt) != k or leaving == (i in self.lost):
+            leaving = is_leaving(event.action)
+            if step_of(event.at, self.s.dt) != k or leaving == self.members.is_lost(i):
                 continue
             self._ask_nemesis(k, event)
             deadline = time.monotonic() + STALL_TIMEOUT_S
@@ -306,12 +328,12 @@ class World:
                 self.handle(self.t.poll(0.05))
             if not leaving:
                 self.rejoin(i)
-        if self.faults:            # a lost robot sends nothing: no command of it to deliver
-            for i in self.lost:
-                self.faults.mark_unsent(self.cmd_links[i], k)
+        if self.stage:             # a lost robot sends nothing: no command of it to deliver
+            for i in self.members.since:
+                self.stage.mark_unsent(self.cmd_links[i], k)
 
     def rejoin(self, i: int) -> None:
-        del self.lost[i]
+        self.members.rejoin(i)
         k = self.current_step
         self.events.append({"step": k, "t": k * self.s.dt, "event": "robot_rejoined",
                             "robot": self.ids[i]})
@@ -322,7 +344,7 @@ class World:
         does not wait). The world notices a loss through liveliness (at once for a kill, when
         the lease runs out for a freeze) and lets a robot back when its ready token comes."""
         for event in self.s.process_events:
-            if round(event.at / self.s.dt) == k:
+            if step_of(event.at, self.s.dt) == k:
                 self._ask_nemesis(k, event)
 
     def _ask_nemesis(self, k: int, event: ProcessEvent) -> None:
@@ -334,8 +356,8 @@ class World:
         """A killed robot is gone when its token is; a frozen one when its lease has run out
         (the fleet's way of noticing); a restarted or thawed one is back with its ready token
         on a new session."""
-        if action in ("kill", "freeze"):
-            return i in self.lost
+        if is_leaving(action):
+            return self.members.is_lost(i)
         return self.ids[i] in self.ready and self.ids[i] in self.alive
 
     def wait_for_stop(self, timeout: float) -> None:
@@ -400,11 +422,12 @@ class World:
         self.rec.pose[k] = self.pose
         self.rec.alpha_v[k] = alpha - self.z
         now = self.t.now()
-        live = [rid for i, rid in enumerate(self.ids) if i not in self.lost]
-        for i in self.lost:
+        lost = self.members.since
+        live = [rid for i, rid in enumerate(self.ids) if i not in lost]
+        for i in lost:
             self.rec.live[k, i] = False
         for i, rid in enumerate(self.ids):
-            if i in self.lost:
+            if i in lost:
                 continue
             pub = self.sense_pub[rid]
             pub.put(Sense(keys.WORLD, pub.next_seq(), now, k, k * self.s.dt,
@@ -432,7 +455,7 @@ class World:
                                  r.alpha_v[k].ravel().tolist(), r.cmd[k].ravel().tolist(),
                                  r.h[k].tolist(), r.clearance[k].tolist(),
                                  (float(r.reference[k, 0]), float(r.reference[k, 1])),
-                                 ages, stale, rates, [self.ids[i] for i in sorted(self.lost)]))
+                                 ages, stale, rates, [self.ids[i] for i in sorted(self.members.since)]))
 
     def record_command(self, k: int, i: int, c: Command) -> None:
         self.latest_links[i] = c
@@ -443,27 +466,19 @@ class World:
             self.rec.reference[k] = c.reference
 
     def applied_command(self, k: int, i: int) -> tuple[float, float]:
-        if i in self.lost:
-            return self.lost_command(k, i)
+        if self.members.is_lost(i):       # the loss policy (`rules.membership`)
+            return self.members.lost_command(i, k)
         return self.delivered_command(k, i)
 
     def delivered_command(self, k: int, i: int) -> tuple[float, float]:
         """The newest command of robot i the link has delivered by step k."""
-        if not self.faults:
+        if not self.stage:
             return self.rec.cmd[k, i, 0], self.rec.cmd[k, i, 1]
-        held = self.faults.held(self.cmd_links[i], k)
-        self.faults.count("commands_not_fresh", held != k)
+        held = self.stage.held(self.cmd_links[i], k)
+        self.stage.count("commands_not_fresh", held != k)
         if held is None:
             return 0.0, 0.0
         return self.rec.cmd[held, i, 0], self.rec.cmd[held, i, 1]
-
-    def lost_command(self, k: int, i: int) -> tuple[float, float]:
-        """The loss policy: stop, or hold the last command for at most hold_s, then stop."""
-        policy = self.s.on_robot_loss
-        since = self.lost[i]
-        if policy.command == "hold" and since > 0 and (k - since + 1) * self.s.dt <= policy.hold_s:
-            return self.last_before_loss[i]
-        return 0.0, 0.0
 
     def integrate(self, k: int) -> None:
         """Apply and record each robot's command of step k (delivered or the loss policy's,
@@ -476,12 +491,12 @@ class World:
 
     def collect(self, k: int, round_: int) -> None:
         """Lockstep: wait for every live robot's command for (k, round_)."""
-        pending = set(range(self.n)) - set(self.lost)
+        lost = self.members.since
+        pending = set(range(self.n)) - set(lost)
         last_progress = time.monotonic()
-        while pending - set(self.lost):
-            item = self.t.poll(0.5)
-            msg = self.handle(item)
-            if msg is not None:
+        while pending - set(lost):
+            arrived = self.handle(self.t.poll(0.5))
+            for msg in arrived:
                 i = self.index[msg.sender]
                 if msg.step == k and msg.round == round_ and i in pending:
                     self.record_command(k, i, msg)
@@ -489,85 +504,43 @@ class World:
                     last_progress = time.monotonic()
                 else:
                     self.t.reject(keys.command(self.run, msg.sender), "stale")
-            elif time.monotonic() - last_progress > STALL_TIMEOUT_S:
+            if not arrived and time.monotonic() - last_progress > STALL_TIMEOUT_S:
                 missing = ", ".join(self.ids[i] for i in sorted(pending))
                 raise RunAborted(f"step {k} round {round_}: no command from {missing} "
                                  f"for {STALL_TIMEOUT_S:.0f} s")
 
-    def step_lockstep(self, k: int) -> None:
-        self.current_step = k
-        self.nemesis(k)
-        t0 = time.perf_counter()
-        self.sense(k)
-        t1 = time.perf_counter()
-        self.collect(k, 1)
-        self.timing["sense_s"] += t1 - t0
-        self.timing["wait_commands_s"] += time.perf_counter() - t1
-        c = self.s.controller
-        if c.neighbour_velocity == "exact":
-            rounds = 1
-            while rounds < c.exact_max_rounds:
-                previous = self.rec.alpha_dot[k].copy()
-                rounds += 1
-                self.round_pub.put(Round(keys.WORLD, self.round_pub.next_seq(), self.t.now(), k,
-                                         rounds))
-                self.collect(k, rounds)
-                change = np.max(np.abs(self.rec.alpha_dot[k][self.follower]
-                                       - previous[self.follower]), initial=0.0)
-                if change <= c.exact_tolerance:
-                    break
-            self.rec.exact_rounds[k] = rounds
-        self.integrate(k)
-        self.rec.rows = k + 1
-        self.publish_frame(k)
-
-    def run_lockstep(self) -> None:
-        started = time.perf_counter()
-        for k in range(self.s.steps):
-            self.step_lockstep(k)
-            self.publish_progress(k + 1)
-        self.wall_s = time.perf_counter() - started
-
-    def _receive_until(self, until: float, latest: list[Command | None],
-                       wanted_step: int | None = None) -> float:
-        """Keep the latest command of each robot until `until` (monotonic), or until every
-        robot's command for `wanted_step` is in; then take what is already queued. Returns how
-        long past `until` this process woke up (0 if on time)."""
+    def receive_until(self, until: float, latest: list[Command | None],
+                      wanted_step: int | None = None) -> float:
+        """Realtime: keep the latest command of each robot until `until` (monotonic), or until
+        every robot's command for `wanted_step` is in; then take what is already queued.
+        Returns how long past `until` this process woke up (0 if on time)."""
         while (remaining := until - time.monotonic()) > 0:
             if wanted_step is not None and all(c is not None and c.step >= wanted_step
                                                for c in latest):
                 break
-            due = self.faults.next_due()
+            due = self.stage.next_due()
             wait = remaining if due is None else max(0.0, min(remaining, due - time.monotonic()))
-            self._take(self.handle(self.t.poll(wait)), latest)
+            self._keep_latest(self.handle(self.t.poll(wait)), latest)
         overslept = max(0.0, time.monotonic() - until)
         while not self.t.inbox.empty():
-            self._take(self.handle(self.t.poll(0)), latest)
-        self._take(None, latest)
+            self._keep_latest(self.handle(self.t.poll(0)), latest)
+        self._keep_latest(self.handle(None), latest)
         return overslept
 
-    def _take(self, msg: Command | None, latest: list[Command | None]) -> None:
-        """A received command, through the fault shim when there is one."""
-        if not self.faults:
-            arrived = [msg] if msg is not None else []
-        else:
-            if msg is not None:
-                self.faults.offer(msg, self.cmd_links[self.index[msg.sender]])
-            arrived = [m for m, _ in self.faults.due()]
+    def _keep_latest(self, arrived: list[Command], latest: list[Command | None]) -> None:
         for c in arrived:
-            _keep_latest(latest, self.index[c.sender], c)
-            self._note_answer(c)
+            i = self.index[c.sender]
+            if latest[i] is None or c.step >= latest[i].step:  # type: ignore[union-attr]
+                latest[i] = c
+            # how long after the sensing of its step each command arrived
+            if c.step == self.rec.rows and self.sensed_at is not None:
+                self.response_s.append(time.monotonic() - self.sensed_at)
 
-    def _note_answer(self, msg: Command) -> None:
-        """Realtime: how long after the sensing of its step each command arrived."""
-        if msg.step == self.rec.rows and self.sensed_at is not None:
-            self.response_s.append(time.monotonic() - self.sensed_at)
-
-    def _apply_latest(self, k: int, latest: list[Command | None]) -> None:
-        """Record and integrate step k with each robot's latest command; a command that is not
+    def take_latest(self, k: int, latest: list[Command | None]) -> None:
+        """Realtime: record step k with each robot's latest command; a command that is not
         from step k is a missed period of that robot."""
         for i, c in enumerate(latest):
-            if i in self.lost:              # the loss policy drives its body; nothing missed
+            if self.members.is_lost(i):     # the loss policy drives its body; nothing missed
                 continue
             if c is None or c.step != k:
                 self.missed_commands += 1
@@ -575,48 +548,37 @@ class World:
                     self.missed_at.append((k, self.ids[i]))
             if c is not None:
                 self.record_command(k, i, c)
-        self.integrate(k)
-        self.rec.rows = k + 1
-        self.publish_frame(k)
 
-    def run_realtime(self) -> None:
-        """Tick k at start + k dt: apply the latest commands to step k-1, integrate, then sense
-        and publish step k. A robot has 3/4 of a period of running time after its sensing went
-        out to answer: when the world finds it woke late (the machine paused every process, or
-        this one), it counts a late tick and gives the robots their window from then on, so a
-        pause is not counted as robots missing their deadline."""
-        dt = self.s.dt
-        latest: list[Command | None] = [None] * self.n
+    def loop(self) -> None:
+        """process faults -> sensing out -> collect the commands -> integrate -> frame, for
+        every step; the clock says how commands are collected and process faults land."""
         started = time.perf_counter()
-        t0 = time.monotonic() - (self.t.now() - self.start_wall)   # ticks at start + k dt
-        sensed_at = t0
-        for k in range(self.s.steps + 1):
-            tick = t0 + k * dt
-            if self._receive_until(tick, latest) > 0.25 * dt:
-                self.late_ticks += 1
-                sensed_at = time.monotonic()
-            if k > 0:
-                self._receive_until(sensed_at + 0.75 * dt, latest, wanted_step=k - 1)
-                self._apply_latest(k - 1, latest)
-            if k < self.s.steps:
-                self.current_step = k
-                self.nemesis_realtime(k)
-                self.sense(k)
-                sensed_at = self.sensed_at = time.monotonic()
-                self.publish_progress(k)
+        self.clock.begin(self)
+        for k in range(self.s.steps):
+            self.current_step = k
+            self.clock.process_faults(self, k)
+            t0 = time.perf_counter()
+            self.sense(k)
+            self.sensed_at = time.monotonic()
+            self.timing["sense_s"] += time.perf_counter() - t0
+            self.clock.collect(self, k)
+            self.integrate(k)
+            self.rec.rows = k + 1
+            self.publish_frame(k)
+            self.publish_progress(k + 1)
         self.wall_s = time.perf_counter() - started
 
     def stats(self) -> dict[str, Any]:
         ages = np.array(self.command_ages) if self.command_ages else np.zeros(1)
         return {**process_usage(), "process": keys.WORLD, "steps": self.rec.rows,
                 "wall_s": self.wall_s,
-                "realtime": self.realtime, "missed_commands": self.missed_commands,
+                "realtime": self.clock.realtime, "missed_commands": self.missed_commands,
                 "missed_at": self.missed_at,
                 "response_ms": _percentiles_ms(self.response_s),
                 "late_ticks": self.late_ticks, "timing": self.timing,
-                "commands_held_by_faults": self.faults.counts["commands_not_fresh"],
-                "commands_corrupted": self.faults.counts["corrupted"], "events": self.events,
-                "faults_on_received": self.faults.stats(),
+                "commands_held_by_faults": self.stage.counts["commands_not_fresh"],
+                "commands_corrupted": self.stage.counts["corrupted"], "events": self.events,
+                "faults_on_received": self.stage.stats(),
                 "command_age_ms": {"p50": float(np.percentile(ages, 50) * 1e3),
                                    "p99": float(np.percentile(ages, 99) * 1e3)},
                 **self.t.counters()}
@@ -640,24 +602,20 @@ def _percentiles_ms(values: list[float]) -> dict[str, float]:
     return {f"p{q}": float(np.percentile(arr, q)) for q in (50, 90, 99, 100)}
 
 
-def _keep_latest(latest: list[Command | None], i: int, msg: Command) -> None:
-    if latest[i] is None or msg.step >= latest[i].step:  # type: ignore[union-attr]
-        latest[i] = msg
-
-
 def main_world(s: Scenario, run: str, transport: Transport, out: Path, realtime: bool,
                start_timeout: float, frames: bool = False) -> int:
     """Run the world; whatever ends the run (its end, an error, a stop, SIGTERM/SIGINT, a bug)
     the trajectory of the steps done is saved. A trajectory that cannot be written is the
     world's error, reported to the orchestrator by path and reason."""
-    world = World(s, run, transport, realtime, frames)
+    clock: Clock = RealtimeClock(s.dt, len(s.robots)) if realtime else LockstepClock()
+    world = World(s, run, transport, clock, frames)
     status, detail, code = "done", "", 0
     raised: BaseException | None = None
     try:
         world.wait_until_started(start_timeout)
         print(f"world: started ({'realtime' if realtime else 'lockstep'}, {s.steps} steps)",
               flush=True)
-        world.run_realtime() if realtime else world.run_lockstep()
+        world.loop()
     except RunAborted as err:
         status, detail, code = "error", str(err), 1
     except KeyboardInterrupt as err:

@@ -1,0 +1,131 @@
+"""The robot's two clocks, passed to its loop instead of being branched on.
+
+Lockstep: the world's sensing is the step clock; a robot computes as soon as its inputs for
+(step, round) are in and waits for them as long as it takes (the world's stall timeout ends a
+run that hangs). Realtime: the world ticks every dt of wall time; a robot computes as soon as
+every neighbour's state for the period is in, and at three quarters of the period goes on with
+the latest ones it has (counted as stale inputs).
+
+A clock answers what differs between the two: how long the loop may wait for the next message,
+whether the inputs of the current step are ready, which neighbours the step waits for, the
+latest step a message may honestly carry, and how a lost neighbour is noticed.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import TYPE_CHECKING
+
+from protocol.admission import realtime_latest_step
+from rules.inputs import Inputs
+
+if TYPE_CHECKING:
+    from agent.process import Agent
+
+FALLBACK_FRACTION = 0.75
+"""Realtime: the part of a period after which a robot computes with the latest states."""
+
+LATE_FRACTION = 0.25
+"""Realtime: a loop waking this part of a period past its deadline counts a late tick."""
+
+
+class LockstepClock:
+    realtime = False
+    blocking = True
+    """Publishers wait for room: a lost message would stall the step."""
+    join_grace_s = 3.0
+    """A joining robot waits this long for its neighbours' tokens (some may be gone): it needs
+    them connected before it is let back, a state lost in transit would stall the step."""
+    takes_rounds = True
+    watches_departures = True
+    """A neighbour whose token goes in the middle of a step is not waited for until the world's
+    word on it (its host may be gone with it)."""
+
+    def begin(self, agent: "Agent") -> None:
+        pass
+
+    def resume(self, agent: "Agent") -> None:
+        pass
+
+    def wait_s(self, agent: "Agent") -> float:
+        return 1.0
+
+    def latest_allowed(self, agent: "Agent", ahead: int) -> int | None:
+        """At most `ahead` steps past the robot's own once it knows it (a neighbour may have
+        taken the next sensing first); any step before (it joined a running fleet)."""
+        return agent.step + ahead if agent.synced else None
+
+    def counts_in(self, agent: "Agent", nid: str) -> bool:
+        """A neighbour the world counts in (`live`) that has not left since: membership comes
+        from the world, so that every process agrees on the step it changes."""
+        return nid in agent.live and nid not in agent.departed
+
+    def inputs(self, agent: "Agent") -> Inputs | None:
+        if not agent.pending():
+            return None
+        return agent.inputs.ready(agent.step, agent.round,
+                                  lambda nid: self.counts_in(agent, nid))
+
+
+class RealtimeClock:
+    realtime = True
+    blocking = False
+    """Publishers drop when the link is congested: the clock does not wait."""
+    join_grace_s = 1.0
+    takes_rounds = False
+    watches_departures = False
+
+    def __init__(self, dt: float) -> None:
+        self.dt = dt
+        self.t0 = 0.0
+        self.period = 0
+        self.deadline = 0.0
+
+    def begin(self, agent: "Agent") -> None:
+        """Take the world's tick grid (from the start, or the first sensing of a robot that
+        joined a running fleet)."""
+        while agent.start_wall is None:
+            agent.handle(agent.t.poll(0.05))
+        self.t0 = time.monotonic() - (agent.t.now() - agent.start_wall)
+        self._enter(max(0, int((time.monotonic() - self.t0) / self.dt)))
+
+    def resume(self, agent: "Agent") -> None:
+        """After a freeze: go on at the current period."""
+        self._enter(max(self.period + 1, int((time.monotonic() - self.t0) / self.dt)))
+
+    def _enter(self, period: int) -> None:
+        self.period = period
+        self.deadline = self.t0 + (period + FALLBACK_FRACTION) * self.dt
+
+    def wait_s(self, agent: "Agent") -> float:
+        remaining = self.deadline - time.monotonic()
+        due = agent.stage.next_due()
+        if due is not None:
+            remaining = min(remaining, due - time.monotonic())
+        return max(0.0, remaining)
+
+    def latest_allowed(self, agent: "Agent", ahead: int) -> int | None:
+        return realtime_latest_step(agent.t.now(), agent.start_wall, self.dt)
+
+    def counts_in(self, agent: "Agent", nid: str) -> bool:
+        """A neighbour the world counts in whose token this robot itself still sees: one whose
+        lease ran out is left out at once, without waiting for the world's word."""
+        return nid in agent.live and nid in agent.alive
+
+    def inputs(self, agent: "Agent") -> Inputs | None:
+        """This period's states if all are in; past the deadline, the latest ones (and on to
+        the next period)."""
+        now = time.monotonic()
+        past = now >= self.deadline
+        if past:
+            if now - self.deadline > LATE_FRACTION * self.dt:
+                agent.late_ticks += 1
+            self._enter(max(self.period + 1, int((now - self.t0) / self.dt)))
+        if not agent.pending():
+            return None
+        active = [nid for nid in agent.nbr_ids if self.counts_in(agent, nid)]
+        ready = agent.inputs.ready(agent.step, active)
+        if ready is None and past:
+            ready = agent.inputs.fallback(active)
+            agent.stale_inputs += ready is not None
+        return ready
