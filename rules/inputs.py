@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import NamedTuple
+from typing import NamedTuple, Protocol
 
 from faults.base import Link
 from faults.schedule import DeliveryTracker, FaultSchedule, VelocityHistory
@@ -57,7 +57,7 @@ class Inputs:
     weights: list[float]
 
 
-class FaultCounter:
+class FaultCounter(Protocol):
     """Where the receiving stage counts what faults did (`faults.shim.ReceiveShim.count`)."""
 
     def count(self, what: str, n: int = 1) -> None: ...

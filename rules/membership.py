@@ -89,8 +89,3 @@ class Membership:
     def lost_command(self, i: int, k: int) -> Command:
         """The loss policy's command for lost robot i at step k."""
         return self.policy.command_at(self.since[i], k, self.last_before_loss[i])
-
-    def applied(self, i: int, k: int, delivered: Command) -> Command:
-        """What the world applies to robot i at step k: the command delivered to it, or the
-        loss policy's if it is lost."""
-        return self.lost_command(i, k) if i in self.since else delivered
