@@ -29,6 +29,7 @@ import rerun.blueprint as rrb
 from orchestrator.scene import (ROBOT_PALETTE, Derived, circle,  # noqa: F401 (ROBOT_PALETTE)
                                 robot_colours, security_outline)
 from protocol.scenario import CircleObstacle, PolygonObstacle, Scenario
+from rules.steps import step_of
 
 OBSTACLE_RGB = (230, 57, 70)
 SECURITY_RGB = (250, 140, 60)
@@ -362,7 +363,7 @@ def _log_run_events(rec: rr.RecordingStream, s: Scenario, t: np.ndarray,
     """The text events of a finished run at their steps: the fault timeline and the robots
     lost and back (from the trajectory's `live`)."""
     for at, text in fault_marks(s):
-        k = min(int(round(at / s.dt)), len(t) - 1)
+        k = min(step_of(at, s.dt), len(t) - 1)
         rec.set_time("step", sequence=k)
         rec.set_time("sim_time", duration=float(t[k]))
         rec.log("events", rr.TextLog(text, level=rr.TextLogLevel.INFO))

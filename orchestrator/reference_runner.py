@@ -23,7 +23,6 @@ import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import NamedTuple
 
 import numpy as np
 
@@ -32,6 +31,9 @@ from agent.reference import evaluate as reference_at
 from faults.base import Link
 from faults.schedule import DeliveryTracker, FaultSchedule, VelocityHistory
 from faults.sensor import faulty_reading
+from orchestrator import kernel_records
+from orchestrator.kernel_records import (History, Measured, Settings, StepInputs, StepOutputs,
+                                         Team)
 from orchestrator.metrics import RunningMetrics
 from protocol.scenario import Scenario
 from rules import control_point as rules_control_point
@@ -122,7 +124,8 @@ class NeighbourTable:
 
 _KERNEL_SOURCES = tuple(Path(module.__file__) for module in (law, sensing, kinematics, world,
                                                              neighbours, contacts,
-                                                             rules_control_point))
+                                                             rules_control_point,
+                                                             kernel_records))
 """The source files the kernels are compiled from (this module's own aside)."""
 
 
@@ -133,108 +136,7 @@ def _leaf_fingerprint() -> int:
     return int.from_bytes(digest.digest()[:7], "little") | 1    # never 0
 
 
-class Team(NamedTuple):
-    """The fleet, fixed for a run (robots in the scenario's order)."""
-
-    z: np.ndarray
-    """[N,2] formation offsets"""
-    nbr_index: np.ndarray
-    nbr_weight: np.ndarray
-    nbr_count: np.ndarray
-    """`NeighbourTable`"""
-    is_leader: np.ndarray
-    """[N] bool"""
-
-
-class Settings(NamedTuple):
-    """The law's and the world's constants, fixed for a run."""
-
-    gains: np.ndarray
-    """gamma, lambda, k, d, ramp rate"""
-    literal: bool
-    release_paper: bool
-    exact: bool
-    exact_tolerance: float
-    exact_max_rounds: int
-    limits: np.ndarray
-    """v_max, omega_max (inf: none)"""
-    dt: float
-    robot_sigma: float
-    brute_force: bool
-    faulty: bool
-    """Network or process faults: neighbours' states and commands come from the held steps."""
-
-
-class StepInputs(NamedTuple):
-    """What step k starts from."""
-
-    pose: np.ndarray
-    """[N,3] true poses"""
-    alpha_dot_prev: np.ndarray
-    """[N,2] what each robot computed at step k-1 (the velocity its state carries)"""
-    tau_prev: np.ndarray
-    m: np.ndarray
-    m_dot: np.ndarray
-    use_sensed: bool
-    """Take the sensing below instead of the world's ideal one (range finder, faults)"""
-    sensed_offset: np.ndarray
-    sensed_inside: np.ndarray
-    sensed_sigma: np.ndarray
-    sensed_valid: np.ndarray
-    belief_pose: np.ndarray
-    """[N,3] the pose each robot measures (the true one unless its sensing link holds an
-    older one)"""
-    live: np.ndarray
-    """[N] bool: takes part in the step (`rules.membership`)"""
-    hold_cmd: np.ndarray
-    """[N,2] the loss policy's command for each lost body"""
-    src_state: np.ndarray
-    src_velocity: np.ndarray
-    src_cmd: np.ndarray
-    """Under faults, the held steps (`FaultSources.at`)"""
-
-
-class History(NamedTuple):
-    """Earlier steps, for the held messages under faults: what each robot published at step m
-    (alpha_v), the velocity its state of step m carried, what it commanded."""
-
-    alpha_v: np.ndarray
-    velocity: np.ndarray
-    cmd: np.ndarray
-
-
-class StepOutputs(NamedTuple):
-    """What step k writes (rows of the recording, and the next step's pose and phase)."""
-
-    alpha: np.ndarray
-    alpha_v: np.ndarray
-    """the truth, from the world's control points"""
-    alpha_dot: np.ndarray
-    cmd: np.ndarray
-    h: np.ndarray
-    clearance: np.ndarray
-    cmd_applied: np.ndarray
-    """what the world integrated (delivered, loss policy, saturated)"""
-    new_pose: np.ndarray
-    new_tau: np.ndarray
-    belief_alpha_v: np.ndarray
-    """what each robot published (from the pose it measured)"""
-
-
-class Measured(NamedTuple):
-    """Every robot's own view of step k: its control point, heading and reading (world frame)."""
-
-    alpha: np.ndarray
-    alpha_v: np.ndarray
-    cos_t: np.ndarray
-    sin_t: np.ndarray
-    obstacle: np.ndarray
-    inside: np.ndarray
-    sigma: np.ndarray
-    valid: np.ndarray
-
-
-def _build_kernels(fingerprint: int):
+def _build_agents_step(fingerprint: int):
     @world.jit
     def agents_step(team, settings, seen, step, history, nbr_velocity, out):
         """Every agent's law for one round. Neighbours' states are this step's positions and
@@ -305,6 +207,10 @@ def _build_kernels(fingerprint: int):
             tau[i] = out_i[4]
             h[i] = out_i[5]
 
+    return agents_step
+
+
+def _build_fleet_step(fingerprint: int):
     @world.jit
     def fleet_step(team, field, settings, step, history, out):
         """One lockstep step of the whole fleet; returns the exchange rounds used. `field` is
@@ -386,12 +292,13 @@ def _build_kernels(fingerprint: int):
             out.new_pose[i, 2] = th
         return rounds
 
-    return agents_step, fleet_step
+    return fleet_step
 
 
 # fleet_step calls agents_step through this module global: a compiled function held in a closure
 # cell would change the cache key in every process.
-_AGENTS_STEP, _fleet_step = _build_kernels(_leaf_fingerprint())
+_AGENTS_STEP = _build_agents_step(_leaf_fingerprint())
+_fleet_step = _build_fleet_step(_leaf_fingerprint())
 
 
 class FaultSources:
@@ -509,6 +416,127 @@ class FaultSources:
         return pose, offset, inside, sigma, valid
 
 
+def _team_and_settings(s: Scenario, table: NeighbourTable, brute_force: bool, faulty: bool
+                       ) -> tuple[Team, Settings]:
+    p = law.LawParams.from_scenario(s)
+    team = Team(np.array([r.z for r in s.robots], dtype=float), table.index, table.weight,
+                table.count, np.array([r == s.leader for r in s.robot_ids]))
+    settings = Settings(np.array([p.gamma, p.lam, p.k, p.d, p.ramp_rate]), p.literal_transition,
+                        p.release_paper, s.controller.neighbour_velocity == "exact",
+                        s.controller.exact_tolerance, s.controller.exact_max_rounds,
+                        np.array([s.limits.v_max or math.inf, s.limits.omega_max or math.inf]),
+                        s.dt, s.robot_security_distance, brute_force, faulty)
+    return team, settings
+
+
+class _Rows:
+    """The recording's rows: every step's, or K of them reused (`record_every` K without faults:
+    nothing then reads an older step than the last)."""
+
+    def __init__(self, s: Scenario, size: int) -> None:
+        n, steps = len(s.robots), s.steps
+        self.pose = np.empty((size, n, 3))
+        self.alpha = np.empty((size, n, 2))
+        self.alpha_v = np.empty((size, n, 2))
+        self.alpha_dot = np.empty((size, n, 2))
+        self.cmd = np.empty((size, n, 2))
+        self.cmd_applied = np.empty((size, n, 2))
+        self.h = np.empty((size, n))
+        self.clearance = np.empty((size, n))
+        self.rounds = np.ones(size, dtype=np.int64)
+        self.live = np.ones((size, n), dtype=bool)
+        self.reference = np.empty((steps, 2))
+        self.reference_dot = np.empty((steps, 2))
+        for k in range(steps):
+            self.reference[k], self.reference_dot[k] = reference_at(s.reference, k * s.dt)
+        # what each robot published (alpha_v from the pose it measured) and the velocity its
+        # state of each step carried: what neighbours read under faults
+        self.history = History(np.empty((size, n, 2)), np.zeros((size, n, 2)), self.cmd)
+
+    def buffers(self) -> tuple[np.ndarray, ...]:
+        """In the order `Trajectory` takes them (`_add_rows` too)."""
+        return (self.pose, self.alpha, self.alpha_v, self.alpha_dot, self.cmd, self.cmd_applied,
+                self.h, self.clearance, self.rounds, self.live)
+
+    def outputs(self, slot: int, new_pose: np.ndarray, new_tau: np.ndarray) -> StepOutputs:
+        return StepOutputs(self.alpha[slot], self.alpha_v[slot], self.alpha_dot[slot],
+                           self.cmd[slot], self.h[slot], self.clearance[slot],
+                           self.cmd_applied[slot], new_pose, new_tau,
+                           self.history.alpha_v[slot])
+
+
+class _Stepper:
+    """One step of the fleet: membership and the held messages (`FaultSources`), the sensing
+    each robot measures with, then the compiled step."""
+
+    def __init__(self, s: Scenario, sources: FaultSources, rows: _Rows, brute_force: bool
+                 ) -> None:
+        n = len(s.robots)
+        self.s, self.sources, self.rows = s, sources, rows
+        self.team, self.settings = _team_and_settings(s, sources.table, brute_force,
+                                                      sources.active)
+        self.field = sensing.ObstacleField.from_scenario(s)
+        self.field_arrays = self.field.arrays()
+        self.range_finder = s.sensing.mode == "range_finder"
+        self.rng = np.random.default_rng(s.sensing.seed)
+        self.no_sensed = (np.zeros((n, 2)), np.zeros(n, bool), np.zeros(n), np.zeros(n, bool))
+        self.initial_pose = np.array([r.pose for r in s.robots], dtype=float)
+        # each step's sensing, for robots whose sensing link holds an older one
+        steps = s.steps
+        self.hist_sensed = ((np.zeros((steps, n, 2)), np.zeros((steps, n), bool),
+                             np.zeros((steps, n)), np.zeros((steps, n), bool))
+                            if sources.sensing else None)
+
+    def step(self, k: int, slot: int, pose: np.ndarray, alpha_dot_prev: np.ndarray,
+             tau: np.ndarray, out: StepOutputs) -> int:
+        """Step k into `out` (its rows in slot `slot`: k unless buffered); the rounds used."""
+        sources, rows = self.sources, self.rows
+        live, hold = sources.membership(k, rows.alpha_dot)
+        rows.live[slot] = live
+        for i in sources.rejoining:          # a restarted robot starts afresh
+            tau[i] = 0.0
+        if sources.thawing:                  # a thawed one says what it last computed
+            alpha_dot_prev = alpha_dot_prev.copy()
+            for i in sources.thawing:
+                alpha_dot_prev[i] = sources.frozen_velocity[i]
+        use_sensed, sensed, belief_pose = self._sensing(k, slot, pose)
+        src_state, src_velocity, src_cmd = sources.at(k)
+        rows.history.velocity[slot] = alpha_dot_prev
+        inputs = StepInputs(pose, alpha_dot_prev, tau, rows.reference[k], rows.reference_dot[k],
+                            use_sensed, *sensed, belief_pose, live, hold, src_state,
+                            src_velocity, src_cmd)
+        rounds = _fleet_step(self.team, self.field_arrays, self.settings, inputs, rows.history,
+                             out)
+        sources.applied(k, src_cmd, rows.cmd)
+        return rounds
+
+    def _sensing(self, k: int, slot: int, pose: np.ndarray
+                 ) -> tuple[bool, tuple[np.ndarray, ...], np.ndarray]:
+        """Whether the step takes the sensing given (else the kernel's ideal one), that sensing,
+        and the pose each robot measures: a range finder's scan; under sensing faults the
+        newest sensing each link delivered."""
+        s, n, d = self.s, len(self.s.robots), self.s.control_point_distance
+        if self.range_finder:
+            alpha = np.array([world.control_point(x, y, th, d)[:2] for x, y, th in pose])
+            scan = sensing.range_scan(self.field, alpha, pose[:, 2], pose[:, :2], s.robot_radius,
+                                      s.robot_security_distance, s.sensing.beams,
+                                      s.sensing.max_range, s.sensing.noise_std, self.rng)
+            sensed = (scan.offset_robot, scan.inside, scan.sigma, scan.valid)
+        else:
+            sensed = self.no_sensed
+        if self.hist_sensed is None:
+            return self.range_finder, sensed, pose
+        if not self.range_finder:
+            sensed = (np.empty((n, 2)), np.empty(n, bool), np.empty(n), np.empty(n, bool))
+            world.sense_all(pose, d, s.robot_security_distance, *self.field_arrays,
+                            np.empty((n, 2)), *sensed, np.empty(n))
+        for earlier, now in zip(self.hist_sensed, sensed):
+            earlier[slot] = now
+        belief_pose, *reading = self.sources.sensed(k, self.initial_pose, self.rows.pose,
+                                                    self.hist_sensed)
+        return True, tuple(reading), belief_pose
+
+
 def simulate(s: Scenario, brute_force_sensing: bool = False, record_every: int = 1
              ) -> Trajectory:
     """Run the scenario in process. `brute_force_sensing` has every robot look at every other
@@ -519,104 +547,18 @@ def simulate(s: Scenario, brute_force_sensing: bool = False, record_every: int =
     run's rows) and every step's metrics in `Trajectory.running`; without faults the engine
     then holds only K steps at a time (with faults it needs every step's history: it keeps all
     and thins them at the end)."""
-    n, steps = len(s.robots), s.steps
+    n, steps, dt = len(s.robots), s.steps, s.dt
     every = max(1, int(record_every))
-    p = law.LawParams.from_scenario(s)
-    table = NeighbourTable.from_scenario(s)
-    field = sensing.ObstacleField.from_scenario(s)
-    is_leader = np.array([r == s.leader for r in s.robot_ids])
-    z = np.array([r.z for r in s.robots], dtype=float)
-    gains = np.array([p.gamma, p.lam, p.k, p.d, p.ramp_rate])
-    limits = np.array([s.limits.v_max or math.inf, s.limits.omega_max or math.inf])
-    exact = s.controller.neighbour_velocity == "exact"
-    range_finder = s.sensing.mode == "range_finder"
-    rng = np.random.default_rng(s.sensing.seed)
-    d, dt = s.control_point_distance, s.dt
-
-    sources = FaultSources(s, table)
-    team = Team(z, table.index, table.weight, table.count, is_leader)
-    settings = Settings(gains, p.literal_transition, p.release_paper, exact,
-                        s.controller.exact_tolerance, s.controller.exact_max_rounds, limits, dt,
-                        s.robot_security_distance, brute_force_sensing, sources.active)
-    # without faults nothing reads an older step than the last: K rows, reused
+    sources = FaultSources(s, NeighbourTable.from_scenario(s))
     buffered = every > 1 and not sources.active
     size = min(every, steps) if buffered else steps
-    out_pose = np.empty((size, n, 3))
-    out_alpha = np.empty((size, n, 2))
-    out_alpha_v = np.empty((size, n, 2))
-    out_alpha_dot = np.empty((size, n, 2))
-    out_cmd = np.empty((size, n, 2))
-    out_cmd_applied = np.empty((size, n, 2))
-    out_h = np.empty((size, n))
-    out_clearance = np.empty((size, n))
-    out_reference = np.empty((steps, 2))
-    out_reference_dot = np.empty((steps, 2))
-    out_rounds = np.ones(size, dtype=np.int64)
-    out_live = np.ones((size, n), dtype=bool)
-    for k in range(steps):
-        out_reference[k], out_reference_dot[k] = reference_at(s.reference, k * dt)
-    buffers = (out_pose, out_alpha, out_alpha_v, out_alpha_dot, out_cmd, out_cmd_applied,
-               out_h, out_clearance, out_rounds, out_live)
+    rows = _Rows(s, size)
+    stepper = _Stepper(s, sources, rows, brute_force_sensing)
+    buffers = rows.buffers()
     kept = np.arange(0, steps, every)
     recorded = tuple(np.empty((len(kept), *b.shape[1:]), dtype=b.dtype) for b in buffers) \
         if buffered else buffers
     running = RunningMetrics(s) if every > 1 else None
-
-    no_sensed = (np.zeros((n, 2)), np.zeros(n, bool), np.zeros(n), np.zeros(n, bool))
-    field_arrays = field.arrays()
-    initial_pose = np.array([r.pose for r in s.robots], dtype=float)
-    # what each robot published (alpha_v from the pose it measured) and the velocity its state
-    # of each step carried: what neighbours read under faults
-    hist_belief_alpha_v = np.empty((size, n, 2))
-    hist_velocity = np.zeros((size, n, 2))
-    # each step's sensing, for robots whose sensing link holds an older one
-    history = History(hist_belief_alpha_v, hist_velocity, out_cmd)
-    hist_sensed = ((np.zeros((steps, n, 2)), np.zeros((steps, n), bool), np.zeros((steps, n)),
-                    np.zeros((steps, n), bool)) if sources.sensing else None)
-
-    def step(k: int, slot: int, pose: np.ndarray, alpha_dot_prev: np.ndarray,
-             tau: np.ndarray, rows: tuple[np.ndarray, ...], belief_row: np.ndarray
-             ) -> tuple[np.ndarray, np.ndarray, int]:
-        """Step k, its rows in slot `slot` of the buffers (k unless buffered)."""
-        if range_finder:
-            alpha = np.array([world.control_point(x, y, th, d)[:2] for x, y, th in pose])
-            scan = sensing.range_scan(field, alpha, pose[:, 2], pose[:, :2], s.robot_radius,
-                                      s.robot_security_distance, s.sensing.beams,
-                                      s.sensing.max_range, s.sensing.noise_std, rng)
-            sensed = (scan.offset_robot, scan.inside, scan.sigma, scan.valid)
-        else:
-            sensed = no_sensed
-        new_pose = np.empty_like(pose)
-        new_tau = np.empty_like(tau)
-        live, hold = sources.membership(k, out_alpha_dot)
-        out_live[slot] = live
-        for i in sources.rejoining:          # a restarted robot starts afresh
-            tau[i] = 0.0
-        if sources.thawing:                  # a thawed one says what it last computed
-            alpha_dot_prev = alpha_dot_prev.copy()
-            for i in sources.thawing:
-                alpha_dot_prev[i] = sources.frozen_velocity[i]
-        belief_pose = pose
-        use_sensed = range_finder
-        if hist_sensed is not None:
-            if not range_finder:
-                sensed = (np.empty((n, 2)), np.empty(n, bool), np.empty(n), np.empty(n, bool))
-                world.sense_all(pose, d, s.robot_security_distance, *field_arrays,
-                                np.empty((n, 2)), *sensed, np.empty(n))
-            for earlier, now in zip(hist_sensed, sensed):
-                earlier[slot] = now
-            belief_pose, *reading = sources.sensed(k, initial_pose, out_pose, hist_sensed)
-            sensed = tuple(reading)
-            use_sensed = True
-        src_state, src_velocity, src_cmd = sources.at(k)
-        hist_velocity[slot] = alpha_dot_prev
-        inputs = StepInputs(pose, alpha_dot_prev, tau, out_reference[k], out_reference_dot[k],
-                            use_sensed, *sensed, belief_pose, live, hold, src_state,
-                            src_velocity, src_cmd)
-        rounds = _fleet_step(team, field_arrays, settings, inputs, history,
-                             StepOutputs(*rows, new_pose, new_tau, belief_row))
-        sources.applied(k, src_cmd, out_cmd)
-        return new_pose, new_tau, rounds
 
     pose = np.array([r.pose for r in s.robots], dtype=float)
     alpha_dot_prev = np.zeros((n, 2))
@@ -625,33 +567,32 @@ def simulate(s: Scenario, brute_force_sensing: bool = False, record_every: int =
         # Compile (or load) the kernels on a throw-away step so the timing below is stepping
         # only (runs with faults or a range finder cannot: a step changes their state).
         started = time.perf_counter()
-        scratch = (np.empty((n, 2)), np.empty((n, 2)), np.empty((n, 2)), np.empty((n, 2)),
-                   np.empty(n), np.empty(n), np.empty((n, 2)))
-        if not range_finder and not sources.active:
-            step(0, 0, pose, alpha_dot_prev, tau, scratch, np.empty((n, 2)))
+        if not stepper.range_finder and not sources.active:
+            scratch = StepOutputs(np.empty((n, 2)), np.empty((n, 2)), np.empty((n, 2)),
+                                  np.empty((n, 2)), np.empty(n), np.empty(n), np.empty((n, 2)),
+                                  np.empty_like(pose), np.empty_like(tau), np.empty((n, 2)))
+            stepper.step(0, 0, pose, alpha_dot_prev, tau, scratch)
         compile_s = time.perf_counter() - started
         started = time.perf_counter()
         for k in range(steps):
             slot = k % size if buffered else k
-            out_pose[slot] = pose
-            rows = (out_alpha[slot], out_alpha_v[slot], out_alpha_dot[slot], out_cmd[slot],
-                    out_h[slot], out_clearance[slot], out_cmd_applied[slot])
-            pose, tau, out_rounds[slot] = step(k, slot, pose, alpha_dot_prev, tau, rows,
-                                               hist_belief_alpha_v[slot])
-            alpha_dot_prev = out_alpha_dot[slot]
+            rows.pose[slot] = pose
+            out = rows.outputs(slot, np.empty_like(pose), np.empty_like(tau))
+            rows.rounds[slot] = stepper.step(k, slot, pose, alpha_dot_prev, tau, out)
+            pose, tau, alpha_dot_prev = out.new_pose, out.new_tau, rows.alpha_dot[slot]
             if buffered and (slot == size - 1 or k == steps - 1):
                 first = k - slot          # a multiple of K: the step kept from these
-                _add_rows(running, dt, first, k + 1, buffers, out_reference)
+                _add_rows(running, dt, first, k + 1, buffers, rows.reference)
                 for kept_rows, rows_now in zip(recorded, buffers):
                     kept_rows[first // every] = rows_now[0]
         wall = time.perf_counter() - started
     if running is not None and not buffered:
-        _add_rows(running, dt, 0, steps, buffers, out_reference)
+        _add_rows(running, dt, 0, steps, buffers, rows.reference)
         recorded = tuple(b[kept] for b in buffers)
     pose_k, alpha_k, alpha_v_k, alpha_dot_k, cmd_k, applied_k, h_k, clear_k, rounds_k, live_k = \
         recorded
     return Trajectory(kept * dt, s.robot_ids, pose_k, alpha_k, alpha_v_k, alpha_dot_k, cmd_k,
-                      applied_k, h_k, clear_k, out_reference[kept], rounds_k, live_k, wall,
+                      applied_k, h_k, clear_k, rows.reference[kept], rounds_k, live_k, wall,
                       compile_s, every, running)
 
 

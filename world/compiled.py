@@ -121,7 +121,7 @@ def _fingerprint() -> int:
     return int.from_bytes(digest.digest()[:7], "little") | 1    # never 0
 
 
-def _build_kernels(fingerprint: int):
+def _build_sensing(fingerprint: int):
     @jit
     def sense_all(pose, d, robot_sigma, cx, cy, cr, cs, vx, vy, ps, pc, psig, alpha,
                   offset_robot, inside, sigma, valid, clearance):
@@ -202,6 +202,10 @@ def _build_kernels(fingerprint: int):
         _BRUTE_FORCE(pose, alpha, robot_sigma, cx, cy, cr, cs, vx, vy, ps, pc, psig,
                      offset_robot, inside, sigma, valid, clearance)
 
+    return sense_all, sense_all_brute_force, brute_force
+
+
+def _build_contact_onsets(fingerprint: int):
     @jit
     def contact_onsets(pose, robot_radius, cx, cy, cr, vx, vy, ps, pc, continues):
         """pose [T,N,>=2] (body centres in columns 0, 1) -> the contact events [E,3] (step k,
@@ -261,9 +265,10 @@ def _build_kernels(fingerprint: int):
                     touching[i, circles + p] = hit
         return events[:count]
 
-    return sense_all, sense_all_brute_force, brute_force, contact_onsets
+    return contact_onsets
 
 
 # the kernels call each other through these module globals: a compiled function held in a
 # closure cell would change the cache key in every process
-sense_all, sense_all_brute_force, _BRUTE_FORCE, contact_onsets = _build_kernels(_fingerprint())
+sense_all, sense_all_brute_force, _BRUTE_FORCE = _build_sensing(_fingerprint())
+contact_onsets = _build_contact_onsets(_fingerprint())

@@ -1,0 +1,115 @@
+"""The compiled fleet step's arguments, packed in a few records instead of 52 positionals.
+
+`orchestrator.reference_runner`'s kernels take these NamedTuples of arrays and scalars (numba
+compiles attribute access on them to plain loads): what is fixed for a run (`Team`,
+`Settings`, the obstacle field's arrays), what one step starts from (`StepInputs`), the earlier
+steps faults may read (`History`) and what the step writes (`StepOutputs`). Field types must
+stay the same from call to call, or numba compiles the kernels again for the new ones.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+
+class Team(NamedTuple):
+    """The fleet, fixed for a run (robots in the scenario's order)."""
+
+    z: np.ndarray
+    """[N,2] formation offsets"""
+    nbr_index: np.ndarray
+    nbr_weight: np.ndarray
+    nbr_count: np.ndarray
+    """`NeighbourTable`"""
+    is_leader: np.ndarray
+    """[N] bool"""
+
+
+class Settings(NamedTuple):
+    """The law's and the world's constants, fixed for a run."""
+
+    gains: np.ndarray
+    """gamma, lambda, k, d, ramp rate"""
+    literal: bool
+    release_paper: bool
+    exact: bool
+    exact_tolerance: float
+    exact_max_rounds: int
+    limits: np.ndarray
+    """v_max, omega_max (inf: none)"""
+    dt: float
+    robot_sigma: float
+    brute_force: bool
+    faulty: bool
+    """Network or process faults: neighbours' states and commands come from the held steps."""
+
+
+class StepInputs(NamedTuple):
+    """What step k starts from."""
+
+    pose: np.ndarray
+    """[N,3] true poses"""
+    alpha_dot_prev: np.ndarray
+    """[N,2] what each robot computed at step k-1 (the velocity its state carries)"""
+    tau_prev: np.ndarray
+    m: np.ndarray
+    m_dot: np.ndarray
+    use_sensed: bool
+    """Take the sensing below instead of the world's ideal one (range finder, faults)"""
+    sensed_offset: np.ndarray
+    sensed_inside: np.ndarray
+    sensed_sigma: np.ndarray
+    sensed_valid: np.ndarray
+    belief_pose: np.ndarray
+    """[N,3] the pose each robot measures (the true one unless its sensing link holds an
+    older one)"""
+    live: np.ndarray
+    """[N] bool: takes part in the step (`rules.membership`)"""
+    hold_cmd: np.ndarray
+    """[N,2] the loss policy's command for each lost body"""
+    src_state: np.ndarray
+    src_velocity: np.ndarray
+    src_cmd: np.ndarray
+    """Under faults, the held steps (`FaultSources.at`)"""
+
+
+class History(NamedTuple):
+    """Earlier steps, for the held messages under faults: what each robot published at step m
+    (alpha_v), the velocity its state of step m carried, what it commanded."""
+
+    alpha_v: np.ndarray
+    velocity: np.ndarray
+    cmd: np.ndarray
+
+
+class StepOutputs(NamedTuple):
+    """What step k writes (rows of the recording, and the next step's pose and phase)."""
+
+    alpha: np.ndarray
+    alpha_v: np.ndarray
+    """the truth, from the world's control points"""
+    alpha_dot: np.ndarray
+    cmd: np.ndarray
+    h: np.ndarray
+    clearance: np.ndarray
+    cmd_applied: np.ndarray
+    """what the world integrated (delivered, loss policy, saturated)"""
+    new_pose: np.ndarray
+    new_tau: np.ndarray
+    belief_alpha_v: np.ndarray
+    """what each robot published (from the pose it measured)"""
+
+
+class Measured(NamedTuple):
+    """Every robot's own view of step k: its control point, heading and reading (world frame)."""
+
+    alpha: np.ndarray
+    alpha_v: np.ndarray
+    cos_t: np.ndarray
+    sin_t: np.ndarray
+    obstacle: np.ndarray
+    inside: np.ndarray
+    sigma: np.ndarray
+    valid: np.ndarray
