@@ -16,8 +16,10 @@ from __future__ import annotations
 import time
 from typing import TYPE_CHECKING
 
+from faults.shim import ReceiveShim
 from protocol.admission import realtime_latest_step
-from rules.inputs import Inputs
+from protocol.messages import Sense
+from rules.inputs import Inputs, LockstepInputs, RealtimeInputs
 
 if TYPE_CHECKING:
     from agent.process import Agent
@@ -40,6 +42,11 @@ class LockstepClock:
     watches_departures = True
     """A neighbour whose token goes in the middle of a step is not waited for until the world's
     word on it (its host may be gone with it)."""
+
+    def make_inputs(self, receiver: str, neighbours: list[tuple[str, float]],
+                    stage: ReceiveShim, initial: Sense) -> LockstepInputs:
+        return LockstepInputs(receiver, neighbours, stage.schedule, lambda: stage.tracker, stage,
+                              initial)
 
     def begin(self, agent: "Agent") -> None:
         pass
@@ -80,6 +87,10 @@ class RealtimeClock:
         self.t0 = 0.0
         self.period = 0
         self.deadline = 0.0
+
+    def make_inputs(self, receiver: str, neighbours: list[tuple[str, float]],
+                    stage: ReceiveShim, initial: Sense) -> RealtimeInputs:
+        return RealtimeInputs(receiver, neighbours, stage.schedule)
 
     def begin(self, agent: "Agent") -> None:
         """Take the world's tick grid (from the start, or the first sensing of a robot that

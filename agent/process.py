@@ -69,7 +69,9 @@ class Result:
 
 class Agent:
     def __init__(self, s: Scenario, robot_id: str, run: str, transport: Transport,
-                 clock: Clock, join: bool = False) -> None:
+                 clock: Clock, stage: ReceiveShim, join: bool = False) -> None:
+        """`clock`: lockstep or realtime (`agent.clock`); `stage`: the receiving stage the
+        messages pass through (faults act there)."""
         self.s = s
         self.id = robot_id
         self.run = run
@@ -113,17 +115,13 @@ class Agent:
         self.sensed_at = 0.0
         self.link_age_ms = [0.0] * len(self.nbr_ids)     # moving averages per neighbour
         self.link_stale = [0.0] * len(self.nbr_ids)
-        # the receiving stage (faults act there) and the inputs it lets through
-        schedule = FaultSchedule.from_scenario(s)
-        self.stage = ReceiveShim(schedule, clock.realtime)
+        self.stage = stage
         self.links = {nid: Link("state", nid, robot_id) for nid in self.nbr_ids}
         self.sense_link = Link("sense", keys.WORLD, robot_id)
         # before any sensing is delivered: the configured start pose, no reading
         initial = Sense(keys.WORLD, 0, 0.0, -1, 0.0, spec.pose, (0.0, 0.0), False, 0.0, False, [])
-        self.inputs: LockstepInputs | RealtimeInputs = (
-            RealtimeInputs(robot_id, self.neighbours, schedule) if clock.realtime else
-            LockstepInputs(robot_id, self.neighbours, schedule, lambda: self.stage.tracker,
-                           self.stage, initial))
+        self.inputs: LockstepInputs | RealtimeInputs = clock.make_inputs(
+            robot_id, self.neighbours, stage, initial)
         for what in ("dropped", "delayed", "stale_velocity", "corrupted", "sense_stale",
                      "sensor_noise", "sensor_dropout"):
             self.stage.count(what, 0)                    # reported even when zero
@@ -198,7 +196,7 @@ class Agent:
             if isinstance(msg, Sense):
                 self.on_sense(msg)
             else:
-                self.inputs.offer(msg, link, self.step)   # type: ignore[call-arg]
+                self.inputs.offer(msg, (self.step, self.round), link)
 
     def on_liveliness(self, item: LivelinessChange) -> None:
         who = keys.last_chunk(item.key)
@@ -245,9 +243,8 @@ class Agent:
         self.link_age_ms[slot] += LINK_SMOOTHING * (age * 1e3 - self.link_age_ms[slot])
         if not verdict.arrived:        # held by the delay line: `handle` takes it when due
             return
-        if isinstance(self.inputs, RealtimeInputs):
-            self.inputs.offer(msg, None, self.step)
-        elif (reason := self.inputs.offer(msg, (self.step, self.round))) is not None:
+        reason = self.inputs.offer(msg, (self.step, self.round))
+        if reason is not None:
             self.t.reject(item.key, reason)
 
     def receive_round(self, item: Sample) -> None:
@@ -422,7 +419,8 @@ def main_agent(s: Scenario, robot_id: str, run: str, transport: Transport, realt
                reopen: Callable[[], Transport] | None = None) -> int:
     """`reopen()` opens a fresh session like `transport` (for the rejoin after a freeze)."""
     clock: Clock = RealtimeClock(s.dt) if realtime else LockstepClock()
-    agent = Agent(s, robot_id, run, transport, clock, join)
+    stage = ReceiveShim(FaultSchedule.from_scenario(s), realtime)
+    agent = Agent(s, robot_id, run, transport, clock, stage, join)
 
     def on_continue(_signum: int, _frame: object) -> None:
         agent.thawed = True        # acted on in the loop, before the next inbox item

@@ -9,8 +9,10 @@ compile the very same operations with numba.
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
-import numpy as np
+if TYPE_CHECKING:
+    import numpy as np
 
 
 def control_point(x: float, y: float, theta: float, d: float
@@ -25,4 +27,5 @@ def control_point(x: float, y: float, theta: float, d: float
 def control_points(pose: np.ndarray, d: float) -> np.ndarray:
     """`control_point` over poses [..., 3] -> [..., 2], for drawing and analysis: numpy's cos
     and sin may differ from `math`'s in the last bit, so no engine steps with this one."""
+    import numpy as np      # here: a robot process imports this module and never loads numpy
     return pose[..., :2] + d * np.stack([np.cos(pose[..., 2]), np.sin(pose[..., 2])], -1)

@@ -95,9 +95,9 @@ class LockstepInputs:
 
     # --- states -----------------------------------------------------------------------------
 
-    def offer(self, msg: State, at: tuple[int, int]) -> str | None:
+    def offer(self, msg: State, at: tuple[int, int], link: Link | None = None) -> str | None:
         """A neighbour's state arrived while the robot is at (step, round) `at`; the reason it
-        is refused (`stale`), or None."""
+        is refused (`stale`), or None. (`link`: realtime's delay line; lockstep has none.)"""
         if self.faulty:
             by_step = self.received[msg.sender]
             if msg.step not in by_step:           # a copy is applied once
@@ -208,9 +208,12 @@ class RealtimeInputs:
         """The sensing as it arrived, through the sensor fault if there are faults."""
         return sensor_fault(self.sense_link, msg) if self.schedule else msg
 
-    def offer(self, msg: State, link: Link | None, now_step: int) -> None:
-        """A state as the receiving stage delivers it (`link` None: no faults). A stale velocity
-        fault swaps in the velocity of an older state of the same neighbour."""
+    def offer(self, msg: State, at: tuple[int, int], link: Link | None = None) -> str | None:
+        """A state as the receiving stage delivers it, the robot at (step, round) `at`; `link`:
+        the link whose delay line released it (None: no faults). A stale velocity fault swaps
+        in the velocity of an older state of the same neighbour. Nothing is refused: latest
+        value wins."""
+        now_step = at[0]
         if link is not None:
             by_step = self.history[msg.sender]
             by_step[msg.step] = msg
@@ -224,6 +227,7 @@ class RealtimeInputs:
         held = self.latest.get(msg.sender)
         if held is None or (msg.step, msg.round) >= (held.step, held.round):
             self.latest[msg.sender] = msg
+        return None
 
     def ready(self, step: int, active: list[str]) -> Inputs | None:
         """Every neighbour to wait for has sent a state of this period: the inputs, else None."""

@@ -83,7 +83,9 @@ def _imports(package: str) -> set[str]:
 
 @pytest.mark.parametrize("package, forbidden", [("agent", {"world", "orchestrator", "numba"}),
                                                 ("world", {"agent", "orchestrator"}),
-                                                ("protocol", {"agent", "world", "orchestrator"})])
+                                                ("protocol", {"agent", "world", "orchestrator"}),
+                                                ("rules", {"agent", "world", "orchestrator",
+                                                           "numba"})])
 def test_dependencies_point_one_way(package: str, forbidden: set[str]) -> None:
     assert not (_imports(package) & forbidden)
 

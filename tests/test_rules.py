@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -72,6 +74,13 @@ def test_the_trajectory_schema_is_one_order_and_complete() -> None:
         trajectory_arrays(np.arange(2.0), ("r1",), {k: v for k, v in rows.items() if k != "live"})
     with pytest.raises(ValueError, match="unexpected \\['extra'\\]"):
         trajectory_arrays(np.arange(2.0), ("r1",), {**rows, "extra": np.zeros(2)})
+
+
+def test_a_robot_process_loads_neither_numpy_nor_numba_through_the_rules() -> None:
+    code = "import agent.process, sys; print(sorted({'numpy', 'numba'} & set(sys.modules)))"
+    out = subprocess.run([sys.executable, "-c", code], cwd=CONFIGS.parent, capture_output=True,
+                         text=True, timeout=60, check=True)
+    assert out.stdout.strip() == "[]"
 
 
 # --- membership and the loss policy ----------------------------------------------------------
@@ -189,13 +198,13 @@ def test_the_sensing_measured_is_the_newest_delivered_else_the_start_pose() -> N
 
 def test_realtime_is_ready_when_every_neighbour_sent_this_period() -> None:
     inputs = RealtimeInputs("r2", NEIGHBOURS, FaultSchedule.from_scenario(scenario()))
-    inputs.offer(state("r1", 7), None, 7)
-    inputs.offer(state("r3", 6), None, 7)
+    inputs.offer(state("r1", 7), (7, 1))
+    inputs.offer(state("r3", 6), (7, 1))
     assert inputs.ready(7, ["r1", "r3"]) is None
     fallback = inputs.fallback(["r1", "r3"])                   # latest value wins
     assert fallback is not None and [st.step for st in fallback.states] == [7, 6]
-    inputs.offer(state("r3", 5), None, 7)                      # older: does not replace
-    inputs.offer(state("r3", 7), None, 7)
+    inputs.offer(state("r3", 5), (7, 1))                       # older: does not replace
+    inputs.offer(state("r3", 7), (7, 1))
     ready = inputs.ready(7, ["r1", "r3"])
     assert ready is not None and ready.weights == [1.0, 0.5]
     assert inputs.fallback(["r1", "r4"]) is None               # one has sent nothing
@@ -206,7 +215,7 @@ def test_realtime_stale_velocity_swaps_in_an_older_states_velocity() -> None:
     inputs = RealtimeInputs("r2", NEIGHBOURS, schedule)
     link = Link("state", "r1", "r2")
     for k in range(4):
-        inputs.offer(state("r1", k, velocity=float(k)), link, k)
+        inputs.offer(state("r1", k, velocity=float(k)), (k, 1), link)
     assert inputs.latest["r1"].step == 3 and inputs.latest["r1"].alpha_dot == (1.0, 0.0)
 
 

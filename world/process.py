@@ -119,7 +119,9 @@ class Recorder:
 
 class World:
     def __init__(self, s: Scenario, run: str, transport: Transport, clock: Clock,
-                 frames: bool = False) -> None:
+                 stage: ReceiveShim, frames: bool = False) -> None:
+        """`clock`: lockstep or realtime (`world.clock`); `stage`: the receiving stage the
+        commands pass through (faults act there)."""
         self.s = s
         self.run = run
         self.t = transport
@@ -141,7 +143,7 @@ class World:
         self.current_step = 0
         # the receiving stage: under network faults (lockstep) the world applies the newest
         # command each link has delivered, holding it until a newer one arrives
-        self.stage = ReceiveShim(FaultSchedule.from_scenario(s), clock.realtime)
+        self.stage = stage
         self.cmd_links = [Link("cmd", rid, keys.WORLD) for rid in self.ids]
         self.stage.count("commands_not_fresh", 0)
         self.stage.count("corrupted", 0)
@@ -608,7 +610,8 @@ def main_world(s: Scenario, run: str, transport: Transport, out: Path, realtime:
     the trajectory of the steps done is saved. A trajectory that cannot be written is the
     world's error, reported to the orchestrator by path and reason."""
     clock: Clock = RealtimeClock(s.dt, len(s.robots)) if realtime else LockstepClock()
-    world = World(s, run, transport, clock, frames)
+    stage = ReceiveShim(FaultSchedule.from_scenario(s), realtime)
+    world = World(s, run, transport, clock, stage, frames)
     status, detail, code = "done", "", 0
     raised: BaseException | None = None
     try:
