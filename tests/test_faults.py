@@ -204,3 +204,36 @@ def test_the_receive_shim_skips_steps_a_lost_sender_never_sent() -> None:
     assert shim.held(LINK, 12) == 5 and shim.held(LINK, 14) == 12
     shim.restart()                                              # a new session
     assert shim.held(LINK, 14, floor=14) is None
+
+
+def test_the_receive_stage_returns_a_verdict_and_leaves_the_counting_to_the_process() -> None:
+    from pathlib import Path
+
+    from faults.schedule import FaultSchedule
+    from faults.shim import ARRIVED, ReceiveShim
+    from protocol.scenario_file import load_scenario
+
+    def stage(faults_yaml: str, realtime: bool) -> ReceiveShim:
+        s = load_scenario(Path(__file__).parents[1] / "configs" / "paper-3-line.yaml",
+                          [f"faults={faults_yaml}"])
+        return ReceiveShim(FaultSchedule.from_scenario(s), realtime)
+
+    def judge(raw: bytes) -> str | None:
+        out = decode(raw, State, "r1", KEY)
+        return out.reason if isinstance(out, Rejected) else None
+
+    msgs = [State("r1", step + 1, 1.0, step, 1, (0.5, -0.25), (0.1, 0.2), 0.0)
+            for step in range(200)]
+    assert stage("[]", True).receive(msgs[0], encode(msgs[0], KEY), LINK, judge) is ARRIVED
+    corrupting = "[{model: corruption, probability: 0.5, bits: 2}]"
+    for realtime in (False, True):
+        shim = stage(corrupting, realtime)
+        verdicts = [shim.receive(m, encode(m, KEY), LINK, judge) for m in msgs]
+        lost = [v for v in verdicts if v.content_lost]
+        assert 60 < len(lost) < 140 and {v.rejected for v in lost} == {"checksum"}
+        assert all(v.arrived != realtime for v in lost)     # lockstep: it still arrived
+        kept = [v for v in verdicts if not v.content_lost]
+        assert all(v.rejected is None and v.arrived != realtime for v in kept)
+        assert shim.counts["corrupted"] == len(lost)
+        if realtime:                                        # held by the delay line until due
+            assert len(shim.due()) == len(kept)
