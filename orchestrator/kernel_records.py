@@ -5,6 +5,10 @@ compiles attribute access on them to plain loads): what is fixed for a run (`Tea
 `Settings`, the obstacle field's arrays), what one step starts from (`StepInputs`), the earlier
 steps faults may read (`History`) and what the step writes (`StepOutputs`). Field types must
 stay the same from call to call, or numba compiles the kernels again for the new ones.
+
+They cross from Python into the kernel as plain tuples (`tuple(record)`), and the kernel names
+them again on entry (`Team(*fields)`): numba's dispatcher types a plain tuple of arrays in its
+C fast path but a NamedTuple in Python, which cost about 10 us a step, half of a 4-robot step.
 """
 
 from __future__ import annotations

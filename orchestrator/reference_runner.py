@@ -212,12 +212,17 @@ def _build_agents_step(fingerprint: int):
 
 def _build_fleet_step(fingerprint: int):
     @world.jit
-    def fleet_step(team, field, settings, step, history, out):
-        """One lockstep step of the whole fleet; returns the exchange rounds used. `field` is
+    def fleet_step(team_fields, field, settings_fields, step_fields, history_fields,
+                   out_fields):
+        """One lockstep step of the whole fleet; returns the exchange rounds used. Takes the
+        records of `orchestrator.kernel_records` as plain tuples (see there) and `field`,
         `ObstacleField.arrays()`. The agents work from `step.belief_pose` and publish
         `out.belief_alpha_v`; `out.alpha_v` records the truth."""
         if fingerprint == 0:   # never true: puts the fingerprint into the cache key
             return -1
+        team, settings = Team(*team_fields), Settings(*settings_fields)
+        step, history = StepInputs(*step_fields), History(*history_fields)
+        out = StepOutputs(*out_fields)
         pose, z = step.pose, team.z
         cx, cy, cr, cs, vx, vy, ps, pc, psig = field
         n = pose.shape[0]
@@ -473,8 +478,10 @@ class _Stepper:
                  ) -> None:
         n = len(s.robots)
         self.s, self.sources, self.rows = s, sources, rows
-        self.team, self.settings = _team_and_settings(s, sources.table, brute_force,
-                                                      sources.active)
+        team, settings = _team_and_settings(s, sources.table, brute_force, sources.active)
+        # the kernel's records as plain tuples (`orchestrator.kernel_records`)
+        self.team, self.settings = tuple(team), tuple(settings)
+        self.history = tuple(rows.history)
         self.field = sensing.ObstacleField.from_scenario(s)
         self.field_arrays = self.field.arrays()
         self.range_finder = s.sensing.mode == "range_finder"
@@ -505,8 +512,8 @@ class _Stepper:
         inputs = StepInputs(pose, alpha_dot_prev, tau, rows.reference[k], rows.reference_dot[k],
                             use_sensed, *sensed, belief_pose, live, hold, src_state,
                             src_velocity, src_cmd)
-        rounds = _fleet_step(self.team, self.field_arrays, self.settings, inputs, rows.history,
-                             out)
+        rounds = _fleet_step(self.team, self.field_arrays, self.settings, tuple(inputs),
+                             self.history, tuple(out))
         sources.applied(k, src_cmd, rows.cmd)
         return rounds
 
