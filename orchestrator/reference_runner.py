@@ -31,8 +31,15 @@ from agent.reference import evaluate as reference_at
 from faults.base import Link
 from faults.schedule import DeliveryTracker, FaultSchedule, VelocityHistory
 from faults.sensor import faulty_reading
+from orchestrator import kernel_records
+from orchestrator.kernel_records import (History, Measured, Settings, StepInputs, StepOutputs,
+                                         Team)
 from orchestrator.metrics import RunningMetrics
 from protocol.scenario.spec import Scenario
+from rules import control_point as rules_control_point
+from rules.inputs import held_state
+from rules.membership import LossPolicy, Membership, events_by_step, is_leaving, keeps_memory
+from rules.trajectory import trajectory_arrays
 from world import compiled as world
 from world import contacts, kinematics, neighbours, sensing
 
@@ -83,13 +90,11 @@ class Trajectory:
     """Every step's metric aggregates, when the arrays hold only some steps"""
 
     def arrays(self) -> dict[str, np.ndarray]:
-        """The arrays of `trajectory.npz`."""
-        return {"t": self.t, "robots": np.array(self.robots), "pose": self.pose,
-                "alpha": self.alpha, "alpha_v": self.alpha_v, "alpha_dot": self.alpha_dot,
-                "cmd": self.cmd, "cmd_applied": self.cmd_applied, "h": self.h,
-                "clearance": self.clearance, "reference": self.reference,
-                "exact_rounds": self.exact_rounds,
-                "live": self.live}
+        """The arrays of `trajectory.npz` (`rules.trajectory`)."""
+        rows = {key: getattr(self, key) for key in ("pose", "alpha", "alpha_v", "alpha_dot",
+                                                     "cmd", "cmd_applied", "h", "clearance",
+                                                     "reference", "exact_rounds", "live")}
+        return trajectory_arrays(self.t, self.robots, rows)
 
 
 @dataclass(frozen=True)
@@ -118,7 +123,9 @@ class NeighbourTable:
 
 
 _KERNEL_SOURCES = tuple(Path(module.__file__) for module in (law, sensing, kinematics, world,
-                                                             neighbours, contacts))
+                                                             neighbours, contacts,
+                                                             rules_control_point,
+                                                             kernel_records))
 """The source files the kernels are compiled from (this module's own aside)."""
 
 
@@ -129,19 +136,21 @@ def _leaf_fingerprint() -> int:
     return int.from_bytes(digest.digest()[:7], "little") | 1    # never 0
 
 
-def _build_kernels(fingerprint: int):
+def _build_agents_step(fingerprint: int):
     @world.jit
-    def agents_step(alpha, alpha_v, cos_t, sin_t, obstacle, inside, sigma, valid, nbr_velocity,
-                    tau_prev, nbr_index, nbr_weight, nbr_count, is_leader, m, m_dot, gains,
-                    literal, release_paper, alpha_dot, cmd, tau, h, faulty, src_state,
-                    src_velocity, hist_alpha_v, hist_velocity, live):
+    def agents_step(team, settings, seen, step, history, nbr_velocity, out):
         """Every agent's law for one round. Neighbours' states are this step's positions and
-        `nbr_velocity`; under network faults, the held messages named by `src_state` (step
-        per neighbour slot, -1: none) and `src_velocity` (the step of the state whose carried
-        velocity to use, -1: zero). `hist_alpha_v[m]` is what each robot published at step m,
-        `hist_velocity[m]` the velocity its state of step m carried."""
+        `nbr_velocity`; under faults, the held messages named by `step.src_state` (step per
+        neighbour slot, -1: none) and `step.src_velocity` (the step of the state whose carried
+        velocity to use, -1: zero) in `history`. Writes alpha_dot, cmd, new_tau and h."""
         if fingerprint == 0:   # never true: puts the fingerprint into the cache key
             return
+        alpha, alpha_v = seen.alpha, seen.alpha_v
+        nbr_index, nbr_weight, nbr_count = team.nbr_index, team.nbr_weight, team.nbr_count
+        src_state, src_velocity = step.src_state, step.src_velocity
+        tau_prev, m, m_dot = step.tau_prev, step.m, step.m_dot
+        alpha_dot, cmd, tau, h = out.alpha_dot, out.cmd, out.new_tau, out.h
+        faulty = settings.faulty
         n = alpha.shape[0]
         width = nbr_index.shape[1]
         nbr_vx = np.empty(width)
@@ -149,9 +158,10 @@ def _build_kernels(fingerprint: int):
         nbr_dx = np.empty(width)
         nbr_dy = np.empty(width)
         nbr_w = np.empty(width)
+        gains = settings.gains
         gamma, lam, k, d, rate = gains[0], gains[1], gains[2], gains[3], gains[4]
         for i in range(n):
-            if not live[i]:                      # a lost robot computes nothing
+            if not step.live[i]:                 # a lost robot computes nothing
                 alpha_dot[i, 0] = 0.0
                 alpha_dot[i, 1] = 0.0
                 cmd[i, 0] = 0.0
@@ -174,148 +184,144 @@ def _build_kernels(fingerprint: int):
                     nbr_dy[j] = 0.0
                     nbr_w[j] = 0.0
                 else:
-                    nbr_vx[j] = hist_alpha_v[src_state[i, j], other, 0]
-                    nbr_vy[j] = hist_alpha_v[src_state[i, j], other, 1]
+                    nbr_vx[j] = history.alpha_v[src_state[i, j], other, 0]
+                    nbr_vy[j] = history.alpha_v[src_state[i, j], other, 1]
                     if src_velocity[i, j] >= 0:
-                        nbr_dx[j] = hist_velocity[src_velocity[i, j], other, 0]
-                        nbr_dy[j] = hist_velocity[src_velocity[i, j], other, 1]
+                        nbr_dx[j] = history.velocity[src_velocity[i, j], other, 0]
+                        nbr_dy[j] = history.velocity[src_velocity[i, j], other, 1]
                     else:
                         nbr_dx[j] = 0.0
                         nbr_dy[j] = 0.0
                     nbr_w[j] = nbr_weight[i, j]
-            out = _robot_command(alpha[i, 0], alpha[i, 1], alpha_v[i, 0], alpha_v[i, 1],
-                                 cos_t[i], sin_t[i], nbr_vx, nbr_vy, nbr_dx, nbr_dy, nbr_w,
-                                 nbr_count[i], is_leader[i], m[0], m[1], m_dot[0], m_dot[1],
-                                 obstacle[i, 0], obstacle[i, 1], inside[i], sigma[i], valid[i],
-                                 tau_prev[i], gamma, lam, k, d, rate, literal, release_paper)
-            alpha_dot[i, 0] = out[0]
-            alpha_dot[i, 1] = out[1]
-            cmd[i, 0] = out[2]
-            cmd[i, 1] = out[3]
-            tau[i] = out[4]
-            h[i] = out[5]
+            out_i = _robot_command(alpha[i, 0], alpha[i, 1], alpha_v[i, 0], alpha_v[i, 1],
+                                   seen.cos_t[i], seen.sin_t[i], nbr_vx, nbr_vy, nbr_dx, nbr_dy,
+                                   nbr_w, nbr_count[i], team.is_leader[i], m[0], m[1], m_dot[0],
+                                   m_dot[1], seen.obstacle[i, 0], seen.obstacle[i, 1],
+                                   seen.inside[i], seen.sigma[i], seen.valid[i], tau_prev[i],
+                                   gamma, lam, k, d, rate, settings.literal,
+                                   settings.release_paper)
+            alpha_dot[i, 0] = out_i[0]
+            alpha_dot[i, 1] = out_i[1]
+            cmd[i, 0] = out_i[2]
+            cmd[i, 1] = out_i[3]
+            tau[i] = out_i[4]
+            h[i] = out_i[5]
+
+    return agents_step
 
 
+def _build_fleet_step(fingerprint: int):
     @world.jit
-    def fleet_step(pose, alpha_dot_prev, tau_prev, m, m_dot, z, nbr_index, nbr_weight, nbr_count,
-                    is_leader, use_sensed, sensed_offset, sensed_inside, sensed_sigma, sensed_valid,
-                    robot_sigma, cx, cy, cr, cs, vx, vy, ps, pc, psig, gains, literal,
-                    release_paper, exact, exact_tolerance, exact_max_rounds, limits, dt,
-                    out_alpha, out_alpha_v, out_alpha_dot, out_cmd, out_h, out_clearance,
-                    out_cmd_applied, new_pose, new_tau, faulty, src_state, src_velocity, src_cmd,
-                    hist_alpha_v, hist_velocity, hist_cmd, live, hold_cmd, belief_pose,
-                    out_belief_alpha_v, brute_force):
-        """One lockstep step of the whole fleet; returns the exchange rounds used. The agents
-        work from `belief_pose` (the pose each measures: the true one unless faults on its
-        sensing link hold an older one) and publish `out_belief_alpha_v`; `out_alpha_v` records
-        the truth; `out_cmd_applied` what the world integrated (delivered, saturated)."""
+    def fleet_step(team_fields, field, settings_fields, step_fields, history_fields,
+                   out_fields):
+        """One lockstep step of the whole fleet; returns the exchange rounds used. Takes the
+        records of `orchestrator.kernel_records` as plain tuples (see there) and `field`,
+        `ObstacleField.arrays()`. The agents work from `step.belief_pose` and publish
+        `out.belief_alpha_v`; `out.alpha_v` records the truth."""
         if fingerprint == 0:   # never true: puts the fingerprint into the cache key
             return -1
+        team, settings = Team(*team_fields), Settings(*settings_fields)
+        step, history = StepInputs(*step_fields), History(*history_fields)
+        out = StepOutputs(*out_fields)
+        pose, z = step.pose, team.z
+        cx, cy, cr, cs, vx, vy, ps, pc, psig = field
         n = pose.shape[0]
-        d = gains[3]
+        d = settings.gains[3]
         # world: control points and sensing, robot frame
         sensed = np.empty((n, 2))
         inside = np.empty(n, dtype=np.bool_)
         sigma = np.empty(n)
         valid = np.empty(n, dtype=np.bool_)
-        if brute_force:
-            world.sense_all_brute_force(pose, d, robot_sigma, cx, cy, cr, cs, vx, vy, ps, pc,
-                                        psig, out_alpha, sensed, inside, sigma, valid,
-                                        out_clearance)
+        if settings.brute_force:
+            world.sense_all_brute_force(pose, d, settings.robot_sigma, cx, cy, cr, cs, vx, vy,
+                                        ps, pc, psig, out.alpha, sensed, inside, sigma, valid,
+                                        out.clearance)
         else:
-            world.sense_all(pose, d, robot_sigma, cx, cy, cr, cs, vx, vy, ps, pc, psig,
-                            out_alpha, sensed, inside, sigma, valid, out_clearance)
-        if use_sensed:
-            sensed[:, :] = sensed_offset
-            inside[:] = sensed_inside
-            sigma[:] = sensed_sigma
-            valid[:] = sensed_valid
+            world.sense_all(pose, d, settings.robot_sigma, cx, cy, cr, cs, vx, vy, ps, pc, psig,
+                            out.alpha, sensed, inside, sigma, valid, out.clearance)
+        if step.use_sensed:
+            sensed[:, :] = step.sensed_offset
+            inside[:] = step.sensed_inside
+            sigma[:] = step.sensed_sigma
+            valid[:] = step.sensed_valid
         # agents: own control point from the pose, reading back to the world frame
-        alpha = np.empty((n, 2))
-        cos_t = np.empty(n)
-        sin_t = np.empty(n)
-        obstacle = np.empty((n, 2))
+        seen = Measured(np.empty((n, 2)), out.belief_alpha_v, np.empty(n), np.empty(n),
+                        np.empty((n, 2)), inside, sigma, valid)
+        belief_pose = step.belief_pose
         for i in range(n):
             # recorded: the truth, from the world's control point (as the world records it)
-            out_alpha_v[i, 0] = out_alpha[i, 0] - z[i, 0]
-            out_alpha_v[i, 1] = out_alpha[i, 1] - z[i, 1]
+            out.alpha_v[i, 0] = out.alpha[i, 0] - z[i, 0]
+            out.alpha_v[i, 1] = out.alpha[i, 1] - z[i, 1]
             ax, ay, c, s = _control_point(belief_pose[i, 0], belief_pose[i, 1],
                                           belief_pose[i, 2], d)
-            alpha[i, 0] = ax
-            alpha[i, 1] = ay
-            out_belief_alpha_v[i, 0] = ax - z[i, 0]
-            out_belief_alpha_v[i, 1] = ay - z[i, 1]
-            cos_t[i] = c
-            sin_t[i] = s
+            seen.alpha[i, 0] = ax
+            seen.alpha[i, 1] = ay
+            seen.alpha_v[i, 0] = ax - z[i, 0]
+            seen.alpha_v[i, 1] = ay - z[i, 1]
+            seen.cos_t[i] = c
+            seen.sin_t[i] = s
             wx, wy = _reading_to_world(sensed[i, 0], sensed[i, 1], c, s)
-            obstacle[i, 0] = wx
-            obstacle[i, 1] = wy
-        _AGENTS_STEP(alpha, out_belief_alpha_v, cos_t, sin_t, obstacle, inside, sigma, valid,
-                     alpha_dot_prev, tau_prev, nbr_index, nbr_weight, nbr_count, is_leader, m,
-                     m_dot, gains, literal, release_paper, out_alpha_dot, out_cmd, new_tau, out_h,
-                     faulty, src_state, src_velocity, hist_alpha_v, hist_velocity, live)
+            seen.obstacle[i, 0] = wx
+            seen.obstacle[i, 1] = wy
+        _AGENTS_STEP(team, settings, seen, step, history, step.alpha_dot_prev, out)
         rounds = 1
-        if exact:
+        if settings.exact:
             previous = np.empty((n, 2))
-            while rounds < exact_max_rounds:
-                previous[:, :] = out_alpha_dot
-                _AGENTS_STEP(alpha, out_belief_alpha_v, cos_t, sin_t, obstacle, inside, sigma,
-                             valid, previous, tau_prev, nbr_index, nbr_weight, nbr_count,
-                             is_leader, m, m_dot, gains, literal, release_paper, out_alpha_dot,
-                             out_cmd, new_tau, out_h, faulty, src_state, src_velocity,
-                             hist_alpha_v, hist_velocity, live)
+            while rounds < settings.exact_max_rounds:
+                previous[:, :] = out.alpha_dot
+                _AGENTS_STEP(team, settings, seen, step, history, previous, out)
                 rounds += 1
                 change = 0.0
                 for i in range(n):
-                    if not is_leader[i]:
-                        change = max(change, abs(out_alpha_dot[i, 0] - previous[i, 0]),
-                                     abs(out_alpha_dot[i, 1] - previous[i, 1]))
-                if change <= exact_tolerance:
+                    if not team.is_leader[i]:
+                        change = max(change, abs(out.alpha_dot[i, 0] - previous[i, 0]),
+                                     abs(out.alpha_dot[i, 1] - previous[i, 1]))
+                if change <= settings.exact_tolerance:
                     break
+        limits = settings.limits
         for i in range(n):
-            v, w = out_cmd[i, 0], out_cmd[i, 1]
-            if not live[i]:             # the loss policy: hold the last command, or stop
-                v, w = hold_cmd[i, 0], hold_cmd[i, 1]
-            elif faulty:                # the command the world holds: the newest delivered
-                if src_cmd[i] >= 0:
-                    v, w = hist_cmd[src_cmd[i], i, 0], hist_cmd[src_cmd[i], i, 1]
+            v, w = out.cmd[i, 0], out.cmd[i, 1]
+            if not step.live[i]:        # the loss policy: hold the last command, or stop
+                v, w = step.hold_cmd[i, 0], step.hold_cmd[i, 1]
+            elif settings.faulty:       # the command the world holds: the newest delivered
+                if step.src_cmd[i] >= 0:
+                    v, w = history.cmd[step.src_cmd[i], i, 0], history.cmd[step.src_cmd[i], i, 1]
                 else:
                     v, w = 0.0, 0.0
             v, w = world.saturate(v, w, limits[0], limits[1])
-            out_cmd_applied[i, 0] = v
-            out_cmd_applied[i, 1] = w
-            x, y, th = world.integrate(pose[i, 0], pose[i, 1], pose[i, 2], v, w, dt)
-            new_pose[i, 0] = x
-            new_pose[i, 1] = y
-            new_pose[i, 2] = th
+            out.cmd_applied[i, 0] = v
+            out.cmd_applied[i, 1] = w
+            x, y, th = world.integrate(pose[i, 0], pose[i, 1], pose[i, 2], v, w, settings.dt)
+            out.new_pose[i, 0] = x
+            out.new_pose[i, 1] = y
+            out.new_pose[i, 2] = th
         return rounds
 
-    return agents_step, fleet_step
+    return fleet_step
 
 
 # fleet_step calls agents_step through this module global: a compiled function held in a closure
 # cell would change the cache key in every process.
-_AGENTS_STEP, _fleet_step = _build_kernels(_leaf_fingerprint())
+_AGENTS_STEP = _build_agents_step(_leaf_fingerprint())
+_fleet_step = _build_fleet_step(_leaf_fingerprint())
 
 
 class FaultSources:
     """Per step, which message each receiver holds under the scenario's network faults: the
     step of each neighbour's state (-1: none yet), of the state whose velocity to use (-1:
     zero), of each robot's command the world applies (-1: none yet), and of the sensing each
-    robot measures with (-1: none yet: its configured start pose, no reading). The robot and
-    world processes make the same calls (`faults.schedule`)."""
+    robot measures with (-1: none yet: its configured start pose, no reading); and who takes
+    part in the step. The robot and world processes make the same calls (`rules.inputs`,
+    `rules.membership`)."""
 
     def __init__(self, s: Scenario, table: NeighbourTable) -> None:
         self.schedule = FaultSchedule.from_scenario(s)
         self.active = bool(self.schedule) or bool(s.process_events)
         self.sensing = any("sense" in spec.kinds for spec, _ in self.schedule.entries)
         self.s = s
-        self.events_at: dict[int, list[tuple[int, str]]] = {}
-        for e in s.process_events:
-            self.events_at.setdefault(round(e.at / s.dt), []).append((s.index_of(e.robot),
-                                                                      e.action))
+        self.events_at = events_by_step(s)
         self.faulted = sorted({s.index_of(e.robot) for e in s.process_events})
-        self.since = np.zeros(len(s.robots), dtype=np.int64)        # step it was lost
+        self.members = Membership(LossPolicy.from_scenario(s))
         self.frozen_velocity = np.zeros((len(s.robots), 2))
         self.thawing: list[int] = []
         self.rejoining: list[int] = []
@@ -340,27 +346,26 @@ class FaultSources:
         (the loss policy), as the world process does. A killed or frozen robot is lost; a
         restarted one rejoins afresh, a thawed one with the memory it had (its session is
         rebuilt, so both hold no message from before)."""
-        policy = self.s.on_robot_loss
         self.rejoining, self.thawing = [], []
         for i, action in self.events_at.get(k, []):
-            if action in ("kill", "freeze"):
+            if is_leaving(action) == self.members.is_lost(i):
+                continue                   # changes nothing (the world skips it too)
+            if is_leaving(action):
+                self.members.lose(i, k, (self.last_applied[i, 0], self.last_applied[i, 1]))
                 self.live[i] = False
-                self.since[i] = k
                 if k > 0:          # what it will say in its first state after a thaw
                     self.frozen_velocity[i] = hist_alpha_dot[k - 1, i]
                 continue
+            self.members.rejoin(i)
             self.live[i] = True
-            (self.rejoining if action == "restart" else self.thawing).append(i)
+            (self.thawing if keeps_memory(action) else self.rejoining).append(i)
             self.first_step[i] = k
             for link in [link for link in self.velocities.used if link.receiver == self.ids[i]]:
                 del self.velocities.used[link]
         for i in self.faulted:
             if self.live[i]:
                 continue
-            since = int(self.since[i])
-            holding = (policy.command == "hold" and since > 0
-                       and (k - since + 1) * self.s.dt <= policy.hold_s)
-            self.hold[i] = self.last_applied[i] if holding else 0.0
+            self.hold[i] = self.members.lost_command(i, k)
             # a lost robot sends nothing: no receiver may hold a message of it from this step
             for slot in range(self.table.count[i]):
                 receiver = self.ids[self.table.index[i, slot]]
@@ -383,13 +388,11 @@ class FaultSources:
         src_velocity = np.full(self.table.index.shape, -1, dtype=np.int64)
         for i in range(len(self.ids)):
             for slot in range(self.table.count[i]):
-                link = self.state_links[i][slot]
-                held = self.deliveries.newest(link, k, int(self.first_step[i]))
-                if held is None or not self.live[self.table.index[i, slot]]:
-                    continue
-                age = self.schedule.decide(link, held).velocity_age_steps
-                src_state[i, slot] = held
-                src_velocity[i, slot] = self.velocities.source(link, held, age)
+                held = held_state(self.deliveries, self.schedule, self.velocities,
+                                  self.state_links[i][slot], k, int(self.first_step[i]),
+                                  bool(self.live[self.table.index[i, slot]]))
+                if held is not None:
+                    src_state[i, slot], src_velocity[i, slot] = held
         src_cmd = np.array([-1 if (m := self.deliveries.newest(link, k)) is None else m
                             for link in self.cmd_links], dtype=np.int64)
         return src_state, src_velocity, src_cmd
@@ -418,6 +421,129 @@ class FaultSources:
         return pose, offset, inside, sigma, valid
 
 
+def _team_and_settings(s: Scenario, table: NeighbourTable, brute_force: bool, faulty: bool
+                       ) -> tuple[Team, Settings]:
+    p = law.LawParams.from_scenario(s)
+    team = Team(np.array([r.z for r in s.robots], dtype=float), table.index, table.weight,
+                table.count, np.array([r == s.leader for r in s.robot_ids]))
+    settings = Settings(np.array([p.gamma, p.lam, p.k, p.d, p.ramp_rate]), p.literal_transition,
+                        p.release_paper, s.controller.neighbour_velocity == "exact",
+                        s.controller.exact_tolerance, s.controller.exact_max_rounds,
+                        np.array([s.limits.v_max or math.inf, s.limits.omega_max or math.inf]),
+                        s.dt, s.robot_security_distance, brute_force, faulty)
+    return team, settings
+
+
+class _Rows:
+    """The recording's rows: every step's, or K of them reused (`record_every` K without faults:
+    nothing then reads an older step than the last)."""
+
+    def __init__(self, s: Scenario, size: int) -> None:
+        n, steps = len(s.robots), s.steps
+        self.pose = np.empty((size, n, 3))
+        self.alpha = np.empty((size, n, 2))
+        self.alpha_v = np.empty((size, n, 2))
+        self.alpha_dot = np.empty((size, n, 2))
+        self.cmd = np.empty((size, n, 2))
+        self.cmd_applied = np.empty((size, n, 2))
+        self.h = np.empty((size, n))
+        self.clearance = np.empty((size, n))
+        self.rounds = np.ones(size, dtype=np.int64)
+        self.live = np.ones((size, n), dtype=bool)
+        self.reference = np.empty((steps, 2))
+        self.reference_dot = np.empty((steps, 2))
+        for k in range(steps):
+            self.reference[k], self.reference_dot[k] = reference_at(s.reference, k * s.dt)
+        # what each robot published (alpha_v from the pose it measured) and the velocity its
+        # state of each step carried: what neighbours read under faults
+        self.history = History(np.empty((size, n, 2)), np.zeros((size, n, 2)), self.cmd)
+
+    def buffers(self) -> tuple[np.ndarray, ...]:
+        """In the order `Trajectory` takes them (`_add_rows` too)."""
+        return (self.pose, self.alpha, self.alpha_v, self.alpha_dot, self.cmd, self.cmd_applied,
+                self.h, self.clearance, self.rounds, self.live)
+
+    def outputs(self, slot: int, new_pose: np.ndarray, new_tau: np.ndarray) -> StepOutputs:
+        return StepOutputs(self.alpha[slot], self.alpha_v[slot], self.alpha_dot[slot],
+                           self.cmd[slot], self.h[slot], self.clearance[slot],
+                           self.cmd_applied[slot], new_pose, new_tau,
+                           self.history.alpha_v[slot])
+
+
+class _Stepper:
+    """One step of the fleet: membership and the held messages (`FaultSources`), the sensing
+    each robot measures with, then the compiled step."""
+
+    def __init__(self, s: Scenario, sources: FaultSources, rows: _Rows, brute_force: bool
+                 ) -> None:
+        n = len(s.robots)
+        self.s, self.sources, self.rows = s, sources, rows
+        team, settings = _team_and_settings(s, sources.table, brute_force, sources.active)
+        # the kernel's records as plain tuples (`orchestrator.kernel_records`)
+        self.team, self.settings = tuple(team), tuple(settings)
+        self.history = tuple(rows.history)
+        self.field = sensing.ObstacleField.from_scenario(s)
+        self.field_arrays = self.field.arrays()
+        self.range_finder = s.sensing.mode == "range_finder"
+        self.rng = np.random.default_rng(s.sensing.seed)
+        self.no_sensed = (np.zeros((n, 2)), np.zeros(n, bool), np.zeros(n), np.zeros(n, bool))
+        self.initial_pose = np.array([r.pose for r in s.robots], dtype=float)
+        # each step's sensing, for robots whose sensing link holds an older one
+        steps = s.steps
+        self.hist_sensed = ((np.zeros((steps, n, 2)), np.zeros((steps, n), bool),
+                             np.zeros((steps, n)), np.zeros((steps, n), bool))
+                            if sources.sensing else None)
+
+    def step(self, k: int, slot: int, pose: np.ndarray, alpha_dot_prev: np.ndarray,
+             tau: np.ndarray, out: StepOutputs) -> int:
+        """Step k into `out` (its rows in slot `slot`: k unless buffered); the rounds used."""
+        sources, rows = self.sources, self.rows
+        live, hold = sources.membership(k, rows.alpha_dot)
+        rows.live[slot] = live
+        for i in sources.rejoining:          # a restarted robot starts afresh
+            tau[i] = 0.0
+        if sources.thawing:                  # a thawed one says what it last computed
+            alpha_dot_prev = alpha_dot_prev.copy()
+            for i in sources.thawing:
+                alpha_dot_prev[i] = sources.frozen_velocity[i]
+        use_sensed, sensed, belief_pose = self._sensing(k, slot, pose)
+        src_state, src_velocity, src_cmd = sources.at(k)
+        rows.history.velocity[slot] = alpha_dot_prev
+        inputs = StepInputs(pose, alpha_dot_prev, tau, rows.reference[k], rows.reference_dot[k],
+                            use_sensed, *sensed, belief_pose, live, hold, src_state,
+                            src_velocity, src_cmd)
+        rounds = _fleet_step(self.team, self.field_arrays, self.settings, tuple(inputs),
+                             self.history, tuple(out))
+        sources.applied(k, src_cmd, rows.cmd)
+        return rounds
+
+    def _sensing(self, k: int, slot: int, pose: np.ndarray
+                 ) -> tuple[bool, tuple[np.ndarray, ...], np.ndarray]:
+        """Whether the step takes the sensing given (else the kernel's ideal one), that sensing,
+        and the pose each robot measures: a range finder's scan; under sensing faults the
+        newest sensing each link delivered."""
+        s, n, d = self.s, len(self.s.robots), self.s.control_point_distance
+        if self.range_finder:
+            alpha = np.array([world.control_point(x, y, th, d)[:2] for x, y, th in pose])
+            scan = sensing.range_scan(self.field, alpha, pose[:, 2], pose[:, :2], s.robot_radius,
+                                      s.robot_security_distance, s.sensing.beams,
+                                      s.sensing.max_range, s.sensing.noise_std, self.rng)
+            sensed = (scan.offset_robot, scan.inside, scan.sigma, scan.valid)
+        else:
+            sensed = self.no_sensed
+        if self.hist_sensed is None:
+            return self.range_finder, sensed, pose
+        if not self.range_finder:
+            sensed = (np.empty((n, 2)), np.empty(n, bool), np.empty(n), np.empty(n, bool))
+            world.sense_all(pose, d, s.robot_security_distance, *self.field_arrays,
+                            np.empty((n, 2)), *sensed, np.empty(n))
+        for earlier, now in zip(self.hist_sensed, sensed):
+            earlier[slot] = now
+        belief_pose, *reading = self.sources.sensed(k, self.initial_pose, self.rows.pose,
+                                                    self.hist_sensed)
+        return True, tuple(reading), belief_pose
+
+
 def simulate(s: Scenario, brute_force_sensing: bool = False, record_every: int = 1
              ) -> Trajectory:
     """Run the scenario in process. `brute_force_sensing` has every robot look at every other
@@ -428,102 +554,18 @@ def simulate(s: Scenario, brute_force_sensing: bool = False, record_every: int =
     run's rows) and every step's metrics in `Trajectory.running`; without faults the engine
     then holds only K steps at a time (with faults it needs every step's history: it keeps all
     and thins them at the end)."""
-    n, steps = len(s.robots), s.steps
+    n, steps, dt = len(s.robots), s.steps, s.dt
     every = max(1, int(record_every))
-    p = law.LawParams.from_scenario(s)
-    table = NeighbourTable.from_scenario(s)
-    field = sensing.ObstacleField.from_scenario(s)
-    is_leader = np.array([r == s.leader for r in s.robot_ids])
-    z = np.array([r.z for r in s.robots], dtype=float)
-    gains = np.array([p.gamma, p.lam, p.k, p.d, p.ramp_rate])
-    limits = np.array([s.limits.v_max or math.inf, s.limits.omega_max or math.inf])
-    exact = s.controller.neighbour_velocity == "exact"
-    range_finder = s.sensing.mode == "range_finder"
-    rng = np.random.default_rng(s.sensing.seed)
-    d, dt = s.control_point_distance, s.dt
-
-    sources = FaultSources(s, table)
-    # without faults nothing reads an older step than the last: K rows, reused
+    sources = FaultSources(s, NeighbourTable.from_scenario(s))
     buffered = every > 1 and not sources.active
     size = min(every, steps) if buffered else steps
-    out_pose = np.empty((size, n, 3))
-    out_alpha = np.empty((size, n, 2))
-    out_alpha_v = np.empty((size, n, 2))
-    out_alpha_dot = np.empty((size, n, 2))
-    out_cmd = np.empty((size, n, 2))
-    out_cmd_applied = np.empty((size, n, 2))
-    out_h = np.empty((size, n))
-    out_clearance = np.empty((size, n))
-    out_reference = np.empty((steps, 2))
-    out_reference_dot = np.empty((steps, 2))
-    out_rounds = np.ones(size, dtype=np.int64)
-    out_live = np.ones((size, n), dtype=bool)
-    for k in range(steps):
-        out_reference[k], out_reference_dot[k] = reference_at(s.reference, k * dt)
-    buffers = (out_pose, out_alpha, out_alpha_v, out_alpha_dot, out_cmd, out_cmd_applied,
-               out_h, out_clearance, out_rounds, out_live)
+    rows = _Rows(s, size)
+    stepper = _Stepper(s, sources, rows, brute_force_sensing)
+    buffers = rows.buffers()
     kept = np.arange(0, steps, every)
     recorded = tuple(np.empty((len(kept), *b.shape[1:]), dtype=b.dtype) for b in buffers) \
         if buffered else buffers
     running = RunningMetrics(s) if every > 1 else None
-
-    no_sensed = (np.zeros((n, 2)), np.zeros(n, bool), np.zeros(n), np.zeros(n, bool))
-    field_arrays = field.arrays()
-    initial_pose = np.array([r.pose for r in s.robots], dtype=float)
-    # what each robot published (alpha_v from the pose it measured) and the velocity its state
-    # of each step carried: what neighbours read under faults
-    hist_belief_alpha_v = np.empty((size, n, 2))
-    hist_velocity = np.zeros((size, n, 2))
-    # each step's sensing, for robots whose sensing link holds an older one
-    hist_sensed = ((np.zeros((steps, n, 2)), np.zeros((steps, n), bool), np.zeros((steps, n)),
-                    np.zeros((steps, n), bool)) if sources.sensing else None)
-
-    def step(k: int, slot: int, pose: np.ndarray, alpha_dot_prev: np.ndarray,
-             tau: np.ndarray, rows: tuple[np.ndarray, ...], belief_row: np.ndarray
-             ) -> tuple[np.ndarray, np.ndarray, int]:
-        """Step k, its rows in slot `slot` of the buffers (k unless buffered)."""
-        if range_finder:
-            alpha = np.array([world.control_point(x, y, th, d) for x, y, th in pose])
-            scan = sensing.range_scan(field, alpha, pose[:, 2], pose[:, :2], s.robot_radius,
-                                      s.robot_security_distance, s.sensing.beams,
-                                      s.sensing.max_range, s.sensing.noise_std, rng)
-            sensed = (scan.offset_robot, scan.inside, scan.sigma, scan.valid)
-        else:
-            sensed = no_sensed
-        new_pose = np.empty_like(pose)
-        new_tau = np.empty_like(tau)
-        live, hold = sources.membership(k, out_alpha_dot)
-        out_live[slot] = live
-        for i in sources.rejoining:          # a restarted robot starts afresh
-            tau[i] = 0.0
-        if sources.thawing:                  # a thawed one says what it last computed
-            alpha_dot_prev = alpha_dot_prev.copy()
-            for i in sources.thawing:
-                alpha_dot_prev[i] = sources.frozen_velocity[i]
-        belief_pose = pose
-        use_sensed = range_finder
-        if hist_sensed is not None:
-            if not range_finder:
-                sensed = (np.empty((n, 2)), np.empty(n, bool), np.empty(n), np.empty(n, bool))
-                world.sense_all(pose, d, s.robot_security_distance, *field_arrays,
-                                np.empty((n, 2)), *sensed, np.empty(n))
-            for history, now in zip(hist_sensed, sensed):
-                history[slot] = now
-            belief_pose, *reading = sources.sensed(k, initial_pose, out_pose, hist_sensed)
-            sensed = tuple(reading)
-            use_sensed = True
-        src_state, src_velocity, src_cmd = sources.at(k)
-        hist_velocity[slot] = alpha_dot_prev
-        rounds = _fleet_step(
-            pose, alpha_dot_prev, tau, out_reference[k], out_reference_dot[k], z, table.index,
-            table.weight, table.count, is_leader, use_sensed, *sensed,
-            s.robot_security_distance, *field_arrays, gains, p.literal_transition,
-            p.release_paper, exact, s.controller.exact_tolerance,
-            s.controller.exact_max_rounds, limits, dt, *rows, new_pose, new_tau,
-            sources.active, src_state, src_velocity, src_cmd, hist_belief_alpha_v,
-            hist_velocity, out_cmd, live, hold, belief_pose, belief_row, brute_force_sensing)
-        sources.applied(k, src_cmd, out_cmd)
-        return new_pose, new_tau, rounds
 
     pose = np.array([r.pose for r in s.robots], dtype=float)
     alpha_dot_prev = np.zeros((n, 2))
@@ -532,33 +574,32 @@ def simulate(s: Scenario, brute_force_sensing: bool = False, record_every: int =
         # Compile (or load) the kernels on a throw-away step so the timing below is stepping
         # only (runs with faults or a range finder cannot: a step changes their state).
         started = time.perf_counter()
-        scratch = (np.empty((n, 2)), np.empty((n, 2)), np.empty((n, 2)), np.empty((n, 2)),
-                   np.empty(n), np.empty(n), np.empty((n, 2)))
-        if not range_finder and not sources.active:
-            step(0, 0, pose, alpha_dot_prev, tau, scratch, np.empty((n, 2)))
+        if not stepper.range_finder and not sources.active:
+            scratch = StepOutputs(np.empty((n, 2)), np.empty((n, 2)), np.empty((n, 2)),
+                                  np.empty((n, 2)), np.empty(n), np.empty(n), np.empty((n, 2)),
+                                  np.empty_like(pose), np.empty_like(tau), np.empty((n, 2)))
+            stepper.step(0, 0, pose, alpha_dot_prev, tau, scratch)
         compile_s = time.perf_counter() - started
         started = time.perf_counter()
         for k in range(steps):
             slot = k % size if buffered else k
-            out_pose[slot] = pose
-            rows = (out_alpha[slot], out_alpha_v[slot], out_alpha_dot[slot], out_cmd[slot],
-                    out_h[slot], out_clearance[slot], out_cmd_applied[slot])
-            pose, tau, out_rounds[slot] = step(k, slot, pose, alpha_dot_prev, tau, rows,
-                                               hist_belief_alpha_v[slot])
-            alpha_dot_prev = out_alpha_dot[slot]
+            rows.pose[slot] = pose
+            out = rows.outputs(slot, np.empty_like(pose), np.empty_like(tau))
+            rows.rounds[slot] = stepper.step(k, slot, pose, alpha_dot_prev, tau, out)
+            pose, tau, alpha_dot_prev = out.new_pose, out.new_tau, rows.alpha_dot[slot]
             if buffered and (slot == size - 1 or k == steps - 1):
                 first = k - slot          # a multiple of K: the step kept from these
-                _add_rows(running, dt, first, k + 1, buffers, out_reference)
+                _add_rows(running, dt, first, k + 1, buffers, rows.reference)
                 for kept_rows, rows_now in zip(recorded, buffers):
                     kept_rows[first // every] = rows_now[0]
         wall = time.perf_counter() - started
     if running is not None and not buffered:
-        _add_rows(running, dt, 0, steps, buffers, out_reference)
+        _add_rows(running, dt, 0, steps, buffers, rows.reference)
         recorded = tuple(b[kept] for b in buffers)
     pose_k, alpha_k, alpha_v_k, alpha_dot_k, cmd_k, applied_k, h_k, clear_k, rounds_k, live_k = \
         recorded
     return Trajectory(kept * dt, s.robot_ids, pose_k, alpha_k, alpha_v_k, alpha_dot_k, cmd_k,
-                      applied_k, h_k, clear_k, out_reference[kept], rounds_k, live_k, wall,
+                      applied_k, h_k, clear_k, rows.reference[kept], rounds_k, live_k, wall,
                       compile_s, every, running)
 
 
