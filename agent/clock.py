@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING
 from faults.shim import ReceiveShim
 from protocol.wire.admission import realtime_latest_step
 from protocol.wire.messages import Sense
-from rules.inputs import Inputs, LockstepInputs, RealtimeInputs
+from protocol.rules.inputs import Inputs, LockstepInputs, RealtimeInputs
 
 if TYPE_CHECKING:
     from agent.process import Agent

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 from typing import Sequence
 
 from protocol.scenario.spec import Scenario
-from rules.control_point import control_point  # noqa: F401  (eq. 2, the robot's own)
+from protocol.rules.control_point import control_point  # noqa: F401  (eq. 2, the robot's own)
 
 
 @dataclass(frozen=True)

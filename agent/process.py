@@ -15,7 +15,7 @@ it has (latest value wins) and counts the period as having stale inputs. Message
 counted too.
 
 One loop for both clocks (`loop`): receive (decode, admit, the receiving stage's verdict) ->
-inputs ready? (the clock, `agent.clock`, and the inputs it holds, `rules.inputs`) -> law ->
+inputs ready? (the clock, `agent.clock`, and the inputs it holds, `protocol.rules.inputs`) -> law ->
 publish. Faults act in the receiving stage (`faults.shim`): under faults a robot measures with
 the sensing its link delivered and uses the neighbour states theirs did. After a SIGSTOP/SIGCONT
 (the nemesis' freeze) it rejoins on a new session with its memory.
@@ -42,8 +42,8 @@ from protocol.wire.messages import Command, Control, Round, Sense, State, Stats
 from protocol.scenario.spec import Scenario
 from protocol.shell import ORCHESTRATOR_GRACE_S, percentile, process_usage
 from protocol.session.transport import LivelinessChange, Sample, Transport
-from rules.control_point import control_point
-from rules.inputs import Inputs, LockstepInputs, RealtimeInputs
+from protocol.rules.control_point import control_point
+from protocol.rules.inputs import Inputs, LockstepInputs, RealtimeInputs
 
 Clock = LockstepClock | RealtimeClock
 
@@ -283,7 +283,7 @@ class Agent:
 
     def on_sense(self, msg: Sense, content_lost: bool = False) -> None:
         """A sensing was delivered: it starts its step (the world's membership comes with it);
-        the robot measures with what its link has delivered (`rules.inputs`), publishes its
+        the robot measures with what its link has delivered (`protocol.rules.inputs`), publishes its
         state for round 1 and waits for its inputs."""
         if msg.step <= self.step:
             self.t.reject(keys.sense(self.run, self.id), "stale")

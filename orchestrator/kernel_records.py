@@ -70,7 +70,7 @@ class StepInputs(NamedTuple):
     """[N,3] the pose each robot measures (the true one unless its sensing link holds an
     older one)"""
     live: np.ndarray
-    """[N] bool: takes part in the step (`rules.membership`)"""
+    """[N] bool: takes part in the step (`protocol.rules.membership`)"""
     hold_cmd: np.ndarray
     """[N,2] the loss policy's command for each lost body"""
     src_state: np.ndarray

@@ -29,7 +29,7 @@ import rerun.blueprint as rrb
 from orchestrator.scene import (ROBOT_PALETTE, Derived, circle,  # noqa: F401 (ROBOT_PALETTE)
                                 robot_colours, security_outline)
 from protocol.scenario.spec import CircleObstacle, PolygonObstacle, Scenario
-from rules.steps import step_of
+from protocol.rules.steps import step_of
 
 OBSTACLE_RGB = (230, 57, 70)
 SECURITY_RGB = (250, 140, 60)

@@ -36,10 +36,10 @@ from orchestrator.kernel_records import (History, Measured, Settings, StepInputs
                                          Team)
 from orchestrator.metrics import RunningMetrics
 from protocol.scenario.spec import Scenario
-from rules import control_point as rules_control_point
-from rules.inputs import held_state
-from rules.membership import LossPolicy, Membership, events_by_step, is_leaving, keeps_memory
-from rules.trajectory import trajectory_arrays
+from protocol.rules import control_point as rules_control_point
+from protocol.rules.inputs import held_state
+from protocol.rules.membership import LossPolicy, Membership, events_by_step, is_leaving, keeps_memory
+from protocol.rules.trajectory import trajectory_arrays
 from world import compiled as world
 from world import contacts, kinematics, neighbours, sensing
 
@@ -90,7 +90,7 @@ class Trajectory:
     """Every step's metric aggregates, when the arrays hold only some steps"""
 
     def arrays(self) -> dict[str, np.ndarray]:
-        """The arrays of `trajectory.npz` (`rules.trajectory`)."""
+        """The arrays of `trajectory.npz` (`protocol.rules.trajectory`)."""
         rows = {key: getattr(self, key) for key in ("pose", "alpha", "alpha_v", "alpha_dot",
                                                      "cmd", "cmd_applied", "h", "clearance",
                                                      "reference", "exact_rounds", "live")}
@@ -311,8 +311,8 @@ class FaultSources:
     step of each neighbour's state (-1: none yet), of the state whose velocity to use (-1:
     zero), of each robot's command the world applies (-1: none yet), and of the sensing each
     robot measures with (-1: none yet: its configured start pose, no reading); and who takes
-    part in the step. The robot and world processes make the same calls (`rules.inputs`,
-    `rules.membership`)."""
+    part in the step. The robot and world processes make the same calls (`protocol.rules.inputs`,
+    `protocol.rules.membership`)."""
 
     def __init__(self, s: Scenario, table: NeighbourTable) -> None:
         self.schedule = FaultSchedule.from_scenario(s)

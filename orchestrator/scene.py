@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from protocol.scenario.spec import CircleObstacle, Scenario
-from rules.control_point import control_points
+from protocol.rules.control_point import control_points
 
 ROBOT_PALETTE = [(31, 119, 180), (44, 160, 44), (148, 103, 189), (23, 190, 207),
                  (140, 86, 75), (227, 119, 194), (188, 189, 34), (127, 127, 127),

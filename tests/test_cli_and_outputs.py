@@ -104,7 +104,7 @@ LAYERS = [
     ("protocol.session", {"protocol.shell"}),
     ("agent", {"world", "orchestrator", "bench", "numba"}),
     ("world", {"agent", "orchestrator", "bench"}),
-    ("rules", {"agent", "world", "orchestrator", "bench", "numba"}),
+    ("protocol.rules", {"agent", "world", "orchestrator", "bench", "numba"}),
     ("orchestrator", {"bench"}),
 ]
 

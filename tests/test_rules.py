@@ -1,4 +1,4 @@
-"""The rules every engine shares (`rules/`): each asserted on its own, without processes."""
+"""The rules every engine shares (`protocol/rules/`): each asserted on its own, without processes."""
 
 from __future__ import annotations
 
@@ -15,11 +15,12 @@ from faults.base import Link
 from faults.schedule import DeliveryTracker, FaultSchedule, VelocityHistory
 from protocol.wire.messages import Sense, State
 from protocol.scenario.loading import load_scenario
-from rules.control_point import control_point, control_points
-from rules.inputs import LockstepInputs, RealtimeInputs, held_state
-from rules.membership import STOP, LossPolicy, Membership, events_by_step, is_leaving, keeps_memory
-from rules.steps import step_of
-from rules.trajectory import ROW_KEYS, TRAJECTORY_KEYS, trajectory_arrays
+from protocol.rules.control_point import control_point, control_points
+from protocol.rules.inputs import LockstepInputs, RealtimeInputs, held_state
+from protocol.rules.membership import (STOP, LossPolicy, Membership, events_by_step, is_leaving,
+                                       keeps_memory)
+from protocol.rules.steps import step_of
+from protocol.rules.trajectory import ROW_KEYS, TRAJECTORY_KEYS, trajectory_arrays
 
 CONFIGS = Path(__file__).parents[1] / "configs"
 NEIGHBOURS = [("r1", 1.0), ("r3", 0.5)]

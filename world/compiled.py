@@ -37,7 +37,7 @@ if not numba.config.CACHE_DIR:       # numba was imported before this module
 
 import numpy as np  # noqa: E402
 
-from rules import control_point as rules_control_point  # noqa: E402
+from protocol.rules import control_point as rules_control_point  # noqa: E402
 from world import contacts, kinematics, neighbours, sensing  # noqa: E402
 
 F = TypeVar("F", bound=Callable[..., Any])

@@ -6,14 +6,14 @@ With constant inputs the robot moves on a circular arc; the chord form
     theta' = theta + omega dt,     sinc(a) = sin(a) / a
 is exact and has no singularity at omega = 0. Scalar functions using only `math`, so the world
 process can run them as Python and the reference run compiled (see agent.control_law). The
-control point (eq. 2) is `rules.control_point`, shared with the robots.
+control point (eq. 2) is `protocol.rules.control_point`, shared with the robots.
 """
 
 from __future__ import annotations
 
 import math
 
-from rules.control_point import control_point  # noqa: F401  (the world's, kept here by name)
+from protocol.rules.control_point import control_point  # noqa: F401  (the world's, kept here by name)
 
 
 def saturate(v: float, omega: float, v_max: float, omega_max: float) -> tuple[float, float]:

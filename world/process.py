@@ -18,7 +18,7 @@ One loop for both clocks (`World.loop`): process faults -> sensing out -> collec
 
 Process faults: the world asks the orchestrator's nemesis for each planned event (in lockstep it
 waits at that step until it has happened), keeps a lost robot's body under the loss policy
-(`rules.membership`), leaves it out of everyone's `live` list, reports a disconnected graph and
+(`protocol.rules.membership`), leaves it out of everyone's `live` list, reports a disconnected graph and
 lets a restarted or thawed robot back on its ready token.
 """
 
@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from protocol.wire import keys
-from rules import control_point as rules_control_point
+from protocol.rules import control_point as rules_control_point
 from protocol.wire.admission import Admission
 from protocol.wire.messages import (Command, Control, Frame, NemesisOp, Progress, Round, Sense,
                                     Stats)
@@ -48,9 +48,9 @@ from protocol.session.transport import LivelinessChange, Sample, Transport
 from faults.base import Link
 from faults.schedule import FaultSchedule
 from faults.shim import ReceiveShim
-from rules.membership import STOP, LossPolicy, Membership, is_leaving
-from rules.steps import step_of
-from rules.trajectory import trajectory_arrays
+from protocol.rules.membership import STOP, LossPolicy, Membership, is_leaving
+from protocol.rules.steps import step_of
+from protocol.rules.trajectory import trajectory_arrays
 from world import compiled, kinematics, sensing
 from world.clock import LockstepClock, RealtimeClock
 
@@ -111,7 +111,7 @@ class Recorder:
         self.live = np.ones((t, n), dtype=bool)
 
     def arrays(self, s: Scenario) -> dict[str, np.ndarray]:
-        """The rows recorded so far, in the schema of `rules.trajectory`."""
+        """The rows recorded so far, in the schema of `protocol.rules.trajectory`."""
         r = self.rows
         rows = {key: getattr(self, key)[:r] for key in ("pose", "alpha", "alpha_v", "alpha_dot",
                                                          "cmd", "cmd_applied", "h", "clearance",
@@ -475,7 +475,7 @@ class World:
             self.rec.reference[k] = c.reference
 
     def applied_command(self, k: int, i: int) -> tuple[float, float]:
-        if self.members.is_lost(i):       # the loss policy (`rules.membership`)
+        if self.members.is_lost(i):       # the loss policy (`protocol.rules.membership`)
             return self.members.lost_command(i, k)
         return self.delivered_command(k, i)
 

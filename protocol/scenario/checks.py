@@ -17,7 +17,7 @@ from pathlib import Path
 from protocol.scenario.errors import ScenarioError
 from protocol.scenario.geometry import obstacle_distance
 from protocol.scenario.spec import CircleObstacle, ObstacleSpec, PolygonObstacle, Scenario, Vec2
-from rules.control_point import control_point
+from protocol.rules.control_point import control_point
 
 
 def control_points(s: Scenario) -> list[Vec2]:

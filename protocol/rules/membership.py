@@ -16,7 +16,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from protocol.scenario.spec import Scenario
-from rules.steps import step_of
+from protocol.rules.steps import step_of
 
 Command = tuple[float, float]
 STOP: Command = (0.0, 0.0)
