@@ -1,6 +1,6 @@
 """The wire codec in a tight loop: encode, and decode with every check, per message type.
 
-    python bench/codec.py [--robots 10] [--neighbours 3] [--repeat 20000]
+    python bench/codec.py [--robots 10] [--neighbours 3] [--repeat 20000] [--against REV]
 
 Each message is filled the way the fleet fills it (random, non-round float64 values, the
 `live` list and per-neighbour link lists of a fleet of `--robots` robots with `--neighbours`
@@ -8,24 +8,46 @@ neighbours each), so the payload sizes are the fleet's. Prints, per type: the en
 encode [us], decode + check [us] (CRC-32, the authentication tag, the fields, finite floats,
 the sender) and, for comparison, how long the trailer alone (CRC-32 + tag) takes. The figure
 is the best of 5 runs of `--repeat` calls, which on a shared machine is the least disturbed.
+`--against REV` also loads protocol/wire/messages.py as it is at git revision REV and times
+both codecs in the same invocation, type by type, so that load on the machine hits both alike.
 """
 
 from __future__ import annotations
 
 import argparse
 import hashlib
+import importlib.util
 import random
+import subprocess
 import sys
+import tempfile
 import time
 import zlib
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from protocol.wire import messages as m  # noqa: E402
+from protocol.wire import messages  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
-def samples(robots: int, neighbours: int) -> list:
+def codec_at(rev: str):
+    """protocol/wire/messages.py as it is at `rev`, as a module of its own."""
+    text = subprocess.run(["git", "-C", str(ROOT), "show", f"{rev}:protocol/wire/messages.py"],
+                          check=True, capture_output=True, text=True).stdout
+    name = f"messages_at_{rev.replace('/', '_').replace('.', '_')}"
+    with tempfile.NamedTemporaryFile("w", suffix=".py", delete=False) as f:
+        f.write(text)
+    spec = importlib.util.spec_from_file_location(name, f.name)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module      # dataclasses looks its module up while making a class
+    spec.loader.exec_module(module)
+    Path(f.name).unlink()
+    return module
+
+
+def samples(m, robots: int, neighbours: int) -> list:
     rnd = random.Random(1)
 
     def f() -> float:
@@ -65,23 +87,38 @@ def main() -> None:
     parser.add_argument("--robots", type=int, default=10)
     parser.add_argument("--neighbours", type=int, default=3)
     parser.add_argument("--repeat", type=int, default=20000)
+    parser.add_argument("--against", metavar="REV",
+                        help="also time the codec of this git revision (e.g. main)")
     args = parser.parse_args()
-    key = m.new_run_key()
-    print(f"wire codec ({m.__name__}, WIRE_VERSION {m.WIRE_VERSION}), {args.robots} robots, "
-          f"{args.neighbours} neighbours; best of 5 x {args.repeat} calls")
-    print(f"{'type':>9}{'bytes':>7}{'encode us':>11}{'decode us':>11}{'trailer us':>12}")
-    for msg in samples(args.robots, args.neighbours):
-        raw = m.encode(msg, key)
-        cls, sender = type(msg), msg.sender
-        assert m.decode(raw, cls, sender, key) == msg, cls.TYPE
-        enc = best_us(lambda x: m.encode(x, key), msg, args.repeat)
-        dec = best_us(lambda x: m.decode(x, cls, sender, key), raw, args.repeat)
+    codecs = [("this tree", messages)]
+    if args.against:
+        codecs.append((args.against, codec_at(args.against)))
+    key = messages.new_run_key()
+    print(f"wire codec, WIRE_VERSION {messages.WIRE_VERSION}, {args.robots} robots, "
+          f"{args.neighbours} neighbours; best of 5 x {args.repeat} calls [us per message]")
+    head = f"{'type':>9}{'bytes':>7}{'trailer':>9}"
+    for label, _ in codecs:
+        head += f"{'encode ' + label:>{max(12, len(label) + 9)}}"
+        head += f"{'decode ' + label:>{max(12, len(label) + 9)}}"
+    print(head)
+    per_codec = [samples(m, args.robots, args.neighbours) for _, m in codecs]
+    for row in zip(*per_codec):
+        first = row[0]
+        raw = messages.encode(first, key)
 
         def trailer(x: bytes) -> None:
             zlib.crc32(x[:-4])
             hashlib.blake2b(x[:-20], key=key, digest_size=16).digest()
-        tr = best_us(trailer, raw, args.repeat)
-        print(f"{cls.TYPE:>9}{len(raw):>7}{enc:>11.2f}{dec:>11.2f}{tr:>12.2f}", flush=True)
+        line = f"{first.TYPE:>9}{len(raw):>7}{best_us(trailer, raw, args.repeat):>9.2f}"
+        for (label, m), msg in zip(codecs, row):
+            cls, sender = type(msg), msg.sender
+            raw = m.encode(msg, key)
+            assert m.decode(raw, cls, sender, key) == msg, (label, cls.TYPE)
+            width = max(12, len(label) + 9)
+            enc = best_us(lambda x: m.encode(x, key), msg, args.repeat)
+            dec = best_us(lambda x: m.decode(x, cls, sender, key), raw, args.repeat)
+            line += f"{enc:>{width}.2f}{dec:>{width}.2f}"
+        print(line, flush=True)
 
 
 if __name__ == "__main__":

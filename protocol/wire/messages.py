@@ -1,4 +1,4 @@
-"""Wire messages: frozen dataclasses, one msgpack codec, strict decoding, authenticated.
+"""Wire messages: frozen msgspec Structs, one msgpack codec, strict decoding, authenticated.
 
 Every message is a msgpack map carrying `version` (wire schema version), `type`, `sender`, `seq`
 (the sender's sequence number on that key) and `sent` (sender wall clock [s], for ages), plus
@@ -10,29 +10,44 @@ its own fields, followed by a 16-byte authentication tag and a CRC-32:
 type, vector sizes, finite floats, the sender matching the key) and returns a `Rejected` with
 the reason instead of raising, so a malformed or forged sample is counted, never crashes a loop.
 
-Why both. The tag is authentication: only a process that holds the run's key (a random 32-byte
-secret the orchestrator makes for each run and hands to its children through a pipe, never on a
-command line or in a file) can make a message the run accepts; anything else, e.g. a
+How. The messages are msgspec Structs and one msgspec decoder, made for the union of them all
+(tagged by `type`), validates while it parses, in C: the type tag (a union needs it, so it is
+never optional), `forbid_unknown_fields` and required fields (the exact key set), each value's
+type (an int is no float's bool, a bool no int; an int is accepted for a float and made one, as
+before), the sizes of vectors (`tuple[F, F]`) and the lengths of lists and strings
+(`msgspec.Meta`). Finite floats are a range too: `F` is a float within +-DBL_MAX, which NaN and
+the infinities are not (a NaN fails every comparison). What is left for Python afterwards is
+cheap: the type is the one the key expects, the map has exactly as many entries as the type
+has keys (`version` is the only field with a default, so that is how its absence shows) and the
+sender is the one the key names. Only a rejected sample takes the slow path (`_why`), which
+parses it again to name the reason in the order the old hand-written checks did (version, type,
+then the fields). The wire format is the one of WIRE_VERSION 3 (a map, the same keys; the order
+of a map's entries is not part of it), so the version is not bumped.
+
+Why both trailers. The tag is authentication: only a process that holds the run's key (a random
+32-byte secret the orchestrator makes for each run and hands to its children through a pipe,
+never on a command line or in a file) can make a message the run accepts; anything else, e.g. a
 correctly encoded message from another process on the machine, is rejected as `auth`. The
 CRC-32 is integrity in transit: a bit flip inside a float still decodes to a valid, wrong
 number, which no field check can see; CRC-32 detects every error of up to 3 bits in messages
 this size (Hamming distance 4 below 11 KB) and any other with probability 1 - 2^-32, and it
-tells a corrupted message (`checksum`) from a forged one (`auth`). Costs per message on a
-2-core machine: CRC-32 ~0.1 us, keyed BLAKE2b ~0.7 us, against ~60 us that Zenoh itself takes.
-The key authenticates the run, not a process: every process of the run holds it (per-process
-identity needs TLS certificates and the routers' access rules on top).
+tells a corrupted message (`checksum`) from a forged one (`auth`). bench/codec.py prints what
+each costs per message type. The key authenticates the run, not a process: every process of
+the run holds it (per-process identity needs TLS certificates and the routers' access rules on
+top).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import hmac
-import math
+import sys
 import zlib
-from dataclasses import dataclass, fields
-from typing import Any, ClassVar, Union
+from dataclasses import dataclass
+from typing import Annotated, Any, ClassVar, Literal, Union
 
-import msgpack
+import msgspec
 
 WIRE_VERSION = 3
 """3: authentication tag before the CRC-32 (2: CRC-32 only; 1: no trailer)."""
@@ -40,189 +55,209 @@ KEY_BYTES = 32
 """Length of a run key [bytes]."""
 TAG_BYTES = 16
 CRC_BYTES = 4
+_MAX_TEXT = 64 << 20
+_MAX_LIST = 1 << 16
+
+F = Annotated[float, msgspec.Meta(ge=-sys.float_info.max, le=sys.float_info.max)]
+"""A finite float64 (NaN and +-inf are outside the range, and rejected as `non_finite`)."""
+Vec2 = tuple[F, F]
+Vec3 = tuple[F, F, F]
+Floats = Annotated[list[F], msgspec.Meta(max_length=_MAX_LIST)]
+Names = Annotated[list[Annotated[str, msgspec.Meta(max_length=64)]],
+                  msgspec.Meta(max_length=_MAX_LIST)]
+Text = Annotated[str, msgspec.Meta(max_length=_MAX_TEXT)]
 
 
-@dataclass(frozen=True)
-class Sense:
+class _Wire(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True,
+            tag_field="type", gc=False):
+    """The fields every message has on the wire besides its own. `version` is keyword-only
+    with a default so that the messages are still made positionally by their own fields; it is
+    encoded like any field. gc=False: a message holds floats, strings and lists of them, never
+    a reference back to itself, so the cycle collector need not track the many made per step."""
+
+    version: Literal[3] = WIRE_VERSION
+
+
+class Sense(_Wire, frozen=True, tag="sense"):
     """world -> robot: what the robot's odometry and obstacle sensor report at `step`."""
 
     TYPE: ClassVar[str] = "sense"
-    sender: str
+    sender: Text
     seq: int
-    sent: float
+    sent: F
     step: int
-    t: float
+    t: F
     """Sim time t_k [s]"""
-    pose: tuple[float, float, float]
+    pose: Vec3
     """Wheel-axis x, y [m], heading [rad], world frame"""
-    obstacle: tuple[float, float]
+    obstacle: Vec2
     """Control point -> nearest obstacle point, robot frame [m]"""
     inside: bool
-    sigma: float
+    sigma: F
     """Security distance of the sensed obstacle [m]"""
     valid: bool
-    live: list[str]
+    live: Names
     """The robots taking part in this step (a lost robot's neighbours leave it out)"""
 
 
-@dataclass(frozen=True)
-class State:
+class State(_Wire, frozen=True, tag="state"):
     """robot -> neighbours: its virtual agent and velocity for (step, round)."""
 
     TYPE: ClassVar[str] = "state"
-    sender: str
+    sender: Text
     seq: int
-    sent: float
+    sent: F
     step: int
     round: int
-    alpha_v: tuple[float, float]
+    alpha_v: Vec2
     """Virtual agent alpha - z at step k [m]"""
-    alpha_dot: tuple[float, float]
+    alpha_dot: Vec2
     """Control-point velocity: step k-1's (delayed) or round r-1's (exact) [m/s]"""
-    h: float
+    h: F
 
 
-@dataclass(frozen=True)
-class Command:
+class Command(_Wire, frozen=True, tag="cmd"):
     """robot -> world: the command computed for (step, round)."""
 
     TYPE: ClassVar[str] = "cmd"
-    sender: str
+    sender: Text
     seq: int
-    sent: float
+    sent: F
     step: int
     round: int
-    v: float
+    v: F
     """[m/s]"""
-    omega: float
+    omega: F
     """[rad/s]"""
-    alpha_dot: tuple[float, float]
+    alpha_dot: Vec2
     """[m/s]"""
-    tau: float
-    h: float
-    reference: tuple[float, float]
+    tau: F
+    h: F
+    reference: Vec2
     """m(t_k) as the robot evaluated it [m] (meaningful from the leader)"""
-    link_age_ms: list[float]
+    link_age_ms: Floats
     """Per neighbour (scenario order): recent age of its state messages [ms] (moving average)"""
-    link_stale: list[float]
+    link_stale: Floats
     """Per neighbour: recent fraction of steps computed without its current state"""
 
 
-@dataclass(frozen=True)
-class Frame:
+class Frame(_Wire, frozen=True, tag="frame"):
     """world -> dashboard: one step of the whole fleet (flattened arrays, robot order)."""
 
     TYPE: ClassVar[str] = "frame"
-    sender: str
+    sender: Text
     seq: int
-    sent: float
+    sent: F
     step: int
-    t: float
-    pose: list[float]
+    t: F
+    pose: Floats
     """[N*3] x, y [m], theta [rad]"""
-    alpha_v: list[float]
+    alpha_v: Floats
     """[N*2] [m]"""
-    cmd: list[float]
+    cmd: Floats
     """[N*2] v [m/s], omega [rad/s]"""
-    h: list[float]
-    clearance: list[float]
+    h: Floats
+    clearance: Floats
     """[N] [m]"""
-    reference: tuple[float, float]
-    edge_age_ms: list[float]
+    reference: Vec2
+    edge_age_ms: Floats
     """[E] per graph edge (scenario order): the worse direction's state age [ms]"""
-    edge_stale: list[float]
+    edge_stale: Floats
     """[E] per graph edge: the worse direction's stale fraction"""
-    command_rate_hz: list[float]
-    """[N] commands received per second over the last second"""
-    lost: list[str]
-    """The robots the run goes on without (killed or frozen) at this step"""
+    command_rate_hz: Floats
     """[N] commands received from each robot over the last second of wall time [1/s]"""
+    lost: Names
+    """The robots the run goes on without (killed or frozen) at this step"""
 
 
-@dataclass(frozen=True)
-class Round:
+class Round(_Wire, frozen=True, tag="round"):
     """world -> robots (exact neighbour velocities): run exchange round `round` of `step`."""
 
     TYPE: ClassVar[str] = "round"
-    sender: str
+    sender: Text
     seq: int
-    sent: float
+    sent: F
     step: int
     round: int
 
 
-@dataclass(frozen=True)
-class Control:
+class Control(_Wire, frozen=True, tag="control"):
     """orchestrator -> all: `start` or `stop`."""
 
     TYPE: ClassVar[str] = "control"
-    sender: str
+    sender: Text
     seq: int
-    sent: float
-    command: str
+    sent: F
+    command: Text
 
 
-@dataclass(frozen=True)
-class Progress:
+class Progress(_Wire, frozen=True, tag="progress"):
     """world -> orchestrator: how far the run is; `status` running | done | error (process
     faults are asked for with `NemesisOp`, on a key of their own)."""
 
     TYPE: ClassVar[str] = "progress"
-    sender: str
+    sender: Text
     seq: int
-    sent: float
+    sent: F
     step: int
     steps: int
-    status: str
-    detail: str
+    status: Text
+    detail: Text
 
 
-@dataclass(frozen=True)
-class NemesisOp:
+class NemesisOp(_Wire, frozen=True, tag="nemesis"):
     """world -> orchestrator: carry out the scenario's process event number `event` (its index
     in `process_events`): `action` on `robot`, due at `step`. The orchestrator's nemesis obeys
     only a request that names a scheduled event exactly (index, action, robot and step), once."""
 
     TYPE: ClassVar[str] = "nemesis"
-    sender: str
+    sender: Text
     seq: int
-    sent: float
+    sent: F
     step: int
     event: int
-    action: str
+    action: Text
     """kill | restart | freeze | thaw"""
-    robot: str
+    robot: Text
 
 
-@dataclass(frozen=True)
-class Stats:
+class Stats(_Wire, frozen=True, tag="stats"):
     """any process -> orchestrator, at the end: counters as a JSON text."""
 
     TYPE: ClassVar[str] = "stats"
-    sender: str
+    sender: Text
     seq: int
-    sent: float
-    body: str
+    sent: F
+    body: Text
 
 
-@dataclass(frozen=True)
-class Params:
+class Params(_Wire, frozen=True, tag="params"):
     """orchestrator -> a process a host started: its part of the resolved scenario (JSON)."""
 
     TYPE: ClassVar[str] = "params"
-    sender: str
+    sender: Text
     seq: int
-    sent: float
-    process: str
-    body: str
+    sent: F
+    process: Text
+    body: Text
 
 
 Message = Union[Sense, State, Command, Frame, Round, Control, Progress, NemesisOp, Stats, Params]
 MESSAGE_TYPES: dict[str, type] = {cls.TYPE: cls for cls in
                                   (Sense, State, Command, Frame, Round, Control, Progress,
                                    NemesisOp, Stats, Params)}
-_MAX_TEXT = 64 << 20
-_MAX_LIST = 1 << 16
+assert _Wire.__annotations__["version"] == f"Literal[{WIRE_VERSION}]"
+
+_ENTRIES = {cls: len(cls.__struct_fields__) + 1 for cls in MESSAGE_TYPES.values()}
+"""Map entries of a well-formed message: its fields (with `version`) and the `type` tag."""
+
+for _cls in MESSAGE_TYPES.values():
+    # `dataclasses.replace(msg, field=...)` is how the robot's delay line and the fault shim
+    # make a changed copy of a message, as they did when messages were dataclasses: it needs
+    # only `__dataclass_fields__` (names, all init fields), which a plain dataclass with the same
+    # field names lends. Its result is made by the Struct's own constructor, as any message.
+    _cls.__dataclass_fields__ = dataclasses.make_dataclass(
+        _cls.__name__, [(name, Any) for name in _cls.__struct_fields__]).__dataclass_fields__
 
 
 @dataclass(frozen=True)
@@ -245,16 +280,30 @@ def check_key(key: bytes) -> bytes:
     return key
 
 
-def encode(msg: Message, key: bytes) -> bytes:
-    body: dict[str, Any] = {"version": WIRE_VERSION, "type": msg.TYPE}
-    for f in fields(msg):
-        value = getattr(msg, f.name)
-        body[f.name] = list(value) if isinstance(value, (tuple, list)) else value
-    return seal(msgpack.packb(body, use_bin_type=True), key)
+def _plain_float(value: Any) -> float:
+    """Encode a float subclass (numpy.float64 out of an array) as the float it is, exactly as
+    msgpack did; anything else msgspec cannot encode stays an error."""
+    if isinstance(value, float):
+        return float(value)
+    raise TypeError(f"cannot encode {type(value).__name__} in a message")
 
 
-def tag(body: bytes, key: bytes) -> bytes:
-    return hashlib.blake2b(body, key=key, digest_size=TAG_BYTES).digest()
+_ENCODER = msgspec.msgpack.Encoder(enc_hook=_plain_float)
+"""msgspec writes every float as float64, so values round-trip bit for bit."""
+_DECODER = msgspec.msgpack.Decoder(Message)
+_MACS: dict[bytes, Any] = {}
+"""Per run key, a keyed BLAKE2b state to copy: cheaper than setting the key up every time."""
+
+
+def tag(body: bytes | memoryview, key: bytes) -> bytes:
+    mac = _MACS.get(key)
+    if mac is None:
+        if len(_MACS) > 16:         # a process holds one key, tests a few: never grows much
+            _MACS.clear()
+        mac = _MACS[key] = hashlib.blake2b(key=key, digest_size=TAG_BYTES)
+    mac = mac.copy()
+    mac.update(body)
+    return mac.digest()
 
 
 def seal(body: bytes, key: bytes) -> bytes:
@@ -263,82 +312,67 @@ def seal(body: bytes, key: bytes) -> bytes:
     return signed + zlib.crc32(signed).to_bytes(CRC_BYTES, "big")
 
 
-def _check(name: str, annotation: str, value: Any) -> Any:
-    if annotation == "float":
-        if isinstance(value, bool) or not isinstance(value, (float, int)):
-            raise _Bad("type", f"{name}: expected a float, got {type(value).__name__}")
-        value = float(value)
-        if not math.isfinite(value):
-            raise _Bad("non_finite", f"{name}: {value}")
-        return value
-    if annotation == "int":
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise _Bad("type", f"{name}: expected an int, got {type(value).__name__}")
-        return value
-    if annotation == "bool":
-        if not isinstance(value, bool):
-            raise _Bad("type", f"{name}: expected a bool, got {type(value).__name__}")
-        return value
-    if annotation == "str":
-        if not isinstance(value, str) or len(value) > _MAX_TEXT:
-            raise _Bad("type", f"{name}: expected a string")
-        return value
-    if annotation == "list[str]":
-        if not isinstance(value, (list, tuple)) or len(value) > _MAX_LIST or not all(
-                isinstance(x, str) and len(x) <= 64 for x in value):
-            raise _Bad("shape", f"{name}: expected a list of short strings")
-        return list(value)
-    if annotation == "list[float]":
-        if not isinstance(value, (list, tuple)) or len(value) > _MAX_LIST:
-            raise _Bad("shape", f"{name}: expected a list of at most {_MAX_LIST} floats")
-        return [_check(f"{name}[{i}]", "float", x) for i, x in enumerate(value)]
-    if annotation.startswith("tuple[float"):
-        size = annotation.count("float")
-        if not isinstance(value, (list, tuple)) or len(value) != size:
-            raise _Bad("shape", f"{name}: expected {size} floats")
-        return tuple(_check(f"{name}[{i}]", "float", x) for i, x in enumerate(value))
-    raise AssertionError(f"unsupported field annotation {annotation}")
+def encode(msg: Message, key: bytes) -> bytes:
+    return seal(_ENCODER.encode(msg), key)
 
 
-class _Bad(Exception):
-    def __init__(self, reason: str, detail: str) -> None:
-        super().__init__(detail)
-        self.reason = reason
-        self.detail = detail
+def _entries(body: memoryview) -> int:
+    """The entry count of the map `body` starts with (the decoder has checked it is a map)."""
+    head = body[0]
+    if head & 0xF0 == 0x80:
+        return head & 0x0F
+    size = 2 if head == 0xDE else 4
+    return int.from_bytes(body[1:1 + size], "big")
+
+
+def _why(body: memoryview, expected: type, err: Exception | None) -> tuple[str, str]:
+    """The reason a body the fast path refused is rejected, in the order version, type, then
+    the fields (msgspec stops at the first problem in map order, which an old sender's message
+    may have anywhere). Only rejected samples come here."""
+    try:
+        raw = msgspec.msgpack.decode(body)
+    except msgspec.DecodeError as bad:
+        return "malformed", f"not msgpack: {bad}"
+    if not isinstance(raw, dict):
+        return "malformed", "not a map"
+    if not all(isinstance(k, str) for k in raw):
+        return "malformed", "a map key that is not a string"
+    if raw.get("version") != WIRE_VERSION:
+        return "version", f"wire version {raw.get('version')!r}, expected {WIRE_VERSION}"
+    if raw.get("type") != expected.TYPE:
+        return "type", f"message type {raw.get('type')!r}, expected {expected.TYPE!r}"
+    if err is None:
+        return "shape", f"{_entries(body)} map entries for {len(raw)} keys (a key repeated)"
+    text = str(err)
+    at = text.rpartition(" - at `")[2].rstrip("`") if " - at `" in text else "$"
+    if "field `" in text or text.startswith("Expected `array`"):
+        return "shape", text           # a key missing or unknown; a vector's size, a list's
+    if text.startswith(("Expected `float` >=", "Expected `float` <=")):
+        return "non_finite", text      # F's range is the finite floats
+    if "[" in at:
+        return "shape", text           # an item of a list of names, as the old checks had it
+    return "type", text
 
 
 def decode(payload: bytes, expected: type, sender: str | None, key: bytes) -> Message | Rejected:
     """Decode one sample strictly. `sender`, when given, is the id the key says it is from;
     `key` is the run key the tag must have been made with."""
+    if len(payload) < TAG_BYTES + CRC_BYTES + 1:
+        return Rejected("malformed", f"{len(payload)} bytes: too short for a message")
+    view = memoryview(payload)     # slices without copies
+    if zlib.crc32(view[:-CRC_BYTES]) != int.from_bytes(view[-CRC_BYTES:], "big"):
+        return Rejected("checksum", "CRC-32 mismatch (corrupted in transit)")
+    body = view[:-TAG_BYTES - CRC_BYTES]
+    if not hmac.compare_digest(tag(body, key), view[-TAG_BYTES - CRC_BYTES:-CRC_BYTES]):
+        return Rejected("auth", "authentication tag mismatch (not made with this run's key)")
     try:
-        if len(payload) < TAG_BYTES + CRC_BYTES + 1:
-            raise _Bad("malformed", f"{len(payload)} bytes: too short for a message")
-        signed, trailer = payload[:-CRC_BYTES], payload[-CRC_BYTES:]
-        if zlib.crc32(signed).to_bytes(CRC_BYTES, "big") != trailer:
-            raise _Bad("checksum", "CRC-32 mismatch (corrupted in transit)")
-        payload, received_tag = signed[:-TAG_BYTES], signed[-TAG_BYTES:]
-        if not hmac.compare_digest(tag(payload, key), received_tag):
-            raise _Bad("auth", "authentication tag mismatch (not made with this run's key)")
-        try:
-            body = msgpack.unpackb(payload, raw=False, strict_map_key=True)
-        except (ValueError, TypeError, msgpack.UnpackException) as err:
-            # msgpack raises ExtraData, FormatError, StackError (ValueError subclasses) or
-            # TypeError (unhashable map keys) on garbage
-            raise _Bad("malformed", f"not msgpack: {type(err).__name__}: {err}") from None
-        if not isinstance(body, dict):
-            raise _Bad("malformed", "not a map")
-        if body.get("version") != WIRE_VERSION:
-            raise _Bad("version", f"wire version {body.get('version')!r}, expected {WIRE_VERSION}")
-        if body.get("type") != expected.TYPE:
-            raise _Bad("type", f"message type {body.get('type')!r}, expected {expected.TYPE!r}")
-        names = {f.name for f in fields(expected)}
-        keys = set(body) - {"version", "type"}
-        if keys != names:
-            missing, extra = sorted(names - keys), sorted(map(str, keys - names))
-            raise _Bad("shape", f"fields: missing {missing}, unexpected {extra}")
-        values = {f.name: _check(f.name, str(f.type), body[f.name]) for f in fields(expected)}
-        if sender is not None and values["sender"] != sender:
-            raise _Bad("sender", f"sender {values['sender']!r} does not match the key ({sender!r})")
-        return expected(**values)
-    except _Bad as bad:
-        return Rejected(bad.reason, bad.detail)
+        msg = _DECODER.decode(body)
+    except (msgspec.ValidationError, msgspec.DecodeError) as err:
+        return Rejected(*_why(body, expected, err))
+    if type(msg) is not expected:
+        return Rejected("type", f"message type {msg.TYPE!r}, expected {expected.TYPE!r}")
+    if _entries(body) != _ENTRIES[expected]:
+        return Rejected(*_why(body, expected, None))
+    if sender is not None and msg.sender != sender:
+        return Rejected("sender", f"sender {msg.sender!r} does not match the key ({sender!r})")
+    return msg
