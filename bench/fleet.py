@@ -2,10 +2,15 @@
 realtime missed periods and message ages.
 
     python bench/fleet.py [--lockstep 4,10,25,100] [--realtime 10,25,50,100] [--seconds 10]
+                          [--floor queue,fifo,direct] [--floor-steps 2000]
 
 Lockstep cases: the paper's 4-agent (200 s) and 10-agent (180 s) scenarios, and grid formations
 of 25 and 100 robots (shortened; the figures are per step). Each is also run in-process for the
-ratio to `fleet sim`. Realtime cases run at dt = 25 ms (40 Hz). For reference it also prints how
+ratio to `fleet sim`, and, right after the fleet, as a bare-Zenoh floor (bench/zenoh_floor.py:
+the same processes, neighbour graph, keys, session and QoS settings and payload sizes, which
+are measured here with the project's encoder, and no project logic) in each of the `--floor`
+variants; a second table puts the fleet's steps/s beside the floor's, with the ratio
+fleet / best floor (the fraction of what Zenoh alone does on this machine that the fleet does). Realtime cases run at dt = 25 ms (40 Hz). For reference it also prints how
 often a bare Python loop sleeping to 25 ms deadlines wakes more than a quarter period late on
 this machine, which bounds what any realtime process here can do.
 """
@@ -23,11 +28,14 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
 from reference import grid_scenario  # noqa: E402
+from zenoh_floor import VARIANTS, run_floor  # noqa: E402
 
 from orchestrator.fleet_run import run_fleet  # noqa: E402
 from orchestrator.reference_runner import simulate  # noqa: E402
 from protocol.scenario.spec import Scenario  # noqa: E402
 from protocol.scenario.loading import load_scenario  # noqa: E402
+from protocol.wire import keys  # noqa: E402
+from protocol.wire.messages import Command, Sense, State, encode, new_run_key  # noqa: E402
 
 
 def scenario_for(n: int, seconds: float | None) -> Scenario:
@@ -59,10 +67,28 @@ def per_process(stats: dict) -> tuple[float, float, float]:
     return rss, cpu, stats["processes"]["world"]["max_rss_mb"]
 
 
-def lockstep(ns: list[int], short_s: float) -> None:
+def floor_inputs(s: Scenario) -> tuple[list[list[int]], dict[str, list[int]]]:
+    """The scenario's neighbour graph (robot index -> neighbour indices) and the encoded size
+    of each robot's sense, state and cmd mid-run (floats are always 8 bytes in msgpack, so
+    only the integers' magnitudes and the lists' lengths matter: a step and seq of 5 digits)."""
+    key, ids = new_run_key(), list(s.robot_ids)
+    graph = [[s.index_of(nid) for nid, _ in s.neighbours(rid)] for rid in ids]
+    step, seq, now, x = 12345, 12346, time.time(), 0.123456789
+    sizes: dict[str, list[int]] = {"sense": [], "state": [], "cmd": []}
+    for rid, nbrs in zip(ids, graph):
+        sizes["sense"].append(len(encode(Sense(keys.WORLD, seq, now, step, step * s.dt,
+                                                (x, x, x), (x, x), False, x, True, ids), key)))
+        sizes["state"].append(len(encode(State(rid, seq, now, step, 1, (x, x), (x, x), x), key)))
+        sizes["cmd"].append(len(encode(Command(rid, seq, now, step, 1, x, x, (x, x), x, x, (x, x),
+                                               [x] * len(nbrs), [x] * len(nbrs)), key)))
+    return graph, sizes
+
+
+def lockstep(ns: list[int], short_s: float, floor: list[str], floor_steps: int) -> None:
     print("lockstep (one process per robot + world):")
     print(f"{'robots':>7}{'steps':>7}{'wall s':>9}{'steps/s':>9}{'x real':>8}{'sim x':>9}"
           f"{'ratio':>8}{'start s':>9}{'agent RSS':>11}{'agent CPU s':>13}{'world RSS':>11}")
+    floors = []
     for n in ns:
         s = scenario_for(n, None if n in (4, 10) else short_s)
         ref = simulate(s)
@@ -75,6 +101,22 @@ def lockstep(ns: list[int], short_s: float) -> None:
         print(f"{n:>7}{s.steps:>7}{wall:>9.2f}{s.steps / wall:>9.0f}{rtf:>8.1f}{sim_rtf:>9.0f}"
               f"{sim_rtf / rtf:>8.0f}{result.startup_s:>9.2f}{rss:>9.0f}MB{cpu:>13.2f}"
               f"{world_rss:>9.0f}MB", flush=True)
+        if floor:
+            # right after the fleet, so that both meet the same load on a shared machine
+            graph, sizes = floor_inputs(s)
+            steps = min(s.steps, floor_steps if n <= 25 else max(100, floor_steps // 10))
+            rates = {v: run_floor(graph, sizes, steps, v, ids=list(s.robot_ids)) for v in floor}
+            floors.append((n, s.steps / wall, rates, steps, sizes))
+    if floors:
+        print("fleet vs a bare-Zenoh floor of its own (bench/zenoh_floor.py; steps/s):")
+        print(f"{'robots':>7}{'payload B':>14}{'floor steps':>12}"
+              + "".join(f"{'floor ' + v:>14}" for v in floor)
+              + f"{'fleet':>9}{'fleet/best floor':>18}")
+        for n, fleet_rate, rates, steps, sizes in floors:
+            payload = "/".join(str(max(sizes[k])) for k in ("sense", "state", "cmd"))
+            print(f"{n:>7}{payload:>14}{steps:>12}"
+                  + "".join(f"{rates[v]:>14.0f}" for v in floor)
+                  + f"{fleet_rate:>9.0f}{fleet_rate / max(rates.values()):>18.2f}", flush=True)
 
 
 def realtime(ns: list[int], seconds: float) -> None:
@@ -99,9 +141,18 @@ def main() -> None:
     parser.add_argument("--realtime", default="10,25,50,100")
     parser.add_argument("--seconds", type=float, default=10.0,
                         help="simulated seconds of the grid and realtime cases")
+    parser.add_argument("--floor", default=",".join(VARIANTS),
+                        help="bare-Zenoh floor variants to run beside each lockstep case "
+                             f"({', '.join(VARIANTS)}; empty: none)")
+    parser.add_argument("--floor-steps", type=int, default=2000,
+                        help="steps of each floor run up to 25 robots (a tenth above)")
     args = parser.parse_args()
+    floor = [v for v in args.floor.split(",") if v]
+    if bad := set(floor) - set(VARIANTS):
+        parser.error(f"--floor: unknown variant(s) {', '.join(sorted(bad))}")
     if args.lockstep:
-        lockstep([int(x) for x in args.lockstep.split(",")], args.seconds)
+        lockstep([int(x) for x in args.lockstep.split(",")], args.seconds, floor,
+                 args.floor_steps)
     if args.realtime:
         realtime([int(x) for x in args.realtime.split(",")], args.seconds)
 

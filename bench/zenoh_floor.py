@@ -185,16 +185,15 @@ def world(cfg: dict) -> None:
     steps, warmup = cfg["steps"], cfg["warmup"]
     session = zenoh.open(_config(cfg["listen"], []))
     sense_pubs = [_publisher(session, f"{root}/robot/{rid}/sense") for rid in ids]
-    size = cfg["sizes"]["sense"]
+    sizes = cfg["sizes"]["sense"]
     inbox: queue.SimpleQueue = queue.SimpleQueue()
     done = threading.Event()
     lock = threading.Lock()
     progress = {"step": 0, "in": 0, "t0": 0.0}
 
     def sense_all(step: int) -> None:
-        payload = _payload(step, size)
-        for pub in sense_pubs:
-            pub.put(payload)
+        for pub, size in zip(sense_pubs, sizes):
+            pub.put(_payload(step, size))
 
     def on_command(sample) -> None:
         with lock:
@@ -260,24 +259,30 @@ def ring(n: int) -> list[list[int]]:
     return [sorted({(i - 1) % n, (i + 1) % n} - {i}) for i in range(n)]
 
 
-def run_floor(graph: list[list[int]], sizes: dict[str, int], steps: int = 2000,
-              variant: str = "queue", warmup: int | None = None,
+def run_floor(graph: list[list[int]], sizes: dict[str, int | list[int]], steps: int = 2000,
+              variant: str = "queue", ids: list[str] | None = None, warmup: int | None = None,
               timeout: float = 600.0) -> float:
     """Steps per second of the bare floor on `graph` (robot index -> neighbour indices), with
-    payloads of `sizes` bytes ({"sense", "state", "cmd"})."""
+    payloads of `sizes` bytes: {"sense", "state", "cmd"}, each one size or one per robot (a
+    command's size grows with its robot's neighbours); `ids` the robots' names (in the keys)."""
     if variant not in VARIANTS:
         raise ValueError(f"variant {variant!r}: one of {', '.join(VARIANTS)}")
     n = len(graph)
-    ids = [f"r{i + 1}" for i in range(n)]
+    ids = list(ids) if ids is not None else [f"r{i + 1}" for i in range(n)]
+
+    def size_of(kind: str, i: int) -> int:
+        value = sizes[kind]
+        return value[i] if isinstance(value, list) else value
     ports = _free_ports(n + 1)
     ep = [f"tcp/127.0.0.1:{p}" for p in ports]          # ep[n] is the world's
     run = f"{os.getpid()}-{time.monotonic_ns() % 10 ** 9}"
-    common = {"run": run, "variant": variant, "sizes": sizes}
+    common = {"run": run, "variant": variant}
     warmup = min(50, steps // 10) if warmup is None else warmup
     configs = [{**common, "role": "world", "listen": ep[n], "ids": ids, "steps": steps,
-                "warmup": warmup}]
+                "warmup": warmup, "sizes": {"sense": [size_of("sense", i) for i in range(n)]}}]
     for i, nbrs in enumerate(graph):
         configs.append({**common, "role": "robot", "id": ids[i], "listen": ep[i],
+                        "sizes": {k: size_of(k, i) for k in ("state", "cmd")},
                         "neighbours": [ids[j] for j in nbrs],
                         "connect": [ep[n]] + [ep[j] for j in nbrs if j < i]})
     procs: list[subprocess.Popen] = []
@@ -333,4 +338,7 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    except KeyboardInterrupt:       # run_floor has ended its processes on the way out
+        raise SystemExit(130) from None

@@ -295,7 +295,7 @@ _MACS: dict[bytes, Any] = {}
 """Per run key, a keyed BLAKE2b state to copy: cheaper than setting the key up every time."""
 
 
-def tag(body: bytes | memoryview, key: bytes) -> bytes:
+def tag(body: bytes, key: bytes) -> bytes:
     mac = _MACS.get(key)
     if mac is None:
         if len(_MACS) > 16:         # a process holds one key, tests a few: never grows much
@@ -316,7 +316,7 @@ def encode(msg: Message, key: bytes) -> bytes:
     return seal(_ENCODER.encode(msg), key)
 
 
-def _entries(body: memoryview) -> int:
+def _entries(body: bytes) -> int:
     """The entry count of the map `body` starts with (the decoder has checked it is a map)."""
     head = body[0]
     if head & 0xF0 == 0x80:
@@ -325,7 +325,13 @@ def _entries(body: memoryview) -> int:
     return int.from_bytes(body[1:1 + size], "big")
 
 
-def _why(body: memoryview, expected: type, err: Exception | None) -> tuple[str, str]:
+_HEADERS = {cls: bytes([0x80 | n]) if n < 16 else b"\xde" + n.to_bytes(2, "big")
+            for cls, n in _ENTRIES.items()}
+"""How a well-formed message of each type starts: the msgpack map header of its entry count
+(as msgspec writes it: the shortest form)."""
+
+
+def _why(body: bytes, expected: type, err: Exception | None) -> tuple[str, str]:
     """The reason a body the fast path refused is rejected, in the order version, type, then
     the fields (msgspec stops at the first problem in map order, which an old sender's message
     may have anywhere). Only rejected samples come here."""
@@ -349,21 +355,24 @@ def _why(body: memoryview, expected: type, err: Exception | None) -> tuple[str, 
         return "shape", text           # a key missing or unknown; a vector's size, a list's
     if text.startswith(("Expected `float` >=", "Expected `float` <=")):
         return "non_finite", text      # F's range is the finite floats
-    if "[" in at:
+    if "[" in at and text.startswith("Expected `str`"):
         return "shape", text           # an item of a list of names, as the old checks had it
     return "type", text
 
 
 def decode(payload: bytes, expected: type, sender: str | None, key: bytes) -> Message | Rejected:
     """Decode one sample strictly. `sender`, when given, is the id the key says it is from;
-    `key` is the run key the tag must have been made with."""
+    `key` is the run key the tag must have been made with. (The hot path of every process:
+    written out rather than in helpers, each call costs.)"""
+    if type(payload) is not bytes:
+        payload = bytes(payload)
     if len(payload) < TAG_BYTES + CRC_BYTES + 1:
         return Rejected("malformed", f"{len(payload)} bytes: too short for a message")
-    view = memoryview(payload)     # slices without copies
-    if zlib.crc32(view[:-CRC_BYTES]) != int.from_bytes(view[-CRC_BYTES:], "big"):
+    signed = payload[:-CRC_BYTES]
+    if zlib.crc32(signed) != int.from_bytes(payload[-CRC_BYTES:], "big"):
         return Rejected("checksum", "CRC-32 mismatch (corrupted in transit)")
-    body = view[:-TAG_BYTES - CRC_BYTES]
-    if not hmac.compare_digest(tag(body, key), view[-TAG_BYTES - CRC_BYTES:-CRC_BYTES]):
+    body = signed[:-TAG_BYTES]
+    if not hmac.compare_digest(tag(body, key), signed[-TAG_BYTES:]):
         return Rejected("auth", "authentication tag mismatch (not made with this run's key)")
     try:
         msg = _DECODER.decode(body)
@@ -371,7 +380,8 @@ def decode(payload: bytes, expected: type, sender: str | None, key: bytes) -> Me
         return Rejected(*_why(body, expected, err))
     if type(msg) is not expected:
         return Rejected("type", f"message type {msg.TYPE!r}, expected {expected.TYPE!r}")
-    if _entries(body) != _ENTRIES[expected]:
+    if not body.startswith(_HEADERS[expected]):
+        # a key missing that has a default (only `version`), or one repeated
         return Rejected(*_why(body, expected, None))
     if sender is not None and msg.sender != sender:
         return Rejected("sender", f"sender {msg.sender!r} does not match the key ({sender!r})")
