@@ -1,13 +1,16 @@
 """The wire codec in a tight loop: encode, and decode with every check, per message type.
 
-    python bench/codec.py [--robots 10] [--neighbours 3] [--repeat 20000] [--against REV]
+    python bench/codec.py [--robots 10] [--neighbours 3] [--repeat 3000] [--runs 15]
+                          [--against REV]
 
 Each message is filled the way the fleet fills it (random, non-round float64 values, the
 `live` list and per-neighbour link lists of a fleet of `--robots` robots with `--neighbours`
 neighbours each), so the payload sizes are the fleet's. Prints, per type: the encoded size,
 encode [us], decode + check [us] (CRC-32, the authentication tag, the fields, finite floats,
 the sender) and, for comparison, how long the trailer alone (CRC-32 + tag) takes. The figure
-is the best of 5 runs of `--repeat` calls, which on a shared machine is the least disturbed.
+is CPU time of this thread (time.thread_time: the time another process holds the core is not
+counted), the best of `--runs` runs of `--repeat` calls each: on a shared machine the least
+disturbed one.
 `--against REV` also loads protocol/wire/messages.py as it is at git revision REV and times
 both codecs in the same invocation, type by type, so that load on the machine hits both alike.
 """
@@ -72,13 +75,13 @@ def samples(m, robots: int, neighbours: int) -> list:
     ]
 
 
-def best_us(fn, arg, repeat: int) -> float:
+def best_us(fn, arg, repeat: int, runs: int) -> float:
     best = float("inf")
-    for _ in range(5):
-        t0 = time.perf_counter()
+    for _ in range(runs):
+        t0 = time.thread_time()
         for _ in range(repeat):
             fn(arg)
-        best = min(best, time.perf_counter() - t0)
+        best = min(best, time.thread_time() - t0)
     return best / repeat * 1e6
 
 
@@ -86,7 +89,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--robots", type=int, default=10)
     parser.add_argument("--neighbours", type=int, default=3)
-    parser.add_argument("--repeat", type=int, default=20000)
+    parser.add_argument("--repeat", type=int, default=3000)
+    parser.add_argument("--runs", type=int, default=15)
     parser.add_argument("--against", metavar="REV",
                         help="also time the codec of this git revision (e.g. main)")
     args = parser.parse_args()
@@ -95,7 +99,7 @@ def main() -> None:
         codecs.append((args.against, codec_at(args.against)))
     key = messages.new_run_key()
     print(f"wire codec, WIRE_VERSION {messages.WIRE_VERSION}, {args.robots} robots, "
-          f"{args.neighbours} neighbours; best of 5 x {args.repeat} calls [us per message]")
+          f"{args.neighbours} neighbours; best of {args.runs} x {args.repeat} calls [us of CPU per message]")
     head = f"{'type':>9}{'bytes':>7}{'trailer':>9}"
     for label, _ in codecs:
         head += f"{'encode ' + label:>{max(12, len(label) + 9)}}"
@@ -109,14 +113,14 @@ def main() -> None:
         def trailer(x: bytes) -> None:
             zlib.crc32(x[:-4])
             hashlib.blake2b(x[:-20], key=key, digest_size=16).digest()
-        line = f"{first.TYPE:>9}{len(raw):>7}{best_us(trailer, raw, args.repeat):>9.2f}"
+        line = f"{first.TYPE:>9}{len(raw):>7}{best_us(trailer, raw, args.repeat, args.runs):>9.2f}"
         for (label, m), msg in zip(codecs, row):
             cls, sender = type(msg), msg.sender
             raw = m.encode(msg, key)
             assert m.decode(raw, cls, sender, key) == msg, (label, cls.TYPE)
             width = max(12, len(label) + 9)
-            enc = best_us(lambda x: m.encode(x, key), msg, args.repeat)
-            dec = best_us(lambda x: m.decode(x, cls, sender, key), raw, args.repeat)
+            enc = best_us(lambda x: m.encode(x, key), msg, args.repeat, args.runs)
+            dec = best_us(lambda x: m.decode(x, cls, sender, key), raw, args.repeat, args.runs)
             line += f"{enc:>{width}.2f}{dec:>{width}.2f}"
         print(line, flush=True)
 
