@@ -99,7 +99,8 @@ def main() -> None:
         codecs.append((args.against, codec_at(args.against)))
     key = messages.new_run_key()
     print(f"wire codec, WIRE_VERSION {messages.WIRE_VERSION}, {args.robots} robots, "
-          f"{args.neighbours} neighbours; best of {args.runs} x {args.repeat} calls [us of CPU per message]")
+          f"{args.neighbours} neighbours; best of {args.runs} x {args.repeat} calls "
+          "[us of CPU per message]")
     head = f"{'type':>9}{'bytes':>7}{'trailer':>9}"
     for label, _ in codecs:
         head += f"{'encode ' + label:>{max(12, len(label) + 9)}}"

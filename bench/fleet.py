@@ -10,7 +10,8 @@ ratio to `fleet sim`, and, right after the fleet, as a bare-Zenoh floor (bench/z
 the same processes, neighbour graph, keys, session and QoS settings and payload sizes, which
 are measured here with the project's encoder, and no project logic) in each of the `--floor`
 variants; a second table puts the fleet's steps/s beside the floor's, with the ratio
-fleet / best floor (the fraction of what Zenoh alone does on this machine that the fleet does). Realtime cases run at dt = 25 ms (40 Hz). For reference it also prints how
+fleet / best floor (the fraction of what Zenoh alone does on this machine that the fleet does).
+Realtime cases run at dt = 25 ms (40 Hz). For reference it also prints how
 often a bare Python loop sleeping to 25 ms deadlines wakes more than a quarter period late on
 this machine, which bounds what any realtime process here can do.
 """
