@@ -47,6 +47,12 @@ def test_a_repeated_key_is_a_shape_error() -> None:
     assert _reason(seal(repeated, KEY)) == "shape"
 
 
+def test_a_longer_map_header_is_counted_not_refused() -> None:
+    body = msgpack.packb(_body(STATE))
+    long_form = b"\xde" + (body[0] & 0x0F).to_bytes(2, "big") + body[1:]
+    assert decode(seal(long_form, KEY), State, "r2", KEY) == STATE
+
+
 def test_the_old_encoders_key_order_decodes() -> None:
     """The wire format did not change: the hand-written encoder wrote version and type first."""
     body = {"version": WIRE_VERSION, "type": "state", **{

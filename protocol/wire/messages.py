@@ -328,7 +328,7 @@ def _entries(body: bytes) -> int:
 _HEADERS = {cls: bytes([0x80 | n]) if n < 16 else b"\xde" + n.to_bytes(2, "big")
             for cls, n in _ENTRIES.items()}
 """How a well-formed message of each type starts: the msgpack map header of its entry count
-(as msgspec writes it: the shortest form)."""
+in the shortest form (msgspec's and msgpack's)."""
 
 
 def _why(body: bytes, expected: type, err: Exception | None) -> tuple[str, str]:
@@ -380,8 +380,9 @@ def decode(payload: bytes, expected: type, sender: str | None, key: bytes) -> Me
         return Rejected(*_why(body, expected, err))
     if type(msg) is not expected:
         return Rejected("type", f"message type {msg.TYPE!r}, expected {expected.TYPE!r}")
-    if not body.startswith(_HEADERS[expected]):
-        # a key missing that has a default (only `version`), or one repeated
+    if not body.startswith(_HEADERS[expected]) and _entries(body) != _ENTRIES[expected]:
+        # a key missing that has a default (only `version`), or one repeated (the header
+        # compared first is the shortest form; another writer's longer one is counted)
         return Rejected(*_why(body, expected, None))
     if sender is not None and msg.sender != sender:
         return Rejected("sender", f"sender {msg.sender!r} does not match the key ({sender!r})")
