@@ -159,4 +159,7 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    except KeyboardInterrupt:       # the fleet and the floor end their processes on the way out
+        raise SystemExit(130) from None
