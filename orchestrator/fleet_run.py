@@ -914,7 +914,7 @@ class FleetRun:
             if isinstance(item, Sample) and item.tag == "stats":
                 sender = keys.last_chunk(item.key)
                 if sender not in needed | {keys.DASHBOARD}:
-                    transport.received[item.key] += 1
+                    transport.count_received(item.key)
                     transport.reject(item.key, "unknown_sender")
                     continue
                 msg = transport.decode(item, Stats, sender)

@@ -28,6 +28,7 @@ from typing import Any
 from orchestrator.hosts import Host, ProcessHandle, describe_exit
 from orchestrator.process_spec import ProcessSpec
 from orchestrator.remote_host import HostError
+from protocol.rules.steps import step_of
 from protocol.wire.messages import NemesisOp
 from protocol.scenario.spec import Scenario
 
@@ -178,7 +179,7 @@ def refusal(s: Scenario, request: NemesisOp, done: set[int]) -> str | None:
     if not 0 <= request.event < len(s.process_events):
         return "unscheduled"
     event = s.process_events[request.event]
-    if (event.action, event.robot, round(event.at / s.dt)) != \
+    if (event.action, event.robot, step_of(event.at, s.dt)) != \
             (request.action, request.robot, request.step):
         return "unscheduled"
     if request.event in done:
@@ -296,7 +297,7 @@ class Nemesis:
 def in_process_ops(s: Scenario) -> list[Op]:
     """The operations the in-process engine (`fleet sim`) carries out: every scheduled event,
     at its step, by construction (it has no processes to signal)."""
-    return [Op("ok", e.action, e.robot, round(e.at / s.dt), i, e.at, None,
+    return [Op("ok", e.action, e.robot, step_of(e.at, s.dt), i, e.at, None,
                result="carried out by the in-process engine")
             for i, e in enumerate(s.process_events)]
 

@@ -356,7 +356,7 @@ class World:
         (the orchestrator carries out only a scheduled event, once). The publisher is declared
         at the first request: a run without process events never declares it."""
         if getattr(self, "nemesis_pub", None) is None:
-            self.nemesis_pub = self.t.publisher(keys.nemesis(self.run), not self.realtime)
+            self.nemesis_pub = self.t.publisher(keys.nemesis(self.run), self.clock.blocking)
         index = next(i for i, e in enumerate(self.s.process_events) if e is event)
         self.nemesis_pub.put(NemesisOp(keys.WORLD, self.nemesis_pub.next_seq(), self.t.now(), k,
                                        index, event.action, event.robot))
