@@ -495,6 +495,10 @@ class FleetRun:
                 raise FleetError(f"host {plain[0]} is not secure: start its daemon with "
                                  f"--certs DIR (or run with --insecure)")
             try:
+                for name in names:      # every identity's files, before anything starts
+                    placed = [p for p, h in self.placement.items() if h == name and (
+                        p != keys.DASHBOARD or self.dashboard is not None)]
+                    self.hosts[name].call("check_identities", names=placed)
                 for name in names:
                     host = self.hosts[name]
                     endpoint = host.reserve(self.run, [ROUTER])[ROUTER]

@@ -12,6 +12,7 @@ It announces itself with a liveliness token (`fleet/hosts/<name>`) and answers r
 | `signal` | run, name, signal (kill, stop, cont, term) | state |
 | `state` | run, name | state (R, S, T, Z or None), exit code, pid |
 | `fetch` | run, name, what (log, restart_log, trajectory, world_stats) | data |
+| `check_identities` | names (secure hosts only) | this host has each one's certificate and key |
 | `router` | run, rules, connect (secure hosts only) | this host's router for the run is up |
 | `router_stop` | run (secure hosts only) | that router stopped; what its rules denied |
 | `teardown` | run | every process of the run stopped; its folder removed |
@@ -272,6 +273,23 @@ class HostDaemon:
         if path.stat().st_size > MAX_FETCH_BYTES:
             raise RequestError(f"{what} of {name}: larger than {MAX_FETCH_BYTES} bytes")
         return {"data": path.read_bytes()}
+
+    def op_check_identities(self, request: dict[str, Any]) -> dict[str, Any]:
+        """Before anything of a secure run starts: this host has the certificate and key of
+        every process placed on it (the first problem names the file on this host)."""
+        if self.certs is None:
+            raise RequestError("this host is not secure (start it with --certs)")
+        names = request.get("names")
+        if not isinstance(names, list) or len(names) > 100_000 or not all(
+                isinstance(n, str) and HOST_NAME_PATTERN.fullmatch(n) for n in names):
+            raise RequestError("names: a list of process names")
+        for name in names:
+            try:
+                Tls.of(self.certs, name).check()
+            except TlsFilesError as err:
+                raise RequestError(f"certificate of {name} on host {self.name}: "
+                                   f"{err}") from None
+        return {}
 
     def op_router(self, request: dict[str, Any]) -> dict[str, Any]:
         """Start this host's router of a secure run (once): the orchestrator's rules, this

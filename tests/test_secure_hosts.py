@@ -201,6 +201,11 @@ def test_a_secure_host_starts_only_clients_of_its_run_router_with_its_own_files(
     reply = _ask(daemon, op="spawn", run="x", spec=plain.to_wire(), key=bytes(32))
     assert not reply["ok"] and "clients of its run's router (not started)" in reply["error"]
     assert daemon.runs["x"].processes == {}
+    assert _ask(daemon, op="check_identities", names=["r1", "world"])["ok"]
+    (certs / "world.key").unlink()
+    reply = _ask(daemon, op="check_identities", names=["r1", "world"])
+    assert not reply["ok"] and "certificate of world on host h1" in reply["error"]
+    assert "world.key: no such file" in reply["error"]
 
 
 def test_secure_runs_across_hosts_refuse_what_would_open_them(tmp_path) -> None:
