@@ -183,6 +183,10 @@ session opened leaves (the orchestrator died before it could connect); once seen
 soon as the token goes."""
 
 
+ORPHAN_EXIT_S = 3.0
+"""An orphan that has not ended this long after its own SIGTERM ends at once."""
+
+
 def leave_when_orphaned() -> None:
     """Interrupt this process (as SIGTERM would) once its parent, the orchestrator or the host
     that started it, is gone: a fleet process never outlives whoever launched it, even when
@@ -200,6 +204,10 @@ def leave_when_orphaned() -> None:
         print("the process that started this one is gone; leaving", file=sys.stderr,
               flush=True)
         os.kill(os.getpid(), signal.SIGTERM)
+        # the orderly stop saves what it has and closes Zenoh within its deadline; should it
+        # still hang (seen once in a loaded test run), nobody is left to end this process
+        time.sleep(ORPHAN_EXIT_S)
+        os._exit(130)
     threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 
