@@ -66,7 +66,13 @@ def test_on_a_terminal_a_bar_with_rate_and_eta() -> None:
             progress.note("a note")
             progress.end()
             terminal.flush()
-        shown = os.read(master, 65536).decode()
+        # a pty hands its output over in chunks: read until the end has come (or 5 s)
+        import select
+        import time
+        shown, deadline = "", time.monotonic() + 5.0
+        while not ("a note" in shown and "50/50" in shown) and time.monotonic() < deadline:
+            if select.select([master], [], [], 0.1)[0]:
+                shown += os.read(master, 65536).decode(errors="replace")
     finally:
         os.close(master)
         os.close(slave)
