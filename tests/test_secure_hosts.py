@@ -18,18 +18,15 @@ import sys
 import time
 from pathlib import Path
 
-import pytest
 
 from conftest import ROOT
-from netns import NetnsHosts, why_not_available
+from netns import NetnsHosts
 from orchestrator.certs import make_certs
 from orchestrator.reference_runner import simulate
 from protocol.wire import keys
 from protocol.scenario.loading import load_scenario
-from test_hosts import _assert_equal, _start_fleet_run_in, six_robots
+from test_hosts import _assert_equal, _start_fleet_run_in, needs_netns, six_robots
 
-NETNS = why_not_available()
-needs_netns = pytest.mark.skipif(NETNS is not None, reason=NETNS or "")
 ROUTER_LINE = re.compile(r"host (\w+): run (\S+): router on (tls/\S+) \(pid (\d+)\)")
 
 
