@@ -66,7 +66,7 @@ from protocol.scenario.errors import ScenarioError
 from protocol.scenario.parse import parse_scenario
 from protocol.scenario.serialise import scenario_to_dict
 from protocol.atomic_files import write_text
-from protocol.scenario.loading import apply_override, load_scenario
+from protocol.scenario.loading import apply_override, load_scenario, read_yaml
 
 DEFAULT_METRICS = ("final_formation_spread", "leader_tracking_error_final", "min_clearance",
                    "collisions", "max_dv", "velocity_jumps")
@@ -130,7 +130,7 @@ def _cli_overrides(assignments: Sequence[str], source: str) -> tuple[tuple[str, 
         if not path.strip() or any(not k for k in path.strip().split(".")):
             raise ScenarioError("", f"--set {assignment!r}: empty key in the path", source)
         try:
-            value = yaml.safe_load(text)
+            value = read_yaml(text)
             json.dumps(value)
         except yaml.YAMLError as err:
             raise ScenarioError(path, f"--set value {text!r} is not valid YAML ({err})",
@@ -149,7 +149,7 @@ def load_experiment(path: str | Path, overrides: Sequence[str] = ()) -> Experime
     own `set`."""
     source = str(path)
     try:
-        data = yaml.safe_load(Path(path).read_text())
+        data = read_yaml(Path(path).read_text())
     except OSError as err:
         raise ScenarioError("", f"cannot read the file ({err.strerror})", source) from None
     except yaml.YAMLError as err:

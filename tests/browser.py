@@ -39,7 +39,7 @@ def check_viewer(url: str, colours: dict[str, tuple[int, int, int]], min_pixels:
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=ARGS)
         try:
-            page = browser.new_page(viewport={"width": 1400, "height": 900})
+            page = browser.new_page(viewport={"width": 1000, "height": 640})
             page.on("console", lambda msg: result.console.append(msg.text))
             page.goto(url, wait_until="load", timeout=60_000)
             while time.monotonic() - started < timeout:
@@ -48,7 +48,7 @@ def check_viewer(url: str, colours: dict[str, tuple[int, int, int]], min_pixels:
                 page.wait_for_timeout(2000)
                 if not any("App started" in line for line in result.console):
                     continue
-                result.screenshot = page.screenshot()
+                result.screenshot = page.screenshot(timeout=90_000)   # swiftshader under load is slow
                 result.pixels = {name: colour_pixels(result.screenshot, rgb)
                                  for name, rgb in colours.items()}
                 if all(v >= min_pixels for v in result.pixels.values()):

@@ -97,6 +97,7 @@ def test_web_dashboard_renders_in_headless_chromium(tmp_path) -> None:
                               min_pixels=100, timeout=150, screenshot_path=str(shot))
         assert any("App started" in line for line in result.console), result.console[:20]
         assert not any("Rerun has crashed" in line for line in result.console)
+        print("viewer check", result.seconds, result.pixels)
         assert result.pixels["robot"] >= 100 and result.pixels["obstacle"] >= 100, result.pixels
     finally:
         pids = []

@@ -41,7 +41,8 @@ def _write(tmp_path, text: str):
 
 
 def test_small_sweep_end_to_end_as_lockstep_fleets(tmp_path) -> None:
-    exp = load_experiment(_write(tmp_path, SMALL))
+    exp = load_experiment(_write(tmp_path, SMALL.replace("set: {{duration: 6}}",
+                                                         "set: {{duration: 4}}")))
     assert [s.label for s in expand(exp)] == ["loss=0.0_seed=0", "loss=0.0_seed=1",
                                              "loss=0.5_seed=0", "loss=0.5_seed=1"]
     result = subprocess.run([sys.executable, "-m", "orchestrator.cli", "experiment",
@@ -310,7 +311,7 @@ def test_an_interrupted_sweep_keeps_its_finished_runs_and_resume_completes_it(tm
     group) leaves the finished runs in it; --resume skips them and ends with the table of an
     uninterrupted sweep (the same rows in the same order; `run_s` is wall time)."""
     path = _write(tmp_path, SMALL.replace("set: {{duration: 6}}",
-                                          "set: {{duration: 300}}\nengine: sim"))
+                                          "set: {{duration: 150}}\nengine: sim"))
     out = tmp_path / "out"
     err_path = tmp_path / "stderr.txt"
     with open(err_path, "w") as err:

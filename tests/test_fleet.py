@@ -65,7 +65,8 @@ def _assert_equal_to_sim(scenario, out: Path) -> None:
 @pytest.mark.parametrize("name, overrides", [
     ("paper-3-line", []),
     ("paper-4-agents", ["duration=15"]),
-    ("paper-4-agents", ["duration=3", "controller.neighbour_velocity=exact"]),
+    ("paper-4-agents", ["duration=2", "controller.neighbour_velocity=exact",
+                        "controller.exact_tolerance=1e-6"]),   # ~25 rounds a step, not ~43
     ("paper-4-agents", ["duration=4", "dt=0.05", "limits.v_max=0.2", "limits.omega_max=0.5"]),
 ], ids=["3-line", "4-agents-15s", "4-agents-exact", "4-agents-limits"])
 def test_lockstep_fleet_equals_the_reference_run(tmp_path, name, overrides) -> None:

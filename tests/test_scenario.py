@@ -10,7 +10,7 @@ import sys
 import pytest
 
 from conftest import CONFIGS, PAPER_CASES, ROOT, raw_config
-from protocol.scenario.loading import apply_override, load_scenario
+from protocol.scenario.loading import apply_override, load_scenario, read_yaml
 from protocol.scenario.errors import ScenarioError
 from protocol.scenario.parse import parse_scenario
 from protocol.scenario.serialise import scenario_to_dict
@@ -117,6 +117,21 @@ def test_override_by_robot_id_and_index(raw4: dict) -> None:
     assert s.robots[1].pose == (1.0, 2.0, 3.0)
     assert s.robots[0].z == (0.0, 0.0)
     assert s.controller.neighbour_velocity == "exact"
+
+
+def test_exponent_numbers_are_numbers_in_files_and_overrides(tmp_path) -> None:
+    """PyYAML alone reads `1e-6` as a string (YAML 1.1 wants `1.0e-6`); a scenario means the
+    number, in a file and in --set; a quoted one stays a string and is refused."""
+    assert read_yaml("[1e-6, 2E+3, -3.5e2, 1_0e1, 1e, e5, '1e-6']") == [
+        1e-6, 2000.0, -350.0, 100.0, "1e", "e5", "1e-6"]
+    s = load_scenario(CONFIGS / "paper-4-agents.yaml", ["controller.exact_tolerance=1e-6"])
+    assert s.controller.exact_tolerance == 1e-6
+    text = (CONFIGS / "paper-4-agents.yaml").read_text()
+    assert "\ndt: 0.025 " in text
+    (tmp_path / "e.yaml").write_text(text.replace("\ndt: 0.025 ", "\ndt: 5e-2 "))
+    assert load_scenario(tmp_path / "e.yaml").dt == 0.05
+    with pytest.raises(ScenarioError, match="exact_tolerance: expected a number, got str"):
+        load_scenario(CONFIGS / "paper-4-agents.yaml", ["controller.exact_tolerance='1e-6'"])
 
 
 def test_override_without_equals_is_an_error(raw4: dict) -> None:

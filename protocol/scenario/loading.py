@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import codecs
 import gc
+import re
 from pathlib import Path
 from typing import Any
 
@@ -25,7 +26,7 @@ def apply_override(data: dict[str, Any], assignment: str, source: str) -> None:
     if not path.strip() or any(not k for k in keys):
         raise ScenarioError("", f"--set {assignment!r}: empty key in the path", source)
     try:
-        value = yaml.safe_load(text)
+        value = read_yaml(text)
     except yaml.YAMLError as err:
         raise ScenarioError(path, f"--set value {text!r} is not valid YAML ({err})",
                             source) from None
@@ -65,8 +66,21 @@ MAX_FILE_BYTES = 64 * 1024 * 1024
 """A scenario file larger than this is refused before it is read (a ring of 10^5 robots with
 full-precision poses is about 15 MB of YAML)."""
 
-_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
-"""libyaml's safe loader where PyYAML has it (about ten times faster on large fleets)."""
+class _Loader(getattr(yaml, "CSafeLoader", yaml.SafeLoader)):  # type: ignore[misc]
+    """libyaml's safe loader where PyYAML has it (about ten times faster on large fleets),
+    reading `1e-6` as the number it is: PyYAML follows YAML 1.1, where a float needs a dot
+    (`1.0e-6`), so `exact_tolerance: 1e-6` would otherwise be the string '1e-6'."""
+
+
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+    list("-+0123456789"))
+
+
+def read_yaml(text: str) -> Any:
+    """One YAML document (PyYAML's errors pass through), numbers as a user means them."""
+    return yaml.load(text, Loader=_Loader)
 
 
 def decode_text(raw: bytes, source: str) -> str:
@@ -94,7 +108,7 @@ def parse_yaml(text: str, source: str) -> Any:
     # would walk them again and again while they are built (a third of the load time).
     gc.disable()
     try:
-        return yaml.load(text, Loader=_LOADER)
+        return read_yaml(text)
     except yaml.MarkedYAMLError as err:
         mark = err.problem_mark or err.context_mark
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
