@@ -527,7 +527,8 @@ class _Stepper:
             alpha = np.array([world.control_point(x, y, th, d)[:2] for x, y, th in pose])
             scan = sensing.range_scan(self.field, alpha, pose[:, 2], pose[:, :2], s.robot_radius,
                                       s.robot_security_distance, s.sensing.beams,
-                                      s.sensing.max_range, s.sensing.noise_std, self.rng)
+                                      s.sensing.max_range, s.sensing.noise_std, self.rng,
+                                      world.beam_hits)
             sensed = (scan.offset_robot, scan.inside, scan.sigma, scan.valid)
         else:
             sensed = self.no_sensed

@@ -123,6 +123,28 @@ def test_range_finder_agrees_with_ideal_within_beam_resolution(beams: int) -> No
     assert checked > 50
 
 
+@pytest.mark.parametrize("robots, obstacles", [
+    (5, [SQUARE, HEXAGON, DRUM]), (1, [SQUARE]), (3, []), (4, [DRUM, CircleObstacle((0, 0), 0.2)])])
+def test_beam_hits_equal_the_vectorised_scan_bit_for_bit(robots, obstacles) -> None:
+    """The scalar beams (plain and compiled) against the numpy form over robots x beams x
+    objects: the same ranges and sigmas to the last bit, robots' bodies included."""
+    from world import compiled
+    field = _field(obstacles)
+    for _ in range(20):
+        alpha = rng.uniform(-5, 5, size=(robots, 2))
+        theta = rng.uniform(-np.pi, np.pi, robots)
+        body = alpha - 0.1 * np.stack([np.cos(theta), np.sin(theta)], axis=-1)
+        want = sensing.range_scan_vectorised(field, alpha, theta, body, 0.15, 90, 0.35)
+        angle = theta[:, None] + 2.0 * np.pi * np.arange(90) / 90
+        for hits in (sensing.beam_hits, compiled.beam_hits):
+            got = np.empty((robots, 90)), np.empty((robots, 90))
+            hits(alpha[:, 0].copy(), alpha[:, 1].copy(), np.cos(angle), np.sin(angle),
+                 *field.arrays()[:4], body[:, 0].copy(), body[:, 1].copy(), 0.15, 0.35,
+                 *field.arrays()[4:], *got)
+            assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
+        assert np.isfinite(want[0]).any() or not obstacles
+
+
 def test_range_finder_noise_is_seeded_and_range_is_limited() -> None:
     field = _field([DRUM])
     p = np.array([[1.0, 2.0]])

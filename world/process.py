@@ -426,7 +426,8 @@ class World:
             se = self.s.sensing
             scan = sensing.range_scan(self.field, alpha.copy(), self.pose[:, 2], self.pose[:, :2],
                                       self.s.robot_radius, self.s.robot_security_distance,
-                                      se.beams, se.max_range, se.noise_std, self.rng)
+                                      se.beams, se.max_range, se.noise_std, self.rng,
+                                      compiled.beam_hits)
             offset, inside, sigma, valid = scan.offset_robot, scan.inside, scan.sigma, scan.valid
         self.rec.pose[k] = self.pose
         self.rec.alpha_v[k] = alpha - self.z

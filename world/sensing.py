@@ -14,9 +14,9 @@ happens at a robot's control point alpha (the paper's rho is measured from alpha
   the security distance of what it hit, as if the sensor segmented obstacles from robots).
 
 Readings are returned in the robot frame (x forward, y left), as a sensor on the robot gives them.
-Ideal sensing is scalar code per robot (plain Python in the world process, compiled in the
-reference run); the range finder is vectorised with numpy over robots and beams, with randomness
-from the caller's Generator. All functions are pure.
+Ideal sensing and the range finder's beams are scalar code (compiled in the world process and
+the reference run, `world.compiled`); the range finder's noise comes from the caller's
+Generator. All functions are pure.
 """
 
 from __future__ import annotations
@@ -226,14 +226,108 @@ def _ray_polygon(origin: np.ndarray, direction: np.ndarray, vertices: np.ndarray
     return np.min(np.where(hit, t, np.inf), axis=-1)
 
 
+def beam_hits(origin_x: np.ndarray, origin_y: np.ndarray, dir_x: np.ndarray, dir_y: np.ndarray,
+              circle_x: np.ndarray, circle_y: np.ndarray, circle_radius: np.ndarray,
+              circle_sigma: np.ndarray, body_x: np.ndarray, body_y: np.ndarray,
+              body_radius: float, robot_sigma: float, vertex_x: np.ndarray, vertex_y: np.ndarray,
+              polygon_start: np.ndarray, polygon_count: np.ndarray, polygon_sigma: np.ndarray,
+              beam_range: np.ndarray, beam_sigma: np.ndarray) -> None:
+    """For each robot i and beam b (direction [N,B]): the range to the first thing the beam
+    hits and that thing's security distance, into `beam_range`, `beam_sigma` [N,B].
+
+    Candidates in order: circles, the other robots' bodies, polygon edges; a tie goes to the
+    earlier one, and a beam that hits nothing has range inf and the first candidate's sigma.
+    Scalar loops, the same arithmetic in the same order as `_ray_circle` / `_ray_polygon`
+    (the tests hold them equal bit for bit), so the world and the reference run can compile
+    it: the vectorised form spent 5 ms a step on 5 robots x 360 beams."""
+    n, beams = dir_x.shape
+    circles = circle_x.shape[0]
+    first_sigma = circle_sigma[0] if circles else (robot_sigma if n > 1 else
+                                                   (polygon_sigma[0] if polygon_sigma.shape[0]
+                                                    else 0.0))
+    for i in range(n):
+        ox, oy = origin_x[i], origin_y[i]
+        for b in range(beams):
+            dx, dy = dir_x[i, b], dir_y[i, b]
+            best, best_sigma = math.inf, first_sigma
+            for c in range(circles + n):
+                if c < circles:
+                    cx, cy, radius, sigma = circle_x[c], circle_y[c], circle_radius[c], \
+                        circle_sigma[c]
+                else:
+                    if c - circles == i:
+                        continue            # not its own body
+                    cx, cy, radius, sigma = body_x[c - circles], body_y[c - circles], \
+                        body_radius, robot_sigma
+                fx, fy = ox - cx, oy - cy
+                proj = dx * fx + dy * fy
+                disc = proj * proj - (fx * fx + fy * fy - radius * radius)
+                root = math.sqrt(max(disc, 0.0))
+                if disc >= 0.0 and -proj + root >= 0.0:
+                    r = max(-proj - root, 0.0)
+                    if r < best:
+                        best, best_sigma = r, sigma
+            for p in range(polygon_start.shape[0]):
+                start, count = polygon_start[p], polygon_count[p]
+                nearest = math.inf
+                for v in range(count):
+                    w = start + (v + 1) % count
+                    ax, ay = vertex_x[start + v], vertex_y[start + v]
+                    ex, ey = vertex_x[w] - ax, vertex_y[w] - ay
+                    aox, aoy = ax - ox, ay - oy
+                    denom = dx * ey - dy * ex
+                    if abs(denom) > 1e-15:
+                        along = (aox * ey - aoy * ex) / denom
+                        u = (aox * dy - aoy * dx) / denom
+                        if along >= 0.0 and 0.0 <= u <= 1.0 and along < nearest:
+                            nearest = along
+                if nearest < best:
+                    best, best_sigma = nearest, polygon_sigma[p]
+            beam_range[i, b] = best
+            beam_sigma[i, b] = best_sigma
+
+
 def range_scan(field: ObstacleField, alpha: np.ndarray, theta: np.ndarray,
                body_centre: np.ndarray, robot_radius: float, robot_sigma: float, beams: int,
-               max_range: float, noise_std: float, rng: np.random.Generator) -> Readings:
+               max_range: float, noise_std: float, rng: np.random.Generator,
+               hits=beam_hits) -> Readings:
     """Simulated scanning range finder at each control point; returns the most urgent hit.
 
-    alpha, body_centre [N,2]; theta [N]. Beam b points at theta + 2 pi b / beams."""
+    alpha, body_centre [N,2]; theta [N]. Beam b points at theta + 2 pi b / beams. `hits` is
+    `beam_hits` or its compiled version (`world.compiled`)."""
     n = alpha.shape[0]
+    if not (field.circle_x.shape[0] or n > 1 or field.polygon_start.shape[0]):
+        return Readings(np.zeros((n, 2)), np.zeros(n, bool), np.zeros(n), np.zeros(n, bool),
+                        np.full(n, np.inf))
     bearing = 2.0 * np.pi * np.arange(beams) / beams                  # robot frame [B]
+    angle = theta[:, None] + bearing
+    beam_range = np.empty((n, beams))
+    beam_sigma = np.empty((n, beams))
+    c = np.ascontiguousarray
+    hits(c(alpha[:, 0]), c(alpha[:, 1]), np.cos(angle), np.sin(angle), *field.arrays()[:4],
+         c(body_centre[:, 0]), c(body_centre[:, 1]), float(robot_radius), float(robot_sigma),
+         *field.arrays()[4:], beam_range, beam_sigma)
+    if noise_std > 0.0:
+        beam_range = np.maximum(beam_range + rng.normal(0.0, noise_std, beam_range.shape), 0.0)
+    beam_range = np.where(beam_range <= max_range, beam_range, np.inf)
+    clearance = beam_range - beam_sigma
+    best = np.argmin(clearance, axis=1)
+    rows = np.arange(n)
+    distance = beam_range[rows, best]
+    valid = np.isfinite(distance)
+    safe = np.where(valid, distance, 0.0)
+    offset = np.stack([safe * np.cos(bearing[best]), safe * np.sin(bearing[best])], axis=-1)
+    return Readings(offset, np.zeros(n, bool), beam_sigma[rows, best], valid,
+                    clearance[rows, best])
+
+
+def range_scan_vectorised(field: ObstacleField, alpha: np.ndarray, theta: np.ndarray,
+                          body_centre: np.ndarray, robot_radius: float, beams: int,
+                          robot_sigma: float) -> tuple[np.ndarray, np.ndarray]:
+    """`beam_hits` written with numpy over robots, beams and objects: the independent form
+    the tests compare it with. Returns (beam_range, beam_sigma) [N,B]."""
+    n = alpha.shape[0]
+    bearing = 2.0 * np.pi * np.arange(beams) / beams
     angle = theta[:, None] + bearing
     direction = np.stack([np.cos(angle), np.sin(angle)], axis=-1)     # [N,B,2]
     ranges = []
@@ -249,23 +343,8 @@ def range_scan(field: ObstacleField, alpha: np.ndarray, theta: np.ndarray,
     for vertices, sigma in zip(field.polygons, field.polygon_sigma):
         ranges.append(_ray_polygon(alpha, direction, vertices)[..., None])
         sigmas.append(np.full((n, 1), sigma))
-    if not ranges:
-        return Readings(np.zeros((n, 2)), np.zeros(n, bool), np.zeros(n), np.zeros(n, bool),
-                        np.full(n, np.inf))
     all_range = np.concatenate(ranges, axis=-1)                       # [N,B,K]
     all_sigma = np.concatenate(sigmas, axis=-1)                       # [N,K]
     first = np.argmin(all_range, axis=-1)                             # object hit per beam
-    beam_range = np.take_along_axis(all_range, first[..., None], -1)[..., 0]
-    beam_sigma = np.take_along_axis(all_sigma, first, -1)
-    if noise_std > 0.0:
-        beam_range = np.maximum(beam_range + rng.normal(0.0, noise_std, beam_range.shape), 0.0)
-    beam_range = np.where(beam_range <= max_range, beam_range, np.inf)
-    clearance = beam_range - beam_sigma
-    best = np.argmin(clearance, axis=1)
-    rows = np.arange(n)
-    distance = beam_range[rows, best]
-    valid = np.isfinite(distance)
-    safe = np.where(valid, distance, 0.0)
-    offset = np.stack([safe * np.cos(bearing[best]), safe * np.sin(bearing[best])], axis=-1)
-    return Readings(offset, np.zeros(n, bool), beam_sigma[rows, best], valid,
-                    clearance[rows, best])
+    return (np.take_along_axis(all_range, first[..., None], -1)[..., 0],
+            np.take_along_axis(all_sigma, first, -1))
