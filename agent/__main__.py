@@ -49,8 +49,8 @@ def main(argv: list[str] | None = None) -> int:
     return run_process(args.id, args, lambda s, transport: main_agent(
         s, args.id, args.run, transport, args.realtime, args.start_timeout, args.join,
         reopen=lambda: Transport(rejoin_config(), transport.key, transport.clock_offset_s,
-                                 exact_keys=tls is not None)), validate,
-        config=rejoin_config() if args.join else None)
+                                 exact_keys=tls is not None, direct=transport.direct)),
+        validate, config=rejoin_config() if args.join else None, direct=not args.realtime)
 
 
 if __name__ == "__main__":

@@ -25,9 +25,10 @@ from __future__ import annotations
 
 import json
 import signal
+import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 from agent import control_law as law
@@ -50,6 +51,10 @@ Clock = LockstepClock | RealtimeClock
 
 LINK_SMOOTHING = 0.1
 """Weight of the newest sample in the per-neighbour moving averages (about 10 samples)."""
+
+
+THAW_CHECK_S = 0.05
+"""With turns where messages are delivered: how often the loop looks for a thaw itself."""
 
 
 class Stop(Exception):
@@ -126,6 +131,9 @@ class Agent:
                      "sensor_noise", "sensor_dropout"):
             self.stage.count(what, 0)                    # reported even when zero
         self.timing: dict[str, float] = {"sense_to_command_s": 0.0, "law_s": 0.0}
+        self.receivers: dict[str, Callable[[Sample], None]] = {
+            "sense": self.receive_sense, "state": self.receive_state,
+            "round": self.receive_round, "control": self.receive_control}
 
     def declare(self) -> None:
         """Publishers, subscriptions (exact keys only: own sensing, each neighbour's state, the
@@ -190,8 +198,7 @@ class Agent:
         if isinstance(item, LivelinessChange):
             self.on_liveliness(item)
         elif item is not None:
-            {"sense": self.receive_sense, "state": self.receive_state,
-             "round": self.receive_round, "control": self.receive_control}[item.tag](item)
+            self.receivers[item.tag](item)
         for msg, link in self.stage.due():
             if isinstance(msg, Sense):
                 self.on_sense(msg)
@@ -204,14 +211,18 @@ class Agent:
             self.alive.add(who)
             self.departed.discard(who)
             return
-        departure = who in self.slot and self.clock.watches_departures
-        if departure and self.t.token_alive(item.key):
+        if self.is_departure(who) and (self.t.token_alive(item.key) if item.back is None
+                                       else item.back):
             return          # the token of an old session of a neighbour that is back
         self.alive.discard(who)
         if who in (keys.WORLD, keys.ORCHESTRATOR):
             raise Stop(f"{who} went away")
-        if departure:
+        if self.is_departure(who):
             self.departed.add(who)
+
+    def is_departure(self, who: str) -> bool:
+        """Whether the token of `who` going means a neighbour left in the middle of a step."""
+        return who in self.slot and self.clock.watches_departures
 
     def receive_sense(self, item: Sample) -> None:
         msg = self.t.decode(item, Sense, keys.WORLD)
@@ -383,20 +394,65 @@ class Agent:
                 ready_declared = True
             self.handle(self.t.poll(0.05))
 
+    def turn(self, item: Sample | LivelinessChange | None) -> None:
+        """One pass of the loop: receive -> inputs ready? -> law -> publish."""
+        self.handle(item)
+        inputs = self.clock.inputs(self)
+        if inputs is not None:
+            self.compute(inputs)
+
     def loop(self, reopen: Callable[[], Transport] | None = None,
             join_timeout: float = 60.0) -> None:
-        """receive -> inputs ready? -> law -> publish, until stopped; the clock says how long
-        to wait and when the inputs are ready. A thawed robot rejoins and goes on."""
+        """`turn` on every message, until stopped; the clock says how long to wait and when
+        the inputs are ready. A thawed robot rejoins and goes on. On a `direct` session the
+        turns run where Zenoh delivers the messages (`turn_where_delivered`)."""
         self.clock.begin(self)
         while True:
             try:
-                self.handle(self.t.poll(self.clock.wait_s(self)))
-                inputs = self.clock.inputs(self)
-                if inputs is not None:
-                    self.compute(inputs)
+                if self.t.direct:
+                    self.turn_where_delivered()
+                while True:
+                    self.turn(self.t.poll(self.clock.wait_s(self)))
             except Thawed:
                 self.rejoin_or_stop(reopen, join_timeout)
                 self.clock.resume(self)
+
+    def turn_where_delivered(self) -> None:
+        """The same turns, each in the thread that delivers its message (Zenoh's network
+        thread: no hop to this one and no wake-up per message), one at a time. This thread
+        takes the liveliness changes (it may have to ask Zenoh about one, which a handler
+        must not), waits for the turn that ends the run (`Stop`, or any error) and re-raises
+        it here, and looks for a thaw that no message has come to notice. Delivery goes back to the
+        inbox before anything is raised: a rejoin closes this session, which waits for
+        callbacks in progress."""
+        ended: list[BaseException] = []
+        done = threading.Event()
+
+        def deliver(item: Sample | LivelinessChange) -> None:
+            if ended:
+                return
+            try:
+                self.turn(item)
+            except BaseException as why:    # noqa: B902 (handed to the main thread)
+                ended.append(why)
+                done.set()
+
+        self.t.deliver_to(deliver)
+        try:
+            while not done.is_set():
+                if self.thawed:
+                    ended.append(Thawed())
+                    break
+                change = self.t.poll(THAW_CHECK_S)     # liveliness stays in the inbox
+                if isinstance(change, LivelinessChange):
+                    if not change.alive and self.is_departure(keys.last_chunk(change.key)):
+                        # asked here, not in the handler: the reply comes through the
+                        # network thread, which may be waiting for the handler's lock
+                        change = replace(change, back=self.t.token_alive(change.key))
+                    self.t.run_locked(lambda: deliver(change))
+        finally:
+            self.t.deliver_to(None)
+        raise ended[0]
 
     def stats(self) -> dict[str, Any]:
         ages = sorted(self.ages) or [0.0]

@@ -212,16 +212,18 @@ def leave_when_orphaned() -> None:
 
 
 def run_process(name: str, args: Any, body: Any, validate: Any = None,
-                config: Any = None) -> int:
+                config: Any = None, direct: bool = False) -> int:
     """The shell every fleet process shares: signals, the scenario (a bad one is one line and
     exit code 2), a Zenoh session from the command-line flags that is always closed, and exit
     code 130 on SIGINT/SIGTERM. `body(scenario, transport) -> exit code`; `validate(scenario)`
     may raise ScenarioError for checks of the process's own arguments; `config` replaces the
-    Zenoh config made from the flags. A log that cannot be written (a full disk) does not stop
+    Zenoh config made from the flags; `direct`: a session whose callbacks run in Zenoh's
+    network thread (`Transport`), and Zenoh's runtime tuned for the clock
+    (`use_runtime_for`). A log that cannot be written (a full disk) does not stop
     the process (SafeStream)."""
     from protocol.scenario.errors import ScenarioError
     from protocol.scenario.loading import load_scenario
-    from protocol.session.transport import Transport, config_from_args
+    from protocol.session.transport import Transport, config_from_args, use_runtime_for
 
     protect_output()
     interrupt_on_signals()
@@ -246,9 +248,10 @@ def run_process(name: str, args: Any, body: Any, validate: Any = None,
     except (TlsFilesError, ValueError) as err:
         print(f"{name}: error: {err}", file=sys.stderr)
         return EXIT_CONFIG_ERROR
+    use_runtime_for(args.realtime)
     try:
         with Transport(config, key, clock_offset_s=getattr(args, "clock_offset", 0.0),
-                       exact_keys=tls is not None) as transport:
+                       exact_keys=tls is not None, direct=direct) as transport:
             transport.close_deadline_s = CLOSE_DEADLINE_S
             if args.scenario is None:
                 from protocol.session.params import ParamsError, fetch_params

@@ -63,7 +63,7 @@ def _listeners(net: NetnsHosts, host: str) -> set[int]:
 @needs_netns
 def test_a_secure_run_over_three_hosts_equals_the_reference_while_intruders_try(
         tmp_path) -> None:
-    config = six_robots(tmp_path, duration=12.0, **{
+    config = six_robots(tmp_path, duration=30.0, **{
         "process_events": [{"action": "kill", "robot": "r3", "at": 3.0},
                            {"action": "restart", "robot": "r3", "at": 6.0}],
         "on_robot_loss": {"action": "continue"}})
@@ -96,6 +96,9 @@ def test_a_secure_run_over_three_hosts_equals_the_reference_while_intruders_try(
                 allowed = {net.daemons[host].pid, routers[host][2]}
                 assert _listeners(net, host) <= allowed, (host, _listeners(net, host))
             report = json.loads(intruder.communicate(timeout=60)[0].strip().splitlines()[-1])
+            # every forgery went to routers of a run still going (else the counts below
+            # would be of a run that had ended: lengthen it)
+            assert proc.poll() is None, "the run ended before the intruder was done"
             stdout, stderr = proc.communicate(timeout=240)
         finally:
             for p in (proc, intruder):

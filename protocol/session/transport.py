@@ -4,7 +4,9 @@ Zenoh callbacks here never block and never call back into Zenoh: they copy the s
 `queue.SimpleQueue` (the inbox) that the process loop drains, so a slow loop can never stall a
 link (a subscriber's full FIFO, or a callback that blocks, stops all reception from that peer
 until it is drained), and samples from several subscribers are handled in one thread, in arrival
-order. The session is always closed on the way out (a declared callback subscriber otherwise
+order. The exception is a `direct` session with a handler (`deliver_to`): a lockstep robot does
+its step in the callback itself, in Zenoh's network thread, and saves the thread hop and the
+wake-up per message. The session is always closed on the way out (a declared callback subscriber otherwise
 keeps the process alive: its thread is not a daemon, and `atexit` does not help). Counters of
 sent, received and rejected samples per key feed the run's message statistics.
 """
@@ -13,14 +15,16 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import queue
 import signal
 import threading
 import time
 from collections import Counter, defaultdict
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import zenoh
 
@@ -28,6 +32,20 @@ from protocol.wire.messages import Message, Rejected, check_key, decode, encode
 from protocol.session.tls_files import Tls, TlsFilesError
 
 DEFAULT_LEASE_MS = 2000
+
+LOCKSTEP_RUNTIME = ("(rx: (handover: app), acc: (handover: app), tx: (handover: app), "
+                    "net: (handover: app), app: (worker_threads: 1))")
+"""Zenoh's runtime for a lockstep process: every pool handed over to one worker thread.
+A lockstep step is a chain of small messages, each waiting for the one before, so thread
+hand-offs cost more than they overlap (bench/fleet.py measures it). Realtime keeps Zenoh's
+default pools: there one thread missed most periods of a 100-robot fleet."""
+
+
+def use_runtime_for(realtime: bool) -> None:
+    """Choose Zenoh's runtime for this process's clock, before its first session opens (Zenoh
+    reads ZENOH_RUNTIME then). A ZENOH_RUNTIME the user set is left as it is."""
+    if not realtime and "ZENOH_RUNTIME" not in os.environ:
+        os.environ["ZENOH_RUNTIME"] = LOCKSTEP_RUNTIME
 
 
 def _tls_link(tls: Tls, listening: bool) -> dict[str, Any]:
@@ -139,9 +157,9 @@ def check_user_config(path: str | Path) -> str | None:
     return None
 
 
-@dataclass(frozen=True)
-class Sample:
-    """One received sample as the loop sees it."""
+class Sample(NamedTuple):
+    """One received sample as the loop sees it (a named tuple: one is made per message, and
+    a tuple is made in a third of a frozen dataclass's time)."""
 
     tag: str
     key: str
@@ -154,6 +172,9 @@ class Sample:
 class LivelinessChange:
     key: str
     alive: bool
+    back: bool | None = None
+    """For a token that went: whether it is up again (a rebuilt session's), when the
+    receiver has asked (`token_alive`) before handing the change on; None: not asked."""
 
 
 class Publisher:
@@ -183,13 +204,19 @@ class Transport:
     it, every message it decodes must be); use as a context manager."""
 
     def __init__(self, config: zenoh.Config, key: bytes | None,
-                 clock_offset_s: float = 0.0, exact_keys: bool = False) -> None:
+                 clock_offset_s: float = 0.0, exact_keys: bool = False,
+                 direct: bool = False) -> None:
         """`key` None: a session outside any run (a host daemon, `fleet hosts`), which can
         neither send nor take run messages. `exact_keys`: the routers allow only exact-key
         declarations (a secure run), so a process subscribes to each key it needs instead of
-        one wildcard."""
+        one wildcard. `direct`: subscriptions run their callbacks in Zenoh's own network
+        thread (`indirect=False`), so that a handler set with `deliver_to` can do the
+        process's work there, with no hop to another thread per message (see there)."""
         self.key = check_key(key) if key is not None else None
         self.exact_keys = exact_keys
+        self.direct = direct
+        self._lock = threading.Lock()
+        self._handler: Callable[[Sample | LivelinessChange], None] | None = None
         self.close_deadline_s: float | None = None
         """Set by a fleet process's shell: how long `close` may take (see there)."""
         self.clock_offset_s = clock_offset_s
@@ -237,13 +264,51 @@ class Transport:
         return pub
 
     def subscribe(self, key: str, tag: str) -> None:
-        inbox, offset = self.inbox, self.clock_offset_s
+        deliver, offset = self._deliver, self.clock_offset_s
 
         def on_sample(sample: zenoh.Sample) -> None:
-            inbox.put(Sample(tag, str(sample.key_expr), sample.payload.to_bytes(),
-                             time.time() - offset))
+            deliver(Sample(tag, str(sample.key_expr), sample.payload.to_bytes(),
+                           time.time() - offset))
 
-        self._entities.append(self.session.declare_subscriber(key, on_sample))
+        callback = zenoh.handlers.Callback(on_sample, indirect=False) if self.direct \
+            else on_sample
+        self._entities.append(self.session.declare_subscriber(key, callback))
+
+    def _deliver(self, item: Sample | LivelinessChange) -> None:
+        """Into the inbox, or to the handler of `deliver_to` (under the lock: Zenoh delivers
+        from several threads, and the handler is not reentrant)."""
+        with self._lock:
+            if self._handler is None:
+                self.inbox.put(item)
+            else:
+                self._handler(item)
+
+    def run_locked(self, work: Callable[[], None]) -> None:
+        """`work()` under the lock that `deliver_to`'s handler runs under."""
+        with self._lock:
+            work()
+
+    def deliver_to(self, handler: Callable[[Sample | LivelinessChange], None] | None) -> None:
+        """From now on hand every sample and liveliness change to `handler`, in the thread
+        that delivers it, one at a time, beginning with what the inbox holds; None: back to
+        the inbox. The handler must not raise, must not wait for another message and must
+        not call `deliver_to` (it holds the lock). With `direct` the samples come in Zenoh's
+        network thread: while the handler runs, nothing more comes in on that link, which
+        is what a lockstep step wants (it needs nothing else until it is done)."""
+        with self._lock:
+            self._handler = handler
+            kept: list[LivelinessChange] = []
+            while handler is not None:
+                try:
+                    item = self.inbox.get_nowait()
+                except queue.Empty:
+                    break
+                if self.direct and isinstance(item, LivelinessChange):
+                    kept.append(item)       # for the loop, as every later one (see above)
+                else:
+                    handler(item)
+            for item in kept:
+                self.inbox.put(item)
 
     def serve(self, key: str, answer: Any) -> None:
         """A queryable: `answer(key, payload) -> bytes | None` runs in Zenoh's thread (it must
@@ -272,11 +337,12 @@ class Transport:
         self._entities.append(self.session.liveliness().declare_token(key))
 
     def watch_liveliness(self, key: str) -> None:
-        inbox = self.inbox
+        # a direct session's handler gets liveliness changes from the loop (`run_locked`),
+        # which may ask Zenoh about them first: a handler must not wait on Zenoh
+        deliver = self.inbox.put if self.direct else self._deliver
 
         def on_change(sample: zenoh.Sample) -> None:
-            inbox.put(LivelinessChange(str(sample.key_expr),
-                                       sample.kind == zenoh.SampleKind.PUT))
+            deliver(LivelinessChange(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT))
 
         self._entities.append(
             self.session.liveliness().declare_subscriber(key, on_change, history=True))

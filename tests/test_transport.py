@@ -1,0 +1,63 @@
+"""The transport's two ways of handing over what arrives: the inbox that the loop drains, and a
+direct session's handler that runs where Zenoh delivers (a lockstep robot's turns)."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+from orchestrator.hosts import free_ports
+from protocol.session.transport import LivelinessChange, Sample, Transport, session_config
+from protocol.wire.messages import new_run_key
+
+
+def _wait_for(condition, timeout: float = 10.0, what: str = "") -> None:
+    deadline = time.monotonic() + timeout
+    while not condition():
+        assert time.monotonic() < deadline, f"not {what} after {timeout} s"
+        time.sleep(0.01)
+
+
+def test_a_direct_session_hands_samples_over_in_zenohs_thread_and_liveliness_to_the_loop(
+        ) -> None:
+    port, = free_ports(1)
+    key = new_run_key()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    with Transport(session_config([endpoint], []), key, direct=True) as receiver, \
+            Transport(session_config([], [endpoint]), key) as sender:
+        receiver.subscribe("t/data", "data")
+        receiver.watch_liveliness("t/alive/*")
+
+        def probed() -> bool:             # until the subscription has reached the sender
+            sender.session.put("t/data", b"probe")
+            return receiver.poll(0.05) is not None
+        _wait_for(probed, what="subscribed")
+        while receiver.poll(0.2) is not None:
+            pass
+        sender.session.put("t/data", b"1")
+        _wait_for(lambda: not receiver.inbox.empty(), what="the first sample queued")
+        seen: list[tuple[str, bytes | bool, str]] = []
+
+        def handler(item: Sample | LivelinessChange) -> None:
+            what = item.payload if isinstance(item, Sample) else item.alive
+            seen.append((type(item).__name__, what, threading.current_thread().name))
+
+        receiver.deliver_to(handler)
+        # what was queued first, in the caller's thread
+        assert seen == [("Sample", b"1", threading.current_thread().name)]
+        token = sender.session.liveliness().declare_token("t/alive/x")
+        for i in range(2, 5):
+            sender.session.put("t/data", str(i).encode())
+        _wait_for(lambda: len(seen) == 4, what="the samples handed over")
+        assert [payload for _, payload, _ in seen] == [b"1", b"2", b"3", b"4"]
+        assert all(thread != threading.current_thread().name for _, _, thread in seen[1:])
+        # a liveliness change is never the handler's: the loop takes it from the inbox
+        change = receiver.poll(5.0)
+        assert change == LivelinessChange("t/alive/x", True)
+        token.undeclare()
+        assert receiver.poll(5.0) == LivelinessChange("t/alive/x", False)
+        assert all(kind == "Sample" for kind, _, _ in seen)
+        receiver.deliver_to(None)
+        sender.session.put("t/data", b"5")
+        item = receiver.poll(5.0)         # back to the inbox
+        assert isinstance(item, Sample) and item.payload == b"5" and len(seen) == 4
