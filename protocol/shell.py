@@ -248,7 +248,8 @@ def run_process(name: str, args: Any, body: Any, validate: Any = None,
     except (TlsFilesError, ValueError) as err:
         print(f"{name}: error: {err}", file=sys.stderr)
         return EXIT_CONFIG_ERROR
-    use_runtime_for(args.realtime)
+    # a process without a clock of its own (the dashboard) keeps Zenoh's default pools
+    use_runtime_for(getattr(args, "realtime", True))
     try:
         with Transport(config, key, clock_offset_s=getattr(args, "clock_offset", 0.0),
                        exact_keys=tls is not None, direct=direct) as transport:

@@ -237,12 +237,12 @@ def _fleet_run_in(net: NetnsHosts, config: Path, out: Path, *extra: str,
 
 @needs_netns
 def test_six_robots_over_three_netns_hosts_equal_one_host_and_the_reference(tmp_path) -> None:
-    faulty = six_robots(tmp_path, "faulty.yaml", **{
+    faulty = six_robots(tmp_path, "faulty.yaml", duration=6.0, **{
         "faults": [{"model": "loss", "probability": 0.2}],
         "process_events": [{"action": "kill", "robot": "r3", "at": 3.0},
                             {"action": "restart", "robot": "r3", "at": 5.0}],
         "on_robot_loss": {"action": "continue"}})
-    clean = six_robots(tmp_path)
+    clean = six_robots(tmp_path, duration=6.0)
     with NetnsHosts(3, tmp_path) as net:
         for config, name in ((clean, "clean"), (faulty, "faulty")):
             done = _fleet_run_in(net, config, tmp_path / name)
@@ -300,7 +300,7 @@ def _wait_until_started(net: NetnsHosts, proc: subprocess.Popen, timeout: float 
 @needs_netns
 @pytest.mark.parametrize("policy", ["abort", "continue"])
 def test_a_host_killed_mid_run_is_named_with_its_robots(tmp_path, policy) -> None:
-    config = six_robots(tmp_path, duration=60.0, on_robot_loss={"action": policy})
+    config = six_robots(tmp_path, duration=30.0, on_robot_loss={"action": policy})
     with NetnsHosts(3, tmp_path) as net:
         proc = _start_fleet_run_in(net, config, tmp_path / "run")
         try:
@@ -320,7 +320,7 @@ def test_a_host_killed_mid_run_is_named_with_its_robots(tmp_path, policy) -> Non
             assert [h["host"] for h in stats["orchestrator"]["hosts_lost"]] == ["h3"]
             with np.load(tmp_path / "run" / "trajectory.npz") as saved:
                 live = saved["live"]
-                assert saved["pose"].shape[0] == 2400
+                assert saved["pose"].shape[0] == 1200
             ids = load_scenario(config).robot_ids
             assert not live[-1, ids.index("r3")] and not live[-1, ids.index("r6")]
             assert live[-1, ids.index("r2")]
