@@ -38,7 +38,7 @@ from faults.base import Link
 from faults.schedule import FaultSchedule
 from faults.shim import ReceiveShim
 from protocol.wire import keys
-from protocol.wire.admission import Admission
+from protocol.wire.admission import Admission, control_verdict
 from protocol.wire.messages import Command, Control, Round, Sense, State, Stats
 from protocol.scenario.spec import Scenario
 from protocol.shell import ORCHESTRATOR_GRACE_S, percentile, process_usage
@@ -273,10 +273,10 @@ class Agent:
         msg = self.t.decode(item, Control, keys.ORCHESTRATOR)
         if not isinstance(msg, Control):
             return
-        if keys.ORCHESTRATOR not in self.alive:     # its one sender is not there
-            self.t.reject(item.key, "sender_absent")
-        elif msg.command not in ("start", "stop") or (msg.command == "start" and self.started):
-            self.t.reject(item.key, "unexpected")
+        reason = control_verdict(msg.command, sender_present=keys.ORCHESTRATOR in self.alive,
+                                 started=self.started)
+        if reason is not None:
+            self.t.reject(item.key, reason)
         elif msg.command == "start":
             self.started = True
             self.start_wall = msg.sent

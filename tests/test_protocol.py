@@ -167,3 +167,26 @@ def test_default_config_is_peer_with_multicast_off() -> None:
     assert config.get_json("mode") == '"peer"'
     assert config.get_json("scouting/multicast/enabled") == "false"
     assert config.get_json("scouting/gossip/enabled") == "false"
+
+
+@pytest.mark.parametrize("command, present, started, expected", [
+    ("start", True, False, None), ("stop", True, False, None), ("stop", True, True, None),
+    ("start", True, True, "unexpected"), ("reboot", True, True, "unexpected"),
+    ("start", False, False, "sender_absent"), ("stop", False, True, "sender_absent")])
+def test_control_is_taken_from_a_present_orchestrator_once_per_start(
+        command, present, started, expected) -> None:
+    from protocol.wire.admission import control_verdict
+    assert control_verdict(command, sender_present=present, started=started) == expected
+
+
+def test_admission_bounds_each_key_to_one_message_per_step_and_round_in_order() -> None:
+    from protocol.wire.admission import Admission
+    a = Admission(steps=10, max_round=3)
+    assert a.admit("k", 0, 1, latest_allowed=1) is None
+    assert a.admit("k", 0, 1, latest_allowed=1) == "duplicate"
+    assert a.admit("k", 2, 1, latest_allowed=1) == "ahead"
+    assert a.admit("k", 1, 2, latest_allowed=1) is None
+    assert a.admit("k", 1, 1, latest_allowed=1) == "stale"
+    assert a.admit("k", 10, 1, latest_allowed=None) == "out_of_range"
+    assert a.admit("k", 5, 4, latest_allowed=None) == "out_of_range"
+    assert a.admit("other", 0, 1, latest_allowed=0) is None     # per key

@@ -36,7 +36,7 @@ import numpy as np
 
 from protocol.wire import keys
 from protocol.rules import control_point as rules_control_point
-from protocol.wire.admission import Admission
+from protocol.wire.admission import Admission, control_verdict
 from protocol.wire.messages import (Command, Control, Frame, NemesisOp, Progress, Round, Sense,
                                     Stats)
 from protocol.scenario.connectivity import graph_components
@@ -254,10 +254,10 @@ class World:
         msg = self.t.decode(item, Control, keys.ORCHESTRATOR)
         if not isinstance(msg, Control):
             return
-        if keys.ORCHESTRATOR not in self.alive:     # its one sender is not there
-            self.t.reject(item.key, "sender_absent")
-        elif msg.command not in ("start", "stop") or (msg.command == "start" and self.started):
-            self.t.reject(item.key, "unexpected")
+        reason = control_verdict(msg.command, sender_present=keys.ORCHESTRATOR in self.alive,
+                                 started=self.started)
+        if reason is not None:
+            self.t.reject(item.key, reason)
         elif msg.command == "start":
             self.started = True
             self.start_wall = msg.sent

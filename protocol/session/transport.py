@@ -64,15 +64,7 @@ def secure_client_config(connect: list[str], tls: Tls,
                          lease_ms: int = DEFAULT_LEASE_MS) -> zenoh.Config:
     """A client of its host's router: TLS only, nothing listening, no scouting. Every message
     it sends or gets goes through that router, which checks it against this identity."""
-    return zenoh.Config.from_json5(json.dumps({
-        "mode": "client",
-        "listen": {"endpoints": []},
-        "connect": {"endpoints": connect,
-                    "retry": {"period_init_ms": 50, "period_max_ms": 250,
-                              "period_increase_factor": 1.5}},
-        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
-        "transport": {"link": {"tx": {"lease": lease_ms}, **_tls_link(tls, False)}},
-    }))
+    return _secure_config("client", connect, tls, lease_ms)
 
 
 def secure_peer_config(connect: list[str], tls: Tls,
@@ -80,8 +72,12 @@ def secure_peer_config(connect: list[str], tls: Tls,
     """A peer of several routers at once (an orchestrator and the `fleet host` daemons' own
     routers): TLS only, and an explicitly empty listener list, so it listens nowhere (a peer
     left without one would open a listener on every interface)."""
+    return _secure_config("peer", connect, tls, lease_ms)
+
+
+def _secure_config(mode: str, connect: list[str], tls: Tls, lease_ms: int) -> zenoh.Config:
     return zenoh.Config.from_json5(json.dumps({
-        "mode": "peer",
+        "mode": mode,
         "listen": {"endpoints": []},
         "connect": {"endpoints": connect,
                     "retry": {"period_init_ms": 50, "period_max_ms": 250,

@@ -39,6 +39,18 @@ def verdict(step: int, round_: int, *, steps: int, max_round: int,
     return None
 
 
+def control_verdict(command: str, *, sender_present: bool, started: bool) -> str | None:
+    """None if a process acts on the orchestrator's control message (the first `start`, or a
+    `stop`), else the reason it is rejected: `sender_absent` when its one sender's liveliness
+    token is not there (whoever sent it, it was not the orchestrator), `unexpected` for any
+    other command or a second start. The robot and the world both take control this way."""
+    if not sender_present:
+        return "sender_absent"
+    if command not in ("start", "stop") or (command == "start" and started):
+        return "unexpected"
+    return None
+
+
 def realtime_latest_step(now: float, start_wall: float | None, dt: float) -> int | None:
     """The latest step a realtime message may carry at wall time `now` [s] of a run that started
     at `start_wall` [s] with period dt [s] (None before the start is known)."""
