@@ -410,9 +410,10 @@ class Agent:
         while True:
             try:
                 if self.t.direct:
-                    self.turn_where_delivered()
-                while True:
-                    self.turn(self.t.poll(self.clock.wait_s(self)))
+                    self.turn_where_delivered()         # returns only by raising
+                else:
+                    while True:
+                        self.turn(self.t.poll(self.clock.wait_s(self)))
             except Thawed:
                 self.rejoin_or_stop(reopen, join_timeout)
                 self.clock.resume(self)
@@ -422,8 +423,8 @@ class Agent:
         thread: no hop to this one and no wake-up per message), one at a time. This thread
         takes the liveliness changes (it may have to ask Zenoh about one, which a handler
         must not), waits for the turn that ends the run (`Stop`, or any error) and re-raises
-        it here, and looks for a thaw that no message has come to notice. Delivery goes back to the
-        inbox before anything is raised: a rejoin closes this session, which waits for
+        it here, and looks for a thaw that no message has come to notice. Delivery goes back
+        to the inbox before anything is raised: a rejoin closes this session, which waits for
         callbacks in progress."""
         ended: list[BaseException] = []
         done = threading.Event()

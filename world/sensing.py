@@ -304,9 +304,10 @@ def range_scan(field: ObstacleField, alpha: np.ndarray, theta: np.ndarray,
     beam_range = np.empty((n, beams))
     beam_sigma = np.empty((n, beams))
     c = np.ascontiguousarray
-    hits(c(alpha[:, 0]), c(alpha[:, 1]), np.cos(angle), np.sin(angle), *field.arrays()[:4],
+    obstacles = field.arrays()
+    hits(c(alpha[:, 0]), c(alpha[:, 1]), np.cos(angle), np.sin(angle), *obstacles[:4],
          c(body_centre[:, 0]), c(body_centre[:, 1]), float(robot_radius), float(robot_sigma),
-         *field.arrays()[4:], beam_range, beam_sigma)
+         *obstacles[4:], beam_range, beam_sigma)
     if noise_std > 0.0:
         beam_range = np.maximum(beam_range + rng.normal(0.0, noise_std, beam_range.shape), 0.0)
     beam_range = np.where(beam_range <= max_range, beam_range, np.inf)

@@ -4,10 +4,11 @@ Zenoh callbacks here never block and never call back into Zenoh: they copy the s
 `queue.SimpleQueue` (the inbox) that the process loop drains, so a slow loop can never stall a
 link (a subscriber's full FIFO, or a callback that blocks, stops all reception from that peer
 until it is drained), and samples from several subscribers are handled in one thread, in arrival
-order. The exception is a `direct` session with a handler (`deliver_to`): a lockstep robot does
-its step in the callback itself, in Zenoh's network thread, and saves the thread hop and the
-wake-up per message. The session is always closed on the way out (a declared callback subscriber otherwise
-keeps the process alive: its thread is not a daemon, and `atexit` does not help). Counters of
+order. The exception is a `direct` session with a handler (`deliver_to`): a lockstep robot
+does its step in the callback itself, in Zenoh's network thread, and saves the thread hop and
+the wake-up per message. The session is always closed on the way out (a declared callback
+subscriber otherwise keeps the process alive: its thread is not a daemon, and `atexit` does not
+help). Counters of
 sent, received and rejected samples per key feed the run's message statistics.
 """
 
@@ -260,7 +261,9 @@ class Transport:
         return pub
 
     def subscribe(self, key: str, tag: str) -> None:
-        deliver, offset = self._deliver, self.clock_offset_s
+        # only a direct session hands samples to a handler: the others skip the lock
+        deliver = self._deliver if self.direct else self.inbox.put
+        offset = self.clock_offset_s
 
         def on_sample(sample: zenoh.Sample) -> None:
             deliver(Sample(tag, str(sample.key_expr), sample.payload.to_bytes(),
@@ -290,7 +293,9 @@ class Transport:
         the inbox. The handler must not raise, must not wait for another message and must
         not call `deliver_to` (it holds the lock). With `direct` the samples come in Zenoh's
         network thread: while the handler runs, nothing more comes in on that link, which
-        is what a lockstep step wants (it needs nothing else until it is done)."""
+        is what a lockstep step wants (it needs nothing else until it is done). Only for a
+        `direct` session; its liveliness changes stay in the inbox for the loop."""
+        assert self.direct, "deliver_to needs a direct session"
         with self._lock:
             self._handler = handler
             kept: list[LivelinessChange] = []
@@ -299,7 +304,7 @@ class Transport:
                     item = self.inbox.get_nowait()
                 except queue.Empty:
                     break
-                if self.direct and isinstance(item, LivelinessChange):
+                if isinstance(item, LivelinessChange):
                     kept.append(item)       # for the loop, as every later one (see above)
                 else:
                     handler(item)
