@@ -61,3 +61,40 @@ def test_a_direct_session_hands_samples_over_in_zenohs_thread_and_liveliness_to_
         sender.session.put("t/data", b"5")
         item = receiver.poll(5.0)         # back to the inbox
         assert isinstance(item, Sample) and item.payload == b"5" and len(seen) == 4
+
+
+def test_a_stop_signal_during_close_does_not_leave_the_session_open() -> None:
+    """A fleet process whose parent dies is sent SIGTERM, possibly while it is closing its
+    session already: the signal raised KeyboardInterrupt inside Zenoh's close, the session
+    stayed half open and the process could not exit (seen as a robot lingering 3 s)."""
+    import os
+    import signal
+
+    from protocol.shell import interrupt_on_signals
+    previous = {sig: signal.getsignal(sig) for sig in (signal.SIGTERM, signal.SIGINT)}
+    interrupt_on_signals()
+    try:
+        port, = free_ports(1)
+        transport = Transport(session_config([f"tcp/127.0.0.1:{port}"], []), new_run_key())
+        transport.subscribe("t/data", "data")
+        session_close = transport.session.close
+
+        class Session:                  # the real session, signalled as its close begins
+            def is_closed(self) -> bool:
+                return False
+
+            def close(self) -> None:
+                os.kill(os.getpid(), signal.SIGTERM)
+                time.sleep(0.05)      # the handler runs here, at the next bytecode
+                session_close()
+        real = transport.session
+        transport.session = Session()  # type: ignore[assignment]
+        try:
+            transport.close()
+        except KeyboardInterrupt:       # (caught: it would end the whole test session)
+            raise AssertionError("the stop signal interrupted the close") from None
+        assert real.is_closed()
+        assert signal.getsignal(signal.SIGTERM) is not signal.SIG_IGN    # restored
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)

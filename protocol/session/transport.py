@@ -236,9 +236,16 @@ class Transport:
         has not finished by then ends the process (SIGALRM, default action): closing a
         session whose peer was SIGKILLed mid-conversation was seen to hang for seconds while
         holding the interpreter, and a fleet process must leave within 2 s of its
-        orchestrator (it has saved its results before it closes)."""
-        timed = self.close_deadline_s is not None and \
-            threading.current_thread() is threading.main_thread()
+        orchestrator (it has saved its results before it closes).
+
+        SIGTERM and SIGINT are ignored while it closes: the process is stopping already, and
+        a KeyboardInterrupt raised inside Zenoh's close left the session half open, so the
+        process never exited (its subscriber thread is not a daemon) until its parent watch
+        ended it 3 s later."""
+        in_main = threading.current_thread() is threading.main_thread()
+        timed = self.close_deadline_s is not None and in_main
+        stops = {sig: signal.signal(sig, signal.SIG_IGN)
+                 for sig in (signal.SIGTERM, signal.SIGINT)} if in_main else {}
         if timed:
             signal.signal(signal.SIGALRM, signal.SIG_DFL)
             signal.setitimer(signal.ITIMER_REAL, self.close_deadline_s)
@@ -254,6 +261,8 @@ class Transport:
         finally:
             if timed:
                 signal.setitimer(signal.ITIMER_REAL, 0)
+            for sig, handler in stops.items():
+                signal.signal(sig, handler)
 
     def publisher(self, key: str, block: bool = True) -> Publisher:
         pub = Publisher(self, key, block)
