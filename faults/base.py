@@ -63,6 +63,10 @@ class Delivery:
 
     def combine(self, other: "Delivery") -> "Delivery":
         """Two faults on one link: the message suffers both."""
+        if other == DELIVER:        # (most decisions: a cheap equality of two tuples)
+            return self
+        if self == DELIVER:
+            return other
         return Delivery(self.drop or other.drop, self.delay_s + other.delay_s,
                         self.delay_steps + other.delay_steps, max(self.copies, other.copies),
                         tuple(sorted(set(self.flip_bits) | set(other.flip_bits))),

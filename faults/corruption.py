@@ -27,9 +27,9 @@ class Corruption:
     def decide(self, link: Link, seq: int, step: int) -> Delivery:
         if uniform(self.seed, link, seq, "corrupt") >= self.probability:
             return DELIVER
-        positions = tuple(int(uniform(self.seed, link, seq, f"bit{b}") * (1 << 30))
-                          for b in range(self.bits))
-        return Delivery(flip_bits=positions)
+        positions = {int(uniform(self.seed, link, seq, f"bit{b}") * (1 << 30))
+                     for b in range(self.bits)}
+        return Delivery(flip_bits=tuple(sorted(positions)))     # as `Delivery.combine` keeps them
 
     def horizon_steps(self, dt: float) -> int:
         return 0  # a corrupted message is lost, never late

@@ -28,7 +28,9 @@ class FaultSchedule:
     entries: list[tuple[FaultSpec, Fault]]
     horizon: int
     """No message is delayed by more than this many steps."""
-    _cache: dict[tuple[Link, int], Delivery] = field(default_factory=dict, repr=False)
+    _cache: dict[Link, dict[int, Delivery]] = field(default_factory=dict, repr=False)
+    """Each link's decisions by step (a link is hashed once per lookup, not with the step)."""
+    _touches: dict[Link, bool] = field(default_factory=dict, repr=False)
 
     @classmethod
     def from_scenario(cls, s: FaultPlan) -> "FaultSchedule":
@@ -47,9 +49,11 @@ class FaultSchedule:
         return bool(self.entries)
 
     def decide(self, link: Link, step: int) -> Delivery:
-        key = (link, step)
-        if key in self._cache:
-            return self._cache[key]
+        decided = self._cache.get(link)
+        if decided is None:
+            decided = self._cache[link] = {}
+        elif step in decided:
+            return decided[step]
         t = step * self.dt
         out = DELIVER
         for spec, fault in self.entries:
@@ -60,8 +64,19 @@ class FaultSchedule:
             if spec.receivers and link.receiver not in spec.receivers:
                 continue
             out = out.combine(fault.decide(link, step, step))
-        self._cache[key] = out
+        decided[step] = out
         return out
+
+    def touches(self, link: Link) -> bool:
+        """Whether any fault may act on `link` at some step (else `decide` delivers every
+        message on time)."""
+        touched = self._touches.get(link)
+        if touched is None:
+            touched = self._touches[link] = any(
+                link.kind in spec.kinds and (not spec.senders or link.sender in spec.senders)
+                and (not spec.receivers or link.receiver in spec.receivers)
+                for spec, _ in self.entries)
+        return touched
 
     def corrupted(self, link: Link, step: int, payload: bytes,
                   check: Callable[[bytes], str | None]) -> str | None:
@@ -95,10 +110,16 @@ class DeliveryTracker:
 
     def newest(self, link: Link, k: int, floor: int = 0) -> int | None:
         """`floor`: the receiver holds nothing older (a restarted process starts empty)."""
+        if k >= floor and not self.schedule.touches(link) and (link, k) not in self.unsent:
+            self.last[link] = k     # every message on time: step k's is the newest
+            return k
         best = self.last.get(link)
         if best is not None and best < floor:
             best = None
-        for m in range(max(floor, k - self.schedule.horizon), k + 1):
+        start = max(floor, k - self.schedule.horizon)
+        if best is not None:        # nothing older than the newest delivered can replace it
+            start = max(start, best + 1)
+        for m in range(start, k + 1):
             d = self.schedule.decide(link, m)
             if (not lost_in_transit(d) and m + d.delay_steps <= k and (best is None or m > best)
                     and (link, m) not in self.unsent):

@@ -106,6 +106,52 @@ class StepOutputs(NamedTuple):
     """what each robot published (from the pose it measured)"""
 
 
+class CalmInputs(NamedTuple):
+    """The inputs of `StepInputs` that a step without faults or a range finder takes, the
+    same at every step: everyone live, nothing held, no sensing of its own."""
+
+    sensed_offset: np.ndarray
+    sensed_inside: np.ndarray
+    sensed_sigma: np.ndarray
+    sensed_valid: np.ndarray
+    live: np.ndarray
+    hold_cmd: np.ndarray
+    src_state: np.ndarray
+    src_velocity: np.ndarray
+    src_cmd: np.ndarray
+
+
+class RunRows(NamedTuple):
+    """The recording's row buffers (slot first) and the reference per step, for the kernel
+    that runs many steps in one call."""
+
+    pose: np.ndarray
+    alpha: np.ndarray
+    alpha_v: np.ndarray
+    alpha_dot: np.ndarray
+    cmd: np.ndarray
+    cmd_applied: np.ndarray
+    h: np.ndarray
+    clearance: np.ndarray
+    rounds: np.ndarray
+    published_alpha_v: np.ndarray
+    """`History.alpha_v`"""
+    velocity: np.ndarray
+    """`History.velocity`"""
+    reference: np.ndarray
+    reference_dot: np.ndarray
+    """[steps,2], by step (not slot)"""
+
+
+class Carry(NamedTuple):
+    """What one call of the many-steps kernel hands the next: pose, the velocity computed at
+    the step before, phase (updated in place)."""
+
+    pose: np.ndarray
+    alpha_dot_prev: np.ndarray
+    tau: np.ndarray
+
+
 class Measured(NamedTuple):
     """Every robot's own view of step k: its control point, heading and reading (world frame)."""
 

@@ -32,8 +32,8 @@ from faults.base import Link
 from faults.schedule import DeliveryTracker, FaultSchedule, VelocityHistory
 from faults.sensor import faulty_reading
 from orchestrator import kernel_records
-from orchestrator.kernel_records import (History, Measured, Settings, StepInputs, StepOutputs,
-                                         Team)
+from orchestrator.kernel_records import (CalmInputs, Carry, History, Measured, RunRows,
+                                         Settings, StepInputs, StepOutputs, Team)
 from orchestrator.metrics import RunningMetrics
 from protocol.scenario.spec import Scenario
 from protocol.rules import control_point as rules_control_point
@@ -210,19 +210,15 @@ def _build_agents_step(fingerprint: int):
     return agents_step
 
 
-def _build_fleet_step(fingerprint: int):
+def _build_step_body(fingerprint: int):
     @world.jit
-    def fleet_step(team_fields, field, settings_fields, step_fields, history_fields,
-                   out_fields):
+    def step_body(team, field, settings, step, history, out):
         """One lockstep step of the whole fleet; returns the exchange rounds used. Takes the
-        records of `orchestrator.kernel_records` as plain tuples (see there) and `field`,
-        `ObstacleField.arrays()`. The agents work from `step.belief_pose` and publish
-        `out.belief_alpha_v`; `out.alpha_v` records the truth."""
+        records of `orchestrator.kernel_records` and `field`, `ObstacleField.arrays()`. The
+        agents work from `step.belief_pose` and publish `out.belief_alpha_v`; `out.alpha_v`
+        records the truth."""
         if fingerprint == 0:   # never true: puts the fingerprint into the cache key
             return -1
-        team, settings = Team(*team_fields), Settings(*settings_fields)
-        step, history = StepInputs(*step_fields), History(*history_fields)
-        out = StepOutputs(*out_fields)
         pose, z = step.pose, team.z
         cx, cy, cr, cs, vx, vy, ps, pc, psig = field
         n = pose.shape[0]
@@ -297,13 +293,70 @@ def _build_fleet_step(fingerprint: int):
             out.new_pose[i, 2] = th
         return rounds
 
+    return step_body
+
+
+def _build_fleet_step(fingerprint: int):
+    @world.jit
+    def fleet_step(team_fields, field, settings_fields, step_fields, history_fields,
+                   out_fields):
+        """One step (`step_body`), its records as plain tuples (`orchestrator.kernel_records`),
+        for runs whose inputs Python works out per step (faults, a range finder)."""
+        if fingerprint == 0:   # never true: puts the fingerprint into the cache key
+            return -1
+        return _STEP_BODY(Team(*team_fields), field, Settings(*settings_fields),
+                          StepInputs(*step_fields), History(*history_fields),
+                          StepOutputs(*out_fields))
+
     return fleet_step
 
 
-# fleet_step calls agents_step through this module global: a compiled function held in a closure
-# cell would change the cache key in every process.
+def _build_fleet_steps(fingerprint: int):
+    @world.jit
+    def fleet_steps(team_fields, field, settings_fields, calm_fields, rows_fields, carry_fields,
+                    first, end, first_slot):
+        """Steps first..end-1 (`step_body`), in rows first_slot.. of `rows`, for a run whose
+        inputs need no Python between steps (no faults, no range finder): the whole loop in
+        one call saves the call's cost per step, most of a small fleet's step. `calm` holds
+        what such a step takes for its faults' inputs, `carry` the pose, the velocity computed
+        at the step before and the phase, updated in place for the next call."""
+        if fingerprint == 0:   # never true: puts the fingerprint into the cache key
+            return
+        team, settings = Team(*team_fields), Settings(*settings_fields)
+        calm, rows, carry = CalmInputs(*calm_fields), RunRows(*rows_fields), \
+            Carry(*carry_fields)
+        history = History(rows.published_alpha_v, rows.velocity, rows.cmd)
+        pose, tau = carry.pose, carry.tau
+        alpha_dot_prev = carry.alpha_dot_prev.copy()
+        for k in range(first, end):
+            slot = first_slot + k - first
+            rows.pose[slot] = pose
+            rows.velocity[slot] = alpha_dot_prev
+            step = StepInputs(pose, alpha_dot_prev, tau, rows.reference[k],
+                              rows.reference_dot[k], False, calm.sensed_offset,
+                              calm.sensed_inside, calm.sensed_sigma, calm.sensed_valid, pose,
+                              calm.live, calm.hold_cmd, calm.src_state, calm.src_velocity,
+                              calm.src_cmd)
+            out = StepOutputs(rows.alpha[slot], rows.alpha_v[slot], rows.alpha_dot[slot],
+                              rows.cmd[slot], rows.h[slot], rows.clearance[slot],
+                              rows.cmd_applied[slot], np.empty_like(pose), np.empty_like(tau),
+                              rows.published_alpha_v[slot])
+            rows.rounds[slot] = _STEP_BODY(team, field, settings, step, history, out)
+            pose, tau = out.new_pose, out.new_tau
+            alpha_dot_prev = rows.alpha_dot[slot].copy()
+        carry.pose[:, :] = pose
+        carry.tau[:] = tau
+        carry.alpha_dot_prev[:, :] = alpha_dot_prev
+
+    return fleet_steps
+
+
+# The kernels call each other through these module globals: a compiled function held in a
+# closure cell would change the cache key in every process.
 _AGENTS_STEP = _build_agents_step(_leaf_fingerprint())
+_STEP_BODY = _build_step_body(_leaf_fingerprint())
 _fleet_step = _build_fleet_step(_leaf_fingerprint())
+_fleet_steps = _build_fleet_steps(_leaf_fingerprint())
 
 
 class FaultSources:
@@ -463,6 +516,12 @@ class _Rows:
         return (self.pose, self.alpha, self.alpha_v, self.alpha_dot, self.cmd, self.cmd_applied,
                 self.h, self.clearance, self.rounds, self.live)
 
+    def run_rows(self) -> RunRows:
+        return RunRows(self.pose, self.alpha, self.alpha_v, self.alpha_dot, self.cmd,
+                       self.cmd_applied, self.h, self.clearance, self.rounds,
+                       self.history.alpha_v, self.history.velocity, self.reference,
+                       self.reference_dot)
+
     def outputs(self, slot: int, new_pose: np.ndarray, new_tau: np.ndarray) -> StepOutputs:
         return StepOutputs(self.alpha[slot], self.alpha_v[slot], self.alpha_dot[slot],
                            self.cmd[slot], self.h[slot], self.clearance[slot],
@@ -517,6 +576,21 @@ class _Stepper:
         sources.applied(k, src_cmd, rows.cmd)
         return rounds
 
+    @property
+    def calm(self) -> bool:
+        """Whether the run's steps need no Python in between (no faults, no range finder)."""
+        return not self.sources.active and not self.range_finder
+
+    def calm_steps(self, first: int, end: int, first_slot: int, carry: Carry) -> None:
+        """Steps first..end-1 of a calm run in one call, into rows first_slot..; `carry`:
+        what step `first` starts from, updated to what step `end` starts from."""
+        n = len(self.s.robots)
+        none_state, none_velocity, none_cmd = self.sources.none
+        calm = CalmInputs(*self.no_sensed, np.ones(n, dtype=bool), np.zeros((n, 2)),
+                          none_state, none_velocity, none_cmd)
+        _fleet_steps(self.team, self.field_arrays, self.settings, tuple(calm),
+                     tuple(self.rows.run_rows()), tuple(carry), first, end, first_slot)
+
     def _sensing(self, k: int, slot: int, pose: np.ndarray
                  ) -> tuple[bool, tuple[np.ndarray, ...], np.ndarray]:
         """Whether the step takes the sensing given (else the kernel's ideal one), that sensing,
@@ -545,8 +619,13 @@ class _Stepper:
         return True, tuple(reading), belief_pose
 
 
-def simulate(s: Scenario, brute_force_sensing: bool = False, record_every: int = 1
-             ) -> Trajectory:
+CALM_CHUNK_STEPS = 2000
+"""Steps per call of the many-steps kernel when every row is kept: between calls Python can
+take a Ctrl-C."""
+
+
+def simulate(s: Scenario, brute_force_sensing: bool = False, record_every: int = 1,
+             stepwise: bool = False) -> Trajectory:
     """Run the scenario in process. `brute_force_sensing` has every robot look at every other
     one for its nearest obstacle, as before the grid search (the same results, O(N^2) a step:
     the reference the grid is tested against).
@@ -554,7 +633,11 @@ def simulate(s: Scenario, brute_force_sensing: bool = False, record_every: int =
     `record_every` K > 1 keeps steps 0, K, 2K, ... in the arrays (the same values as a full
     run's rows) and every step's metrics in `Trajectory.running`; without faults the engine
     then holds only K steps at a time (with faults it needs every step's history: it keeps all
-    and thins them at the end)."""
+    and thins them at the end).
+
+    A run without faults or a range finder runs many steps per compiled call
+    (`fleet_steps`); `stepwise` has it take them one call each, as every other run does (the
+    test that holds the two equal)."""
     n, steps, dt = len(s.robots), s.steps, s.dt
     every = max(1, int(record_every))
     sources = FaultSources(s, NeighbourTable.from_scenario(s))
@@ -571,28 +654,42 @@ def simulate(s: Scenario, brute_force_sensing: bool = False, record_every: int =
     pose = np.array([r.pose for r in s.robots], dtype=float)
     alpha_dot_prev = np.zeros((n, 2))
     tau = np.zeros(n)
+    calm = stepper.calm and not stepwise
     with world.compiling_notice((*_KERNEL_SOURCES, Path(__file__))):
         # Compile (or load) the kernels on a throw-away step so the timing below is stepping
         # only (runs with faults or a range finder cannot: a step changes their state).
         started = time.perf_counter()
-        if not stepper.range_finder and not sources.active:
+        if calm:
+            stepper.calm_steps(0, 0, 0, Carry(pose, alpha_dot_prev, tau))
+        elif stepper.calm:
             scratch = StepOutputs(np.empty((n, 2)), np.empty((n, 2)), np.empty((n, 2)),
                                   np.empty((n, 2)), np.empty(n), np.empty(n), np.empty((n, 2)),
                                   np.empty_like(pose), np.empty_like(tau), np.empty((n, 2)))
             stepper.step(0, 0, pose, alpha_dot_prev, tau, scratch)
         compile_s = time.perf_counter() - started
         started = time.perf_counter()
-        for k in range(steps):
-            slot = k % size if buffered else k
-            rows.pose[slot] = pose
-            out = rows.outputs(slot, np.empty_like(pose), np.empty_like(tau))
-            rows.rounds[slot] = stepper.step(k, slot, pose, alpha_dot_prev, tau, out)
-            pose, tau, alpha_dot_prev = out.new_pose, out.new_tau, rows.alpha_dot[slot]
-            if buffered and (slot == size - 1 or k == steps - 1):
-                first = k - slot          # a multiple of K: the step kept from these
-                _add_rows(running, dt, first, k + 1, buffers, rows.reference)
-                for kept_rows, rows_now in zip(recorded, buffers):
-                    kept_rows[first // every] = rows_now[0]
+        if calm:
+            carry = Carry(pose, alpha_dot_prev, tau)
+            chunk = size if buffered else CALM_CHUNK_STEPS
+            for first in range(0, steps, chunk):
+                end = min(first + chunk, steps)
+                stepper.calm_steps(first, end, 0 if buffered else first, carry)
+                if buffered:
+                    _add_rows(running, dt, first, end, buffers, rows.reference)
+                    for kept_rows, rows_now in zip(recorded, buffers):
+                        kept_rows[first // every] = rows_now[0]
+        else:
+            for k in range(steps):
+                slot = k % size if buffered else k
+                rows.pose[slot] = pose
+                out = rows.outputs(slot, np.empty_like(pose), np.empty_like(tau))
+                rows.rounds[slot] = stepper.step(k, slot, pose, alpha_dot_prev, tau, out)
+                pose, tau, alpha_dot_prev = out.new_pose, out.new_tau, rows.alpha_dot[slot]
+                if buffered and (slot == size - 1 or k == steps - 1):
+                    first = k - slot          # a multiple of K: the step kept from these
+                    _add_rows(running, dt, first, k + 1, buffers, rows.reference)
+                    for kept_rows, rows_now in zip(recorded, buffers):
+                        kept_rows[first // every] = rows_now[0]
         wall = time.perf_counter() - started
     if running is not None and not buffered:
         _add_rows(running, dt, 0, steps, buffers, rows.reference)

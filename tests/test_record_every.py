@@ -71,3 +71,22 @@ def test_fleet_sim_record_every(tmp_path) -> None:
             np.load(tmp_path / "thin" / "trajectory.npz") as thin:
         assert np.array_equal(thin["pose"], full["pose"][::10])
         assert np.array_equal(thin["t"], full["t"][::10])
+
+
+@pytest.mark.parametrize("name, overrides, every", [
+    ("paper-4-agents", [], 1),                         # 8000 steps: four calls of the loop
+    ("paper-4-agents", ["duration=60", "limits.omega_max=0.5",
+                        "controller.neighbour_velocity=exact"], 9),
+    ("paper-5-polygons", ["duration=20"], 1),          # contacts and obstacles
+    ("paper-10-agents", ["duration=20"], 4),
+])
+def test_the_many_steps_kernel_equals_one_call_per_step(name, overrides, every) -> None:
+    """A run without faults or a range finder takes many steps per compiled call; every other
+    run takes one call per step (`simulate(stepwise=True)` makes a calm run do so too)."""
+    s = load_scenario(CONFIGS / f"{name}.yaml", overrides)
+    loop, stepwise = simulate(s, record_every=every), simulate(s, record_every=every,
+                                                               stepwise=True)
+    for key, array in stepwise.arrays().items():
+        assert loop.arrays()[key].tobytes() == array.tobytes(), key
+    assert compute_metrics(s, loop.arrays(), 1.0, loop.running) == \
+        compute_metrics(s, stepwise.arrays(), 1.0, stepwise.running)
