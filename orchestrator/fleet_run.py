@@ -399,6 +399,10 @@ class FleetRun:
         return self.host_info
 
     def _teardown_hosts(self) -> None:
+        for host in self.hosts.values():
+            close = getattr(host, "close", None)     # this machine's robot launcher
+            if close is not None:
+                close()
         for host in self.remote_hosts.values():
             if not host.lost:
                 try:
@@ -600,8 +604,12 @@ class FleetRun:
             self.specs.update(self._specs(endpoint, scenario_path))
             self._record_pid("orchestrator", os.getpid())
             for name, spec in self.specs.items():
-                self.processes[name] = self._host_of(name).spawn(
-                    spec, self.out / "logs" / f"{name}.log", self.key)
+                host = self._host_of(name)
+                self.processes[name] = host.spawn(spec, self.out / "logs" / f"{name}.log",
+                                                  self.key)
+                launcher = getattr(host, "launcher", None)
+                if launcher is not None and "launcher" not in self.pids:
+                    self._record_pid("launcher", launcher.pid)    # it forks the robots
                 self._record_pid(name, self.processes[name].pid)
             self._wait_ready(transport)
             run.startup_s = time.monotonic() - launched

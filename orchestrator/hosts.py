@@ -17,7 +17,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
 
-from orchestrator.process_spec import ProcessSpec, command_line
+from orchestrator.launcher import RobotLauncher
+from orchestrator.process_spec import ProcessSpec, command_line, process_args
 
 
 class ProcessHandle(Protocol):
@@ -85,16 +86,33 @@ class LocalProcess:
 
 
 class LocalHost:
-    """This machine, on loopback."""
+    """This machine, on loopback. Robots are forked by a launcher that has imported their code
+    once (`orchestrator.launcher`: a fleet is ready several times sooner), started with the
+    first robot and ended by `close`; `fork_robots=False` spawns each from scratch."""
 
     name = "local"
     address = "127.0.0.1"
 
+    def __init__(self, fork_robots: bool = True) -> None:
+        self.fork_robots = fork_robots
+        self.launcher: RobotLauncher | None = None
+
     def reserve(self, run: str, names: list[str]) -> dict[str, str]:
         return {n: f"tcp/{self.address}:{p}" for n, p in zip(names, free_ports(len(names)))}
 
-    def spawn(self, spec: ProcessSpec, log_path: Path, key: bytes) -> LocalProcess:
-        return spawn_process(spec.name, command_line(spec), log_path, key)
+    def spawn(self, spec: ProcessSpec, log_path: Path, key: bytes) -> ProcessHandle:
+        if spec.role != "agent" or not self.fork_robots:
+            return spawn_process(spec.name, command_line(spec), log_path, key)
+        args = process_args(spec)
+        if self.launcher is None:
+            self.launcher = RobotLauncher(log_path.parent / "launcher.log")
+        return self.launcher.spawn(spec.name, args, log_path, key)
+
+    def close(self) -> None:
+        """End the launcher, after every robot (it stops any still running)."""
+        if self.launcher is not None:
+            self.launcher.close()
+            self.launcher = None
 
 
 def free_ports(count: int, address: str = "127.0.0.1") -> list[int]:

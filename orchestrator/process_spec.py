@@ -139,13 +139,17 @@ class ProcessSpec:
 
 def command_line(spec: ProcessSpec, python: str = sys.executable) -> list[str]:
     """The argv of the process a spec describes (no shell is ever involved)."""
+    return [python, "-m", ROLES[spec.role], *process_args(spec)]
+
+
+def process_args(spec: ProcessSpec) -> list[str]:
+    """The arguments after `python -m <module>` (`command_line`), of a checked spec."""
     spec.check()
     if not spec.listen and not spec.secure:
         raise SpecError("listen: no endpoint was given to the process")
     if spec.secure and not (spec.tls_ca and spec.tls_cert and spec.tls_key):
         raise SpecError("tls: a secure process needs its CA, certificate and key files")
-    argv = [python, "-m", ROLES[spec.role], "--run", spec.run,
-            "--start-timeout", repr(float(spec.start_timeout))]
+    argv = ["--run", spec.run, "--start-timeout", repr(float(spec.start_timeout))]
     argv += ["--scenario", spec.scenario] if spec.scenario else ["--params-from-run"]
     if spec.role == "agent":
         argv += ["--id", spec.name]

@@ -105,7 +105,7 @@ def _start_fleet(tmp_path: Path, *extra: str) -> tuple[subprocess.Popen, Path]:
 def test_interrupt_stops_every_process_within_2_s(tmp_path, sig) -> None:
     proc, out = _start_fleet(tmp_path)
     pids = _pids(out)
-    assert len(pids) == 6                       # orchestrator, world, 4 robots
+    assert len(pids) == 7                       # orchestrator, world, launcher, 4 robots
     sent = time.monotonic()
     proc.send_signal(sig)
     try:
@@ -495,7 +495,7 @@ def test_no_process_outlives_a_sigkilled_orchestrator(tmp_path, when) -> None:
     try:
         def spawned() -> bool:
             try:
-                return len(_pids(out)) == 6          # orchestrator, world, 4 robots
+                return len(_pids(out)) == 7   # orchestrator, world, launcher, 4 robots
             except (OSError, ValueError):
                 return False
         _wait_for(spawned, 60, "every process to be spawned")

@@ -1,0 +1,81 @@
+"""The robot launcher: robots forked from one pre-imported process are processes of their own,
+exactly as spawned ones (session, log, run key on standard input, exit codes), and none
+outlives the launcher. That a forked fleet computes what `fleet sim` does is held by the fleet
+tests, which all run through it."""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+
+from conftest import CONFIGS
+from orchestrator.hosts import free_ports, process_state
+from orchestrator.launcher import RobotLauncher
+from protocol.wire.messages import new_run_key
+
+
+def _wait_for(condition, timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout
+    while not condition():
+        assert time.monotonic() < deadline, f"not {what} after {timeout} s"
+        time.sleep(0.02)
+
+
+def _robot_args(port: int) -> list[str]:
+    return ["--run", "launchertest", "--start-timeout", "30", "--scenario",
+            str(CONFIGS / "paper-4-agents.yaml"), "--id", "r1",
+            "--listen", f"tcp/127.0.0.1:{port}"]
+
+
+def test_a_forked_robot_is_a_process_of_its_own_with_its_log_key_and_exit_code(tmp_path) -> None:
+    launcher = RobotLauncher(tmp_path / "launcher.log")
+    try:
+        port, = free_ports(1)
+        # bad arguments: argparse's exit code and message, in the robot's own log
+        bad = launcher.spawn("r9", ["--run", "launchertest"], tmp_path / "r9.log", new_run_key())
+        assert bad.wait(30) == 2
+        assert "the following arguments are required: --id" in (tmp_path / "r9.log").read_text()
+        # the key travels on standard input: a robot handed a malformed one says so
+        keyless = launcher.spawn("r8", _robot_args(port), tmp_path / "r8.log", b"short")
+        assert keyless.wait(30) == 2
+        assert "no run key on standard input" in (tmp_path / "r8.log").read_text()
+
+        robot = launcher.spawn("r1", _robot_args(port), tmp_path / "r1.log", new_run_key())
+        assert robot.poll() is None and robot.state() in ("R", "S")
+        assert os.getsid(robot.pid) == robot.pid == os.getpgid(robot.pid)   # its own session
+        with open(f"/proc/{robot.pid}/stat") as f:
+            assert int(f.read().rsplit(")", 1)[1].split()[1]) == launcher.pid    # its parent
+        robot.send_signal(signal.SIGSTOP)
+        _wait_for(lambda: robot.state() == "T", 5, "stopped")
+        robot.send_signal(signal.SIGCONT)
+        robot.send_signal(signal.SIGKILL)
+        assert robot.wait(10) == -signal.SIGKILL
+        assert robot.state() is None
+    finally:
+        launcher.close()
+    assert launcher.popen.returncode == 0
+
+
+def test_no_forked_robot_outlives_its_launcher(tmp_path) -> None:
+    """Closed by the orchestrator, or SIGKILLed: every robot it forked is gone within 2 s."""
+    for end in ("close", "SIGKILL"):
+        launcher = RobotLauncher(tmp_path / f"launcher-{end}.log")
+        try:
+            ports = free_ports(2)
+            robots = [launcher.spawn(f"r{i}", _robot_args(port), tmp_path / f"{end}-{i}.log",
+                                     new_run_key()) for i, port in enumerate(ports)]
+            assert all(r.poll() is None for r in robots)
+            ended = time.monotonic()
+            if end == "close":
+                launcher.close()
+            else:
+                os.kill(launcher.pid, signal.SIGKILL)
+                launcher.popen.wait(5)
+            _wait_for(lambda: all(process_state(r.pid) in (None, "Z") for r in robots), 5,
+                      f"every robot gone after the launcher's {end}")
+            assert time.monotonic() - ended < 2.0 + 0.5         # 0.5 s of polling slack
+        finally:
+            launcher.close()
+            for r in robots:
+                r.send_signal(signal.SIGKILL)
