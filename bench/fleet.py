@@ -2,7 +2,7 @@
 realtime missed periods and message ages.
 
     python bench/fleet.py [--lockstep 4,10,25,100] [--realtime 10,25,50,100] [--seconds 10]
-                          [--floor queue,fifo,direct] [--floor-steps 2000]
+                          [--floor queue,fifo,direct] [--floor-steps 2000] [--spawn-robots]
 
 Lockstep cases: the paper's 4-agent (200 s) and 10-agent (180 s) scenarios, and grid formations
 of 25 and 100 robots (shortened; the figures are per step). Each is also run in-process for the
@@ -32,6 +32,7 @@ from reference import grid_scenario  # noqa: E402
 from zenoh_floor import VARIANTS, run_floor  # noqa: E402
 
 from orchestrator.fleet_run import run_fleet  # noqa: E402
+from orchestrator.hosts import LocalHost  # noqa: E402
 from orchestrator.reference_runner import simulate  # noqa: E402
 from protocol.scenario.spec import Scenario  # noqa: E402
 from protocol.scenario.loading import load_scenario  # noqa: E402
@@ -85,7 +86,8 @@ def floor_inputs(s: Scenario) -> tuple[list[list[int]], dict[str, list[int]]]:
     return graph, sizes
 
 
-def lockstep(ns: list[int], short_s: float, floor: list[str], floor_steps: int) -> None:
+def lockstep(ns: list[int], short_s: float, floor: list[str], floor_steps: int,
+             fork_robots: bool = True) -> None:
     print("lockstep (one process per robot + world):")
     print(f"{'robots':>7}{'steps':>7}{'wall s':>9}{'steps/s':>9}{'x real':>8}{'sim x':>9}"
           f"{'ratio':>8}{'start s':>9}{'agent RSS':>11}{'agent CPU s':>13}{'world RSS':>11}")
@@ -94,7 +96,8 @@ def lockstep(ns: list[int], short_s: float, floor: list[str], floor_steps: int) 
         s = scenario_for(n, None if n in (4, 10) else short_s)
         ref = simulate(s)
         with tempfile.TemporaryDirectory() as tmp:
-            result = run_fleet(s, Path(tmp) / "run", show_progress=False)
+            result = run_fleet(s, Path(tmp) / "run", show_progress=False,
+                               host=LocalHost(fork_robots=fork_robots))
         wall = result.metrics["wall_s"]
         rss, cpu, world_rss = per_process(result.stats)
         sim_rtf = s.steps * s.dt / ref.wall_s
@@ -120,7 +123,7 @@ def lockstep(ns: list[int], short_s: float, floor: list[str], floor_steps: int) 
                   + f"{fleet_rate:>9.0f}{fleet_rate / max(rates.values()):>18.2f}", flush=True)
 
 
-def realtime(ns: list[int], seconds: float) -> None:
+def realtime(ns: list[int], seconds: float, fork_robots: bool = True) -> None:
     print(f"realtime at 40 Hz for {seconds:g} s (bare sleeper on this machine: "
           f"{sleeper_baseline() * 100:.1f} % of periods woke > 6 ms late):")
     print(f"{'robots':>7}{'missed %':>10}{'stale':>8}{'late w':>8}{'late r':>8}"
@@ -128,7 +131,8 @@ def realtime(ns: list[int], seconds: float) -> None:
     for n in ns:
         s = scenario_for(n, seconds)
         with tempfile.TemporaryDirectory() as tmp:
-            result = run_fleet(s, Path(tmp) / "run", realtime=True, show_progress=False)
+            result = run_fleet(s, Path(tmp) / "run", realtime=True, show_progress=False,
+                               host=LocalHost(fork_robots=fork_robots))
         m = result.metrics
         print(f"{n:>7}{m['missed_period_fraction'] * 100:>10.2f}{m['stale_input_periods']:>8}"
               f"{m['late_ticks_world']:>8}{m['late_ticks_agents']:>8}"
@@ -147,15 +151,19 @@ def main() -> None:
                              f"({', '.join(VARIANTS)}; empty: none)")
     parser.add_argument("--floor-steps", type=int, default=2000,
                         help="steps of each floor run up to 25 robots (a tenth above)")
+    parser.add_argument("--spawn-robots", action="store_true",
+                        help="start each robot as a fresh interpreter, not forked from the "
+                             "pre-imported launcher (the start-up before the launcher)")
     args = parser.parse_args()
     floor = [v for v in args.floor.split(",") if v]
     if bad := set(floor) - set(VARIANTS):
         parser.error(f"--floor: unknown variant(s) {', '.join(sorted(bad))}")
     if args.lockstep:
         lockstep([int(x) for x in args.lockstep.split(",")], args.seconds, floor,
-                 args.floor_steps)
+                 args.floor_steps, not args.spawn_robots)
     if args.realtime:
-        realtime([int(x) for x in args.realtime.split(",")], args.seconds)
+        realtime([int(x) for x in args.realtime.split(",")], args.seconds,
+                 not args.spawn_robots)
 
 
 if __name__ == "__main__":
