@@ -26,7 +26,8 @@ def main(argv: list[str] | None = None) -> int:
     from protocol.shell import run_process
     from world.process import main_world
     return run_process("world", args, lambda s, transport: main_world(
-        s, args.run, transport, args.out, args.realtime, args.start_timeout, args.frames))
+        s, args.run, transport, args.out, args.realtime, args.start_timeout, args.frames),
+        direct=not args.realtime)
 
 
 if __name__ == "__main__":

@@ -72,6 +72,10 @@ def world_kernels_cached() -> bool:
     return compiled.compiling_notice(WORLD_KERNEL_SOURCES).mark.exists()
 
 
+STEP_COLLECTED = object()
+"""Put in the inbox by the delivery that completes a lockstep step (`World.take_delivered`)."""
+
+
 class RunAborted(Exception):
     """The run cannot go on (a robot died, a stop was requested, a stall)."""
 
@@ -194,6 +198,11 @@ class World:
         else:
             transport.watch_liveliness(keys.all_alive(run))
             transport.watch_liveliness(keys.all_ready(run))
+        # the step being collected where Zenoh delivers (`collect_where_delivered`)
+        self.wanted: tuple[int, int] | None = None
+        self.pending: set[int] = set()
+        self.last_command = 0.0
+        self.failure: BaseException | None = None
         self._warm_up()
         transport.declare_token(keys.alive(run, keys.WORLD))
         self._last_progress = 0.0
@@ -219,6 +228,8 @@ class World:
         """Bookkeeping for one inbox item; returns the commands that arrived (this one, if it
         was one the receiving stage lets through now, and those its delay line releases)."""
         arrived: list[Command] = []
+        if item is STEP_COLLECTED:       # left by a step that ended as it was given up on
+            return arrived
         if isinstance(item, LivelinessChange):
             self.on_liveliness(item)
         elif item is not None and item.tag == "control":
@@ -501,6 +512,9 @@ class World:
 
     def collect(self, k: int, round_: int) -> None:
         """Lockstep: wait for every live robot's command for (k, round_)."""
+        if self.t.direct:
+            self.collect_where_delivered(k, round_)
+            return
         lost = self.members.since
         pending = set(range(self.n)) - set(lost)
         last_progress = time.monotonic()
@@ -518,6 +532,62 @@ class World:
                 missing = ", ".join(self.ids[i] for i in sorted(pending))
                 raise RunAborted(f"step {k} round {round_}: no command from {missing} "
                                  f"for {STALL_TIMEOUT_S:.0f} s")
+
+    def collect_where_delivered(self, k: int, round_: int) -> None:
+        """The same wait on a `direct` session: each command is taken (decoded, admitted,
+        recorded) in the thread Zenoh delivers it in, and this thread is woken once, by the
+        one that completes the step, instead of once per command. It takes the liveliness
+        changes meanwhile (a robot lost mid-step shrinks what the step waits for) and aborts a
+        step that has stalled, as `collect` does."""
+        self.pending = set(range(self.n)) - set(self.members.since)
+        if not self.pending:
+            return
+        self.wanted = (k, round_)
+        self.last_command = time.monotonic()
+        self.failure = None
+        self.t.deliver_to(self.take_delivered)     # what the inbox holds first, in order
+        try:
+            while True:
+                item = self.t.poll(0.5)
+                if item is STEP_COLLECTED:
+                    break
+                self.t.run_locked(lambda: self.take_delivered(item))
+                if self.wanted is not None and \
+                        time.monotonic() - self.last_command > STALL_TIMEOUT_S:
+                    missing = ", ".join(self.ids[i] for i in sorted(self.pending))
+                    raise RunAborted(f"step {k} round {round_}: no command from {missing} "
+                                     f"for {STALL_TIMEOUT_S:.0f} s")
+        finally:
+            self.wanted = None
+            self.t.deliver_to(None)
+        if self.failure is not None:
+            raise self.failure
+
+    def take_delivered(self, item: Sample | LivelinessChange | None) -> None:
+        """One item for the step being collected (`collect_where_delivered`), under the
+        transport's lock. Once the step is complete, items go back to the inbox for this
+        process's loop, as they would come without the handler. Never raises: what ends the
+        run is handed to the collecting thread."""
+        if self.wanted is None:
+            if item is not None:
+                self.t.inbox.put(item)
+            return
+        k, round_ = self.wanted
+        try:
+            for msg in self.handle(item):
+                i = self.index[msg.sender]
+                if msg.step == k and msg.round == round_ and i in self.pending:
+                    self.record_command(k, i, msg)
+                    self.pending.discard(i)
+                    self.last_command = time.monotonic()
+                else:
+                    self.t.reject(keys.command(self.run, msg.sender), "stale")
+            done = not self.pending - set(self.members.since)
+        except BaseException as why:  # noqa: B902 (raised in the collecting thread)
+            self.failure, done = why, True
+        if done:
+            self.wanted = None
+            self.t.inbox.put(STEP_COLLECTED)  # type: ignore[arg-type]
 
     def receive_until(self, until: float, latest: list[Command | None],
                       wanted_step: int | None = None) -> float:
