@@ -307,17 +307,17 @@ class Transport:
         assert self.direct, "deliver_to needs a direct session"
         with self._lock:
             self._handler = handler
-            kept: list[LivelinessChange] = []
-            while handler is not None:
+            queued: list[Sample | LivelinessChange] = []
+            while handler is not None:      # what is queued now (the handler may queue more)
                 try:
-                    item = self.inbox.get_nowait()
+                    queued.append(self.inbox.get_nowait())
                 except queue.Empty:
                     break
-                if isinstance(item, LivelinessChange):
-                    kept.append(item)       # for the loop, as every later one (see above)
-                else:
+            kept = [item for item in queued if isinstance(item, LivelinessChange)]
+            for item in queued:
+                if not isinstance(item, LivelinessChange):
                     handler(item)
-            for item in kept:
+            for item in kept:               # for the loop, as every later one (see above)
                 self.inbox.put(item)
 
     def serve(self, key: str, answer: Any) -> None:
