@@ -90,6 +90,14 @@ class _Launcher:
 
     def spawn(self, request: dict[str, Any]) -> None:
         name = str(request.get("spawn", ""))
+        argv = list(request.get("argv", []))
+        if "--scenario" in argv[:-1]:     # parsed here once, not in every robot
+            from protocol.scenario.errors import ScenarioError
+            from protocol.scenario.loading import remember_scenario
+            try:
+                remember_scenario(argv[argv.index("--scenario") + 1])
+            except ScenarioError:
+                pass                       # the robot says what is wrong with it
         settled_in, settled_out = os.pipe()
         try:
             pid = os.fork()

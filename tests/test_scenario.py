@@ -229,3 +229,18 @@ def test_process_events_may_repeat_and_go_with_faults(raw4: dict) -> None:
     assert [e.action for e in s.process_events] == ["freeze", "thaw", "kill", "restart",
                                                      "freeze", "thaw"]
     assert parse_scenario(scenario_to_dict(s)) == s
+
+
+def test_a_remembered_scenario_is_returned_only_while_its_file_is_unchanged(tmp_path) -> None:
+    """The robot launcher parses the scenario once for all the robots it forks."""
+    from protocol.scenario.loading import remember_scenario
+    path = tmp_path / "s.yaml"
+    path.write_bytes((CONFIGS / "paper-4-agents.yaml").read_bytes())
+    remember_scenario(path)
+    first = load_scenario(path)
+    assert load_scenario(path) is first
+    assert load_scenario(path, ["duration=5"]) is not first        # overrides: parsed anew
+    assert load_scenario(path, ["duration=5"]).duration == 5
+    path.write_bytes(path.read_bytes().replace(b"duration: 200", b"duration: 7"))
+    changed = load_scenario(path)
+    assert changed is not first and changed.duration == 7

@@ -130,9 +130,31 @@ def parse_yaml(text: str, source: str) -> Any:
             gc.enable()
 
 
+_remembered: dict[str, tuple[bytes, Scenario]] = {}
+"""`remember_scenario`: path -> the file's bytes and what they parsed to."""
+
+
+def remember_scenario(path: str | Path) -> None:
+    """Parse `path` now; from then on `load_scenario(path)` (without overrides) returns that
+    result while the file's bytes are the same. The robot launcher does this once before it
+    forks its robots, which would each parse the same file (24 ms for 100 robots)."""
+    source = str(path)
+    raw = _read(path, source)
+    if source not in _remembered or _remembered[source][0] != raw:
+        _remembered[source] = (raw, _parse(raw, (), source))
+
+
 def load_scenario(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> Scenario:
     """Read, override and validate a scenario file; every failure is a `ScenarioError`."""
     source = str(path)
+    raw = _read(path, source)
+    remembered = _remembered.get(source)
+    if not overrides and remembered is not None and remembered[0] == raw:
+        return remembered[1]
+    return _parse(raw, overrides, source)
+
+
+def _read(path: str | Path, source: str) -> bytes:
     try:
         with open(path, "rb") as f:
             raw = f.read(MAX_FILE_BYTES + 1)
@@ -141,6 +163,10 @@ def load_scenario(path: str | Path, overrides: list[str] | tuple[str, ...] = ())
     if len(raw) > MAX_FILE_BYTES:
         raise ScenarioError("", f"the file is larger than {MAX_FILE_BYTES // (1024 * 1024)} MiB "
                             "(the limit of this program)", source)
+    return raw
+
+
+def _parse(raw: bytes, overrides: list[str] | tuple[str, ...], source: str) -> Scenario:
     data = parse_yaml(decode_text(raw, source), source)
     if data is None:
         data = {}
