@@ -52,8 +52,8 @@ from typing import Any
 
 import msgpack
 
-from orchestrator.hosts import LocalProcess, describe_exit, spawn_process, stop_all
-from orchestrator.process_spec import ENDPOINT_PATTERN, ProcessSpec, SpecError, command_line
+from orchestrator.hosts import LocalHost, ProcessHandle, describe_exit, stop_all
+from orchestrator.process_spec import ENDPOINT_PATTERN, ProcessSpec, SpecError
 from protocol.wire import keys
 from protocol.wire.keys import HOST_NAME_PATTERN, RUN_ID_PATTERN
 from protocol.wire.messages import KEY_BYTES
@@ -91,8 +91,10 @@ class RequestError(Exception):
 class RunOnHost:
     folder: Path
     endpoints: dict[str, str] = field(default_factory=dict)
-    processes: dict[str, list[LocalProcess]] = field(default_factory=dict)
+    processes: dict[str, list[ProcessHandle]] = field(default_factory=dict)
     """Every process started per name, the newest last (a restarted robot has two)."""
+    robots: LocalHost = field(default_factory=LocalHost)
+    """Starts this run's robots here: forked from its launcher (`orchestrator.launcher`)."""
     router: Any = None
     """A secure run's router on this host (`orchestrator.secure_run.LocalRouter`)."""
 
@@ -160,7 +162,7 @@ class HostDaemon:
             self.runs[run] = RunOnHost(folder)
         return run, self.runs[run]
 
-    def _process(self, request: dict[str, Any]) -> tuple[RunOnHost, str, LocalProcess]:
+    def _process(self, request: dict[str, Any]) -> tuple[RunOnHost, str, ProcessHandle]:
         _, on_host = self._run(request)
         name = request.get("name")
         if not isinstance(name, str) or name not in on_host.processes:
@@ -239,7 +241,7 @@ class HostDaemon:
         spec = ProcessSpec(**{**spec.__dict__, **own})
         log = on_host.folder / "logs" / (f"{spec.name}.restart.log" if spec.join
                                          else f"{spec.name}.log")
-        process = spawn_process(spec.name, command_line(spec), log, key)
+        process = on_host.robots.spawn(spec, log, key)
         on_host.processes.setdefault(spec.name, []).append(process)
         print(f"host {self.name}: run {run}: started {spec.name} (pid {process.pid})",
               flush=True)
@@ -344,6 +346,7 @@ class HostDaemon:
             if p.state() == "T":             # a frozen process cannot act on a SIGTERM
                 p.send_signal(signal.SIGCONT)
         stop_all(processes, grace_s=1.0)
+        on_host.robots.close()             # the launcher, after its robots
         if on_host.router is not None:     # last: the processes were its clients
             on_host.router.stop()
         shutil.rmtree(on_host.folder, ignore_errors=True)
