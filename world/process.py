@@ -198,7 +198,7 @@ class World:
         else:
             transport.watch_liveliness(keys.all_alive(run))
             transport.watch_liveliness(keys.all_ready(run))
-        # the step being collected where Zenoh delivers (`collect_where_delivered`)
+        # the step being collected where Zenoh delivers (`collect`)
         self.wanted: tuple[int, int] | None = None
         self.pending: set[int] = set()
         self.last_command = 0.0
@@ -511,34 +511,12 @@ class World:
                                               v, w, self.s.dt)
 
     def collect(self, k: int, round_: int) -> None:
-        """Lockstep: wait for every live robot's command for (k, round_)."""
-        if self.t.direct:
-            self.collect_where_delivered(k, round_)
-            return
-        lost = self.members.since
-        pending = set(range(self.n)) - set(lost)
-        last_progress = time.monotonic()
-        while pending - set(lost):
-            arrived = self.handle(self.t.poll(0.5))
-            for msg in arrived:
-                i = self.index[msg.sender]
-                if msg.step == k and msg.round == round_ and i in pending:
-                    self.record_command(k, i, msg)
-                    pending.discard(i)
-                    last_progress = time.monotonic()
-                else:
-                    self.t.reject(keys.command(self.run, msg.sender), "stale")
-            if not arrived and time.monotonic() - last_progress > STALL_TIMEOUT_S:
-                missing = ", ".join(self.ids[i] for i in sorted(pending))
-                raise RunAborted(f"step {k} round {round_}: no command from {missing} "
-                                 f"for {STALL_TIMEOUT_S:.0f} s")
-
-    def collect_where_delivered(self, k: int, round_: int) -> None:
-        """The same wait on a `direct` session: each command is taken (decoded, admitted,
-        recorded) in the thread Zenoh delivers it in, and this thread is woken once, by the
-        one that completes the step, instead of once per command. It takes the liveliness
-        changes meanwhile (a robot lost mid-step shrinks what the step waits for) and aborts a
-        step that has stalled, as `collect` does."""
+        """Lockstep: wait for every live robot's command for (k, round_). On the lockstep
+        world's `direct` session each command is taken (decoded, admitted, recorded) in the
+        thread Zenoh delivers it in, and this thread is woken once, by the one that completes
+        the step, instead of once per command. It takes the liveliness changes meanwhile (a
+        robot lost mid-step shrinks what the step waits for) and aborts a step that has
+        stalled."""
         self.pending = set(range(self.n)) - set(self.members.since)
         if not self.pending:
             return
@@ -564,7 +542,7 @@ class World:
             raise self.failure
 
     def take_delivered(self, item: Sample | LivelinessChange | None) -> None:
-        """One item for the step being collected (`collect_where_delivered`), under the
+        """One item for the step being collected (`collect`), under the
         transport's lock. Once the step is complete, items go back to the inbox for this
         process's loop, as they would come without the handler. Never raises: what ends the
         run is handed to the collecting thread."""
