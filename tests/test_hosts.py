@@ -9,9 +9,11 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -212,15 +214,15 @@ def test_a_host_refuses_what_is_not_a_typed_request(tmp_path) -> None:
 
 
 def _start_fleet_run_in(net: NetnsHosts, config: Path, out: Path,
-                        *extra: str) -> subprocess.Popen:
+                        *extra: str, quiet: bool = True) -> subprocess.Popen:
     """`fleet run --hosts` of every namespace host, started in the first one, its output
     piped: secure when the hosts are (their certificates), else the plain topology."""
     topology = ["--secure", "--certs", str(net.certs)] if net.certs else [
         "--insecure", "--listen", net.orchestrator_endpoint]
     return net.run_in(net.names[0], [
         sys.executable, "-m", "orchestrator.cli", "run", str(config), "--out", str(out),
-        "--quiet", "--no-recording", "--no-figures", *topology, "--hosts",
-        ",".join(net.names), *net.connect_args(), *extra],
+        *(["--quiet"] if quiet else []), "--no-recording", "--no-figures", *topology,
+        "--hosts", ",".join(net.names), *net.connect_args(), *extra],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
@@ -282,19 +284,51 @@ def test_a_realtime_run_over_three_netns_hosts_reports_its_health(tmp_path) -> N
     assert net.left_behind == {}
 
 
-def _wait_until_started(net: NetnsHosts, proc: subprocess.Popen, timeout: float = 120) -> None:
-    """Until the world (on the first host, in that host's own folder) has started the run and
-    stepped a while."""
-    deadline = time.monotonic() + timeout
-    while True:
-        logs = list((net.workdir / f"{net.names[0]}-files").glob("*/logs/world.log"))
-        if logs and "world: started" in logs[0].read_text():
-            break
-        if proc.poll() is not None:
-            raise AssertionError(f"the run ended before it started: {proc.stderr.read()}")
-        assert time.monotonic() < deadline, "the run did not start"
-        time.sleep(0.05)
-    time.sleep(0.5)
+PROGRESS_LINE = re.compile(r"^\s+(\d+)/\d+ steps ")
+"""A plain progress line of `fleet run` off a terminal: its count of steps the world has done."""
+
+
+class SteppingRun:
+    """A `fleet run` started without `--quiet`, its stderr read as it comes by a thread, so a
+    test can wait until the world has stepped (the orchestrator prints a progress line at the
+    first step it hears of) and still have all of stderr at the end."""
+
+    def __init__(self, net: NetnsHosts, config: Path, out: Path) -> None:
+        self.proc = _start_fleet_run_in(net, config, out, quiet=False)
+        self.lines: list[str] = []
+        self.stepped = threading.Event()
+        self.reader = threading.Thread(target=self._read, daemon=True)
+        self.reader.start()
+
+    def _read(self) -> None:
+        assert self.proc.stderr is not None
+        for line in self.proc.stderr:
+            self.lines.append(line)
+            found = PROGRESS_LINE.match(line)
+            if found and int(found.group(1)) > 0:
+                self.stepped.set()
+
+    def wait_until_stepped(self, timeout: float = 120) -> None:
+        deadline = time.monotonic() + timeout
+        while not self.stepped.wait(0.05):
+            if self.proc.poll() is not None:
+                self.reader.join(5)
+                raise AssertionError(f"the run ended before it stepped: {self.stderr()}")
+            assert time.monotonic() < deadline, f"the run did not step: {self.stderr()}"
+
+    def wait(self, timeout: float) -> int:
+        """Its exit code once it has ended, with all of stderr read."""
+        code = self.proc.wait(timeout)
+        self.reader.join(10)
+        return code
+
+    def stderr(self) -> str:
+        return "".join(self.lines)
+
+    def kill(self) -> None:
+        if self.proc.poll() is None:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+            self.proc.wait(10)
 
 
 @needs_netns
@@ -302,20 +336,20 @@ def _wait_until_started(net: NetnsHosts, proc: subprocess.Popen, timeout: float 
 def test_a_host_killed_mid_run_is_named_with_its_robots(tmp_path, policy) -> None:
     config = six_robots(tmp_path, duration=30.0, on_robot_loss={"action": policy})
     with NetnsHosts(3, tmp_path) as net:
-        proc = _start_fleet_run_in(net, config, tmp_path / "run")
+        run = SteppingRun(net, config, tmp_path / "run")
         try:
-            _wait_until_started(net, proc)
+            run.wait_until_stepped()
             net.kill_host("h3")
-            stdout, stderr = proc.communicate(timeout=120)
+            code = run.wait(timeout=120)
         finally:
-            if proc.poll() is None:
-                os.killpg(proc.pid, signal.SIGKILL)
+            run.kill()
+        stderr = run.stderr()
         assert "host h3 was lost; with it: r3, r6" in stderr
         if policy == "abort":
-            assert proc.returncode == 1
+            assert code == 1
             assert "host h3" in stderr and ("r3" in stderr or "r6" in stderr)
         else:
-            assert proc.returncode == 0, stderr
+            assert code == 0, stderr
             stats = json.loads((tmp_path / "run" / "stats.json").read_text())
             assert [h["host"] for h in stats["orchestrator"]["hosts_lost"]] == ["h3"]
             with np.load(tmp_path / "run" / "trajectory.npz") as saved:
@@ -333,20 +367,19 @@ def test_a_host_killed_mid_run_is_named_with_its_robots(tmp_path, policy) -> Non
 def test_an_interrupted_run_over_netns_hosts_leaves_no_process(tmp_path) -> None:
     config = six_robots(tmp_path, duration=60.0)
     with NetnsHosts(3, tmp_path) as net:
-        proc = _start_fleet_run_in(net, config, tmp_path / "run")
+        run = SteppingRun(net, config, tmp_path / "run")
         try:
-            _wait_until_started(net, proc)
+            run.wait_until_stepped()
             assert all(net.run_processes_in(h) for h in net.names)
-            proc.send_signal(signal.SIGINT)
-            proc.communicate(timeout=60)
+            run.proc.send_signal(signal.SIGINT)
+            code = run.wait(timeout=60)
         finally:
-            if proc.poll() is None:
-                os.killpg(proc.pid, signal.SIGKILL)
-        assert proc.returncode == 130
+            run.kill()
+        assert code == 130, run.stderr()
         deadline = time.monotonic() + 10
         while any(net.run_processes_in(h) for h in net.names):
             assert time.monotonic() < deadline, {h: net.run_processes_in(h) for h in net.names}
             time.sleep(0.1)
         status = json.loads((tmp_path / "run" / "status.json").read_text())
-        assert status["status"] == "interrupted" and status["steps_done"] > 0
+        assert status["status"] == "interrupted" and status["steps_done"] > 0, status
     assert net.left_behind == {}
