@@ -65,7 +65,7 @@ class LockstepClock:
     def counts_in(self, agent: "Agent", nid: str) -> bool:
         """A neighbour the world counts in (`live`) that has not left since: membership comes
         from the world, so that every process agrees on the step it changes."""
-        return nid in agent.live and nid not in agent.departed
+        return nid not in agent.lost and nid not in agent.departed
 
     def inputs(self, agent: "Agent") -> Inputs | None:
         if not agent.pending():
@@ -121,7 +121,7 @@ class RealtimeClock:
     def counts_in(self, agent: "Agent", nid: str) -> bool:
         """A neighbour the world counts in whose token this robot itself still sees: one whose
         lease ran out is left out at once, without waiting for the world's word."""
-        return nid in agent.live and nid in agent.alive
+        return nid not in agent.lost and nid in agent.alive
 
     def inputs(self, agent: "Agent") -> Inputs | None:
         """This period's states if all are in; past the deadline, the latest ones (and on to

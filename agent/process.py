@@ -96,7 +96,7 @@ class Agent:
         self.alive: set[str] = set()
         self.departed: set[str] = set()   # neighbours whose token this robot saw go
         self.thawed = False        # set by the SIGCONT handler (`main_agent`)
-        self.live: set[str] = set(s.robot_ids)   # the robots in this step (from the world)
+        self.lost: frozenset[str] = frozenset()   # counted out of this step (by the world)
         self.started = False
         self.start_wall: float | None = None
         self.admission = Admission(s.steps, s.controller.exact_max_rounds if exact else 1)
@@ -307,11 +307,14 @@ class Agent:
                                                    self.stage.with_sensor_fault)
         if self.start_wall is None:        # joined a running fleet: the world's tick grid
             self.start_wall = msg.sent - msg.step * self.s.dt
-        before, self.live = self.live, set(msg.live)
+        before, self.lost = self.lost, frozenset(msg.lost)
         # a departure this robot saw counts only until the world's word on it: the world
         # leaves the neighbour out (it noticed too) or lets it back in (a rejoin)
-        self.departed = {n for n in self.departed if n in self.live and n in before}
-        self.inputs.absent_senders([n for n in self.nbr_ids if n not in self.live], msg.step)
+        if self.departed:
+            self.departed = {n for n in self.departed
+                             if n not in self.lost and n not in before}
+        if self.lost:
+            self.inputs.absent_senders([n for n in self.nbr_ids if n in self.lost], msg.step)
         self.sensed_at = time.perf_counter()
         self.step = msg.step
         self.synced = True
@@ -412,6 +415,7 @@ class Agent:
                 if self.t.direct:
                     self.turn_where_delivered()         # returns only by raising
                 else:
+                    self.turn(None)     # the inputs may all have come before the start
                     while True:
                         self.turn(self.t.poll(self.clock.wait_s(self)))
             except Thawed:
@@ -429,7 +433,7 @@ class Agent:
         ended: list[BaseException] = []
         done = threading.Event()
 
-        def deliver(item: Sample | LivelinessChange) -> None:
+        def deliver(item: Sample | LivelinessChange | None) -> None:
             if ended:
                 return
             try:
@@ -439,6 +443,10 @@ class Agent:
                 done.set()
 
         self.t.deliver_to(deliver)
+        # A turn with no message first: a robot whose start came after its sensing and every
+        # neighbour's state of step 0 (they come from other senders, in any order) has taken
+        # them all while waiting for the start, and no further message would come to compute.
+        self.t.run_locked(lambda: deliver(None))
         try:
             while not done.is_set():
                 if self.thawed:

@@ -4,8 +4,8 @@
                           [--against REV]
 
 Each message is filled the way the fleet fills it (random, non-round float64 values, the
-`live` list and per-neighbour link lists of a fleet of `--robots` robots with `--neighbours`
-neighbours each), so the payload sizes are the fleet's. Prints, per type: the encoded size,
+per-neighbour link lists of a fleet of `--robots` robots with `--neighbours` neighbours each,
+a sensing of a step in which no robot is lost), so the payload sizes are the fleet's. Prints, per type: the encoded size,
 encode [us], decode + check [us] (CRC-32, the authentication tag, the fields, finite floats,
 the sender) and, for comparison, how long the trailer alone (CRC-32 + tag) takes. The figure
 is CPU time of this thread (time.thread_time: the time another process holds the core is not
@@ -60,7 +60,7 @@ def samples(m, robots: int, neighbours: int) -> list:
     edges = robots * neighbours // 2
     return [
         m.Sense("world", 812, time.time(), 811, 20.275, (f(), f(), f()), (f(), f()), False, f(),
-                True, ids),
+                True, []),
         m.State("r2", 1623, time.time(), 811, 1, (f(), f()), (f(), f()), f()),
         m.Command("r2", 812, time.time(), 811, 1, f(), f(), (f(), f()), f(), f(), (f(), f()),
                   [f() for _ in range(neighbours)], [f() for _ in range(neighbours)]),

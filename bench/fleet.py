@@ -79,7 +79,7 @@ def floor_inputs(s: Scenario) -> tuple[list[list[int]], dict[str, list[int]]]:
     sizes: dict[str, list[int]] = {"sense": [], "state": [], "cmd": []}
     for rid, nbrs in zip(ids, graph):
         sizes["sense"].append(len(encode(Sense(keys.WORLD, seq, now, step, step * s.dt,
-                                                (x, x, x), (x, x), False, x, True, ids), key)))
+                                                (x, x, x), (x, x), False, x, True, []), key)))
         sizes["state"].append(len(encode(State(rid, seq, now, step, 1, (x, x), (x, x), x), key)))
         sizes["cmd"].append(len(encode(Command(rid, seq, now, step, 1, x, x, (x, x), x, x, (x, x),
                                                [x] * len(nbrs), [x] * len(nbrs)), key)))

@@ -41,7 +41,7 @@ def forgeries(run: str, robots: list[str], steps: int, key: bytes) -> list[tuple
         out.append((keys.state(run, other), encode(State(
             other, 1, now, step, 1, (50.0, 50.0), (5.0, 5.0), 0.0), key)))
     out.append((keys.sense(run, robots[1]), encode(Sense(
-        keys.WORLD, 1, now, 2, 0.05, (9.0, 9.0, 0.0), (0.1, 0.0), True, 0.5, True, robots),
+        keys.WORLD, 1, now, 2, 0.05, (9.0, 9.0, 0.0), (0.1, 0.0), True, 0.5, True, []),
         key)))
     out.append((keys.progress(run), encode(Progress(
         keys.WORLD, 1, now, 3, steps, "nemesis", json.dumps({"action": "kill",

@@ -147,7 +147,7 @@ def test_an_insider_with_the_key_meets_the_bounds_and_the_nemesis_rules(tmp_path
         put(keys.state(run, other), State(other, 1, now, steps - 1, 1, (50.0, 50.0),
                                           (5.0, 5.0), 0.0))
         put(keys.sense(run, victim), Sense(keys.WORLD, 1, now, steps - 1, 0.0, (9.0, 9.0, 0.0),
-                                           (0.1, 0.0), True, 0.5, True, list(s.robot_ids)))
+                                           (0.1, 0.0), True, 0.5, True, []))
         put(keys.nemesis(run), NemesisOp(keys.WORLD, 1, now, 3, 1, "kill", "r2"))
         put(keys.nemesis(run), NemesisOp(keys.WORLD, 2, now, 3, 0, "kill", "r3"))
         put(keys.nemesis(run), NemesisOp(keys.WORLD, 3, now, 3, 0, "explode", "r3"))

@@ -444,7 +444,7 @@ class World:
         self.rec.alpha_v[k] = alpha - self.z
         now = self.t.now()
         lost = self.members.since
-        live = [rid for i, rid in enumerate(self.ids) if i not in lost]
+        out = [self.ids[i] for i in sorted(lost)]
         for i in lost:
             self.rec.live[k, i] = False
         for i, rid in enumerate(self.ids):
@@ -454,7 +454,7 @@ class World:
             pub.put(Sense(keys.WORLD, pub.next_seq(), now, k, k * self.s.dt,
                           (float(self.pose[i, 0]), float(self.pose[i, 1]), float(self.pose[i, 2])),
                           (float(offset[i, 0]), float(offset[i, 1])), bool(inside[i]),
-                          float(sigma[i]), bool(valid[i]), live))
+                          float(sigma[i]), bool(valid[i]), out))
 
     def publish_frame(self, k: int) -> None:
         if self.frame_pub is None:

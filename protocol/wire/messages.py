@@ -21,8 +21,7 @@ cheap: the type is the one the key expects, the map has exactly as many entries 
 has keys (`version` is the only field with a default, so that is how its absence shows) and the
 sender is the one the key names. Only a rejected sample takes the slow path (`_why`), which
 parses it again to name the reason in the order the old hand-written checks did (version, type,
-then the fields). The wire format is the one of WIRE_VERSION 3 (a map, the same keys; the order
-of a map's entries is not part of it), so the version is not bumped.
+then the fields). The order of a map's entries is not part of the wire format.
 
 Why both trailers. The tag is authentication: only a process that holds the run's key (a random
 32-byte secret the orchestrator makes for each run and hands to its children through a pipe,
@@ -49,8 +48,10 @@ from typing import Annotated, Any, ClassVar, Literal, Union
 
 import msgspec
 
-WIRE_VERSION = 3
-"""3: authentication tag before the CRC-32 (2: CRC-32 only; 1: no trailer)."""
+WIRE_VERSION = 4
+"""4: a sensing names the robots counted out of its step (`lost`), not every robot taking part,
+so that it does not grow with the fleet; 3: authentication tag before the CRC-32 (2: CRC-32 only;
+1: no trailer)."""
 KEY_BYTES = 32
 """Length of a run key [bytes]."""
 TAG_BYTES = 16
@@ -75,7 +76,7 @@ class _Wire(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=Tru
     encoded like any field. gc=False: a message holds floats, strings and lists of them, never
     a reference back to itself, so the cycle collector need not track the many made per step."""
 
-    version: Literal[3] = WIRE_VERSION
+    version: Literal[4] = WIRE_VERSION
 
 
 class Sense(_Wire, frozen=True, tag="sense"):
@@ -96,8 +97,10 @@ class Sense(_Wire, frozen=True, tag="sense"):
     sigma: F
     """Security distance of the sensed obstacle [m]"""
     valid: bool
-    live: Names
-    """The robots taking part in this step (a lost robot's neighbours leave it out)"""
+    lost: Names
+    """The robots the world counts out of this step (lost: their neighbours leave them out);
+    every other robot of the scenario takes part. Usually empty: a list of the robots taking
+    part would make the world's sensings of a step grow as the square of the fleet."""
 
 
 class State(_Wire, frozen=True, tag="state"):

@@ -1,0 +1,92 @@
+"""A lockstep robot's start: its sensing of step 0 and its neighbours' states come from other
+senders than its start order, in any order; whichever comes last, it computes step 0.
+
+A robot process is driven here in-process over loopback Zenoh: the test plays the world, the
+orchestrator and the robot's neighbours, with the run's key."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+from conftest import CONFIGS
+from agent.clock import LockstepClock
+from agent.process import Agent, Stop
+from faults.schedule import FaultSchedule
+from faults.shim import ReceiveShim
+from orchestrator.hosts import free_ports
+from protocol.scenario.loading import load_scenario
+from protocol.session.transport import Transport, session_config
+from protocol.wire import keys
+from protocol.wire.messages import Command, Control, Sense, State, decode, encode, new_run_key
+
+RUN = "start-race"
+
+
+def _wait_for(condition, timeout: float = 10.0, what: str = "") -> None:
+    deadline = time.monotonic() + timeout
+    while not condition():
+        assert time.monotonic() < deadline, f"not {what} after {timeout} s"
+        time.sleep(0.01)
+
+
+def test_a_robot_whose_start_comes_after_all_its_inputs_of_step_0_computes_step_0() -> None:
+    s = load_scenario(CONFIGS / "paper-4-agents.yaml")
+    rid = "r2"
+    neighbours = [nid for nid, _ in s.neighbours(rid)]
+    port, = free_ports(1)
+    endpoint = f"tcp/127.0.0.1:{port}"
+    run_key = new_run_key()
+    ended: list[BaseException] = []
+    with Transport(session_config([endpoint], []), run_key, direct=True) as robot_side, \
+            Transport(session_config([], [endpoint]), run_key) as driver:
+        agent = Agent(s, rid, RUN, robot_side, LockstepClock(),
+                      ReceiveShim(FaultSchedule.from_scenario(s), False))
+
+        def run_robot() -> None:
+            try:
+                agent.wait_until_started(20.0)
+                agent.loop()
+            except BaseException as why:    # noqa: B902 (the test reads it)
+                ended.append(why)
+
+        robot = threading.Thread(target=run_robot, name="robot")
+        robot.start()
+        try:
+            published: dict[str, list] = {"state": [], "cmd": []}
+            for tag, key, kind in (("state", keys.state(RUN, rid), State),
+                                   ("cmd", keys.command(RUN, rid), Command)):
+                driver.session.declare_subscriber(
+                    key, lambda sample, tag=tag, kind=kind: published[tag].append(
+                        decode(sample.payload.to_bytes(), kind, rid, run_key)))
+            for who in (keys.WORLD, keys.ORCHESTRATOR, *neighbours):
+                driver.declare_token(keys.alive(RUN, who))
+            _wait_for(lambda: driver.token_alive(keys.ready(RUN, rid)), what="ready")
+            now = time.time()
+            pose = s.robots[s.index_of(rid)].pose
+            driver.session.put(keys.sense(RUN, rid), encode(Sense(
+                keys.WORLD, 1, now, 0, 0.0, pose, (0.0, 0.0), False, 0.0, False, []), run_key))
+            for seq, nid in enumerate(neighbours, 1):
+                driver.session.put(keys.state(RUN, nid), encode(State(
+                    nid, seq, now, 0, 1, (0.5 * seq, -1.0), (0.0, 0.0), 0.0), run_key))
+            # the robot has taken all of them before it hears of the start
+            taken = [keys.sense(RUN, rid), *(keys.state(RUN, nid) for nid in neighbours)]
+            _wait_for(lambda: all(robot_side.received[k] == 1 for k in taken),
+                      what="the sensing and the states taken")
+            _wait_for(lambda: len(published["state"]) == 1, what="its state of step 0 out")
+            assert not published["cmd"] and not ended
+            driver.session.put(keys.control(RUN), encode(Control(
+                keys.ORCHESTRATOR, 1, time.time(), "start"), run_key))
+            _wait_for(lambda: published["cmd"], timeout=5.0, what="a command of step 0")
+            (command,) = published["cmd"]
+            assert isinstance(command, Command) and (command.step, command.round) == (0, 1)
+            driver.session.put(keys.control(RUN), encode(Control(
+                keys.ORCHESTRATOR, 2, time.time(), "stop"), run_key))
+            robot.join(10.0)
+            assert not robot.is_alive()
+            assert len(ended) == 1 and isinstance(ended[0], Stop), ended
+        finally:
+            if robot.is_alive():            # unblock a robot that never computed
+                driver.session.put(keys.control(RUN), encode(Control(
+                    keys.ORCHESTRATOR, 3, time.time(), "stop"), run_key))
+                robot.join(10.0)
