@@ -63,8 +63,8 @@ class LockstepClock:
         return agent.step + ahead if agent.synced else None
 
     def counts_in(self, agent: "Agent", nid: str) -> bool:
-        """A neighbour the world counts in (`live`) that has not left since: membership comes
-        from the world, so that every process agrees on the step it changes."""
+        """A neighbour the world counts in (not `lost`) that has not left since: membership
+        comes from the world, so that every process agrees on the step it changes."""
         return nid not in agent.lost and nid not in agent.departed
 
     def inputs(self, agent: "Agent") -> Inputs | None:

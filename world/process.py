@@ -18,8 +18,8 @@ One loop for both clocks (`World.loop`): process faults -> sensing out -> collec
 
 Process faults: the world asks the orchestrator's nemesis for each planned event (in lockstep it
 waits at that step until it has happened), keeps a lost robot's body under the loss policy
-(`protocol.rules.membership`), leaves it out of everyone's `live` list, reports a disconnected graph and
-lets a restarted or thawed robot back on its ready token.
+(`protocol.rules.membership`), names it in every sensing's `lost` list, reports a disconnected
+graph and lets a restarted or thawed robot back on its ready token.
 """
 
 from __future__ import annotations
@@ -309,7 +309,7 @@ class World:
 
     def lose(self, i: int) -> None:
         """Go on without robot i: its body stays (an obstacle for the others), the world applies
-        the loss policy to it, and its neighbours leave it out (it is not in `live`)."""
+        the loss policy to it, and its neighbours leave it out (it is in the sensings' `lost`)."""
         k = self.current_step
         self.members.lose(i, k, self.delivered_command(k - 1, i) if k > 0 else STOP)
         event = {"step": self.current_step, "t": self.current_step * self.s.dt,
