@@ -11,7 +11,8 @@ the same processes, neighbour graph, keys, session and QoS settings and payload 
 are measured here with the project's encoder, and no project logic) in each of the `--floor`
 variants; a second table puts the fleet's steps/s beside the floor's, with the ratio
 fleet / best floor (the fraction of what Zenoh alone does on this machine that the fleet does).
-Realtime cases run at dt = 25 ms (40 Hz). For reference it also prints how
+Realtime cases run at dt = 25 ms (40 Hz), with the wall time the world took for its ticks (a
+world that keeps up takes the simulated time). For reference it also prints how
 often a bare Python loop sleeping to 25 ms deadlines wakes more than a quarter period late on
 this machine, which bounds what any realtime process here can do.
 """
@@ -127,7 +128,7 @@ def realtime(ns: list[int], seconds: float, fork_robots: bool = True) -> None:
     print(f"realtime at 40 Hz for {seconds:g} s (bare sleeper on this machine: "
           f"{sleeper_baseline() * 100:.1f} % of periods woke > 6 ms late):")
     print(f"{'robots':>7}{'missed %':>10}{'stale':>8}{'late w':>8}{'late r':>8}"
-          f"{'age p50 ms':>12}{'age p99 ms':>12}{'start s':>9}")
+          f"{'age p50 ms':>12}{'age p99 ms':>12}{'start s':>9}{'world wall s':>14}")
     for n in ns:
         s = scenario_for(n, seconds)
         with tempfile.TemporaryDirectory() as tmp:
@@ -137,7 +138,8 @@ def realtime(ns: list[int], seconds: float, fork_robots: bool = True) -> None:
         print(f"{n:>7}{m['missed_period_fraction'] * 100:>10.2f}{m['stale_input_periods']:>8}"
               f"{m['late_ticks_world']:>8}{m['late_ticks_agents']:>8}"
               f"{m['message_age_ms_p50_max']:>12.2f}"
-              f"{m['message_age_ms_p99_max']:>12.2f}{result.startup_s:>9.2f}", flush=True)
+              f"{m['message_age_ms_p99_max']:>12.2f}{result.startup_s:>9.2f}"
+              f"{result.stats['processes']['world']['wall_s']:>14.2f}", flush=True)
 
 
 def main() -> None:
