@@ -56,7 +56,6 @@ def samples(m, robots: int, neighbours: int) -> list:
     def f() -> float:
         return rnd.uniform(-10.0, 10.0)
 
-    ids = [f"r{i + 1}" for i in range(robots)]
     edges = robots * neighbours // 2
     return [
         m.Sense("world", 812, time.time(), 811, 20.275, (f(), f(), f()), (f(), f()), False, f(),

@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import copy
+import time
 from pathlib import Path
 
 import pytest
@@ -19,3 +20,15 @@ def raw_config(name: str) -> dict:
 @pytest.fixture
 def raw4() -> dict:
     return copy.deepcopy(raw_config("paper-4-agents"))
+
+
+def wait_for(condition, timeout: float = 10.0, what: str = "", poll: float = 0.02,
+             what_else=None) -> None:
+    """Until `condition()` holds, checked every `poll` s; fails after `timeout` s naming `what`
+    (and `what_else()`, what is still the case, if given)."""
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if time.monotonic() > deadline:
+            also = f" (still: {what_else()})" if what_else is not None else ""
+            raise AssertionError(f"timed out after {timeout} s waiting for {what}{also}")
+        time.sleep(poll)

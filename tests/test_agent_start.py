@@ -9,7 +9,7 @@ from __future__ import annotations
 import threading
 import time
 
-from conftest import CONFIGS
+from conftest import CONFIGS, wait_for
 from agent.clock import LockstepClock
 from agent.process import Agent, Stop
 from faults.schedule import FaultSchedule
@@ -22,12 +22,6 @@ from protocol.wire.messages import Command, Control, Sense, State, decode, encod
 
 RUN = "start-race"
 
-
-def _wait_for(condition, timeout: float = 10.0, what: str = "") -> None:
-    deadline = time.monotonic() + timeout
-    while not condition():
-        assert time.monotonic() < deadline, f"not {what} after {timeout} s"
-        time.sleep(0.01)
 
 
 def test_a_robot_whose_start_comes_after_all_its_inputs_of_step_0_computes_step_0() -> None:
@@ -61,7 +55,7 @@ def test_a_robot_whose_start_comes_after_all_its_inputs_of_step_0_computes_step_
                         decode(sample.payload.to_bytes(), kind, rid, run_key)))
             for who in (keys.WORLD, keys.ORCHESTRATOR, *neighbours):
                 driver.declare_token(keys.alive(RUN, who))
-            _wait_for(lambda: driver.token_alive(keys.ready(RUN, rid)), what="ready")
+            wait_for(lambda: driver.token_alive(keys.ready(RUN, rid)), what="ready")
             now = time.time()
             pose = s.robots[s.index_of(rid)].pose
             driver.session.put(keys.sense(RUN, rid), encode(Sense(
@@ -71,13 +65,13 @@ def test_a_robot_whose_start_comes_after_all_its_inputs_of_step_0_computes_step_
                     nid, seq, now, 0, 1, (0.5 * seq, -1.0), (0.0, 0.0), 0.0), run_key))
             # the robot has taken all of them before it hears of the start
             taken = [keys.sense(RUN, rid), *(keys.state(RUN, nid) for nid in neighbours)]
-            _wait_for(lambda: all(robot_side.received[k] == 1 for k in taken),
+            wait_for(lambda: all(robot_side.received[k] == 1 for k in taken),
                       what="the sensing and the states taken")
-            _wait_for(lambda: len(published["state"]) == 1, what="its state of step 0 out")
+            wait_for(lambda: len(published["state"]) == 1, what="its state of step 0 out")
             assert not published["cmd"] and not ended
             driver.session.put(keys.control(RUN), encode(Control(
                 keys.ORCHESTRATOR, 1, time.time(), "start"), run_key))
-            _wait_for(lambda: published["cmd"], timeout=5.0, what="a command of step 0")
+            wait_for(lambda: published["cmd"], timeout=5.0, what="a command of step 0")
             (command,) = published["cmd"]
             assert isinstance(command, Command) and (command.step, command.round) == (0, 1)
             driver.session.put(keys.control(RUN), encode(Control(

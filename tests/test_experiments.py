@@ -9,12 +9,11 @@ import re
 import signal
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
 
-from conftest import CONFIGS, ROOT
+from conftest import CONFIGS, ROOT, wait_for
 from orchestrator.checker import CheckOptions, check
 from orchestrator.experiment import expand, load_experiment, run_experiment
 from orchestrator.reference_runner import simulate
@@ -298,13 +297,6 @@ def _table(path) -> list[dict[str, str]]:
         return list(csv.DictReader(f))
 
 
-def _wait_for(condition, timeout: float, what: str) -> None:
-    deadline = time.monotonic() + timeout
-    while not condition():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout} s waiting for {what}")
-        time.sleep(0.05)
-
 
 def test_an_interrupted_sweep_keeps_its_finished_runs_and_resume_completes_it(tmp_path) -> None:
     """results.csv grows as runs finish; SIGINT (as a terminal's Ctrl-C, to the whole process
@@ -320,7 +312,7 @@ def test_an_interrupted_sweep_keeps_its_finished_runs_and_resume_completes_it(tm
                                 stdout=subprocess.DEVNULL, stderr=err, text=True,
                                 start_new_session=True)
     try:
-        _wait_for(lambda: (out / "results.csv").exists() and _table(out / "results.csv")
+        wait_for(lambda: (out / "results.csv").exists() and _table(out / "results.csv")
                   or proc.poll() is not None, 180, "the first finished run")
         assert proc.poll() is None, err_path.read_text()
         os.killpg(proc.pid, signal.SIGINT)

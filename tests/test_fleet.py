@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import CONFIGS, ROOT
+from conftest import CONFIGS, ROOT, wait_for
 from orchestrator.fleet_run import FleetError, run_fleet
 from orchestrator.reference_runner import simulate
 from protocol.scenario.loading import load_scenario
@@ -34,15 +34,6 @@ def _alive(pid: int) -> bool:
     except FileNotFoundError:
         return False
 
-
-def _wait_for(condition, timeout: float, what: str, poll: float = 0.05,
-              what_else=None) -> None:
-    deadline = time.monotonic() + timeout
-    while not condition():
-        if time.monotonic() > deadline:
-            also = f" (still: {what_else()})" if what_else is not None else ""
-            raise AssertionError(f"timed out after {timeout} s waiting for {what}{also}")
-        time.sleep(poll)
 
 
 def _pids(out: Path) -> dict[str, int]:
@@ -92,7 +83,7 @@ def _start_fleet(tmp_path: Path, *extra: str) -> tuple[subprocess.Popen, Path]:
                              "--quiet", *extra], cwd=ROOT, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
-        _wait_for(lambda: (out / "logs" / "world.log").exists()
+        wait_for(lambda: (out / "logs" / "world.log").exists()
                   and "world: started" in (out / "logs" / "world.log").read_text(), 60,
                   "the fleet to start")
     except AssertionError:
@@ -112,7 +103,7 @@ def test_interrupt_stops_every_process_within_2_s(tmp_path, sig) -> None:
         proc.wait(timeout=5)
     finally:
         os.killpg(proc.pid, signal.SIGKILL) if proc.poll() is None else None
-    _wait_for(lambda: not any(_alive(p) for p in pids.values()), 3, "every process to exit")
+    wait_for(lambda: not any(_alive(p) for p in pids.values()), 3, "every process to exit")
     assert time.monotonic() - sent < 2.0 + 0.5   # 0.5 s of polling slack in this test
     assert proc.returncode == 130
     assert "interrupted; every process was stopped" in proc.stderr.read()
@@ -129,7 +120,7 @@ def test_a_killed_robot_is_reported_and_the_run_ends(tmp_path) -> None:
     stderr = proc.stderr.read()
     assert proc.returncode == 1
     assert "robot r2" in stderr and "SIGKILL" in stderr, stderr
-    _wait_for(lambda: not any(_alive(p) for p in pids.values()), 3, "every process to exit")
+    wait_for(lambda: not any(_alive(p) for p in pids.values()), 3, "every process to exit")
 
 
 def test_run_config_error_is_the_same_clear_message(tmp_path) -> None:
@@ -408,15 +399,15 @@ def test_an_interrupt_during_a_freeze_leaves_no_process(tmp_path) -> None:
         return [(e["type"], e["action"]) for e in read_history(out / "history.jsonl")
                 if e["event"] == "nemesis"]
     try:
-        _wait_for(lambda: process_state(pids["r2"]) == "T", 30, "r2 to be frozen")
-        _wait_for(lambda: ops() == [("invoke", "freeze"), ("ok", "freeze")], 5,
+        wait_for(lambda: process_state(pids["r2"]) == "T", 30, "r2 to be frozen")
+        wait_for(lambda: ops() == [("invoke", "freeze"), ("ok", "freeze")], 5,
                   "the freeze in the history")
         proc.send_signal(signal.SIGINT)
         proc.wait(timeout=10)
     finally:
         os.killpg(proc.pid, signal.SIGKILL) if proc.poll() is None else None
     assert proc.returncode == 130
-    _wait_for(lambda: not any(_alive(p) for p in pids.values()), 5, "every process to exit")
+    wait_for(lambda: not any(_alive(p) for p in pids.values()), 5, "every process to exit")
     assert ops() == [("invoke", "freeze"), ("ok", "freeze"), ("invoke", "heal"), ("ok", "heal")]
     frozen = [e for e in read_history(out / "history.jsonl") if e["event"] == "nemesis"][1]
     assert (frozen["pid"], frozen["signal"], frozen["state"]) == (pids["r2"], "SIGSTOP", "T")
@@ -498,16 +489,16 @@ def test_no_process_outlives_a_sigkilled_orchestrator(tmp_path, when) -> None:
                 return len(_pids(out)) == 7   # orchestrator, world, launcher, 4 robots
             except (OSError, ValueError):
                 return False
-        _wait_for(spawned, 60, "every process to be spawned")
+        wait_for(spawned, 60, "every process to be spawned")
         if when == "mid-run":
-            _wait_for(lambda: "/8000 steps" in progress.read_text(), 60, "the first steps")
+            wait_for(lambda: "/8000 steps" in progress.read_text(), 60, "the first steps")
         else:
             assert "world: started" not in (out / "logs" / "world.log").read_text()
         pids = {name: pid for name, pid in _pids(out).items() if name != "orchestrator"}
         killed = time.monotonic()
         os.killpg(proc.pid, signal.SIGKILL)
         proc.wait(timeout=5)
-        _wait_for(lambda: not any(_alive(p) for p in pids.values()), 5,
+        wait_for(lambda: not any(_alive(p) for p in pids.values()), 5,
                   "every process to go", what_else=lambda: sorted(
                       name for name, p in pids.items() if _alive(p)))
         assert time.monotonic() - killed < 2.0 + 0.5        # 0.5 s of polling slack

@@ -9,17 +9,11 @@ import os
 import signal
 import time
 
-from conftest import CONFIGS
+from conftest import CONFIGS, wait_for
 from orchestrator.hosts import free_ports, process_state
 from orchestrator.launcher import RobotLauncher
 from protocol.wire.messages import new_run_key
 
-
-def _wait_for(condition, timeout: float, what: str) -> None:
-    deadline = time.monotonic() + timeout
-    while not condition():
-        assert time.monotonic() < deadline, f"not {what} after {timeout} s"
-        time.sleep(0.02)
 
 
 def _robot_args(port: int) -> list[str]:
@@ -47,7 +41,7 @@ def test_a_forked_robot_is_a_process_of_its_own_with_its_log_key_and_exit_code(t
         with open(f"/proc/{robot.pid}/stat") as f:
             assert int(f.read().rsplit(")", 1)[1].split()[1]) == launcher.pid    # its parent
         robot.send_signal(signal.SIGSTOP)
-        _wait_for(lambda: robot.state() == "T", 5, "stopped")
+        wait_for(lambda: robot.state() == "T", 5, "stopped")
         robot.send_signal(signal.SIGCONT)
         robot.send_signal(signal.SIGKILL)
         assert robot.wait(10) == -signal.SIGKILL
@@ -72,7 +66,7 @@ def test_no_forked_robot_outlives_its_launcher(tmp_path) -> None:
             else:
                 os.kill(launcher.pid, signal.SIGKILL)
                 launcher.popen.wait(5)
-            _wait_for(lambda: all(process_state(r.pid) in (None, "Z") for r in robots), 5,
+            wait_for(lambda: all(process_state(r.pid) in (None, "Z") for r in robots), 5,
                       f"every robot gone after the launcher's {end}")
             assert time.monotonic() - ended < 2.0 + 0.5         # 0.5 s of polling slack
         finally:

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import CONFIGS, ROOT
+from conftest import CONFIGS, ROOT, wait_for
 from orchestrator.metrics import compute_metrics, summary_table
 from orchestrator.reference_runner import simulate
 from orchestrator.results import (RRD_FOOTER, OutputError, RunFolder, atomic_write,
@@ -48,13 +48,6 @@ def _alive(pid: int) -> bool:
         return False
 
 
-def _wait_for(condition, timeout: float, what: str, poll: float = 0.02) -> None:
-    deadline = time.monotonic() + timeout
-    while not condition():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout} s waiting for {what}")
-        time.sleep(poll)
-
 
 def _fleet(*args: str, timeout: float = 180) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "orchestrator.cli", *args], cwd=ROOT,
@@ -73,7 +66,7 @@ def _started_run(tmp_path: Path, out: Path, *extra: str) -> Iterator[tuple[subpr
                                 stdout=subprocess.DEVNULL, stderr=err, text=True,
                                 start_new_session=True)
     try:
-        _wait_for(lambda: re.search(r"^\s+[1-9]\d*/1800 steps", err_path.read_text(), re.M)
+        wait_for(lambda: re.search(r"^\s+[1-9]\d*/1800 steps", err_path.read_text(), re.M)
                   or proc.poll() is not None, 90, "the run to report steps")
         assert proc.poll() is None, err_path.read_text()
         yield proc, err_path
@@ -86,7 +79,7 @@ def _started_run(tmp_path: Path, out: Path, *extra: str) -> Iterator[tuple[subpr
 def _pids_gone(folder: Path) -> None:
     pids = json.loads((folder / "pids.json").read_text())
     assert set(pids) >= {"orchestrator", "world", "r1", "r2", "r3"}
-    _wait_for(lambda: not any(_alive(p) for p in pids.values()), 5, "every process to exit")
+    wait_for(lambda: not any(_alive(p) for p in pids.values()), 5, "every process to exit")
 
 
 def _digest(folder: Path) -> dict[str, str]:

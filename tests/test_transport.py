@@ -6,16 +6,11 @@ from __future__ import annotations
 import threading
 import time
 
+from conftest import wait_for
 from orchestrator.hosts import free_ports
 from protocol.session.transport import LivelinessChange, Sample, Transport, session_config
 from protocol.wire.messages import new_run_key
 
-
-def _wait_for(condition, timeout: float = 10.0, what: str = "") -> None:
-    deadline = time.monotonic() + timeout
-    while not condition():
-        assert time.monotonic() < deadline, f"not {what} after {timeout} s"
-        time.sleep(0.01)
 
 
 def test_a_direct_session_hands_samples_over_in_zenohs_thread_and_liveliness_to_the_loop(
@@ -31,11 +26,11 @@ def test_a_direct_session_hands_samples_over_in_zenohs_thread_and_liveliness_to_
         def probed() -> bool:             # until the subscription has reached the sender
             sender.session.put("t/data", b"probe")
             return receiver.poll(0.05) is not None
-        _wait_for(probed, what="subscribed")
+        wait_for(probed, what="subscribed")
         while receiver.poll(0.2) is not None:
             pass
         sender.session.put("t/data", b"1")
-        _wait_for(lambda: not receiver.inbox.empty(), what="the first sample queued")
+        wait_for(lambda: not receiver.inbox.empty(), what="the first sample queued")
         seen: list[tuple[str, bytes | bool, str]] = []
 
         def handler(item: Sample | LivelinessChange) -> None:
@@ -48,7 +43,7 @@ def test_a_direct_session_hands_samples_over_in_zenohs_thread_and_liveliness_to_
         token = sender.session.liveliness().declare_token("t/alive/x")
         for i in range(2, 5):
             sender.session.put("t/data", str(i).encode())
-        _wait_for(lambda: len(seen) == 4, what="the samples handed over")
+        wait_for(lambda: len(seen) == 4, what="the samples handed over")
         assert [payload for _, payload, _ in seen] == [b"1", b"2", b"3", b"4"]
         assert all(thread != threading.current_thread().name for _, _, thread in seen[1:])
         # a liveliness change is never the handler's: the loop takes it from the inbox
