@@ -29,7 +29,7 @@ from protocol.scenario.parse import parse_scenario  # noqa: E402
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("files", nargs="*", type=Path)
     parser.add_argument("--all", action="store_true", help="every combination, not the last")
     parser.add_argument("--duration", type=float, default=None, metavar="S",

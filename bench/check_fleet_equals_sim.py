@@ -55,7 +55,7 @@ def compare(config: Path, tolerance: float) -> bool:
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("configs", nargs="*", type=Path)
     parser.add_argument("--tolerance", type=float, default=1e-9)
     args = parser.parse_args()

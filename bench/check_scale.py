@@ -71,7 +71,7 @@ def run(robots: tuple[int, ...] = (1000, 10000, 100000)) -> list[tuple[int, floa
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--robots", type=int, nargs="+", default=[1000, 10000, 100000])
     run(tuple(parser.parse_args().robots))
     return 0

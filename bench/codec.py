@@ -85,7 +85,7 @@ def best_us(fn, arg, repeat: int, runs: int) -> float:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--robots", type=int, default=10)
     parser.add_argument("--neighbours", type=int, default=3)
     parser.add_argument("--repeat", type=int, default=3000)

@@ -143,9 +143,12 @@ def realtime(ns: list[int], seconds: float, fork_robots: bool = True) -> None:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--lockstep", default="4,10,25,100")
-    parser.add_argument("--realtime", default="10,25,50,100")
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--lockstep", default="4,10,25,100",
+                        help="robot counts of the lockstep cases, comma-separated (4, 10, 25, "
+                             "50 or 100; empty: none)")
+    parser.add_argument("--realtime", default="10,25,50,100",
+                        help="robot counts of the realtime cases at 40 Hz (empty: none)")
     parser.add_argument("--seconds", type=float, default=10.0,
                         help="simulated seconds of the grid and realtime cases")
     parser.add_argument("--floor", default=",".join(VARIANTS),

@@ -75,7 +75,7 @@ def router_cost(stats: dict) -> float | None:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--seconds", type=float, default=20.0,
                         help="simulated seconds of the 6-robot case (default 20)")
     parser.add_argument("--ready", default="6,25",

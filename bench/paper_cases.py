@@ -167,7 +167,7 @@ def run(cases: list[str] | None = None) -> dict[str, dict[str, Any]]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--case", action="append", choices=list(CASES),
                         help="only this case (repeatable)")
     args = parser.parse_args()

@@ -77,7 +77,7 @@ def run(repeats: int = 3) -> list[dict]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--repeats", type=int, default=3)
     rows = run(parser.parse_args().repeats)
     print(f"{'case':<16}{'robots':>7}{'steps':>7}{'sim s':>8}{'wall s':>9}{'steps/s':>10}"

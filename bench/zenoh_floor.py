@@ -315,7 +315,7 @@ def run_floor(graph: list[list[int]], sizes: dict[str, int | list[int]], steps: 
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--robots", type=int, default=4)
     parser.add_argument("--steps", type=int, default=2000)
     parser.add_argument("--variant", default="queue", choices=VARIANTS + ("all",))
