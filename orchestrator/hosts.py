@@ -1,9 +1,12 @@
 """Where robot processes run. A host can spawn a process, signal it and reap it.
 
-`LocalHost` runs them on this machine, each in its own session and process group (so a signal
-reaches the process and anything it started, and a Ctrl-C in the terminal reaches only the
-orchestrator, which then tears the fleet down in order). A host daemon on other machines can
-implement the same small interface later.
+`LocalHost` runs them on this machine, each in a process group of its own (so a signal reaches
+the process and anything it started, and a Ctrl-C in the terminal reaches only the
+orchestrator, which then tears the fleet down in order) within the orchestrator's session. Not
+a session of its own: where the kernel groups scheduling by session (`sched_autogroup`), a busy
+machine is shared equally between sessions, and the world, which does the work of every robot
+in one process, got one robot's share (at 50 realtime robots it took twice the run's time for
+its ticks). A host daemon on other machines implements the same small interface.
 """
 
 from __future__ import annotations
@@ -130,15 +133,15 @@ def free_ports(count: int, address: str = "127.0.0.1") -> list[int]:
 
 
 def spawn_process(name: str, argv: list[str], log_path: Path, key: bytes) -> LocalProcess:
-    """Start one fleet process on this machine in its own session, output to its log, the run
-    key on its standard input."""
+    """Start one fleet process on this machine in its own process group (see above), output to
+    its log, the run key on its standard input."""
     log_path.parent.mkdir(parents=True, exist_ok=True)
     log = open(log_path, "wb")
     # the child leaves when its parent is gone (protocol.shell.leave_when_orphaned); it is
     # told who that is, in case the parent dies before the child has looked
     env = dict(os.environ, PYTHONUNBUFFERED="1", FLEET_PARENT_PID=str(os.getpid()))
     popen = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=log,
-                             stderr=subprocess.STDOUT, start_new_session=True, env=env)
+                             stderr=subprocess.STDOUT, process_group=0, env=env)
     # the key goes through a pipe only this child holds: never on a command line, in the
     # environment or in a file (65 bytes fit in any pipe buffer, so this cannot block)
     assert popen.stdin is not None

@@ -42,10 +42,10 @@ CHILD_GRACE_S = 1.0
 
 def _child(request: dict[str, Any], launcher_pid: int, settled: int) -> None:
     """In the forked child: become the robot process the request names; never returns. It
-    says on `settled` when it leads its own session and group (what a signal is sent to)."""
+    says on `settled` when it leads its own process group (what a signal is sent to)."""
     code = 1
     try:
-        os.setsid()                  # its own session and group, as a spawned process has
+        os.setpgid(0, 0)             # its own group, as a spawned process has (`hosts`)
         os.write(settled, b"!")
         os.close(settled)
         signal.set_wakeup_fd(-1)
@@ -202,7 +202,7 @@ class RobotLauncher:
         env = dict(os.environ, PYTHONUNBUFFERED="1", FLEET_PARENT_PID=str(os.getpid()))
         self.popen = subprocess.Popen([sys.executable, "-m", "orchestrator.launcher"],
                                       stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                      stderr=self._log, start_new_session=True, env=env)
+                                      stderr=self._log, process_group=0, env=env)
         self.pid = self.popen.pid
         self._answers: queue.SimpleQueue[dict[str, Any]] = queue.SimpleQueue()
         self._exits: dict[int, int] = {}

@@ -97,7 +97,7 @@ class LocalRouter:
             [sys.executable, "-m", "orchestrator.router", "--config", str(config_path),
              "--denials", str(denials)] + (["--token", token] if token else []),
             stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
-            start_new_session=True, env=env)
+            process_group=0, env=env)       # a group, not a session: see orchestrator.hosts
         router = cls(popen, endpoint, denials, log)
         deadline = time.monotonic() + ROUTER_START_S
         while not _accepting(address, int(port)):

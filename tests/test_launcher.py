@@ -1,5 +1,5 @@
 """The robot launcher: robots forked from one pre-imported process are processes of their own,
-exactly as spawned ones (session, log, run key on standard input, exit codes), and none
+exactly as spawned ones (process group, log, run key on standard input, exit codes), and none
 outlives the launcher. That a forked fleet computes what `fleet sim` does is held by the fleet
 tests, which all run through it."""
 
@@ -37,7 +37,8 @@ def test_a_forked_robot_is_a_process_of_its_own_with_its_log_key_and_exit_code(t
 
         robot = launcher.spawn("r1", _robot_args(port), tmp_path / "r1.log", new_run_key())
         assert robot.poll() is None and robot.state() in ("R", "S")
-        assert os.getsid(robot.pid) == robot.pid == os.getpgid(robot.pid)   # its own session
+        assert os.getpgid(robot.pid) == robot.pid            # its own group
+        assert os.getsid(robot.pid) == os.getsid(0)          # the orchestrator's session
         with open(f"/proc/{robot.pid}/stat") as f:
             assert int(f.read().rsplit(")", 1)[1].split()[1]) == launcher.pid    # its parent
         robot.send_signal(signal.SIGSTOP)
