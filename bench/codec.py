@@ -5,9 +5,10 @@
 
 Each message is filled the way the fleet fills it (random, non-round float64 values, the
 per-neighbour link lists of a fleet of `--robots` robots with `--neighbours` neighbours each,
-a sensing of a step in which no robot is lost), so the payload sizes are the fleet's. Prints, per type: the encoded size,
-encode [us], decode + check [us] (CRC-32, the authentication tag, the fields, finite floats,
-the sender) and, for comparison, how long the trailer alone (CRC-32 + tag) takes. The figure
+a sensing of a step in which no robot is lost), so the payload sizes are the fleet's. Prints,
+per type: the encoded size, encode [us], decode + check [us] (CRC-32, the authentication tag,
+the fields, finite floats, the sender) and, for comparison, how long the trailer alone (CRC-32 +
+tag) takes. The figure
 is CPU time of this thread (time.thread_time: the time another process holds the core is not
 counted), the best of `--runs` runs of `--repeat` calls each: on a shared machine the least
 disturbed one.

@@ -444,7 +444,7 @@ class World:
         self.rec.alpha_v[k] = alpha - self.z
         now = self.t.now()
         lost = self.members.since
-        out = [self.ids[i] for i in sorted(lost)]
+        out = self.lost_ids()
         for i in lost:
             self.rec.live[k, i] = False
         for i, rid in enumerate(self.ids):
@@ -455,6 +455,11 @@ class World:
                           (float(self.pose[i, 0]), float(self.pose[i, 1]), float(self.pose[i, 2])),
                           (float(offset[i, 0]), float(offset[i, 1])), bool(inside[i]),
                           float(sigma[i]), bool(valid[i]), out))
+
+    def lost_ids(self) -> list[str]:
+        """The robots counted out of the current step, in the scenario's order (what a sensing
+        and a frame name as `lost`)."""
+        return [self.ids[i] for i in sorted(self.members.since)]
 
     def publish_frame(self, k: int) -> None:
         if self.frame_pub is None:
@@ -476,7 +481,7 @@ class World:
                                  r.alpha_v[k].ravel().tolist(), r.cmd[k].ravel().tolist(),
                                  r.h[k].tolist(), r.clearance[k].tolist(),
                                  (float(r.reference[k, 0]), float(r.reference[k, 1])),
-                                 ages, stale, rates, [self.ids[i] for i in sorted(self.members.since)]))
+                                 ages, stale, rates, self.lost_ids()))
 
     def record_command(self, k: int, i: int, c: Command) -> None:
         self.latest_links[i] = c
