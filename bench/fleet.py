@@ -2,7 +2,8 @@
 realtime missed periods and message ages.
 
     python bench/fleet.py [--lockstep 4,10,25,100] [--realtime 10,25,50,100] [--seconds 10]
-                          [--floor queue,fifo,direct] [--floor-steps 2000] [--spawn-robots]
+                          [--floor queue,fifo,direct] [--floor-steps 2000]
+                          [--realtime-floor queue,direct] [--spawn-robots]
 
 Lockstep cases: the paper's 4-agent (200 s) and 10-agent (180 s) scenarios, and grid formations
 of 25 and 100 robots (shortened; the figures are per step). Each is also run in-process for the
@@ -14,7 +15,10 @@ fleet / best floor (the fraction of what Zenoh alone does on this machine that t
 Realtime cases run at dt = 25 ms (40 Hz), with the wall time the world took for its ticks (a
 world that keeps up takes the simulated time). For reference it also prints how
 often a bare Python loop sleeping to 25 ms deadlines wakes more than a quarter period late on
-this machine, which bounds what any realtime process here can do.
+this machine, which bounds what any realtime process here can do, and, right after each fleet,
+runs a bare-Zenoh realtime floor of its own (bench/realtime_floor.py: the same processes, graph,
+keys, payload sizes and 40 Hz clock, no project logic) in each of the `--realtime-floor`
+variants, side by side with the fleet's missed periods and message age p99.
 """
 
 from __future__ import annotations
@@ -30,6 +34,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
 from reference import grid_scenario  # noqa: E402
+from realtime_floor import VARIANTS as REALTIME_VARIANTS, run_realtime_floor  # noqa: E402
 from zenoh_floor import VARIANTS, run_floor  # noqa: E402
 
 from orchestrator.fleet_run import run_fleet  # noqa: E402
@@ -124,11 +129,12 @@ def lockstep(ns: list[int], short_s: float, floor: list[str], floor_steps: int,
                   + f"{fleet_rate:>9.0f}{fleet_rate / max(rates.values()):>18.2f}", flush=True)
 
 
-def realtime(ns: list[int], seconds: float, fork_robots: bool = True) -> None:
+def realtime(ns: list[int], seconds: float, floor: list[str], fork_robots: bool = True) -> None:
     print(f"realtime at 40 Hz for {seconds:g} s (bare sleeper on this machine: "
           f"{sleeper_baseline() * 100:.1f} % of periods woke > 6 ms late):")
     print(f"{'robots':>7}{'missed %':>10}{'stale':>8}{'late w':>8}{'late r':>8}"
           f"{'age p50 ms':>12}{'age p99 ms':>12}{'start s':>9}{'world wall s':>14}")
+    floors = []
     for n in ns:
         s = scenario_for(n, seconds)
         with tempfile.TemporaryDirectory() as tmp:
@@ -140,6 +146,20 @@ def realtime(ns: list[int], seconds: float, fork_robots: bool = True) -> None:
               f"{m['message_age_ms_p50_max']:>12.2f}"
               f"{m['message_age_ms_p99_max']:>12.2f}{result.startup_s:>9.2f}"
               f"{result.stats['processes']['world']['wall_s']:>14.2f}", flush=True)
+        if floor:
+            graph, sizes = floor_inputs(s)
+            runs = {v: run_realtime_floor(graph, sizes, seconds, v, ids=list(s.robot_ids))
+                    for v in floor}
+            floors.append((n, m, runs))
+    if floors:
+        print("fleet vs a bare-Zenoh realtime floor of its own (bench/realtime_floor.py; "
+              "missed % / age p99 ms):")
+        print(f"{'robots':>7}" + "".join(f"{'floor ' + v:>16}" for v in floor) + f"{'fleet':>16}")
+        for n, m, runs in floors:
+            cells = [f"{r.missed_fraction * 100:.2f} / {r.age_ms_p99:.1f}" for r in runs.values()]
+            cells.append(f"{m['missed_period_fraction'] * 100:.2f} / "
+                         f"{m['message_age_ms_p99_max']:.1f}")
+            print(f"{n:>7}" + "".join(f"{c:>16}" for c in cells), flush=True)
 
 
 def main() -> None:
@@ -154,6 +174,9 @@ def main() -> None:
     parser.add_argument("--floor", default=",".join(VARIANTS),
                         help="bare-Zenoh floor variants to run beside each lockstep case "
                              f"({', '.join(VARIANTS)}; empty: none)")
+    parser.add_argument("--realtime-floor", default=",".join(REALTIME_VARIANTS),
+                        help="bare-Zenoh realtime floor variants to run beside each realtime "
+                             f"case ({', '.join(REALTIME_VARIANTS)}; empty: none)")
     parser.add_argument("--floor-steps", type=int, default=2000,
                         help="steps of each floor run up to 25 robots (a tenth above)")
     parser.add_argument("--spawn-robots", action="store_true",
@@ -163,11 +186,14 @@ def main() -> None:
     floor = [v for v in args.floor.split(",") if v]
     if bad := set(floor) - set(VARIANTS):
         parser.error(f"--floor: unknown variant(s) {', '.join(sorted(bad))}")
+    realtime_floor = [v for v in args.realtime_floor.split(",") if v]
+    if bad := set(realtime_floor) - set(REALTIME_VARIANTS):
+        parser.error(f"--realtime-floor: unknown variant(s) {', '.join(sorted(bad))}")
     if args.lockstep:
         lockstep([int(x) for x in args.lockstep.split(",")], args.seconds, floor,
                  args.floor_steps, not args.spawn_robots)
     if args.realtime:
-        realtime([int(x) for x in args.realtime.split(",")], args.seconds,
+        realtime([int(x) for x in args.realtime.split(",")], args.seconds, realtime_floor,
                  not args.spawn_robots)
 
 

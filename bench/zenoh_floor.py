@@ -18,7 +18,8 @@ Variants, i.e. how a process gets its samples:
   queue   the project's: Zenoh's callback thread copies the sample into a queue, the main
           thread takes it from there;
   fifo    a FifoChannel handler per subscription, `recv` in the main thread;
-  direct  callbacks run in Zenoh's own network thread (`indirect=False`) and do the step there.
+  direct  callbacks run in Zenoh's own network thread (`indirect=False`) and do the step there,
+          on Zenoh's runtime with one thread for every pool (ONE_THREAD_RUNTIME).
 
 Prints steps/s over the steps after a warm-up. The processes this starts are ended on the way
 out (also on Ctrl-C), and each child dies with its parent (PR_SET_PDEATHSIG).
@@ -42,6 +43,15 @@ from collections import Counter
 from pathlib import Path
 
 VARIANTS = ("queue", "fifo", "direct")
+ONE_THREAD_RUNTIME = ("(rx: (handover: app), acc: (handover: app), tx: (handover: app), "
+                      "net: (handover: app), app: (worker_threads: 1))")
+"""Zenoh's runtime with every pool handed over to one worker thread: the `direct` variant's (its
+callbacks do the work in that thread). The other variants keep Zenoh's default pools."""
+
+
+def child_env(variant: str) -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if k != "ZENOH_RUNTIME"}
+    return {**env, "ZENOH_RUNTIME": ONE_THREAD_RUNTIME} if variant == "direct" else env
 STOP = 0xFFFFFFFF
 """The step number of the world's last `sense`: the robots leave."""
 
@@ -293,7 +303,7 @@ def run_floor(graph: list[list[int]], sizes: dict[str, int | list[int]], steps: 
                     [sys.executable, __file__, "--child", json.dumps(cfg),
                      "--parent", str(os.getpid())],
                     stdout=subprocess.PIPE if cfg["role"] == "world" else subprocess.DEVNULL,
-                    stderr=log, stdin=subprocess.DEVNULL, text=True))
+                    stderr=log, stdin=subprocess.DEVNULL, text=True, env=child_env(variant)))
             out, _ = procs[0].communicate(timeout=timeout)
             for p in procs[1:]:
                 p.wait(timeout=10)

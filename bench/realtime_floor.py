@@ -1,0 +1,311 @@
+"""A bare zenoh-python floor for the realtime fleet: its topology, clock and traffic, none of its
+logic.
+
+    python bench/realtime_floor.py [--robots 50] [--seconds 10] [--variant queue|direct]
+
+The processes, links, keys, session settings and payload sizes of bench/zenoh_floor.py (which
+see), on the realtime fleet's clock at dt = 25 ms: the world wakes at every tick k dt, counts a
+missed period for each robot whose latest command is not from the period before, and puts each
+robot's `sense` of period k. A robot puts its `state` when its sensing arrives and its `cmd` as
+soon as every neighbour's state of the period is in, or at three quarters of the period with what
+it has (a stale period). Publishers are express, reliable, real-time priority and drop on
+congestion, as the realtime fleet's. Each payload carries its step and its send time (wall
+clock), so a receiver measures every message's age as the fleet does (sense and state). Nothing
+is decoded, checked, computed, integrated or recorded.
+
+Variants, i.e. how a robot gets its samples (the world takes commands in a callback that only
+notes the step, and puts the sensings from its main thread):
+  queue   Zenoh's callback thread queues the sample, the main thread takes it from there and
+          wakes for the deadline itself; Zenoh's default runtime pools;
+  direct  callbacks run in Zenoh's network thread (`indirect=False`) and do the work there; the
+          main thread only wakes for the deadline; every process on Zenoh's runtime with one
+          thread for every pool (bench/zenoh_floor.py's ONE_THREAD_RUNTIME).
+
+Prints missed robot-periods, stale periods, late world ticks and the message age p50 / p99 (the
+largest of the robots') over the periods after a one-second warm-up.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import queue
+import signal
+import struct
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from zenoh_floor import (  # noqa: E402
+    _config, _die_with_parent, _free_ports, _wait_alive, child_env, ring)
+
+VARIANTS = ("queue", "direct")
+DT = 0.025
+ANSWER_FRACTION = 0.75
+"""A robot computes with the latest states this part of a period after the period began (phase
+locked to the world's ticks, as the fleet's robots are)."""
+LATE_FRACTION = 0.25
+"""A world tick this part of a period late counts as late."""
+STOP = 0xFFFFFFFF
+"""The step of the world's last `sense` (put on a blocking publisher: a dropped stop would leave
+a robot waiting)."""
+SILENCE_S = 5.0
+"""A robot that has heard no sensing for this long since its last one leaves anyway."""
+HEADER = struct.Struct(">Idd")
+"""step, send time and the period's start (both time.time())."""
+
+
+def _publisher(session, key: str):
+    import zenoh
+    return session.declare_publisher(key, express=True,
+                                     congestion_control=zenoh.CongestionControl.DROP,
+                                     priority=zenoh.Priority.REAL_TIME,
+                                     reliability=zenoh.Reliability.RELIABLE)
+
+
+def _payload(step: int, size: int, tick: float = 0.0) -> bytes:
+    return HEADER.pack(step, time.time(), tick) + bytes(max(0, size - HEADER.size))
+
+
+def _percentile(values: list[float], q: float) -> float:
+    if not values:
+        return 0.0
+    ordered = sorted(values)
+    return ordered[min(len(ordered) - 1, int(q / 100 * len(ordered)))]
+
+
+def robot(cfg: dict) -> None:
+    import zenoh
+    me, root, variant = cfg["id"], f"floor/{cfg['run']}", cfg["variant"]
+    neighbours, sizes, warmup = cfg["neighbours"], cfg["sizes"], cfg["warmup"]
+    session = zenoh.open(_config(cfg["listen"], cfg["connect"]))
+    state_pub = _publisher(session, f"{root}/robot/{me}/state")
+    cmd_pub = _publisher(session, f"{root}/robot/{me}/cmd")
+    lock = threading.Lock()
+    done = threading.Event()
+    inbox: queue.SimpleQueue = queue.SimpleQueue()
+    ages: list[float] = []
+    heard: dict[str, int] = {n: -1 for n in neighbours}   # newest state step per neighbour
+    period = {"step": -1, "deadline": float("inf"), "answered": True, "stale": 0,
+              "sensed": time.time()}
+
+    def answer(stale: bool) -> None:
+        period["answered"] = True
+        period["stale"] += stale and period["step"] >= warmup
+        cmd_pub.put(_payload(period["step"], sizes["cmd"]))
+
+    def answer_if_ready() -> None:
+        if not period["answered"] and all(step >= period["step"] for step in heard.values()):
+            answer(stale=False)
+
+    def offer(sender: str, payload: bytes, received: float) -> None:
+        step, sent, tick = HEADER.unpack_from(payload)
+        if sender == "world":
+            if step == STOP:
+                done.set()
+                inbox.put(None)
+                return
+            if step >= warmup:
+                ages.append(received - sent)
+            if not period["answered"]:          # the last period's deadline went unnoticed
+                answer(stale=True)
+            period.update(step=step, deadline=tick + ANSWER_FRACTION * DT, answered=False,
+                          sensed=received)
+            state_pub.put(_payload(step, sizes["state"]))
+        else:
+            if step >= warmup:
+                ages.append(received - sent)
+            heard[sender] = max(heard[sender], step)
+        answer_if_ready()
+
+    def past_deadline() -> None:
+        if not period["answered"] and time.time() >= period["deadline"]:
+            answer(stale=True)
+
+    def make_callback(sender: str):
+        if variant == "direct":
+            def on_sample(sample) -> None:
+                with lock:
+                    offer(sender, sample.payload.to_bytes(), time.time())
+            return zenoh.handlers.Callback(on_sample, indirect=False)
+        return lambda sample: inbox.put((sender, sample.payload.to_bytes(), time.time()))
+
+    subs = [session.declare_subscriber(f"{root}/robot/{me}/sense", make_callback("world"))]
+    subs += [session.declare_subscriber(f"{root}/robot/{n}/state", make_callback(n))
+             for n in neighbours]
+    tokens = [session.liveliness().declare_token(f"{root}/alive/{me}")]
+    _wait_alive(session, [f"{root}/alive/{n}" for n in neighbours + ["world"]])
+    tokens.append(session.liveliness().declare_token(f"{root}/ready/{me}"))
+    while not done.is_set():
+        now = time.time()
+        if period["step"] >= 0 and now - period["sensed"] > SILENCE_S:
+            break                   # the world went without a stop that reached this robot
+        # nothing to wait for once answered but the next sensing (a busy loop here would hold
+        # the GIL from Zenoh's callback thread for its switch interval, 5 ms)
+        wait = 1.0 if period["answered"] else max(0.0, min(1.0, period["deadline"] - now))
+        if variant == "direct":
+            done.wait(wait)
+            with lock:
+                past_deadline()
+            continue
+        try:
+            item = inbox.get(timeout=wait)
+        except queue.Empty:
+            item = None
+        if item is not None:
+            offer(*item)
+        past_deadline()
+    print(json.dumps({"ages": [_percentile(ages, 50), _percentile(ages, 99)],
+                      "stale": period["stale"]}), flush=True)
+    del subs, tokens
+    session.close()
+
+
+def world(cfg: dict) -> None:
+    import zenoh
+    root, ids, periods, warmup = f"floor/{cfg['run']}", cfg["ids"], cfg["steps"], cfg["warmup"]
+    session = zenoh.open(_config(cfg["listen"], []))
+    sense_pubs = [_publisher(session, f"{root}/robot/{rid}/sense") for rid in ids]
+    index = {rid: i for i, rid in enumerate(ids)}
+    latest = [-1] * len(ids)
+
+    def on_command(sample) -> None:
+        i = index[str(sample.key_expr).split("/")[-2]]
+        latest[i] = max(latest[i], HEADER.unpack_from(sample.payload.to_bytes())[0])
+
+    sub = session.declare_subscriber(f"{root}/robot/*/cmd", on_command)  # noqa: F841 (kept)
+    token = session.liveliness().declare_token(f"{root}/alive/world")  # noqa: F841 (kept)
+    _wait_alive(session, [f"{root}/ready/{rid}" for rid in ids], timeout=60.0)
+    missed = late = 0
+    sizes = cfg["sizes"]["sense"]
+    t0 = time.monotonic() + 0.2
+    wall_t0 = time.time() + (t0 - time.monotonic())
+    started = time.perf_counter()
+    for k in range(periods + 1):
+        tick = t0 + k * DT
+        while (remaining := tick - time.monotonic()) > 0:
+            time.sleep(remaining)
+        counted = k > warmup
+        late += counted and time.monotonic() - tick > LATE_FRACTION * DT
+        if counted:
+            missed += sum(step != k - 1 for step in latest)
+        if k == periods:
+            break
+        for pub, size in zip(sense_pubs, sizes):
+            pub.put(_payload(k, size, wall_t0 + k * DT))
+    wall = time.perf_counter() - started
+    for rid in ids:
+        session.put(f"{root}/robot/{rid}/sense", _payload(STOP, HEADER.size),
+                    congestion_control=zenoh.CongestionControl.BLOCK)
+    time.sleep(0.2)                 # let the stop go out before the session closes
+    counted_periods = periods - warmup
+    print(json.dumps({"missed": missed / (len(ids) * counted_periods), "late": late,
+                      "periods": counted_periods, "wall_s": wall}), flush=True)
+    session.close()
+
+
+@dataclass
+class FloorResult:
+    missed_fraction: float
+    stale_periods: int
+    late_ticks: int
+    age_ms_p50: float
+    age_ms_p99: float
+    world_wall_s: float
+
+
+def run_realtime_floor(graph: list[list[int]], sizes: dict[str, int | list[int]],
+                       seconds: float = 10.0, variant: str = "queue",
+                       ids: list[str] | None = None, timeout: float = 600.0) -> FloorResult:
+    """The bare realtime floor on `graph` (robot index -> neighbour indices) for `seconds`
+    after a one-second warm-up, payloads as in `zenoh_floor.run_floor`."""
+    if variant not in VARIANTS:
+        raise ValueError(f"variant {variant!r}: one of {', '.join(VARIANTS)}")
+    n = len(graph)
+    ids = list(ids) if ids is not None else [f"r{i + 1}" for i in range(n)]
+
+    def size_of(kind: str, i: int) -> int:
+        value = sizes[kind]
+        return value[i] if isinstance(value, list) else value
+    warmup = round(1.0 / DT)
+    ep = [f"tcp/127.0.0.1:{p}" for p in _free_ports(n + 1)]         # ep[n] is the world's
+    common = {"run": f"{os.getpid()}-{time.monotonic_ns() % 10 ** 9}", "variant": variant,
+              "warmup": warmup}
+    configs = [{**common, "role": "world", "listen": ep[n], "ids": ids,
+                "steps": warmup + round(seconds / DT),
+                "sizes": {"sense": [size_of("sense", i) for i in range(n)]}}]
+    for i, nbrs in enumerate(graph):
+        configs.append({**common, "role": "robot", "id": ids[i], "listen": ep[i],
+                        "sizes": {k: size_of(k, i) for k in ("state", "cmd")},
+                        "neighbours": [ids[j] for j in nbrs],
+                        "connect": [ep[n]] + [ep[j] for j in nbrs if j < i]})
+    procs: list[subprocess.Popen] = []
+    with tempfile.TemporaryFile("w+") as log:
+        try:
+            for cfg in configs:
+                procs.append(subprocess.Popen(
+                    [sys.executable, __file__, "--child", json.dumps(cfg),
+                     "--parent", str(os.getpid())],
+                    stdout=subprocess.PIPE, stderr=log, stdin=subprocess.DEVNULL, text=True,
+                    env=child_env(variant)))
+            deadline = time.monotonic() + timeout
+            outs = [p.communicate(timeout=max(1.0, deadline - time.monotonic()))[0]
+                    for p in procs]
+            if any(p.returncode != 0 or not out.strip() for p, out in zip(procs, outs)):
+                log.seek(0)
+                raise RuntimeError("realtime floor: a process failed:\n" + log.read()[-2000:])
+            reports = [json.loads(out.strip().splitlines()[-1]) for out in outs]
+            w, robots = reports[0], reports[1:]
+            return FloorResult(w["missed"], sum(r["stale"] for r in robots), w["late"],
+                               max(r["ages"][0] for r in robots) * 1e3,
+                               max(r["ages"][1] for r in robots) * 1e3, w["wall_s"])
+        finally:
+            for p in procs:             # only ours, by pid
+                if p.poll() is None:
+                    p.terminate()
+            for p in procs:
+                try:
+                    p.wait(timeout=3)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait()
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--robots", type=int, default=50)
+    parser.add_argument("--seconds", type=float, default=10.0)
+    parser.add_argument("--variant", default="all", choices=VARIANTS + ("all",))
+    parser.add_argument("--sizes", default="230,160,280",
+                        help="sense,state,cmd payload bytes (bench/fleet.py measures them)")
+    parser.add_argument("--child", help=argparse.SUPPRESS)
+    parser.add_argument("--parent", type=int, help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.child:
+        _die_with_parent(args.parent)
+        signal.signal(signal.SIGINT, signal.SIG_IGN)   # the parent ends us on Ctrl-C
+        cfg = json.loads(args.child)
+        (world if cfg["role"] == "world" else robot)(cfg)
+        return
+    sense, state, cmd = (int(x) for x in args.sizes.split(","))
+    for variant in VARIANTS if args.variant == "all" else (args.variant,):
+        r = run_realtime_floor(ring(args.robots), {"sense": sense, "state": state, "cmd": cmd},
+                               args.seconds, variant)
+        print(f"{args.robots} robots (ring), {variant:>6}: {r.missed_fraction * 100:6.2f} % "
+              f"missed, {r.stale_periods} stale, {r.late_ticks} late ticks, age p50 / p99 "
+              f"{r.age_ms_p50:.1f} / {r.age_ms_p99:.1f} ms, world wall {r.world_wall_s:.2f} s",
+              flush=True)
+
+
+if __name__ == "__main__":
+    try:
+        main()
+    except KeyboardInterrupt:       # run_realtime_floor has ended its processes on the way out
+        raise SystemExit(130) from None
