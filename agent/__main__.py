@@ -50,7 +50,7 @@ def main(argv: list[str] | None = None) -> int:
         s, args.id, args.run, transport, args.realtime, args.start_timeout, args.join,
         reopen=lambda: Transport(rejoin_config(), transport.key, transport.clock_offset_s,
                                  exact_keys=tls is not None, direct=transport.direct)),
-        validate, config=rejoin_config() if args.join else None, direct=not args.realtime)
+        validate, config=rejoin_config() if args.join else None, direct=True)
 
 
 if __name__ == "__main__":

@@ -452,13 +452,18 @@ class Agent:
                 if self.thawed:
                     ended.append(Thawed())
                     break
-                change = self.t.poll(THAW_CHECK_S)     # liveliness stays in the inbox
+                wait = self.clock.wait_s(self)
+                change = self.t.poll(min(wait, THAW_CHECK_S))  # liveliness stays in the inbox
                 if isinstance(change, LivelinessChange):
                     if not change.alive and self.is_departure(keys.last_chunk(change.key)):
                         # asked here, not in the handler: the reply comes through the
                         # network thread, which may be waiting for the handler's lock
                         change = replace(change, back=self.t.token_alive(change.key))
                     self.t.run_locked(lambda: deliver(change))
+                elif wait <= THAW_CHECK_S:
+                    # the clock's wait ran out (a realtime deadline, a delayed message due)
+                    # with no message to take the turn: this thread takes it
+                    self.t.run_locked(lambda: deliver(None))
         finally:
             self.t.deliver_to(None)
         raise ended[0]

@@ -218,9 +218,8 @@ def run_process(name: str, args: Any, body: Any, validate: Any = None,
     code 130 on SIGINT/SIGTERM. `body(scenario, transport) -> exit code`; `validate(scenario)`
     may raise ScenarioError for checks of the process's own arguments; `config` replaces the
     Zenoh config made from the flags; `direct`: a session whose callbacks run in Zenoh's
-    network thread (`Transport`), and Zenoh's runtime tuned for the clock
-    (`use_runtime_for`). A log that cannot be written (a full disk) does not stop
-    the process (SafeStream)."""
+    network thread (`Transport`), on Zenoh's runtime with one thread (`use_runtime_for`). A log
+    that cannot be written (a full disk) does not stop the process (SafeStream)."""
     from protocol.scenario.errors import ScenarioError
     from protocol.scenario.loading import load_scenario
     from protocol.session.transport import Transport, config_from_args, use_runtime_for
@@ -248,8 +247,7 @@ def run_process(name: str, args: Any, body: Any, validate: Any = None,
     except (TlsFilesError, ValueError) as err:
         print(f"{name}: error: {err}", file=sys.stderr)
         return EXIT_CONFIG_ERROR
-    # a process without a clock of its own (the dashboard) keeps Zenoh's default pools
-    use_runtime_for(getattr(args, "realtime", True))
+    use_runtime_for(direct)
     try:
         with Transport(config, key, clock_offset_s=getattr(args, "clock_offset", 0.0),
                        exact_keys=tls is not None, direct=direct) as transport:

@@ -4,9 +4,9 @@ Zenoh callbacks here never block and never call back into Zenoh: they copy the s
 `queue.SimpleQueue` (the inbox) that the process loop drains, so a slow loop can never stall a
 link (a subscriber's full FIFO, or a callback that blocks, stops all reception from that peer
 until it is drained), and samples from several subscribers are handled in one thread, in arrival
-order. The exception is a `direct` session with a handler (`deliver_to`): a lockstep robot
-does its step in the callback itself, in Zenoh's network thread, and saves the thread hop and
-the wake-up per message. The session is always closed on the way out (a declared callback
+order. The exception is a `direct` session with a handler (`deliver_to`): a robot (either
+clock) and the lockstep world do their step in the callback itself, in Zenoh's network thread,
+and save the thread hop and the wake-up per message. The session is always closed on the way out (a declared callback
 subscriber otherwise keeps the process alive: its thread is not a daemon, and `atexit` does not
 help). Counters of
 sent, received and rejected samples per key feed the run's message statistics.
@@ -34,19 +34,21 @@ from protocol.session.tls_files import Tls, TlsFilesError
 
 DEFAULT_LEASE_MS = 2000
 
-LOCKSTEP_RUNTIME = ("(rx: (handover: app), acc: (handover: app), tx: (handover: app), "
-                    "net: (handover: app), app: (worker_threads: 1))")
-"""Zenoh's runtime for a lockstep process: every pool handed over to one worker thread.
-A lockstep step is a chain of small messages, each waiting for the one before, so thread
-hand-offs cost more than they overlap (bench/fleet.py measures it). Realtime keeps Zenoh's
-default pools: there one thread missed most periods of a 100-robot fleet."""
+ONE_THREAD_RUNTIME = ("(rx: (handover: app), acc: (handover: app), tx: (handover: app), "
+                      "net: (handover: app), app: (worker_threads: 1))")
+"""Zenoh's runtime for a process that does its work where Zenoh delivers (a `direct` session):
+every pool handed over to one worker thread. A step is a chain of small messages, each waiting
+for the one before, so thread hand-offs cost more than they overlap, and on a busy machine a
+process with one thread leaves the cores to the others (bench/fleet.py measures both clocks).
+A process that takes its messages from an inbox (the realtime world, the dashboard) keeps
+Zenoh's default pools: on one thread its puts and its deliveries wait for each other."""
 
 
-def use_runtime_for(realtime: bool) -> None:
-    """Choose Zenoh's runtime for this process's clock, before its first session opens (Zenoh
-    reads ZENOH_RUNTIME then). A ZENOH_RUNTIME the user set is left as it is."""
-    if not realtime and "ZENOH_RUNTIME" not in os.environ:
-        os.environ["ZENOH_RUNTIME"] = LOCKSTEP_RUNTIME
+def use_runtime_for(direct: bool) -> None:
+    """Choose Zenoh's runtime for a `direct` process or not, before its first session opens
+    (Zenoh reads ZENOH_RUNTIME then). A ZENOH_RUNTIME the user set is left as it is."""
+    if direct and "ZENOH_RUNTIME" not in os.environ:
+        os.environ["ZENOH_RUNTIME"] = ONE_THREAD_RUNTIME
 
 
 def _tls_link(tls: Tls, listening: bool) -> dict[str, Any]:
