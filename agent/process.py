@@ -143,7 +143,7 @@ class Agent:
         old = {name: getattr(self, name, None) for name in ("state_pub", "cmd_pub", "stats_pub")}
         self.state_pub = t.publisher(keys.state(run, rid), block)
         self.cmd_pub = t.publisher(keys.command(run, rid), block)
-        self.stats_pub = t.publisher(keys.stats(run, rid), block)
+        self.stats_pub = t.publisher(keys.stats(run, rid), True)   # one, at the end: never dropped
         for name, pub in old.items():
             if pub is not None:
                 getattr(self, name).seq = pub.seq

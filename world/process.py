@@ -181,7 +181,8 @@ class World:
                             [nid for nid, _ in s.neighbours(e.a)].index(e.b),
                             [nid for nid, _ in s.neighbours(e.b)].index(e.a)) for e in s.edges]
         self.progress_pub = transport.publisher(keys.progress(run), block)
-        self.stats_pub = transport.publisher(keys.stats(run, keys.WORLD), block)
+        # one message, at the end: never dropped, whichever the clock
+        self.stats_pub = transport.publisher(keys.stats(run, keys.WORLD), True)
         if transport.exact_keys:
             # the routers of a secure run allow only exact keys: one subscription per robot
             # (each delivers into the one inbox, so samples are still taken in arrival order)
