@@ -134,7 +134,8 @@ class RealtimeClock:
             self._enter(max(self.period + 1, int((now - self.t0) / self.dt)))
         if not agent.pending():
             return None
-        active = [nid for nid in agent.nbr_ids if self.counts_in(agent, nid)]
+        lost, alive = agent.lost, agent.alive        # `counts_in`, written out: every turn
+        active = [nid for nid in agent.nbr_ids if nid not in lost and nid in alive]
         ready = agent.inputs.ready(agent.step, active)
         if ready is None and past:
             ready = agent.inputs.fallback(active)

@@ -121,6 +121,7 @@ class Agent:
         self.link_age_ms = [0.0] * len(self.nbr_ids)     # moving averages per neighbour
         self.link_stale = [0.0] * len(self.nbr_ids)
         self.stage = stage
+        self.faulty = bool(stage)   # without faults the stage passes every message as it is
         self.links = {nid: Link("state", nid, robot_id) for nid in self.nbr_ids}
         self.sense_link = Link("sense", keys.WORLD, robot_id)
         # before any sensing is delivered: the configured start pose, no reading
@@ -199,6 +200,8 @@ class Agent:
             self.on_liveliness(item)
         elif item is not None:
             self.receivers[item.tag](item)
+        if not self.faulty:
+            return
         for msg, link in self.stage.due():
             if isinstance(msg, Sense):
                 self.on_sense(msg)
@@ -241,18 +244,20 @@ class Agent:
         msg = self.t.decode(item, State, sender)
         if not isinstance(msg, State) or not self.admitted(item.key, msg.step, msg.round):
             return
-        link = self.links[msg.sender]
-        verdict = self.stage.receive(msg, item.payload, link,
-                                     lambda raw: self.t.verdict(raw, State, sender))
-        if verdict.rejected is not None:
-            self.t.reject(item.key, verdict.rejected)
-        if verdict.content_lost:
-            return
+        arrived = True
+        if self.faulty:
+            verdict = self.stage.receive(msg, item.payload, self.links[sender],
+                                         lambda raw: self.t.verdict(raw, State, sender))
+            if verdict.rejected is not None:
+                self.t.reject(item.key, verdict.rejected)
+            if verdict.content_lost:
+                return
+            arrived = verdict.arrived
         age = item.received - msg.sent
         self.ages.append(age)
-        slot = self.slot[msg.sender]
+        slot = self.slot[sender]
         self.link_age_ms[slot] += LINK_SMOOTHING * (age * 1e3 - self.link_age_ms[slot])
-        if not verdict.arrived:        # held by the delay line: `handle` takes it when due
+        if not arrived:        # held by the delay line: `handle` takes it when due
             return
         reason = self.inputs.offer(msg, (self.step, self.round))
         if reason is not None:

@@ -1,5 +1,8 @@
-"""A lockstep robot's start: its sensing of step 0 and its neighbours' states come from other
-senders than its start order, in any order; whichever comes last, it computes step 0.
+"""A robot's turns that no message brings.
+
+- Lockstep, the start: a robot's sensing of step 0 and its neighbours' states come from other
+  senders than its start order, in any order; whichever comes last, it computes step 0.
+- Realtime, the deadline: the robot's own thread takes the turn at three quarters of a period.
 
 A robot process is driven here in-process over loopback Zenoh: the test plays the world, the
 orchestrator and the robot's neighbours, with the run's key."""
@@ -10,7 +13,7 @@ import threading
 import time
 
 from conftest import CONFIGS, wait_for
-from agent.clock import LockstepClock
+from agent.clock import LockstepClock, RealtimeClock
 from agent.process import Agent, Stop
 from faults.schedule import FaultSchedule
 from faults.shim import ReceiveShim
@@ -81,6 +84,84 @@ def test_a_robot_whose_start_comes_after_all_its_inputs_of_step_0_computes_step_
             assert len(ended) == 1 and isinstance(ended[0], Stop), ended
         finally:
             if robot.is_alive():            # unblock a robot that never computed
+                driver.session.put(keys.control(RUN), encode(Control(
+                    keys.ORCHESTRATOR, 3, time.time(), "stop"), run_key))
+                robot.join(10.0)
+
+
+
+def test_a_realtime_robot_takes_its_deadline_turns_itself() -> None:
+    """Realtime: the turn at three quarters of a period is the robot's own (its other turns run
+    where Zenoh delivers, and no message comes then). Without it the next sensing would find
+    the last deadline passed and compute its period at once, with the states of the one before
+    (stale), instead of waiting for this period's. And a period whose states never come is
+    computed at its deadline with the latest ones. dt = 0.2 s leaves the test's messages a
+    wide window."""
+    s = load_scenario(CONFIGS / "paper-4-agents.yaml", ["dt=0.2"])
+    rid = "r2"
+    neighbours = [nid for nid, _ in s.neighbours(rid)]
+    port, = free_ports(1)
+    endpoint = f"tcp/127.0.0.1:{port}"
+    run_key = new_run_key()
+    ended: list[BaseException] = []
+    with Transport(session_config([endpoint], []), run_key, direct=True) as robot_side, \
+            Transport(session_config([], [endpoint]), run_key) as driver:
+        agent = Agent(s, rid, RUN, robot_side, RealtimeClock(s.dt),
+                      ReceiveShim(FaultSchedule.from_scenario(s), True))
+
+        def run_robot() -> None:
+            try:
+                agent.wait_until_started(20.0)
+                agent.loop()
+            except BaseException as why:    # noqa: B902 (the test reads it)
+                ended.append(why)
+
+        robot = threading.Thread(target=run_robot, name="robot")
+        robot.start()
+        try:
+            commands: list[tuple[Command, float]] = []
+            driver.session.declare_subscriber(
+                keys.command(RUN, rid), lambda sample: commands.append(
+                    (decode(sample.payload.to_bytes(), Command, rid, run_key), time.time())))
+            for who in (keys.WORLD, keys.ORCHESTRATOR, *neighbours):
+                driver.declare_token(keys.alive(RUN, who))
+            wait_for(lambda: driver.token_alive(keys.ready(RUN, rid)), what="ready")
+            start = time.time()
+            driver.session.put(keys.control(RUN), encode(Control(
+                keys.ORCHESTRATOR, 1, start, "start"), run_key))
+            pose = s.robots[s.index_of(rid)].pose
+
+            def period(k: int, with_states: bool) -> None:
+                wait_for(lambda: time.time() >= start + k * s.dt, what=f"period {k}")
+                driver.session.put(keys.sense(RUN, rid), encode(Sense(
+                    keys.WORLD, k + 1, time.time(), k, k * s.dt, pose, (0.0, 0.0), False, 0.0,
+                    False, []), run_key))
+                for seq, nid in enumerate(neighbours if with_states else [], 1):
+                    driver.session.put(keys.state(RUN, nid), encode(State(
+                        nid, 10 * k + seq, time.time(), k, 1, (0.5 * seq, -1.0), (0.0, 0.0),
+                        0.0), run_key))
+
+            def steps() -> list[int]:
+                return [c.step for c, _ in commands]
+            period(0, with_states=True)
+            wait_for(lambda: steps() == [0], timeout=5.0, what="the command of period 0")
+            # the sensing of period 1 comes after period 0's deadline, its states right after
+            period(1, with_states=True)
+            wait_for(lambda: steps() == [0, 1], timeout=5.0, what="the command of period 1")
+            assert agent.stale_inputs == 0, "period 1 computed before its states came"
+            # period 2: no state comes; the robot computes at its deadline, with the latest
+            period(2, with_states=False)
+            wait_for(lambda: steps() == [0, 1, 2], timeout=5.0, what="the command of period 2")
+            assert agent.stale_inputs == 1
+            assert commands[2][1] >= start + 2.75 * s.dt - 0.01, "computed before its deadline"
+            assert not ended
+            driver.session.put(keys.control(RUN), encode(Control(
+                keys.ORCHESTRATOR, 2, time.time(), "stop"), run_key))
+            robot.join(10.0)
+            assert not robot.is_alive()
+            assert len(ended) == 1 and isinstance(ended[0], Stop), ended
+        finally:
+            if robot.is_alive():
                 driver.session.put(keys.control(RUN), encode(Control(
                     keys.ORCHESTRATOR, 3, time.time(), "stop"), run_key))
                 robot.join(10.0)

@@ -231,10 +231,12 @@ class RealtimeInputs:
 
     def ready(self, step: int, active: list[str]) -> Inputs | None:
         """Every neighbour to wait for has sent a state of this period: the inputs, else None."""
-        held = [self.latest.get(n) for n in active]
-        if all(st is not None and st.step >= step for st in held):
-            return self._inputs(active)
-        return None
+        latest = self.latest
+        for n in active:            # a loop that stops at the first one missing: every turn
+            st = latest.get(n)      # asks this
+            if st is None or st.step < step:
+                return None
+        return self._inputs(active)
 
     def fallback(self, active: list[str]) -> Inputs | None:
         """At the deadline: the latest of each (None if one has sent nothing yet)."""
