@@ -19,7 +19,8 @@ notes the step, and puts the sensings from its main thread):
           wakes for the deadline itself; Zenoh's default runtime pools;
   direct  callbacks run in Zenoh's network thread (`indirect=False`) and do the work there; the
           main thread only wakes for the deadline; every process on Zenoh's runtime with one
-          thread for every pool (bench/zenoh_floor.py's ONE_THREAD_RUNTIME).
+          thread for every pool (bench/zenoh_floor.py's ONE_THREAD_RUNTIME), keeping that
+          thread's Python thread state between calls.
 
 Prints missed robot-periods, stale periods, late world ticks and the message age p50 / p99 (the
 largest of the robots') over the periods after a one-second warm-up.
@@ -44,7 +45,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from zenoh_floor import (  # noqa: E402
-    _config, _die_with_parent, _free_ports, _wait_alive, child_env, ring)
+    _config, _die_with_parent, _free_ports, _keep_thread_state, _wait_alive, child_env, ring)
 
 VARIANTS = ("queue", "direct")
 DT = 0.025
@@ -132,6 +133,7 @@ def robot(cfg: dict) -> None:
     def make_callback(sender: str):
         if variant == "direct":
             def on_sample(sample) -> None:
+                _keep_thread_state()
                 with lock:
                     offer(sender, sample.payload.to_bytes(), time.time())
             return zenoh.handlers.Callback(on_sample, indirect=False)

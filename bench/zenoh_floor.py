@@ -19,7 +19,8 @@ Variants, i.e. how a process gets its samples:
           thread takes it from there;
   fifo    a FifoChannel handler per subscription, `recv` in the main thread;
   direct  callbacks run in Zenoh's own network thread (`indirect=False`) and do the step there,
-          on Zenoh's runtime with one thread for every pool (ONE_THREAD_RUNTIME).
+          on Zenoh's runtime with one thread for every pool (ONE_THREAD_RUNTIME), keeping
+          that thread's Python thread state between calls (`_keep_thread_state`).
 
 Prints steps/s over the steps after a warm-up. The processes this starts are ended on the way
 out (also on Ctrl-C), and each child dies with its parent (PR_SET_PDEATHSIG).
@@ -47,6 +48,20 @@ ONE_THREAD_RUNTIME = ("(rx: (handover: app), acc: (handover: app), tx: (handover
                       "net: (handover: app), app: (worker_threads: 1))")
 """Zenoh's runtime with every pool handed over to one worker thread: the `direct` variant's (its
 callbacks do the work in that thread). The other variants keep Zenoh's default pools."""
+
+
+_KEPT: set[int] = set()
+
+
+def _keep_thread_state() -> None:
+    """In a callback with `indirect=False` (a thread of Zenoh's runtime, unknown to Python):
+    keep this thread's Python thread state instead of having one made and deleted around every
+    call (one PyGILState_Ensure left unreleased, once per thread), as the project's transport
+    does; a fresh thread state maps and unmaps its frame stack each time."""
+    ident = threading.get_ident()
+    if ident not in _KEPT:
+        _KEPT.add(ident)
+        ctypes.pythonapi.PyGILState_Ensure()
 
 
 def child_env(variant: str) -> dict[str, str]:
@@ -156,6 +171,7 @@ def robot(cfg: dict) -> None:
     def make_callback(kind: str):
         if variant == "direct":
             def on_sample(sample) -> None:
+                _keep_thread_state()
                 with lock:              # several network threads may deliver at once
                     offer(kind, _step_of(sample))
         else:
@@ -206,6 +222,8 @@ def world(cfg: dict) -> None:
             pub.put(_payload(step, size))
 
     def on_command(sample) -> None:
+        if variant == "direct":
+            _keep_thread_state()
         with lock:
             progress["in"] += 1
             if progress["in"] < n:

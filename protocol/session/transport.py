@@ -15,6 +15,7 @@ sent, received and rejected samples per key feed the run's message statistics.
 from __future__ import annotations
 
 import argparse
+import ctypes
 import json
 import os
 import queue
@@ -42,6 +43,24 @@ for the one before, so thread hand-offs cost more than they overlap, and on a bu
 process with one thread leaves the cores to the others (bench/fleet.py measures both clocks).
 A process that takes its messages from an inbox (the realtime world, the dashboard) keeps
 Zenoh's default pools: on one thread its puts and its deliveries wait for each other."""
+
+
+_KEPT_THREAD_STATES: set[int] = set()
+
+
+def keep_thread_state() -> None:
+    """Keep the Python thread state of the Zenoh thread this runs in for the process's life.
+
+    A callback with `indirect=False` runs in a thread of Zenoh's runtime, which Python does
+    not know: each call makes a thread state for it and deletes it on return (PyGILState_Ensure
+    and PyGILState_Release), and each new thread state maps and unmaps its own frame stack.
+    That was a tenth of the lockstep world's network thread (mmap, munmap and their page
+    faults, `perf`). One PyGILState_Ensure left unreleased, once per thread, makes every later
+    call reuse the same thread state."""
+    ident = threading.get_ident()
+    if ident not in _KEPT_THREAD_STATES:
+        _KEPT_THREAD_STATES.add(ident)
+        ctypes.pythonapi.PyGILState_Ensure()
 
 
 def use_runtime_for(direct: bool) -> None:
@@ -280,7 +299,11 @@ class Transport:
             deliver(Sample(tag, str(sample.key_expr), sample.payload.to_bytes(),
                            time.time() - offset))
 
-        callback = zenoh.handlers.Callback(on_sample, indirect=False) if self.direct \
+        def on_sample_direct(sample: zenoh.Sample) -> None:
+            keep_thread_state()
+            on_sample(sample)
+
+        callback = zenoh.handlers.Callback(on_sample_direct, indirect=False) if self.direct \
             else on_sample
         self._entities.append(self.session.declare_subscriber(key, callback))
 
