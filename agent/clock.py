@@ -118,14 +118,11 @@ class RealtimeClock:
     def latest_allowed(self, agent: "Agent", ahead: int) -> int | None:
         return realtime_latest_step(agent.t.now(), agent.start_wall, self.dt)
 
-    def counts_in(self, agent: "Agent", nid: str) -> bool:
-        """A neighbour the world counts in whose token this robot itself still sees: one whose
-        lease ran out is left out at once, without waiting for the world's word."""
-        return nid not in agent.lost and nid in agent.alive
-
     def inputs(self, agent: "Agent") -> Inputs | None:
         """This period's states if all are in; past the deadline, the latest ones (and on to
-        the next period)."""
+        the next period). The neighbours waited for are those the world counts in whose token
+        this robot itself still sees: one whose lease ran out is left out at once, without
+        waiting for the world's word."""
         now = time.monotonic()
         past = now >= self.deadline
         if past:
@@ -134,7 +131,7 @@ class RealtimeClock:
             self._enter(max(self.period + 1, int((now - self.t0) / self.dt)))
         if not agent.pending():
             return None
-        lost, alive = agent.lost, agent.alive        # `counts_in`, written out: every turn
+        lost, alive = agent.lost, agent.alive        # every turn asks: no call per neighbour
         active = [nid for nid in agent.nbr_ids if nid not in lost and nid in alive]
         ready = agent.inputs.ready(agent.step, active)
         if ready is None and past:

@@ -6,10 +6,10 @@ link (a subscriber's full FIFO, or a callback that blocks, stops all reception f
 until it is drained), and samples from several subscribers are handled in one thread, in arrival
 order. The exception is a `direct` session with a handler (`deliver_to`): a robot (either
 clock) and the lockstep world do their step in the callback itself, in Zenoh's network thread,
-and save the thread hop and the wake-up per message. The session is always closed on the way out (a declared callback
-subscriber otherwise keeps the process alive: its thread is not a daemon, and `atexit` does not
-help). Counters of
-sent, received and rejected samples per key feed the run's message statistics.
+and save the thread hop and the wake-up per message. The session is always closed on the way
+out (a declared callback subscriber otherwise keeps the process alive: its thread is not a
+daemon, and `atexit` does not help). Counters of sent, received and rejected samples per key
+feed the run's message statistics.
 """
 
 from __future__ import annotations
@@ -42,7 +42,7 @@ every pool handed over to one worker thread. A step is a chain of small messages
 for the one before, so thread hand-offs cost more than they overlap, and on a busy machine a
 process with one thread leaves the cores to the others (bench/fleet.py measures both clocks).
 A process that takes its messages from an inbox (the realtime world, the dashboard) keeps
-Zenoh's default pools: on one thread its puts and its deliveries wait for each other."""
+Zenoh's default pools: the realtime world on one thread fell further behind its ticks."""
 
 
 _KEPT_THREAD_STATES: set[int] = set()
