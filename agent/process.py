@@ -24,6 +24,7 @@ the sensing its link delivered and uses the neighbour states theirs did. After a
 from __future__ import annotations
 
 import json
+import os
 import signal
 import threading
 import time
@@ -96,6 +97,7 @@ class Agent:
         self.alive: set[str] = set()
         self.departed: set[str] = set()   # neighbours whose token this robot saw go
         self.thawed = False        # set by the SIGCONT handler (`main_agent`)
+        self.continue_fd: int | None = None   # the signal wake-up pipe's read end (`main_agent`)
         self.lost: frozenset[str] = frozenset()   # counted out of this step (by the world)
         self.started = False
         self.start_wall: float | None = None
@@ -176,6 +178,8 @@ class Agent:
         self.alive = set()
         self.departed = set()
         self.thawed = False
+        self.was_continued()             # this thaw's byte, if still in the pipe, is taken
+        self.thawed = False
         self.inputs.restart()
         self.stage.restart()
         self.synced = False
@@ -192,9 +196,23 @@ class Agent:
 
     # --- receive ------------------------------------------------------------------------------
 
+    def was_continued(self) -> bool:
+        """Whether a SIGCONT has come. Python runs signal handlers in the main thread only, and
+        a turn in Zenoh's thread may come first: just after a thaw that thread delivers what the
+        stale session had buffered while the main thread waits for the GIL. The C-level handler
+        writes the signal's number to the wake-up pipe at once, so the turn reads it there."""
+        if self.thawed:
+            return True
+        if self.continue_fd is not None:
+            try:
+                self.thawed = signal.SIGCONT in os.read(self.continue_fd, 64)
+            except BlockingIOError:         # nothing came: the usual case
+                pass
+        return self.thawed
+
     def handle(self, item: Sample | LivelinessChange | None) -> None:
         """One inbox item, then whatever the receiving stage's delay line releases."""
-        if self.thawed:             # before anything the stale session says (its peers are gone)
+        if self.was_continued():    # before anything the stale session says (its peers are gone)
             raise Thawed()
         if isinstance(item, LivelinessChange):
             self.on_liveliness(item)
@@ -500,6 +518,9 @@ def main_agent(s: Scenario, robot_id: str, run: str, transport: Transport, realt
     def on_continue(_signum: int, _frame: object) -> None:
         agent.thawed = True        # acted on in the loop, before the next inbox item
     signal.signal(signal.SIGCONT, on_continue)
+    agent.continue_fd, wake_in = os.pipe2(os.O_NONBLOCK | os.O_CLOEXEC)
+    os.set_blocking(wake_in, False)
+    signal.set_wakeup_fd(wake_in, warn_on_full_buffer=False)
     try:
         try:
             agent.wait_until_started(start_timeout, join)
