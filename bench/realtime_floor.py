@@ -32,7 +32,6 @@ import argparse
 import json
 import os
 import queue
-import signal
 import struct
 import subprocess
 import sys
@@ -45,7 +44,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from zenoh_floor import (  # noqa: E402
-    _config, _die_with_parent, _free_ports, _keep_thread_state, _wait_alive, child_env, ring)
+    _config, _keep_thread_state, _wait_alive, child_env, end_processes, process_configs, ring,
+    run_child)
 
 VARIANTS = ("queue", "direct")
 DT = 0.025
@@ -230,24 +230,8 @@ def run_realtime_floor(graph: list[list[int]], sizes: dict[str, int | list[int]]
     after a one-second warm-up, payloads as in `zenoh_floor.run_floor`."""
     if variant not in VARIANTS:
         raise ValueError(f"variant {variant!r}: one of {', '.join(VARIANTS)}")
-    n = len(graph)
-    ids = list(ids) if ids is not None else [f"r{i + 1}" for i in range(n)]
-
-    def size_of(kind: str, i: int) -> int:
-        value = sizes[kind]
-        return value[i] if isinstance(value, list) else value
     warmup = round(1.0 / DT)
-    ep = [f"tcp/127.0.0.1:{p}" for p in _free_ports(n + 1)]         # ep[n] is the world's
-    common = {"run": f"{os.getpid()}-{time.monotonic_ns() % 10 ** 9}", "variant": variant,
-              "warmup": warmup}
-    configs = [{**common, "role": "world", "listen": ep[n], "ids": ids,
-                "steps": warmup + round(seconds / DT),
-                "sizes": {"sense": [size_of("sense", i) for i in range(n)]}}]
-    for i, nbrs in enumerate(graph):
-        configs.append({**common, "role": "robot", "id": ids[i], "listen": ep[i],
-                        "sizes": {k: size_of(k, i) for k in ("state", "cmd")},
-                        "neighbours": [ids[j] for j in nbrs],
-                        "connect": [ep[n]] + [ep[j] for j in nbrs if j < i]})
+    configs = process_configs(graph, sizes, ids, variant, warmup + round(seconds / DT), warmup)
     procs: list[subprocess.Popen] = []
     with tempfile.TemporaryFile("w+") as log:
         try:
@@ -269,15 +253,7 @@ def run_realtime_floor(graph: list[list[int]], sizes: dict[str, int | list[int]]
                                max(r["ages"][0] for r in robots) * 1e3,
                                max(r["ages"][1] for r in robots) * 1e3, w["wall_s"])
         finally:
-            for p in procs:             # only ours, by pid
-                if p.poll() is None:
-                    p.terminate()
-            for p in procs:
-                try:
-                    p.wait(timeout=3)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-                    p.wait()
+            end_processes(procs)
 
 
 def main() -> None:
@@ -291,10 +267,7 @@ def main() -> None:
     parser.add_argument("--parent", type=int, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
-        _die_with_parent(args.parent)
-        signal.signal(signal.SIGINT, signal.SIG_IGN)   # the parent ends us on Ctrl-C
-        cfg = json.loads(args.child)
-        (world if cfg["role"] == "world" else robot)(cfg)
+        run_child(args.child, args.parent, world, robot)
         return
     sense, state, cmd = (int(x) for x in args.sizes.split(","))
     for variant in VARIANTS if args.variant == "all" else (args.variant,):

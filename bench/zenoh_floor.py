@@ -287,6 +287,53 @@ def ring(n: int) -> list[list[int]]:
     return [sorted({(i - 1) % n, (i + 1) % n} - {i}) for i in range(n)]
 
 
+def end_processes(procs: list[subprocess.Popen]) -> None:
+    """Terminate the floor's processes that are still running (only ours, by pid), then kill
+    any that do not leave within 3 s."""
+    for p in procs:
+        if p.poll() is None:
+            p.terminate()
+    for p in procs:
+        try:
+            p.wait(timeout=3)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+
+def run_child(child: str, parent: int, world, robot) -> None:
+    """A child's whole life: die with the parent, leave Ctrl-C to it, play its role."""
+    _die_with_parent(parent)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)   # the parent ends us on Ctrl-C
+    cfg = json.loads(child)
+    (world if cfg["role"] == "world" else robot)(cfg)
+
+
+def process_configs(graph: list[list[int]], sizes: dict[str, int | list[int]],
+                    ids: list[str] | None, variant: str, steps: int,
+                    warmup: int) -> list[dict]:
+    """The world's config, then each robot's: the keys' run name, loopback endpoints (every
+    robot dials the world and its lower-numbered neighbours) and payload sizes (`sizes`: each
+    kind one size or one per robot)."""
+    n = len(graph)
+    ids = list(ids) if ids is not None else [f"r{i + 1}" for i in range(n)]
+
+    def size_of(kind: str, i: int) -> int:
+        value = sizes[kind]
+        return value[i] if isinstance(value, list) else value
+    ep = [f"tcp/127.0.0.1:{p}" for p in _free_ports(n + 1)]          # ep[n] is the world's
+    common = {"run": f"{os.getpid()}-{time.monotonic_ns() % 10 ** 9}", "variant": variant,
+              "warmup": warmup}
+    configs = [{**common, "role": "world", "listen": ep[n], "ids": ids, "steps": steps,
+                "sizes": {"sense": [size_of("sense", i) for i in range(n)]}}]
+    for i, nbrs in enumerate(graph):
+        configs.append({**common, "role": "robot", "id": ids[i], "listen": ep[i],
+                        "sizes": {k: size_of(k, i) for k in ("state", "cmd")},
+                        "neighbours": [ids[j] for j in nbrs],
+                        "connect": [ep[n]] + [ep[j] for j in nbrs if j < i]})
+    return configs
+
+
 def run_floor(graph: list[list[int]], sizes: dict[str, int | list[int]], steps: int = 2000,
               variant: str = "queue", ids: list[str] | None = None, warmup: int | None = None,
               timeout: float = 600.0) -> float:
@@ -295,24 +342,8 @@ def run_floor(graph: list[list[int]], sizes: dict[str, int | list[int]], steps: 
     command's size grows with its robot's neighbours); `ids` the robots' names (in the keys)."""
     if variant not in VARIANTS:
         raise ValueError(f"variant {variant!r}: one of {', '.join(VARIANTS)}")
-    n = len(graph)
-    ids = list(ids) if ids is not None else [f"r{i + 1}" for i in range(n)]
-
-    def size_of(kind: str, i: int) -> int:
-        value = sizes[kind]
-        return value[i] if isinstance(value, list) else value
-    ports = _free_ports(n + 1)
-    ep = [f"tcp/127.0.0.1:{p}" for p in ports]          # ep[n] is the world's
-    run = f"{os.getpid()}-{time.monotonic_ns() % 10 ** 9}"
-    common = {"run": run, "variant": variant}
     warmup = min(50, steps // 10) if warmup is None else warmup
-    configs = [{**common, "role": "world", "listen": ep[n], "ids": ids, "steps": steps,
-                "warmup": warmup, "sizes": {"sense": [size_of("sense", i) for i in range(n)]}}]
-    for i, nbrs in enumerate(graph):
-        configs.append({**common, "role": "robot", "id": ids[i], "listen": ep[i],
-                        "sizes": {k: size_of(k, i) for k in ("state", "cmd")},
-                        "neighbours": [ids[j] for j in nbrs],
-                        "connect": [ep[n]] + [ep[j] for j in nbrs if j < i]})
+    configs = process_configs(graph, sizes, ids, variant, steps, warmup)
     procs: list[subprocess.Popen] = []
     with tempfile.TemporaryFile("w+") as log:
         try:
@@ -331,15 +362,7 @@ def run_floor(graph: list[list[int]], sizes: dict[str, int | list[int]], steps: 
                                    + log.read()[-2000:])
             return json.loads(out.strip().splitlines()[-1])["steps_per_s"]
         finally:
-            for p in procs:             # only ours, by pid
-                if p.poll() is None:
-                    p.terminate()
-            for p in procs:
-                try:
-                    p.wait(timeout=3)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-                    p.wait()
+            end_processes(procs)
 
 
 def main() -> None:
@@ -353,10 +376,7 @@ def main() -> None:
     parser.add_argument("--parent", type=int, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
-        _die_with_parent(args.parent)
-        signal.signal(signal.SIGINT, signal.SIG_IGN)   # the parent ends us on Ctrl-C
-        cfg = json.loads(args.child)
-        (world if cfg["role"] == "world" else robot)(cfg)
+        run_child(args.child, args.parent, world, robot)
         return
     sense, state, cmd = (int(x) for x in args.sizes.split(","))
     sizes = {"sense": sense, "state": state, "cmd": cmd}

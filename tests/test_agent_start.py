@@ -26,6 +26,22 @@ from protocol.wire.messages import Command, Control, Sense, State, decode, encod
 RUN = "start-race"
 
 
+def start_robot(agent: Agent) -> tuple[threading.Thread, list[BaseException]]:
+    """The robot's wait for its start and its loop, in a thread; what ended it is kept."""
+    ended: list[BaseException] = []
+
+    def run_robot() -> None:
+        try:
+            agent.wait_until_started(20.0)
+            agent.loop()
+        except BaseException as why:    # noqa: B902 (the test reads it)
+            ended.append(why)
+
+    robot = threading.Thread(target=run_robot, name="robot")
+    robot.start()
+    return robot, ended
+
+
 
 def test_a_robot_whose_start_comes_after_all_its_inputs_of_step_0_computes_step_0() -> None:
     s = load_scenario(CONFIGS / "paper-4-agents.yaml")
@@ -34,21 +50,11 @@ def test_a_robot_whose_start_comes_after_all_its_inputs_of_step_0_computes_step_
     port, = free_ports(1)
     endpoint = f"tcp/127.0.0.1:{port}"
     run_key = new_run_key()
-    ended: list[BaseException] = []
     with Transport(session_config([endpoint], []), run_key, direct=True) as robot_side, \
             Transport(session_config([], [endpoint]), run_key) as driver:
         agent = Agent(s, rid, RUN, robot_side, LockstepClock(),
                       ReceiveShim(FaultSchedule.from_scenario(s), False))
-
-        def run_robot() -> None:
-            try:
-                agent.wait_until_started(20.0)
-                agent.loop()
-            except BaseException as why:    # noqa: B902 (the test reads it)
-                ended.append(why)
-
-        robot = threading.Thread(target=run_robot, name="robot")
-        robot.start()
+        robot, ended = start_robot(agent)
         try:
             published: dict[str, list] = {"state": [], "cmd": []}
             for tag, key, kind in (("state", keys.state(RUN, rid), State),
@@ -103,21 +109,11 @@ def test_a_realtime_robot_takes_its_deadline_turns_itself() -> None:
     port, = free_ports(1)
     endpoint = f"tcp/127.0.0.1:{port}"
     run_key = new_run_key()
-    ended: list[BaseException] = []
     with Transport(session_config([endpoint], []), run_key, direct=True) as robot_side, \
             Transport(session_config([], [endpoint]), run_key) as driver:
         agent = Agent(s, rid, RUN, robot_side, RealtimeClock(s.dt),
                       ReceiveShim(FaultSchedule.from_scenario(s), True))
-
-        def run_robot() -> None:
-            try:
-                agent.wait_until_started(20.0)
-                agent.loop()
-            except BaseException as why:    # noqa: B902 (the test reads it)
-                ended.append(why)
-
-        robot = threading.Thread(target=run_robot, name="robot")
-        robot.start()
+        robot, ended = start_robot(agent)
         try:
             commands: list[tuple[Command, float]] = []
             driver.session.declare_subscriber(
