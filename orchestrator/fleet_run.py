@@ -783,16 +783,15 @@ class FleetRun:
         return None
 
     def _hosts_note(self, transport: Transport, wait_s: float = 0.5) -> str:
-        """Hosts lost (their daemons' tokens went), giving the news a moment to arrive: longer,
-        up to a lease and a half, while a process of a host not known to be lost has lost its
-        token (the world may have stopped the run on a robot of a killed host before this
-        process's link to that host's daemon lapsed)."""
+        """Hosts lost (their daemons' tokens went), giving the news a moment to arrive: up to a
+        lease and a half while no host is known to be lost (the world may have stopped the run
+        on a robot of a killed host before this process's links to that host lapsed)."""
         if not self.remote_hosts:
             return ""
         began = time.monotonic()
         longest = began + 1.5 * DEFAULT_LEASE_MS / 1000
         while (now := time.monotonic()) < longest and (
-                now < began + wait_s or self._gone_from_unlost_hosts()):
+                now < began + wait_s or not self.hosts_lost):
             item = transport.poll(0.05)
             if isinstance(item, LivelinessChange):
                 self._note_alive(item)
@@ -800,13 +799,6 @@ class FleetRun:
                 self.stats_samples.append(item)
         return "".join(f"; host {h['host']} was lost with {', '.join(h['processes'])}"
                        for h in self.hosts_lost)
-
-    def _gone_from_unlost_hosts(self) -> bool:
-        """Whether a process placed on a remote host that is not known to be lost has lost its
-        liveliness token."""
-        return any(name not in self.alive and not self.remote_hosts[host].lost
-                   for name, host in self.placement.items()
-                   if host in self.remote_hosts and name in self.processes)
 
     def _dead_processes_note(self, wait_s: float = 0.5) -> str:
         """Which processes have exited, giving a just-killed one a moment to be reaped."""
