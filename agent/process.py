@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import json
 import os
+import select
 import signal
 import threading
 import time
@@ -98,6 +99,7 @@ class Agent:
         self.departed: set[str] = set()   # neighbours whose token this robot saw go
         self.thawed = False        # set by the SIGCONT handler (`main_agent`)
         self.continue_fd: int | None = None   # the signal wake-up pipe's read end (`main_agent`)
+        self.continue_poll: select.poll | None = None
         self.lost: frozenset[str] = frozenset()   # counted out of this step (by the world)
         self.started = False
         self.start_wall: float | None = None
@@ -203,12 +205,21 @@ class Agent:
         writes the signal's number to the wake-up pipe at once, so the turn reads it there."""
         if self.thawed:
             return True
-        if self.continue_fd is not None:
+        # asked with poll, not by reading: a read of the empty pipe, every turn, raised an
+        # OSError whose message was decoded from the locale each time (4 % of a robot's CPU)
+        if self.continue_poll is not None and self.continue_poll.poll(0):
+            assert self.continue_fd is not None
             try:
                 self.thawed = signal.SIGCONT in os.read(self.continue_fd, 64)
-            except BlockingIOError:         # nothing came: the usual case
+            except BlockingIOError:         # another thread took the bytes first
                 pass
         return self.thawed
+
+    def listen_for_continue(self, fd: int) -> None:
+        """Take the thaws from `fd`, the read end of the signal wake-up pipe."""
+        self.continue_fd = fd
+        self.continue_poll = select.poll()
+        self.continue_poll.register(fd, select.POLLIN)
 
     def handle(self, item: Sample | LivelinessChange | None) -> None:
         """One inbox item, then whatever the receiving stage's delay line releases."""
@@ -518,7 +529,8 @@ def main_agent(s: Scenario, robot_id: str, run: str, transport: Transport, realt
     def on_continue(_signum: int, _frame: object) -> None:
         agent.thawed = True        # acted on in the loop, before the next inbox item
     signal.signal(signal.SIGCONT, on_continue)
-    agent.continue_fd, wake_in = os.pipe2(os.O_NONBLOCK | os.O_CLOEXEC)
+    continue_fd, wake_in = os.pipe2(os.O_NONBLOCK | os.O_CLOEXEC)
+    agent.listen_for_continue(continue_fd)
     os.set_blocking(wake_in, False)
     signal.set_wakeup_fd(wake_in, warn_on_full_buffer=False)
     try:

@@ -299,6 +299,10 @@ class Transport:
             deliver(Sample(tag, str(sample.key_expr), sample.payload.to_bytes(),
                            time.time() - offset))
 
+        if "*" not in key:      # an exact key: every sample's is this one (no call to ask)
+            def on_sample(sample: zenoh.Sample) -> None:  # noqa: F811
+                deliver(Sample(tag, key, sample.payload.to_bytes(), time.time() - offset))
+
         def on_sample_direct(sample: zenoh.Sample) -> None:
             keep_thread_state()
             on_sample(sample)
