@@ -17,7 +17,7 @@ import time
 from typing import TYPE_CHECKING
 
 from faults.shim import ReceiveShim
-from protocol.wire.admission import realtime_latest_step
+from protocol.wire.admission import realtime_latest_step, realtime_slack_steps
 from protocol.wire.messages import Sense
 from protocol.rules.inputs import Inputs, LockstepInputs, RealtimeInputs
 
@@ -84,6 +84,7 @@ class RealtimeClock:
 
     def __init__(self, dt: float) -> None:
         self.dt = dt
+        self.slack = realtime_slack_steps(dt)
         self.t0 = 0.0
         self.period = 0
         self.deadline = 0.0
@@ -116,7 +117,7 @@ class RealtimeClock:
         return max(0.0, remaining)
 
     def latest_allowed(self, agent: "Agent", ahead: int) -> int | None:
-        return realtime_latest_step(agent.t.now(), agent.start_wall, self.dt)
+        return realtime_latest_step(agent.t.now(), agent.start_wall, self.dt, self.slack)
 
     def inputs(self, agent: "Agent") -> Inputs | None:
         """This period's states if all are in; past the deadline, the latest ones (and on to

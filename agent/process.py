@@ -92,6 +92,8 @@ class Agent:
         self.nbr_ids = [nid for nid, _ in self.neighbours]
         self.nbr_weight = [w for _, w in self.neighbours]
         self.slot = {nid: i for i, nid in enumerate(self.nbr_ids)}
+        self.state_senders = {keys.state(run, nid): nid for nid in self.nbr_ids}
+        """Each subscribed state key's sender (the robot subscribes to these keys only)."""
         exact = s.controller.neighbour_velocity == "exact"
         self.needed = {keys.WORLD, keys.ORCHESTRATOR, *self.nbr_ids}
         self.declare()
@@ -261,6 +263,9 @@ class Agent:
         if not isinstance(msg, Sense) or not self.admitted(item.key, msg.step, 1):
             return
         self.ages.append(item.received - msg.sent)
+        if not self.faulty:           # the stage passes it as it is
+            self.on_sense(msg)
+            return
         verdict = self.stage.receive(msg, item.payload, self.sense_link,
                                      lambda raw: self.t.verdict(raw, Sense, keys.WORLD))
         if verdict.rejected is not None:
@@ -269,7 +274,7 @@ class Agent:
             self.on_sense(msg, verdict.content_lost)
 
     def receive_state(self, item: Sample) -> None:
-        sender = keys.robot_of(item.key)
+        sender = self.state_senders[item.key]
         msg = self.t.decode(item, State, sender)
         if not isinstance(msg, State) or not self.admitted(item.key, msg.step, msg.round):
             return

@@ -135,6 +135,8 @@ class World:
         self.ids = s.robot_ids
         self.n = len(self.ids)
         self.index = {rid: i for i, rid in enumerate(self.ids)}
+        self.command_senders = {keys.command(run, rid): rid for rid in self.ids}
+        """Each robot's command key and its id (a key not here is no robot of the run's)."""
         self.leader = self.index[s.leader]
         self.follower = np.array([rid != s.leader for rid in self.ids])
         self.z = np.array([r.z for r in s.robots], dtype=float)
@@ -150,6 +152,7 @@ class World:
         # the receiving stage: under network faults (lockstep) the world applies the newest
         # command each link has delivered, holding it until a newer one arrives
         self.stage = stage
+        self.faulty = bool(stage)   # without faults the stage passes every command as it is
         self.cmd_links = [Link("cmd", rid, keys.WORLD) for rid in self.ids]
         self.stage.count("commands_not_fresh", 0)
         self.stage.count("corrupted", 0)
@@ -239,7 +242,8 @@ class World:
             command = self.receive_command(item)
             if command is not None:
                 arrived.append(command)
-        arrived.extend(msg for msg, _ in self.stage.due())
+        if self.faulty:                  # without faults nothing is held in a delay line
+            arrived.extend(msg for msg, _ in self.stage.due())
         return arrived
 
     def on_liveliness(self, item: LivelinessChange) -> None:
@@ -280,8 +284,8 @@ class World:
 
     def receive_command(self, item: Sample) -> Command | None:
         """A command decoded, admitted and through the receiving stage, if it arrived now."""
-        robot = keys.robot_of(item.key)
-        if robot not in self.index:
+        robot = self.command_senders.get(item.key)
+        if robot is None:
             self.t.count_received(item.key)
             self.t.reject(item.key, "unknown_robot")
             return None
@@ -294,6 +298,11 @@ class World:
         if reason is not None:
             self.t.reject(item.key, reason)
             return None
+        if not self.faulty:              # the stage passes it as it is
+            self.command_ages.append(item.received - msg.sent)
+            if self.frame_pub is not None:
+                self.command_times[self.index[robot]].append(time.monotonic())
+            return msg
         # Corruption: the content is lost (the tracker never delivers it, like a drop). In
         # lockstep the arrival still counts for the step's barrier, and the recording (an
         # observer, like the in-process engine's) still shows what the robot commanded.
@@ -448,14 +457,16 @@ class World:
         out = self.lost_ids()
         for i in lost:
             self.rec.live[k, i] = False
-        for i, rid in enumerate(self.ids):
+        t = k * self.s.dt
+        # as Python floats and bools once (the same values), not one numpy scalar at a time
+        rows = zip(self.ids, self.pose.tolist(), offset.tolist(), inside.tolist(),
+                   sigma.tolist(), valid.tolist())
+        for i, (rid, (x, y, theta), (ox, oy), inside_i, sigma_i, valid_i) in enumerate(rows):
             if i in lost:
                 continue
             pub = self.sense_pub[rid]
-            pub.put(Sense(keys.WORLD, pub.next_seq(), now, k, k * self.s.dt,
-                          (float(self.pose[i, 0]), float(self.pose[i, 1]), float(self.pose[i, 2])),
-                          (float(offset[i, 0]), float(offset[i, 1])), bool(inside[i]),
-                          float(sigma[i]), bool(valid[i]), out))
+            pub.put(Sense(keys.WORLD, pub.next_seq(), now, k, t, (x, y, theta), (ox, oy),
+                          inside_i, sigma_i, valid_i, out))
 
     def lost_ids(self) -> list[str]:
         """The robots counted out of the current step, in the scenario's order (what a sensing

@@ -51,12 +51,21 @@ def control_verdict(command: str, *, sender_present: bool, started: bool) -> str
     return None
 
 
-def realtime_latest_step(now: float, start_wall: float | None, dt: float) -> int | None:
+def realtime_slack_steps(dt: float) -> int:
+    """How many periods of dt [s] a realtime message may be ahead (`REALTIME_SLACK_S`, and at
+    least two)."""
+    return max(2, math.ceil(REALTIME_SLACK_S / dt))
+
+
+def realtime_latest_step(now: float, start_wall: float | None, dt: float,
+                         slack: int | None = None) -> int | None:
     """The latest step a realtime message may carry at wall time `now` [s] of a run that started
-    at `start_wall` [s] with period dt [s] (None before the start is known)."""
+    at `start_wall` [s] with period dt [s] (None before the start is known); `slack`:
+    `realtime_slack_steps(dt)`, given by a caller that asks for every message."""
     if start_wall is None:
         return None
-    slack = max(2, math.ceil(REALTIME_SLACK_S / dt))
+    if slack is None:
+        slack = realtime_slack_steps(dt)
     return math.floor((now - start_wall) / dt) + slack
 
 
