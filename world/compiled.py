@@ -269,7 +269,28 @@ def _build_contact_onsets(fingerprint: int):
     return contact_onsets
 
 
+def _build_motion(fingerprint: int):
+    @jit
+    def move_all(pose, commands, v_max, omega_max, dt, applied):
+        """Every robot's command [N,2] saturated into `applied` [N,2] and its pose [N,3]
+        integrated over dt in place: `saturate` then `integrate` for each robot, as the
+        world did one call at a time."""
+        if fingerprint == 0:
+            return
+        for i in range(pose.shape[0]):
+            v, w = saturate(commands[i, 0], commands[i, 1], v_max, omega_max)
+            applied[i, 0] = v
+            applied[i, 1] = w
+            x, y, theta = integrate(pose[i, 0], pose[i, 1], pose[i, 2], v, w, dt)
+            pose[i, 0] = x
+            pose[i, 1] = y
+            pose[i, 2] = theta
+
+    return move_all
+
+
 # the kernels call each other through these module globals: a compiled function held in a
 # closure cell would change the cache key in every process
 sense_all, sense_all_brute_force, _BRUTE_FORCE = _build_sensing(_fingerprint())
 contact_onsets = _build_contact_onsets(_fingerprint())
+move_all = _build_motion(_fingerprint())

@@ -202,8 +202,11 @@ class World:
         else:
             transport.watch_liveliness(keys.all_alive(run))
             transport.watch_liveliness(keys.all_ready(run))
-        # the step being collected where Zenoh delivers (`collect`)
+        # the step being collected where Zenoh delivers (`collect`), and the last one begun
         self.wanted: tuple[int, int] | None = None
+        self.collected: tuple[int, int] = (0, 1)
+        self.exact_rounds = s.controller.neighbour_velocity == "exact"
+        self.event_steps = {step_of(e.at, s.dt) for e in s.process_events}
         self.pending: set[int] = set()
         self.last_command = 0.0
         self.failure: BaseException | None = None
@@ -223,8 +226,8 @@ class World:
                            self.s.robot_security_distance, *self.field_arrays, np.empty((n, 2)),
                            np.empty((n, 2)), np.empty(n, dtype=bool), np.empty(n),
                            np.empty(n, dtype=bool), np.empty(n))
-        compiled.saturate(0.0, 0.0, *self.limits)
-        compiled.integrate(0.0, 0.0, 0.0, 0.0, 0.0, self.s.dt)
+        compiled.move_all(self.pose.copy(), np.zeros((n, 2)), *self.limits, self.s.dt,
+                          np.empty((n, 2)))
 
     # --- messages -----------------------------------------------------------------------------
 
@@ -497,11 +500,14 @@ class World:
 
     def record_command(self, k: int, i: int, c: Command) -> None:
         self.latest_links[i] = c
-        self.rec.cmd[k, i] = (c.v, c.omega)
-        self.rec.alpha_dot[k, i] = c.alpha_dot
-        self.rec.h[k, i] = c.h
+        rec = self.rec
+        # one element at a time: a row from a tuple costs twice as much in numpy
+        cmd, alpha_dot = rec.cmd[k, i], rec.alpha_dot[k, i]
+        cmd[0], cmd[1] = c.v, c.omega
+        alpha_dot[0], alpha_dot[1] = c.alpha_dot
+        rec.h[k, i] = c.h
         if i == self.leader:
-            self.rec.reference[k] = c.reference
+            rec.reference[k] = c.reference
 
     def applied_command(self, k: int, i: int) -> tuple[float, float]:
         if self.members.is_lost(i):       # the loss policy (`protocol.rules.membership`)
@@ -521,23 +527,25 @@ class World:
     def integrate(self, k: int) -> None:
         """Apply and record each robot's command of step k (delivered or the loss policy's,
         saturated) and move its body over dt."""
-        for i in range(self.n):
-            v, w = compiled.saturate(*self.applied_command(k, i), *self.limits)
-            self.rec.cmd_applied[k, i] = (v, w)
-            self.pose[i] = compiled.integrate(self.pose[i, 0], self.pose[i, 1], self.pose[i, 2],
-                                              v, w, self.s.dt)
+        if self.faulty or self.members.since:
+            commands = np.array([self.applied_command(k, i) for i in range(self.n)])
+        else:                           # every command as delivered at this step
+            commands = self.rec.cmd[k]
+        compiled.move_all(self.pose, commands, *self.limits, self.s.dt, self.rec.cmd_applied[k])
 
-    def collect(self, k: int, round_: int) -> None:
-        """Lockstep: wait for every live robot's command for (k, round_). On the lockstep
-        world's `direct` session each command is taken (decoded, admitted, recorded) in the
-        thread Zenoh delivers it in, and this thread is woken once, by the one that completes
-        the step, instead of once per command. It takes the liveliness changes meanwhile (a
+    def collect(self, k: int, round_: int) -> int:
+        """Lockstep: wait for every live robot's command for (k, round_); returns the last
+        step collected. On the lockstep world's `direct` session each command is taken
+        (decoded, admitted, recorded) in the thread Zenoh delivers it in, and the delivery
+        that completes a step ends it and begins the next one there (`goes_on_from`), so
+        that this thread is woken only when a step needs it (a process fault, the exchange
+        rounds, the end), not once per step. It takes the liveliness changes meanwhile (a
         robot lost mid-step shrinks what the step waits for) and aborts a step that has
         stalled."""
         self.pending = set(range(self.n)) - set(self.members.since)
         if not self.pending:
-            return
-        self.wanted = (k, round_)
+            return k
+        self.wanted = self.collected = (k, round_)
         self.last_command = time.monotonic()
         self.failure = None
         self.t.deliver_to(self.take_delivered)     # what the inbox holds first, in order
@@ -547,16 +555,18 @@ class World:
                 if item is STEP_COLLECTED:
                     break
                 self.t.run_locked(lambda: self.take_delivered(item))
-                if self.wanted is not None and \
+                wanted = self.wanted
+                if wanted is not None and \
                         time.monotonic() - self.last_command > STALL_TIMEOUT_S:
                     missing = ", ".join(self.ids[i] for i in sorted(self.pending))
-                    raise RunAborted(f"step {k} round {round_}: no command from {missing} "
-                                     f"for {STALL_TIMEOUT_S:.0f} s")
+                    raise RunAborted(f"step {wanted[0]} round {wanted[1]}: no command from "
+                                     f"{missing} for {STALL_TIMEOUT_S:.0f} s")
         finally:
             self.wanted = None
             self.t.deliver_to(None)
         if self.failure is not None:
             raise self.failure
+        return self.collected[0]
 
     def take_delivered(self, item: Sample | LivelinessChange | None) -> None:
         """One item for the step being collected (`collect`), under the
@@ -577,7 +587,16 @@ class World:
                     self.last_command = time.monotonic()
                 else:
                     self.t.reject(keys.command(self.run, msg.sender), "stale")
-            done = not self.pending - set(self.members.since)
+            since = self.members.since      # every robot still waited for is lost? (no copy)
+            done = not self.pending or (bool(since) and self.pending <= since.keys())
+            while done and self.goes_on_from(k, round_):
+                # the next step, here: no wake-up of the collecting thread per step
+                self.end_step(k)
+                k += 1
+                self.begin_step(k)
+                self.pending = set(range(self.n)) - set(self.members.since)
+                self.wanted = self.collected = (k, round_)
+                done = not self.pending
         except BaseException as why:  # noqa: B902 (raised in the collecting thread)
             self.failure, done = why, True
         if done:
@@ -626,22 +645,42 @@ class World:
 
     def loop(self) -> None:
         """process faults -> sensing out -> collect the commands -> integrate -> frame, for
-        every step; the clock says how commands are collected and process faults land."""
+        every step; the clock says how commands are collected and process faults land. The
+        lockstep clock may go on through several steps where the commands are delivered
+        (`take_delivered`): `collect` returns the last step it collected."""
         started = time.perf_counter()
         self.clock.begin(self)
-        for k in range(self.s.steps):
-            self.current_step = k
-            self.clock.process_faults(self, k)
-            t0 = time.perf_counter()
-            self.sense(k)
-            self.sensed_at = time.monotonic()
-            self.timing["sense_s"] += time.perf_counter() - t0
-            self.clock.collect(self, k)
-            self.integrate(k)
-            self.rec.rows = k + 1
-            self.publish_frame(k)
-            self.publish_progress(k + 1)
+        k = 0
+        while k < self.s.steps:
+            self.begin_step(k)
+            k = self.clock.collect(self, k)
+            self.end_step(k)
+            k += 1
         self.wall_s = time.perf_counter() - started
+
+    def begin_step(self, k: int) -> None:
+        """Step k's process faults, then its sensings out."""
+        self.current_step = k
+        self.clock.process_faults(self, k)
+        t0 = time.perf_counter()
+        self.sense(k)
+        self.sensed_at = time.monotonic()
+        self.timing["sense_s"] += time.perf_counter() - t0
+
+    def end_step(self, k: int) -> None:
+        """Step k's commands collected: integrate, record, frame and progress."""
+        self.integrate(k)
+        self.rec.rows = k + 1
+        self.publish_frame(k)
+        self.publish_progress(k + 1)
+
+    def goes_on_from(self, k: int, round_: int) -> bool:
+        """Whether the delivery that completes (k, round_) may end step k and begin the next
+        itself: not in the exchange rounds of exact velocities (the collecting thread runs
+        them), not at the last step, not before a step with a process fault (the collecting
+        thread waits for the nemesis) and not once a stop was asked for."""
+        return (round_ == 1 and not self.exact_rounds and k + 1 < self.s.steps
+                and k + 1 not in self.event_steps and not self.stop_requested)
 
     def stats(self) -> dict[str, Any]:
         ages = np.array(self.command_ages) if self.command_ages else np.zeros(1)
