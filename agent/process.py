@@ -58,6 +58,9 @@ LINK_SMOOTHING = 0.1
 THAW_CHECK_S = 0.05
 """With turns where messages are delivered: how often the loop looks for a thaw itself."""
 
+THAW_GAP_S = 0.1
+"""A turn asks the signal pipe for a thaw only this long after the last turn asked."""
+
 
 class Stop(Exception):
     """The run is over for this robot (stop, or the world or orchestrator went away)."""
@@ -102,6 +105,7 @@ class Agent:
         self.thawed = False        # set by the SIGCONT handler (`main_agent`)
         self.continue_fd: int | None = None   # the signal wake-up pipe's read end (`main_agent`)
         self.continue_poll: select.poll | None = None
+        self.last_turn = 0.0      # when `was_continued` was last asked (monotonic)
         self.lost: frozenset[str] = frozenset()   # counted out of this step (by the world)
         self.started = False
         self.start_wall: float | None = None
@@ -181,8 +185,7 @@ class Agent:
         self.declare()
         self.alive = set()
         self.departed = set()
-        self.thawed = False
-        self.was_continued()             # this thaw's byte, if still in the pipe, is taken
+        self.continued_since_asked()     # this thaw's byte, if still in the pipe, is taken
         self.thawed = False
         self.inputs.restart()
         self.stage.restart()
@@ -207,15 +210,25 @@ class Agent:
         writes the signal's number to the wake-up pipe at once, so the turn reads it there."""
         if self.thawed:
             return True
-        # asked with poll, not by reading: a read of the empty pipe, every turn, raised an
-        # OSError whose message was decoded from the locale each time (4 % of a robot's CPU)
-        if self.continue_poll is not None and self.continue_poll.poll(0):
-            assert self.continue_fd is not None
-            try:
-                self.thawed = signal.SIGCONT in os.read(self.continue_fd, 64)
-            except BlockingIOError:         # another thread took the bytes first
-                pass
+        # Only after a gap: a freeze lasts until the fleet has noticed it (a Zenoh lease), and
+        # a process continued sooner kept its session (the main thread's handler still sees
+        # it). Asked with poll, not by reading: a read of the empty pipe raised an OSError
+        # whose message was decoded from the locale each time (4 % of a robot's CPU).
+        now = time.monotonic()
+        gap, self.last_turn = now - self.last_turn, now
+        if gap > THAW_GAP_S:
+            self.thawed = self.continued_since_asked()
         return self.thawed
+
+    def continued_since_asked(self) -> bool:
+        """Whether a SIGCONT's byte is in the signal pipe (taking what the pipe holds)."""
+        if self.continue_poll is None or not self.continue_poll.poll(0):
+            return False
+        assert self.continue_fd is not None
+        try:
+            return signal.SIGCONT in os.read(self.continue_fd, 64)
+        except BlockingIOError:         # another thread took the bytes first
+            return False
 
     def listen_for_continue(self, fd: int) -> None:
         """Take the thaws from `fd`, the read end of the signal wake-up pipe."""

@@ -303,8 +303,11 @@ class Transport:
             def on_sample(sample: zenoh.Sample) -> None:  # noqa: F811
                 deliver(Sample(tag, key, sample.payload.to_bytes(), time.time() - offset))
 
+        kept = _KEPT_THREAD_STATES
+
         def on_sample_direct(sample: zenoh.Sample) -> None:
-            keep_thread_state()
+            if threading.get_ident() not in kept:       # once per thread
+                keep_thread_state()
             on_sample(sample)
 
         callback = zenoh.handlers.Callback(on_sample_direct, indirect=False) if self.direct \

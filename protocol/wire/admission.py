@@ -79,8 +79,14 @@ class Admission:
 
     def admit(self, key: str, step: int, round_: int, latest_allowed: int | None) -> str | None:
         """The verdict; a message that is taken becomes the newest of its key."""
-        reason = verdict(step, round_, steps=self.steps, max_round=self.max_round,
-                         newest=self.newest.get(key), latest_allowed=latest_allowed)
-        if reason is None:
-            self.newest[key] = (step, round_)
-        return reason
+        newest = self.newest.get(key)
+        taken = (step, round_)
+        # the usual case first, written out (every message of every process comes here):
+        # `verdict` is None exactly when all of this holds
+        if 0 <= step < self.steps and 1 <= round_ <= self.max_round and \
+                (latest_allowed is None or step <= latest_allowed) and \
+                (newest is None or taken > newest):
+            self.newest[key] = taken
+            return None
+        return verdict(step, round_, steps=self.steps, max_round=self.max_round,
+                       newest=newest, latest_allowed=latest_allowed)
