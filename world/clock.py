@@ -44,16 +44,14 @@ class LockstepClock:
     def process_faults(self, world: "World", k: int) -> None:
         world.nemesis(k)
 
-    def collect(self, world: "World", k: int) -> int:
-        """Every live robot's command for step k, over as many exchange rounds as it takes;
-        the world may go on through later steps where their commands are delivered
-        (`World.goes_on_from`): returns the last step collected."""
+    def collect(self, world: "World", k: int) -> None:
+        """Every live robot's command for step k, over as many exchange rounds as it takes."""
         t1 = time.perf_counter()
-        k = world.collect(k, 1)
+        world.collect(k, 1)
         world.timing["wait_commands_s"] += time.perf_counter() - t1
         c = world.s.controller
         if c.neighbour_velocity != "exact":
-            return k
+            return
         rounds = 1
         follower = world.follower
         while rounds < c.exact_max_rounds:
@@ -67,7 +65,6 @@ class LockstepClock:
             if change <= c.exact_tolerance:
                 break
         world.rec.exact_rounds[k] = rounds
-        return k
 
 
 class RealtimeClock:
@@ -89,7 +86,7 @@ class RealtimeClock:
     def process_faults(self, world: "World", k: int) -> None:
         world.nemesis_realtime(k)
 
-    def collect(self, world: "World", k: int) -> int:
+    def collect(self, world: "World", k: int) -> None:
         """Commands until the next tick, then each robot's latest. A robot has 3/4 of a period
         of running time after its sensing went out to answer: when the world finds it woke late
         (the machine paused every process, or this one), it counts a late tick and gives the
@@ -101,4 +98,3 @@ class RealtimeClock:
             sensed_at = time.monotonic()
         world.receive_until(sensed_at + ANSWER_FRACTION * self.dt, self.latest, wanted_step=k)
         world.take_latest(k, self.latest)
-        return k

@@ -202,11 +202,8 @@ class World:
         else:
             transport.watch_liveliness(keys.all_alive(run))
             transport.watch_liveliness(keys.all_ready(run))
-        # the step being collected where Zenoh delivers (`collect`), and the last one begun
+        # the step being collected where Zenoh delivers (`collect`)
         self.wanted: tuple[int, int] | None = None
-        self.collected: tuple[int, int] = (0, 1)
-        self.exact_rounds = s.controller.neighbour_velocity == "exact"
-        self.event_steps = {step_of(e.at, s.dt) for e in s.process_events}
         self.pending: set[int] = set()
         self.last_command = 0.0
         self.failure: BaseException | None = None
@@ -533,19 +530,19 @@ class World:
             commands = self.rec.cmd[k]
         compiled.move_all(self.pose, commands, *self.limits, self.s.dt, self.rec.cmd_applied[k])
 
-    def collect(self, k: int, round_: int) -> int:
-        """Lockstep: wait for every live robot's command for (k, round_); returns the last
-        step collected. On the lockstep world's `direct` session each command is taken
-        (decoded, admitted, recorded) in the thread Zenoh delivers it in, and the delivery
-        that completes a step ends it and begins the next one there (`goes_on_from`), so
-        that this thread is woken only when a step needs it (a process fault, the exchange
-        rounds, the end), not once per step. It takes the liveliness changes meanwhile (a
-        robot lost mid-step shrinks what the step waits for) and aborts a step that has
-        stalled."""
+    def collect(self, k: int, round_: int) -> None:
+        """Lockstep: wait for every live robot's command for (k, round_). On the lockstep
+        world's `direct` session each command is taken (decoded, admitted, recorded) in the
+        thread Zenoh delivers it in, and this thread is woken once, by the one that completes
+        the step, instead of once per command. (The next step's sensings are not sent from
+        there: on Zenoh's one-thread runtime a put that waits for room in a link's queue, as
+        the sensings of a secure run on the one link to the router do, would wait for the
+        thread it holds.) It takes the liveliness changes meanwhile (a robot lost mid-step
+        shrinks what the step waits for) and aborts a step that has stalled."""
         self.pending = set(range(self.n)) - set(self.members.since)
         if not self.pending:
-            return k
-        self.wanted = self.collected = (k, round_)
+            return
+        self.wanted = (k, round_)
         self.last_command = time.monotonic()
         self.failure = None
         self.t.deliver_to(self.take_delivered)     # what the inbox holds first, in order
@@ -555,18 +552,16 @@ class World:
                 if item is STEP_COLLECTED:
                     break
                 self.t.run_locked(lambda: self.take_delivered(item))
-                wanted = self.wanted
-                if wanted is not None and \
+                if self.wanted is not None and \
                         time.monotonic() - self.last_command > STALL_TIMEOUT_S:
                     missing = ", ".join(self.ids[i] for i in sorted(self.pending))
-                    raise RunAborted(f"step {wanted[0]} round {wanted[1]}: no command from "
-                                     f"{missing} for {STALL_TIMEOUT_S:.0f} s")
+                    raise RunAborted(f"step {k} round {round_}: no command from {missing} "
+                                     f"for {STALL_TIMEOUT_S:.0f} s")
         finally:
             self.wanted = None
             self.t.deliver_to(None)
         if self.failure is not None:
             raise self.failure
-        return self.collected[0]
 
     def take_delivered(self, item: Sample | LivelinessChange | None) -> None:
         """One item for the step being collected (`collect`), under the
@@ -589,14 +584,6 @@ class World:
                     self.t.reject(keys.command(self.run, msg.sender), "stale")
             since = self.members.since      # every robot still waited for is lost? (no copy)
             done = not self.pending or (bool(since) and self.pending <= since.keys())
-            while done and self.goes_on_from(k, round_):
-                # the next step, here: no wake-up of the collecting thread per step
-                self.end_step(k)
-                k += 1
-                self.begin_step(k)
-                self.pending = set(range(self.n)) - set(self.members.since)
-                self.wanted = self.collected = (k, round_)
-                done = not self.pending
         except BaseException as why:  # noqa: B902 (raised in the collecting thread)
             self.failure, done = why, True
         if done:
@@ -645,42 +632,22 @@ class World:
 
     def loop(self) -> None:
         """process faults -> sensing out -> collect the commands -> integrate -> frame, for
-        every step; the clock says how commands are collected and process faults land. The
-        lockstep clock may go on through several steps where the commands are delivered
-        (`take_delivered`): `collect` returns the last step it collected."""
+        every step; the clock says how commands are collected and process faults land."""
         started = time.perf_counter()
         self.clock.begin(self)
-        k = 0
-        while k < self.s.steps:
-            self.begin_step(k)
-            k = self.clock.collect(self, k)
-            self.end_step(k)
-            k += 1
+        for k in range(self.s.steps):
+            self.current_step = k
+            self.clock.process_faults(self, k)
+            t0 = time.perf_counter()
+            self.sense(k)
+            self.sensed_at = time.monotonic()
+            self.timing["sense_s"] += time.perf_counter() - t0
+            self.clock.collect(self, k)
+            self.integrate(k)
+            self.rec.rows = k + 1
+            self.publish_frame(k)
+            self.publish_progress(k + 1)
         self.wall_s = time.perf_counter() - started
-
-    def begin_step(self, k: int) -> None:
-        """Step k's process faults, then its sensings out."""
-        self.current_step = k
-        self.clock.process_faults(self, k)
-        t0 = time.perf_counter()
-        self.sense(k)
-        self.sensed_at = time.monotonic()
-        self.timing["sense_s"] += time.perf_counter() - t0
-
-    def end_step(self, k: int) -> None:
-        """Step k's commands collected: integrate, record, frame and progress."""
-        self.integrate(k)
-        self.rec.rows = k + 1
-        self.publish_frame(k)
-        self.publish_progress(k + 1)
-
-    def goes_on_from(self, k: int, round_: int) -> bool:
-        """Whether the delivery that completes (k, round_) may end step k and begin the next
-        itself: not in the exchange rounds of exact velocities (the collecting thread runs
-        them), not at the last step, not before a step with a process fault (the collecting
-        thread waits for the nemesis) and not once a stop was asked for."""
-        return (round_ == 1 and not self.exact_rounds and k + 1 < self.s.steps
-                and k + 1 not in self.event_steps and not self.stop_requested)
 
     def stats(self) -> dict[str, Any]:
         ages = np.array(self.command_ages) if self.command_ages else np.zeros(1)
