@@ -43,7 +43,7 @@ from protocol.wire import keys
 from protocol.wire.admission import Admission, control_verdict
 from protocol.wire.messages import Command, Control, Round, Sense, State, Stats
 from protocol.scenario.spec import Scenario
-from protocol.shell import ORCHESTRATOR_GRACE_S, percentile, process_usage
+from protocol.shell import ORCHESTRATOR_GRACE_S, cpu_s, percentile, process_usage
 from protocol.session.transport import LivelinessChange, Sample, Transport
 from protocol.rules.control_point import control_point
 from protocol.rules.inputs import Inputs, LockstepInputs, RealtimeInputs
@@ -142,6 +142,7 @@ class Agent:
                      "sensor_noise", "sensor_dropout"):
             self.stage.count(what, 0)                    # reported even when zero
         self.timing: dict[str, float] = {"sense_to_command_s": 0.0, "law_s": 0.0}
+        self.loop_cpu_from = 0.0        # the CPU time when the loop began (0: not yet)
         self.receivers: dict[str, Callable[[Sample], None]] = {
             "sense": self.receive_sense, "state": self.receive_state,
             "round": self.receive_round, "control": self.receive_control}
@@ -461,6 +462,7 @@ class Agent:
         """`turn` on every message, until stopped; the clock says how long to wait and when
         the inputs are ready. A thawed robot rejoins and goes on. On a `direct` session the
         turns run where Zenoh delivers the messages (`turn_where_delivered`)."""
+        self.loop_cpu_from = cpu_s()
         self.clock.begin(self)
         while True:
             try:
@@ -523,6 +525,7 @@ class Agent:
     def stats(self) -> dict[str, Any]:
         ages = sorted(self.ages) or [0.0]
         return {**process_usage(), "process": self.id, "steps": self.steps_done,
+                "loop_cpu_s": cpu_s() - self.loop_cpu_from if self.loop_cpu_from else 0.0,
                 "realtime": self.clock.realtime,
                 "stale_inputs": self.stale_inputs, "late_ticks": self.late_ticks,
                 "timing": self.timing,

@@ -13,7 +13,10 @@ are measured here with the project's encoder, and no project logic) in each of t
 variants; a second table puts the fleet's steps/s beside the floor's, with the ratio
 fleet / best floor (the fraction of what Zenoh alone does on this machine that the fleet does).
 Realtime cases run at dt = 25 ms (40 Hz), with the wall time the world took for its ticks (a
-world that keeps up takes the simulated time). For reference it also prints how
+world that keeps up takes the simulated time). Both tables give the CPU time per step of a robot
+(the robots' mean) and of the world in their loops, every thread, start-up left out: on two
+cores, a fleet whose processes need more than the cores give per period cannot keep a realtime
+clock. For reference it also prints how
 often a bare Python loop sleeping to 25 ms deadlines wakes more than a quarter period late on
 this machine, which bounds what any realtime process here can do, and, right after each fleet,
 runs a bare-Zenoh realtime floor of its own (bench/realtime_floor.py: the same processes, graph,
@@ -75,6 +78,15 @@ def per_process(stats: dict) -> tuple[float, float, float]:
     return rss, cpu, stats["processes"]["world"]["max_rss_mb"]
 
 
+def cpu_per_step_ms(stats: dict) -> tuple[float, float]:
+    """The CPU time a robot (the mean of the robots) and the world spent per step in their
+    loops, every thread, start-up left out [ms]."""
+    world = stats["processes"]["world"]
+    agents = [p for name, p in stats["processes"].items() if name != "world"]
+    robot = sum(p["loop_cpu_s"] / max(1, p["steps"]) for p in agents) / len(agents)
+    return robot * 1e3, world["loop_cpu_s"] / max(1, world["steps"]) * 1e3
+
+
 def floor_inputs(s: Scenario) -> tuple[list[list[int]], dict[str, list[int]]]:
     """The scenario's neighbour graph (robot index -> neighbour indices) and the encoded size
     of each robot's sense, state and cmd mid-run (floats are always 8 bytes in msgpack, so
@@ -96,7 +108,8 @@ def lockstep(ns: list[int], short_s: float, floor: list[str], floor_steps: int,
              fork_robots: bool = True) -> None:
     print("lockstep (one process per robot + world):")
     print(f"{'robots':>7}{'steps':>7}{'wall s':>9}{'steps/s':>9}{'x real':>8}{'sim x':>9}"
-          f"{'ratio':>8}{'start s':>9}{'agent RSS':>11}{'agent CPU s':>13}{'world RSS':>11}")
+          f"{'ratio':>8}{'start s':>9}{'agent RSS':>11}{'agent CPU s':>13}{'world RSS':>11}"
+          f"{'CPU ms/step robot':>19}{'world':>7}")
     floors = []
     for n in ns:
         s = scenario_for(n, None if n in (4, 10) else short_s)
@@ -106,11 +119,12 @@ def lockstep(ns: list[int], short_s: float, floor: list[str], floor_steps: int,
                                host=LocalHost(fork_robots=fork_robots))
         wall = result.metrics["wall_s"]
         rss, cpu, world_rss = per_process(result.stats)
+        robot_ms, world_ms = cpu_per_step_ms(result.stats)
         sim_rtf = s.steps * s.dt / ref.wall_s
         rtf = s.steps * s.dt / wall
         print(f"{n:>7}{s.steps:>7}{wall:>9.2f}{s.steps / wall:>9.0f}{rtf:>8.1f}{sim_rtf:>9.0f}"
               f"{sim_rtf / rtf:>8.0f}{result.startup_s:>9.2f}{rss:>9.0f}MB{cpu:>13.2f}"
-              f"{world_rss:>9.0f}MB", flush=True)
+              f"{world_rss:>9.0f}MB{robot_ms:>19.3f}{world_ms:>7.3f}", flush=True)
         if floor:
             # right after the fleet, so that both meet the same load on a shared machine
             graph, sizes = floor_inputs(s)
@@ -133,7 +147,8 @@ def realtime(ns: list[int], seconds: float, floor: list[str], fork_robots: bool 
     print(f"realtime at 40 Hz for {seconds:g} s (bare sleeper on this machine: "
           f"{sleeper_baseline() * 100:.1f} % of periods woke > 6 ms late):")
     print(f"{'robots':>7}{'missed %':>10}{'stale':>8}{'late w':>8}{'late r':>8}"
-          f"{'age p50 ms':>12}{'age p99 ms':>12}{'start s':>9}{'world wall s':>14}")
+          f"{'age p50 ms':>12}{'age p99 ms':>12}{'start s':>9}{'world wall s':>14}"
+          f"{'CPU ms/step robot':>19}{'world':>7}")
     floors = []
     for n in ns:
         s = scenario_for(n, seconds)
@@ -141,11 +156,13 @@ def realtime(ns: list[int], seconds: float, floor: list[str], fork_robots: bool 
             result = run_fleet(s, Path(tmp) / "run", realtime=True, show_progress=False,
                                host=LocalHost(fork_robots=fork_robots))
         m = result.metrics
+        robot_ms, world_ms = cpu_per_step_ms(result.stats)
         print(f"{n:>7}{m['missed_period_fraction'] * 100:>10.2f}{m['stale_input_periods']:>8}"
               f"{m['late_ticks_world']:>8}{m['late_ticks_agents']:>8}"
               f"{m['message_age_ms_p50_max']:>12.2f}"
               f"{m['message_age_ms_p99_max']:>12.2f}{result.startup_s:>9.2f}"
-              f"{result.stats['processes']['world']['wall_s']:>14.2f}", flush=True)
+              f"{result.stats['processes']['world']['wall_s']:>14.2f}"
+              f"{robot_ms:>19.3f}{world_ms:>7.3f}", flush=True)
         if floor:
             graph, sizes = floor_inputs(s)
             runs = {v: run_realtime_floor(graph, sizes, seconds, v, ids=list(s.robot_ids))

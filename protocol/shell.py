@@ -92,6 +92,12 @@ def failed_log_writes() -> int:
     return sum(s.failed_writes for s in (sys.stdout, sys.stderr) if isinstance(s, SafeStream))
 
 
+def cpu_s() -> float:
+    """This process's CPU time so far, every thread, user and system [s]."""
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
+
+
 def process_usage() -> dict[str, Any]:
     """This process's CPU time [s] and peak resident memory [MB], for run statistics.
 

@@ -42,8 +42,8 @@ from protocol.wire.messages import (Command, Control, Frame, NemesisOp, Progress
 from protocol.scenario.connectivity import graph_components
 from protocol.scenario.spec import ProcessEvent, Scenario
 from protocol.atomic_files import write_json, write_npz
-from protocol.shell import (ORCHESTRATOR_GRACE_S, deferred_interrupts, failed_log_writes,
-                            process_usage)
+from protocol.shell import (ORCHESTRATOR_GRACE_S, cpu_s, deferred_interrupts,
+                            failed_log_writes, process_usage)
 from protocol.session.transport import LivelinessChange, Sample, Transport
 from faults.base import Link
 from faults.schedule import FaultSchedule
@@ -172,6 +172,7 @@ class World:
         self.command_ages: list[float] = []
         self.timing: dict[str, float] = {"sense_s": 0.0, "wait_commands_s": 0.0}
         self.wall_s = 0.0
+        self.loop_cpu_s = 0.0           # the CPU time the steps took, every thread
         block = clock.blocking
         self.sense_pub = {rid: transport.publisher(keys.sense(run, rid), block) for rid in self.ids}
         self.round_pub = transport.publisher(keys.world_round(run), block)
@@ -634,25 +635,30 @@ class World:
         """process faults -> sensing out -> collect the commands -> integrate -> frame, for
         every step; the clock says how commands are collected and process faults land."""
         started = time.perf_counter()
-        self.clock.begin(self)
-        for k in range(self.s.steps):
-            self.current_step = k
-            self.clock.process_faults(self, k)
-            t0 = time.perf_counter()
-            self.sense(k)
-            self.sensed_at = time.monotonic()
-            self.timing["sense_s"] += time.perf_counter() - t0
-            self.clock.collect(self, k)
-            self.integrate(k)
-            self.rec.rows = k + 1
-            self.publish_frame(k)
-            self.publish_progress(k + 1)
+        cpu_from = cpu_s()
+        try:
+            self.clock.begin(self)
+            for k in range(self.s.steps):
+                self.current_step = k
+                self.clock.process_faults(self, k)
+                t0 = time.perf_counter()
+                self.sense(k)
+                self.sensed_at = time.monotonic()
+                self.timing["sense_s"] += time.perf_counter() - t0
+                self.clock.collect(self, k)
+                self.integrate(k)
+                self.rec.rows = k + 1
+                self.publish_frame(k)
+                self.publish_progress(k + 1)
+        finally:
+            self.loop_cpu_s = cpu_s() - cpu_from
         self.wall_s = time.perf_counter() - started
 
     def stats(self) -> dict[str, Any]:
         ages = np.array(self.command_ages) if self.command_ages else np.zeros(1)
         return {**process_usage(), "process": keys.WORLD, "steps": self.rec.rows,
                 "wall_s": self.wall_s,
+                "loop_cpu_s": self.loop_cpu_s,
                 "realtime": self.clock.realtime, "missed_commands": self.missed_commands,
                 "missed_at": self.missed_at,
                 "response_ms": _percentiles_ms(self.response_s),
