@@ -190,3 +190,20 @@ def test_admission_bounds_each_key_to_one_message_per_step_and_round_in_order() 
     assert a.admit("k", 10, 1, latest_allowed=None) == "out_of_range"
     assert a.admit("k", 5, 4, latest_allowed=None) == "out_of_range"
     assert a.admit("other", 0, 1, latest_allowed=0) is None     # per key
+
+
+def test_admission_takes_exactly_what_verdict_takes() -> None:
+    """`admit` writes the accepting case out for speed: it must agree with `verdict` on every
+    step, round, newest and latest, edges included."""
+    import itertools
+    from protocol.wire.admission import Admission, verdict
+    cases = itertools.product(range(-1, 5), range(0, 4), [None, (1, 1), (1, 2), (2, 1)],
+                              [None, 0, 1, 2, 5])
+    for step, round_, newest, latest in cases:
+        a = Admission(steps=4, max_round=2)
+        if newest is not None:
+            a.newest["k"] = newest
+        expected = verdict(step, round_, steps=4, max_round=2, newest=newest,
+                           latest_allowed=latest)
+        assert a.admit("k", step, round_, latest) == expected, (step, round_, newest, latest)
+        assert a.newest.get("k") == (newest if expected else (step, round_))

@@ -183,6 +183,25 @@ def test_contacts_count_onsets() -> None:
     assert count_collisions(S(), pose[2:], continues=True) == 1   # type: ignore[arg-type]
 
 
+def test_moving_every_robot_at_once_is_saturating_and_integrating_each() -> None:
+    """The world's one compiled call per step gives, bit for bit, what saturating and
+    integrating each robot with the Python functions gives (what the reference run does)."""
+    from world import compiled
+    n = 7
+    pose = rng.normal(size=(n, 3))
+    commands = rng.normal(size=(n, 2)) * 2.0
+    commands[0] = (0.3, 0.0)                   # no turn: the straight-line branch
+    expected_pose, expected_applied = pose.copy(), np.empty((n, 2))
+    for i in range(n):
+        v, w = kinematics.saturate(float(commands[i, 0]), float(commands[i, 1]), 1.0, 1.5)
+        expected_applied[i] = (v, w)
+        expected_pose[i] = kinematics.integrate(*(float(a) for a in pose[i]), v, w, 0.025)
+    applied = np.empty((n, 2))
+    compiled.move_all(pose, commands, 1.0, 1.5, 0.025, applied)
+    assert np.array_equal(pose, expected_pose) and np.array_equal(applied, expected_applied)
+    assert np.any(np.abs(commands) > 1.5)      # some commands were saturated
+
+
 def test_compiled_world_functions_are_bit_identical_to_python() -> None:
     from world import compiled
     field = _field([SQUARE, HEXAGON, COLUMN, DRUM])
