@@ -299,24 +299,22 @@ class World:
         if reason is not None:
             self.t.reject(item.key, reason)
             return None
-        if not self.faulty:              # the stage passes it as it is
-            self.command_ages.append(item.received - msg.sent)
-            if self.frame_pub is not None:
-                self.command_times[self.index[robot]].append(time.monotonic())
-            return msg
-        # Corruption: the content is lost (the tracker never delivers it, like a drop). In
-        # lockstep the arrival still counts for the step's barrier, and the recording (an
-        # observer, like the in-process engine's) still shows what the robot commanded.
-        verdict = self.stage.receive(msg, item.payload, self.cmd_links[self.index[robot]],
-                                     lambda raw: self.t.verdict(raw, Command, robot))
-        if verdict.rejected is not None:
-            self.t.reject(item.key, verdict.rejected)
-        if verdict.content_lost and not verdict.arrived:
-            return None
+        arrived = True
+        if self.faulty:                  # without faults the stage passes it as it is
+            # Corruption: the content is lost (the tracker never delivers it, like a drop). In
+            # lockstep the arrival still counts for the step's barrier, and the recording (an
+            # observer, like the in-process engine's) still shows what the robot commanded.
+            verdict = self.stage.receive(msg, item.payload, self.cmd_links[self.index[robot]],
+                                         lambda raw: self.t.verdict(raw, Command, robot))
+            if verdict.rejected is not None:
+                self.t.reject(item.key, verdict.rejected)
+            if verdict.content_lost and not verdict.arrived:
+                return None
+            arrived = verdict.arrived
         self.command_ages.append(item.received - msg.sent)
         if self.frame_pub is not None:
             self.command_times[self.index[robot]].append(time.monotonic())
-        return msg if verdict.arrived else None
+        return msg if arrived else None
 
     def lose(self, i: int) -> None:
         """Go on without robot i: its body stays (an obstacle for the others), the world applies
