@@ -142,7 +142,7 @@ class Agent:
                      "sensor_noise", "sensor_dropout"):
             self.stage.count(what, 0)                    # reported even when zero
         self.timing: dict[str, float] = {"sense_to_command_s": 0.0, "law_s": 0.0}
-        self.loop_cpu_from = 0.0        # the CPU time when the loop began (0: not yet)
+        self.loop_cpu_s = 0.0           # the CPU time the loop took, every thread
         self.receivers: dict[str, Callable[[Sample], None]] = {
             "sense": self.receive_sense, "state": self.receive_state,
             "round": self.receive_round, "control": self.receive_control}
@@ -462,19 +462,22 @@ class Agent:
         """`turn` on every message, until stopped; the clock says how long to wait and when
         the inputs are ready. A thawed robot rejoins and goes on. On a `direct` session the
         turns run where Zenoh delivers the messages (`turn_where_delivered`)."""
-        self.loop_cpu_from = cpu_s()
-        self.clock.begin(self)
-        while True:
-            try:
-                if self.t.direct:
-                    self.turn_where_delivered()         # returns only by raising
-                else:
-                    self.turn(None)     # the inputs may all have come before the start
-                    while True:
-                        self.turn(self.t.poll(self.clock.wait_s(self)))
-            except Thawed:
-                self.rejoin_or_stop(reopen, join_timeout)
-                self.clock.resume(self)
+        cpu_from = cpu_s()
+        try:
+            self.clock.begin(self)
+            while True:
+                try:
+                    if self.t.direct:
+                        self.turn_where_delivered()         # returns only by raising
+                    else:
+                        self.turn(None)     # the inputs may all have come before the start
+                        while True:
+                            self.turn(self.t.poll(self.clock.wait_s(self)))
+                except Thawed:
+                    self.rejoin_or_stop(reopen, join_timeout)
+                    self.clock.resume(self)
+        finally:
+            self.loop_cpu_s = cpu_s() - cpu_from
 
     def turn_where_delivered(self) -> None:
         """The same turns, each in the thread that delivers its message (Zenoh's network
@@ -525,7 +528,7 @@ class Agent:
     def stats(self) -> dict[str, Any]:
         ages = sorted(self.ages) or [0.0]
         return {**process_usage(), "process": self.id, "steps": self.steps_done,
-                "loop_cpu_s": cpu_s() - self.loop_cpu_from if self.loop_cpu_from else 0.0,
+                "loop_cpu_s": self.loop_cpu_s,
                 "realtime": self.clock.realtime,
                 "stale_inputs": self.stale_inputs, "late_ticks": self.late_ticks,
                 "timing": self.timing,

@@ -103,8 +103,7 @@ def process_usage() -> dict[str, Any]:
 
     The peak is VmHWM of the running program: getrusage's ru_maxrss also counts the parent's
     memory from before exec, which would charge every robot with the orchestrator's size."""
-    usage = resource.getrusage(resource.RUSAGE_SELF)
-    peak_mb = usage.ru_maxrss / 1024
+    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     try:
         with open("/proc/self/status") as status:
             for line in status:
@@ -112,7 +111,7 @@ def process_usage() -> dict[str, Any]:
                     peak_mb = int(line.split()[1]) / 1024
     except OSError:  # not Linux: fall back to getrusage
         pass
-    return {"cpu_s": usage.ru_utime + usage.ru_stime, "max_rss_mb": peak_mb}
+    return {"cpu_s": cpu_s(), "max_rss_mb": peak_mb}
 
 
 def percentile(sorted_values: list[float], q: float) -> float:

@@ -295,19 +295,14 @@ class Transport:
         deliver = self._deliver if self.direct else self.inbox.put
         offset = self.clock_offset_s
 
+        exact = key if "*" not in key else None     # then every sample's key is this one
+
         def on_sample(sample: zenoh.Sample) -> None:
-            deliver(Sample(tag, str(sample.key_expr), sample.payload.to_bytes(),
+            deliver(Sample(tag, exact or str(sample.key_expr), sample.payload.to_bytes(),
                            time.time() - offset))
 
-        if "*" not in key:      # an exact key: every sample's is this one (no call to ask)
-            def on_sample(sample: zenoh.Sample) -> None:  # noqa: F811
-                deliver(Sample(tag, key, sample.payload.to_bytes(), time.time() - offset))
-
-        kept = _KEPT_THREAD_STATES
-
         def on_sample_direct(sample: zenoh.Sample) -> None:
-            if threading.get_ident() not in kept:       # once per thread
-                keep_thread_state()
+            keep_thread_state()
             on_sample(sample)
 
         callback = zenoh.handlers.Callback(on_sample_direct, indirect=False) if self.direct \
