@@ -193,7 +193,8 @@ class World:
             for rid in self.ids:
                 transport.subscribe(keys.command(run, rid), "cmd")
         else:
-            transport.subscribe(keys.all_commands(run), "cmd")
+            transport.subscribe(keys.all_commands(run), "cmd",
+                                [keys.command(run, rid) for rid in self.ids])
         transport.subscribe(keys.control(run), "control")
         if transport.exact_keys:
             for who in (keys.ORCHESTRATOR, keys.DASHBOARD, *self.ids):

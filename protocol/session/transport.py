@@ -245,6 +245,7 @@ class Transport:
         self.received: Counter[str] = Counter()
         self.rejected: defaultdict[str, Counter[str]] = defaultdict(Counter)
         self._entities: list[Any] = []
+        self._key_exprs: list[zenoh.KeyExpr] = []      # declared for routing (`subscribe`)
 
     def __enter__(self) -> "Transport":
         return self
@@ -277,6 +278,7 @@ class Transport:
                 except Exception:  # already gone with a closing session: nothing to release
                     pass
             self._entities.clear()
+            self._key_exprs.clear()       # they go with the session
             if not self.session.is_closed():
                 self.session.close()
         finally:
@@ -290,7 +292,15 @@ class Transport:
         self._entities.append(pub._pub)
         return pub
 
-    def subscribe(self, key: str, tag: str) -> None:
+    def subscribe(self, key: str, tag: str, senders_keys: list[str] | None = None) -> None:
+        """Samples on `key` into the inbox (or the handler), tagged `tag`. `senders_keys`:
+        for a wildcard `key`, the exact keys its samples will come on. Each is declared as a
+        key expression of this session, which gives Zenoh's routing a resource for it to keep
+        the route in: a sample on a key that has none is routed by matching it against every
+        resource the session knows, every time (with 50 robots that was a fifth of the world's
+        CPU, most of its network threads', `perf`)."""
+        for exact_key in senders_keys or []:
+            self._key_exprs.append(self.session.declare_keyexpr(exact_key))
         # only a direct session hands samples to a handler: the others skip the lock
         deliver = self._deliver if self.direct else self.inbox.put
         offset = self.clock_offset_s
