@@ -182,6 +182,8 @@ def world(cfg: dict) -> None:
         i = index[str(sample.key_expr).split("/")[-2]]
         latest[i] = max(latest[i], HEADER.unpack_from(sample.payload.to_bytes())[0])
 
+    # each command key declared: Zenoh then caches its route (as the fleet's world does)
+    routed = [session.declare_keyexpr(f"{root}/robot/{rid}/cmd") for rid in ids]  # noqa: F841
     sub = session.declare_subscriber(f"{root}/robot/*/cmd", on_command)  # noqa: F841 (kept)
     token = session.liveliness().declare_token(f"{root}/alive/world")  # noqa: F841 (kept)
     _wait_alive(session, [f"{root}/ready/{rid}" for rid in ids], timeout=60.0)

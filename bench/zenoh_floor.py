@@ -237,6 +237,8 @@ def world(cfg: dict) -> None:
                 return
             sense_all(progress["step"])
 
+    # each command key declared: Zenoh then caches its route (as the fleet's world does)
+    routed = [session.declare_keyexpr(f"{root}/robot/{rid}/cmd") for rid in ids]  # noqa: F841
     if variant == "direct":
         sub = session.declare_subscriber(f"{root}/robot/*/cmd",
                                          zenoh.handlers.Callback(on_command, indirect=False))
