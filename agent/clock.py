@@ -30,6 +30,10 @@ FALLBACK_FRACTION = 0.75
 LATE_FRACTION = 0.25
 """Realtime: a loop waking this part of a period past its deadline counts a late tick."""
 
+IDLE_WAIT_S = 1.0
+"""Realtime: how long the loop may wait with no sensing waiting for its inputs (the loop's
+own checks wake it sooner)."""
+
 
 class LockstepClock:
     realtime = False
@@ -110,10 +114,15 @@ class RealtimeClock:
         self.deadline = self.t0 + (period + FALLBACK_FRACTION) * self.dt
 
     def wait_s(self, agent: "Agent") -> float:
-        remaining = self.deadline - time.monotonic()
+        """Until the deadline, if a sensing waits for its inputs; else until the next message
+        (the next sensing starts the next period): a robot that answered in time does not wake
+        up for a deadline it no longer has (one wake-up of its loop thread per period saved,
+        about a tenth of a realtime robot's CPU)."""
+        now = time.monotonic()
+        remaining = self.deadline - now if agent.pending() else IDLE_WAIT_S
         due = agent.stage.next_due()
         if due is not None:
-            remaining = min(remaining, due - time.monotonic())
+            remaining = min(remaining, due - now)
         return max(0.0, remaining)
 
     def latest_allowed(self, agent: "Agent", ahead: int) -> int | None:
@@ -125,9 +134,13 @@ class RealtimeClock:
         this robot itself still sees: one whose lease ran out is left out at once, without
         waiting for the world's word."""
         now = time.monotonic()
-        past = now >= self.deadline
-        if past:
-            if now - self.deadline > LATE_FRACTION * self.dt:
+        past = False
+        if now >= self.deadline:
+            # past for a sensing that came before the deadline and still waits; one that
+            # came after it starts a later period (the loop did not wake up for a deadline
+            # that had been answered)
+            past = agent.pending() and agent.sensed_at < self.deadline
+            if past and now - self.deadline > LATE_FRACTION * self.dt:
                 agent.late_ticks += 1
             self._enter(max(self.period + 1, int((now - self.t0) / self.dt)))
         if not agent.pending():

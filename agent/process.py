@@ -368,7 +368,7 @@ class Agent:
                              if n not in self.lost and n not in before}
         if self.lost:
             self.inputs.absent_senders([n for n in self.nbr_ids if n in self.lost], msg.step)
-        self.sensed_at = time.perf_counter()
+        self.sensed_at = time.monotonic()     # the realtime clock compares it with its deadline
         self.step = msg.step
         self.synced = True
         x, y, theta = self.measurement.pose
@@ -419,7 +419,7 @@ class Agent:
                                  list(self.link_age_ms), list(self.link_stale)))
         done = time.perf_counter()
         self.timing["law_s"] += done - started
-        self.timing["sense_to_command_s"] += done - self.sensed_at
+        self.timing["sense_to_command_s"] += time.monotonic() - self.sensed_at
 
     # --- the loop -----------------------------------------------------------------------------
 

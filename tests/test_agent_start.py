@@ -2,7 +2,8 @@
 
 - Lockstep, the start: a robot's sensing of step 0 and its neighbours' states come from other
   senders than its start order, in any order; whichever comes last, it computes step 0.
-- Realtime, the deadline: the robot's own thread takes the turn at three quarters of a period.
+- Realtime, the deadline: the robot's own thread takes the turn at three quarters of a period
+  when a sensing still waits for its states there (and only then).
 
 A robot process is driven here in-process over loopback Zenoh: the test plays the world, the
 orchestrator and the robot's neighbours, with the run's key."""
@@ -11,6 +12,7 @@ from __future__ import annotations
 
 import threading
 import time
+from types import SimpleNamespace
 
 from conftest import CONFIGS, wait_for
 from agent.clock import LockstepClock, RealtimeClock
@@ -98,11 +100,11 @@ def test_a_robot_whose_start_comes_after_all_its_inputs_of_step_0_computes_step_
 
 def test_a_realtime_robot_takes_its_deadline_turns_itself() -> None:
     """Realtime: the turn at three quarters of a period is the robot's own (its other turns run
-    where Zenoh delivers, and no message comes then). Without it the next sensing would find
-    the last deadline passed and compute its period at once, with the states of the one before
-    (stale), instead of waiting for this period's. And a period whose states never come is
-    computed at its deadline with the latest ones. dt = 0.2 s leaves the test's messages a
-    wide window."""
+    where Zenoh delivers, and no message comes then). An answered period has no such turn, and
+    the next sensing, finding the last deadline passed, must still wait for its own period's
+    states, not compute at once with those of the one before (stale). And a period whose
+    states never come is computed at its deadline with the latest ones. dt = 0.2 s leaves the
+    test's messages a wide window."""
     s = load_scenario(CONFIGS / "paper-4-agents.yaml", ["dt=0.2"])
     rid = "r2"
     neighbours = [nid for nid, _ in s.neighbours(rid)]
@@ -161,3 +163,32 @@ def test_a_realtime_robot_takes_its_deadline_turns_itself() -> None:
                 driver.session.put(keys.control(RUN), encode(Control(
                     keys.ORCHESTRATOR, 3, time.time(), "stop"), run_key))
                 robot.join(10.0)
+
+
+def test_a_realtime_deadline_is_waited_for_only_by_a_sensing_that_waits() -> None:
+    """The realtime clock's rule on its own (a stand-in robot): with its period answered the
+    loop waits for the next message, not for the deadline; a sensing that comes after the
+    deadline starts the next period and waits for its states (not the fallback, not a late
+    tick); a sensing that came before the deadline and still waits takes the fallback."""
+    dt = 0.2
+    clock = RealtimeClock(dt)
+    answered = {"pending": False}
+    fallbacks: list[list[str]] = []
+    robot = SimpleNamespace(
+        pending=lambda: answered["pending"], sensed_at=0.0, step=0, late_ticks=0,
+        stale_inputs=0, nbr_ids=["r1"], lost=frozenset(), alive={"r1"},
+        stage=SimpleNamespace(next_due=lambda: None),
+        inputs=SimpleNamespace(ready=lambda step, active: None,
+                               fallback=lambda active: fallbacks.append(active) or "latest"))
+    clock.t0 = time.monotonic() - 0.9 * dt          # period 0's deadline (0.75 dt) is past
+    clock._enter(0)
+    assert clock.wait_s(robot) > dt, "an answered period waits for its deadline"
+    # period 1's sensing comes (0.9 dt: after period 0's deadline)
+    robot.sensed_at, robot.step, answered["pending"] = time.monotonic(), 1, True
+    assert clock.inputs(robot) is None and not fallbacks and robot.late_ticks == 0
+    assert clock.deadline > time.monotonic(), "the new period's deadline is ahead"
+    assert 0 < clock.wait_s(robot) <= dt
+    # its deadline passes with the states still missing: the latest ones
+    wait_for(lambda: time.monotonic() >= clock.deadline, what="period 1's deadline")
+    assert clock.inputs(robot) == "latest" and fallbacks == [["r1"]]
+    assert robot.stale_inputs == 1
