@@ -61,9 +61,10 @@ class LockstepClock:
     def wait_s(self, agent: "Agent") -> float:
         return 1.0
 
-    def latest_allowed(self, agent: "Agent", ahead: int) -> int | None:
+    def latest_allowed(self, agent: "Agent", ahead: int, received: float) -> int | None:
         """At most `ahead` steps past the robot's own once it knows it (a neighbour may have
-        taken the next sensing first); any step before (it joined a running fleet)."""
+        taken the next sensing first); any step before (it joined a running fleet). A message
+        that came at wall time `received` is judged the same at any time."""
         return agent.step + ahead if agent.synced else None
 
     def counts_in(self, agent: "Agent", nid: str) -> bool:
@@ -125,8 +126,10 @@ class RealtimeClock:
             remaining = min(remaining, due - now)
         return max(0.0, remaining)
 
-    def latest_allowed(self, agent: "Agent", ahead: int) -> int | None:
-        return realtime_latest_step(agent.t.now(), agent.start_wall, self.dt, self.slack)
+    def latest_allowed(self, agent: "Agent", ahead: int, received: float) -> int | None:
+        """What the wall clock's period allows when the message came (`received`, wall time
+        on the orchestrator's clock)."""
+        return realtime_latest_step(received, agent.start_wall, self.dt, self.slack)
 
     def inputs(self, agent: "Agent") -> Inputs | None:
         """This period's states if all are in; past the deadline, the latest ones (and on to
@@ -146,7 +149,8 @@ class RealtimeClock:
         if not agent.pending():
             return None
         lost, alive = agent.lost, agent.alive        # every turn asks: no call per neighbour
-        active = [nid for nid in agent.nbr_ids if nid not in lost and nid in alive]
+        active = agent.nbr_ids if not lost and alive.issuperset(agent.nbr_ids) else \
+            [nid for nid in agent.nbr_ids if nid not in lost and nid in alive]
         ready = agent.inputs.ready(agent.step, active)
         if ready is None and past:
             ready = agent.inputs.fallback(active)

@@ -274,7 +274,7 @@ class Agent:
 
     def receive_sense(self, item: Sample) -> None:
         msg = self.t.decode(item, Sense, keys.WORLD)
-        if not isinstance(msg, Sense) or not self.admitted(item.key, msg.step, 1):
+        if not isinstance(msg, Sense) or not self.admitted(item, msg.step, 1):
             return
         self.ages.append(item.received - msg.sent)
         if not self.faulty:           # the stage passes it as it is
@@ -290,7 +290,7 @@ class Agent:
     def receive_state(self, item: Sample) -> None:
         sender = self.state_senders[item.key]
         msg = self.t.decode(item, State, sender)
-        if not isinstance(msg, State) or not self.admitted(item.key, msg.step, msg.round):
+        if not isinstance(msg, State) or not self.admitted(item, msg.step, msg.round):
             return
         arrived = True
         if self.faulty:
@@ -314,7 +314,7 @@ class Agent:
     def receive_round(self, item: Sample) -> None:
         msg = self.t.decode(item, Round, keys.WORLD)
         if not isinstance(msg, Round) or not self.clock.takes_rounds or \
-                not self.admitted(item.key, msg.step, msg.round, ahead=0):
+                not self.admitted(item, msg.step, msg.round, ahead=0):
             return
         if msg.step != self.step or msg.round != self.round + 1 or self.current is None:
             self.t.reject(item.key, "stale")
@@ -336,13 +336,14 @@ class Agent:
         else:
             raise Stop("stop requested")
 
-    def admitted(self, key: str, step: int, round_: int, ahead: int = 1) -> bool:
-        """Whether a message for (step, round) is one an honest sender can have sent now
-        (`protocol.wire.admission`, up to the clock's latest step); if not, it is counted by reason
-        and dropped."""
-        reason = self.admission.admit(key, step, round_, self.clock.latest_allowed(self, ahead))
+    def admitted(self, item: Sample, step: int, round_: int, ahead: int = 1) -> bool:
+        """Whether a message for (step, round) is one an honest sender can have sent by the
+        time it came (`protocol.wire.admission`, up to the clock's latest step); if not, it is
+        counted by reason and dropped."""
+        reason = self.admission.admit(item.key, step, round_,
+                                      self.clock.latest_allowed(self, ahead, item.received))
         if reason is not None:
-            self.t.reject(key, reason)
+            self.t.reject(item.key, reason)
         return reason is None
 
     def on_sense(self, msg: Sense, content_lost: bool = False) -> None:

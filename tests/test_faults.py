@@ -175,7 +175,8 @@ def test_the_receive_shim_corrupts_then_lets_the_decoder_judge_and_counts() -> N
     from types import SimpleNamespace
     shim = _shim("[{model: corruption, probability: 0.5, bits: 2}]")
     from protocol.session.transport import Transport
-    transport = SimpleNamespace(rejected=defaultdict(Counter), key=KEY)
+    from protocol.wire.messages import RunCodec
+    transport = SimpleNamespace(rejected=defaultdict(Counter), codec=RunCodec(KEY))
     transport.reject = lambda key, reason: Transport.reject(transport, key, reason)
     transport.verdict = lambda raw, expected, sender: Transport.verdict(transport, raw, expected,
                                                                         sender)

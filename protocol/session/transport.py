@@ -30,7 +30,7 @@ from typing import Any, NamedTuple
 
 import zenoh
 
-from protocol.wire.messages import Message, Rejected, check_key, decode, encode
+from protocol.wire.messages import Message, Rejected, RunCodec
 from protocol.session.tls_files import Tls, TlsFilesError
 
 DEFAULT_LEASE_MS = 2000
@@ -201,6 +201,7 @@ class Publisher:
 
     def __init__(self, transport: "Transport", key: str, block: bool) -> None:
         self._transport = transport
+        self._codec = transport.codec        # None: a session outside a run (puts nothing)
         congestion = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
         self._pub = transport.session.declare_publisher(
             key, express=True, congestion_control=congestion,
@@ -213,7 +214,8 @@ class Publisher:
         return self.seq
 
     def put(self, msg: Message) -> None:
-        self._pub.put(encode(msg, self._transport.key))
+        assert self._codec is not None, "a session outside a run sends no run messages"
+        self._pub.put(self._codec.encode(msg))
         self._transport.sent[self.key] += 1
 
 
@@ -230,7 +232,8 @@ class Transport:
         one wildcard. `direct`: subscriptions run their callbacks in Zenoh's own network
         thread (`indirect=False`), so that a handler set with `deliver_to` can do the
         process's work there, with no hop to another thread per message (see there)."""
-        self.key = check_key(key) if key is not None else None
+        self.codec = RunCodec(key) if key is not None else None
+        self.key = self.codec.key if self.codec is not None else None
         self.exact_keys = exact_keys
         self.direct = direct
         self._lock = threading.Lock()
@@ -301,32 +304,35 @@ class Transport:
         CPU, most of its network threads', `perf`)."""
         for exact_key in senders_keys or []:
             self._key_exprs.append(self.session.declare_keyexpr(exact_key))
-        # only a direct session hands samples to a handler: the others skip the lock
-        deliver = self._deliver if self.direct else self.inbox.put
         offset = self.clock_offset_s
-
         exact = key if "*" not in key else None     # then every sample's key is this one
+        if not self.direct:
+            put = self.inbox.put
 
-        def on_sample(sample: zenoh.Sample) -> None:
-            deliver(Sample(tag, exact or str(sample.key_expr), sample.payload.to_bytes(),
+            def on_sample(sample: zenoh.Sample) -> None:
+                put(Sample(tag, exact or str(sample.key_expr), sample.payload.to_bytes(),
                            time.time() - offset))
+            self._entities.append(self.session.declare_subscriber(key, on_sample))
+            return
+        lock, inbox, kept = self._lock, self.inbox, _KEPT_THREAD_STATES
 
         def on_sample_direct(sample: zenoh.Sample) -> None:
-            keep_thread_state()
-            on_sample(sample)
-
-        callback = zenoh.handlers.Callback(on_sample_direct, indirect=False) if self.direct \
-            else on_sample
-        self._entities.append(self.session.declare_subscriber(key, callback))
-
-    def _deliver(self, item: Sample | LivelinessChange) -> None:
-        """Into the inbox, or to the handler of `deliver_to` (under the lock: Zenoh delivers
-        from several threads, and the handler is not reentrant)."""
-        with self._lock:
-            if self._handler is None:
-                self.inbox.put(item)
-            else:
-                self._handler(item)
+            """Into the inbox, or to the handler of `deliver_to`, under the lock (Zenoh delivers
+            from several threads, and the handler is not reentrant). One function, not a chain
+            of small ones: each call costs, the more so in a process woken among many others,
+            whose caches are cold."""
+            if threading.get_ident() not in kept:
+                keep_thread_state()
+            item = Sample(tag, exact or str(sample.key_expr), sample.payload.to_bytes(),
+                          time.time() - offset)
+            with lock:
+                handler = self._handler
+                if handler is None:
+                    inbox.put(item)
+                else:
+                    handler(item)
+        self._entities.append(self.session.declare_subscriber(
+            key, zenoh.handlers.Callback(on_sample_direct, indirect=False)))
 
     def run_locked(self, work: Callable[[], None]) -> None:
         """`work()` under the lock that `deliver_to`'s handler runs under."""
@@ -386,7 +392,7 @@ class Transport:
     def watch_liveliness(self, key: str) -> None:
         # a direct session's handler gets liveliness changes from the loop (`run_locked`),
         # which may ask Zenoh about them first: a handler must not wait on Zenoh
-        deliver = self.inbox.put if self.direct else self._deliver
+        deliver = self.inbox.put      # (no handler, even on a direct session: see above)
 
         def on_change(sample: zenoh.Sample) -> None:
             deliver(LivelinessChange(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT))
@@ -406,10 +412,10 @@ class Transport:
 
     def decode(self, sample: Sample, expected: type, sender: str | None) -> Message | None:
         """Decode and count; a rejected sample is counted by reason and dropped."""
-        self.count_received(sample.key)
-        assert self.key is not None, "a session outside a run takes no run messages"
-        msg = decode(sample.payload, expected, sender, self.key)
-        if isinstance(msg, Rejected):
+        self.received[sample.key] += 1        # as count_received (a call less per message)
+        assert self.codec is not None, "a session outside a run takes no run messages"
+        msg = self.codec.decode(sample.payload, expected, sender)
+        if type(msg) is Rejected:
             self.reject(sample.key, msg.reason)
             return None
         return msg
@@ -425,7 +431,8 @@ class Transport:
 
     def verdict(self, payload: bytes, expected: type, sender: str | None) -> str | None:
         """The decoder's reason to reject these bytes, None if it accepts them (uncounted)."""
-        out = decode(payload, expected, sender, self.key)
+        assert self.codec is not None, "a session outside a run takes no run messages"
+        out = self.codec.decode(payload, expected, sender)
         return out.reason if isinstance(out, Rejected) else None
 
     def carry_counters_from(self, old: "Transport") -> None:

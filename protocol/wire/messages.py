@@ -294,29 +294,85 @@ def _plain_float(value: Any) -> float:
 _ENCODER = msgspec.msgpack.Encoder(enc_hook=_plain_float)
 """msgspec writes every float as float64, so values round-trip bit for bit."""
 _DECODER = msgspec.msgpack.Decoder(Message)
-_MACS: dict[bytes, Any] = {}
-"""Per run key, a keyed BLAKE2b state to copy: cheaper than setting the key up every time."""
+
+
+class RunCodec:
+    """Encode and decode with one run's key (the keyed BLAKE2b state is made once: copying it
+    is cheaper than setting the key up for every message). The hot path of every process."""
+
+    def __init__(self, key: bytes) -> None:
+        self.key = check_key(key)
+        self._mac = hashlib.blake2b(key=key, digest_size=TAG_BYTES)
+
+    def tag(self, body: bytes) -> bytes:
+        mac = self._mac.copy()
+        mac.update(body)
+        return mac.digest()
+
+    def seal(self, body: bytes) -> bytes:
+        """Append the authentication tag and the CRC-32 trailer to an encoded map."""
+        signed = body + self.tag(body)
+        return signed + zlib.crc32(signed).to_bytes(CRC_BYTES, "big")
+
+    def encode(self, msg: Message) -> bytes:
+        return self.seal(_ENCODER.encode(msg))
+
+    def decode(self, payload: bytes, expected: type, sender: str | None) -> Message | Rejected:
+        """Decode one sample strictly. `sender`, when given, is the id the key says it is from.
+        (Written out rather than in helpers: each call costs, most of all with the caches cold,
+        as a process woken among many others finds them.)"""
+        if type(payload) is not bytes:
+            payload = bytes(payload)
+        if len(payload) < TAG_BYTES + CRC_BYTES + 1:
+            return Rejected("malformed", f"{len(payload)} bytes: too short for a message")
+        signed = payload[:-CRC_BYTES]
+        if zlib.crc32(signed) != int.from_bytes(payload[-CRC_BYTES:], "big"):
+            return Rejected("checksum", "CRC-32 mismatch (corrupted in transit)")
+        body = signed[:-TAG_BYTES]
+        mac = self._mac.copy()
+        mac.update(body)
+        if not hmac.compare_digest(mac.digest(), signed[-TAG_BYTES:]):
+            return Rejected("auth", "authentication tag mismatch (not made with this run's key)")
+        try:
+            msg = _DECODER.decode(body)
+        except (msgspec.ValidationError, msgspec.DecodeError) as err:
+            return Rejected(*_why(body, expected, err))
+        if type(msg) is not expected:
+            return Rejected("type", f"message type {msg.TYPE!r}, expected {expected.TYPE!r}")
+        if not body.startswith(_HEADERS[expected]) and _entries(body) != _ENTRIES[expected]:
+            # a key missing that has a default (only `version`), or one repeated (the header
+            # compared first is the shortest form; another writer's longer one is counted)
+            return Rejected(*_why(body, expected, None))
+        if sender is not None and msg.sender != sender:
+            return Rejected("sender",
+                            f"sender {msg.sender!r} does not match the key ({sender!r})")
+        return msg
+
+
+_CODECS: dict[bytes, RunCodec] = {}
+"""Per run key, for the functions below (a process holds one key, tests a few)."""
+
+
+def codec_for(key: bytes) -> RunCodec:
+    codec = _CODECS.get(key)
+    if codec is None:
+        if len(_CODECS) > 16:
+            _CODECS.clear()
+        codec = _CODECS[key] = RunCodec(key)
+    return codec
 
 
 def tag(body: bytes, key: bytes) -> bytes:
-    mac = _MACS.get(key)
-    if mac is None:
-        if len(_MACS) > 16:         # a process holds one key, tests a few: never grows much
-            _MACS.clear()
-        mac = _MACS[key] = hashlib.blake2b(key=key, digest_size=TAG_BYTES)
-    mac = mac.copy()
-    mac.update(body)
-    return mac.digest()
+    return codec_for(key).tag(body)
 
 
 def seal(body: bytes, key: bytes) -> bytes:
     """Append the authentication tag and the CRC-32 trailer to an encoded map."""
-    signed = body + tag(body, key)
-    return signed + zlib.crc32(signed).to_bytes(CRC_BYTES, "big")
+    return codec_for(key).seal(body)
 
 
 def encode(msg: Message, key: bytes) -> bytes:
-    return seal(_ENCODER.encode(msg), key)
+    return codec_for(key).encode(msg)
 
 
 def _entries(body: bytes) -> int:
@@ -364,29 +420,6 @@ def _why(body: bytes, expected: type, err: Exception | None) -> tuple[str, str]:
 
 
 def decode(payload: bytes, expected: type, sender: str | None, key: bytes) -> Message | Rejected:
-    """Decode one sample strictly. `sender`, when given, is the id the key says it is from;
-    `key` is the run key the tag must have been made with. (The hot path of every process:
-    written out rather than in helpers, each call costs.)"""
-    if type(payload) is not bytes:
-        payload = bytes(payload)
-    if len(payload) < TAG_BYTES + CRC_BYTES + 1:
-        return Rejected("malformed", f"{len(payload)} bytes: too short for a message")
-    signed = payload[:-CRC_BYTES]
-    if zlib.crc32(signed) != int.from_bytes(payload[-CRC_BYTES:], "big"):
-        return Rejected("checksum", "CRC-32 mismatch (corrupted in transit)")
-    body = signed[:-TAG_BYTES]
-    if not hmac.compare_digest(tag(body, key), signed[-TAG_BYTES:]):
-        return Rejected("auth", "authentication tag mismatch (not made with this run's key)")
-    try:
-        msg = _DECODER.decode(body)
-    except (msgspec.ValidationError, msgspec.DecodeError) as err:
-        return Rejected(*_why(body, expected, err))
-    if type(msg) is not expected:
-        return Rejected("type", f"message type {msg.TYPE!r}, expected {expected.TYPE!r}")
-    if not body.startswith(_HEADERS[expected]) and _entries(body) != _ENTRIES[expected]:
-        # a key missing that has a default (only `version`), or one repeated (the header
-        # compared first is the shortest form; another writer's longer one is counted)
-        return Rejected(*_why(body, expected, None))
-    if sender is not None and msg.sender != sender:
-        return Rejected("sender", f"sender {msg.sender!r} does not match the key ({sender!r})")
-    return msg
+    """Decode one sample strictly (`RunCodec.decode`); `key` is the run key the tag must have
+    been made with."""
+    return codec_for(key).decode(payload, expected, sender)
