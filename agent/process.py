@@ -55,8 +55,11 @@ LINK_SMOOTHING = 0.1
 """Weight of the newest sample in the per-neighbour moving averages (about 10 samples)."""
 
 
-THAW_CHECK_S = 0.05
-"""With turns where messages are delivered: how often the loop looks for a thaw itself."""
+THAW_CHECK_S = 0.25
+"""With turns where messages are delivered: how often the loop looks for a thaw itself (when
+no message comes to notice it first; a freeze lasts at least a Zenoh lease, 2 s). Each look
+wakes the robot's own thread, which costs a robot among many its caches: at 0.05 s that was
+20 wake-ups a second per robot, more than the realtime deadlines it still wakes for."""
 
 THAW_GAP_S = 0.1
 """A turn asks the signal pipe for a thaw only this long after the last turn asked."""
