@@ -117,8 +117,7 @@ class RealtimeClock:
     def wait_s(self, agent: "Agent") -> float:
         """Until the deadline, if a sensing waits for its inputs; else until the next message
         (the next sensing starts the next period): a robot that answered in time does not wake
-        up for a deadline it no longer has (one wake-up of its loop thread per period saved,
-        about a tenth of a realtime robot's CPU)."""
+        up for a deadline it no longer has (its own thread woke about once a period for it)."""
         now = time.monotonic()
         remaining = self.deadline - now if agent.pending() else IDLE_WAIT_S
         due = agent.stage.next_due()
