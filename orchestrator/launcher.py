@@ -40,15 +40,12 @@ CHILD_GRACE_S = 1.0
 """How long the launcher waits for its children after SIGTERM before it SIGKILLs them."""
 
 
-def _child(request: dict[str, Any], launcher_pid: int, settled: int) -> None:
-    """In the forked child: become the robot process the request names; never returns. It
-    says on `settled` when it leads its own process group (what a signal is sent to)."""
+def _child(request: dict[str, Any], launcher_pid: int) -> None:
+    """In the forked child: become the robot process the request names; never returns."""
     code = 1
     try:
-        os.setpgid(0, 0)             # its own group, as a spawned process has (`hosts`)
-        os.write(settled, b"!")
-        os.close(settled)
-        signal.set_wakeup_fd(-1)
+        os.setpgid(0, 0)             # its own group, as a spawned process has (`hosts`); the
+        signal.set_wakeup_fd(-1)     # launcher sets it too, whichever of the two runs first
         for sig in (signal.SIGCHLD, signal.SIGTERM, signal.SIGINT):
             signal.signal(sig, signal.SIG_DFL)
         log = os.open(request["log"], os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
@@ -98,21 +95,21 @@ class _Launcher:
                 remember_scenario(argv[argv.index("--scenario") + 1])
             except ScenarioError:
                 pass                       # the robot says what is wrong with it
-        settled_in, settled_out = os.pipe()
         try:
             pid = os.fork()
         except OSError as err:
-            os.close(settled_in)
-            os.close(settled_out)
             self.say({"spawned": name, "error": f"fork: {err.strerror}"})
             return
         if pid == 0:
-            _child(request, self.pid, settled_out)
-        os.close(settled_out)
-        # answered once the child leads its own group: a signal sent to the group at once
-        # (a kill right after the start) must not miss it
-        os.read(settled_in, 1)
-        os.close(settled_in)
+            _child(request, self.pid)
+        # answered once the child leads its own group: a signal sent to the group at once (a
+        # kill right after the start) must not miss it. Set here as well as in the child (the
+        # usual way to close that race), so that the answer does not wait until the child is
+        # scheduled: with 100 robots starting on 2 cores, that wait was most of each spawn.
+        try:
+            os.setpgid(pid, pid)
+        except ProcessLookupError:   # it has already ended (the reaper reports it)
+            pass
         self.children.add(pid)
         self.say({"spawned": name, "pid": pid})
 
