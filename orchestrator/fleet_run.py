@@ -610,7 +610,9 @@ class FleetRun:
                 launcher = getattr(host, "launcher", None)
                 if launcher is not None and "launcher" not in self.pids:
                     self._record_pid("launcher", launcher.pid)    # it forks the robots
-                self._record_pid(name, self.processes[name].pid)
+            # the pids once every spawn is asked for: a forked robot's comes with the
+            # launcher's answer, which the next spawn need not wait for
+            self._record_pids({name: self.processes[name].pid for name in self.specs})
             self._wait_ready(transport)
             run.startup_s = time.monotonic() - launched
             if self.before_start is not None:
@@ -635,7 +637,11 @@ class FleetRun:
 
     def _record_pid(self, name: str, pid: int) -> None:
         """`pids.json`: every process the run started (a restarted robot as `<id>.restart`)."""
-        self.pids[name] = pid
+        self._record_pids({name: pid})
+
+    def _record_pids(self, pids: dict[str, int]) -> None:
+        """Several at once: one write of the file (each is synced to disk)."""
+        self.pids.update(pids)
         write_json(self.out / "pids.json", self.pids)
 
     def _stop(self, transport: Transport, control: Any, failure: BaseException | None,

@@ -23,9 +23,11 @@ robot outlives the orchestrator.
 
 from __future__ import annotations
 
+import collections
 import json
 import os
 import queue
+import select
 import selectors
 import signal
 import subprocess
@@ -40,10 +42,12 @@ CHILD_GRACE_S = 1.0
 """How long the launcher waits for its children after SIGTERM before it SIGKILLs them."""
 
 
-def _child(request: dict[str, Any], launcher_pid: int) -> None:
-    """In the forked child: become the robot process the request names; never returns."""
+def _child(request: dict[str, Any], launcher_pid: int, go: tuple[int, int]) -> None:
+    """In the forked child: become the robot process the request names; never returns. It
+    begins once the launcher has forked every robot asked for with it (`go` closes)."""
     code = 1
     try:
+        os.close(go[1])              # the batch's go pipe ends when the launcher closes its end
         os.setpgid(0, 0)             # its own group, as a spawned process has (`hosts`); the
         signal.set_wakeup_fd(-1)     # launcher sets it too, whichever of the two runs first
         for sig in (signal.SIGCHLD, signal.SIGTERM, signal.SIGINT):
@@ -56,6 +60,7 @@ def _child(request: dict[str, Any], launcher_pid: int) -> None:
         os.write(key_out, request["key"].encode("ascii") + b"\n")
         os.close(key_out)
         os.dup2(key_in, 0)
+        os.read(go[0], 1)            # until the launcher has forked the whole batch
         os.closerange(3, 4096)       # the launcher's pipes and selector are not the robot's
         os.environ["FLEET_PARENT_PID"] = str(launcher_pid)
         from agent.__main__ import main
@@ -85,7 +90,7 @@ class _Launcher:
     def say(self, message: dict[str, Any]) -> None:
         os.write(1, json.dumps(message).encode() + b"\n")
 
-    def spawn(self, request: dict[str, Any]) -> None:
+    def spawn(self, request: dict[str, Any], go: tuple[int, int]) -> None:
         name = str(request.get("spawn", ""))
         argv = list(request.get("argv", []))
         if "--scenario" in argv[:-1]:     # parsed here once, not in every robot
@@ -101,7 +106,7 @@ class _Launcher:
             self.say({"spawned": name, "error": f"fork: {err.strerror}"})
             return
         if pid == 0:
-            _child(request, self.pid)
+            _child(request, self.pid, go)
         # answered once the child leads its own group: a signal sent to the group at once (a
         # kill right after the start) must not miss it. Set here as well as in the child (the
         # usual way to close that race), so that the answer does not wait until the child is
@@ -125,16 +130,26 @@ class _Launcher:
             self.say({"exited": pid, "code": os.waitstatus_to_exitcode(status)})
 
     def read_requests(self) -> bool:
-        """Every whole request line waiting on standard input; False at its end."""
-        chunk = os.read(0, 65536)
-        if not chunk:
-            return False
-        self.buffer += chunk
-        *lines, self.buffer = self.buffer.split(b"\n")
-        for line in lines:
-            if line.strip():
-                self.spawn(json.loads(line))
-        return True
+        """Every whole request line waiting on standard input, and those that come while it
+        forks; False at its end. The robots of one such batch begin together, once all are
+        forked: a child that began at once would take the CPU from the forks still to come
+        (100 robots starting on 2 cores made each fork of the launcher wait 25-35 ms)."""
+        go = os.pipe()
+        try:
+            while True:
+                chunk = os.read(0, 65536)
+                if not chunk:
+                    return False
+                self.buffer += chunk
+                *lines, self.buffer = self.buffer.split(b"\n")
+                for line in lines:
+                    if line.strip():
+                        self.spawn(json.loads(line), go)
+                if not select.select([0], [], [], 0)[0]:
+                    return True
+        finally:
+            os.close(go[0])
+            os.close(go[1])            # the batch begins
 
     def stop_children(self) -> None:
         for pid in self.children:
@@ -206,6 +221,9 @@ class RobotLauncher:
         self._ended = threading.Condition()
         self._gone = False
         self._lock = threading.Lock()
+        self._unanswered: collections.deque[LaunchedProcess] = collections.deque()
+        """Handles whose spawn was asked for and not yet answered, in the order asked (the
+        launcher answers in that order)."""
         assert self.popen.stdout is not None
         threading.Thread(target=self._read, args=(self.popen.stdout,), daemon=True,
                          name="launcher-reports").start()
@@ -229,6 +247,8 @@ class RobotLauncher:
         self._answers.put({})
 
     def _answer(self, kind: str) -> dict[str, Any]:
+        if self._gone and self._answers.empty():     # nothing more will come
+            raise LauncherError(f"the robot launcher ended (see {self._log.name})")
         try:
             answer = self._answers.get(timeout=READY_TIMEOUT_S)
         except queue.Empty:
@@ -240,9 +260,13 @@ class RobotLauncher:
 
     def spawn(self, name: str, argv: list[str], log_path: Path, key: bytes
               ) -> "LaunchedProcess":
-        """Fork the robot `python -m agent <argv>` would start; output to `log_path`."""
+        """Fork the robot `python -m agent <argv>` would start; output to `log_path`. The
+        answer is read when the handle's pid is first asked for, so that the spawns of a
+        fleet go out one after the other without each waiting for its answer (with 100 robots
+        starting on 2 cores, that round trip was 20 ms a robot)."""
         log_path.parent.mkdir(parents=True, exist_ok=True)
         request = {"spawn": name, "argv": argv, "log": str(log_path), "key": key.hex()}
+        handle = LaunchedProcess(name, self)
         with self._lock:
             assert self.popen.stdin is not None
             try:
@@ -250,10 +274,25 @@ class RobotLauncher:
                 self.popen.stdin.flush()
             except BrokenPipeError:
                 raise LauncherError(f"the robot launcher ended (see {self._log.name})") from None
-            answer = self._answer("spawned")
-        if "error" in answer:
-            raise LauncherError(f"{name}: {answer['error']}")
-        return LaunchedProcess(name, int(answer["pid"]), self)
+            self._unanswered.append(handle)
+        return handle
+
+    def pid_of(self, handle: "LaunchedProcess") -> int:
+        """The pid the launcher answered for `handle` (reading the answers up to it); a
+        LauncherError if it could not fork it or has ended."""
+        with self._lock:
+            while handle.forked is None:
+                first = self._unanswered.popleft()
+                try:
+                    answer = self._answer("spawned")
+                except LauncherError as err:
+                    first.forked = err
+                    continue
+                first.forked = LauncherError(f"{first.name}: {answer['error']}") \
+                    if "error" in answer else int(answer["pid"])
+        if isinstance(handle.forked, LauncherError):
+            raise handle.forked
+        return handle.forked
 
     def exit_code(self, pid: int, timeout: float = 0.0) -> int | None:
         """The child's exit code once it has ended (waiting up to `timeout`). If the launcher
@@ -289,8 +328,14 @@ class RobotLauncher:
 class LaunchedProcess:
     """A robot the launcher forked: the `orchestrator.hosts.ProcessHandle` of a spawned one."""
 
-    def __init__(self, name: str, pid: int, launcher: RobotLauncher) -> None:
-        self.name, self.pid, self.launcher = name, pid, launcher
+    def __init__(self, name: str, launcher: RobotLauncher) -> None:
+        self.name, self.launcher = name, launcher
+        self.forked: int | LauncherError | None = None
+        """The launcher's answer: the pid, or why it could not fork (None: not read yet)."""
+
+    @property
+    def pid(self) -> int:
+        return self.forked if isinstance(self.forked, int) else self.launcher.pid_of(self)
 
     def poll(self) -> int | None:
         return self.launcher.exit_code(self.pid)
