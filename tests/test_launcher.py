@@ -74,3 +74,26 @@ def test_no_forked_robot_outlives_its_launcher(tmp_path) -> None:
             launcher.close()
             for r in robots:
                 r.send_signal(signal.SIGKILL)
+
+
+def test_spawns_asked_for_together_are_answered_each_with_its_own_robot(tmp_path) -> None:
+    """The orchestrator asks for every robot before reading any answer: each handle gets the
+    pid of its own request, even under one name (a restarted robot's), and each robot of the
+    batch runs what it was asked (its own arguments, its own log)."""
+    launcher = RobotLauncher(tmp_path / "launcher.log")
+    try:
+        port, = free_ports(1)
+        asked = [("r9", ["--help"], "a"), ("r9", ["--run", "launchertest"], "b"),
+                 ("r8", _robot_args(port), "c")]
+        handles = [launcher.spawn(name, argv, tmp_path / f"{log}.log",
+                                  b"short" if name == "r8" else new_run_key())
+                   for name, argv, log in asked]
+        assert all(h.forked is None for h in handles)      # nothing read yet
+        assert handles[2].pid != handles[1].pid != handles[0].pid != handles[2].pid
+        assert [h.wait(30) for h in handles] == [0, 2, 2]     # each its own robot's code
+        assert "usage:" in (tmp_path / "a.log").read_text()
+        assert "the following arguments are required: --id" in (tmp_path / "b.log").read_text()
+        assert "no run key on standard input" in (tmp_path / "c.log").read_text()
+    finally:
+        launcher.close()
+    assert launcher.popen.returncode == 0
