@@ -136,16 +136,17 @@ class RealtimeClock:
         this robot itself still sees: one whose lease ran out is left out at once, without
         waiting for the world's word."""
         now = time.monotonic()
+        pending = agent.pending()
         past = False
         if now >= self.deadline:
             # past for a sensing that came before the deadline and still waits; one that
             # came after it starts a later period (the loop did not wake up for a deadline
             # that had been answered)
-            past = agent.pending() and agent.sensed_at < self.deadline
+            past = pending and agent.sensed_at < self.deadline
             if past and now - self.deadline > LATE_FRACTION * self.dt:
                 agent.late_ticks += 1
             self._enter(max(self.period + 1, int((now - self.t0) / self.dt)))
-        if not agent.pending():
+        if not pending:
             return None
         lost, alive = agent.lost, agent.alive        # every turn asks: no call per neighbour
         active = agent.nbr_ids if not lost and alive.issuperset(agent.nbr_ids) else \
