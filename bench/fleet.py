@@ -21,12 +21,16 @@ often a bare Python loop sleeping to 25 ms deadlines wakes more than a quarter p
 this machine, which bounds what any realtime process here can do, and, right after each fleet,
 runs a bare-Zenoh realtime floor of its own (bench/realtime_floor.py: the same processes, graph,
 keys, payload sizes and 40 Hz clock, no project logic) in each of the `--realtime-floor`
-variants, side by side with the fleet's missed periods and message age p99.
+variants, side by side with the fleet's missed periods and message age p99. Both floor tables
+give the floor's CPU per step beside the fleet's: what the project's own work adds to what Zenoh
+costs. The realtime one also gives what the machine's cores can give each robot-period (a
+robot's CPU and its share of the world's): a fleet that needs more cannot keep the clock.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import tempfile
 import time
@@ -37,7 +41,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
 from reference import grid_scenario  # noqa: E402
-from realtime_floor import VARIANTS as REALTIME_VARIANTS, run_realtime_floor  # noqa: E402
+from realtime_floor import DT, VARIANTS as REALTIME_VARIANTS, run_realtime_floor  # noqa: E402
 from zenoh_floor import VARIANTS, run_floor  # noqa: E402
 
 from orchestrator.fleet_run import run_fleet  # noqa: E402
@@ -129,18 +133,22 @@ def lockstep(ns: list[int], short_s: float, floor: list[str], floor_steps: int,
             # right after the fleet, so that both meet the same load on a shared machine
             graph, sizes = floor_inputs(s)
             steps = min(s.steps, floor_steps if n <= 25 else max(100, floor_steps // 10))
-            rates = {v: run_floor(graph, sizes, steps, v, ids=list(s.robot_ids)) for v in floor}
-            floors.append((n, s.steps / wall, rates, steps, sizes))
+            runs = {v: run_floor(graph, sizes, steps, v, ids=list(s.robot_ids)) for v in floor}
+            floors.append((n, s.steps / wall, runs, steps, sizes, robot_ms, world_ms))
     if floors:
-        print("fleet vs a bare-Zenoh floor of its own (bench/zenoh_floor.py; steps/s):")
+        print("fleet vs a bare-Zenoh floor of its own (bench/zenoh_floor.py; steps/s, and the "
+              "CPU ms per step of a robot / the world in the best floor and in the fleet):")
         print(f"{'robots':>7}{'payload B':>14}{'floor steps':>12}"
               + "".join(f"{'floor ' + v:>14}" for v in floor)
-              + f"{'fleet':>9}{'fleet/best floor':>18}")
-        for n, fleet_rate, rates, steps, sizes in floors:
+              + f"{'fleet':>9}{'fleet/best floor':>18}{'CPU best floor':>16}{'CPU fleet':>13}")
+        for n, fleet_rate, runs, steps, sizes, robot_ms, world_ms in floors:
             payload = "/".join(str(max(sizes[k])) for k in ("sense", "state", "cmd"))
+            best = max(runs.values(), key=lambda r: r.steps_per_s)
             print(f"{n:>7}{payload:>14}{steps:>12}"
-                  + "".join(f"{rates[v]:>14.0f}" for v in floor)
-                  + f"{fleet_rate:>9.0f}{fleet_rate / max(rates.values()):>18.2f}", flush=True)
+                  + "".join(f"{runs[v].steps_per_s:>14.0f}" for v in floor)
+                  + f"{fleet_rate:>9.0f}{fleet_rate / best.steps_per_s:>18.2f}"
+                  + f"{f'{best.robot_cpu_ms:.2f} / {best.world_cpu_ms:.2f}':>16}"
+                  + f"{f'{robot_ms:.2f} / {world_ms:.2f}':>13}", flush=True)
 
 
 def realtime(ns: list[int], seconds: float, floor: list[str], fork_robots: bool = True) -> None:
@@ -167,16 +175,24 @@ def realtime(ns: list[int], seconds: float, floor: list[str], fork_robots: bool 
             graph, sizes = floor_inputs(s)
             runs = {v: run_realtime_floor(graph, sizes, seconds, v, ids=list(s.robot_ids))
                     for v in floor}
-            floors.append((n, m, runs))
+            floors.append((n, m, runs, robot_ms, world_ms))
     if floors:
+        cores = os.cpu_count() or 1
         print("fleet vs a bare-Zenoh realtime floor of its own (bench/realtime_floor.py; "
-              "missed % / age p99 ms):")
-        print(f"{'robots':>7}" + "".join(f"{'floor ' + v:>16}" for v in floor) + f"{'fleet':>16}")
-        for n, m, runs in floors:
+              "missed % / age p99 ms), and the CPU per robot-period of each (a robot's and its "
+              f"share of the world's, ms) beside what {cores} cores give one at 40 Hz:")
+        print(f"{'robots':>7}" + "".join(f"{'floor ' + v:>16}" for v in floor) + f"{'fleet':>16}"
+              + "".join(f"{'CPU ' + v:>12}" for v in floor) + f"{'CPU fleet':>11}"
+              + f"{'cores give':>12}")
+        for n, m, runs, robot_ms, world_ms in floors:
             cells = [f"{r.missed_fraction * 100:.2f} / {r.age_ms_p99:.1f}" for r in runs.values()]
             cells.append(f"{m['missed_period_fraction'] * 100:.2f} / "
                          f"{m['message_age_ms_p99_max']:.1f}")
-            print(f"{n:>7}" + "".join(f"{c:>16}" for c in cells), flush=True)
+            cpu = [r.robot_cpu_ms + r.world_cpu_ms / n for r in runs.values()]
+            cpu.append(robot_ms + world_ms / n)
+            print(f"{n:>7}" + "".join(f"{c:>16}" for c in cells)
+                  + "".join(f"{c:>12.3f}" for c in cpu[:-1]) + f"{cpu[-1]:>11.3f}"
+                  + f"{cores * 1e3 * DT / n:>12.3f}", flush=True)
 
 
 def main() -> None:

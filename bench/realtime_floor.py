@@ -23,7 +23,8 @@ notes the step, and puts the sensings from its main thread):
           thread's Python thread state between calls.
 
 Prints missed robot-periods, stale periods, late world ticks and the message age p50 / p99 (the
-largest of the robots') over the periods after a one-second warm-up.
+largest of the robots') over the periods after a one-second warm-up, and the CPU time per period
+(every thread) of a robot process and of the world process over the same periods.
 """
 
 from __future__ import annotations
@@ -96,6 +97,7 @@ def robot(cfg: dict) -> None:
     heard: dict[str, int] = {n: -1 for n in neighbours}   # newest state step per neighbour
     period = {"step": -1, "deadline": float("inf"), "answered": True, "stale": 0,
               "sensed": time.time()}
+    cpu_from: list[float] = []    # the process's CPU time at the first counted period's sensing
 
     def answer(stale: bool) -> None:
         period["answered"] = True
@@ -115,6 +117,8 @@ def robot(cfg: dict) -> None:
                 return
             if step >= warmup:
                 ages.append(received - sent)
+                if not cpu_from:
+                    cpu_from.append(time.process_time())
             if not period["answered"]:          # the last period's deadline went unnoticed
                 answer(stale=True)
             period.update(step=step, deadline=tick + ANSWER_FRACTION * DT, answered=False,
@@ -164,8 +168,9 @@ def robot(cfg: dict) -> None:
         if item is not None:
             offer(*item)
         past_deadline()
+    cpu = time.process_time() - cpu_from[0] if cpu_from else 0.0
     print(json.dumps({"ages": [_percentile(ages, 50), _percentile(ages, 99)],
-                      "stale": period["stale"]}), flush=True)
+                      "stale": period["stale"], "cpu_s": cpu}), flush=True)
     del subs, tokens
     session.close()
 
@@ -197,6 +202,8 @@ def world(cfg: dict) -> None:
         while (remaining := tick - time.monotonic()) > 0:
             time.sleep(remaining)
         counted = k > warmup
+        if k == warmup:
+            cpu0 = time.process_time()
         late += counted and time.monotonic() - tick > LATE_FRACTION * DT
         if counted:
             missed += sum(step != k - 1 for step in latest)
@@ -204,14 +211,14 @@ def world(cfg: dict) -> None:
             break
         for pub, size in zip(sense_pubs, sizes):
             pub.put(_payload(k, size, wall_t0 + k * DT))
-    wall = time.perf_counter() - started
+    wall, cpu = time.perf_counter() - started, time.process_time() - cpu0
     for rid in ids:
         session.put(f"{root}/robot/{rid}/sense", _payload(STOP, HEADER.size),
                     congestion_control=zenoh.CongestionControl.BLOCK)
     time.sleep(0.2)                 # let the stop go out before the session closes
     counted_periods = periods - warmup
     print(json.dumps({"missed": missed / (len(ids) * counted_periods), "late": late,
-                      "periods": counted_periods, "wall_s": wall}), flush=True)
+                      "periods": counted_periods, "wall_s": wall, "cpu_s": cpu}), flush=True)
     session.close()
 
 
@@ -223,6 +230,10 @@ class FloorResult:
     age_ms_p50: float
     age_ms_p99: float
     world_wall_s: float
+    robot_cpu_ms: float
+    """A robot process's CPU time per counted period, every thread (the robots' mean) [ms]"""
+    world_cpu_ms: float
+    """The world process's CPU time per counted period, every thread [ms]"""
 
 
 def run_realtime_floor(graph: list[list[int]], sizes: dict[str, int | list[int]],
@@ -251,9 +262,12 @@ def run_realtime_floor(graph: list[list[int]], sizes: dict[str, int | list[int]]
                 raise RuntimeError("realtime floor: a process failed:\n" + log.read()[-2000:])
             reports = [json.loads(out.strip().splitlines()[-1]) for out in outs]
             w, robots = reports[0], reports[1:]
+            periods = w["periods"]
             return FloorResult(w["missed"], sum(r["stale"] for r in robots), w["late"],
                                max(r["ages"][0] for r in robots) * 1e3,
-                               max(r["ages"][1] for r in robots) * 1e3, w["wall_s"])
+                               max(r["ages"][1] for r in robots) * 1e3, w["wall_s"],
+                               sum(r["cpu_s"] for r in robots) / len(robots) / periods * 1e3,
+                               w["cpu_s"] / periods * 1e3)
         finally:
             end_processes(procs)
 
@@ -277,8 +291,9 @@ def main() -> None:
                                args.seconds, variant)
         print(f"{args.robots} robots (ring), {variant:>6}: {r.missed_fraction * 100:6.2f} % "
               f"missed, {r.stale_periods} stale, {r.late_ticks} late ticks, age p50 / p99 "
-              f"{r.age_ms_p50:.1f} / {r.age_ms_p99:.1f} ms, world wall {r.world_wall_s:.2f} s",
-              flush=True)
+              f"{r.age_ms_p50:.1f} / {r.age_ms_p99:.1f} ms, world wall {r.world_wall_s:.2f} s, "
+              f"CPU per period {r.robot_cpu_ms:.3f} ms a robot, {r.world_cpu_ms:.3f} ms the "
+              "world", flush=True)
 
 
 if __name__ == "__main__":

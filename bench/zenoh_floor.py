@@ -22,7 +22,8 @@ Variants, i.e. how a process gets its samples:
           on Zenoh's runtime with one thread for every pool (ONE_THREAD_RUNTIME), keeping
           that thread's Python thread state between calls (`_keep_thread_state`).
 
-Prints steps/s over the steps after a warm-up. The processes this starts are ended on the way
+Prints steps/s over the steps after a warm-up, and the CPU time per step (every thread) of a
+robot process and of the world process over the same steps. The processes this starts are ended on the way
 out (also on Ctrl-C), and each child dies with its parent (PR_SET_PDEATHSIG).
 """
 
@@ -41,7 +42,7 @@ import tempfile
 import threading
 import time
 from collections import Counter
-from pathlib import Path
+from dataclasses import dataclass
 
 VARIANTS = ("queue", "fifo", "direct")
 ONE_THREAD_RUNTIME = ("(rx: (handover: app), acc: (handover: app), tx: (handover: app), "
@@ -151,6 +152,7 @@ def robot(cfg: dict) -> None:
     inbox: queue.SimpleQueue = queue.SimpleQueue()
     sensed: list[int | None] = [None]
     states: Counter[int] = Counter()
+    cpu_from: list[float] = []       # the process's CPU time at the first timed step's sensing
 
     def offer(kind: str, step: int) -> None:
         """A robot's whole step: state on sensing, command once the neighbours' are in."""
@@ -158,6 +160,8 @@ def robot(cfg: dict) -> None:
             if step == STOP:
                 done.set()
                 return
+            if step == cfg["warmup"]:
+                cpu_from.append(time.process_time())
             state_pub.put(_payload(step, sizes["state"]))
             sensed[0] = step
         else:
@@ -197,10 +201,14 @@ def robot(cfg: dict) -> None:
             step = _step_of(sense_sub.recv())
             if step == STOP:
                 break
+            if step == cfg["warmup"]:
+                cpu_from.append(time.process_time())
             state_pub.put(_payload(step, sizes["state"]))
             for sub in state_subs:          # exactly one state per neighbour and step
                 sub.recv()
             cmd_pub.put(_payload(step, sizes["cmd"]))
+    cpu = time.process_time() - cpu_from[0] if cpu_from else 0.0
+    print(json.dumps({"cpu_s": cpu}), flush=True)
     session.close()
 
 
@@ -232,6 +240,7 @@ def world(cfg: dict) -> None:
             progress["step"] += 1
             if progress["step"] == warmup:
                 progress["t0"] = time.perf_counter()
+                progress["cpu0"] = time.process_time()
             if progress["step"] == steps:
                 done.set()
                 return
@@ -249,26 +258,26 @@ def world(cfg: dict) -> None:
             f"{root}/robot/*/cmd", lambda s: inbox.put(s.payload.to_bytes()))
     token = session.liveliness().declare_token(f"{root}/alive/world")  # noqa: F841 (kept)
     _wait_alive(session, [f"{root}/ready/{rid}" for rid in ids], timeout=60.0)
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.process_time()
     if variant == "direct":
         sense_all(0)
         done.wait()
-        t0 = progress["t0"] if warmup else t0
+        t0, cpu0 = (progress["t0"], progress["cpu0"]) if warmup else (t0, cpu0)
     else:
         for k in range(steps):
             if k == warmup:
-                t0 = time.perf_counter()
+                t0, cpu0 = time.perf_counter(), time.process_time()
             sense_all(k)
             for _ in range(n):
                 if variant == "fifo":
                     sub.recv()
                 else:
                     inbox.get()
-    elapsed = time.perf_counter() - t0
+    elapsed, cpu = time.perf_counter() - t0, time.process_time() - cpu0
     sense_all(STOP)
     time.sleep(0.2)                 # let the stop go out before the session closes
-    print(json.dumps({"steps_per_s": (steps - warmup) / elapsed, "steps": steps - warmup}),
-          flush=True)
+    print(json.dumps({"steps_per_s": (steps - warmup) / elapsed, "steps": steps - warmup,
+                      "cpu_s": cpu}), flush=True)
     session.close()
 
 
@@ -336,12 +345,22 @@ def process_configs(graph: list[list[int]], sizes: dict[str, int | list[int]],
     return configs
 
 
+@dataclass
+class FloorResult:
+    steps_per_s: float
+    robot_cpu_ms: float
+    """A robot process's CPU time per timed step, every thread (the mean of the robots) [ms]"""
+    world_cpu_ms: float
+    """The world process's CPU time per timed step, every thread [ms]"""
+
+
 def run_floor(graph: list[list[int]], sizes: dict[str, int | list[int]], steps: int = 2000,
               variant: str = "queue", ids: list[str] | None = None, warmup: int | None = None,
-              timeout: float = 600.0) -> float:
-    """Steps per second of the bare floor on `graph` (robot index -> neighbour indices), with
-    payloads of `sizes` bytes: {"sense", "state", "cmd"}, each one size or one per robot (a
-    command's size grows with its robot's neighbours); `ids` the robots' names (in the keys)."""
+              timeout: float = 600.0) -> FloorResult:
+    """Steps per second and CPU per step of the bare floor on `graph` (robot index -> neighbour
+    indices), with payloads of `sizes` bytes: {"sense", "state", "cmd"}, each one size or one
+    per robot (a command's size grows with its robot's neighbours); `ids` the robots' names (in
+    the keys). Timed over the steps after `warmup`."""
     if variant not in VARIANTS:
         raise ValueError(f"variant {variant!r}: one of {', '.join(VARIANTS)}")
     warmup = min(50, steps // 10) if warmup is None else warmup
@@ -353,16 +372,21 @@ def run_floor(graph: list[list[int]], sizes: dict[str, int | list[int]], steps: 
                 procs.append(subprocess.Popen(
                     [sys.executable, __file__, "--child", json.dumps(cfg),
                      "--parent", str(os.getpid())],
-                    stdout=subprocess.PIPE if cfg["role"] == "world" else subprocess.DEVNULL,
-                    stderr=log, stdin=subprocess.DEVNULL, text=True, env=child_env(variant)))
-            out, _ = procs[0].communicate(timeout=timeout)
-            for p in procs[1:]:
-                p.wait(timeout=10)
-            if procs[0].returncode != 0 or not out.strip():
+                    stdout=subprocess.PIPE, stderr=log, stdin=subprocess.DEVNULL, text=True,
+                    env=child_env(variant)))
+            deadline = time.monotonic() + timeout
+            # each child prints one line at its end: a pipe holds it until it is read
+            outs = [p.communicate(timeout=max(1.0, deadline - time.monotonic()))[0]
+                    for p in procs]
+            if any(p.returncode != 0 or not out.strip() for p, out in zip(procs, outs)):
                 log.seek(0)
-                raise RuntimeError(f"floor world failed ({procs[0].returncode}):\n"
-                                   + log.read()[-2000:])
-            return json.loads(out.strip().splitlines()[-1])["steps_per_s"]
+                raise RuntimeError("floor: a process failed:\n" + log.read()[-2000:])
+            reports = [json.loads(out.strip().splitlines()[-1]) for out in outs]
+            w, robots = reports[0], reports[1:]
+            timed = w["steps"]
+            return FloorResult(w["steps_per_s"],
+                               sum(r["cpu_s"] for r in robots) / len(robots) / timed * 1e3,
+                               w["cpu_s"] / timed * 1e3)
         finally:
             end_processes(procs)
 
@@ -383,8 +407,10 @@ def main() -> None:
     sense, state, cmd = (int(x) for x in args.sizes.split(","))
     sizes = {"sense": sense, "state": state, "cmd": cmd}
     for variant in VARIANTS if args.variant == "all" else (args.variant,):
-        rate = run_floor(ring(args.robots), sizes, args.steps, variant)
-        print(f"{args.robots} robots (ring), {variant:>6}: {rate:8.0f} steps/s", flush=True)
+        r = run_floor(ring(args.robots), sizes, args.steps, variant)
+        print(f"{args.robots} robots (ring), {variant:>6}: {r.steps_per_s:8.0f} steps/s, CPU "
+              f"per step {r.robot_cpu_ms:.3f} ms a robot, {r.world_cpu_ms:.3f} ms the world",
+              flush=True)
 
 
 if __name__ == "__main__":
