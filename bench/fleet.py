@@ -16,15 +16,19 @@ Realtime cases run at dt = 25 ms (40 Hz), with the wall time the world took for 
 world that keeps up takes the simulated time). Both tables give the CPU time per step of a robot
 (the robots' mean) and of the world in their loops, every thread, start-up left out: on two
 cores, a fleet whose processes need more than the cores give per period cannot keep a realtime
-clock. For reference it also prints how
-often a bare Python loop sleeping to 25 ms deadlines wakes more than a quarter period late on
-this machine, which bounds what any realtime process here can do, and, right after each fleet,
-runs a bare-Zenoh realtime floor of its own (bench/realtime_floor.py: the same processes, graph,
-keys, payload sizes and 40 Hz clock, no project logic) in each of the `--realtime-floor`
-variants, side by side with the fleet's missed periods and message age p99. Both floor tables
-give the floor's CPU per step beside the fleet's: what the project's own work adds to what Zenoh
-costs. The realtime one also gives what the machine's cores can give each robot-period (a
-robot's CPU and its share of the world's): a fleet that needs more cannot keep the clock.
+clock. For reference it also prints how often a bare Python loop sleeping to 25 ms deadlines
+wakes more than a quarter period late on this machine, which bounds what any realtime process
+here can do, and, right after each fleet, runs a bare-Zenoh realtime floor of its own
+(bench/realtime_floor.py: the same processes, graph, keys, payload sizes and 40 Hz clock, no
+project logic) in each of the `--realtime-floor` variants, side by side with the fleet's missed
+periods and message age p99.
+
+Both floor tables give the floor's CPU per step beside the fleet's: what the project's own work
+adds to what Zenoh costs. On a machine where the processes keep the cores busy, steps/s follow
+CPU: the lockstep ratio fleet / best floor comes out close to the floor's CPU per step (all its
+processes) over the fleet's, which the table prints too. The realtime one also gives what the
+machine's cores can give each robot-period (a robot's CPU and its share of the world's): a
+fleet that needs more cannot keep the clock.
 """
 
 from __future__ import annotations
@@ -136,11 +140,13 @@ def lockstep(ns: list[int], short_s: float, floor: list[str], floor_steps: int,
             runs = {v: run_floor(graph, sizes, steps, v, ids=list(s.robot_ids)) for v in floor}
             floors.append((n, s.steps / wall, runs, steps, sizes, robot_ms, world_ms))
     if floors:
-        print("fleet vs a bare-Zenoh floor of its own (bench/zenoh_floor.py; steps/s, and the "
-              "CPU ms per step of a robot / the world in the best floor and in the fleet):")
+        print("fleet vs a bare-Zenoh floor of its own (bench/zenoh_floor.py; steps/s; the CPU ms "
+              "per step of a robot / the world in the best floor and in the fleet; and the "
+              "floor's CPU per step, all its processes, over the fleet's):")
         print(f"{'robots':>7}{'payload B':>14}{'floor steps':>12}"
               + "".join(f"{'floor ' + v:>14}" for v in floor)
-              + f"{'fleet':>9}{'fleet/best floor':>18}{'CPU best floor':>16}{'CPU fleet':>13}")
+              + f"{'fleet':>9}{'fleet/best floor':>18}{'CPU best floor':>16}{'CPU fleet':>13}"
+              + f"{'CPU floor/fleet':>17}")
         for n, fleet_rate, runs, steps, sizes, robot_ms, world_ms in floors:
             payload = "/".join(str(max(sizes[k])) for k in ("sense", "state", "cmd"))
             best = max(runs.values(), key=lambda r: r.steps_per_s)
@@ -148,7 +154,9 @@ def lockstep(ns: list[int], short_s: float, floor: list[str], floor_steps: int,
                   + "".join(f"{runs[v].steps_per_s:>14.0f}" for v in floor)
                   + f"{fleet_rate:>9.0f}{fleet_rate / best.steps_per_s:>18.2f}"
                   + f"{f'{best.robot_cpu_ms:.2f} / {best.world_cpu_ms:.2f}':>16}"
-                  + f"{f'{robot_ms:.2f} / {world_ms:.2f}':>13}", flush=True)
+                  + f"{f'{robot_ms:.2f} / {world_ms:.2f}':>13}"
+                  + f"{(n * best.robot_cpu_ms + best.world_cpu_ms) / (n * robot_ms + world_ms):>17.2f}",
+                  flush=True)
 
 
 def realtime(ns: list[int], seconds: float, floor: list[str], fork_robots: bool = True) -> None:
