@@ -9,6 +9,13 @@ owner-only (0600) and an existing set is never overwritten without `force`.
 A host certificate is a router's: it serves TLS to the host's clients and connects to the
 other routers, so it carries the host's addresses as subject alternative names (the clients
 check the name against the address they dial), always with 127.0.0.1 and localhost.
+
+For a fleet across hosts, the folder also gets one subfolder per machine with only what that
+machine needs (`for_machines`): `hosts/<name>/` holds the CA's certificate, every router's
+certificate (the routers a host trusts), its own router's key and the keys of the processes
+the run places there; `orchestrator/` the orchestrator's. A host whose machine is taken then
+gives away its own processes' identities, not the fleet's: the access rules that tie every key
+to its sender hold for every other process.
 """
 
 from __future__ import annotations
@@ -16,7 +23,7 @@ from __future__ import annotations
 import datetime
 import ipaddress
 import os
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 
 from protocol.wire import keys
@@ -92,10 +99,34 @@ def _write_private(path: Path, data: bytes) -> None:
         os.close(fd)
 
 
+HOSTS_FOLDER = "hosts"
+ORCHESTRATOR_FOLDER = "orchestrator"
+
+
+def for_machines(placement: Mapping[str, str], hosts: list[str]) -> dict[Path, list[str]]:
+    """What each machine's subfolder holds (relative folder -> file names): a host's, the CA's
+    certificate, every router's certificate, its own router's key, and the certificate and key
+    of each process `placement` (process -> host) puts on it; the orchestrator's, the CA's
+    certificate and its own pair. Never the CA's key."""
+    routers = [f"{host_identity(h)}.pem" for h in hosts]
+    out: dict[Path, list[str]] = {}
+    for h in hosts:
+        placed = sorted(p for p, on in placement.items() if on == h)
+        out[Path(HOSTS_FOLDER) / h] = [f"{CA}.pem", *routers, f"{host_identity(h)}.key",
+                                       *(f"{p}.{ext}" for p in placed for ext in ("pem", "key"))]
+    out[Path(ORCHESTRATOR_FOLDER)] = [f"{CA}.pem", f"{keys.ORCHESTRATOR}.pem",
+                                      f"{keys.ORCHESTRATOR}.key"]
+    return out
+
+
 def make_certs(folder: Path, robot_ids: Iterable[str], hosts: list[str],
                addresses: dict[str, list[str]] | None = None, force: bool = False,
-               valid_days: int = VALID_DAYS) -> list[Path]:
-    """A CA and one key + certificate per identity, in `folder`; the files written."""
+               valid_days: int = VALID_DAYS,
+               placement: Mapping[str, str] | None = None) -> list[Path]:
+    """A CA and one key + certificate per identity, in `folder`; the files written (in
+    `folder` itself, not those copied into the machines' subfolders). With `placement`
+    (process -> host, as the run will place them) also a subfolder per machine
+    (`for_machines`); with `force` whatever those subfolders held before is removed."""
     from cryptography import x509
     from cryptography.hazmat.primitives import hashes, serialization
     from cryptography.hazmat.primitives.asymmetric import ec
@@ -104,8 +135,13 @@ def make_certs(folder: Path, robot_ids: Iterable[str], hosts: list[str],
     names = identities(robot_ids, hosts)
     addresses = addresses or {}
     folder.mkdir(parents=True, exist_ok=True)
+    machines = for_machines(placement, hosts) if placement is not None else {}
+    unknown = sorted(set(placement or {}) - set(names))
+    if unknown:
+        raise CertsError(f"placement names {', '.join(unknown)}, which have no identity")
     planned = [folder / f"{CA}.pem", folder / f"{CA}.key"] + [
         folder / f"{n}.{ext}" for n in names for ext in ("pem", "key")]
+    planned += [folder / sub for sub in machines]
     existing = [p for p in planned if p.exists()]
     if existing and not force:
         raise CertsError(f"{existing[0]} exists ({len(existing)} of the files do); pass "
@@ -148,4 +184,18 @@ def make_certs(folder: Path, robot_ids: Iterable[str], hosts: list[str],
         _write_private(folder / f"{name}.key", pem_key(key))
         _write_private(folder / f"{name}.pem", cert.public_bytes(serialization.Encoding.PEM))
         written += [folder / f"{name}.pem", folder / f"{name}.key"]
+    for sub, files in machines.items():
+        _fill_private_folder(folder / sub, {f: (folder / f).read_bytes() for f in files})
     return written
+
+
+def _fill_private_folder(path: Path, files: dict[str, bytes]) -> None:
+    """`path` (owner-only) holding exactly `files`: a key left there from an earlier placement
+    would still give that machine an identity it no longer runs."""
+    path.mkdir(parents=True, exist_ok=True)
+    os.chmod(path, 0o700)
+    for stale in path.iterdir():
+        if stale.is_file() and stale.suffix in (".pem", ".key") and stale.name not in files:
+            stale.unlink()
+    for name, data in files.items():
+        _write_private(path / name, data)

@@ -221,7 +221,9 @@ def build_parser() -> argparse.ArgumentParser:
                        metavar="KEY=VALUE", help="override a scenario key (repeatable)")
     certs.add_argument("--hosts", default=None, metavar="A,B,...",
                        help="the hosts whose routers get certificates (default: this machine, "
-                            "`local`)")
+                            "`local`); also writes DIR/hosts/<name>/ for each, with only the "
+                            "keys of what a run with the same --hosts places there, and "
+                            "DIR/orchestrator/")
     certs.add_argument("--address", action="append", default=[], metavar="[HOST=]IP",
                        help="an address a router is reached at, in its certificate besides "
                             "127.0.0.1 and localhost: IP for every host, HOST=IP for one "
@@ -609,7 +611,8 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
 
 
 def _cmd_certs(args: argparse.Namespace) -> int:
-    from orchestrator.certs import LOCAL_HOST, CertsError, make_certs, parse_addresses
+    from orchestrator.certs import (HOSTS_FOLDER, LOCAL_HOST, ORCHESTRATOR_FOLDER, CertsError,
+                                    make_certs, parse_addresses)
     from protocol.wire.keys import HOST_NAME_PATTERN
     s = load_scenario(args.scenario, args.overrides)
     hosts = [h.strip() for h in (args.hosts or LOCAL_HOST).split(",") if h.strip()]
@@ -618,15 +621,34 @@ def _cmd_certs(args: argparse.Namespace) -> int:
         print(f"fleet certs: error: --hosts {args.hosts}: distinct names of [a-z0-9_-]",
               file=sys.stderr)
         return EXIT_CONFIG_ERROR
+    placement = None
+    if args.hosts is not None:          # the machines' own folders, placed as the run will be
+        from orchestrator.fleet_run import FleetError, place
+        try:
+            placement = place(s, hosts, dict(s.placement), list(s.robot_ids))
+        except FleetError as err:
+            print(f"fleet certs: error: {err}", file=sys.stderr)
+            return EXIT_CONFIG_ERROR
     try:
         written = make_certs(args.dir, s.robot_ids, hosts, parse_addresses(args.address, hosts),
-                             force=args.force)
+                             force=args.force, placement=placement)
     except CertsError as err:
         print(f"fleet certs: error: {err}", file=sys.stderr)
         return EXIT_CONFIG_ERROR
     print(f"fleet certs: {len(written) // 2} identities in {args.dir} (CA fleet-ca; "
           f"{len(s.robots)} robots, world, dashboard, orchestrator, "
           f"{', '.join('host-' + h for h in hosts)}); keep fleet-ca.key off the hosts")
+    if placement is not None:
+        for h in hosts:
+            order = {p: i for i, p in enumerate(s.robot_ids)}
+            on = sorted((p for p, where in placement.items() if where == h),
+                        key=lambda p: (order.get(p, len(order)), p))
+            print(f"  {args.dir / HOSTS_FOLDER / h}: for host {h} ({', '.join(on) or 'none'}, "
+                  f"host-{h})")
+        print(f"  {args.dir / ORCHESTRATOR_FOLDER}: for the orchestrator's machine\n"
+              f"Copy each folder to its machine only: a host holds the keys of what runs "
+              f"there, not the fleet's. They follow --hosts {','.join(hosts)} in this order and "
+              f"the scenario's placement: `fleet run --hosts` must be given the same.")
     return 0
 
 

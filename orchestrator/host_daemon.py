@@ -289,8 +289,12 @@ class HostDaemon:
             try:
                 Tls.of(self.certs, name).check()
             except TlsFilesError as err:
+                # a host's own folder of `fleet certs --hosts` holds the keys of one placement
+                hint = (" (is this host's folder from `fleet certs --hosts` with the hosts in "
+                        "another order, or another scenario?)"
+                        if not Tls.of(self.certs, name).key.exists() else "")
                 raise RequestError(f"certificate of {name} on host {self.name}: "
-                                   f"{err}") from None
+                                   f"{err}{hint}") from None
         return {}
 
     def op_router(self, request: dict[str, Any]) -> dict[str, Any]:

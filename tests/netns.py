@@ -51,6 +51,10 @@ class NetnsHosts:
     subnet: int = field(default_factory=lambda: 1 + os.getpid() % 250)
     certs: Path | None = None
     """Secure hosts: their daemons' certificate folder (`fleet certs`); tls/ endpoints."""
+    machine_folders: bool = False
+    """With `certs`: each daemon gets its host's own folder (`certs/hosts/<name>`) and the
+    orchestrator's side its own (`certs/orchestrator`), as `fleet certs --hosts` writes them,
+    instead of the whole set."""
     daemons: dict[str, subprocess.Popen] = field(default_factory=dict)
     left_behind: dict[str, list[int]] = field(default_factory=dict)
 
@@ -70,6 +74,13 @@ class NetnsHosts:
     @property
     def orchestrator_endpoint(self) -> str:
         return f"tcp/{self.address(self.names[0])}:{ORCHESTRATOR_PORT}"
+
+    def certs_of(self, host: str | None) -> Path:
+        """The certificate folder a host's daemon (None: the orchestrator's side) is given."""
+        assert self.certs is not None
+        if not self.machine_folders:
+            return self.certs
+        return self.certs / ("hosts/" + host if host is not None else "orchestrator")
 
     def connect_args(self) -> list[str]:
         args = []
@@ -112,7 +123,7 @@ class NetnsHosts:
             host, [sys.executable, "-m", "orchestrator.cli", "host", "--name", host,
                    "--listen", self.endpoint(host), "--ports", "17000-17099",
                    "--workdir", str(self.workdir / f"{host}-files"),
-                   *(["--certs", str(self.certs)] if self.certs else [])],
+                   *(["--certs", str(self.certs_of(host))] if self.certs else [])],
             stdout=log, stderr=subprocess.STDOUT)
 
     def wait_for_daemons(self, timeout: float = 30.0) -> None:
@@ -121,7 +132,7 @@ class NetnsHosts:
             listed = subprocess.run(
                 ["ip", "netns", "exec", self.namespace(self.names[0]), sys.executable, "-m",
                  "orchestrator.cli", "hosts", "--timeout", "1", *self.connect_args(),
-                 *(["--certs", str(self.certs)] if self.certs else [])],
+                 *(["--certs", str(self.certs_of(None))] if self.certs else [])],
                 cwd=ROOT, capture_output=True, text=True)
             up = {line.split()[0] for line in listed.stdout.splitlines() if line.strip()}
             if set(self.names) <= up:

@@ -217,7 +217,7 @@ def _start_fleet_run_in(net: NetnsHosts, config: Path, out: Path,
                         *extra: str, quiet: bool = True) -> subprocess.Popen:
     """`fleet run --hosts` of every namespace host, started in the first one, its output
     piped: secure when the hosts are (their certificates), else the plain topology."""
-    topology = ["--secure", "--certs", str(net.certs)] if net.certs else [
+    topology = ["--secure", "--certs", str(net.certs_of(None))] if net.certs else [
         "--insecure", "--listen", net.orchestrator_endpoint]
     return net.run_in(net.names[0], [
         sys.executable, "-m", "orchestrator.cli", "run", str(config), "--out", str(out),

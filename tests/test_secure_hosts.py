@@ -16,12 +16,12 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 
 from conftest import ROOT
 from netns import NetnsHosts
 from orchestrator.certs import make_certs
+from orchestrator.fleet_run import place
 from orchestrator.reference_runner import simulate
 from protocol.wire import keys
 from protocol.scenario.loading import load_scenario
@@ -68,8 +68,10 @@ def test_a_secure_run_over_three_hosts_equals_the_reference_while_intruders_try(
                            {"action": "restart", "robot": "r3", "at": 6.0}],
         "on_robot_loss": {"action": "continue"}})
     s = load_scenario(config)
-    net = NetnsHosts(3, tmp_path, certs=tmp_path / "certs")
-    make_certs(net.certs, s.robot_ids, net.names, {h: [net.address(h)] for h in net.names})
+    # each host holds only its own processes' keys (r3's, restarted on its host, included)
+    net = NetnsHosts(3, tmp_path, certs=tmp_path / "certs", machine_folders=True)
+    make_certs(net.certs, s.robot_ids, net.names, {h: [net.address(h)] for h in net.names},
+               placement=place(s, net.names, dict(s.placement), list(s.robot_ids)))
     rogue = tmp_path / "rogue"
     make_certs(rogue, s.robot_ids, net.names)       # the same names, another CA
     out = tmp_path / "run"
@@ -80,6 +82,7 @@ def test_a_secure_run_over_three_hosts_equals_the_reference_while_intruders_try(
             routers = _wait_for("every host's router up",
                                 lambda: len(_routers(net)) == 3 and _routers(net), proc=proc)
             run, endpoint, _ = routers["h2"]
+            # the intruder holds r1's key (from the whole set: h2's folder has none of r1's)
             intruder = net.run_in("h2", [
                 sys.executable, str(ROOT / "tests" / "secure_intruder.py"), "--router",
                 endpoint, "--port", endpoint.rsplit(":", 1)[1], "--certs", str(net.certs),
@@ -209,6 +212,51 @@ def test_a_secure_host_starts_only_clients_of_its_run_router_with_its_own_files(
     reply = _ask(daemon, op="check_identities", names=["r1", "world"])
     assert not reply["ok"] and "certificate of world on host h1" in reply["error"]
     assert "world.key: no such file" in reply["error"]
+
+
+def test_each_machine_gets_only_the_keys_of_what_runs_there(tmp_path) -> None:
+    """`fleet certs --hosts`: each host's folder holds the CA's certificate, every router's
+    certificate, its own router's key and the pairs of exactly the processes the run places on
+    it (the scenario's placement, else round robin); the orchestrator's only its own; no
+    folder the CA's key. A host daemon given its folder takes what is placed on it and refuses
+    the rest, naming the file."""
+    from orchestrator.host_daemon import HostDaemon
+    config = six_robots(tmp_path, placement={"r4": "h3"})
+    certs = tmp_path / "certs"
+    cli = [sys.executable, "-m", "orchestrator.cli", "certs", str(certs), "--scenario",
+           str(config), "--hosts", "h1,h2,h3"]
+    done = subprocess.run(cli, cwd=ROOT, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    on = {"h1": ["r1", "dashboard", "world"], "h2": ["r2", "r5"], "h3": ["r3", "r4", "r6"]}
+    routers = {"fleet-ca.pem", "host-h1.pem", "host-h2.pem", "host-h3.pem"}
+    for host, placed in on.items():
+        folder = certs / "hosts" / host
+        assert {p.name for p in folder.iterdir()} == routers | {f"host-{host}.key"} | {
+            f"{p}.{ext}" for p in placed for ext in ("pem", "key")}, host
+        assert folder.stat().st_mode & 0o777 == 0o700
+        assert all(p.stat().st_mode & 0o777 == 0o600 for p in folder.iterdir())
+        for p in folder.iterdir():       # copies of the fleet's files, not new identities
+            assert p.read_bytes() == (certs / p.name).read_bytes(), p
+        assert f"{folder}: for host {host} ({', '.join(placed)}, host-{host})" in done.stdout
+    assert {p.name for p in (certs / "orchestrator").iterdir()} == {
+        "fleet-ca.pem", "orchestrator.pem", "orchestrator.key"}
+
+    daemon = HostDaemon("h2", "127.0.0.1", range(17100, 17110), tmp_path / "work",
+                        certs / "hosts" / "h2")
+    assert _ask(daemon, op="check_identities", names=["r2", "r5"])["ok"]
+    reply = _ask(daemon, op="check_identities", names=["r2", "r3"])
+    assert not reply["ok"] and "certificate of r3 on host h2" in reply["error"]
+    assert "r3.pem: no such file" in reply["error"] and "another order" in reply["error"]
+
+    # made again for another placement: refused without --force; with it, no key of the
+    # old placement is left in a host's folder
+    assert subprocess.run(cli, cwd=ROOT, capture_output=True).returncode == 2
+    done = subprocess.run([*cli[:-1], "h3,h2,h1", "--force"], cwd=ROOT, capture_output=True,
+                          text=True)
+    assert done.returncode == 0, done.stderr
+    assert sorted(p.name for p in (certs / "hosts" / "h1").glob("r*")) == [
+        "r3.key", "r3.pem", "r6.key", "r6.pem"]
+    assert not list((certs / "hosts" / "h1").glob("world.*"))  # the world is on h3 now
 
 
 def test_secure_runs_across_hosts_refuse_what_would_open_them(tmp_path) -> None:
