@@ -36,6 +36,3 @@ class Partition:
 
     def horizon_steps(self, dt: float) -> int:
         return 0  # drops, never delays
-
-    def horizon_steps(self, dt: float) -> int:
-        return 0  # drops, never delays

@@ -37,8 +37,7 @@ import numpy as np
 from protocol.wire import keys
 from protocol.rules import control_point as rules_control_point
 from protocol.wire.admission import Admission, control_verdict
-from protocol.wire.messages import (Command, Control, Frame, NemesisOp, Progress, Round, Sense,
-                                    Stats)
+from protocol.wire.messages import Command, Control, Frame, NemesisOp, Progress, Sense, Stats
 from protocol.scenario.connectivity import graph_components
 from protocol.scenario.spec import ProcessEvent, Scenario
 from protocol.atomic_files import write_json, write_npz
