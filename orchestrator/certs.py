@@ -134,11 +134,15 @@ def make_certs(folder: Path, robot_ids: Iterable[str], hosts: list[str],
 
     names = identities(robot_ids, hosts)
     addresses = addresses or {}
-    folder.mkdir(parents=True, exist_ok=True)
-    machines = for_machines(placement, hosts) if placement is not None else {}
     unknown = sorted(set(placement or {}) - set(names))
     if unknown:
         raise CertsError(f"placement names {', '.join(unknown)}, which have no identity")
+    elsewhere = sorted(set((placement or {}).values()) - set(hosts))
+    if elsewhere:
+        raise CertsError(f"placement names host(s) {', '.join(elsewhere)}, not among "
+                         f"{', '.join(hosts)}")
+    machines = for_machines(placement, hosts) if placement is not None else {}
+    folder.mkdir(parents=True, exist_ok=True)
     planned = [folder / f"{CA}.pem", folder / f"{CA}.key"] + [
         folder / f"{n}.{ext}" for n in names for ext in ("pem", "key")]
     planned += [folder / sub for sub in machines]

@@ -639,8 +639,8 @@ def _cmd_certs(args: argparse.Namespace) -> int:
           f"{len(s.robots)} robots, world, dashboard, orchestrator, "
           f"{', '.join('host-' + h for h in hosts)}); keep fleet-ca.key off the hosts")
     if placement is not None:
+        order = {p: i for i, p in enumerate(s.robot_ids)}
         for h in hosts:
-            order = {p: i for i, p in enumerate(s.robot_ids)}
             on = sorted((p for p, where in placement.items() if where == h),
                         key=lambda p: (order.get(p, len(order)), p))
             print(f"  {args.dir / HOSTS_FOLDER / h}: for host {h} ({', '.join(on) or 'none'}, "
