@@ -149,8 +149,9 @@ def test_a_realtime_secure_run_over_three_hosts_reports_its_health(tmp_path) -> 
     # here is that health is measured and reported, at a rate the machine can hold
     config = six_robots(tmp_path, duration=4.0, dt=0.1)
     s = load_scenario(config)
-    net = NetnsHosts(3, tmp_path, certs=tmp_path / "certs")
-    make_certs(net.certs, s.robot_ids, net.names, {h: [net.address(h)] for h in net.names})
+    net = NetnsHosts(3, tmp_path, certs=tmp_path / "certs", machine_folders=True)
+    make_certs(net.certs, s.robot_ids, net.names, {h: [net.address(h)] for h in net.names},
+               placement=place(s, net.names, dict(s.placement), list(s.robot_ids)))
     with net:
         proc = _start_fleet_run_in(net, config, tmp_path / "rt", "--realtime")
         try:
