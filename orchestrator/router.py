@@ -55,16 +55,23 @@ class DenialCounter:
         self._block: dict[str, tuple[str, str, set[str]]] = {}   # thread -> (flow, key, seen)
 
     def feed(self, raw: str) -> bool:
-        """Take one log line; True if it is a decision to keep in the log (a denial)."""
-        line = _ANSI.sub("", raw)
-        if ACCESS_LOG_TARGET not in line:
+        """Take one log line; True if it is a decision to keep in the log (a denial).
+
+        The patterns are searched in the message only, after the target: a router logs a
+        line or more per message it routes, and searched from the line's start the decision
+        pattern tried every hex digit of the timestamp and the target first (20 us a line,
+        where the message alone takes 3-5)."""
+        line = _ANSI.sub("", raw) if "\x1b" in raw else raw
+        at = line.find(ACCESS_LOG_TARGET)
+        if at < 0:
             return False
-        thread = (_THREAD.search(line) or [None, ""])[1]
-        caching = _CACHING.search(line)
+        thread = (_THREAD.search(line, 0, at) or [None, ""])[1]
+        message = line[at + len(ACCESS_LOG_TARGET):]
+        caching = _CACHING.search(message)
         if caching:
             self._block[thread] = (caching[1], caching[2], set())
             return False
-        match = _DECISION.search(line)
+        match = _DECISION.search(message)
         if match is None:
             return False
         if match["cn"]:
@@ -72,7 +79,7 @@ class DenialCounter:
         block = self._block.get(thread)
         what = match["what"].replace("Declare/Undeclare ", "Declare ")
         if block is not None and (match["flow"], match["key"]) == block[:2] and \
-                what not in block[2] and not line.count("Using cached result"):
+                what not in block[2] and "Using cached result" not in message:
             block[2].add(what)
             return False
         self._block.pop(thread, None)
