@@ -61,6 +61,16 @@ class DenialCounter:
         line or more per message it routes, and searched from the line's start the decision
         pattern tried every hex digit of the timestamp and the target first (20 us a line,
         where the message alone takes 3-5)."""
+        if "Using cached result: " in raw and " is authorized to " in raw and \
+                "CertCommonName" not in raw and "\x1b" not in raw:
+            # most lines: an allowed decision from the cache, which names no one and ends a
+            # permission-table block of its thread (the full path below does the same)
+            at = raw.find(ACCESS_LOG_TARGET)
+            if at >= 0:
+                start = raw.rfind("ThreadId(", 0, at)
+                self._block.pop(raw[start + 9:raw.find(")", start)] if start >= 0 else "", None)
+                self.allowed += 1
+                return False
         line = _ANSI.sub("", raw) if "\x1b" in raw else raw
         at = line.find(ACCESS_LOG_TARGET)
         if at < 0:

@@ -133,6 +133,9 @@ def test_the_denial_counter_takes_decisions_not_the_permission_tables() -> None:
     lines += [
         f"T TRACE rx-0 ThreadId(09) {target} Using cached result: {zid} is authorized to Put "
         "(ingress) on fleet/x/robot/r1/state",
+        # the cached decision above ended the block: this is a decision, not a table line
+        f"T TRACE rx-0 ThreadId(09) {target} {who} is unauthorized to Delete (ingress) on "
+        "fleet/x/robot/r1/state",
         f"T TRACE rx-1 ThreadId(10) {target} {who} is unauthorized to Put (ingress) on "
         "fleet/x/robot/r2/state",
         f"T TRACE rx-0 ThreadId(09) {target} Using cached result: {zid} is unauthorized to "
@@ -140,12 +143,13 @@ def test_the_denial_counter_takes_decisions_not_the_permission_tables() -> None:
         "T ERROR rx-0 something else"]
     counter = DenialCounter()
     kept = [counter.feed(line) for line in lines]
-    assert kept == [False, False, False, False, False, True, True, False]
+    assert kept == [False, False, False, False, False, True, True, True, False]
     assert counter.allowed == 1
-    assert counter.summary() == {"denied": 2, "by_identity": {
-        "r1 declare_subscriber ingress": 1, "r1 put ingress": 1}, "by_key": {
-        "fleet/x/robot/r2/state": 1, "fleet/y/robot/r2/sense": 1}}
-    assert counter.summary("fleet/x/")["denied"] == 1
+    assert counter.summary() == {"denied": 3, "by_identity": {
+        "r1 declare_subscriber ingress": 1, "r1 delete ingress": 1, "r1 put ingress": 1},
+        "by_key": {"fleet/x/robot/r1/state": 1, "fleet/x/robot/r2/state": 1,
+                   "fleet/y/robot/r2/sense": 1}}
+    assert counter.summary("fleet/x/")["denied"] == 2
 
 
 def test_a_missing_or_unsafe_certificate_is_named_before_anything_starts(tmp_path,
