@@ -396,6 +396,7 @@ def _cmd_sim(args: argparse.Namespace) -> int:
 
 
 def _print_run_summary(s, result, realtime: bool) -> None:
+    from orchestrator.fleet_run import cpu_bound_hint
     from orchestrator.metrics import summary_table
     m = result.metrics
     print(f"  started {len(s.robots) + 1} processes in {result.startup_s:.2f} s, "
@@ -407,6 +408,14 @@ def _print_run_summary(s, result, realtime: bool) -> None:
               f"{m['stale_input_periods']}; late ticks world {m['late_ticks_world']}, robots "
               f"{m['late_ticks_agents']}; message age p50/p99 "
               f"{m['message_age_ms_p50_max']:.2f}/{m['message_age_ms_p99_max']:.2f} ms")
+        if "cpu_cores_used" in m:
+            machine = m.get("machine_busy")
+            print(f"  CPU: the processes kept {m['cpu_cores_used']:.2f} of this machine's "
+                  f"{m['cpu_cores']} cores busy" + (f" (the machine: {machine * 100:.0f} %)"
+                                                     if machine is not None else ""))
+        hint = cpu_bound_hint(m)
+        if hint is not None:
+            print(f"  note: {hint}")
     for event in result.stats["processes"].get("world", {}).get("events", []):
         what = event["event"].replace("_", " ")
         target = event.get("robot") or "; ".join(

@@ -51,6 +51,7 @@ from orchestrator.history import HISTORY_FILE, HistoryLog, end_lines, fault_line
 from orchestrator.metrics import compute_metrics
 from orchestrator.nemesis import Fleet, Nemesis
 from protocol.atomic_files import write_bytes
+from protocol.shell import busy_fraction, machine_cpu_times
 from orchestrator.results import (OutputError, RunFolder, estimated_trajectory_bytes,
                                   output_error, read_trajectory, write_json, write_scenario,
                                   write_status)
@@ -258,6 +259,8 @@ class FleetRun:
         self.s = s
         self.certs = Path(certs) if certs is not None else None
         """A secure run: the certificate folder (`fleet certs`)."""
+        self.machine_busy: float | None = None
+        """The share of this machine's cores busy while the run ran, whoever used them."""
         self.router_endpoint: dict[str, str] = {}     # host -> its router's endpoint
         self.out = Path(out)       # the folder asked for; once open, the one the run writes in
         self.folder: RunFolder | None = None
@@ -620,10 +623,12 @@ class FleetRun:
             control.put(Control(keys.ORCHESTRATOR, control.next_seq(), time.time(), "start"))
             self.started = True
             run_started = time.monotonic()
+            cpu_before = machine_cpu_times()
             if self.after_start is not None:
                 self.after_start(transport, self.run)
             final = self._watch(transport)
             run.run_s = time.monotonic() - run_started
+            self.machine_busy = busy_fraction(cpu_before, machine_cpu_times())
             control.put(Control(keys.ORCHESTRATOR, control.next_seq(), time.time(), "stop"))
             run.stats = self._collect_stats(transport)
             if final.status != "done":
@@ -691,6 +696,7 @@ class FleetRun:
         unfinished run, saying what was saved where."""
         assert self.folder is not None
         stats["orchestrator"] = {"startup_s": startup_s, "run_s": run_s,
+                                 "machine_busy": self.machine_busy,
                                  "exit_codes": {n: p.poll() for n, p in self.processes.items()},
                                  "nemesis": self.nemesis.log,
                                  "nemesis_refused": self.nemesis.refused,
@@ -714,8 +720,9 @@ class FleetRun:
             metrics = compute_metrics(self.s, arrays, world_wall)
             metrics["engine"] = "fleet-realtime" if self.realtime else "fleet-lockstep"
             metrics["startup_s"] = startup_s
-            if self.realtime:
-                metrics.update(realtime_summary(stats, self.s))
+            if self.realtime:       # cores: only when every process ran on this machine
+                metrics.update(realtime_summary(
+                    stats, self.s, None if self.remote_hosts else len(os.sched_getaffinity(0))))
         for name, body in (("stats.json", stats), ("metrics.json", metrics)):
             if name == "metrics.json" and arrays is None:
                 continue
@@ -1008,17 +1015,32 @@ def link_table(processes: dict[str, Any]) -> list[dict[str, Any]]:
     return rows
 
 
-def realtime_summary(stats: dict[str, Any], s: Scenario) -> dict[str, Any]:
+CPU_BOUND_FRACTION = 0.85
+"""A realtime run whose processes kept this share of the machine's cores busy, and missed
+periods, is told that the cores are its limit (`cpu_bound_hint`)."""
+
+
+def realtime_summary(stats: dict[str, Any], s: Scenario,
+                     cores: int | None = None) -> dict[str, Any]:
     """Realtime health. A robot-period is missed when the command the world applied over it was
     not computed from that period's sensing (it was late or lost). Stale-input periods are those
     where a robot computed with a neighbour state older than its sensing; late ticks are loop
-    wake-ups more than a quarter period late."""
+    wake-ups more than a quarter period late. With `cores` (every process on this machine,
+    which has that many): how many of them the run's processes kept busy, their loops' CPU
+    (and the router's) over the world's wall time, since a realtime fleet that wants more than
+    the cores give misses periods whatever else is right."""
     procs = stats["processes"]
     world = procs.get(keys.WORLD, {})
     slots = s.steps * len(s.robots)
     agents = [p for name, p in procs.items() if name != keys.WORLD]
     ages = [p["message_age_ms"] for p in agents if "message_age_ms" in p]
-    return {
+    busy: dict[str, Any] = {}
+    if cores and world.get("wall_s"):
+        cpu = sum(p.get("loop_cpu_s", 0.0) for p in procs.values()) + sum(
+            r.get("cpu_s", 0.0) for r in stats.get("routers", {}).values())
+        busy = {"cpu_cores_used": cpu / world["wall_s"], "cpu_cores": cores,
+                "machine_busy": stats.get("orchestrator", {}).get("machine_busy")}
+    return {**busy,
         "missed_periods": world.get("missed_commands", 0),
         "missed_period_fraction": world.get("missed_commands", 0) / slots if slots else 0.0,
         "stale_input_periods": sum(p.get("stale_inputs", 0) for p in agents),
@@ -1028,3 +1050,21 @@ def realtime_summary(stats: dict[str, Any], s: Scenario) -> dict[str, Any]:
         "message_age_ms_p99_max": max((a["p99"] for a in ages), default=None),
         "command_age_ms": world.get("command_age_ms"),
     }
+
+
+def cpu_bound_hint(metrics: dict[str, Any]) -> str | None:
+    """What to tell a realtime run that missed periods with the machine's cores busy: by its
+    own processes, or by other work on the machine."""
+    used, cores = metrics.get("cpu_cores_used"), metrics.get("cpu_cores")
+    if used is None or not cores or metrics.get("missed_period_fraction", 0.0) <= 0.01:
+        return None
+    if used >= CPU_BOUND_FRACTION * cores:
+        return (f"the run's processes kept {used:.2f} of this machine's {cores} cores busy: "
+                "the cores are the limit (fewer robots, a longer dt, or the fleet over several "
+                "hosts)")
+    machine = metrics.get("machine_busy")
+    if machine is not None and machine >= CPU_BOUND_FRACTION:
+        return (f"this machine's cores were {machine * 100:.0f} % busy, the run's processes "
+                f"using {used:.2f} of its {cores}: other work on the machine took the CPU the "
+                "run needed")
+    return None

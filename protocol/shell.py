@@ -114,6 +114,28 @@ def process_usage() -> dict[str, Any]:
     return {"cpu_s": cpu_s(), "max_rss_mb": peak_mb}
 
 
+def machine_cpu_times(path: str = "/proc/stat") -> tuple[int, int] | None:
+    """(busy, total) clock ticks of every core of this machine since boot (Linux), None where
+    they cannot be read. Idle and I/O wait are not busy; time the hypervisor took (steal) is,
+    since the machine's processes could not have it."""
+    try:
+        with open(path) as f:
+            fields = [int(x) for x in f.readline().split()[1:9]]
+    except (OSError, ValueError):
+        return None
+    if len(fields) < 5:
+        return None
+    total = sum(fields)
+    return total - fields[3] - fields[4], total
+
+
+def busy_fraction(before: tuple[int, int] | None, after: tuple[int, int] | None) -> float | None:
+    """The share of the machine's cores that were busy between two `machine_cpu_times`."""
+    if before is None or after is None or after[1] <= before[1]:
+        return None
+    return (after[0] - before[0]) / (after[1] - before[1])
+
+
 def percentile(sorted_values: list[float], q: float) -> float:
     """The q-th percentile of an ascending, non-empty list (linear interpolation, like numpy's
     default), without importing numpy into processes that do not otherwise need it."""

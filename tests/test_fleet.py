@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from conftest import CONFIGS, ROOT, wait_for
-from orchestrator.fleet_run import FleetError, run_fleet
+from orchestrator.fleet_run import FleetError, cpu_bound_hint, realtime_summary, run_fleet
 from orchestrator.reference_runner import simulate
 from protocol.scenario.loading import load_scenario
 
@@ -175,10 +175,56 @@ def test_realtime_run_tracks_the_reference_and_reports_its_health(tmp_path) -> N
     assert m["engine"] == "fleet-realtime" and m["steps"] == s.steps
     assert 0.0 <= m["missed_period_fraction"] <= 1.0
     assert m["message_age_ms_p50_max"] is not None and m["message_age_ms_p50_max"] > 0
+    # 3 robots at 40 Hz keep a small part of the machine busy, never more than it has
+    assert m["cpu_cores"] == len(os.sched_getaffinity(0))
+    assert 0.0 < m["cpu_cores_used"] < m["cpu_cores"]
     reference = simulate(s).arrays()
     with np.load(tmp_path / "run" / "trajectory.npz") as fleet:
         gap = np.abs(fleet["pose"][..., :2] - reference["pose"][..., :2]).max()
     assert gap < 0.05
+
+
+def test_a_realtime_run_is_told_when_the_cores_are_its_limit() -> None:
+    """The cores a run kept busy are its processes' loop CPU and the routers' over the world's
+    wall time; a run that missed periods with most of them busy is told the cores are the
+    limit, and no other run is."""
+    s = load_scenario(CONFIGS / "paper-3-line.yaml", ["duration=1"])
+    procs = {"r1": {"loop_cpu_s": 2.0}, "r2": {"loop_cpu_s": 3.0}, "r3": {"loop_cpu_s": 1.5},
+             "world": {"loop_cpu_s": 0.5, "wall_s": 4.0, "missed_commands": 60}}
+    stats = {"processes": procs, "routers": {"local": {"cpu_s": 1.0}}}
+    m = realtime_summary(stats, s, cores=2)
+    assert m["cpu_cores_used"] == pytest.approx(2.0) and m["cpu_cores"] == 2
+    assert m["missed_period_fraction"] == pytest.approx(60 / (s.steps * 3))
+    assert "cpu_cores_used" not in realtime_summary(stats, s)      # processes elsewhere
+    hint = cpu_bound_hint(m)
+    assert hint is not None and "2.00 of this machine's 2 cores" in hint
+    assert cpu_bound_hint({**m, "cpu_cores_used": 1.6}) is None              # room left
+    assert cpu_bound_hint({**m, "missed_period_fraction": 0.005}) is None    # kept its clock
+    assert cpu_bound_hint({k: v for k, v in m.items() if k != "cpu_cores"}) is None
+    # the run's processes had room, but other work kept the machine busy
+    stats["orchestrator"] = {"machine_busy": 0.97}
+    m = {**realtime_summary(stats, s, cores=2), "cpu_cores_used": 0.93}
+    assert m["machine_busy"] == 0.97
+    assert "97 % busy" in cpu_bound_hint(m) and "other work" in cpu_bound_hint(m)
+    assert cpu_bound_hint({**m, "machine_busy": 0.6}) is None
+
+
+def test_the_machines_busy_share_comes_from_its_cpu_times(tmp_path) -> None:
+    """/proc/stat's first line: user nice system idle iowait irq softirq steal; idle and I/O
+    wait are not busy, steal is (the machine's processes could not have it)."""
+    from protocol.shell import busy_fraction, machine_cpu_times
+    stat = tmp_path / "stat"
+    stat.write_text("cpu  100 0 50 800 40 5 5 0 0 0\ncpu0 1 2 3 4 5 6 7 8 9 10\n")
+    before = machine_cpu_times(str(stat))
+    assert before == (160, 1000)
+    stat.write_text("cpu  400 0 150 900 40 5 5 100 0 0\n")
+    after = machine_cpu_times(str(stat))
+    assert after == (660, 1600)
+    assert busy_fraction(before, after) == pytest.approx(500 / 600)
+    assert busy_fraction(after, after) is None and busy_fraction(None, after) is None
+    assert machine_cpu_times(str(tmp_path / "none")) is None
+    here = machine_cpu_times()
+    assert here is not None and 0 <= here[0] <= here[1]
 
 
 FAULTS = ("faults=[{model: loss, probability: 0.25, kinds: [state]}, "
