@@ -1016,8 +1016,8 @@ def link_table(processes: dict[str, Any]) -> list[dict[str, Any]]:
 
 
 CPU_BOUND_FRACTION = 0.85
-"""A realtime run whose processes kept this share of the machine's cores busy, and missed
-periods, is told that the cores are its limit (`cpu_bound_hint`)."""
+"""A realtime run that missed periods while this share of the machine's cores was busy, by its
+own processes or by any work, is told so (`cpu_bound_hint`)."""
 
 
 def realtime_summary(stats: dict[str, Any], s: Scenario,
