@@ -467,7 +467,10 @@ def main(argv: list[str] | None = None) -> int:
         try:
             Tls.of(args.certs, host_identity(args.name)).check()
         except TlsFilesError as err:
-            print(f"fleet host: error: certificate of host {args.name}: {err}",
+            own = args.certs / args.name           # given `certs/hosts/`, not its folder
+            hint = f" (this host's own folder is {own}?)" if (own / "fleet-ca.pem").is_file() \
+                else ""
+            print(f"fleet host: error: certificate of host {args.name}: {err}{hint}",
                   file=sys.stderr)
             return 2
     address = args.address or args.listen[0].split("/", 1)[-1].rsplit(":", 1)[0]

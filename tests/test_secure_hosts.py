@@ -249,6 +249,13 @@ def test_each_machine_gets_only_the_keys_of_what_runs_there(tmp_path) -> None:
     assert not reply["ok"] and "certificate of r3 on host h2" in reply["error"]
     assert "r3.pem: no such file" in reply["error"] and "another order" in reply["error"]
 
+    # a host given the folder of every host's folders is pointed to its own
+    done = subprocess.run([sys.executable, "-m", "orchestrator.cli", "host", "--name", "h2",
+                           "--listen", "tls/127.0.0.1:9", "--certs", str(certs / "hosts")],
+                          cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2
+    assert f"this host's own folder is {certs / 'hosts' / 'h2'}?" in done.stderr
+
     # made again for another placement: refused without --force; with it, no key of the
     # old placement is left in a host's folder
     assert subprocess.run(cli, cwd=ROOT, capture_output=True).returncode == 2
