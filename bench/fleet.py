@@ -23,8 +23,9 @@ here can do, and, right after each fleet, runs a bare-Zenoh realtime floor of it
 project logic) in each of the `--realtime-floor` variants, side by side with the fleet's missed
 periods and message age p99.
 
-Both floor tables give the floor's CPU per step beside the fleet's: what the project's own work
-adds to what Zenoh costs. On a machine where the processes keep the cores busy, steps/s follow
+Both floor tables give the floor's CPU per step beside the fleet's (the floor's over its steps
+after the warm-up, the fleet's over all of them): what the project's own work adds to what
+Zenoh costs. On a machine where the processes keep the cores busy, steps/s follow
 CPU: the lockstep ratio fleet / best floor comes out close to the floor's CPU per step (all its
 processes) over the fleet's, which the table prints too. The realtime one also gives what the
 machine's cores can give each robot-period (a robot's CPU and its share of the world's): a
@@ -34,7 +35,6 @@ fleet that needs more cannot keep the clock.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import tempfile
 import time
@@ -53,6 +53,7 @@ from orchestrator.hosts import LocalHost  # noqa: E402
 from orchestrator.reference_runner import simulate  # noqa: E402
 from protocol.scenario.spec import Scenario  # noqa: E402
 from protocol.scenario.loading import load_scenario  # noqa: E402
+from protocol.shell import usable_cores  # noqa: E402
 from protocol.wire import keys  # noqa: E402
 from protocol.wire.messages import Command, Sense, State, encode, new_run_key  # noqa: E402
 
@@ -150,13 +151,13 @@ def lockstep(ns: list[int], short_s: float, floor: list[str], floor_steps: int,
         for n, fleet_rate, runs, steps, sizes, robot_ms, world_ms in floors:
             payload = "/".join(str(max(sizes[k])) for k in ("sense", "state", "cmd"))
             best = max(runs.values(), key=lambda r: r.steps_per_s)
+            floor_cpu = n * best.robot_cpu_ms + best.world_cpu_ms     # all its processes
             print(f"{n:>7}{payload:>14}{steps:>12}"
                   + "".join(f"{runs[v].steps_per_s:>14.0f}" for v in floor)
                   + f"{fleet_rate:>9.0f}{fleet_rate / best.steps_per_s:>18.2f}"
                   + f"{f'{best.robot_cpu_ms:.2f} / {best.world_cpu_ms:.2f}':>16}"
                   + f"{f'{robot_ms:.2f} / {world_ms:.2f}':>13}"
-                  + f"{(n * best.robot_cpu_ms + best.world_cpu_ms) / (n * robot_ms + world_ms):>17.2f}",
-                  flush=True)
+                  + f"{floor_cpu / (n * robot_ms + world_ms):>17.2f}", flush=True)
 
 
 def realtime(ns: list[int], seconds: float, floor: list[str], fork_robots: bool = True) -> None:
@@ -185,7 +186,7 @@ def realtime(ns: list[int], seconds: float, floor: list[str], fork_robots: bool 
                     for v in floor}
             floors.append((n, m, runs, robot_ms, world_ms))
     if floors:
-        cores = os.cpu_count() or 1
+        cores = usable_cores()
         print("fleet vs a bare-Zenoh realtime floor of its own (bench/realtime_floor.py; "
               "missed % / age p99 ms), and the CPU per robot-period of each (a robot's and its "
               f"share of the world's, ms) beside what {cores} cores give one at 40 Hz:")

@@ -23,8 +23,8 @@ Variants, i.e. how a process gets its samples:
           that thread's Python thread state between calls (`_keep_thread_state`).
 
 Prints steps/s over the steps after a warm-up, and the CPU time per step (every thread) of a
-robot process and of the world process over the same steps. The processes this starts are ended on the way
-out (also on Ctrl-C), and each child dies with its parent (PR_SET_PDEATHSIG).
+robot process and of the world process over the same steps. The processes this starts are
+ended on the way out (also on Ctrl-C), and each child dies with its parent (PR_SET_PDEATHSIG).
 """
 
 from __future__ import annotations

@@ -12,8 +12,8 @@ check the name against the address they dial), always with 127.0.0.1 and localho
 
 For a fleet across hosts, the folder also gets one subfolder per machine with only what that
 machine needs (`for_machines`): `hosts/<name>/` holds the CA's certificate, every router's
-certificate (the routers a host trusts), its own router's key and the keys of the processes
-the run places there; `orchestrator/` the orchestrator's. A host whose machine is taken then
+certificate (the routers a host trusts), its own router's key and the certificates and keys
+of the processes the run places there; `orchestrator/` the orchestrator's. A host whose machine is taken then
 gives away its own processes' identities, not the fleet's: the access rules that tie every key
 to its sender hold for every other process.
 """
@@ -126,7 +126,8 @@ def make_certs(folder: Path, robot_ids: Iterable[str], hosts: list[str],
     """A CA and one key + certificate per identity, in `folder`; the files written (in
     `folder` itself, not those copied into the machines' subfolders). With `placement`
     (process -> host, as the run will place them) also a subfolder per machine
-    (`for_machines`); with `force` whatever those subfolders held before is removed."""
+    (`for_machines`). With `force` every identity and the CA are new, and no machine's folder
+    of before keeps a certificate or key (one of a host no longer named is emptied)."""
     from cryptography import x509
     from cryptography.hazmat.primitives import hashes, serialization
     from cryptography.hazmat.primitives.asymmetric import ec
@@ -148,8 +149,8 @@ def make_certs(folder: Path, robot_ids: Iterable[str], hosts: list[str],
     planned += [folder / sub for sub in machines]
     existing = [p for p in planned if p.exists()]
     if existing and not force:
-        raise CertsError(f"{existing[0]} exists ({len(existing)} of the files do); pass "
-                         f"--force to replace them")
+        raise CertsError(f"{existing[0]} exists ({len(existing)} of the files and folders "
+                         f"do); pass --force to replace them")
     now = datetime.datetime.now(datetime.timezone.utc)
     start, end = now - datetime.timedelta(minutes=5), now + datetime.timedelta(days=valid_days)
 
@@ -188,14 +189,23 @@ def make_certs(folder: Path, robot_ids: Iterable[str], hosts: list[str],
         _write_private(folder / f"{name}.key", pem_key(key))
         _write_private(folder / f"{name}.pem", cert.public_bytes(serialization.Encoding.PEM))
         written += [folder / f"{name}.pem", folder / f"{name}.key"]
+    # replaced (a new CA): the machines' folders of the set before, of hosts no longer named
+    # too, would hold keys of identities nothing runs as any more
+    earlier = [p for p in (folder / HOSTS_FOLDER).glob("*") if p.is_dir()] + [
+        folder / ORCHESTRATOR_FOLDER] if force else []
+    for stale in earlier:
+        if stale.relative_to(folder) not in machines and stale.is_dir():
+            _fill_private_folder(stale, {})
+            if not any(stale.iterdir()):
+                stale.rmdir()
     for sub, files in machines.items():
         _fill_private_folder(folder / sub, {f: (folder / f).read_bytes() for f in files})
     return written
 
 
 def _fill_private_folder(path: Path, files: dict[str, bytes]) -> None:
-    """`path` (owner-only) holding exactly `files`: a key left there from an earlier placement
-    would still give that machine an identity it no longer runs."""
+    """`path` (owner-only) whose certificates and keys are exactly `files` (other files are
+    left): a key left there from an earlier set would still give that machine an identity."""
     path.mkdir(parents=True, exist_ok=True)
     os.chmod(path, 0o700)
     for stale in path.iterdir():

@@ -51,7 +51,7 @@ from orchestrator.history import HISTORY_FILE, HistoryLog, end_lines, fault_line
 from orchestrator.metrics import compute_metrics
 from orchestrator.nemesis import Fleet, Nemesis
 from protocol.atomic_files import write_bytes
-from protocol.shell import busy_fraction, machine_cpu_times
+from protocol.shell import busy_fraction, machine_cpu_times, usable_cores
 from orchestrator.results import (OutputError, RunFolder, estimated_trajectory_bytes,
                                   output_error, read_trajectory, write_json, write_scenario,
                                   write_status)
@@ -260,7 +260,8 @@ class FleetRun:
         self.certs = Path(certs) if certs is not None else None
         """A secure run: the certificate folder (`fleet certs`)."""
         self.machine_busy: float | None = None
-        """The share of this machine's cores busy while the run ran, whoever used them."""
+        """The share of this machine's cores busy while the run ran, whoever used them (None
+        where it cannot be read, or the run may not use every core)."""
         self.router_endpoint: dict[str, str] = {}     # host -> its router's endpoint
         self.out = Path(out)       # the folder asked for; once open, the one the run writes in
         self.folder: RunFolder | None = None
@@ -623,7 +624,9 @@ class FleetRun:
             control.put(Control(keys.ORCHESTRATOR, control.next_seq(), time.time(), "start"))
             self.started = True
             run_started = time.monotonic()
-            cpu_before = machine_cpu_times()
+            # the whole machine's share only where the run may use all of it (its affinity):
+            # else other cores' work would count against it
+            cpu_before = machine_cpu_times() if usable_cores() == os.cpu_count() else None
             if self.after_start is not None:
                 self.after_start(transport, self.run)
             final = self._watch(transport)
@@ -722,7 +725,7 @@ class FleetRun:
             metrics["startup_s"] = startup_s
             if self.realtime:       # cores: only when every process ran on this machine
                 metrics.update(realtime_summary(
-                    stats, self.s, None if self.remote_hosts else len(os.sched_getaffinity(0))))
+                    stats, self.s, None if self.remote_hosts else usable_cores()))
         for name, body in (("stats.json", stats), ("metrics.json", metrics)):
             if name == "metrics.json" and arrays is None:
                 continue

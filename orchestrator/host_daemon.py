@@ -57,7 +57,7 @@ from orchestrator.process_spec import ENDPOINT_PATTERN, ProcessSpec, SpecError
 from protocol.wire import keys
 from protocol.wire.keys import HOST_NAME_PATTERN, RUN_ID_PATTERN
 from protocol.wire.messages import KEY_BYTES
-from protocol.session.tls_files import Tls, TlsFilesError
+from protocol.session.tls_files import CA_NAME, Tls, TlsFilesError
 
 RPC_VERSION = 1
 SIGNALS = {"kill": signal.SIGKILL, "stop": signal.SIGSTOP, "cont": signal.SIGCONT,
@@ -289,10 +289,13 @@ class HostDaemon:
             try:
                 Tls.of(self.certs, name).check()
             except TlsFilesError as err:
-                # a host's own folder of `fleet certs --hosts` holds the keys of one placement
+                # a machine's own folder (`fleet certs --hosts`, no CA key in it) holds the
+                # files of one placement: one missing is most likely placed elsewhere
+                files = Tls.of(self.certs, name)
                 hint = (" (is this host's folder from `fleet certs --hosts` with the hosts in "
                         "another order, or another scenario?)"
-                        if not Tls.of(self.certs, name).key.exists() else "")
+                        if files.ca.exists() and not (files.cert.exists() and files.key.exists())
+                        and not (self.certs / f"{CA_NAME}.key").exists() else "")
                 raise RequestError(f"certificate of {name} on host {self.name}: "
                                    f"{err}{hint}") from None
         return {}
@@ -468,7 +471,7 @@ def main(argv: list[str] | None = None) -> int:
             Tls.of(args.certs, host_identity(args.name)).check()
         except TlsFilesError as err:
             own = args.certs / args.name           # given `certs/hosts/`, not its folder
-            hint = f" (this host's own folder is {own}?)" if (own / "fleet-ca.pem").is_file() \
+            hint = f" (this host's own folder is {own}?)" if (own / f"{CA_NAME}.pem").is_file() \
                 else ""
             print(f"fleet host: error: certificate of host {args.name}: {err}{hint}",
                   file=sys.stderr)

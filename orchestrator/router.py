@@ -35,6 +35,9 @@ KEPT_DENIAL_LINES = 200
 _ANSI = re.compile(r"\x1b\[[0-9;]*m")
 _THREAD = re.compile(r"ThreadId\((\d+)\)")
 _CACHING = re.compile(r"ACL \((\w+)\): caching permissions for `([^`]*)`")
+_CACHED_ALLOWED = re.compile(r"^:?\s*Using cached result: [0-9a-f]+ is authorized to .+? "
+                             r"\((?:ingress|egress)\) on \S+")
+"""The fast path's line: what `_DECISION` takes, from the cache, allowed, naming no one."""
 _DECISION = re.compile(r"(?:Using cached result: )?(?P<zid>[0-9a-f]+)(?: on \S*?"
                        r"CertCommonName\((?P<cn>[^)]*)\)\S*)? is (?P<verdict>un)?authorized to "
                        r"(?P<what>.+?) \((?P<flow>ingress|egress)\) on (?P<key>\S+)")
@@ -57,18 +60,22 @@ class DenialCounter:
     def feed(self, raw: str) -> bool:
         """Take one log line; True if it is a decision to keep in the log (a denial).
 
-        The patterns are searched in the message only, after the target: a router logs a
-        line or more per message it routes, and searched from the line's start the decision
-        pattern tried every hex digit of the timestamp and the target first (20 us a line,
-        where the message alone takes 3-5)."""
-        if "Using cached result: " in raw and " is authorized to " in raw and \
-                "CertCommonName" not in raw and "\x1b" not in raw:
-            # most lines: an allowed decision from the cache, which names no one and ends a
-            # permission-table block of its thread (the full path below does the same)
-            at = raw.find(ACCESS_LOG_TARGET)
-            if at >= 0:
-                start = raw.rfind("ThreadId(", 0, at)
-                self._block.pop(raw[start + 9:raw.find(")", start)] if start >= 0 else "", None)
+        A router logs a line or more per message it routes, so this is on its hot path. The
+        patterns are searched in the message only, after the target: searched from the line's
+        start, the decision pattern tried every hex digit of the timestamp and the target first
+        (20 of the 34 us a line took). The most common line, an allowed decision from Zenoh's
+        cache, is counted on a fast path (1.6 us) that comes to what the full path does."""
+        at = raw.find(ACCESS_LOG_TARGET)
+        if at >= 0 and "\x1b" not in raw:
+            message = raw[at + len(ACCESS_LOG_TARGET):]
+            thread_at = raw.find("ThreadId(", 0, at)
+            thread_end = raw.find(")", thread_at, at)
+            if message.lstrip(": ").startswith("Using cached result: ") and \
+                    " is authorized to " in message and "CertCommonName" not in message and \
+                    _CACHED_ALLOWED.search(message) and thread_at >= 0 and thread_end > 0:
+                # names no one (no certificate), and ends a permission-table block of its
+                # thread: a table's lines are never from the cache
+                self._block.pop(raw[thread_at + len("ThreadId("):thread_end], None)
                 self.allowed += 1
                 return False
         line = _ANSI.sub("", raw) if "\x1b" in raw else raw

@@ -114,6 +114,13 @@ def process_usage() -> dict[str, Any]:
     return {"cpu_s": cpu_s(), "max_rss_mb": peak_mb}
 
 
+def usable_cores() -> int:
+    """The cores this process may run on (its CPU affinity where the platform has one). A
+    cgroup's CPU quota is not seen."""
+    affinity = getattr(os, "sched_getaffinity", None)
+    return len(affinity(0)) if affinity is not None else (os.cpu_count() or 1)
+
+
 def machine_cpu_times(path: str = "/proc/stat") -> tuple[int, int] | None:
     """(busy, total) clock ticks of every core of this machine since boot (Linux), None where
     they cannot be read. Idle and I/O wait are not busy; time the hypervisor took (steal) is,

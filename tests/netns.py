@@ -18,6 +18,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from orchestrator.certs import HOSTS_FOLDER, ORCHESTRATOR_FOLDER
+
 ROOT = Path(__file__).resolve().parents[1]
 DAEMON_PORT = 7447
 ORCHESTRATOR_PORT = 7500
@@ -80,7 +82,8 @@ class NetnsHosts:
         assert self.certs is not None
         if not self.machine_folders:
             return self.certs
-        return self.certs / ("hosts/" + host if host is not None else "orchestrator")
+        return self.certs / (f"{HOSTS_FOLDER}/{host}" if host is not None else
+                             ORCHESTRATOR_FOLDER)
 
     def connect_args(self) -> list[str]:
         args = []

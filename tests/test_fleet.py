@@ -177,6 +177,7 @@ def test_realtime_run_tracks_the_reference_and_reports_its_health(tmp_path) -> N
     assert m["message_age_ms_p50_max"] is not None and m["message_age_ms_p50_max"] > 0
     # 3 robots at 40 Hz keep a small part of the machine busy, never more than it has
     assert m["cpu_cores"] == len(os.sched_getaffinity(0))
+    assert m["machine_busy"] is None or 0.0 < m["machine_busy"] <= 1.0
     assert 0.0 < m["cpu_cores_used"] < m["cpu_cores"]
     reference = simulate(s).arrays()
     with np.load(tmp_path / "run" / "trajectory.npz") as fleet:

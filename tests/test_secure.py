@@ -150,6 +150,14 @@ def test_the_denial_counter_takes_decisions_not_the_permission_tables() -> None:
         "by_key": {"fleet/x/robot/r1/state": 1, "fleet/x/robot/r2/state": 1,
                    "fleet/y/robot/r2/sense": 1}}
     assert counter.summary("fleet/x/")["denied"] == 2
+    # the fast path (an allowed decision from the cache) comes to what the full one does: the
+    # same lines with colour codes all take the full path
+    lines += [f"T TRACE rx-0 ThreadId(09) {target} Using cached result: is authorized to x",
+              f"Using cached result: {zid} is authorized to Put (ingress) on k, not {target}"]
+    fast, full = DenialCounter(), DenialCounter()
+    assert [fast.feed(line) for line in lines] == [full.feed("\x1b[2m" + line) for line in lines]
+    assert (fast.allowed, fast.denied, fast.cn_of) == (full.allowed, full.denied, full.cn_of)
+    assert fast.allowed == 1
 
 
 def test_a_missing_or_unsafe_certificate_is_named_before_anything_starts(tmp_path,

@@ -265,6 +265,15 @@ def test_each_machine_gets_only_the_keys_of_what_runs_there(tmp_path) -> None:
     assert sorted(p.name for p in (certs / "hosts" / "h1").glob("r*")) == [
         "r3.key", "r3.pem", "r6.key", "r6.pem"]
     assert not list((certs / "hosts" / "h1").glob("world.*"))  # the world is on h3 now
+    # and made again for two hosts: the third host's folder of before is gone
+    done = subprocess.run([*cli[:-1], "h1,h2", "--force"], cwd=ROOT, capture_output=True,
+                          text=True)
+    assert done.returncode == 2, done.stdout     # r4's placement names h3
+    config.write_text(config.read_text().replace("r4: h3", "r4: h2"))
+    done = subprocess.run([*cli[:-1], "h1,h2", "--force"], cwd=ROOT, capture_output=True,
+                          text=True)
+    assert done.returncode == 0, done.stderr
+    assert sorted(p.name for p in (certs / "hosts").iterdir()) == ["h1", "h2"]
 
 
 def test_secure_runs_across_hosts_refuse_what_would_open_them(tmp_path) -> None:
