@@ -35,7 +35,7 @@ KEPT_DENIAL_LINES = 200
 _ANSI = re.compile(r"\x1b\[[0-9;]*m")
 _THREAD = re.compile(r"ThreadId\((\d+)\)")
 _CACHING = re.compile(r"ACL \((\w+)\): caching permissions for `([^`]*)`")
-_CACHED_ALLOWED = re.compile(r"^:?\s*Using cached result: [0-9a-f]+ is authorized to .+? "
+_CACHED_ALLOWED = re.compile(r":?\s*Using cached result: [0-9a-f]+ is authorized to .+? "
                              r"\((?:ingress|egress)\) on \S+")
 """The fast path's line: what `_DECISION` takes, from the cache, allowed, naming no one."""
 _DECISION = re.compile(r"(?:Using cached result: )?(?P<zid>[0-9a-f]+)(?: on \S*?"
@@ -64,18 +64,17 @@ class DenialCounter:
         patterns are searched in the message only, after the target: searched from the line's
         start, the decision pattern tried every hex digit of the timestamp and the target first
         (20 of the 34 us a line took). The most common line, an allowed decision from Zenoh's
-        cache, is counted on a fast path (1.6 us) that comes to what the full path does."""
+        cache, is counted on a fast path (2-3 us) that comes to what the full path does."""
         at = raw.find(ACCESS_LOG_TARGET)
-        if at >= 0 and "\x1b" not in raw:
-            message = raw[at + len(ACCESS_LOG_TARGET):]
-            thread_at = raw.find("ThreadId(", 0, at)
-            thread_end = raw.find(")", thread_at, at)
-            if message.lstrip(": ").startswith("Using cached result: ") and \
-                    " is authorized to " in message and "CertCommonName" not in message and \
-                    _CACHED_ALLOWED.search(message) and thread_at >= 0 and thread_end > 0:
+        if at >= 0 and "\x1b" not in raw and \
+                _CACHED_ALLOWED.match(raw, at + len(ACCESS_LOG_TARGET)):
+            opened = raw.find("ThreadId(", 0, at)
+            thread = raw[opened + len("ThreadId("):raw.find(")", opened, at)] if opened >= 0 \
+                else ""
+            if thread.isdigit():        # else the full path says what the line is
                 # names no one (no certificate), and ends a permission-table block of its
                 # thread: a table's lines are never from the cache
-                self._block.pop(raw[thread_at + len("ThreadId("):thread_end], None)
+                self._block.pop(thread, None)
                 self.allowed += 1
                 return False
         line = _ANSI.sub("", raw) if "\x1b" in raw else raw
