@@ -12,10 +12,10 @@ check the name against the address they dial), always with 127.0.0.1 and localho
 
 For a fleet across hosts, the folder also gets one subfolder per machine with only what that
 machine needs (`for_machines`): `hosts/<name>/` holds the CA's certificate, every router's
-certificate (the routers a host trusts), its own router's key and the certificates and keys
-of the processes the run places there; `orchestrator/` the orchestrator's. A host whose machine is taken then
-gives away its own processes' identities, not the fleet's: the access rules that tie every key
-to its sender hold for every other process.
+certificate (the routers a host trusts), its own router's key and the certificates and keys of
+the processes the run places there; `orchestrator/` the orchestrator's. A host whose machine is
+taken then gives away its own processes' identities, not the fleet's: the access rules that tie
+every key to its sender hold for every other process.
 """
 
 from __future__ import annotations
