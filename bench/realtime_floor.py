@@ -31,12 +31,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import queue
 import struct
-import subprocess
 import sys
-import tempfile
 import threading
 import time
 from dataclasses import dataclass
@@ -45,8 +42,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from zenoh_floor import (  # noqa: E402
-    _config, _keep_thread_state, _wait_alive, child_env, end_processes, process_configs, ring,
-    run_child)
+    _config, _keep_thread_state, _wait_alive, process_configs, ring, run_child, run_processes)
 
 VARIANTS = ("queue", "direct")
 DT = 0.025
@@ -245,32 +241,13 @@ def run_realtime_floor(graph: list[list[int]], sizes: dict[str, int | list[int]]
         raise ValueError(f"variant {variant!r}: one of {', '.join(VARIANTS)}")
     warmup = round(1.0 / DT)
     configs = process_configs(graph, sizes, ids, variant, warmup + round(seconds / DT), warmup)
-    procs: list[subprocess.Popen] = []
-    with tempfile.TemporaryFile("w+") as log:
-        try:
-            for cfg in configs:
-                procs.append(subprocess.Popen(
-                    [sys.executable, __file__, "--child", json.dumps(cfg),
-                     "--parent", str(os.getpid())],
-                    stdout=subprocess.PIPE, stderr=log, stdin=subprocess.DEVNULL, text=True,
-                    env=child_env(variant)))
-            deadline = time.monotonic() + timeout
-            outs = [p.communicate(timeout=max(1.0, deadline - time.monotonic()))[0]
-                    for p in procs]
-            if any(p.returncode != 0 or not out.strip() for p, out in zip(procs, outs)):
-                log.seek(0)
-                raise RuntimeError("realtime floor: a process failed:\n" + log.read()[-2000:])
-            reports = [json.loads(out.strip().splitlines()[-1]) for out in outs]
-            w, robots = reports[0], reports[1:]
-            periods = w["periods"]
-            return FloorResult(w["missed"], sum(r["stale"] for r in robots), w["late"],
-                               max(r["ages"][0] for r in robots) * 1e3,
-                               max(r["ages"][1] for r in robots) * 1e3, w["wall_s"],
-                               sum(r["cpu_s"] for r in robots) / len(robots) / periods * 1e3,
-                               w["cpu_s"] / periods * 1e3)
-        finally:
-            end_processes(procs)
-
+    w, *robots = run_processes(__file__, configs, variant, timeout, "realtime floor")
+    periods = w["periods"]
+    return FloorResult(w["missed"], sum(r["stale"] for r in robots), w["late"],
+                       max(r["ages"][0] for r in robots) * 1e3,
+                       max(r["ages"][1] for r in robots) * 1e3, w["wall_s"],
+                       sum(r["cpu_s"] for r in robots) / len(robots) / periods * 1e3,
+                       w["cpu_s"] / periods * 1e3)
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])

@@ -365,12 +365,24 @@ def run_floor(graph: list[list[int]], sizes: dict[str, int | list[int]], steps: 
         raise ValueError(f"variant {variant!r}: one of {', '.join(VARIANTS)}")
     warmup = min(50, steps // 10) if warmup is None else warmup
     configs = process_configs(graph, sizes, ids, variant, steps, warmup)
+    w, *robots = run_processes(__file__, configs, variant, timeout, "floor")
+    timed = w["steps"]
+    return FloorResult(w["steps_per_s"],
+                       sum(r["cpu_s"] for r in robots) / len(robots) / timed * 1e3,
+                       w["cpu_s"] / timed * 1e3)
+
+
+def run_processes(script: str, configs: list[dict], variant: str, timeout: float,
+                  what: str) -> list[dict]:
+    """Run `script --child CFG` for every config (the world's first) until each has printed
+    its report, its last line of JSON; the reports in the same order. Every process is ended
+    on the way out, and a failed one raises with the tail of their standard error."""
     procs: list[subprocess.Popen] = []
     with tempfile.TemporaryFile("w+") as log:
         try:
             for cfg in configs:
                 procs.append(subprocess.Popen(
-                    [sys.executable, __file__, "--child", json.dumps(cfg),
+                    [sys.executable, script, "--child", json.dumps(cfg),
                      "--parent", str(os.getpid())],
                     stdout=subprocess.PIPE, stderr=log, stdin=subprocess.DEVNULL, text=True,
                     env=child_env(variant)))
@@ -380,13 +392,8 @@ def run_floor(graph: list[list[int]], sizes: dict[str, int | list[int]], steps: 
                     for p in procs]
             if any(p.returncode != 0 or not out.strip() for p, out in zip(procs, outs)):
                 log.seek(0)
-                raise RuntimeError("floor: a process failed:\n" + log.read()[-2000:])
-            reports = [json.loads(out.strip().splitlines()[-1]) for out in outs]
-            w, robots = reports[0], reports[1:]
-            timed = w["steps"]
-            return FloorResult(w["steps_per_s"],
-                               sum(r["cpu_s"] for r in robots) / len(robots) / timed * 1e3,
-                               w["cpu_s"] / timed * 1e3)
+                raise RuntimeError(f"{what}: a process failed:\n" + log.read()[-2000:])
+            return [json.loads(out.strip().splitlines()[-1]) for out in outs]
         finally:
             end_processes(procs)
 
