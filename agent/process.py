@@ -336,7 +336,7 @@ class Agent:
         elif msg.command == "start":
             self.started = True
             self.start_wall = msg.sent
-        else:
+        elif msg.command == "stop":
             raise Stop("stop requested")
 
     def admitted(self, item: Sample, step: int, round_: int, ahead: int = 1) -> bool:
@@ -429,7 +429,9 @@ class Agent:
 
     def wait_until_started(self, timeout: float, join: bool = False) -> None:
         """Until the orchestrator's start; a robot joining a running fleet (a restart) only
-        waits until it is connected, then takes the next sensing the world sends it."""
+        waits until it is connected, then takes the next sensing the world sends it. `timeout`
+        bounds the wait to be ready; a ready robot waits for the start while its orchestrator
+        is there (a run held before its start, `fleet run --hold`)."""
         began = time.monotonic()
         deadline = began + timeout
         ready_declared = False
@@ -440,7 +442,7 @@ class Agent:
             if keys.ORCHESTRATOR not in self.alive and now - began > ORCHESTRATOR_GRACE_S:
                 raise Stop(f"the orchestrator is not there (not seen in "
                            f"{ORCHESTRATOR_GRACE_S:.0f} s)")
-            if now > deadline:
+            if not ready_declared and now > deadline:   # once ready: as long as it is held
                 missing = sorted(self.needed - self.alive)
                 raise Stop(f"not started after {timeout:.0f} s (not connected: "
                            f"{', '.join(missing) or 'none'})")

@@ -71,6 +71,13 @@ def build_parser() -> argparse.ArgumentParser:
                      help="run folder (default: runs/<scenario name>)")
     run.add_argument("--realtime", action="store_true",
                      help="every process runs at wall-clock period dt, latest value wins")
+    run.add_argument("--hold", action="store_true",
+                     help="lockstep: every process connected and ready, wait for SIGUSR1 "
+                          "(`kill -USR1 PID`, the PID printed) before the start; in any "
+                          "lockstep run each SIGUSR1 then holds the run before its next step or "
+                          "releases it (the result does not change)")
+    run.add_argument("--hold-at", type=int, default=None, metavar="STEP",
+                     help="lockstep: hold the run before step STEP (released by SIGUSR1)")
     run.add_argument("--zenoh-config", type=Path, default=None, metavar="FILE",
                      help="Zenoh JSON5 config every process starts from (endpoints are set "
                           "on top of it)")
@@ -472,6 +479,15 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if args.secure and args.insecure:
         print("fleet run: error: --secure and --insecure exclude each other", file=sys.stderr)
         return EXIT_CONFIG_ERROR
+    hold_at = args.hold_at
+    if (args.hold or hold_at is not None) and args.realtime:
+        print("fleet run: error: --hold/--hold-at hold a lockstep run; a realtime run follows "
+              "the wall clock", file=sys.stderr)
+        return EXIT_CONFIG_ERROR
+    if hold_at is not None and not 0 <= hold_at < s.steps:
+        print(f"fleet run: error: --hold-at {hold_at}: the run has steps 0 to {s.steps - 1}",
+              file=sys.stderr)
+        return EXIT_CONFIG_ERROR
     secure = args.secure or (hosts is not None and not args.insecure)
     if hosts is not None and not secure:
         print("fleet run: warning: --insecure: the processes listen on their hosts' addresses "
@@ -525,12 +541,15 @@ def _cmd_run(args: argparse.Namespace) -> int:
             _print_run_summary(s, result, args.realtime)
         _write_outputs(folder, s, read_trajectory(folder), result.stats["run"], args)
 
+    from orchestrator.hold import HoldSwitch
+    hold = HoldSwitch(hold_at, args.hold)   # realtime too: a SIGUSR1 is answered, not fatal
+    hold.install()
     try:
         result = run_fleet(s, out, realtime=args.realtime, zenoh_config=args.zenoh_config,
                            start_timeout=args.start_timeout, show_progress=not args.quiet,
                            dashboard=dashboard, extra_outputs=outputs, hosts=hosts,
                            listen=args.listen, connect=args.connect,
-                           certs=args.certs if secure else None)
+                           certs=args.certs if secure else None, hold=hold)
     except FleetError as err:
         print(f"fleet run: error: {err}", file=sys.stderr)
         if err.saved:

@@ -47,6 +47,7 @@ from orchestrator.hosts import Host, LocalHost, ProcessHandle, describe_exit, st
 from orchestrator.process_spec import ProcessSpec
 from orchestrator.host_daemon import ROUTER
 from orchestrator.remote_host import HostError
+from orchestrator.hold import HoldSwitch
 from orchestrator.history import HISTORY_FILE, HistoryLog, end_lines, fault_lines
 from orchestrator.metrics import compute_metrics
 from orchestrator.nemesis import Fleet, Nemesis
@@ -217,9 +218,11 @@ class ProgressLine:
         print(line, file=self.stream, flush=True)
         self.printed_n, self.printed_at = self.n, now
 
-    def note(self, text: str) -> None:
-        """A line of its own, above the bar on a terminal."""
+    def note(self, text: str, always: bool = False) -> None:
+        """A line of its own, above the bar on a terminal (`always`: even when not shown)."""
         if not self.enabled:
+            if always:
+                print(text, file=self.stream, flush=True)
             return
         if self.bar is not None:
             self.bar.write(text, file=self.stream)
@@ -255,8 +258,12 @@ class FleetRun:
                  before_start: Callable[[Transport, str], None] | None = None,
                  extra_outputs: Callable[[Path, FleetResult], None] | None = None,
                  hosts: dict[str, Host] | None = None, listen: str | None = None,
-                 connect: tuple[str, ...] | list[str] = (), certs: Path | None = None) -> None:
+                 connect: tuple[str, ...] | list[str] = (), certs: Path | None = None,
+                 hold: HoldSwitch | None = None) -> None:
         self.s = s
+        self.hold = hold
+        """Lockstep: where the run is first held, and the SIGUSR1s that hold and release it."""
+        self.held_at: int | None = None               # the world said it holds before it
         self.certs = Path(certs) if certs is not None else None
         """A secure run: the certificate folder (`fleet certs`)."""
         self.machine_busy: float | None = None
@@ -621,7 +628,13 @@ class FleetRun:
             run.startup_s = time.monotonic() - launched
             if self.before_start is not None:
                 self.before_start(transport, self.run)
-            control.put(Control(keys.ORCHESTRATOR, control.next_seq(), time.time(), "start"))
+            if self.hold is not None and self.hold.before_start:
+                self._wait_released(transport)
+            if self.hold is not None and self.hold.at is not None:
+                self.hold.requested = True           # the next SIGUSR1 releases it
+                control.put(Control(keys.ORCHESTRATOR, control.next_seq(), time.time(), "hold",
+                                    self.hold.at))
+            control.put(Control(keys.ORCHESTRATOR, control.next_seq(), time.time(), "start", -1))
             self.started = True
             run_started = time.monotonic()
             # the whole machine's share only where the run may use all of it (its affinity):
@@ -629,16 +642,16 @@ class FleetRun:
             cpu_before = machine_cpu_times() if usable_cores() == os.cpu_count() else None
             if self.after_start is not None:
                 self.after_start(transport, self.run)
-            final = self._watch(transport)
+            final = self._watch(transport, control)
             run.run_s = time.monotonic() - run_started
             self.machine_busy = busy_fraction(cpu_before, machine_cpu_times())
-            control.put(Control(keys.ORCHESTRATOR, control.next_seq(), time.time(), "stop"))
+            control.put(Control(keys.ORCHESTRATOR, control.next_seq(), time.time(), "stop", -1))
             run.stats = self._collect_stats(transport)
             if final.status != "done":
                 raise FleetError(f"the world stopped the run: {final.detail}"
-                                 + self._dead_processes_note() + self._hosts_note(transport))
+                                 + self._dead_processes_note())
         except BaseException as err:       # an interrupt too: stop, save, then say so
-            run.failure = err
+            run.failure = self._with_hosts_lost(transport, err)
             if run_started is not None and not run.run_s:
                 run.run_s = time.monotonic() - run_started
         return run
@@ -662,7 +675,7 @@ class FleetRun:
         try:
             self.nemesis.heal()
             try:
-                control.put(Control(keys.ORCHESTRATOR, control.next_seq(), time.time(), "stop"))
+                control.put(Control(keys.ORCHESTRATOR, control.next_seq(), time.time(), "stop", -1))
             except Exception:  # the session may be unusable on an interrupt; stop_all acts
                 pass
             others = [p for p in self.processes.values() if p is not lingering] + \
@@ -752,8 +765,10 @@ class FleetRun:
         if problems and status == "completed":
             status, reason = "failed", str(problems[0])
         try:
+            lost = {"hosts_lost": [{"host": h["host"], "processes": h["processes"]}
+                                   for h in self.hosts_lost]} if self.remote_hosts else {}
             write_status(self.out, status, steps_done, self.s.steps, reason,
-                         engine=metrics.get("engine"), run=self.run)
+                         engine=metrics.get("engine"), run=self.run, **lost)
         except OSError as err:
             problems.append(output_error(err, self.out / "status.json"))
         where = self.folder.commit(complete=status == "completed")
@@ -793,28 +808,20 @@ class FleetRun:
                 if host is not None and host.lost:
                     went = next((h["processes"] for h in self.hosts_lost
                                  if h["host"] == host.name), [])
-                    return (f"host {host.name} was lost (its daemon's liveliness token went) "
-                            f"and {what} with it; on that host: {', '.join(went)}")
+                    return (f"host {host.name} was lost; with it: {', '.join(went)} (its "
+                            f"daemon's liveliness token went, and {what} with it)")
                 return f"{what} (pid {p.pid}) {describe_exit(code)}; see logs/{name}.log"
         return None
 
-    def _hosts_note(self, transport: Transport, wait_s: float = 0.5) -> str:
-        """Hosts lost (their daemons' tokens went), giving the news a moment to arrive: up to a
+    def _wait_host_news(self, transport: Transport, wait_s: float = 0.5) -> None:
+        """Give the news of a host lost (its daemon's token went) a moment to arrive: up to a
         lease and a half while no host is known to be lost (the world may have stopped the run
         on a robot of a killed host before this process's links to that host lapsed)."""
-        if not self.remote_hosts:
-            return ""
         began = time.monotonic()
         longest = began + 1.5 * DEFAULT_LEASE_MS / 1000
         while (now := time.monotonic()) < longest and (
                 now < began + wait_s or not self.hosts_lost):
-            item = transport.poll(0.05)
-            if isinstance(item, LivelinessChange):
-                self._note_alive(item)
-            elif isinstance(item, Sample) and item.tag == "stats":
-                self.stats_samples.append(item)
-        return "".join(f"; host {h['host']} was lost with {', '.join(h['processes'])}"
-                       for h in self.hosts_lost)
+            self._take(transport.poll(0.05))
 
     def _dead_processes_note(self, wait_s: float = 0.5) -> str:
         """Which processes have exited, giving a just-killed one a moment to be reaped."""
@@ -826,6 +833,18 @@ class FleetRun:
             if dead or time.monotonic() > deadline:
                 return f"; {'; '.join(dead)}" if dead else ""
             time.sleep(0.02)
+
+    def _wait_released(self, transport: Transport) -> None:
+        """Every process ready, before the start: until a SIGUSR1 (a process that dies
+        meanwhile ends the run, as before the start)."""
+        print(f"fleet run: every process is ready; held before the start; "
+              f"`kill -USR1 {os.getpid()}` starts it", file=sys.stderr, flush=True)
+        assert self.hold is not None
+        while "release" not in self.hold.toggles():
+            if (dead := self._dead_process()) is not None:
+                raise FleetError(f"before the start: {dead}")
+            self._take(transport.poll(0.05))
+        print("fleet run: released; starting", file=sys.stderr, flush=True)
 
     def _wait_ready(self, transport: Transport) -> None:
         needed = {keys.WORLD, *self.ids} | ({keys.DASHBOARD} if self.dashboard else set())
@@ -840,37 +859,82 @@ class FleetRun:
             item = transport.poll(0.05)
             if isinstance(item, LivelinessChange) and "/ready/" in item.key:
                 (ready.add if item.alive else ready.discard)(keys.last_chunk(item.key))
-            elif isinstance(item, LivelinessChange):
-                self._note_alive(item)
+            elif isinstance(self._take(item), LivelinessChange):
+                pass
             elif isinstance(item, Sample) and item.tag == "progress":
                 self._progress(transport, item)      # nothing is due yet: counted, dropped
             elif isinstance(item, Sample) and item.tag == "nemesis":
                 self._nemesis(transport, item)       # nothing is due yet: refused
 
-    def _watch(self, transport: Transport) -> Progress:
+    def _watch(self, transport: Transport, control: Any) -> Progress:
         """Until the world reports done or error; a dead process ends the run with an error
         that names it (and the world's account of what it saw, if it sent one)."""
         progress = ProgressLine(self.s.steps, self.show_progress)
         try:
             while True:
-                item = transport.poll(0.1)
+                item = self._take(transport.poll(0.1))
+                if self.hold is not None:
+                    for command in self.hold.toggles():
+                        if self.realtime:
+                            progress.note("fleet run: SIGUSR1 ignored: a realtime run follows "
+                                          "the wall clock; it cannot be held", always=True)
+                            continue
+                        control.put(Control(keys.ORCHESTRATOR, control.next_seq(), time.time(),
+                                            command, -1))
                 if isinstance(item, Sample) and item.tag == "progress":
                     msg = self._progress(transport, item)
                     if msg is not None:
+                        self._note_hold(msg, progress)
                         progress.show(msg.step)
                         if msg.status != "running":
                             return msg
                 elif isinstance(item, Sample) and item.tag == "nemesis":
                     self._nemesis(transport, item)
-                elif isinstance(item, Sample) and item.tag == "stats":
-                    self.stats_samples.append(item)
-                elif isinstance(item, LivelinessChange):
-                    self._note_alive(item)
                 elif item is None and (dead := self._dead_process()) is not None:
                     world_said = self._world_error(transport)
                     raise FleetError(dead + (f" (the world: {world_said})" if world_said else ""))
         finally:
             progress.end()
+
+    def _take(self, item: Any) -> Any:
+        """What every wait of the run does with what it polled: a liveliness change is noted
+        (a host's loss above all, whichever wait it arrives in) and statistics are kept for
+        the end; the item is returned for the wait's own use."""
+        if isinstance(item, LivelinessChange):
+            self._note_alive(item)
+        elif isinstance(item, Sample) and item.tag == "stats":
+            self.stats_samples.append(item)
+        return item
+
+    def _note_hold(self, msg: Progress, progress: ProgressLine) -> None:
+        """Say when the world holds the run and when it lets it go."""
+        if msg.detail == "held" and self.held_at is None:
+            self.held_at = msg.step
+            if self.hold is not None:
+                self.hold.requested = True
+            progress.note(f"fleet run: held before step {msg.step}; "
+                          f"`kill -USR1 {os.getpid()}` releases it", always=True)
+        elif msg.detail == "released" and self.held_at is not None:
+            self.held_at = None
+            progress.note(f"fleet run: released at step {msg.step}", always=True)
+
+    def _with_hosts_lost(self, transport: Transport, failure: BaseException) -> BaseException:
+        """What ended a run across hosts, led by the news of a host lost: the first process to
+        notice (the world, a robot waiting for a neighbour, this process) may have seen only
+        its own part of it. An interrupt is left as it is."""
+        if isinstance(failure, KeyboardInterrupt) or not self.remote_hosts:
+            return failure
+        try:
+            self._wait_host_news(transport)
+        except KeyboardInterrupt as err:
+            return err
+        if not self.hosts_lost or str(failure).startswith("host "):
+            return failure
+        news = "; ".join(f"host {h['host']} was lost; with it: {', '.join(h['processes'])}"
+                         for h in self.hosts_lost)
+        error = FleetError(f"{news} ({_describe(failure)})")
+        error.__cause__ = failure
+        return error
 
     def _note_alive(self, item: LivelinessChange) -> None:
         if item.key.startswith("fleet/hosts/"):
@@ -930,7 +994,7 @@ class FleetRun:
     def _world_error(self, transport: Transport, wait_s: float = 0.5) -> str | None:
         deadline = time.monotonic() + wait_s
         while time.monotonic() < deadline:
-            item = transport.poll(0.05)
+            item = self._take(transport.poll(0.05))
             if isinstance(item, Sample) and item.tag == "progress":
                 msg = transport.decode(item, Progress, keys.WORLD)
                 if isinstance(msg, Progress) and msg.status == "error":
@@ -943,7 +1007,9 @@ class FleetRun:
         deadline = time.monotonic() + timeout
         while not needed <= set(processes) and time.monotonic() < deadline:
             item = self.stats_samples.pop() if self.stats_samples else transport.poll(0.05)
-            if isinstance(item, Sample) and item.tag == "stats":
+            if isinstance(item, LivelinessChange):
+                self._note_alive(item)          # a host lost at the end is news too
+            elif isinstance(item, Sample) and item.tag == "stats":
                 sender = keys.last_chunk(item.key)
                 if sender not in needed | {keys.DASHBOARD}:
                     transport.count_received(item.key)
@@ -974,7 +1040,7 @@ def run_fleet(s: Scenario, out: Path, *, realtime: bool = False, host: Host | No
               hosts: dict[str, Host] | None = None, listen: str | None = None,
               connect: tuple[str, ...] | list[str] = (),
               extra_outputs: Callable[[Path, FleetResult], None] | None = None,
-              certs: Path | None = None) -> FleetResult:
+              certs: Path | None = None, hold: HoldSwitch | None = None) -> FleetResult:
     """Run the scenario as processes. Raises OutputError (before anything runs) for an `out`
     that cannot be used, FleetError with a clear message on failure and FleetInterrupted on
     SIGINT/SIGTERM, after saving what it could (their `saved` says what, where); in every case
@@ -984,13 +1050,14 @@ def run_fleet(s: Scenario, out: Path, *, realtime: bool = False, host: Host | No
     hook for scripted interventions, such as injecting forged traffic; `before_start` likewise
     once every process is ready, before the start. `extra_outputs(folder, result)` writes more of a completed run into its folder before the
     results are put in place (an OSError fails the run). `certs`: a secure run with the
-    certificates of that folder (`fleet certs`)."""
+    certificates of that folder (`fleet certs`). `hold`: a lockstep run held
+    before a step from its start and by SIGUSR1 (`orchestrator.hold`)."""
     return FleetRun(s, out, realtime=realtime, host=host or LocalHost(),
                     zenoh_config=zenoh_config, start_timeout=start_timeout,
                     show_progress=show_progress, dashboard=dashboard,
                     after_start=after_start, before_start=before_start,
                     extra_outputs=extra_outputs, hosts=hosts, listen=listen,
-                    connect=connect, certs=certs).execute()
+                    connect=connect, certs=certs, hold=hold).execute()
 
 
 def _describe(failure: BaseException) -> str:

@@ -50,7 +50,7 @@ def forgeries(run: str, robots: list[str], steps: int, key: bytes) -> list[tuple
         keys.WORLD, 2, now, 3, steps, "nemesis", "{not json"), key)))
     out.append((keys.nemesis(run), encode(NemesisOp(keys.WORLD, 1, now, 3, 0, "kill",
                                                     robots[1]), key)))
-    out.append((keys.control(run), encode(Control(keys.ORCHESTRATOR, 9, now, "stop"), key)))
+    out.append((keys.control(run), encode(Control(keys.ORCHESTRATOR, 9, now, "stop", -1), key)))
     return out
 
 

@@ -107,7 +107,7 @@ def main() -> int:
         (keys.command(args.run, "r2"), encode(Command(
             "r2", 1, now, 10 ** 9, 1, 0.0, 3.0, (0.0, 0.0), 0.0, 0.0, (0.0, 0.0), [], []),
             run_key)),
-        (keys.control(args.run), encode(Control(keys.ORCHESTRATOR, 99, now, "stop"), run_key)),
+        (keys.control(args.run), encode(Control(keys.ORCHESTRATOR, 99, now, "stop", -1), run_key)),
         (keys.nemesis(args.run), encode(NemesisOp(keys.WORLD, 1, now, 3, 0, "kill", "r2"),
                                         run_key)),
     ]

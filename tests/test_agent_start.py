@@ -81,19 +81,19 @@ def test_a_robot_whose_start_comes_after_all_its_inputs_of_step_0_computes_step_
             wait_for(lambda: len(published["state"]) == 1, what="its state of step 0 out")
             assert not published["cmd"] and not ended
             driver.session.put(keys.control(RUN), encode(Control(
-                keys.ORCHESTRATOR, 1, time.time(), "start"), run_key))
+                keys.ORCHESTRATOR, 1, time.time(), "start", -1), run_key))
             wait_for(lambda: published["cmd"], timeout=5.0, what="a command of step 0")
             (command,) = published["cmd"]
             assert isinstance(command, Command) and (command.step, command.round) == (0, 1)
             driver.session.put(keys.control(RUN), encode(Control(
-                keys.ORCHESTRATOR, 2, time.time(), "stop"), run_key))
+                keys.ORCHESTRATOR, 2, time.time(), "stop", -1), run_key))
             robot.join(10.0)
             assert not robot.is_alive()
             assert len(ended) == 1 and isinstance(ended[0], Stop), ended
         finally:
             if robot.is_alive():            # unblock a robot that never computed
                 driver.session.put(keys.control(RUN), encode(Control(
-                    keys.ORCHESTRATOR, 3, time.time(), "stop"), run_key))
+                    keys.ORCHESTRATOR, 3, time.time(), "stop", -1), run_key))
                 robot.join(10.0)
 
 
@@ -126,7 +126,7 @@ def test_a_realtime_robot_takes_its_deadline_turns_itself() -> None:
             wait_for(lambda: driver.token_alive(keys.ready(RUN, rid)), what="ready")
             start = time.time()
             driver.session.put(keys.control(RUN), encode(Control(
-                keys.ORCHESTRATOR, 1, start, "start"), run_key))
+                keys.ORCHESTRATOR, 1, start, "start", -1), run_key))
             pose = s.robots[s.index_of(rid)].pose
 
             def period(k: int, with_states: bool) -> None:
@@ -154,14 +154,14 @@ def test_a_realtime_robot_takes_its_deadline_turns_itself() -> None:
             assert commands[2][1] >= start + 2.75 * s.dt - 0.01, "computed before its deadline"
             assert not ended
             driver.session.put(keys.control(RUN), encode(Control(
-                keys.ORCHESTRATOR, 2, time.time(), "stop"), run_key))
+                keys.ORCHESTRATOR, 2, time.time(), "stop", -1), run_key))
             robot.join(10.0)
             assert not robot.is_alive()
             assert len(ended) == 1 and isinstance(ended[0], Stop), ended
         finally:
             if robot.is_alive():
                 driver.session.put(keys.control(RUN), encode(Control(
-                    keys.ORCHESTRATOR, 3, time.time(), "stop"), run_key))
+                    keys.ORCHESTRATOR, 3, time.time(), "stop", -1), run_key))
                 robot.join(10.0)
 
 

@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 from conftest import CONFIGS, ROOT, wait_for
+from watched_run import RELEASED_LINE, WatchedRun
 from orchestrator.fleet_run import FleetError, cpu_bound_hint, realtime_summary, run_fleet
 from orchestrator.reference_runner import simulate
 from protocol.scenario.loading import load_scenario
@@ -76,49 +77,87 @@ def test_lockstep_fleet_equals_the_reference_run(tmp_path, name, overrides) -> N
             assert not _alive(pid)
 
 
-def _start_fleet(tmp_path: Path, *extra: str) -> tuple[subprocess.Popen, Path]:
+HELD_AT = 100
+"""The step the runs that race something against a run are held before (of 8000)."""
+
+
+def _start_fleet(tmp_path: Path, *extra: str) -> tuple[WatchedRun, Path]:
+    """The 4-agent fleet, held before step HELD_AT (the world waits there, every robot waits
+    for its sensing) until the test releases it: whatever the test does next meets a run in
+    the middle, however fast the machine steps."""
     out = tmp_path / "run"
-    proc = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", "run",
-                             str(CONFIGS / "paper-4-agents.yaml"), "--out", str(out),
-                             "--quiet", *extra], cwd=ROOT, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    run = WatchedRun(subprocess.Popen(
+        [sys.executable, "-m", "orchestrator.cli", "run", str(CONFIGS / "paper-4-agents.yaml"),
+         "--out", str(out), "--quiet", "--hold-at", str(HELD_AT), *extra], cwd=ROOT,
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True))
     try:
-        wait_for(lambda: (out / "logs" / "world.log").exists()
-                  and "world: started" in (out / "logs" / "world.log").read_text(), 60,
-                  "the fleet to start")
+        assert run.wait_held(60) == HELD_AT
     except AssertionError:
-        os.killpg(proc.pid, signal.SIGKILL)
+        run.kill()
         raise
-    return proc, out
+    return run, out
+
+
+def test_a_held_run_waits_between_steps_and_equals_the_reference(tmp_path) -> None:
+    """Held before step 100, the world does no step and says so; SIGUSR1 releases it, holds it
+    again before a later step and releases it; the run is the reference bit for bit. A
+    realtime run cannot be held (refused with one line)."""
+    run, out = _start_fleet(tmp_path, "--no-recording", "--no-figures")
+    try:
+        world_log = out / "logs" / "world.log"
+        wait_for(lambda: "world: held before step 100" in world_log.read_text(), 10,
+                  "the world's word that it holds")
+        assert run.proc.poll() is None and not (out / "trajectory.npz").exists()
+        run.release()
+        assert int(run.wait_for_line(RELEASED_LINE, "the release").group(1)) == HELD_AT
+        since = run.mark()
+        run.release()                       # held again, before whatever step comes next
+        again = run.wait_held(since=since)
+        assert HELD_AT <= again < 8000
+        run.release()
+        assert run.wait(120) == 0, run.stderr()
+    finally:
+        run.kill()
+    assert f"released at step {again}" in run.stderr()
+    _assert_equal_to_sim(load_scenario(CONFIGS / "paper-4-agents.yaml"), out)
+    refused = subprocess.run([sys.executable, "-m", "orchestrator.cli", "run",
+                              str(CONFIGS / "paper-3-line.yaml"), "--realtime", "--hold",
+                              "--out", str(tmp_path / "rt")], cwd=ROOT, capture_output=True,
+                             text=True, timeout=60)
+    assert refused.returncode == 2 and "a realtime run follows the wall clock" in \
+        refused.stderr, refused.stderr
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_interrupt_stops_every_process_within_2_s(tmp_path, sig) -> None:
-    proc, out = _start_fleet(tmp_path)
+    run, out = _start_fleet(tmp_path)
     pids = _pids(out)
     assert len(pids) == 7                       # orchestrator, world, launcher, 4 robots
     sent = time.monotonic()
-    proc.send_signal(sig)
+    run.proc.send_signal(sig)
     try:
-        proc.wait(timeout=5)
+        code = run.wait(timeout=5)
     finally:
-        os.killpg(proc.pid, signal.SIGKILL) if proc.poll() is None else None
+        run.kill()
     wait_for(lambda: not any(_alive(p) for p in pids.values()), 3, "every process to exit")
     assert time.monotonic() - sent < 2.0 + 0.5   # 0.5 s of polling slack in this test
-    assert proc.returncode == 130
-    assert "interrupted; every process was stopped" in proc.stderr.read()
+    assert code == 130
+    assert "interrupted; every process was stopped" in run.stderr()
+    status = json.loads((out / "status.json").read_text())
+    assert (status["status"], status["steps_done"]) == ("interrupted", HELD_AT)
 
 
 def test_a_killed_robot_is_reported_and_the_run_ends(tmp_path) -> None:
-    proc, out = _start_fleet(tmp_path)
+    run, out = _start_fleet(tmp_path)
     pids = _pids(out)
     os.kill(pids["r2"], signal.SIGKILL)
+    run.release()
     try:
-        proc.wait(timeout=20)
+        code = run.wait(timeout=20)
     finally:
-        os.killpg(proc.pid, signal.SIGKILL) if proc.poll() is None else None
-    stderr = proc.stderr.read()
-    assert proc.returncode == 1
+        run.kill()
+    stderr = run.stderr()
+    assert code == 1
     assert "robot r2" in stderr and "SIGKILL" in stderr, stderr
     wait_for(lambda: not any(_alive(p) for p in pids.values()), 3, "every process to exit")
 
@@ -435,9 +474,10 @@ def test_an_interrupt_during_a_freeze_leaves_no_process(tmp_path) -> None:
     """The nemesis heals what it holds: a stopped robot is continued so it can be stopped.
     Its history is written as it goes: the freeze is on disk while r2 is frozen, and the
     interrupted run's history ends with the heal."""
-    proc, out = _start_fleet(tmp_path, "--set", "on_robot_loss.action=continue", "--set",
-                             "process_events=[{action: freeze, robot: r2, at: 2}, "
-                             "{action: thaw, robot: r2, at: 150}]")
+    run, out = _start_fleet(tmp_path, "--set", "on_robot_loss.action=continue", "--set",
+                            "process_events=[{action: freeze, robot: r2, at: 2}, "
+                            "{action: thaw, robot: r2, at: 150}]")
+    proc = run.proc
     pids = _pids(out)
     from orchestrator.history import read_history
     from orchestrator.hosts import process_state
@@ -521,40 +561,35 @@ def test_realtime_runs_apply_the_same_fault_models(tmp_path) -> None:
 @pytest.mark.parametrize("when", ["before the start", "mid-run"])
 def test_no_process_outlives_a_sigkilled_orchestrator(tmp_path, when) -> None:
     """The orchestrator gets no chance to tear anything down. Before the start (the reviewer
-    saw the world and robots run on for 36-43 s) and mid-run, every process it started leaves
-    within 2 s of its death, and the world still saves what it had."""
+    saw the world and robots run on for 36-43 s; here held there with `--hold`) and mid-run
+    (held before step HELD_AT), every process it started leaves within 2 s of its death, and
+    the world still saves what it had: exactly the steps before the hold."""
     out = tmp_path / "run"
-    progress = tmp_path / "progress.txt"       # its progress lines: steps the world has run
-    with open(progress, "wb") as err:
-        proc = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", "run",
-                                 str(CONFIGS / "paper-4-agents.yaml"), "--out", str(out),
-                                 "--no-recording", "--no-figures"], cwd=ROOT,
-                                stdout=subprocess.DEVNULL, stderr=err, start_new_session=True)
+    hold = ["--hold"] if when == "before the start" else ["--hold-at", str(HELD_AT)]
+    run = WatchedRun(subprocess.Popen(
+        [sys.executable, "-m", "orchestrator.cli", "run", str(CONFIGS / "paper-4-agents.yaml"),
+         "--out", str(out), "--no-recording", "--no-figures", *hold], cwd=ROOT,
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True))
     try:
-        def spawned() -> bool:
-            try:
-                return len(_pids(out)) == 7   # orchestrator, world, launcher, 4 robots
-            except (OSError, ValueError):
-                return False
-        wait_for(spawned, 60, "every process to be spawned")
         if when == "mid-run":
-            wait_for(lambda: "/8000 steps" in progress.read_text(), 60, "the first steps")
+            assert run.wait_held(60) == HELD_AT
         else:
+            run.wait_for_line("held before the start", "every process ready, held", 60)
             assert "world: started" not in (out / "logs" / "world.log").read_text()
         pids = {name: pid for name, pid in _pids(out).items() if name != "orchestrator"}
+        assert len(pids) == 6                        # world, launcher, 4 robots
         killed = time.monotonic()
-        os.killpg(proc.pid, signal.SIGKILL)
-        proc.wait(timeout=5)
+        os.killpg(run.proc.pid, signal.SIGKILL)
+        run.wait(timeout=5)
         wait_for(lambda: not any(_alive(p) for p in pids.values()), 5,
                   "every process to go", what_else=lambda: sorted(
                       name for name, p in pids.items() if _alive(p)))
         assert time.monotonic() - killed < 2.0 + 0.5        # 0.5 s of polling slack
     finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
+        run.kill()
         for pid in _pids(out).values():
             if _alive(pid):
                 os.kill(pid, signal.SIGKILL)
     if when == "mid-run":
         with np.load(out / "trajectory.npz") as saved:      # the world saved its steps
-            assert 0 < saved["pose"].shape[0] < 8000
+            assert saved["pose"].shape[0] == HELD_AT

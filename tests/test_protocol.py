@@ -23,7 +23,7 @@ SAMPLES = [
     Frame("world", 5, 1.5, 7, 0.175, [0.0, 1.0, 0.3], [0.1, 0.2], [0.3, -0.1], [0.5], [0.2],
           (1.0, 2.0), [], [], [40.0], ["r2"]),
     Round("world", 2, 1.5, 7, 3),
-    Control("orchestrator", 1, 1.5, "start"),
+    Control("orchestrator", 1, 1.5, "start", -1),
     Progress("world", 4, 1.5, 100, 8000, "running", ""),
     Stats("r3", 1, 1.5, '{"sent": {}}'),
 ]

@@ -42,6 +42,7 @@ class LockstepClock:
         pass
 
     def process_faults(self, world: "World", k: int) -> None:
+        world.wait_while_held(k)
         world.nemesis(k)
 
     def collect(self, world: "World", k: int) -> None:

@@ -156,6 +156,8 @@ class World:
         self.stage.count("commands_not_fresh", 0)
         self.stage.count("corrupted", 0)
         self.alive: set[str] = set()
+        self.hold_at: int | None = None
+        """Lockstep: the orchestrator holds the run before this step (until its release)."""
         self.ready: set[str] = set()
         self.admission = Admission(s.steps, s.controller.exact_max_rounds
                                    if s.controller.neighbour_velocity == "exact" else 1)
@@ -278,6 +280,10 @@ class World:
         elif msg.command == "start":
             self.started = True
             self.start_wall = msg.sent
+        elif msg.command == "hold":
+            self.hold_at = max(msg.step, 0)      # -1, the next step: any step is past 0
+        elif msg.command == "release":
+            self.hold_at = None
         else:
             self.stop_requested = True
             if self.started:
@@ -408,7 +414,7 @@ class World:
         while not self.started:
             if self.stop_requested:
                 raise RunAborted("stop requested before the start")
-            if time.monotonic() > deadline:
+            if not ready_declared and time.monotonic() > deadline:    # ready: held is fine
                 missing = sorted(set(self.ids) - self.alive)
                 raise RunAborted(f"not started after {timeout:.0f} s (not connected: "
                                  f"{', '.join(missing) or 'none'})")
@@ -420,6 +426,18 @@ class World:
                 self.t.declare_token(keys.ready(self.run, keys.WORLD))
                 ready_declared = True
             self.handle(self.t.poll(0.05))
+
+    def wait_while_held(self, k: int) -> None:
+        """Lockstep: before step k, while the orchestrator holds the run there (every robot
+        waits for its sensing meanwhile, as long as it takes); says so in its progress."""
+        if self.hold_at is None or k < self.hold_at:
+            return
+        self.publish_progress(k, detail="held", force=True)
+        print(f"world: held before step {k}", flush=True)
+        while self.hold_at is not None and k >= self.hold_at:
+            self.handle(self.t.poll(0.05))
+        self.publish_progress(k, detail="released", force=True)
+        print(f"world: released at step {k}", flush=True)
 
     def publish_progress(self, step: int, status: str = "running", detail: str = "",
                          force: bool = False) -> None:

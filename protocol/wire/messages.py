@@ -48,8 +48,8 @@ from typing import Annotated, Any, ClassVar, Literal, Union
 
 import msgspec
 
-WIRE_VERSION = 4
-"""4: a sensing names the robots counted out of its step (`lost`), not every robot taking part,
+WIRE_VERSION = 5
+"""5: a control message carries a step (the step a `hold` takes effect at); 4: a sensing names the robots counted out of its step (`lost`), not every robot taking part,
 so that it does not grow with the fleet; 3: authentication tag before the CRC-32 (2: CRC-32 only;
 1: no trailer)."""
 KEY_BYTES = 32
@@ -76,7 +76,7 @@ class _Wire(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=Tru
     encoded like any field. gc=False: a message holds floats, strings and lists of them, never
     a reference back to itself, so the cycle collector need not track the many made per step."""
 
-    version: Literal[4] = WIRE_VERSION
+    version: Literal[5] = WIRE_VERSION
 
 
 class Sense(_Wire, frozen=True, tag="sense"):
@@ -185,13 +185,16 @@ class Round(_Wire, frozen=True, tag="round"):
 
 
 class Control(_Wire, frozen=True, tag="control"):
-    """orchestrator -> all: `start` or `stop`."""
+    """orchestrator -> all: `start`, `stop`, or (lockstep, the world acts on them) `hold` the
+    run before step `step` (-1: the next step) and `release` it; `step` is -1 where it does not
+    apply."""
 
     TYPE: ClassVar[str] = "control"
     sender: Text
     seq: int
     sent: F
     command: Text
+    step: int
 
 
 class Progress(_Wire, frozen=True, tag="progress"):
