@@ -13,7 +13,6 @@ import re
 import signal
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -21,8 +20,9 @@ import numpy as np
 import pytest
 import yaml
 
-from conftest import CONFIGS, ROOT
+from conftest import CONFIGS, ROOT, wait_for
 from netns import NetnsHosts, why_not_available
+from watched_run import RELEASED_LINE, WatchedRun
 from orchestrator.fleet_run import FleetError, place, run_fleet
 from orchestrator.reference_runner import simulate
 from orchestrator.remote_host import RemoteHost
@@ -141,45 +141,46 @@ def test_the_nemesis_freezes_and_thaws_a_robot_on_a_remote_host(tmp_path) -> Non
     assert all(code == 0 for code in result.stats["orchestrator"]["exit_codes"].values())
 
 
+def _running(pid: int) -> bool:
+    """A process that exists and is not a zombie."""
+    try:
+        return "Z" not in Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1][:3]
+    except FileNotFoundError:
+        return False
+
+
 def test_hosts_tear_a_run_down_when_its_orchestrator_is_sigkilled(tmp_path) -> None:
     """No orphans: the orchestrator dies without a word mid-run; each host notices its token
     go and stops everything it started for that run; the hosts stay up, and say so."""
-    config = six_robots(tmp_path, duration=120.0)
+    config = six_robots(tmp_path, duration=30.0)
     hosts = LoopbackHosts(tmp_path)
+    proc = None
     try:
-        proc = subprocess.Popen(
+        run = WatchedRun(subprocess.Popen(
             [sys.executable, "-m", "orchestrator.cli", "run", str(config), "--out",
-             str(tmp_path / "run"), "--quiet", "--no-recording", "--no-figures", "--insecure", "--hosts",
-             ",".join(hosts.names), "--listen", hosts.orchestrator,
-             *[a for e in hosts.endpoints.values() for a in ("--connect", e)]],
+             str(tmp_path / "run"), "--quiet", "--no-recording", "--no-figures", "--insecure",
+             "--hosts", ",".join(hosts.names), "--listen", hosts.orchestrator,
+             "--hold-at", "100", *[a for e in hosts.endpoints.values() for a in ("--connect", e)]],
             cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-            start_new_session=True)
-        started = list((tmp_path / "h1-files").glob("*/logs/world.log"))
-        deadline = time.monotonic() + 60
-        while not (started and "world: started" in started[0].read_text()):
-            assert time.monotonic() < deadline and proc.poll() is None, "no start"
-            time.sleep(0.05)
-            started = list((tmp_path / "h1-files").glob("*/logs/world.log"))
+            start_new_session=True))
+        proc = run.proc
+        assert run.wait_held(60) == 100            # mid-run, however fast the machine
         run_pids = [int(line.rsplit("pid ", 1)[1].rstrip(")\n")) for name in hosts.names
                     for line in (tmp_path / f"{name}.log").read_text().splitlines()
                     if "started" in line and "(pid" in line]
         assert len(run_pids) == 7                           # the world and 6 robots
         os.killpg(proc.pid, signal.SIGKILL)
         proc.wait(5)
-        deadline = time.monotonic() + 10
-        while any(Path(f"/proc/{pid}").exists() and "Z" not in Path(
-                f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1][:3] for pid in run_pids):
-            assert time.monotonic() < deadline, "a process of the run outlived it"
-            time.sleep(0.05)
+        wait_for(lambda: not any(_running(pid) for pid in run_pids), 10,
+                 "every process of the run to go with its orchestrator",
+                 what_else=lambda: [pid for pid in run_pids if _running(pid)])
         for name in hosts.names:
             assert hosts.procs[name].poll() is None           # the daemons stay up
-        deadline = time.monotonic() + 10
-        while not all("torn down (its orchestrator disappeared)" in
-                      (tmp_path / f"{n}.log").read_text() for n in hosts.names):
-            assert time.monotonic() < deadline, "a host did not tear the run down"
-            time.sleep(0.05)
+        wait_for(lambda: all("torn down (its orchestrator disappeared)" in
+                             (tmp_path / f"{n}.log").read_text() for n in hosts.names), 10,
+                 "every host to say it tore the run down")
     finally:
-        if proc.poll() is None:
+        if proc is not None and proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
         codes = hosts.close()
     assert codes == {"h1": 0, "h2": 0}
@@ -278,76 +279,89 @@ def test_a_realtime_run_over_three_netns_hosts_reports_its_health(tmp_path) -> N
         assert done.returncode == 0, done.stderr
         metrics = json.loads((tmp_path / "rt" / "metrics.json").read_text())
         assert metrics["engine"] == "fleet-realtime" and metrics["steps"] == 160
-        assert 0.0 <= metrics["missed_period_fraction"] < 0.5
+        # how many periods a loaded machine misses is its speed, not the claim: the fraction is the
+        # world's own count of missed robot-periods over all of them
+        s_ids = load_scenario(config).robot_ids
+        world = json.loads((tmp_path / "rt" / "stats.json").read_text())["processes"]["world"]
+        assert metrics["missed_periods"] == world["missed_commands"] <= 160 * 6
+        assert metrics["missed_period_fraction"] == world["missed_commands"] / (160 * 6)
+        assert len(world["missed_at"]) == min(world["missed_commands"], 1000)   # each one named
+        assert all(0 <= k < 160 and robot in s_ids for k, robot in world["missed_at"])
         assert metrics["message_age_ms_p99_max"] is not None
         assert 0 < metrics["message_age_ms_p50_max"] < 1000
     assert net.left_behind == {}
 
 
-PROGRESS_LINE = re.compile(r"^\s+(\d+)/\d+ steps ")
-"""A plain progress line of `fleet run` off a terminal: its count of steps the world has done."""
+def _started_pid(net: NetnsHosts, host: str, name: str) -> int:
+    """The pid a host's daemon started a process of the run under (from its log)."""
+    found = re.findall(rf"started {name} \(pid (\d+)\)",
+                       (net.workdir / f"{host}.daemon.log").read_text())
+    assert found, f"{host} started no {name}"
+    return int(found[-1])
 
 
-class SteppingRun:
-    """A `fleet run` started without `--quiet`, its stderr read as it comes by a thread, so a
-    test can wait until the world has stepped (the orchestrator prints a progress line at the
-    first step it hears of) and still have all of stderr at the end."""
-
-    def __init__(self, net: NetnsHosts, config: Path, out: Path) -> None:
-        self.proc = _start_fleet_run_in(net, config, out, quiet=False)
-        self.lines: list[str] = []
-        self.stepped = threading.Event()
-        self.reader = threading.Thread(target=self._read, daemon=True)
-        self.reader.start()
-
-    def _read(self) -> None:
-        assert self.proc.stderr is not None
-        for line in self.proc.stderr:
-            self.lines.append(line)
-            found = PROGRESS_LINE.match(line)
-            if found and int(found.group(1)) > 0:
-                self.stepped.set()
-
-    def wait_until_stepped(self, timeout: float = 120) -> None:
-        deadline = time.monotonic() + timeout
-        while not self.stepped.wait(0.05):
-            if self.proc.poll() is not None:
-                self.reader.join(5)
-                raise AssertionError(f"the run ended before it stepped: {self.stderr()}")
-            assert time.monotonic() < deadline, f"the run did not step: {self.stderr()}"
-
-    def wait(self, timeout: float) -> int:
-        """Its exit code once it has ended, with all of stderr read."""
-        code = self.proc.wait(timeout)
-        self.reader.join(10)
-        return code
-
-    def stderr(self) -> str:
-        return "".join(self.lines)
-
-    def kill(self) -> None:
-        if self.proc.poll() is None:
-            os.killpg(self.proc.pid, signal.SIGKILL)
-            self.proc.wait(10)
+HOST_LOSS_MOMENTS = [
+    # (clock, what runs on h3 besides r3 and r6, the moment h3 is killed, on_robot_loss)
+    ("lockstep", "", "held: every robot waits for its sensing", "abort"),
+    ("lockstep", "", "held: every robot waits for its sensing", "continue"),
+    ("lockstep", "", "mid-step: the world waits for r3's and r6's commands", "abort"),
+    ("lockstep", "world", "held: the world waits before its step", "abort"),
+    ("realtime", "", "running", "abort"),
+    ("realtime", "world", "running", "abort"),
+]
 
 
 @needs_netns
-@pytest.mark.parametrize("policy", ["abort", "continue"])
-def test_a_host_killed_mid_run_is_named_with_its_robots(tmp_path, policy) -> None:
-    config = six_robots(tmp_path, duration=30.0, on_robot_loss={"action": policy})
+@pytest.mark.parametrize("clock, also_on_h3, moment, policy", HOST_LOSS_MOMENTS,
+                         ids=[f"{c}-{'world-' if w else ''}{m.split(':')[0]}-{p}"
+                              for c, w, m, p in HOST_LOSS_MOMENTS])
+def test_a_host_killed_mid_run_is_named_with_its_robots(tmp_path, clock, also_on_h3, moment,
+                                                        policy) -> None:
+    """Whichever process notices first (the world, a robot waiting for a neighbour, the
+    orchestrator), the run's error and status.json name the host lost and what went with it.
+    A lockstep run is held before step 100 (or, mid-step, released with r3 and r6 stopped so
+    that the world waits for their commands) when h3 is killed; a realtime run lasts its 10 s
+    of wall time whatever the machine's speed."""
+    placement = {"placement": {"world": "h3"}} if also_on_h3 == "world" else {}
+    config = six_robots(tmp_path, duration=10.0 if clock == "realtime" else 30.0,
+                        on_robot_loss={"action": policy}, **placement)
+    went = sorted(["r3", "r6", *([also_on_h3] if also_on_h3 else [])])
+    extra = ["--realtime"] if clock == "realtime" else ["--hold-at", "100"]
     with NetnsHosts(3, tmp_path) as net:
-        run = SteppingRun(net, config, tmp_path / "run")
+        run = WatchedRun(_start_fleet_run_in(net, config, tmp_path / "run", *extra,
+                                             quiet=False))
         try:
-            run.wait_until_stepped()
+            if clock == "realtime":
+                run.wait_until_stepped()
+            else:
+                assert run.wait_held() == 100
+            if moment.startswith("mid-step"):
+                for robot in ("r3", "r6"):
+                    os.kill(_started_pid(net, "h3", robot), signal.SIGSTOP)
+                since = run.mark()
+                run.release()
+                run.wait_for_line(RELEASED_LINE, "the release", since=since)
+            since = run.mark()
             net.kill_host("h3")
+            run.wait_for_line(f"host h3 was lost; with it: {', '.join(went)}$",
+                              "the orchestrator's word on h3", since=since)
+            if policy == "continue":
+                run.release()
             code = run.wait(timeout=120)
         finally:
             run.kill()
         stderr = run.stderr()
-        assert "host h3 was lost; with it: r3, r6" in stderr
-        if policy == "abort":
-            assert code == 1
-            assert "host h3" in stderr and ("r3" in stderr or "r6" in stderr)
+        status = json.loads((tmp_path / "run" / "status.json").read_text())
+        assert status["hosts_lost"] == [{"host": "h3", "processes": went}], status
+        if policy == "abort" or also_on_h3 == "world":
+            assert code == 1, stderr
+            error = next(line for line in stderr.splitlines() if "fleet run: error:" in line)
+            assert error.startswith(f"fleet run: error: host h3 was lost; with it: "
+                                    f"{', '.join(went)}"), stderr
+            assert status["status"] == "failed"
+            assert status["reason"].startswith(f"host h3 was lost; with it: {', '.join(went)}")
+            if clock == "lockstep" and not also_on_h3:
+                assert status["steps_done"] == 100, status   # held there, or stuck in it
         else:
             assert code == 0, stderr
             stats = json.loads((tmp_path / "run" / "stats.json").read_text())
@@ -357,7 +371,7 @@ def test_a_host_killed_mid_run_is_named_with_its_robots(tmp_path, policy) -> Non
                 assert saved["pose"].shape[0] == 1200
             ids = load_scenario(config).robot_ids
             assert not live[-1, ids.index("r3")] and not live[-1, ids.index("r6")]
-            assert live[-1, ids.index("r2")]
+            assert live[-1, ids.index("r2")] and live[99, ids.index("r3")]
         for h in ("h1", "h2"):
             assert net.run_processes_in(h) == [], h
     assert set(net.left_behind) <= {"h3"}
@@ -367,9 +381,9 @@ def test_a_host_killed_mid_run_is_named_with_its_robots(tmp_path, policy) -> Non
 def test_an_interrupted_run_over_netns_hosts_leaves_no_process(tmp_path) -> None:
     config = six_robots(tmp_path, duration=60.0)
     with NetnsHosts(3, tmp_path) as net:
-        run = SteppingRun(net, config, tmp_path / "run")
+        run = WatchedRun(_start_fleet_run_in(net, config, tmp_path / "run", "--hold-at", "100"))
         try:
-            run.wait_until_stepped()
+            assert run.wait_held() == 100
             assert all(net.run_processes_in(h) for h in net.names)
             run.proc.send_signal(signal.SIGINT)
             code = run.wait(timeout=60)
@@ -381,5 +395,5 @@ def test_an_interrupted_run_over_netns_hosts_leaves_no_process(tmp_path) -> None
             assert time.monotonic() < deadline, {h: net.run_processes_in(h) for h in net.names}
             time.sleep(0.1)
         status = json.loads((tmp_path / "run" / "status.json").read_text())
-        assert status["status"] == "interrupted" and status["steps_done"] > 0, status
+        assert status["status"] == "interrupted" and status["steps_done"] == 100, status
     assert net.left_behind == {}

@@ -26,6 +26,7 @@ from orchestrator.reference_runner import simulate
 from protocol.wire import keys
 from protocol.scenario.loading import load_scenario
 from test_hosts import _assert_equal, _start_fleet_run_in, needs_netns, six_robots
+from watched_run import RELEASED_LINE, WatchedRun
 
 ROUTER_LINE = re.compile(r"host (\w+): run (\S+): router on (tls/\S+) \(pid (\d+)\)")
 
@@ -37,8 +38,7 @@ def _wait_for(what: str, condition, timeout: float = 120.0, proc=None):
         if value:
             return value
         if proc is not None and proc.poll() is not None:
-            raise AssertionError(f"fleet run ended ({proc.returncode}) before {what}: "
-                                 f"{proc.stderr.read()}")
+            raise AssertionError(f"fleet run ended ({proc.returncode}) before {what}")
         if time.monotonic() > deadline:
             raise AssertionError(f"not {what} after {timeout} s")
         time.sleep(0.05)
@@ -76,9 +76,13 @@ def test_a_secure_run_over_three_hosts_equals_the_reference_while_intruders_try(
     make_certs(rogue, s.robot_ids, net.names)       # the same names, another CA
     out = tmp_path / "run"
     with net:
-        proc = _start_fleet_run_in(net, config, out)
+        # held mid-run (r3 killed at step 120, not yet restarted at 240) until the intruder has
+        # done its worst: however fast the machine steps, every forgery meets a running fleet
+        fleet = WatchedRun(_start_fleet_run_in(net, config, out, "--hold-at", "200"))
+        proc = fleet.proc
         intruder = None
         try:
+            assert fleet.wait_held() == 200
             routers = _wait_for("every host's router up",
                                 lambda: len(_routers(net)) == 3 and _routers(net), proc=proc)
             run, endpoint, _ = routers["h2"]
@@ -98,17 +102,18 @@ def test_a_secure_run_over_three_hosts_equals_the_reference_while_intruders_try(
             for host in net.names:
                 allowed = {net.daemons[host].pid, routers[host][2]}
                 assert _listeners(net, host) <= allowed, (host, _listeners(net, host))
-            report = json.loads(intruder.communicate(timeout=60)[0].strip().splitlines()[-1])
-            # every forgery went to routers of a run still going (else the counts below
-            # would be of a run that had ended: lengthen it)
-            assert proc.poll() is None, "the run ended before the intruder was done"
-            stdout, stderr = proc.communicate(timeout=240)
+            report = json.loads(intruder.communicate(timeout=120)[0].strip().splitlines()[-1])
+            assert proc.poll() is None, "the held run ended before the intruder was done"
+            since = fleet.mark()
+            fleet.release()
+            fleet.wait_for_line(RELEASED_LINE, "the release", since=since)
+            code = fleet.wait(timeout=240)
         finally:
             for p in (proc, intruder):
                 if p is not None and p.poll() is None:
                     os.killpg(p.pid, signal.SIGKILL)
                     p.wait(5)
-        assert proc.returncode == 0, stderr
+        assert code == 0, fleet.stderr()
         for host in net.names:
             assert net.run_processes_in(host) == [], host
     assert net.left_behind == {}
@@ -166,7 +171,14 @@ def test_a_realtime_secure_run_over_three_hosts_reports_its_health(tmp_path) -> 
     assert net.left_behind == {}
     metrics = json.loads((tmp_path / "rt" / "metrics.json").read_text())
     assert metrics["engine"] == "fleet-realtime" and metrics["steps"] == 40
-    assert 0.0 <= metrics["missed_period_fraction"] < 0.5
+    # how many periods a loaded machine misses is its speed, not the claim: the fraction is the
+    # world's own count of missed robot-periods over all of them
+    s_ids = load_scenario(config).robot_ids
+    world = json.loads((tmp_path / "rt" / "stats.json").read_text())["processes"]["world"]
+    assert metrics["missed_periods"] == world["missed_commands"] <= 40 * 6
+    assert metrics["missed_period_fraction"] == world["missed_commands"] / (40 * 6)
+    assert len(world["missed_at"]) == min(world["missed_commands"], 1000)   # each one named
+    assert all(0 <= k < 40 and robot in s_ids for k, robot in world["missed_at"])
     assert 0 < metrics["message_age_ms_p50_max"] < 1000
     stats = json.loads((tmp_path / "rt" / "stats.json").read_text())
     assert set(stats["routers"]) == set(net.names)
