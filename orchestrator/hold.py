@@ -42,6 +42,10 @@ class HoldSwitch:
     def _on_signal(self, signum: int, _frame: object) -> None:
         self._signals.append(signum)
 
+    def toggle(self) -> None:
+        """What a SIGUSR1 does, from code (a hook of the run, a test)."""
+        self._signals.append(signal.SIGUSR1)
+
     def toggles(self) -> list[str]:
         """The control commands the signals since the last call ask for, in order."""
         taken = len(self._signals)

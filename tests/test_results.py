@@ -33,6 +33,8 @@ from orchestrator.results import (RRD_FOOTER, OutputError, RunFolder, atomic_wri
 from protocol.scenario.loading import load_scenario
 
 LINE = str(CONFIGS / "paper-3-line.yaml")
+HELD_AT = 300
+"""The step the runs that a test interrupts or breaks are held before (of 1800)."""
 """45 s of 25 ms steps: 1800 lockstep steps, a few seconds of fleet."""
 
 
@@ -58,16 +60,18 @@ def _fleet(*args: str, timeout: float = 180) -> subprocess.CompletedProcess:
 def _started_run(tmp_path: Path, out: Path, *extra: str) -> Iterator[tuple[subprocess.Popen,
                                                                             Path]]:
     """`fleet run` of the 3-robot line into `out`, its stderr in a file; yields once the
-    orchestrator reports steps done. The fleet is killed at the end if it is still there."""
+    run is held before step HELD_AT (what the test does next meets it mid-run, however fast the
+    machine steps). The fleet is killed at the end if it is still there."""
     err_path = tmp_path / f"stderr-{time.monotonic_ns()}.txt"
     with open(err_path, "w") as err:
         proc = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", "run", LINE, "--out",
-                                 str(out), "--no-recording", "--no-figures", *extra], cwd=ROOT,
+                                 str(out), "--no-recording", "--no-figures", "--hold-at",
+                                 str(HELD_AT), *extra], cwd=ROOT,
                                 stdout=subprocess.DEVNULL, stderr=err, text=True,
                                 start_new_session=True)
     try:
-        wait_for(lambda: re.search(r"^\s+[1-9]\d*/1800 steps", err_path.read_text(), re.M)
-                  or proc.poll() is not None, 90, "the run to report steps")
+        wait_for(lambda: f"held before step {HELD_AT}" in err_path.read_text()
+                  or proc.poll() is not None, 90, f"the run held before step {HELD_AT}")
         assert proc.poll() is None, err_path.read_text()
         yield proc, err_path
     finally:
@@ -109,7 +113,7 @@ def _interrupted_at(folder: Path) -> int:
     status = json.loads((folder / "status.json").read_text())
     assert status["status"] == "interrupted" and status["steps"] == 1800, status
     k = status["steps_done"]
-    assert 0 < k < 1800, status
+    assert k == HELD_AT, status
     with np.load(folder / "trajectory.npz") as run:
         assert run["pose"].shape == (k, 3, 3) and run["t"].shape == (k,)
         assert np.all(np.isfinite(run["pose"]))
@@ -265,8 +269,11 @@ def test_an_interrupted_rerun_keeps_the_previous_run_and_its_folder_can_be_repor
 def test_a_second_interrupt_gets_out_at_once_and_leaves_no_process(tmp_path) -> None:
     out = tmp_path / "run"
     with _started_run(tmp_path, out) as (proc, err_path):
+        # a stopped robot cannot act on the stop: the first Ctrl-C's stop lasts its salvage
+        # grace (1.5 s) by construction, and the second comes while it is under way
+        os.kill(json.loads((out / "pids.json").read_text())["r2"], signal.SIGSTOP)
         proc.send_signal(signal.SIGINT)
-        time.sleep(0.05)      # the second Ctrl-C, while the first one's stop is under way
+        time.sleep(0.05)      # the first one taken before the second (signals merge)
         sent = time.monotonic()
         proc.send_signal(signal.SIGINT)
         assert proc.wait(timeout=10) == 130
@@ -291,7 +298,7 @@ def test_a_failed_run_writes_its_status_stats_and_metrics(tmp_path) -> None:
     status = json.loads((out / "status.json").read_text())
     assert status["status"] == "failed" and "r2" in status["reason"], status
     k = status["steps_done"]
-    assert 0 < k < 1800
+    assert k == HELD_AT
     assert f"saved {k} of 1800 steps (failed) in {out}" in stderr
     with np.load(out / "trajectory.npz") as run:
         assert run["t"].shape == (k,)

@@ -20,6 +20,7 @@ import pytest
 
 from conftest import CONFIGS, ROOT
 from orchestrator.certs import CertsError, make_certs
+from orchestrator.hold import HoldSwitch
 from orchestrator.fleet_run import FleetError, run_fleet
 from orchestrator.reference_runner import simulate
 from orchestrator.router import DenialCounter
@@ -216,18 +217,21 @@ def test_a_secure_run_equals_fleet_sim_and_no_intruder_gets_a_sample_in_or_out(
 
     reports: list[dict] = []
 
+    hold = HoldSwitch(at=200)        # of 800 steps: the run cannot end while it is attacked
+
     def stop_attack(_transport, _run: str) -> None:
-        """A second of attack while the fleet runs, then the intruder says what it saw (while
-        the router still counts)."""
+        """A second of attack while the fleet runs (up to step 200, where it is held), then
+        the intruder says what it saw (while the router still counts), then the release."""
         time.sleep(1.0)
         (proc,) = intruder
         proc.terminate()
         stdout, _ = proc.communicate(timeout=20)
         reports.append(json.loads(stdout.strip().splitlines()[-1]))
+        hold.toggle()
 
     try:
         result = run_fleet(s, out, show_progress=False, before_start=attack,
-                           after_start=stop_attack, certs=certs)
+                           after_start=stop_attack, certs=certs, hold=hold)
     finally:
         for proc in intruder:
             if proc.poll() is None:
