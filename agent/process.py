@@ -104,6 +104,7 @@ class Agent:
         self.needed = {keys.WORLD, keys.ORCHESTRATOR, *self.nbr_ids}
         self.declare()
         self.alive: set[str] = set()
+        self.control_seq = 0            # the last control message taken (each once, in order)
         self.departed: set[str] = set()   # neighbours whose token this robot saw go
         self.thawed = False        # set by the SIGCONT handler (`main_agent`)
         self.continue_fd: int | None = None   # the signal wake-up pipe's read end (`main_agent`)
@@ -283,8 +284,9 @@ class Agent:
         if not self.faulty:           # the stage passes it as it is
             self.on_sense(msg)
             return
-        verdict = self.stage.receive(msg, item.payload, self.sense_link,
-                                     lambda raw: self.t.verdict(raw, Sense, keys.WORLD))
+        verdict = self.stage.receive(
+            msg, item.payload, self.sense_link,
+            lambda raw: self.t.verdict(raw, Sense, keys.WORLD, item.key))
         if verdict.rejected is not None:
             self.t.reject(item.key, verdict.rejected)
         if verdict.arrived:           # lockstep: the step clock, even with its content lost
@@ -297,8 +299,9 @@ class Agent:
             return
         arrived = True
         if self.faulty:
-            verdict = self.stage.receive(msg, item.payload, self.links[sender],
-                                         lambda raw: self.t.verdict(raw, State, sender))
+            verdict = self.stage.receive(
+                msg, item.payload, self.links[sender],
+                lambda raw: self.t.verdict(raw, State, sender, item.key))
             if verdict.rejected is not None:
                 self.t.reject(item.key, verdict.rejected)
             if verdict.content_lost:
@@ -330,10 +333,12 @@ class Agent:
         if not isinstance(msg, Control):
             return
         reason = control_verdict(msg.command, sender_present=keys.ORCHESTRATOR in self.alive,
-                                 started=self.started)
+                                 started=self.started, seq=msg.seq, last_seq=self.control_seq)
         if reason is not None:
             self.t.reject(item.key, reason)
-        elif msg.command == "start":
+            return
+        self.control_seq = msg.seq
+        if msg.command == "start":
             self.started = True
             self.start_wall = msg.sent
         elif msg.command == "stop":

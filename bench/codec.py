@@ -85,6 +85,21 @@ def best_us(fn, arg, repeat: int, runs: int) -> float:
     return best / repeat * 1e6
 
 
+WHERE = "fleet/bench-run/robot/r1/state"
+"""The key expression the messages are made for (a codec of wire version 5 or later binds the
+tag to it; an older one, given by --against, takes none)."""
+
+
+def bound(m):
+    """encode(msg, key) and decode(raw, cls, sender, key) of codec module `m`, bound to WHERE
+    where its version takes a key expression."""
+    import inspect
+    if "where" in inspect.signature(m.encode).parameters:
+        return (lambda msg, key: m.encode(msg, key, WHERE),
+                lambda raw, cls, sender, key: m.decode(raw, cls, sender, key, WHERE))
+    return m.encode, m.decode
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--robots", type=int, default=10)
@@ -109,7 +124,7 @@ def main() -> None:
     per_codec = [samples(m, args.robots, args.neighbours) for _, m in codecs]
     for row in zip(*per_codec):
         first = row[0]
-        raw = messages.encode(first, key)
+        raw = bound(messages)[0](first, key)
 
         def trailer(x: bytes) -> None:
             zlib.crc32(x[:-4])
@@ -117,11 +132,12 @@ def main() -> None:
         line = f"{first.TYPE:>9}{len(raw):>7}{best_us(trailer, raw, args.repeat, args.runs):>9.2f}"
         for (label, m), msg in zip(codecs, row):
             cls, sender = type(msg), msg.sender
-            raw = m.encode(msg, key)
-            assert m.decode(raw, cls, sender, key) == msg, (label, cls.TYPE)
+            m_encode, m_decode = bound(m)
+            raw = m_encode(msg, key)
+            assert m_decode(raw, cls, sender, key) == msg, (label, cls.TYPE)
             width = max(12, len(label) + 9)
-            enc = best_us(lambda x: m.encode(x, key), msg, args.repeat, args.runs)
-            dec = best_us(lambda x: m.decode(x, cls, sender, key), raw, args.repeat, args.runs)
+            enc = best_us(lambda x: m_encode(x, key), msg, args.repeat, args.runs)
+            dec = best_us(lambda x: m_decode(x, cls, sender, key), raw, args.repeat, args.runs)
             line += f"{enc:>{width}.2f}{dec:>{width}.2f}"
         print(line, flush=True)
 

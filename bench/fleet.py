@@ -105,11 +105,15 @@ def floor_inputs(s: Scenario) -> tuple[list[list[int]], dict[str, list[int]]]:
     step, seq, now, x = 12345, 12346, time.time(), 0.123456789
     sizes: dict[str, list[int]] = {"sense": [], "state": [], "cmd": []}
     for rid, nbrs in zip(ids, graph):
+        run = "bench"          # the key expression is in the tag, not in the payload
         sizes["sense"].append(len(encode(Sense(keys.WORLD, seq, now, step, step * s.dt,
-                                                (x, x, x), (x, x), False, x, True, []), key)))
-        sizes["state"].append(len(encode(State(rid, seq, now, step, 1, (x, x), (x, x), x), key)))
+                                                (x, x, x), (x, x), False, x, True, []), key,
+                                         keys.sense(run, rid))))
+        sizes["state"].append(len(encode(State(rid, seq, now, step, 1, (x, x), (x, x), x), key,
+                                         keys.state(run, rid))))
         sizes["cmd"].append(len(encode(Command(rid, seq, now, step, 1, x, x, (x, x), x, x, (x, x),
-                                               [x] * len(nbrs), [x] * len(nbrs)), key)))
+                                               [x] * len(nbrs), [x] * len(nbrs)), key,
+                                       keys.command(run, rid))))
     return graph, sizes
 
 

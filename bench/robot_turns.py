@@ -76,9 +76,10 @@ def main() -> None:
             periods.append(
                 [Sample("sense", keys.sense(RUN, rid), encode(Sense(
                     keys.WORLD, k + 1, sent, k, k * s.dt, pose, (0.0, 0.0), False, 0.0, False,
-                    []), key), sent + 1e-4)]
+                    []), key, keys.sense(RUN, rid)), sent + 1e-4)]
                 + [Sample("state", keys.state(RUN, n), encode(State(
-                    n, k + 1, sent, k, 1, (0.5, -1.0), (0.0, 0.0), 0.0), key), sent + 2e-4)
+                    n, k + 1, sent, k, 1, (0.5, -1.0), (0.0, 0.0), 0.0), key,
+                    keys.state(RUN, n)), sent + 2e-4)
                    for n in neighbours])
 
         other_work = np.zeros(args.evict << 17) if args.evict else None   # MB of float64

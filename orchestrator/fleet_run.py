@@ -264,6 +264,7 @@ class FleetRun:
         self.hold = hold
         """Lockstep: where the run is first held, and the SIGUSR1s that hold and release it."""
         self.held_at: int | None = None               # the world said it holds before it
+        self.progress_seq = 0                         # the world's last progress report taken
         self.certs = Path(certs) if certs is not None else None
         """A secure run: the certificate folder (`fleet certs`)."""
         self.machine_busy: float | None = None
@@ -962,6 +963,8 @@ class FleetRun:
             return None
         if keys.WORLD not in self.alive:
             reason: str | None = "sender_absent"
+        elif msg.seq <= self.progress_seq:      # a report put again: each is taken once
+            reason = "duplicate"
         elif msg.status not in ("running", "done", "error"):
             reason = "unexpected"
         elif not 0 <= msg.step <= self.s.steps or msg.steps != self.s.steps:
@@ -971,6 +974,7 @@ class FleetRun:
         if reason is not None:
             transport.reject(item.key, reason)
             return None
+        self.progress_seq = msg.seq
         return msg
 
     def _nemesis(self, transport: Transport, item: Sample) -> None:

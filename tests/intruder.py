@@ -34,24 +34,23 @@ def forgeries(run: str, robots: list[str], steps: int, key: bytes) -> list[tuple
     detail, and a stop; plus plausible in-range ones."""
     victim, other = robots[-1], robots[0]
     now = time.time()
-    out = []
+    made = []
     for step in (10 ** 9, 1, steps - 1):
-        out.append((keys.command(run, victim), encode(Command(
-            victim, 1, now, step, 1, 0.0, 3.0, (0.0, 0.0), 0.0, 0.0, (0.0, 0.0), [], []), key)))
-        out.append((keys.state(run, other), encode(State(
-            other, 1, now, step, 1, (50.0, 50.0), (5.0, 5.0), 0.0), key)))
-    out.append((keys.sense(run, robots[1]), encode(Sense(
-        keys.WORLD, 1, now, 2, 0.05, (9.0, 9.0, 0.0), (0.1, 0.0), True, 0.5, True, []),
-        key)))
-    out.append((keys.progress(run), encode(Progress(
+        made.append((keys.command(run, victim), Command(
+            victim, 1, now, step, 1, 0.0, 3.0, (0.0, 0.0), 0.0, 0.0, (0.0, 0.0), [], [])))
+        made.append((keys.state(run, other), State(
+            other, 1, now, step, 1, (50.0, 50.0), (5.0, 5.0), 0.0)))
+    made.append((keys.sense(run, robots[1]), Sense(
+        keys.WORLD, 1, now, 2, 0.05, (9.0, 9.0, 0.0), (0.1, 0.0), True, 0.5, True, [])))
+    made.append((keys.progress(run), Progress(
         keys.WORLD, 1, now, 3, steps, "nemesis", json.dumps({"action": "kill",
-                                                             "robot": robots[1]})), key)))
-    out.append((keys.progress(run), encode(Progress(
-        keys.WORLD, 2, now, 3, steps, "nemesis", "{not json"), key)))
-    out.append((keys.nemesis(run), encode(NemesisOp(keys.WORLD, 1, now, 3, 0, "kill",
-                                                    robots[1]), key)))
-    out.append((keys.control(run), encode(Control(keys.ORCHESTRATOR, 9, now, "stop", -1), key)))
-    return out
+                                                             "robot": robots[1]}))))
+    made.append((keys.progress(run), Progress(
+        keys.WORLD, 2, now, 3, steps, "nemesis", "{not json")))
+    made.append((keys.nemesis(run), NemesisOp(keys.WORLD, 1, now, 3, 0, "kill", robots[1])))
+    made.append((keys.control(run), Control(keys.ORCHESTRATOR, 9, now, "stop", -1)))
+    # each made for the key it is put on, as the best forger with that key would
+    return [(where, encode(msg, key, where)) for where, msg in made]
 
 
 def main() -> int:

@@ -101,16 +101,14 @@ def main() -> int:
     forger.liveliness().declare_token(keys.alive(args.run, "r2"))
     sent: Counter[str] = Counter()
     now = time.time()
-    forgeries = [
-        (keys.state(args.run, "r2"), encode(State("r2", 1, now, 10 ** 9, 1, (50.0, 50.0),
-                                                  (5.0, 5.0), 0.0), run_key)),
-        (keys.command(args.run, "r2"), encode(Command(
-            "r2", 1, now, 10 ** 9, 1, 0.0, 3.0, (0.0, 0.0), 0.0, 0.0, (0.0, 0.0), [], []),
-            run_key)),
-        (keys.control(args.run), encode(Control(keys.ORCHESTRATOR, 99, now, "stop", -1), run_key)),
-        (keys.nemesis(args.run), encode(NemesisOp(keys.WORLD, 1, now, 3, 0, "kill", "r2"),
-                                        run_key)),
-    ]
+    forgeries = [(where, encode(msg, run_key, where)) for where, msg in [
+        (keys.state(args.run, "r2"), State("r2", 1, now, 10 ** 9, 1, (50.0, 50.0), (5.0, 5.0),
+                                           0.0)),
+        (keys.command(args.run, "r2"), Command(
+            "r2", 1, now, 10 ** 9, 1, 0.0, 3.0, (0.0, 0.0), 0.0, 0.0, (0.0, 0.0), [], [])),
+        (keys.control(args.run), Control(keys.ORCHESTRATOR, 99, now, "stop", -1)),
+        (keys.nemesis(args.run), NemesisOp(keys.WORLD, 1, now, 3, 0, "kill", "r2")),
+    ]]
     time.sleep(0.3)                     # the declarations are in place
 
     def send_round() -> None:

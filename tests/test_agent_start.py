@@ -28,6 +28,11 @@ from protocol.wire.messages import Command, Control, Sense, State, decode, encod
 RUN = "start-race"
 
 
+
+def _put(driver, where: str, msg, run_key: bytes) -> None:
+    """Put a message as its true sender would: made for the key it goes on."""
+    driver.session.put(where, encode(msg, run_key, where))
+
 def start_robot(agent: Agent) -> tuple[threading.Thread, list[BaseException]]:
     """The robot's wait for its start and its loop, in a thread; what ended it is kept."""
     ended: list[BaseException] = []
@@ -63,37 +68,38 @@ def test_a_robot_whose_start_comes_after_all_its_inputs_of_step_0_computes_step_
                                    ("cmd", keys.command(RUN, rid), Command)):
                 driver.session.declare_subscriber(
                     key, lambda sample, tag=tag, kind=kind: published[tag].append(
-                        decode(sample.payload.to_bytes(), kind, rid, run_key)))
+                        decode(sample.payload.to_bytes(), kind, rid, run_key,
+                               str(sample.key_expr))))
             for who in (keys.WORLD, keys.ORCHESTRATOR, *neighbours):
                 driver.declare_token(keys.alive(RUN, who))
             wait_for(lambda: driver.token_alive(keys.ready(RUN, rid)), what="ready")
             now = time.time()
             pose = s.robots[s.index_of(rid)].pose
-            driver.session.put(keys.sense(RUN, rid), encode(Sense(
-                keys.WORLD, 1, now, 0, 0.0, pose, (0.0, 0.0), False, 0.0, False, []), run_key))
+            _put(driver, keys.sense(RUN, rid), Sense(
+                keys.WORLD, 1, now, 0, 0.0, pose, (0.0, 0.0), False, 0.0, False, []), run_key)
             for seq, nid in enumerate(neighbours, 1):
-                driver.session.put(keys.state(RUN, nid), encode(State(
-                    nid, seq, now, 0, 1, (0.5 * seq, -1.0), (0.0, 0.0), 0.0), run_key))
+                _put(driver, keys.state(RUN, nid), State(
+                    nid, seq, now, 0, 1, (0.5 * seq, -1.0), (0.0, 0.0), 0.0), run_key)
             # the robot has taken all of them before it hears of the start
             taken = [keys.sense(RUN, rid), *(keys.state(RUN, nid) for nid in neighbours)]
             wait_for(lambda: all(robot_side.received[k] == 1 for k in taken),
                       what="the sensing and the states taken")
             wait_for(lambda: len(published["state"]) == 1, what="its state of step 0 out")
             assert not published["cmd"] and not ended
-            driver.session.put(keys.control(RUN), encode(Control(
-                keys.ORCHESTRATOR, 1, time.time(), "start", -1), run_key))
+            _put(driver, keys.control(RUN), Control(
+                keys.ORCHESTRATOR, 1, time.time(), "start", -1), run_key)
             wait_for(lambda: published["cmd"], timeout=5.0, what="a command of step 0")
             (command,) = published["cmd"]
             assert isinstance(command, Command) and (command.step, command.round) == (0, 1)
-            driver.session.put(keys.control(RUN), encode(Control(
-                keys.ORCHESTRATOR, 2, time.time(), "stop", -1), run_key))
+            _put(driver, keys.control(RUN), Control(
+                keys.ORCHESTRATOR, 2, time.time(), "stop", -1), run_key)
             robot.join(10.0)
             assert not robot.is_alive()
             assert len(ended) == 1 and isinstance(ended[0], Stop), ended
         finally:
             if robot.is_alive():            # unblock a robot that never computed
-                driver.session.put(keys.control(RUN), encode(Control(
-                    keys.ORCHESTRATOR, 3, time.time(), "stop", -1), run_key))
+                _put(driver, keys.control(RUN), Control(
+                    keys.ORCHESTRATOR, 3, time.time(), "stop", -1), run_key)
                 robot.join(10.0)
 
 
@@ -120,24 +126,25 @@ def test_a_realtime_robot_takes_its_deadline_turns_itself() -> None:
             commands: list[tuple[Command, float]] = []
             driver.session.declare_subscriber(
                 keys.command(RUN, rid), lambda sample: commands.append(
-                    (decode(sample.payload.to_bytes(), Command, rid, run_key), time.time())))
+                    (decode(sample.payload.to_bytes(), Command, rid, run_key,
+                            str(sample.key_expr)), time.time())))
             for who in (keys.WORLD, keys.ORCHESTRATOR, *neighbours):
                 driver.declare_token(keys.alive(RUN, who))
             wait_for(lambda: driver.token_alive(keys.ready(RUN, rid)), what="ready")
             start = time.time()
-            driver.session.put(keys.control(RUN), encode(Control(
-                keys.ORCHESTRATOR, 1, start, "start", -1), run_key))
+            _put(driver, keys.control(RUN), Control(
+                keys.ORCHESTRATOR, 1, start, "start", -1), run_key)
             pose = s.robots[s.index_of(rid)].pose
 
             def period(k: int, with_states: bool) -> None:
                 wait_for(lambda: time.time() >= start + k * s.dt, what=f"period {k}")
-                driver.session.put(keys.sense(RUN, rid), encode(Sense(
+                _put(driver, keys.sense(RUN, rid), Sense(
                     keys.WORLD, k + 1, time.time(), k, k * s.dt, pose, (0.0, 0.0), False, 0.0,
-                    False, []), run_key))
+                    False, []), run_key)
                 for seq, nid in enumerate(neighbours if with_states else [], 1):
-                    driver.session.put(keys.state(RUN, nid), encode(State(
+                    _put(driver, keys.state(RUN, nid), State(
                         nid, 10 * k + seq, time.time(), k, 1, (0.5 * seq, -1.0), (0.0, 0.0),
-                        0.0), run_key))
+                        0.0), run_key)
 
             def steps() -> list[int]:
                 return [c.step for c, _ in commands]
@@ -153,15 +160,15 @@ def test_a_realtime_robot_takes_its_deadline_turns_itself() -> None:
             assert agent.stale_inputs == 1
             assert commands[2][1] >= start + 2.75 * s.dt - 0.01, "computed before its deadline"
             assert not ended
-            driver.session.put(keys.control(RUN), encode(Control(
-                keys.ORCHESTRATOR, 2, time.time(), "stop", -1), run_key))
+            _put(driver, keys.control(RUN), Control(
+                keys.ORCHESTRATOR, 2, time.time(), "stop", -1), run_key)
             robot.join(10.0)
             assert not robot.is_alive()
             assert len(ended) == 1 and isinstance(ended[0], Stop), ended
         finally:
             if robot.is_alive():
-                driver.session.put(keys.control(RUN), encode(Control(
-                    keys.ORCHESTRATOR, 3, time.time(), "stop", -1), run_key))
+                _put(driver, keys.control(RUN), Control(
+                    keys.ORCHESTRATOR, 3, time.time(), "stop", -1), run_key)
                 robot.join(10.0)
 
 

@@ -15,6 +15,8 @@ from protocol.wire.messages import Rejected, State, decode, encode
 
 LINK = Link("state", "r1", "r2")
 KEY = bytes(range(32))
+WHERE = "fleet/test-run/robot/r2/state"
+"""The key expression these messages are made for and taken on (the tag covers it)."""
 N = 20000
 
 
@@ -130,9 +132,9 @@ def test_corrupted_payloads_are_rejected_never_raised() -> None:
     rejected = 0
     for s in range(2000):
         msg = State("r1", s, 1.0, s, 1, (0.5, -0.25), (0.1, 0.2), 0.0)
-        raw = encode(msg, KEY)
+        raw = encode(msg, KEY, WHERE)
         flips = fault.decide(LINK, s, s).flip_bits
-        out = decode(apply_flips(raw, flips), State, "r1", KEY)
+        out = decode(apply_flips(raw, flips), State, "r1", KEY, WHERE)
         assert isinstance(out, Rejected) and out.reason == "checksum"
         rejected += 1
     assert rejected == 2000
@@ -178,14 +180,14 @@ def test_the_receive_shim_corrupts_then_lets_the_decoder_judge_and_counts() -> N
     from protocol.wire.messages import RunCodec
     transport = SimpleNamespace(rejected=defaultdict(Counter), codec=RunCodec(KEY))
     transport.reject = lambda key, reason: Transport.reject(transport, key, reason)
-    transport.verdict = lambda raw, expected, sender: Transport.verdict(transport, raw, expected,
-                                                                        sender)
+    transport.verdict = lambda raw, expected, sender, where: Transport.verdict(
+        transport, raw, expected, sender, where)
     lost = 0
     for step in range(400):
         msg = State("r1", step, 1.0, step, 1, (0.5, -0.25), (0.1, 0.2), 0.0)
-        sample = SimpleNamespace(key="k", payload=encode(msg, KEY))
+        sample = SimpleNamespace(key=WHERE, payload=encode(msg, KEY, WHERE))
         reason = shim.corruption(LINK, step, sample.payload,
-                                 lambda raw: transport.verdict(raw, State, "r1"))
+                                 lambda raw: transport.verdict(raw, State, "r1", sample.key))
         if reason is not None:               # the stage's verdict, counted by the transport
             transport.reject(sample.key, reason)
             lost += 1
@@ -193,7 +195,7 @@ def test_the_receive_shim_corrupts_then_lets_the_decoder_judge_and_counts() -> N
         else:
             assert shim.held(LINK, step) == step
     assert 150 < lost < 250
-    assert transport.rejected["k"] == {"checksum": lost} and shim.counts["corrupted"] == lost
+    assert transport.rejected[WHERE] == {"checksum": lost} and shim.counts["corrupted"] == lost
 
 
 def test_the_receive_shim_skips_steps_a_lost_sender_never_sent() -> None:
@@ -220,16 +222,16 @@ def test_the_receive_stage_returns_a_verdict_and_leaves_the_counting_to_the_proc
         return ReceiveShim(FaultSchedule.from_scenario(s), realtime)
 
     def judge(raw: bytes) -> str | None:
-        out = decode(raw, State, "r1", KEY)
+        out = decode(raw, State, "r1", KEY, WHERE)
         return out.reason if isinstance(out, Rejected) else None
 
     msgs = [State("r1", step + 1, 1.0, step, 1, (0.5, -0.25), (0.1, 0.2), 0.0)
             for step in range(200)]
-    assert stage("[]", True).receive(msgs[0], encode(msgs[0], KEY), LINK, judge) is ARRIVED
+    assert stage("[]", True).receive(msgs[0], encode(msgs[0], KEY, WHERE), LINK, judge) is ARRIVED
     corrupting = "[{model: corruption, probability: 0.5, bits: 2}]"
     for realtime in (False, True):
         shim = stage(corrupting, realtime)
-        verdicts = [shim.receive(m, encode(m, KEY), LINK, judge) for m in msgs]
+        verdicts = [shim.receive(m, encode(m, KEY, WHERE), LINK, judge) for m in msgs]
         lost = [v for v in verdicts if v.content_lost]
         assert 60 < len(lost) < 140 and {v.rejected for v in lost} == {"checksum"}
         assert all(v.arrived != realtime for v in lost)     # lockstep: it still arrived

@@ -327,25 +327,25 @@ def test_forged_and_garbage_payloads_are_rejected_and_counted_in_a_run(tmp_path)
     s = load_scenario(CONFIGS / "paper-3-line.yaml", ["duration=6"])
     sent = {"malformed": 3, "checksum": 2, "version": 1, "non_finite": 1}
 
-    def payloads(key: bytes) -> dict[str, list[bytes]]:
-        """Made with the run's key (the orchestrator's session has it): only the decoder's
-        field checks stand between these and the loops."""
+    def payloads(key: bytes, where: str) -> dict[str, list[bytes]]:
+        """Made with the run's key (the orchestrator's session has it) for the key expression
+        they go on: only the decoder's field checks stand between these and the loops."""
         state = State("r1", 1, 0.0, 3, 1, (0.0,) * 2, (0.0,) * 2, 0.0)
-        forged_state = msgpack.unpackb(encode(state, key)[:-20])
+        forged_state = msgpack.unpackb(encode(state, key, where)[:-20])
         return {
-            "malformed": [b"", b"\xc1\xc1", seal(b"\xc1garbage", key)],
-            "checksum": [b"garbage" * 5, encode(state, key)[:-1] + b"\x00"],
-            "version": [seal(msgpack.packb({**forged_state, "version": 1}), key)],
-            "non_finite": [seal(msgpack.packb({**forged_state, "h": math.inf}), key)],
+            "malformed": [b"", b"\xc1\xc1", seal(b"\xc1garbage", key, where)],
+            "checksum": [b"garbage" * 5, encode(state, key, where)[:-1] + b"\x00"],
+            "version": [seal(msgpack.packb({**forged_state, "version": 1}), key, where)],
+            "non_finite": [seal(msgpack.packb({**forged_state, "h": math.inf}), key, where)],
         }
 
     def intrude(transport, run: str) -> None:
-        made = payloads(transport.key)
-        assert {reason: len(batch) for reason, batch in made.items()} == sent
-        for key in (keys.sense(run, "r2"), keys.state(run, "r1"), keys.command(run, "r3")):
+        for where in (keys.sense(run, "r2"), keys.state(run, "r1"), keys.command(run, "r3")):
+            made = payloads(transport.key, where)
+            assert {reason: len(batch) for reason, batch in made.items()} == sent
             for batch in made.values():
                 for payload in batch:
-                    transport.session.put(key, payload)
+                    transport.session.put(where, payload)
 
     result = run_fleet(s, tmp_path / "run", show_progress=False, after_start=intrude)
     _assert_equal_to_sim(s, tmp_path / "run")

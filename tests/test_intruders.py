@@ -19,6 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from conftest import CONFIGS, ROOT
+from watched_run import WatchedRun
+from orchestrator.hold import HoldSwitch
 from orchestrator.fleet_run import run_fleet
 from orchestrator.reference_runner import simulate
 from protocol.wire import keys
@@ -118,6 +120,69 @@ def test_an_outsider_without_the_run_key_is_rejected_everywhere_and_changes_noth
             assert set(counters["rejected"][key]) == {"auth"}, counters["rejected"][key]
 
 
+def test_a_captured_message_put_on_another_key_is_rejected_and_changes_nothing(
+        tmp_path) -> None:
+    """An outsider without the run key captures every message of a lockstep run and puts
+    each again on every other key of its type (r1's sensing on r2's key, ...), and on its own
+    key where its type has only one. Each message is bound to the key it was made for, and
+    each control message and progress report is taken once: every replay is rejected and
+    counted by reason (`auth` elsewhere, `duplicate` on its own key), and the run equals
+    `fleet sim`. The run is held before step 200 until the outsider has replayed a sensing, a
+    state and a command, so the replays meet a running fleet however fast it steps."""
+    s = load_scenario(CONFIGS / "paper-4-agents.yaml", ["duration=10"])
+    out = tmp_path / "run"
+    hold = HoldSwitch(at=200)
+    replayer: list[WatchedRun] = []
+
+    def listen(_transport, run: str) -> None:
+        pids = [pid for pid in json.loads((out / "pids.json").read_text()).values()]
+        argv = [sys.executable, str(ROOT / "tests" / "replayer.py"), "--run", run,
+                "--robots", ",".join(s.robot_ids)]
+        for endpoint in listening_endpoints(pids):
+            argv += ["--connect", endpoint]
+        proc = subprocess.Popen(argv, stdout=subprocess.PIPE, text=True,
+                                start_new_session=True)
+        replayer.append(WatchedRun(proc, proc.stdout))
+        replayer[0].wait_for_line("^listening", "the replayer connected", 60)
+
+    def release_once_replayed(_transport, _run: str) -> None:
+        replayer[0].wait_for_line("^replayed every kind", "a replay of every kind", 60)
+        hold.toggle()
+
+    try:
+        result = run_fleet(s, out, show_progress=False, before_start=listen,
+                           after_start=release_once_replayed, hold=hold)
+    finally:
+        for watched in replayer:
+            if watched.proc.poll() is None:
+                watched.proc.terminate()
+    (watched,) = replayer
+    assert watched.wait(20) == 0
+    put = json.loads(watched.lines[-1])
+    _assert_equal_to_sim(s, out)
+    run, procs = result.stats["run"], result.stats["processes"]
+    for rid in s.robot_ids:
+        receivers = {keys.sense(run, rid): [procs[rid]],
+                     keys.state(run, rid): [procs[n] for n, _ in s.neighbours(rid)],
+                     keys.command(run, rid): [procs[keys.WORLD]]}
+        for key, taken_by in receivers.items():
+            assert put[key] > 0, key
+            for counters in taken_by:
+                rejected = counters["rejected"][key]
+                assert set(rejected) == {"auth"} and 0 < rejected["auth"] <= put[key], \
+                    (key, rejected)
+    for process in (keys.WORLD, *s.robot_ids):     # each control message once, in order
+        rejected = procs[process]["rejected"][keys.control(run)]
+        assert set(rejected) == {"duplicate"} and 0 < rejected["duplicate"] <= \
+            put[keys.control(run)], (process, rejected)
+    own = result.stats["orchestrator_messages"]["rejected"]
+    assert set(own[keys.progress(run)]) == {"duplicate"}, own[keys.progress(run)]
+    for key, reasons in own.items():         # statistics replayed under another's name
+        if "/stats/" in key:
+            assert set(reasons) == {"auth"}, (key, reasons)
+    assert all(code == 0 for code in result.stats["orchestrator"]["exit_codes"].values())
+
+
 def test_an_insider_with_the_key_meets_the_bounds_and_the_nemesis_rules(tmp_path) -> None:
     """Made with the run's key and sent from the orchestrator's own session (connected to
     every process): what no honest sender can send now is rejected by reason and counted
@@ -135,7 +200,7 @@ def test_an_insider_with_the_key_meets_the_bounds_and_the_nemesis_rules(tmp_path
         key, now = transport.key, time.time()
 
         def put(k: str, msg) -> None:
-            transport.session.put(k, encode(msg, key))
+            transport.session.put(k, encode(msg, key, k))
 
         for step, rnd in ((10 ** 9, 1), (-1, 1), (5, 2)):          # outside the run
             put(keys.command(run, victim), Command(victim, 1, now, step, rnd, 0.0, 3.0,
@@ -198,9 +263,10 @@ def test_realtime_receivers_bound_steps_by_the_clock(tmp_path) -> None:
     def forge(transport, run: str) -> None:
         now = time.time()
         for step in (s.steps - 1, s.steps // 2):
-            transport.session.put(keys.command(run, victim), encode(Command(
+            where = keys.command(run, victim)
+            transport.session.put(where, encode(Command(
                 victim, 1, now, step, 1, 0.0, 3.0, (0.0, 0.0), 0.0, 0.0, (0.0, 0.0), [], []),
-                transport.key))
+                transport.key, where))
 
     result = run_fleet(s, tmp_path / "run", realtime=True, show_progress=False,
                        after_start=forge)

@@ -244,22 +244,23 @@ def test_end_lines_are_what_the_processes_reported() -> None:
 
 def test_a_nemesis_op_round_trips_and_is_decoded_strictly() -> None:
     key = new_run_key()
+    where = keys.nemesis("run-1")
     op = NemesisOp(keys.WORLD, 3, 1.5, 40, 0, "kill", "r2")
-    assert decode(encode(op, key), NemesisOp, keys.WORLD, key) == op
-    as_robot = decode(encode(NemesisOp("r2", 3, 1.5, 40, 0, "kill", "r2"), key), NemesisOp,
-                      keys.WORLD, key)
+    assert decode(encode(op, key, where), NemesisOp, keys.WORLD, key, where) == op
+    as_robot = decode(encode(NemesisOp("r2", 3, 1.5, 40, 0, "kill", "r2"), key, where),
+                      NemesisOp, keys.WORLD, key, where)
     assert isinstance(as_robot, Rejected) and as_robot.reason == "sender"
-    other_key = decode(encode(op, new_run_key()), NemesisOp, keys.WORLD, key)
+    other_key = decode(encode(op, new_run_key(), where), NemesisOp, keys.WORLD, key, where)
     assert isinstance(other_key, Rejected) and other_key.reason == "auth"
     import msgpack
     from protocol.wire.messages import WIRE_VERSION, seal
     body = {"version": WIRE_VERSION, "type": "nemesis", "sender": "world", "seq": 1,
             "sent": 0.0, "step": 40, "event": "0", "action": "kill", "robot": "r2"}
-    wrong = decode(seal(msgpack.packb(body), key), NemesisOp, keys.WORLD, key)
+    wrong = decode(seal(msgpack.packb(body), key, where), NemesisOp, keys.WORLD, key, where)
     assert isinstance(wrong, Rejected) and wrong.reason == "type"
     body["event"] = 0
     del body["robot"]
-    short = decode(seal(msgpack.packb(body), key), NemesisOp, keys.WORLD, key)
+    short = decode(seal(msgpack.packb(body), key, where), NemesisOp, keys.WORLD, key, where)
     assert isinstance(short, Rejected) and short.reason == "shape"
     assert keys.nemesis("run-1") == "fleet/run-1/world/nemesis"
     assert json.loads(json.dumps(Op("ok", "kill", "r2", 1, 0, 0.1, 2.0).line()))["event"] == \

@@ -13,6 +13,8 @@ from protocol.wire.messages import (Command, Control, Frame, Progress, Rejected,
                                     State, Stats, decode, encode, new_run_key, seal)
 
 KEY = bytes(range(32))
+WHERE = "fleet/test-run/robot/r2/state"
+"""The key expression these messages are made for and taken on (the tag covers it)."""
 
 SAMPLES = [
     Sense("world", 1, 1.5, 7, 0.175, (1.0, -2.0, 0.3), (0.25, -0.5), False, 0.6, True,
@@ -31,16 +33,30 @@ SAMPLES = [
 
 @pytest.mark.parametrize("msg", SAMPLES, ids=lambda m: m.TYPE)
 def test_round_trip(msg) -> None:
-    assert decode(encode(msg, KEY), type(msg), msg.sender, KEY) == msg
+    assert decode(encode(msg, KEY, WHERE), type(msg), msg.sender, KEY, WHERE) == msg
+
+
+@pytest.mark.parametrize("msg", SAMPLES, ids=lambda m: m.TYPE)
+def test_a_message_is_valid_on_its_own_key_expression_only(msg) -> None:
+    """The tag covers the key expression: a message made for one key and put on another (a
+    sensing of r1's on r2's key, a state of r2's on r1's) is rejected as a forgery is, on
+    keys that differ in one robot's name, one character, or a trailing slash."""
+    made_for = keys.sense("run-a1", "r1")
+    payload = encode(msg, KEY, made_for)
+    assert decode(payload, type(msg), msg.sender, KEY, made_for) == msg
+    for elsewhere in (keys.sense("run-a1", "r2"), keys.sense("run-a2", "r1"),
+                      keys.state("run-a1", "r1"), made_for + "/", made_for[:-1]):
+        out = decode(payload, type(msg), msg.sender, KEY, elsewhere)
+        assert isinstance(out, Rejected) and out.reason == "auth", elsewhere
 
 
 def _raw(msg) -> dict:
-    return msgpack.unpackb(encode(msg, KEY)[:-20], raw=False)
+    return msgpack.unpackb(encode(msg, KEY, WHERE)[:-20], raw=False)
 
 
 def _reason(body, expected=State, sender="r2") -> str:
-    out = decode(seal(msgpack.packb(body), KEY) if isinstance(body, dict) else body, expected,
-                 sender, KEY)
+    out = decode(seal(msgpack.packb(body), KEY, WHERE) if isinstance(body, dict) else body,
+                 expected, sender, KEY, WHERE)
     assert isinstance(out, Rejected), out
     return out.reason
 
@@ -74,26 +90,26 @@ def test_malformed_state_is_rejected(mutate, reason) -> None:
                                                                              use_bin_type=True)])
 def test_garbage_is_rejected_not_raised(payload) -> None:
     assert _reason(payload) in ("malformed", "checksum")
-    assert _reason(seal(payload, KEY)) == "malformed"
+    assert _reason(seal(payload, KEY, WHERE)) == "malformed"
 
 
 @pytest.mark.parametrize("msg", SAMPLES[:3], ids=lambda m: m.TYPE)
 def test_every_single_bit_flip_is_rejected(msg) -> None:
     """A flip inside a float would decode to a valid wrong number: the checksum catches it."""
-    raw = encode(msg, KEY)
+    raw = encode(msg, KEY, WHERE)
     for bit in range(8 * len(raw)):
-        out = decode(apply_flips(raw, (bit,)), type(msg), msg.sender, KEY)
+        out = decode(apply_flips(raw, (bit,)), type(msg), msg.sender, KEY, WHERE)
         assert isinstance(out, Rejected) and out.reason == "checksum", bit
 
 
 def test_random_two_and_three_bit_flips_are_rejected() -> None:
     import numpy as np
     rng = np.random.default_rng(7)
-    raw = encode(SAMPLES[2], KEY)
+    raw = encode(SAMPLES[2], KEY, WHERE)
     for _ in range(3000):
         bits = tuple(int(b) for b in rng.choice(8 * len(raw), size=int(rng.integers(2, 4)),
                                                 replace=False))
-        out = decode(apply_flips(raw, bits), Command, "r1", KEY)
+        out = decode(apply_flips(raw, bits), Command, "r1", KEY, WHERE)
         assert isinstance(out, Rejected) and out.reason == "checksum", bits
 
 
@@ -102,7 +118,7 @@ def test_a_message_made_without_the_run_key_is_rejected_as_auth(msg) -> None:
     """Correctly encoded with the project's own encoder and a valid CRC-32, but another key
     (another run, or an intruder who has none): rejected, whatever it says."""
     for other in (new_run_key(), bytes(32), KEY[:-1] + b"\x00"):
-        out = decode(encode(msg, other), type(msg), msg.sender, KEY)
+        out = decode(encode(msg, other, WHERE), type(msg), msg.sender, KEY, WHERE)
         assert isinstance(out, Rejected) and out.reason == "auth", other
     body = _raw(msg)
     forged = msgpack.packb(body)
@@ -111,7 +127,7 @@ def test_a_message_made_without_the_run_key_is_rejected_as_auth(msg) -> None:
     for guess in (b"\x00" * 16, hashlib.blake2b(forged, digest_size=16).digest()):
         signed = forged + guess      # an unkeyed hash or zeros in place of the tag
         out = decode(signed + zlib.crc32(signed).to_bytes(4, "big"), type(msg), msg.sender,
-                     KEY)
+                     KEY, WHERE)
         assert isinstance(out, Rejected) and out.reason == "auth"
 
 
@@ -177,6 +193,16 @@ def test_control_is_taken_from_a_present_orchestrator_once_per_start(
         command, present, started, expected) -> None:
     from protocol.wire.admission import control_verdict
     assert control_verdict(command, sender_present=present, started=started) == expected
+
+
+@pytest.mark.parametrize("command", ["start", "stop", "hold", "release"])
+def test_a_control_message_is_taken_once_in_order(command) -> None:
+    """A captured control message put again (a `hold` would hold the run again) or one from
+    before the last taken is a duplicate; the next one is taken."""
+    from protocol.wire.admission import control_verdict
+    for seq, last, expected in ((3, 3, "duplicate"), (2, 3, "duplicate"), (4, 3, None)):
+        assert control_verdict(command, sender_present=True, started=False, seq=seq,
+                               last_seq=last) == expected
 
 
 def test_admission_bounds_each_key_to_one_message_per_step_and_round_in_order() -> None:

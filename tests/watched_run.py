@@ -18,19 +18,20 @@ RELEASED_LINE = re.compile(r"^fleet run: released at step (\d+)")
 
 
 class WatchedRun:
-    """`proc`'s stderr (a text pipe) read line by line in a thread; waits fail naming what was
-    waited for, with the stderr so far."""
+    """`proc`'s stderr (or `stream`, another of its text pipes) read line by line in a thread;
+    waits fail naming what was waited for, with what it said so far."""
 
-    def __init__(self, proc: subprocess.Popen) -> None:
+    def __init__(self, proc: subprocess.Popen, stream=None) -> None:
         self.proc = proc
+        self.stream = stream if stream is not None else proc.stderr
         self.lines: list[str] = []
         self._changed = threading.Condition()
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
 
     def _read(self) -> None:
-        assert self.proc.stderr is not None
-        for line in self.proc.stderr:
+        assert self.stream is not None
+        for line in self.stream:
             with self._changed:
                 self.lines.append(line)
                 self._changed.notify_all()

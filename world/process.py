@@ -157,6 +157,7 @@ class World:
         self.stage.count("corrupted", 0)
         self.alive: set[str] = set()
         self.hold_at: int | None = None
+        self.control_seq = 0            # the last control message taken (each once, in order)
         """Lockstep: the orchestrator holds the run before this step (until its release)."""
         self.ready: set[str] = set()
         self.admission = Admission(s.steps, s.controller.exact_max_rounds
@@ -274,10 +275,12 @@ class World:
         if not isinstance(msg, Control):
             return
         reason = control_verdict(msg.command, sender_present=keys.ORCHESTRATOR in self.alive,
-                                 started=self.started)
+                                 started=self.started, seq=msg.seq, last_seq=self.control_seq)
         if reason is not None:
             self.t.reject(item.key, reason)
-        elif msg.command == "start":
+            return
+        self.control_seq = msg.seq
+        if msg.command == "start":
             self.started = True
             self.start_wall = msg.sent
         elif msg.command == "hold":
@@ -310,8 +313,9 @@ class World:
             # Corruption: the content is lost (the tracker never delivers it, like a drop). In
             # lockstep the arrival still counts for the step's barrier, and the recording (an
             # observer, like the in-process engine's) still shows what the robot commanded.
-            verdict = self.stage.receive(msg, item.payload, self.cmd_links[self.index[robot]],
-                                         lambda raw: self.t.verdict(raw, Command, robot))
+            verdict = self.stage.receive(
+                msg, item.payload, self.cmd_links[self.index[robot]],
+                lambda raw: self.t.verdict(raw, Command, robot, item.key))
             if verdict.rejected is not None:
                 self.t.reject(item.key, verdict.rejected)
             if verdict.content_lost and not verdict.arrived:

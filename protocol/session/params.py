@@ -44,7 +44,8 @@ def answer_params(s: Scenario, run: str, key: bytes):
             return None
         if process not in views:
             views[process] = encode(Params(keys.ORCHESTRATOR, 1, time.time(), process,
-                                           json.dumps(view_for(s, process))), key)
+                                           json.dumps(view_for(s, process))), key,
+                                    keys.params(run, process))   # this process's answer only
         return views[process]
     return answer
 
@@ -55,7 +56,8 @@ def fetch_params(transport: Any, run: str, process: str, timeout: float) -> Scen
     why = "no answer"
     while time.monotonic() < deadline:
         for payload in transport.query(keys.params(run, process), timeout=1.0):
-            msg = decode(payload, Params, keys.ORCHESTRATOR, transport.key)
+            msg = decode(payload, Params, keys.ORCHESTRATOR, transport.key,
+                         keys.params(run, process))
             if isinstance(msg, Rejected):
                 why = f"rejected an answer ({msg.reason}: {msg.detail})"
                 continue

@@ -215,7 +215,7 @@ class Publisher:
 
     def put(self, msg: Message) -> None:
         assert self._codec is not None, "a session outside a run sends no run messages"
-        self._pub.put(self._codec.encode(msg))
+        self._pub.put(self._codec.encode(msg, self.key))
         self._transport.sent[self.key] += 1
 
 
@@ -414,7 +414,7 @@ class Transport:
         """Decode and count; a rejected sample is counted by reason and dropped."""
         self.received[sample.key] += 1        # as count_received (a call less per message)
         assert self.codec is not None, "a session outside a run takes no run messages"
-        msg = self.codec.decode(sample.payload, expected, sender)
+        msg = self.codec.decode(sample.payload, expected, sender, sample.key)
         if type(msg) is Rejected:
             self.reject(sample.key, msg.reason)
             return None
@@ -429,10 +429,12 @@ class Transport:
         """Count a decoded sample that the receiver refuses (out of range, stale, ...)."""
         self.rejected[key][reason] += 1
 
-    def verdict(self, payload: bytes, expected: type, sender: str | None) -> str | None:
-        """The decoder's reason to reject these bytes, None if it accepts them (uncounted)."""
+    def verdict(self, payload: bytes, expected: type, sender: str | None,
+                where: str) -> str | None:
+        """The decoder's reason to reject these bytes as received on key expression `where`,
+        None if it accepts them (uncounted)."""
         assert self.codec is not None, "a session outside a run takes no run messages"
-        out = self.codec.decode(payload, expected, sender)
+        out = self.codec.decode(payload, expected, sender, where)
         return out.reason if isinstance(out, Rejected) else None
 
     def carry_counters_from(self, old: "Transport") -> None:

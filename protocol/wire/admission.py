@@ -42,14 +42,19 @@ def verdict(step: int, round_: int, *, steps: int, max_round: int,
 CONTROL_COMMANDS = ("start", "stop", "hold", "release")
 
 
-def control_verdict(command: str, *, sender_present: bool, started: bool) -> str | None:
+def control_verdict(command: str, *, sender_present: bool, started: bool, seq: int = 1,
+                    last_seq: int = 0) -> str | None:
     """None if a process acts on the orchestrator's control message (the first `start`, a
     `stop`, a `hold` or `release`), else the reason it is rejected: `sender_absent` when its
     one sender's liveliness token is not there (whoever sent it, it was not the orchestrator),
-    `unexpected` for any other command or a second start. The robot and the world both take
-    control this way (a robot has nothing to do on a hold: the world holds the step)."""
+    `duplicate` for a sequence number not past the last one taken (`last_seq`: a captured
+    `hold` put again would hold the run again), `unexpected` for any other command or a second
+    start. The robot and the world both take control this way (a robot has nothing to do on a
+    hold: the world holds the step)."""
     if not sender_present:
         return "sender_absent"
+    if seq <= last_seq:
+        return "duplicate"
     if command not in CONTROL_COMMANDS or (command == "start" and started):
         return "unexpected"
     return None

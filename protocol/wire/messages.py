@@ -4,7 +4,12 @@ Every message is a msgpack map carrying `version` (wire schema version), `type`,
 (the sender's sequence number on that key) and `sent` (sender wall clock [s], for ages), plus
 its own fields, followed by a 16-byte authentication tag and a CRC-32:
 
-    body | tag = BLAKE2b-128(body, key=run key) | crc = CRC-32(body | tag), big-endian
+    body | tag = BLAKE2b-128(where | 0x00 | body, key=run key) | crc = CRC-32(body | tag)
+
+where `where` is the key expression the message is put on (UTF-8), so that a message is valid
+on that key only: a sensing captured on `robot/r1/sense` and put again on `robot/r2/sense` is
+rejected as `auth`, as a forgery is (the key names the recipient of a sensing, the sender of a
+state or a command). The CRC is big-endian.
 
 `decode` checks everything (checksum, tag, version, type, the exact set of keys, each value's
 type, vector sizes, finite floats, the sender matching the key) and returns a `Rejected` with
@@ -33,7 +38,8 @@ this size (Hamming distance 4 below 11 KB) and any other with probability 1 - 2^
 tells a corrupted message (`checksum`) from a forged one (`auth`). bench/codec.py prints what
 each costs per message type. The key authenticates the run, not a process: every process of
 the run holds it (per-process identity needs TLS certificates and the routers' access rules on
-top).
+top). Bound to its key, a message cannot be moved; it can still be put again on its own key,
+where the receivers' admission takes each (step, round) of a key once (`duplicate`).
 """
 
 from __future__ import annotations
@@ -49,7 +55,8 @@ from typing import Annotated, Any, ClassVar, Literal, Union
 import msgspec
 
 WIRE_VERSION = 5
-"""5: a control message carries a step (the step a `hold` takes effect at); 4: a sensing names the robots counted out of its step (`lost`), not every robot taking part,
+"""5: the tag covers the key expression (a message is valid on its own key only), and a
+control message carries a step (where a `hold` takes effect); 4: a sensing names the robots counted out of its step (`lost`), not every robot taking part,
 so that it does not grow with the fleet; 3: authentication tag before the CRC-32 (2: CRC-32 only;
 1: no trailer)."""
 KEY_BYTES = 32
@@ -307,23 +314,30 @@ class RunCodec:
         self.key = check_key(key)
         self._mac = hashlib.blake2b(key=key, digest_size=TAG_BYTES)
 
-    def tag(self, body: bytes) -> bytes:
+    def tag(self, body: bytes, where: str) -> bytes:
+        """The tag of `body` on key expression `where`."""
         mac = self._mac.copy()
+        mac.update(where.encode())
+        mac.update(b"\0")
         mac.update(body)
         return mac.digest()
 
-    def seal(self, body: bytes) -> bytes:
-        """Append the authentication tag and the CRC-32 trailer to an encoded map."""
-        signed = body + self.tag(body)
+    def seal(self, body: bytes, where: str) -> bytes:
+        """Append the authentication tag (for key expression `where`) and the CRC-32 trailer
+        to an encoded map."""
+        signed = body + self.tag(body, where)
         return signed + zlib.crc32(signed).to_bytes(CRC_BYTES, "big")
 
-    def encode(self, msg: Message) -> bytes:
-        return self.seal(_ENCODER.encode(msg))
+    def encode(self, msg: Message, where: str) -> bytes:
+        """The message as put on key expression `where` (valid there only)."""
+        return self.seal(_ENCODER.encode(msg), where)
 
-    def decode(self, payload: bytes, expected: type, sender: str | None) -> Message | Rejected:
-        """Decode one sample strictly. `sender`, when given, is the id the key says it is from.
-        (Written out rather than in helpers: each call costs, most of all with the caches cold,
-        as a process woken among many others finds them.)"""
+    def decode(self, payload: bytes, expected: type, sender: str | None,
+               where: str) -> Message | Rejected:
+        """Decode one sample strictly, as received on key expression `where`. `sender`, when
+        given, is the id the key says it is from. (Written out rather than in helpers: each
+        call costs, most of all with the caches cold, as a process woken among many others
+        finds them.)"""
         if type(payload) is not bytes:
             payload = bytes(payload)
         if len(payload) < TAG_BYTES + CRC_BYTES + 1:
@@ -333,9 +347,12 @@ class RunCodec:
             return Rejected("checksum", "CRC-32 mismatch (corrupted in transit)")
         body = signed[:-TAG_BYTES]
         mac = self._mac.copy()
+        mac.update(where.encode())
+        mac.update(b"\0")
         mac.update(body)
         if not hmac.compare_digest(mac.digest(), signed[-TAG_BYTES:]):
-            return Rejected("auth", "authentication tag mismatch (not made with this run's key)")
+            return Rejected("auth", "authentication tag mismatch (not made with this run's key "
+                            "for this key expression)")
         try:
             msg = _DECODER.decode(body)
         except (msgspec.ValidationError, msgspec.DecodeError) as err:
@@ -365,17 +382,19 @@ def codec_for(key: bytes) -> RunCodec:
     return codec
 
 
-def tag(body: bytes, key: bytes) -> bytes:
-    return codec_for(key).tag(body)
+def tag(body: bytes, key: bytes, where: str) -> bytes:
+    return codec_for(key).tag(body, where)
 
 
-def seal(body: bytes, key: bytes) -> bytes:
-    """Append the authentication tag and the CRC-32 trailer to an encoded map."""
-    return codec_for(key).seal(body)
+def seal(body: bytes, key: bytes, where: str) -> bytes:
+    """Append the authentication tag (for key expression `where`) and the CRC-32 trailer to an
+    encoded map."""
+    return codec_for(key).seal(body, where)
 
 
-def encode(msg: Message, key: bytes) -> bytes:
-    return codec_for(key).encode(msg)
+def encode(msg: Message, key: bytes, where: str) -> bytes:
+    """`msg` made with run key `key`, valid on key expression `where` only."""
+    return codec_for(key).encode(msg, where)
 
 
 def _entries(body: bytes) -> int:
@@ -422,7 +441,8 @@ def _why(body: bytes, expected: type, err: Exception | None) -> tuple[str, str]:
     return "type", text
 
 
-def decode(payload: bytes, expected: type, sender: str | None, key: bytes) -> Message | Rejected:
+def decode(payload: bytes, expected: type, sender: str | None, key: bytes,
+           where: str) -> Message | Rejected:
     """Decode one sample strictly (`RunCodec.decode`); `key` is the run key the tag must have
-    been made with."""
-    return codec_for(key).decode(payload, expected, sender)
+    been made with, `where` the key expression it came on."""
+    return codec_for(key).decode(payload, expected, sender, where)
