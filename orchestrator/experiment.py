@@ -62,11 +62,11 @@ from orchestrator.checker import CheckOptions, as_dicts, check
 from orchestrator.history import HISTORY_FILE, HistoryLog, fault_lines, read_history
 from orchestrator.metrics import compute_metrics
 from orchestrator.nemesis import as_lines, in_process_ops
-from protocol.scenario.errors import ScenarioError
+from protocol.scenario.errors import ScenarioError, shown
 from protocol.scenario.parse import parse_scenario
 from protocol.scenario.serialise import scenario_to_dict
 from protocol.atomic_files import write_text
-from protocol.scenario.loading import apply_override, load_scenario, read_yaml
+from protocol.scenario.loading import apply_override, load_scenario, read_yaml, yaml_problem
 
 DEFAULT_METRICS = ("final_formation_spread", "leader_tracking_error_final", "min_clearance",
                    "collisions", "max_dv", "velocity_jumps")
@@ -109,12 +109,12 @@ EXPERIMENT_FILE_MAX_BYTES = 1024 * 1024
 def is_experiment_file(path: str | Path) -> bool:
     """Whether the file holds an experiment (see `is_experiment`); False for anything that
     cannot be read as one, which the scenario loader then reports."""
-    from protocol.scenario.loading import decode_text, parse_yaml
+    from protocol.scenario.loading import decode_text, parse_yaml, read_input_file
     try:
         if Path(path).stat().st_size > EXPERIMENT_FILE_MAX_BYTES:
             return False
-        return is_experiment(parse_yaml(decode_text(Path(path).read_bytes(), str(path)),
-                                        str(path)))
+        raw = read_input_file(path, str(path), EXPERIMENT_FILE_MAX_BYTES)
+        return is_experiment(parse_yaml(decode_text(raw, str(path)), str(path)))
     except (OSError, ScenarioError):
         return False
 
@@ -125,18 +125,21 @@ def _cli_overrides(assignments: Sequence[str], source: str) -> tuple[tuple[str, 
     pairs = []
     for assignment in assignments:
         if "=" not in assignment:
-            raise ScenarioError("", f"--set {assignment!r}: expected key.path=value", source)
+            raise ScenarioError("", f"--set {shown(assignment)}: expected key.path=value",
+                                source)
         path, _, text = assignment.partition("=")
         if not path.strip() or any(not k for k in path.strip().split(".")):
-            raise ScenarioError("", f"--set {assignment!r}: empty key in the path", source)
+            raise ScenarioError("", f"--set {shown(assignment)}: empty key in the path",
+                                source)
         try:
             value = read_yaml(text)
             json.dumps(value)
         except yaml.YAMLError as err:
-            raise ScenarioError(path, f"--set value {text!r} is not valid YAML ({err})",
+            raise ScenarioError(path, f"--set value {shown(text)} is not valid YAML "
+                                f"({yaml_problem(err)})",
                                 source) from None
         except (TypeError, ValueError):
-            raise ScenarioError(path, f"--set value {text!r}: not a number, string, list or "
+            raise ScenarioError(path, f"--set value {shown(text)}: not a number, string, list or "
                                 "mapping", source) from None
         pairs.append((path.strip(), value))
     return tuple(pairs)
@@ -147,13 +150,10 @@ def load_experiment(path: str | Path, overrides: Sequence[str] = ()) -> Experime
     first that is not is a ScenarioError naming `FILE: run LABEL`). `overrides` are
     `key.path=value` assignments applied to the base scenario of every run, after the file's
     own `set`."""
+    from protocol.scenario.loading import decode_text, parse_yaml, read_input_file
     source = str(path)
-    try:
-        data = read_yaml(Path(path).read_text())
-    except OSError as err:
-        raise ScenarioError("", f"cannot read the file ({err.strerror})", source) from None
-    except yaml.YAMLError as err:
-        raise ScenarioError("", f"not valid YAML: {err}", source) from None
+    data = parse_yaml(decode_text(read_input_file(path, source, EXPERIMENT_FILE_MAX_BYTES),
+                                  source), source)
     if not isinstance(data, dict):
         raise ScenarioError("", "the top level must be a mapping", source)
     known = {"name", "base", "set", "faults", "process_events", "sweep", "repetitions",

@@ -531,3 +531,118 @@ def test_a_disconnected_large_fleet_is_named_briefly(raw4: dict) -> None:
     assert "200 components: {r1}; {r2}" in err.reason and "(190 more)" in err.reason
     assert len(err.reason) < 300
 
+
+
+# ---------------------------------------------------------------------------------------------
+# YAML bounds: aliases, duplicate keys, huge integers, non-regular files, echoed values
+
+BILLION_LAUGHS = "\n".join(
+    ["a: &a [lol, lol, lol, lol, lol, lol, lol, lol, lol]"]
+    + [f"{b}: &{b} [{', '.join(['*' + a] * 9)}]" for a, b in zip("abcdefgh", "bcdefghi")]
+    + ["name: *i", "robots: [*i]"]) + "\n"
+
+
+def _cli_error(*args: str) -> str:
+    """`fleet ARGS` exits 2 with one line and no traceback; that line."""
+    done = _fleet(*args)
+    assert done.returncode == 2, (done.returncode, done.stderr[-2000:])
+    assert "Traceback" not in done.stderr and len(done.stderr.splitlines()) == 1, \
+        done.stderr[-2000:]
+    return done.stderr
+
+
+def test_an_alias_bomb_is_refused_before_anything_is_built(tmp_path: Path) -> None:
+    """A 2 KB "billion laughs" expands to ~10^9 nodes: refused from the node graph, at once
+    (a bound of 10 s for the whole CLI call, start-up included, where it took over 60 s)."""
+    path = tmp_path / "bomb.yaml"
+    path.write_text(BILLION_LAUGHS)
+    assert len(BILLION_LAUGHS) < 3000
+    with pytest.raises(ScenarioError, match=r"its aliases would expand it to \d+ nodes from "
+                       r"the \d+ written \(at most 100000 more\)"):
+        load_scenario(path)
+    for command in ("check", "sim"):
+        done = subprocess.run([sys.executable, "-m", "orchestrator.cli", command, str(path)],
+                              cwd=ROOT, capture_output=True, text=True, timeout=10)
+        assert done.returncode == 2 and "its aliases would expand it" in done.stderr
+        assert len(done.stderr) < 500
+
+
+def test_aliases_that_reuse_a_block_are_still_fine(tmp_path: Path) -> None:
+    """A block reused by an alias is no bomb: it reads as the block written out, as far as
+    the validator (which names the unknown key); a document that contains itself is refused."""
+    text = (CONFIGS / "paper-4-agents.yaml").read_text()
+    aliased = tmp_path / "aliased.yaml"
+    aliased.write_text(text.replace("edges: [[r1, r2],", "edges: [&first [r1, r2],", 1)
+                       + "x-again: [*first, *first]\n")
+    from protocol.scenario.loading import read_yaml
+    assert read_yaml(aliased.read_text())["x-again"] == [["r1", "r2"], ["r1", "r2"]]
+    with pytest.raises(ScenarioError, match=r"x-again: unknown key"):
+        load_scenario(aliased)          # it loads as far as the validator, which names it
+    with pytest.raises(Exception, match="an alias refers to a node that contains it"):
+        read_yaml("a: &a [1, *a]")
+
+
+def test_a_key_given_twice_is_refused_naming_both_lines(tmp_path: Path) -> None:
+    text = (CONFIGS / "paper-4-agents.yaml").read_text()
+    lines = text.splitlines()
+    first = next(i for i, line in enumerate(lines) if line.startswith("duration:")) + 1
+    path = tmp_path / "twice.yaml"
+    path.write_text(text + "duration: 999\n")
+    second = len(lines) + 1
+    with pytest.raises(ScenarioError, match=rf"line {second}, column 1: duplicate key "
+                       rf"'duration' \(also at line {first}\)"):
+        load_scenario(path)
+    nested = tmp_path / "nested.yaml"
+    nested.write_text(text.replace("gains: {gamma: 1.0,", "gains: {gamma: 1.0, gamma: 2.0,", 1))
+    with pytest.raises(ScenarioError, match=r"duplicate key 'gamma'"):
+        load_scenario(nested)
+    from protocol.scenario.loading import read_yaml       # a merge key may be overridden
+    assert read_yaml("b: &b {x: 1, y: 2}\nm:\n  <<: *b\n  x: 3\n")["m"] == {"x": 3, "y": 2}
+
+
+def test_integers_of_thousands_of_digits_are_one_line_errors(tmp_path: Path) -> None:
+    huge = "9" * 5000
+    path = tmp_path / "huge.yaml"
+    path.write_text((CONFIGS / "paper-4-agents.yaml").read_text() + f"seed: {huge}\n")
+    assert "an integer of 5000 digits (at most 50)" in _cli_error("check", str(path))
+    line = _cli_error("check", str(CONFIGS / "paper-4-agents.yaml"), "--set", f"seed={huge}")
+    assert "an integer of 5000 digits (at most 50)" in line and len(line) < 500
+    experiment = CONFIGS / "experiments" / "sensor-noise.yaml"
+    assert "an integer of 5000 digits" in _cli_error("check", str(experiment), "--set",
+                                                     f"seed={huge}")
+
+
+@pytest.mark.parametrize("special", ["/dev/zero", "/dev/null", "fifo", "folder"])
+def test_a_file_that_is_not_regular_is_refused_without_reading_it(tmp_path: Path,
+                                                                   special: str) -> None:
+    """`/dev/zero` read until memory ran out; a FIFO nobody writes to would block the open."""
+    if special == "fifo":
+        path = tmp_path / "pipe.yaml"
+        os.mkfifo(path)
+    elif special == "folder":
+        path = tmp_path / "a-folder.yaml"
+        path.mkdir()
+    else:
+        path = Path(special)
+    line = _cli_error("check", str(path))
+    assert ("a folder" if special == "folder" else "not a regular file") in line, line
+    with pytest.raises(ScenarioError):
+        load_experiment(path)
+
+
+def test_values_in_error_messages_are_quoted_short(tmp_path: Path, raw4: dict) -> None:
+    """A 5 MB name or a pose of a million numbers is named by a prefix and its length."""
+    import yaml
+    raw = copy.deepcopy(raw4)
+    raw["name"] = "x" * 5_000_000
+    path = tmp_path / "long-name.yaml"
+    path.write_text(yaml.safe_dump(raw))
+    line = _cli_error("check", str(path))
+    assert "... (5000000 characters)" in line and len(line) < 600
+    raw = copy.deepcopy(raw4)
+    raw["robots"][0]["pose"] = [0.5] * 1_000_000
+    error = _error(raw)
+    assert "... (1000000 items)" in str(error) and len(str(error)) < 600
+    raw = copy.deepcopy(raw4)
+    raw["robots"][0]["id"] = "R" * 100_000
+    assert len(str(_error(raw))) < 600

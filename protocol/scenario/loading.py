@@ -4,13 +4,15 @@ from __future__ import annotations
 
 import codecs
 import gc
+import os
 import re
+import stat
 from pathlib import Path
 from typing import Any
 
 import yaml
 
-from protocol.scenario.errors import ScenarioError
+from protocol.scenario.errors import ScenarioError, shown
 from protocol.scenario.parse import parse_scenario
 from protocol.scenario.spec import Scenario
 
@@ -20,16 +22,16 @@ def apply_override(data: dict[str, Any], assignment: str, source: str) -> None:
     `[1, 2]`, `exact`). List items are addressed by index (`robots.0.pose`) or, for robots, by
     id (`robots.r2.pose`). Unknown keys are left for the validator to name."""
     if "=" not in assignment:
-        raise ScenarioError("", f"--set {assignment!r}: expected key.path=value", source)
+        raise ScenarioError("", f"--set {shown(assignment)}: expected key.path=value", source)
     path, _, text = assignment.partition("=")
     keys = [k for k in path.strip().split(".")]
     if not path.strip() or any(not k for k in keys):
-        raise ScenarioError("", f"--set {assignment!r}: empty key in the path", source)
+        raise ScenarioError("", f"--set {shown(assignment)}: empty key in the path", source)
     try:
         value = read_yaml(text)
     except yaml.YAMLError as err:
-        raise ScenarioError(path, f"--set value {text!r} is not valid YAML ({err})",
-                            source) from None
+        raise ScenarioError(path, f"--set value {shown(text)} is not valid YAML "
+                            f"({yaml_problem(err)})", source) from None
     node: Any = data
     for depth, key in enumerate(keys):
         last = depth == len(keys) - 1
@@ -37,7 +39,7 @@ def apply_override(data: dict[str, Any], assignment: str, source: str) -> None:
         if isinstance(node, list):
             index = _list_index(node, key)
             if index is None:
-                raise ScenarioError(where, f"--set: no list item {key!r} here "
+                raise ScenarioError(where, f"--set: no list item {shown(key)} here "
                                     f"(use an index 0..{len(node) - 1} or a robot id)", source)
             if last:
                 node[index] = value
@@ -51,6 +53,12 @@ def apply_override(data: dict[str, Any], assignment: str, source: str) -> None:
         else:
             raise ScenarioError(where, f"--set: cannot descend into a {type(node).__name__}",
                                 source)
+
+
+def yaml_problem(err: yaml.YAMLError) -> str:
+    """What PyYAML found wrong, on one line (its message goes on with the text's context)."""
+    problem = getattr(err, "problem", None) or getattr(err, "context", None)
+    return str(problem) if problem else (str(err).strip().splitlines() or ["malformed"])[0]
 
 
 def _list_index(items: list[Any], key: str) -> int | None:
@@ -78,9 +86,102 @@ _Loader.add_implicit_resolver(
     list("-+0123456789"))
 
 
+MAX_ALIAS_EXPANSION = 100_000
+"""How many nodes YAML aliases (`*name`) may add to a document when expanded: a few blocks
+reused are far below; a "billion laughs" (nine aliases of nine aliases of ...) far above."""
+MAX_INTEGER_DIGITS = 50
+"""An integer written with more digits than this is refused (no setting needs one; Python
+would refuse one of 4300 with a traceback)."""
+
+
+def _refuse(node: yaml.Node, problem: str) -> yaml.constructor.ConstructorError:
+    return yaml.constructor.ConstructorError(None, None, problem, node.start_mark)
+
+
+def _construct_int(loader: yaml.SafeLoader, node: yaml.ScalarNode) -> int:
+    digits = sum(c.isdigit() for c in node.value)
+    if digits > MAX_INTEGER_DIGITS:
+        raise _refuse(node, f"an integer of {digits} digits (at most {MAX_INTEGER_DIGITS})")
+    return yaml.constructor.SafeConstructor.construct_yaml_int(loader, node)
+
+
+_MERGE = "tag:yaml.org,2002:merge"
+
+
+def _construct_mapping(loader: yaml.SafeLoader, node: yaml.MappingNode,
+                       deep: bool = False) -> dict[Any, Any]:
+    """As PyYAML's, but a key written twice in one mapping is an error naming both lines (PyYAML
+    keeps the last silently); keys merged in with `<<` may be overridden, as YAML says."""
+    if isinstance(node, yaml.MappingNode):
+        first: dict[str, yaml.Node] = {}
+        for key_node, _ in node.value:
+            if key_node.tag == _MERGE or not isinstance(key_node, yaml.ScalarNode):
+                continue
+            earlier = first.setdefault(key_node.value, key_node)
+            if earlier is not key_node:
+                raise _refuse(key_node, f"duplicate key {shown(key_node.value)} (also at line "
+                                        f"{earlier.start_mark.line + 1})")
+    return yaml.constructor.SafeConstructor.construct_mapping(loader, node, deep)
+
+
+_Loader.add_constructor("tag:yaml.org,2002:int", _construct_int)
+_Loader.construct_mapping = _construct_mapping  # type: ignore[method-assign]
+
+
+def check_alias_expansion(root: yaml.Node) -> None:
+    """Refuse a document whose aliases would expand it by more than MAX_ALIAS_EXPANSION nodes,
+    or that contains itself through an alias, before anything is built from it: the node
+    graph shares an aliased node, so its expanded size is counted, not made."""
+    size: dict[int, int] = {}
+    on_path: set[int] = set()
+    stack: list[tuple[yaml.Node, bool]] = [(root, False)]
+    while stack:
+        node, children_done = stack.pop()
+        key = id(node)
+        if children_done:
+            on_path.discard(key)
+            size[key] = 1 + sum(size[id(c)] for c in _children(node))
+            continue
+        if key in size:
+            continue
+        if key in on_path:
+            raise _refuse(node, "an alias refers to a node that contains it")
+        on_path.add(key)
+        stack.append((node, True))
+        for child in _children(node):
+            if id(child) in on_path:
+                raise _refuse(child, "an alias refers to a node that contains it")
+            if id(child) not in size:
+                stack.append((child, False))
+    expanded = size[id(root)]
+    if expanded > len(size) + MAX_ALIAS_EXPANSION:
+        raise _refuse(root, f"its aliases would expand it to {expanded} nodes from the "
+                            f"{len(size)} written (at most {MAX_ALIAS_EXPANSION} more)")
+
+
+def _children(node: yaml.Node) -> list[yaml.Node]:
+    if isinstance(node, yaml.SequenceNode):
+        return node.value
+    if isinstance(node, yaml.MappingNode):
+        return [n for pair in node.value for n in pair]
+    return []
+
+
 def read_yaml(text: str) -> Any:
-    """One YAML document (PyYAML's errors pass through), numbers as a user means them."""
-    return yaml.load(text, Loader=_Loader)
+    """One YAML document (PyYAML's errors pass through), numbers as a user means them; a key
+    given twice, an integer of more than MAX_INTEGER_DIGITS digits and aliases that expand
+    the document beyond MAX_ALIAS_EXPANSION nodes (or into itself) are refused as a PyYAML
+    `ConstructorError` with the line, before any of it is built."""
+    loader = _Loader(text)
+    try:
+        node = loader.get_single_node()
+        if node is None:
+            return None
+        if "*" in text:                 # no alias without one: large fleets skip the walk
+            check_alias_expansion(node)
+        return loader.construct_document(node)
+    finally:
+        loader.dispose()
 
 
 def decode_text(raw: bytes, source: str) -> str:
@@ -155,13 +256,31 @@ def load_scenario(path: str | Path, overrides: list[str] | tuple[str, ...] = ())
 
 
 def _read(path: str | Path, source: str) -> bytes:
+    return read_input_file(path, source, MAX_FILE_BYTES)
+
+
+def read_input_file(path: str | Path, source: str, max_bytes: int) -> bytes:
+    """The bytes of a regular file of at most `max_bytes`; a device, FIFO, socket or folder
+    (`/dev/zero`, `/dev/stdin`, a named pipe no one writes to) is refused before anything is
+    read from it (opened without blocking, so a FIFO cannot hang the open), and so is a larger
+    file. Every failure is a one-line `ScenarioError`."""
     try:
-        with open(path, "rb") as f:
-            raw = f.read(MAX_FILE_BYTES + 1)
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
     except OSError as err:
         raise ScenarioError("", f"cannot read the file ({err.strerror})", source) from None
-    if len(raw) > MAX_FILE_BYTES:
-        raise ScenarioError("", f"the file is larger than {MAX_FILE_BYTES // (1024 * 1024)} MiB "
+    mode = os.fstat(fd).st_mode
+    if not stat.S_ISREG(mode):
+        os.close(fd)
+        what = "a folder" if stat.S_ISDIR(mode) else "not a regular file (a device, pipe " \
+            "or socket)"
+        raise ScenarioError("", f"{what}: give a scenario file", source)
+    with os.fdopen(fd, "rb") as f:
+        try:
+            raw = f.read(max_bytes + 1)
+        except OSError as err:
+            raise ScenarioError("", f"cannot read the file ({err.strerror})", source) from None
+    if len(raw) > max_bytes:
+        raise ScenarioError("", f"the file is larger than {max_bytes // (1024 * 1024)} MiB "
                             "(the limit of this program)", source)
     return raw
 

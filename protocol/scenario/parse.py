@@ -14,7 +14,7 @@ from typing import Any
 
 from faults.spec import FaultSpec
 from protocol.scenario.checks import check_starts
-from protocol.scenario.errors import ScenarioError
+from protocol.scenario.errors import ScenarioError, shown
 from protocol.scenario.limits import MAX_STEPS
 from protocol.scenario.reader import MappingReader
 from protocol.scenario.sections.faults import parse_faults
@@ -87,7 +87,7 @@ def _parse_schema(root: MappingReader) -> int:
 def _parse_name(root: MappingReader) -> str:
     name = root.string("name", "scenario")
     if not NAME_PATTERN.fullmatch(name):
-        raise ScenarioError("name", f"{name!r} must be 1 to 64 letters, digits, '.', '_' or "
+        raise ScenarioError("name", f"{shown(name)} must be 1 to 64 letters, digits, '.', '_' or "
                             "'-', starting with a letter or digit (it names the run folder "
                             "runs/<name>)")
     return name

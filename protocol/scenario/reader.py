@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 from typing import Any, Mapping
 
-from protocol.scenario.errors import ScenarioError
+from protocol.scenario.errors import ScenarioError, shown
 from protocol.scenario.spec import Vec2
 
 
@@ -63,7 +63,7 @@ class MappingReader:
         if not isinstance(value, str):
             raise ScenarioError(path, f"expected a string, got {type_name(value)}")
         if choices is not None and value not in choices:
-            raise ScenarioError(path, f"must be one of {', '.join(choices)}; got {value!r}")
+            raise ScenarioError(path, f"must be one of {', '.join(choices)}; got {shown(value)}")
         return value
 
     def vec2(self, key: str, default: Any = ...) -> Vec2:
@@ -92,7 +92,7 @@ def type_name(value: Any) -> str:
 def read_number(value: Any, path: str, *, positive: bool = False,
                 non_negative: bool = False) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ScenarioError(path, f"expected a number, got {type_name(value)} {value!r}")
+        raise ScenarioError(path, f"expected a number, got {type_name(value)} {shown(value)}")
     value = float(value)
     if not math.isfinite(value):
         raise ScenarioError(path, f"must be a finite number, got {value}")
@@ -105,7 +105,7 @@ def read_number(value: Any, path: str, *, positive: bool = False,
 
 def read_vector(value: Any, path: str, n: int) -> tuple[float, ...]:
     if not isinstance(value, (list, tuple)) or len(value) != n:
-        raise ScenarioError(path, f"expected a list of {n} numbers, got {value!r}")
+        raise ScenarioError(path, f"expected a list of {n} numbers, got {shown(value)}")
     return tuple(read_number(v, f"{path}[{i}]") for i, v in enumerate(value))
 
 

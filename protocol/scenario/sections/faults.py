@@ -10,7 +10,7 @@ from typing import Any
 
 from faults.base import LINK_KINDS, make
 from faults.spec import FaultSpec
-from protocol.scenario.errors import ScenarioError
+from protocol.scenario.errors import ScenarioError, shown
 from protocol.scenario.limits import MAX_FAULTS
 from protocol.scenario.reader import MappingReader, check_count, read_list
 
@@ -33,7 +33,7 @@ def _parse_fault(value: Any, path: str, robot_ids: set[str]) -> FaultSpec:
     kinds = tuple(read_list(n.raw("kinds", default_kinds), n.sub("kinds")))
     for i, kind in enumerate(kinds):
         if kind not in LINK_KINDS:
-            raise ScenarioError(f"{n.sub('kinds')}[{i}]", f"link kind {kind!r} is not one of "
+            raise ScenarioError(f"{n.sub('kinds')}[{i}]", f"link kind {shown(kind)} is not one of "
                                 f"{', '.join(LINK_KINDS)}")
         if model == "sensor" and kind != "sense":
             raise ScenarioError(f"{n.sub('kinds')}[{i}]", "the sensor fault acts on range "
@@ -43,7 +43,7 @@ def _parse_fault(value: Any, path: str, robot_ids: set[str]) -> FaultSpec:
         names = tuple(read_list(n.raw(key, []), n.sub(key)))
         for i, name in enumerate(names):
             if name not in robot_ids and name != "world":
-                raise ScenarioError(f"{n.sub(key)}[{i}]", f"{name!r} is neither a robot nor "
+                raise ScenarioError(f"{n.sub(key)}[{i}]", f"{shown(name)} is neither a robot nor "
                                     "the world")
         ends[key] = names
     start = n.number("start", 0.0, non_negative=True)

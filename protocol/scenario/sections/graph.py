@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Any, Mapping
 
 from protocol.scenario.connectivity import graph_components
-from protocol.scenario.errors import ScenarioError
+from protocol.scenario.errors import ScenarioError, shown
 from protocol.scenario.limits import MAX_EDGES
 from protocol.scenario.reader import MappingReader, check_count, read_number, some
 from protocol.scenario.spec import Edge
@@ -23,9 +23,9 @@ def parse_graph(root: MappingReader, positions: dict[str, int]) -> tuple[Edge, .
     for i, e in enumerate(edges):
         for end in (e.a, e.b):
             if end not in positions:
-                raise ScenarioError(f"graph.edges[{i}]", f"edge to unknown robot {end!r}")
+                raise ScenarioError(f"graph.edges[{i}]", f"edge to unknown robot {shown(end)}")
         if e.a == e.b:
-            raise ScenarioError(f"graph.edges[{i}]", f"self-loop on {e.a!r}")
+            raise ScenarioError(f"graph.edges[{i}]", f"self-loop on {shown(e.a)}")
         pair = frozenset((e.a, e.b))
         if pair in pairs:
             raise ScenarioError(f"graph.edges[{i}]", f"duplicate edge {e.a}-{e.b} "
@@ -50,10 +50,10 @@ def _parse_edge(value: Any, path: str) -> Edge:
         weight = read_number(value[2], f"{path}[2]") if len(value) == 3 else 1.0
     else:
         raise ScenarioError(path, f"expected [a, b] or [a, b, weight] or {{a, b, weight}}, "
-                            f"got {value!r}")
+                            f"got {shown(value)}")
     for key, end in (("a", a), ("b", b)):
         if not isinstance(end, str):
-            raise ScenarioError(f"{path}.{key}", f"expected a robot id, got {end!r}")
+            raise ScenarioError(f"{path}.{key}", f"expected a robot id, got {shown(end)}")
     if weight <= 0:
         raise ScenarioError(f"{path}.weight", f"edge weight must be > 0, got {weight:g}")
     return Edge(a, b, weight)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import re
 
-from protocol.scenario.errors import ScenarioError
+from protocol.scenario.errors import ScenarioError, shown
 from protocol.scenario.reader import MappingReader
 
 HOST_NAME_PATTERN = re.compile(r"[a-z0-9_-]{1,64}")
@@ -21,7 +21,7 @@ def parse_placement(root: MappingReader, positions: dict[str, int]) -> tuple[tup
         host = place.raw(process)
         if not isinstance(host, str) or not HOST_NAME_PATTERN.fullmatch(host):
             raise ScenarioError(f"placement.{process}", f"a host name ([a-z0-9_-]{{1,64}}), "
-                                f"got {host!r}")
+                                f"got {shown(host)}")
         placement.append((process, host))
     place.finish()
     return tuple(placement)

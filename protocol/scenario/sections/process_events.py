@@ -3,7 +3,7 @@ carries out, in an order each robot's process can go through."""
 
 from __future__ import annotations
 
-from protocol.scenario.errors import ScenarioError
+from protocol.scenario.errors import ScenarioError, shown
 from protocol.scenario.limits import MAX_PROCESS_EVENTS
 from protocol.scenario.reader import MappingReader, check_count
 from protocol.scenario.spec import PROCESS_ACTIONS, ProcessEvent
@@ -25,7 +25,7 @@ def parse_process_events(root: MappingReader, positions: dict[str, int],
         action = e.string("action", choices=PROCESS_ACTIONS)
         robot = e.raw("robot")
         if robot not in positions:
-            raise ScenarioError(e.sub("robot"), f"{robot!r} is not one of the robots")
+            raise ScenarioError(e.sub("robot"), f"{shown(robot)} is not one of the robots")
         at = e.number("at", non_negative=True)
         if at >= duration:
             raise ScenarioError(e.sub("at"), f"must be before the end of the run "
@@ -33,11 +33,11 @@ def parse_process_events(root: MappingReader, positions: dict[str, int],
         e.finish()
         before = last_event.get(robot)
         if before is not None and before.at >= at:
-            raise ScenarioError(e.sub("at"), f"events of {robot!r} must be in time order, "
+            raise ScenarioError(e.sub("at"), f"events of {shown(robot)} must be in time order, "
                                 f"got {at:g} after {before.at:g}")
         state = STATE_AFTER[before.action] if before is not None else "running"
         if action not in NEXT_ACTIONS[state]:
-            raise ScenarioError(e.sub("action"), f"{robot!r} is {state} at {at:g} s; its next "
+            raise ScenarioError(e.sub("action"), f"{shown(robot)} is {state} at {at:g} s; its next "
                                 f"event can only be {' or '.join(NEXT_ACTIONS[state])} "
                                 f"(a restart follows a kill, a thaw a freeze)")
         event = ProcessEvent(action, robot, at)
@@ -46,6 +46,6 @@ def parse_process_events(root: MappingReader, positions: dict[str, int],
     for robot in sorted(last_event, key=positions.__getitem__):
         last = last_event[robot]
         if last.action == "freeze":
-            raise ScenarioError("process_events", f"{robot!r} is frozen at {last.at:g} s and "
+            raise ScenarioError("process_events", f"{shown(robot)} is frozen at {last.at:g} s and "
                                 "never thawed (add a thaw before the end)")
     return tuple(events)
