@@ -86,9 +86,17 @@ class _Launcher:
         self.pid = os.getpid()
         self.children: set[int] = set()
         self.buffer = b""
+        self.orchestrator_gone = False
 
     def say(self, message: dict[str, Any]) -> None:
-        os.write(1, json.dumps(message).encode() + b"\n")
+        """A line to the orchestrator; once it is gone (its end of the pipe closed: it was
+        killed), nothing more, and the launcher tears down quietly."""
+        if self.orchestrator_gone:
+            return
+        try:
+            os.write(1, json.dumps(message).encode() + b"\n")
+        except BrokenPipeError:
+            self.orchestrator_gone = True
 
     def spawn(self, request: dict[str, Any], go: tuple[int, int]) -> None:
         name = str(request.get("spawn", ""))
@@ -179,7 +187,7 @@ class _Launcher:
         selector.register(wake_in, selectors.EVENT_READ, "wake")
         self.say({"ready": self.pid})
         try:
-            while os.getppid() == self.parent:
+            while os.getppid() == self.parent and not self.orchestrator_gone:
                 for event, _ in selector.select(PARENT_POLL_S):
                     if event.data == "wake":
                         try:

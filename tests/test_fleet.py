@@ -590,6 +590,8 @@ def test_no_process_outlives_a_sigkilled_orchestrator(tmp_path, when) -> None:
         for pid in _pids(out).values():
             if _alive(pid):
                 os.kill(pid, signal.SIGKILL)
+    # the launcher tore its robots down quietly (it wrote to a pipe nobody read any more)
+    assert "Traceback" not in (out / "logs" / "launcher.log").read_text()
     if when == "mid-run":
         with np.load(out / "trajectory.npz") as saved:      # the world saved its steps
             assert saved["pose"].shape[0] == HELD_AT
