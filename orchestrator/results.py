@@ -409,6 +409,9 @@ class RunFolder:
         it cannot be used: not a folder, not empty and not a run folder, not writable, or less
         free space than `needs_bytes`. Nothing is changed before every check has passed."""
         out = Path(out)
+        if out.is_symlink():
+            # the folder it points to is the run's (replaced by renaming); the link stays
+            out = Path(os.path.realpath(out))
         work = out
         if out.exists() or out.is_symlink():
             if not out.is_dir():

@@ -160,6 +160,27 @@ def test_a_run_folder_is_replaced_only_when_the_new_run_is_complete(tmp_path) ->
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]
 
 
+def test_a_symlinked_run_folder_stays_a_link_to_the_new_run(tmp_path) -> None:
+    """`--out` a link to a folder elsewhere: each run lands in the folder it points to, the
+    link is left as it is, and nothing is left beside either."""
+    target = tmp_path / "disk" / "runs-of-mine"
+    target.mkdir(parents=True)
+    link = tmp_path / "out"
+    link.symlink_to(target)
+    for reason in ("first", "second"):
+        folder = RunFolder.open(link)
+        write_status(folder.work, "completed", 3, 3, reason)
+        folder.commit(complete=True)
+        assert link.is_symlink() and os.readlink(link) == str(target)
+        assert json.loads((link / "status.json").read_text())["reason"] == reason
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["disk", "out"]
+    assert sorted(p.name for p in target.parent.iterdir()) == ["runs-of-mine"]
+    dangling = tmp_path / "nowhere"
+    dangling.symlink_to(tmp_path / "not-yet")
+    RunFolder.open(dangling)
+    assert (tmp_path / "not-yet").is_dir() and dangling.is_symlink()
+
+
 def test_a_folder_that_is_not_a_run_folder_is_refused_and_left_alone(tmp_path) -> None:
     (tmp_path / "hidden").mkdir()
     (tmp_path / "hidden" / ".git").mkdir()      # hidden entries are the user's too
