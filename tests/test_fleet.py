@@ -595,3 +595,29 @@ def test_no_process_outlives_a_sigkilled_orchestrator(tmp_path, when) -> None:
     if when == "mid-run":
         with np.load(out / "trajectory.npz") as saved:      # the world saved its steps
             assert saved["pose"].shape[0] == HELD_AT
+
+
+def test_a_stopped_process_is_not_waited_for_at_the_end(tmp_path) -> None:
+    """A process stopped from outside the run (SIGSTOP) can neither exit by itself nor act on
+    SIGTERM: the end of a run kills it at once instead of waiting out the exit grace for it
+    (a frozen robot held the end of a run 5-8 s after its loss was known). The process that
+    is running is still given its grace and exits by itself."""
+    from orchestrator.hosts import process_state, spawn_process, stop_all
+    stopped = spawn_process("stopped", [sys.executable, "-c", "import time; time.sleep(60)"],
+                            tmp_path / "stopped.log", bytes(32))
+    polite = spawn_process("polite", [sys.executable, "-c", "import time; time.sleep(0.3)"],
+                           tmp_path / "polite.log", bytes(32))
+    try:
+        os.kill(stopped.pid, signal.SIGSTOP)
+        wait_for(lambda: process_state(stopped.pid) == "T", 10, "the process stopped")
+        began = time.monotonic()
+        stop_all([stopped, polite], grace_s=30.0)
+        took = time.monotonic() - began
+    finally:
+        for p in (stopped, polite):
+            if p.poll() is None:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait(5)
+    assert stopped.poll() == -signal.SIGKILL
+    assert polite.poll() == 0                  # it ended by itself, within its grace
+    assert took < 30.0 / 2, took               # not the grace, which a stopped one cannot use
