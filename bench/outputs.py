@@ -45,8 +45,8 @@ m = compute_metrics(s, arrays, tr.wall_s)
 mark()
 write_run(sys.argv[2], s, arrays, m)
 mark()
-from orchestrator.recording import write_recording
-write_recording(sys.argv[2] + "/recording.rrd", s, arrays, "bench")
+from orchestrator.results import write_recording_file
+write_recording_file(sys.argv[2] + "/recording.rrd", s, arrays, "bench")
 mark()
 from orchestrator.figures import write_figures
 write_figures(s, arrays, sys.argv[2] + "/figures")
@@ -75,8 +75,8 @@ if child == 0:
     os._exit(0)
 m = compute_metrics(s, arrays, tr.wall_s)
 write_run(sys.argv[2], s, arrays, m)
-from orchestrator.recording import write_recording
-write_recording(sys.argv[2] + "/recording.rrd", s, arrays, "bench")
+from orchestrator.results import write_recording_file
+write_recording_file(sys.argv[2] + "/recording.rrd", s, arrays, "bench")
 _, status = os.waitpid(child, 0)
 assert status == 0
 print(f"  whole run, figures in a forked child  {time.perf_counter() - started:6.3f} s wall"

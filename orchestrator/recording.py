@@ -20,6 +20,7 @@ Timelines: `step` (sequence) and `sim_time` (duration).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -377,10 +378,20 @@ def _log_run_events(rec: rr.RecordingStream, s: Scenario, t: np.ndarray,
         _log_robot_event(rec, s.robot_ids[i], bool(live[k, i]))
 
 
-def write_recording(path: str, s: Scenario, arrays: dict[str, np.ndarray], recording_id: str,
+def write_recording(write: Callable[[bytes], object], s: Scenario,
+                    arrays: dict[str, np.ndarray], recording_id: str,
                     links: dict[tuple[int, int], tuple[float, float]] | None = None) -> None:
-    """A finished run as an .rrd file, with the blueprint."""
+    """A finished run as the bytes of an .rrd file, with the blueprint, handed to `write`:
+    Rerun encodes into memory (a binary stream) and the caller's own file writes raise on a
+    full disk, where Rerun's file sink only logged a failed write and then waited forever in
+    `disconnect`. One read at the end: each read of the stream is an .rrd stream of its own,
+    and the footer of the last does not cover the ones before. Written to a file, whole or
+    not at all: `orchestrator.results.write_recording_file`."""
     rec = rr.RecordingStream("formation-lab", recording_id=recording_id)
-    rec.set_sinks(rr.FileSink(path), default_blueprint=blueprint(s))
-    log_run(rec, s, arrays, links)
-    rec.disconnect()
+    stream = rec.binary_stream()
+    try:
+        rec.send_blueprint(blueprint(s), make_active=True, make_default=True)
+        log_run(rec, s, arrays, links)
+    finally:
+        rec.disconnect()             # the stream then holds it all, the footer included
+    write(stream.read(flush=False) or b"")

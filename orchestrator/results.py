@@ -23,9 +23,7 @@ import json
 import math
 import os
 import shutil
-import sys
 import tempfile
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -184,51 +182,23 @@ def read_run(run_dir: str | Path) -> tuple[Scenario, dict[str, np.ndarray]]:
 
 def write_recording_file(path: str | Path, scenario: Scenario, arrays: dict[str, np.ndarray],
                          recording_id: str) -> Path:
-    """The run as an .rrd file, whole or not at all. Rerun's file sink does not raise on a
-    failed write (its native code logs it); a file without the footer is a failed write, and
-    that native log (which names the temporary file) gives way to the OSError naming `path`."""
+    """The run as an .rrd file, whole or not at all: Rerun encodes into memory and this
+    process writes the bytes, so a full disk is an OSError naming `path` (the file sink's
+    writes failed silently, and its close hung), and a file without the footer is refused."""
     from orchestrator.recording import write_recording
 
     def write(tmp: Path) -> None:
-        native_log = _native_stderr_of(lambda: write_recording(str(tmp), scenario, arrays,
-                                                               recording_id))
-        with open(tmp, "rb") as f:
-            f.seek(max(0, tmp.stat().st_size - 64))
-            finished = RRD_FOOTER in f.read()
-        if not finished:
-            full = shutil.disk_usage(tmp.parent).free < 1 << 20
-            code = errno.ENOSPC if full else errno.EIO
-            raise OSError(code, os.strerror(code) + ("" if full else
-                          " (the recording was cut short)"), str(tmp))
-        if native_log:
-            sys.stderr.write(native_log.decode(errors="replace"))
+        with open(tmp, "wb") as f:
+            tail = [b""]
+
+            def put(data: bytes) -> None:
+                f.write(data)
+                tail[0] = data[-64:]
+            write_recording(put, scenario, arrays, recording_id)
+        if RRD_FOOTER not in tail[0]:
+            raise OSError(errno.EIO, os.strerror(errno.EIO) + " (the recording was cut short)",
+                          str(tmp))
     return atomic_write(path, write)
-
-
-def _native_stderr_of(call: Callable[[], object]) -> bytes:
-    """What native code wrote to file descriptor 2 during `call()` (held in memory; on systems
-    without memfd it goes to stderr as usual and b"" is returned)."""
-    try:
-        held = os.memfd_create("native-stderr")
-    except (AttributeError, OSError):
-        call()
-        return b""
-    sys.stderr.flush()
-    saved = os.dup(2)
-    try:
-        os.dup2(held, 2)
-        try:
-            call()
-        finally:
-            os.dup2(saved, 2)
-        os.lseek(held, 0, os.SEEK_SET)
-        chunks = []
-        while chunk := os.read(held, 1 << 16):
-            chunks.append(chunk)
-        return b"".join(chunks)
-    finally:
-        os.close(saved)
-        os.close(held)
 
 
 def write_figures_files(scenario: Scenario, arrays: dict[str, np.ndarray],
@@ -297,6 +267,7 @@ class FigureDrawer:
         self.to_child = to_child
         self.from_child = from_child
         self.given = False
+        self.reaped = False
 
     @classmethod
     def start(cls) -> "FigureDrawer | None":
@@ -341,12 +312,17 @@ class FigureDrawer:
         self.given = True
 
     def result(self) -> dict[str, bytes] | None:
+        """The figures drawn, or None (the child failed, or was already waited for: `result`
+        and `discard` may each come after the other, on an error path)."""
         import pickle
+        if self.reaped:
+            return None
         if not self.given:
             self.discard()
             return None
         with os.fdopen(self.from_child, "rb") as pipe:
             report = pipe.read()
+        self.reaped = True
         _, status = os.waitpid(self.pid, 0)
         if os.waitstatus_to_exitcode(status) != 0:
             return None
@@ -358,7 +334,10 @@ class FigureDrawer:
 
     def discard(self) -> None:
         """Not needed after all: the child reads an end of file, or fails to write, and leaves."""
-        for fd in (self.to_child, self.from_child):
+        if self.reaped:
+            return
+        self.reaped = True
+        for fd in ((self.from_child,) if self.given else (self.to_child, self.from_child)):
             try:
                 os.close(fd)
             except OSError:

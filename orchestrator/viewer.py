@@ -18,7 +18,8 @@ from pathlib import Path
 import numpy as np
 import rerun as rr
 
-from orchestrator.recording import blueprint, log_run, write_recording
+from orchestrator.recording import blueprint, log_run
+from orchestrator.results import write_recording_file
 from protocol.scenario.spec import Scenario
 
 
@@ -68,7 +69,7 @@ def replay(s: Scenario, arrays: dict[str, np.ndarray], name: str, *, save: Path 
            web: bool, web_port: int, grpc_port: int, bind: str) -> int:
     """Log a finished run to a file, a web viewer (until Ctrl-C) or the native viewer."""
     if save is not None:
-        write_recording(str(save), s, arrays, f"replay-{name}")
+        write_recording_file(save, s, arrays, f"replay-{name}")
         print(f"fleet replay: wrote {save}")
         if not web:
             return 0

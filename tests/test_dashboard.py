@@ -13,7 +13,8 @@ import pytest
 from browser import check_viewer
 from conftest import CONFIGS, ROOT
 from orchestrator.hosts import free_ports
-from orchestrator.recording import OBSTACLE_RGB, QUANTITIES, ROBOT_PALETTE, write_recording
+from orchestrator.recording import OBSTACLE_RGB, QUANTITIES, ROBOT_PALETTE
+from orchestrator.results import write_recording_file
 from orchestrator.reference_runner import simulate
 from protocol.scenario.loading import load_scenario
 
@@ -22,7 +23,7 @@ def test_recording_reads_back_with_rerun(tmp_path) -> None:
     from rerun.chunk import RrdReader
     s = load_scenario(CONFIGS / "paper-3-line.yaml", ["duration=4"])
     path = tmp_path / "run.rrd"
-    write_recording(str(path), s, simulate(s).arrays(), "test-recording")
+    write_recording_file(path, s, simulate(s).arrays(), "test-recording")
     reader = RrdReader(str(path))
     (entry,) = reader.recordings()
     assert entry.recording_id == "test-recording"
@@ -135,7 +136,7 @@ def test_recording_shows_faults_and_lost_robots_as_events(tmp_path) -> None:
     arrays = simulate(s).arrays()
     assert not arrays["live"][40:100, 1].any() and arrays["live"][100:, 1].all()
     path = tmp_path / "run.rrd"
-    write_recording(str(path), s, arrays, "events")
+    write_recording_file(path, s, arrays, "events")
     events = []
     for chunk in RrdReader(str(path)).stream():
         if chunk.entity_path != "/events":

@@ -29,7 +29,7 @@ from conftest import CONFIGS, ROOT, wait_for
 from orchestrator.metrics import compute_metrics, summary_table
 from orchestrator.reference_runner import simulate
 from orchestrator.results import (RRD_FOOTER, OutputError, RunFolder, atomic_write,
-                                  write_status)
+                                  read_status, write_status)
 from protocol.scenario.loading import load_scenario
 
 LINE = str(CONFIGS / "paper-3-line.yaml")
@@ -407,6 +407,35 @@ def test_a_full_disk_is_one_line_naming_the_file_and_nothing_is_corrupt(tmp_path
         assert too_long.stderr.startswith(f"fleet run: error: {out}: "
                                           f"{os.strerror(errno.ENOSPC)} ("), too_long.stderr
         assert _digest(out) == before
+
+
+@pytest.mark.parametrize("command, sizes_kb", [
+    ("sim", [300, 1200, 1800, 3000, 5000]), ("run", [300, 1200, 2500, 5000])])
+def test_a_disk_that_fills_up_ends_the_command_in_bounded_time(tmp_path, command,
+                                                               sizes_kb) -> None:
+    """The 4-agent case for 40 s (its trajectory needs 0.8 MB) into disks of 0.3-5 MB: too
+    small for the trajectory (refused before it starts, exit 2), for the recording (where
+    Rerun's file sink hung the command and ignored Ctrl-C), for the figures, or big enough.
+    Each ends within 30 s, with one line naming the file, no traceback, a status.json where it
+    could be written, and nothing corrupt under a final name."""
+    for size in sizes_kb:
+        with _tmpfs(tmp_path / f"disk-{size}", f"size={size}k") as disk:
+            out = disk / "run"
+            done = _fleet(command, str(CONFIGS / "paper-4-agents.yaml"), "--set",
+                          "duration=40", "--out", str(out), "--quiet", timeout=30)
+            assert "Traceback" not in done.stderr, (size, done.stderr)
+            status = read_status(out)
+            if done.returncode == 0:
+                assert status["status"] == "completed", (size, status)
+            else:
+                assert done.returncode in (1, 2), (size, done.returncode, done.stderr)
+                first = done.stderr.splitlines()[0]
+                assert first.startswith(f"fleet {command}: error: {out}") and \
+                    os.strerror(errno.ENOSPC) in first, (size, done.stderr)
+                assert done.returncode == 2 or status["status"] == "failed", (size, status)
+            _assert_nothing_corrupt(disk)
+            if command == "run" and done.returncode != 2:      # 2: nothing was started
+                _pids_gone(out)
 
 
 def test_the_world_saves_a_whole_trajectory_or_says_why_not(tmp_path) -> None:
