@@ -52,6 +52,7 @@ from orchestrator.history import HISTORY_FILE, HistoryLog, end_lines, fault_line
 from orchestrator.metrics import compute_metrics
 from orchestrator.nemesis import Fleet, Nemesis
 from protocol.atomic_files import write_bytes
+from protocol.journal import JOURNAL_FILE, recover_trajectory
 from protocol.shell import busy_fraction, machine_cpu_times, usable_cores
 from orchestrator.results import (OutputError, RunFolder, estimated_trajectory_bytes,
                                   output_error, read_trajectory, write_json, write_scenario,
@@ -402,7 +403,10 @@ class FleetRun:
                             write_bytes(self.out / path, data)
                     if process == keys.WORLD:
                         for what, path in (("trajectory", "trajectory.npz"),
-                                           ("world_stats", "stats/world.json")):
+                                           ("world_stats", "stats/world.json"),
+                                           ("journal", JOURNAL_FILE)):
+                            if what == "journal" and (self.out / "trajectory.npz").exists():
+                                continue            # only a world that died leaves one
                             data = host.fetch(self.run, process, what)
                             if data is not None:
                                 write_bytes(self.out / path, data)
@@ -725,6 +729,15 @@ class FleetRun:
         problems: list[OutputError] = []
         arrays: dict[str, np.ndarray] | None = None
         try:
+            recovered = recover_trajectory(self.out)   # a world that died left its journal
+        except OSError as err:
+            recovered = None
+            problems.append(output_error(err, self.out / "trajectory.npz"))
+        if recovered is not None:
+            reason += ("; " if reason else "") + (
+                f"the world ended without saving its trajectory: {recovered} steps recovered "
+                f"from its journal")
+        try:
             arrays = read_trajectory(self.out)
         except FileNotFoundError:
             reason += ("; " if reason else "") + "the world saved no trajectory"
@@ -768,6 +781,8 @@ class FleetRun:
         try:
             lost = {"hosts_lost": [{"host": h["host"], "processes": h["processes"]}
                                    for h in self.hosts_lost]} if self.remote_hosts else {}
+            if recovered is not None:
+                lost["recovered_from_journal"] = recovered
             write_status(self.out, status, steps_done, self.s.steps, reason,
                          engine=metrics.get("engine"), run=self.run, **lost)
         except OSError as err:

@@ -11,7 +11,7 @@ It announces itself with a liveliness token (`fleet/hosts/<name>`) and answers r
 | `spawn` | run, spec (a `ProcessSpec`), key | pid |
 | `signal` | run, name, signal (kill, stop, cont, term) | state |
 | `state` | run, name | state (R, S, T, Z or None), exit code, pid |
-| `fetch` | run, name, what (log, restart_log, trajectory, world_stats) | data |
+| `fetch` | run, name, what (log, restart_log, trajectory, world_stats, journal) | data |
 | `check_identities` | names (secure hosts only) | this host has each one's certificate and key |
 | `router` | run, rules, connect (secure hosts only) | this host's router for the run is up |
 | `router_stop` | run (secure hosts only) | that router stopped; what its rules denied |
@@ -63,7 +63,8 @@ RPC_VERSION = 1
 SIGNALS = {"kill": signal.SIGKILL, "stop": signal.SIGSTOP, "cont": signal.SIGCONT,
            "term": signal.SIGTERM}
 FETCHABLE = {"log": "logs/{name}.log", "restart_log": "logs/{name}.restart.log",
-             "trajectory": "world/trajectory.npz", "world_stats": "world/stats/world.json"}
+             "trajectory": "world/trajectory.npz", "world_stats": "world/stats/world.json",
+             "journal": "world/trajectory.journal"}
 """What the orchestrator may fetch, as paths inside the run's folder (never a path it sends)."""
 MAX_FETCH_BYTES = 1 << 30
 

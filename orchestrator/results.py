@@ -38,7 +38,7 @@ from protocol.scenario.spec import Scenario
 
 RUN_FILES = frozenset({"trajectory.npz", "metrics.json", "stats.json", "status.json",
                        "scenario.yaml", "recording.rrd", "figures", "logs", "stats", "pids.json",
-                       "check.json", "history.jsonl"})
+                       "check.json", "history.jsonl", "trajectory.journal"})
 """What a run folder may hold (files and folders written by `fleet sim`, `fleet run` and
 `fleet experiment`), besides the temporary names of writes in progress."""
 

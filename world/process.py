@@ -41,6 +41,7 @@ from protocol.wire.messages import Command, Control, Frame, NemesisOp, Progress,
 from protocol.scenario.connectivity import graph_components
 from protocol.scenario.spec import ProcessEvent, Scenario
 from protocol.atomic_files import write_json, write_npz
+from protocol.journal import JournalWriter
 from protocol.shell import (ORCHESTRATOR_GRACE_S, cpu_s, deferred_interrupts,
                             failed_log_writes, process_usage)
 from protocol.session.transport import LivelinessChange, Sample, Transport
@@ -157,6 +158,8 @@ class World:
         self.stage.count("corrupted", 0)
         self.alive: set[str] = set()
         self.hold_at: int | None = None
+        self.journal: JournalWriter | None = None
+        """The steps done so far, appended in chunks to a file (`protocol.journal`)."""
         self.control_seq = 0            # the last control message taken (each once, in order)
         """Lockstep: the orchestrator holds the run before this step (until its release)."""
         self.ready: set[str] = set()
@@ -436,6 +439,8 @@ class World:
         waits for its sensing meanwhile, as long as it takes); says so in its progress."""
         if self.hold_at is None or k < self.hold_at:
             return
+        if self.journal is not None:      # the journal holds every step done while held
+            self.journal.append(self.rec)
         self.publish_progress(k, detail="held", force=True)
         print(f"world: held before step {k}", flush=True)
         while self.hold_at is not None and k >= self.hold_at:
@@ -668,6 +673,8 @@ class World:
                 self.clock.collect(self, k)
                 self.integrate(k)
                 self.rec.rows = k + 1
+                if self.journal is not None:
+                    self.journal.maybe_append(self.rec)
                 self.publish_frame(k)
                 self.publish_progress(k + 1)
         finally:
@@ -717,6 +724,7 @@ def main_world(s: Scenario, run: str, transport: Transport, out: Path, realtime:
     clock: Clock = RealtimeClock(s.dt, len(s.robots)) if realtime else LockstepClock()
     stage = ReceiveShim(FaultSchedule.from_scenario(s), realtime)
     world = World(s, run, transport, clock, stage, frames)
+    world.journal = JournalWriter(out, list(s.robot_ids), s.dt)
     status, detail, code = "done", "", 0
     raised: BaseException | None = None
     try:
@@ -738,6 +746,9 @@ def main_world(s: Scenario, run: str, transport: Transport, out: Path, realtime:
         problem, code = None, 130
     if problem is not None:
         status, detail, code = "error", problem, 1
+        world.journal.close()           # it still holds the steps that could not be saved
+    else:
+        world.journal.remove()
     body = {**world.stats(), "log_write_errors": failed_log_writes()}
     try:
         (out / "stats").mkdir(exist_ok=True)
