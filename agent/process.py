@@ -51,6 +51,10 @@ from protocol.rules.inputs import Inputs, LockstepInputs, RealtimeInputs
 Clock = LockstepClock | RealtimeClock
 
 
+JOIN_CLOCK_MARGIN_S = 0.05
+"""How much earlier than a joining robot's ready token its first sensing may say it was sent:
+the clocks of two hosts agree to a few milliseconds (`orchestrator.remote_host.ClockOffset`)."""
+
 LINK_SMOOTHING = 0.1
 """Weight of the newest sample in the per-neighbour moving averages (about 10 samples)."""
 
@@ -118,6 +122,10 @@ class Agent:
         # step -1 (the first sensing is step 0); a process that joins a running fleet learns
         # it from its first sensing (until then any step of the run is taken)
         self.synced = not join
+        self.join_floor: float | None = None
+        """A robot joining a running fleet: the earliest `sent` its first sensing may carry
+        (when it declared itself ready, less a clock margin): the world sends it nothing
+        before, so an older one is a capture put again (its steps are unknown to it yet)."""
         # state of the control loop
         self.previous = Result((0.0, 0.0), 0.0, 0.0)   # committed result of the last step
         self.current: Result | None = None               # latest round of the current step
@@ -278,7 +286,12 @@ class Agent:
 
     def receive_sense(self, item: Sample) -> None:
         msg = self.t.decode(item, Sense, keys.WORLD)
-        if not isinstance(msg, Sense) or not self.admitted(item, msg.step, 1):
+        if not isinstance(msg, Sense):
+            return
+        if not self.synced and self.join_floor is not None and msg.sent < self.join_floor:
+            self.t.reject(item.key, "stale")      # from before this robot (re)joined
+            return
+        if not self.admitted(item, msg.step, 1):
             return
         self.ages.append(item.received - msg.sent)
         if not self.faulty:           # the stage passes it as it is
@@ -457,6 +470,8 @@ class Agent:
             neighbours_done = self.needed <= self.alive or (
                 join and core_since is not None and now - core_since > self.clock.join_grace_s)
             if not ready_declared and core <= self.alive and neighbours_done:
+                if join:
+                    self.join_floor = self.t.now() - JOIN_CLOCK_MARGIN_S
                 self.t.declare_token(keys.ready(self.run, self.id))
                 ready_declared = True
             self.handle(self.t.poll(0.05))

@@ -444,7 +444,6 @@ def _print_run_summary(s, result, realtime: bool) -> None:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from orchestrator.fleet_run import FleetError, FleetInterrupted, run_fleet
     from orchestrator.results import read_trajectory
     from protocol.scenario.checks import check_run_memory
     from protocol.shell import interrupt_on_signals
@@ -544,6 +543,15 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from orchestrator.hold import HoldSwitch
     hold = HoldSwitch(hold_at, args.hold)   # realtime too: a SIGUSR1 is answered, not fatal
     hold.install()
+    try:
+        return _run_and_report(s, out, args, dashboard, outputs, hosts, secure, hold)
+    finally:
+        hold.uninstall()
+
+
+def _run_and_report(s, out: Path, args: argparse.Namespace, dashboard, outputs, hosts,
+                    secure: bool, hold) -> int:
+    from orchestrator.fleet_run import FleetError, FleetInterrupted, run_fleet
     try:
         result = run_fleet(s, out, realtime=args.realtime, zenoh_config=args.zenoh_config,
                            start_timeout=args.start_timeout, show_progress=not args.quiet,

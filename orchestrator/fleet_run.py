@@ -47,7 +47,7 @@ from orchestrator.hosts import Host, LocalHost, ProcessHandle, describe_exit, st
 from orchestrator.process_spec import ProcessSpec
 from orchestrator.host_daemon import ROUTER
 from orchestrator.remote_host import HostError
-from orchestrator.hold import HoldSwitch
+from orchestrator.hold import RELEASE, HoldSwitch
 from orchestrator.history import HISTORY_FILE, HistoryLog, end_lines, fault_lines
 from orchestrator.metrics import compute_metrics
 from orchestrator.nemesis import Fleet, Nemesis
@@ -265,6 +265,9 @@ class FleetRun:
         self.hold = hold
         """Lockstep: where the run is first held, and the SIGUSR1s that hold and release it."""
         self.held_at: int | None = None               # the world said it holds before it
+        self.holding = False
+        """A hold was sent or reported by the world and not released since (a SIGUSR1 then
+        releases the run)."""
         self.progress_seq = 0                         # the world's last progress report taken
         self.certs = Path(certs) if certs is not None else None
         """A secure run: the certificate folder (`fleet certs`)."""
@@ -636,7 +639,6 @@ class FleetRun:
             if self.hold is not None and self.hold.before_start:
                 self._wait_released(transport)
             if self.hold is not None and self.hold.at is not None:
-                self.hold.requested = True           # the next SIGUSR1 releases it
                 control.put(Control(keys.ORCHESTRATOR, control.next_seq(), time.time(), "hold",
                                     self.hold.at))
             control.put(Control(keys.ORCHESTRATOR, control.next_seq(), time.time(), "start", -1))
@@ -678,6 +680,9 @@ class FleetRun:
         act on it, then SIGTERM and SIGKILL. An interrupt here kills every process at once; if
         it is the second, it is raised."""
         try:
+            if isinstance(failure, KeyboardInterrupt):
+                print("fleet run: interrupted; stopping every process and saving the steps "
+                      "done (interrupt again to kill them at once)", file=sys.stderr, flush=True)
             self.nemesis.heal()
             try:
                 control.put(Control(keys.ORCHESTRATOR, control.next_seq(), time.time(), "stop", -1))
@@ -729,7 +734,8 @@ class FleetRun:
         problems: list[OutputError] = []
         arrays: dict[str, np.ndarray] | None = None
         try:
-            recovered = recover_trajectory(self.out)   # a world that died left its journal
+            # a world that died left its journal
+            recovered = recover_trajectory(self.out, list(self.s.robot_ids), self.s.dt)
         except OSError as err:
             recovered = None
             problems.append(output_error(err, self.out / "trajectory.npz"))
@@ -856,7 +862,7 @@ class FleetRun:
         print(f"fleet run: every process is ready; held before the start; "
               f"`kill -USR1 {os.getpid()}` starts it", file=sys.stderr, flush=True)
         assert self.hold is not None
-        while "release" not in self.hold.toggles():
+        while not self.hold.take(most=1):           # any request starts it; later ones wait
             if (dead := self._dead_process()) is not None:
                 raise FleetError(f"before the start: {dead}")
             self._take(transport.poll(0.05))
@@ -890,11 +896,13 @@ class FleetRun:
             while True:
                 item = self._take(transport.poll(0.1))
                 if self.hold is not None:
-                    for command in self.hold.toggles():
+                    for request in self.hold.take():
                         if self.realtime:
                             progress.note("fleet run: SIGUSR1 ignored: a realtime run follows "
                                           "the wall clock; it cannot be held", always=True)
                             continue
+                        command = "release" if request == RELEASE or self.holding else "hold"
+                        self.holding = command == "hold"
                         control.put(Control(keys.ORCHESTRATOR, control.next_seq(), time.time(),
                                             command, -1))
                 if isinstance(item, Sample) and item.tag == "progress":
@@ -926,12 +934,12 @@ class FleetRun:
         """Say when the world holds the run and when it lets it go."""
         if msg.detail == "held" and self.held_at is None:
             self.held_at = msg.step
-            if self.hold is not None:
-                self.hold.requested = True
+            self.holding = True
             progress.note(f"fleet run: held before step {msg.step}; "
                           f"`kill -USR1 {os.getpid()}` releases it", always=True)
         elif msg.detail == "released" and self.held_at is not None:
             self.held_at = None
+            self.holding = False
             progress.note(f"fleet run: released at step {msg.step}", always=True)
 
     def _with_hosts_lost(self, transport: Transport, failure: BaseException) -> BaseException:
@@ -944,10 +952,13 @@ class FleetRun:
             self._wait_host_news(transport)
         except KeyboardInterrupt as err:
             return err
-        if not self.hosts_lost or str(failure).startswith("host "):
-            return failure
         news = "; ".join(f"host {h['host']} was lost; with it: {', '.join(h['processes'])}"
                          for h in self.hosts_lost)
+        if not news or str(failure).startswith(news.split(";", 1)[0]):
+            return failure
+        if not isinstance(failure, (FleetError, HostError, OSError)):
+            failure.add_note(f"fleet run: meanwhile {news}")   # a bug keeps its traceback
+            return failure
         error = FleetError(f"{news} ({_describe(failure)})")
         error.__cause__ = failure
         return error

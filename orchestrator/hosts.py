@@ -166,8 +166,9 @@ def stop_all(processes: list[ProcessHandle], grace_s: float = 1.0) -> None:
     """Wait up to grace_s for processes to exit by themselves, then SIGTERM, then SIGKILL. A
     process stopped by a signal (SIGSTOP from outside the run: the nemesis continues what it
     froze) cannot exit by itself nor act on SIGTERM: it is killed at once, not waited for."""
-    for p in processes:
-        if p.poll() is None and p.state() == "T":
+    for p in processes:         # local ones only: a remote one's state is a round trip
+        remote = getattr(getattr(p, "host", None), "remote", False)
+        if not remote and p.poll() is None and p.state() == "T":
             p.send_signal(signal.SIGKILL)
     deadline = time.monotonic() + grace_s
     for p in processes:

@@ -320,10 +320,11 @@ class FigureDrawer:
         if not self.given:
             self.discard()
             return None
-        with os.fdopen(self.from_child, "rb") as pipe:
+        fd, self.from_child = self.from_child, -1      # closed by the `with`, whatever comes
+        with os.fdopen(fd, "rb") as pipe:
             report = pipe.read()
-        self.reaped = True
         _, status = os.waitpid(self.pid, 0)
+        self.reaped = True
         if os.waitstatus_to_exitcode(status) != 0:
             return None
         try:
@@ -336,13 +337,15 @@ class FigureDrawer:
         """Not needed after all: the child reads an end of file, or fails to write, and leaves."""
         if self.reaped:
             return
-        self.reaped = True
         for fd in ((self.from_child,) if self.given else (self.to_child, self.from_child)):
-            try:
-                os.close(fd)
-            except OSError:
-                pass
+            if fd >= 0:
+                try:
+                    os.close(fd)
+                except OSError:
+                    pass
+        self.from_child = self.to_child = -1
         os.waitpid(self.pid, 0)
+        self.reaped = True
 
 
 # --- where a run writes ----------------------------------------------------------------------

@@ -1,11 +1,15 @@
 """The world's trajectory journal: the steps done so far, appended to a file in chunks, so that
-a world that dies (SIGKILL, a crash, its machine) leaves all but its last chunk behind.
+a world process that dies (SIGKILL, a crash) leaves all but its last chunk behind.
 
 The world holds the trajectory in memory and writes `trajectory.npz` whole at its end; beside
 it, every second or so of stepping (and whenever the run is held), it appends the rows since
-the last chunk to `trajectory.journal`, and removes the journal once the .npz is written. Who
-finds a journal without a trajectory (the orchestrator for a world on its machine, a host
-daemon for one on its host) rebuilds the .npz from it.
+the last chunk to `trajectory.journal`, and removes the journal once the .npz is written. The
+orchestrator, finding a journal without a trajectory at the end of a run (fetched from the
+world's host for a world on another machine), rebuilds the .npz from it.
+
+The journal is flushed to the file as it goes (it survives the process, not a crash of its
+machine: nothing is synced to the disk), and it is in the world's folder: a world lost with
+its host takes its journal with it.
 
 The file: a header record, then one record per chunk. A record is its length (8 bytes,
 big-endian), its body, and the CRC-32 of the body (4 bytes); the header's body is JSON
@@ -19,6 +23,7 @@ from __future__ import annotations
 import io
 import json
 import os
+import shutil
 import time
 import zlib
 from pathlib import Path
@@ -93,6 +98,18 @@ class JournalWriter:
             return
         self.written = end
 
+    def could_make_room_for(self, recorder: Any) -> bool:
+        """Whether the journal holds every row and removing it would free enough of its disk
+        for the rows as an uncompressed .npz (else it stays: it may be all that is left)."""
+        if self.error is not None or self.written != recorder.rows:
+            return False
+        needed = sum(getattr(recorder, key)[:recorder.rows].nbytes for key in ROW_KEYS)
+        try:
+            free = shutil.disk_usage(self.path.parent).free + self.path.stat().st_size
+        except OSError:
+            return False
+        return free >= needed + (64 << 10)
+
     def close(self) -> None:
         if self._fd is not None:
             os.close(self._fd)
@@ -107,20 +124,25 @@ class JournalWriter:
             pass
 
 
-def recover_trajectory(folder: Path) -> int | None:
+def recover_trajectory(folder: Path, robots: list[str], dt: float) -> int | None:
     """A folder with a journal and no `trajectory.npz`: the .npz made from the journal's whole
-    chunks (written whole or not at all), the journal removed; the steps recovered, or None
-    when there was nothing to recover."""
+    chunks (written whole or not at all), then the journal removed; the steps recovered, or
+    None. A journal beside a trajectory, with no steps, or of another fleet (its robots and
+    dt are not `robots` and `dt`) is removed; one that cannot be made into a trajectory (a
+    full disk: OSError) stays, the only record of the steps."""
     from protocol.atomic_files import write_npz
     folder = Path(folder)
-    if (folder / "trajectory.npz").exists():
+    journal = folder / JOURNAL_FILE
+    if not journal.exists():
         return None
-    arrays = read_journal(folder / JOURNAL_FILE)
-    if arrays is None:
-        return None
-    write_npz(folder / "trajectory.npz", arrays)
-    (folder / JOURNAL_FILE).unlink()
-    return int(arrays["t"].shape[0])
+    arrays = None if (folder / "trajectory.npz").exists() else read_journal(journal)
+    if arrays is not None and (list(arrays["robots"]) != list(robots) or (
+            len(arrays["t"]) > 1 and not np.isclose(arrays["t"][1], dt))):
+        arrays = None
+    if arrays is not None:
+        write_npz(folder / "trajectory.npz", arrays)
+    journal.unlink()
+    return None if arrays is None else int(arrays["t"].shape[0])
 
 
 def read_journal(path: Path) -> dict[str, np.ndarray] | None:
@@ -146,19 +168,25 @@ def read_journal(path: Path) -> dict[str, np.ndarray] | None:
         return None
     try:
         header = json.loads(records[0])
-        robots, dt = list(header["robots"]), float(header["dt"])
+        robots, dt = [str(r) for r in header["robots"]], float(header["dt"])
     except (ValueError, KeyError, TypeError):
         return None
     parts: dict[str, list[np.ndarray]] = {key: [] for key in ROW_KEYS}
     expected = 0
     for body in records[1:]:
-        with np.load(io.BytesIO(body)) as chunk:
-            if int(chunk["first"]) != expected:
-                break
-            rows = {key: chunk[key] for key in ROW_KEYS}
+        try:           # the CRC finds damage, not a chunk made wrong: that ends it too
+            with np.load(io.BytesIO(body), allow_pickle=False) as chunk:
+                first = int(chunk["first"])
+                rows = {key: chunk[key] for key in ROW_KEYS}
+        except Exception:  # noqa: BLE001 (zipfile, numpy and key errors alike)
+            break
+        count = len(rows["pose"])
+        if first != expected or count == 0 or any(len(v) != count for v in rows.values()) \
+                or rows["pose"].shape[1:] != (len(robots), 3):
+            break
         for key in ROW_KEYS:
             parts[key].append(rows[key])
-        expected += len(rows["pose"])
+        expected += count
     if expected == 0:
         return None
     joined = {key: np.concatenate(parts[key]) for key in ROW_KEYS}

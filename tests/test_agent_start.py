@@ -33,13 +33,15 @@ def _put(driver, where: str, msg, run_key: bytes) -> None:
     """Put a message as its true sender would: made for the key it goes on."""
     driver.session.put(where, encode(msg, run_key, where))
 
-def start_robot(agent: Agent) -> tuple[threading.Thread, list[BaseException]]:
-    """The robot's wait for its start and its loop, in a thread; what ended it is kept."""
+def start_robot(agent: Agent, join: bool = False) -> tuple[threading.Thread,
+                                                           list[BaseException]]:
+    """The robot's wait for its start (`join`: to be connected, as a restarted robot) and its
+    loop, in a thread; what ended it is kept."""
     ended: list[BaseException] = []
 
     def run_robot() -> None:
         try:
-            agent.wait_until_started(20.0)
+            agent.wait_until_started(20.0, join=join)
             agent.loop()
         except BaseException as why:    # noqa: B902 (the test reads it)
             ended.append(why)
@@ -199,3 +201,44 @@ def test_a_realtime_deadline_is_waited_for_only_by_a_sensing_that_waits() -> Non
     wait_for(lambda: time.monotonic() >= clock.deadline, what="period 1's deadline")
     assert clock.inputs(robot) == "latest" and fallbacks == [["r1"]]
     assert robot.stale_inputs == 1
+
+
+def test_a_restarted_robot_refuses_a_sensing_sent_before_it_joined() -> None:
+    """A robot joining a running fleet takes any step for its first sensing (it does not know
+    the run's); a capture of its sensing from before it joined, put again on its own key by an
+    outsider, is refused as stale, and the world's next sensing is taken."""
+    s = load_scenario(CONFIGS / "paper-4-agents.yaml")
+    rid = "r3"
+    neighbours = [nid for nid, _ in s.neighbours(rid)]
+    port, = free_ports(1)
+    endpoint = f"tcp/127.0.0.1:{port}"
+    run_key = new_run_key()
+    with Transport(session_config([endpoint], []), run_key, direct=True) as robot_side, \
+            Transport(session_config([], [endpoint]), run_key) as driver:
+        agent = Agent(s, rid, RUN, robot_side, LockstepClock(),
+                      ReceiveShim(FaultSchedule.from_scenario(s), False), join=True)
+        robot, ended = start_robot(agent, join=True)
+        try:
+            states: list = []
+            driver.session.declare_subscriber(keys.state(RUN, rid), lambda sample: states.append(
+                decode(sample.payload.to_bytes(), State, rid, run_key, str(sample.key_expr))))
+            for who in (keys.WORLD, keys.ORCHESTRATOR, *neighbours):
+                driver.declare_token(keys.alive(RUN, who))
+            wait_for(lambda: driver.token_alive(keys.ready(RUN, rid)), what="ready")
+            pose = s.robots[s.index_of(rid)].pose
+            captured = time.time() - 5.0              # five seconds before it joined
+            _put(driver, keys.sense(RUN, rid), Sense(
+                keys.WORLD, 400, captured, 400, 10.0, pose, (0.0, 0.0), False, 0.0, False, []),
+                run_key)
+            key = keys.sense(RUN, rid)
+            wait_for(lambda: robot_side.rejected[key].get("stale") == 1, what="the replay refused")
+            _put(driver, key, Sense(keys.WORLD, 600, time.time(), 600, 15.0, pose, (0.0, 0.0),
+                                    False, 0.0, False, []), run_key)
+            wait_for(lambda: states, what="its state of the world's sensing")
+            assert [st.step for st in states] == [600]
+            assert agent.step == 600 and agent.synced
+        finally:
+            _put(driver, keys.control(RUN), Control(keys.ORCHESTRATOR, 1, time.time(), "stop",
+                                                    -1), run_key)
+            robot.join(10.0)
+    assert not robot.is_alive()

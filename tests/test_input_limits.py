@@ -607,6 +607,12 @@ def test_integers_of_thousands_of_digits_are_one_line_errors(tmp_path: Path) -> 
     assert "an integer of 5000 digits (at most 50)" in _cli_error("check", str(path))
     line = _cli_error("check", str(CONFIGS / "paper-4-agents.yaml"), "--set", f"seed={huge}")
     assert "an integer of 5000 digits (at most 50)" in line and len(line) < 500
+    hexadecimal = "0x" + "f" * 300          # 300 hex digits: a float overflows on it
+    assert "an integer of 300 digits" in _cli_error("check", str(CONFIGS / "paper-3-line.yaml"),
+                                                    "--set", f"duration={hexadecimal}")
+    with pytest.raises(ScenarioError, match="must be a finite number, got an integer of"):
+        from protocol.scenario.reader import read_number
+        read_number(16 ** 300, "duration")
     experiment = CONFIGS / "experiments" / "sensor-noise.yaml"
     assert "an integer of 5000 digits" in _cli_error("check", str(experiment), "--set",
                                                      f"seed={huge}")

@@ -147,7 +147,7 @@ def test_a_captured_message_put_on_another_key_is_rejected_and_changes_nothing(
 
     def release_once_replayed(_transport, _run: str) -> None:
         replayer[0].wait_for_line("^replayed every kind", "a replay of every kind", 60)
-        hold.toggle()
+        hold.release()
 
     try:
         result = run_fleet(s, out, show_progress=False, before_start=listen,

@@ -13,7 +13,6 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 from conftest import CONFIGS, ROOT
 from orchestrator.reference_runner import simulate
@@ -71,12 +70,24 @@ def test_a_journal_reads_back_its_whole_chunks_and_stops_at_a_damaged_one(tmp_pa
     assert read_journal(tmp_path / "damaged.journal")["t"].shape[0] == 30
     (tmp_path / "header-only.journal").write_bytes(data[:records[0]])
     assert read_journal(tmp_path / "header-only.journal") is None
-    assert recover_trajectory(tmp_path) == 80                    # the whole journal
+    assert recover_trajectory(tmp_path, ["a", "b", "c"], 0.05) == 80      # the whole journal
     assert (tmp_path / "trajectory.npz").exists() and not (tmp_path / JOURNAL_FILE).exists()
     with np.load(tmp_path / "trajectory.npz") as saved:
         assert np.array_equal(saved["pose"], rows.pose[:80])
     os.replace(tmp_path / "damaged.journal", tmp_path / JOURNAL_FILE)
-    assert recover_trajectory(tmp_path) is None       # a trajectory is there: left alone
+    assert recover_trajectory(tmp_path, ["a", "b", "c"], 0.05) is None   # a trajectory is there
+    assert not (tmp_path / JOURNAL_FILE).exists()           # and the stale journal is gone
+    with np.load(tmp_path / "trajectory.npz") as saved:
+        assert saved["pose"].shape[0] == 80
+    (tmp_path / "trajectory.npz").unlink()
+    os.replace(tmp_path / "header-only.journal", tmp_path / JOURNAL_FILE)
+    assert recover_trajectory(tmp_path, ["a", "b", "c"], 0.05) is None   # no step in it
+    assert not (tmp_path / JOURNAL_FILE).exists()
+    journal = JournalWriter(tmp_path, ["x", "y", "z"], 0.05, chunk_wall_s=3600)
+    journal.append(rows)
+    journal.close()
+    assert recover_trajectory(tmp_path, ["a", "b", "c"], 0.05) is None   # another fleet's
+    assert not (tmp_path / "trajectory.npz").exists()
 
 
 def _fleet_run(out: Path, *extra: str) -> WatchedRun:
@@ -133,8 +144,7 @@ def test_a_realtime_world_killed_mid_run_keeps_its_chunks(tmp_path) -> None:
         assert np.all(np.isfinite(saved["pose"])) and np.any(saved["pose"][-1] != 0)
 
 
-@pytest.mark.parametrize("clock", ["lockstep"])
-def test_a_world_killed_on_a_host_keeps_its_steps_too(tmp_path, clock) -> None:
+def test_a_world_killed_on_a_host_keeps_its_steps_too(tmp_path) -> None:
     """The world on a `fleet host` daemon (loopback): the orchestrator fetches its journal
     from the host and rebuilds the trajectory."""
     from test_hosts import LoopbackHosts, six_robots

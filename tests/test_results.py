@@ -290,11 +290,12 @@ def test_an_interrupted_rerun_keeps_the_previous_run_and_its_folder_can_be_repor
 def test_a_second_interrupt_gets_out_at_once_and_leaves_no_process(tmp_path) -> None:
     out = tmp_path / "run"
     with _started_run(tmp_path, out) as (proc, err_path):
-        # a stopped robot cannot act on the stop: the first Ctrl-C's stop lasts its salvage
-        # grace (1.5 s) by construction, and the second comes while it is under way
-        os.kill(json.loads((out / "pids.json").read_text())["r2"], signal.SIGSTOP)
         proc.send_signal(signal.SIGINT)
-        time.sleep(0.05)      # the first one taken before the second (signals merge)
+        # the second once the orchestrator says the first one's stop is under way (the
+        # processes take at least their Zenoh sessions' close to leave, far longer than
+        # this test takes to answer)
+        wait_for(lambda: "stopping every process" in err_path.read_text(), 10,
+                 "the first interrupt's stop", poll=0.002)
         sent = time.monotonic()
         proc.send_signal(signal.SIGINT)
         assert proc.wait(timeout=10) == 130
@@ -429,9 +430,9 @@ def test_a_disk_that_fills_up_ends_the_command_in_bounded_time(tmp_path, command
                 assert status["status"] == "completed", (size, status)
             else:
                 assert done.returncode in (1, 2), (size, done.returncode, done.stderr)
-                first = done.stderr.splitlines()[0]
-                assert first.startswith(f"fleet {command}: error: {out}") and \
-                    os.strerror(errno.ENOSPC) in first, (size, done.stderr)
+                first = done.stderr.splitlines()[0]        # the file, and why
+                assert first.startswith(f"fleet {command}: error: ") and str(out) in first \
+                    and os.strerror(errno.ENOSPC) in first, (size, done.stderr)
                 assert done.returncode == 2 or status["status"] == "failed", (size, status)
             _assert_nothing_corrupt(disk)
             if command == "run" and done.returncode != 2:      # 2: nothing was started

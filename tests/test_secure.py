@@ -227,7 +227,7 @@ def test_a_secure_run_equals_fleet_sim_and_no_intruder_gets_a_sample_in_or_out(
         proc.terminate()
         stdout, _ = proc.communicate(timeout=20)
         reports.append(json.loads(stdout.strip().splitlines()[-1]))
-        hold.toggle()
+        hold.release()
 
     try:
         result = run_fleet(s, out, show_progress=False, before_start=attack,

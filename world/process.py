@@ -158,10 +158,12 @@ class World:
         self.stage.count("corrupted", 0)
         self.alive: set[str] = set()
         self.hold_at: int | None = None
+        """Lockstep: the orchestrator holds the run before this step (until its release)."""
+        self.hold_now = False
+        """Lockstep: the orchestrator holds the run before the next step (a SIGUSR1)."""
         self.journal: JournalWriter | None = None
         """The steps done so far, appended in chunks to a file (`protocol.journal`)."""
         self.control_seq = 0            # the last control message taken (each once, in order)
-        """Lockstep: the orchestrator holds the run before this step (until its release)."""
         self.ready: set[str] = set()
         self.admission = Admission(s.steps, s.controller.exact_max_rounds
                                    if s.controller.neighbour_velocity == "exact" else 1)
@@ -286,10 +288,12 @@ class World:
         if msg.command == "start":
             self.started = True
             self.start_wall = msg.sent
+        elif msg.command == "hold" and msg.step < 0:
+            self.hold_now = True
         elif msg.command == "hold":
-            self.hold_at = max(msg.step, 0)      # -1, the next step: any step is past 0
-        elif msg.command == "release":
-            self.hold_at = None
+            self.hold_at = msg.step
+        elif msg.command == "release":         # a hold still planned is dropped too
+            self.hold_at, self.hold_now = None, False
         else:
             self.stop_requested = True
             if self.started:
@@ -434,16 +438,19 @@ class World:
                 ready_declared = True
             self.handle(self.t.poll(0.05))
 
+    def held(self, k: int) -> bool:
+        return self.hold_now or (self.hold_at is not None and k >= self.hold_at)
+
     def wait_while_held(self, k: int) -> None:
         """Lockstep: before step k, while the orchestrator holds the run there (every robot
         waits for its sensing meanwhile, as long as it takes); says so in its progress."""
-        if self.hold_at is None or k < self.hold_at:
+        if not self.held(k):
             return
         if self.journal is not None:      # the journal holds every step done while held
             self.journal.append(self.rec)
         self.publish_progress(k, detail="held", force=True)
         print(f"world: held before step {k}", flush=True)
-        while self.hold_at is not None and k >= self.hold_at:
+        while self.held(k):
             self.handle(self.t.poll(0.05))
         self.publish_progress(k, detail="released", force=True)
         print(f"world: released at step {k}", flush=True)
@@ -740,13 +747,18 @@ def main_world(s: Scenario, run: str, transport: Transport, out: Path, realtime:
         status, detail, code, raised = "error", f"{type(err).__name__}: {err}", 1, err
     try:
         with deferred_interrupts():
+            world.journal.append(world.rec)      # the last steps too, should the save fail
             problem = save_trajectory(out, world.rec.arrays(s))
+            if problem is not None and world.journal.could_make_room_for(world.rec):
+                # the journal holds every step and its space is what the .npz lacks
+                world.journal.remove()
+                problem = save_trajectory(out, world.rec.arrays(s))
     except KeyboardInterrupt as err:    # it held the signal until the trajectory was saved
         raised = raised or err
         problem, code = None, 130
     if problem is not None:
         status, detail, code = "error", problem, 1
-        world.journal.close()           # it still holds the steps that could not be saved
+        world.journal.close()           # it holds what could not be saved, if it is there
     else:
         world.journal.remove()
     body = {**world.stats(), "log_write_errors": failed_log_writes()}

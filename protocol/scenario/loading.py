@@ -99,7 +99,10 @@ def _refuse(node: yaml.Node, problem: str) -> yaml.constructor.ConstructorError:
 
 
 def _construct_int(loader: yaml.SafeLoader, node: yaml.ScalarNode) -> int:
-    digits = sum(c.isdigit() for c in node.value)
+    # the digits after a sign and a base prefix, in any base YAML 1.1 reads (0x, 0o, 0b,
+    # sexagesimal 1:30): what grows with the value
+    digits = len(node.value.lstrip("+-").removeprefix("0x").removeprefix("0o")
+                 .removeprefix("0b").replace("_", "").replace(":", ""))
     if digits > MAX_INTEGER_DIGITS:
         raise _refuse(node, f"an integer of {digits} digits (at most {MAX_INTEGER_DIGITS})")
     return yaml.constructor.SafeConstructor.construct_yaml_int(loader, node)

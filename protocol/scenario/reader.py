@@ -93,7 +93,10 @@ def read_number(value: Any, path: str, *, positive: bool = False,
                 non_negative: bool = False) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ScenarioError(path, f"expected a number, got {type_name(value)} {shown(value)}")
-    value = float(value)
+    try:
+        value = float(value)
+    except OverflowError:           # an integer beyond the floats
+        raise ScenarioError(path, f"must be a finite number, got {shown(value)}") from None
     if not math.isfinite(value):
         raise ScenarioError(path, f"must be a finite number, got {value}")
     if positive and value <= 0:
