@@ -39,11 +39,13 @@ from __future__ import annotations
 
 import copy
 import csv
+import difflib
 import fnmatch
 import hashlib
 import io
 import itertools
 import json
+import re
 import os
 import time
 from collections.abc import Sequence
@@ -209,6 +211,24 @@ def load_experiment(path: str | Path, overrides: Sequence[str] = ()) -> Experime
     return exp
 
 
+PLACEHOLDER = re.compile(r"\$\{([^}]*)\}")
+
+
+def _check_placeholders(exp: Experiment) -> None:
+    """Every `${name}` in the set, faults and process events names a sweep key; one that does
+    not is an error naming it and the closest key (it was left in, unreplaced, as text that
+    the scenario's checks then met in a comparison)."""
+    names = [k for k, _ in exp.sweep]
+    for where, value in (("set", [v for _, v in exp.overrides]), ("faults", exp.faults),
+                         ("process_events", exp.process_events)):
+        for name in PLACEHOLDER.findall(json.dumps(value)):
+            if name not in names:
+                close = difflib.get_close_matches(name, names, n=1)
+                hint = f"; did you mean ${{{close[0]}}}?" if close else ""
+                raise ScenarioError(where, f"${{{name}}} is not a sweep key (the sweep has "
+                                    f"{', '.join(names) or 'none'}){hint}")
+
+
 def _substitute(value: Any, values: dict[str, Any]) -> Any:
     if isinstance(value, str):
         for name, v in values.items():
@@ -279,6 +299,7 @@ def sets_sensing_seed(exp: Experiment) -> bool:
 
 
 def expand(exp: Experiment) -> list[RunSpec]:
+    _check_placeholders(exp)
     base = scenario_to_dict(load_scenario(exp.base))
     names = [k for k, _ in exp.sweep]
     specs = []

@@ -652,3 +652,47 @@ def test_values_in_error_messages_are_quoted_short(tmp_path: Path, raw4: dict) -
     raw = copy.deepcopy(raw4)
     raw["robots"][0]["id"] = "R" * 100_000
     assert len(str(_error(raw))) < 600
+
+
+# ---------------------------------------------------------------------------------------------
+# Messages that point at the mistake
+
+
+def test_a_misspelt_key_is_named_with_the_one_it_means(tmp_path: Path) -> None:
+    text = (CONFIGS / "paper-4-agents.yaml").read_text()
+    path = tmp_path / "gainz.yaml"
+    path.write_text(text.replace("gains:", "gainz:", 1))
+    with pytest.raises(ScenarioError, match=r"gains: missing required key \(is 'gainz' meant "
+                       r"to be it\?\)"):
+        load_scenario(path)
+    path.write_text(text.replace("robot_radius:", "robot_raduis:", 1))   # one with a default
+    with pytest.raises(ScenarioError, match=r"robot_raduis: unknown key \(did you mean "
+                       r"'robot_radius'\? known here: "):
+        load_scenario(path)
+
+
+def test_a_key_made_by_set_is_blamed_on_the_set_not_the_file() -> None:
+    with pytest.raises(ScenarioError, match=r"paper-4-agents.yaml: gainz: unknown key \(did "
+                       r"you mean 'gains'\?.*\) \(from --set 'gainz.gamma=2'\)$"):
+        load_scenario(CONFIGS / "paper-4-agents.yaml", ["gainz.gamma=2"])
+    with pytest.raises(ScenarioError) as caught:        # a key the file has: the file's error
+        load_scenario(CONFIGS / "paper-4-agents.yaml", ["gains.gamma=-1"])
+    assert "from --set" not in str(caught.value)
+
+
+def test_an_experiment_given_to_run_or_sim_says_what_it_is() -> None:
+    experiment = str(CONFIGS / "experiments" / "sensor-noise.yaml")
+    for command in ("run", "sim"):
+        line = _cli_error(command, experiment)
+        assert "this is an experiment" in line and "fleet experiment FILE" in line, line
+
+
+def test_a_placeholder_that_is_not_a_sweep_key_is_named(tmp_path: Path) -> None:
+    text = (CONFIGS / "experiments" / "sensor-noise.yaml").read_text()
+    base = str((CONFIGS / "experiments" / "sensor-noise.yaml").parent)
+    typo = tmp_path / "typo.yaml"
+    typo.write_text(text.replace("${noise_std_m}", "${noise_stdm}")
+                    .replace("base: ../", f"base: {base}/../"))
+    with pytest.raises(ScenarioError, match=r"faults: \$\{noise_stdm\} is not a sweep key "
+                       r"\(the sweep has noise_std_m\); did you mean \$\{noise_std_m\}\?"):
+        load_experiment(typo)

@@ -17,10 +17,12 @@ from protocol.scenario.parse import parse_scenario
 from protocol.scenario.spec import Scenario
 
 
-def apply_override(data: dict[str, Any], assignment: str, source: str) -> None:
+def apply_override(data: dict[str, Any], assignment: str, source: str) -> str | None:
     """Set one `key.path=value` in the raw mapping. The value is read as YAML (`0.05`, `true`,
     `[1, 2]`, `exact`). List items are addressed by index (`robots.0.pose`) or, for robots, by
-    id (`robots.r2.pose`). Unknown keys are left for the validator to name."""
+    id (`robots.r2.pose`). Unknown keys are left for the validator to name; the path of the
+    first key the assignment made (None: it only changed keys already there), so that an
+    error about it can name the `--set` rather than the file."""
     if "=" not in assignment:
         raise ScenarioError("", f"--set {shown(assignment)}: expected key.path=value", source)
     path, _, text = assignment.partition("=")
@@ -33,6 +35,7 @@ def apply_override(data: dict[str, Any], assignment: str, source: str) -> None:
         raise ScenarioError(path, f"--set value {shown(text)} is not valid YAML "
                             f"({yaml_problem(err)})", source) from None
     node: Any = data
+    made: str | None = None
     for depth, key in enumerate(keys):
         last = depth == len(keys) - 1
         where = ".".join(keys[: depth + 1])
@@ -46,6 +49,8 @@ def apply_override(data: dict[str, Any], assignment: str, source: str) -> None:
             else:
                 node = node[index]
         elif isinstance(node, dict):
+            if made is None and key not in node:
+                made = where
             if last:
                 node[key] = value
             else:
@@ -53,6 +58,7 @@ def apply_override(data: dict[str, Any], assignment: str, source: str) -> None:
         else:
             raise ScenarioError(where, f"--set: cannot descend into a {type(node).__name__}",
                                 source)
+    return made
 
 
 def yaml_problem(err: yaml.YAMLError) -> str:
@@ -295,6 +301,16 @@ def _parse(raw: bytes, overrides: list[str] | tuple[str, ...], source: str) -> S
     if not isinstance(data, dict):
         raise ScenarioError("", f"the top level must be a mapping, got {type(data).__name__}",
                             source)
+    made = {}
     for assignment in overrides:
-        apply_override(data, assignment, source)
-    return parse_scenario(data, source)
+        path = apply_override(data, assignment, source)
+        if path is not None:
+            made[path] = assignment
+    try:
+        return parse_scenario(data, source)
+    except ScenarioError as err:
+        for path, assignment in made.items():    # a key the file does not have: the --set's
+            if err.key_path == path or err.key_path.startswith(path + "."):
+                raise ScenarioError(err.key_path, f"{err.reason} (from --set "
+                                    f"{shown(assignment)})", source) from None
+        raise

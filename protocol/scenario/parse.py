@@ -43,6 +43,9 @@ def parse_scenario(data: Any, source: str = "<scenario>") -> Scenario:
 
 
 def _parse_scenario(data: Any) -> Scenario:
+    if isinstance(data, dict) and "base" in data and "robots" not in data:
+        raise ScenarioError("", "this is an experiment (a base scenario and no robots of its "
+                            "own): run it with `fleet experiment FILE`")
     root = MappingReader(data, "")
     schema = _parse_schema(root)
     name = _parse_name(root)

@@ -33,7 +33,9 @@ class MappingReader:
         self.used.add(key)
         if key not in self.value:
             if default is ...:
-                raise ScenarioError(self.sub(key), "missing required key")
+                close = _closest(key, [k for k in self.value if isinstance(k, str)])
+                hint = f" (is {shown(close)} meant to be it?)" if close else ""
+                raise ScenarioError(self.sub(key), f"missing required key{hint}")
             return default
         return self.value[key]
 
@@ -82,7 +84,19 @@ class MappingReader:
         if unknown:
             key = unknown[0]
             known = sorted(self.used)
-            raise ScenarioError(self.sub(str(key)), f"unknown key (known here: {', '.join(known)})")
+            close = _closest(str(key), known)
+            hint = f"did you mean {close!r}? " if close else ""
+            raise ScenarioError(self.sub(str(key)), f"unknown key ({hint}known here: "
+                                f"{', '.join(known)})")
+
+
+def _closest(key: str, candidates: list[str]) -> str | None:
+    """The candidate a misspelt key most likely meant (difflib's ratio of at least 0.75)."""
+    import difflib
+    if len(key) > 200:
+        return None
+    close = difflib.get_close_matches(key, candidates, n=1, cutoff=0.75)
+    return close[0] if close else None
 
 
 def type_name(value: Any) -> str:
