@@ -32,10 +32,35 @@ def _add_scenario_args(p: argparse.ArgumentParser,
                         "--set robots.r2.pose=[0,1,0] (repeatable)")
 
 
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+    try:
+        return f"{version('formation-lab')} (formation-lab)"
+    except PackageNotFoundError:
+        return "(formation-lab, not installed)"
+
+
+def default_run_folder(name: str, overrides: list[str] | tuple[str, ...]) -> Path:
+    """`runs/<name>`, or for a run with `--set` a folder of its own, named by the overrides
+    (`runs/<name>--dt=0.05`; long or odd ones shortened, with a digest that keeps them
+    apart): following a hint to try `--set ...` never replaces the plain run's results."""
+    if not overrides:
+        return Path("runs") / name
+    import hashlib
+    import re
+    joined = "--".join(overrides)
+    slug = re.sub(r"[^A-Za-z0-9._=+-]+", "_", joined).strip("._")
+    if len(slug) > 60 or slug != joined:
+        digest = hashlib.blake2b(joined.encode(), digest_size=3).hexdigest()
+        slug = f"{slug[:60]}-{digest}"
+    return Path("runs") / f"{name}--{slug}"
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="fleet", description="Distributed formation-tracking lab for differential-drive "
         "robots.")
+    parser.add_argument("--version", action="version", version=f"fleet {_version()}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     check = sub.add_parser("check", help="validate a scenario or experiment file without "
@@ -357,7 +382,7 @@ def _cmd_sim(args: argparse.Namespace) -> int:
         raise ScenarioError("--record-every", f"must be at least 1, got {args.record_every}")
     check_run_memory(s, args.max_memory, str(args.config), args.record_every)
     _print_warnings(s)
-    out = args.out or Path("runs") / s.name
+    out = args.out or default_run_folder(s.name, args.overrides)
     folder = RunFolder.open(out, estimated_trajectory_bytes(s) // args.record_every)
     # a child loads the plotting code while this process simulates, then draws the figures
     # while this one writes the metrics, the run folder and the recording (two cores)
@@ -514,7 +539,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print("fleet run: the world compiles its kernels on this first run (~30 s, once)",
               file=sys.stderr, flush=True)
     interrupt_on_signals()
-    out = args.out or Path("runs") / s.name
+    out = args.out or default_run_folder(s.name, args.overrides)
     mode = "realtime" if args.realtime else "lockstep"
     if not args.quiet:
         print(f"fleet run: {s.name}: {len(s.robots)} robot processes + world, {mode}, "
@@ -576,6 +601,8 @@ def _run_and_report(s, out: Path, args: argparse.Namespace, dashboard, outputs, 
             print(f"  dashboard still serving at {dashboard.url}  (Ctrl-C to stop)", flush=True)
             while result.dashboard.poll() is None:
                 time.sleep(0.2)
+    except KeyboardInterrupt:       # the run is complete: leaving its dashboard is no failure
+        print("fleet run: stopped serving the dashboard", file=sys.stderr)
     finally:
         if result.dashboard is not None:
             from orchestrator.hosts import stop_all

@@ -190,6 +190,9 @@ def compute_metrics(s: Scenario, arrays: dict[str, np.ndarray], wall_s: float,
         "leader_tracking_error_final": m.last_tracking,
         "leader_tracking_error_max_after_startup": m.tracking_max,
         "min_clearance": m.min_clearance,
+        "min_clearance_is": "the least distance to the nearest obstacle or robot minus its "
+                            "security distance sigma [m]; below 0 is inside a security "
+                            "circle, not a contact (collisions counts those)",
         "collisions": m.collisions,
         "max_dv": m.max_dv,
         "max_dw": m.max_dw,
@@ -228,7 +231,9 @@ def summary_table(m: dict[str, Any]) -> str:
         ("final virtual centre", "({:.4f}, {:.4f}) m".format(*m["final_virtual_centre"])),
         ("final formation spread", f"{m['final_formation_spread']:.4f} m"),
         ("leader tracking error (final)", f"{m['leader_tracking_error_final']:.4f} m"),
-        ("min clearance", f"{m['min_clearance']:.4f} m"),
+        ("min clearance (distance - sigma)", f"{m['min_clearance']:.4f} m"
+         + (" (inside a security circle; collisions counts contacts)"
+            if m["min_clearance"] < 0 else "")),
         ("collisions", str(m["collisions"])),
         ("max |dv| / |domega| per step", f"{m['max_dv']:.4f} m/s / {m['max_dw']:.4f} rad/s"
          " (applied)"),

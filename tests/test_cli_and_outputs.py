@@ -125,3 +125,68 @@ def test_help_on_every_subcommand(command) -> None:
     result = subprocess.run([sys.executable, "-m", "orchestrator.cli", *command, "--help"],
                             cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert result.returncode == 0 and "usage: fleet" in result.stdout
+
+
+def _fleet_in(cwd, *args: str, timeout: float = 120) -> subprocess.CompletedProcess:
+    import os
+    return subprocess.run([sys.executable, "-m", "orchestrator.cli", *args], cwd=cwd,
+                          capture_output=True, text=True, timeout=timeout,
+                          env={**os.environ, "PYTHONPATH": str(ROOT)})
+
+
+def test_a_run_with_set_gets_a_folder_of_its_own(tmp_path) -> None:
+    """Following a hint to try `--set ...` leaves the plain run's folder as it was."""
+    line = str(CONFIGS / "paper-3-line.yaml")
+    plain = _fleet_in(tmp_path, "sim", line, "--quiet", "--no-recording", "--no-figures")
+    assert plain.returncode == 0, plain.stderr
+    before = (tmp_path / "runs" / "paper-3-line" / "trajectory.npz").read_bytes()
+    tried = _fleet_in(tmp_path, "sim", line, "--set", "controller.transition=literal",
+                      "--no-recording", "--no-figures")
+    assert tried.returncode == 0, tried.stderr
+    assert "->  runs/paper-3-line--controller.transition=literal" in tried.stdout
+    assert (tmp_path / "runs" / "paper-3-line" / "trajectory.npz").read_bytes() == before
+    odd = _fleet_in(tmp_path, "check", line, "--set", "robots.r2.pose=[0, 1, 0]")
+    assert odd.returncode == 0
+    from orchestrator.cli import default_run_folder
+    folder = default_run_folder("x", ["robots.r2.pose=[0, 1, 0]", "dt=0.05"])
+    assert folder.parent.name == "runs" and "/" not in folder.name and " " not in folder.name
+    assert folder != default_run_folder("x", ["robots.r2.pose=[0,_1,_0]", "dt=0.05"])
+
+
+def test_clearance_says_what_it_is_and_the_version_is_printed(tmp_path) -> None:
+    done = _fleet_in(tmp_path, "sim", str(CONFIGS / "paper-10-agents.yaml"), "--out",
+                     str(tmp_path / "run"), "--no-recording", "--no-figures")
+    assert done.returncode == 0, done.stderr
+    row = next(line for line in done.stdout.splitlines() if "min clearance" in line)
+    assert "min clearance (distance - sigma)" in row and "inside a security circle" in row
+    metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert metrics["min_clearance"] < 0 and "minus its security distance sigma" in \
+        metrics["min_clearance_is"]
+    version = _fleet_in(tmp_path, "--version")
+    assert version.returncode == 0 and version.stdout.startswith("fleet 0.1.0")
+
+
+def test_leaving_a_finished_runs_dashboard_exits_0(tmp_path) -> None:
+    """`fleet run --web`, then Ctrl-C once the run is done and its dashboard still serves (the
+    documented way to stop serving): exit 0, as status.json says completed."""
+    import os
+    import signal
+    from orchestrator.hosts import free_ports
+    from watched_run import WatchedRun
+    web_port, grpc_port = free_ports(2)
+    out = tmp_path / "run"
+    run = WatchedRun(subprocess.Popen(
+        [sys.executable, "-m", "orchestrator.cli", "run", str(CONFIGS / "paper-3-line.yaml"),
+         "--set", "duration=1", "--web", "--web-port", str(web_port), "--grpc-port",
+         str(grpc_port), "--out", str(out), "--no-figures"], cwd=ROOT,
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True),
+        stream=None)
+    try:
+        run.wait_for_line("dashboard still serving", "the finished run's dashboard", 120)
+        run.proc.send_signal(signal.SIGINT)
+        code = run.wait(30)
+    finally:
+        if run.proc.poll() is None:
+            os.killpg(run.proc.pid, signal.SIGKILL)
+    assert code == 0, run.stderr()
+    assert json.loads((out / "status.json").read_text())["status"] == "completed"

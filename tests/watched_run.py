@@ -23,7 +23,7 @@ class WatchedRun:
 
     def __init__(self, proc: subprocess.Popen, stream=None) -> None:
         self.proc = proc
-        self.stream = stream if stream is not None else proc.stderr
+        self.stream = stream if stream is not None else (proc.stderr or proc.stdout)
         self.lines: list[str] = []
         self._changed = threading.Condition()
         self._reader = threading.Thread(target=self._read, daemon=True)
