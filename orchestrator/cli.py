@@ -103,6 +103,10 @@ def build_parser() -> argparse.ArgumentParser:
                           "releases it (the result does not change)")
     run.add_argument("--hold-at", type=int, default=None, metavar="STEP",
                      help="lockstep: hold the run before step STEP (released by SIGUSR1)")
+    run.add_argument("--pace", type=float, default=0.0, metavar="X",
+                     help="lockstep: at most X times real time (--pace 1 to watch a dashboard "
+                          "as it runs; the result does not change; default: as fast as it "
+                          "can)")
     run.add_argument("--zenoh-config", type=Path, default=None, metavar="FILE",
                      help="Zenoh JSON5 config every process starts from (endpoints are set "
                           "on top of it)")
@@ -504,6 +508,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print("fleet run: error: --secure and --insecure exclude each other", file=sys.stderr)
         return EXIT_CONFIG_ERROR
     hold_at = args.hold_at
+    if args.pace and args.realtime:
+        print("fleet run: error: --pace paces a lockstep run; a realtime run is at real time "
+              "already", file=sys.stderr)
+        return EXIT_CONFIG_ERROR
+    if not (0 <= args.pace <= 1000) or args.pace != args.pace:
+        print(f"fleet run: error: --pace {args.pace:g}: give a number from 0 (as fast as it "
+              f"can) to 1000", file=sys.stderr)
+        return EXIT_CONFIG_ERROR
     if (args.hold or hold_at is not None) and args.realtime:
         print("fleet run: error: --hold/--hold-at hold a lockstep run; a realtime run follows "
               "the wall clock", file=sys.stderr)
@@ -582,7 +594,7 @@ def _run_and_report(s, out: Path, args: argparse.Namespace, dashboard, outputs, 
                            start_timeout=args.start_timeout, show_progress=not args.quiet,
                            dashboard=dashboard, extra_outputs=outputs, hosts=hosts,
                            listen=args.listen, connect=args.connect,
-                           certs=args.certs if secure else None, hold=hold)
+                           certs=args.certs if secure else None, hold=hold, pace=args.pace)
     except FleetError as err:
         print(f"fleet run: error: {err}", file=sys.stderr)
         if err.saved:

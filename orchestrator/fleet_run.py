@@ -260,8 +260,11 @@ class FleetRun:
                  extra_outputs: Callable[[Path, FleetResult], None] | None = None,
                  hosts: dict[str, Host] | None = None, listen: str | None = None,
                  connect: tuple[str, ...] | list[str] = (), certs: Path | None = None,
-                 hold: HoldSwitch | None = None) -> None:
+                 hold: HoldSwitch | None = None, pace: float = 0.0) -> None:
         self.s = s
+        self.pace = pace
+        """Lockstep: the world steps at most this many times real time (0: as fast as it
+        can), so that a dashboard can be watched."""
         self.hold = hold
         """Lockstep: where the run is first held, and the SIGUSR1s that hold and release it."""
         self.held_at: int | None = None               # the world said it holds before it
@@ -340,7 +343,7 @@ class FleetRun:
         orchestrator = endpoint.get(keys.ORCHESTRATOR, "")
         specs = {keys.WORLD: spec(keys.WORLD, "world", [orchestrator],
                                   out=str(self.out) if self._is_local(keys.WORLD) else None,
-                                  frames=self.dashboard is not None)}
+                                  frames=self.dashboard is not None, pace=self.pace)}
         if self.dashboard is not None:
             d = self.dashboard
             specs[keys.DASHBOARD] = spec(
@@ -1070,7 +1073,8 @@ def run_fleet(s: Scenario, out: Path, *, realtime: bool = False, host: Host | No
               hosts: dict[str, Host] | None = None, listen: str | None = None,
               connect: tuple[str, ...] | list[str] = (),
               extra_outputs: Callable[[Path, FleetResult], None] | None = None,
-              certs: Path | None = None, hold: HoldSwitch | None = None) -> FleetResult:
+              certs: Path | None = None, hold: HoldSwitch | None = None,
+              pace: float = 0.0) -> FleetResult:
     """Run the scenario as processes. Raises OutputError (before anything runs) for an `out`
     that cannot be used, FleetError with a clear message on failure and FleetInterrupted on
     SIGINT/SIGTERM, after saving what it could (their `saved` says what, where); in every case
@@ -1081,13 +1085,14 @@ def run_fleet(s: Scenario, out: Path, *, realtime: bool = False, host: Host | No
     once every process is ready, before the start. `extra_outputs(folder, result)` writes more of a completed run into its folder before the
     results are put in place (an OSError fails the run). `certs`: a secure run with the
     certificates of that folder (`fleet certs`). `hold`: a lockstep run held
-    before a step from its start and by SIGUSR1 (`orchestrator.hold`)."""
+    before a step from its start and by SIGUSR1 (`orchestrator.hold`). `pace`: a lockstep
+    run at most this many times real time."""
     return FleetRun(s, out, realtime=realtime, host=host or LocalHost(),
                     zenoh_config=zenoh_config, start_timeout=start_timeout,
                     show_progress=show_progress, dashboard=dashboard,
                     after_start=after_start, before_start=before_start,
                     extra_outputs=extra_outputs, hosts=hosts, listen=listen,
-                    connect=connect, certs=certs, hold=hold).execute()
+                    connect=connect, certs=certs, hold=hold, pace=pace).execute()
 
 
 def _describe(failure: BaseException) -> str:

@@ -49,6 +49,8 @@ class ProcessSpec:
     listen: str = ""
     """Filled in by the host that starts it: an endpoint of that host."""
     realtime: bool = False
+    pace: float = 0.0
+    """The world in lockstep: at most this many times real time (0: as fast as it can)."""
     join: bool = False
     start_timeout: float = 60.0
     frames: bool = False
@@ -121,11 +123,12 @@ class ProcessSpec:
                  "connect", "tls/ endpoints only in a secure run")
         for field in ("realtime", "join", "frames", "web", "native", "secure"):
             need(isinstance(getattr(self, field), bool), field, "a bool")
-        for field in ("start_timeout", "clock_offset_s"):
+        for field in ("start_timeout", "clock_offset_s", "pace"):
             value = getattr(self, field)
             need(isinstance(value, (int, float)) and not isinstance(value, bool)
                  and math.isfinite(value), field, "a finite number")
         need(0 < self.start_timeout <= 3600, "start_timeout", "in (0, 3600] s")
+        need(0 <= self.pace <= 1000, "pace", "in [0, 1000] (0: as fast as it can)")
         for field in ("web_port", "grpc_port"):
             value = getattr(self, field)
             need(isinstance(value, int) and not isinstance(value, bool) and 0 < value < 65536,
@@ -169,6 +172,8 @@ def process_args(spec: ProcessSpec) -> list[str]:
         argv += ["--out", spec.out]
         if spec.frames:
             argv.append("--frames")
+        if spec.pace:
+            argv += ["--pace", repr(float(spec.pace))]
     if spec.role == "dashboard":
         argv += ["--web-port", str(spec.web_port), "--grpc-port", str(spec.grpc_port),
                  "--bind", spec.bind] + (["--web"] if spec.web else []) + (

@@ -621,3 +621,19 @@ def test_a_stopped_process_is_not_waited_for_at_the_end(tmp_path) -> None:
     assert stopped.poll() == -signal.SIGKILL
     assert polite.poll() == 0                  # it ended by itself, within its grace
     assert took < 30.0 / 2, took               # not the grace, which a stopped one cannot use
+
+
+def test_a_paced_lockstep_run_takes_its_time_and_equals_the_reference(tmp_path) -> None:
+    """`--pace 2`: 2 s of the 3-robot line take the world at least 1 s of wall time, however
+    fast the machine (the pace is a floor: a slower machine only makes it longer), and the
+    result is the reference bit for bit. A realtime run is not paced (refused)."""
+    s = load_scenario(CONFIGS / "paper-3-line.yaml", ["duration=2"])
+    result = run_fleet(s, tmp_path / "run", show_progress=False, pace=2.0)
+    _assert_equal_to_sim(s, tmp_path / "run")
+    assert result.stats["processes"]["world"]["wall_s"] >= 2.0 / 2 - s.dt / 2
+    refused = subprocess.run([sys.executable, "-m", "orchestrator.cli", "run",
+                              str(CONFIGS / "paper-3-line.yaml"), "--realtime", "--pace", "1",
+                              "--out", str(tmp_path / "rt")], cwd=ROOT, capture_output=True,
+                             text=True, timeout=60)
+    assert refused.returncode == 2 and "a realtime run is at real time already" in \
+        refused.stderr, refused.stderr

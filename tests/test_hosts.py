@@ -205,7 +205,8 @@ def test_a_host_refuses_what_is_not_a_typed_request(tmp_path) -> None:
     good = ProcessSpec("run-1", "r1", "agent", ("tcp/127.0.0.1:7000",)).to_wire()
     for bad in ({**good, "role": "sh"}, {**good, "connect": ["; rm -rf /"]},
                 {**good, "scenario": "/etc/passwd"}, {**good, "name": "../x"},
-                {**good, "start_timeout": float("nan")}, {**good, "version": 0}):
+                {**good, "start_timeout": float("nan")}, {**good, "version": 0},
+                {**good, "pace": -1.0}, {**good, "pace": float("inf")}):
         with pytest.raises(SpecError):
             ProcessSpec.from_wire(bad)
     assert ProcessSpec.from_wire(good).scenario is None      # never a path from the wire

@@ -15,6 +15,9 @@ def build_parser(prog: str = "fleet world") -> argparse.ArgumentParser:
     parser.add_argument("--out", type=Path, required=True, help="run folder for trajectory.npz")
     parser.add_argument("--frames", action="store_true",
                         help="publish a whole-fleet frame per step for a dashboard")
+    parser.add_argument("--pace", type=float, default=0.0, metavar="X",
+                        help="lockstep: step at most X times real time (default 0: as fast as "
+                             "it can)")
     add_process_args(parser)
     return parser
 
@@ -26,7 +29,8 @@ def main(argv: list[str] | None = None) -> int:
     from protocol.shell import run_process
     from world.process import main_world
     return run_process("world", args, lambda s, transport: main_world(
-        s, args.run, transport, args.out, args.realtime, args.start_timeout, args.frames),
+        s, args.run, transport, args.out, args.realtime, args.start_timeout, args.frames,
+        args.pace),
         direct=not args.realtime)
 
 

@@ -38,11 +38,21 @@ class LockstepClock:
     rejoins_on_ready = False
     """A returning robot is let back at its event's step (`World.nemesis`), not on its token."""
 
+    def __init__(self, step_wall_s: float = 0.0) -> None:
+        self.step_wall_s = step_wall_s
+        """Paced (`--pace`): the least wall time a step takes [s] (0: none)."""
+        self.due = 0.0
+
     def begin(self, world: "World") -> None:
-        pass
+        self.due = time.monotonic()
 
     def process_faults(self, world: "World", k: int) -> None:
         world.wait_while_held(k)
+        if self.step_wall_s:
+            # not before its time; after a hold (or a slow step) the pace goes on from now,
+            # rather than rushing to make up for it
+            world.wait_until(self.due)
+            self.due = max(self.due, time.monotonic()) + self.step_wall_s
         world.nemesis(k)
 
     def collect(self, world: "World", k: int) -> None:

@@ -438,6 +438,11 @@ class World:
                 ready_declared = True
             self.handle(self.t.poll(0.05))
 
+    def wait_until(self, due: float) -> None:
+        """Lockstep, paced: until the monotonic time `due`, taking what comes meanwhile."""
+        while (left := due - time.monotonic()) > 0:
+            self.handle(self.t.poll(min(left, 0.05)))
+
     def held(self, k: int) -> bool:
         return self.hold_now or (self.hold_at is not None and k >= self.hold_at)
 
@@ -724,11 +729,12 @@ def _percentiles_ms(values: list[float]) -> dict[str, float]:
 
 
 def main_world(s: Scenario, run: str, transport: Transport, out: Path, realtime: bool,
-               start_timeout: float, frames: bool = False) -> int:
+               start_timeout: float, frames: bool = False, pace: float = 0.0) -> int:
     """Run the world; whatever ends the run (its end, an error, a stop, SIGTERM/SIGINT, a bug)
     the trajectory of the steps done is saved. A trajectory that cannot be written is the
     world's error, reported to the orchestrator by path and reason."""
-    clock: Clock = RealtimeClock(s.dt, len(s.robots)) if realtime else LockstepClock()
+    clock: Clock = RealtimeClock(s.dt, len(s.robots)) if realtime else LockstepClock(
+        s.dt / pace if pace > 0 else 0.0)
     stage = ReceiveShim(FaultSchedule.from_scenario(s), realtime)
     world = World(s, run, transport, clock, stage, frames)
     world.journal = JournalWriter(out, list(s.robot_ids), s.dt)
