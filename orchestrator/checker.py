@@ -26,7 +26,8 @@ from protocol.scenario.spec import Scenario
 @dataclass(frozen=True)
 class CheckOptions:
     clearance_tolerance: float = 0.05
-    """How far inside a security distance a robot may get [m]."""
+    """How much deeper inside a security distance than the run without faults a robot may get
+    (or than the security distance itself, without that run) [m]."""
     reconverge_within: float = 20.0
     """The formation must be back within this long after the last fault heals [s]."""
     spread_threshold: float = 0.05
@@ -43,6 +44,8 @@ class Property:
     """None: the property does not apply to this run (e.g. nothing to re-converge from)."""
     figure: float | int | None
     detail: str
+    limit: float | None = None
+    """The bound the figure was held to, where it has one."""
 
 
 History = list[dict[str, Any]]
@@ -56,6 +59,8 @@ class Recorded:
     history: History
     arrays: dict[str, np.ndarray]
     options: CheckOptions = field(default_factory=CheckOptions)
+    fault_free_clearance: float | None = None
+    """The smallest clearance of the same scenario without its faults, where it is known."""
 
     def entries(self, event: str) -> History:
         return [e for e in self.history if e.get("event") == event]
@@ -115,11 +120,24 @@ def no_collision(run: Recorded) -> Property:
                     "contact events between robot bodies and obstacles")
 
 
+def clearance_limit(tolerance: float, fault_free: float | None) -> float:
+    """The least clearance a run may have: no deeper inside a security circle than the same
+    scenario without faults gets by itself (the law regulates the distance to sigma, and may
+    dip under it on its own), by more than `tolerance`; a run that stays outside every
+    security circle passes whatever the run without faults did."""
+    return min(0.0, fault_free if fault_free is not None else 0.0) - tolerance
+
+
 def clearance(run: Recorded) -> Property:
     tolerance = run.options.clearance_tolerance
     smallest = run.metrics["min_clearance"]
-    return Property("clearance", smallest >= -tolerance, round(smallest, 4),
-                    f"smallest clearance >= -{tolerance} m")
+    base = run.fault_free_clearance
+    limit = clearance_limit(tolerance, base)
+    against = (f"the run without faults: {base:.4f} m" if base is not None
+               else "no run without faults to compare with")
+    return Property("clearance", smallest >= limit, round(smallest, 4),
+                    f"smallest clearance (distance - sigma) >= {limit:.4f} m: {tolerance} m "
+                    f"below the lower of 0 and {against}", round(limit, 4))
 
 
 def reconverges(run: Recorded) -> Property:
@@ -143,6 +161,9 @@ def no_velocity_jump_outside_faults(run: Recorded) -> Property:
     for start, stop in run.windows:
         in_window |= (t >= start) & (t < stop)
     quiet = (~in_window[:-1]) & (~in_window[1:]) & (t[:-1] >= s.metrics.startup_window)
+    if not quiet.any():
+        return Property("no_velocity_jump_outside_faults", None, None, "not applicable: "
+                        "faults act over the whole run after start-up (nothing outside them)")
     applied = run.arrays.get("cmd_applied", run.arrays["cmd"])     # what the robots did
     accel = np.abs(np.diff(applied[..., 0], axis=0))[quiet] / s.dt
     worst = float(accel.max(initial=0.0))
@@ -225,8 +246,11 @@ PROPERTIES: tuple[Callable[[Recorded], Property | None], ...] = (
 
 
 def check(s: Scenario, history: History, arrays: dict[str, np.ndarray],
-          options: CheckOptions = CheckOptions()) -> list[Property]:
-    run = Recorded(s, history, arrays, options)
+          options: CheckOptions = CheckOptions(),
+          fault_free_clearance: float | None = None) -> list[Property]:
+    """`fault_free_clearance`: the smallest clearance of `s` without its faults and process
+    events (the clearance property is held to it)."""
+    run = Recorded(s, history, arrays, options, fault_free_clearance)
     return [p for prop in PROPERTIES if (p := prop(run)) is not None]
 
 

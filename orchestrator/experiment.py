@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import copy
 import csv
+import dataclasses
 import difflib
 import fnmatch
 import hashlib
@@ -67,6 +68,7 @@ from orchestrator.nemesis import as_lines, in_process_ops
 from protocol.scenario.errors import ScenarioError, shown
 from protocol.scenario.parse import parse_scenario
 from protocol.scenario.serialise import scenario_to_dict
+from protocol.scenario.spec import Scenario
 from protocol.atomic_files import write_text
 from protocol.scenario.loading import apply_override, load_scenario, read_yaml, yaml_problem
 
@@ -335,6 +337,23 @@ def select_runs(specs: list[RunSpec], patterns: Sequence[str], source: str) -> l
     return chosen
 
 
+_FAULT_FREE: dict[str, float | None] = {}
+"""fault_free_clearance per scenario (as JSON), in this process."""
+
+
+def fault_free_clearance(s: Scenario) -> float | None:
+    """The smallest clearance of `s` without its faults and process events (`fleet sim`, once
+    per such scenario in a process): what the checker's clearance is held to."""
+    from orchestrator.reference_runner import simulate
+    plain = dataclasses.replace(s, faults=(), process_events=())
+    key = json.dumps(scenario_to_dict(plain), sort_keys=True)
+    if key not in _FAULT_FREE:
+        trajectory = simulate(plain)
+        _FAULT_FREE[key] = compute_metrics(plain, trajectory.arrays(),
+                                           trajectory.wall_s)["min_clearance"]
+    return _FAULT_FREE[key]
+
+
 def _row(spec: RunSpec, metrics: dict[str, Any], checks: list[dict[str, Any]],
          metric_names: tuple[str, ...], run_s: float | None) -> dict[str, Any]:
     """A run's row of results.csv from what its folder holds (metrics.json, check.json), so a
@@ -342,7 +361,10 @@ def _row(spec: RunSpec, metrics: dict[str, Any], checks: list[dict[str, Any]],
     return {"label": spec.label, **spec.values, "seed": spec.seed,
             "sensing.seed": (spec.scenario.get("sensing") or {}).get("seed"),
             **{name: metrics.get(name) for name in dict.fromkeys(metric_names + DEFAULT_METRICS)},
-            **{f"check.{c['name']}": c["passed"] for c in checks},
+            **{f"check.{c['name']}": "n/a" if c["passed"] is None else c["passed"]
+               for c in checks},
+            **{"clearance_limit": c.get("limit") for c in checks
+               if c["name"] == "clearance"},
             "run_s": run_s}
 
 
@@ -383,7 +405,7 @@ def _run_spec(args: tuple[RunSpec, str, str, CheckOptions, tuple[str, ...], bool
                      arrays: dict[str, np.ndarray], metrics: dict[str, Any]) -> None:
         """check.json, and the check appended to history.jsonl, into the run's folder before
         it is put in place."""
-        properties = check(s, history, arrays, options)
+        properties = check(s, history, arrays, options, fault_free_clearance(s))
         write_json(folder / "check.json", as_dicts(properties))
         log = HistoryLog(folder / HISTORY_FILE)
         log.append({"event": "check", "properties": as_dicts(properties)})
@@ -663,7 +685,9 @@ def sweep_figure(exp: Experiment, rows: list[dict[str, Any]], metric: str):
         ax.set_xticks(range(len(order)), [str(x) for x in order])
     scaled = [v * y_factor for v in found] or [0.0]
     if metric == "min_clearance":
-        limit = -exp.check.clearance_tolerance * y_factor
+        limits = [float(r["clearance_limit"]) for r in rows
+                  if r.get("clearance_limit") is not None]
+        limit = (min(limits) if limits else -exp.check.clearance_tolerance) * y_factor
         ax.axhline(0.0, color="#999999", lw=0.8, ls=":",
                    label="security distance reached (0)")
         ax.axhline(limit, color="#d62828", lw=1.0, ls="--",

@@ -472,3 +472,49 @@ def test_sweep_plots_have_units_start_at_zero_and_say_what_the_bars_are(tmp_path
               if "checker limit" in line.get_label()]
     assert limits == [-50.0]
     assert clearance.get_ylim()[0] < -50.0
+
+
+def test_the_checkers_verdicts_are_justified_by_the_scenario() -> None:
+    """Clearance is held to the same scenario without faults (the 10-agent case dips 0.119 m
+    inside a security circle on its own: a zero-noise baseline must pass, and the limit says
+    why); a property with nothing to judge says so instead of passing by default."""
+    s = load_scenario(CONFIGS / "paper-3-line.yaml", ["duration=40", "obstacles=[]"])
+    arrays = _arrays(s, 0.0, 0)
+    arrays["clearance"] = np.full_like(arrays["clearance"], 1.0)
+    arrays["clearance"][100, 1] = -0.12
+    by_name = {p.name: p for p in check(s, [], arrays, fault_free_clearance=-0.119)}
+    assert by_name["clearance"].passed is True
+    assert by_name["clearance"].limit == pytest.approx(-0.169)
+    assert "the run without faults: -0.1190 m" in by_name["clearance"].detail
+    deeper = {p.name: p for p in check(s, [], arrays, fault_free_clearance=-0.05)}
+    assert deeper["clearance"].passed is False              # 0.07 m deeper than without faults
+    clear = {p.name: p for p in check(s, [], arrays, fault_free_clearance=0.4)}
+    assert clear["clearance"].limit == pytest.approx(-0.05)   # 0 - tolerance, not 0.35
+    assert {p.name: p for p in check(s, [], arrays)}["clearance"].passed is False
+    everywhere = {p.name: p for p in check(s, [_fault(0.0, None)], arrays)}
+    jump = everywhere["no_velocity_jump_outside_faults"]
+    assert jump.passed is None and jump.detail.startswith("not applicable")
+
+
+def test_a_zero_noise_baseline_passes_and_a_verdict_that_does_not_apply_says_n_a(
+        tmp_path) -> None:
+    """The shipped sensor-noise sweep cut to its zero-noise runs (10 agents, 180 s): clearance
+    passes against the run without faults, the jump check does not apply (the sensor fault is
+    on all run long) and results.csv says n/a where a property does not apply."""
+    import csv
+    text = (CONFIGS / "experiments" / "sensor-noise.yaml").read_text()
+    exp_file = tmp_path / "zero.yaml"
+    base = (CONFIGS / "experiments").resolve()
+    import re
+    text = re.sub(r"sweep: \{noise_std_m: \[[^\]]*\]\}", "sweep: {noise_std_m: [0.0]}", text)
+    exp_file.write_text(text.replace("base: ../", f"base: {base}/../")
+                        .replace("repetitions: 3", "repetitions: 1"))
+    from orchestrator.experiment import run_experiment
+    exp = load_experiment(exp_file)
+    run_experiment(exp, tmp_path / "out", workers=1, progress=False)
+    with open(tmp_path / "out" / "results.csv", newline="") as f:
+        (row,) = list(csv.DictReader(f))
+    assert row["check.clearance"] == "True", row
+    assert float(row["min_clearance"]) < -0.05 < float(row["min_clearance"]) + 0.1
+    assert row["check.no_velocity_jump_outside_faults"] == "n/a"
+    assert row["check.reconverges"] == "n/a"
