@@ -17,6 +17,7 @@ import argparse
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 from protocol.scenario.loading import load_scenario
 from protocol.scenario.errors import ScenarioError
@@ -40,6 +41,18 @@ def _version() -> str:
         return "(formation-lab, not installed)"
 
 
+class _VersionAction(argparse.Action):
+    """`--version`, looked up only when asked for (the metadata lookup costs every command
+    otherwise)."""
+
+    def __init__(self, option_strings: list[str], dest: str, **kwargs: Any) -> None:
+        super().__init__(option_strings, dest, nargs=0, help="print the version and exit")
+
+    def __call__(self, parser: argparse.ArgumentParser, *_: Any) -> None:
+        print(f"fleet {_version()}")
+        parser.exit()
+
+
 def default_run_folder(name: str, overrides: list[str] | tuple[str, ...]) -> Path:
     """`runs/<name>`, or for a run with `--set` a folder of its own, named by the overrides
     (`runs/<name>--dt=0.05`; long or odd ones shortened, with a digest that keeps them
@@ -50,7 +63,7 @@ def default_run_folder(name: str, overrides: list[str] | tuple[str, ...]) -> Pat
     import re
     joined = "--".join(overrides)
     slug = re.sub(r"[^A-Za-z0-9._=+-]+", "_", joined).strip("._")
-    if len(slug) > 60 or slug != joined:
+    if len(slug) > 60 or slug != joined or len(overrides) > 1:
         digest = hashlib.blake2b(joined.encode(), digest_size=3).hexdigest()
         slug = f"{slug[:60]}-{digest}"
     return Path("runs") / f"{name}--{slug}"
@@ -60,7 +73,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="fleet", description="Distributed formation-tracking lab for differential-drive "
         "robots.")
-    parser.add_argument("--version", action="version", version=f"fleet {_version()}")
+    parser.add_argument("--version", action=_VersionAction)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     check = sub.add_parser("check", help="validate a scenario or experiment file without "
@@ -78,7 +91,8 @@ def build_parser() -> argparse.ArgumentParser:
                          "and scenario.yaml to the run folder and print a summary.")
     _add_scenario_args(sim)
     sim.add_argument("--out", type=Path, default=None,
-                     help="run folder (default: runs/<scenario name>)")
+                     help="run folder (default: runs/<scenario name>, or runs/<scenario "
+                          "name>--<overrides> with --set)")
     sim.add_argument("--quiet", action="store_true", help="do not print the summary table")
     sim.add_argument("--record-every", type=int, default=1, metavar="K",
                      help="keep every K-th step in trajectory.npz (1: all); the metrics are "
@@ -93,7 +107,8 @@ def build_parser() -> argparse.ArgumentParser:
                          "metrics.json, stats.json and logs/ in the run folder.")
     _add_scenario_args(run)
     run.add_argument("--out", type=Path, default=None,
-                     help="run folder (default: runs/<scenario name>)")
+                     help="run folder (default: runs/<scenario name>, or runs/<scenario "
+                          "name>--<overrides> with --set)")
     run.add_argument("--realtime", action="store_true",
                      help="every process runs at wall-clock period dt, latest value wins")
     run.add_argument("--hold", action="store_true",
@@ -512,9 +527,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print("fleet run: error: --pace paces a lockstep run; a realtime run is at real time "
               "already", file=sys.stderr)
         return EXIT_CONFIG_ERROR
-    if not (0 <= args.pace <= 1000) or args.pace != args.pace:
-        print(f"fleet run: error: --pace {args.pace:g}: give a number from 0 (as fast as it "
-              f"can) to 1000", file=sys.stderr)
+    if not (args.pace == 0 or 0.001 <= args.pace <= 1000):
+        print(f"fleet run: error: --pace {args.pace:g}: give 0 (as fast as it can) or a "
+              f"number from 0.001 to 1000", file=sys.stderr)
         return EXIT_CONFIG_ERROR
     if (args.hold or hold_at is not None) and args.realtime:
         print("fleet run: error: --hold/--hold-at hold a lockstep run; a realtime run follows "

@@ -223,12 +223,23 @@ def _check_placeholders(exp: Experiment) -> None:
     names = [k for k, _ in exp.sweep]
     for where, value in (("set", [v for _, v in exp.overrides]), ("faults", exp.faults),
                          ("process_events", exp.process_events)):
-        for name in PLACEHOLDER.findall(json.dumps(value)):
+        for name in _placeholders(value):
             if name not in names:
                 close = difflib.get_close_matches(name, names, n=1)
                 hint = f"; did you mean ${{{close[0]}}}?" if close else ""
                 raise ScenarioError(where, f"${{{name}}} is not a sweep key (the sweep has "
                                     f"{', '.join(names) or 'none'}){hint}")
+
+
+def _placeholders(value: Any) -> list[str]:
+    """The `${name}`s in the strings `_substitute` replaces them in (values, not keys)."""
+    if isinstance(value, str):
+        return PLACEHOLDER.findall(value)
+    if isinstance(value, (list, tuple)):
+        return [name for v in value for name in _placeholders(v)]
+    if isinstance(value, dict):
+        return [name for v in value.values() for name in _placeholders(v)]
+    return []
 
 
 def _substitute(value: Any, values: dict[str, Any]) -> Any:

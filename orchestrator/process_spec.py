@@ -23,7 +23,8 @@ from typing import Any
 
 from protocol.wire.keys import RUN_ID_PATTERN
 
-SPEC_VERSION = 1
+SPEC_VERSION = 2
+"""2: `pace`."""
 ROLES = {"world": "world", "agent": "agent", "dashboard": "orchestrator.dashboard"}
 """Role -> the module `python -m` runs."""
 NAME_PATTERN = re.compile(r"[a-z0-9_-]{1,32}")
@@ -128,7 +129,8 @@ class ProcessSpec:
             need(isinstance(value, (int, float)) and not isinstance(value, bool)
                  and math.isfinite(value), field, "a finite number")
         need(0 < self.start_timeout <= 3600, "start_timeout", "in (0, 3600] s")
-        need(0 <= self.pace <= 1000, "pace", "in [0, 1000] (0: as fast as it can)")
+        need(self.pace == 0 or 0.001 <= self.pace <= 1000, "pace",
+             "0 (as fast as it can) or in [0.001, 1000]")
         for field in ("web_port", "grpc_port"):
             value = getattr(self, field)
             need(isinstance(value, int) and not isinstance(value, bool) and 0 < value < 65536,

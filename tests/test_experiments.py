@@ -16,6 +16,7 @@ import pytest
 from conftest import CONFIGS, ROOT, wait_for
 from orchestrator.checker import CheckOptions, check
 from orchestrator.experiment import expand, load_experiment, run_experiment
+from protocol.scenario.parse import parse_scenario
 from orchestrator.reference_runner import simulate
 from protocol.scenario.errors import ScenarioError
 from protocol.scenario.loading import load_scenario
@@ -518,3 +519,17 @@ def test_a_zero_noise_baseline_passes_and_a_verdict_that_does_not_apply_says_n_a
     assert float(row["min_clearance"]) < -0.05 < float(row["min_clearance"]) + 0.1
     assert row["check.no_velocity_jump_outside_faults"] == "n/a"
     assert row["check.reconverges"] == "n/a"
+
+
+def test_the_latency_sweeps_seeds_are_not_one_run_repeated() -> None:
+    """Its jitter must move some messages by a step: with a jitter under half a step every
+    seed rounded to the same delays and the sweep's repetitions were one run, three times."""
+    from orchestrator.reference_runner import simulate
+    exp = load_experiment(CONFIGS / "experiments" / "latency-sweep.yaml")
+    specs = [spec for spec in expand(exp) if spec.values["latency_ms"] == 50]
+    assert len(specs) == exp.repetitions >= 2
+    poses = []
+    for spec in specs[:2]:
+        raw = {**spec.scenario, "duration": 5.0}
+        poses.append(simulate(parse_scenario(raw)).arrays()["pose"])
+    assert not np.array_equal(poses[0], poses[1])

@@ -9,6 +9,7 @@ import dataclasses
 import math
 import os
 import random
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -671,13 +672,27 @@ def test_a_misspelt_key_is_named_with_the_one_it_means(tmp_path: Path) -> None:
         load_scenario(path)
 
 
-def test_a_key_made_by_set_is_blamed_on_the_set_not_the_file() -> None:
+def test_an_error_about_what_a_set_wrote_is_blamed_on_the_set(tmp_path: Path) -> None:
+    """A key a `--set` made, a value it set (in a list item too, addressed by index or by
+    robot id), or anything under a key it made; an error elsewhere is the file's."""
+    four = CONFIGS / "paper-4-agents.yaml"
     with pytest.raises(ScenarioError, match=r"paper-4-agents.yaml: gainz: unknown key \(did "
                        r"you mean 'gains'\?.*\) \(from --set 'gainz.gamma=2'\)$"):
-        load_scenario(CONFIGS / "paper-4-agents.yaml", ["gainz.gamma=2"])
-    with pytest.raises(ScenarioError) as caught:        # a key the file has: the file's error
-        load_scenario(CONFIGS / "paper-4-agents.yaml", ["gains.gamma=-1"])
-    assert "from --set" not in str(caught.value)
+        load_scenario(four, ["gainz.gamma=2"])
+    for assignment, path in (("gains.gamma=-1", "gains.gamma"),
+                             ("controller.neighbour_velocity=bogus",
+                              "controller.neighbour_velocity"),
+                             ("robots.0.gainz=1", r"robots\[0\].gainz"),
+                             ("robots.r2.pose=[0, 1]", r"robots\[1\].pose"),
+                             ("faults=[{model: nosuch}]", r"faults\[0\]")):
+        with pytest.raises(ScenarioError, match=rf": {path}: .*\(from --set "
+                           rf"{re.escape(repr(assignment))}\)$"):
+            load_scenario(four, [assignment])
+    broken = tmp_path / "broken.yaml"
+    broken.write_text(four.read_text().replace("gamma: 1.0", "gamma: -1.0"))
+    with pytest.raises(ScenarioError) as caught:        # the file's own error, with a --set
+        load_scenario(broken, ["dt=0.05"])
+    assert "gains.gamma" in str(caught.value) and "from --set" not in str(caught.value)
 
 
 def test_an_experiment_given_to_run_or_sim_says_what_it_is() -> None:

@@ -155,7 +155,8 @@ def test_cli_reports_config_error_with_exit_code_2(tmp_path) -> None:
     result = _fleet("check", str(CONFIGS / "paper-4-agents.yaml"), "--set", "gains.k=-1")
     assert result.returncode == 2
     assert "Traceback" not in result.stderr
-    assert result.stderr.strip().endswith("paper-4-agents.yaml: gains.k: must be > 0, got -1")
+    assert result.stderr.strip().endswith("paper-4-agents.yaml: gains.k: must be > 0, got -1 "
+                                          "(from --set 'gains.k=-1')")
     missing = _fleet("sim", str(tmp_path / "nope.yaml"), "--out", str(tmp_path / "o"))
     assert missing.returncode == 2 and "cannot read the file" in missing.stderr
     assert "Traceback" not in missing.stderr

@@ -49,10 +49,14 @@ class LockstepClock:
     def process_faults(self, world: "World", k: int) -> None:
         world.wait_while_held(k)
         if self.step_wall_s:
-            # not before its time; after a hold (or a slow step) the pace goes on from now,
-            # rather than rushing to make up for it
+            # not before its time, on a grid of its own (a late wake-up does not slow the
+            # pace); after a hold or a step a whole period late it goes on from now, rather
+            # than rushing to make up for it
             world.wait_until(self.due)
-            self.due = max(self.due, time.monotonic()) + self.step_wall_s
+            world.wait_while_held(k)          # a hold asked for while it waited
+            now = time.monotonic()
+            start = self.due if now - self.due < self.step_wall_s else now
+            self.due = start + self.step_wall_s
         world.nemesis(k)
 
     def collect(self, world: "World", k: int) -> None:

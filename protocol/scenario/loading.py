@@ -17,12 +17,14 @@ from protocol.scenario.parse import parse_scenario
 from protocol.scenario.spec import Scenario
 
 
-def apply_override(data: dict[str, Any], assignment: str, source: str) -> str | None:
+def apply_override(data: dict[str, Any], assignment: str,
+                   source: str) -> tuple[str, str | None]:
     """Set one `key.path=value` in the raw mapping. The value is read as YAML (`0.05`, `true`,
     `[1, 2]`, `exact`). List items are addressed by index (`robots.0.pose`) or, for robots, by
-    id (`robots.r2.pose`). Unknown keys are left for the validator to name; the path of the
-    first key the assignment made (None: it only changed keys already there), so that an
-    error about it can name the `--set` rather than the file."""
+    id (`robots.r2.pose`). Unknown keys are left for the validator to name. Returns the key
+    path set, as the validator names it (`robots[0].pose`), and the path of the first key it
+    made that the file did not have (or None): so that an error about what a `--set` wrote
+    names the `--set`, not the file."""
     if "=" not in assignment:
         raise ScenarioError("", f"--set {shown(assignment)}: expected key.path=value", source)
     path, _, text = assignment.partition("=")
@@ -36,6 +38,7 @@ def apply_override(data: dict[str, Any], assignment: str, source: str) -> str | 
                             f"({yaml_problem(err)})", source) from None
     node: Any = data
     made: str | None = None
+    reader_path = ""                 # the path in the validator's notation
     for depth, key in enumerate(keys):
         last = depth == len(keys) - 1
         where = ".".join(keys[: depth + 1])
@@ -44,13 +47,15 @@ def apply_override(data: dict[str, Any], assignment: str, source: str) -> str | 
             if index is None:
                 raise ScenarioError(where, f"--set: no list item {shown(key)} here "
                                     f"(use an index 0..{len(node) - 1} or a robot id)", source)
+            reader_path += f"[{index}]"
             if last:
                 node[index] = value
             else:
                 node = node[index]
         elif isinstance(node, dict):
+            reader_path += f".{key}" if reader_path else key
             if made is None and key not in node:
-                made = where
+                made = reader_path
             if last:
                 node[key] = value
             else:
@@ -58,7 +63,7 @@ def apply_override(data: dict[str, Any], assignment: str, source: str) -> str | 
         else:
             raise ScenarioError(where, f"--set: cannot descend into a {type(node).__name__}",
                                 source)
-    return made
+    return reader_path, made
 
 
 def yaml_problem(err: yaml.YAMLError) -> str:
@@ -301,16 +306,16 @@ def _parse(raw: bytes, overrides: list[str] | tuple[str, ...], source: str) -> S
     if not isinstance(data, dict):
         raise ScenarioError("", f"the top level must be a mapping, got {type(data).__name__}",
                             source)
-    made = {}
+    written = []
     for assignment in overrides:
-        path = apply_override(data, assignment, source)
-        if path is not None:
-            made[path] = assignment
+        written.append((*apply_override(data, assignment, source), assignment))
     try:
         return parse_scenario(data, source)
     except ScenarioError as err:
-        for path, assignment in made.items():    # a key the file does not have: the --set's
-            if err.key_path == path or err.key_path.startswith(path + "."):
+        for path, made, assignment in reversed(written):   # the last one set wins
+            # the value it set, or the key it made that the file lacks and what is under it
+            if err.key_path == path or (made is not None and (
+                    err.key_path == made or err.key_path.startswith((made + ".", made + "[")))):
                 raise ScenarioError(err.key_path, f"{err.reason} (from --set "
                                     f"{shown(assignment)})", source) from None
         raise

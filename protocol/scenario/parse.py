@@ -42,11 +42,19 @@ def parse_scenario(data: Any, source: str = "<scenario>") -> Scenario:
         raise err.with_source(source) from None
 
 
+TOP_LEVEL_KEYS = frozenset({
+    "schema", "name", "robots", "leader", "graph", "gains", "control_point_distance", "dt",
+    "duration", "transition_time", "reference", "obstacles", "robot_security_distance",
+    "robot_radius", "controller", "sensing", "limits", "faults", "seed", "process_events",
+    "placement", "on_robot_loss", "metrics"})
+"""Every key a scenario's top level may have."""
+
+
 def _parse_scenario(data: Any) -> Scenario:
     if isinstance(data, dict) and "base" in data and "robots" not in data:
         raise ScenarioError("", "this is an experiment (a base scenario and no robots of its "
                             "own): run it with `fleet experiment FILE`")
-    root = MappingReader(data, "")
+    root = MappingReader(data, "", TOP_LEVEL_KEYS)
     schema = _parse_schema(root)
     name = _parse_name(root)
     robots, positions = parse_robots(root)
@@ -69,6 +77,7 @@ def _parse_scenario(data: Any) -> Scenario:
     on_loss = parse_robot_loss(root)
     _check_process_events(events, on_loss, controller)
     metrics = parse_metrics(root)
+    assert root.used <= TOP_LEVEL_KEYS, sorted(root.used - TOP_LEVEL_KEYS)
     root.finish()
 
     scenario = Scenario(name, robots, leader, edges, gains, timing.control_point_distance,

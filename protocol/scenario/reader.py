@@ -16,11 +16,14 @@ from protocol.scenario.spec import Vec2
 class MappingReader:
     """A mapping being read, remembering its key path and which keys were consumed."""
 
-    def __init__(self, value: Any, path: str) -> None:
+    def __init__(self, value: Any, path: str, known: frozenset[str] | None = None) -> None:
+        """`known`: every key this mapping may have, where the parser lists them (a missing
+        key is then named with a misspelling among the others)."""
         if not isinstance(value, Mapping):
             raise ScenarioError(path, f"expected a mapping, got {type_name(value)}")
         self.value = value
         self.path = path
+        self.known = known
         self.used: set[str] = set()
 
     def sub(self, key: str) -> str:
@@ -33,7 +36,10 @@ class MappingReader:
         self.used.add(key)
         if key not in self.value:
             if default is ...:
-                close = _closest(key, [k for k in self.value if isinstance(k, str)])
+                # only a key that is not a valid one of its own (the reader must know them)
+                strays = [] if self.known is None else [
+                    k for k in self.value if isinstance(k, str) and k not in self.known]
+                close = _closest(key, strays)
                 hint = f" (is {shown(close)} meant to be it?)" if close else ""
                 raise ScenarioError(self.sub(key), f"missing required key{hint}")
             return default
