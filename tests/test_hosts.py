@@ -62,6 +62,29 @@ def test_placement_is_round_robin_unless_the_scenario_says() -> None:
         place(s, ["a"], {"r2": "zz"}, list(s.robot_ids))
 
 
+def free_port_range(size: int) -> int:
+    """The first of `size` consecutive ports, all free on 127.0.0.1 now, below the kernel's
+    ephemeral range and at a random place: two test runs at once (or a test beside a fleet)
+    do not hand out the same ports, as a fixed range did."""
+    import random
+    import socket
+    for _ in range(200):
+        base = random.randrange(20000, 32000 - size)
+        socks = []
+        try:
+            for port in range(base, base + size):
+                sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+                socks.append(sock)
+                sock.bind(("127.0.0.1", port))
+            return base
+        except OSError:
+            continue
+        finally:
+            for sock in socks:
+                sock.close()
+    raise RuntimeError(f"no {size} consecutive free ports between 20000 and 32000")
+
+
 class LoopbackHosts:
     """Two `fleet host` daemons on 127.0.0.1, each with its own folder and port range."""
 
@@ -72,11 +95,13 @@ class LoopbackHosts:
         self.endpoints = {n: f"tcp/127.0.0.1:{p}" for n, p in zip(self.names, ports)}
         self.orchestrator = f"tcp/127.0.0.1:{ports[-1]}"
         self.procs = {}
+        base = free_port_range(200 * len(self.names))
         for i, name in enumerate(self.names):
             log = open(tmp_path / f"{name}.log", "wb")
+            first = base + 200 * i
             self.procs[name] = subprocess.Popen(
                 [sys.executable, "-m", "orchestrator.cli", "host", "--name", name, "--listen",
-                 self.endpoints[name], "--ports", f"{18000 + 200 * i}-{18199 + 200 * i}",
+                 self.endpoints[name], "--ports", f"{first}-{first + 199}",
                  "--workdir", str(tmp_path / f"{name}-files")], cwd=ROOT, stdout=log,
                 stderr=subprocess.STDOUT, start_new_session=True)
 
