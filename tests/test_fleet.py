@@ -334,7 +334,10 @@ def test_forged_and_garbage_payloads_are_rejected_and_counted_in_a_run(tmp_path)
         forged_state = msgpack.unpackb(encode(state, key, where)[:-20])
         return {
             "malformed": [b"", b"\xc1\xc1", seal(b"\xc1garbage", key, where)],
-            "checksum": [b"garbage" * 5, encode(state, key, where)[:-1] + b"\x00"],
+            # the CRC's last byte changed (flipped: a byte set to 0 is no change at all when
+            # it was 0, which the run id in the tag makes it for one run in 256)
+            "checksum": [b"garbage" * 5, (lambda raw: raw[:-1] + bytes([raw[-1] ^ 0xFF]))(
+                encode(state, key, where))],
             "version": [seal(msgpack.packb({**forged_state, "version": 1}), key, where)],
             "non_finite": [seal(msgpack.packb({**forged_state, "h": math.inf}), key, where)],
         }
