@@ -28,6 +28,21 @@ from protocol.wire.messages import (Command, Control, NemesisOp, Progress, Sense
 from protocol.session.transport import session_config  # noqa: E402
 
 
+def connected_to(session: zenoh.Session, run: str, expected: set[str], timeout: float) -> bool:
+    """Until the session sees every `expected` process's liveliness token (it is then
+    connected to each); False, said on stderr, if `timeout` s pass first."""
+    deadline = time.monotonic() + timeout
+    while True:
+        seen = {keys.last_chunk(str(r.ok.key_expr)) for r in
+                session.liveliness().get(keys.all_alive(run), timeout=1.0) if r.ok}
+        if expected <= seen:
+            return True
+        if time.monotonic() > deadline:
+            print(f"not connected to {sorted(expected - seen)}", file=sys.stderr)
+            return False
+        time.sleep(0.05)
+
+
 def forgeries(run: str, robots: list[str], steps: int, key: bytes) -> list[tuple[str, bytes]]:
     """What the reviewer's attacker sent: a command and a state with a huge step, a sensing, a
     nemesis order (the old way, as a progress report, and a typed one), one with a non-JSON
@@ -67,16 +82,8 @@ def main() -> int:
     sent: Counter[str] = Counter()
     expected = {keys.WORLD, keys.ORCHESTRATOR, *robots}
     with zenoh.open(session_config([], args.connect)) as session:
-        deadline = time.monotonic() + args.timeout
-        while True:
-            seen = {keys.last_chunk(str(r.ok.key_expr)) for r in
-                    session.liveliness().get(keys.all_alive(args.run), timeout=1.0) if r.ok}
-            if expected <= seen:
-                break
-            if time.monotonic() > deadline:
-                print(f"not connected to {sorted(expected - seen)}", file=sys.stderr)
-                return 1
-            time.sleep(0.05)
+        if not connected_to(session, args.run, expected, args.timeout):
+            return 1
         made = forgeries(args.run, robots, args.steps, new_run_key())
         first = True
         while not stopping:

@@ -17,7 +17,6 @@ import json
 import signal
 import sys
 import threading
-import time
 from collections import Counter
 from pathlib import Path
 
@@ -27,6 +26,7 @@ import zenoh  # noqa: E402
 
 from protocol.wire import keys  # noqa: E402
 from protocol.session.transport import session_config  # noqa: E402
+from intruder import connected_to  # noqa: E402  (beside it in tests/)
 
 PER_ROBOT = {"sense": keys.sense, "state": keys.state, "cmd": keys.command}
 
@@ -61,16 +61,9 @@ def main() -> int:
     lock = threading.Lock()
     announced = threading.Event()
     with zenoh.open(session_config([], args.connect)) as session:
-        expected = {keys.WORLD, keys.ORCHESTRATOR, *robots}
-        deadline = time.monotonic() + args.timeout
-        while True:
-            seen = {keys.last_chunk(str(r.ok.key_expr)) for r in
-                    session.liveliness().get(keys.all_alive(args.run), timeout=1.0) if r.ok}
-            if expected <= seen:
-                break
-            if time.monotonic() > deadline:
-                print(f"not connected to {sorted(expected - seen)}", file=sys.stderr)
-                return 1
+        if not connected_to(session, args.run, {keys.WORLD, keys.ORCHESTRATOR, *robots},
+                            args.timeout):
+            return 1
         publishers: dict[str, zenoh.Publisher] = {}
 
         def replay(sample: zenoh.Sample) -> None:

@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from types import SimpleNamespace
 
 from conftest import CONFIGS, wait_for
@@ -32,6 +34,18 @@ RUN = "start-race"
 def _put(driver, where: str, msg, run_key: bytes) -> None:
     """Put a message as its true sender would: made for the key it goes on."""
     driver.session.put(where, encode(msg, run_key, where))
+
+@contextmanager
+def robot_sessions() -> Iterator[tuple[Transport, Transport, bytes]]:
+    """The robot's session (listening on a free loopback port, callbacks in Zenoh's thread as
+    in a robot process) and the test's own, which plays every other process; the run key."""
+    port, = free_ports(1)
+    endpoint = f"tcp/127.0.0.1:{port}"
+    run_key = new_run_key()
+    with Transport(session_config([endpoint], []), run_key, direct=True) as robot_side, \
+            Transport(session_config([], [endpoint]), run_key) as driver:
+        yield robot_side, driver, run_key
+
 
 def start_robot(agent: Agent, join: bool = False) -> tuple[threading.Thread,
                                                            list[BaseException]]:
@@ -56,11 +70,7 @@ def test_a_robot_whose_start_comes_after_all_its_inputs_of_step_0_computes_step_
     s = load_scenario(CONFIGS / "paper-4-agents.yaml")
     rid = "r2"
     neighbours = [nid for nid, _ in s.neighbours(rid)]
-    port, = free_ports(1)
-    endpoint = f"tcp/127.0.0.1:{port}"
-    run_key = new_run_key()
-    with Transport(session_config([endpoint], []), run_key, direct=True) as robot_side, \
-            Transport(session_config([], [endpoint]), run_key) as driver:
+    with robot_sessions() as (robot_side, driver, run_key):
         agent = Agent(s, rid, RUN, robot_side, LockstepClock(),
                       ReceiveShim(FaultSchedule.from_scenario(s), False))
         robot, ended = start_robot(agent)
@@ -116,11 +126,7 @@ def test_a_realtime_robot_takes_its_deadline_turns_itself() -> None:
     s = load_scenario(CONFIGS / "paper-4-agents.yaml", ["dt=0.2"])
     rid = "r2"
     neighbours = [nid for nid, _ in s.neighbours(rid)]
-    port, = free_ports(1)
-    endpoint = f"tcp/127.0.0.1:{port}"
-    run_key = new_run_key()
-    with Transport(session_config([endpoint], []), run_key, direct=True) as robot_side, \
-            Transport(session_config([], [endpoint]), run_key) as driver:
+    with robot_sessions() as (robot_side, driver, run_key):
         agent = Agent(s, rid, RUN, robot_side, RealtimeClock(s.dt),
                       ReceiveShim(FaultSchedule.from_scenario(s), True))
         robot, ended = start_robot(agent)
@@ -210,11 +216,7 @@ def test_a_restarted_robot_refuses_a_sensing_sent_before_it_joined() -> None:
     s = load_scenario(CONFIGS / "paper-4-agents.yaml")
     rid = "r3"
     neighbours = [nid for nid, _ in s.neighbours(rid)]
-    port, = free_ports(1)
-    endpoint = f"tcp/127.0.0.1:{port}"
-    run_key = new_run_key()
-    with Transport(session_config([endpoint], []), run_key, direct=True) as robot_side, \
-            Transport(session_config([], [endpoint]), run_key) as driver:
+    with robot_sessions() as (robot_side, driver, run_key):
         agent = Agent(s, rid, RUN, robot_side, LockstepClock(),
                       ReceiveShim(FaultSchedule.from_scenario(s), False), join=True)
         robot, ended = start_robot(agent, join=True)

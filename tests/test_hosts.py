@@ -297,6 +297,18 @@ def test_six_robots_over_three_netns_hosts_equal_one_host_and_the_reference(tmp_
     assert net.left_behind == {}
 
 
+def assert_missed_periods_are_the_worlds(metrics: dict, out: Path, config: Path) -> None:
+    """How many periods a loaded machine misses is its speed, not the claim: the reported
+    count and fraction are the world's own count of missed robot-periods, each one named."""
+    s = load_scenario(config)
+    slots = s.steps * len(s.robots)
+    world = json.loads((out / "stats.json").read_text())["processes"]["world"]
+    assert metrics["missed_periods"] == world["missed_commands"] <= slots
+    assert metrics["missed_period_fraction"] == world["missed_commands"] / slots
+    assert len(world["missed_at"]) == min(world["missed_commands"], 1000)
+    assert all(0 <= k < s.steps and robot in s.robot_ids for k, robot in world["missed_at"])
+
+
 @needs_netns
 def test_a_realtime_run_over_three_netns_hosts_reports_its_health(tmp_path) -> None:
     config = six_robots(tmp_path, duration=4.0)
@@ -305,14 +317,7 @@ def test_a_realtime_run_over_three_netns_hosts_reports_its_health(tmp_path) -> N
         assert done.returncode == 0, done.stderr
         metrics = json.loads((tmp_path / "rt" / "metrics.json").read_text())
         assert metrics["engine"] == "fleet-realtime" and metrics["steps"] == 160
-        # how many periods a loaded machine misses is its speed, not the claim: the fraction is the
-        # world's own count of missed robot-periods over all of them
-        s_ids = load_scenario(config).robot_ids
-        world = json.loads((tmp_path / "rt" / "stats.json").read_text())["processes"]["world"]
-        assert metrics["missed_periods"] == world["missed_commands"] <= 160 * 6
-        assert metrics["missed_period_fraction"] == world["missed_commands"] / (160 * 6)
-        assert len(world["missed_at"]) == min(world["missed_commands"], 1000)   # each one named
-        assert all(0 <= k < 160 and robot in s_ids for k, robot in world["missed_at"])
+        assert_missed_periods_are_the_worlds(metrics, tmp_path / "rt", config)
         assert metrics["message_age_ms_p99_max"] is not None
         assert 0 < metrics["message_age_ms_p50_max"] < 1000
     assert net.left_behind == {}

@@ -25,7 +25,8 @@ from orchestrator.fleet_run import place
 from orchestrator.reference_runner import simulate
 from protocol.wire import keys
 from protocol.scenario.loading import load_scenario
-from test_hosts import _assert_equal, _start_fleet_run_in, needs_netns, six_robots
+from test_hosts import (_assert_equal, _start_fleet_run_in, assert_missed_periods_are_the_worlds,
+                        needs_netns, six_robots)
 from watched_run import RELEASED_LINE, WatchedRun
 
 ROUTER_LINE = re.compile(r"host (\w+): run (\S+): router on (tls/\S+) \(pid (\d+)\)")
@@ -171,14 +172,7 @@ def test_a_realtime_secure_run_over_three_hosts_reports_its_health(tmp_path) -> 
     assert net.left_behind == {}
     metrics = json.loads((tmp_path / "rt" / "metrics.json").read_text())
     assert metrics["engine"] == "fleet-realtime" and metrics["steps"] == 40
-    # how many periods a loaded machine misses is its speed, not the claim: the fraction is the
-    # world's own count of missed robot-periods over all of them
-    s_ids = load_scenario(config).robot_ids
-    world = json.loads((tmp_path / "rt" / "stats.json").read_text())["processes"]["world"]
-    assert metrics["missed_periods"] == world["missed_commands"] <= 40 * 6
-    assert metrics["missed_period_fraction"] == world["missed_commands"] / (40 * 6)
-    assert len(world["missed_at"]) == min(world["missed_commands"], 1000)   # each one named
-    assert all(0 <= k < 40 and robot in s_ids for k, robot in world["missed_at"])
+    assert_missed_periods_are_the_worlds(metrics, tmp_path / "rt", config)
     assert 0 < metrics["message_age_ms_p50_max"] < 1000
     stats = json.loads((tmp_path / "rt" / "stats.json").read_text())
     assert set(stats["routers"]) == set(net.names)
