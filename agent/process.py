@@ -24,6 +24,7 @@ the sensing its link delivered and uses the neighbour states theirs did. After a
 from __future__ import annotations
 
 import json
+import math
 import os
 import select
 import signal
@@ -52,7 +53,7 @@ Clock = LockstepClock | RealtimeClock
 
 
 JOIN_CLOCK_MARGIN_S = 0.05
-"""How much earlier than a joining robot's ready token its first sensing may say it was sent:
+"""How much earlier than a restarted robot's start its first sensing may say it was sent:
 the clocks of two hosts agree to a few milliseconds (`orchestrator.remote_host.ClockOffset`)."""
 
 LINK_SMOOTHING = 0.1
@@ -122,10 +123,11 @@ class Agent:
         # step -1 (the first sensing is step 0); a process that joins a running fleet learns
         # it from its first sensing (until then any step of the run is taken)
         self.synced = not join
-        self.join_floor: float | None = None
-        """A robot joining a running fleet: the earliest `sent` its first sensing may carry
-        (when it declared itself ready, less a clock margin): the world sends it nothing
-        before, so an older one is a capture put again (its steps are unknown to it yet)."""
+        self.join_floor: float | None = transport.now() - JOIN_CLOCK_MARGIN_S if join else None
+        """A robot joining a running fleet: the earliest `sent` its first sensing may carry (a
+        restarted process: when it began, less a clock margin; a thawed one: just after the
+        last sensing it took before its freeze): the world sends it nothing before, so an
+        older one is a capture put again (its steps are unknown to it yet)."""
         # state of the control loop
         self.previous = Result((0.0, 0.0), 0.0, 0.0)   # committed result of the last step
         self.current: Result | None = None               # latest round of the current step
@@ -190,6 +192,11 @@ class Agent:
         print(f"{self.id}: thawed after step {self.step}; rejoining on a new session",
               flush=True)
         began = time.monotonic()
+        # the world may send the step it lets this robot back at before the new session is
+        # ready (a lockstep thaw is let back at its event's step): any sensing after the last
+        # one taken is honest
+        if self.sense_msg is not None:
+            self.join_floor = math.nextafter(self.sense_msg.sent, math.inf)
         old = self.t
         old.close()
         self.t = reopen()
@@ -470,8 +477,6 @@ class Agent:
             neighbours_done = self.needed <= self.alive or (
                 join and core_since is not None and now - core_since > self.clock.join_grace_s)
             if not ready_declared and core <= self.alive and neighbours_done:
-                if join:
-                    self.join_floor = self.t.now() - JOIN_CLOCK_MARGIN_S
                 self.t.declare_token(keys.ready(self.run, self.id))
                 ready_declared = True
             self.handle(self.t.poll(0.05))
