@@ -51,7 +51,7 @@ from orchestrator.hold import RELEASE, HoldSwitch
 from orchestrator.history import HISTORY_FILE, HistoryLog, end_lines, fault_lines
 from orchestrator.metrics import compute_metrics
 from orchestrator.nemesis import Fleet, Nemesis
-from protocol.atomic_files import write_bytes
+from protocol.atomic_files import remove_leftover_writes, write_bytes
 from protocol.journal import JOURNAL_FILE, recover_trajectory
 from protocol.shell import busy_fraction, machine_cpu_times, usable_cores
 from orchestrator.results import (OutputError, RunFolder, estimated_trajectory_bytes,
@@ -714,6 +714,8 @@ class FleetRun:
                     p.send_signal(signal.SIGKILL)
                 for p in everyone:
                     p.wait(1.0)
+                # what a killed process was writing stays under its temporary name
+                remove_leftover_writes(self.out)
                 return
             except KeyboardInterrupt:
                 continue
@@ -724,6 +726,9 @@ class FleetRun:
         add its outputs to a completed run, put the results in place; raise what ended an
         unfinished run, saying what was saved where."""
         assert self.folder is not None
+        # every process has stopped; one killed mid-write (after the stop's grace) left a
+        # temporary file
+        remove_leftover_writes(self.out)
         stats["orchestrator"] = {"startup_s": startup_s, "run_s": run_s,
                                  "machine_busy": self.machine_busy,
                                  "exit_codes": {n: p.poll() for n, p in self.processes.items()},

@@ -20,6 +20,26 @@ def temporary_name(path: Path) -> Path:
     return path.with_name(f".{path.stem}{TEMPORARY_MARK}-{os.getpid()}{path.suffix}")
 
 
+def is_temporary_name(name: str) -> bool:
+    """A name `temporary_name` gives (a write in progress, or one a killed process left)."""
+    return name.startswith(".") and f"{TEMPORARY_MARK}-" in name
+
+
+def remove_leftover_writes(folder: str | Path) -> list[Path]:
+    """Remove the temporary files under `folder` that writers killed mid-write left behind
+    (a SIGKILL skips `atomic_write`'s own cleanup). Only once every writer has stopped: a live
+    write's temporary file would go too. Returns what was removed."""
+    removed = []
+    for path in sorted(Path(folder).rglob(f".*{TEMPORARY_MARK}-*")):
+        if path.is_file() and not path.is_symlink() and is_temporary_name(path.name):
+            try:
+                path.unlink()
+                removed.append(path)
+            except OSError:
+                pass
+    return removed
+
+
 def sync(path: str | Path) -> None:
     """Flush a written file to disk (a full disk may report only here)."""
     fd = os.open(path, os.O_RDONLY)

@@ -30,6 +30,7 @@ from orchestrator.metrics import compute_metrics, summary_table
 from orchestrator.reference_runner import simulate
 from orchestrator.results import (RRD_FOOTER, OutputError, RunFolder, atomic_write,
                                   read_status, write_status)
+from protocol.atomic_files import is_temporary_name, remove_leftover_writes
 from protocol.scenario.loading import load_scenario
 
 LINE = str(CONFIGS / "paper-3-line.yaml")
@@ -140,6 +141,34 @@ def test_atomic_write_leaves_the_previous_file_when_the_writer_fails(tmp_path) -
     assert [p.name for p in tmp_path.iterdir()] == ["metrics.json"]
     atomic_write(path, lambda tmp: tmp.write_text("new"))
     assert path.read_text() == "new" and len(list(tmp_path.iterdir())) == 1
+
+
+def test_a_write_killed_midway_leaves_a_temporary_file_that_is_removed_afterwards(
+        tmp_path) -> None:
+    """SIGKILL skips atomic_write's own cleanup: the half file stays under its temporary name
+    (never the final one) until the orchestrator, once every writer has stopped, removes it."""
+    (tmp_path / "trajectory.npz").write_bytes(b"previous")
+    (tmp_path / ".keep").write_text("not a temporary name")
+    writer = subprocess.Popen(
+        [sys.executable, "-c", (
+            "import sys, time\n"
+            "from protocol.atomic_files import atomic_write\n"
+            "def half(tmp):\n"
+            "    tmp.write_bytes(b'PK half')\n"
+            "    print('half', flush=True)\n"
+            "    time.sleep(600)\n"
+            f"atomic_write({str(tmp_path / 'trajectory.npz')!r}, half)\n")],
+        cwd=ROOT, stdout=subprocess.PIPE, text=True)
+    try:
+        assert writer.stdout.readline() == "half\n"
+    finally:
+        writer.kill()
+        writer.wait(10)
+    left = [p.name for p in tmp_path.iterdir() if is_temporary_name(p.name)]
+    assert len(left) == 1 and left[0].endswith(".npz"), left
+    assert remove_leftover_writes(tmp_path) == [tmp_path / left[0]]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".keep", "trajectory.npz"]
+    assert (tmp_path / "trajectory.npz").read_bytes() == b"previous"
 
 
 def test_a_run_folder_is_replaced_only_when_the_new_run_is_complete(tmp_path) -> None:
