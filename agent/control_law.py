@@ -2,7 +2,7 @@
 
 The functions use only float arithmetic and `math`, with no calls into other project code, so
 the same source runs two ways: as plain Python in a robot process (cheap to import, small
-memory) and compiled by numba in the in-process reference run (`orchestrator.reference_runner`).
+memory) and compiled by numba in the in-process reference run (`engine.runner`).
 Both evaluate the same IEEE operations in the same order, which is what lets a lockstep fleet
 reproduce the reference run exactly. Neighbour sums run over neighbours in the scenario's robot
 order.

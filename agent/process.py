@@ -54,7 +54,7 @@ Clock = LockstepClock | RealtimeClock
 
 JOIN_CLOCK_MARGIN_S = 0.05
 """How much earlier than a restarted robot's start its first sensing may say it was sent:
-the clocks of two hosts agree to a few milliseconds (`orchestrator.remote_host.ClockOffset`)."""
+the clocks of two hosts agree to a few milliseconds (`orchestrator.hosts.client.ClockOffset`)."""
 
 LINK_SMOOTHING = 0.1
 """Weight of the newest sample in the per-neighbour moving averages (about 10 samples)."""

@@ -21,9 +21,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from orchestrator.experiment import expand, load_experiment  # noqa: E402
-from orchestrator.fleet_run import run_fleet  # noqa: E402
-from orchestrator.reference_runner import simulate  # noqa: E402
+from orchestrator.experiments.experiment import expand, load_experiment  # noqa: E402
+from orchestrator.run.fleet_run import run_fleet  # noqa: E402
+from engine.runner import simulate  # noqa: E402
 from protocol.scenario.errors import ScenarioError  # noqa: E402
 from protocol.scenario.parse import parse_scenario  # noqa: E402
 

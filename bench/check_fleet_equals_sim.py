@@ -20,8 +20,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from orchestrator.fleet_run import run_fleet  # noqa: E402
-from orchestrator.reference_runner import simulate  # noqa: E402
+from orchestrator.run.fleet_run import run_fleet  # noqa: E402
+from engine.runner import simulate  # noqa: E402
 from protocol.scenario.loading import load_scenario  # noqa: E402
 
 PAPER_CASES = ["paper-4-agents", "paper-10-agents", "paper-5-polygons", "paper-3-line",

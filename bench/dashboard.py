@@ -20,9 +20,9 @@ sys.path.insert(0, str(ROOT / "bench"))
 
 from fleet import scenario_for  # noqa: E402
 
-from orchestrator.fleet_run import DashboardOptions, run_fleet  # noqa: E402
-from orchestrator.hosts import free_ports  # noqa: E402
-from orchestrator.hosts import stop_all  # noqa: E402
+from orchestrator.run.fleet_run import DashboardOptions, run_fleet  # noqa: E402
+from orchestrator.run.processes import free_ports  # noqa: E402
+from orchestrator.run.processes import stop_all  # noqa: E402
 
 
 def one(n: int, seconds: float, dashboard: bool) -> dict:

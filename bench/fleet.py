@@ -48,9 +48,9 @@ from reference import grid_scenario  # noqa: E402
 from realtime_floor import DT, VARIANTS as REALTIME_VARIANTS, run_realtime_floor  # noqa: E402
 from zenoh_floor import VARIANTS, run_floor  # noqa: E402
 
-from orchestrator.fleet_run import run_fleet  # noqa: E402
-from orchestrator.hosts import LocalHost  # noqa: E402
-from orchestrator.reference_runner import simulate  # noqa: E402
+from orchestrator.run.fleet_run import run_fleet  # noqa: E402
+from orchestrator.run.processes import LocalHost  # noqa: E402
+from engine.runner import simulate  # noqa: E402
 from protocol.scenario.spec import Scenario  # noqa: E402
 from protocol.scenario.loading import load_scenario  # noqa: E402
 from protocol.shell import usable_cores  # noqa: E402

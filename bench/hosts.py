@@ -34,8 +34,8 @@ sys.path.insert(0, str(ROOT / "tests"))
 from netns import NetnsHosts, why_not_available  # noqa: E402
 from reference import grid_scenario  # noqa: E402
 
-from orchestrator.certs import LOCAL_HOST, make_certs  # noqa: E402
-from orchestrator.fleet_run import run_fleet  # noqa: E402
+from orchestrator.security.certs import LOCAL_HOST, make_certs  # noqa: E402
+from orchestrator.run.fleet_run import run_fleet  # noqa: E402
 from protocol.scenario.serialise import scenario_to_dict  # noqa: E402
 from protocol.scenario.loading import load_scenario  # noqa: E402
 

@@ -33,9 +33,9 @@ marks = [(time.perf_counter(), time.process_time())]
 def mark():
     marks.append((time.perf_counter(), time.process_time()))
 from protocol.scenario.loading import load_scenario
-from orchestrator.reference_runner import simulate
-from orchestrator.metrics import compute_metrics
-from orchestrator.results import write_run
+from engine.runner import simulate
+from engine.metrics import compute_metrics
+from orchestrator.outputs.results import write_run
 mark()
 s = load_scenario(sys.argv[1])
 tr = simulate(s)
@@ -45,10 +45,10 @@ m = compute_metrics(s, arrays, tr.wall_s)
 mark()
 write_run(sys.argv[2], s, arrays, m)
 mark()
-from orchestrator.results import write_recording_file
+from orchestrator.outputs.results import write_recording_file
 write_recording_file(sys.argv[2] + "/recording.rrd", s, arrays, "bench")
 mark()
-from orchestrator.figures import write_figures
+from orchestrator.outputs.figures import write_figures
 write_figures(s, arrays, sys.argv[2] + "/figures")
 mark()
 names = ("imports", "simulate (load kernels + step)", "metrics", "trajectory.npz, metrics.json",
@@ -62,20 +62,20 @@ CONCURRENT = """
 import os, sys, time
 started = time.perf_counter()
 from protocol.scenario.loading import load_scenario
-from orchestrator.reference_runner import simulate
-from orchestrator.metrics import compute_metrics
-from orchestrator.results import write_run
+from engine.runner import simulate
+from engine.metrics import compute_metrics
+from orchestrator.outputs.results import write_run
 s = load_scenario(sys.argv[1])
 tr = simulate(s)
 arrays = tr.arrays()
 child = os.fork()          # before rerun or matplotlib start any thread
 if child == 0:
-    from orchestrator.figures import write_figures
+    from orchestrator.outputs.figures import write_figures
     write_figures(s, arrays, sys.argv[2] + "/figures")
     os._exit(0)
 m = compute_metrics(s, arrays, tr.wall_s)
 write_run(sys.argv[2], s, arrays, m)
-from orchestrator.results import write_recording_file
+from orchestrator.outputs.results import write_recording_file
 write_recording_file(sys.argv[2] + "/recording.rrd", s, arrays, "bench")
 _, status = os.waitpid(child, 0)
 assert status == 0
@@ -83,7 +83,7 @@ print(f"  whole run, figures in a forked child  {time.perf_counter() - started:6
       " (after interpreter start)")
 """
 """What `fleet sim` could take if it drew the figures in a child forked after the simulation,
-while it writes the run folder and the recording (needs orchestrator/results.py and cli.py)."""
+while it writes the run folder and the recording (needs orchestrator/outputs/results.py and cli.py)."""
 
 
 def _env(root: Path) -> dict[str, str]:

@@ -24,11 +24,11 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.append(str(ROOT))
 
-from orchestrator.metrics import compute_metrics  # noqa: E402
-from orchestrator.reference_runner import simulate  # noqa: E402
+from engine.metrics import compute_metrics  # noqa: E402
+from engine.runner import simulate  # noqa: E402
 from protocol.scenario.spec import Scenario  # noqa: E402
 from protocol.scenario.loading import load_scenario  # noqa: E402
-from orchestrator.metrics import contact_events  # noqa: E402
+from engine.metrics import contact_events  # noqa: E402
 from world.sensing import ObstacleField, polygon_nearest  # noqa: E402
 
 SLOW_POLYGONS = ("reference.line_duration=70", "reference.sine_duration=40", "duration=130")

@@ -18,7 +18,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from protocol.scenario.loading import load_scenario  # noqa: E402
-from orchestrator.reference_runner import simulate  # noqa: E402
+from engine.runner import simulate  # noqa: E402
 from protocol.scenario.parse import parse_scenario  # noqa: E402
 from protocol.scenario.spec import Scenario  # noqa: E402
 

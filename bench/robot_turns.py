@@ -38,7 +38,7 @@ from agent.clock import RealtimeClock  # noqa: E402
 from agent.process import Agent  # noqa: E402
 from faults.schedule import FaultSchedule  # noqa: E402
 from faults.shim import ReceiveShim  # noqa: E402
-from orchestrator.hosts import free_ports  # noqa: E402
+from orchestrator.run.processes import free_ports  # noqa: E402
 from protocol.session.transport import Sample, Transport, session_config  # noqa: E402
 from protocol.wire import keys  # noqa: E402
 from protocol.wire.messages import Sense, State, encode, new_run_key  # noqa: E402

@@ -23,8 +23,8 @@ sys.path.insert(0, str(ROOT / "bench"))
 
 from fleet import scenario_for  # noqa: E402
 
-from orchestrator.certs import make_certs  # noqa: E402
-from orchestrator.fleet_run import run_fleet  # noqa: E402
+from orchestrator.security.certs import make_certs  # noqa: E402
+from orchestrator.run.fleet_run import run_fleet  # noqa: E402
 
 
 def one(s, certs: Path | None, folder: Path) -> dict:

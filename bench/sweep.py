@@ -22,7 +22,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from orchestrator.experiment import load_experiment, run_experiment  # noqa: E402
+from orchestrator.experiments.experiment import load_experiment, run_experiment  # noqa: E402
 
 SWEEP = """
 name: loss-sweep-10

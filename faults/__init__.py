@@ -15,7 +15,7 @@ lockstep step, `faults.realtime` is the delay line of realtime runs, `faults.shi
 receiving end every robot and the world put their incoming messages through (the in-process
 engine makes the same decisions), and `faults.receiver.SequenceTracker` is the receiver's
 deduplication and reorder detection. Process faults (kill, restart, freeze, thaw) are carried
-out by the orchestrator's nemesis (`orchestrator.nemesis`); experiments and the checker live
+out by the orchestrator's nemesis (`orchestrator.run.nemesis`); experiments and the checker live
 in `orchestrator`.
 """
 

@@ -13,7 +13,7 @@ Every fleet process (each robot and the world) puts what it receives through a `
 - sensing: what the sensor fault leaves of a range reading (`with_sensor_fault`).
 
 Decisions come from the scenario's `FaultSchedule`, a pure function of (seed, link, step), so
-the in-process engine (`orchestrator.reference_runner.FaultSources`) makes the same ones."""
+the in-process engine (`engine.runner.FaultSources`) makes the same ones."""
 
 from __future__ import annotations
 

@@ -1,3 +1,4 @@
-"""Running things: the `fleet` command line, the in-process reference run (`fleet sim`), the
-fleet launcher over Zenoh (`fleet run`, on one machine or on `fleet host` daemons), metrics and
-the checker, experiments, run folders, the live dashboard, recordings and figures."""
+"""Running things: the `fleet` command line (`cli.py`) over five parts: one fleet run (`run/`),
+remote hosts (`hosts/`), secure runs (`security/`), what a run leaves and shows (`outputs/`),
+and experiments with their checker (`experiments/`). The in-process engine and the metrics are
+a floor below, in engine/."""

@@ -256,7 +256,7 @@ def build_parser() -> argparse.ArgumentParser:
     replay.add_argument("--grpc-port", type=int, default=9876)
     replay.add_argument("--bind", default="127.0.0.1", help="address the servers bind")
 
-    from orchestrator.host_daemon import build_parser as host_parser
+    from orchestrator.hosts.daemon import build_parser as host_parser
     sub.add_parser("host", help="a daemon that runs fleet processes on this machine for "
                    "`fleet run --hosts`", parents=[host_parser()], add_help=False,
                    description=host_parser().description)
@@ -315,7 +315,7 @@ def _add_output_args(p: argparse.ArgumentParser) -> None:
 
 def _write_outputs(out: Path, s, arrays, recording_id: str, args: argparse.Namespace,
                    drawing=None) -> None:
-    from orchestrator.results import write_outputs
+    from orchestrator.outputs.results import write_outputs
     written = write_outputs(out, s, arrays, recording_id, drawing=drawing,
                             figures=not args.no_figures,
                             recording=not args.no_recording, recording_path=args.save)
@@ -332,7 +332,7 @@ def _print_warnings(s) -> None:
 
 
 def _cmd_check(args: argparse.Namespace) -> int:
-    from orchestrator.experiment import is_experiment_file
+    from orchestrator.experiments.experiment import is_experiment_file
     from protocol.scenario.checks import format_bytes, run_memory
     if is_experiment_file(args.config):
         return _check_experiment(args)
@@ -349,7 +349,7 @@ def _cmd_check(args: argparse.Namespace) -> int:
 def _check_experiment(args: argparse.Namespace) -> int:
     """Every run of the experiment is validated as it is loaded; the summary, then each distinct
     warning once, with the first run it is about."""
-    from orchestrator.experiment import expand, load_experiment
+    from orchestrator.experiments.experiment import expand, load_experiment
     from protocol.scenario.parse import parse_scenario
     from protocol.scenario.checks import scenario_warnings
     exp = load_experiment(args.config, args.overrides)
@@ -390,9 +390,9 @@ def _cmd_generate(args: argparse.Namespace) -> int:
 
 
 def _cmd_sim(args: argparse.Namespace) -> int:
-    from orchestrator.metrics import compute_metrics, summary_table
-    from orchestrator.reference_runner import simulate
-    from orchestrator.results import (RunFolder, estimated_trajectory_bytes, output_error,
+    from engine.metrics import compute_metrics, summary_table
+    from engine.runner import simulate
+    from orchestrator.outputs.results import (RunFolder, estimated_trajectory_bytes, output_error,
                                       write_run, write_status)
 
     from protocol.scenario.checks import check_run_memory
@@ -405,7 +405,7 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     folder = RunFolder.open(out, estimated_trajectory_bytes(s) // args.record_every)
     # a child loads the plotting code while this process simulates, then draws the figures
     # while this one writes the metrics, the run folder and the recording (two cores)
-    from orchestrator.results import FigureDrawer
+    from orchestrator.outputs.results import FigureDrawer
     drawing = FigureDrawer.start() if not (args.no_figures or args.no_recording) else None
     try:
         trajectory = simulate(s, record_every=args.record_every)
@@ -447,8 +447,8 @@ def _cmd_sim(args: argparse.Namespace) -> int:
 
 
 def _print_run_summary(s, result, realtime: bool) -> None:
-    from orchestrator.fleet_run import cpu_bound_hint
-    from orchestrator.metrics import summary_table
+    from orchestrator.run.fleet_run import cpu_bound_hint
+    from engine.metrics import summary_table
     m = result.metrics
     print(f"  started {len(s.robots) + 1} processes in {result.startup_s:.2f} s, "
           f"ran in {result.run_s:.2f} s")
@@ -488,7 +488,7 @@ def _print_run_summary(s, result, realtime: bool) -> None:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from orchestrator.results import read_trajectory
+    from orchestrator.outputs.results import read_trajectory
     from protocol.scenario.checks import check_run_memory
     from protocol.shell import interrupt_on_signals
 
@@ -504,7 +504,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
             return EXIT_CONFIG_ERROR
     hosts = None
     if args.hosts:
-        from orchestrator.remote_host import RemoteHost
+        from orchestrator.hosts.client import RemoteHost
         names = [h.strip() for h in args.hosts.split(",") if h.strip()]
         try:
             hosts = {n: RemoteHost(n) for n in names}
@@ -571,14 +571,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if not args.quiet:
         print(f"fleet run: {s.name}: {len(s.robots)} robot processes + world, {mode}, "
               f"{s.steps} steps  ->  {out}", flush=True)
-    from orchestrator.fleet_run import DashboardOptions
+    from orchestrator.run.fleet_run import DashboardOptions
     dashboard = None
     if args.dashboard or args.web:
         dashboard = DashboardOptions(web=args.web, native=args.dashboard,
                                      web_port=args.web_port, grpc_port=args.grpc_port,
                                      bind=args.bind)
         if args.dashboard and not args.web:
-            from orchestrator.viewer import has_display
+            from orchestrator.outputs.viewer import has_display
             if not has_display():
                 print("fleet run: no display for the native viewer; the run goes on "
                       "(use --web to watch in a browser)", file=sys.stderr)
@@ -592,7 +592,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
             _print_run_summary(s, result, args.realtime)
         _write_outputs(folder, s, read_trajectory(folder), result.stats["run"], args)
 
-    from orchestrator.hold import HoldSwitch
+    from orchestrator.run.hold import HoldSwitch
     hold = HoldSwitch(hold_at, args.hold)   # realtime too: a SIGUSR1 is answered, not fatal
     hold.install()
     try:
@@ -603,7 +603,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 def _run_and_report(s, out: Path, args: argparse.Namespace, dashboard, outputs, hosts,
                     secure: bool, hold) -> int:
-    from orchestrator.fleet_run import FleetError, FleetInterrupted, run_fleet
+    from orchestrator.run.fleet_run import FleetError, FleetInterrupted, run_fleet
     try:
         result = run_fleet(s, out, realtime=args.realtime, zenoh_config=args.zenoh_config,
                            start_timeout=args.start_timeout, show_progress=not args.quiet,
@@ -632,7 +632,7 @@ def _run_and_report(s, out: Path, args: argparse.Namespace, dashboard, outputs, 
         print("fleet run: stopped serving the dashboard", file=sys.stderr)
     finally:
         if result.dashboard is not None:
-            from orchestrator.hosts import stop_all
+            from orchestrator.run.processes import stop_all
             stop_all([result.dashboard], grace_s=0.0)
     if args.quiet:                  # otherwise the summary table has said them
         for warning in result.metrics["warnings"]:
@@ -660,7 +660,7 @@ def _executor_client(executor: str):
 
 
 def _cmd_experiment(args: argparse.Namespace) -> int:
-    from orchestrator.experiment import (ExperimentInterrupted, completed_row, expand,
+    from orchestrator.experiments.experiment import (ExperimentInterrupted, completed_row, expand,
                                          load_experiment, run_experiment, select_runs)
     from protocol.shell import interrupt_on_signals
     exp = load_experiment(args.file, args.overrides)
@@ -701,7 +701,7 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
 
 
 def _cmd_certs(args: argparse.Namespace) -> int:
-    from orchestrator.certs import (HOSTS_FOLDER, LOCAL_HOST, ORCHESTRATOR_FOLDER, CertsError,
+    from orchestrator.security.certs import (HOSTS_FOLDER, LOCAL_HOST, ORCHESTRATOR_FOLDER, CertsError,
                                     make_certs, parse_addresses)
     from protocol.wire.keys import HOST_NAME_PATTERN
     s = load_scenario(args.scenario, args.overrides)
@@ -713,7 +713,7 @@ def _cmd_certs(args: argparse.Namespace) -> int:
         return EXIT_CONFIG_ERROR
     placement = None
     if args.hosts is not None:          # the machines' own folders, placed as the run will be
-        from orchestrator.fleet_run import FleetError, place
+        from orchestrator.run.fleet_run import FleetError, place
         try:
             placement = place(s, hosts, dict(s.placement), list(s.robot_ids))
         except FleetError as err:
@@ -743,7 +743,7 @@ def _cmd_certs(args: argparse.Namespace) -> int:
 
 
 def _cmd_hosts(args: argparse.Namespace) -> int:
-    from orchestrator.remote_host import HostError, RemoteHost
+    from orchestrator.hosts.client import HostError, RemoteHost
     from protocol.wire import keys
     from protocol.session.tls_files import Tls, TlsFilesError
     from protocol.session.transport import Transport, secure_peer_config, session_config
@@ -788,7 +788,7 @@ def _cmd_hosts(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    from orchestrator.results import read_run, write_figures_files
+    from orchestrator.outputs.results import read_run, write_figures_files
     s, arrays = read_run(args.run_dir)
     for path in write_figures_files(s, arrays, args.run_dir / "figures"):
         print(path)
@@ -796,8 +796,8 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
-    from orchestrator.results import read_run, write_recording_file
-    from orchestrator.viewer import replay
+    from orchestrator.outputs.results import read_run, write_recording_file
+    from orchestrator.outputs.viewer import replay
     from protocol.shell import interrupt_on_signals
     s, arrays = read_run(args.run_dir)
     interrupt_on_signals()
@@ -813,7 +813,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv and argv[0] == "host":
-        from orchestrator.host_daemon import main as host_main
+        from orchestrator.hosts.daemon import main as host_main
         return host_main(argv[1:])
     if argv and argv[0] in ("agent", "world"):
         # a single process of a fleet: its own parser and shell (the subparsers above only
@@ -822,7 +822,7 @@ def main(argv: list[str] | None = None) -> int:
         from world.__main__ import main as world_main
         return (agent_main if argv[0] == "agent" else world_main)(argv[1:])
     args = build_parser().parse_args(argv)
-    from orchestrator.results import OutputError
+    from orchestrator.outputs.results import OutputError
     handlers = {"check": _cmd_check, "sim": _cmd_sim, "run": _cmd_run, "report": _cmd_report,
                 "experiment": _cmd_experiment, "hosts": _cmd_hosts, "certs": _cmd_certs,
                 "generate": _cmd_generate,

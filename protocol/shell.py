@@ -114,6 +114,16 @@ def process_usage() -> dict[str, Any]:
     return {"cpu_s": cpu_s(), "max_rss_mb": peak_mb}
 
 
+def process_state(pid: int) -> str | None:
+    """The kernel's one-letter state of a local process (R, S, T: stopped, Z, ...), or None
+    when there is none (or no /proc)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return None
+
+
 def usable_cores() -> int:
     """The cores this process may run on (its CPU affinity where the platform has one). A
     cgroup's CPU quota is not seen."""

@@ -18,7 +18,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from orchestrator.certs import HOSTS_FOLDER, ORCHESTRATOR_FOLDER
+from orchestrator.security.certs import HOSTS_FOLDER, ORCHESTRATOR_FOLDER
 
 ROOT = Path(__file__).resolve().parents[1]
 DAEMON_PORT = 7447

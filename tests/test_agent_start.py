@@ -21,7 +21,7 @@ from agent.clock import LockstepClock, RealtimeClock
 from agent.process import Agent, Stop
 from faults.schedule import FaultSchedule
 from faults.shim import ReceiveShim
-from orchestrator.hosts import free_ports
+from orchestrator.run.processes import free_ports
 from protocol.scenario.loading import load_scenario
 from protocol.session.transport import Transport, session_config
 from protocol.wire import keys

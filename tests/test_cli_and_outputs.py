@@ -13,7 +13,7 @@ import yaml
 
 from conftest import CONFIGS, ROOT
 from protocol.scenario.loading import load_scenario
-from orchestrator.metrics import compute_metrics
+from engine.metrics import compute_metrics
 from protocol.scenario.parse import parse_scenario
 
 
@@ -70,7 +70,7 @@ def test_metrics_against_a_hand_built_trajectory() -> None:
     assert m["max_omega_dt"] == pytest.approx(0.7 * s.dt)
 
 
-PROJECT = ("faults", "protocol", "agent", "world", "orchestrator", "bench")
+PROJECT = ("faults", "protocol", "agent", "world", "engine", "orchestrator", "bench")
 """The project's top-level code folders."""
 
 
@@ -95,16 +95,18 @@ def _reaches(imports: set[str], targets: set[str]) -> set[str]:
 # The floors, lowest first: the fault models (faults/) import nothing of the project; the
 # scenario schema builds on them (it checks a fault's parameters with its model) and the wire
 # format on nothing; the Zenoh session and the process shell on those; the robot (agent/) and
-# the world (world/) never on each other; the orchestrator on everything; bench/ on anything.
+# the world (world/) never on each other; the in-process engine (engine/) on both; the
+# orchestrator on everything; bench/ on anything.
 LAYERS = [
-    ("faults", {"protocol", "agent", "world", "orchestrator", "bench"}),
-    ("protocol", {"agent", "world", "orchestrator", "bench"}),
+    ("faults", {"protocol", "agent", "world", "engine", "orchestrator", "bench"}),
+    ("protocol", {"agent", "world", "engine", "orchestrator", "bench"}),
     ("protocol.scenario", {"protocol.wire", "protocol.session", "protocol.shell"}),
     ("protocol.wire", {"protocol.scenario", "protocol.session", "protocol.shell", "faults"}),
     ("protocol.session", {"protocol.shell"}),
-    ("agent", {"world", "orchestrator", "bench", "numba"}),
-    ("world", {"agent", "orchestrator", "bench"}),
-    ("protocol.rules", {"agent", "world", "orchestrator", "bench", "numba"}),
+    ("agent", {"world", "engine", "orchestrator", "bench", "numba"}),
+    ("world", {"agent", "engine", "orchestrator", "bench"}),
+    ("protocol.rules", {"agent", "world", "engine", "orchestrator", "bench", "numba"}),
+    ("engine", {"orchestrator", "bench"}),
     ("orchestrator", {"bench"}),
 ]
 
@@ -171,7 +173,7 @@ def test_leaving_a_finished_runs_dashboard_exits_0(tmp_path) -> None:
     documented way to stop serving): exit 0, as status.json says completed."""
     import os
     import signal
-    from orchestrator.hosts import free_ports
+    from orchestrator.run.processes import free_ports
     from watched_run import WatchedRun
     web_port, grpc_port = free_ports(2)
     out = tmp_path / "run"

@@ -12,7 +12,7 @@ import sys
 import distributed   # in the test extra, so CI has it
 
 from conftest import CONFIGS, ROOT
-from orchestrator.experiment import load_experiment, run_experiment
+from orchestrator.experiments.experiment import load_experiment, run_experiment
 
 SWEEP = f"""
 name: small-cluster
@@ -85,7 +85,7 @@ def test_an_executor_that_is_not_dask_is_refused(tmp_path) -> None:
 
 
 def test_a_worker_without_the_output_folder_sends_the_run_back_whole(tmp_path) -> None:
-    from orchestrator.experiment import _run_spec_anywhere, _unpack_run, expand
+    from orchestrator.experiments.experiment import _run_spec_anywhere, _unpack_run, expand
     path = tmp_path / "exp.yaml"
     path.write_text(SWEEP)
     exp = load_experiment(path)

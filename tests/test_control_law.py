@@ -168,7 +168,7 @@ def test_unicycle_mapping_inverts_the_decoupling_matrix() -> None:
 
 def test_compiled_law_is_bit_identical_to_python() -> None:
     """What makes a robot process (Python) agree exactly with the reference run (numba)."""
-    from orchestrator import reference_runner as rr
+    from engine import runner as rr
     for _ in range(300):
         count = int(rng.integers(0, 4))
         nbr = [list(rng.normal(size=count)) for _ in range(4)] + [list(rng.uniform(0.5, 2, count))]

@@ -12,10 +12,10 @@ import pytest
 
 from browser import check_viewer
 from conftest import CONFIGS, ROOT
-from orchestrator.hosts import free_ports
-from orchestrator.recording import OBSTACLE_RGB, QUANTITIES, ROBOT_PALETTE
-from orchestrator.results import write_recording_file
-from orchestrator.reference_runner import simulate
+from orchestrator.run.processes import free_ports
+from orchestrator.outputs.recording import OBSTACLE_RGB, QUANTITIES, ROBOT_PALETTE
+from orchestrator.outputs.results import write_recording_file
+from engine.runner import simulate
 from protocol.scenario.loading import load_scenario
 
 

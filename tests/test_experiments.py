@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 
 from conftest import CONFIGS, ROOT, wait_for
-from orchestrator.checker import CheckOptions, check
-from orchestrator.experiment import expand, load_experiment, run_experiment
+from orchestrator.experiments.checker import CheckOptions, check
+from orchestrator.experiments.experiment import expand, load_experiment, run_experiment
 from protocol.scenario.parse import parse_scenario
-from orchestrator.reference_runner import simulate
+from engine.runner import simulate
 from protocol.scenario.errors import ScenarioError
 from protocol.scenario.loading import load_scenario
 
@@ -112,7 +112,7 @@ def _fault(start: float, stop: float | None) -> dict:
 
 
 def _op(type_: str, action: str, robot: str, at: float, **done) -> dict:
-    """A nemesis entry of history.jsonl (orchestrator/nemesis.py Op.line)."""
+    """A nemesis entry of history.jsonl (orchestrator/run/nemesis.py Op.line)."""
     return {"event": "nemesis", "type": type_, "action": action, "robot": robot,
             "step": round(at / 0.025), "index": 0, "at": at, "wall": 0.0, "pid": 1,
             "signal": None, "state": None, "result": "", **done}
@@ -150,7 +150,7 @@ def test_checker_properties_against_a_synthetic_history() -> None:
 def test_each_checker_property_reads_the_history_it_names() -> None:
     """The properties one by one against hand-written histories: the world's account, only in
     a fleet's history (its `processes` entry), decides process_faults_as_planned."""
-    from orchestrator.checker import (Recorded, graph_stayed_connected,
+    from orchestrator.experiments.checker import (Recorded, graph_stayed_connected,
                                       process_faults_as_planned)
     s = load_scenario(CONFIGS / "paper-3-line.yaml", [
         "duration=10", "on_robot_loss.action=continue",
@@ -172,7 +172,7 @@ def test_each_checker_property_reads_the_history_it_names() -> None:
 
 
 def test_a_robot_away_is_a_fault_window_until_it_is_back() -> None:
-    from orchestrator.checker import fault_windows
+    from orchestrator.experiments.checker import fault_windows
     s = load_scenario(CONFIGS / "paper-3-line.yaml", ["duration=40"])
     ops = [_op("invoke", "freeze", "r2", 5.0), _op("ok", "freeze", "r2", 5.0),
            _op("ok", "thaw", "r2", 9.0), _op("ok", "kill", "r3", 12.0),
@@ -326,7 +326,7 @@ def test_an_interrupted_sweep_keeps_its_finished_runs_and_resume_completes_it(tm
     kept = _table(out / "results.csv")
     labels = [s.label for s in expand(load_experiment(path))]
     assert 1 <= len(kept) < 4 and [r["label"] for r in kept] == labels[:len(kept)]
-    from orchestrator.results import read_status
+    from orchestrator.outputs.results import read_status
     assert all(read_status(out / "runs" / r["label"])["status"] == "completed" for r in kept)
     made = {r["label"]: (out / "runs" / r["label"] / "trajectory.npz").stat().st_mtime_ns
             for r in kept}
@@ -351,8 +351,8 @@ def test_resume_runs_again_what_changed_or_did_not_complete(tmp_path) -> None:
     out = tmp_path / "out"
     exp = load_experiment(path)
     run_experiment(exp, out, workers=1, progress=False)
-    from orchestrator.experiment import completed_row
-    from orchestrator.results import write_status
+    from orchestrator.experiments.experiment import completed_row
+    from orchestrator.outputs.results import write_status
     specs = expand(exp)
     assert all(completed_row(s, out / "runs" / s.label, "sim", exp.metrics) for s in specs)
     write_status(out / "runs" / specs[1].label, "interrupted", 10, 80, engine="sim")
@@ -363,7 +363,7 @@ def test_resume_runs_again_what_changed_or_did_not_complete(tmp_path) -> None:
                for s in expand(longer))
     rows = run_experiment(exp, out, workers=1, progress=False, resume=True)
     assert len(rows) == 4 and rows[1]["run_s"] is not None
-    from orchestrator.results import read_status
+    from orchestrator.outputs.results import read_status
     assert read_status(out / "runs" / specs[1].label)["status"] == "completed"
 
 
@@ -395,7 +395,7 @@ def test_experiment_set_only_and_dry_run(tmp_path, capsys) -> None:
     rows = _table(out / "results.csv")
     assert [r["label"] for r in rows] == ["loss=0.5_seed=0", "loss=0.5_seed=1"]
     assert sorted(p.name for p in (out / "runs").iterdir()) == [r["label"] for r in rows]
-    from orchestrator.results import read_status
+    from orchestrator.outputs.results import read_status
     s = load_scenario(out / "runs" / "loss=0.5_seed=1" / "scenario.yaml")
     assert s.duration == 2 and s.controller.transition == "literal"
     assert dict(s.faults[0].params) == {"probability": 0.5}     # the experiment's own part
@@ -452,7 +452,7 @@ def test_check_validates_every_run_of_an_experiment(tmp_path, capsys) -> None:
 
 
 def test_sweep_plots_have_units_start_at_zero_and_say_what_the_bars_are(tmp_path) -> None:
-    from orchestrator.experiment import sweep_figure
+    from orchestrator.experiments.experiment import sweep_figure
     exp = load_experiment(_write(tmp_path, SMALL.replace(
         "metrics: [final_formation_spread, max_dv]",
         "metrics: [final_formation_spread, min_clearance]")))
@@ -510,7 +510,7 @@ def test_a_zero_noise_baseline_passes_and_a_verdict_that_does_not_apply_says_n_a
     text = re.sub(r"sweep: \{noise_std_m: \[[^\]]*\]\}", "sweep: {noise_std_m: [0.0]}", text)
     exp_file.write_text(text.replace("base: ../", f"base: {base}/../")
                         .replace("repetitions: 3", "repetitions: 1"))
-    from orchestrator.experiment import run_experiment
+    from orchestrator.experiments.experiment import run_experiment
     exp = load_experiment(exp_file)
     run_experiment(exp, tmp_path / "out", workers=1, progress=False)
     with open(tmp_path / "out" / "results.csv", newline="") as f:
@@ -524,7 +524,7 @@ def test_a_zero_noise_baseline_passes_and_a_verdict_that_does_not_apply_says_n_a
 def test_the_latency_sweeps_seeds_are_not_one_run_repeated() -> None:
     """Its jitter must move some messages by a step: with a jitter under half a step every
     seed rounded to the same delays and the sweep's repetitions were one run, three times."""
-    from orchestrator.reference_runner import simulate
+    from engine.runner import simulate
     exp = load_experiment(CONFIGS / "experiments" / "latency-sweep.yaml")
     specs = [spec for spec in expand(exp) if spec.values["latency_ms"] == 50]
     assert len(specs) == exp.repetitions >= 2

@@ -10,8 +10,8 @@ import pytest
 from matplotlib.figure import Figure
 
 from conftest import CONFIGS
-from orchestrator.figures import FIGURES, fault_spans, write_figures
-from orchestrator.reference_runner import simulate
+from orchestrator.outputs.figures import FIGURES, fault_spans, write_figures
+from engine.runner import simulate
 from protocol.scenario.loading import load_scenario
 
 UNIT = re.compile(r"\[[^\]]+\]")

@@ -19,8 +19,8 @@ import pytest
 
 from conftest import CONFIGS, ROOT, wait_for
 from watched_run import RELEASED_LINE, WatchedRun
-from orchestrator.fleet_run import FleetError, cpu_bound_hint, realtime_summary, run_fleet
-from orchestrator.reference_runner import simulate
+from orchestrator.run.fleet_run import FleetError, cpu_bound_hint, realtime_summary, run_fleet
+from engine.runner import simulate
 from protocol.scenario.loading import load_scenario
 
 
@@ -184,15 +184,15 @@ def test_fleet_error_names_a_robot_that_cannot_start(tmp_path) -> None:
         name = "broken"
 
         def __init__(self) -> None:
-            from orchestrator.hosts import LocalHost
+            from orchestrator.run.processes import LocalHost
             self.local = LocalHost()
 
         def reserve(self, run, names):
             return self.local.reserve(run, names)
 
         def spawn(self, spec, log_path, key):
-            from orchestrator.hosts import spawn_process
-            from orchestrator.process_spec import command_line
+            from orchestrator.run.processes import spawn_process
+            from orchestrator.run.process_spec import command_line
             argv = command_line(spec)
             if spec.name == "r3":
                 argv = [a if a != "r3" else "r9" for a in argv]
@@ -482,8 +482,8 @@ def test_an_interrupt_during_a_freeze_leaves_no_process(tmp_path) -> None:
                             "{action: thaw, robot: r2, at: 150}]")
     proc = run.proc
     pids = _pids(out)
-    from orchestrator.history import read_history
-    from orchestrator.hosts import process_state
+    from orchestrator.run.history import read_history
+    from protocol.shell import process_state
 
     def ops() -> list[tuple[str, str]]:
         return [(e["type"], e["action"]) for e in read_history(out / "history.jsonl")
@@ -605,7 +605,8 @@ def test_a_stopped_process_is_not_waited_for_at_the_end(tmp_path) -> None:
     SIGTERM: the end of a run kills it at once instead of waiting out the exit grace for it
     (a frozen robot held the end of a run 5-8 s after its loss was known). The process that
     is running is still given its grace and exits by itself."""
-    from orchestrator.hosts import process_state, spawn_process, stop_all
+    from orchestrator.run.processes import spawn_process, stop_all
+    from protocol.shell import process_state
     stopped = spawn_process("stopped", [sys.executable, "-c", "import time; time.sleep(60)"],
                             tmp_path / "stopped.log", bytes(32))
     polite = spawn_process("polite", [sys.executable, "-c", "import time; time.sleep(0.3)"],

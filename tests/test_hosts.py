@@ -23,9 +23,9 @@ import yaml
 from conftest import CONFIGS, ROOT, wait_for
 from netns import NetnsHosts, why_not_available
 from watched_run import RELEASED_LINE, WatchedRun
-from orchestrator.fleet_run import FleetError, place, run_fleet
-from orchestrator.reference_runner import simulate
-from orchestrator.remote_host import RemoteHost
+from orchestrator.run.fleet_run import FleetError, place, run_fleet
+from engine.runner import simulate
+from orchestrator.hosts.client import RemoteHost
 from protocol.scenario.loading import load_scenario
 
 NETNS = why_not_available()
@@ -89,7 +89,7 @@ class LoopbackHosts:
     """Two `fleet host` daemons on 127.0.0.1, each with its own folder and port range."""
 
     def __init__(self, tmp_path: Path, names=("h1", "h2")) -> None:
-        from orchestrator.hosts import free_ports
+        from orchestrator.run.processes import free_ports
         self.names = list(names)
         ports = free_ports(len(self.names) + 1)
         self.endpoints = {n: f"tcp/127.0.0.1:{p}" for n, p in zip(self.names, ports)}
@@ -226,7 +226,7 @@ def test_a_host_that_is_not_up_is_a_clear_error_before_anything_starts(tmp_path)
 
 def test_a_host_refuses_what_is_not_a_typed_request(tmp_path) -> None:
     """A spec naming a path, a shell command or an unknown role is refused by the host."""
-    from orchestrator.process_spec import ProcessSpec, SpecError
+    from orchestrator.run.process_spec import ProcessSpec, SpecError
     good = ProcessSpec("run-1", "r1", "agent", ("tcp/127.0.0.1:7000",)).to_wire()
     for bad in ({**good, "role": "sh"}, {**good, "connect": ["; rm -rf /"]},
                 {**good, "scenario": "/etc/passwd"}, {**good, "name": "../x"},

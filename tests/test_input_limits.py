@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 
 from conftest import CONFIGS, PAPER_CASES, ROOT, raw_config
-from orchestrator.experiment import expand, load_experiment
+from orchestrator.experiments.experiment import expand, load_experiment
 from protocol.scenario.connectivity import graph_components
 from protocol.scenario.errors import ScenarioError
 from protocol.scenario.geometry import obstacle_distance
@@ -217,7 +217,7 @@ def test_cli_sim_of_a_huge_duration_exits_2(tmp_path: Path) -> None:
 def test_trajectory_estimate_is_the_size_of_the_recorded_arrays() -> None:
     import numpy as np
 
-    from orchestrator.reference_runner import simulate
+    from engine.runner import simulate
 
     raw = raw_config("paper-3-line")
     raw["duration"] = 0.5

@@ -20,9 +20,9 @@ import numpy as np
 
 from conftest import CONFIGS, ROOT
 from watched_run import WatchedRun
-from orchestrator.hold import HoldSwitch
-from orchestrator.fleet_run import run_fleet
-from orchestrator.reference_runner import simulate
+from orchestrator.run.hold import HoldSwitch
+from orchestrator.run.fleet_run import run_fleet
+from engine.runner import simulate
 from protocol.wire import keys
 from protocol.wire.messages import Command, NemesisOp, Progress, Sense, State, encode
 from protocol.scenario.loading import load_scenario

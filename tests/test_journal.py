@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from conftest import CONFIGS, ROOT
-from orchestrator.reference_runner import simulate
+from engine.runner import simulate
 from protocol.journal import JOURNAL_FILE, JournalWriter, read_journal, recover_trajectory
 from protocol.rules.trajectory import ROW_KEYS
 from protocol.scenario.loading import load_scenario

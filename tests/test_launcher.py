@@ -10,8 +10,9 @@ import signal
 import time
 
 from conftest import CONFIGS, wait_for
-from orchestrator.hosts import free_ports, process_state
-from orchestrator.launcher import RobotLauncher
+from orchestrator.run.processes import free_ports
+from protocol.shell import process_state
+from orchestrator.run.launcher import RobotLauncher
 from protocol.wire.messages import new_run_key
 
 

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from conftest import CONFIGS
-from orchestrator.metrics import (ACCEL_JUMP_DEFAULT, ALPHA_JUMP_DEFAULT, compute_metrics,
+from engine.metrics import (ACCEL_JUMP_DEFAULT, ALPHA_JUMP_DEFAULT, compute_metrics,
                                   jump_thresholds)
-from orchestrator.reference_runner import simulate
+from engine.runner import simulate
 from protocol.scenario.loading import load_scenario
 
 

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from conftest import CONFIGS, PAPER_CASES
-from orchestrator.metrics import contact_events, count_collisions
-from orchestrator.reference_runner import simulate
+from engine.metrics import contact_events, count_collisions
+from engine.runner import simulate
 from protocol.scenario.spec import CircleObstacle, PolygonObstacle
 from protocol.scenario.loading import load_scenario
 from world import compiled, neighbours, sensing

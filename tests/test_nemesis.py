@@ -11,11 +11,11 @@ from pathlib import Path
 import pytest
 
 from conftest import CONFIGS
-from orchestrator import nemesis
-from orchestrator.history import HistoryLog, end_lines, parse_history, read_history
-from orchestrator.nemesis import Fleet, Nemesis, Op, Target, in_process_ops, refusal
-from orchestrator.process_spec import ProcessSpec
-from orchestrator.remote_host import HostError
+from orchestrator.run import nemesis
+from orchestrator.run.history import HistoryLog, end_lines, parse_history, read_history
+from orchestrator.run.nemesis import Fleet, Nemesis, Op, Target, in_process_ops, refusal
+from orchestrator.run.process_spec import ProcessSpec
+from orchestrator.hosts.client import HostError
 from protocol.wire import keys
 from protocol.wire.messages import NemesisOp, Rejected, decode, encode, new_run_key
 from protocol.scenario.loading import load_scenario
@@ -191,7 +191,7 @@ def test_the_nemesis_records_each_operation_as_invoked_and_completed(tmp_path) -
     assert history[1]["signal"] == "SIGKILL" and history[0]["pid"] == history[1]["pid"] == 2
     assert history[3]["pid"] is None and history[4]["pid"] == 1001      # the new process
     assert history[2]["reason"] == "repeated" and n.refused[0]["reason"] == "repeated"
-    # stats.json's orchestrator.nemesis keeps its format
+    # stats.json's orchestrator.run.nemesis keeps its format
     assert [(e["event"], e.get("step")) for e in n.log] == [
         ("kill", 40), ("restart", 80), ("freeze", 80), ("heal", None), ("process_exit", None)]
     assert set(n.log[0]) == {"event", "robot", "step", "wall", "result"}

@@ -13,8 +13,8 @@ import pytest
 
 from conftest import CONFIGS, ROOT, raw_config
 from protocol.scenario.loading import apply_override, load_scenario
-from orchestrator.metrics import compute_metrics
-from orchestrator.reference_runner import simulate
+from engine.metrics import compute_metrics
+from engine.runner import simulate
 from protocol.scenario.parse import parse_scenario
 
 

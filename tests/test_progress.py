@@ -1,4 +1,4 @@
-"""Progress of long work (orchestrator/fleet_run.py ProgressLine): rate and ETA, and off a
+"""Progress of long work (orchestrator/run/fleet_run.py ProgressLine): rate and ETA, and off a
 terminal few plain lines without carriage returns."""
 
 from __future__ import annotations
@@ -6,7 +6,7 @@ from __future__ import annotations
 import io
 import re
 
-from orchestrator.fleet_run import ProgressLine
+from orchestrator.run.fleet_run import ProgressLine
 
 
 def test_off_a_terminal_a_plain_line_at_the_first_step_and_each_quarter() -> None:

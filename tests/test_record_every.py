@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from conftest import CONFIGS, ROOT
-from orchestrator.metrics import RunningMetrics, applied_commands, compute_metrics
-from orchestrator.reference_runner import simulate
+from engine.metrics import RunningMetrics, applied_commands, compute_metrics
+from engine.runner import simulate
 from protocol.scenario.loading import load_scenario
 
 LOSS = ["faults=[{model: loss, probability: 0.3, kinds: [state, cmd], start: 1, stop: 4}]",

@@ -25,9 +25,9 @@ import numpy as np
 import pytest
 
 from conftest import CONFIGS, ROOT, wait_for
-from orchestrator.metrics import compute_metrics, summary_table
-from orchestrator.reference_runner import simulate
-from orchestrator.results import (RRD_FOOTER, OutputError, RunFolder, atomic_write,
+from engine.metrics import compute_metrics, summary_table
+from engine.runner import simulate
+from orchestrator.outputs.results import (RRD_FOOTER, OutputError, RunFolder, atomic_write,
                                   read_status, write_status)
 from protocol.atomic_files import is_temporary_name, remove_leftover_writes
 from protocol.scenario.loading import load_scenario

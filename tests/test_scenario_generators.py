@@ -94,7 +94,7 @@ def test_fleet_generate_writes_a_file_fleet_check_accepts(tmp_path: Path) -> Non
 
 def test_scenario_yaml_of_a_run_folder_reads_back_the_same_scenario(tmp_path: Path) -> None:
     from conftest import CONFIGS, PAPER_CASES
-    from orchestrator.results import write_scenario
+    from orchestrator.outputs.results import write_scenario
     from protocol.scenario.loading import load_scenario
     generated = generate(GeneratorSpec("random-geometric", 50, obstacles=2, seed=3))
     generated["robots"][1]["id"] = "on"          # YAML 1.1 would read it as true unquoted

@@ -19,11 +19,11 @@ import numpy as np
 import pytest
 
 from conftest import CONFIGS, ROOT
-from orchestrator.certs import CertsError, make_certs
-from orchestrator.hold import HoldSwitch
-from orchestrator.fleet_run import FleetError, run_fleet
-from orchestrator.reference_runner import simulate
-from orchestrator.router import DenialCounter
+from orchestrator.security.certs import CertsError, make_certs
+from orchestrator.run.hold import HoldSwitch
+from orchestrator.run.fleet_run import FleetError, run_fleet
+from engine.runner import simulate
+from orchestrator.security.router import DenialCounter
 from protocol.wire import keys
 from protocol.session.access_rules import access_control, grants
 from protocol.scenario.loading import load_scenario

@@ -20,9 +20,9 @@ import time
 
 from conftest import ROOT
 from netns import NetnsHosts
-from orchestrator.certs import make_certs
-from orchestrator.fleet_run import place
-from orchestrator.reference_runner import simulate
+from orchestrator.security.certs import make_certs
+from orchestrator.run.fleet_run import place
+from engine.runner import simulate
 from protocol.wire import keys
 from protocol.scenario.loading import load_scenario
 from test_hosts import (_assert_equal, _start_fleet_run_in, assert_missed_periods_are_the_worlds,
@@ -186,15 +186,15 @@ def test_a_realtime_secure_run_over_three_hosts_reports_its_health(tmp_path) -> 
 
 def _ask(daemon, **request) -> dict:
     import msgpack
-    from orchestrator.host_daemon import RPC_VERSION
+    from orchestrator.hosts.daemon import RPC_VERSION
     reply = daemon.answer("k", msgpack.packb({"version": RPC_VERSION, **request}))
     return msgpack.unpackb(reply, raw=False)
 
 
 def test_a_secure_host_starts_only_clients_of_its_run_router_with_its_own_files(
         tmp_path) -> None:
-    from orchestrator.host_daemon import HostDaemon
-    from orchestrator.process_spec import ProcessSpec
+    from orchestrator.hosts.daemon import HostDaemon
+    from orchestrator.run.process_spec import ProcessSpec
     certs = tmp_path / "certs"
     make_certs(certs, ["r1"], ["h1"])
     daemon = HostDaemon("h1", "127.0.0.1", range(17100, 17110), tmp_path / "work", certs)
@@ -227,7 +227,7 @@ def test_each_machine_gets_only_the_keys_of_what_runs_there(tmp_path) -> None:
     it (the scenario's placement, else round robin); the orchestrator's only its own; no
     folder the CA's key. A host daemon given its folder takes what is placed on it and refuses
     the rest, naming the file."""
-    from orchestrator.host_daemon import HostDaemon
+    from orchestrator.hosts.daemon import HostDaemon
     config = six_robots(tmp_path, placement={"r4": "h3"})
     certs = tmp_path / "certs"
     cli = [sys.executable, "-m", "orchestrator.cli", "certs", str(certs), "--scenario",

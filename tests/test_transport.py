@@ -7,7 +7,7 @@ import threading
 import time
 
 from conftest import wait_for
-from orchestrator.hosts import free_ports
+from orchestrator.run.processes import free_ports
 from protocol.session.transport import LivelinessChange, Sample, Transport, session_config
 from protocol.wire.messages import new_run_key
 

@@ -170,7 +170,7 @@ def test_contacts_count_onsets() -> None:
     body = np.zeros((4, 2, 2))
     body[:, 0] = [[0, 0], [0, -1.95], [0, -1.95], [0, 0]]          # on the column at k = 1, 2
     body[:, 1] = [[5, 5], [5, 5], [3, 1.95], [0.15, 0]]            # square at k=2, robot 0 at k=3
-    from orchestrator.metrics import count_collisions
+    from engine.metrics import count_collisions
 
     class S:  # the slice of a Scenario that count_collisions reads
         obstacles = (COLUMN, SQUARE)

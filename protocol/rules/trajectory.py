@@ -1,7 +1,7 @@
 """The schema of `trajectory.npz`: the arrays every engine records, in one order.
 
 The world process (`world.process.Recorder`) and the in-process engine
-(`orchestrator.reference_runner.Trajectory`) both write it through `trajectory_arrays`, so the
+(`engine.runner.Trajectory`) both write it through `trajectory_arrays`, so the
 files they produce have the same keys and the checks that compare them compare everything."""
 
 from __future__ import annotations

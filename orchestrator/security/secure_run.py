@@ -19,11 +19,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from orchestrator.certs import LOCAL_HOST, host_identity
+from orchestrator.security.certs import LOCAL_HOST, host_identity
 from protocol.session.access_rules import access_control
 from protocol.atomic_files import write_text
 from protocol.scenario.spec import Scenario
 from protocol.session.tls_files import Tls, TlsFilesError
+from protocol.shell import process_state
 from protocol.session.transport import router_config
 
 ROUTER_START_S = 15.0
@@ -52,13 +53,6 @@ def write_access_rules(out: Path, s: Scenario, run: str, hosts: list[str]) -> di
     rules = access_control(s, run, hosts, [host_identity(h) for h in hosts])
     write_text(out / ACCESS_RULES_FILE, json.dumps(rules, indent=1) + "\n")
     return rules
-
-
-def _state(pid: int) -> str | None:
-    try:
-        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except (OSError, IndexError):
-        return None
 
 
 def _accepting(address: str, port: int) -> bool:
@@ -94,10 +88,10 @@ class LocalRouter:
         log = open(out / "logs" / "router.log", "wb")
         env = dict(os.environ, PYTHONUNBUFFERED="1", FLEET_PARENT_PID=str(os.getpid()))
         popen = subprocess.Popen(
-            [sys.executable, "-m", "orchestrator.router", "--config", str(config_path),
+            [sys.executable, "-m", "orchestrator.security.router", "--config", str(config_path),
              "--denials", str(denials)] + (["--token", token] if token else []),
             stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
-            process_group=0, env=env)       # a group, not a session: see orchestrator.hosts
+            process_group=0, env=env)       # a group, not a session: see orchestrator.run.processes
         router = cls(popen, endpoint, denials, log)
         deadline = time.monotonic() + ROUTER_START_S
         while not _accepting(address, int(port)):
@@ -115,7 +109,7 @@ class LocalRouter:
     def stop(self, timeout: float = 5.0) -> dict[str, Any] | None:
         """SIGTERM, then SIGKILL; what its rules denied (None if it could not say)."""
         if self.popen.poll() is None:
-            if _state(self.popen.pid) == "T":      # a stopped router cannot act on SIGTERM
+            if process_state(self.popen.pid) == "T":      # a stopped router cannot act on SIGTERM
                 os.kill(self.popen.pid, signal.SIGCONT)
             self.popen.terminate()
             try:

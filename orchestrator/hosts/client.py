@@ -1,5 +1,5 @@
 """The orchestrator's side of a `fleet host` daemon: a `Host` whose processes run on another
-machine, driven by Zenoh queries (`orchestrator.host_daemon` lists the requests).
+machine, driven by Zenoh queries (`orchestrator.hosts.daemon` lists the requests).
 
 `RemoteHost` and `LocalHost` are interchangeable for `FleetRun` and its nemesis: reserve
 endpoints, spawn from a typed spec, signal, read a process's state; and, for a remote one, fetch
@@ -15,8 +15,8 @@ from typing import Any
 
 import msgpack
 
-from orchestrator.host_daemon import RPC_VERSION
-from orchestrator.process_spec import ProcessSpec
+from orchestrator.hosts.daemon import RPC_VERSION
+from orchestrator.run.process_spec import ProcessSpec
 from protocol.wire import keys
 
 SIGNAL_NAMES = {signal.SIGKILL: "kill", signal.SIGSTOP: "stop", signal.SIGCONT: "cont",

@@ -10,7 +10,7 @@ take, a restart could not start). Every entry goes to the history (`history.json
 happens.
 
 A handler is one small function, `(op, target) -> completed op`, over the handles of the
-process it acts on and its host (`orchestrator.hosts.Host`: a `LocalHost` on this machine or a
+process it acts on and its host (`orchestrator.run.processes.Host`: a `LocalHost` on this machine or a
 `RemoteHost` through its `fleet host` daemon): it acts and observes, nothing else. What the run
 keeps about it (the robot is gone, it was restarted as another process, it is frozen) is
 `Nemesis`' part, so the handlers can be tested against a fake host.
@@ -25,9 +25,9 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
-from orchestrator.hosts import Host, ProcessHandle, describe_exit
-from orchestrator.process_spec import ProcessSpec
-from orchestrator.remote_host import HostError
+from orchestrator.run.processes import Host, ProcessHandle, describe_exit
+from orchestrator.run.process_spec import ProcessSpec
+from orchestrator.hosts.client import HostError
 from protocol.rules.steps import step_of
 from protocol.wire.messages import NemesisOp
 from protocol.scenario.spec import Scenario
@@ -77,7 +77,7 @@ class Op:
                                        if f.name != "process"}}
 
     def stats_entry(self) -> dict[str, Any]:
-        """The entry of `stats.json`'s `orchestrator.nemesis` (its format since before the
+        """The entry of `stats.json`'s `orchestrator.run.nemesis` (its format since before the
         typed nemesis)."""
         entry: dict[str, Any] = {"event": self.action, "robot": self.robot}
         if self.step is not None:
@@ -209,7 +209,7 @@ class Fleet:
 
 class Nemesis:
     """Admits the world's requests, carries them out through the handlers and keeps what the
-    run needs to know: `log` (stats.json's `orchestrator.nemesis`), `refused`, `killed`,
+    run needs to know: `log` (stats.json's `orchestrator.run.nemesis`), `refused`, `killed`,
     `retired` (killed processes, reaped at the end) and `frozen`."""
 
     def __init__(self, s: Scenario, fleet: Fleet,

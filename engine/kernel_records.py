@@ -1,6 +1,6 @@
 """The compiled fleet step's arguments, packed in a few records instead of 52 positionals.
 
-`orchestrator.reference_runner`'s kernels take these NamedTuples of arrays and scalars (numba
+`engine.runner`'s kernels take these NamedTuples of arrays and scalars (numba
 compiles attribute access on them to plain loads): what is fixed for a run (`Team`,
 `Settings`, the obstacle field's arrays), what one step starts from (`StepInputs`), the earlier
 steps faults may read (`History`) and what the step writes (`StepOutputs`). Field types must

@@ -61,10 +61,10 @@ from typing import Any
 import numpy as np
 import yaml
 
-from orchestrator.checker import CheckOptions, as_dicts, check
-from orchestrator.history import HISTORY_FILE, HistoryLog, fault_lines, read_history
-from orchestrator.metrics import compute_metrics
-from orchestrator.nemesis import as_lines, in_process_ops
+from orchestrator.experiments.checker import CheckOptions, as_dicts, check
+from orchestrator.run.history import HISTORY_FILE, HistoryLog, fault_lines, read_history
+from engine.metrics import compute_metrics
+from orchestrator.run.nemesis import as_lines, in_process_ops
 from protocol.scenario.errors import ScenarioError, shown
 from protocol.scenario.parse import parse_scenario
 from protocol.scenario.serialise import scenario_to_dict
@@ -355,7 +355,7 @@ _FAULT_FREE: dict[str, float | None] = {}
 def fault_free_clearance(s: Scenario) -> float | None:
     """The smallest clearance of `s` without its faults and process events (`fleet sim`, once
     per such scenario in a process): what the checker's clearance is held to."""
-    from orchestrator.reference_runner import simulate
+    from engine.runner import simulate
     plain = dataclasses.replace(s, faults=(), process_events=())
     key = json.dumps(scenario_to_dict(plain), sort_keys=True)
     if key not in _FAULT_FREE:
@@ -388,7 +388,7 @@ def completed_row(spec: RunSpec, run_dir: Path, engine: str, metric_names: tuple
                   run_s: float | None = None) -> dict[str, Any] | None:
     """The row of the run in `run_dir` if it is a completed run of this spec's scenario on this
     engine, else None (it has to be run)."""
-    from orchestrator.results import read_status
+    from orchestrator.outputs.results import read_status
     status = read_status(run_dir)
     if not status or status.get("status") != "completed" or _engine_of(status) != engine:
         return None
@@ -405,7 +405,7 @@ def completed_row(spec: RunSpec, run_dir: Path, engine: str, metric_names: tuple
 def _run_spec(args: tuple[RunSpec, str, str, CheckOptions, tuple[str, ...], bool]
               ) -> dict[str, Any]:
     spec, out_dir, engine, options, metric_names, show_steps = args
-    from orchestrator.results import (RunFolder, estimated_trajectory_bytes, read_trajectory,
+    from orchestrator.outputs.results import (RunFolder, estimated_trajectory_bytes, read_trajectory,
                                       write_json, write_run, write_status, write_text)
     s = parse_scenario(spec.scenario, spec.label)
     out = Path(out_dir) / "runs" / spec.label
@@ -426,7 +426,7 @@ def _run_spec(args: tuple[RunSpec, str, str, CheckOptions, tuple[str, ...], bool
         done.update(properties=properties, metrics=metrics)
 
     if engine == "fleet":
-        from orchestrator.fleet_run import FleetResult, run_fleet
+        from orchestrator.run.fleet_run import FleetResult, run_fleet
 
         def outputs(folder: Path, result: FleetResult) -> None:
             # the fleet wrote its history as the run went: the checker reads it from there
@@ -434,7 +434,7 @@ def _run_spec(args: tuple[RunSpec, str, str, CheckOptions, tuple[str, ...], bool
                          result.metrics)
         run_fleet(s, out, show_progress=show_steps, extra_outputs=outputs)
     else:
-        from orchestrator.reference_runner import simulate
+        from engine.runner import simulate
         folder = RunFolder.open(out, estimated_trajectory_bytes(s))
         trajectory = simulate(s)
         arrays = trajectory.arrays()
@@ -528,7 +528,7 @@ def run_experiment(exp: Experiment, out: Path, *, workers: int | None = None,
     workers = max(1, min(workers or os.cpu_count() or 1, os.cpu_count() or 1, len(todo) or 1))
     jobs = {i: (specs[i], str(out), engine, exp.check, exp.metrics,
                 progress and engine == "fleet") for i in todo}
-    from orchestrator.fleet_run import ProgressLine
+    from orchestrator.run.fleet_run import ProgressLine
     bar = ProgressLine(len(specs), progress, unit="run", done=len(done))
     if progress and done:
         bar.note(f"  {len(done)} of {len(specs)} runs already completed in {out / 'runs'}")

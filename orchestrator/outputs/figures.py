@@ -25,7 +25,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Patch, Polygon
 
-from orchestrator.scene import Derived, robot_colours, security_outline
+from orchestrator.outputs.scene import Derived, robot_colours, security_outline
 from protocol.scenario.spec import CircleObstacle, PolygonObstacle, Scenario
 
 DPI = 110

@@ -1,19 +1,19 @@
 """`history.jsonl`: what happened in a run, one JSON object a line, written as it happens.
 
 A fleet run opens the file in its run folder (the staging folder while the run is under way,
-orchestrator/results.py) before anything starts and appends to it as things happen:
+orchestrator/outputs/results.py) before anything starts and appends to it as things happen:
 
 * `{"event": "fault", ...}`: each network fault of the scenario (model, parameters, filters,
   window), first, as the fault layer will apply them;
 * `{"event": "nemesis", "type": "invoke" | "ok" | "fail", "action": ..., ...}`: each operation
-  of the nemesis (orchestrator/nemesis.py) when it starts and when it completes, with what was
+  of the nemesis (orchestrator/run/nemesis.py) when it starts and when it completes, with what was
   done (signal, pid, process state, result);
 * `{"event": "nemesis_refused", ...}`: a request the nemesis did not carry out, and why;
 * `{"event": "process_exit", ...}`: a robot process that ended by itself during the run;
 * at the end, from what the processes reported: `{"event": "world", "what": ...}` for each
   event the world saw (`robot_lost`, `graph_disconnected`, `robot_rejoined`), then
   `{"event": "messages", "links": [...]}` and `{"event": "processes", "exit_codes": {...}}`;
-* an experiment adds `{"event": "check", "properties": [...]}` (orchestrator/checker.py reads
+* an experiment adds `{"event": "check", "properties": [...]}` (orchestrator/experiments/checker.py reads
   the lines above).
 
 Why appended, not written whole like the other result files: the history is a log of events

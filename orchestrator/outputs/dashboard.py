@@ -2,7 +2,7 @@
 logs them to Rerun. No control code knows about it; if it falls behind it skips frames (only the
 newest is drawn), so it never holds the run back.
 
-    python -m orchestrator.dashboard --scenario S --run RUN --connect ENDPOINT [--web] [--native]
+    python -m orchestrator.outputs.dashboard --scenario S --run RUN --connect ENDPOINT [--web] [--native]
 
 `--web` serves gRPC and the web viewer on `--bind` (127.0.0.1 by default) and keeps serving after
 the run until it is stopped; `--native` spawns the native viewer when there is a display.
@@ -17,9 +17,9 @@ from pathlib import Path
 import numpy as np
 import rerun as rr
 
-from orchestrator.recording import Frame as ViewFrame
-from orchestrator.recording import FrameLogger, blueprint, log_static
-from orchestrator.viewer import grpc_url, has_display, start_web_viewer, stop_group, viewer_url
+from orchestrator.outputs.recording import Frame as ViewFrame
+from orchestrator.outputs.recording import FrameLogger, blueprint, log_static
+from orchestrator.outputs.viewer import grpc_url, has_display, start_web_viewer, stop_group, viewer_url
 from protocol.wire import keys
 from protocol.wire.messages import Control, Frame
 from protocol.scenario.spec import Scenario
@@ -108,7 +108,7 @@ def run_dashboard(s: Scenario, run: str, transport: Transport, *, web: bool, nat
         rec.disconnect()
 
 
-def build_parser(prog: str = "python -m orchestrator.dashboard") -> argparse.ArgumentParser:
+def build_parser(prog: str = "python -m orchestrator.outputs.dashboard") -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog=prog, description="Live Rerun dashboard of a run.")
     source = parser.add_mutually_exclusive_group(required=True)
     source.add_argument("--scenario", type=Path)

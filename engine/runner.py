@@ -31,10 +31,10 @@ from agent.reference import evaluate as reference_at
 from faults.base import Link
 from faults.schedule import DeliveryTracker, FaultSchedule, VelocityHistory
 from faults.sensor import faulty_reading
-from orchestrator import kernel_records
-from orchestrator.kernel_records import (CalmInputs, Carry, History, Measured, RunRows,
+from engine import kernel_records
+from engine.kernel_records import (CalmInputs, Carry, History, Measured, RunRows,
                                          Settings, StepInputs, StepOutputs, Team)
-from orchestrator.metrics import RunningMetrics
+from engine.metrics import RunningMetrics
 from protocol.scenario.spec import Scenario
 from protocol.rules import control_point as rules_control_point
 from protocol.rules.inputs import held_state
@@ -214,7 +214,7 @@ def _build_step_body(fingerprint: int):
     @world.jit
     def step_body(team, field, settings, step, history, out):
         """One lockstep step of the whole fleet; returns the exchange rounds used. Takes the
-        records of `orchestrator.kernel_records` and `field`, `ObstacleField.arrays()`. The
+        records of `engine.kernel_records` and `field`, `ObstacleField.arrays()`. The
         agents work from `step.belief_pose` and publish `out.belief_alpha_v`; `out.alpha_v`
         records the truth."""
         if fingerprint == 0:   # never true: puts the fingerprint into the cache key
@@ -300,7 +300,7 @@ def _build_fleet_step(fingerprint: int):
     @world.jit
     def fleet_step(team_fields, field, settings_fields, step_fields, history_fields,
                    out_fields):
-        """One step (`step_body`), its records as plain tuples (`orchestrator.kernel_records`),
+        """One step (`step_body`), its records as plain tuples (`engine.kernel_records`),
         for runs whose inputs Python works out per step (faults, a range finder)."""
         if fingerprint == 0:   # never true: puts the fingerprint into the cache key
             return -1
@@ -538,7 +538,7 @@ class _Stepper:
         n = len(s.robots)
         self.s, self.sources, self.rows = s, sources, rows
         team, settings = _team_and_settings(s, sources.table, brute_force, sources.active)
-        # the kernel's records as plain tuples (`orchestrator.kernel_records`)
+        # the kernel's records as plain tuples (`engine.kernel_records`)
         self.team, self.settings = tuple(team), tuple(settings)
         self.history = tuple(rows.history)
         self.field = sensing.ObstacleField.from_scenario(s)

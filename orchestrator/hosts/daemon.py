@@ -26,7 +26,7 @@ clients over mutual TLS, listen nowhere, and get their certificate and key from 
 own folder (keys never travel). The rules of a run name its exact keys, and Zenoh takes a
 router's rules when it opens, so a long-lived daemon cannot hold them itself.
 
-A host builds every command line itself from the typed spec (`orchestrator.process_spec`): it
+A host builds every command line itself from the typed spec (`orchestrator.run.process_spec`): it
 never runs a shell, a command line or a path it was sent. The processes it starts get the run
 key on their standard input, listen on the endpoint it reserved for them, ask the orchestrator
 for their parameters over Zenoh and keep their files (logs, the world's results) in the host's
@@ -52,8 +52,8 @@ from typing import Any
 
 import msgpack
 
-from orchestrator.hosts import LocalHost, ProcessHandle, describe_exit, stop_all
-from orchestrator.process_spec import ENDPOINT_PATTERN, ProcessSpec, SpecError
+from orchestrator.run.processes import LocalHost, ProcessHandle, describe_exit, stop_all
+from orchestrator.run.process_spec import ENDPOINT_PATTERN, ProcessSpec, SpecError
 from protocol.wire import keys
 from protocol.wire.keys import HOST_NAME_PATTERN, RUN_ID_PATTERN
 from protocol.wire.messages import KEY_BYTES
@@ -95,9 +95,9 @@ class RunOnHost:
     processes: dict[str, list[ProcessHandle]] = field(default_factory=dict)
     """Every process started per name, the newest last (a restarted robot has two)."""
     robots: LocalHost = field(default_factory=LocalHost)
-    """Starts this run's robots here: forked from its launcher (`orchestrator.launcher`)."""
+    """Starts this run's robots here: forked from its launcher (`orchestrator.run.launcher`)."""
     router: Any = None
-    """A secure run's router on this host (`orchestrator.secure_run.LocalRouter`)."""
+    """A secure run's router on this host (`orchestrator.security.secure_run.LocalRouter`)."""
 
 
 def parse_ports(text: str) -> range:
@@ -304,8 +304,8 @@ class HostDaemon:
     def op_router(self, request: dict[str, Any]) -> dict[str, Any]:
         """Start this host's router of a secure run (once): the orchestrator's rules, this
         host's certificate, the endpoint reserved for it, the other hosts' routers to dial."""
-        from orchestrator.secure_run import LocalRouter, SecureRunError
-        from orchestrator.certs import host_identity
+        from orchestrator.security.secure_run import LocalRouter, SecureRunError
+        from orchestrator.security.certs import host_identity
         if self.certs is None:
             raise RequestError("this host is not secure (start it with --certs)")
         run, on_host = self._run(request)
@@ -387,7 +387,7 @@ def daemon_config(daemon: HostDaemon, listen: list[str], connect: list[str]) -> 
 
     import zenoh
 
-    from orchestrator.certs import host_identity
+    from orchestrator.security.certs import host_identity
     from protocol.session.access_rules import daemon_access_control
     from protocol.session.transport import router_config, session_config
     if daemon.certs is None:
@@ -467,7 +467,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"fleet host: error: {plain[0]}: a secure host listens and connects over "
                   f"tls/ only", file=sys.stderr)
             return 2
-        from orchestrator.certs import host_identity
+        from orchestrator.security.certs import host_identity
         try:
             Tls.of(args.certs, host_identity(args.name)).check()
         except TlsFilesError as err:

@@ -20,8 +20,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
 
-from orchestrator.launcher import RobotLauncher
-from orchestrator.process_spec import ProcessSpec, command_line, process_args
+from orchestrator.run.launcher import RobotLauncher
+from orchestrator.run.process_spec import ProcessSpec, command_line, process_args
+from protocol.shell import process_state
 
 
 class ProcessHandle(Protocol):
@@ -90,7 +91,7 @@ class LocalProcess:
 
 class LocalHost:
     """This machine, on loopback. Robots are forked by a launcher that has imported their code
-    once (`orchestrator.launcher`: a fleet is ready several times sooner), started with the
+    once (`orchestrator.run.launcher`: a fleet is ready several times sooner), started with the
     first robot and ended by `close`; `fork_robots=False` spawns each from scratch."""
 
     name = "local"
@@ -183,13 +184,3 @@ def stop_all(processes: list[ProcessHandle], grace_s: float = 1.0) -> None:
         if p.poll() is None:
             p.send_signal(signal.SIGKILL)
             p.wait(1.0)
-
-
-def process_state(pid: int) -> str | None:
-    """The kernel's one-letter state of a local process (R, S, T: stopped, Z, ...), or None
-    when there is none (or no /proc)."""
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().rsplit(")", 1)[1].split()[0]
-    except (OSError, IndexError):
-        return None

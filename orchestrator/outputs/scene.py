@@ -1,6 +1,6 @@
 """What the views of a run show, computed with numpy only (no Rerun, no matplotlib): robot
 colours, obstacle outlines and the quantities derived from a frame. Shared by the Rerun layout
-(`orchestrator.recording`) and the figures (`orchestrator.figures`)."""
+(`orchestrator.outputs.recording`) and the figures (`orchestrator.outputs.figures`)."""
 
 from __future__ import annotations
 

@@ -27,7 +27,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from orchestrator.scene import (ROBOT_PALETTE, Derived, circle,  # noqa: F401 (ROBOT_PALETTE)
+from orchestrator.outputs.scene import (ROBOT_PALETTE, Derived, circle,  # noqa: F401 (ROBOT_PALETTE)
                                 robot_colours, security_outline)
 from protocol.scenario.spec import CircleObstacle, PolygonObstacle, Scenario
 from protocol.rules.steps import step_of
@@ -386,7 +386,7 @@ def write_recording(write: Callable[[bytes], object], s: Scenario,
     full disk, where Rerun's file sink only logged a failed write and then waited forever in
     `disconnect`. One read at the end: each read of the stream is an .rrd stream of its own,
     and the footer of the last does not cover the ones before. Written to a file, whole or
-    not at all: `orchestrator.results.write_recording_file`."""
+    not at all: `orchestrator.outputs.results.write_recording_file`."""
     rec = rr.RecordingStream("formation-lab", recording_id=recording_id)
     stream = rec.binary_stream()
     try:

@@ -1,7 +1,7 @@
 """A pure checker over one recorded run: named properties, each with pass/fail and its figure.
 
 `check(scenario, history, arrays)` looks only at what the run recorded: the trajectory arrays
-and its history, the entries of `history.jsonl` (orchestrator/history.py): the network faults,
+and its history, the entries of `history.jsonl` (orchestrator/run/history.py): the network faults,
 what the nemesis did, what the world saw, and for a fleet the messages per link and the exit
 codes. Nothing here runs anything.
 
@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from orchestrator.metrics import compute_metrics
+from engine.metrics import compute_metrics
 from protocol.scenario.spec import Scenario
 
 

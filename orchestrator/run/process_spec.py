@@ -25,7 +25,7 @@ from protocol.wire.keys import RUN_ID_PATTERN
 
 SPEC_VERSION = 2
 """2: `pace`."""
-ROLES = {"world": "world", "agent": "agent", "dashboard": "orchestrator.dashboard"}
+ROLES = {"world": "world", "agent": "agent", "dashboard": "orchestrator.outputs.dashboard"}
 """Role -> the module `python -m` runs."""
 NAME_PATTERN = re.compile(r"[a-z0-9_-]{1,32}")
 ENDPOINT_PATTERN = re.compile(

@@ -1,6 +1,6 @@
 """A fleet router: the one Zenoh session in router mode that a secure run's processes connect to.
 
-`python -m orchestrator.router --config FILE --denials FILE` opens a router from a JSON config
+`python -m orchestrator.security.router --config FILE --denials FILE` opens a router from a JSON config
 (written by the orchestrator: an mTLS-only listener, the run's access rules) and serves until
 SIGTERM/SIGINT or until the process that started it is gone. On one machine `fleet run
 --secure` starts one and tears it down; across hosts each `fleet host` daemon starts one per
@@ -194,7 +194,7 @@ def serve(config: dict[str, Any], denials: Path | None, token: str | None = None
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m orchestrator.router",
+    parser = argparse.ArgumentParser(prog="python -m orchestrator.security.router",
                                      description="A fleet's router (mTLS, access rules).")
     parser.add_argument("--config", type=Path, required=True,
                         help="the router's Zenoh config (JSON)")

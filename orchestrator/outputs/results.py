@@ -5,7 +5,7 @@ the recording and the figures, written so that results are never lost or corrupt
   the world process uses too): to a temporary name beside it, flushed to disk, then renamed
   over the final name. A reader, a crash or a full disk never leaves a half file under a final
   name. The one exception is `history.jsonl`, a log appended to line by line while the run goes
-  (orchestrator/history.py): whole but for, after a crash, its last line.
+  (orchestrator/run/history.py): whole but for, after a crash, its last line.
 * A run replaces the results in its folder only when it is complete (`RunFolder`): a run into a
   folder that holds a previous run works in a staging folder beside it (`<out>.partial`) that is
   moved into place when the run completes. An interrupted or failed run keeps the previous run
@@ -185,7 +185,7 @@ def write_recording_file(path: str | Path, scenario: Scenario, arrays: dict[str,
     """The run as an .rrd file, whole or not at all: Rerun encodes into memory and this
     process writes the bytes, so a full disk is an OSError naming `path` (the file sink's
     writes failed silently, and its close hung), and a file without the footer is refused."""
-    from orchestrator.recording import write_recording
+    from orchestrator.outputs.recording import write_recording
 
     def write(tmp: Path) -> None:
         with open(tmp, "wb") as f:
@@ -210,7 +210,7 @@ def write_figures_files(scenario: Scenario, arrays: dict[str, np.ndarray],
     tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}{STAGING_SUFFIX}-", dir=target.parent))
     try:
         if rendered is None:
-            from orchestrator.figures import write_figures
+            from orchestrator.outputs.figures import write_figures
             drawn = write_figures(scenario, arrays, tmp)
         else:
             drawn = []
@@ -287,7 +287,7 @@ class FigureDrawer:
 
                 os.close(down_write)
                 os.close(up_read)
-                from orchestrator.figures import render_figures
+                from orchestrator.outputs.figures import render_figures
                 with os.fdopen(down_read, "rb") as pipe:
                     given = pipe.read()         # EOF without data: the parent gave up
                 scenario, arrays = pickle.loads(given)

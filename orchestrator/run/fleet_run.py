@@ -6,11 +6,11 @@ everyone they talk to (their `ready` liveliness tokens), starts the run, shows p
 it and collects `trajectory.npz` (written by the world, in the `fleet sim` format),
 `metrics.json`, per-process logs (`logs/`), message statistics (`stats.json`), the pids of
 the processes it started (`pids.json`), how the run ended (`status.json`) and its history
-(`history.jsonl`, orchestrator/history.py: appended as things happen, the nemesis' operations
-among them; the world asks the nemesis with `NemesisOp`, orchestrator/nemesis.py carries them
+(`history.jsonl`, orchestrator/run/history.py: appended as things happen, the nemesis' operations
+among them; the world asks the nemesis with `NemesisOp`, orchestrator/run/nemesis.py carries them
 out).
 
-Results are never lost or corrupt (orchestrator/results.py): every file is written whole or not
+Results are never lost or corrupt (orchestrator/outputs/results.py): every file is written whole or not
 at all; a run into a folder that holds a previous run works beside it and replaces it only when
 complete. An interrupted (SIGINT, SIGTERM) or failed run still stops every process, saves the
 trajectory of the steps done (the world writes it on any end), the statistics the processes
@@ -24,7 +24,7 @@ Secure runs (`certs`): every process, the orchestrator too, is instead a client 
 mutual TLS with its own certificate, and listens nowhere; the router applies access rules made
 from the scenario (`protocol.session.access_rules`, written to `access_rules.json5`), and what they
 denied goes into `stats.json` (`routers`). On this machine the orchestrator starts that router
-and stops it last (`orchestrator.secure_run`).
+and stops it last (`orchestrator.security.secure_run`).
 """
 
 from __future__ import annotations
@@ -43,18 +43,18 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from orchestrator.hosts import Host, LocalHost, ProcessHandle, describe_exit, stop_all
-from orchestrator.process_spec import ProcessSpec
-from orchestrator.host_daemon import ROUTER
-from orchestrator.remote_host import HostError
-from orchestrator.hold import RELEASE, HoldSwitch
-from orchestrator.history import HISTORY_FILE, HistoryLog, end_lines, fault_lines
-from orchestrator.metrics import compute_metrics
-from orchestrator.nemesis import Fleet, Nemesis
+from orchestrator.run.processes import Host, LocalHost, ProcessHandle, describe_exit, stop_all
+from orchestrator.run.process_spec import ProcessSpec
+from orchestrator.hosts.daemon import ROUTER
+from orchestrator.hosts.client import HostError
+from orchestrator.run.hold import RELEASE, HoldSwitch
+from orchestrator.run.history import HISTORY_FILE, HistoryLog, end_lines, fault_lines
+from engine.metrics import compute_metrics
+from orchestrator.run.nemesis import Fleet, Nemesis
 from protocol.atomic_files import remove_leftover_writes, write_bytes
 from protocol.journal import JOURNAL_FILE, recover_trajectory
 from protocol.shell import busy_fraction, machine_cpu_times, usable_cores
-from orchestrator.results import (OutputError, RunFolder, estimated_trajectory_bytes,
+from orchestrator.outputs.results import (OutputError, RunFolder, estimated_trajectory_bytes,
                                   output_error, read_trajectory, write_json, write_scenario,
                                   write_status)
 from protocol.wire import keys
@@ -65,8 +65,8 @@ from protocol.session.tls_files import Tls
 from protocol.session.transport import (DEFAULT_LEASE_MS, LivelinessChange, Sample, Transport,
                                         secure_client_config, secure_peer_config,
                                         session_config)
-from orchestrator.certs import LOCAL_HOST, host_identity
-from orchestrator.secure_run import (ROUTER_START_S, LocalRouter, SecureRunError,
+from orchestrator.security.certs import LOCAL_HOST, host_identity
+from orchestrator.security.secure_run import (ROUTER_START_S, LocalRouter, SecureRunError,
                                      check_identities, local_identities, write_access_rules)
 
 
@@ -119,7 +119,7 @@ class DashboardOptions:
 
     @property
     def url(self) -> str:
-        from orchestrator.viewer import grpc_url, viewer_url
+        from orchestrator.outputs.viewer import grpc_url, viewer_url
         return viewer_url(self.web_port, grpc_url(self.grpc_port, self.bind), self.bind)
 
 
@@ -1090,7 +1090,7 @@ def run_fleet(s: Scenario, out: Path, *, realtime: bool = False, host: Host | No
     once every process is ready, before the start. `extra_outputs(folder, result)` writes more of a completed run into its folder before the
     results are put in place (an OSError fails the run). `certs`: a secure run with the
     certificates of that folder (`fleet certs`). `hold`: a lockstep run held
-    before a step from its start and by SIGUSR1 (`orchestrator.hold`). `pace`: a lockstep
+    before a step from its start and by SIGUSR1 (`orchestrator.run.hold`). `pace`: a lockstep
     run at most this many times real time."""
     return FleetRun(s, out, realtime=realtime, host=host or LocalHost(),
                     zenoh_config=zenoh_config, start_timeout=start_timeout,

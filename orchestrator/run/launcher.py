@@ -220,7 +220,7 @@ class RobotLauncher:
         log_path.parent.mkdir(parents=True, exist_ok=True)
         self._log = open(log_path, "wb")
         env = dict(os.environ, PYTHONUNBUFFERED="1", FLEET_PARENT_PID=str(os.getpid()))
-        self.popen = subprocess.Popen([sys.executable, "-m", "orchestrator.launcher"],
+        self.popen = subprocess.Popen([sys.executable, "-m", "orchestrator.run.launcher"],
                                       stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                       stderr=self._log, process_group=0, env=env)
         self.pid = self.popen.pid
@@ -309,7 +309,7 @@ class RobotLauncher:
         with self._ended:
             while pid not in self._exits:
                 if self._gone:
-                    from orchestrator.hosts import process_state
+                    from protocol.shell import process_state
                     return -signal.SIGKILL if process_state(pid) in (None, "Z") else None
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
@@ -334,7 +334,7 @@ class RobotLauncher:
 
 
 class LaunchedProcess:
-    """A robot the launcher forked: the `orchestrator.hosts.ProcessHandle` of a spawned one."""
+    """A robot the launcher forked: the `orchestrator.run.processes.ProcessHandle` of a spawned one."""
 
     def __init__(self, name: str, launcher: RobotLauncher) -> None:
         self.name, self.launcher = name, launcher
@@ -359,7 +359,7 @@ class LaunchedProcess:
                 pass
 
     def state(self) -> str | None:
-        from orchestrator.hosts import process_state
+        from protocol.shell import process_state
         return process_state(self.pid) if self.poll() is None else None
 
 

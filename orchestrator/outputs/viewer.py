@@ -18,8 +18,8 @@ from pathlib import Path
 import numpy as np
 import rerun as rr
 
-from orchestrator.recording import blueprint, log_run
-from orchestrator.results import write_recording_file
+from orchestrator.outputs.recording import blueprint, log_run
+from orchestrator.outputs.results import write_recording_file
 from protocol.scenario.spec import Scenario
 
 
