@@ -20,7 +20,9 @@ sys.path.insert(0, str(ROOT / "bench"))
 
 from fleet import scenario_for  # noqa: E402
 
-from orchestrator.run.fleet_run import DashboardOptions, run_fleet  # noqa: E402
+from orchestrator.run.outcome import DashboardOptions  # noqa: E402
+
+from orchestrator.run.fleet_run import run_fleet  # noqa: E402
 from orchestrator.run.processes import free_ports  # noqa: E402
 from orchestrator.run.processes import stop_all  # noqa: E402
 

@@ -19,7 +19,9 @@ import pytest
 
 from conftest import CONFIGS, ROOT, wait_for
 from watched_run import RELEASED_LINE, WatchedRun
-from orchestrator.run.fleet_run import FleetError, cpu_bound_hint, realtime_summary, run_fleet
+from orchestrator.run.outcome import FleetError
+from orchestrator.run.stats import cpu_bound_hint, realtime_summary
+from orchestrator.run.fleet_run import run_fleet
 from engine.runner import simulate
 from protocol.scenario.loading import load_scenario
 

@@ -23,7 +23,9 @@ import yaml
 from conftest import CONFIGS, ROOT, wait_for
 from netns import NetnsHosts, why_not_available
 from watched_run import RELEASED_LINE, WatchedRun
-from orchestrator.run.fleet_run import FleetError, place, run_fleet
+from orchestrator.run.outcome import FleetError
+from orchestrator.run.topology import place
+from orchestrator.run.fleet_run import run_fleet
 from engine.runner import simulate
 from orchestrator.hosts.client import RemoteHost
 from protocol.scenario.loading import load_scenario

@@ -6,7 +6,7 @@ from __future__ import annotations
 import io
 import re
 
-from orchestrator.run.fleet_run import ProgressLine
+from orchestrator.run.progress import ProgressLine
 
 
 def test_off_a_terminal_a_plain_line_at_the_first_step_and_each_quarter() -> None:

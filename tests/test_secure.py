@@ -21,7 +21,8 @@ import pytest
 from conftest import CONFIGS, ROOT
 from orchestrator.security.certs import CertsError, make_certs
 from orchestrator.run.hold import HoldSwitch
-from orchestrator.run.fleet_run import FleetError, run_fleet
+from orchestrator.run.outcome import FleetError
+from orchestrator.run.fleet_run import run_fleet
 from engine.runner import simulate
 from orchestrator.security.router import DenialCounter
 from protocol.wire import keys

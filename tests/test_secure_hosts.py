@@ -21,7 +21,7 @@ import time
 from conftest import ROOT
 from netns import NetnsHosts
 from orchestrator.security.certs import make_certs
-from orchestrator.run.fleet_run import place
+from orchestrator.run.topology import place
 from engine.runner import simulate
 from protocol.wire import keys
 from protocol.scenario.loading import load_scenario

@@ -49,7 +49,7 @@ import json
 import re
 import os
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 import shutil
 import tempfile
 from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
@@ -426,7 +426,8 @@ def _run_spec(args: tuple[RunSpec, str, str, CheckOptions, tuple[str, ...], bool
         done.update(properties=properties, metrics=metrics)
 
     if engine == "fleet":
-        from orchestrator.run.fleet_run import FleetResult, run_fleet
+        from orchestrator.run.outcome import FleetResult
+        from orchestrator.run.fleet_run import run_fleet
 
         def outputs(folder: Path, result: FleetResult) -> None:
             # the fleet wrote its history as the run went: the checker reads it from there
@@ -510,14 +511,7 @@ def run_experiment(exp: Experiment, out: Path, *, workers: int | None = None,
     specs = select_runs(expand(exp), only, exp.name)
     out.mkdir(parents=True, exist_ok=True)
     table = out / "results.csv"
-    done: dict[int, dict[str, Any]] = {}
-    if resume:
-        wall = _previous_run_s(table)
-        for i, spec in enumerate(specs):
-            row = completed_row(spec, out / "runs" / spec.label, engine, exp.metrics,
-                                wall.get(spec.label))
-            if row is not None:
-                done[i] = row
+    done = _completed_before(exp, specs, out, engine) if resume else {}
     if done:
         write_table([done[i] for i in sorted(done)], table)
     else:
@@ -528,7 +522,7 @@ def run_experiment(exp: Experiment, out: Path, *, workers: int | None = None,
     workers = max(1, min(workers or os.cpu_count() or 1, os.cpu_count() or 1, len(todo) or 1))
     jobs = {i: (specs[i], str(out), engine, exp.check, exp.metrics,
                 progress and engine == "fleet") for i in todo}
-    from orchestrator.run.fleet_run import ProgressLine
+    from orchestrator.run.progress import ProgressLine
     bar = ProgressLine(len(specs), progress, unit="run", done=len(done))
     if progress and done:
         bar.note(f"  {len(done)} of {len(specs)} runs already completed in {out / 'runs'}")
@@ -546,43 +540,70 @@ def run_experiment(exp: Experiment, out: Path, *, workers: int | None = None,
                      f"{'ok' if not failed else 'failed ' + ', '.join(failed)}")
         bar.show(len(done))
 
-    pool = None
     try:
         if executor is not None:
-            jobs = {i: (*job[:5], False) for i, job in jobs.items()}
-            marker = out / f".executor-{os.getpid()}-{time.time_ns()}"
-            marker.touch()
-            shipped = {executor.submit(_run_spec_anywhere, job, str(marker.resolve())): i
-                       for i, job in jobs.items()}
-            try:
-                for future in as_completed(shipped):
-                    row, files = future.result()
-                    if files is not None:
-                        _unpack_run(out / "runs" / specs[shipped[future]].label, files)
-                    finished(shipped[future], row)
-            finally:
-                for future in shipped:
-                    future.cancel()
-                marker.unlink(missing_ok=True)
+            _run_on_executor(executor, jobs, out, specs, finished)
         elif workers == 1:
             for i in todo:
                 if engine == "fleet":
                     bar.note(f"  [{len(done) + 1}/{len(specs)}] {specs[i].label}: running")
                 finished(i, _run_spec(jobs[i]))
         else:
-            pool = ProcessPoolExecutor(workers, mp_context=get_context("spawn"))
-            futures = {pool.submit(_run_spec, job): i for i, job in jobs.items()}
-            for future in as_completed(futures):
-                finished(futures[future], future.result())
+            _run_in_pool(workers, jobs, finished)
     except KeyboardInterrupt as err:
         raise ExperimentInterrupted(str(err), len(done), len(specs)) from err
     finally:
         bar.end()
-        if pool is not None:
-            pool.shutdown(cancel_futures=True)
     rows = [done[i] for i in sorted(done)]
     plot_results(exp, rows, out / "plots")
     return rows
+
+
+def _completed_before(exp: Experiment, specs: list[RunSpec], out: Path,
+                      engine: str) -> dict[int, dict[str, Any]]:
+    """The rows of the runs already completed in `out` (`--resume`), by index."""
+    done = {}
+    wall = _previous_run_s(out / "results.csv")
+    for i, spec in enumerate(specs):
+        row = completed_row(spec, out / "runs" / spec.label, engine, exp.metrics,
+                            wall.get(spec.label))
+        if row is not None:
+            done[i] = row
+    return done
+
+
+def _run_in_pool(workers: int, jobs: dict[int, tuple],
+                 finished: Callable[[int, dict[str, Any]], None]) -> None:
+    """The runs on `workers` local processes, each row handed to `finished` as it comes."""
+    pool = ProcessPoolExecutor(workers, mp_context=get_context("spawn"))
+    try:
+        futures = {pool.submit(_run_spec, job): i for i, job in jobs.items()}
+        for future in as_completed(futures):
+            finished(futures[future], future.result())
+    finally:
+        pool.shutdown(cancel_futures=True)
+
+
+def _run_on_executor(executor: Executor, jobs: dict[int, tuple], out: Path,
+                     specs: list[RunSpec], finished: Callable[[int, dict[str, Any]], None]
+                     ) -> None:
+    """The runs on the caller's executor (a Dask cluster): a worker that sees `out` (the
+    marker file) writes there, one that does not sends its files back with its row."""
+    jobs = {i: (*job[:5], False) for i, job in jobs.items()}
+    marker = out / f".executor-{os.getpid()}-{time.time_ns()}"
+    marker.touch()
+    shipped = {executor.submit(_run_spec_anywhere, job, str(marker.resolve())): i
+               for i, job in jobs.items()}
+    try:
+        for future in as_completed(shipped):
+            row, files = future.result()
+            if files is not None:
+                _unpack_run(out / "runs" / specs[shipped[future]].label, files)
+            finished(shipped[future], row)
+    finally:
+        for future in shipped:
+            future.cancel()
+        marker.unlink(missing_ok=True)
 
 
 def _previous_run_s(table: Path) -> dict[str, float | None]:

@@ -1,0 +1,86 @@
+"""What the subcommands share: the scenario and output arguments, warnings, the default run
+folder, the outputs a finished run gets."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+EXIT_CONFIG_ERROR = 2
+
+
+def add_scenario_args(p: argparse.ArgumentParser,
+                       what: str = "scenario YAML file (see configs/)") -> None:
+    p.add_argument("config", help=what)
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a scenario key, e.g. --set controller.transition=literal or "
+                        "--set robots.r2.pose=[0,1,0] (repeatable)")
+
+
+def add_output_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--max-memory", type=float, default=None, metavar="GB",
+                   help="memory the run may use, instead of what the machine has available "
+                        "(a run estimated to need more is refused before it starts)")
+    p.add_argument("--save", type=Path, default=None, metavar="FILE.rrd",
+                   help="where to write the run's Rerun recording (default: recording.rrd in "
+                        "the run folder)")
+    p.add_argument("--no-recording", action="store_true",
+                   help="do not write a Rerun recording of the run")
+    p.add_argument("--no-figures", action="store_true",
+                   help="do not write the paper-style PNGs into figures/")
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+    try:
+        return f"{version('formation-lab')} (formation-lab)"
+    except PackageNotFoundError:
+        return "(formation-lab, not installed)"
+
+
+class VersionAction(argparse.Action):
+    """`--version`, looked up only when asked for (the metadata lookup costs every command
+    otherwise)."""
+
+    def __init__(self, option_strings: list[str], dest: str, **kwargs: Any) -> None:
+        super().__init__(option_strings, dest, nargs=0, help="print the version and exit")
+
+    def __call__(self, parser: argparse.ArgumentParser, *_: Any) -> None:
+        print(f"fleet {_version()}")
+        parser.exit()
+
+
+def default_run_folder(name: str, overrides: list[str] | tuple[str, ...]) -> Path:
+    """`runs/<name>`, or for a run with `--set` a folder of its own, named by the overrides
+    (`runs/<name>--dt=0.05`; long or odd ones shortened, with a digest that keeps them
+    apart): following a hint to try `--set ...` never replaces the plain run's results."""
+    if not overrides:
+        return Path("runs") / name
+    import hashlib
+    import re
+    joined = "--".join(overrides)
+    slug = re.sub(r"[^A-Za-z0-9._=+-]+", "_", joined).strip("._")
+    if len(slug) > 60 or slug != joined or len(overrides) > 1:
+        digest = hashlib.blake2b(joined.encode(), digest_size=3).hexdigest()
+        slug = f"{slug[:60]}-{digest}"
+    return Path("runs") / f"{name}--{slug}"
+
+
+def write_outputs(out: Path, s, arrays, recording_id: str, args: argparse.Namespace,
+                   drawing=None) -> None:
+    from orchestrator.outputs.results import write_outputs
+    written = write_outputs(out, s, arrays, recording_id, drawing=drawing,
+                            figures=not args.no_figures,
+                            recording=not args.no_recording, recording_path=args.save)
+    if written and not args.quiet:
+        names = sorted({str(p) if p.parent != out and p.parent.parent != out else
+                        (p.name if p.parent == out else p.parent.name + "/") for p in written})
+        print(f"  wrote {', '.join(names)}")
+
+
+def print_warnings(s) -> None:
+    from protocol.scenario.checks import scenario_warnings
+    for warning in scenario_warnings(s):
+        print(f"warning: {warning}", file=sys.stderr)
