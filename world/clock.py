@@ -1,11 +1,13 @@
-"""The world's two clocks, passed to its loop instead of being branched on.
+"""The world's two clocks: how the commands of step k are collected and how process faults land.
 
 The loop is the same for both (`world.process.World.loop`): process faults -> sensing out ->
-collect the commands (this module) -> integrate -> frame. What differs is how the commands of
-step k are collected and how process faults land:
+collect the commands -> integrate -> frame. Each clock is the one place where its part of a
+step reads top to bottom, and talks to its world through `WorldPort`:
 
 - lockstep: the world waits at step k for the nemesis' events of that step, then for every live
-  robot's command for (k, round) (and runs the exchange rounds with exact neighbour velocities);
+  robot's command for (k, round) (and runs the exchange rounds with exact neighbour
+  velocities); each command is taken where Zenoh delivers it, and the world's thread is woken
+  once, by the delivery that completes the step;
 - realtime: a tick every dt of wall time. The latest command of each robot when the next tick
   comes is applied (a missing or late one is counted); a robot rejoins on its ready token from
   the next tick on, and the clock waits for no process fault.
@@ -14,21 +16,93 @@ step k are collected and how process faults land:
 from __future__ import annotations
 
 import time
-from typing import TYPE_CHECKING
+from collections.abc import Callable, Collection
+from typing import Any, Protocol
 
 import numpy as np
 
-from protocol.wire import keys
-from protocol.wire.messages import Command, Round
+from protocol.rules.realtime import ANSWER_FRACTION, LATE_FRACTION
+from protocol.scenario.spec import Scenario
+from protocol.wire.messages import Command
 
-if TYPE_CHECKING:
-    from world.process import World
+STALL_TIMEOUT_S = 10.0
+"""A lockstep step that waits this long for commands ends the run with an error naming who."""
 
-ANSWER_FRACTION = 0.75
-"""Realtime: the part of a period a robot has, after its sensing went out, to answer."""
 
-LATE_FRACTION = 0.25
-"""Realtime: a tick this part of a period late counts as late."""
+class RunAborted(Exception):
+    """The run cannot go on (a robot died, a stop was requested, a stall)."""
+
+
+class WorldPort(Protocol):
+    """What a clock asks of its world process."""
+
+    s: Scenario
+    ids: list[str]
+    index: dict[str, int]
+    sensed_at: float | None
+    """When the sensing of the current step went out (monotonic)."""
+    start_wall: float
+    """The run's start on the orchestrator's clock."""
+
+    def now(self) -> float:
+        """The orchestrator's clock, as this host's session reads it."""
+        ...
+
+    def take(self, item: Any) -> list[Command]:
+        """Bookkeeping for one inbox item (None: only what the delay line releases); the
+        commands that arrived. `STEP_COLLECTED` is no item of its."""
+        ...
+
+    def poll(self, timeout: float) -> Any:
+        """The next inbox item, waiting up to `timeout` (None if none came)."""
+        ...
+
+    def queued(self) -> bool:
+        """Whether the inbox holds an item already."""
+        ...
+
+    def next_due(self) -> float | None:
+        """When the receiving stage's delay line releases its next message (monotonic)."""
+        ...
+
+    def deliver_to(self, handler: Callable[[Any], None] | None) -> None:
+        """Inbox items to `handler` in the thread that receives them (None: to the inbox)."""
+        ...
+
+    def run_locked(self, call: Callable[[], None]) -> None: ...
+
+    def requeue(self, item: Any) -> None:
+        """Back into the inbox, for the loop."""
+        ...
+
+    def record(self, k: int, i: int, c: Command) -> None:
+        """Robot i's command for step k."""
+        ...
+
+    def reject_stale(self, sender: str) -> None: ...
+
+    def lost_now(self) -> Collection[int]:
+        """The robots counted out of the current step."""
+        ...
+
+    def publish_round(self, k: int, round_: int) -> None: ...
+
+    def velocities(self, k: int) -> np.ndarray:
+        """[N,2] the alpha_dot recorded at step k."""
+        ...
+
+    def set_rounds(self, k: int, rounds: int) -> None: ...
+
+    def wait_while_held(self, k: int) -> None: ...
+
+    def land_process_faults(self, k: int, wait: bool) -> None:
+        """Ask the nemesis for the process faults due at step k; with `wait`, until each has
+        happened."""
+        ...
+
+
+STEP_COLLECTED = object()
+"""Put in the inbox by the delivery that completes a lockstep step."""
 
 
 class LockstepClock:
@@ -36,50 +110,126 @@ class LockstepClock:
     blocking = True
     """Publishers wait for room: a lost message would stall the step."""
     rejoins_on_ready = False
-    """A returning robot is let back at its event's step (`World.nemesis`), not on its token."""
+    """A returning robot is let back at its event's step (the nemesis), not on its token."""
 
     def __init__(self, step_wall_s: float = 0.0) -> None:
         self.step_wall_s = step_wall_s
         """Paced (`--pace`): the least wall time a step takes [s] (0: none)."""
         self.due = 0.0
+        self.wait_commands_s = 0.0
+        # the step being collected where Zenoh delivers
+        self.wanted: tuple[int, int] | None = None
+        self.pending: set[int] = set()
+        self.last_command = 0.0
+        self.failure: BaseException | None = None
 
-    def begin(self, world: "World") -> None:
+    def begin(self, world: WorldPort) -> None:
         self.due = time.monotonic()
 
-    def process_faults(self, world: "World", k: int) -> None:
+    def process_faults(self, world: WorldPort, k: int) -> None:
         world.wait_while_held(k)
         if self.step_wall_s:
             # not before its time, on a grid of its own (a late wake-up does not slow the
             # pace); after a hold or a step a whole period late it goes on from now, rather
             # than rushing to make up for it
-            world.wait_until(self.due)
+            self._wait_until(world, self.due)
             world.wait_while_held(k)          # a hold asked for while it waited
             now = time.monotonic()
             start = self.due if now - self.due < self.step_wall_s else now
             self.due = start + self.step_wall_s
-        world.nemesis(k)
+        world.land_process_faults(k, wait=True)
 
-    def collect(self, world: "World", k: int) -> None:
+    @staticmethod
+    def _wait_until(world: WorldPort, due: float) -> None:
+        """Until the monotonic time `due`, taking what comes meanwhile."""
+        while (left := due - time.monotonic()) > 0:
+            world.take(world.poll(min(left, 0.05)))
+
+    def collect(self, world: WorldPort, k: int) -> None:
         """Every live robot's command for step k, over as many exchange rounds as it takes."""
         t1 = time.perf_counter()
-        world.collect(k, 1)
-        world.timing["wait_commands_s"] += time.perf_counter() - t1
+        self._collect_round(world, k, 1)
+        self.wait_commands_s += time.perf_counter() - t1
         c = world.s.controller
         if c.neighbour_velocity != "exact":
             return
         rounds = 1
-        follower = world.follower
+        follower = np.array([rid != world.s.leader for rid in world.ids])
         while rounds < c.exact_max_rounds:
-            previous = world.rec.alpha_dot[k].copy()
+            previous = world.velocities(k).copy()
             rounds += 1
-            world.round_pub.put(Round(keys.WORLD, world.round_pub.next_seq(), world.t.now(), k,
-                                      rounds))
-            world.collect(k, rounds)
-            change = np.max(np.abs(world.rec.alpha_dot[k][follower] - previous[follower]),
+            world.publish_round(k, rounds)
+            self._collect_round(world, k, rounds)
+            change = np.max(np.abs(world.velocities(k)[follower] - previous[follower]),
                             initial=0.0)
             if change <= c.exact_tolerance:
                 break
-        world.rec.exact_rounds[k] = rounds
+        world.set_rounds(k, rounds)
+
+    def _collect_round(self, world: WorldPort, k: int, round_: int) -> None:
+        """Wait for every live robot's command for (k, round_). Each command is taken
+        (decoded, admitted, recorded) in the thread Zenoh delivers it in (`_take_delivered`),
+        and this thread is woken once, by the one that completes the step, instead of once per
+        command. (The next step's sensings are not sent from there: on Zenoh's one-thread
+        runtime a put that waits for room in a link's queue, as the sensings of a secure run on
+        the one link to the router do, would wait for the thread it holds.) It takes the
+        liveliness changes meanwhile (a robot lost mid-step shrinks what the step waits for)
+        and aborts a step that has stalled."""
+        self.pending = set(range(len(world.ids))) - set(world.lost_now())
+        if not self.pending:
+            return
+        self.wanted = (k, round_)
+        self.last_command = time.monotonic()
+        self.failure = None
+        take = lambda item: self._take_delivered(world, item)   # noqa: E731
+        world.deliver_to(take)     # what the inbox holds first, in order
+        try:
+            while True:
+                item = world.poll(0.5)
+                if item is STEP_COLLECTED:
+                    break
+                world.run_locked(lambda: take(item))
+                if self.wanted is not None and \
+                        time.monotonic() - self.last_command > STALL_TIMEOUT_S:
+                    missing = ", ".join(world.ids[i] for i in sorted(self.pending))
+                    raise RunAborted(f"step {k} round {round_}: no command from {missing} "
+                                     f"for {STALL_TIMEOUT_S:.0f} s")
+        finally:
+            self.wanted = None
+            world.deliver_to(None)
+        if self.failure is not None:
+            raise self.failure
+
+    def _take_delivered(self, world: WorldPort, item: Any) -> None:
+        """One item for the step being collected, under the transport's lock. Once the step
+        is complete, items go back to the inbox for the world's loop, as they would come
+        without the handler. Never raises: what ends the run is handed to the collecting
+        thread."""
+        if self.wanted is None:
+            if item is not None:
+                world.requeue(item)
+            return
+        k, round_ = self.wanted
+        try:
+            for msg in world.take(item):
+                i = world.index[msg.sender]
+                if msg.step == k and msg.round == round_ and i in self.pending:
+                    world.record(k, i, msg)
+                    self.pending.discard(i)
+                    self.last_command = time.monotonic()
+                else:
+                    world.reject_stale(msg.sender)
+            lost = world.lost_now()      # every robot still waited for is lost? (no copy)
+            done = not self.pending or (bool(lost) and self.pending <= lost)
+        except BaseException as why:  # noqa: B902 (raised in the collecting thread)
+            self.failure, done = why, True
+        if done:
+            self.wanted = None
+            world.requeue(STEP_COLLECTED)
+
+    def stats(self) -> dict[str, Any]:
+        return {"missed_commands": 0, "missed_at": [], "response_s": [], "late_ticks": 0,
+                "wait_commands_s": self.wait_commands_s}
 
 
 class RealtimeClock:
@@ -92,24 +242,77 @@ class RealtimeClock:
         self.dt = dt
         self.t0 = 0.0
         self.latest: list[Command | None] = [None] * n
+        self.missed_commands = 0
+        self.missed_at: list[tuple[int, str]] = []
+        self.response_s: list[float] = []
+        self.late_ticks = 0
 
-    def begin(self, world: "World") -> None:
+    def begin(self, world: WorldPort) -> None:
         """Ticks at start + k dt on the orchestrator's clock."""
-        self.t0 = time.monotonic() - (world.t.now() - world.start_wall)
-        world.receive_until(self.t0, self.latest)
+        self.t0 = time.monotonic() - (world.now() - world.start_wall)
+        self._receive_until(world, self.t0, 0)
 
-    def process_faults(self, world: "World", k: int) -> None:
-        world.nemesis_realtime(k)
+    def process_faults(self, world: WorldPort, k: int) -> None:
+        world.land_process_faults(k, wait=False)
 
-    def collect(self, world: "World", k: int) -> None:
+    def collect(self, world: WorldPort, k: int) -> None:
         """Commands until the next tick, then each robot's latest. A robot has 3/4 of a period
         of running time after its sensing went out to answer: when the world finds it woke late
         (the machine paused every process, or this one), it counts a late tick and gives the
         robots their window from then on, so a pause is not counted as robots missing their
         deadline."""
         sensed_at = world.sensed_at if world.sensed_at is not None else self.t0
-        if world.receive_until(self.t0 + (k + 1) * self.dt, self.latest) > LATE_FRACTION * self.dt:
-            world.late_ticks += 1
+        if self._receive_until(world, self.t0 + (k + 1) * self.dt, k) > \
+                LATE_FRACTION * self.dt:
+            self.late_ticks += 1
             sensed_at = time.monotonic()
-        world.receive_until(sensed_at + ANSWER_FRACTION * self.dt, self.latest, wanted_step=k)
-        world.take_latest(k, self.latest)
+        self._receive_until(world, sensed_at + ANSWER_FRACTION * self.dt, k, wanted_step=k)
+        self._take_latest(world, k)
+
+    def _receive_until(self, world: WorldPort, until: float, k: int,
+                       wanted_step: int | None = None) -> float:
+        """Keep the latest command of each robot until `until` (monotonic), or until every
+        robot's command for `wanted_step` is in; then take what is already queued. Returns how
+        long past `until` this process woke up (0 if on time)."""
+        latest = self.latest
+        while (remaining := until - time.monotonic()) > 0:
+            if wanted_step is not None and all(c is not None and c.step >= wanted_step
+                                               for c in latest):
+                break
+            due = world.next_due()
+            wait = remaining if due is None else max(0.0, min(remaining, due - time.monotonic()))
+            self._keep_latest(world, world.take(world.poll(wait)), k)
+        overslept = max(0.0, time.monotonic() - until)
+        while world.queued():
+            self._keep_latest(world, world.take(world.poll(0)), k)
+        self._keep_latest(world, world.take(None), k)
+        return overslept
+
+    def _keep_latest(self, world: WorldPort, arrived: list[Command], k: int) -> None:
+        for c in arrived:
+            i = world.index[c.sender]
+            latest = self.latest[i]
+            if latest is None or c.step >= latest.step:
+                self.latest[i] = c
+            # how long after the sensing of its step each command arrived
+            if c.step == k and world.sensed_at is not None:
+                self.response_s.append(time.monotonic() - world.sensed_at)
+
+    def _take_latest(self, world: WorldPort, k: int) -> None:
+        """Record step k with each robot's latest command; a command that is not from step k is
+        a missed period of that robot (a lost robot's body follows the loss policy)."""
+        lost = world.lost_now()
+        for i, c in enumerate(self.latest):
+            if i in lost:
+                continue
+            if c is None or c.step != k:
+                self.missed_commands += 1
+                if len(self.missed_at) < 1000:
+                    self.missed_at.append((k, world.ids[i]))
+            if c is not None:
+                world.record(k, i, c)
+
+    def stats(self) -> dict[str, Any]:
+        return {"missed_commands": self.missed_commands, "missed_at": self.missed_at,
+                "response_s": self.response_s, "late_ticks": self.late_ticks,
+                "wait_commands_s": 0.0}

@@ -97,7 +97,8 @@ class Topology:
         return self.hosts[self.placement[name]]
 
     def placed_on(self, host: str) -> list[str]:
-        return sorted(n for n, h in self.placement.items() if h == host)
+        """What the placement puts on `host`, in its order (world, dashboard, robots)."""
+        return [n for n, h in self.placement.items() if h == host]
 
     def lose_host(self, name: str, processes: set[str]) -> list[str] | None:
         """A host's daemon token went: the host and everything on it (of `processes`) are
@@ -106,7 +107,7 @@ class Topology:
         if host is None or host.lost:
             return None
         host.lost = True
-        went = [n for n in self.placed_on(name) if n in processes]
+        went = sorted(n for n in self.placed_on(name) if n in processes)
         self.hosts_lost.append({"host": name, "processes": went, "wall": time.time()})
         return went
 
@@ -221,7 +222,7 @@ class Topology:
                     if time.monotonic() > deadline:
                         raise FleetError(
                             f"host {name} is not up (placed on it: "
-                            f"{', '.join(self.placed_on(name))}): {err}; start `fleet host "
+                            f"{', '.join(sorted(self.placed_on(name)))}): {err}; start `fleet host "
                             f"--name {name} ...` there and pass its endpoint with "
                             f"--connect") from None
             offset = host.clock_offset()
