@@ -26,17 +26,17 @@ from __future__ import annotations
 import json
 import math
 import os
-import select
 import signal
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import Any
 
 from agent import control_law as law
 from agent.clock import LockstepClock, RealtimeClock
 from agent.reference import evaluate as reference_at
+from agent.link_health import LinkHealth
+from agent.thaw import ThawWatch
 from faults.base import Link
 from faults.schedule import FaultSchedule
 from faults.shim import ReceiveShim
@@ -44,7 +44,7 @@ from protocol.wire import keys
 from protocol.wire.admission import Admission, control_verdict
 from protocol.wire.messages import Command, Control, Round, Sense, State, Stats
 from protocol.scenario.spec import Scenario
-from protocol.shell import ORCHESTRATOR_GRACE_S, cpu_s, percentile, process_usage
+from protocol.shell import ORCHESTRATOR_GRACE_S, cpu_s, process_usage
 from protocol.session.transport import LivelinessChange, Sample, Transport
 from protocol.rules.control_point import control_point
 from protocol.rules.inputs import Inputs, LockstepInputs, RealtimeInputs
@@ -56,8 +56,6 @@ JOIN_CLOCK_MARGIN_S = 0.05
 """How much earlier than a restarted robot's start its first sensing may say it was sent:
 the clocks of two hosts agree to a few milliseconds (`orchestrator.hosts.client.ClockOffset`)."""
 
-LINK_SMOOTHING = 0.1
-"""Weight of the newest sample in the per-neighbour moving averages (about 10 samples)."""
 
 
 THAW_CHECK_S = 0.25
@@ -66,8 +64,6 @@ no message comes to notice it first; a freeze lasts at least a Zenoh lease, 2 s)
 wakes the robot's own thread, which costs a robot among many its caches: at 0.05 s that was
 20 wake-ups a second per robot, more than the realtime deadlines it still wakes for."""
 
-THAW_GAP_S = 0.1
-"""A turn asks the signal pipe for a thaw only this long after the last turn asked."""
 
 
 class Stop(Exception):
@@ -111,10 +107,7 @@ class Agent:
         self.alive: set[str] = set()
         self.control_seq = 0            # the last control message taken (each once, in order)
         self.departed: set[str] = set()   # neighbours whose token this robot saw go
-        self.thawed = False        # set by the SIGCONT handler (`main_agent`)
-        self.continue_fd: int | None = None   # the signal wake-up pipe's read end (`main_agent`)
-        self.continue_poll: select.poll | None = None
-        self.last_turn = 0.0      # when `was_continued` was last asked (monotonic)
+        self.thaw = ThawWatch()
         self.lost: frozenset[str] = frozenset()   # counted out of this step (by the world)
         self.started = False
         self.start_wall: float | None = None
@@ -138,12 +131,8 @@ class Agent:
         self.computed: tuple[int, int] = (-1, 0)          # (step, round) last computed
         self.alpha: tuple[float, float, float, float] = (0.0, 0.0, 1.0, 0.0)
         self.steps_done = 0
-        self.stale_inputs = 0
-        self.late_ticks = 0
-        self.ages: list[float] = []
         self.sensed_at = 0.0
-        self.link_age_ms = [0.0] * len(self.nbr_ids)     # moving averages per neighbour
-        self.link_stale = [0.0] * len(self.nbr_ids)
+        self.health = LinkHealth(self.slot)
         self.stage = stage
         self.faulty = bool(stage)   # without faults the stage passes every message as it is
         self.links = {nid: Link("state", nid, robot_id) for nid in self.nbr_ids}
@@ -182,83 +171,11 @@ class Agent:
             t.watch_liveliness(keys.alive(run, who))
         t.declare_token(keys.alive(run, rid))
 
-    def rejoin_after_thaw(self, reopen: Callable[[], Transport], timeout: float) -> None:
-        """After SIGSTOP/SIGCONT: the fleet dropped this robot when its lease ran out (the
-        world waits for that before it goes on), so close the stale session and rejoin on a
-        fresh one, the way a restarted robot joins: every declaration is made anew before the
-        ready token tells the world to let it back in. The controller's memory (last velocity,
-        transition state) is kept: that stale memory is what a freeze is about. Messages from
-        before are dropped with the old session."""
-        print(f"{self.id}: thawed after step {self.step}; rejoining on a new session",
-              flush=True)
-        began = time.monotonic()
-        # the world may send the step it lets this robot back at before the new session is
-        # ready (a lockstep thaw is let back at its event's step): any sensing after the last
-        # one taken is honest
-        if self.sense_msg is not None:
-            self.join_floor = math.nextafter(self.sense_msg.sent, math.inf)
-        old = self.t
-        old.close()
-        self.t = reopen()
-        self.t.close_deadline_s = old.close_deadline_s
-        self.t.carry_counters_from(old)
-        self.declare()
-        self.alive = set()
-        self.departed = set()
-        self.continued_since_asked()     # this thaw's byte, if still in the pipe, is taken
-        self.thawed = False
-        self.inputs.restart()
-        self.stage.restart()
-        self.synced = False
-        self.wait_until_started(timeout, join=True)
-        unseen = ", ".join(sorted(set(self.nbr_ids) - self.alive)) or "none"
-        print(f"{self.id}: ready again after {time.monotonic() - began:.2f} s "
-              f"(neighbours not seen: {unseen})", flush=True)
-
-    def rejoin_or_stop(self, reopen: Callable[[], Transport] | None, timeout: float) -> None:
-        """What the loop does when it finds it was thawed."""
-        if reopen is None:
-            raise Stop("continued after a freeze, with no way to rejoin")
-        self.rejoin_after_thaw(reopen, timeout)
-
     # --- receive ------------------------------------------------------------------------------
-
-    def was_continued(self) -> bool:
-        """Whether a SIGCONT has come. Python runs signal handlers in the main thread only, and
-        a turn in Zenoh's thread may come first: just after a thaw that thread delivers what the
-        stale session had buffered while the main thread waits for the GIL. The C-level handler
-        writes the signal's number to the wake-up pipe at once, so the turn reads it there."""
-        if self.thawed:
-            return True
-        # Only after a gap: a freeze lasts until the fleet has noticed it (a Zenoh lease), and
-        # a process continued sooner kept its session (the main thread's handler still sees
-        # it). Asked with poll, not by reading: a read of the empty pipe raised an OSError
-        # whose message was decoded from the locale each time (4 % of a robot's CPU).
-        now = time.monotonic()
-        gap, self.last_turn = now - self.last_turn, now
-        if gap > THAW_GAP_S:
-            self.thawed = self.continued_since_asked()
-        return self.thawed
-
-    def continued_since_asked(self) -> bool:
-        """Whether a SIGCONT's byte is in the signal pipe (taking what the pipe holds)."""
-        if self.continue_poll is None or not self.continue_poll.poll(0):
-            return False
-        assert self.continue_fd is not None
-        try:
-            return signal.SIGCONT in os.read(self.continue_fd, 64)
-        except BlockingIOError:         # another thread took the bytes first
-            return False
-
-    def listen_for_continue(self, fd: int) -> None:
-        """Take the thaws from `fd`, the read end of the signal wake-up pipe."""
-        self.continue_fd = fd
-        self.continue_poll = select.poll()
-        self.continue_poll.register(fd, select.POLLIN)
 
     def handle(self, item: Sample | LivelinessChange | None) -> None:
         """One inbox item, then whatever the receiving stage's delay line releases."""
-        if self.was_continued():    # before anything the stale session says (its peers are gone)
+        if self.thaw.was_continued():   # before anything the stale session says (its peers are gone)
             raise Thawed()
         if isinstance(item, LivelinessChange):
             self.on_liveliness(item)
@@ -300,7 +217,7 @@ class Agent:
             return
         if not self.admitted(item, msg.step, 1):
             return
-        self.ages.append(item.received - msg.sent)
+        self.health.message(item.received - msg.sent)
         if not self.faulty:           # the stage passes it as it is
             self.on_sense(msg)
             return
@@ -327,10 +244,7 @@ class Agent:
             if verdict.content_lost:
                 return
             arrived = verdict.arrived
-        age = item.received - msg.sent
-        self.ages.append(age)
-        slot = self.slot[sender]
-        self.link_age_ms[slot] += LINK_SMOOTHING * (age * 1e3 - self.link_age_ms[slot])
+        self.health.message(item.received - msg.sent, sender)
         if not arrived:        # held by the delay line: `handle` takes it when due
             return
         reason = self.inputs.offer(msg, (self.step, self.round))
@@ -412,6 +326,17 @@ class Agent:
 
     # --- the law ------------------------------------------------------------------------------
 
+    # --- the clock's port ----------------------------------------------------------------------
+
+    def next_due(self) -> float | None:
+        return self.stage.next_due()
+
+    def now(self) -> float:
+        return self.t.now()
+
+    def take_one(self, timeout: float) -> None:
+        self.handle(self.t.poll(timeout))
+
     def pending(self) -> bool:
         """A sensing has come whose (step, round) is not computed yet."""
         return self.sense_msg is not None and self.computed != (self.step, self.round)
@@ -440,46 +365,15 @@ class Agent:
         self.current = Result((alpha_dot_x, alpha_dot_y), tau, h)
         self.computed = (self.step, self.round)
         for st in nbr:
-            slot = self.slot[st.sender]
-            stale = 1.0 if st.step < sense.step else 0.0
-            self.link_stale[slot] += LINK_SMOOTHING * (stale - self.link_stale[slot])
+            self.health.used(st.sender, st.step < sense.step)
         self.cmd_pub.put(Command(self.id, self.cmd_pub.next_seq(), self.t.now(), sense.step,
                                  self.round, v, omega, (alpha_dot_x, alpha_dot_y), tau, h, m,
-                                 list(self.link_age_ms), list(self.link_stale)))
+                                 list(self.health.age_ms), list(self.health.stale)))
         done = time.perf_counter()
         self.timing["law_s"] += done - started
         self.timing["sense_to_command_s"] += time.monotonic() - self.sensed_at
 
     # --- the loop -----------------------------------------------------------------------------
-
-    def wait_until_started(self, timeout: float, join: bool = False) -> None:
-        """Until the orchestrator's start; a robot joining a running fleet (a restart) only
-        waits until it is connected, then takes the next sensing the world sends it. `timeout`
-        bounds the wait to be ready; a ready robot waits for the start while its orchestrator
-        is there (a run held before its start, `fleet run --hold`)."""
-        began = time.monotonic()
-        deadline = began + timeout
-        ready_declared = False
-        core = {keys.WORLD, keys.ORCHESTRATOR}
-        core_since: float | None = None
-        while not (ready_declared if join else self.started):
-            now = time.monotonic()
-            if keys.ORCHESTRATOR not in self.alive and now - began > ORCHESTRATOR_GRACE_S:
-                raise Stop(f"the orchestrator is not there (not seen in "
-                           f"{ORCHESTRATOR_GRACE_S:.0f} s)")
-            if not ready_declared and now > deadline:   # once ready: as long as it is held
-                missing = sorted(self.needed - self.alive)
-                raise Stop(f"not started after {timeout:.0f} s (not connected: "
-                           f"{', '.join(missing) or 'none'})")
-            if core_since is None and core <= self.alive:
-                core_since = now
-            # a joining robot's neighbours may be gone: wait for them only a grace period
-            neighbours_done = self.needed <= self.alive or (
-                join and core_since is not None and now - core_since > self.clock.join_grace_s)
-            if not ready_declared and core <= self.alive and neighbours_done:
-                self.t.declare_token(keys.ready(self.run, self.id))
-                ready_declared = True
-            self.handle(self.t.poll(0.05))
 
     def turn(self, item: Sample | LivelinessChange | None) -> None:
         """One pass of the loop: receive -> inputs ready? -> law -> publish."""
@@ -488,89 +382,159 @@ class Agent:
         if inputs is not None:
             self.compute(inputs)
 
-    def loop(self, reopen: Callable[[], Transport] | None = None,
-            join_timeout: float = 60.0) -> None:
-        """`turn` on every message, until stopped; the clock says how long to wait and when
-        the inputs are ready. A thawed robot rejoins and goes on. On a `direct` session the
-        turns run where Zenoh delivers the messages (`turn_where_delivered`)."""
-        cpu_from = cpu_s()
-        try:
-            self.clock.begin(self)
-            while True:
-                try:
-                    if self.t.direct:
-                        self.turn_where_delivered()         # returns only by raising
-                    else:
-                        self.turn(None)     # the inputs may all have come before the start
-                        while True:
-                            self.turn(self.t.poll(self.clock.wait_s(self)))
-                except Thawed:
-                    self.rejoin_or_stop(reopen, join_timeout)
-                    self.clock.resume(self)
-        finally:
-            self.loop_cpu_s = cpu_s() - cpu_from
 
-    def turn_where_delivered(self) -> None:
-        """The same turns, each in the thread that delivers its message (Zenoh's network
-        thread: no hop to this one and no wake-up per message), one at a time. This thread
-        takes the liveliness changes (it may have to ask Zenoh about one, which a handler
-        must not), waits for the turn that ends the run (`Stop`, or any error) and re-raises
-        it here, and looks for a thaw that no message has come to notice. Delivery goes back
-        to the inbox before anything is raised: a rejoin closes this session, which waits for
-        callbacks in progress."""
-        ended: list[BaseException] = []
-        done = threading.Event()
+def publish_stats(agent: Agent) -> None:
+    """The robot's statistics, once, at its end (the orchestrator puts them in stats.json)."""
+    body = {**process_usage(), "process": agent.id, "steps": agent.steps_done,
+            "loop_cpu_s": agent.loop_cpu_s, "realtime": agent.clock.realtime,
+            "stale_inputs": agent.clock.stale_inputs, "late_ticks": agent.clock.late_ticks,
+            "timing": agent.timing, "faults_on_received": agent.stage.stats(),
+            "message_age_ms": agent.health.age_percentiles_ms(), **agent.t.counters()}
+    agent.stats_pub.put(Stats(agent.id, agent.stats_pub.next_seq(), agent.t.now(),
+                              json.dumps(body)))
 
-        def deliver(item: Sample | LivelinessChange | None) -> None:
-            if ended:
-                return
+
+# --- the process around the robot's step --------------------------------------------------
+
+
+def wait_until_started(agent: Agent, timeout: float, join: bool = False) -> None:
+    """Until the orchestrator's start; a robot joining a running fleet (a restart) only
+    waits until it is connected, then takes the next sensing the world sends it. `timeout`
+    bounds the wait to be ready; a ready robot waits for the start while its orchestrator
+    is there (a run held before its start, `fleet run --hold`)."""
+    began = time.monotonic()
+    deadline = began + timeout
+    ready_declared = False
+    core = {keys.WORLD, keys.ORCHESTRATOR}
+    core_since: float | None = None
+    while not (ready_declared if join else agent.started):
+        now = time.monotonic()
+        if keys.ORCHESTRATOR not in agent.alive and now - began > ORCHESTRATOR_GRACE_S:
+            raise Stop(f"the orchestrator is not there (not seen in "
+                       f"{ORCHESTRATOR_GRACE_S:.0f} s)")
+        if not ready_declared and now > deadline:   # once ready: as long as it is held
+            missing = sorted(agent.needed - agent.alive)
+            raise Stop(f"not started after {timeout:.0f} s (not connected: "
+                       f"{', '.join(missing) or 'none'})")
+        if core_since is None and core <= agent.alive:
+            core_since = now
+        # a joining robot's neighbours may be gone: wait for them only a grace period
+        neighbours_done = agent.needed <= agent.alive or (
+            join and core_since is not None and now - core_since > agent.clock.join_grace_s)
+        if not ready_declared and core <= agent.alive and neighbours_done:
+            agent.t.declare_token(keys.ready(agent.run, agent.id))
+            ready_declared = True
+        agent.handle(agent.t.poll(0.05))
+
+
+def rejoin_after_thaw(agent: Agent, reopen: Callable[[], Transport], timeout: float) -> None:
+    """After SIGSTOP/SIGCONT: the fleet dropped this robot when its lease ran out (the
+    world waits for that before it goes on), so close the stale session and rejoin on a
+    fresh one, the way a restarted robot joins: every declaration is made anew before the
+    ready token tells the world to let it back in. The controller's memory (last velocity,
+    transition state) is kept: that stale memory is what a freeze is about. Messages from
+    before are dropped with the old session."""
+    print(f"{agent.id}: thawed after step {agent.step}; rejoining on a new session",
+          flush=True)
+    began = time.monotonic()
+    # the world may send the step it lets this robot back at before the new session is
+    # ready (a lockstep thaw is let back at its event's step): any sensing after the last
+    # one taken is honest
+    if agent.sense_msg is not None:
+        agent.join_floor = math.nextafter(agent.sense_msg.sent, math.inf)
+    old = agent.t
+    old.close()
+    agent.t = reopen()
+    agent.t.close_deadline_s = old.close_deadline_s
+    agent.t.carry_counters_from(old)
+    agent.declare()
+    agent.alive = set()
+    agent.departed = set()
+    agent.thaw.rejoined()
+    agent.inputs.restart()
+    agent.stage.restart()
+    agent.synced = False
+    wait_until_started(agent, timeout, join=True)
+    unseen = ", ".join(sorted(set(agent.nbr_ids) - agent.alive)) or "none"
+    print(f"{agent.id}: ready again after {time.monotonic() - began:.2f} s "
+          f"(neighbours not seen: {unseen})", flush=True)
+
+
+def rejoin_or_stop(agent: Agent, reopen: Callable[[], Transport] | None, timeout: float) -> None:
+    """What the loop does when it finds it was thawed."""
+    if reopen is None:
+        raise Stop("continued after a freeze, with no way to rejoin")
+    rejoin_after_thaw(agent, reopen, timeout)
+
+
+def loop(agent: Agent, reopen: Callable[[], Transport] | None = None,
+        join_timeout: float = 60.0) -> None:
+    """`turn` on every message, until stopped; the clock says how long to wait and when
+    the inputs are ready. A thawed robot rejoins and goes on. On a `direct` session the
+    turns run where Zenoh delivers the messages (`turn_where_delivered`)."""
+    cpu_from = cpu_s()
+    try:
+        agent.clock.begin(agent)
+        while True:
             try:
-                self.turn(item)
-            except BaseException as why:    # noqa: B902 (handed to the main thread)
-                ended.append(why)
-                done.set()
+                if agent.t.direct:
+                    turn_where_delivered(agent)         # returns only by raising
+                else:
+                    agent.turn(None)     # the inputs may all have come before the start
+                    while True:
+                        agent.turn(agent.t.poll(agent.clock.wait_s(agent)))
+            except Thawed:
+                rejoin_or_stop(agent, reopen, join_timeout)
+                agent.clock.resume(agent)
+    finally:
+        agent.loop_cpu_s = cpu_s() - cpu_from
 
-        self.t.deliver_to(deliver)
-        # A turn with no message first: a robot whose start came after its sensing and every
-        # neighbour's state of step 0 (they come from other senders, in any order) has taken
-        # them all while waiting for the start, and no further message would come to compute.
-        self.t.run_locked(lambda: deliver(None))
+
+def turn_where_delivered(agent: Agent) -> None:
+    """The same turns, each in the thread that delivers its message (Zenoh's network
+    thread: no hop to this one and no wake-up per message), one at a time. This thread
+    takes the liveliness changes (it may have to ask Zenoh about one, which a handler
+    must not), waits for the turn that ends the run (`Stop`, or any error) and re-raises
+    it here, and looks for a thaw that no message has come to notice. Delivery goes back
+    to the inbox before anything is raised: a rejoin closes this session, which waits for
+    callbacks in progress."""
+    ended: list[BaseException] = []
+    done = threading.Event()
+
+    def deliver(item: Sample | LivelinessChange | None) -> None:
+        if ended:
+            return
         try:
-            while not done.is_set():
-                if self.thawed:
-                    ended.append(Thawed())
-                    break
-                wait = self.clock.wait_s(self)
-                change = self.t.poll(min(wait, THAW_CHECK_S))  # liveliness stays in the inbox
-                if isinstance(change, LivelinessChange):
-                    if not change.alive and self.is_departure(keys.last_chunk(change.key)):
-                        # asked here, not in the handler: the reply comes through the
-                        # network thread, which may be waiting for the handler's lock
-                        change = replace(change, back=self.t.token_alive(change.key))
-                    self.t.run_locked(lambda: deliver(change))
-                elif wait <= THAW_CHECK_S:
-                    # the clock's wait ran out (a realtime deadline, a delayed message due)
-                    # with no message to take the turn: this thread takes it
-                    self.t.run_locked(lambda: deliver(None))
-        finally:
-            self.t.deliver_to(None)
-        raise ended[0]
+            agent.turn(item)
+        except BaseException as why:    # noqa: B902 (handed to the main thread)
+            ended.append(why)
+            done.set()
 
-    def stats(self) -> dict[str, Any]:
-        ages = sorted(self.ages) or [0.0]
-        return {**process_usage(), "process": self.id, "steps": self.steps_done,
-                "loop_cpu_s": self.loop_cpu_s,
-                "realtime": self.clock.realtime,
-                "stale_inputs": self.stale_inputs, "late_ticks": self.late_ticks,
-                "timing": self.timing,
-                "faults_on_received": self.stage.stats(),
-                "message_age_ms": {"p50": percentile(ages, 50) * 1e3,
-                                   "p99": percentile(ages, 99) * 1e3},
-                **self.t.counters()}
-
-    def publish_stats(self) -> None:
-        self.stats_pub.put(Stats(self.id, self.stats_pub.next_seq(), self.t.now(),
-                                 json.dumps(self.stats())))
+    agent.t.deliver_to(deliver)
+    # A turn with no message first: a robot whose start came after its sensing and every
+    # neighbour's state of step 0 (they come from other senders, in any order) has taken
+    # them all while waiting for the start, and no further message would come to compute.
+    agent.t.run_locked(lambda: deliver(None))
+    try:
+        while not done.is_set():
+            if agent.thaw.thawed:
+                ended.append(Thawed())
+                break
+            wait = agent.clock.wait_s(agent)
+            change = agent.t.poll(min(wait, THAW_CHECK_S))  # liveliness stays in the inbox
+            if isinstance(change, LivelinessChange):
+                if not change.alive and agent.is_departure(keys.last_chunk(change.key)):
+                    # asked here, not in the handler: the reply comes through the
+                    # network thread, which may be waiting for the handler's lock
+                    change = replace(change, back=agent.t.token_alive(change.key))
+                agent.t.run_locked(lambda: deliver(change))
+            elif wait <= THAW_CHECK_S:
+                # the clock's wait ran out (a realtime deadline, a delayed message due)
+                # with no message to take the turn: this thread takes it
+                agent.t.run_locked(lambda: deliver(None))
+    finally:
+        agent.t.deliver_to(None)
+    raise ended[0]
 
 
 def main_agent(s: Scenario, robot_id: str, run: str, transport: Transport, realtime: bool,
@@ -582,21 +546,21 @@ def main_agent(s: Scenario, robot_id: str, run: str, transport: Transport, realt
     agent = Agent(s, robot_id, run, transport, clock, stage, join)
 
     def on_continue(_signum: int, _frame: object) -> None:
-        agent.thawed = True        # acted on in the loop, before the next inbox item
+        agent.thaw.thawed = True   # acted on in the loop, before the next inbox item
     signal.signal(signal.SIGCONT, on_continue)
     continue_fd, wake_in = os.pipe2(os.O_NONBLOCK | os.O_CLOEXEC)
-    agent.listen_for_continue(continue_fd)
+    agent.thaw.listen(continue_fd)
     os.set_blocking(wake_in, False)
     signal.set_wakeup_fd(wake_in, warn_on_full_buffer=False)
     try:
         try:
-            agent.wait_until_started(start_timeout, join)
-            agent.loop(reopen, start_timeout)
+            wait_until_started(agent, start_timeout, join)
+            loop(agent, reopen, start_timeout)
         except Stop as why:
             reason = str(why)
         except Thawed:
             reason = "continued after a freeze before the start"
-        agent.publish_stats()
+        publish_stats(agent)
     finally:
         if agent.t is not transport:       # the session opened for a rejoin is this one's
             agent.t.close()

@@ -106,7 +106,7 @@ def main() -> None:
         cold = f", {args.evict} MB written before each turn" if args.evict else ""
         print(f"robot {rid} ({len(neighbours)} neighbours): {per_period * 1e6:.0f} us per "
               f"period of {len(neighbours) + 1} messages in, 2 out{cold}; {agent.steps_done} "
-              f"periods computed, {agent.stale_inputs} stale, {rejected} messages rejected")
+              f"periods computed, {agent.clock.stale_inputs} stale, {rejected} messages rejected")
         if args.profile:
             profile = cProfile.Profile()
             profile.enable()

@@ -18,7 +18,7 @@ from types import SimpleNamespace
 
 from conftest import CONFIGS, wait_for
 from agent.clock import LockstepClock, RealtimeClock
-from agent.process import Agent, Stop
+from agent.process import Agent, Stop, loop, wait_until_started
 from faults.schedule import FaultSchedule
 from faults.shim import ReceiveShim
 from orchestrator.run.processes import free_ports
@@ -55,8 +55,8 @@ def start_robot(agent: Agent, join: bool = False) -> tuple[threading.Thread,
 
     def run_robot() -> None:
         try:
-            agent.wait_until_started(20.0, join=join)
-            agent.loop()
+            wait_until_started(agent, 20.0, join=join)
+            loop(agent)
         except BaseException as why:    # noqa: B902 (the test reads it)
             ended.append(why)
 
@@ -161,11 +161,11 @@ def test_a_realtime_robot_takes_its_deadline_turns_itself() -> None:
             # the sensing of period 1 comes after period 0's deadline, its states right after
             period(1, with_states=True)
             wait_for(lambda: steps() == [0, 1], timeout=5.0, what="the command of period 1")
-            assert agent.stale_inputs == 0, "period 1 computed before its states came"
+            assert agent.clock.stale_inputs == 0, "period 1 computed before its states came"
             # period 2: no state comes; the robot computes at its deadline, with the latest
             period(2, with_states=False)
             wait_for(lambda: steps() == [0, 1, 2], timeout=5.0, what="the command of period 2")
-            assert agent.stale_inputs == 1
+            assert agent.clock.stale_inputs == 1
             assert commands[2][1] >= start + 2.75 * s.dt - 0.01, "computed before its deadline"
             assert not ended
             _put(driver, keys.control(RUN), Control(
@@ -190,9 +190,8 @@ def test_a_realtime_deadline_is_waited_for_only_by_a_sensing_that_waits() -> Non
     answered = {"pending": False}
     fallbacks: list[list[str]] = []
     robot = SimpleNamespace(
-        pending=lambda: answered["pending"], sensed_at=0.0, step=0, late_ticks=0,
-        stale_inputs=0, nbr_ids=["r1"], lost=frozenset(), alive={"r1"},
-        stage=SimpleNamespace(next_due=lambda: None),
+        pending=lambda: answered["pending"], sensed_at=0.0, step=0, nbr_ids=["r1"],
+        lost=frozenset(), alive={"r1"}, next_due=lambda: None,
         inputs=SimpleNamespace(ready=lambda step, active: None,
                                fallback=lambda active: fallbacks.append(active) or "latest"))
     clock.t0 = time.monotonic() - 0.9 * dt          # period 0's deadline (0.75 dt) is past
@@ -200,13 +199,13 @@ def test_a_realtime_deadline_is_waited_for_only_by_a_sensing_that_waits() -> Non
     assert clock.wait_s(robot) > dt, "an answered period waits for its deadline"
     # period 1's sensing comes (0.9 dt: after period 0's deadline)
     robot.sensed_at, robot.step, answered["pending"] = time.monotonic(), 1, True
-    assert clock.inputs(robot) is None and not fallbacks and robot.late_ticks == 0
+    assert clock.inputs(robot) is None and not fallbacks and clock.late_ticks == 0
     assert clock.deadline > time.monotonic(), "the new period's deadline is ahead"
     assert 0 < clock.wait_s(robot) <= dt
     # its deadline passes with the states still missing: the latest ones
     wait_for(lambda: time.monotonic() >= clock.deadline, what="period 1's deadline")
     assert clock.inputs(robot) == "latest" and fallbacks == [["r1"]]
-    assert robot.stale_inputs == 1
+    assert clock.stale_inputs == 1
 
 
 def test_a_restarted_robot_refuses_a_sensing_sent_before_it_joined() -> None:
