@@ -144,12 +144,12 @@ class FleetRun:
         dashboard that stays (if any), the statistics, how far the run got, what ended it."""
         self.history.extend(fault_lines(self.s))     # the plan first; then what happens
         with transport:
-            endpoint = self.topology.endpoints(transport)
-            control = self._listen(transport)
-            inbox = self.inbox = RunInbox(self.s, self.run, transport, self.topology,
-                                          self.processes, self.gone, self.nemesis,
-                                          self.options.hold, self.options.realtime)
             try:
+                endpoint = self.topology.endpoints(transport)
+                control = self._listen(transport)
+                inbox = self.inbox = RunInbox(self.s, self.run, transport, self.topology,
+                                              self.processes, self.gone, self.nemesis,
+                                              self.options.hold, self.options.realtime)
                 run = self._run(inbox, control, endpoint, scenario_path, launched)
                 d = self.options.dashboard
                 lingering = self.processes.get(keys.DASHBOARD) if (

@@ -196,11 +196,13 @@ class Topology:
             close = getattr(host, "close", None)     # this machine's robot launcher
             if close is not None:
                 close()
-        for host in self.remote_hosts.values():
-            if not host.lost:
+        for name, host in self.remote_hosts.items():
+            if not host.lost and name in self.host_info:      # it answered: it may hold some
                 try:
                     host.teardown(self.run)
-                except HostError:
+                except Exception:      # noqa: BLE001 (a HostError, or its session is closed)
+                    # a daemon this process cannot reach tears the run down itself when the
+                    # orchestrator's token goes
                     pass
 
     def teardown(self) -> None:
