@@ -37,9 +37,12 @@ from engine.kernel_records import (CalmInputs, Carry, History, Measured, RunRows
 from engine.metrics import RunningMetrics
 from protocol.scenario.spec import Scenario
 from protocol.rules import control_point as rules_control_point
+from protocol.rules import commands as rules_commands
+from protocol.rules import exchange as rules_exchange
 from protocol.rules.inputs import held_state
-from protocol.rules.membership import LossPolicy, Membership, events_by_step, is_leaving, keeps_memory
-from protocol.rules.trajectory import trajectory_arrays
+from protocol.rules.membership import (LossPolicy, Membership, events_by_step, is_leaving,
+                                       keeps_memory, unsent_links)
+from protocol.rules.trajectory import ROW_KEYS, trajectory_arrays
 from world import compiled as world
 from world import contacts, kinematics, neighbours, sensing
 
@@ -49,6 +52,8 @@ from world import contacts, kinematics, neighbours, sensing
 _control_point = world.jit(law.control_point)
 _reading_to_world = world.jit(law.reading_to_world)
 _robot_command = world.jit(law.robot_command)
+_settled = world.jit(rules_exchange.settled)
+_delivered = world.jit(rules_commands.delivered)
 
 
 @dataclass(frozen=True)
@@ -91,10 +96,7 @@ class Trajectory:
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The arrays of `trajectory.npz` (`protocol.rules.trajectory`)."""
-        rows = {key: getattr(self, key) for key in ("pose", "alpha", "alpha_v", "alpha_dot",
-                                                     "cmd", "cmd_applied", "h", "clearance",
-                                                     "reference", "exact_rounds", "live")}
-        return trajectory_arrays(self.t, self.robots, rows)
+        return trajectory_arrays(self.t, self.robots, {key: getattr(self, key) for key in ROW_KEYS})
 
 
 @dataclass(frozen=True)
@@ -125,6 +127,7 @@ class NeighbourTable:
 _KERNEL_SOURCES = tuple(Path(module.__file__) for module in (law, sensing, kinematics, world,
                                                              neighbours, contacts,
                                                              rules_control_point,
+                                                             rules_exchange, rules_commands,
                                                              kernel_records))
 """The source files the kernels are compiled from (this module's own aside)."""
 
@@ -267,12 +270,7 @@ def _build_step_body(fingerprint: int):
                 previous[:, :] = out.alpha_dot
                 _AGENTS_STEP(team, settings, seen, step, history, previous, out)
                 rounds += 1
-                change = 0.0
-                for i in range(n):
-                    if not team.is_leader[i]:
-                        change = max(change, abs(out.alpha_dot[i, 0] - previous[i, 0]),
-                                     abs(out.alpha_dot[i, 1] - previous[i, 1]))
-                if change <= settings.exact_tolerance:
+                if _settled(out.alpha_dot, previous, team.is_leader, settings.exact_tolerance):
                     break
         limits = settings.limits
         for i in range(n):
@@ -280,10 +278,7 @@ def _build_step_body(fingerprint: int):
             if not step.live[i]:        # the loss policy: hold the last command, or stop
                 v, w = step.hold_cmd[i, 0], step.hold_cmd[i, 1]
             elif settings.faulty:       # the command the world holds: the newest delivered
-                if step.src_cmd[i] >= 0:
-                    v, w = history.cmd[step.src_cmd[i], i, 0], history.cmd[step.src_cmd[i], i, 1]
-                else:
-                    v, w = 0.0, 0.0
+                v, w = _delivered(step.src_cmd[i], history.cmd, i)
             v, w = world.saturate(v, w, limits[0], limits[1])
             out.cmd_applied[i, 0] = v
             out.cmd_applied[i, 1] = w
@@ -401,8 +396,8 @@ class FaultSources:
         rebuilt, so both hold no message from before)."""
         self.rejoining, self.thawing = [], []
         for i, action in self.events_at.get(k, []):
-            if is_leaving(action) == self.members.is_lost(i):
-                continue                   # changes nothing (the world skips it too)
+            if not self.members.changes(action, i):
+                continue
             if is_leaving(action):
                 self.members.lose(i, k, (self.last_applied[i, 0], self.last_applied[i, 1]))
                 self.live[i] = False
@@ -420,10 +415,8 @@ class FaultSources:
                 continue
             self.hold[i] = self.members.lost_command(i, k)
             # a lost robot sends nothing: no receiver may hold a message of it from this step
-            for slot in range(self.table.count[i]):
-                receiver = self.ids[self.table.index[i, slot]]
-                self.deliveries.mark_unsent(Link("state", self.ids[i], receiver), k)
-            self.deliveries.mark_unsent(Link("cmd", self.ids[i], "world"), k)
+            for link in unsent_links([self.ids[i]], self.s.neighbour_ids):
+                self.deliveries.mark_unsent(link, k)
         return self.live, self.hold
 
     def applied(self, k: int, src_cmd: np.ndarray, hist_cmd: np.ndarray) -> None:
@@ -599,10 +592,7 @@ class _Stepper:
         s, n, d = self.s, len(self.s.robots), self.s.control_point_distance
         if self.range_finder:
             alpha = np.array([world.control_point(x, y, th, d)[:2] for x, y, th in pose])
-            scan = sensing.range_scan(self.field, alpha, pose[:, 2], pose[:, :2], s.robot_radius,
-                                      s.robot_security_distance, s.sensing.beams,
-                                      s.sensing.max_range, s.sensing.noise_std, self.rng,
-                                      world.beam_hits)
+            scan = sensing.scenario_scan(s, self.field, alpha, pose, self.rng, world.beam_hits)
             sensed = (scan.offset_robot, scan.inside, scan.sigma, scan.valid)
         else:
             sensed = self.no_sensed

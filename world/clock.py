@@ -21,6 +21,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from protocol.rules.exchange import settled
 from protocol.rules.realtime import ANSWER_FRACTION, LATE_FRACTION
 from protocol.scenario.spec import Scenario
 from protocol.wire.messages import Command
@@ -154,15 +155,13 @@ class LockstepClock:
         if c.neighbour_velocity != "exact":
             return
         rounds = 1
-        follower = np.array([rid != world.s.leader for rid in world.ids])
+        is_leader = [rid == world.s.leader for rid in world.ids]
         while rounds < c.exact_max_rounds:
             previous = world.velocities(k).copy()
             rounds += 1
             world.publish_round(k, rounds)
             self._collect_round(world, k, rounds)
-            change = np.max(np.abs(world.velocities(k)[follower] - previous[follower]),
-                            initial=0.0)
-            if change <= c.exact_tolerance:
+            if settled(world.velocities(k), previous, is_leader, c.exact_tolerance):
                 break
         world.set_rounds(k, rounds)
 

@@ -34,7 +34,8 @@ from faults.shim import ReceiveShim
 from protocol.atomic_files import write_json, write_npz
 from protocol.journal import JournalWriter
 from protocol.rules import control_point as rules_control_point
-from protocol.rules.membership import is_leaving
+from protocol.rules.commands import delivered
+from protocol.rules.membership import is_leaving, unsent_links
 from protocol.scenario.spec import Scenario
 from protocol.session.transport import LivelinessChange, Sample, Transport
 from protocol.shell import (ORCHESTRATOR_GRACE_S, cpu_s, deferred_interrupts, failed_log_writes,
@@ -208,8 +209,9 @@ class World:
     def land_process_faults(self, k: int, wait: bool) -> None:
         self.faults.land(k, wait, self._nemesis_happened, lambda: self.take(self.t.poll(0.05)))
         if wait and self.stage:    # a lost robot sends nothing: no command of it to deliver
-            for i in self.members.since:
-                self.stage.mark_unsent(self.cmd_links[i], k)
+            for link in unsent_links(self.lost_ids(), self.s.neighbour_ids):
+                if link.kind == "cmd":
+                    self.stage.mark_unsent(link, k)
 
     def _nemesis_happened(self, action: str, i: int) -> bool:
         """A killed robot is gone when its token is; a frozen one when its lease has run out
@@ -278,11 +280,8 @@ class World:
                            self.s.robot_security_distance, *self.field_arrays, alpha, offset,
                            inside, sigma, valid, self.rec.clearance[k])
         if self.s.sensing.mode == "range_finder":
-            se = self.s.sensing
-            scan = sensing.range_scan(self.field, alpha.copy(), self.pose[:, 2], self.pose[:, :2],
-                                      self.s.robot_radius, self.s.robot_security_distance,
-                                      se.beams, se.max_range, se.noise_std, self.rng,
-                                      compiled.beam_hits)
+            scan = sensing.scenario_scan(self.s, self.field, alpha.copy(), self.pose, self.rng,
+                                         compiled.beam_hits)
             offset, inside, sigma, valid = scan.offset_robot, scan.inside, scan.sigma, scan.valid
         self.rec.pose[k] = self.pose
         self.rec.alpha_v[k] = alpha - self.z
@@ -318,9 +317,7 @@ class World:
             return self.rec.cmd[k, i, 0], self.rec.cmd[k, i, 1]
         held = self.stage.held(self.cmd_links[i], k)
         self.stage.count("commands_not_fresh", held != k)
-        if held is None:
-            return 0.0, 0.0
-        return self.rec.cmd[held, i, 0], self.rec.cmd[held, i, 1]
+        return delivered(-1 if held is None else held, self.rec.cmd, i)
 
     def integrate(self, k: int) -> None:
         """Apply and record each robot's command of step k (delivered or the loss policy's,

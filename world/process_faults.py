@@ -71,7 +71,7 @@ class ProcessFaults:
                 continue
             i = self.index[event.robot]
             leaving = is_leaving(event.action)
-            if wait and leaving == self.members.is_lost(i):
+            if wait and not self.members.changes(event.action, i):
                 continue
             self._ask(k, event)
             if wait:

@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from protocol.rules.trajectory import trajectory_arrays
+from protocol.rules.trajectory import ROW_KEYS, trajectory_arrays
 from protocol.scenario.spec import Scenario
 
 
@@ -47,7 +47,5 @@ class Recorder:
     def arrays(self, s: Scenario) -> dict[str, np.ndarray]:
         """The rows recorded so far, in the schema of `protocol.rules.trajectory`."""
         r = self.rows
-        rows = {key: getattr(self, key)[:r] for key in ("pose", "alpha", "alpha_v", "alpha_dot",
-                                                         "cmd", "cmd_applied", "h", "clearance",
-                                                         "reference", "exact_rounds", "live")}
+        rows = {key: getattr(self, key)[:r] for key in ROW_KEYS}
         return trajectory_arrays(np.arange(r) * s.dt, s.robot_ids, rows)

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -320,6 +320,16 @@ def range_scan(field: ObstacleField, alpha: np.ndarray, theta: np.ndarray,
     offset = np.stack([safe * np.cos(bearing[best]), safe * np.sin(bearing[best])], axis=-1)
     return Readings(offset, np.zeros(n, bool), beam_sigma[rows, best], valid,
                     clearance[rows, best])
+
+
+def scenario_scan(s: Any, field: ObstacleField, alpha: np.ndarray, pose: np.ndarray,
+                  rng: np.random.Generator, hits=beam_hits) -> Readings:
+    """The scenario's range finder (`sensing.mode: range_finder`) at every robot's control
+    point `alpha` [N,2], from its pose [N,3]: the one call the world process and the in-process
+    engine make, so both draw the same noise in the same order."""
+    se = s.sensing
+    return range_scan(field, alpha, pose[:, 2], pose[:, :2], s.robot_radius,
+                      s.robot_security_distance, se.beams, se.max_range, se.noise_std, rng, hits)
 
 
 def range_scan_vectorised(field: ObstacleField, alpha: np.ndarray, theta: np.ndarray,

@@ -13,10 +13,13 @@ at the events' steps (`events_by_step`); in lockstep both land on the same step.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
-from protocol.scenario.spec import Scenario
+from faults.base import Link
 from protocol.rules.steps import step_of
+from protocol.scenario.spec import Scenario
+from protocol.wire.keys import WORLD
 
 Command = tuple[float, float]
 STOP: Command = (0.0, 0.0)
@@ -77,6 +80,11 @@ class Membership:
     def is_lost(self, i: int) -> bool:
         return i in self.since
 
+    def changes(self, action: str, i: int) -> bool:
+        """Whether an event changes robot i's membership: a kill or freeze of a lost robot, a
+        restart or thaw of one taking part, changes nothing (every engine skips it)."""
+        return is_leaving(action) != self.is_lost(i)
+
     def lose(self, i: int, k: int, last_applied: Command) -> None:
         """Robot i is lost from step k; `last_applied` is what the world applied to it at step
         k-1 (before actuator limits), what `hold` goes on applying."""
@@ -89,3 +97,15 @@ class Membership:
     def lost_command(self, i: int, k: int) -> Command:
         """The loss policy's command for lost robot i at step k."""
         return self.policy.command_at(self.since[i], k, self.last_before_loss[i])
+
+
+def unsent_links(lost: Iterable[str], neighbours: Callable[[str], Iterable[str]]) -> list[Link]:
+    """The links robots counted out of a step would have sent on: each one's state to every
+    neighbour and its command to the world. It sent nothing of that step, so whatever the
+    faults would have done, no receiver may hold a message of it from then (every receiver
+    marks the links it receives on, `DeliveryTracker.mark_unsent`)."""
+    links = []
+    for rid in lost:
+        links.extend(Link("state", rid, nid) for nid in neighbours(rid))
+        links.append(Link("cmd", rid, WORLD))
+    return links

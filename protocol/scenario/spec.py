@@ -266,3 +266,7 @@ class Scenario:
     def neighbours(self, robot_id: str) -> tuple[tuple[str, float], ...]:
         """(neighbour id, weight) in a fixed order: the order of `robots`."""
         return self._neighbours.get(robot_id, ())
+
+    def neighbour_ids(self, robot_id: str) -> list[str]:
+        """The neighbours' ids, in the order of `neighbours`."""
+        return [nid for nid, _ in self.neighbours(robot_id)]
