@@ -18,6 +18,7 @@ from orchestrator.experiments.checker import CheckOptions, check
 from orchestrator.experiments.experiment import expand, load_experiment, run_experiment
 from protocol.scenario.parse import parse_scenario
 from engine.runner import simulate
+from orchestrator.run.history import read_history
 from protocol.scenario.errors import ScenarioError
 from protocol.scenario.loading import load_scenario
 
@@ -81,6 +82,16 @@ def test_small_sweep_with_the_fleet_engine_matches_the_sim_engine(tmp_path) -> N
     checks = json.loads((tmp_path / "fleet" / "runs" / label / "check.json").read_text())
     names = {c["name"]: c["passed"] for c in checks}
     assert names["runtime_lost_nothing"] is True and names["every_process_ended"] is True
+    # the fault's window is in both histories as the nemesis' operations, the fleet's written
+    # live as the world's progress reached its steps: the same start and end
+    windows = {}
+    for engine in ("fleet", "sim"):
+        ops = [(e["type"], e["fault"], e["at"], e["step"], e["kinds"])
+               for e in read_history(tmp_path / engine / "runs" / label / "history.jsonl")
+               if e.get("action") == "network_fault"]
+        windows[engine] = ops
+    assert windows["fleet"] == windows["sim"] == [("start", 0, 1.0, 40, ["state"]),
+                                                  ("end", 0, 3.0, 120, ["state"])]
 
 
 def test_experiment_errors_name_the_key(tmp_path) -> None:
@@ -107,8 +118,13 @@ def _arrays(s, spread_after: float, heal_index: int):
             "exact_rounds": np.ones(steps, int)}
 
 
-def _fault(start: float, stop: float | None) -> dict:
-    return {"event": "fault", "model": "loss", "start": start, "stop": stop}
+def _fault(start: float, stop: float | None) -> list[dict]:
+    """A network fault as a history holds it: the plan, and its window as the nemesis'
+    operations (no end: open when the run ends)."""
+    op = {"event": "nemesis", "action": "network_fault", "fault": 0, "model": "loss"}
+    return [{"event": "fault", "model": "loss", "start": start, "stop": stop},
+            {**op, "type": "start", "at": start},
+            *([{**op, "type": "end", "at": stop}] if stop is not None else [])]
 
 
 def _op(type_: str, action: str, robot: str, at: float, **done) -> dict:
@@ -120,7 +136,7 @@ def _op(type_: str, action: str, robot: str, at: float, **done) -> dict:
 
 def test_checker_properties_against_a_synthetic_history() -> None:
     s = load_scenario(CONFIGS / "paper-3-line.yaml", ["duration=40", "obstacles=[]"])
-    history = [_fault(5.0, 10.0),
+    history = [*_fault(5.0, 10.0),
                {"event": "messages", "links": [{"key": "fleet/x/robot/r1/state", "to": "r2",
                                                 "sent": 10, "received": 9, "rejected": 0}]},
                {"event": "processes", "exit_codes": {"world": 0, "r1": 0, "r2": -9, "r3": 0}}]
@@ -139,7 +155,7 @@ def test_checker_properties_against_a_synthetic_history() -> None:
     by_name = {p.name: p for p in check(s, killed, _arrays(s, 1.0, int(25 / s.dt)))}
     assert by_name["every_process_ended"].passed is True
     assert by_name["runtime_lost_nothing"].passed is True      # r2 was away: not counted
-    late = {p.name: p for p in check(s, [_fault(5.0, 10.0)], _arrays(s, 1.0, int(35 / s.dt)))}
+    late = {p.name: p for p in check(s, _fault(5.0, 10.0), _arrays(s, 1.0, int(35 / s.dt)))}
     assert late["reconverges"].passed is False
     none = {p.name: p for p in check(s, [], _arrays(s, 0.0, 0))}
     assert none["reconverges"].passed is None
@@ -177,7 +193,7 @@ def test_a_robot_away_is_a_fault_window_until_it_is_back() -> None:
     ops = [_op("invoke", "freeze", "r2", 5.0), _op("ok", "freeze", "r2", 5.0),
            _op("ok", "thaw", "r2", 9.0), _op("ok", "kill", "r3", 12.0),
            _op("fail", "kill", "r1", 13.0, result="already gone")]   # did not happen
-    history = [_fault(1.0, None), *ops]
+    history = [*_fault(1.0, None), *ops]
     assert sorted(fault_windows(history, s)) == [(1.0, 40.0), (5.0, 9.0), (12.0, 40.0)]
     history = [*ops, _op("ok", "restart", "r3", 20.0)]
     assert sorted(fault_windows(history, s)) == [(5.0, 9.0), (12.0, 20.0)]
@@ -492,7 +508,7 @@ def test_the_checkers_verdicts_are_justified_by_the_scenario() -> None:
     clear = {p.name: p for p in check(s, [], arrays, fault_free_clearance=0.4)}
     assert clear["clearance"].limit == pytest.approx(-0.05)   # 0 - tolerance, not 0.35
     assert {p.name: p for p in check(s, [], arrays)}["clearance"].passed is False
-    everywhere = {p.name: p for p in check(s, [_fault(0.0, None)], arrays)}
+    everywhere = {p.name: p for p in check(s, _fault(0.0, None), arrays)}
     jump = everywhere["no_velocity_jump_outside_faults"]
     assert jump.passed is None and jump.detail.startswith("not applicable")
 

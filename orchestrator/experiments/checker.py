@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from engine.metrics import compute_metrics
+from orchestrator.run.history import NETWORK_FAULT
 from protocol.scenario.spec import Scenario
 
 
@@ -65,6 +66,11 @@ class Recorded:
     def entries(self, event: str) -> History:
         return [e for e in self.history if e.get("event") == event]
 
+    @property
+    def process_ops(self) -> History:
+        """The nemesis' operations on processes (not the network faults' windows)."""
+        return [e for e in self.entries("nemesis") if e.get("action") != NETWORK_FAULT]
+
     @cached_property
     def metrics(self) -> dict[str, Any]:
         return compute_metrics(self.s, self.arrays, 1.0)
@@ -72,11 +78,6 @@ class Recorded:
     @cached_property
     def windows(self) -> list[tuple[float, float]]:
         return fault_windows(self.history, self.s)
-
-    @property
-    def nemesis_done(self) -> History:
-        """The nemesis' operations that happened, in order."""
-        return [e for e in self.entries("nemesis") if e.get("type") == "ok"]
 
     @property
     def fleet(self) -> bool:
@@ -96,20 +97,28 @@ def formation_spread(alpha_v: np.ndarray) -> np.ndarray:
 
 
 def fault_windows(history: History, s: Scenario) -> list[tuple[float, float]]:
-    """When faults act: each network fault's window, and each robot's time away, from a kill
-    or freeze the nemesis carried out to the restart or thaw that heals it (to the end of the
-    run if none does), at the times the scenario scheduled them."""
-    windows = [(f["start"], f["stop"] if f["stop"] is not None else s.duration)
-               for f in history if f.get("event") == "fault"]
+    """When faults act, from the nemesis' operations: each network fault's window from its
+    start to its end (to the end of the run if none came), and each robot's time away, from a
+    kill or freeze the nemesis carried out to the restart or thaw that heals it (to the end of
+    the run if none does), at the times the scenario scheduled them."""
+    windows: list[tuple[float, float]] = []
+    opened: dict[int, float] = {}
     away: dict[str, float] = {}
     for e in history:
-        if e.get("event") != "nemesis" or e.get("type") != "ok":
+        if e.get("event") != "nemesis":
             continue
-        if e["action"] in ("kill", "freeze"):
+        if e.get("action") == NETWORK_FAULT:
+            if e["type"] == "start":
+                opened[e["fault"]] = e["at"]
+            elif e["type"] == "end" and e["fault"] in opened:
+                windows.append((opened.pop(e["fault"]), e["at"]))
+        elif e.get("type") != "ok":
+            continue
+        elif e["action"] in ("kill", "freeze"):
             away[e["robot"]] = e["at"]
         elif e["action"] in ("restart", "thaw") and e["robot"] in away:
             windows.append((away.pop(e["robot"]), e["at"]))
-    windows += [(start, s.duration) for start in away.values()]
+    windows += [(start, s.duration) for start in [*opened.values(), *away.values()]]
     return windows
 
 
@@ -203,7 +212,7 @@ def runtime_lost_nothing(run: Recorded) -> Property | None:
     if messages is None:
         return None
     # a robot that was away (killed, frozen) misses what was sent meanwhile, by design
-    away = {e["robot"] for e in run.entries("nemesis")}
+    away = {e["robot"] for e in run.process_ops}
     lost = [row for row in messages["links"] if row["sent"] is not None and row["key"].endswith(
         "/state") and row["to"] not in away and row["received"] < row["sent"]]
     detail = ("every state message sent reached each subscriber (the fault layer drops "
@@ -231,7 +240,7 @@ def every_process_ended(run: Recorded) -> Property | None:
         return None
     codes = processes["exit_codes"]
     bad = {name: code for name, code in codes.items() if code not in (0, None)}
-    killed = {e["robot"] for e in run.entries("nemesis")
+    killed = {e["robot"] for e in run.process_ops
               if e["action"] == "kill" and e.get("signal") == "SIGKILL" and e["type"] != "invoke"}
     unexpected = {n: c for n, c in bad.items() if n not in killed}
     return Property("every_process_ended", not unexpected and None not in codes.values(),

@@ -62,7 +62,7 @@ import numpy as np
 import yaml
 
 from orchestrator.experiments.checker import CheckOptions, as_dicts, check
-from orchestrator.run.history import HISTORY_FILE, HistoryLog, fault_lines, read_history
+from orchestrator.run.history import HISTORY_FILE, HistoryLog, in_process_history, read_history
 from engine.metrics import compute_metrics
 from orchestrator.run.nemesis import as_lines, in_process_ops
 from protocol.scenario.errors import ScenarioError, shown
@@ -442,7 +442,7 @@ def _run_spec(args: tuple[RunSpec, str, str, CheckOptions, tuple[str, ...], bool
         metrics = compute_metrics(s, arrays, trajectory.wall_s)
         write_run(folder.work, s, arrays, metrics)
         # the in-process engine is its own nemesis: every scheduled event, at its step
-        history = fault_lines(s) + as_lines(in_process_ops(s))
+        history = in_process_history(s, as_lines(in_process_ops(s)))
         write_text(folder.work / HISTORY_FILE, "".join(json.dumps(e) + "\n" for e in history))
         write_checks(folder.work, history, arrays, metrics)
         write_status(folder.work, "completed", s.steps, s.steps, engine="sim")

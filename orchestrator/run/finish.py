@@ -15,7 +15,7 @@ import numpy as np
 from engine.metrics import compute_metrics
 from orchestrator.outputs.results import (OutputError, RunFolder, output_error,
                                           read_trajectory, write_json, write_status)
-from orchestrator.run.history import HistoryLog, end_lines
+from orchestrator.run.history import HistoryLog, NetworkFaultTimeline, end_lines
 from orchestrator.run.outcome import FleetError, FleetInterrupted, FleetResult, describe_failure
 from orchestrator.run.stats import realtime_summary
 from protocol.atomic_files import remove_leftover_writes
@@ -33,6 +33,7 @@ class RunEnd:
     run: str
     folder: RunFolder
     history: HistoryLog
+    timeline: NetworkFaultTimeline
     realtime: bool
     hosts_lost: list[dict[str, Any]] | None
     """Across hosts: the hosts lost (status.json says them, none too); None on one machine."""
@@ -52,9 +53,10 @@ class RunEnd:
         reasons = [describe_failure(failure)] if failure is not None else []
         reasons += missing
         metrics = {} if arrays is None else self._metrics(arrays, stats, startup_s, run_s)
+        steps_done = 0 if arrays is None else int(arrays["t"].shape[0])
+        self.timeline.ended(steps_done)          # the windows still open close here
         self._write(stats, metrics if arrays is not None else None, problems)
         result = FleetResult(self.out, metrics, stats, startup_s, run_s)
-        steps_done = 0 if arrays is None else int(arrays["t"].shape[0])
         status = "completed" if failure is None else (
             "interrupted" if isinstance(failure, KeyboardInterrupt) else "failed")
         if status == "completed" and steps_done != self.s.steps:

@@ -30,7 +30,8 @@ from typing import Any
 from orchestrator.outputs.results import (RunFolder, estimated_trajectory_bytes, output_error,
                                           write_json, write_scenario)
 from orchestrator.run.finish import RunEnd
-from orchestrator.run.history import HISTORY_FILE, HistoryLog, fault_lines
+from orchestrator.run.history import (HISTORY_FILE, HistoryLog, NetworkFaultTimeline,
+                                      fault_lines)
 from orchestrator.run.inbox import RunInbox
 from orchestrator.run.nemesis import Fleet, Nemesis
 from orchestrator.run.outcome import FleetError, FleetOptions, FleetResult
@@ -94,6 +95,7 @@ class FleetRun:
         """The share of this machine's cores busy while the run ran, whoever used them (None
         where it cannot be read, or the run may not use every core)."""
         self.history = HistoryLog(self.out / HISTORY_FILE)   # opened in the run folder
+        self.timeline = NetworkFaultTimeline(s, self.history.append)
         self.nemesis = Nemesis(s, Fleet(self.processes, self.gone, self.topology.host_of,
                                         self.specs, self.out / "logs", self.key,
                                         self._record_pid), self.history.append)
@@ -115,7 +117,8 @@ class FleetRun:
         except OSError as err:
             raise output_error(err, self.out, before_run=True) from err
         launched = time.monotonic()
-        end = RunEnd(self.s, self.run, folder, self.history, self.options.realtime,
+        end = RunEnd(self.s, self.run, folder, self.history, self.timeline,
+                     self.options.realtime,
                      self.topology.hosts_lost if self.topology.remote_hosts else None,
                      self.options.extra_outputs)
         try:
@@ -149,7 +152,8 @@ class FleetRun:
                 control = self._listen(transport)
                 inbox = self.inbox = RunInbox(self.s, self.run, transport, self.topology,
                                               self.processes, self.gone, self.nemesis,
-                                              self.options.hold, self.options.realtime)
+                                              self.options.hold, self.options.realtime,
+                                              self.timeline)
                 run = self._run(inbox, control, endpoint, scenario_path, launched)
                 d = self.options.dashboard
                 lingering = self.processes.get(keys.DASHBOARD) if (

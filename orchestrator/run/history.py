@@ -4,10 +4,15 @@ A fleet run opens the file in its run folder (the staging folder while the run i
 orchestrator/outputs/results.py) before anything starts and appends to it as things happen:
 
 * `{"event": "fault", ...}`: each network fault of the scenario (model, parameters, filters,
-  window), first, as the fault layer will apply them;
+  window), first, as the fault layer will apply them: the plan;
 * `{"event": "nemesis", "type": "invoke" | "ok" | "fail", "action": ..., ...}`: each operation
-  of the nemesis (orchestrator/run/nemesis.py) when it starts and when it completes, with what was
-  done (signal, pid, process state, result);
+  of the nemesis (orchestrator/run/nemesis.py) on a process when it starts and when it
+  completes, with what was done (signal, pid, process state, result);
+* `{"event": "nemesis", "type": "start" | "end", "action": "network_fault", "fault": i, ...}`:
+  each network fault as an operation too, when the run reaches the step its window opens and
+  the step it closes (what: model and parameters; whom: kinds of link, senders, receivers;
+  `at`, `step`: the scheduled time and step); a window still open when the run ends closes
+  there, with `"reason": "the run ended"`;
 * `{"event": "nemesis_refused", ...}`: a request the nemesis did not carry out, and why;
 * `{"event": "process_exit", ...}`: a robot process that ended by itself during the run;
 * at the end, from what the processes reported: `{"event": "world", "what": ...}` for each
@@ -27,9 +32,12 @@ from __future__ import annotations
 
 import json
 import os
+import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from protocol.rules.steps import step_of
 from protocol.scenario.spec import Scenario
 
 HISTORY_FILE = "history.jsonl"
@@ -110,3 +118,66 @@ def end_lines(stats: dict[str, Any]) -> list[Entry]:
     lines.append({"event": "processes",
                   "exit_codes": stats.get("orchestrator", {}).get("exit_codes", {})})
     return lines
+
+
+NETWORK_FAULT = "network_fault"
+"""The nemesis action of a network fault's window (`network_fault_ops`)."""
+
+
+def network_fault_ops(s: Scenario) -> list[tuple[int, Entry]]:
+    """Each network fault's window as two operations, with the step each happens at: a start
+    and, for a window that closes before the run ends, an end."""
+    ops: list[tuple[int, Entry]] = []
+    for i, f in enumerate(s.faults):
+        what = {"event": "nemesis", "action": NETWORK_FAULT, "fault": i, "model": f.model,
+                "params": dict(f.params), "kinds": list(f.kinds), "senders": list(f.senders),
+                "receivers": list(f.receivers)}
+        start = step_of(f.start, s.dt)
+        ops.append((start, {**what, "type": "start", "at": f.start, "step": start}))
+        if f.stop != float("inf") and step_of(f.stop, s.dt) < s.steps:
+            stop = step_of(f.stop, s.dt)
+            ops.append((stop, {**what, "type": "end", "at": f.stop, "step": stop}))
+    return sorted(ops, key=lambda op: op[0])
+
+
+class NetworkFaultTimeline:
+    """Writes the network faults' operations to the history as the run reaches their steps."""
+
+    def __init__(self, s: Scenario, append: Callable[[Entry], None],
+                 clock: Callable[[], float | None] = time.time) -> None:
+        self.s = s
+        self.append = append
+        self.clock = clock
+        self.pending = network_fault_ops(s)
+        self.open: dict[int, Entry] = {}
+
+    def reached(self, steps_done: int) -> None:
+        """The run has done `steps_done` steps: every operation due by then happens."""
+        while self.pending and self.pending[0][0] <= steps_done:
+            _, entry = self.pending.pop(0)
+            if entry["type"] == "start":
+                self.open[entry["fault"]] = entry
+            else:
+                self.open.pop(entry["fault"], None)
+            self.append({**entry, "wall": self.clock()})
+
+    def ended(self, steps_done: int) -> None:
+        """The run ended after `steps_done` steps: the windows still open close there."""
+        self.reached(steps_done)
+        for i, entry in sorted(self.open.items()):
+            self.append({**entry, "type": "end", "at": steps_done * self.s.dt,
+                         "step": steps_done, "reason": "the run ended", "wall": self.clock()})
+        self.open.clear()
+        self.pending.clear()
+
+
+def in_process_history(s: Scenario, process_ops: list[Entry]) -> list[Entry]:
+    """The history of an in-process run (`fleet sim`): the plan, then every operation, network
+    and process alike, in step order (the engine carries each out at its step; no wall time)."""
+    lines: list[Entry] = []
+    timeline = NetworkFaultTimeline(s, lines.append, clock=lambda: None)
+    for op in sorted(process_ops, key=lambda e: e["step"]):
+        timeline.reached(op["step"])      # the windows due by this step first
+        lines.append(op)
+    timeline.ended(s.steps)
+    return fault_lines(s) + lines

@@ -15,6 +15,7 @@ import time
 from typing import Any
 
 from orchestrator.hosts.client import HostError
+from orchestrator.run.history import NetworkFaultTimeline
 from orchestrator.run.hold import RELEASE, HoldSwitch
 from orchestrator.run.nemesis import Nemesis
 from orchestrator.run.outcome import FleetError, describe_failure
@@ -33,8 +34,12 @@ class RunInbox:
 
     def __init__(self, s: Scenario, run: str, transport: Transport, topology: Topology,
                  processes: dict[str, ProcessHandle], gone: set[str], nemesis: Nemesis,
-                 hold: HoldSwitch | None, realtime: bool) -> None:
+                 hold: HoldSwitch | None, realtime: bool,
+                 timeline: NetworkFaultTimeline) -> None:
+        """`timeline`: the network faults' operations, written to the history as the world's
+        progress reaches their steps."""
         self.s = s
+        self.timeline = timeline
         self.run = run
         self.transport = transport
         self.topology = topology
@@ -247,6 +252,7 @@ class RunInbox:
                     msg = self.progress(item)
                     if msg is not None:
                         self._note_hold(msg, progress)
+                        self.timeline.reached(msg.step)
                         progress.show(msg.step)
                         if msg.status != "running":
                             return msg
