@@ -38,7 +38,6 @@ from agent.reference import evaluate as reference_at
 from agent.link_health import LinkHealth
 from agent.thaw import ThawWatch
 from faults.base import Link
-from faults.schedule import FaultSchedule
 from faults.shim import ReceiveShim
 from protocol.wire import keys
 from protocol.wire.admission import Admission, control_verdict
@@ -47,6 +46,7 @@ from protocol.scenario.spec import Scenario
 from protocol.shell import ORCHESTRATOR_GRACE_S, cpu_s, process_usage
 from protocol.session.transport import LivelinessChange, Sample, Transport
 from protocol.rules.control_point import control_point
+from protocol.rules.sizes import fault_schedule
 from protocol.rules.inputs import Inputs, LockstepInputs, RealtimeInputs
 
 Clock = LockstepClock | RealtimeClock
@@ -542,7 +542,7 @@ def main_agent(s: Scenario, robot_id: str, run: str, transport: Transport, realt
                reopen: Callable[[], Transport] | None = None) -> int:
     """`reopen()` opens a fresh session like `transport` (for the rejoin after a freeze)."""
     clock: Clock = RealtimeClock(s.dt) if realtime else LockstepClock()
-    stage = ReceiveShim(FaultSchedule.from_scenario(s), realtime)
+    stage = ReceiveShim(fault_schedule(s), realtime)
     agent = Agent(s, robot_id, run, transport, clock, stage, join)
 
     def on_continue(_signum: int, _frame: object) -> None:

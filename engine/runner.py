@@ -29,17 +29,18 @@ import numpy as np
 from agent import control_law as law
 from agent.reference import evaluate as reference_at
 from faults.base import Link
-from faults.schedule import DeliveryTracker, FaultSchedule, VelocityHistory
+from faults.schedule import DeliveryTracker, VelocityHistory
 from faults.sensor import faulty_reading
 from engine import kernel_records
-from engine.kernel_records import (CalmInputs, Carry, History, Measured, RunRows,
-                                         Settings, StepInputs, StepOutputs, Team)
+from engine.kernel_records import (CalmInputs, Carry, History, Measured, RunRows, Settings,
+                                   StepInputs, StepOutputs, Team)
 from engine.metrics import RunningMetrics
 from protocol.scenario.spec import Scenario
 from protocol.rules import control_point as rules_control_point
 from protocol.rules import commands as rules_commands
 from protocol.rules import exchange as rules_exchange
 from protocol.rules.inputs import held_state
+from protocol.rules.sizes import fault_schedule
 from protocol.rules.membership import (LossPolicy, Membership, events_by_step, is_leaving,
                                        keeps_memory, unsent_links)
 from protocol.rules.trajectory import ROW_KEYS, trajectory_arrays
@@ -363,7 +364,7 @@ class FaultSources:
     `protocol.rules.membership`)."""
 
     def __init__(self, s: Scenario, table: NeighbourTable) -> None:
-        self.schedule = FaultSchedule.from_scenario(s)
+        self.schedule = fault_schedule(s)
         self.active = bool(self.schedule) or bool(s.process_events)
         self.sensing = any("sense" in spec.kinds for spec, _ in self.schedule.entries)
         self.s = s

@@ -19,6 +19,6 @@ out by the orchestrator's nemesis (`orchestrator.run.nemesis`); experiments and 
 in `orchestrator`.
 """
 
-from faults import (corruption, duplication, latency, loss, noop, partition,  # noqa: F401
-                    reordering, sensor, stale_velocity)
+from faults import (bandwidth, corruption, duplication, latency, loss, noop,  # noqa: F401
+                    partition, reordering, sensor, stale_velocity)
 from faults.base import DELIVER, REGISTRY, Delivery, Link, make  # noqa: F401

@@ -3,7 +3,10 @@
 A fault applies at the receiving end of a directed link (robot -> robot `state`, world -> robot
 `sense`, robot -> world `cmd`). Its decision for one message is a pure function of
 (seed, link, message sequence number, step), so the Zenoh transport shim and the in-process
-engine can make exactly the same decisions, and a seeded run replays bit for bit.
+engine can make exactly the same decisions, and a seeded run replays bit for bit. A fault that
+needs more (`sees_message = True`) is also told the message's size and its own past decisions
+on the link (`MessageView`): still the same in every engine, since the schedule decides each
+link's messages in step order for it.
 """
 
 from __future__ import annotations
@@ -11,6 +14,7 @@ from __future__ import annotations
 import hashlib
 import math
 from dataclasses import dataclass, field, fields
+from collections.abc import Sequence
 from typing import Any, ClassVar, Protocol
 
 LINK_KINDS = ("state", "sense", "cmd")
@@ -93,11 +97,26 @@ def normal(seed: int, link: Link, seq: int, salt: str) -> float:
     return math.sqrt(-2.0 * math.log(u1)) * math.cos(2.0 * math.pi * u2)
 
 
+@dataclass(frozen=True)
+class MessageView:
+    """What a fault with `sees_message = True` is told of a message besides its link."""
+
+    size: int
+    """Its size on the wire [bytes]: the encoded message with its tag and checksum, as a message
+    of the link's kind from its sender is (the same figure in every engine)."""
+    past: Sequence[tuple[int, Delivery]]
+    """This fault's decisions on the link's earlier messages in its window: (step, decision),
+    in step order, one a step (read only: the schedule's own record)."""
+
+
 class Fault(Protocol):
     name: ClassVar[str]
     seed: int
 
-    def decide(self, link: Link, seq: int, step: int) -> Delivery: ...
+    def decide(self, link: Link, seq: int, step: int) -> Delivery:
+        """The decision for the message of `step` (a fault with `sees_message = True` takes a
+        fourth argument, its `MessageView`)."""
+        ...
 
     def horizon_steps(self, dt: float) -> int:
         """The most whole steps this fault can hold a message back in lockstep at step `dt`

@@ -14,7 +14,7 @@ import bisect
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from faults.base import DELIVER, Delivery, Fault, Link, make, parameter_names
+from faults.base import DELIVER, Delivery, Fault, Link, MessageView, make, parameter_names
 from faults.corruption import apply_flips
 from faults.spec import FaultPlan, FaultSpec
 
@@ -31,9 +31,17 @@ class FaultSchedule:
     _cache: dict[Link, dict[int, Delivery]] = field(default_factory=dict, repr=False)
     """Each link's decisions by step (a link is hashed once per lookup, not with the step)."""
     _touches: dict[Link, bool] = field(default_factory=dict, repr=False)
+    sizes: Callable[[Link], int] | None = None
+    """A message's size on the wire by its link (for the faults that see their message)."""
+    _past: dict[tuple[int, Link], list[tuple[int, Delivery]]] = field(default_factory=dict,
+                                                                     repr=False)
+    """What each fault that sees its message decided on each link, in step order."""
 
     @classmethod
-    def from_scenario(cls, s: FaultPlan) -> "FaultSchedule":
+    def from_scenario(cls, s: FaultPlan,
+                      sizes: Callable[[Link], int] | None = None) -> "FaultSchedule":
+        """`sizes`: each link's message size on the wire, which a fault that sees its message
+        needs (`protocol.rules.fault_schedule` gives it)."""
         entries, horizon = [], 0
         for i, spec in enumerate(s.faults):
             params = dict(spec.params)
@@ -41,9 +49,12 @@ class FaultSchedule:
             if "dt_s" in parameter_names(spec.model):  # it counts its delays in whole steps
                 params.setdefault("dt_s", s.dt)
             fault = make(spec.model, **params)
+            if getattr(fault, "sees_message", False) and sizes is None:
+                raise ValueError(f"fault {spec.model!r} sees the size of each message: its "
+                                 f"schedule needs the messages' sizes")
             horizon = max(horizon, fault.horizon_steps(s.dt))
             entries.append((spec, fault))
-        return cls(s.dt, entries, horizon)
+        return cls(s.dt, entries, horizon, sizes=sizes)
 
     def __bool__(self) -> bool:
         return bool(self.entries)
@@ -54,18 +65,50 @@ class FaultSchedule:
             decided = self._cache[link] = {}
         elif step in decided:
             return decided[step]
-        t = step * self.dt
         out = DELIVER
-        for spec, fault in self.entries:
-            if not spec.start <= t < spec.stop or link.kind not in spec.kinds:
+        for i, (spec, fault) in enumerate(self.entries):
+            if not self._acts(spec, link, step):
                 continue
-            if spec.senders and link.sender not in spec.senders:
-                continue
-            if spec.receivers and link.receiver not in spec.receivers:
-                continue
-            out = out.combine(fault.decide(link, step, step))
+            if getattr(fault, "sees_message", False):
+                out = out.combine(self._decide_seeing(i, spec, fault, link, step))
+            else:
+                out = out.combine(fault.decide(link, step, step))
         decided[step] = out
         return out
+
+    def _acts(self, spec: FaultSpec, link: Link, step: int) -> bool:
+        if not spec.start <= step * self.dt < spec.stop or link.kind not in spec.kinds:
+            return False
+        if spec.senders and link.sender not in spec.senders:
+            return False
+        return not spec.receivers or link.receiver in spec.receivers
+
+    def _decide_seeing(self, i: int, spec: FaultSpec, fault: Fault, link: Link,
+                       step: int) -> Delivery:
+        """A fault that sees its message, told its size and its past on the link: every
+        earlier step of its window is decided first, in order, whatever order the receiver
+        asks in."""
+        past = self._past.setdefault((i, link), [])
+        for earlier, decision in reversed(past):
+            if earlier == step:
+                return decision
+            if earlier < step:
+                break
+        assert self.sizes is not None
+        size = self.sizes(link)
+        first = past[-1][0] + 1 if past else self._window_start(spec)
+        for k in range(first, step + 1):
+            if self._acts(spec, link, k):
+                view = MessageView(size, past)
+                past.append((k, fault.decide(link, k, k, view)))  # type: ignore[call-arg]
+        return past[-1][1]
+
+    def _window_start(self, spec: FaultSpec) -> int:
+        """The first step in the fault's window."""
+        k = max(0, int(spec.start / self.dt) - 1)
+        while k * self.dt < spec.start:
+            k += 1
+        return k
 
     def touches(self, link: Link) -> bool:
         """Whether any fault may act on `link` at some step (else `decide` delivers every

@@ -34,6 +34,8 @@ def _formula_before(model: str, params: dict, dt: float) -> int:
                          / 1000.0 / dt) + 1
     if model == "reordering":
         return int(params.get("hold_steps", 2))
+    if model == "bandwidth" and params.get("mode") == "delay":   # new since; its own formula
+        return math.ceil(params.get("max_delay_ms", 1000.0) / 1000.0 / dt) + 1
     return 0
 
 
@@ -42,7 +44,9 @@ CASES = [("noop", {}), ("loss", {"probability": 0.2}), ("bursty_loss", {}),
          ("stale_velocity", {"steps": 3}), ("corruption", {"probability": 0.1}),
          ("sensor", {"noise_std_m": 0.01}), ("latency", {}), ("latency", {"latency_ms": 40}),
          ("latency", {"latency_ms": 50.0, "jitter_ms": 25.0}), ("latency", {"jitter_ms": 7}),
-         ("reordering", {}), ("reordering", {"hold_steps": 5}), ("reordering", {"hold_steps": 0})]
+         ("reordering", {}), ("reordering", {"hold_steps": 5}), ("reordering", {"hold_steps": 0}),
+         ("bandwidth", {}), ("bandwidth", {"mode": "delay"}),
+         ("bandwidth", {"mode": "delay", "max_delay_ms": 120.0})]
 
 
 def test_every_shipped_model_is_covered() -> None:
@@ -55,7 +59,7 @@ def test_each_shipped_horizon_equals_the_formula_it_had(model: str, params: dict
                                                         dt: float) -> None:
     assert make(model, **params).horizon_steps(dt) == _formula_before(model, params, dt)
     spec = FaultSpec(model, tuple(sorted(params.items())))
-    assert FaultSchedule.from_scenario(Plan(dt, 0, (spec,))).horizon == \
+    assert FaultSchedule.from_scenario(Plan(dt, 0, (spec,)), lambda link: 100).horizon == \
         _formula_before(model, params, dt)
 
 

@@ -29,12 +29,12 @@ from typing import Any
 import numpy as np
 
 from faults.base import Link
-from faults.schedule import FaultSchedule
 from faults.shim import ReceiveShim
 from protocol.atomic_files import write_json, write_npz
 from protocol.journal import JournalWriter
 from protocol.rules import control_point as rules_control_point
 from protocol.rules.commands import delivered
+from protocol.rules.sizes import fault_schedule
 from protocol.rules.membership import is_leaving, unsent_links
 from protocol.scenario.spec import Scenario
 from protocol.session.transport import LivelinessChange, Sample, Transport
@@ -388,7 +388,7 @@ def main_world(s: Scenario, run: str, transport: Transport, out: Path, realtime:
     world's error, reported to the orchestrator by path and reason."""
     clock: Clock = RealtimeClock(s.dt, len(s.robots)) if realtime else LockstepClock(
         s.dt / pace if pace > 0 else 0.0)
-    stage = ReceiveShim(FaultSchedule.from_scenario(s), realtime)
+    stage = ReceiveShim(fault_schedule(s), realtime)
     world = World(s, run, transport, clock, stage, frames)
     world.journal = JournalWriter(out, list(s.robot_ids), s.dt)
     status, detail, code = "done", "", 0
