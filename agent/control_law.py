@@ -11,7 +11,8 @@ Notation (paper): alpha is the control point at distance d ahead of the wheel ax
 alpha_v = alpha - z the virtual agent (not eq. (26)'s alpha + z: docs/decisions.md D1),
 alpha_dot_r the formation-tracking velocity of (32)/(33), n = J_o^T the unit vector from the
 nearest obstacle point to the robot (eq. 22), N_o = I - n n^T its null-space projector (eq. 14),
-h the transition of `agent.transition` (D4). Dn are the decisions of docs/decisions.md.
+h the transition h(t) = (1 - cos(pi tau)) / 2 of a phase tau rising and falling at 1/t_d,
+inlined in `robot_command` (D4). Dn are the decisions of docs/decisions.md.
 """
 
 from __future__ import annotations
@@ -154,8 +155,3 @@ def robot_command(alpha_x: float, alpha_y: float, alpha_v_x: float, alpha_v_y: f
     v = c * ad_x + s * ad_y
     omega = (c * ad_y - s * ad_x) / d
     return ad_x, ad_y, v, omega, tau, h, wanted
-
-
-def decoupling_matrix(theta: float, d: float) -> list[list[float]]:
-    """M(theta) of eq. (4), for tests and documentation."""
-    return [[math.cos(theta), -d * math.sin(theta)], [math.sin(theta), d * math.cos(theta)]]

@@ -10,6 +10,7 @@ from numpy.testing import assert_allclose
 
 from protocol.scenario.geometry import obstacle_distance
 from protocol.scenario.spec import CircleObstacle, PolygonObstacle
+import references
 from world import kinematics, sensing
 
 rng = np.random.default_rng(3)
@@ -134,7 +135,7 @@ def test_beam_hits_equal_the_vectorised_scan_bit_for_bit(robots, obstacles) -> N
         alpha = rng.uniform(-5, 5, size=(robots, 2))
         theta = rng.uniform(-np.pi, np.pi, robots)
         body = alpha - 0.1 * np.stack([np.cos(theta), np.sin(theta)], axis=-1)
-        want = sensing.range_scan_vectorised(field, alpha, theta, body, 0.15, 90, 0.35)
+        want = references.range_scan_vectorised(field, alpha, theta, body, 0.15, 90, 0.35)
         angle = theta[:, None] + 2.0 * np.pi * np.arange(90) / 90
         for hits in (sensing.beam_hits, compiled.beam_hits):
             got = np.empty((robots, 90)), np.empty((robots, 90))

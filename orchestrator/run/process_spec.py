@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 import re
 import sys
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass, fields
 from typing import Any
 
 from protocol.wire.keys import RUN_ID_PATTERN
@@ -137,9 +137,6 @@ class ProcessSpec:
                  field, "a port")
         need(isinstance(self.bind, str) and bool(re.fullmatch(r"[0-9a-fA-F.:]{2,45}", self.bind)),
              "bind", "an IP address")
-
-    def with_listen(self, endpoint: str) -> "ProcessSpec":
-        return replace(self, listen=endpoint)
 
 
 def command_line(spec: ProcessSpec, python: str = sys.executable) -> list[str]:
