@@ -18,7 +18,7 @@ import time
 from collections.abc import Collection
 from typing import Any, Protocol
 
-from faults.shim import ReceiveShim
+from faults.receiving_stage import ReceivingStage
 from protocol.rules.inputs import Inputs, LockstepInputs, RealtimeInputs
 from protocol.rules.realtime import ANSWER_FRACTION, LATE_FRACTION
 from protocol.wire.admission import realtime_latest_step, realtime_slack_steps
@@ -69,7 +69,7 @@ class RobotPort(Protocol):
         ...
 
 
-class LockstepClock:
+class LockstepRobotClock:
     realtime = False
     blocking = True
     """Publishers wait for room: a lost message would stall the step."""
@@ -82,7 +82,7 @@ class LockstepClock:
     word on it (its host may be gone with it)."""
 
     def make_inputs(self, receiver: str, neighbours: list[tuple[str, float]],
-                    stage: ReceiveShim, initial: Sense) -> LockstepInputs:
+                    stage: ReceivingStage, initial: Sense) -> LockstepInputs:
         return LockstepInputs(receiver, neighbours, stage.schedule, lambda: stage.tracker, stage,
                               initial)
 
@@ -117,7 +117,7 @@ class LockstepClock:
                                   lambda nid: self.counts_in(robot, nid))
 
 
-class RealtimeClock:
+class RealtimeRobotClock:
     realtime = True
     blocking = False
     """Publishers drop when the link is congested: the clock does not wait."""
@@ -137,7 +137,7 @@ class RealtimeClock:
         """Loop wake-ups more than a quarter period past the deadline."""
 
     def make_inputs(self, receiver: str, neighbours: list[tuple[str, float]],
-                    stage: ReceiveShim, initial: Sense) -> RealtimeInputs:
+                    stage: ReceivingStage, initial: Sense) -> RealtimeInputs:
         return RealtimeInputs(receiver, neighbours, stage.schedule)
 
     def begin(self, robot: RobotPort) -> None:

@@ -16,7 +16,7 @@ counted too.
 
 One loop for both clocks (`loop`): receive (decode, admit, the receiving stage's verdict) ->
 inputs ready? (the clock, `agent.clock`, and the inputs it holds, `protocol.rules.inputs`) -> law ->
-publish. Faults act in the receiving stage (`faults.shim`): under faults a robot measures with
+publish. Faults act in the receiving stage (`faults.receiving_stage`): under faults a robot measures with
 the sensing its link delivered and uses the neighbour states theirs did. After a SIGSTOP/SIGCONT
 (the nemesis' freeze) it rejoins on a new session with its memory.
 """
@@ -33,12 +33,12 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 from agent import control_law as law
-from agent.clock import LockstepClock, RealtimeClock
+from agent.clock import LockstepRobotClock, RealtimeRobotClock
 from agent.reference import evaluate as reference_at
 from agent.link_health import LinkHealth
 from agent.thaw import ThawWatch
 from faults.base import Link
-from faults.shim import ReceiveShim
+from faults.receiving_stage import ReceivingStage
 from protocol.wire import keys
 from protocol.wire.admission import Admission, control_verdict
 from protocol.wire.messages import Command, Control, Round, Sense, State, Stats
@@ -49,7 +49,7 @@ from protocol.rules.control_point import control_point
 from protocol.rules.sizes import fault_schedule
 from protocol.rules.inputs import Inputs, LockstepInputs, RealtimeInputs
 
-Clock = LockstepClock | RealtimeClock
+Clock = LockstepRobotClock | RealtimeRobotClock
 
 
 JOIN_CLOCK_MARGIN_S = 0.05
@@ -83,17 +83,17 @@ class Result:
 
 class Agent:
     def __init__(self, s: Scenario, robot_id: str, run: str, transport: Transport,
-                 clock: Clock, stage: ReceiveShim, join: bool = False) -> None:
+                 clock: Clock, stage: ReceivingStage, join: bool = False) -> None:
         """`clock`: lockstep or realtime (`agent.clock`); `stage`: the receiving stage the
         messages pass through (faults act there)."""
-        self.s = s
+        self.scenario = s
         self.id = robot_id
         self.run = run
-        self.t = transport
+        self.transport = transport
         self.clock = clock
-        self.p = law.LawParams.from_scenario(s)
+        self.gains = law.LawParams.from_scenario(s)
         spec = s.robots[s.index_of(robot_id)]
-        self.z = spec.z
+        self.offset = spec.z
         self.is_leader = robot_id == s.leader
         self.neighbours = s.neighbours(robot_id)
         self.nbr_ids = [nid for nid, _ in self.neighbours]
@@ -152,9 +152,9 @@ class Agent:
 
     def declare(self) -> None:
         """Publishers, subscriptions (exact keys only: own sensing, each neighbour's state, the
-        world's rounds, control), liveliness watches and this robot's token, on `self.t`.
+        world's rounds, control), liveliness watches and this robot's token, on `self.transport`.
         Sequence numbers carry on across a rebuilt session."""
-        t, run, rid, block = self.t, self.run, self.id, self.clock.blocking
+        t, run, rid, block = self.transport, self.run, self.id, self.clock.blocking
         old = {name: getattr(self, name, None) for name in ("state_pub", "cmd_pub", "stats_pub")}
         self.state_pub = t.publisher(keys.state(run, rid), block)
         self.cmd_pub = t.publisher(keys.command(run, rid), block)
@@ -195,7 +195,7 @@ class Agent:
             self.alive.add(who)
             self.departed.discard(who)
             return
-        if self.is_departure(who) and (self.t.token_alive(item.key) if item.back is None
+        if self.is_departure(who) and (self.transport.token_alive(item.key) if item.back is None
                                        else item.back):
             return          # the token of an old session of a neighbour that is back
         self.alive.discard(who)
@@ -209,11 +209,11 @@ class Agent:
         return who in self.slot and self.clock.watches_departures
 
     def receive_sense(self, item: Sample) -> None:
-        msg = self.t.decode(item, Sense, keys.WORLD)
+        msg = self.transport.decode(item, Sense, keys.WORLD)
         if not isinstance(msg, Sense):
             return
         if not self.synced and self.join_floor is not None and msg.sent < self.join_floor:
-            self.t.reject(item.key, "stale")      # from before this robot (re)joined
+            self.transport.reject(item.key, "stale")      # from before this robot (re)joined
             return
         if not self.admitted(item, msg.step, 1):
             return
@@ -223,24 +223,24 @@ class Agent:
             return
         verdict = self.stage.receive(
             msg, item.payload, self.sense_link,
-            lambda raw: self.t.verdict(raw, Sense, keys.WORLD, item.key))
+            lambda raw: self.transport.verdict(raw, Sense, keys.WORLD, item.key))
         if verdict.rejected is not None:
-            self.t.reject(item.key, verdict.rejected)
+            self.transport.reject(item.key, verdict.rejected)
         if verdict.arrived:           # lockstep: the step clock, even with its content lost
             self.on_sense(msg, verdict.content_lost)
 
     def receive_state(self, item: Sample) -> None:
         sender = self.state_senders[item.key]
-        msg = self.t.decode(item, State, sender)
+        msg = self.transport.decode(item, State, sender)
         if not isinstance(msg, State) or not self.admitted(item, msg.step, msg.round):
             return
         arrived = True
         if self.faulty:
             verdict = self.stage.receive(
                 msg, item.payload, self.links[sender],
-                lambda raw: self.t.verdict(raw, State, sender, item.key))
+                lambda raw: self.transport.verdict(raw, State, sender, item.key))
             if verdict.rejected is not None:
-                self.t.reject(item.key, verdict.rejected)
+                self.transport.reject(item.key, verdict.rejected)
             if verdict.content_lost:
                 return
             arrived = verdict.arrived
@@ -249,27 +249,27 @@ class Agent:
             return
         reason = self.inputs.offer(msg, (self.step, self.round))
         if reason is not None:
-            self.t.reject(item.key, reason)
+            self.transport.reject(item.key, reason)
 
     def receive_round(self, item: Sample) -> None:
-        msg = self.t.decode(item, Round, keys.WORLD)
+        msg = self.transport.decode(item, Round, keys.WORLD)
         if not isinstance(msg, Round) or not self.clock.takes_rounds or \
                 not self.admitted(item, msg.step, msg.round, ahead=0):
             return
         if msg.step != self.step or msg.round != self.round + 1 or self.current is None:
-            self.t.reject(item.key, "stale")
+            self.transport.reject(item.key, "stale")
             return
         self.round = msg.round
         self.publish_state(self.current.alpha_dot, self.current.h)
 
     def receive_control(self, item: Sample) -> None:
-        msg = self.t.decode(item, Control, keys.ORCHESTRATOR)
+        msg = self.transport.decode(item, Control, keys.ORCHESTRATOR)
         if not isinstance(msg, Control):
             return
         reason = control_verdict(msg.command, sender_present=keys.ORCHESTRATOR in self.alive,
                                  started=self.started, seq=msg.seq, last_seq=self.control_seq)
         if reason is not None:
-            self.t.reject(item.key, reason)
+            self.transport.reject(item.key, reason)
             return
         self.control_seq = msg.seq
         if msg.command == "start":
@@ -285,7 +285,7 @@ class Agent:
         reason = self.admission.admit(item.key, step, round_,
                                       self.clock.latest_allowed(self, ahead, item.received))
         if reason is not None:
-            self.t.reject(item.key, reason)
+            self.transport.reject(item.key, reason)
         return reason is None
 
     def on_sense(self, msg: Sense, content_lost: bool = False) -> None:
@@ -293,7 +293,7 @@ class Agent:
         the robot measures with what its link has delivered (`protocol.rules.inputs`), publishes its
         state for round 1 and waits for its inputs."""
         if msg.step <= self.step:
-            self.t.reject(keys.sense(self.run, self.id), "stale")
+            self.transport.reject(keys.sense(self.run, self.id), "stale")
             return
         if self.current is not None:            # commit the last round of the previous step
             self.previous = self.current
@@ -302,7 +302,7 @@ class Agent:
         self.measurement = self.inputs.measurement(msg, content_lost,
                                                    self.stage.with_sensor_fault)
         if self.start_wall is None:        # joined a running fleet: the world's tick grid
-            self.start_wall = msg.sent - msg.step * self.s.dt
+            self.start_wall = msg.sent - msg.step * self.scenario.dt
         before, self.lost = self.lost, frozenset(msg.lost)
         # a departure this robot saw counts only until the world's word on it: the world
         # leaves the neighbour out (it noticed too) or lets it back in (a rejoin)
@@ -315,14 +315,14 @@ class Agent:
         self.step = msg.step
         self.synced = True
         x, y, theta = self.measurement.pose
-        self.alpha = control_point(x, y, theta, self.p.d)
+        self.alpha = control_point(x, y, theta, self.gains.d)
         self.round = 1
         self.publish_state(self.previous.alpha_dot, self.previous.h)
 
     def publish_state(self, alpha_dot: tuple[float, float], h: float) -> None:
         ax, ay, _, _ = self.alpha
-        self.state_pub.put(State(self.id, self.state_pub.next_seq(), self.t.now(), self.step,
-                                 self.round, (ax - self.z[0], ay - self.z[1]), alpha_dot, h))
+        self.state_pub.put(State(self.id, self.state_pub.next_seq(), self.transport.now(), self.step,
+                                 self.round, (ax - self.offset[0], ay - self.offset[1]), alpha_dot, h))
 
     # --- the law ------------------------------------------------------------------------------
 
@@ -332,10 +332,10 @@ class Agent:
         return self.stage.next_due()
 
     def now(self) -> float:
-        return self.t.now()
+        return self.transport.now()
 
     def take_one(self, timeout: float) -> None:
-        self.handle(self.t.poll(timeout))
+        self.handle(self.transport.poll(timeout))
 
     def pending(self) -> bool:
         """A sensing has come whose (step, round) is not computed yet."""
@@ -347,12 +347,12 @@ class Agent:
         assert sense is not None and reading is not None
         started = time.perf_counter()
         ax, ay, c, s = self.alpha
-        m, m_dot = reference_at(self.s.reference, sense.step * self.s.dt)
+        m, m_dot = reference_at(self.scenario.reference, sense.step * self.scenario.dt)
         ox, oy = law.reading_to_world(reading.obstacle[0], reading.obstacle[1], c, s)
-        p = self.p
+        p = self.gains
         nbr = inputs.states
         out = law.robot_command(
-            ax, ay, ax - self.z[0], ay - self.z[1], c, s,
+            ax, ay, ax - self.offset[0], ay - self.offset[1], c, s,
             [st.alpha_v[0] for st in nbr], [st.alpha_v[1] for st in nbr],
             [vel[0] for vel in inputs.velocities], [vel[1] for vel in inputs.velocities],
             inputs.weights or self.nbr_weight, len(nbr), self.is_leader, m[0], m[1],
@@ -366,7 +366,7 @@ class Agent:
         self.computed = (self.step, self.round)
         for st in nbr:
             self.health.used(st.sender, st.step < sense.step)
-        self.cmd_pub.put(Command(self.id, self.cmd_pub.next_seq(), self.t.now(), sense.step,
+        self.cmd_pub.put(Command(self.id, self.cmd_pub.next_seq(), self.transport.now(), sense.step,
                                  self.round, v, omega, (alpha_dot_x, alpha_dot_y), tau, h, m,
                                  list(self.health.age_ms), list(self.health.stale)))
         done = time.perf_counter()
@@ -389,8 +389,8 @@ def publish_stats(agent: Agent) -> None:
             "loop_cpu_s": agent.loop_cpu_s, "realtime": agent.clock.realtime,
             "stale_inputs": agent.clock.stale_inputs, "late_ticks": agent.clock.late_ticks,
             "timing": agent.timing, "faults_on_received": agent.stage.stats(),
-            "message_age_ms": agent.health.age_percentiles_ms(), **agent.t.counters()}
-    agent.stats_pub.put(Stats(agent.id, agent.stats_pub.next_seq(), agent.t.now(),
+            "message_age_ms": agent.health.age_percentiles_ms(), **agent.transport.counters()}
+    agent.stats_pub.put(Stats(agent.id, agent.stats_pub.next_seq(), agent.transport.now(),
                               json.dumps(body)))
 
 
@@ -422,9 +422,9 @@ def wait_until_started(agent: Agent, timeout: float, join: bool = False) -> None
         neighbours_done = agent.needed <= agent.alive or (
             join and core_since is not None and now - core_since > agent.clock.join_grace_s)
         if not ready_declared and core <= agent.alive and neighbours_done:
-            agent.t.declare_token(keys.ready(agent.run, agent.id))
+            agent.transport.declare_token(keys.ready(agent.run, agent.id))
             ready_declared = True
-        agent.handle(agent.t.poll(0.05))
+        agent.handle(agent.transport.poll(0.05))
 
 
 def rejoin_after_thaw(agent: Agent, reopen: Callable[[], Transport], timeout: float) -> None:
@@ -442,11 +442,11 @@ def rejoin_after_thaw(agent: Agent, reopen: Callable[[], Transport], timeout: fl
     # one taken is honest
     if agent.sense_msg is not None:
         agent.join_floor = math.nextafter(agent.sense_msg.sent, math.inf)
-    old = agent.t
+    old = agent.transport
     old.close()
-    agent.t = reopen()
-    agent.t.close_deadline_s = old.close_deadline_s
-    agent.t.carry_counters_from(old)
+    agent.transport = reopen()
+    agent.transport.close_deadline_s = old.close_deadline_s
+    agent.transport.carry_counters_from(old)
     agent.declare()
     agent.alive = set()
     agent.departed = set()
@@ -477,12 +477,12 @@ def loop(agent: Agent, reopen: Callable[[], Transport] | None = None,
         agent.clock.begin(agent)
         while True:
             try:
-                if agent.t.direct:
+                if agent.transport.direct:
                     turn_where_delivered(agent)         # returns only by raising
                 else:
                     agent.turn(None)     # the inputs may all have come before the start
                     while True:
-                        agent.turn(agent.t.poll(agent.clock.wait_s(agent)))
+                        agent.turn(agent.transport.poll(agent.clock.wait_s(agent)))
             except Thawed:
                 rejoin_or_stop(agent, reopen, join_timeout)
                 agent.clock.resume(agent)
@@ -510,30 +510,30 @@ def turn_where_delivered(agent: Agent) -> None:
             ended.append(why)
             done.set()
 
-    agent.t.deliver_to(deliver)
+    agent.transport.deliver_to(deliver)
     # A turn with no message first: a robot whose start came after its sensing and every
     # neighbour's state of step 0 (they come from other senders, in any order) has taken
     # them all while waiting for the start, and no further message would come to compute.
-    agent.t.run_locked(lambda: deliver(None))
+    agent.transport.run_locked(lambda: deliver(None))
     try:
         while not done.is_set():
             if agent.thaw.thawed:
                 ended.append(Thawed())
                 break
             wait = agent.clock.wait_s(agent)
-            change = agent.t.poll(min(wait, THAW_CHECK_S))  # liveliness stays in the inbox
+            change = agent.transport.poll(min(wait, THAW_CHECK_S))  # liveliness stays in the inbox
             if isinstance(change, LivelinessChange):
                 if not change.alive and agent.is_departure(keys.last_chunk(change.key)):
                     # asked here, not in the handler: the reply comes through the
                     # network thread, which may be waiting for the handler's lock
-                    change = replace(change, back=agent.t.token_alive(change.key))
-                agent.t.run_locked(lambda: deliver(change))
+                    change = replace(change, back=agent.transport.token_alive(change.key))
+                agent.transport.run_locked(lambda: deliver(change))
             elif wait <= THAW_CHECK_S:
                 # the clock's wait ran out (a realtime deadline, a delayed message due)
                 # with no message to take the turn: this thread takes it
-                agent.t.run_locked(lambda: deliver(None))
+                agent.transport.run_locked(lambda: deliver(None))
     finally:
-        agent.t.deliver_to(None)
+        agent.transport.deliver_to(None)
     raise ended[0]
 
 
@@ -541,8 +541,8 @@ def main_agent(s: Scenario, robot_id: str, run: str, transport: Transport, realt
                start_timeout: float, join: bool = False,
                reopen: Callable[[], Transport] | None = None) -> int:
     """`reopen()` opens a fresh session like `transport` (for the rejoin after a freeze)."""
-    clock: Clock = RealtimeClock(s.dt) if realtime else LockstepClock()
-    stage = ReceiveShim(fault_schedule(s), realtime)
+    clock: Clock = RealtimeRobotClock(s.dt) if realtime else LockstepRobotClock()
+    stage = ReceivingStage(fault_schedule(s), realtime)
     agent = Agent(s, robot_id, run, transport, clock, stage, join)
 
     def on_continue(_signum: int, _frame: object) -> None:
@@ -562,8 +562,8 @@ def main_agent(s: Scenario, robot_id: str, run: str, transport: Transport, realt
             reason = "continued after a freeze before the start"
         publish_stats(agent)
     finally:
-        if agent.t is not transport:       # the session opened for a rejoin is this one's
-            agent.t.close()
+        if agent.transport is not transport:       # the session opened for a rejoin is this one's
+            agent.transport.close()
     print(f"{robot_id}: stopped after {agent.steps_done} steps ({reason})", flush=True)
     # The stop and the world's leaving come over different links, in either order: having
     # computed the last step, either is a normal end.

@@ -34,10 +34,10 @@ sys.path.insert(0, str(ROOT / "bench"))
 import numpy as np  # noqa: E402
 from fleet import scenario_for  # noqa: E402
 
-from agent.clock import RealtimeClock  # noqa: E402
+from agent.clock import RealtimeRobotClock  # noqa: E402
 from agent.process import Agent  # noqa: E402
 from faults.schedule import FaultSchedule  # noqa: E402
-from faults.shim import ReceiveShim  # noqa: E402
+from faults.receiving_stage import ReceivingStage  # noqa: E402
 from orchestrator.run.processes import free_ports  # noqa: E402
 from protocol.session.transport import Sample, Transport, session_config  # noqa: E402
 from protocol.wire import keys  # noqa: E402
@@ -62,8 +62,8 @@ def main() -> None:
     port, = free_ports(1)
     key = new_run_key()
     with Transport(session_config([f"tcp/127.0.0.1:{port}"], []), key, direct=True) as t:
-        clock = RealtimeClock(s.dt)
-        agent = Agent(s, rid, RUN, t, clock, ReceiveShim(FaultSchedule.from_scenario(s), True))
+        clock = RealtimeRobotClock(s.dt)
+        agent = Agent(s, rid, RUN, t, clock, ReceivingStage(FaultSchedule.from_scenario(s), True))
         agent.started = True
         agent.alive |= {*neighbours, keys.WORLD, keys.ORCHESTRATOR}
         start = t.now()

@@ -10,8 +10,8 @@ t_k = k dt follows the lockstep protocol of the fleet:
 3. world: takes each robot's delivered command (the loss policy's for a lost one), saturates
    it, records it as applied and integrates every unicycle exactly over dt.
 
-The per-robot functions (`agent.control_law`, `world.sensing.nearest_obstacle`,
-`world.kinematics`) are compiled here with numba from the very source the robot and world
+The per-robot functions (`agent.control_law`, `compiled.sensing.nearest_obstacle`,
+`compiled.kinematics`) are compiled here with numba from the very source the robot and world
 processes run as Python, so both evaluate the same IEEE operations in the same order. Arrays
 recorded at step k describe the state before integration; a run of T steps records T rows.
 """
@@ -44,17 +44,17 @@ from protocol.rules.sizes import fault_schedule
 from protocol.rules.membership import (LossPolicy, Membership, events_by_step, is_leaving,
                                        keeps_memory, unsent_links)
 from protocol.rules.trajectory import ROW_KEYS, trajectory_arrays
-from world import compiled as world
+from world import compiled
 from world import contacts, kinematics, neighbours, sensing
 
 # Compiled once and cached on disk. numba keys a cached function on its own source file and
 # bytecode only, so the kernels below, which call these leaves, also close over a fingerprint of
 # the leaves' source: editing the law invalidates the cached kernels instead of running stale code.
-_control_point = world.jit(law.control_point)
-_reading_to_world = world.jit(law.reading_to_world)
-_robot_command = world.jit(law.robot_command)
-_settled = world.jit(rules_exchange.settled)
-_delivered = world.jit(rules_commands.delivered)
+_control_point = compiled.jit(law.control_point)
+_reading_to_world = compiled.jit(law.reading_to_world)
+_robot_command = compiled.jit(law.robot_command)
+_settled = compiled.jit(rules_exchange.settled)
+_delivered = compiled.jit(rules_commands.delivered)
 
 
 @dataclass(frozen=True)
@@ -125,7 +125,7 @@ class NeighbourTable:
         return cls(index, weight, np.array([len(nb) for nb in lists], dtype=np.int64))
 
 
-_KERNEL_SOURCES = tuple(Path(module.__file__) for module in (law, sensing, kinematics, world,
+_KERNEL_SOURCES = tuple(Path(module.__file__) for module in (law, sensing, kinematics, compiled,
                                                              neighbours, contacts,
                                                              rules_control_point,
                                                              rules_exchange, rules_commands,
@@ -141,7 +141,7 @@ def _leaf_fingerprint() -> int:
 
 
 def _build_agents_step(fingerprint: int):
-    @world.jit
+    @compiled.jit
     def agents_step(team, settings, seen, step, history, nbr_velocity, out):
         """Every agent's law for one round. Neighbours' states are this step's positions and
         `nbr_velocity`; under faults, the held messages named by `step.src_state` (step per
@@ -215,7 +215,7 @@ def _build_agents_step(fingerprint: int):
 
 
 def _build_step_body(fingerprint: int):
-    @world.jit
+    @compiled.jit
     def step_body(team, field, settings, step, history, out):
         """One lockstep step of the whole fleet; returns the exchange rounds used. Takes the
         records of `engine.kernel_records` and `field`, `ObstacleField.arrays()`. The
@@ -233,11 +233,11 @@ def _build_step_body(fingerprint: int):
         sigma = np.empty(n)
         valid = np.empty(n, dtype=np.bool_)
         if settings.brute_force:
-            world.sense_all_brute_force(pose, d, settings.robot_sigma, cx, cy, cr, cs, vx, vy,
+            compiled.sense_all_brute_force(pose, d, settings.robot_sigma, cx, cy, cr, cs, vx, vy,
                                         ps, pc, psig, out.alpha, sensed, inside, sigma, valid,
                                         out.clearance)
         else:
-            world.sense_all(pose, d, settings.robot_sigma, cx, cy, cr, cs, vx, vy, ps, pc, psig,
+            compiled.sense_all(pose, d, settings.robot_sigma, cx, cy, cr, cs, vx, vy, ps, pc, psig,
                             out.alpha, sensed, inside, sigma, valid, out.clearance)
         if step.use_sensed:
             sensed[:, :] = step.sensed_offset
@@ -280,10 +280,10 @@ def _build_step_body(fingerprint: int):
                 v, w = step.hold_cmd[i, 0], step.hold_cmd[i, 1]
             elif settings.faulty:       # the command the world holds: the newest delivered
                 v, w = _delivered(step.src_cmd[i], history.cmd, i)
-            v, w = world.saturate(v, w, limits[0], limits[1])
+            v, w = compiled.saturate(v, w, limits[0], limits[1])
             out.cmd_applied[i, 0] = v
             out.cmd_applied[i, 1] = w
-            x, y, th = world.integrate(pose[i, 0], pose[i, 1], pose[i, 2], v, w, settings.dt)
+            x, y, th = compiled.integrate(pose[i, 0], pose[i, 1], pose[i, 2], v, w, settings.dt)
             out.new_pose[i, 0] = x
             out.new_pose[i, 1] = y
             out.new_pose[i, 2] = th
@@ -293,7 +293,7 @@ def _build_step_body(fingerprint: int):
 
 
 def _build_fleet_step(fingerprint: int):
-    @world.jit
+    @compiled.jit
     def fleet_step(team_fields, field, settings_fields, step_fields, history_fields,
                    out_fields):
         """One step (`step_body`), its records as plain tuples (`engine.kernel_records`),
@@ -308,7 +308,7 @@ def _build_fleet_step(fingerprint: int):
 
 
 def _build_fleet_steps(fingerprint: int):
-    @world.jit
+    @compiled.jit
     def fleet_steps(team_fields, field, settings_fields, calm_fields, rows_fields, carry_fields,
                     first, end, first_slot):
         """Steps first..end-1 (`step_body`), in rows first_slot.. of `rows`, for a run whose
@@ -592,8 +592,8 @@ class _Stepper:
         newest sensing each link delivered."""
         s, n, d = self.s, len(self.s.robots), self.s.control_point_distance
         if self.range_finder:
-            alpha = np.array([world.control_point(x, y, th, d)[:2] for x, y, th in pose])
-            scan = sensing.scenario_scan(s, self.field, alpha, pose, self.rng, world.beam_hits)
+            alpha = np.array([compiled.control_point(x, y, th, d)[:2] for x, y, th in pose])
+            scan = sensing.scenario_scan(s, self.field, alpha, pose, self.rng, compiled.beam_hits)
             sensed = (scan.offset_robot, scan.inside, scan.sigma, scan.valid)
         else:
             sensed = self.no_sensed
@@ -601,7 +601,7 @@ class _Stepper:
             return self.range_finder, sensed, pose
         if not self.range_finder:
             sensed = (np.empty((n, 2)), np.empty(n, bool), np.empty(n), np.empty(n, bool))
-            world.sense_all(pose, d, s.robot_security_distance, *self.field_arrays,
+            compiled.sense_all(pose, d, s.robot_security_distance, *self.field_arrays,
                             np.empty((n, 2)), *sensed, np.empty(n))
         for earlier, now in zip(self.hist_sensed, sensed):
             earlier[slot] = now
@@ -646,7 +646,7 @@ def simulate(s: Scenario, brute_force_sensing: bool = False, record_every: int =
     alpha_dot_prev = np.zeros((n, 2))
     tau = np.zeros(n)
     calm = stepper.calm and not stepwise
-    with world.compiling_notice((*_KERNEL_SOURCES, Path(__file__))):
+    with compiled.compiling_notice((*_KERNEL_SOURCES, Path(__file__))):
         # Compile (or load) the kernels on a throw-away step so the timing below is stepping
         # only (runs with faults or a range finder cannot: a step changes their state).
         started = time.perf_counter()

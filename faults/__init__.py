@@ -11,7 +11,7 @@ Faults apply at the receiving end of a link (`state` robot -> robot, `sense` wor
 (`horizon_steps(dt)`: how many steps late a message can arrive). `faults.spec` is where and
 when a fault acts, as a scenario lists it; faults/ imports nothing of the rest of the project
 (the scenario schema builds on it). `faults.schedule` says what a receiver holds at each
-lockstep step, `faults.realtime` is the delay line of realtime runs, `faults.shim` is the
+lockstep step, `faults.realtime` is the delay line of realtime runs, `faults.receiving_stage` is the
 receiving end every robot and the world put their incoming messages through (the in-process
 engine makes the same decisions), and `faults.receiver.SequenceTracker` is the receiver's
 deduplication and reorder detection. Process faults (kill, restart, freeze, thaw) are carried

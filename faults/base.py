@@ -2,7 +2,7 @@
 
 A fault applies at the receiving end of a directed link (robot -> robot `state`, world -> robot
 `sense`, robot -> world `cmd`). Its decision for one message is a pure function of
-(seed, link, message sequence number, step), so the Zenoh transport shim and the in-process
+(seed, link, message sequence number, step), so the receiving stage of every process and the in-process
 engine can make exactly the same decisions, and a seeded run replays bit for bit. A fault that
 needs more (`sees_message = True`) is also told the message's size and its own past decisions
 on the link (`MessageView`): still the same in every engine, since the schedule decides each

@@ -1,4 +1,4 @@
-"""The no-op fault: every message is delivered untouched (a baseline and a test of the shim)."""
+"""The no-op fault: every message is delivered untouched (a baseline and a test of the receiving stage)."""
 
 from __future__ import annotations
 

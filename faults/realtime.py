@@ -1,4 +1,4 @@
-"""The receiving end's fault shim for realtime runs: drop, delay, duplicate, reorder.
+"""The receiving stage's delay line for realtime runs: drop, delay, duplicate, reorder.
 
 `DelayLine.offer` takes a decoded message as it arrives and asks the schedule what happens to
 it (decisions keyed, as in lockstep, by the message's link and step); `due(now)` hands back, in

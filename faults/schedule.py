@@ -123,7 +123,7 @@ class FaultSchedule:
 
     def corrupted(self, link: Link, step: int, payload: bytes,
                   check: Callable[[bytes], str | None]) -> str | None:
-        """The receiving shim's corruption: if the fault flips bits of this message, flip them
+        """The receiving stage's corruption: if the fault flips bits of this message, flip them
         in `payload` and return what `check` (the decoder) says of it: the reason it was
         rejected, or "undetected" if it decoded (CRC-32 makes that impossible for up to 3 bits).
         None: not corrupted."""

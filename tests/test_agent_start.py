@@ -17,10 +17,10 @@ from contextlib import contextmanager
 from types import SimpleNamespace
 
 from conftest import CONFIGS, wait_for
-from agent.clock import LockstepClock, RealtimeClock
+from agent.clock import LockstepRobotClock, RealtimeRobotClock
 from agent.process import Agent, Stop, loop, wait_until_started
 from faults.schedule import FaultSchedule
-from faults.shim import ReceiveShim
+from faults.receiving_stage import ReceivingStage
 from orchestrator.run.processes import free_ports
 from protocol.scenario.loading import load_scenario
 from protocol.session.transport import Transport, session_config
@@ -71,8 +71,8 @@ def test_a_robot_whose_start_comes_after_all_its_inputs_of_step_0_computes_step_
     rid = "r2"
     neighbours = [nid for nid, _ in s.neighbours(rid)]
     with robot_sessions() as (robot_side, driver, run_key):
-        agent = Agent(s, rid, RUN, robot_side, LockstepClock(),
-                      ReceiveShim(FaultSchedule.from_scenario(s), False))
+        agent = Agent(s, rid, RUN, robot_side, LockstepRobotClock(),
+                      ReceivingStage(FaultSchedule.from_scenario(s), False))
         robot, ended = start_robot(agent)
         try:
             published: dict[str, list] = {"state": [], "cmd": []}
@@ -127,8 +127,8 @@ def test_a_realtime_robot_takes_its_deadline_turns_itself() -> None:
     rid = "r2"
     neighbours = [nid for nid, _ in s.neighbours(rid)]
     with robot_sessions() as (robot_side, driver, run_key):
-        agent = Agent(s, rid, RUN, robot_side, RealtimeClock(s.dt),
-                      ReceiveShim(FaultSchedule.from_scenario(s), True))
+        agent = Agent(s, rid, RUN, robot_side, RealtimeRobotClock(s.dt),
+                      ReceivingStage(FaultSchedule.from_scenario(s), True))
         robot, ended = start_robot(agent)
         try:
             commands: list[tuple[Command, float]] = []
@@ -186,7 +186,7 @@ def test_a_realtime_deadline_is_waited_for_only_by_a_sensing_that_waits() -> Non
     deadline starts the next period and waits for its states (not the fallback, not a late
     tick); a sensing that came before the deadline and still waits takes the fallback."""
     dt = 0.2
-    clock = RealtimeClock(dt)
+    clock = RealtimeRobotClock(dt)
     answered = {"pending": False}
     fallbacks: list[list[str]] = []
     robot = SimpleNamespace(
@@ -216,8 +216,8 @@ def test_a_restarted_robot_refuses_a_sensing_sent_before_it_joined() -> None:
     rid = "r3"
     neighbours = [nid for nid, _ in s.neighbours(rid)]
     with robot_sessions() as (robot_side, driver, run_key):
-        agent = Agent(s, rid, RUN, robot_side, LockstepClock(),
-                      ReceiveShim(FaultSchedule.from_scenario(s), False), join=True)
+        agent = Agent(s, rid, RUN, robot_side, LockstepRobotClock(),
+                      ReceivingStage(FaultSchedule.from_scenario(s), False), join=True)
         robot, ended = start_robot(agent, join=True)
         try:
             states: list = []

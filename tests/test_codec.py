@@ -115,7 +115,7 @@ def test_names_and_a_sixteen_key_frame() -> None:
 
 
 def test_dataclasses_replace_makes_a_changed_message_of_the_same_type() -> None:
-    """The robot's delay line and the fault shim copy messages with dataclasses.replace."""
+    """The robot's delay line and the receiving stage copy messages with dataclasses.replace."""
     changed = dataclasses.replace(STATE, alpha_dot=(9.0, 9.0))
     assert type(changed) is State and changed.alpha_dot == (9.0, 9.0)
     assert dataclasses.replace(changed, alpha_dot=STATE.alpha_dot) == STATE

@@ -28,7 +28,7 @@ def _binomial_99(p: float, n: int) -> tuple[float, float]:
 def test_registry_and_parameter_errors() -> None:
     assert set(faults.REGISTRY) == {"noop", "latency", "loss", "bursty_loss", "duplication",
                                     "reordering", "partition", "stale_velocity", "corruption",
-                                    "sensor"}
+                                    "sensor", "bandwidth"}
     with pytest.raises(ValueError, match="unknown fault 'lag'"):
         make("lag")
     with pytest.raises(ValueError, match="unknown parameter 'latency'"):
@@ -161,21 +161,21 @@ def test_combined_faults_add_up() -> None:
     assert d.copies == 2 and d.flip_bits == (3, 5) and d.velocity_age_steps == 4
 
 
-def _shim(faults_yaml: str):
+def _stage(faults_yaml: str):
     from pathlib import Path
 
     from faults.schedule import FaultSchedule
-    from faults.shim import ReceiveShim
+    from faults.receiving_stage import ReceivingStage
     from protocol.scenario.loading import load_scenario
     s = load_scenario(Path(__file__).parents[1] / "configs" / "paper-3-line.yaml",
                       [f"faults={faults_yaml}"])
-    return ReceiveShim(FaultSchedule.from_scenario(s), realtime=False)
+    return ReceivingStage(FaultSchedule.from_scenario(s), realtime=False)
 
 
-def test_the_receive_shim_corrupts_then_lets_the_decoder_judge_and_counts() -> None:
+def test_the_receiving_stage_corrupts_then_lets_the_decoder_judge_and_counts() -> None:
     from collections import Counter, defaultdict
     from types import SimpleNamespace
-    shim = _shim("[{model: corruption, probability: 0.5, bits: 2}]")
+    stage = _stage("[{model: corruption, probability: 0.5, bits: 2}]")
     from protocol.session.transport import Transport
     from protocol.wire.messages import RunCodec
     transport = SimpleNamespace(rejected=defaultdict(Counter), codec=RunCodec(KEY))
@@ -186,40 +186,40 @@ def test_the_receive_shim_corrupts_then_lets_the_decoder_judge_and_counts() -> N
     for step in range(400):
         msg = State("r1", step, 1.0, step, 1, (0.5, -0.25), (0.1, 0.2), 0.0)
         sample = SimpleNamespace(key=WHERE, payload=encode(msg, KEY, WHERE))
-        reason = shim.corruption(LINK, step, sample.payload,
+        reason = stage.corruption(LINK, step, sample.payload,
                                  lambda raw: transport.verdict(raw, State, "r1", sample.key))
         if reason is not None:               # the stage's verdict, counted by the transport
             transport.reject(sample.key, reason)
             lost += 1
-            assert shim.held(LINK, step) != step           # lost like a drop
+            assert stage.held(LINK, step) != step           # lost like a drop
         else:
-            assert shim.held(LINK, step) == step
+            assert stage.held(LINK, step) == step
     assert 150 < lost < 250
-    assert transport.rejected[WHERE] == {"checksum": lost} and shim.counts["corrupted"] == lost
+    assert transport.rejected[WHERE] == {"checksum": lost} and stage.counts["corrupted"] == lost
 
 
-def test_the_receive_shim_skips_steps_a_lost_sender_never_sent() -> None:
-    shim = _shim("[{model: latency, latency_ms: 50}]")          # 2 steps of 25 ms
-    assert shim.held(LINK, 5) == 3
+def test_the_receiving_stage_skips_steps_a_lost_sender_never_sent() -> None:
+    stage = _stage("[{model: latency, latency_ms: 50}]")          # 2 steps of 25 ms
+    assert stage.held(LINK, 5) == 3
     for step in range(6, 12):                                   # the sender is away
-        shim.mark_unsent(LINK, step)
-        shim.held(LINK, step)
-    assert shim.held(LINK, 12) == 5 and shim.held(LINK, 14) == 12
-    shim.restart()                                              # a new session
-    assert shim.held(LINK, 14, floor=14) is None
+        stage.mark_unsent(LINK, step)
+        stage.held(LINK, step)
+    assert stage.held(LINK, 12) == 5 and stage.held(LINK, 14) == 12
+    stage.restart()                                              # a new session
+    assert stage.held(LINK, 14, floor=14) is None
 
 
 def test_the_receive_stage_returns_a_verdict_and_leaves_the_counting_to_the_process() -> None:
     from pathlib import Path
 
     from faults.schedule import FaultSchedule
-    from faults.shim import ARRIVED, ReceiveShim
+    from faults.receiving_stage import ARRIVED, ReceivingStage
     from protocol.scenario.loading import load_scenario
 
-    def stage(faults_yaml: str, realtime: bool) -> ReceiveShim:
+    def make_stage(faults_yaml: str, realtime: bool) -> ReceivingStage:
         s = load_scenario(Path(__file__).parents[1] / "configs" / "paper-3-line.yaml",
                           [f"faults={faults_yaml}"])
-        return ReceiveShim(FaultSchedule.from_scenario(s), realtime)
+        return ReceivingStage(FaultSchedule.from_scenario(s), realtime)
 
     def judge(raw: bytes) -> str | None:
         out = decode(raw, State, "r1", KEY, WHERE)
@@ -227,16 +227,16 @@ def test_the_receive_stage_returns_a_verdict_and_leaves_the_counting_to_the_proc
 
     msgs = [State("r1", step + 1, 1.0, step, 1, (0.5, -0.25), (0.1, 0.2), 0.0)
             for step in range(200)]
-    assert stage("[]", True).receive(msgs[0], encode(msgs[0], KEY, WHERE), LINK, judge) is ARRIVED
+    assert make_stage("[]", True).receive(msgs[0], encode(msgs[0], KEY, WHERE), LINK, judge) is ARRIVED
     corrupting = "[{model: corruption, probability: 0.5, bits: 2}]"
     for realtime in (False, True):
-        shim = stage(corrupting, realtime)
-        verdicts = [shim.receive(m, encode(m, KEY, WHERE), LINK, judge) for m in msgs]
+        stage = make_stage(corrupting, realtime)
+        verdicts = [stage.receive(m, encode(m, KEY, WHERE), LINK, judge) for m in msgs]
         lost = [v for v in verdicts if v.content_lost]
         assert 60 < len(lost) < 140 and {v.rejected for v in lost} == {"checksum"}
         assert all(v.arrived != realtime for v in lost)     # lockstep: it still arrived
         kept = [v for v in verdicts if not v.content_lost]
         assert all(v.rejected is None and v.arrived != realtime for v in kept)
-        assert shim.counts["corrupted"] == len(lost)
+        assert stage.counts["corrupted"] == len(lost)
         if realtime:                                        # held by the delay line until due
-            assert len(shim.due()) == len(kept)
+            assert len(stage.due()) == len(kept)

@@ -25,7 +25,7 @@ from protocol.scenario.limits import MAX_ROBOTS, MAX_STEPS
 from protocol.scenario.parse import parse_scenario
 from protocol.scenario.serialise import scenario_to_dict
 from protocol.scenario.spec import CircleObstacle, Edge, PolygonObstacle
-from protocol.scenario.checks import (RunMemory, available_memory, first_close_pair,
+from protocol.scenario.preflight import (RunMemory, available_memory, first_close_pair,
                                       first_start_in_obstacle, memory_problem, run_memory,
                                       scenario_warnings, surface_distance)
 from protocol.scenario.loading import load_scenario

@@ -13,7 +13,7 @@ import pytest
 from conftest import CONFIGS
 from orchestrator.run import nemesis
 from orchestrator.run.history import HistoryLog, end_lines, parse_history, read_history
-from orchestrator.run.nemesis import Fleet, Nemesis, Op, Target, in_process_ops, refusal
+from orchestrator.run.nemesis import RunProcesses, Nemesis, Op, Target, in_process_ops, refusal
 from orchestrator.run.process_spec import ProcessSpec
 from orchestrator.hosts.client import HostError
 from protocol.wire import keys
@@ -158,7 +158,7 @@ def test_the_nemesis_records_each_operation_as_invoked_and_completed(tmp_path) -
     started: list[tuple[str, int]] = []
     host = FakeHost()
     log = HistoryLog(tmp_path / "history.jsonl")
-    n = Nemesis(s, Fleet(processes, gone, lambda robot: host, {r: _spec(r) for r in processes},
+    n = Nemesis(s, RunProcesses(processes, gone, lambda robot: host, {r: _spec(r) for r in processes},
                          tmp_path / "logs", b"k" * 32, lambda name, pid: started.append(
                              (name, pid))), log.append)
 

@@ -16,7 +16,7 @@ import yaml
 from conftest import ROOT
 from protocol.scenario.errors import ScenarioError
 from protocol.scenario.parse import parse_scenario
-from protocol.scenario.checks import control_points, scenario_warnings
+from protocol.scenario.preflight import control_points, scenario_warnings
 from protocol.scenario.generators import (SHAPES, GeneratorSpec, generate, nearest_graph,
                                           scenario_yaml)
 

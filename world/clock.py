@@ -106,7 +106,7 @@ STEP_COLLECTED = object()
 """Put in the inbox by the delivery that completes a lockstep step."""
 
 
-class LockstepClock:
+class LockstepWorldClock:
     realtime = False
     blocking = True
     """Publishers wait for room: a lost message would stall the step."""
@@ -231,7 +231,7 @@ class LockstepClock:
                 "wait_commands_s": self.wait_commands_s}
 
 
-class RealtimeClock:
+class RealtimeWorldClock:
     realtime = True
     blocking = False
     """Publishers drop when the link is congested: the clock does not wait."""

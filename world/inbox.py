@@ -7,7 +7,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from faults.base import Link
-from faults.shim import ReceiveShim
+from faults.receiving_stage import ReceivingStage
 from protocol.scenario.spec import Scenario
 from protocol.session.transport import LivelinessChange, Sample, Transport
 from protocol.wire import keys
@@ -19,13 +19,13 @@ from world.run_control import RunControl, StopRequested
 
 
 class WorldInbox:
-    def __init__(self, s: Scenario, run: str, transport: Transport, stage: ReceiveShim,
+    def __init__(self, s: Scenario, run: str, transport: Transport, stage: ReceivingStage,
                  faults: ProcessFaults, rejoins_on_ready: bool, lose: Callable[[int], None],
                  command_came: Callable[[int], None]) -> None:
         """`lose(i)`: go on without robot i; `command_came(i)`: a command of robot i came."""
         self.s = s
         self.run = run
-        self.t = transport
+        self.transport = transport
         self.stage = stage
         self.faulty = bool(stage)   # without faults the stage passes every command as it is
         self.faults = faults
@@ -85,14 +85,14 @@ class WorldInbox:
             self.lose(self.index[who])
 
     def receive_control(self, item: Sample) -> None:
-        msg = self.t.decode(item, Control, keys.ORCHESTRATOR)
+        msg = self.transport.decode(item, Control, keys.ORCHESTRATOR)
         if not isinstance(msg, Control):
             return
         reason = control_verdict(msg.command, sender_present=keys.ORCHESTRATOR in self.alive,
                                  started=self.control.started, seq=msg.seq,
                                  last_seq=self.control.last_seq)
         if reason is not None:
-            self.t.reject(item.key, reason)
+            self.transport.reject(item.key, reason)
             return
         try:
             self.control.obey(msg)
@@ -103,17 +103,17 @@ class WorldInbox:
         """A command decoded, admitted and through the receiving stage, if it arrived now."""
         robot = self.command_senders.get(item.key)
         if robot is None:
-            self.t.count_received(item.key)
-            self.t.reject(item.key, "unknown_robot")
+            self.transport.count_received(item.key)
+            self.transport.reject(item.key, "unknown_robot")
             return None
-        msg = self.t.decode(item, Command, robot)
+        msg = self.transport.decode(item, Command, robot)
         if not isinstance(msg, Command):
             return None
         # nothing honest is ahead of the step whose sensing went out, and a robot sends
         # each (step, round) once, in order: one forged command cannot pin a robot
         reason = self.admission.admit(item.key, msg.step, msg.round, self.step)
         if reason is not None:
-            self.t.reject(item.key, reason)
+            self.transport.reject(item.key, reason)
             return None
         arrived = True
         if self.faulty:                  # without faults the stage passes it as it is
@@ -122,9 +122,9 @@ class WorldInbox:
             # observer, like the in-process engine's) still shows what the robot commanded.
             verdict = self.stage.receive(
                 msg, item.payload, self.cmd_links[self.index[robot]],
-                lambda raw: self.t.verdict(raw, Command, robot, item.key))
+                lambda raw: self.transport.verdict(raw, Command, robot, item.key))
             if verdict.rejected is not None:
-                self.t.reject(item.key, verdict.rejected)
+                self.transport.reject(item.key, verdict.rejected)
             if verdict.content_lost and not verdict.arrived:
                 return None
             arrived = verdict.arrived

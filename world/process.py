@@ -9,7 +9,7 @@ meanwhile (`protocol.journal`) for a world that dies.
 One loop for both clocks (`World.loop`): process faults -> sensing out -> collect the commands
 -> integrate -> frame; the clock (`world.clock`, lockstep or realtime) collects the commands and
 lands the process faults, through the narrow `WorldPort` this class offers it. Commands pass
-through the receiving stage (`faults.shim`), which returns a verdict on each.
+through the receiving stage (`faults.receiving_stage`), which returns a verdict on each.
 
 Process faults: the world asks the orchestrator's nemesis for each planned event (in lockstep it
 waits at that step until it has happened), keeps a lost robot's body under the loss policy
@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from faults.base import Link
-from faults.shim import ReceiveShim
+from faults.receiving_stage import ReceivingStage
 from protocol.atomic_files import write_json, write_npz
 from protocol.journal import JournalWriter
 from protocol.rules import control_point as rules_control_point
@@ -43,13 +43,13 @@ from protocol.shell import (ORCHESTRATOR_GRACE_S, cpu_s, deferred_interrupts, fa
 from protocol.wire import keys
 from protocol.wire.messages import Command, Round, Sense, Stats
 from world import compiled, kinematics, sensing
-from world.clock import LockstepClock, RealtimeClock, RunAborted
+from world.clock import LockstepWorldClock, RealtimeWorldClock, RunAborted
 from world.inbox import WorldInbox
 from world.process_faults import ProcessFaults
 from world.recorder import Recorder
 from world.reports import Reports, age_percentiles_ms, percentiles_ms
 
-Clock = LockstepClock | RealtimeClock
+Clock = LockstepWorldClock | RealtimeWorldClock
 
 STOP_WAIT_S = 5.0
 """After the run, how long the world waits for the orchestrator's stop before leaving."""
@@ -69,12 +69,12 @@ class World:
     """The world process's state and its step; the clock's `WorldPort`."""
 
     def __init__(self, s: Scenario, run: str, transport: Transport, clock: Clock,
-                 stage: ReceiveShim, frames: bool = False) -> None:
+                 stage: ReceivingStage, frames: bool = False) -> None:
         """`clock`: lockstep or realtime (`world.clock`); `stage`: the receiving stage the
         commands pass through (faults act there)."""
         self.s = s
         self.run = run
-        self.t = transport
+        self.transport = transport
         self.clock = clock
         self.ids = s.robot_ids
         self.n = len(self.ids)
@@ -86,7 +86,7 @@ class World:
         self.rng = np.random.default_rng(s.sensing.seed)
         self.limits = (s.limits.v_max or math.inf, s.limits.omega_max or math.inf)
         self.pose = np.array([r.pose for r in s.robots], dtype=float)
-        self.rec = Recorder(s.steps, self.n)
+        self.recorder = Recorder(s.steps, self.n)
         self.faults = ProcessFaults(s, run, transport, clock.blocking)
         self.members = self.faults.members
         self.current_step = 0
@@ -113,7 +113,7 @@ class World:
 
     def _declare(self, frames: bool) -> None:
         """Publishers, subscriptions and liveliness watches on the world's session."""
-        t, run, block = self.t, self.run, self.clock.blocking
+        t, run, block = self.transport, self.run, self.clock.blocking
         self.sense_pub = {rid: t.publisher(keys.sense(run, rid), block) for rid in self.ids}
         self.round_pub = t.publisher(keys.world_round(run), block)
         self.reports = Reports(self.s, run, t, block, frames)
@@ -154,48 +154,48 @@ class World:
         return self.inbox.take(item)
 
     def poll(self, timeout: float) -> Any:
-        return self.t.poll(timeout)
+        return self.transport.poll(timeout)
 
     def queued(self) -> bool:
-        return not self.t.inbox.empty()
+        return not self.transport.inbox.empty()
 
     def next_due(self) -> float | None:
         return self.stage.next_due()
 
     def now(self) -> float:
-        return self.t.now()
+        return self.transport.now()
 
     @property
     def start_wall(self) -> float:
         return self.control.start_wall
 
     def deliver_to(self, handler: Callable[[Any], None] | None) -> None:
-        self.t.deliver_to(handler)
+        self.transport.deliver_to(handler)
 
     def run_locked(self, call: Callable[[], None]) -> None:
-        self.t.run_locked(call)
+        self.transport.run_locked(call)
 
     def requeue(self, item: Any) -> None:
-        self.t.inbox.put(item)
+        self.transport.inbox.put(item)
 
     def reject_stale(self, sender: str) -> None:
-        self.t.reject(keys.command(self.run, sender), "stale")
+        self.transport.reject(keys.command(self.run, sender), "stale")
 
     def lost_now(self) -> Collection[int]:
         return self.members.since.keys()
 
     def publish_round(self, k: int, round_: int) -> None:
-        self.round_pub.put(Round(keys.WORLD, self.round_pub.next_seq(), self.t.now(), k, round_))
+        self.round_pub.put(Round(keys.WORLD, self.round_pub.next_seq(), self.transport.now(), k, round_))
 
     def velocities(self, k: int) -> np.ndarray:
-        return self.rec.alpha_dot[k]
+        return self.recorder.alpha_dot[k]
 
     def set_rounds(self, k: int, rounds: int) -> None:
-        self.rec.exact_rounds[k] = rounds
+        self.recorder.exact_rounds[k] = rounds
 
     def record(self, k: int, i: int, c: Command) -> None:
         self.reports.latest_links[i] = c
-        rec = self.rec
+        rec = self.recorder
         # one element at a time: a row from a tuple costs twice as much in numpy
         cmd, alpha_dot = rec.cmd[k, i], rec.alpha_dot[k, i]
         cmd[0], cmd[1] = c.v, c.omega
@@ -207,7 +207,7 @@ class World:
     # --- process faults -----------------------------------------------------------------------
 
     def land_process_faults(self, k: int, wait: bool) -> None:
-        self.faults.land(k, wait, self._nemesis_happened, lambda: self.take(self.t.poll(0.05)))
+        self.faults.land(k, wait, self._nemesis_happened, lambda: self.take(self.transport.poll(0.05)))
         if wait and self.stage:    # a lost robot sends nothing: no command of it to deliver
             for link in unsent_links(self.lost_ids(), self.s.neighbour_ids):
                 if link.kind == "cmd":
@@ -233,11 +233,11 @@ class World:
         if not self.control.held(k):
             return
         if self.journal is not None:      # the journal holds every step done while held
-            self.journal.append(self.rec)
+            self.journal.append(self.recorder)
         self.reports.progress(k, detail="held", force=True)
         print(f"world: held before step {k}", flush=True)
         while self.control.held(k):
-            self.take(self.t.poll(0.05))
+            self.take(self.transport.poll(0.05))
         self.reports.progress(k, detail="released", force=True)
         print(f"world: released at step {k}", flush=True)
 
@@ -259,10 +259,10 @@ class World:
                 self.sense_s += time.perf_counter() - t0
                 self.clock.collect(self, k)
                 self.integrate(k)
-                self.rec.rows = k + 1
+                self.recorder.rows = k + 1
                 if self.journal is not None:
-                    self.journal.maybe_append(self.rec)
-                self.reports.frame(k, self.rec, self.lost_ids())
+                    self.journal.maybe_append(self.recorder)
+                self.reports.frame(k, self.recorder, self.lost_ids())
                 self.reports.progress(k + 1)
         finally:
             self.loop_cpu_s = cpu_s() - cpu_from
@@ -271,25 +271,25 @@ class World:
     def sense(self, k: int) -> None:
         """Control points, ground-truth clearance and every robot's sensing at step k."""
         n = self.n
-        alpha = self.rec.alpha[k]
+        alpha = self.recorder.alpha[k]
         offset = np.empty((n, 2))
         inside = np.empty(n, dtype=bool)
         sigma = np.empty(n)
         valid = np.empty(n, dtype=bool)
         compiled.sense_all(self.pose, self.s.control_point_distance,
                            self.s.robot_security_distance, *self.field_arrays, alpha, offset,
-                           inside, sigma, valid, self.rec.clearance[k])
+                           inside, sigma, valid, self.recorder.clearance[k])
         if self.s.sensing.mode == "range_finder":
             scan = sensing.scenario_scan(self.s, self.field, alpha.copy(), self.pose, self.rng,
                                          compiled.beam_hits)
             offset, inside, sigma, valid = scan.offset_robot, scan.inside, scan.sigma, scan.valid
-        self.rec.pose[k] = self.pose
-        self.rec.alpha_v[k] = alpha - self.z
-        now = self.t.now()
+        self.recorder.pose[k] = self.pose
+        self.recorder.alpha_v[k] = alpha - self.z
+        now = self.transport.now()
         lost = self.members.since
         out = self.lost_ids()
         for i in lost:
-            self.rec.live[k, i] = False
+            self.recorder.live[k, i] = False
         t = k * self.s.dt
         # as Python floats and bools once (the same values), not one numpy scalar at a time
         rows = zip(self.ids, self.pose.tolist(), offset.tolist(), inside.tolist(),
@@ -314,10 +314,10 @@ class World:
     def delivered_command(self, k: int, i: int) -> tuple[float, float]:
         """The newest command of robot i the link has delivered by step k."""
         if not self.stage:
-            return self.rec.cmd[k, i, 0], self.rec.cmd[k, i, 1]
+            return self.recorder.cmd[k, i, 0], self.recorder.cmd[k, i, 1]
         held = self.stage.held(self.cmd_links[i], k)
         self.stage.count("commands_not_fresh", held != k)
-        return delivered(-1 if held is None else held, self.rec.cmd, i)
+        return delivered(-1 if held is None else held, self.recorder.cmd, i)
 
     def integrate(self, k: int) -> None:
         """Apply and record each robot's command of step k (delivered or the loss policy's,
@@ -325,12 +325,12 @@ class World:
         if self.faulty or self.members.since:
             commands = np.array([self.applied_command(k, i) for i in range(self.n)])
         else:                           # every command as delivered at this step
-            commands = self.rec.cmd[k]
-        compiled.move_all(self.pose, commands, *self.limits, self.s.dt, self.rec.cmd_applied[k])
+            commands = self.recorder.cmd[k]
+        compiled.move_all(self.pose, commands, *self.limits, self.s.dt, self.recorder.cmd_applied[k])
 
     def stats(self) -> dict[str, Any]:
         clock = self.clock.stats()
-        return {**process_usage(), "process": keys.WORLD, "steps": self.rec.rows,
+        return {**process_usage(), "process": keys.WORLD, "steps": self.recorder.rows,
                 "wall_s": self.wall_s, "loop_cpu_s": self.loop_cpu_s,
                 "realtime": self.clock.realtime, "missed_commands": clock["missed_commands"],
                 "missed_at": clock["missed_at"],
@@ -342,7 +342,7 @@ class World:
                 "commands_corrupted": self.stage.counts["corrupted"], "events": self.faults.events,
                 "faults_on_received": self.stage.stats(),
                 "command_age_ms": age_percentiles_ms(self.inbox.command_ages),
-                **self.t.counters()}
+                **self.transport.counters()}
 
 
 def wait_until_started(world: World, timeout: float) -> None:
@@ -363,9 +363,9 @@ def wait_until_started(world: World, timeout: float) -> None:
             raise RunAborted(f"the orchestrator is not there (not seen in "
                              f"{ORCHESTRATOR_GRACE_S:.0f} s)")
         if not ready_declared and {keys.ORCHESTRATOR, *world.ids} <= world.alive:
-            world.t.declare_token(keys.ready(world.run, keys.WORLD))
+            world.transport.declare_token(keys.ready(world.run, keys.WORLD))
             ready_declared = True
-        world.take(world.t.poll(0.05))
+        world.take(world.transport.poll(0.05))
 
 
 def wait_for_stop(world: World, timeout: float) -> None:
@@ -376,7 +376,7 @@ def wait_for_stop(world: World, timeout: float) -> None:
     while not world.control.stop_requested and time.monotonic() < deadline and \
             keys.ORCHESTRATOR in world.alive:       # nobody left to send the stop
         try:
-            world.take(world.t.poll(0.05))
+            world.take(world.transport.poll(0.05))
         except RunAborted:
             return
 
@@ -386,9 +386,9 @@ def main_world(s: Scenario, run: str, transport: Transport, out: Path, realtime:
     """Run the world; whatever ends the run (its end, an error, a stop, SIGTERM/SIGINT, a bug)
     the trajectory of the steps done is saved. A trajectory that cannot be written is the
     world's error, reported to the orchestrator by path and reason."""
-    clock: Clock = RealtimeClock(s.dt, len(s.robots)) if realtime else LockstepClock(
+    clock: Clock = RealtimeWorldClock(s.dt, len(s.robots)) if realtime else LockstepWorldClock(
         s.dt / pace if pace > 0 else 0.0)
-    stage = ReceiveShim(fault_schedule(s), realtime)
+    stage = ReceivingStage(fault_schedule(s), realtime)
     world = World(s, run, transport, clock, stage, frames)
     world.journal = JournalWriter(out, list(s.robot_ids), s.dt)
     status, detail, code = "done", "", 0
@@ -406,12 +406,12 @@ def main_world(s: Scenario, run: str, transport: Transport, out: Path, realtime:
         status, detail, code, raised = "error", f"{type(err).__name__}: {err}", 1, err
     try:
         with deferred_interrupts():
-            world.journal.append(world.rec)      # the last steps too, should the save fail
-            problem = save_trajectory(out, world.rec.arrays(s))
-            if problem is not None and world.journal.could_make_room_for(world.rec):
+            world.journal.append(world.recorder)      # the last steps too, should the save fail
+            problem = save_trajectory(out, world.recorder.arrays(s))
+            if problem is not None and world.journal.could_make_room_for(world.recorder):
                 # the journal holds every step and its space is what the .npz lacks
                 world.journal.remove()
-                problem = save_trajectory(out, world.rec.arrays(s))
+                problem = save_trajectory(out, world.recorder.arrays(s))
     except KeyboardInterrupt as err:    # it held the signal until the trajectory was saved
         raised = raised or err
         problem, code = None, 130
@@ -426,10 +426,10 @@ def main_world(s: Scenario, run: str, transport: Transport, out: Path, realtime:
         write_json(out / "stats" / "world.json", body)
     except OSError:
         pass                        # the orchestrator gets them on the wire too
-    world.reports.progress(world.rec.rows, status, detail, force=True)
-    world.stats_pub.put(Stats(keys.WORLD, world.stats_pub.next_seq(), world.t.now(),
+    world.reports.progress(world.recorder.rows, status, detail, force=True)
+    world.stats_pub.put(Stats(keys.WORLD, world.stats_pub.next_seq(), world.transport.now(),
                               json.dumps(body)))
-    print(f"world: {status} after {world.rec.rows} steps {detail}".rstrip(), flush=True)
+    print(f"world: {status} after {world.recorder.rows} steps {detail}".rstrip(), flush=True)
     if raised is not None:
         raise raised
     wait_for_stop(world, STOP_WAIT_S)

@@ -30,7 +30,7 @@ class ProcessFaults:
     def __init__(self, s: Scenario, run: str, transport: Transport, blocking: bool) -> None:
         self.s = s
         self.run = run
-        self.t = transport
+        self.transport = transport
         self.blocking = blocking
         self.ids = s.robot_ids
         self.index = {rid: i for i, rid in enumerate(self.ids)}
@@ -88,9 +88,9 @@ class ProcessFaults:
         (the orchestrator carries out only a scheduled event, once). The publisher is declared
         at the first request: a run without process events never declares it."""
         if self.nemesis_pub is None:
-            self.nemesis_pub = self.t.publisher(keys.nemesis(self.run), self.blocking)
+            self.nemesis_pub = self.transport.publisher(keys.nemesis(self.run), self.blocking)
         index = next(i for i, e in enumerate(self.s.process_events) if e is event)
-        self.nemesis_pub.put(NemesisOp(keys.WORLD, self.nemesis_pub.next_seq(), self.t.now(), k,
+        self.nemesis_pub.put(NemesisOp(keys.WORLD, self.nemesis_pub.next_seq(), self.transport.now(), k,
                                        index, event.action, event.robot))
 
 

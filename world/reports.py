@@ -23,7 +23,7 @@ class Reports:
     def __init__(self, s: Scenario, run: str, transport: Transport, blocking: bool,
                  frames: bool) -> None:
         self.s = s
-        self.t = transport
+        self.transport = transport
         index = {rid: i for i, rid in enumerate(s.robot_ids)}
         self.progress_pub = transport.publisher(keys.progress(run), blocking)
         # frames for a dashboard; it must never hold the run back, so they are dropped if the
@@ -42,7 +42,7 @@ class Reports:
         now = time.monotonic()
         if force or now - self.last_progress > PROGRESS_EVERY_S:
             self.last_progress = now
-            self.progress_pub.put(Progress(keys.WORLD, self.progress_pub.next_seq(), self.t.now(),
+            self.progress_pub.put(Progress(keys.WORLD, self.progress_pub.next_seq(), self.transport.now(),
                                            step, self.s.steps, status, detail))
 
     def command_came(self, i: int) -> None:
@@ -65,7 +65,7 @@ class Reports:
             while arrivals and arrivals[0] < now - 1.0:
                 arrivals.popleft()
             rates.append(float(len(arrivals)))
-        self.frame_pub.put(Frame(keys.WORLD, self.frame_pub.next_seq(), self.t.now(), k,
+        self.frame_pub.put(Frame(keys.WORLD, self.frame_pub.next_seq(), self.transport.now(), k,
                                  k * self.s.dt, rec.pose[k].ravel().tolist(),
                                  rec.alpha_v[k].ravel().tolist(), rec.cmd[k].ravel().tolist(),
                                  rec.h[k].tolist(), rec.clearance[k].tolist(),

@@ -24,7 +24,7 @@ def add_check(sub: Any) -> None:
 
 def check(args: argparse.Namespace) -> int:
     from orchestrator.experiments.experiment import is_experiment_file
-    from protocol.scenario.checks import format_bytes, run_memory
+    from protocol.scenario.preflight import format_bytes, run_memory
     if is_experiment_file(args.config):
         return _check_experiment(args)
     s = load_scenario(args.config, args.overrides)
@@ -42,7 +42,7 @@ def _check_experiment(args: argparse.Namespace) -> int:
     warning once, with the first run it is about."""
     from orchestrator.experiments.experiment import expand, load_experiment
     from protocol.scenario.parse import parse_scenario
-    from protocol.scenario.checks import scenario_warnings
+    from protocol.scenario.preflight import scenario_warnings
     exp = load_experiment(args.config, args.overrides)
     specs = expand(exp)
     steps = sorted({parse_scenario(spec.scenario).steps for spec in specs})

@@ -81,6 +81,6 @@ def write_outputs(out: Path, s, arrays, recording_id: str, args: argparse.Namesp
 
 
 def print_warnings(s) -> None:
-    from protocol.scenario.checks import scenario_warnings
+    from protocol.scenario.preflight import scenario_warnings
     for warning in scenario_warnings(s):
         print(f"warning: {warning}", file=sys.stderr)

@@ -196,7 +196,7 @@ def _dashboard_of(args: argparse.Namespace) -> Any:
 
 def run(args: argparse.Namespace) -> int:
     from orchestrator.outputs.results import read_trajectory
-    from protocol.scenario.checks import check_run_memory
+    from protocol.scenario.preflight import check_run_memory
     from protocol.shell import interrupt_on_signals
 
     s = load_scenario(args.config, args.overrides)

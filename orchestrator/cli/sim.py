@@ -36,7 +36,7 @@ def sim(args: argparse.Namespace) -> int:
     from orchestrator.outputs.results import (RunFolder, estimated_trajectory_bytes, output_error,
                                       write_run, write_status)
 
-    from protocol.scenario.checks import check_run_memory
+    from protocol.scenario.preflight import check_run_memory
     s = load_scenario(args.config, args.overrides)
     if args.record_every < 1:
         raise ScenarioError("--record-every", f"must be at least 1, got {args.record_every}")

@@ -33,7 +33,7 @@ from orchestrator.run.finish import RunEnd
 from orchestrator.run.history import (HISTORY_FILE, HistoryLog, NetworkFaultTimeline,
                                       fault_lines)
 from orchestrator.run.inbox import RunInbox
-from orchestrator.run.nemesis import Fleet, Nemesis
+from orchestrator.run.nemesis import RunProcesses, Nemesis
 from orchestrator.run.outcome import FleetError, FleetOptions, FleetResult
 from orchestrator.run.processes import LocalHost, ProcessHandle, stop_all
 from orchestrator.run.process_spec import ProcessSpec
@@ -96,7 +96,7 @@ class FleetRun:
         where it cannot be read, or the run may not use every core)."""
         self.history = HistoryLog(self.out / HISTORY_FILE)   # opened in the run folder
         self.timeline = NetworkFaultTimeline(s, self.history.append)
-        self.nemesis = Nemesis(s, Fleet(self.processes, self.gone, self.topology.host_of,
+        self.nemesis = Nemesis(s, RunProcesses(self.processes, self.gone, self.topology.host_of,
                                         self.specs, self.out / "logs", self.key,
                                         self._record_pid), self.history.append)
         self.inbox: RunInbox | None = None

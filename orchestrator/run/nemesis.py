@@ -188,7 +188,7 @@ def refusal(s: Scenario, request: NemesisOp, done: set[int]) -> str | None:
 
 
 @dataclass
-class Fleet:
+class RunProcesses:
     """The nemesis' view of the run's processes: the launcher's own collections, shared, so a
     restart replaces the robot's process where the launcher looks for it."""
 
@@ -212,7 +212,7 @@ class Nemesis:
     run needs to know: `log` (stats.json's `orchestrator.run.nemesis`), `refused`, `killed`,
     `retired` (killed processes, reaped at the end) and `frozen`."""
 
-    def __init__(self, s: Scenario, fleet: Fleet,
+    def __init__(self, s: Scenario, fleet: RunProcesses,
                  record: Callable[[dict[str, Any]], None] = lambda entry: None) -> None:
         self.s = s
         self.fleet = fleet

@@ -58,7 +58,7 @@ class Inputs:
 
 
 class FaultCounter(Protocol):
-    """Where the receiving stage counts what faults did (`faults.shim.ReceiveShim.count`)."""
+    """Where the receiving stage counts what faults did (`faults.receiving_stage.ReceivingStage.count`)."""
 
     def count(self, what: str, n: int = 1) -> None: ...
 

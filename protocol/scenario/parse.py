@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from faults.spec import FaultSpec
-from protocol.scenario.checks import check_starts
+from protocol.scenario.preflight import check_starts
 from protocol.scenario.errors import ScenarioError, shown
 from protocol.scenario.limits import MAX_STEPS
 from protocol.scenario.reader import MappingReader

@@ -265,7 +265,7 @@ _ENTRIES = {cls: len(cls.__struct_fields__) + 1 for cls in MESSAGE_TYPES.values(
 """Map entries of a well-formed message: its fields (with `version`) and the `type` tag."""
 
 for _cls in MESSAGE_TYPES.values():
-    # `dataclasses.replace(msg, field=...)` is how the robot's delay line and the fault shim
+    # `dataclasses.replace(msg, field=...)` is how the robot's delay line and the receiving stage
     # make a changed copy of a message, as they did when messages were dataclasses: it needs
     # only `__dataclass_fields__` (names, all init fields), which a plain dataclass with the same
     # field names lends. Its result is made by the Struct's own constructor, as any message.

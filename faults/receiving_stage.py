@@ -1,6 +1,6 @@
 """The receiving end of a process's links: the one place faults act on what arrives.
 
-Every fleet process (each robot and the world) puts what it receives through a `ReceiveShim`:
+Every fleet process (each robot and the world) puts what it receives through a `ReceivingStage`:
 
 - `receive` is the stage between the inbox and the step: it returns a `Verdict` on each
   decoded message (whether it arrives now, whether its content was lost, the reason the decoder
@@ -50,7 +50,7 @@ class Verdict:
 ARRIVED = Verdict(arrived=True)
 
 
-class ReceiveShim:
+class ReceivingStage:
     def __init__(self, schedule: FaultSchedule, realtime: bool) -> None:
         self.schedule = schedule
         self.realtime = realtime
@@ -59,7 +59,7 @@ class ReceiveShim:
         self.counts: Counter[str] = Counter()
 
     def __bool__(self) -> bool:
-        """Whether the scenario has any fault at all (without, a process skips the shim)."""
+        """Whether the scenario has any fault at all (without, a process skips the stage)."""
         return bool(self.schedule)
 
     @property
