@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Sequence
+from typing import NamedTuple, Sequence
 
 from protocol.scenario.spec import Scenario
 from protocol.rules.control_point import control_point  # noqa: F401  (eq. 2, the robot's own)
@@ -56,32 +56,73 @@ class LawParams:
         """Change of the transition phase per step."""
         return self.dt / self.transition_time
 
+    def as_gains(self) -> "Gains":
+        return Gains(self.gamma, self.lam, self.k, self.d, self.ramp_rate,
+                     self.literal_transition, self.release_paper)
+
 
 def reading_to_world(offset_x: float, offset_y: float, c: float, s: float) -> tuple[float, float]:
     """Rotate a robot-frame sensor offset into the world frame with the robot's own heading."""
     return c * offset_x - s * offset_y, s * offset_x + c * offset_y
 
 
-def robot_command(alpha_x: float, alpha_y: float, alpha_v_x: float, alpha_v_y: float,
-                  c: float, s: float,
-                  nbr_alpha_v_x: Sequence[float], nbr_alpha_v_y: Sequence[float],
-                  nbr_alpha_dot_x: Sequence[float], nbr_alpha_dot_y: Sequence[float],
-                  nbr_weight: Sequence[float], nbr_count: int,
-                  is_leader: bool, m_x: float, m_y: float, m_dot_x: float, m_dot_y: float,
-                  obstacle_x: float, obstacle_y: float, inside: bool, sigma: float, valid: bool,
-                  tau_prev: float,
-                  gamma: float, lam: float, k: float, d: float, ramp_rate: float,
-                  literal: bool, release_paper: bool
+class Own(NamedTuple):
+    """The robot's own control point alpha and virtual agent alpha_v [m], cos/sin of its
+    heading."""
+    alpha_x: float
+    alpha_y: float
+    alpha_v_x: float
+    alpha_v_y: float
+    cos: float
+    sin: float
+
+
+class Neighbours(NamedTuple):
+    """The first `count` entries: virtual positions [m], velocities [m/s], weights a_ij."""
+    alpha_v_x: Sequence[float]
+    alpha_v_y: Sequence[float]
+    alpha_dot_x: Sequence[float]
+    alpha_dot_y: Sequence[float]
+    weight: Sequence[float]
+    count: int
+
+
+class Reference(NamedTuple):
+    """The leader's m(t) and dm/dt (read by the leader only)."""
+    is_leader: bool
+    m_x: float
+    m_y: float
+    m_dot_x: float
+    m_dot_y: float
+
+
+class Reading(NamedTuple):
+    """The nearest obstacle point as a world-frame offset from alpha [m] (`inside`: alpha is
+    inside it and the offset points the way out), its security distance sigma [m], `valid` if
+    anything is sensed."""
+    obstacle_x: float
+    obstacle_y: float
+    inside: bool
+    sigma: float
+    valid: bool
+
+
+class Gains(NamedTuple):
+    """`LawParams` as the compiled law takes them."""
+    gamma: float
+    lam: float
+    k: float
+    d: float
+    ramp_rate: float
+    literal: bool
+    release_paper: bool
+
+
+def robot_command(own: Own, nbrs: Neighbours, ref: Reference, reading: Reading,
+                  tau_prev: float, gains: Gains
                   ) -> tuple[float, float, float, float, float, float, bool]:
-    """One robot's command for one step.
-
-    Inputs: own control point alpha and virtual agent alpha_v [m], cos/sin of its heading;
-    the first `nbr_count` entries of the neighbour arrays (virtual positions [m], velocities
-    [m/s], weights a_ij); the leader's m(t), dm/dt; the nearest obstacle point as a world-frame
-    offset from alpha [m] (`inside`: alpha is inside it and the offset points the way out), its
-    security distance sigma [m], `valid` if anything is sensed; the previous transition phase.
-
-    Returns (alpha_dot_x, alpha_dot_y [m/s], v [m/s], omega [rad/s], tau, h, wanted).
+    """One robot's command for one step, from its previous transition phase `tau_prev`:
+    (alpha_dot_x, alpha_dot_y [m/s], v [m/s], omega [rad/s], tau, h, wanted).
 
         alpha_dot_r = -gamma (alpha - m) + m_dot - k sum a_ij (alpha_v_i - alpha_v_j)     (32)
         alpha_dot_r = (1/sum a_ij) sum a_ij [alpha_dot_j - k (alpha_v_i - alpha_v_j)]      (33)
@@ -92,23 +133,23 @@ def robot_command(alpha_x: float, alpha_y: float, alpha_v_x: float, alpha_v_y: f
     While the phase is 0 the command is exactly alpha_dot_r. Followers divide by the weighted
     degree (= |N_i| for the paper's unit weights) so consensus is an equilibrium for any weights.
     """
-    cons_x = 0.0   # sum_j a_ij (alpha_v_i - alpha_v_j)
-    cons_y = 0.0
-    vel_x = 0.0    # sum_j a_ij alpha_dot_j
-    vel_y = 0.0
+    alpha_v_x, alpha_v_y = own.alpha_v_x, own.alpha_v_y
+    gamma, lam, k = gains.gamma, gains.lam, gains.k
+    cons_x, cons_y = 0.0, 0.0    # sum_j a_ij (alpha_v_i - alpha_v_j)
+    vel_x, vel_y = 0.0, 0.0      # sum_j a_ij alpha_dot_j
     degree = 0.0
-    for j in range(nbr_count):
-        w = nbr_weight[j]
-        cons_x += w * (alpha_v_x - nbr_alpha_v_x[j])
-        cons_y += w * (alpha_v_y - nbr_alpha_v_y[j])
-        vel_x += w * nbr_alpha_dot_x[j]
-        vel_y += w * nbr_alpha_dot_y[j]
+    for j in range(nbrs.count):
+        w = nbrs.weight[j]
+        cons_x += w * (alpha_v_x - nbrs.alpha_v_x[j])
+        cons_y += w * (alpha_v_y - nbrs.alpha_v_y[j])
+        vel_x += w * nbrs.alpha_dot_x[j]
+        vel_y += w * nbrs.alpha_dot_y[j]
         degree += w
-    if is_leader:
-        r_dot_x = m_dot_x
-        r_dot_y = m_dot_y
-        adr_x = -gamma * (alpha_x - m_x) + m_dot_x - k * cons_x
-        adr_y = -gamma * (alpha_y - m_y) + m_dot_y - k * cons_y
+    if ref.is_leader:
+        r_dot_x = ref.m_dot_x
+        r_dot_y = ref.m_dot_y
+        adr_x = -gamma * (own.alpha_x - ref.m_x) + ref.m_dot_x - k * cons_x
+        adr_y = -gamma * (own.alpha_y - ref.m_y) + ref.m_dot_y - k * cons_y
     else:
         if degree <= 0.0:
             degree = 1.0
@@ -122,27 +163,28 @@ def robot_command(alpha_x: float, alpha_y: float, alpha_v_x: float, alpha_v_y: f
     n_y = 0.0
     e_o_dot = 0.0
     n_dot_r = 0.0
-    if valid:
+    obstacle_x, obstacle_y, sigma = reading.obstacle_x, reading.obstacle_y, reading.sigma
+    if reading.valid:
         distance = math.sqrt(obstacle_x * obstacle_x + obstacle_y * obstacle_y)
         if distance < 1e-12:
             distance = 1e-12
-        sign = -1.0 if inside else 1.0
+        sign = -1.0 if reading.inside else 1.0
         rho = sign * distance                       # (19), negative inside
         n_x = -sign * obstacle_x / distance         # n = J_o^T, (22)
         n_y = -sign * obstacle_y / distance
         e_o_dot = -lam * (rho - sigma)              # (20), (23)
         n_dot_r = n_x * adr_x + n_y * adr_y
-        wanted = rho <= sigma and (release_paper or n_dot_r < 0.0)   # D3
+        wanted = rho <= sigma and (gains.release_paper or n_dot_r < 0.0)   # D3
 
-    tau = tau_prev + ramp_rate if wanted else tau_prev - ramp_rate  # D4
+    tau = tau_prev + gains.ramp_rate if wanted else tau_prev - gains.ramp_rate  # D4
     if tau < 0.0:
         tau = 0.0
     elif tau > 1.0:
         tau = 1.0
     h = 0.5 * (1.0 - math.cos(math.pi * tau))
 
-    if valid and tau > 0.0:
-        if literal:
+    if reading.valid and tau > 0.0:
+        if gains.literal:
             lower = n_x * (adr_x - r_dot_x) + n_y * (adr_y - r_dot_y)
         else:
             lower = n_dot_r
@@ -152,6 +194,6 @@ def robot_command(alpha_x: float, alpha_y: float, alpha_v_x: float, alpha_v_y: f
     else:
         ad_x = adr_x
         ad_y = adr_y
-    v = c * ad_x + s * ad_y
-    omega = (c * ad_y - s * ad_x) / d
+    v = own.cos * ad_x + own.sin * ad_y
+    omega = (own.cos * ad_y - own.sin * ad_x) / gains.d
     return ad_x, ad_y, v, omega, tau, h, wanted

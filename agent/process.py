@@ -91,7 +91,7 @@ class Agent:
         self.run = run
         self.transport = transport
         self.clock = clock
-        self.gains = law.LawParams.from_scenario(s)
+        self.gains = law.LawParams.from_scenario(s).as_gains()
         spec = s.robots[s.index_of(robot_id)]
         self.offset = spec.z
         self.is_leader = robot_id == s.leader
@@ -349,16 +349,16 @@ class Agent:
         ax, ay, c, s = self.alpha
         m, m_dot = reference_at(self.scenario.reference, sense.step * self.scenario.dt)
         ox, oy = law.reading_to_world(reading.obstacle[0], reading.obstacle[1], c, s)
-        p = self.gains
         nbr = inputs.states
         out = law.robot_command(
-            ax, ay, ax - self.offset[0], ay - self.offset[1], c, s,
-            [st.alpha_v[0] for st in nbr], [st.alpha_v[1] for st in nbr],
-            [vel[0] for vel in inputs.velocities], [vel[1] for vel in inputs.velocities],
-            inputs.weights or self.nbr_weight, len(nbr), self.is_leader, m[0], m[1],
-            m_dot[0], m_dot[1],
-            ox, oy, reading.inside, reading.sigma, reading.valid, self.previous.tau,
-            p.gamma, p.lam, p.k, p.d, p.ramp_rate, p.literal_transition, p.release_paper)
+            law.Own(ax, ay, ax - self.offset[0], ay - self.offset[1], c, s),
+            law.Neighbours([st.alpha_v[0] for st in nbr], [st.alpha_v[1] for st in nbr],
+                           [vel[0] for vel in inputs.velocities],
+                           [vel[1] for vel in inputs.velocities],
+                           inputs.weights or self.nbr_weight, len(nbr)),
+            law.Reference(self.is_leader, m[0], m[1], m_dot[0], m_dot[1]),
+            law.Reading(ox, oy, reading.inside, reading.sigma, reading.valid),
+            self.previous.tau, self.gains)
         alpha_dot_x, alpha_dot_y, v, omega, tau, h, _wanted = out
         if self.current is None:
             self.steps_done += 1

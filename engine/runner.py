@@ -162,8 +162,9 @@ def _build_agents_step(fingerprint: int):
         nbr_dx = np.empty(width)
         nbr_dy = np.empty(width)
         nbr_w = np.empty(width)
-        gains = settings.gains
-        gamma, lam, k, d, rate = gains[0], gains[1], gains[2], gains[3], gains[4]
+        gains = law.Gains(settings.gains[0], settings.gains[1], settings.gains[2],
+                          settings.gains[3], settings.gains[4], settings.literal,
+                          settings.release_paper)
         for i in range(n):
             if not step.live[i]:                 # a lost robot computes nothing
                 alpha_dot[i, 0] = 0.0
@@ -197,13 +198,14 @@ def _build_agents_step(fingerprint: int):
                         nbr_dx[j] = 0.0
                         nbr_dy[j] = 0.0
                     nbr_w[j] = nbr_weight[i, j]
-            out_i = _robot_command(alpha[i, 0], alpha[i, 1], alpha_v[i, 0], alpha_v[i, 1],
-                                   seen.cos_t[i], seen.sin_t[i], nbr_vx, nbr_vy, nbr_dx, nbr_dy,
-                                   nbr_w, nbr_count[i], team.is_leader[i], m[0], m[1], m_dot[0],
-                                   m_dot[1], seen.obstacle[i, 0], seen.obstacle[i, 1],
-                                   seen.inside[i], seen.sigma[i], seen.valid[i], tau_prev[i],
-                                   gamma, lam, k, d, rate, settings.literal,
-                                   settings.release_paper)
+            out_i = _robot_command(
+                law.Own(alpha[i, 0], alpha[i, 1], alpha_v[i, 0], alpha_v[i, 1], seen.cos_t[i],
+                        seen.sin_t[i]),
+                law.Neighbours(nbr_vx, nbr_vy, nbr_dx, nbr_dy, nbr_w, nbr_count[i]),
+                law.Reference(team.is_leader[i], m[0], m[1], m_dot[0], m_dot[1]),
+                law.Reading(seen.obstacle[i, 0], seen.obstacle[i, 1], seen.inside[i],
+                            seen.sigma[i], seen.valid[i]),
+                tau_prev[i], gains)
             alpha_dot[i, 0] = out_i[0]
             alpha_dot[i, 1] = out_i[1]
             cmd[i, 0] = out_i[2]
@@ -224,7 +226,6 @@ def _build_step_body(fingerprint: int):
         if fingerprint == 0:   # never true: puts the fingerprint into the cache key
             return -1
         pose, z = step.pose, team.z
-        cx, cy, cr, cs, vx, vy, ps, pc, psig = field
         n = pose.shape[0]
         d = settings.gains[3]
         # world: control points and sensing, robot frame
@@ -232,13 +233,11 @@ def _build_step_body(fingerprint: int):
         inside = np.empty(n, dtype=np.bool_)
         sigma = np.empty(n)
         valid = np.empty(n, dtype=np.bool_)
+        into = (sensed, inside, sigma, valid, out.clearance)
         if settings.brute_force:
-            compiled.sense_all_brute_force(pose, d, settings.robot_sigma, cx, cy, cr, cs, vx, vy,
-                                        ps, pc, psig, out.alpha, sensed, inside, sigma, valid,
-                                        out.clearance)
+            compiled.sense_all_brute_force(pose, d, settings.robot_sigma, field, out.alpha, into)
         else:
-            compiled.sense_all(pose, d, settings.robot_sigma, cx, cy, cr, cs, vx, vy, ps, pc, psig,
-                            out.alpha, sensed, inside, sigma, valid, out.clearance)
+            compiled.sense_all(pose, d, settings.robot_sigma, field, out.alpha, into)
         if step.use_sensed:
             sensed[:, :] = step.sensed_offset
             inside[:] = step.sensed_inside
@@ -601,8 +600,8 @@ class _Stepper:
             return self.range_finder, sensed, pose
         if not self.range_finder:
             sensed = (np.empty((n, 2)), np.empty(n, bool), np.empty(n), np.empty(n, bool))
-            compiled.sense_all(pose, d, s.robot_security_distance, *self.field_arrays,
-                            np.empty((n, 2)), *sensed, np.empty(n))
+            compiled.sense_all(pose, d, s.robot_security_distance, self.field_arrays,
+                               np.empty((n, 2)), (*sensed, np.empty(n)))
         for earlier, now in zip(self.hist_sensed, sensed):
             earlier[slot] = now
         belief_pose, *reading = self.sources.sensed(k, self.initial_pose, self.rows.pose,

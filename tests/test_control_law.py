@@ -25,10 +25,17 @@ def command(adr_target=None, *, offset=(10.0, 10.0), sigma=0.6, inside=False, va
         m, m_dot, alpha = alpha, adr_target, alpha
     nbr = nbr or ([], [], [], [], [])
     c, s = math.cos(theta), math.sin(theta)
-    return law.robot_command(alpha[0], alpha[1], alpha[0] - z[0], alpha[1] - z[1], c, s,
-                             *nbr, len(nbr[0]), leader, m[0], m[1], m_dot[0], m_dot[1],
-                             offset[0], offset[1], inside, sigma, valid, tau, P.gamma, P.lam,
-                             P.k, P.d, P.ramp_rate, literal, release_paper)
+    return law.robot_command(*records(
+        alpha[0], alpha[1], alpha[0] - z[0], alpha[1] - z[1], c, s, *nbr, len(nbr[0]), leader,
+        m[0], m[1], m_dot[0], m_dot[1], offset[0], offset[1], inside, sigma, valid, tau, P.gamma,
+        P.lam, P.k, P.d, P.ramp_rate, literal, release_paper))
+
+
+def records(*flat):
+    """The law's records from its inputs in one row: own (6), neighbours (5 lists and their
+    count), reference (5), reading (5), the previous phase, gains (7)."""
+    return (law.Own(*flat[:6]), law.Neighbours(*flat[6:12]), law.Reference(*flat[12:17]),
+            law.Reading(*flat[17:22]), flat[22], law.Gains(*flat[23:30]))
 
 
 def test_projector_identities() -> None:
@@ -182,5 +189,5 @@ def test_compiled_law_is_bit_identical_to_python() -> None:
                 bool(rng.integers(0, 2)))
         py_args = [list(a) if isinstance(a, np.ndarray) else a for a in args]
         py_args = [float(a) if isinstance(a, np.floating) else a for a in py_args]
-        assert law.robot_command(*py_args) == rr._robot_command(*args)
+        assert law.robot_command(*records(*py_args)) == rr._robot_command(*records(*args))
         assert law.control_point(1.0, 2.0, theta, 0.1) == rr._control_point(1.0, 2.0, theta, 0.1)

@@ -33,7 +33,7 @@ def _sense(kernel, pose: np.ndarray, sigma: float, field: ObstacleField) -> list
     n = len(pose)
     out = [np.empty((n, 2)), np.empty((n, 2)), np.empty(n, bool), np.empty(n),
            np.empty(n, bool), np.empty(n)]
-    kernel(pose, 0.1, sigma, *field.arrays(), *out)
+    kernel(pose, 0.1, sigma, field.arrays(), out[0], tuple(out[1:]))
     return out
 
 

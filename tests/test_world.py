@@ -139,9 +139,8 @@ def test_beam_hits_equal_the_vectorised_scan_bit_for_bit(robots, obstacles) -> N
         angle = theta[:, None] + 2.0 * np.pi * np.arange(90) / 90
         for hits in (sensing.beam_hits, compiled.beam_hits):
             got = np.empty((robots, 90)), np.empty((robots, 90))
-            hits(alpha[:, 0].copy(), alpha[:, 1].copy(), np.cos(angle), np.sin(angle),
-                 *field.arrays()[:4], body[:, 0].copy(), body[:, 1].copy(), 0.15, 0.35,
-                 *field.arrays()[4:], *got)
+            hits((alpha[:, 0].copy(), alpha[:, 1].copy(), np.cos(angle), np.sin(angle)),
+                 field.arrays(), (body[:, 0].copy(), body[:, 1].copy(), 0.15, 0.35), got)
             assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
         assert np.isfinite(want[0]).any() or not obstacles
 

@@ -124,13 +124,16 @@ def _fingerprint() -> int:
 
 def _build_sensing(fingerprint: int):
     @jit
-    def sense_all(pose, d, robot_sigma, cx, cy, cr, cs, vx, vy, ps, pc, psig, alpha,
-                  offset_robot, inside, sigma, valid, clearance):
-        """Control points and ideal sensing (robot frame) of every robot, into the given
-        arrays: exactly `sensing.nearest_obstacle` for each robot (`sense_all_brute_force`),
-        with the other robots searched on a grid (O(N) a step instead of O(N^2))."""
+    def sense_all(pose, d, robot_sigma, field, alpha, out):
+        """Control points `alpha` and ideal sensing (robot frame) of every robot into `out`
+        (offset_robot, inside, sigma, valid, clearance), the obstacles being `field`
+        (`ObstacleField.arrays()`): exactly `sensing.nearest_obstacle` for each robot
+        (`sense_all_brute_force`), with the other robots searched on a grid (O(N) a step
+        instead of O(N^2))."""
         if fingerprint == 0:     # never true: puts the fingerprint into the cache key
             return
+        cx, cy, cr, cs, vx, vy, ps, pc, psig = field
+        offset_robot, inside, sigma, valid, clearance = out
         n = pose.shape[0]
         finite = True
         for i in range(n):
@@ -139,17 +142,13 @@ def _build_sensing(fingerprint: int):
             alpha[i, 1] = ay
             finite = finite and math.isfinite(ax) and math.isfinite(ay)
         if not finite:           # a diverged run: the plain loop, which any value goes through
-            _BRUTE_FORCE(pose, alpha, robot_sigma, cx, cy, cr, cs, vx, vy, ps, pc, psig,
-                         offset_robot, inside, sigma, valid, clearance)
+            _BRUTE_FORCE(pose, alpha, robot_sigma, field, out)
             return
         x = alpha[:, 0].copy()
         y = alpha[:, 1].copy()
         x0, y0, cell, nx, ny = grid_shape(x, y, n, robot_sigma)
         start, order, cell_x, cell_y = build_grid(x, y, n, x0, y0, cell, nx, ny)
-        no_c = cx[:0]
-        no_v = vx[:0]
-        no_p = ps[:0]
-        no_s = psig[:0]
+        no_c, no_v, no_p, no_s = cx[:0], vx[:0], ps[:0], psig[:0]
         for i in range(n):
             # the candidates in nearest_obstacle's order (circles, robots, polygons), each
             # kind's best kept only if strictly better than the ones before it
@@ -174,10 +173,26 @@ def _build_sensing(fingerprint: int):
             clearance[i] = best
 
     @jit
-    def brute_force(pose, alpha, robot_sigma, cx, cy, cr, cs, vx, vy, ps, pc, psig,
-                    offset_robot, inside, sigma, valid, clearance):
+    def sense_all_brute_force(pose, d, robot_sigma, field, alpha, out):
+        """`sense_all` looking at every pair (the reference the grid search is tested on)."""
+        n = pose.shape[0]
+        for i in range(n):
+            ax, ay, _, _ = control_point(pose[i, 0], pose[i, 1], pose[i, 2], d)
+            alpha[i, 0] = ax
+            alpha[i, 1] = ay
+        _BRUTE_FORCE(pose, alpha, robot_sigma, field, out)
+
+    return sense_all, sense_all_brute_force
+
+
+def _build_brute_force(fingerprint: int):
+    @jit
+    def brute_force(pose, alpha, robot_sigma, field, out):
+        """`sensing.nearest_obstacle` of every robot at its control point `alpha`, into `out`."""
         if fingerprint == 0:
             return
+        cx, cy, cr, cs, vx, vy, ps, pc, psig = field
+        offset_robot, inside, sigma, valid, clearance = out
         n = pose.shape[0]
         for i in range(n):
             ox, oy, ins, sig, ok, clear = nearest_obstacle(i, alpha[:, 0], alpha[:, 1], n,
@@ -191,19 +206,7 @@ def _build_sensing(fingerprint: int):
             valid[i] = ok
             clearance[i] = clear
 
-    @jit
-    def sense_all_brute_force(pose, d, robot_sigma, cx, cy, cr, cs, vx, vy, ps, pc, psig,
-                              alpha, offset_robot, inside, sigma, valid, clearance):
-        """`sense_all` looking at every pair (the reference the grid search is tested on)."""
-        n = pose.shape[0]
-        for i in range(n):
-            ax, ay, _, _ = control_point(pose[i, 0], pose[i, 1], pose[i, 2], d)
-            alpha[i, 0] = ax
-            alpha[i, 1] = ay
-        _BRUTE_FORCE(pose, alpha, robot_sigma, cx, cy, cr, cs, vx, vy, ps, pc, psig,
-                     offset_robot, inside, sigma, valid, clearance)
-
-    return sense_all, sense_all_brute_force, brute_force
+    return brute_force
 
 
 def _build_contact_onsets(fingerprint: int):
@@ -291,6 +294,7 @@ def _build_motion(fingerprint: int):
 
 # the kernels call each other through these module globals: a compiled function held in a
 # closure cell would change the cache key in every process
-sense_all, sense_all_brute_force, _BRUTE_FORCE = _build_sensing(_fingerprint())
+_BRUTE_FORCE = _build_brute_force(_fingerprint())
+sense_all, sense_all_brute_force = _build_sensing(_fingerprint())
 contact_onsets = _build_contact_onsets(_fingerprint())
 move_all = _build_motion(_fingerprint())

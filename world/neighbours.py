@@ -93,16 +93,12 @@ def nearest_robot(i: int, x: np.ndarray, y: np.ndarray, n: int, robot_sigma: flo
     """(j, clearance [m]) of the other robot with the smallest clearance
     sqrt(dx^2 + dy^2) - robot_sigma from point i (the lowest j among equals), if that clearance
     is <= `bound`; else (-1, inf). Robots that cannot come below `bound` are never visited.
-
     Rings of cells around i's cell until one robot is found (or none can beat `bound`), then the
     cells of the square that holds every robot whose clearance could be that small; every
     robot instead when that area has more cells than about four per robot."""
-    px = x[i]
-    py = y[i]
-    best = math.inf
-    best_j = -1
-    ci = cell_x[i]
-    cj = cell_y[i]
+    px, py = x[i], y[i]
+    best, best_j = math.inf, -1
+    ci, cj = cell_x[i], cell_y[i]
     buckets = start.shape[0] - 1
     dense = nx * ny <= 4 * n
     visited = -1                                   # rings 0..visited are done
@@ -150,15 +146,12 @@ def nearest_robot(i: int, x: np.ndarray, y: np.ndarray, n: int, robot_sigma: flo
                         j = order[slot]
                         if j == i or cell_x[j] != gx or cell_y[j] != gy:
                             continue
-                        vx = px - x[j]
-                        vy = py - y[j]
+                        vx, vy = px - x[j], py - y[j]
                         clearance = math.sqrt(vx * vx + vy * vy) - robot_sigma
                         if clearance < best or (clearance == best and j < best_j):
-                            best = clearance
-                            best_j = j
+                            best, best_j = clearance, j
     if everyone:                                   # far out: every robot is cheaper
-        best = math.inf
-        best_j = -1
+        best, best_j = math.inf, -1
         for j in range(n):
             if j == i:
                 continue

@@ -142,9 +142,10 @@ class World:
         with compiled.compiling_notice(WORLD_KERNEL_SOURCES):
             n = self.n
             compiled.sense_all(self.pose, self.s.control_point_distance,
-                               self.s.robot_security_distance, *self.field_arrays,
-                               np.empty((n, 2)), np.empty((n, 2)), np.empty(n, dtype=bool),
-                               np.empty(n), np.empty(n, dtype=bool), np.empty(n))
+                               self.s.robot_security_distance, self.field_arrays,
+                               np.empty((n, 2)), (np.empty((n, 2)), np.empty(n, dtype=bool),
+                                                  np.empty(n), np.empty(n, dtype=bool),
+                                                  np.empty(n)))
             compiled.move_all(self.pose.copy(), np.zeros((n, 2)), *self.limits, self.s.dt,
                               np.empty((n, 2)))
 
@@ -277,8 +278,8 @@ class World:
         sigma = np.empty(n)
         valid = np.empty(n, dtype=bool)
         compiled.sense_all(self.pose, self.s.control_point_distance,
-                           self.s.robot_security_distance, *self.field_arrays, alpha, offset,
-                           inside, sigma, valid, self.recorder.clearance[k])
+                           self.s.robot_security_distance, self.field_arrays, alpha,
+                           (offset, inside, sigma, valid, self.recorder.clearance[k]))
         if self.s.sensing.mode == "range_finder":
             scan = sensing.scenario_scan(self.s, self.field, alpha.copy(), self.pose, self.rng,
                                          compiled.beam_hits)

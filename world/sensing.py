@@ -202,20 +202,21 @@ def polygon_nearest(points: np.ndarray, vertices: np.ndarray
 
 
 
-def beam_hits(origin_x: np.ndarray, origin_y: np.ndarray, dir_x: np.ndarray, dir_y: np.ndarray,
-              circle_x: np.ndarray, circle_y: np.ndarray, circle_radius: np.ndarray,
-              circle_sigma: np.ndarray, body_x: np.ndarray, body_y: np.ndarray,
-              body_radius: float, robot_sigma: float, vertex_x: np.ndarray, vertex_y: np.ndarray,
-              polygon_start: np.ndarray, polygon_count: np.ndarray, polygon_sigma: np.ndarray,
-              beam_range: np.ndarray, beam_sigma: np.ndarray) -> None:
-    """For each robot i and beam b (direction [N,B]): the range to the first thing the beam
-    hits and that thing's security distance, into `beam_range`, `beam_sigma` [N,B].
+def beam_hits(rays: tuple, field: tuple, bodies: tuple, out: tuple) -> None:
+    """For each robot i and beam b: the range to the first thing the beam hits and that
+    thing's security distance, into `out` = (beam_range, beam_sigma) [N,B]. `rays` = (origin_x,
+    origin_y [N], dir_x, dir_y [N,B]); `field` = `ObstacleField.arrays()`; `bodies` = (body_x,
+    body_y [N], body_radius, robot_sigma).
 
     Candidates in order: circles, the other robots' bodies, polygon edges; a tie goes to the
     earlier one, and a beam that hits nothing has range inf and the first candidate's sigma.
-    Scalar loops, the same arithmetic in the same order as `_ray_circle` / `_ray_polygon`
-    (the tests hold them equal bit for bit), so the world and the reference run can compile
-    it: the vectorised form spent 5 ms a step on 5 robots x 360 beams."""
+    Scalar loops, so the world and the reference run can compile it (the vectorised form spent
+    5 ms a step on 5 robots x 360 beams); the tests hold it to that form bit for bit."""
+    origin_x, origin_y, dir_x, dir_y = rays
+    (circle_x, circle_y, circle_radius, circle_sigma, vertex_x, vertex_y, polygon_start,
+     polygon_count, polygon_sigma) = field
+    body_x, body_y, body_radius, robot_sigma = bodies
+    beam_range, beam_sigma = out
     n, beams = dir_x.shape
     circles = circle_x.shape[0]
     first_sigma = circle_sigma[0] if circles else (robot_sigma if n > 1 else
@@ -281,9 +282,9 @@ def range_scan(field: ObstacleField, alpha: np.ndarray, theta: np.ndarray,
     beam_sigma = np.empty((n, beams))
     c = np.ascontiguousarray
     obstacles = field.arrays()
-    hits(c(alpha[:, 0]), c(alpha[:, 1]), np.cos(angle), np.sin(angle), *obstacles[:4],
-         c(body_centre[:, 0]), c(body_centre[:, 1]), float(robot_radius), float(robot_sigma),
-         *obstacles[4:], beam_range, beam_sigma)
+    hits((c(alpha[:, 0]), c(alpha[:, 1]), np.cos(angle), np.sin(angle)), obstacles,
+         (c(body_centre[:, 0]), c(body_centre[:, 1]), float(robot_radius), float(robot_sigma)),
+         (beam_range, beam_sigma))
     if noise_std > 0.0:
         beam_range = np.maximum(beam_range + rng.normal(0.0, noise_std, beam_range.shape), 0.0)
     beam_range = np.where(beam_range <= max_range, beam_range, np.inf)

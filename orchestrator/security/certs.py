@@ -128,11 +128,6 @@ def make_certs(folder: Path, robot_ids: Iterable[str], hosts: list[str],
     (process -> host, as the run will place them) also a subfolder per machine
     (`for_machines`). With `force` every identity and the CA are new, and no machine's folder
     of before keeps a certificate or key (one of a host no longer named is emptied)."""
-    from cryptography import x509
-    from cryptography.hazmat.primitives import hashes, serialization
-    from cryptography.hazmat.primitives.asymmetric import ec
-    from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
-
     names = identities(robot_ids, hosts)
     addresses = addresses or {}
     unknown = sorted(set(placement or {}) - set(names))
@@ -152,7 +147,33 @@ def make_certs(folder: Path, robot_ids: Iterable[str], hosts: list[str],
         raise CertsError(f"{existing[0]} exists ({len(existing)} of the files and folders "
                          f"do); pass --force to replace them")
     now = datetime.datetime.now(datetime.timezone.utc)
-    start, end = now - datetime.timedelta(minutes=5), now + datetime.timedelta(days=valid_days)
+    validity = (now - datetime.timedelta(minutes=5), now + datetime.timedelta(days=valid_days))
+    written = _write_identities(folder, names, hosts, addresses, validity)
+    # replaced (a new CA): the machines' folders of the set before, of hosts no longer named
+    # too, would hold keys of identities nothing runs as any more
+    earlier = [p for p in (folder / HOSTS_FOLDER).glob("*") if p.is_dir()] + [
+        folder / ORCHESTRATOR_FOLDER] if force else []
+    for stale in earlier:
+        if stale.relative_to(folder) not in machines and stale.is_dir():
+            _fill_private_folder(stale, {})
+            if not any(stale.iterdir()):
+                stale.rmdir()
+    for sub, files in machines.items():
+        _fill_private_folder(folder / sub, {f: (folder / f).read_bytes() for f in files})
+    return written
+
+
+def _write_identities(folder: Path, names: list[str], hosts: list[str],
+                      addresses: dict[str, list[str]],
+                      validity: tuple[datetime.datetime, datetime.datetime]) -> list[Path]:
+    """A new CA, then a key and a certificate it signs for each identity (a host's router's
+    with the host's addresses), every file owner-only; the files written."""
+    from cryptography import x509
+    from cryptography.hazmat.primitives import hashes, serialization
+    from cryptography.hazmat.primitives.asymmetric import ec
+    from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
+
+    start, end = validity
 
     def pem_key(key: ec.EllipticCurvePrivateKey) -> bytes:
         return key.private_bytes(serialization.Encoding.PEM,
@@ -189,17 +210,6 @@ def make_certs(folder: Path, robot_ids: Iterable[str], hosts: list[str],
         _write_private(folder / f"{name}.key", pem_key(key))
         _write_private(folder / f"{name}.pem", cert.public_bytes(serialization.Encoding.PEM))
         written += [folder / f"{name}.pem", folder / f"{name}.key"]
-    # replaced (a new CA): the machines' folders of the set before, of hosts no longer named
-    # too, would hold keys of identities nothing runs as any more
-    earlier = [p for p in (folder / HOSTS_FOLDER).glob("*") if p.is_dir()] + [
-        folder / ORCHESTRATOR_FOLDER] if force else []
-    for stale in earlier:
-        if stale.relative_to(folder) not in machines and stale.is_dir():
-            _fill_private_folder(stale, {})
-            if not any(stale.iterdir()):
-                stale.rmdir()
-    for sub, files in machines.items():
-        _fill_private_folder(folder / sub, {f: (folder / f).read_bytes() for f in files})
     return written
 
 
