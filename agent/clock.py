@@ -159,7 +159,7 @@ class RealtimeRobotClock:
     def wait_s(self, robot: RobotPort) -> float:
         """Until the deadline, if a sensing waits for its inputs; else until the next message
         (the next sensing starts the next period): a robot that answered in time does not wake
-        up for a deadline it no longer has (its own thread woke about once a period for it)."""
+        up for a deadline it no longer has."""
         now = time.monotonic()
         remaining = self.deadline - now if robot.pending() else IDLE_WAIT_S
         due = robot.next_due()

@@ -33,7 +33,7 @@ def jump_thresholds(spec: MetricsSpec) -> tuple[float, float]:
     """(linear [m/s^2], angular [rad/s^2]) acceleration above which a step is a velocity jump
     (`metrics.accel_jump_threshold`, `metrics.alpha_jump_threshold`). Accelerations, so a dt
     sweep counts the same motion the same way (a per-step threshold counts more jumps at small
-    dt); the defaults are the old per-step ones at the paper's 25 ms step."""
+    dt); the defaults are 0.05 m/s and 0.5 rad/s in one of the paper's 25 ms steps."""
     return float(spec.accel_jump_threshold), float(spec.alpha_jump_threshold)
 
 

@@ -617,7 +617,7 @@ take a Ctrl-C."""
 def simulate(s: Scenario, brute_force_sensing: bool = False, record_every: int = 1,
              stepwise: bool = False) -> Trajectory:
     """Run the scenario in process. `brute_force_sensing` has every robot look at every other
-    one for its nearest obstacle, as before the grid search (the same results, O(N^2) a step:
+    one for its nearest obstacle, not through the grid search (the same results, O(N^2) a step:
     the reference the grid is tested against).
 
     `record_every` K > 1 keeps steps 0, K, 2K, ... in the arrays (the same values as a full

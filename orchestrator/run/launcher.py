@@ -6,7 +6,7 @@ The launcher imports all of it before any Zenoh session exists, then forks one c
 on request; each child runs exactly what `python -m agent` runs (`agent.__main__.main`) in a
 session and process group of its own, its output in its log and the run key on its standard
 input, so a forked robot is indistinguishable from a spawned one: its own OS process, signals
-and `/proc` as before.
+and `/proc` entry.
 
 The launcher has one thread (forking a process with several would copy locks that other threads
 hold). It talks to the orchestrator in JSON lines on its standard input and output:

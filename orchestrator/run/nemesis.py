@@ -77,8 +77,8 @@ class Op:
                                        if f.name != "process"}}
 
     def stats_entry(self) -> dict[str, Any]:
-        """The entry of `stats.json`'s `orchestrator.run.nemesis` (its format since before the
-        typed nemesis)."""
+        """The entry of `stats.json`'s `orchestrator.run.nemesis` (a shorter
+        form than the history's)."""
         entry: dict[str, Any] = {"event": self.action, "robot": self.robot}
         if self.step is not None:
             entry["step"] = self.step

@@ -18,15 +18,13 @@ the reason instead of raising, so a malformed or forged sample is counted, never
 How. The messages are msgspec Structs and one msgspec decoder, made for the union of them all
 (tagged by `type`), validates while it parses, in C: the type tag (a union needs it, so it is
 never optional), `forbid_unknown_fields` and required fields (the exact key set), each value's
-type (an int is no float's bool, a bool no int; an int is accepted for a float and made one, as
-before), the sizes of vectors (`tuple[F, F]`) and the lengths of lists and strings
+type (an int is no float's bool, a bool no int; an int is accepted for a float and made one), the sizes of vectors (`tuple[F, F]`) and the lengths of lists and strings
 (`msgspec.Meta`). Finite floats are a range too: `F` is a float within +-DBL_MAX, which NaN and
 the infinities are not (a NaN fails every comparison). What is left for Python afterwards is
 cheap: the type is the one the key expects, the map has exactly as many entries as the type
 has keys (`version` is the only field with a default, so that is how its absence shows) and the
 sender is the one the key names. Only a rejected sample takes the slow path (`_why`), which
-parses it again to name the reason in the order the old hand-written checks did (version, type,
-then the fields). The order of a map's entries is not part of the wire format.
+parses it again to name the first reason in a fixed order (version, type, then the fields). The order of a map's entries is not part of the wire format.
 
 Why both trailers. The tag is authentication: only a process that holds the run's key (a random
 32-byte secret the orchestrator makes for each run and hands to its children through a pipe,
