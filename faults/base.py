@@ -112,6 +112,8 @@ class MessageView:
 class Fault(Protocol):
     name: ClassVar[str]
     seed: int
+    sees_message: ClassVar[bool]
+    """Whether `decide` takes the message's `MessageView` (False for most: `register` sets it)."""
 
     def decide(self, link: Link, seq: int, step: int) -> Delivery:
         """The decision for the message of `step` (a fault with `sees_message = True` takes a
@@ -135,6 +137,8 @@ def register(cls: type) -> type:
         raise ValueError(f"fault {cls.name!r} registered twice")
     if not callable(getattr(cls, "horizon_steps", None)):
         raise TypeError(f"fault {cls.name!r} declares no horizon_steps(dt)")
+    if not hasattr(cls, "sees_message"):
+        cls.sees_message = False
     REGISTRY[cls.name] = cls
     return cls
 

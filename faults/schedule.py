@@ -49,7 +49,7 @@ class FaultSchedule:
             if "dt_s" in parameter_names(spec.model):  # it counts its delays in whole steps
                 params.setdefault("dt_s", s.dt)
             fault = make(spec.model, **params)
-            if getattr(fault, "sees_message", False) and sizes is None:
+            if fault.sees_message and sizes is None:
                 raise ValueError(f"fault {spec.model!r} sees the size of each message: its "
                                  f"schedule needs the messages' sizes")
             horizon = max(horizon, fault.horizon_steps(s.dt))
@@ -65,11 +65,17 @@ class FaultSchedule:
             decided = self._cache[link] = {}
         elif step in decided:
             return decided[step]
+        t = step * self.dt
         out = DELIVER
         for i, (spec, fault) in enumerate(self.entries):
-            if not self._acts(spec, link, step):
+            # the window and the filters inline (`_acts`): this runs for every link and step
+            if not spec.start <= t < spec.stop or link.kind not in spec.kinds:
                 continue
-            if getattr(fault, "sees_message", False):
+            if spec.senders and link.sender not in spec.senders:
+                continue
+            if spec.receivers and link.receiver not in spec.receivers:
+                continue
+            if fault.sees_message:
                 out = out.combine(self._decide_seeing(i, spec, fault, link, step))
             else:
                 out = out.combine(fault.decide(link, step, step))
