@@ -60,7 +60,7 @@ def test_every_axis_is_labelled_with_units_and_every_series_is_in_a_legend(fault
 def test_the_trajectory_legend_explains_markers_and_security_circles(faulty_run) -> None:
     s, arrays = faulty_run
     legend = _legend_texts(FIGURES["trajectories"](s, arrays))
-    assert {"reference m(t)", "start (t = 0)", "obstacle", "security distance sigma"} <= legend
+    assert {"reference $m(t)$", "start (t = 0)", "obstacle", "security distance sigma"} <= legend
     assert any(text.startswith("end (t = ") for text in legend)
     assert set(s.robot_ids) <= legend
 
@@ -98,3 +98,80 @@ def test_a_clean_run_has_no_shading_and_write_figures_writes_every_png(tmp_path)
     paths = write_figures(s, old, tmp_path / "figures")
     assert sorted(p.name for p in paths) == sorted(f"{name}.png" for name in FIGURES)
     assert all(p.stat().st_size > 10_000 for p in paths)
+
+
+def test_twenty_robots_get_twenty_colours_and_a_large_fleet_no_repeat() -> None:
+    from orchestrator.outputs.scene import ROBOT_PALETTE, robot_colours
+    assert len(set(ROBOT_PALETTE)) == 20
+    many = robot_colours(300)
+    assert many.shape == (300, 3) and len({tuple(c) for c in many}) == 300
+    assert [tuple(c) for c in robot_colours(20)] == ROBOT_PALETTE
+
+
+def test_process_events_are_marked_on_the_paths(faulty_run) -> None:
+    s, arrays = faulty_run
+    fig = FIGURES["trajectories"](s, arrays)
+    assert {"killed", "restarted"} <= _legend_texts(fig)
+    killed = next(line for line in fig.axes[0].get_lines() if line.get_label() == "killed")
+    k = round(1.0 / s.dt)                      # r2 killed at 1 s: where its control point was
+    from orchestrator.outputs.scene import Derived
+    np.testing.assert_allclose(killed.get_xydata()[0],
+                               Derived(s).alpha(arrays["pose"])[k, s.index_of("r2")])
+
+
+def test_the_transition_is_zoomed_on_its_first_activations() -> None:
+    """Each h pulse lasts about the ramp time on a long axis: the figure draws the first
+    activations in panels of a few ramps, where the smooth rise can be seen."""
+    s = load_scenario(CONFIGS / "paper-4-agents.yaml", ["duration=60"])
+    arrays = simulate(s).arrays()
+    fig = FIGURES["transition"](s, arrays)
+    whole, zooms = fig.axes[0], fig.axes[1:]
+    assert 1 <= len(zooms) <= 4
+    for ax in zooms:
+        low, high = ax.get_xlim()
+        assert high - low < 9 * s.transition_time       # seconds, not the whole run
+        (line,) = ax.get_lines()
+        h = line.get_ydata()
+        assert h[0] == 0.0 and h.max() > 0.5 and np.all(np.abs(np.diff(h)) < 0.2)
+        assert h[-1] == 0.0 or high - low > 8 * s.transition_time    # the whole pulse
+    drawn = {line.get_label() for line in whole.get_lines()}
+    never = [rid for i, rid in enumerate(s.robot_ids) if not np.any(arrays["h"][:, i] > 0)]
+    assert not drawn & set(never)
+    if never:
+        assert any(t.startswith("never avoided: ") for t in _legend_texts(fig))
+
+
+def test_velocities_are_fitted_after_the_start_up_spike() -> None:
+    s = load_scenario(CONFIGS / "paper-3-line.yaml", ["duration=20"])
+    arrays = dict(simulate(s).arrays())
+    applied = arrays["cmd_applied"].copy()
+    applied[:5, 0, 0] = 50.0                            # a start-up spike far above the rest
+    arrays["cmd_applied"] = applied
+    fig = FIGURES["velocities"](s, arrays)
+    rest = np.abs(applied[arrays["t"] >= 1.0, :, 0]).max()
+    assert fig.axes[0].get_ylim()[1] == pytest.approx(1.15 * rest)
+    assert "start-up reaches |50|" in fig.get_suptitle()
+
+
+@pytest.mark.parametrize("fmt", ["svg", "pdf"])
+def test_fleet_report_writes_vector_figures(tmp_path, fmt: str) -> None:
+    import subprocess
+    import sys
+    from conftest import ROOT
+    run = tmp_path / "run"
+    done = subprocess.run([sys.executable, "-m", "orchestrator.cli", "sim",
+                           str(CONFIGS / "paper-3-line.yaml"), "--set", "duration=3", "--out",
+                           str(run), "--no-recording", "--no-figures", "--quiet"], cwd=ROOT,
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    report = subprocess.run([sys.executable, "-m", "orchestrator.cli", "report", str(run),
+                             "--format", fmt, "--dpi", "200"], cwd=ROOT, capture_output=True,
+                            text=True, timeout=120)
+    assert report.returncode == 0, report.stderr
+    written = sorted(p.name for p in (run / "figures").iterdir())
+    assert written == sorted(f"{name}.{fmt}" for name in FIGURES)
+    head = (run / "figures" / f"trajectories.{fmt}").read_bytes()[:64]
+    assert head.startswith(b"%PDF") if fmt == "pdf" else b"<svg" in head or b"<?xml" in head
+    bad = subprocess.run([sys.executable, "-m", "orchestrator.cli", "report", str(run),
+                          "--dpi", "5"], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "--dpi" in bad.stderr

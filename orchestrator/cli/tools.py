@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from orchestrator.cli.common import EXIT_CONFIG_ERROR
+from protocol.scenario.errors import ScenarioError
 from protocol.scenario.loading import load_scenario
 
 def add_report(sub: Any) -> None:
@@ -17,14 +18,24 @@ def add_report(sub: Any) -> None:
     report = sub.add_parser("report", help="write paper-style figures of a finished run",
                             description="Draw trajectories (real and virtual agents, obstacles), "
                             "the leader's tracking error, consensus errors, v, omega and h per "
-                            "robot as PNGs into DIR/figures/.")
+                            "robot into DIR/figures/: PNGs, or vectors for a paper (--format pdf "
+                            "or svg).")
     report.add_argument("run_dir", type=Path, metavar="DIR", help="a run folder")
+    report.add_argument("--format", choices=("png", "pdf", "svg"), default="png",
+                        help="file format of the figures (png)")
+    report.add_argument("--dpi", type=int, default=None, metavar="N",
+                        help="resolution of a PNG and of a vector figure's images, 30-1200 "
+                             "(110)")
 
 
 def report(args: argparse.Namespace) -> int:
     from orchestrator.outputs.results import read_run, write_figures_files
+    from orchestrator.outputs.figures import DPI
+    if args.dpi is not None and not 30 <= args.dpi <= 1200:
+        raise ScenarioError("--dpi", f"{args.dpi}: give 30 to 1200")
     s, arrays = read_run(args.run_dir)
-    for path in write_figures_files(s, arrays, args.run_dir / "figures"):
+    for path in write_figures_files(s, arrays, args.run_dir / "figures", fmt=args.format,
+                                    dpi=args.dpi or DPI):
         print(path)
     return 0
 

@@ -6,7 +6,7 @@ can inspect the axes), from `trajectory.npz` and the scenario:
   tracking_error.png the leader's tracking error x and y (Figs. 6a, 12a, 18a, 21a)
   consensus.png      consensus errors of the virtual agents in x and y (Figs. 6b-c, 12b-c)
   velocities.png     v and omega per robot, as applied (Figs. 7, 13, 18b-c)
-  transition.png     h per robot (Figs. 5, 11)
+  transition.png     h per robot that avoided, and its first activations zoomed (Figs. 5, 11)
 Time plots shade the scenario's fault windows and the time a robot was away (killed, frozen).
 `write_figures` builds and saves them one at a time.
 """
@@ -26,6 +26,7 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Patch, Polygon
 
 from orchestrator.outputs.scene import Derived, robot_colours, security_outline
+from protocol.rules.steps import step_of
 from protocol.scenario.spec import CircleObstacle, PolygonObstacle, Scenario
 
 DPI = 110
@@ -118,10 +119,13 @@ def _span_handles(spans: list[Span]) -> tuple[list, list[str]]:
 
 def _obstacles(ax: Axes, s: Scenario) -> None:
     for o in s.obstacles:
-        if isinstance(o, CircleObstacle):
-            ax.add_patch(Circle(o.center, max(o.radius, 0.04), color=OBSTACLE_COLOUR))
+        if isinstance(o, CircleObstacle) and o.radius > 0:
+            ax.add_patch(Circle(o.center, o.radius, color=OBSTACLE_COLOUR))
             ax.add_patch(Circle(o.center, o.radius + o.sigma, fill=False, ls="--",
                                 color=OBSTACLE_COLOUR))
+        elif isinstance(o, CircleObstacle):       # a point (a thin column): a dot, not a disc
+            ax.plot(*o.center, ".", color=OBSTACLE_COLOUR, ms=4)
+            ax.add_patch(Circle(o.center, o.sigma, fill=False, ls="--", color=OBSTACLE_COLOUR))
         elif isinstance(o, PolygonObstacle):
             ax.add_patch(Polygon(np.array(o.vertices), color=OBSTACLE_COLOUR, alpha=0.8))
             ax.add_patch(Polygon(security_outline(o), fill=False, ls="--",
@@ -137,17 +141,22 @@ def trajectories_figure(s: Scenario, arrays: Arrays) -> Figure:
     colours = _colours(dv.n)
     fig = _new_figure(13.0, 5.6)
     axes = fig.subplots(1, 2)
-    for ax, data, title in ((axes[0], alpha, "real agents (control points alpha)"),
-                            (axes[1], alpha_v, "virtual agents alpha_v")):
+    for ax, data, title, width in (
+            (axes[0], alpha, r"real agents (control points $\alpha$)", 1.2),
+            # the virtual agents meet: thinner and see-through, so the last does not hide
+            # the others
+            (axes[1], alpha_v, r"virtual agents $\alpha^v = \alpha - z$", 0.8)):
         _obstacles(ax, s)
         ax.plot(reference[:, 0], reference[:, 1], "-.", color=REFERENCE_COLOUR, lw=1,
-                label="reference m(t)", zorder=3)
+                label="reference $m(t)$", zorder=3)
         for i, rid in enumerate(dv.ids):
-            ax.plot(data[:, i, 0], data[:, i, 1], color=colours[i], lw=1.2, label=rid)
+            ax.plot(data[:, i, 0], data[:, i, 1], color=colours[i], lw=width,
+                    alpha=1.0 if width > 1 else 0.75, label=rid)
         if len(data):                    # an interrupted run may have no row
             ax.plot(data[0, :, 0], data[0, :, 1], "kx", ms=6, ls="none", label="start (t = 0)")
             ax.plot(data[-1, :, 0], data[-1, :, 1], "ko", ms=6, mfc="none", ls="none",
                     label=f"end (t = {arrays['t'][-1]:g} s)")
+            _process_marks(ax, s, data)
         ax.set_aspect("equal", adjustable="datalim")
         ax.set_title(title, fontsize=10)
         ax.set_xlabel("x [m]")
@@ -165,6 +174,23 @@ def trajectories_figure(s: Scenario, arrays: Arrays) -> Figure:
     return fig
 
 
+PROCESS_MARKS = {"kill": ("X", "killed"), "freeze": ("s", "frozen"),
+                 "restart": ("^", "restarted"), "thaw": ("v", "thawed")}
+"""How a process event is marked on the paths: marker, legend label."""
+
+
+def _process_marks(ax: Axes, s: Scenario, data: np.ndarray) -> None:
+    """Where each robot was when a process event hit it (the first row at or after the
+    event's time)."""
+    for action, (marker, label) in PROCESS_MARKS.items():
+        points = [data[min(step_of(e.at, s.dt), len(data) - 1), s.index_of(e.robot)]
+                  for e in s.process_events if e.action == action]
+        if points:
+            xy = np.array(points)
+            ax.plot(xy[:, 0], xy[:, 1], marker, color="k", ms=7, mfc="none", ls="none",
+                    label=label, zorder=4)
+
+
 def tracking_figure(s: Scenario, arrays: Arrays) -> Figure:
     dv = Derived(s)
     t = arrays["t"]
@@ -175,7 +201,7 @@ def tracking_figure(s: Scenario, arrays: Arrays) -> Figure:
     _shade(ax, spans)
     ax.plot(*envelope(t, tracking[:, 0]), label="x")
     ax.plot(*envelope(t, tracking[:, 1]), label="y")
-    ax.set_title(f"{s.name}: leader {s.leader}'s tracking error alpha - m(t)", fontsize=10)
+    ax.set_title(f"{s.name}: leader {s.leader}'s tracking error $\\alpha - m(t)$", fontsize=10)
     ax.set_xlabel("t [s]")
     ax.set_ylabel("tracking error [m]")
     ax.grid(alpha=0.3)
@@ -226,8 +252,8 @@ def consensus_figure(s: Scenario, arrays: Arrays) -> Figure:
     consensus = Derived(s).consensus_error(arrays["alpha_v"])
     return _per_robot(s, arrays["t"], [(consensus[..., 0], "consensus error x [m]"),
                                        (consensus[..., 1], "consensus error y [m]")],
-                      "consensus errors of the virtual agents, sum_j a_ij (alpha_v_j - "
-                      "alpha_v_i)")
+                      r"consensus errors of the virtual agents, "
+                      r"$\sum_j a_{ij}(\alpha^v_j - \alpha^v_i)$")
 
 
 def velocities_figure(s: Scenario, arrays: Arrays) -> Figure:
@@ -257,13 +283,96 @@ def velocities_figure(s: Scenario, arrays: Arrays) -> Figure:
         return drawn
 
     title = "velocities applied" if "cmd_applied" in arrays else "velocities commanded"
-    return _per_robot(s, arrays["t"], [(applied[..., 0], "v [m/s]"),
-                                       (applied[..., 1], "omega [rad/s]")], title, decorate)
+    fig = _per_robot(s, arrays["t"], [(applied[..., 0], "$v$ [m/s]"),
+                                      (applied[..., 1], r"$\omega$ [rad/s]")], title, decorate)
+    _fit_after_start(fig, s, arrays["t"], applied)
+    return fig
+
+
+START_UP_S = 2.0
+"""The first seconds of a run, in which robots far from their formation turn and speed up
+hardest: past them the avoidance is what the velocities show."""
+
+
+def _fit_after_start(fig: Figure, s: Scenario, t: np.ndarray, values: np.ndarray) -> None:
+    """Each panel's y range fitted to what comes after the start-up, when the start-up's peak
+    would squash it (over twice as large); the title says what was cut and how high it went."""
+    after = t >= min(START_UP_S, 0.05 * s.duration)
+    if after.sum() < 2 or after.all():
+        return
+    cut = []
+    for panel, ax in enumerate(fig.axes):
+        rest = values[after, :, panel]
+        peak = float(np.abs(values[~after, :, panel]).max(initial=0.0))
+        span = float(np.abs(rest).max(initial=0.0))
+        if span > 0 and peak > 2.0 * span:
+            ax.set_ylim(-1.15 * span, 1.15 * span)
+            cut.append(f"{peak:.2g}")
+    if cut:
+        first = float(t[after][0])
+        fig.suptitle(f"{fig.get_suptitle()} (y fitted after the first {first:g} s; the "
+                     f"start-up reaches |{'|, |'.join(cut)}|)", fontsize=10)
+
+
+ZOOMS = 4
+"""Activations of the avoidance task drawn zoomed in, below the whole run."""
+
+
+def activations(t: np.ndarray, h: np.ndarray, most: int = ZOOMS) -> list[tuple[int, float]]:
+    """The first `most` times a robot's h rises from 0, as (robot, time), earliest first."""
+    found = []
+    for i in range(h.shape[1]):
+        rising = np.flatnonzero((h[1:, i] > 0.0) & (h[:-1, i] == 0.0)) + 1
+        if h.shape[0] and h[0, i] > 0.0:
+            rising = np.concatenate([[0], rising])
+        found += [(i, float(t[k])) for k in rising]
+    return sorted(found, key=lambda a: a[1])[:most]
 
 
 def transition_figure(s: Scenario, arrays: Arrays) -> Figure:
-    return _per_robot(s, arrays["t"], [(arrays["h"], "h [-]")],
-                      "transition h (0: formation only, 1: obstacle avoidance)")
+    """h(t) over the whole run for the robots that ever avoided, and below it the first
+    activations zoomed in, where the smooth ramp (the paper's point) can be seen."""
+    t, h = arrays["t"], arrays["h"]
+    dv = Derived(s)
+    colours = _colours(dv.n)
+    zooms = activations(t, h)
+    fig = _new_figure(10.0, 6.2 if zooms else 3.4)
+    grid = fig.add_gridspec(2 if zooms else 1, max(1, len(zooms)), height_ratios=(
+        [1.3, 1.0] if zooms else [1.0]))
+    whole = fig.add_subplot(grid[0, :])
+    _shade(whole, fault_spans(s))
+    active = [i for i in range(dv.n) if np.any(h[:, i] > 0.0)]
+    for i in active:
+        whole.plot(*envelope(t, h[:, i]), color=colours[i], lw=1, label=dv.ids[i])
+    whole.set_ylim(-0.05, 1.05)
+    whole.set_xlabel("t [s]")
+    whole.set_ylabel("$h$ [-]")
+    whole.grid(alpha=0.3)
+    ramp = s.transition_time
+    for n, (i, start) in enumerate(zooms):
+        ax = fig.add_subplot(grid[1, n])
+        # the whole pulse, back to 0 (at most 8 ramps: a robot that stays avoiding)
+        later = np.flatnonzero((t > start) & (h[:, i] == 0.0))
+        end = min(float(t[later[0]]) if len(later) else float(t[-1]), start + 8 * ramp)
+        window = (t >= start - 0.3 * ramp) & (t <= max(end, start + ramp) + 0.3 * ramp)
+        ax.plot(t[window], h[window, i], color=colours[i], lw=1.4)
+        ax.set_title(f"{dv.ids[i]} at {start:.2f} s", fontsize=8)
+        ax.set_xlabel("t [s]", fontsize=8)
+        ax.set_ylabel("$h$ [-]", fontsize=8)
+        ax.tick_params(labelsize=7)
+        ax.set_ylim(-0.05, 1.05)
+        ax.grid(alpha=0.3)
+    never = [rid for i, rid in enumerate(dv.ids) if i not in active]
+    handles, labels = whole.get_legend_handles_labels()
+    if never:
+        handles.append(Line2D([], [], ls="none"))
+        labels.append("never avoided: " + ", ".join(never[:6]) + (" ..." if len(never) > 6
+                                                                   else ""))
+    fig.legend(handles, labels, loc="center left", bbox_to_anchor=(0.79, 0.5), fontsize=8)
+    fig.suptitle(f"{s.name}: transition $h$ (0: formation only, 1: obstacle avoidance); "
+                 f"below: the first activations, {ramp:g} s ramps", fontsize=10)
+    fig.subplots_adjust(left=0.08, right=0.78, bottom=0.1, top=0.9, hspace=0.45, wspace=0.35)
+    return fig
 
 
 FIGURES: dict[str, Callable[[Scenario, Arrays], Figure]] = {
@@ -286,13 +395,21 @@ def render_figures(s: Scenario, arrays: Arrays) -> dict[str, bytes]:
     return rendered
 
 
-def write_figures(s: Scenario, arrays: Arrays, out_dir: str | Path) -> list[Path]:
-    """Every figure of `FIGURES` as `<name>.png` in out_dir; returns the paths."""
+FORMATS = ("png", "pdf", "svg")
+"""What `fleet report --format` writes: PNG, or vectors for a paper (PDF, SVG)."""
+
+
+def write_figures(s: Scenario, arrays: Arrays, out_dir: str | Path, fmt: str = "png",
+                  dpi: int = DPI) -> list[Path]:
+    """Every figure of `FIGURES` as `<name>.<fmt>` in out_dir; returns the paths."""
+    if fmt not in FORMATS:
+        raise ValueError(f"format {fmt!r} is not one of {', '.join(FORMATS)}")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     written = []
     for name, build in FIGURES.items():
-        path = out / f"{name}.png"
-        build(s, arrays).savefig(path, dpi=DPI, pil_kwargs=PNG_OPTIONS)
+        path = out / f"{name}.{fmt}"
+        options = {"pil_kwargs": PNG_OPTIONS} if fmt == "png" else {}
+        build(s, arrays).savefig(path, format=fmt, dpi=dpi, **options)
         written.append(path)
     return written

@@ -202,16 +202,16 @@ def write_recording_file(path: str | Path, scenario: Scenario, arrays: dict[str,
 
 
 def write_figures_files(scenario: Scenario, arrays: dict[str, np.ndarray],
-                        figures_dir: str | Path,
-                        rendered: dict[str, bytes] | None = None) -> list[Path]:
+                        figures_dir: str | Path, rendered: dict[str, bytes] | None = None,
+                        fmt: str = "png", dpi: int | None = None) -> list[Path]:
     """The paper-style figures, each whole or not at all: drawn (or, `rendered`, already drawn
     as PNG bytes) into a temporary folder beside `figures_dir`, then each moved into it."""
     target = Path(figures_dir)
     tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}{STAGING_SUFFIX}-", dir=target.parent))
     try:
         if rendered is None:
-            from orchestrator.outputs.figures import write_figures
-            drawn = write_figures(scenario, arrays, tmp)
+            from orchestrator.outputs.figures import DPI, write_figures
+            drawn = write_figures(scenario, arrays, tmp, fmt, dpi or DPI)
         else:
             drawn = []
             for name, png in rendered.items():

@@ -4,6 +4,7 @@ colours, obstacle outlines and the quantities derived from a frame. Shared by th
 
 from __future__ import annotations
 
+import colorsys
 import math
 from typing import Any
 
@@ -14,11 +15,23 @@ from protocol.rules.control_point import control_points
 
 ROBOT_PALETTE = [(31, 119, 180), (44, 160, 44), (148, 103, 189), (23, 190, 207),
                  (140, 86, 75), (227, 119, 194), (188, 189, 34), (127, 127, 127),
-                 (255, 127, 14), (0, 90, 140)]
+                 (255, 127, 14), (0, 90, 140),
+                 (174, 199, 232), (152, 223, 138), (197, 176, 213), (158, 218, 229),
+                 (196, 156, 148), (247, 182, 210), (219, 219, 141), (57, 57, 57),
+                 (255, 187, 120), (106, 61, 154)]
+"""Twenty distinct colours, none of them the obstacles' red, the reference's grey-dashed or
+the warning yellow; robots past the twentieth get hues of their own (`robot_colours`)."""
 
 
 def robot_colours(n: int) -> np.ndarray:
-    return np.array([ROBOT_PALETTE[i % len(ROBOT_PALETTE)] for i in range(n)], dtype=np.uint8)
+    """One colour per robot: the palette, then hues spread by the golden angle (no two robots
+    of a large fleet share a colour; neighbours in robot order differ most)."""
+    colours = [ROBOT_PALETTE[i] for i in range(min(n, len(ROBOT_PALETTE)))]
+    for i in range(len(ROBOT_PALETTE), n):
+        hue = ((i - len(ROBOT_PALETTE)) * 0.381966 + 0.07) % 1.0
+        r, g, b = colorsys.hsv_to_rgb(hue, 0.55 + 0.3 * (i % 2), 0.85 - 0.25 * (i % 3 == 0))
+        colours.append((round(255 * r), round(255 * g), round(255 * b)))
+    return np.array(colours, dtype=np.uint8).reshape(n, 3)
 
 
 def circle(centre: tuple[float, float], radius: float, points: int = 64) -> np.ndarray:
