@@ -152,3 +152,19 @@ def test_recording_shows_faults_and_lost_robots_as_events(tmp_path) -> None:
         (40, "nemesis: kill r2"), (40, "r2 lost: the run goes on without it"),
         (100, "nemesis: restart r2"), (100, "r2 back in the run"),
         (120, "fault stops: loss(probability=0.2) on state")]
+
+
+def test_the_layout_shows_the_whole_run_in_seconds_and_the_live_panel_only_live() -> None:
+    """Time series over the whole run on the sim_time timeline (seconds, not steps); the
+    command rate, which a finished run has no data for, only in a live dashboard."""
+    from orchestrator.outputs.recording import blueprint
+    s = load_scenario(CONFIGS / "paper-4-agents.yaml")
+    origins = {}
+    for live in (True, False):
+        b = blueprint(s, live=live)
+        grid = b.root_container.contents[1]
+        origins[live] = [str(v.origin) for v in grid.contents]
+        assert "sim_time" in str(b.time_panel.timeline)
+    assert "/plots/command_rate" in origins[True]
+    assert "/plots/command_rate" not in origins[False]
+    assert set(origins[True]) - set(origins[False]) == {"/plots/command_rate"}

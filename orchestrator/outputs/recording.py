@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
+from rerun.encodings import TimeRange
 
 from orchestrator.outputs.scene import (ROBOT_PALETTE, Derived, circle,  # noqa: F401 (ROBOT_PALETTE)
                                 robot_colours, security_outline)
@@ -35,7 +36,8 @@ from protocol.rules.steps import step_of
 OBSTACLE_RGB = (230, 57, 70)
 SECURITY_RGB = (250, 140, 60)
 SECURITY_ACTIVE_RGB = (255, 230, 0)
-REFERENCE_RGB = (255, 215, 0)
+REFERENCE_RGB = (200, 200, 210)
+"""The reference m(t): light grey (yellow is a robot inside a security circle)."""
 FORMATION_RGB = (150, 150, 150)
 EDGE_HEALTHY_RGB = (80, 200, 120)
 EDGE_SLOW_RGB = (240, 200, 60)
@@ -47,13 +49,27 @@ LIVE_QUANTITIES = ("command_rate",)
 """Only in live dashboards (a finished run's trajectory has no message timing)."""
 
 
-def blueprint(s: Scenario) -> rrb.Blueprint:
-    plots = [rrb.TimeSeriesView(origin="/plots/tracking", name="leader tracking error [m]")]
+def blueprint(s: Scenario, live: bool = True) -> rrb.Blueprint:
+    """The dashboard's layout: the formation, and a time series per quantity over the whole
+    run in seconds (`sim_time`), each robot in its formation colour (no legend over the curves:
+    the formation view names the robots); the command rate only in a live dashboard."""
+    everything = (rrb.TimeRangeBoundary.infinite(), rrb.TimeRangeBoundary.infinite())
+    whole_run = rrb.VisibleTimeRange("sim_time", start=everything[0], end=everything[1])
+    # the x axis shows all of it too (by default it follows the cursor over a few seconds)
+    x_axis = rrb.archetypes.TimeAxis(view_range=TimeRange(start=everything[0],
+                                                          end=everything[1]))
+
+    def series(origin: str, name: str, legend: bool = False) -> rrb.TimeSeriesView:
+        return rrb.TimeSeriesView(origin=origin, name=name, time_ranges=whole_run,
+                                  axis_x=x_axis, plot_legend=rrb.PlotLegend(visible=legend))
+
+    plots = [series("/plots/tracking", "leader tracking error [m] (x, y)", legend=True)]
     names = {"consensus_x": "consensus error x [m]", "consensus_y": "consensus error y [m]",
-             "v": "v [m/s]", "omega": "omega [rad/s]", "h": "h", "clearance": "clearance [m]"}
-    plots += [rrb.TimeSeriesView(origin=f"/plots/{q}", name=names[q]) for q in QUANTITIES]
-    plots.append(rrb.TimeSeriesView(origin="/plots/command_rate",
-                                    name="commands received [1/s] (live)"))
+             "v": "v [m/s]", "omega": "omega [rad/s]", "h": "h (0: formation, 1: avoidance)",
+             "clearance": "clearance: distance - sigma [m]"}
+    plots += [series(f"/plots/{q}", names[q]) for q in QUANTITIES]
+    if live:
+        plots.append(series("/plots/command_rate", "commands received [1/s] (live)"))
     plots.append(rrb.TextLogView(origin="/events", name="events (faults, robots lost)"))
     return rrb.Blueprint(
         rrb.Horizontal(
@@ -61,7 +77,7 @@ def blueprint(s: Scenario) -> rrb.Blueprint:
             rrb.Grid(*plots, grid_columns=2),
             column_shares=[3, 2]),
         rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
-        rrb.TimePanel(state="collapsed"))
+        rrb.TimePanel(state="collapsed", timeline="sim_time"))
 
 
 def log_static(rec: rr.RecordingStream, s: Scenario, reference_path: np.ndarray) -> None:
@@ -390,7 +406,7 @@ def write_recording(write: Callable[[bytes], object], s: Scenario,
     rec = rr.RecordingStream("formation-lab", recording_id=recording_id)
     stream = rec.binary_stream()
     try:
-        rec.send_blueprint(blueprint(s), make_active=True, make_default=True)
+        rec.send_blueprint(blueprint(s, live=False), make_active=True, make_default=True)
         log_run(rec, s, arrays, links)
     finally:
         rec.disconnect()             # the stream then holds it all, the footer included

@@ -82,7 +82,7 @@ def replay(s: Scenario, arrays: dict[str, np.ndarray], name: str, *, save: Path 
     try:
         if web:
             rec.set_sinks(rr.GrpcServerSink(bind_ip=bind, port=grpc_port),
-                          default_blueprint=blueprint(s))
+                          default_blueprint=blueprint(s, live=False))
             viewer = start_web_viewer(grpc_url(grpc_port, bind), web_port, bind)
             log_run(rec, s, arrays)
             url = viewer_url(web_port, grpc_url(grpc_port, bind), bind)
@@ -91,7 +91,7 @@ def replay(s: Scenario, arrays: dict[str, np.ndarray], name: str, *, save: Path 
                 time.sleep(0.2)
             print("fleet replay: the web viewer exited", file=sys.stderr)
             return 1
-        rr.spawn(recording=rec, default_blueprint=blueprint(s))
+        rr.spawn(recording=rec, default_blueprint=blueprint(s, live=False))
         log_run(rec, s, arrays)
         rec.flush()
         return 0
