@@ -549,3 +549,24 @@ def test_the_latency_sweeps_seeds_are_not_one_run_repeated() -> None:
         raw = {**spec.scenario, "duration": 5.0}
         poses.append(simulate(parse_scenario(raw)).arrays()["pose"])
     assert not np.array_equal(poses[0], poses[1])
+
+
+def test_sweep_plots_use_one_unit_per_quantity_and_explain_bursty_loss() -> None:
+    """A length is in mm in every sweep's plot, whatever its values; a bursty-loss sweep over p
+    also reads as the stationary loss p / (p + r) on a second axis."""
+    from orchestrator.experiments.experiment import sweep_figure
+    exp = load_experiment(CONFIGS / "experiments" / "bursty-loss-sweep.yaml")
+    ps = dict(exp.sweep)["p"]
+    for scale in (0.001, 1.0):       # millimetres or metres of clearance: the same unit
+        rows = [{"p": p, "seed": 0, "min_clearance": -scale * (i + 1), "clearance_limit": -0.05}
+                for i, p in enumerate(ps)]
+        fig = sweep_figure(exp, rows, "min_clearance")
+        ax = fig.axes[0]
+        assert ax.get_ylabel().endswith("[mm]")
+        ys = np.asarray(ax.get_lines()[0].get_ydata(), dtype=float)
+        np.testing.assert_allclose(ys, [-1000 * scale * (i + 1) for i in range(len(ps))])
+    top = [child for child in ax.get_children() if type(child).__name__ == "SecondaryAxis"]
+    assert len(top) == 1 and "stationary loss p / (p + r), r = 0.25" in top[0].get_xlabel()
+    # the configured p values are 0, 10, 20, 40 and 60 % stationary loss
+    forward = top[0]._functions[0]
+    np.testing.assert_allclose(forward(np.array(ps) * 100), [0, 10, 20, 40, 60], atol=0.1)

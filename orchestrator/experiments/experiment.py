@@ -652,8 +652,9 @@ MAGNITUDE_LABELS: dict[str, tuple[str, str, float]] = {
 }
 """(name, unit, factor from the swept value to the unit) of known sweep parameters; others take
 their unit from their name's suffix (`latency_ms`, `noise_std_m`, `thaw_at` / `heal`: s)."""
-SMALL_SCALE = {"m": ("mm", 1000.0), "m/s": ("mm/s", 1000.0)}
-"""A metric whose values all stay below 0.1 of its unit is plotted in the smaller one."""
+PLOT_UNITS = {"m": ("mm", 1000.0), "m/s": ("mm/s", 1000.0)}
+"""The unit a metric is plotted in, the same in every sweep's plot (a formation's errors and
+clearances are millimetres to decimetres: mm reads them all)."""
 
 
 def magnitude_label(name: str) -> tuple[str, float]:
@@ -669,14 +670,23 @@ def magnitude_label(name: str) -> tuple[str, float]:
     return name.replace("_", " "), 1.0
 
 
-def metric_label(name: str, values: list[float]) -> tuple[str, str, float]:
-    """The y-axis label of a metric with its unit (mm rather than m for small values), the unit
-    and the factor to apply to its values."""
+def metric_label(name: str) -> tuple[str, str, float]:
+    """The y-axis label of a metric with its unit (one unit per quantity in every plot: mm
+    for lengths), the unit and the factor to apply to its values."""
     label, unit = METRIC_LABELS.get(name, (name.replace("_", " "), "as in metrics.json"))
-    factor = 1.0
-    if unit in SMALL_SCALE and values and max(abs(v) for v in values) < 0.1:
-        unit, factor = SMALL_SCALE[unit]
+    unit, factor = PLOT_UNITS.get(unit, (unit, 1.0))
     return f"{label} [{unit}]", unit, factor
+
+
+def stationary_loss_axis(exp: Experiment) -> float | None:
+    """A bursty-loss sweep over p: the fault's r, if it is a number (its x values then read as
+    the stationary loss p / (p + r), shown on a second axis)."""
+    for fault in exp.faults:
+        if fault.get("model") == "bursty_loss" and fault.get("p") == f"${{{exp.magnitude}}}":
+            r = fault.get("r", 0.5)
+            if isinstance(r, (int, float)) and not isinstance(r, bool) and r > 0:
+                return float(r)
+    return None
 
 
 def sweep_figure(exp: Experiment, rows: list[dict[str, Any]], metric: str):
@@ -697,7 +707,7 @@ def sweep_figure(exp: Experiment, rows: list[dict[str, Any]], metric: str):
     numeric = all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in order)
     xlabel, x_factor = magnitude_label(exp.magnitude)
     found = [float(r[metric]) for r in rows if r.get(metric) is not None]
-    ylabel, y_unit, y_factor = metric_label(metric, found)
+    ylabel, y_unit, y_factor = metric_label(metric)
     seeds = exp.repetitions
     spread = f"mean and min-max over {seeds} seeds" if seeds > 1 else "one run per value"
     for key, group in groups.items():
@@ -730,10 +740,18 @@ def sweep_figure(exp: Experiment, rows: list[dict[str, Any]], metric: str):
         ax.set_ylim(0.0, max(scaled) * 1.1 if max(scaled) > 0 else 1.0)
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
-    ax.set_title(f"{exp.name}: {METRIC_LABELS.get(metric, (metric,))[0]}", fontsize=10)
+    r = stationary_loss_axis(exp) if numeric else None
+    if r is not None:
+        # p is a per-message switch probability; what it means for the link is p / (p + r)
+        top = ax.secondary_xaxis("top", functions=(
+            lambda x: 100.0 * (x / x_factor) / np.maximum(x / x_factor + r, 1e-12),
+            lambda y: x_factor * (y / 100.0) * r / np.maximum(1.0 - y / 100.0, 1e-12)))
+        top.set_xlabel(f"stationary loss p / (p + r), r = {r:g} [%]", fontsize=8)
+    ax.set_title(f"{exp.name}: {METRIC_LABELS.get(metric, (metric,))[0]}", fontsize=10,
+                 pad=24 if r is not None else None)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    fig.subplots_adjust(left=0.13, right=0.97, bottom=0.13, top=0.91)
+    fig.subplots_adjust(left=0.13, right=0.97, bottom=0.13, top=0.8 if r is not None else 0.91)
     return fig
 
 
