@@ -228,3 +228,14 @@ def test_realtime_measurement_goes_through_the_sensor_fault_only_under_faults() 
     faulty = RealtimeInputs("r2", NEIGHBOURS, FaultSchedule.from_scenario(
         scenario("faults=[{model: sensor, noise_std_m: 0.01}]")))
     assert faulty.measurement(msg, False, lambda link, m: marked) is marked  # type: ignore[arg-type]
+
+
+def test_a_lost_robot_sent_nothing_on_any_of_its_links() -> None:
+    from faults.base import Link
+    from protocol.rules.membership import unsent_links
+    nbrs = {"r1": ["r2", "r3"], "r2": ["r1"]}.get
+    every = unsent_links(["r1"], nbrs)
+    assert every == [Link("state", "r1", "r2"), Link("state", "r1", "r3"),
+                     Link("cmd", "r1", "world")]
+    assert unsent_links(["r1"], nbrs, "world") == [Link("cmd", "r1", "world")]
+    assert unsent_links(["r1", "r2"], nbrs, "r3") == [Link("state", "r1", "r3")]

@@ -123,6 +123,7 @@ class LockstepWorldClock:
         self.pending: set[int] = set()
         self.last_command = 0.0
         self.failure: BaseException | None = None
+        self.is_leader: list[bool] | None = None    # by robot index, for the exchange rounds
 
     def begin(self, world: WorldPort) -> None:
         self.due = time.monotonic()
@@ -155,7 +156,9 @@ class LockstepWorldClock:
         if c.neighbour_velocity != "exact":
             return
         rounds = 1
-        is_leader = [rid == world.s.leader for rid in world.ids]
+        if self.is_leader is None:          # once: the leader does not change
+            self.is_leader = [rid == world.s.leader for rid in world.ids]
+        is_leader = self.is_leader
         while rounds < c.exact_max_rounds:
             previous = world.velocities(k).copy()
             rounds += 1

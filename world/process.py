@@ -210,9 +210,8 @@ class World:
     def land_process_faults(self, k: int, wait: bool) -> None:
         self.faults.land(k, wait, self._nemesis_happened, lambda: self.take(self.transport.poll(0.05)))
         if wait and self.stage:    # a lost robot sends nothing: no command of it to deliver
-            for link in unsent_links(self.lost_ids(), self.s.neighbour_ids):
-                if link.kind == "cmd":
-                    self.stage.mark_unsent(link, k)
+            for link in unsent_links(self.lost_ids(), self.s.neighbour_ids, keys.WORLD):
+                self.stage.mark_unsent(link, k)
 
     def _nemesis_happened(self, action: str, i: int) -> bool:
         """A killed robot is gone when its token is; a frozen one when its lease has run out

@@ -10,6 +10,7 @@ from orchestrator.cli.common import add_scenario_args, print_warnings
 from protocol.scenario.errors import ScenarioError
 from protocol.scenario.loading import load_scenario
 
+
 def add_check(sub: Any) -> None:
     """`fleet check`."""
     check = sub.add_parser("check", help="validate a scenario or experiment file without "

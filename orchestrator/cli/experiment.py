@@ -10,6 +10,7 @@ from typing import Any
 
 from protocol.scenario.errors import ScenarioError
 
+
 def add_experiment(sub: Any) -> None:
     """`fleet experiment`."""
     experiment = sub.add_parser(

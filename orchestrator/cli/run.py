@@ -12,6 +12,7 @@ from orchestrator.cli.common import (EXIT_CONFIG_ERROR, add_output_args, add_sce
                                      default_run_folder, print_warnings, write_outputs)
 from protocol.scenario.loading import load_scenario
 
+
 def add_run(sub: Any) -> None:
     """`fleet run`."""
     run = sub.add_parser("run", help="run a scenario as a fleet of processes over Zenoh",

@@ -12,6 +12,7 @@ from orchestrator.cli.common import (add_output_args, add_scenario_args, default
 from protocol.scenario.errors import ScenarioError
 from protocol.scenario.loading import load_scenario
 
+
 def add_sim(sub: Any) -> None:
     """`fleet sim`."""
     sim = sub.add_parser("sim", help="run a scenario in-process (the reference engine)",

@@ -13,6 +13,7 @@ from orchestrator.cli.common import EXIT_CONFIG_ERROR
 from protocol.scenario.errors import ScenarioError
 from protocol.scenario.loading import load_scenario
 
+
 def add_report(sub: Any) -> None:
     """`fleet report`."""
     report = sub.add_parser("report", help="write paper-style figures of a finished run",
@@ -21,6 +22,7 @@ def add_report(sub: Any) -> None:
                             "robot into DIR/figures/: PNGs, or vectors for a paper (--format pdf "
                             "or svg).")
     report.add_argument("run_dir", type=Path, metavar="DIR", help="a run folder")
+    # figures.FORMATS, written out: importing the figures (matplotlib) costs every command
     report.add_argument("--format", choices=("png", "pdf", "svg"), default="png",
                         help="file format of the figures (png)")
     report.add_argument("--dpi", type=int, default=None, metavar="N",

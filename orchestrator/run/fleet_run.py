@@ -99,7 +99,6 @@ class FleetRun:
         self.nemesis = Nemesis(s, RunProcesses(self.processes, self.gone, self.topology.host_of,
                                         self.specs, self.out / "logs", self.key,
                                         self._record_pid), self.history.append)
-        self.inbox: RunInbox | None = None
 
     def execute(self) -> FleetResult:
         """Run, stop every process, write the results and put them in place. Raises OutputError
@@ -150,10 +149,9 @@ class FleetRun:
             try:
                 endpoint = self.topology.endpoints(transport)
                 control = self._listen(transport)
-                inbox = self.inbox = RunInbox(self.s, self.run, transport, self.topology,
-                                              self.processes, self.gone, self.nemesis,
-                                              self.options.hold, self.options.realtime,
-                                              self.timeline)
+                inbox = RunInbox(self.s, self.run, transport, self.topology, self.processes,
+                                 self.gone, self.nemesis, self.options.hold,
+                                 self.options.realtime, self.timeline)
                 run = self._run(inbox, control, endpoint, scenario_path, launched)
                 d = self.options.dashboard
                 lingering = self.processes.get(keys.DASHBOARD) if (

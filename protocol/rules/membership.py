@@ -99,13 +99,17 @@ class Membership:
         return self.policy.command_at(self.since[i], k, self.last_before_loss[i])
 
 
-def unsent_links(lost: Iterable[str], neighbours: Callable[[str], Iterable[str]]) -> list[Link]:
+def unsent_links(lost: Iterable[str], neighbours: Callable[[str], Iterable[str]],
+                 receiver: str | None = None) -> list[Link]:
     """The links robots counted out of a step would have sent on: each one's state to every
-    neighbour and its command to the world. It sent nothing of that step, so whatever the
-    faults would have done, no receiver may hold a message of it from then (every receiver
-    marks the links it receives on, `DeliveryTracker.mark_unsent`)."""
+    neighbour and its command to the world (with `receiver`, only those into it). It sent
+    nothing of that step, so whatever the faults would have done, no receiver may hold a
+    message of it from then (every receiver marks the links it receives on,
+    `DeliveryTracker.mark_unsent`)."""
     links = []
     for rid in lost:
-        links.extend(Link("state", rid, nid) for nid in neighbours(rid))
-        links.append(Link("cmd", rid, WORLD))
+        links.extend(Link("state", rid, nid) for nid in neighbours(rid)
+                     if receiver is None or nid == receiver)
+        if receiver is None or receiver == WORLD:
+            links.append(Link("cmd", rid, WORLD))
     return links
