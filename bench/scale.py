@@ -84,20 +84,26 @@ def plot(rows: list[Row], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    fig, ax = plt.subplots(figsize=(6.4, 4.8))
     n = [r.robots for r in rows]
     ax.loglog(n, [r.real_time_factor for r in rows], "o-", label="fleet sim, whole command")
     ax.loglog(n, [r.stepping_factor for r in rows], "s--", alpha=0.6,
               label="fleet sim, stepping only")
     ax.loglog([ARGOS_ROBOTS], [ARGOS_REAL_TIME_FACTOR], "*", markersize=14,
-              label="ARGoS, ~10,000 wheeled robots (C++, threads, physics)")
+              label="ARGoS (C++, threads, physics): as published, not measured here")
+    ax.annotate("ARGoS, ~10,000 wheeled robots:\nPinciroli et al., Swarm Intelligence 2012,\n"
+                "on the authors' machine", (ARGOS_ROBOTS, ARGOS_REAL_TIME_FACTOR),
+                xytext=(-8, -34), textcoords="offset points", ha="right", va="top", fontsize=7,
+                color="dimgrey", arrowprops={"arrowstyle": "-", "color": "lightgrey"})
     ax.axhline(1.0, color="grey", lw=0.8)
     ax.text(n[0], 1.08, "real time", color="grey", fontsize=8)
     ax.set_xlabel("robots")
     ax.set_ylabel("real-time factor (simulated s / wall s)")
     ax.set_title("fleet sim: unicycle kinematics + ideal range sensing, 2 cores", fontsize=10)
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8)
+    # below the axes, where no point can be: inside, it sat on the curves at some sizes
+    ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=1,
+              frameon=False)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110, pil_kwargs={"compress_level": 1})

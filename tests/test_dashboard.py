@@ -2,17 +2,23 @@
 
 from __future__ import annotations
 
+import json
 import os
+import re
 import signal
 import subprocess
 import sys
 import time
+import urllib.parse
+import urllib.request
+from pathlib import Path
 
 import pytest
 
 from browser import check_viewer
-from conftest import CONFIGS, ROOT
+from conftest import CONFIGS, ROOT, wait_for
 from orchestrator.run.processes import free_ports
+from watched_run import WatchedRun
 from orchestrator.outputs.recording import OBSTACLE_RGB, QUANTITIES, ROBOT_PALETTE
 from orchestrator.outputs.results import write_recording_file
 from engine.runner import simulate
@@ -29,7 +35,8 @@ def test_recording_reads_back_with_rerun(tmp_path) -> None:
     assert entry.recording_id == "test-recording"
     schema = reader.store().schema()
     paths = set(schema.entity_paths())
-    expected = {"/world/map/robots", "/world/map/robots/heading", "/world/map/control_points",
+    expected = {"/world/map/robots", "/world/map/labels", "/world/map/robots/heading",
+                "/world/map/control_points",
                 "/world/map/virtual", "/world/map/formation", "/world/map/reference",
                 "/world/map/reference_path", "/world/map/graph", "/world/map/paths",
                 "/world/map/obstacles", "/world/map/obstacles/security",
@@ -72,27 +79,33 @@ def _listening(port: int) -> list[str]:
 
 
 def test_web_dashboard_renders_in_headless_chromium(tmp_path) -> None:
+    """A paced lockstep run (--pace 1) held at step 120, so that the browser meets it in the
+    middle however fast the machine steps: its plain address (no query) opens the run, whose
+    robots and obstacle the screenshot shows; released, the run completes and its dashboard
+    keeps serving; Ctrl-C then leaves with 0 and every server and process gone."""
     web_port, grpc_port = free_ports(2)
     out = tmp_path / "run"
-    proc = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", "run",
-                             str(CONFIGS / "paper-3-line.yaml"), "--set", "duration=4",
-                             "--realtime", "--web", "--web-port", str(web_port),
-                             "--grpc-port", str(grpc_port), "--out", str(out)],
-                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True, start_new_session=True)
-    lines: list[str] = []
+    run = WatchedRun(subprocess.Popen(
+        [sys.executable, "-m", "orchestrator.cli", "run", str(CONFIGS / "paper-3-line.yaml"),
+         "--set", "duration=8", "--pace", "1", "--hold-at", "120", "--web",
+         "--web-port", str(web_port), "--grpc-port", str(grpc_port), "--out", str(out),
+         "--no-figures"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+        text=True, start_new_session=True,
+        env={k: v for k, v in os.environ.items() if k != "CI"}))   # Rerun is quiet on CI
+    pids: list[int] = []
+    viewer = web_port
     try:
-        deadline = time.monotonic() + 120
-        while not any("dashboard still serving" in line for line in lines):
-            assert time.monotonic() < deadline, "the run did not finish: " + "".join(lines)
-            line = proc.stdout.readline()
-            assert line or proc.poll() is None, "fleet run exited: " + "".join(lines)
-            lines.append(line)
-        url = next(line.split("at ", 1)[1].split()[0] for line in lines
-                   if "dashboard still serving" in line)
-        assert url.startswith(f"http://127.0.0.1:{web_port}/")
-        for port in (web_port, grpc_port):       # both servers bind loopback only
+        url = run.wait_for_line(r"^  dashboard: (\S+)", "the dashboard's address", 120).group(1)
+        assert url == f"http://127.0.0.1:{web_port}/", url
+        assert run.wait_held(120) == 120
+        pids = list(json.loads((out / "pids.json").read_text()).values())
+        viewer = _viewer_port(out)
+        for port in (web_port, grpc_port, viewer):     # every server binds loopback only
             assert _listening(port) and set(_listening(port)) == {"0100007F"}, port
+        with urllib.request.urlopen(url) as answer:         # the redirect, followed
+            assert answer.url.startswith(f"http://127.0.0.1:{viewer}/?url="), answer.url
+            assert urllib.parse.unquote(answer.url.split("?url=", 1)[1]) == \
+                f"rerun+http://127.0.0.1:{grpc_port}/proxy"
         shot = tmp_path / "viewer.png"
         result = check_viewer(url, {"robot": ROBOT_PALETTE[0], "obstacle": OBSTACLE_RGB},
                               min_pixels=100, timeout=150, screenshot_path=str(shot))
@@ -100,24 +113,30 @@ def test_web_dashboard_renders_in_headless_chromium(tmp_path) -> None:
         assert not any("Rerun has crashed" in line for line in result.console)
         print("viewer check", result.seconds, result.pixels)
         assert result.pixels["robot"] >= 100 and result.pixels["obstacle"] >= 100, result.pixels
+        assert run.proc.poll() is None, "the run ended while held"
+        run.release()
+        run.wait_for_line("dashboard still serving", "the finished run's dashboard", 120)
+        run.proc.send_signal(signal.SIGINT)
+        assert run.wait(30) == 0, run.stderr()
     finally:
-        pids = []
-        if (out / "pids.json").exists():
-            import json
-            pids = list(json.loads((out / "pids.json").read_text()).values())
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-    assert proc.returncode in (0, 130)
+        run.kill()
+    log = (out / "logs" / "web-viewer.log").read_text()
+    assert "Welcome to Rerun" not in log and "usage data" not in log, log[:500]
     deadline = time.monotonic() + 5
-    while _listening(web_port) or _listening(grpc_port):
+    while _listening(web_port) or _listening(grpc_port) or _listening(viewer):
         assert time.monotonic() < deadline, "the dashboard's servers are still listening"
         time.sleep(0.05)
     for pid in pids:
         assert not os.path.exists(f"/proc/{pid}") or \
             open(f"/proc/{pid}/stat").read().split()[2] == "Z"
+
+
+def _viewer_port(out: Path) -> int:
+    """The port the rerun binary serves the viewer on, from its log."""
+    log = out / "logs" / "web-viewer.log"
+    wait_for(lambda: log.exists() and "Hosting a web-viewer at" in log.read_text(), 60,
+             "the web viewer's start")
+    return int(re.search(r"Hosting a web-viewer at http://[^:]+:(\d+)", log.read_text()).group(1))
 
 
 @pytest.fixture(autouse=True, scope="module")

@@ -19,7 +19,7 @@ import rerun as rr
 
 from orchestrator.outputs.recording import Frame as ViewFrame
 from orchestrator.outputs.recording import FrameLogger, blueprint, log_static
-from orchestrator.outputs.viewer import grpc_url, has_display, start_web_viewer, stop_group, viewer_url
+from orchestrator.outputs.viewer import WebViewer, has_display, spawn_native
 from protocol.wire import keys
 from protocol.wire.messages import Control, Frame
 from protocol.scenario.spec import Scenario
@@ -51,12 +51,16 @@ def run_dashboard(s: Scenario, run: str, transport: Transport, *, web: bool, nat
         if web:
             rec.set_sinks(rr.GrpcServerSink(bind_ip=bind, port=grpc_port),
                           default_blueprint=blueprint(s))
-            viewer = start_web_viewer(grpc_url(grpc_port, bind), web_port, bind,
-                                      log_dir / "web-viewer.log" if log_dir else None)
-            url = viewer_url(web_port, grpc_url(grpc_port, bind), bind)
-            print(f"dashboard: web viewer at {url}", flush=True)
+            try:
+                viewer = WebViewer(grpc_port, web_port, bind,
+                                   log_dir / "web-viewer.log" if log_dir else None)
+            except OSError as e:
+                print(f"dashboard: error: cannot serve the web viewer on {bind}:{web_port}: "
+                      f"{e.strerror or e}", flush=True)
+                return 1
+            print(f"dashboard: web viewer at {viewer.url}", flush=True)
         elif native and has_display():
-            rr.spawn(recording=rec, default_blueprint=blueprint(s))
+            spawn_native(rec, blueprint(s))
         else:
             print("dashboard: no display for the native viewer; nothing to show (use --web)",
                   flush=True)
@@ -104,7 +108,8 @@ def run_dashboard(s: Scenario, run: str, transport: Transport, *, web: bool, nat
         return 0
     finally:
         print(f"dashboard: drew {shown} of {frames} frames", flush=True)
-        stop_group(viewer)
+        if viewer is not None:
+            viewer.stop()
         rec.disconnect()
 
 

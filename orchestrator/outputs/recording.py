@@ -225,6 +225,18 @@ def _log_robot_event(rec: rr.RecordingStream, rid: str, live: bool) -> None:
                                  level=rr.TextLogLevel.INFO if live else rr.TextLogLevel.WARN))
 
 
+def label_offset(s: Scenario) -> np.ndarray:
+    """Where a robot's name is drawn, from its centre: just above its body, on the background
+    (Rerun draws a label on a chip of its point's colour, unreadable over the robot's own disc)."""
+    return np.array([0.0, 2.2 * s.robot_radius])
+
+
+def label_rgb(colours: np.ndarray) -> np.ndarray:
+    """A robot's name in a light tint of its colour: Rerun writes a label in its point's colour
+    on a grey chip, on which the full colour reads poorly."""
+    return (0.35 * colours + 0.65 * 255).astype(np.uint8)
+
+
 def _log_geometry(rec: rr.RecordingStream, dv: Derived, pose: np.ndarray, alpha: np.ndarray,
                   alpha_v: np.ndarray, reference: np.ndarray, paths: np.ndarray,
                   edge_rgb: np.ndarray, security_active: np.ndarray,
@@ -233,7 +245,9 @@ def _log_geometry(rec: rr.RecordingStream, dv: Derived, pose: np.ndarray, alpha:
     colours = dv.colours if colours is None else colours
     heading = np.stack([np.cos(pose[:, 2]), np.sin(pose[:, 2])], -1) * (2.0 * s.robot_radius)
     rec.log("world/map/robots", rr.Points2D(pose[:, :2], radii=s.robot_radius,
-                                            colors=colours, labels=list(dv.ids),
+                                            colors=colours))
+    rec.log("world/map/labels", rr.Points2D(pose[:, :2] + label_offset(s), radii=0.001,
+                                            colors=label_rgb(colours), labels=list(dv.ids),
                                             show_labels=True))
     rec.log("world/map/robots/heading", rr.Arrows2D(origins=pose[:, :2], vectors=heading,
                                                     colors=colours, radii=0.015))
@@ -317,9 +331,12 @@ def _send_scenes(rec: rr.RecordingStream, dv: Derived, ks: np.ndarray, every: in
     heading = (np.stack([np.cos(pose[ks, :, 2]), np.sin(pose[ks, :, 2])], -1)
                * (2.0 * s.robot_radius)).reshape(-1, 2)
     rec.send_columns("world/map/robots", indexes=times, columns=[
-        *rr.Points2D.columns(positions=xy, colors=colours,
+        *rr.Points2D.columns(positions=xy, colors=colours).partition(by_robot),
+        *rr.Points2D.columns(radii=one(s.robot_radius))])
+    rec.send_columns("world/map/labels", indexes=times, columns=[
+        *rr.Points2D.columns(positions=xy + label_offset(s), colors=label_rgb(colours),
                              labels=np.tile(np.array(dv.ids), rows)).partition(by_robot),
-        *rr.Points2D.columns(radii=one(s.robot_radius), show_labels=np.ones(rows, bool))])
+        *rr.Points2D.columns(radii=one(0.001), show_labels=np.ones(rows, bool))])
     rec.send_columns("world/map/robots/heading", indexes=times, columns=[
         *rr.Arrows2D.columns(origins=xy, vectors=heading, colors=colours).partition(by_robot),
         *rr.Arrows2D.columns(radii=one(0.015))])

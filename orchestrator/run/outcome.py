@@ -42,8 +42,8 @@ class DashboardOptions:
 
     @property
     def url(self) -> str:
-        from orchestrator.outputs.viewer import grpc_url, viewer_url
-        return viewer_url(self.web_port, grpc_url(self.grpc_port, self.bind), self.bind)
+        from orchestrator.outputs.viewer import plain_url
+        return plain_url(self.web_port, "127.0.0.1" if self.bind == "0.0.0.0" else self.bind)
 
 
 @dataclass
