@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import io
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -31,8 +32,10 @@ class ViewerCheck:
 
 
 def check_viewer(url: str, colours: dict[str, tuple[int, int, int]], min_pixels: int,
-                 timeout: float = 120.0, screenshot_path: str | None = None) -> ViewerCheck:
-    """Open the viewer and wait until every named colour covers at least `min_pixels`."""
+                 timeout: float = 120.0, screenshot_path: str | None = None,
+                 until: "Callable[[bytes], bool] | None" = None) -> ViewerCheck:
+    """Open the viewer and wait until every named colour covers at least `min_pixels` (and
+    `until(screenshot)` holds, if given)."""
     from playwright.sync_api import sync_playwright
     result = ViewerCheck()
     started = time.monotonic()
@@ -51,7 +54,8 @@ def check_viewer(url: str, colours: dict[str, tuple[int, int, int]], min_pixels:
                 result.screenshot = page.screenshot(timeout=90_000)   # swiftshader under load is slow
                 result.pixels = {name: colour_pixels(result.screenshot, rgb)
                                  for name, rgb in colours.items()}
-                if all(v >= min_pixels for v in result.pixels.values()):
+                if all(v >= min_pixels for v in result.pixels.values()) and (
+                        until is None or until(result.screenshot)):
                     break
         finally:
             browser.close()

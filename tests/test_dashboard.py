@@ -13,6 +13,7 @@ import urllib.parse
 import urllib.request
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from browser import check_viewer
@@ -187,3 +188,53 @@ def test_the_layout_shows_the_whole_run_in_seconds_and_the_live_panel_only_live(
     assert "/plots/command_rate" in origins[True]
     assert "/plots/command_rate" not in origins[False]
     assert set(origins[True]) - set(origins[False]) == {"/plots/command_rate"}
+
+
+def test_a_thousand_robot_recording_opens_in_the_web_viewer(tmp_path) -> None:
+    """`fleet sim` of 1000 robots for 5 s with the default recording (within its budget):
+    the file, served by the rerun binary, opens in headless Chromium and draws the formation's
+    graph and the series."""
+    from orchestrator.outputs.viewer import rerun_binary, viewer_environment, viewer_url
+    config = tmp_path / "grid.yaml"
+    generated = subprocess.run([sys.executable, "-m", "orchestrator.cli", "generate", "grid",
+                                "--robots", "1000", "--obstacles", "4", "--duration", "5"],
+                               cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert generated.returncode == 0, generated.stderr
+    config.write_text(generated.stdout)
+    out = tmp_path / "run"
+    done = subprocess.run([sys.executable, "-m", "orchestrator.cli", "sim", str(config),
+                           "--out", str(out), "--no-figures", "--quiet"], cwd=ROOT,
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    recording = out / "recording.rrd"
+    assert recording.stat().st_size < 100e6
+    grpc_port, web_port = free_ports(2)
+    viewer = subprocess.Popen([rerun_binary(), "--serve-web", "--bind", "127.0.0.1", "--port",
+                               str(grpc_port), "--web-viewer-port", str(web_port),
+                               str(recording)], env=viewer_environment(),
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                              start_new_session=True)
+    try:
+        wait_for(lambda: _listening(web_port) and _listening(grpc_port), 60,
+                 "the viewer's servers")
+        url = viewer_url(web_port, f"rerun+http://127.0.0.1:{grpc_port}/proxy")
+        result = check_viewer(url, {"obstacle": OBSTACLE_RGB}, min_pixels=5, timeout=150,
+                              screenshot_path=str(tmp_path / "viewer.png"),
+                              until=lambda png: _greenish(png) >= 3000)
+        assert not any("Rerun has crashed" in line for line in result.console)
+        assert result.pixels["obstacle"] >= 5, result.pixels
+        assert _greenish(result.screenshot) >= 3000, _greenish(result.screenshot)
+        print("viewer check", result.seconds)
+    finally:
+        os.killpg(viewer.pid, signal.SIGKILL)
+        viewer.wait(10)
+
+
+def _greenish(png: bytes) -> int:
+    """Pixels of the formation view (at 1000x640) where green clearly leads: the graph's thin
+    lines, blended by antialiasing (a colour match misses most of them)."""
+    import io
+    from PIL import Image
+    image = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
+    view = image[80:600, 10:590]
+    return int((view[..., 1] - np.maximum(view[..., 0], view[..., 2]) > 25).sum())

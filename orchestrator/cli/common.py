@@ -8,6 +8,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from orchestrator.outputs.recording_plan import DEFAULT_POINTS
+
 EXIT_CONFIG_ERROR = 2
 
 
@@ -19,6 +21,16 @@ def add_scenario_args(p: argparse.ArgumentParser,
                         "--set robots.r2.pose=[0,1,0] (repeatable)")
 
 
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text[:40]!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
+
+
 def add_output_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-memory", type=float, default=None, metavar="GB",
                    help="memory the run may use, instead of what the machine has available "
@@ -28,6 +40,14 @@ def add_output_args(p: argparse.ArgumentParser) -> None:
                         "the run folder)")
     p.add_argument("--no-recording", action="store_true",
                    help="do not write a Rerun recording of the run")
+    p.add_argument("--recording", choices=("bounded", "full"), default="bounded",
+                   help="bounded (default): the recording logs at most --recording-points "
+                        "points, thinning what grows with robots x steps (said in the summary "
+                        "and metrics.json); full: every robot's series and a scene at every "
+                        "step (trajectory.npz always has every recorded step)")
+    p.add_argument("--recording-points", type=_positive_int, default=DEFAULT_POINTS,
+                   metavar="N", help=f"the bounded recording's budget of logged points "
+                                     f"(default {DEFAULT_POINTS:,}, about 25 MB)")
     p.add_argument("--no-figures", action="store_true",
                    help="do not write the paper-style PNGs into figures/")
 
@@ -70,10 +90,22 @@ def default_run_folder(name: str, overrides: list[str] | tuple[str, ...]) -> Pat
 
 def write_outputs(out: Path, s, arrays, recording_id: str, args: argparse.Namespace,
                    drawing=None) -> None:
-    from orchestrator.outputs.results import write_outputs
+    """The recording and the figures; what the recording keeps goes into metrics.json
+    (`recording`) and, where it left something out, is said."""
+    from orchestrator.outputs.recording_plan import plan_recording, trail_steps
+    from orchestrator.outputs.results import add_to_metrics, write_outputs
+    plan = None
+    if not args.no_recording:
+        budget = None if args.recording == "full" else args.recording_points
+        plan = plan_recording(len(s.robots), len(arrays["t"]), len(s.edges), s.dt, budget)
+        add_to_metrics(out, "recording", plan.summary(trail_steps(s.dt)))
+        left_out = plan.decimated(trail_steps(s.dt))
+        if left_out and not args.quiet:
+            print(f"  recording: {plan.points:,} points within {budget:,}: "
+                  f"{'; '.join(left_out)} (--recording full keeps everything)")
     written = write_outputs(out, s, arrays, recording_id, drawing=drawing,
-                            figures=not args.no_figures,
-                            recording=not args.no_recording, recording_path=args.save)
+                            figures=not args.no_figures, recording=not args.no_recording,
+                            recording_path=args.save, recording_plan=plan)
     if written and not args.quiet:
         names = sorted({str(p) if p.parent != out and p.parent.parent != out else
                         (p.name if p.parent == out else p.parent.name + "/") for p in written})

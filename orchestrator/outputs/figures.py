@@ -21,11 +21,12 @@ from pathlib import Path
 import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Patch, Polygon
 
-from orchestrator.outputs.scene import Derived, robot_colours, security_outline
+from orchestrator.outputs.scene import Derived, named_robots, robot_colours, security_outline
 from protocol.rules.steps import step_of
 from protocol.scenario.spec import CircleObstacle, PolygonObstacle, Scenario
 
@@ -38,6 +39,15 @@ PNG_OPTIONS = {"compress_level": 1}
 """zlib level 1: a few % larger files than the default 6, several times faster to write."""
 
 Arrays = dict[str, np.ndarray]
+
+FIGURE_ROBOTS = 10
+"""Past this many robots a figure names no robot per line: per-robot series become the band
+over the robots (min to max) with the median and the few named robots (`named_robots`), and
+the paths one collection coloured by robot index. The paper's cases (3 to 10 robots) are drawn
+a line and a legend entry per robot."""
+PATH_POINTS = 300_000
+"""The paths of a large fleet are drawn with at most about this many points (every k-th step,
+and the last)."""
 
 
 @dataclass(frozen=True)
@@ -139,8 +149,10 @@ def trajectories_figure(s: Scenario, arrays: Arrays) -> Figure:
     pose, alpha_v, reference = arrays["pose"], arrays["alpha_v"], arrays["reference"]
     alpha = dv.alpha(pose)
     colours = _colours(dv.n)
+    many = dv.n > FIGURE_ROBOTS
     fig = _new_figure(13.0, 5.6)
     axes = fig.subplots(1, 2)
+    paths = None
     for ax, data, title, width in (
             (axes[0], alpha, r"real agents (control points $\alpha$)", 1.2),
             # the virtual agents meet: thinner and see-through, so the last does not hide
@@ -149,13 +161,21 @@ def trajectories_figure(s: Scenario, arrays: Arrays) -> Figure:
         _obstacles(ax, s)
         ax.plot(reference[:, 0], reference[:, 1], "-.", color=REFERENCE_COLOUR, lw=1,
                 label="reference $m(t)$", zorder=3)
-        for i, rid in enumerate(dv.ids):
-            ax.plot(data[:, i, 0], data[:, i, 1], color=colours[i], lw=width,
-                    alpha=1.0 if width > 1 else 0.75, label=rid)
+        if many:
+            paths = _path_collection(data, width)
+            ax.add_collection(paths)
+            ax.autoscale_view()
+        else:
+            for i, rid in enumerate(dv.ids):
+                ax.plot(data[:, i, 0], data[:, i, 1], color=colours[i], lw=width,
+                        alpha=1.0 if width > 1 else 0.75, label=rid)
         if len(data):                    # an interrupted run may have no row
-            ax.plot(data[0, :, 0], data[0, :, 1], "kx", ms=6, ls="none", label="start (t = 0)")
-            ax.plot(data[-1, :, 0], data[-1, :, 1], "ko", ms=6, mfc="none", ls="none",
-                    label=f"end (t = {arrays['t'][-1]:g} s)")
+            # a large fleet's thousand markers would hide its paths: small and see-through
+            size, see = (1.5, 0.35) if many else (6, 1.0)
+            ax.plot(data[0, :, 0], data[0, :, 1], "kx", ms=size, ls="none", alpha=see,
+                    label="start (t = 0)")
+            ax.plot(data[-1, :, 0], data[-1, :, 1], "ko", ms=size, mfc="none", ls="none",
+                    alpha=see, label=f"end (t = {arrays['t'][-1]:g} s)")
             _process_marks(ax, s, data)
         ax.set_aspect("equal", adjustable="datalim")
         ax.set_title(title, fontsize=10)
@@ -171,7 +191,23 @@ def trajectories_figure(s: Scenario, arrays: Arrays) -> Figure:
                ncol=max(1, math.ceil(len(labels) / 24)))
     fig.suptitle(f"{s.name}: paths (both panels: same colours and markers)", fontsize=11)
     fig.subplots_adjust(left=0.05, right=0.86, bottom=0.1, top=0.88, wspace=0.18)
+    if many and paths is not None:
+        bar = fig.colorbar(paths, ax=list(axes), location="bottom", shrink=0.5, aspect=50,
+                           pad=0.12)
+        bar.set_label(f"robot index (1 to {dv.n}; {dv.ids[0]} ... {dv.ids[-1]})", fontsize=8)
     return fig
+
+
+def _path_collection(data: np.ndarray, width: float) -> LineCollection:
+    """Every robot's path as one collection, coloured by robot index, each path thinned to
+    every k-th step (and the last) so that the whole is about `PATH_POINTS` points."""
+    steps, n = data.shape[:2]
+    every = max(1, math.ceil(steps * n / PATH_POINTS))
+    kept = np.unique(np.append(np.arange(0, steps, every), steps - 1)) if steps else []
+    lines = LineCollection(list(data[kept].transpose(1, 0, 2)), cmap="viridis",
+                           linewidths=min(width, 0.6), alpha=0.8)
+    lines.set_array(np.arange(1, n + 1))
+    return lines
 
 
 PROCESS_MARKS = {"kill": ("X", "killed"), "freeze": ("s", "frozen"),
@@ -214,21 +250,56 @@ def tracking_figure(s: Scenario, arrays: Arrays) -> Figure:
     return fig
 
 
+def named_in(s: Scenario, arrays: Arrays) -> dict[int, str]:
+    """The robots a large fleet's figures name, with why: see `named_robots`."""
+    dv = Derived(s)
+    return named_robots(dv, dv.consensus_error(arrays["alpha_v"]), arrays["clearance"])
+
+
+def band(t: np.ndarray, data: np.ndarray, buckets: int = ENVELOPE_BUCKETS
+         ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(t, min, median, max) over the robots of `data` [T, N] at each step; a series longer
+    than twice `buckets` is reduced to `buckets` slices (the min of the minima and the max of
+    the maxima of each, so no peak is lost; the median at each slice's start)."""
+    low, mid, high = data.min(axis=1), np.median(data, axis=1), data.max(axis=1)
+    if len(t) <= 2 * buckets:
+        return t, low, mid, high
+    size = len(t) // buckets
+    cut = size * buckets
+    return (t[:cut:size], low[:cut].reshape(buckets, size).min(axis=1), mid[:cut:size],
+            high[:cut].reshape(buckets, size).max(axis=1))
+
+
+def _draw_band(ax: Axes, t: np.ndarray, data: np.ndarray, named: dict[int, str],
+               ids: tuple, colours: list) -> None:
+    bt, low, mid, high = band(t, data)
+    ax.fill_between(bt, low, high, color="0.75", alpha=0.6, lw=0,
+                    label=f"min to max over {data.shape[1]} robots")
+    ax.plot(bt, mid, color="0.35", lw=1, label="median")
+    for i, role in named.items():
+        ax.plot(*envelope(t, data[:, i]), color=colours[i], lw=1, label=f"{ids[i]} ({role})")
+
+
 def _per_robot(s: Scenario, t: np.ndarray, panels: list[tuple[np.ndarray, str]], title: str,
-               decorate: Callable[[int, Axes], list[tuple[object, str]]] | None = None
-               ) -> Figure:
-    """One panel per series, a line per robot; one legend on the right for every panel: the
-    robots, the fault windows, and what `decorate(panel, ax)` drew."""
+               decorate: Callable[[int, Axes], list[tuple[object, str]]] | None = None,
+               named: dict[int, str] | None = None) -> Figure:
+    """One panel per series, a line per robot (past `FIGURE_ROBOTS`, the band over the robots,
+    its median and the `named` robots); one legend on the right for every panel: the robots,
+    the fault windows, and what `decorate(panel, ax)` drew."""
     dv = Derived(s)
     colours = _colours(dv.n)
     spans = fault_spans(s)
+    many = dv.n > FIGURE_ROBOTS
     fig = _new_figure(10.0, 0.6 + 2.6 * len(panels))
     axes = fig.subplots(len(panels), 1, sharex=True, squeeze=False)[:, 0]
     extra: dict[str, object] = {}
     for panel, (ax, (data, label)) in enumerate(zip(axes, panels)):
         _shade(ax, spans)
-        for i, rid in enumerate(dv.ids):
-            ax.plot(*envelope(t, data[:, i]), color=colours[i], lw=1, label=rid)
+        if many:
+            _draw_band(ax, t, data, named or {}, dv.ids, colours)
+        else:
+            for i, rid in enumerate(dv.ids):
+                ax.plot(*envelope(t, data[:, i]), color=colours[i], lw=1, label=rid)
         for handle, name in (decorate(panel, ax) if decorate else []):
             extra.setdefault(name, handle)
         ax.set_ylabel(label)
@@ -236,7 +307,9 @@ def _per_robot(s: Scenario, t: np.ndarray, panels: list[tuple[np.ndarray, str]],
     axes[-1].set_xlabel("t [s]")
     fig.suptitle(f"{s.name}: {title}", fontsize=10)
     handles, labels = axes[0].get_legend_handles_labels()
-    robots = [(h, lab) for h, lab in zip(handles, labels) if lab in dv.ids]
+    robot_labels = ({f"{dv.ids[i]} ({role})" for i, role in (named or {}).items()}
+                    | {"median", f"min to max over {dv.n} robots"}) if many else set(dv.ids)
+    robots = [(h, lab) for h, lab in zip(handles, labels) if lab in robot_labels]
     span_handles, span_labels = _span_handles(spans)
     fig.legend([h for h, _ in robots] + span_handles + list(extra.values()),
                [lab for _, lab in robots] + span_labels + list(extra),
@@ -253,7 +326,7 @@ def consensus_figure(s: Scenario, arrays: Arrays) -> Figure:
     return _per_robot(s, arrays["t"], [(consensus[..., 0], "consensus error x [m]"),
                                        (consensus[..., 1], "consensus error y [m]")],
                       r"consensus errors of the virtual agents, "
-                      r"$\sum_j a_{ij}(\alpha^v_j - \alpha^v_i)$")
+                      r"$\sum_j a_{ij}(\alpha^v_j - \alpha^v_i)$", named=named_in(s, arrays))
 
 
 def velocities_figure(s: Scenario, arrays: Arrays) -> Figure:
@@ -265,11 +338,13 @@ def velocities_figure(s: Scenario, arrays: Arrays) -> Figure:
     differs = bool(np.any(applied != cmd))
     limits = (s.limits.v_max, s.limits.omega_max)
     colours = _colours(len(s.robots))
+    named = named_in(s, arrays)
+    drawn_robots = named if len(s.robots) > FIGURE_ROBOTS else range(len(s.robots))
 
     def decorate(panel: int, ax: Axes) -> list[tuple[object, str]]:
         drawn: list[tuple[object, str]] = []
         if differs:
-            for i in range(cmd.shape[1]):
+            for i in drawn_robots:
                 if np.any(applied[:, i, panel] != cmd[:, i, panel]):
                     ax.plot(*envelope(arrays["t"], cmd[:, i, panel]), ":", color=colours[i],
                             lw=0.8)
@@ -284,7 +359,8 @@ def velocities_figure(s: Scenario, arrays: Arrays) -> Figure:
 
     title = "velocities applied" if "cmd_applied" in arrays else "velocities commanded"
     fig = _per_robot(s, arrays["t"], [(applied[..., 0], "$v$ [m/s]"),
-                                      (applied[..., 1], r"$\omega$ [rad/s]")], title, decorate)
+                                      (applied[..., 1], r"$\omega$ [rad/s]")], title, decorate,
+                     named)
     _fit_after_start(fig, s, arrays["t"], applied)
     return fig
 
@@ -342,8 +418,18 @@ def transition_figure(s: Scenario, arrays: Arrays) -> Figure:
     whole = fig.add_subplot(grid[0, :])
     _shade(whole, fault_spans(s))
     active = [i for i in range(dv.n) if np.any(h[:, i] > 0.0)]
-    for i in active:
-        whole.plot(*envelope(t, h[:, i]), color=colours[i], lw=1, label=dv.ids[i])
+    counted = None
+    if len(active) > FIGURE_ROBOTS:       # a line per robot would be a wall: how many, how far
+        whole.plot(*envelope(t, h.max(axis=1)), color="0.3", lw=1,
+                   label=f"largest $h$ over the {dv.n} robots")
+        counted = whole.twinx()
+        counted.plot(*envelope(t, (h > 0.0).sum(axis=1).astype(float)), color="tab:orange",
+                     lw=0.8, label="robots avoiding ($h > 0$)")
+        counted.set_ylabel("robots avoiding [count]", fontsize=8)
+        counted.set_ylim(bottom=0)
+    else:
+        for i in active:
+            whole.plot(*envelope(t, h[:, i]), color=colours[i], lw=1, label=dv.ids[i])
     whole.set_ylim(-0.05, 1.05)
     whole.set_xlabel("t [s]")
     whole.set_ylabel("$h$ [-]")
@@ -364,10 +450,14 @@ def transition_figure(s: Scenario, arrays: Arrays) -> Figure:
         ax.grid(alpha=0.3)
     never = [rid for i, rid in enumerate(dv.ids) if i not in active]
     handles, labels = whole.get_legend_handles_labels()
+    if counted is not None:
+        more, more_labels = counted.get_legend_handles_labels()
+        handles, labels = handles + more, labels + more_labels
     if never:
         handles.append(Line2D([], [], ls="none"))
-        labels.append("never avoided: " + ", ".join(never[:6]) + (" ..." if len(never) > 6
-                                                                   else ""))
+        labels.append(f"never avoided: {len(never)} of {dv.n} robots" if dv.n > FIGURE_ROBOTS
+                      else "never avoided: " + ", ".join(never[:6])
+                      + (" ..." if len(never) > 6 else ""))
     fig.legend(handles, labels, loc="center left", bbox_to_anchor=(0.79, 0.5), fontsize=8)
     fig.suptitle(f"{s.name}: transition $h$ (0: formation only, 1: obstacle avoidance); "
                  f"below: the first activations, {ramp:g} s ramps", fontsize=10)

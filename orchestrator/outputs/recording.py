@@ -29,7 +29,8 @@ import rerun.blueprint as rrb
 from rerun.encodings import TimeRange
 
 from orchestrator.outputs.scene import (ROBOT_PALETTE, Derived, circle,  # noqa: F401 (ROBOT_PALETTE)
-                                robot_colours, security_outline)
+                                named_robots, robot_colours, security_outline)
+from orchestrator.outputs.recording_plan import DEFAULT_POINTS, RecordingPlan, plan_recording
 from protocol.scenario.spec import CircleObstacle, PolygonObstacle, Scenario
 from protocol.rules.steps import step_of
 
@@ -80,11 +81,13 @@ def blueprint(s: Scenario, live: bool = True) -> rrb.Blueprint:
         rrb.TimePanel(state="collapsed", timeline="sim_time"))
 
 
-def log_static(rec: rr.RecordingStream, s: Scenario, reference_path: np.ndarray) -> None:
+def log_static(rec: rr.RecordingStream, s: Scenario, reference_path: np.ndarray,
+               per_robot_series: bool = True) -> None:
+    """The scene's fixed parts, and (`per_robot_series`) each robot's series style."""
     rec.log("world/map", rr.Transform3D(scale=[1.0, -1.0, 1.0]), static=True)
     colours = robot_colours(len(s.robots))
-    for q in QUANTITIES + LIVE_QUANTITIES:   # each robot's series in its own colour
-        for i, rid in enumerate(s.robot_ids):
+    for q in (QUANTITIES + LIVE_QUANTITIES) if per_robot_series else ():
+        for i, rid in enumerate(s.robot_ids):   # each robot's series in its own colour
             rec.log(f"plots/{q}/{rid}", rr.SeriesLines(colors=colours[i], names=rid),
                     static=True)
     outlines, fills = [], []
@@ -267,21 +270,52 @@ def _log_geometry(rec: rr.RecordingStream, dv: Derived, pose: np.ndarray, alpha:
                                 colors=security.astype(np.uint8), radii=0.015))
 
 
+ENVELOPE_RGB = {"min": (150, 150, 160), "median": (235, 235, 240), "max": (150, 150, 160)}
+
+
+def _log_series(rec: rr.RecordingStream, s: Scenario, dv: Derived, plan: RecordingPlan,
+                t: np.ndarray, values: dict[str, np.ndarray], named: list[int]) -> None:
+    """Each quantity: a series per robot, or (past `ENVELOPE_ROBOTS`) its min / median / max
+    over the robots and the named robots, every `plan.series_every` steps."""
+    ks = np.arange(0, len(t), plan.series_every)
+    times = [rr.TimeColumn("step", sequence=ks), rr.TimeColumn("sim_time", duration=t[ks])]
+    colours = dv.colours
+    for q, series in values.items():
+        series = series[ks]
+        if plan.per_robot_series:
+            drawn = {rid: series[:, i] for i, rid in enumerate(dv.ids)}
+        else:
+            drawn = {"min": np.min(series, axis=1), "median": np.median(series, axis=1),
+                     "max": np.max(series, axis=1)}
+            for name, rgb in ENVELOPE_RGB.items():
+                rec.log(f"plots/{q}/{name}", rr.SeriesLines(colors=rgb, names=name),
+                        static=True)
+            drawn |= {dv.ids[i]: series[:, i] for i in named}
+        for name, y in drawn.items():
+            rec.send_columns(f"plots/{q}/{name}", indexes=times,
+                             columns=rr.Scalars.columns(scalars=y))
+    for i in (range(dv.n) if plan.per_robot_series else named):
+        for q in values:
+            rec.log(f"plots/{q}/{dv.ids[i]}", rr.SeriesLines(colors=colours[i],
+                                                           names=dv.ids[i]), static=True)
+
+
 def log_run(rec: rr.RecordingStream, s: Scenario, arrays: dict[str, np.ndarray],
             links: dict[tuple[int, int], tuple[float, float]] | None = None,
-            max_scenes: int = 1000, trail_s: float = 5.0) -> None:
-    """A finished run, in bulk: every entity's whole run in one `send_columns` call. Time series
-    go at every step; the scene at most `max_scenes` times (the file stays small and scrubbing
-    smooth), with a trail of the last `trail_s` seconds over the whole paths (static)."""
+            plan: RecordingPlan | None = None) -> RecordingPlan:
+    """A finished run, in bulk: every entity's whole run in one `send_columns` call, within
+    `plan` (by default `plan_recording` of the run's sizes: see `recording_plan`). Returns the
+    plan followed."""
     dv = Derived(s)
     t, pose, alpha_v = arrays["t"], arrays["pose"], arrays["alpha_v"]
     cmd, h, clearance, reference = (arrays["cmd"], arrays["h"], arrays["clearance"],
                                     arrays["reference"])
-    log_static(rec, s, reference)
+    plan = plan or plan_for(s, len(t))
+    log_static(rec, s, reference, per_robot_series=False)
     alpha = dv.alpha(pose)
-    times = [rr.TimeColumn("step", sequence=np.arange(len(t))),
-             rr.TimeColumn("sim_time", duration=t)]
-    tracking = alpha[:, dv.leader] - reference
+    ks = np.arange(0, len(t), plan.series_every)
+    tracking = alpha[ks, dv.leader] - reference[ks]
+    times = [rr.TimeColumn("step", sequence=ks), rr.TimeColumn("sim_time", duration=t[ks])]
     rec.send_columns("plots/tracking/x", indexes=times,
                      columns=rr.Scalars.columns(scalars=tracking[:, 0]))
     rec.send_columns("plots/tracking/y", indexes=times,
@@ -289,33 +323,39 @@ def log_run(rec: rr.RecordingStream, s: Scenario, arrays: dict[str, np.ndarray],
     consensus = dv.consensus_error(alpha_v)
     values = {"consensus_x": consensus[..., 0], "consensus_y": consensus[..., 1],
               "v": cmd[..., 0], "omega": cmd[..., 1], "h": h, "clearance": clearance}
-    for q, series in values.items():
-        for i, rid in enumerate(dv.ids):
-            rec.send_columns(f"plots/{q}/{rid}", indexes=times,
-                             columns=rr.Scalars.columns(scalars=series[:, i]))
+    named = [] if plan.per_robot_series else list(named_robots(dv, consensus, clearance))
+    _log_series(rec, s, dv, plan, t, values, named)
     edge_age = edge_loss = None
     if links is not None and len(dv.edges):
         edge_age = np.array([links.get((int(a), int(b)), (0.0, 0.0))[0] for a, b in dv.edges])
         edge_loss = np.array([links.get((int(a), int(b)), (0.0, 0.0))[1] for a, b in dv.edges])
-    rec.log("world/map/paths_full", rr.LineStrips2D(pose[:, :, :2].transpose(1, 0, 2),
-                                                   colors=dv.colours // 3 + 40, radii=0.006),
+    if len(t):
+        kept = np.unique(np.append(np.arange(0, len(t), plan.path_every), len(t) - 1))
+        rec.log("world/map/paths_full", rr.LineStrips2D(
+            pose[kept][:, :, :2].transpose(1, 0, 2), colors=dv.colours // 3 + 40, radii=0.006),
             static=True)
     live = arrays.get("live")
     _log_run_events(rec, s, t, live)
     if len(t):
-        every = max(1, len(t) // max_scenes)
-        _send_scenes(rec, dv, np.arange(0, len(t), every), every, max(2, int(trail_s / s.dt)),
-                     t, pose, alpha, alpha_v, reference, live,
+        _send_scenes(rec, dv, plan, t, pose, alpha, alpha_v, reference, live,
                      edge_colours(edge_age, edge_loss, s.dt, len(dv.edges)))
+    return plan
 
 
-def _send_scenes(rec: rr.RecordingStream, dv: Derived, ks: np.ndarray, every: int, trail: int,
-                 t: np.ndarray, pose: np.ndarray, alpha: np.ndarray, alpha_v: np.ndarray,
+def plan_for(s: Scenario, steps: int, budget: int | None = DEFAULT_POINTS) -> RecordingPlan:
+    """The recording plan of a run of `s` that recorded `steps` steps."""
+    return plan_recording(len(s.robots), steps, len(s.edges), s.dt, budget)
+
+
+def _send_scenes(rec: rr.RecordingStream, dv: Derived, plan: RecordingPlan, t: np.ndarray,
+                 pose: np.ndarray, alpha: np.ndarray, alpha_v: np.ndarray,
                  reference: np.ndarray, live: np.ndarray | None, edge_rgb: np.ndarray) -> None:
-    """The scene layers of `_log_geometry` at steps `ks` ([S]), one `send_columns` per entity:
-    per-instance components are partitioned by robot (edge, obstacle), constants are one value
-    per row (Rerun broadcasts a single value over the row's instances)."""
+    """The scene layers of `_log_geometry` every `plan.scene_every` steps, one `send_columns`
+    per entity: per-instance components are partitioned by robot (edge, obstacle), constants
+    are one value per row (Rerun broadcasts a single value over the row's instances)."""
     s, n = dv.s, dv.n
+    every = plan.scene_every
+    ks = np.arange(0, len(t), every)
     rows = len(ks)
     times = [rr.TimeColumn("step", sequence=ks), rr.TimeColumn("sim_time", duration=t[ks])]
     by_robot = np.full(rows, n)
@@ -333,10 +373,11 @@ def _send_scenes(rec: rr.RecordingStream, dv: Derived, ks: np.ndarray, every: in
     rec.send_columns("world/map/robots", indexes=times, columns=[
         *rr.Points2D.columns(positions=xy, colors=colours).partition(by_robot),
         *rr.Points2D.columns(radii=one(s.robot_radius))])
-    rec.send_columns("world/map/labels", indexes=times, columns=[
-        *rr.Points2D.columns(positions=xy + label_offset(s), colors=label_rgb(colours),
-                             labels=np.tile(np.array(dv.ids), rows)).partition(by_robot),
-        *rr.Points2D.columns(radii=one(0.001), show_labels=np.ones(rows, bool))])
+    if plan.labels:
+        rec.send_columns("world/map/labels", indexes=times, columns=[
+            *rr.Points2D.columns(positions=xy + label_offset(s), colors=label_rgb(colours),
+                                 labels=np.tile(np.array(dv.ids), rows)).partition(by_robot),
+            *rr.Points2D.columns(radii=one(0.001), show_labels=np.ones(rows, bool))])
     rec.send_columns("world/map/robots/heading", indexes=times, columns=[
         *rr.Arrows2D.columns(origins=xy, vectors=heading, colors=colours).partition(by_robot),
         *rr.Arrows2D.columns(radii=one(0.015))])
@@ -357,11 +398,13 @@ def _send_scenes(rec: rr.RecordingStream, dv: Derived, ks: np.ndarray, every: in
         positions=reference[ks], radii=one(0.06), colors=np.tile(REFERENCE_RGB, (rows, 1))))
     # trails: the scene samples of the last `trail` steps, ending at the scene's own step (held
     # at the first pose before the run is that long, so every strip has the same length)
-    back = np.clip(ks[:, None] - every * np.arange(trail // every, -1, -1), 0, None)   # [S,L]
-    strips = pose[back][..., :2].transpose(0, 2, 1, 3).reshape(rows * n, -1, 2)
-    rec.send_columns("world/map/paths", indexes=times, columns=[
-        *rr.LineStrips2D.columns(strips=strips, colors=colours).partition(by_robot),
-        *rr.LineStrips2D.columns(radii=one(0.012))])
+    if plan.trail_points:
+        back = np.clip(ks[:, None] - every * np.arange(plan.trail_points - 1, -1, -1), 0,
+                       None)                                                       # [S,L]
+        strips = pose[back][..., :2].transpose(0, 2, 1, 3).reshape(rows * n, -1, 2)
+        rec.send_columns("world/map/paths", indexes=times, columns=[
+            *rr.LineStrips2D.columns(strips=strips, colors=colours).partition(by_robot),
+            *rr.LineStrips2D.columns(radii=one(0.012))])
     if len(dv.edges):
         e = len(dv.edges)
         segments = np.stack([alpha[ks][:, dv.edges[:, 0]], alpha[ks][:, dv.edges[:, 1]]],
@@ -372,24 +415,32 @@ def _send_scenes(rec: rr.RecordingStream, dv: Derived, ks: np.ndarray, every: in
                                          np.full(rows, e)),
             *rr.LineStrips2D.columns(radii=one(0.01))])
     if s.obstacles:
-        # the security circles change colour only when a robot enters or leaves one: a row
-        # where that happens (and the first) is enough, the viewer shows the latest row
-        active = dv.security_active(alpha[ks])                          # [S,K]
-        changed = np.ones(rows, dtype=bool)
-        changed[1:] = (active[1:] != active[:-1]).any(axis=1)
-        picked = np.nonzero(changed)[0]
-        k_obs = len(s.obstacles)
-        outlines = [security_outline(o) for o in s.obstacles]
-        security = np.where(active[picked][..., None], SECURITY_ACTIVE_RGB,
-                            SECURITY_RGB).astype(np.uint8).reshape(-1, 3)
-        rec.send_columns("world/map/obstacles/security",
-                         indexes=[rr.TimeColumn("step", sequence=ks[picked]),
-                                  rr.TimeColumn("sim_time", duration=t[ks[picked]])],
-                         columns=[*rr.LineStrips2D.columns(
-                             strips=outlines * len(picked), colors=security).partition(
-                                 np.full(len(picked), k_obs)),
-                             *rr.LineStrips2D.columns(
-                                 radii=np.full(len(picked), 0.015, dtype=np.float32))])
+        _send_security(rec, dv, ks, t, alpha)
+
+
+def _send_security(rec: rr.RecordingStream, dv: Derived, ks: np.ndarray, t: np.ndarray,
+                   alpha: np.ndarray) -> None:
+    """The security circles at the scenes `ks`: they change colour only when a robot enters or
+    leaves one, so a row where that happens (and the first) is enough (the viewer shows the
+    latest row)."""
+    s = dv.s
+    rows = len(ks)
+    active = dv.security_active(alpha[ks])                              # [S,K]
+    changed = np.ones(rows, dtype=bool)
+    changed[1:] = (active[1:] != active[:-1]).any(axis=1)
+    picked = np.nonzero(changed)[0]
+    k_obs = len(s.obstacles)
+    outlines = [security_outline(o) for o in s.obstacles]
+    security = np.where(active[picked][..., None], SECURITY_ACTIVE_RGB,
+                        SECURITY_RGB).astype(np.uint8).reshape(-1, 3)
+    rec.send_columns("world/map/obstacles/security",
+                     indexes=[rr.TimeColumn("step", sequence=ks[picked]),
+                              rr.TimeColumn("sim_time", duration=t[ks[picked]])],
+                     columns=[*rr.LineStrips2D.columns(
+                         strips=outlines * len(picked), colors=security).partition(
+                             np.full(len(picked), k_obs)),
+                         *rr.LineStrips2D.columns(
+                             radii=np.full(len(picked), 0.015, dtype=np.float32))])
 
 
 def _log_run_events(rec: rr.RecordingStream, s: Scenario, t: np.ndarray,
@@ -413,7 +464,8 @@ def _log_run_events(rec: rr.RecordingStream, s: Scenario, t: np.ndarray,
 
 def write_recording(write: Callable[[bytes], object], s: Scenario,
                     arrays: dict[str, np.ndarray], recording_id: str,
-                    links: dict[tuple[int, int], tuple[float, float]] | None = None) -> None:
+                    links: dict[tuple[int, int], tuple[float, float]] | None = None,
+                    plan: RecordingPlan | None = None) -> None:
     """A finished run as the bytes of an .rrd file, with the blueprint, handed to `write`:
     Rerun encodes into memory (a binary stream) and the caller's own file writes raise on a
     full disk, where Rerun's file sink only logged a failed write and then waited forever in
@@ -424,7 +476,7 @@ def write_recording(write: Callable[[bytes], object], s: Scenario,
     stream = rec.binary_stream()
     try:
         rec.send_blueprint(blueprint(s, live=False), make_active=True, make_default=True)
-        log_run(rec, s, arrays, links)
+        log_run(rec, s, arrays, links, plan)
     finally:
         rec.disconnect()             # the stream then holds it all, the footer included
     write(stream.read(flush=False) or b"")

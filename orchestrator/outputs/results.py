@@ -26,7 +26,7 @@ import shutil
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import yaml
@@ -35,6 +35,9 @@ from protocol.atomic_files import (TEMPORARY_MARK, atomic_write, sync, write_jso
                                    write_text)
 from protocol.scenario.serialise import scenario_to_dict
 from protocol.scenario.spec import Scenario
+
+if TYPE_CHECKING:
+    from orchestrator.outputs.recording_plan import RecordingPlan
 
 RUN_FILES = frozenset({"trajectory.npz", "metrics.json", "stats.json", "status.json",
                        "scenario.yaml", "recording.rrd", "figures", "logs", "stats", "pids.json",
@@ -132,6 +135,14 @@ def write_run(out_dir: str | Path, scenario: Scenario, arrays: dict[str, np.ndar
     return out
 
 
+def add_to_metrics(out_dir: str | Path, key: str, value: Any) -> None:
+    """One more entry in a run folder's metrics.json (rewritten whole)."""
+    path = Path(out_dir) / "metrics.json"
+    metrics = json.loads(path.read_text())
+    metrics[key] = value
+    write_json(path, metrics)
+
+
 def write_status(out_dir: str | Path, status: str, steps_done: int, steps: int,
                  reason: str = "", **extra: Any) -> Path:
     """`status.json`: how the run ended ("completed", "interrupted" or "failed")."""
@@ -181,7 +192,7 @@ def read_run(run_dir: str | Path) -> tuple[Scenario, dict[str, np.ndarray]]:
 
 
 def write_recording_file(path: str | Path, scenario: Scenario, arrays: dict[str, np.ndarray],
-                         recording_id: str) -> Path:
+                         recording_id: str, plan: "RecordingPlan | None" = None) -> Path:
     """The run as an .rrd file, whole or not at all: Rerun encodes into memory and this
     process writes the bytes, so a full disk is an OSError naming `path` (the file sink's
     writes failed silently, and its close hung), and a file without the footer is refused."""
@@ -194,7 +205,7 @@ def write_recording_file(path: str | Path, scenario: Scenario, arrays: dict[str,
             def put(data: bytes) -> None:
                 f.write(data)
                 tail[0] = data[-64:]
-            write_recording(put, scenario, arrays, recording_id)
+            write_recording(put, scenario, arrays, recording_id, plan=plan)
         if RRD_FOOTER not in tail[0]:
             raise OSError(errno.EIO, os.strerror(errno.EIO) + " (the recording was cut short)",
                           str(tmp))
@@ -237,7 +248,8 @@ def write_figures_files(scenario: Scenario, arrays: dict[str, np.ndarray],
 def write_outputs(run_dir: str | Path, scenario: Scenario, arrays: dict[str, np.ndarray],
                   recording_id: str, *, figures: bool, recording: bool,
                   recording_path: Path | None = None,
-                  drawing: "FigureDrawer | None" = None) -> list[Path]:
+                  drawing: "FigureDrawer | None" = None,
+                  recording_plan: "RecordingPlan | None" = None) -> list[Path]:
     """The Rerun recording (`recording.rrd` unless a path is given) and the paper-style figures
     (`figures/`) of a run, each file whole or not at all. `drawing`: a `FigureDrawer` already
     given the run; its figures are written here after the recording, in the same order as
@@ -248,7 +260,8 @@ def write_outputs(run_dir: str | Path, scenario: Scenario, arrays: dict[str, np.
         if recording:
             path = recording_path or out / "recording.rrd"
             path.parent.mkdir(parents=True, exist_ok=True)
-            written.append(write_recording_file(path, scenario, arrays, recording_id))
+            written.append(write_recording_file(path, scenario, arrays, recording_id,
+                                                recording_plan))
     finally:
         rendered = drawing.result() if drawing is not None else None
     if figures:

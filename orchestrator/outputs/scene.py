@@ -92,3 +92,20 @@ class Derived:
                 dist = np.array([[obstacle_distance(o, tuple(p)) for p in row] for row in flat])
             out[:, k] = (dist < o.sigma).any(axis=-1)
         return out.reshape(alpha.shape[:-2] + (len(self.s.obstacles),))
+
+
+def named_robots(dv: "Derived", consensus: np.ndarray, clearance: np.ndarray
+                 ) -> dict[int, str]:
+    """The robots drawn by name beside an envelope, each with why: the leader, the one with the
+    worst consensus error ("worst consensus"), the one with the closest approach (a robot that
+    is two of these is named once, with both, a line each)."""
+    roles = [(dv.leader, "leader")]
+    if consensus.size:
+        worst = np.nanmax(np.hypot(consensus[..., 0], consensus[..., 1]), axis=0)
+        roles.append((int(np.argmax(worst)), "worst consensus"))
+    if clearance.size:
+        roles.append((int(np.argmin(np.nanmin(clearance, axis=0))), "closest approach"))
+    named: dict[int, str] = {}
+    for i, role in roles:
+        named[i] = f"{named[i]},\n{role}" if i in named else role
+    return named
