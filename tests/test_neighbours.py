@@ -162,3 +162,21 @@ def test_paper_case_collisions_are_the_old_count() -> None:
     expected = _count_contact_onsets(_contact_matrix(field, pose[..., :2], s.robot_radius))
     assert expected > 0
     assert count_collisions(s, pose) == expected
+
+
+def test_touching_pairs_along_a_ring_are_every_pair_within_reach() -> None:
+    """Points along a large ring (dense along the outline, a bounding box mostly empty), some
+    pairs closer than the reach: the contact grid's cells are as small as the reach allows,
+    and the pairs found are exactly those of a look at every pair."""
+    rng = np.random.default_rng(8)
+    n, reach = 3000, 0.21
+    angle = np.sort(rng.uniform(0, 2 * math.pi, n))
+    x, y = 500.0 * np.cos(angle), 500.0 * np.sin(angle)       # ~1 m apart, some much closer
+    shape = neighbours.contact_grid_shape(x, y, n, reach * (1 + neighbours.RING_SLACK))
+    assert shape[2] < 2 * reach
+    grid = compiled.build_grid(x, y, n, *shape)
+    found = compiled.touching_pairs(x, y, n, reach, shape[3], shape[4], *grid)
+    i, j = np.triu_indices(n, 1)
+    close = np.hypot(x[i] - x[j], y[i] - y[j]) < reach
+    assert len(found) == close.sum() > 10
+    assert set(found.tolist()) == set((i[close] * n + j[close]).tolist())

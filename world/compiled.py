@@ -55,6 +55,7 @@ nearest_obstacle = jit(sensing.nearest_obstacle)
 to_robot_frame = jit(sensing.to_robot_frame)
 beam_hits = jit(sensing.beam_hits)
 grid_shape = jit(neighbours.grid_shape)
+contact_grid_shape = jit(neighbours.contact_grid_shape)
 build_grid = jit(neighbours.build_grid)
 nearest_robot = jit(neighbours.nearest_robot)
 touching_pairs = jit(neighbours.touching_pairs)
@@ -232,7 +233,7 @@ def _build_contact_onsets(fingerprint: int):
         for k in range(steps):
             x = pose[k, :, 0].copy()
             y = pose[k, :, 1].copy()
-            x0, y0, cell, nx, ny = grid_shape(x, y, n, reach * (1.0 + _RING_SLACK))
+            x0, y0, cell, nx, ny = contact_grid_shape(x, y, n, reach * (1.0 + _RING_SLACK))
             start, order, cell_x, cell_y = build_grid(x, y, n, x0, y0, cell, nx, ny)
             now = touching_pairs(x, y, n, reach, nx, ny, start, order, cell_x, cell_y)
             counted = k > 0 or not continues

@@ -52,6 +52,30 @@ def grid_shape(x: np.ndarray, y: np.ndarray, n: int, reach: float
     return x0, y0, cell, int(width / cell) + 1, int(height / cell) + 1
 
 
+def contact_grid_shape(x: np.ndarray, y: np.ndarray, n: int, reach: float
+                       ) -> tuple[float, float, float, int, int]:
+    """(x0, y0 [m], cell [m], nx, ny) for `touching_pairs`: cells as small as `reach` allows
+    (only the 3 x 3 cells around a point are looked at, so a smaller cell means fewer points
+    in them; `grid_shape`'s cells, sized for the nearest-robot search over points spread
+    evenly, hold dozens of points each along a ring's outline)."""
+    x0 = math.inf
+    y0 = math.inf
+    x1 = -math.inf
+    y1 = -math.inf
+    for i in range(n):
+        if math.isfinite(x[i]) and math.isfinite(y[i]):
+            x0 = min(x0, x[i])
+            y0 = min(y0, y[i])
+            x1 = max(x1, x[i])
+            y1 = max(y1, y[i])
+    if x0 > x1:                        # no finite point
+        return 0.0, 0.0, 1.0, 1, 1
+    width = x1 - x0
+    height = y1 - y0
+    cell = max(reach, max(width, height) / MAX_CELLS_PER_SIDE, 1e-9)
+    return x0, y0, cell, int(width / cell) + 1, int(height / cell) + 1
+
+
 def build_grid(x: np.ndarray, y: np.ndarray, n: int, x0: float, y0: float, cell: float,
                nx: int, ny: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(start [B+1], order [M], cell_x [n], cell_y [n]): each point's cell (-1 for a point
@@ -170,7 +194,8 @@ def touching_pairs(x: np.ndarray, y: np.ndarray, n: int, reach: float, nx: int, 
                    start: np.ndarray, order: np.ndarray, cell_x: np.ndarray,
                    cell_y: np.ndarray) -> np.ndarray:
     """[M] codes i * n + j (i < j, increasing) of the pairs with sqrt(dx^2 + dy^2) < reach,
-    on a grid of cells wider than reach (`grid_shape(x, y, n, reach * (1 + RING_SLACK))`: a
+    on a grid of cells wider than reach (`contact_grid_shape(x, y, n, reach * (1 +
+    RING_SLACK))`, or any wider: a
     point rounded into the next cell stays within one ring). Points with a non-finite
     coordinate touch nothing (as in that comparison)."""
     found = np.empty(16, dtype=np.int64)
