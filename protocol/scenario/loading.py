@@ -6,6 +6,7 @@ import codecs
 import gc
 import os
 import re
+import secrets
 import stat
 from pathlib import Path
 from typing import Any
@@ -185,7 +186,105 @@ def read_yaml(text: str) -> Any:
     """One YAML document (PyYAML's errors pass through), numbers as a user means them; a key
     given twice, an integer of more than MAX_INTEGER_DIGITS digits and aliases that expand
     the document beyond MAX_ALIAS_EXPANSION nodes (or into itself) are refused as a PyYAML
-    `ConstructorError` with the line, before any of it is built."""
+    `ConstructorError` with the line, before any of it is built.
+
+    A long run of robot or edge lines in the form `fleet generate` writes is read by a pattern
+    instead of PyYAML's constructor (most of a large fleet's load time): only lines whose every
+    value YAML reads the same way (plain decimal numbers, names that are no YAML word), and the
+    result is used only if each run was an item list where it stood; else, or on any error,
+    the whole text goes through PyYAML."""
+    bulk = _bulk_runs(text)
+    if bulk is not None:
+        shortened, runs = bulk
+        expected = len(runs)
+        try:
+            document = _read_yaml_document(shortened)
+        except yaml.YAMLError:
+            document = None
+        if document is not None and _put_back(document, runs) == expected:
+            return document
+    return _read_yaml_document(text)
+
+
+_NUMBER = r"-?(?:0|[1-9][0-9]{0,19})(?:\.[0-9]+)?(?:[eE][-+]?[0-9]{1,3})?"
+_NAME = r"[A-Za-z_][A-Za-z0-9_]{0,63}"
+_ROBOT_LINE = re.compile(rf"( *)- \{{id: ({_NAME}), pose: \[({_NUMBER}), ({_NUMBER}), "
+                         rf"({_NUMBER})\], z: \[({_NUMBER}), ({_NUMBER})\]\}}")
+_EDGE_LINE = re.compile(rf"( *)- \[({_NAME}), ({_NAME})\]")
+_YAML_WORDS = {"yes", "no", "true", "false", "on", "off", "null", "y", "n"}
+"""Plain words YAML 1.1 reads as booleans or null (in any case): never read by pattern."""
+BULK_LINES = 64
+"""Runs shorter than this go through PyYAML (nothing to gain)."""
+
+
+def _number(text: str) -> int | float:
+    return float(text) if any(c in text for c in ".eE") else int(text)
+
+
+def _bulk_item(line: str) -> tuple[str, Any] | None:
+    """(indent, the item) of a robot or edge line read by pattern, else None."""
+    found = _ROBOT_LINE.fullmatch(line)
+    if found:
+        name = found.group(2)
+        if name.lower() in _YAML_WORDS:
+            return None
+        x, y, theta, zx, zy = (_number(v) for v in found.groups()[2:])
+        return found.group(1), {"id": name, "pose": [x, y, theta], "z": [zx, zy]}
+    found = _EDGE_LINE.fullmatch(line)
+    if found and not {found.group(2).lower(), found.group(3).lower()} & _YAML_WORDS:
+        return found.group(1), [found.group(2), found.group(3)]
+    return None
+
+
+def _bulk_runs(text: str) -> tuple[str, dict[str, list[Any]]] | None:
+    """The text with each long run of pattern-read lines (same indent) replaced by one item, a
+    unique placeholder, and as many empty lines (line numbers stay), and the runs' items by
+    placeholder; None when there is no such run."""
+    if text.count("\n") < BULK_LINES:
+        return None
+    lines = text.split("\n")
+    token = f"__bulk_{secrets.token_hex(8)}"
+    runs: dict[str, list[Any]] = {}
+    k = 0
+    while k < len(lines):
+        first = _bulk_item(lines[k]) if lines[k].lstrip().startswith("- ") else None
+        if first is None:
+            k += 1
+            continue
+        indent, items, end = first[0], [first[1]], k + 1
+        while end < len(lines):
+            item = _bulk_item(lines[end])
+            if item is None or item[0] != indent:
+                break
+            items.append(item[1])
+            end += 1
+        if len(items) >= BULK_LINES:
+            placeholder = f"{token}_{len(runs)}"
+            runs[placeholder] = items
+            lines[k:end] = [f"{indent}- {placeholder}"] + [""] * (end - k - 1)
+        k = end
+    return ("\n".join(lines), runs) if runs else None
+
+
+def _put_back(document: Any, runs: dict[str, list[Any]]) -> int:
+    """Each list that is just one placeholder replaced by its run's items; how many were."""
+    done = 0
+    stack = [document]
+    while stack:
+        node = stack.pop()
+        children = node.values() if isinstance(node, dict) else node if isinstance(
+            node, list) else ()
+        for child in children:
+            if isinstance(child, list) and len(child) == 1 and isinstance(child[0], str) \
+                    and child[0] in runs:
+                child[:] = runs.pop(child[0])
+                done += 1
+            elif isinstance(child, (dict, list)):
+                stack.append(child)
+    return done
+
+
+def _read_yaml_document(text: str) -> Any:
     loader = _Loader(text)
     try:
         node = loader.get_single_node()
