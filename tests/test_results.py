@@ -478,3 +478,20 @@ def test_the_world_saves_a_whole_trajectory_or_says_why_not(tmp_path) -> None:
     problem = save_trajectory(tmp_path / "file", arrays)
     assert problem is not None
     assert problem.startswith(f"could not write {tmp_path / 'file' / 'trajectory.npz'}: ")
+
+
+def test_the_figure_child_draws_what_this_process_would_and_is_stopped_when_discarded(
+        ) -> None:
+    from orchestrator.outputs.figures import render_figures
+    from orchestrator.outputs.results import FigureDrawer
+    s = load_scenario(CONFIGS / "paper-3-line.yaml", ["duration=3"])
+    arrays = simulate(s).arrays()
+    drawer = FigureDrawer.start(s, arrays)
+    assert drawer is not None
+    assert drawer.result() == render_figures(s, arrays)
+    assert drawer.result() is None                      # already waited for
+    again = FigureDrawer.start(s, arrays)
+    again.discard()                                     # killed mid-drawing, waited for
+    assert again.reaped and again.result() is None
+    with pytest.raises(ChildProcessError):
+        os.waitpid(again.pid, os.WNOHANG)

@@ -270,40 +270,35 @@ def write_outputs(run_dir: str | Path, scenario: Scenario, arrays: dict[str, np.
 
 
 class FigureDrawer:
-    """A forked child that loads the plotting code at once and draws the figures as soon as it
-    is given the run (`draw`), so importing matplotlib and drawing overlap the simulation, the
-    run folder and the recording in this process. `result()` gives the PNG bytes (None: the
-    child failed; the figures are then drawn here, so an error is raised where it happens)."""
+    """A forked child that draws the figures of a finished run while this process writes the
+    run folder and the recording (two cores). It is forked once the run is done, so it reads
+    the run's arrays where they are (the pages are shared until written, and neither process
+    writes them): nothing is copied or sent but the PNG bytes it gives back. `result()` gives
+    them (None: the child failed; the figures are then drawn here, so an error is raised where
+    it happens)."""
 
-    def __init__(self, pid: int, to_child: int, from_child: int) -> None:
+    def __init__(self, pid: int, from_child: int) -> None:
         self.pid = pid
-        self.to_child = to_child
         self.from_child = from_child
-        self.given = False
         self.reaped = False
 
     @classmethod
-    def start(cls) -> "FigureDrawer | None":
+    def start(cls, scenario: Scenario, arrays: dict[str, np.ndarray]) -> "FigureDrawer | None":
         """None where a fork is not safe: without fork, or with another thread in this
         process (a fork copies only the calling thread; a Zenoh session's threads could hold
         locks the child would wait on forever)."""
         import threading
         if not hasattr(os, "fork") or threading.active_count() != 1:
             return None
-        down_read, down_write = os.pipe()
         up_read, up_write = os.pipe()
         pid = os.fork()
-        if pid == 0:               # the child: load, wait for the run, draw, send, leave
+        if pid == 0:               # the child: draw, send, leave
             code = 1
             try:
                 import pickle
 
-                os.close(down_write)
                 os.close(up_read)
                 from orchestrator.outputs.figures import render_figures
-                with os.fdopen(down_read, "rb") as pipe:
-                    given = pipe.read()         # EOF without data: the parent gave up
-                scenario, arrays = pickle.loads(given)
                 payload = pickle.dumps(render_figures(scenario, arrays))
                 view = memoryview(payload)
                 while view:
@@ -311,27 +306,14 @@ class FigureDrawer:
                 code = 0
             finally:
                 os._exit(code)
-        os.close(down_read)
         os.close(up_write)
-        return cls(pid, down_write, up_read)
-
-    def draw(self, scenario: Scenario, arrays: dict[str, np.ndarray]) -> None:
-        import pickle
-        try:
-            with os.fdopen(self.to_child, "wb") as pipe:
-                pipe.write(pickle.dumps((scenario, arrays)))
-        except OSError:            # the child is gone; `result` says None
-            pass
-        self.given = True
+        return cls(pid, up_read)
 
     def result(self) -> dict[str, bytes] | None:
         """The figures drawn, or None (the child failed, or was already waited for: `result`
         and `discard` may each come after the other, on an error path)."""
         import pickle
         if self.reaped:
-            return None
-        if not self.given:
-            self.discard()
             return None
         fd, self.from_child = self.from_child, -1      # closed by the `with`, whatever comes
         with os.fdopen(fd, "rb") as pipe:
@@ -347,16 +329,18 @@ class FigureDrawer:
         return rendered if isinstance(rendered, dict) else None
 
     def discard(self) -> None:
-        """Not needed after all: the child reads an end of file, or fails to write, and leaves."""
+        """Not needed after all: the child is stopped (it may be drawing for a while) and
+        waited for."""
         if self.reaped:
             return
-        for fd in ((self.from_child,) if self.given else (self.to_child, self.from_child)):
-            if fd >= 0:
-                try:
-                    os.close(fd)
-                except OSError:
-                    pass
-        self.from_child = self.to_child = -1
+        import signal
+        try:
+            os.kill(self.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        if self.from_child >= 0:
+            os.close(self.from_child)
+            self.from_child = -1
         os.waitpid(self.pid, 0)
         self.reaped = True
 
