@@ -80,3 +80,18 @@ def test_errors_after_a_run_name_the_same_line() -> None:
     with pytest.raises(yaml.YAMLError) as slow:
         _pyyaml(broken)
     assert str(fast.value) == str(slow.value)
+
+
+def test_a_saved_scenario_reads_back_by_pattern_as_the_same_scenario() -> None:
+    from orchestrator.outputs.results import scenario_text
+    from protocol.scenario.parse import parse_scenario
+    data = generate(GeneratorSpec("ring", 200, obstacles=2, seed=6))
+    data["robots"][7]["id"] = "yes"                     # a YAML word: written quoted
+    data["graph"]["edges"] = [["yes" if e == "r8" else e for e in edge]
+                              for edge in data["graph"]["edges"]]
+    data["leader"] = data["robots"][0]["id"]
+    s = parse_scenario(data)
+    text = scenario_text(s)
+    assert '"yes"' in text and loading._bulk_runs(text) is not None
+    assert repr(loading.read_yaml(text)) == repr(_pyyaml(text))
+    assert parse_scenario(loading.read_yaml(text)) == s

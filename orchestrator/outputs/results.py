@@ -22,6 +22,7 @@ import errno
 import json
 import math
 import os
+import re
 import shutil
 import tempfile
 from dataclasses import dataclass
@@ -93,7 +94,7 @@ def _flow_number(value: float) -> str:
     """A float YAML 1.1 reads back as that float (PyYAML needs a point in 1e-06)."""
     if not math.isfinite(value):
         return ".nan" if math.isnan(value) else (".inf" if value > 0 else "-.inf")
-    text = json.dumps(value)
+    text = repr(value)              # as json.dumps writes a finite float, faster
     if "e" in text and "." not in text:
         text = text.replace("e", ".0e")
     return text
@@ -110,6 +111,39 @@ def _flow(value: Any) -> str:
     return json.dumps(value)
 
 
+_PLAIN_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]{0,63}")
+_YAML_WORDS = {"yes", "no", "true", "false", "on", "off", "null", "y", "n"}
+
+
+def _plain(name: Any) -> bool:
+    """A string YAML reads back as itself without quotes."""
+    return isinstance(name, str) and bool(_PLAIN_NAME.fullmatch(name)) \
+        and name.lower() not in _YAML_WORDS
+
+
+def _floats(values: Any) -> bool:
+    return all(type(v) is float and math.isfinite(v) for v in values)
+
+
+def _robot_line(robot: dict[str, Any]) -> str:
+    """A robot as `fleet generate` writes one (read back by pattern, fast), where it has only
+    a plain id, a pose and z of finite floats; else as `_flow` writes it."""
+    if list(robot) == ["id", "pose", "z"] and _plain(robot["id"]) and \
+            len(robot["pose"]) == 3 and len(robot["z"]) == 2 and \
+            _floats(robot["pose"]) and _floats(robot["z"]):
+        x, y, theta = (_flow_number(v) for v in robot["pose"])
+        zx, zy = (_flow_number(v) for v in robot["z"])
+        return f"{{id: {robot['id']}, pose: [{x}, {y}, {theta}], z: [{zx}, {zy}]}}"
+    return _flow(robot)
+
+
+def _edge_line(edge: Any) -> str:
+    if isinstance(edge, list) and len(edge) == 3 and _plain(edge[0]) and _plain(edge[1]) \
+            and _floats(edge[2:]):
+        return f"[{edge[0]}, {edge[1]}, {_flow_number(edge[2])}]"
+    return _flow(edge)
+
+
 def scenario_text(scenario: Scenario) -> str:
     """`scenario.yaml`: the robots and the edges one a line (a large fleet's file is written
     in a fraction of a second and stays readable), the rest as PyYAML writes it."""
@@ -117,10 +151,10 @@ def scenario_text(scenario: Scenario) -> str:
     parts = []
     for key, value in data.items():
         if key == "robots":
-            parts.append("robots:\n" + "".join(f"  - {_flow(r)}\n" for r in value))
+            parts.append("robots:\n" + "".join(f"  - {_robot_line(r)}\n" for r in value))
         elif key == "graph" and value["edges"] and list(value) == ["edges"]:
             parts.append("graph:\n  edges:\n"
-                         + "".join(f"    - {_flow(e)}\n" for e in value["edges"]))
+                         + "".join(f"    - {_edge_line(e)}\n" for e in value["edges"]))
         else:
             parts.append(yaml.dump({key: value}, Dumper=_DUMPER, sort_keys=False))
     return "".join(parts)

@@ -210,7 +210,7 @@ _NUMBER = r"-?(?:0|[1-9][0-9]{0,19})(?:\.[0-9]+)?(?:[eE][-+]?[0-9]{1,3})?"
 _NAME = r"[A-Za-z_][A-Za-z0-9_]{0,63}"
 _ROBOT_LINE = re.compile(rf"( *)- \{{id: ({_NAME}), pose: \[({_NUMBER}), ({_NUMBER}), "
                          rf"({_NUMBER})\], z: \[({_NUMBER}), ({_NUMBER})\]\}}")
-_EDGE_LINE = re.compile(rf"( *)- \[({_NAME}), ({_NAME})\]")
+_EDGE_LINE = re.compile(rf"( *)- \[({_NAME}), ({_NAME})(?:, ({_NUMBER}))?\]")
 _YAML_WORDS = {"yes", "no", "true", "false", "on", "off", "null", "y", "n"}
 """Plain words YAML 1.1 reads as booleans or null (in any case): never read by pattern."""
 BULK_LINES = 64
@@ -232,7 +232,8 @@ def _bulk_item(line: str) -> tuple[str, Any] | None:
         return found.group(1), {"id": name, "pose": [x, y, theta], "z": [zx, zy]}
     found = _EDGE_LINE.fullmatch(line)
     if found and not {found.group(2).lower(), found.group(3).lower()} & _YAML_WORDS:
-        return found.group(1), [found.group(2), found.group(3)]
+        weight = [] if found.group(4) is None else [_number(found.group(4))]
+        return found.group(1), [found.group(2), found.group(3), *weight]
     return None
 
 
