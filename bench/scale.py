@@ -1,7 +1,8 @@
 """How `fleet sim` grows with the fleet: the whole command, timed from outside.
 
     python bench/scale.py [--robots 10 100 1000 3000 10000] [--duration 60] [--shape grid]
-                          [--record-every 10] [--plot docs/figures/scale.png]
+                          [--record-every 10] [--obstacles 3] [--outputs]
+                          [--plot docs/figures/scale.png]
 
 For each size it generates a formation (`fleet generate SHAPE --robots N --obstacles 3`,
 degree 4, a 5 m circle reference), runs `fleet sim FILE --quiet --no-figures --no-recording
@@ -9,7 +10,9 @@ degree 4, a 5 m circle reference), runs `fleet sim FILE --quiet --no-figures --n
 loading and checking the scenario, stepping, every step's metrics, writing the run folder),
 steps per second, the real-time factor of the whole command and of the stepping alone (from
 metrics.json), and the child's peak memory (its maximum resident set size). The figures and
-the Rerun recording are left out (optional outputs of `fleet sim`). With `--plot`, it draws the
+the Rerun recording are left out (optional outputs of `fleet sim`); with `--outputs` the command
+is the default one (figures and the bounded recording too, every step recorded: the
+`--record-every` given is ignored) and the recording's size is printed. With `--plot`, it draws the
 real-time factor against the fleet size, with ARGoS's 10,000 wheeled robots at 1.4x real time
 beside it.
 """
@@ -46,6 +49,7 @@ class Row:
     stepping_s: float
     peak_rss_mb: float
     collisions: int
+    recording_mb: float = 0.0
 
     @property
     def real_time_factor(self) -> float:
@@ -56,14 +60,16 @@ class Row:
         return self.sim_s / self.stepping_s
 
 
-def measure(robots: int, duration: float, shape: str, record_every: int, folder: Path) -> Row:
-    spec = GeneratorSpec(shape, robots, obstacles=3, duration=duration, seed=1)
+def measure(robots: int, duration: float, shape: str, record_every: int, folder: Path,
+            obstacles: int = 3, outputs: bool = False) -> Row:
+    spec = GeneratorSpec(shape, robots, obstacles=obstacles, duration=duration, seed=1)
     config = folder / f"{shape}-{robots}.yaml"
     config.write_text(scenario_yaml(generate(spec)))
     out = folder / f"run-{robots}"
     command = [sys.executable, "-m", "orchestrator.cli", "sim", str(config), "--out", str(out),
-               "--quiet", "--no-figures", "--no-recording", "--record-every",
-               str(record_every)]
+               "--quiet"]
+    if not outputs:
+        command += ["--no-figures", "--no-recording", "--record-every", str(record_every)]
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     started = time.perf_counter()
     child = subprocess.Popen(command, env=env, cwd=folder, stdout=subprocess.DEVNULL,
@@ -75,8 +81,10 @@ def measure(robots: int, duration: float, shape: str, record_every: int, folder:
     if child.returncode != 0:
         raise SystemExit(f"fleet sim of {robots} robots failed: {stderr}")
     metrics = json.loads((out / "metrics.json").read_text())
+    recording = out / "recording.rrd"
     return Row(robots, metrics["steps"], metrics["sim_time_s"], wall, metrics["wall_s"],
-               usage.ru_maxrss / 1024, metrics["collisions"])
+               usage.ru_maxrss / 1024, metrics["collisions"],
+               recording.stat().st_size / 1e6 if recording.exists() else 0.0)
 
 
 def plot(rows: list[Row], path: Path) -> None:
@@ -110,21 +118,24 @@ def plot(rows: list[Row], path: Path) -> None:
 
 
 def run(robots: tuple[int, ...] = (10, 100, 1000, 3000, 10_000), duration: float = 60.0,
-        shape: str = "grid", record_every: int = 10, plot_path: Path | None = None
-        ) -> list[Row]:
+        shape: str = "grid", record_every: int = 10, plot_path: Path | None = None,
+        obstacles: int = 3, outputs: bool = False) -> list[Row]:
     rows = []
-    print(f"fleet sim of a generated {shape} formation (degree 4, 3 columns, 5 m circle), "
-          f"{duration:g} s at dt 25 ms, --record-every {record_every}; whole command timed")
+    what = "default outputs (figures, bounded recording)" if outputs else \
+        f"--no-figures --no-recording --record-every {record_every}"
+    print(f"fleet sim of a generated {shape} formation (degree 4, {obstacles} columns, 5 m "
+          f"circle), {duration:g} s at dt 25 ms, {what}; whole command timed")
     print(f"{'robots':>7} {'steps':>6} {'wall s':>8} {'steps/s':>8} {'x real time':>12} "
-          f"{'stepping x':>11} {'peak MB':>8} {'collisions':>10}")
+          f"{'stepping x':>11} {'peak MB':>8} {'collisions':>10}"
+          + (f" {'recording MB':>12}" if outputs else ""))
     with tempfile.TemporaryDirectory(prefix="bench-scale-") as tmp:
         for n in robots:
-            row = measure(n, duration, shape, record_every, Path(tmp))
+            row = measure(n, duration, shape, record_every, Path(tmp), obstacles, outputs)
             rows.append(row)
             print(f"{row.robots:>7} {row.steps:>6} {row.wall_s:>8.2f} "
                   f"{row.steps / row.wall_s:>8.0f} {row.real_time_factor:>12.1f} "
-                  f"{row.stepping_factor:>11.1f} {row.peak_rss_mb:>8.0f} {row.collisions:>10}",
-                  flush=True)
+                  f"{row.stepping_factor:>11.1f} {row.peak_rss_mb:>8.0f} {row.collisions:>10}"
+                  + (f" {row.recording_mb:>12.1f}" if outputs else ""), flush=True)
     if plot_path is not None:
         plot(rows, plot_path)
         print(f"wrote {plot_path}")
@@ -138,9 +149,13 @@ def main() -> None:
     parser.add_argument("--shape", choices=("grid", "ring", "random-geometric", "shape"),
                         default="grid")
     parser.add_argument("--record-every", type=int, default=10)
+    parser.add_argument("--obstacles", type=int, default=3)
+    parser.add_argument("--outputs", action="store_true",
+                        help="the default command: figures and the bounded recording too")
     parser.add_argument("--plot", type=Path, default=None)
     args = parser.parse_args()
-    run(tuple(args.robots), args.duration, args.shape, args.record_every, args.plot)
+    run(tuple(args.robots), args.duration, args.shape, args.record_every, args.plot,
+        args.obstacles, args.outputs)
 
 
 if __name__ == "__main__":

@@ -486,11 +486,13 @@ def test_the_figure_child_draws_what_this_process_would_and_is_stopped_when_disc
     from orchestrator.outputs.results import FigureDrawer
     s = load_scenario(CONFIGS / "paper-3-line.yaml", ["duration=3"])
     arrays = simulate(s).arrays()
-    drawer = FigureDrawer.start(s, arrays)
+    drawer = FigureDrawer.start()
     assert drawer is not None
+    drawer.draw(s, arrays)
     assert drawer.result() == render_figures(s, arrays)
     assert drawer.result() is None                      # already waited for
-    again = FigureDrawer.start(s, arrays)
+    again = FigureDrawer.start()
+    again.draw(s, arrays)
     again.discard()                                     # killed mid-drawing, waited for
     assert again.reaped and again.result() is None
     with pytest.raises(ChildProcessError):

@@ -45,13 +45,19 @@ def sim(args: argparse.Namespace) -> int:
     print_warnings(s)
     out = args.out or default_run_folder(s.name, args.overrides)
     folder = RunFolder.open(out, estimated_trajectory_bytes(s) // args.record_every)
-    trajectory = simulate(s, record_every=args.record_every)
-    arrays = trajectory.arrays()
-    # a child draws the figures while this process writes the metrics, the run folder and
-    # the recording (two cores)
+    # a child loads the plotting code while this process simulates, then draws the figures
+    # while this one writes the metrics, the run folder and the recording (two cores)
     from orchestrator.outputs.results import FigureDrawer
-    drawing = FigureDrawer.start(s, arrays) if not (args.no_figures or args.no_recording) \
-        else None
+    drawing = FigureDrawer.start() if not (args.no_figures or args.no_recording) else None
+    try:
+        trajectory = simulate(s, record_every=args.record_every)
+    except BaseException:
+        if drawing is not None:
+            drawing.discard()
+        raise
+    arrays = trajectory.arrays()
+    if drawing is not None:
+        drawing.draw(s, arrays)
     metrics = compute_metrics(s, arrays, trajectory.wall_s, trajectory.running)
     if args.record_every > 1:
         metrics["recorded_every_steps"] = args.record_every

@@ -304,50 +304,69 @@ def write_outputs(run_dir: str | Path, scenario: Scenario, arrays: dict[str, np.
 
 
 class FigureDrawer:
-    """A forked child that draws the figures of a finished run while this process writes the
-    run folder and the recording (two cores). It is forked once the run is done, so it reads
-    the run's arrays where they are (the pages are shared until written, and neither process
-    writes them): nothing is copied or sent but the PNG bytes it gives back. `result()` gives
-    them (None: the child failed; the figures are then drawn here, so an error is raised where
-    it happens)."""
+    """A forked child that loads the plotting code at once and draws the figures as soon as it
+    is given the run (`draw`), so importing matplotlib and drawing overlap the simulation, the
+    run folder and the recording in this process (two cores). The arrays go down a pipe one at
+    a time from where they are (`numpy.lib.format.write_array`: no copy in this process, one
+    in the child, as drawing from shared pages would touch anyway). `result()` gives the PNG
+    bytes (None: the child failed; the figures are then drawn here, so an error is raised
+    where it happens)."""
 
-    def __init__(self, pid: int, from_child: int) -> None:
+    def __init__(self, pid: int, to_child: int, from_child: int) -> None:
         self.pid = pid
+        self.to_child = to_child
         self.from_child = from_child
+        self.given = False
         self.reaped = False
 
     @classmethod
-    def start(cls, scenario: Scenario, arrays: dict[str, np.ndarray]) -> "FigureDrawer | None":
+    def start(cls) -> "FigureDrawer | None":
         """None where a fork is not safe: without fork, or with another thread in this
         process (a fork copies only the calling thread; a Zenoh session's threads could hold
         locks the child would wait on forever)."""
         import threading
         if not hasattr(os, "fork") or threading.active_count() != 1:
             return None
+        down_read, down_write = os.pipe()
         up_read, up_write = os.pipe()
         pid = os.fork()
-        if pid == 0:               # the child: draw, send, leave
+        if pid == 0:               # the child: load, wait for the run, draw, send, leave
             code = 1
             try:
-                import pickle
-
+                os.close(down_write)
                 os.close(up_read)
                 from orchestrator.outputs.figures import render_figures
-                payload = pickle.dumps(render_figures(scenario, arrays))
-                view = memoryview(payload)
-                while view:
-                    view = view[os.write(up_write, view):]
-                code = 0
+                with os.fdopen(down_read, "rb") as pipe:
+                    given = _read_run(pipe)       # EOF without data: the parent gave up
+                if given is not None:
+                    _send(up_write, render_figures(*given))
+                    code = 0
             finally:
                 os._exit(code)
+        os.close(down_read)
         os.close(up_write)
-        return cls(pid, up_read)
+        return cls(pid, down_write, up_read)
+
+    def draw(self, scenario: Scenario, arrays: dict[str, np.ndarray]) -> None:
+        import pickle
+        try:
+            with os.fdopen(self.to_child, "wb") as pipe:
+                pickle.dump((scenario, list(arrays)), pipe)
+                stream = _Writable(pipe)   # numpy writes a real file with tofile, unbuffered
+                for array in arrays.values():
+                    np.lib.format.write_array(stream, np.asanyarray(array), allow_pickle=False)
+        except OSError:            # the child is gone; `result` says None
+            pass
+        self.given = True
 
     def result(self) -> dict[str, bytes] | None:
         """The figures drawn, or None (the child failed, or was already waited for: `result`
         and `discard` may each come after the other, on an error path)."""
         import pickle
         if self.reaped:
+            return None
+        if not self.given:
+            self.discard()
             return None
         fd, self.from_child = self.from_child, -1      # closed by the `with`, whatever comes
         with os.fdopen(fd, "rb") as pipe:
@@ -372,11 +391,49 @@ class FigureDrawer:
             os.kill(self.pid, signal.SIGKILL)
         except ProcessLookupError:
             pass
-        if self.from_child >= 0:
-            os.close(self.from_child)
-            self.from_child = -1
+        for fd in ((self.from_child,) if self.given else (self.to_child, self.from_child)):
+            if fd >= 0:
+                try:
+                    os.close(fd)
+                except OSError:
+                    pass
+        self.from_child = self.to_child = -1
         os.waitpid(self.pid, 0)
         self.reaped = True
+
+
+def _read_run(pipe: Any) -> tuple[Scenario, dict[str, np.ndarray]] | None:
+    """What `FigureDrawer.draw` sent (None: nothing, the parent gave up)."""
+    import pickle
+    try:
+        scenario, keys = pickle.load(pipe)
+    except EOFError:
+        return None
+    stream = _Readable(pipe)        # numpy reads a real file with fromfile, which seeks
+    return scenario, {key: np.lib.format.read_array(stream, allow_pickle=False)
+                      for key in keys}
+
+
+class _Readable:
+    """A pipe as numpy's `read_array` reads a stream that is no file: with `read` only."""
+
+    def __init__(self, pipe: Any) -> None:
+        self.read = pipe.read
+
+
+class _Writable:
+    """A pipe as numpy's `write_array` writes a stream that is no file: with `write` only (in
+    chunks of the array, through the pipe's buffer, in order with what came before)."""
+
+    def __init__(self, pipe: Any) -> None:
+        self.write = pipe.write
+
+
+def _send(fd: int, figures: dict[str, bytes]) -> None:
+    import pickle
+    view = memoryview(pickle.dumps(figures))
+    while view:
+        view = view[os.write(fd, view):]
 
 
 # --- where a run writes ----------------------------------------------------------------------
