@@ -177,3 +177,30 @@ def test_the_transition_of_a_large_fleet_counts_the_robots_avoiding(big_run) -> 
     assert "robots avoiding ($h > 0$)" in legend and not set(legend) & set(s.robot_ids)
     assert any(text.startswith("never avoided: ") and f"of {len(s.robots)} robots" in text
                for text in legend), legend
+
+
+@pytest.mark.parametrize("robots, duration", [(10, None), (1000, 5.0), (10_000, 1.0)])
+def test_the_memory_estimate_is_within_half_again_of_the_peak(tmp_path, robots: int,
+                                                               duration: float | None) -> None:
+    """What `fleet check` says a run needs, against the peak resident memory `fleet sim`
+    reaches with its default outputs (its own, or its figure child's)."""
+    import os
+    from protocol.scenario.generators import scenario_yaml
+    if duration is None:
+        config = CONFIGS / "paper-10-agents.yaml"
+    else:
+        config = tmp_path / "ring.yaml"
+        config.write_text(scenario_yaml(_ring_data(robots, duration)))
+    checked = subprocess.run([sys.executable, "-m", "orchestrator.cli", "check", str(config)],
+                             cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert checked.returncode == 0, checked.stderr
+    said = re.search(r"a run needs ~([\d.]+) (MB|GB)", checked.stdout)
+    assert said, checked.stdout
+    estimate = float(said.group(1)) * (1e6 if said.group(2) == "MB" else 1e9)
+    child = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", "sim", str(config),
+                              "--out", str(tmp_path / "run"), "--quiet"], cwd=ROOT,
+                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    _, status, usage = os.wait4(child.pid, 0)
+    assert os.waitstatus_to_exitcode(status) == 0, child.stderr.read()
+    peak = usage.ru_maxrss * 1024               # the largest of the command and its child
+    assert peak / 1.5 <= estimate <= 1.5 * peak, (estimate, peak)

@@ -229,18 +229,27 @@ def test_trajectory_estimate_is_the_size_of_the_recorded_arrays() -> None:
 
 
 def test_memory_estimate_grows_with_robots_times_steps() -> None:
+    from protocol.scenario.preflight import PROCESS_BYTES
     s = load_scenario(CONFIGS / "paper-4-agents.yaml")     # 4 robots, 8000 steps, 1 column
     m = run_memory(s)
     assert m.trajectory == 8000 * 4 * 121 + 8000 * 32
-    assert m.peak == 2 * m.trajectory + 8000 * 4 * (3 * 16 + 3)
+    assert m.peak == PROCESS_BYTES + m.trajectory + 8000 * 4 * (3 * 16 + 3)
+    assert m.outputs == 0
     more = run_memory(dataclasses.replace(s, robots=s.robots * 3))   # sizes only are read
     # 3 times the robots: 3 times the metrics' memory, not 9
-    assert more.peak - 2 * more.trajectory == 3 * (m.peak - 2 * m.trajectory)
+    assert more.peak - more.trajectory == 3 * (m.peak - m.trajectory) - 2 * PROCESS_BYTES
     thin = run_memory(s, record_every=10)       # fleet sim --record-every 10, no faults
     assert thin.trajectory == 800 * 4 * 121 + 800 * 32
-    assert thin.peak < m.peak / 9
+    # a tenth of the rows, held twice (the kept rows and their copy as they are written)
+    assert thin.peak - PROCESS_BYTES < (m.peak - PROCESS_BYTES) / 4
     longer = run_memory(parse_scenario({**scenario_to_dict(s), "duration": 400.0}))
-    assert longer.peak == 2 * m.peak
+    assert longer.peak - PROCESS_BYTES == 2 * (m.peak - PROCESS_BYTES)
+    # the outputs: the recording by its points, the figures in this process or a child's
+    recorded = run_memory(s, recording_points=1_000_000)
+    drawn = run_memory(s, recording_points=1_000_000, figures=True)
+    child = run_memory(s, recording_points=1_000_000, figures=True, figure_child=True)
+    assert m.peak < recorded.peak == child.peak < drawn.peak
+    assert drawn.outputs == drawn.peak - m.peak
 
 
 def test_memory_problem_says_the_estimate_the_budget_and_the_ways_out() -> None:
@@ -277,14 +286,19 @@ def test_cli_refuses_a_run_that_does_not_fit_and_check_reports_the_estimate(
     config = str(CONFIGS / "paper-3-line.yaml")
     check = _fleet("check", config)
     assert check.returncode == 0
-    assert "trajectory ~711 kB (a run needs ~1.7 MB)" in check.stdout
-    for command in ("sim", "run"):
+    assert "trajectory ~711 kB (a run needs ~308 MB with the default recording and figures)" \
+        in check.stdout
+    # fleet sim draws its figures in a child: the larger process is this one, with the
+    # recording; fleet run draws them after the recording, in the same process
+    for command, needs, extra in (("sim", "308 MB", ()), ("run", "378 MB", ()),
+                                  ("sim", "161 MB", ("--no-recording", "--no-figures"))):
         result = _fleet(command, config, "--max-memory", "0.001", "--out",
-                        str(tmp_path / command))
+                        str(tmp_path / command), *extra)
         assert result.returncode == 2, result.stderr
-        assert (f"paper-3-line.yaml: a run needs about 1.7 MB of memory (trajectory 711 kB"
-                in result.stderr)
+        assert (f"paper-3-line.yaml: a run needs about {needs} of memory (trajectory 711 kB"
+                in result.stderr), result.stderr
         assert "but 1 MB is --max-memory" in result.stderr
+        assert ("fewer outputs (--no-recording, --no-figures)" in result.stderr) == (not extra)
         assert not (tmp_path / command).exists()
 
 

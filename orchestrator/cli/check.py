@@ -29,11 +29,14 @@ def check(args: argparse.Namespace) -> int:
     if is_experiment_file(args.config):
         return _check_experiment(args)
     s = load_scenario(args.config, args.overrides)
-    memory = run_memory(s)
+    from orchestrator.outputs.recording_plan import plan_recording
+    points = plan_recording(len(s.robots), s.steps, len(s.edges), s.dt).points
+    memory = run_memory(s, recording_points=points, figures=True, figure_child=True)
     print(f"{args.config}: ok: {s.name}: {len(s.robots)} robots, leader {s.leader}, "
           f"{len(s.edges)} edges, {len(s.obstacles)} obstacles, {s.steps} steps of "
           f"{s.dt * 1000:g} ms, sensing {s.sensing.mode}, trajectory "
-          f"~{format_bytes(memory.trajectory)} (a run needs ~{format_bytes(memory.peak)})")
+          f"~{format_bytes(memory.trajectory)} (a run needs ~{format_bytes(memory.peak)} "
+          f"with the default recording and figures)")
     print_warnings(s)
     return 0
 

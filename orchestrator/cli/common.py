@@ -88,6 +88,20 @@ def default_run_folder(name: str, overrides: list[str] | tuple[str, ...]) -> Pat
     return Path("runs") / f"{name}--{slug}"
 
 
+def recording_budget(args: argparse.Namespace) -> int | None:
+    """The recording's budget of points the arguments ask for (None: --recording full)."""
+    return None if args.recording == "full" else args.recording_points
+
+
+def planned_points(s, args: argparse.Namespace, steps: int | None = None) -> int | None:
+    """The points the recording of a run of `s` will log (None: no recording)."""
+    if args.no_recording:
+        return None
+    from orchestrator.outputs.recording_plan import plan_recording
+    return plan_recording(len(s.robots), s.steps if steps is None else steps, len(s.edges),
+                          s.dt, recording_budget(args)).points
+
+
 def write_outputs(out: Path, s, arrays, recording_id: str, args: argparse.Namespace,
                    drawing=None) -> None:
     """The recording and the figures; what the recording keeps goes into metrics.json
@@ -96,7 +110,7 @@ def write_outputs(out: Path, s, arrays, recording_id: str, args: argparse.Namesp
     from orchestrator.outputs.results import add_to_metrics, write_outputs
     plan = None
     if not args.no_recording:
-        budget = None if args.recording == "full" else args.recording_points
+        budget = recording_budget(args)
         plan = plan_recording(len(s.robots), len(arrays["t"]), len(s.edges), s.dt, budget)
         add_to_metrics(out, "recording", plan.summary(trail_steps(s.dt)))
         left_out = plan.decimated(trail_steps(s.dt))

@@ -9,7 +9,8 @@ from pathlib import Path
 from typing import Any
 
 from orchestrator.cli.common import (EXIT_CONFIG_ERROR, add_output_args, add_scenario_args,
-                                     default_run_folder, print_warnings, write_outputs)
+                                     default_run_folder, planned_points, print_warnings,
+                                     write_outputs)
 from protocol.scenario.loading import load_scenario
 
 
@@ -201,7 +202,8 @@ def run(args: argparse.Namespace) -> int:
     from protocol.shell import interrupt_on_signals
 
     s = load_scenario(args.config, args.overrides)
-    check_run_memory(s, args.max_memory, str(args.config))
+    check_run_memory(s, args.max_memory, str(args.config),
+                     recording_points=planned_points(s, args), figures=not args.no_figures)
     print_warnings(s)
     try:
         hosts = _hosts_of(args)

@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from orchestrator.cli.common import (add_output_args, add_scenario_args, default_run_folder,
-                                     print_warnings, write_outputs)
+                                     planned_points, print_warnings, write_outputs)
 from protocol.scenario.errors import ScenarioError
 from protocol.scenario.loading import load_scenario
 
@@ -41,7 +41,10 @@ def sim(args: argparse.Namespace) -> int:
     s = load_scenario(args.config, args.overrides)
     if args.record_every < 1:
         raise ScenarioError("--record-every", f"must be at least 1, got {args.record_every}")
-    check_run_memory(s, args.max_memory, str(args.config), args.record_every)
+    kept = -(-s.steps // args.record_every)
+    check_run_memory(s, args.max_memory, str(args.config), args.record_every,
+                     planned_points(s, args, kept), figures=not args.no_figures,
+                     figure_child=not (args.no_figures or args.no_recording))
     print_warnings(s)
     out = args.out or default_run_folder(s.name, args.overrides)
     folder = RunFolder.open(out, estimated_trajectory_bytes(s) // args.record_every)

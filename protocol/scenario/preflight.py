@@ -181,6 +181,22 @@ def scenario_warnings(s: Scenario) -> list[str]:
 # Memory
 
 
+PROCESS_BYTES = 160_000_000
+"""A `fleet sim` process before it holds a run: Python, numpy, numba and the compiled kernels,
+PyYAML (a 4-robot run without outputs peaks at 166 MB)."""
+RECORDING_BYTES = 100_000_000
+"""Rerun loaded and its recording stream set up (the 4-robot run's recording adds 113 MB with
+0.4 million points)."""
+RECORDING_POINT_BYTES = 40
+"""Per logged point of the recording: the arrays handed to Rerun, its own copies and the
+encoded stream (24-50 bytes a point measured, from 4 to 10,000 robots)."""
+FIGURE_BYTES = 70_000_000
+"""matplotlib loaded and a figure drawn (the figures add 44-82 MB)."""
+FIGURE_ROW_BYTES = 48
+"""Per robot and step while a figure is drawn: a consensus error [T,N,2] and a few [T,N]
+reductions."""
+
+
 @dataclass(frozen=True)
 class RunMemory:
     """What a run of a scenario holds in memory, estimated from its sizes [bytes]."""
@@ -190,15 +206,24 @@ class RunMemory:
     cmd (2 each), h and clearance (1 each) as float64 and `live` as bool; per step t, the
     reference (2) and exact_rounds."""
     peak: int
-    """The largest amount held at once: the trajectory twice (the engine's arrays and a copy:
-    its histories, or the one read back from the world), and the larger of the metrics'
-    temporaries (a few arrays per robot and step: contacts are counted step by step, in O(N))
-    and the range finder's beams (every robot, beam and object, one step)."""
+    """The largest amount a process of the run holds at once: the process itself, the
+    trajectory (the engine's arrays, or the ones read back from the world), the metrics'
+    temporaries (a few arrays per robot and step: contacts are counted step by step) or the
+    range finder's beams (every robot, beam and object, one step), and the outputs: the
+    recording (Rerun, and bytes per logged point) and the figures (matplotlib, and a few
+    arrays per robot and step) — in `fleet sim`, whose figures a child draws, the larger of
+    the two processes."""
+    outputs: int = 0
+    """The recording's and the figures' part of `peak`."""
 
 
-def run_memory(s: Scenario, record_every: int = 1) -> RunMemory:
-    """With `record_every` K (`fleet sim --record-every`) and no faults, the trajectory holds
-    every K-th step and the engine K steps at a time (with faults it holds every step)."""
+def run_memory(s: Scenario, record_every: int = 1, recording_points: int | None = None,
+               figures: bool = False, figure_child: bool = False) -> RunMemory:
+    """The estimate for a run of `s`, with a recording of `recording_points` logged points
+    (None: none) and the figures if `figures` (drawn by a child process of their own with
+    `figure_child`, as `fleet sim` does when it writes both). With `record_every` K (`fleet sim
+    --record-every`) and no faults, the trajectory holds every K-th step and the engine K
+    steps at a time (with faults it holds every step)."""
     n, steps = len(s.robots), s.steps
     if record_every > 1 and not s.faults and not s.process_events:
         kept = -(-steps // record_every)
@@ -206,18 +231,27 @@ def run_memory(s: Scenario, record_every: int = 1) -> RunMemory:
         trajectory = kept * n * (15 * 8 + 1) + kept * 4 * 8
         # the recorded rows, a copy when they are written, the engine's K rows and the metrics'
         # temporaries over them
-        return RunMemory(trajectory, 2 * trajectory + buffer * n * (15 * 8 + 1 + 3 * 16 + 3)
-                         + steps * 4 * 8)
-    circles = sum(isinstance(o, CircleObstacle) for o in s.obstacles)
-    polygons = [len(o.vertices) for o in s.obstacles if isinstance(o, PolygonObstacle)]
-    trajectory = steps * n * (15 * 8 + 1) + steps * 4 * 8   # 15 floats: cmd_applied too
-    # compute_metrics: the command changes |diff(cmd_applied)| and their selection after
-    # start-up (float [T,N,2] each), the jump masks (bool [T,N]); contacts take O(N) a step
-    metrics = steps * n * (3 * 16 + 3)
-    scan = 0
-    if s.sensing.mode == "range_finder":
-        scan = 48 * n * s.sensing.beams * (n + circles + sum(polygons))
-    return RunMemory(trajectory, 2 * trajectory + max(metrics, scan))
+        held = 2 * trajectory + buffer * n * (15 * 8 + 1 + 3 * 16 + 3) + steps * 4 * 8
+        rows = kept
+    else:
+        circles = sum(isinstance(o, CircleObstacle) for o in s.obstacles)
+        polygons = [len(o.vertices) for o in s.obstacles if isinstance(o, PolygonObstacle)]
+        trajectory = steps * n * (15 * 8 + 1) + steps * 4 * 8   # 15 floats: cmd_applied too
+        # compute_metrics: the command changes |diff(cmd_applied)| and their selection after
+        # start-up (float [T,N,2] each), the jump masks (bool [T,N]); contacts take O(N) a step
+        metrics = steps * n * (3 * 16 + 3)
+        scan = 0
+        if s.sensing.mode == "range_finder":
+            scan = 48 * n * s.sensing.beams * (n + circles + sum(polygons))
+        held = trajectory + max(metrics, scan)
+        rows = steps
+    recording = 0 if recording_points is None else \
+        RECORDING_BYTES + RECORDING_POINT_BYTES * recording_points
+    drawing = FIGURE_BYTES + FIGURE_ROW_BYTES * rows * n if figures else 0
+    main = PROCESS_BYTES + held + recording + (0 if figure_child else drawing)
+    child = PROCESS_BYTES + trajectory + drawing if figures and figure_child else 0
+    peak = max(main, child)
+    return RunMemory(trajectory, peak, peak - PROCESS_BYTES - held)
 
 
 def format_bytes(count: float) -> str:
@@ -234,11 +268,14 @@ def memory_problem(s: Scenario, memory: RunMemory, budget: int | None,
     if budget is None or memory.peak <= budget:
         return None
     where = "--max-memory" if budget_given else "available on this machine"
+    outputs = (f"; the recording and the figures {format_bytes(memory.outputs)}"
+               if memory.outputs else "")
+    ways = "a shorter duration, a larger dt, fewer robots or fewer outputs (--no-recording, " \
+        "--no-figures)" if memory.outputs else "a shorter duration, a larger dt or fewer robots"
     return (f"a run needs about {format_bytes(memory.peak)} of memory (trajectory "
             f"{format_bytes(memory.trajectory)}: {len(s.robots)} robots x {s.steps} steps, and "
-            f"the metrics grow with robots x steps) but {format_bytes(budget)} is "
-            f"{where}; use a shorter duration, a larger dt or fewer robots, or pass "
-            "--max-memory GB to allow more")
+            f"the metrics grow with robots x steps{outputs}) but {format_bytes(budget)} is "
+            f"{where}; use {ways}, or pass --max-memory GB to allow more")
 
 
 def available_memory(meminfo: Path = Path("/proc/meminfo"),
@@ -268,10 +305,11 @@ def available_memory(meminfo: Path = Path("/proc/meminfo"),
 
 
 def check_run_memory(s: Scenario, max_memory_gb: float | None, source: str,
-                     record_every: int = 1) -> RunMemory:
+                     record_every: int = 1, recording_points: int | None = None,
+                     figures: bool = False, figure_child: bool = False) -> RunMemory:
     """Refuse (ScenarioError) a run that would not fit: in `max_memory_gb` if given, else in
-    the available memory; returns the estimate."""
-    memory = run_memory(s, record_every)
+    the available memory; returns the estimate (`run_memory`'s arguments)."""
+    memory = run_memory(s, record_every, recording_points, figures, figure_child)
     budget = int(max_memory_gb * 1e9) if max_memory_gb is not None else available_memory()
     problem = memory_problem(s, memory, budget, budget_given=max_memory_gb is not None)
     if problem:
