@@ -497,3 +497,37 @@ def test_the_figure_child_draws_what_this_process_would_and_is_stopped_when_disc
     assert again.reaped and again.result() is None
     with pytest.raises(ChildProcessError):
         os.waitpid(again.pid, os.WNOHANG)
+
+
+def test_the_figure_child_dies_with_its_parent(tmp_path) -> None:
+    """A fleet sim killed outright (SIGKILL, or out of memory) leaves no figure child drawing."""
+    script = tmp_path / "parent.py"
+    script.write_text(       # the child's drawing never ends: only its parent's end stops it
+        "import os, sys, time\n"
+        f"sys.path.insert(0, {str(ROOT)!r})\n"
+        "import numpy as np\n"
+        "import orchestrator.outputs.figures as figures\n"
+        "figures.render_figures = lambda *run: time.sleep(3600)\n"
+        "from orchestrator.outputs.results import FigureDrawer\n"
+        "drawer = FigureDrawer.start()\n"
+        "drawer.draw(None, {'t': np.zeros(3)})\n"
+        "print(drawer.pid, flush=True)\n"
+        "time.sleep(60)\n")
+    parent = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True)
+    child = int(parent.stdout.readline())
+    parent.kill()
+    parent.wait(10)
+
+    def gone() -> bool:
+        try:
+            state = Path(f"/proc/{child}/stat").read_text().split()[2]
+        except FileNotFoundError:
+            return True
+        return state == "Z"
+    try:
+        wait_for(gone, 10, "the figure child's end")
+    finally:
+        try:
+            os.kill(child, signal.SIGKILL)
+        except ProcessLookupError:
+            pass

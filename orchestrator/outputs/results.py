@@ -329,10 +329,12 @@ class FigureDrawer:
             return None
         down_read, down_write = os.pipe()
         up_read, up_write = os.pipe()
+        parent = os.getpid()
         pid = os.fork()
         if pid == 0:               # the child: load, wait for the run, draw, send, leave
             code = 1
             try:
+                _die_with(parent)
                 os.close(down_write)
                 os.close(up_read)
                 from orchestrator.outputs.figures import render_figures
@@ -400,6 +402,20 @@ class FigureDrawer:
         self.from_child = self.to_child = -1
         os.waitpid(self.pid, 0)
         self.reaped = True
+
+
+def _die_with(parent: int) -> None:
+    """This process is killed when `parent` ends, however it ends (a SIGKILLed or out of
+    memory parent left its figure child drawing for minutes). Linux; elsewhere the child still
+    leaves when the pipe to its parent closes."""
+    import ctypes
+    import signal
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)     # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return
+    if os.getppid() != parent:          # it went before prctl took effect
+        os._exit(1)
 
 
 def _read_run(pipe: Any) -> tuple[Scenario, dict[str, np.ndarray]] | None:
