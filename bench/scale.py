@@ -101,7 +101,7 @@ def plot(rows: list[Row], path: Path) -> None:
               label="ARGoS (C++, threads, physics): as published, not measured here")
     ax.annotate("ARGoS, ~10,000 wheeled robots:\nPinciroli et al., Swarm Intelligence 2012,\n"
                 "on the authors' machine", (ARGOS_ROBOTS, ARGOS_REAL_TIME_FACTOR),
-                xytext=(-8, -34), textcoords="offset points", ha="right", va="top", fontsize=7,
+                xytext=(-30, 2), textcoords="offset points", ha="right", va="center", fontsize=7,
                 color="dimgrey", arrowprops={"arrowstyle": "-", "color": "lightgrey"})
     ax.axhline(1.0, color="grey", lw=0.8)
     ax.text(n[0], 1.08, "real time", color="grey", fontsize=8)
