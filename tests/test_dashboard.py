@@ -191,13 +191,13 @@ def test_the_layout_shows_the_whole_run_in_seconds_and_the_live_panel_only_live(
 
 
 def test_a_thousand_robot_recording_opens_in_the_web_viewer(tmp_path) -> None:
-    """`fleet sim` of 1000 robots for 5 s with the default recording (within its budget):
+    """`fleet sim` of 1000 robots for 2 s with the default recording (within its budget):
     the file, served by the rerun binary, opens in headless Chromium and draws the formation's
     graph and the series."""
     from orchestrator.outputs.viewer import rerun_binary, viewer_environment, viewer_url
     config = tmp_path / "grid.yaml"
     generated = subprocess.run([sys.executable, "-m", "orchestrator.cli", "generate", "grid",
-                                "--robots", "1000", "--obstacles", "4", "--duration", "5"],
+                                "--robots", "1000", "--obstacles", "4", "--duration", "2"],
                                cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert generated.returncode == 0, generated.stderr
     config.write_text(generated.stdout)

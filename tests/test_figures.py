@@ -175,3 +175,27 @@ def test_fleet_report_writes_vector_figures(tmp_path, fmt: str) -> None:
     bad = subprocess.run([sys.executable, "-m", "orchestrator.cli", "report", str(run),
                           "--dpi", "5"], cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "--dpi" in bad.stderr
+
+
+@pytest.mark.parametrize("name", list(FIGURES))
+def test_no_legend_covers_a_plot_and_the_maths_is_typeset(faulty_run, name) -> None:
+    """Every legend lies beside the plots (its box meets no axes' box once drawn), and the
+    labels that carry maths are mathtext that renders (matplotlib parses it on draw)."""
+    from matplotlib.mathtext import MathTextParser
+    s, arrays = faulty_run
+    fig = FIGURES[name](s, arrays)
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    boxes = [ax.get_window_extent(renderer) for ax in fig.axes]
+    for legend in fig.legends + [ax.get_legend() for ax in fig.axes if ax.get_legend()]:
+        box = legend.get_window_extent(renderer)
+        assert not any(box.overlaps(other) for other in boxes), (name, box)
+    texts = [fig.get_suptitle()] + [t for ax in fig.axes
+                                    for t in (ax.get_title(), ax.get_ylabel(), ax.get_xlabel())]
+    maths = [t for t in texts if t.count("$") >= 2]
+    parser = MathTextParser("agg")
+    for text in maths:
+        parser.parse(text)                   # raises on a formula mathtext cannot typeset
+    expected = {"consensus": r"\sum_j", "velocities": r"\omega", "transition": "$h$",
+                "trajectories": r"\alpha", "tracking_error": r"\alpha"}[name]
+    assert any(expected in t for t in maths), (name, maths)

@@ -481,22 +481,39 @@ def test_the_world_saves_a_whole_trajectory_or_says_why_not(tmp_path) -> None:
 
 
 def test_the_figure_child_draws_what_this_process_would_and_is_stopped_when_discarded(
-        ) -> None:
-    from orchestrator.outputs.figures import render_figures
-    from orchestrator.outputs.results import FigureDrawer
-    s = load_scenario(CONFIGS / "paper-3-line.yaml", ["duration=3"])
-    arrays = simulate(s).arrays()
-    drawer = FigureDrawer.start()
-    assert drawer is not None
-    drawer.draw(s, arrays)
-    assert drawer.result() == render_figures(s, arrays)
-    assert drawer.result() is None                      # already waited for
-    again = FigureDrawer.start()
-    again.draw(s, arrays)
-    again.discard()                                     # killed mid-drawing, waited for
-    assert again.reaped and again.result() is None
-    with pytest.raises(ChildProcessError):
-        os.waitpid(again.pid, os.WNOHANG)
+        tmp_path) -> None:
+    """In a process of its own: a fork is refused where other threads run (as in this one)."""
+    script = tmp_path / "draw.py"
+    script.write_text(
+        "import os, sys, threading\n"
+        f"sys.path.insert(0, {str(ROOT)!r})\n"
+        "from engine.runner import simulate\n"
+        "from orchestrator.outputs.figures import render_figures\n"
+        "from orchestrator.outputs.results import FigureDrawer\n"
+        "from protocol.scenario.loading import load_scenario\n"
+        f"s = load_scenario({str(LINE)!r}, ['duration=3'])\n"
+        "arrays = simulate(s).arrays()\n"
+        "drawer = FigureDrawer.start()\n"
+        "drawer.draw(s, arrays)\n"
+        "assert drawer.result() == render_figures(s, arrays), 'figures differ'\n"
+        "assert drawer.result() is None                      # already waited for\n"
+        "again = FigureDrawer.start()\n"
+        "again.draw(s, arrays)\n"
+        "again.discard()                                     # killed mid-drawing, waited for\n"
+        "assert again.reaped and again.result() is None\n"
+        "try:\n"
+        "    os.waitpid(again.pid, os.WNOHANG)\n"
+        "    raise AssertionError('the child was not waited for')\n"
+        "except ChildProcessError:\n"
+        "    pass\n"
+        "threading.Thread(target=lambda: None).start()\n"
+        "busy = threading.Thread(target=threading.Event().wait, daemon=True)\n"
+        "busy.start()\n"
+        "assert FigureDrawer.start() is None, 'forked beside another thread'\n"
+        "print('ok')\n")
+    done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 0 and done.stdout.strip() == "ok", done.stderr
 
 
 def test_the_figure_child_dies_with_its_parent(tmp_path) -> None:
