@@ -179,23 +179,13 @@ def test_the_transition_of_a_large_fleet_counts_the_robots_avoiding(big_run) -> 
                for text in legend), legend
 
 
-@pytest.fixture(scope="module")
-def compiled_kernels(tmp_path_factory) -> None:
-    """A first run compiles numba's kernels (in a fresh clone: their cache is keyed by the
-    source's path), which takes far more memory than a run: the estimate is of a run."""
-    warm = subprocess.run([sys.executable, "-m", "orchestrator.cli", "sim",
-                           str(CONFIGS / "paper-3-line.yaml"), "--set", "duration=0.5",
-                           "--out", str(tmp_path_factory.mktemp("warm") / "run"), "--quiet"],
-                          cwd=ROOT, capture_output=True, text=True, timeout=300)
-    assert warm.returncode == 0, warm.stderr
-
-
 @pytest.mark.parametrize("robots, duration", [(10, None), (1000, 5.0), (10_000, 1.0)])
 def test_the_memory_estimate_is_within_half_again_of_the_peak(tmp_path, robots: int,
-                                                               duration: float | None,
-                                                               compiled_kernels) -> None:
+                                                               duration: float | None) -> None:
     """What `fleet check` says a run needs, against the peak resident memory `fleet sim`
-    reaches with its default outputs (its own, or its figure child's)."""
+    reaches with its default outputs (its own, or its figure child's). A first run of the same
+    file compiles whatever numba has not cached (in a fresh clone: their cache is keyed by the
+    source's path), which takes far more memory than a run: the estimate is of a run."""
     import os
     from protocol.scenario.generators import scenario_yaml
     if duration is None:
@@ -209,6 +199,10 @@ def test_the_memory_estimate_is_within_half_again_of_the_peak(tmp_path, robots: 
     said = re.search(r"a run needs ~([\d.]+) (MB|GB)", checked.stdout)
     assert said, checked.stdout
     estimate = float(said.group(1)) * (1e6 if said.group(2) == "MB" else 1e9)
+    warm = subprocess.run([sys.executable, "-m", "orchestrator.cli", "sim", str(config), "--out",
+                           str(tmp_path / "warm"), "--quiet", "--no-recording", "--no-figures"],
+                          cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert warm.returncode == 0, warm.stderr
     child = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", "sim", str(config),
                               "--out", str(tmp_path / "run"), "--quiet"], cwd=ROOT,
                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)

@@ -286,12 +286,12 @@ def test_cli_refuses_a_run_that_does_not_fit_and_check_reports_the_estimate(
     config = str(CONFIGS / "paper-3-line.yaml")
     check = _fleet("check", config)
     assert check.returncode == 0
-    assert "trajectory ~711 kB (a run needs ~308 MB with the default recording and figures)" \
+    assert "trajectory ~711 kB (a run needs ~348 MB with the default recording and figures)" \
         in check.stdout
     # fleet sim draws its figures in a child: the larger process is this one, with the
     # recording; fleet run draws them after the recording, in the same process
-    for command, needs, extra in (("sim", "308 MB", ()), ("run", "378 MB", ()),
-                                  ("sim", "161 MB", ("--no-recording", "--no-figures"))):
+    for command, needs, extra in (("sim", "348 MB", ()), ("run", "418 MB", ()),
+                                  ("sim", "201 MB", ("--no-recording", "--no-figures"))):
         result = _fleet(command, config, "--max-memory", "0.001", "--out",
                         str(tmp_path / command), *extra)
         assert result.returncode == 2, result.stderr
