@@ -22,16 +22,15 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
 import tempfile
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from protocol.measured import run_measured  # noqa: E402
 from protocol.scenario.generators import GeneratorSpec, generate, scenario_yaml  # noqa: E402
 
 ARGOS_ROBOTS = 10_000
@@ -71,19 +70,13 @@ def measure(robots: int, duration: float, shape: str, record_every: int, folder:
     if not outputs:
         command += ["--no-figures", "--no-recording", "--record-every", str(record_every)]
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    started = time.perf_counter()
-    child = subprocess.Popen(command, env=env, cwd=folder, stdout=subprocess.DEVNULL,
-                             stderr=subprocess.PIPE)
-    _, status, usage = os.wait4(child.pid, 0)
-    wall = time.perf_counter() - started
-    child.returncode = os.waitstatus_to_exitcode(status)
-    stderr = child.stderr.read().decode() if child.stderr else ""
-    if child.returncode != 0:
-        raise SystemExit(f"fleet sim of {robots} robots failed: {stderr}")
+    measured = run_measured(command, cwd=folder, env=env)   # the peak of the run, not of this
+    if measured.returncode != 0:
+        raise SystemExit(f"fleet sim of {robots} robots failed: {measured.stderr}")
     metrics = json.loads((out / "metrics.json").read_text())
     recording = out / "recording.rrd"
-    return Row(robots, metrics["steps"], metrics["sim_time_s"], wall, metrics["wall_s"],
-               usage.ru_maxrss / 1024, metrics["collisions"],
+    return Row(robots, metrics["steps"], metrics["sim_time_s"], measured.wall_s, metrics["wall_s"],
+               measured.peak_bytes / 2**20, metrics["collisions"],
                recording.stat().st_size / 1e6 if recording.exists() else 0.0)
 
 

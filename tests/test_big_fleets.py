@@ -18,6 +18,7 @@ from orchestrator.outputs.figures import FIGURE_ROBOTS, FIGURES
 from orchestrator.outputs.recording_plan import (DEFAULT_POINTS, ENVELOPE_ROBOTS, LABEL_ROBOTS,
                                                  MAX_SCENES, plan_recording, trail_steps)
 from orchestrator.outputs.results import write_recording_file
+from protocol.measured import run_measured
 from protocol.scenario.generators import GeneratorSpec, generate
 from protocol.scenario.loading import load_scenario, parse_scenario
 
@@ -179,6 +180,19 @@ def test_the_transition_of_a_large_fleet_counts_the_robots_avoiding(big_run) -> 
                for text in legend), legend
 
 
+def test_a_measured_peak_is_the_commands_not_the_callers() -> None:
+    """The caller holds 600 MB; a command that holds 150 MB measures as 150 MB, not 600 (a
+    child started straight from here would report this process's peak)."""
+    held = np.ones(75_000_000)                 # 600 MB, touched
+    command = [sys.executable, "-c", "import numpy; a = numpy.ones(18_750_000); a.sum()"]
+    measured = run_measured(command, timeout=120)
+    assert measured.returncode == 0, measured.stderr
+    assert 150e6 <= measured.peak_bytes <= 300e6, measured.peak_bytes
+    failing = run_measured([sys.executable, "-c", "import sys; sys.exit(3)"], timeout=60)
+    assert failing.returncode == 3
+    del held
+
+
 @pytest.mark.parametrize("robots, duration", [(10, None), (1000, 5.0), (10_000, 1.0)])
 def test_the_memory_estimate_is_within_half_again_of_the_peak(tmp_path, robots: int,
                                                                duration: float | None) -> None:
@@ -186,7 +200,6 @@ def test_the_memory_estimate_is_within_half_again_of_the_peak(tmp_path, robots: 
     reaches with its default outputs (its own, or its figure child's). A first run of the same
     file compiles whatever numba has not cached (in a fresh clone: their cache is keyed by the
     source's path), which takes far more memory than a run: the estimate is of a run."""
-    import os
     from protocol.scenario.generators import scenario_yaml
     if duration is None:
         config = CONFIGS / "paper-10-agents.yaml"
@@ -203,10 +216,10 @@ def test_the_memory_estimate_is_within_half_again_of_the_peak(tmp_path, robots: 
                            str(tmp_path / "warm"), "--quiet", "--no-recording", "--no-figures"],
                           cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert warm.returncode == 0, warm.stderr
-    child = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", "sim", str(config),
-                              "--out", str(tmp_path / "run"), "--quiet"], cwd=ROOT,
-                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    _, status, usage = os.wait4(child.pid, 0)
-    assert os.waitstatus_to_exitcode(status) == 0, child.stderr.read()
-    peak = usage.ru_maxrss * 1024               # the largest of the command and its child
+    # Measured through a small launcher: a child of this (large) pytest process would carry
+    # this process's own peak into its ru_maxrss.
+    measured = run_measured([sys.executable, "-m", "orchestrator.cli", "sim", str(config),
+                             "--out", str(tmp_path / "run"), "--quiet"], cwd=ROOT, timeout=600)
+    assert measured.returncode == 0, measured.stderr
+    peak = measured.peak_bytes                  # the largest of the command and its child
     assert peak / 1.5 <= estimate <= 1.5 * peak, (estimate, peak)

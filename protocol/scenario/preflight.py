@@ -183,8 +183,8 @@ def scenario_warnings(s: Scenario) -> list[str]:
 
 PROCESS_BYTES = 200_000_000
 """A `fleet sim` process before it holds a run: Python, numpy, numba and the compiled kernels,
-PyYAML (a 4-robot run without outputs peaks at 166-223 MB, from one installation to another:
-the more numba has cached, the more it loads)."""
+PyYAML (a 4-robot run without outputs peaks at about 170 MB, measured with
+`protocol.measured`)."""
 RECORDING_BYTES = 100_000_000
 """Rerun loaded and its recording stream set up (the 4-robot run's recording adds 113 MB with
 0.4 million points)."""
