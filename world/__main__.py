@@ -18,19 +18,28 @@ def build_parser(prog: str = "fleet world") -> argparse.ArgumentParser:
     parser.add_argument("--pace", type=float, default=0.0, metavar="X",
                         help="lockstep: step at most X times real time (default 0: as fast as "
                              "it can)")
+    parser.add_argument("--bodies", choices=("simulated", "ros2"), default="simulated",
+                        help="who moves the robots: the world's own unicycles (default), or "
+                             "robots over ROS 2 (odometry in, velocity commands out; needs "
+                             "the [ros2] extra)")
     add_process_args(parser)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.bodies == "ros2":
+        from world.ros2_node import ros2_missing
+        if (missing := ros2_missing()) is not None:
+            print(f"world: error: {missing}", file=sys.stderr)
+            return 2
     from protocol.shell import leave_when_orphaned
     leave_when_orphaned()
     from protocol.shell import run_process
     from world.process import main_world
     return run_process("world", args, lambda s, transport: main_world(
         s, args.run, transport, args.out, args.realtime, args.start_timeout, args.frames,
-        args.pace),
+        args.pace, args.bodies),
         direct=not args.realtime)
 
 

@@ -43,6 +43,7 @@ from protocol.shell import (ORCHESTRATOR_GRACE_S, cpu_s, deferred_interrupts, fa
 from protocol.wire import keys
 from protocol.wire.messages import Command, Round, Sense, Stats
 from world import compiled, kinematics, sensing
+from world.bodies import Bodies, Measured, SimulatedBodies
 from world.clock import LockstepWorldClock, RealtimeWorldClock, RunAborted
 from world.inbox import WorldInbox
 from world.process_faults import ProcessFaults
@@ -50,6 +51,9 @@ from world.recorder import Recorder
 from world.reports import Reports, age_percentiles_ms, percentiles_ms
 
 Clock = LockstepWorldClock | RealtimeWorldClock
+
+BODIES_MOVED = object()
+"""Put in the inbox by a backend whose bodies reported while the world waits for them."""
 
 STOP_WAIT_S = 5.0
 """After the run, how long the world waits for the orchestrator's stop before leaving."""
@@ -69,9 +73,11 @@ class World:
     """The world process's state and its step; the clock's `WorldPort`."""
 
     def __init__(self, s: Scenario, run: str, transport: Transport, clock: Clock,
-                 stage: ReceivingStage, frames: bool = False) -> None:
+                 stage: ReceivingStage, frames: bool = False,
+                 bodies: Bodies | None = None) -> None:
         """`clock`: lockstep or realtime (`world.clock`); `stage`: the receiving stage the
-        commands pass through (faults act there)."""
+        commands pass through (faults act there); `bodies`: who moves the robots
+        (`world.bodies`: the world's own unicycles unless told otherwise)."""
         self.s = s
         self.run = run
         self.transport = transport
@@ -87,6 +93,9 @@ class World:
         self.limits = (s.limits.v_max or math.inf, s.limits.omega_max or math.inf)
         self.pose = np.array([r.pose for r in s.robots], dtype=float)
         self.recorder = Recorder(s.steps, self.n)
+        self.bodies: Bodies = bodies if bodies is not None else SimulatedBodies()
+        self.measured = Measured()
+        """What the bodies said of the current step (no sensing to a robot without a pose)."""
         self.faults = ProcessFaults(s, run, transport, clock.blocking)
         self.members = self.faults.members
         self.current_step = 0
@@ -152,6 +161,8 @@ class World:
     # --- the clock's port ---------------------------------------------------------------------
 
     def take(self, item: Sample | LivelinessChange | None) -> list[Command]:
+        if item is BODIES_MOVED:
+            return []
         return self.inbox.take(item)
 
     def poll(self, timeout: float) -> Any:
@@ -253,6 +264,7 @@ class World:
             for k in range(self.s.steps):
                 self.current_step = self.inbox.step = k
                 self.clock.process_faults(self, k)
+                self.measure(k)
                 t0 = time.perf_counter()
                 self.sense(k)
                 self.sensed_at = time.monotonic()
@@ -267,6 +279,18 @@ class World:
         finally:
             self.loop_cpu_s = cpu_s() - cpu_from
         self.wall_s = time.perf_counter() - started
+
+    def measure(self, k: int) -> None:
+        """Step k's poses from the bodies; a body silent too long is a lost robot."""
+        self.measured = self.bodies.measure(
+            k, self.pose, not self.clock.realtime, lambda i: not self.members.is_lost(i),
+            lambda: self.take(self.transport.poll(0.5)))
+        for i in sorted(self.measured.silent):
+            why = self.bodies.silence(i)
+            if self.s.on_robot_loss.action == "abort":
+                raise RunAborted(f"{self.ids[i]} was lost: {why}")
+            print(f"world: {self.ids[i]}: {why}", flush=True)
+            self.lose(i)
 
     def sense(self, k: int) -> None:
         """Control points, ground-truth clearance and every robot's sensing at step k."""
@@ -294,8 +318,9 @@ class World:
         # as Python floats and bools once (the same values), not one numpy scalar at a time
         rows = zip(self.ids, self.pose.tolist(), offset.tolist(), inside.tolist(),
                    sigma.tolist(), valid.tolist())
+        no_pose = self.measured.stale
         for i, (rid, (x, y, theta), (ox, oy), inside_i, sigma_i, valid_i) in enumerate(rows):
-            if i in lost:
+            if i in lost or i in no_pose:
                 continue
             pub = self.sense_pub[rid]
             pub.put(Sense(keys.WORLD, pub.next_seq(), now, k, t, (x, y, theta), (ox, oy),
@@ -326,7 +351,8 @@ class World:
             commands = np.array([self.applied_command(k, i) for i in range(self.n)])
         else:                           # every command as delivered at this step
             commands = self.recorder.cmd[k]
-        compiled.move_all(self.pose, commands, *self.limits, self.s.dt, self.recorder.cmd_applied[k])
+        self.bodies.apply(k, self.pose, commands, self.limits, self.s.dt,
+                          self.recorder.cmd_applied[k])
 
     def stats(self) -> dict[str, Any]:
         clock = self.clock.stats()
@@ -342,6 +368,7 @@ class World:
                 "commands_corrupted": self.stage.counts["corrupted"], "events": self.faults.events,
                 "faults_on_received": self.stage.stats(),
                 "command_age_ms": age_percentiles_ms(self.inbox.command_ages),
+                **({"bodies": self.bodies.stats()} if self.bodies.name != "simulated" else {}),
                 **self.transport.counters()}
 
 
@@ -354,15 +381,18 @@ def wait_until_started(world: World, timeout: float) -> None:
     while not world.control.started:
         if world.control.stop_requested:
             raise RunAborted("stop requested before the start")
+        unheard = world.bodies.unheard()
         if not ready_declared and time.monotonic() > deadline:    # ready: held is fine
             missing = sorted(set(world.ids) - world.alive)
+            silent = f"; {', '.join(unheard)}" if unheard else ""
             raise RunAborted(f"not started after {timeout:.0f} s (not connected: "
-                             f"{', '.join(missing) or 'none'})")
+                             f"{', '.join(missing) or 'none'}{silent})")
         if keys.ORCHESTRATOR not in world.alive and \
                 time.monotonic() - began > ORCHESTRATOR_GRACE_S:
             raise RunAborted(f"the orchestrator is not there (not seen in "
                              f"{ORCHESTRATOR_GRACE_S:.0f} s)")
-        if not ready_declared and {keys.ORCHESTRATOR, *world.ids} <= world.alive:
+        if not ready_declared and {keys.ORCHESTRATOR, *world.ids} <= world.alive and \
+                not unheard:
             world.transport.declare_token(keys.ready(world.run, keys.WORLD))
             ready_declared = True
         world.take(world.transport.poll(0.05))
@@ -381,15 +411,40 @@ def wait_for_stop(world: World, timeout: float) -> None:
             return
 
 
+def make_bodies(backend: str, s: Scenario, run: str, transport: Transport) -> Bodies:
+    """`simulated` (the world's own unicycles) or `ros2` (robots over ROS 2)."""
+    if backend == "simulated":
+        return SimulatedBodies()
+    from world.ros2_bodies import Ros2Bodies
+    return Ros2Bodies(s, run, lambda: transport.inbox.put(BODIES_MOVED))  # type: ignore[arg-type]
+
+
 def main_world(s: Scenario, run: str, transport: Transport, out: Path, realtime: bool,
-               start_timeout: float, frames: bool = False, pace: float = 0.0) -> int:
+               start_timeout: float, frames: bool = False, pace: float = 0.0,
+               backend: str = "simulated") -> int:
     """Run the world; whatever ends the run (its end, an error, a stop, SIGTERM/SIGINT, a bug)
-    the trajectory of the steps done is saved. A trajectory that cannot be written is the
-    world's error, reported to the orchestrator by path and reason."""
+    the trajectory of the steps done is saved, and real bodies are stopped first of all. A
+    trajectory that cannot be written is the world's error, reported to the orchestrator by
+    path and reason."""
     clock: Clock = RealtimeWorldClock(s.dt, len(s.robots)) if realtime else LockstepWorldClock(
         s.dt / pace if pace > 0 else 0.0)
     stage = ReceivingStage(fault_schedule(s), realtime)
-    world = World(s, run, transport, clock, stage, frames)
+    bodies = make_bodies(backend, s, run, transport)
+    try:
+        world = World(s, run, transport, clock, stage, frames, bodies)
+    except BaseException:
+        bodies.stop_all()
+        bodies.close()
+        raise
+    try:
+        return _run_world(world, s, out, realtime, start_timeout)
+    finally:
+        with deferred_interrupts():
+            bodies.stop_all()
+        bodies.close()
+
+
+def _run_world(world: World, s: Scenario, out: Path, realtime: bool, start_timeout: float) -> int:
     world.journal = JournalWriter(out, list(s.robot_ids), s.dt)
     status, detail, code = "done", "", 0
     raised: BaseException | None = None
@@ -406,6 +461,7 @@ def main_world(s: Scenario, run: str, transport: Transport, out: Path, realtime:
         status, detail, code, raised = "error", f"{type(err).__name__}: {err}", 1, err
     try:
         with deferred_interrupts():
+            world.bodies.stop_all()     # real robots stand still before anything else is done
             world.journal.append(world.recorder)      # the last steps too, should the save fail
             problem = save_trajectory(out, world.recorder.arrays(s))
             if problem is not None and world.journal.could_make_room_for(world.recorder):

@@ -3,6 +3,7 @@
     fleet check CONFIG [--set key=value ...]      validate a scenario or an experiment
     fleet sim CONFIG [--out DIR] [--set ...]      in-process reference run
     fleet run CONFIG [--realtime] [--out DIR]     the fleet of processes over Zenoh
+    fleet ros2-sim CONFIG [--lockstep]            the robots behind ROS 2 topics (`run --world ros2`)
     fleet agent ... / fleet world ...             one process of a fleet (started by `run`)
 
 Scenario errors are printed as one line naming the file and key path, with exit code 2. So are
@@ -29,7 +30,7 @@ SUBCOMMANDS = (
     (experiment.add_experiment, experiment.experiment), (check.add_generate, check.generate),
     (tools.add_report, tools.report), (tools.add_replay, tools.replay),
     (tools.add_host, None), (tools.add_certs, tools.certs), (tools.add_hosts, tools.hosts),
-    (tools.add_processes, None))
+    (tools.add_processes, None), (tools.add_ros2_sim, None))
 """Each subcommand's parser, and what runs it (None: a process with its own parser, run by
 `main` before any parsing)."""
 
@@ -53,6 +54,9 @@ def main(argv: list[str] | None = None) -> int:
     if argv and argv[0] == "host":
         from orchestrator.hosts.daemon import main as host_main
         return host_main(argv[1:])
+    if argv and argv[0] == "ros2-sim":
+        from world.ros2_sim import main as ros2_sim_main
+        return ros2_sim_main(argv[1:])
     if argv and argv[0] in ("agent", "world"):
         # a single process of a fleet: its own parser and shell (the subparsers above only
         # document it in `fleet --help`)

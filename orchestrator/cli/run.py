@@ -38,6 +38,16 @@ def add_run(sub: Any) -> None:
                      help="lockstep: at most X times real time (--pace 1 to watch a dashboard "
                           "as it runs; the result does not change; default: as fast as it "
                           "can)")
+    bodies = run.add_argument_group("robots over ROS 2")
+    bodies.add_argument("--world", choices=("simulated", "ros2"), default="simulated",
+                        help="who moves the robots: the world's own unicycles (default), or "
+                             "ros2: robots (or a simulator such as `fleet ros2-sim`) over ROS "
+                             "2, their odometry in and velocity commands out, the scenario's "
+                             "`ros2` section naming the topics; realtime unless --lockstep "
+                             "(needs the [ros2] extra)")
+    bodies.add_argument("--lockstep", action="store_true",
+                        help="with --world ros2: step by step against `fleet ros2-sim "
+                             "--lockstep` (each step waits for the odometry stamped with it)")
     run.add_argument("--zenoh-config", type=Path, default=None, metavar="FILE",
                      help="Zenoh JSON5 config every process starts from (endpoints are set "
                           "on top of it)")
@@ -144,7 +154,26 @@ def _options_problem(args: argparse.Namespace, s: Any, hosts: dict[str, Any] | N
         return "the scenario has a placement: run it with --hosts"
     if args.secure and args.insecure:
         return "--secure and --insecure exclude each other"
-    return _pacing_problem(args, s) or _security_problem(args, hosts, secure)
+    return (_bodies_problem(args, s) or _pacing_problem(args, s)
+            or _security_problem(args, hosts, secure))
+
+
+def _bodies_problem(args: argparse.Namespace, s: Any) -> str | None:
+    """--world ros2 and --lockstep; sets `args.realtime` for a ROS 2 world that is not
+    lockstep."""
+    if args.lockstep and args.realtime:
+        return "--lockstep and --realtime exclude each other"
+    if args.world == "ros2":
+        from world.ros2_node import ros2_missing
+        if (missing := ros2_missing()) is not None:
+            return f"--world ros2: {missing}"
+        from protocol.scenario.sections.ros2 import ros2_of
+        twist = [rid for rid, r in ros2_of(s).robots if r.cmd_vel_type != "TwistStamped"]
+        if args.lockstep and twist:
+            return (f"--lockstep needs stamped commands (each carries its step): "
+                    f"ros2.cmd_vel_type of {', '.join(twist)} is Twist")
+        args.realtime = not args.lockstep
+    return None
 
 
 def _pacing_problem(args: argparse.Namespace, s: Any) -> str | None:
@@ -226,7 +255,8 @@ def run(args: argparse.Namespace) -> int:
     out = args.out or default_run_folder(s.name, args.overrides)
     mode = "realtime" if args.realtime else "lockstep"
     if not args.quiet:
-        print(f"fleet run: {s.name}: {len(s.robots)} robot processes + world, {mode}, "
+        world = "ROS 2 world" if args.world == "ros2" else "world"
+        print(f"fleet run: {s.name}: {len(s.robots)} robot processes + {world}, {mode}, "
               f"{s.steps} steps  ->  {out}", flush=True)
     dashboard = _dashboard_of(args)
 
@@ -255,7 +285,8 @@ def _run_and_report(s, out: Path, args: argparse.Namespace, dashboard, outputs, 
                            start_timeout=args.start_timeout, show_progress=not args.quiet,
                            dashboard=dashboard, extra_outputs=outputs, hosts=hosts,
                            listen=args.listen, connect=args.connect,
-                           certs=args.certs if secure else None, hold=hold, pace=args.pace)
+                           certs=args.certs if secure else None, hold=hold, pace=args.pace,
+                           bodies=args.world)
     except FleetError as err:
         print(f"fleet run: error: {err}", file=sys.stderr)
         if err.saved:

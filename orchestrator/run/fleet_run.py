@@ -257,7 +257,8 @@ class FleetRun:
         specs = {keys.WORLD: self._spec(
             keys.WORLD, "world", [orchestrator], endpoint, scenario_path,
             out=str(self.out) if top.is_local(keys.WORLD) else None,
-            frames=o.dashboard is not None, pace=o.pace)}
+            frames=o.dashboard is not None, pace=o.pace,
+                                    bodies=o.bodies)}
         if o.dashboard is not None:
             d = o.dashboard
             specs[keys.DASHBOARD] = self._spec(

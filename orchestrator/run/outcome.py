@@ -100,3 +100,5 @@ class FleetOptions:
     """Lockstep: held before a step from its start, and by SIGUSR1."""
     pace: float = 0.0
     """Lockstep: at most this many times real time (0: as fast as it can)."""
+    bodies: str = "simulated"
+    """Who moves the robots: the world's own unicycles, or `ros2` (robots over ROS 2)."""

@@ -23,8 +23,8 @@ from typing import Any
 
 from protocol.wire.keys import RUN_ID_PATTERN
 
-SPEC_VERSION = 2
-"""2: `pace`."""
+SPEC_VERSION = 3
+"""2: `pace`; 3: `bodies`."""
 ROLES = {"world": "world", "agent": "agent", "dashboard": "orchestrator.outputs.dashboard"}
 """Role -> the module `python -m` runs."""
 NAME_PATTERN = re.compile(r"[a-z0-9_-]{1,32}")
@@ -52,6 +52,8 @@ class ProcessSpec:
     realtime: bool = False
     pace: float = 0.0
     """The world in lockstep: at most this many times real time (0: as fast as it can)."""
+    bodies: str = "simulated"
+    """The world's bodies: `simulated` or `ros2` (`world.bodies`)."""
     join: bool = False
     start_timeout: float = 60.0
     frames: bool = False
@@ -129,6 +131,7 @@ class ProcessSpec:
             need(isinstance(value, (int, float)) and not isinstance(value, bool)
                  and math.isfinite(value), field, "a finite number")
         need(0 < self.start_timeout <= 3600, "start_timeout", "in (0, 3600] s")
+        need(self.bodies in ("simulated", "ros2"), "bodies", "simulated or ros2")
         need(self.pace == 0 or 0.001 <= self.pace <= 1000, "pace",
              "0 (as fast as it can) or in [0.001, 1000]")
         for field in ("web_port", "grpc_port"):
@@ -173,6 +176,8 @@ def process_args(spec: ProcessSpec) -> list[str]:
             argv.append("--frames")
         if spec.pace:
             argv += ["--pace", repr(float(spec.pace))]
+        if spec.bodies != "simulated":
+            argv += ["--bodies", spec.bodies]
     if spec.role == "dashboard":
         argv += ["--web-port", str(spec.web_port), "--grpc-port", str(spec.grpc_port),
                  "--bind", spec.bind] + (["--web"] if spec.web else []) + (

@@ -23,6 +23,7 @@ from protocol.scenario.sections.obstacles import parse_obstacles
 from protocol.scenario.sections.placement import parse_placement
 from protocol.scenario.sections.process_events import parse_process_events
 from protocol.scenario.sections.reference import parse_reference
+from protocol.scenario.sections.ros2 import parse_ros2
 from protocol.scenario.sections.robots import parse_leader, parse_robots
 from protocol.scenario.sections.settings import (parse_controller, parse_gains, parse_limits,
                                                  parse_metrics, parse_robot_loss, parse_sensing)
@@ -46,7 +47,7 @@ TOP_LEVEL_KEYS = frozenset({
     "schema", "name", "robots", "leader", "graph", "gains", "control_point_distance", "dt",
     "duration", "transition_time", "reference", "obstacles", "robot_security_distance",
     "robot_radius", "controller", "sensing", "limits", "faults", "seed", "process_events",
-    "placement", "on_robot_loss", "metrics"})
+    "placement", "on_robot_loss", "metrics", "ros2"})
 """Every key a scenario's top level may have."""
 
 
@@ -77,13 +78,14 @@ def _parse_scenario(data: Any) -> Scenario:
     on_loss = parse_robot_loss(root)
     _check_process_events(events, on_loss, controller)
     metrics = parse_metrics(root)
+    ros2 = parse_ros2(root, tuple(r.id for r in robots))
     assert root.used <= TOP_LEVEL_KEYS, sorted(root.used - TOP_LEVEL_KEYS)
     root.finish()
 
     scenario = Scenario(name, robots, leader, edges, gains, timing.control_point_distance,
                         timing.dt, timing.duration, timing.transition_time, reference,
                         obstacles, robot_sigma, robot_radius, controller, sensing, limits, metrics,
-                        faults, events, on_loss, seed, schema, placement)
+                        faults, events, on_loss, seed, schema, placement, ros2)
     check_starts(scenario)
     return scenario
 

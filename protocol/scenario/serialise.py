@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from protocol.scenario.sections.ros2 import ros2_to_dict
 from protocol.scenario.spec import CircleObstacle, ObstacleSpec, ReferenceSpec, Scenario
 
 
@@ -63,4 +64,5 @@ def scenario_to_dict(s: Scenario) -> dict[str, Any]:
                           "hold_s": s.on_robot_loss.hold_s},
         "seed": s.seed,
         **({"placement": dict(s.placement)} if s.placement else {}),
+        **({"ros2": ros2_to_dict(s.ros2)} if s.ros2 is not None else {}),
     }

@@ -199,6 +199,46 @@ class RobotLossSpec:
 
 
 @dataclass(frozen=True)
+class Ros2RobotSpec:
+    """One robot's ROS 2 interface, resolved (absolute topic names)."""
+
+    odom_topic: str
+    """`nav_msgs/Odometry` of the robot's body (its pose in `Ros2Spec.frame`)."""
+    cmd_vel_topic: str
+    """Where its velocity commands go."""
+    scan_topic: str
+    """Its `sensor_msgs/LaserScan` (read with `sensing.mode: range_finder`)."""
+    cmd_vel_type: str = "TwistStamped"
+    """`TwistStamped` (Nav2, TurtleBot3 and Gazebo on Jazzy and later) or `Twist`."""
+
+
+@dataclass(frozen=True)
+class Ros2Spec:
+    """How a ROS 2 world (`fleet run --world ros2`) and `fleet ros2-sim` meet the robots."""
+
+    domain_id: int | None = None
+    """ROS_DOMAIN_ID of the nodes (None: the environment's, else 0)."""
+    frame: str = "odom"
+    """The fixed frame of the odometry and of what `--ros2-publish` sends (REP-105 `odom`)."""
+    reliability: str = "reliable"
+    """QoS reliability of every topic: `reliable` or `best_effort`."""
+    depth: int = 10
+    """QoS history depth (keep last)."""
+    odometry_max_age: float | None = None
+    """An odometry older than this at a step counts as a lost sensing [s] (None: 2 dt)."""
+    odometry_lost_after: float = 1.0
+    """A robot whose odometry has not come for this long is lost (`on_robot_loss`) [s]."""
+    robots: tuple[tuple[str, Ros2RobotSpec], ...] = ()
+    """Every robot's interface, in the scenario's order."""
+
+    def max_age(self, dt: float) -> float:
+        return 2 * dt if self.odometry_max_age is None else self.odometry_max_age
+
+    def robot(self, robot_id: str) -> Ros2RobotSpec:
+        return dict(self.robots)[robot_id]
+
+
+@dataclass(frozen=True)
 class Scenario:
     name: str
     robots: tuple[RobotSpec, ...]
@@ -226,6 +266,8 @@ class Scenario:
     placement: tuple[tuple[str, str], ...] = ()
     """Process (`world`, `dashboard` or a robot id) -> the `fleet host` it runs on, for runs
     across machines; processes not named are placed by `fleet run --hosts`."""
+    ros2: Ros2Spec | None = None
+    """The `ros2` section as written (None: none; a ROS 2 world then uses `default_ros2`)."""
 
     # The cached maps below live in the instance's __dict__, outside the dataclass fields, so
     # equality, hashing and repr see only the fields.

@@ -1,0 +1,136 @@
+"""The `ros2` section: how a ROS 2 world and `fleet ros2-sim` meet the robots.
+
+    ros2:
+      domain_id: 0                 # ROS_DOMAIN_ID (default: the environment's, else 0)
+      frame: odom                  # the fixed frame of odometry and published markers
+      namespace: "/{id}"           # each robot's namespace; {id} is its id
+      odom_topic: odom             # relative to the namespace, or absolute (/...)
+      cmd_vel_topic: cmd_vel
+      scan_topic: scan
+      cmd_vel_type: TwistStamped   # or Twist
+      reliability: reliable        # or best_effort
+      depth: 10
+      odometry_max_age: 0.05       # s; default 2 dt
+      odometry_lost_after: 1.0     # s
+      robots:                      # per-robot overrides of the five keys above
+        r1: {namespace: /tb3_0, cmd_vel_type: Twist}
+
+Every robot's topics are resolved here into absolute names (`Ros2RobotSpec`).
+"""
+
+from __future__ import annotations
+
+import re
+
+from protocol.scenario.errors import ScenarioError, shown
+from protocol.scenario.reader import MappingReader
+from protocol.scenario.spec import Ros2RobotSpec, Ros2Spec
+
+CMD_VEL_TYPES = ("TwistStamped", "Twist")
+RELIABILITY = ("reliable", "best_effort")
+MAX_DOMAIN_ID = 232
+"""The largest ROS_DOMAIN_ID DDS accepts (its ports are computed from it)."""
+TOPIC_PATTERN = re.compile(r"/?[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*")
+"""A ROS 2 topic name: tokens of letters, digits and `_`, not starting with a digit."""
+NAMESPACE_PATTERN = re.compile(r"(/[A-Za-z_][A-Za-z0-9_]*)*/?")
+FRAME_PATTERN = re.compile(r"[A-Za-z_][A-Za-z0-9_/]{0,127}")
+_ROBOT_KEYS = ("namespace", "odom_topic", "cmd_vel_topic", "scan_topic", "cmd_vel_type")
+DEFAULTS = {"namespace": "/{id}", "odom_topic": "odom", "cmd_vel_topic": "cmd_vel",
+            "scan_topic": "scan", "cmd_vel_type": "TwistStamped"}
+
+
+def parse_ros2(root: MappingReader, ids: tuple[str, ...]) -> Ros2Spec | None:
+    """The section, or None when the scenario has none (`ros2_of` gives its defaults)."""
+    if not root.has("ros2"):
+        root.used.add("ros2")
+        return None
+    return read_ros2(root.node("ros2"), ids)
+
+
+def read_ros2(r: MappingReader, ids: tuple[str, ...]) -> Ros2Spec:
+    domain = r.raw("domain_id", None)
+    if domain is not None:
+        domain = r.integer("domain_id", minimum=0, maximum=MAX_DOMAIN_ID)
+    frame = r.string("frame", "odom")
+    if not FRAME_PATTERN.fullmatch(frame):
+        raise ScenarioError(r.sub("frame"), f"a frame id (letters, digits, '_', '/'), got "
+                            f"{shown(frame)}")
+    shared = {key: _robot_value(r, key, DEFAULTS[key]) for key in _ROBOT_KEYS}
+    reliability = r.string("reliability", "reliable", RELIABILITY)
+    depth = r.integer("depth", 10, minimum=1, maximum=1000)
+    max_age = r.number("odometry_max_age", None, positive=True)
+    lost_after = r.number("odometry_lost_after", 1.0, positive=True)
+    per_robot = r.node("robots")
+    overrides: dict[str, dict[str, str]] = {}
+    for rid in map(str, per_robot.value):
+        if rid not in ids:
+            raise ScenarioError(f"{per_robot.sub(rid)}", "not a robot of this scenario")
+        one = per_robot.node(rid)
+        overrides[rid] = {key: _robot_value(one, key, shared[key]) for key in _ROBOT_KEYS}
+        one.finish()
+    per_robot.finish()
+    r.finish()
+    robots = tuple((rid, _resolve(rid, overrides.get(rid, shared), r.sub(f"robots.{rid}")
+                                  if rid in overrides else r.path)) for rid in ids)
+    _check_distinct(robots, r.path)
+    return Ros2Spec(domain, frame, reliability, depth, max_age, lost_after, robots)
+
+
+def ros2_of(s) -> Ros2Spec:  # noqa: ANN001 (a Scenario; imported lazily by its users)
+    """The scenario's `ros2` section, or its defaults for every robot."""
+    if s.ros2 is not None:
+        return s.ros2
+    return read_ros2(MappingReader({}, "ros2"), s.robot_ids)
+
+
+def _robot_value(r: MappingReader, key: str, default: str) -> str:
+    if key == "cmd_vel_type":
+        return r.string(key, default, CMD_VEL_TYPES)
+    value = r.string(key, default)
+    if key == "namespace":
+        if not NAMESPACE_PATTERN.fullmatch(value.replace("{id}", "x")):
+            raise ScenarioError(r.sub(key), f"a ROS 2 namespace such as /robot1 or /{{id}}, got "
+                                f"{shown(value)}")
+    elif not TOPIC_PATTERN.fullmatch(value):
+        raise ScenarioError(r.sub(key), f"a ROS 2 topic name such as odom or /r1/odom, got "
+                            f"{shown(value)}")
+    return value
+
+
+def _resolve(rid: str, values: dict[str, str], path: str) -> Ros2RobotSpec:
+    namespace = values["namespace"].replace("{id}", rid).rstrip("/")
+    if not NAMESPACE_PATTERN.fullmatch(namespace):
+        raise ScenarioError(f"{path}.namespace" if path else "namespace",
+                            f"{shown(namespace)} (with the id {shown(rid)}) is no ROS 2 "
+                            "namespace: robot ids used in topics need letters, digits and '_'")
+
+    def topic(name: str) -> str:
+        return name if name.startswith("/") else f"{namespace}/{name}"
+    return Ros2RobotSpec(topic(values["odom_topic"]), topic(values["cmd_vel_topic"]),
+                         topic(values["scan_topic"]), values["cmd_vel_type"])
+
+
+def _check_distinct(robots: tuple[tuple[str, Ros2RobotSpec], ...], path: str) -> None:
+    """Two robots on one odometry or command topic would drive each other."""
+    for attribute in ("odom_topic", "cmd_vel_topic"):
+        seen: dict[str, str] = {}
+        for rid, spec in robots:
+            name = getattr(spec, attribute)
+            if name in seen:
+                raise ScenarioError(path, f"robot {rid}'s {attribute} {name} is robot "
+                                    f"{seen[name]}'s too (a namespace without {{id}}?)")
+            seen[name] = rid
+
+
+def ros2_to_dict(spec: Ros2Spec) -> dict:
+    """Plain data that `read_ros2` reads back into `spec` (every robot's topics absolute)."""
+    out: dict = {"frame": spec.frame, "reliability": spec.reliability, "depth": spec.depth,
+                 "odometry_lost_after": spec.odometry_lost_after,
+                 "robots": {rid: {"odom_topic": r.odom_topic, "cmd_vel_topic": r.cmd_vel_topic,
+                                  "scan_topic": r.scan_topic, "cmd_vel_type": r.cmd_vel_type}
+                            for rid, r in spec.robots}}
+    if spec.domain_id is not None:
+        out["domain_id"] = spec.domain_id
+    if spec.odometry_max_age is not None:
+        out["odometry_max_age"] = spec.odometry_max_age
+    return out

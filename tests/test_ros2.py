@@ -1,0 +1,264 @@
+"""The ROS 2 world (`fleet run --world ros2`) against `fleet ros2-sim`.
+
+DDS discovery is multicast: every ROS 2 process of these tests runs inside a network namespace
+that has only loopback, made and removed by the test, with a domain id of its own; nothing
+leaves the machine. An independent subscriber (`tests/ros2_listener.py`) reads what the robots
+are sent."""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from conftest import CONFIGS, PAPER_CASES, ROOT, wait_for
+from netns import why_not_available
+from watched_run import WatchedRun
+from engine.metrics import compute_metrics
+from engine.runner import simulate
+from protocol.scenario.loading import load_scenario
+from world.ros2_node import ros2_missing
+
+_NO_NETNS = why_not_available()
+pytestmark = [
+    pytest.mark.skipif(ros2_missing() is not None, reason=f"{ros2_missing()}"),
+    pytest.mark.skipif(_NO_NETNS is not None, reason=f"{_NO_NETNS}"),
+]
+
+LISTENER = ROOT / "tests" / "ros2_listener.py"
+RUN_TIMEOUT_S = 300
+
+
+class LoopbackNamespace:
+    """A network namespace with only loopback (up), and the processes started in it."""
+
+    def __init__(self) -> None:
+        self.name = f"flros{os.getpid() % 100000}-{random.randrange(10**6)}"
+        self.domain_id = random.randrange(1, 100)
+        self.started: list[subprocess.Popen] = []
+
+    def __enter__(self) -> "LoopbackNamespace":
+        subprocess.run(["ip", "netns", "add", self.name], check=True)
+        subprocess.run(["ip", "-n", self.name, "link", "set", "lo", "up"], check=True)
+        return self
+
+    def env(self) -> dict[str, str]:
+        return {**os.environ, "ROS_DOMAIN_ID": str(self.domain_id),
+                "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
+
+    def start(self, argv: list[str], **popen) -> subprocess.Popen:
+        proc = subprocess.Popen(["ip", "netns", "exec", self.name, *argv], cwd=ROOT,
+                                env=self.env(), start_new_session=True, **popen)
+        self.started.append(proc)
+        return proc
+
+    def run(self, argv: list[str], timeout: float = RUN_TIMEOUT_S) -> subprocess.CompletedProcess:
+        return subprocess.run(["ip", "netns", "exec", self.name, *argv], cwd=ROOT,
+                              env=self.env(), capture_output=True, text=True, timeout=timeout)
+
+    def pids(self) -> list[str]:
+        return subprocess.run(["ip", "netns", "pids", self.name], capture_output=True,
+                              text=True).stdout.split()
+
+    def __exit__(self, *exc: object) -> None:
+        started = {str(proc.pid) for proc in self.started}
+        try:        # what the started processes started themselves has a moment to leave
+            wait_for(lambda: set(self.pids()) <= started, 15, "the run's processes to leave")
+        except AssertionError:
+            pass
+        for proc in self.started:
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGTERM)
+        for proc in self.started:
+            try:
+                proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
+        left = self.pids()
+        for pid in left:
+            os.kill(int(pid), signal.SIGKILL)
+        subprocess.run(["ip", "netns", "del", self.name], capture_output=True)
+        assert not left, f"processes left in the namespace: {left}"
+
+
+@pytest.fixture
+def ns():
+    with LoopbackNamespace() as namespace:
+        yield namespace
+
+
+def _fleet(*args: str) -> list[str]:
+    return [sys.executable, "-m", "orchestrator.cli", *args]
+
+
+def _scenario_file(tmp_path: Path, name: str, **changes) -> Path:
+    data = yaml.safe_load((CONFIGS / f"{name}.yaml").read_text())
+    data.update(changes)
+    path = tmp_path / f"{name}.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def _sim(ns: LoopbackNamespace, config: Path, *args: str) -> WatchedRun:
+    return WatchedRun(ns.start(_fleet("ros2-sim", str(config), "--quiet", *args),
+                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True))
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    os.killpg(proc.pid, signal.SIGTERM)
+    proc.wait(timeout=30)
+
+
+LOCKSTEP_SECONDS = {"paper-4-agents": 10.0, "paper-10-agents": 10.0, "paper-5-polygons": 20.0,
+                    "paper-3-line": 12.0, "paper-3-circle": 10.0}
+"""How much of each paper case the lockstep equality runs (paper-5-polygons whole)."""
+
+
+@pytest.mark.parametrize("name", PAPER_CASES)
+def test_a_lockstep_ros2_run_equals_fleet_sim(ns, tmp_path, name) -> None:
+    """`fleet run --world ros2 --lockstep` against `fleet ros2-sim --lockstep`: the trajectory
+    is `fleet sim`'s to 1e-9 (every pose crossed a quaternion both ways)."""
+    config = _scenario_file(tmp_path, name, duration=LOCKSTEP_SECONDS[name])
+    sim = _sim(ns, config, "--lockstep")
+    done = ns.run(_fleet("run", str(config), "--world", "ros2", "--lockstep", "--out",
+                         str(tmp_path / "run"), "--quiet", "--no-figures", "--no-recording"))
+    assert done.returncode == 0, done.stderr
+    _stop(sim.proc)
+    reference = simulate(load_scenario(config)).arrays()
+    with np.load(tmp_path / "run" / "trajectory.npz") as got:
+        for key in ("pose", "alpha", "alpha_v", "alpha_dot", "cmd", "cmd_applied", "h",
+                    "reference"):
+            np.testing.assert_allclose(got[key], reference[key], rtol=0, atol=1e-9, err_msg=key)
+    stats = json.loads((tmp_path / "run" / "stats" / "world.json").read_text())["bodies"]
+    assert stats["backend"] == "ros2" and stats["odometry_rejected"] == {}
+    assert stats["domain_id"] == ns.domain_id
+
+
+@pytest.mark.parametrize("name", ["paper-4-agents", "paper-10-agents"])
+def test_a_realtime_ros2_run_converges_like_fleet_sim(ns, tmp_path, name) -> None:
+    """Realtime at 40 Hz against `fleet ros2-sim`: no collision, and the formation error at
+    the end within 5 mm of `fleet sim`'s."""
+    config = _scenario_file(tmp_path, name, duration=30.0)
+    sim = _sim(ns, config)
+    done = ns.run(_fleet("run", str(config), "--world", "ros2", "--out", str(tmp_path / "run"),
+                         "--quiet", "--no-figures", "--no-recording"))
+    assert done.returncode == 0, done.stderr
+    _stop(sim.proc)
+    s = load_scenario(config)
+    metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert metrics["collisions"] == 0
+    reference = compute_metrics(s, simulate(s).arrays(), 1.0)
+    ours, theirs = metrics["final_formation_spread"], reference["final_formation_spread"]
+    assert abs(ours - theirs) <= 0.005, (ours, theirs)
+
+
+def _listener(ns: LoopbackNamespace, config: Path) -> WatchedRun:
+    listener = WatchedRun(ns.start([sys.executable, str(LISTENER), str(config)],
+                                   stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True))
+    listener.wait_for_line("^listening", "the listener's subscriptions", timeout=60)
+    return listener
+
+
+def _commands(listener: WatchedRun) -> list[dict]:
+    return [json.loads(line) for line in listener.lines if line.startswith("{")]
+
+
+ENDS = ["completed", "sigint", "sigterm", "orchestrator-killed", "robot-killed",
+        "world-terminated"]
+
+
+@pytest.mark.parametrize("end", ENDS)
+def test_every_end_of_a_run_leaves_every_robot_a_zero_command(ns, tmp_path, end) -> None:
+    """However a realtime ROS 2 run ends, every robot's last command is zero, sent within
+    0.2 s of the end (its last step, or what the test did); and a zero again after it."""
+    config = _scenario_file(tmp_path, "paper-4-agents",
+                            duration=4.0 if end == "completed" else 120.0)
+    s = load_scenario(config)
+    listener = _listener(ns, config)
+    sim = _sim(ns, config)
+    run = WatchedRun(ns.start(_fleet("run", str(config), "--world", "ros2", "--out",
+                                     str(tmp_path / "run"), "--no-figures", "--no-recording"),
+                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True))
+    if end == "completed":
+        run.proc.wait(timeout=RUN_TIMEOUT_S)
+        moving = [c for c in _commands(listener) if c["v"] != 0.0]
+        ended_at = max(c["t"] for c in moving)            # the run's last moving command
+    else:
+        wait_for(lambda: sum(c["v"] != 0.0 for c in _commands(listener)) >= 40, 120,
+                 "40 moving commands", what_else=run.stderr)
+        pids = json.loads((tmp_path / "run" / "pids.json").read_text())
+        ended_at = time.monotonic()
+        if end == "sigint":             # Ctrl-C: the terminal signals the whole group
+            os.killpg(run.proc.pid, signal.SIGINT)
+        elif end == "sigterm":          # `ip netns exec` execs: this is the orchestrator
+            os.kill(run.proc.pid, signal.SIGTERM)
+        elif end == "orchestrator-killed":
+            os.kill(run.proc.pid, signal.SIGKILL)
+        elif end == "robot-killed":
+            os.kill(pids["r2"], signal.SIGKILL)
+        else:
+            os.kill(pids["world"], signal.SIGTERM)
+        run.proc.wait(timeout=60)
+    wait_for(lambda: all(any(c["robot"] == rid and c["v"] == 0.0 and c["omega"] == 0.0
+                             and c["t"] >= ended_at for c in _commands(listener))
+                         for rid in s.robot_ids), 10, "a zero command to every robot")
+    time.sleep(0.5)      # whatever else comes after the zeros (nothing should)
+    commands = _commands(listener)
+    for rid in s.robot_ids:
+        mine = [c for c in commands if c["robot"] == rid]
+        assert mine[-1]["v"] == 0.0 and mine[-1]["omega"] == 0.0, (rid, mine[-3:])
+        zeros = [c for c in mine if c["t"] >= ended_at and c["v"] == 0.0]
+        assert len(zeros) >= 2, (rid, zeros)
+        assert zeros[0]["t"] - ended_at <= 0.2, (rid, zeros[0]["t"] - ended_at)
+    _stop(sim.proc)
+    _stop(listener.proc)
+
+
+@pytest.mark.parametrize("action", ["abort", "continue"])
+def test_a_robot_whose_odometry_stops_is_lost(ns, tmp_path, action) -> None:
+    """r2's odometry stops 3 s into the run: after `ros2.odometry_lost_after` it is lost, and
+    the run follows `on_robot_loss` (abort: an error naming its topic; continue: on without
+    it, its body stopped)."""
+    config = _scenario_file(tmp_path, "paper-4-agents", duration=8.0,
+                            on_robot_loss={"action": action},
+                            ros2={"odometry_lost_after": 0.5})
+    sim = _sim(ns, config, "--silence", "r2:3.0")
+    done = ns.run(_fleet("run", str(config), "--world", "ros2", "--out", str(tmp_path / "run"),
+                         "--quiet", "--no-figures", "--no-recording"))
+    _stop(sim.proc)
+    if action == "abort":
+        assert done.returncode == 1
+        assert "r2 was lost: no odometry on /r2/odom for 0.5 s" in done.stderr, done.stderr
+        return
+    assert done.returncode == 0, done.stderr
+    world = json.loads((tmp_path / "run" / "stats" / "world.json").read_text())
+    lost = [e for e in world["events"] if e["event"] == "robot_lost"]
+    assert [e["robot"] for e in lost] == ["r2"]
+    assert 3.0 <= lost[0]["t"] <= 3.0 + 0.5 + 0.5, lost
+    with np.load(tmp_path / "run" / "trajectory.npz") as got:
+        k = int(round(lost[0]["t"] / 0.025)) + 1
+        assert not got["live"][k:, 1].any()
+        np.testing.assert_array_equal(got["cmd_applied"][k:, 1], 0.0)
+
+
+def test_a_robot_without_odometry_stops_the_run_before_anything_moves(ns, tmp_path) -> None:
+    """No `fleet ros2-sim`: the run ends at its start timeout, naming every silent topic, and
+    no command was ever sent but the zeros."""
+    config = _scenario_file(tmp_path, "paper-4-agents", duration=5.0)
+    listener = _listener(ns, config)
+    done = ns.run(_fleet("run", str(config), "--world", "ros2", "--out", str(tmp_path / "run"),
+                         "--quiet", "--no-figures", "--no-recording", "--start-timeout", "8"))
+    assert done.returncode == 1
+    assert "no odometry on /r1/odom" in done.stderr and "/r4/odom" in done.stderr, done.stderr
+    assert all(c["v"] == 0.0 and c["omega"] == 0.0 for c in _commands(listener))
+    _stop(listener.proc)

@@ -1,0 +1,202 @@
+"""The ROS 2 backend of the world's bodies: each robot's pose is its newest `nav_msgs/Odometry`,
+each command goes out as its `geometry_msgs/Twist` or `TwistStamped` (`world.bodies`).
+
+Safety comes first, since these may be real robots:
+- a command leaves saturated to the scenario's `limits`;
+- `stop_all` (every end of a run) sends every robot a zero velocity at once and again
+  `STOP_REPEAT_S` later;
+- an odometry that is not finite, lies outside the frame (`ODOMETRY_BOUND_M`) or holds no
+  rotation is rejected and counted, never used;
+- an odometry older than `ros2.odometry_max_age` at a step (default 2 dt) is a lost sensing of
+  that step (the robot gets none; counted); one silent for `ros2.odometry_lost_after` is a lost
+  robot (`on_robot_loss`).
+
+Lockstep (against `fleet ros2-sim --lockstep`): step k waits for every live robot's odometry
+stamped k dt; while it waits, the previous step's commands are sent again every `RESEND_S`
+(the first messages after discovery can be lost; the simulator ignores a stamp it has seen).
+The pose's heading is read back from the quaternion and unwrapped next to the previous one.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable
+from functools import partial
+from typing import Any
+
+import numpy as np
+
+from protocol.scenario.sections.ros2 import ros2_of
+from protocol.scenario.spec import Scenario
+from world.bodies import Measured
+from world.kinematics import saturate
+from world.ros2_frames import (odometry_problem, stamp_of_step, step_of_stamp, unwrapped_yaw,
+                               yaw_of_quaternion)
+from world.ros2_node import Ros2Node, command_message, node_name, pose_of, qos
+
+ODOMETRY_BOUND_M = 10_000.0
+"""An odometry farther than this from its frame's origin is a fault, not a pose."""
+RESEND_S = 0.2
+LOCKSTEP_SILENCE_S = 10.0
+"""Lockstep: a body whose odometry of the step has not come for this long is lost (wall time
+means nothing to a lockstep run; a simulator that has stopped does). As the lockstep clock's
+stall timeout for commands."""
+STOP_REPEAT_S = 0.1
+STOP_ACK_S = 0.5
+"""How long the stop waits for reliable subscribers to acknowledge it."""
+
+
+class Ros2Bodies:
+    name = "ros2"
+
+    def __init__(self, s: Scenario, run: str, wake: Callable[[], None]) -> None:
+        """`wake()`: called from rclpy's thread when an odometry comes while the world waits
+        for one (it puts a marker in the world's inbox)."""
+        from geometry_msgs.msg import Twist, TwistStamped
+        from nav_msgs.msg import Odometry
+        self.s = s
+        self.spec = ros2_of(s)
+        self.robots = [self.spec.robot(rid) for rid in s.robot_ids]
+        self.dt = s.dt
+        self.max_age = self.spec.max_age(s.dt)
+        self.wake = wake
+        n = len(self.robots)
+        self.lock = threading.Lock()
+        self.pose = np.array([r.pose for r in s.robots], dtype=float)
+        """The newest accepted pose of each robot (its heading unwrapped)."""
+        self.step = np.full(n, -1, dtype=np.int64)
+        """The step each newest odometry's stamp carries."""
+        self.heard_at = np.full(n, -math.inf)
+        """When each newest odometry came (monotonic) [s]."""
+        self.rejected: Counter[str] = Counter()
+        self.stale = 0
+        self.sent = 0
+        self.waiting = False
+        self.last: tuple[int, np.ndarray] | None = None     # the newest step's commands
+        self.stopped = False
+        self.silent_for = self.spec.odometry_lost_after
+        self.ros = Ros2Node(node_name("fleet_world", run), self.spec.domain_id)
+        profile = qos(self.spec)
+        self.publishers = []
+        for i, robot in enumerate(self.robots):
+            self.ros.node.create_subscription(Odometry, robot.odom_topic,
+                                              partial(self._odometry, i), profile)
+            kind = TwistStamped if robot.cmd_vel_type == "TwistStamped" else Twist
+            self.publishers.append(self.ros.node.create_publisher(kind, robot.cmd_vel_topic,
+                                                                  profile))
+
+    # --- from rclpy's thread ------------------------------------------------------------------
+
+    def _odometry(self, i: int, msg: Any) -> None:
+        x, y, qx, qy, qz, qw, stamp = pose_of(msg)
+        problem = odometry_problem(x, y, qx, qy, qz, qw, ODOMETRY_BOUND_M)
+        with self.lock:
+            if problem is not None:
+                self.rejected[problem.split(" (")[0]] += 1
+                return
+            self.pose[i] = (x, y, unwrapped_yaw(yaw_of_quaternion(qx, qy, qz, qw),
+                                                self.pose[i, 2]))
+            self.step[i] = step_of_stamp(*stamp, self.dt)
+            self.heard_at[i] = time.monotonic()
+        if self.waiting:
+            self.wake()
+
+    # --- the world's side ---------------------------------------------------------------------
+
+    def unheard(self) -> list[str]:
+        """What keeps the run from starting: odometry topics nothing has come on yet, and
+        command topics nobody subscribes to yet (a robot that would not hear its commands;
+        before discovery has matched them, the first commands would be lost)."""
+        with self.lock:
+            silent = [f"no odometry on {r.odom_topic}"
+                      for r, t in zip(self.robots, self.heard_at) if t == -math.inf]
+        deaf = [f"no subscriber on {r.cmd_vel_topic}"
+                for r, publisher in zip(self.robots, self.publishers)
+                if publisher.get_subscription_count() == 0]
+        return silent + deaf
+
+    def silence(self, i: int) -> str:
+        return f"no odometry on {self.robots[i].odom_topic} for {self.silent_for:g} s"
+
+    def measure(self, k: int, pose: np.ndarray, lockstep: bool, live: Callable[[int], bool],
+                idle: Callable[[], None]) -> Measured:
+        measured = Measured()
+        self.silent_for = LOCKSTEP_SILENCE_S if lockstep else self.spec.odometry_lost_after
+        robots = [i for i in range(len(self.robots)) if live(i)]
+        if lockstep:
+            self._wait_for_step(k, robots, measured, idle)
+        now = time.monotonic()
+        with self.lock:
+            for i in robots:
+                age = now - self.heard_at[i]
+                if i in measured.silent or (not lockstep and age > self.spec.odometry_lost_after):
+                    measured.silent.add(i)
+                elif not lockstep and age > self.max_age:
+                    measured.stale.add(i)
+                else:
+                    pose[i] = self.pose[i]
+        self.stale += len(measured.stale)
+        return measured
+
+    def _wait_for_step(self, k: int, robots: list[int], measured: Measured,
+                       idle: Callable[[], None]) -> None:
+        resent = time.monotonic()
+        self.waiting = True
+        try:
+            while True:
+                now = time.monotonic()
+                with self.lock:
+                    missing = [i for i in robots if self.step[i] < k]
+                    silent = {i for i in missing if now - self.heard_at[i] > LOCKSTEP_SILENCE_S}
+                if not missing or set(missing) <= silent:
+                    measured.silent |= silent
+                    return
+                if now - resent > RESEND_S and self.last is not None:
+                    self._publish(*self.last)
+                    resent = now
+                idle()
+        finally:
+            self.waiting = False
+
+    def apply(self, k: int, pose: np.ndarray, commands: np.ndarray,
+              limits: tuple[float, float], dt: float, applied: np.ndarray) -> None:
+        for i, (v, omega) in enumerate(commands.tolist()):
+            applied[i] = saturate(v, omega, *limits)
+        self.last = (k, applied.copy())
+        self.stopped = False
+        self._publish(k, applied)
+
+    def _publish(self, k: int, commands: np.ndarray) -> None:
+        stamp = stamp_of_step(k, self.dt)
+        for robot, publisher, (v, omega) in zip(self.robots, self.publishers, commands.tolist()):
+            publisher.publish(command_message(robot.cmd_vel_type, v, omega, stamp))
+            self.sent += 1
+
+    def stop_all(self) -> None:
+        """A zero velocity to every robot, now and again `STOP_REPEAT_S` later (stamped with
+        the step after the last, so a lockstep simulator takes it too). Once is enough: a
+        second call with no command since does nothing."""
+        if self.stopped:
+            return
+        self.stopped = True
+        k = self.last[0] + 1 if self.last is not None else 0
+        zeros = np.zeros((len(self.robots), 2))
+        self._publish(k, zeros)
+        time.sleep(STOP_REPEAT_S)
+        self._publish(k, zeros)
+        if self.spec.reliability == "reliable":
+            from rclpy.duration import Duration
+            for publisher in self.publishers:
+                publisher.wait_for_all_acked(Duration(seconds=STOP_ACK_S))
+
+    def close(self) -> None:
+        self.ros.close()
+
+    def stats(self) -> dict[str, Any]:
+        with self.lock:
+            return {"backend": self.name, "odometry_rejected": dict(self.rejected),
+                    "odometry_stale": self.stale, "commands_sent": self.sent,
+                    "domain_id": self.ros.context.get_domain_id()}

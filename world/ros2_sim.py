@@ -1,0 +1,234 @@
+"""`fleet ros2-sim CONFIG`: the scenario's robots simulated behind ROS 2 topics, the stand-in for
+TurtleBots or Gazebo for anyone without robots (and what the project's tests drive).
+
+Per robot it publishes `nav_msgs/Odometry` on its odometry topic and takes velocity commands
+(`Twist` or `TwistStamped`, as the scenario's `ros2` section says) on its command topic; it moves
+the bodies with the world's own kinematics (the compiled kernel `fleet sim` uses, with the
+scenario's limits).
+
+- realtime (default): every dt of wall time each body moves with its newest command and its
+  odometry goes out stamped with the node's clock. A body whose commands stop for
+  `--command-timeout` stands still (as a robot base's watchdog does).
+- `--lockstep`: the odometry of step k is stamped k dt; the bodies move from k to k+1 only when
+  every robot's command stamped k has come, and the odometry of step k is sent again every
+  `RESEND_S` meanwhile (discovery can lose the first messages). A stamp already taken is
+  ignored, so a command sent twice moves nothing twice. Lockstep needs `TwistStamped`.
+
+It runs until SIGINT or SIGTERM (or `--steps` steps), and says once per second how far it is.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import signal
+import sys
+import threading
+import time
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+RESEND_S = 0.2
+
+
+def build_parser(prog: str = "fleet ros2-sim") -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog=prog, description="Simulate the scenario's robots behind ROS 2 topics (odometry "
+        "out, velocity commands in), for `fleet run --world ros2`.")
+    parser.add_argument("config", type=Path, help="scenario YAML (its robots and `ros2` section)")
+    parser.add_argument("--lockstep", action="store_true",
+                        help="step only when every robot's command for the step has come "
+                             "(against `fleet run --world ros2 --lockstep`)")
+    parser.add_argument("--domain-id", type=int, default=None, metavar="N",
+                        help="ROS_DOMAIN_ID (default: the scenario's ros2.domain_id, else the "
+                             "environment's)")
+    parser.add_argument("--command-timeout", type=float, default=0.5, metavar="S",
+                        help="realtime: a robot with no command for S seconds stops (0.5)")
+    parser.add_argument("--steps", type=int, default=None, metavar="N",
+                        help="leave after N steps (default: run until stopped)")
+    parser.add_argument("--silence", action="append", default=[], metavar="ROBOT:T",
+                        help="stop publishing ROBOT's odometry from T s of simulated time on "
+                             "(to try how a run handles a body that goes silent; repeatable)")
+    parser.add_argument("--quiet", action="store_true", help="no progress lines")
+    return parser
+
+
+class Ros2Sim:
+    """The bodies, their topics and their step."""
+
+    def __init__(self, s: Any, domain_id: int | None, lockstep: bool,
+                 silence: dict[int, int] | None = None) -> None:
+        """`silence`: robot index -> the step from which its odometry is no longer sent."""
+        from geometry_msgs.msg import Twist, TwistStamped
+        from nav_msgs.msg import Odometry
+        from protocol.scenario.sections.ros2 import ros2_of
+        from world.ros2_node import Ros2Node, node_name, qos
+        self.s = s
+        self.spec = ros2_of(s)
+        self.robots = [self.spec.robot(rid) for rid in s.robot_ids]
+        self.lockstep = lockstep
+        self.limits = (s.limits.v_max or math.inf, s.limits.omega_max or math.inf)
+        n = len(self.robots)
+        self.pose = np.array([r.pose for r in s.robots], dtype=float)
+        self.command = np.zeros((n, 2))
+        self.applied = np.zeros((n, 2))
+        self.command_step = np.full(n, -1, dtype=np.int64)   # lockstep: the stamp taken
+        self.command_at = np.full(n, -math.inf)                # when the newest came
+        self.k = 0
+        self.silence = silence or {}
+        self.lock = threading.Condition()
+        self.move(np.zeros((n, 2)), warm_up=True)   # numba loads (or compiles) its kernel now
+        domain = domain_id if domain_id is not None else self.spec.domain_id
+        self.ros = Ros2Node(node_name("fleet_ros2_sim", s.name), domain)
+        profile = qos(self.spec)
+        self.odometry = []
+        for i, robot in enumerate(self.robots):
+            kind = TwistStamped if robot.cmd_vel_type == "TwistStamped" else Twist
+            self.ros.node.create_subscription(kind, robot.cmd_vel_topic,
+                                              partial(self._command, i), profile)
+            self.odometry.append(self.ros.node.create_publisher(Odometry, robot.odom_topic,
+                                                                profile))
+
+    def _command(self, i: int, msg: Any) -> None:
+        from world.ros2_frames import step_of_stamp
+        from world.ros2_node import command_of
+        v, omega, stamp = command_of(msg)
+        if not (math.isfinite(v) and math.isfinite(omega)):
+            return                               # never applied
+        with self.lock:
+            if self.lockstep:
+                if stamp is None:
+                    return
+                step = step_of_stamp(*stamp, self.s.dt)
+                if step != self.k or self.command_step[i] == step:
+                    return                       # another step's, or a step's again
+                self.command_step[i] = step
+            self.command[i] = (v, omega)
+            self.command_at[i] = time.monotonic()
+            self.lock.notify_all()
+
+    def publish(self, stamp_step: int | None) -> None:
+        """Every body's odometry: stamped `stamp_step` dt, or with the node's clock."""
+        from world.ros2_node import odometry_message
+        clock = self.ros.node.get_clock().now().to_msg() if stamp_step is None else None
+        for i, (x, y, theta) in enumerate(self.pose.tolist()):
+            if self.k >= self.silence.get(i, self.k + 1):
+                continue
+            v, omega = self.applied[i]
+            msg = odometry_message(x, y, theta, v, omega, self.spec.frame,
+                                   stamp_step or 0, self.s.dt)
+            if clock is not None:
+                msg.header.stamp = clock
+            self.odometry[i].publish(msg)
+
+
+    def move(self, commands: np.ndarray, warm_up: bool = False) -> None:
+        """The bodies over dt with `commands` (`warm_up`: on a copy, nothing moves)."""
+        from world import compiled
+        if warm_up:
+            compiled.move_all(self.pose.copy(), commands, *self.limits, self.s.dt,
+                              np.empty_like(commands))
+            return
+        compiled.move_all(self.pose, commands, *self.limits, self.s.dt, self.applied)
+
+    def step_lockstep(self, stopping: threading.Event) -> bool:
+        """Publish step k's odometry, wait for every command stamped k, move. False: stopped."""
+        self.publish(self.k)
+        resent = time.monotonic()
+        with self.lock:
+            while not (self.command_step >= self.k).all():
+                if stopping.is_set():
+                    return False
+                self.lock.wait(timeout=0.05)
+                if time.monotonic() - resent > RESEND_S:
+                    self.lock.release()
+                    try:
+                        self.publish(self.k)
+                    finally:
+                        self.lock.acquire()
+                    resent = time.monotonic()
+            commands = self.command.copy()
+            self.k += 1
+        self.move(commands)
+        return True
+
+    def step_realtime(self, command_timeout: float) -> None:
+        with self.lock:
+            commands = self.command.copy()
+            quiet = time.monotonic() - self.command_at > command_timeout
+        commands[quiet] = 0.0
+        self.move(commands)
+        self.k += 1
+        self.publish(None)
+
+    def close(self) -> None:
+        self.ros.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from world.ros2_node import ros2_missing
+    if (missing := ros2_missing()) is not None:
+        print(f"fleet ros2-sim: error: {missing}", file=sys.stderr)
+        return 2
+    from protocol.scenario.errors import ScenarioError
+    from protocol.scenario.loading import load_scenario
+    from protocol.scenario.sections.ros2 import MAX_DOMAIN_ID, ros2_of
+    try:
+        s = load_scenario(args.config)
+    except ScenarioError as err:
+        print(f"fleet ros2-sim: error: {err}", file=sys.stderr)
+        return 2
+    if args.domain_id is not None and not 0 <= args.domain_id <= MAX_DOMAIN_ID:
+        print(f"fleet ros2-sim: error: --domain-id {args.domain_id}: from 0 to {MAX_DOMAIN_ID}",
+              file=sys.stderr)
+        return 2
+    if args.lockstep:
+        twist = [rid for rid, r in ros2_of(s).robots if r.cmd_vel_type != "TwistStamped"]
+        if twist:
+            print(f"fleet ros2-sim: error: --lockstep needs stamped commands (the step is in "
+                  f"the stamp): ros2.cmd_vel_type of {', '.join(twist)} is Twist",
+                  file=sys.stderr)
+            return 2
+    silence = {}
+    for item in args.silence:
+        robot, _, at = item.partition(":")
+        try:
+            silence[s.index_of(robot)] = round(float(at) / s.dt)
+        except ValueError as err:
+            print(f"fleet ros2-sim: error: --silence {item}: ROBOT:SECONDS with a robot of the "
+                  f"scenario ({err})", file=sys.stderr)
+            return 2
+    stopping = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stopping.set())
+                for sig in (signal.SIGINT, signal.SIGTERM)}
+    sim = Ros2Sim(s, args.domain_id, args.lockstep, silence)
+    mode = "lockstep" if args.lockstep else "realtime"
+    print(f"fleet ros2-sim: {len(s.robots)} robots of {s.name}, {mode}, dt {s.dt:g} s, domain "
+          f"{sim.ros.context.get_domain_id()}; odometry on {sim.robots[0].odom_topic}, ...",
+          flush=True)
+    said = time.monotonic()
+    try:
+        due = time.monotonic()
+        while not stopping.is_set() and (args.steps is None or sim.k < args.steps):
+            if args.lockstep:
+                if not sim.step_lockstep(stopping):
+                    break
+            else:
+                due += s.dt
+                stopping.wait(max(0.0, due - time.monotonic()))
+                if time.monotonic() - due > s.dt:     # a late wake-up: no catching up
+                    due = time.monotonic()
+                sim.step_realtime(args.command_timeout)
+            if not args.quiet and time.monotonic() - said >= 1.0:
+                print(f"fleet ros2-sim: step {sim.k}", flush=True)
+                said = time.monotonic()
+    finally:
+        sim.close()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    print(f"fleet ros2-sim: stopped after {sim.k} steps", flush=True)
+    return 0
