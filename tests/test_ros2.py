@@ -144,11 +144,12 @@ def test_a_lockstep_ros2_run_equals_fleet_sim(ns, tmp_path, name) -> None:
     assert stats["domain_id"] == ns.domain_id
 
 
-@pytest.mark.parametrize("name", ["paper-4-agents", "paper-10-agents"])
-def test_a_realtime_ros2_run_converges_like_fleet_sim(ns, tmp_path, name) -> None:
-    """Realtime at 40 Hz against `fleet ros2-sim`: no collision, and the formation error at
-    the end within 5 mm of `fleet sim`'s."""
-    config = _scenario_file(tmp_path, name, duration=30.0)
+@pytest.mark.parametrize("name, seconds", [("paper-4-agents", 60.0), ("paper-10-agents", 20.0)])
+def test_a_realtime_ros2_run_converges_like_fleet_sim(ns, tmp_path, name, seconds) -> None:
+    """Realtime at 40 Hz against `fleet ros2-sim`: no collision, and the formation's spread
+    at the end within 5 mm of `fleet sim`'s (each run long enough for the formation to have
+    formed: 11 mm and 5 mm in `fleet sim`)."""
+    config = _scenario_file(tmp_path, name, duration=seconds)
     sim = _sim(ns, config)
     done = ns.run(_fleet("run", str(config), "--world", "ros2", "--out", str(tmp_path / "run"),
                          "--quiet", "--no-figures", "--no-recording"))

@@ -391,6 +391,8 @@ def wait_until_started(world: World, timeout: float) -> None:
                 time.monotonic() - began > ORCHESTRATOR_GRACE_S:
             raise RunAborted(f"the orchestrator is not there (not seen in "
                              f"{ORCHESTRATOR_GRACE_S:.0f} s)")
+        if unheard and not ready_declared:     # said to the orchestrator, for its error
+            world.reports.progress(0, detail=", ".join(unheard))
         if not ready_declared and {keys.ORCHESTRATOR, *world.ids} <= world.alive and \
                 not unheard:
             world.transport.declare_token(keys.ready(world.run, keys.WORLD))

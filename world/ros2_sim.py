@@ -50,8 +50,9 @@ def build_parser(prog: str = "fleet ros2-sim") -> argparse.ArgumentParser:
     parser.add_argument("--steps", type=int, default=None, metavar="N",
                         help="leave after N steps (default: run until stopped)")
     parser.add_argument("--silence", action="append", default=[], metavar="ROBOT:T",
-                        help="stop publishing ROBOT's odometry from T s of simulated time on "
-                             "(to try how a run handles a body that goes silent; repeatable)")
+                        help="stop publishing ROBOT's odometry T s after the first command "
+                             "came (to try how a run handles a body that goes silent; "
+                             "repeatable)")
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
     return parser
 
@@ -61,7 +62,8 @@ class Ros2Sim:
 
     def __init__(self, s: Any, domain_id: int | None, lockstep: bool,
                  silence: dict[int, int] | None = None) -> None:
-        """`silence`: robot index -> the step from which its odometry is no longer sent."""
+        """`silence`: robot index -> how many steps after the first command its odometry is no
+        longer sent."""
         from geometry_msgs.msg import Twist, TwistStamped
         from nav_msgs.msg import Odometry
         from protocol.scenario.sections.ros2 import ros2_of
@@ -79,6 +81,8 @@ class Ros2Sim:
         self.command_at = np.full(n, -math.inf)                # when the newest came
         self.k = 0
         self.silence = silence or {}
+        self.moved_from: int | None = None
+        """The step the first command came at (`silence` counts from there)."""
         self.lock = threading.Condition()
         self.move(np.zeros((n, 2)), warm_up=True)   # numba loads (or compiles) its kernel now
         domain = domain_id if domain_id is not None else self.spec.domain_id
@@ -108,6 +112,8 @@ class Ros2Sim:
                 self.command_step[i] = step
             self.command[i] = (v, omega)
             self.command_at[i] = time.monotonic()
+            if self.moved_from is None:
+                self.moved_from = self.k
             self.lock.notify_all()
 
     def publish(self, stamp_step: int | None) -> None:
@@ -115,7 +121,8 @@ class Ros2Sim:
         from world.ros2_node import odometry_message
         clock = self.ros.node.get_clock().now().to_msg() if stamp_step is None else None
         for i, (x, y, theta) in enumerate(self.pose.tolist()):
-            if self.k >= self.silence.get(i, self.k + 1):
+            if self.moved_from is not None and \
+                    self.k - self.moved_from >= self.silence.get(i, self.k + 1):
                 continue
             v, omega = self.applied[i]
             msg = odometry_message(x, y, theta, v, omega, self.spec.frame,

@@ -211,19 +211,24 @@ class RunInbox:
         """Until every process in `needed` has declared its ready token."""
         ready: set[str] = set()
         deadline = time.monotonic() + timeout
+        waiting = ""          # what the world said it waits for (robots' bodies over ROS 2)
         while not needed <= ready:
             if (dead := self.dead_process()) is not None:
                 raise FleetError(f"before the start: {dead}")
             if time.monotonic() > deadline:
+                said = f" (the world waits: {waiting})" if waiting and keys.WORLD not in ready \
+                    else ""
                 raise FleetError(f"the fleet was not ready after {timeout:.0f} s; "
-                                 f"not connected: {', '.join(sorted(needed - ready))}")
+                                 f"not connected: {', '.join(sorted(needed - ready))}{said}")
             item = self.transport.poll(0.05)
             if isinstance(item, LivelinessChange) and "/ready/" in item.key:
                 (ready.add if item.alive else ready.discard)(keys.last_chunk(item.key))
             elif isinstance(self.take(item), LivelinessChange):
                 pass
             elif isinstance(item, Sample) and item.tag == "progress":
-                self.progress(item)              # nothing is due yet: counted, dropped
+                report = self.progress(item)     # nothing is due yet but what it waits for
+                if report is not None and report.step == 0 and report.detail:
+                    waiting = report.detail
             elif isinstance(item, Sample) and item.tag == "nemesis":
                 self.nemesis_request(item)       # nothing is due yet: refused
 
