@@ -127,8 +127,12 @@ LOCKSTEP_SECONDS = {"paper-4-agents": 10.0, "paper-10-agents": 10.0, "paper-5-po
 @pytest.mark.parametrize("name", PAPER_CASES)
 def test_a_lockstep_ros2_run_equals_fleet_sim(ns, tmp_path, name) -> None:
     """`fleet run --world ros2 --lockstep` against `fleet ros2-sim --lockstep`: the trajectory
-    is `fleet sim`'s to 1e-9 (every pose crossed a quaternion both ways)."""
-    config = _scenario_file(tmp_path, name, duration=LOCKSTEP_SECONDS[name])
+    is `fleet sim`'s to 1e-9 (every pose crossed a quaternion both ways). The 3-robot line's
+    robots have odometry from zero where they start (`odom_origin: start`) in namespaces of
+    their own: the frames cancel out."""
+    ros2 = {"odom_origin": "start", "namespace": "/tb3_{id}"} if name == "paper-3-line" else {}
+    config = _scenario_file(tmp_path, name, duration=LOCKSTEP_SECONDS[name],
+                            **({"ros2": ros2} if ros2 else {}))
     sim = _sim(ns, config, "--lockstep")
     done = ns.run(_fleet("run", str(config), "--world", "ros2", "--lockstep", "--out",
                          str(tmp_path / "run"), "--quiet", "--no-figures", "--no-recording"))

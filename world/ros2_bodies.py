@@ -5,8 +5,10 @@ Safety comes first, since these may be real robots:
 - a command leaves saturated to the scenario's `limits`;
 - `stop_all` (every end of a run) sends every robot a zero velocity at once and again
   `STOP_REPEAT_S` later;
-- an odometry that is not finite, lies outside the frame (`ODOMETRY_BOUND_M`) or holds no
+- an odometry that is not finite, lies outside its frame (`ODOMETRY_BOUND_M`) or holds no
   rotation is rejected and counted, never used;
+- a robot whose odometry starts at zero where it is switched on has its frame's origin in the
+  fleet's frame in `ros2.odom_origin` (`start`: its scenario pose);
 - an odometry older than `ros2.odometry_max_age` at a step (default 2 dt) is a lost sensing of
   that step (the robot gets none; counted); one silent for `ros2.odometry_lost_after` is a lost
   robot (`on_robot_loss`).
@@ -33,8 +35,8 @@ from protocol.scenario.sections.ros2 import ros2_of
 from protocol.scenario.spec import Scenario
 from world.bodies import Measured
 from world.kinematics import saturate
-from world.ros2_frames import (odometry_problem, stamp_of_step, step_of_stamp, unwrapped_yaw,
-                               yaw_of_quaternion)
+from world.ros2_frames import (odometry_problem, stamp_of_step, step_of_stamp, to_fleet_frame,
+                               unwrapped_yaw, yaw_of_quaternion)
 from world.ros2_node import Ros2Node, command_message, node_name, pose_of, qos
 
 ODOMETRY_BOUND_M = 10_000.0
@@ -97,8 +99,9 @@ class Ros2Bodies:
             if problem is not None:
                 self.rejected[problem.split(" (")[0]] += 1
                 return
-            self.pose[i] = (x, y, unwrapped_yaw(yaw_of_quaternion(qx, qy, qz, qw),
-                                                self.pose[i, 2]))
+            fx, fy, yaw = to_fleet_frame(self.robots[i].odom_origin, x, y,
+                                         yaw_of_quaternion(qx, qy, qz, qw))
+            self.pose[i] = (fx, fy, unwrapped_yaw(yaw, self.pose[i, 2]))
             self.step[i] = step_of_stamp(*stamp, self.dt)
             self.heard_at[i] = time.monotonic()
         if self.waiting:

@@ -55,3 +55,21 @@ def odometry_problem(x: float, y: float, qx: float, qy: float, qz: float, qw: fl
         return f"not a rotation (quaternion of norm {norm:.3g})"
     return None
 
+
+
+def to_fleet_frame(origin: tuple[float, float, float], x: float, y: float, yaw: float
+                   ) -> tuple[float, float, float]:
+    """A pose in a robot's odometry frame, in the fleet's frame (`origin`: the odometry
+    frame's origin there)."""
+    ox, oy, otheta = origin
+    c, s = math.cos(otheta), math.sin(otheta)
+    return ox + c * x - s * y, oy + s * x + c * y, otheta + yaw
+
+
+def to_odometry_frame(origin: tuple[float, float, float], x: float, y: float, theta: float
+                      ) -> tuple[float, float, float]:
+    """`to_fleet_frame`'s inverse: a fleet-frame pose in the robot's odometry frame."""
+    ox, oy, otheta = origin
+    c, s = math.cos(otheta), math.sin(otheta)
+    dx, dy = x - ox, y - oy
+    return c * dx + s * dy, -s * dx + c * dy, theta - otheta

@@ -25,10 +25,17 @@ BASE_FRAME = "base_footprint"
 
 def ros2_missing() -> str | None:
     """None if the ROS 2 packages import, else one line naming the extra to install."""
-    absent = [name for name in _NEEDED if importlib.util.find_spec(name) is None]
+    absent = [name for name in _NEEDED if _absent(name)]
     if absent:
         return f"ROS 2 is not installed here (no {', '.join(absent)}): {EXTRA_HINT}"
     return None
+
+
+def _absent(name: str) -> bool:
+    try:
+        return importlib.util.find_spec(name) is None
+    except ValueError:           # in sys.modules as None: blocked
+        return True
 
 
 def node_name(prefix: str, run: str) -> str:

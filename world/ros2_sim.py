@@ -1,7 +1,9 @@
 """`fleet ros2-sim CONFIG`: the scenario's robots simulated behind ROS 2 topics, the stand-in for
 TurtleBots or Gazebo for anyone without robots (and what the project's tests drive).
 
-Per robot it publishes `nav_msgs/Odometry` on its odometry topic and takes velocity commands
+Per robot it publishes `nav_msgs/Odometry` on its odometry topic (in the robot's odometry frame,
+whose origin `ros2.odom_origin` places: `start` makes it a robot switched on at its scenario
+pose, whose odometry starts at zero) and takes velocity commands
 (`Twist` or `TwistStamped`, as the scenario's `ros2` section says) on its command topic; it moves
 the bodies with the world's own kinematics (the compiled kernel `fleet sim` uses, with the
 scenario's limits).
@@ -118,9 +120,11 @@ class Ros2Sim:
 
     def publish(self, stamp_step: int | None) -> None:
         """Every body's odometry: stamped `stamp_step` dt, or with the node's clock."""
+        from world.ros2_frames import to_odometry_frame
         from world.ros2_node import odometry_message
         clock = self.ros.node.get_clock().now().to_msg() if stamp_step is None else None
-        for i, (x, y, theta) in enumerate(self.pose.tolist()):
+        for i, pose in enumerate(self.pose.tolist()):
+            x, y, theta = to_odometry_frame(self.robots[i].odom_origin, *pose)
             if self.moved_from is not None and \
                     self.k - self.moved_from >= self.silence.get(i, self.k + 1):
                 continue

@@ -210,6 +210,10 @@ class Ros2RobotSpec:
     """Its `sensor_msgs/LaserScan` (read with `sensing.mode: range_finder`)."""
     cmd_vel_type: str = "TwistStamped"
     """`TwistStamped` (Nav2, TurtleBot3 and Gazebo on Jazzy and later) or `Twist`."""
+    odom_origin: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """Where the origin of the robot's odometry frame lies in the fleet's frame (x, y, theta):
+    a robot whose odometry starts at zero where it was switched on, placed at its scenario
+    pose, has that pose here (`odom_origin: start`)."""
 
 
 @dataclass(frozen=True)

@@ -12,7 +12,9 @@
       depth: 10
       odometry_max_age: 0.05       # s; default 2 dt
       odometry_lost_after: 1.0     # s
-      robots:                      # per-robot overrides of the five keys above
+      odom_origin: [0, 0, 0]       # the odometry frame's origin in the fleet's frame, or
+                                   # `start`: the robot's scenario pose (odometry from zero)
+      robots:                      # per-robot overrides of the six keys above
         r1: {namespace: /tb3_0, cmd_vel_type: Twist}
 
 Every robot's topics are resolved here into absolute names (`Ros2RobotSpec`).
@@ -34,20 +36,24 @@ TOPIC_PATTERN = re.compile(r"/?[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*"
 """A ROS 2 topic name: tokens of letters, digits and `_`, not starting with a digit."""
 NAMESPACE_PATTERN = re.compile(r"(/[A-Za-z_][A-Za-z0-9_]*)*/?")
 FRAME_PATTERN = re.compile(r"[A-Za-z_][A-Za-z0-9_/]{0,127}")
-_ROBOT_KEYS = ("namespace", "odom_topic", "cmd_vel_topic", "scan_topic", "cmd_vel_type")
+_ROBOT_KEYS = ("namespace", "odom_topic", "cmd_vel_topic", "scan_topic", "cmd_vel_type",
+               "odom_origin")
 DEFAULTS = {"namespace": "/{id}", "odom_topic": "odom", "cmd_vel_topic": "cmd_vel",
-            "scan_topic": "scan", "cmd_vel_type": "TwistStamped"}
+            "scan_topic": "scan", "cmd_vel_type": "TwistStamped", "odom_origin": [0.0, 0.0, 0.0]}
 
 
-def parse_ros2(root: MappingReader, ids: tuple[str, ...]) -> Ros2Spec | None:
-    """The section, or None when the scenario has none (`ros2_of` gives its defaults)."""
+def parse_ros2(root: MappingReader, poses: dict[str, tuple[float, float, float]]
+               ) -> Ros2Spec | None:
+    """The section, or None when the scenario has none (`ros2_of` gives its defaults).
+    `poses`: every robot's scenario pose, by id, in the scenario's order."""
     if not root.has("ros2"):
         root.used.add("ros2")
         return None
-    return read_ros2(root.node("ros2"), ids)
+    return read_ros2(root.node("ros2"), poses)
 
 
-def read_ros2(r: MappingReader, ids: tuple[str, ...]) -> Ros2Spec:
+def read_ros2(r: MappingReader, poses: dict[str, tuple[float, float, float]]) -> Ros2Spec:
+    ids = tuple(poses)
     domain = r.raw("domain_id", None)
     if domain is not None:
         domain = r.integer("domain_id", minimum=0, maximum=MAX_DOMAIN_ID)
@@ -71,7 +77,7 @@ def read_ros2(r: MappingReader, ids: tuple[str, ...]) -> Ros2Spec:
     per_robot.finish()
     r.finish()
     robots = tuple((rid, _resolve(rid, overrides.get(rid, shared), r.sub(f"robots.{rid}")
-                                  if rid in overrides else r.path)) for rid in ids)
+                                  if rid in overrides else r.path, poses[rid])) for rid in ids)
     _check_distinct(robots, r.path)
     return Ros2Spec(domain, frame, reliability, depth, max_age, lost_after, robots)
 
@@ -80,10 +86,20 @@ def ros2_of(s) -> Ros2Spec:  # noqa: ANN001 (a Scenario; imported lazily by its 
     """The scenario's `ros2` section, or its defaults for every robot."""
     if s.ros2 is not None:
         return s.ros2
-    return read_ros2(MappingReader({}, "ros2"), s.robot_ids)
+    return read_ros2(MappingReader({}, "ros2"), {r.id: r.pose for r in s.robots})
 
 
-def _robot_value(r: MappingReader, key: str, default: str) -> str:
+def _robot_value(r: MappingReader, key: str, default):  # noqa: ANN001, ANN202
+    if key == "odom_origin":
+        value = r.raw(key, default)
+        if value == "start":
+            return value
+        from protocol.scenario.reader import read_vector
+        try:
+            return list(read_vector(value, r.sub(key), 3))
+        except ScenarioError:
+            raise ScenarioError(r.sub(key), f"[x, y, theta] or start (the robot's scenario "
+                                f"pose), got {shown(value)}") from None
     if key == "cmd_vel_type":
         return r.string(key, default, CMD_VEL_TYPES)
     value = r.string(key, default)
@@ -97,7 +113,8 @@ def _robot_value(r: MappingReader, key: str, default: str) -> str:
     return value
 
 
-def _resolve(rid: str, values: dict[str, str], path: str) -> Ros2RobotSpec:
+def _resolve(rid: str, values: dict, path: str,
+             pose: tuple[float, float, float]) -> Ros2RobotSpec:
     namespace = values["namespace"].replace("{id}", rid).rstrip("/")
     if not NAMESPACE_PATTERN.fullmatch(namespace):
         raise ScenarioError(f"{path}.namespace" if path else "namespace",
@@ -106,8 +123,10 @@ def _resolve(rid: str, values: dict[str, str], path: str) -> Ros2RobotSpec:
 
     def topic(name: str) -> str:
         return name if name.startswith("/") else f"{namespace}/{name}"
+    origin = values["odom_origin"]
     return Ros2RobotSpec(topic(values["odom_topic"]), topic(values["cmd_vel_topic"]),
-                         topic(values["scan_topic"]), values["cmd_vel_type"])
+                         topic(values["scan_topic"]), values["cmd_vel_type"],
+                         tuple(pose) if origin == "start" else tuple(origin))
 
 
 def _check_distinct(robots: tuple[tuple[str, Ros2RobotSpec], ...], path: str) -> None:
@@ -127,7 +146,8 @@ def ros2_to_dict(spec: Ros2Spec) -> dict:
     out: dict = {"frame": spec.frame, "reliability": spec.reliability, "depth": spec.depth,
                  "odometry_lost_after": spec.odometry_lost_after,
                  "robots": {rid: {"odom_topic": r.odom_topic, "cmd_vel_topic": r.cmd_vel_topic,
-                                  "scan_topic": r.scan_topic, "cmd_vel_type": r.cmd_vel_type}
+                                  "scan_topic": r.scan_topic, "cmd_vel_type": r.cmd_vel_type,
+                                  "odom_origin": list(r.odom_origin)}
                             for rid, r in spec.robots}}
     if spec.domain_id is not None:
         out["domain_id"] = spec.domain_id
