@@ -94,8 +94,7 @@ class World:
         self.pose = np.array([r.pose for r in s.robots], dtype=float)
         self.recorder = Recorder(s.steps, self.n)
         self.bodies: Bodies = bodies if bodies is not None else SimulatedBodies()
-        self.measured = Measured()
-        """What the bodies said of the current step (no sensing to a robot without a pose)."""
+        self.measured = Measured()      # of the current step: no sensing to a body without pose
         self.faults = ProcessFaults(s, run, transport, clock.blocking)
         self.members = self.faults.members
         self.current_step = 0
