@@ -8,6 +8,7 @@ are sent."""
 from __future__ import annotations
 
 import json
+import math
 import os
 import random
 import signal
@@ -267,3 +268,81 @@ def test_a_robot_without_odometry_stops_the_run_before_anything_moves(ns, tmp_pa
     assert "no odometry on /r1/odom" in done.stderr and "/r4/odom" in done.stderr, done.stderr
     assert all(c["v"] == 0.0 and c["omega"] == 0.0 for c in _commands(listener))
     _stop(listener.proc)
+
+
+def _reader(ns: LoopbackNamespace, config: Path) -> WatchedRun:
+    reader = WatchedRun(ns.start([sys.executable, str(ROOT / "tests" / "ros2_reader.py"),
+                                  str(config)], stdout=subprocess.PIPE,
+                                 stderr=subprocess.DEVNULL, text=True))
+    reader.wait_for_line("^listening", "the reader's subscriptions", timeout=60)
+    return reader
+
+
+def _latest(reader: WatchedRun) -> dict[str, dict]:
+    """The newest message of each topic the reader heard."""
+    latest: dict[str, dict] = {}
+    for line in list(reader.lines):
+        if line.startswith("{"):
+            message = json.loads(line)
+            latest[message["topic"]] = message
+    return latest
+
+
+def _wrapped(angle: float) -> float:
+    return math.remainder(angle, 2 * math.pi)
+
+
+def test_a_replay_published_on_ros2_is_read_back_as_recorded(ns, tmp_path) -> None:
+    """`fleet replay --ros2-publish 10`: an independent subscriber reads every robot's final
+    pose, control point and virtual agent as the trajectory has them, the reference path to
+    its last point, and markers of every obstacle, body, security circle and edge, all in
+    the scenario's frame."""
+    config = _scenario_file(tmp_path, "paper-4-agents", duration=4.0)
+    s = load_scenario(config)
+    made = subprocess.run(_fleet("sim", str(config), "--out", str(tmp_path / "run"), "--quiet",
+                                 "--no-figures", "--no-recording"), cwd=ROOT,
+                          capture_output=True, text=True, timeout=300)
+    assert made.returncode == 0, made.stderr
+    reader = _reader(ns, config)
+    done = ns.run(_fleet("replay", str(tmp_path / "run"), "--ros2-publish", "10"))
+    assert done.returncode == 0, done.stderr
+    with np.load(tmp_path / "run" / "trajectory.npz") as got:
+        pose, alpha, alpha_v, reference = (got[k][-1] for k in ("pose", "alpha", "alpha_v",
+                                                                "reference"))
+    wait_for(lambda: all(f"/fleet/{rid}/virtual_agent" in _latest(reader)
+                         for rid in s.robot_ids) and "/fleet/markers" in _latest(reader), 10,
+             "every topic")
+    latest = _latest(reader)
+    for i, rid in enumerate(s.robot_ids):
+        odom = latest[f"/fleet/{rid}/odom"]
+        assert (odom["x"], odom["y"]) == pytest.approx(tuple(pose[i, :2]), abs=1e-12)
+        assert _wrapped(odom["yaw"] - pose[i, 2]) == pytest.approx(0.0, abs=1e-12)
+        cp, va = latest[f"/fleet/{rid}/control_point"], latest[f"/fleet/{rid}/virtual_agent"]
+        assert (cp["x"], cp["y"]) == pytest.approx(tuple(alpha[i]), abs=1e-12)
+        assert (va["x"], va["y"]) == pytest.approx(tuple(alpha_v[i]), abs=1e-12)
+        assert odom["frame"] == cp["frame"] == "odom"
+    path = latest["/fleet/reference"]
+    assert path["last"] == pytest.approx(list(reference), abs=1e-12) and path["poses"] > 100
+    markers = latest["/fleet/markers"]
+    assert markers["count"] == {"obstacles": 1, "obstacle_security": 1, "robots": 4,
+                                "robot_security": 4, "graph": 1}
+    assert markers["graph_points"] == [2 * len(s.edges)] and markers["frames"] == ["odom"]
+    _stop(reader.proc)
+
+
+def test_a_fleet_run_publishes_its_steps_on_ros2_as_it_goes(ns, tmp_path) -> None:
+    """`fleet run --ros2-publish` (the world's own bodies, lockstep paced at real time): the
+    subscriber hears the markers and every robot's odometry while the run goes."""
+    config = _scenario_file(tmp_path, "paper-10-agents", duration=3.0)
+    s = load_scenario(config)
+    reader = _reader(ns, config)
+    done = ns.run(_fleet("run", str(config), "--ros2-publish", "--pace", "1", "--out",
+                         str(tmp_path / "run"), "--quiet", "--no-figures", "--no-recording"))
+    assert done.returncode == 0, done.stderr
+    wait_for(lambda: "/fleet/markers" in _latest(reader), 10, "the markers")
+    heard = [json.loads(line) for line in reader.lines if line.startswith("{")]
+    views = [m for m in heard if m["topic"] == "/fleet/markers"]
+    assert len(views) >= 20, len(views)          # 20 a second over 3 s, less what discovery took
+    assert views[-1]["count"]["robots"] == len(s.robots) == 10
+    assert {m["topic"] for m in heard} >= {f"/fleet/{rid}/odom" for rid in s.robot_ids}
+    _stop(reader.proc)

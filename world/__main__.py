@@ -22,13 +22,15 @@ def build_parser(prog: str = "fleet world") -> argparse.ArgumentParser:
                         help="who moves the robots: the world's own unicycles (default), or "
                              "robots over ROS 2 (odometry in, velocity commands out; needs "
                              "the [ros2] extra)")
+    parser.add_argument("--ros2-publish", action="store_true",
+                        help="publish the run's steps on ROS 2 for RViz or Foxglove (/fleet/...)")
     add_process_args(parser)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    if args.bodies == "ros2":
+    if args.bodies == "ros2" or args.ros2_publish:
         from world.ros2_node import ros2_missing
         if (missing := ros2_missing()) is not None:
             print(f"world: error: {missing}", file=sys.stderr)
@@ -39,7 +41,7 @@ def main(argv: list[str] | None = None) -> int:
     from world.process import main_world
     return run_process("world", args, lambda s, transport: main_world(
         s, args.run, transport, args.out, args.realtime, args.start_timeout, args.frames,
-        args.pace, args.bodies),
+        args.pace, args.bodies, args.ros2_publish),
         direct=not args.realtime)
 
 

@@ -95,6 +95,7 @@ class World:
         self.recorder = Recorder(s.steps, self.n)
         self.bodies: Bodies = bodies if bodies is not None else SimulatedBodies()
         self.measured = Measured()      # of the current step: no sensing to a body without pose
+        self.live_view: Any = None      # `--ros2-publish`: world.ros2_publisher.LiveView
         self.faults = ProcessFaults(s, run, transport, clock.blocking)
         self.members = self.faults.members
         self.current_step = 0
@@ -274,6 +275,8 @@ class World:
                 if self.journal is not None:
                     self.journal.maybe_append(self.recorder)
                 self.reports.frame(k, self.recorder, self.lost_ids())
+                if self.live_view is not None:
+                    self.live_view.step(k, self.pose, self.recorder)
                 self.reports.progress(k + 1)
         finally:
             self.loop_cpu_s = cpu_s() - cpu_from
@@ -422,7 +425,7 @@ def make_bodies(backend: str, s: Scenario, run: str, transport: Transport) -> Bo
 
 def main_world(s: Scenario, run: str, transport: Transport, out: Path, realtime: bool,
                start_timeout: float, frames: bool = False, pace: float = 0.0,
-               backend: str = "simulated") -> int:
+               backend: str = "simulated", ros2_publish: bool = False) -> int:
     """Run the world; whatever ends the run (its end, an error, a stop, SIGTERM/SIGINT, a bug)
     the trajectory of the steps done is saved, and real bodies are stopped first of all. A
     trajectory that cannot be written is the world's error, reported to the orchestrator by
@@ -437,12 +440,17 @@ def main_world(s: Scenario, run: str, transport: Transport, out: Path, realtime:
         bodies.stop_all()
         bodies.close()
         raise
+    if ros2_publish:
+        from world.ros2_publisher import LiveView
+        world.live_view = LiveView(s, run)
     try:
         return _run_world(world, s, out, realtime, start_timeout)
     finally:
         with deferred_interrupts():
             bodies.stop_all()
         bodies.close()
+        if world.live_view is not None:
+            world.live_view.close()
 
 
 def _run_world(world: World, s: Scenario, out: Path, realtime: bool, start_timeout: float) -> int:

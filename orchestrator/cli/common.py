@@ -52,6 +52,47 @@ def add_output_args(p: argparse.ArgumentParser) -> None:
                    help="do not write the paper-style PNGs into figures/")
 
 
+def add_ros2_publish_arg(p: argparse.ArgumentParser, live: bool = False) -> None:
+    if live:
+        p.add_argument("--ros2-publish", action="store_true",
+                       help="publish the run on ROS 2 as it goes, for RViz or Foxglove: each "
+                            "robot's odometry, control point and virtual agent, the reference "
+                            "as a Path and markers of obstacles, security circles and the graph, "
+                            "in ros2.frame under /fleet (needs the [ros2] extra)")
+        return
+    p.add_argument("--ros2-publish", type=_positive_float, nargs="?", const=1.0, default=None,
+                   metavar="SPEED", help="publish the run on ROS 2 for RViz or Foxglove, at "
+                                         "SPEED times its recorded rate (default 1): odometry, "
+                                         "control points, virtual agents, the reference and "
+                                         "markers under /fleet (needs the [ros2] extra)")
+
+
+def publish_on_ros2(command: str, s: Any, arrays: dict, speed: float) -> int:
+    """A finished run on ROS 2 (`--ros2-publish SPEED`); 2 with one line if ROS 2 is not
+    installed."""
+    from world.ros2_node import ros2_missing
+    if (missing := ros2_missing()) is not None:
+        print(f"fleet {command}: error: --ros2-publish: {missing}", file=sys.stderr)
+        return EXIT_CONFIG_ERROR
+    from world.ros2_publisher import publish_run
+    steps = len(arrays["pose"])
+    print(f"fleet {command}: publishing {steps} steps on ROS 2 under /fleet at {speed:g}x "
+          f"({steps * s.dt / speed:.1f} s)", flush=True)
+    sent = publish_run(s, arrays, speed)
+    print(f"fleet {command}: published {sent} views", flush=True)
+    return 0
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (value > 0 and value < 1e6):
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    return value
+
+
 def _version() -> str:
     from importlib.metadata import PackageNotFoundError, version
     try:

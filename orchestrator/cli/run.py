@@ -45,6 +45,8 @@ def add_run(sub: Any) -> None:
                              "2, their odometry in and velocity commands out, the scenario's "
                              "`ros2` section naming the topics; realtime unless --lockstep "
                              "(needs the [ros2] extra)")
+    from orchestrator.cli.common import add_ros2_publish_arg
+    add_ros2_publish_arg(bodies, live=True)
     bodies.add_argument("--lockstep", action="store_true",
                         help="with --world ros2: step by step against `fleet ros2-sim "
                              "--lockstep` (each step waits for the odometry stamped with it)")
@@ -163,6 +165,10 @@ def _bodies_problem(args: argparse.Namespace, s: Any) -> str | None:
     lockstep."""
     if args.lockstep and args.realtime:
         return "--lockstep and --realtime exclude each other"
+    if args.ros2_publish:
+        from world.ros2_node import ros2_missing
+        if (missing := ros2_missing()) is not None:
+            return f"--ros2-publish: {missing}"
     if args.world == "ros2":
         from world.ros2_node import ros2_missing
         if (missing := ros2_missing()) is not None:
@@ -286,7 +292,7 @@ def _run_and_report(s, out: Path, args: argparse.Namespace, dashboard, outputs, 
                            dashboard=dashboard, extra_outputs=outputs, hosts=hosts,
                            listen=args.listen, connect=args.connect,
                            certs=args.certs if secure else None, hold=hold, pace=args.pace,
-                           bodies=args.world)
+                           bodies=args.world, ros2_publish=args.ros2_publish)
     except FleetError as err:
         print(f"fleet run: error: {err}", file=sys.stderr)
         if err.saved:

@@ -7,8 +7,9 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from orchestrator.cli.common import (add_output_args, add_scenario_args, default_run_folder,
-                                     planned_points, print_warnings, write_outputs)
+from orchestrator.cli.common import (add_output_args, add_ros2_publish_arg, add_scenario_args,
+                                     default_run_folder, planned_points, print_warnings,
+                                     publish_on_ros2, write_outputs)
 from protocol.scenario.errors import ScenarioError
 from protocol.scenario.loading import load_scenario
 
@@ -29,6 +30,7 @@ def add_sim(sub: Any) -> None:
                           "still of every step. Without faults the engine then holds K steps "
                           "at a time, so a long run of many robots fits in memory")
     add_output_args(sim)
+    add_ros2_publish_arg(sim)
 
 
 def sim(args: argparse.Namespace) -> int:
@@ -39,6 +41,11 @@ def sim(args: argparse.Namespace) -> int:
 
     from protocol.scenario.preflight import check_run_memory
     s = load_scenario(args.config, args.overrides)
+    if args.ros2_publish is not None:
+        from world.ros2_node import ros2_missing
+        if (missing := ros2_missing()) is not None:     # said before the run, not after
+            print(f"fleet sim: error: --ros2-publish: {missing}", file=sys.stderr)
+            return 2
     if args.record_every < 1:
         raise ScenarioError("--record-every", f"must be at least 1, got {args.record_every}")
     kept = -(-s.steps // args.record_every)
@@ -88,4 +95,6 @@ def sim(args: argparse.Namespace) -> int:
     if args.quiet:                  # otherwise the summary table has said them
         for warning in metrics["warnings"]:
             print(f"warning: {warning}", file=sys.stderr)
+    if args.ros2_publish is not None:
+        return publish_on_ros2("sim", s, arrays, args.ros2_publish)
     return 0

@@ -55,6 +55,8 @@ def add_replay(sub: Any) -> None:
     replay.add_argument("--web-port", type=int, default=9090)
     replay.add_argument("--grpc-port", type=int, default=9876)
     replay.add_argument("--bind", default="127.0.0.1", help="address the servers bind")
+    from orchestrator.cli.common import add_ros2_publish_arg
+    add_ros2_publish_arg(replay)
 
 
 def replay(args: argparse.Namespace) -> int:
@@ -63,6 +65,9 @@ def replay(args: argparse.Namespace) -> int:
     from protocol.shell import interrupt_on_signals
     s, arrays = read_run(args.run_dir)
     interrupt_on_signals()
+    if args.ros2_publish is not None:
+        from orchestrator.cli.common import publish_on_ros2
+        return publish_on_ros2("replay", s, arrays, args.ros2_publish)
     if args.save is not None:
         write_recording_file(args.save, s, arrays, f"replay-{args.run_dir.name}")
         print(f"fleet replay: wrote {args.save}")

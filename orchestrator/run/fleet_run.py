@@ -258,7 +258,7 @@ class FleetRun:
             keys.WORLD, "world", [orchestrator], endpoint, scenario_path,
             out=str(self.out) if top.is_local(keys.WORLD) else None,
             frames=o.dashboard is not None, pace=o.pace,
-                                    bodies=o.bodies)}
+                                    bodies=o.bodies, ros2_publish=o.ros2_publish)}
         if o.dashboard is not None:
             d = o.dashboard
             specs[keys.DASHBOARD] = self._spec(

@@ -102,3 +102,5 @@ class FleetOptions:
     """Lockstep: at most this many times real time (0: as fast as it can)."""
     bodies: str = "simulated"
     """Who moves the robots: the world's own unicycles, or `ros2` (robots over ROS 2)."""
+    ros2_publish: bool = False
+    """The world publishes the run's steps on ROS 2 as they are done."""

@@ -24,7 +24,7 @@ from typing import Any
 from protocol.wire.keys import RUN_ID_PATTERN
 
 SPEC_VERSION = 3
-"""2: `pace`; 3: `bodies`."""
+"""2: `pace`; 3: `bodies`, `ros2_publish`."""
 ROLES = {"world": "world", "agent": "agent", "dashboard": "orchestrator.outputs.dashboard"}
 """Role -> the module `python -m` runs."""
 NAME_PATTERN = re.compile(r"[a-z0-9_-]{1,32}")
@@ -54,6 +54,8 @@ class ProcessSpec:
     """The world in lockstep: at most this many times real time (0: as fast as it can)."""
     bodies: str = "simulated"
     """The world's bodies: `simulated` or `ros2` (`world.bodies`)."""
+    ros2_publish: bool = False
+    """The world publishes its steps on ROS 2 (`world.ros2_publisher`)."""
     join: bool = False
     start_timeout: float = 60.0
     frames: bool = False
@@ -124,7 +126,7 @@ class ProcessSpec:
             need(self.listen == "", "listen", "none in a secure run (a client of its router)")
             need(all(e.startswith("tls/") for e in (*self.connect, *self.rejoin_connect)),
                  "connect", "tls/ endpoints only in a secure run")
-        for field in ("realtime", "join", "frames", "web", "native", "secure"):
+        for field in ("realtime", "join", "frames", "web", "native", "secure", "ros2_publish"):
             need(isinstance(getattr(self, field), bool), field, "a bool")
         for field in ("start_timeout", "clock_offset_s", "pace"):
             value = getattr(self, field)
@@ -178,6 +180,8 @@ def process_args(spec: ProcessSpec) -> list[str]:
             argv += ["--pace", repr(float(spec.pace))]
         if spec.bodies != "simulated":
             argv += ["--bodies", spec.bodies]
+        if spec.ros2_publish:
+            argv.append("--ros2-publish")
     if spec.role == "dashboard":
         argv += ["--web-port", str(spec.web_port), "--grpc-port", str(spec.grpc_port),
                  "--bind", spec.bind] + (["--web"] if spec.web else []) + (
