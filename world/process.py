@@ -287,12 +287,7 @@ class World:
         self.measured = self.bodies.measure(
             k, self.pose, not self.clock.realtime, lambda i: not self.members.is_lost(i),
             lambda: self.take(self.transport.poll(0.5)))
-        for i in sorted(self.measured.silent):
-            why = self.bodies.silence(i)
-            if self.s.on_robot_loss.action == "abort":
-                raise RunAborted(f"{self.ids[i]} was lost: {why}")
-            print(f"world: {self.ids[i]}: {why}", flush=True)
-            self.lose(i)
+        lose_silent(self, self.measured.silent)
 
     def sense(self, k: int) -> None:
         """Control points, ground-truth clearance and every robot's sensing at step k."""
@@ -372,6 +367,17 @@ class World:
                 "command_age_ms": age_percentiles_ms(self.inbox.command_ages),
                 **({"bodies": self.bodies.stats()} if self.bodies.name != "simulated" else {}),
                 **self.transport.counters()}
+
+
+def lose_silent(world: World, silent: set[int]) -> None:
+    """Robots whose bodies have gone silent: the run aborts or goes on without them, as
+    `on_robot_loss` says."""
+    for i in sorted(silent):
+        why = world.bodies.silence(i)
+        if world.s.on_robot_loss.action == "abort":
+            raise RunAborted(f"{world.ids[i]} was lost: {why}")
+        print(f"world: {world.ids[i]}: {why}", flush=True)
+        world.lose(i)
 
 
 def wait_until_started(world: World, timeout: float) -> None:
