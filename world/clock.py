@@ -240,8 +240,13 @@ class RealtimeWorldClock:
     """Publishers drop when the link is congested: the clock does not wait."""
     rejoins_on_ready = True
 
-    def __init__(self, dt: float, n: int) -> None:
+    def __init__(self, dt: float, n: int, answer_early: bool = False) -> None:
+        """`answer_early`: step k's commands are applied as soon as they are all in (or 3/4
+        of a period after the sensing), not at the next tick; the next step waits for its
+        tick. For bodies that move by themselves (robots over ROS 2): a command sent at once
+        is a command that acts sooner. The world's own bodies apply them at the tick."""
         self.dt = dt
+        self.answer_early = answer_early
         self.t0 = 0.0
         self.latest: list[Command | None] = [None] * n
         self.missed_commands = 0
@@ -255,6 +260,10 @@ class RealtimeWorldClock:
         self._receive_until(world, self.t0, 0)
 
     def process_faults(self, world: WorldPort, k: int) -> None:
+        if self.answer_early and k > 0:         # step k begins at its tick
+            if self._receive_until(world, self.t0 + k * self.dt, k - 1) > \
+                    LATE_FRACTION * self.dt:
+                self.late_ticks += 1
         world.land_process_faults(k, wait=False)
 
     def collect(self, world: WorldPort, k: int) -> None:
@@ -264,6 +273,10 @@ class RealtimeWorldClock:
         robots their window from then on, so a pause is not counted as robots missing their
         deadline."""
         sensed_at = world.sensed_at if world.sensed_at is not None else self.t0
+        if self.answer_early:
+            self._receive_until(world, sensed_at + ANSWER_FRACTION * self.dt, k, wanted_step=k)
+            self._take_latest(world, k)
+            return
         if self._receive_until(world, self.t0 + (k + 1) * self.dt, k) > \
                 LATE_FRACTION * self.dt:
             self.late_ticks += 1

@@ -436,8 +436,8 @@ def main_world(s: Scenario, run: str, transport: Transport, out: Path, realtime:
     the trajectory of the steps done is saved, and real bodies are stopped first of all. A
     trajectory that cannot be written is the world's error, reported to the orchestrator by
     path and reason."""
-    clock: Clock = RealtimeWorldClock(s.dt, len(s.robots)) if realtime else LockstepWorldClock(
-        s.dt / pace if pace > 0 else 0.0)
+    clock: Clock = RealtimeWorldClock(s.dt, len(s.robots), answer_early=backend != "simulated") \
+        if realtime else LockstepWorldClock(s.dt / pace if pace > 0 else 0.0)
     stage = ReceivingStage(fault_schedule(s), realtime)
     bodies = make_bodies(backend, s, run, transport)
     try:

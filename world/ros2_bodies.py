@@ -35,6 +35,7 @@ from protocol.scenario.sections.ros2 import ros2_of
 from protocol.scenario.spec import Scenario
 from world.bodies import Measured
 from world.kinematics import saturate
+from world.reports import percentiles_ms
 from world.ros2_frames import (odometry_problem, stamp_of_step, step_of_stamp, to_fleet_frame,
                                unwrapped_yaw, yaw_of_quaternion)
 from world.ros2_node import Ros2Node, command_message, node_name, pose_of, qos
@@ -80,6 +81,9 @@ class Ros2Bodies:
         self.last: tuple[int, np.ndarray] | None = None     # the newest step's commands
         self.stopped = False
         self.silent_for = self.spec.odometry_lost_after
+        self.used_heard_at = np.full(n, math.nan)    # when the poses of this step came
+        self.latency_s: list[float] = []
+        """Per robot-step: from its odometry's arrival to its command's publication."""
         self.ros = Ros2Node(node_name("fleet_world", run), self.spec.domain_id)
         profile = qos(self.spec)
         self.publishers = []
@@ -141,6 +145,9 @@ class Ros2Bodies:
                     measured.stale.add(i)
                 else:
                     pose[i] = self.pose[i]
+            self.used_heard_at[:] = math.nan
+            fresh = [i for i in robots if i not in measured.stale and i not in measured.silent]
+            self.used_heard_at[fresh] = self.heard_at[fresh]
         self.stale += len(measured.stale)
         return measured
 
@@ -171,6 +178,9 @@ class Ros2Bodies:
         self.last = (k, applied.copy())
         self.stopped = False
         self._publish(k, applied)
+        if len(self.latency_s) < 1_000_000:
+            ages = time.monotonic() - self.used_heard_at
+            self.latency_s.extend(ages[~np.isnan(ages)].tolist())
 
     def _publish(self, k: int, commands: np.ndarray) -> None:
         stamp = stamp_of_step(k, self.dt)
@@ -201,5 +211,6 @@ class Ros2Bodies:
     def stats(self) -> dict[str, Any]:
         with self.lock:
             return {"backend": self.name, "odometry_rejected": dict(self.rejected),
+                    "odometry_to_command_ms": percentiles_ms(self.latency_s),
                     "odometry_stale": self.stale, "commands_sent": self.sent,
                     "domain_id": self.ros.context.get_domain_id()}

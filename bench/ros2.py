@@ -1,0 +1,130 @@
+"""Robots over ROS 2 in realtime: the ROS 2 world against `fleet ros2-sim`, beside the same fleet
+with the simulated world, in one run of this script.
+
+    sudo python bench/ros2.py [--robots 4,10,25] [--seconds 20] [--dt 0.025]
+
+For each fleet size (a generated ring formation: `fleet generate ring`), two realtime runs at
+1 / dt Hz inside a network namespace that has only loopback (DDS discovery is multicast; nothing
+leaves the machine; needs root and iproute2):
+
+- `ros2`: `fleet ros2-sim` (realtime, its own 40 Hz clock) and `fleet run --world ros2`;
+- `sim`: `fleet run --realtime`, the world's own bodies.
+
+It prints the missed robot-periods (the command applied over a period not computed from that
+period's sensing), the world's odometry-to-command latency (from an odometry's arrival at the
+world to the publication of the command computed from it) p50 / p99, and the CPU per
+robot-period: the fleet processes' loops (robots and world, every thread) over robots x steps,
+and for `ros2` also `fleet ros2-sim`'s whole process (start-up included) beside it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from protocol.scenario.generators import GeneratorSpec, generate, scenario_yaml  # noqa: E402
+
+
+class Namespace:
+    def __init__(self) -> None:
+        self.name = f"flbench{os.getpid()}"
+        self.env = {**os.environ, "ROS_DOMAIN_ID": str(random.randrange(1, 100)),
+                    "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "PYTHONPATH": str(ROOT)}
+
+    def __enter__(self) -> "Namespace":
+        subprocess.run(["ip", "netns", "add", self.name], check=True)
+        subprocess.run(["ip", "-n", self.name, "link", "set", "lo", "up"], check=True)
+        return self
+
+    def argv(self, *args: str) -> list[str]:
+        return ["ip", "netns", "exec", self.name, sys.executable, "-m", "orchestrator.cli",
+                *args]
+
+    def __exit__(self, *exc: object) -> None:
+        for pid in subprocess.run(["ip", "netns", "pids", self.name], capture_output=True,
+                                  text=True).stdout.split():
+            os.kill(int(pid), signal.SIGKILL)
+        subprocess.run(["ip", "netns", "del", self.name], capture_output=True)
+
+
+def _fleet_run(ns: Namespace, config: Path, out: Path, *extra: str) -> dict:
+    done = subprocess.run(ns.argv("run", str(config), "--out", str(out), "--quiet",
+                                  "--no-figures", "--no-recording", *extra),
+                          cwd=ROOT, env=ns.env, capture_output=True, text=True, timeout=900)
+    if done.returncode != 0:
+        raise SystemExit(f"fleet run {' '.join(extra)} failed: {done.stderr.strip()}")
+    return json.loads((out / "stats.json").read_text())
+
+
+def _figures(stats: dict, robots: int, steps: int) -> dict:
+    procs = stats["processes"]
+    world = procs["world"]
+    loops = sum(p.get("loop_cpu_s", 0.0) for p in procs.values())
+    slots = robots * steps
+    latency = world.get("bodies", {}).get("odometry_to_command_ms", {})
+    return {"missed": world.get("missed_commands", 0) / slots,
+            "p50": latency.get("p50"), "p99": latency.get("p99"),
+            "cpu_ms": 1e3 * loops / slots}
+
+
+def measure(ns: Namespace, robots: int, seconds: float, dt: float, folder: Path) -> dict:
+    config = folder / f"ring-{robots}.yaml"
+    data = generate(GeneratorSpec("ring", robots, duration=seconds, seed=1))
+    data["dt"] = dt
+    config.write_text(scenario_yaml(data))
+    steps = round(seconds / dt)
+    sim = subprocess.Popen(ns.argv("ros2-sim", str(config), "--quiet"), cwd=ROOT, env=ns.env,
+                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        ros2 = _figures(_fleet_run(ns, config, folder / f"ros2-{robots}", "--world", "ros2"),
+                        robots, steps)
+    finally:
+        sim.send_signal(signal.SIGTERM)
+        _, _, usage = os.wait4(sim.pid, 0)
+    ros2["sim_cpu_ms"] = 1e3 * (usage.ru_utime + usage.ru_stime) / (robots * steps)
+    plain = _figures(_fleet_run(ns, config, folder / f"sim-{robots}", "--realtime"), robots,
+                     steps)
+    return {"robots": robots, "ros2": ros2, "sim": plain}
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--robots", default="4,10,25", help="fleet sizes (4,10,25)")
+    parser.add_argument("--seconds", type=float, default=20.0, help="each run's length (20)")
+    parser.add_argument("--dt", type=float, default=0.025, help="the period (0.025: 40 Hz)")
+    args = parser.parse_args()
+    if os.geteuid() != 0:
+        raise SystemExit("bench/ros2.py makes a network namespace: run it as root")
+    sizes = [int(n) for n in args.robots.split(",") if n.strip()]
+    print(f"realtime at {1 / args.dt:g} Hz, {args.seconds:g} s a run, ring formations; "
+          f"{os.cpu_count()} cores")
+    print(f"{'robots':>6} {'world':>6} {'missed %':>9} {'odom->cmd p50 ms':>17} "
+          f"{'p99 ms':>7} {'CPU ms/robot-period':>20} {'ros2-sim CPU':>13}")
+    with Namespace() as ns, tempfile.TemporaryDirectory() as tmp:
+        for n in sizes:
+            started = time.monotonic()
+            row = measure(ns, n, args.seconds, args.dt, Path(tmp))
+            for world in ("ros2", "sim"):
+                f = row[world]
+                p50 = "-" if f["p50"] is None else f"{f['p50']:.1f}"
+                p99 = "-" if f["p99"] is None else f"{f['p99']:.1f}"
+                extra = f"{f['sim_cpu_ms']:.2f}" if "sim_cpu_ms" in f else "-"
+                print(f"{n:>6} {world:>6} {100 * f['missed']:>9.2f} {p50:>17} {p99:>7} "
+                      f"{f['cpu_ms']:>20.2f} {extra:>13}", flush=True)
+            print(f"       ({time.monotonic() - started:.0f} s)", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
