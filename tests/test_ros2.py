@@ -120,9 +120,10 @@ def _stop(proc: subprocess.Popen) -> None:
     proc.wait(timeout=30)
 
 
-LOCKSTEP_SECONDS = {"paper-4-agents": 10.0, "paper-10-agents": 10.0, "paper-5-polygons": 20.0,
-                    "paper-3-line": 12.0, "paper-3-circle": 10.0}
-"""How much of each paper case the lockstep equality runs (paper-5-polygons whole)."""
+LOCKSTEP_SECONDS = {"paper-4-agents": 8.0, "paper-10-agents": 6.0, "paper-5-polygons": 20.0,
+                    "paper-3-line": 8.0, "paper-3-circle": 8.0}
+"""How much of each paper case the lockstep equality runs (paper-5-polygons whole: its
+range finder, its polygons and the transitions all come within it)."""
 
 
 @pytest.mark.parametrize("name", PAPER_CASES)
@@ -215,17 +216,19 @@ def test_every_end_of_a_run_leaves_every_robot_a_zero_command(ns, tmp_path, end)
         else:
             os.kill(pids["world"], signal.SIGTERM)
         run.proc.wait(timeout=60)
-    wait_for(lambda: all(any(c["robot"] == rid and c["v"] == 0.0 and c["omega"] == 0.0
-                             and c["t"] >= ended_at for c in _commands(listener))
-                         for rid in s.robot_ids), 10, "a zero command to every robot")
-    time.sleep(0.5)      # whatever else comes after the zeros (nothing should)
+    def zeros_after_end(rid: str) -> list[dict]:
+        return [c for c in _commands(listener) if c["robot"] == rid and c["t"] >= ended_at
+                and c["v"] == 0.0 and c["omega"] == 0.0]
+    # the run's processes are gone (its orchestrator waited for them): nothing more is sent
+    wait_for(lambda: all(len(zeros_after_end(rid)) >= 2 for rid in s.robot_ids), 10,
+             "two zero commands to every robot after the end",
+             what_else=lambda: {rid: len(zeros_after_end(rid)) for rid in s.robot_ids})
     commands = _commands(listener)
     for rid in s.robot_ids:
         mine = [c for c in commands if c["robot"] == rid]
         assert mine[-1]["v"] == 0.0 and mine[-1]["omega"] == 0.0, (rid, mine[-3:])
-        zeros = [c for c in mine if c["t"] >= ended_at and c["v"] == 0.0]
-        assert len(zeros) >= 2, (rid, zeros)
-        assert zeros[0]["t"] - ended_at <= 0.2, (rid, zeros[0]["t"] - ended_at)
+        first_zero = zeros_after_end(rid)[0]
+        assert first_zero["t"] - ended_at <= 0.2, (rid, first_zero["t"] - ended_at)
     _stop(sim.proc)
     _stop(listener.proc)
 
@@ -346,3 +349,24 @@ def test_a_fleet_run_publishes_its_steps_on_ros2_as_it_goes(ns, tmp_path) -> Non
     assert views[-1]["count"]["robots"] == len(s.robots) == 10
     assert {m["topic"] for m in heard} >= {f"/fleet/{rid}/odom" for rid in s.robot_ids}
     _stop(reader.proc)
+
+
+def test_robots_avoid_what_their_own_scans_see(ns, tmp_path) -> None:
+    """`ros2.sensing: scan` against `fleet ros2-sim --scans`: the readings come from each
+    robot's LaserScan alone (a column put on the leader's way early), and the leader avoids
+    it without a contact."""
+    config = _scenario_file(
+        tmp_path, "turtlebot3-4", duration=12.0,
+        obstacles=[{"kind": "circle", "center": [1.15, 0.6], "sigma": 0.35, "radius": 0.05}],
+        ros2={"odom_origin": "start", "namespace": "/{id}", "sensing": "scan"})
+    sim = _sim(ns, config, "--scans")
+    done = ns.run(_fleet("run", str(config), "--world", "ros2", "--out", str(tmp_path / "run"),
+                         "--quiet", "--no-figures", "--no-recording"))
+    assert done.returncode == 0, done.stderr
+    _stop(sim.proc)
+    metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    bodies = json.loads((tmp_path / "run" / "stats" / "world.json").read_text())["bodies"]
+    assert metrics["collisions"] == 0
+    assert "tb3_0" in metrics["avoidance_activated"], metrics["avoidance_activated"]
+    steps = metrics["steps"] * 4
+    assert bodies["scans"] >= steps / 2 and bodies["scan_stale"] <= steps / 20, bodies

@@ -125,3 +125,35 @@ def test_without_ros2_installed_a_ros2_command_says_which_extra_in_one_line(argv
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1 and "pip install -e '.[ros2]'" in lines[0] and "rclpy" in lines[0], \
         done.stderr
+
+
+def test_a_measured_scan_gives_the_nearest_point_to_the_control_point() -> None:
+    """A scan from the body's centre of one disc, at 3600 beams: the reading at the control
+    point (d ahead) is the ideal one (the nearest surface point of the disc) to within the
+    beams' spacing; no hit in range is no reading."""
+    from world import compiled
+    from world.sensing import ObstacleField, body_scan, scan_nearest
+    data = scenario_to_dict(load_scenario(CONFIGS / "paper-4-agents.yaml"))
+    data["robots"] = [{"id": "r1", "pose": [0.0, 0.0, 0.3], "z": [0.0, 0.0]}]
+    data["graph"] = {"edges": []}
+    data["leader"] = "r1"
+    data["obstacles"] = [{"kind": "circle", "center": [1.5, 0.8], "sigma": 0.3, "radius": 0.4}]
+    s = parse_scenario(data)
+    d = s.control_point_distance
+    pose = np.array([s.robots[0].pose])
+    ranges = body_scan(ObstacleField.from_scenario(s), pose, s.robot_radius, 3600, 4.0,
+                       compiled.beam_hits)
+    (ox, oy), sigma, valid, clearance = scan_nearest(ranges[0], 0.0, 2 * math.pi / 3600, 0.0,
+                                                     4.0, d, 0.3)
+    theta = 0.3
+    alpha = np.array([d * math.cos(theta), d * math.sin(theta)])
+    to_centre = np.array([1.5, 0.8]) - alpha
+    rho = np.linalg.norm(to_centre) - 0.4                # the ideal distance to the surface
+    ideal = to_centre / np.linalg.norm(to_centre) * rho  # world frame
+    c, s_ = math.cos(theta), math.sin(theta)
+    ideal_robot = (c * ideal[0] + s_ * ideal[1], -s_ * ideal[0] + c * ideal[1])
+    assert valid and sigma == 0.3
+    assert (ox, oy) == pytest.approx(ideal_robot, abs=2e-3)
+    assert clearance == pytest.approx(rho - 0.3, abs=1e-3)
+    far = scan_nearest(np.full(10, math.inf), 0.0, 0.1, 0.1, 4.0, d, 0.3)
+    assert far == ((0.0, 0.0), 0.3, False, math.inf)

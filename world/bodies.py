@@ -46,6 +46,11 @@ class Bodies(Protocol):
         """Why robot i's body counts as lost (`Measured.silent`)."""
         ...
 
+    def readings(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+        """The bodies' own obstacle readings (offset_robot [N,2], inside, sigma, valid [N]),
+        or None: the world senses the scenario's obstacles at the poses."""
+        ...
+
     def measure(self, k: int, pose: np.ndarray, lockstep: bool, live: Callable[[int], bool],
                 idle: Callable[[], None]) -> Measured:
         """Step k's pose of every live body into `pose` [N,3]; in lockstep, waits (calling
@@ -76,6 +81,9 @@ class SimulatedBodies:
 
     def silence(self, i: int) -> str:
         raise AssertionError("a simulated body is never silent")
+
+    def readings(self) -> None:
+        return None
 
     def measure(self, k: int, pose: np.ndarray, lockstep: bool, live: Callable[[int], bool],
                 idle: Callable[[], None]) -> Measured:

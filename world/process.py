@@ -304,6 +304,8 @@ class World:
             scan = sensing.scenario_scan(self.s, self.field, alpha.copy(), self.pose, self.rng,
                                          compiled.beam_hits)
             offset, inside, sigma, valid = scan.offset_robot, scan.inside, scan.sigma, scan.valid
+        if (own := self.bodies.readings()) is not None:     # the robots' own scans
+            offset, inside, sigma, valid = own
         self.recorder.pose[k] = self.pose
         self.recorder.alpha_v[k] = alpha - self.z
         now = self.transport.now()

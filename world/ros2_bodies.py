@@ -86,6 +86,17 @@ class Ros2Bodies:
         """Per robot-step: from its odometry's arrival to its command's publication."""
         self.ros = Ros2Node(node_name("fleet_world", run), self.spec.domain_id)
         profile = qos(self.spec)
+        self.scanned: list[tuple[tuple[float, float], float, bool] | None] = [None] * n
+        """`ros2.sensing: scan`: each robot's newest reading from its scan."""
+        self.scan_at = np.full(n, -math.inf)
+        self.scans = 0
+        self.scan_stale = 0
+        if self.spec.sensing == "scan":
+            from rclpy.qos import qos_profile_sensor_data
+            from sensor_msgs.msg import LaserScan
+            for i, robot in enumerate(self.robots):   # best effort: what a lidar driver offers
+                self.ros.node.create_subscription(LaserScan, robot.scan_topic,
+                                                  partial(self._scan, i), qos_profile_sensor_data)
         self.publishers = []
         for i, robot in enumerate(self.robots):
             self.ros.node.create_subscription(Odometry, robot.odom_topic,
@@ -111,7 +122,36 @@ class Ros2Bodies:
         if self.waiting:
             self.wake()
 
+    def _scan(self, i: int, msg: Any) -> None:
+        from world.sensing import scan_nearest
+        sigma = self.spec.scan_sigma or self.s.robot_security_distance
+        offset, sigma, valid, _ = scan_nearest(
+            np.asarray(msg.ranges, dtype=float), msg.angle_min, msg.angle_increment,
+            msg.range_min, msg.range_max, self.s.control_point_distance, sigma,
+            self.spec.scan_offset)
+        with self.lock:
+            self.scanned[i] = (offset, sigma, valid)
+            self.scan_at[i] = time.monotonic()
+            self.scans += 1
+
     # --- the world's side ---------------------------------------------------------------------
+
+    def readings(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+        """`ros2.sensing: scan`: each robot's newest scan reading; one older than
+        `odometry_max_age` (or none yet) senses nothing (counted as `scan_stale`)."""
+        if self.spec.sensing != "scan":
+            return None
+        n = len(self.robots)
+        offset, inside = np.zeros((n, 2)), np.zeros(n, dtype=bool)
+        sigma, valid = np.zeros(n), np.zeros(n, dtype=bool)
+        now = time.monotonic()
+        with self.lock:
+            for i, reading in enumerate(self.scanned):
+                if reading is None or now - self.scan_at[i] > self.max_age:
+                    self.scan_stale += 1
+                    continue
+                offset[i], sigma[i], valid[i] = reading
+        return offset, inside, sigma, valid
 
     def unheard(self) -> list[str]:
         """What keeps the run from starting: odometry topics nothing has come on yet, and
@@ -213,4 +253,6 @@ class Ros2Bodies:
             return {"backend": self.name, "odometry_rejected": dict(self.rejected),
                     "odometry_to_command_ms": percentiles_ms(self.latency_s),
                     "odometry_stale": self.stale, "commands_sent": self.sent,
+                    **({"scans": self.scans, "scan_stale": self.scan_stale}
+                       if self.spec.sensing == "scan" else {}),
                     "domain_id": self.ros.context.get_domain_id()}

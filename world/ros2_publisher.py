@@ -81,9 +81,30 @@ class FleetPublisher:
         self.edges = [(s.index_of(e.a), s.index_of(e.b)) for e in s.edges]
         self.z = np.array([r.z for r in s.robots], dtype=float)
 
-    def subscribers(self) -> int:
-        """How many subscriptions the markers have (a caller may wait for its viewer)."""
-        return self.markers.get_subscription_count()
+    def matched(self) -> int:
+        """How many of its publishers have a subscriber."""
+        everyone = [*self.odometry, *self.control_point, *self.virtual_agent, self.path,
+                    self.markers]
+        return sum(p.get_subscription_count() > 0 for p in everyone)
+
+    def wait_for_viewers(self, timeout: float, settled_s: float = 0.3) -> None:
+        """Until discovery has matched what subscribes: the count of matched publishers has
+        not grown for `settled_s` since the first match (none within `timeout`: go on)."""
+        deadline = time.monotonic() + timeout
+        count, since = 0, time.monotonic()
+        while time.monotonic() < deadline:
+            now_matched = self.matched()
+            if now_matched != count:
+                count, since = now_matched, time.monotonic()
+            elif count and time.monotonic() - since >= settled_s:
+                return
+            time.sleep(0.02)
+
+    def flush(self, timeout: float = 1.0) -> None:
+        """Until what was published has been acknowledged (reliable QoS), at most `timeout`."""
+        from rclpy.duration import Duration
+        if self.spec.reliability == "reliable":
+            self.markers.wait_for_all_acked(Duration(seconds=timeout))
 
     def publish(self, pose: np.ndarray, alpha: np.ndarray, applied: np.ndarray,
                 reference: np.ndarray) -> None:
@@ -170,18 +191,16 @@ class FleetPublisher:
 
 
 def publish_run(s: Scenario, arrays: dict[str, np.ndarray], speed: float,
-                wait_for_viewer_s: float = 0.0, rate_hz: float = 20.0) -> int:
+                wait_for_viewer_s: float = 3.0, rate_hz: float = 20.0) -> int:
     """A finished run on ROS 2 at `speed` times its recorded rate, at most `rate_hz` steps a
-    second of wall time; the steps' count published. Waits up to `wait_for_viewer_s` for a
-    subscriber to the markers first."""
+    second of wall time; the steps' count published. Discovery takes a moment: it waits up to
+    `wait_for_viewer_s` for the subscribers there are (RViz, Foxglove) to be matched first."""
     from protocol.scenario.sections.ros2 import ros2_of
     from world.ros2_node import Ros2Node, node_name
     ros = Ros2Node(node_name("fleet_publish", s.name), ros2_of(s).domain_id)
     try:
         publisher = FleetPublisher(s, ros.node)
-        deadline = time.monotonic() + wait_for_viewer_s
-        while publisher.subscribers() == 0 and time.monotonic() < deadline:
-            time.sleep(0.05)
+        publisher.wait_for_viewers(wait_for_viewer_s)
         rows = len(arrays["pose"])
         every = max(1, math.ceil(speed / (s.dt * rate_hz)))      # steps skipped per message
         period = every * s.dt / speed
@@ -195,7 +214,7 @@ def publish_run(s: Scenario, arrays: dict[str, np.ndarray], speed: float,
             publisher.publish(arrays["pose"][k], arrays["alpha"][k], arrays["cmd_applied"][k],
                               arrays["reference"][:k + 1])
             sent += 1
-        time.sleep(0.2)                       # the last messages on their way out
+        publisher.flush()                     # the last messages on their way out
         return sent
     finally:
         ros.close()

@@ -55,6 +55,10 @@ def build_parser(prog: str = "fleet ros2-sim") -> argparse.ArgumentParser:
                         help="stop publishing ROBOT's odometry T s after the first command "
                              "came (to try how a run handles a body that goes silent; "
                              "repeatable)")
+    parser.add_argument("--scans", action="store_true",
+                        help="also publish each robot's sensor_msgs/LaserScan on its scan topic "
+                             "(sensing.beams beams over 360 degrees from the body's centre, "
+                             "up to sensing.max_range; for ros2.sensing: scan)")
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
     return parser
 
@@ -63,7 +67,7 @@ class Ros2Sim:
     """The bodies, their topics and their step."""
 
     def __init__(self, s: Any, domain_id: int | None, lockstep: bool,
-                 silence: dict[int, int] | None = None) -> None:
+                 silence: dict[int, int] | None = None, scans: bool = False) -> None:
         """`silence`: robot index -> how many steps after the first command its odometry is no
         longer sent."""
         from geometry_msgs.msg import Twist, TwistStamped
@@ -91,6 +95,15 @@ class Ros2Sim:
         self.ros = Ros2Node(node_name("fleet_ros2_sim", s.name), domain)
         profile = qos(self.spec)
         self.odometry = []
+        self.scans = []
+        if scans:
+            from rclpy.qos import qos_profile_sensor_data
+            from sensor_msgs.msg import LaserScan
+            from world.sensing import ObstacleField
+            self.field = ObstacleField.from_scenario(s)
+            self.scans = [self.ros.node.create_publisher(LaserScan, robot.scan_topic,
+                                                         qos_profile_sensor_data)
+                          for robot in self.robots]
         for i, robot in enumerate(self.robots):
             kind = TwistStamped if robot.cmd_vel_type == "TwistStamped" else Twist
             self.ros.node.create_subscription(kind, robot.cmd_vel_topic,
@@ -134,6 +147,26 @@ class Ros2Sim:
             if clock is not None:
                 msg.header.stamp = clock
             self.odometry[i].publish(msg)
+        if self.scans:
+            self.publish_scans(clock if clock is not None else
+                               self.ros.node.get_clock().now().to_msg())
+
+    def publish_scans(self, stamp: Any) -> None:
+        """Every robot's scan from its body's centre (`world.sensing.body_scan`)."""
+        from sensor_msgs.msg import LaserScan
+        from world import compiled
+        from world.sensing import body_scan
+        se = self.s.sensing
+        ranges = body_scan(self.field, self.pose, self.s.robot_radius, se.beams, se.max_range,
+                           compiled.beam_hits)
+        for i, rid in enumerate(self.s.robot_ids):
+            msg = LaserScan()
+            msg.header.stamp, msg.header.frame_id = stamp, f"{rid}/base_scan"
+            msg.angle_min, msg.angle_increment = 0.0, 2 * math.pi / se.beams
+            msg.angle_max = msg.angle_increment * (se.beams - 1)
+            msg.scan_time, msg.range_min, msg.range_max = self.s.dt, 0.0, se.max_range
+            msg.ranges = ranges[i].tolist()
+            self.scans[i].publish(msg)
 
 
     def move(self, commands: np.ndarray, warm_up: bool = False) -> None:
@@ -216,7 +249,7 @@ def main(argv: list[str] | None = None) -> int:
     stopping = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stopping.set())
                 for sig in (signal.SIGINT, signal.SIGTERM)}
-    sim = Ros2Sim(s, args.domain_id, args.lockstep, silence)
+    sim = Ros2Sim(s, args.domain_id, args.lockstep, silence, args.scans)
     mode = "lockstep" if args.lockstep else "realtime"
     print(f"fleet ros2-sim: {len(s.robots)} robots of {s.name}, {mode}, dt {s.dt:g} s, domain "
           f"{sim.ros.context.get_domain_id()}; odometry on {sim.robots[0].odom_topic}, ...",

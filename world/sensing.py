@@ -309,3 +309,40 @@ def scenario_scan(s: Any, field: ObstacleField, alpha: np.ndarray, pose: np.ndar
                       s.robot_security_distance, se.beams, se.max_range, se.noise_std, rng, hits)
 
 
+
+
+def scan_nearest(ranges: np.ndarray, angle_min: float, angle_increment: float,
+                 range_min: float, range_max: float, control_point_distance: float,
+                 sigma: float, scanner: tuple[float, float] = (0.0, 0.0)
+                 ) -> tuple[tuple[float, float], float, bool, float]:
+    """The reading a measured scan (`sensor_msgs/LaserScan`: beam b at angle_min + b
+    angle_increment in the robot frame, from the scanner at `scanner` in that frame) gives
+    the control point at (d, 0): (offset_robot, sigma, valid, clearance) of the scanned point
+    nearest it. A real scan says nothing of what it hit, so every point has one security
+    distance `sigma`; ranges outside [range_min, range_max] or not finite are no hit."""
+    r = np.asarray(ranges, dtype=float)
+    angle = angle_min + angle_increment * np.arange(r.shape[0])
+    hit = np.isfinite(r) & (r >= range_min) & (r <= range_max)
+    if not hit.any():
+        return (0.0, 0.0), sigma, False, math.inf
+    x = scanner[0] + r[hit] * np.cos(angle[hit]) - control_point_distance
+    y = scanner[1] + r[hit] * np.sin(angle[hit])
+    distance = np.hypot(x, y)
+    best = int(np.argmin(distance))
+    return (float(x[best]), float(y[best])), sigma, True, float(distance[best]) - sigma
+
+
+def body_scan(field: ObstacleField, pose: np.ndarray, robot_radius: float, beams: int,
+              max_range: float, hits=beam_hits) -> np.ndarray:
+    """[N,B] ranges of a scanner at each body's centre (wheel axis), beam b at theta +
+    2 pi b / B, hitting the obstacles and the other robots' bodies (inf: nothing within
+    max_range): what `fleet ros2-sim --scans` publishes as each robot's LaserScan."""
+    n = pose.shape[0]
+    bearing = 2.0 * np.pi * np.arange(beams) / beams
+    angle = pose[:, 2][:, None] + bearing
+    beam_range = np.empty((n, beams))
+    c = np.ascontiguousarray
+    hits((c(pose[:, 0]), c(pose[:, 1]), np.cos(angle), np.sin(angle)), field.arrays(),
+         (c(pose[:, 0]), c(pose[:, 1]), float(robot_radius), 0.0),
+         (beam_range, np.empty((n, beams))))
+    return np.where(beam_range <= max_range, beam_range, np.inf)

@@ -233,6 +233,15 @@ class Ros2Spec:
     odometry_lost_after: float = 1.0
     """A robot whose odometry has not come for this long is lost (`on_robot_loss`) [s]."""
     robots: tuple[tuple[str, Ros2RobotSpec], ...] = ()
+    sensing: str = "scenario"
+    """Where a robot's obstacle reading comes from: `scenario` (the scenario's obstacles and the
+    other robots at the reported poses, as `sensing.mode` says) or `scan` (the robot's own
+    `sensor_msgs/LaserScan`)."""
+    scan_sigma: float | None = None
+    """`scan`: the security distance of every scanned point [m] (None: robot_security_distance;
+    a scan does not say what it hit)."""
+    scan_offset: tuple[float, float] = (0.0, 0.0)
+    """`scan`: where the scanner sits in the robot's frame [m] (x forward, y left)."""
     """Every robot's interface, in the scenario's order."""
 
     def max_age(self, dt: float) -> float:

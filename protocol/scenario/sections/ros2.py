@@ -12,6 +12,10 @@
       depth: 10
       odometry_max_age: 0.05       # s; default 2 dt
       odometry_lost_after: 1.0     # s
+      sensing: scenario            # or scan: obstacle readings from each robot's LaserScan
+      scan_sigma: 0.4              # scan: every scanned point's security distance (default:
+                                   # robot_security_distance)
+      scan_offset: [0, 0]          # scan: the scanner in the robot's frame
       odom_origin: [0, 0, 0]       # the odometry frame's origin in the fleet's frame, or
                                    # `start`: the robot's scenario pose (odometry from zero)
       robots:                      # per-robot overrides of the six keys above
@@ -66,6 +70,9 @@ def read_ros2(r: MappingReader, poses: dict[str, tuple[float, float, float]]) ->
     depth = r.integer("depth", 10, minimum=1, maximum=1000)
     max_age = r.number("odometry_max_age", None, positive=True)
     lost_after = r.number("odometry_lost_after", 1.0, positive=True)
+    sensing = r.string("sensing", "scenario", ("scenario", "scan"))
+    scan_sigma = r.number("scan_sigma", None, positive=True)
+    scan_offset = r.vec2("scan_offset", [0.0, 0.0])
     per_robot = r.node("robots")
     overrides: dict[str, dict[str, str]] = {}
     for rid in map(str, per_robot.value):
@@ -79,7 +86,8 @@ def read_ros2(r: MappingReader, poses: dict[str, tuple[float, float, float]]) ->
     robots = tuple((rid, _resolve(rid, overrides.get(rid, shared), r.sub(f"robots.{rid}")
                                   if rid in overrides else r.path, poses[rid])) for rid in ids)
     _check_distinct(robots, r.path)
-    return Ros2Spec(domain, frame, reliability, depth, max_age, lost_after, robots)
+    return Ros2Spec(domain, frame, reliability, depth, max_age, lost_after, robots, sensing,
+                    scan_sigma, scan_offset)
 
 
 def ros2_of(s) -> Ros2Spec:  # noqa: ANN001 (a Scenario; imported lazily by its users)
@@ -144,7 +152,8 @@ def _check_distinct(robots: tuple[tuple[str, Ros2RobotSpec], ...], path: str) ->
 def ros2_to_dict(spec: Ros2Spec) -> dict:
     """Plain data that `read_ros2` reads back into `spec` (every robot's topics absolute)."""
     out: dict = {"frame": spec.frame, "reliability": spec.reliability, "depth": spec.depth,
-                 "odometry_lost_after": spec.odometry_lost_after,
+                 "odometry_lost_after": spec.odometry_lost_after, "sensing": spec.sensing,
+                 "scan_offset": list(spec.scan_offset),
                  "robots": {rid: {"odom_topic": r.odom_topic, "cmd_vel_topic": r.cmd_vel_topic,
                                   "scan_topic": r.scan_topic, "cmd_vel_type": r.cmd_vel_type,
                                   "odom_origin": list(r.odom_origin)}
@@ -153,4 +162,6 @@ def ros2_to_dict(spec: Ros2Spec) -> dict:
         out["domain_id"] = spec.domain_id
     if spec.odometry_max_age is not None:
         out["odometry_max_age"] = spec.odometry_max_age
+    if spec.scan_sigma is not None:
+        out["scan_sigma"] = spec.scan_sigma
     return out
