@@ -198,13 +198,19 @@ def test_every_end_of_a_run_leaves_every_robot_a_zero_command(ns, tmp_path, end)
                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True))
     if end == "completed":
         run.proc.wait(timeout=RUN_TIMEOUT_S)
-        moving = [c for c in _commands(listener) if c["v"] != 0.0]
-        ended_at = max(c["t"] for c in moving)            # the run's last moving command
+        # each robot's end is its last moving command (the topics of different robots are
+        # delivered in no common order: another robot's last may come after this one's zero)
+        def ended_of(rid: str) -> float:
+            return max(c["t"] for c in _commands(listener)
+                       if c["robot"] == rid and c["v"] != 0.0)
     else:
         wait_for(lambda: sum(c["v"] != 0.0 for c in _commands(listener)) >= 40, 120,
                  "40 moving commands", what_else=run.stderr)
         pids = json.loads((tmp_path / "run" / "pids.json").read_text())
-        ended_at = time.monotonic()
+        signalled = time.monotonic()
+
+        def ended_of(rid: str) -> float:
+            return signalled
         if end == "sigint":             # Ctrl-C: the terminal signals the whole group
             os.killpg(run.proc.pid, signal.SIGINT)
         elif end == "sigterm":          # `ip netns exec` execs: this is the orchestrator
@@ -217,7 +223,7 @@ def test_every_end_of_a_run_leaves_every_robot_a_zero_command(ns, tmp_path, end)
             os.kill(pids["world"], signal.SIGTERM)
         run.proc.wait(timeout=60)
     def zeros_after_end(rid: str) -> list[dict]:
-        return [c for c in _commands(listener) if c["robot"] == rid and c["t"] >= ended_at
+        return [c for c in _commands(listener) if c["robot"] == rid and c["t"] >= ended_of(rid)
                 and c["v"] == 0.0 and c["omega"] == 0.0]
     # the run's processes are gone (its orchestrator waited for them): nothing more is sent
     wait_for(lambda: all(len(zeros_after_end(rid)) >= 2 for rid in s.robot_ids), 10,
@@ -228,7 +234,7 @@ def test_every_end_of_a_run_leaves_every_robot_a_zero_command(ns, tmp_path, end)
         mine = [c for c in commands if c["robot"] == rid]
         assert mine[-1]["v"] == 0.0 and mine[-1]["omega"] == 0.0, (rid, mine[-3:])
         first_zero = zeros_after_end(rid)[0]
-        assert first_zero["t"] - ended_at <= 0.2, (rid, first_zero["t"] - ended_at)
+        assert first_zero["t"] - ended_of(rid) <= 0.2, (rid, first_zero["t"] - ended_of(rid))
     _stop(sim.proc)
     _stop(listener.proc)
 
