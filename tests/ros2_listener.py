@@ -1,9 +1,12 @@
-"""An independent ROS 2 subscriber for the tests: every velocity command a scenario's robots are
-sent, one JSON line each on stdout as it comes ({"robot", "v", "omega", "step", "t"}: t on the
-machine's monotonic clock, which every network namespace shares). It prints `listening` once
-it has subscribed. Run it where the fleet runs (the same network namespace and domain id).
+"""An independent ROS 2 subscriber for the tests, one JSON line per message on stdout as it
+comes. It prints `listening` once it has subscribed, and runs until SIGINT or SIGTERM. Run it
+where the fleet runs (the same network namespace and domain id).
 
-    python tests/ros2_listener.py CONFIG
+    python tests/ros2_listener.py CONFIG commands   every velocity command the robots are sent:
+        {"robot", "v", "omega", "step", "t"} (t on the machine's monotonic clock, which every
+        network namespace shares)
+    python tests/ros2_listener.py CONFIG fleet      what `--ros2-publish` sends under /fleet:
+        {"topic", ...the fields a test checks}
 """
 
 from __future__ import annotations
@@ -13,33 +16,77 @@ import signal
 import sys
 import threading
 import time
+from collections import Counter
 from pathlib import Path
+from typing import Any, Callable
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from protocol.scenario.loading import load_scenario  # noqa: E402
 from protocol.scenario.sections.ros2 import ros2_of  # noqa: E402
-from world.ros2_frames import step_of_stamp  # noqa: E402
+from world.ros2_frames import step_of_stamp, yaw_of_quaternion  # noqa: E402
 from world.ros2_node import Ros2Node, command_of, qos  # noqa: E402
 
 
-def main() -> int:
+def listen_to_commands(node: Any, s: Any, spec: Any, say: Callable[[dict], None]) -> None:
     from geometry_msgs.msg import Twist, TwistStamped
+
+    def heard(rid: str, msg) -> None:
+        v, omega, stamp = command_of(msg)
+        say({"robot": rid, "v": v, "omega": omega, "t": time.monotonic(),
+             "step": None if stamp is None else step_of_stamp(*stamp, s.dt)})
+    for rid, robot in spec.robots:
+        kind = TwistStamped if robot.cmd_vel_type == "TwistStamped" else Twist
+        node.create_subscription(kind, robot.cmd_vel_topic,
+                                 lambda msg, rid=rid: heard(rid, msg), qos(spec))
+
+
+def listen_to_fleet(node: Any, s: Any, spec: Any, say: Callable[[dict], None]) -> None:
+    from geometry_msgs.msg import PointStamped
+    from nav_msgs.msg import Odometry, Path as RosPath
+    from visualization_msgs.msg import MarkerArray
+
+    def odometry(topic: str, m) -> None:
+        p, q = m.pose.pose.position, m.pose.pose.orientation
+        say({"topic": topic, "frame": m.header.frame_id, "x": p.x, "y": p.y,
+             "yaw": yaw_of_quaternion(q.x, q.y, q.z, q.w)})
+
+    def point(topic: str, m) -> None:
+        say({"topic": topic, "frame": m.header.frame_id, "x": m.point.x, "y": m.point.y})
+
+    def path(m) -> None:
+        last = m.poses[-1].pose.position if m.poses else None
+        say({"topic": "/fleet/reference", "frame": m.header.frame_id, "poses": len(m.poses),
+             "last": None if last is None else [last.x, last.y]})
+
+    def markers(m) -> None:
+        count = Counter(marker.ns for marker in m.markers)
+        graph = [len(marker.points) for marker in m.markers if marker.ns == "graph"]
+        frames = sorted({marker.header.frame_id for marker in m.markers})
+        say({"topic": "/fleet/markers", "count": dict(count), "graph_points": graph,
+             "frames": frames})
+    profile = qos(spec)
+    for rid in s.robot_ids:
+        topic = f"/fleet/{rid}/odom"
+        node.create_subscription(Odometry, topic, lambda m, t=topic: odometry(t, m), profile)
+        for name in ("control_point", "virtual_agent"):
+            topic = f"/fleet/{rid}/{name}"
+            node.create_subscription(PointStamped, topic, lambda m, t=topic: point(t, m), profile)
+    node.create_subscription(RosPath, "/fleet/reference", path, profile)
+    node.create_subscription(MarkerArray, "/fleet/markers", markers, profile)
+
+
+def main() -> int:
     s = load_scenario(sys.argv[1])
+    listen = {"commands": listen_to_commands, "fleet": listen_to_fleet}[sys.argv[2]]
     spec = ros2_of(s)
     ros = Ros2Node("test_listener", spec.domain_id)
     lock = threading.Lock()
 
-    def heard(rid: str, msg) -> None:
-        v, omega, stamp = command_of(msg)
-        line = {"robot": rid, "v": v, "omega": omega, "t": time.monotonic(),
-                "step": None if stamp is None else step_of_stamp(*stamp, s.dt)}
+    def say(line: dict) -> None:
         with lock:
             print(json.dumps(line), flush=True)
-    for rid, robot in spec.robots:
-        kind = TwistStamped if robot.cmd_vel_type == "TwistStamped" else Twist
-        ros.node.create_subscription(kind, robot.cmd_vel_topic,
-                                     lambda msg, rid=rid: heard(rid, msg), qos(spec))
+    listen(ros.node, s, spec, say)
     print("listening", flush=True)
     done = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):

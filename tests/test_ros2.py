@@ -3,7 +3,7 @@
 DDS discovery is multicast: every ROS 2 process of these tests runs inside a network namespace
 that has only loopback, made and removed by the test, with a domain id of its own; nothing
 leaves the machine. An independent subscriber (`tests/ros2_listener.py`) reads what the robots
-are sent."""
+are sent and what `--ros2-publish` sends."""
 
 from __future__ import annotations
 
@@ -170,7 +170,7 @@ def test_a_realtime_ros2_run_converges_like_fleet_sim(ns, tmp_path, name, second
 
 
 def _listener(ns: LoopbackNamespace, config: Path) -> WatchedRun:
-    listener = WatchedRun(ns.start([sys.executable, str(LISTENER), str(config)],
+    listener = WatchedRun(ns.start([sys.executable, str(LISTENER), str(config), "commands"],
                                    stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True))
     listener.wait_for_line("^listening", "the listener's subscriptions", timeout=60)
     return listener
@@ -280,8 +280,8 @@ def test_a_robot_without_odometry_stops_the_run_before_anything_moves(ns, tmp_pa
 
 
 def _reader(ns: LoopbackNamespace, config: Path) -> WatchedRun:
-    reader = WatchedRun(ns.start([sys.executable, str(ROOT / "tests" / "ros2_reader.py"),
-                                  str(config)], stdout=subprocess.PIPE,
+    reader = WatchedRun(ns.start([sys.executable, str(LISTENER), str(config), "fleet"],
+                                 stdout=subprocess.PIPE,
                                  stderr=subprocess.DEVNULL, text=True))
     reader.wait_for_line("^listening", "the reader's subscriptions", timeout=60)
     return reader

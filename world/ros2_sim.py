@@ -220,7 +220,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from protocol.scenario.errors import ScenarioError
     from protocol.scenario.loading import load_scenario
-    from protocol.scenario.sections.ros2 import MAX_DOMAIN_ID, ros2_of
+    from protocol.scenario.sections.ros2 import MAX_DOMAIN_ID, lockstep_problem, ros2_of
     try:
         s = load_scenario(args.config)
     except ScenarioError as err:
@@ -231,11 +231,8 @@ def main(argv: list[str] | None = None) -> int:
               file=sys.stderr)
         return 2
     if args.lockstep:
-        twist = [rid for rid, r in ros2_of(s).robots if r.cmd_vel_type != "TwistStamped"]
-        if twist:
-            print(f"fleet ros2-sim: error: --lockstep needs stamped commands (the step is in "
-                  f"the stamp): ros2.cmd_vel_type of {', '.join(twist)} is Twist",
-                  file=sys.stderr)
+        if (problem := lockstep_problem(ros2_of(s))) is not None:
+            print(f"fleet ros2-sim: error: {problem}", file=sys.stderr)
             return 2
     silence = {}
     for item in args.silence:

@@ -173,11 +173,9 @@ def _bodies_problem(args: argparse.Namespace, s: Any) -> str | None:
         from world.ros2_node import ros2_missing
         if (missing := ros2_missing()) is not None:
             return f"--world ros2: {missing}"
-        from protocol.scenario.sections.ros2 import ros2_of
-        twist = [rid for rid, r in ros2_of(s).robots if r.cmd_vel_type != "TwistStamped"]
-        if args.lockstep and twist:
-            return (f"--lockstep needs stamped commands (each carries its step): "
-                    f"ros2.cmd_vel_type of {', '.join(twist)} is Twist")
+        from protocol.scenario.sections.ros2 import lockstep_problem, ros2_of
+        if args.lockstep and (problem := lockstep_problem(ros2_of(s))) is not None:
+            return problem
         args.realtime = not args.lockstep
     return None
 

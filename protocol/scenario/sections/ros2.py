@@ -97,6 +97,16 @@ def ros2_of(s) -> Ros2Spec:  # noqa: ANN001 (a Scenario; imported lazily by its 
     return read_ros2(MappingReader({}, "ros2"), {r.id: r.pose for r in s.robots})
 
 
+def lockstep_problem(spec: Ros2Spec) -> str | None:
+    """Why these robots cannot run in lockstep (None if they can): a lockstep step is carried
+    in each command's stamp, which a plain Twist has not."""
+    twist = [rid for rid, r in spec.robots if r.cmd_vel_type != "TwistStamped"]
+    if twist:
+        return (f"--lockstep needs stamped commands (each carries its step): "
+                f"ros2.cmd_vel_type of {', '.join(twist)} is Twist")
+    return None
+
+
 def _robot_value(r: MappingReader, key: str, default):  # noqa: ANN001, ANN202
     if key == "odom_origin":
         value = r.raw(key, default)
