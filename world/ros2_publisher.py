@@ -30,6 +30,9 @@ PREFIX = "/fleet"
 PATH_POSES = 2000
 """The reference's path is thinned to at most this many poses."""
 CIRCLE_POINTS = 48
+VIEWER_WAIT_S = 3.0
+"""How long a publisher waits for discovery to match the viewers there are before it sends
+(no viewer: it goes on after that)."""
 
 
 def circle_points(cx: float, cy: float, r: float, n: int = CIRCLE_POINTS) -> list[tuple[float, float]]:
@@ -191,7 +194,7 @@ class FleetPublisher:
 
 
 def publish_run(s: Scenario, arrays: dict[str, np.ndarray], speed: float,
-                wait_for_viewer_s: float = 3.0, rate_hz: float = 20.0) -> int:
+                wait_for_viewer_s: float = VIEWER_WAIT_S, rate_hz: float = 20.0) -> int:
     """A finished run on ROS 2 at `speed` times its recorded rate, at most `rate_hz` steps a
     second of wall time; the steps' count published. Discovery takes a moment: it waits up to
     `wait_for_viewer_s` for the subscribers there are (RViz, Foxglove) to be matched first."""
@@ -229,6 +232,7 @@ class LiveView:
         from world.ros2_node import Ros2Node, node_name
         self.ros = Ros2Node(node_name("fleet_view", run), ros2_of(s).domain_id)
         self.publisher = FleetPublisher(s, self.ros.node)
+        self.publisher.wait_for_viewers(VIEWER_WAIT_S)   # before the run: its start is seen
         self.period = 1.0 / rate_hz
         self.due = 0.0
 
