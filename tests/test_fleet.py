@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from conftest import CONFIGS, ROOT, wait_for
 from watched_run import RELEASED_LINE, WatchedRun
@@ -83,13 +84,14 @@ HELD_AT = 100
 """The step the runs that race something against a run are held before (of 8000)."""
 
 
-def _start_fleet(tmp_path: Path, *extra: str) -> tuple[WatchedRun, Path]:
+def _start_fleet(tmp_path: Path, *extra: str, config: Path = CONFIGS / "paper-4-agents.yaml"
+                 ) -> tuple[WatchedRun, Path]:
     """The 4-agent fleet, held before step HELD_AT (the world waits there, every robot waits
     for its sensing) until the test releases it: whatever the test does next meets a run in
     the middle, however fast the machine steps."""
     out = tmp_path / "run"
     run = WatchedRun(subprocess.Popen(
-        [sys.executable, "-m", "orchestrator.cli", "run", str(CONFIGS / "paper-4-agents.yaml"),
+        [sys.executable, "-m", "orchestrator.cli", "run", str(config),
          "--out", str(out), "--quiet", "--hold-at", str(HELD_AT), *extra], cwd=ROOT,
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True))
     try:
@@ -103,8 +105,13 @@ def _start_fleet(tmp_path: Path, *extra: str) -> tuple[WatchedRun, Path]:
 def test_a_held_run_waits_between_steps_and_equals_the_reference(tmp_path) -> None:
     """Held before step 100, the world does no step and says so; SIGUSR1 releases it, holds it
     again before a later step and releases it; the run is the reference bit for bit. A
-    realtime run cannot be held (refused with one line)."""
-    run, out = _start_fleet(tmp_path, "--no-recording", "--no-figures")
+    realtime run cannot be held (refused with one line). The first 20 s of the 4-agent case
+    (2000 steps): what holds and releases do cannot depend on how long the run goes on."""
+    data = yaml.safe_load((CONFIGS / "paper-4-agents.yaml").read_text())
+    data["duration"] = 20.0
+    config = tmp_path / "paper-4-agents-20s.yaml"
+    config.write_text(yaml.safe_dump(data))
+    run, out = _start_fleet(tmp_path, "--no-recording", "--no-figures", config=config)
     try:
         world_log = out / "logs" / "world.log"
         wait_for(lambda: "world: held before step 100" in world_log.read_text(), 10,
@@ -115,13 +122,13 @@ def test_a_held_run_waits_between_steps_and_equals_the_reference(tmp_path) -> No
         since = run.mark()
         run.release()                       # held again, before whatever step comes next
         again = run.wait_held(since=since)
-        assert HELD_AT <= again < 8000
+        assert HELD_AT <= again < 2000
         run.release()
         assert run.wait(120) == 0, run.stderr()
     finally:
         run.kill()
     assert f"released at step {again}" in run.stderr()
-    _assert_equal_to_sim(load_scenario(CONFIGS / "paper-4-agents.yaml"), out)
+    _assert_equal_to_sim(load_scenario(config), out)
     refused = subprocess.run([sys.executable, "-m", "orchestrator.cli", "run",
                               str(CONFIGS / "paper-3-line.yaml"), "--realtime", "--hold",
                               "--out", str(tmp_path / "rt")], cwd=ROOT, capture_output=True,
