@@ -25,7 +25,16 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from protocol.scenario.loading import load_scenario  # noqa: E402
 from protocol.scenario.sections.ros2 import ros2_of  # noqa: E402
 from world.ros2_frames import step_of_stamp, yaw_of_quaternion  # noqa: E402
-from world.ros2_node import Ros2Node, command_of, qos  # noqa: E402
+from world.ros2_node import Ros2Node, qos  # noqa: E402
+
+
+def command_of(msg: Any) -> tuple[float, float, tuple[int, int] | None]:
+    """(v, omega, stamp or None) of a Twist or TwistStamped, read as rclpy messages (not as
+    the world's own bytes: this listener is the independent side)."""
+    if hasattr(msg, "header"):
+        return msg.twist.linear.x, msg.twist.angular.z, (msg.header.stamp.sec,
+                                                          msg.header.stamp.nanosec)
+    return msg.linear.x, msg.angular.z, None
 
 
 def listen_to_commands(node: Any, s: Any, spec: Any, say: Callable[[dict], None]) -> None:

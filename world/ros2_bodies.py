@@ -38,7 +38,8 @@ from world.kinematics import saturate
 from world.reports import percentiles_ms
 from world.ros2_frames import (odometry_problem, stamp_of_step, step_of_stamp, to_fleet_frame,
                                unwrapped_yaw, yaw_of_quaternion)
-from world.ros2_node import Ros2Node, command_message, node_name, pose_of, qos
+from world import ros2_cdr
+from world.ros2_node import BASE_FRAME, Ros2Node, node_name, qos
 
 ODOMETRY_BOUND_M = 10_000.0
 """An odometry farther than this from its frame's origin is a fault, not a pose."""
@@ -99,16 +100,21 @@ class Ros2Bodies:
                                                   partial(self._scan, i), qos_profile_sensor_data)
         self.publishers = []
         for i, robot in enumerate(self.robots):
-            self.ros.node.create_subscription(Odometry, robot.odom_topic,
-                                              partial(self._odometry, i), profile)
+            self.ros.node.create_subscription(Odometry, robot.odom_topic,     # as bytes
+                                              partial(self._odometry, i), profile, raw=True)
             kind = TwistStamped if robot.cmd_vel_type == "TwistStamped" else Twist
             self.publishers.append(self.ros.node.create_publisher(kind, robot.cmd_vel_topic,
                                                                   profile))
 
     # --- from rclpy's thread ------------------------------------------------------------------
 
-    def _odometry(self, i: int, msg: Any) -> None:
-        x, y, qx, qy, qz, qw, stamp = pose_of(msg)
+    def _odometry(self, i: int, data: bytes) -> None:
+        try:
+            x, y, qx, qy, qz, qw, stamp = ros2_cdr.pose_of(data)
+        except ros2_cdr.CdrError:
+            with self.lock:
+                self.rejected["unreadable"] += 1
+            return
         problem = odometry_problem(x, y, qx, qy, qz, qw, ODOMETRY_BOUND_M)
         with self.lock:
             if problem is not None:
@@ -225,7 +231,8 @@ class Ros2Bodies:
     def _publish(self, k: int, commands: np.ndarray) -> None:
         stamp = stamp_of_step(k, self.dt)
         for robot, publisher, (v, omega) in zip(self.robots, self.publishers, commands.tolist()):
-            publisher.publish(command_message(robot.cmd_vel_type, v, omega, stamp))
+            publisher.publish(ros2_cdr.twist_stamped(v, omega, stamp, BASE_FRAME)
+                              if robot.cmd_vel_type == "TwistStamped" else ros2_cdr.twist(v, omega))
             self.sent += 1
 
     def stop_all(self) -> None:

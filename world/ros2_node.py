@@ -15,7 +15,6 @@ import threading
 from typing import Any
 
 from protocol.scenario.spec import Ros2Spec
-from world.ros2_frames import quaternion_of_yaw, stamp_of_step
 
 EXTRA_HINT = "pip install -e '.[ros2]' (ROS 2's Python packages from PyPI)"
 _NEEDED = ("rclpy", "geometry_msgs", "nav_msgs", "sensor_msgs", "visualization_msgs")
@@ -79,47 +78,3 @@ class Ros2Node:
         self.node.destroy_node()
         self.context.try_shutdown()
         self.thread.join(timeout=2.0)
-
-
-def command_message(kind: str, v: float, omega: float, stamp: tuple[int, int]) -> Any:
-    """A `geometry_msgs/Twist` or `TwistStamped` (in the robot's frame, stamped) of (v, omega)."""
-    from geometry_msgs.msg import Twist, TwistStamped
-    twist = Twist()
-    twist.linear.x, twist.angular.z = float(v), float(omega)
-    if kind == "Twist":
-        return twist
-    msg = TwistStamped()
-    msg.header.stamp.sec, msg.header.stamp.nanosec = stamp
-    msg.header.frame_id = BASE_FRAME
-    msg.twist = twist
-    return msg
-
-
-def command_of(msg: Any) -> tuple[float, float, tuple[int, int] | None]:
-    """(v, omega, stamp or None) of a Twist or TwistStamped."""
-    if hasattr(msg, "header"):
-        return msg.twist.linear.x, msg.twist.angular.z, (msg.header.stamp.sec,
-                                                          msg.header.stamp.nanosec)
-    return msg.linear.x, msg.angular.z, None
-
-
-def odometry_message(x: float, y: float, theta: float, v: float, omega: float, frame: str,
-                     k: int, dt: float) -> Any:
-    """A `nav_msgs/Odometry` of a pose in `frame` and its body-frame twist, stamped k dt."""
-    from nav_msgs.msg import Odometry
-    msg = Odometry()
-    msg.header.stamp.sec, msg.header.stamp.nanosec = stamp_of_step(k, dt)
-    msg.header.frame_id = frame
-    msg.child_frame_id = BASE_FRAME
-    position, orientation = msg.pose.pose.position, msg.pose.pose.orientation
-    position.x, position.y = float(x), float(y)
-    orientation.x, orientation.y, orientation.z, orientation.w = quaternion_of_yaw(theta)
-    msg.twist.twist.linear.x, msg.twist.twist.angular.z = float(v), float(omega)
-    return msg
-
-
-def pose_of(msg: Any) -> tuple[float, float, float, float, float, float, tuple[int, int]]:
-    """(x, y, qx, qy, qz, qw, stamp) of an Odometry."""
-    p, q = msg.pose.pose.position, msg.pose.pose.orientation
-    return p.x, p.y, q.x, q.y, q.z, q.w, (msg.header.stamp.sec, msg.header.stamp.nanosec)
-

@@ -113,14 +113,15 @@ class FleetPublisher:
                 reference: np.ndarray) -> None:
         """One step: pose [N,3], alpha [N,2], applied commands [N,2], m(t) so far [K,2]."""
         from geometry_msgs.msg import PointStamped
-        from world.ros2_node import odometry_message
-        stamp = self.node.get_clock().now().to_msg()
+        from world import ros2_cdr
+        from world.ros2_frames import quaternion_of_yaw
+        now = self.node.get_clock().now()
+        stamp, seconds = now.to_msg(), now.seconds_nanoseconds()
         for i, rid in enumerate(self.s.robot_ids):
             x, y, theta = pose[i].tolist()
-            msg = odometry_message(x, y, theta, *applied[i].tolist(), self.frame, 0, self.s.dt)
-            msg.header.stamp = stamp
-            msg.child_frame_id = f"{rid}/base_footprint"
-            self.odometry[i].publish(msg)
+            self.odometry[i].publish(ros2_cdr.odometry(
+                x, y, *quaternion_of_yaw(theta), *applied[i].tolist(), seconds, self.frame,
+                f"{rid}/base_footprint"))
             for publisher, point in ((self.control_point[i], alpha[i]),
                                      (self.virtual_agent[i], alpha[i] - self.z[i])):
                 p = PointStamped()

@@ -8,8 +8,9 @@ pose, whose odometry starts at zero) and takes velocity commands
 the bodies with the world's own kinematics (the compiled kernel `fleet sim` uses, with the
 scenario's limits).
 
-- realtime (default): every dt of wall time each body moves with its newest command and its
-  odometry goes out stamped with the node's clock. A body whose commands stop for
+- realtime (default): every dt of wall time each body moves with its newest command over the
+  time since it last moved (more than dt when this process woke late) and its odometry goes
+  out stamped with the node's clock. A body whose commands stop for
   `--command-timeout` stands still (as a robot base's watchdog does).
 - `--lockstep`: the odometry of step k is stamped k dt; the bodies move from k to k+1 only when
   every robot's command stamped k has come, and the odometry of step k is sent again every
@@ -87,6 +88,8 @@ class Ros2Sim:
         self.command_at = np.full(n, -math.inf)                # when the newest came
         self.k = 0
         self.silence = silence or {}
+        self.moved_at: float | None = None
+        """Realtime: when the bodies last moved (monotonic)."""
         self.moved_from: int | None = None
         """The step the first command came at (`silence` counts from there)."""
         self.lock = threading.Condition()
@@ -106,15 +109,19 @@ class Ros2Sim:
                           for robot in self.robots]
         for i, robot in enumerate(self.robots):
             kind = TwistStamped if robot.cmd_vel_type == "TwistStamped" else Twist
-            self.ros.node.create_subscription(kind, robot.cmd_vel_topic,
-                                              partial(self._command, i), profile)
+            self.ros.node.create_subscription(kind, robot.cmd_vel_topic,         # as bytes
+                                              partial(self._command, i, kind is TwistStamped),
+                                              profile, raw=True)
             self.odometry.append(self.ros.node.create_publisher(Odometry, robot.odom_topic,
                                                                 profile))
 
-    def _command(self, i: int, msg: Any) -> None:
+    def _command(self, i: int, stamped: bool, data: bytes) -> None:
+        from world import ros2_cdr
         from world.ros2_frames import step_of_stamp
-        from world.ros2_node import command_of
-        v, omega, stamp = command_of(msg)
+        try:
+            v, omega, stamp = ros2_cdr.command_of(data, stamped)
+        except ros2_cdr.CdrError:
+            return                               # never applied
         if not (math.isfinite(v) and math.isfinite(omega)):
             return                               # never applied
         with self.lock:
@@ -133,23 +140,21 @@ class Ros2Sim:
 
     def publish(self, stamp_step: int | None) -> None:
         """Every body's odometry: stamped `stamp_step` dt, or with the node's clock."""
-        from world.ros2_frames import to_odometry_frame
-        from world.ros2_node import odometry_message
-        clock = self.ros.node.get_clock().now().to_msg() if stamp_step is None else None
-        for i, pose in enumerate(self.pose.tolist()):
+        from world import ros2_cdr
+        from world.ros2_frames import quaternion_of_yaw, stamp_of_step, to_odometry_frame
+        from world.ros2_node import BASE_FRAME
+        stamp = (stamp_of_step(stamp_step, self.s.dt) if stamp_step is not None else
+                 self.ros.node.get_clock().now().seconds_nanoseconds())
+        for i, (pose, (v, omega)) in enumerate(zip(self.pose.tolist(), self.applied.tolist())):
             x, y, theta = to_odometry_frame(self.robots[i].odom_origin, *pose)
             if self.moved_from is not None and \
                     self.k - self.moved_from >= self.silence.get(i, self.k + 1):
                 continue
-            v, omega = self.applied[i]
-            msg = odometry_message(x, y, theta, v, omega, self.spec.frame,
-                                   stamp_step or 0, self.s.dt)
-            if clock is not None:
-                msg.header.stamp = clock
-            self.odometry[i].publish(msg)
+            self.odometry[i].publish(ros2_cdr.odometry(x, y, *quaternion_of_yaw(theta), v, omega,
+                                                       stamp, self.spec.frame, BASE_FRAME))
         if self.scans:
-            self.publish_scans(clock if clock is not None else
-                               self.ros.node.get_clock().now().to_msg())
+            from builtin_interfaces.msg import Time
+            self.publish_scans(Time(sec=stamp[0], nanosec=stamp[1]))
 
     def publish_scans(self, stamp: Any) -> None:
         """Every robot's scan from its body's centre (`world.sensing.body_scan`)."""
@@ -169,14 +174,17 @@ class Ros2Sim:
             self.scans[i].publish(msg)
 
 
-    def move(self, commands: np.ndarray, warm_up: bool = False) -> None:
-        """The bodies over dt with `commands` (`warm_up`: on a copy, nothing moves)."""
+    def move(self, commands: np.ndarray, warm_up: bool = False, over: float | None = None
+             ) -> None:
+        """The bodies over `over` seconds (default dt) with `commands` (`warm_up`: on a copy,
+        nothing moves)."""
         from world import compiled
         if warm_up:
             compiled.move_all(self.pose.copy(), commands, *self.limits, self.s.dt,
                               np.empty_like(commands))
             return
-        compiled.move_all(self.pose, commands, *self.limits, self.s.dt, self.applied)
+        compiled.move_all(self.pose, commands, *self.limits,
+                          self.s.dt if over is None else over, self.applied)
 
     def step_lockstep(self, stopping: threading.Event) -> bool:
         """Publish step k's odometry, wait for every command stamped k, move. False: stopped."""
@@ -200,11 +208,18 @@ class Ros2Sim:
         return True
 
     def step_realtime(self, command_timeout: float) -> None:
+        """The bodies over the wall time since they last moved, as real bodies move whenever
+        this process wakes (a late wake-up on a busy machine moves them further, not by a
+        period less: the robots' time and the fleet's stay one), each with its newest command;
+        then their odometry."""
+        now = time.monotonic()
         with self.lock:
             commands = self.command.copy()
-            quiet = time.monotonic() - self.command_at > command_timeout
+            quiet = now - self.command_at > command_timeout
         commands[quiet] = 0.0
-        self.move(commands)
+        elapsed = self.s.dt if self.moved_at is None else now - self.moved_at
+        self.moved_at = now
+        self.move(commands, over=min(elapsed, command_timeout))
         self.k += 1
         self.publish(None)
 
