@@ -106,7 +106,7 @@ def test_a_held_run_waits_between_steps_and_equals_the_reference(tmp_path) -> No
     """Held before step 100, the world does no step and says so; SIGUSR1 releases it, holds it
     again before a later step and releases it; the run is the reference bit for bit. A
     realtime run cannot be held (refused with one line). The first 20 s of the 4-agent case
-    (2000 steps): what holds and releases do cannot depend on how long the run goes on."""
+    (800 steps): what holds and releases do cannot depend on how long the run goes on."""
     data = yaml.safe_load((CONFIGS / "paper-4-agents.yaml").read_text())
     data["duration"] = 20.0
     config = tmp_path / "paper-4-agents-20s.yaml"
@@ -122,7 +122,7 @@ def test_a_held_run_waits_between_steps_and_equals_the_reference(tmp_path) -> No
         since = run.mark()
         run.release()                       # held again, before whatever step comes next
         again = run.wait_held(since=since)
-        assert HELD_AT <= again < 2000
+        assert HELD_AT <= again < 800
         run.release()
         assert run.wait(120) == 0, run.stderr()
     finally:

@@ -52,8 +52,29 @@ def _alive(pid: int) -> bool:
 
 
 def _fleet(*args: str, timeout: float = 180) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "orchestrator.cli", *args], cwd=ROOT,
-                          capture_output=True, text=True, timeout=timeout)
+    """The command, in a process group of its own: past `timeout` the whole group is killed
+    (the world and robots too, which would otherwise keep files open under the test's disk)
+    and the test fails with what the command had said."""
+    argv = [sys.executable, "-m", "orchestrator.cli", *args]
+    proc = subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True)
+    try:
+        stdout, stderr = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        stdout, stderr = proc.communicate()
+        wait_for(lambda: not _group_alive(proc.pid), 10, "the timed-out command's processes")
+        raise AssertionError(f"`fleet {' '.join(args)}` did not end within {timeout:g} s; "
+                             f"it said: {stderr!r}") from None
+    return subprocess.CompletedProcess(argv, proc.returncode, stdout, stderr)
+
+
+def _group_alive(pgid: int) -> bool:
+    try:
+        os.killpg(pgid, 0)
+    except ProcessLookupError:
+        return False
+    return True
 
 
 @contextmanager
@@ -375,8 +396,10 @@ def _tmpfs(where: Path, *options: str) -> Iterator[Path]:
                     "it is needed for this test")
     try:
         yield where
-    finally:
-        subprocess.run(["umount", str(where)], check=True, timeout=30)
+    finally:       # busy while a killed run's last processes are still leaving
+        wait_for(lambda: subprocess.run(["umount", str(where)], capture_output=True,
+                                        timeout=30).returncode == 0, 15,
+                 f"the test's disk {where} to unmount", poll=0.2)
 
 
 @pytest.mark.parametrize("command", ["run", "sim"])
@@ -444,14 +467,16 @@ def test_a_disk_that_fills_up_ends_the_command_in_bounded_time(tmp_path, command
                                                                sizes_kb) -> None:
     """The 4-agent case for 40 s (its trajectory needs 0.8 MB) into disks of 0.3-5 MB: too
     small for the trajectory (refused before it starts, exit 2), for the recording (where
-    Rerun's file sink hung the command and ignored Ctrl-C), for the figures, or big enough.
-    Each ends within 30 s, with one line naming the file, no traceback, a status.json where it
-    could be written, and nothing corrupt under a final name."""
+    Rerun's file sink hung the command for good and ignored Ctrl-C), for the figures, or big
+    enough. Each ends, with one line naming the file, no traceback, a status.json where it
+    could be written, and nothing corrupt under a final name. "Ends": within 120 s, which a
+    hang never does and a run of a few seconds does on a slow, busy machine too (a bound of
+    30 s once ran out in a CI run of two workers)."""
     for size in sizes_kb:
         with _tmpfs(tmp_path / f"disk-{size}", f"size={size}k") as disk:
             out = disk / "run"
             done = _fleet(command, str(CONFIGS / "paper-4-agents.yaml"), "--set",
-                          "duration=40", "--out", str(out), "--quiet", timeout=30)
+                          "duration=40", "--out", str(out), "--quiet", timeout=120)
             assert "Traceback" not in done.stderr, (size, done.stderr)
             status = read_status(out)
             if done.returncode == 0:
