@@ -1,15 +1,22 @@
 """Check that a lockstep `fleet run` reproduces `fleet sim` for every paper case.
 
-    python bench/check_fleet_equals_sim.py [--tolerance 1e-9] [CONFIG ...]
+    python bench/check_fleet_equals_sim.py [--tolerance 1e-9] [--world ros2] [CONFIG ...]
 
 For each case it runs the fleet of processes and the in-process reference, compares every array
 of trajectory.npz, and prints the largest difference per array. Where a case differs by more
 than the tolerance it names the first step and array where the two runs part.
+
+With `--world ros2` (root, iproute2 and the `[ros2]` extra), each whole case runs as
+`fleet run --world ros2 --lockstep` against `fleet ros2-sim --lockstep` inside a network
+namespace that has only loopback (as `bench/ros2.py`): every pose crosses ROS 2 as an odometry
+and every command as a TwistStamped, and the arrays compared are those a ROS 2 run records
+(not `exact_rounds`, `live` or `clearance`, which its world computes as any world does).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import tempfile
 import time
@@ -19,7 +26,9 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))
 
+from bench_namespace import LoopbackNamespace  # noqa: E402
 from orchestrator.run.fleet_run import run_fleet  # noqa: E402
 from engine.runner import simulate  # noqa: E402
 from protocol.scenario.loading import load_scenario  # noqa: E402
@@ -28,12 +37,33 @@ PAPER_CASES = ["paper-4-agents", "paper-10-agents", "paper-5-polygons", "paper-3
                "paper-3-circle"]
 
 
-def compare(config: Path, tolerance: float) -> bool:
+ROS2_ARRAYS = ("pose", "alpha", "alpha_v", "alpha_dot", "cmd", "cmd_applied", "h", "reference")
+
+
+def _ros2_run(config: Path, out: Path) -> None:
+    """The whole case over ROS 2 in lockstep, into `out`."""
+    fleet = [sys.executable, "-m", "orchestrator.cli"]
+    with LoopbackNamespace() as ns:
+        sim = ns.start([*fleet, "ros2-sim", str(config), "--quiet", "--lockstep"])
+        try:
+            done = ns.run([*fleet, "run", str(config), "--world", "ros2", "--lockstep", "--out",
+                           str(out), "--quiet", "--no-figures", "--no-recording"])
+        finally:
+            ns.stop(sim)
+        if done.returncode != 0:
+            raise SystemExit(f"fleet run --world ros2 of {config} failed: {done.stderr}")
+
+
+def compare(config: Path, tolerance: float, world: str) -> bool:
     s = load_scenario(config)
     reference = simulate(s).arrays()
     started = time.monotonic()
     with tempfile.TemporaryDirectory() as tmp:
-        run_fleet(s, Path(tmp) / "run", show_progress=False)
+        if world == "ros2":
+            _ros2_run(config, Path(tmp) / "run")
+            reference = {k: reference[k] for k in ("robots", *ROS2_ARRAYS)}
+        else:
+            run_fleet(s, Path(tmp) / "run", show_progress=False)
         with np.load(Path(tmp) / "run" / "trajectory.npz") as data:
             fleet = {k: data[k] for k in data.files}
     elapsed = time.monotonic() - started
@@ -58,9 +88,18 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("configs", nargs="*", type=Path)
     parser.add_argument("--tolerance", type=float, default=1e-9)
+    parser.add_argument("--world", choices=("simulated", "ros2"), default="simulated",
+                        help="the fleet's world: its own bodies, or robots over ROS 2 "
+                             "(`fleet ros2-sim --lockstep`; needs root)")
     args = parser.parse_args()
+    if args.world == "ros2":
+        from world.ros2_node import ros2_missing
+        if (missing := ros2_missing()) is not None:
+            raise SystemExit(f"--world ros2: {missing}")
+        if os.geteuid() != 0:
+            raise SystemExit("--world ros2 makes a network namespace: run it as root")
     configs = args.configs or [ROOT / "configs" / f"{c}.yaml" for c in PAPER_CASES]
-    results = [compare(c, args.tolerance) for c in configs]
+    results = [compare(c, args.tolerance, args.world) for c in configs]
     return 0 if all(results) else 1
 
 

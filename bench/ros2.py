@@ -2,12 +2,15 @@
 with the simulated world, in one run of this script.
 
     sudo python bench/ros2.py [--robots 4,10,25] [--seconds 20] [--dt 0.025]
+                              [--ticks odometry,clock]
 
-For each fleet size (a generated ring formation: `fleet generate ring`), two realtime runs at
+For each fleet size (a generated ring formation: `fleet generate ring`), realtime runs at
 1 / dt Hz inside a network namespace that has only loopback (DDS discovery is multicast; nothing
 leaves the machine; needs root and iproute2):
 
-- `ros2`: `fleet ros2-sim` (realtime, its own 40 Hz clock) and `fleet run --world ros2`;
+- `ros2`: `fleet ros2-sim` (realtime, its own 40 Hz clock) and `fleet run --world ros2`, once
+  per `ros2.tick` in `--ticks` (`odometry`: the world's ticks follow the odometry's phase;
+  `clock`: they stay at start + k dt);
 - `sim`: `fleet run --realtime`, the world's own bodies.
 
 It prints the missed robot-periods (the command applied over a period not computed from that
@@ -22,7 +25,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import random
 import signal
 import subprocess
 import sys
@@ -32,33 +34,13 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))
 
+from bench_namespace import LoopbackNamespace  # noqa: E402
 from protocol.scenario.generators import GeneratorSpec, generate, scenario_yaml  # noqa: E402
 
 
-class Namespace:
-    def __init__(self) -> None:
-        self.name = f"flbench{os.getpid()}"
-        self.env = {**os.environ, "ROS_DOMAIN_ID": str(random.randrange(1, 100)),
-                    "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "PYTHONPATH": str(ROOT)}
-
-    def __enter__(self) -> "Namespace":
-        subprocess.run(["ip", "netns", "add", self.name], check=True)
-        subprocess.run(["ip", "-n", self.name, "link", "set", "lo", "up"], check=True)
-        return self
-
-    def argv(self, *args: str) -> list[str]:
-        return ["ip", "netns", "exec", self.name, sys.executable, "-m", "orchestrator.cli",
-                *args]
-
-    def __exit__(self, *exc: object) -> None:
-        for pid in subprocess.run(["ip", "netns", "pids", self.name], capture_output=True,
-                                  text=True).stdout.split():
-            os.kill(int(pid), signal.SIGKILL)
-        subprocess.run(["ip", "netns", "del", self.name], capture_output=True)
-
-
-def _fleet_run(ns: Namespace, config: Path, out: Path, *extra: str) -> dict:
+def _fleet_run(ns: LoopbackNamespace, config: Path, out: Path, *extra: str) -> dict:
     done = subprocess.run(ns.argv("run", str(config), "--out", str(out), "--quiet",
                                   "--no-figures", "--no-recording", *extra),
                           cwd=ROOT, env=ns.env, capture_output=True, text=True, timeout=900)
@@ -78,24 +60,32 @@ def _figures(stats: dict, robots: int, steps: int) -> dict:
             "cpu_ms": 1e3 * loops / slots}
 
 
-def measure(ns: Namespace, robots: int, seconds: float, dt: float, folder: Path) -> dict:
-    config = folder / f"ring-{robots}.yaml"
+def measure(ns: LoopbackNamespace, robots: int, seconds: float, dt: float, folder: Path,
+            ticks: list[str]) -> dict:
+    """{world: figures}: `ros2 <tick>` for each tick, and `sim`."""
     data = generate(GeneratorSpec("ring", robots, duration=seconds, seed=1))
     data["dt"] = dt
-    config.write_text(scenario_yaml(data))
     steps = round(seconds / dt)
-    sim = subprocess.Popen(ns.argv("ros2-sim", str(config), "--quiet"), cwd=ROOT, env=ns.env,
-                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    try:
-        ros2 = _figures(_fleet_run(ns, config, folder / f"ros2-{robots}", "--world", "ros2"),
-                        robots, steps)
-    finally:
-        sim.send_signal(signal.SIGTERM)
-        _, _, usage = os.wait4(sim.pid, 0)
-    ros2["sim_cpu_ms"] = 1e3 * (usage.ru_utime + usage.ru_stime) / (robots * steps)
-    plain = _figures(_fleet_run(ns, config, folder / f"sim-{robots}", "--realtime"), robots,
-                     steps)
-    return {"robots": robots, "ros2": ros2, "sim": plain}
+    rows = {}
+    for tick in ticks:
+        config = folder / f"ring-{robots}-{tick}.yaml"
+        config.write_text(scenario_yaml({**data, "ros2": {"tick": tick}}))
+        sim = subprocess.Popen(ns.argv("ros2-sim", str(config), "--quiet"), cwd=ROOT,
+                               env=ns.env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                               text=True)
+        try:
+            ros2 = _figures(_fleet_run(ns, config, folder / f"ros2-{robots}-{tick}", "--world",
+                                       "ros2"), robots, steps)
+        finally:
+            sim.send_signal(signal.SIGTERM)
+            _, _, usage = os.wait4(sim.pid, 0)
+        ros2["sim_cpu_ms"] = 1e3 * (usage.ru_utime + usage.ru_stime) / (robots * steps)
+        rows[f"ros2 {tick}"] = ros2
+    config = folder / f"ring-{robots}.yaml"
+    config.write_text(scenario_yaml(data))
+    rows["sim"] = _figures(_fleet_run(ns, config, folder / f"sim-{robots}", "--realtime"),
+                           robots, steps)
+    return rows
 
 
 def main() -> int:
@@ -103,24 +93,28 @@ def main() -> int:
     parser.add_argument("--robots", default="4,10,25", help="fleet sizes (4,10,25)")
     parser.add_argument("--seconds", type=float, default=20.0, help="each run's length (20)")
     parser.add_argument("--dt", type=float, default=0.025, help="the period (0.025: 40 Hz)")
+    parser.add_argument("--ticks", default="odometry,clock",
+                        help="the ros2.tick of each ROS 2 run (odometry,clock)")
     args = parser.parse_args()
+    ticks = [t.strip() for t in args.ticks.split(",") if t.strip()]
+    if not set(ticks) <= {"odometry", "clock"}:
+        raise SystemExit(f"--ticks: odometry and/or clock, got {args.ticks}")
     if os.geteuid() != 0:
         raise SystemExit("bench/ros2.py makes a network namespace: run it as root")
     sizes = [int(n) for n in args.robots.split(",") if n.strip()]
     print(f"realtime at {1 / args.dt:g} Hz, {args.seconds:g} s a run, ring formations; "
           f"{os.cpu_count()} cores")
-    print(f"{'robots':>6} {'world':>6} {'missed %':>9} {'odom->cmd p50 ms':>17} "
+    print(f"{'robots':>6} {'world':>13} {'missed %':>9} {'odom->cmd p50 ms':>17} "
           f"{'p99 ms':>7} {'CPU ms/robot-period':>20} {'ros2-sim CPU':>13}")
-    with Namespace() as ns, tempfile.TemporaryDirectory() as tmp:
+    with LoopbackNamespace() as ns, tempfile.TemporaryDirectory() as tmp:
         for n in sizes:
             started = time.monotonic()
-            row = measure(ns, n, args.seconds, args.dt, Path(tmp))
-            for world in ("ros2", "sim"):
-                f = row[world]
+            row = measure(ns, n, args.seconds, args.dt, Path(tmp), ticks)
+            for world, f in row.items():
                 p50 = "-" if f["p50"] is None else f"{f['p50']:.1f}"
                 p99 = "-" if f["p99"] is None else f"{f['p99']:.1f}"
                 extra = f"{f['sim_cpu_ms']:.2f}" if "sim_cpu_ms" in f else "-"
-                print(f"{n:>6} {world:>6} {100 * f['missed']:>9.2f} {p50:>17} {p99:>7} "
+                print(f"{n:>6} {world:>13} {100 * f['missed']:>9.2f} {p50:>17} {p99:>7} "
                       f"{f['cpu_ms']:>20.2f} {extra:>13}", flush=True)
             print(f"       ({time.monotonic() - started:.0f} s)", flush=True)
     return 0

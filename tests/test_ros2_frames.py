@@ -80,12 +80,13 @@ def test_the_ros2_section_resolves_every_robots_topics() -> None:
         == [(rid, f"/{rid}/odom", f"/{rid}/cmd_vel", "TwistStamped") for rid in s.robot_ids]
     assert default.max_age(s.dt) == 2 * s.dt
     data = scenario_to_dict(s)
+    assert default.tick == "odometry"
     data["ros2"] = {"namespace": "/tb3_{id}", "domain_id": 7, "odom_origin": "start",
-                    "robots": {"r2": {"cmd_vel_type": "Twist", "odom_topic": "/odom_b",
+                    "tick": "clock", "robots": {"r2": {"cmd_vel_type": "Twist", "odom_topic": "/odom_b",
                                       "odom_origin": [1, 2, 0.5]}}}
     ros2 = parse_scenario(data).ros2
     robots = dict(ros2.robots)
-    assert ros2.domain_id == 7
+    assert ros2.domain_id == 7 and ros2.tick == "clock"
     assert robots["r1"].cmd_vel_topic == "/tb3_r1/cmd_vel"
     assert robots["r1"].odom_origin == s.robots[0].pose
     assert (robots["r2"].odom_topic, robots["r2"].cmd_vel_type, robots["r2"].odom_origin) == \
@@ -103,6 +104,7 @@ def test_the_ros2_section_resolves_every_robots_topics() -> None:
     ({"frmae": "map"}, "ros2.frmae", "did you mean 'frame'"),
     ({"odom_origin": [1, 2]}, "ros2.odom_origin", "[x, y, theta] or start"),
     ({"odometry_max_age": 0}, "ros2.odometry_max_age", "> 0"),
+    ({"tick": "odom"}, "ros2.tick", "odometry, clock"),
     ({"robots": {"r1": {"namespace": "bad space"}}}, "ros2.robots.r1.namespace", "namespace"),
 ])
 def test_a_bad_ros2_section_names_its_key(section, path, words) -> None:

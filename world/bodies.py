@@ -32,6 +32,9 @@ class Measured:
     """Robots with no pose new enough for this step: no sensing goes to them."""
     silent: set[int] = field(default_factory=set)
     """Robots whose bodies have said nothing for so long that they are lost."""
+    newest_at: float | None = None
+    """When the newest pose used at this step arrived (monotonic) [s], for bodies that report
+    on clocks of their own (None: the world's own bodies, or no pose came)."""
 
 
 class Bodies(Protocol):
@@ -60,6 +63,12 @@ class Bodies(Protocol):
     def apply(self, k: int, pose: np.ndarray, commands: np.ndarray,
               limits: tuple[float, float], dt: float, applied: np.ndarray) -> None:
         """Saturate `commands` [N,2] of step k into `applied` and carry them out."""
+        ...
+
+    def send_now(self, k: int, i: int, v: float, omega: float,
+                 limits: tuple[float, float]) -> None:
+        """Robot i's command of step k, ahead of `apply` (which then leaves it out): for
+        bodies that move by themselves; the world's own bodies move at `apply` only."""
         ...
 
     def stop_all(self) -> None:
@@ -92,6 +101,10 @@ class SimulatedBodies:
     def apply(self, k: int, pose: np.ndarray, commands: np.ndarray,
               limits: tuple[float, float], dt: float, applied: np.ndarray) -> None:
         compiled.move_all(pose, commands, *limits, dt, applied)
+
+    def send_now(self, k: int, i: int, v: float, omega: float,
+                 limits: tuple[float, float]) -> None:
+        pass
 
     def stop_all(self) -> None:
         pass

@@ -10,7 +10,9 @@ step reads top to bottom, and talks to its world through `WorldPort`:
   once, by the delivery that completes the step;
 - realtime: a tick every dt of wall time. The latest command of each robot when the next tick
   comes is applied (a missing or late one is counted); a robot rejoins on its ready token from
-  the next tick on, and the clock waits for no process fault.
+  the next tick on, and the clock waits for no process fault. Over bodies with clocks of their
+  own (ROS 2) the ticks keep their period and move to just after the newest odometry
+  (`world.tick_phase`).
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from protocol.rules.exchange import settled
 from protocol.rules.realtime import ANSWER_FRACTION, LATE_FRACTION
 from protocol.scenario.spec import Scenario
 from protocol.wire.messages import Command
+from world.tick_phase import TickPhase
 
 STALL_TIMEOUT_S = 10.0
 """A lockstep step that waits this long for commands ends the run with an error naming who."""
@@ -81,6 +84,11 @@ class WorldPort(Protocol):
         ...
 
     def reject_stale(self, sender: str) -> None: ...
+
+    def command_in(self, k: int, i: int, c: Command) -> None:
+        """Robot i's command for step k has come (realtime, `answer_early`): bodies that move
+        by themselves may carry it out at once."""
+        ...
 
     def lost_now(self) -> Collection[int]:
         """The robots counted out of the current step."""
@@ -229,6 +237,9 @@ class LockstepWorldClock:
             self.wanted = None
             world.requeue(STEP_COLLECTED)
 
+    def follow(self, k: int, newest_at: float | None) -> None:
+        """Lockstep steps wait for their poses: no phase to follow."""
+
     def stats(self) -> dict[str, Any]:
         return {"missed_commands": 0, "missed_at": [], "response_s": [], "late_ticks": 0,
                 "wait_commands_s": self.wait_commands_s}
@@ -240,13 +251,16 @@ class RealtimeWorldClock:
     """Publishers drop when the link is congested: the clock does not wait."""
     rejoins_on_ready = True
 
-    def __init__(self, dt: float, n: int, answer_early: bool = False) -> None:
+    def __init__(self, dt: float, n: int, answer_early: bool = False,
+                 phase: TickPhase | None = None) -> None:
         """`answer_early`: step k's commands are applied as soon as they are all in (or 3/4
         of a period after the sensing), not at the next tick; the next step waits for its
         tick. For bodies that move by themselves (robots over ROS 2): a command sent at once
-        is a command that acts sooner. The world's own bodies apply them at the tick."""
+        is a command that acts sooner. The world's own bodies apply them at the tick.
+        `phase`: the ticks follow the bodies' odometry (`follow`)."""
         self.dt = dt
         self.answer_early = answer_early
+        self.phase = phase
         self.t0 = 0.0
         self.latest: list[Command | None] = [None] * n
         self.missed_commands = 0
@@ -258,6 +272,14 @@ class RealtimeWorldClock:
         """Ticks at start + k dt on the orchestrator's clock."""
         self.t0 = time.monotonic() - (world.now() - world.start_wall)
         self._receive_until(world, self.t0, 0)
+
+    def follow(self, k: int, newest_at: float | None) -> None:
+        """With a `phase`: move the ticks from step k + 1 on (the same period) toward just
+        after the newest pose the bodies reported, given when the newest used at step k
+        came (monotonic; None: none came)."""
+        if self.phase is None or newest_at is None:
+            return
+        self.t0 -= self.phase.observe(self.t0 + k * self.dt - newest_at)
 
     def process_faults(self, world: WorldPort, k: int) -> None:
         if self.answer_early and k > 0:         # step k begins at its tick
@@ -312,6 +334,8 @@ class RealtimeWorldClock:
             # how long after the sensing of its step each command arrived
             if c.step == k and world.sensed_at is not None:
                 self.response_s.append(time.monotonic() - world.sensed_at)
+            if c.step == k and self.answer_early:
+                world.command_in(k, i, c)
 
     def _take_latest(self, world: WorldPort, k: int) -> None:
         """Record step k with each robot's latest command; a command that is not from step k is
@@ -330,4 +354,6 @@ class RealtimeWorldClock:
     def stats(self) -> dict[str, Any]:
         return {"missed_commands": self.missed_commands, "missed_at": self.missed_at,
                 "response_s": self.response_s, "late_ticks": self.late_ticks,
-                "wait_commands_s": 0.0}
+                "wait_commands_s": 0.0,
+                **({"ticks_moved_earlier_ms": 1000 * self.phase.shifted_s}
+                   if self.phase is not None else {})}

@@ -36,6 +36,7 @@ from protocol.rules import control_point as rules_control_point
 from protocol.rules.commands import delivered
 from protocol.rules.sizes import fault_schedule
 from protocol.rules.membership import is_leaving, unsent_links
+from protocol.scenario.sections.ros2 import ros2_of
 from protocol.scenario.spec import Scenario
 from protocol.session.transport import LivelinessChange, Sample, Transport
 from protocol.shell import (ORCHESTRATOR_GRACE_S, cpu_s, deferred_interrupts, failed_log_writes,
@@ -48,6 +49,7 @@ from world.clock import LockstepWorldClock, RealtimeWorldClock, RunAborted
 from world.inbox import WorldInbox
 from world.process_faults import ProcessFaults
 from world.recorder import Recorder
+from world.tick_phase import TickPhase
 from world.reports import Reports, age_percentiles_ms, percentiles_ms
 
 Clock = LockstepWorldClock | RealtimeWorldClock
@@ -193,6 +195,13 @@ class World:
     def reject_stale(self, sender: str) -> None:
         self.transport.reject(keys.command(self.run, sender), "stale")
 
+    def command_in(self, k: int, i: int, c: Command) -> None:
+        """A robot's command of step k, sent to its body at once when nothing stands between
+        its arrival and what the step applies (no network faults: the delivered command is the
+        one that came; a live robot: not the loss policy's); `integrate` sends the rest."""
+        if not self.faulty and not self.members.is_lost(i):
+            self.bodies.send_now(k, i, c.v, c.omega, self.limits)
+
     def lost_now(self) -> Collection[int]:
         return self.members.since.keys()
 
@@ -265,6 +274,7 @@ class World:
                 self.current_step = self.inbox.step = k
                 self.clock.process_faults(self, k)
                 self.measure(k)
+                self.clock.follow(k, self.measured.newest_at)
                 t0 = time.perf_counter()
                 self.sense(k)
                 self.sensed_at = time.monotonic()
@@ -361,6 +371,7 @@ class World:
                 "missed_at": clock["missed_at"],
                 "response_ms": percentiles_ms(clock["response_s"]),
                 "late_ticks": clock["late_ticks"],
+                **{key: clock[key] for key in ("ticks_moved_earlier_ms",) if key in clock},
                 "timing": {"sense_s": self.sense_s,
                            "wait_commands_s": clock["wait_commands_s"]},
                 "commands_held_by_faults": self.stage.counts["commands_not_fresh"],
@@ -423,6 +434,13 @@ def wait_for_stop(world: World, timeout: float) -> None:
             return
 
 
+def follows_odometry(s: Scenario, backend: str) -> TickPhase | None:
+    """Over ROS 2 with `ros2.tick: odometry` (the default), the realtime ticks' phase lock."""
+    if backend == "simulated" or ros2_of(s).tick != "odometry":
+        return None
+    return TickPhase(s.dt)
+
+
 def make_bodies(backend: str, s: Scenario, run: str, transport: Transport) -> Bodies:
     """`simulated` (the world's own unicycles) or `ros2` (robots over ROS 2)."""
     if backend == "simulated":
@@ -438,7 +456,8 @@ def main_world(s: Scenario, run: str, transport: Transport, out: Path, realtime:
     the trajectory of the steps done is saved, and real bodies are stopped first of all. A
     trajectory that cannot be written is the world's error, reported to the orchestrator by
     path and reason."""
-    clock: Clock = RealtimeWorldClock(s.dt, len(s.robots), answer_early=backend != "simulated") \
+    clock: Clock = RealtimeWorldClock(s.dt, len(s.robots), answer_early=backend != "simulated",
+                                      phase=follows_odometry(s, backend)) \
         if realtime else LockstepWorldClock(s.dt / pace if pace > 0 else 0.0)
     stage = ReceivingStage(fault_schedule(s), realtime)
     bodies = make_bodies(backend, s, run, transport)

@@ -85,6 +85,9 @@ class Ros2Bodies:
         self.used_heard_at = np.full(n, math.nan)    # when the poses of this step came
         self.latency_s: list[float] = []
         """Per robot-step: from its odometry's arrival to its command's publication."""
+        self.sent_early = [-1] * n
+        """The step of each robot's command `send_now` published last."""
+        self.sent_early_command: list[tuple[float, float]] = [(0.0, 0.0)] * n
         self.ros = Ros2Node(node_name("fleet_world", run), self.spec.domain_id)
         profile = qos(self.spec)
         self.scanned: list[tuple[tuple[float, float], float, bool] | None] = [None] * n
@@ -194,6 +197,8 @@ class Ros2Bodies:
             self.used_heard_at[:] = math.nan
             fresh = [i for i in robots if i not in measured.stale and i not in measured.silent]
             self.used_heard_at[fresh] = self.heard_at[fresh]
+            if fresh:
+                measured.newest_at = float(self.heard_at[fresh].max())
         self.stale += len(measured.stale)
         return measured
 
@@ -217,23 +222,50 @@ class Ros2Bodies:
         finally:
             self.waiting = False
 
+    def send_now(self, k: int, i: int, v: float, omega: float,
+                 limits: tuple[float, float]) -> None:
+        """Robot i's command of step k published as it comes, not once every robot's has:
+        a robot's command does not wait for the slowest robot's."""
+        if self.sent_early[i] == k:
+            return
+        command = saturate(v, omega, *limits)
+        self.stopped = False
+        self._publish_one(i, k, command)
+        self.sent_early[i] = k
+        self.sent_early_command[i] = command
+        self._count_latency([i])
+
     def apply(self, k: int, pose: np.ndarray, commands: np.ndarray,
               limits: tuple[float, float], dt: float, applied: np.ndarray) -> None:
         for i, (v, omega) in enumerate(commands.tolist()):
             applied[i] = saturate(v, omega, *limits)
         self.last = (k, applied.copy())
         self.stopped = False
-        self._publish(k, applied)
+        # what `send_now` has sent of this step is not sent again (a command it sent that
+        # the step does not apply after all is corrected here)
+        rest = [i for i in range(len(self.robots)) if self.sent_early[i] != k
+                or self.sent_early_command[i] != tuple(applied[i])]
+        for i in rest:
+            self._publish_one(i, k, applied[i])
+        self._count_latency(rest)
+
+    def _count_latency(self, robots: list[int]) -> None:
         if len(self.latency_s) < 1_000_000:
-            ages = time.monotonic() - self.used_heard_at
-            self.latency_s.extend(ages[~np.isnan(ages)].tolist())
+            now = time.monotonic()
+            self.latency_s.extend(now - self.used_heard_at[i] for i in robots
+                                  if not math.isnan(self.used_heard_at[i]))
 
     def _publish(self, k: int, commands: np.ndarray) -> None:
-        stamp = stamp_of_step(k, self.dt)
-        for robot, publisher, (v, omega) in zip(self.robots, self.publishers, commands.tolist()):
-            publisher.publish(ros2_cdr.twist_stamped(v, omega, stamp, BASE_FRAME)
-                              if robot.cmd_vel_type == "TwistStamped" else ros2_cdr.twist(v, omega))
-            self.sent += 1
+        for i in range(len(self.robots)):
+            self._publish_one(i, k, commands[i])
+
+    def _publish_one(self, i: int, k: int, command) -> None:  # noqa: ANN001 (v, omega)
+        v, omega = float(command[0]), float(command[1])
+        robot = self.robots[i]
+        self.publishers[i].publish(
+            ros2_cdr.twist_stamped(v, omega, stamp_of_step(k, self.dt), BASE_FRAME)
+            if robot.cmd_vel_type == "TwistStamped" else ros2_cdr.twist(v, omega))
+        self.sent += 1
 
     def stop_all(self) -> None:
         """A zero velocity to every robot, now and again `STOP_REPEAT_S` later (stamped with

@@ -233,6 +233,7 @@ class Ros2Spec:
     odometry_lost_after: float = 1.0
     """A robot whose odometry has not come for this long is lost (`on_robot_loss`) [s]."""
     robots: tuple[tuple[str, Ros2RobotSpec], ...] = ()
+    """Every robot's interface, in the scenario's order."""
     sensing: str = "scenario"
     """Where a robot's obstacle reading comes from: `scenario` (the scenario's obstacles and the
     other robots at the reported poses, as `sensing.mode` says) or `scan` (the robot's own
@@ -242,7 +243,10 @@ class Ros2Spec:
     a scan does not say what it hit)."""
     scan_offset: tuple[float, float] = (0.0, 0.0)
     """`scan`: where the scanner sits in the robot's frame [m] (x forward, y left)."""
-    """Every robot's interface, in the scenario's order."""
+    tick: str = "odometry"
+    """Realtime: `odometry` (the world's ticks move, at the same period, to just after the
+    newest odometry: `world.tick_phase`) or `clock` (ticks at start + k dt, whatever the
+    phase of the odometry)."""
 
     def max_age(self, dt: float) -> float:
         return 2 * dt if self.odometry_max_age is None else self.odometry_max_age

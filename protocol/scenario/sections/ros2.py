@@ -18,6 +18,8 @@
       scan_offset: [0, 0]          # scan: the scanner in the robot's frame
       odom_origin: [0, 0, 0]       # the odometry frame's origin in the fleet's frame, or
                                    # `start`: the robot's scenario pose (odometry from zero)
+      tick: odometry               # realtime: the world's ticks just after the newest
+                                   # odometry (same period), or clock: at start + k dt
       robots:                      # per-robot overrides of the six keys above
         r1: {namespace: /tb3_0, cmd_vel_type: Twist}
 
@@ -34,6 +36,7 @@ from protocol.scenario.spec import Ros2RobotSpec, Ros2Spec
 
 CMD_VEL_TYPES = ("TwistStamped", "Twist")
 RELIABILITY = ("reliable", "best_effort")
+TICKS = ("odometry", "clock")
 MAX_DOMAIN_ID = 232
 """The largest ROS_DOMAIN_ID DDS accepts (its ports are computed from it)."""
 TOPIC_PATTERN = re.compile(r"/?[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*")
@@ -73,6 +76,7 @@ def read_ros2(r: MappingReader, poses: dict[str, tuple[float, float, float]]) ->
     sensing = r.string("sensing", "scenario", ("scenario", "scan"))
     scan_sigma = r.number("scan_sigma", None, positive=True)
     scan_offset = r.vec2("scan_offset", [0.0, 0.0])
+    tick = r.string("tick", "odometry", TICKS)
     per_robot = r.node("robots")
     overrides: dict[str, dict[str, str]] = {}
     for rid in map(str, per_robot.value):
@@ -87,7 +91,7 @@ def read_ros2(r: MappingReader, poses: dict[str, tuple[float, float, float]]) ->
                                   if rid in overrides else r.path, poses[rid])) for rid in ids)
     _check_distinct(robots, r.path)
     return Ros2Spec(domain, frame, reliability, depth, max_age, lost_after, robots, sensing,
-                    scan_sigma, scan_offset)
+                    scan_sigma, scan_offset, tick)
 
 
 def ros2_of(s) -> Ros2Spec:  # noqa: ANN001 (a Scenario; imported lazily by its users)
@@ -163,7 +167,7 @@ def ros2_to_dict(spec: Ros2Spec) -> dict:
     """Plain data that `read_ros2` reads back into `spec` (every robot's topics absolute)."""
     out: dict = {"frame": spec.frame, "reliability": spec.reliability, "depth": spec.depth,
                  "odometry_lost_after": spec.odometry_lost_after, "sensing": spec.sensing,
-                 "scan_offset": list(spec.scan_offset),
+                 "scan_offset": list(spec.scan_offset), "tick": spec.tick,
                  "robots": {rid: {"odom_topic": r.odom_topic, "cmd_vel_topic": r.cmd_vel_topic,
                                   "scan_topic": r.scan_topic, "cmd_vel_type": r.cmd_vel_type,
                                   "odom_origin": list(r.odom_origin)}
