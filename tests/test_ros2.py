@@ -270,6 +270,34 @@ def test_a_robot_whose_odometry_stops_is_lost(ns, tmp_path, action) -> None:
         np.testing.assert_array_equal(got["cmd_applied"][k:, 1], 0.0)
 
 
+def test_a_robot_whose_odometry_comes_back_rejoins(ns, tmp_path) -> None:
+    """r2's odometry stops 3 s into the run for 2 s: it is lost (its body stopped by the loss
+    policy) and, its process being there all along, rejoins once its odometry is fresh again;
+    from then on the world applies its controller's commands."""
+    config = _scenario_file(tmp_path, "paper-4-agents", duration=10.0,
+                            on_robot_loss={"action": "continue"},
+                            ros2={"odometry_lost_after": 0.5})
+    sim = _sim(ns, config, "--silence", "r2:3.0:2.0")
+    done = ns.run(_fleet("run", str(config), "--world", "ros2", "--out", str(tmp_path / "run"),
+                         "--quiet", "--no-figures", "--no-recording"))
+    _stop(sim.proc)
+    assert done.returncode == 0, done.stderr
+    world = json.loads((tmp_path / "run" / "stats" / "world.json").read_text())
+    changes = [(e["event"], e["robot"], e["step"]) for e in world["events"]
+               if e["event"] in ("robot_lost", "robot_rejoined")]
+    assert [c[:2] for c in changes] == [("robot_lost", "r2"), ("robot_rejoined", "r2")], changes
+    lost, back = changes[0][2], changes[1][2]
+    # silent for 2 s, of which 0.5 s before it counts as lost: out for about 1.5 s
+    assert back - lost >= round(1.0 / 0.025), changes
+    with np.load(tmp_path / "run" / "trajectory.npz") as got:
+        live = got["live"][:, 1]
+        assert not live[lost + 1:back].any() and live[back + 1:].all()
+        np.testing.assert_array_equal(got["cmd_applied"][lost + 1:back, 1], 0.0)
+        assert np.abs(got["cmd_applied"][back + 1:, 1]).max() > 0.01   # driven again
+    metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert metrics["collisions"] == 0
+
+
 def test_a_robot_without_odometry_stops_the_run_before_anything_moves(ns, tmp_path) -> None:
     """No `fleet ros2-sim`: the run ends at its start timeout, naming every silent topic, and
     no command was ever sent but the zeros."""

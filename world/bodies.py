@@ -32,6 +32,8 @@ class Measured:
     """Robots with no pose new enough for this step: no sensing goes to them."""
     silent: set[int] = field(default_factory=set)
     """Robots whose bodies have said nothing for so long that they are lost."""
+    back: set[int] = field(default_factory=set)
+    """Realtime: robots counted out whose bodies report fresh poses again (in `pose`)."""
     newest_at: float | None = None
     """When the newest pose used at this step arrived (monotonic) [s], for bodies that report
     on clocks of their own (None: the world's own bodies, or no pose came)."""

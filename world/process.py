@@ -105,6 +105,8 @@ class World:
         # command each link has delivered, holding it until a newer one arrives
         self.stage = stage
         self.faulty = bool(stage)   # without faults the stage passes every command as it is
+        self.silenced: set[int] = set()
+        """Robots lost because their bodies went silent (`rejoin_heard` lets them back)."""
         self.cmd_links = [Link("cmd", rid, keys.WORLD) for rid in self.ids]
         self.stage.count("commands_not_fresh", 0)
         self.stage.count("corrupted", 0)
@@ -298,6 +300,16 @@ class World:
             k, self.pose, not self.clock.realtime, lambda i: not self.members.is_lost(i),
             lambda: self.take(self.transport.poll(0.5)))
         lose_silent(self, self.measured.silent)
+        self.rejoin_heard(k, self.measured.back)
+
+    def rejoin_heard(self, k: int, back: set[int]) -> None:
+        """Robots lost because their bodies went silent rejoin at step k once their poses come
+        again, if their processes are still there (a robot lost because its process went
+        stays lost, whatever its body says)."""
+        for i in sorted(back & self.silenced):
+            if self.ids[i] in self.alive:
+                self.silenced.discard(i)
+                self.faults.rejoin(i, k)
 
     def sense(self, k: int) -> None:
         """Control points, ground-truth clearance and every robot's sensing at step k."""
@@ -391,6 +403,7 @@ def lose_silent(world: World, silent: set[int]) -> None:
             raise RunAborted(f"{world.ids[i]} was lost: {why}")
         print(f"world: {world.ids[i]}: {why}", flush=True)
         world.lose(i)
+        world.silenced.add(i)
 
 
 def wait_until_started(world: World, timeout: float) -> None:

@@ -11,7 +11,8 @@ Safety comes first, since these may be real robots:
   fleet's frame in `ros2.odom_origin` (`start`: its scenario pose);
 - an odometry older than `ros2.odometry_max_age` at a step (default 2 dt) is a lost sensing of
   that step (the robot gets none; counted); one silent for `ros2.odometry_lost_after` is a lost
-  robot (`on_robot_loss`).
+  robot (`on_robot_loss`), which rejoins (realtime) once its odometry is fresh again
+  (`Measured.back`; the world lets it back if its process is still there).
 
 Lockstep (against `fleet ros2-sim --lockstep`): step k waits for every live robot's odometry
 stamped k dt; while it waits, the previous step's commands are sent again every `RESEND_S`
@@ -194,6 +195,11 @@ class Ros2Bodies:
                     measured.stale.add(i)
                 else:
                     pose[i] = self.pose[i]
+            if not lockstep:    # bodies counted out that speak again: their poses are news
+                for i in range(len(self.robots)):
+                    if not live(i) and now - self.heard_at[i] <= self.max_age:
+                        pose[i] = self.pose[i]
+                        measured.back.add(i)
             self.used_heard_at[:] = math.nan
             fresh = [i for i in robots if i not in measured.stale and i not in measured.silent]
             self.used_heard_at[fresh] = self.heard_at[fresh]

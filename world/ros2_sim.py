@@ -52,10 +52,10 @@ def build_parser(prog: str = "fleet ros2-sim") -> argparse.ArgumentParser:
                         help="realtime: a robot with no command for S seconds stops (0.5)")
     parser.add_argument("--steps", type=int, default=None, metavar="N",
                         help="leave after N steps (default: run until stopped)")
-    parser.add_argument("--silence", action="append", default=[], metavar="ROBOT:T",
+    parser.add_argument("--silence", action="append", default=[], metavar="ROBOT:T[:D]",
                         help="stop publishing ROBOT's odometry T s after the first command "
-                             "came (to try how a run handles a body that goes silent; "
-                             "repeatable)")
+                             "came, for D s (default: for good), to try how a run handles a "
+                             "body that goes silent (and comes back); repeatable")
     parser.add_argument("--scans", action="store_true",
                         help="also publish each robot's sensor_msgs/LaserScan on its scan topic "
                              "(sensing.beams beams over 360 degrees from the body's centre, "
@@ -64,13 +64,20 @@ def build_parser(prog: str = "fleet ros2-sim") -> argparse.ArgumentParser:
     return parser
 
 
+def silent(steps: int, start: int, lasting: int | None) -> bool:
+    """Whether a body silenced `start` steps after the first command for `lasting` steps
+    (None: for good) is silent `steps` after it."""
+    return steps >= start and (lasting is None or steps < start + lasting)
+
+
 class Ros2Sim:
     """The bodies, their topics and their step."""
 
     def __init__(self, s: Any, domain_id: int | None, lockstep: bool,
-                 silence: dict[int, int] | None = None, scans: bool = False) -> None:
-        """`silence`: robot index -> how many steps after the first command its odometry is no
-        longer sent."""
+                 silence: dict[int, tuple[int, int | None]] | None = None,
+                 scans: bool = False) -> None:
+        """`silence`: robot index -> (from, for): from how many steps after the first command
+        its odometry is not sent, and for how many steps (None: for good)."""
         from geometry_msgs.msg import Twist, TwistStamped
         from nav_msgs.msg import Odometry
         from protocol.scenario.sections.ros2 import ros2_of
@@ -147,8 +154,8 @@ class Ros2Sim:
                  self.ros.node.get_clock().now().seconds_nanoseconds())
         for i, (pose, (v, omega)) in enumerate(zip(self.pose.tolist(), self.applied.tolist())):
             x, y, theta = to_odometry_frame(self.robots[i].odom_origin, *pose)
-            if self.moved_from is not None and \
-                    self.k - self.moved_from >= self.silence.get(i, self.k + 1):
+            if self.moved_from is not None and i in self.silence and \
+                    silent(self.k - self.moved_from, *self.silence[i]):
                 continue
             self.odometry[i].publish(ros2_cdr.odometry(x, y, *quaternion_of_yaw(theta), v, omega,
                                                        stamp, self.spec.frame, BASE_FRAME))
@@ -251,12 +258,16 @@ def main(argv: list[str] | None = None) -> int:
             return 2
     silence = {}
     for item in args.silence:
-        robot, _, at = item.partition(":")
+        robot, _, times = item.partition(":")
+        at, _, lasting = times.partition(":")
         try:
-            silence[s.index_of(robot)] = round(float(at) / s.dt)
+            if float(at) < 0 or (lasting and float(lasting) <= 0):
+                raise ValueError("T >= 0 and D > 0 s")
+            silence[s.index_of(robot)] = (round(float(at) / s.dt),
+                                          round(float(lasting) / s.dt) if lasting else None)
         except ValueError as err:
-            print(f"fleet ros2-sim: error: --silence {item}: ROBOT:SECONDS with a robot of the "
-                  f"scenario ({err})", file=sys.stderr)
+            print(f"fleet ros2-sim: error: --silence {item}: ROBOT:SECONDS[:SECONDS] with a "
+                  f"robot of the scenario ({err})", file=sys.stderr)
             return 2
     stopping = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stopping.set())
