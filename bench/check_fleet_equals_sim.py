@@ -23,6 +23,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -41,8 +42,15 @@ ROS2_ARRAYS = ("pose", "alpha", "alpha_v", "alpha_dot", "cmd", "cmd_applied", "h
 
 
 def _ros2_run(config: Path, out: Path) -> None:
-    """The whole case over ROS 2 in lockstep, into `out`."""
+    """The whole case over ROS 2 in lockstep, into `out`. A range-finder case senses with the
+    world's range finder at the reported poses (`ros2.sensing: scenario`; its default there
+    is the robots' LaserScans, whose float32 ranges could not be equal to 1e-9 m)."""
     fleet = [sys.executable, "-m", "orchestrator.cli"]
+    data = yaml.safe_load(config.read_text())
+    if data.get("sensing", {}).get("mode") == "range_finder":
+        data.setdefault("ros2", {})["sensing"] = "scenario"
+        config = out.parent / config.name
+        config.write_text(yaml.safe_dump(data, sort_keys=False))
     with LoopbackNamespace() as ns:
         sim = ns.start([*fleet, "ros2-sim", str(config), "--quiet", "--lockstep"])
         try:

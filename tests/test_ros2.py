@@ -131,8 +131,11 @@ def test_a_lockstep_ros2_run_equals_fleet_sim(ns, tmp_path, name) -> None:
     """`fleet run --world ros2 --lockstep` against `fleet ros2-sim --lockstep`: the trajectory
     is `fleet sim`'s to 1e-9 (every pose crossed a quaternion both ways). The 3-robot line's
     robots have odometry from zero where they start (`odom_origin: start`) in namespaces of
-    their own: the frames cancel out."""
-    ros2 = {"odom_origin": "start", "namespace": "/tb3_{id}"} if name == "paper-3-line" else {}
+    their own: the frames cancel out. The range-finder case senses with the world's range
+    finder at the reported poses (`ros2.sensing: scenario`): a LaserScan's float32 ranges
+    could not be equal to 1e-9 m."""
+    ros2 = {"odom_origin": "start", "namespace": "/tb3_{id}"} if name == "paper-3-line" else \
+        {"sensing": "scenario"} if name == "paper-5-polygons" else {}
     config = _scenario_file(tmp_path, name, duration=LOCKSTEP_SECONDS[name],
                             **({"ros2": ros2} if ros2 else {}))
     sim = _sim(ns, config, "--lockstep")
@@ -390,14 +393,16 @@ def test_a_fleet_run_publishes_its_steps_on_ros2_as_it_goes(ns, tmp_path) -> Non
 
 
 def test_robots_avoid_what_their_own_scans_see(ns, tmp_path) -> None:
-    """`ros2.sensing: scan` against `fleet ros2-sim --scans`: the readings come from each
-    robot's LaserScan alone (a column put on the leader's way early), and the leader avoids
-    it without a contact."""
+    """Robots with range finders (`sensing.mode: range_finder`) read their own LaserScans over
+    ROS 2 (`ros2.sensing: scan` by default), which `fleet ros2-sim` then publishes: the
+    readings come from each robot's scan alone (a column put on the leader's way early), and
+    the leader avoids it without a contact."""
     config = _scenario_file(
         tmp_path, "turtlebot3-4", duration=12.0,
         obstacles=[{"kind": "circle", "center": [1.15, 0.6], "sigma": 0.35, "radius": 0.05}],
-        ros2={"odom_origin": "start", "namespace": "/{id}", "sensing": "scan"})
-    sim = _sim(ns, config, "--scans")
+        sensing={"mode": "range_finder", "beams": 360, "max_range": 3.0},
+        ros2={"odom_origin": "start", "namespace": "/{id}"})
+    sim = _sim(ns, config)
     done = ns.run(_fleet("run", str(config), "--world", "ros2", "--out", str(tmp_path / "run"),
                          "--quiet", "--no-figures", "--no-recording"))
     assert done.returncode == 0, done.stderr

@@ -80,7 +80,11 @@ def test_the_ros2_section_resolves_every_robots_topics() -> None:
         == [(rid, f"/{rid}/odom", f"/{rid}/cmd_vel", "TwistStamped") for rid in s.robot_ids]
     assert default.max_age(s.dt) == 2 * s.dt
     data = scenario_to_dict(s)
-    assert default.tick == "odometry"
+    assert default.tick == "odometry" and default.sensing == "scenario"
+    ranged = scenario_to_dict(load_scenario(CONFIGS / "paper-5-polygons.yaml"))
+    assert ros2_of(parse_scenario(ranged)).sensing == "scan"      # a range finder: its scans
+    ranged["ros2"] = {"sensing": "scenario"}
+    assert parse_scenario(ranged).ros2.sensing == "scenario"
     data["ros2"] = {"namespace": "/tb3_{id}", "domain_id": 7, "odom_origin": "start",
                     "tick": "clock", "robots": {"r2": {"cmd_vel_type": "Twist", "odom_topic": "/odom_b",
                                       "odom_origin": [1, 2, 0.5]}}}

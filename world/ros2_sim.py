@@ -59,7 +59,9 @@ def build_parser(prog: str = "fleet ros2-sim") -> argparse.ArgumentParser:
     parser.add_argument("--scans", action="store_true",
                         help="also publish each robot's sensor_msgs/LaserScan on its scan topic "
                              "(sensing.beams beams over 360 degrees from the body's centre, "
-                             "up to sensing.max_range; for ros2.sensing: scan)")
+                             "up to sensing.max_range); the default when the scenario's robots "
+                             "read their scans (ros2.sensing: scan, the default with "
+                             "sensing.mode: range_finder)")
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
     return parser
 
@@ -272,7 +274,8 @@ def main(argv: list[str] | None = None) -> int:
     stopping = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stopping.set())
                 for sig in (signal.SIGINT, signal.SIGTERM)}
-    sim = Ros2Sim(s, args.domain_id, args.lockstep, silence, args.scans)
+    sim = Ros2Sim(s, args.domain_id, args.lockstep, silence,
+                  args.scans or ros2_of(s).sensing == "scan")
     mode = "lockstep" if args.lockstep else "realtime"
     print(f"fleet ros2-sim: {len(s.robots)} robots of {s.name}, {mode}, dt {s.dt:g} s, domain "
           f"{sim.ros.context.get_domain_id()}; odometry on {sim.robots[0].odom_topic}, ...",

@@ -78,7 +78,7 @@ def _parse_scenario(data: Any) -> Scenario:
     on_loss = parse_robot_loss(root)
     _check_process_events(events, on_loss, controller)
     metrics = parse_metrics(root)
-    ros2 = parse_ros2(root, {r.id: r.pose for r in robots})
+    ros2 = parse_ros2(root, {r.id: r.pose for r in robots}, sensing.mode)
     assert root.used <= TOP_LEVEL_KEYS, sorted(root.used - TOP_LEVEL_KEYS)
     root.finish()
 

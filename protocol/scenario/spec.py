@@ -237,7 +237,7 @@ class Ros2Spec:
     sensing: str = "scenario"
     """Where a robot's obstacle reading comes from: `scenario` (the scenario's obstacles and the
     other robots at the reported poses, as `sensing.mode` says) or `scan` (the robot's own
-    `sensor_msgs/LaserScan`)."""
+    `sensor_msgs/LaserScan`; the default with `sensing.mode: range_finder`)."""
     scan_sigma: float | None = None
     """`scan`: the security distance of every scanned point [m] (None: robot_security_distance;
     a scan does not say what it hit)."""

@@ -13,6 +13,7 @@
       odometry_max_age: 0.05       # s; default 2 dt
       odometry_lost_after: 1.0     # s
       sensing: scenario            # or scan: obstacle readings from each robot's LaserScan
+                                   # (default: scan with sensing.mode: range_finder)
       scan_sigma: 0.4              # scan: every scanned point's security distance (default:
                                    # robot_security_distance)
       scan_offset: [0, 0]          # scan: the scanner in the robot's frame
@@ -49,17 +50,25 @@ DEFAULTS = {"namespace": "/{id}", "odom_topic": "odom", "cmd_vel_topic": "cmd_ve
             "scan_topic": "scan", "cmd_vel_type": "TwistStamped", "odom_origin": [0.0, 0.0, 0.0]}
 
 
-def parse_ros2(root: MappingReader, poses: dict[str, tuple[float, float, float]]
-               ) -> Ros2Spec | None:
+def parse_ros2(root: MappingReader, poses: dict[str, tuple[float, float, float]],
+               sensing_mode: str) -> Ros2Spec | None:
     """The section, or None when the scenario has none (`ros2_of` gives its defaults).
-    `poses`: every robot's scenario pose, by id, in the scenario's order."""
+    `poses`: every robot's scenario pose, by id, in the scenario's order; `sensing_mode`: the
+    scenario's `sensing.mode`."""
     if not root.has("ros2"):
         root.used.add("ros2")
         return None
-    return read_ros2(root.node("ros2"), poses)
+    return read_ros2(root.node("ros2"), poses, sensing_mode)
 
 
-def read_ros2(r: MappingReader, poses: dict[str, tuple[float, float, float]]) -> Ros2Spec:
+def default_sensing(sensing_mode: str) -> str:
+    """A robot with a range finder reads its own scans (`scan`); else the world senses the
+    scenario's obstacles at the reported poses (`scenario`)."""
+    return "scan" if sensing_mode == "range_finder" else "scenario"
+
+
+def read_ros2(r: MappingReader, poses: dict[str, tuple[float, float, float]],
+              sensing_mode: str) -> Ros2Spec:
     ids = tuple(poses)
     domain = r.raw("domain_id", None)
     if domain is not None:
@@ -73,7 +82,7 @@ def read_ros2(r: MappingReader, poses: dict[str, tuple[float, float, float]]) ->
     depth = r.integer("depth", 10, minimum=1, maximum=1000)
     max_age = r.number("odometry_max_age", None, positive=True)
     lost_after = r.number("odometry_lost_after", 1.0, positive=True)
-    sensing = r.string("sensing", "scenario", ("scenario", "scan"))
+    sensing = r.string("sensing", default_sensing(sensing_mode), ("scenario", "scan"))
     scan_sigma = r.number("scan_sigma", None, positive=True)
     scan_offset = r.vec2("scan_offset", [0.0, 0.0])
     tick = r.string("tick", "odometry", TICKS)
@@ -98,7 +107,8 @@ def ros2_of(s) -> Ros2Spec:  # noqa: ANN001 (a Scenario; imported lazily by its 
     """The scenario's `ros2` section, or its defaults for every robot."""
     if s.ros2 is not None:
         return s.ros2
-    return read_ros2(MappingReader({}, "ros2"), {r.id: r.pose for r in s.robots})
+    return read_ros2(MappingReader({}, "ros2"), {r.id: r.pose for r in s.robots},
+                     s.sensing.mode)
 
 
 def lockstep_problem(spec: Ros2Spec) -> str | None:
