@@ -14,7 +14,8 @@ leaves the machine; needs root and iproute2):
 - `sim`: `fleet run --realtime`, the world's own bodies.
 
 It prints the missed robot-periods (the command applied over a period not computed from that
-period's sensing), the world's odometry-to-command latency (from an odometry's arrival at the
+period's sensing), the robot-periods computed with some neighbour's state of an earlier period
+(a robot's deadline came first: `stale_inputs`), the world's odometry-to-command latency (from an odometry's arrival at the
 world to the publication of the command computed from it) p50 / p99, and the CPU per
 robot-period: the fleet processes' loops (robots and world, every thread) over robots x steps,
 and for `ros2` also `fleet ros2-sim`'s whole process (start-up included) beside it.
@@ -55,7 +56,8 @@ def _figures(stats: dict, robots: int, steps: int) -> dict:
     loops = sum(p.get("loop_cpu_s", 0.0) for p in procs.values())
     slots = robots * steps
     latency = world.get("bodies", {}).get("odometry_to_command_ms", {})
-    return {"missed": world.get("missed_commands", 0) / slots,
+    stale = sum(p.get("stale_inputs", 0) for name, p in procs.items() if name != "world")
+    return {"missed": world.get("missed_commands", 0) / slots, "stale": stale / slots,
             "p50": latency.get("p50"), "p99": latency.get("p99"),
             "cpu_ms": 1e3 * loops / slots}
 
@@ -104,7 +106,7 @@ def main() -> int:
     sizes = [int(n) for n in args.robots.split(",") if n.strip()]
     print(f"realtime at {1 / args.dt:g} Hz, {args.seconds:g} s a run, ring formations; "
           f"{os.cpu_count()} cores")
-    print(f"{'robots':>6} {'world':>13} {'missed %':>9} {'odom->cmd p50 ms':>17} "
+    print(f"{'robots':>6} {'world':>13} {'missed %':>9} {'stale %':>8} {'odom->cmd p50 ms':>17} "
           f"{'p99 ms':>7} {'CPU ms/robot-period':>20} {'ros2-sim CPU':>13}")
     with LoopbackNamespace() as ns, tempfile.TemporaryDirectory() as tmp:
         for n in sizes:
@@ -114,7 +116,8 @@ def main() -> int:
                 p50 = "-" if f["p50"] is None else f"{f['p50']:.1f}"
                 p99 = "-" if f["p99"] is None else f"{f['p99']:.1f}"
                 extra = f"{f['sim_cpu_ms']:.2f}" if "sim_cpu_ms" in f else "-"
-                print(f"{n:>6} {world:>13} {100 * f['missed']:>9.2f} {p50:>17} {p99:>7} "
+                print(f"{n:>6} {world:>13} {100 * f['missed']:>9.2f} {100 * f['stale']:>8.2f} "
+                      f"{p50:>17} {p99:>7} "
                       f"{f['cpu_ms']:>20.2f} {extra:>13}", flush=True)
             print(f"       ({time.monotonic() - started:.0f} s)", flush=True)
     return 0

@@ -10,7 +10,7 @@ from collections.abc import Callable
 import pytest
 
 from world.clock import RealtimeWorldClock
-from world.tick_phase import MARGIN_S, TickPhase, phase_error
+from world.tick_phase import EARLIEST_FRACTION, LATEST_FRACTION, MARGIN_S, TickPhase, phase_error
 
 DT = 0.025
 
@@ -43,12 +43,38 @@ def lags(phase: TickPhase, odometry_phase: float, ticks: int,
     return out
 
 
+def expected_lag(odometry_phase: float) -> float:
+    """Closed form: ticks at k DT wait (-phase) mod DT after the newest odometry; the lock
+    moves them by the shift within [-LATEST, +EARLIEST] DT that leaves the wait nearest above
+    the margin: to the margin if that is within reach, else as early as allowed."""
+    start = (-odometry_phase) % DT
+    for shift in sorted((start - MARGIN_S + m * DT for m in (-1, 0, 1)), reverse=True):
+        if -LATEST_FRACTION * DT - 1e-12 <= shift <= EARLIEST_FRACTION * DT + 1e-12:
+            return MARGIN_S
+    return (start - EARLIEST_FRACTION * DT) % DT
+
+
 @pytest.mark.parametrize("odometry_phase", [i * DT / 16 for i in range(16)])
-def test_from_any_phase_the_ticks_come_the_margin_after_the_odometry(odometry_phase):
+def test_from_any_phase_the_ticks_come_as_soon_after_the_odometry_as_the_bounds_allow(
+        odometry_phase):
     phase = TickPhase(DT)
     seen = lags(phase, odometry_phase, 60)
-    assert all(abs(lag - MARGIN_S) < 1e-6 for lag in seen[-20:]), seen
-    assert abs(phase.shifted_s) <= DT / 2 + 1e-12
+    want = expected_lag(odometry_phase)
+    assert all(abs(lag - want) < 1e-6 for lag in seen[-20:]), (want, seen)
+    assert -LATEST_FRACTION * DT - 1e-12 <= phase.shifted_s <= EARLIEST_FRACTION * DT + 1e-12
+
+
+def test_the_bounds_leave_the_robots_their_deadlines():
+    """The robots answer by start + (k + 3/4) dt on their own clocks: a sensing more than a
+    quarter period early would fall in the previous period, one late by s leaves 3/4 - s."""
+    assert EARLIEST_FRACTION < 0.25 and LATEST_FRACTION <= 0.1
+    reached = set()
+    for i in range(64):
+        phase = TickPhase(DT)
+        lags(phase, i * DT / 64, 60)
+        reached.add(round(phase.shifted_s / DT, 6))
+    assert max(reached) == pytest.approx(EARLIEST_FRACTION)
+    assert min(reached) == pytest.approx(-LATEST_FRACTION, abs=1 / 64)
 
 
 def test_a_few_slow_deliveries_do_not_move_the_ticks():
@@ -56,7 +82,7 @@ def test_a_few_slow_deliveries_do_not_move_the_ticks():
     ticks is what is followed, so the others keep coming exactly the margin before their
     tick."""
     phase = TickPhase(DT)
-    seen = lags(phase, 0.011, 400, delayed=lambda j: 0.0019 if j % 7 == 0 else 0.0)
+    seen = lags(phase, 0.021, 400, delayed=lambda j: 0.0019 if j % 7 == 0 else 0.0)
     on_time = [lag for k, lag in enumerate(seen) if k > 100 and abs(lag - MARGIN_S) > 1e-6
                and abs(lag - (MARGIN_S - 0.0019)) > 1e-6]
     assert on_time == []
@@ -67,7 +93,7 @@ def test_a_few_slow_deliveries_do_not_move_the_ticks():
 @pytest.mark.parametrize("odometry_hz", [30.0, 40.4, 39.6])
 def test_odometry_at_another_rate_cannot_speed_up_or_slow_down_the_run(odometry_hz):
     """Odometry at 30 Hz beside 40 Hz ticks (phases that beat), or at 1 % more or less than
-    40 Hz (a phase that walks away at 10 ms a second): the ticks never leave half a period
+    40 Hz (a phase that walks away at 10 ms a second): the ticks never leave their bounds
     around start + k dt, so the run keeps its rate."""
     phase = TickPhase(DT)
     shifts = []
@@ -78,9 +104,10 @@ def test_odometry_at_another_rate_cannot_speed_up_or_slow_down_the_run(odometry_
         arrival = math.floor(tick * odometry_hz) / odometry_hz - rng.uniform(0.0, 0.001)
         t0 -= phase.observe(tick - arrival)
         shifts.append(phase.shifted_s)
-    assert max(abs(s) for s in shifts) <= DT / 2 + 1e-12
-    if odometry_hz != 30.0:       # a walking phase is followed as far as the bound allows
-        assert max(abs(s) for s in shifts) > DT / 2 - 1e-6
+    assert -LATEST_FRACTION * DT - 1e-12 <= min(shifts)
+    assert max(shifts) <= EARLIEST_FRACTION * DT + 1e-12
+    if odometry_hz != 30.0:       # a walking phase is followed as far as the bounds allow
+        assert max(shifts) > EARLIEST_FRACTION * DT - 1e-6
 
 
 def test_no_odometry_moves_nothing():

@@ -105,8 +105,7 @@ class World:
         # command each link has delivered, holding it until a newer one arrives
         self.stage = stage
         self.faulty = bool(stage)   # without faults the stage passes every command as it is
-        self.silenced: set[int] = set()
-        """Robots lost because their bodies went silent (`rejoin_heard` lets them back)."""
+        self.silenced: set[int] = set()     # lost as their bodies went silent: `rejoin_heard`
         self.cmd_links = [Link("cmd", rid, keys.WORLD) for rid in self.ids]
         self.stage.count("commands_not_fresh", 0)
         self.stage.count("corrupted", 0)
@@ -244,6 +243,7 @@ class World:
         return self.ids[i] in self.ready and self.ids[i] in self.alive
 
     def lose(self, i: int) -> None:
+        self.silenced.discard(i)        # lost for another reason than its body's silence
         k = self.current_step
         self.faults.lose(i, k, lambda: self.delivered_command(k - 1, i))
 
@@ -300,16 +300,7 @@ class World:
             k, self.pose, not self.clock.realtime, lambda i: not self.members.is_lost(i),
             lambda: self.take(self.transport.poll(0.5)))
         lose_silent(self, self.measured.silent)
-        self.rejoin_heard(k, self.measured.back)
-
-    def rejoin_heard(self, k: int, back: set[int]) -> None:
-        """Robots lost because their bodies went silent rejoin at step k once their poses come
-        again, if their processes are still there (a robot lost because its process went
-        stays lost, whatever its body says)."""
-        for i in sorted(back & self.silenced):
-            if self.ids[i] in self.alive:
-                self.silenced.discard(i)
-                self.faults.rejoin(i, k)
+        rejoin_heard(self, k, self.measured.back)
 
     def sense(self, k: int) -> None:
         """Control points, ground-truth clearance and every robot's sensing at step k."""
@@ -375,23 +366,23 @@ class World:
         self.bodies.apply(k, self.pose, commands, self.limits, self.s.dt,
                           self.recorder.cmd_applied[k])
 
-    def stats(self) -> dict[str, Any]:
-        clock = self.clock.stats()
-        return {**process_usage(), "process": keys.WORLD, "steps": self.recorder.rows,
-                "wall_s": self.wall_s, "loop_cpu_s": self.loop_cpu_s,
-                "realtime": self.clock.realtime, "missed_commands": clock["missed_commands"],
-                "missed_at": clock["missed_at"],
-                "response_ms": percentiles_ms(clock["response_s"]),
-                "late_ticks": clock["late_ticks"],
-                **{key: clock[key] for key in ("ticks_moved_earlier_ms",) if key in clock},
-                "timing": {"sense_s": self.sense_s,
-                           "wait_commands_s": clock["wait_commands_s"]},
-                "commands_held_by_faults": self.stage.counts["commands_not_fresh"],
-                "commands_corrupted": self.stage.counts["corrupted"], "events": self.faults.events,
-                "faults_on_received": self.stage.stats(),
-                "command_age_ms": age_percentiles_ms(self.inbox.command_ages),
-                **({"bodies": self.bodies.stats()} if self.bodies.name != "simulated" else {}),
-                **self.transport.counters()}
+
+def world_stats(world: World) -> dict[str, Any]:
+    """`stats/world.json`: the world's loop, its clock, what the faults did, its bodies."""
+    clock = world.clock.stats()
+    return {**process_usage(), "process": keys.WORLD, "steps": world.recorder.rows,
+            "wall_s": world.wall_s, "loop_cpu_s": world.loop_cpu_s,
+            "realtime": world.clock.realtime, "missed_commands": clock["missed_commands"],
+            "missed_at": clock["missed_at"], "response_ms": percentiles_ms(clock["response_s"]),
+            "late_ticks": clock["late_ticks"],
+            **{key: clock[key] for key in ("ticks_moved_earlier_ms",) if key in clock},
+            "timing": {"sense_s": world.sense_s, "wait_commands_s": clock["wait_commands_s"]},
+            "commands_held_by_faults": world.stage.counts["commands_not_fresh"],
+            "commands_corrupted": world.stage.counts["corrupted"], "events": world.faults.events,
+            "faults_on_received": world.stage.stats(),
+            "command_age_ms": age_percentiles_ms(world.inbox.command_ages),
+            **({"bodies": world.bodies.stats()} if world.bodies.name != "simulated" else {}),
+            **world.transport.counters()}
 
 
 def lose_silent(world: World, silent: set[int]) -> None:
@@ -404,6 +395,16 @@ def lose_silent(world: World, silent: set[int]) -> None:
         print(f"world: {world.ids[i]}: {why}", flush=True)
         world.lose(i)
         world.silenced.add(i)
+
+
+def rejoin_heard(world: World, k: int, back: set[int]) -> None:
+    """Robots lost because their bodies went silent rejoin at step k once their poses come
+    again, if their processes are still there and ready (a robot lost because its process
+    went stays lost, whatever its body says)."""
+    for i in sorted(back & world.silenced):
+        if world.ids[i] in world.alive and world.ids[i] in world.ready:
+            world.silenced.discard(i)
+            world.faults.rejoin(i, k)
 
 
 def wait_until_started(world: World, timeout: float) -> None:
@@ -525,7 +526,7 @@ def _run_world(world: World, s: Scenario, out: Path, realtime: bool, start_timeo
         world.journal.close()           # it holds what could not be saved, if it is there
     else:
         world.journal.remove()
-    body = {**world.stats(), "log_write_errors": failed_log_writes()}
+    body = {**world_stats(world), "log_write_errors": failed_log_writes()}
     try:
         (out / "stats").mkdir(exist_ok=True)
         write_json(out / "stats" / "world.json", body)

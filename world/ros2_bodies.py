@@ -86,6 +86,9 @@ class Ros2Bodies:
         self.used_heard_at = np.full(n, math.nan)    # when the poses of this step came
         self.latency_s: list[float] = []
         """Per robot-step: from its odometry's arrival to its command's publication."""
+        self.silent_since = np.full(n, -math.inf)
+        """When the newest odometry of each robot counted silent had come: it is back only
+        with a newer one."""
         self.sent_early = [-1] * n
         """The step of each robot's command `send_now` published last."""
         self.sent_early_command: list[tuple[float, float]] = [(0.0, 0.0)] * n
@@ -94,6 +97,9 @@ class Ros2Bodies:
         self.scanned: list[tuple[tuple[float, float], float, bool] | None] = [None] * n
         """`ros2.sensing: scan`: each robot's newest reading from its scan."""
         self.scan_at = np.full(n, -math.inf)
+        self.scan_step = np.full(n, -1, dtype=np.int64)
+        """The step each newest scan's stamp carries (lockstep waits for the step's)."""
+        self.lockstep = False
         self.scans = 0
         self.scan_stale = 0
         if self.spec.sensing == "scan":
@@ -139,16 +145,21 @@ class Ros2Bodies:
             np.asarray(msg.ranges, dtype=float), msg.angle_min, msg.angle_increment,
             msg.range_min, msg.range_max, self.s.control_point_distance, sigma,
             self.spec.scan_offset)
+        stamp = msg.header.stamp
         with self.lock:
             self.scanned[i] = (offset, sigma, valid)
             self.scan_at[i] = time.monotonic()
+            self.scan_step[i] = step_of_stamp(stamp.sec, stamp.nanosec, self.dt)
             self.scans += 1
+        if self.waiting:
+            self.wake()
 
     # --- the world's side ---------------------------------------------------------------------
 
     def readings(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
         """`ros2.sensing: scan`: each robot's newest scan reading; one older than
-        `odometry_max_age` (or none yet) senses nothing (counted as `scan_stale`)."""
+        `odometry_max_age` (or none yet) senses nothing (counted as `scan_stale`). In lockstep
+        the step has waited for each robot's scan of that step: wall time means nothing."""
         if self.spec.sensing != "scan":
             return None
         n = len(self.robots)
@@ -157,7 +168,7 @@ class Ros2Bodies:
         now = time.monotonic()
         with self.lock:
             for i, reading in enumerate(self.scanned):
-                if reading is None or now - self.scan_at[i] > self.max_age:
+                if reading is None or (not self.lockstep and now - self.scan_at[i] > self.max_age):
                     self.scan_stale += 1
                     continue
                 offset[i], sigma[i], valid[i] = reading
@@ -170,17 +181,25 @@ class Ros2Bodies:
         with self.lock:
             silent = [f"no odometry on {r.odom_topic}"
                       for r, t in zip(self.robots, self.heard_at) if t == -math.inf]
+            if self.spec.sensing == "scan":
+                silent += [f"no scan on {r.scan_topic}"
+                           for r, t in zip(self.robots, self.scan_at) if t == -math.inf]
         deaf = [f"no subscriber on {r.cmd_vel_topic}"
                 for r, publisher in zip(self.robots, self.publishers)
                 if publisher.get_subscription_count() == 0]
         return silent + deaf
 
     def silence(self, i: int) -> str:
-        return f"no odometry on {self.robots[i].odom_topic} for {self.silent_for:g} s"
+        robot = self.robots[i]
+        if self.spec.sensing == "scan" and self.scan_at[i] < self.heard_at[i] and \
+                time.monotonic() - self.scan_at[i] > self.silent_for:
+            return f"no scan on {robot.scan_topic} for {self.silent_for:g} s"
+        return f"no odometry on {robot.odom_topic} for {self.silent_for:g} s"
 
     def measure(self, k: int, pose: np.ndarray, lockstep: bool, live: Callable[[int], bool],
                 idle: Callable[[], None]) -> Measured:
         measured = Measured()
+        self.lockstep = lockstep
         self.silent_for = LOCKSTEP_SILENCE_S if lockstep else self.spec.odometry_lost_after
         robots = [i for i in range(len(self.robots)) if live(i)]
         if lockstep:
@@ -195,9 +214,12 @@ class Ros2Bodies:
                     measured.stale.add(i)
                 else:
                     pose[i] = self.pose[i]
+            for i in measured.silent:
+                self.silent_since[i] = self.heard_at[i]
             if not lockstep:    # bodies counted out that speak again: their poses are news
                 for i in range(len(self.robots)):
-                    if not live(i) and now - self.heard_at[i] <= self.max_age:
+                    if not live(i) and now - self.heard_at[i] <= self.max_age and \
+                            self.heard_at[i] > self.silent_since[i]:
                         pose[i] = self.pose[i]
                         measured.back.add(i)
             self.used_heard_at[:] = math.nan
@@ -211,13 +233,18 @@ class Ros2Bodies:
     def _wait_for_step(self, k: int, robots: list[int], measured: Measured,
                        idle: Callable[[], None]) -> None:
         resent = time.monotonic()
+        scans = self.spec.sensing == "scan"
         self.waiting = True
         try:
             while True:
                 now = time.monotonic()
                 with self.lock:
-                    missing = [i for i in robots if self.step[i] < k]
-                    silent = {i for i in missing if now - self.heard_at[i] > LOCKSTEP_SILENCE_S}
+                    missing = [i for i in robots if self.step[i] < k or
+                               (scans and self.scan_step[i] < k)]
+                    # silent: the odometry, or the scan it waits for, has not come for long
+                    silent = {i for i in missing if now - (
+                        min(self.heard_at[i], self.scan_at[i]) if scans and
+                        self.scan_step[i] < k else self.heard_at[i]) > LOCKSTEP_SILENCE_S}
                 if not missing or set(missing) <= silent:
                     measured.silent |= silent
                     return
@@ -232,8 +259,8 @@ class Ros2Bodies:
                  limits: tuple[float, float]) -> None:
         """Robot i's command of step k published as it comes, not once every robot's has:
         a robot's command does not wait for the slowest robot's."""
-        if self.sent_early[i] == k:
-            return
+        if self.sent_early[i] == k or (self.last is not None and self.last[0] >= k):
+            return          # sent already, or its step is over (a late command)
         command = saturate(v, omega, *limits)
         self.stopped = False
         self._publish_one(i, k, command)

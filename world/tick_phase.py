@@ -7,18 +7,23 @@ command's delay. This keeps the world's period and moves its ticks (a phase, nev
 step k still comes one period after step k-1, so t_k = k dt holds for the robots) until each
 comes `margin_s` after the newest odometry it uses.
 
-The ticks never move more than half a period from start + k dt (any phase is within half a
-period of them), so odometry at another rate than the world's, whose phase beats against the
-ticks, cannot make the run's clock faster or slower by chasing it.
+The ticks stay within `EARLIEST_FRACTION` of a period before start + k dt and
+`LATEST_FRACTION` after it. The robots keep their own deadlines on that grid (each answers
+by start + (k + 3/4) dt with the neighbours' states it has): a sensing that came more than a
+quarter period early would fall in the previous period's window and be answered with stale
+states at once, and one that comes s late leaves them 3/4 dt - s. So a phase outside the
+bounds is followed only as far as they allow (the wait of an odometry is then shorter, not
+gone), and odometry at another rate than the world's, whose phase beats against the ticks,
+cannot make the run's clock faster or slower by chasing it.
 
 Pure: it is fed, per tick, how long before that tick the newest odometry it used arrived, and
 says how much earlier the ticks from then on should come. The lag is taken modulo the period
 (an odometry that came just after the tick shows as one that came almost a period before it,
 i.e. the tick was a little early), and the median of the last `window` ticks is what is
 corrected, so one late delivery or one slow wake-up does not move the clock; a correction
-is at most `max_shift_fraction` of a period per tick: from the worst phase (half a period
-off) the lock takes a few ticks (the median is of the ticks so far until the window is full:
-the first odometries' waits count in a short run's latency).
+is at most `max_shift_fraction` of a period per tick: the lock takes a few ticks (the median
+is of the ticks so far until the window is full: the first odometries' waits count in a short
+run's latency).
 """
 
 from __future__ import annotations
@@ -30,12 +35,26 @@ from dataclasses import dataclass, field
 MARGIN_S = 0.002
 """How long after the newest odometry a tick should come [s]: the deliveries of one
 simulator tick (one message per robot) spread over a millisecond or two here."""
+EARLIEST_FRACTION = 0.2
+"""The ticks come at most this fraction of a period before start + k dt (a quarter would
+reach the robots' previous deadline)."""
+LATEST_FRACTION = 0.1
+"""... and at most this fraction after it (the robots' window to answer shrinks by as much)."""
 
 
 def phase_error(lag_s: float, margin_s: float, period_s: float) -> float:
     """How much later than wanted the tick came [s], in [-period/2, period/2): the lag of the
     newest odometry behind the tick, less the margin, modulo the period."""
     return (lag_s - margin_s + period_s / 2.0) % period_s - period_s / 2.0
+
+
+def reachable_shift(error_s: float, period_s: float, low_s: float, high_s: float) -> float:
+    """The shift in [low, high] (earlier positive; the interval narrower than a period) that
+    leaves the shortest wait after the odometry: `error` itself modulo the period if that is
+    within reach, else `high`, the earliest allowed (the next odometry comes a period after
+    the last, so any tick before the wanted one waits less the earlier it is)."""
+    wanted = low_s + (error_s - low_s) % period_s
+    return wanted if wanted <= high_s else high_s
 
 
 @dataclass
@@ -58,13 +77,11 @@ class TickPhase:
         if len(self.errors) > self.window:
             self.errors.popleft()
         ordered = sorted(self.errors)
-        median = ordered[len(ordered) // 2]
-        bound = self.max_shift_fraction * self.period_s
-        shift = max(-bound, min(bound, self.gain * median))
-        # within half a period of start + k dt: odometry at another rate than the world's
-        # (beating phases) must not make the ticks chase it, the run's clock faster or slower
-        half = self.period_s / 2.0
-        shift = max(-half - self.shifted_s, min(half - self.shifted_s, shift))
+        wanted = reachable_shift(ordered[len(ordered) // 2], self.period_s,
+                                 -LATEST_FRACTION * self.period_s - self.shifted_s,
+                                 EARLIEST_FRACTION * self.period_s - self.shifted_s)
+        step = self.max_shift_fraction * self.period_s
+        shift = max(-step, min(step, self.gain * wanted))
         # the lags measured so far, as the moved ticks would have seen them
         self.errors = deque(phase_error(e - shift + self.margin_s, self.margin_s,
                                         self.period_s) for e in self.errors)
