@@ -301,6 +301,22 @@ def test_a_robot_whose_odometry_comes_back_rejoins(ns, tmp_path) -> None:
     assert metrics["collisions"] == 0
 
 
+def test_a_robot_whose_scans_stop_is_lost_not_driven_blind(ns, tmp_path) -> None:
+    """Readings from the robots' own scans (`sensing.mode: range_finder`): tb3_1's scans stop
+    2 s into the run while its odometry goes on; after `ros2.odometry_lost_after` it is lost
+    (abort: the run ends naming its scan topic) instead of driving on without seeing."""
+    config = _scenario_file(
+        tmp_path, "turtlebot3-4", duration=12.0, on_robot_loss={"action": "abort"},
+        sensing={"mode": "range_finder", "beams": 360, "max_range": 3.0},
+        ros2={"odom_origin": "start", "namespace": "/{id}", "odometry_lost_after": 0.5})
+    sim = _sim(ns, config, "--silence-scan", "tb3_1:2.0")
+    done = ns.run(_fleet("run", str(config), "--world", "ros2", "--out", str(tmp_path / "run"),
+                         "--quiet", "--no-figures", "--no-recording"))
+    _stop(sim.proc)
+    assert done.returncode == 1, done.stderr
+    assert "tb3_1 was lost: no scan on /tb3_1/scan for 0.5 s" in done.stderr, done.stderr
+
+
 def test_a_robot_without_odometry_stops_the_run_before_anything_moves(ns, tmp_path) -> None:
     """No `fleet ros2-sim`: the run ends at its start timeout, naming every silent topic, and
     no command was ever sent but the zeros."""

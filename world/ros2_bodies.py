@@ -11,8 +11,10 @@ Safety comes first, since these may be real robots:
   fleet's frame in `ros2.odom_origin` (`start`: its scenario pose);
 - an odometry older than `ros2.odometry_max_age` at a step (default 2 dt) is a lost sensing of
   that step (the robot gets none; counted); one silent for `ros2.odometry_lost_after` is a lost
-  robot (`on_robot_loss`), which rejoins (realtime) once its odometry is fresh again
-  (`Measured.back`; the world lets it back if its process is still there).
+  robot (`on_robot_loss`), and so is one whose scans stop that long when its readings come
+  from them (`ros2.sensing: scan`: it would drive blind); it rejoins (realtime) once its
+  odometry (and scan) is fresh again (`Measured.back`; the world lets it back if its process
+  is still there).
 
 Lockstep (against `fleet ros2-sim --lockstep`): step k waits for every live robot's odometry
 stamped k dt; while it waits, the previous step's commands are sent again every `RESEND_S`
@@ -87,6 +89,7 @@ class Ros2Bodies:
         self.latency_s: list[float] = []
         """Per robot-step: from its odometry's arrival to its command's publication."""
         self.silent_since = np.full(n, -math.inf)
+        self.scan_silent_since = np.full(n, -math.inf)
         """When the newest odometry of each robot counted silent had come: it is back only
         with a newer one."""
         self.sent_early = [-1] * n
@@ -199,6 +202,7 @@ class Ros2Bodies:
     def measure(self, k: int, pose: np.ndarray, lockstep: bool, live: Callable[[int], bool],
                 idle: Callable[[], None]) -> Measured:
         measured = Measured()
+        scans = self.spec.sensing == "scan"
         self.lockstep = lockstep
         self.silent_for = LOCKSTEP_SILENCE_S if lockstep else self.spec.odometry_lost_after
         robots = [i for i in range(len(self.robots)) if live(i)]
@@ -208,7 +212,10 @@ class Ros2Bodies:
         with self.lock:
             for i in robots:
                 age = now - self.heard_at[i]
-                if i in measured.silent or (not lockstep and age > self.spec.odometry_lost_after):
+                # a robot that reads its scans is blind without them: lost as if silent
+                blind = scans and now - self.scan_at[i] > self.spec.odometry_lost_after
+                if i in measured.silent or (not lockstep and (
+                        age > self.spec.odometry_lost_after or blind)):
                     measured.silent.add(i)
                 elif not lockstep and age > self.max_age:
                     measured.stale.add(i)
@@ -216,10 +223,13 @@ class Ros2Bodies:
                     pose[i] = self.pose[i]
             for i in measured.silent:
                 self.silent_since[i] = self.heard_at[i]
+                self.scan_silent_since[i] = self.scan_at[i]
             if not lockstep:    # bodies counted out that speak again: their poses are news
                 for i in range(len(self.robots)):
                     if not live(i) and now - self.heard_at[i] <= self.max_age and \
-                            self.heard_at[i] > self.silent_since[i]:
+                            self.heard_at[i] > self.silent_since[i] and (not scans or (
+                                now - self.scan_at[i] <= self.max_age and
+                                self.scan_at[i] > self.scan_silent_since[i])):
                         pose[i] = self.pose[i]
                         measured.back.add(i)
             self.used_heard_at[:] = math.nan

@@ -56,6 +56,8 @@ def build_parser(prog: str = "fleet ros2-sim") -> argparse.ArgumentParser:
                         help="stop publishing ROBOT's odometry T s after the first command "
                              "came, for D s (default: for good), to try how a run handles a "
                              "body that goes silent (and comes back); repeatable")
+    parser.add_argument("--silence-scan", action="append", default=[], metavar="ROBOT:T[:D]",
+                        help="the same for ROBOT's scans (a lidar that stops); repeatable")
     parser.add_argument("--scans", action="store_true",
                         help="also publish each robot's sensor_msgs/LaserScan on its scan topic "
                              "(sensing.beams beams over 360 degrees from the body's centre, "
@@ -64,6 +66,23 @@ def build_parser(prog: str = "fleet ros2-sim") -> argparse.ArgumentParser:
                              "sensing.mode: range_finder)")
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
     return parser
+
+
+def _silences(s: Any, items: list[str], flag: str) -> dict[int, tuple[int, int | None]]:
+    """`--silence` items, ROBOT:T[:D], as robot index -> (from, for) in steps."""
+    out = {}
+    for item in items:
+        robot, _, times = item.partition(":")
+        at, _, lasting = times.partition(":")
+        try:
+            if float(at) < 0 or (lasting and float(lasting) <= 0):
+                raise ValueError("T >= 0 and D > 0 s")
+            out[s.index_of(robot)] = (round(float(at) / s.dt),
+                                      round(float(lasting) / s.dt) if lasting else None)
+        except ValueError as err:
+            raise ValueError(f"{flag} {item}: ROBOT:SECONDS[:SECONDS] with a robot of the "
+                             f"scenario ({err})") from None
+    return out
 
 
 def silent(steps: int, start: int, lasting: int | None) -> bool:
@@ -97,6 +116,8 @@ class Ros2Sim:
         self.command_at = np.full(n, -math.inf)                # when the newest came
         self.k = 0
         self.silence = silence or {}
+        self.scan_silence: dict[int, tuple[int, int | None]] = {}
+        """As `silence`, for the scans."""
         self.moved_at: float | None = None
         """Realtime: when the bodies last moved (monotonic)."""
         self.moved_from: int | None = None
@@ -174,6 +195,9 @@ class Ros2Sim:
         ranges = body_scan(self.field, self.pose, self.s.robot_radius, se.beams, se.max_range,
                            compiled.beam_hits)
         for i, rid in enumerate(self.s.robot_ids):
+            if self.moved_from is not None and i in self.scan_silence and \
+                    silent(self.k - self.moved_from, *self.scan_silence[i]):
+                continue
             msg = LaserScan()
             msg.header.stamp, msg.header.frame_id = stamp, f"{rid}/base_scan"
             msg.angle_min, msg.angle_increment = 0.0, 2 * math.pi / se.beams
@@ -258,24 +282,18 @@ def main(argv: list[str] | None = None) -> int:
         if (problem := lockstep_problem(ros2_of(s))) is not None:
             print(f"fleet ros2-sim: error: {problem}", file=sys.stderr)
             return 2
-    silence = {}
-    for item in args.silence:
-        robot, _, times = item.partition(":")
-        at, _, lasting = times.partition(":")
-        try:
-            if float(at) < 0 or (lasting and float(lasting) <= 0):
-                raise ValueError("T >= 0 and D > 0 s")
-            silence[s.index_of(robot)] = (round(float(at) / s.dt),
-                                          round(float(lasting) / s.dt) if lasting else None)
-        except ValueError as err:
-            print(f"fleet ros2-sim: error: --silence {item}: ROBOT:SECONDS[:SECONDS] with a "
-                  f"robot of the scenario ({err})", file=sys.stderr)
-            return 2
+    try:
+        silence = _silences(s, args.silence, "--silence")
+        scan_silence = _silences(s, args.silence_scan, "--silence-scan")
+    except ValueError as err:
+        print(f"fleet ros2-sim: error: {err}", file=sys.stderr)
+        return 2
     stopping = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stopping.set())
                 for sig in (signal.SIGINT, signal.SIGTERM)}
     sim = Ros2Sim(s, args.domain_id, args.lockstep, silence,
-                  args.scans or ros2_of(s).sensing == "scan")
+                  args.scans or ros2_of(s).sensing == "scan" or bool(scan_silence))
+    sim.scan_silence = scan_silence
     mode = "lockstep" if args.lockstep else "realtime"
     print(f"fleet ros2-sim: {len(s.robots)} robots of {s.name}, {mode}, dt {s.dt:g} s, domain "
           f"{sim.ros.context.get_domain_id()}; odometry on {sim.robots[0].odom_topic}, ...",
