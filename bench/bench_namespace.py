@@ -27,10 +27,10 @@ class LoopbackNamespace:
         subprocess.run(["ip", "-n", self.name, "link", "set", "lo", "up"], check=True)
         return self
 
-    def argv(self, *args: str) -> list[str]:
-        """`fleet ARGS...` inside the namespace."""
-        return ["ip", "netns", "exec", self.name, sys.executable, "-m", "orchestrator.cli",
-                *args]
+    @staticmethod
+    def fleet(*args: str) -> list[str]:
+        """`fleet ARGS...`, for `start` and `run`."""
+        return [sys.executable, "-m", "orchestrator.cli", *args]
 
     def start(self, argv: list[str]) -> subprocess.Popen:
         """ARGV inside the namespace, in a session of its own, its output dropped."""

@@ -45,17 +45,16 @@ def _ros2_run(config: Path, out: Path) -> None:
     """The whole case over ROS 2 in lockstep, into `out`. A range-finder case senses with the
     world's range finder at the reported poses (`ros2.sensing: scenario`; its default there
     is the robots' LaserScans, whose float32 ranges could not be equal to 1e-9 m)."""
-    fleet = [sys.executable, "-m", "orchestrator.cli"]
     data = yaml.safe_load(config.read_text())
     if data.get("sensing", {}).get("mode") == "range_finder":
         data.setdefault("ros2", {})["sensing"] = "scenario"
         config = out.parent / config.name
         config.write_text(yaml.safe_dump(data, sort_keys=False))
     with LoopbackNamespace() as ns:
-        sim = ns.start([*fleet, "ros2-sim", str(config), "--quiet", "--lockstep"])
+        sim = ns.start(ns.fleet("ros2-sim", str(config), "--quiet", "--lockstep"))
         try:
-            done = ns.run([*fleet, "run", str(config), "--world", "ros2", "--lockstep", "--out",
-                           str(out), "--quiet", "--no-figures", "--no-recording"])
+            done = ns.run(ns.fleet("run", str(config), "--world", "ros2", "--lockstep", "--out",
+                                   str(out), "--quiet", "--no-figures", "--no-recording"))
         finally:
             ns.stop(sim)
         if done.returncode != 0:

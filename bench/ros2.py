@@ -27,7 +27,6 @@ import argparse
 import json
 import os
 import signal
-import subprocess
 import sys
 import tempfile
 import time
@@ -42,9 +41,8 @@ from protocol.scenario.generators import GeneratorSpec, generate, scenario_yaml 
 
 
 def _fleet_run(ns: LoopbackNamespace, config: Path, out: Path, *extra: str) -> dict:
-    done = subprocess.run(ns.argv("run", str(config), "--out", str(out), "--quiet",
-                                  "--no-figures", "--no-recording", *extra),
-                          cwd=ROOT, env=ns.env, capture_output=True, text=True, timeout=900)
+    done = ns.run(ns.fleet("run", str(config), "--out", str(out), "--quiet", "--no-figures",
+                           "--no-recording", *extra), timeout=900)
     if done.returncode != 0:
         raise SystemExit(f"fleet run {' '.join(extra)} failed: {done.stderr.strip()}")
     return json.loads((out / "stats.json").read_text())
@@ -72,9 +70,7 @@ def measure(ns: LoopbackNamespace, robots: int, seconds: float, dt: float, folde
     for tick in ticks:
         config = folder / f"ring-{robots}-{tick}.yaml"
         config.write_text(scenario_yaml({**data, "ros2": {"tick": tick}}))
-        sim = subprocess.Popen(ns.argv("ros2-sim", str(config), "--quiet"), cwd=ROOT,
-                               env=ns.env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                               text=True)
+        sim = ns.start(ns.fleet("ros2-sim", str(config), "--quiet"))
         try:
             ros2 = _figures(_fleet_run(ns, config, folder / f"ros2-{robots}-{tick}", "--world",
                                        "ros2"), robots, steps)

@@ -375,7 +375,8 @@ def world_stats(world: World) -> dict[str, Any]:
             "realtime": world.clock.realtime, "missed_commands": clock["missed_commands"],
             "missed_at": clock["missed_at"], "response_ms": percentiles_ms(clock["response_s"]),
             "late_ticks": clock["late_ticks"],
-            **{key: clock[key] for key in ("ticks_moved_earlier_ms",) if key in clock},
+            **({"ticks_moved_earlier_ms": clock["ticks_moved_earlier_ms"]}
+               if "ticks_moved_earlier_ms" in clock else {}),
             "timing": {"sense_s": world.sense_s, "wait_commands_s": clock["wait_commands_s"]},
             "commands_held_by_faults": world.stage.counts["commands_not_fresh"],
             "commands_corrupted": world.stage.counts["corrupted"], "events": world.faults.events,

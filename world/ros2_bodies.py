@@ -89,12 +89,12 @@ class Ros2Bodies:
         self.latency_s: list[float] = []
         """Per robot-step: from its odometry's arrival to its command's publication."""
         self.silent_since = np.full(n, -math.inf)
-        self.scan_silent_since = np.full(n, -math.inf)
         """When the newest odometry of each robot counted silent had come: it is back only
         with a newer one."""
-        self.sent_early = [-1] * n
-        """The step of each robot's command `send_now` published last."""
-        self.sent_early_command: list[tuple[float, float]] = [(0.0, 0.0)] * n
+        self.scan_silent_since = np.full(n, -math.inf)
+        """The same for its newest scan (`ros2.sensing: scan`)."""
+        self.sent_early: list[tuple[int, tuple[float, float]] | None] = [None] * n
+        """Each robot's command `send_now` published last, with its step."""
         self.ros = Ros2Node(node_name("fleet_world", run), self.spec.domain_id)
         profile = qos(self.spec)
         self.scanned: list[tuple[tuple[float, float], float, bool] | None] = [None] * n
@@ -226,10 +226,7 @@ class Ros2Bodies:
                 self.scan_silent_since[i] = self.scan_at[i]
             if not lockstep:    # bodies counted out that speak again: their poses are news
                 for i in range(len(self.robots)):
-                    if not live(i) and now - self.heard_at[i] <= self.max_age and \
-                            self.heard_at[i] > self.silent_since[i] and (not scans or (
-                                now - self.scan_at[i] <= self.max_age and
-                                self.scan_at[i] > self.scan_silent_since[i])):
+                    if not live(i) and self._heard_again(i, now, scans):
                         pose[i] = self.pose[i]
                         measured.back.add(i)
             self.used_heard_at[:] = math.nan
@@ -239,6 +236,21 @@ class Ros2Bodies:
                 measured.newest_at = float(self.heard_at[fresh].max())
         self.stale += len(measured.stale)
         return measured
+
+    def _heard_again(self, i: int, now: float, scans: bool) -> bool:
+        """Robot i, counted silent, has a fresh odometry newer than the one it went silent
+        with (and a scan as fresh and new, if its readings come from scans). Under the lock."""
+        def again(at: float, since: float) -> bool:
+            return now - at <= self.max_age and at > since
+        return again(self.heard_at[i], self.silent_since[i]) and \
+            (not scans or again(self.scan_at[i], self.scan_silent_since[i]))
+
+    def _last_heard(self, i: int, k: int, scans: bool) -> float:
+        """When robot i was last heard of for lockstep step k: its odometry, or its scan if
+        that is what step k still waits for. Under the lock."""
+        if scans and self.scan_step[i] < k:
+            return min(self.heard_at[i], self.scan_at[i])
+        return self.heard_at[i]
 
     def _wait_for_step(self, k: int, robots: list[int], measured: Measured,
                        idle: Callable[[], None]) -> None:
@@ -251,10 +263,8 @@ class Ros2Bodies:
                 with self.lock:
                     missing = [i for i in robots if self.step[i] < k or
                                (scans and self.scan_step[i] < k)]
-                    # silent: the odometry, or the scan it waits for, has not come for long
-                    silent = {i for i in missing if now - (
-                        min(self.heard_at[i], self.scan_at[i]) if scans and
-                        self.scan_step[i] < k else self.heard_at[i]) > LOCKSTEP_SILENCE_S}
+                    silent = {i for i in missing
+                              if now - self._last_heard(i, k, scans) > LOCKSTEP_SILENCE_S}
                 if not missing or set(missing) <= silent:
                     measured.silent |= silent
                     return
@@ -269,13 +279,13 @@ class Ros2Bodies:
                  limits: tuple[float, float]) -> None:
         """Robot i's command of step k published as it comes, not once every robot's has:
         a robot's command does not wait for the slowest robot's."""
-        if self.sent_early[i] == k or (self.last is not None and self.last[0] >= k):
+        sent = self.sent_early[i]
+        if (sent is not None and sent[0] == k) or (self.last is not None and self.last[0] >= k):
             return          # sent already, or its step is over (a late command)
         command = saturate(v, omega, *limits)
         self.stopped = False
         self._publish_one(i, k, command)
-        self.sent_early[i] = k
-        self.sent_early_command[i] = command
+        self.sent_early[i] = (k, command)
         self._count_latency([i])
 
     def apply(self, k: int, pose: np.ndarray, commands: np.ndarray,
@@ -286,8 +296,8 @@ class Ros2Bodies:
         self.stopped = False
         # what `send_now` has sent of this step is not sent again (a command it sent that
         # the step does not apply after all is corrected here)
-        rest = [i for i in range(len(self.robots)) if self.sent_early[i] != k
-                or self.sent_early_command[i] != tuple(applied[i])]
+        rest = [i for i in range(len(self.robots))
+                if self.sent_early[i] != (k, tuple(applied[i].tolist()))]
         for i in rest:
             self._publish_one(i, k, applied[i])
         self._count_latency(rest)

@@ -22,15 +22,18 @@ import struct
 ENCAPSULATION_LE = b"\x00\x01\x00\x00"
 """CDR, little endian, no options: what rmw_fastrtps (and rmw_cyclonedds, rmw_zenoh) send."""
 _ZERO_COVARIANCE = b"\x00" * (36 * 8)
-_POSE = struct.Struct("<7d")
-_TWIST = struct.Struct("<6d")
-_STAMP = struct.Struct("<iI")
-_READ = {1: {"twist": _TWIST, "stamp": _STAMP, "pose": _POSE,
-             "length": struct.Struct("<I")},
-         0: {"twist": struct.Struct(">6d"), "stamp": struct.Struct(">iI"),
-             "pose": struct.Struct(">7d"), "length": struct.Struct(">I")}}
+
+
+def _layouts(order: str) -> dict[str, struct.Struct]:
+    """The fields read and written, in a byte order (`<` little, `>` big endian)."""
+    return {name: struct.Struct(order + code)
+            for name, code in (("twist", "6d"), ("stamp", "iI"), ("pose", "7d"), ("length", "I"))}
+
+
+_READ = {1: _layouts("<"), 0: _layouts(">")}
 """How bytes are read, by the encapsulation's second byte: 1 little endian (what every
 publisher on a little-endian machine sends), 0 big endian."""
+_POSE, _TWIST, _STAMP = (_READ[1][name] for name in ("pose", "twist", "stamp"))
 
 
 class CdrError(ValueError):

@@ -96,9 +96,11 @@ class Ros2Sim:
 
     def __init__(self, s: Any, domain_id: int | None, lockstep: bool,
                  silence: dict[int, tuple[int, int | None]] | None = None,
-                 scans: bool = False) -> None:
+                 scans: bool = False,
+                 scan_silence: dict[int, tuple[int, int | None]] | None = None) -> None:
         """`silence`: robot index -> (from, for): from how many steps after the first command
-        its odometry is not sent, and for how many steps (None: for good)."""
+        its odometry is not sent, and for how many steps (None: for good); `scan_silence` the
+        same for its scans."""
         from geometry_msgs.msg import Twist, TwistStamped
         from nav_msgs.msg import Odometry
         from protocol.scenario.sections.ros2 import ros2_of
@@ -116,8 +118,7 @@ class Ros2Sim:
         self.command_at = np.full(n, -math.inf)                # when the newest came
         self.k = 0
         self.silence = silence or {}
-        self.scan_silence: dict[int, tuple[int, int | None]] = {}
-        """As `silence`, for the scans."""
+        self.scan_silence = scan_silence or {}
         self.moved_at: float | None = None
         """Realtime: when the bodies last moved (monotonic)."""
         self.moved_from: int | None = None
@@ -177,14 +178,18 @@ class Ros2Sim:
                  self.ros.node.get_clock().now().seconds_nanoseconds())
         for i, (pose, (v, omega)) in enumerate(zip(self.pose.tolist(), self.applied.tolist())):
             x, y, theta = to_odometry_frame(self.robots[i].odom_origin, *pose)
-            if self.moved_from is not None and i in self.silence and \
-                    silent(self.k - self.moved_from, *self.silence[i]):
+            if self._silenced(i, self.silence):
                 continue
             self.odometry[i].publish(ros2_cdr.odometry(x, y, *quaternion_of_yaw(theta), v, omega,
                                                        stamp, self.spec.frame, BASE_FRAME))
         if self.scans:
             from builtin_interfaces.msg import Time
             self.publish_scans(Time(sec=stamp[0], nanosec=stamp[1]))
+
+    def _silenced(self, i: int, silences: dict[int, tuple[int, int | None]]) -> bool:
+        """Whether robot i is silent now by `silences` (`--silence`, `--silence-scan`)."""
+        return self.moved_from is not None and i in silences and \
+            silent(self.k - self.moved_from, *silences[i])
 
     def publish_scans(self, stamp: Any) -> None:
         """Every robot's scan from its body's centre (`world.sensing.body_scan`)."""
@@ -195,8 +200,7 @@ class Ros2Sim:
         ranges = body_scan(self.field, self.pose, self.s.robot_radius, se.beams, se.max_range,
                            compiled.beam_hits)
         for i, rid in enumerate(self.s.robot_ids):
-            if self.moved_from is not None and i in self.scan_silence and \
-                    silent(self.k - self.moved_from, *self.scan_silence[i]):
+            if self._silenced(i, self.scan_silence):
                 continue
             msg = LaserScan()
             msg.header.stamp, msg.header.frame_id = stamp, f"{rid}/base_scan"
@@ -292,8 +296,7 @@ def main(argv: list[str] | None = None) -> int:
     previous = {sig: signal.signal(sig, lambda *_: stopping.set())
                 for sig in (signal.SIGINT, signal.SIGTERM)}
     sim = Ros2Sim(s, args.domain_id, args.lockstep, silence,
-                  args.scans or ros2_of(s).sensing == "scan" or bool(scan_silence))
-    sim.scan_silence = scan_silence
+                  args.scans or ros2_of(s).sensing == "scan" or bool(scan_silence), scan_silence)
     mode = "lockstep" if args.lockstep else "realtime"
     print(f"fleet ros2-sim: {len(s.robots)} robots of {s.name}, {mode}, dt {s.dt:g} s, domain "
           f"{sim.ros.context.get_domain_id()}; odometry on {sim.robots[0].odom_topic}, ...",

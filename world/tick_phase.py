@@ -45,7 +45,12 @@ LATEST_FRACTION = 0.1
 def phase_error(lag_s: float, margin_s: float, period_s: float) -> float:
     """How much later than wanted the tick came [s], in [-period/2, period/2): the lag of the
     newest odometry behind the tick, less the margin, modulo the period."""
-    return (lag_s - margin_s + period_s / 2.0) % period_s - period_s / 2.0
+    return _wrapped(lag_s - margin_s, period_s)
+
+
+def _wrapped(offset_s: float, period_s: float) -> float:
+    """`offset` modulo the period, in [-period/2, period/2)."""
+    return (offset_s + period_s / 2.0) % period_s - period_s / 2.0
 
 
 def reachable_shift(error_s: float, period_s: float, low_s: float, high_s: float) -> float:
@@ -83,7 +88,6 @@ class TickPhase:
         step = self.max_shift_fraction * self.period_s
         shift = max(-step, min(step, self.gain * wanted))
         # the lags measured so far, as the moved ticks would have seen them
-        self.errors = deque(phase_error(e - shift + self.margin_s, self.margin_s,
-                                        self.period_s) for e in self.errors)
+        self.errors = deque(_wrapped(e - shift, self.period_s) for e in self.errors)
         self.shifted_s += shift
         return shift
