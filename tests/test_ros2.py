@@ -110,6 +110,14 @@ def _scenario_file(tmp_path: Path, name: str, **changes) -> Path:
     return path
 
 
+def _run_over_ros2(ns: LoopbackNamespace, config: Path, out: Path,
+                   *extra: str) -> subprocess.CompletedProcess:
+    """`fleet run CONFIG --world ros2 EXTRA...` into `out`, quiet, without figures or
+    recording."""
+    return ns.run(_fleet("run", str(config), "--world", "ros2", *extra, "--out", str(out),
+                         "--quiet", "--no-figures", "--no-recording"))
+
+
 def _sim(ns: LoopbackNamespace, config: Path, *args: str) -> WatchedRun:
     return WatchedRun(ns.start(_fleet("ros2-sim", str(config), "--quiet", *args),
                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True))
@@ -139,8 +147,7 @@ def test_a_lockstep_ros2_run_equals_fleet_sim(ns, tmp_path, name) -> None:
     config = _scenario_file(tmp_path, name, duration=LOCKSTEP_SECONDS[name],
                             **({"ros2": ros2} if ros2 else {}))
     sim = _sim(ns, config, "--lockstep")
-    done = ns.run(_fleet("run", str(config), "--world", "ros2", "--lockstep", "--out",
-                         str(tmp_path / "run"), "--quiet", "--no-figures", "--no-recording"))
+    done = _run_over_ros2(ns, config, tmp_path / "run", "--lockstep")
     assert done.returncode == 0, done.stderr
     _stop(sim.proc)
     reference = simulate(load_scenario(config)).arrays()
@@ -160,8 +167,7 @@ def test_a_realtime_ros2_run_converges_like_fleet_sim(ns, tmp_path, name, second
     formed: 11 mm and 5 mm in `fleet sim`)."""
     config = _scenario_file(tmp_path, name, duration=seconds)
     sim = _sim(ns, config)
-    done = ns.run(_fleet("run", str(config), "--world", "ros2", "--out", str(tmp_path / "run"),
-                         "--quiet", "--no-figures", "--no-recording"))
+    done = _run_over_ros2(ns, config, tmp_path / "run")
     assert done.returncode == 0, done.stderr
     _stop(sim.proc)
     s = load_scenario(config)
@@ -255,8 +261,7 @@ def test_a_robot_whose_odometry_stops_is_lost(ns, tmp_path, action) -> None:
                             on_robot_loss={"action": action},
                             ros2={"odometry_lost_after": 0.5})
     sim = _sim(ns, config, "--silence", "r2:3.0")
-    done = ns.run(_fleet("run", str(config), "--world", "ros2", "--out", str(tmp_path / "run"),
-                         "--quiet", "--no-figures", "--no-recording"))
+    done = _run_over_ros2(ns, config, tmp_path / "run")
     _stop(sim.proc)
     if action == "abort":
         assert done.returncode == 1
@@ -281,8 +286,7 @@ def test_a_robot_whose_odometry_comes_back_rejoins(ns, tmp_path) -> None:
                             on_robot_loss={"action": "continue"},
                             ros2={"odometry_lost_after": 0.5})
     sim = _sim(ns, config, "--silence", "r2:3.0:2.0")
-    done = ns.run(_fleet("run", str(config), "--world", "ros2", "--out", str(tmp_path / "run"),
-                         "--quiet", "--no-figures", "--no-recording"))
+    done = _run_over_ros2(ns, config, tmp_path / "run")
     _stop(sim.proc)
     assert done.returncode == 0, done.stderr
     world = json.loads((tmp_path / "run" / "stats" / "world.json").read_text())
@@ -310,8 +314,7 @@ def test_a_robot_whose_scans_stop_is_lost_not_driven_blind(ns, tmp_path) -> None
         sensing={"mode": "range_finder", "beams": 360, "max_range": 3.0},
         ros2={"odom_origin": "start", "namespace": "/{id}", "odometry_lost_after": 0.5})
     sim = _sim(ns, config, "--silence-scan", "tb3_1:2.0")
-    done = ns.run(_fleet("run", str(config), "--world", "ros2", "--out", str(tmp_path / "run"),
-                         "--quiet", "--no-figures", "--no-recording"))
+    done = _run_over_ros2(ns, config, tmp_path / "run")
     _stop(sim.proc)
     assert done.returncode == 1, done.stderr
     assert "tb3_1 was lost: no scan on /tb3_1/scan for 0.5 s" in done.stderr, done.stderr
@@ -322,8 +325,7 @@ def test_a_robot_without_odometry_stops_the_run_before_anything_moves(ns, tmp_pa
     no command was ever sent but the zeros."""
     config = _scenario_file(tmp_path, "paper-4-agents", duration=5.0)
     listener = _listener(ns, config)
-    done = ns.run(_fleet("run", str(config), "--world", "ros2", "--out", str(tmp_path / "run"),
-                         "--quiet", "--no-figures", "--no-recording", "--start-timeout", "8"))
+    done = _run_over_ros2(ns, config, tmp_path / "run", "--start-timeout", "8")
     assert done.returncode == 1
     assert "no odometry on /r1/odom" in done.stderr and "/r4/odom" in done.stderr, done.stderr
     assert all(c["v"] == 0.0 and c["omega"] == 0.0 for c in _commands(listener))
@@ -419,8 +421,7 @@ def test_robots_avoid_what_their_own_scans_see(ns, tmp_path) -> None:
         sensing={"mode": "range_finder", "beams": 360, "max_range": 3.0},
         ros2={"odom_origin": "start", "namespace": "/{id}"})
     sim = _sim(ns, config)
-    done = ns.run(_fleet("run", str(config), "--world", "ros2", "--out", str(tmp_path / "run"),
-                         "--quiet", "--no-figures", "--no-recording"))
+    done = _run_over_ros2(ns, config, tmp_path / "run")
     assert done.returncode == 0, done.stderr
     _stop(sim.proc)
     metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
