@@ -15,6 +15,7 @@ import math
 import os
 import sys
 from collections.abc import Callable, Iterable
+from functools import partial
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -43,9 +44,10 @@ from world import contacts, kinematics, neighbours, sensing  # noqa: E402
 F = TypeVar("F", bound=Callable[..., Any])
 
 
-def jit(function: F) -> F:
-    """numba.njit(cache=True): compiled on first call, then loaded from `cache_dir()`."""
-    return numba.njit(cache=True)(function)  # type: ignore[no-any-return]
+def jit(function: F, nogil: bool = False) -> F:
+    """numba.njit(cache=True): compiled on first call, then loaded from `cache_dir()`.
+    `nogil`: the call lets other Python threads run meanwhile."""
+    return numba.njit(cache=True, nogil=nogil)(function)  # type: ignore[no-any-return]
 
 
 control_point = jit(rules_control_point.control_point)
@@ -211,7 +213,8 @@ def _build_brute_force(fingerprint: int):
 
 
 def _build_contact_onsets(fingerprint: int):
-    @jit
+    # nogil: measured while the trajectory is written (`write_run`)
+    @partial(jit, nogil=True)
     def contact_onsets(pose, robot_radius, cx, cy, cr, vx, vy, ps, pc, continues):
         """pose [T,N,>=2] (body centres in columns 0, 1) -> the contact events [E,3] (step k,
         robot i, what it touched: robot j > i, or N + circle c, or N + C + polygon p), each a

@@ -68,11 +68,14 @@ def sim(args: argparse.Namespace) -> int:
     arrays = trajectory.arrays()
     if drawing is not None:
         drawing.draw(s, arrays)
-    metrics = compute_metrics(s, arrays, trajectory.wall_s, trajectory.running)
-    if args.record_every > 1:
-        metrics["recorded_every_steps"] = args.record_every
+
+    def measure() -> dict[str, Any]:
+        metrics = compute_metrics(s, arrays, trajectory.wall_s, trajectory.running)
+        if args.record_every > 1:
+            metrics["recorded_every_steps"] = args.record_every
+        return metrics
     try:
-        write_run(folder.work, s, arrays, metrics)
+        metrics = write_run(folder.work, s, arrays, measure)   # measured while it writes
         if not args.quiet:
             print(f"fleet sim: {s.name}  ->  {out}")
             print(summary_table(metrics))

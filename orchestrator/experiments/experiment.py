@@ -439,8 +439,8 @@ def _run_spec(args: tuple[RunSpec, str, str, CheckOptions, tuple[str, ...], bool
         folder = RunFolder.open(out, estimated_trajectory_bytes(s))
         trajectory = simulate(s)
         arrays = trajectory.arrays()
-        metrics = compute_metrics(s, arrays, trajectory.wall_s)
-        write_run(folder.work, s, arrays, metrics)
+        metrics = write_run(folder.work, s, arrays,
+                            lambda: compute_metrics(s, arrays, trajectory.wall_s))
         # the in-process engine is its own nemesis: every scheduled event, at its step
         history = in_process_history(s, as_lines(in_process_ops(s)))
         write_text(folder.work / HISTORY_FILE, "".join(json.dumps(e) + "\n" for e in history))

@@ -25,6 +25,7 @@ import os
 import re
 import shutil
 import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -161,12 +162,28 @@ def scenario_text(scenario: Scenario) -> str:
 
 
 def write_run(out_dir: str | Path, scenario: Scenario, arrays: dict[str, np.ndarray],
-              metrics: dict[str, Any]) -> Path:
+              metrics: dict[str, Any] | Callable[[], dict[str, Any]]) -> dict[str, Any]:
+    """`scenario.yaml`, `trajectory.npz` and `metrics.json` into `out_dir`; returns the metrics.
+
+    The trajectory, nearly all of the bytes, goes to disk in a thread while this one writes the
+    scenario and the metrics (`metrics` may be the function that computes them, which then runs
+    meanwhile too): storing the members, their CRC and the fsync release the GIL, so on two
+    cores the write hides behind the rest (10,000 robots for 10 s: 480 MB, about a second).
+    An error of either is raised here, after both have stopped; what failed is not left under
+    its final name."""
+    from concurrent.futures import ThreadPoolExecutor
     out = Path(out_dir)
-    write_scenario(out, scenario)
-    write_npz(out / "trajectory.npz", arrays)
-    write_json(out / "metrics.json", metrics)
-    return out
+    out.mkdir(parents=True, exist_ok=True)
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="trajectory") as pool:
+        trajectory = pool.submit(write_npz, out / "trajectory.npz", arrays)
+        try:
+            write_scenario(out, scenario)
+            measured = metrics() if callable(metrics) else metrics
+            write_json(out / "metrics.json", measured)
+        finally:
+            trajectory.exception()       # waits: the thread is done before anything is said
+    trajectory.result()                  # its OSError, naming trajectory.npz
+    return measured
 
 
 def add_to_metrics(out_dir: str | Path, key: str, value: Any) -> None:
