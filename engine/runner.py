@@ -22,6 +22,7 @@ import hashlib
 import math
 import time
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -381,13 +382,25 @@ class FaultSources:
         self.deliveries = DeliveryTracker(self.schedule)
         self.velocities = VelocityHistory()
         self.first_step = np.zeros(len(self.ids), dtype=np.int64)   # of each robot's process
-        self.sense_links = [Link("sense", "world", rid) for rid in self.ids]
-        self.cmd_links = [Link("cmd", rid, "world") for rid in self.ids]
-        self.state_links = [[Link("state", self.ids[table.index[i, slot]], rid)
-                             for slot in range(table.count[i])] for i, rid in enumerate(self.ids)]
         shape = table.index.shape
         self.none = (np.zeros(shape, dtype=np.int64), np.zeros(shape, dtype=np.int64),
                      np.zeros(len(self.ids), dtype=np.int64))
+
+    # Each robot's links, made when a faulty run first asks for them: a run without faults
+    # never does (10,000 robots have 60,000 links, 0.2 s to make).
+    @cached_property
+    def sense_links(self) -> list[Link]:
+        return [Link("sense", "world", rid) for rid in self.ids]
+
+    @cached_property
+    def cmd_links(self) -> list[Link]:
+        return [Link("cmd", rid, "world") for rid in self.ids]
+
+    @cached_property
+    def state_links(self) -> list[list[Link]]:
+        index, count = self.table.index, self.table.count
+        return [[Link("state", self.ids[index[i, slot]], rid) for slot in range(count[i])]
+                for i, rid in enumerate(self.ids)]
 
     def membership(self, k: int, hist_alpha_dot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Who takes part in step k, and the command the world applies to each lost body
