@@ -163,6 +163,63 @@ def test_atomic_write_leaves_the_previous_file_when_the_writer_fails(tmp_path) -
     assert path.read_text() == "new" and len(list(tmp_path.iterdir())) == 1
 
 
+def _short_run() -> tuple[object, dict[str, np.ndarray], object]:
+    s = load_scenario(LINE, ["duration=1"])
+    trajectory = simulate(s)
+    return s, trajectory.arrays(), trajectory
+
+
+def test_a_run_folder_is_measured_while_its_trajectory_is_written(tmp_path,
+                                                                  monkeypatch) -> None:
+    """`write_run` computes the metrics while the trajectory goes to disk: the write below
+    finishes only once the metrics have started (one after the other, it would wait for good;
+    it gives up after 20 s). Its error is then raised, naming trajectory.npz, after the metrics
+    were written; nothing is left under a temporary name."""
+    import threading
+    from orchestrator.outputs import results
+    s, arrays, trajectory = _short_run()
+    measuring = threading.Event()
+    real_write = results.write_npz
+
+    def write_when_measured(path: Path, given: dict[str, np.ndarray]) -> Path:
+        assert measuring.wait(20), "the metrics waited for the trajectory's write"
+
+        def full(tmp: Path) -> None:
+            real_write(tmp, given)
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(tmp))
+        return atomic_write(path, full)
+
+    def measure() -> dict:
+        measuring.set()
+        return compute_metrics(s, arrays, trajectory.wall_s)
+
+    monkeypatch.setattr(results, "write_npz", write_when_measured)
+    with pytest.raises(OSError) as caught:
+        results.write_run(tmp_path, s, arrays, measure)
+    assert caught.value.errno == errno.ENOSPC
+    assert caught.value.filename == str(tmp_path / "trajectory.npz")
+    assert json.loads((tmp_path / "metrics.json").read_text())["steps"] == len(arrays["t"])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["metrics.json", "scenario.yaml"]
+
+
+def test_a_run_folder_whose_metrics_fail_still_has_its_whole_trajectory(tmp_path) -> None:
+    """The metrics' error is raised once the trajectory's write has ended: the file is whole
+    (no thread is left writing it) and no metrics.json is written."""
+    from orchestrator.outputs import results
+    s, arrays, _ = _short_run()
+
+    def broken() -> dict:
+        raise ValueError("no metrics")
+
+    with pytest.raises(ValueError, match="no metrics"):
+        results.write_run(tmp_path, s, arrays, broken)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["scenario.yaml", "trajectory.npz"]
+    with zipfile.ZipFile(tmp_path / "trajectory.npz") as z:
+        assert z.testzip() is None
+    with np.load(tmp_path / "trajectory.npz") as saved:
+        assert np.array_equal(saved["pose"], arrays["pose"])
+
+
 def test_a_write_killed_midway_leaves_a_temporary_file_that_is_removed_afterwards(
         tmp_path) -> None:
     """SIGKILL skips atomic_write's own cleanup: the half file stays under its temporary name
