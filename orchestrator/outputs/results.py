@@ -174,14 +174,12 @@ def write_run(out_dir: str | Path, scenario: Scenario, arrays: dict[str, np.ndar
     from concurrent.futures import ThreadPoolExecutor
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    # leaving the pool waits for the thread, also when this side raised
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="trajectory") as pool:
         trajectory = pool.submit(write_npz, out / "trajectory.npz", arrays)
-        try:
-            write_scenario(out, scenario)
-            measured = metrics() if callable(metrics) else metrics
-            write_json(out / "metrics.json", measured)
-        finally:
-            trajectory.exception()       # waits: the thread is done before anything is said
+        write_scenario(out, scenario)
+        measured = metrics() if callable(metrics) else metrics
+        write_json(out / "metrics.json", measured)
     trajectory.result()                  # its OSError, naming trajectory.npz
     return measured
 
