@@ -41,6 +41,15 @@ def _odometry(frame: str, child: str, stamp, pose, v: float, omega: float):
     return msg
 
 
+def test_an_odometry_with_a_megabyte_frame_name_is_read_without_its_frame() -> None:
+    """A frame id no scenario can name (the world rejects its odometry) is not decoded."""
+    msg = _odometry("x" * 1_000_000, "base_footprint", (5, 6), (1.0, 2.0, 0, 0, 0, 1), 0, 0)
+    read = ros2_cdr.odometry_of(_serialize(msg))
+    assert read.frame is None and (read.x, read.y, read.stamp) == (1.0, 2.0, (5, 6))
+    edge = _odometry("y" * ros2_cdr.MAX_FRAME_BYTES, "c", (5, 6), (1.0, 2.0, 0, 0, 0, 1), 0, 0)
+    assert ros2_cdr.odometry_of(_serialize(edge)).frame == "y" * ros2_cdr.MAX_FRAME_BYTES
+
+
 @pytest.mark.parametrize("frame", FRAMES)
 @pytest.mark.parametrize("stamp", STAMPS)
 def test_an_odometry_is_rclpys_bytes_both_ways(frame, stamp) -> None:
@@ -52,6 +61,8 @@ def test_an_odometry_is_rclpys_bytes_both_ways(frame, stamp) -> None:
         theirs = _serialize(msg)
         assert len(ours) == len(theirs) and _deserialize(ours, Odometry) == msg, (frame, child)
         assert ros2_cdr.pose_of(theirs) == (*pose, stamp)
+        read = ros2_cdr.odometry_of(theirs)
+        assert (read.frame, read.v, read.omega) == (frame, 0.2, -0.7), (frame, child)
 
 
 def test_an_odometry_with_covariances_and_a_height_is_read_for_its_pose() -> None:

@@ -242,10 +242,10 @@ class World:
             return self.members.is_lost(i)
         return self.ids[i] in self.ready and self.ids[i] in self.alive
 
-    def lose(self, i: int) -> None:
+    def lose(self, i: int, why: str | None = None) -> None:
         self.silenced.discard(i)        # lost for another reason than its body's silence
         k = self.current_step
-        self.faults.lose(i, k, lambda: self.delivered_command(k - 1, i))
+        self.faults.lose(i, k, lambda: self.delivered_command(k - 1, i), why)
 
     # --- holding, the start, the end -----------------------------------------------------------
 
@@ -394,7 +394,7 @@ def lose_silent(world: World, silent: set[int]) -> None:
         if world.s.on_robot_loss.action == "abort":
             raise RunAborted(f"{world.ids[i]} was lost: {why}")
         print(f"world: {world.ids[i]}: {why}", flush=True)
-        world.lose(i)
+        world.lose(i, why)
         world.silenced.add(i)
 
 
@@ -456,12 +456,14 @@ def follows_odometry(s: Scenario, backend: str) -> TickPhase | None:
     return TickPhase(s.dt)
 
 
-def make_bodies(backend: str, s: Scenario, run: str, transport: Transport) -> Bodies:
+def make_bodies(backend: str, s: Scenario, run: str, transport: Transport,
+                lockstep: bool) -> Bodies:
     """`simulated` (the world's own unicycles) or `ros2` (robots over ROS 2)."""
     if backend == "simulated":
         return SimulatedBodies()
     from world.ros2_bodies import Ros2Bodies
-    return Ros2Bodies(s, run, lambda: transport.inbox.put(BODIES_MOVED))  # type: ignore[arg-type]
+    return Ros2Bodies(s, run, lambda: transport.inbox.put(BODIES_MOVED),  # type: ignore[arg-type]
+                      lockstep)
 
 
 def main_world(s: Scenario, run: str, transport: Transport, out: Path, realtime: bool,
@@ -475,7 +477,7 @@ def main_world(s: Scenario, run: str, transport: Transport, out: Path, realtime:
                                       phase=follows_odometry(s, backend)) \
         if realtime else LockstepWorldClock(s.dt / pace if pace > 0 else 0.0)
     stage = ReceivingStage(fault_schedule(s), realtime)
-    bodies = make_bodies(backend, s, run, transport)
+    bodies = make_bodies(backend, s, run, transport, not realtime)
     try:
         world = World(s, run, transport, clock, stage, frames, bodies)
     except BaseException:

@@ -38,13 +38,15 @@ class ProcessFaults:
         self.events: list[dict[str, Any]] = []
         self.nemesis_pub: Any = None    # declared at the first request (`_ask`)
 
-    def lose(self, i: int, k: int, last_command: Callable[[], tuple[float, float]]) -> None:
+    def lose(self, i: int, k: int, last_command: Callable[[], tuple[float, float]],
+             why: str | None = None) -> None:
         """Go on without robot i from step k: its body stays (an obstacle for the others), the
         loss policy drives it (from `last_command()`, the newest delivered), and its
-        neighbours leave it out (it is in the sensings' `lost`)."""
+        neighbours leave it out (it is in the sensings' `lost`). `why`: what the world saw
+        of it (its body silent, a foreign publisher), when it was not its process."""
         self.members.lose(i, k, last_command() if k > 0 else STOP)
         self.events.append({"step": k, "t": k * self.s.dt, "event": "robot_lost",
-                            "robot": self.ids[i]})
+                            "robot": self.ids[i], **({"why": why} if why else {})})
         print(f"world: {self.ids[i]} lost at step {k}", flush=True)
         components = live_components(self.s, {self.ids[j] for j in self.members.since})
         if len(components) > 1:

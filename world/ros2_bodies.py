@@ -6,7 +6,15 @@ Safety comes first, since these may be real robots:
 - `stop_all` (every end of a run) sends every robot a zero velocity at once and again
   `STOP_REPEAT_S` later;
 - an odometry that is not finite, lies outside its frame (`ODOMETRY_BOUND_M`) or holds no
-  rotation is rejected and counted, never used;
+  rotation is rejected and counted, never used; so is one in another frame than the
+  configured one, stamped outside `ros2.stamp_window` of the world's clock (lockstep: with
+  another stamp than the step's), older than the newest taken, moved farther than the robot
+  can move since the last one, or sent by another publisher than the robot's driver
+  (`world.ros2_trust`);
+- a robot whose odometry topic has another publisher than its driver, or whose command topic
+  has one that is not the fleet's (the ROS graph, checked every `GRAPH_CHECK_S`), or whose
+  reported velocity keeps differing from the commands it was sent, is lost (`on_robot_loss`)
+  for good, named with the topic and the foreign node;
 - a robot whose odometry starts at zero where it is switched on has its frame's origin in the
   fleet's frame in `ros2.odom_origin` (`start`: its scenario pose);
 - an odometry older than `ros2.odometry_max_age` at a step (default 2 dt) is a lost sensing of
@@ -42,7 +50,9 @@ from world.reports import percentiles_ms
 from world.ros2_frames import (odometry_problem, stamp_of_step, step_of_stamp, to_fleet_frame,
                                unwrapped_yaw, yaw_of_quaternion)
 from world import ros2_cdr
+from world.ros2_scans import Scans
 from world.ros2_node import BASE_FRAME, Ros2Node, node_name, qos
+from world.ros2_trust import Endpoint, FleetTrust, OdometryGate, UNKNOWN_NODE, VelocityGate
 
 ODOMETRY_BOUND_M = 10_000.0
 """An odometry farther than this from its frame's origin is a fault, not a pose."""
@@ -54,12 +64,17 @@ stall timeout for commands."""
 STOP_REPEAT_S = 0.1
 STOP_ACK_S = 0.5
 """How long the stop waits for reliable subscribers to acknowledge it."""
+GRAPH_CHECK_S = 0.25
+"""How often the ROS graph is read for publishers that are not the fleet's or the robot's."""
+STOPPER_PREFIX = "fleet_stopper"
+"""The orchestrator's node, which stops the robots when the world cannot: it may command them."""
 
 
 class Ros2Bodies:
     name = "ros2"
 
-    def __init__(self, s: Scenario, run: str, wake: Callable[[], None]) -> None:
+    def __init__(self, s: Scenario, run: str, wake: Callable[[], None],
+                 lockstep: bool = False) -> None:
         """`wake()`: called from rclpy's thread when an odometry comes while the world waits
         for one (it puts a marker in the world's inbox)."""
         from geometry_msgs.msg import Twist, TwistStamped
@@ -91,26 +106,17 @@ class Ros2Bodies:
         self.silent_since = np.full(n, -math.inf)
         """When the newest odometry of each robot counted silent had come: it is back only
         with a newer one."""
-        self.scan_silent_since = np.full(n, -math.inf)
-        """The same for its newest scan (`ros2.sensing: scan`)."""
         self.sent_early: list[tuple[int, tuple[float, float]] | None] = [None] * n
         """Each robot's command `send_now` published last, with its step."""
         self.ros = Ros2Node(node_name("fleet_world", run), self.spec.domain_id)
         profile = qos(self.spec)
-        self.scanned: list[tuple[tuple[float, float], float, bool] | None] = [None] * n
-        """`ros2.sensing: scan`: each robot's newest reading from its scan."""
-        self.scan_at = np.full(n, -math.inf)
-        self.scan_step = np.full(n, -1, dtype=np.int64)
-        """The step each newest scan's stamp carries (lockstep waits for the step's)."""
-        self.lockstep = False
-        self.scans = 0
-        self.scan_stale = 0
-        if self.spec.sensing == "scan":
-            from rclpy.qos import qos_profile_sensor_data
-            from sensor_msgs.msg import LaserScan
-            for i, robot in enumerate(self.robots):   # best effort: what a lidar driver offers
-                self.ros.node.create_subscription(LaserScan, robot.scan_topic,
-                                                  partial(self._scan, i), qos_profile_sensor_data)
+        self.lockstep = lockstep
+        self.expected_step = 0
+        """Lockstep: the step whose odometry the world takes next (any other is rejected)."""
+        self.scan = Scans(s, self.spec, self.lock, self.ros.node,
+                          [r.scan_topic for r in self.robots], self._woken)
+        self.trust = _trust(s, self.spec, self.robots, {      # before the first odometry
+            self.ros.node.get_fully_qualified_name(), "/" + node_name(STOPPER_PREFIX, run)})
         self.publishers = []
         for i, robot in enumerate(self.robots):
             self.ros.node.create_subscription(Odometry, robot.odom_topic,     # as bytes
@@ -118,42 +124,55 @@ class Ros2Bodies:
             kind = TwistStamped if robot.cmd_vel_type == "TwistStamped" else Twist
             self.publishers.append(self.ros.node.create_publisher(kind, robot.cmd_vel_topic,
                                                                   profile))
+        self.ros.node.create_timer(GRAPH_CHECK_S, self._check_graph)
 
     # --- from rclpy's thread ------------------------------------------------------------------
 
-    def _odometry(self, i: int, data: bytes) -> None:
+    def _odometry(self, i: int, data: bytes, info: dict) -> None:
+        if self.stopped:
+            return      # the run is over: a lockstep simulator has gone on with the stop
         try:
-            x, y, qx, qy, qz, qw, stamp = ros2_cdr.pose_of(data)
+            o = ros2_cdr.odometry_of(data)
         except ros2_cdr.CdrError:
             with self.lock:
                 self.rejected["unreadable"] += 1
             return
-        problem = odometry_problem(x, y, qx, qy, qz, qw, ODOMETRY_BOUND_M)
+        problem = odometry_problem(o.x, o.y, o.qx, o.qy, o.qz, o.qw, ODOMETRY_BOUND_M)
+        gid = info.get("publisher_gid")
+        now, stamp_ns = time.monotonic(), o.stamp[0] * 1_000_000_000 + o.stamp[1]
         with self.lock:
+            if problem is None and not self.trust.from_driver(i, gid and bytes(gid["data"])):
+                problem = "foreign"
+            if problem is None:
+                fx, fy, yaw = to_fleet_frame(self.robots[i].odom_origin, o.x, o.y,
+                                             yaw_of_quaternion(o.qx, o.qy, o.qz, o.qw))
+                problem = self.trust.odometry[i].check(
+                    o.frame, stamp_ns, (fx, fy, yaw), None if self.lockstep else time.time_ns(),
+                    self.expected_step if self.lockstep else None)
             if problem is not None:
-                self.rejected[problem.split(" (")[0]] += 1
+                if problem != "repeat":         # a lockstep resend of the step taken
+                    self.rejected[problem.split(" (")[0]] += 1
                 return
-            fx, fy, yaw = to_fleet_frame(self.robots[i].odom_origin, x, y,
-                                         yaw_of_quaternion(qx, qy, qz, qw))
+            self.trust.odometry[i].take(stamp_ns, (fx, fy, yaw))
+            self.trust.took(i, now)
+            if (velocity := self.trust.velocity[i]) is not None and (why := velocity.check(
+                    o.v, o.omega, now, step_of_stamp(*o.stamp, self.dt) if self.lockstep
+                    else None)) is not None:
+                self.trust.lose(i, why)
             self.pose[i] = (fx, fy, unwrapped_yaw(yaw, self.pose[i, 2]))
-            self.step[i] = step_of_stamp(*stamp, self.dt)
-            self.heard_at[i] = time.monotonic()
+            self.step[i] = step_of_stamp(*o.stamp, self.dt)
+            self.heard_at[i] = now
         if self.waiting:
             self.wake()
 
-    def _scan(self, i: int, msg: Any) -> None:
-        from world.sensing import scan_nearest
-        sigma = self.spec.scan_sigma or self.s.robot_security_distance
-        offset, sigma, valid, _ = scan_nearest(
-            np.asarray(msg.ranges, dtype=float), msg.angle_min, msg.angle_increment,
-            msg.range_min, msg.range_max, self.s.control_point_distance, sigma,
-            self.spec.scan_offset)
-        stamp = msg.header.stamp
+    def _check_graph(self) -> None:
+        """Every robot's odometry and command publishers, from the ROS graph."""
+        listed = {topic: _endpoints(self.ros.node.get_publishers_info_by_topic(topic))
+                  for pair in self.trust.topics for topic in pair}
         with self.lock:
-            self.scanned[i] = (offset, sigma, valid)
-            self.scan_at[i] = time.monotonic()
-            self.scan_step[i] = step_of_stamp(stamp.sec, stamp.nanosec, self.dt)
-            self.scans += 1
+            self.trust.graph(listed, time.monotonic())
+
+    def _woken(self) -> None:
         if self.waiting:
             self.wake()
 
@@ -165,17 +184,7 @@ class Ros2Bodies:
         the step has waited for each robot's scan of that step: wall time means nothing."""
         if self.spec.sensing != "scan":
             return None
-        n = len(self.robots)
-        offset, inside = np.zeros((n, 2)), np.zeros(n, dtype=bool)
-        sigma, valid = np.zeros(n), np.zeros(n, dtype=bool)
-        now = time.monotonic()
-        with self.lock:
-            for i, reading in enumerate(self.scanned):
-                if reading is None or (not self.lockstep and now - self.scan_at[i] > self.max_age):
-                    self.scan_stale += 1
-                    continue
-                offset[i], sigma[i], valid[i] = reading
-        return offset, inside, sigma, valid
+        return self.scan.readings(self.lockstep, self.max_age)
 
     def unheard(self) -> list[str]:
         """What keeps the run from starting: odometry topics nothing has come on yet, and
@@ -186,7 +195,7 @@ class Ros2Bodies:
                       for r, t in zip(self.robots, self.heard_at) if t == -math.inf]
             if self.spec.sensing == "scan":
                 silent += [f"no scan on {r.scan_topic}"
-                           for r, t in zip(self.robots, self.scan_at) if t == -math.inf]
+                           for r, t in zip(self.robots, self.scan.at) if t == -math.inf]
         deaf = [f"no subscriber on {r.cmd_vel_topic}"
                 for r, publisher in zip(self.robots, self.publishers)
                 if publisher.get_subscription_count() == 0]
@@ -194,8 +203,11 @@ class Ros2Bodies:
 
     def silence(self, i: int) -> str:
         robot = self.robots[i]
-        if self.spec.sensing == "scan" and self.scan_at[i] < self.heard_at[i] and \
-                time.monotonic() - self.scan_at[i] > self.silent_for:
+        with self.lock:
+            if i in self.trust.untrusted:
+                return self.trust.untrusted[i]
+        if self.spec.sensing == "scan" and self.scan.at[i] < self.heard_at[i] and \
+                time.monotonic() - self.scan.at[i] > self.silent_for:
             return f"no scan on {robot.scan_topic} for {self.silent_for:g} s"
         return f"no odometry on {robot.odom_topic} for {self.silent_for:g} s"
 
@@ -206,14 +218,19 @@ class Ros2Bodies:
         self.lockstep = lockstep
         self.silent_for = LOCKSTEP_SILENCE_S if lockstep else self.spec.odometry_lost_after
         robots = [i for i in range(len(self.robots)) if live(i)]
+        with self.lock:     # a robot the fleet cannot trust is lost, not waited for
+            measured.silent |= {i for i in robots if i in self.trust.untrusted}
+            self.expected_step = k
+        robots = [i for i in robots if i not in measured.silent]
         if lockstep:
             self._wait_for_step(k, robots, measured, idle)
         now = time.monotonic()
         with self.lock:
+            self.expected_step = k + 1
             for i in robots:
                 age = now - self.heard_at[i]
                 # a robot that reads its scans is blind without them: lost as if silent
-                blind = scans and now - self.scan_at[i] > self.spec.odometry_lost_after
+                blind = scans and now - self.scan.at[i] > self.spec.odometry_lost_after
                 if i in measured.silent or (not lockstep and (
                         age > self.spec.odometry_lost_after or blind)):
                     measured.silent.add(i)
@@ -223,10 +240,11 @@ class Ros2Bodies:
                     pose[i] = self.pose[i]
             for i in measured.silent:
                 self.silent_since[i] = self.heard_at[i]
-                self.scan_silent_since[i] = self.scan_at[i]
+                self.scan.silent_since[i] = self.scan.at[i]
             if not lockstep:    # bodies counted out that speak again: their poses are news
                 for i in range(len(self.robots)):
-                    if not live(i) and self._heard_again(i, now, scans):
+                    if not live(i) and i not in self.trust.untrusted and \
+                            self._heard_again(i, now, scans):
                         pose[i] = self.pose[i]
                         measured.back.add(i)
             self.used_heard_at[:] = math.nan
@@ -243,13 +261,13 @@ class Ros2Bodies:
         def again(at: float, since: float) -> bool:
             return now - at <= self.max_age and at > since
         return again(self.heard_at[i], self.silent_since[i]) and \
-            (not scans or again(self.scan_at[i], self.scan_silent_since[i]))
+            (not scans or again(self.scan.at[i], self.scan.silent_since[i]))
 
     def _last_heard(self, i: int, k: int, scans: bool) -> float:
         """When robot i was last heard of for lockstep step k: its odometry, or its scan if
         that is what step k still waits for. Under the lock."""
-        if scans and self.scan_step[i] < k:
-            return min(self.heard_at[i], self.scan_at[i])
+        if scans and self.scan.step[i] < k:
+            return min(self.heard_at[i], self.scan.at[i])
         return self.heard_at[i]
 
     def _wait_for_step(self, k: int, robots: list[int], measured: Measured,
@@ -262,7 +280,7 @@ class Ros2Bodies:
                 now = time.monotonic()
                 with self.lock:
                     missing = [i for i in robots if self.step[i] < k or
-                               (scans and self.scan_step[i] < k)]
+                               (scans and self.scan.step[i] < k)]
                     silent = {i for i in missing
                               if now - self._last_heard(i, k, scans) > LOCKSTEP_SILENCE_S}
                 if not missing or set(missing) <= silent:
@@ -315,6 +333,8 @@ class Ros2Bodies:
     def _publish_one(self, i: int, k: int, command) -> None:  # noqa: ANN001 (v, omega)
         v, omega = float(command[0]), float(command[1])
         robot = self.robots[i]
+        with self.lock:
+            self.trust.sent(i, time.monotonic(), k, v, omega)
         self.publishers[i].publish(
             ros2_cdr.twist_stamped(v, omega, stamp_of_step(k, self.dt), BASE_FRAME)
             if robot.cmd_vel_type == "TwistStamped" else ros2_cdr.twist(v, omega))
@@ -343,8 +363,32 @@ class Ros2Bodies:
     def stats(self) -> dict[str, Any]:
         with self.lock:
             return {"backend": self.name, "odometry_rejected": dict(self.rejected),
+                    **self.trust.stats(None if self.lockstep else self.dt),
                     "odometry_to_command_ms": percentiles_ms(self.latency_s),
                     "odometry_stale": self.stale, "commands_sent": self.sent,
-                    **({"scans": self.scans, "scan_stale": self.scan_stale}
+                    **({"scans": self.scan.count, "scan_stale": self.scan.stale}
                        if self.spec.sensing == "scan" else {}),
                     "domain_id": self.ros.context.get_domain_id()}
+
+
+def _trust(s: Scenario, spec: Any, robots: list, commanders: set[str]) -> FleetTrust:
+    """Every robot's gates, from the scenario's limits and its `ros2` section."""
+    v_max, omega_max = s.limits.v_max or math.inf, s.limits.omega_max or math.inf
+    gates = [OdometryGate(spec.frame, s.dt, spec.stamp_window, spec.jump_tolerance, v_max,
+                          omega_max) for _ in robots]
+    velocity = [None if spec.velocity_tolerance is None else
+                VelocityGate(spec.velocity_tolerance, spec.mismatch_lost_after, s.dt)
+                for _ in robots]
+    return FleetTrust(s.robot_ids, [(r.odom_topic, r.cmd_vel_topic) for r in robots], gates,
+                      velocity, commanders)
+
+
+def _endpoints(infos: list) -> list[Endpoint]:
+    """rclpy's `TopicEndpointInfo`s as the graph's `Endpoint`s (a node's full name)."""
+    out = []
+    for info in infos:
+        name = info.node_name
+        if name and name != UNKNOWN_NODE:
+            name = info.node_namespace.rstrip("/") + "/" + name
+        out.append(Endpoint(name or UNKNOWN_NODE, bytes(info.endpoint_gid)))
+    return out

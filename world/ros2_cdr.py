@@ -18,6 +18,7 @@ tests compare every function with rclpy's own `serialize_message` / `deserialize
 from __future__ import annotations
 
 import struct
+from typing import NamedTuple
 
 ENCAPSULATION_LE = b"\x00\x01\x00\x00"
 """CDR, little endian, no options: what rmw_fastrtps (and rmw_cyclonedds, rmw_zenoh) send."""
@@ -93,18 +94,61 @@ def odometry(x: float, y: float, qx: float, qy: float, qz: float, qw: float, v: 
             + _ZERO_COVARIANCE)
 
 
-def pose_of(data: bytes) -> tuple[float, float, float, float, float, float, tuple[int, int]]:
-    """(x, y, qx, qy, qz, qw, stamp) of an Odometry's bytes (the z of its position is not
-    the fleet's concern: a planar robot's odometry has it 0 or constant)."""
+class OdometryFields(NamedTuple):
+    """What the world reads of an Odometry: its pose, stamp, frame and reported velocity."""
+
+    x: float
+    y: float
+    qx: float
+    qy: float
+    qz: float
+    qw: float
+    stamp: tuple[int, int]
+    frame: str | None
+    """The header's frame id (None: longer than `MAX_FRAME_BYTES`, no frame the fleet names)."""
+    v: float
+    """The twist's linear x: the forward speed the robot reports [m/s]."""
+    omega: float
+    """The twist's angular z [rad/s]."""
+
+
+MAX_FRAME_BYTES = 256
+"""A frame id longer than this is not decoded (a frame the scenario names is at most 128)."""
+
+
+def odometry_of(data: bytes) -> OdometryFields:
+    """The fields of an Odometry's bytes the world checks and uses (the z of its position is
+    not the fleet's concern: a planar robot's odometry has it 0 or constant)."""
     body, read = _body(data)
     stamp, offset = _read_stamp(body, read, 0)
-    offset = _skip_string(body, read, offset)
+    frame, offset = _read_string(body, read, offset)
     offset = _skip_string(body, read, offset)
     offset += -offset % 8
     x, y, _z, qx, qy, qz, qw = _unpack(read["pose"], body, offset)
-    if len(body) < offset + _POSE.size + 36 * 8 + _TWIST.size + 36 * 8:
+    twist_at = offset + _POSE.size + 36 * 8
+    if len(body) < twist_at + _TWIST.size + 36 * 8:
         raise CdrError(f"an Odometry of {len(data)} bytes is too short")
-    return x, y, qx, qy, qz, qw, stamp
+    v, _vy, _vz, _wx, _wy, omega = _unpack(read["twist"], body, twist_at)
+    return OdometryFields(x, y, qx, qy, qz, qw, stamp, frame, v, omega)
+
+
+def pose_of(data: bytes) -> tuple[float, float, float, float, float, float, tuple[int, int]]:
+    """(x, y, qx, qy, qz, qw, stamp) of an Odometry's bytes."""
+    return odometry_of(data)[:7]
+
+
+def _read_string(body: memoryview, read: dict[str, struct.Struct], offset: int
+                 ) -> tuple[str | None, int]:
+    """A string's text (None if longer than `MAX_FRAME_BYTES`, or not UTF-8) and the offset
+    after it."""
+    end = _skip_string(body, read, offset)
+    start = offset + (-offset % 4) + 4
+    if end - start - 1 > MAX_FRAME_BYTES:
+        return None, end
+    try:
+        return bytes(body[start:end - 1]).decode("utf-8"), end
+    except UnicodeDecodeError:
+        return None, end
 
 
 def _body(data: bytes) -> tuple[memoryview, dict[str, struct.Struct]]:

@@ -17,6 +17,13 @@ scenario's limits).
   `RESEND_S` meanwhile (discovery can lose the first messages). A stamp already taken is
   ignored, so a command sent twice moves nothing twice. Lockstep needs `TwistStamped`.
 
+It takes commands only from a fleet's world or its orchestrator's stopper (nodes named
+`fleet_world_*`, `fleet_stopper_*`, by the ROS graph), as a robot behind a velocity mux would;
+any other publisher's commands are counted (by topic and node) and never applied.
+`--cap-speed` and `--odometry-every` make a body misbehave on purpose (a base that saturates
+lower than the scenario's limits; odometry slower than the fleet's steps), to try the world's
+checks.
+
 It runs until SIGINT or SIGTERM (or `--steps` steps), and says once per second how far it is.
 """
 
@@ -35,6 +42,8 @@ from typing import Any
 import numpy as np
 
 RESEND_S = 0.2
+FLEET_COMMANDERS = ("fleet_world_", "fleet_stopper_")
+"""The node names whose commands the bodies take: a fleet's world and its orchestrator's."""
 
 
 def build_parser(prog: str = "fleet ros2-sim") -> argparse.ArgumentParser:
@@ -64,6 +73,12 @@ def build_parser(prog: str = "fleet ros2-sim") -> argparse.ArgumentParser:
                              "up to sensing.max_range); the default when the scenario's robots "
                              "read their scans (ros2.sensing: scan, the default with "
                              "sensing.mode: range_finder)")
+    parser.add_argument("--cap-speed", action="append", default=[], metavar="ROBOT:V",
+                        help="ROBOT's base saturates at V m/s whatever it is sent (and says so "
+                             "in its odometry), to try the world's velocity check; repeatable")
+    parser.add_argument("--odometry-every", type=int, default=1, metavar="N",
+                        help="publish odometry every N-th period only (1), to try how a run "
+                             "names odometry slower than its steps")
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
     return parser
 
@@ -82,6 +97,21 @@ def _silences(s: Any, items: list[str], flag: str) -> dict[int, tuple[int, int |
         except ValueError as err:
             raise ValueError(f"{flag} {item}: ROBOT:SECONDS[:SECONDS] with a robot of the "
                              f"scenario ({err})") from None
+    return out
+
+
+def _caps(s: Any, items: list[str]) -> dict[int, float]:
+    """`--cap-speed` items, ROBOT:V, as robot index -> V."""
+    out = {}
+    for item in items:
+        robot, _, speed = item.partition(":")
+        try:
+            out[s.index_of(robot)] = float(speed)
+            if not out[s.index_of(robot)] >= 0:
+                raise ValueError("V >= 0")
+        except ValueError as err:
+            raise ValueError(f"--cap-speed {item}: ROBOT:M_PER_S with a robot of the scenario "
+                             f"({err})") from None
     return out
 
 
@@ -119,11 +149,19 @@ class Ros2Sim:
         self.k = 0
         self.silence = silence or {}
         self.scan_silence = scan_silence or {}
+        self.odometry_every = 1
         self.moved_at: float | None = None
         """Realtime: when the bodies last moved (monotonic)."""
         self.moved_from: int | None = None
         """The step the first command came at (`silence` counts from there)."""
         self.lock = threading.Condition()
+        self.cap = np.full(n, math.inf)
+        """`--cap-speed`: each base's own speed limit [m/s]."""
+        self.commanders: dict[bytes, bool] = {}
+        self.names: dict[bytes, str] = {}
+        """Publishers on the command topics seen so far: whether each is the fleet's."""
+        self.ignored: dict[str, int] = {}
+        """Commands not applied, by 'topic from node'."""
         self.move(np.zeros((n, 2)), warm_up=True)   # numba loads (or compiles) its kernel now
         domain = domain_id if domain_id is not None else self.spec.domain_id
         self.ros = Ros2Node(node_name("fleet_ros2_sim", s.name), domain)
@@ -142,13 +180,17 @@ class Ros2Sim:
             kind = TwistStamped if robot.cmd_vel_type == "TwistStamped" else Twist
             self.ros.node.create_subscription(kind, robot.cmd_vel_topic,         # as bytes
                                               partial(self._command, i, kind is TwistStamped),
+                                              # with who sent it: (data, info)
                                               profile, raw=True)
             self.odometry.append(self.ros.node.create_publisher(Odometry, robot.odom_topic,
                                                                 profile))
 
-    def _command(self, i: int, stamped: bool, data: bytes) -> None:
+    def _command(self, i: int, stamped: bool, data: bytes, info: dict) -> None:
         from world import ros2_cdr
         from world.ros2_frames import step_of_stamp
+        gid = info.get("publisher_gid")
+        if gid is not None and not self._from_fleet(i, bytes(gid["data"])):
+            return
         try:
             v, omega, stamp = ros2_cdr.command_of(data, stamped)
         except ros2_cdr.CdrError:
@@ -169,8 +211,32 @@ class Ros2Sim:
                 self.moved_from = self.k
             self.lock.notify_all()
 
+    def _from_fleet(self, i: int, gid: bytes) -> bool:
+        """Whether a command on robot i's topic comes from a fleet's node (by the graph; one
+        the graph cannot name yet is not applied, and asked about again next time)."""
+        if (known := self.commanders.get(gid)) is not None:
+            if not known:
+                self._ignore(i, self.names.get(gid, "?"))
+            return known
+        topic = self.robots[i].cmd_vel_topic
+        for e in self.ros.node.get_publishers_info_by_topic(topic):
+            if bytes(e.endpoint_gid) == gid and e.node_name not in ("", "_NODE_NAME_UNKNOWN_"):
+                self.commanders[gid] = e.node_name.startswith(FLEET_COMMANDERS)
+                self.names[gid] = e.node_namespace.rstrip("/") + "/" + e.node_name
+                return self._from_fleet(i, gid)
+        self._ignore(i, "a node the graph does not name yet")
+        return False
+
+    def _ignore(self, i: int, node: str) -> None:
+        where = f"{self.robots[i].cmd_vel_topic} from {node}"
+        with self.lock:
+            self.ignored[where] = self.ignored.get(where, 0) + 1
+
     def publish(self, stamp_step: int | None) -> None:
-        """Every body's odometry: stamped `stamp_step` dt, or with the node's clock."""
+        """Every body's odometry: stamped `stamp_step` dt, or with the node's clock (realtime,
+        every `odometry_every`-th period)."""
+        if stamp_step is None and self.k % self.odometry_every:
+            return
         from world import ros2_cdr
         from world.ros2_frames import quaternion_of_yaw, stamp_of_step, to_odometry_frame
         from world.ros2_node import BASE_FRAME
@@ -220,6 +286,8 @@ class Ros2Sim:
             compiled.move_all(self.pose.copy(), commands, *self.limits, self.s.dt,
                               np.empty_like(commands))
             return
+        commands = commands.copy()      # a base that saturates lower (`--cap-speed`)
+        commands[:, 0] = np.clip(commands[:, 0], -self.cap, self.cap)
         compiled.move_all(self.pose, commands, *self.limits,
                           self.s.dt if over is None else over, self.applied)
 
@@ -289,6 +357,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         silence = _silences(s, args.silence, "--silence")
         scan_silence = _silences(s, args.silence_scan, "--silence-scan")
+        caps = _caps(s, args.cap_speed)
+        if args.odometry_every < 1:
+            raise ValueError(f"--odometry-every {args.odometry_every}: at least 1")
     except ValueError as err:
         print(f"fleet ros2-sim: error: {err}", file=sys.stderr)
         return 2
@@ -297,6 +368,9 @@ def main(argv: list[str] | None = None) -> int:
                 for sig in (signal.SIGINT, signal.SIGTERM)}
     sim = Ros2Sim(s, args.domain_id, args.lockstep, silence,
                   args.scans or ros2_of(s).sensing == "scan" or bool(scan_silence), scan_silence)
+    sim.odometry_every = args.odometry_every
+    for i, cap in caps.items():
+        sim.cap[i] = cap
     mode = "lockstep" if args.lockstep else "realtime"
     print(f"fleet ros2-sim: {len(s.robots)} robots of {s.name}, {mode}, dt {s.dt:g} s, domain "
           f"{sim.ros.context.get_domain_id()}; odometry on {sim.robots[0].odom_topic}, ...",
@@ -322,4 +396,6 @@ def main(argv: list[str] | None = None) -> int:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     print(f"fleet ros2-sim: stopped after {sim.k} steps", flush=True)
+    for where, count in sorted(sim.ignored.items()):
+        print(f"fleet ros2-sim: ignored {count} commands on {where}", flush=True)
     return 0

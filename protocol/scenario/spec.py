@@ -247,6 +247,17 @@ class Ros2Spec:
     """Realtime: `odometry` (the world's ticks move, at the same period, to just after the
     newest odometry: `world.tick_phase`) or `clock` (ticks at start + k dt, whatever the
     phase of the odometry)."""
+    stamp_window: float = 1.0
+    """Realtime: an odometry stamped farther than this from the world's clock is rejected [s]
+    (the robots' clocks kept within it, by NTP or chrony)."""
+    jump_tolerance: float = 0.05
+    """How far a pose may move beyond what the robot's speed allows between two odometries
+    before the newer is rejected as a jump [m]."""
+    velocity_tolerance: tuple[float, float] | None = (0.05, 0.25)
+    """How far the velocity an odometry reports may be from the commands sent [m/s, rad/s]
+    (None: odometry that reports no velocity; nothing is checked)."""
+    mismatch_lost_after: float = 0.5
+    """A robot whose reported velocity has not fit its commands for this long is lost [s]."""
 
     def max_age(self, dt: float) -> float:
         return 2 * dt if self.odometry_max_age is None else self.odometry_max_age

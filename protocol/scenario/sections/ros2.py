@@ -21,6 +21,13 @@
                                    # `start`: the robot's scenario pose (odometry from zero)
       tick: odometry               # realtime: the world's ticks just after the newest
                                    # odometry (same period), or clock: at start + k dt
+      stamp_window: 1.0            # s; realtime: odometry stamped farther from the world's
+                                   # clock is rejected (lockstep: any stamp but the step's)
+      jump_tolerance: 0.05         # m; a pose that moved farther than the robot's speed
+                                   # allows (plus this) since the last one is rejected
+      velocity_tolerance: [0.05, 0.25]  # m/s, rad/s: the reported velocity against the
+                                   # commands sent (null: odometry reports no velocity)
+      mismatch_lost_after: 0.5     # s: a robot whose velocity does not fit that long is lost
       robots:                      # per-robot overrides of the six keys above
         r1: {namespace: /tb3_0, cmd_vel_type: Twist}
 
@@ -86,6 +93,15 @@ def read_ros2(r: MappingReader, poses: dict[str, tuple[float, float, float]],
     scan_sigma = r.number("scan_sigma", None, positive=True)
     scan_offset = r.vec2("scan_offset", [0.0, 0.0])
     tick = r.string("tick", "odometry", TICKS)
+    stamp_window = r.number("stamp_window", 1.0, positive=True)
+    jump_tolerance = r.number("jump_tolerance", 0.05, positive=True)
+    velocity_tolerance = None
+    if r.raw("velocity_tolerance", [0.05, 0.25]) is not None:
+        velocity_tolerance = r.vec2("velocity_tolerance", [0.05, 0.25])
+        if min(velocity_tolerance) <= 0:
+            raise ScenarioError(r.sub("velocity_tolerance"), "[m/s, rad/s], both positive, or "
+                                f"null (odometry without velocity), got {list(velocity_tolerance)}")
+    mismatch_lost_after = r.number("mismatch_lost_after", 0.5, positive=True)
     per_robot = r.node("robots")
     overrides: dict[str, dict[str, str]] = {}
     for rid in map(str, per_robot.value):
@@ -100,7 +116,8 @@ def read_ros2(r: MappingReader, poses: dict[str, tuple[float, float, float]],
                                   if rid in overrides else r.path, poses[rid])) for rid in ids)
     _check_distinct(robots, r.path)
     return Ros2Spec(domain, frame, reliability, depth, max_age, lost_after, robots, sensing,
-                    scan_sigma, scan_offset, tick)
+                    scan_sigma, scan_offset, tick, stamp_window, jump_tolerance,
+                    velocity_tolerance, mismatch_lost_after)
 
 
 def ros2_of(s) -> Ros2Spec:  # noqa: ANN001 (a Scenario; imported lazily by its users)
@@ -178,6 +195,10 @@ def ros2_to_dict(spec: Ros2Spec) -> dict:
     out: dict = {"frame": spec.frame, "reliability": spec.reliability, "depth": spec.depth,
                  "odometry_lost_after": spec.odometry_lost_after, "sensing": spec.sensing,
                  "scan_offset": list(spec.scan_offset), "tick": spec.tick,
+                 "stamp_window": spec.stamp_window, "jump_tolerance": spec.jump_tolerance,
+                 "velocity_tolerance": (None if spec.velocity_tolerance is None else
+                                        list(spec.velocity_tolerance)),
+                 "mismatch_lost_after": spec.mismatch_lost_after,
                  "robots": {rid: {"odom_topic": r.odom_topic, "cmd_vel_topic": r.cmd_vel_topic,
                                   "scan_topic": r.scan_topic, "cmd_vel_type": r.cmd_vel_type,
                                   "odom_origin": list(r.odom_origin)}
