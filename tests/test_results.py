@@ -253,6 +253,7 @@ def test_a_run_folder_is_replaced_only_when_the_new_run_is_complete(tmp_path) ->
     first = RunFolder.open(out)
     assert first.work == out                          # nothing to protect: work in place
     write_status(out, "completed", 3, 3)
+    assert first.commit(complete=True) == out         # and gives the folder up
     second = RunFolder.open(out)
     assert second.work == tmp_path / "run.partial"
     write_status(second.work, "interrupted", 1, 3)

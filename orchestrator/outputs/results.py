@@ -12,6 +12,9 @@ the recording and the figures, written so that results are never lost or corrupt
   and leaves its partial results in the staging folder; into a new or empty folder, a run works
   in the folder itself. A folder that is neither empty nor a run folder is refused, so nothing
   of the user's is ever moved or deleted.
+* One run per run folder: a run holds the folder's lock (`<out>.lock` beside it,
+  folder_lock.py) from before it looks at the folder until its results are in place; a second
+  run into the same folder is refused at once, naming the first.
 * `status.json` says how the run ended: `{"status": "completed" | "interrupted" | "failed",
   "steps_done": k, "steps": N, "reason": "..."}`.
 """
@@ -26,13 +29,14 @@ import re
 import shutil
 import tempfile
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import yaml
 
+from orchestrator.outputs.folder_lock import FolderBusy, FolderLock, lock_path
 from protocol.atomic_files import (TEMPORARY_MARK, atomic_write, sync, write_json,
                                    write_text)
 from protocol.scenario.serialise import scenario_to_dict
@@ -494,10 +498,13 @@ def _bytes_in(folder: Path) -> int:
 
 @dataclass
 class RunFolder:
-    """Where a run writes (`work`) and how its results reach `out` (`commit`)."""
+    """Where a run writes (`work`) and how its results reach `out` (`commit`), under the
+    folder's lock (folder_lock.py) from `open` to `commit`: one run per run folder. The lock
+    goes with the object too, so a caller keeps it until the run is over."""
 
     out: Path
     work: Path
+    lock: FolderLock | None = field(default=None, repr=False, compare=False)
 
     @property
     def staged(self) -> bool:
@@ -506,21 +513,39 @@ class RunFolder:
 
     @classmethod
     def open(cls, out: str | Path, needs_bytes: int = 0) -> RunFolder:
-        """Check `out` and create the folder the run writes into; OutputError (before_run) if
-        it cannot be used: not a folder, not empty and not a run folder, not writable, or less
-        free space than `needs_bytes`. Nothing is changed before every check has passed."""
+        """Lock `out`, check it and create the folder the run writes into; OutputError
+        (before_run) if it cannot be used: another run holds it, not a folder, not empty and
+        not a run folder, not writable, or less free space than `needs_bytes`. Nothing is
+        changed before every check has passed but the parent folders and the lock file, which
+        a refused run removes again."""
         out = Path(out)
         if out.is_symlink():
             # the folder it points to is the run's (replaced by renaming); the link stays
             out = Path(os.path.realpath(out))
+        if out.exists() and not out.is_dir():
+            raise OutputError(out, f"{os.strerror(errno.ENOTDIR)} (it is a file)",
+                              before_run=True)
+        if out.exists() and os.path.ismount(out):
+            raise OutputError(out, "is a mount point (a run folder is replaced by renaming; "
+                              "give a folder inside it)", before_run=True)
+        created = _make_parents(out)
+        try:
+            lock = _lock(out)
+        except BaseException:
+            _remove_made(created)
+            raise
+        try:
+            return cls._open_locked(out, needs_bytes, lock)
+        except BaseException:
+            lock.release()
+            _remove_made(created)
+            raise
+
+    @classmethod
+    def _open_locked(cls, out: Path, needs_bytes: int, lock: FolderLock) -> RunFolder:
+        """`open` once this process holds the folder: nobody else changes it meanwhile."""
         work = out
-        if out.exists() or out.is_symlink():
-            if not out.is_dir():
-                raise OutputError(out, f"{os.strerror(errno.ENOTDIR)} (it is a file)",
-                                  before_run=True)
-            if os.path.ismount(out):
-                raise OutputError(out, "is a mount point (a run folder is replaced by renaming; "
-                                  "give a folder inside it)", before_run=True)
+        if out.exists():
             try:
                 entries = _entries(out)
             except OSError as err:
@@ -532,29 +557,23 @@ class RunFolder:
             if entries:
                 work = out.with_name(out.name + STAGING_SUFFIX)
                 cls._check_staging(work)
-        existing = next(p for p in (work, *work.parents) if p.exists())
-        if not existing.is_dir():          # a file on the way
-            raise OutputError(work, os.strerror(errno.ENOTDIR), before_run=True)
-        free = shutil.disk_usage(existing).free + _bytes_in(work)   # the staging is replaced
+        free = shutil.disk_usage(out.parent).free + _bytes_in(work)   # the staging is replaced
         if free < needs_bytes:
             raise OutputError(out, f"{os.strerror(errno.ENOSPC)} ({free // 1024} KB free; "
                               f"the trajectory needs up to {needs_bytes // 1024 + 1} KB)",
                               before_run=True)
-        created = [p for p in (work, *work.parents) if not p.exists()]
+        made = not work.exists()
         try:
             if work != out and work.exists():
                 shutil.rmtree(work)       # an earlier unfinished run's staging folder
-            work.mkdir(parents=True, exist_ok=True)
+            work.mkdir(exist_ok=True)
             with tempfile.NamedTemporaryFile(dir=work, prefix=".probe-"):
                 pass
         except OSError as err:
-            for made in created:           # innermost first; only what this call made
-                try:
-                    made.rmdir()
-                except OSError:
-                    break
+            if made:
+                _remove_made([work])
             raise output_error(err, out, before_run=True) from err
-        return cls(out, work)
+        return cls(out, work, lock)
 
     @staticmethod
     def _check_staging(staging: Path) -> None:
@@ -572,23 +591,69 @@ class RunFolder:
         """Put the results in place and return where they are: a complete run replaces the
         previous one in `out`; an unfinished one stays in the staging folder when `out` holds a
         previous run."""
-        if not self.staged or not complete:
-            return self.work
-        aside = self.out.with_name(f".{self.out.name}.replaced-{os.getpid()}")
         try:
-            os.replace(self.out, aside)
+            if not self.staged or not complete:
+                return self.work
+            aside = self.out.with_name(f".{self.out.name}.replaced-{os.getpid()}")
             try:
-                os.replace(self.work, self.out)
-            except OSError:
-                os.replace(aside, self.out)
-                raise
-        except OSError as err:
-            raise output_error(err, self.out) from err
-        shutil.rmtree(aside, ignore_errors=True)
-        return self.out
+                os.replace(self.out, aside)
+                try:
+                    os.replace(self.work, self.out)
+                except OSError:
+                    os.replace(aside, self.out)
+                    raise
+            except OSError as err:
+                raise output_error(err, self.out) from err
+            shutil.rmtree(aside, ignore_errors=True)
+            return self.out
+        finally:
+            self.release()         # the results are where they stay: the next run may come
+
+    def release(self) -> None:
+        """Give the folder up (`commit` does; again: nothing)."""
+        if self.lock is not None:
+            self.lock.release()
 
     def describe(self, where: Path) -> str:
         """Where the results are, and what became of the previous run."""
         if where == self.out:
             return str(where)
         return f"{where} (the previous run in {self.out} is kept)"
+
+
+def _make_parents(out: Path) -> list[Path]:
+    """The folders missing above `out` (where its lock file goes), made; innermost first."""
+    parents = Path(os.path.abspath(out)).parents
+    existing = next(p for p in parents if p.exists())
+    if not existing.is_dir():          # a file on the way
+        raise OutputError(out, os.strerror(errno.ENOTDIR), before_run=True)
+    missing = [p for p in parents if not p.exists()]
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        _remove_made(missing)
+        raise output_error(err, out, before_run=True) from err
+    return missing
+
+
+def _remove_made(made: list[Path]) -> None:
+    """The folders a refused run made, innermost first, as long as they are empty."""
+    for folder in made:
+        try:
+            folder.rmdir()
+        except OSError:
+            break
+
+
+def _lock(out: Path) -> FolderLock:
+    """The lock of `out`; OutputError (before_run) naming the run that holds it, or why the
+    lock file cannot be made."""
+    path = lock_path(out)
+    try:
+        return FolderLock.take(path)
+    except FolderBusy as busy:
+        raise OutputError(out, f"another run is writing this folder: {busy.holder.describe()}; "
+                          f"wait for it to end or give another folder", before_run=True) from None
+    except OSError as err:
+        raise OutputError(out, f"{err.strerror or err} (its lock file {path.name} beside it)",
+                          before_run=True) from err
