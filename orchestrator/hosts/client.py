@@ -15,7 +15,7 @@ from typing import Any
 
 import msgpack
 
-from orchestrator.hosts.daemon import RPC_VERSION
+from orchestrator.hosts.requests import RPC_VERSION
 from orchestrator.run.process_spec import ProcessSpec
 from protocol.wire import keys
 
@@ -60,7 +60,9 @@ class RemoteHost:
         if self.lost:
             raise HostError(f"host {self.name} is gone")
         payload = msgpack.packb({"version": RPC_VERSION, "op": op, **fields}, use_bin_type=True)
-        replies = self.transport.query(keys.host_rpc(self.name), payload, timeout=timeout)
+        # named: the daemon counts reservations per asking session (`orchestrator.hosts.limits`)
+        replies = self.transport.query(keys.host_rpc(self.name), payload, timeout=timeout,
+                                       named=True)
         if not replies:
             raise HostError(f"host {self.name} did not answer {op!r} in {timeout:g} s")
         reply = msgpack.unpackb(replies[0], raw=False)

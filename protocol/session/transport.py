@@ -186,6 +186,19 @@ class Sample(NamedTuple):
     """Receiver wall clock, on the orchestrator's time base [s]"""
 
 
+class Query(NamedTuple):
+    """One query as a limited queryable's answer sees it (`Transport.serve_limited`)."""
+
+    key: str
+    payload: bytes | None
+    """None: longer than the queryable's limit, and never copied out of Zenoh."""
+    size: int
+    """The payload's length [bytes]."""
+    source: str | None
+    """The querier's session id (zid, hex) as the query's source info names it (`query` with
+    `named`); None when it names none. The querier says so itself: see `Transport.linked`."""
+
+
 @dataclass(frozen=True)
 class LivelinessChange:
     key: str
@@ -249,6 +262,9 @@ class Transport:
         self.rejected: defaultdict[str, Counter[str]] = defaultdict(Counter)
         self._entities: list[Any] = []
         self._key_exprs: list[zenoh.KeyExpr] = []      # declared for routing (`subscribe`)
+        self._queries_sent = 0
+        self._links: dict[str, set[str]] = {}       # `watch_links`: zid -> remote ends
+        self._links_lock = threading.Lock()
 
     def __enter__(self) -> "Transport":
         return self
@@ -374,9 +390,61 @@ class Transport:
 
         self._entities.append(self.session.declare_queryable(key, on_query))
 
-    def query(self, key: str, payload: bytes = b"", timeout: float = 2.0) -> list[bytes]:
-        """The replies to one query (those that came within `timeout` [s])."""
-        replies = self.session.get(key, payload=payload, timeout=timeout)
+    def serve_limited(self, key: str, answer: Callable[[Query], bytes | None],
+                      max_bytes: int) -> None:
+        """A queryable as `serve`, whose `answer(query)` also learns who asks and how much:
+        a payload longer than `max_bytes` is handed on as None with its length, never copied
+        out of Zenoh (which has the whole message by then: it reassembles a message before it
+        delivers it)."""
+        def on_query(query: zenoh.Query) -> None:
+            body, source = query.payload, query.source_info
+            size = len(body) if body is not None else 0
+            payload = None if size > max_bytes else body.to_bytes() if body is not None else b""
+            reply = answer(Query(str(query.key_expr), payload, size,
+                                 str(source.source_id.zid) if source is not None else None))
+            if reply is not None:
+                query.reply(query.key_expr, reply)
+
+        self._entities.append(self.session.declare_queryable(key, on_query))
+
+    def watch_links(self) -> None:
+        """Follow the links of other sessions to this one as Zenoh reports them opening and
+        closing (those open now first), for `linked`."""
+        links, lock = self._links, self._links_lock
+
+        def on_link(event: Any) -> None:
+            link = event.link
+            zid, remote = str(link.zid), str(link.dst)
+            if link.auth_identifier:            # a TLS link: the CN of the remote certificate
+                remote += f" (certificate {link.auth_identifier})"
+            with lock:
+                if event.kind == zenoh.SampleKind.PUT:
+                    links.setdefault(zid, set()).add(remote)
+                elif remote in links.get(zid, ()):
+                    links[zid].discard(remote)
+                    if not links[zid]:
+                        del links[zid]
+
+        self._entities.append(
+            self.session.info.declare_link_events_listener(on_link, history=True))
+
+    def linked(self, zid: str) -> list[str]:
+        """The remote ends of the links of session `zid` to this one now (`tcp/10.0.0.1:
+        51624`, `tls/10.0.0.1:51624 (certificate orchestrator)`; empty: none, or not
+        `watch_links`). A link's zid is the remote session's own (Zenoh's handshake); a
+        query's source info is only what the querier says."""
+        with self._links_lock:
+            return sorted(self._links.get(zid, ()))
+
+    def query(self, key: str, payload: bytes = b"", timeout: float = 2.0,
+              named: bool = False) -> list[bytes]:
+        """The replies to one query (those that came within `timeout` [s]). `named`: its
+        source info names this session (its zid), for a queryable that counts per asker."""
+        source = None
+        if named:
+            self._queries_sent += 1
+            source = zenoh.SourceInfo(self.session.id, self._queries_sent)
+        replies = self.session.get(key, payload=payload, timeout=timeout, source_info=source)
         return [r.ok.payload.to_bytes() for r in replies if r.ok is not None]
 
     def token_alive(self, key: str, timeout: float = 0.5) -> bool:
