@@ -9,8 +9,8 @@ import math
 import pytest
 
 from world.ros2_frames import stamp_of_step
-from world.ros2_trust import (NANOSECONDS, UNKNOWN_NODE, UNNAMED_GRACE_S, Endpoint, FleetTrust,
-                              OdometryGate, VelocityGate)
+from world.ros2_trust import (DRIVER_SETTLE_S, NANOSECONDS, UNKNOWN_NODE, UNNAMED_GRACE_S,
+                              Endpoint, FleetTrust, OdometryGate, VelocityGate)
 
 DT = 0.025
 NOW = 1_798_000_000 * NANOSECONDS       # 2026-12
@@ -123,24 +123,46 @@ WORLD = Endpoint("/fleet_world_run", b"w" * 16)
 INTRUDER = Endpoint("/intruder", b"i" * 16)
 
 
+def _settled(trust: FleetTrust) -> FleetTrust:
+    """The graph has listed DRIVER alone long enough to be r1's driver."""
+    for at in (0.0, DRIVER_SETTLE_S / 2):
+        trust.graph({"/r1/odom": [DRIVER], "/r1/cmd_vel": [WORLD]}, at)
+        assert trust.driver[0] is None
+    trust.graph({"/r1/odom": [DRIVER], "/r1/cmd_vel": [WORLD]}, DRIVER_SETTLE_S)
+    return trust
+
+
 def test_the_driver_is_the_one_publisher_and_a_second_loses_the_robot() -> None:
-    trust = _trust()
-    trust.graph({"/r1/odom": [DRIVER], "/r1/cmd_vel": [WORLD]}, 0.0)
-    assert trust.from_driver(0, DRIVER.gid) and not trust.untrusted
+    trust = _settled(_trust())
+    assert trust.sender_problem(0, DRIVER.gid) is None and not trust.untrusted
     trust.graph({"/r1/odom": [DRIVER, INTRUDER], "/r1/cmd_vel": [WORLD]}, 1.0)
     assert "/r1/odom" in trust.untrusted[0] and "/intruder" in trust.untrusted[0]
 
 
-def test_odometry_from_another_publisher_is_rejected_before_the_graph_names_it() -> None:
+def test_odometry_from_another_publisher_is_rejected_and_its_sender_named_by_the_graph(
+        ) -> None:
     trust = _trust()
-    assert trust.from_driver(0, DRIVER.gid)
-    assert not trust.from_driver(0, INTRUDER.gid)
-    assert trust.foreign_messages == {"/r1/odom": 1} and 0 in trust.untrusted
+    assert trust.sender_problem(0, DRIVER.gid) == "unconfirmed"   # before the graph names it
+    _settled(trust)
+    assert trust.sender_problem(0, DRIVER.gid) is None
+    assert trust.sender_problem(0, INTRUDER.gid) == "foreign"
+    assert trust.foreign_messages == {"/r1/odom": 1} and not trust.untrusted
+    trust.graph({"/r1/odom": [DRIVER, INTRUDER], "/r1/cmd_vel": [WORLD]}, 1.3)
+    assert "/intruder" in trust.untrusted[0]
+    unlisted = _settled(_trust())       # a sender the graph never lists: lost after a grace
+    assert unlisted.sender_problem(0, INTRUDER.gid) == "foreign"
+    unlisted.graph({"/r1/odom": [DRIVER], "/r1/cmd_vel": [WORLD]}, DRIVER_SETTLE_S + 0.1)
+    assert not unlisted.untrusted
+    unlisted.graph({"/r1/odom": [DRIVER], "/r1/cmd_vel": [WORLD]},
+                   DRIVER_SETTLE_S + UNNAMED_GRACE_S + 0.2)
+    assert INTRUDER.gid.hex() in unlisted.untrusted[0]
 
 
 def test_two_publishers_at_the_start_leave_nobody_to_trust() -> None:
+    """Also when discovery listed the intruder alone first, for less than the settling."""
     trust = _trust()
-    trust.graph({"/r1/odom": [INTRUDER, DRIVER], "/r1/cmd_vel": []}, 0.0)
+    trust.graph({"/r1/odom": [INTRUDER], "/r1/cmd_vel": []}, 0.0)
+    trust.graph({"/r1/odom": [INTRUDER, DRIVER], "/r1/cmd_vel": []}, DRIVER_SETTLE_S / 2)
     assert "/intruder" in trust.untrusted[0] and DRIVER.node in trust.untrusted[0]
 
 

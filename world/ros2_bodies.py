@@ -141,8 +141,8 @@ class Ros2Bodies:
         gid = info.get("publisher_gid")
         now, stamp_ns = time.monotonic(), o.stamp[0] * 1_000_000_000 + o.stamp[1]
         with self.lock:
-            if problem is None and not self.trust.from_driver(i, gid and bytes(gid["data"])):
-                problem = "foreign"
+            if problem is None:
+                problem = self.trust.sender_problem(i, gid and bytes(gid["data"]))
             if problem is None:
                 fx, fy, yaw = to_fleet_frame(self.robots[i].odom_origin, o.x, o.y,
                                              yaw_of_quaternion(o.qx, o.qy, o.qz, o.qw))
@@ -150,7 +150,7 @@ class Ros2Bodies:
                     o.frame, stamp_ns, (fx, fy, yaw), None if self.lockstep else time.time_ns(),
                     self.expected_step if self.lockstep else None)
             if problem is not None:
-                if problem != "repeat":         # a lockstep resend of the step taken
+                if problem not in ("repeat", "unconfirmed"):   # a resend; before the start
                     self.rejected[problem.split(" (")[0]] += 1
                 return
             self.trust.odometry[i].take(stamp_ns, (fx, fy, yaw))
@@ -191,8 +191,9 @@ class Ros2Bodies:
         command topics nobody subscribes to yet (a robot that would not hear its commands;
         before discovery has matched them, the first commands would be lost)."""
         with self.lock:
-            silent = [f"no odometry on {r.odom_topic}"
-                      for r, t in zip(self.robots, self.heard_at) if t == -math.inf]
+            silent = [f"no odometry on {r.odom_topic}"    # (one not to trust: lost at once)
+                      for i, (r, t) in enumerate(zip(self.robots, self.heard_at))
+                      if t == -math.inf and i not in self.trust.untrusted]
             if self.spec.sensing == "scan":
                 silent += [f"no scan on {r.scan_topic}"
                            for r, t in zip(self.robots, self.scan.at) if t == -math.inf]

@@ -188,13 +188,18 @@ foreign: a node's name is discovered after its endpoints (a fleet node of this r
 otherwise be foreign for a moment)."""
 
 
+DRIVER_SETTLE_S = 1.0
+"""A robot's driver is the one publisher of its odometry the graph has listed alone for this
+long: discovery lists publishers one by one, and the first listed may be anyone's."""
+
+
 class FleetTrust:
     """Every robot's gates, its odometry driver and why it is lost, if it is (not thread-safe:
     the ROS 2 world calls it under its lock).
 
-    A robot's driver is the one publisher of its odometry: the one the graph lists when it
-    first lists any (two or more then: nobody can tell which is the robot), or the sender of
-    its first odometry before that. Odometry from anyone else is rejected; any other publisher
+    A robot's driver is the one publisher of its odometry: the one the graph lists alone for
+    `DRIVER_SETTLE_S` (two or more: nobody can tell which is the robot). Odometry from
+    anyone else is rejected (before that, from everyone); any other publisher
     on its odometry topic, or a publisher on its command topic not of `commanders` (the
     fleet's own nodes), loses the robot. A restarted driver is a new publisher: the robot is
     lost (a new run starts it afresh)."""
@@ -212,25 +217,30 @@ class FleetTrust:
         self.untrusted: dict[int, str] = {}
         """Why each robot lost this way cannot be trusted."""
         self.unnamed_since: dict[bytes, float] = {}
+        self.driver_node: list[str | None] = [None] * len(ids)
+        self.single_since: list[tuple[bytes, float] | None] = [None] * len(ids)
+        """Per robot without a driver yet: the one publisher the graph lists, since when."""
+        self.foreign_senders: list[set[bytes]] = [set() for _ in ids]
+        """Per robot: who sent it odometry besides its driver (the graph may not list them
+        yet: they count as unnamed publishers)."""
         self.foreign_messages: dict[str, int] = {}
         """Per odometry topic: messages from a publisher other than the driver."""
         self.taken = [0] * len(ids)
         self.first_taken = [math.nan] * len(ids)
         self.last_taken = [math.nan] * len(ids)
 
-    def from_driver(self, i: int, gid: bytes | None) -> bool:
-        """Whether an odometry of robot i sent by `gid` comes from its driver (the first
-        sender, if the graph has named none yet)."""
-        if gid is None:
-            return True         # a middleware that does not say who sent it
+    def sender_problem(self, i: int, gid: bytes | None) -> str | None:
+        """Why an odometry of robot i sent by `gid` is not its driver's (None: it is).
+        `unconfirmed` until the graph has named the driver (the start waits for that, a
+        second); `foreign` from another publisher (counted; the graph names its node)."""
+        if gid is None or gid == self.driver[i]:
+            return None         # (None: a middleware that does not say who sent it)
         if self.driver[i] is None:
-            self.driver[i] = gid
-        if gid == self.driver[i]:
-            return True
+            return "unconfirmed"
         topic = self.topics[i][0]
         self.foreign_messages[topic] = self.foreign_messages.get(topic, 0) + 1
-        self.lose(i, f"odometry on {topic} from a second publisher (gid {gid.hex()})")
-        return False
+        self.foreign_senders[i].add(gid)
+        return "foreign"
 
     def lose(self, i: int, why: str) -> None:
         self.untrusted.setdefault(i, why)
@@ -253,15 +263,28 @@ class FleetTrust:
             return
         odom_topic, cmd_topic = self.topics[i]
         if self.driver[i] is None and len(odometry) == 1:
-            self.driver[i] = odometry[0].gid
+            gid, since = self.single_since[i] or (None, now)
+            if gid != odometry[0].gid:
+                self.single_since[i] = (odometry[0].gid, now)
+            elif now - since >= DRIVER_SETTLE_S:
+                self.driver[i], self.driver_node[i] = gid, odometry[0].node
+        elif self.driver[i] is None:
+            self.single_since[i] = None
         drivers = set() if self.driver[i] is None else {self.driver[i]}
         if self.driver[i] is None and len(odometry) > 1:
-            others = odometry
+            others = odometry       # all named (or unnamed for too long): nobody to trust
+            if len(self._named_or_late(others, now)) < len(others):
+                return
+        elif self.driver[i] is None:
+            others = []             # one publisher, not listed alone long enough yet
         else:
-            others = foreign_publishers(odometry, set(), drivers)
-        others = self._named_or_late(others, now)
+            listed = {e.gid for e in odometry}
+            others = self._named_or_late(foreign_publishers(odometry, set(), drivers) + [
+                Endpoint(UNKNOWN_NODE, gid) for gid in self.foreign_senders[i] - listed], now)
         if others:
-            self.lose(i, f"{odom_topic} has more than the robot's publisher: {named(others)}")
+            driver = "" if self.driver[i] is None else \
+                f" (taken for the robot's, the first listed: {self.driver_node[i]})"
+            self.lose(i, f"{odom_topic} has more than one publisher: {named(others)}{driver}")
             return
         others = self._named_or_late(foreign_publishers(commands, self.commanders, set()), now)
         if others:
