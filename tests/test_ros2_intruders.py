@@ -62,7 +62,11 @@ def test_a_foreign_odometry_publisher_loses_the_robot_naming_the_node(ns, tmp_pa
     _stop(intruder.proc)
     _stop(sim.proc)
     error = run.stderr()
-    assert "r1 was lost" in error and "/r1/odom" in error and "/intruder" in error, error
+    # named, or by its gid when its 100 MB/s of frame names kept discovery from naming it
+    named = "/intruder" in error or (stamp == "1901-megabyte-frame" and
+                                     "a node not yet named (gid" in error)
+    assert "r1 was lost" in error and "/r1/odom has more than one publisher" in error and \
+        named, error
     with np.load(tmp_path / "run" / "trajectory.npz") as got:     # the steps it saved
         poses = got["pose"][:, 0, :2]
     assert (np.hypot(*(poses - 2.5).T) > 0.5).all()                  # never the foreign pose
