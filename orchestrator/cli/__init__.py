@@ -55,6 +55,10 @@ def main(argv: list[str] | None = None) -> int:
         from orchestrator.hosts.daemon import main as host_main
         return host_main(argv[1:])
     if argv and argv[0] == "ros2-sim":
+        from world.ros2_node import ros2_missing, ros2_security_problem
+        if ros2_missing() is None and (problem := ros2_security_problem()) is not None:
+            print(f"fleet ros2-sim: error: {problem}", file=sys.stderr)    # before it starts
+            return EXIT_CONFIG_ERROR
         from world.ros2_sim import main as ros2_sim_main
         return ros2_sim_main(argv[1:])
     if argv and argv[0] in ("agent", "world"):

@@ -165,14 +165,12 @@ def _bodies_problem(args: argparse.Namespace, s: Any) -> str | None:
     lockstep."""
     if args.lockstep and args.realtime:
         return "--lockstep and --realtime exclude each other"
-    if args.ros2_publish:
-        from world.ros2_node import ros2_missing
-        if (missing := ros2_missing()) is not None:
-            return f"--ros2-publish: {missing}"
+    from world.ros2_node import ros2_missing, ros2_security_problem
+    for flag, asked in (("--ros2-publish", args.ros2_publish),
+                        ("--world ros2", args.world == "ros2")):
+        if asked and (problem := ros2_missing() or ros2_security_problem()) is not None:
+            return f"{flag}: {problem}"
     if args.world == "ros2":
-        from world.ros2_node import ros2_missing
-        if (missing := ros2_missing()) is not None:
-            return f"--world ros2: {missing}"
         from protocol.scenario.sections.ros2 import lockstep_problem, ros2_of
         if args.lockstep and (problem := lockstep_problem(ros2_of(s))) is not None:
             return problem
@@ -251,6 +249,10 @@ def run(args: argparse.Namespace) -> int:
     if hosts is not None and not secure:
         print("fleet run: warning: --insecure: the processes listen on their hosts' addresses "
               "without TLS; anyone who reaches them reads every message", file=sys.stderr)
+    if secure and args.world == "ros2":
+        print("fleet run: note: --secure covers the Zenoh side only (the fleet's own sessions), "
+              "not the ROS 2 topics (see docs/fleet.md#what-ros-2-does-not-protect)",
+              file=sys.stderr)
     from world.process import world_kernels_cached
     if not world_kernels_cached() and not args.quiet:
         print("fleet run: the world compiles its kernels on this first run (~30 s, once)",
