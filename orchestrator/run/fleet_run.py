@@ -35,8 +35,9 @@ from orchestrator.run.history import (HISTORY_FILE, HistoryLog, NetworkFaultTime
 from orchestrator.run.inbox import RunInbox
 from orchestrator.run.nemesis import RunProcesses, Nemesis
 from orchestrator.run.outcome import FleetError, FleetOptions, FleetResult
-from orchestrator.run.processes import LocalHost, ProcessHandle, stop_all
+from orchestrator.run.processes import LocalHost, ProcessHandle, exits_note, stop_all
 from orchestrator.run.process_spec import ProcessSpec
+from orchestrator.run.ros2_stop import NoStop, RobotStopper, stopper_for
 from orchestrator.run.topology import Topology, topology_for
 from protocol.atomic_files import remove_leftover_writes
 from protocol.scenario.spec import Scenario
@@ -91,6 +92,7 @@ class FleetRun:
         self.processes: dict[str, ProcessHandle] = {}
         self.specs: dict[str, ProcessSpec] = {}
         self.gone: set[str] = set()                   # robots the run goes on without
+        self.stopper: RobotStopper | NoStop = NoStop()    # the robots' second stopper
         self.machine_busy: float | None = None
         """The share of this machine's cores busy while the run ran, whoever used them (None
         where it cannot be read, or the run may not use every core)."""
@@ -165,7 +167,10 @@ class FleetRun:
                 self._kill_all()
                 raise
             finally:
-                self.topology.release_hosts()
+                try:
+                    self.stopper.close()    # every end: a zero last, whoever sent the rest
+                finally:
+                    self.topology.release_hosts()
         return lingering, stats, run, failure
 
     def _listen(self, transport: Transport) -> Any:
@@ -196,9 +201,12 @@ class FleetRun:
         run_started: float | None = None
         hold, o = self.options.hold, self.options
         try:
+            self.stopper = stopper_for(self.s, self.run, o.bodies, o.realtime)  # first: discovery
+            inbox.world.on_gone = self.stopper.stop
             self._spawn(endpoint, scenario_path)
             inbox.wait_ready({keys.WORLD, *self.s.robot_ids} |
                              ({keys.DASHBOARD} if o.dashboard else set()), self.start_timeout)
+            self.stopper.wait_matched()
             run.startup_s = time.monotonic() - launched
             if o.before_start is not None:
                 o.before_start(inbox.transport, self.run)
@@ -221,7 +229,7 @@ class FleetRun:
             run.stats = inbox.collect_stats(self._stats_needed())
             if final.status != "done":
                 raise FleetError(f"the world stopped the run: {final.detail}"
-                                 + inbox.dead_processes_note())
+                                 + exits_note(self.processes))
         except BaseException as err:       # an interrupt too: stop, save, then say so
             run.failure = inbox.with_hosts_lost(err)
             if run_started is not None and not run.run_s:
@@ -355,7 +363,7 @@ class FleetRun:
                 "machine_busy": self.machine_busy,
                 "exit_codes": {n: p.poll() for n, p in self.processes.items()},
                 "nemesis": self.nemesis.log, "nemesis_refused": self.nemesis.refused,
-                "hosts_lost": self.topology.hosts_lost,
+                "hosts_lost": self.topology.hosts_lost, "robot_stops": self.stopper.stops,
                 "killed": sorted(set(self.nemesis.killed))}
 
 

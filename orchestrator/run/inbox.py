@@ -23,6 +23,7 @@ from orchestrator.run.processes import ProcessHandle, describe_exit
 from orchestrator.run.progress import ProgressLine
 from orchestrator.run.stats import link_table
 from orchestrator.run.topology import Topology
+from orchestrator.run.world_watch import WorldWatch
 from protocol.scenario.spec import Scenario
 from protocol.session.transport import DEFAULT_LEASE_MS, LivelinessChange, Sample, Transport
 from protocol.wire import keys
@@ -49,6 +50,7 @@ class RunInbox:
         self.hold = hold
         self.realtime = realtime
         self.alive: set[str] = set()                  # processes whose `alive` token is up
+        self.world = WorldWatch(lambda: processes.get(keys.WORLD))
         self.stats_samples: list[Sample] = []
         self.progress_seq = 0                         # the world's last progress report taken
         self.started = False                          # the start was sent
@@ -75,7 +77,10 @@ class RunInbox:
             if not item.alive:
                 self._note_host_lost(keys.last_chunk(item.key))
         elif "/alive/" in item.key:
-            (self.alive.add if item.alive else self.alive.discard)(keys.last_chunk(item.key))
+            name = keys.last_chunk(item.key)
+            (self.alive.add if item.alive else self.alive.discard)(name)
+            if name == keys.WORLD:
+                self.world.token(item.alive)
 
     def _note_host_lost(self, name: str) -> None:
         """A host's daemon token went: the host and everything on it are gone (its processes
@@ -141,7 +146,10 @@ class RunInbox:
 
     def dead_process(self) -> str | None:
         """The first process that exited and ends the run, said as the error will say it (a
-        robot the run goes on without is handed to the nemesis instead)."""
+        robot the run goes on without is handed to the nemesis instead); a world that stopped
+        answering first (its robots leave because of it)."""
+        if (silent := self.world.silence()) is not None or self.world.settling():
+            return silent
         for name, p in self.processes.items():
             if name in self.gone:
                 continue
@@ -162,17 +170,6 @@ class RunInbox:
                             f"daemon's liveliness token went, and {what} with it)")
                 return f"{what} (pid {p.pid}) {describe_exit(code)}; see logs/{name}.log"
         return None
-
-    def dead_processes_note(self, wait_s: float = 0.5) -> str:
-        """Which processes have exited, giving a just-killed one a moment to be reaped."""
-        deadline = time.monotonic() + wait_s
-        while True:
-            dead = [f"{'the world' if n == keys.WORLD else 'robot ' + n} (pid {p.pid}) "
-                    f"{describe_exit(code)}" for n, p in self.processes.items()
-                    if (code := p.poll()) is not None]
-            if dead or time.monotonic() > deadline:
-                return f"; {'; '.join(dead)}" if dead else ""
-            time.sleep(0.02)
 
     def with_hosts_lost(self, failure: BaseException) -> BaseException:
         """What ended a run across hosts, led by the news of a host lost: the first process to
@@ -260,6 +257,7 @@ class RunInbox:
                         self.timeline.reached(msg.step)
                         progress.show(msg.step)
                         if msg.status != "running":
+                            self.world.ended = True
                             return msg
                 elif isinstance(item, Sample) and item.tag == "nemesis":
                     self.nemesis_request(item)

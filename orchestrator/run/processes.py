@@ -23,6 +23,7 @@ from typing import Protocol
 from orchestrator.run.launcher import RobotLauncher
 from orchestrator.run.process_spec import ProcessSpec, command_line, process_args
 from protocol.shell import process_state
+from protocol.wire import keys
 
 
 class ProcessHandle(Protocol):
@@ -161,6 +162,18 @@ def describe_exit(code: int) -> str:
         except ValueError:
             return f"killed by signal {-code}"
     return f"exited with code {code}"
+
+
+def exits_note(processes: dict[str, ProcessHandle], wait_s: float = 0.5) -> str:
+    """Which processes have exited, giving a just-killed one a moment to be reaped."""
+    deadline = time.monotonic() + wait_s
+    while True:
+        dead = [f"{'the world' if n == keys.WORLD else 'robot ' + n} (pid {p.pid}) "
+                f"{describe_exit(code)}" for n, p in processes.items()
+                if (code := p.poll()) is not None]
+        if dead or time.monotonic() > deadline:
+            return f"; {'; '.join(dead)}" if dead else ""
+        time.sleep(0.02)
 
 
 def stop_all(processes: list[ProcessHandle], grace_s: float = 1.0) -> None:
