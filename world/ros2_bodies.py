@@ -51,7 +51,7 @@ from world.ros2_frames import (odometry_problem, stamp_of_step, step_of_stamp, t
                                unwrapped_yaw, yaw_of_quaternion)
 from world import ros2_cdr
 from world.ros2_scans import Scans
-from world.ros2_node import BASE_FRAME, Ros2Node, node_name, qos
+from world.ros2_node import BASE_FRAME, STOPPER_PREFIX, Ros2Node, node_name, qos
 from world.ros2_trust import Endpoint, FleetTrust, OdometryGate, UNKNOWN_NODE, VelocityGate
 
 ODOMETRY_BOUND_M = 10_000.0
@@ -66,8 +66,6 @@ STOP_ACK_S = 0.5
 """How long the stop waits for reliable subscribers to acknowledge it."""
 GRAPH_CHECK_S = 0.25
 """How often the ROS graph is read for publishers that are not the fleet's or the robot's."""
-STOPPER_PREFIX = "fleet_stopper"
-"""The orchestrator's node, which stops the robots when the world cannot: it may command them."""
 
 
 class Ros2Bodies:

@@ -117,7 +117,12 @@ def _print_run_summary(s, result, realtime: bool) -> None:
         what = event["event"].replace("_", " ")
         target = event.get("robot") or "; ".join(
             "{" + ", ".join(c) + "}" for c in event.get("components", []))
-        print(f"  step {event['step']}: {what}: {target}")
+        why = f" ({event['why']})" if event.get("why") else ""
+        print(f"  step {event['step']}: {what}: {target}{why}")
+    bodies = result.stats["processes"].get("world", {}).get("bodies", {})
+    for slow in bodies.get("odometry_slow", []):
+        print(f"  note: {slow['robot']}'s odometry on {slow['topic']} came at {slow['hz']:g} Hz, "
+              f"slower than the run's {slow['needed_hz']:g} Hz steps")
     for done in result.stats["orchestrator"].get("nemesis", []):
         at = f"step {done['step']}" if "step" in done else "end"
         # a robot that ended by itself is in this log too, with its exit instead of a result
