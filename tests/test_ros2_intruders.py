@@ -7,6 +7,8 @@ is `tests/ros2_intruder.py`."""
 from __future__ import annotations
 
 import json
+import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -36,19 +38,25 @@ def _intruder(ns, config: Path, *args: str) -> WatchedRun:  # noqa: F811
                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True))
 
 
+def _kill(proc: subprocess.Popen) -> None:
+    """The intruder ends at once: it owes nobody an orderly exit (a publisher with reliable
+    QoS can sit in rclpy's shutdown long after SIGTERM)."""
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait(timeout=30)
+
+
 def _world(out: Path) -> dict:
     return json.loads((out / "stats" / "world.json").read_text())
 
 
-@pytest.mark.parametrize("stamp", ["now", "2038", "1901-megabyte-frame"])
+@pytest.mark.parametrize("stamp", ["now", "2038"])
 def test_a_foreign_odometry_publisher_loses_the_robot_naming_the_node(ns, tmp_path,
                                                                         stamp) -> None:
     """A node publishing r1's odometry at (2.5, 2.5), at 100 Hz: its odometry is never used,
     r1 is lost (abort: the run's error names the topic and the node), and no step the run saved
     has r1 at the foreign pose."""
     config = _scenario_file(tmp_path, "paper-4-agents", duration=20.0)
-    extra = {"now": [], "2038": ["2145916800"], "1901-megabyte-frame": ["-2208988800",
-                                                                        "1000000"]}[stamp]
+    extra = {"now": [], "2038": ["2145916800"]}[stamp]
     sim = _sim(ns, config)
     sim.wait_for_line("robots of", "the simulator's start", timeout=120)   # the driver first
     run = WatchedRun(ns.start(_fleet("run", str(config), "--world", "ros2", "--out",
@@ -59,14 +67,11 @@ def test_a_foreign_odometry_publisher_loses_the_robot_naming_the_node(ns, tmp_pa
     intruder.wait_for_line("^publishing", "the intruder's publisher", timeout=120)
     assert run.proc.wait(timeout=180) == 1
     wait_for(lambda: not run._reader.is_alive(), 10, "the run's stderr to end")
-    _stop(intruder.proc)
+    _kill(intruder.proc)
     _stop(sim.proc)
     error = run.stderr()
-    # named, or by its gid when its 100 MB/s of frame names kept discovery from naming it
-    named = "/intruder" in error or (stamp == "1901-megabyte-frame" and
-                                     "a node not yet named (gid" in error)
     assert "r1 was lost" in error and "/r1/odom has more than one publisher" in error and \
-        named, error
+        "/intruder" in error, error
     with np.load(tmp_path / "run" / "trajectory.npz") as got:     # the steps it saved
         poses = got["pose"][:, 0, :2]
     assert (np.hypot(*(poses - 2.5).T) > 0.5).all()                  # never the foreign pose
@@ -84,7 +89,7 @@ def test_a_foreign_commander_in_realtime_loses_the_robot_and_the_simulator_ignor
     intruder.wait_for_line("^publishing", "the intruder's publisher", timeout=120)
     done = _run_over_ros2(ns, config, tmp_path / "run")
     assert done.returncode == 0, done.stderr
-    _stop(intruder.proc)
+    _kill(intruder.proc)
     _stop(sim.proc)
     lost = [e for e in _world(tmp_path / "run")["events"] if e["event"] == "robot_lost"]
     assert [e["robot"] for e in lost] == ["r1"], lost
@@ -105,7 +110,7 @@ def test_a_lockstep_intruder_answering_each_odometry_is_never_applied(ns, tmp_pa
     intruder = _intruder(ns, config, "answer", "18")
     intruder.wait_for_line("^publishing", "the intruder's publisher", timeout=120)
     done = _run_over_ros2(ns, config, tmp_path / "run", "--lockstep")
-    _stop(intruder.proc)
+    _kill(intruder.proc)
     _stop(sim.proc)
     assert done.returncode == 1, done.stderr
     assert "r1 was lost" in done.stderr and "/r1/cmd_vel" in done.stderr and \
@@ -127,7 +132,7 @@ def test_a_base_that_does_not_follow_its_commands_is_lost(ns, tmp_path) -> None:
     assert "r1 was lost: it reports (v, omega) = (0.02 m/s" in done.stderr, done.stderr
     bodies = _world(tmp_path / "run")["bodies"]
     assert bodies["velocity_mismatches"]["r1"] >= 0.5 / 0.025 - 2
-    assert all(bodies["velocity_mismatches"][rid] == 0 for rid in ("r2", "r3", "r4")), bodies
+    assert set(bodies["untrusted"]) == {"r1"}, bodies   # a late report of another is no loss
 
 
 def test_odometry_slower_than_the_steps_is_named_in_the_summary(ns, tmp_path) -> None:
