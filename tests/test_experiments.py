@@ -160,7 +160,8 @@ def test_checker_properties_against_a_synthetic_history() -> None:
     none = {p.name: p for p in check(s, [], _arrays(s, 0.0, 0))}
     assert none["reconverges"].passed is None
     assert [p.name for p in check(s, [], _arrays(s, 0.0, 0))] == [
-        "no_collision", "clearance", "reconverges", "no_velocity_jump_outside_faults"]
+        "no_collision", "clearance", "reconverges", "no_velocity_jump_outside_faults",
+        "formation_holds"]
 
 
 def test_each_checker_property_reads_the_history_it_names() -> None:

@@ -39,7 +39,6 @@ from __future__ import annotations
 
 import copy
 import csv
-import dataclasses
 import difflib
 import fnmatch
 import hashlib
@@ -61,7 +60,8 @@ from typing import Any
 import numpy as np
 import yaml
 
-from orchestrator.experiments.checker import CheckOptions, as_dicts, check
+from orchestrator.experiments.baseline import Baseline, baseline_key, fault_free_baseline
+from orchestrator.experiments.checker import PROPERTY_NAMES, CheckOptions, as_dicts, check
 from orchestrator.run.history import HISTORY_FILE, HistoryLog, in_process_history, read_history
 from engine.metrics import compute_metrics
 from orchestrator.run.nemesis import as_lines, in_process_ops
@@ -89,6 +89,8 @@ class Experiment:
     metrics: tuple[str, ...]
     engine: str
     check: CheckOptions = field(default_factory=CheckOptions)
+    properties: tuple[str, ...] | None = None
+    """The checker's properties to judge, in its order (None: all that apply)."""
 
 
 @dataclass(frozen=True)
@@ -161,7 +163,7 @@ def load_experiment(path: str | Path, overrides: Sequence[str] = ()) -> Experime
     if not isinstance(data, dict):
         raise ScenarioError("", "the top level must be a mapping", source)
     known = {"name", "base", "set", "faults", "process_events", "sweep", "repetitions",
-             "magnitude", "metrics", "engine", "check"}
+             "magnitude", "metrics", "engine", "check", "properties"}
     for key in data:
         if key not in known:
             raise ScenarioError(str(key), f"unknown key (known: {', '.join(sorted(known))})",
@@ -200,7 +202,8 @@ def load_experiment(path: str | Path, overrides: Sequence[str] = ()) -> Experime
                      tuple(own_set.items()) + _cli_overrides(overrides, source),
                      tuple(faults), tuple(events),
                      tuple((k, tuple(v)) for k, v in sweep.items()), repetitions, magnitude,
-                     tuple(data.get("metrics") or DEFAULT_METRICS), engine, options)
+                     _names(data, "metrics", METRIC_NAMES, source) or DEFAULT_METRICS, engine,
+                     options, _names(data, "properties", PROPERTY_NAMES, source))
     try:
         specs = expand(exp)
     except ScenarioError as err:
@@ -211,6 +214,26 @@ def load_experiment(path: str | Path, overrides: Sequence[str] = ()) -> Experime
         except ScenarioError as err:
             raise ScenarioError(err.key_path, err.reason, err.source) from None
     return exp
+
+
+def _names(data: dict[str, Any], key: str, known: Sequence[str],
+             source: str) -> tuple[str, ...] | None:
+    """The experiment's list under `key` (metrics, properties), each name a known one; an
+    unknown name is an error naming it and the nearest known name (None: no list given)."""
+    names = data.get(key)
+    if names is None:
+        return None
+    if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+        raise ScenarioError(key, "expected a list of names", source)
+    for i, name in enumerate(names):
+        if name not in known:
+            close = difflib.get_close_matches(name, list(known), n=1, cutoff=0.5)
+            hint = f"; did you mean {close[0]}?" if close else ""
+            raise ScenarioError(f"{key}[{i}]", f"unknown {key[:-1].replace('ie', 'y')} "
+                                f"{name!r}{hint} (known: {', '.join(known)})", source)
+    if key == "properties":          # in the checker's order, each once
+        return tuple(n for n in known if n in names)
+    return tuple(names)
 
 
 PLACEHOLDER = re.compile(r"\$\{([^}]*)\}")
@@ -348,21 +371,11 @@ def select_runs(specs: list[RunSpec], patterns: Sequence[str], source: str) -> l
     return chosen
 
 
-_FAULT_FREE: dict[str, float | None] = {}
-"""fault_free_clearance per scenario (as JSON), in this process."""
-
-
 def fault_free_clearance(s: Scenario) -> float | None:
     """The smallest clearance of `s` without its faults and process events (`fleet sim`, once
-    per such scenario in a process): what the checker's clearance is held to."""
-    from engine.runner import simulate
-    plain = dataclasses.replace(s, faults=(), process_events=())
-    key = json.dumps(scenario_to_dict(plain), sort_keys=True)
-    if key not in _FAULT_FREE:
-        trajectory = simulate(plain)
-        _FAULT_FREE[key] = compute_metrics(plain, trajectory.arrays(),
-                                           trajectory.wall_s)["min_clearance"]
-    return _FAULT_FREE[key]
+    per such scenario in a process): what the checker's clearance is held to. The whole
+    baseline record is `fault_free_baseline(s)` (orchestrator/experiments/baseline.py)."""
+    return fault_free_baseline(s).min_clearance
 
 
 def _row(spec: RunSpec, metrics: dict[str, Any], checks: list[dict[str, Any]],
@@ -374,6 +387,8 @@ def _row(spec: RunSpec, metrics: dict[str, Any], checks: list[dict[str, Any]],
             **{name: metrics.get(name) for name in dict.fromkeys(metric_names + DEFAULT_METRICS)},
             **{f"check.{c['name']}": "n/a" if c["passed"] is None else c["passed"]
                for c in checks},
+            **{f"{c['name']}_margin": c.get("margin") for c in checks
+               if c.get("margin") is not None or c["passed"] is None},
             **{"clearance_limit": c.get("limit") for c in checks
                if c["name"] == "clearance"},
             "run_s": run_s}
@@ -402,9 +417,14 @@ def completed_row(spec: RunSpec, run_dir: Path, engine: str, metric_names: tuple
     return _row(spec, metrics, checks, metric_names, run_s)
 
 
-def _run_spec(args: tuple[RunSpec, str, str, CheckOptions, tuple[str, ...], bool]
-              ) -> dict[str, Any]:
-    spec, out_dir, engine, options, metric_names, show_steps = args
+Job = tuple[RunSpec, str, str, CheckOptions, tuple[str, ...], bool, "tuple[str, ...] | None",
+            "Baseline | None"]
+"""One run for a worker: spec, output folder, engine, checker options, metrics, whether to
+show a fleet's steps, the properties to judge, the fault-free baseline (None: made there)."""
+
+
+def _run_spec(args: Job) -> dict[str, Any]:
+    spec, out_dir, engine, options, metric_names, show_steps, chosen, baseline = args
     from orchestrator.outputs.results import (RunFolder, estimated_trajectory_bytes, read_trajectory,
                                       write_json, write_run, write_status, write_text)
     s = parse_scenario(spec.scenario, spec.label)
@@ -416,7 +436,8 @@ def _run_spec(args: tuple[RunSpec, str, str, CheckOptions, tuple[str, ...], bool
                      arrays: dict[str, np.ndarray], metrics: dict[str, Any]) -> None:
         """check.json, and the check appended to history.jsonl, into the run's folder before
         it is put in place."""
-        properties = check(s, history, arrays, options, fault_free_clearance(s))
+        properties = check(s, history, arrays, options,
+                           baseline=baseline or fault_free_baseline(s), properties=chosen)
         write_json(folder / "check.json", as_dicts(properties))
         log = HistoryLog(folder / HISTORY_FILE)
         log.append({"event": "check", "properties": as_dicts(properties)})
@@ -453,8 +474,7 @@ def _run_spec(args: tuple[RunSpec, str, str, CheckOptions, tuple[str, ...], bool
     return _row(spec, metrics, checks, metric_names, round(time.perf_counter() - started, 3))
 
 
-def _run_spec_anywhere(args: tuple[RunSpec, str, str, CheckOptions, tuple[str, ...], bool],
-                       marker: str) -> tuple[dict[str, Any], dict[str, bytes] | None]:
+def _run_spec_anywhere(args: Job, marker: str) -> tuple[dict[str, Any], dict[str, bytes] | None]:
     """`_run_spec` on a worker of an executor: straight into the output folder if the worker
     sees it (the client's `marker` file is there: a shared file system), returning (row,
     None); else into a temporary folder of its machine, returning the row and the run folder's
@@ -520,8 +540,10 @@ def run_experiment(exp: Experiment, out: Path, *, workers: int | None = None,
     if engine == "fleet":
         workers = 1          # a fleet already uses every core
     workers = max(1, min(workers or os.cpu_count() or 1, os.cpu_count() or 1, len(todo) or 1))
-    jobs = {i: (specs[i], str(out), engine, exp.check, exp.metrics,
-                progress and engine == "fleet") for i in todo}
+    baselines = dict(zip(todo, baselines_of([specs[i] for i in todo])))
+    jobs: dict[int, Job] = {
+        i: (specs[i], str(out), engine, exp.check, exp.metrics, progress and engine == "fleet",
+            exp.properties, baselines[i]) for i in todo}
     from orchestrator.run.progress import ProgressLine
     bar = ProgressLine(len(specs), progress, unit="run", done=len(done))
     if progress and done:
@@ -559,6 +581,20 @@ def run_experiment(exp: Experiment, out: Path, *, workers: int | None = None,
     return rows
 
 
+def baselines_of(specs: list[RunSpec]) -> list[Baseline]:
+    """Each run's fault-free baseline, one `fleet sim` run per distinct scenario without
+    faults (the repetitions of a sweep share theirs), made here once for the experiment."""
+    made: dict[str, Baseline] = {}
+    out = []
+    for spec in specs:
+        s = parse_scenario(spec.scenario, spec.label)
+        key = baseline_key(s)
+        if key not in made:
+            made[key] = fault_free_baseline(s)
+        out.append(made[key])
+    return out
+
+
 def _completed_before(exp: Experiment, specs: list[RunSpec], out: Path,
                       engine: str) -> dict[int, dict[str, Any]]:
     """The rows of the runs already completed in `out` (`--resume`), by index."""
@@ -589,7 +625,7 @@ def _run_on_executor(executor: Executor, jobs: dict[int, tuple], out: Path,
                      ) -> None:
     """The runs on the caller's executor (a Dask cluster): a worker that sees `out` (the
     marker file) writes there, one that does not sends its files back with its row."""
-    jobs = {i: (*job[:5], False) for i, job in jobs.items()}
+    jobs = {i: (*job[:5], False, *job[6:]) for i, job in jobs.items()}
     marker = out / f".executor-{os.getpid()}-{time.time_ns()}"
     marker.touch()
     shipped = {executor.submit(_run_spec_anywhere, job, str(marker.resolve())): i
@@ -639,6 +675,9 @@ METRIC_LABELS: dict[str, tuple[str, str]] = {
     "exact_rounds_max": ("most exchange rounds in a step", "rounds"),
 }
 """A readable name and the unit of each metric in `metrics.json`."""
+METRIC_NAMES: tuple[str, ...] = (*METRIC_LABELS, "steps", "sim_time_s", "wall_s",
+                                 "real_time_factor")
+"""The numeric metrics of `metrics.json` an experiment's `metrics:` may list."""
 SIGNED_METRICS = {"min_clearance"}
 """Metrics that can be negative; the others are plotted from 0."""
 MAGNITUDE_LABELS: dict[str, tuple[str, str, float]] = {
