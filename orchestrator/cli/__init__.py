@@ -3,6 +3,7 @@
     fleet check CONFIG [--set key=value ...]      validate a scenario or an experiment
     fleet sim CONFIG [--out DIR] [--set ...]      in-process reference run
     fleet run CONFIG [--realtime] [--out DIR]     the fleet of processes over Zenoh
+    fleet search EXPERIMENT [--optimizer ...]     search fault schedules for a counterexample
     fleet ros2-sim CONFIG [--lockstep]            the robots behind ROS 2 topics (`run --world ros2`)
     fleet agent ... / fleet world ...             one process of a fleet (started by `run`)
 
@@ -19,7 +20,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from orchestrator.cli import check, experiment, run, sim, tools
+from orchestrator.cli import check, experiment, run, search, sim, tools
 from orchestrator.cli.common import EXIT_CONFIG_ERROR, VersionAction, default_run_folder
 from protocol.scenario.errors import ScenarioError
 
@@ -27,7 +28,8 @@ __all__ = ["build_parser", "default_run_folder", "main"]
 
 SUBCOMMANDS = (
     (check.add_check, check.check), (sim.add_sim, sim.sim), (run.add_run, run.run),
-    (experiment.add_experiment, experiment.experiment), (check.add_generate, check.generate),
+    (experiment.add_experiment, experiment.experiment), (search.add_search, search.search),
+    (check.add_generate, check.generate),
     (tools.add_report, tools.report), (tools.add_replay, tools.replay),
     (tools.add_host, None), (tools.add_certs, tools.certs), (tools.add_hosts, tools.hosts),
     (tools.add_processes, None), (tools.add_ros2_sim, None))
