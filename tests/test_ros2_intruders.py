@@ -21,6 +21,7 @@ from netns import why_not_available
 from test_ros2 import _fleet, _run_over_ros2, _scenario_file, _sim, _stop, ns  # noqa: F401
 from watched_run import WatchedRun
 from world.ros2_node import ros2_missing
+from world.ros2_trust import UNNAMED_GRACE_S
 
 _NO_NETNS = why_not_available()
 pytestmark = [
@@ -94,7 +95,8 @@ def test_a_foreign_commander_in_realtime_loses_the_robot_and_the_simulator_ignor
     lost = [e for e in _world(tmp_path / "run")["events"] if e["event"] == "robot_lost"]
     assert [e["robot"] for e in lost] == ["r1"], lost
     assert "/r1/cmd_vel" in lost[0]["why"] and "/intruder" in lost[0]["why"], lost
-    assert lost[0]["t"] <= 1.0, lost      # found at the start, or within a graph check
+    # found by a graph check (every 0.25 s), once the graph names the node or its grace ends
+    assert lost[0]["t"] <= UNNAMED_GRACE_S + 1.0, lost
     assert _world(tmp_path / "run")["bodies"]["untrusted"] == {"r1": lost[0]["why"]}
     ignored = [line for line in sim.lines if "ignored" in line and "/intruder" in line]
     assert ignored and "/r1/cmd_vel" in ignored[0], sim.lines
