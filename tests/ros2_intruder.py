@@ -2,9 +2,10 @@
 It prints `publishing` once it has matched a subscriber, and runs until SIGINT or SIGTERM.
 Run it where the fleet runs (the same network namespace and domain id).
 
-    python tests/ros2_intruder.py CONFIG ROBOT odometry X Y [SECONDS [FRAME_BYTES]]
-        nav_msgs/Odometry on ROBOT's odometry topic at 100 Hz, pose (X, Y), stamped with the
-        clock (or SECONDS since the epoch), frame `odom` (or FRAME_BYTES of 'x')
+    python tests/ros2_intruder.py CONFIG ROBOT odometry X Y [SECONDS [FRAME_BYTES [HZ]]]
+        nav_msgs/Odometry on ROBOT's odometry topic at 100 Hz (or HZ), pose (X, Y), stamped
+        with the clock (or SECONDS since the epoch, if not 'now'), frame `odom` (or
+        FRAME_BYTES of 'x')
     python tests/ros2_intruder.py CONFIG ROBOT commands OMEGA
         ROBOT's command type on its command topic at 100 Hz, (0.1, OMEGA), stamped now
     python tests/ros2_intruder.py CONFIG ROBOT answer V
@@ -48,8 +49,9 @@ def main(config: str, rid: str, mode: str, *values: str) -> None:
     if mode == "odometry":
         publisher = ros.node.create_publisher(Odometry, robot.odom_topic, qos(spec))
         x, y = float(values[0]), float(values[1])
-        fixed = (int(values[2]), 0) if len(values) > 2 else None
+        fixed = (int(values[2]), 0) if len(values) > 2 and values[2] != "now" else None
         frame = "x" * int(values[3]) if len(values) > 3 else spec.frame
+        period = 1 / float(values[4]) if len(values) > 4 else PERIOD_S
 
         def send() -> None:
             stamp = fixed or clock.now().seconds_nanoseconds()
@@ -76,7 +78,7 @@ def main(config: str, rid: str, mode: str, *values: str) -> None:
     while not stopping.is_set() and publisher.get_subscription_count() == 0:
         stopping.wait(PERIOD_S)
     print("publishing", flush=True)
-    while not stopping.wait(PERIOD_S):
+    while not stopping.wait(period if mode == "odometry" else PERIOD_S):
         send()
     ros.close()
 

@@ -50,14 +50,15 @@ def _world(out: Path) -> dict:
     return json.loads((out / "stats" / "world.json").read_text())
 
 
-@pytest.mark.parametrize("stamp", ["now", "2038"])
+@pytest.mark.parametrize("stamp", ["now", "2038", "1901-megabyte-frame"])
 def test_a_foreign_odometry_publisher_loses_the_robot_naming_the_node(ns, tmp_path,
                                                                         stamp) -> None:
     """A node publishing r1's odometry at (2.5, 2.5), at 100 Hz: its odometry is never used,
     r1 is lost (abort: the run's error names the topic and the node), and no step the run saved
     has r1 at the foreign pose."""
     config = _scenario_file(tmp_path, "paper-4-agents", duration=20.0)
-    extra = {"now": [], "2038": ["2145916800"]}[stamp]
+    extra = {"now": [], "2038": ["2145916800"],     # the frame's megabyte at 10 Hz, not 100
+             "1901-megabyte-frame": ["-2208988800", "1000000", "10"]}[stamp]
     sim = _sim(ns, config)
     sim.wait_for_line("robots of", "the simulator's start", timeout=120)   # the driver first
     run = WatchedRun(ns.start(_fleet("run", str(config), "--world", "ros2", "--out",
