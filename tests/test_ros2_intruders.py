@@ -50,20 +50,23 @@ def _world(out: Path) -> dict:
     return json.loads((out / "stats" / "world.json").read_text())
 
 
-@pytest.mark.parametrize("stamp", ["now", "2038", "1901-megabyte-frame"])
+@pytest.mark.parametrize("stamp", ["now", "2038", "1901-megabyte-frame", "lockstep-68-years"])
 def test_a_foreign_odometry_publisher_loses_the_robot_naming_the_node(ns, tmp_path,
                                                                         stamp) -> None:
-    """A node publishing r1's odometry at (2.5, 2.5), at 100 Hz: its odometry is never used,
+    """A node publishing r1's odometry at (2.5, 2.5), at 100 Hz, stamped now, in 2038, in 1901
+    with a 1 MB frame name, or (lockstep) 68 years after the steps: its odometry is never used,
     r1 is lost (abort: the run's error names the topic and the node), and no step the run saved
     has r1 at the foreign pose."""
     config = _scenario_file(tmp_path, "paper-4-agents", duration=20.0)
     extra = {"now": [], "2038": ["2145916800"],     # the frame's megabyte at 10 Hz, not 100
-             "1901-megabyte-frame": ["-2208988800", "1000000", "10"]}[stamp]
-    sim = _sim(ns, config)
+             "1901-megabyte-frame": ["-2208988800", "1000000", "10"],
+             "lockstep-68-years": ["2145916800"]}[stamp]    # lockstep stamps start at 1970
+    lockstep = ["--lockstep"] if stamp.startswith("lockstep") else []
+    sim = _sim(ns, config, *lockstep)
     sim.wait_for_line("robots of", "the simulator's start", timeout=120)   # the driver first
-    run = WatchedRun(ns.start(_fleet("run", str(config), "--world", "ros2", "--out",
-                                     str(tmp_path / "run"), "--quiet", "--no-figures",
-                                     "--no-recording"),
+    run = WatchedRun(ns.start(_fleet("run", str(config), "--world", "ros2", *lockstep,
+                                     "--out", str(tmp_path / "run"), "--quiet",
+                                     "--no-figures", "--no-recording"),
                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True))
     intruder = _intruder(ns, config, "odometry", "2.5", "2.5", *extra)
     intruder.wait_for_line("^publishing", "the intruder's publisher", timeout=120)
