@@ -516,9 +516,10 @@ def test_the_checkers_verdicts_are_justified_by_the_scenario() -> None:
 
 def test_a_zero_noise_baseline_passes_and_a_verdict_that_does_not_apply_says_n_a(
         tmp_path) -> None:
-    """The shipped sensor-noise sweep cut to its zero-noise runs (10 agents, 180 s): clearance
-    passes against the run without faults, the jump check does not apply (the sensor fault is
-    on all run long) and results.csv says n/a where a property does not apply."""
+    """The shipped sensor-noise sweep cut to its zero-noise runs (10 agents, 180 s): a fault of
+    magnitude 0 is left out, so the run is the fault-free baseline and passes every property
+    that applies, the jump check too (the paper's case turns at 6.7 m/s^2 by itself), and
+    results.csv says n/a where a property does not apply (nothing to reconverge from)."""
     import csv
     text = (CONFIGS / "experiments" / "sensor-noise.yaml").read_text()
     exp_file = tmp_path / "zero.yaml"
@@ -534,8 +535,9 @@ def test_a_zero_noise_baseline_passes_and_a_verdict_that_does_not_apply_says_n_a
         (row,) = list(csv.DictReader(f))
     assert row["check.clearance"] == "True", row
     assert float(row["min_clearance"]) < -0.05 < float(row["min_clearance"]) + 0.1
-    assert row["check.no_velocity_jump_outside_faults"] == "n/a"
-    assert row["check.reconverges"] == "n/a"
+    assert row["check.no_velocity_jump_outside_faults"] == "True"
+    assert row["check.formation_holds"] == "True"
+    assert row["check.reconverges"] == "n/a" and row["reconverges_margin"] == ""
 
 
 def test_the_latency_sweeps_seeds_are_not_one_run_repeated() -> None:

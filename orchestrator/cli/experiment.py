@@ -110,6 +110,8 @@ def experiment(args: argparse.Namespace) -> int:
             client.close()
     failed = sum(any(k.startswith("check.") and v is False for k, v in r.items()) for r in rows)
     if not args.quiet:
+        from orchestrator.experiments.summary import summarise, summary_text
         print(f"  {len(rows)} runs in {time.monotonic() - started:.1f} s; {failed} with a failed "
-              f"property; results.csv, plots/ in {out}")
+              f"property; results.csv, summary.csv, plots/ in {out}")
+        print(summary_text(exp, summarise(exp, rows)))
     return 0

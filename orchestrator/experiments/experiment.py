@@ -91,6 +91,8 @@ class Experiment:
     check: CheckOptions = field(default_factory=CheckOptions)
     properties: tuple[str, ...] | None = None
     """The checker's properties to judge, in its order (None: all that apply)."""
+    map_axes: tuple[str, str] | None = None
+    """Two swept keys (x, y) to map the failure rates over (`map:`; summary.py)."""
 
 
 @dataclass(frozen=True)
@@ -163,7 +165,8 @@ def load_experiment(path: str | Path, overrides: Sequence[str] = ()) -> Experime
     if not isinstance(data, dict):
         raise ScenarioError("", "the top level must be a mapping", source)
     known = {"name", "base", "set", "faults", "process_events", "sweep", "repetitions",
-             "magnitude", "metrics", "engine", "check", "properties"}
+             "magnitude", "metrics", "engine", "check", "properties", "map",
+             "search"}       # search: the fault search's own section (fleet search reads it)
     for key in data:
         if key not in known:
             raise ScenarioError(str(key), f"unknown key (known: {', '.join(sorted(known))})",
@@ -203,7 +206,8 @@ def load_experiment(path: str | Path, overrides: Sequence[str] = ()) -> Experime
                      tuple(faults), tuple(events),
                      tuple((k, tuple(v)) for k, v in sweep.items()), repetitions, magnitude,
                      _names(data, "metrics", METRIC_NAMES, source) or DEFAULT_METRICS, engine,
-                     options, _names(data, "properties", PROPERTY_NAMES, source))
+                     options, _names(data, "properties", PROPERTY_NAMES, source),
+                     _map_axes(data.get("map"), sweep, source))
     try:
         specs = expand(exp)
     except ScenarioError as err:
@@ -214,6 +218,15 @@ def load_experiment(path: str | Path, overrides: Sequence[str] = ()) -> Experime
         except ScenarioError as err:
             raise ScenarioError(err.key_path, err.reason, err.source) from None
     return exp
+
+
+def _map_axes(value: Any, sweep: dict[str, Any], source: str) -> tuple[str, str] | None:
+    if value is None:
+        return None
+    if not (isinstance(value, list) and len(value) == 2 and all(v in sweep for v in value)):
+        raise ScenarioError("map", f"expected two sweep keys [x, y], got {value!r} (the sweep "
+                            f"has {', '.join(sweep) or 'none'})", source)
+    return value[0], value[1]
 
 
 def _names(data: dict[str, Any], key: str, known: Sequence[str],
@@ -334,6 +347,25 @@ def sets_sensing_seed(exp: Experiment) -> bool:
                                          and "seed" in value) for key, value in exp.overrides)
 
 
+FAULT_FILTERS = {"model", "kinds", "senders", "receivers", "start", "stop"}
+"""A fault entry's keys that are not its magnitudes."""
+
+
+def inert_fault(fault: Any) -> bool:
+    """A fault of the timeline whose every numeric parameter is 0 (`latency_ms: 0, jitter_ms:
+    0`, `probability: 0`, `steps: 0`, `noise_std_m: 0`): it changes nothing, and `expand`
+    leaves it out of the run, so a sweep's zero row is a true fault-free run (its window would
+    otherwise make the checker treat the whole run as faulty: no jump check, nothing to
+    reconverge from)."""
+    if not isinstance(fault, dict):
+        return False
+    numbers = [v for k, v in fault.items() if k not in FAULT_FILTERS
+               and isinstance(v, (int, float)) and not isinstance(v, bool)]
+    others = [k for k, v in fault.items() if k not in FAULT_FILTERS
+              and not (isinstance(v, (int, float)) and not isinstance(v, bool))]
+    return bool(numbers) and not others and all(v == 0 for v in numbers)
+
+
 def expand(exp: Experiment) -> list[RunSpec]:
     _check_placeholders(exp)
     base = scenario_to_dict(load_scenario(exp.base))
@@ -346,7 +378,8 @@ def expand(exp: Experiment) -> list[RunSpec]:
             for key, value in exp.overrides:
                 apply_override(raw, f"{key}={json.dumps(_substitute(value, values))}",
                                str(exp.base))
-            raw["faults"] = list(raw.get("faults") or []) + _substitute(list(exp.faults), values)
+            raw["faults"] = list(raw.get("faults") or []) + [
+                f for f in _substitute(list(exp.faults), values) if not inert_fault(f)]
             raw["process_events"] = list(raw.get("process_events") or []) + \
                 _substitute(list(exp.process_events), values)
             raw["seed"] = seed
@@ -578,6 +611,10 @@ def run_experiment(exp: Experiment, out: Path, *, workers: int | None = None,
         bar.end()
     rows = [done[i] for i in sorted(done)]
     plot_results(exp, rows, out / "plots")
+    from orchestrator.experiments.summary import summarise, write_maps, write_summary
+    summary = summarise(exp, rows)
+    write_summary(summary, out / "summary.csv")
+    write_maps(exp, summary, out / "plots")
     return rows
 
 
