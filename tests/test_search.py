@@ -182,3 +182,27 @@ def test_every_model_makes_a_valid_scenario(tmp_path) -> None:
     for name, model in MODELS.items():
         magnitude = None if model.parameter is None else (model.low + model.high) / 4
         parse_scenario(scenario_of(setup, (FaultOp(name, 1.0, 4.0, magnitude, ("r2",)),)))
+
+
+def test_resume_goes_on_from_search_csv(tmp_path) -> None:
+    path = _search_file(tmp_path, SMALL, "paper-10-agents.yaml", 20)
+    out = tmp_path / "out"
+    argv = [sys.executable, "-m", "orchestrator.cli", "search", path, "--optimizer", "random",
+            "--seed", "1",
+            "--out", str(out), "--quiet", "--no-shrink"]
+    first = subprocess.run(argv + ["--runs", "2"], cwd=ROOT, capture_output=True, text=True,
+                           timeout=120)
+    assert first.returncode == 0, first.stderr
+    with open(out / "search.csv", newline="") as f:
+        before = list(csv.DictReader(f))
+    if float(before[-1]["robustness"]) < 0:
+        pytest.skip("broken in the first two runs: nothing to resume")
+    assert "no counterexample in 2 runs" in first.stdout
+    again = subprocess.run(argv + ["--resume"], cwd=ROOT, capture_output=True, text=True,
+                           timeout=120)
+    assert again.returncode == 0, again.stderr
+    with open(out / "search.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert rows[:2] == before and [int(r["run"]) for r in rows] == list(range(1, len(rows) + 1))
+    assert len({r["schedule"] for r in rows}) == len(rows)      # nothing drawn twice
+    assert len(rows) <= SMALL["runs"]

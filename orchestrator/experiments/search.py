@@ -329,7 +329,9 @@ def search(setup: SearchSetup, log: SearchLog, runner: Runner, optimizer: str | 
     cfg = setup.config
     optimizer = optimizer or cfg.optimizer
     started = time.perf_counter()
-    study = make_study(optimizer, cfg.seed, runner.workers)
+    # a resumed study draws on from a seed of its own (the same seed would redraw the points
+    # told to it from search.csv)
+    study = make_study(optimizer, cfg.seed + len(log.search_rows()), runner.workers)
     _replay(study, log, cfg.budget)
     result = _result_of(log)
     space = search_space(cfg.budget)
