@@ -126,7 +126,7 @@ def map_figure(exp: Experiment, summary: list[dict[str, Any]], axes: tuple[str, 
     panels: dict[tuple, list[dict[str, Any]]] = {}
     for line in summary:
         panels.setdefault(tuple(line[k] for k in others), []).append(line)
-    fig = Figure(figsize=(4.2 * len(panels) + 1.0, 3.8), dpi=110)
+    fig = Figure(figsize=(4.2 * len(panels) + 1.0, 3.8), dpi=110, layout="constrained")
     FigureCanvasAgg(fig)
     grid = fig.subplots(1, len(panels), squeeze=False)[0]
     xs, ys = list(sweep[x_key]), list(sweep[y_key])
@@ -148,9 +148,11 @@ def map_figure(exp: Experiment, summary: list[dict[str, Any]], axes: tuple[str, 
         ax.set_ylabel(y_key)
         ax.set_title(", ".join(f"{k}={v}" for k, v in zip(others, key)) or exp.name,
                      fontsize=9)
+    name = (quantity.replace("_", " ") if not quantity.endswith("_rate")
+            else f"{quantity[:-len('_rate')]}: failure rate")
     if image is not None:
-        fig.colorbar(image, ax=list(grid), label=f"{quantity} (runs per cell)")
-    fig.suptitle(f"{exp.name}: {quantity.replace('_', ' ')}", fontsize=10)
+        fig.colorbar(image, ax=list(grid), label=f"{name} (runs per cell)")
+    fig.suptitle(f"{exp.name}: {name}", fontsize=10)
     return fig
 
 
