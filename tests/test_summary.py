@@ -37,6 +37,8 @@ def test_failure_rates_and_collision_probability_per_swept_value(tmp_path) -> No
             for loss in (0.0, 0.5) for seed in range(4)]
     summary = summarise(exp, rows)
     assert [(line["loss"], line["runs"]) for line in summary] == [(0.0, 4), (0.5, 4)]
+    # the 0.0 rows measured the same thing in every run (only the seed differs): one run
+    assert [line["distinct_runs"] for line in summary] == [1, 3]
     clean, lossy = summary
     assert clean["collision_probability"] == 0.0 and clean["no_collision_failed"] == 0
     assert lossy["no_collision_failed"] == 2 and lossy["no_collision_judged"] == 4
@@ -46,7 +48,7 @@ def test_failure_rates_and_collision_probability_per_swept_value(tmp_path) -> No
     assert lossy["reconverges_judged"] == 0 and lossy["reconverges_rate"] is None   # all n/a
     text = summary_text(exp, summary)
     assert "2/4 [0.15, 0.85]" in text and "n/a in every run: reconverges" in text
-    assert "never failed" not in text
+    assert "never failed" not in text and "2 of 2 rows measured fewer distinct runs" in text
     fig = map_figure(exp, summary, ("loss", "graph_seed"), "collision_probability")
     assert "0.50\n(4)" in [t.get_text() for t in fig.axes[0].texts]
 

@@ -4,7 +4,8 @@ value, and the collision probability (pure, from the rows of results.csv).
 `summarise(exp, rows)` groups the runs by their swept values (one group per combination, over
 the repetitions' seeds) and gives, per property judged in the group, `<property>_failed` (runs
 that failed it), `<property>_judged` (runs it applied to: n/a runs are not counted),
-`<property>_rate` (failed / judged) and `<property>_low`, `<property>_high`: the Wilson score
+`distinct_runs` (how many of the runs differ in what they measured: a row whose faults draw
+nothing random is one run repeated), `<property>_rate` (failed / judged) and `<property>_low`, `<property>_high`: the Wilson score
 interval of that rate at `CONFIDENCE` (scipy.stats.binomtest(k, n).proportion_ci(method=
 "wilson")); and `collision_probability`, `collision_low`, `collision_high`: the same for
 `no_collision`, the chance that a run of that value has a contact. Wilson rather than the
@@ -48,6 +49,17 @@ def _properties(rows: list[dict[str, Any]]) -> list[str]:
     return list(dict.fromkeys(k[6:] for row in rows for k in row if k.startswith("check.")))
 
 
+OUTCOME_IGNORED = {"label", "seed", "sensing.seed", "run_s"}
+"""Columns of results.csv that differ between repetitions whatever the runs did."""
+
+
+def distinct_runs(group: list[dict[str, Any]]) -> int:
+    """How many of the runs differ in what they measured (metrics, verdicts, margins): runs
+    whose faults draw nothing random are one run repeated, and count once."""
+    return len({tuple(sorted((k, repr(v)) for k, v in row.items() if k not in OUTCOME_IGNORED))
+                for row in group})
+
+
 def summarise(exp: Experiment, rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """One row per combination of swept values, in the sweep's order (see the module)."""
     keys = [k for k, _ in exp.sweep]
@@ -56,7 +68,8 @@ def summarise(exp: Experiment, rows: list[dict[str, Any]]) -> list[dict[str, Any
         groups.setdefault(tuple(row.get(k) for k in keys), []).append(row)
     out = []
     for values, group in groups.items():
-        line: dict[str, Any] = {**dict(zip(keys, values)), "runs": len(group)}
+        line: dict[str, Any] = {**dict(zip(keys, values)), "runs": len(group),
+                                "distinct_runs": distinct_runs(group)}
         for name in _properties(group):
             verdicts = [r.get(f"check.{name}") for r in group]
             judged = [v for v in verdicts if isinstance(v, bool)]
@@ -109,6 +122,11 @@ def summary_text(exp: Experiment, summary: list[dict[str, Any]]) -> str:
         note += f"; never failed: {', '.join(quiet)}"
     if unjudged:
         note += f"; n/a in every run: {', '.join(unjudged)}"
+    repeated = [line for line in summary if line["distinct_runs"] < line["runs"]]
+    if repeated:
+        note += (f"; {len(repeated)} of {len(summary)} rows measured fewer distinct runs than "
+                 "they made (distinct_runs in summary.csv: identical runs are one observation, "
+                 "and the interval over them claims too much)")
     return "\n".join(["  " + line for line in lines] + ["  " + note])
 
 
