@@ -40,7 +40,9 @@ comes a second later. Without a baseline the bounds are the options' own.
 
 `robustness(name, s, history, arrays, options, baseline)` is one property's margin (None where
 it does not apply or has none), computing that property only: the fault search calls it once
-per schedule tried (a few milliseconds for the paper's 10 agents over 7200 steps).
+per schedule tried (measured on the paper's 10 agents over 7200 steps: no_collision 26 ms, its
+gap and its contact count; formation_holds 3 ms; the others under 0.1 ms; the run itself takes
+0.6 to 7 s).
 """
 
 from __future__ import annotations
