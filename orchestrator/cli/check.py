@@ -37,8 +37,18 @@ def check(args: argparse.Namespace) -> int:
           f"{s.dt * 1000:g} ms, sensing {s.sensing.mode}, trajectory "
           f"~{format_bytes(memory.trajectory)} (a run needs ~{format_bytes(memory.peak)} "
           f"with the default recording and figures)")
+    print(_delay_margin(s))
     print_warnings(s)
     return 0
+
+
+def _delay_margin(s) -> str:
+    """The consensus' predicted delay margins for the scenario's graph (`engine.theory`)."""
+    from engine import theory
+    if len(s.robots) > theory.PREDICT_MAX_ROBOTS:
+        return (f"delay margin: not computed above {theory.PREDICT_MAX_ROBOTS} robots (dense "
+                f"eigenvalues; docs/decisions.md D10)")
+    return theory.predict(s).line()
 
 
 def _check_experiment(args: argparse.Namespace) -> int:
