@@ -86,12 +86,14 @@ def test_small_sweep_with_the_fleet_engine_matches_the_sim_engine(tmp_path) -> N
     # live as the world's progress reached its steps: the same start and end
     windows = {}
     for engine in ("fleet", "sim"):
-        ops = [(e["type"], e["fault"], e["at"], e["step"], e["kinds"])
+        ops = [(e["type"], e["f"], e["fault"], e["at"], e["step"], e["kinds"])
                for e in read_history(tmp_path / engine / "runs" / label / "history.jsonl")
                if e.get("action") == "network_fault"]
         windows[engine] = ops
-    assert windows["fleet"] == windows["sim"] == [("start", 0, 1.0, 40, ["state"]),
-                                                  ("end", 0, 3.0, 120, ["state"])]
+    # typed operations, as the process faults' are: each edge an invoke and its ok
+    assert windows["fleet"] == windows["sim"] == [
+        (t, "start", 0, 1.0, 40, ["state"]) for t in ("invoke", "ok")] + [
+        (t, "end", 0, 3.0, 120, ["state"]) for t in ("invoke", "ok")]
 
 
 def test_experiment_errors_name_the_key(tmp_path) -> None:
@@ -119,8 +121,9 @@ def _arrays(s, spread_after: float, heal_index: int):
 
 
 def _fault(start: float, stop: float | None) -> list[dict]:
-    """A network fault as a history holds it: the plan, and its window as the nemesis'
-    operations (no end: open when the run ends)."""
+    """A network fault as a history written before its windows were typed operations held it:
+    the plan, and one entry per edge of its window (type start, end; no end: open when the
+    run ends). The checker still reads these; tests/test_robustness.py writes the typed ones."""
     op = {"event": "nemesis", "action": "network_fault", "fault": 0, "model": "loss"}
     return [{"event": "fault", "model": "loss", "start": start, "stop": stop},
             {**op, "type": "start", "at": start},

@@ -70,10 +70,24 @@ def test_the_gap_to_a_circle_and_a_polygon_is_to_their_boundary() -> None:
 
 
 def _fault(start: float, stop: float | None) -> list[dict]:
-    op = {"event": "nemesis", "action": "network_fault", "fault": 0, "model": "loss"}
+    """A network fault as a history holds it: the plan, then each edge of its window as an
+    invoke and its ok (orchestrator/run/history.py window_edge; no end: open to the end)."""
+    from orchestrator.run.history import window_edge
+    what = {"event": "nemesis", "action": "network_fault", "fault": 0, "model": "loss"}
     return [{"event": "fault", "model": "loss", "start": start, "stop": stop},
-            {**op, "type": "start", "at": start},
-            *([{**op, "type": "end", "at": stop}] if stop is not None else [])]
+            *window_edge(what, "start", start, round(start / 0.025)),
+            *(window_edge(what, "end", stop, round(stop / 0.025)) if stop is not None else [])]
+
+
+def test_fault_windows_come_from_the_ok_operations_only() -> None:
+    from orchestrator.experiments.checker import fault_windows
+    s = _scenario()
+    history = _fault(5.0, 10.0)
+    assert [e["type"] for e in history[1:]] == ["invoke", "ok", "invoke", "ok"]
+    assert fault_windows(history, s) == [(5.0, 10.0)]
+    invoked_only = [e for e in history if e.get("type") != "ok"]
+    assert fault_windows(invoked_only, s) == []
+    assert fault_windows(_fault(5.0, None), s) == [(5.0, 40.0)]
 
 
 def _baseline(s, spread: float, worst_accel: float = 0.0) -> Baseline:

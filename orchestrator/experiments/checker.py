@@ -183,9 +183,11 @@ def fault_windows(history: History, s: Scenario) -> list[tuple[float, float]]:
         if e.get("event") != "nemesis":
             continue
         if e.get("action") == NETWORK_FAULT:
-            if e["type"] == "start":
+            # an ok of f: start | end; older histories had one entry of type start | end
+            edge = e.get("f") if e["type"] == "ok" else e["type"]
+            if edge == "start":
                 opened[e["fault"]] = e["at"]
-            elif e["type"] == "end" and e["fault"] in opened:
+            elif edge == "end" and e["fault"] in opened:
                 windows.append((opened.pop(e["fault"]), e["at"]))
         elif e.get("type") != "ok":
             continue

@@ -8,11 +8,15 @@ orchestrator/outputs/results.py) before anything starts and appends to it as thi
 * `{"event": "nemesis", "type": "invoke" | "ok" | "fail", "action": ..., ...}`: each operation
   of the nemesis (orchestrator/run/nemesis.py) on a process when it starts and when it
   completes, with what was done (signal, pid, process state, result);
-* `{"event": "nemesis", "type": "start" | "end", "action": "network_fault", "fault": i, ...}`:
-  each network fault as an operation too, when the run reaches the step its window opens and
-  the step it closes (what: model and parameters; whom: kinds of link, senders, receivers;
-  `at`, `step`: the scheduled time and step); a window still open when the run ends closes
-  there, with `"reason": "the run ended"`;
+* `{"event": "nemesis", "type": "invoke" | "ok", "action": "network_fault", "f": "start" |
+  "end", "fault": i, ...}`: each network fault as typed operations too, like the process
+  operations: an `invoke` and its `ok` of `f: start` when the run reaches the step its window
+  opens, and of `f: end` at the step it closes (what: model and parameters; whom: kinds of link,
+  senders, receivers; `at`, `step`: the scheduled time and step). Both come at once: the fault
+  layer of every receiver applies the window from the schedule, a pure function of the step,
+  so there is nothing that could fail. A window still open when the run ends closes there,
+  with `"reason": "the run ended"`. (Histories written before carried one entry per edge,
+  `type: start | end`; the checker reads both.)
 * `{"event": "nemesis_refused", ...}`: a request the nemesis did not carry out, and why;
 * `{"event": "process_exit", ...}`: a robot process that ended by itself during the run;
 * at the end, from what the processes reported: `{"event": "world", "what": ...}` for each
@@ -124,20 +128,29 @@ NETWORK_FAULT = "network_fault"
 """The nemesis action of a network fault's window (`network_fault_ops`)."""
 
 
+def window_edge(what: Entry, f: str, at: float, step: int, **extra: Any) -> list[Entry]:
+    """One edge of a network fault's window (`f`: start or end) as an operation: its invoke
+    and its ok, at once (the receivers' fault layers apply the schedule: nothing can fail)."""
+    done = {"start": "the receivers' fault layers apply it from this step",
+            "end": "the receivers' fault layers stop applying it at this step"}[f]
+    edge = {**what, "f": f, "at": at, "step": step, **extra}
+    return [{**edge, "type": "invoke"}, {**edge, "type": "ok", "result": done}]
+
+
 def network_fault_ops(s: Scenario) -> list[tuple[int, Entry]]:
-    """Each network fault's window as two operations, with the step each happens at: a start
-    and, for a window that closes before the run ends, an end."""
+    """Each network fault's window as operations, with the step each happens at: the invoke
+    and ok of its start and, for a window that closes before the run ends, of its end."""
     ops: list[tuple[int, Entry]] = []
     for i, f in enumerate(s.faults):
         what = {"event": "nemesis", "action": NETWORK_FAULT, "fault": i, "model": f.model,
                 "params": dict(f.params), "kinds": list(f.kinds), "senders": list(f.senders),
                 "receivers": list(f.receivers)}
         start = step_of(f.start, s.dt)
-        ops.append((start, {**what, "type": "start", "at": f.start, "step": start}))
+        ops += [(start, e) for e in window_edge(what, "start", f.start, start)]
         if f.stop != float("inf") and step_of(f.stop, s.dt) < s.steps:
             stop = step_of(f.stop, s.dt)
-            ops.append((stop, {**what, "type": "end", "at": f.stop, "step": stop}))
-    return sorted(ops, key=lambda op: op[0])
+            ops += [(stop, e) for e in window_edge(what, "end", f.stop, stop)]
+    return sorted(ops, key=lambda op: op[0])      # stable: each invoke before its ok
 
 
 class NetworkFaultTimeline:
@@ -155,9 +168,9 @@ class NetworkFaultTimeline:
         """The run has done `steps_done` steps: every operation due by then happens."""
         while self.pending and self.pending[0][0] <= steps_done:
             _, entry = self.pending.pop(0)
-            if entry["type"] == "start":
+            if entry["type"] == "ok" and entry["f"] == "start":
                 self.open[entry["fault"]] = entry
-            else:
+            elif entry["type"] == "ok":
                 self.open.pop(entry["fault"], None)
             self.append({**entry, "wall": self.clock()})
 
@@ -165,8 +178,11 @@ class NetworkFaultTimeline:
         """The run ended after `steps_done` steps: the windows still open close there."""
         self.reached(steps_done)
         for i, entry in sorted(self.open.items()):
-            self.append({**entry, "type": "end", "at": steps_done * self.s.dt,
-                         "step": steps_done, "reason": "the run ended", "wall": self.clock()})
+            what = {k: v for k, v in entry.items()
+                    if k not in ("type", "f", "at", "step", "result", "wall")}
+            for edge in window_edge(what, "end", steps_done * self.s.dt, steps_done,
+                                    reason="the run ended"):
+                self.append({**edge, "wall": self.clock()})
         self.open.clear()
         self.pending.clear()
 
