@@ -176,3 +176,18 @@ def test_the_papers_fault_free_10_agent_run_passes_every_property() -> None:
     textbook = {p.name: p for p in check(s, history, arrays)}
     assert textbook["no_velocity_jump_outside_faults"].passed is False
     assert textbook["no_velocity_jump_outside_faults"].figure == pytest.approx(6.70, abs=0.01)
+
+
+@pytest.mark.parametrize("robots, steps", [(64, 2500), (100, 30)])
+def test_the_gap_of_a_large_fleet_equals_a_brute_force_minimum(robots: int, steps: int) -> None:
+    """64 robots over 2500 steps goes through the pairwise chunks (992 steps each); 100
+    robots through a k-d tree per step: both against scipy's pdist at every step."""
+    from types import SimpleNamespace
+
+    from scipy.spatial.distance import pdist
+    rng = np.random.default_rng(7)
+    pose = rng.uniform(0.0, 30.0, size=(steps, robots, 3))
+    s = SimpleNamespace(robot_radius=0.1, robot_ids=[f"r{i}" for i in range(robots)],
+                        obstacles=())
+    expected = min(pdist(pose[k, :, :2]).min() for k in range(steps)) - 0.2
+    assert smallest_gap(s, pose).gap_m == pytest.approx(expected, abs=1e-12)
