@@ -191,3 +191,14 @@ def test_the_gap_of_a_large_fleet_equals_a_brute_force_minimum(robots: int, step
                         obstacles=())
     expected = min(pdist(pose[k, :, :2]).min() for k in range(steps)) - 0.2
     assert smallest_gap(s, pose).gap_m == pytest.approx(expected, abs=1e-12)
+
+
+def test_the_spread_leaves_out_a_robot_the_world_has_lost() -> None:
+    from orchestrator.experiments.baseline import formation_spread
+    alpha_v = np.zeros((3, 3, 2))
+    alpha_v[:, 2, 0] = 3.0                 # r3 stands 3 m off (its body where it was killed)
+    live = np.array([[True, True, True], [True, True, False], [False, False, False]])
+    np.testing.assert_allclose(formation_spread(alpha_v), [2.0, 2.0, 2.0])
+    np.testing.assert_allclose(formation_spread(alpha_v, live), [2.0, 0.0, 0.0])
+    alpha_v[1, 1, 0] = 1.0                 # the two live ones 1 m apart: 0.5 m from their mean
+    np.testing.assert_allclose(formation_spread(alpha_v, live)[1], 0.5)

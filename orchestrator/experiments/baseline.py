@@ -48,10 +48,18 @@ class Baseline:
                                 mode="nearest")
 
 
-def formation_spread(alpha_v: np.ndarray) -> np.ndarray:
-    """[T] largest distance of a virtual agent from the virtual centre [m]."""
-    centre = alpha_v.mean(axis=1, keepdims=True)
-    return np.sqrt(((alpha_v - centre) ** 2).sum(-1)).max(axis=1)
+def formation_spread(alpha_v: np.ndarray, live: np.ndarray | None = None) -> np.ndarray:
+    """[T] largest distance of a virtual agent from the virtual centre [m], of the robots
+    `live` [T,N] (bool) at each step where given: a robot the world has lost (killed, frozen)
+    is no part of the formation until it is back (0 at a step without a live robot)."""
+    if live is None or bool(np.all(live)):
+        centre = alpha_v.mean(axis=1, keepdims=True)
+        return np.sqrt(((alpha_v - centre) ** 2).sum(-1)).max(axis=1)
+    mask = np.asarray(live, dtype=bool)[..., None]
+    count = np.maximum(mask.sum(axis=1, keepdims=True), 1)
+    centre = np.where(mask, alpha_v, 0.0).sum(axis=1, keepdims=True) / count
+    distance = np.sqrt(((alpha_v - centre) ** 2).sum(-1))
+    return np.where(mask[..., 0], distance, 0.0).max(axis=1)
 
 
 def worst_accel_after_startup(s: Scenario, arrays: dict[str, np.ndarray]) -> float:

@@ -147,7 +147,8 @@ class Recorded:
 
     @cached_property
     def spread(self) -> np.ndarray:
-        return formation_spread(self.arrays["alpha_v"])
+        """[T] the formation spread of the robots live at each step [m]."""
+        return formation_spread(self.arrays["alpha_v"], self.arrays.get("live"))
 
     @cached_property
     def envelope(self) -> np.ndarray | None:
