@@ -6,6 +6,7 @@ import csv
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 import yaml
 
@@ -173,6 +174,20 @@ def test_a_small_search_breaks_and_its_counterexample_reruns(tmp_path, optimizer
     assert row["check.clearance"] == "False"
     assert len(yaml.safe_load((out / "counterexample.yaml").read_text()).get(
         "process_events", [])) % 2 == 0
+    if optimizer == "random":       # and on the lockstep fleet of processes, bit for bit
+        fleet = subprocess.run([sys.executable, "-m", "orchestrator.cli", "experiment",
+                                str(out / "counterexample.yaml"), "--engine", "fleet", "--out",
+                                str(tmp_path / "fleet"), "--quiet"], cwd=ROOT,
+                               capture_output=True, text=True, timeout=180)
+        assert fleet.returncode == 0, fleet.stderr
+        with open(tmp_path / "fleet" / "results.csv", newline="") as f:
+            (on_fleet,) = list(csv.DictReader(f))
+        assert on_fleet["check.clearance"] == "False"
+        assert on_fleet["clearance_margin"] == row["clearance_margin"]
+        sim = np.load(out / "counterexample" / "runs" / row["label"] / "trajectory.npz")
+        lockstep = np.load(tmp_path / "fleet" / "runs" / row["label"] / "trajectory.npz")
+        for name in ("pose", "alpha_v", "cmd", "cmd_applied"):
+            np.testing.assert_array_equal(sim[name], lockstep[name], err_msg=name)
 
 
 def test_every_model_makes_a_valid_scenario(tmp_path) -> None:

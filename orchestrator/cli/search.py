@@ -44,7 +44,7 @@ def _setup(args: argparse.Namespace):
     setup = load_search(args.file, args.overrides)
     changes: dict[str, Any] = {}
     if args.optimizer is not None:
-        changes["optimizer"] = check_optimizer(args.optimizer, "--optimizer")
+        changes["optimizer"] = check_optimizer(args.optimizer, str(args.file), "--optimizer")
     for key in ("runs", "seed"):
         value = getattr(args, key)
         if value is not None:

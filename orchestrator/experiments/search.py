@@ -145,14 +145,15 @@ def parse_search(data: Any, robots: list[str], duration: float, source: str) -> 
                         counts["shrink_runs"])
 
 
-def check_optimizer(name: Any, source: str) -> str:
+def check_optimizer(name: Any, source: str, key: str = "search.optimizer") -> str:
+    """The optimizer's name, if known and installed; else a ScenarioError naming `key`."""
     if name not in OPTIMIZERS:
-        raise ScenarioError("search.optimizer", f"unknown optimizer {name!r} (known: "
+        raise ScenarioError(key, f"unknown optimizer {name!r} (known: "
                             f"{', '.join(OPTIMIZERS)})", source)
     try:
         import optuna  # noqa: F401
     except ImportError:
-        raise ScenarioError("search.optimizer", f"{name} needs optuna, which is not installed "
+        raise ScenarioError(key, f"{name} needs optuna, which is not installed "
                             "(pip install optuna)", source) from None
     return str(name)
 
