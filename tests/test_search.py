@@ -221,3 +221,34 @@ def test_resume_goes_on_from_search_csv(tmp_path) -> None:
     assert rows[:2] == before and [int(r["run"]) for r in rows] == list(range(1, len(rows) + 1))
     assert len({r["schedule"] for r in rows}) == len(rows)      # nothing drawn twice
     assert len(rows) <= SMALL["runs"]
+
+
+def test_an_interrupted_search_keeps_every_run(tmp_path) -> None:
+    import os
+    import signal
+    import time
+    path = _search_file(tmp_path, {**SMALL, "runs": 200}, "paper-10-agents.yaml", 20)
+    out = tmp_path / "out"
+    child = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", "search", path,
+                              "--optimizer", "random", "--seed", "2", "--out", str(out),
+                              "--quiet"], cwd=ROOT, stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and child.poll() is None:
+            if (out / "search.csv").exists() and \
+                    len((out / "search.csv").read_text().splitlines()) >= 4:
+                break
+            time.sleep(0.1)
+        assert child.poll() is None, child.communicate()
+        os.killpg(child.pid, signal.SIGINT)
+        _, err = child.communicate(timeout=60)
+    finally:
+        if child.poll() is None:
+            os.killpg(child.pid, signal.SIGKILL)
+            child.wait()
+    assert child.returncode == 130, err
+    assert "interrupted" in err and "--resume" in err
+    with open(out / "search.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) >= 3 and all(r["robustness"] for r in rows)
