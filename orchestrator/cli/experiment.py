@@ -79,6 +79,8 @@ def experiment(args: argparse.Namespace) -> int:
                                          load_experiment, run_experiment, select_runs)
     from protocol.shell import interrupt_on_signals
     exp = load_experiment(args.file, args.overrides)
+    if exp.boundary is not None:
+        return boundary(args)
     engine = args.engine or exp.engine
     out = args.out or Path("runs") / "experiments" / exp.name
     specs = select_runs(expand(exp), args.only, str(args.file))
@@ -114,4 +116,35 @@ def experiment(args: argparse.Namespace) -> int:
         print(f"  {len(rows)} runs in {time.monotonic() - started:.1f} s; {failed} with a failed "
               f"property; results.csv, summary.csv, plots/ in {out}")
         print(summary_text(exp, summarise(exp, rows)))
+    return 0
+
+
+def boundary(args: argparse.Namespace) -> int:
+    """An experiment with a `boundary:` section: bisect it (in-process) and write its map."""
+    from orchestrator.experiments.boundary import (boundary_text, load_boundary, rounds_needed,
+                                                   run_boundary, write_boundary)
+    exp, spec = load_boundary(args.file, args.overrides)
+    if args.engine == "fleet" or args.executor != "local" or args.only or args.resume:
+        raise ScenarioError("--engine" if args.engine == "fleet" else "--executor" if
+                            args.executor != "local" else "--only" if args.only else
+                            "--resume", "a boundary runs in-process on the local pool only")
+    out = args.out or Path("runs") / "boundaries" / exp.name
+    values = 1
+    for _, v in spec.swept:
+        values *= len(v)
+    most = values * spec.seeds * rounds_needed(spec.lo, spec.hi, spec.tolerance)
+    print(f"fleet experiment: {exp.name}: boundary of {spec.property} in {spec.magnitude} "
+          f"over [{spec.lo:g}, {spec.hi:g}] to {spec.tolerance:g}, {values} swept values x "
+          f"{spec.seeds} seeds ({spec.rule} breaks it), at most {most} runs  ->  {out}"
+          + ("  (dry run: nothing is run)" if args.dry_run else ""), flush=True)
+    if args.dry_run:
+        return 0
+    result = run_boundary(exp, spec, workers=args.workers,
+                          progress=None if args.quiet else
+                          (lambda line: print(line, file=sys.stderr, flush=True)))
+    write_boundary(exp, result, out)
+    if not args.quiet:
+        print(f"  {result.runs} runs in {result.wall_s:.1f} s; boundary.csv, probes.csv, "
+              f"boundary.png in {out}")
+        print(boundary_text(result))
     return 0

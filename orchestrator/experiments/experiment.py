@@ -61,6 +61,7 @@ import numpy as np
 import yaml
 
 from orchestrator.experiments.baseline import Baseline, baseline_key, fault_free_baseline
+from orchestrator.experiments.boundary_spec import BoundarySpec, parse_boundary
 from orchestrator.experiments.checker import PROPERTY_NAMES, CheckOptions, as_dicts, check
 from orchestrator.run.history import HISTORY_FILE, HistoryLog, in_process_history, read_history
 from engine.metrics import compute_metrics
@@ -93,6 +94,8 @@ class Experiment:
     """The checker's properties to judge, in its order (None: all that apply)."""
     map_axes: tuple[str, str] | None = None
     """Two swept keys (x, y) to map the failure rates over (`map:`; summary.py)."""
+    boundary: BoundarySpec | None = None
+    """A tolerance map to bisect instead of the grid (`boundary:`; boundary.py)."""
 
 
 @dataclass(frozen=True)
@@ -157,7 +160,8 @@ def load_experiment(path: str | Path, overrides: Sequence[str] = ()) -> Experime
     """Read and validate an experiment file; every expanded run must be a valid scenario (the
     first that is not is a ScenarioError naming `FILE: run LABEL`). `overrides` are
     `key.path=value` assignments applied to the base scenario of every run, after the file's
-    own `set`."""
+    own `set`. A `boundary:` section adds its swept values and its magnitude's [lo, hi] to the
+    sweep (orchestrator/experiments/boundary.py bisects between them)."""
     from protocol.scenario.loading import decode_text, parse_yaml, read_input_file
     source = str(path)
     data = parse_yaml(decode_text(read_input_file(path, source, EXPERIMENT_FILE_MAX_BYTES),
@@ -166,7 +170,8 @@ def load_experiment(path: str | Path, overrides: Sequence[str] = ()) -> Experime
         raise ScenarioError("", "the top level must be a mapping", source)
     known = {"name", "base", "set", "faults", "process_events", "sweep", "repetitions",
              "magnitude", "metrics", "engine", "check", "properties", "map",
-             "search"}       # search: the fault search's own section (fleet search reads it)
+             "search",       # search: the fault search's own section (fleet search reads it)
+             "boundary"}     # boundary: a tolerance map's (orchestrator/experiments/boundary.py)
     for key in data:
         if key not in known:
             raise ScenarioError(str(key), f"unknown key (known: {', '.join(sorted(known))})",
@@ -178,6 +183,12 @@ def load_experiment(path: str | Path, overrides: Sequence[str] = ()) -> Experime
     sweep = data.get("sweep") or {}
     if not isinstance(sweep, dict) or not all(isinstance(v, list) and v for v in sweep.values()):
         raise ScenarioError("sweep", "expected a mapping of name -> non-empty list", source)
+    boundary = None
+    if "boundary" in data:
+        boundary = parse_boundary(data["boundary"], sweep, data.get("repetitions", 1),
+                                  [data.get(k) for k in ("faults", "process_events", "set")],
+                                  source)
+        sweep = {**sweep, **boundary.sweep()}
     repetitions = data.get("repetitions", 1)
     if isinstance(repetitions, bool) or not isinstance(repetitions, int) or repetitions < 1:
         raise ScenarioError("repetitions", f"must be an integer >= 1, got {repetitions!r}",
@@ -207,7 +218,7 @@ def load_experiment(path: str | Path, overrides: Sequence[str] = ()) -> Experime
                      tuple((k, tuple(v)) for k, v in sweep.items()), repetitions, magnitude,
                      _names(data, "metrics", METRIC_NAMES, source) or DEFAULT_METRICS, engine,
                      options, _names(data, "properties", PROPERTY_NAMES, source),
-                     _map_axes(data.get("map"), sweep, source))
+                     _map_axes(data.get("map"), sweep, source), boundary)
     try:
         specs = expand(exp)
     except ScenarioError as err:
