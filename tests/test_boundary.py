@@ -168,3 +168,21 @@ def test_unknown_keys_exit_2_naming_the_key(tmp_path, capsys, old, new, key) -> 
     assert main(["experiment", path]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and re.search(re.escape(key) + r"\b", err[0]), err
+
+
+def test_the_command_dry_run_and_what_it_refuses(tmp_path, capsys) -> None:
+    from orchestrator.cli import main
+    path = _write(tmp_path, losses="[0.0, 0.5]", seeds=2)
+    assert main(["experiment", path, "--dry-run", "--out", str(tmp_path / "o")]) == 0
+    out = capsys.readouterr().out
+    # 2 values x 2 seeds x (2 + ceil(log2(640 / 80))) probes
+    assert "at most 20 runs" in out and "dry run" in out
+    assert not (tmp_path / "o").exists()
+    assert main(["experiment", path, "--engine", "fleet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--engine" in err[0]
+    assert main(["check", path]) == 0                   # fleet check reads the section too
+    text = open(path).read()
+    open(path, "w").write(text.replace("range: [0, 640]", "range: [640, 0]"))
+    assert main(["check", path]) == 2
+    assert "boundary.range" in capsys.readouterr().err
