@@ -12,7 +12,8 @@ import pytest
 
 from conftest import CONFIGS
 from orchestrator.experiments.boundary import (Bracket, bisect, breaks_by_rule, load_boundary,
-                                               rounds_needed, run_boundary, write_boundary)
+                                               result_from_probes, rounds_needed, run_boundary,
+                                               write_boundary)
 
 BOUNDARY = """
 name: tiny-boundary
@@ -119,6 +120,9 @@ def test_rounds_over_swept_values_and_seeds_without_the_engine(tmp_path) -> None
     with open(out / "probes.csv") as f:
         assert len(list(csv.DictReader(f))) == result.runs
     assert (out / "boundary.png").stat().st_size > 10_000
+    again = result_from_probes(spec, out / "probes.csv")     # a map redrawn from its probes
+    assert [(v, b.holds_at, b.breaks_at, b.verdict) for v, b in again.rows] == \
+        [(v, b.holds_at, b.breaks_at, b.verdict) for v, b in result.rows]
 
 
 def test_a_tiny_real_boundary(tmp_path) -> None:

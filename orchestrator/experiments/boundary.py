@@ -287,6 +287,27 @@ def boundary_text(result: BoundaryResult) -> str:
     return "\n".join(lines)
 
 
+def result_from_probes(spec: BoundarySpec, path: Path) -> BoundaryResult:
+    """The result a run wrote, rebuilt from its probes.csv (each bracket replayed from its
+    probes, round by round): to redraw a map without running it again."""
+    with open(path, newline="") as f:
+        probes = list(csv.DictReader(f))
+    keys = [k for k, _ in spec.swept]
+    combos = [dict(zip(keys, c)) for c in itertools.product(*[v for _, v in spec.swept])]
+    rows = []
+    for values in combos:
+        mine = [p for p in probes if all(p[k] == str(v) for k, v in values.items())]
+        bracket = Bracket(spec.lo, spec.hi, spec.tolerance)
+        for round_no in sorted({int(p["round"]) for p in mine}):
+            m = bracket.probe()
+            assert m is not None, f"{path}: more probes than the bisection makes"
+            margins = [float(p["margin"]) if p["margin"] else None for p in mine
+                       if int(p["round"]) == round_no]
+            bracket.tell(m, breaks_by_rule(margins, spec.rule))
+        rows.append((values, bracket))
+    return BoundaryResult(spec, rows, probes, 0.0)
+
+
 def write_boundary(exp: Experiment, result: BoundaryResult, out: Path) -> list[Path]:
     """boundary.csv, probes.csv and boundary.png in `out`."""
     out.mkdir(parents=True, exist_ok=True)

@@ -62,8 +62,9 @@ def boundary_figure(name: str, result: Any):
     ax.set_ylim(lo, hi + 0.04 * (hi - lo))
     ax.set_xlabel(x_label)
     ax.set_ylabel(f"{y_label}: smallest that breaks it")
-    ax.set_title(f"{name}: where {spec.property} breaks (bars: bracket [holds, breaks], "
-                 f"tolerance {spec.tolerance:g})", fontsize=9)
+    ax.set_title(f"{name}: where {spec.property} breaks\n(bars: the bracket [holds, breaks], "
+                 f"tolerance {spec.tolerance:g}; {spec.seeds} seeds, {spec.rule} breaking it)",
+                 fontsize=9)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc="best", framealpha=0.9)
     fig.tight_layout()
