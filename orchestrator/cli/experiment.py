@@ -21,7 +21,10 @@ def add_experiment(sub: Any) -> None:
         "write runs/<label>/ (trajectory, metrics, history.jsonl, check.json), results.csv "
         "(rewritten as each run finishes, so an interrupted sweep keeps what finished) and "
         "plots/<metric>.png. Progress (runs done, rate, ETA; a fleet run's steps) goes to "
-        "stderr: a bar on a terminal, a few plain lines otherwise. See configs/experiments/.")
+        "stderr: a bar on a terminal, a few plain lines otherwise. An experiment with a boundary: "
+        "section bisects a fault's magnitude per swept value instead (a tolerance map, "
+        "in-process: boundary.csv, probes.csv, boundary.png in runs/boundaries/<name>). See "
+        "configs/experiments/.")
     experiment.add_argument("file", type=Path, metavar="FILE", help="experiment YAML")
     experiment.add_argument("--set", dest="overrides", action="append", default=[],
                             metavar="KEY=VALUE",
