@@ -2,8 +2,9 @@
 
     python bench/delay_margin.py [--duration 120] [--max-state-ms 5000] [--workers 2]
 
-For each case (paper-4-agents, paper-10-agents, `fleet generate ring --robots 20` and
-`fleet generate grid --robots 16`, default degree 4) the measurement scenario is the case's
+For each case (paper-4-agents, paper-10-agents, `fleet generate ring --robots 20`,
+`fleet generate grid --robots 16` and `fleet generate ring --robots 40`, default degree 4: the
+last one is above the state-latency bound of docs/decisions.md D10) the measurement scenario is the case's
 robots, graph and gains with the obstacles removed, the reference held still at m(0) (so no
 tracking lag hides or mimics a failure) and the robots started in formation around m(0), each
 control point moved 1 cm in a fixed direction: the linear regime the derivation is about. The
@@ -16,9 +17,10 @@ only). The run is `engine.runner.simulate`, `fleet sim`'s engine.
 
 Fails to converge: the envelope (largest value per 5 s window) of the virtual agents' RMS
 deviation from their targets grows over the second half of the run (a least-squares slope of
-its logarithm above 0), and is above a fiftieth of the start offset at the end. The margin is the smallest latency, in
+its logarithm above 0), and is above `FLOOR_M` at the end. The margin is the smallest latency, in
 steps, that fails, bisected to one step; the state-link sweep first tries its largest latency
-and reports "none" if that converges.
+and reports "none" if that converges, except where the exact margin is short (ring-40): there
+every latency from 0 steps up is tried in turn.
 """
 
 from __future__ import annotations
@@ -49,6 +51,10 @@ START_OFFSET_M = (0.01, 0.05)
 """The start offsets [m]: the linear regime, and one where the heading's turn over the delay
 matters."""
 WINDOW_S = 5.0
+FLOOR_M = 1e-9
+"""A growing envelope counts only above this [m]: far above rounding noise (about 1e-14 m at
+metres), far below any start offset; an unstable mode excited only by the transient's remains
+can be this small after 120 s (ring-40 at 1 step of state latency: 6e-6 m)."""
 
 
 def cases() -> dict[str, Scenario]:
@@ -58,6 +64,7 @@ def cases() -> dict[str, Scenario]:
         "paper-10-agents": load_scenario(ROOT / "configs" / "paper-10-agents.yaml", []),
         "ring-20": parse_scenario(generate(GeneratorSpec("ring", 20)), "ring-20"),
         "grid-16": parse_scenario(generate(GeneratorSpec("grid", 16)), "grid-16"),
+        "ring-40": parse_scenario(generate(GeneratorSpec("ring", 40)), "ring-40"),
     }
 
 
@@ -108,20 +115,18 @@ def growth_per_s(s: Scenario) -> tuple[float, float]:
     return slope, float(envelope[-1])
 
 
-def fails(data: dict[str, Any], kind: str, steps: int, floor_m: float) -> bool:
+def fails(data: dict[str, Any], kind: str, steps: int) -> bool:
     slope, final = growth_per_s(with_latency(data, kind, steps))
-    return slope > 0.0 and final > floor_m
+    return slope > 0.0 and final > FLOOR_M
 
 
-def bisect_margin(data: dict[str, Any], kind: str, low: int, high: int, offset_m: float
-                  ) -> int | None:
+def bisect_margin(data: dict[str, Any], kind: str, low: int, high: int) -> int | None:
     """The smallest failing latency in (low, high] steps (low converges), None if high does."""
-    floor_m = offset_m / 50.0
-    if not fails(data, kind, high, floor_m):
+    if not fails(data, kind, high):
         return None
     while high - low > 1:
         middle = (low + high) // 2
-        if fails(data, kind, middle, floor_m):
+        if fails(data, kind, middle):
             high = middle
         else:
             low = middle
@@ -151,9 +156,14 @@ def measure(name: str, s: Scenario, duration: float, max_state_steps: int) -> Ro
     guess = cmd_exact or p.leader_steps[1]
     (small_m, large_m) = START_OFFSET_M
     small, large = measuring(s, duration, small_m), measuring(s, duration, large_m)
-    cmd_measured = bisect_margin(small, "cmd", guess // 2, 2 * guess, small_m)
-    cmd_large = bisect_margin(large, "cmd", guess // 4, 2 * guess, large_m)
-    state_measured = bisect_margin(small, "state", 0, max_state_steps, small_m)
+    cmd_measured = bisect_margin(small, "cmd", guess // 2, 2 * guess)
+    cmd_large = bisect_margin(large, "cmd", guess // 4, 2 * guess)
+    if state_exact is None:
+        state_measured = bisect_margin(small, "state", 0, max_state_steps)
+    else:                   # a short margin: the first failing latency, step by step
+        max_state_steps = state_exact + 2
+        state_measured = next((d for d in range(max_state_steps + 1)
+                               if fails(small, "state", d)), None)
     return Row(name, len(s.robots), p, cmd_exact, cmd_measured, cmd_large, state_exact,
                state_measured, max_state_steps, time.perf_counter() - start)
 
