@@ -41,7 +41,7 @@ equally old: Olfati-Saber & Murray's case)."""
 
 MODELS: tuple[DelayModel, ...] = ("state", "stale_velocity", "cmd")
 
-PREDICT_MAX_ROBOTS = 2000
+PREDICT_MAX_ROBOTS = 1000
 """`predict` takes dense eigenvalues of N x N matrices: up to this many robots."""
 
 UNSTABLE_TOLERANCE = 1e-9
@@ -279,7 +279,7 @@ class Prediction:
             return f"{seconds * 1000:.0f} ms ({seconds / self.dt:.0f} steps)"
         low, high = self.leader_steps
         state = ("stable at any latency" if self.state_latency_independent
-                 else "unstable within a step or two")
+                 else "expect it unstable within a step or two (exact: engine.theory)")
         relation = "<" if self.state_latency_independent else ">="
         return (f"delay margin (docs/decisions.md D10), latency on cmd links (own and "
                 f"neighbours' states delayed): tau* = pi/(2 k lambda_max(L)) = "
