@@ -21,6 +21,9 @@ its logarithm above 0), and is above `FLOOR_M` at the end. The margin is the sma
 steps, that fails, bisected to one step; the state-link sweep first tries its largest latency
 and reports "none" if that converges, except where the exact margin is short (ring-40): there
 every latency from 0 steps up is tried in turn.
+
+Prints the table of docs/results.md ("Delay margin: predicted and measured"); 395 s on 2
+workers with the machine's load at 3.5, 107 s for the first four cases on a quiet machine.
 """
 
 from __future__ import annotations

@@ -133,3 +133,28 @@ def test_prediction_of_the_4_agent_case() -> None:
     law = theory.LinearLaw.from_scenario(load_scenario(CONFIGS / "paper-4-agents.yaml", []))
     assert theory.discrete_margin_steps(law, "cmd", 256) == 63
     assert len(p.line().splitlines()) == 2
+
+
+def _delay_bench():
+    """bench/delay_margin.py as a module (its dataclass needs it in sys.modules)."""
+    import importlib.util
+    import sys
+    name = "bench_delay_margin"
+    if name in sys.modules:
+        return sys.modules[name]
+    path = CONFIGS.parent / "bench" / "delay_margin.py"
+    spec = importlib.util.spec_from_file_location(name, path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_simulated_4_agent_case_fails_at_the_predicted_command_latency() -> None:
+    """bench/delay_margin.py's measurement, two runs around the exact margin of 63 steps: the
+    in-process engine converges at 61 steps of command latency and diverges at 65."""
+    bench = _delay_bench()
+    data = bench.measuring(load_scenario(CONFIGS / "paper-4-agents.yaml", []), 120.0, 0.01)
+    assert not bench.fails(data, "cmd", 61)
+    assert bench.fails(data, "cmd", 65)
