@@ -92,10 +92,61 @@ def test_a_worker_without_the_output_folder_sends_the_run_back_whole(tmp_path) -
     spec = expand(exp)[3]
     local = run_experiment(exp, tmp_path / "local", workers=1, progress=False,
                            only=[spec.label])
-    job = (spec, str(tmp_path / "elsewhere"), "sim", exp.check, exp.metrics, False)
+    job = (spec, str(tmp_path / "elsewhere"), "sim", exp.check, exp.metrics, False,
+           exp.properties, None)        # the baseline made on the worker
     row, files = _run_spec_anywhere(job, str(tmp_path / "not-seen-by-the-worker"))
     assert files is not None and not (tmp_path / "elsewhere").exists()
     _unpack_run(tmp_path / "shipped" / spec.label, files)
     assert _untimed(row) == _untimed(local[0])
     assert _files(tmp_path / "shipped" / spec.label) == _files(
         tmp_path / "local" / "runs" / spec.label)
+
+
+SEARCH = f"""
+name: small-search
+base: {CONFIGS / "paper-4-agents.yaml"}
+engine: sim
+set: {{duration: 8}}
+search:
+  property: no_collision
+  runs: 6
+  seed: 3
+  optimizer: random
+  budget:
+    max_operations: 2
+    window: [1, 6]
+    robots: [r2, r3, r4]
+    models: {{latency: [0, 50], loss: [0, 0.3]}}
+"""
+
+
+def _tried(out) -> list[tuple[str, str]]:
+    """Every (schedule, robustness) tried; numbered as they finished, which two workers do in
+    no fixed order."""
+    with open(out / "search.csv", newline="") as f:
+        return sorted((row["schedule"], row["robustness"]) for row in csv.DictReader(f))
+
+
+def test_a_search_on_a_dask_cluster_tries_what_the_local_pool_tries(tmp_path) -> None:
+    """Uniform random draws the same schedules in the same order whoever runs them, and the
+    engine is deterministic: `fleet search --executor dask://...` gives the local pool's
+    search.csv, schedule for schedule."""
+    path = tmp_path / "search.yaml"
+    path.write_text(SEARCH)
+    argv = [sys.executable, "-m", "orchestrator.cli", "search", str(path), "--no-shrink",
+            "--quiet"]
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    local = subprocess.run(argv + ["--workers", "2", "--out", str(tmp_path / "local")],
+                           cwd=ROOT, capture_output=True, text=True, timeout=300, env=env)
+    assert local.returncode == 0, local.stderr
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster:
+        address = cluster.scheduler_address.replace("tcp://", "dask://")
+        remote = subprocess.run(argv + ["--executor", address, "--out", str(tmp_path / "dask")],
+                                cwd=ROOT, capture_output=True, text=True, timeout=300, env=env)
+    assert remote.returncode == 0, remote.stderr
+    tried = _tried(tmp_path / "local")
+    assert len(tried) == 6 and _tried(tmp_path / "dask") == tried
+    bad = subprocess.run(argv + ["--executor", "spark://x:1", "--out", str(tmp_path / "x")],
+                         cwd=ROOT, capture_output=True, text=True, timeout=60, env=env)
+    assert bad.returncode == 2 and "--executor" in bad.stderr, bad.stderr

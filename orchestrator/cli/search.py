@@ -28,6 +28,10 @@ def add_search(sub: Any) -> None:
     p.add_argument("--seed", type=int, default=None, help="the optimizer's seed")
     p.add_argument("--workers", type=int, default=1,
                    help="schedules run at a time in a local process pool (default 1)")
+    p.add_argument("--executor", default="local", metavar="local|dask://HOST:PORT",
+                   help="where the schedules run: a local pool of --workers, or a Dask "
+                        "cluster's workers (as fleet experiment's sweeps; every worker needs "
+                        "the project installed, 'formation-lab[cluster]')")
     p.add_argument("--out", type=Path, default=None,
                    help="output folder (default: runs/search/<name>)")
     p.add_argument("--resume", action="store_true",
@@ -71,11 +75,15 @@ def search(args: argparse.Namespace) -> int:
         print(f"fleet search: {setup.experiment.name}: break {cfg.property} in at most "
               f"{cfg.runs} runs ({cfg.optimizer}, seed {cfg.seed}, {args.workers} worker"
               f"{'s' if args.workers > 1 else ''})  ->  {out}", flush=True)
+    from orchestrator.cli.experiment import _executor_client
+    client = _executor_client(args.executor)
+    workers = min(args.workers, os.cpu_count() or 1) if client is None else \
+        max(1, sum(client.nthreads().values()))
     interrupt_on_signals()
     log = s.SearchLog(out / "search.csv", args.resume)
     started = time.monotonic()
     try:
-        with s.Runner(setup, min(args.workers, os.cpu_count() or 1)) as runner:
+        with s.Runner(setup, workers, client.get_executor() if client else None) as runner:
             result = s.search(setup, log, runner, progress=not args.quiet)
             if result.found is not None and cfg.shrink_runs > 0:
                 s.shrink_found(setup, log, runner, result, progress=not args.quiet)

@@ -200,19 +200,24 @@ def evaluate(job: tuple[dict[str, Any], str, CheckOptions, Baseline | None]
 
 @dataclass
 class Runner:
-    """Runs schedules of one setup, here (one worker) or in a process pool."""
+    """Runs schedules of one setup, here (one worker), in a local process pool, or on the
+    caller's executor (a Dask cluster's, `workers` at a time: its worker threads)."""
 
     setup: SearchSetup
     workers: int = 1
-    pool: ProcessPoolExecutor | None = field(default=None, repr=False)
+    pool: Any = field(default=None, repr=False)
+    """A ProcessPoolExecutor of our own, or the caller's executor (not ours to shut down)."""
+    external: bool = False
 
     def __enter__(self) -> "Runner":
-        if self.workers > 1:
+        if self.pool is not None:
+            self.external = True
+        elif self.workers > 1:
             self.pool = ProcessPoolExecutor(self.workers, mp_context=get_context("spawn"))
         return self
 
     def __exit__(self, *exc: object) -> None:
-        if self.pool is not None:
+        if self.pool is not None and not self.external:
             self.pool.shutdown(wait=exc[0] is None, cancel_futures=True)
 
     def job(self, schedule: Schedule) -> tuple[dict[str, Any], str, CheckOptions,
