@@ -12,8 +12,7 @@
 #   fleet search configs/search/search-10.yaml --optimizer random
 #   python bench/search.py --seeds 5 --runs 300                       # guided against random
 #
-# An experiment file with a search: section, kept in configs/search/ while `fleet experiment`
-# and `fleet check` refuse the key (load_experiment's known keys do not list it yet); the
+# An experiment file with a search: section (configs/search/ holds the search files); the
 # counterexample.yaml a search writes has no search: section and runs with fleet experiment.
 name: search-10
 base: ../paper-10-agents.yaml
