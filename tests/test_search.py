@@ -38,6 +38,9 @@ BUDGET = {"max_operations": 3, "window": [2, 10], "robots": ["r2", "r3", "r4"],
     ({"robots": []}, "budget.robots", "allows nothing"),
     ({"robots": ["r9"]}, "budget.robots[0]", "not a robot"),
     ({"tries": 3}, "budget.tries", "unknown key"),
+    ({"links": [["r2", "r2"]]}, "budget.links[0]", "two different robots"),
+    ({"links": [["r2", "r9"]]}, "budget.links[0]", "two different robots"),
+    ({"links": "r2>r3"}, "budget.links", "pairs"),
 ])
 def test_budget_errors_name_the_key(change, key, words) -> None:
     with pytest.raises(BudgetError) as err:
@@ -95,6 +98,25 @@ def test_encoding_round_trips_to_a_loadable_experiment(tmp_path) -> None:
     s = parse_scenario(spec.scenario)
     assert [f.model for f in s.faults] == ["loss", "partition"]
     assert [(e.action, e.robot) for e in s.process_events] == [("freeze", "r3"), ("thaw", "r3")]
+
+
+def test_a_link_target_faults_the_messages_of_one_link_only(tmp_path) -> None:
+    """`budget.links`: a network fault on r3 -> r4 alone (senders and receivers), round trip
+    through the encoding and a loadable scenario; a model that does not act on links between
+    robots (a process fault, a partition, a sensing fault) drawn with a link is left out."""
+    setup = load_search(_search_file(tmp_path, {"property": "no_collision", "budget": {
+        **BUDGET, "links": [["r3", "r4"]]}}))
+    budget = setup.config.budget
+    assert "r3>r4" in budget.targets
+    schedule = (FaultOp("latency", 2.5, 6.0, 400.0, ("r3>r4",)),)
+    back = decode(encode(schedule, budget), budget)
+    assert [(op.model, op.targets) for op in back] == [("latency", ("r3>r4",))]
+    (fault,) = parse_scenario(scenario_of(setup, back)).faults
+    assert (fault.senders, fault.receivers) == (("r3",), ("r4",))
+    for model in ("freeze", "partition", "sensor_noise"):
+        params = encode(schedule, budget)
+        params["s0.model"] = model
+        assert decode(params, budget) == (), model
 
 
 def test_decode_keeps_process_faults_feasible() -> None:

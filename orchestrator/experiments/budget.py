@@ -123,6 +123,9 @@ class Budget:
     """Whether a network fault may target every robot at once (`*`)."""
     min_length: float = 0.5
     """The shortest window [s] (the shrinker shortens no further)."""
+    links: tuple[str, ...] = ()
+    """Directed links a network fault may target alone, each `SENDER>RECEIVER` (the messages
+    SENDER sends RECEIVER: its state, or for `cmd` kinds its commands)."""
 
     def range_of(self, model: str) -> tuple[float, float]:
         for name, low, high in self.models:
@@ -132,7 +135,22 @@ class Budget:
 
     @property
     def targets(self) -> tuple[str, ...]:
-        return ((ALL,) if self.all_robots else ()) + self.robots
+        return ((ALL,) if self.all_robots else ()) + self.robots + self.links
+
+
+LINK = ">"
+"""What joins a link target's sender and receiver (`r3>r5`)."""
+
+
+def is_link(target: str) -> bool:
+    return LINK in target
+
+
+def on_links(model: str) -> bool:
+    """Whether a model acts on the messages between two robots (a link target means something
+    to it): not a process fault, a partition (of groups) or a sensing fault (the world's)."""
+    return not MODELS[model].process and model not in ("partition", "sensing_loss",
+                                                        "sensor_noise")
 
 
 def parse_budget(data: Any, robots: list[str], duration: float) -> Budget:
@@ -140,7 +158,8 @@ def parse_budget(data: Any, robots: list[str], duration: float) -> Budget:
     a BudgetError naming the key for anything it cannot use."""
     if not isinstance(data, dict):
         raise BudgetError("budget", "expected a mapping (models, max_operations, window, ...)")
-    known = {"models", "max_operations", "window", "robots", "all_robots", "min_length"}
+    known = {"models", "max_operations", "window", "robots", "all_robots", "min_length",
+             "links"}
     for key in data:
         if key not in known:
             raise BudgetError(f"budget.{key}", f"unknown key (known: {', '.join(sorted(known))})")
@@ -172,7 +191,23 @@ def parse_budget(data: Any, robots: list[str], duration: float) -> Budget:
     all_robots = data.get("all_robots", True)
     if not isinstance(all_robots, bool):
         raise BudgetError("budget.all_robots", f"must be true or false, got {all_robots!r}")
-    return Budget(models, k, t_a, t_b, tuple(chosen), all_robots, float(min_length))
+    return Budget(models, k, t_a, t_b, tuple(chosen), all_robots, float(min_length),
+                  _links(data.get("links", []), robots))
+
+
+def _links(data: Any, robots: list[str]) -> tuple[str, ...]:
+    """`budget.links`: [[SENDER, RECEIVER], ...], two different robots of the scenario."""
+    if not isinstance(data, list):
+        raise BudgetError("budget.links", f"expected a list of [sender, receiver] pairs, got "
+                          f"{data!r}")
+    out = []
+    for i, pair in enumerate(data):
+        if not (isinstance(pair, list) and len(pair) == 2 and all(r in robots for r in pair)
+                and pair[0] != pair[1]):
+            raise BudgetError(f"budget.links[{i}]", f"expected [sender, receiver], two "
+                              f"different robots of the scenario, got {pair!r}")
+        out.append(f"{pair[0]}{LINK}{pair[1]}")
+    return tuple(out)
 
 
 def _number(v: Any) -> bool:
@@ -234,6 +269,9 @@ def as_experiment_entries(schedule: Schedule, robots: list[str]
         if op.model == "partition":
             rest = [r for r in robots if r not in op.targets]
             entry["groups"] = [list(op.targets), rest] if rest else [[r] for r in op.targets]
+        elif len(op.targets) == 1 and is_link(op.targets[0]):
+            sender, receiver = op.targets[0].split(LINK)
+            entry["senders"], entry["receivers"] = [sender], [receiver]
         else:
             entry["receivers"] = list(op.targets)
         faults.append({**entry, **window})
@@ -288,8 +326,9 @@ def search_space(budget: Budget) -> dict[str, Any]:
 def decode(params: dict[str, Any], budget: Budget) -> Schedule:
     """The schedule a point of the encoding stands for: the enabled slots, each window cut at
     t_b, each magnitude mapped onto its model's range of the budget; a process operation that
-    targets `*` is left out (a process fault hits one robot), as is one that overlaps an
-    earlier process operation on its robot (`feasible`)."""
+    targets `*` is left out (a process fault hits one robot), and so is a link target of a
+    model that does not act on the links between robots (`on_links`), as is one that overlaps
+    an earlier process operation on its robot (`feasible`)."""
     ops = []
     for i in range(budget.max_operations):
         if not params[f"s{i}.enabled"]:
@@ -297,7 +336,7 @@ def decode(params: dict[str, Any], budget: Budget) -> Schedule:
         name = params[f"s{i}.model"]
         model = MODELS[name]
         target = params[f"s{i}.target"]
-        if model.process and target == ALL:
+        if (model.process and target == ALL) or (is_link(target) and not on_links(name)):
             continue
         start = float(params[f"s{i}.start"])
         stop = min(budget.t_b, start + float(params[f"s{i}.length"]))
