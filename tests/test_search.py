@@ -186,6 +186,10 @@ def test_a_small_search_breaks_and_its_counterexample_reruns(tmp_path, optimizer
     assert float(search_rows[-1]["robustness"]) < 0
     assert all(float(r["robustness"]) >= 0 for r in search_rows[:-1])
     assert (out / "search.png").stat().st_size > 0
+    folder = next((out / "counterexample" / "runs").iterdir())  # its run, as fleet sim leaves one
+    assert (folder / "recording.rrd").stat().st_size > 0
+    assert {p.name for p in (folder / "figures").iterdir()} >= {"trajectories.png",
+                                                                 "velocities.png"}
     # the counterexample reruns with fleet experiment and breaks the same property
     again = subprocess.run([sys.executable, "-m", "orchestrator.cli", "experiment",
                             str(out / "counterexample.yaml"), "--out", str(tmp_path / "again"),

@@ -499,13 +499,20 @@ def write_counterexample(setup: SearchSetup, schedule: Schedule, out: Path,
 
 
 def rerun_counterexample(path: Path, out: Path, name: str) -> tuple[Path, bool | None]:
-    """Run counterexample.yaml as `fleet experiment` does, into `out`; (its run folder,
-    whether the property failed there: None if the checker did not judge it)."""
+    """Run counterexample.yaml as `fleet experiment` does, into `out`, and give its run
+    folder a Rerun recording and the paper-style figures, as `fleet sim` would (what a
+    researcher opens first); (the run folder, whether the property failed there: None if the
+    checker did not judge it)."""
     from orchestrator.experiments.experiment import run_experiment
+    from orchestrator.outputs.results import read_run, write_figures_files, write_recording_file
     exp = load_experiment(path)
     rows = run_experiment(exp, out, workers=1, engine="sim", progress=False)
     verdict = rows[0].get(f"check.{name}")
-    return out / "runs" / rows[0]["label"], (None if verdict == "n/a" else verdict is False)
+    folder = out / "runs" / rows[0]["label"]
+    s, arrays = read_run(folder)
+    write_recording_file(folder / "recording.rrd", s, arrays, f"counterexample-{exp.name}")
+    write_figures_files(s, arrays, folder / "figures")
+    return folder, (None if verdict == "n/a" else verdict is False)
 
 
 def best_curve(rows: list[dict[str, Any]]) -> list[float]:
