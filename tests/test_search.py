@@ -236,8 +236,8 @@ def test_resume_goes_on_from_search_csv(tmp_path) -> None:
     assert first.returncode == 0, first.stderr
     with open(out / "search.csv", newline="") as f:
         before = list(csv.DictReader(f))
-    if float(before[-1]["robustness"]) < 0:
-        pytest.skip("broken in the first two runs: nothing to resume")
+    # seed 1's first two schedules hold (the engine is deterministic): something to resume
+    assert all(float(row["robustness"]) >= 0 for row in before), before
     assert "no counterexample in 2 runs" in first.stdout
     again = subprocess.run(argv + ["--resume"], cwd=ROOT, capture_output=True, text=True,
                            timeout=120)
