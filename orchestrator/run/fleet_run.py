@@ -204,6 +204,7 @@ class FleetRun:
             self.stopper = stopper_for(self.s, self.run, o.bodies, o.realtime)  # first: discovery
             inbox.world.on_gone = self.stopper.stop
             self._spawn(endpoint, scenario_path)
+            inbox.world.follow()
             inbox.wait_ready({keys.WORLD, *self.s.robot_ids} |
                              ({keys.DASHBOARD} if o.dashboard else set()), self.start_timeout)
             self.stopper.wait_matched()

@@ -13,8 +13,10 @@ answering) `on_gone` is called: the robots over ROS 2 are stopped (`ros2_stop`).
 
 from __future__ import annotations
 
+import threading
 import time
 from collections.abc import Callable
+from typing import Any
 
 from orchestrator.run.processes import ProcessHandle
 
@@ -35,6 +37,7 @@ class WorldWatch:
         self.ended = False
         """It reported the end of the run (done or error): its leaving is no news."""
         self.gone = False
+        self._lock = threading.Lock()
 
     def token(self, alive: bool) -> None:
         """The world's alive token came (True) or went."""
@@ -42,10 +45,26 @@ class WorldWatch:
         if not alive and not self.ended:
             self._gone()
 
+    def follow(self) -> None:
+        """Once the world is spawned on this machine: a thread that waits on its process and
+        calls `on_gone` the moment it exits. The token's loss and the orchestrator's next look
+        can come late on a busy machine (0.9 s once), and a killed world's robots drive on
+        until someone stops them."""
+        popen = getattr(self.process(), "popen", None)
+        if popen is not None:
+            threading.Thread(target=self._await_exit, args=(popen,), name="world-exit",
+                             daemon=True).start()
+
+    def _await_exit(self, popen: Any) -> None:
+        popen.wait()
+        self._gone()
+
     def _gone(self) -> None:
-        if not self.gone:
+        with self._lock:            # once, from whichever thread learns it first
+            if self.gone:
+                return
             self.gone = True
-            self.on_gone()
+        self.on_gone()
 
     def silence(self) -> str | None:
         """Why the world no longer answers though its process is there, said as the run's
