@@ -74,6 +74,18 @@ def write_text(path: str | Path, text: str) -> Path:
     return atomic_write(path, lambda tmp: tmp.write_text(text))
 
 
+def write_csv(rows: list[dict[str, Any]], path: str | Path) -> Path:
+    """A table of dict rows, its columns every key in order of first appearance, written
+    whole or not at all (a reader never sees half a table)."""
+    import csv
+    import io
+    text = io.StringIO()
+    writer = csv.DictWriter(text, list(dict.fromkeys(k for row in rows for k in row)))
+    writer.writeheader()
+    writer.writerows(rows)
+    return write_text(path, text.getvalue())
+
+
 def write_json(path: str | Path, body: Any) -> Path:
     return write_text(path, json.dumps(body, indent=2) + "\n")
 

@@ -36,7 +36,6 @@ from __future__ import annotations
 
 import csv
 import dataclasses
-import io
 import itertools
 import math
 import time
@@ -51,7 +50,7 @@ from orchestrator.experiments.baseline import Baseline, baseline_key, fault_free
 from orchestrator.experiments.boundary_spec import BoundarySpec
 from orchestrator.experiments.checker import CheckOptions
 from orchestrator.experiments.experiment import Experiment, RunSpec, expand, load_experiment
-from protocol.atomic_files import write_text
+from protocol.atomic_files import write_csv
 from protocol.scenario.errors import ScenarioError
 from protocol.scenario.parse import parse_scenario
 
@@ -261,12 +260,7 @@ def boundary_rows(result: BoundaryResult) -> list[dict[str, Any]]:
 
 
 def _csv(rows: list[dict[str, Any]], path: Path) -> None:
-    columns = list(dict.fromkeys(k for row in rows for k in row))
-    text = io.StringIO()
-    writer = csv.DictWriter(text, columns)
-    writer.writeheader()
-    writer.writerows(rows)
-    write_text(path, text.getvalue())
+    write_csv(rows, path)
 
 
 def boundary_text(result: BoundaryResult) -> str:

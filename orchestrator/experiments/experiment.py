@@ -42,7 +42,6 @@ import csv
 import difflib
 import fnmatch
 import hashlib
-import io
 import itertools
 import json
 import re
@@ -70,7 +69,7 @@ from protocol.scenario.errors import ScenarioError, shown
 from protocol.scenario.parse import parse_scenario
 from protocol.scenario.serialise import scenario_to_dict
 from protocol.scenario.spec import Scenario
-from protocol.atomic_files import write_text
+from protocol.atomic_files import write_csv, write_text
 from protocol.scenario.loading import apply_override, load_scenario, read_yaml, yaml_problem
 
 DEFAULT_METRICS = ("final_formation_spread", "leader_tracking_error_final", "min_clearance",
@@ -702,12 +701,7 @@ def _previous_run_s(table: Path) -> dict[str, float | None]:
 
 def write_table(rows: list[dict[str, Any]], path: Path) -> None:
     """results.csv, written whole or not at all (a reader never sees half a table)."""
-    columns = list(dict.fromkeys(k for row in rows for k in row))
-    text = io.StringIO()
-    writer = csv.DictWriter(text, columns)
-    writer.writeheader()
-    writer.writerows(rows)
-    write_text(path, text.getvalue())
+    write_csv(rows, path)
 
 
 METRIC_LABELS: dict[str, tuple[str, str]] = {

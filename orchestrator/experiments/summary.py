@@ -19,12 +19,10 @@ prints.
 
 from __future__ import annotations
 
-import csv
-import io
 from pathlib import Path
 from typing import Any, Protocol
 
-from protocol.atomic_files import write_text
+from protocol.atomic_files import write_csv
 
 
 class Experiment(Protocol):
@@ -86,12 +84,7 @@ def summarise(exp: Experiment, rows: list[dict[str, Any]]) -> list[dict[str, Any
 
 
 def write_summary(summary: list[dict[str, Any]], path: Path) -> None:
-    columns = list(dict.fromkeys(k for row in summary for k in row))
-    text = io.StringIO()
-    writer = csv.DictWriter(text, columns)
-    writer.writeheader()
-    writer.writerows(summary)
-    write_text(path, text.getvalue())
+    write_csv(summary, path)
 
 
 def _rate(line: dict[str, Any], name: str) -> str:
