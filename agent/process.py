@@ -32,9 +32,9 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 
-from agent import control_law as law
+from model import law
 from agent.clock import LockstepRobotClock, RealtimeRobotClock
-from agent.reference import evaluate as reference_at
+from model.reference import evaluate as reference_at
 from agent.link_health import LinkHealth
 from agent.thaw import ThawWatch
 from faults.base import Link
@@ -92,6 +92,8 @@ class Agent:
         self.transport = transport
         self.clock = clock
         self.gains = law.LawParams.from_scenario(s).as_gains()
+        self.law = law.load_law(s.controller.law)     # `model.law`: plain Python here
+        self.sessions = 0       # new sessions opened after thaws (`keys.rejoined`)
         spec = s.robots[s.index_of(robot_id)]
         self.offset = spec.z
         self.is_leader = robot_id == s.leader
@@ -195,9 +197,10 @@ class Agent:
             self.alive.add(who)
             self.departed.discard(who)
             return
-        if self.is_departure(who) and (self.transport.token_alive(item.key) if item.back is None
-                                       else item.back):
-            return          # the token of an old session of a neighbour that is back
+        if self.asks_before_believing(who) and (
+                self.transport.token_alive(item.key) if item.back is None else item.back):
+            return          # the token of an old session of a neighbour that is back, or a
+            # drop seen by this robot's new session (after a thaw) of a token still up
         self.alive.discard(who)
         if who in (keys.WORLD, keys.ORCHESTRATOR):
             raise Stop(f"{who} went away")
@@ -207,6 +210,14 @@ class Agent:
     def is_departure(self, who: str) -> bool:
         """Whether the token of `who` going means a neighbour left in the middle of a step."""
         return who in self.slot and self.clock.watches_departures
+
+    def asks_before_believing(self, who: str) -> bool:
+        """Whether a drop of `who`'s token is checked with Zenoh before it is acted on: a
+        neighbour's (its old session's token may go after its new one came), and the world's
+        and the orchestrator's, which end this robot: a thawed robot's new session was seen
+        to report the world's token dropped just after its rejoin while it was up (a lockstep
+        run then stalled on the robot that left)."""
+        return who in (keys.WORLD, keys.ORCHESTRATOR) or self.is_departure(who)
 
     def receive_sense(self, item: Sample) -> None:
         msg = self.transport.decode(item, Sense, keys.WORLD)
@@ -350,7 +361,7 @@ class Agent:
         m, m_dot = reference_at(self.scenario.reference, sense.step * self.scenario.dt)
         ox, oy = law.reading_to_world(reading.obstacle[0], reading.obstacle[1], c, s)
         nbr = inputs.states
-        out = law.robot_command(
+        out = self.law(
             law.Own(ax, ay, ax - self.offset[0], ay - self.offset[1], c, s),
             law.Neighbours([st.alpha_v[0] for st in nbr], [st.alpha_v[1] for st in nbr],
                            [vel[0] for vel in inputs.velocities],
@@ -455,6 +466,8 @@ def rejoin_after_thaw(agent: Agent, reopen: Callable[[], Transport], timeout: fl
     agent.stage.restart()
     agent.synced = False
     wait_until_started(agent, timeout, join=True)
+    agent.sessions += 1
+    agent.transport.declare_token(keys.rejoined(agent.run, agent.id, agent.sessions))
     unseen = ", ".join(sorted(set(agent.nbr_ids) - agent.alive)) or "none"
     print(f"{agent.id}: ready again after {time.monotonic() - began:.2f} s "
           f"(neighbours not seen: {unseen})", flush=True)
@@ -523,7 +536,7 @@ def turn_where_delivered(agent: Agent) -> None:
             wait = agent.clock.wait_s(agent)
             change = agent.transport.poll(min(wait, THAW_CHECK_S))  # liveliness stays in the inbox
             if isinstance(change, LivelinessChange):
-                if not change.alive and agent.is_departure(keys.last_chunk(change.key)):
+                if not change.alive and agent.asks_before_believing(keys.last_chunk(change.key)):
                     # asked here, not in the handler: the reply comes through the
                     # network thread, which may be waiting for the handler's lock
                     change = replace(change, back=agent.transport.token_alive(change.key))

@@ -48,7 +48,7 @@ from protocol.scenario.loading import load_scenario  # noqa: E402
 from protocol.scenario.parse import parse_scenario  # noqa: E402
 from protocol.scenario.serialise import scenario_to_dict  # noqa: E402
 from protocol.scenario.spec import Scenario  # noqa: E402
-from agent.reference import evaluate as reference_at  # noqa: E402
+from model.reference import evaluate as reference_at  # noqa: E402
 
 START_OFFSET_M = (0.01, 0.05)
 """The start offsets [m]: the linear regime, and one where the heading's turn over the delay

@@ -29,7 +29,7 @@ from engine.runner import simulate  # noqa: E402
 from protocol.scenario.spec import Scenario  # noqa: E402
 from protocol.scenario.loading import load_scenario  # noqa: E402
 from engine.metrics import contact_events  # noqa: E402
-from world.sensing import ObstacleField, polygon_nearest  # noqa: E402
+from model.sensing import ObstacleField, polygon_nearest  # noqa: E402
 
 SLOW_POLYGONS = ("reference.line_duration=70", "reference.sine_duration=40", "duration=130")
 

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from protocol.scenario.spec import MetricsSpec, Scenario
-from world.sensing import ObstacleField
+from model.sensing import ObstacleField
 
 OMEGA_DT_WARNING = 0.5
 """|omega| dt above this [rad per step] means the control-point law is outrunning the sampling
@@ -52,8 +52,8 @@ def contact_events(s: Scenario, pose: np.ndarray, continues: bool = False) -> np
     N + C + polygon p: circles, then polygons) along poses [T,N,3], sorted: a pair of bodies,
     or a body and an obstacle, going from apart to touching. Step by step on a grid, O(T N)
     time and O(N) memory. With `continues`, row 0 is only the step before (see
-    `world.compiled.contact_onsets`)."""
-    from world import compiled      # numba: imported when a trajectory is measured
+    `model.compiled.contact_onsets`)."""
+    from model import compiled      # numba: imported when a trajectory is measured
 
     field = ObstacleField.from_scenario(s)
     events = compiled.contact_onsets(

@@ -10,7 +10,7 @@ t_k = k dt follows the lockstep protocol of the fleet:
 3. world: takes each robot's delivered command (the loss policy's for a lost one), saturates
    it, records it as applied and integrates every unicycle exactly over dt.
 
-The per-robot functions (`agent.control_law`, `compiled.sensing.nearest_obstacle`,
+The per-robot functions (`model.law`, `compiled.sensing.nearest_obstacle`,
 `compiled.kinematics`) are compiled here with numba from the very source the robot and world
 processes run as Python, so both evaluate the same IEEE operations in the same order. Arrays
 recorded at step k describe the state before integration; a run of T steps records T rows.
@@ -18,17 +18,23 @@ recorded at step k describe the state before integration; a run of T steps recor
 
 from __future__ import annotations
 
+import functools
 import hashlib
+import inspect
 import math
+import re
 import time
+import types
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
+from typing import Any, NamedTuple
 
 import numpy as np
 
-from agent import control_law as law
-from agent.reference import evaluate as reference_at
+from model import law
+from model.reference import evaluate as reference_at
 from faults.base import Link
 from faults.schedule import DeliveryTracker, VelocityHistory
 from faults.sensor import faulty_reading
@@ -36,6 +42,7 @@ from engine import kernel_records
 from engine.kernel_records import (CalmInputs, Carry, History, Measured, RunRows, Settings,
                                    StepInputs, StepOutputs, Team)
 from engine.metrics import RunningMetrics
+from protocol.scenario.errors import ScenarioError
 from protocol.scenario.spec import Scenario
 from protocol.rules import control_point as rules_control_point
 from protocol.rules import commands as rules_commands
@@ -45,15 +52,14 @@ from protocol.rules.sizes import fault_schedule
 from protocol.rules.membership import (LossPolicy, Membership, events_by_step, is_leaving,
                                        keeps_memory, unsent_links)
 from protocol.rules.trajectory import ROW_KEYS, trajectory_arrays
-from world import compiled
-from world import contacts, kinematics, neighbours, sensing
+from model import compiled
+from model import contacts, kinematics, neighbours, sensing
 
 # Compiled once and cached on disk. numba keys a cached function on its own source file and
 # bytecode only, so the kernels below, which call these leaves, also close over a fingerprint of
 # the leaves' source: editing the law invalidates the cached kernels instead of running stale code.
 _control_point = compiled.jit(law.control_point)
 _reading_to_world = compiled.jit(law.reading_to_world)
-_robot_command = compiled.jit(law.robot_command)
 _settled = compiled.jit(rules_exchange.settled)
 _delivered = compiled.jit(rules_commands.delivered)
 
@@ -134,15 +140,20 @@ _KERNEL_SOURCES = tuple(Path(module.__file__) for module in (law, sensing, kinem
 """The source files the kernels are compiled from (this module's own aside)."""
 
 
-def _leaf_fingerprint() -> int:
+def _leaf_fingerprint(robot_command: law.Law) -> int:
+    """The leaves' sources and the law's (its file and name): a change to any recompiles."""
     digest = hashlib.sha256()
-    for source in _KERNEL_SOURCES:
+    for source in (*_KERNEL_SOURCES, _law_source(robot_command)):
         digest.update(source.read_bytes())
+    digest.update(f"{robot_command.__module__}:{robot_command.__qualname__}".encode())
     return int.from_bytes(digest.digest()[:7], "little") | 1    # never 0
 
 
+def _law_source(robot_command: law.Law) -> Path:
+    return Path(inspect.getsourcefile(robot_command) or __file__)
+
+
 def _build_agents_step(fingerprint: int):
-    @compiled.jit
     def agents_step(team, settings, seen, step, history, nbr_velocity, out):
         """Every agent's law for one round. Neighbours' states are this step's positions and
         `nbr_velocity`; under faults, the held messages named by `step.src_state` (step per
@@ -218,7 +229,6 @@ def _build_agents_step(fingerprint: int):
 
 
 def _build_step_body(fingerprint: int):
-    @compiled.jit
     def step_body(team, field, settings, step, history, out):
         """One lockstep step of the whole fleet; returns the exchange rounds used. Takes the
         records of `engine.kernel_records` and `field`, `ObstacleField.arrays()`. The
@@ -293,7 +303,6 @@ def _build_step_body(fingerprint: int):
 
 
 def _build_fleet_step(fingerprint: int):
-    @compiled.jit
     def fleet_step(team_fields, field, settings_fields, step_fields, history_fields,
                    out_fields):
         """One step (`step_body`), its records as plain tuples (`engine.kernel_records`),
@@ -308,7 +317,6 @@ def _build_fleet_step(fingerprint: int):
 
 
 def _build_fleet_steps(fingerprint: int):
-    @compiled.jit
     def fleet_steps(team_fields, field, settings_fields, calm_fields, rows_fields, carry_fields,
                     first, end, first_slot):
         """Steps first..end-1 (`step_body`), in rows first_slot.. of `rows`, for a run whose
@@ -347,12 +355,77 @@ def _build_fleet_steps(fingerprint: int):
     return fleet_steps
 
 
-# The kernels call each other through these module globals: a compiled function held in a
-# closure cell would change the cache key in every process.
-_AGENTS_STEP = _build_agents_step(_leaf_fingerprint())
-_STEP_BODY = _build_step_body(_leaf_fingerprint())
-_fleet_step = _build_fleet_step(_leaf_fingerprint())
-_fleet_steps = _build_fleet_steps(_leaf_fingerprint())
+class Kernels(NamedTuple):
+    """The engine's compiled steps around one law."""
+
+    fleet_step: Callable[..., int]
+    fleet_steps: Callable[..., None]
+    sources: tuple[Path, ...]
+    """What they are compiled from (`compiled.compiling_notice`)."""
+
+
+@functools.cache
+def kernels_for(law_spec: str) -> Kernels:
+    """The kernels around the law `law_spec` names (`controller.law`), built once a process.
+    They call the law and each other through globals (a compiled function held in a closure
+    cell would change the cache key in every process): each law's kernels get a namespace of
+    their own, this module's globals with the law's compiled function, and a fingerprint of
+    the law in their closure, which keys numba's cache per law."""
+    robot_command = law.load_law(law_spec)
+    fingerprint = _leaf_fingerprint(robot_command)
+    namespace = dict(globals())
+    namespace["_robot_command"] = _compiled_law(law_spec, robot_command)
+    tag = _law_tag(law_spec)
+
+    def build(builder: Callable[[int], Any]) -> Any:
+        kernel = types.FunctionType(builder.__code__, namespace, builder.__name__)(fingerprint)
+        return compiled.jit(_renamed(kernel, f"{kernel.__name__}_{tag}"))
+
+    namespace["_AGENTS_STEP"] = build(_build_agents_step)
+    namespace["_STEP_BODY"] = build(_build_step_body)
+    return Kernels(build(_build_fleet_step), build(_build_fleet_steps),
+                   (*_KERNEL_SOURCES, _law_source(robot_command), Path(__file__)))
+
+
+def _law_tag(law_spec: str) -> str:
+    """A name part of the law's own: each law's kernels are compiled under names of their own.
+    numba names a compiled function by its qualified name and a counter of the process that
+    compiled it, so the same-named kernels of two laws, loaded from the disk cache into one
+    process, could share a symbol and one law's step run the other's (it did, in a test)."""
+    return re.sub(r"\W", "_", law_spec)
+
+
+def _renamed(function: Callable[..., Any], name: str) -> Callable[..., Any]:
+    """A copy of `function` under another name (its code, globals and closure unchanged)."""
+    copy = types.FunctionType(function.__code__, function.__globals__, name,
+                              function.__defaults__, function.__closure__)
+    copy.__qualname__ = name
+    copy.__module__ = function.__module__
+    return copy
+
+
+def _compiled_law(law_spec: str, robot_command: law.Law) -> Any:
+    """The law compiled with numba, tried once on the types the kernel gives it: a law numba
+    cannot compile, or that returns anything but 7 values, is refused here, naming
+    `controller.law`, rather than deep inside a kernel's compilation."""
+    compiled_law = compiled.jit(_renamed(robot_command, f"law_{_law_tag(law_spec)}"))
+    none = np.zeros(1)
+    try:
+        with compiled.compiling_notice((_law_source(robot_command),)):
+            out = compiled_law(law.Own(0.0, 0.0, 0.0, 0.0, 1.0, 0.0),
+                               law.Neighbours(none, none, none, none, none, np.int64(0)),
+                               law.Reference(np.bool_(True), 0.0, 0.0, 0.0, 0.0),
+                               law.Reading(0.0, 0.0, np.bool_(False), 0.0, np.bool_(False)),
+                               0.0, law.Gains(1.0, 1.0, 1.0, 0.1, 0.1, False, False))
+    except Exception as why:    # noqa: BLE001 (numba's errors, whatever the law does)
+        reason = next((line.strip() for line in str(why).splitlines() if line.strip()),
+                      type(why).__name__)
+        raise ScenarioError("controller.law", f"{law_spec} does not compile with numba "
+                            f"(`fleet sim` runs it compiled): {reason}") from None
+    if not isinstance(out, tuple) or len(out) != 7:
+        raise ScenarioError("controller.law", f"{law_spec} returns {out!r}, not the 7 values "
+                            "(alpha_dot_x, alpha_dot_y, v, omega, tau, h, wanted)")
+    return compiled_law
 
 
 class FaultSources:
@@ -544,6 +617,7 @@ class _Stepper:
         n = len(s.robots)
         self.s, self.sources, self.rows = s, sources, rows
         team, settings = _team_and_settings(s, sources.table, brute_force, sources.active)
+        self.kernels = kernels_for(s.controller.law)
         # the kernel's records as plain tuples (`engine.kernel_records`)
         self.team, self.settings = tuple(team), tuple(settings)
         self.history = tuple(rows.history)
@@ -577,7 +651,7 @@ class _Stepper:
         inputs = StepInputs(pose, alpha_dot_prev, tau, rows.reference[k], rows.reference_dot[k],
                             use_sensed, *sensed, belief_pose, live, hold, src_state,
                             src_velocity, src_cmd)
-        rounds = _fleet_step(self.team, self.field_arrays, self.settings, tuple(inputs),
+        rounds = self.kernels.fleet_step(self.team, self.field_arrays, self.settings, tuple(inputs),
                              self.history, tuple(out))
         sources.applied(k, src_cmd, rows.cmd)
         return rounds
@@ -594,7 +668,7 @@ class _Stepper:
         none_state, none_velocity, none_cmd = self.sources.none
         calm = CalmInputs(*self.no_sensed, np.ones(n, dtype=bool), np.zeros((n, 2)),
                           none_state, none_velocity, none_cmd)
-        _fleet_steps(self.team, self.field_arrays, self.settings, tuple(calm),
+        self.kernels.fleet_steps(self.team, self.field_arrays, self.settings, tuple(calm),
                      tuple(self.rows.run_rows()), tuple(carry), first, end, first_slot)
 
     def _sensing(self, k: int, slot: int, pose: np.ndarray
@@ -658,7 +732,7 @@ def simulate(s: Scenario, brute_force_sensing: bool = False, record_every: int =
     alpha_dot_prev = np.zeros((n, 2))
     tau = np.zeros(n)
     calm = stepper.calm and not stepwise
-    with compiled.compiling_notice((*_KERNEL_SOURCES, Path(__file__))):
+    with compiled.compiling_notice(stepper.kernels.sources):
         # Compile (or load) the kernels on a throw-away step so the timing below is stepping
         # only (runs with faults or a range finder cannot: a step changes their state).
         started = time.perf_counter()

@@ -4,7 +4,7 @@ Pure functions of a `Scenario` (no run, no I/O): the weighted Laplacian L of the
 graph, the grounded Laplacian L + diag(gamma/k at the leader) (the leader is pinned to m(t)
 with gain gamma), their largest eigenvalue, the continuous-time margin
 tau* = pi / (2 k lambda_max) of Olfati-Saber & Murray (2004) for x' = -k L x(t - tau), and the
-exact discrete-time margin, in steps, of the law as `agent.control_law` runs it.
+exact discrete-time margin, in steps, of the law as `model.law` runs it.
 
 The linearised law (docs/decisions.md D10). Away from obstacles (h = 0) the law is linear in the
 virtual agents, and x and y obey the same scalar equations, so one coordinate per robot is

@@ -70,7 +70,7 @@ def test_metrics_against_a_hand_built_trajectory() -> None:
     assert m["max_omega_dt"] == pytest.approx(0.7 * s.dt)
 
 
-PROJECT = ("faults", "protocol", "agent", "world", "engine", "orchestrator", "bench")
+PROJECT = ("faults", "protocol", "model", "agent", "world", "engine", "orchestrator", "bench")
 """The project's top-level code folders."""
 
 
@@ -78,7 +78,10 @@ def _imports(package: str) -> set[str]:
     """Every module the package's files import, at any depth and anywhere in a file (an import
     inside a function counts: a late import does not make an arrow go away)."""
     found = set()
-    for path in (ROOT / package.replace(".", "/")).rglob("*.py"):
+    module = ROOT / (package.replace(".", "/") + ".py")       # a module, or a package's files
+    paths = [module] if module.exists() else list((ROOT / package.replace(".", "/")).rglob("*.py"))
+    assert paths, package
+    for path in paths:
         for node in ast.walk(ast.parse(path.read_text())):
             if isinstance(node, ast.ImportFrom) and node.module and not node.level:
                 found.add(node.module)
@@ -94,18 +97,22 @@ def _reaches(imports: set[str], targets: set[str]) -> set[str]:
 
 # The floors, lowest first: the fault models (faults/) import nothing of the project; the
 # scenario schema builds on them (it checks a fault's parameters with its model) and the wire
-# format on nothing; the Zenoh session and the process shell on those; the robot (agent/) and
+# format on nothing; the Zenoh session and the process shell on those; the model (model/:
+# physics, sensing, the law) on the scenario, its law in plain Python; the robot (agent/) and
 # the world (world/) never on each other; the in-process engine (engine/) on both; the
 # orchestrator on everything; bench/ on anything.
 LAYERS = [
-    ("faults", {"protocol", "agent", "world", "engine", "orchestrator", "bench"}),
-    ("protocol", {"agent", "world", "engine", "orchestrator", "bench"}),
+    ("faults", {"protocol", "model", "agent", "world", "engine", "orchestrator", "bench"}),
+    ("protocol", {"model", "agent", "world", "engine", "orchestrator", "bench"}),
+    ("model", {"agent", "world", "engine", "orchestrator", "bench"}),
     ("protocol.scenario", {"protocol.wire", "protocol.session", "protocol.shell"}),
     ("protocol.wire", {"protocol.scenario", "protocol.session", "protocol.shell", "faults"}),
     ("protocol.session", {"protocol.shell"}),
     ("agent", {"world", "engine", "orchestrator", "bench", "numba"}),
     ("world", {"agent", "engine", "orchestrator", "bench"}),
-    ("protocol.rules", {"agent", "world", "engine", "orchestrator", "bench", "numba"}),
+    ("protocol.rules", {"model", "agent", "world", "engine", "orchestrator", "bench", "numba"}),
+    ("model.law", {"numba", "numpy", "model.compiled"}),
+    ("model.laws", {"numba", "numpy", "model.compiled"}),
     ("engine", {"orchestrator", "bench"}),
     ("orchestrator", {"bench"}),
 ]

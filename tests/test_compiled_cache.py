@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 from conftest import ROOT
-from world import compiled
+from model import compiled
 
 
 def test_the_cache_is_numba_cache_dir_else_the_user_cache(monkeypatch, tmp_path) -> None:
@@ -24,7 +24,7 @@ def test_the_cache_is_numba_cache_dir_else_the_user_cache(monkeypatch, tmp_path)
 def test_numba_is_pointed_at_the_cache_before_it_is_imported(tmp_path) -> None:
     env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
     env["XDG_CACHE_HOME"] = str(tmp_path)
-    out = subprocess.run([sys.executable, "-c", "import world.compiled, numba; "
+    out = subprocess.run([sys.executable, "-c", "import model.compiled, numba; "
                           "print(numba.config.CACHE_DIR)"], cwd=ROOT, env=env,
                          capture_output=True, text=True, timeout=60, check=True)
     assert out.stdout.strip() == str(tmp_path / "formation-lab")

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from agent import control_law as law
+from model import law
+from model.laws import hard_switch, paper
 import references
 import references as transition
 
@@ -25,7 +26,7 @@ def command(adr_target=None, *, offset=(10.0, 10.0), sigma=0.6, inside=False, va
         m, m_dot, alpha = alpha, adr_target, alpha
     nbr = nbr or ([], [], [], [], [])
     c, s = math.cos(theta), math.sin(theta)
-    return law.robot_command(*records(
+    return paper.robot_command(*records(
         alpha[0], alpha[1], alpha[0] - z[0], alpha[1] - z[1], c, s, *nbr, len(nbr[0]), leader,
         m[0], m[1], m_dot[0], m_dot[1], offset[0], offset[1], inside, sigma, valid, tau, P.gamma,
         P.lam, P.k, P.d, P.ramp_rate, literal, release_paper))
@@ -174,9 +175,12 @@ def test_unicycle_mapping_inverts_the_decoupling_matrix() -> None:
                         atol=1e-14)
 
 
-def test_compiled_law_is_bit_identical_to_python() -> None:
+@pytest.mark.parametrize("module", [paper, hard_switch])
+def test_compiled_law_is_bit_identical_to_python(module) -> None:
     """What makes a robot process (Python) agree exactly with the reference run (numba)."""
     from engine import runner as rr
+    spec = f"{module.__name__}:robot_command"
+    compiled_law = rr._compiled_law(spec, law.load_law(spec))
     for _ in range(300):
         count = int(rng.integers(0, 4))
         nbr = [list(rng.normal(size=count)) for _ in range(4)] + [list(rng.uniform(0.5, 2, count))]
@@ -189,5 +193,5 @@ def test_compiled_law_is_bit_identical_to_python() -> None:
                 bool(rng.integers(0, 2)))
         py_args = [list(a) if isinstance(a, np.ndarray) else a for a in args]
         py_args = [float(a) if isinstance(a, np.floating) else a for a in py_args]
-        assert law.robot_command(*records(*py_args)) == rr._robot_command(*records(*args))
+        assert module.robot_command(*records(*py_args)) == compiled_law(*records(*args))
         assert law.control_point(1.0, 2.0, theta, 0.1) == rr._control_point(1.0, 2.0, theta, 0.1)

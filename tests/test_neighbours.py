@@ -14,8 +14,8 @@ from engine.metrics import contact_events, count_collisions
 from engine.runner import simulate
 from protocol.scenario.spec import CircleObstacle, PolygonObstacle
 from protocol.scenario.loading import load_scenario
-from world import compiled, neighbours, sensing
-from world.sensing import ObstacleField, polygon_nearest
+from model import compiled, neighbours, sensing
+from model.sensing import ObstacleField, polygon_nearest
 
 OBSTACLES = (CircleObstacle((0.0, 0.0), 0.5, 0.3), CircleObstacle((3.0, 1.0), 0.0, 0.4),
              PolygonObstacle(((2.0, 2.0), (4.0, 2.0), (4.0, 3.0), (2.0, 3.0)), 0.3))

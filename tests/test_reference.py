@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from agent.reference import evaluate
+from model.reference import evaluate
 from protocol.scenario.spec import Circle, ConstantPoint, CosineLine, LineThenSinusoid, Quadrifolium
 
 REFS = [Quadrifolium(4.0, 200.0), Circle(5.0, 180.0, (1.0, -1.0), 0.3),

@@ -137,8 +137,8 @@ def test_a_measured_scan_gives_the_nearest_point_to_the_control_point() -> None:
     """A scan from the body's centre of one disc, at 3600 beams: the reading at the control
     point (d ahead) is the ideal one (the nearest surface point of the disc) to within the
     beams' spacing; no hit in range is no reading."""
-    from world import compiled
-    from world.sensing import ObstacleField, body_scan, scan_nearest
+    from model import compiled
+    from model.sensing import ObstacleField, body_scan, scan_nearest
     data = scenario_to_dict(load_scenario(CONFIGS / "paper-4-agents.yaml"))
     data["robots"] = [{"id": "r1", "pose": [0.0, 0.0, 0.3], "z": [0.0, 0.0]}]
     data["graph"] = {"edges": []}

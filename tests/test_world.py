@@ -11,7 +11,7 @@ from numpy.testing import assert_allclose
 from protocol.scenario.geometry import obstacle_distance
 from protocol.scenario.spec import CircleObstacle, PolygonObstacle
 import references
-from world import kinematics, sensing
+from model import kinematics, sensing
 
 rng = np.random.default_rng(3)
 
@@ -129,7 +129,7 @@ def test_range_finder_agrees_with_ideal_within_beam_resolution(beams: int) -> No
 def test_beam_hits_equal_the_vectorised_scan_bit_for_bit(robots, obstacles) -> None:
     """The scalar beams (plain and compiled) against the numpy form over robots x beams x
     objects: the same ranges and sigmas to the last bit, robots' bodies included."""
-    from world import compiled
+    from model import compiled
     field = _field(obstacles)
     for _ in range(20):
         alpha = rng.uniform(-5, 5, size=(robots, 2))
@@ -186,7 +186,7 @@ def test_contacts_count_onsets() -> None:
 def test_moving_every_robot_at_once_is_saturating_and_integrating_each() -> None:
     """The world's one compiled call per step gives, bit for bit, what saturating and
     integrating each robot with the Python functions gives (what the reference run does)."""
-    from world import compiled
+    from model import compiled
     n = 7
     pose = rng.normal(size=(n, 3))
     commands = rng.normal(size=(n, 2)) * 2.0
@@ -203,7 +203,7 @@ def test_moving_every_robot_at_once_is_saturating_and_integrating_each() -> None
 
 
 def test_compiled_world_functions_are_bit_identical_to_python() -> None:
-    from world import compiled
+    from model import compiled
     field = _field([SQUARE, HEXAGON, COLUMN, DRUM])
     for _ in range(200):
         alpha = rng.uniform(-5, 5, size=(4, 2))

@@ -21,7 +21,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from world import compiled
+from model import compiled
 
 
 @dataclass

@@ -5,6 +5,8 @@ a robot ready again, the orchestrator gone)."""
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import replace
+from typing import Any
 
 from faults.base import Link
 from faults.receiving_stage import ReceivingStage
@@ -41,6 +43,8 @@ class WorldInbox:
         self.control = RunControl(transport.now())
         self.alive: set[str] = set()
         self.ready: set[str] = set()
+        self.sessions: dict[str, int] = {}
+        """Robot -> the newest session a thawed robot said it rejoined on (`keys.rejoined`)."""
         self.step = 0
         """The step whose sensing went out last: nothing honest is ahead of it."""
         self.command_ages: list[float] = []
@@ -63,9 +67,32 @@ class WorldInbox:
             arrived.extend(msg for msg, _ in self.stage.due())
         return arrived
 
+    def confirmed(self, item: Any) -> Any:
+        """`item`, or for a robot's alive or ready token reported gone during the run, the
+        change with `back`: whether Zenoh says the token is up all the same. Right after a thawed or
+        restarted robot opened its new session, the world was seen to get its new token and
+        then a drop of it while it stayed up (the robot was lost for nothing, and its
+        neighbours, told it was there, waited for it). Asked in the world's thread: the reply
+        comes through Zenoh's, which must not be held."""
+        if not isinstance(item, LivelinessChange) or item.alive or not (
+                "/alive/" in item.key or "/ready/" in item.key):
+            return item
+        who = keys.last_chunk(item.key)
+        if who not in self.index or not self.control.started or self.control.finished:
+            return item
+        return replace(item, back=self.transport.token_alive(item.key))
+
     def on_liveliness(self, item: LivelinessChange) -> None:
         who = keys.last_chunk(item.key)
         running = self.control.started and not self.control.finished and who in self.index
+        if not item.alive and item.back:
+            print(f"world: {who}'s token was reported gone but is up: not lost", flush=True)
+            return
+        if "/rejoined/" in item.key:
+            robot, session = item.key.split("/")[-2:]
+            if item.alive and robot in self.index:
+                self.sessions[robot] = max(self.sessions.get(robot, 0), int(session))
+            return
         if "/ready/" in item.key:
             (self.ready.add if item.alive else self.ready.discard)(who)
             if item.alive and self.rejoins_on_ready and running and \

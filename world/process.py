@@ -38,12 +38,13 @@ from protocol.rules.sizes import fault_schedule
 from protocol.rules.membership import is_leaving, unsent_links
 from protocol.scenario.sections.ros2 import ros2_of
 from protocol.scenario.spec import Scenario
+from protocol.session.access_rules import rejoin_tokens
 from protocol.session.transport import LivelinessChange, Sample, Transport
 from protocol.shell import (ORCHESTRATOR_GRACE_S, cpu_s, deferred_interrupts, failed_log_writes,
                             process_usage)
 from protocol.wire import keys
 from protocol.wire.messages import Command, Round, Sense, Stats
-from world import compiled, kinematics, sensing
+from model import compiled, kinematics, sensing
 from world.bodies import Bodies, Measured, SimulatedBodies
 from world.clock import LockstepWorldClock, RealtimeWorldClock, RunAborted
 from world.inbox import WorldInbox
@@ -144,9 +145,13 @@ class World:
                 t.watch_liveliness(keys.alive(run, who))
             for rid in self.ids:
                 t.watch_liveliness(keys.ready(run, rid))
+                for key in rejoin_tokens(self.s, run, rid):
+                    t.watch_liveliness(key)
         else:
             t.watch_liveliness(keys.all_alive(run))
             t.watch_liveliness(keys.all_ready(run))
+            if any(e.action == "thaw" for e in self.s.process_events):
+                t.watch_liveliness(keys.all_rejoined(run))
 
     def _warm_up(self) -> None:
         """Load the compiled kernels now, not on the first tick of a realtime run (compile
@@ -169,7 +174,9 @@ class World:
         return self.inbox.take(item)
 
     def poll(self, timeout: float) -> Any:
-        return self.transport.poll(timeout)
+        """The next inbox item; a robot's token reported gone is asked about first
+        (`WorldInbox.confirmed`), here in the world's own thread, never in a handler."""
+        return self.inbox.confirmed(self.transport.poll(timeout))
 
     def queued(self) -> bool:
         return not self.transport.inbox.empty()
@@ -229,7 +236,7 @@ class World:
     # --- process faults -----------------------------------------------------------------------
 
     def land_process_faults(self, k: int, wait: bool) -> None:
-        self.faults.land(k, wait, self._nemesis_happened, lambda: self.take(self.transport.poll(0.05)))
+        self.faults.land(k, wait, self._nemesis_happened, lambda: self.take(self.poll(0.05)))
         if wait and self.stage:    # a lost robot sends nothing: no command of it to deliver
             for link in unsent_links(self.lost_ids(), self.s.neighbour_ids, keys.WORLD):
                 self.stage.mark_unsent(link, k)
@@ -240,7 +247,10 @@ class World:
         on a new session."""
         if is_leaving(action):
             return self.members.is_lost(i)
-        return self.ids[i] in self.ready and self.ids[i] in self.alive
+        who = self.ids[i]
+        if action == "thaw" and self.inbox.sessions.get(who, 0) < self.faults.thaws[i]:
+            return False    # its ready token may be its old session's, alive for a moment
+        return who in self.ready and who in self.alive
 
     def lose(self, i: int, why: str | None = None) -> None:
         self.silenced.discard(i)        # lost for another reason than its body's silence
@@ -259,7 +269,7 @@ class World:
         self.reports.progress(k, detail="held", force=True)
         print(f"world: held before step {k}", flush=True)
         while self.control.held(k):
-            self.take(self.transport.poll(0.05))
+            self.take(self.poll(0.05))
         self.reports.progress(k, detail="released", force=True)
         print(f"world: released at step {k}", flush=True)
 
@@ -298,7 +308,7 @@ class World:
         """Step k's poses from the bodies; a body silent too long is a lost robot."""
         self.measured = self.bodies.measure(
             k, self.pose, not self.clock.realtime, lambda i: not self.members.is_lost(i),
-            lambda: self.take(self.transport.poll(0.5)))
+            lambda: self.take(self.poll(0.5)))
         lose_silent(self, self.measured.silent)
         rejoin_heard(self, k, self.measured.back)
 
@@ -433,7 +443,7 @@ def wait_until_started(world: World, timeout: float) -> None:
                 not unheard:
             world.transport.declare_token(keys.ready(world.run, keys.WORLD))
             ready_declared = True
-        world.take(world.transport.poll(0.05))
+        world.take(world.poll(0.05))
 
 
 def wait_for_stop(world: World, timeout: float) -> None:
@@ -444,7 +454,7 @@ def wait_for_stop(world: World, timeout: float) -> None:
     while not world.control.stop_requested and time.monotonic() < deadline and \
             keys.ORCHESTRATOR in world.alive:       # nobody left to send the stop
         try:
-            world.take(world.transport.poll(0.05))
+            world.take(world.poll(0.05))
         except RunAborted:
             return
 

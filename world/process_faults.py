@@ -36,6 +36,9 @@ class ProcessFaults:
         self.index = {rid: i for i, rid in enumerate(self.ids)}
         self.members = Membership(LossPolicy.from_scenario(s))
         self.events: list[dict[str, Any]] = []
+        self.thaws = [0] * len(self.ids)
+        """Per robot, the thaws asked for since its process started (a restart begins anew):
+        the session its `keys.rejoined` token must name."""
         self.nemesis_pub: Any = None    # declared at the first request (`_ask`)
 
     def lose(self, i: int, k: int, last_command: Callable[[], tuple[float, float]],
@@ -75,6 +78,10 @@ class ProcessFaults:
             leaving = is_leaving(event.action)
             if wait and not self.members.changes(event.action, i):
                 continue
+            if event.action == "thaw":
+                self.thaws[i] += 1
+            elif event.action == "restart":
+                self.thaws[i] = 0
             self._ask(k, event)
             if wait:
                 deadline = time.monotonic() + STALL_TIMEOUT_S

@@ -45,7 +45,7 @@ import numpy as np
 from protocol.scenario.sections.ros2 import ros2_of
 from protocol.scenario.spec import Scenario
 from world.bodies import Measured
-from world.kinematics import saturate
+from model.kinematics import saturate
 from world.reports import percentiles_ms
 from world.ros2_frames import (odometry_problem, stamp_of_step, step_of_stamp, to_fleet_frame,
                                unwrapped_yaw, yaw_of_quaternion)

@@ -44,7 +44,7 @@ class Scans:
                                      qos_profile_sensor_data)             # a lidar's QoS
 
     def _scan(self, i: int, msg: Any) -> None:
-        from world.sensing import scan_nearest
+        from model.sensing import scan_nearest
         sigma = self.spec.scan_sigma or self.s.robot_security_distance
         offset, sigma, valid, _ = scan_nearest(
             np.asarray(msg.ranges, dtype=float), msg.angle_min, msg.angle_increment,

@@ -171,7 +171,7 @@ class Ros2Sim:
         if scans:
             from rclpy.qos import qos_profile_sensor_data
             from sensor_msgs.msg import LaserScan
-            from world.sensing import ObstacleField
+            from model.sensing import ObstacleField
             self.field = ObstacleField.from_scenario(s)
             self.scans = [self.ros.node.create_publisher(LaserScan, robot.scan_topic,
                                                          qos_profile_sensor_data)
@@ -258,10 +258,10 @@ class Ros2Sim:
             silent(self.k - self.moved_from, *silences[i])
 
     def publish_scans(self, stamp: Any) -> None:
-        """Every robot's scan from its body's centre (`world.sensing.body_scan`)."""
+        """Every robot's scan from its body's centre (`model.sensing.body_scan`)."""
         from sensor_msgs.msg import LaserScan
-        from world import compiled
-        from world.sensing import body_scan
+        from model import compiled
+        from model.sensing import body_scan
         se = self.s.sensing
         ranges = body_scan(self.field, self.pose, self.s.robot_radius, se.beams, se.max_range,
                            compiled.beam_hits)
@@ -281,7 +281,7 @@ class Ros2Sim:
              ) -> None:
         """The bodies over `over` seconds (default dt) with `commands` (`warm_up`: on a copy,
         nothing moves)."""
-        from world import compiled
+        from model import compiled
         if warm_up:
             compiled.move_all(self.pose.copy(), commands, *self.limits, self.s.dt,
                               np.empty_like(commands))

@@ -45,6 +45,10 @@ def check(args: argparse.Namespace) -> int:
 def _delay_margin(s) -> str:
     """The consensus' predicted delay margins for the scenario's graph (`engine.theory`)."""
     from engine import theory
+    from protocol.scenario.spec import DEFAULT_LAW
+    if s.controller.law != DEFAULT_LAW:
+        return (f"delay margin: derived for the paper's law, not {s.controller.law} "
+                f"(docs/decisions.md D10)")
     if len(s.robots) > theory.PREDICT_MAX_ROBOTS:
         return (f"delay margin: not computed above {theory.PREDICT_MAX_ROBOTS} robots (dense "
                 f"eigenvalues; docs/decisions.md D10)")

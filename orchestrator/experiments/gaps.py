@@ -1,10 +1,10 @@
 """The smallest gap between bodies over a run: the robustness of `no_collision` (pure).
 
-A robot's body is a disc of `robot_radius` around its wheel-axis centre (world/contacts.py);
+A robot's body is a disc of `robot_radius` around its wheel-axis centre (model/contacts.py);
 the gap between two robots is their centres' distance minus two radii, between a robot and a
 circle the distance to the circle's centre minus both radii, and between a robot and a convex
 polygon the distance to its boundary (negative inside) minus the radius. A gap below 0 is a
-contact (world/contacts.py counts the same overlaps: distance < reach); 0 touches, not counted.
+contact (model/contacts.py counts the same overlaps: distance < reach); 0 touches, not counted.
 
 Cost: robot pairs as a vectorised numpy minimum over steps, in chunks of steps that hold at
 most `PAIRWISE_CELLS` distances (O(T N^2) time, O(PAIRWISE_CELLS) memory): 7200 steps of the
@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from protocol.scenario.spec import Scenario
-from world.sensing import ObstacleField, polygon_nearest
+from model.sensing import ObstacleField, polygon_nearest
 
 PAIRWISE_CELLS = 2_000_000
 """Robot-pair distances held at once (a chunk of steps x N x N)."""

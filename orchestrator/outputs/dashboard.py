@@ -37,7 +37,7 @@ def to_view_frame(msg: Frame, ids: tuple[str, ...]) -> ViewFrame:
 
 
 def reference_path(s: Scenario, points: int = 2000) -> np.ndarray:
-    from agent.reference import evaluate
+    from model.reference import evaluate
     times = np.linspace(0.0, s.duration, points)
     return np.array([evaluate(s.reference, float(t))[0] for t in times])
 

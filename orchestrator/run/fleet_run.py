@@ -39,6 +39,7 @@ from orchestrator.run.processes import LocalHost, ProcessHandle, exits_note, sto
 from orchestrator.run.process_spec import ProcessSpec
 from orchestrator.run.ros2_stop import NoStop, RobotStopper, stopper_for
 from orchestrator.run.topology import Topology, topology_for
+from model.law import load_law
 from protocol.atomic_files import remove_leftover_writes
 from protocol.scenario.spec import Scenario
 from protocol.session.params import answer_params
@@ -377,4 +378,5 @@ def run_fleet(s: Scenario, out: Path, options: FleetOptions | None = None,
     behind, except a web dashboard that the caller asked for, returned in the result for the
     caller to stop."""
     options = replace(options or FleetOptions(), **fields)
+    load_law(s.controller.law)     # a law the robots cannot import is refused before any starts
     return FleetRun(s, out, options).execute()

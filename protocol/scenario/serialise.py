@@ -46,7 +46,7 @@ def scenario_to_dict(s: Scenario) -> dict[str, Any]:
         "controller": {"transition": c.transition, "release": c.release,
                        "neighbour_velocity": c.neighbour_velocity,
                        "exact_tolerance": c.exact_tolerance,
-                       "exact_max_rounds": c.exact_max_rounds},
+                       "exact_max_rounds": c.exact_max_rounds, "law": c.law},
         "sensing": {"mode": se.mode, "beams": se.beams, "max_range": se.max_range,
                     "noise_std": se.noise_std, "seed": se.seed},
         "limits": {"v_max": lim.v_max, "omega_max": lim.omega_max},

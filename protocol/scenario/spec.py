@@ -124,6 +124,10 @@ class PolygonObstacle:
 ObstacleSpec = Union[CircleObstacle, PolygonObstacle]
 
 
+DEFAULT_LAW = "model.laws.paper:robot_command"
+"""The paper's law, the `controller.law` of a scenario that names none."""
+
+
 @dataclass(frozen=True)
 class ControllerSpec:
     transition: str = "continuous"
@@ -137,6 +141,8 @@ class ControllerSpec:
     exact_tolerance: float = 1e-9
     """Exact mode stops when no follower velocity changed by more than this [m/s]."""
     exact_max_rounds: int = 100
+    law: str = DEFAULT_LAW
+    """The control law, `package.module:function` (`model.law`: the contract a law keeps)."""
 
 
 @dataclass(frozen=True)

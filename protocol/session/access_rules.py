@@ -43,6 +43,13 @@ class Grants:
     """Keys it queries (it receives their replies)."""
 
 
+def rejoin_tokens(s: Scenario, run: str, robot: str) -> list[str]:
+    """The `rejoined` tokens a robot may declare: one per thaw the scenario plans for it (an
+    exact key each, as a router with exact-key rules needs)."""
+    thaws = sum(1 for e in s.process_events if e.robot == robot and e.action == "thaw")
+    return [keys.rejoined(run, robot, n) for n in range(1, thaws + 1)]
+
+
 def grants(s: Scenario, run: str, hosts: list[str]) -> dict[str, Grants]:
     """Identity -> what it may do in this run (hosts: the routers' names). The dashboard's
     grants are there whether or not a run has one (its frames go nowhere without it)."""
@@ -55,7 +62,7 @@ def grants(s: Scenario, run: str, hosts: list[str]) -> dict[str, Grants]:
             put=[keys.state(run, rid), keys.command(run, rid), keys.stats(run, rid)],
             subscribe=[keys.sense(run, rid), *(keys.state(run, n) for n in neighbours),
                        keys.world_round(run), keys.control(run)],
-            tokens=[keys.alive(run, rid), keys.ready(run, rid)],
+            tokens=[keys.alive(run, rid), keys.ready(run, rid), *rejoin_tokens(s, run, rid)],
             watch=[keys.alive(run, w) for w in (keys.WORLD, keys.ORCHESTRATOR, *neighbours)],
             ask=[keys.params(run, rid)])
     out[keys.WORLD] = Grants(
@@ -64,7 +71,8 @@ def grants(s: Scenario, run: str, hosts: list[str]) -> dict[str, Grants]:
         subscribe=[*(keys.command(run, r) for r in ids), keys.control(run)],
         tokens=[keys.alive(run, keys.WORLD), keys.ready(run, keys.WORLD)],
         watch=[*(keys.alive(run, p) for p in (keys.ORCHESTRATOR, *processes) if p != keys.WORLD),
-               *(keys.ready(run, r) for r in ids)],
+               *(keys.ready(run, r) for r in ids),
+               *(key for r in ids for key in rejoin_tokens(s, run, r))],
         ask=[keys.params(run, keys.WORLD)])
     out[keys.DASHBOARD] = Grants(
         put=[keys.stats(run, keys.DASHBOARD)],

@@ -13,6 +13,7 @@
 | `fleet/<run>/stats/<id>` | every process -> orchestrator | `Stats` (at the end) |
 | `fleet/<run>/alive/<id>` | liveliness token of each process (`world`, `orchestrator`, robots) |
 | `fleet/<run>/ready/<id>` | liveliness token: the process is connected to everyone it needs |
+| `fleet/<run>/rejoined/<id>/<n>` | liveliness token: a thawed robot's n-th new session is ready |
 | `fleet/<run>/params/<id>` | orchestrator's queryable -> a process a host started | `Params` (its scenario) |
 | `fleet/hosts/<name>` | liveliness token of a `fleet host` daemon |
 | `fleet/hosts/<name>/rpc` | orchestrator -> host daemon (queries) | spawn, signal, state, fetch, ... |
@@ -98,6 +99,17 @@ def ready(run: str, process: str) -> str:
 
 def all_ready(run: str) -> str:
     return f"{_root(run)}/ready/*"
+
+
+def rejoined(run: str, robot: str, session: int) -> str:
+    """A thawed robot's token of its `session`-th new session (1, 2, ... in its process):
+    the world lets it back on this, not on its ready token, which its old session also
+    declares again when it comes back to life for a moment before the robot closes it."""
+    return f"{_root(run)}/rejoined/{robot}/{session}"
+
+
+def all_rejoined(run: str) -> str:
+    return f"{_root(run)}/rejoined/*/*"
 
 
 def params(run: str, process: str) -> str:

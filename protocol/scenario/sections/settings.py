@@ -3,11 +3,15 @@
 
 from __future__ import annotations
 
+import importlib.util
+import re
+
 from protocol.scenario.errors import ScenarioError
 from protocol.scenario.limits import MAX_BEAMS, MAX_EXACT_ROUNDS
 from protocol.scenario.reader import MappingReader
-from protocol.scenario.spec import (CircleObstacle, ControllerSpec, Gains, LimitsSpec,
-                                    MetricsSpec, ObstacleSpec, RobotLossSpec, SensingSpec)
+from protocol.scenario.spec import (DEFAULT_LAW, CircleObstacle, ControllerSpec, Gains,
+                                    LimitsSpec, MetricsSpec, ObstacleSpec, RobotLossSpec,
+                                    SensingSpec)
 
 
 def parse_gains(root: MappingReader) -> Gains:
@@ -26,9 +30,29 @@ def parse_controller(root: MappingReader) -> ControllerSpec:
         c.string("neighbour_velocity", "delayed", ("delayed", "exact")),
         c.number("exact_tolerance", 1e-9, positive=True),
         c.integer("exact_max_rounds", 100, minimum=1, maximum=MAX_EXACT_ROUNDS),
+        _law(c),
     )
     c.finish()
     return controller
+
+
+LAW_PATTERN = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*:[A-Za-z_][A-Za-z0-9_]*")
+
+
+def _law(c: MappingReader) -> str:
+    """`controller.law`: `package.module:function`, its module findable on the path (the
+    function itself is looked up where the law runs: `model.law.load_law`)."""
+    law = c.string("law", DEFAULT_LAW)
+    if not LAW_PATTERN.fullmatch(law):
+        raise ScenarioError(c.sub("law"), f"expected package.module:function, got {law!r}")
+    module = law.partition(":")[0]
+    try:
+        found = importlib.util.find_spec(module) is not None
+    except (ImportError, ValueError):          # a parent package that is not one
+        found = False
+    if not found:
+        raise ScenarioError(c.sub("law"), f"no module {module!r} on the Python path")
+    return law
 
 
 def parse_sensing(root: MappingReader, obstacles: tuple[ObstacleSpec, ...]) -> SensingSpec:

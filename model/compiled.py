@@ -39,7 +39,7 @@ if not numba.config.CACHE_DIR:       # numba was imported before this module
 import numpy as np  # noqa: E402
 
 from protocol.rules import control_point as rules_control_point  # noqa: E402
-from world import contacts, kinematics, neighbours, sensing  # noqa: E402
+from model import contacts, kinematics, neighbours, sensing  # noqa: E402
 
 F = TypeVar("F", bound=Callable[..., Any])
 

@@ -5,7 +5,7 @@ With constant inputs the robot moves on a circular arc; the chord form
     y' = y + v dt sinc(omega dt / 2) sin(theta + omega dt / 2)
     theta' = theta + omega dt,     sinc(a) = sin(a) / a
 is exact and has no singularity at omega = 0. Scalar functions using only `math`, so the world
-process can run them as Python and the reference run compiled (see agent.control_law). The
+process can run them as Python and the reference run compiled (see model.law). The
 control point (eq. 2) is `protocol.rules.control_point`, shared with the robots.
 """
 

@@ -15,7 +15,7 @@ happens at a robot's control point alpha (the paper's rho is measured from alpha
 
 Readings are returned in the robot frame (x forward, y left), as a sensor on the robot gives them.
 Ideal sensing and the range finder's beams are scalar code (compiled in the world process and
-the reference run, `world.compiled`); the range finder's noise comes from the caller's
+the reference run, `model.compiled`); the range finder's noise comes from the caller's
 Generator. All functions are pure.
 """
 
@@ -110,7 +110,7 @@ def nearest_obstacle(i: int, alpha_x: Sequence[float], alpha_y: Sequence[float],
     Candidates in order: circles, the other robots' control points, polygons (the first wins a
     tie). Returns (offset_x, offset_y [m, world frame, from alpha_i to the point], inside,
     sigma [m], valid, clearance [m]). Scalar code using only `math` (compilable, see
-    agent.control_law)."""
+    model.law)."""
     px = alpha_x[i]
     py = alpha_y[i]
     best = math.inf
@@ -271,7 +271,7 @@ def range_scan(field: ObstacleField, alpha: np.ndarray, theta: np.ndarray,
     """Simulated scanning range finder at each control point; returns the most urgent hit.
 
     alpha, body_centre [N,2]; theta [N]. Beam b points at theta + 2 pi b / beams. `hits` is
-    `beam_hits` or its compiled version (`world.compiled`)."""
+    `beam_hits` or its compiled version (`model.compiled`)."""
     n = alpha.shape[0]
     if not (field.circle_x.shape[0] or n > 1 or field.polygon_start.shape[0]):
         return Readings(np.zeros((n, 2)), np.zeros(n, bool), np.zeros(n), np.zeros(n, bool),

@@ -1,7 +1,7 @@
 """A uniform grid (cell list, spatially hashed) over points, to find each robot's nearest other
 robot and the pairs of touching bodies in O(N) per step instead of looking at every pair.
 
-Plain scalar code on numpy arrays, compiled with numba in `world.compiled` (the tests also run
+Plain scalar code on numpy arrays, compiled with numba in `model.compiled` (the tests also run
 it as Python). The grid is rebuilt every step: each point's cell (cx, cy), then a counting sort
 of the points by the hash of their cell into about 2 N buckets, so memory stays O(N) however
 spread out the fleet is (a ring formation leaves most cells of its bounding box empty).

@@ -2,8 +2,8 @@
 
 A robot's body is a disc of `robot_radius` around its wheel-axis centre. Circles have their
 physical radius (0 for a point column), polygons are their own shape. Scalar code, compiled in
-`world.compiled`, where `count_contact_onsets` walks a trajectory step by step: robot pairs are
-found on a grid (`world.neighbours`), so a step costs O(N) and nothing of size N x N is held.
+`model.compiled`, where `count_contact_onsets` walks a trajectory step by step: robot pairs are
+found on a grid (`model.neighbours`), so a step costs O(N) and nothing of size N x N is held.
 """
 
 from __future__ import annotations
