@@ -133,7 +133,7 @@ class RunRows(NamedTuple):
     cmd_applied: np.ndarray
     h: np.ndarray
     clearance: np.ndarray
-    rounds: np.ndarray
+    exact_rounds: np.ndarray
     published_alpha_v: np.ndarray
     """`History.alpha_v`"""
     velocity: np.ndarray

@@ -21,12 +21,10 @@ from __future__ import annotations
 import functools
 import hashlib
 import inspect
-import math
 import re
 import time
 import types
 from collections.abc import Callable
-from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -42,6 +40,8 @@ from engine import kernel_records
 from engine.kernel_records import (CalmInputs, Carry, History, Measured, RunRows, Settings,
                                    StepInputs, StepOutputs, Team)
 from engine.metrics import RunningMetrics
+from model.arrays import NeighbourTable, ScenarioArrays
+from model.trajectory import Trajectory
 from protocol.scenario.errors import ScenarioError
 from protocol.scenario.spec import Scenario
 from protocol.rules import control_point as rules_control_point
@@ -51,7 +51,6 @@ from protocol.rules.inputs import held_state
 from protocol.rules.sizes import fault_schedule
 from protocol.rules.membership import (LossPolicy, Membership, events_by_step, is_leaving,
                                        keeps_memory, unsent_links)
-from protocol.rules.trajectory import ROW_KEYS, trajectory_arrays
 from model import compiled
 from model import contacts, kinematics, neighbours, sensing
 
@@ -63,73 +62,10 @@ _reading_to_world = compiled.jit(law.reading_to_world)
 _settled = compiled.jit(rules_exchange.settled)
 _delivered = compiled.jit(rules_commands.delivered)
 
-
-@dataclass(frozen=True)
-class Trajectory:
-    t: np.ndarray
-    """[T] s"""
-    robots: tuple[str, ...]
-    pose: np.ndarray
-    """[T,N,3] wheel-axis centre x, y [m], heading [rad]"""
-    alpha: np.ndarray
-    """[T,N,2] control points [m]"""
-    alpha_v: np.ndarray
-    """[T,N,2] virtual agents [m]"""
-    alpha_dot: np.ndarray
-    """[T,N,2] commanded control-point velocities [m/s]"""
-    cmd: np.ndarray
-    """[T,N,2] commanded (v [m/s], omega [rad/s]): what each controller asked for at step k,
-    before delivery and actuator limits"""
-    cmd_applied: np.ndarray
-    """[T,N,2] applied (v [m/s], omega [rad/s]): what the world integrated over step k, after
-    the command links' faults, the loss policy and the actuator limits"""
-    h: np.ndarray
-    """[T,N] transition value used for the command"""
-    clearance: np.ndarray
-    """[T,N] ground-truth distance to the most urgent obstacle or robot minus its sigma [m]"""
-    reference: np.ndarray
-    """[T,2] m(t_k) [m]"""
-    exact_rounds: np.ndarray
-    """[T] exchange rounds used (1 with delayed neighbour velocities)"""
-    live: np.ndarray
-    """[T,N] bool: the robot took part in the step (False while lost: killed or frozen)"""
-    wall_s: float
-    """Wall-clock time spent stepping [s]"""
-    compile_s: float = 0.0
-    """Wall-clock time spent compiling (or loading) the numba kernels before stepping [s]"""
-    record_every: int = 1
-    """The arrays hold steps 0, K, 2K, ... (`simulate(record_every=K)`)"""
-    running: RunningMetrics | None = None
-    """Every step's metric aggregates, when the arrays hold only some steps"""
-
-    def arrays(self) -> dict[str, np.ndarray]:
-        """The arrays of `trajectory.npz` (`protocol.rules.trajectory`)."""
-        return trajectory_arrays(self.t, self.robots, {key: getattr(self, key) for key in ROW_KEYS})
-
-
-@dataclass(frozen=True)
-class NeighbourTable:
-    """Neighbour slots per robot in the scenario's robot order (what each agent subscribes to)."""
-
-    index: np.ndarray
-    """[N,S] int (unused slots repeat the robot's own index)"""
-    weight: np.ndarray
-    """[N,S] a_ij (0 in unused slots)"""
-    count: np.ndarray
-    """[N] int neighbours per robot"""
-
-    @classmethod
-    def from_scenario(cls, s: Scenario) -> "NeighbourTable":
-        ids = s.robot_ids
-        lists = [s.neighbours(r) for r in ids]
-        width = max(1, max(len(nb) for nb in lists))
-        index = np.tile(np.arange(len(ids))[:, None], (1, width))
-        weight = np.zeros((len(ids), width))
-        for i, nb in enumerate(lists):
-            for slot, (other, w) in enumerate(nb):
-                index[i, slot] = s.index_of(other)
-                weight[i, slot] = w
-        return cls(index, weight, np.array([len(nb) for nb in lists], dtype=np.int64))
+# Set in each law's own namespace of these kernels (`kernels_for`), never here.
+_robot_command: Any = None
+_AGENTS_STEP: Any = None
+_STEP_BODY: Any = None
 
 
 _KERNEL_SOURCES = tuple(Path(module.__file__) for module in (law, sensing, kinematics, compiled,
@@ -345,7 +281,7 @@ def _build_fleet_steps(fingerprint: int):
                               rows.cmd[slot], rows.h[slot], rows.clearance[slot],
                               rows.cmd_applied[slot], np.empty_like(pose), np.empty_like(tau),
                               rows.published_alpha_v[slot])
-            rows.rounds[slot] = _STEP_BODY(team, field, settings, step, history, out)
+            rows.exact_rounds[slot] = _STEP_BODY(team, field, settings, step, history, out)
             pose, tau = out.new_pose, out.new_tau
             alpha_dot_prev = rows.alpha_dot[slot].copy()
         carry.pose[:, :] = pose
@@ -553,16 +489,16 @@ class FaultSources:
         return pose, offset, inside, sigma, valid
 
 
-def _team_and_settings(s: Scenario, table: NeighbourTable, brute_force: bool, faulty: bool
+def _team_and_settings(s: Scenario, arrays: ScenarioArrays, brute_force: bool, faulty: bool
                        ) -> tuple[Team, Settings]:
     p = law.LawParams.from_scenario(s)
-    team = Team(np.array([r.z for r in s.robots], dtype=float), table.index, table.weight,
-                table.count, np.array([r == s.leader for r in s.robot_ids]))
+    table = arrays.neighbours
+    team = Team(arrays.z, table.index, table.weight, table.count, arrays.is_leader)
     settings = Settings(np.array([p.gamma, p.lam, p.k, p.d, p.ramp_rate]), p.literal_transition,
                         p.release_paper, s.controller.neighbour_velocity == "exact",
                         s.controller.exact_tolerance, s.controller.exact_max_rounds,
-                        np.array([s.limits.v_max or math.inf, s.limits.omega_max or math.inf]),
-                        s.dt, s.robot_security_distance, brute_force, faulty)
+                        arrays.limits_array, s.dt, s.robot_security_distance, brute_force,
+                        faulty)
     return team, settings
 
 
@@ -580,7 +516,7 @@ class _Rows:
         self.cmd_applied = np.empty((size, n, 2))
         self.h = np.empty((size, n))
         self.clearance = np.empty((size, n))
-        self.rounds = np.ones(size, dtype=np.int64)
+        self.exact_rounds = np.ones(size, dtype=np.int64)
         self.live = np.ones((size, n), dtype=bool)
         self.reference = np.empty((steps, 2))
         self.reference_dot = np.empty((steps, 2))
@@ -593,11 +529,11 @@ class _Rows:
     def buffers(self) -> tuple[np.ndarray, ...]:
         """In the order `Trajectory` takes them (`_add_rows` too)."""
         return (self.pose, self.alpha, self.alpha_v, self.alpha_dot, self.cmd, self.cmd_applied,
-                self.h, self.clearance, self.rounds, self.live)
+                self.h, self.clearance, self.exact_rounds, self.live)
 
     def run_rows(self) -> RunRows:
         return RunRows(self.pose, self.alpha, self.alpha_v, self.alpha_dot, self.cmd,
-                       self.cmd_applied, self.h, self.clearance, self.rounds,
+                       self.cmd_applied, self.h, self.clearance, self.exact_rounds,
                        self.history.alpha_v, self.history.velocity, self.reference,
                        self.reference_dot)
 
@@ -612,21 +548,21 @@ class _Stepper:
     """One step of the fleet: membership and the held messages (`FaultSources`), the sensing
     each robot measures with, then the compiled step."""
 
-    def __init__(self, s: Scenario, sources: FaultSources, rows: _Rows, brute_force: bool
-                 ) -> None:
-        n = len(s.robots)
+    def __init__(self, s: Scenario, arrays: ScenarioArrays, sources: FaultSources, rows: _Rows,
+                 brute_force: bool) -> None:
+        n = arrays.n
         self.s, self.sources, self.rows = s, sources, rows
-        team, settings = _team_and_settings(s, sources.table, brute_force, sources.active)
+        team, settings = _team_and_settings(s, arrays, brute_force, sources.active)
         self.kernels = kernels_for(s.controller.law)
         # the kernel's records as plain tuples (`engine.kernel_records`)
         self.team, self.settings = tuple(team), tuple(settings)
         self.history = tuple(rows.history)
-        self.field = sensing.ObstacleField.from_scenario(s)
+        self.field = arrays.field
         self.field_arrays = self.field.arrays()
         self.range_finder = s.sensing.mode == "range_finder"
         self.rng = np.random.default_rng(s.sensing.seed)
         self.no_sensed = (np.zeros((n, 2)), np.zeros(n, bool), np.zeros(n), np.zeros(n, bool))
-        self.initial_pose = np.array([r.pose for r in s.robots], dtype=float)
+        self.initial_pose = arrays.start_pose
         # each step's sensing, for robots whose sensing link holds an older one
         steps = s.steps
         self.hist_sensed = ((np.zeros((steps, n, 2)), np.zeros((steps, n), bool),
@@ -717,18 +653,19 @@ def simulate(s: Scenario, brute_force_sensing: bool = False, record_every: int =
     test that holds the two equal)."""
     n, steps, dt = len(s.robots), s.steps, s.dt
     every = max(1, int(record_every))
-    sources = FaultSources(s, NeighbourTable.from_scenario(s))
+    arrays = ScenarioArrays.of(s)
+    sources = FaultSources(s, arrays.neighbours)
     buffered = every > 1 and not sources.active
     size = min(every, steps) if buffered else steps
     rows = _Rows(s, size)
-    stepper = _Stepper(s, sources, rows, brute_force_sensing)
+    stepper = _Stepper(s, arrays, sources, rows, brute_force_sensing)
     buffers = rows.buffers()
     kept = np.arange(0, steps, every)
     recorded = tuple(np.empty((len(kept), *b.shape[1:]), dtype=b.dtype) for b in buffers) \
         if buffered else buffers
     running = RunningMetrics(s) if every > 1 else None
 
-    pose = np.array([r.pose for r in s.robots], dtype=float)
+    pose = arrays.start_pose.copy()
     alpha_dot_prev = np.zeros((n, 2))
     tau = np.zeros(n)
     calm = stepper.calm and not stepwise
@@ -760,7 +697,7 @@ def simulate(s: Scenario, brute_force_sensing: bool = False, record_every: int =
                 slot = k % size if buffered else k
                 rows.pose[slot] = pose
                 out = rows.outputs(slot, np.empty_like(pose), np.empty_like(tau))
-                rows.rounds[slot] = stepper.step(k, slot, pose, alpha_dot_prev, tau, out)
+                rows.exact_rounds[slot] = stepper.step(k, slot, pose, alpha_dot_prev, tau, out)
                 pose, tau, alpha_dot_prev = out.new_pose, out.new_tau, rows.alpha_dot[slot]
                 if buffered and (slot == size - 1 or k == steps - 1):
                     first = k - slot          # a multiple of K: the step kept from these

@@ -20,7 +20,6 @@ graph and lets a restarted or thawed robot back on its ready token.
 from __future__ import annotations
 
 import json
-import math
 import time
 from collections.abc import Callable, Collection
 from pathlib import Path
@@ -45,11 +44,12 @@ from protocol.shell import (ORCHESTRATOR_GRACE_S, cpu_s, deferred_interrupts, fa
 from protocol.wire import keys
 from protocol.wire.messages import Command, Round, Sense, Stats
 from model import compiled, kinematics, sensing
+from model.arrays import ScenarioArrays
+from model.trajectory import Trajectory
 from world.bodies import Bodies, Measured, SimulatedBodies
 from world.clock import LockstepWorldClock, RealtimeWorldClock, RunAborted
 from world.inbox import WorldInbox
 from world.process_faults import ProcessFaults
-from world.recorder import Recorder
 from world.tick_phase import TickPhase
 from world.reports import Reports, age_percentiles_ms, percentiles_ms
 
@@ -89,13 +89,14 @@ class World:
         self.n = len(self.ids)
         self.index = {rid: i for i, rid in enumerate(self.ids)}
         self.leader = self.index[s.leader]
-        self.z = np.array([r.z for r in s.robots], dtype=float)
-        self.field = sensing.ObstacleField.from_scenario(s)
+        self.arrays = ScenarioArrays.of(s)
+        self.z = self.arrays.z
+        self.field = self.arrays.field
         self.field_arrays = self.field.arrays()
         self.rng = np.random.default_rng(s.sensing.seed)
-        self.limits = (s.limits.v_max or math.inf, s.limits.omega_max or math.inf)
-        self.pose = np.array([r.pose for r in s.robots], dtype=float)
-        self.recorder = Recorder(s.steps, self.n)
+        self.limits = self.arrays.limits
+        self.pose = self.arrays.start_pose.copy()
+        self.recorder = Trajectory.empty(self.arrays, s.steps)
         self.bodies: Bodies = bodies if bodies is not None else SimulatedBodies()
         self.measured = Measured()      # of the current step: no sensing to a body without pose
         self.live_view: Any = None      # `--ros2-publish`: world.ros2_publisher.LiveView
@@ -526,11 +527,11 @@ def _run_world(world: World, s: Scenario, out: Path, realtime: bool, start_timeo
         with deferred_interrupts():
             world.bodies.stop_all()     # real robots stand still before anything else is done
             world.journal.append(world.recorder)      # the last steps too, should the save fail
-            problem = save_trajectory(out, world.recorder.arrays(s))
+            problem = save_trajectory(out, world.recorder.arrays())
             if problem is not None and world.journal.could_make_room_for(world.recorder):
                 # the journal holds every step and its space is what the .npz lacks
                 world.journal.remove()
-                problem = save_trajectory(out, world.recorder.arrays(s))
+                problem = save_trajectory(out, world.recorder.arrays())
     except KeyboardInterrupt as err:    # it held the signal until the trajectory was saved
         raised = raised or err
         problem, code = None, 130

@@ -13,7 +13,7 @@ from protocol.scenario.spec import Scenario
 from protocol.session.transport import Transport
 from protocol.wire import keys
 from protocol.wire.messages import Command, Frame, Progress
-from world.recorder import Recorder
+from model.trajectory import Trajectory
 
 PROGRESS_EVERY_S = 0.25
 """At most this often a progress report while running (a hold, a release and the end always)."""
@@ -50,7 +50,7 @@ class Reports:
         if self.frame_pub is not None:
             self.command_times[i].append(time.monotonic())
 
-    def frame(self, k: int, rec: Recorder, lost: list[str]) -> None:
+    def frame(self, k: int, rec: Trajectory, lost: list[str]) -> None:
         """Step k as the dashboard shows it, with every edge's link health."""
         if self.frame_pub is None:
             return

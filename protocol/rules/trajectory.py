@@ -1,8 +1,8 @@
 """The schema of `trajectory.npz`: the arrays every engine records, in one order.
 
-The world process (`world.process.Recorder`) and the in-process engine
-(`engine.runner.Trajectory`) both write it through `trajectory_arrays`, so the
-files they produce have the same keys and the checks that compare them compare everything."""
+Every engine records into one `model.trajectory.Trajectory` (the world process row by row,
+`fleet sim`'s engine whole) and writes it through `trajectory_arrays`, so the files they
+produce have the same keys and the checks that compare them compare everything."""
 
 from __future__ import annotations
 
