@@ -18,15 +18,13 @@ step reads top to bottom, and talks to its world through `WorldPort`:
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Collection
 from typing import Any, Protocol
-
-import numpy as np
 
 from protocol.rules.exchange import settled
 from protocol.rules.realtime import ANSWER_FRACTION, LATE_FRACTION
 from protocol.scenario.spec import Scenario
 from protocol.wire.messages import Command
+from model.trajectory import Trajectory
 from world.tick_phase import TickPhase
 
 STALL_TIMEOUT_S = 10.0
@@ -38,69 +36,28 @@ class RunAborted(Exception):
 
 
 class WorldPort(Protocol):
-    """What a clock asks of its world process."""
+    """What a clock works with in its world process: the parts it reads and writes directly
+    (the inbox, the trajectory being recorded, who is counted out, the session) and the four
+    things only the world does (hold, land process faults, record a command, publish a
+    round). Nothing here forwards to something else."""
 
     s: Scenario
     ids: list[str]
     index: dict[str, int]
     sensed_at: float | None
     """When the sensing of the current step went out (monotonic)."""
-    start_wall: float
-    """The run's start on the orchestrator's clock."""
-
-    def now(self) -> float:
-        """The orchestrator's clock, as this host's session reads it."""
-        ...
-
-    def take(self, item: Any) -> list[Command]:
-        """Bookkeeping for one inbox item (None: only what the delay line releases); the
-        commands that arrived. `STEP_COLLECTED` is no item of its."""
-        ...
-
-    def poll(self, timeout: float) -> Any:
-        """The next inbox item, waiting up to `timeout` (None if none came)."""
-        ...
-
-    def queued(self) -> bool:
-        """Whether the inbox holds an item already."""
-        ...
-
-    def next_due(self) -> float | None:
-        """When the receiving stage's delay line releases its next message (monotonic)."""
-        ...
-
-    def deliver_to(self, handler: Callable[[Any], None] | None) -> None:
-        """Inbox items to `handler` in the thread that receives them (None: to the inbox)."""
-        ...
-
-    def run_locked(self, call: Callable[[], None]) -> None: ...
-
-    def requeue(self, item: Any) -> None:
-        """Back into the inbox, for the loop."""
-        ...
-
-    def record(self, k: int, i: int, c: Command) -> None:
-        """Robot i's command for step k."""
-        ...
-
-    def reject_stale(self, sender: str) -> None: ...
-
-    def command_in(self, k: int, i: int, c: Command) -> None:
-        """Robot i's command for step k has come (realtime, `answer_early`): bodies that move
-        by themselves may carry it out at once."""
-        ...
-
-    def lost_now(self) -> Collection[int]:
-        """The robots counted out of the current step."""
-        ...
-
-    def publish_round(self, k: int, round_: int) -> None: ...
-
-    def velocities(self, k: int) -> np.ndarray:
-        """[N,2] the alpha_dot recorded at step k."""
-        ...
-
-    def set_rounds(self, k: int, rounds: int) -> None: ...
+    inbox: Any
+    """`world.inbox.WorldInbox`: `poll` (the next item, a dropped token asked about first),
+    `take` (bookkeeping for one item; the commands that arrived)."""
+    transport: Any
+    """The session: `deliver_to`, `run_locked`, `wake`, `now`."""
+    recorder: Trajectory
+    members: Any
+    """`protocol.rules.membership.Membership`: `since` holds the robots counted out."""
+    stage: Any
+    """The receiving stage (`next_due`: when its delay line releases the next message)."""
+    control: Any
+    """The orchestrator's control (`start_wall`: the run's start on its clock)."""
 
     def wait_while_held(self, k: int) -> None: ...
 
@@ -109,9 +66,16 @@ class WorldPort(Protocol):
         happened."""
         ...
 
+    def record(self, k: int, i: int, c: Command) -> None:
+        """Robot i's command for step k."""
+        ...
 
-STEP_COLLECTED = object()
-"""Put in the inbox by the delivery that completes a lockstep step."""
+    def command_in(self, k: int, i: int, c: Command) -> None:
+        """Robot i's command for step k has come (realtime, `answer_early`): bodies that move
+        by themselves may carry it out at once."""
+        ...
+
+    def publish_round(self, k: int, round_: int) -> None: ...
 
 
 class LockstepWorldClock:
@@ -153,7 +117,7 @@ class LockstepWorldClock:
     def _wait_until(world: WorldPort, due: float) -> None:
         """Until the monotonic time `due`, taking what comes meanwhile."""
         while (left := due - time.monotonic()) > 0:
-            world.take(world.poll(min(left, 0.05)))
+            world.inbox.take(world.inbox.poll(min(left, 0.05)))
 
     def collect(self, world: WorldPort, k: int) -> None:
         """Every live robot's command for step k, over as many exchange rounds as it takes."""
@@ -168,13 +132,13 @@ class LockstepWorldClock:
             self.is_leader = [rid == world.s.leader for rid in world.ids]
         is_leader = self.is_leader
         while rounds < c.exact_max_rounds:
-            previous = world.velocities(k).copy()
+            previous = world.recorder.alpha_dot[k].copy()
             rounds += 1
             world.publish_round(k, rounds)
             self._collect_round(world, k, rounds)
-            if settled(world.velocities(k), previous, is_leader, c.exact_tolerance):
+            if settled(world.recorder.alpha_dot[k], previous, is_leader, c.exact_tolerance):
                 break
-        world.set_rounds(k, rounds)
+        world.recorder.exact_rounds[k] = rounds
 
     def _collect_round(self, world: WorldPort, k: int, round_: int) -> None:
         """Wait for every live robot's command for (k, round_). Each command is taken
@@ -185,20 +149,23 @@ class LockstepWorldClock:
         the one link to the router do, would wait for the thread it holds.) It takes the
         liveliness changes meanwhile (a robot lost mid-step shrinks what the step waits for)
         and aborts a step that has stalled."""
-        self.pending = set(range(len(world.ids))) - set(world.lost_now())
+        self.pending = set(range(len(world.ids))) - world.members.since.keys()
         if not self.pending:
             return
         self.wanted = (k, round_)
         self.last_command = time.monotonic()
         self.failure = None
         take = lambda item: self._take_delivered(world, item)   # noqa: E731
-        world.deliver_to(take)     # what the inbox holds first, in order
+        transport = world.transport
+        transport.deliver_to(take)     # what the inbox holds first, in order
         try:
-            while True:
-                item = world.poll(0.5)
-                if item is STEP_COLLECTED:
+            while self.wanted is not None:
+                item = world.inbox.poll(0.5)    # None: woken by the step's last command
+                if self.wanted is None:
+                    if item is not None:        # for the world's loop, in order
+                        transport.requeue(item)
                     break
-                world.run_locked(lambda: take(item))
+                transport.run_locked(lambda: take(item))
                 if self.wanted is not None and \
                         time.monotonic() - self.last_command > STALL_TIMEOUT_S:
                     missing = ", ".join(world.ids[i] for i in sorted(self.pending))
@@ -206,7 +173,7 @@ class LockstepWorldClock:
                                      f"for {STALL_TIMEOUT_S:.0f} s")
         finally:
             self.wanted = None
-            world.deliver_to(None)
+            transport.deliver_to(None)
         if self.failure is not None:
             raise self.failure
 
@@ -217,25 +184,25 @@ class LockstepWorldClock:
         thread."""
         if self.wanted is None:
             if item is not None:
-                world.requeue(item)
+                world.transport.requeue(item)
             return
         k, round_ = self.wanted
         try:
-            for msg in world.take(item):
+            for msg in world.inbox.take(item):
                 i = world.index[msg.sender]
                 if msg.step == k and msg.round == round_ and i in self.pending:
                     world.record(k, i, msg)
                     self.pending.discard(i)
                     self.last_command = time.monotonic()
                 else:
-                    world.reject_stale(msg.sender)
-            lost = world.lost_now()      # every robot still waited for is lost? (no copy)
+                    world.inbox.reject_stale(msg.sender)
+            lost = world.members.since.keys()   # every robot still waited for is lost?
             done = not self.pending or (bool(lost) and self.pending <= lost)
         except BaseException as why:  # noqa: B902 (raised in the collecting thread)
             self.failure, done = why, True
         if done:
             self.wanted = None
-            world.requeue(STEP_COLLECTED)
+            world.transport.wake()      # the collecting thread's poll returns
 
     def follow(self, k: int, newest_at: float | None) -> None:
         """Lockstep steps wait for their poses: no phase to follow."""
@@ -270,7 +237,7 @@ class RealtimeWorldClock:
 
     def begin(self, world: WorldPort) -> None:
         """Ticks at start + k dt on the orchestrator's clock."""
-        self.t0 = time.monotonic() - (world.now() - world.start_wall)
+        self.t0 = time.monotonic() - (world.transport.now() - world.control.start_wall)
         self._receive_until(world, self.t0, 0)
 
     def follow(self, k: int, newest_at: float | None) -> None:
@@ -316,13 +283,13 @@ class RealtimeWorldClock:
             if wanted_step is not None and all(c is not None and c.step >= wanted_step
                                                for c in latest):
                 break
-            due = world.next_due()
+            due = world.stage.next_due()
             wait = remaining if due is None else max(0.0, min(remaining, due - time.monotonic()))
-            self._keep_latest(world, world.take(world.poll(wait)), k)
+            self._keep_latest(world, world.inbox.take(world.inbox.poll(wait)), k)
         overslept = max(0.0, time.monotonic() - until)
-        while world.queued():
-            self._keep_latest(world, world.take(world.poll(0)), k)
-        self._keep_latest(world, world.take(None), k)
+        while world.inbox.queued():
+            self._keep_latest(world, world.inbox.take(world.inbox.poll(0)), k)
+        self._keep_latest(world, world.inbox.take(None), k)
         return overslept
 
     def _keep_latest(self, world: WorldPort, arrived: list[Command], k: int) -> None:
@@ -340,7 +307,7 @@ class RealtimeWorldClock:
     def _take_latest(self, world: WorldPort, k: int) -> None:
         """Record step k with each robot's latest command; a command that is not from step k is
         a missed period of that robot (a lost robot's body follows the loss policy)."""
-        lost = world.lost_now()
+        lost = world.members.since
         for i, c in enumerate(self.latest):
             if i in lost:
                 continue

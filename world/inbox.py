@@ -15,7 +15,7 @@ from protocol.session.transport import LivelinessChange, Sample, Transport
 from protocol.wire import keys
 from protocol.wire.admission import Admission, control_verdict
 from protocol.wire.messages import Command, Control
-from world.clock import STEP_COLLECTED, RunAborted
+from world.clock import RunAborted
 from world.process_faults import ProcessFaults
 from world.run_control import RunControl, StopRequested
 
@@ -53,8 +53,6 @@ class WorldInbox:
         """Bookkeeping for one inbox item; returns the commands that arrived (this one, if it
         was one the receiving stage lets through now, and those its delay line releases)."""
         arrived: list[Command] = []
-        if item is STEP_COLLECTED:       # left by a step that ended as it was given up on
-            return arrived
         if isinstance(item, LivelinessChange):
             self.on_liveliness(item)
         elif item is not None and item.tag == "control":
@@ -66,6 +64,19 @@ class WorldInbox:
         if self.faulty:                  # without faults nothing is held in a delay line
             arrived.extend(msg for msg, _ in self.stage.due())
         return arrived
+
+    def poll(self, timeout: float) -> Any:
+        """The next item, waiting up to `timeout` (None if none came, or the transport was
+        woken); a robot's token reported gone is asked about first (`confirmed`)."""
+        return self.confirmed(self.transport.poll(timeout))
+
+    def queued(self) -> bool:
+        """Whether an item is waiting already."""
+        return not self.transport.inbox.empty()
+
+    def reject_stale(self, sender: str) -> None:
+        """A command of `sender` for a step or round no longer collected."""
+        self.transport.reject(keys.command(self.run, sender), "stale")
 
     def confirmed(self, item: Any) -> Any:
         """`item`, or for a robot's alive or ready token reported gone during the run, the

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Callable, Collection
 from pathlib import Path
 from typing import Any
 
@@ -38,7 +37,7 @@ from protocol.rules.membership import is_leaving, unsent_links
 from protocol.scenario.sections.ros2 import ros2_of
 from protocol.scenario.spec import Scenario
 from protocol.session.access_rules import rejoin_tokens
-from protocol.session.transport import LivelinessChange, Sample, Transport
+from protocol.session.transport import Transport
 from protocol.shell import (ORCHESTRATOR_GRACE_S, cpu_s, deferred_interrupts, failed_log_writes,
                             process_usage)
 from protocol.wire import keys
@@ -50,13 +49,11 @@ from world.bodies import Bodies, Measured, SimulatedBodies
 from world.clock import LockstepWorldClock, RealtimeWorldClock, RunAborted
 from world.inbox import WorldInbox
 from world.process_faults import ProcessFaults
+from world.sinks import FrameSink, JournalSink, LiveViewSink, ProgressSink, Sink, StepDone
 from world.tick_phase import TickPhase
 from world.reports import Reports, age_percentiles_ms, percentiles_ms
 
 Clock = LockstepWorldClock | RealtimeWorldClock
-
-BODIES_MOVED = object()
-"""Put in the inbox by a backend whose bodies reported while the world waits for them."""
 
 STOP_WAIT_S = 5.0
 """After the run, how long the world waits for the orchestrator's stop before leaving."""
@@ -77,10 +74,13 @@ class World:
 
     def __init__(self, s: Scenario, run: str, transport: Transport, clock: Clock,
                  stage: ReceivingStage, frames: bool = False,
-                 bodies: Bodies | None = None) -> None:
+                 bodies: Bodies | None = None, journal: JournalWriter | None = None,
+                 live_view: Any = None) -> None:
         """`clock`: lockstep or realtime (`world.clock`); `stage`: the receiving stage the
         commands pass through (faults act there); `bodies`: who moves the robots
-        (`world.bodies`: the world's own unicycles unless told otherwise)."""
+        (`world.bodies`: the world's own unicycles unless told otherwise); `journal`: where
+        the steps done are kept for a world that dies; `live_view`: the ROS 2 view of
+        `--ros2-publish`. With `frames` a dashboard gets a frame a step."""
         self.s = s
         self.run = run
         self.transport = transport
@@ -99,7 +99,6 @@ class World:
         self.recorder = Trajectory.empty(self.arrays, s.steps)
         self.bodies: Bodies = bodies if bodies is not None else SimulatedBodies()
         self.measured = Measured()      # of the current step: no sensing to a body without pose
-        self.live_view: Any = None      # `--ros2-publish`: world.ros2_publisher.LiveView
         self.faults = ProcessFaults(s, run, transport, clock.blocking)
         self.members = self.faults.members
         self.current_step = 0
@@ -111,13 +110,19 @@ class World:
         self.cmd_links = [Link("cmd", rid, keys.WORLD) for rid in self.ids]
         self.stage.count("commands_not_fresh", 0)
         self.stage.count("corrupted", 0)
-        self.journal: JournalWriter | None = None
+        self.journal = journal
         """The steps done so far, appended in chunks to a file (`protocol.journal`)."""
         self.sensed_at: float | None = None
         self.sense_s = 0.0
         self.wall_s = 0.0
         self.loop_cpu_s = 0.0           # the CPU time the steps took, every thread
         self._declare(frames)
+        self.sinks: list[Sink] = [
+            *([JournalSink(journal)] if journal is not None else []),
+            *([FrameSink(self.reports)] if frames else []),
+            *([LiveViewSink(live_view)] if live_view is not None else []),
+            ProgressSink(self.reports)]
+        """What each step feeds once it is done (`world.sinks`), in this order."""
         self.inbox = WorldInbox(s, run, transport, stage, self.faults, clock.rejoins_on_ready,
                                 self.lose, self.reports.command_came)
         self.control = self.inbox.control
@@ -167,42 +172,7 @@ class World:
             compiled.move_all(self.pose.copy(), np.zeros((n, 2)), *self.limits, self.s.dt,
                               np.empty((n, 2)))
 
-    # --- the clock's port ---------------------------------------------------------------------
-
-    def take(self, item: Sample | LivelinessChange | None) -> list[Command]:
-        if item is BODIES_MOVED:
-            return []
-        return self.inbox.take(item)
-
-    def poll(self, timeout: float) -> Any:
-        """The next inbox item; a robot's token reported gone is asked about first
-        (`WorldInbox.confirmed`), here in the world's own thread, never in a handler."""
-        return self.inbox.confirmed(self.transport.poll(timeout))
-
-    def queued(self) -> bool:
-        return not self.transport.inbox.empty()
-
-    def next_due(self) -> float | None:
-        return self.stage.next_due()
-
-    def now(self) -> float:
-        return self.transport.now()
-
-    @property
-    def start_wall(self) -> float:
-        return self.control.start_wall
-
-    def deliver_to(self, handler: Callable[[Any], None] | None) -> None:
-        self.transport.deliver_to(handler)
-
-    def run_locked(self, call: Callable[[], None]) -> None:
-        self.transport.run_locked(call)
-
-    def requeue(self, item: Any) -> None:
-        self.transport.inbox.put(item)
-
-    def reject_stale(self, sender: str) -> None:
-        self.transport.reject(keys.command(self.run, sender), "stale")
+    # --- what only the world does, for its clock -------------------------------------------
 
     def command_in(self, k: int, i: int, c: Command) -> None:
         """A robot's command of step k, sent to its body at once when nothing stands between
@@ -211,17 +181,8 @@ class World:
         if not self.faulty and not self.members.is_lost(i):
             self.bodies.send_now(k, i, c.v, c.omega, self.limits)
 
-    def lost_now(self) -> Collection[int]:
-        return self.members.since.keys()
-
     def publish_round(self, k: int, round_: int) -> None:
         self.round_pub.put(Round(keys.WORLD, self.round_pub.next_seq(), self.transport.now(), k, round_))
-
-    def velocities(self, k: int) -> np.ndarray:
-        return self.recorder.alpha_dot[k]
-
-    def set_rounds(self, k: int, rounds: int) -> None:
-        self.recorder.exact_rounds[k] = rounds
 
     def record(self, k: int, i: int, c: Command) -> None:
         self.reports.latest_links[i] = c
@@ -237,7 +198,7 @@ class World:
     # --- process faults -----------------------------------------------------------------------
 
     def land_process_faults(self, k: int, wait: bool) -> None:
-        self.faults.land(k, wait, self._nemesis_happened, lambda: self.take(self.poll(0.05)))
+        self.faults.land(k, wait, self._nemesis_happened, lambda: self.inbox.take(self.inbox.poll(0.05)))
         if wait and self.stage:    # a lost robot sends nothing: no command of it to deliver
             for link in unsent_links(self.lost_ids(), self.s.neighbour_ids, keys.WORLD):
                 self.stage.mark_unsent(link, k)
@@ -270,7 +231,7 @@ class World:
         self.reports.progress(k, detail="held", force=True)
         print(f"world: held before step {k}", flush=True)
         while self.control.held(k):
-            self.take(self.poll(0.05))
+            self.inbox.take(self.inbox.poll(0.05))
         self.reports.progress(k, detail="released", force=True)
         print(f"world: released at step {k}", flush=True)
 
@@ -295,12 +256,10 @@ class World:
                 self.clock.collect(self, k)
                 self.integrate(k)
                 self.recorder.rows = k + 1
-                if self.journal is not None:
-                    self.journal.maybe_append(self.recorder)
-                self.reports.frame(k, self.recorder, self.lost_ids())
-                if self.live_view is not None:
-                    self.live_view.step(k, self.pose, self.recorder)
-                self.reports.progress(k + 1)
+                lost = self.lost_ids() if self.members.since else []
+                done = StepDone(k, self.pose, self.recorder, lost)
+                for sink in self.sinks:
+                    sink.step(done)
         finally:
             self.loop_cpu_s = cpu_s() - cpu_from
         self.wall_s = time.perf_counter() - started
@@ -309,7 +268,7 @@ class World:
         """Step k's poses from the bodies; a body silent too long is a lost robot."""
         self.measured = self.bodies.measure(
             k, self.pose, not self.clock.realtime, lambda i: not self.members.is_lost(i),
-            lambda: self.take(self.poll(0.5)))
+            lambda: self.inbox.take(self.inbox.poll(0.5)))
         lose_silent(self, self.measured.silent)
         rejoin_heard(self, k, self.measured.back)
 
@@ -444,7 +403,7 @@ def wait_until_started(world: World, timeout: float) -> None:
                 not unheard:
             world.transport.declare_token(keys.ready(world.run, keys.WORLD))
             ready_declared = True
-        world.take(world.poll(0.05))
+        world.inbox.take(world.inbox.poll(0.05))
 
 
 def wait_for_stop(world: World, timeout: float) -> None:
@@ -455,7 +414,7 @@ def wait_for_stop(world: World, timeout: float) -> None:
     while not world.control.stop_requested and time.monotonic() < deadline and \
             keys.ORCHESTRATOR in world.alive:       # nobody left to send the stop
         try:
-            world.take(world.poll(0.05))
+            world.inbox.take(world.inbox.poll(0.05))
         except RunAborted:
             return
 
@@ -473,8 +432,7 @@ def make_bodies(backend: str, s: Scenario, run: str, transport: Transport,
     if backend == "simulated":
         return SimulatedBodies()
     from world.ros2_bodies import Ros2Bodies
-    return Ros2Bodies(s, run, lambda: transport.inbox.put(BODIES_MOVED),  # type: ignore[arg-type]
-                      lockstep)
+    return Ros2Bodies(s, run, transport.wake, lockstep)
 
 
 def main_world(s: Scenario, run: str, transport: Transport, out: Path, realtime: bool,
@@ -489,27 +447,24 @@ def main_world(s: Scenario, run: str, transport: Transport, out: Path, realtime:
         if realtime else LockstepWorldClock(s.dt / pace if pace > 0 else 0.0)
     stage = ReceivingStage(fault_schedule(s), realtime)
     bodies = make_bodies(backend, s, run, transport, not realtime)
+    live_view = None
     try:
-        world = World(s, run, transport, clock, stage, frames, bodies)
-    except BaseException:
-        bodies.stop_all()
-        bodies.close()
-        raise
-    if ros2_publish:
-        from world.ros2_publisher import LiveView
-        world.live_view = LiveView(s, run)
-    try:
+        if ros2_publish:
+            from world.ros2_publisher import LiveView
+            live_view = LiveView(s, run)
+        world = World(s, run, transport, clock, stage, frames, bodies,
+                      JournalWriter(out, list(s.robot_ids), s.dt), live_view)
         return _run_world(world, s, out, realtime, start_timeout)
     finally:
         with deferred_interrupts():
             bodies.stop_all()
         bodies.close()
-        if world.live_view is not None:
-            world.live_view.close()
+        if live_view is not None:
+            live_view.close()
 
 
 def _run_world(world: World, s: Scenario, out: Path, realtime: bool, start_timeout: float) -> int:
-    world.journal = JournalWriter(out, list(s.robot_ids), s.dt)
+    assert world.journal is not None
     status, detail, code = "done", "", 0
     raised: BaseException | None = None
     try:

@@ -256,7 +256,7 @@ class Transport:
         self.clock_offset_s = clock_offset_s
         """This machine's clock minus the orchestrator's [s]: `now()` is the run's time."""
         self.session = zenoh.open(config)
-        self.inbox: queue.SimpleQueue[Sample | LivelinessChange] = queue.SimpleQueue()
+        self.inbox: queue.SimpleQueue[Sample | LivelinessChange | None] = queue.SimpleQueue()
         self.sent: Counter[str] = Counter()
         self.received: Counter[str] = Counter()
         self.rejected: defaultdict[str, Counter[str]] = defaultdict(Counter)
@@ -471,6 +471,16 @@ class Transport:
     def now(self) -> float:
         """Wall time on the orchestrator's clock [s] (message `sent` times, the start)."""
         return time.time() - self.clock_offset_s
+
+    def wake(self) -> None:
+        """Have a `poll` that waits now (or the next one) return None at once, as on a
+        timeout: for a thread that has done what the polling thread waits for (a lockstep
+        step's last command, taken where Zenoh delivered it)."""
+        self.inbox.put(None)
+
+    def requeue(self, item: Sample | LivelinessChange) -> None:
+        """Back into the inbox, for the loop (an item a handler is not the one to take)."""
+        self.inbox.put(item)
 
     def poll(self, timeout: float) -> Sample | LivelinessChange | None:
         try:
