@@ -20,7 +20,7 @@ from browser import check_viewer
 from conftest import CONFIGS, ROOT, wait_for
 from orchestrator.run.processes import free_ports
 from watched_run import WatchedRun
-from orchestrator.outputs.recording import OBSTACLE_RGB, QUANTITIES, ROBOT_PALETTE
+from orchestrator.outputs.recording import OBSTACLE_RGB, QUANTITIES, TAB10
 from orchestrator.outputs.results import write_recording_file
 from engine.runner import simulate
 from protocol.scenario.loading import load_scenario
@@ -108,7 +108,7 @@ def test_web_dashboard_renders_in_headless_chromium(tmp_path) -> None:
             assert urllib.parse.unquote(answer.url.split("?url=", 1)[1]) == \
                 f"rerun+http://127.0.0.1:{grpc_port}/proxy"
         shot = tmp_path / "viewer.png"
-        result = check_viewer(url, {"robot": ROBOT_PALETTE[0], "obstacle": OBSTACLE_RGB},
+        result = check_viewer(url, {"robot": TAB10[0], "obstacle": OBSTACLE_RGB},
                               min_pixels=100, timeout=150, screenshot_path=str(shot))
         assert any("App started" in line for line in result.console), result.console[:20]
         assert not any("Rerun has crashed" in line for line in result.console)

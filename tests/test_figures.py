@@ -100,12 +100,23 @@ def test_a_clean_run_has_no_shading_and_write_figures_writes_every_png(tmp_path)
     assert all(p.stat().st_size > 10_000 for p in paths)
 
 
-def test_twenty_robots_get_twenty_colours_and_a_large_fleet_no_repeat() -> None:
-    from orchestrator.outputs.scene import ROBOT_PALETTE, robot_colours
-    assert len(set(ROBOT_PALETTE)) == 20
+def test_robots_are_tab10_up_to_ten_tab20_up_to_twenty_then_viridis_by_index() -> None:
+    from matplotlib import colormaps
+    from orchestrator.outputs.scene import robot_colours
+
+    def matplotlib_rgb(name: str, n: int) -> list[tuple[int, ...]]:
+        return [tuple(round(255 * c) for c in rgb[:3]) for rgb in colormaps[name].colors[:n]]
+
+    ten = robot_colours(10).astype(int)
+    assert [tuple(c) for c in ten] == matplotlib_rgb("tab10", 10)
+    apart = np.linalg.norm(ten[:, None] - ten[None], axis=-1)[np.triu_indices(10, 1)]
+    assert apart.min() > 60             # r1 and r10 were two blues 58 apart in RGB
+    assert [tuple(c) for c in robot_colours(4)] == matplotlib_rgb("tab10", 4)
+    assert [tuple(c) for c in robot_colours(20)] == matplotlib_rgb("tab20", 20)
     many = robot_colours(300)
-    assert many.shape == (300, 3) and len({tuple(c) for c in many}) == 300
-    assert [tuple(c) for c in robot_colours(20)] == ROBOT_PALETTE
+    expected = np.round(255 * colormaps["viridis"](np.linspace(0.0, 1.0, 300))[:, :3])
+    assert many.shape == (300, 3) and many.dtype == np.uint8
+    np.testing.assert_array_equal(many, expected)
 
 
 def test_process_events_are_marked_on_the_paths(faulty_run) -> None:

@@ -28,7 +28,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 from rerun.encodings import TimeRange
 
-from orchestrator.outputs.scene import (ROBOT_PALETTE, Derived, circle,  # noqa: F401 (ROBOT_PALETTE)
+from orchestrator.outputs.scene import (TAB10, Derived, circle,  # noqa: F401 (TAB10)
                                 named_robots, robot_colours, security_outline)
 from orchestrator.outputs.recording_plan import DEFAULT_POINTS, RecordingPlan, plan_recording
 from protocol.scenario.spec import CircleObstacle, PolygonObstacle, Scenario

@@ -1,10 +1,10 @@
-"""What the views of a run show, computed with numpy only (no Rerun, no matplotlib): robot
-colours, obstacle outlines and the quantities derived from a frame. Shared by the Rerun layout
-(`orchestrator.outputs.recording`) and the figures (`orchestrator.outputs.figures`)."""
+"""What the views of a run show, computed with numpy (no Rerun; matplotlib only for a large
+fleet's colour map): robot colours, obstacle outlines and the quantities derived from a frame.
+Shared by the Rerun layout (`orchestrator.outputs.recording`) and the figures
+(`orchestrator.outputs.figures`)."""
 
 from __future__ import annotations
 
-import colorsys
 import math
 from typing import Any
 
@@ -13,25 +13,31 @@ import numpy as np
 from protocol.scenario.spec import CircleObstacle, Scenario
 from protocol.rules.control_point import control_points
 
-ROBOT_PALETTE = [(31, 119, 180), (44, 160, 44), (148, 103, 189), (23, 190, 207),
-                 (140, 86, 75), (227, 119, 194), (188, 189, 34), (127, 127, 127),
-                 (255, 127, 14), (0, 90, 140),
-                 (174, 199, 232), (152, 223, 138), (197, 176, 213), (158, 218, 229),
-                 (196, 156, 148), (247, 182, 210), (219, 219, 141), (57, 57, 57),
-                 (255, 187, 120), (106, 61, 154)]
-"""Twenty distinct colours, none of them the obstacles' red, the reference's grey-dashed or
-the warning yellow; robots past the twentieth get hues of their own (`robot_colours`)."""
+TAB10 = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
+         (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207)]
+"""matplotlib's tab10, as 8-bit RGB: the colours of a fleet of at most 10 robots."""
+TAB20 = [(31, 119, 180), (174, 199, 232), (255, 127, 14), (255, 187, 120), (44, 160, 44),
+         (152, 223, 138), (214, 39, 40), (255, 152, 150), (148, 103, 189), (197, 176, 213),
+         (140, 86, 75), (196, 156, 148), (227, 119, 194), (247, 182, 210), (127, 127, 127),
+         (199, 199, 199), (188, 189, 34), (219, 219, 141), (23, 190, 207), (158, 218, 229)]
+"""matplotlib's tab20, as 8-bit RGB: the colours of a fleet of 11 to 20 robots."""
+ROBOT_COLOUR_MAP = "viridis"
+"""Past 20 robots, robot i's colour is this perceptually uniform map at (i - 1) / (n - 1): no
+20 colours can be told apart by name beyond that, so the colour says where in the robot order
+a robot is (a figure that colours robots so draws a colour bar of the robot index)."""
 
 
 def robot_colours(n: int) -> np.ndarray:
-    """One colour per robot: the palette, then hues spread by the golden angle (no two robots
-    of a large fleet share a colour; neighbours in robot order differ most)."""
-    colours = [ROBOT_PALETTE[i] for i in range(min(n, len(ROBOT_PALETTE)))]
-    for i in range(len(ROBOT_PALETTE), n):
-        hue = ((i - len(ROBOT_PALETTE)) * 0.381966 + 0.07) % 1.0
-        r, g, b = colorsys.hsv_to_rgb(hue, 0.55 + 0.3 * (i % 2), 0.85 - 0.25 * (i % 3 == 0))
-        colours.append((round(255 * r), round(255 * g), round(255 * b)))
-    return np.array(colours, dtype=np.uint8).reshape(n, 3)
+    """[n,3] uint8, one colour per robot in robot order: tab10 for up to 10 robots (all ten
+    distinct; the old palette's first and tenth were both blue), tab20 for up to 20, then
+    `ROBOT_COLOUR_MAP` along the robot index. The Rerun recording and the figures share it."""
+    if n <= len(TAB10):
+        return np.array(TAB10[:n], dtype=np.uint8).reshape(n, 3)
+    if n <= len(TAB20):
+        return np.array(TAB20[:n], dtype=np.uint8)
+    from matplotlib import colormaps       # only for a large fleet: the paper's cases need none
+    rgba = colormaps[ROBOT_COLOUR_MAP](np.linspace(0.0, 1.0, n))
+    return np.round(255 * rgba[:, :3]).astype(np.uint8)
 
 
 def circle(centre: tuple[float, float], radius: float, points: int = 64) -> np.ndarray:
