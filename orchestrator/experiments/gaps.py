@@ -6,9 +6,10 @@ circle the distance to the circle's centre minus both radii, and between a robot
 polygon the distance to its boundary (negative inside) minus the radius. A gap below 0 is a
 contact (world/contacts.py counts the same overlaps: distance < reach); 0 touches, not counted.
 
-Cost: robot pairs as a vectorised numpy minimum over steps, in chunks of steps that hold at
-most `PAIRWISE_CELLS` distances (O(T N^2) time, O(PAIRWISE_CELLS) memory): 7200 steps of the
-paper's 10 robots take 14 ms (squared distances; one square root). A fleet of more than `KD_TREE_ROBOTS` robots finds
+Cost: robot pairs as a vectorised numpy minimum over each step's pairs (`robot_gaps`, which the
+clearance figure draws too), in chunks of steps that hold at most `PAIRWISE_CELLS` distances
+(O(T N^2) time, O(PAIRWISE_CELLS) memory): 7200 steps of the paper's 10 robots take 14 ms
+(squared distances; one square root a step). A fleet of more than `KD_TREE_ROBOTS` robots finds
 each step's nearest pair with a k-d tree instead (scipy.spatial.cKDTree, O(T N log N)).
 Obstacles cost O(T N (C + V)).
 """
@@ -38,32 +39,43 @@ class Gap:
     """What the two bodies were, in words."""
 
 
-def _robot_pairs(xy: np.ndarray, radius: float) -> tuple[float, int, tuple[int, int]]:
-    """(smallest centre distance minus two radii, its step, the pair) over xy [T,N,2]."""
+def robot_gaps(xy: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(gap [T], i [T], j [T]): at each step of xy [T,N,2], the smallest centre distance minus
+    two radii over the pairs of robots, and that pair (the first in order i < j among equals;
+    inf and -1 with fewer than two robots). A k-d tree per step past `KD_TREE_ROBOTS`."""
     steps, n = xy.shape[:2]
+    gap = np.full(steps, np.inf)
+    first = np.full(steps, -1, dtype=np.int64)
+    second = np.full(steps, -1, dtype=np.int64)
     if n < 2:
-        return np.inf, -1, (-1, -1)
+        return gap, first, second
     if n > KD_TREE_ROBOTS:
         from scipy.spatial import cKDTree
-        best = (np.inf, -1, (-1, -1))
         for k in range(steps):
             d, j = cKDTree(xy[k]).query(xy[k], k=2)
             i = int(np.argmin(d[:, 1]))
-            if d[i, 1] - 2 * radius < best[0]:
-                best = (float(d[i, 1] - 2 * radius), k, (i, int(j[i, 1])))
-        return best
+            gap[k], first[k], second[k] = d[i, 1] - 2 * radius, i, j[i, 1]
+        return gap, first, second
     upper = np.triu_indices(n, 1)
     chunk = max(1, PAIRWISE_CELLS // (n * (n - 1) // 2))
-    best = (np.inf, -1, (-1, -1))
     for start in range(0, steps, chunk):
         part = xy[start:start + chunk]
         diff = part[:, upper[0], :] - part[:, upper[1], :]               # [t, pairs, 2]
-        squared = np.einsum("tpi,tpi->tp", diff, diff)      # the root only of the least
-        k, p = np.unravel_index(int(np.argmin(squared)), squared.shape)
-        gap = float(np.sqrt(squared[k, p])) - 2 * radius
-        if gap < best[0]:
-            best = (gap, start + int(k), (int(upper[0][p]), int(upper[1][p])))
-    return best
+        squared = np.einsum("tpi,tpi->tp", diff, diff)      # the root only of each step's least
+        p = np.argmin(squared, axis=1)
+        rows = slice(start, start + len(part))
+        gap[rows] = np.sqrt(squared[np.arange(len(part)), p]) - 2 * radius
+        first[rows], second[rows] = upper[0][p], upper[1][p]
+    return gap, first, second
+
+
+def _robot_pairs(xy: np.ndarray, radius: float) -> tuple[float, int, tuple[int, int]]:
+    """(smallest centre distance minus two radii, its step, the pair) over xy [T,N,2]."""
+    gap, first, second = robot_gaps(xy, radius)
+    if not len(gap) or not np.isfinite(gap.min()):
+        return np.inf, -1, (-1, -1)
+    k = int(np.argmin(gap))
+    return float(gap[k]), k, (int(first[k]), int(second[k]))
 
 
 def smallest_gap(s: Scenario, pose: np.ndarray) -> Gap:
