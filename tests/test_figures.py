@@ -65,7 +65,8 @@ def test_the_trajectory_legend_explains_markers_and_security_circles(faulty_run)
     assert set(s.robot_ids) <= legend
 
 
-@pytest.mark.parametrize("name", ["tracking_error", "consensus", "velocities", "transition"])
+@pytest.mark.parametrize("name", ["tracking_error", "consensus", "velocities", "transition",
+                                  "clearance"])
 def test_fault_windows_and_time_away_are_shaded(faulty_run, name) -> None:
     s, arrays = faulty_run
     fig = FIGURES[name](s, arrays)
@@ -208,5 +209,6 @@ def test_no_legend_covers_a_plot_and_the_maths_is_typeset(faulty_run, name) -> N
     for text in maths:
         parser.parse(text)                   # raises on a formula mathtext cannot typeset
     expected = {"consensus": r"\sum_j", "velocities": r"\omega", "transition": "$h$",
-                "trajectories": r"\alpha", "tracking_error": r"\alpha"}[name]
+                "trajectories": r"\alpha", "tracking_error": r"\alpha",
+                "clearance": r"\sigma"}[name]
     assert any(expected in t for t in maths), (name, maths)

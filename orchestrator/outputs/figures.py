@@ -7,8 +7,12 @@ can inspect the axes), from `trajectory.npz` and the scenario:
   consensus.png      consensus errors of the virtual agents in x and y (Figs. 6b-c, 12b-c)
   velocities.png     v and omega per robot, as applied (Figs. 7, 13, 18b-c)
   transition.png     h per robot that avoided, and its first activations zoomed (Figs. 5, 11)
-Time plots shade the scenario's fault windows and the time a robot was away (killed, frozen).
-`write_figures` builds and saves them one at a time.
+  clearance.png      each robot's clearance to the obstacles and the smallest gap between
+                     robots, with the contacts marked
+Time plots span the scenario's duration and shade its fault windows and the time a robot was
+away (killed, frozen). Every figure puts its one legend at its right edge and the plots left of
+it (`_legend_beside`), so that no label leaves the canvas at any fleet size. `write_figures`
+builds and saves them one at a time.
 """
 
 from __future__ import annotations
@@ -22,13 +26,17 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import LineCollection
+from matplotlib.colors import ListedColormap, Normalize
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Patch, Polygon
 
+from engine.metrics import contact_events
+from orchestrator.experiments.gaps import robot_gaps
 from orchestrator.outputs.scene import Derived, named_robots, robot_colours, security_outline
 from protocol.rules.steps import step_of
 from protocol.scenario.spec import CircleObstacle, PolygonObstacle, Scenario
+from world.sensing import polygon_nearest
 
 DPI = 110
 OBSTACLE_COLOUR = "#e63946"
@@ -48,6 +56,14 @@ a line and a legend entry per robot."""
 PATH_POINTS = 300_000
 """The paths of a large fleet are drawn with at most about this many points (every k-th step,
 and the last)."""
+MARKED_ROBOTS = 100
+"""Past this many robots the start and end markers are drawn on every k-th robot only (about
+this many): a thousand markers along a ring's outline would hide its paths."""
+LEGEND_PAD_IN = 0.08
+"""Space between the figure's right edge and its legend, and between the legend and the
+plots (with their tick labels) [in]."""
+BOTTOM_IN = 0.55
+"""Room under the lowest plots for their tick labels and the time axis' label [in]."""
 
 
 @dataclass(frozen=True)
@@ -115,6 +131,28 @@ def _new_figure(width: float, height: float) -> Figure:
     return fig
 
 
+def _legend_beside(fig: Figure, handles: list, labels: list[str], ncol: int = 1) -> None:
+    """One legend at the figure's right edge, centred on its height, and every plot moved left
+    of it: the legend, the plots and their tick labels (a twin axis' label too) never meet and
+    none leaves the canvas, however long a label is. Called once the rest is laid out."""
+    width = fig.get_figwidth()
+    legend = fig.legend(handles, labels, loc="center right", fontsize=8, ncol=ncol,
+                        bbox_to_anchor=(1.0 - LEGEND_PAD_IN / width, 0.5))
+    renderer = fig.canvas.get_renderer()
+    plots = [ax for ax in fig.axes if ax.get_subplotspec() is not None]
+    overhang = max((ax.get_tightbbox(renderer).x1 - ax.get_window_extent(renderer).x1
+                    for ax in plots), default=0.0)
+    left = legend.get_window_extent(renderer).x0
+    fig.subplots_adjust(right=(left - overhang) / (fig.dpi * width) - LEGEND_PAD_IN / width)
+
+
+def _time_axis(ax: Axes, s: Scenario, label: bool = True) -> None:
+    """The whole run, 0 to the scenario's duration, whatever was drawn (or nothing)."""
+    ax.set_xlim(0.0, s.duration)
+    if label:
+        ax.set_xlabel("t [s]")
+
+
 def _shade(ax: Axes, spans: list[Span]) -> None:
     for span in spans:
         ax.axvspan(span.start, span.stop, color=span.colour, alpha=0.18, lw=0, label=span.label)
@@ -162,7 +200,7 @@ def trajectories_figure(s: Scenario, arrays: Arrays) -> Figure:
         ax.plot(reference[:, 0], reference[:, 1], "-.", color=REFERENCE_COLOUR, lw=1,
                 label="reference $m(t)$", zorder=3)
         if many:
-            paths = _path_collection(data, width)
+            paths = _path_collection(data, width, colours)
             ax.add_collection(paths)
             ax.autoscale_view()
         else:
@@ -170,12 +208,7 @@ def trajectories_figure(s: Scenario, arrays: Arrays) -> Figure:
                 ax.plot(data[:, i, 0], data[:, i, 1], color=colours[i], lw=width,
                         alpha=1.0 if width > 1 else 0.75, label=rid)
         if len(data):                    # an interrupted run may have no row
-            # a large fleet's thousand markers would hide its paths: small and see-through
-            size, see = (1.5, 0.35) if many else (6, 1.0)
-            ax.plot(data[0, :, 0], data[0, :, 1], "kx", ms=size, ls="none", alpha=see,
-                    label="start (t = 0)")
-            ax.plot(data[-1, :, 0], data[-1, :, 1], "ko", ms=size, mfc="none", ls="none",
-                    alpha=see, label=f"end (t = {arrays['t'][-1]:g} s)")
+            _start_and_end(ax, data, arrays["t"])
             _process_marks(ax, s, data)
         ax.set_aspect("equal", adjustable="datalim")
         ax.set_title(title, fontsize=10)
@@ -187,10 +220,9 @@ def trajectories_figure(s: Scenario, arrays: Arrays) -> Figure:
         handles += [Patch(color=OBSTACLE_COLOUR),
                     Line2D([], [], ls="--", color=OBSTACLE_COLOUR)]
         labels += ["obstacle", "security distance sigma"]
-    fig.legend(handles, labels, loc="center right", fontsize=8,
-               ncol=max(1, math.ceil(len(labels) / 24)))
     fig.suptitle(f"{s.name}: paths (both panels: same colours and markers)", fontsize=11)
-    fig.subplots_adjust(left=0.05, right=0.86, bottom=0.1, top=0.88, wspace=0.18)
+    fig.subplots_adjust(left=0.06, bottom=0.1, top=0.88, wspace=0.22)
+    _legend_beside(fig, handles, labels, max(1, math.ceil(len(labels) / 24)))
     if many and paths is not None:
         bar = fig.colorbar(paths, ax=list(axes), location="bottom", shrink=0.5, aspect=50,
                            pad=0.12)
@@ -198,16 +230,37 @@ def trajectories_figure(s: Scenario, arrays: Arrays) -> Figure:
     return fig
 
 
-def _path_collection(data: np.ndarray, width: float) -> LineCollection:
-    """Every robot's path as one collection, coloured by robot index, each path thinned to
-    every k-th step (and the last) so that the whole is about `PATH_POINTS` points."""
+def _path_collection(data: np.ndarray, width: float, colours: list) -> LineCollection:
+    """Every robot's path as one collection, coloured by robot index (robot i in its colour of
+    `robot_colours`, so the colour bar names the index), each path thinned to every k-th step
+    (and the last) so that the whole is about `PATH_POINTS` points."""
     steps, n = data.shape[:2]
     every = max(1, math.ceil(steps * n / PATH_POINTS))
     kept = np.unique(np.append(np.arange(0, steps, every), steps - 1)) if steps else []
-    lines = LineCollection(list(data[kept].transpose(1, 0, 2)), cmap="viridis",
-                           linewidths=min(width, 0.6), alpha=0.8)
+    lines = LineCollection(list(data[kept].transpose(1, 0, 2)), cmap=ListedColormap(colours),
+                           norm=Normalize(0.5, n + 0.5), linewidths=min(width, 0.6), alpha=0.8)
     lines.set_array(np.arange(1, n + 1))
     return lines
+
+
+def marker_size(n: int) -> float:
+    """Start and end markers [pt]: 6 for the paper's fleets, smaller as the fleet grows (as
+    1 / sqrt(n), to 1.5 at 160 robots and beyond)."""
+    return max(1.5, 6.0 * math.sqrt(FIGURE_ROBOTS / max(n, FIGURE_ROBOTS)))
+
+
+def _start_and_end(ax: Axes, data: np.ndarray, t: np.ndarray) -> None:
+    """Where the robots started and ended; past `MARKED_ROBOTS`, every k-th robot's only,
+    smaller and see-through (the legend says how many)."""
+    n = data.shape[1]
+    every = max(1, math.ceil(n / MARKED_ROBOTS))
+    marked = slice(None, None, every)
+    which = f"; {len(range(n)[marked])} of {n} robots" if every > 1 else ""
+    size, see = marker_size(n), (1.0 if n <= FIGURE_ROBOTS else 0.6)
+    ax.plot(data[0, marked, 0], data[0, marked, 1], "kx", ms=size, ls="none", alpha=see,
+            label=f"start (t = 0{which})")
+    ax.plot(data[-1, marked, 0], data[-1, marked, 1], "ko", ms=size, mfc="none", ls="none",
+            alpha=see, label=f"end (t = {t[-1]:g} s{which})")
 
 
 PROCESS_MARKS = {"kill": ("X", "killed"), "freeze": ("s", "frozen"),
@@ -238,15 +291,14 @@ def tracking_figure(s: Scenario, arrays: Arrays) -> Figure:
     ax.plot(*envelope(t, tracking[:, 0]), label="x")
     ax.plot(*envelope(t, tracking[:, 1]), label="y")
     ax.set_title(f"{s.name}: leader {s.leader}'s tracking error $\\alpha - m(t)$", fontsize=10)
-    ax.set_xlabel("t [s]")
+    _time_axis(ax, s)
     ax.set_ylabel("tracking error [m]")
     ax.grid(alpha=0.3)
     handles, labels = ax.get_legend_handles_labels()
     extra, extra_labels = _span_handles(spans)
     lines = [(h, lab) for h, lab in zip(handles, labels) if lab in ("x", "y")]
-    fig.legend([h for h, _ in lines] + extra, [lab for _, lab in lines] + extra_labels,
-               loc="center left", bbox_to_anchor=(0.79, 0.5), fontsize=8)
-    fig.subplots_adjust(left=0.09, right=0.78, bottom=0.15, top=0.88)
+    fig.subplots_adjust(left=0.09, bottom=BOTTOM_IN / fig.get_figheight(), top=0.88)
+    _legend_beside(fig, [h for h, _ in lines] + extra, [lab for _, lab in lines] + extra_labels)
     return fig
 
 
@@ -304,20 +356,19 @@ def _per_robot(s: Scenario, t: np.ndarray, panels: list[tuple[np.ndarray, str]],
             extra.setdefault(name, handle)
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
-    axes[-1].set_xlabel("t [s]")
+    _time_axis(axes[-1], s)
     fig.suptitle(f"{s.name}: {title}", fontsize=10)
     handles, labels = axes[0].get_legend_handles_labels()
     robot_labels = ({f"{dv.ids[i]} ({role})" for i, role in (named or {}).items()}
                     | {"median", f"min to max over {dv.n} robots"}) if many else set(dv.ids)
     robots = [(h, lab) for h, lab in zip(handles, labels) if lab in robot_labels]
     span_handles, span_labels = _span_handles(spans)
-    fig.legend([h for h, _ in robots] + span_handles + list(extra.values()),
-               [lab for _, lab in robots] + span_labels + list(extra),
-               loc="center left", bbox_to_anchor=(0.79, 0.5), fontsize=8,
-               ncol=max(1, math.ceil((len(robots) + len(spans) + len(extra)) / 22)))
     height = fig.get_figheight()
-    fig.subplots_adjust(left=0.1, right=0.78, bottom=0.5 / height + 0.02,
-                        top=1.0 - 0.45 / height, hspace=0.12)
+    fig.subplots_adjust(left=0.1, bottom=BOTTOM_IN / height, top=1.0 - 0.45 / height,
+                        hspace=0.12)
+    _legend_beside(fig, [h for h, _ in robots] + span_handles + list(extra.values()),
+                   [lab for _, lab in robots] + span_labels + list(extra),
+                   max(1, math.ceil((len(robots) + len(spans) + len(extra)) / 22)))
     return fig
 
 
@@ -405,9 +456,18 @@ def activations(t: np.ndarray, h: np.ndarray, most: int = ZOOMS) -> list[tuple[i
     return sorted(found, key=lambda a: a[1])[:most]
 
 
+def pulse_end(t: np.ndarray, h: np.ndarray, start: float) -> float:
+    """When the pulse of h [T] that rises at `start` is back at 0 (the run's last row if it
+    never is) [s]."""
+    later = np.flatnonzero((t > start) & (h == 0.0))
+    return float(t[later[0]]) if len(later) else float(t[-1])
+
+
 def transition_figure(s: Scenario, arrays: Arrays) -> Figure:
     """h(t) over the whole run for the robots that ever avoided, and below it the first
-    activations zoomed in, where the smooth ramp (the paper's point) can be seen."""
+    activations zoomed in, where the smooth ramp (the paper's point) can be seen: each panel
+    from just before h leaves 0 to just after it is back at 0 (or the run's end), the whole
+    pulse, up and down."""
     t, h = arrays["t"], arrays["h"]
     dv = Derived(s)
     colours = _colours(dv.n)
@@ -430,38 +490,173 @@ def transition_figure(s: Scenario, arrays: Arrays) -> Figure:
     else:
         for i in active:
             whole.plot(*envelope(t, h[:, i]), color=colours[i], lw=1, label=dv.ids[i])
+    if not active:
+        whole.text(0.5, 0.5, "no robot avoided ($h = 0$ throughout)", ha="center",
+                   va="center", transform=whole.transAxes, color="0.4")
     whole.set_ylim(-0.05, 1.05)
-    whole.set_xlabel("t [s]")
+    _time_axis(whole, s)
     whole.set_ylabel("$h$ [-]")
     whole.grid(alpha=0.3)
-    ramp = s.transition_time
     for n, (i, start) in enumerate(zooms):
-        ax = fig.add_subplot(grid[1, n])
-        # the whole pulse, back to 0 (at most 8 ramps: a robot that stays avoiding)
-        later = np.flatnonzero((t > start) & (h[:, i] == 0.0))
-        end = min(float(t[later[0]]) if len(later) else float(t[-1]), start + 8 * ramp)
-        window = (t >= start - 0.3 * ramp) & (t <= max(end, start + ramp) + 0.3 * ramp)
-        ax.plot(t[window], h[window, i], color=colours[i], lw=1.4)
-        ax.set_title(f"{dv.ids[i]} at {start:.2f} s", fontsize=8)
-        ax.set_xlabel("t [s]", fontsize=8)
-        ax.set_ylabel("$h$ [-]", fontsize=8)
-        ax.tick_params(labelsize=7)
-        ax.set_ylim(-0.05, 1.05)
-        ax.grid(alpha=0.3)
-    never = [rid for i, rid in enumerate(dv.ids) if i not in active]
+        _zoom(fig.add_subplot(grid[1, n]), t, h[:, i], start, s.transition_time, colours[i],
+              f"{dv.ids[i]} at {start:.2f} s")
     handles, labels = whole.get_legend_handles_labels()
     if counted is not None:
         more, more_labels = counted.get_legend_handles_labels()
         handles, labels = handles + more, labels + more_labels
+    never = [rid for i, rid in enumerate(dv.ids) if i not in active]
     if never:
         handles.append(Line2D([], [], ls="none"))
         labels.append(f"never avoided: {len(never)} of {dv.n} robots" if dv.n > FIGURE_ROBOTS
                       else "never avoided: " + ", ".join(never[:6])
                       + (" ..." if len(never) > 6 else ""))
-    fig.legend(handles, labels, loc="center left", bbox_to_anchor=(0.79, 0.5), fontsize=8)
-    fig.suptitle(f"{s.name}: transition $h$ (0: formation only, 1: obstacle avoidance); "
-                 f"below: the first activations, {ramp:g} s ramps", fontsize=10)
-    fig.subplots_adjust(left=0.08, right=0.78, bottom=0.1, top=0.9, hspace=0.45, wspace=0.35)
+    fig.suptitle(f"{s.name}: transition $h$ (0: formation only, 1: obstacle avoidance)"
+                 + (f"; below: the first activations, {s.transition_time:g} s ramps"
+                    if zooms else ""), fontsize=10)
+    height = fig.get_figheight()
+    fig.subplots_adjust(left=0.08, bottom=BOTTOM_IN / height, top=1.0 - 0.45 / height,
+                        hspace=0.45, wspace=0.35)
+    _legend_beside(fig, handles, labels)
+    return fig
+
+
+def _zoom(ax: Axes, t: np.ndarray, h: np.ndarray, start: float, ramp: float, colour: object,
+          title: str) -> None:
+    """One activation of h [T]: from 0.3 ramps before it rises to 0.3 ramps after it is back
+    at 0 (at least one ramp long)."""
+    end = max(pulse_end(t, h, start), start + ramp)
+    window = (t >= start - 0.3 * ramp) & (t <= end + 0.3 * ramp)
+    ax.plot(t[window], h[window], color=colour, lw=1.4)
+    ax.set_xlim(max(float(t[0]), start - 0.3 * ramp), min(float(t[-1]), end + 0.3 * ramp))
+    ax.set_title(title, fontsize=8)
+    ax.set_xlabel("t [s]", fontsize=8)
+    ax.set_ylabel("$h$ [-]", fontsize=8)
+    ax.tick_params(labelsize=7)
+    ax.set_ylim(-0.05, 1.05)
+    ax.grid(alpha=0.3)
+
+
+CLEARANCE_POSITIONS = 500_000
+"""The smallest gap between robots is measured at every row while rows x robots stays under
+this, else at evenly spread rows plus every row with a contact between robots (a k-d tree a
+row, about 1 ms per thousand robots: half a second at most; the title says when rows were
+skipped)."""
+
+
+def obstacle_clearance(s: Scenario, alpha: np.ndarray) -> np.ndarray:
+    """[T,N] each control point's distance to the most urgent static obstacle minus that
+    obstacle's sigma [m] (the least distance - sigma, as the robot senses it: a circle's surface,
+    a polygon's boundary, negative inside); inf without obstacles. The trajectory's `clearance`
+    is the same measure over the obstacles and the other robots together."""
+    out = np.full(alpha.shape[:2], np.inf)
+    rows = max(1, CLEARANCE_POSITIONS // max(1, alpha.shape[1]))    # memory O(this), not T N V
+    for first in range(0, alpha.shape[0], rows):
+        part = alpha[first:first + rows]
+        for o in s.obstacles:
+            if isinstance(o, CircleObstacle):
+                d = np.hypot(part[..., 0] - o.center[0], part[..., 1] - o.center[1]) - o.radius
+            else:
+                _, dist, inside = polygon_nearest(part, np.array(o.vertices, dtype=float))
+                d = np.where(inside, -dist, dist)
+            np.minimum(out[first:first + rows], d - o.sigma, out=out[first:first + rows])
+    return out
+
+
+def gap_rows(s: Scenario, pose: np.ndarray, contact_rows: np.ndarray
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """(rows, gap [m]): the smallest gap between two robot bodies (centre distance minus two
+    radii, `orchestrator.experiments.gaps.robot_gaps`) at every row, or past
+    `CLEARANCE_POSITIONS` at evenly spread rows, the last and `contact_rows`."""
+    steps, n = pose.shape[:2]
+    every = max(1, math.ceil(steps * n / CLEARANCE_POSITIONS))
+    rows = np.unique(np.concatenate([np.arange(0, steps, every), [steps - 1],
+                                     contact_rows]).astype(np.int64)) if steps else \
+        np.zeros(0, dtype=np.int64)
+    gap, _, _ = robot_gaps(np.asarray(pose[rows, :, :2], dtype=float), float(s.robot_radius))
+    return rows, gap
+
+
+def clearance_figure(s: Scenario, arrays: Arrays) -> Figure:
+    """Above (with obstacles): each robot's clearance to the static obstacles
+    (`obstacle_clearance`), a line per robot or past `FIGURE_ROBOTS` the band, with the moments
+    a robot enters a security distance (clearance goes below 0) and the contacts of a body with
+    an obstacle marked; below: the smallest gap between two robot bodies at each row, with the
+    contacts between robots marked (`engine.metrics.contact_events` over the recorded rows).
+    0 drawn on both: below it is inside a security distance (above), bodies overlapping
+    (below)."""
+    t, pose = arrays["t"], np.asarray(arrays["pose"], dtype=float)
+    dv = Derived(s)
+    n = dv.n
+    spans = fault_spans(s)
+    fig = _new_figure(10.0, 0.6 + 2.6 * (2 if s.obstacles else 1))
+    axes = list(fig.subplots(2 if s.obstacles else 1, 1, sharex=True, squeeze=False)[:, 0])
+    events = contact_events(s, pose) if len(t) else np.zeros((0, 3), dtype=np.int64)
+    between = events[events[:, 2] < n]
+    drawn: dict[str, object] = {}
+    if s.obstacles:
+        ax = axes[0]
+        clear = obstacle_clearance(s, dv.alpha(pose))
+        if n > FIGURE_ROBOTS:
+            _draw_band(ax, t, clear, named_in(s, arrays), dv.ids, _colours(n))
+        else:
+            for i, rid in enumerate(dv.ids):
+                ax.plot(*envelope(t, clear[:, i]), color=_colours(n)[i], lw=1, label=rid)
+        below = clear < 0.0
+        k, i = np.nonzero(below & ~np.vstack([np.zeros((1, n), dtype=bool), below[:-1]]))
+        _mark(ax, t[k], clear[k, i], "v", OBSTACLE_COLOUR,
+              "enters a security distance (clearance < 0)", drawn)
+        hits = events[events[:, 2] >= n]
+        _mark(ax, t[hits[:, 0]], clear[hits[:, 0], hits[:, 1]], "X", "k",
+              "contact (bodies touch)", drawn)
+        ax.set_ylabel("to obstacles:\ndistance - $\\sigma$ [m]")
+    rows, gap = gap_rows(s, pose, between[:, 0])
+    ax = axes[-1]
+    ax.plot(*envelope(t[rows], gap), color="0.2", lw=1, label="smallest gap between robots")
+    centres = pose[between[:, 0]][:, :, :2]
+    pair = np.arange(len(between))
+    _mark(ax, t[between[:, 0]], np.hypot(*(centres[pair, between[:, 1]]
+                                           - centres[pair, between[:, 2]]).T) - 2 * s.robot_radius,
+          "X", "k", "contact (bodies touch)", drawn)
+    ax.set_ylabel("between robots:\ncentres - 2 radii [m]")
+    if n < 2:
+        ax.text(0.5, 0.5, "one robot: no gap", ha="center", va="center",
+                transform=ax.transAxes, color="0.4")
+    zero = ["0: at the security distance $\\sigma$", "0: bodies touch"][-len(axes):]
+    for ax, label in zip(axes, zero):
+        _shade(ax, spans)
+        ax.axhline(0.0, color="k", lw=0.8, ls="--" if len(zero) == 1 or ax is axes[0] else ":",
+                   label=label)
+        ax.grid(alpha=0.3)
+    _time_axis(axes[-1], s)
+    skipped = f" (gaps at {len(rows)} of {len(t)} rows)" if len(rows) < len(t) else ""
+    what = "clearance to the obstacles and gaps" if s.obstacles else "no obstacles; gaps"
+    fig.suptitle(f"{s.name}: {what} between robots{skipped}", fontsize=10)
+    return _clearance_legend(fig, axes, spans, drawn, n)
+
+
+def _mark(ax: Axes, t: np.ndarray, y: np.ndarray, marker: str, colour: str, label: str,
+          drawn: dict[str, object]) -> None:
+    if len(t):
+        (drawn[label],) = ax.plot(t, y, marker, color=colour, ms=6, mfc="none", ls="none",
+                                  label=label, zorder=4)
+
+
+def _clearance_legend(fig: Figure, axes: list[Axes], spans: list[Span],
+                      drawn: dict[str, object], n: int) -> Figure:
+    handles, labels = [], []
+    for ax in axes:
+        for handle, label in zip(*ax.get_legend_handles_labels()):
+            if label not in labels and label not in drawn and not label.startswith("fault: ") \
+                    and label not in {span.label for span in spans}:
+                handles.append(handle)
+                labels.append(label)
+    span_handles, span_labels = _span_handles(spans)
+    height = fig.get_figheight()
+    fig.subplots_adjust(left=0.11, bottom=BOTTOM_IN / height, top=1.0 - 0.45 / height,
+                        hspace=0.12)
+    _legend_beside(fig, handles + list(drawn.values()) + span_handles,
+                   labels + list(drawn) + span_labels,
+                   max(1, math.ceil((len(labels) + len(drawn) + len(spans)) / 22)))
     return fig
 
 
@@ -471,6 +666,7 @@ FIGURES: dict[str, Callable[[Scenario, Arrays], Figure]] = {
     "consensus": consensus_figure,
     "velocities": velocities_figure,
     "transition": transition_figure,
+    "clearance": clearance_figure,
 }
 
 
