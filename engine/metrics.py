@@ -28,6 +28,23 @@ ACCEL_JUMP_DEFAULT = 0.05 / PAPER_DT
 ALPHA_JUMP_DEFAULT = 0.5 / PAPER_DT
 """|domega|/dt above this is a velocity jump [rad/s^2]: 20, i.e. 0.5 rad/s in one 25 ms step."""
 
+SPREAD_WARNING = 0.10
+"""A final formation spread (the virtual agents' largest distance from their centre) above this
+fraction of the formation's radius (the offsets z's largest distance from theirs) is warned
+about: the robots did not reach the formation. The paper's five cases end at most 2.5 % (the
+3-robot line; the 4 and 10 agents 0.5 % and 0.3 %), so 10 % is four times the worst of them and
+still a robot a tenth of the formation's size away from its place."""
+STILL_SPEED_FRACTION = 0.10
+"""A robot stands still at a step when its applied |v| is below this fraction of the
+reference's speed |dm/dt| at that step: once formed, every robot moves with m(t) (the formation
+translates), so a tenth of its speed is far from following it."""
+STILL_WARNING = 0.25
+"""The median robot standing still (`STILL_SPEED_FRACTION`) for more than this fraction of the
+time after `metrics.startup_window` in which the reference moved is warned about: most of the
+fleet is not following m(t). The paper's cases: at most 0.7 % (the 10 agents' median robot,
+1.1 s of 175 s, while it avoids); a generated ring of 1000 robots: 72 % (40 s of 55 s), its
+far side waiting for the formation's error to reach it along the graph."""
+
 
 def jump_thresholds(spec: MetricsSpec) -> tuple[float, float]:
     """(linear [m/s^2], angular [rad/s^2]) acceleration above which a step is a velocity jump
@@ -85,7 +102,8 @@ class RunningMetrics:
         self.last_alpha_v: np.ndarray | None = None
         self.last_tracking: float | None = None
         self.tracking_max = 0.0
-        self.previous: tuple[float, np.ndarray, np.ndarray] | None = None   # t, applied, pose
+        self.previous: tuple[float, np.ndarray, np.ndarray, np.ndarray] | None = None
+        """The last row seen: t, applied, pose, reference."""
         self.max_dv = 0.0
         self.max_dw = 0.0
         self.jumps = 0
@@ -95,6 +113,10 @@ class RunningMetrics:
         self.rounds_max = 0
         self.min_clearance: float | None = None
         self.at_limit = {name: np.zeros(n, dtype=np.int64) for name in ("v", "omega")}
+        self.moving_steps = 0
+        """Steps after the start-up window in which the reference moved."""
+        self.still_steps = np.zeros(n, dtype=np.int64)
+        """Of those, the steps each robot stood still (`STILL_SPEED_FRACTION`)."""
 
     def add(self, piece: dict[str, np.ndarray]) -> None:
         s = self.s
@@ -107,10 +129,13 @@ class RunningMetrics:
         self.tracking_max = max(self.tracking_max, float(
             tracking[t >= s.metrics.startup_window].max(initial=0.0)))
         self.last_alpha_v = piece["alpha_v"][-1].copy()
+        reference = piece["reference"]
         if self.previous is not None:      # the step before this piece, for its changes
             t = np.concatenate([[self.previous[0]], t])
             applied = np.concatenate([self.previous[1][None], applied])
             pose = np.concatenate([self.previous[2][None], pose])
+            reference = np.concatenate([self.previous[3][None], reference])
+        self._add_motion(t, applied, reference)
         after = t[:-1] >= s.metrics.startup_window     # step k -> k+1 with t_k past start-up
         dcmd = np.abs(np.diff(applied, axis=0))[after]  # [T',N,2]
         self.max_dv = max(self.max_dv, float(dcmd[..., 0].max(initial=0.0)))
@@ -118,7 +143,8 @@ class RunningMetrics:
         accel, angular = jump_thresholds(s.metrics)
         self.jumps += int(((dcmd[..., 0] > accel * s.dt) | (dcmd[..., 1] > angular * s.dt)).sum())
         self.collisions += count_collisions(s, pose, continues=self.previous is not None)
-        self.previous = (float(t[-1]), applied[-1].copy(), pose[-1].copy())
+        self.previous = (float(t[-1]), applied[-1].copy(), pose[-1].copy(),
+                         reference[-1].copy())
         self.h_max = np.maximum(self.h_max, piece["h"].max(axis=0, initial=0.0))
         own = applied[1:] if applied.shape[0] > rows else applied     # this piece's rows
         self.max_omega = max(self.max_omega, float(np.abs(own[..., 1]).max(initial=0.0)))
@@ -133,6 +159,22 @@ class RunningMetrics:
             if limit is not None:
                 self.at_limit[name] += (np.abs(own[..., column]) >= limit).sum(axis=0)
         self.rows += rows
+
+    def _add_motion(self, t: np.ndarray, applied: np.ndarray, reference: np.ndarray) -> None:
+        """Each change k-1 -> k past the start-up window in which the reference moved counts
+        as (t_k - t_(k-1)) / dt steps (1 at every step, K in rows kept every K-th), in integers
+        so that pieces add up to the whole exactly; and for each robot whose applied |v| at k
+        is below `STILL_SPEED_FRACTION` of the reference's speed, as still."""
+        if len(t) < 2:
+            return
+        span = np.diff(t)
+        steps = np.rint(span / self.s.dt).astype(np.int64)
+        speed = np.sqrt((np.diff(reference, axis=0) ** 2).sum(-1)) / np.where(span > 0, span,
+                                                                               np.inf)
+        moving = np.where((t[1:] >= self.s.metrics.startup_window) & (speed > 1e-9), steps, 0)
+        still = np.abs(applied[1:, :, 0]) < STILL_SPEED_FRACTION * speed[:, None]
+        self.moving_steps += int(moving.sum())
+        self.still_steps += (still * moving[:, None]).sum(axis=0)
 
     def saturation(self) -> dict[str, dict[str, float]]:
         """Per limit set (`v`, `omega`) and robot, the fraction of steps whose applied command
@@ -175,6 +217,9 @@ def compute_metrics(s: Scenario, arrays: dict[str, np.ndarray], wall_s: float,
         last = m.last_alpha_v.mean(axis=0)
         centre = [float(last[0]), float(last[1])]
         spread = float(np.sqrt(((m.last_alpha_v - last) ** 2).sum(-1)).max())
+    z = np.array([r.z for r in s.robots], dtype=float).reshape(-1, 2)
+    radius = float(np.sqrt(((z - z.mean(axis=0)) ** 2).sum(-1)).max(initial=0.0))
+    still_s = float(np.median(m.still_steps) * s.dt) if len(m.still_steps) else 0.0
     accel, angular = jump_thresholds(s.metrics)
     activated = [rid for i, rid in enumerate(s.robot_ids) if float(m.h_max[i]) > 0.0]
     max_omega_dt = float(m.max_omega * s.dt)
@@ -187,6 +232,9 @@ def compute_metrics(s: Scenario, arrays: dict[str, np.ndarray], wall_s: float,
         "real_time_factor": float(rows * s.dt / wall_s) if wall_s > 0 and rows else None,
         "final_virtual_centre": centre,
         "final_formation_spread": spread,
+        "formation_radius": radius,
+        "median_robot_still_s": still_s,
+        "reference_moving_s": float(m.moving_steps * s.dt),
         "leader_tracking_error_final": m.last_tracking,
         "leader_tracking_error_max_after_startup": m.tracking_max,
         "min_clearance": m.min_clearance,
@@ -210,6 +258,7 @@ def compute_metrics(s: Scenario, arrays: dict[str, np.ndarray], wall_s: float,
             "the run folder has no cmd_applied (recorded before it existed): velocity metrics "
             "use the commands clipped to the limits, which ignores command faults and lost "
             "robots")
+    metrics["warnings"] += motion_warnings(metrics, s.robot_radius)
     if max_omega_dt > OMEGA_DT_WARNING:
         hint = ("a smaller dt" if s.limits.omega_max is not None
                 else "a smaller dt or limits.omega_max")
@@ -218,6 +267,32 @@ def compute_metrics(s: Scenario, arrays: dict[str, np.ndarray], wall_s: float,
             f"(> {OMEGA_DT_WARNING}): the sampling period is too long for these turn rates; "
             f"consider {hint} (docs/decisions.md D8)")
     return metrics
+
+
+def motion_warnings(m: dict[str, Any], robot_radius: float) -> list[str]:
+    """What a researcher should know before reading the figures: a formation that did not
+    form (`SPREAD_WARNING`; against a body's diameter when every offset is the same), a fleet
+    that mostly stood while the reference moved (`STILL_WARNING`). Each says what was measured
+    and against what."""
+    found = []
+    spread, radius = m["final_formation_spread"], m["formation_radius"]
+    scale = max(radius, 2.0 * robot_radius)
+    if spread is not None and spread > SPREAD_WARNING * scale:
+        against = (f"the formation's radius {radius:.3g} m (the offsets z's largest distance "
+                   "from their centre)" if radius >= 2.0 * robot_radius
+                   else f"a body's diameter {scale:.3g} m (the offsets z are all alike)")
+        found.append(
+            f"final formation spread {spread:.3g} m (the virtual agents' largest distance from "
+            f"their centre) is {spread / scale:.0%} of {against}, over "
+            f"{SPREAD_WARNING:.0%}: the robots did not reach their formation")
+    moving, still = m["reference_moving_s"], m["median_robot_still_s"]
+    if moving > 0 and still > STILL_WARNING * moving:
+        found.append(
+            f"the median robot stood still (applied |v| below {STILL_SPEED_FRACTION:.0%} of the "
+            f"reference's speed) for {still:.1f} s of the {moving:.1f} s after the start-up "
+            f"window in which the reference moved ({still / moving:.0%}, over "
+            f"{STILL_WARNING:.0%}): most of the fleet is not following m(t)")
+    return found
 
 
 def summary_table(m: dict[str, Any]) -> str:

@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 
 from conftest import CONFIGS
-from engine.metrics import (ACCEL_JUMP_DEFAULT, ALPHA_JUMP_DEFAULT, compute_metrics,
-                                  jump_thresholds)
+from engine.metrics import (ACCEL_JUMP_DEFAULT, ALPHA_JUMP_DEFAULT, SPREAD_WARNING,
+                            STILL_WARNING, compute_metrics, summary_table,
+                            jump_thresholds)
 from engine.runner import simulate
 from protocol.scenario.loading import load_scenario
 
@@ -93,3 +94,59 @@ def test_a_simulated_run_records_what_it_integrated() -> None:
     assert set(m["saturation"]) == {"v", "omega"}
     assert all(0.0 <= f <= 1.0 for fractions in m["saturation"].values()
                for f in fractions.values())
+
+
+@pytest.mark.parametrize("name", ["paper-4-agents", "paper-10-agents"])
+def test_the_paper_cases_reach_their_formation_and_follow_the_reference(name: str) -> None:
+    s = load_scenario(CONFIGS / f"{name}.yaml")
+    m = compute_metrics(s, simulate(s).arrays(), 1.0)
+    assert m["warnings"] == []
+    assert m["final_formation_spread"] < SPREAD_WARNING * m["formation_radius"]
+    assert m["median_robot_still_s"] < STILL_WARNING * m["reference_moving_s"]
+    assert m["reference_moving_s"] == pytest.approx(s.duration - s.metrics.startup_window,
+                                                    abs=2 * s.dt)
+
+
+def test_a_formation_that_never_formed_is_warned_with_what_was_measured() -> None:
+    """paper-4-agents' final virtual agents pushed apart: r2's 0.5 m from where the others
+    meet, a third of the formation's radius of 1.5 m; and the same run cut at 10 s, when it
+    has not formed yet."""
+    s = load_scenario(CONFIGS / "paper-4-agents.yaml")
+    arrays = dict(simulate(s).arrays())
+    early = compute_metrics(s, {k: v[:400] for k, v in arrays.items() if k != "robots"}, 1.0)
+    assert early["final_formation_spread"] > 0.5 and any(
+        w.startswith("final formation spread") for w in early["warnings"])
+    alpha_v = arrays["alpha_v"].copy()
+    alpha_v[-1] = alpha_v[-1].mean(axis=0)
+    alpha_v[-1, 1] += [0.5, 0.0]
+    m = compute_metrics(s, {**arrays, "alpha_v": alpha_v}, 1.0)
+    assert m["formation_radius"] == pytest.approx(1.5)
+    assert m["final_formation_spread"] == pytest.approx(0.375)   # 0.5 less its share, 0.125
+    (warning,) = m["warnings"]
+    assert warning.startswith("final formation spread 0.375 m") and "25% of the formation's " \
+        "radius 1.5 m" in warning and "over 10%" in warning
+    assert f"warning: {warning}" in summary_table(m)
+
+
+def test_a_fleet_that_stands_while_the_reference_moves_is_warned() -> None:
+    """paper-10-agents with its robots' applied v zeroed for 40 s after the start-up window,
+    past which the median robot stands 40 of 175 s (23 %, no warning), then 50 s (29 %)."""
+    s = load_scenario(CONFIGS / "paper-10-agents.yaml")
+    arrays = dict(simulate(s).arrays())
+    t = arrays["t"]
+    for seconds, warned in ((40.0, False), (50.0, True)):
+        applied = arrays["cmd_applied"].copy()
+        held = (t >= 10.0) & (t < 10.0 + seconds)
+        applied[held, :, 0] = 0.0
+        m = compute_metrics(s, {**arrays, "cmd_applied": applied}, 1.0)
+        assert m["median_robot_still_s"] == pytest.approx(seconds, abs=2.0)
+        said = [w for w in m["warnings"] if w.startswith("the median robot stood still")]
+        assert bool(said) == warned, (seconds, m["warnings"])
+    assert "applied |v| below 10% of the reference's speed" in said[0] and "over 25%" in said[0]
+    assert f"of the {m['reference_moving_s']:.1f} s after the start-up window" in said[0]
+
+
+def test_a_still_reference_asks_no_robot_to_move() -> None:
+    s = load_scenario(CONFIGS / "paper-3-line.yaml")
+    m = compute_metrics(s, {**_still(s, 400), "cmd_applied": np.zeros((400, 3, 2))}, 1.0)
+    assert m["reference_moving_s"] == 0.0 and m["warnings"] == []
