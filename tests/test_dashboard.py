@@ -20,7 +20,7 @@ from browser import check_viewer
 from conftest import CONFIGS, ROOT, wait_for
 from orchestrator.run.processes import free_ports
 from watched_run import WatchedRun
-from orchestrator.outputs.recording import OBSTACLE_RGB, QUANTITIES, TAB10
+from orchestrator.outputs.recording import OBSTACLE_RGB, QUANTITIES, SECURITY_RGB, TAB10
 from orchestrator.outputs.results import write_recording_file
 from engine.runner import simulate
 from protocol.scenario.loading import load_scenario
@@ -218,11 +218,14 @@ def test_a_thousand_robot_recording_opens_in_the_web_viewer(tmp_path) -> None:
         wait_for(lambda: _listening(web_port) and _listening(grpc_port), 60,
                  "the viewer's servers")
         url = viewer_url(web_port, f"rerun+http://127.0.0.1:{grpc_port}/proxy")
-        result = check_viewer(url, {"obstacle": OBSTACLE_RGB}, min_pixels=5, timeout=150,
-                              screenshot_path=str(tmp_path / "viewer.png"),
+        # at this zoom an obstacle's centre is a pixel or two; its security circle is what
+        # shows (the obstacles' red was also matched by the reddish robots of an old palette,
+        # none of viridis' colours is near either)
+        result = check_viewer(url, {"security circle": SECURITY_RGB}, min_pixels=5,
+                              timeout=150, screenshot_path=str(tmp_path / "viewer.png"),
                               until=lambda png: _greenish(png) >= 3000)
         assert not any("Rerun has crashed" in line for line in result.console)
-        assert result.pixels["obstacle"] >= 5, result.pixels
+        assert result.pixels["security circle"] >= 5, result.pixels
         assert _greenish(result.screenshot) >= 3000, _greenish(result.screenshot)
         print("viewer check", result.seconds)
     finally:
