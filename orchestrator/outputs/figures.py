@@ -621,33 +621,35 @@ def clearance_figure(s: Scenario, arrays: Arrays) -> Figure:
     if n < 2:
         ax.text(0.5, 0.5, "one robot: no gap", ha="center", va="center",
                 transform=ax.transAxes, color="0.4")
-    zero = ["0: at the security distance $\\sigma$", "0: bodies touch"][-len(axes):]
-    for ax, label in zip(axes, zero):
+    zeros = ([("0: at the security distance $\\sigma$", "--")] if s.obstacles else []) + [
+        ("0: bodies touch", ":")]
+    for ax, (label, style) in zip(axes, zeros):
         _shade(ax, spans)
-        ax.axhline(0.0, color="k", lw=0.8, ls="--" if len(zero) == 1 or ax is axes[0] else ":",
-                   label=label)
+        ax.axhline(0.0, color="k", lw=0.8, ls=style, label=label)
         ax.grid(alpha=0.3)
     _time_axis(axes[-1], s)
     skipped = f" (gaps at {len(rows)} of {len(t)} rows)" if len(rows) < len(t) else ""
     what = "clearance to the obstacles and gaps" if s.obstacles else "no obstacles; gaps"
     fig.suptitle(f"{s.name}: {what} between robots{skipped}", fontsize=10)
-    return _clearance_legend(fig, axes, spans, drawn, n)
+    return _clearance_legend(fig, axes, spans, drawn)
 
 
 def _mark(ax: Axes, t: np.ndarray, y: np.ndarray, marker: str, colour: str, label: str,
           drawn: dict[str, object]) -> None:
+    """Points (t, y), if any, under `label` in `drawn` (one legend entry per label)."""
     if len(t):
         (drawn[label],) = ax.plot(t, y, marker, color=colour, ms=6, mfc="none", ls="none",
                                   label=label, zorder=4)
 
 
 def _clearance_legend(fig: Figure, axes: list[Axes], spans: list[Span],
-                      drawn: dict[str, object], n: int) -> Figure:
+                      drawn: dict[str, object]) -> Figure:
+    """The series of both panels once each, then the marks (`drawn`), then the fault windows."""
     handles, labels = [], []
+    shaded = {span.label for span in spans}
     for ax in axes:
         for handle, label in zip(*ax.get_legend_handles_labels()):
-            if label not in labels and label not in drawn and not label.startswith("fault: ") \
-                    and label not in {span.label for span in spans}:
+            if label not in labels and label not in drawn and label not in shaded:
                 handles.append(handle)
                 labels.append(label)
     span_handles, span_labels = _span_handles(spans)
