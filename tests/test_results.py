@@ -27,6 +27,7 @@ import pytest
 from conftest import CONFIGS, ROOT, wait_for
 from engine.metrics import compute_metrics, summary_table
 from engine.runner import simulate
+from orchestrator.outputs.figures import FIGURES
 from orchestrator.outputs.results import (RRD_FOOTER, OutputError, RunFolder, atomic_write,
                                   read_status, write_status)
 from protocol.atomic_files import is_temporary_name, remove_leftover_writes
@@ -385,7 +386,7 @@ def test_an_interrupted_rerun_keeps_the_previous_run_and_its_folder_can_be_repor
     report = _fleet("report", str(partial))
     assert report.returncode == 0, report.stderr
     pngs = sorted((partial / "figures").glob("*.png"))
-    assert len(pngs) == 5 and all(p.stat().st_size > 0 for p in pngs)
+    assert len(pngs) == len(FIGURES) and all(p.stat().st_size > 0 for p in pngs)
     assert sorted(report.stdout.split()) == [str(p) for p in pngs]
     saved = tmp_path / "partial.rrd"
     replay = _fleet("replay", str(partial), "--save", str(saved))
