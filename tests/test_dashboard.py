@@ -20,6 +20,7 @@ from browser import check_viewer
 from conftest import CONFIGS, ROOT, wait_for
 from orchestrator.run.processes import free_ports
 from watched_run import WatchedRun
+from orchestrator.outputs.figures import FIGURES
 from orchestrator.outputs.recording import OBSTACLE_RGB, QUANTITIES, SECURITY_RGB, TAB10
 from orchestrator.outputs.results import write_recording_file
 from engine.runner import simulate
@@ -63,7 +64,7 @@ def test_report_writes_the_figures(tmp_path) -> None:
     report = subprocess.run([sys.executable, "-m", "orchestrator.cli", "report", str(out)],
                             cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert report.returncode == 0, report.stderr
-    for name in ("trajectories", "tracking_error", "consensus", "velocities", "transition"):
+    for name in FIGURES:
         assert (out / "figures" / f"{name}.png").stat().st_size > 10_000
 
 
