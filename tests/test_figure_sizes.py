@@ -11,8 +11,8 @@ from matplotlib.figure import Figure
 
 from conftest import CONFIGS
 from engine.runner import simulate
-from orchestrator.outputs.figures import (FIGURES, MARKED_ROBOTS, envelope, marker_size,
-                                          obstacle_clearance, pulse_end)
+from orchestrator.outputs.figures import (FIGURES, MARKED_ROBOTS, envelope, gap_rows,
+                                          marker_size, obstacle_clearance, pulse_end)
 from orchestrator.outputs.scene import Derived
 from protocol.scenario.generators import GeneratorSpec, generate
 from protocol.scenario.loading import load_scenario, parse_scenario
@@ -159,6 +159,10 @@ def test_the_clearance_figure_marks_contacts_and_entries_into_a_security_distanc
                "contact (bodies touch)"]
     assert contact and arrays["t"][touching[0]] in contact[0].get_xdata()
     assert np.all(contact[0].get_ydata() < 0.0)
+    # a large fleet's gaps at some rows only: still at the row the bodies met
+    rows, gap, touched = gap_rows(s, pose, positions=4 * 10)
+    assert len(rows) < steps // 5 and touching[0] in rows and touching[0] in touched
+    assert gap[list(rows).index(touching[0])] < 0.0
     entered = marks["enters a security distance (clearance < 0)"]
     assert arrays["t"][steps - 10] in entered.get_xdata()
     assert any(line.get_label() == "contact (bodies touch)" for line in top.get_lines())
@@ -194,3 +198,13 @@ def test_each_zoom_holds_a_whole_pulse_of_the_ten_agents() -> None:
 
 def _robot(s, ax) -> int:
     return s.index_of(ax.get_title().split()[0])
+
+
+@pytest.mark.parametrize("rows", [0, 1])
+def test_a_run_interrupted_before_its_second_row_still_has_every_figure(rows: int) -> None:
+    s = load_scenario(CONFIGS / "paper-4-agents.yaml", ["duration=1"])
+    arrays = {k: v[:rows] if k != "robots" else v for k, v in simulate(s).arrays().items()}
+    for name, build in FIGURES.items():
+        fig = build(s, arrays)
+        fig.canvas.draw()
+        assert fig.legends, name

@@ -16,6 +16,7 @@ Obstacles cost O(T N (C + V)).
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -78,23 +79,26 @@ def _robot_pairs(xy: np.ndarray, radius: float) -> tuple[float, int, tuple[int, 
     return float(gap[k]), k, (int(first[k]), int(second[k]))
 
 
+def obstacle_gaps(s: Scenario, xy: np.ndarray) -> Iterator[tuple[str, np.ndarray]]:
+    """(what, gap [T,N] [m]) for each static obstacle in turn ("circle c", "polygon p"): each
+    body's gap to it along xy [T,N,2] (below 0 is a contact, as `world.contacts` counts)."""
+    r = float(s.robot_radius)
+    field = ObstacleField.from_scenario(s)
+    for c, (cx, cy, cr) in enumerate(zip(field.circle_x, field.circle_y, field.circle_radius)):
+        yield f"circle {c}", np.sqrt((xy[..., 0] - cx) ** 2 + (xy[..., 1] - cy) ** 2) - cr - r
+    for p, vertices in enumerate(field.polygons):
+        _, dist, inside = polygon_nearest(xy, vertices)
+        yield f"polygon {p}", np.where(inside, -dist, dist) - r
+
+
 def smallest_gap(s: Scenario, pose: np.ndarray) -> Gap:
     """The smallest gap between bodies along poses [T,N,>=2] (see the module docstring)."""
     xy = np.asarray(pose, dtype=float)[..., :2]
-    r = float(s.robot_radius)
     ids = s.robot_ids
-    gap, step, (i, j) = _robot_pairs(xy, r)
+    gap, step, (i, j) = _robot_pairs(xy, float(s.robot_radius))
     best = Gap(gap, step, f"{ids[i]} and {ids[j]}" if step >= 0 else "nothing")
-    field = ObstacleField.from_scenario(s)
-    for c, (cx, cy, cr) in enumerate(zip(field.circle_x, field.circle_y, field.circle_radius)):
-        d = np.sqrt((xy[..., 0] - cx) ** 2 + (xy[..., 1] - cy) ** 2) - cr - r      # [T,N]
+    for what, d in obstacle_gaps(s, xy):
         k, i = np.unravel_index(int(np.argmin(d)), d.shape)
         if d[k, i] < best.gap_m:
-            best = Gap(float(d[k, i]), int(k), f"{ids[i]} and circle {c}")
-    for p, vertices in enumerate(field.polygons):
-        _, dist, inside = polygon_nearest(xy, vertices)
-        d = np.where(inside, -dist, dist) - r
-        k, i = np.unravel_index(int(np.argmin(d)), d.shape)
-        if d[k, i] < best.gap_m:
-            best = Gap(float(d[k, i]), int(k), f"{ids[i]} and polygon {p}")
+            best = Gap(float(d[k, i]), int(k), f"{ids[i]} and {what}")
     return best

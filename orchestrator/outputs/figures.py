@@ -32,7 +32,7 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Patch, Polygon
 
 from engine.metrics import contact_events
-from orchestrator.experiments.gaps import robot_gaps
+from orchestrator.experiments.gaps import obstacle_gaps, robot_gaps
 from orchestrator.outputs.scene import Derived, named_robots, robot_colours, security_outline
 from protocol.rules.steps import step_of
 from protocol.scenario.spec import CircleObstacle, PolygonObstacle, Scenario
@@ -562,26 +562,47 @@ def obstacle_clearance(s: Scenario, alpha: np.ndarray) -> np.ndarray:
     return out
 
 
-def gap_rows(s: Scenario, pose: np.ndarray, contact_rows: np.ndarray
-             ) -> tuple[np.ndarray, np.ndarray]:
-    """(rows, gap [m]): the smallest gap between two robot bodies (centre distance minus two
-    radii, `orchestrator.experiments.gaps.robot_gaps`) at every row, or past
-    `CLEARANCE_POSITIONS` at evenly spread rows, the last and `contact_rows`."""
+def gap_rows(s: Scenario, pose: np.ndarray, positions: int = CLEARANCE_POSITIONS
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(rows, gap [m], touching): the smallest gap between two robot bodies (centre distance
+    minus two radii, `orchestrator.experiments.gaps.robot_gaps`) at every row, or past
+    `positions` robot positions at evenly spread rows, the last and every row at which two
+    bodies begin to touch (found by `engine.metrics.contact_events`, compiled: a large fleet
+    only); `touching`, those of `rows` at which the smallest gap goes below 0."""
     steps, n = pose.shape[:2]
-    every = max(1, math.ceil(steps * n / CLEARANCE_POSITIONS))
-    rows = np.unique(np.concatenate([np.arange(0, steps, every), [steps - 1],
-                                     contact_rows]).astype(np.int64)) if steps else \
-        np.zeros(0, dtype=np.int64)
+    every = max(1, math.ceil(steps * n / positions))
+    rows = np.arange(steps)
+    if every > 1:
+        events = contact_events(s, pose)
+        rows = np.unique(np.concatenate([rows[::every], [steps - 1],
+                                         events[events[:, 2] < n, 0]]).astype(np.int64))
     gap, _, _ = robot_gaps(np.asarray(pose[rows, :, :2], dtype=float), float(s.robot_radius))
-    return rows, gap
+    return rows, gap, rows[onsets(gap < 0.0)]
+
+
+def touching_obstacles(s: Scenario, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(rows, robots) at which a robot's body begins to touch a static obstacle (its gap to
+    one goes below 0: `orchestrator.experiments.gaps.obstacle_gaps`)."""
+    touching = np.zeros(pose.shape[:2], dtype=bool)
+    for _, gap in obstacle_gaps(s, np.asarray(pose[..., :2], dtype=float)):
+        touching |= gap < 0.0
+    return np.nonzero(onsets(touching))
+
+
+def onsets(flags: np.ndarray) -> np.ndarray:
+    """flags [T,...] -> where each becomes true (true at row 0 counts)."""
+    before = np.zeros_like(flags)
+    before[1:] = flags[:-1]
+    return flags & ~before
 
 
 def clearance_figure(s: Scenario, arrays: Arrays) -> Figure:
     """Above (with obstacles): each robot's clearance to the static obstacles
     (`obstacle_clearance`), a line per robot or past `FIGURE_ROBOTS` the band, with the moments
     a robot enters a security distance (clearance goes below 0) and the contacts of a body with
-    an obstacle marked; below: the smallest gap between two robot bodies at each row, with the
-    contacts between robots marked (`engine.metrics.contact_events` over the recorded rows).
+    an obstacle marked; below: the smallest gap between two robot bodies at each row
+    (`gap_rows`), with the rows at which two bodies begin to touch marked. Contacts are those of
+    the recorded rows (`fleet sim --record-every` keeps some steps only).
     0 drawn on both: below it is inside a security distance (above), bodies overlapping
     (below)."""
     t, pose = arrays["t"], np.asarray(arrays["pose"], dtype=float)
@@ -590,8 +611,6 @@ def clearance_figure(s: Scenario, arrays: Arrays) -> Figure:
     spans = fault_spans(s)
     fig = _new_figure(10.0, 0.6 + 2.6 * (2 if s.obstacles else 1))
     axes = list(fig.subplots(2 if s.obstacles else 1, 1, sharex=True, squeeze=False)[:, 0])
-    events = contact_events(s, pose) if len(t) else np.zeros((0, 3), dtype=np.int64)
-    between = events[events[:, 2] < n]
     drawn: dict[str, object] = {}
     if s.obstacles:
         ax = axes[0]
@@ -601,22 +620,17 @@ def clearance_figure(s: Scenario, arrays: Arrays) -> Figure:
         else:
             for i, rid in enumerate(dv.ids):
                 ax.plot(*envelope(t, clear[:, i]), color=_colours(n)[i], lw=1, label=rid)
-        below = clear < 0.0
-        k, i = np.nonzero(below & ~np.vstack([np.zeros((1, n), dtype=bool), below[:-1]]))
+        k, i = np.nonzero(onsets(clear < 0.0))
         _mark(ax, t[k], clear[k, i], "v", OBSTACLE_COLOUR,
               "enters a security distance (clearance < 0)", drawn)
-        hits = events[events[:, 2] >= n]
-        _mark(ax, t[hits[:, 0]], clear[hits[:, 0], hits[:, 1]], "X", "k",
-              "contact (bodies touch)", drawn)
+        k, i = touching_obstacles(s, pose)
+        _mark(ax, t[k], clear[k, i], "X", "k", "contact (bodies touch)", drawn)
         ax.set_ylabel("to obstacles:\ndistance - $\\sigma$ [m]")
-    rows, gap = gap_rows(s, pose, between[:, 0])
+    rows, gap, touching = gap_rows(s, pose)
     ax = axes[-1]
     ax.plot(*envelope(t[rows], gap), color="0.2", lw=1, label="smallest gap between robots")
-    centres = pose[between[:, 0]][:, :, :2]
-    pair = np.arange(len(between))
-    _mark(ax, t[between[:, 0]], np.hypot(*(centres[pair, between[:, 1]]
-                                           - centres[pair, between[:, 2]]).T) - 2 * s.robot_radius,
-          "X", "k", "contact (bodies touch)", drawn)
+    _mark(ax, t[touching], gap[np.isin(rows, touching)], "X", "k", "contact (bodies touch)",
+          drawn)
     ax.set_ylabel("between robots:\ncentres - 2 radii [m]")
     if n < 2:
         ax.text(0.5, 0.5, "one robot: no gap", ha="center", va="center",
