@@ -4,6 +4,7 @@
     fleet sim CONFIG [--out DIR] [--set ...]      in-process reference run
     fleet run CONFIG [--realtime] [--out DIR]     the fleet of processes over Zenoh
     fleet search EXPERIMENT [--optimizer ...]     search fault schedules for a counterexample
+    fleet snapshot RUN --out PNG [--at SECONDS]   the dashboard's formation view as a picture
     fleet ros2-sim CONFIG [--lockstep]            the robots behind ROS 2 topics (`run --world ros2`)
     fleet agent ... / fleet world ...             one process of a fleet (started by `run`)
 
@@ -20,7 +21,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from orchestrator.cli import check, experiment, run, search, sim, tools
+from orchestrator.cli import check, experiment, run, search, sim, snapshot, tools
 from orchestrator.cli.common import EXIT_CONFIG_ERROR, VersionAction, default_run_folder
 from protocol.scenario.errors import ScenarioError
 
@@ -31,6 +32,7 @@ SUBCOMMANDS = (
     (experiment.add_experiment, experiment.experiment), (search.add_search, search.search),
     (check.add_generate, check.generate),
     (tools.add_report, tools.report), (tools.add_replay, tools.replay),
+    (snapshot.add_snapshot, snapshot.snapshot),
     (tools.add_host, None), (tools.add_certs, tools.certs), (tools.add_hosts, tools.hosts),
     (tools.add_processes, None), (tools.add_ros2_sim, None))
 """Each subcommand's parser, and what runs it (None: a process with its own parser, run by

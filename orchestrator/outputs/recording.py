@@ -28,32 +28,29 @@ import rerun as rr
 import rerun.blueprint as rrb
 from rerun.encodings import TimeRange
 
-from orchestrator.outputs.scene import (ROBOT_PALETTE, Derived, circle,  # noqa: F401 (ROBOT_PALETTE)
-                                named_robots, robot_colours, security_outline)
+from orchestrator.outputs.scene import (  # noqa: F401 (the colours, for the tests)
+    EDGE_BAD_RGB, EDGE_HEALTHY_RGB, EDGE_SLOW_RGB, FORMATION_RGB, LOST_RGB, OBSTACLE_RGB,
+    REFERENCE_RGB, ROBOT_PALETTE, SECURITY_ACTIVE_RGB, SECURITY_RGB, BACKGROUND_RGB, Derived,
+    Layers, edge_colours, label_offset, label_rgb, layers, live_colours, named_robots,
+    obstacle_outlines, path_colours, robot_colours, security_outline, virtual_colours)
 from orchestrator.outputs.recording_plan import DEFAULT_POINTS, RecordingPlan, plan_recording
-from protocol.scenario.spec import CircleObstacle, PolygonObstacle, Scenario
+from protocol.scenario.spec import Scenario
 from protocol.rules.steps import step_of
 
-OBSTACLE_RGB = (230, 57, 70)
-SECURITY_RGB = (250, 140, 60)
-SECURITY_ACTIVE_RGB = (255, 230, 0)
-REFERENCE_RGB = (200, 200, 210)
-"""The reference m(t): light grey (yellow is a robot inside a security circle)."""
-FORMATION_RGB = (150, 150, 150)
-EDGE_HEALTHY_RGB = (80, 200, 120)
-EDGE_SLOW_RGB = (240, 200, 60)
-EDGE_BAD_RGB = (220, 50, 50)
-LOST_RGB = (90, 90, 90)
-"""A robot the run goes on without (killed or frozen): its body is drawn grey."""
 QUANTITIES = ("consensus_x", "consensus_y", "v", "omega", "h", "clearance")
 LIVE_QUANTITIES = ("command_rate",)
 """Only in live dashboards (a finished run's trajectory has no message timing)."""
 
 
-def blueprint(s: Scenario, live: bool = True) -> rrb.Blueprint:
+def blueprint(s: Scenario, live: bool = True, follow: bool = False) -> rrb.Blueprint:
     """The dashboard's layout: the formation, and a time series per quantity over the whole
     run in seconds (`sim_time`), each robot in its formation colour (no legend over the curves:
-    the formation view names the robots); the command rate only in a live dashboard."""
+    the formation view names the robots); the command rate only in a live dashboard.
+
+    `follow`: the time cursor follows the newest data (Rerun's "following" play state), so a
+    viewer opened in the middle of a run, or after it, shows its live end (or its end) at once,
+    not a replay from t = 0 at real time. Without it (a recording file) the viewer plays the run
+    from the start."""
     everything = (rrb.TimeRangeBoundary.infinite(), rrb.TimeRangeBoundary.infinite())
     whole_run = rrb.VisibleTimeRange("sim_time", start=everything[0], end=everything[1])
     # the x axis shows all of it too (by default it follows the cursor over a few seconds)
@@ -74,11 +71,12 @@ def blueprint(s: Scenario, live: bool = True) -> rrb.Blueprint:
     plots.append(rrb.TextLogView(origin="/events", name="events (faults, robots lost)"))
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Spatial2DView(origin="/world", name="Formation", background=[20, 20, 30]),
+            rrb.Spatial2DView(origin="/world", name="Formation", background=list(BACKGROUND_RGB)),
             rrb.Grid(*plots, grid_columns=2),
             column_shares=[3, 2]),
         rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
-        rrb.TimePanel(state="collapsed", timeline="sim_time"))
+        rrb.TimePanel(state="collapsed", timeline="sim_time",
+                      play_state="following" if follow else None))
 
 
 def log_static(rec: rr.RecordingStream, s: Scenario, reference_path: np.ndarray,
@@ -90,20 +88,10 @@ def log_static(rec: rr.RecordingStream, s: Scenario, reference_path: np.ndarray,
         for i, rid in enumerate(s.robot_ids):   # each robot's series in its own colour
             rec.log(f"plots/{q}/{rid}", rr.SeriesLines(colors=colours[i], names=rid),
                     static=True)
-    outlines, fills = [], []
-    for o in s.obstacles:
-        if isinstance(o, CircleObstacle):
-            outlines.append(circle(o.center, max(o.radius, 0.03)))
-            fills.append(o.center)
-        elif isinstance(o, PolygonObstacle):
-            v = np.array(o.vertices)
-            outlines.append(np.vstack([v, v[:1]]))
-            fills.append(tuple(v.mean(axis=0)))
+    outlines, fills, radii = obstacle_outlines(s)
     if outlines:
         rec.log("world/map/obstacles", rr.LineStrips2D(outlines, colors=OBSTACLE_RGB,
                                                        radii=0.04), static=True)
-        radii = [max(o.radius, 0.06) if isinstance(o, CircleObstacle) else 0.06
-                 for o in s.obstacles]
         rec.log("world/map/obstacles/centres", rr.Points2D(fills, colors=OBSTACLE_RGB,
                                                            radii=radii), static=True)
     rec.log("world/map/reference_path", rr.LineStrips2D([reference_path],
@@ -127,20 +115,6 @@ class Frame:
     edge_loss: np.ndarray | None = None     # [E]
     command_rate_hz: np.ndarray | None = None  # [N]
     live: np.ndarray | None = None             # [N] bool: taking part (not lost)
-
-
-def edge_colours(age_ms: np.ndarray | None, loss: np.ndarray | None, dt: float,
-                 count: int) -> np.ndarray:
-    """Green when states arrive within a quarter period and none are lost, yellow when slower
-    than that or losing under 5 %, red beyond."""
-    colours = np.tile(np.array(EDGE_HEALTHY_RGB, dtype=np.uint8), (count, 1))
-    if age_ms is None or loss is None:
-        return colours
-    slow = (age_ms > dt * 250.0) | (loss > 0.0)
-    bad = (age_ms > dt * 1000.0) | (loss > 0.05)
-    colours[slow] = EDGE_SLOW_RGB
-    colours[bad] = EDGE_BAD_RGB
-    return colours
 
 
 class FrameLogger:
@@ -176,14 +150,14 @@ class FrameLogger:
         rec, dv = self.rec, self.derived
         rec.set_time("step", sequence=f.step)
         rec.set_time("sim_time", duration=f.t)
-        alpha = dv.alpha(f.pose)
         self.history.append(f.pose[:, :2].copy())
         del self.history[:-self.trail]
         self.log_events(f)
-        _log_geometry(rec, dv, f.pose, alpha, f.alpha_v, f.reference,
-                      np.stack(self.history, axis=1),
-                      edge_colours(f.edge_age_ms, f.edge_loss, self.s.dt, len(dv.edges)),
-                      dv.security_active(alpha), live_colours(dv.colours, f.live))
+        view = layers(dv, f.pose, f.alpha_v, f.reference, np.stack(self.history, axis=1),
+                      f.live)
+        alpha = view.control_points
+        _log_geometry(rec, dv, view,
+                      edge_colours(f.edge_age_ms, f.edge_loss, self.s.dt, len(dv.edges)))
         if self.frames % self.plot_every == 0:
             tracking = alpha[dv.leader] - f.reference
             rec.log("plots/tracking/x", rr.Scalars(float(tracking[0])))
@@ -198,15 +172,6 @@ class FrameLogger:
                 for i, rid in enumerate(dv.ids):
                     rec.log(f"plots/{q}/{rid}", rr.Scalars(float(series[i])))
         self.frames += 1
-
-
-def live_colours(colours: np.ndarray, live: np.ndarray | None) -> np.ndarray:
-    """Robot colours with the lost robots grey."""
-    if live is None or len(live) != len(colours) or live.all():
-        return colours
-    out = colours.copy()
-    out[~live] = LOST_RGB
-    return out
 
 
 def fault_marks(s: Scenario) -> list[tuple[float, str]]:
@@ -228,46 +193,32 @@ def _log_robot_event(rec: rr.RecordingStream, rid: str, live: bool) -> None:
                                  level=rr.TextLogLevel.INFO if live else rr.TextLogLevel.WARN))
 
 
-def label_offset(s: Scenario) -> np.ndarray:
-    """Where a robot's name is drawn, from its centre: just above its body, on the background
-    (Rerun draws a label on a chip of its point's colour, unreadable over the robot's own disc)."""
-    return np.array([0.0, 2.2 * s.robot_radius])
-
-
-def label_rgb(colours: np.ndarray) -> np.ndarray:
-    """A robot's name in a light tint of its colour: Rerun writes a label in its point's colour
-    on a grey chip, on which the full colour reads poorly."""
-    return (0.35 * colours + 0.65 * 255).astype(np.uint8)
-
-
-def _log_geometry(rec: rr.RecordingStream, dv: Derived, pose: np.ndarray, alpha: np.ndarray,
-                  alpha_v: np.ndarray, reference: np.ndarray, paths: np.ndarray,
-                  edge_rgb: np.ndarray, security_active: np.ndarray,
-                  colours: np.ndarray | None = None) -> None:
+def _log_geometry(rec: rr.RecordingStream, dv: Derived, view: Layers,
+                  edge_rgb: np.ndarray) -> None:
     s = dv.s
-    colours = dv.colours if colours is None else colours
-    heading = np.stack([np.cos(pose[:, 2]), np.sin(pose[:, 2])], -1) * (2.0 * s.robot_radius)
-    rec.log("world/map/robots", rr.Points2D(pose[:, :2], radii=s.robot_radius,
+    colours = view.colours
+    rec.log("world/map/robots", rr.Points2D(view.robots, radii=s.robot_radius,
                                             colors=colours))
-    rec.log("world/map/labels", rr.Points2D(pose[:, :2] + label_offset(s), radii=0.001,
+    rec.log("world/map/labels", rr.Points2D(view.robots + label_offset(s), radii=0.001,
                                             colors=label_rgb(colours), labels=list(dv.ids),
                                             show_labels=True))
-    rec.log("world/map/robots/heading", rr.Arrows2D(origins=pose[:, :2], vectors=heading,
+    rec.log("world/map/robots/heading", rr.Arrows2D(origins=view.robots, vectors=view.heading,
                                                     colors=colours, radii=0.015))
-    rec.log("world/map/control_points", rr.Points2D(alpha, radii=0.025, colors=colours))
-    rec.log("world/map/virtual", rr.Points2D(alpha_v, radii=0.04, colors=colours // 2 + 120))
-    rec.log("world/map/formation", rr.Points2D(alpha_v.mean(axis=0) + dv.z, radii=0.03,
+    rec.log("world/map/control_points", rr.Points2D(view.control_points, radii=0.025,
+                                                    colors=colours))
+    rec.log("world/map/virtual", rr.Points2D(view.virtual, radii=0.04,
+                                             colors=virtual_colours(dv.colours)))
+    rec.log("world/map/formation", rr.Points2D(view.formation, radii=0.03,
                                                colors=FORMATION_RGB))
-    rec.log("world/map/reference", rr.Points2D([reference], radii=0.06, colors=REFERENCE_RGB))
-    rec.log("world/map/paths", rr.LineStrips2D(paths, colors=colours, radii=0.012))
+    rec.log("world/map/reference", rr.Points2D([view.reference], radii=0.06,
+                                               colors=REFERENCE_RGB))
+    rec.log("world/map/paths", rr.LineStrips2D(view.paths, colors=colours, radii=0.012))
     if len(dv.edges):
-        segments = np.stack([alpha[dv.edges[:, 0]], alpha[dv.edges[:, 1]]], axis=1)
-        rec.log("world/map/graph", rr.LineStrips2D(segments, colors=edge_rgb, radii=0.01))
+        rec.log("world/map/graph", rr.LineStrips2D(view.graph, colors=edge_rgb, radii=0.01))
     if s.obstacles:
-        security = np.where(security_active[:, None], SECURITY_ACTIVE_RGB, SECURITY_RGB)
+        security = np.where(view.security_active[:, None], SECURITY_ACTIVE_RGB, SECURITY_RGB)
         rec.log("world/map/obstacles/security",
-                rr.LineStrips2D([security_outline(o) for o in s.obstacles],
-                                colors=security.astype(np.uint8), radii=0.015))
+                rr.LineStrips2D(view.security, colors=security.astype(np.uint8), radii=0.015))
 
 
 ENVELOPE_RGB = {"min": (150, 150, 160), "median": (235, 235, 240), "max": (150, 150, 160)}
@@ -332,7 +283,7 @@ def log_run(rec: rr.RecordingStream, s: Scenario, arrays: dict[str, np.ndarray],
     if len(t):
         kept = np.unique(np.append(np.arange(0, len(t), plan.path_every), len(t) - 1))
         rec.log("world/map/paths_full", rr.LineStrips2D(
-            pose[kept][:, :, :2].transpose(1, 0, 2), colors=dv.colours // 3 + 40, radii=0.006),
+            pose[kept][:, :, :2].transpose(1, 0, 2), colors=path_colours(dv.colours), radii=0.006),
             static=True)
     live = arrays.get("live")
     _log_run_events(rec, s, t, live)
@@ -385,7 +336,7 @@ def _send_scenes(rec: rr.RecordingStream, dv: Derived, plan: RecordingPlan, t: n
         *rr.Points2D.columns(positions=alpha[ks].reshape(-1, 2),
                              colors=colours).partition(by_robot),
         *rr.Points2D.columns(radii=one(0.025))])
-    virtual_rgb = np.tile(dv.colours // 2 + 120, (rows, 1))
+    virtual_rgb = np.tile(virtual_colours(dv.colours), (rows, 1))
     rec.send_columns("world/map/virtual", indexes=times, columns=[
         *rr.Points2D.columns(positions=alpha_v[ks].reshape(-1, 2),
                              colors=virtual_rgb).partition(by_robot),

@@ -1,11 +1,14 @@
 """What the views of a run show, computed with numpy only (no Rerun, no matplotlib): robot
-colours, obstacle outlines and the quantities derived from a frame. Shared by the Rerun layout
-(`orchestrator.outputs.recording`) and the figures (`orchestrator.outputs.figures`)."""
+colours, the formation view's colours, obstacle outlines, the quantities derived from a frame
+and the formation view's layers at one instant (`layers`). Shared by the Rerun layout
+(`orchestrator.outputs.recording`), the figures (`orchestrator.outputs.figures`) and the
+snapshot of the formation view (`orchestrator.outputs.snapshot`), so all draw one scene."""
 
 from __future__ import annotations
 
 import colorsys
 import math
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -21,6 +24,20 @@ ROBOT_PALETTE = [(31, 119, 180), (44, 160, 44), (148, 103, 189), (23, 190, 207),
                  (255, 187, 120), (106, 61, 154)]
 """Twenty distinct colours, none of them the obstacles' red, the reference's grey-dashed or
 the warning yellow; robots past the twentieth get hues of their own (`robot_colours`)."""
+
+BACKGROUND_RGB = (20, 20, 30)
+"""The formation view's background."""
+OBSTACLE_RGB = (230, 57, 70)
+SECURITY_RGB = (250, 140, 60)
+SECURITY_ACTIVE_RGB = (255, 230, 0)
+REFERENCE_RGB = (200, 200, 210)
+"""The reference m(t): light grey (yellow is a robot inside a security circle)."""
+FORMATION_RGB = (150, 150, 150)
+EDGE_HEALTHY_RGB = (80, 200, 120)
+EDGE_SLOW_RGB = (240, 200, 60)
+EDGE_BAD_RGB = (220, 50, 50)
+LOST_RGB = (90, 90, 90)
+"""A robot the run goes on without (killed or frozen): its body is drawn grey."""
 
 
 def robot_colours(n: int) -> np.ndarray:
@@ -109,3 +126,100 @@ def named_robots(dv: "Derived", consensus: np.ndarray, clearance: np.ndarray
     for i, role in roles:
         named[i] = f"{named[i]},\n{role}" if i in named else role
     return named
+
+
+def virtual_colours(colours: np.ndarray) -> np.ndarray:
+    """The virtual agents: a light tint of their robots' colours."""
+    return colours // 2 + 120
+
+
+def path_colours(colours: np.ndarray) -> np.ndarray:
+    """The whole paths of a finished run: a dim shade of the robots' colours."""
+    return colours // 3 + 40
+
+
+def live_colours(colours: np.ndarray, live: np.ndarray | None) -> np.ndarray:
+    """Robot colours with the lost robots grey."""
+    if live is None or len(live) != len(colours) or live.all():
+        return colours
+    out = colours.copy()
+    out[~live] = LOST_RGB
+    return out
+
+
+def edge_colours(age_ms: np.ndarray | None, loss: np.ndarray | None, dt: float,
+                 count: int) -> np.ndarray:
+    """Green when states arrive within a quarter period and none are lost, yellow when slower
+    than that or losing under 5 %, red beyond (green without measurements: a finished run's
+    trajectory has no message timing)."""
+    colours = np.tile(np.array(EDGE_HEALTHY_RGB, dtype=np.uint8), (count, 1))
+    if age_ms is None or loss is None:
+        return colours
+    slow = (age_ms > dt * 250.0) | (loss > 0.0)
+    bad = (age_ms > dt * 1000.0) | (loss > 0.05)
+    colours[slow] = EDGE_SLOW_RGB
+    colours[bad] = EDGE_BAD_RGB
+    return colours
+
+
+def label_offset(s: Scenario) -> np.ndarray:
+    """Where a robot's name is drawn, from its centre: just above its body, on the background
+    (Rerun draws a label on a chip of its point's colour, unreadable over the robot's own disc)."""
+    return np.array([0.0, 2.2 * s.robot_radius])
+
+
+def label_rgb(colours: np.ndarray) -> np.ndarray:
+    """A robot's name in a light tint of its colour: Rerun writes a label in its point's colour
+    on a grey chip, on which the full colour reads poorly."""
+    return (0.35 * colours + 0.65 * 255).astype(np.uint8)
+
+
+def obstacle_outlines(s: Scenario) -> tuple[list[np.ndarray], list[tuple[float, float]],
+                                             list[float]]:
+    """Each obstacle's outline (closed), and the centre and radius of the disc drawn on it (a
+    point obstacle is a visible dot)."""
+    outlines, fills, radii = [], [], []
+    for o in s.obstacles:
+        if isinstance(o, CircleObstacle):
+            outlines.append(circle(o.center, max(o.radius, 0.03)))
+            fills.append(o.center)
+            radii.append(max(o.radius, 0.06))
+        else:
+            v = np.array(o.vertices)
+            outlines.append(np.vstack([v, v[:1]]))
+            fills.append(tuple(v.mean(axis=0)))
+            radii.append(0.06)
+    return outlines, fills, radii
+
+
+@dataclass(frozen=True)
+class Layers:
+    """The formation view at one instant (world frame [m]; colours RGB uint8)."""
+
+    robots: np.ndarray          # [N,2] body centres
+    heading: np.ndarray         # [N,2] heading arrows, two robot radii long
+    control_points: np.ndarray  # [N,2] alpha
+    virtual: np.ndarray         # [N,2] alpha_v
+    formation: np.ndarray       # [N,2] the desired formation at the current virtual centre
+    reference: np.ndarray       # [2] m(t)
+    paths: np.ndarray           # [N,L,2] each robot's recent trail, oldest first
+    graph: np.ndarray           # [E,2,2] the communication edges between control points
+    security: list[np.ndarray]  # [K] each obstacle's security outline
+    security_active: np.ndarray  # [K] bool: some control point inside it
+    colours: np.ndarray         # [N,3] robots (lost ones grey)
+
+
+def layers(dv: Derived, pose: np.ndarray, alpha_v: np.ndarray, reference: np.ndarray,
+           trail: np.ndarray, live: np.ndarray | None = None) -> Layers:
+    """What the formation view draws for `pose` [N,3], `alpha_v` [N,2], `reference` [2] and
+    the trail of positions [N,L,2] (the live dashboard, its replay and the snapshot alike)."""
+    s = dv.s
+    alpha = dv.alpha(pose)
+    heading = np.stack([np.cos(pose[:, 2]), np.sin(pose[:, 2])], -1) * (2.0 * s.robot_radius)
+    graph = (np.stack([alpha[dv.edges[:, 0]], alpha[dv.edges[:, 1]]], axis=1)
+             if len(dv.edges) else np.zeros((0, 2, 2)))
+    return Layers(pose[:, :2], heading, alpha, alpha_v, alpha_v.mean(axis=0) + dv.z,
+                  np.asarray(reference), trail, graph,
+                  [security_outline(o) for o in s.obstacles],
+                  dv.security_active(alpha) if s.obstacles else np.zeros(0, dtype=bool),
+                  live_colours(dv.colours, live))
