@@ -16,11 +16,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from browser import check_viewer
+from browser import ARGS, CHROMIUM, DRAWN_COLOURS, check_viewer, colour_pixels
 from conftest import CONFIGS, ROOT, wait_for
 from orchestrator.run.processes import free_ports
 from watched_run import WatchedRun
-from orchestrator.outputs.recording import OBSTACLE_RGB, QUANTITIES, ROBOT_PALETTE
+from orchestrator.outputs.recording import OBSTACLE_RGB, QUANTITIES, ROBOT_PALETTE, SECURITY_RGB
 from orchestrator.outputs.results import write_recording_file
 from engine.runner import simulate
 from protocol.scenario.loading import load_scenario
@@ -132,6 +132,75 @@ def test_web_dashboard_renders_in_headless_chromium(tmp_path) -> None:
             open(f"/proc/{pid}/stat").read().split()[2] == "Z"
 
 
+def test_a_finished_runs_web_dashboard_opens_at_its_end_headless(tmp_path) -> None:
+    """A lockstep `fleet run --web` of paper-3-line with its line slowed to 100 s (4800 steps,
+    done in seconds), seen only after it is over with the headless command docs/dashboard.md
+    gives: the first screenshot that draws the run shows the robots at the line's far end,
+    above the obstacle, not at its start below it (oldest first, a browser drew such a run from
+    t = 0 at about 2 s of run a second). Plain `chromium --headless --screenshot` captures only
+    the loading screen, as the docs say."""
+    web_port, grpc_port = free_ports(2)
+    out = tmp_path / "run"
+    run = WatchedRun(subprocess.Popen(
+        [sys.executable, "-m", "orchestrator.cli", "run", str(CONFIGS / "paper-3-line.yaml"),
+         "--set", "duration=120", "--set", "reference.period=100", "--web",
+         "--web-port", str(web_port), "--grpc-port", str(grpc_port), "--out", str(out),
+         "--no-figures", "--no-recording"], cwd=ROOT, stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT, text=True, start_new_session=True,
+        env={k: v for k, v in os.environ.items() if k != "CI"}))
+    try:
+        said = run.wait_for_line(r"^  dashboard: (\S+)  \((.*)\)", "the dashboard's address", 120)
+        assert said.group(2) == "the viewer follows the run's live end", said.group(0)
+        run.wait_for_line(r"dashboard still serving at \S+  \(it opens at the run's end",
+                          "the finished run's dashboard", 180)
+        url = said.group(1)
+        plain = tmp_path / "plain.png"
+        viewer = urllib.request.urlopen(url).url           # the viewer's own page, redirected
+        _run_group([CHROMIUM, "--headless", *ARGS, "--window-size=1000,640",
+                    f"--screenshot={plain}", "--virtual-time-budget=15000", viewer], 120)
+        assert colour_pixels(plain.read_bytes(), DRAWN_COLOURS["robot"]) == 0
+        shot = tmp_path / "viewer.png"
+        looked = _run_group([sys.executable, "tests/browser.py", url, "--out", str(shot)], 240)
+        print(looked.stdout)
+        assert looked.returncode == 0 and looked.stdout.startswith("drawn after"), \
+            looked.stdout + looked.stderr
+        png = shot.read_bytes()
+        robot, obstacle = (_centroid(png, rgb) for rgb in (ROBOT_PALETTE[0], OBSTACLE_RGB))
+        assert robot[1] < obstacle[1] - 50, (robot, obstacle)      # screen y grows downwards
+        run.proc.send_signal(signal.SIGINT)
+        assert run.wait(30) == 0, run.stderr()
+    finally:
+        run.kill()
+    assert DRAWN_COLOURS == {"robot": ROBOT_PALETTE[0], "security circle": SECURITY_RGB}
+
+
+def _run_group(command: list[str], timeout: float) -> subprocess.CompletedProcess:
+    """`command` from the project's folder in a process group of its own, which is killed
+    whatever happens (a browser leaves helpers behind if only its first process dies)."""
+    proc = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True)
+    try:
+        stdout, stderr = proc.communicate(timeout=timeout)
+    finally:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        proc.wait(10)
+    return subprocess.CompletedProcess(command, proc.returncode, stdout, stderr)
+
+
+def _centroid(png: bytes, rgb: tuple[int, int, int]) -> tuple[float, float]:
+    """Where a colour is in the formation view (the left 3/5 of a 1000x640 screenshot, below
+    the top bar and above the time panel): x, y in pixels."""
+    import io
+    from PIL import Image
+    image = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)[64:610, :600]
+    ys, xs = np.nonzero(np.abs(image - np.array(rgb)).max(axis=-1) <= 30)
+    assert len(xs) >= 20, (rgb, len(xs))
+    return float(xs.mean()), float(ys.mean()) + 64
+
+
 def _viewer_port(out: Path) -> int:
     """The port the rerun binary serves the viewer on, from its log."""
     log = out / "logs" / "web-viewer.log"
@@ -188,6 +257,21 @@ def test_the_layout_shows_the_whole_run_in_seconds_and_the_live_panel_only_live(
     assert "/plots/command_rate" in origins[True]
     assert "/plots/command_rate" not in origins[False]
     assert set(origins[True]) - set(origins[False]) == {"/plots/command_rate"}
+
+
+def test_the_web_viewers_follow_the_newest_data_and_send_it_first() -> None:
+    """The dashboard's and the replay's web viewers: the time panel follows the newest data and
+    the gRPC server sends a late viewer the newest data first (the browser test above sees the
+    end drawn first); a recording file keeps Rerun's default (it plays from the start)."""
+    import inspect
+    from orchestrator.outputs import dashboard, viewer
+    from orchestrator.outputs.recording import blueprint
+    s = load_scenario(CONFIGS / "paper-4-agents.yaml")
+    assert str(blueprint(s, follow=True).time_panel.play_state).lower() == "following"
+    assert blueprint(s, live=False).time_panel.play_state is None
+    for source in (inspect.getsource(dashboard.run_dashboard), inspect.getsource(viewer.replay)):
+        assert "web_sink(bind, grpc_port)" in source and "follow=True" in source
+    assert "newest_first=True" in inspect.getsource(viewer.web_sink)
 
 
 def test_a_thousand_robot_recording_opens_in_the_web_viewer(tmp_path) -> None:

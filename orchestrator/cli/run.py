@@ -85,7 +85,7 @@ def add_run(sub: Any) -> None:
                            "without one goes on and says so)")
     live.add_argument("--web", action="store_true",
                       help="serve the Rerun web viewer on localhost during the run and after "
-                           "it, until Ctrl-C")
+                           "it, until Ctrl-C; it opens at the run's live end and follows it")
     live.add_argument("--web-port", type=int, default=9090, help="web viewer port (9090)")
     live.add_argument("--grpc-port", type=int, default=9876, help="Rerun gRPC port (9876)")
     live.add_argument("--bind", default="127.0.0.1",
@@ -228,7 +228,8 @@ def _dashboard_of(args: argparse.Namespace) -> Any:
             print("fleet run: no display for the native viewer; the run goes on "
                   "(use --web to watch in a browser)", file=sys.stderr)
     if args.web:
-        print(f"  dashboard: {dashboard.url}", flush=True)
+        print(f"  dashboard: {dashboard.url}  (the viewer follows the run's live end)",
+              flush=True)
     return dashboard
 
 
@@ -313,7 +314,8 @@ def _run_and_report(s, out: Path, args: argparse.Namespace, dashboard, outputs, 
         return 130
     try:
         if result.dashboard is not None:
-            print(f"  dashboard still serving at {dashboard.url}  (Ctrl-C to stop)", flush=True)
+            print(f"  dashboard still serving at {dashboard.url}  (it opens at the run's end; "
+                  "Ctrl-C to stop)", flush=True)
             while result.dashboard.poll() is None:
                 time.sleep(0.2)
     except KeyboardInterrupt:       # the run is complete: leaving its dashboard is no failure

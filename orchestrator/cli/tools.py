@@ -51,7 +51,7 @@ def add_replay(sub: Any) -> None:
                             "is a display (default).")
     replay.add_argument("run_dir", type=Path, metavar="DIR", help="a run folder")
     replay.add_argument("--save", type=Path, default=None, metavar="FILE.rrd")
-    replay.add_argument("--web", action="store_true", help="serve the web viewer on 127.0.0.1")
+    replay.add_argument("--web", action="store_true", help="serve the web viewer on 127.0.0.1 (it opens at the run's end)")
     replay.add_argument("--web-port", type=int, default=9090)
     replay.add_argument("--grpc-port", type=int, default=9876)
     replay.add_argument("--bind", default="127.0.0.1", help="address the servers bind")

@@ -19,7 +19,7 @@ import rerun as rr
 
 from orchestrator.outputs.recording import Frame as ViewFrame
 from orchestrator.outputs.recording import FrameLogger, blueprint, log_static
-from orchestrator.outputs.viewer import WebViewer, has_display, spawn_native
+from orchestrator.outputs.viewer import WebViewer, has_display, spawn_native, web_sink
 from protocol.wire import keys
 from protocol.wire.messages import Control, Frame
 from protocol.scenario.spec import Scenario
@@ -49,8 +49,7 @@ def run_dashboard(s: Scenario, run: str, transport: Transport, *, web: bool, nat
     frames = shown = 0
     try:
         if web:
-            rec.set_sinks(rr.GrpcServerSink(bind_ip=bind, port=grpc_port),
-                          default_blueprint=blueprint(s))
+            rec.set_sinks(web_sink(bind, grpc_port), default_blueprint=blueprint(s, follow=True))
             try:
                 viewer = WebViewer(grpc_port, web_port, bind,
                                    log_dir / "web-viewer.log" if log_dir else None)
@@ -60,7 +59,7 @@ def run_dashboard(s: Scenario, run: str, transport: Transport, *, web: bool, nat
                 return 1
             print(f"dashboard: web viewer at {viewer.url}", flush=True)
         elif native and has_display():
-            spawn_native(rec, blueprint(s))
+            spawn_native(rec, blueprint(s, follow=True))
         else:
             print("dashboard: no display for the native viewer; nothing to show (use --web)",
                   flush=True)

@@ -50,6 +50,15 @@ def plain_url(web_port: int, host: str = "127.0.0.1") -> str:
     return f"http://{host}:{web_port}/"
 
 
+def web_sink(bind: str, grpc_port: int) -> rr.GrpcServerSink:
+    """The gRPC server a web viewer reads a run from. It sends a viewer that connects late the
+    newest data first: with the blueprint's `follow` the viewer opens at the run's live end (or
+    its end, when it is over) and fills in the past behind it. Oldest first, as Rerun sends by
+    default, a browser opened after a 200 s lockstep run drew it from t = 0 at about 2 s of run
+    a second (headless, software rendering): its end was a minute and a half away."""
+    return rr.GrpcServerSink(bind_ip=bind, port=grpc_port, newest_first=True)
+
+
 def viewer_config_home() -> Path | None:
     """A config folder for the viewers this project starts, in which Rerun's usage data is off.
 
@@ -198,8 +207,8 @@ def replay(s: Scenario, arrays: dict[str, np.ndarray], name: str, *, save: Path 
     viewer = None
     try:
         if web:
-            rec.set_sinks(rr.GrpcServerSink(bind_ip=bind, port=grpc_port),
-                          default_blueprint=blueprint(s, live=False))
+            rec.set_sinks(web_sink(bind, grpc_port),
+                          default_blueprint=blueprint(s, live=False, follow=True))
             try:
                 viewer = WebViewer(grpc_port, web_port, bind)
             except OSError as e:
@@ -207,12 +216,13 @@ def replay(s: Scenario, arrays: dict[str, np.ndarray], name: str, *, save: Path 
                       f"{e.strerror or e}", file=sys.stderr)
                 return 1
             log_run(rec, s, arrays)
-            print(f"fleet replay: web viewer at {viewer.url}  (Ctrl-C to stop)", flush=True)
+            print(f"fleet replay: web viewer at {viewer.url}  (it opens at the run's end; "
+                  "Ctrl-C to stop)", flush=True)
             while viewer.poll() is None:
                 time.sleep(0.2)
             print("fleet replay: the web viewer exited", file=sys.stderr)
             return 1
-        spawn_native(rec, blueprint(s, live=False))
+        spawn_native(rec, blueprint(s, live=False, follow=True))
         log_run(rec, s, arrays)
         rec.flush()
         return 0
