@@ -40,7 +40,7 @@ def _check_out(out: Path) -> None:
 
 
 def snapshot(args: argparse.Namespace) -> int:
-    from orchestrator.outputs.results import OutputError, output_error, read_run
+    from orchestrator.outputs.results import output_error, read_run
     s, arrays = read_run(args.run_dir)
     _check_out(args.out)
     from orchestrator.outputs.snapshot import step_at, write_snapshot

@@ -21,7 +21,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import EllipseCollection, LineCollection
 from matplotlib.figure import Figure
 
-from orchestrator.outputs.recording_plan import LABEL_ROBOTS, trail_steps
+from orchestrator.outputs.recording_plan import LABEL_ROBOTS, TRAIL_S
 from orchestrator.outputs.scene import (BACKGROUND_RGB, FORMATION_RGB, OBSTACLE_RGB,
                                         REFERENCE_RGB, SECURITY_ACTIVE_RGB, SECURITY_RGB,
                                         Derived, edge_colours, label_offset, label_rgb,
@@ -55,10 +55,11 @@ def snapshot_figure(s: Scenario, arrays: dict[str, np.ndarray], k: int) -> Figur
     """The formation view at recorded step `k`."""
     dv = Derived(s)
     pose, t = arrays["pose"], arrays["t"]
-    trail = trail_steps(s.dt)
+    # the last TRAIL_S seconds of rows (a run recorded every K steps has fewer of them)
+    first = min(k, int(np.searchsorted(t, t[k] - TRAIL_S - 1e-9)))
     live = arrays.get("live")
     view = layers(dv, pose[k], arrays["alpha_v"][k], arrays["reference"][k],
-                  pose[max(0, k - trail + 1):k + 1, :, :2].transpose(1, 0, 2),
+                  pose[first:k + 1, :, :2].transpose(1, 0, 2),
                   None if live is None else live[k])
     fig = Figure(figsize=(SIZE_IN, SIZE_IN), dpi=DPI, facecolor=rgb(BACKGROUND_RGB))
     FigureCanvasAgg(fig)
