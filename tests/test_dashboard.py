@@ -259,16 +259,33 @@ def test_the_layout_shows_the_whole_run_in_seconds_and_the_live_panel_only_live(
     assert set(origins[True]) - set(origins[False]) == {"/plots/command_rate"}
 
 
-def test_the_web_viewers_follow_the_newest_data_and_send_it_first() -> None:
-    """The dashboard's and the replay's web viewers: the time panel follows the newest data and
-    the gRPC server sends a late viewer the newest data first (the browser test above sees the
-    end drawn first); a recording file keeps Rerun's default (it plays from the start)."""
+def test_the_web_viewers_follow_the_newest_data_and_send_it_first(tmp_path) -> None:
+    """The dashboard's and the replay's web viewers: the time panel's play state, read back
+    from the blueprint sent, is "following" (Rerun's PlayState 3), and the gRPC server sends a
+    late viewer the newest data first (the browser test above sees the end drawn first); a
+    recording file keeps Rerun's default (no play state: it plays from the start)."""
     import inspect
+    import rerun as rr
+    from rerun.chunk import RrdReader
     from orchestrator.outputs import dashboard, viewer
     from orchestrator.outputs.recording import blueprint
     s = load_scenario(CONFIGS / "paper-4-agents.yaml")
-    assert str(blueprint(s, follow=True).time_panel.play_state).lower() == "following"
-    assert blueprint(s, live=False).time_panel.play_state is None
+    states = {}
+    for follow in (True, False):
+        rec = rr.RecordingStream("formation-lab", recording_id=f"follow-{follow}")
+        stream = rec.binary_stream()
+        rec.send_blueprint(blueprint(s, live=follow, follow=follow), make_active=True,
+                           make_default=True)
+        rec.disconnect()
+        path = tmp_path / f"follow-{follow}.rrd"
+        path.write_bytes(stream.read(flush=False) or b"")
+        reader = RrdReader(str(path))
+        (store,) = reader.blueprints()
+        states[follow] = [chunk.to_record_batch().column("TimePanelBlueprint:play_state")
+                          .to_pylist() for chunk in reader.stream(store=store)
+                          if chunk.entity_path == "/time_panel" and chunk.is_static and
+                          "TimePanelBlueprint:play_state" in chunk.to_record_batch().schema.names]
+    assert states == {True: [[[3]]], False: []}, states
     for source in (inspect.getsource(dashboard.run_dashboard), inspect.getsource(viewer.replay)):
         assert "web_sink(bind, grpc_port)" in source and "follow=True" in source
     assert "newest_first=True" in inspect.getsource(viewer.web_sink)
