@@ -81,7 +81,7 @@ def _robot_pairs(xy: np.ndarray, radius: float) -> tuple[float, int, tuple[int, 
 
 def obstacle_gaps(s: Scenario, xy: np.ndarray) -> Iterator[tuple[str, np.ndarray]]:
     """(what, gap [T,N] [m]) for each static obstacle in turn ("circle c", "polygon p"): each
-    body's gap to it along xy [T,N,2] (below 0 is a contact, as `world.contacts` counts)."""
+    body's gap to it along xy [T,N,2] (below 0 is a contact, as `model.contacts` counts)."""
     r = float(s.robot_radius)
     field = ObstacleField.from_scenario(s)
     for c, (cx, cy, cr) in enumerate(zip(field.circle_x, field.circle_y, field.circle_radius)):

@@ -36,7 +36,7 @@ from orchestrator.experiments.gaps import obstacle_gaps, robot_gaps
 from orchestrator.outputs.scene import Derived, named_robots, robot_colours, security_outline
 from protocol.rules.steps import step_of
 from protocol.scenario.spec import CircleObstacle, PolygonObstacle, Scenario
-from world.sensing import polygon_nearest
+from model.sensing import polygon_nearest
 
 DPI = 110
 OBSTACLE_COLOUR = "#e63946"
