@@ -467,7 +467,7 @@ class FaultSources:
 
     def sensed(self, k: int, initial_pose: np.ndarray, hist_pose: np.ndarray,
                hist_sensed: tuple[np.ndarray, ...]) -> tuple[np.ndarray, ...]:
-        """What each robot measures at step k (as `agent.process.Agent.measure`): the pose
+        """What each robot measures at step k (as `agent.process.Agent.on_sense`): the pose
         and reading of the newest sensing its link delivered, through the sensor fault."""
         n = len(self.ids)
         pose = initial_pose.copy()

@@ -41,7 +41,7 @@ class FaultSchedule:
     def from_scenario(cls, s: FaultPlan,
                       sizes: Callable[[Link], int] | None = None) -> "FaultSchedule":
         """`sizes`: each link's message size on the wire, which a fault that sees its message
-        needs (`protocol.rules.fault_schedule` gives it)."""
+        needs (`protocol.rules.sizes.fault_schedule` gives it)."""
         entries, horizon = [], 0
         for i, spec in enumerate(s.faults):
             params = dict(spec.params)

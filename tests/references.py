@@ -14,7 +14,7 @@ from model.sensing import ObstacleField
 
 # --- the transition h(t) (paper Sec. 4; docs/decisions.md D4): a phase tau in [0, 1] rising at
 # 1/t_d while the avoidance task is wanted and falling at 1/t_d while it is not;
-# h = (1 - cos(pi tau)) / 2. `model.law.robot_command` inlines both formulas.
+# h = (1 - cos(pi tau)) / 2. `model.laws.paper.robot_command` inlines both formulas.
 
 def advance(tau: float, wanted: bool, ramp_rate: float) -> float:
     """Phase after one step; ramp_rate = dt / t_d."""

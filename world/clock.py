@@ -51,7 +51,7 @@ class WorldPort(Protocol):
     `take` (bookkeeping for one item; the commands that arrived)."""
     transport: Any
     """The session: `deliver_to`, `run_locked`, `wake`, `now`."""
-    recorder: Trajectory
+    trajectory: Trajectory
     members: Any
     """`protocol.rules.membership.Membership`: `since` holds the robots counted out."""
     stage: Any
@@ -132,13 +132,13 @@ class LockstepWorldClock:
             self.is_leader = [rid == world.s.leader for rid in world.ids]
         is_leader = self.is_leader
         while rounds < c.exact_max_rounds:
-            previous = world.recorder.alpha_dot[k].copy()
+            previous = world.trajectory.alpha_dot[k].copy()
             rounds += 1
             world.publish_round(k, rounds)
             self._collect_round(world, k, rounds)
-            if settled(world.recorder.alpha_dot[k], previous, is_leader, c.exact_tolerance):
+            if settled(world.trajectory.alpha_dot[k], previous, is_leader, c.exact_tolerance):
                 break
-        world.recorder.exact_rounds[k] = rounds
+        world.trajectory.exact_rounds[k] = rounds
 
     def _collect_round(self, world: WorldPort, k: int, round_: int) -> None:
         """Wait for every live robot's command for (k, round_). Each command is taken

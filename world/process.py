@@ -96,7 +96,7 @@ class World:
         self.rng = np.random.default_rng(s.sensing.seed)
         self.limits = self.arrays.limits
         self.pose = self.arrays.start_pose.copy()
-        self.recorder = Trajectory.empty(self.arrays, s.steps)
+        self.trajectory = Trajectory.empty(self.arrays, s.steps)
         self.bodies: Bodies = bodies if bodies is not None else SimulatedBodies()
         self.measured = Measured()      # of the current step: no sensing to a body without pose
         self.faults = ProcessFaults(s, run, transport, clock.blocking)
@@ -186,7 +186,7 @@ class World:
 
     def record(self, k: int, i: int, c: Command) -> None:
         self.reports.latest_links[i] = c
-        rec = self.recorder
+        rec = self.trajectory
         # one element at a time: a row from a tuple costs twice as much in numpy
         cmd, alpha_dot = rec.cmd[k, i], rec.alpha_dot[k, i]
         cmd[0], cmd[1] = c.v, c.omega
@@ -227,7 +227,7 @@ class World:
         if not self.control.held(k):
             return
         if self.journal is not None:      # the journal holds every step done while held
-            self.journal.append(self.recorder)
+            self.journal.append(self.trajectory)
         self.reports.progress(k, detail="held", force=True)
         print(f"world: held before step {k}", flush=True)
         while self.control.held(k):
@@ -255,9 +255,9 @@ class World:
                 self.sense_s += time.perf_counter() - t0
                 self.clock.collect(self, k)
                 self.integrate(k)
-                self.recorder.rows = k + 1
+                self.trajectory.rows = k + 1
                 lost = self.lost_ids() if self.members.since else []
-                done = StepDone(k, self.pose, self.recorder, lost)
+                done = StepDone(k, self.pose, self.trajectory, lost)
                 for sink in self.sinks:
                     sink.step(done)
         finally:
@@ -275,27 +275,27 @@ class World:
     def sense(self, k: int) -> None:
         """Control points, ground-truth clearance and every robot's sensing at step k."""
         n = self.n
-        alpha = self.recorder.alpha[k]
+        alpha = self.trajectory.alpha[k]
         offset = np.empty((n, 2))
         inside = np.empty(n, dtype=bool)
         sigma = np.empty(n)
         valid = np.empty(n, dtype=bool)
         compiled.sense_all(self.pose, self.s.control_point_distance,
                            self.s.robot_security_distance, self.field_arrays, alpha,
-                           (offset, inside, sigma, valid, self.recorder.clearance[k]))
+                           (offset, inside, sigma, valid, self.trajectory.clearance[k]))
         if self.s.sensing.mode == "range_finder":
             scan = sensing.scenario_scan(self.s, self.field, alpha.copy(), self.pose, self.rng,
                                          compiled.beam_hits)
             offset, inside, sigma, valid = scan.offset_robot, scan.inside, scan.sigma, scan.valid
         if (own := self.bodies.readings()) is not None:     # the robots' own scans
             offset, inside, sigma, valid = own
-        self.recorder.pose[k] = self.pose
-        self.recorder.alpha_v[k] = alpha - self.z
+        self.trajectory.pose[k] = self.pose
+        self.trajectory.alpha_v[k] = alpha - self.z
         now = self.transport.now()
         lost = self.members.since
         out = self.lost_ids()
         for i in lost:
-            self.recorder.live[k, i] = False
+            self.trajectory.live[k, i] = False
         t = k * self.s.dt
         # as Python floats and bools once (the same values), not one numpy scalar at a time
         rows = zip(self.ids, self.pose.tolist(), offset.tolist(), inside.tolist(),
@@ -321,10 +321,10 @@ class World:
     def delivered_command(self, k: int, i: int) -> tuple[float, float]:
         """The newest command of robot i the link has delivered by step k."""
         if not self.stage:
-            return self.recorder.cmd[k, i, 0], self.recorder.cmd[k, i, 1]
+            return self.trajectory.cmd[k, i, 0], self.trajectory.cmd[k, i, 1]
         held = self.stage.held(self.cmd_links[i], k)
         self.stage.count("commands_not_fresh", held != k)
-        return delivered(-1 if held is None else held, self.recorder.cmd, i)
+        return delivered(-1 if held is None else held, self.trajectory.cmd, i)
 
     def integrate(self, k: int) -> None:
         """Apply and record each robot's command of step k (delivered or the loss policy's,
@@ -332,15 +332,15 @@ class World:
         if self.faulty or self.members.since:
             commands = np.array([self.applied_command(k, i) for i in range(self.n)])
         else:                           # every command as delivered at this step
-            commands = self.recorder.cmd[k]
+            commands = self.trajectory.cmd[k]
         self.bodies.apply(k, self.pose, commands, self.limits, self.s.dt,
-                          self.recorder.cmd_applied[k])
+                          self.trajectory.cmd_applied[k])
 
 
 def world_stats(world: World) -> dict[str, Any]:
     """`stats/world.json`: the world's loop, its clock, what the faults did, its bodies."""
     clock = world.clock.stats()
-    return {**process_usage(), "process": keys.WORLD, "steps": world.recorder.rows,
+    return {**process_usage(), "process": keys.WORLD, "steps": world.trajectory.rows,
             "wall_s": world.wall_s, "loop_cpu_s": world.loop_cpu_s,
             "realtime": world.clock.realtime, "missed_commands": clock["missed_commands"],
             "missed_at": clock["missed_at"], "response_ms": percentiles_ms(clock["response_s"]),
@@ -481,12 +481,12 @@ def _run_world(world: World, s: Scenario, out: Path, realtime: bool, start_timeo
     try:
         with deferred_interrupts():
             world.bodies.stop_all()     # real robots stand still before anything else is done
-            world.journal.append(world.recorder)      # the last steps too, should the save fail
-            problem = save_trajectory(out, world.recorder.arrays())
-            if problem is not None and world.journal.could_make_room_for(world.recorder):
+            world.journal.append(world.trajectory)      # the last steps too, should the save fail
+            problem = save_trajectory(out, world.trajectory.arrays())
+            if problem is not None and world.journal.could_make_room_for(world.trajectory):
                 # the journal holds every step and its space is what the .npz lacks
                 world.journal.remove()
-                problem = save_trajectory(out, world.recorder.arrays())
+                problem = save_trajectory(out, world.trajectory.arrays())
     except KeyboardInterrupt as err:    # it held the signal until the trajectory was saved
         raised = raised or err
         problem, code = None, 130
@@ -501,10 +501,10 @@ def _run_world(world: World, s: Scenario, out: Path, realtime: bool, start_timeo
         write_json(out / "stats" / "world.json", body)
     except OSError:
         pass                        # the orchestrator gets them on the wire too
-    world.reports.progress(world.recorder.rows, status, detail, force=True)
+    world.reports.progress(world.trajectory.rows, status, detail, force=True)
     world.stats_pub.put(Stats(keys.WORLD, world.stats_pub.next_seq(), world.transport.now(),
                               json.dumps(body)))
-    print(f"world: {status} after {world.recorder.rows} steps {detail}".rstrip(), flush=True)
+    print(f"world: {status} after {world.trajectory.rows} steps {detail}".rstrip(), flush=True)
     if raised is not None:
         raise raised
     wait_for_stop(world, STOP_WAIT_S)

@@ -22,7 +22,8 @@ import argparse
 import sys
 
 from orchestrator.cli import check, experiment, run, search, sim, snapshot, tools
-from orchestrator.cli.common import EXIT_CONFIG_ERROR, VersionAction, default_run_folder
+from orchestrator.cli.common import VersionAction, default_run_folder
+from protocol.shell import EXIT_CONFIG_ERROR
 from protocol.scenario.errors import ScenarioError
 
 __all__ = ["build_parser", "default_run_folder", "main"]

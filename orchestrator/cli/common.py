@@ -9,8 +9,8 @@ from pathlib import Path
 from typing import Any
 
 from orchestrator.outputs.recording_plan import DEFAULT_POINTS
+from protocol.shell import EXIT_CONFIG_ERROR
 
-EXIT_CONFIG_ERROR = 2
 
 
 def add_scenario_args(p: argparse.ArgumentParser,

@@ -8,9 +8,9 @@ import time
 from pathlib import Path
 from typing import Any
 
-from orchestrator.cli.common import (EXIT_CONFIG_ERROR, add_output_args, add_scenario_args,
-                                     default_run_folder, planned_points, print_warnings,
-                                     write_outputs)
+from orchestrator.cli.common import (add_output_args, add_scenario_args, default_run_folder,
+                                     planned_points, print_warnings, write_outputs)
+from protocol.shell import EXIT_CONFIG_ERROR
 from protocol.scenario.loading import load_scenario
 
 

@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from orchestrator.cli.common import EXIT_CONFIG_ERROR
+from protocol.shell import EXIT_CONFIG_ERROR
 from protocol.scenario.errors import ScenarioError
 from protocol.scenario.loading import load_scenario
 
@@ -104,7 +104,7 @@ def add_certs(sub: Any) -> None:
 def certs(args: argparse.Namespace) -> int:
     from orchestrator.security.certs import (HOSTS_FOLDER, LOCAL_HOST, ORCHESTRATOR_FOLDER, CertsError,
                                     make_certs, parse_addresses)
-    from protocol.wire.keys import HOST_NAME_PATTERN
+    from protocol.names import HOST_NAME_PATTERN
     s = load_scenario(args.scenario, args.overrides)
     hosts = [h.strip() for h in (args.hosts or LOCAL_HOST).split(",") if h.strip()]
     bad = [h for h in hosts if not HOST_NAME_PATTERN.fullmatch(h)]

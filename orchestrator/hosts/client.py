@@ -17,6 +17,7 @@ import msgpack
 
 from orchestrator.hosts.requests import RPC_VERSION
 from orchestrator.run.process_spec import ProcessSpec
+from protocol.names import HOST_NAME_PATTERN
 from protocol.wire import keys
 
 SIGNAL_NAMES = {signal.SIGKILL: "kill", signal.SIGSTOP: "stop", signal.SIGCONT: "cont",
@@ -42,7 +43,7 @@ class RemoteHost:
     remote = True
 
     def __init__(self, name: str) -> None:
-        if not keys.HOST_NAME_PATTERN.fullmatch(name):
+        if not HOST_NAME_PATTERN.fullmatch(name):
             raise ValueError(f"host name {name!r} must match [a-z0-9_-]{{1,64}}")
         self.name = name
         self.transport: Any = None

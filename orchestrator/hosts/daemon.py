@@ -66,7 +66,7 @@ from orchestrator.hosts.requests import (CheckIdentities, Fetch, Request, Reques
 from orchestrator.run.processes import LocalHost, ProcessHandle, describe_exit, stop_all
 from orchestrator.run.process_spec import ENDPOINT_PATTERN, ProcessSpec, SpecError
 from protocol.wire import keys
-from protocol.wire.keys import HOST_NAME_PATTERN
+from protocol.names import HOST_NAME_PATTERN
 from protocol.session.tls_files import CA_NAME, Tls, TlsFilesError
 
 SIGNALS = {"kill": signal.SIGKILL, "stop": signal.SIGSTOP, "cont": signal.SIGCONT,

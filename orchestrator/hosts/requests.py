@@ -27,7 +27,8 @@ import msgspec
 from msgspec import Meta
 
 from orchestrator.hosts.limits import HostLimits
-from protocol.wire.keys import HOST_NAME_PATTERN, RUN_ID_PATTERN
+from protocol.names import HOST_NAME_PATTERN
+from protocol.wire.keys import RUN_ID_PATTERN
 from protocol.wire.messages import KEY_BYTES
 
 RPC_VERSION = 1

@@ -26,6 +26,8 @@ from __future__ import annotations
 
 import re
 
+from protocol.names import HOST_NAME_PATTERN
+
 RUN_ID_PATTERN = re.compile(r"[a-z0-9_-]{1,64}")
 WORLD = "world"
 DASHBOARD = "dashboard"
@@ -119,9 +121,6 @@ def params(run: str, process: str) -> str:
 
 def all_params(run: str) -> str:
     return f"{_root(run)}/params/*"
-
-
-HOST_NAME_PATTERN = re.compile(r"[a-z0-9_-]{1,64}")
 
 
 def host(name: str) -> str:

@@ -2,12 +2,9 @@
 
 from __future__ import annotations
 
-import re
-
+from protocol.names import HOST_NAME_PATTERN
 from protocol.scenario.errors import ScenarioError, shown
 from protocol.scenario.reader import MappingReader
-
-HOST_NAME_PATTERN = re.compile(r"[a-z0-9_-]{1,64}")
 
 
 def parse_placement(root: MappingReader, positions: dict[str, int]) -> tuple[tuple[str, str], ...]:
