@@ -91,15 +91,11 @@ class Agent:
         self.run = run
         self.transport = transport
         self.clock = clock
-        self.gains = law.LawParams.from_scenario(s).as_gains()
-        self.law = law.load_law(s.controller.law)     # `model.law`: plain Python here
+        self.law = law.RobotLaw(s, robot_id)     # `model.law`: plain Python here
         self.sessions = 0       # new sessions opened after thaws (`keys.rejoined`)
         spec = s.robots[s.index_of(robot_id)]
-        self.offset = spec.z
-        self.is_leader = robot_id == s.leader
         self.neighbours = s.neighbours(robot_id)
         self.nbr_ids = [nid for nid, _ in self.neighbours]
-        self.nbr_weight = [w for _, w in self.neighbours]
         self.slot = {nid: i for i, nid in enumerate(self.nbr_ids)}
         self.state_senders = {keys.state(run, nid): nid for nid in self.nbr_ids}
         """Each subscribed state key's sender (the robot subscribes to these keys only)."""
@@ -326,14 +322,15 @@ class Agent:
         self.step = msg.step
         self.synced = True
         x, y, theta = self.measurement.pose
-        self.alpha = control_point(x, y, theta, self.gains.d)
+        self.alpha = control_point(x, y, theta, self.law.gains.d)
         self.round = 1
         self.publish_state(self.previous.alpha_dot, self.previous.h)
 
     def publish_state(self, alpha_dot: tuple[float, float], h: float) -> None:
         ax, ay, _, _ = self.alpha
         self.state_pub.put(State(self.id, self.state_pub.next_seq(), self.transport.now(), self.step,
-                                 self.round, (ax - self.offset[0], ay - self.offset[1]), alpha_dot, h))
+                                 self.round, (ax - self.law.offset[0], ay - self.law.offset[1]),
+                                 alpha_dot, h))
 
     # --- the law ------------------------------------------------------------------------------
 
@@ -357,20 +354,12 @@ class Agent:
         sense, reading = self.sense_msg, self.measurement
         assert sense is not None and reading is not None
         started = time.perf_counter()
-        ax, ay, c, s = self.alpha
         m, m_dot = reference_at(self.scenario.reference, sense.step * self.scenario.dt)
-        ox, oy = law.reading_to_world(reading.obstacle[0], reading.obstacle[1], c, s)
         nbr = inputs.states
-        out = self.law(
-            law.Own(ax, ay, ax - self.offset[0], ay - self.offset[1], c, s),
-            law.Neighbours([st.alpha_v[0] for st in nbr], [st.alpha_v[1] for st in nbr],
-                           [vel[0] for vel in inputs.velocities],
-                           [vel[1] for vel in inputs.velocities],
-                           inputs.weights or self.nbr_weight, len(nbr)),
-            law.Reference(self.is_leader, m[0], m[1], m_dot[0], m_dot[1]),
-            law.Reading(ox, oy, reading.inside, reading.sigma, reading.valid),
-            self.previous.tau, self.gains)
-        alpha_dot_x, alpha_dot_y, v, omega, tau, h, _wanted = out
+        alpha_dot_x, alpha_dot_y, v, omega, tau, h, _wanted = self.law.command(
+            self.alpha, reading.obstacle, reading.inside, reading.sigma, reading.valid,
+            [st.alpha_v for st in nbr], inputs.velocities, inputs.weights, m, m_dot,
+            self.previous.tau)
         if self.current is None:
             self.steps_done += 1
         self.current = Result((alpha_dot_x, alpha_dot_y), tau, h)

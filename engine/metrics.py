@@ -95,7 +95,7 @@ class RunningMetrics:
     exact_rounds and the applied commands `applied`."""
 
     def __init__(self, s: Scenario) -> None:
-        self.s = s
+        self.scenario = s
         self.leader = s.index_of(s.leader)
         n = len(s.robots)
         self.rows = 0
@@ -119,7 +119,7 @@ class RunningMetrics:
         """Of those, the steps each robot stood still (`STILL_SPEED_FRACTION`)."""
 
     def add(self, piece: dict[str, np.ndarray]) -> None:
-        s = self.s
+        s = self.scenario
         t, applied, pose = piece["t"], piece["applied"], piece["pose"]
         rows = int(t.shape[0])
         if rows == 0:
@@ -168,10 +168,10 @@ class RunningMetrics:
         if len(t) < 2:
             return
         span = np.diff(t)
-        steps = np.rint(span / self.s.dt).astype(np.int64)
+        steps = np.rint(span / self.scenario.dt).astype(np.int64)
         speed = np.sqrt((np.diff(reference, axis=0) ** 2).sum(-1)) / np.where(span > 0, span,
                                                                                np.inf)
-        moving = np.where((t[1:] >= self.s.metrics.startup_window) & (speed > 1e-9), steps, 0)
+        moving = np.where((t[1:] >= self.scenario.metrics.startup_window) & (speed > 1e-9), steps, 0)
         still = np.abs(applied[1:, :, 0]) < STILL_SPEED_FRACTION * speed[:, None]
         self.moving_steps += int(moving.sum())
         self.still_steps += (still * moving[:, None]).sum(axis=0)
@@ -180,11 +180,11 @@ class RunningMetrics:
         """Per limit set (`v`, `omega`) and robot, the fraction of steps whose applied command
         sits at the limit (the world clipped it, or the robot asked for exactly that)."""
         out: dict[str, dict[str, float]] = {}
-        for name, limit in (("v", self.s.limits.v_max), ("omega", self.s.limits.omega_max)):
+        for name, limit in (("v", self.scenario.limits.v_max), ("omega", self.scenario.limits.omega_max)):
             if limit is None or self.rows == 0:
                 continue
             out[name] = {rid: float(self.at_limit[name][i] / self.rows)
-                         for i, rid in enumerate(self.s.robot_ids)}
+                         for i, rid in enumerate(self.scenario.robot_ids)}
         return out
 
 

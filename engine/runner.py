@@ -219,20 +219,20 @@ def _build_step_body(fingerprint: int):
                 rounds += 1
                 if _settled(out.alpha_dot, previous, team.is_leader, settings.exact_tolerance):
                     break
-        limits = settings.limits
+        # world: the command each body gets, then the step every engine shares
+        # (`compiled.move_all`: saturate, record as applied, integrate over dt)
+        commands = np.empty((n, 2))
         for i in range(n):
             v, w = out.cmd[i, 0], out.cmd[i, 1]
             if not step.live[i]:        # the loss policy: hold the last command, or stop
                 v, w = step.hold_cmd[i, 0], step.hold_cmd[i, 1]
             elif settings.faulty:       # the command the world holds: the newest delivered
                 v, w = _delivered(step.src_cmd[i], history.cmd, i)
-            v, w = compiled.saturate(v, w, limits[0], limits[1])
-            out.cmd_applied[i, 0] = v
-            out.cmd_applied[i, 1] = w
-            x, y, th = compiled.integrate(pose[i, 0], pose[i, 1], pose[i, 2], v, w, settings.dt)
-            out.new_pose[i, 0] = x
-            out.new_pose[i, 1] = y
-            out.new_pose[i, 2] = th
+            commands[i, 0] = v
+            commands[i, 1] = w
+        out.new_pose[:, :] = pose
+        compiled.move_all(out.new_pose, commands, settings.limits[0], settings.limits[1],
+                          settings.dt, out.cmd_applied)
         return rounds
 
     return step_body
@@ -376,7 +376,7 @@ class FaultSources:
         self.schedule = fault_schedule(s)
         self.active = bool(self.schedule) or bool(s.process_events)
         self.sensing = any("sense" in spec.kinds for spec, _ in self.schedule.entries)
-        self.s = s
+        self.scenario = s
         self.events_at = events_by_step(s)
         self.faulted = sorted({s.index_of(e.robot) for e in s.process_events})
         self.members = Membership(LossPolicy.from_scenario(s))
@@ -437,7 +437,7 @@ class FaultSources:
                 continue
             self.hold[i] = self.members.lost_command(i, k)
             # a lost robot sends nothing: no receiver may hold a message of it from this step
-            for link in unsent_links([self.ids[i]], self.s.neighbour_ids):
+            for link in unsent_links([self.ids[i]], self.scenario.neighbour_ids):
                 self.deliveries.mark_unsent(link, k)
         return self.live, self.hold
 
@@ -551,7 +551,7 @@ class _Stepper:
     def __init__(self, s: Scenario, arrays: ScenarioArrays, sources: FaultSources, rows: _Rows,
                  brute_force: bool) -> None:
         n = arrays.n
-        self.s, self.sources, self.rows = s, sources, rows
+        self.scenario, self.sources, self.rows = s, sources, rows
         team, settings = _team_and_settings(s, arrays, brute_force, sources.active)
         self.kernels = kernels_for(s.controller.law)
         # the kernel's records as plain tuples (`engine.kernel_records`)
@@ -600,7 +600,7 @@ class _Stepper:
     def calm_steps(self, first: int, end: int, first_slot: int, carry: Carry) -> None:
         """Steps first..end-1 of a calm run in one call, into rows first_slot..; `carry`:
         what step `first` starts from, updated to what step `end` starts from."""
-        n = len(self.s.robots)
+        n = len(self.scenario.robots)
         none_state, none_velocity, none_cmd = self.sources.none
         calm = CalmInputs(*self.no_sensed, np.ones(n, dtype=bool), np.zeros((n, 2)),
                           none_state, none_velocity, none_cmd)
@@ -612,7 +612,7 @@ class _Stepper:
         """Whether the step takes the sensing given (else the kernel's ideal one), that sensing,
         and the pose each robot measures: a range finder's scan; under sensing faults the
         newest sensing each link delivered."""
-        s, n, d = self.s, len(self.s.robots), self.s.control_point_distance
+        s, n, d = self.scenario, len(self.scenario.robots), self.scenario.control_point_distance
         if self.range_finder:
             alpha = np.array([compiled.control_point(x, y, th, d)[:2] for x, y, th in pose])
             scan = sensing.scenario_scan(s, self.field, alpha, pose, self.rng, compiled.beam_hits)

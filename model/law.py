@@ -129,7 +129,7 @@ the avoidance task is wanted."""
 Law = Callable[[Own, Neighbours, Reference, Reading, float, Gains], Command]
 
 __all__ = ["DEFAULT_LAW", "Law", "Command", "Own", "Neighbours", "Reference", "Reading",
-           "Gains", "LawParams", "load_law", "reading_to_world"]
+           "Gains", "LawParams", "RobotLaw", "load_law", "reading_to_world"]
 
 
 def load_law(spec: str) -> Law:
@@ -145,3 +145,34 @@ def load_law(spec: str) -> Law:
     if not callable(law):
         raise ScenarioError("controller.law", f"{module_name} has no function {name!r}")
     return law
+
+
+class RobotLaw:
+    """One robot's law, with what does not change over a run: its offset z, whether it leads,
+    its neighbours' weights and the gains. `command` builds the records from a step's inputs
+    and calls the law, as a robot process does (plain Python)."""
+
+    def __init__(self, s: Scenario, robot_id: str) -> None:
+        self.law = load_law(s.controller.law)
+        self.gains = LawParams.from_scenario(s).as_gains()
+        self.offset = s.robots[s.index_of(robot_id)].z
+        self.is_leader = robot_id == s.leader
+        self.weights = [w for _, w in s.neighbours(robot_id)]
+
+    def command(self, alpha: tuple[float, float, float, float],
+                obstacle_robot: tuple[float, float], inside: bool, sigma: float, valid: bool,
+                states: Sequence[tuple[float, float]], velocities: Sequence[tuple[float, float]],
+                weights: Sequence[float] | None, m: tuple[float, float],
+                m_dot: tuple[float, float], tau_prev: float) -> Command:
+        """The law at control point `alpha` (x, y, cos, sin of the heading) with the reading
+        in the robot frame, the neighbours' virtual agents `states` and `velocities` (their
+        `weights`, None: the scenario's), and the reference m, m_dot."""
+        ax, ay, c, s = alpha
+        ox, oy = reading_to_world(obstacle_robot[0], obstacle_robot[1], c, s)
+        return self.law(
+            Own(ax, ay, ax - self.offset[0], ay - self.offset[1], c, s),
+            Neighbours([st[0] for st in states], [st[1] for st in states],
+                       [vel[0] for vel in velocities], [vel[1] for vel in velocities],
+                       weights or self.weights, len(states)),
+            Reference(self.is_leader, m[0], m[1], m_dot[0], m_dot[1]),
+            Reading(ox, oy, inside, sigma, valid), tau_prev, self.gains)

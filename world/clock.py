@@ -41,7 +41,7 @@ class WorldPort(Protocol):
     things only the world does (hold, land process faults, record a command, publish a
     round). Nothing here forwards to something else."""
 
-    s: Scenario
+    scenario: Scenario
     ids: list[str]
     index: dict[str, int]
     sensed_at: float | None
@@ -124,12 +124,12 @@ class LockstepWorldClock:
         t1 = time.perf_counter()
         self._collect_round(world, k, 1)
         self.wait_commands_s += time.perf_counter() - t1
-        c = world.s.controller
+        c = world.scenario.controller
         if c.neighbour_velocity != "exact":
             return
         rounds = 1
         if self.is_leader is None:          # once: the leader does not change
-            self.is_leader = [rid == world.s.leader for rid in world.ids]
+            self.is_leader = [rid == world.scenario.leader for rid in world.ids]
         is_leader = self.is_leader
         while rounds < c.exact_max_rounds:
             previous = world.trajectory.alpha_dot[k].copy()

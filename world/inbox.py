@@ -25,7 +25,7 @@ class WorldInbox:
                  faults: ProcessFaults, rejoins_on_ready: bool, lose: Callable[[int], None],
                  command_came: Callable[[int], None]) -> None:
         """`lose(i)`: go on without robot i; `command_came(i)`: a command of robot i came."""
-        self.s = s
+        self.scenario = s
         self.run = run
         self.transport = transport
         self.stage = stage
@@ -118,7 +118,7 @@ class WorldInbox:
         if who == keys.ORCHESTRATOR:
             raise RunAborted("the orchestrator disappeared")
         if running and not self.faults.members.is_lost(self.index[who]):
-            if self.s.on_robot_loss.action == "abort":
+            if self.scenario.on_robot_loss.action == "abort":
                 raise RunAborted(f"{who} disappeared (its liveliness token was dropped)")
             self.lose(self.index[who])
 

@@ -81,7 +81,7 @@ class World:
         (`world.bodies`: the world's own unicycles unless told otherwise); `journal`: where
         the steps done are kept for a world that dies; `live_view`: the ROS 2 view of
         `--ros2-publish`. With `frames` a dashboard gets a frame a step."""
-        self.s = s
+        self.scenario = s
         self.run = run
         self.transport = transport
         self.clock = clock
@@ -135,7 +135,7 @@ class World:
         t, run, block = self.transport, self.run, self.clock.blocking
         self.sense_pub = {rid: t.publisher(keys.sense(run, rid), block) for rid in self.ids}
         self.round_pub = t.publisher(keys.world_round(run), block)
-        self.reports = Reports(self.s, run, t, block, frames)
+        self.reports = Reports(self.scenario, run, t, block, frames)
         # one message, at the end: never dropped, whichever the clock
         self.stats_pub = t.publisher(keys.stats(run, keys.WORLD), True)
         if t.exact_keys:
@@ -151,12 +151,12 @@ class World:
                 t.watch_liveliness(keys.alive(run, who))
             for rid in self.ids:
                 t.watch_liveliness(keys.ready(run, rid))
-                for key in rejoin_tokens(self.s, run, rid):
+                for key in rejoin_tokens(self.scenario, run, rid):
                     t.watch_liveliness(key)
         else:
             t.watch_liveliness(keys.all_alive(run))
             t.watch_liveliness(keys.all_ready(run))
-            if any(e.action == "thaw" for e in self.s.process_events):
+            if any(e.action == "thaw" for e in self.scenario.process_events):
                 t.watch_liveliness(keys.all_rejoined(run))
 
     def _warm_up(self) -> None:
@@ -164,12 +164,12 @@ class World:
         them on the first run of an install: `fleet run` says so beforehand)."""
         with compiled.compiling_notice(WORLD_KERNEL_SOURCES):
             n = self.n
-            compiled.sense_all(self.pose, self.s.control_point_distance,
-                               self.s.robot_security_distance, self.field_arrays,
+            compiled.sense_all(self.pose, self.scenario.control_point_distance,
+                               self.scenario.robot_security_distance, self.field_arrays,
                                np.empty((n, 2)), (np.empty((n, 2)), np.empty(n, dtype=bool),
                                                   np.empty(n), np.empty(n, dtype=bool),
                                                   np.empty(n)))
-            compiled.move_all(self.pose.copy(), np.zeros((n, 2)), *self.limits, self.s.dt,
+            compiled.move_all(self.pose.copy(), np.zeros((n, 2)), *self.limits, self.scenario.dt,
                               np.empty((n, 2)))
 
     # --- what only the world does, for its clock -------------------------------------------
@@ -200,7 +200,7 @@ class World:
     def land_process_faults(self, k: int, wait: bool) -> None:
         self.faults.land(k, wait, self._nemesis_happened, lambda: self.inbox.take(self.inbox.poll(0.05)))
         if wait and self.stage:    # a lost robot sends nothing: no command of it to deliver
-            for link in unsent_links(self.lost_ids(), self.s.neighbour_ids, keys.WORLD):
+            for link in unsent_links(self.lost_ids(), self.scenario.neighbour_ids, keys.WORLD):
                 self.stage.mark_unsent(link, k)
 
     def _nemesis_happened(self, action: str, i: int) -> bool:
@@ -244,7 +244,7 @@ class World:
         cpu_from = cpu_s()
         try:
             self.clock.begin(self)
-            for k in range(self.s.steps):
+            for k in range(self.scenario.steps):
                 self.current_step = self.inbox.step = k
                 self.clock.process_faults(self, k)
                 self.measure(k)
@@ -280,11 +280,11 @@ class World:
         inside = np.empty(n, dtype=bool)
         sigma = np.empty(n)
         valid = np.empty(n, dtype=bool)
-        compiled.sense_all(self.pose, self.s.control_point_distance,
-                           self.s.robot_security_distance, self.field_arrays, alpha,
+        compiled.sense_all(self.pose, self.scenario.control_point_distance,
+                           self.scenario.robot_security_distance, self.field_arrays, alpha,
                            (offset, inside, sigma, valid, self.trajectory.clearance[k]))
-        if self.s.sensing.mode == "range_finder":
-            scan = sensing.scenario_scan(self.s, self.field, alpha.copy(), self.pose, self.rng,
+        if self.scenario.sensing.mode == "range_finder":
+            scan = sensing.scenario_scan(self.scenario, self.field, alpha.copy(), self.pose, self.rng,
                                          compiled.beam_hits)
             offset, inside, sigma, valid = scan.offset_robot, scan.inside, scan.sigma, scan.valid
         if (own := self.bodies.readings()) is not None:     # the robots' own scans
@@ -296,7 +296,7 @@ class World:
         out = self.lost_ids()
         for i in lost:
             self.trajectory.live[k, i] = False
-        t = k * self.s.dt
+        t = k * self.scenario.dt
         # as Python floats and bools once (the same values), not one numpy scalar at a time
         rows = zip(self.ids, self.pose.tolist(), offset.tolist(), inside.tolist(),
                    sigma.tolist(), valid.tolist())
@@ -333,7 +333,7 @@ class World:
             commands = np.array([self.applied_command(k, i) for i in range(self.n)])
         else:                           # every command as delivered at this step
             commands = self.trajectory.cmd[k]
-        self.bodies.apply(k, self.pose, commands, self.limits, self.s.dt,
+        self.bodies.apply(k, self.pose, commands, self.limits, self.scenario.dt,
                           self.trajectory.cmd_applied[k])
 
 
@@ -361,7 +361,7 @@ def lose_silent(world: World, silent: set[int]) -> None:
     `on_robot_loss` says."""
     for i in sorted(silent):
         why = world.bodies.silence(i)
-        if world.s.on_robot_loss.action == "abort":
+        if world.scenario.on_robot_loss.action == "abort":
             raise RunAborted(f"{world.ids[i]} was lost: {why}")
         print(f"world: {world.ids[i]}: {why}", flush=True)
         world.lose(i, why)

@@ -28,7 +28,7 @@ class ProcessFaults:
     """Who is counted out of each step, and the nemesis' events that change it."""
 
     def __init__(self, s: Scenario, run: str, transport: Transport, blocking: bool) -> None:
-        self.s = s
+        self.scenario = s
         self.run = run
         self.transport = transport
         self.blocking = blocking
@@ -48,10 +48,10 @@ class ProcessFaults:
         neighbours leave it out (it is in the sensings' `lost`). `why`: what the world saw
         of it (its body silent, a foreign publisher), when it was not its process."""
         self.members.lose(i, k, last_command() if k > 0 else STOP)
-        self.events.append({"step": k, "t": k * self.s.dt, "event": "robot_lost",
+        self.events.append({"step": k, "t": k * self.scenario.dt, "event": "robot_lost",
                             "robot": self.ids[i], **({"why": why} if why else {})})
         print(f"world: {self.ids[i]} lost at step {k}", flush=True)
-        components = live_components(self.s, {self.ids[j] for j in self.members.since})
+        components = live_components(self.scenario, {self.ids[j] for j in self.members.since})
         if len(components) > 1:
             self.events.append({"step": k, "event": "graph_disconnected",
                                 "components": components})
@@ -60,7 +60,7 @@ class ProcessFaults:
 
     def rejoin(self, i: int, k: int) -> None:
         self.members.rejoin(i)
-        self.events.append({"step": k, "t": k * self.s.dt, "event": "robot_rejoined",
+        self.events.append({"step": k, "t": k * self.scenario.dt, "event": "robot_rejoined",
                             "robot": self.ids[i]})
         print(f"world: {self.ids[i]} rejoined at step {k}", flush=True)
 
@@ -71,8 +71,8 @@ class ProcessFaults:
         fault lands exactly at this step; without (realtime) it goes on: a loss is noticed
         through liveliness (at once for a kill, when the lease runs out for a freeze) and a
         robot let back on its ready token."""
-        for event in self.s.process_events:
-            if step_of(event.at, self.s.dt) != k:
+        for event in self.scenario.process_events:
+            if step_of(event.at, self.scenario.dt) != k:
                 continue
             i = self.index[event.robot]
             leaving = is_leaving(event.action)
@@ -98,7 +98,7 @@ class ProcessFaults:
         at the first request: a run without process events never declares it."""
         if self.nemesis_pub is None:
             self.nemesis_pub = self.transport.publisher(keys.nemesis(self.run), self.blocking)
-        index = next(i for i, e in enumerate(self.s.process_events) if e is event)
+        index = next(i for i, e in enumerate(self.scenario.process_events) if e is event)
         self.nemesis_pub.put(NemesisOp(keys.WORLD, self.nemesis_pub.next_seq(), self.transport.now(), k,
                                        index, event.action, event.robot))
 

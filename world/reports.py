@@ -22,7 +22,7 @@ PROGRESS_EVERY_S = 0.25
 class Reports:
     def __init__(self, s: Scenario, run: str, transport: Transport, blocking: bool,
                  frames: bool) -> None:
-        self.s = s
+        self.scenario = s
         self.transport = transport
         index = {rid: i for i, rid in enumerate(s.robot_ids)}
         self.progress_pub = transport.publisher(keys.progress(run), blocking)
@@ -43,7 +43,7 @@ class Reports:
         if force or now - self.last_progress > PROGRESS_EVERY_S:
             self.last_progress = now
             self.progress_pub.put(Progress(keys.WORLD, self.progress_pub.next_seq(), self.transport.now(),
-                                           step, self.s.steps, status, detail))
+                                           step, self.scenario.steps, status, detail))
 
     def command_came(self, i: int) -> None:
         """A command of robot i arrived (the dashboard's command rate)."""
@@ -66,7 +66,7 @@ class Reports:
                 arrivals.popleft()
             rates.append(float(len(arrivals)))
         self.frame_pub.put(Frame(keys.WORLD, self.frame_pub.next_seq(), self.transport.now(), k,
-                                 k * self.s.dt, rec.pose[k].ravel().tolist(),
+                                 k * self.scenario.dt, rec.pose[k].ravel().tolist(),
                                  rec.alpha_v[k].ravel().tolist(), rec.cmd[k].ravel().tolist(),
                                  rec.h[k].tolist(), rec.clearance[k].tolist(),
                                  (float(rec.reference[k, 0]), float(rec.reference[k, 1])),

@@ -118,7 +118,7 @@ def _judged(name: str, margin: float, figure: float | int | None, detail: str,
 class Recorded:
     """One recorded run as the properties read it."""
 
-    s: Scenario
+    scenario: Scenario
     history: History
     arrays: dict[str, np.ndarray]
     options: CheckOptions = field(default_factory=CheckOptions)
@@ -143,7 +143,7 @@ class Recorded:
 
     @cached_property
     def windows(self) -> list[tuple[float, float]]:
-        return fault_windows(self.history, self.s)
+        return fault_windows(self.history, self.scenario)
 
     @cached_property
     def spread(self) -> np.ndarray:
@@ -203,10 +203,10 @@ def fault_windows(history: History, s: Scenario) -> list[tuple[float, float]]:
 # --- the properties --------------------------------------------------------------------------
 
 def no_collision(run: Recorded) -> Property:
-    gap = smallest_gap(run.s, run.arrays["pose"])
-    contacts = count_collisions(run.s, np.asarray(run.arrays["pose"], dtype=float))
+    gap = smallest_gap(run.scenario, run.arrays["pose"])
+    contacts = count_collisions(run.scenario, np.asarray(run.arrays["pose"], dtype=float))
     where = (f"; smallest gap {gap.gap_m:.4f} m, {gap.between} at t = "
-             f"{gap.step * run.s.dt:g} s" if gap.step >= 0 else "")
+             f"{gap.step * run.scenario.dt:g} s" if gap.step >= 0 else "")
     margin = gap.gap_m if np.isfinite(gap.gap_m) else float("inf")
     return _judged("no_collision", margin, contacts,
                    f"contact events between robot bodies and obstacles{where}; margin: the "
@@ -241,7 +241,7 @@ def _in_formation_bound(run: Recorded) -> np.ndarray | float:
 
 
 def reconverges(run: Recorded) -> Property:
-    s, t, o = run.s, run.arrays["t"], run.options
+    s, t, o = run.scenario, run.arrays["t"], run.options
     heal = max((stop for _, stop in run.windows), default=None)
     if heal is None or heal >= s.duration:
         return Property("reconverges", None, None, "not applicable: no fault, or a fault "
@@ -259,7 +259,7 @@ def reconverges(run: Recorded) -> Property:
 def jump_limit(run: Recorded) -> float:
     """The largest |dv| / dt allowed outside faults: the threshold, or the baseline's worst
     after start-up plus `jump_tolerance` where that is higher [m/s^2]."""
-    o, s = run.options, run.s
+    o, s = run.options, run.scenario
     threshold = o.jump_accel if o.jump_accel is not None else s.metrics.accel_jump_threshold
     if run.baseline is None:
         return float(threshold)
@@ -267,7 +267,7 @@ def jump_limit(run: Recorded) -> float:
 
 
 def no_velocity_jump_outside_faults(run: Recorded) -> Property:
-    s, t = run.s, run.arrays["t"]
+    s, t = run.scenario, run.arrays["t"]
     in_window = np.zeros(len(t), dtype=bool)
     for start, stop in run.windows:
         in_window |= (t >= start) & (t < stop)
@@ -312,7 +312,7 @@ def formation_holds(run: Recorded) -> Property | None:
 def process_faults_as_planned(run: Recorded) -> Property | None:
     """The robots the world lost and let back are those the scenario's process events name,
     in order (only where the world's account is in the history: a fleet run)."""
-    planned = run.s.process_events
+    planned = run.scenario.process_events
     if not planned or not run.fleet:
         return None
     seen = [(e["what"], e["robot"]) for e in run.entries("world")

@@ -123,7 +123,7 @@ class FrameLogger:
     def __init__(self, rec: rr.RecordingStream, s: Scenario, trail: int = 200,
                  plot_every: int = 1) -> None:
         self.rec = rec
-        self.s = s
+        self.scenario = s
         self.derived = Derived(s)
         self.trail = trail
         self.plot_every = plot_every
@@ -157,7 +157,7 @@ class FrameLogger:
                       f.live)
         alpha = view.control_points
         _log_geometry(rec, dv, view,
-                      edge_colours(f.edge_age_ms, f.edge_loss, self.s.dt, len(dv.edges)))
+                      edge_colours(f.edge_age_ms, f.edge_loss, self.scenario.dt, len(dv.edges)))
         if self.frames % self.plot_every == 0:
             tracking = alpha[dv.leader] - f.reference
             rec.log("plots/tracking/x", rr.Scalars(float(tracking[0])))
@@ -195,7 +195,7 @@ def _log_robot_event(rec: rr.RecordingStream, rid: str, live: bool) -> None:
 
 def _log_geometry(rec: rr.RecordingStream, dv: Derived, view: Layers,
                   edge_rgb: np.ndarray) -> None:
-    s = dv.s
+    s = dv.scenario
     colours = view.colours
     rec.log("world/map/robots", rr.Points2D(view.robots, radii=s.robot_radius,
                                             colors=colours))
@@ -304,7 +304,7 @@ def _send_scenes(rec: rr.RecordingStream, dv: Derived, plan: RecordingPlan, t: n
     """The scene layers of `_log_geometry` every `plan.scene_every` steps, one `send_columns`
     per entity: per-instance components are partitioned by robot (edge, obstacle), constants
     are one value per row (Rerun broadcasts a single value over the row's instances)."""
-    s, n = dv.s, dv.n
+    s, n = dv.scenario, dv.n
     every = plan.scene_every
     ks = np.arange(0, len(t), every)
     rows = len(ks)
@@ -374,7 +374,7 @@ def _send_security(rec: rr.RecordingStream, dv: Derived, ks: np.ndarray, t: np.n
     """The security circles at the scenes `ks`: they change colour only when a robot enters or
     leaves one, so a row where that happens (and the first) is enough (the viewer shows the
     latest row)."""
-    s = dv.s
+    s = dv.scenario
     rows = len(ks)
     active = dv.security_active(alpha[ks])                              # [S,K]
     changed = np.ones(rows, dtype=bool)

@@ -81,7 +81,7 @@ class Derived:
     """Quantities the views need, computed from a frame (pure numpy)."""
 
     def __init__(self, s: Scenario) -> None:
-        self.s = s
+        self.scenario = s
         self.ids = s.robot_ids
         self.n = len(self.ids)
         self.leader = s.index_of(s.leader)
@@ -92,7 +92,7 @@ class Derived:
         self.colours = robot_colours(self.n)
 
     def alpha(self, pose: np.ndarray) -> np.ndarray:
-        return control_points(pose, self.s.control_point_distance)
+        return control_points(pose, self.scenario.control_point_distance)
 
     def consensus_error(self, alpha_v: np.ndarray) -> np.ndarray:
         """e_v_i = sum_j a_ij (alpha_v_j - alpha_v_i) (eq. 28), for [...,N,2]."""
@@ -107,14 +107,14 @@ class Derived:
         """[...,K] whether some robot's control point is inside obstacle k's sigma."""
         from protocol.scenario.geometry import obstacle_distance
         flat = alpha.reshape(-1, self.n, 2)
-        out = np.zeros((flat.shape[0], len(self.s.obstacles)), dtype=bool)
-        for k, o in enumerate(self.s.obstacles):
+        out = np.zeros((flat.shape[0], len(self.scenario.obstacles)), dtype=bool)
+        for k, o in enumerate(self.scenario.obstacles):
             if isinstance(o, CircleObstacle):
                 dist = np.linalg.norm(flat - o.center, axis=-1) - o.radius
             else:
                 dist = np.array([[obstacle_distance(o, tuple(p)) for p in row] for row in flat])
             out[:, k] = (dist < o.sigma).any(axis=-1)
-        return out.reshape(alpha.shape[:-2] + (len(self.s.obstacles),))
+        return out.reshape(alpha.shape[:-2] + (len(self.scenario.obstacles),))
 
 
 def named_robots(dv: "Derived", consensus: np.ndarray, clearance: np.ndarray
@@ -219,7 +219,7 @@ def layers(dv: Derived, pose: np.ndarray, alpha_v: np.ndarray, reference: np.nda
            trail: np.ndarray, live: np.ndarray | None = None) -> Layers:
     """What the formation view draws for `pose` [N,3], `alpha_v` [N,2], `reference` [2] and
     the trail of positions [N,L,2] (the live dashboard, its replay and the snapshot alike)."""
-    s = dv.s
+    s = dv.scenario
     alpha = dv.alpha(pose)
     heading = np.stack([np.cos(pose[:, 2]), np.sin(pose[:, 2])], -1) * (2.0 * s.robot_radius)
     graph = (np.stack([alpha[dv.edges[:, 0]], alpha[dv.edges[:, 1]]], axis=1)

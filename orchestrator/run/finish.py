@@ -29,7 +29,7 @@ from protocol.wire import keys
 class RunEnd:
     """What the end of a run writes with, and what it found."""
 
-    s: Scenario
+    scenario: Scenario
     run: str
     folder: RunFolder
     history: HistoryLog
@@ -59,9 +59,9 @@ class RunEnd:
         result = FleetResult(self.out, metrics, stats, startup_s, run_s)
         status = "completed" if failure is None else (
             "interrupted" if isinstance(failure, KeyboardInterrupt) else "failed")
-        if status == "completed" and steps_done != self.s.steps:
+        if status == "completed" and steps_done != self.scenario.steps:
             status = "failed"
-            reasons = [f"the trajectory has {steps_done} of {self.s.steps} steps"]
+            reasons = [f"the trajectory has {steps_done} of {self.scenario.steps} steps"]
         if status == "completed" and not problems and self.extra_outputs is not None:
             try:
                 self.extra_outputs(self.out, result)
@@ -77,7 +77,7 @@ class RunEnd:
         result.out = where = self.folder.commit(complete=status == "completed")
         if status == "completed":
             return result
-        saved = (f"saved {steps_done} of {self.s.steps} steps ({status}) in "
+        saved = (f"saved {steps_done} of {self.scenario.steps} steps ({status}) in "
                  f"{self.folder.describe(where)}")
         if problems:
             saved += "; not saved: " + ", ".join(p.path.name for p in problems)
@@ -89,7 +89,7 @@ class RunEnd:
         how many steps were recovered, and what to say of a missing one."""
         said = []
         try:
-            recovered = recover_trajectory(self.out, list(self.s.robot_ids), self.s.dt)
+            recovered = recover_trajectory(self.out, list(self.scenario.robot_ids), self.scenario.dt)
         except OSError as err:
             recovered = None
             problems.append(output_error(err, self.out / "trajectory.npz"))
@@ -108,12 +108,12 @@ class RunEnd:
     def _metrics(self, arrays: dict[str, np.ndarray], stats: dict[str, Any], startup_s: float,
                  run_s: float) -> dict[str, Any]:
         world_wall = stats["processes"].get(keys.WORLD, {}).get("wall_s") or run_s
-        metrics = compute_metrics(self.s, arrays, world_wall)
+        metrics = compute_metrics(self.scenario, arrays, world_wall)
         metrics["engine"] = "fleet-realtime" if self.realtime else "fleet-lockstep"
         metrics["startup_s"] = startup_s
         if self.realtime:       # cores: only when every process ran on this machine
             metrics.update(realtime_summary(
-                stats, self.s, None if self.hosts_lost is not None else usable_cores()))
+                stats, self.scenario, None if self.hosts_lost is not None else usable_cores()))
         return metrics
 
     def _write(self, stats: dict[str, Any], metrics: dict[str, Any] | None,
@@ -141,7 +141,7 @@ class RunEnd:
         if recovered is not None:
             extra["recovered_from_journal"] = recovered
         try:
-            write_status(self.out, status, steps_done, self.s.steps, reason,
+            write_status(self.out, status, steps_done, self.scenario.steps, reason,
                          engine=metrics.get("engine"), run=self.run, **extra)
         except OSError as err:
             problems.append(output_error(err, self.out / "status.json"))

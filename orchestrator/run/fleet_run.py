@@ -77,7 +77,7 @@ class FleetRun:
     """One run of the fleet; `execute` returns only when every process it started is gone."""
 
     def __init__(self, s: Scenario, out: Path, options: FleetOptions) -> None:
-        self.s = s
+        self.scenario = s
         self.options = options
         self.out = Path(out)       # the folder asked for; once open, the one the run writes in
         self.run = run_id_for(s.name)
@@ -108,18 +108,18 @@ class FleetRun:
         (before_run) for an output folder that cannot be used, FleetError when the run failed
         and FleetInterrupted on SIGINT/SIGTERM, each after saving what it could."""
         self.topology.check()           # before anything starts, even the run folder
-        folder = RunFolder.open(self.out, estimated_trajectory_bytes(self.s))
+        folder = RunFolder.open(self.out, estimated_trajectory_bytes(self.scenario))
         self.out = folder.work
         # the history is written live, into the folder the run works in (the staging folder
         # when a previous run is there): what the nemesis does is on disk as it happens
         self.history.path = self.out / HISTORY_FILE
         self.nemesis.fleet.logs = self.out / "logs"
         try:
-            scenario_path = write_scenario(self.out, self.s)   # what every process reads
+            scenario_path = write_scenario(self.out, self.scenario)   # what every process reads
         except OSError as err:
             raise output_error(err, self.out, before_run=True) from err
         launched = time.monotonic()
-        end = RunEnd(self.s, self.run, folder, self.history, self.timeline,
+        end = RunEnd(self.scenario, self.run, folder, self.history, self.timeline,
                      self.options.realtime,
                      self.topology.hosts_lost if self.topology.remote_hosts else None,
                      self.options.extra_outputs)
@@ -147,12 +147,12 @@ class FleetRun:
                     ) -> tuple[ProcessHandle | None, dict[str, Any], _Run, BaseException | None]:
         """The run on the orchestrator's session, until every process has stopped: the web
         dashboard that stays (if any), the statistics, how far the run got, what ended it."""
-        self.history.extend(fault_lines(self.s))     # the plan first; then what happens
+        self.history.extend(fault_lines(self.scenario))     # the plan first; then what happens
         with transport:
             try:
                 endpoint = self.topology.endpoints(transport)
                 control = self._listen(transport)
-                inbox = RunInbox(self.s, self.run, transport, self.topology, self.processes,
+                inbox = RunInbox(self.scenario, self.run, transport, self.topology, self.processes,
                                  self.gone, self.nemesis, self.options.hold,
                                  self.options.realtime, self.timeline)
                 run = self._run(inbox, control, endpoint, scenario_path, launched)
@@ -179,9 +179,9 @@ class FleetRun:
         control = transport.publisher(keys.control(self.run))
         transport.subscribe(keys.progress(self.run), "progress")
         transport.subscribe(keys.nemesis(self.run), "nemesis")
-        answer = answer_params(self.s, self.run, self.key)
+        answer = answer_params(self.scenario, self.run, self.key)
         if transport.exact_keys:       # the routers allow exact keys only
-            for name in [keys.WORLD, *self.s.robot_ids, keys.DASHBOARD]:
+            for name in [keys.WORLD, *self.scenario.robot_ids, keys.DASHBOARD]:
                 transport.subscribe(keys.stats(self.run, name), "stats")
                 transport.watch_liveliness(keys.ready(self.run, name))
                 transport.watch_liveliness(keys.alive(self.run, name))
@@ -202,11 +202,11 @@ class FleetRun:
         run_started: float | None = None
         hold, o = self.options.hold, self.options
         try:
-            self.stopper = stopper_for(self.s, self.run, o.bodies, o.realtime)  # first: discovery
+            self.stopper = stopper_for(self.scenario, self.run, o.bodies, o.realtime)  # first: discovery
             inbox.world.on_gone = self.stopper.stop
             self._spawn(endpoint, scenario_path)
             inbox.world.follow()
-            inbox.wait_ready({keys.WORLD, *self.s.robot_ids} |
+            inbox.wait_ready({keys.WORLD, *self.scenario.robot_ids} |
                              ({keys.DASHBOARD} if o.dashboard else set()), self.start_timeout)
             self.stopper.wait_matched()
             run.startup_s = time.monotonic() - launched
@@ -242,7 +242,7 @@ class FleetRun:
         control.put(Control(keys.ORCHESTRATOR, control.next_seq(), time.time(), command, step))
 
     def _stats_needed(self) -> set[str]:
-        return {keys.WORLD, *self.s.robot_ids} - self.gone
+        return {keys.WORLD, *self.scenario.robot_ids} - self.gone
 
     def _spawn(self, endpoint: dict[str, str], scenario_path: Path) -> None:
         """Every process on its host, its pid in pids.json."""
@@ -276,14 +276,14 @@ class FleetRun:
                 endpoint, scenario_path, web=d.web, native=d.native, web_port=d.web_port,
                 grpc_port=d.grpc_port, bind=d.bind,
                 out=str(self.out / "logs") if top.is_local(keys.DASHBOARD) else None)
-        for i, rid in enumerate(self.s.robot_ids):
+        for i, rid in enumerate(self.scenario.robot_ids):
             connect = [orchestrator, endpoint.get(keys.WORLD, "")]
             rejoin = []
-            for nid, _ in self.s.neighbours(rid):
+            for nid, _ in self.scenario.neighbours(rid):
                 # one connection per graph edge; a robot that rejoins (restart, thaw) dials the
                 # other neighbours too rather than wait for them to dial it again (their retry
                 # may hang on the connection a frozen process accepted but never answered)
-                (connect if self.s.index_of(nid) < i else rejoin).append(endpoint.get(nid, ""))
+                (connect if self.scenario.index_of(nid) < i else rejoin).append(endpoint.get(nid, ""))
             specs[rid] = self._spec(rid, "agent", connect, endpoint, scenario_path,
                                     rejoin_connect=tuple(rejoin))
         return specs

@@ -158,7 +158,7 @@ class NetworkFaultTimeline:
 
     def __init__(self, s: Scenario, append: Callable[[Entry], None],
                  clock: Callable[[], float | None] = time.time) -> None:
-        self.s = s
+        self.scenario = s
         self.append = append
         self.clock = clock
         self.pending = network_fault_ops(s)
@@ -180,7 +180,7 @@ class NetworkFaultTimeline:
         for i, entry in sorted(self.open.items()):
             what = {k: v for k, v in entry.items()
                     if k not in ("type", "f", "at", "step", "result", "wall")}
-            for edge in window_edge(what, "end", steps_done * self.s.dt, steps_done,
+            for edge in window_edge(what, "end", steps_done * self.scenario.dt, steps_done,
                                     reason="the run ended"):
                 self.append({**edge, "wall": self.clock()})
         self.open.clear()

@@ -39,7 +39,7 @@ class RunInbox:
                  timeline: NetworkFaultTimeline) -> None:
         """`timeline`: the network faults' operations, written to the history as the world's
         progress reaches their steps."""
-        self.s = s
+        self.scenario = s
         self.timeline = timeline
         self.run = run
         self.transport = transport
@@ -104,7 +104,7 @@ class RunInbox:
             reason = "duplicate"
         elif msg.status not in ("running", "done", "error"):
             reason = "unexpected"
-        elif not 0 <= msg.step <= self.s.steps or msg.steps != self.s.steps:
+        elif not 0 <= msg.step <= self.scenario.steps or msg.steps != self.scenario.steps:
             reason = "out_of_range"
         else:
             reason = None
@@ -154,8 +154,8 @@ class RunInbox:
             if name in self.gone:
                 continue
             code = p.poll()
-            if code is not None and name in self.s.robot_ids and \
-                    self.s.on_robot_loss.action == "continue":
+            if code is not None and name in self.scenario.robot_ids and \
+                    self.scenario.on_robot_loss.action == "continue":
                 self.gone.add(name)
                 self.nemesis.exited(name, code)
                 continue
@@ -244,7 +244,7 @@ class RunInbox:
     def watch(self, control: Any, show_progress: bool) -> Progress:
         """Until the world reports done or error; a dead process ends the run with an error
         that names it (and the world's account of what it saw, if it sent one)."""
-        progress = ProgressLine(self.s.steps, show_progress)
+        progress = ProgressLine(self.scenario.steps, show_progress)
         try:
             while True:
                 item = self.poll(0.1)

@@ -214,7 +214,7 @@ class Nemesis:
 
     def __init__(self, s: Scenario, fleet: RunProcesses,
                  record: Callable[[dict[str, Any]], None] = lambda entry: None) -> None:
-        self.s = s
+        self.scenario = s
         self.fleet = fleet
         self.record = record
         """Where each history entry goes as it is made (HistoryLog.append)"""
@@ -230,12 +230,12 @@ class Nemesis:
     def request(self, request: NemesisOp) -> Op | str:
         """Carry out the event a request names, or refuse it: the completed op, or the
         reason it was refused."""
-        reason = refusal(self.s, request, self.done)
+        reason = refusal(self.scenario, request, self.done)
         if reason is not None:
             self.refuse(request, reason)
             return reason
         self.done.add(request.event)
-        event = self.s.process_events[request.event]
+        event = self.scenario.process_events[request.event]
         target = self.fleet.target(event.robot)
         acting_on = target.process.pid if target.process is not None and \
             event.action != "restart" else None          # a restart's pid is the new one's

@@ -67,7 +67,7 @@ class Topology:
     def __init__(self, s: Scenario, run: str, host: Host, hosts: dict[str, Host] | None,
                  listen: str | None, connect: tuple[str, ...], zenoh_config: Path | None,
                  certs: Path | None, dashboard: bool) -> None:
-        self.s = s
+        self.scenario = s
         self.run = run
         self.listen = listen
         self.connect = connect
@@ -287,11 +287,11 @@ class SecureLocalTopology(_Secure):
     router: LocalRouter | None = None
 
     def check(self) -> None:
-        self._check_identities(local_identities(self.s, self.dashboard))
+        self._check_identities(local_identities(self.scenario, self.dashboard))
 
     def prepare(self, out: Path, record_pid: Callable[[str, int], None]) -> None:
         """Certificates first (checked), the rules into the run folder, then the router."""
-        rules = write_access_rules(out, self.s, self.run, [LOCAL_HOST])
+        rules = write_access_rules(out, self.scenario, self.run, [LOCAL_HOST])
         port = LocalHost().reserve(self.run, ["router"])["router"].rsplit(":", 1)[1]
         try:
             self.router = LocalRouter.start(out, rules, self.tls[host_identity(LOCAL_HOST)],
@@ -336,7 +336,7 @@ class SecureHostsTopology(_Secure):
 
     def prepare(self, out: Path, record_pid: Callable[[str, int], None]) -> None:
         names = list(self.remote_hosts)
-        rules = write_access_rules(out, self.s, self.run, names)
+        rules = write_access_rules(out, self.scenario, self.run, names)
         self.daemons = Transport(secure_peer_config(list(self.connect),
                                                     self.tls[keys.ORCHESTRATOR]),
                                  None, exact_keys=True)
