@@ -14,8 +14,9 @@ from pathlib import Path
 from typing import Any
 
 import msgpack
+import msgspec
 
-from orchestrator.hosts.requests import RPC_VERSION
+from orchestrator.hosts.requests import OPS, RPC_VERSION
 from orchestrator.run.process_spec import ProcessSpec
 from protocol.names import HOST_NAME_PATTERN
 from protocol.wire import keys
@@ -60,7 +61,9 @@ class RemoteHost:
             raise HostError(f"host {self.name}: not attached to a session")
         if self.lost:
             raise HostError(f"host {self.name} is gone")
-        payload = msgpack.packb({"version": RPC_VERSION, "op": op, **fields}, use_bin_type=True)
+        # the daemon's own request type (`orchestrator.hosts.requests`): an unknown op or a
+        # misnamed field fails here, before anything is sent
+        payload = msgspec.msgpack.encode(OPS[op](version=RPC_VERSION, **fields))
         # named: the daemon counts reservations per asking session (`orchestrator.hosts.limits`)
         replies = self.transport.query(keys.host_rpc(self.name), payload, timeout=timeout,
                                        named=True)
