@@ -100,7 +100,7 @@ def main() -> int:
                              "(`fleet ros2-sim --lockstep`; needs root)")
     args = parser.parse_args()
     if args.world == "ros2":
-        from world.ros2_node import ros2_missing
+        from ros2.node import ros2_missing
         if (missing := ros2_missing()) is not None:
             raise SystemExit(f"--world ros2: {missing}")
         if os.geteuid() != 0:

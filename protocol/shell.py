@@ -162,6 +162,14 @@ def percentile(sorted_values: list[float], q: float) -> float:
     return sorted_values[low] + (sorted_values[high] - sorted_values[low]) * (position - low)
 
 
+def percentiles_ms(seconds: list[float]) -> dict[str, float]:
+    """p50, p90, p99 and p100 of durations in seconds, in milliseconds ({} for none)."""
+    if not seconds:
+        return {}
+    values = sorted(v * 1e3 for v in seconds)
+    return {f"p{q}": percentile(values, q) for q in (50, 90, 99, 100)}
+
+
 def add_process_args(parser: Any) -> None:
     """The flags every fleet process takes: scenario, run id, clock, start timeout, Zenoh."""
     from pathlib import Path

@@ -23,8 +23,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from protocol.scenario.loading import load_scenario  # noqa: E402
 from protocol.scenario.sections.ros2 import ros2_of  # noqa: E402
-from world import ros2_cdr  # noqa: E402
-from world.ros2_node import BASE_FRAME, Ros2Node, qos  # noqa: E402
+from ros2 import cdr  # noqa: E402
+from ros2.node import BASE_FRAME, Ros2Node, qos  # noqa: E402
 
 PERIOD_S = 0.01
 
@@ -43,8 +43,8 @@ def main(config: str, rid: str, mode: str, *values: str) -> None:
     kind = TwistStamped if robot.cmd_vel_type == "TwistStamped" else Twist
 
     def command(v: float, omega: float, stamp: tuple[int, int]) -> bytes:
-        return ros2_cdr.twist_stamped(v, omega, stamp, BASE_FRAME) if kind is TwistStamped \
-            else ros2_cdr.twist(v, omega)
+        return cdr.twist_stamped(v, omega, stamp, BASE_FRAME) if kind is TwistStamped \
+            else cdr.twist(v, omega)
 
     if mode == "odometry":
         publisher = ros.node.create_publisher(Odometry, robot.odom_topic, qos(spec))
@@ -55,7 +55,7 @@ def main(config: str, rid: str, mode: str, *values: str) -> None:
 
         def send() -> None:
             stamp = fixed or clock.now().seconds_nanoseconds()
-            publisher.publish(ros2_cdr.odometry(x, y, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, stamp,
+            publisher.publish(cdr.odometry(x, y, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, stamp,
                                                 frame, BASE_FRAME))
     elif mode == "commands":
         publisher = ros.node.create_publisher(kind, robot.cmd_vel_topic, qos(spec))
@@ -68,7 +68,7 @@ def main(config: str, rid: str, mode: str, *values: str) -> None:
         v = float(values[0])
 
         def answer(data: bytes) -> None:
-            publisher.publish(command(v, 0.0, ros2_cdr.pose_of(data)[6]))
+            publisher.publish(command(v, 0.0, cdr.pose_of(data)[6]))
         ros.node.create_subscription(Odometry, robot.odom_topic, answer, qos(spec), raw=True)
 
         def send() -> None:

@@ -24,8 +24,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from protocol.scenario.loading import load_scenario  # noqa: E402
 from protocol.scenario.sections.ros2 import ros2_of  # noqa: E402
-from world.ros2_frames import step_of_stamp, yaw_of_quaternion  # noqa: E402
-from world.ros2_node import Ros2Node, qos  # noqa: E402
+from ros2.frames import step_of_stamp, yaw_of_quaternion  # noqa: E402
+from ros2.node import Ros2Node, qos  # noqa: E402
 
 
 def command_of(msg: Any) -> tuple[float, float, tuple[int, int] | None]:

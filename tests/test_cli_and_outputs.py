@@ -70,7 +70,8 @@ def test_metrics_against_a_hand_built_trajectory() -> None:
     assert m["max_omega_dt"] == pytest.approx(0.7 * s.dt)
 
 
-PROJECT = ("faults", "protocol", "model", "agent", "world", "engine", "orchestrator", "bench")
+PROJECT = ("faults", "protocol", "model", "ros2", "agent", "world", "engine", "orchestrator",
+           "bench")
 """The project's top-level code folders."""
 
 
@@ -98,19 +99,23 @@ def _reaches(imports: set[str], targets: set[str]) -> set[str]:
 # The floors, lowest first: the fault models (faults/) import nothing of the project; the
 # scenario schema builds on them (it checks a fault's parameters with its model) and the wire
 # format on nothing; the Zenoh session and the process shell on those; the model (model/:
-# physics, sensing, the law) on the scenario, its law in plain Python; the robot (agent/) and
-# the world (world/) never on each other; the in-process engine (engine/) on both; the
-# orchestrator on everything; bench/ on anything.
+# physics, sensing, the law) on the scenario, its law in plain Python; ROS 2 (ros2/: the
+# world's ROS 2 backend, the live view, `fleet ros2-sim`) on the model, never on the world that
+# uses it; the robot (agent/) and the world (world/) never on each other; the in-process engine
+# (engine/) on both; the orchestrator on everything; bench/ on anything.
 LAYERS = [
-    ("faults", {"protocol", "model", "agent", "world", "engine", "orchestrator", "bench"}),
-    ("protocol", {"model", "agent", "world", "engine", "orchestrator", "bench"}),
-    ("model", {"agent", "world", "engine", "orchestrator", "bench"}),
+    ("faults", {"protocol", "model", "ros2", "agent", "world", "engine", "orchestrator",
+                "bench"}),
+    ("protocol", {"model", "ros2", "agent", "world", "engine", "orchestrator", "bench"}),
+    ("model", {"ros2", "agent", "world", "engine", "orchestrator", "bench"}),
+    ("ros2", {"world", "agent", "engine", "orchestrator", "bench"}),
     ("protocol.scenario", {"protocol.wire", "protocol.session", "protocol.shell"}),
     ("protocol.wire", {"protocol.scenario", "protocol.session", "protocol.shell", "faults"}),
     ("protocol.session", {"protocol.shell"}),
-    ("agent", {"world", "engine", "orchestrator", "bench", "numba"}),
+    ("agent", {"ros2", "world", "engine", "orchestrator", "bench", "numba"}),
     ("world", {"agent", "engine", "orchestrator", "bench"}),
-    ("protocol.rules", {"model", "agent", "world", "engine", "orchestrator", "bench", "numba"}),
+    ("protocol.rules", {"model", "ros2", "agent", "world", "engine", "orchestrator", "bench",
+                        "numba"}),
     ("model.law", {"numba", "numpy", "model.compiled"}),
     ("model.laws", {"numba", "numpy", "model.compiled"}),
     ("engine", {"orchestrator", "bench"}),

@@ -27,7 +27,7 @@ from watched_run import WatchedRun
 from engine.metrics import compute_metrics
 from engine.runner import simulate
 from protocol.scenario.loading import load_scenario
-from world.ros2_node import ros2_missing
+from ros2.node import ros2_missing
 
 _NO_NETNS = why_not_available()
 pytestmark = [

@@ -16,7 +16,7 @@ from protocol.scenario.loading import load_scenario
 from protocol.scenario.parse import parse_scenario
 from protocol.scenario.sections.ros2 import ros2_of
 from protocol.scenario.serialise import scenario_to_dict
-from world.ros2_frames import (odometry_problem, quaternion_of_yaw, stamp_of_step, step_of_stamp,
+from ros2.frames import (odometry_problem, quaternion_of_yaw, stamp_of_step, step_of_stamp,
                                to_fleet_frame, to_odometry_frame, unwrapped_yaw,
                                yaw_of_quaternion)
 

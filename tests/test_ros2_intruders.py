@@ -20,8 +20,8 @@ from conftest import ROOT, wait_for
 from netns import why_not_available
 from test_ros2 import _fleet, _run_over_ros2, _scenario_file, _sim, _stop, ns  # noqa: F401
 from watched_run import WatchedRun
-from world.ros2_node import ros2_missing
-from world.ros2_trust import UNNAMED_GRACE_S
+from ros2.node import ros2_missing
+from ros2.trust import UNNAMED_GRACE_S
 
 _NO_NETNS = why_not_available()
 pytestmark = [

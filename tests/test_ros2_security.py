@@ -1,7 +1,7 @@
 """ROS 2 security asked for in the environment (`ROS_SECURITY_*`) is honoured or refused, never
 ignored: where ROS 2 cannot give it (the PyPI build of Fast DDS has no security plugins) or the
 settings would leave the topics open, `fleet run --world ros2` and `fleet ros2-sim` stop before
-anything starts, with one line and exit code 2 (`world.ros2_node.ros2_security_problem`).
+anything starts, with one line and exit code 2 (`ros2.node.ros2_security_problem`).
 `--secure` with `--world ros2` says that it covers the fleet's own Zenoh sessions only.
 
 The settings are checked without ROS 2 (a probe stands in for the middleware); the commands run
@@ -19,7 +19,7 @@ from conftest import CONFIGS, ROOT
 from netns import why_not_available
 from test_ros2 import _stop, ns  # noqa: F401
 
-from world.ros2_node import NO_PLUGINS, ros2_missing, ros2_security_problem
+from ros2.node import NO_PLUGINS, ros2_missing, ros2_security_problem
 
 _NO_NETNS = why_not_available()
 needs_ros2 = pytest.mark.skipif(ros2_missing() is not None or _NO_NETNS is not None,

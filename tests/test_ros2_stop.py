@@ -21,7 +21,7 @@ from watched_run import WatchedRun
 
 from protocol.scenario.loading import load_scenario
 from protocol.session.transport import DEFAULT_LEASE_MS
-from world.ros2_node import ros2_missing
+from ros2.node import ros2_missing
 
 _NO_NETNS = why_not_available()
 pytestmark = [

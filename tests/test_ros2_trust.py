@@ -1,5 +1,5 @@
 """What the ROS 2 world believes of an odometry and of who commands a robot
-(`world/ros2_trust.py`), against hand-made cases: the numbers are the issue's (a foreign pose
+(`ros2/trust.py`), against hand-made cases: the numbers are the issue's (a foreign pose
 3.3 m away in one 25 ms step, stamps in 2038 and 1901, a spin of 1.5 rad/s where 0.2 was sent)."""
 
 from __future__ import annotations
@@ -8,8 +8,8 @@ import math
 
 import pytest
 
-from world.ros2_frames import stamp_of_step
-from world.ros2_trust import (DRIVER_SETTLE_S, NANOSECONDS, UNKNOWN_NODE, UNNAMED_GRACE_S,
+from ros2.frames import stamp_of_step
+from ros2.trust import (DRIVER_SETTLE_S, NANOSECONDS, UNKNOWN_NODE, UNNAMED_GRACE_S,
                               Endpoint, FleetTrust, OdometryGate, VelocityGate)
 
 DT = 0.025

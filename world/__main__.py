@@ -31,7 +31,7 @@ def build_parser(prog: str = "fleet world") -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.bodies == "ros2" or args.ros2_publish:
-        from world.ros2_node import ros2_missing
+        from ros2.node import ros2_missing
         if (missing := ros2_missing()) is not None:
             print(f"world: error: {missing}", file=sys.stderr)
             return 2

@@ -5,7 +5,7 @@ the poses, sense, collect the commands, apply them. `Bodies` is the part that di
 
 - `SimulatedBodies`: the world integrates the unicycles itself (the compiled kernel); the pose
   of step k is the one it integrated, so `measure` has nothing to do;
-- `world.ros2_bodies.Ros2Bodies`: real robots, or a simulator, over ROS 2: the pose of step k is
+- `ros2.bodies.Ros2Bodies`: real robots, or a simulator, over ROS 2: the pose of step k is
   each robot's newest odometry (in lockstep: the odometry stamped k), and applying a command
   is publishing it as the robot's velocity command.
 
@@ -16,27 +16,12 @@ and takes the saturated commands out.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
 
 from model import compiled
-
-
-@dataclass
-class Measured:
-    """What a backend says of step k's poses."""
-
-    stale: set[int] = field(default_factory=set)
-    """Robots with no pose new enough for this step: no sensing goes to them."""
-    silent: set[int] = field(default_factory=set)
-    """Robots whose bodies have said nothing for so long that they are lost."""
-    back: set[int] = field(default_factory=set)
-    """Realtime: robots counted out whose bodies report fresh poses again (in `pose`)."""
-    newest_at: float | None = None
-    """When the newest pose used at this step arrived (monotonic) [s], for bodies that report
-    on clocks of their own (None: the world's own bodies, or no pose came)."""
+from model.bodies import Measured
 
 
 class Bodies(Protocol):

@@ -41,17 +41,18 @@ from protocol.scenario.spec import Scenario
 from protocol.session.access_rules import rejoin_tokens
 from protocol.session.transport import LivelinessChange, Sample, Transport
 from protocol.shell import (ORCHESTRATOR_GRACE_S, cpu_s, deferred_interrupts, failed_log_writes,
-                            process_usage)
+                            percentiles_ms, process_usage)
 from protocol.wire import keys
 from protocol.wire.messages import Command, Round, Sense, Stats
 from model import compiled, kinematics, sensing
-from world.bodies import Bodies, Measured, SimulatedBodies
+from model.bodies import Measured
+from world.bodies import Bodies, SimulatedBodies
 from world.clock import LockstepWorldClock, RealtimeWorldClock, RunAborted
 from world.inbox import WorldInbox
 from world.process_faults import ProcessFaults
 from world.recorder import Recorder
 from world.tick_phase import TickPhase
-from world.reports import Reports, age_percentiles_ms, percentiles_ms
+from world.reports import Reports, age_percentiles_ms
 
 Clock = LockstepWorldClock | RealtimeWorldClock
 
@@ -98,7 +99,7 @@ class World:
         self.recorder = Recorder(s.steps, self.n)
         self.bodies: Bodies = bodies if bodies is not None else SimulatedBodies()
         self.measured = Measured()      # of the current step: no sensing to a body without pose
-        self.live_view: Any = None      # `--ros2-publish`: world.ros2_publisher.LiveView
+        self.live_view: Any = None      # `--ros2-publish`: ros2.live_view.LiveView
         self.faults = ProcessFaults(s, run, transport, clock.blocking)
         self.members = self.faults.members
         self.current_step = 0
@@ -471,7 +472,7 @@ def make_bodies(backend: str, s: Scenario, run: str, transport: Transport,
     """`simulated` (the world's own unicycles) or `ros2` (robots over ROS 2)."""
     if backend == "simulated":
         return SimulatedBodies()
-    from world.ros2_bodies import Ros2Bodies
+    from ros2.bodies import Ros2Bodies
     return Ros2Bodies(s, run, lambda: transport.inbox.put(BODIES_MOVED),  # type: ignore[arg-type]
                       lockstep)
 
@@ -495,7 +496,7 @@ def main_world(s: Scenario, run: str, transport: Transport, out: Path, realtime:
         bodies.close()
         raise
     if ros2_publish:
-        from world.ros2_publisher import LiveView
+        from ros2.live_view import LiveView
         world.live_view = LiveView(s, run)
     try:
         return _run_world(world, s, out, realtime, start_timeout)

@@ -79,13 +79,6 @@ def _link(c: Command | None, name: str, slot: int) -> float:
     return values[slot] if slot < len(values) else 0.0
 
 
-def percentiles_ms(values: list[float]) -> dict[str, float]:
-    if not values:
-        return {}
-    arr = np.array(values) * 1e3
-    return {f"p{q}": float(np.percentile(arr, q)) for q in (50, 90, 99, 100)}
-
-
 def age_percentiles_ms(ages: list[float]) -> dict[str, Any]:
     values = np.array(ages) if ages else np.zeros(1)
     return {"p50": float(np.percentile(values, 50) * 1e3),

@@ -20,7 +20,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from orchestrator.cli import check, experiment, run, search, sim, tools
+from orchestrator.cli import check, experiment, ros2_sim, run, search, sim, tools
 from orchestrator.cli.common import EXIT_CONFIG_ERROR, VersionAction, default_run_folder
 from protocol.scenario.errors import ScenarioError
 
@@ -32,7 +32,7 @@ SUBCOMMANDS = (
     (check.add_generate, check.generate),
     (tools.add_report, tools.report), (tools.add_replay, tools.replay),
     (tools.add_host, None), (tools.add_certs, tools.certs), (tools.add_hosts, tools.hosts),
-    (tools.add_processes, None), (tools.add_ros2_sim, None))
+    (tools.add_processes, None), (ros2_sim.add_ros2_sim, ros2_sim.ros2_sim))
 """Each subcommand's parser, and what runs it (None: a process with its own parser, run by
 `main` before any parsing)."""
 
@@ -56,13 +56,6 @@ def main(argv: list[str] | None = None) -> int:
     if argv and argv[0] == "host":
         from orchestrator.hosts.daemon import main as host_main
         return host_main(argv[1:])
-    if argv and argv[0] == "ros2-sim":
-        from world.ros2_node import ros2_missing, ros2_security_problem
-        if ros2_missing() is None and (problem := ros2_security_problem()) is not None:
-            print(f"fleet ros2-sim: error: {problem}", file=sys.stderr)    # before it starts
-            return EXIT_CONFIG_ERROR
-        from world.ros2_sim import main as ros2_sim_main
-        return ros2_sim_main(argv[1:])
     if argv and argv[0] in ("agent", "world"):
         # a single process of a fleet: its own parser and shell (the subparsers above only
         # document it in `fleet --help`)

@@ -70,11 +70,11 @@ def add_ros2_publish_arg(p: argparse.ArgumentParser, live: bool = False) -> None
 def publish_on_ros2(command: str, s: Any, arrays: dict, speed: float) -> int:
     """A finished run on ROS 2 (`--ros2-publish SPEED`); 2 with one line if ROS 2 is not
     installed."""
-    from world.ros2_node import ros2_missing
+    from ros2.node import ros2_missing
     if (missing := ros2_missing()) is not None:
         print(f"fleet {command}: error: --ros2-publish: {missing}", file=sys.stderr)
         return EXIT_CONFIG_ERROR
-    from world.ros2_publisher import publish_run
+    from ros2.live_view import publish_run
     steps = len(arrays["pose"])
     print(f"fleet {command}: publishing {steps} steps on ROS 2 under /fleet at {speed:g}x "
           f"({steps * s.dt / speed:.1f} s)", flush=True)

@@ -170,7 +170,7 @@ def _bodies_problem(args: argparse.Namespace, s: Any) -> str | None:
     lockstep."""
     if args.lockstep and args.realtime:
         return "--lockstep and --realtime exclude each other"
-    from world.ros2_node import ros2_missing, ros2_security_problem
+    from ros2.node import ros2_missing, ros2_security_problem
     for flag, asked in (("--ros2-publish", args.ros2_publish),
                         ("--world ros2", args.world == "ros2")):
         if asked and (problem := ros2_missing() or ros2_security_problem()) is not None:

@@ -42,7 +42,7 @@ def sim(args: argparse.Namespace) -> int:
     from protocol.scenario.preflight import check_run_memory
     s = load_scenario(args.config, args.overrides)
     if args.ros2_publish is not None:
-        from world.ros2_node import ros2_missing
+        from ros2.node import ros2_missing
         if (missing := ros2_missing()) is not None:     # said before the run, not after
             print(f"fleet sim: error: --ros2-publish: {missing}", file=sys.stderr)
             return 2

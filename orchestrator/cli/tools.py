@@ -221,10 +221,3 @@ def add_processes(sub: Any) -> None:
                    parents=[world_parser()], add_help=False,
                    description=world_parser().description)
 
-
-def add_ros2_sim(sub: Any) -> None:
-    """`fleet ros2-sim` (its own parser, shown here)."""
-    from world.ros2_sim import build_parser as sim_parser
-    sub.add_parser("ros2-sim", help="simulate the scenario's robots behind ROS 2 topics, for "
-                   "`fleet run --world ros2`", parents=[sim_parser()], add_help=False,
-                   description=sim_parser().description)

@@ -55,7 +55,7 @@ class ProcessSpec:
     bodies: str = "simulated"
     """The world's bodies: `simulated` or `ros2` (`world.bodies`)."""
     ros2_publish: bool = False
-    """The world publishes its steps on ROS 2 (`world.ros2_publisher`)."""
+    """The world publishes its steps on ROS 2 (`ros2.live_view`)."""
     join: bool = False
     start_timeout: float = 60.0
     frames: bool = False

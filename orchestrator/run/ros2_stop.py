@@ -1,9 +1,9 @@
 """The orchestrator's stop of robots over ROS 2: a second stopper, beside the world's.
 
-The world stops every robot at every end it lives through (`world.ros2_bodies.Ros2Bodies.
+The world stops every robot at every end it lives through (`ros2.bodies.Ros2Bodies.
 stop_all`), but a world that is killed (SIGKILL, the OOM killer) or frozen sends nothing, and
 its robots keep their last command. So the orchestrator of a `--world ros2` run has an rclpy
-node of its own (`world.ros2_node.STOPPER_PREFIX`), made before the processes start (discovery
+node of its own (`ros2.node.STOPPER_PREFIX`), made before the processes start (discovery
 takes time), with a publisher on every robot's command topic that the start waits to see
 matched. It sends every robot a zero velocity, now and again `STOP_REPEAT_S` later, as soon
 as it learns that the world is gone (its process exited, or its liveliness token went: frozen
@@ -23,8 +23,8 @@ from functools import partial
 
 from protocol.scenario.sections.ros2 import ros2_of
 from protocol.scenario.spec import Scenario
-from world.ros2_frames import stamp_of_step, step_of_stamp
-from world.ros2_node import BASE_FRAME, STOPPER_PREFIX, Ros2Node, node_name, qos
+from ros2.frames import stamp_of_step, step_of_stamp
+from ros2.node import BASE_FRAME, STOPPER_PREFIX, Ros2Node, node_name, qos
 
 MATCH_TIMEOUT_S = 5.0
 """How long the start waits for the stopper's publishers to match every command topic's

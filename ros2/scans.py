@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from protocol.scenario.spec import Scenario
-from world.ros2_frames import step_of_stamp
+from ros2.frames import step_of_stamp
 
 
 class Scans:

@@ -60,14 +60,14 @@ def offset_outline(vertices: tuple[tuple[float, float], ...], sigma: float,
 
 
 class FleetPublisher:
-    """The publishers of one run's view, on a node of its own (`world.ros2_node.Ros2Node`)."""
+    """The publishers of one run's view, on a node of its own (`ros2.node.Ros2Node`)."""
 
     def __init__(self, s: Scenario, node: Any) -> None:
         from geometry_msgs.msg import PointStamped
         from nav_msgs.msg import Odometry, Path
         from visualization_msgs.msg import MarkerArray
         from protocol.scenario.sections.ros2 import ros2_of
-        from world.ros2_node import qos
+        from ros2.node import qos
         self.s = s
         self.spec = ros2_of(s)
         self.node = node
@@ -113,13 +113,13 @@ class FleetPublisher:
                 reference: np.ndarray) -> None:
         """One step: pose [N,3], alpha [N,2], applied commands [N,2], m(t) so far [K,2]."""
         from geometry_msgs.msg import PointStamped
-        from world import ros2_cdr
-        from world.ros2_frames import quaternion_of_yaw
+        from ros2 import cdr
+        from ros2.frames import quaternion_of_yaw
         now = self.node.get_clock().now()
         stamp, seconds = now.to_msg(), now.seconds_nanoseconds()
         for i, rid in enumerate(self.s.robot_ids):
             x, y, theta = pose[i].tolist()
-            self.odometry[i].publish(ros2_cdr.odometry(
+            self.odometry[i].publish(cdr.odometry(
                 x, y, *quaternion_of_yaw(theta), *applied[i].tolist(), seconds, self.frame,
                 f"{rid}/base_footprint"))
             for publisher, point in ((self.control_point[i], alpha[i]),
@@ -200,7 +200,7 @@ def publish_run(s: Scenario, arrays: dict[str, np.ndarray], speed: float,
     second of wall time; the steps' count published. Discovery takes a moment: it waits up to
     `wait_for_viewer_s` for the subscribers there are (RViz, Foxglove) to be matched first."""
     from protocol.scenario.sections.ros2 import ros2_of
-    from world.ros2_node import Ros2Node, node_name
+    from ros2.node import Ros2Node, node_name
     ros = Ros2Node(node_name("fleet_publish", s.name), ros2_of(s).domain_id)
     try:
         publisher = FleetPublisher(s, ros.node)
@@ -230,7 +230,7 @@ class LiveView:
 
     def __init__(self, s: Scenario, run: str, rate_hz: float = 20.0) -> None:
         from protocol.scenario.sections.ros2 import ros2_of
-        from world.ros2_node import Ros2Node, node_name
+        from ros2.node import Ros2Node, node_name
         self.ros = Ros2Node(node_name("fleet_view", run), ros2_of(s).domain_id)
         self.publisher = FleetPublisher(s, self.ros.node)
         self.publisher.wait_for_viewers(VIEWER_WAIT_S)   # before the run: its start is seen

@@ -10,7 +10,7 @@ Safety comes first, since these may be real robots:
   configured one, stamped outside `ros2.stamp_window` of the world's clock (lockstep: with
   another stamp than the step's), older than the newest taken, moved farther than the robot
   can move since the last one, or sent by another publisher than the robot's driver
-  (`world.ros2_trust`);
+  (`ros2.trust`);
 - a robot whose odometry topic has another publisher than its driver, or whose command topic
   has one that is not the fleet's (the ROS graph, checked every `GRAPH_CHECK_S`), or whose
   reported velocity keeps differing from the commands it was sent, is lost (`on_robot_loss`)
@@ -42,17 +42,17 @@ from typing import Any
 
 import numpy as np
 
+from model.bodies import Measured
+from model.kinematics import saturate
 from protocol.scenario.sections.ros2 import ros2_of
 from protocol.scenario.spec import Scenario
-from world.bodies import Measured
-from model.kinematics import saturate
-from world.reports import percentiles_ms
-from world.ros2_frames import (odometry_problem, stamp_of_step, step_of_stamp, to_fleet_frame,
-                               unwrapped_yaw, yaw_of_quaternion)
-from world import ros2_cdr
-from world.ros2_scans import Scans
-from world.ros2_node import BASE_FRAME, STOPPER_PREFIX, Ros2Node, node_name, qos
-from world.ros2_trust import Endpoint, FleetTrust, OdometryGate, UNKNOWN_NODE, VelocityGate
+from protocol.shell import percentiles_ms
+from ros2 import cdr
+from ros2.frames import (odometry_problem, stamp_of_step, step_of_stamp, to_fleet_frame,
+                         unwrapped_yaw, yaw_of_quaternion)
+from ros2.node import BASE_FRAME, STOPPER_PREFIX, Ros2Node, node_name, qos
+from ros2.scans import Scans
+from ros2.trust import UNKNOWN_NODE, Endpoint, FleetTrust, OdometryGate, VelocityGate
 
 ODOMETRY_BOUND_M = 10_000.0
 """An odometry farther than this from its frame's origin is a fault, not a pose."""
@@ -130,8 +130,8 @@ class Ros2Bodies:
         if self.stopped:
             return      # the run is over: a lockstep simulator has gone on with the stop
         try:
-            o = ros2_cdr.odometry_of(data)
-        except ros2_cdr.CdrError:
+            o = cdr.odometry_of(data)
+        except cdr.CdrError:
             with self.lock:
                 self.rejected["unreadable"] += 1
             return
@@ -335,8 +335,8 @@ class Ros2Bodies:
         with self.lock:
             self.trust.sent(i, time.monotonic(), k, v, omega)
         self.publishers[i].publish(
-            ros2_cdr.twist_stamped(v, omega, stamp_of_step(k, self.dt), BASE_FRAME)
-            if robot.cmd_vel_type == "TwistStamped" else ros2_cdr.twist(v, omega))
+            cdr.twist_stamped(v, omega, stamp_of_step(k, self.dt), BASE_FRAME)
+            if robot.cmd_vel_type == "TwistStamped" else cdr.twist(v, omega))
         self.sent += 1
 
     def stop_all(self) -> None:

@@ -1,5 +1,6 @@
-"""An rclpy node of our own, spun in a thread of its own, for the ROS 2 world and
-`fleet ros2-sim` (and nothing else imports rclpy).
+"""An rclpy node of our own, spun in a thread of its own, for the ROS 2 world, the live view,
+`fleet ros2-sim` and the orchestrator's stopper (rclpy is imported in `ros2/` and, for one
+wait, that stopper only).
 
 rclpy is the optional extra `[ros2]`: `ros2_missing()` says, in one line, what is not installed,
 and `ros2_security_problem()` why ROS 2 security asked for in the environment (`ROS_SECURITY_*`)

@@ -29,14 +29,12 @@ It runs until SIGINT or SIGTERM (or `--steps` steps), and says once per second h
 
 from __future__ import annotations
 
-import argparse
 import math
 import signal
-import sys
 import threading
 import time
+from dataclasses import dataclass, field
 from functools import partial
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -46,41 +44,42 @@ FLEET_COMMANDERS = ("fleet_world_", "fleet_stopper_")
 """The node names whose commands the bodies take: a fleet's world and its orchestrator's."""
 
 
-def build_parser(prog: str = "fleet ros2-sim") -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog=prog, description="Simulate the scenario's robots behind ROS 2 topics (odometry "
-        "out, velocity commands in), for `fleet run --world ros2`.")
-    parser.add_argument("config", type=Path, help="scenario YAML (its robots and `ros2` section)")
-    parser.add_argument("--lockstep", action="store_true",
-                        help="step only when every robot's command for the step has come "
-                             "(against `fleet run --world ros2 --lockstep`)")
-    parser.add_argument("--domain-id", type=int, default=None, metavar="N",
-                        help="ROS_DOMAIN_ID (default: the scenario's ros2.domain_id, else the "
-                             "environment's)")
-    parser.add_argument("--command-timeout", type=float, default=0.5, metavar="S",
-                        help="realtime: a robot with no command for S seconds stops (0.5)")
-    parser.add_argument("--steps", type=int, default=None, metavar="N",
-                        help="leave after N steps (default: run until stopped)")
-    parser.add_argument("--silence", action="append", default=[], metavar="ROBOT:T[:D]",
-                        help="stop publishing ROBOT's odometry T s after the first command "
-                             "came, for D s (default: for good), to try how a run handles a "
-                             "body that goes silent (and comes back); repeatable")
-    parser.add_argument("--silence-scan", action="append", default=[], metavar="ROBOT:T[:D]",
-                        help="the same for ROBOT's scans (a lidar that stops); repeatable")
-    parser.add_argument("--scans", action="store_true",
-                        help="also publish each robot's sensor_msgs/LaserScan on its scan topic "
-                             "(sensing.beams beams over 360 degrees from the body's centre, "
-                             "up to sensing.max_range); the default when the scenario's robots "
-                             "read their scans (ros2.sensing: scan, the default with "
-                             "sensing.mode: range_finder)")
-    parser.add_argument("--cap-speed", action="append", default=[], metavar="ROBOT:V",
-                        help="ROBOT's base saturates at V m/s whatever it is sent (and says so "
-                             "in its odometry), to try the world's velocity check; repeatable")
-    parser.add_argument("--odometry-every", type=int, default=1, metavar="N",
-                        help="publish odometry every N-th period only (1), to try how a run "
-                             "names odometry slower than its steps")
-    parser.add_argument("--quiet", action="store_true", help="no progress lines")
-    return parser
+@dataclass(frozen=True)
+class StandInOptions:
+    """How `fleet ros2-sim` runs (its flags, checked: `options_of`)."""
+
+    lockstep: bool = False
+    domain_id: int | None = None
+    """ROS_DOMAIN_ID (None: the scenario's `ros2.domain_id`, else the environment's)."""
+    command_timeout: float = 0.5
+    """Realtime: a body with no command for this long stands still [s]."""
+    steps: int | None = None
+    """Leave after this many steps (None: run until SIGINT or SIGTERM)."""
+    silence: dict[int, tuple[int, int | None]] = field(default_factory=dict)
+    scan_silence: dict[int, tuple[int, int | None]] = field(default_factory=dict)
+    scans: bool = False
+    caps: dict[int, float] = field(default_factory=dict)
+    odometry_every: int = 1
+    quiet: bool = False
+
+
+def options_of(s: Any, lockstep: bool, domain_id: int | None, command_timeout: float,
+               steps: int | None, silence: list[str], silence_scan: list[str], scans: bool,
+               cap_speed: list[str], odometry_every: int, quiet: bool) -> StandInOptions:
+    """The flags as options; ValueError naming the flag if one is wrong for this scenario."""
+    from protocol.scenario.sections.ros2 import MAX_DOMAIN_ID, lockstep_problem, ros2_of
+    if domain_id is not None and not 0 <= domain_id <= MAX_DOMAIN_ID:
+        raise ValueError(f"--domain-id {domain_id}: from 0 to {MAX_DOMAIN_ID}")
+    if lockstep and (problem := lockstep_problem(ros2_of(s))) is not None:
+        raise ValueError(problem)
+    silenced = _silences(s, silence, "--silence")
+    scan_silenced = _silences(s, silence_scan, "--silence-scan")
+    caps = _caps(s, cap_speed)
+    if odometry_every < 1:
+        raise ValueError(f"--odometry-every {odometry_every}: at least 1")
+    return StandInOptions(lockstep, domain_id, command_timeout, steps, silenced, scan_silenced,
+                          scans or ros2_of(s).sensing == "scan" or bool(scan_silenced), caps,
+                          odometry_every, quiet)
 
 
 def _silences(s: Any, items: list[str], flag: str) -> dict[int, tuple[int, int | None]]:
@@ -134,7 +133,7 @@ class Ros2Sim:
         from geometry_msgs.msg import Twist, TwistStamped
         from nav_msgs.msg import Odometry
         from protocol.scenario.sections.ros2 import ros2_of
-        from world.ros2_node import Ros2Node, node_name, qos
+        from ros2.node import Ros2Node, node_name, qos
         self.s = s
         self.spec = ros2_of(s)
         self.robots = [self.spec.robot(rid) for rid in s.robot_ids]
@@ -186,14 +185,14 @@ class Ros2Sim:
                                                                 profile))
 
     def _command(self, i: int, stamped: bool, data: bytes, info: dict) -> None:
-        from world import ros2_cdr
-        from world.ros2_frames import step_of_stamp
+        from ros2 import cdr
+        from ros2.frames import step_of_stamp
         gid = info.get("publisher_gid")
         if gid is not None and not self._from_fleet(i, bytes(gid["data"])):
             return
         try:
-            v, omega, stamp = ros2_cdr.command_of(data, stamped)
-        except ros2_cdr.CdrError:
+            v, omega, stamp = cdr.command_of(data, stamped)
+        except cdr.CdrError:
             return                               # never applied
         if not (math.isfinite(v) and math.isfinite(omega)):
             return                               # never applied
@@ -237,16 +236,16 @@ class Ros2Sim:
         every `odometry_every`-th period)."""
         if stamp_step is None and self.k % self.odometry_every:
             return
-        from world import ros2_cdr
-        from world.ros2_frames import quaternion_of_yaw, stamp_of_step, to_odometry_frame
-        from world.ros2_node import BASE_FRAME
+        from ros2 import cdr
+        from ros2.frames import quaternion_of_yaw, stamp_of_step, to_odometry_frame
+        from ros2.node import BASE_FRAME
         stamp = (stamp_of_step(stamp_step, self.s.dt) if stamp_step is not None else
                  self.ros.node.get_clock().now().seconds_nanoseconds())
         for i, (pose, (v, omega)) in enumerate(zip(self.pose.tolist(), self.applied.tolist())):
             x, y, theta = to_odometry_frame(self.robots[i].odom_origin, *pose)
             if self._silenced(i, self.silence):
                 continue
-            self.odometry[i].publish(ros2_cdr.odometry(x, y, *quaternion_of_yaw(theta), v, omega,
+            self.odometry[i].publish(cdr.odometry(x, y, *quaternion_of_yaw(theta), v, omega,
                                                        stamp, self.spec.frame, BASE_FRAME))
         if self.scans:
             from builtin_interfaces.msg import Time
@@ -332,54 +331,26 @@ class Ros2Sim:
         self.ros.close()
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    from world.ros2_node import ros2_missing
-    if (missing := ros2_missing()) is not None:
-        print(f"fleet ros2-sim: error: {missing}", file=sys.stderr)
-        return 2
-    from protocol.scenario.errors import ScenarioError
-    from protocol.scenario.loading import load_scenario
-    from protocol.scenario.sections.ros2 import MAX_DOMAIN_ID, lockstep_problem, ros2_of
-    try:
-        s = load_scenario(args.config)
-    except ScenarioError as err:
-        print(f"fleet ros2-sim: error: {err}", file=sys.stderr)
-        return 2
-    if args.domain_id is not None and not 0 <= args.domain_id <= MAX_DOMAIN_ID:
-        print(f"fleet ros2-sim: error: --domain-id {args.domain_id}: from 0 to {MAX_DOMAIN_ID}",
-              file=sys.stderr)
-        return 2
-    if args.lockstep:
-        if (problem := lockstep_problem(ros2_of(s))) is not None:
-            print(f"fleet ros2-sim: error: {problem}", file=sys.stderr)
-            return 2
-    try:
-        silence = _silences(s, args.silence, "--silence")
-        scan_silence = _silences(s, args.silence_scan, "--silence-scan")
-        caps = _caps(s, args.cap_speed)
-        if args.odometry_every < 1:
-            raise ValueError(f"--odometry-every {args.odometry_every}: at least 1")
-    except ValueError as err:
-        print(f"fleet ros2-sim: error: {err}", file=sys.stderr)
-        return 2
+def serve(s: Any, options: StandInOptions) -> int:
+    """The bodies behind their topics until SIGINT or SIGTERM (or `options.steps`), saying once
+    a second how far they are (unless quiet); 0."""
     stopping = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stopping.set())
                 for sig in (signal.SIGINT, signal.SIGTERM)}
-    sim = Ros2Sim(s, args.domain_id, args.lockstep, silence,
-                  args.scans or ros2_of(s).sensing == "scan" or bool(scan_silence), scan_silence)
-    sim.odometry_every = args.odometry_every
-    for i, cap in caps.items():
+    sim = Ros2Sim(s, options.domain_id, options.lockstep, options.silence, options.scans,
+                  options.scan_silence)
+    sim.odometry_every = options.odometry_every
+    for i, cap in options.caps.items():
         sim.cap[i] = cap
-    mode = "lockstep" if args.lockstep else "realtime"
+    mode = "lockstep" if options.lockstep else "realtime"
     print(f"fleet ros2-sim: {len(s.robots)} robots of {s.name}, {mode}, dt {s.dt:g} s, domain "
           f"{sim.ros.context.get_domain_id()}; odometry on {sim.robots[0].odom_topic}, ...",
           flush=True)
     said = time.monotonic()
     try:
         due = time.monotonic()
-        while not stopping.is_set() and (args.steps is None or sim.k < args.steps):
-            if args.lockstep:
+        while not stopping.is_set() and (options.steps is None or sim.k < options.steps):
+            if options.lockstep:
                 if not sim.step_lockstep(stopping):
                     break
             else:
@@ -387,8 +358,8 @@ def main(argv: list[str] | None = None) -> int:
                 stopping.wait(max(0.0, due - time.monotonic()))
                 if time.monotonic() - due > s.dt:     # a late wake-up: no catching up
                     due = time.monotonic()
-                sim.step_realtime(args.command_timeout)
-            if not args.quiet and time.monotonic() - said >= 1.0:
+                sim.step_realtime(options.command_timeout)
+            if not options.quiet and time.monotonic() - said >= 1.0:
                 print(f"fleet ros2-sim: step {sim.k}", flush=True)
                 said = time.monotonic()
     finally:
