@@ -148,7 +148,7 @@ def _hosts_of(args: argparse.Namespace) -> dict[str, Any] | None:
 
 
 def _options_problem(args: argparse.Namespace, s: Any, hosts: dict[str, Any] | None,
-                     secure: bool) -> str | None:
+                     secure: bool, realtime: bool) -> str | None:
     """What makes the options impossible together, said as the error line says it."""
     if args.zenoh_config is not None:
         from protocol.session.transport import check_user_config
@@ -161,13 +161,18 @@ def _options_problem(args: argparse.Namespace, s: Any, hosts: dict[str, Any] | N
         return "the scenario has a placement: run it with --hosts"
     if args.secure and args.insecure:
         return "--secure and --insecure exclude each other"
-    return (_bodies_problem(args, s) or _pacing_problem(args, s)
+    return (_bodies_problem(args, s) or _pacing_problem(args, s, realtime)
             or _security_problem(args, hosts, secure))
 
 
+def is_realtime(args: argparse.Namespace) -> bool:
+    """Whether the run follows the wall clock: `--realtime`, or a ROS 2 world that is not
+    `--lockstep` (robots over ROS 2 move in real time unless a stand-in steps with the run)."""
+    return args.realtime or (args.world == "ros2" and not args.lockstep)
+
+
 def _bodies_problem(args: argparse.Namespace, s: Any) -> str | None:
-    """--world ros2 and --lockstep; sets `args.realtime` for a ROS 2 world that is not
-    lockstep."""
+    """--world ros2, --ros2-publish and --lockstep."""
     if args.lockstep and args.realtime:
         return "--lockstep and --realtime exclude each other"
     from ros2.node import ros2_missing, ros2_security_problem
@@ -175,22 +180,20 @@ def _bodies_problem(args: argparse.Namespace, s: Any) -> str | None:
                         ("--world ros2", args.world == "ros2")):
         if asked and (problem := ros2_missing() or ros2_security_problem()) is not None:
             return f"{flag}: {problem}"
-    if args.world == "ros2":
+    if args.world == "ros2" and args.lockstep:
         from protocol.scenario.sections.ros2 import lockstep_problem, ros2_of
-        if args.lockstep and (problem := lockstep_problem(ros2_of(s))) is not None:
-            return problem
-        args.realtime = not args.lockstep
+        return lockstep_problem(ros2_of(s))
     return None
 
 
-def _pacing_problem(args: argparse.Namespace, s: Any) -> str | None:
+def _pacing_problem(args: argparse.Namespace, s: Any, realtime: bool) -> str | None:
     """--pace, --hold and --hold-at: a lockstep run's, within its steps."""
-    if args.pace and args.realtime:
+    if args.pace and realtime:
         return "--pace paces a lockstep run; a realtime run is at real time already"
     if not (args.pace == 0 or 0.001 <= args.pace <= 1000):
         return (f"--pace {args.pace:g}: give 0 (as fast as it can) or a number from 0.001 to "
                 f"1000")
-    if (args.hold or args.hold_at is not None) and args.realtime:
+    if (args.hold or args.hold_at is not None) and realtime:
         return "--hold/--hold-at hold a lockstep run; a realtime run follows the wall clock"
     if args.hold_at is not None and not 0 <= args.hold_at < s.steps:
         return f"--hold-at {args.hold_at}: the run has steps 0 to {s.steps - 1}"
@@ -247,7 +250,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"fleet run: error: --hosts: {err}", file=sys.stderr)
         return EXIT_CONFIG_ERROR
     secure = args.secure or (hosts is not None and not args.insecure)
-    problem = _options_problem(args, s, hosts, secure)
+    realtime = is_realtime(args)        # the one place the clock of the run is decided
+    problem = _options_problem(args, s, hosts, secure, realtime)
     if problem is not None:
         print(f"fleet run: error: {problem}", file=sys.stderr)
         return EXIT_CONFIG_ERROR
@@ -264,7 +268,7 @@ def run(args: argparse.Namespace) -> int:
               file=sys.stderr, flush=True)
     interrupt_on_signals()
     out = args.out or default_run_folder(s.name, args.overrides)
-    mode = "realtime" if args.realtime else "lockstep"
+    mode = "realtime" if realtime else "lockstep"
     if not args.quiet:
         world = "ROS 2 world" if args.world == "ros2" else "world"
         print(f"fleet run: {s.name}: {len(s.robots)} robot processes + {world}, {mode}, "
@@ -275,24 +279,24 @@ def run(args: argparse.Namespace) -> int:
         """The summary, then the recording and figures, into the run's folder before it is
         put in place."""
         if not args.quiet:
-            _print_run_summary(s, result, args.realtime)
+            _print_run_summary(s, result, realtime)
         write_outputs(folder, s, read_trajectory(folder), result.stats["run"], args)
 
     from orchestrator.run.hold import HoldSwitch
     hold = HoldSwitch(args.hold_at, args.hold)   # realtime too: a SIGUSR1 is answered
     hold.install()
     try:
-        return _run_and_report(s, out, args, dashboard, outputs, hosts, secure, hold)
+        return _run_and_report(s, out, args, dashboard, outputs, hosts, secure, hold, realtime)
     finally:
         hold.uninstall()
 
 
 def _run_and_report(s, out: Path, args: argparse.Namespace, dashboard, outputs, hosts,
-                    secure: bool, hold) -> int:
+                    secure: bool, hold, realtime: bool) -> int:
     from orchestrator.run.outcome import FleetError, FleetInterrupted
     from orchestrator.run.fleet_run import run_fleet
     try:
-        result = run_fleet(s, out, realtime=args.realtime, zenoh_config=args.zenoh_config,
+        result = run_fleet(s, out, realtime=realtime, zenoh_config=args.zenoh_config,
                            start_timeout=args.start_timeout, show_progress=not args.quiet,
                            dashboard=dashboard, extra_outputs=outputs, hosts=hosts,
                            listen=args.listen, connect=args.connect,

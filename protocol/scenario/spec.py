@@ -301,7 +301,7 @@ class Scenario:
     """Process (`world`, `dashboard` or a robot id) -> the `fleet host` it runs on, for runs
     across machines; processes not named are placed by `fleet run --hosts`."""
     ros2: Ros2Spec | None = None
-    """The `ros2` section as written (None: none; a ROS 2 world then uses `default_ros2`)."""
+    """The `ros2` section as written (None: none; `sections.ros2.ros2_of` gives its defaults)."""
 
     # The cached maps below live in the instance's __dict__, outside the dataclass fields, so
     # equality, hashing and repr see only the fields.

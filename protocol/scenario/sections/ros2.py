@@ -121,11 +121,21 @@ def read_ros2(r: MappingReader, poses: dict[str, tuple[float, float, float]],
 
 
 def ros2_of(s) -> Ros2Spec:  # noqa: ANN001 (a Scenario; imported lazily by its users)
-    """The scenario's `ros2` section, or its defaults for every robot."""
+    """The scenario's `ros2` section, or its defaults for every robot. The defaults are read
+    once per scenario and kept beside its cached maps (in the instance's `__dict__`, outside
+    the dataclass fields: equality, hashing and `serialise` see the section as written), so
+    the world, its backend, the live view and the stand-in share one spec."""
     if s.ros2 is not None:
         return s.ros2
-    return read_ros2(MappingReader({}, "ros2"), {r.id: r.pose for r in s.robots},
-                     s.sensing.mode)
+    defaults = s.__dict__.get(_DEFAULTS_KEY)
+    if defaults is None:
+        defaults = read_ros2(MappingReader({}, "ros2"), {r.id: r.pose for r in s.robots},
+                             s.sensing.mode)
+        s.__dict__[_DEFAULTS_KEY] = defaults
+    return defaults
+
+
+_DEFAULTS_KEY = "_ros2_defaults"
 
 
 def lockstep_problem(spec: Ros2Spec) -> str | None:
