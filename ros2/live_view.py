@@ -24,39 +24,15 @@ from typing import Any
 
 import numpy as np
 
+from protocol.scenario.geometry import circle_outline, security_outline
 from protocol.scenario.spec import CircleObstacle, Scenario
 
 PREFIX = "/fleet"
 PATH_POSES = 2000
 """The reference's path is thinned to at most this many poses."""
-CIRCLE_POINTS = 48
 VIEWER_WAIT_S = 3.0
 """How long a publisher waits for discovery to match the viewers there are before it sends
 (no viewer: it goes on after that)."""
-
-
-def circle_points(cx: float, cy: float, r: float, n: int = CIRCLE_POINTS) -> list[tuple[float, float]]:
-    """A closed outline of n segments."""
-    return [(cx + r * math.cos(2 * math.pi * i / n), cy + r * math.sin(2 * math.pi * i / n))
-            for i in range(n + 1)]
-
-
-def offset_outline(vertices: tuple[tuple[float, float], ...], sigma: float,
-                   arc_points: int = 8) -> list[tuple[float, float]]:
-    """The outline of the points within sigma of a convex polygon (counter-clockwise): each
-    edge pushed out by sigma, joined by arcs around the vertices."""
-    out: list[tuple[float, float]] = []
-    n = len(vertices)
-    for i in range(n):
-        (px, py), (x, y), (nx, ny) = vertices[i - 1], vertices[i], vertices[(i + 1) % n]
-        before = math.atan2(y - py, x - px) - math.pi / 2     # outward normal, edge in
-        after = math.atan2(ny - y, nx - x) - math.pi / 2      # outward normal, edge out
-        turn = (after - before) % (2 * math.pi)
-        for j in range(arc_points + 1):
-            a = before + turn * j / arc_points
-            out.append((x + sigma * math.cos(a), y + sigma * math.sin(a)))
-    out.append(out[0])
-    return out
 
 
 class FleetPublisher:
@@ -172,21 +148,19 @@ class FleetPublisher:
                 body.pose.position.x, body.pose.position.y = o.center
                 body.scale.x = body.scale.y = 2 * max(o.radius, 0.02)
                 body.scale.z = 0.3
-                region = circle_points(*o.center, o.radius + o.sigma)
             else:
                 outline(marker("obstacles", j, Marker.LINE_STRIP, (0.4, 0.4, 0.4, 1.0)),
                         [*o.vertices, o.vertices[0]], 0.04)
-                region = offset_outline(o.vertices, o.sigma)
             outline(marker("obstacle_security", j, Marker.LINE_STRIP, (0.9, 0.5, 0.1, 0.8)),
-                    region)
+                    security_outline(o))
         for i in range(len(s.robots)):
             body = marker("robots", i, Marker.CYLINDER, (0.1, 0.4, 0.9, 1.0))
             body.pose.position.x, body.pose.position.y = float(pose[i, 0]), float(pose[i, 1])
             body.scale.x = body.scale.y = 2 * s.robot_radius
             body.scale.z = 0.2
             outline(marker("robot_security", i, Marker.LINE_STRIP, (0.1, 0.7, 0.3, 0.6)),
-                    circle_points(float(alpha[i, 0]), float(alpha[i, 1]),
-                                  s.robot_security_distance), 0.01)
+                    circle_outline((float(alpha[i, 0]), float(alpha[i, 1])),
+                                   s.robot_security_distance), 0.01)
         graph = marker("graph", 0, Marker.LINE_LIST, (0.6, 0.6, 0.6, 0.8))
         outline(graph, [tuple(alpha[i]) for edge in self.edges for i in edge], 0.01)
         array = MarkerArray()

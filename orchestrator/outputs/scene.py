@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from protocol.scenario import geometry
 from protocol.scenario.spec import CircleObstacle, Scenario
 from protocol.rules.control_point import control_points
 
@@ -40,18 +41,9 @@ def circle(centre: tuple[float, float], radius: float, points: int = 64) -> np.n
 
 
 def security_outline(o: Any) -> np.ndarray:
-    """The sigma boundary: a circle around a circle, a rounded offset around a polygon."""
-    if isinstance(o, CircleObstacle):
-        return circle(o.center, o.radius + o.sigma)
-    v = np.array(o.vertices)
-    pts = []
-    for i in range(len(v)):
-        a, b = v[i - 1], v[i]
-        edge = b - a
-        normal = np.array([edge[1], -edge[0]]) / np.linalg.norm(edge)   # outward for CCW
-        pts += [a + o.sigma * normal, b + o.sigma * normal]
-    pts.append(pts[0])
-    return np.array(pts)
+    """The sigma boundary [P,2] (`protocol.scenario.geometry.security_outline`, the outline
+    the ROS 2 markers draw too)."""
+    return np.array(geometry.security_outline(o))
 
 
 class Derived:

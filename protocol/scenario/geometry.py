@@ -53,3 +53,40 @@ def obstacle_distance(o: ObstacleSpec, p: Vec2) -> float:
         if ex * (p[1] - a[1]) - ey * (p[0] - a[0]) < 0:
             inside = False
     return -best if inside else best
+
+
+CIRCLE_SEGMENTS = 64
+"""The segments of a drawn circle (an obstacle's sigma boundary, a control point's security
+circle)."""
+ARC_SEGMENTS = 8
+"""The segments of the arc a polygon's sigma boundary draws round each of its vertices."""
+
+
+def circle_outline(centre: Vec2, radius: float, segments: int = CIRCLE_SEGMENTS) -> list[Vec2]:
+    """A closed outline of a circle: `segments` + 1 points, the last the first again."""
+    out = [(centre[0] + radius * math.cos(2 * math.pi * i / segments),
+            centre[1] + radius * math.sin(2 * math.pi * i / segments))
+           for i in range(segments)]
+    return [*out, out[0]]
+
+
+def security_outline(o: ObstacleSpec) -> list[Vec2]:
+    """An obstacle's sigma boundary, closed (the last point the first again): the points within
+    `sigma` of its surface. A circle of radius + sigma round a circle; round a convex polygon
+    (counter-clockwise, as the scenario keeps it) each edge pushed out by sigma, joined by an
+    arc of radius sigma round each vertex. What every view draws: the Rerun recording, the
+    figures and the ROS 2 markers."""
+    if isinstance(o, CircleObstacle):
+        return circle_outline(o.center, o.radius + o.sigma)
+    out: list[Vec2] = []
+    v = o.vertices
+    for i in range(len(v)):
+        (px, py), (x, y), (nx, ny) = v[i - 1], v[i], v[(i + 1) % len(v)]
+        before = math.atan2(y - py, x - px) - math.pi / 2      # outward normal of the edge in
+        after = math.atan2(ny - y, nx - x) - math.pi / 2       # and of the edge out
+        turn = (after - before) % (2 * math.pi)
+        for j in range(ARC_SEGMENTS + 1):
+            a = before + turn * j / ARC_SEGMENTS
+            out.append((x + o.sigma * math.cos(a), y + o.sigma * math.sin(a)))
+    out.append(out[0])
+    return out
