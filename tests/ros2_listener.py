@@ -7,6 +7,9 @@ where the fleet runs (the same network namespace and domain id).
         network namespace shares)
     python tests/ros2_listener.py CONFIG fleet      what `--ros2-publish` sends under /fleet:
         {"topic", ...the fields a test checks}
+    python tests/ros2_listener.py CONFIG rviz FILE  every topic the RViz configuration FILE
+        names, with the message type its display takes: {"topic", "frames"} (each frame id
+        the message carries: its header's, its poses' or markers')
 """
 
 from __future__ import annotations
@@ -85,9 +88,43 @@ def listen_to_fleet(node: Any, s: Any, spec: Any, say: Callable[[dict], None]) -
     node.create_subscription(MarkerArray, "/fleet/markers", markers, profile)
 
 
+RVIZ_TYPES = {"rviz_default_plugins/Odometry": ("nav_msgs.msg", "Odometry"),
+              "rviz_default_plugins/PointStamped": ("geometry_msgs.msg", "PointStamped"),
+              "rviz_default_plugins/Path": ("nav_msgs.msg", "Path"),
+              "rviz_default_plugins/MarkerArray": ("visualization_msgs.msg", "MarkerArray")}
+"""The message type each display class of the RViz configuration subscribes with."""
+
+
+def listen_to_rviz(path: str) -> Callable[[Any, Any, Any, Callable[[dict], None]], None]:
+    def listen(node: Any, s: Any, spec: Any, say: Callable[[dict], None]) -> None:
+        import importlib
+
+        import yaml
+
+        def frames(m) -> list[str]:
+            inner = [p.header.frame_id for p in getattr(m, "poses", [])] + \
+                [marker.header.frame_id for marker in getattr(m, "markers", [])]
+            return sorted({*inner, *([m.header.frame_id] if hasattr(m, "header") else [])})
+
+        def displays(items: list[dict]) -> list[dict]:
+            return [d for item in items for d in [item, *displays(item.get("Displays", []))]]
+        config = yaml.safe_load(Path(path).read_text())
+        for d in displays(config["Visualization Manager"]["Displays"]):
+            if "Topic" not in d:
+                continue
+            module, name = RVIZ_TYPES[d["Class"]]
+            kind = getattr(importlib.import_module(module), name)
+            topic = d["Topic"]["Value"]
+            node.create_subscription(
+                kind, topic, lambda m, t=topic: say({"topic": t, "frames": frames(m)}),
+                qos(spec))
+    return listen
+
+
 def main() -> int:
     s = load_scenario(sys.argv[1])
-    listen = {"commands": listen_to_commands, "fleet": listen_to_fleet}[sys.argv[2]]
+    listen = listen_to_rviz(sys.argv[3]) if sys.argv[2] == "rviz" else \
+        {"commands": listen_to_commands, "fleet": listen_to_fleet}[sys.argv[2]]
     spec = ros2_of(s)
     ros = Ros2Node("test_listener", spec.domain_id)
     lock = threading.Lock()

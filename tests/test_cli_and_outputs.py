@@ -134,7 +134,7 @@ def test_the_layering_covers_every_package() -> None:
     assert packages <= {package for package, _ in LAYERS}
 
 
-@pytest.mark.parametrize("command", [[], ["check"], ["sim"]])
+@pytest.mark.parametrize("command", [[], ["check"], ["sim"], ["ros2-sim"], ["rviz"]])
 def test_help_on_every_subcommand(command) -> None:
     result = subprocess.run([sys.executable, "-m", "orchestrator.cli", *command, "--help"],
                             cwd=ROOT, capture_output=True, text=True, timeout=60)

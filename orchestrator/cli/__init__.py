@@ -5,6 +5,7 @@
     fleet run CONFIG [--realtime] [--out DIR]     the fleet of processes over Zenoh
     fleet search EXPERIMENT [--optimizer ...]     search fault schedules for a counterexample
     fleet ros2-sim CONFIG [--lockstep]            the robots behind ROS 2 topics (`run --world ros2`)
+    fleet rviz CONFIG [--out FILE.rviz]           an RViz 2 view of what the fleet publishes
     fleet agent ... / fleet world ...             one process of a fleet (started by `run`)
 
 Scenario errors are printed as one line naming the file and key path, with exit code 2. So are
@@ -20,7 +21,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from orchestrator.cli import check, experiment, ros2_sim, run, search, sim, tools
+from orchestrator.cli import check, experiment, ros2_sim, run, rviz, search, sim, tools
 from orchestrator.cli.common import EXIT_CONFIG_ERROR, VersionAction, default_run_folder
 from protocol.scenario.errors import ScenarioError
 
@@ -32,7 +33,8 @@ SUBCOMMANDS = (
     (check.add_generate, check.generate),
     (tools.add_report, tools.report), (tools.add_replay, tools.replay),
     (tools.add_host, None), (tools.add_certs, tools.certs), (tools.add_hosts, tools.hosts),
-    (tools.add_processes, None), (ros2_sim.add_ros2_sim, ros2_sim.ros2_sim))
+    (tools.add_processes, None), (ros2_sim.add_ros2_sim, ros2_sim.ros2_sim),
+    (rviz.add_rviz, rviz.rviz))
 """Each subcommand's parser, and what runs it (None: a process with its own parser, run by
 `main` before any parsing)."""
 
