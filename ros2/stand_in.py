@@ -56,10 +56,16 @@ class StandInOptions:
     steps: int | None = None
     """Leave after this many steps (None: run until SIGINT or SIGTERM)."""
     silence: dict[int, tuple[int, int | None]] = field(default_factory=dict)
+    """`--silence`: robot index -> (from, for) in steps after the first command (for None: for
+    good) its odometry is not sent."""
     scan_silence: dict[int, tuple[int, int | None]] = field(default_factory=dict)
+    """`--silence-scan`: the same for its scans."""
     scans: bool = False
+    """Whether each robot's `LaserScan` is published."""
     caps: dict[int, float] = field(default_factory=dict)
+    """`--cap-speed`: robot index -> the speed its base saturates at [m/s]."""
     odometry_every: int = 1
+    """Realtime: odometry every this many periods."""
     quiet: bool = False
 
 
