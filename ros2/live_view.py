@@ -13,7 +13,9 @@ the scenario's `ros2.frame`, with no configuration beyond that frame.
         ns graph                the communication graph's edges, between control points
 
 `FleetPublisher.publish` sends one step; `publish_run` a finished run at its recorded rate or
-faster (`fleet replay --ros2-publish`, `fleet sim --ros2-publish`).
+faster (`fleet replay --ros2-publish`, `fleet sim --ros2-publish`). RViz shows it all with
+`configs/rviz/fleet.rviz` (`fleet rviz`: `ros2.rviz`); no TF is sent (no `tf2_msgs` wheel on
+PyPI), and none is needed: every message is stamped in the fixed frame.
 """
 
 from __future__ import annotations
