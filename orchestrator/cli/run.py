@@ -165,7 +165,7 @@ def _options_problem(args: argparse.Namespace, s: Any, hosts: dict[str, Any] | N
             or _security_problem(args, hosts, secure))
 
 
-def is_realtime(args: argparse.Namespace) -> bool:
+def _is_realtime(args: argparse.Namespace) -> bool:
     """Whether the run follows the wall clock: `--realtime`, or a ROS 2 world that is not
     `--lockstep` (robots over ROS 2 move in real time unless a stand-in steps with the run)."""
     return args.realtime or (args.world == "ros2" and not args.lockstep)
@@ -250,7 +250,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"fleet run: error: --hosts: {err}", file=sys.stderr)
         return EXIT_CONFIG_ERROR
     secure = args.secure or (hosts is not None and not args.insecure)
-    realtime = is_realtime(args)        # the one place the clock of the run is decided
+    realtime = _is_realtime(args)        # the one place the clock of the run is decided
     problem = _options_problem(args, s, hosts, secure, realtime)
     if problem is not None:
         print(f"fleet run: error: {problem}", file=sys.stderr)
