@@ -6,7 +6,8 @@
   own `LaserScan`s) and `node.py` (an rclpy node of our own, and the checks that ROS 2 is
   installed and its security settings can be honoured);
 - the live view (`--ros2-publish`): `live_view.py`, the fleet's steps as topics and markers
-  for RViz or Foxglove (`configs/rviz/fleet.rviz` shows them);
+  for RViz or Foxglove, and `rviz.py`, the RViz 2 configuration that shows them (`fleet rviz`;
+  `configs/rviz/fleet.rviz`);
 - the robots' stand-in (`fleet ros2-sim`): `stand_in.py`;
 - the pure conversions: `frames.py` (poses, frames and stamps) and `cdr.py` (the wire bytes
   of odometry and commands, without rclpy's message classes).
