@@ -39,19 +39,20 @@ from protocol.scenario.spec import Scenario
 from protocol.session.access_rules import rejoin_tokens
 from protocol.session.transport import Transport
 from protocol.shell import (ORCHESTRATOR_GRACE_S, cpu_s, deferred_interrupts, failed_log_writes,
-                            process_usage)
+                            percentiles_ms, process_usage)
 from protocol.wire import keys
 from protocol.wire.messages import Command, Round, Sense, Stats
 from model import compiled, kinematics, sensing
 from model.arrays import ScenarioArrays
+from model.bodies import Measured
 from model.trajectory import Trajectory
-from world.bodies import Bodies, Measured, SimulatedBodies
+from world.bodies import Bodies, SimulatedBodies
 from world.clock import LockstepWorldClock, RealtimeWorldClock, RunAborted
 from world.inbox import WorldInbox
 from world.process_faults import ProcessFaults
 from world.sinks import FrameSink, JournalSink, LiveViewSink, ProgressSink, Sink, StepDone
 from world.tick_phase import TickPhase
-from world.reports import Reports, age_percentiles_ms, percentiles_ms
+from world.reports import Reports, age_percentiles_ms
 
 Clock = LockstepWorldClock | RealtimeWorldClock
 
@@ -431,7 +432,7 @@ def make_bodies(backend: str, s: Scenario, run: str, transport: Transport,
     """`simulated` (the world's own unicycles) or `ros2` (robots over ROS 2)."""
     if backend == "simulated":
         return SimulatedBodies()
-    from world.ros2_bodies import Ros2Bodies
+    from ros2.bodies import Ros2Bodies
     return Ros2Bodies(s, run, transport.wake, lockstep)
 
 
@@ -450,7 +451,7 @@ def main_world(s: Scenario, run: str, transport: Transport, out: Path, realtime:
     live_view = None
     try:
         if ros2_publish:
-            from world.ros2_publisher import LiveView
+            from ros2.live_view import LiveView
             live_view = LiveView(s, run)
         world = World(s, run, transport, clock, stage, frames, bodies,
                       JournalWriter(out, list(s.robot_ids), s.dt), live_view)

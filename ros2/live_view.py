@@ -13,7 +13,9 @@ the scenario's `ros2.frame`, with no configuration beyond that frame.
         ns graph                the communication graph's edges, between control points
 
 `FleetPublisher.publish` sends one step; `publish_run` a finished run at its recorded rate or
-faster (`fleet replay --ros2-publish`, `fleet sim --ros2-publish`).
+faster (`fleet replay --ros2-publish`, `fleet sim --ros2-publish`). RViz shows it all with
+`configs/rviz/fleet.rviz` (`fleet rviz`: `ros2.rviz`); no TF is sent (no `tf2_msgs` wheel on
+PyPI), and none is needed: every message is stamped in the fixed frame.
 """
 
 from __future__ import annotations
@@ -24,50 +26,26 @@ from typing import Any
 
 import numpy as np
 
+from protocol.scenario.geometry import circle_outline, security_outline
 from protocol.scenario.spec import CircleObstacle, Scenario
 
 PREFIX = "/fleet"
 PATH_POSES = 2000
 """The reference's path is thinned to at most this many poses."""
-CIRCLE_POINTS = 48
 VIEWER_WAIT_S = 3.0
 """How long a publisher waits for discovery to match the viewers there are before it sends
 (no viewer: it goes on after that)."""
 
 
-def circle_points(cx: float, cy: float, r: float, n: int = CIRCLE_POINTS) -> list[tuple[float, float]]:
-    """A closed outline of n segments."""
-    return [(cx + r * math.cos(2 * math.pi * i / n), cy + r * math.sin(2 * math.pi * i / n))
-            for i in range(n + 1)]
-
-
-def offset_outline(vertices: tuple[tuple[float, float], ...], sigma: float,
-                   arc_points: int = 8) -> list[tuple[float, float]]:
-    """The outline of the points within sigma of a convex polygon (counter-clockwise): each
-    edge pushed out by sigma, joined by arcs around the vertices."""
-    out: list[tuple[float, float]] = []
-    n = len(vertices)
-    for i in range(n):
-        (px, py), (x, y), (nx, ny) = vertices[i - 1], vertices[i], vertices[(i + 1) % n]
-        before = math.atan2(y - py, x - px) - math.pi / 2     # outward normal, edge in
-        after = math.atan2(ny - y, nx - x) - math.pi / 2      # outward normal, edge out
-        turn = (after - before) % (2 * math.pi)
-        for j in range(arc_points + 1):
-            a = before + turn * j / arc_points
-            out.append((x + sigma * math.cos(a), y + sigma * math.sin(a)))
-    out.append(out[0])
-    return out
-
-
 class FleetPublisher:
-    """The publishers of one run's view, on a node of its own (`world.ros2_node.Ros2Node`)."""
+    """The publishers of one run's view, on a node of its own (`ros2.node.Ros2Node`)."""
 
     def __init__(self, s: Scenario, node: Any) -> None:
         from geometry_msgs.msg import PointStamped
         from nav_msgs.msg import Odometry, Path
         from visualization_msgs.msg import MarkerArray
         from protocol.scenario.sections.ros2 import ros2_of
-        from world.ros2_node import qos
+        from ros2.node import qos
         self.s = s
         self.spec = ros2_of(s)
         self.node = node
@@ -113,13 +91,13 @@ class FleetPublisher:
                 reference: np.ndarray) -> None:
         """One step: pose [N,3], alpha [N,2], applied commands [N,2], m(t) so far [K,2]."""
         from geometry_msgs.msg import PointStamped
-        from world import ros2_cdr
-        from world.ros2_frames import quaternion_of_yaw
+        from ros2 import cdr
+        from ros2.frames import quaternion_of_yaw
         now = self.node.get_clock().now()
         stamp, seconds = now.to_msg(), now.seconds_nanoseconds()
         for i, rid in enumerate(self.s.robot_ids):
             x, y, theta = pose[i].tolist()
-            self.odometry[i].publish(ros2_cdr.odometry(
+            self.odometry[i].publish(cdr.odometry(
                 x, y, *quaternion_of_yaw(theta), *applied[i].tolist(), seconds, self.frame,
                 f"{rid}/base_footprint"))
             for publisher, point in ((self.control_point[i], alpha[i]),
@@ -172,21 +150,19 @@ class FleetPublisher:
                 body.pose.position.x, body.pose.position.y = o.center
                 body.scale.x = body.scale.y = 2 * max(o.radius, 0.02)
                 body.scale.z = 0.3
-                region = circle_points(*o.center, o.radius + o.sigma)
             else:
                 outline(marker("obstacles", j, Marker.LINE_STRIP, (0.4, 0.4, 0.4, 1.0)),
                         [*o.vertices, o.vertices[0]], 0.04)
-                region = offset_outline(o.vertices, o.sigma)
             outline(marker("obstacle_security", j, Marker.LINE_STRIP, (0.9, 0.5, 0.1, 0.8)),
-                    region)
+                    security_outline(o))
         for i in range(len(s.robots)):
             body = marker("robots", i, Marker.CYLINDER, (0.1, 0.4, 0.9, 1.0))
             body.pose.position.x, body.pose.position.y = float(pose[i, 0]), float(pose[i, 1])
             body.scale.x = body.scale.y = 2 * s.robot_radius
             body.scale.z = 0.2
             outline(marker("robot_security", i, Marker.LINE_STRIP, (0.1, 0.7, 0.3, 0.6)),
-                    circle_points(float(alpha[i, 0]), float(alpha[i, 1]),
-                                  s.robot_security_distance), 0.01)
+                    circle_outline((float(alpha[i, 0]), float(alpha[i, 1])),
+                                   s.robot_security_distance), 0.01)
         graph = marker("graph", 0, Marker.LINE_LIST, (0.6, 0.6, 0.6, 0.8))
         outline(graph, [tuple(alpha[i]) for edge in self.edges for i in edge], 0.01)
         array = MarkerArray()
@@ -200,7 +176,7 @@ def publish_run(s: Scenario, arrays: dict[str, np.ndarray], speed: float,
     second of wall time; the steps' count published. Discovery takes a moment: it waits up to
     `wait_for_viewer_s` for the subscribers there are (RViz, Foxglove) to be matched first."""
     from protocol.scenario.sections.ros2 import ros2_of
-    from world.ros2_node import Ros2Node, node_name
+    from ros2.node import Ros2Node, node_name
     ros = Ros2Node(node_name("fleet_publish", s.name), ros2_of(s).domain_id)
     try:
         publisher = FleetPublisher(s, ros.node)
@@ -230,7 +206,7 @@ class LiveView:
 
     def __init__(self, s: Scenario, run: str, rate_hz: float = 20.0) -> None:
         from protocol.scenario.sections.ros2 import ros2_of
-        from world.ros2_node import Ros2Node, node_name
+        from ros2.node import Ros2Node, node_name
         self.ros = Ros2Node(node_name("fleet_view", run), ros2_of(s).domain_id)
         self.publisher = FleetPublisher(s, self.ros.node)
         self.publisher.wait_for_viewers(VIEWER_WAIT_S)   # before the run: its start is seen
