@@ -19,3 +19,8 @@ class Measured:
     newest_at: float | None = None
     """When the newest pose used at this step arrived (monotonic) [s], for bodies that report
     on clocks of their own (None: the world's own bodies, or no pose came)."""
+    why: dict[int, str] = field(default_factory=dict)
+    """Why each robot of `silent` counts as lost (its topic, or a foreign publisher)."""
+    readings: tuple | None = None
+    """The bodies' own obstacle readings (offset_robot [N,2], inside, sigma, valid [N]), or
+    None: the world senses the scenario's obstacles at the poses."""

@@ -3,7 +3,7 @@ each command goes out as its `geometry_msgs/Twist` or `TwistStamped` (`world.bod
 
 Safety comes first, since these may be real robots:
 - a command leaves saturated to the scenario's `limits`;
-- `stop_all` (every end of a run) sends every robot a zero velocity at once and again
+- `stop` (every end of a run) sends every robot a zero velocity at once and again
   `STOP_REPEAT_S` later;
 - an odometry that is not finite, lies outside its frame (`ODOMETRY_BOUND_M`) or holds no
   rotation is rejected and counted, never used; so is one in another frame than the
@@ -77,7 +77,7 @@ class Ros2Bodies:
         for one (it puts a marker in the world's inbox)."""
         from geometry_msgs.msg import Twist, TwistStamped
         from nav_msgs.msg import Odometry
-        self.s = s
+        self.scenario = s
         self.spec = ros2_of(s)
         self.robots = [self.spec.robot(rid) for rid in s.robot_ids]
         self.dt = s.dt
@@ -105,7 +105,7 @@ class Ros2Bodies:
         """When the newest odometry of each robot counted silent had come: it is back only
         with a newer one."""
         self.sent_early: list[tuple[int, tuple[float, float]] | None] = [None] * n
-        """Each robot's command `send_now` published last, with its step."""
+        """Each robot's command `apply(..., robots=...)` sent ahead last, with its step."""
         self.ros = Ros2Node(node_name("fleet_world", run), self.spec.domain_id)
         profile = qos(self.spec)
         self.lockstep = lockstep
@@ -176,7 +176,7 @@ class Ros2Bodies:
 
     # --- the world's side ---------------------------------------------------------------------
 
-    def readings(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+    def _readings(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
         """`ros2.sensing: scan`: each robot's newest scan reading; one older than
         `odometry_max_age` (or none yet) senses nothing (counted as `scan_stale`). In lockstep
         the step has waited for each robot's scan of that step: wall time means nothing."""
@@ -184,7 +184,7 @@ class Ros2Bodies:
             return None
         return self.scan.readings(self.lockstep, self.max_age)
 
-    def unheard(self) -> list[str]:
+    def _unheard(self) -> list[str]:
         """What keeps the run from starting: odometry topics nothing has come on yet, and
         command topics nobody subscribes to yet (a robot that would not hear its commands;
         before discovery has matched them, the first commands would be lost)."""
@@ -200,7 +200,7 @@ class Ros2Bodies:
                 if publisher.get_subscription_count() == 0]
         return silent + deaf
 
-    def silence(self, i: int) -> str:
+    def _silence(self, i: int) -> str:
         robot = self.robots[i]
         with self.lock:
             if i in self.trust.untrusted:
@@ -252,6 +252,8 @@ class Ros2Bodies:
             if fresh:
                 measured.newest_at = float(self.heard_at[fresh].max())
         self.stale += len(measured.stale)
+        measured.why = {i: self._silence(i) for i in measured.silent}
+        measured.readings = self._readings()
         return measured
 
     def _heard_again(self, i: int, now: float, scans: bool) -> bool:
@@ -292,8 +294,8 @@ class Ros2Bodies:
         finally:
             self.waiting = False
 
-    def send_now(self, k: int, i: int, v: float, omega: float,
-                 limits: tuple[float, float]) -> None:
+    def _send_now(self, k: int, i: int, v: float, omega: float,
+                  limits: tuple[float, float]) -> None:
         """Robot i's command of step k published as it comes, not once every robot's has:
         a robot's command does not wait for the slowest robot's."""
         sent = self.sent_early[i]
@@ -306,12 +308,18 @@ class Ros2Bodies:
         self._count_latency([i])
 
     def apply(self, k: int, pose: np.ndarray, commands: np.ndarray,
-              limits: tuple[float, float], dt: float, applied: np.ndarray) -> None:
+              limits: tuple[float, float], dt: float, applied: np.ndarray | None,
+              robots: tuple[int, ...] | None = None) -> None:
+        if robots is not None:       # these robots' commands now, ahead of the step's
+            for i in robots:
+                self._send_now(k, i, float(commands[i, 0]), float(commands[i, 1]), limits)
+            return
+        assert applied is not None
         for i, (v, omega) in enumerate(commands.tolist()):
             applied[i] = saturate(v, omega, *limits)
         self.last = (k, applied.copy())
         self.stopped = False
-        # what `send_now` has sent of this step is not sent again (a command it sent that
+        # what `_send_now` has sent of this step is not sent again (a command it sent that
         # the step does not apply after all is corrected here)
         rest = [i for i in range(len(self.robots))
                 if self.sent_early[i] != (k, tuple(applied[i].tolist()))]
@@ -339,7 +347,13 @@ class Ros2Bodies:
             if robot.cmd_vel_type == "TwistStamped" else cdr.twist(v, omega))
         self.sent += 1
 
-    def stop_all(self) -> None:
+    def stop(self, close: bool = False) -> None:
+        """Zeros to every robot (`_stop_all`); `close`: then the node goes."""
+        self._stop_all()
+        if close:
+            self.ros.close()
+
+    def _stop_all(self) -> None:
         """A zero velocity to every robot, now and again `STOP_REPEAT_S` later (stamped with
         the step after the last, so a lockstep simulator takes it too). Once is enough: a
         second call with no command since does nothing."""
@@ -356,12 +370,11 @@ class Ros2Bodies:
             for publisher in self.publishers:
                 publisher.wait_for_all_acked(Duration(seconds=STOP_ACK_S))
 
-    def close(self) -> None:
-        self.ros.close()
-
-    def stats(self) -> dict[str, Any]:
+    def report(self) -> dict[str, Any]:
+        unheard = self._unheard()
         with self.lock:
-            return {"backend": self.name, "odometry_rejected": dict(self.rejected),
+            return {"name": self.name, "unheard": unheard, "backend": self.name,
+                    "odometry_rejected": dict(self.rejected),
                     **self.trust.stats(None if self.lockstep else self.dt),
                     "odometry_to_command_ms": percentiles_ms(self.latency_s),
                     "odometry_stale": self.stale, "commands_sent": self.sent,

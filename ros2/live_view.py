@@ -46,7 +46,7 @@ class FleetPublisher:
         from visualization_msgs.msg import MarkerArray
         from protocol.scenario.sections.ros2 import ros2_of
         from ros2.node import qos
-        self.s = s
+        self.scenario = s
         self.spec = ros2_of(s)
         self.node = node
         self.frame = self.spec.frame
@@ -95,7 +95,7 @@ class FleetPublisher:
         from ros2.frames import quaternion_of_yaw
         now = self.node.get_clock().now()
         stamp, seconds = now.to_msg(), now.seconds_nanoseconds()
-        for i, rid in enumerate(self.s.robot_ids):
+        for i, rid in enumerate(self.scenario.robot_ids):
             x, y, theta = pose[i].tolist()
             self.odometry[i].publish(cdr.odometry(
                 x, y, *quaternion_of_yaw(theta), *applied[i].tolist(), seconds, self.frame,
@@ -126,7 +126,7 @@ class FleetPublisher:
 
     def _markers(self, pose: np.ndarray, alpha: np.ndarray, stamp: Any) -> Any:
         from visualization_msgs.msg import Marker, MarkerArray
-        s = self.s
+        s = self.scenario
         markers: list[Any] = []
 
         def marker(ns: str, ident: int, kind: int, rgba: tuple[float, float, float, float]
@@ -213,13 +213,16 @@ class LiveView:
         self.period = 1.0 / rate_hz
         self.due = 0.0
 
-    def step(self, k: int, pose: np.ndarray, recorder: Any) -> None:
+    def step(self, done: Any) -> None:
+        """A sink of the world (`world.sinks.StepDone`: `k`, `pose`, `trajectory`), at most
+        `rate_hz` times a second."""
         now = time.monotonic()
         if now < self.due:
             return
         self.due = now + self.period
-        self.publisher.publish(pose, recorder.alpha[k], recorder.cmd_applied[k],
-                               recorder.reference[:k + 1])
+        k, rows = done.k, done.trajectory
+        self.publisher.publish(done.pose, rows.alpha[k], rows.cmd_applied[k],
+                               rows.reference[:k + 1])
 
     def close(self) -> None:
         self.ros.close()

@@ -29,7 +29,7 @@ class Scans:
         from rclpy.qos import qos_profile_sensor_data
         from sensor_msgs.msg import LaserScan
         n = len(topics)
-        self.s, self.spec, self.lock, self.heard = s, spec, lock, heard
+        self.scenario, self.spec, self.lock, self.heard = s, spec, lock, heard
         self.topics = topics
         self.scanned: list[tuple[tuple[float, float], float, bool] | None] = [None] * n
         self.at = np.full(n, -math.inf)
@@ -45,16 +45,16 @@ class Scans:
 
     def _scan(self, i: int, msg: Any) -> None:
         from model.sensing import scan_nearest
-        sigma = self.spec.scan_sigma or self.s.robot_security_distance
+        sigma = self.spec.scan_sigma or self.scenario.robot_security_distance
         offset, sigma, valid, _ = scan_nearest(
             np.asarray(msg.ranges, dtype=float), msg.angle_min, msg.angle_increment,
-            msg.range_min, msg.range_max, self.s.control_point_distance, sigma,
+            msg.range_min, msg.range_max, self.scenario.control_point_distance, sigma,
             self.spec.scan_offset)
         stamp = msg.header.stamp
         with self.lock:
             self.scanned[i] = (offset, sigma, valid)
             self.at[i] = time.monotonic()
-            self.step[i] = step_of_stamp(stamp.sec, stamp.nanosec, self.s.dt)
+            self.step[i] = step_of_stamp(stamp.sec, stamp.nanosec, self.scenario.dt)
             self.count += 1
         self.heard()
 

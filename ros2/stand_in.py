@@ -140,7 +140,7 @@ class Ros2Sim:
         from nav_msgs.msg import Odometry
         from protocol.scenario.sections.ros2 import ros2_of
         from ros2.node import Ros2Node, node_name, qos
-        self.s = s
+        self.scenario = s
         self.spec = ros2_of(s)
         self.robots = [self.spec.robot(rid) for rid in s.robot_ids]
         self.lockstep = lockstep
@@ -206,7 +206,7 @@ class Ros2Sim:
             if self.lockstep:
                 if stamp is None:
                     return
-                step = step_of_stamp(*stamp, self.s.dt)
+                step = step_of_stamp(*stamp, self.scenario.dt)
                 if step != self.k or self.command_step[i] == step:
                     return                       # another step's, or a step's again
                 self.command_step[i] = step
@@ -245,7 +245,7 @@ class Ros2Sim:
         from ros2 import cdr
         from ros2.frames import quaternion_of_yaw, stamp_of_step, to_odometry_frame
         from ros2.node import BASE_FRAME
-        stamp = (stamp_of_step(stamp_step, self.s.dt) if stamp_step is not None else
+        stamp = (stamp_of_step(stamp_step, self.scenario.dt) if stamp_step is not None else
                  self.ros.node.get_clock().now().seconds_nanoseconds())
         for i, (pose, (v, omega)) in enumerate(zip(self.pose.tolist(), self.applied.tolist())):
             x, y, theta = to_odometry_frame(self.robots[i].odom_origin, *pose)
@@ -267,17 +267,17 @@ class Ros2Sim:
         from sensor_msgs.msg import LaserScan
         from model import compiled
         from model.sensing import body_scan
-        se = self.s.sensing
-        ranges = body_scan(self.field, self.pose, self.s.robot_radius, se.beams, se.max_range,
+        se = self.scenario.sensing
+        ranges = body_scan(self.field, self.pose, self.scenario.robot_radius, se.beams, se.max_range,
                            compiled.beam_hits)
-        for i, rid in enumerate(self.s.robot_ids):
+        for i, rid in enumerate(self.scenario.robot_ids):
             if self._silenced(i, self.scan_silence):
                 continue
             msg = LaserScan()
             msg.header.stamp, msg.header.frame_id = stamp, f"{rid}/base_scan"
             msg.angle_min, msg.angle_increment = 0.0, 2 * math.pi / se.beams
             msg.angle_max = msg.angle_increment * (se.beams - 1)
-            msg.scan_time, msg.range_min, msg.range_max = self.s.dt, 0.0, se.max_range
+            msg.scan_time, msg.range_min, msg.range_max = self.scenario.dt, 0.0, se.max_range
             msg.ranges = ranges[i].tolist()
             self.scans[i].publish(msg)
 
@@ -288,13 +288,13 @@ class Ros2Sim:
         nothing moves)."""
         from model import compiled
         if warm_up:
-            compiled.move_all(self.pose.copy(), commands, *self.limits, self.s.dt,
+            compiled.move_all(self.pose.copy(), commands, *self.limits, self.scenario.dt,
                               np.empty_like(commands))
             return
         commands = commands.copy()      # a base that saturates lower (`--cap-speed`)
         commands[:, 0] = np.clip(commands[:, 0], -self.cap, self.cap)
         compiled.move_all(self.pose, commands, *self.limits,
-                          self.s.dt if over is None else over, self.applied)
+                          self.scenario.dt if over is None else over, self.applied)
 
     def step_lockstep(self, stopping: threading.Event) -> bool:
         """Publish step k's odometry, wait for every command stamped k, move. False: stopped."""
@@ -327,7 +327,7 @@ class Ros2Sim:
             commands = self.command.copy()
             quiet = now - self.command_at > command_timeout
         commands[quiet] = 0.0
-        elapsed = self.s.dt if self.moved_at is None else now - self.moved_at
+        elapsed = self.scenario.dt if self.moved_at is None else now - self.moved_at
         self.moved_at = now
         self.move(commands, over=min(elapsed, command_timeout))
         self.k += 1

@@ -9,7 +9,7 @@ the poses, sense, collect the commands, apply them. `Bodies` is the part that di
   each robot's newest odometry (in lockstep: the odometry stamped k), and applying a command
   is publishing it as the robot's velocity command.
 
-The world keeps its pose array, its recorder and its clocks; a backend only fills the pose in
+The world keeps its pose array, its trajectory and its clocks; a backend only fills the pose in
 and takes the saturated commands out.
 """
 
@@ -25,79 +25,50 @@ from model.bodies import Measured
 
 
 class Bodies(Protocol):
-    name: str
-
-    def unheard(self) -> list[str]:
-        """Before the start: where the bodies not heard from yet should speak (the run starts
-        once none is left)."""
-        ...
-
-    def silence(self, i: int) -> str:
-        """Why robot i's body counts as lost (`Measured.silent`)."""
-        ...
-
-    def readings(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
-        """The bodies' own obstacle readings (offset_robot [N,2], inside, sigma, valid [N]),
-        or None: the world senses the scenario's obstacles at the poses."""
-        ...
+    """Four things a world asks of whoever moves the robots."""
 
     def measure(self, k: int, pose: np.ndarray, lockstep: bool, live: Callable[[int], bool],
                 idle: Callable[[], None]) -> Measured:
-        """Step k's pose of every live body into `pose` [N,3]; in lockstep, waits (calling
-        `idle()`) until each has one for step k."""
+        """Step k's pose of every live body into `pose` [N,3] (in lockstep waiting, calling
+        `idle()`, until each has one for step k), with the robots whose bodies went silent
+        and why, and the bodies' own obstacle readings if they have them."""
         ...
 
     def apply(self, k: int, pose: np.ndarray, commands: np.ndarray,
-              limits: tuple[float, float], dt: float, applied: np.ndarray) -> None:
-        """Saturate `commands` [N,2] of step k into `applied` and carry them out."""
+              limits: tuple[float, float], dt: float, applied: np.ndarray | None,
+              robots: tuple[int, ...] | None = None) -> None:
+        """Saturate step k's `commands` [N,2] into `applied` and carry them out. With `robots`,
+        only theirs, ahead of the step's own `apply` (which then leaves them out): for bodies
+        that move by themselves; the world's own move at the step's `apply` only."""
         ...
 
-    def send_now(self, k: int, i: int, v: float, omega: float,
-                 limits: tuple[float, float]) -> None:
-        """Robot i's command of step k, ahead of `apply` (which then leaves it out): for
-        bodies that move by themselves; the world's own bodies move at `apply` only."""
+    def stop(self, close: bool = False) -> None:
+        """Every body told to stand still (the end of a run, whatever ended it); `close`:
+        and let go of what reaches them."""
         ...
 
-    def stop_all(self) -> None:
-        """Every body told to stand still (the end of a run, whatever ended it)."""
+    def report(self) -> dict[str, Any]:
+        """`name`, `unheard` (before the start: where the bodies not heard from yet should
+        speak; the run starts once none is left) and the bodies' own counts."""
         ...
-
-    def close(self) -> None: ...
-
-    def stats(self) -> dict[str, Any]: ...
 
 
 class SimulatedBodies:
-    """The world's own unicycles (ground truth; the `fleet sim` kinematics)."""
-
-    name = "simulated"
-
-    def unheard(self) -> list[str]:
-        return []
-
-    def silence(self, i: int) -> str:
-        raise AssertionError("a simulated body is never silent")
-
-    def readings(self) -> None:
-        return None
+    """The world's own unicycles (ground truth; the `fleet sim` kinematics): the pose of step k
+    is the one they were moved to, so `measure` has nothing to do."""
 
     def measure(self, k: int, pose: np.ndarray, lockstep: bool, live: Callable[[int], bool],
                 idle: Callable[[], None]) -> Measured:
         return Measured()
 
     def apply(self, k: int, pose: np.ndarray, commands: np.ndarray,
-              limits: tuple[float, float], dt: float, applied: np.ndarray) -> None:
-        compiled.move_all(pose, commands, *limits, dt, applied)
+              limits: tuple[float, float], dt: float, applied: np.ndarray | None,
+              robots: tuple[int, ...] | None = None) -> None:
+        if robots is None:
+            compiled.move_all(pose, commands, *limits, dt, applied)
 
-    def send_now(self, k: int, i: int, v: float, omega: float,
-                 limits: tuple[float, float]) -> None:
-        pass
+    def stop(self, close: bool = False) -> None:
+        """Simulated bodies stop with the world."""
 
-    def stop_all(self) -> None:
-        pass
-
-    def close(self) -> None:
-        pass
-
-    def stats(self) -> dict[str, Any]:
-        return {}
+    def report(self) -> dict[str, Any]:
+        return {"name": "simulated", "unheard": []}

@@ -50,7 +50,7 @@ from world.bodies import Bodies, SimulatedBodies
 from world.clock import LockstepWorldClock, RealtimeWorldClock, RunAborted
 from world.inbox import WorldInbox
 from world.process_faults import ProcessFaults
-from world.sinks import FrameSink, JournalSink, LiveViewSink, ProgressSink, Sink, StepDone
+from world.sinks import FrameSink, JournalSink, ProgressSink, Sink, StepDone
 from world.tick_phase import TickPhase
 from world.reports import Reports, age_percentiles_ms
 
@@ -121,7 +121,7 @@ class World:
         self.sinks: list[Sink] = [
             *([JournalSink(journal)] if journal is not None else []),
             *([FrameSink(self.reports)] if frames else []),
-            *([LiveViewSink(live_view)] if live_view is not None else []),
+            *([live_view] if live_view is not None else []),
             ProgressSink(self.reports)]
         """What each step feeds once it is done (`world.sinks`), in this order."""
         self.inbox = WorldInbox(s, run, transport, stage, self.faults, clock.rejoins_on_ready,
@@ -180,7 +180,9 @@ class World:
         its arrival and what the step applies (no network faults: the delivered command is the
         one that came; a live robot: not the loss policy's); `integrate` sends the rest."""
         if not self.faulty and not self.members.is_lost(i):
-            self.bodies.send_now(k, i, c.v, c.omega, self.limits)
+            row = self.trajectory.cmd[k]        # `record` writes the same command later
+            row[i, 0], row[i, 1] = c.v, c.omega
+            self.bodies.apply(k, self.pose, row, self.limits, self.scenario.dt, None, (i,))
 
     def publish_round(self, k: int, round_: int) -> None:
         self.round_pub.put(Round(keys.WORLD, self.round_pub.next_seq(), self.transport.now(), k, round_))
@@ -288,7 +290,7 @@ class World:
             scan = sensing.scenario_scan(self.scenario, self.field, alpha.copy(), self.pose, self.rng,
                                          compiled.beam_hits)
             offset, inside, sigma, valid = scan.offset_robot, scan.inside, scan.sigma, scan.valid
-        if (own := self.bodies.readings()) is not None:     # the robots' own scans
+        if (own := self.measured.readings) is not None:     # the robots' own scans
             offset, inside, sigma, valid = own
         self.trajectory.pose[k] = self.pose
         self.trajectory.alpha_v[k] = alpha - self.z
@@ -353,15 +355,23 @@ def world_stats(world: World) -> dict[str, Any]:
             "commands_corrupted": world.stage.counts["corrupted"], "events": world.faults.events,
             "faults_on_received": world.stage.stats(),
             "command_age_ms": age_percentiles_ms(world.inbox.command_ages),
-            **({"bodies": world.bodies.stats()} if world.bodies.name != "simulated" else {}),
+            **({"bodies": bodies} if (bodies := _bodies_stats(world.bodies)) else {}),
             **world.transport.counters()}
+
+
+def _bodies_stats(bodies: Bodies) -> dict[str, Any]:
+    """The bodies' own counts for stats.json (none for the world's own)."""
+    report = bodies.report()
+    if report["name"] == "simulated":
+        return {}
+    return {key: value for key, value in report.items() if key not in ("name", "unheard")}
 
 
 def lose_silent(world: World, silent: set[int]) -> None:
     """Robots whose bodies have gone silent: the run aborts or goes on without them, as
     `on_robot_loss` says."""
     for i in sorted(silent):
-        why = world.bodies.silence(i)
+        why = world.measured.why[i]
         if world.scenario.on_robot_loss.action == "abort":
             raise RunAborted(f"{world.ids[i]} was lost: {why}")
         print(f"world: {world.ids[i]}: {why}", flush=True)
@@ -388,7 +398,7 @@ def wait_until_started(world: World, timeout: float) -> None:
     while not world.control.started:
         if world.control.stop_requested:
             raise RunAborted("stop requested before the start")
-        unheard = world.bodies.unheard()
+        unheard = world.bodies.report()["unheard"]
         if not ready_declared and time.monotonic() > deadline:    # ready: held is fine
             missing = sorted(set(world.ids) - world.alive)
             silent = f"; {', '.join(unheard)}" if unheard else ""
@@ -458,8 +468,7 @@ def main_world(s: Scenario, run: str, transport: Transport, out: Path, realtime:
         return _run_world(world, s, out, realtime, start_timeout)
     finally:
         with deferred_interrupts():
-            bodies.stop_all()
-        bodies.close()
+            bodies.stop(close=True)
         if live_view is not None:
             live_view.close()
 
@@ -481,7 +490,7 @@ def _run_world(world: World, s: Scenario, out: Path, realtime: bool, start_timeo
         status, detail, code, raised = "error", f"{type(err).__name__}: {err}", 1, err
     try:
         with deferred_interrupts():
-            world.bodies.stop_all()     # real robots stand still before anything else is done
+            world.bodies.stop()     # real robots stand still before anything else is done
             world.journal.append(world.trajectory)      # the last steps too, should the save fail
             problem = save_trajectory(out, world.trajectory.arrays())
             if problem is not None and world.journal.could_make_room_for(world.trajectory):

@@ -2,14 +2,14 @@
 
 After each step the world hands every sink the same `StepDone` (`World.loop`): the journal
 appends the steps done to its file now and then, the dashboard's frames go out (never holding
-the run back), the ROS 2 live view publishes (`--ros2-publish`), and the orchestrator hears the
-progress. None of them changes the run; which are there is decided once, when the world is made.
+the run back), the ROS 2 live view publishes (`--ros2-publish`: `ros2.live_view.LiveView` is a
+sink as it is), and the orchestrator hears the progress. None of them changes the run; which are there is decided once, when the world is made.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Protocol
 
 import numpy as np
 
@@ -65,11 +65,3 @@ class ProgressSink:
         self.reports.progress(done.k + 1)
 
 
-class LiveViewSink:
-    """The ROS 2 live view (`--ros2-publish`): poses, control points, graph, reference."""
-
-    def __init__(self, view: Any) -> None:
-        self.view = view
-
-    def step(self, done: StepDone) -> None:
-        self.view.step(done.k, done.pose, done.trajectory)
