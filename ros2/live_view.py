@@ -60,7 +60,7 @@ class FleetPublisher:
         self.path = create(Path, f"{PREFIX}/reference", profile)
         self.markers = create(MarkerArray, f"{PREFIX}/markers", profile)
         self.edges = [(s.index_of(e.a), s.index_of(e.b)) for e in s.edges]
-        self.z = np.array([r.z for r in s.robots], dtype=float)
+        self.offsets = np.array([r.z for r in s.robots], dtype=float)
 
     def matched(self) -> int:
         """How many of its publishers have a subscriber."""
@@ -101,7 +101,7 @@ class FleetPublisher:
                 x, y, *quaternion_of_yaw(theta), *applied[i].tolist(), seconds, self.frame,
                 f"{rid}/base_footprint"))
             for publisher, point in ((self.control_point[i], alpha[i]),
-                                     (self.virtual_agent[i], alpha[i] - self.z[i])):
+                                     (self.virtual_agent[i], alpha[i] - self.offsets[i])):
                 p = PointStamped()
                 p.header.stamp, p.header.frame_id = stamp, self.frame
                 p.point.x, p.point.y = float(point[0]), float(point[1])

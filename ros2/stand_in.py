@@ -151,7 +151,7 @@ class Ros2Sim:
         self.applied = np.zeros((n, 2))
         self.command_step = np.full(n, -1, dtype=np.int64)   # lockstep: the stamp taken
         self.command_at = np.full(n, -math.inf)                # when the newest came
-        self.k = 0
+        self.step = 0
         self.silence = silence or {}
         self.scan_silence = scan_silence or {}
         self.odometry_every = 1
@@ -207,13 +207,13 @@ class Ros2Sim:
                 if stamp is None:
                     return
                 step = step_of_stamp(*stamp, self.scenario.dt)
-                if step != self.k or self.command_step[i] == step:
+                if step != self.step or self.command_step[i] == step:
                     return                       # another step's, or a step's again
                 self.command_step[i] = step
             self.command[i] = (v, omega)
             self.command_at[i] = time.monotonic()
             if self.moved_from is None:
-                self.moved_from = self.k
+                self.moved_from = self.step
             self.lock.notify_all()
 
     def _from_fleet(self, i: int, gid: bytes) -> bool:
@@ -240,7 +240,7 @@ class Ros2Sim:
     def publish(self, stamp_step: int | None) -> None:
         """Every body's odometry: stamped `stamp_step` dt, or with the node's clock (realtime,
         every `odometry_every`-th period)."""
-        if stamp_step is None and self.k % self.odometry_every:
+        if stamp_step is None and self.step % self.odometry_every:
             return
         from ros2 import cdr
         from ros2.frames import quaternion_of_yaw, stamp_of_step, to_odometry_frame
@@ -260,7 +260,7 @@ class Ros2Sim:
     def _silenced(self, i: int, silences: dict[int, tuple[int, int | None]]) -> bool:
         """Whether robot i is silent now by `silences` (`--silence`, `--silence-scan`)."""
         return self.moved_from is not None and i in silences and \
-            silent(self.k - self.moved_from, *silences[i])
+            silent(self.step - self.moved_from, *silences[i])
 
     def publish_scans(self, stamp: Any) -> None:
         """Every robot's scan from its body's centre (`model.sensing.body_scan`)."""
@@ -298,22 +298,22 @@ class Ros2Sim:
 
     def step_lockstep(self, stopping: threading.Event) -> bool:
         """Publish step k's odometry, wait for every command stamped k, move. False: stopped."""
-        self.publish(self.k)
+        self.publish(self.step)
         resent = time.monotonic()
         with self.lock:
-            while not (self.command_step >= self.k).all():
+            while not (self.command_step >= self.step).all():
                 if stopping.is_set():
                     return False
                 self.lock.wait(timeout=0.05)
                 if time.monotonic() - resent > RESEND_S:
                     self.lock.release()
                     try:
-                        self.publish(self.k)
+                        self.publish(self.step)
                     finally:
                         self.lock.acquire()
                     resent = time.monotonic()
             commands = self.command.copy()
-            self.k += 1
+            self.step += 1
         self.move(commands)
         return True
 
@@ -330,7 +330,7 @@ class Ros2Sim:
         elapsed = self.scenario.dt if self.moved_at is None else now - self.moved_at
         self.moved_at = now
         self.move(commands, over=min(elapsed, command_timeout))
-        self.k += 1
+        self.step += 1
         self.publish(None)
 
     def close(self) -> None:

@@ -87,11 +87,11 @@ class World:
         self.transport = transport
         self.clock = clock
         self.ids = s.robot_ids
-        self.n = len(self.ids)
+        self.robot_count = len(self.ids)
         self.index = {rid: i for i, rid in enumerate(self.ids)}
         self.leader = self.index[s.leader]
         self.arrays = ScenarioArrays.of(s)
-        self.z = self.arrays.z
+        self.offsets = self.arrays.z
         self.field = self.arrays.field
         self.field_arrays = self.field.arrays()
         self.rng = np.random.default_rng(s.sensing.seed)
@@ -164,7 +164,7 @@ class World:
         """Load the compiled kernels now, not on the first tick of a realtime run (compile
         them on the first run of an install: `fleet run` says so beforehand)."""
         with compiled.compiling_notice(WORLD_KERNEL_SOURCES):
-            n = self.n
+            n = self.robot_count
             compiled.sense_all(self.pose, self.scenario.control_point_distance,
                                self.scenario.robot_security_distance, self.field_arrays,
                                np.empty((n, 2)), (np.empty((n, 2)), np.empty(n, dtype=bool),
@@ -277,7 +277,7 @@ class World:
 
     def sense(self, k: int) -> None:
         """Control points, ground-truth clearance and every robot's sensing at step k."""
-        n = self.n
+        n = self.robot_count
         alpha = self.trajectory.alpha[k]
         offset = np.empty((n, 2))
         inside = np.empty(n, dtype=bool)
@@ -293,7 +293,7 @@ class World:
         if (own := self.measured.readings) is not None:     # the robots' own scans
             offset, inside, sigma, valid = own
         self.trajectory.pose[k] = self.pose
-        self.trajectory.alpha_v[k] = alpha - self.z
+        self.trajectory.alpha_v[k] = alpha - self.offsets
         now = self.transport.now()
         lost = self.members.since
         out = self.lost_ids()
@@ -333,7 +333,7 @@ class World:
         """Apply and record each robot's command of step k (delivered or the loss policy's,
         saturated) and move its body over dt."""
         if self.faulty or self.members.since:
-            commands = np.array([self.applied_command(k, i) for i in range(self.n)])
+            commands = np.array([self.applied_command(k, i) for i in range(self.robot_count)])
         else:                           # every command as delivered at this step
             commands = self.trajectory.cmd[k]
         self.bodies.apply(k, self.pose, commands, self.limits, self.scenario.dt,

@@ -186,8 +186,8 @@ def trajectories_figure(s: Scenario, arrays: Arrays) -> Figure:
     dv = Derived(s)
     pose, alpha_v, reference = arrays["pose"], arrays["alpha_v"], arrays["reference"]
     alpha = dv.alpha(pose)
-    colours = _colours(dv.n)
-    many = dv.n > FIGURE_ROBOTS
+    colours = _colours(dv.robot_count)
+    many = dv.robot_count > FIGURE_ROBOTS
     fig = _new_figure(13.0, 5.6)
     axes = fig.subplots(1, 2)
     paths = None
@@ -226,7 +226,7 @@ def trajectories_figure(s: Scenario, arrays: Arrays) -> Figure:
     if many and paths is not None:
         bar = fig.colorbar(paths, ax=list(axes), location="bottom", shrink=0.5, aspect=50,
                            pad=0.12)
-        bar.set_label(f"robot index (1 to {dv.n}; {dv.ids[0]} ... {dv.ids[-1]})", fontsize=8)
+        bar.set_label(f"robot index (1 to {dv.robot_count}; {dv.ids[0]} ... {dv.ids[-1]})", fontsize=8)
     return fig
 
 
@@ -339,9 +339,9 @@ def _per_robot(s: Scenario, t: np.ndarray, panels: list[tuple[np.ndarray, str]],
     its median and the `named` robots); one legend on the right for every panel: the robots,
     the fault windows, and what `decorate(panel, ax)` drew."""
     dv = Derived(s)
-    colours = _colours(dv.n)
+    colours = _colours(dv.robot_count)
     spans = fault_spans(s)
-    many = dv.n > FIGURE_ROBOTS
+    many = dv.robot_count > FIGURE_ROBOTS
     fig = _new_figure(10.0, 0.6 + 2.6 * len(panels))
     axes = fig.subplots(len(panels), 1, sharex=True, squeeze=False)[:, 0]
     extra: dict[str, object] = {}
@@ -360,7 +360,7 @@ def _per_robot(s: Scenario, t: np.ndarray, panels: list[tuple[np.ndarray, str]],
     fig.suptitle(f"{s.name}: {title}", fontsize=10)
     handles, labels = axes[0].get_legend_handles_labels()
     robot_labels = ({f"{dv.ids[i]} ({role})" for i, role in (named or {}).items()}
-                    | {"median", f"min to max over {dv.n} robots"}) if many else set(dv.ids)
+                    | {"median", f"min to max over {dv.robot_count} robots"}) if many else set(dv.ids)
     robots = [(h, lab) for h, lab in zip(handles, labels) if lab in robot_labels]
     span_handles, span_labels = _span_handles(spans)
     height = fig.get_figheight()
@@ -470,18 +470,18 @@ def transition_figure(s: Scenario, arrays: Arrays) -> Figure:
     pulse, up and down."""
     t, h = arrays["t"], arrays["h"]
     dv = Derived(s)
-    colours = _colours(dv.n)
+    colours = _colours(dv.robot_count)
     zooms = activations(t, h)
     fig = _new_figure(10.0, 6.2 if zooms else 3.4)
     grid = fig.add_gridspec(2 if zooms else 1, max(1, len(zooms)), height_ratios=(
         [1.3, 1.0] if zooms else [1.0]))
     whole = fig.add_subplot(grid[0, :])
     _shade(whole, fault_spans(s))
-    active = [i for i in range(dv.n) if np.any(h[:, i] > 0.0)]
+    active = [i for i in range(dv.robot_count) if np.any(h[:, i] > 0.0)]
     counted = None
     if len(active) > FIGURE_ROBOTS:       # a line per robot would be a wall: how many, how far
         whole.plot(*envelope(t, h.max(axis=1)), color="0.3", lw=1,
-                   label=f"largest $h$ over the {dv.n} robots")
+                   label=f"largest $h$ over the {dv.robot_count} robots")
         counted = whole.twinx()
         counted.plot(*envelope(t, (h > 0.0).sum(axis=1).astype(float)), color="tab:orange",
                      lw=0.8, label="robots avoiding ($h > 0$)")
@@ -507,7 +507,7 @@ def transition_figure(s: Scenario, arrays: Arrays) -> Figure:
     never = [rid for i, rid in enumerate(dv.ids) if i not in active]
     if never:
         handles.append(Line2D([], [], ls="none"))
-        labels.append(f"never avoided: {len(never)} of {dv.n} robots" if dv.n > FIGURE_ROBOTS
+        labels.append(f"never avoided: {len(never)} of {dv.robot_count} robots" if dv.robot_count > FIGURE_ROBOTS
                       else "never avoided: " + ", ".join(never[:6])
                       + (" ..." if len(never) > 6 else ""))
     fig.suptitle(f"{s.name}: transition $h$ (0: formation only, 1: obstacle avoidance)"
@@ -607,7 +607,7 @@ def clearance_figure(s: Scenario, arrays: Arrays) -> Figure:
     (below)."""
     t, pose = arrays["t"], np.asarray(arrays["pose"], dtype=float)
     dv = Derived(s)
-    n = dv.n
+    n = dv.robot_count
     spans = fault_spans(s)
     fig = _new_figure(10.0, 0.6 + 2.6 * (2 if s.obstacles else 1))
     axes = list(fig.subplots(2 if s.obstacles else 1, 1, sharex=True, squeeze=False)[:, 0])

@@ -136,7 +136,7 @@ class FrameLogger:
     def log_events(self, f: Frame) -> None:
         """Text events: robots lost and back (from the frame), faults starting and stopping
         (from the scenario's timeline), when the run passes them."""
-        live = f.live if f.live is not None and len(f.live) == self.derived.n else None
+        live = f.live if f.live is not None and len(f.live) == self.derived.robot_count else None
         if live is not None:
             before = self.was_live if self.was_live is not None else np.ones_like(live)
             for i in np.nonzero(before != live)[0]:
@@ -166,7 +166,7 @@ class FrameLogger:
             values = {"consensus_x": consensus[:, 0], "consensus_y": consensus[:, 1],
                       "v": f.cmd[:, 0], "omega": f.cmd[:, 1], "h": f.h,
                       "clearance": f.clearance}
-            if f.command_rate_hz is not None and len(f.command_rate_hz) == dv.n:
+            if f.command_rate_hz is not None and len(f.command_rate_hz) == dv.robot_count:
                 values["command_rate"] = f.command_rate_hz
             for q, series in values.items():
                 for i, rid in enumerate(dv.ids):
@@ -245,7 +245,7 @@ def _log_series(rec: rr.RecordingStream, s: Scenario, dv: Derived, plan: Recordi
         for name, y in drawn.items():
             rec.send_columns(f"plots/{q}/{name}", indexes=times,
                              columns=rr.Scalars.columns(scalars=y))
-    for i in (range(dv.n) if plan.per_robot_series else named):
+    for i in (range(dv.robot_count) if plan.per_robot_series else named):
         for q in values:
             rec.log(f"plots/{q}/{dv.ids[i]}", rr.SeriesLines(colors=colours[i],
                                                            names=dv.ids[i]), static=True)
@@ -304,7 +304,7 @@ def _send_scenes(rec: rr.RecordingStream, dv: Derived, plan: RecordingPlan, t: n
     """The scene layers of `_log_geometry` every `plan.scene_every` steps, one `send_columns`
     per entity: per-instance components are partitioned by robot (edge, obstacle), constants
     are one value per row (Rerun broadcasts a single value over the row's instances)."""
-    s, n = dv.scenario, dv.n
+    s, n = dv.scenario, dv.robot_count
     every = plan.scene_every
     ks = np.arange(0, len(t), every)
     rows = len(ks)
@@ -341,7 +341,7 @@ def _send_scenes(rec: rr.RecordingStream, dv: Derived, plan: RecordingPlan, t: n
         *rr.Points2D.columns(positions=alpha_v[ks].reshape(-1, 2),
                              colors=virtual_rgb).partition(by_robot),
         *rr.Points2D.columns(radii=one(0.04))])
-    formation = alpha_v[ks].mean(axis=1, keepdims=True) + dv.z
+    formation = alpha_v[ks].mean(axis=1, keepdims=True) + dv.offsets
     rec.send_columns("world/map/formation", indexes=times, columns=[
         *rr.Points2D.columns(positions=formation.reshape(-1, 2)).partition(by_robot),
         *rr.Points2D.columns(radii=one(0.03), colors=np.tile(FORMATION_RGB, (rows, 1)))])

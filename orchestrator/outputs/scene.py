@@ -75,13 +75,13 @@ class Derived:
     def __init__(self, s: Scenario) -> None:
         self.scenario = s
         self.ids = s.robot_ids
-        self.n = len(self.ids)
+        self.robot_count = len(self.ids)
         self.leader = s.index_of(s.leader)
-        self.z = np.array([r.z for r in s.robots], dtype=float)
+        self.offsets = np.array([r.z for r in s.robots], dtype=float)
         self.edges = np.array([(s.index_of(e.a), s.index_of(e.b)) for e in s.edges],
                               dtype=int).reshape(-1, 2)
         self.weights = np.array([e.weight for e in s.edges], dtype=float)
-        self.colours = robot_colours(self.n)
+        self.colours = robot_colours(self.robot_count)
 
     def alpha(self, pose: np.ndarray) -> np.ndarray:
         return control_points(pose, self.scenario.control_point_distance)
@@ -98,7 +98,7 @@ class Derived:
     def security_active(self, alpha: np.ndarray) -> np.ndarray:
         """[...,K] whether some robot's control point is inside obstacle k's sigma."""
         from protocol.scenario.geometry import obstacle_distance
-        flat = alpha.reshape(-1, self.n, 2)
+        flat = alpha.reshape(-1, self.robot_count, 2)
         out = np.zeros((flat.shape[0], len(self.scenario.obstacles)), dtype=bool)
         for k, o in enumerate(self.scenario.obstacles):
             if isinstance(o, CircleObstacle):
@@ -216,7 +216,7 @@ def layers(dv: Derived, pose: np.ndarray, alpha_v: np.ndarray, reference: np.nda
     heading = np.stack([np.cos(pose[:, 2]), np.sin(pose[:, 2])], -1) * (2.0 * s.robot_radius)
     graph = (np.stack([alpha[dv.edges[:, 0]], alpha[dv.edges[:, 1]]], axis=1)
              if len(dv.edges) else np.zeros((0, 2, 2)))
-    return Layers(pose[:, :2], heading, alpha, alpha_v, alpha_v.mean(axis=0) + dv.z,
+    return Layers(pose[:, :2], heading, alpha, alpha_v, alpha_v.mean(axis=0) + dv.offsets,
                   np.asarray(reference), trail, graph,
                   [security_outline(o) for o in s.obstacles],
                   dv.security_active(alpha) if s.obstacles else np.zeros(0, dtype=bool),

@@ -86,7 +86,7 @@ def snapshot_figure(s: Scenario, arrays: dict[str, np.ndarray], k: int) -> Figur
     _discs(ax, "control_points", view.control_points, 0.025, rgb(view.colours) * 0.6,
            zorder=8)
     _discs(ax, "reference", view.reference[None], 0.06, rgb(REFERENCE_RGB), zorder=8)
-    if dv.n <= LABEL_ROBOTS:
+    if dv.robot_count <= LABEL_ROBOTS:
         names = rgb(label_rgb(view.colours))
         for i, (x, y) in enumerate(view.robots + label_offset(s)):
             ax.text(x, y, dv.ids[i], color=names[i], fontsize=8, ha="center", va="bottom",
@@ -119,7 +119,7 @@ def _draw_static(ax: Axes, s: Scenario, arrays: dict[str, np.ndarray], dv: Deriv
     ax.plot(reference[:, 0], reference[:, 1], color=rgb(REFERENCE_RGB), lw=1.0,
             gid="reference_path", zorder=1)
     pose = arrays["pose"]
-    every = max(1, len(pose) * dv.n // 300_000)      # a large fleet's paths, thinned
+    every = max(1, len(pose) * dv.robot_count // 300_000)      # a large fleet's paths, thinned
     ax.add_collection(LineCollection(list(pose[::every, :, :2].transpose(1, 0, 2)),
                                      colors=rgb(path_colours(dv.colours)), linewidths=0.6,
                                      gid="paths_full", zorder=1))

@@ -44,9 +44,9 @@ class ProgressLine:
         self.min_gap_s = min_gap_s
         self.stream = stream or sys.stderr
         self.tty = _terminal_columns(self.stream) > 0
-        self.n = self.initial = done
+        self.done = self.initial = done
         self.started = time.monotonic()
-        self.printed_n = done
+        self.printed_done = done
         self.printed_at = -float("inf")
         self.bar: Any = None
         if enabled and self.tty:
@@ -59,25 +59,25 @@ class ProgressLine:
         return f"{{n_fmt}}/{{total_fmt}} {self.unit}s [{{elapsed}}<{{remaining}}, {{rate_fmt}}]"
 
     def show(self, step: int) -> None:
-        if not self.enabled or step == self.n:
+        if not self.enabled or step == self.done:
             return
         if self.bar is not None:
-            self.bar.update(step - self.n)
-            self.n = step
+            self.bar.update(step - self.done)
+            self.done = step
             return
-        self.n = step
+        self.done = step
         now = time.monotonic()
-        quarter = step * 4 // self.steps > self.printed_n * 4 // self.steps
+        quarter = step * 4 // self.steps > self.printed_done * 4 // self.steps
         if (quarter or now - self.printed_at >= self.interval_s) and \
                 now - self.printed_at >= self.min_gap_s:
             self._plain(now)
 
     def _plain(self, now: float) -> None:
         from tqdm import tqdm
-        line = tqdm.format_meter(self.n, self.steps, now - self.started, unit=self.unit,
+        line = tqdm.format_meter(self.done, self.steps, now - self.started, unit=self.unit,
                                  initial=self.initial, bar_format="  " + self._counts())
         print(line, file=self.stream, flush=True)
-        self.printed_n, self.printed_at = self.n, now
+        self.printed_done, self.printed_at = self.done, now
 
     def note(self, text: str, always: bool = False) -> None:
         """A line of its own, above the bar on a terminal (`always`: even when not shown)."""
@@ -96,5 +96,5 @@ class ProgressLine:
         if self.bar is not None:
             self.bar.close()
             self.bar = None
-        elif self.n != self.printed_n:
+        elif self.done != self.printed_done:
             self._plain(time.monotonic())
