@@ -83,7 +83,8 @@ def own_law(tmp_path, monkeypatch) -> str:
 @pytest.mark.parametrize("law", ["hard_switch", "own"])
 def test_the_lockstep_fleet_equals_fleet_sim_for_another_law(tmp_path, own_law, law) -> None:
     override = HARD_SWITCH if law == "hard_switch" else own_law
-    s = load_scenario(CONFIGS / "paper-4-agents.yaml", ["duration=60", override])  # avoids at 56 s
+    # the polygons case avoids from 1.75 s on (the paper's law and the hard switch alike)
+    s = load_scenario(CONFIGS / "paper-5-polygons.yaml", ["duration=6", override])
     reference = simulate(s)
     run_fleet(s, tmp_path / "run", show_progress=False)
     with np.load(tmp_path / "run" / "trajectory.npz") as fleet:
