@@ -6,15 +6,19 @@ collects their commands, saturates and integrates them, and records the trajecto
 `trajectory.npz` in the `fleet sim` format when the run ends, and a journal of the steps done
 meanwhile (`protocol.journal`) for a world that dies.
 
-One loop for both clocks (`World.loop`): process faults -> sensing out -> collect the commands
--> integrate -> frame; the clock (`world.clock`, lockstep or realtime) collects the commands and
-lands the process faults, through the narrow `WorldPort` this class offers it. Commands pass
-through the receiving stage (`faults.receiving_stage`), which returns a verdict on each.
+One loop for both clocks (`World.loop`): process faults -> measure -> sensing out -> collect
+the commands -> apply -> sinks; the clock (`world.clock`, lockstep or realtime) collects the
+commands and lands the process faults, on the world's parts (`WorldPort`); the bodies
+(`world.bodies`) measure and move; the sinks (`world.sinks`: journal, dashboard frames, ROS 2
+live view, progress) take each step once it is done. The model's step is shared with every
+engine: `model.compiled.sense_all` and `move_all`. Commands pass through the receiving stage
+(`faults.receiving_stage`), which returns a verdict on each.
 
 Process faults: the world asks the orchestrator's nemesis for each planned event (in lockstep it
 waits at that step until it has happened), keeps a lost robot's body under the loss policy
 (`protocol.rules.membership`), names it in every sensing's `lost` list, reports a disconnected
-graph and lets a restarted or thawed robot back on its ready token.
+graph and lets a restarted robot back on its ready token, a thawed one on the token of its new
+session (`keys.rejoined`).
 """
 
 from __future__ import annotations
@@ -241,8 +245,9 @@ class World:
     # --- one step -----------------------------------------------------------------------------
 
     def loop(self) -> None:
-        """process faults -> sensing out -> collect the commands -> integrate -> frame, for
-        every step; the clock says how commands are collected and process faults land."""
+        """process faults -> measure -> sensing out -> collect the commands -> apply ->
+        sinks, for every step; the clock says how commands are collected and process faults
+        land."""
         started = time.perf_counter()
         cpu_from = cpu_s()
         try:
