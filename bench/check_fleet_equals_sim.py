@@ -8,7 +8,7 @@ than the tolerance it names the first step and array where the two runs part.
 
 With `--world ros2` (root, iproute2 and the `[ros2]` extra), each whole case runs as
 `fleet run --world ros2 --lockstep` against `fleet ros2-sim --lockstep` inside a network
-namespace that has only loopback (as `bench/ros2.py`): every pose crosses ROS 2 as an odometry
+namespace that has only loopback (as `bench/ros2_realtime.py`): every pose crosses ROS 2 as an odometry
 and every command as a TwistStamped, and the arrays compared are those a ROS 2 run records
 (not `exact_rounds`, `live` or `clearance`, which its world computes as any world does).
 """

@@ -131,3 +131,13 @@ def test_the_orchestrator_is_sub_packages_with_a_few_modules_on_top() -> None:
 @pytest.mark.parametrize("package", PACKAGES)
 def test_every_package_says_what_it_is_for(package: str) -> None:
     assert ast.get_docstring(ast.parse((ROOT / package / "__init__.py").read_text()))
+
+
+def test_no_script_folder_module_hides_a_package() -> None:
+    """bench/ and tests/ put their own folder first on sys.path: a module there named like one
+    of the project's packages would be imported instead of it (bench/ros2.py hid the ros2/
+    package from every bench script that runs a fleet)."""
+    packages = {path.parent.name for path in ROOT.glob("*/__init__.py")}
+    for folder in ("bench", "tests"):
+        shadows = {p.stem for p in (ROOT / folder).glob("*.py")} & packages
+        assert not shadows, f"{folder}/ has modules named like packages: {sorted(shadows)}"

@@ -1,7 +1,7 @@
 """Robots over ROS 2 in realtime: the ROS 2 world against `fleet ros2-sim`, beside the same fleet
 with the simulated world, in one run of this script.
 
-    sudo python bench/ros2.py [--robots 4,10,25] [--seconds 20] [--dt 0.025]
+    sudo python bench/ros2_realtime.py [--robots 4,10,25] [--seconds 20] [--dt 0.025]
                               [--ticks odometry,clock]
 
 For each fleet size (a generated ring formation: `fleet generate ring`), realtime runs at
@@ -98,7 +98,7 @@ def main() -> int:
     if not set(ticks) <= {"odometry", "clock"}:
         raise SystemExit(f"--ticks: odometry and/or clock, got {args.ticks}")
     if os.geteuid() != 0:
-        raise SystemExit("bench/ros2.py makes a network namespace: run it as root")
+        raise SystemExit("bench/ros2_realtime.py makes a network namespace: run it as root")
     sizes = [int(n) for n in args.robots.split(",") if n.strip()]
     print(f"realtime at {1 / args.dt:g} Hz, {args.seconds:g} s a run, ring formations; "
           f"{os.cpu_count()} cores")
