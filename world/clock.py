@@ -39,8 +39,7 @@ class WorldPort(Protocol):
     """What a clock works with in its world process: the parts it reads and writes directly
     (the inbox, the trajectory being recorded, who is counted out, the session) and the five
     things only the world does (hold, land process faults, record a command, hand a command
-    to the bodies at once, publish a
-    round). Nothing here forwards to something else."""
+    to the bodies at once, publish a round). Nothing here forwards to something else."""
 
     scenario: Scenario
     ids: list[str]
