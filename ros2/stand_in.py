@@ -355,7 +355,7 @@ def serve(s: Any, options: StandInOptions) -> int:
     said = time.monotonic()
     try:
         due = time.monotonic()
-        while not stopping.is_set() and (options.steps is None or sim.k < options.steps):
+        while not stopping.is_set() and (options.steps is None or sim.step < options.steps):
             if options.lockstep:
                 if not sim.step_lockstep(stopping):
                     break
@@ -366,13 +366,13 @@ def serve(s: Any, options: StandInOptions) -> int:
                     due = time.monotonic()
                 sim.step_realtime(options.command_timeout)
             if not options.quiet and time.monotonic() - said >= 1.0:
-                print(f"fleet ros2-sim: step {sim.k}", flush=True)
+                print(f"fleet ros2-sim: step {sim.step}", flush=True)
                 said = time.monotonic()
     finally:
         sim.close()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-    print(f"fleet ros2-sim: stopped after {sim.k} steps", flush=True)
+    print(f"fleet ros2-sim: stopped after {sim.step} steps", flush=True)
     for where, count in sorted(sim.ignored.items()):
         print(f"fleet ros2-sim: ignored {count} commands on {where}", flush=True)
     return 0
