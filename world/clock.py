@@ -18,6 +18,7 @@ step reads top to bottom, and talks to its world through `WorldPort`:
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from typing import Any, Protocol
 
 from protocol.rules.exchange import settled
@@ -42,7 +43,7 @@ class WorldPort(Protocol):
     to the bodies at once, publish a round). Nothing here forwards to something else."""
 
     scenario: Scenario
-    ids: list[str]
+    ids: Sequence[str]
     index: dict[str, int]
     sensed_at: float | None
     """When the sensing of the current step went out (monotonic)."""

@@ -80,11 +80,11 @@ class WorldInbox:
 
     def confirmed(self, item: Any) -> Any:
         """`item`, or for a robot's alive or ready token reported gone during the run, the
-        change with `back`: whether Zenoh says the token is up all the same. Right after a thawed or
-        restarted robot opened its new session, the world was seen to get its new token and
-        then a drop of it while it stayed up (the robot was lost for nothing, and its
-        neighbours, told it was there, waited for it). Asked in the world's thread: the reply
-        comes through Zenoh's, which must not be held."""
+        change with `back`: whether Zenoh says the token is up all the same. A thawed robot's
+        old session comes back to life for a moment and drops its tokens when the robot
+        closes it, after its new session's are up: believed, that drop lost the robot for
+        nothing, and its neighbours, told it was back, waited for it. Asked in the world's
+        thread: the reply comes through Zenoh's, which must not be held."""
         if not isinstance(item, LivelinessChange) or item.alive or not (
                 "/alive/" in item.key or "/ready/" in item.key):
             return item

@@ -90,16 +90,11 @@ class World:
         self.run = run
         self.transport = transport
         self.clock = clock
-        self.ids = s.robot_ids
-        self.robot_count = len(self.ids)
-        self.index = {rid: i for i, rid in enumerate(self.ids)}
-        self.leader = self.index[s.leader]
         self.arrays = ScenarioArrays.of(s)
-        self.offsets = self.arrays.z
-        self.field = self.arrays.field
-        self.field_arrays = self.field.arrays()
+        """The scenario's robots, offsets, limits and obstacles (`model.arrays`)."""
+        self.ids, self.index = self.arrays.ids, self.arrays.index      # what the clocks read
+        self.field_arrays = self.arrays.field.arrays()
         self.rng = np.random.default_rng(s.sensing.seed)
-        self.limits = self.arrays.limits
         self.pose = self.arrays.start_pose.copy()
         self.trajectory = Trajectory.empty(self.arrays, s.steps)
         self.bodies: Bodies = bodies if bodies is not None else SimulatedBodies()
@@ -168,13 +163,14 @@ class World:
         """Load the compiled kernels now, not on the first tick of a realtime run (compile
         them on the first run of an install: `fleet run` says so beforehand)."""
         with compiled.compiling_notice(WORLD_KERNEL_SOURCES):
-            n = self.robot_count
+            n = self.arrays.n
             compiled.sense_all(self.pose, self.scenario.control_point_distance,
                                self.scenario.robot_security_distance, self.field_arrays,
                                np.empty((n, 2)), (np.empty((n, 2)), np.empty(n, dtype=bool),
                                                   np.empty(n), np.empty(n, dtype=bool),
                                                   np.empty(n)))
-            compiled.move_all(self.pose.copy(), np.zeros((n, 2)), *self.limits, self.scenario.dt,
+            compiled.move_all(self.pose.copy(), np.zeros((n, 2)), *self.arrays.limits,
+                              self.scenario.dt,
                               np.empty((n, 2)))
 
     # --- what only the world does, for its clock -------------------------------------------
@@ -186,10 +182,12 @@ class World:
         if not self.faulty and not self.members.is_lost(i):
             row = self.trajectory.cmd[k]        # `record` writes the same command later
             row[i, 0], row[i, 1] = c.v, c.omega
-            self.bodies.apply(k, self.pose, row, self.limits, self.scenario.dt, None, (i,))
+            self.bodies.apply(k, self.pose, row, self.arrays.limits, self.scenario.dt, None,
+                              (i,))
 
     def publish_round(self, k: int, round_: int) -> None:
-        self.round_pub.put(Round(keys.WORLD, self.round_pub.next_seq(), self.transport.now(), k, round_))
+        self.round_pub.put(Round(keys.WORLD, self.round_pub.next_seq(), self.transport.now(), k,
+                                 round_))
 
     def record(self, k: int, i: int, c: Command) -> None:
         self.reports.latest_links[i] = c
@@ -199,13 +197,14 @@ class World:
         cmd[0], cmd[1] = c.v, c.omega
         alpha_dot[0], alpha_dot[1] = c.alpha_dot
         rec.h[k, i] = c.h
-        if i == self.leader:
+        if i == self.arrays.leader:
             rec.reference[k] = c.reference
 
     # --- process faults -----------------------------------------------------------------------
 
     def land_process_faults(self, k: int, wait: bool) -> None:
-        self.faults.land(k, wait, self._nemesis_happened, lambda: self.inbox.take(self.inbox.poll(0.05)))
+        self.faults.land(k, wait, self._nemesis_happened,
+                         lambda: self.inbox.take(self.inbox.poll(0.05)))
         if wait and self.stage:    # a lost robot sends nothing: no command of it to deliver
             for link in unsent_links(self.lost_ids(), self.scenario.neighbour_ids, keys.WORLD):
                 self.stage.mark_unsent(link, k)
@@ -282,7 +281,7 @@ class World:
 
     def sense(self, k: int) -> None:
         """Control points, ground-truth clearance and every robot's sensing at step k."""
-        n = self.robot_count
+        n = self.arrays.n
         alpha = self.trajectory.alpha[k]
         offset = np.empty((n, 2))
         inside = np.empty(n, dtype=bool)
@@ -292,13 +291,14 @@ class World:
                            self.scenario.robot_security_distance, self.field_arrays, alpha,
                            (offset, inside, sigma, valid, self.trajectory.clearance[k]))
         if self.scenario.sensing.mode == "range_finder":
-            scan = sensing.scenario_scan(self.scenario, self.field, alpha.copy(), self.pose, self.rng,
+            scan = sensing.scenario_scan(self.scenario, self.arrays.field, alpha.copy(), self.pose,
+                                         self.rng,
                                          compiled.beam_hits)
             offset, inside, sigma, valid = scan.offset_robot, scan.inside, scan.sigma, scan.valid
         if (own := self.measured.readings) is not None:     # the robots' own scans
             offset, inside, sigma, valid = own
         self.trajectory.pose[k] = self.pose
-        self.trajectory.alpha_v[k] = alpha - self.offsets
+        self.trajectory.alpha_v[k] = alpha - self.arrays.z
         now = self.transport.now()
         lost = self.members.since
         out = self.lost_ids()
@@ -338,10 +338,10 @@ class World:
         """Apply and record each robot's command of step k (delivered or the loss policy's,
         saturated) and move its body over dt."""
         if self.faulty or self.members.since:
-            commands = np.array([self.applied_command(k, i) for i in range(self.robot_count)])
+            commands = np.array([self.applied_command(k, i) for i in range(self.arrays.n)])
         else:                           # every command as delivered at this step
             commands = self.trajectory.cmd[k]
-        self.bodies.apply(k, self.pose, commands, self.limits, self.scenario.dt,
+        self.bodies.apply(k, self.pose, commands, self.arrays.limits, self.scenario.dt,
                           self.trajectory.cmd_applied[k])
 
 

@@ -3,7 +3,8 @@
 After each step the world hands every sink the same `StepDone` (`World.loop`): the journal
 appends the steps done to its file now and then, the dashboard's frames go out (never holding
 the run back), the ROS 2 live view publishes (`--ros2-publish`: `ros2.live_view.LiveView` is a
-sink as it is), and the orchestrator hears the progress. None of them changes the run; which are there is decided once, when the world is made.
+sink as it is), and the orchestrator hears the progress. None of them changes the run; which
+are there is decided once, when the world is made.
 """
 
 from __future__ import annotations
