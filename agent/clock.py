@@ -113,8 +113,11 @@ class LockstepRobotClock:
     def inputs(self, robot: RobotPort) -> Inputs | None:
         if not robot.pending():
             return None
-        return robot.inputs.ready(robot.step, robot.round,
-                                  lambda nid: self.counts_in(robot, nid))
+        # every neighbour counts in unless the world or its token says otherwise: asked of
+        # each only then (every message's turn asks this)
+        counted = None if not robot.lost and not robot.departed else \
+            lambda nid: self.counts_in(robot, nid)
+        return robot.inputs.ready(robot.step, robot.round, counted)
 
 
 class RealtimeRobotClock:

@@ -23,6 +23,9 @@ here can do, and, right after each fleet, runs a bare-Zenoh realtime floor of it
 project logic) in each of the `--realtime-floor` variants, side by side with the fleet's missed
 periods and message age p99.
 
+A third table gives the world's lockstep step by phase (world/step_phases.py: faults, sense,
+publish, receive, admit, record, apply, sinks, in us per step) and its CPU beyond them.
+
 Both floor tables give the floor's CPU per step beside the fleet's (the floor's over its steps
 after the warm-up, the fleet's over all of them): what the project's own work adds to what
 Zenoh costs. On a machine where the processes keep the cores busy, steps/s follow
@@ -123,7 +126,7 @@ def lockstep(ns: list[int], short_s: float, floor: list[str], floor_steps: int,
     print(f"{'robots':>7}{'steps':>7}{'wall s':>9}{'steps/s':>9}{'x real':>8}{'sim x':>9}"
           f"{'ratio':>8}{'start s':>9}{'agent RSS':>11}{'agent CPU s':>13}{'world RSS':>11}"
           f"{'CPU ms/step robot':>19}{'world':>7}")
-    floors = []
+    floors, phases = [], []
     for n in ns:
         s = scenario_for(n, None if n in (4, 10) else short_s)
         ref = simulate(s)
@@ -138,12 +141,15 @@ def lockstep(ns: list[int], short_s: float, floor: list[str], floor_steps: int,
         print(f"{n:>7}{s.steps:>7}{wall:>9.2f}{s.steps / wall:>9.0f}{rtf:>8.1f}{sim_rtf:>9.0f}"
               f"{sim_rtf / rtf:>8.0f}{result.startup_s:>9.2f}{rss:>9.0f}MB{cpu:>13.2f}"
               f"{world_rss:>9.0f}MB{robot_ms:>19.3f}{world_ms:>7.3f}", flush=True)
+        phases.append((n, result.stats["processes"]["world"]["timing"]["phases_us_per_step"],
+                       world_ms))
         if floor:
             # right after the fleet, so that both meet the same load on a shared machine
             graph, sizes = floor_inputs(s)
             steps = min(s.steps, floor_steps if n <= 25 else max(100, floor_steps // 10))
             runs = {v: run_floor(graph, sizes, steps, v, ids=list(s.robot_ids)) for v in floor}
             floors.append((n, s.steps / wall, runs, steps, sizes, robot_ms, world_ms))
+    print_phases(phases)
     if floors:
         print("fleet vs a bare-Zenoh floor of its own (bench/zenoh_floor.py; steps/s; the CPU ms "
               "per step of a robot / the world in the best floor and in the fleet; and the "
@@ -162,6 +168,23 @@ def lockstep(ns: list[int], short_s: float, floor: list[str], floor_steps: int,
                   + f"{f'{best.robot_cpu_ms:.2f} / {best.world_cpu_ms:.2f}':>16}"
                   + f"{f'{robot_ms:.2f} / {world_ms:.2f}':>13}"
                   + f"{floor_cpu / (n * robot_ms + world_ms):>17.2f}", flush=True)
+
+
+def print_phases(rows: list[tuple[int, dict[str, float], float]]) -> None:
+    """The world's step by phase (`world.step_phases`), us per step, beside its CPU per step:
+    what is left of the CPU beyond the phases is Zenoh's own work and the wake-ups."""
+    if not rows:
+        return
+    names = [name for name in rows[0][1] if name != "waiting"]
+    print("the world's lockstep step by phase (world/step_phases.py; us per step, wall time in "
+          "whichever thread did it; `other CPU`: the world's CPU beyond them, Zenoh's own):")
+    print(f"{'robots':>7}" + "".join(f"{name:>9}" for name in names)
+          + f"{'sum':>9}{'other CPU':>11}{'waiting':>10}")
+    for n, phase, world_ms in rows:
+        work = sum(phase[name] for name in names)
+        print(f"{n:>7}" + "".join(f"{phase[name]:>9.1f}" for name in names)
+              + f"{work:>9.1f}{world_ms * 1e3 - work:>11.1f}{phase['waiting']:>10.1f}",
+              flush=True)
 
 
 def realtime(ns: list[int], seconds: float, floor: list[str], fork_robots: bool = True) -> None:

@@ -17,6 +17,11 @@ from typing import NamedTuple
 
 import numpy as np
 
+VIEW, SENSE, SENSE_AND_MOVE, ROUND, MOVE = range(5)
+"""The parts of a step that `engine.runner`'s `slice_step` runs for a slice of the robots
+(`engine.threads`): `VIEW`, then `SENSE_AND_MOVE`; or with exchange rounds `SENSE`, each
+`ROUND`, then `MOVE`."""
+
 
 class Team(NamedTuple):
     """The fleet, fixed for a run (robots in the scenario's order)."""

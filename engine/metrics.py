@@ -10,6 +10,10 @@ limits bit.
 from __future__ import annotations
 
 import math
+import os
+import queue
+import threading
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import numpy as np
@@ -64,25 +68,104 @@ def applied_commands(s: Scenario, arrays: dict[str, np.ndarray]) -> tuple[np.nda
     return np.clip(arrays["cmd"], -limits, limits), False
 
 
-def contact_events(s: Scenario, pose: np.ndarray, continues: bool = False) -> np.ndarray:
+def contact_events(s: Scenario, pose: np.ndarray, continues: bool = False,
+                   threads: int = 1) -> np.ndarray:
     """Contact events [E,3] (step, robot i, what it touched: robot j > i, or N + circle c, or
     N + C + polygon p: circles, then polygons) along poses [T,N,3], sorted: a pair of bodies,
     or a body and an obstacle, going from apart to touching. Step by step on a grid, O(T N)
     time and O(N) memory. With `continues`, row 0 is only the step before (see
-    `model.compiled.contact_onsets`)."""
+    `model.compiled.contact_onsets`). `threads` > 1 cuts the steps into that many pieces, one
+    a thread, each but the first starting with the step before it: the same events."""
     from model import compiled      # numba: imported when a trajectory is measured
 
     field = ObstacleField.from_scenario(s)
-    events = compiled.contact_onsets(
-        np.ascontiguousarray(pose, dtype=float), float(s.robot_radius), field.circle_x,
-        field.circle_y, field.circle_radius, field.vertex_x, field.vertex_y,
-        field.polygon_start, field.polygon_count, continues)
+    pose = np.ascontiguousarray(pose, dtype=float)
+
+    def onsets(first: int, end: int, after: bool) -> np.ndarray:
+        """Rows first..end-1's events, their steps counted from row 0."""
+        events = compiled.contact_onsets(
+            pose[first:end], float(s.robot_radius), field.circle_x, field.circle_y,
+            field.circle_radius, field.vertex_x, field.vertex_y, field.polygon_start,
+            field.polygon_count, after)
+        events[:, 0] += first
+        return events
+
+    # pieces of at least 2 rows: one is only the step before the rest
+    cuts = np.linspace(0, len(pose), min(threads, len(pose) // 2) + 1).round().astype(int)
+    if len(cuts) <= 2:
+        events = onsets(0, len(pose), continues)
+    else:
+        with ThreadPoolExecutor(len(cuts) - 2) as pool:   # the kernel releases the GIL
+            later = [pool.submit(onsets, int(a) - 1, int(b), True)
+                     for a, b in zip(cuts[1:-1], cuts[2:])]
+            events = np.concatenate([onsets(0, int(cuts[1]), continues),
+                                     *(piece.result() for piece in later)])
     return events[np.lexsort((events[:, 2], events[:, 1], events[:, 0]))]
 
 
-def count_collisions(s: Scenario, pose: np.ndarray, continues: bool = False) -> int:
+def count_collisions(s: Scenario, pose: np.ndarray, continues: bool = False,
+                     threads: int = 1) -> int:
     """The number of `contact_events`."""
-    return int(contact_events(s, pose, continues).shape[0])
+    return int(contact_events(s, pose, continues, threads).shape[0])
+
+
+class BackgroundCounter:
+    """Collisions of pieces of a run counted on a thread of their own at the lowest priority
+    (Linux: nice 19), so that it takes only what the threads stepping the fleet leave of the
+    cores (while they wait for each other or for Python); `finish` counts what is left on the
+    caller's thread too."""
+
+    MOST_PENDING = 4
+    """Pieces left to count past which the caller counts one itself (a machine too busy): at
+    16, a busy machine's 10,000-robot run peaked 30-40 MB higher with the poses kept."""
+
+    def __init__(self, s: Scenario) -> None:
+        self.scenario = s
+        self.pending: queue.Queue[tuple[np.ndarray, bool] | None] = queue.Queue()
+        self.counts: list[int] = []          # appended by either thread (atomic)
+        self.failed: BaseException | None = None
+        self.worker = threading.Thread(target=self._count_pending, name="collisions",
+                                       daemon=True)
+        self.worker.start()
+
+    def add(self, pose: np.ndarray, continues: bool, owned: bool = False) -> None:
+        """Count the contact events along pose [T,N,3] some time soon: a copy of it, unless
+        `owned` (nothing else writes it)."""
+        self.pending.put((pose if owned else np.array(pose), continues))
+        if self.pending.qsize() > self.MOST_PENDING:
+            self._count_one()
+
+    def finish(self) -> int:
+        """Every piece's collisions, once all are counted (here and on the worker)."""
+        while self._count_one():
+            pass
+        self.pending.put(None)
+        self.worker.join()
+        if self.failed is not None:          # a count lost on the worker: not a wrong total
+            raise self.failed
+        return sum(self.counts)
+
+    def _count_one(self) -> bool:
+        try:
+            item = self.pending.get_nowait()
+        except queue.Empty:
+            return False
+        if item is None:                     # the worker's stop, put back for it
+            self.pending.put(None)
+            return False
+        self.counts.append(count_collisions(self.scenario, *item))
+        return True
+
+    def _count_pending(self) -> None:
+        try:
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 19)
+        except (AttributeError, OSError):    # not Linux: a thread like the others
+            pass
+        try:
+            while (item := self.pending.get()) is not None:
+                self.counts.append(count_collisions(self.scenario, *item))
+        except BaseException as error:       # noqa: BLE001 (raised again by `finish`)
+            self.failed = error
 
 
 class RunningMetrics:
@@ -92,10 +175,14 @@ class RunningMetrics:
     every step.
 
     A piece is a dict of [T,...] arrays: t, pose, alpha, alpha_v, h, clearance, reference,
-    exact_rounds and the applied commands `applied`."""
+    exact_rounds and the applied commands `applied`. `threads`: those each piece's collisions
+    are counted on (`contact_events`); with `background`, they are counted on a thread beside
+    the caller's (`BackgroundCounter`) until `finish`."""
 
-    def __init__(self, s: Scenario) -> None:
+    def __init__(self, s: Scenario, threads: int = 1, background: bool = False) -> None:
         self.scenario = s
+        self.threads = threads
+        self.counter = BackgroundCounter(s) if background else None
         self.leader = s.index_of(s.leader)
         n = len(s.robots)
         self.rows = 0
@@ -107,7 +194,8 @@ class RunningMetrics:
         self.max_dv = 0.0
         self.max_dw = 0.0
         self.jumps = 0
-        self.collisions = 0
+        self.counted = 0
+        """The collisions counted so far (`collisions`: of every piece)."""
         self.h_max = np.zeros(n)
         self.max_omega = 0.0
         self.rounds_max = 0
@@ -142,7 +230,11 @@ class RunningMetrics:
         self.max_dw = max(self.max_dw, float(dcmd[..., 1].max(initial=0.0)))
         accel, angular = jump_thresholds(s.metrics)
         self.jumps += int(((dcmd[..., 0] > accel * s.dt) | (dcmd[..., 1] > angular * s.dt)).sum())
-        self.collisions += count_collisions(s, pose, continues=self.previous is not None)
+        if self.counter is not None:
+            # a piece after the first is a new array (the row before it joined on)
+            self.counter.add(pose, self.previous is not None, owned=self.previous is not None)
+        else:
+            self.counted += count_collisions(s, pose, self.previous is not None, self.threads)
         self.previous = (float(t[-1]), applied[-1].copy(), pose[-1].copy(),
                          reference[-1].copy())
         self.h_max = np.maximum(self.h_max, piece["h"].max(axis=0, initial=0.0))
@@ -159,6 +251,18 @@ class RunningMetrics:
             if limit is not None:
                 self.at_limit[name] += (np.abs(own[..., column]) >= limit).sum(axis=0)
         self.rows += rows
+
+    @property
+    def collisions(self) -> int:
+        """The contact events of every piece added (`contact_events`)."""
+        self.finish()
+        return self.counted
+
+    def finish(self) -> None:
+        """Wait for the collisions counted in the background (`background`)."""
+        if self.counter is not None:
+            self.counted += self.counter.finish()
+            self.counter = None
 
     def _add_motion(self, t: np.ndarray, applied: np.ndarray, reference: np.ndarray) -> None:
         """Each change k-1 -> k past the start-up window in which the reference moved counts
@@ -188,18 +292,20 @@ class RunningMetrics:
         return out
 
 
-def running_metrics(s: Scenario, arrays: dict[str, np.ndarray]) -> RunningMetrics:
-    """The aggregates of a whole `trajectory.npz`."""
+def running_metrics(s: Scenario, arrays: dict[str, np.ndarray], threads: int = 1
+                    ) -> RunningMetrics:
+    """The aggregates of a whole `trajectory.npz` (the collisions counted on `threads`)."""
     applied, _ = applied_commands(s, arrays)
-    running = RunningMetrics(s)
+    running = RunningMetrics(s, threads)
     running.add({**arrays, "applied": applied})
     return running
 
 
 def compute_metrics(s: Scenario, arrays: dict[str, np.ndarray], wall_s: float,
-                    running: RunningMetrics | None = None) -> dict[str, Any]:
-    """Metrics of one run from the `trajectory.npz` arrays, or from `running` (every step's
-    aggregates, when the arrays hold only some steps).
+                    running: RunningMetrics | None = None, threads: int = 1) -> dict[str, Any]:
+    """Metrics of one run from the `trajectory.npz` arrays (their collisions counted on
+    `threads`), or from `running` (every step's aggregates, when the arrays hold only some
+    steps).
 
     `max_dv` [m/s], `max_dw` [rad/s]: the largest change of the applied command from one step
     to the next after `metrics.startup_window`; `velocity_jumps`: steps (per robot) whose
@@ -209,7 +315,7 @@ def compute_metrics(s: Scenario, arrays: dict[str, np.ndarray], wall_s: float,
     Also of an unfinished run's few or no rows (what is undefined without a row, such as the
     final centre, is None)."""
     recorded = running is not None or applied_commands(s, arrays)[1]
-    m = running if running is not None else running_metrics(s, arrays)
+    m = running if running is not None else running_metrics(s, arrays, threads)
     rows = m.rows
     centre: list[float] | None = None
     spread: float | None = None

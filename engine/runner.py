@@ -37,9 +37,11 @@ from faults.base import Link
 from faults.schedule import DeliveryTracker, VelocityHistory
 from faults.sensor import faulty_reading
 from engine import kernel_records
-from engine.kernel_records import (CalmInputs, Carry, History, Measured, RunRows, Settings,
-                                   StepInputs, StepOutputs, Team)
+from engine.kernel_records import (MOVE, ROUND, SENSE, SENSE_AND_MOVE, VIEW, CalmInputs,
+                                   Carry, History, Measured, RunRows, Settings, StepInputs,
+                                   StepOutputs, Team)
 from engine.metrics import RunningMetrics
+from engine.threads import SlicedStep
 from model.arrays import NeighbourTable, ScenarioArrays
 from model.trajectory import Trajectory
 from protocol.scenario.errors import ScenarioError
@@ -65,6 +67,9 @@ _delivered = compiled.jit(rules_commands.delivered)
 # Set in each law's own namespace of these kernels (`kernels_for`), never here.
 _robot_command: Any = None
 _AGENTS_STEP: Any = None
+_STEP_VIEW: Any = None
+_STEP_SENSE: Any = None
+_STEP_MOVE: Any = None
 _STEP_BODY: Any = None
 
 
@@ -90,11 +95,12 @@ def _law_source(robot_command: law.Law) -> Path:
 
 
 def _build_agents_step(fingerprint: int):
-    def agents_step(team, settings, seen, step, history, nbr_velocity, out):
-        """Every agent's law for one round. Neighbours' states are this step's positions and
-        `nbr_velocity`; under faults, the held messages named by `step.src_state` (step per
-        neighbour slot, -1: none) and `step.src_velocity` (the step of the state whose carried
-        velocity to use, -1: zero) in `history`. Writes alpha_dot, cmd, new_tau and h."""
+    def agents_step(team, settings, seen, step, history, nbr_velocity, out, first, end):
+        """The law of agents first..end-1 for one round. Neighbours' states are this step's
+        positions and `nbr_velocity`; under faults, the held messages named by
+        `step.src_state` (step per neighbour slot, -1: none) and `step.src_velocity` (the step
+        of the state whose carried velocity to use, -1: zero) in `history`. Writes alpha_dot,
+        cmd, new_tau and h."""
         if fingerprint == 0:   # never true: puts the fingerprint into the cache key
             return
         alpha, alpha_v = seen.alpha, seen.alpha_v
@@ -103,7 +109,6 @@ def _build_agents_step(fingerprint: int):
         tau_prev, m, m_dot = step.tau_prev, step.m, step.m_dot
         alpha_dot, cmd, tau, h = out.alpha_dot, out.cmd, out.new_tau, out.h
         faulty = settings.faulty
-        n = alpha.shape[0]
         width = nbr_index.shape[1]
         nbr_vx = np.empty(width)
         nbr_vy = np.empty(width)
@@ -113,7 +118,7 @@ def _build_agents_step(fingerprint: int):
         gains = law.Gains(settings.gains[0], settings.gains[1], settings.gains[2],
                           settings.gains[3], settings.gains[4], settings.literal,
                           settings.release_paper)
-        for i in range(n):
+        for i in range(first, end):
             if not step.live[i]:                 # a lost robot computes nothing
                 alpha_dot[i, 0] = 0.0
                 alpha_dot[i, 1] = 0.0
@@ -164,37 +169,17 @@ def _build_agents_step(fingerprint: int):
     return agents_step
 
 
-def _build_step_body(fingerprint: int):
-    def step_body(team, field, settings, step, history, out):
-        """One lockstep step of the whole fleet; returns the exchange rounds used. Takes the
-        records of `engine.kernel_records` and `field`, `ObstacleField.arrays()`. The
-        agents work from `step.belief_pose` and publish `out.belief_alpha_v`; `out.alpha_v`
-        records the truth."""
+def _build_step_parts(fingerprint: int):
+    def step_view(team, settings, step, out, seen, first, end):
+        """The start of a step for robots first..end-1, which needs nothing of the others:
+        the world's control points (`out.alpha`) and the recorded alpha_v; each agent's own
+        control point, alpha_v and heading, from the pose it measures (`seen`)."""
         if fingerprint == 0:   # never true: puts the fingerprint into the cache key
-            return -1
-        pose, z = step.pose, team.z
-        n = pose.shape[0]
-        d = settings.gains[3]
-        # world: control points and sensing, robot frame
-        sensed = np.empty((n, 2))
-        inside = np.empty(n, dtype=np.bool_)
-        sigma = np.empty(n)
-        valid = np.empty(n, dtype=np.bool_)
-        into = (sensed, inside, sigma, valid, out.clearance)
-        if settings.brute_force:
-            compiled.sense_all_brute_force(pose, d, settings.robot_sigma, field, out.alpha, into)
-        else:
-            compiled.sense_all(pose, d, settings.robot_sigma, field, out.alpha, into)
-        if step.use_sensed:
-            sensed[:, :] = step.sensed_offset
-            inside[:] = step.sensed_inside
-            sigma[:] = step.sensed_sigma
-            valid[:] = step.sensed_valid
-        # agents: own control point from the pose, reading back to the world frame
-        seen = Measured(np.empty((n, 2)), out.belief_alpha_v, np.empty(n), np.empty(n),
-                        np.empty((n, 2)), inside, sigma, valid)
+            return
+        pose, z, d = step.pose, team.z, settings.gains[3]
+        compiled.control_points(pose, d, out.alpha, first, end)
         belief_pose = step.belief_pose
-        for i in range(n):
+        for i in range(first, end):
             # recorded: the truth, from the world's control point (as the world records it)
             out.alpha_v[i, 0] = out.alpha[i, 0] - z[i, 0]
             out.alpha_v[i, 1] = out.alpha[i, 1] - z[i, 1]
@@ -206,23 +191,39 @@ def _build_step_body(fingerprint: int):
             seen.alpha_v[i, 1] = ay - z[i, 1]
             seen.cos_t[i] = c
             seen.sin_t[i] = s
-            wx, wy = _reading_to_world(sensed[i, 0], sensed[i, 1], c, s)
+
+    def step_sense(team, field, settings, step, history, out, seen, sensed, grid, first, end):
+        """Robots first..end-1's sensing (robot frame, into `sensed` and `seen`), every
+        robot's control point being in `out.alpha` (`step_view`) and `grid` their
+        `compiled.robot_grid`; their readings in the world frame, and their law's first round,
+        which reads the neighbours' `seen`."""
+        if fingerprint == 0:
+            return
+        into = (sensed, seen.inside, seen.sigma, seen.valid, out.clearance)
+        if settings.brute_force:
+            compiled.sense_robots_brute_force(step.pose, settings.robot_sigma, field, out.alpha,
+                                              into, first, end)
+        else:
+            compiled.sense_robots(step.pose, settings.robot_sigma, field, out.alpha, into, grid,
+                                  first, end)
+        if step.use_sensed:
+            sensed[first:end] = step.sensed_offset[first:end]
+            seen.inside[first:end] = step.sensed_inside[first:end]
+            seen.sigma[first:end] = step.sensed_sigma[first:end]
+            seen.valid[first:end] = step.sensed_valid[first:end]
+        for i in range(first, end):
+            wx, wy = _reading_to_world(sensed[i, 0], sensed[i, 1], seen.cos_t[i], seen.sin_t[i])
             seen.obstacle[i, 0] = wx
             seen.obstacle[i, 1] = wy
-        _AGENTS_STEP(team, settings, seen, step, history, step.alpha_dot_prev, out)
-        rounds = 1
-        if settings.exact:
-            previous = np.empty((n, 2))
-            while rounds < settings.exact_max_rounds:
-                previous[:, :] = out.alpha_dot
-                _AGENTS_STEP(team, settings, seen, step, history, previous, out)
-                rounds += 1
-                if _settled(out.alpha_dot, previous, team.is_leader, settings.exact_tolerance):
-                    break
-        # world: the command each body gets, then the step every engine shares
-        # (`compiled.move_all`: saturate, record as applied, integrate over dt)
-        commands = np.empty((n, 2))
-        for i in range(n):
+        _AGENTS_STEP(team, settings, seen, step, history, step.alpha_dot_prev, out, first, end)
+
+    def step_move(settings, step, history, out, commands, first, end):
+        """The end of a step for robots first..end-1: the command each body gets, then the
+        step every engine shares (`compiled.move_robots`: saturate, record as applied,
+        integrate over dt)."""
+        if fingerprint == 0:
+            return
+        for i in range(first, end):
             v, w = out.cmd[i, 0], out.cmd[i, 1]
             if not step.live[i]:        # the loss policy: hold the last command, or stop
                 v, w = step.hold_cmd[i, 0], step.hold_cmd[i, 1]
@@ -230,12 +231,68 @@ def _build_step_body(fingerprint: int):
                 v, w = _delivered(step.src_cmd[i], history.cmd, i)
             commands[i, 0] = v
             commands[i, 1] = w
-        out.new_pose[:, :] = pose
-        compiled.move_all(out.new_pose, commands, settings.limits[0], settings.limits[1],
-                          settings.dt, out.cmd_applied)
+        out.new_pose[first:end] = step.pose[first:end]
+        compiled.move_robots(out.new_pose, commands, settings.limits[0], settings.limits[1],
+                             settings.dt, out.cmd_applied, first, end)
+
+    return step_view, step_sense, step_move
+
+
+def _build_step_body(fingerprint: int):
+    def step_body(team, field, settings, step, history, out):
+        """One lockstep step of the whole fleet; returns the exchange rounds used. Takes the
+        records of `engine.kernel_records` and `field`, `ObstacleField.arrays()`. The
+        agents work from `step.belief_pose` and publish `out.belief_alpha_v`; `out.alpha_v`
+        records the truth. The parts each take a slice of the robots (`engine.threads` runs
+        them on several threads): here, every robot at once."""
+        if fingerprint == 0:   # never true: puts the fingerprint into the cache key
+            return -1
+        n = step.pose.shape[0]
+        seen = Measured(np.empty((n, 2)), out.belief_alpha_v, np.empty(n), np.empty(n),
+                        np.empty((n, 2)), np.empty(n, dtype=np.bool_), np.empty(n),
+                        np.empty(n, dtype=np.bool_))
+        _STEP_VIEW(team, settings, step, out, seen, 0, n)
+        grid = compiled.robot_grid(out.alpha, settings.robot_sigma)
+        _STEP_SENSE(team, field, settings, step, history, out, seen, np.empty((n, 2)), grid, 0,
+                    n)
+        rounds = 1
+        if settings.exact:
+            previous = np.empty((n, 2))
+            while rounds < settings.exact_max_rounds:
+                previous[:, :] = out.alpha_dot
+                _AGENTS_STEP(team, settings, seen, step, history, previous, out, 0, n)
+                rounds += 1
+                if _settled(out.alpha_dot, previous, team.is_leader, settings.exact_tolerance):
+                    break
+        _STEP_MOVE(settings, step, history, out, np.empty((n, 2)), 0, n)
         return rounds
 
     return step_body
+
+
+def _build_slice_step(fingerprint: int):
+    def slice_step(part, team_fields, field, settings_fields, step_fields, history_fields,
+                   out_fields, seen_fields, sensed, commands, grid, nbr_velocity, first, end):
+        """One part of a step (`VIEW` ...) for robots first..end-1, the records as plain
+        tuples (`fleet_step`'s), `seen_fields` `Measured`'s, `grid` the step's
+        `compiled.robot_grid` once `VIEW` is done; Python calls it from its threads. One
+        kernel for every part: compiled once, not once each."""
+        if fingerprint == 0:   # never true: puts the fingerprint into the cache key
+            return
+        team, settings, step, history, out, seen = (
+            Team(*team_fields), Settings(*settings_fields), StepInputs(*step_fields),
+            History(*history_fields), StepOutputs(*out_fields), Measured(*seen_fields))
+        if part == VIEW:
+            _STEP_VIEW(team, settings, step, out, seen, first, end)
+        if part == SENSE or part == SENSE_AND_MOVE:
+            _STEP_SENSE(team, field, settings, step, history, out, seen, sensed, grid, first,
+                        end)
+        if part == ROUND:
+            _AGENTS_STEP(team, settings, seen, step, history, nbr_velocity, out, first, end)
+        if part == MOVE or part == SENSE_AND_MOVE:
+            _STEP_MOVE(settings, step, history, out, commands, first, end)
+
+    return slice_step
 
 
 def _build_fleet_step(fingerprint: int):
@@ -291,11 +348,24 @@ def _build_fleet_steps(fingerprint: int):
     return fleet_steps
 
 
+class SliceKernels(NamedTuple):
+    """A step's parts over a slice of the robots, which `engine.threads` runs on several
+    threads."""
+
+    step: Callable[..., None]
+    """`slice_step`"""
+    grid: Callable[..., tuple]
+    """`compiled.robot_grid`"""
+    settled: Callable[..., bool]
+    """Whether the exchange rounds have settled (`protocol.rules.exchange.settled`)."""
+
+
 class Kernels(NamedTuple):
     """The engine's compiled steps around one law."""
 
     fleet_step: Callable[..., int]
     fleet_steps: Callable[..., None]
+    slices: SliceKernels
     sources: tuple[Path, ...]
     """What they are compiled from (`compiled.compiling_notice`)."""
 
@@ -314,12 +384,18 @@ def kernels_for(law_spec: str) -> Kernels:
     tag = _law_tag(law_spec)
 
     def build(builder: Callable[[int], Any]) -> Any:
-        kernel = types.FunctionType(builder.__code__, namespace, builder.__name__)(fingerprint)
-        return compiled.jit(_renamed(kernel, f"{kernel.__name__}_{tag}"))
+        """The builder's kernel (or tuple of them), compiled; every one releases the GIL."""
+        made = types.FunctionType(builder.__code__, namespace, builder.__name__)(fingerprint)
+        kernels = tuple(compiled.jit(_renamed(kernel, f"{kernel.__name__}_{tag}"), nogil=True)
+                        for kernel in (made if isinstance(made, tuple) else (made,)))
+        return kernels if isinstance(made, tuple) else kernels[0]
 
     namespace["_AGENTS_STEP"] = build(_build_agents_step)
+    namespace["_STEP_VIEW"], namespace["_STEP_SENSE"], namespace["_STEP_MOVE"] = \
+        build(_build_step_parts)
     namespace["_STEP_BODY"] = build(_build_step_body)
-    return Kernels(build(_build_fleet_step), build(_build_fleet_steps),
+    slices = SliceKernels(build(_build_slice_step), compiled.robot_grid, _settled)
+    return Kernels(build(_build_fleet_step), build(_build_fleet_steps), slices,
                    (*_KERNEL_SOURCES, _law_source(robot_command), Path(__file__)))
 
 
@@ -546,14 +622,18 @@ class _Rows:
 
 class _Stepper:
     """One step of the fleet: membership and the held messages (`FaultSources`), the sensing
-    each robot measures with, then the compiled step."""
+    each robot measures with, then the compiled step (on `threads` threads: close the stepper,
+    `with`, to end them)."""
 
     def __init__(self, s: Scenario, arrays: ScenarioArrays, sources: FaultSources, rows: _Rows,
-                 brute_force: bool) -> None:
+                 brute_force: bool, threads: int = 1) -> None:
         n = arrays.n
         self.scenario, self.sources, self.rows = s, sources, rows
         team, settings = _team_and_settings(s, arrays, brute_force, sources.active)
         self.kernels = kernels_for(s.controller.law)
+        self.threads = min(threads, max(n, 1))
+        self.fleet_step = self.kernels.fleet_step if self.threads == 1 else \
+            SlicedStep(self.kernels.slices, n, self.threads)
         # the kernel's records as plain tuples (`engine.kernel_records`)
         self.team, self.settings = tuple(team), tuple(settings)
         self.history = tuple(rows.history)
@@ -587,8 +667,8 @@ class _Stepper:
         inputs = StepInputs(pose, alpha_dot_prev, tau, rows.reference[k], rows.reference_dot[k],
                             use_sensed, *sensed, belief_pose, live, hold, src_state,
                             src_velocity, src_cmd)
-        rounds = self.kernels.fleet_step(self.team, self.field_arrays, self.settings, tuple(inputs),
-                             self.history, tuple(out))
+        rounds = self.fleet_step(self.team, self.field_arrays, self.settings, tuple(inputs),
+                                 self.history, tuple(out))
         sources.applied(k, src_cmd, rows.cmd)
         return rounds
 
@@ -596,6 +676,27 @@ class _Stepper:
     def calm(self) -> bool:
         """Whether the run's steps need no Python in between (no faults, no range finder)."""
         return not self.sources.active and not self.range_finder
+
+    def warm_up(self, calm: bool, pose: np.ndarray, alpha_dot_prev: np.ndarray,
+                tau: np.ndarray) -> None:
+        """The kernels compiled (or loaded) on a throw-away step, if the run's state allows
+        one (a step of a run with faults or a range finder changes it): `calm` for the
+        many-steps kernel, else the one-step kernel."""
+        n = len(self.scenario.robots)
+        if calm:
+            self.calm_steps(0, 0, 0, Carry(pose, alpha_dot_prev, tau))
+        elif self.calm:
+            scratch = StepOutputs(np.empty((n, 2)), np.empty((n, 2)), np.empty((n, 2)),
+                                  np.empty((n, 2)), np.empty(n), np.empty(n), np.empty((n, 2)),
+                                  np.empty_like(pose), np.empty_like(tau), np.empty((n, 2)))
+            self.step(0, 0, pose, alpha_dot_prev, tau, scratch)
+
+    def __enter__(self) -> "_Stepper":
+        return self
+
+    def __exit__(self, *_: object) -> None:
+        if isinstance(self.fleet_step, SlicedStep):
+            self.fleet_step.close()
 
     def calm_steps(self, first: int, end: int, first_slot: int, carry: Carry) -> None:
         """Steps first..end-1 of a calm run in one call, into rows first_slot..; `carry`:
@@ -638,7 +739,7 @@ take a Ctrl-C."""
 
 
 def simulate(s: Scenario, brute_force_sensing: bool = False, record_every: int = 1,
-             stepwise: bool = False) -> Trajectory:
+             stepwise: bool = False, threads: int = 1) -> Trajectory:
     """Run the scenario in process. `brute_force_sensing` has every robot look at every other
     one for its nearest obstacle, not through the grid search (the same results, O(N^2) a step:
     the reference the grid is tested against).
@@ -650,7 +751,11 @@ def simulate(s: Scenario, brute_force_sensing: bool = False, record_every: int =
 
     A run without faults or a range finder runs many steps per compiled call
     (`fleet_steps`); `stepwise` has it take them one call each, as every other run does (the
-    test that holds the two equal)."""
+    test that holds the two equal).
+
+    `threads` > 1 steps slices of the fleet on that many threads (`engine.threads`; at most
+    one per robot), one step a call: the same results bit for bit, faster for large fleets
+    (`engine.threads.threads_for`)."""
     n, steps, dt = len(s.robots), s.steps, s.dt
     every = max(1, int(record_every))
     arrays = ScenarioArrays.of(s)
@@ -658,28 +763,23 @@ def simulate(s: Scenario, brute_force_sensing: bool = False, record_every: int =
     buffered = every > 1 and not sources.active
     size = min(every, steps) if buffered else steps
     rows = _Rows(s, size)
-    stepper = _Stepper(s, arrays, sources, rows, brute_force_sensing)
+    stepper = _Stepper(s, arrays, sources, rows, brute_force_sensing, threads)
     buffers = rows.buffers()
     kept = np.arange(0, steps, every)
     recorded = tuple(np.empty((len(kept), *b.shape[1:]), dtype=b.dtype) for b in buffers) \
         if buffered else buffers
-    running = RunningMetrics(s) if every > 1 else None
+    running = RunningMetrics(s, stepper.threads, background=stepper.threads > 1) \
+        if every > 1 else None
 
     pose = arrays.start_pose.copy()
     alpha_dot_prev = np.zeros((n, 2))
     tau = np.zeros(n)
-    calm = stepper.calm and not stepwise
-    with compiled.compiling_notice(stepper.kernels.sources):
+    calm = stepper.calm and not stepwise and stepper.threads == 1
+    with compiled.compiling_notice(stepper.kernels.sources), stepper:
         # Compile (or load) the kernels on a throw-away step so the timing below is stepping
         # only (runs with faults or a range finder cannot: a step changes their state).
         started = time.perf_counter()
-        if calm:
-            stepper.calm_steps(0, 0, 0, Carry(pose, alpha_dot_prev, tau))
-        elif stepper.calm:
-            scratch = StepOutputs(np.empty((n, 2)), np.empty((n, 2)), np.empty((n, 2)),
-                                  np.empty((n, 2)), np.empty(n), np.empty(n), np.empty((n, 2)),
-                                  np.empty_like(pose), np.empty_like(tau), np.empty((n, 2)))
-            stepper.step(0, 0, pose, alpha_dot_prev, tau, scratch)
+        stepper.warm_up(calm, pose, alpha_dot_prev, tau)
         compile_s = time.perf_counter() - started
         started = time.perf_counter()
         if calm:
@@ -704,6 +804,8 @@ def simulate(s: Scenario, brute_force_sensing: bool = False, record_every: int =
                     _add_rows(running, dt, first, k + 1, buffers, rows.reference)
                     for kept_rows, rows_now in zip(recorded, buffers):
                         kept_rows[first // every] = rows_now[0]
+        if running is not None:           # the collisions counted beside the stepping
+            running.finish()
         wall = time.perf_counter() - started
     if running is not None and not buffered:
         _add_rows(running, dt, 0, steps, buffers, rows.reference)

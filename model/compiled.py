@@ -126,33 +126,51 @@ def _fingerprint() -> int:
 
 
 def _build_sensing(fingerprint: int):
-    @jit
-    def sense_all(pose, d, robot_sigma, field, alpha, out):
-        """Control points `alpha` and ideal sensing (robot frame) of every robot into `out`
-        (offset_robot, inside, sigma, valid, clearance), the obstacles being `field`
-        (`ObstacleField.arrays()`): exactly `sensing.nearest_obstacle` for each robot
-        (`sense_all_brute_force`), with the other robots searched on a grid (O(N) a step
-        instead of O(N^2))."""
+    @partial(jit, nogil=True)
+    def control_points(pose, d, alpha, first, end):
+        """The control points of robots first..end-1 into their rows of `alpha` [N,2]."""
         if fingerprint == 0:     # never true: puts the fingerprint into the cache key
             return
-        cx, cy, cr, cs, vx, vy, ps, pc, psig = field
-        offset_robot, inside, sigma, valid, clearance = out
-        n = pose.shape[0]
-        finite = True
-        for i in range(n):
+        for i in range(first, end):
             ax, ay, _, _ = control_point(pose[i, 0], pose[i, 1], pose[i, 2], d)
             alpha[i, 0] = ax
             alpha[i, 1] = ay
-            finite = finite and math.isfinite(ax) and math.isfinite(ay)
-        if not finite:           # a diverged run: the plain loop, which any value goes through
-            _BRUTE_FORCE(pose, alpha, robot_sigma, field, out)
-            return
+
+    @partial(jit, nogil=True)
+    def robot_grid(alpha, robot_sigma):
+        """The grid of every robot's control point `alpha` [N,2] that `sense_robots` searches
+        the other robots on: (finite, x, y, x0, y0, cell, nx, ny, start, order, cell_x,
+        cell_y), `finite` false if a point is not (a diverged run: then no grid is searched).
+        Built once a step however many slices of the fleet search it."""
+        if fingerprint == 0:
+            raise AssertionError("never: puts the fingerprint into the cache key")
+        n = alpha.shape[0]
+        finite = True
+        for i in range(n):
+            finite = finite and math.isfinite(alpha[i, 0]) and math.isfinite(alpha[i, 1])
         x = alpha[:, 0].copy()
         y = alpha[:, 1].copy()
         x0, y0, cell, nx, ny = grid_shape(x, y, n, robot_sigma)
         start, order, cell_x, cell_y = build_grid(x, y, n, x0, y0, cell, nx, ny)
+        return finite, x, y, x0, y0, cell, nx, ny, start, order, cell_x, cell_y
+
+    @partial(jit, nogil=True)
+    def sense_robots(pose, robot_sigma, field, alpha, out, grid, first, end):
+        """Ideal sensing (robot frame) of robots first..end-1 into their rows of `out`, every
+        robot's control point being in `alpha` already and `grid` its `robot_grid`:
+        `sense_all` for a slice of the fleet. Slices read only `pose`, `alpha` and `grid` and
+        write their own rows, so threads can sense theirs at once."""
+        if fingerprint == 0:
+            return
+        cx, cy, cr, cs, vx, vy, ps, pc, psig = field
+        offset_robot, inside, sigma, valid, clearance = out
+        finite, x, y, x0, y0, cell, nx, ny, start, order, cell_x, cell_y = grid
+        n = pose.shape[0]
+        if not finite:           # a diverged run: the plain loop, which any value goes through
+            _BRUTE_FORCE(pose, robot_sigma, field, alpha, out, first, end)
+            return
         no_c, no_v, no_p, no_s = cx[:0], vx[:0], ps[:0], psig[:0]
-        for i in range(n):
+        for i in range(first, end):
             # the candidates in nearest_obstacle's order (circles, robots, polygons), each
             # kind's best kept only if strictly better than the ones before it
             bx, by, bins, bsig, _, best = nearest_obstacle(i, x, y, 0, robot_sigma, cx, cy, cr,
@@ -175,29 +193,43 @@ def _build_sensing(fingerprint: int):
             valid[i] = best < math.inf
             clearance[i] = best
 
-    @jit
+    @partial(jit, nogil=True)
+    def sense_all(pose, d, robot_sigma, field, alpha, out):
+        """Control points `alpha` and ideal sensing (robot frame) of every robot into `out`
+        (offset_robot, inside, sigma, valid, clearance), the obstacles being `field`
+        (`ObstacleField.arrays()`): exactly `sensing.nearest_obstacle` for each robot
+        (`sense_all_brute_force`), with the other robots searched on a grid (O(N) a step
+        instead of O(N^2))."""
+        if fingerprint == 0:
+            return
+        n = pose.shape[0]
+        _CONTROL_POINTS(pose, d, alpha, 0, n)
+        _SENSE_ROBOTS(pose, robot_sigma, field, alpha, out, _ROBOT_GRID(alpha, robot_sigma), 0,
+                      n)
+
+    @partial(jit, nogil=True)
     def sense_all_brute_force(pose, d, robot_sigma, field, alpha, out):
         """`sense_all` looking at every pair (the reference the grid search is tested on)."""
+        if fingerprint == 0:
+            return
         n = pose.shape[0]
-        for i in range(n):
-            ax, ay, _, _ = control_point(pose[i, 0], pose[i, 1], pose[i, 2], d)
-            alpha[i, 0] = ax
-            alpha[i, 1] = ay
-        _BRUTE_FORCE(pose, alpha, robot_sigma, field, out)
+        _CONTROL_POINTS(pose, d, alpha, 0, n)
+        _BRUTE_FORCE(pose, robot_sigma, field, alpha, out, 0, n)
 
-    return sense_all, sense_all_brute_force
+    return control_points, robot_grid, sense_robots, sense_all, sense_all_brute_force
 
 
 def _build_brute_force(fingerprint: int):
-    @jit
-    def brute_force(pose, alpha, robot_sigma, field, out):
-        """`sensing.nearest_obstacle` of every robot at its control point `alpha`, into `out`."""
+    @partial(jit, nogil=True)
+    def brute_force(pose, robot_sigma, field, alpha, out, first, end):
+        """`sensing.nearest_obstacle` of robots first..end-1 at their control points `alpha`
+        (every robot's), into their rows of `out`: `sense_robots` looking at every pair."""
         if fingerprint == 0:
             return
         cx, cy, cr, cs, vx, vy, ps, pc, psig = field
         offset_robot, inside, sigma, valid, clearance = out
         n = pose.shape[0]
-        for i in range(n):
+        for i in range(first, end):
             ox, oy, ins, sig, ok, clear = nearest_obstacle(i, alpha[:, 0], alpha[:, 1], n,
                                                            robot_sigma, cx, cy, cr, cs, vx, vy,
                                                            ps, pc, psig)
@@ -277,14 +309,13 @@ def _build_contact_onsets(fingerprint: int):
 
 
 def _build_motion(fingerprint: int):
-    @jit
-    def move_all(pose, commands, v_max, omega_max, dt, applied):
-        """Every robot's command [N,2] saturated into `applied` [N,2] and its pose [N,3]
-        integrated over dt in place: `saturate` then `integrate` for each robot, as the
-        world did one call at a time."""
+    @partial(jit, nogil=True)
+    def move_robots(pose, commands, v_max, omega_max, dt, applied, first, end):
+        """`move_all` for robots first..end-1 (their rows only: threads can move theirs at
+        once)."""
         if fingerprint == 0:
             return
-        for i in range(pose.shape[0]):
+        for i in range(first, end):
             v, w = saturate(commands[i, 0], commands[i, 1], v_max, omega_max)
             applied[i, 0] = v
             applied[i, 1] = w
@@ -293,12 +324,25 @@ def _build_motion(fingerprint: int):
             pose[i, 1] = y
             pose[i, 2] = theta
 
-    return move_all
+    @partial(jit, nogil=True)
+    def move_all(pose, commands, v_max, omega_max, dt, applied):
+        """Every robot's command [N,2] saturated into `applied` [N,2] and its pose [N,3]
+        integrated over dt in place: `saturate` then `integrate` for each robot, as the
+        world did one call at a time."""
+        if fingerprint == 0:
+            return
+        _MOVE_ROBOTS(pose, commands, v_max, omega_max, dt, applied, 0, pose.shape[0])
+
+    return move_robots, move_all
 
 
 # the kernels call each other through these module globals: a compiled function held in a
-# closure cell would change the cache key in every process
-_BRUTE_FORCE = _build_brute_force(_fingerprint())
-sense_all, sense_all_brute_force = _build_sensing(_fingerprint())
+# closure cell would change the cache key in every process. Every kernel that Python calls
+# releases the GIL (`nogil`): `fleet sim` runs slices of the fleet on several threads.
+_BRUTE_FORCE = sense_robots_brute_force = _build_brute_force(_fingerprint())
+control_points, robot_grid, sense_robots, sense_all, sense_all_brute_force = \
+    _build_sensing(_fingerprint())
+_CONTROL_POINTS, _ROBOT_GRID, _SENSE_ROBOTS = control_points, robot_grid, sense_robots
 contact_onsets = _build_contact_onsets(_fingerprint())
-move_all = _build_motion(_fingerprint())
+move_robots, move_all = _build_motion(_fingerprint())
+_MOVE_ROBOTS = move_robots

@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
+
+import numpy as np
 
 from conftest import ROOT
 from model import compiled
@@ -51,3 +54,47 @@ def test_the_compiling_notice_is_printed_until_the_kernels_are_cached(monkeypatc
     with compiled.compiling_notice([source]):   # a failed compile left no mark
         pass
     assert compiled.COMPILING_MESSAGE in capsys.readouterr().err
+
+
+THREADED_RUN = """
+import sys
+import numpy as np
+from engine.runner import simulate
+from protocol.scenario.loading import load_scenario
+s = load_scenario("configs/paper-4-agents.yaml", ["duration=1"])
+np.save(sys.argv[1], simulate(s, threads=2).arrays()["pose"])
+"""
+"""`fleet sim`'s engine on 2 threads, the run's poses saved to argv[1]. The engine, not the whole
+command: the metrics' kernels, which no thread runs, would add a third to each compile."""
+
+
+def test_two_cold_compiles_into_one_cache_at_once_then_a_load_all_run_threaded(tmp_path
+                                                                              ) -> None:
+    """The dangerous case of numba's disk cache: two processes compiling the kernels into the
+    same empty cache at once (after that, a process loading numba's cached parallel kernels
+    crashed: numba issue #4807), each stepping a fleet on 2 threads, then one loading what
+    they left. All three exit 0 with the same trajectory."""
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache"), "PYTHONPATH": str(ROOT)}
+
+    def threaded_run(name: str) -> subprocess.Popen:
+        return subprocess.Popen([sys.executable, "-c", THREADED_RUN, str(tmp_path / name)],
+                                cwd=ROOT, env=env, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True, start_new_session=True)
+
+    runs = [threaded_run("first.npy"), threaded_run("second.npy")]
+    try:
+        cold = [run.communicate(timeout=300) for run in runs]
+        runs.append(threaded_run("loaded.npy"))
+        warm = runs[-1].communicate(timeout=120)
+    finally:
+        for run in runs:
+            if run.poll() is None:
+                os.killpg(run.pid, signal.SIGKILL)
+                run.wait()
+    assert [run.returncode for run in runs] == [0, 0, 0], [err for _, err in (*cold, warm)]
+    assert all(compiled.COMPILING_MESSAGE in err for _, err in cold)     # both compiled
+    assert compiled.COMPILING_MESSAGE not in warm[1]
+    first, second, loaded = (np.load(tmp_path / f"{name}.npy")
+                             for name in ("first", "second", "loaded"))
+    assert len(first) == 40 and np.ptp(first[:, :, 0]) > 0
+    assert first.tobytes() == second.tobytes() == loaded.tobytes()

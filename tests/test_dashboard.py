@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from browser import ARGS, CHROMIUM, DRAWN_COLOURS, check_viewer, colour_pixels
+from browser import DRAWN_COLOURS, check_viewer
 from conftest import CONFIGS, ROOT, wait_for
 from orchestrator.run.processes import free_ports
 from watched_run import WatchedRun
@@ -138,8 +138,7 @@ def test_a_finished_runs_web_dashboard_opens_at_its_end_headless(tmp_path) -> No
     done in seconds), seen only after it is over with the headless command docs/dashboard.md
     gives: the first screenshot that draws the run shows the robots at the line's far end,
     above the obstacle, not at its start below it (oldest first, a browser drew such a run from
-    t = 0 at about 2 s of run a second). Plain `chromium --headless --screenshot` captures only
-    the loading screen, as the docs say."""
+    t = 0 at about 2 s of run a second)."""
     web_port, grpc_port = free_ports(2)
     out = tmp_path / "run"
     run = WatchedRun(subprocess.Popen(
@@ -155,11 +154,6 @@ def test_a_finished_runs_web_dashboard_opens_at_its_end_headless(tmp_path) -> No
         run.wait_for_line(r"dashboard still serving at \S+  \(it opens at the run's end",
                           "the finished run's dashboard", 180)
         url = said.group(1)
-        plain = tmp_path / "plain.png"
-        viewer = urllib.request.urlopen(url).url           # the viewer's own page, redirected
-        _run_group([CHROMIUM, "--headless", *ARGS, "--window-size=1000,640",
-                    f"--screenshot={plain}", "--virtual-time-budget=15000", viewer], 120)
-        assert colour_pixels(plain.read_bytes(), DRAWN_COLOURS["robot"]) == 0
         shot = tmp_path / "viewer.png"
         looked = _run_group([sys.executable, "tests/browser.py", url, "--out", str(shot)], 240)
         print(looked.stdout)

@@ -71,6 +71,14 @@ def test_lockstep_fleet_equals_the_reference_run(tmp_path, name, overrides) -> N
     assert result.metrics["engine"] == "fleet-lockstep"
     assert result.stats["missing"] == []
     assert all(row["rejected"] == 0 for row in result.stats["links"])
+    # the world's step by phase (world/step_phases.py): each timed, the work within the wall
+    world = result.stats["processes"]["world"]
+    phases = world["timing"]["phases_us_per_step"]
+    assert set(phases) == {"faults", "sense", "publish", "receive", "admit", "record", "apply",
+                           "sinks", "waiting"}
+    assert all(phases[name] > 0 for name in ("sense", "publish", "receive", "record")), phases
+    work_s = sum(v for name, v in phases.items() if name != "waiting") * world["steps"] / 1e6
+    assert 0 < work_s < world["wall_s"]
     # every state a robot published reached each of its neighbours
     for row in result.stats["links"]:
         if row["key"].endswith("/state"):

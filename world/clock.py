@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
+from functools import partial
 from typing import Any, Protocol
 
 from protocol.rules.exchange import settled
@@ -59,6 +60,8 @@ class WorldPort(Protocol):
     """The receiving stage (`next_due`: when its delay line releases the next message)."""
     control: Any
     """The orchestrator's control (`start_wall`: the run's start on its clock)."""
+    phases: Any
+    """`world.step_phases.StepPhases`: where the step's time goes."""
 
     def wait_while_held(self, k: int) -> None: ...
 
@@ -145,18 +148,19 @@ class LockstepWorldClock:
         """Wait for every live robot's command for (k, round_). Each command is taken
         (decoded, admitted, recorded) in the thread Zenoh delivers it in (`_take_delivered`),
         and this thread is woken once, by the one that completes the step, instead of once per
-        command. (The next step's sensings are not sent from there: on Zenoh's one-thread
-        runtime a put that waits for room in a link's queue, as the sensings of a secure run on
-        the one link to the router do, would wait for the thread it holds.) It takes the
-        liveliness changes meanwhile (a robot lost mid-step shrinks what the step waits for)
-        and aborts a step that has stalled."""
+        command. The next step's sensings are not sent from there, as the bare-Zenoh floor
+        sends them: a put from Zenoh's one thread was seen to wait forever for that thread
+        (an outsider's session connecting meanwhile, `tests/test_intruders.py`), and on a
+        secure run a put that waits for room in the one link to the router would wait for
+        the thread it holds. It takes the liveliness changes meanwhile (a robot lost mid-step
+        shrinks what the step waits for) and aborts a step that has stalled."""
         self.pending = set(range(len(world.ids))) - world.members.since.keys()
         if not self.pending:
             return
         self.wanted = (k, round_)
         self.last_command = time.monotonic()
         self.failure = None
-        take = lambda item: self._take_delivered(world, item)   # noqa: E731
+        take = partial(self._take_delivered, world)     # no frame of its own per command
         transport = world.transport
         transport.deliver_to(take)     # what the inbox holds first, in order
         try:
@@ -189,7 +193,10 @@ class LockstepWorldClock:
             return
         k, round_ = self.wanted
         try:
-            for msg in world.inbox.take(item):
+            began = time.perf_counter()
+            arrived = world.inbox.take(item)
+            taken = time.perf_counter()
+            for msg in arrived:
                 i = world.index[msg.sender]
                 if msg.step == k and msg.round == round_ and i in self.pending:
                     world.record(k, i, msg)
@@ -197,6 +204,8 @@ class LockstepWorldClock:
                     self.last_command = time.monotonic()
                 else:
                     world.inbox.reject_stale(msg.sender)
+            world.phases.admit += taken - began
+            world.phases.record += time.perf_counter() - taken
             lost = world.members.since.keys()   # every robot still waited for is lost?
             done = not self.pending or (bool(lost) and self.pending <= lost)
         except BaseException as why:  # noqa: B902 (raised in the collecting thread)

@@ -4,6 +4,7 @@ a robot ready again, the orchestrator gone)."""
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from dataclasses import replace
 from typing import Any
@@ -48,6 +49,8 @@ class WorldInbox:
         self.step = 0
         """The step whose sensing went out last: nothing honest is ahead of it."""
         self.command_ages: list[float] = []
+        self.decode_s = 0.0
+        """The time spent checking and decoding commands (the step's `receive` phase)."""
 
     def take(self, item: Sample | LivelinessChange | None) -> list[Command]:
         """Bookkeeping for one inbox item; returns the commands that arrived (this one, if it
@@ -144,7 +147,9 @@ class WorldInbox:
             self.transport.count_received(item.key)
             self.transport.reject(item.key, "unknown_robot")
             return None
+        began = time.perf_counter()
         msg = self.transport.decode(item, Command, robot)
+        self.decode_s += time.perf_counter() - began
         if not isinstance(msg, Command):
             return None
         # nothing honest is ahead of the step whose sensing went out, and a robot sends

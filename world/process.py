@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import json
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -55,6 +56,7 @@ from world.clock import LockstepWorldClock, RealtimeWorldClock, RunAborted
 from world.inbox import WorldInbox
 from world.process_faults import ProcessFaults
 from world.sinks import FrameSink, JournalSink, ProgressSink, Sink, StepDone
+from world.step_phases import StepPhases
 from world.tick_phase import TickPhase
 from world.reports import Reports, age_percentiles_ms
 
@@ -113,9 +115,9 @@ class World:
         self.journal = journal
         """The steps done so far, appended in chunks to a file (`protocol.journal`)."""
         self.sensed_at: float | None = None
-        self.sense_s = 0.0
         self.wall_s = 0.0
         self.loop_cpu_s = 0.0           # the CPU time the steps took, every thread
+        self.phases = StepPhases()
         self._declare(frames)
         self.sinks: list[Sink] = [
             *([JournalSink(journal)] if journal is not None else []),
@@ -127,7 +129,7 @@ class World:
                                 self.lose, self.reports.command_came)
         self.control = self.inbox.control
         self.alive, self.ready = self.inbox.alive, self.inbox.ready
-        self._warm_up()
+        warm_up(self.arrays, s, self.pose)
         transport.declare_token(keys.alive(run, keys.WORLD))
 
     def _declare(self, frames: bool) -> None:
@@ -158,20 +160,6 @@ class World:
             t.watch_liveliness(keys.all_ready(run))
             if any(e.action == "thaw" for e in self.scenario.process_events):
                 t.watch_liveliness(keys.all_rejoined(run))
-
-    def _warm_up(self) -> None:
-        """Load the compiled kernels now, not on the first tick of a realtime run (compile
-        them on the first run of an install: `fleet run` says so beforehand)."""
-        with compiled.compiling_notice(WORLD_KERNEL_SOURCES):
-            n = self.arrays.n
-            compiled.sense_all(self.pose, self.scenario.control_point_distance,
-                               self.scenario.robot_security_distance, self.field_arrays,
-                               np.empty((n, 2)), (np.empty((n, 2)), np.empty(n, dtype=bool),
-                                                  np.empty(n), np.empty(n, dtype=bool),
-                                                  np.empty(n)))
-            compiled.move_all(self.pose.copy(), np.zeros((n, 2)), *self.arrays.limits,
-                              self.scenario.dt,
-                              np.empty((n, 2)))
 
     # --- what only the world does, for its clock -------------------------------------------
 
@@ -244,32 +232,45 @@ class World:
     # --- one step -----------------------------------------------------------------------------
 
     def loop(self) -> None:
-        """process faults -> measure -> sensing out -> collect the commands -> apply ->
-        sinks, for every step; the clock says how commands are collected and process faults
-        land."""
+        """head (process faults -> measure -> sensing out) -> collect the commands -> tail
+        (apply -> sinks), for every step; the clock says how commands are collected and
+        process faults land."""
         started = time.perf_counter()
         cpu_from = cpu_s()
         try:
             self.clock.begin(self)
             for k in range(self.scenario.steps):
-                self.current_step = self.inbox.step = k
-                self.clock.process_faults(self, k)
-                self.measure(k)
-                self.clock.follow(k, self.measured.newest_at)
-                t0 = time.perf_counter()
-                self.sense(k)
-                self.sensed_at = time.monotonic()
-                self.sense_s += time.perf_counter() - t0
+                self.head(k)
                 self.clock.collect(self, k)
-                self.integrate(k)
-                self.trajectory.rows = k + 1
-                lost = self.lost_ids() if self.members.since else []
-                done = StepDone(k, self.pose, self.trajectory, lost)
-                for sink in self.sinks:
-                    sink.step(done)
+                self.tail(k)
         finally:
             self.loop_cpu_s = cpu_s() - cpu_from
         self.wall_s = time.perf_counter() - started
+
+    def head(self, k: int) -> None:
+        """Step k up to its sensings: the process faults due, the bodies' poses, the sensing
+        of every robot out."""
+        began = time.perf_counter()
+        self.current_step = self.inbox.step = k
+        self.clock.process_faults(self, k)
+        self.measure(k)
+        self.clock.follow(k, self.measured.newest_at)
+        self.phases.faults += time.perf_counter() - began
+        self.sense(k)        # times its own phases, sense and publish
+        self.sensed_at = time.monotonic()
+
+    def tail(self, k: int) -> None:
+        """Step k from its commands on: applied, recorded, fed to the sinks."""
+        began = time.perf_counter()
+        self.integrate(k)
+        self.trajectory.rows = k + 1
+        applied = time.perf_counter()
+        lost = self.lost_ids() if self.members.since else []
+        done = StepDone(k, self.pose, self.trajectory, lost)
+        for sink in self.sinks:
+            sink.step(done)
+        self.phases.apply += applied - began
+        self.phases.sinks += time.perf_counter() - applied
 
     def measure(self, k: int) -> None:
         """Step k's poses from the bodies; a body silent too long is a lost robot."""
@@ -281,6 +282,7 @@ class World:
 
     def sense(self, k: int) -> None:
         """Control points, ground-truth clearance and every robot's sensing at step k."""
+        began = time.perf_counter()
         n = self.arrays.n
         alpha = self.trajectory.alpha[k]
         offset = np.empty((n, 2))
@@ -305,6 +307,8 @@ class World:
         for i in lost:
             self.trajectory.live[k, i] = False
         t = k * self.scenario.dt
+        publishing = time.perf_counter()
+        self.phases.sense += publishing - began
         # as Python floats and bools once (the same values), not one numpy scalar at a time
         rows = zip(self.ids, self.pose.tolist(), offset.tolist(), inside.tolist(),
                    sigma.tolist(), valid.tolist())
@@ -315,6 +319,7 @@ class World:
             pub = self.sense_pub[rid]
             pub.put(Sense(keys.WORLD, pub.next_seq(), now, k, t, (x, y, theta), (ox, oy),
                           inside_i, sigma_i, valid_i, out))
+        self.phases.publish += time.perf_counter() - publishing
 
     def lost_ids(self) -> list[str]:
         """The robots counted out of the current step, in the scenario's order (what a sensing
@@ -345,6 +350,19 @@ class World:
                           self.trajectory.cmd_applied[k])
 
 
+def warm_up(arrays: ScenarioArrays, s: Scenario, pose: np.ndarray) -> None:
+    """Load the compiled kernels now, not on the first tick of a realtime run (compile them
+    on the first run of an install: `fleet run` says so beforehand)."""
+    with compiled.compiling_notice(WORLD_KERNEL_SOURCES):
+        n = arrays.n
+        compiled.sense_all(pose, s.control_point_distance, s.robot_security_distance,
+                           arrays.field.arrays(), np.empty((n, 2)),
+                           (np.empty((n, 2)), np.empty(n, dtype=bool), np.empty(n),
+                            np.empty(n, dtype=bool), np.empty(n)))
+        compiled.move_all(pose.copy(), np.zeros((n, 2)), *arrays.limits, s.dt,
+                          np.empty((n, 2)))
+
+
 def world_stats(world: World) -> dict[str, Any]:
     """`stats/world.json`: the world's loop, its clock, what the faults did, its bodies."""
     clock = world.clock.stats()
@@ -355,13 +373,23 @@ def world_stats(world: World) -> dict[str, Any]:
             "late_ticks": clock["late_ticks"],
             **({"ticks_moved_earlier_ms": clock["ticks_moved_earlier_ms"]}
                if "ticks_moved_earlier_ms" in clock else {}),
-            "timing": {"sense_s": world.sense_s, "wait_commands_s": clock["wait_commands_s"]},
+            "timing": {"sense_s": world.phases.sense + world.phases.publish,
+                       "wait_commands_s": clock["wait_commands_s"],
+                       "phases_us_per_step": step_phases(world)},
             "commands_held_by_faults": world.stage.counts["commands_not_fresh"],
             "commands_corrupted": world.stage.counts["corrupted"], "events": world.faults.events,
             "faults_on_received": world.stage.stats(),
             "command_age_ms": age_percentiles_ms(world.inbox.command_ages),
             **({"bodies": bodies} if (bodies := _bodies_stats(world.bodies)) else {}),
             **world.transport.counters()}
+
+
+def step_phases(world: World) -> dict[str, float]:
+    """The step's phases (`world.step_phases`), the decoding of commands taken out of the
+    admission's share, which timed it with the rest of taking a command."""
+    receive = world.inbox.decode_s
+    phases = replace(world.phases, receive=receive, admit=max(0.0, world.phases.admit - receive))
+    return phases.report(world.wall_s, world.trajectory.rows)
 
 
 def _bodies_stats(bodies: Bodies) -> dict[str, Any]:

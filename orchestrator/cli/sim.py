@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from engine.threads import ROBOTS_PER_THREAD, threads_for
 from orchestrator.cli.common import (add_output_args, add_ros2_publish_arg, add_scenario_args,
                                      default_run_folder, planned_points, print_warnings,
                                      publish_on_ros2, write_outputs)
@@ -29,6 +30,11 @@ def add_sim(sub: Any) -> None:
                      help="keep every K-th step in trajectory.npz (1: all); the metrics are "
                           "still of every step. Without faults the engine then holds K steps "
                           "at a time, so a long run of many robots fits in memory")
+    sim.add_argument("--threads", type=int, default=None, metavar="N",
+                     help="step the fleet on N threads, each over its own slice of the robots "
+                          "(the same results bit for bit; default: one per usable core, from "
+                          f"{2 * ROBOTS_PER_THREAD} robots on, below which a second thread "
+                          "does not pay)")
     add_output_args(sim)
     add_ros2_publish_arg(sim)
 
@@ -48,6 +54,9 @@ def sim(args: argparse.Namespace) -> int:
             return 2
     if args.record_every < 1:
         raise ScenarioError("--record-every", f"must be at least 1, got {args.record_every}")
+    if args.threads is not None and args.threads < 1:
+        raise ScenarioError("--threads", f"must be at least 1, got {args.threads}")
+    threads = threads_for(len(s.robots)) if args.threads is None else args.threads
     kept = -(-s.steps // args.record_every)
     check_run_memory(s, args.max_memory, str(args.config), args.record_every,
                      planned_points(s, args, kept), figures=not args.no_figures,
@@ -60,7 +69,7 @@ def sim(args: argparse.Namespace) -> int:
     from orchestrator.outputs.results import FigureDrawer
     drawing = FigureDrawer.start() if not (args.no_figures or args.no_recording) else None
     try:
-        trajectory = simulate(s, record_every=args.record_every)
+        trajectory = simulate(s, record_every=args.record_every, threads=threads)
     except BaseException:
         if drawing is not None:
             drawing.discard()
@@ -70,14 +79,15 @@ def sim(args: argparse.Namespace) -> int:
         drawing.draw(s, arrays)
 
     def measure() -> dict[str, Any]:
-        metrics = compute_metrics(s, arrays, trajectory.wall_s, trajectory.running)
+        metrics = compute_metrics(s, arrays, trajectory.wall_s, trajectory.running, threads)
         if args.record_every > 1:
             metrics["recorded_every_steps"] = args.record_every
         return metrics
     try:
         metrics = write_run(folder.work, s, arrays, measure)   # measured while it writes
         if not args.quiet:
-            print(f"fleet sim: {s.name}  ->  {out}")
+            on = f"  ({threads} threads)" if threads > 1 else ""
+            print(f"fleet sim: {s.name}  ->  {out}{on}")
             print(summary_table(metrics))
         write_outputs(folder.work, s, arrays, f"sim-{s.name}", args, drawing)
         drawing = None

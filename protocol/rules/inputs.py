@@ -63,6 +63,10 @@ class FaultCounter(Protocol):
     def count(self, what: str, n: int = 1) -> None: ...
 
 
+_NONE_IN: dict[str, State] = {}
+"""The states of a (step, round) none of which has come (read only)."""
+
+
 class LockstepInputs:
     def __init__(self, receiver: str, neighbours: list[tuple[str, float]],
                  schedule: FaultSchedule, tracker: Callable[[], DeliveryTracker],
@@ -112,15 +116,17 @@ class LockstepInputs:
         self.states.setdefault((msg.step, msg.round), {})[msg.sender] = msg
         return None
 
-    def ready(self, k: int, round_: int, counted: Callable[[str], bool]) -> Inputs | None:
+    def ready(self, k: int, round_: int,
+              counted: Callable[[str], bool] | None) -> Inputs | None:
         """The inputs of (k, round_) if they are all in, else None (wait). `counted(nid)`:
-        whether the robot counts that neighbour in at this step."""
+        whether the robot counts that neighbour in at this step (None: every one)."""
         if self.faulty:
-            return self._held_inputs(k, counted)
-        got = self.states.get((k, round_), {})
-        active = [nid for nid in self.ids if counted(nid)]
-        if any(nid not in got for nid in active):
-            return None
+            return self._held_inputs(k, counted or (lambda nid: True))
+        got = self.states.get((k, round_), _NONE_IN)
+        active = self.ids if counted is None else [nid for nid in self.ids if counted(nid)]
+        for nid in active:
+            if nid not in got:
+                return None
         for key in [key for key in self.states if key <= (k, round_)]:
             del self.states[key]
         used = [got[nid] for nid in active]

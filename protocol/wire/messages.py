@@ -304,6 +304,11 @@ _ENCODER = msgspec.msgpack.Encoder(enc_hook=_plain_float)
 _DECODER = msgspec.msgpack.Decoder(Message)
 
 
+MAC_STATES_KEPT = 1024
+"""How many key expressions a codec keeps a MAC state for (a process's own few, and then some:
+a dashboard or orchestrator decodes on wildcard keys whose suffix the sender chooses)."""
+
+
 class RunCodec:
     """Encode and decode with one run's key (the keyed BLAKE2b state is made once: copying it
     is cheaper than setting the key up for every message). The hot path of every process."""
@@ -311,12 +316,24 @@ class RunCodec:
     def __init__(self, key: bytes) -> None:
         self.key = check_key(key)
         self._mac = hashlib.blake2b(key=key, digest_size=TAG_BYTES)
+        self._keyed: dict[str, Any] = {}
+        """Key expression -> the keyed state with `where` and its separator taken in: a
+        process sends and takes on a few keys, so each message copies one state and feeds
+        it only its body."""
+
+    def _mac_on(self, where: str) -> Any:
+        """A fresh MAC state for a message on `where` (its body still to come)."""
+        state = self._keyed.get(where)
+        if state is None:
+            if len(self._keyed) >= MAC_STATES_KEPT:     # keys chosen by senders: bounded
+                self._keyed.clear()
+            state = self._keyed[where] = self._mac.copy()
+            state.update(where.encode() + b"\0")
+        return state.copy()
 
     def tag(self, body: bytes, where: str) -> bytes:
         """The tag of `body` on key expression `where`."""
-        mac = self._mac.copy()
-        mac.update(where.encode())
-        mac.update(b"\0")
+        mac = self._mac_on(where)
         mac.update(body)
         return mac.digest()
 
@@ -344,9 +361,8 @@ class RunCodec:
         if zlib.crc32(signed) != int.from_bytes(payload[-CRC_BYTES:], "big"):
             return Rejected("checksum", "CRC-32 mismatch (corrupted in transit)")
         body = signed[:-TAG_BYTES]
-        mac = self._mac.copy()
-        mac.update(where.encode())
-        mac.update(b"\0")
+        mac = self._keyed.get(where)
+        mac = mac.copy() if mac is not None else self._mac_on(where)
         mac.update(body)
         if not hmac.compare_digest(mac.digest(), signed[-TAG_BYTES:]):
             return Rejected("auth", "authentication tag mismatch (not made with this run's key "

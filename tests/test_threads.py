@@ -1,0 +1,98 @@
+"""`fleet sim` on several threads (`engine.threads`): the same run as on one, bit for bit, and how
+many threads it takes by default."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest import CONFIGS
+from engine.metrics import compute_metrics, contact_events
+from engine.runner import simulate
+from engine.threads import ROBOTS_PER_THREAD, threads_for
+from orchestrator.cli import main
+from protocol.scenario.generators import GeneratorSpec, generate
+from protocol.scenario.loading import load_scenario
+from protocol.scenario.parse import parse_scenario
+
+LOSS_AND_KILL = ["faults=[{model: loss, probability: 0.3, kinds: [state, cmd, sense], start: 1, "
+                 "stop: 4}]", "process_events=[{action: kill, robot: r2, at: 2}, "
+                 "{action: restart, robot: r2, at: 3}]", "on_robot_loss.action=continue",
+                 "duration=6"]
+
+
+def _grid(robots: int, duration: float):
+    """A generated grid formation past columns: neighbours and nearest robots across slices."""
+    return parse_scenario(generate(GeneratorSpec("grid", robots, obstacles=3, duration=duration,
+                                                 seed=1)))
+
+
+@pytest.mark.parametrize("scenario, every", [
+    (lambda: _grid(60, 4.0), 1),                                  # a calm run: one call a step
+    (lambda: _grid(60, 4.0), 7),                                  # thinned, running metrics
+    (lambda: load_scenario(CONFIGS / "paper-5-polygons.yaml", ["duration=10"]), 1),  # scans
+    # collisions counted beside the stepping (`BackgroundCounter`)
+    (lambda: load_scenario(CONFIGS / "paper-5-polygons.yaml", ["sensing.mode=ideal"]), 7),
+    (lambda: load_scenario(CONFIGS / "paper-10-agents.yaml",
+                           ["duration=2", "controller.neighbour_velocity=exact"]), 1),
+    (lambda: load_scenario(CONFIGS / "paper-4-agents.yaml", LOSS_AND_KILL), 1),  # faults
+], ids=["grid-60", "grid-60-every-7", "paper-5-range-finder", "paper-5-every-7",
+        "paper-10-exact", "paper-4-loss-kill"])
+def test_a_run_on_threads_is_the_one_thread_run_bit_for_bit(scenario, every) -> None:
+    s = scenario()
+    # the threshold forced down: 2 robots a thread make this small fleet a threaded one
+    threads = threads_for(len(s.robots), cores=2, robots_per_thread=2)
+    assert threads == 2
+    alone, threaded = (simulate(s, record_every=every, threads=count) for count in (1, threads))
+    arrays = alone.arrays()
+    for key, array in threaded.arrays().items():
+        assert array.tobytes() == arrays[key].tobytes(), key
+    metrics = compute_metrics(s, threaded.arrays(), 1.0, threaded.running)
+    assert metrics == compute_metrics(s, arrays, 1.0, alone.running)
+    if "polygons" in s.name and every > 1:
+        assert metrics["collisions"] >= 3
+    assert np.ptp(arrays["pose"][:, :, 0]) > 0      # something moved: a run worth comparing
+    if s.controller.neighbour_velocity == "exact":
+        assert arrays["exact_rounds"].max() > 1     # the rounds' meeting points were taken
+
+
+def test_slices_of_any_size_give_the_same_run() -> None:
+    """3 threads over 4 robots: slices of 1 and 2 robots, the leader alone in one."""
+    s = load_scenario(CONFIGS / "paper-4-agents.yaml", ["duration=5"])
+    alone = simulate(s).arrays()
+    for threads in (3, 4, 9):               # 9: no more threads than robots
+        assert simulate(s, threads=threads).arrays()["pose"].tobytes() == \
+            alone["pose"].tobytes(), threads
+
+
+def test_threads_are_used_past_the_threshold_as_far_as_the_cores_go() -> None:
+    assert threads_for(2 * ROBOTS_PER_THREAD - 1, cores=2) == 1
+    assert threads_for(2 * ROBOTS_PER_THREAD, cores=2) == 2
+    assert threads_for(100 * ROBOTS_PER_THREAD, cores=2) == 2
+    assert threads_for(100 * ROBOTS_PER_THREAD, cores=1) == 1
+    assert threads_for(3 * ROBOTS_PER_THREAD, cores=8) == 3
+    assert threads_for(0, cores=2) == 1
+    assert threads_for(50, cores=4, robots_per_thread=10) == 4
+
+
+def test_fleet_sim_refuses_fewer_than_one_thread_in_one_line(capsys, tmp_path) -> None:
+    code = main(["sim", str(CONFIGS / "paper-4-agents.yaml"), "--threads", "0", "--out",
+                 str(tmp_path / "run")])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err.strip().splitlines() == [err.strip()] and "--threads: must be at least 1" in err
+    assert not (tmp_path / "run").exists()
+
+
+def test_collisions_counted_on_threads_are_the_same_events() -> None:
+    """`contact_events` in pieces of the steps, one a thread: the same events, also of a piece
+    that continues a run (its row 0 only the step before)."""
+    s = load_scenario(CONFIGS / "paper-5-polygons.yaml", ["sensing.mode=ideal"])
+    pose = simulate(s).arrays()["pose"]
+    for continues in (False, True):
+        alone = contact_events(s, pose, continues)
+        assert len(alone) >= 3 and len(set(alone[:, 0])) >= 2     # at several steps
+        for threads in (2, 3, len(pose) // 2 + 5):
+            assert contact_events(s, pose, continues, threads).tobytes() == alone.tobytes()
+        assert contact_events(s, pose[:3], continues, 8).tobytes() == \
+            contact_events(s, pose[:3], continues).tobytes()
