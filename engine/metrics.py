@@ -109,6 +109,14 @@ def count_collisions(s: Scenario, pose: np.ndarray, continues: bool = False,
     return int(contact_events(s, pose, continues, threads).shape[0])
 
 
+def load_kernels(s: Scenario) -> None:
+    """Load the compiled kernels `compute_metrics` calls for `s` (the contact events), on a
+    two-step trajectory of its robots: a process that measures a run at its end calls this while
+    the run goes, because numba's first call in a process costs about a second (setting up its
+    CPU target and loading the cache), which would otherwise come after the run's stop."""
+    count_collisions(s, np.zeros((2, len(s.robot_ids), 3)))
+
+
 class BackgroundCounter:
     """Collisions of pieces of a run counted on a thread of their own at the lowest priority
     (Linux: nice 19), so that it takes only what the threads stepping the fleet leave of the

@@ -5,6 +5,7 @@ results put in place; an unfinished run raises what ended it, saying what was sa
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -12,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from engine.metrics import compute_metrics
+from engine.metrics import compute_metrics, load_kernels
 from orchestrator.outputs.results import (OutputError, RunFolder, output_error,
                                           read_trajectory, write_json, write_status)
 from orchestrator.run.history import HistoryLog, NetworkFaultTimeline, end_lines
@@ -42,6 +43,17 @@ class RunEnd:
     @property
     def out(self) -> Path:
         return self.folder.work
+
+    def prepare(self) -> None:
+        """Load what `finish` computes with, on a thread, while the run goes: a stopped run's
+        results then follow its stop at once (an interrupted one within its 2 s, on a loaded
+        machine too). A failure here is the same failure in `finish`, which reports it."""
+        def load() -> None:
+            try:
+                load_kernels(self.scenario)
+            except Exception:   # noqa: BLE001: `finish` meets and reports it
+                pass
+        threading.Thread(target=load, name="load-metrics-kernels", daemon=True).start()
 
     def finish(self, stats: dict[str, Any], startup_s: float, run_s: float,
                failure: BaseException | None) -> FleetResult:

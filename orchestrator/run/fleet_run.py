@@ -123,6 +123,7 @@ class FleetRun:
                      self.options.realtime,
                      self.topology.hosts_lost if self.topology.remote_hosts else None,
                      self.options.extra_outputs)
+        end.prepare()
         try:
             self.topology.prepare(self.out, self._record_pid)
             transport = self.topology.session(self.key)
