@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import copy
+import os
 import time
 from pathlib import Path
 
@@ -9,6 +10,11 @@ import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs"
+# The processes the tests start (several hundred: orchestrators, worlds, launchers, hosts) keep
+# the bytecode they compile: with PYTHONDONTWRITEBYTECODE set (as on some CI machines) each of
+# them compiled the project's hundred-odd modules from source again, 0.1-0.3 s apiece.
+os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
+
 PAPER_CASES = ["paper-4-agents", "paper-10-agents", "paper-5-polygons", "paper-3-line",
                "paper-3-circle"]
 
