@@ -45,9 +45,14 @@ class RunEnd:
         return self.folder.work
 
     def prepare(self) -> None:
-        """Load what `finish` computes with, on a thread, while the run goes: a stopped run's
-        results then follow its stop at once (an interrupted one within its 2 s, on a loaded
-        machine too). A failure here is the same failure in `finish`, which reports it."""
+        """Load what `finish` computes with, on a thread, while a lockstep run goes: a stopped
+        run's results then follow its stop at once (an interrupted one within its 2 s, on a
+        loaded machine too). Not beside a realtime run: on an empty cache the load compiles,
+        seconds of a core that the run's robots would miss periods for. A failure here is the
+        same failure in `finish`, which reports it."""
+        if self.realtime:
+            return
+
         def load() -> None:
             try:
                 load_kernels(self.scenario)
