@@ -100,6 +100,7 @@ def contact_events(s: Scenario, pose: np.ndarray, continues: bool = False,
                      for a, b in zip(cuts[1:-1], cuts[2:])]
             events = np.concatenate([onsets(0, int(cuts[1]), continues),
                                      *(piece.result() for piece in later)])
+    compiled.remember_cached(compiled.contact_kernels_mark())
     return events[np.lexsort((events[:, 2], events[:, 1], events[:, 0]))]
 
 
@@ -109,12 +110,19 @@ def count_collisions(s: Scenario, pose: np.ndarray, continues: bool = False,
     return int(contact_events(s, pose, continues, threads).shape[0])
 
 
-def load_kernels(s: Scenario) -> None:
+def load_kernels(s: Scenario, only_if_cached: bool = False) -> bool:
     """Load the compiled kernels `compute_metrics` calls for `s` (the contact events), on a
     two-step trajectory of its robots: a process that measures a run at its end calls this while
     the run goes, because numba's first call in a process costs about a second (setting up its
-    CPU target and loading the cache), which would otherwise come after the run's stop."""
+    CPU target and loading the cache), which would otherwise come after the run's stop.
+    `only_if_cached`: not if they have never been compiled in this cache (the compile takes
+    seconds of a core); returns whether they were loaded."""
+    from model import compiled
+
+    if only_if_cached and not compiled.contact_kernels_mark().exists():
+        return False
     count_collisions(s, np.zeros((2, len(s.robot_ids), 3)))
+    return True
 
 
 class BackgroundCounter:

@@ -10,6 +10,7 @@ kernels are not cached yet: compiling them takes about half a minute, once.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import math
 import os
@@ -92,11 +93,26 @@ class compiling_notice:
 
     def __exit__(self, kind: object, error: object, trace: object) -> None:
         if self.compiling and kind is None:
-            try:
-                self.mark.parent.mkdir(parents=True, exist_ok=True)
-                self.mark.touch()
-            except OSError:          # a read-only cache: numba cannot keep the kernels either
-                pass
+            remember_cached(self.mark)
+
+
+def remember_cached(mark: Path) -> None:
+    """Leave `mark` (a `compiling_notice`'s) once the kernels it stands for have run."""
+    if mark.exists():
+        return
+    try:
+        mark.parent.mkdir(parents=True, exist_ok=True)
+        mark.touch()
+    except OSError:          # a read-only cache: numba cannot keep the kernels either
+        pass
+
+
+@functools.cache
+def contact_kernels_mark() -> Path:
+    """The mark left once the contact kernels (`contact_onsets`, what the metrics count
+    collisions with) have been compiled in this cache: a process can then load them ahead of
+    need, knowing it will not compile them."""
+    return compiling_notice((Path(__file__), *_LEAF_SOURCES)).mark
 
 
 _RING_SLACK = neighbours.RING_SLACK

@@ -98,3 +98,34 @@ def test_two_cold_compiles_into_one_cache_at_once_then_a_load_all_run_threaded(t
                              for name in ("first", "second", "loaded"))
     assert len(first) == 40 and np.ptp(first[:, :, 0]) > 0
     assert first.tobytes() == second.tobytes() == loaded.tobytes()
+
+
+
+AHEAD_OF_A_REALTIME_END = """
+from engine.metrics import load_kernels
+from model import compiled
+from protocol.scenario.loading import load_scenario
+print(load_kernels(load_scenario("configs/paper-4-agents.yaml"), only_if_cached=True),
+      len(compiled.contact_onsets.signatures))
+"""
+
+
+def test_the_metrics_kernels_are_loaded_ahead_only_once_they_have_been_compiled(
+        tmp_path, monkeypatch) -> None:
+    """A realtime run loads the metrics' kernels while it goes only if they are in the cache
+    (`load_kernels(only_if_cached=True)`): on an empty cache nothing is compiled; counting a
+    trajectory's collisions leaves the mark that lets the next process load them."""
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache"), "PYTHONPATH": str(ROOT)}
+    ahead = subprocess.run([sys.executable, "-c", AHEAD_OF_A_REALTIME_END], cwd=ROOT, env=env,
+                           capture_output=True, text=True, timeout=120, check=True)
+    assert ahead.stdout.split() == ["False", "0"]   # not loaded, nothing compiled
+
+    from engine.metrics import count_collisions, load_kernels
+    from protocol.scenario.loading import load_scenario
+    mark = tmp_path / "contact-kernels.cached"
+    monkeypatch.setattr(compiled, "contact_kernels_mark", lambda: mark)
+    s = load_scenario(ROOT / "configs" / "paper-4-agents.yaml")
+    assert not load_kernels(s, only_if_cached=True)
+    assert count_collisions(s, np.zeros((3, 4, 3))) == 6    # every pair touches at once
+    assert mark.exists()
+    assert load_kernels(s, only_if_cached=True)

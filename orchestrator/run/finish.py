@@ -45,17 +45,16 @@ class RunEnd:
         return self.folder.work
 
     def prepare(self) -> None:
-        """Load what `finish` computes with, on a thread, while a lockstep run goes: a stopped
-        run's results then follow its stop at once (an interrupted one within its 2 s, on a
-        loaded machine too). Not beside a realtime run: on an empty cache the load compiles,
-        seconds of a core that the run's robots would miss periods for. A failure here is the
-        same failure in `finish`, which reports it."""
-        if self.realtime:
-            return
+        """Load what `finish` computes with, on a thread, while the run starts and goes: a
+        stopped run's results then follow its stop at once (an interrupted one within its 2 s,
+        on a loaded machine too). Beside a realtime run only if they are cached: else the load
+        compiles them, seconds of a core that the run's robots would miss periods for. A
+        failure here is the same failure in `finish`, which reports it."""
+        only_if_cached = self.realtime
 
         def load() -> None:
             try:
-                load_kernels(self.scenario)
+                load_kernels(self.scenario, only_if_cached)
             except Exception:   # noqa: BLE001: `finish` meets and reports it
                 pass
         threading.Thread(target=load, name="load-metrics-kernels", daemon=True).start()
