@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import copy
+import gc
 import os
 import time
 from pathlib import Path
@@ -38,3 +39,27 @@ def wait_for(condition, timeout: float = 10.0, what: str = "", poll: float = 0.0
             also = f" (still: {what_else()})" if what_else is not None else ""
             raise AssertionError(f"timed out after {timeout} s waiting for {what}{also}")
         time.sleep(poll)
+
+
+# Python's cyclic garbage collector in the test workers: their heaps hold numba, matplotlib,
+# rerun, SciPy and every module the tests import, and each full collection walked all of it
+# (150 ms apiece, a tenth of a worker's CPU: `perf` over the whole suite, and gc.callbacks in
+# one worker). What is alive once the tests are collected is frozen (never walked again), the
+# automatic collections are off, and every COLLECT_EVERY tests the garbage since is collected
+# and what survives it frozen too: a cycle lives at most that many tests.
+COLLECT_EVERY = 20
+_tests_run = 0
+
+
+def pytest_collection_finish(session) -> None:
+    gc.collect()
+    gc.freeze()
+    gc.disable()
+
+
+def pytest_runtest_teardown(item, nextitem) -> None:
+    global _tests_run
+    _tests_run += 1
+    if _tests_run % COLLECT_EVERY == 0:
+        gc.collect()
+        gc.freeze()
