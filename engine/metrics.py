@@ -121,7 +121,8 @@ def load_kernels(s: Scenario, only_if_cached: bool = False) -> bool:
 
     if only_if_cached and not compiled.contact_kernels_mark().exists():
         return False
-    count_collisions(s, np.zeros((2, len(s.robot_ids), 3)))
+    with compiled.loading_kernels():
+        count_collisions(s, np.zeros((2, len(s.robot_ids), 3)))
     return True
 
 

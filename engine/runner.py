@@ -423,7 +423,8 @@ def _compiled_law(law_spec: str, robot_command: law.Law) -> Any:
     compiled_law = compiled.jit(_renamed(robot_command, f"law_{_law_tag(law_spec)}"))
     none = np.zeros(1)
     try:
-        with compiled.compiling_notice((_law_source(robot_command),)):
+        with compiled.compiling_notice((_law_source(robot_command),)), \
+                compiled.loading_kernels():
             out = compiled_law(law.Own(0.0, 0.0, 0.0, 0.0, 1.0, 0.0),
                                law.Neighbours(none, none, none, none, none, np.int64(0)),
                                law.Reference(np.bool_(True), 0.0, 0.0, 0.0, 0.0),
@@ -779,7 +780,8 @@ def simulate(s: Scenario, brute_force_sensing: bool = False, record_every: int =
         # Compile (or load) the kernels on a throw-away step so the timing below is stepping
         # only (runs with faults or a range finder cannot: a step changes their state).
         started = time.perf_counter()
-        stepper.warm_up(calm, pose, alpha_dot_prev, tau)
+        with compiled.loading_kernels():
+            stepper.warm_up(calm, pose, alpha_dot_prev, tau)
         compile_s = time.perf_counter() - started
         started = time.perf_counter()
         if calm:

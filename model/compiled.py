@@ -10,12 +10,14 @@ kernels are not cached yet: compiling them takes about half a minute, once.
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import gc
 import hashlib
 import math
 import os
 import sys
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from functools import partial
 from pathlib import Path
 from typing import Any, TypeVar
@@ -32,7 +34,13 @@ def cache_dir() -> Path:
 if not os.environ.get("NUMBA_CACHE_DIR"):
     os.environ["NUMBA_CACHE_DIR"] = str(cache_dir())    # read by numba when it is imported
 
+# numba's import builds some 50,000 objects, and Python's collector walked them all once on the
+# way (25 ms): off for the import
+_collecting = gc.isenabled()
+gc.disable()
 import numba  # noqa: E402
+if _collecting:
+    gc.enable()
 
 if not numba.config.CACHE_DIR:       # numba was imported before this module
     numba.config.CACHE_DIR = os.environ["NUMBA_CACHE_DIR"]
@@ -94,6 +102,23 @@ class compiling_notice:
     def __exit__(self, kind: object, error: object, trace: object) -> None:
         if self.compiling and kind is None:
             remember_cached(self.mark)
+
+
+@contextlib.contextmanager
+def loading_kernels() -> Iterator[None]:
+    """Around a process's first calls of compiled kernels. numba's first call sets up its CPU
+    target and loads (or compiles) the kernels, some 60,000 objects that live as long as the
+    process, and Python's collector walked the whole heap during it (a full collection of
+    60-100 ms, and again at the process's exit). It is off meanwhile, and what the process
+    holds afterwards is frozen: never walked again (a cycle already garbage then stays, once)."""
+    collecting = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if collecting:
+            gc.freeze()
+            gc.enable()
 
 
 def remember_cached(mark: Path) -> None:

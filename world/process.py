@@ -353,7 +353,7 @@ class World:
 def warm_up(arrays: ScenarioArrays, s: Scenario, pose: np.ndarray) -> None:
     """Load the compiled kernels now, not on the first tick of a realtime run (compile them
     on the first run of an install: `fleet run` says so beforehand)."""
-    with compiled.compiling_notice(WORLD_KERNEL_SOURCES):
+    with compiled.compiling_notice(WORLD_KERNEL_SOURCES), compiled.loading_kernels():
         n = arrays.n
         compiled.sense_all(pose, s.control_point_distance, s.robot_security_distance,
                            arrays.field.arrays(), np.empty((n, 2)),
