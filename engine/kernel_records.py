@@ -168,3 +168,37 @@ class Measured(NamedTuple):
     inside: np.ndarray
     sigma: np.ndarray
     valid: np.ndarray
+
+
+class SharedSteps(NamedTuple):
+    """The working arrays of the many-steps kernel that several threads run at once
+    (`engine.threads.SlicedStep.calm_steps`), each pair indexed by the step's parity: a step
+    reads the one of its own and writes the other's, so that a thread already at the next step
+    never overwrites what a slower one still reads of this one."""
+
+    pose: np.ndarray
+    """[2,N,3]"""
+    tau: np.ndarray
+    """[2,N]"""
+    seen_alpha: np.ndarray
+    """[2,N,2] `Measured.alpha`, and so on for its fields but alpha_v (the row of the step)"""
+    seen_cos_t: np.ndarray
+    seen_sin_t: np.ndarray
+    seen_obstacle: np.ndarray
+    seen_inside: np.ndarray
+    seen_sigma: np.ndarray
+    seen_valid: np.ndarray
+    sensed: np.ndarray
+    """[N,2]"""
+    commands: np.ndarray
+    """[N,2]"""
+    meeting: np.ndarray
+    """`model.compiled.meeting_state`"""
+
+    @classmethod
+    def empty(cls, robots: int, meeting: np.ndarray) -> "SharedSteps":
+        pair = (2, robots)
+        return cls(np.empty((*pair, 3)), np.empty(pair), np.empty((*pair, 2)), np.empty(pair),
+                   np.empty(pair), np.empty((*pair, 2)), np.empty(pair, dtype=np.bool_),
+                   np.empty(pair), np.empty(pair, dtype=np.bool_), np.empty((robots, 2)),
+                   np.empty((robots, 2)), meeting)

@@ -38,8 +38,8 @@ from faults.schedule import DeliveryTracker, VelocityHistory
 from faults.sensor import faulty_reading
 from engine import kernel_records
 from engine.kernel_records import (MOVE, ROUND, SENSE, SENSE_AND_MOVE, VIEW, CalmInputs,
-                                   Carry, History, Measured, RunRows, Settings, StepInputs,
-                                   StepOutputs, Team)
+                                   Carry, History, Measured, RunRows, Settings, SharedSteps,
+                                   StepInputs, StepOutputs, Team)
 from engine.metrics import RunningMetrics
 from engine.threads import SlicedStep
 from model.arrays import NeighbourTable, ScenarioArrays
@@ -348,6 +348,86 @@ def _build_fleet_steps(fingerprint: int):
     return fleet_steps
 
 
+def _step_records(calm, rows, carry, shared, first, first_slot, j):
+    """Step first + j's records in `shared_steps`: it starts from parity j % 2 of `shared`
+    and writes the other parity's pose and phase, and its rows in slot first_slot + j."""
+    k, slot, now, then = first + j, first_slot + j, j % 2, (j + 1) % 2
+    alpha_dot_prev = carry.alpha_dot_prev if j == 0 else rows.alpha_dot[slot - 1]
+    pose = shared.pose[now]
+    step = StepInputs(pose, alpha_dot_prev, shared.tau[now], rows.reference[k],
+                      rows.reference_dot[k], False, calm.sensed_offset, calm.sensed_inside,
+                      calm.sensed_sigma, calm.sensed_valid, pose, calm.live, calm.hold_cmd,
+                      calm.src_state, calm.src_velocity, calm.src_cmd)
+    out = StepOutputs(rows.alpha[slot], rows.alpha_v[slot], rows.alpha_dot[slot],
+                      rows.cmd[slot], rows.h[slot], rows.clearance[slot],
+                      rows.cmd_applied[slot], shared.pose[then], shared.tau[then],
+                      rows.published_alpha_v[slot])
+    seen = Measured(shared.seen_alpha[now], out.belief_alpha_v, shared.seen_cos_t[now],
+                    shared.seen_sin_t[now], shared.seen_obstacle[now], shared.seen_inside[now],
+                    shared.seen_sigma[now], shared.seen_valid[now])
+    return step, out, seen
+
+
+_step_records = compiled.jit(_step_records, nogil=True)
+
+FIRST_VIEW_TICKETS = 2
+"""The ticket set (`compiled.next_slice`) of a call's first view; the steps alternate between
+sets 0 and 1."""
+
+
+def _build_shared_steps(fingerprint: int):
+    def shared_steps(team_fields, field, settings_fields, calm_fields, rows_fields,
+                     carry_fields, shared_fields, first, end, first_slot, thread):
+        """`fleet_steps` (without exchange rounds) run by several threads at once, each its
+        own call (`engine.threads.SlicedStep.calm_steps`, `thread` its index): the robots are
+        handed out a slice at a time (`compiled.next_slice`) and the threads meet once a step inside the call
+        (`compiled.meet`). A slice's part of a step is its sensing, law and move, then its
+        view of the next step, which needs nothing of the other robots; after the meeting
+        each thread builds the robots' grid itself (the same grid: none waits for another to
+        build it). Steps from `shared`'s parity 0 and `carry.alpha_dot_prev`; what step `end`
+        starts from is left in parity (end - first) % 2 and the last slot's alpha_dot.
+        False if the meeting was aborted (another thread failed)."""
+        if fingerprint == 0:   # never true: puts the fingerprint into the cache key
+            return False
+        team, settings = Team(*team_fields), Settings(*settings_fields)
+        calm, rows, carry = CalmInputs(*calm_fields), RunRows(*rows_fields), \
+            Carry(*carry_fields)
+        shared = SharedSteps(*shared_fields)
+        history = History(rows.published_alpha_v, rows.velocity, rows.cmd)
+        state, n, steps = shared.meeting, team.z.shape[0], end - first
+        if steps <= 0:
+            return True
+        for j in range(-1, steps):
+            # step j's sensing, law and move (none before the first), then step j + 1's view
+            ticket = FIRST_VIEW_TICKETS if j < 0 else j % 2
+            step, out, seen = _step_records(calm, rows, carry, shared, first, first_slot,
+                                            max(j, 0))
+            # before the first step, a stand-in the type of a grid (nothing senses)
+            grid = compiled.robot_grid(out.alpha if j >= 0 else np.zeros((1, 2)),
+                                       settings.robot_sigma)
+            view = j + 1 < steps
+            next_step, next_out, next_seen = _step_records(calm, rows, carry, shared, first,
+                                                           first_slot, min(j + 1, steps - 1))
+            a, b = compiled.next_slice(state, ticket, n, thread)
+            while a < b:
+                if j >= 0:
+                    _STEP_SENSE(team, field, settings, step, history, out, seen,
+                                shared.sensed, grid, a, b)
+                    _STEP_MOVE(settings, step, history, out, shared.commands, a, b)
+                if view:
+                    slot = first_slot + j + 1
+                    rows.pose[slot, a:b] = next_step.pose[a:b]
+                    rows.velocity[slot, a:b] = next_step.alpha_dot_prev[a:b]
+                    rows.exact_rounds[slot] = 1
+                    _STEP_VIEW(team, settings, next_step, next_out, next_seen, a, b)
+                a, b = compiled.next_slice(state, ticket, n, thread)
+            if not compiled.meet(state, ticket):
+                return False
+        return True
+
+    return shared_steps
+
+
 class SliceKernels(NamedTuple):
     """A step's parts over a slice of the robots, which `engine.threads` runs on several
     threads."""
@@ -365,6 +445,8 @@ class Kernels(NamedTuple):
 
     fleet_step: Callable[..., int]
     fleet_steps: Callable[..., None]
+    shared_steps: Callable[..., bool]
+    """`fleet_steps` on several threads at once (`engine.threads`)"""
     slices: SliceKernels
     sources: tuple[Path, ...]
     """What they are compiled from (`compiled.compiling_notice`)."""
@@ -395,7 +477,8 @@ def kernels_for(law_spec: str) -> Kernels:
         build(_build_step_parts)
     namespace["_STEP_BODY"] = build(_build_step_body)
     slices = SliceKernels(build(_build_slice_step), compiled.robot_grid, _settled)
-    return Kernels(build(_build_fleet_step), build(_build_fleet_steps), slices,
+    return Kernels(build(_build_fleet_step), build(_build_fleet_steps),
+                   build(_build_shared_steps), slices,
                    (*_KERNEL_SOURCES, _law_source(robot_command), Path(__file__)))
 
 
@@ -678,6 +761,13 @@ class _Stepper:
         """Whether the run's steps need no Python in between (no faults, no range finder)."""
         return not self.sources.active and not self.range_finder
 
+    @property
+    def many_steps(self) -> bool:
+        """Whether the run's steps can be taken many in a call: calm, and on one thread or
+        without exchange rounds (which the threads' kernel does not run: a round's end would
+        be a meeting and a vote of the threads)."""
+        return self.calm and (self.threads == 1 or not Settings(*self.settings).exact)
+
     def warm_up(self, calm: bool, pose: np.ndarray, alpha_dot_prev: np.ndarray,
                 tau: np.ndarray) -> None:
         """The kernels compiled (or loaded) on a throw-away step, if the run's state allows
@@ -706,8 +796,13 @@ class _Stepper:
         none_state, none_velocity, none_cmd = self.sources.none
         calm = CalmInputs(*self.no_sensed, np.ones(n, dtype=bool), np.zeros((n, 2)),
                           none_state, none_velocity, none_cmd)
-        self.kernels.fleet_steps(self.team, self.field_arrays, self.settings, tuple(calm),
-                     tuple(self.rows.run_rows()), tuple(carry), first, end, first_slot)
+        records = (self.team, self.field_arrays, self.settings, tuple(calm),
+                   tuple(self.rows.run_rows()))
+        if isinstance(self.fleet_step, SlicedStep):
+            self.fleet_step.calm_steps(self.kernels.shared_steps, records, carry, first, end,
+                                       first_slot)
+        else:
+            self.kernels.fleet_steps(*records, tuple(carry), first, end, first_slot)
 
     def _sensing(self, k: int, slot: int, pose: np.ndarray
                  ) -> tuple[bool, tuple[np.ndarray, ...], np.ndarray]:
@@ -775,7 +870,7 @@ def simulate(s: Scenario, brute_force_sensing: bool = False, record_every: int =
     pose = arrays.start_pose.copy()
     alpha_dot_prev = np.zeros((n, 2))
     tau = np.zeros(n)
-    calm = stepper.calm and not stepwise and stepper.threads == 1
+    calm = stepper.many_steps and not stepwise
     with compiled.compiling_notice(stepper.kernels.sources), stepper:
         # Compile (or load) the kernels on a throw-away step so the timing below is stepping
         # only (runs with faults or a range finder cannot: a step changes their state).

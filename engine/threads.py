@@ -7,6 +7,12 @@ release the GIL) run over slices of the robots on several threads, which meet be
 and the results are the one-thread step's bit for bit, however the robots are sliced. The
 calling thread and a pool of the others take the slices in turn.
 
+A run that needs no Python between its steps (no faults, no range finder, no exchange rounds)
+goes further (`SlicedStep.calm_steps`): every thread runs the many-steps kernel itself
+(`engine.runner`'s `shared_steps`), takes slices from a counter and meets the others once a step
+inside the compiled call (`model.compiled.meet`): a step then costs no Python, no hand-off to
+the pool and one meeting instead of two.
+
 numba's `parallel=True` (`prange`) is not used: its cached kernels crashed a process that loaded
 them after two processes had compiled them at once (numba issue #4807), and a parallel step
 kernel, its loops fused, ran 50 times slower (docs/results.md).
@@ -19,8 +25,9 @@ from typing import Any
 
 import numpy as np
 
-from engine.kernel_records import (MOVE, ROUND, SENSE, SENSE_AND_MOVE, VIEW, Settings,
-                                   StepOutputs, Team)
+from engine.kernel_records import (MOVE, ROUND, SENSE, SENSE_AND_MOVE, VIEW, Carry, RunRows,
+                                   Settings, SharedSteps, StepOutputs, Team)
+from model import compiled
 from protocol.shell import usable_cores
 
 ROBOTS_PER_THREAD = 1000
@@ -47,6 +54,10 @@ has paused (another process wanted the core) then holds up the step by one slice
 its whole share. Each slice costs a call from Python (about 10 us)."""
 SLICES_PER_THREAD = 8
 
+SHARED_SLICE_ROBOTS = 128
+"""Robots a slice of the many-steps kernel that the threads run together (`calm_steps`): a
+slice costs an atomic add there, not a call from Python."""
+
 
 class SlicedStep:
     """`Kernels.fleet_step` on `threads` threads (a callable with its arguments). Close it
@@ -70,6 +81,13 @@ class SlicedStep:
         self.commands = np.empty((robots, 2))
         self.previous = np.empty((robots, 2))
         self.grid = slices.grid(np.zeros((1, 2)), 1.0)    # a stand-in until VIEW is done
+        # the many-steps kernel's: slices handed out inside the compiled call cost no call
+        # from Python each, so they are smaller (a thread the machine pauses holds the
+        # others up by less)
+        self.slice_robots = max(1, min(SHARED_SLICE_ROBOTS, -(-robots // threads)))
+        self.shared = SharedSteps.empty(robots, compiled.meeting_state(threads,
+                                                                       self.slice_robots))
+        self.compiled_calm = False
 
     def __call__(self, team: tuple, field: tuple, settings: tuple, step: tuple,
                  history: tuple, out: tuple) -> int:
@@ -120,6 +138,44 @@ class SlicedStep:
         finally:
             for helper in helpers:      # even after an error: no thread still writes rows
                 helper.result()
+
+    def calm_steps(self, kernel: Any, records: tuple, carry: Carry, first: int, end: int,
+                   first_slot: int) -> None:
+        """Steps first..end-1 of a run that needs no Python between steps (the many-steps
+        kernel, `shared_steps`, without exchange rounds), run by every thread at once: `records`
+        are its team, field, settings, calm inputs and rows; `carry` what step `first` starts
+        from, updated to what step `end` starts from. A thread that fails aborts the others'
+        meeting, and its error is raised here once all have returned."""
+        shared = self.shared
+        shared.pose[0] = carry.pose
+        shared.tau[0] = carry.tau
+        if end <= first or not self.compiled_calm:
+            # compiled (or loaded) by one thread: a call of no steps never meets
+            kernel(*records, tuple(carry), tuple(shared), first, first, first_slot, 0)
+            self.compiled_calm = True
+            if end <= first:
+                return
+        shared.meeting[:] = compiled.meeting_state(self.threads, self.slice_robots)
+
+        def run(thread: int) -> bool:
+            try:
+                return bool(kernel(*records, tuple(carry), tuple(shared), first, end,
+                                   first_slot, thread))
+            except BaseException:
+                shared.meeting[compiled.MEET_ABORT] = 1      # the others stop waiting
+                raise
+
+        helpers = [self.pool.submit(run, thread) for thread in range(1, self.threads)]
+        try:
+            met = run(0)
+        finally:        # even after an error: no thread still writes rows
+            helped = [helper.result() for helper in helpers]
+        if not (met and all(helped)):
+            raise RuntimeError("the stepping threads' meeting was aborted")
+        last = (end - first) % 2
+        carry.pose[:, :] = shared.pose[last]
+        carry.tau[:] = shared.tau[last]
+        carry.alpha_dot_prev[:, :] = RunRows(*records[4]).alpha_dot[first_slot + end - first - 1]
 
     def close(self) -> None:
         self.pool.shutdown(wait=True)

@@ -387,3 +387,132 @@ _CONTROL_POINTS, _ROBOT_GRID, _SENSE_ROBOTS = control_points, robot_grid, sense_
 contact_onsets = _build_contact_onsets(_fingerprint())
 move_robots, move_all = _build_motion(_fingerprint())
 _MOVE_ROBOTS = move_robots
+
+
+# Threads that meet inside compiled code. A kernel run by several Python threads at once (each
+# its own call, the GIL released) hands out slices of the robots and waits for the others at the
+# end of each step without returning to Python: a step of Python, a pool hand-off and two
+# meetings per step cost the sliced step 7-19 % more CPU than the one-thread kernel. numba has
+# no atomics for the CPU, so these emit LLVM's own (an intrinsic is inlined code, which numba
+# caches with the kernel that calls it, where a ctypes function's address would not be).
+MEET_COUNT, MEET_ROUND, MEET_ABORT, MEET_THREADS, MEET_SLICE, MEET_TICKETS = range(6)
+"""The fields of a meeting's state (`meeting_state`): how many threads have arrived, the
+meetings held, set nonzero to have every waiting thread give up, how many threads meet, robots
+a slice, then the ticket counters: `MEET_TICKET_SETS` sets of one counter per thread."""
+
+MEET_TICKET_SETS = 3
+"""Sets of ticket counters a meeting holds (`next_slice`'s `ticket`): a set is in use from one
+meeting to the next, and reset by the meeting that ends its use."""
+
+_SPINS_BEFORE_YIELD = 200
+"""Spins of a waiting thread before it gives the core back at each further one (sched_yield):
+on a machine with other work the thread it waits for may need that core."""
+
+
+def meeting_state(threads: int, slice_robots: int) -> np.ndarray:
+    """A fresh meeting for `threads` threads handing out slices of `slice_robots` robots."""
+    state = np.zeros(MEET_TICKETS + MEET_TICKET_SETS * threads, dtype=np.int64)
+    state[MEET_THREADS], state[MEET_SLICE] = threads, slice_robots
+    return state
+
+
+def _element_pointer(context: Any, builder: Any, array_type: Any, array: Any,
+                     index: Any) -> Any:
+    made = context.make_array(array_type)(context, builder, array)
+    return numba.core.cgutils.get_item_pointer(context, builder, array_type, made, [index])
+
+
+def _int64_array(array_type: Any) -> bool:
+    return isinstance(array_type, numba.types.Array) and array_type.dtype == numba.types.int64
+
+
+@numba.extending.intrinsic
+def _fetch_add(typing_context, array, index, value):
+    """array[index] += value atomically (sequentially consistent); the value before."""
+    if not _int64_array(array):
+        return None
+
+    def generate(context, builder, signature, args):
+        pointer = _element_pointer(context, builder, signature.args[0], args[0], args[1])
+        return builder.atomic_rmw("add", pointer, args[2], "seq_cst")
+    return numba.types.int64(array, numba.types.intp, numba.types.int64), generate
+
+
+@numba.extending.intrinsic
+def _load_acquire(typing_context, array, index):
+    """array[index], read so that what its writer wrote before it is seen too."""
+    if not _int64_array(array):
+        return None
+
+    def generate(context, builder, signature, args):
+        pointer = _element_pointer(context, builder, signature.args[0], args[0], args[1])
+        return builder.load_atomic(pointer, "acquire", 8)
+    return numba.types.int64(array, numba.types.intp), generate
+
+
+@numba.extending.intrinsic
+def _store_release(typing_context, array, index, value):
+    """array[index] = value, seen only after everything this thread wrote before it."""
+    if not _int64_array(array):
+        return None
+
+    def generate(context, builder, signature, args):
+        pointer = _element_pointer(context, builder, signature.args[0], args[0], args[1])
+        builder.store_atomic(args[2], pointer, "release", 8)
+        return context.get_dummy_value()
+    return numba.types.void(array, numba.types.intp, numba.types.int64), generate
+
+
+@numba.extending.intrinsic
+def _yield_core(typing_context):
+    """sched_yield(2), by its symbol (resolved when the cached kernel is loaded)."""
+    def generate(context, builder, signature, args):
+        from llvmlite import ir
+        function = numba.core.cgutils.get_or_insert_function(
+            builder.module, ir.FunctionType(ir.IntType(32), []), "sched_yield")
+        return builder.call(function, [])
+    return numba.types.int32(), generate
+
+
+@partial(jit, nogil=True)
+def meet(state, ticket_to_reset):
+    """Wait until every thread of the meeting has arrived; False if it was aborted meanwhile.
+    The last to arrive resets ticket set `ticket_to_reset` (one nobody takes from until the
+    next meeting) before it lets the others go: what each wrote before the meeting is then
+    seen by all."""
+    held = _load_acquire(state, MEET_ROUND)
+    threads = state[MEET_THREADS]
+    if _fetch_add(state, MEET_COUNT, 1) == threads - 1:
+        counters = MEET_TICKETS + ticket_to_reset * threads
+        state[counters:counters + threads] = 0
+        state[MEET_COUNT] = 0
+        _store_release(state, MEET_ROUND, held + 1)
+        return True
+    spins = 0
+    while _load_acquire(state, MEET_ROUND) == held:
+        if _load_acquire(state, MEET_ABORT) != 0:
+            return False
+        spins += 1
+        if spins > _SPINS_BEFORE_YIELD:
+            _yield_core()
+    return True
+
+
+@partial(jit, nogil=True)
+def next_slice(state, ticket, robots, thread):
+    """The next slice (first, end) of the robots not yet taken in ticket set `ticket`, or
+    (robots, robots) once all are. Each thread has a home share of the robots (thread t of T:
+    the t-th of T contiguous shares), which it takes first, a slice at a time, then what is
+    left of the others' (a thread the machine paused is not waited for): step after step the
+    same thread mostly takes the same robots, whose rows stay in its core's cache."""
+    threads, size = state[MEET_THREADS], state[MEET_SLICE]
+    for turn in range(threads):
+        owner = (thread + turn) % threads
+        start, stop = robots * owner // threads, robots * (owner + 1) // threads
+        counter = MEET_TICKETS + ticket * threads + owner
+        if _load_acquire(state, counter) * size >= stop - start:
+            continue                    # taken already: not one more add to its counter
+        first = start + _fetch_add(state, counter, 1) * size
+        if first < stop:
+            return first, min(first + size, stop)
+    return robots, robots

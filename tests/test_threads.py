@@ -3,13 +3,18 @@ many threads it takes by default."""
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 import pytest
 
 from conftest import CONFIGS
+from engine import threads as engine_threads
+from engine.kernel_records import Carry
 from engine.metrics import compute_metrics, contact_events
 from engine.runner import simulate
-from engine.threads import ROBOTS_PER_THREAD, threads_for
+from engine.threads import ROBOTS_PER_THREAD, SlicedStep, threads_for
+from model import compiled
 from orchestrator.cli import main
 from protocol.scenario.generators import GeneratorSpec, generate
 from protocol.scenario.loading import load_scenario
@@ -63,6 +68,102 @@ def test_slices_of_any_size_give_the_same_run() -> None:
     for threads in (3, 4, 9):               # 9: no more threads than robots
         assert simulate(s, threads=threads).arrays()["pose"].tobytes() == \
             alone["pose"].tobytes(), threads
+
+
+@pytest.mark.parametrize("threads, slice_robots", [(2, 1), (3, 7), (2, 61)])
+def test_the_threads_many_steps_kernel_gives_the_same_run_for_any_slices(
+        monkeypatch, threads, slice_robots) -> None:
+    """The calm run's steps taken by every thread inside one compiled call (`shared_steps`):
+    slices of one robot (the most hand-outs and meetings), of 7 on 3 threads (a slice across
+    rows of the grid, the threads' shares uneven), one slice for all (the others only meet)."""
+    monkeypatch.setattr(engine_threads, "SHARED_SLICE_ROBOTS", slice_robots)
+    s = _grid(60, 3.0)
+    for every in (1, 4):
+        alone, threaded = (simulate(s, record_every=every, threads=count).arrays()
+                           for count in (1, threads))
+        for key, array in threaded.items():
+            assert array.tobytes() == alone[key].tobytes(), (every, key)
+
+
+def _count_slices(state, taken, robots, thread):
+    """Each round (a row of `taken`), every slice handed out marks its robots once; after the
+    round's meeting each of them must have been marked once (what a meeting promises), while
+    the faster threads already mark the next round's row. -1 if not."""
+    for round_ in range(taken.shape[0]):
+        ticket = round_ % 2
+        first, end = compiled.next_slice(state, ticket, robots, thread)
+        while first < end:
+            for i in range(first, end):
+                taken[round_, i] += 1
+            first, end = compiled.next_slice(state, ticket, robots, thread)
+        if not compiled.meet(state, ticket):
+            return -2
+        for i in range(robots):
+            if taken[round_, i] != 1:
+                return -1
+    return 0
+
+
+_count_slices = compiled.jit(_count_slices, nogil=True)
+
+
+def test_threads_meeting_in_compiled_code_each_take_every_slice_once_a_round() -> None:
+    robots, rounds, count = 103, 300, 3
+    state = compiled.meeting_state(count, 5)
+    taken = np.zeros((rounds, robots), dtype=np.int64)
+    _count_slices(compiled.meeting_state(1, 5), np.zeros((1, robots), dtype=np.int64), robots, 0)
+    results: list[int] = []
+    workers = [threading.Thread(target=lambda thread=thread: results.append(
+        _count_slices(state, taken, robots, thread)), daemon=True) for thread in range(count)]
+    for worker in workers:
+        worker.start()
+    for worker in workers:
+        worker.join(timeout=60)
+    state[compiled.MEET_ABORT] = 1             # a thread left behind gives up
+    assert not any(worker.is_alive() for worker in workers)
+    assert results == [0] * count
+    assert (taken == 1).all()
+    assert state[compiled.MEET_ROUND] == rounds and state[compiled.MEET_COUNT] == 0
+
+
+def test_a_stepping_thread_that_fails_releases_the_others_and_its_error_is_raised() -> None:
+    """One thread's call raises while the other waits at the step's meeting: the waiting one
+    gives up (`MEET_ABORT`), and the error comes out of `calm_steps`, no thread left behind."""
+    def kernel(*args):
+        shared, first, end = args[6], args[7], args[8]
+        if end <= first:
+            return True
+        if threading.current_thread().name.startswith("fleet-step"):
+            return compiled.meet(shared[-1], 0)     # waits for a thread that never comes
+        raise ZeroDivisionError("a law divided by zero")
+
+    robots = 8
+    step = _sliced_without_kernels(robots)
+    carry = Carry(np.zeros((robots, 3)), np.zeros((robots, 2)), np.zeros(robots))
+    rows = (None, None, None, np.zeros((1, robots, 2)))
+    errors: list[BaseException] = []
+
+    def steps() -> None:
+        try:
+            step.calm_steps(kernel, (None, None, None, None, rows), carry, 0, 1, 0)
+        except ZeroDivisionError as error:
+            errors.append(error)
+
+    caller = threading.Thread(target=steps, daemon=True)
+    caller.start()
+    caller.join(timeout=30)
+    assert not caller.is_alive()
+    assert [str(error) for error in errors] == ["a law divided by zero"]
+    assert step.shared.meeting[compiled.MEET_ABORT] == 1
+    step.close()
+
+
+def _sliced_without_kernels(robots: int) -> SlicedStep:
+    class NoKernels:
+        @staticmethod
+        def grid(alpha, sigma):
+            return ()
+    return SlicedStep(NoKernels(), robots, 2)
 
 
 def test_threads_are_used_past_the_threshold_as_far_as_the_cores_go() -> None:
