@@ -850,7 +850,8 @@ def simulate(s: Scenario, brute_force_sensing: bool = False, record_every: int =
     test that holds the two equal).
 
     `threads` > 1 steps slices of the fleet on that many threads (`engine.threads`; at most
-    one per robot), one step a call: the same results bit for bit, faster for large fleets
+    one per robot): a calm run without exchange rounds many steps a call on every thread,
+    any other one step a call; the same results bit for bit, faster for large fleets
     (`engine.threads.threads_for`)."""
     n, steps, dt = len(s.robots), s.steps, s.dt
     every = max(1, int(record_every))
