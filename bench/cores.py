@@ -16,7 +16,7 @@ If the two cores were two whole cores for this work, `pair` would take as long a
 virtual machine's two vCPUs may be two hardware threads of one core, or share its caches and
 memory bandwidth with other guests: then `pair` takes longer, and `2 x alone / pair` is what two
 threads of this kernel could at best reach on the machine (the threads' stepping can only
-approach it: they also meet twice a step and build the robots' grid on one thread). Each row
+approach it: they also meet once a step and each builds the robots' grid). Each row
 also gives the process's CPU time, so the threads' CPU beside `alone`'s is the cost of slicing
 the step.
 """

@@ -5,7 +5,9 @@ This is the one module that imports numba (the reference run takes `jit` from he
 where numba's on-disk cache is placed: `NUMBA_CACHE_DIR` if the user set it, else
 `$XDG_CACHE_HOME/formation-lab` (default `~/.cache/formation-lab`), which is writable also when
 the package sits in a read-only site-packages. `compiling_notice` tells the user when the
-kernels are not cached yet: compiling them takes about half a minute, once.
+kernels are not cached yet: compiling them takes about half a minute, once. It also holds what
+threads running one kernel together meet and share slices with (`meet`, `next_slice`: atomics
+numba lacks, written as intrinsics).
 """
 
 from __future__ import annotations

@@ -100,7 +100,6 @@ def test_two_cold_compiles_into_one_cache_at_once_then_a_load_all_run_threaded(t
     assert first.tobytes() == second.tobytes() == loaded.tobytes()
 
 
-
 AHEAD_OF_A_REALTIME_END = """
 from engine.metrics import load_kernels
 from model import compiled
