@@ -68,25 +68,62 @@ def applied_commands(s: Scenario, arrays: dict[str, np.ndarray]) -> tuple[np.nda
     return np.clip(arrays["cmd"], -limits, limits), False
 
 
+CLEARANCE_ROUNDING_M = 1e-6
+"""What `contact_free_clearance` adds for rounding: the clearances and the contacts are
+computed from the same poses by different sums, each off by about 1e-16 of the coordinates'
+size, so this holds for any arena smaller than 1e8 m."""
+
+
+def contact_free_clearance(s: Scenario) -> float:
+    """A clearance [m] above which a robot touches nothing: the clearance the ideal sensing
+    records (`model.sensing.nearest_obstacle`: from the control point, at d from the body's
+    centre, to the nearest obstacle or other robot's control point, less its security
+    distance sigma) is at most each one's, and a body touching a robot (centres closer than
+    2 r), a circle or a polygon (nearer than r) has its control point within 2 r + 2 d of the
+    other's, or within r + d of the obstacle. So a clearance above the largest of
+    2 r + 2 d - sigma_robot and r + d - sigma of each obstacle rules every contact out."""
+    field = ObstacleField.from_scenario(s)
+    r, d = float(s.robot_radius), abs(float(s.control_point_distance))
+    sigmas = np.concatenate([field.circle_sigma, field.polygon_sigma])
+    bounds = [2.0 * r + 2.0 * d - float(s.robot_security_distance)]
+    if sigmas.size:
+        bounds.append(r + d - float(sigmas.min()))
+    return max(bounds) + CLEARANCE_ROUNDING_M
+
+
 def contact_events(s: Scenario, pose: np.ndarray, continues: bool = False,
-                   threads: int = 1) -> np.ndarray:
+                   threads: int = 1, clearance: np.ndarray | None = None) -> np.ndarray:
     """Contact events [E,3] (step, robot i, what it touched: robot j > i, or N + circle c, or
     N + C + polygon p: circles, then polygons) along poses [T,N,3], sorted: a pair of bodies,
     or a body and an obstacle, going from apart to touching. Step by step on a grid, O(T N)
     time and O(N) memory. With `continues`, row 0 is only the step before (see
     `model.compiled.contact_onsets`). `threads` > 1 cuts the steps into that many pieces, one
-    a thread, each but the first starting with the step before it: the same events."""
+    a thread, each but the first starting with the step before it: the same events.
+
+    `clearance` [T,N]: the clearances the ideal sensing found at these poses (an engine's run
+    without faults or a range finder, whose rows hold the truth); the robots whose clearance
+    rules contact out (`contact_free_clearance`) are then left out of each step's search. The
+    same events: in a run where nothing comes near, the count costs a pass over the
+    clearances instead of a grid a step."""
     from model import compiled      # numba: imported when a trajectory is measured
 
     field = ObstacleField.from_scenario(s)
     pose = np.ascontiguousarray(pose, dtype=float)
+    if clearance is None:
+        clearance, apart = np.empty((0, 0)), math.inf
+    else:
+        clearance = np.ascontiguousarray(clearance, dtype=float)
+        if clearance.shape != pose.shape[:2]:
+            raise ValueError(f"clearance {clearance.shape} does not match poses {pose.shape}")
+        apart = contact_free_clearance(s)
 
     def onsets(first: int, end: int, after: bool) -> np.ndarray:
         """Rows first..end-1's events, their steps counted from row 0."""
         events = compiled.contact_onsets(
             pose[first:end], float(s.robot_radius), field.circle_x, field.circle_y,
             field.circle_radius, field.vertex_x, field.vertex_y, field.polygon_start,
-            field.polygon_count, after)
+            field.polygon_count, after, clearance[first:end] if clearance.size else clearance,
+            apart)
         events[:, 0] += first
         return events
 
@@ -105,9 +142,9 @@ def contact_events(s: Scenario, pose: np.ndarray, continues: bool = False,
 
 
 def count_collisions(s: Scenario, pose: np.ndarray, continues: bool = False,
-                     threads: int = 1) -> int:
+                     threads: int = 1, clearance: np.ndarray | None = None) -> int:
     """The number of `contact_events`."""
-    return int(contact_events(s, pose, continues, threads).shape[0])
+    return int(contact_events(s, pose, continues, threads, clearance).shape[0])
 
 
 def load_kernels(s: Scenario, only_if_cached: bool = False) -> bool:
@@ -138,17 +175,23 @@ class BackgroundCounter:
 
     def __init__(self, s: Scenario) -> None:
         self.scenario = s
-        self.pending: queue.Queue[tuple[np.ndarray, bool] | None] = queue.Queue()
+        self.pending: queue.Queue[tuple[np.ndarray, bool, np.ndarray | None] | None] = \
+            queue.Queue()
         self.counts: list[int] = []          # appended by either thread (atomic)
         self.failed: BaseException | None = None
         self.worker = threading.Thread(target=self._count_pending, name="collisions",
                                        daemon=True)
         self.worker.start()
 
-    def add(self, pose: np.ndarray, continues: bool, owned: bool = False) -> None:
-        """Count the contact events along pose [T,N,3] some time soon: a copy of it, unless
-        `owned` (nothing else writes it)."""
-        self.pending.put((pose if owned else np.array(pose), continues))
+    def add(self, pose: np.ndarray, continues: bool, owned: bool = False,
+            clearance: np.ndarray | None = None) -> None:
+        """Count the contact events along pose [T,N,3] (and its `clearance`, see
+        `contact_events`) some time soon: a copy of them, unless `owned` (nothing else writes
+        them)."""
+        if not owned:
+            pose = np.array(pose)
+            clearance = None if clearance is None else np.array(clearance)
+        self.pending.put((pose, continues, clearance))
         if self.pending.qsize() > self.MOST_PENDING:
             self._count_one()
 
@@ -170,7 +213,9 @@ class BackgroundCounter:
         if item is None:                     # the worker's stop, put back for it
             self.pending.put(None)
             return False
-        self.counts.append(count_collisions(self.scenario, *item))
+        pose, continues, clearance = item
+        self.counts.append(count_collisions(self.scenario, pose, continues,
+                                            clearance=clearance))
         return True
 
     def _count_pending(self) -> None:
@@ -180,7 +225,9 @@ class BackgroundCounter:
             pass
         try:
             while (item := self.pending.get()) is not None:
-                self.counts.append(count_collisions(self.scenario, *item))
+                pose, continues, clearance = item
+                self.counts.append(count_collisions(self.scenario, pose, continues,
+                                                    clearance=clearance))
         except BaseException as error:       # noqa: BLE001 (raised again by `finish`)
             self.failed = error
 
@@ -194,11 +241,17 @@ class RunningMetrics:
     A piece is a dict of [T,...] arrays: t, pose, alpha, alpha_v, h, clearance, reference,
     exact_rounds and the applied commands `applied`. `threads`: those each piece's collisions
     are counted on (`contact_events`); with `background`, they are counted on a thread beside
-    the caller's (`BackgroundCounter`) until `finish`."""
+    the caller's (`BackgroundCounter`) until `finish`. `true_clearance`: the pieces'
+    clearances are the ideal sensing's at their poses (an engine's run without faults or a
+    range finder), which the count of collisions may then rely on (`contact_events`)."""
 
-    def __init__(self, s: Scenario, threads: int = 1, background: bool = False) -> None:
+    def __init__(self, s: Scenario, threads: int = 1, background: bool = False,
+                 true_clearance: bool = False) -> None:
         self.scenario = s
         self.threads = threads
+        self.true_clearance = true_clearance
+        self.previous_clearance: np.ndarray | None = None
+        """The last row's clearances (with `true_clearance`), joined on the next piece."""
         self.counter = BackgroundCounter(s) if background else None
         self.leader = s.index_of(s.leader)
         n = len(s.robots)
@@ -247,11 +300,19 @@ class RunningMetrics:
         self.max_dw = max(self.max_dw, float(dcmd[..., 1].max(initial=0.0)))
         accel, angular = jump_thresholds(s.metrics)
         self.jumps += int(((dcmd[..., 0] > accel * s.dt) | (dcmd[..., 1] > angular * s.dt)).sum())
+        clearance = None
+        if self.true_clearance:
+            clearance = piece["clearance"]
+            if self.previous_clearance is not None:
+                clearance = np.concatenate([self.previous_clearance[None], clearance])
+            self.previous_clearance = piece["clearance"][-1].copy()
         if self.counter is not None:
             # a piece after the first is a new array (the row before it joined on)
-            self.counter.add(pose, self.previous is not None, owned=self.previous is not None)
+            self.counter.add(pose, self.previous is not None, owned=self.previous is not None,
+                             clearance=clearance)
         else:
-            self.counted += count_collisions(s, pose, self.previous is not None, self.threads)
+            self.counted += count_collisions(s, pose, self.previous is not None, self.threads,
+                                             clearance)
         self.previous = (float(t[-1]), applied[-1].copy(), pose[-1].copy(),
                          reference[-1].copy())
         self.h_max = np.maximum(self.h_max, piece["h"].max(axis=0, initial=0.0))

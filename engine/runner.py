@@ -25,6 +25,7 @@ import re
 import time
 import types
 from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 from functools import cached_property
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -859,19 +860,25 @@ def simulate(s: Scenario, brute_force_sensing: bool = False, record_every: int =
     sources = FaultSources(s, arrays.neighbours)
     buffered = every > 1 and not sources.active
     size = min(every, steps) if buffered else steps
-    rows = _Rows(s, size)
+    # a thinned run on threads: rows for K steps and the K before them (`_thinned_calm_steps`)
+    halves = 2 if buffered and threads > 1 and n > 1 else 1
+    rows = _Rows(s, size * halves)
     stepper = _Stepper(s, arrays, sources, rows, brute_force_sensing, threads)
     buffers = rows.buffers()
     kept = np.arange(0, steps, every)
     recorded = tuple(np.empty((len(kept), *b.shape[1:]), dtype=b.dtype) for b in buffers) \
         if buffered else buffers
-    running = RunningMetrics(s, stepper.threads, background=stepper.threads > 1) \
-        if every > 1 else None
+    calm = stepper.many_steps and not stepwise
+    beside = calm and halves == 2       # the collisions counted where the rows are taken
+    running = RunningMetrics(s, 1 if beside else stepper.threads,
+                             background=stepper.threads > 1 and not beside,
+                             true_clearance=stepper.calm) if every > 1 else None
 
+    take = functools.partial(_take_rows, running, dt, buffers, rows.reference, size, every,
+                             recorded)
     pose = arrays.start_pose.copy()
     alpha_dot_prev = np.zeros((n, 2))
     tau = np.zeros(n)
-    calm = stepper.many_steps and not stepwise
     with compiled.compiling_notice(stepper.kernels.sources), stepper:
         # Compile (or load) the kernels on a throw-away step so the timing below is stepping
         # only (runs with faults or a range finder cannot: a step changes their state).
@@ -880,16 +887,13 @@ def simulate(s: Scenario, brute_force_sensing: bool = False, record_every: int =
             stepper.warm_up(calm, pose, alpha_dot_prev, tau)
         compile_s = time.perf_counter() - started
         started = time.perf_counter()
-        if calm:
+        if calm and not buffered:
             carry = Carry(pose, alpha_dot_prev, tau)
-            chunk = size if buffered else CALM_CHUNK_STEPS
-            for first in range(0, steps, chunk):
-                end = min(first + chunk, steps)
-                stepper.calm_steps(first, end, 0 if buffered else first, carry)
-                if buffered:
-                    _add_rows(running, dt, first, end, buffers, rows.reference)
-                    for kept_rows, rows_now in zip(recorded, buffers):
-                        kept_rows[first // every] = rows_now[0]
+            for first in range(0, steps, CALM_CHUNK_STEPS):
+                stepper.calm_steps(first, min(first + CALM_CHUNK_STEPS, steps), first, carry)
+        elif calm:
+            _thinned_calm_steps(stepper, Carry(pose, alpha_dot_prev, tau), steps, size, take,
+                                beside)
         else:
             for k in range(steps):
                 slot = k % size if buffered else k
@@ -898,10 +902,7 @@ def simulate(s: Scenario, brute_force_sensing: bool = False, record_every: int =
                 rows.exact_rounds[slot] = stepper.step(k, slot, pose, alpha_dot_prev, tau, out)
                 pose, tau, alpha_dot_prev = out.new_pose, out.new_tau, rows.alpha_dot[slot]
                 if buffered and (slot == size - 1 or k == steps - 1):
-                    first = k - slot          # a multiple of K: the step kept from these
-                    _add_rows(running, dt, first, k + 1, buffers, rows.reference)
-                    for kept_rows, rows_now in zip(recorded, buffers):
-                        kept_rows[first // every] = rows_now[0]
+                    take(k - slot, k + 1, 0)  # k - slot: a multiple of K, the step kept
         if running is not None:           # the collisions counted beside the stepping
             running.finish()
         wall = time.perf_counter() - started
@@ -913,6 +914,50 @@ def simulate(s: Scenario, brute_force_sensing: bool = False, record_every: int =
     return Trajectory(kept * dt, s.robot_ids, pose_k, alpha_k, alpha_v_k, alpha_dot_k, cmd_k,
                       applied_k, h_k, clear_k, rows.reference[kept], rounds_k, live_k, wall,
                       compile_s, every, running)
+
+
+def _thinned_calm_steps(stepper: _Stepper, carry: Carry, steps: int, size: int,
+                        take: Callable[[int, int, int], None], beside: bool) -> None:
+    """A calm run thinned to every `size`-th step (`record_every`), `size` steps a call: each
+    call's rows are taken (`take(first, end, slot)`: the metrics, the kept row) before the next
+    call, or, `beside`, on a thread of their own while the next call steps into the other half
+    of the rows (2 x `size` of them): the stepping threads then fill both cores instead of
+    waiting for the metrics, about a tenth of a 2-thread run's time at 10,000 robots. The
+    calls and the takes go in the steps' order; a take's error is raised here."""
+    if not beside:
+        for first in range(0, steps, size):
+            end = min(first + size, steps)
+            stepper.calm_steps(first, end, 0, carry)
+            take(first, end, 0)
+        return
+    pending: list[Future[None]] = []
+    with ThreadPoolExecutor(1, thread_name_prefix="rows") as taker:
+        try:
+            for chunk, first in enumerate(range(0, steps, size)):
+                end = min(first + size, steps)
+                slot = (chunk % 2) * size
+                if len(pending) == 2:        # the chunk of these rows taken before stepping
+                    pending.pop(0).result()
+                stepper.calm_steps(first, end, slot, carry)
+                pending.append(taker.submit(take, first, end, slot))
+        finally:
+            # every take ended (an error too) before the rows go; the first error is raised
+            done = [future.exception() for future in pending]
+        for error in done:
+            if error is not None:
+                raise error
+
+
+def _take_rows(running: RunningMetrics | None, dt: float, buffers: tuple[np.ndarray, ...],
+               reference: np.ndarray, size: int, every: int, recorded: tuple[np.ndarray, ...],
+               first: int, end: int, slot: int) -> None:
+    """Steps first..end-1 of a thinned run (`first` a multiple of `every`), in rows
+    slot..slot+size-1 of `buffers`, into the running metrics and their kept row into
+    `recorded`."""
+    part = tuple(b[slot:slot + size] for b in buffers)
+    _add_rows(running, dt, first, end, part, reference)
+    for kept_rows, rows_now in zip(recorded, part):
+        kept_rows[first // every] = rows_now[0]
 
 
 def _add_rows(running: RunningMetrics | None, dt: float, first: int, end: int,

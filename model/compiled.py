@@ -290,17 +290,24 @@ def _build_brute_force(fingerprint: int):
 def _build_contact_onsets(fingerprint: int):
     # nogil: measured while the trajectory is written (`write_run`)
     @partial(jit, nogil=True)
-    def contact_onsets(pose, robot_radius, cx, cy, cr, vx, vy, ps, pc, continues):
+    def contact_onsets(pose, robot_radius, cx, cy, cr, vx, vy, ps, pc, continues, clearance,
+                       apart):
         """pose [T,N,>=2] (body centres in columns 0, 1) -> the contact events [E,3] (step k,
         robot i, what it touched: robot j > i, or N + circle c, or N + C + polygon p), each a
         pair going from apart at step k-1 to touching at step k (a robot-robot contact once
         per pair); every contact at step 0 is one, unless `continues` (then row 0 is only the
         step before: the events of a trajectory cut into pieces that overlap by one row are
-        the pieces' events). In step order, within a step robot pairs first."""
+        the pieces' events). In step order, within a step robot pairs first.
+
+        `clearance` [T,N] (or no rows: every robot looked at), with `apart`: a robot whose
+        clearance at a step is above `apart` touches nothing then (`engine.metrics
+        .contact_free_clearance`), so only the others are put on the step's grid and checked
+        against the obstacles: the same events, and a calm step costs a pass over N numbers."""
         if fingerprint == 0:
             return np.empty((0, 3), dtype=np.int64)
         steps = pose.shape[0]
         n = pose.shape[1]
+        hinted = clearance.shape[0] > 0
         circles = cx.shape[0]
         polygons = ps.shape[0]
         reach = 2.0 * robot_radius
@@ -308,12 +315,34 @@ def _build_contact_onsets(fingerprint: int):
         touching = np.zeros((n, circles + polygons), dtype=np.bool_)
         events = np.empty((16, 3), dtype=np.int64)
         count = 0
+        near = np.arange(n)             # the robots that may touch something at this step
+        near_before = np.empty(0, dtype=np.int64)
+        looked_at = np.full(n, -1, dtype=np.int64)    # the last step each was in `near`
         for k in range(steps):
-            x = pose[k, :, 0].copy()
-            y = pose[k, :, 1].copy()
-            x0, y0, cell, nx, ny = contact_grid_shape(x, y, n, reach * (1.0 + _RING_SLACK))
-            start, order, cell_x, cell_y = build_grid(x, y, n, x0, y0, cell, nx, ny)
-            now = touching_pairs(x, y, n, reach, nx, ny, start, order, cell_x, cell_y)
+            m = n
+            if hinted:
+                m = 0
+                for i in range(n):
+                    if not clearance[k, i] > apart:     # a NaN clearance is looked at
+                        near[m] = i
+                        looked_at[i] = k
+                        m += 1
+                for i in near_before:  # touched something then, surely nothing now
+                    if looked_at[i] != k:
+                        touching[i, :] = False
+            x = np.empty(m)
+            y = np.empty(m)
+            for a in range(m):
+                x[a] = pose[k, near[a], 0]
+                y[a] = pose[k, near[a], 1]
+            now = np.empty(0, dtype=np.int64)
+            if m > 1:
+                x0, y0, cell, nx, ny = contact_grid_shape(x, y, m, reach * (1.0 + _RING_SLACK))
+                start, order, cell_x, cell_y = build_grid(x, y, m, x0, y0, cell, nx, ny)
+                now = touching_pairs(x, y, m, reach, nx, ny, start, order, cell_x, cell_y)
+                if m < n:      # codes among the near robots -> among all (the same order)
+                    for e in range(now.shape[0]):
+                        now[e] = near[now[e] // m] * n + near[now[e] % m]
             counted = k > 0 or not continues
             if counted:
                 old = 0
@@ -327,9 +356,10 @@ def _build_contact_onsets(fingerprint: int):
                         events[count, 2] = code % n
                         count += 1
             before = now
-            for i in range(n):
+            for a in range(m):
+                i = near[a]
                 for c in range(circles):
-                    hit = touches_circle(x[i], y[i], robot_radius, cx[c], cy[c], cr[c])
+                    hit = touches_circle(x[a], y[a], robot_radius, cx[c], cy[c], cr[c])
                     if hit and counted and not touching[i, c]:
                         events = _grown(events, count)
                         events[count, 0] = k
@@ -338,7 +368,7 @@ def _build_contact_onsets(fingerprint: int):
                         count += 1
                     touching[i, c] = hit
                 for p in range(polygons):
-                    hit = touches_polygon(x[i], y[i], robot_radius, vx, vy, ps[p], pc[p])
+                    hit = touches_polygon(x[a], y[a], robot_radius, vx, vy, ps[p], pc[p])
                     if hit and counted and not touching[i, circles + p]:
                         events = _grown(events, count)
                         events[count, 0] = k
@@ -346,6 +376,8 @@ def _build_contact_onsets(fingerprint: int):
                         events[count, 2] = n + circles + p
                         count += 1
                     touching[i, circles + p] = hit
+            if hinted:
+                near_before = near[:m].copy()
         return events[:count]
 
     return contact_onsets

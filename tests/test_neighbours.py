@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from conftest import CONFIGS, PAPER_CASES
-from engine.metrics import contact_events, count_collisions
+from engine.metrics import (CLEARANCE_ROUNDING_M, contact_events, contact_free_clearance,
+                            count_collisions)
 from engine.runner import simulate
 from protocol.scenario.spec import CircleObstacle, PolygonObstacle
 from protocol.scenario.loading import load_scenario
@@ -153,6 +154,66 @@ def test_collisions_step_by_step_are_the_old_count() -> None:
             cut = steps // 2
             assert (count_collisions(s, pose[:cut + 1])
                     + count_collisions(s, pose[cut:], continues=True)) == expected
+
+
+class _Sensed(_Slice):
+    """The slice of a Scenario that `contact_free_clearance` reads too."""
+
+    def __init__(self, obstacles, robot_radius: float, robot_sigma: float) -> None:
+        super().__init__(obstacles, robot_radius)
+        self.control_point_distance = 0.1        # `_sense`'s
+        self.robot_security_distance = robot_sigma
+
+
+def _true_clearance(pose: np.ndarray, s: _Sensed, field: ObstacleField) -> np.ndarray:
+    """[T,N] the ideal sensing's clearance at each step's poses (every pair looked at)."""
+    return np.stack([_sense(compiled.sense_all_brute_force, step, s.robot_security_distance,
+                            field)[5] for step in pose])
+
+
+def test_collisions_with_the_sensed_clearance_are_the_same_events() -> None:
+    """The count told the clearances the ideal sensing found leaves out the robots whose
+    clearance rules contact out (`contact_free_clearance`): the same events as looking at every
+    robot, also where the bound is tight (bodies just touching with their control points
+    pointing apart, so their clearance is just under the bound) and in pieces; and a bound a
+    centimetre too low loses events, which this test sees."""
+    rng = np.random.default_rng(5)
+    # obstacles' sigmas large enough that the robots' term is the bound (tight for a pair)
+    obstacles = (CircleObstacle((0.0, 0.0), 0.4, 0.5), CircleObstacle((3.0, 1.0), 0.45, 0.0),
+                 PolygonObstacle(((2.0, 2.0), (4.0, 2.0), (4.0, 3.0), (2.0, 3.0)), 0.5))
+    field = _field(obstacles)
+    looked_past = 0
+    for trial in range(40):
+        n, steps = int(rng.integers(2, 25)), int(rng.integers(2, 30))
+        sigma = (0.2, 0.41, 0.6)[trial % 3]       # 0.41 = 2 r + 2 d: the bound at its lowest
+        start = rng.uniform(-3, 5, (n, 2))
+        walk = np.cumsum(rng.normal(0, 0.15, (steps, n, 2)), axis=0) + start
+        heading = rng.uniform(-3, 3, (steps, n, 1))
+        if trial % 2:         # robot 1 just touches robot 0, both facing away from the other
+            gap = 2 * 0.105 * (1 - 1e-9)
+            walk[:, 0] += 20.0                    # away from the rest
+            walk[:, 1] = walk[:, 0] + [gap, 0.0]
+            heading[:, 0], heading[:, 1] = math.pi, 0.0
+        pose = np.concatenate([walk, heading], axis=-1)
+        s: Any = _Sensed(obstacles, 0.105, sigma)
+        clearance = _true_clearance(pose, s, field)
+        matrix = _contact_matrix(field, walk, 0.105)
+        assert (clearance[matrix.any(-1)] < contact_free_clearance(s)).all()
+        onsets = matrix.copy()
+        onsets[1:] &= ~matrix[:-1]
+        events = [(k, i, j) for k, i, j in zip(*np.nonzero(onsets)) if j >= n or j > i]
+        assert [tuple(e) for e in contact_events(s, pose, clearance=clearance)] == events
+        cut = steps // 2
+        assert (count_collisions(s, pose[:cut + 1], clearance=clearance[:cut + 1])
+                + count_collisions(s, pose[cut:], True, clearance=clearance[cut:])) == \
+            len(events)
+        looked_past += int((clearance > contact_free_clearance(s)).sum())
+        if trial % 2:
+            assert (clearance[:, :2] > contact_free_clearance(s) - 2 * CLEARANCE_ROUNDING_M).all()
+    assert looked_past > 1000               # the hint did leave robots out
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr("engine.metrics.CLEARANCE_ROUNDING_M", -0.01)
+        assert len(contact_events(s, pose, clearance=clearance)) < len(events)
 
 
 def test_paper_case_collisions_are_the_old_count() -> None:

@@ -36,7 +36,7 @@ def _grid(robots: int, duration: float):
     (lambda: _grid(60, 4.0), 1),                                  # a calm run: one call a step
     (lambda: _grid(60, 4.0), 7),                                  # thinned, running metrics
     (lambda: load_scenario(CONFIGS / "paper-5-polygons.yaml", ["duration=10"]), 1),  # scans
-    # collisions counted beside the stepping (`BackgroundCounter`)
+    # the rows (metrics, collisions) taken beside the stepping, in the other half of the rows
     (lambda: load_scenario(CONFIGS / "paper-5-polygons.yaml", ["sensing.mode=ideal"]), 7),
     (lambda: load_scenario(CONFIGS / "paper-10-agents.yaml",
                            ["duration=2", "controller.neighbour_velocity=exact"]), 1),
@@ -156,6 +156,28 @@ def test_a_stepping_thread_that_fails_releases_the_others_and_its_error_is_raise
     assert [str(error) for error in errors] == ["a law divided by zero"]
     assert step.shared.meeting[compiled.MEET_ABORT] == 1
     step.close()
+
+
+def test_a_failed_take_of_the_rows_beside_the_stepping_is_raised_once_the_takes_end(
+        monkeypatch) -> None:
+    """A thinned calm run on threads takes each chunk's rows on a thread beside the stepping:
+    the third take raises, and that error comes out of `simulate`, no take left running, after
+    the takes before it (in order, each once)."""
+    import engine.runner as runner
+    taken: list[int] = []
+    add_rows = runner._add_rows
+
+    def failing(running, dt, first, end, buffers, reference):
+        if len(taken) == 2:
+            raise ZeroDivisionError("a metric divided by zero")
+        taken.append(first)
+        add_rows(running, dt, first, end, buffers, reference)
+
+    monkeypatch.setattr(runner, "_add_rows", failing)
+    with pytest.raises(ZeroDivisionError, match="a metric divided by zero"):
+        simulate(_grid(60, 3.0), record_every=5, threads=2)
+    assert taken == [0, 5]
+    assert not [thread for thread in threading.enumerate() if thread.name.startswith("rows")]
 
 
 def _sliced_without_kernels(robots: int) -> SlicedStep:
