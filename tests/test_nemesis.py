@@ -265,3 +265,42 @@ def test_a_nemesis_op_round_trips_and_is_decoded_strictly() -> None:
     assert keys.nemesis("run-1") == "fleet/run-1/world/nemesis"
     assert json.loads(json.dumps(Op("ok", "kill", "r2", 1, 0, 0.1, 2.0).line()))["event"] == \
         "nemesis"
+
+
+def test_the_start_waits_for_the_worlds_alive_token_as_well_as_every_ready_one() -> None:
+    """The orchestrator hears the ready and the alive tokens through two subscriptions, each
+    on a thread of its own, so the world's ready token can come first. It takes the world's
+    reports and nemesis requests only while it has seen the world alive: the wait before the
+    start lasts until it has, or a request put just after the start is refused as
+    `sender_absent` (seen once, under load, in tests/test_intruders.py)."""
+    from orchestrator.run.inbox import RunInbox
+    from orchestrator.run.outcome import FleetError
+    from protocol.session.transport import LivelinessChange
+
+    s = load_scenario(CONFIGS / "paper-4-agents.yaml")
+    run = "wait-ready"
+    tokens = [LivelinessChange(keys.ready(run, who), True)
+              for who in (keys.WORLD, *s.robot_ids)]
+    tokens += [None, None, LivelinessChange(keys.alive(run, keys.WORLD), True), None]
+
+    class Tokens:
+        """A transport whose inbox holds those tokens, in that order."""
+        polled = 0
+
+        def poll(self, timeout: float):
+            self.polled += 1
+            return tokens.pop(0) if tokens else None
+
+    transport = Tokens()
+    inbox = RunInbox(s, run, transport, None, {}, set(), None, None, False,  # type: ignore
+                     None)
+    inbox.wait_ready({keys.WORLD, *s.robot_ids}, timeout=10.0)
+    assert keys.WORLD in inbox.alive
+    assert transport.polled == len(s.robot_ids) + 4       # not one poll before the world's
+
+    # every ready token and no alive one: not started, and the error names the world
+    tokens[:] = [LivelinessChange(keys.ready(run, who), True) for who in (keys.WORLD, *s.robot_ids)]
+    inbox = RunInbox(s, run, Tokens(), None, {}, set(), None, None, False,  # type: ignore
+                     None)
+    with pytest.raises(FleetError, match=r"not connected: world$"):
+        inbox.wait_ready({keys.WORLD, *s.robot_ids}, timeout=0.2)

@@ -30,6 +30,13 @@ from protocol.wire import keys
 from protocol.wire.messages import Control, NemesisOp, Progress, Stats
 
 
+def not_ready(needed: set[str], ready: set[str], alive: set[str]) -> set[str]:
+    """Of the processes `needed`, those whose ready token has not come, and the world if its
+    alive token has not (the world's reports and requests count only while it is up)."""
+    world_unseen = keys.WORLD in needed and keys.WORLD not in alive
+    return (needed - ready) | ({keys.WORLD} if world_unseen else set())
+
+
 class RunInbox:
     """The orchestrator's session during one run, and what it has learnt from it."""
 
@@ -205,18 +212,20 @@ class RunInbox:
     # --- the waits of the run loop --------------------------------------------------------------
 
     def wait_ready(self, needed: set[str], timeout: float) -> None:
-        """Until every process in `needed` has declared its ready token."""
+        """Until every process in `needed` has declared its ready token, and the world's
+        `alive` token is seen too: its reports and requests count only while it is, and the
+        two kinds of token come through two subscriptions, in either order."""
         ready: set[str] = set()
         deadline = time.monotonic() + timeout
         waiting = ""          # what the world said it waits for (robots' bodies over ROS 2)
-        while not needed <= ready:
+        while missing := not_ready(needed, ready, self.alive):
             if (dead := self.dead_process()) is not None:
                 raise FleetError(f"before the start: {dead}")
             if time.monotonic() > deadline:
                 said = f" (the world waits: {waiting})" if waiting and keys.WORLD not in ready \
                     else ""
                 raise FleetError(f"the fleet was not ready after {timeout:.0f} s; "
-                                 f"not connected: {', '.join(sorted(needed - ready))}{said}")
+                                 f"not connected: {', '.join(sorted(missing))}{said}")
             item = self.transport.poll(0.05)
             if isinstance(item, LivelinessChange) and "/ready/" in item.key:
                 (ready.add if item.alive else ready.discard)(keys.last_chunk(item.key))
