@@ -370,20 +370,23 @@ class RunningMetrics:
         return out
 
 
-def running_metrics(s: Scenario, arrays: dict[str, np.ndarray], threads: int = 1
-                    ) -> RunningMetrics:
-    """The aggregates of a whole `trajectory.npz` (the collisions counted on `threads`)."""
+def running_metrics(s: Scenario, arrays: dict[str, np.ndarray], threads: int = 1,
+                    true_clearance: bool = False) -> RunningMetrics:
+    """The aggregates of a whole `trajectory.npz` (the collisions counted on `threads`;
+    `true_clearance`: see `RunningMetrics`)."""
     applied, _ = applied_commands(s, arrays)
-    running = RunningMetrics(s, threads)
+    running = RunningMetrics(s, threads, true_clearance=true_clearance)
     running.add({**arrays, "applied": applied})
     return running
 
 
 def compute_metrics(s: Scenario, arrays: dict[str, np.ndarray], wall_s: float,
-                    running: RunningMetrics | None = None, threads: int = 1) -> dict[str, Any]:
+                    running: RunningMetrics | None = None, threads: int = 1,
+                    true_clearance: bool = False) -> dict[str, Any]:
     """Metrics of one run from the `trajectory.npz` arrays (their collisions counted on
-    `threads`), or from `running` (every step's aggregates, when the arrays hold only some
-    steps).
+    `threads`, and with `true_clearance` only among the robots that the recorded clearance
+    does not rule out: `Trajectory.true_clearance`), or from `running` (every step's
+    aggregates, when the arrays hold only some steps).
 
     `max_dv` [m/s], `max_dw` [rad/s]: the largest change of the applied command from one step
     to the next after `metrics.startup_window`; `velocity_jumps`: steps (per robot) whose
@@ -393,7 +396,7 @@ def compute_metrics(s: Scenario, arrays: dict[str, np.ndarray], wall_s: float,
     Also of an unfinished run's few or no rows (what is undefined without a row, such as the
     final centre, is None)."""
     recorded = running is not None or applied_commands(s, arrays)[1]
-    m = running if running is not None else running_metrics(s, arrays, threads)
+    m = running if running is not None else running_metrics(s, arrays, threads, true_clearance)
     rows = m.rows
     centre: list[float] | None = None
     spread: float | None = None

@@ -913,7 +913,7 @@ def simulate(s: Scenario, brute_force_sensing: bool = False, record_every: int =
         recorded
     return Trajectory(kept * dt, s.robot_ids, pose_k, alpha_k, alpha_v_k, alpha_dot_k, cmd_k,
                       applied_k, h_k, clear_k, rows.reference[kept], rounds_k, live_k, wall,
-                      compile_s, every, running)
+                      compile_s, every, running, true_clearance=stepper.calm)
 
 
 def _thinned_calm_steps(stepper: _Stepper, carry: Carry, steps: int, size: int,

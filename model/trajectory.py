@@ -55,6 +55,10 @@ class Trajectory:
     only some steps"""
     rows: int | None = None
     """How many rows are recorded so far, for one filled row by row (`empty`); None: all"""
+    true_clearance: bool = False
+    """`clearance` is what the ideal sensing found at `pose` (an engine's run without faults
+    or a range finder), which counting the collisions may rely on
+    (`engine.metrics.contact_events`)"""
 
     @classmethod
     def empty(cls, arrays: ScenarioArrays, steps: int) -> "Trajectory":

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from conftest import CONFIGS, PAPER_CASES
-from engine.metrics import (CLEARANCE_ROUNDING_M, contact_events, contact_free_clearance,
-                            count_collisions)
+from engine.metrics import (CLEARANCE_ROUNDING_M, compute_metrics, contact_events,
+                            contact_free_clearance, count_collisions)
 from engine.runner import simulate
 from protocol.scenario.spec import CircleObstacle, PolygonObstacle
 from protocol.scenario.loading import load_scenario
@@ -214,6 +214,26 @@ def test_collisions_with_the_sensed_clearance_are_the_same_events() -> None:
     with pytest.MonkeyPatch.context() as patch:
         patch.setattr("engine.metrics.CLEARANCE_ROUNDING_M", -0.01)
         assert len(contact_events(s, pose, clearance=clearance)) < len(events)
+
+
+def test_an_engine_run_says_when_its_clearance_is_the_truth_and_counts_the_same() -> None:
+    """A run with ideal sensing and no faults records the true clearance (`true_clearance`),
+    and its collisions counted with it, whole or thinned, are those counted without; a run
+    with a range finder or with faults does not say so."""
+    s = load_scenario(CONFIGS / "paper-5-polygons.yaml", ["sensing.mode=ideal"])
+    full = simulate(s)
+    assert full.true_clearance
+    arrays = full.arrays()
+    plain = compute_metrics(s, arrays, 1.0)
+    assert plain["collisions"] >= 3
+    assert compute_metrics(s, arrays, 1.0, true_clearance=True) == plain
+    assert compute_metrics(s, arrays, 1.0, threads=3, true_clearance=True) == plain
+    thin = simulate(s, record_every=7)
+    assert thin.running.true_clearance and thin.running.collisions == plain["collisions"]
+    assert not simulate(load_scenario(CONFIGS / "paper-5-polygons.yaml",
+                                      ["duration=1"])).true_clearance        # range finder
+    lossy = ["sensing.mode=ideal", "duration=1", "faults=[{model: loss, probability: 0.2}]"]
+    assert not simulate(load_scenario(CONFIGS / "paper-5-polygons.yaml", lossy)).true_clearance
 
 
 def test_paper_case_collisions_are_the_old_count() -> None:

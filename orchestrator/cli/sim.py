@@ -79,7 +79,8 @@ def sim(args: argparse.Namespace) -> int:
         drawing.draw(s, arrays)
 
     def measure() -> dict[str, Any]:
-        metrics = compute_metrics(s, arrays, trajectory.wall_s, trajectory.running, threads)
+        metrics = compute_metrics(s, arrays, trajectory.wall_s, trajectory.running, threads,
+                                  trajectory.true_clearance)
         if args.record_every > 1:
             metrics["recorded_every_steps"] = args.record_every
         return metrics
