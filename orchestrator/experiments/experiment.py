@@ -504,7 +504,8 @@ def _run_spec(args: Job) -> dict[str, Any]:
         trajectory = simulate(s)
         arrays = trajectory.arrays()
         metrics = write_run(folder.work, s, arrays,
-                            lambda: compute_metrics(s, arrays, trajectory.wall_s))
+                            lambda: compute_metrics(s, arrays, trajectory.wall_s,
+                                                    true_clearance=trajectory.true_clearance))
         # the in-process engine is its own nemesis: every scheduled event, at its step
         history = in_process_history(s, as_lines(in_process_ops(s)))
         write_text(folder.work / HISTORY_FILE, "".join(json.dumps(e) + "\n" for e in history))
