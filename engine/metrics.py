@@ -213,10 +213,12 @@ class BackgroundCounter:
         if item is None:                     # the worker's stop, put back for it
             self.pending.put(None)
             return False
-        pose, continues, clearance = item
+        self._count(*item)
+        return True
+
+    def _count(self, pose: np.ndarray, continues: bool, clearance: np.ndarray | None) -> None:
         self.counts.append(count_collisions(self.scenario, pose, continues,
                                             clearance=clearance))
-        return True
 
     def _count_pending(self) -> None:
         try:
@@ -225,9 +227,7 @@ class BackgroundCounter:
             pass
         try:
             while (item := self.pending.get()) is not None:
-                pose, continues, clearance = item
-                self.counts.append(count_collisions(self.scenario, pose, continues,
-                                                    clearance=clearance))
+                self._count(*item)
         except BaseException as error:       # noqa: BLE001 (raised again by `finish`)
             self.failed = error
 

@@ -317,19 +317,17 @@ def _build_contact_onsets(fingerprint: int):
         count = 0
         near = np.arange(n)             # the robots that may touch something at this step
         near_before = np.empty(0, dtype=np.int64)
-        looked_at = np.full(n, -1, dtype=np.int64)    # the last step each was in `near`
         for k in range(steps):
             m = n
             if hinted:
+                for i in near_before:  # near at the step before, not now: touches nothing
+                    if clearance[k, i] > apart:
+                        touching[i, :] = False
                 m = 0
                 for i in range(n):
                     if not clearance[k, i] > apart:     # a NaN clearance is looked at
                         near[m] = i
-                        looked_at[i] = k
                         m += 1
-                for i in near_before:  # touched something then, surely nothing now
-                    if looked_at[i] != k:
-                        touching[i, :] = False
             x = np.empty(m)
             y = np.empty(m)
             for a in range(m):
