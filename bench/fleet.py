@@ -49,7 +49,7 @@ sys.path.insert(0, str(ROOT / "bench"))
 
 from reference import grid_scenario  # noqa: E402
 from realtime_floor import DT, VARIANTS as REALTIME_VARIANTS, run_realtime_floor  # noqa: E402
-from zenoh_floor import VARIANTS, run_floor  # noqa: E402
+from zenoh_floor import CLASSIC_VARIANTS, VARIANTS, run_floor  # noqa: E402
 
 from orchestrator.run.fleet_run import run_fleet  # noqa: E402
 from orchestrator.run.processes import LocalHost  # noqa: E402
@@ -240,7 +240,7 @@ def main() -> None:
                         help="robot counts of the realtime cases at 40 Hz (empty: none)")
     parser.add_argument("--seconds", type=float, default=10.0,
                         help="simulated seconds of the grid and realtime cases")
-    parser.add_argument("--floor", default=",".join(VARIANTS),
+    parser.add_argument("--floor", default=",".join(CLASSIC_VARIANTS),
                         help="bare-Zenoh floor variants to run beside each lockstep case "
                              f"({', '.join(VARIANTS)}; empty: none)")
     parser.add_argument("--realtime-floor", default=",".join(REALTIME_VARIANTS),

@@ -1,6 +1,7 @@
 """A bare zenoh-python floor for the lockstep fleet: its topology and traffic, none of its logic.
 
-    python bench/zenoh_floor.py [--robots 4] [--steps 2000] [--variant queue|fifo|direct]
+    python bench/zenoh_floor.py [--robots 4] [--steps 2000]
+                                [--variant queue|fifo|direct|direct-tx|all]
 
 One world process and one process per robot, on a neighbour graph (a ring here; bench/fleet.py
 passes each scenario's own), connected as the fleet connects them: every process listens on
@@ -20,7 +21,12 @@ Variants, i.e. how a process gets its samples:
   fifo    a FifoChannel handler per subscription, `recv` in the main thread;
   direct  callbacks run in Zenoh's own network thread (`indirect=False`) and do the step there,
           on Zenoh's runtime with one thread for every pool (ONE_THREAD_RUNTIME), keeping
-          that thread's Python thread state between calls (`_keep_thread_state`).
+          that thread's Python thread state between calls (`_keep_thread_state`);
+  direct-tx  the same, but Zenoh's transmit pool keeps a thread of its own
+          (TX_THREAD_RUNTIME): a put from the callback thread that waits for room in a link's
+          queue then waits for a thread that can make it, not for the one it holds. What that
+          costs the `direct` floor is what a world or robot putting from its delivery thread
+          would pay to be safe from that wait.
 
 Prints steps/s over the steps after a warm-up, and the CPU time per step (every thread) of a
 robot process and of the world process over the same steps. The processes this starts are
@@ -44,11 +50,22 @@ import time
 from collections import Counter
 from dataclasses import dataclass
 
-VARIANTS = ("queue", "fifo", "direct")
+VARIANTS = ("queue", "fifo", "direct", "direct-tx")
+CLASSIC_VARIANTS = VARIANTS[:3]
+"""The variants `bench/fleet.py` runs by default."""
 ONE_THREAD_RUNTIME = ("(rx: (handover: app), acc: (handover: app), tx: (handover: app), "
                       "net: (handover: app), app: (worker_threads: 1))")
 """Zenoh's runtime with every pool handed over to one worker thread: the `direct` variant's (its
 callbacks do the work in that thread). The other variants keep Zenoh's default pools."""
+TX_THREAD_RUNTIME = ("(rx: (handover: app), acc: (handover: app), tx: (worker_threads: 1), "
+                     "net: (handover: app), app: (worker_threads: 1))")
+"""`direct-tx`'s: ONE_THREAD_RUNTIME but for the transmit pool, which keeps a thread."""
+RUNTIMES = {"direct": ONE_THREAD_RUNTIME, "direct-tx": TX_THREAD_RUNTIME}
+
+
+def _direct(variant: str) -> bool:
+    """Whether the variant does its work in Zenoh's callbacks."""
+    return variant in RUNTIMES
 
 
 _KEPT: set[int] = set()
@@ -67,7 +84,7 @@ def _keep_thread_state() -> None:
 
 def child_env(variant: str) -> dict[str, str]:
     env = {k: v for k, v in os.environ.items() if k != "ZENOH_RUNTIME"}
-    return {**env, "ZENOH_RUNTIME": ONE_THREAD_RUNTIME} if variant == "direct" else env
+    return {**env, "ZENOH_RUNTIME": RUNTIMES[variant]} if _direct(variant) else env
 STOP = 0xFFFFFFFF
 """The step number of the world's last `sense`: the robots leave."""
 
@@ -132,7 +149,7 @@ def _subscribe(session, key: str, variant: str, on_sample):
     import zenoh
     if variant == "fifo":
         return session.declare_subscriber(key, zenoh.handlers.FifoChannel(1024))
-    if variant == "direct":
+    if _direct(variant):
         return session.declare_subscriber(key, zenoh.handlers.Callback(on_sample, indirect=False))
     return session.declare_subscriber(key, on_sample)      # the project's: indirect (default)
 
@@ -173,7 +190,7 @@ def robot(cfg: dict) -> None:
             cmd_pub.put(_payload(k, sizes["cmd"]))
 
     def make_callback(kind: str):
-        if variant == "direct":
+        if _direct(variant):
             def on_sample(sample) -> None:
                 _keep_thread_state()
                 with lock:              # several network threads may deliver at once
@@ -190,7 +207,7 @@ def robot(cfg: dict) -> None:
     tokens = [session.liveliness().declare_token(f"{root}/alive/{me}")]
     _wait_alive(session, [f"{root}/alive/{n}" for n in neighbours + ["world"]])
     tokens.append(session.liveliness().declare_token(f"{root}/ready/{me}"))
-    if variant == "direct":
+    if _direct(variant):
         done.wait()
     elif variant == "queue":
         while not done.is_set():
@@ -230,7 +247,7 @@ def world(cfg: dict) -> None:
             pub.put(_payload(step, size))
 
     def on_command(sample) -> None:
-        if variant == "direct":
+        if _direct(variant):
             _keep_thread_state()
         with lock:
             progress["in"] += 1
@@ -248,7 +265,7 @@ def world(cfg: dict) -> None:
 
     # each command key declared: Zenoh then caches its route (as the fleet's world does)
     routed = [session.declare_keyexpr(f"{root}/robot/{rid}/cmd") for rid in ids]  # noqa: F841
-    if variant == "direct":
+    if _direct(variant):
         sub = session.declare_subscriber(f"{root}/robot/*/cmd",
                                          zenoh.handlers.Callback(on_command, indirect=False))
     elif variant == "fifo":
@@ -259,7 +276,7 @@ def world(cfg: dict) -> None:
     token = session.liveliness().declare_token(f"{root}/alive/world")  # noqa: F841 (kept)
     _wait_alive(session, [f"{root}/ready/{rid}" for rid in ids], timeout=60.0)
     t0, cpu0 = time.perf_counter(), time.process_time()
-    if variant == "direct":
+    if _direct(variant):
         sense_all(0)
         done.wait()
         t0, cpu0 = (progress["t0"], progress["cpu0"]) if warmup else (t0, cpu0)
