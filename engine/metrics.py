@@ -250,8 +250,6 @@ class RunningMetrics:
         self.scenario = s
         self.threads = threads
         self.true_clearance = true_clearance
-        self.previous_clearance: np.ndarray | None = None
-        """The last row's clearances (with `true_clearance`), joined on the next piece."""
         self.counter = BackgroundCounter(s) if background else None
         self.leader = s.index_of(s.leader)
         n = len(s.robots)
@@ -259,8 +257,8 @@ class RunningMetrics:
         self.last_alpha_v: np.ndarray | None = None
         self.last_tracking: float | None = None
         self.tracking_max = 0.0
-        self.previous: tuple[float, np.ndarray, np.ndarray, np.ndarray] | None = None
-        """The last row seen: t, applied, pose, reference."""
+        self.previous: tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+        """The last row seen: t, applied, pose, reference, clearance."""
         self.max_dv = 0.0
         self.max_dw = 0.0
         self.jumps = 0
@@ -287,12 +285,14 @@ class RunningMetrics:
         self.tracking_max = max(self.tracking_max, float(
             tracking[t >= s.metrics.startup_window].max(initial=0.0)))
         self.last_alpha_v = piece["alpha_v"][-1].copy()
-        reference = piece["reference"]
+        reference, clearance = piece["reference"], piece["clearance"]
         if self.previous is not None:      # the step before this piece, for its changes
             t = np.concatenate([[self.previous[0]], t])
             applied = np.concatenate([self.previous[1][None], applied])
             pose = np.concatenate([self.previous[2][None], pose])
             reference = np.concatenate([self.previous[3][None], reference])
+            if self.true_clearance:        # only the count of collisions reads it
+                clearance = np.concatenate([self.previous[4][None], clearance])
         self._add_motion(t, applied, reference)
         after = t[:-1] >= s.metrics.startup_window     # step k -> k+1 with t_k past start-up
         dcmd = np.abs(np.diff(applied, axis=0))[after]  # [T',N,2]
@@ -300,21 +300,16 @@ class RunningMetrics:
         self.max_dw = max(self.max_dw, float(dcmd[..., 1].max(initial=0.0)))
         accel, angular = jump_thresholds(s.metrics)
         self.jumps += int(((dcmd[..., 0] > accel * s.dt) | (dcmd[..., 1] > angular * s.dt)).sum())
-        clearance = None
-        if self.true_clearance:
-            clearance = piece["clearance"]
-            if self.previous_clearance is not None:
-                clearance = np.concatenate([self.previous_clearance[None], clearance])
-            self.previous_clearance = piece["clearance"][-1].copy()
+        hint = clearance if self.true_clearance else None
         if self.counter is not None:
             # a piece after the first is a new array (the row before it joined on)
             self.counter.add(pose, self.previous is not None, owned=self.previous is not None,
-                             clearance=clearance)
+                             clearance=hint)
         else:
             self.counted += count_collisions(s, pose, self.previous is not None, self.threads,
-                                             clearance)
+                                             hint)
         self.previous = (float(t[-1]), applied[-1].copy(), pose[-1].copy(),
-                         reference[-1].copy())
+                         reference[-1].copy(), clearance[-1].copy())
         self.h_max = np.maximum(self.h_max, piece["h"].max(axis=0, initial=0.0))
         own = applied[1:] if applied.shape[0] > rows else applied     # this piece's rows
         self.max_omega = max(self.max_omega, float(np.abs(own[..., 1]).max(initial=0.0)))
